@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# Set up the venv (if needed) and run the whole test suite.
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$root"
+export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( (RANDOM % 100) + 100 ))}"
+export MUJOCO_GL="${MUJOCO_GL:-egl}"
+bash scripts/setup_venv.sh
+exec .venv/bin/python -m pytest tests "$@"

@@ -1,0 +1,112 @@
+"""Entities: the one data type that flows from perception (or the oracle) to the planner.
+
+An entity (a slot) is h^k = (z^k, s^k): its identity z, which no action changes, and its
+state s, which actions change (paper §2.1). Each entity also carries attn^k, the attention
+mask over the token grid that slot k claims (Appendix B.2: for the block tasks attn is the
+state representation the graph clusters).
+
+Shapes (any number of leading batch dimensions ``...`` is allowed):
+    K   slots
+    Dz  identity width
+    Ds  state width
+    N   tokens (the flattened token grid, e.g. 16x16 = 256 for a 64x64 image)
+
+    z:    [..., K, Dz] float32
+    s:    [..., K, Ds] float32
+    attn: [..., K, N]  float32, each token's mass summed over slots is at most 1
+
+Numpy only: this module is shared by the oracle (ha_sim_bridge), dSLATE (ha_perception),
+the planner and the message codecs, so it may import nothing heavier.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Entities", "EntitiesError"]
+
+
+class EntitiesError(ValueError):
+    """Entity arrays are malformed (shapes disagree, values not finite)."""
+
+
+@dataclass(frozen=True)
+class Entities:
+    """A set of K entities h^k = (z^k, s^k) with their attention masks (see module doc)."""
+
+    z: np.ndarray
+    s: np.ndarray
+    attn: np.ndarray
+
+    def __post_init__(self) -> None:
+        z = np.asarray(self.z, dtype=np.float32)
+        s = np.asarray(self.s, dtype=np.float32)
+        attn = np.asarray(self.attn, dtype=np.float32)
+        if z.ndim < 2 or s.ndim < 2 or attn.ndim < 2:
+            raise EntitiesError(
+                f"z, s and attn need at least [K, D] dims, got {z.shape}, {s.shape}, {attn.shape}"
+            )
+        if not (z.shape[:-1] == s.shape[:-1] == attn.shape[:-1]):
+            raise EntitiesError(
+                "z, s and attn must agree on [..., K]: "
+                f"got {z.shape}, {s.shape}, {attn.shape}"
+            )
+        for name, arr in (("z", z), ("s", s), ("attn", attn)):
+            if not np.all(np.isfinite(arr)):
+                raise EntitiesError(f"entity field {name} holds non-finite values")
+        object.__setattr__(self, "z", z)
+        object.__setattr__(self, "s", s)
+        object.__setattr__(self, "attn", attn)
+
+    # ---- shape helpers -------------------------------------------------------------------
+    @property
+    def num_slots(self) -> int:
+        """K."""
+        return int(self.z.shape[-2])
+
+    @property
+    def batch_shape(self) -> tuple[int, ...]:
+        return tuple(self.z.shape[:-2])
+
+    def __getitem__(self, index) -> "Entities":
+        """Index the batch dimensions (never the slot axis)."""
+        if not self.batch_shape:
+            raise EntitiesError("unbatched Entities cannot be indexed; use permute() for slots")
+        return Entities(self.z[index], self.s[index], self.attn[index])
+
+    def state(self, representation: str) -> np.ndarray:
+        """The state the graph uses: ``"s"`` -> s [..., K, Ds], ``"attn"`` -> attn [..., K, N]."""
+        if representation == "s":
+            return self.s
+        if representation == "attn":
+            return self.attn
+        raise EntitiesError(f"unknown state representation {representation!r} (use 's' or 'attn')")
+
+    def permute(self, perm: np.ndarray) -> "Entities":
+        """Reorder the slots of an unbatched set: slot k of the result is slot perm[k]."""
+        perm = np.asarray(perm, dtype=np.int64)
+        return Entities(self.z[..., perm, :], self.s[..., perm, :], self.attn[..., perm, :])
+
+    def mass(self) -> np.ndarray:
+        """Attention mass per slot, in tokens: [..., K]."""
+        return self.attn.sum(axis=-1)
+
+    def present(self, min_tokens: float = 0.5) -> np.ndarray:
+        """Which slots hold something: attention mass of at least ``min_tokens`` tokens. [..., K] bool.
+
+        An empty slot (nothing left to explain, or a partial goal's unconstrained object that the
+        goal image does not show) claims almost no tokens.
+        """
+        return self.mass() >= float(min_tokens)
+
+    @staticmethod
+    def stack(items: list["Entities"]) -> "Entities":
+        """Stack unbatched (or equally batched) sets along a new leading axis."""
+        if not items:
+            raise EntitiesError("cannot stack an empty list of Entities")
+        return Entities(
+            np.stack([e.z for e in items]),
+            np.stack([e.s for e in items]),
+            np.stack([e.attn for e in items]),
+        )

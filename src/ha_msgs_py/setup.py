@@ -1,0 +1,27 @@
+from setuptools import find_packages, setup
+
+package_name = 'ha_msgs_py'
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    include_package_data=True,
+    package_data={package_name: ["data/*", "data/**/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="HA developers",
+    maintainer_email="ha@example.org",
+    description='Topic names, QoS profiles and numpy<->message codecs for HA (the one place for the interface).',
+    license="MIT",
+    extras_require={"test": ["pytest"]},
+    entry_points={
+        "console_scripts": [
+            
+        ],
+    },
+)

@@ -1,0 +1,1 @@
+"""dSLATE: entities (identity z, state s) from pixels, and the perception node."""

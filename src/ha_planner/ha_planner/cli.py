@@ -1,0 +1,60 @@
+"""``ha``: the one command-line entry point, with one subcommand per job.
+
+Each subcommand lives in its own module that exposes ``register(subparsers)``; that module keeps
+heavy imports (torch, pybullet, mujoco) inside its ``run`` function so that ``ha --help`` and the
+light subcommands start fast. Errors our code raises on purpose (``ValueError``, ``OSError``,
+``RuntimeError`` and subclasses) end the process with one clear line and exit status 2.
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+
+#: module paths that define subcommands, in ``ha --help`` order
+SUBCOMMANDS = (
+    "ha_sim_bridge.cli_data",  # ha data generate | info
+    "ha_sim_bridge.cli_run",  # ha run (scripted / random episodes, GIF)
+    "ha_perception.cli",  # ha train, ha perceive
+    "ha_planner.cli_graph",  # ha graph build | show
+    "ha_planner.cli_eval",  # ha eval
+    "ha_planner.cli_demo",  # ha demo (the full ROS stack)
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ha", description="Hierarchical Abstraction: rearrangement from pixels (Chang et al. 2022)."
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+    for name in SUBCOMMANDS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # not written yet: leave the subcommand out
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result = args.func(args)
+    except KeyboardInterrupt:
+        print("ha: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, RuntimeError) as exc:
+        print(f"ha {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

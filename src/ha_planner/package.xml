@@ -1,0 +1,24 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ha_planner</name>
+  <version>0.1.0</version>
+  <description>Hierarchical Abstraction: the transition graph, action selection, baselines, evaluation and the planner node; also the `ha` CLI.</description>
+  <maintainer email="ha@example.org">HA developers</maintainer>
+  <license>MIT</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>ha_msgs_py</exec_depend>
+  <exec_depend>ha_sim_bridge</exec_depend>
+  <exec_depend>ha_perception</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>std_srvs</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

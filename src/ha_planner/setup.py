@@ -1,0 +1,28 @@
+from setuptools import find_packages, setup
+
+package_name = 'ha_planner'
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    include_package_data=True,
+    package_data={package_name: ["data/*", "data/**/*"]},
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="HA developers",
+    maintainer_email="ha@example.org",
+    description='Hierarchical Abstraction: the transition graph, action selection, baselines, evaluation and the planner node; also the `ha` CLI.',
+    license="MIT",
+    extras_require={"test": ["pytest"]},
+    entry_points={
+        "console_scripts": [
+            'planner = ha_planner.node:main',
+            'ha = ha_planner.cli:main'
+        ],
+    },
+)

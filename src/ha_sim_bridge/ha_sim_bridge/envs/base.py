@@ -1,0 +1,291 @@
+"""The shared shape of HA's rearrangement environments (paper Appendix D).
+
+Every env here is a pick-and-place world seen by one camera:
+
+* **Observation** ``{"image": uint8[H, W, 3], "goal": uint8[H, W, 3]}``: the current view and
+  the goal view. The goal image shows the constrained objects at their goal states (in the
+  *partial* setting the unconstrained ones are absent from it).
+* **Action** ``(w, Δw)`` in R^6: pick the object within ``pick_threshold`` of the point
+  ``w = (x, y, z)`` and place it at ``w + Δw``. What "place" means (snap to a cell, fall onto
+  a stack, continuous placement) is each env's rule.
+* **info** is the ground truth: object identities (``colors``, ``mesh_ids``), states
+  (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
+  index), the goal (``goal_positions``, ``goal_heights``, ``goal_segmentation``, ``constrained``),
+  the constraint bookkeeping and the result of the last action (``action_status``).
+* **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset);
+  1.0 when nothing was unsatisfied at reset.
+* **Episode end**: ``terminated`` when every constraint holds, ``truncated`` once
+  ``horizon = ceil(horizon_factor * min_steps)`` steps have been taken.
+* **Bad actions**: a wrong shape or a non-finite value raises :class:`InvalidActionError`
+  before anything changes. A finite action that picks nothing, or places off the workspace
+  or onto an occupied place, is a no-op that still counts as a step; ``info["action_status"]``
+  says which (see :data:`ACTION_STATUSES`).
+
+Subclasses implement the world: ``_build_world``, ``_sample_task``, ``_apply``,
+``_render``, ``random_move_action`` and ``oracle_action``.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+__all__ = [
+    "ACTION_STATUSES",
+    "InvalidActionError",
+    "RearrangeEnv",
+    "Task",
+    "fractional_success",
+]
+
+#: What ``info["action_status"]`` can say about the last action.
+ACTION_STATUSES = (
+    "reset",  # no action yet
+    "moved",  # an object was picked and placed
+    "missed",  # no (pickable) object within pick_threshold of w
+    "out_of_workspace",  # w + Δw lies off the workspace
+    "occupied",  # the place is taken by another object
+    "unchanged",  # the place is where the object already is
+)
+
+
+class InvalidActionError(ValueError):
+    """An action that cannot be interpreted at all (wrong shape, NaN or inf)."""
+
+
+def fractional_success(satisfied_start: int, satisfied_now: int, num_constraints: int) -> float:
+    """(satisfied now − satisfied at the start) / (unsatisfied at the start) (paper §3)."""
+    unsatisfied = num_constraints - satisfied_start
+    if unsatisfied <= 0:
+        return 1.0
+    return float(satisfied_now - satisfied_start) / float(unsatisfied)
+
+
+@dataclass
+class Task:
+    """One sampled rearrangement problem; arrays are indexed by object.
+
+    ``positions`` [N, 3] are object centres in the table frame (metres); ``heights`` [N] are
+    stack levels (0 on the table; always 0 in the rearrange envs).
+    """
+
+    colors: np.ndarray  # [N, 3] float in [0, 1]
+    mesh_ids: np.ndarray  # [N] int
+    positions: np.ndarray  # [N, 3]
+    goal_positions: np.ndarray  # [N, 3]
+    constrained: np.ndarray  # [N] bool
+    heights: np.ndarray = field(default=None)  # [N] int
+    goal_heights: np.ndarray = field(default=None)  # [N] int
+    min_steps: int = 0  # the fewest actions that solve the task (or an upper bound, documented)
+
+    def __post_init__(self) -> None:
+        n = len(self.colors)
+        if self.heights is None:
+            self.heights = np.zeros(n, dtype=np.int64)
+        if self.goal_heights is None:
+            self.goal_heights = np.zeros(n, dtype=np.int64)
+
+
+class RearrangeEnv(gym.Env):
+    """Base class; see the module docstring for the contract every env keeps."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    #: workspace bounds of w (and of w + Δw) in metres, set by subclasses: [3] each
+    workspace_low: np.ndarray
+    workspace_high: np.ndarray
+    #: pick / place tolerance in metres
+    pick_threshold: float
+
+    def __init__(
+        self,
+        num_objects: int = 4,
+        setting: str = "complete",
+        image_size: int = 64,
+        horizon_factor: float = 2.0,
+        render_mode: str | None = None,
+    ) -> None:
+        if setting not in ("complete", "partial"):
+            raise ValueError(f"setting must be 'complete' or 'partial', got {setting!r}")
+        if num_objects < 1:
+            raise ValueError(f"num_objects must be >= 1, got {num_objects}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unsupported render_mode {render_mode!r}")
+        if horizon_factor <= 0:
+            raise ValueError(f"horizon_factor must be > 0, got {horizon_factor}")
+        self.num_objects = int(num_objects)
+        self.setting = setting
+        self.image_size = int(image_size)
+        self.horizon_factor = float(horizon_factor)
+        self.render_mode = render_mode
+
+        img = spaces.Box(0, 255, (self.image_size, self.image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict({"image": img, "goal": img})
+        span = (self.workspace_high - self.workspace_low).astype(np.float32)
+        self.action_space = spaces.Box(
+            low=np.concatenate([self.workspace_low, -span]).astype(np.float32),
+            high=np.concatenate([self.workspace_high, span]).astype(np.float32),
+            dtype=np.float32,
+        )
+        self.task: Task | None = None
+        self._build_world()
+
+    # ---- to implement --------------------------------------------------------------------
+    def _build_world(self) -> None:
+        """Create the simulator and the object bodies (called once, in __init__)."""
+        raise NotImplementedError
+
+    def _sample_task(self) -> Task:
+        """Draw a task with ``self.np_random``; positions/heights are the initial state."""
+        raise NotImplementedError
+
+    def _apply(self, pick: np.ndarray, place: np.ndarray) -> str:
+        """Execute pick at ``pick`` [3] and place at ``place`` [3]; return an ACTION_STATUSES entry.
+
+        Must leave the state untouched unless it returns ``"moved"``.
+        """
+        raise NotImplementedError
+
+    def _render(self, positions: np.ndarray, heights: np.ndarray, visible: np.ndarray):
+        """Render the scene with objects at ``positions`` (hiding those not ``visible``).
+
+        Returns ``(rgb uint8[H, W, 3], segmentation int16[H, W])`` with -1 for background.
+        """
+        raise NotImplementedError
+
+    def random_move_action(self) -> np.ndarray:
+        """An action that moves one random (pickable) object to a different valid place.
+
+        Used to generate the offline dataset; draws only from ``self.np_random``.
+        """
+        raise NotImplementedError
+
+    def oracle_action(self) -> np.ndarray:
+        """A scripted action from ground truth that makes progress on the current task."""
+        raise NotImplementedError
+
+    def satisfied(self) -> np.ndarray:
+        """[N] bool: which objects are at their goal (only meaningful where constrained)."""
+        t = self.task
+        close = np.linalg.norm(t.positions[:, :2] - t.goal_positions[:, :2], axis=1)
+        return (close <= self.pick_threshold) & (t.heights == t.goal_heights)
+
+    # ---- gymnasium API -------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        self.task = self._sample_task()
+        self._steps = 0
+        self._sat_start = int(self._constraint_hits())
+        n = self.num_objects
+        goal_rgb, goal_seg = self._render(
+            self.task.goal_positions, self.task.goal_heights, self.task.constrained
+        )
+        self._goal_image, self._goal_segmentation = goal_rgb, goal_seg
+        self._image, self._segmentation = self._render(
+            self.task.positions, self.task.heights, np.ones(n, dtype=bool)
+        )
+        self._status = "reset"
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self.task is None:
+            raise RuntimeError("call reset() before step()")
+        action = self.check_action(action)
+        before = int(self._constraint_hits())
+        status = self._apply(action[:3].astype(np.float64), (action[:3] + action[3:]).astype(np.float64))
+        if status not in ACTION_STATUSES:
+            raise RuntimeError(f"env returned unknown action status {status!r}")
+        self._status = status
+        self._steps += 1
+        if status == "moved":
+            self._image, self._segmentation = self._render(
+                self.task.positions, self.task.heights, np.ones(self.num_objects, dtype=bool)
+            )
+        hits = int(self._constraint_hits())
+        num_c = max(1, self.num_constraints)
+        reward = float(hits - before) / num_c
+        terminated = hits == self.num_constraints
+        truncated = (not terminated) and self._steps >= self.horizon
+        return self._obs(), reward, terminated, truncated, self._info()
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return None if self.task is None else self._image.copy()
+        return None
+
+    # ---- helpers -------------------------------------------------------------------------
+    def check_action(self, action) -> np.ndarray:
+        """Validate an action's form; raise InvalidActionError, never touch the state."""
+        try:
+            a = np.asarray(action, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise InvalidActionError(f"action is not numeric: {exc}") from None
+        if a.shape != (6,):
+            raise InvalidActionError(f"action must have shape (6,) = (w, Δw), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise InvalidActionError(f"action has non-finite values: {a.tolist()}")
+        return a
+
+    def in_workspace(self, point: np.ndarray) -> bool:
+        return bool(np.all(point >= self.workspace_low - 1e-9) and np.all(point <= self.workspace_high + 1e-9))
+
+    def make_action(self, pick: np.ndarray, place: np.ndarray) -> np.ndarray:
+        """(w, Δw) for picking at ``pick`` and placing at ``place``, as float32."""
+        pick = np.asarray(pick, dtype=np.float64)
+        return np.concatenate([pick, np.asarray(place, dtype=np.float64) - pick]).astype(np.float32)
+
+    @property
+    def num_constraints(self) -> int:
+        return int(self.task.constrained.sum())
+
+    @property
+    def horizon(self) -> int:
+        return max(1, int(math.ceil(self.horizon_factor * max(1, self.task.min_steps))))
+
+    def _constraint_hits(self) -> int:
+        return int((self.satisfied() & self.task.constrained).sum())
+
+    def fractional_success(self) -> float:
+        return fractional_success(self._sat_start, self._constraint_hits(), self.num_constraints)
+
+    def _obs(self) -> dict:
+        return {"image": self._image.copy(), "goal": self._goal_image.copy()}
+
+    def _info(self) -> dict:
+        t = self.task
+        sat = self.satisfied()
+        return {
+            "colors": t.colors.astype(np.float32).copy(),
+            "mesh_ids": t.mesh_ids.astype(np.int64).copy(),
+            "positions": t.positions.astype(np.float32).copy(),
+            "heights": t.heights.astype(np.int64).copy(),
+            "segmentation": self._segmentation.copy(),
+            "goal_positions": t.goal_positions.astype(np.float32).copy(),
+            "goal_heights": t.goal_heights.astype(np.int64).copy(),
+            "goal_segmentation": self._goal_segmentation.copy(),
+            "constrained": t.constrained.copy(),
+            "satisfied": sat & t.constrained,
+            "num_satisfied": int((sat & t.constrained).sum()),
+            "num_constraints": self.num_constraints,
+            "fractional_success": self.fractional_success(),
+            "is_success": bool((sat | ~t.constrained).all()),
+            "steps": self._steps,
+            "horizon": self.horizon,
+            "min_steps": int(t.min_steps),
+            "action_status": self._status,
+            "workspace_low": self.workspace_low.astype(np.float32).copy(),
+            "workspace_high": self.workspace_high.astype(np.float32).copy(),
+            "pick_threshold": float(self.pick_threshold),
+        }
+
+    def _choose_constrained(self, n: int) -> np.ndarray:
+        """complete: all objects; partial: a random non-empty proper subset (all when n == 1)."""
+        mask = np.ones(n, dtype=bool)
+        if self.setting == "partial" and n > 1:
+            k = int(self.np_random.integers(1, n))
+            mask[:] = False
+            mask[self.np_random.choice(n, size=k, replace=False)] = True
+        return mask

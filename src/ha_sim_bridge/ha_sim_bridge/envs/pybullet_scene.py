@@ -1,0 +1,74 @@
+"""A PyBullet scene of coloured cubes and an orthographic camera, shared by the block envs.
+
+No physics is stepped: the block envs' rules (snapping, support, falling) are exact and
+discrete, so bodies are teleported with ``resetBasePositionAndOrientation`` and the scene is
+only rendered (``ER_TINY_RENDERER``, about 1 ms per 64x64 frame).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+from pybullet_utils import bullet_client
+
+__all__ = ["BlockScene"]
+
+_HIDDEN = (0.0, 0.0, -10.0)  # below the table, outside every camera's view volume
+
+
+class BlockScene:
+    """``num_objects`` cubes over a flat table, rendered by an orthographic camera.
+
+    Args:
+        num_objects: cubes to create.
+        half_extent: cube half size (m).
+        eye, target, up: camera pose for ``computeViewMatrix``.
+        half_width: half the side of the square orthographic view (m).
+        image_size: square image side (pixels).
+        table_half: half sizes of the table box (m); the table top is z = 0.
+        table_rgb: table colour.
+    """
+
+    def __init__(self, num_objects, half_extent, eye, target, up, half_width, image_size,
+                 table_half=(0.5, 0.5), table_rgb=(0.12, 0.12, 0.12)):
+        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        self.image_size = int(image_size)
+        c = self.client
+        table = c.createVisualShape(p.GEOM_BOX, halfExtents=[table_half[0], table_half[1], 0.005],
+                                    rgbaColor=[*table_rgb, 1.0])
+        c.createMultiBody(baseMass=0, baseVisualShapeIndex=table, basePosition=[0, 0, -0.005])
+        self.bodies = []
+        for _ in range(num_objects):
+            vs = c.createVisualShape(p.GEOM_BOX, halfExtents=[half_extent] * 3, rgbaColor=[1, 1, 1, 1])
+            self.bodies.append(c.createMultiBody(baseMass=0, baseVisualShapeIndex=vs, basePosition=_HIDDEN))
+        self._body_to_index = np.full(max(self.bodies) + 2, -1, dtype=np.int16)
+        for i, b in enumerate(self.bodies):
+            self._body_to_index[b] = i
+        self.view = c.computeViewMatrix(list(eye), list(target), list(up))
+        near, far = 0.1, 2.0
+        w = float(half_width)
+        # column-major orthographic projection (OpenGL convention)
+        self.proj = [1 / w, 0, 0, 0, 0, 1 / w, 0, 0, 0, 0, -2 / (far - near), 0,
+                     0, 0, -(far + near) / (far - near), 1]
+
+    def set_colors(self, colors: np.ndarray) -> None:
+        for b, rgb in zip(self.bodies, colors):
+            self.client.changeVisualShape(b, -1, rgbaColor=[float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0])
+
+    def render(self, positions: np.ndarray, visible: np.ndarray):
+        """Place cube i at positions[i] (or hide it) and render: (rgb [H,W,3] uint8, seg [H,W] int16)."""
+        c = self.client
+        for b, pos, vis in zip(self.bodies, positions, visible):
+            c.resetBasePositionAndOrientation(b, [float(v) for v in pos] if vis else _HIDDEN, [0, 0, 0, 1])
+        s = self.image_size
+        _, _, rgba, _, seg = c.getCameraImage(s, s, self.view, self.proj, renderer=p.ER_TINY_RENDERER,
+                                              shadow=0)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy()
+        seg = np.asarray(seg, dtype=np.int64).reshape(s, s)
+        seg = np.where((seg >= 0) & (seg < len(self._body_to_index)), self._body_to_index[np.clip(seg, 0, None)], -1)
+        return rgb, seg.astype(np.int16)
+
+    def close(self) -> None:
+        try:
+            self.client.disconnect()
+        except p.error:
+            pass
