@@ -1,0 +1,52 @@
+"""QoS profiles of HA's topics (names in ha_msgs_py.topics.INTERFACE).
+
+* ``CAMERA``: the sensor-data profile (BEST_EFFORT, VOLATILE, depth 5). Both ends must use it: a
+  RELIABLE subscriber does not match a BEST_EFFORT publisher, so a third-party viewer has to
+  subscribe best effort too.
+* ``LATCHED``: RELIABLE + TRANSIENT_LOCAL, depth 1. A late or restarted subscriber gets the last
+  sample at once (goal image, slot states, episode status).
+* ``ACTION``: RELIABLE + VOLATILE. A late subscriber must never get an old action (it would be
+  stale anyway; the sim bridge checks stamps).
+"""
+from __future__ import annotations
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+    qos_profile_sensor_data,
+)
+
+from . import topics
+
+__all__ = ["ACTION", "CAMERA", "LATCHED", "qos_for"]
+
+CAMERA = QoSProfile(
+    history=qos_profile_sensor_data.history,
+    depth=qos_profile_sensor_data.depth,
+    reliability=qos_profile_sensor_data.reliability,
+    durability=qos_profile_sensor_data.durability,
+)
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+ACTION = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+_PROFILES = {"CAMERA": CAMERA, "LATCHED": LATCHED, "ACTION": ACTION}
+
+
+def qos_for(topic: str) -> QoSProfile:
+    """The profile of one of HA's topics (ha_msgs_py.topics); KeyError for anything else."""
+    for item in topics.INTERFACE:
+        if item.name == topic and item.qos in _PROFILES:
+            return _PROFILES[item.qos]
+    raise KeyError(f"{topic!r} is not one of HA's topics")

@@ -1,0 +1,115 @@
+"""HA's ROS 2 interface: every topic and service name, its type, QoS and purpose (plain strings).
+
+The stack is event driven and follows Alg. 2 over the wire::
+
+    sim_bridge --camera image, goal image--> perception --slot states--> planner
+        ^                                                                   |
+        +------------------------- action [pick, place] -------------------+
+
+Names are *relative* (no leading slash), so ``--ros-args -r __ns:=/cell1`` moves a whole stack
+into its own namespace. Only standard message types are used (no rosidl build, see
+docs/ROS.md); :mod:`ha_msgs_py.codecs` turns them into numpy and :mod:`ha_msgs_py.qos` holds the
+profiles named in :data:`INTERFACE`.
+
+Stamps tie the stream together: an image's ``header.stamp`` names the observation; slot states
+copy the stamp of the image they were inferred from; an action carries the stamp of the
+observation it was chosen for, and the sim bridge refuses an action whose stamp is not that of
+its newest observation (never act on a stale observation). The episode status carries both the
+observation stamp and the goal stamp of the running episode.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = [
+    "ACTION",
+    "CAMERA_FRAME",
+    "CAMERA_IMAGE",
+    "CURRENT_ENTITIES",
+    "EPISODE_STATUS",
+    "GOAL_ENTITIES",
+    "GOAL_IMAGE",
+    "INTERFACE",
+    "Interface",
+    "RESET_SERVICE",
+    "SELECT_ACTION_SERVICE",
+    "TABLE_FRAME",
+]
+
+# ---- topics ------------------------------------------------------------------------------------
+CAMERA_IMAGE = "ha/camera/image"
+GOAL_IMAGE = "ha/goal/image"
+CURRENT_ENTITIES = "ha/entities/current"
+GOAL_ENTITIES = "ha/entities/goal"
+ACTION = "ha/action"
+EPISODE_STATUS = "ha/episode/status"
+
+# ---- services ----------------------------------------------------------------------------------
+RESET_SERVICE = "ha/reset"
+SELECT_ACTION_SERVICE = "ha/select_action"
+
+# ---- frames ------------------------------------------------------------------------------------
+#: the frame of w and w + Δw (the env's table frame, metres)
+TABLE_FRAME = "table"
+#: the frame of the camera images (and so of slot states inferred from them)
+CAMERA_FRAME = "camera"
+
+
+@dataclass(frozen=True)
+class Interface:
+    """One topic or service of the stack."""
+
+    name: str
+    type: str  #: ROS interface type, e.g. ``sensor_msgs/msg/Image``
+    qos: str  #: a profile name in ha_msgs_py.qos (``"service"`` for services)
+    publishers: tuple[str, ...]  #: node executables that publish (serve, for services)
+    subscribers: tuple[str, ...]  #: node executables that subscribe (call, for services)
+    purpose: str
+
+
+INTERFACE: tuple[Interface, ...] = (
+    Interface(
+        CAMERA_IMAGE, "sensor_msgs/msg/Image", "CAMERA", ("sim_bridge",), ("perception",),
+        "Observation o_t, rgb8. Published on reset, after every executed action and re-published "
+        "with the same stamp every `republish_period` s (a best-effort stream may drop frames).",
+    ),
+    Interface(
+        GOAL_IMAGE, "sensor_msgs/msg/Image", "LATCHED", ("sim_bridge", "submit_goal"),
+        ("perception", "sim_bridge"),
+        "Goal observation o_g, rgb8, latched. The sim bridge publishes the task's goal on reset; "
+        "an image from anyone else replaces the goal of the running episode (external goal), and "
+        "the sim bridge re-publishes it so that the latched sample stays the current goal.",
+    ),
+    Interface(
+        CURRENT_ENTITIES, "sensor_msgs/msg/PointCloud2", "LATCHED", ("perception", "sim_bridge"),
+        ("planner",),
+        "Slot states h_t = (z, s, attn) of the newest observation, one point per slot, stamped "
+        "like the image they came from. Latched so that a restarted planner can act at once. "
+        "The sim bridge publishes ground truth here when `entities:=oracle`.",
+    ),
+    Interface(
+        GOAL_ENTITIES, "sensor_msgs/msg/PointCloud2", "LATCHED", ("perception", "sim_bridge"),
+        ("planner",),
+        "Goal constraints h_g = (z, s, attn) of the goal image, stamped like it; latched.",
+    ),
+    Interface(
+        ACTION, "geometry_msgs/msg/PoseArray", "ACTION", ("planner",), ("sim_bridge",),
+        "Pick-and-place action as poses [pick w, place w + Δw] in the table frame, stamped with "
+        "the observation it was chosen for.",
+    ),
+    Interface(
+        EPISODE_STATUS, "diagnostic_msgs/msg/DiagnosticArray", "LATCHED", ("sim_bridge",),
+        ("planner",),
+        "Episode bookkeeping: episode id, step, horizon, satisfied constraints, fractional "
+        "success, last action status, observation and goal stamps (see codecs.EpisodeStatus).",
+    ),
+    Interface(
+        RESET_SERVICE, "std_srvs/srv/Trigger", "service", ("sim_bridge",), ("run_stack",),
+        "Start a new task: new scene and goal; the message is a JSON summary of the episode.",
+    ),
+    Interface(
+        SELECT_ACTION_SERVICE, "std_srvs/srv/Trigger", "service", ("planner",), ("run_stack",),
+        "Alg. 2 on the newest (current, goal) pair; the message is the chosen action as JSON "
+        "(see codecs.action_to_json).",
+    ),
+)

@@ -1,0 +1,104 @@
+"""Slot attention over token embeddings, with learned Gaussian initial slots (SLATE, paper App. B.1).
+
+Shapes:
+    B   batch
+    N   tokens (the flattened token grid)
+    Din input (token embedding) width
+    K   slots
+    D   slot width (D = Dz + Ds, the entity h^k = (z^k, s^k), Table 5)
+
+Slot attention runs in fp32 even under autocast: its softmax over slots followed by the
+renormalisation over inputs overflows in half precision (a known SLATE failure mode).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+__all__ = ["SlotAttention", "SlotAttentionConfig"]
+
+
+@dataclass(frozen=True)
+class SlotAttentionConfig:
+    """Slot attention hyperparameters (Table 5, "Slot attention")."""
+
+    num_slots: int = 5  #: K during training (objects + 1)
+    iterations: int = 3  #: refinement steps during training (7 when building the buffer)
+    slot_dim: int = 192  #: D = width of h^k
+    z_dim: int = 96  #: Dz, the identity half; the state half is Ds = D - Dz
+    mlp_hidden: int = 192  #: width of the residual MLP after the GRU
+    eps: float = 1e-8  #: added to attention before renormalising over inputs
+
+    @property
+    def s_dim(self) -> int:
+        return self.slot_dim - self.z_dim
+
+    def __post_init__(self) -> None:
+        if not 0 < self.z_dim < self.slot_dim:
+            raise ValueError(f"z_dim must be in (0, slot_dim), got {self.z_dim} of {self.slot_dim}")
+        if self.num_slots < 1 or self.iterations < 1:
+            raise ValueError("num_slots and iterations must be >= 1")
+
+
+class SlotAttention(nn.Module):
+    """Iterative competitive attention of K slots over N inputs (Locatello et al., used by SLATE).
+
+    The initial guess ĥ_0 is drawn i.i.d. from N(μ, σ²) with μ, log σ learned and shared by all
+    slots (App. B.1), so any K works at inference. Later frames pass their own initial slots
+    (ĥ_{t+1} = [z_t, ŝ_{t+1}], Eq. 1).
+    """
+
+    def __init__(self, cfg: SlotAttentionConfig, input_dim: int) -> None:
+        super().__init__()
+        self.cfg = cfg
+        d = cfg.slot_dim
+        self.mu = nn.Parameter(torch.zeros(1, 1, d))
+        self.log_sigma = nn.Parameter(torch.zeros(1, 1, d))
+        nn.init.xavier_uniform_(self.mu)
+        nn.init.xavier_uniform_(self.log_sigma)
+        self.norm_inputs = nn.LayerNorm(input_dim)
+        self.norm_slots = nn.LayerNorm(d)
+        self.norm_mlp = nn.LayerNorm(d)
+        self.to_q = nn.Linear(d, d, bias=False)
+        self.to_k = nn.Linear(input_dim, d, bias=False)
+        self.to_v = nn.Linear(input_dim, d, bias=False)
+        self.gru = nn.GRUCell(d, d)
+        self.mlp = nn.Sequential(nn.Linear(d, cfg.mlp_hidden), nn.ReLU(), nn.Linear(cfg.mlp_hidden, d))
+
+    def initial_slots(self, batch: int, num_slots: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """ĥ_0 ~ N(μ, σ²) i.i.d. per slot: [B, K, D]."""
+        noise = torch.randn(batch, num_slots, self.cfg.slot_dim, generator=generator,
+                            device=self.mu.device, dtype=self.mu.dtype)
+        return self.mu + self.log_sigma.exp() * noise
+
+    def forward(self, inputs: torch.Tensor, slots: torch.Tensor,
+                iterations: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Refine ``slots`` [B, K, D] against ``inputs`` [B, N, Din].
+
+        Returns (slots [B, K, D], attn [B, K, N]); attn is the last iteration's softmax over slots,
+        so each token's mass summed over slots is 1.
+        """
+        iterations = self.cfg.iterations if iterations is None else int(iterations)
+        with torch.autocast(device_type=inputs.device.type, enabled=False):
+            inputs, slots = inputs.float(), slots.float()
+            x = self.norm_inputs(inputs)
+            k = self.to_k(x) * (self.cfg.slot_dim ** -0.5)  # [B, N, D]
+            v = self.to_v(x)  # [B, N, D]
+            attn = None
+            for _ in range(iterations):
+                slots, attn = self._step(slots, k, v)
+        return slots, attn
+
+    def _step(self, slots: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        b, num_slots, d = slots.shape
+        q = self.to_q(self.norm_slots(slots))  # [B, K, D]
+        logits = torch.einsum("bnd,bkd->bkn", k, q)  # [B, K, N]
+        attn = logits.softmax(dim=1)  # competition: softmax over slots
+        weights = attn + self.cfg.eps
+        weights = weights / weights.sum(dim=-1, keepdim=True)  # weighted mean over inputs
+        updates = torch.einsum("bkn,bnd->bkd", weights, v)
+        slots = self.gru(updates.reshape(-1, d), slots.reshape(-1, d)).reshape(b, num_slots, d)
+        slots = slots + self.mlp(self.norm_mlp(slots))
+        return slots, attn

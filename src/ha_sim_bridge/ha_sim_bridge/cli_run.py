@@ -1,0 +1,55 @@
+"""``ha run``: scripted episodes from ground truth (oracle) or random actions, with a GIF.
+
+This checks the environments' rules, not any learning: ``--policy oracle`` must solve the
+complete setting of block-rearrange and tabletop-rearrange.
+"""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("run", help="run scripted (oracle) or random episodes and write a GIF",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--env", default="block-rearrange", help="block-rearrange | block-stack | tabletop-rearrange")
+    p.add_argument("--policy", choices=("oracle", "random"), default="oracle")
+    p.add_argument("--objects", type=int, default=4)
+    p.add_argument("--setting", choices=("complete", "partial"), default="complete")
+    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
+    p.add_argument("--horizon-factor", type=float, default=2.0, help="horizon = factor x min steps")
+    p.add_argument("--gif", default=None, help="write the first episode here (observation | goal)")
+    p.set_defaults(func=_run)
+
+
+def _run(args) -> int:
+    import numpy as np
+
+    from .envs import make_env
+    from .episode import run_episode, write_gif
+
+    env = make_env(args.env, num_objects=args.objects, setting=args.setting,
+                   horizon_factor=args.horizon_factor)
+    if args.policy == "oracle":
+        def policy(obs, info):
+            return env.oracle_action()
+    else:
+        def policy(obs, info):
+            return env.action_space.sample()
+    env.action_space.seed(args.seed)
+    scores = []
+    try:
+        for i in range(args.episodes):
+            res = run_episode(env, policy, seed=args.seed + i, record=bool(args.gif) and i == 0)
+            scores.append(res.fractional_success)
+            print(f"episode {i} seed {args.seed + i}: fractional success {res.fractional_success:.3f} "
+                  f"in {res.steps} steps{' (solved)' if res.solved else ''}")
+            if res.frames:
+                Path(args.gif).parent.mkdir(parents=True, exist_ok=True)
+                write_gif(args.gif, res.frames)
+                print(f"gif: {args.gif}")
+    finally:
+        env.close()
+    print(f"mean fractional success over {len(scores)} episodes: {np.mean(scores):.3f}")
+    return 0

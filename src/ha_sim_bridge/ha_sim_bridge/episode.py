@@ -1,0 +1,46 @@
+"""Run scripted episodes on an env and write them as a GIF (observation next to goal)."""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = ["EpisodeResult", "run_episode", "side_by_side", "write_gif"]
+
+
+@dataclass
+class EpisodeResult:
+    fractional_success: float
+    steps: int
+    solved: bool
+    frames: list[np.ndarray] = field(default_factory=list)  # [H, 2W, 3] uint8 each
+
+
+def side_by_side(obs: dict, gap: int = 2) -> np.ndarray:
+    """The observation and the goal image next to each other, with a white gap: [H, 2W+gap, 3]."""
+    img, goal = obs["image"], obs["goal"]
+    sep = np.full((img.shape[0], gap, 3), 255, np.uint8)
+    return np.concatenate([img, sep, goal], axis=1)
+
+
+def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int,
+                record: bool = False) -> EpisodeResult:
+    """Reset with ``seed`` and step ``policy(obs, info)`` until the episode ends."""
+    obs, info = env.reset(seed=seed)
+    frames = [side_by_side(obs)] if record else []
+    done = info["is_success"]
+    while not done:
+        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        if record:
+            frames.append(side_by_side(obs))
+        done = terminated or truncated
+    return EpisodeResult(info["fractional_success"], info["steps"], bool(info["is_success"]), frames)
+
+
+def write_gif(path, frames: list[np.ndarray], fps: float = 2.0, scale: int = 4) -> None:
+    """Write frames (upscaled ``scale`` times, nearest) as a looping GIF."""
+    import imageio.v3 as iio
+
+    big = [np.repeat(np.repeat(f, scale, axis=0), scale, axis=1) for f in frames]
+    iio.imwrite(path, np.stack(big), duration=1000.0 / fps, loop=0)
