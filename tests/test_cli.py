@@ -1,0 +1,34 @@
+"""The `ha` CLI: subcommands exist, bad input exits non-zero with one clear line."""
+import subprocess
+import sys
+from pathlib import Path
+
+HA = [str(Path(sys.executable).with_name("ha"))]
+
+
+def _ha(*args, cwd=None):
+    return subprocess.run(HA + list(args), capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def test_help_lists_subcommands():
+    out = _ha("--help")
+    assert out.returncode == 0
+    for cmd in ("data", "run"):
+        assert cmd in out.stdout
+
+
+def test_run_oracle_writes_gif(tmp_path):
+    gif = tmp_path / "ep.gif"
+    out = _ha("run", "--env", "block-rearrange", "--objects", "5", "--gif", str(gif))
+    assert out.returncode == 0, out.stderr
+    assert "fractional success 1.000" in out.stdout and gif.stat().st_size > 0
+
+
+def test_bad_input_is_one_line_and_nonzero(tmp_path):
+    (tmp_path / "junk.txt").write_text("x")
+    out = _ha("data", "generate", "--env", "block-rearrange", "--episodes", "2", "--out", str(tmp_path))
+    assert out.returncode == 2
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "argv[0]" not in ln and "pybullet build" not in ln]
+    assert len(lines) == 1 and "not an HA dataset" in lines[0]
+    out = _ha("run", "--env", "no-such-env")
+    assert out.returncode == 2 and "unknown env" in out.stderr
