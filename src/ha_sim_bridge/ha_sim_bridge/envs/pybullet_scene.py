@@ -26,16 +26,27 @@ class BlockScene:
         image_size: square image side (pixels).
         table_half: half sizes of the table box (m); the table top is z = 0.
         table_rgb: table colour.
+        backdrop_y: if set, a vertical wall of ``backdrop_rgb`` stands at this y, as wide as the
+            table, so that a side view (block-stack) sees the wall rather than the empty sky.
+        light_direction: ``getCameraImage``'s light direction; ``None`` keeps PyBullet's default
+            (lit from above, which leaves a side view's faces at about 60 % brightness).
     """
 
     def __init__(self, num_objects, half_extent, eye, target, up, half_width, image_size,
-                 table_half=(0.5, 0.5), table_rgb=(0.12, 0.12, 0.12)):
+                 table_half=(0.5, 0.5), table_rgb=(0.12, 0.12, 0.12), backdrop_y=None,
+                 backdrop_rgb=(0.3, 0.3, 0.3), light_direction=None):
         self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.image_size = int(image_size)
+        self._light = {} if light_direction is None else {"lightDirection": [float(v) for v in light_direction]}
         c = self.client
         table = c.createVisualShape(p.GEOM_BOX, halfExtents=[table_half[0], table_half[1], 0.005],
                                     rgbaColor=[*table_rgb, 1.0])
         c.createMultiBody(baseMass=0, baseVisualShapeIndex=table, basePosition=[0, 0, -0.005])
+        if backdrop_y is not None:
+            wall = c.createVisualShape(p.GEOM_BOX, halfExtents=[table_half[0], 0.005, table_half[0]],
+                                       rgbaColor=[*backdrop_rgb, 1.0])
+            c.createMultiBody(baseMass=0, baseVisualShapeIndex=wall,
+                              basePosition=[0, float(backdrop_y), table_half[0] - 0.05])
         self.bodies = []
         for _ in range(num_objects):
             vs = c.createVisualShape(p.GEOM_BOX, halfExtents=[half_extent] * 3, rgbaColor=[1, 1, 1, 1])
@@ -61,7 +72,7 @@ class BlockScene:
             c.resetBasePositionAndOrientation(b, [float(v) for v in pos] if vis else _HIDDEN, [0, 0, 0, 1])
         s = self.image_size
         _, _, rgba, _, seg = c.getCameraImage(s, s, self.view, self.proj, renderer=p.ER_TINY_RENDERER,
-                                              shadow=0)
+                                              shadow=0, **self._light)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy()
         seg = np.asarray(seg, dtype=np.int64).reshape(s, s)
         seg = np.where((seg >= 0) & (seg < len(self._body_to_index)), self._body_to_index[np.clip(seg, 0, None)], -1)

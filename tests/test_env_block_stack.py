@@ -1,0 +1,247 @@
+"""block-stack (paper App. D): rules, tasks, oracle, Gymnasium contract, and its A* planner."""
+from __future__ import annotations
+
+import warnings
+from collections import deque
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from ha_sim_bridge.envs import InvalidActionError, make_env
+from ha_sim_bridge.envs import stack_world as sw
+from ha_sim_bridge.envs.block_stack import BlockStackEnv
+
+# 4 objects: 0 under 1 in column 0, 2 under 3 in column 1
+START = [[0, 1], [2, 3], [], []]
+GOAL = [[0], [2], [1], [3]]
+
+
+@pytest.fixture
+def env():
+    e = BlockStackEnv(num_objects=4, image_size=32)
+    yield e
+    e.close()
+
+
+def _hand_made(env, start=START, goal=GOAL, **extra):
+    return env.reset(seed=0, options={"start": start, "goal": goal, **extra})
+
+
+def _act(env, pick, place):
+    return env.step(env.make_action(pick, place))
+
+
+def test_check_env_passes_with_warnings_as_errors():
+    e = make_env("block-stack", num_objects=5)
+    assert e.image_size == 96 and e.observation_space["image"].shape == (96, 96, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(e)
+    e.close()
+
+
+def test_same_seed_gives_identical_episodes():
+    a, b = BlockStackEnv(num_objects=6, image_size=48), BlockStackEnv(num_objects=6, image_size=48)
+    oa, ia = a.reset(seed=11)
+    ob, ib = b.reset(seed=11)
+    for _ in range(5):
+        assert np.array_equal(oa["image"], ob["image"]) and np.array_equal(oa["goal"], ob["goal"])
+        assert np.array_equal(ia["positions"], ib["positions"])
+        act_a, act_b = a.random_move_action(), b.random_move_action()
+        assert np.array_equal(act_a, act_b)
+        oa, _, _, _, ia = a.step(act_a)
+        ob, _, _, _, ib = b.step(act_b)
+        assert ia["action_status"] == "moved"
+    oc, _ = b.reset(seed=12)
+    assert not np.array_equal(oc["goal"], a.reset(seed=11)[0]["goal"])
+
+
+def test_layout_and_segmentation_match_the_side_view(env):
+    _, info = _hand_made(env)
+    assert np.allclose(info["positions"][:, 1], 0.0)
+    assert info["heights"].tolist() == [0, 1, 0, 1]
+    assert np.allclose(info["positions"][[0, 1], 2], [0.04, 0.14])
+    seg, s = info["segmentation"], env.image_size
+    half = env.columns * env.cell / 2 + 0.01
+    for i, (x, _, z) in enumerate(info["positions"]):
+        rows, cols = np.nonzero(seg == i)
+        assert rows.size > 0
+        # x to the right, z up, centred on (0, 0.2)
+        assert abs((cols.mean() + 0.5) / s * 2 * half - half - x) < 0.02
+        assert abs(0.2 + half - (rows.mean() + 0.5) / s * 2 * half - z) < 0.02
+
+
+def test_only_the_top_block_can_be_picked(env):
+    _hand_made(env)
+    p = env.task.positions.copy()
+    _, _, _, _, info = _act(env, p[0], env.cell_centre(3, 0))  # 0 lies under 1
+    assert info["action_status"] == "missed" and np.array_equal(info["positions"], p.astype(np.float32))
+    _, _, _, _, info = _act(env, p[1] + [0.03, 0.0, -0.03], env.cell_centre(3, 0))  # inside the threshold
+    assert info["action_status"] == "moved" and info["positions"][1].tolist() == pytest.approx([0.15, 0, 0.04])
+    _, _, _, _, info = _act(env, [0.05, 0.0, 0.04], env.cell_centre(3, 1))  # empty column
+    assert info["action_status"] == "missed" and info["steps"] == 3
+
+
+def test_a_block_placed_in_midair_falls_onto_the_stack(env):
+    _hand_made(env)
+    _, _, _, _, info = _act(env, env.task.positions[3], env.cell_centre(2, 3))
+    assert info["action_status"] == "moved"
+    assert info["heights"][3] == 0 and info["positions"][3].tolist() == pytest.approx([0.05, 0, 0.04])
+    _, _, _, _, info = _act(env, env.task.positions[1], [0.06, 0.03, 0.39])  # y is ignored
+    assert info["action_status"] == "moved" and info["heights"][1] == 1
+    assert info["positions"][1].tolist() == pytest.approx([0.05, 0, 0.14])
+
+
+def test_occupied_full_column_and_own_column(env):
+    _hand_made(env, start=[[0, 1, 2], [3], [], []], goal=[[0, 1], [3], [2], []])
+    p = env.task.positions.copy()
+    _, _, _, _, info = _act(env, p[2], env.cell_centre(1, 0))  # level 0 of column 1 holds 3
+    assert info["action_status"] == "occupied"
+    _, _, _, _, info = _act(env, p[2], env.cell_centre(0, 3))  # its own column
+    assert info["action_status"] == "unchanged"
+    assert np.array_equal(info["positions"], p.astype(np.float32))
+    e5 = BlockStackEnv(num_objects=5, image_size=16)
+    e5.reset(seed=0, options={"start": [[0, 1, 2, 3], [4], [], []], "goal": [[0, 1, 2], [4], [3], []]})
+    _, _, _, _, info = _act(e5, e5.task.positions[4], e5.cell_centre(0, 3))  # column 0 is full
+    assert info["action_status"] == "occupied"
+    e5.close()
+
+
+def test_out_of_workspace_and_invalid_actions_change_nothing(env):
+    obs, info0 = _hand_made(env)
+    before = env.task.positions.copy()
+    top = before[1]
+    for place in ([0.25, 0, 0.04], [0.0, 0, 0.45], [-0.21, 0, 0.1], [0.1, 0, -0.02]):
+        _, _, _, _, info = _act(env, top, place)
+        assert info["action_status"] == "out_of_workspace"
+    assert info["steps"] == 4 and np.array_equal(info["positions"], info0["positions"])
+    for bad in ([np.nan, 0, 0, 0, 0, 0], [0, 0, 0, 0, np.inf, 0], [0.0] * 5):
+        with pytest.raises(InvalidActionError):
+            env.step(np.array(bad, dtype=np.float32))
+    assert env._steps == 4 and np.array_equal(env.task.positions, before)
+    assert np.array_equal(env._image, obs["image"])
+
+
+def test_fractional_success_on_a_hand_made_task(env):
+    _, info = _hand_made(env)
+    assert info["satisfied"].tolist() == [True, False, True, False] and info["min_steps"] == 2
+    assert info["fractional_success"] == 0.0 and info["horizon"] == 4
+    _, r, term, _, info = _act(env, env.task.positions[1], env.cell_centre(2, 0))
+    assert (r, term, info["fractional_success"]) == (0.25, False, 0.5)
+    _, r, term, _, info = _act(env, env.task.positions[0], env.cell_centre(1, 2))  # breaks 0's constraint
+    assert info["heights"][0] == 2 and r == -0.25 and info["fractional_success"] == 0.0
+    _, _, term, trunc, info = _act(env, env.task.positions[0], env.cell_centre(0, 0))
+    _, _, term, trunc, info = _act(env, env.task.positions[3], [0.15, 0.0, 0.3])  # falls to level 0
+    assert term and not trunc and info["fractional_success"] == 1.0 and info["is_success"]
+
+
+def test_bad_reset_options_raise(env):
+    with pytest.raises(ValueError):
+        _hand_made(env, start=[[0, 1], [2], [], []])
+    with pytest.raises(ValueError):
+        _hand_made(env, start=[[0, 1, 2, 3, 0], [], [], []])
+    with pytest.raises(ValueError):
+        env.reset(seed=0, options={"start": START})
+    with pytest.raises(ValueError):
+        _hand_made(env, constrained=[True, False])
+    with pytest.raises(ValueError):
+        BlockStackEnv(num_objects=16)
+
+
+@pytest.mark.parametrize("setting", ["complete", "partial"])
+def test_drawn_goals_are_reachable_and_some_hold_at_reset(setting):
+    e = BlockStackEnv(num_objects=6, setting=setting, image_size=16)
+    pre_satisfied = 0
+    for seed in range(30):
+        _, info = e.reset(seed=seed)
+        assert info["num_satisfied"] < info["num_constraints"]
+        assert 1 <= info["min_steps"] <= e.goal_moves
+        assert info["min_steps"] >= sw.must_move(e._stacks, e._goal_spec)
+        pre_satisfied += info["num_satisfied"] > 0
+        goal = e._goal_stacks
+        assert all(len(c) <= e.max_height for c in goal) and sorted(sum(map(list, goal), [])) == list(range(6))
+        visible = set(np.unique(info["goal_segmentation"]).tolist()) - {-1}
+        assert visible == set(np.flatnonzero(info["constrained"]).tolist())
+    assert pre_satisfied > 0
+    e.close()
+
+
+@pytest.mark.parametrize("setting", ["complete", "partial"])
+def test_oracle_solves_five_object_tasks_in_min_steps(setting):
+    e = BlockStackEnv(num_objects=5, setting=setting, image_size=16)
+    for seed in range(10):
+        _, info = e.reset(seed=seed)
+        for _ in range(info["min_steps"]):
+            _, _, term, _, info = e.step(e.oracle_action())
+        assert term and info["fractional_success"] == 1.0
+        assert info["steps"] == info["min_steps"] <= info["horizon"] / 2
+        assert e.step(e.oracle_action())[4]["action_status"] == "unchanged"
+    e.close()
+
+
+def test_oracle_replans_after_random_detours():
+    e = BlockStackEnv(num_objects=7, image_size=16, horizon_factor=10.0)
+    for seed in range(5):
+        e.reset(seed=seed)
+        for _ in range(4):
+            e.step(e.random_move_action())
+        done = False
+        while not done:
+            _, _, term, trunc, info = e.step(e.oracle_action())
+            assert info["action_status"] == "moved" or term
+            done = term or trunc
+        assert term
+    e.close()
+
+
+@pytest.mark.parametrize("n", [10, 15])
+def test_many_objects_work(n):
+    e = make_env("block-stack", num_objects=n, image_size=40)
+    obs, info = e.reset(seed=3)
+    assert obs["image"].shape == (40, 40, 3) and info["positions"].shape == (n, 3)
+    assert len(set(map(tuple, np.round(info["positions"], 3)))) == n  # distinct cells
+    for _ in range(3):
+        assert e.step(e.random_move_action())[4]["action_status"] == "moved"
+    _, info = e.reset(seed=4)
+    for _ in range(info["min_steps"]):
+        _, _, term, _, info = e.step(e.oracle_action())
+    assert term
+    e.close()
+
+
+def _bfs_length(start: sw.Stacks, goal: sw.StackGoal, max_height: int) -> int:
+    seen, frontier = {start}, deque([(start, 0)])
+    while frontier:
+        node, g = frontier.popleft()
+        if sw.is_solved(node, goal):
+            return g
+        for mv in sw.legal_moves(node, max_height):
+            nxt = sw.apply_move(node, mv)
+            if nxt not in seen:
+                seen.add(nxt)
+                frontier.append((nxt, g + 1))
+    raise AssertionError("unreachable")
+
+
+def test_astar_plans_are_shortest():
+    rng = np.random.default_rng(0)
+    for _ in range(15):
+        n = int(rng.integers(2, 6))
+        start = sw.random_stacks(n, 4, 4, rng)
+        goal = start
+        for _ in range(6):
+            goal = sw.apply_move(goal, sw.random_move(goal, 4, rng))
+        constrained = rng.random(n) < 0.6
+        spec = sw.StackGoal.from_stacks(goal, constrained)
+        moves = sw.plan(start, spec, 4)
+        node = start
+        for mv in moves:
+            assert mv in set(sw.legal_moves(node, 4))
+            node = sw.apply_move(node, mv)
+        assert sw.is_solved(node, spec)
+        assert sw.must_move(start, spec) <= len(moves) == _bfs_length(start, spec, 4)
+    with pytest.raises(sw.PlanBudgetExceeded):
+        far = ((0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11), (12,))
+        sw.plan(far, sw.StackGoal.from_stacks(((12, 11, 10, 9), (8, 7, 6, 5), (4, 3, 2, 1), (0,)),
+                                              np.ones(13, bool)), 4, budget=10)
