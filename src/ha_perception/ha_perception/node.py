@@ -1,0 +1,185 @@
+"""``perception`` node: camera and goal images -> slot states h = (z, s, attn) with dSLATE (Alg. 2 l.4).
+
+Subscribes the camera image (best effort) and the goal image (latched); publishes current and goal
+slot states (latched PointCloud2, see ha_msgs_py.codecs), each stamped like its image.
+
+Under an image flood it keeps latency bounded: the subscription callbacks only drop the message
+into a depth-1 mailbox per stream (a newer frame replaces an unprocessed one, which counts as
+dropped), and one worker thread encodes whatever is newest, the goal and the camera frame
+together in one batch when both wait. A frame whose stamp is not newer than the last one encoded
+(a re-publication of the same observation) is skipped.
+
+Parameters: ``checkpoint`` (path; empty = the shipped one, ``ha_perception.api.default_checkpoint
+(env)``), ``env``, ``num_slots`` (0 = the checkpoint's K) and ``threads`` (torch CPU threads).
+A missing or corrupt checkpoint is logged and leaves the node up without a model (images are
+dropped with a throttled error); setting ``checkpoint`` to a good file then loads it, and a bad one
+is refused with the reason. ``entities:=oracle`` stacks do not start this node at all: the sim
+bridge publishes ground truth on the same topics.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+import time
+from collections import deque
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import Image, PointCloud2
+
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import CodecError, entities_to_msg, msg_to_image, stamp_ns
+
+__all__ = ["PerceptionNode", "main"]
+
+_STREAMS = ("goal", "camera")  # goal first: a new task's constraints matter more than one frame
+
+
+class PerceptionNode(Node):
+    """dSLATE as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("perception", **kwargs)
+        self.declare_parameter("env", "block-rearrange")
+        self.declare_parameter("checkpoint", "")
+        self.declare_parameter("num_slots", 0)
+        self.declare_parameter("threads", 1)
+        if min(self.get_parameter("num_slots").value, self.get_parameter("threads").value) < 0:
+            raise ValueError("num_slots and threads must be >= 0")
+        self._model = None
+        self._cond = threading.Condition()
+        self._mailbox: dict[str, tuple[Image, float] | None] = {k: None for k in _STREAMS}
+        self._last_stamp = {k: -1 for k in _STREAMS}  # newest stamp encoded, per stream
+        self._stopping = False
+        self.dropped = 0  #: frames replaced before they were encoded
+        self.latency_ms: deque[float] = deque(maxlen=2000)  #: receive -> publish, per image
+        self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
+                      "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
+        try:
+            self._model = self._load({})
+        except (OSError, ValueError, RuntimeError) as exc:
+            self.get_logger().error(f"no perception model: {exc}; set the `checkpoint` parameter to a good file")
+        # subscribe after loading, so that a matched subscription means a model is ready
+        self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self._on_image("camera", m), qos.CAMERA)
+        self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self._on_image("goal", m), qos.LATCHED)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self._worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
+        self._worker.start()
+
+    @property
+    def model_loaded(self) -> bool:
+        return self._model is not None
+
+    # ---- model and parameters ------------------------------------------------------------------
+    def _load(self, values: dict):
+        from .api import Perception, default_checkpoint  # torch loads with the model, not the node
+
+        p = {name: self.get_parameter(name).value for name in ("checkpoint", "env", "threads")} | values
+        path = p["checkpoint"] or str(default_checkpoint(p["env"]))
+        threads = int(p["threads"])
+        if threads > 0:
+            import torch
+
+            torch.set_num_threads(threads)
+        model = Perception.from_checkpoint(path)
+        self._last_stamp = {k: -1 for k in _STREAMS}  # the newest frames again, with this model
+        self.get_logger().info(f"perception model loaded from {path}")
+        return model
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = {p.name: p.value for p in params}
+        if values.get("num_slots", 0) < 0 or values.get("threads", 0) < 0:
+            return SetParametersResult(successful=False, reason="num_slots and threads must be >= 0")
+        if {"checkpoint", "env", "threads"} & set(values):
+            try:
+                self._model = self._load(values)
+            except (OSError, ValueError, RuntimeError) as exc:
+                return SetParametersResult(successful=False, reason=f"cannot load checkpoint: {exc}")
+        return SetParametersResult(successful=True)
+
+    # ---- images ---------------------------------------------------------------------------------
+    def _on_image(self, stream: str, msg: Image) -> None:
+        with self._cond:
+            if self._mailbox[stream] is not None:
+                self.dropped += 1
+            self._mailbox[stream] = (msg, time.monotonic())
+            self._cond.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._cond:
+                self._cond.wait_for(lambda: self._stopping or any(self._mailbox.values()))
+                if self._stopping:
+                    return
+                batch = [(k, *self._mailbox[k]) for k in _STREAMS if self._mailbox[k] is not None]
+                self._mailbox = {k: None for k in _STREAMS}
+            self._encode(batch)
+
+    def _encode(self, batch: list[tuple[str, Image, float]]) -> None:
+        """Decode the waiting images, encode them in one dSLATE call, publish their slot states."""
+        items = []
+        for stream, msg, received in batch:
+            stamp = stamp_ns(msg)
+            if stamp <= self._last_stamp[stream]:
+                continue  # the same observation again (or an older one)
+            try:
+                items.append((stream, msg, received, msg_to_image(msg)))
+            except CodecError as exc:
+                self.get_logger().error(f"{stream} image dropped: {exc}")
+        if not items:
+            return
+        model = self._model
+        if model is None:
+            self.get_logger().error("images dropped: no perception model loaded", throttle_duration_sec=5.0)
+            return
+        for shape in dict.fromkeys(img.shape for *_, img in items):  # one dSLATE call per image size
+            self._publish(model, [item for item in items if item[3].shape == shape])
+
+    def _publish(self, model, items: list) -> None:
+        num_slots = int(self.get_parameter("num_slots").value) or None
+        try:
+            entities = model.encode(np.stack([img for *_, img in items]), num_slots=num_slots)
+        except (ValueError, RuntimeError) as exc:
+            self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}")
+            return
+        for i, (stream, msg, received, _) in enumerate(items):
+            self._last_stamp[stream] = stamp_ns(msg)
+            self._pubs[stream].publish(entities_to_msg(entities[i], stamp_ns(msg), msg.header.frame_id))
+            self.latency_ms.append(1000.0 * (time.monotonic() - received))
+
+    def destroy_node(self) -> None:
+        with self._cond:
+            self._stopping = True
+            self._cond.notify()
+        self._worker.join(timeout=10.0)
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """``ros2 run ha_perception perception --ros-args -p checkpoint:=/path/to/ckpt``."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PerceptionNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as exc:  # bad parameters at start-up
+        print(f"perception: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""ROS 2 glue of the planner package: launching node processes and driving whole episodes."""

@@ -1,0 +1,198 @@
+"""``sim_bridge`` node: one of HA's envs behind HA's topics (names in ha_msgs_py.topics).
+
+Publishes the camera image o_t (on reset, after every executed action, and again every
+``republish_period`` s with the same stamp), the goal image o_g (latched) and the episode status
+(latched). Executes pick-and-place actions from the action topic; a malformed, stale or
+off-workspace action is refused with a logged reason (see ``session.SimSession.check``). The
+``ha/reset`` service (std_srvs/Trigger) starts a new task. A goal image that someone else
+publishes on the goal topic drives a new episode on the current scene (``SimSession.adopt_goal``).
+
+With ``entities:=oracle`` this node also publishes ground-truth slot states
+(``oracle.current_entities`` / ``goal_entities``) on the slot-state topics, stamped like the
+images, and the perception node is not started: perception only sees pixels, the ground truth
+lives here. Parameters are those of :class:`session.SimBridgeConfig`; changes are validated and
+take effect at the next reset (``republish_period`` at once).
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+from dataclasses import fields, replace
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.exceptions import ParameterException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import Image, PointCloud2
+from std_srvs.srv import Trigger
+
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import (
+    CodecError, EpisodeStatus, entities_to_msg, image_to_msg, msg_to_action, msg_to_image, stamp_ns,
+    status_to_msg,
+)
+
+from .oracle import current_entities, goal_entities
+from .session import ActionRejected, SimBridgeConfig, SimSession
+
+__all__ = ["SimBridgeNode", "main"]
+
+
+class SimBridgeNode(Node):
+    """The env as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("sim_bridge", **kwargs)
+        for f in fields(SimBridgeConfig):
+            self.declare_parameter(f.name, f.default)
+        self._config = SimBridgeConfig(**{f.name: self.get_parameter(f.name).value for f in fields(SimBridgeConfig)})
+        self._session = SimSession(self._config)
+        self._last_stamp = 0
+        self._camera_msg: Image | None = None
+        self._pub_camera = self.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+        self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+        self._pub_current = self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+        self._pub_goal_entities = self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
+        self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+        self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
+        self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
+        self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
+        self._timer = None
+        self._set_republish(self._config.republish_period)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+        if self._config.autostart:
+            self.reset_task()
+
+    @property
+    def session(self) -> SimSession:
+        """The episode bookkeeping (read it; drive it through the topics and services)."""
+        return self._session
+
+    # ---- parameters ----------------------------------------------------------------------------
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        try:
+            new = replace(self._config, **{p.name: p.value for p in params if hasattr(self._config, p.name)})
+        except (TypeError, ValueError) as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        if new.republish_period != self._config.republish_period:
+            self._set_republish(new.republish_period)
+        self._config = new
+        self._session.reconfigure(new)
+        self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
+        return SetParametersResult(successful=True)
+
+    def _set_republish(self, period: float) -> None:
+        if self._timer is not None:
+            self.destroy_timer(self._timer)
+            self._timer = None
+        if period > 0:
+            self._timer = self.create_timer(period, self._republish)
+
+    # ---- episode -------------------------------------------------------------------------------
+    def reset_task(self) -> dict:
+        """Start a new task and publish goal, observation and status; returns a summary."""
+        self._session.reset(self._new_stamp)
+        self._publish_goal(image_to_msg(self._session.goal_image, self._session.goal_stamp))
+        self._publish_observation()
+        info = self._session.info
+        summary = {"episode": self._session.episode, "env": self._session.config.env,
+                   "objects": len(info["colors"]), "num_constraints": int(info["num_constraints"]),
+                   "horizon": int(info["horizon"]), "goal_stamp_ns": self._session.goal_stamp}
+        self.get_logger().info(f"new task: {summary}")
+        return summary
+
+    def _on_reset(self, request, response):
+        try:
+            response.message, response.success = json.dumps(self.reset_task()), True
+        except ValueError as exc:
+            self.get_logger().error(f"reset failed: {exc}")
+            response.message, response.success = str(exc), False
+        return response
+
+    def _on_action(self, msg) -> None:
+        try:
+            action = msg_to_action(msg)
+            result = self._session.execute(action, stamp_ns(msg), self._new_stamp)
+        except (CodecError, ActionRejected) as exc:
+            self.get_logger().warning(f"action rejected: {exc}")
+            self._session.reject(str(exc))
+            self._publish_status()
+            return
+        self.get_logger().info(f"step {self._session.status_fields()['step']}: {result}")
+        self._publish_observation()
+
+    def _on_goal(self, msg: Image) -> None:
+        stamp = stamp_ns(msg)
+        if stamp == self._session.goal_stamp:
+            return  # our own latched sample coming back, or a duplicate
+        try:
+            size = self._session.config.image_size
+            image = msg_to_image(msg, expected_size=(size, size))
+            self._session.adopt_goal(stamp, self._new_stamp(), image)
+        except ValueError as exc:  # CodecError is a ValueError
+            self.get_logger().error(f"external goal refused: {exc}")
+            return
+        self.get_logger().info(f"external goal adopted (stamp {stamp}): episode {self._session.episode}")
+        self._publish_goal(msg)  # so that the latched sample here is the running goal too
+        self._publish_observation()
+
+    # ---- publishing ----------------------------------------------------------------------------
+    def _new_stamp(self) -> int:
+        """Strictly increasing stamps, so that every observation has its own."""
+        self._last_stamp = max(self.get_clock().now().nanoseconds, self._last_stamp + 1)
+        return self._last_stamp
+
+    def _publish_goal(self, msg: Image) -> None:
+        self._pub_goal.publish(msg)
+        s = self._session
+        if s.config.entities == "oracle" and s.goal_source == "task":
+            self._pub_goal_entities.publish(entities_to_msg(goal_entities(s.info, s.config.slots), s.goal_stamp))
+
+    def _publish_observation(self) -> None:
+        s = self._session
+        self._publish_status()
+        if s.config.entities == "oracle":
+            self._pub_current.publish(entities_to_msg(current_entities(s.info, s.config.slots), s.observation_stamp))
+        self._camera_msg = image_to_msg(s.image, s.observation_stamp)
+        self._pub_camera.publish(self._camera_msg)
+
+    def _publish_status(self) -> None:
+        if self._session.episode < 0:
+            return  # no task yet (autostart:=false before the first reset)
+        self._pub_status.publish(status_to_msg(EpisodeStatus(**self._session.status_fields()), self._new_stamp()))
+
+    def _republish(self) -> None:
+        if self._camera_msg is not None:
+            self._pub_camera.publish(self._camera_msg)
+
+    def destroy_node(self) -> None:
+        self._session.close()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """``ros2 run ha_sim_bridge sim_bridge --ros-args -p objects:=5``."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimBridgeNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, ParameterException) as exc:  # bad parameters at start-up
+        print(f"sim_bridge: error: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,223 @@
+"""The sim bridge's episode bookkeeping, free of ROS (the node in ``node.py`` is a thin adapter).
+
+A :class:`SimSession` owns one env and the running episode:
+
+* ``reset`` samples a new task (the first reset of a session uses ``seed``; later ones go on
+  with the env's own generator, so a session's task sequence is reproducible);
+* ``execute`` runs one pick-and-place action after checking it: the episode must still run, the
+  action must be stamped with the newest observation (never act on a stale observation), be 6
+  finite numbers, and both pick w and place w + Δw must lie in the workspace. A refused action
+  raises :class:`ActionRejected` and changes nothing (it does not count as a step);
+* ``adopt_goal`` lets a goal image submitted from outside drive the episode: the scene stays,
+  the episode restarts at step 0 with horizon ceil(horizon_factor * objects), and since the
+  sim cannot tell which of its objects the picture constrains, the status then carries no
+  constraint bookkeeping (``num_constraints``, ``satisfied``, ``fractional_success`` are None)
+  and the episode ends only by its horizon.
+
+Stamps (integer nanoseconds) come from the caller's clock: they name the observation and the goal.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from .envs import InvalidActionError, env_id, make_env
+
+__all__ = ["ActionRejected", "SimBridgeConfig", "SimSession"]
+
+#: the oracle's token grid is image / 4 (as dSLATE's), so image sizes must divide by it
+_TOKEN = 4
+
+
+class ActionRejected(ValueError):
+    """An action the sim bridge refuses to execute; the message says why."""
+
+
+@dataclass(frozen=True)
+class SimBridgeConfig:
+    """Parameters of the sim bridge (ROS parameters of the same names)."""
+
+    env: str = "block-rearrange"  #: block-rearrange | block-stack | tabletop-rearrange
+    objects: int = 4  #: objects in the scene
+    setting: str = "complete"  #: complete | partial (goal constrains a random subset)
+    seed: int = 0  #: seed of the session's first task
+    image_size: int = 64  #: camera and goal image side, pixels
+    horizon_factor: float = 2.0  #: horizon = ceil(horizon_factor * min_steps)
+    entities: str = "perception"  #: "perception" (dSLATE node) or "oracle" (ground truth from here)
+    num_slots: int = 0  #: oracle slots K; 0 means objects + 1
+    republish_period: float = 1.0  #: s between re-publications of the newest image; 0 = never
+    autostart: bool = True  #: start the first task at start-up (else wait for the reset service)
+
+    def __post_init__(self) -> None:
+        env_id(self.env)  # raises ValueError for an unknown name
+        if self.objects < 1:
+            raise ValueError(f"objects must be >= 1, got {self.objects}")
+        if self.setting not in ("complete", "partial"):
+            raise ValueError(f"setting must be complete or partial, got {self.setting!r}")
+        if self.image_size < _TOKEN or self.image_size % _TOKEN:
+            raise ValueError(f"image_size must be a positive multiple of {_TOKEN}, got {self.image_size}")
+        if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
+            raise ValueError(f"horizon_factor must be > 0, got {self.horizon_factor}")
+        if self.entities not in ("perception", "oracle"):
+            raise ValueError(f"entities must be perception or oracle, got {self.entities!r}")
+        if self.num_slots and self.num_slots < self.objects + 1:
+            raise ValueError(
+                f"{self.objects} objects need num_slots >= {self.objects + 1} (one per object and the "
+                f"background), got {self.num_slots}"
+            )
+        if self.num_slots < 0 or not (self.republish_period >= 0):
+            raise ValueError("num_slots and republish_period must be >= 0")
+
+    @property
+    def slots(self) -> int:
+        return self.num_slots or self.objects + 1
+
+    def world(self) -> tuple:
+        """The fields that need a new env when they change."""
+        return (env_id(self.env), self.objects, self.setting, self.image_size, self.horizon_factor)
+
+
+class SimSession:
+    """One env and its running episode (see the module docstring)."""
+
+    def __init__(self, config: SimBridgeConfig) -> None:
+        self.config = config
+        self._pending: SimBridgeConfig | None = None
+        self._env = None
+        self._seeded = False
+        self.episode = -1
+        self.goal_source = "task"
+        self.observation_stamp = 0
+        self.goal_stamp = 0
+        self._obs: dict = {}
+        self.info: dict = {}
+        self._terminated = self._truncated = False
+        self._step = 0
+        self._horizon = 1
+        self.last_status = "reset"
+
+    # ---- configuration -----------------------------------------------------------------------
+    def reconfigure(self, config: SimBridgeConfig) -> None:
+        """Use ``config`` from the next reset on (a running episode keeps its world)."""
+        self._pending = config
+
+    # ---- episode -------------------------------------------------------------------------------
+    def reset(self, clock: Callable[[], int]) -> None:
+        """Start a new task; raises ValueError when the env cannot be built with the config.
+
+        ``clock()`` stamps the goal and then the observation, once both images exist.
+        """
+        if self._pending is not None:
+            new, self._pending = self._pending, None
+            if self._env is not None and new.world() != self.config.world():
+                self._env.close()
+                self._env = None
+            if new.seed != self.config.seed:
+                self._seeded = False
+            self.config = new
+        if self._env is None:
+            c = self.config
+            self._env = make_env(c.env, num_objects=c.objects, setting=c.setting, image_size=c.image_size,
+                                 horizon_factor=c.horizon_factor)
+        self._obs, self.info = self._env.reset(seed=None if self._seeded else self.config.seed)
+        self._seeded = True
+        self.episode += 1
+        self.goal_source, self.last_status = "task", "reset"
+        self._step, self._horizon = 0, int(self.info["horizon"])
+        self._terminated, self._truncated = bool(self.info["is_success"]), False
+        self.goal_stamp = int(clock())
+        self.observation_stamp = int(clock())
+
+    def adopt_goal(self, goal_stamp: int, observation_stamp: int, goal_image: np.ndarray) -> None:
+        """An external goal image drives a new episode on the current scene (module doc)."""
+        if self._env is None:
+            raise ValueError("no scene yet: reset first")
+        if self.config.entities == "oracle":
+            raise ValueError("oracle entities need the task's ground truth; an external goal has none")
+        self.episode += 1
+        self.goal_source, self.last_status = "external", "reset"
+        self._obs = {"image": self._obs["image"], "goal": np.array(goal_image, np.uint8)}
+        self._step = 0
+        self._horizon = max(1, math.ceil(self.config.horizon_factor * self.config.objects))
+        self._terminated = self._truncated = False
+        self.goal_stamp, self.observation_stamp = int(goal_stamp), int(observation_stamp)
+
+    def check(self, action: np.ndarray, action_stamp: int) -> np.ndarray:
+        """Validate an action against the running episode; raise ActionRejected (module doc)."""
+        if self._env is None:
+            raise ActionRejected("no episode: reset first")
+        if self.done:
+            raise ActionRejected(f"episode {self.episode} is over; reset for a new task")
+        if int(action_stamp) != self.observation_stamp:
+            raise ActionRejected(
+                f"stale action: chosen for observation {action_stamp}, newest is {self.observation_stamp}"
+            )
+        try:
+            a = self._env.check_action(action)
+        except InvalidActionError as exc:
+            raise ActionRejected(str(exc)) from None
+        for name, point in (("pick", a[:3]), ("place", a[:3] + a[3:])):
+            if not self._env.in_workspace(point):
+                raise ActionRejected(
+                    f"{name} {np.round(point, 4).tolist()} is off the workspace "
+                    f"{self.info['workspace_low'].tolist()}..{self.info['workspace_high'].tolist()}"
+                )
+        return a.astype(np.float32)
+
+    def execute(self, action: np.ndarray, action_stamp: int, clock: Callable[[], int]) -> str:
+        """Check and run one action; returns the env's action status (e.g. "moved").
+
+        ``clock()`` stamps the new observation once its image exists.
+        """
+        a = self.check(action, action_stamp)
+        goal = self._obs["goal"]
+        self._obs, _, terminated, _, self.info = self._env.step(a)
+        self._obs["goal"] = goal  # an adopted external goal stays the episode's goal
+        self._step += 1
+        self.last_status = str(self.info["action_status"])
+        self._terminated = bool(terminated) and self.goal_source == "task"
+        self._truncated = not self._terminated and self._step >= self._horizon
+        self.observation_stamp = int(clock())
+        return self.last_status
+
+    def reject(self, reason: str) -> None:
+        """Record a refused action for the status (the episode itself is unchanged)."""
+        self.last_status = f"rejected: {reason}"
+
+    # ---- views ---------------------------------------------------------------------------------
+    @property
+    def env(self):
+        """The env of the running episode (None before the first reset)."""
+        return self._env
+
+    @property
+    def done(self) -> bool:
+        return self._terminated or self._truncated
+
+    @property
+    def image(self) -> np.ndarray:
+        return self._obs["image"]
+
+    @property
+    def goal_image(self) -> np.ndarray:
+        return self._obs["goal"]
+
+    def status_fields(self) -> dict:
+        """Keyword arguments of ha_msgs_py.codecs.EpisodeStatus for the running episode."""
+        out = dict(env=self.config.env, episode=self.episode, step=self._step, horizon=self._horizon,
+                   goal_source=self.goal_source, observation_stamp_ns=self.observation_stamp,
+                   goal_stamp_ns=self.goal_stamp, action_status=self.last_status,
+                   terminated=self._terminated, truncated=self._truncated)
+        if self.goal_source == "task":
+            out.update(num_constraints=int(self.info["num_constraints"]),
+                       satisfied=tuple(int(i) for i in np.flatnonzero(self.info["satisfied"])),
+                       fractional_success=float(self.info["fractional_success"]))
+        return out
+
+    def close(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None

@@ -1,0 +1,108 @@
+"""In-process ROS test harness: one Context per test, waits by spinning until a future resolves.
+
+Usage (as a fixture)::
+
+    with RosHarness() as ros:
+        sim = ros.add(SimBridgeNode(context=ros.context))
+        images = ros.listen(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+        ros.wait_for(lambda: images.msgs, timeout=10)
+
+Nothing here sleeps a fixed time: ``wait_for`` checks its predicate from a 5 ms timer and
+resolves a Future that ``spin_until_future_complete`` waits on, with a timeout.
+"""
+from __future__ import annotations
+
+import itertools
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.task import Future
+
+_names = itertools.count()
+
+
+class Listener:
+    """Every message received on one topic, in order."""
+
+    def __init__(self, node: Node, msg_type, topic: str, qos_profile) -> None:
+        self.msgs: list = []
+        self.sub = node.create_subscription(msg_type, topic, self.msgs.append, qos_profile)
+
+
+class RosHarness:
+    def __init__(self) -> None:
+        self.context = Context()
+        rclpy.init(context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.probe = self.add(Node(f"probe_{next(_names)}", context=self.context))
+        self.nodes: list[Node] = [self.probe]
+
+    def __enter__(self) -> "RosHarness":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def add(self, node: Node) -> Node:
+        self.executor.add_node(node)
+        if hasattr(self, "nodes"):
+            self.nodes.append(node)
+        return node
+
+    def remove(self, node: Node) -> None:
+        """Stop and destroy one node (e.g. to restart it)."""
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        node.destroy_node()
+
+    def listen(self, msg_type, topic: str, qos_profile) -> Listener:
+        return Listener(self.probe, msg_type, topic, qos_profile)
+
+    def wait_for(self, predicate, timeout: float = 10.0, what: str = "condition") -> None:
+        """Spin until ``predicate()`` is truthy; AssertionError after ``timeout`` seconds."""
+        future = Future()
+
+        def check() -> None:
+            if not future.done() and predicate():
+                future.set_result(True)
+
+        timer = self.probe.create_timer(0.005, check)
+        try:
+            check()
+            if not future.done():
+                self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        finally:
+            self.probe.destroy_timer(timer)
+        assert future.done(), f"timed out after {timeout} s waiting for {what}"
+
+    def call(self, srv_type, name: str, request=None, timeout: float = 10.0):
+        """Call a service and return its response."""
+        client = self.probe.create_client(srv_type, name)
+        try:
+            assert client.wait_for_service(timeout_sec=timeout), f"service {name} not available"
+            future = client.call_async(request if request is not None else srv_type.Request())
+            self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+            assert future.done(), f"service {name} did not answer within {timeout} s"
+            return future.result()
+        finally:
+            self.probe.destroy_client(client)
+
+    def call_until(self, srv_type, name: str, ok, timeout: float = 10.0):
+        """Call a service again and again (spinning in between) until ``ok(response)``; return it."""
+        deadline = time.monotonic() + timeout
+        while True:
+            response = self.call(srv_type, name, timeout=timeout)
+            if ok(response):
+                return response
+            assert time.monotonic() < deadline, f"{name} never answered as wanted; last: {response}"
+            self.executor.spin_once(timeout_sec=0.01)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        for node in reversed(self.nodes):
+            node.destroy_node()
+        self.nodes.clear()
+        rclpy.shutdown(context=self.context)

@@ -1,0 +1,28 @@
+"""Test helpers: a small oracle transition graph of block-rearrange, built once per test process.
+
+250 random-move episodes of 4 cubes (about 4 s) give 16 nodes (one per grid cell) and nearly all
+240 cell-to-cell edges, enough for Alg. 2 to solve 5- to 8-cube tasks with oracle entities.
+"""
+import atexit
+import shutil
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+
+
+@lru_cache(maxsize=None)
+def oracle_graph(episodes: int = 250) -> Path:
+    """The graph directory (shared by the test modules of one run; removed at exit)."""
+    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_planner.graph import save_graph
+    from ha_sim_bridge.dataset import generate
+    from ha_sim_bridge.oracle import dataset_entities
+
+    out = Path(tempfile.mkdtemp(prefix="ha-test-graph-"))
+    atexit.register(shutil.rmtree, out, True)
+    ds = generate("block-rearrange", out / "data", episodes=episodes, num_objects=4, progress=False)
+    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
+    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"])
+    graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="attn", num_clusters=16),
+                                    moved=arrays["moved"])
+    return save_graph(graph, out / "graph")

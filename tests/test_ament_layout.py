@@ -1,0 +1,62 @@
+"""colcon builds the four packages into an ament layout that ``ros2 run`` resolves.
+
+ros2run resolves ``ros2 run <pkg> <exe>`` as ament_index_python.get_package_prefix(pkg) followed by
+an executable file under ``<prefix>/lib/<pkg>/``; this test does the same against a fresh colcon
+install in a temporary directory (the build itself takes about 10 s on 2 cores).
+"""
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+VENV_BIN = Path(sys.executable).parent
+EXECUTABLES = {"ha_sim_bridge": ["sim_bridge"], "ha_perception": ["perception"],
+               "ha_planner": ["planner", "ha"], "ha_msgs_py": []}
+
+pytestmark = pytest.mark.timeout(300)
+
+
+@pytest.fixture(scope="module")
+def install(tmp_path_factory):
+    colcon = VENV_BIN / "colcon"
+    if not colcon.exists():
+        pytest.skip("colcon is not installed in this venv (requirements.txt pins colcon-common-extensions)")
+    tmp = tmp_path_factory.mktemp("ros2_ws")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PATH=f"{VENV_BIN}:{os.environ['PATH']}")
+    cmd = [str(colcon), "--log-base", str(tmp / "log"), "build", "--base-paths", str(ROOT / "src"),
+           "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install")]
+    done = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=280)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return tmp / "install"
+
+
+def test_ros2_run_resolution(install, monkeypatch):
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    prefixes = [str(install / pkg) for pkg in EXECUTABLES]
+    monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join(prefixes))
+    for pkg, exes in EXECUTABLES.items():
+        prefix = Path(get_package_prefix(pkg))
+        assert prefix == install / pkg
+        assert (Path(get_package_share_directory(pkg)) / "package.xml").is_file()
+        found = sorted(p.name for p in (prefix / "lib" / pkg).glob("*")) if exes else []
+        assert sorted(exes) == found, f"{pkg}: lib/{pkg}/ holds {found}"
+        for exe in exes:
+            assert os.access(prefix / "lib" / pkg / exe, os.X_OK)
+
+
+def test_installed_entry_point_runs_and_data_is_installed(install):
+    """The installed ``ha`` starts from the install's own site-packages; shipped data files travel."""
+    site = [str(p) for p in install.glob("*/lib/python*/site-packages")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(site))
+    done = subprocess.run([str(install / "ha_planner/lib/ha_planner/ha"), "--help"], env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "usage: ha" in done.stdout, done.stderr[-2000:]
+    for pkg in EXECUTABLES:
+        data = ROOT / "src" / pkg / pkg / "data"
+        for f in (p for p in data.rglob("*") if p.is_file()) if data.is_dir() else ():
+            rel = f.relative_to(ROOT / "src" / pkg)
+            assert list(install.glob(f"{pkg}/lib/python*/site-packages/{rel}")), f"{rel} is not installed"

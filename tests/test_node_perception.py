@@ -1,0 +1,112 @@
+"""perception node in process: checkpoint handling, bad images, stamps, newest-frame-wins under a flood.
+
+The checkpoint here is an untrained dSLATE of the ``cpu`` preset written in the checkpoint format:
+these tests check the node's plumbing, not what the model has learned.
+"""
+import json
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import Image, PointCloud2
+
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
+from ha_perception.node import PerceptionNode
+from ros_harness import RosHarness
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from ha_perception.checkpoint import FORMAT, atomic_save
+    from ha_perception.config import config_to_dict, named_config
+    from ha_perception.model import DSlate
+
+    cfg, _ = named_config("cpu")
+    path = tmp_path_factory.mktemp("ckpt")
+    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
+    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
+    return path
+
+
+@pytest.fixture
+def ros():
+    with RosHarness() as harness:
+        yield harness
+
+
+def _image(value: int, stamp: int, size: int = 64) -> Image:
+    return image_to_msg(np.full((size, size, 3), value, np.uint8), stamp)
+
+
+def _setup(ros, checkpoint, **params):
+    overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v) for k, v in params.items()]
+    node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
+    cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+    goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+    goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(), what="matching")
+    return node, cam, goal, current, goals
+
+
+def test_goal_and_camera_slot_states_keep_stamps(ros, checkpoint):
+    node, cam, goal, current, goals = _setup(ros, checkpoint, num_slots=6)
+    goal.publish(_image(30, 100))
+    cam.publish(_image(90, 200))
+    ros.wait_for(lambda: current.msgs and goals.msgs, what="slot states")
+    assert stamp_ns(goals.msgs[-1]) == 100 and stamp_ns(current.msgs[-1]) == 200
+    ent = msg_to_entities(current.msgs[-1])
+    assert ent.z.shape == (6, 32) and ent.attn.shape == (6, 256)
+    assert np.allclose(ent.attn.sum(0), 1.0, atol=1e-4)  # slot attention's softmax over slots
+    assert current.msgs[-1].header.frame_id == topics.CAMERA_FRAME
+    cam.publish(_image(90, 200))  # a re-publication of the same observation is not encoded again
+    cam.publish(_image(91, 300))
+    ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == 300)
+    assert [stamp_ns(m) for m in current.msgs] == [200, 300]
+
+
+def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
+    node, cam, goal, current, goals = _setup(ros, checkpoint)
+    wrong = _image(1, 10)
+    wrong.encoding = "32FC1"
+    empty = _image(1, 11)
+    empty.data = empty.data[:0]
+    short = _image(1, 12)
+    short.height = 65
+    for bad in (wrong, empty, short):
+        cam.publish(bad)
+    cam.publish(_image(5, 13, size=48))  # another size is fine: the model resizes it
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 13, what="good image after bad ones")
+    assert [stamp_ns(m) for m in current.msgs] == [13]
+
+
+def test_missing_and_corrupt_checkpoints(ros, checkpoint, tmp_path):
+    node = ros.add(PerceptionNode(context=ros.context,
+                                  parameter_overrides=[Parameter("checkpoint", value=str(tmp_path / "nope"))]))
+    assert not node.model_loaded  # logged, not raised: the node is up
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    (corrupt / "config.json").write_text((checkpoint / "config.json").read_text())
+    (corrupt / "model.pt").write_bytes(b"not a tensor file")
+    result = node.set_parameters([Parameter("checkpoint", value=str(corrupt))])[0]
+    assert not result.successful and "corrupt" in result.reason
+    assert node.set_parameters([Parameter("checkpoint", value=str(checkpoint))])[0].successful
+    cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+    ros.wait_for(lambda: cam.get_subscription_count())
+    cam.publish(_image(7, 50))
+    ros.wait_for(lambda: current.msgs, what="slot states after loading a good checkpoint")
+
+
+def test_flood_keeps_the_newest_frame(ros, checkpoint):
+    node, cam, goal, current, goals = _setup(ros, checkpoint)
+    n = 200
+    for i in range(1, n + 1):
+        cam.publish(_image(i % 256, 1000 + i))
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n, what="newest frame")
+    stamps = [stamp_ns(m) for m in current.msgs]
+    assert stamps == sorted(stamps) and len(stamps) < n  # stale frames were dropped, never reordered
+    assert max(node.latency_ms) < 1000.0

@@ -1,0 +1,162 @@
+"""planner node in process: select-action service, auto mode, stamps, bad input, graph files."""
+import json
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import (
+    EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg,
+)
+from ha_msgs_py.entities import Entities
+from ha_planner.node import PlannerNode
+from ha_sim_bridge.envs import make_env
+from ha_sim_bridge.oracle import current_entities, goal_entities
+from ros_harness import RosHarness
+from stack_helpers import oracle_graph
+
+pytestmark = pytest.mark.timeout(120)
+
+
+@pytest.fixture(scope="module")
+def graph():
+    return oracle_graph()
+
+
+@pytest.fixture(scope="module")
+def task():
+    env = make_env("block-rearrange", num_objects=5)
+    _, info = env.reset(seed=3)
+    env.close()
+    return info
+
+
+@pytest.fixture
+def ros():
+    with RosHarness() as harness:
+        yield harness
+
+
+def _status(obs: int, goal: int, step: int = 0, done: bool = False, action_status: str = "reset",
+            stamp: int | None = None) -> DiagnosticArray:
+    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done, False, 5, (), 0.0)
+    return status_to_msg(s, obs + 1 if stamp is None else stamp)
+
+
+class Feed:
+    """Publishers for the planner's three inputs."""
+
+    def __init__(self, ros):
+        self.current = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+        self.goal = ros.probe.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
+        self.status = ros.probe.create_publisher(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+        ros.wait_for(lambda: all(p.get_subscription_count() for p in (self.current, self.goal, self.status)),
+                     what="planner subscriptions")
+
+
+def _planner(ros, graph, **params):
+    overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v) for k, v in params.items()]
+    return ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
+
+
+def _select(ros):
+    return ros.call(Trigger, topics.SELECT_ACTION_SERVICE)
+
+
+def _select_until(ros, ok):
+    return ros.call_until(Trigger, topics.SELECT_ACTION_SERVICE, ok)
+
+
+def test_service_answers_for_the_fresh_pair_only(ros, graph, task):
+    _planner(ros, graph)
+    feed = Feed(ros)
+    assert "waiting" in _select(ros).message
+    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
+    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    answer = _select_until(ros, lambda a: a.success)
+    action, body = action_from_json(answer.message)
+    assert (body["observation_stamp_ns"], body["goal_stamp_ns"], body["source"]) == (20, 10, "edge")
+    picked = np.linalg.norm(task["positions"][:, :2] - action[:2], axis=1)
+    assert picked.min() < task["pick_threshold"]  # it picks a cube
+    k = int(np.argmin(picked))
+    place = action[:3] + action[3:]
+    assert np.linalg.norm(place[:2] - task["goal_positions"][k, :2]) < task["pick_threshold"]  # to its goal
+    feed.status.publish(_status(obs=30, goal=10))  # a newer observation exists: the pair is stale
+    _select_until(ros, lambda a: "stale" in a.message)
+
+
+def test_auto_mode_acts_once_per_observation_until_done(ros, graph, task):
+    _planner(ros, graph, mode="auto")
+    feed = Feed(ros)
+    actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
+    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
+    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    feed.status.publish(_status(obs=20, goal=10))
+    ros.wait_for(lambda: actions.msgs, what="auto action")
+    assert stamp_ns(actions.msgs[0]) == 20 and msg_to_action(actions.msgs[0]).shape == (6,)
+    feed.status.publish(_status(obs=20, goal=10, step=0))  # same observation again: no new action
+    feed.current.publish(entities_to_msg(current_entities(task), 40))
+    feed.status.publish(_status(obs=40, goal=10, step=1, done=True))  # over: no action either
+    feed.current.publish(entities_to_msg(current_entities(task), 50))
+    feed.status.publish(_status(obs=50, goal=10, step=2))
+    ros.wait_for(lambda: len(actions.msgs) >= 2, what="second auto action")
+    assert [stamp_ns(m) for m in actions.msgs] == [20, 50]
+
+
+def test_bad_slot_states_are_dropped_and_node_goes_on(ros, graph, task):
+    _planner(ros, graph)
+    feed = Feed(ros)
+    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
+    broken = entities_to_msg(current_entities(task), 20)
+    broken.data = broken.data[:-8]  # truncated buffer
+    feed.current.publish(broken)
+    _select_until(ros, lambda a: "waiting" in a.message)  # still no current slot states
+    cur = current_entities(task)
+    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])), np.zeros((9, cur.attn.shape[1])))
+    feed.goal.publish(entities_to_msg(more, 11))  # a goal with more slots than the observation
+    feed.current.publish(entities_to_msg(cur, 21))
+    _select_until(ros, lambda a: "slots" in a.message)
+    feed.goal.publish(entities_to_msg(goal_entities(task), 12))
+    _select_until(ros, lambda a: a.success)
+
+
+def test_missing_and_corrupt_graph_files(ros, graph, task, tmp_path):
+    node = _planner(ros, tmp_path / "nope")
+    answer = _select(ros)
+    assert not answer.success and "no transition graph" in answer.message
+    corrupt = tmp_path / "corrupt"
+    corrupt.mkdir()
+    for f in ("graph.json", "graph.npz"):
+        (corrupt / f).write_bytes((graph / f).read_bytes())
+    (corrupt / "graph.npz").write_bytes(b"garbage")
+    result = node.set_parameters([Parameter("graph", value=str(corrupt))])[0]
+    assert not result.successful and "checksum" in result.reason
+    bad_mode = node.set_parameters([Parameter("mode", value="sometimes")])[0]
+    assert not bad_mode.successful and "mode" in bad_mode.reason
+    assert node.set_parameters([Parameter("graph", value=str(graph))])[0].successful
+    feed = Feed(ros)
+    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
+    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    assert json.loads(_select_until(ros, lambda a: a.success).message)["source"] == "edge"
+
+
+def test_auto_mode_retries_a_refused_action_a_bounded_number_of_times(ros, graph, task):
+    _planner(ros, graph, mode="auto", max_retries=1)
+    feed = Feed(ros)
+    actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
+    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
+    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    feed.status.publish(_status(obs=20, goal=10))
+    ros.wait_for(lambda: len(actions.msgs) == 1, what="first action")
+    feed.status.publish(_status(obs=20, goal=10, action_status="rejected: occupied?", stamp=100))
+    ros.wait_for(lambda: len(actions.msgs) == 2, what="a retry after the refusal")
+    feed.status.publish(_status(obs=20, goal=10, action_status="rejected: again", stamp=101))  # retries spent
+    feed.current.publish(entities_to_msg(current_entities(task), 30))
+    feed.status.publish(_status(obs=30, goal=10, step=1, stamp=102))
+    ros.wait_for(lambda: len(actions.msgs) >= 3, what="the action for the next observation")
+    assert [stamp_ns(m) for m in actions.msgs] == [20, 20, 30]

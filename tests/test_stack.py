@@ -1,0 +1,131 @@
+"""The whole stack over topics and services: solved episodes, a planner restart, clean process stops."""
+import os
+import select
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import msg_to_status
+from ha_planner.methods import default_graph_dir
+from ha_planner.node import PlannerNode
+from ha_planner.ros.stack import StackConfig, run_stack
+from ha_sim_bridge.node import SimBridgeNode
+from ros_harness import RosHarness
+from stack_helpers import oracle_graph
+
+ROOT = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(180)
+
+
+@pytest.fixture(scope="module")
+def graph():
+    return oracle_graph()
+
+
+def test_in_process_stack_solves_block_rearrange_with_oracle_entities(graph, tmp_path):
+    lines = []
+    gif = tmp_path / "stack.gif"
+    results = run_stack(StackConfig(objects=5, episodes=2, graph=str(graph), in_process=True), report=lines.append,
+                        gif=str(gif))
+    assert [r.terminated for r in results] == [True, True]
+    assert [r.fractional_success for r in results] == [1.0, 1.0]
+    assert all(r.step <= r.horizon for r in results) and "fractional success 1.00" in lines[0]
+    assert gif.stat().st_size > 0 and str(gif) in lines[-1]
+
+
+def _shipped() -> bool:
+    from ha_perception.api import default_checkpoint
+
+    return default_graph_dir("block-rearrange", "dslate").is_dir() and default_checkpoint("block-rearrange").is_dir()
+
+
+@pytest.mark.skipif(not _shipped(), reason="no shipped dSLATE checkpoint and graph for block-rearrange yet")
+def test_in_process_stack_with_shipped_checkpoint_and_graph():
+    results = run_stack(StackConfig(objects=5, episodes=1, entities="dslate", in_process=True), report=print)
+    assert results[0].done and results[0].fractional_success is not None
+
+
+def test_planner_restart_mid_episode_still_finishes(graph):
+    with RosHarness() as ros:
+        params = [Parameter(k, value=v) for k, v in
+                  dict(objects=8, entities="oracle", seed=4, republish_period=0.0).items()]
+        ros.add(SimBridgeNode(context=ros.context, parameter_overrides=params))
+        status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+
+        def planner():
+            overrides = [Parameter("graph", value=str(graph)), Parameter("mode", value="auto")]
+            return ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
+
+        def last():
+            return msg_to_status(status.msgs[-1]) if status.msgs else None
+
+        first = planner()
+        ros.wait_for(lambda: last() and last().step >= 1, what="the first step")
+        ros.remove(first)  # mid-episode: the planner goes away ...
+        at_restart = last()
+        assert not at_restart.done
+        planner()  # ... and a new one picks up the latched slot states and status
+        ros.wait_for(lambda: last().done, timeout=30, what="the episode to end")
+        assert last().terminated and last().fractional_success == 1.0 and last().step > at_restart.step
+
+
+def _read_line_with(proc, text: str, timeout: float) -> str:
+    deadline, seen = time.monotonic() + timeout, []
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], deadline - time.monotonic())
+        line = proc.stdout.readline() if ready else ""
+        seen.append(line)
+        if text in line:
+            return line
+        assert line or not ready, f"run_stack ended early: {''.join(seen)}"
+    raise AssertionError(f"no {text!r} within {timeout} s: {''.join(seen)}")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _wait_exit(pid: int, timeout: float) -> bool:
+    """Whether process ``pid`` (not necessarily our child) exits within ``timeout`` s (a pidfd wait)."""
+    try:
+        fd = os.pidfd_open(pid)
+    except ProcessLookupError:
+        return True
+    try:
+        return bool(select.select([fd], [], [], timeout)[0])
+    finally:
+        os.close(fd)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_separate_processes_stop_without_orphans(graph, tmp_path, sig):
+    cmd = [sys.executable, str(ROOT / "scripts/run_stack.py"), "--objects", "5", "--episodes", "1000",
+           "--graph", str(graph), "--log-dir", str(tmp_path / "logs")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        _read_line_with(proc, "episode 1/1000", timeout=90)
+        nodes = _children(proc.pid)
+        assert len(nodes) == 2  # sim bridge and planner (oracle entities: no perception)
+        proc.send_signal(sig)
+        assert proc.wait(timeout=30) == (130 if sig == signal.SIGTERM else -signal.SIGKILL)
+        for pid in nodes:
+            assert _wait_exit(pid, timeout=15), f"node process {pid} outlived run_stack"
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
