@@ -1,0 +1,249 @@
+"""Action selection with the transition graph (paper Alg. 2, Appx. B.3).
+
+    align              Hungarian matching of current to goal entities on Euclidean z distances
+    select-constraint  filter (edge exists, precondition holds, not yet satisfied: i != j),
+                       rank by d(s_t^k, s_g^k), sample k from a Categorical over those distances
+    bind               both ends to nodes; return graph.edges[i, j].action
+    fallback           no possible transition: a random action (paper)
+
+Slots that attend to more than half of the image (the background) and empty slots are no
+constraints. Beyond the paper, as options (the ``paper`` preset keeps the published choices):
+
+* ``sample="argmax"`` (the alternative Appx. B.3 discusses);
+* edge actions ``mean`` (of the edge's transitions), ``factored`` (node i's mean pick point,
+  node j's mean place point: any observed source reaches any observed destination) and
+  ``regressed`` (factored, with per-node state -> point maps, :mod:`ha_planner.action_model`);
+* the ``respect_support``, ``free_destination`` and ``require_settled`` filters (scene.py);
+* the ``shortest_path`` and ``make_room`` fallbacks (fallback.py);
+* ``bind_tolerance``: ignore entities that lie near no node.
+
+``ControlConfig.for_env(env, "extended")`` turns on what the oracle evaluations showed to be
+needed (regressed actions, the three filters, make-room).
+
+Shapes: K slots, Dz identity width, D state width, M nodes, A action width (6).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial.distance import cdist
+
+from ha_msgs_py.entities import Entities
+
+from .action_model import apply_node_map
+from .build import bind, bindable
+from .fallback import ShortestPaths, make_room
+from .graph import TransitionGraph
+from .kmeans import rowwise_distance
+from .scene import BoundScene, edge_exists, free_destination, precondition_ok, settled_support, supporting
+
+__all__ = ["PRESETS", "ControlConfig", "Decision", "align", "HAPolicy"]
+
+_SAMPLES = ("categorical", "argmax")
+_EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
+_FALLBACKS = ("random", "shortest_path", "make_room")
+PRESETS = ("paper", "extended")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Alg. 2's choices; every default is the paper's unless noted."""
+
+    sample: str = "categorical"  # Appx. B.3 "Sampling"; "argmax" is the alternative it discusses
+    use_preconditions: bool = True  # Appx. B.3 "Filtering"; for_env turns it off for *-rearrange
+    edge_action: str = "last"  # "last" (paper), "mean" of the edge's actions, "factored", "regressed"
+    fallback: str = "random"  # "random" (paper), "shortest_path" or "make_room" (fallback.py)
+    rank_metric: str | None = None  # None: the graph's isolate metric (Appx. B.3 "Ranking")
+    min_present: float | None = None  # fewer tokens of attention: empty slot (None: Entities.present's)
+    bind_tolerance: float | None = None  # reach scale for current/goal entities; None binds all
+    respect_support: bool = False  # an entity carrying another (scene.supporting) cannot move
+    free_destination: bool = False  # a destination another entity holds is impossible
+    require_settled: bool = False  # a destination must rest on settled entities (scene.settled_support)
+
+    @classmethod
+    def for_env(cls, env: str, preset: str = "paper", **overrides) -> "ControlConfig":
+        """Choices for an env; ``overrides`` (None values ignored) win.
+
+        ``paper``: Alg. 2 as published, with preconditions only where entities depend on each
+        other (block-stack, Appx. B.3). ``extended``: regressed edge actions, the support /
+        free-destination / settled-support filters and the make-room fallback (see scene.py,
+        fallback.py), which the oracle evaluations motivate (data/graphs/README.md).
+        """
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS}, got {preset!r}")
+        base = {"use_preconditions": env == "block-stack"}
+        if preset == "extended":
+            base |= {"edge_action": "regressed", "respect_support": True, "free_destination": True,
+                     "require_settled": True, "fallback": "make_room"}
+        return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
+
+    def __post_init__(self) -> None:
+        for name, value, allowed in (("sample", self.sample, _SAMPLES),
+                                     ("edge_action", self.edge_action, _EDGE_ACTIONS),
+                                     ("fallback", self.fallback, _FALLBACKS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What Alg. 2 did on one step (for logs, the ROS node and tests)."""
+
+    source: str  # "edge", "path", "room" (make_room) or "random"
+    perm: np.ndarray  # [K] current slot aligned to each goal slot
+    k: int | None = None  # goal slot chosen by select-constraint
+    i: int | None = None  # node of h_t^k
+    j: int | None = None  # node of h_g^k
+    path: tuple[int, ...] = ()  # nodes from i to j when source == "path"
+    candidates: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))  # [K] possible
+    probs: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [K] selection probabilities
+
+
+def align(current: Entities, goal: Entities, goal_mask: np.ndarray | None = None) -> np.ndarray:
+    """Alg. 2 l.5-8: perm [K] such that ``current.permute(perm)`` slot k matches goal slot k.
+
+    The Hungarian algorithm minimises the summed Euclidean distance between identities z
+    (Appx. B.3). Only goal slots in ``goal_mask`` (default: all) take part; the other goal slots
+    (empty, or unconstrained in the partial setting) receive the left-over current slots.
+    """
+    kg, kc = goal.num_slots, current.num_slots
+    if kg != kc:
+        raise ValueError(f"current and goal need the same number of slots, got {kc} and {kg}")
+    rows = np.arange(kg) if goal_mask is None else np.flatnonzero(np.asarray(goal_mask, bool))
+    perm = np.full(kg, -1, dtype=np.int64)
+    if len(rows):
+        r, c = linear_sum_assignment(cdist(goal.z[rows], current.z))
+        perm[rows[r]] = c
+    perm[perm < 0] = np.setdiff1d(np.arange(kc), perm[perm >= 0])
+    return perm
+
+
+class HAPolicy:
+    """Alg. 2 over a :class:`TransitionGraph`: ``act(current, goal) -> (action [A], Decision)``.
+
+    Args:
+        graph: the transition graph.
+        config: :class:`ControlConfig`.
+        random_action: draws the fallback action (the env's ``action_space.sample``).
+        seed: seeds the Categorical over constraints (and the make-room choice).
+    """
+
+    def __init__(self, graph: TransitionGraph, config: ControlConfig = ControlConfig(),
+                 random_action: Callable[[], np.ndarray] | None = None, seed: int | None = None) -> None:
+        self.graph, self.config = graph, config
+        self.random_action = random_action
+        self.rng = np.random.default_rng(seed)
+        build = graph.meta.get("config", {})
+        self._reach = (float(build.get("context_radius_scale", 2.0)), float(build.get("context_min_radius", 0.05)))
+        self._background = float(build.get("background_fraction", 0.5))
+        self._paths = ShortestPaths(graph) if config.fallback == "shortest_path" else None
+
+    # ---- Alg. 2 --------------------------------------------------------------------------
+    def act(self, current: Entities, goal: Entities) -> tuple[np.ndarray, Decision]:
+        g, cfg = self.graph, self.config
+        goal_on = self._present(goal) & self._objectlike(goal)
+        perm = align(current, goal, goal_on)  # l.5-8
+        cur = current.permute(perm)
+        s_t, s_g = cur.state(g.representation), goal.state(g.representation)
+        scene, valid = self._bind(cur, s_t, s_g, goal_on)  # l.12 for every k at once
+        weights = rowwise_distance(s_t, s_g, cfg.rank_metric or g.meta["isolate_metric"])
+        possible = self.possible(scene, scene.j) & valid
+        if possible.any():  # l.10: select-constraint = filter, rank, sample
+            k, probs = self._sample(weights, possible)
+            return self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k]), Decision(
+                "edge", perm, k, int(scene.i[k]), int(scene.j[k]), candidates=possible, probs=probs)
+        return self._fallback(scene, valid, weights, perm, possible, s_t)
+
+    def possible(self, scene: BoundScene, dest: np.ndarray) -> np.ndarray:
+        """[K]: the transitions i[k] -> dest[k] the configured filters allow (Appx. B.3)."""
+        g, cfg = self.graph, self.config
+        ok = edge_exists(g, scene.i, dest, self._factored)
+        if cfg.use_preconditions:
+            ok &= precondition_ok(g, dest, scene.others)
+            if cfg.respect_support:
+                ok &= ~supporting(g, scene)
+            if cfg.require_settled:  # resting on an entity that must move means moving again
+                ok &= settled_support(g, scene, dest)
+        if cfg.free_destination:
+            ok &= free_destination(scene, dest)
+        return ok
+
+    def _objectlike(self, ent: Entities) -> np.ndarray:
+        """[K]: not the background slot, which attends to most of the image and is no constraint."""
+        return ent.mass() <= self._background * ent.attn.shape[-1]
+
+    def _present(self, ent: Entities) -> np.ndarray:
+        m = self.config.min_present
+        return ent.present() if m is None else ent.present(m)
+
+    def _bind(self, cur: Entities, s_t: np.ndarray, s_g: np.ndarray, goal_on: np.ndarray):
+        g, cfg = self.graph, self.config
+        i, di = bind(s_t, g.centroids, g.meta["bind_metric"])
+        j, dj = bind(s_g, g.centroids, g.meta["bind_metric"])
+        present = self._present(cur) & self._objectlike(cur)
+        on = present & bindable(i, di, g.node_radius, *self._reach)
+        scene = BoundScene.make(i, j, on, goal_on, g.num_nodes)
+        valid = goal_on & present & (i != j)
+        if cfg.bind_tolerance is not None:
+            near = (bindable(i, di, g.node_radius, cfg.bind_tolerance, self._reach[1])
+                    & bindable(j, dj, g.node_radius, cfg.bind_tolerance, self._reach[1]))
+            valid &= near
+        return scene, valid
+
+    def _fallback(self, scene, valid, weights, perm, possible, states) -> tuple[np.ndarray, Decision]:
+        cfg = self.config
+        if cfg.fallback == "shortest_path":
+            hop = self._paths.first_hops(scene, valid)
+            hop_ok = (hop >= 0) & self.possible(scene, np.maximum(hop, 0))
+            if hop_ok.any():
+                k, probs = self._sample(weights, hop_ok)
+                path = self._paths.path(int(scene.i[k]), int(scene.j[k]))
+                return self._edge_action(scene.i[k], hop[k], s_src=states[k]), Decision(
+                    "path", perm, k, int(scene.i[k]), int(scene.j[k]), path, hop_ok, probs)
+        if cfg.fallback == "make_room":
+            move = make_room(self.graph, scene, self._factored, cfg.use_preconditions, self.rng)
+            if move is not None:
+                b, dest = move
+                return self._edge_action(scene.i[b], dest, s_src=states[b]), Decision(
+                    "room", perm, b, int(scene.i[b]), dest, candidates=possible)
+        if self.random_action is None:
+            raise RuntimeError("no possible transition and no random_action to fall back on")
+        return np.asarray(self.random_action(), np.float32), Decision("random", perm, candidates=possible)
+
+    # ---- sampling and actions --------------------------------------------------------------
+    def _sample(self, weights: np.ndarray, mask: np.ndarray) -> tuple[int, np.ndarray]:
+        """Appx. B.3 "Sampling": k ~ Categorical(p ∝ d(s_t^k, s_g^k)) over the candidates."""
+        w = np.where(mask, np.maximum(weights, 0.0), 0.0)
+        if w.sum() <= 0:  # all candidates look satisfied to the metric: choose among them evenly
+            w = mask.astype(np.float64)
+        probs = w / w.sum()
+        if self.config.sample == "argmax":
+            return int(np.argmax(w)), probs
+        return int(self.rng.choice(len(w), p=probs)), probs
+
+    @property
+    def _factored(self) -> bool:
+        """Factored and regressed actions compose any seen source with any seen destination."""
+        return self.config.edge_action in ("factored", "regressed")
+
+    def _edge_action(self, i: int, j: int, s_src: np.ndarray | None = None,
+                     s_dst: np.ndarray | None = None) -> np.ndarray:
+        """Alg. 2 l.14: graph.edges[i, j].action, or a pick/place composed from nodes i and j.
+
+        ``regressed`` evaluates the nodes' state -> point maps at the entity's current state
+        ``s_src`` and at its goal state ``s_dst`` (the nodes' mean points where a state is None).
+        """
+        g, how = self.graph, self.config.edge_action
+        if how in ("factored", "regressed"):
+            pick, place = g.node_pick[i], g.node_place[j]
+            if how == "regressed":
+                if s_src is not None:
+                    pick = apply_node_map(g.node_pick_map, i, s_src)
+                if s_dst is not None:
+                    place = apply_node_map(g.node_place_map, j, s_dst)
+            return np.concatenate([pick, place - pick]).astype(np.float32)
+        e = g.edge_index[i, j]
+        return (g.edge_action if how == "last" else g.edge_action_mean)[e].copy()

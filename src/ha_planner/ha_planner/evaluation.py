@@ -1,0 +1,165 @@
+"""The evaluation harness: the paper's protocol for any registered method (§3, Fig. 4, Tables 1-4).
+
+For each object count, ``seeds`` x ``episodes`` episodes run; the score of a seed is the mean
+fractional success of its episodes, and a row reports the mean over seeds and its standard
+error (std with ddof=1 / sqrt(seeds)). Episode (objects, seed s, episode e) is reset with a seed
+derived from ``(config.seed, objects, s, e)``, and the agent and the action noise draw from
+the same seed, so results do not depend on the number of worker processes or their order.
+
+Episodes run in ``workers`` spawned processes (each builds the method once and keeps one env
+per object count); ``workers=1`` runs in-process. Options follow the paper's analyses: Gaussian
+action noise (Fig. 8 left) and the horizon as a multiple of the fewest steps (Fig. 8 right).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from .methods import MethodSpec, build_method
+
+__all__ = ["EvalConfig", "episode_seed", "run_episode", "evaluate", "summarize"]
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """How many episodes, of what, and under which perturbations."""
+
+    objects: tuple[int, ...] = (4, 5, 6, 7)
+    episodes: int = 100  # per seed
+    seeds: int = 10
+    setting: str = "complete"  # complete | partial
+    horizon_factor: float = 2.0  # horizon = ceil(factor x min steps) (Fig. 8 right)
+    action_noise: float = 0.0  # std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)
+    workers: int = 2
+    seed: int = 0
+    image_size: int | None = None  # None: the env's default (64, or 96 for block-stack)
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1 or self.seeds < 1 or not self.objects:
+            raise ValueError("need episodes >= 1, seeds >= 1 and at least one object count")
+        if self.action_noise < 0 or self.horizon_factor <= 0 or self.workers < 1:
+            raise ValueError("need action_noise >= 0, horizon_factor > 0 and workers >= 1")
+
+
+def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
+    """The reset seed of one evaluation episode (independent streams via SeedSequence)."""
+    ss = np.random.SeedSequence([int(seed), int(objects), int(seed_index), int(episode)])
+    return int(ss.generate_state(1, np.uint32)[0])
+
+
+def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
+    """Reset with ``seed``, step the agent until the episode ends: fractional success and counts."""
+    noise = np.random.default_rng(seed ^ 0x5EED)
+    obs, info = env.reset(seed=seed)
+    agent.reset(obs, info)
+    done = bool(info["is_success"])
+    sources: dict[str, int] = {}
+    while not done:
+        action = np.asarray(agent.act(obs, info), dtype=np.float32)
+        last = getattr(agent, "last", None)
+        if last is not None:
+            sources[last.source] = sources.get(last.source, 0) + 1
+        if action_noise > 0:
+            action = action + noise.normal(0.0, action_noise, size=action.shape).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
+        done = terminated or truncated
+    return {"fractional_success": float(info["fractional_success"]), "steps": int(info["steps"]),
+            "solved": bool(info["is_success"]), "sources": sources}
+
+
+# ---- worker processes ----------------------------------------------------------------------
+_WORKER: dict = {}
+
+
+def _init_worker(spec: MethodSpec, config: EvalConfig) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    _WORKER.clear()
+    _WORKER.update(spec=spec, config=config, method=build_method(spec), envs={})
+
+
+def _env(objects: int):
+    from ha_sim_bridge.envs import make_env
+
+    envs, spec, cfg = _WORKER["envs"], _WORKER["spec"], _WORKER["config"]
+    if objects not in envs:
+        kw = {"image_size": cfg.image_size} if cfg.image_size else {}
+        envs[objects] = make_env(spec.env, num_objects=objects, setting=cfg.setting,
+                                 horizon_factor=cfg.horizon_factor, **kw)
+    return envs[objects]
+
+
+def _run_task(task: tuple[int, int, int]) -> tuple[int, int, int, dict]:
+    objects, s, e = task
+    cfg = _WORKER["config"]
+    seed = episode_seed(cfg.seed, objects, s, e)
+    env = _env(objects)
+    agent = _WORKER["method"].make_agent(env, seed)
+    return objects, s, e, run_episode(env, agent, seed, cfg.action_noise)
+
+
+# ---- the protocol ---------------------------------------------------------------------------
+def summarize(per_seed: np.ndarray) -> tuple[float, float]:
+    """Mean and standard error over seeds: per_seed [S] -> (mean, se); se = 0 for one seed."""
+    per_seed = np.asarray(per_seed, dtype=np.float64)
+    se = float(per_seed.std(ddof=1) / math.sqrt(len(per_seed))) if len(per_seed) > 1 else 0.0
+    return float(per_seed.mean()), se
+
+
+def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], wall: float,
+         extra: dict | None) -> dict:
+    fs = np.array([[r["fractional_success"] for r in seed] for seed in results])  # [S, E]
+    mean, se = summarize(fs.mean(axis=1))
+    flat = [r for seed in results for r in seed]
+    sources: dict[str, int] = {}
+    for r in flat:
+        for key, n in r["sources"].items():
+            sources[key] = sources.get(key, 0) + n
+    steps = sum(r["steps"] for r in flat)
+    row = {"env": spec.env, "method": spec.name, "entities": spec.entities, "setting": cfg.setting,
+           "objects": objects, "mean": round(mean, 4), "se": round(se, 4), "episodes": cfg.episodes,
+           "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2),
+           "action_noise": cfg.action_noise, "solved": round(float(np.mean([r["solved"] for r in flat])), 4),
+           "steps_mean": round(steps / len(flat), 3)}
+    if sources:
+        row["action_sources"] = {k: round(v / max(steps, 1), 4) for k, v in sorted(sources.items())}
+    return row | dict(extra or {})
+
+
+def evaluate(spec: MethodSpec, config: EvalConfig, extra: dict | None = None) -> list[dict]:
+    """Run the protocol; one row per object count (see the module doc). ``extra`` joins each row."""
+    from tqdm import tqdm
+
+    rows = []
+    pool = None
+    build_method(spec)  # fail here, clearly, rather than in workers that the pool would respawn
+    if config.workers > 1:
+        import multiprocessing as mp
+
+        pool = mp.get_context("spawn").Pool(config.workers, _init_worker, (spec, config))
+    else:
+        _init_worker(spec, config)
+    try:
+        for n in config.objects:
+            tasks = [(n, s, e) for s in range(config.seeds) for e in range(config.episodes)]
+            results = [[None] * config.episodes for _ in range(config.seeds)]
+            t0 = time.perf_counter()
+            it = pool.imap_unordered(_run_task, tasks, chunksize=4) if pool else map(_run_task, tasks)
+            for _, s, e, out in tqdm(it, total=len(tasks), desc=f"{spec.name} {spec.env} n={n}",
+                                     unit="ep", disable=not config.progress):
+                results[s][e] = out
+            rows.append(_row(spec, config, n, results, time.perf_counter() - t0, extra))
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    return rows
+
+
+def config_dict(config: EvalConfig) -> dict:
+    return asdict(config)

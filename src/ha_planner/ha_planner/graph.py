@@ -1,0 +1,259 @@
+"""The factorized transition graph (paper §2.1, Alg. 1) and its versioned file format.
+
+Nodes are the centroids s_*^[m] of clustered entity states; an edge i -> j carries the action
+a_t of a transition that took some entity from node i to node j (create-edge, overwritten in
+buffer order as the paper does), plus statistics the paper does not need but analysis does.
+Building lives in :mod:`ha_planner.build`; action selection in :mod:`ha_planner.control`.
+
+Shapes:
+    M  nodes            E  edges            D  state width (N tokens for attn, Ds for s)
+    A  action width (6: w, Δw)              N  attention tokens           S  stored samples
+
+On disk a graph is a directory with ``graph.npz`` (``allow_pickle=False``) and ``graph.json``
+(format, version, metadata, the array manifest and the npz's SHA-256). :func:`load_graph`
+checks all of it and raises :class:`GraphFileError` with the reason.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import zipfile
+from dataclasses import dataclass, field, fields
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph",
+           "load_graph"]
+
+FORMAT = "ha-transition-graph"
+VERSION = 1
+_NPZ, _JSON = "graph.npz", "graph.json"
+
+#: array name -> (dtype, shape with symbolic dims); checked on construction and on load
+_SCHEMA = {
+    "centroids": (np.float32, ("M", "D")),
+    "edge_src": (np.int32, ("E",)),
+    "edge_dst": (np.int32, ("E",)),
+    "edge_action": (np.float32, ("E", "A")),
+    "edge_action_mean": (np.float32, ("E", "A")),
+    "edge_count": (np.int64, ("E",)),
+    "node_count": (np.int64, ("M",)),
+    "node_radius": (np.float32, ("M",)),
+    "node_src_count": (np.int64, ("M",)),
+    "node_dst_count": (np.int64, ("M",)),
+    "node_pick": (np.float32, ("M", 3)),
+    "node_place": (np.float32, ("M", 3)),
+    "node_pick_map": (np.float32, ("M", 3, "D1")),
+    "node_place_map": (np.float32, ("M", 3, "D1")),
+    "precondition": (np.bool_, ("M", "M")),
+    "node_mean_attn": (np.float16, ("M", "N")),
+    "sample_states": (np.float16, ("S", "D")),
+    "sample_labels": (np.int32, ("S",)),
+}
+_REQUIRED_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric")
+
+
+class GraphError(ValueError):
+    """A transition graph is inconsistent (shapes, indices, values or metadata)."""
+
+
+class GraphFileError(GraphError):
+    """A graph directory is missing, corrupt, of another format/version, or does not match."""
+
+
+@dataclass(frozen=True, eq=False)
+class TransitionGraph:
+    """Nodes, edges and preconditions of the per-entity transition graph (see module doc).
+
+    ``precondition[j, j']`` is True when node j' was occupied by some context entity every time
+    (or, with ``support`` < 1 at build, that often) an entity arrived at node j (Appx. B.3).
+    ``node_pick[m]`` / ``node_place[m]`` are the mean pick point w of transitions leaving m and the
+    mean place point w + Δw of transitions entering m (zero where the count is zero);
+    ``node_pick_map`` / ``node_place_map`` [M, 3, D + 1] the affine state -> point maps of
+    :mod:`ha_planner.action_model`.
+    """
+
+    centroids: np.ndarray
+    edge_src: np.ndarray
+    edge_dst: np.ndarray
+    edge_action: np.ndarray
+    edge_action_mean: np.ndarray
+    edge_count: np.ndarray
+    node_count: np.ndarray
+    node_radius: np.ndarray
+    node_src_count: np.ndarray
+    node_dst_count: np.ndarray
+    node_pick: np.ndarray
+    node_place: np.ndarray
+    node_pick_map: np.ndarray
+    node_place_map: np.ndarray
+    precondition: np.ndarray
+    node_mean_attn: np.ndarray
+    sample_states: np.ndarray
+    sample_labels: np.ndarray
+    meta: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name, (dtype, _) in _SCHEMA.items():
+            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        self._validate()
+
+    # ---- derived -------------------------------------------------------------------------
+    @property
+    def num_nodes(self) -> int:
+        return int(self.centroids.shape[0])
+
+    @property
+    def num_edges(self) -> int:
+        return int(self.edge_src.shape[0])
+
+    @property
+    def representation(self) -> str:
+        """``"attn"`` or ``"s"``: which entity field the nodes cluster (Table 6)."""
+        return str(self.meta["representation"])
+
+    @cached_property
+    def edge_index(self) -> np.ndarray:
+        """[M, M] int32: the edge id of i -> j, or -1 where none was observed."""
+        index = np.full((self.num_nodes, self.num_nodes), -1, dtype=np.int32)
+        index[self.edge_src, self.edge_dst] = np.arange(self.num_edges, dtype=np.int32)
+        return index
+
+    def has_edge(self, i: np.ndarray, j: np.ndarray) -> np.ndarray:
+        """Whether i -> j was observed: i, j [...] int -> [...] bool."""
+        return self.edge_index[np.asarray(i), np.asarray(j)] >= 0
+
+    def statistics(self) -> dict:
+        """Sizes and spreads for ``ha graph show``: nodes, edges, preconditions, transitions per edge."""
+        def spread(a: np.ndarray) -> dict:
+            a = np.asarray(a, np.float64)
+            if a.size == 0:
+                return {}
+            return {"min": float(a.min()), "median": float(np.median(a)), "mean": round(float(a.mean()), 3),
+                    "max": float(a.max())}
+
+        pre = self.precondition.sum(1)
+        off = self.edge_src != self.edge_dst
+        return {
+            "nodes": self.num_nodes, "edges": self.num_edges, "self_loops": int((~off).sum()),
+            "edge_density": round(float(off.sum()) / max(self.num_nodes * (self.num_nodes - 1), 1), 4),
+            "transitions_per_edge": spread(self.edge_count),
+            "precondition_sizes": {int(k): int(v) for k, v in zip(*np.unique(pre, return_counts=True))},
+            "states_per_node": spread(self.node_count), "node_radius": spread(self.node_radius),
+            "sources": int((self.node_src_count > 0).sum()), "destinations": int((self.node_dst_count > 0).sum()),
+            **{k: self.meta[k] for k in ("representation", "isolate_metric", "cluster_metric", "bind_metric",
+                                         "transitions_used", "isolate_accuracy", "distinct_states",
+                                         "build_seconds") if k in self.meta},
+        }
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {name: getattr(self, name) for name in _SCHEMA}
+
+    # ---- checks --------------------------------------------------------------------------
+    def _validate(self) -> None:
+        dims: dict[str, int] = {}
+        for name, (_, shape) in _SCHEMA.items():
+            arr = getattr(self, name)
+            if arr.ndim != len(shape):
+                raise GraphError(f"{name} must have {len(shape)} dims {shape}, got shape {arr.shape}")
+            for sym, size in zip(shape, arr.shape):
+                want = dims.setdefault(sym, size) if isinstance(sym, str) else sym
+                if size != want:
+                    raise GraphError(f"{name} has shape {arr.shape}; dimension {sym} should be {want}")
+            if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+                raise GraphError(f"{name} holds non-finite values")
+        m = dims["M"]
+        if dims["D1"] != dims["D"] + 1:
+            raise GraphError(f"action maps have {dims['D1']} columns; the state width is {dims['D']}")
+        if m < 1:
+            raise GraphError("a graph needs at least one node")
+        for name in ("edge_src", "edge_dst", "sample_labels"):
+            arr = getattr(self, name)
+            if arr.size and (arr.min() < 0 or arr.max() >= m):
+                raise GraphError(f"{name} indexes nodes outside [0, {m})")
+        if len(np.unique(self.edge_src.astype(np.int64) * m + self.edge_dst)) != self.num_edges:
+            raise GraphError("duplicate edges (create-edge keeps one action per node pair)")
+        missing = [k for k in _REQUIRED_META if k not in self.meta]
+        if missing:
+            raise GraphError(f"graph metadata lacks {missing}")
+        if self.meta["representation"] not in ("attn", "s"):
+            raise GraphError(f"unknown state representation {self.meta['representation']!r}")
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
+    """Write ``graph.npz`` + ``graph.json`` into ``directory`` (created); returns the directory."""
+    root = Path(directory)
+    root.mkdir(parents=True, exist_ok=True)
+    npz = root / _NPZ
+    tmp = root / (_NPZ + ".tmp")
+    with open(tmp, "wb") as f:  # a file object keeps numpy from appending another ".npz"
+        np.savez_compressed(f, **graph.arrays())
+    os.replace(tmp, npz)
+    doc = {
+        "format": FORMAT, "version": VERSION, "meta": graph.meta,
+        "num_nodes": graph.num_nodes, "num_edges": graph.num_edges,
+        "arrays": {k: {"dtype": v.dtype.str, "shape": list(v.shape)} for k, v in graph.arrays().items()},
+        "npz_sha256": _sha256(npz),
+    }
+    (root / _JSON).write_text(json.dumps(doc, indent=2, sort_keys=True))
+    return root
+
+
+def load_graph(directory: str | os.PathLike) -> TransitionGraph:
+    """Read and validate a graph directory written by :func:`save_graph`."""
+    root = Path(directory)
+    doc = _read_json(root)
+    npz = root / _NPZ
+    if not npz.is_file():
+        raise GraphFileError(f"{root} has {_JSON} but no {_NPZ}")
+    if _sha256(npz) != doc.get("npz_sha256"):
+        raise GraphFileError(f"{npz} does not match {_JSON} (checksum differs): corrupt or replaced")
+    try:
+        with np.load(npz, allow_pickle=False) as data:
+            arrays = {k: data[k] for k in data.files}
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
+        raise GraphFileError(f"{npz} is corrupt: {exc}") from None
+    manifest = doc.get("arrays", {})
+    for name, (dtype, _) in _SCHEMA.items():
+        if name not in arrays:
+            raise GraphFileError(f"{npz} lacks the array {name!r}")
+        want = manifest.get(name, {})
+        got = arrays[name]
+        if want.get("shape") != list(got.shape) or np.dtype(want.get("dtype", "V")) != np.dtype(dtype):
+            raise GraphFileError(f"{name} in {npz} ({got.dtype}, {got.shape}) does not match {_JSON}")
+    try:
+        return TransitionGraph(**{k: arrays[k] for k in _SCHEMA}, meta=dict(doc.get("meta") or {}))
+    except GraphError as exc:
+        raise GraphFileError(f"{root}: {exc}") from None
+
+
+def _read_json(root: Path) -> dict:
+    path = root / _JSON
+    if not root.is_dir():
+        raise GraphFileError(f"graph directory {root} does not exist")
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise GraphFileError(f"{root} is not a graph directory: no {_JSON}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise GraphFileError(f"{path} is corrupt: {exc}") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise GraphFileError(f"{path} is not an {FORMAT} file")
+    if doc.get("version") != VERSION:
+        raise GraphFileError(f"{path} is format version {doc.get('version')}; this code reads {VERSION}")
+    return doc
+
+
+# keep the dataclass field list and the schema in step (a new field needs a schema entry)
+assert {f.name for f in fields(TransitionGraph)} == set(_SCHEMA) | {"meta"}

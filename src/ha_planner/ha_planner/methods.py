@@ -1,0 +1,177 @@
+"""Methods under evaluation: a small protocol and a registry, so baselines plug in by name.
+
+A **method** is built once per worker process from a picklable :class:`MethodSpec` (it may
+load a graph or a checkpoint); it makes one **agent** per episode, which sees only what the
+paper's agents see: ``act(obs, info) -> action [6]`` (``info`` carries the ground truth that
+oracle entities need; pixel methods must ignore it).
+
+Register a method with::
+
+    @register_method("bc")
+    def build_bc(spec: MethodSpec) -> Method: ...
+
+Names in :data:`LAZY_METHODS` are imported on first use (the baselines issue's modules), so
+spawned workers find them without any set-up. ``ha`` (Alg. 2) and ``rand`` (Appx. C: uniform
+``action_space.sample()``) live here.
+"""
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Protocol
+
+import numpy as np
+
+__all__ = ["Agent", "Method", "MethodSpec", "register_method", "get_method", "build_method",
+           "available_methods", "LAZY_METHODS", "GRAPH_ROOT", "default_graph_dir"]
+
+GRAPH_ROOT = Path(__file__).resolve().parent / "data" / "graphs"
+#: method name -> module that registers it when imported
+LAZY_METHODS = {
+    "bc": "ha_planner.baselines.bc",
+    "iql": "ha_planner.baselines.iql",
+    "mpc": "ha_planner.baselines.mpc",
+    "mgs": "ha_planner.baselines.mgs",
+}
+
+
+def default_graph_dir(env: str, entities: str) -> Path:
+    """The graph shipped for an env and entity kind: ``data/graphs/<env>-<entities>/``."""
+    return GRAPH_ROOT / f"{env}-{entities}"
+
+
+class Agent(Protocol):
+    """One episode's controller."""
+
+    def reset(self, obs: dict, info: dict) -> None: ...
+
+    def act(self, obs: dict, info: dict) -> np.ndarray: ...
+
+
+class Method(Protocol):
+    """A method, loaded once per process; ``make_agent`` is called once per episode."""
+
+    def make_agent(self, env, seed: int) -> Agent: ...
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """What any worker needs to rebuild a method (plain, picklable values only)."""
+
+    name: str
+    env: str
+    entities: str = "oracle"  # oracle | dslate
+    num_slots: int | None = None  # K for the entities (None: objects + 1, or dSLATE's training K)
+    graph: str | None = None  # ha: graph directory (None: the shipped one for env/entities)
+    checkpoint: str | None = None  # dslate / learned baselines: checkpoint directory
+    options: dict = field(default_factory=dict)  # ha: {"preset": "paper"|"extended", "control": {...}}
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+_REGISTRY: dict[str, Callable[[MethodSpec], Method]] = {}
+
+
+def register_method(name: str) -> Callable:
+    """Decorator: register ``builder(spec) -> Method`` under ``name``."""
+    def deco(builder: Callable[[MethodSpec], Method]) -> Callable[[MethodSpec], Method]:
+        _REGISTRY[name] = builder
+        return builder
+    return deco
+
+
+def get_method(name: str) -> Callable[[MethodSpec], Method]:
+    if name not in _REGISTRY and name in LAZY_METHODS:
+        try:
+            importlib.import_module(LAZY_METHODS[name])
+        except ModuleNotFoundError as exc:
+            if exc.name != LAZY_METHODS[name]:
+                raise
+            raise ValueError(f"method {name!r} is not implemented yet ({LAZY_METHODS[name]} is missing)") from None
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
+    return _REGISTRY[name]
+
+
+def available_methods() -> list[str]:
+    return sorted(set(_REGISTRY) | set(LAZY_METHODS))
+
+
+def build_method(spec: MethodSpec) -> Method:
+    return get_method(spec.name)(spec)
+
+
+# ---- rand (Appx. C) ---------------------------------------------------------------------
+class RandomAgent:
+    """Uniform ``action_space.sample()``, seeded per episode."""
+
+    def __init__(self, env, seed: int) -> None:
+        self.space = env.action_space
+        self.space.seed(int(seed))
+
+    def reset(self, obs: dict, info: dict) -> None:
+        pass
+
+    def act(self, obs: dict, info: dict) -> np.ndarray:
+        return self.space.sample()
+
+
+class RandomMethod:
+    def make_agent(self, env, seed: int) -> Agent:
+        return RandomAgent(env, seed)
+
+
+@register_method("rand")
+def build_rand(spec: MethodSpec) -> Method:
+    return RandomMethod()
+
+
+# ---- ha (Alg. 2) ------------------------------------------------------------------------
+class HAAgent:
+    """Entities from the source, then :class:`ha_planner.control.HAPolicy`; the random fallback
+    draws from the env's action space seeded per episode. ``last`` keeps the last Decision."""
+
+    def __init__(self, policy, source, env, seed: int) -> None:
+        self.policy, self.source = policy, source
+        env.action_space.seed(int(seed))
+        self.policy.random_action = env.action_space.sample
+        self.last = None
+
+    def reset(self, obs: dict, info: dict) -> None:
+        self.source.reset()
+
+    def act(self, obs: dict, info: dict) -> np.ndarray:
+        current, goal = self.source(obs, info)
+        action, self.last = self.policy.act(current, goal)
+        return action
+
+
+class HAMethod:
+    """The graph, the control config and the entity source, loaded once per process."""
+
+    def __init__(self, spec: MethodSpec) -> None:
+        from .control import ControlConfig
+        from .entity_sources import make_entity_source
+        from .graph import load_graph
+
+        path = spec.graph if spec.graph is not None else default_graph_dir(spec.env, spec.entities)
+        if not Path(path).exists():
+            raise ValueError(f"no graph at {path}; build one with `ha graph build --env {spec.env} "
+                             f"--entities {spec.entities} ...` or pass --graph")
+        self.graph = load_graph(path)
+        self.control = ControlConfig.for_env(spec.env, spec.options.get("preset", "paper"),
+                                             **dict(spec.options.get("control", {})))
+        self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint)
+
+    def make_agent(self, env, seed: int) -> Agent:
+        from .control import HAPolicy
+
+        return HAAgent(HAPolicy(self.graph, self.control, seed=seed), self.source, env, seed)
+
+
+@register_method("ha")
+def build_ha(spec: MethodSpec) -> Method:
+    return HAMethod(spec)

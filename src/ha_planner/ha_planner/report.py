@@ -1,0 +1,87 @@
+"""Evaluation outputs: ``results.json`` (one list of rows), ``table.md`` laid out like the paper's
+Tables 1-4 (methods x object counts, "mean ± se"), and the figures of :mod:`ha_planner.plots`."""
+from __future__ import annotations
+
+import json
+import os
+from collections import defaultdict
+from pathlib import Path
+
+from .plots import method_label, plot_success_vs_objects, plot_sweep
+
+__all__ = ["ROW_KEYS", "row_key", "merge_rows", "format_table", "write_results", "read_results"]
+
+#: the fields every row has (evaluation.py adds more)
+ROW_KEYS = ("env", "method", "entities", "setting", "objects", "mean", "se", "episodes", "seeds",
+            "horizon", "wall_s")
+_IDENTITY = ("env", "method", "entities", "setting", "objects", "preset", "variant", "horizon",
+             "action_noise", "sweep", "value")
+
+
+def row_key(row: dict) -> tuple:
+    """What makes two rows the same measurement (a rerun replaces it when appending)."""
+    return tuple(json.dumps(row.get(k), sort_keys=True) for k in _IDENTITY)
+
+
+def merge_rows(old: list[dict], new: list[dict]) -> list[dict]:
+    keep = {row_key(r): r for r in old}
+    keep.update({row_key(r): r for r in new})
+    return list(keep.values())
+
+
+def read_results(path: str | Path) -> list[dict]:
+    try:
+        rows = json.loads(Path(path).read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path} is not a results file: {exc}") from None
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and set(ROW_KEYS) <= set(r) for r in rows):
+        raise ValueError(f"{path} is not a list of evaluation rows")
+    return rows
+
+
+def format_table(rows: list[dict]) -> str:
+    """Markdown: one table per (env, setting, sweep), methods (or sweep values) x object counts."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in rows:
+        groups[(r["env"], r["setting"], r.get("sweep"))].append(r)
+    out = []
+    for (env, setting, sweep), rs in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        counts = sorted({r["objects"] for r in rs})
+        first = sweep or "Method"
+        title = f"**{env}**, {setting} setting" + (f", sweep over {sweep} ({method_label(rs[0])})" if sweep else "")
+        lines = [title, "", f"| {first} | " + " | ".join(str(n) for n in counts) + " |",
+                 "|---|" + "---|" * len(counts)]
+        names: dict[str, dict[int, dict]] = defaultdict(dict)
+        for r in rs:
+            names[str(r["value"]) if sweep else method_label(r)][r["objects"]] = r
+        order = sorted(names, key=lambda k: float(k)) if sweep else sorted(names)
+        for name in order:
+            cells = [f"{names[name][n]['mean']:.2f} ± {names[name][n]['se']:.2f}" if n in names[name] else "–"
+                     for n in counts]
+            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        r0 = rs[0]
+        lines += ["", f"Fractional success, mean ± standard error over {r0['seeds']} seeds of {r0['episodes']} "
+                      f"episodes; horizon {r0['horizon']} x min steps.", ""]
+        out.append("\n".join(lines))
+    return "\n".join(out)
+
+
+def write_results(rows: list[dict], out: str | Path, append: bool = False) -> list[Path]:
+    """Write results.json, table.md and the figures into ``out``; returns the paths written."""
+    root = Path(out)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / "results.json"
+    if append and path.exists():
+        rows = merge_rows(read_results(path), rows)
+    rows = sorted(rows, key=lambda r: (r["env"], r["setting"], r["method"], str(r.get("sweep")),
+                                       float(r.get("value", 0) or 0), r["objects"]))
+    tmp = root / "results.json.tmp"
+    tmp.write_text(json.dumps(rows, indent=2))
+    os.replace(tmp, path)
+    (root / "table.md").write_text(format_table(rows) + "\n")
+    written = [path, root / "table.md"]
+    if any("sweep" not in r for r in rows):
+        written.append(plot_success_vs_objects(rows, root / "success_vs_objects.png"))
+    for param in sorted({r["sweep"] for r in rows if "sweep" in r}):
+        written.append(plot_sweep(rows, param, root / f"sweep_{param}.png"))
+    return written

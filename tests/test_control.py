@@ -1,0 +1,214 @@
+"""Alg. 2: align, select-constraint (filter, rank, sample), bind, the fallbacks, and full episodes."""
+import numpy as np
+import pytest
+
+from ha_msgs_py.entities import Entities
+from ha_planner.build import GraphConfig, build_graph_from_arrays
+from ha_planner.control import ControlConfig, HAPolicy, align
+from ha_planner.synthetic import GridWorld
+
+W = GridWorld()
+
+
+@pytest.fixture(scope="module")
+def grid_graph():
+    ent, actions, moved = W.videos(300, 4, seed=2)
+    return build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True)
+
+
+def _scene(cells, colors, k=None):
+    return W.entities(np.asarray(cells), np.asarray(colors, np.float32), k or len(cells) + 1)
+
+
+def _cell_of_point(p):
+    return int(np.argmin(np.linalg.norm(W.cells[:, :2] - p[:2], axis=1)))
+
+
+def test_align_recovers_a_permutation_by_identity():
+    rng = np.random.default_rng(0)
+    colors = rng.uniform(0, 1, (5, 3))
+    goal = _scene([0, 1, 2, 3, 4], colors)
+    perm = rng.permutation(6)
+    current = _scene([5, 6, 7, 8, 9], colors).permute(perm)
+    aligned = current.permute(align(current, goal))
+    assert np.allclose(aligned.z, goal.z)
+    # a partial goal: only goal slots in the mask take part; the rest get the left-over slots
+    mask = np.array([True, False, True, False, False, True])
+    p = align(current, goal, mask)
+    assert sorted(p.tolist()) == list(range(6))
+    assert np.allclose(current.z[p][mask], goal.z[mask])
+
+
+def test_selects_an_unsatisfied_constraint_and_returns_its_edge_action(grid_graph):
+    colors = np.eye(3)
+    goal = _scene([5, 1, 2], colors)  # object 0 must go from cell 0 to cell 5; the others are done
+    current = _scene([0, 1, 2], colors)
+    policy = HAPolicy(grid_graph, ControlConfig(use_preconditions=False), seed=0)
+    action, d = policy.act(current, goal)
+    assert d.source == "edge" and d.k == 0 and d.candidates.tolist() == [True, False, False, False]
+    assert _cell_of_point(action[:3]) == 0 and _cell_of_point(action[:3] + action[3:]) == 5
+    assert d.probs[0] == pytest.approx(1.0)
+
+
+def test_categorical_sampling_weights_by_state_distance(grid_graph):
+    colors = np.eye(4)[:, :3] + 0.1
+    current = _scene([0, 1, 2, 3], colors)
+    goal = _scene([4, 5, 2, 3], colors)
+    picks = {0: 0, 1: 0}
+    policy = HAPolicy(grid_graph, ControlConfig(), seed=1)
+    for _ in range(200):
+        _, d = policy.act(current, goal)
+        picks[d.k] += 1
+    assert picks[0] > 50 and picks[1] > 50  # both unsatisfied constraints are drawn
+    _, d = HAPolicy(grid_graph, ControlConfig(sample="argmax"), seed=1).act(current, goal)
+    assert d.k in (0, 1) and d.probs[[2, 3]].sum() == 0
+
+
+def test_random_fallback_when_no_edge_exists(grid_graph):
+    arrays = grid_graph.arrays()
+    keep = ~((arrays["edge_src"] == 0) | (arrays["edge_dst"] == 0))  # node 0 has no edges left
+    for key in ("edge_src", "edge_dst", "edge_action", "edge_action_mean", "edge_count"):
+        arrays[key] = arrays[key][keep]
+    graph = type(grid_graph)(**arrays, meta=grid_graph.meta)
+    cell0 = int(np.argmax(W.masks @ graph.centroids[0]))
+    colors = np.eye(3)
+    current = _scene([cell0, 1 if cell0 != 1 else 2], colors[:2])
+    goal = _scene([7, 1 if cell0 != 1 else 2], colors[:2])
+    calls = []
+    policy = HAPolicy(graph, ControlConfig(), random_action=lambda: calls.append(1) or np.ones(6), seed=0)
+    action, d = policy.act(current, goal)
+    assert d.source == "random" and calls == [1] and np.all(action == 1)
+    with pytest.raises(RuntimeError, match="random_action"):
+        HAPolicy(graph, ControlConfig(), seed=0).act(current, goal)
+
+
+def test_satisfied_constraints_are_filtered_out(grid_graph):
+    colors = np.eye(3)
+    goal = current = _scene([0, 1, 2], colors)
+    _, d = HAPolicy(grid_graph, ControlConfig(), random_action=lambda: np.zeros(6), seed=0).act(current, goal)
+    assert d.source == "random" and not d.candidates.any()
+
+
+def test_shortest_path_fallback_plans_through_an_intermediate_node(grid_graph):
+    arrays = grid_graph.arrays()
+    src, dst = arrays["edge_src"], arrays["edge_dst"]
+    i, j = int(src[0]), int(dst[0])
+    hop = int(next(n for n in range(16) if n not in (i, j)))
+    keep = ~((src == i) & (dst == j))  # drop the direct edge i -> j
+    for key in ("edge_src", "edge_dst", "edge_action", "edge_action_mean", "edge_count"):
+        arrays[key] = arrays[key][keep]
+    graph = type(grid_graph)(**arrays, meta=grid_graph.meta)
+    ci, cj = (int(np.argmax(W.masks @ graph.centroids[n])) for n in (i, j))
+    current, goal = _scene([ci], [[1, 0, 0]]), _scene([cj], [[1, 0, 0]])
+    _, d = HAPolicy(graph, ControlConfig(), random_action=lambda: np.zeros(6)).act(current, goal)
+    assert d.source == "random"  # the paper's fallback
+    action, d = HAPolicy(graph, ControlConfig(fallback="shortest_path")).act(current, goal)
+    assert d.source == "path" and len(d.path) == 3 and d.path[0] == i and d.path[-1] == j
+    assert graph.has_edge(d.path[0], d.path[1]) and hop >= 0
+    assert np.allclose(action, graph.edge_action[graph.edge_index[d.path[0], d.path[1]]])
+
+
+def _simulate(graph, n, config, seed, partial=False):
+    """A closed loop on the synthetic grid: pick within 0.05 m, snap to the nearest free cell."""
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(16)
+    cells, goal_cells = perm[:n].copy(), perm[n:2 * n]
+    colors = rng.uniform(0, 1, (n, 3))
+    constrained = np.ones(n, bool) if not partial else rng.random(n) < 0.5
+    goal = _scene(goal_cells[constrained], colors[constrained], n + 1)
+    policy = HAPolicy(graph, config, random_action=lambda: rng.uniform(-0.3, 0.3, 6), seed=seed)
+    for _ in range(2 * n):
+        if np.all(cells[constrained] == goal_cells[constrained]):
+            break  # the env terminates
+        current = _scene(cells, colors).permute(rng.permutation(n + 1))
+        action, _ = policy.act(current, goal)
+        d = np.linalg.norm(W.cells[cells, :2] - action[:2], axis=1)
+        c = _cell_of_point(action[:3] + action[3:])
+        if d.min() <= 0.05 and c not in cells:
+            cells[int(np.argmin(d))] = c
+    return float(np.mean(cells[constrained] == goal_cells[constrained])) if constrained.any() else 1.0
+
+
+@pytest.mark.parametrize("n", [4, 7])
+def test_closed_loop_on_the_synthetic_grid(grid_graph, n):
+    assert np.mean([_simulate(grid_graph, n, ControlConfig(), s) for s in range(10)]) == 1.0
+
+
+def test_partial_goals_ignore_unconstrained_objects(grid_graph):
+    assert np.mean([_simulate(grid_graph, 6, ControlConfig(), s, partial=True) for s in range(10)]) == 1.0
+
+
+def test_stack_preconditions_filter_unsupported_destinations():
+    from test_graph import _stack_videos
+
+    w, ent, actions = _stack_videos()
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+    colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
+    # A on the table of column 0; its goal is on top of column 2, which is empty: impossible
+    current = w.entities(np.array([0, 1]), colors, 3)
+    goal = w.entities(np.array([5, 1]), colors, 3)
+    policy = HAPolicy(g, ControlConfig.for_env("block-stack"), random_action=lambda: np.zeros(6))
+    assert policy.act(current, goal)[1].source == "random"
+    # with B at the bottom of column 2 it becomes possible
+    current = w.entities(np.array([0, 2]), colors, 3)
+    goal = w.entities(np.array([5, 2]), colors, 3)
+    _, d = policy.act(current, goal)
+    assert d.source == "edge" and d.k == 0
+    # the rearrange envs ignore preconditions (Appx. B.3)
+    assert not ControlConfig.for_env("block-rearrange").use_preconditions
+
+
+def test_make_room_moves_the_block_on_top():
+    from test_graph import _stack_videos
+
+    w, ent, actions = _stack_videos()
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+    colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
+    # B sits on A in column 0 (B is where it should be); A must go to column 1: B must move first
+    current = w.entities(np.array([0, 3]), colors, 3)
+    goal = w.entities(np.array([1, 3]), colors, 3)
+    policy = HAPolicy(g, ControlConfig.for_env("block-stack", "extended"), seed=0)
+    _, d = policy.act(current, goal)
+    assert d.source == "room" and d.k == 1
+
+
+def test_a_block_rearrange_oracle_episode_with_5_objects_succeeds():
+    from ha_planner.evaluation import run_episode
+    from ha_planner.methods import MethodSpec, build_method
+    from ha_sim_bridge.envs import make_env
+
+    method = build_method(MethodSpec("ha", "block-rearrange"))  # the shipped oracle graph
+    env = make_env("block-rearrange", num_objects=5)
+    try:
+        for seed in (0, 1):
+            out = run_episode(env, method.make_agent(env, seed), seed)
+            assert out["solved"] and out["fractional_success"] == 1.0
+            assert out["steps"] <= env.horizon
+    finally:
+        env.close()
+
+
+def test_entities_must_have_matching_slots(grid_graph):
+    a = _scene([0, 1], np.eye(2, 3))
+    b = Entities(np.zeros((4, 3)), np.zeros((4, 3)), np.zeros((4, 256)))
+    with pytest.raises(ValueError, match="same number of slots"):
+        HAPolicy(grid_graph).act(a, b)
+
+
+def test_make_room_builds_a_support_in_the_partial_setting():
+    from test_graph import _stack_videos
+
+    w, ent, actions = _stack_videos()
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+    colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
+    # A must end on top of column 0, where it stands now on the table; B is unconstrained
+    current = w.entities(np.array([0, 1]), colors, 3)
+    goal = w.entities(np.array([3]), colors[:1], 3)
+    policy = HAPolicy(g, ControlConfig.for_env("block-stack", "extended"), seed=0)
+    _, d = policy.act(current, goal)
+    assert d.source == "room" and d.k == 0  # A leaves its own future support
+    # A elsewhere on the table: B (unconstrained) is moved under A's goal
+    current = w.entities(np.array([2, 1]), colors, 3)
+    _, d = policy.act(current, goal)
+    node_cell = {n: int(np.argmax(w.masks @ g.centroids[n])) for n in range(g.num_nodes)}
+    assert d.source == "room" and node_cell[d.j] == 0 and int(d.perm[d.k]) == 1

@@ -1,0 +1,93 @@
+"""The evaluation harness: protocol arithmetic, reproducibility, the registry and the outputs."""
+import json
+
+import numpy as np
+import pytest
+
+from ha_planner.evaluation import EvalConfig, episode_seed, evaluate, summarize
+from ha_planner.methods import MethodSpec, available_methods, get_method, register_method
+from ha_planner.report import ROW_KEYS, format_table, read_results
+
+
+def test_summarize_is_mean_and_standard_error_over_seeds():
+    mean, se = summarize([0.5, 1.0, 0.75, 0.75])
+    assert mean == pytest.approx(0.75)
+    assert se == pytest.approx(np.std([0.5, 1.0, 0.75, 0.75], ddof=1) / 2)
+    assert summarize([0.3]) == (pytest.approx(0.3), 0.0)
+
+
+def test_episode_seeds_are_distinct_and_stable():
+    seeds = {episode_seed(0, n, s, e) for n in (4, 5) for s in range(3) for e in range(20)}
+    assert len(seeds) == 120
+    assert episode_seed(0, 4, 1, 2) == episode_seed(0, 4, 1, 2) != episode_seed(1, 4, 1, 2)
+
+
+def test_registry_knows_the_methods_and_rejects_unknown_ones():
+    assert {"ha", "rand", "bc", "iql", "mpc", "mgs"} <= set(available_methods())
+    with pytest.raises(ValueError, match="unknown method"):
+        get_method("nope")
+
+    @register_method("_test_still")
+    def build(spec):
+        class Still:
+            def make_agent(self, env, seed):
+                class Agent:
+                    def reset(self, obs, info):
+                        pass
+
+                    def act(self, obs, info):
+                        return np.zeros(6, np.float32)
+                return Agent()
+        return Still()
+
+    rows = evaluate(MethodSpec("_test_still", "block-rearrange"),
+                    EvalConfig(objects=(4,), episodes=2, seeds=2, workers=1, progress=False))
+    assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
+
+
+def test_a_tiny_eval_run_writes_results_table_and_figure(tmp_path):
+    from ha_planner.cli import main
+
+    out = tmp_path / "eval"
+    argv = ["eval", "--env", "block-rearrange", "--method", "ha", "--objects", "4", "5", "--episodes", "3",
+            "--seeds", "2", "--workers", "1", "--out", str(out)]
+    assert main(argv) == 0
+    assert main(["eval", "--env", "block-rearrange", "--method", "rand", "--objects", "4", "5", "--episodes",
+                 "3", "--seeds", "2", "--workers", "1", "--out", str(out), "--append"]) == 0
+    rows = read_results(out / "results.json")
+    assert len(rows) == 4 and all(set(ROW_KEYS) <= set(r) for r in rows)
+    ha = [r for r in rows if r["method"] == "ha"]
+    assert all(r["mean"] == 1.0 and r["se"] == 0.0 and r["episodes"] == 3 and r["seeds"] == 2 for r in ha)
+    table = (out / "table.md").read_text()
+    assert "| Method | 4 | 5 |" in table and "| ha (oracle) | 1.00 ± 0.00 | 1.00 ± 0.00 |" in table
+    png = (out / "success_vs_objects.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 5000
+
+
+def test_results_do_not_depend_on_workers():
+    spec = MethodSpec("ha", "block-rearrange", options={"control": {"sample": "categorical"}})
+    cfg = dict(objects=(6,), episodes=3, seeds=2, progress=False, action_noise=0.02)
+    one = evaluate(spec, EvalConfig(workers=1, **cfg))
+    two = evaluate(spec, EvalConfig(workers=2, **cfg))
+    keep = ("mean", "se", "steps_mean", "solved")
+    assert [{k: r[k] for k in keep} for r in one] == [{k: r[k] for k in keep} for r in two]
+
+
+def test_bad_input_fails_with_one_clear_line(tmp_path, capsys):
+    from ha_planner.cli import main
+
+    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--graph", str(tmp_path / "none"),
+                 "--episodes", "1", "--seeds", "1", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no graph at" in err[0]
+    with pytest.raises(ValueError):
+        EvalConfig(episodes=0)
+
+
+def test_table_layout_for_sweeps():
+    rows = [{"env": "e", "method": "ha", "entities": "oracle", "setting": "complete", "objects": n,
+             "mean": 0.5, "se": 0.01, "episodes": 1, "seeds": 1, "horizon": 2.0, "wall_s": 0.0,
+             "sweep": "clusters", "value": v} for n in (4, 5) for v in (16, 32)]
+    table = format_table(rows)
+    assert "| clusters | 4 | 5 |" in table and "| 16 | 0.50 ± 0.01 | 0.50 ± 0.01 |" in table
+    assert json.loads(json.dumps(rows)) == rows

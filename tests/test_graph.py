@@ -1,0 +1,188 @@
+"""Alg. 1 on hand-made entity sets with known answers, and the graph file format."""
+import json
+
+import numpy as np
+import pytest
+
+from ha_msgs_py.entities import Entities
+from ha_planner.action_model import apply_node_map, fit_node_maps
+from ha_planner.build import (GraphConfig, PreconditionCounts, bind, build_graph_from_arrays, cluster,
+                              create_edge, isolate)
+from ha_planner.graph import GraphError, GraphFileError, load_graph, save_graph
+from ha_planner.synthetic import GridWorld
+
+
+def test_isolate_picks_the_entity_that_changed_most():
+    s_t = np.array([[[1, 0, 0], [0, 1, 0], [0, 0, 0]], [[1, 0, 0], [0, 1, 0], [0, 0, 0]]], np.float32)
+    s_t1 = s_t.copy()
+    s_t1[0, 1] = [0, 0, 1]  # slot 1 moved in transition 0
+    s_t1[1, 0] = [1, 0.1, 0]  # slot 0 nudged in transition 1; slot 2 stays an empty (zero) slot
+    k, d = isolate(s_t, s_t1, "cosine")
+    assert k.tolist() == [1, 0]
+    assert d[0] == pytest.approx(1.0) and 0 < d[1] < 0.01
+
+
+def test_cluster_and_bind_on_repeated_masks():
+    w = GridWorld(grid=2, tokens=4)
+    states = w.masks[[0, 1, 1, 3, 0, 3]]
+    res = cluster(states, GraphConfig(num_clusters=30))
+    assert len(res.centroids) == 3  # three distinct masks: three nodes, not thirty
+    nodes, dist = bind(w.masks[[3, 0, 1]], res.centroids, "cosine")
+    assert np.array_equal(res.centroids[nodes], w.masks[[3, 0, 1]])
+    assert dist == pytest.approx(0.0, abs=1e-6)
+    # a half-strength mask of cell 1 still binds to cell 1 under cosine (Table 6's bind metric)
+    nodes, _ = bind(0.5 * w.masks[[1]], res.centroids, "cosine")
+    assert np.array_equal(res.centroids[nodes[0]], w.masks[1])
+
+
+def test_create_edge_overwrites_in_buffer_order_and_counts():
+    src = np.array([0, 1, 0, 0])
+    dst = np.array([1, 2, 1, 2])
+    actions = np.arange(24, dtype=np.float32).reshape(4, 6)
+    e = create_edge(src, dst, actions, num_nodes=3)
+    pairs = list(zip(e["edge_src"].tolist(), e["edge_dst"].tolist()))
+    assert pairs == [(0, 1), (0, 2), (1, 2)]
+    assert np.array_equal(e["edge_action"][0], actions[2])  # the later (0, 1) transition wins
+    assert np.allclose(e["edge_action_mean"][0], (actions[0] + actions[2]) / 2)
+    assert e["edge_count"].tolist() == [2, 1, 1]
+
+
+def test_precondition_counts_are_a_running_intersection():
+    pc = PreconditionCounts(4)
+    pc.update(np.array([3, 3]), np.array([[0, 1, -1], [0, 2, 2]]))
+    assert pc.co.shape == (4, 4)
+    pc.update(np.array([3]), np.array([[1, 0, -1]]))
+    pre = pc.result(1.0)
+    assert np.flatnonzero(pre[3]).tolist() == [0]  # node 0 was present at all three arrivals
+    assert np.flatnonzero(pc.result(0.6)[3]).tolist() == [0, 1]  # node 1 at two of three
+    assert not pre[:3].any()  # never a destination: no precondition
+    assert pc.co.shape == (4, 4)  # memory does not grow with transitions
+
+
+def _stack_videos(episodes=40, length=4, seed=0):
+    """Three columns x two levels of a 3x3 grid (cell = 3 * level + column), two blocks.
+
+    Each step moves a top block onto another column, where it lands on top (as in block-stack).
+    """
+    w = GridWorld(grid=3, tokens=6)
+    rng = np.random.default_rng(seed)
+    cells = np.zeros((episodes, length, 2), np.int64)
+    actions = np.zeros((episodes, length - 1, 6), np.float32)
+    for e in range(episodes):
+        cols = list(rng.choice(3, size=2, replace=False))
+        stacks = [[], [], []]
+        for b, q in enumerate(cols):
+            stacks[q].append(b)
+        for t in range(length):
+            for q, st in enumerate(stacks):
+                for level, b in enumerate(st):
+                    cells[e, t, b] = 3 * level + q
+            if t == length - 1:
+                break
+            src = int(rng.choice([q for q in range(3) if stacks[q]]))
+            dst = int(rng.choice([q for q in range(3) if q != src]))
+            a = w.cells[cells[e, t, stacks[src][-1]]]
+            stacks[dst].append(stacks[src].pop())
+            b = w.cells[3 * (len(stacks[dst]) - 1) + dst]
+            actions[e, t] = np.r_[a, b - a]
+    colors = np.broadcast_to(np.array([[1, 0, 0], [0, 0, 1]], np.float32), (episodes, length, 2, 3))
+    return w, w.entities(cells, colors, num_slots=3), actions
+
+
+def test_preconditions_on_a_small_stacking_case():
+    w, ent, actions = _stack_videos()
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+    node = {int(np.argmax(w.masks @ g.centroids[n])): n for n in range(g.num_nodes)}
+    assert g.num_nodes == 6  # the top row of the grid is never used
+    for q in range(3):
+        # arriving on top of column q always had a block at the bottom of column q ...
+        assert np.flatnonzero(g.precondition[node[3 + q]]).tolist() == [node[q]]
+        # ... while the table needs nothing
+        assert not g.precondition[node[q]].any()
+    assert g.statistics()["precondition_sizes"] == {0: 3, 1: 3}
+
+
+def test_grid_graph_has_every_cell_pair_and_isolates_exactly():
+    w = GridWorld()
+    ent, actions, moved = w.videos(300, 4, seed=1)
+    g = build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True)
+    assert g.num_nodes == 16 and g.meta["isolate_accuracy"] == 1.0
+    assert g.num_edges == 16 * 15 and not g.precondition.any()
+    # an edge's pick point lies on its source cell, its place point on its destination cell
+    cell = {int(n): int(np.argmax(g.centroids[n] @ w.masks.T)) for n in range(16)}
+    for e in range(0, g.num_edges, 17):
+        a = g.edge_action[e]
+        assert np.linalg.norm(a[:2] - w.cells[cell[int(g.edge_src[e])], :2]) <= 0.015
+        assert np.linalg.norm(a[:2] + a[3:5] - w.cells[cell[int(g.edge_dst[e])], :2]) <= 1e-5
+
+
+def test_node_maps_are_exact_for_a_linear_relation():
+    rng = np.random.default_rng(0)
+    s = rng.normal(size=(300, 4))
+    labels = (s[:, 0] > 0).astype(int)
+    points = s[:, :3] @ np.diag([0.3, 0.4, 0.0]) + np.array([0.0, 0.0, 0.04])
+    maps = fit_node_maps(labels, s, points, 3, ridge=1e-6)
+    assert apply_node_map(maps, labels[:5], s[:5]) == pytest.approx(points[:5], abs=1e-4)
+    assert np.all(maps[2] == 0)  # a node without samples
+
+
+def test_save_load_round_trip(tmp_path):
+    w = GridWorld()
+    ent, actions, moved = w.videos(100, 4)
+    g = build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True,
+                                meta={"env": "synthetic"})
+    save_graph(g, tmp_path / "g")
+    h = load_graph(tmp_path / "g")
+    for name, arr in g.arrays().items():
+        assert np.array_equal(arr, getattr(h, name)), name
+    assert h.meta == json.loads(json.dumps(g.meta))
+    assert h.has_edge(g.edge_src[:3], g.edge_dst[:3]).all()
+
+
+def test_corrupt_or_mismatched_files_raise_clear_errors(tmp_path):
+    w = GridWorld()
+    ent, actions, _ = w.videos(50, 4)
+    g = build_graph_from_arrays(ent, actions, GraphConfig())
+    root = save_graph(g, tmp_path / "g")
+    npz = root / "graph.npz"
+    data = npz.read_bytes()
+    npz.write_bytes(data[: len(data) // 2])
+    with pytest.raises(GraphFileError, match="checksum"):
+        load_graph(root)
+    doc = json.loads((root / "graph.json").read_text())
+    npz.write_bytes(b"not a zip file")
+    doc["npz_sha256"] = __import__("hashlib").sha256(b"not a zip file").hexdigest()
+    (root / "graph.json").write_text(json.dumps(doc))
+    with pytest.raises(GraphFileError, match="corrupt"):
+        load_graph(root)
+    doc["version"] = 99
+    (root / "graph.json").write_text(json.dumps(doc))
+    with pytest.raises(GraphFileError, match="version"):
+        load_graph(root)
+    (root / "graph.json").write_text("{not json")
+    with pytest.raises(GraphFileError, match="corrupt"):
+        load_graph(root)
+    with pytest.raises(GraphFileError, match="does not exist"):
+        load_graph(tmp_path / "missing")
+    assert issubclass(GraphFileError, ValueError)
+
+
+def test_inconsistent_graph_is_rejected():
+    w = GridWorld()
+    ent, actions, _ = w.videos(50, 4)
+    g = build_graph_from_arrays(ent, actions, GraphConfig())
+    arrays = g.arrays()
+    arrays["edge_dst"] = arrays["edge_dst"].copy()
+    arrays["edge_dst"][0] = g.num_nodes + 5
+    with pytest.raises(GraphError, match="outside"):
+        type(g)(**arrays, meta=g.meta)
+    arrays = g.arrays()
+    arrays["node_radius"] = arrays["node_radius"][:-1]
+    with pytest.raises(GraphError, match="dimension"):
+        type(g)(**arrays, meta=g.meta)
+
+
+def test_entities_shape_errors_are_clear():
+    ent = Entities(np.zeros((3, 2, 3)), np.zeros((3, 2, 2)), np.zeros((3, 2, 4)))
+    with pytest.raises(ValueError, match="videos"):
+        build_graph_from_arrays(ent, np.zeros((3, 1, 6)), GraphConfig())
