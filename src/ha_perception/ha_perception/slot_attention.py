@@ -30,6 +30,7 @@ class SlotAttentionConfig:
     z_dim: int = 96  #: Dz, the identity half; the state half is Ds = D - Dz
     mlp_hidden: int = 192  #: width of the residual MLP after the GRU
     eps: float = 1e-8  #: added to attention before renormalising over inputs
+    implicit: bool = False  #: backpropagate through the last iteration only (see SlotAttention)
 
     @property
     def s_dim(self) -> int:
@@ -48,6 +49,12 @@ class SlotAttention(nn.Module):
     The initial guess ĥ_0 is drawn i.i.d. from N(μ, σ²) with μ, log σ learned and shared by all
     slots (App. B.1), so any K works at inference. Later frames pass their own initial slots
     (ĥ_{t+1} = [z_t, ŝ_{t+1}], Eq. 1).
+
+    With ``implicit`` the iterations before the last run without gradient: slot attention is
+    treated as a fixed-point map and differentiated implicitly to first order (Chang et al.,
+    "Object Representations as Fixed Points", 2022), which conditions training better than
+    backpropagating through the unrolled iterations. The initial slots then receive gradient
+    only through the consistency term and the last iteration's input.
     """
 
     def __init__(self, cfg: SlotAttentionConfig, input_dim: int) -> None:
@@ -87,7 +94,9 @@ class SlotAttention(nn.Module):
             k = self.to_k(x) * (self.cfg.slot_dim ** -0.5)  # [B, N, D]
             v = self.to_v(x)  # [B, N, D]
             attn = None
-            for _ in range(iterations):
+            for i in range(iterations):
+                if self.cfg.implicit and i == iterations - 1 and iterations > 1:
+                    slots = slots.detach()
                 slots, attn = self._step(slots, k, v)
         return slots, attn
 

@@ -19,6 +19,7 @@ SUBCOMMANDS = (
     "ha_perception.cli",  # ha train, ha perceive
     "ha_planner.cli_graph",  # ha graph build | show
     "ha_planner.cli_eval",  # ha eval
+    "ha_planner.cli_baseline",  # ha baseline train
     "ha_planner.cli_demo",  # ha demo (the full ROS stack)
 )
 

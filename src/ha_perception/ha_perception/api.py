@@ -1,0 +1,112 @@
+"""Inference API: images (or videos + actions) -> ``Entities(z, s, attn)`` (paper §2.1, Alg. 2 l.1).
+
+Shapes (numpy in, numpy out):
+    images  [B, H, W, 3] uint8                  independent images (e.g. current and goal)
+    videos  [B, T, H, W, 3] uint8 with actions [B, T-1, 6]: the dynamics-conditioned filter (Eq. 1)
+    result  Entities with z [B, (T,) K, Dz], s [B, (T,) K, Ds], attn [B, (T,) K, N] (N = G * G tokens)
+
+Inputs of any size are resized to the model's image size. Initial slots are drawn from a
+generator seeded with ``seed``, so the same call gives the same entities.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ha_msgs_py.entities import Entities
+
+from .checkpoint import CheckpointError, load_model
+from .model import DSlate
+
+__all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint", "CHECKPOINT_ROOT"]
+
+CHECKPOINT_ROOT = Path(__file__).resolve().parent / "data" / "checkpoints"
+
+
+class PerceptionInputError(ValueError):
+    """Images or actions of the wrong shape or type were given to :meth:`Perception.encode`."""
+
+
+def default_checkpoint(env_name: str) -> Path:
+    """The checkpoint directory shipped for ``env_name``: ``ha_perception/data/checkpoints/<env>/``."""
+    return CHECKPOINT_ROOT / str(env_name)
+
+
+class Perception:
+    """A trained dSLATE model behind a numpy interface."""
+
+    def __init__(self, model: DSlate, meta: dict | None = None) -> None:
+        self.model = model.eval()
+        self.meta = dict(meta or {})
+
+    @classmethod
+    def from_checkpoint(cls, path: str | os.PathLike) -> "Perception":
+        """Load a checkpoint directory (or weights file); raises CheckpointError (a ValueError)."""
+        model, meta = load_model(path)
+        return cls(model, meta)
+
+    @property
+    def image_size(self) -> int:
+        return self.model.cfg.image_size
+
+    @property
+    def num_slots(self) -> int:
+        """K used when ``num_slots`` is not given (the training K, objects + 1)."""
+        return self.model.cfg.slots.num_slots
+
+    @property
+    def grid(self) -> int:
+        """Token grid side G; attn has N = G * G entries per slot."""
+        return self.model.cfg.grid
+
+    @property
+    def z_dim(self) -> int:
+        return self.model.cfg.slots.z_dim
+
+    def encode(self, images: np.ndarray, actions: np.ndarray | None = None, num_slots: int | None = None,
+               iterations: int | None = None, seed: int = 0) -> Entities:
+        """Entities of images [B, H, W, 3] or of videos [B, T, H, W, 3] filtered with actions [B, T-1, 6].
+
+        ``iterations`` defaults to the buffer setting (7, App. B.2); ``num_slots`` to the training K.
+        """
+        x, a, video = self._check(images, actions)
+        k = self.num_slots if num_slots is None else int(num_slots)
+        if k < 1:
+            raise PerceptionInputError(f"num_slots must be >= 1, got {k}")
+        it = self.model.cfg.infer_iterations if iterations is None else int(iterations)
+        gen = torch.Generator().manual_seed(int(seed))
+        with torch.inference_mode():
+            b, t = x.shape[:2]
+            obs = self.model.observe(self.model.prepare(x).flatten(0, 1))
+            out = self.model.filter(obs["inputs"].unflatten(0, (b, t)), a, k, it, gen)
+        slots, attn = out["slots"].numpy(), out["attn"].numpy()
+        if not video:
+            slots, attn = slots[:, 0], attn[:, 0]
+        dz = self.z_dim
+        return Entities(slots[..., :dz], slots[..., dz:], attn)
+
+    def _check(self, images, actions) -> tuple[torch.Tensor, torch.Tensor | None, bool]:
+        arr = np.asarray(images)
+        if arr.dtype != np.uint8:
+            raise PerceptionInputError(f"images must be uint8, got {arr.dtype}")
+        if arr.ndim not in (4, 5) or arr.shape[-1] != 3:
+            raise PerceptionInputError(f"images must be [B, H, W, 3] or [B, T, H, W, 3], got {arr.shape}")
+        video = arr.ndim == 5
+        if not video:
+            if actions is not None:
+                raise PerceptionInputError("actions need videos [B, T, H, W, 3]")
+            return torch.from_numpy(np.ascontiguousarray(arr[:, None])), None, False
+        b, t = arr.shape[:2]
+        if t == 1 and actions is None:
+            return torch.from_numpy(np.ascontiguousarray(arr)), None, True
+        act = None if actions is None else np.asarray(actions, dtype=np.float32)
+        if act is None or act.shape != (b, t - 1, self.model.cfg.dynamics.action_dim):
+            raise PerceptionInputError(f"videos of {t} frames need actions [{b}, {t - 1}, "
+                                       f"{self.model.cfg.dynamics.action_dim}], got "
+                                       f"{None if act is None else act.shape}")
+        if not np.all(np.isfinite(act)):
+            raise PerceptionInputError("actions hold non-finite values")
+        return torch.from_numpy(np.ascontiguousarray(arr)), torch.from_numpy(act), True

@@ -1,0 +1,115 @@
+"""dSLATE checkpoints: tensors only (``torch.load(weights_only=True)``) plus a JSON config.
+
+A run directory (``ha train --out RUN_DIR``) holds::
+
+    config.json      {"format", "config_name", "env", "model": ModelConfig, "train": TrainConfig, ...}
+    checkpoint.pt    {"model": state dict, "optimizer": state dict, "step": int, "elapsed": float}
+    model.pt         the model state dict alone (the file shipped with the package)
+    metrics.csv      held-out metrics as training goes
+    train.log        one line per evaluation
+
+Every file is written to a temporary name and renamed into place, so a run killed at any moment
+leaves the previous complete checkpoint behind.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import zipfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .config import ConfigError, ModelConfig, model_config_from_dict
+
+__all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
+           "load_payload", "load_model", "resolve_weights"]
+
+FORMAT = "ha-dslate/1"
+CONFIG = "config.json"
+TRAINING_STATE = "checkpoint.pt"
+WEIGHTS = "model.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, corrupt, or does not match its configuration."""
+
+
+def atomic_save(obj: Any, path: str | os.PathLike) -> None:
+    """torch.save to ``path`` through a temporary file and a rename."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def read_config(directory: str | os.PathLike) -> dict[str, Any]:
+    """The run's ``config.json`` as a dict; raises CheckpointError."""
+    path = Path(directory) / CONFIG
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise CheckpointError(f"no {CONFIG} next to the checkpoint in {Path(directory)}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise CheckpointError(f"{path} is corrupt: {exc}") from None
+    if not isinstance(data, dict) or data.get("format") != FORMAT or "model" not in data:
+        raise CheckpointError(f"{path} is not a {FORMAT} config")
+    return data
+
+
+def load_payload(path: str | os.PathLike) -> dict[str, Any]:
+    """torch.load with weights_only=True; any failure becomes a CheckpointError."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise CheckpointError(f"checkpoint {path} is corrupt or not a tensor file: {exc}") from None
+    if not isinstance(payload, dict):
+        raise CheckpointError(f"checkpoint {path} does not hold a state dict")
+    return payload
+
+
+def resolve_weights(path: str | os.PathLike) -> Path:
+    """A directory (run dir or shipped checkpoint dir) or a .pt file -> the weights file."""
+    path = Path(path)
+    if path.is_dir():
+        for name in (WEIGHTS, TRAINING_STATE):
+            if (path / name).is_file():
+                return path / name
+        raise CheckpointError(f"{path} holds neither {WEIGHTS} nor {TRAINING_STATE}")
+    if not path.exists():
+        raise CheckpointError(f"checkpoint {path} does not exist")
+    return path
+
+
+def load_model(path: str | os.PathLike):
+    """(DSlate in eval mode, config dict) from a checkpoint directory or weights file."""
+    from .model import DSlate
+
+    weights = resolve_weights(path)
+    meta = read_config(weights.parent)
+    try:
+        cfg: ModelConfig = model_config_from_dict(meta["model"])
+    except ConfigError as exc:
+        raise CheckpointError(f"{weights.parent / CONFIG}: {exc}") from None
+    payload = load_payload(weights)
+    state = payload.get("model", payload)
+    model = DSlate(cfg)
+    try:
+        model.load_state_dict(state, strict=True)
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        first = str(exc).strip().splitlines()[0:2]
+        raise CheckpointError(f"{weights} does not match its config: {' '.join(first)}") from None
+    model.eval()
+    return model, meta

@@ -1,0 +1,104 @@
+"""``ha train`` (dSLATE training) and ``ha perceive`` (slot masks over an image).
+
+Heavy imports (torch) stay inside the run functions so that ``ha --help`` starts fast.
+"""
+from __future__ import annotations
+
+import argparse
+import shlex
+
+__all__ = ["register"]
+
+ENVS = ("block-rearrange", "block-stack", "tabletop-rearrange")
+
+
+def register(subparsers) -> None:
+    """Add ``train`` and ``perceive`` to the ``ha`` command."""
+    p = subparsers.add_parser("train", help="train dSLATE on an offline dataset (resumable)",
+                              description="Train dSLATE (paper App. B.1). Rerun the same command to resume.")
+    p.add_argument("--env", required=True, choices=ENVS)
+    p.add_argument("--data", required=True, help="dataset directory from `ha data generate`")
+    p.add_argument("--config", default="cpu", choices=("paper", "cpu"), help="named preset (default: cpu)")
+    p.add_argument("--out", required=True, help="run directory (checkpoints, config.json, metrics.csv)")
+    p.add_argument("--val", help="held-out dataset (default: DATA-val if it exists)")
+    p.add_argument("--gen", help="generalisation dataset, e.g. 7 objects (default: ENV-7-val beside DATA)")
+    budget = p.add_argument_group("budget (the first reached stops training)")
+    budget.add_argument("--steps", type=int)
+    budget.add_argument("--minutes", type=float, help="training wall-clock minutes")
+    budget.add_argument("--epochs", type=int)
+    opt = p.add_argument_group("optimisation (defaults from the preset)")
+    opt.add_argument("--batch-size", type=int, help="videos per step and process")
+    opt.add_argument("--lr", type=float)
+    opt.add_argument("--warmup-steps", type=int)
+    opt.add_argument("--pred-weight", type=float)
+    opt.add_argument("--consistency-weight", type=float)
+    opt.add_argument("--seed", type=int)
+    run = p.add_argument_group("bookkeeping")
+    run.add_argument("--eval-interval", type=int, help="steps between held-out evaluations")
+    run.add_argument("--eval-episodes", type=int, help="held-out videos per evaluation")
+    run.add_argument("--checkpoint-minutes", type=float)
+    run.add_argument("--threads", type=int, help="torch threads per process")
+    run.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run_train)
+
+    q = subparsers.add_parser("perceive", help="draw dSLATE slot masks over an image")
+    q.add_argument("--checkpoint", help="checkpoint directory or file (default: the one shipped for --env)")
+    q.add_argument("--env", choices=ENVS, help="use the shipped checkpoint of this env")
+    q.add_argument("--image", required=True, help="input image (PNG/JPEG, RGB)")
+    q.add_argument("--out", required=True, help="output PNG")
+    q.add_argument("--slots", type=int, help="number of slots K (default: the training K)")
+    q.add_argument("--iterations", type=int, help="slot-attention iterations (default: 7)")
+    q.add_argument("--scale", type=int, default=4, help="pixel magnification of the output")
+    q.set_defaults(func=run_perceive)
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from ha_sim_bridge.dataset import OfflineDataset
+
+    from .train import train
+
+    meta_env = OfflineDataset(args.data).meta.get("env")
+    if meta_env != args.env:
+        raise ValueError(f"--env {args.env} but {args.data} holds {meta_env} data")
+    overrides = {k: getattr(args, k) for k in (
+        "steps", "minutes", "epochs", "batch_size", "lr", "warmup_steps", "pred_weight",
+        "consistency_weight", "seed", "eval_interval", "eval_episodes", "checkpoint_minutes", "threads")}
+    command = _command_line(args)
+    weights = train(args.data, args.out, args.config, args.env, overrides, args.val, args.gen,
+                    progress=not args.no_progress, command=command)
+    print(f"weights: {weights}")
+    return 0
+
+
+def _command_line(args: argparse.Namespace) -> str:
+    """The ``ha train`` command that reproduces (or resumes) this run, recorded in config.json."""
+    words = ["ha", "train"]
+    for key, value in vars(args).items():
+        if key in ("func", "command") or value in (None, False):
+            continue
+        flag = "--" + key.replace("_", "-")
+        words += [flag] if value is True else [flag, str(value)]
+    return " ".join(shlex.quote(w) for w in words)
+
+
+def run_perceive(args: argparse.Namespace) -> int:
+    import imageio.v3 as iio
+
+    from .api import Perception, default_checkpoint
+    from .render import mask_panel
+
+    if not args.checkpoint and not args.env:
+        raise ValueError("give --checkpoint or --env")
+    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env))
+    try:
+        image = iio.imread(args.image)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot read image {args.image}: {exc}") from None
+    if image.ndim == 2:
+        image = image[..., None].repeat(3, -1)
+    image = image[..., :3].astype("uint8")
+    entities = perception.encode(image[None], num_slots=args.slots, iterations=args.iterations)
+    iio.imwrite(args.out, mask_panel(image, entities.attn[0], args.scale))
+    print(f"{args.out}: {entities.num_slots} slots, masks per slot (tokens) "
+          + " ".join(f"{m:.1f}" for m in entities.mass()[0]))
+    return 0

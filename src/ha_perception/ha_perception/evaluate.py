@@ -1,0 +1,111 @@
+"""Held-out evaluation of a dSLATE model against ground truth (FG-ARI, isolate, identity).
+
+Shapes: E videos, T frames, K slots, N tokens, H x W pixels, O objects, Dz identity width.
+The filter runs with ``iterations`` slot-attention steps (7 when building the buffer, App. B.2).
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .metrics import cover_slots, fg_ari, identity_accuracy, isolate_accuracy, upsample_masks
+from .model import DSlate
+from .videos import VideoSet
+
+__all__ = ["evaluate", "run_filter"]
+
+
+@torch.no_grad()
+def run_filter(model: DSlate, images: np.ndarray, actions: np.ndarray | None, num_slots: int,
+               iterations: int, seed: int = 0, batch: int = 32) -> dict[str, np.ndarray]:
+    """Eq. 1 over videos images [E, T, H, W, 3] (actions [E, T-1, 6]) -> slots, attn as numpy.
+
+    Returns {"slots" [E, T, K, D], "attn" [E, T, K, N]}; initial slots come from a generator
+    seeded with ``seed``, so results are reproducible.
+    """
+    gen = torch.Generator().manual_seed(int(seed))
+    slots, attn = [], []
+    for lo in range(0, len(images), batch):
+        x = torch.from_numpy(np.ascontiguousarray(images[lo:lo + batch]))
+        b, t = x.shape[:2]
+        obs = model.observe(model.prepare(x).flatten(0, 1))
+        a = None if actions is None else torch.from_numpy(np.asarray(actions[lo:lo + batch], np.float32))
+        out = model.filter(obs["inputs"].unflatten(0, (b, t)), a, num_slots, iterations, gen)
+        slots.append(out["slots"].numpy())
+        attn.append(out["attn"].numpy())
+    return {"slots": np.concatenate(slots), "attn": np.concatenate(attn)}
+
+
+def _token_coverage(segmentation: np.ndarray, num_objects: int, grid: int) -> np.ndarray:
+    """Fraction of each token covered by each object and (last row) the background.
+
+    segmentation [..., H, W] -> [..., O + 1, N].
+    """
+    from ha_sim_bridge.oracle import token_masks
+
+    token = segmentation.shape[-1] // grid
+    return token_masks(segmentation, num_objects, token)
+
+
+def evaluate(model: DSlate, videos: VideoSet, num_slots: int | None = None, iterations: int | None = None,
+             seed: int = 0) -> dict[str, float]:
+    """FG-ARI of the slot masks, isolate accuracy (attn and s states) and identity accuracy.
+
+    ``fg_ari`` compares attn with the segmentation at attn's own resolution, the token grid
+    (each token labelled by the object or background covering most of it); ``fg_ari_px``
+    upsamples attn bilinearly to pixels, where even the ground truth's own token coverage
+    scores only about 0.88 on block-rearrange (object edges cut through tokens).
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        k = videos.num_objects + 1 if num_slots is None else int(num_slots)
+        it = model.cfg.infer_iterations if iterations is None else int(iterations)
+        a = videos.arrays
+        out = run_filter(model, a["images"], a["actions"], k, it, seed)
+        cover = _token_coverage(a["segmentation"], videos.num_objects, model.cfg.grid)  # [E, T, O + 1, N]
+        metrics = _segmentation(out["attn"], a["segmentation"], cover)
+        metrics.update(_isolate(out, cover[:, :, :-1], a["moved"].astype(np.int64), model.cfg.slots.z_dim))
+        # align: the first and last frames encoded independently, as current and goal images
+        t, size = a["images"].shape[1], a["images"].shape[2]
+        pair = run_filter(model, a["images"][:, [0, t - 1]].reshape(-1, 1, size, size, 3), None, k, it, seed + 1)
+        metrics["identity"] = _identity(pair, cover[:, [0, t - 1], :-1], model.cfg.slots.z_dim)
+        return metrics
+    finally:
+        model.train(was_training)
+
+
+def _segmentation(attn: np.ndarray, seg: np.ndarray, cover: np.ndarray) -> dict[str, float]:
+    """FG-ARI at token resolution and at pixel resolution (see :func:`evaluate`)."""
+    e, t, k, n = attn.shape
+    g, size = int(round(n ** 0.5)), seg.shape[-1]
+    flat = attn.reshape(e * t, k, n)
+    px = fg_ari(seg.reshape(e * t, size, size), upsample_masks(flat, size))
+    label = cover.argmax(2)  # [E, T, N]: the object (or background, index O) covering most
+    token_seg = np.where(label == cover.shape[2] - 1, -1, label).reshape(e * t, g, g)
+    tok = fg_ari(token_seg, flat.reshape(e * t, k, g, g))
+    return {"fg_ari": float(np.nanmean(tok)), "fg_ari_px": float(np.nanmean(px))}
+
+
+def _isolate(out: dict[str, np.ndarray], objects: np.ndarray, moved: np.ndarray, z_dim: int) -> dict[str, float]:
+    """Isolate accuracy with attn and with s as the state (Table 6 cosine distance).
+
+    objects [E, T, O, N] token coverage; moved [E, T-1] (-1: nothing moved).
+    """
+    attn, s = out["attn"], out["slots"][..., z_dim:]  # [E, T, K, N], [E, T, K, Ds]
+    e, t, k, n = attn.shape
+    slot_of = cover_slots(attn.reshape(e * t, k, n), objects.reshape(e * t, -1, n)).reshape(e, t, -1)
+    ei, ti = np.nonzero(moved >= 0)
+    target = slot_of[ei, ti, moved[ei, ti]]
+    return {"isolate": isolate_accuracy(attn[ei, ti], attn[ei, ti + 1], target),
+            "isolate_s": isolate_accuracy(s[ei, ti], s[ei, ti + 1], target)}
+
+
+def _identity(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int) -> float:
+    """Align (Alg. 2) two independently encoded frames per video; objects [E, 2, O, N]."""
+    e = objects.shape[0]
+    k = pair["slots"].shape[2]
+    z = pair["slots"][:, 0, :, :z_dim].reshape(e, 2, k, -1)
+    attn = pair["attn"][:, 0].reshape(e, 2, k, -1)
+    ca, cb = cover_slots(attn[:, 0], objects[:, 0]), cover_slots(attn[:, 1], objects[:, 1])
+    return identity_accuracy(z[:, 0], z[:, 1], ca, cb)

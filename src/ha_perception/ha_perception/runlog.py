@@ -1,0 +1,56 @@
+"""The run's metrics CSV and human-readable log (rank 0 only), consistent across resumes."""
+from __future__ import annotations
+
+import csv
+import math
+from pathlib import Path
+
+__all__ = ["COLUMNS", "RunLog"]
+
+COLUMNS = (
+    "step", "minutes", "images", "lr", "tau",
+    "loss_total", "loss_recon", "loss_consistency", "loss_pred", "loss_dvae_mse",
+    "fg_ari", "fg_ari_px", "isolate", "isolate_s", "identity",
+    "gen_fg_ari", "gen_fg_ari_px", "gen_isolate", "gen_isolate_s", "gen_identity", "eval_seconds",
+)
+
+
+class RunLog:
+    """Appends one row per evaluation to ``metrics.csv`` and one line to ``train.log``.
+
+    Opened at ``resume_step``, it first drops rows logged after that step: they describe
+    weights that the interrupted run never checkpointed.
+    """
+
+    def __init__(self, run_dir: Path, resume_step: int) -> None:
+        self.csv_path = Path(run_dir) / "metrics.csv"
+        self.log_path = Path(run_dir) / "train.log"
+        rows = []
+        if self.csv_path.exists():
+            with self.csv_path.open(newline="") as f:
+                rows = [r for r in csv.DictReader(f) if r.get("step", "").isdigit()
+                        and int(r["step"]) <= resume_step]
+        tmp = self.csv_path.with_name("metrics.csv.tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(rows)
+        tmp.replace(self.csv_path)
+
+    def append(self, row: dict) -> None:
+        clean = {k: _fmt(row.get(k)) for k in COLUMNS}
+        with self.csv_path.open("a", newline="") as f:
+            csv.DictWriter(f, COLUMNS, extrasaction="ignore").writerow(clean)
+        self.message(" ".join(f"{k}={v}" for k, v in clean.items() if v != ""))
+
+    def message(self, text: str) -> None:
+        with self.log_path.open("a") as f:
+            f.write(text + "\n")
+
+
+def _fmt(value) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return ""
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)

@@ -1,0 +1,194 @@
+"""Training of dSLATE over whole videos (paper App. B.1), resumable, single process or DDP.
+
+``train(...)`` is what ``ha train`` runs. Launched by ``torchrun`` (WORLD_SIZE > 1) it trains
+data-parallel over gloo (CPU) or NCCL (GPU); rank 0 evaluates, logs and checkpoints.
+
+Resuming: a run directory that already holds ``checkpoint.pt`` continues from it, provided the
+configuration matches (else a CheckpointError); metric rows logged after that checkpoint are
+dropped so that the CSV stays consistent with the weights.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from . import checkpoint as ckpt
+from .config import ModelConfig, config_to_dict, named_config
+from .videos import EVAL_KEYS, VideoSet, load_videos
+
+__all__ = ["TrainConfig", "build_configs", "lr_factor", "train"]
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and bookkeeping (Table 5 for ``paper``)."""
+
+    batch_size: int = 8  #: videos per step (per process)
+    lr: float = 4e-4  #: peak lr of everything but the dVAE
+    warmup_steps: int = 1000  #: linear warmup of that lr
+    lr_decay: str = "cosine"  #: "cosine" (to lr_min_ratio over the run) or "none"
+    lr_min_ratio: float = 0.1
+    grad_clip: float = 1.0  #: clipping by the infinity norm of the gradients (SLATE)
+    pred_weight: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
+    consistency_weight: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
+    independent_steps: int = 0  #: first steps with every frame from fresh slots (no dynamics)
+    steps: int | None = None  #: stop after this many steps ...
+    minutes: float | None = None  #: ... or this much training wall-clock, whichever first
+    epochs: int | None = None  #: (paper) steps = epochs * episodes / (batch * world)
+    seed: int = 0
+    eval_interval: int = 250  #: steps between held-out evaluations
+    eval_episodes: int = 64  #: held-out videos per evaluation
+    checkpoint_minutes: float = 2.0
+    threads: int = 1  #: torch intra-op threads per process
+
+    def __post_init__(self) -> None:
+        if self.lr_decay not in ("cosine", "none"):
+            raise ValueError(f"lr_decay must be 'cosine' or 'none', got {self.lr_decay!r}")
+        if self.batch_size < 1 or self.eval_interval < 1 or self.threads < 1:
+            raise ValueError("batch_size, eval_interval and threads must be >= 1")
+
+
+def lr_factor(tc: TrainConfig, step: int, progress: float, warmup: bool) -> float:
+    """Multiplier of the peak lr: linear warmup (main group only) times the optional cosine decay."""
+    warm = min(1.0, (step + 1) / max(1, tc.warmup_steps)) if warmup else 1.0
+    if tc.lr_decay == "none":
+        return warm
+    p = min(max(progress, 0.0), 1.0)
+    return warm * (tc.lr_min_ratio + (1 - tc.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * p)))
+
+
+def _distributed() -> tuple[int, int, bool]:
+    """(rank, world size, whether this call created the process group) from torchrun's env."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1, False
+    import torch.distributed as dist
+
+    created = not dist.is_initialized()
+    if created:
+        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    return dist.get_rank(), world, created
+
+
+def _sibling(data: Path, name: str) -> Path | None:
+    path = data.parent / name
+    return path if (path / "meta.json").is_file() else None
+
+
+def _eval_sets(data: Path, val: str | None, gen: str | None, tc: TrainConfig, env: str) -> dict[str, VideoSet]:
+    """The 4-object held-out set (``--val`` or ``DATA-val``) and the generalisation set."""
+    sets = {}
+    val_path = Path(val) if val else _sibling(data, data.name + "-val")
+    if val_path is not None:
+        sets["val"] = load_videos(val_path, EVAL_KEYS, 0, tc.eval_episodes)
+    gen_path = Path(gen) if gen else _sibling(data, f"{env}-7-val")
+    if gen_path is not None:
+        sets["gen"] = load_videos(gen_path, EVAL_KEYS, 0, tc.eval_episodes)
+    return sets
+
+
+def _run_meta(config_name: str, env: str, model_cfg, tc: TrainConfig, sources: dict) -> dict[str, Any]:
+    return {"format": ckpt.FORMAT, "config_name": config_name, "env": env,
+            "model": config_to_dict(model_cfg), "train": config_to_dict(tc), "data": sources}
+
+
+def _check_resume(out: Path, meta: dict[str, Any]) -> None:
+    """A run dir with a config must have been started with the same model and optimisation."""
+    if not (out / ckpt.CONFIG).exists():
+        return
+    old = ckpt.read_config(out)
+    keep = ("model", "config_name", "env")
+    train_keys = [k for k in meta["train"] if k not in ("steps", "minutes", "epochs", "eval_interval",
+                                                        "checkpoint_minutes", "threads")]
+    same = all(old.get(k) == meta[k] for k in keep) and all(
+        old["train"].get(k) == meta["train"][k] for k in train_keys)
+    if not same:
+        raise ckpt.CheckpointError(f"{out} holds a run with a different configuration; use another --out")
+
+
+def build_configs(config_name: str, env: str, overrides: dict[str, Any]):
+    """(ModelConfig, TrainConfig) of a preset with ``overrides`` (None values are ignored)."""
+    model_cfg, train_defaults = named_config(config_name, env)
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    extra = {k: v for k, v in overrides.items() if v is not None}
+    unknown = set(extra) - fields
+    if unknown:
+        raise ValueError(f"unknown training options {sorted(unknown)}")
+    return model_cfg, TrainConfig(**{**train_defaults, **extra})
+
+
+def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "cpu", env: str | None = None,
+          overrides: dict[str, Any] | None = None, val: str | None = None, gen: str | None = None,
+          progress: bool = True, command: str | None = None, model_config: ModelConfig | None = None) -> Path:
+    """Train (or resume) a dSLATE run in ``out``; returns the path of the exported ``model.pt``.
+
+    ``model_config`` replaces the preset's model (the preset still gives the training defaults).
+    """
+    rank, world, created = _distributed()
+    try:
+        return _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
+                      model_config, rank, world)
+    finally:
+        if created:
+            import torch.distributed as dist
+
+            dist.destroy_process_group()
+
+
+def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progress, command, model_config,
+           rank: int, world: int) -> Path:
+    train_set = load_videos(data)
+    env = env or _dataset_env(data)
+    model_cfg, tc = build_configs(config_name, env, overrides or {})
+    model_cfg = model_config or model_cfg
+    torch.set_num_threads(tc.threads)
+    sets = _eval_sets(data, val, gen, tc, env) if rank == 0 else {}
+    sources = {"train": str(data), **{k: v.source for k, v in sets.items()}, "world_size": world}
+    meta = _run_meta(config_name, env, model_cfg, tc, sources)
+    meta["command"] = command or " ".join(sys.argv)
+    failure = None
+    if rank == 0:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            _check_resume(out, meta)
+            ckpt.atomic_write_text(out / ckpt.CONFIG, _json(meta))
+        except (OSError, ValueError) as exc:
+            failure = exc
+    if _any_rank_failed(failure is not None, world):
+        raise failure or RuntimeError("rank 0 could not prepare the run directory")
+    from .trainer import Trainer
+
+    trainer = Trainer(model_cfg, tc, train_set, sets, out, rank, world, progress)
+    trainer.run()
+    return out / ckpt.WEIGHTS
+
+
+def _any_rank_failed(failed: bool, world: int) -> bool:
+    """Share rank 0's setup result so that no rank waits forever on a failed peer."""
+    if world <= 1:
+        return failed
+    import torch.distributed as dist
+
+    flag = torch.tensor([float(failed)])
+    dist.broadcast(flag, 0)
+    return bool(flag.item())
+
+
+def _dataset_env(data: Path) -> str:
+    from ha_sim_bridge.dataset import OfflineDataset
+
+    return str(OfflineDataset(data).meta["env"])
+
+
+def _json(obj: Any) -> str:
+    import json
+
+    return json.dumps(obj, indent=2) + "\n"
+

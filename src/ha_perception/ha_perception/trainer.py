@@ -1,0 +1,154 @@
+"""The training loop behind :func:`ha_perception.train.train` (one process of a DDP job, or alone)."""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import checkpoint as ckpt
+from .config import ModelConfig
+from .evaluate import evaluate
+from .model import DSlate
+from .runlog import RunLog
+from .train import TrainConfig, lr_factor
+from .videos import VideoSet
+
+__all__ = ["Trainer"]
+
+
+class Trainer:
+    """Adam over whole-video losses; resumable from ``out/checkpoint.pt``; rank 0 logs and saves."""
+
+    def __init__(self, model_cfg: ModelConfig, tc: TrainConfig, train_set: VideoSet,
+                 eval_sets: dict[str, VideoSet], out: Path, rank: int = 0, world: int = 1,
+                 progress: bool = True) -> None:
+        self.tc, self.train_set, self.eval_sets = tc, train_set, eval_sets
+        self.out, self.rank, self.world, self.progress = Path(out), rank, world, progress
+        torch.manual_seed(tc.seed)  # the same initial weights on every rank
+        self.model = DSlate(model_cfg)
+        acts = train_set.arrays["actions"].reshape(-1, train_set.arrays["actions"].shape[-1])
+        self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)), torch.from_numpy(acts.std(0)))
+        self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
+        self.step, self.elapsed = 0, 0.0
+        self._resume()
+        self.net = self.model
+        if world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            self.net = DistributedDataParallel(self.model)
+        self.total_steps = tc.steps
+        if tc.epochs is not None and tc.steps is None:
+            self.total_steps = int(tc.epochs * len(train_set) / (tc.batch_size * world))
+        if self.total_steps is None and tc.minutes is None:
+            raise ValueError("give a step budget (steps or epochs) or a time budget (minutes)")
+        self.log = RunLog(self.out, self.step) if rank == 0 else None
+
+    # ---- state ---------------------------------------------------------------------------
+    def _resume(self) -> None:
+        path = self.out / ckpt.TRAINING_STATE
+        if not path.exists():
+            return
+        payload = ckpt.load_payload(path)
+        try:
+            self.model.load_state_dict(payload["model"])
+            self.opt.load_state_dict(payload["optimizer"])
+            self.step, self.elapsed = int(payload["step"]), float(payload["elapsed"])
+        except (KeyError, RuntimeError, ValueError) as exc:
+            raise ckpt.CheckpointError(f"{path} does not match this run's configuration: "
+                                       f"{str(exc).splitlines()[0]}") from None
+
+    def _save(self) -> None:
+        if self.rank != 0:
+            return
+        state = {"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
+                 "step": self.step, "elapsed": self.elapsed}
+        ckpt.atomic_save(state, self.out / ckpt.TRAINING_STATE)
+        ckpt.atomic_save(self.model.state_dict(), self.out / ckpt.WEIGHTS)
+
+    # ---- schedule ------------------------------------------------------------------------
+    def _progress(self) -> float:
+        parts = [0.0]
+        if self.total_steps:
+            parts.append(self.step / self.total_steps)
+        if self.tc.minutes:
+            parts.append(self.elapsed / (60.0 * self.tc.minutes))
+        return max(parts)
+
+    def _done(self) -> bool:
+        done = self._progress() >= 1.0
+        if self.world > 1:  # rank 0's clock decides, so every rank stops at the same step
+            import torch.distributed as dist
+
+            flag = torch.tensor([float(done)])
+            dist.broadcast(flag, 0)
+            done = bool(flag.item())
+        return done
+
+    def _set_lr(self) -> None:
+        p = self._progress()
+        for group in self.opt.param_groups:
+            peak = self.tc.lr if group["name"] == "main" else self.model.cfg.dvae.lr
+            group["lr"] = peak * lr_factor(self.tc, self.step, p, group["warmup"])
+
+    # ---- one step ------------------------------------------------------------------------
+    def _train_step(self) -> dict[str, float]:
+        tc = self.tc
+        rng = np.random.default_rng([tc.seed, self.step, self.rank])
+        batch = self.train_set.batch(rng.integers(0, len(self.train_set), tc.batch_size))
+        torch.manual_seed(tc.seed * 1_000_003 + self.step * self.world + self.rank)
+        self._set_lr()
+        losses = self.net(torch.from_numpy(batch["images"]), torch.from_numpy(batch["actions"]), self.step,
+                          tc.pred_weight, tc.consistency_weight, self.step < tc.independent_steps)
+        self.opt.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip, norm_type=float("inf"))
+        self.opt.step()
+        self.step += 1
+        return {k: float(v.detach()) for k, v in losses.items()}
+
+    def _evaluate(self, running: dict[str, list[float]]) -> dict:
+        t0 = time.time()
+        row = {"step": self.step, "minutes": self.elapsed / 60.0,
+               "images": self.step * self.tc.batch_size * self.world * self.train_set.arrays["images"].shape[1],
+               "lr": self.opt.param_groups[0]["lr"],
+               "tau": self.model.cfg.dvae.tau(self.step) if self.model.cfg.uses_dvae else None}
+        row.update({f"loss_{k}": float(np.mean(v)) for k, v in running.items() if v})
+        for prefix, key in (("", "val"), ("gen_", "gen")):
+            if key in self.eval_sets:
+                metrics = evaluate(self.model, self.eval_sets[key], seed=self.tc.seed)
+                row.update({prefix + k: v for k, v in metrics.items()})
+        row["eval_seconds"] = time.time() - t0
+        self.log.append(row)
+        return row
+
+    # ---- loop ----------------------------------------------------------------------------
+    def run(self) -> None:
+        from tqdm import tqdm
+
+        bar = tqdm(total=self.total_steps, initial=self.step, unit="step", desc="train dSLATE",
+                   disable=not self.progress or self.rank != 0, dynamic_ncols=True)
+        running: dict[str, list[float]] = {}
+        if self.rank == 0 and self.step == 0:
+            self._evaluate(running)
+        last_save, session_start, base = time.time(), time.time(), self.elapsed
+        while not self._done():
+            for k, v in self._train_step().items():
+                running.setdefault(k, []).append(v)
+            self.elapsed = base + time.time() - session_start
+            bar.update(1)
+            if self.rank == 0 and self.step % self.tc.eval_interval == 0:
+                row = self._evaluate(running)
+                running = {}
+                bar.set_postfix({k: f"{row[k]:.3g}" for k in ("loss_total", "fg_ari", "isolate")
+                                 if row.get(k) is not None}, refresh=False)
+            elif self.step % 20 == 0 and running.get("total"):
+                bar.set_postfix(loss=f"{np.mean(running['total'][-20:]):.4g}", refresh=False)
+            if time.time() - last_save >= 60.0 * self.tc.checkpoint_minutes:
+                self._save()
+                last_save = time.time()
+        if self.rank == 0 and self.step % self.tc.eval_interval != 0:
+            self._evaluate(running)
+        self._save()
+        bar.close()

@@ -1,0 +1,67 @@
+"""Ground-truth metrics of dSLATE: FG-ARI, isolate accuracy, identity accuracy (by hand)."""
+import numpy as np
+import pytest
+
+from ha_perception.metrics import (cover_slots, fg_ari, identity_accuracy, isolate_accuracy,
+                                   upsample_masks)
+
+
+def _onehot(labels: np.ndarray, k: int) -> np.ndarray:
+    return np.moveaxis(np.eye(k)[labels], -1, 1)  # [B, H, W] -> [B, K, H, W]
+
+
+def test_fg_ari_perfect_and_permutation_invariant():
+    seg = np.array([[[-1, 0, 0, 1], [-1, 0, 1, 1], [2, 2, -1, -1], [2, 2, -1, -1]]])
+    labels = np.where(seg < 0, 3, seg)
+    assert fg_ari(seg, _onehot(labels, 4))[0] == pytest.approx(1.0)
+    perm = np.array([2, 0, 3, 1])[labels]  # relabelled slots
+    assert fg_ari(seg, _onehot(perm, 4))[0] == pytest.approx(1.0)
+
+
+def test_fg_ari_ignores_background_and_scores_merges_low():
+    seg = np.array([[[0, 0, 1, 1], [0, 0, 1, 1], [-1, -1, -1, -1], [-1, -1, -1, -1]]])
+    # background predicted as anything: still perfect on the foreground
+    labels = np.array([[[0, 0, 1, 1], [0, 0, 1, 1], [0, 1, 0, 1], [1, 0, 1, 0]]])
+    assert fg_ari(seg, _onehot(labels, 2))[0] == pytest.approx(1.0)
+    merged = np.zeros_like(labels)  # both objects in one slot
+    assert fg_ari(seg, _onehot(merged, 2))[0] == pytest.approx(0.0)
+    # hand-computed: true {0,0,0,0,1,1,1,1}, pred {0,0,0,1,1,1,1,1} -> ARI = 0.5 (see below)
+    pred = np.array([[[0, 0, 1, 1], [0, 1, 1, 1], [0, 0, 0, 0], [0, 0, 0, 0]]])
+    # contingency [[3,1],[0,4]]: index=3+6=9, a=6+6=12, b=3+10=13, E=12*13/28, max=12.5
+    expected = (9 - 12 * 13 / 28) / (12.5 - 12 * 13 / 28)
+    assert fg_ari(seg, _onehot(pred, 2))[0] == pytest.approx(expected)
+
+
+def test_fg_ari_no_foreground_is_nan():
+    seg = -np.ones((1, 4, 4), int)
+    assert np.isnan(fg_ari(seg, np.ones((1, 2, 4, 4)))[0])
+
+
+def test_upsample_masks_preserves_constant_and_partition():
+    attn = np.random.default_rng(0).dirichlet(np.ones(3), size=(2, 16)).transpose(0, 2, 1)  # [2, 3, 16]
+    up = upsample_masks(attn, 16)
+    assert up.shape == (2, 3, 16, 16)
+    np.testing.assert_allclose(up.sum(1), 1.0, atol=1e-5)
+    np.testing.assert_allclose(upsample_masks(np.full((1, 1, 4), 0.3), 8), 0.3, atol=1e-6)
+
+
+def test_isolate_and_cover():
+    obj = np.zeros((1, 2, 4))
+    obj[0, 0, 0] = obj[0, 1, 3] = 1.0
+    attn = np.array([[[0.0, 0, 0, 1], [1, 0, 0, 0], [0, 1, 1, 0]]])  # slot 1 covers object 0
+    assert cover_slots(attn, obj).tolist() == [[1, 0]]
+    before = attn
+    after = np.array([[[0.0, 0, 0, 1], [0, 1, 0, 0], [1, 0, 1, 0]]])  # slot 1 moved
+    assert isolate_accuracy(before, after, np.array([1])) == 1.0
+    assert isolate_accuracy(before, after, np.array([0])) == 0.0
+
+
+def test_identity_accuracy_hungarian_on_z():
+    z_a = np.array([[[1.0, 0, 0], [0, 1, 0], [0, 0, 1]]])
+    z_b = z_a[:, [2, 0, 1]]  # slots reordered in the second image
+    cover_a = np.array([[0, 1, 2]])
+    cover_b = np.array([[1, 2, 0]])  # object o sits in slot cover_b[o] of image b
+    assert identity_accuracy(z_a, z_b, cover_a, cover_b) == 1.0
+    assert identity_accuracy(z_a, z_b, cover_a, np.array([[0, 1, 2]])) == 0.0
+    # two objects in one slot never count as aligned
+    assert identity_accuracy(z_a, z_a, np.array([[0, 0, 2]]), np.array([[0, 0, 2]])) == pytest.approx(1 / 3)

@@ -1,0 +1,152 @@
+"""dSLATE modules on tiny sizes: shapes, slot equivariance, the z copy, learning a small batch."""
+import dataclasses
+
+import pytest
+import torch
+
+from ha_perception.config import ModelConfig, named_config
+from ha_perception.decoder import TransformerDecoderConfig
+from ha_perception.dvae import DVAEConfig, cosine_anneal
+from ha_perception.dynamics import Dynamics, DynamicsConfig
+from ha_perception.mixture import MixtureDecoderConfig
+from ha_perception.model import DSlate
+from ha_perception.slot_attention import SlotAttention, SlotAttentionConfig
+
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Intra-op threads spin-wait badly on a shared 2-core machine; one thread is much faster."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+SLOTS = SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16)
+DYN = DynamicsConfig(layers=1, heads=2, hidden=16)
+
+
+def tiny(kind: str) -> ModelConfig:
+    """Tiny configs of the three encoder/decoder pairings."""
+    if kind == "slate":
+        return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
+                           dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=10), slots=SLOTS,
+                           decoder=TransformerDecoderConfig(layers=1, heads=2, dropout=0.0), dynamics=DYN)
+    if kind == "tokens":
+        return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
+                           dvae=DVAEConfig(vocab_size=8, hidden=8), slots=SLOTS,
+                           decoder=MixtureDecoderConfig(hidden=16, layers=1, target="tokens"), dynamics=DYN)
+    return ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
+                       slots=SLOTS, decoder=MixtureDecoderConfig(hidden=16, layers=1), dynamics=DYN)
+
+
+def test_presets_follow_table5():
+    paper, train = named_config("paper", "block-rearrange")
+    assert (paper.image_size, paper.dvae.vocab_size, paper.token_dim) == (64, 4096, 192)
+    assert (paper.decoder.layers, paper.decoder.heads, paper.slots.num_slots, paper.slots.iterations) == (4, 4, 5, 3)
+    assert (paper.slots.z_dim, paper.slots.s_dim) == (96, 96)
+    assert (paper.dynamics.layers, paper.dynamics.heads, paper.dynamics.hidden) == (4, 4, 96)
+    assert (train["batch_size"], train["lr"], train["warmup_steps"]) == (32, 2e-4, 30000)
+    stack, train_stack = named_config("paper", "block-stack")
+    assert stack.image_size == 96 and train_stack["lr"] == 3e-4
+    cpu, _ = named_config("cpu", "block-rearrange")
+    assert cpu.slots.z_dim == cpu.slots.s_dim and cpu.infer_iterations == 7
+
+
+def test_tau_cosine_anneal():
+    cfg = DVAEConfig()
+    assert cfg.tau(0) == pytest.approx(1.0)
+    assert cfg.tau(15000) == pytest.approx(0.55)
+    assert cfg.tau(30000) == cfg.tau(99999) == pytest.approx(0.1)
+    assert cosine_anneal(5, 1.0, 0.0, 10) == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("kind", ["slate", "tokens", "conv"])
+def test_filter_and_loss_shapes(kind):
+    torch.manual_seed(0)
+    model = DSlate(tiny(kind))
+    images = torch.randint(0, 256, (2, 3, 20, 20, 3), dtype=torch.uint8)  # resized to 16
+    actions = torch.randn(2, 2, 6)
+    obs = model.observe(model.prepare(images).flatten(0, 1))
+    assert obs["inputs"].shape == (6, 16, 16)
+    out = model.filter(obs["inputs"].unflatten(0, (2, 3)), actions, num_slots=4, iterations=3)
+    assert out["slots"].shape == (2, 3, 4, 16)
+    assert out["attn"].shape == (2, 3, 4, 16)
+    assert out["priors"].shape == (2, 2, 4, 16)
+    torch.testing.assert_close(out["attn"].sum(2), torch.ones(2, 3, 16))
+    losses = model.losses(images, actions, step=0, pred_weight=1.0)
+    assert {"recon", "consistency", "pred", "total"} <= set(losses)
+    assert all(torch.isfinite(v) and v.dim() == 0 for v in losses.values())
+    warmup = model.losses(images, actions, step=0, independent=True)  # frames from fresh slots
+    assert "consistency" not in warmup and torch.isfinite(warmup["total"])
+    with pytest.raises(ValueError, match="actions"):
+        model.filter(obs["inputs"].unflatten(0, (2, 3)), None)
+
+
+def test_slot_attention_is_permutation_equivariant():
+    torch.manual_seed(0)
+    sa = SlotAttention(SLOTS, input_dim=12)
+    inputs, slots = torch.randn(2, 10, 12), torch.randn(2, 3, 16)
+    perm = torch.tensor([2, 0, 1])
+    out, attn = sa(inputs, slots)
+    out_p, attn_p = sa(inputs, slots[:, perm])
+    torch.testing.assert_close(out_p, out[:, perm], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(attn_p, attn[:, perm], atol=1e-5, rtol=1e-5)
+    # also invariant to the order of the inputs' tokens (attn permutes along N)
+    tperm = torch.randperm(10)
+    out_t, attn_t = sa(inputs[:, tperm], slots)
+    torch.testing.assert_close(out_t, out, atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(attn_t, attn[:, :, tperm], atol=1e-5, rtol=1e-5)
+
+
+def test_slot_attention_stays_fp32_under_autocast():
+    sa = SlotAttention(SLOTS, input_dim=12)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out, attn = sa(torch.randn(1, 5, 12), torch.randn(1, 3, 16))
+    assert out.dtype == attn.dtype == torch.float32
+
+
+def _trained_dynamics() -> Dynamics:
+    torch.manual_seed(0)
+    dyn = Dynamics(DYN, z_dim=8, s_dim=8)
+    for p in dyn.out.parameters():  # leave the zero init, or the test would be trivial
+        torch.nn.init.normal_(p, std=0.5)
+    return dyn
+
+
+def test_dynamics_copies_z_and_is_equivariant():
+    dyn = _trained_dynamics()
+    h, a = torch.randn(2, 4, 16), torch.randn(2, 6)
+    nxt = dyn(h, a)
+    assert nxt.shape == h.shape
+    assert torch.equal(nxt[..., :8], h[..., :8])  # ẑ_{t+1} = z_t exactly
+    assert not torch.allclose(nxt[..., 8:], h[..., 8:])  # the state is predicted
+    perm = torch.tensor([3, 1, 0, 2])
+    torch.testing.assert_close(dyn(h[:, perm], a), nxt[:, perm], atol=1e-5, rtol=1e-5)
+
+
+def test_untrained_dynamics_predicts_no_change():
+    dyn = Dynamics(DYN, z_dim=8, s_dim=8)
+    h = torch.randn(1, 3, 16)
+    assert torch.equal(dyn(h, torch.randn(1, 6)), h)
+
+
+@pytest.mark.parametrize("kind", ["conv", "slate"])
+def test_tiny_model_overfits_one_batch(kind):
+    torch.manual_seed(0)
+    cfg = dataclasses.replace(tiny(kind), dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=50))
+    model = DSlate(cfg)
+    images = torch.randint(0, 256, (2, 2, 16, 16, 3), dtype=torch.uint8)
+    actions = torch.randn(2, 1, 6)
+    opt = torch.optim.Adam(model.param_groups(3e-3, 3e-3))
+    first = None
+    for step in range(60):
+        loss = model.losses(images, actions, step)["total"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        first = first if first is not None else loss.item()
+    with torch.no_grad():
+        last = model.losses(images, actions, 60)["total"].item()
+    assert last < 0.6 * first, (first, last)

@@ -1,0 +1,183 @@
+"""dSLATE training runs on a tiny generated dataset: checkpoints, resume, API, CLI, bad checkpoints."""
+import csv
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from ha_msgs_py.entities import Entities
+from ha_perception import checkpoint as ckpt
+from ha_perception.api import Perception, PerceptionInputError, default_checkpoint
+from ha_perception.config import ModelConfig
+from ha_perception.dynamics import DynamicsConfig
+from ha_perception.mixture import MixtureDecoderConfig
+from ha_perception.slot_attention import SlotAttentionConfig
+from ha_perception.trainer import Trainer
+from ha_perception.train import train
+
+TINY = ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
+                   slots=SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16),
+                   decoder=MixtureDecoderConfig(hidden=16, layers=1),
+                   dynamics=DynamicsConfig(layers=1, heads=2, hidden=16))
+OPTS = {"batch_size": 2, "eval_interval": 2, "eval_episodes": 4, "threads": 1, "warmup_steps": 2}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    from ha_sim_bridge.dataset import generate
+
+    root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
+    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32, progress=False)
+    return root
+
+
+def _train(dataset, out, steps, **kw):
+    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps, **kw}, val=str(dataset),
+                 gen=str(dataset), progress=False, model_config=TINY)
+
+
+@pytest.fixture(scope="module")
+def run_dir(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    _train(dataset, out, 4)
+    return out
+
+
+def test_run_dir_contents(run_dir):
+    meta = json.loads((run_dir / "config.json").read_text())
+    assert meta["format"] == ckpt.FORMAT and meta["model"]["slots"]["slot_dim"] == 16
+    rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
+    assert [int(r["step"]) for r in rows] == [0, 2, 4]
+    assert all(0.0 <= float(r["fg_ari"]) <= 1.0 or r["fg_ari"] == "" for r in rows)
+    assert rows[-1]["loss_total"] and rows[-1]["isolate"] and rows[-1]["gen_identity"]
+    state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert state["step"] == 4 and set(state) == {"model", "optimizer", "step", "elapsed"}
+    weights = torch.load(run_dir / "model.pt", weights_only=True)
+    assert all(isinstance(v, torch.Tensor) for v in weights.values())
+
+
+def test_api_encode_images_and_videos(run_dir):
+    p = Perception.from_checkpoint(run_dir)
+    images = np.random.default_rng(0).integers(0, 256, (2, 40, 40, 3), dtype=np.uint8)  # resized to 16
+    ent = p.encode(images)
+    assert isinstance(ent, Entities)
+    assert ent.z.shape == (2, 3, 8) and ent.s.shape == (2, 3, 8) and ent.attn.shape == (2, 3, 16)
+    np.testing.assert_allclose(ent.attn.sum(1), 1.0, atol=1e-5)
+    again = p.encode(images)
+    np.testing.assert_array_equal(again.z, ent.z)  # seeded initial slots: reproducible
+    assert p.encode(images, num_slots=6, iterations=1).z.shape == (2, 6, 8)
+    videos = np.repeat(images[:, None], 3, axis=1)
+    ent_v = p.encode(videos, np.zeros((2, 2, 6), np.float32))
+    assert ent_v.z.shape == (2, 3, 3, 8) and ent_v.attn.shape == (2, 3, 3, 16)
+    with pytest.raises(PerceptionInputError):
+        p.encode(images.astype(np.float32))
+    with pytest.raises(PerceptionInputError):
+        p.encode(videos)  # actions missing
+    with pytest.raises(PerceptionInputError):
+        p.encode(videos, np.zeros((2, 3, 6), np.float32))
+
+
+def test_default_checkpoint_path():
+    path = default_checkpoint("block-rearrange")
+    assert path.parts[-4:] == ("ha_perception", "data", "checkpoints", "block-rearrange")
+
+
+def test_interrupted_run_resumes_to_the_same_weights(dataset, tmp_path, monkeypatch):
+    _train(dataset, tmp_path / "full", 6)
+    original = Trainer._train_step
+
+    def dies_at_step_4(self):
+        if self.step == 4:
+            raise KeyboardInterrupt  # killed mid-run, after the step-4 checkpoint
+        return original(self)
+
+    monkeypatch.setattr(Trainer, "_train_step", dies_at_step_4)
+    with pytest.raises(KeyboardInterrupt):
+        _train(dataset, tmp_path / "cut", 6, checkpoint_minutes=0.0)
+    assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)["step"] == 4
+    monkeypatch.setattr(Trainer, "_train_step", original)
+    _train(dataset, tmp_path / "cut", 6)
+    full = torch.load(tmp_path / "full" / "model.pt", weights_only=True)
+    cut = torch.load(tmp_path / "cut" / "model.pt", weights_only=True)
+    for key in full:
+        torch.testing.assert_close(cut[key], full[key], msg=key)
+    steps = [int(r["step"]) for r in csv.DictReader((tmp_path / "cut" / "metrics.csv").open())]
+    assert steps == [0, 2, 4, 6]
+
+
+def test_resume_with_another_config_is_refused(dataset, run_dir):
+    with pytest.raises(ckpt.CheckpointError, match="different configuration"):
+        _train(dataset, run_dir, 8, lr=1e-2)
+
+
+def _copy_run(run_dir, dest):
+    dest.mkdir()
+    for name in ("config.json", "model.pt"):
+        (dest / name).write_bytes((run_dir / name).read_bytes())
+    return dest
+
+
+def test_corrupt_checkpoints_raise_clear_errors(run_dir, tmp_path):
+    bad = _copy_run(run_dir, tmp_path / "garbage")
+    (bad / "model.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+        Perception.from_checkpoint(bad)
+    cut = _copy_run(run_dir, tmp_path / "truncated")
+    data = (cut / "model.pt").read_bytes()
+    (cut / "model.pt").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ckpt.CheckpointError):
+        Perception.from_checkpoint(cut)
+    pickled = _copy_run(run_dir, tmp_path / "pickled")
+    torch.save({"model": object()}, pickled / "model.pt")  # arbitrary pickle: refused by weights_only
+    with pytest.raises(ckpt.CheckpointError):
+        Perception.from_checkpoint(pickled)
+    with pytest.raises(ckpt.CheckpointError, match="does not exist"):
+        Perception.from_checkpoint(tmp_path / "nowhere.pt")
+    assert issubclass(ckpt.CheckpointError, ValueError)
+
+
+def test_mismatched_config_raises_clear_error(run_dir, tmp_path):
+    other = _copy_run(run_dir, tmp_path / "mismatch")
+    meta = json.loads((other / "config.json").read_text())
+    meta["model"]["slots"]["slot_dim"] = 32
+    meta["model"]["slots"]["z_dim"] = 16
+    (other / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ckpt.CheckpointError, match="does not match"):
+        Perception.from_checkpoint(other)
+    (other / "config.json").write_text("{broken")
+    with pytest.raises(ckpt.CheckpointError, match="corrupt"):
+        Perception.from_checkpoint(other)
+    (other / "config.json").unlink()
+    with pytest.raises(ckpt.CheckpointError, match="config.json"):
+        Perception.from_checkpoint(other)
+
+
+def test_cli_train_and_perceive(dataset, run_dir, tmp_path):
+    import imageio.v3 as iio
+
+    from ha_planner.cli import main
+
+    out = tmp_path / "cli-run"
+    rc = main(["train", "--env", "block-rearrange", "--data", str(dataset), "--config", "cpu", "--out", str(out),
+               "--steps", "1", "--batch-size", "1", "--eval-episodes", "2", "--no-progress"])
+    assert rc == 0 and (out / "model.pt").is_file()
+    assert json.loads((out / "config.json").read_text())["command"].startswith("ha train")
+    assert main(["train", "--env", "block-stack", "--data", str(dataset), "--out", str(out)]) == 2
+    image = np.zeros((32, 32, 3), np.uint8)
+    image[4:12, 4:12] = (200, 30, 30)
+    iio.imwrite(tmp_path / "x.png", image)
+    rc = main(["perceive", "--checkpoint", str(run_dir), "--image", str(tmp_path / "x.png"),
+               "--out", str(tmp_path / "masks.png"), "--scale", "2"])
+    assert rc == 0
+    assert iio.imread(tmp_path / "masks.png").shape == (64, (3 + 2) * 64, 3)
+    assert main(["perceive", "--checkpoint", str(tmp_path / "none"), "--image", str(tmp_path / "x.png"),
+                 "--out", str(tmp_path / "m.png")]) == 2
