@@ -37,7 +37,9 @@ class Trainer:
         if world > 1:
             from torch.nn.parallel import DistributedDataParallel
 
-            self.net = DistributedDataParallel(self.model)
+            # the dynamics is idle during the independent-image warm-up steps, so some
+            # parameters get no gradient on those steps
+            self.net = DistributedDataParallel(self.model, find_unused_parameters=True)
         self.total_steps = tc.steps
         if tc.epochs is not None and tc.steps is None:
             self.total_steps = int(tc.epochs * len(train_set) / (tc.batch_size * world))
