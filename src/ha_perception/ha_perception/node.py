@@ -18,21 +18,18 @@ bridge publishes ground truth on the same topics.
 """
 from __future__ import annotations
 
-import os
 import sys
 import threading
 import time
 from collections import deque
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 
 from ha_msgs_py import qos, topics
+from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import CodecError, entities_to_msg, msg_to_image, stamp_ns
 
 __all__ = ["PerceptionNode", "main"]
@@ -162,22 +159,7 @@ class PerceptionNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_perception perception --ros-args -p checkpoint:=/path/to/ckpt``."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PerceptionNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as exc:  # bad parameters at start-up
-        print(f"perception: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(PerceptionNode, "perception", args)
 
 
 

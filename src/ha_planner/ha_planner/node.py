@@ -21,21 +21,18 @@ choices: ``preset`` (paper | extended, ``ControlConfig.for_env``) with ``sample`
 """
 from __future__ import annotations
 
-import os
 import sys
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
+from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import CodecError, action_to_json, action_to_msg, msg_to_entities, msg_to_status, stamp_ns
 
 from .control import ControlConfig, HAPolicy
@@ -184,22 +181,7 @@ class PlannerNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_planner planner --ros-args -p mode:=auto``."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlannerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as exc:  # bad parameters at start-up
-        print(f"planner: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(PlannerNode, "planner", args)
 
 
 if __name__ == "__main__":

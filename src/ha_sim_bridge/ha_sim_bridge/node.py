@@ -31,6 +31,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
+from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import (
     CodecError, EpisodeStatus, entities_to_msg, image_to_msg, msg_to_action, msg_to_image, stamp_ns,
     status_to_msg,
@@ -176,22 +177,7 @@ class SimBridgeNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_sim_bridge sim_bridge --ros-args -p objects:=5``."""
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimBridgeNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, ParameterException) as exc:  # bad parameters at start-up
-        print(f"sim_bridge: error: {exc}", file=sys.stderr)
-        return 2
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(SimBridgeNode, "sim_bridge", args)
 
 
 if __name__ == "__main__":
