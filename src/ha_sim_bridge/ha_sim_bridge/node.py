@@ -16,16 +16,12 @@ take effect at the next reset (``republish_period`` at once).
 from __future__ import annotations
 
 import json
-import os
 import sys
 from dataclasses import fields, replace
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from std_srvs.srv import Trigger
