@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from ha_msgs_py.entities import Entities
 from ha_planner.evaluation import EvalConfig, episode_seed, evaluate, summarize
 from ha_planner.methods import MethodSpec, available_methods, get_method, register_method
 from ha_planner.report import ROW_KEYS, format_table, read_results
@@ -91,3 +92,49 @@ def test_table_layout_for_sweeps():
     table = format_table(rows)
     assert "| clusters | 4 | 5 |" in table and "| 16 | 0.50 ± 0.01 | 0.50 ± 0.01 |" in table
     assert json.loads(json.dumps(rows)) == rows
+
+
+class _RecordingPerception:
+    """Stands in for ha_perception.api.Perception: records the K of every encode call."""
+
+    def __init__(self):
+        self.calls = []
+
+    def encode(self, images, num_slots=None, iterations=None, seed=0):
+        self.calls.append((len(images), num_slots))
+        k = num_slots
+        return Entities(np.zeros((len(images), k, 2)), np.zeros((len(images), k, 2)), np.zeros((len(images), k, 4)))
+
+
+@pytest.mark.parametrize("fixed, objects, expected", [(None, 4, 5), (None, 7, 8), (6, 7, 6)])
+def test_dslate_source_uses_objects_plus_one_slots_unless_fixed(fixed, objects, expected):
+    from ha_planner.entity_sources import DslateSource
+
+    perception = _RecordingPerception()
+    source = DslateSource(perception, num_slots=fixed)
+    obs = {"image": np.zeros((8, 8, 3), np.uint8), "goal": np.zeros((8, 8, 3), np.uint8)}
+    info = {"colors": np.zeros((objects, 3))}
+    current, goal = source(obs, info)
+    current2, goal2 = source(obs, info)
+    assert current.num_slots == goal.num_slots == current2.num_slots == expected
+    assert perception.calls == [(2, expected), (1, expected)]  # the goal is encoded once per episode
+    source.reset()
+    source(obs, {"colors": np.zeros((objects + 1, 3))})
+    assert perception.calls[-1] == (2, fixed or objects + 2)
+
+
+def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
+    import os
+
+    import torch
+
+    from ha_planner.evaluation import limit_threads
+
+    before = torch.get_num_threads()
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    monkeypatch.setenv("OMP_NUM_THREADS", "0")
+    try:
+        assert limit_threads(4) == 2 and torch.get_num_threads() == 2 and os.environ["OMP_NUM_THREADS"] == "2"
+        assert limit_threads(16) == 1 and torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -57,26 +57,33 @@ class OracleSource:
 
 
 class DslateSource:
-    """dSLATE entities of ``obs["image"]`` and ``obs["goal"]`` (the goal encoded once per episode)."""
+    """dSLATE entities of ``obs["image"]`` and ``obs["goal"]`` (the goal encoded once per episode).
+
+    ``num_slots`` None: K = objects + 1 for each episode (the issue's default at inference).
+    """
 
     def __init__(self, perception, num_slots: int | None = None, iterations: int | None = None,
                  seed: int = 0) -> None:
         self.perception, self.num_slots, self.iterations, self.seed = perception, num_slots, iterations, seed
         self._goal: Entities | None = None
+        self._k = num_slots
 
     def reset(self) -> None:
         self._goal = None
 
-    def _encode(self, images: np.ndarray) -> Entities:
-        return self.perception.encode(images, num_slots=self.num_slots, iterations=self.iterations,
+    def _encode(self, images: np.ndarray, num_slots: int) -> Entities:
+        return self.perception.encode(images, num_slots=num_slots, iterations=self.iterations,
                                       seed=self.seed)
 
     def __call__(self, obs: dict, info: dict) -> tuple[Entities, Entities]:
         if self._goal is None:
-            both = self._encode(np.stack([obs["image"], obs["goal"]]))
+            # K = objects + 1 unless fixed: the scene's object count is the one thing taken from
+            # info, as the paper sets K per test scene (the pixels alone decide everything else)
+            self._k = self.num_slots if self.num_slots is not None else len(info["colors"]) + 1
+            both = self._encode(np.stack([obs["image"], obs["goal"]]), self._k)
             self._goal = both[1]
             return both[0], self._goal
-        return self._encode(obs["image"][None])[0], self._goal
+        return self._encode(obs["image"][None], self._k)[0], self._goal
 
 
 def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None):

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from .methods import MethodSpec, build_method
 
-__all__ = ["EvalConfig", "episode_seed", "run_episode", "evaluate", "summarize"]
+__all__ = ["EvalConfig", "episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
 
 
 @dataclass(frozen=True)
@@ -76,9 +77,23 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
 _WORKER: dict = {}
 
 
+def limit_threads(workers: int) -> int:
+    """Give each of ``workers`` processes an equal share of the cores for torch (and OpenMP).
+
+    Oversubscribed torch threads spin against each other: on the 2-core box one 32x32 dSLATE
+    encode took 3.3 ms with 1 thread and 313 ms with 2 threads beside a busy core.
+    """
+    n = max(1, (os.cpu_count() or 1) // max(1, workers))
+    os.environ["OMP_NUM_THREADS"] = str(n)  # read by torch when it is first imported here
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
+    return n
+
+
 def _init_worker(spec: MethodSpec, config: EvalConfig) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    limit_threads(config.workers)
     _WORKER.clear()
     _WORKER.update(spec=spec, config=config, method=build_method(spec), envs={})
 

@@ -195,8 +195,10 @@ def lloyd(x: np.ndarray, weights: np.ndarray, m: int, metric: str, rng: np.rando
     for it in range(1, max_iter + 1):
         new_labels, dist = nearest(x, c, metric, xs=xs)
         inertia = float((weights * (dist - low)).sum())
-        if np.array_equal(new_labels, labels) or (np.isfinite(prev) and prev - inertia <= tol * prev):
-            break  # a fixed point, or improvements below tol
+        # a fixed point, or changes below tol. Mean centroids need not lower a non-Euclidean
+        # inertia (a mean of masks is blurrier than its members), so a rise does not stop the loop
+        if np.array_equal(new_labels, labels) or (np.isfinite(prev) and abs(prev - inertia) <= tol * prev):
+            break
         labels, prev = new_labels, inertia
         mass = np.bincount(labels, weights=weights, minlength=m)
         sums = _cluster_sums(x, weights, labels, m)
