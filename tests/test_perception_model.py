@@ -150,3 +150,23 @@ def test_tiny_model_overfits_one_batch(kind):
     with torch.no_grad():
         last = model.losses(images, actions, 60)["total"].item()
     assert last < 0.6 * first, (first, last)
+
+
+def test_identity_loss_trains_z_to_name_the_filters_slots():
+    torch.manual_seed(0)
+    model = DSlate(tiny("conv"))
+    images = torch.randint(0, 256, (2, 3, 16, 16, 3), dtype=torch.uint8)
+    actions = torch.randn(2, 2, 6)
+    losses = model.losses(images, actions, step=0, identity_weight=1.0)
+    assert torch.isfinite(losses["identity"]) and losses["identity"].dim() == 0
+    assert "identity" not in model.losses(images, actions, step=0)  # the paper's losses by default
+    assert "identity" not in model.losses(images, actions, step=0, identity_weight=1.0, independent=True)
+    # the term alone is learnable: z of fresh last-frame slots come to pick out frame 0's slots
+    opt = torch.optim.Adam(model.parameters(), 3e-3)
+    first = losses["identity"].item()
+    for step in range(40):
+        loss = model.losses(images, actions, step, identity_weight=1.0)["identity"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.5 * first, (first, loss.item())

@@ -119,6 +119,27 @@ def test_resume_with_another_config_is_refused(dataset, run_dir):
         _train(dataset, run_dir, 8, lr=1e-2)
 
 
+def test_init_fine_tunes_from_another_runs_weights(dataset, run_dir, tmp_path, monkeypatch):
+    seen = {}
+    original = Trainer._train_step
+
+    def record_first(self):
+        seen.setdefault("start", {k: v.clone() for k, v in self.model.state_dict().items()})
+        return original(self)
+
+    monkeypatch.setattr(Trainer, "_train_step", record_first)
+    _train(dataset, tmp_path / "ft", 2, init=str(run_dir), identity_weight=1.0, independent_steps=0)
+    source = torch.load(run_dir / "model.pt", weights_only=True)
+    for key in source:
+        torch.testing.assert_close(seen["start"][key], source[key], msg=key)
+    rows = list(csv.DictReader((tmp_path / "ft" / "metrics.csv").open()))
+    assert rows[-1]["loss_identity"] != ""  # the identity term trained
+    with pytest.raises(ckpt.CheckpointError, match="different configuration"):
+        other = ModelConfig(**{**TINY.__dict__, "conv_hidden": 4})
+        train(dataset, tmp_path / "bad", "cpu", "block-rearrange", {**OPTS, "steps": 1, "init": str(run_dir)},
+              progress=False, model_config=other)
+
+
 def _copy_run(run_dir, dest):
     dest.mkdir()
     for name in ("config.json", "model.pt"):

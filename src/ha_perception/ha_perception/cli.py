@@ -32,6 +32,11 @@ def register(subparsers) -> None:
     opt.add_argument("--warmup-steps", type=int)
     opt.add_argument("--pred-weight", type=float)
     opt.add_argument("--consistency-weight", type=float)
+    opt.add_argument("--identity-weight", type=float,
+                     help="weight of the identity (align) InfoNCE term; 0 = the paper's losses")
+    opt.add_argument("--identity-temperature", type=float)
+    opt.add_argument("--independent-steps", type=int, help="first steps on independent frames (no dynamics)")
+    opt.add_argument("--init", help="fine-tune: start from this checkpoint's weights (same model config)")
     opt.add_argument("--seed", type=int)
     run = p.add_argument_group("bookkeeping")
     run.add_argument("--eval-interval", type=int, help="steps between held-out evaluations")
@@ -62,7 +67,8 @@ def run_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--env {args.env} but {args.data} holds {meta_env} data")
     overrides = {k: getattr(args, k) for k in (
         "steps", "minutes", "epochs", "batch_size", "lr", "warmup_steps", "pred_weight",
-        "consistency_weight", "seed", "eval_interval", "eval_episodes", "checkpoint_minutes", "threads")}
+        "consistency_weight", "identity_weight", "identity_temperature", "independent_steps", "init", "seed",
+        "eval_interval", "eval_episodes", "checkpoint_minutes", "threads")}
     command = _command_line(args)
     weights = train(args.data, args.out, args.config, args.env, overrides, args.val, args.gen,
                     progress=not args.no_progress, command=command)

@@ -18,10 +18,12 @@ Losses over whole videos (App. B.1): the dVAE's pixel MSE (only it trains the dV
 loss of every posterior h_t (token CE for SLATE's decoder, pixel MSE for the mixture decoder), a
 decoder loss of every prior ĥ_{t+1} weighted by ``pred_weight``, and a consistency term
 Σ_d (h_{t+1} − ĥ_{t+1})² weighted by ``consistency_weight`` that trains the dynamics toward what
-slot attention then infers and keeps z steady along a video.
+slot attention then infers and keeps z steady along a video. Beyond the paper, an optional
+identity term (``identity_weight``, :meth:`DSlate.identity_loss`) trains z for Alg. 2's align.
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -130,16 +132,20 @@ class DSlate(nn.Module):
 
     # ---- training ------------------------------------------------------------------------
     def forward(self, images: torch.Tensor, actions: torch.Tensor, step: int, pred_weight: float = 0.0,
-                consistency_weight: float = 1.0, independent: bool = False) -> dict[str, torch.Tensor]:
+                consistency_weight: float = 1.0, independent: bool = False,
+                identity_weight: float = 0.0, identity_temperature: float = 0.1) -> dict[str, torch.Tensor]:
         """Same as :meth:`losses` (``forward`` is what DistributedDataParallel wraps)."""
-        return self.losses(images, actions, step, pred_weight, consistency_weight, independent)
+        return self.losses(images, actions, step, pred_weight, consistency_weight, independent, identity_weight,
+                           identity_temperature)
 
     def losses(self, images: torch.Tensor, actions: torch.Tensor, step: int, pred_weight: float = 0.0,
-               consistency_weight: float = 1.0, independent: bool = False) -> dict[str, torch.Tensor]:
+               consistency_weight: float = 1.0, independent: bool = False,
+               identity_weight: float = 0.0, identity_temperature: float = 0.1) -> dict[str, torch.Tensor]:
         """images uint8 [B, T, H, W, 3], actions [B, T-1, A] -> named scalar losses with "total".
 
         With ``independent`` every frame starts from fresh Gaussian slots (no dynamics): the
         warm-up phase in which slot attention learns to segment before it learns to track.
+        ``identity_weight`` > 0 adds :meth:`identity_loss` (after the warm-up only).
         """
         b, t = images.shape[:2]
         x = self.prepare(images).flatten(0, 1)  # [M, 3, S, S]
@@ -166,8 +172,38 @@ class DSlate(nn.Module):
                 later = target.unflatten(0, (b, t))[:, 1:].flatten(0, 1)
                 losses["pred"] = self.decoder.loss(later, priors.flatten(0, 1))
                 total = total + pred_weight * losses["pred"]
+            if identity_weight > 0:
+                losses["identity"] = self.identity_loss(obs["inputs"].unflatten(0, (b, t))[:, -1],
+                                                        slots[:, 0], out["attn"][:, -1], identity_temperature)
+                total = total + identity_weight * losses["identity"]
         losses["total"] = total
         return losses
+
+    def identity_loss(self, last_inputs: torch.Tensor, first_slots: torch.Tensor,
+                      last_attn: torch.Tensor, temperature: float = 0.1) -> torch.Tensor:
+        """Alg. 2's align, trained: z from fresh slots on the last frame must name frame 0's objects.
+
+        The filter keeps slot k on one object along the video, so it says which object each
+        slot of an independent encoding of the last frame is (Hungarian on attention overlap
+        with the filter's last-frame slots). Objects have moved since frame 0, so a softmax over
+        -||z_i - z_j^0||² / temperature toward the filter's slot j (InfoNCE over the K slots)
+        pushes z to carry what stays the same: the identity that current-to-goal alignment needs.
+        The temperature matters: z of distinct objects lie ~0.35 apart, so -d² alone gives
+        near-uniform logits (the loss then stayed at chance in a 20-minute run).
+        last_inputs [B, N, E], first_slots [B, K, D], last_attn [B, K, N] -> scalar.
+        """
+        from scipy.optimize import linear_sum_assignment
+
+        b, k = first_slots.shape[:2]
+        dz = self.cfg.slots.z_dim
+        fresh, attn = self.slot_attention(last_inputs, self.slot_attention.initial_slots(b, k).to(last_inputs))
+        with torch.no_grad():
+            overlap = torch.einsum("bkn,bjn->bkj", attn, last_attn).float().cpu().numpy()
+        target = torch.as_tensor(np.stack([linear_sum_assignment(-o)[1] for o in overlap]),
+                                 device=last_inputs.device)  # [B, K]: fresh slot i is the filter's slot target[i]
+        with torch.autocast(device_type=last_inputs.device.type, enabled=False):
+            d = torch.cdist(fresh[..., :dz].float(), first_slots[..., :dz].float()) ** 2  # [B, K, K]
+            return F.cross_entropy(-d.flatten(0, 1) / temperature, target.flatten())
 
     def param_groups(self, lr: float, dvae_lr: float) -> list[dict]:
         """Adam groups: the dVAE at its own lr without warmup (Table 5), the rest at ``lr``."""

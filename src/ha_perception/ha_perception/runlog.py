@@ -9,7 +9,7 @@ __all__ = ["COLUMNS", "RunLog"]
 
 COLUMNS = (
     "step", "minutes", "images", "lr", "tau",
-    "loss_total", "loss_recon", "loss_consistency", "loss_pred", "loss_dvae_mse",
+    "loss_total", "loss_recon", "loss_consistency", "loss_pred", "loss_dvae_mse", "loss_identity",
     "fg_ari", "fg_ari_px", "isolate", "isolate_s", "identity",
     "gen_fg_ari", "gen_fg_ari_px", "gen_isolate", "gen_isolate_s", "gen_identity", "eval_seconds",
 )

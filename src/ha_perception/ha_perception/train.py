@@ -38,6 +38,9 @@ class TrainConfig:
     grad_clip: float = 1.0  #: clipping by the infinity norm of the gradients (SLATE)
     pred_weight: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
     consistency_weight: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
+    identity_weight: float = 0.0  #: InfoNCE of fresh last-frame z against frame 0's (DSlate.identity_loss)
+    identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
+    init: str | None = None  #: start from these weights (a checkpoint dir or model.pt): fine-tuning
     independent_steps: int = 0  #: first steps with every frame from fresh slots (no dynamics)
     steps: int | None = None  #: stop after this many steps ...
     minutes: float | None = None  #: ... or this much training wall-clock, whichever first

@@ -32,6 +32,8 @@ class Trainer:
         self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)), torch.from_numpy(acts.std(0)))
         self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
         self.step, self.elapsed = 0, 0.0
+        if tc.init and not (self.out / ckpt.TRAINING_STATE).exists():
+            self._init_from(tc.init, model_cfg)
         self._resume()
         self.net = self.model
         if world > 1:
@@ -48,6 +50,15 @@ class Trainer:
         self.log = RunLog(self.out, self.step) if rank == 0 else None
 
     # ---- state ---------------------------------------------------------------------------
+    def _init_from(self, path: str, model_cfg: ModelConfig) -> None:
+        """Fine-tuning: the weights of another run (same model config), a fresh optimiser at step 0."""
+        from .config import config_to_dict
+
+        model, meta = ckpt.load_model(path)
+        if meta.get("model") != config_to_dict(model_cfg):
+            raise ckpt.CheckpointError(f"--init {path} holds a model with a different configuration")
+        self.model.load_state_dict(model.state_dict())
+
     def _resume(self) -> None:
         path = self.out / ckpt.TRAINING_STATE
         if not path.exists():
@@ -102,7 +113,8 @@ class Trainer:
         torch.manual_seed(tc.seed * 1_000_003 + self.step * self.world + self.rank)
         self._set_lr()
         losses = self.net(torch.from_numpy(batch["images"]), torch.from_numpy(batch["actions"]), self.step,
-                          tc.pred_weight, tc.consistency_weight, self.step < tc.independent_steps)
+                          tc.pred_weight, tc.consistency_weight, self.step < tc.independent_steps,
+                          tc.identity_weight, tc.identity_temperature)
         self.opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip, norm_type=float("inf"))
