@@ -202,3 +202,13 @@ def test_cli_train_and_perceive(dataset, run_dir, tmp_path):
     assert iio.imread(tmp_path / "masks.png").shape == (64, (3 + 2) * 64, 3)
     assert main(["perceive", "--checkpoint", str(tmp_path / "none"), "--image", str(tmp_path / "x.png"),
                  "--out", str(tmp_path / "m.png")]) == 2
+
+
+def test_recorded_train_command_keeps_zero_values():
+    import argparse
+
+    from ha_perception.cli import _command_line
+
+    args = argparse.Namespace(env="block-rearrange", independent_steps=0, lr=None, no_progress=False,
+                              init="out/run", func=print)
+    assert _command_line(args) == "ha train --env block-rearrange --independent-steps 0 --init out/run"

@@ -80,7 +80,7 @@ def _command_line(args: argparse.Namespace) -> str:
     """The ``ha train`` command that reproduces (or resumes) this run, recorded in config.json."""
     words = ["ha", "train"]
     for key, value in vars(args).items():
-        if key in ("func", "command") or value in (None, False):
+        if key in ("func", "command") or value is None or value is False:  # 0 is a value
             continue
         flag = "--" + key.replace("_", "-")
         words += [flag] if value is True else [flag, str(value)]
