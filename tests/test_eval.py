@@ -136,5 +136,7 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
     try:
         assert limit_threads(4) == 2 and torch.get_num_threads() == 2 and os.environ["OMP_NUM_THREADS"] == "2"
         assert limit_threads(16) == 1 and torch.get_num_threads() == 1
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")  # the user's cap wins over the fair share
+        assert limit_threads(1) == 1 and torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
