@@ -7,6 +7,8 @@ from ha_planner.baselines.cem import CEMConfig, CEMError, optimize
 from ha_planner.baselines.mgs import MonolithicGraph, build_monolithic_graph, set_keys
 from ha_planner.baselines.relabel import goal_stack, relabelled_transitions, to_replay_buffer
 
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
 LOW = np.array([-0.2, -0.2, 0.0, -0.4, -0.4, -0.08], np.float32)
 HIGH = np.array([0.2, 0.2, 0.08, 0.4, 0.4, 0.08], np.float32)
 
@@ -134,7 +136,6 @@ def test_replay_buffer_samples_goal_stacked_transitions():
 def test_offline_rl_trains_scales_actions_and_roundtrips(method, tmp_path):
     from ha_planner.baselines.offline_rl import OfflineRLConfig, load_agent, train
 
-    torch.set_num_threads(1)
     images, actions = _videos(e=4)
     cfg = OfflineRLConfig(method=method, batch_size=8, feature_size=32)
     algo = train(cfg, images, actions, LOW, HIGH, steps=10, out=tmp_path, log_every=5, progress=False)
@@ -214,7 +215,6 @@ def assets(tmp_path_factory):
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
 
-    torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("baselines")
     ds = generate("block-rearrange", root / "data", episodes=30, num_objects=3, progress=False)
     arrays = ds.load()

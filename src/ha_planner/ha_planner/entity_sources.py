@@ -59,7 +59,7 @@ class OracleSource:
 class DslateSource:
     """dSLATE entities of ``obs["image"]`` and ``obs["goal"]`` (the goal encoded once per episode).
 
-    ``num_slots`` None: K = objects + 1 for each episode (the issue's default at inference).
+    ``num_slots`` None: K = objects + 1 for each episode (the default K at inference).
     """
 
     def __init__(self, perception, num_slots: int | None = None, iterations: int | None = None,
