@@ -46,6 +46,9 @@ def test_presets_follow_table5():
     assert stack.image_size == 96 and train_stack["lr"] == 3e-4
     cpu, _ = named_config("cpu", "block-rearrange")
     assert cpu.slots.z_dim == cpu.slots.s_dim and cpu.infer_iterations == 7
+    sides = {env: named_config("cpu", env)[0].image_size
+             for env in ("block-rearrange", "block-stack", "tabletop-rearrange")}
+    assert sides == {"block-rearrange": 32, "block-stack": 48, "tabletop-rearrange": 64}
 
 
 def test_tau_cosine_anneal():

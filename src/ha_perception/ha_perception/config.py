@@ -84,14 +84,21 @@ def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     return model, train
 
 
+#: input side of the ``cpu`` preset per env (default 32)
+CPU_IMAGE_SIZE = {"block-stack": 48, "tabletop-rearrange": 64}
+
+
 def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     # Half-resolution input with 2x2 tokens keeps the paper's token grid (the camera image / 4,
     # 16x16 at 64x64) at a quarter of the encoder cost; the mixture decoder reconstructs the
     # frame at token resolution (out_patch=1), and slot attention is differentiated implicitly,
     # which escaped the symmetric plateau where backpropagating through the iterations did not
-    # (probes on block-rearrange, see the checkpoint's README).
+    # (probes on block-rearrange, see the checkpoint's README). The side is set per env so that an
+    # object covers a few tokens: block-rearrange's cubes are ~5 px at 32x32; tabletop's objects
+    # are half that size, and at 32x32 no slot broke symmetry (held-out FG-ARI 0.12 after 3750
+    # steps), so tabletop keeps the camera's 64x64 (a 32x32 token grid, ~4x the cost per step).
     model = ModelConfig(
-        image_size=48 if env == "block-stack" else 32,
+        image_size=CPU_IMAGE_SIZE.get(env, 32),
         patch=2,
         encoder="conv",
         token_dim=64,
