@@ -319,3 +319,15 @@ def test_report_puts_every_method_side_by_side_with_the_paper(tmp_path):
     assert "0.500 ± 0.010 (paper 0.94)" in lines[1] and "| 0.40 |" in lines[1]  # 4 s x 2 workers / 20 episodes
     assert write_comparison(rows, tmp_path / "comparison.md").read_text().count("| BC |") == 1
     assert (tmp_path / "comparison.png").stat().st_size > 0
+
+
+def test_report_keeps_a_non_paper_preset_apart_from_the_paper_row():
+    from ha_planner.baselines.report import markdown_tables
+
+    rows = [{"env": "tabletop-rearrange", "method": "ha", "entities": "oracle", "setting": "complete",
+             "objects": 4, "mean": mean, "se": 0.0, "episodes": 10, "seeds": 1, "wall_s": 1.0, "preset": preset}
+            for mean, preset in ((0.32, "paper"), (0.99, "extended"))]
+    lines = [line for line in markdown_tables(rows).splitlines() if line.startswith("| HA")]
+    assert lines == [line for line in lines if "(paper 0.64)" in line] and len(lines) == 2
+    assert lines[0].startswith("| HA (ours) [oracle] | 0.320") and lines[1].startswith(
+        "| HA (ours) [oracle] *preset extended* | 0.990")

@@ -69,11 +69,15 @@ def _label(method: str, entities: str, variant: str = "") -> str:
 def combine(rows: list[dict]) -> dict:
     """{(env, setting): {(method, entities, variant): {objects: row}}}; a later row replaces an earlier one.
 
-    ``variant`` is the harness's note of a non-default graph / checkpoint / option ("" if none).
+    ``variant`` is the harness's note of a non-default graph / checkpoint / option, plus the control
+    preset when it is not the paper's ("" if neither), so an ``--preset extended`` run gets its own
+    row instead of replacing the paper's Alg. 2.
     """
     out: dict = defaultdict(lambda: defaultdict(dict))
     for r in rows:
-        key = (r["method"], r["entities"], str(r.get("variant") or ""))
+        preset = r.get("preset")
+        notes = [str(r.get("variant") or ""), f"preset {preset}" if preset not in (None, "paper") else ""]
+        key = (r["method"], r["entities"], ", ".join(n for n in notes if n))
         out[(r["env"], r["setting"])][key][int(r["objects"])] = r
     return out
 
