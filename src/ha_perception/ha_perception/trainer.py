@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from . import checkpoint as ckpt
-from .config import ModelConfig
+from .config import ModelConfig, config_to_dict
 from .evaluate import evaluate
 from .model import DSlate
 from .runlog import RunLog
@@ -52,8 +52,6 @@ class Trainer:
     # ---- state ---------------------------------------------------------------------------
     def _init_from(self, path: str, model_cfg: ModelConfig) -> None:
         """Fine-tuning: the weights of another run (same model config), a fresh optimiser at step 0."""
-        from .config import config_to_dict
-
         model, meta = ckpt.load_model(path)
         if meta.get("model") != config_to_dict(model_cfg):
             raise ckpt.CheckpointError(f"--init {path} holds a model with a different configuration")

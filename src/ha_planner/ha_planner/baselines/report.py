@@ -15,6 +15,8 @@ import os
 from collections import defaultdict
 from pathlib import Path
 
+from ..plots import row_extras
+
 __all__ = ["METHOD_ORDER", "PAPER", "combine", "markdown_tables", "write_comparison"]
 
 #: the paper's tables (mean, se) for 4..7 objects; keys (env, setting) use this project's env names
@@ -69,15 +71,15 @@ def _label(method: str, entities: str, variant: str = "") -> str:
 def combine(rows: list[dict]) -> dict:
     """{(env, setting): {(method, entities, variant): {objects: row}}}; a later row replaces an earlier one.
 
-    ``variant`` is the harness's note of a non-default graph / checkpoint / option, plus the control
-    preset when it is not the paper's ("" if neither), so an ``--preset extended`` run gets its own
-    row instead of replacing the paper's Alg. 2.
+    ``variant`` names what else sets the row apart (:func:`ha_planner.plots.row_extras`: a non-paper
+    preset, the harness's variant of graph / checkpoint / option, action noise, horizon; "" if
+    none), so e.g. an ``--preset extended`` run gets its own row instead of replacing Alg. 2's.
     """
     out: dict = defaultdict(lambda: defaultdict(dict))
     for r in rows:
-        preset = r.get("preset")
-        notes = [str(r.get("variant") or ""), f"preset {preset}" if preset not in (None, "paper") else ""]
-        key = (r["method"], r["entities"], ", ".join(n for n in notes if n))
+        extras = row_extras(r).items()
+        variant = ", ".join(str(v) if k == "variant" else f"{k} {v}" for k, v in extras)
+        key = (r["method"], r["entities"], variant)
         out[(r["env"], r["setting"])][key][int(r["objects"])] = r
     return out
 
