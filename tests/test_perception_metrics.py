@@ -1,8 +1,8 @@
-"""Ground-truth metrics of dSLATE: FG-ARI, isolate accuracy, identity accuracy (by hand)."""
+"""Ground-truth metrics of dSLATE: FG-ARI, isolate accuracy, align accuracy (by hand)."""
 import numpy as np
 import pytest
 
-from ha_perception.metrics import (cover_slots, fg_ari, identity_accuracy, isolate_accuracy,
+from ha_perception.metrics import (align_accuracy, cover_slots, fg_ari, isolate_accuracy,
                                    upsample_masks)
 
 
@@ -56,12 +56,51 @@ def test_isolate_and_cover():
     assert isolate_accuracy(before, after, np.array([0])) == 0.0
 
 
-def test_identity_accuracy_hungarian_on_z():
-    z_a = np.array([[[1.0, 0, 0], [0, 1, 0], [0, 0, 1]]])
-    z_b = z_a[:, [2, 0, 1]]  # slots reordered in the second image
-    cover_a = np.array([[0, 1, 2]])
-    cover_b = np.array([[1, 2, 0]])  # object o sits in slot cover_b[o] of image b
-    assert identity_accuracy(z_a, z_b, cover_a, cover_b) == 1.0
-    assert identity_accuracy(z_a, z_b, cover_a, np.array([[0, 1, 2]])) == 0.0
+def test_align_accuracy_hungarian_on_z():
+    z_cur = np.array([[[1.0, 0, 0], [0, 1, 0], [0, 0, 1]]])
+    z_goal = z_cur[:, [2, 0, 1]]  # slots reordered in the goal image
+    cover_cur = np.array([[0, 1, 2]])
+    cover_goal = np.array([[1, 2, 0]])  # object o sits in slot cover_goal[o] of the goal image
+    assert align_accuracy(z_cur, z_goal, cover_cur, cover_goal) == 1.0
+    assert align_accuracy(z_cur, z_goal, cover_cur, np.array([[0, 1, 2]])) == 0.0
     # two objects in one slot never count as aligned
-    assert identity_accuracy(z_a, z_a, np.array([[0, 0, 2]]), np.array([[0, 0, 2]])) == pytest.approx(1 / 3)
+    assert align_accuracy(z_cur, z_cur, np.array([[0, 0, 2]]), np.array([[0, 0, 2]])) == pytest.approx(1 / 3)
+    # only the scored objects count: object 2 is wrong, the others right
+    assert align_accuracy(z_cur, z_cur, cover_cur, np.array([[0, 1, 0]]), np.array([[True, True, False]])) == 1.0
+    assert align_accuracy(z_cur, z_cur, cover_cur, np.array([[0, 1, 0]])) == pytest.approx(2 / 3)
+
+
+def test_align_accuracy_uses_the_cost_of_control_align():
+    """Euclidean, not cosine: these z pair differently under the two costs."""
+    from ha_msgs_py.entities import Entities
+    from ha_planner.control import align
+
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        zc, zg = rng.normal(size=(2, 5, 3)) * rng.uniform(0.2, 3.0, size=(2, 5, 1))
+        empty = np.zeros((5, 0), np.float32)
+        perm = align(Entities(zc.astype(np.float32), empty, empty), Entities(zg.astype(np.float32), empty, empty))
+        # goal slot k holds object k; the metric says which current slot it must pair with
+        assert align_accuracy(zc[None], zg[None], perm[None], np.arange(5)[None]) == 1.0
+
+
+def test_align_accuracy_oracle_entities_one_shuffled_chance():
+    from ha_sim_bridge.envs import make_env
+    from ha_sim_bridge.oracle import current_entities, goal_entities
+
+    env = make_env("block-rearrange", num_objects=4)
+    rng = np.random.default_rng(1)
+    right, shuffled = [], []
+    for seed in range(40):
+        _, info = env.reset(seed=seed)
+        cur, goal = current_entities(info), goal_entities(info)
+        objects_cur = (info["segmentation"][None] == np.arange(4)[:, None, None]).reshape(4, -1)
+        objects_goal = (info["goal_segmentation"][None] == np.arange(4)[:, None, None]).reshape(4, -1)
+        token = lambda m: m.reshape(4, 16, 4, 16, 4).mean((2, 4)).reshape(4, -1)  # noqa: E731
+        cc = cover_slots(cur.attn[None], token(objects_cur)[None])
+        cg = cover_slots(goal.attn[None], token(objects_goal)[None])
+        right.append(align_accuracy(cur.z[None], goal.z[None], cc, cg))
+        shuffled.append(align_accuracy(cur.z[None], rng.permutation(goal.z)[None], cc, cg))
+    env.close()
+    assert np.mean(right) == 1.0
+    assert np.mean(shuffled) < 0.35  # chance is 1/5 with K = 5 slots

@@ -44,11 +44,13 @@ def test_presets_follow_table5():
     assert (train["batch_size"], train["lr"], train["warmup_steps"]) == (32, 2e-4, 30000)
     stack, train_stack = named_config("paper", "block-stack")
     assert stack.image_size == 96 and train_stack["lr"] == 3e-4
-    cpu, _ = named_config("cpu", "block-rearrange")
-    assert cpu.slots.z_dim == cpu.slots.s_dim and cpu.infer_iterations == 7
-    sides = {env: named_config("cpu", env)[0].image_size
+    cpu, cpu_train = named_config("cpu", "block-rearrange")
+    # spatial slots: z is the slot vector, s = (p, 1 - p) the slot's position
+    assert cpu.spatial.enabled and cpu.decoder.kind == "relative" and cpu.infer_iterations == 7
+    assert (cpu.slots.z_dim, cpu.slots.s_dim) == (64, 4) and cpu_train["identity_weight"] > 0
+    sides = {env: (named_config("cpu", env)[0].image_size, named_config("cpu", env)[0].grid)
              for env in ("block-rearrange", "block-stack", "tabletop-rearrange")}
-    assert sides == {"block-rearrange": 32, "block-stack": 48, "tabletop-rearrange": 64}
+    assert sides == {"block-rearrange": (32, 32), "block-stack": (32, 32), "tabletop-rearrange": (64, 32)}
 
 
 def test_tau_cosine_anneal():

@@ -52,8 +52,8 @@ def test_run_dir_contents(run_dir):
     assert meta["format"] == ckpt.FORMAT and meta["model"]["slots"]["slot_dim"] == 16
     rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
     assert [int(r["step"]) for r in rows] == [0, 2, 4]
-    assert all(0.0 <= float(r["fg_ari"]) <= 1.0 or r["fg_ari"] == "" for r in rows)
-    assert rows[-1]["loss_total"] and rows[-1]["isolate"] and rows[-1]["gen_identity"]
+    assert all(0.0 <= float(r["fg_ari"]) <= 1.0 and 0.0 <= float(r["fg_ari_tok"]) <= 1.0 for r in rows)
+    assert rows[-1]["loss_total"] and rows[-1]["isolate"] and rows[-1]["gen_align"]
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert state["step"] == 4 and set(state) == {"model", "optimizer", "step", "elapsed"}
     weights = torch.load(run_dir / "model.pt", weights_only=True)
@@ -207,3 +207,31 @@ def test_recorded_train_command_keeps_zero_values():
     args = argparse.Namespace(env="block-rearrange", independent_steps=0, lr=None, no_progress=False,
                               init="out/run", func=print)
     assert _command_line(args) == "ha train --env block-rearrange --independent-steps 0 --init out/run"
+
+
+def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path):
+    """The cpu preset (spatial slots) end to end on a tiny size: the median background is saved
+    with the weights, the track and identity terms are logged, and a rerun resumes."""
+    import dataclasses
+
+    from ha_perception.config import named_config
+
+    cfg, _ = named_config("cpu", "block-rearrange")
+    tiny = dataclasses.replace(cfg, image_size=16, conv_hidden=8, token_dim=16,
+                               slots=dataclasses.replace(cfg.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16),
+                               decoder=dataclasses.replace(cfg.decoder, hidden=8, layers=1),
+                               dynamics=dataclasses.replace(cfg.dynamics, layers=1, heads=2, hidden=16))
+    out = tmp_path / "spatial"
+    run = lambda steps: train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps}, val=str(dataset),  # noqa: E731
+                              gen=str(dataset), progress=False, model_config=tiny)
+    run(2)
+    model, _ = ckpt.load_model(out)
+    from ha_perception.videos import load_videos
+
+    frames = torch.from_numpy(load_videos(dataset).arrays["images"].reshape(-1, 32, 32, 3))
+    median = model.prepare(frames).median(0).values
+    assert torch.allclose(model.background, median, atol=1 / 255)  # all 18 frames: fewer than the sample size
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert rows[-1]["loss_track"] != "" and rows[-1]["loss_identity"] != ""
+    run(4)
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4

@@ -79,9 +79,7 @@ class Perception:
         it = self.model.cfg.infer_iterations if iterations is None else int(iterations)
         gen = torch.Generator().manual_seed(int(seed))
         with torch.inference_mode():
-            b, t = x.shape[:2]
-            obs = self.model.observe(self.model.prepare(x).flatten(0, 1))
-            out = self.model.filter(obs["inputs"].unflatten(0, (b, t)), a, k, it, gen)
+            out = self.model.encode(x, a, k, it, gen)
         slots, attn = out["slots"].numpy(), out["attn"].numpy()
         if not video:
             slots, attn = slots[:, 0], attn[:, 0]

@@ -35,7 +35,11 @@ def register(subparsers) -> None:
     opt.add_argument("--identity-weight", type=float,
                      help="weight of the identity (align) InfoNCE term; 0 = the paper's losses")
     opt.add_argument("--identity-temperature", type=float)
+    opt.add_argument("--track-weight", type=float,
+                     help="spatial slots: weight of the term that trains the dynamics toward the next frame's slots")
     opt.add_argument("--independent-steps", type=int, help="first steps on independent frames (no dynamics)")
+    opt.add_argument("--model", action="append", metavar="KEY=VALUE", dest="model_overrides",
+                     help="change one field of the preset's model config, e.g. spatial.rel_hidden=0 (repeatable)")
     opt.add_argument("--init", help="fine-tune: start from this checkpoint's weights (same model config)")
     opt.add_argument("--seed", type=int)
     run = p.add_argument_group("bookkeeping")
@@ -67,11 +71,11 @@ def run_train(args: argparse.Namespace) -> int:
         raise ValueError(f"--env {args.env} but {args.data} holds {meta_env} data")
     overrides = {k: getattr(args, k) for k in (
         "steps", "minutes", "epochs", "batch_size", "lr", "warmup_steps", "pred_weight",
-        "consistency_weight", "identity_weight", "identity_temperature", "independent_steps", "init", "seed",
+        "consistency_weight", "identity_weight", "identity_temperature", "track_weight", "independent_steps", "init", "seed",
         "eval_interval", "eval_episodes", "checkpoint_minutes", "threads")}
     command = _command_line(args)
     weights = train(args.data, args.out, args.config, args.env, overrides, args.val, args.gen,
-                    progress=not args.no_progress, command=command)
+                    progress=not args.no_progress, command=command, model_overrides=args.model_overrides)
     print(f"weights: {weights}")
     return 0
 
@@ -82,8 +86,9 @@ def _command_line(args: argparse.Namespace) -> str:
     for key, value in vars(args).items():
         if key in ("func", "command") or value is None or value is False:  # 0 is a value
             continue
-        flag = "--" + key.replace("_", "-")
-        words += [flag] if value is True else [flag, str(value)]
+        flag = "--model" if key == "model_overrides" else "--" + key.replace("_", "-")
+        for item in value if isinstance(value, list) else [value]:
+            words += [flag] if item is True else [flag, str(item)]
     return " ".join(shlex.quote(w) for w in words)
 
 

@@ -22,8 +22,10 @@ from .dvae import DVAEConfig
 from .dynamics import DynamicsConfig
 from .mixture import MixtureDecoderConfig
 from .slot_attention import SlotAttentionConfig
+from .spatial import STATE_DIM, RelativeDecoderConfig, SpatialConfig
 
-__all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict", "model_config_from_dict"]
+__all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict", "model_config_from_dict",
+           "override_model"]
 
 CONFIG_NAMES = ("paper", "cpu")
 PATCH = 4  #: "Image Tokens = Image Size / 4" (Table 5): the dVAE's patch side
@@ -44,9 +46,12 @@ class ModelConfig:
     dropout: float = 0.1  #: after the token embedding (Table 5)
     conv_hidden: int = 64  #: "conv" encoder: channels
     conv_layers: int = 1  #: "conv" encoder: 5x5 conv layers on the token grid after the downsampling
+    conv_kernel: int = 5  #: "conv" encoder: kernel side of its convolutions
     dvae: DVAEConfig = field(default_factory=DVAEConfig)
     slots: SlotAttentionConfig = field(default_factory=SlotAttentionConfig)
-    decoder: TransformerDecoderConfig | MixtureDecoderConfig = field(default_factory=TransformerDecoderConfig)
+    decoder: TransformerDecoderConfig | MixtureDecoderConfig | RelativeDecoderConfig = field(
+        default_factory=TransformerDecoderConfig)
+    spatial: SpatialConfig = field(default_factory=SpatialConfig)  #: spatial slots seeded at foreground blobs
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     infer_iterations: int = 7  #: slot-attention iterations when building the buffer (App. B.2)
 
@@ -61,6 +66,13 @@ class ModelConfig:
         needs_tokens = self.decoder.kind == "transformer" or getattr(self.decoder, "target", "") == "tokens"
         if needs_tokens and self.encoder != "dvae":
             raise ConfigError("a token-level decoder needs the dVAE encoder")
+        if self.spatial.enabled != (self.decoder.kind == "relative"):
+            raise ConfigError("spatial slots and the relative decoder go together")
+        if self.spatial.enabled and (self.encoder != "conv" or self.slots.s_dim != STATE_DIM):
+            raise ConfigError(f"spatial slots need the conv encoder and a state of width {STATE_DIM} "
+                              f"(slot_dim = z_dim + {STATE_DIM}), got {self.encoder} and {self.slots.s_dim}")
+        if self.conv_kernel % 2 == 0:
+            raise ConfigError(f"conv_kernel must be odd, got {self.conv_kernel}")
 
     @property
     def grid(self) -> int:
@@ -84,35 +96,38 @@ def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     return model, train
 
 
-#: input side of the ``cpu`` preset per env (default 32)
-CPU_IMAGE_SIZE = {"block-stack": 48, "tabletop-rearrange": 64}
+#: input side and token patch of the ``cpu`` preset per env: objects span a few tokens
+CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearrange": (64, 2)}
 
 
 def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
-    # Half-resolution input with 2x2 tokens keeps the paper's token grid (the camera image / 4,
-    # 16x16 at 64x64) at a quarter of the encoder cost; the mixture decoder reconstructs the
-    # frame at token resolution (out_patch=1), and slot attention is differentiated implicitly,
-    # which escaped the symmetric plateau where backpropagating through the iterations did not
-    # (probes on block-rearrange, see the checkpoint's README). The side is set per env so that an
-    # object covers a few tokens: block-rearrange's cubes are ~5 px at 32x32; tabletop's objects
-    # are half that size, and at 32x32 no slot broke symmetry (held-out FG-ARI 0.12 after 3750
-    # steps), so tabletop keeps the camera's 64x64 (a 32x32 token grid, ~4x the cost per step).
+    # The paper's filter (slot attention, h = (z, s) with z copied, a transformer dynamics
+    # predicting s from the action) with spatial slots seeded at foreground blobs (spatial.py):
+    # the background is the training frames' median, each object slot has a position and a
+    # spread, z is read in slot-relative coordinates and s is the position. The masks are at
+    # the input's pixel resolution on the block tasks (patch 1; a token is 2 camera pixels) and
+    # at 2x2 input pixels on tabletop, whose 64x64 input keeps its ~5-pixel objects a few tokens
+    # wide. Reconstruction runs through slot attention's own masks, so it trains them directly.
+    side, patch = CPU_INPUT.get(env, (32, 1))
+    z_dim = 64
     model = ModelConfig(
-        image_size=CPU_IMAGE_SIZE.get(env, 32),
-        patch=2,
+        image_size=side,
+        patch=patch,
         encoder="conv",
         token_dim=64,
         dropout=0.0,
-        conv_hidden=64,
-        conv_layers=1,
-        slots=SlotAttentionConfig(num_slots=5, iterations=3, slot_dim=64, z_dim=32, mlp_hidden=128,
-                                  implicit=True),
-        decoder=MixtureDecoderConfig(hidden=64, layers=2, kernel=3, target="pixels", out_patch=1),
+        conv_hidden=32,
+        conv_layers=2,
+        conv_kernel=3,
+        slots=SlotAttentionConfig(num_slots=5, iterations=3, slot_dim=z_dim + STATE_DIM, z_dim=z_dim,
+                                  mlp_hidden=128, implicit=True),
+        decoder=RelativeDecoderConfig(hidden=32, layers=2),
         dynamics=DynamicsConfig(layers=2, heads=4, hidden=64),
+        spatial=SpatialConfig(enabled=True, rel_hidden=0, appearance_weight=0.1),
     )
-    train = dict(batch_size=8, lr=4e-4, warmup_steps=500, lr_decay="cosine", grad_clip=1.0,
-                 pred_weight=0.0, consistency_weight=1.0, independent_steps=1500, minutes=60.0,
-                 eval_interval=250)
+    train = dict(batch_size=8, lr=4e-4, warmup_steps=250, lr_decay="cosine", grad_clip=1.0,
+                 pred_weight=0.0, consistency_weight=1.0, independent_steps=0, identity_weight=1.0,
+                 identity_temperature=1.0, track_weight=1.0, minutes=60.0, eval_interval=250)
     return model, train
 
 
@@ -148,7 +163,8 @@ def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
     try:
         decoder = dict(data.pop("decoder", {}))
         kind = decoder.get("kind", "transformer")
-        decoder_cls = {"transformer": TransformerDecoderConfig, "mixture": MixtureDecoderConfig}.get(kind)
+        decoder_cls = {"transformer": TransformerDecoderConfig, "mixture": MixtureDecoderConfig,
+                       "relative": RelativeDecoderConfig}.get(kind)
         if decoder_cls is None:
             raise ConfigError(f"unknown decoder kind {kind!r}")
         parts = dict(
@@ -156,7 +172,38 @@ def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
             slots=_build(SlotAttentionConfig, dict(data.pop("slots", {}))),
             decoder=_build(decoder_cls, decoder),
             dynamics=_build(DynamicsConfig, dict(data.pop("dynamics", {}))),
+            spatial=_build(SpatialConfig, dict(data.pop("spatial", {}))),
         )
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"bad model config: {exc}") from None
     return _build(ModelConfig, {**data, **parts})
+
+
+def override_model(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
+    """``cfg`` with ``KEY=VALUE`` assignments applied, KEY a dotted field path (``spatial.rel_hidden``).
+
+    VALUE is parsed as JSON (``0``, ``0.5``, ``true``, ``"pixels"``), a bare word as a string;
+    the result is checked like a loaded config. Raises ConfigError naming the key.
+    """
+    data = config_to_dict(cfg)
+    for item in assignments:
+        key, sep, text = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"model override {item!r} is not KEY=VALUE")
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = text
+        node, parts = data, key.split(".")
+        for part in parts[:-1]:
+            if not isinstance(node.get(part), dict):
+                raise ConfigError(f"model override {key!r}: {part!r} is not a config section")
+            node = node[part]
+        if parts[-1] not in node:
+            raise ConfigError(f"model override {key!r}: no such field")
+        old = node[parts[-1]]
+        if isinstance(old, bool) != isinstance(value, bool) or (
+                isinstance(old, (int, float)) and not isinstance(value, (int, float))):
+            raise ConfigError(f"model override {key!r}: expected {type(old).__name__}, got {value!r}")
+        node[parts[-1]] = float(value) if isinstance(old, float) else value
+    return model_config_from_dict(data)

@@ -1,4 +1,4 @@
-"""Held-out evaluation of a dSLATE model against ground truth (FG-ARI, isolate, identity).
+"""Held-out evaluation of a dSLATE model against ground truth (FG-ARI, isolate, align).
 
 Shapes: E videos, T frames, K slots, N tokens, H x W pixels, O objects, Dz identity width.
 The filter runs with ``iterations`` slot-attention steps (7 when building the buffer, App. B.2).
@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .metrics import cover_slots, fg_ari, identity_accuracy, isolate_accuracy, upsample_masks
+from .metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
 from .model import DSlate
 from .videos import VideoSet
 
@@ -27,10 +27,8 @@ def run_filter(model: DSlate, images: np.ndarray, actions: np.ndarray | None, nu
     slots, attn = [], []
     for lo in range(0, len(images), batch):
         x = torch.from_numpy(np.ascontiguousarray(images[lo:lo + batch]))
-        b, t = x.shape[:2]
-        obs = model.observe(model.prepare(x).flatten(0, 1))
         a = None if actions is None else torch.from_numpy(np.asarray(actions[lo:lo + batch], np.float32))
-        out = model.filter(obs["inputs"].unflatten(0, (b, t)), a, num_slots, iterations, gen)
+        out = model.encode(x, a, num_slots, iterations, gen)
         slots.append(out["slots"].numpy())
         attn.append(out["attn"].numpy())
     return {"slots": np.concatenate(slots), "attn": np.concatenate(attn)}
@@ -49,12 +47,13 @@ def _token_coverage(segmentation: np.ndarray, num_objects: int, grid: int) -> np
 
 def evaluate(model: DSlate, videos: VideoSet, num_slots: int | None = None, iterations: int | None = None,
              seed: int = 0) -> dict[str, float]:
-    """FG-ARI of the slot masks, isolate accuracy (attn and s states) and identity accuracy.
+    """FG-ARI of the slot masks, isolate accuracy (attn and s states) and align accuracy.
 
-    ``fg_ari`` compares attn with the segmentation at attn's own resolution, the token grid
-    (each token labelled by the object or background covering most of it); ``fg_ari_px``
-    upsamples attn bilinearly to pixels, where even the ground truth's own token coverage
-    scores only about 0.88 on block-rearrange (object edges cut through tokens).
+    ``fg_ari`` is the standard score: attn upsampled bilinearly to the camera's pixels against
+    the pixel segmentation. ``fg_ari_tok`` compares attn with the segmentation at attn's own
+    resolution, the token grid, each token labelled by the object or background covering most
+    of it (a tie goes to the object): a token half covered by an object then counts as object,
+    however a model splits it.
     """
     was_training = model.training
     model.eval()
@@ -66,17 +65,21 @@ def evaluate(model: DSlate, videos: VideoSet, num_slots: int | None = None, iter
         cover = _token_coverage(a["segmentation"], videos.num_objects, model.cfg.grid)  # [E, T, O + 1, N]
         metrics = _segmentation(out["attn"], a["segmentation"], cover)
         metrics.update(_isolate(out, cover[:, :, :-1], a["moved"].astype(np.int64), model.cfg.slots.z_dim))
-        # align: the first and last frames encoded independently, as current and goal images
+        # align: the first and last frames encoded independently, as current and goal images,
+        # scored on the objects that moved in between
         t, size = a["images"].shape[1], a["images"].shape[2]
         pair = run_filter(model, a["images"][:, [0, t - 1]].reshape(-1, 1, size, size, 3), None, k, it, seed + 1)
-        metrics["identity"] = _identity(pair, cover[:, [0, t - 1], :-1], model.cfg.slots.z_dim)
+        moved = np.zeros((len(a["moved"]), videos.num_objects), dtype=bool)
+        for e, m in zip(*np.nonzero(a["moved"] >= 0)):
+            moved[e, a["moved"][e, m]] = True
+        metrics["align"] = _align(pair, cover[:, [0, t - 1], :-1], model.cfg.slots.z_dim, moved)
         return metrics
     finally:
         model.train(was_training)
 
 
 def _segmentation(attn: np.ndarray, seg: np.ndarray, cover: np.ndarray) -> dict[str, float]:
-    """FG-ARI at token resolution and at pixel resolution (see :func:`evaluate`)."""
+    """FG-ARI at pixel resolution and at token resolution (see :func:`evaluate`)."""
     e, t, k, n = attn.shape
     g, size = int(round(n ** 0.5)), seg.shape[-1]
     flat = attn.reshape(e * t, k, n)
@@ -84,7 +87,7 @@ def _segmentation(attn: np.ndarray, seg: np.ndarray, cover: np.ndarray) -> dict[
     label = cover.argmax(2)  # [E, T, N]: the object (or background, index O) covering most
     token_seg = np.where(label == cover.shape[2] - 1, -1, label).reshape(e * t, g, g)
     tok = fg_ari(token_seg, flat.reshape(e * t, k, g, g))
-    return {"fg_ari": float(np.nanmean(tok)), "fg_ari_px": float(np.nanmean(px))}
+    return {"fg_ari": float(np.nanmean(px)), "fg_ari_tok": float(np.nanmean(tok))}
 
 
 def _isolate(out: dict[str, np.ndarray], objects: np.ndarray, moved: np.ndarray, z_dim: int) -> dict[str, float]:
@@ -101,11 +104,11 @@ def _isolate(out: dict[str, np.ndarray], objects: np.ndarray, moved: np.ndarray,
             "isolate_s": isolate_accuracy(s[ei, ti], s[ei, ti + 1], target)}
 
 
-def _identity(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int) -> float:
-    """Align (Alg. 2) two independently encoded frames per video; objects [E, 2, O, N]."""
+def _align(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int, scored: np.ndarray) -> float:
+    """Align (Alg. 2) two independently encoded frames per video; objects [E, 2, O, N], scored [E, O]."""
     e = objects.shape[0]
     k = pair["slots"].shape[2]
     z = pair["slots"][:, 0, :, :z_dim].reshape(e, 2, k, -1)
     attn = pair["attn"][:, 0].reshape(e, 2, k, -1)
     ca, cb = cover_slots(attn[:, 0], objects[:, 0]), cover_slots(attn[:, 1], objects[:, 1])
-    return identity_accuracy(z[:, 0], z[:, 1], ca, cb)
+    return align_accuracy(z[:, 0], z[:, 1], ca, cb, scored)

@@ -9,15 +9,16 @@ Shapes:
   (pixels of the background are left out, the standard object-discovery score).
 * :func:`isolate_accuracy`: Alg. 1's isolate, k = argmax_k d(state_t^k, state_{t+1}^k) with the
   cosine distance of Table 6, must pick the slot that covers the object the action moved.
-* :func:`identity_accuracy`: Alg. 2's align, Hungarian matching on z between two images of the
-  same objects, must pair the slots that cover the same object.
+* :func:`align_accuracy`: Alg. 2's align, Hungarian matching on z between two images of the
+  same objects with the Euclidean cost of ``ha_planner.control.align``, must pair the slots that
+  cover the same object.
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["fg_ari", "upsample_masks", "cover_slots", "isolate_accuracy", "identity_accuracy",
+__all__ = ["fg_ari", "upsample_masks", "cover_slots", "isolate_accuracy", "align_accuracy",
            "cosine_distance"]
 
 
@@ -96,20 +97,26 @@ def isolate_accuracy(state_t: np.ndarray, state_t1: np.ndarray, moved_cover: np.
     return float((k == moved_cover).mean())
 
 
-def identity_accuracy(z_a: np.ndarray, z_b: np.ndarray, cover_a: np.ndarray, cover_b: np.ndarray) -> float:
-    """Fraction of objects that Hungarian matching on z (cosine cost) pairs with their own slot.
+def align_accuracy(z_cur: np.ndarray, z_goal: np.ndarray, cover_cur: np.ndarray, cover_goal: np.ndarray,
+                   scored: np.ndarray | None = None) -> float:
+    """Fraction of goal objects that align pairs with the current slot covering the same object.
 
-    z_a, z_b: [B, K, Dz] of two images of the same objects; cover_a, cover_b: [B, O] the slot
-    covering each object in each image. An object counts only if its slot covers no other
-    object in image a (two objects in one slot cannot both be aligned).
+    z_cur, z_goal: [B, K, Dz] of two images of the same objects; cover_cur, cover_goal: [B, O]
+    the slot covering each object in each image; ``scored`` [B, O] bool (default all) picks the
+    objects that count (e.g. those that moved between the images). The cost is Alg. 2's:
+    Hungarian matching on Euclidean distances between z (``ha_planner.control.align``). An object
+    counts as aligned only if its current slot covers no other object (two objects in one slot
+    cannot both be aligned).
     """
     hits = total = 0
-    for za, zb, ca, cb in zip(z_a, z_b, cover_a, cover_b):
-        cost = cosine_distance(za[:, None], zb[None])
-        rows, cols = linear_sum_assignment(cost)
-        match = np.empty(len(za), dtype=int)
-        match[rows] = cols
-        counts = np.bincount(ca, minlength=len(za))
-        hits += int(((match[ca] == cb) & (counts[ca] == 1)).sum())
-        total += len(ca)
+    if scored is None:
+        scored = np.ones(cover_cur.shape, dtype=bool)
+    for zc, zg, cc, cg, sc in zip(z_cur, z_goal, cover_cur, cover_goal, scored):
+        rows, cols = linear_sum_assignment(np.linalg.norm(zg[:, None] - zc[None], axis=-1))
+        match = np.empty(len(zg), dtype=int)
+        match[rows] = cols  # goal slot -> current slot
+        counts = np.bincount(cc, minlength=len(zc))
+        ok = (match[cg] == cc) & (counts[cc] == 1)
+        hits += int(ok[sc].sum())
+        total += int(sc.sum())
     return float(hits / total) if total else float("nan")

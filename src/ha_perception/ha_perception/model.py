@@ -34,29 +34,36 @@ from .dvae import DVAE
 from .dynamics import Dynamics
 from .mixture import MixtureDecoder, SoftPosition
 from .slot_attention import SlotAttention
+from .spatial import (RelativeDecoder, SpatialSlotAttention, estimate_background, foreground, identity_nce,
+                      pair_slots, position_to_state, state_to_position, track_loss)
 
 __all__ = ["DSlate", "ConvEncoder"]
 
 
 class ConvEncoder(nn.Module):
-    """5x5 convs: one at full resolution, one stride-2 conv per halving down to the token grid,
-    then ``conv_layers`` more on the grid (the slot-attention autoencoder's CNN, made small)."""
+    """Convs of side ``conv_kernel``: one at full resolution, one stride-2 conv per halving down to
+    the token grid, then ``conv_layers`` more on the grid (the slot-attention autoencoder's CNN,
+    made small). With ``position`` a soft position embedding is added to the features; spatial
+    slots go without it, so that no feature tells where it is (the slot vector stays
+    position-invariant)."""
 
-    def __init__(self, cfg: ModelConfig, channels: int = 3) -> None:
+    def __init__(self, cfg: ModelConfig, channels: int = 3, position: bool = True) -> None:
         super().__init__()
-        h = cfg.conv_hidden
-        layers: list[nn.Module] = [nn.Conv2d(channels, h, 5, padding=2), nn.ReLU()]
+        h, kern = cfg.conv_hidden, cfg.conv_kernel
+        pad = kern // 2
+        layers: list[nn.Module] = [nn.Conv2d(channels, h, kern, padding=pad), nn.ReLU()]
         for _ in range(cfg.patch.bit_length() - 1):  # log2(patch) halvings
-            layers += [nn.Conv2d(h, h, 5, stride=2, padding=2), nn.ReLU()]
+            layers += [nn.Conv2d(h, h, kern, stride=2, padding=pad), nn.ReLU()]
         for _ in range(cfg.conv_layers):
-            layers += [nn.Conv2d(h, h, 5, padding=2), nn.ReLU()]
+            layers += [nn.Conv2d(h, h, kern, padding=pad), nn.ReLU()]
         layers.append(nn.Conv2d(h, cfg.token_dim, 1))
         self.net = nn.Sequential(*layers)
-        self.pos = SoftPosition(cfg.grid, cfg.token_dim)
+        self.pos = SoftPosition(cfg.grid, cfg.token_dim) if position else None
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images [M, C, S, S] -> features [M, N, E]."""
-        return self.net(images).flatten(2).transpose(1, 2) + self.pos()
+        out = self.net(images).flatten(2).transpose(1, 2)
+        return out if self.pos is None else out + self.pos()
 
 
 class DSlate(nn.Module):
@@ -66,18 +73,26 @@ class DSlate(nn.Module):
         super().__init__()
         self.cfg = cfg
         e, sc = cfg.token_dim, cfg.slots
+        self.spatial = cfg.spatial.enabled
         if cfg.uses_dvae:
             self.dvae = DVAE(cfg.dvae)
             self.embedding = TokenEmbedding(cfg.dvae.vocab_size, e, cfg.num_tokens, cfg.dropout)
-        else:
-            self.conv = ConvEncoder(cfg)
+        else:  # spatial slots see the frame and its difference from the background, and no position
+            self.conv = ConvEncoder(cfg, channels=6 if self.spatial else 3, position=not self.spatial)
         self.input_mlp = nn.Sequential(nn.LayerNorm(e), nn.Linear(e, e), nn.ReLU(), nn.Linear(e, e))
-        self.slot_attention = SlotAttention(sc, e)
-        if cfg.decoder.kind == "transformer":
-            self.decoder = TransformerDecoder(cfg.decoder, self.embedding, sc.slot_dim, cfg.dvae.vocab_size)
+        if self.spatial:
+            self.slot_attention = SpatialSlotAttention(sc.z_dim, sc.mlp_hidden, sc.iterations, sc.implicit, e,
+                                                       cfg.grid, cfg.spatial, sc.eps)
+            self.decoder = RelativeDecoder(sc.z_dim, cfg.decoder.hidden, cfg.decoder.layers, cfg.grid, cfg.patch)
+            # the empty scene at the model's input size, estimated from the training data (set_background)
+            self.register_buffer("background", torch.zeros(3, cfg.image_size, cfg.image_size))
         else:
-            vocab = cfg.dvae.vocab_size if cfg.uses_dvae else 0
-            self.decoder = MixtureDecoder(cfg.decoder, sc.slot_dim, cfg.grid, cfg.patch, vocab)
+            self.slot_attention = SlotAttention(sc, e)
+            if cfg.decoder.kind == "transformer":
+                self.decoder = TransformerDecoder(cfg.decoder, self.embedding, sc.slot_dim, cfg.dvae.vocab_size)
+            else:
+                vocab = cfg.dvae.vocab_size if cfg.uses_dvae else 0
+                self.decoder = MixtureDecoder(cfg.decoder, sc.slot_dim, cfg.grid, cfg.patch, vocab)
         self.dynamics = Dynamics(cfg.dynamics, sc.z_dim, sc.s_dim)
 
     # ---- observation side ----------------------------------------------------------------
@@ -87,7 +102,11 @@ class DSlate(nn.Module):
         x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
         s = self.cfg.image_size
         if x.shape[-2:] != (s, s):
-            x = F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False)
+            # an integer downscale averages whole pixel blocks, so that object edges stay where the
+            # camera put them (a wider antialiasing kernel smears them over the next token)
+            exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
+            x = (F.interpolate(x, size=(s, s), mode="area") if exact else
+                 F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
         return x.reshape(*lead, 3, s, s)
 
     def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
@@ -100,16 +119,35 @@ class DSlate(nn.Module):
             d = self.dvae(x, self.cfg.dvae.tau(step), sample=self.training)
             ids = d["ids"]
             out.update(target=ids, dvae_mse=d["mse"], inputs=self.embedding(ids))
+        elif self.spatial:
+            bg = self.background
+            out.update(target=x, inputs=self.conv(torch.cat([x, x - bg], 1)),
+                       fg=foreground(x, bg, self.cfg.spatial.fg_threshold, self.cfg.patch))
         else:
             out.update(target=x, inputs=self.conv(x))
         out["inputs"] = self.input_mlp(out["inputs"])
         return out
 
+    @torch.no_grad()
+    def set_background(self, frames: torch.Tensor) -> None:
+        """The background of spatial slots from uint8 training frames [F, H, W, 3] (their median)."""
+        self.background.copy_(estimate_background(self.prepare(frames)))
+
+    def encode(self, images: torch.Tensor, actions: torch.Tensor | None = None, num_slots: int | None = None,
+               iterations: int | None = None, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+        """uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) -> :meth:`filter`'s outputs."""
+        b, t = images.shape[:2]
+        obs = self.observe(self.prepare(images).flatten(0, 1))
+        fg = obs["fg"].unflatten(0, (b, t)) if "fg" in obs else None
+        return self.filter(obs["inputs"].unflatten(0, (b, t)), actions, num_slots, iterations, generator, fg)
+
     # ---- the filter (Eq. 1) --------------------------------------------------------------
     def filter(self, inputs: torch.Tensor, actions: torch.Tensor | None = None, num_slots: int | None = None,
-               iterations: int | None = None, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+               iterations: int | None = None, generator: torch.Generator | None = None,
+               fg: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
         """Run Eq. 1 over inputs [B, T, N, E] with actions [B, T-1, A] (None iff T == 1).
 
+        Spatial slots are seeded from the first frame's foreground fg [B, T, N] (:meth:`observe`).
         Returns {"slots" [B, T, K, D], "attn" [B, T, K, N], "priors" [B, T-1, K, D]}.
         """
         b, t = inputs.shape[:2]
@@ -117,6 +155,14 @@ class DSlate(nn.Module):
             raise ValueError(f"a {t}-frame video needs actions [B, {t - 1}, A], got "
                              f"{None if actions is None else tuple(actions.shape)}")
         k = self.cfg.slots.num_slots if num_slots is None else int(num_slots)
+        if self.spatial:
+            if fg is None:
+                raise ValueError("spatial slots need the foreground of the frames (observe()['fg'])")
+            if k < 2:
+                raise ValueError(f"spatial slots need K >= 2 (objects + the background slot), got {k}")
+            state = self.slot_attention.initial_state(fg[:, 0], k, generator)
+            first = self.slot_attention(inputs[:, 0], fg[:, 0], *state, iterations)
+            return self._spatial_filter(inputs, fg, actions, first, iterations)
         prior = self.slot_attention.initial_slots(b, k, generator)
         slots, attns, priors = [], [], []
         for i in range(t):
@@ -130,23 +176,91 @@ class DSlate(nn.Module):
         return {"slots": torch.stack(slots, 1), "attn": torch.stack(attns, 1),
                 "priors": torch.stack(priors, 1) if priors else empty}
 
+    def _spatial_filter(self, inputs: torch.Tensor, fg: torch.Tensor, actions: torch.Tensor | None, first: tuple,
+                        iterations: int | None = None) -> dict[str, torch.Tensor]:
+        """Eq. 1 for spatial slots from frame 0's posterior ``first`` = (u, p, sigma, attn).
+
+        The prior of frame t+1 copies z (and the spread) and takes the position from the
+        dynamics' ŝ_{t+1}; the background slot keeps its (unused) position.
+        """
+        t, dz = inputs.shape[1], self.cfg.slots.z_dim
+        u, p, sigma, attn = first
+        slots, attns, priors, sigmas = [], [], [], []
+        for i in range(t):
+            if i > 0:
+                u, p, sigma, attn = self.slot_attention(inputs[:, i], fg[:, i], u, p, sigma, iterations)
+            h = torch.cat([u, position_to_state(p)], -1)
+            slots.append(h)
+            attns.append(attn)
+            sigmas.append(sigma)
+            if i + 1 < t:
+                prior = self.dynamics(h, actions[:, i])
+                priors.append(prior)
+                moved = state_to_position(prior[..., dz:])
+                u, p = prior[..., :dz], torch.cat([moved[:, :-1], p[:, -1:]], 1)
+        empty = inputs.new_zeros(inputs.shape[0], 0, *slots[0].shape[1:])
+        return {"slots": torch.stack(slots, 1), "attn": torch.stack(attns, 1), "sigma": torch.stack(sigmas, 1),
+                "priors": torch.stack(priors, 1) if priors else empty}
+
+    def _spatial_losses(self, images: torch.Tensor, actions: torch.Tensor, consistency_weight: float,
+                        independent: bool, track_weight: float, identity_weight: float,
+                        identity_temperature: float) -> dict[str, torch.Tensor]:
+        """Losses of spatial slots (see :meth:`losses`)."""
+        b, t = images.shape[:2]
+        k, dz = self.cfg.slots.num_slots, self.cfg.slots.z_dim
+        x = self.prepare(images).flatten(0, 1)  # [M, 3, S, S]
+        obs = self.observe(x)
+        sa = self.slot_attention
+        # every frame from its own seeds: how control encodes the current and the goal image
+        ind = sa(obs["inputs"], obs["fg"], *sa.initial_state(obs["fg"], k))  # (u, p, sigma, attn) of [M, K, ...]
+        if independent or t == 1:
+            recon = self.decoder.loss(x, *ind, self.background)
+            return {"recon": recon, "total": recon}
+        ind = tuple(v.unflatten(0, (b, t)) for v in ind)
+        out = self._spatial_filter(obs["inputs"].unflatten(0, (b, t)), obs["fg"].unflatten(0, (b, t)),
+                                   actions.float(), tuple(v[:, 0] for v in ind))
+        h, attn, priors = out["slots"], out["attn"], out["priors"]
+        flat = lambda v: v.flatten(0, 1)  # noqa: E731
+        recon = self.decoder.loss(x, flat(h[..., :dz]), flat(state_to_position(h[..., dz:])), flat(out["sigma"]),
+                                  flat(attn), self.background)
+        losses = {"recon": recon, "consistency": ((h[:, 1:] - priors) ** 2).sum(-1).mean()}
+        match = pair_slots(attn[:, :-1, :-1], ind[3][:, 1:, :-1])  # object slots: [B, T-1, K-1]
+        losses["track"] = track_loss(priors[:, :, :-1, dz:], position_to_state(ind[1][:, 1:, :-1]), match)
+        total = recon + consistency_weight * losses["consistency"] + track_weight * losses["track"]
+        if identity_weight > 0:  # z of an object must find its own z after it moved
+            losses["identity"] = identity_nce(h[:, :-1, :-1, :dz], ind[0][:, 1:, :-1], match, identity_temperature)
+            total = total + identity_weight * losses["identity"]
+        losses["total"] = total
+        return losses
+
     # ---- training ------------------------------------------------------------------------
     def forward(self, images: torch.Tensor, actions: torch.Tensor, step: int, pred_weight: float = 0.0,
                 consistency_weight: float = 1.0, independent: bool = False,
-                identity_weight: float = 0.0, identity_temperature: float = 0.1) -> dict[str, torch.Tensor]:
+                identity_weight: float = 0.0, identity_temperature: float = 0.1,
+                track_weight: float = 1.0) -> dict[str, torch.Tensor]:
         """Same as :meth:`losses` (``forward`` is what DistributedDataParallel wraps)."""
         return self.losses(images, actions, step, pred_weight, consistency_weight, independent, identity_weight,
-                           identity_temperature)
+                           identity_temperature, track_weight)
 
     def losses(self, images: torch.Tensor, actions: torch.Tensor, step: int, pred_weight: float = 0.0,
                consistency_weight: float = 1.0, independent: bool = False,
-               identity_weight: float = 0.0, identity_temperature: float = 0.1) -> dict[str, torch.Tensor]:
+               identity_weight: float = 0.0, identity_temperature: float = 0.1,
+               track_weight: float = 1.0) -> dict[str, torch.Tensor]:
         """images uint8 [B, T, H, W, 3], actions [B, T-1, A] -> named scalar losses with "total".
 
         With ``independent`` every frame starts from fresh Gaussian slots (no dynamics): the
         warm-up phase in which slot attention learns to segment before it learns to track.
         ``identity_weight`` > 0 adds :meth:`identity_loss` (after the warm-up only).
+
+        Spatial slots (the ``cpu`` filter): the reconstruction of every filtered frame, the
+        consistency term, and two terms from independent encodings of the frames (each from its
+        own foreground seeds; no ground truth): ``track`` (weight ``track_weight``) trains the
+        dynamics' ŝ_{t+1} toward the position of the slot of frame t+1 that attention overlap
+        pairs with slot k of frame t, and ``identity`` an InfoNCE of z across those pairs.
         """
+        if self.spatial:
+            return self._spatial_losses(images, actions, consistency_weight, independent, track_weight,
+                                        identity_weight, identity_temperature)
         b, t = images.shape[:2]
         x = self.prepare(images).flatten(0, 1)  # [M, 3, S, S]
         obs = self.observe(x, step)

@@ -20,7 +20,7 @@ from typing import Any
 import torch
 
 from . import checkpoint as ckpt
-from .config import ModelConfig, config_to_dict, named_config
+from .config import ModelConfig, config_to_dict, named_config, override_model
 from .videos import EVAL_KEYS, VideoSet, load_videos
 
 __all__ = ["TrainConfig", "build_configs", "lr_factor", "train"]
@@ -40,6 +40,7 @@ class TrainConfig:
     consistency_weight: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
     identity_weight: float = 0.0  #: InfoNCE of fresh last-frame z against frame 0's (DSlate.identity_loss)
     identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
+    track_weight: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
     init: str | None = None  #: start from these weights (a checkpoint dir or model.pt): fine-tuning
     independent_steps: int = 0  #: first steps with every frame from fresh slots (no dynamics)
     steps: int | None = None  #: stop after this many steps ...
@@ -116,9 +117,12 @@ def _check_resume(out: Path, meta: dict[str, Any]) -> None:
         raise ckpt.CheckpointError(f"{out} holds a run with a different configuration; use another --out")
 
 
-def build_configs(config_name: str, env: str, overrides: dict[str, Any]):
-    """(ModelConfig, TrainConfig) of a preset with ``overrides`` (None values are ignored)."""
+def build_configs(config_name: str, env: str, overrides: dict[str, Any], model_overrides: list[str] | None = None):
+    """(ModelConfig, TrainConfig) of a preset with ``overrides`` (None values are ignored) and
+    ``KEY=VALUE`` model overrides (:func:`~ha_perception.config.override_model`)."""
     model_cfg, train_defaults = named_config(config_name, env)
+    if model_overrides:
+        model_cfg = override_model(model_cfg, model_overrides)
     fields = {f.name for f in dataclasses.fields(TrainConfig)}
     extra = {k: v for k, v in overrides.items() if v is not None}
     unknown = set(extra) - fields
@@ -129,15 +133,17 @@ def build_configs(config_name: str, env: str, overrides: dict[str, Any]):
 
 def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "cpu", env: str | None = None,
           overrides: dict[str, Any] | None = None, val: str | None = None, gen: str | None = None,
-          progress: bool = True, command: str | None = None, model_config: ModelConfig | None = None) -> Path:
+          progress: bool = True, command: str | None = None, model_config: ModelConfig | None = None,
+          model_overrides: list[str] | None = None) -> Path:
     """Train (or resume) a dSLATE run in ``out``; returns the path of the exported ``model.pt``.
 
-    ``model_config`` replaces the preset's model (the preset still gives the training defaults).
+    ``model_config`` replaces the preset's model (the preset still gives the training defaults);
+    ``model_overrides`` (``KEY=VALUE``) change single fields of it.
     """
     rank, world, created = _distributed()
     try:
         return _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
-                      model_config, rank, world)
+                      model_config, rank, world, model_overrides)
     finally:
         if created:
             import torch.distributed as dist
@@ -146,11 +152,12 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
 
 
 def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progress, command, model_config,
-           rank: int, world: int) -> Path:
+           rank: int, world: int, model_overrides: list[str] | None = None) -> Path:
     train_set = load_videos(data)
     env = env or _dataset_env(data)
-    model_cfg, tc = build_configs(config_name, env, overrides or {})
-    model_cfg = model_config or model_cfg
+    model_cfg, tc = build_configs(config_name, env, overrides or {}, model_overrides)
+    if model_config is not None:
+        model_cfg = override_model(model_config, model_overrides or [])
     torch.set_num_threads(tc.threads)
     sets = _eval_sets(data, val, gen, tc, env) if rank == 0 else {}
     sources = {"train": str(data), **{k: v.source for k, v in sets.items()}, "world_size": world}

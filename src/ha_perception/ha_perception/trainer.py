@@ -15,7 +15,9 @@ from .runlog import RunLog
 from .train import TrainConfig, lr_factor
 from .videos import VideoSet
 
-__all__ = ["Trainer"]
+__all__ = ["Trainer", "BACKGROUND_FRAMES"]
+
+BACKGROUND_FRAMES = 1024  #: training frames whose per-pixel median is the background of spatial slots
 
 
 class Trainer:
@@ -30,6 +32,12 @@ class Trainer:
         self.model = DSlate(model_cfg)
         acts = train_set.arrays["actions"].reshape(-1, train_set.arrays["actions"].shape[-1])
         self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)), torch.from_numpy(acts.std(0)))
+        if self.model.spatial:  # the empty scene: the median of frames spread over the training set
+            frames = train_set.arrays["images"]
+            pick = np.random.default_rng(tc.seed).choice(frames.shape[0] * frames.shape[1],
+                                                         min(BACKGROUND_FRAMES, frames.shape[0] * frames.shape[1]),
+                                                         replace=False)
+            self.model.set_background(torch.from_numpy(frames.reshape(-1, *frames.shape[2:])[np.sort(pick)]))
         self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
         self.step, self.elapsed = 0, 0.0
         if tc.init and not (self.out / ckpt.TRAINING_STATE).exists():
@@ -112,7 +120,7 @@ class Trainer:
         self._set_lr()
         losses = self.net(torch.from_numpy(batch["images"]), torch.from_numpy(batch["actions"]), self.step,
                           tc.pred_weight, tc.consistency_weight, self.step < tc.independent_steps,
-                          tc.identity_weight, tc.identity_temperature)
+                          tc.identity_weight, tc.identity_temperature, tc.track_weight)
         self.opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip, norm_type=float("inf"))

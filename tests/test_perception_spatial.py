@@ -1,0 +1,146 @@
+"""Spatial slots (the cpu filter's object prior): background, seeds, slot pairing and their loss terms.
+
+Expected values are computed by hand on made-up tensors; the dataset test scores the median
+background against what the segmentation says the background pixels show.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from ha_perception.config import named_config
+from ha_perception.model import DSlate
+from ha_perception.spatial import (estimate_background, grid_coords, identity_nce, pair_slots, position_to_state,
+                                   seed_slots, state_to_position, track_loss)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def squares(grid: int, boxes: list[tuple[int, int, int, int]]) -> torch.Tensor:
+    """A [1, G*G] foreground map with the given (row0, row1, col0, col1) boxes set to 1."""
+    fg = torch.zeros(grid, grid)
+    for r0, r1, c0, c1 in boxes:
+        fg[r0:r1, c0:c1] = 1.0
+    return fg.reshape(1, -1)
+
+
+def centre(grid: int, r0: int, r1: int, c0: int, c1: int) -> tuple[float, float]:
+    """(x, y) of a box's centre in [0, 1] token-centre coordinates."""
+    return ((c0 + c1) / 2 / grid, (r0 + r1) / 2 / grid)
+
+
+def test_state_is_position_and_its_complement():
+    p = torch.tensor([[0.2, 0.9]])
+    s = position_to_state(p)
+    assert s[0].tolist() == pytest.approx([0.2, 0.9, 0.8, 0.1])
+    assert state_to_position(s)[0].tolist() == pytest.approx(p[0].tolist())
+    assert state_to_position(torch.tensor([[1.5, -0.2, -0.5, 1.2]])).tolist() == [[1.0, 0.0]]  # clamped
+
+
+def test_seeds_one_per_separate_blob_at_its_centre():
+    g = 16
+    boxes = [(1, 4, 1, 4), (10, 14, 2, 5), (5, 8, 11, 15)]
+    p, sigma = seed_slots(squares(g, boxes), grid_coords(g), 3, 8, 0.5 / g, 0.25)
+    got = sorted(map(tuple, p[0].tolist()))
+    want = sorted(centre(g, *b) for b in boxes)
+    assert np.allclose(got, want, atol=1e-6)
+    # the spread of a w-token-wide box of token centres is the std of w evenly spaced points
+    w = 3
+    assert sigma[0].min().item() == pytest.approx(np.std(np.arange(w)) / g, rel=1e-4)
+
+
+def test_seeds_cut_a_stack_of_three_across():
+    g = 24
+    stack = [(4, 8, 10, 14), (8, 12, 10, 14), (12, 16, 10, 14)]  # three touching blocks, one blob
+    single = (18, 22, 2, 6)
+    p, _ = seed_slots(squares(g, stack + [single]), grid_coords(g), 4, 8, 0.5 / g, 0.25)
+    got = sorted(map(tuple, p[0].tolist()), key=lambda q: (q[0], q[1]))
+    want = sorted([centre(g, *b) for b in stack + [single]], key=lambda q: (q[0], q[1]))
+    assert np.allclose(got, want, atol=0.5 / g)
+
+
+def test_seeds_beyond_the_blobs_take_the_empty_corner_and_the_smallest_spread():
+    g = 8
+    p, sigma = seed_slots(squares(g, [(2, 5, 2, 5)]), grid_coords(g), 3, 4, 0.5 / g, 0.25)
+    # one blob of 9 tokens: it gets all three seeds (most foreground per seed), none is empty
+    assert p.shape == (1, 3, 2) and torch.isfinite(p).all()
+    p, sigma = seed_slots(torch.zeros(1, g * g), grid_coords(g), 2, 4, 0.5 / g, 0.25)
+    assert p[0].tolist() == [[0.5 / g, 0.5 / g]] * 2 and sigma.max().item() == pytest.approx(0.5 / g)
+
+
+def test_background_estimate_recovers_the_empty_scene(tmp_path):
+    from ha_perception.videos import EVAL_KEYS, load_videos
+    from ha_sim_bridge.dataset import generate
+
+    generate("block-rearrange", tmp_path / "d", episodes=12, num_objects=4, shard_size=12, seed=3,
+             progress=False)
+    v = load_videos(tmp_path / "d", EVAL_KEYS)
+    frames = v.arrays["images"].reshape(-1, *v.arrays["images"].shape[2:])
+    seg = v.arrays["segmentation"].reshape(-1, *v.arrays["segmentation"].shape[2:])
+    bg = estimate_background(torch.from_numpy(frames).permute(0, 3, 1, 2).float()).permute(1, 2, 0).numpy()
+    # what each pixel shows in the frames where no object covers it (ground truth, for scoring only)
+    free = seg < 0
+    seen = (frames * free[..., None]).sum(0) / np.maximum(free.sum(0), 1)[..., None]
+    covered_always = free.sum(0) == 0
+    assert covered_always.mean() < 0.01
+    err = np.abs(bg - seen)[~covered_always]
+    assert err.max() <= 1.0, "the median is exactly the background wherever objects come and go"
+
+
+def test_pair_slots_leaves_the_moved_pair():
+    # 3 object slots over 6 tokens: slots 0 and 2 stay, slot 1 moves from token 2 to token 5;
+    # the next frame lists its slots in another order
+    at = torch.tensor([[[1, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0]]], dtype=torch.float32)
+    nxt = torch.tensor([[[0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0]]], dtype=torch.float32)
+    assert pair_slots(at, nxt).tolist() == [[2, 1, 0]]
+
+
+def test_track_loss_low_on_the_right_pairing_high_on_a_wrong_one():
+    nxt = position_to_state(torch.tensor([[[0.1, 0.1], [0.9, 0.8], [0.5, 0.2]]]))
+    match = torch.tensor([[2, 1, 0]])
+    right = nxt[:, [2, 1, 0]]
+    assert track_loss(right, nxt, match).item() == pytest.approx(0.0, abs=1e-7)
+    wrong = nxt[:, [0, 1, 2]]  # slot 0 predicted where slot 2's object is and vice versa
+    d = ((nxt[0, 0] - nxt[0, 2]) ** 2).sum().item()
+    assert track_loss(wrong, nxt, match).item() == pytest.approx(2 * d / 3, rel=1e-5)
+
+
+def test_identity_nce_low_when_z_names_its_pair_high_when_shuffled():
+    z = torch.eye(3)[None] * 4.0  # three well separated identities
+    match = torch.tensor([[1, 2, 0]])
+    z_next = z[:, [2, 0, 1]]  # next-frame slot match[k] holds identity k
+    low = identity_nce(z, z_next, match, 1.0).item()
+    high = identity_nce(z, z, match, 1.0).item()
+    assert low < 1e-5 and high > 10.0
+    # by hand: logits -d^2 with d^2 = 32 off the diagonal
+    assert high == pytest.approx(-np.log(np.exp(-32) / (1 + 2 * np.exp(-32))), rel=1e-4)
+
+
+def tiny_spatial():
+    cfg, _ = named_config("cpu", "block-rearrange")
+    return dataclasses.replace(cfg, image_size=16, conv_hidden=8, token_dim=16,
+                               slots=dataclasses.replace(cfg.slots, num_slots=3, slot_dim=12, z_dim=8,
+                                                         mlp_hidden=16, iterations=2),
+                               decoder=dataclasses.replace(cfg.decoder, hidden=8, layers=1),
+                               dynamics=dataclasses.replace(cfg.dynamics, layers=1, heads=2, hidden=16))
+
+
+def test_spatial_model_losses_and_the_entity_layout():
+    torch.manual_seed(0)
+    model = DSlate(tiny_spatial())
+    images = torch.zeros(2, 3, 16, 16, 3, dtype=torch.uint8)
+    images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)
+    images[:, :, 9:13, 8:12] = torch.tensor([30, 200, 30], dtype=torch.uint8)
+    model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
+    losses = model.losses(images, torch.zeros(2, 2, 6), step=0, identity_weight=1.0)
+    assert {"recon", "consistency", "track", "identity", "total"} <= set(losses)
+    assert all(torch.isfinite(v) for v in losses.values())
+    losses["total"].backward()
+    out = model.eval().encode(images[:, :1], None, 3, 3)
+    s = out["slots"][0, 0, :, 8:]
+    # s = (p, 1 - p); the two object slots sit on the two squares (token centres in [0, 1])
+    assert torch.allclose(s[:, :2] + s[:, 2:], torch.ones(3, 2))
+    got = sorted(map(tuple, s[:2, :2].tolist()))
+    assert np.allclose(got, sorted([(4 / 16, 4 / 16), (10 / 16, 11 / 16)]), atol=0.07)
+    assert out["attn"].shape == (2, 1, 3, 256)
