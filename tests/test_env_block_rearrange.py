@@ -33,7 +33,7 @@ def test_same_seed_same_images(env):
     assert not np.array_equal(a["image"], c["image"])
 
 
-@pytest.mark.parametrize("n", [1, 4, 7, 8, 10, 16])
+@pytest.mark.parametrize("n", [1, 4, 7, 8, 10, 15])
 def test_initial_cells_distinct_and_off_goals(n):
     e = make_env("block-rearrange", num_objects=n)
     for seed in range(5):
@@ -46,6 +46,25 @@ def test_initial_cells_distinct_and_off_goals(n):
         else:
             assert not np.any(np.all(np.isclose(info["positions"], info["goal_positions"]), axis=1))
         assert info["num_satisfied"] == 0 and info["fractional_success"] == 0.0
+    e.close()
+
+
+@pytest.mark.parametrize("n", [0, 16, 17])
+def test_counts_without_a_buildable_task_are_refused(n):
+    with pytest.raises(ValueError, match=r"1\.\.15 cubes"):
+        make_env("block-rearrange", num_objects=n)
+
+
+def test_oracle_solves_the_fullest_grid():
+    """15 cubes leave one free cell, through which the oracle still solves every task."""
+    e = make_env("block-rearrange", num_objects=15)
+    for seed in range(3):
+        _, info = e.reset(seed=seed)
+        for _ in range(int(info["horizon"])):
+            _, _, terminated, _, info = e.step(e.oracle_action())
+            if terminated:
+                break
+        assert info["fractional_success"] == 1.0
     e.close()
 
 
@@ -76,9 +95,11 @@ def test_out_of_workspace_and_nan(env):
     before = info["positions"].copy()
     _, _, _, _, info = env.step(env.make_action(before[0], [0.35, 0.0, 0.04]))
     assert info["action_status"] == "out_of_workspace"
-    for bad in ([np.nan] * 6, [0.0] * 5, [np.inf, 0, 0, 0, 0, 0], "abc"):
-        with pytest.raises(InvalidActionError):
-            env.step(bad)
+    for bad in ([np.nan] * 6, [0.0] * 5, [np.inf, 0, 0, 0, 0, 0], "abc", [1e300, 0, 0, 1e300, 0, 0]):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # refused before any arithmetic can overflow
+            with pytest.raises(InvalidActionError):
+                env.step(bad)
     _, _, _, _, info = env.step(env.make_action(before[0], before[0]))
     assert info["action_status"] == "unchanged"
     assert np.array_equal(info["positions"], before) and info["steps"] == 2

@@ -107,7 +107,7 @@ def test_reset_service_and_parameters(ros):
     assert len(sim.session.info["colors"]) == 4
     assert sim.set_parameters(_params(objects=17))[0].successful  # valid config, but no such env
     answer = ros.call(Trigger, topics.RESET_SERVICE)
-    assert not answer.success and "1..16" in answer.message
+    assert not answer.success and "1..15" in answer.message
     assert sim.set_parameters(_params(objects=3))[0].successful  # the node goes on
     assert ros.call(Trigger, topics.RESET_SERVICE).success
 

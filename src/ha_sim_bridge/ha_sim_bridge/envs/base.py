@@ -16,8 +16,8 @@ Every env here is a pick-and-place world seen by one camera:
   1.0 when nothing was unsatisfied at reset.
 * **Episode end**: ``terminated`` when every constraint holds, ``truncated`` once
   ``horizon = ceil(horizon_factor * min_steps)`` steps have been taken.
-* **Bad actions**: a wrong shape or a non-finite value raises :class:`InvalidActionError`
-  before anything changes. A finite action that picks nothing, or places off the workspace
+* **Bad actions**: a wrong shape, a non-finite value or one beyond :data:`MAX_ACTION_METRES`
+  raises :class:`InvalidActionError` before anything changes. A finite action that picks nothing, or places off the workspace
   or onto an occupied place, is a no-op that still counts as a step; ``info["action_status"]``
   says which (see :data:`ACTION_STATUSES`).
 
@@ -53,7 +53,12 @@ ACTION_STATUSES = (
 
 
 class InvalidActionError(ValueError):
-    """An action that cannot be interpreted at all (wrong shape, NaN or inf)."""
+    """An action that cannot be interpreted at all (wrong shape, NaN, inf, or absurdly large)."""
+
+
+#: |action| beyond this many metres is refused like NaN: no workspace is that large, and w + Δw
+#: of such values overflows
+MAX_ACTION_METRES = 1e6
 
 
 def fractional_success(satisfied_start: int, satisfied_now: int, num_constraints: int) -> float:
@@ -227,6 +232,8 @@ class RearrangeEnv(gym.Env):
             raise InvalidActionError(f"action must have shape (6,) = (w, Δw), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise InvalidActionError(f"action has non-finite values: {a.tolist()}")
+        if np.any(np.abs(a) > MAX_ACTION_METRES):
+            raise InvalidActionError(f"action has values beyond {MAX_ACTION_METRES:g} m: {a.tolist()}")
         return a
 
     def in_workspace(self, point: np.ndarray) -> bool:

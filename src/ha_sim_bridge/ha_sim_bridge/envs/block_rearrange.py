@@ -28,7 +28,7 @@ class BlockRearrangeEnv(RearrangeEnv):
     """Gymnasium env ``HA/BlockRearrange-v0``; see the module docstring for the rules.
 
     Args:
-        num_objects: cubes (1..16).
+        num_objects: cubes (1..15: a task needs a free cell to move through).
         setting: ``"complete"`` (every cube constrained) or ``"partial"`` (a random subset).
         image_size: square image side (64 in the paper).
         horizon_factor: horizon = ceil(horizon_factor * min_steps).
@@ -43,8 +43,9 @@ class BlockRearrangeEnv(RearrangeEnv):
 
     def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
                  horizon_factor: float = 2.0, render_mode: str | None = None) -> None:
-        if not 1 <= num_objects <= self.grid * self.grid:
-            raise ValueError(f"block-rearrange holds 1..16 cubes, got {num_objects}")
+        if not 1 <= num_objects < self.grid * self.grid:
+            raise ValueError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task needs a free "
+                             f"cell to move a cube through), got {num_objects}")
         half = self.grid * self.cell / 2
         self.workspace_low = np.array([-half, -half, 0.0])
         self.workspace_high = np.array([half, half, 2 * self.z])
