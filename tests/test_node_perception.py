@@ -59,7 +59,10 @@ def test_goal_and_camera_slot_states_keep_stamps(ros, checkpoint):
     ros.wait_for(lambda: current.msgs and goals.msgs, what="slot states")
     assert stamp_ns(goals.msgs[-1]) == 100 and stamp_ns(current.msgs[-1]) == 200
     ent = msg_to_entities(current.msgs[-1])
-    assert ent.z.shape == (6, 32) and ent.attn.shape == (6, 256)
+    from ha_perception.config import named_config
+
+    cfg, _ = named_config("cpu")
+    assert ent.z.shape == (6, cfg.slots.z_dim) and ent.attn.shape == (6, cfg.num_tokens)
     assert np.allclose(ent.attn.sum(0), 1.0, atol=1e-4)  # slot attention's softmax over slots
     assert current.msgs[-1].header.frame_id == topics.CAMERA_FRAME
     cam.publish(_image(90, 200))  # a re-publication of the same observation is not encoded again

@@ -3,7 +3,7 @@
 <package format="3">
   <name>ha_msgs_py</name>
   <version>0.1.0</version>
-  <description>Topic names, QoS profiles and numpy<->message codecs for HA (the one place for the interface).</description>
+  <description>Topic names, QoS profiles and numpy-to-message codecs for HA (the one place for the interface).</description>
   <maintainer email="ha@example.org">HA developers</maintainer>
   <license>MIT</license>
 

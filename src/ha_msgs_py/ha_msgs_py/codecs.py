@@ -34,6 +34,7 @@ from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from .entities import Entities, EntitiesError
 from .topics import CAMERA_FRAME, TABLE_FRAME
+from .errors import HAError, UsageError
 
 __all__ = [
     "CodecError", "EpisodeStatus", "action_from_json", "action_to_json", "entities_to_msg",
@@ -45,7 +46,7 @@ _ENTITY_FIELDS = ("z", "s", "attn")
 _STATUS_NAME = "ha/episode"
 
 
-class CodecError(ValueError):
+class CodecError(HAError, ValueError):
     """A message cannot be decoded into (or encoded from) HA's numpy types."""
 
 
@@ -281,13 +282,13 @@ def _parse_status_value(key: str, text: str):
         return text
     if key in ("terminated", "truncated"):
         if text not in ("true", "false"):
-            raise ValueError(f"{key}={text!r}")
+            raise UsageError(f"{key}={text!r}")
         return text == "true"
     if key == "satisfied":
         return tuple(int(v) for v in text.split(",")) if text else ()
     if key == "fractional_success":
         value = float(text)
         if not math.isfinite(value):
-            raise ValueError(f"{key}={text!r}")
+            raise UsageError(f"{key}={text!r}")
         return value
     return int(text)

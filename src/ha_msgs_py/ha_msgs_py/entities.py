@@ -23,11 +23,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from .errors import HAError
 
 __all__ = ["Entities", "EntitiesError"]
 
 
-class EntitiesError(ValueError):
+class EntitiesError(HAError, ValueError):
     """Entity arrays are malformed (shapes disagree, values not finite)."""
 
 

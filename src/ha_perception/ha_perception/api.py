@@ -20,13 +20,14 @@ from ha_msgs_py.entities import Entities
 
 from .checkpoint import CheckpointError, load_model
 from .model import DSlate
+from ha_msgs_py.errors import HAError
 
 __all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint", "CHECKPOINT_ROOT"]
 
 CHECKPOINT_ROOT = Path(__file__).resolve().parent / "data" / "checkpoints"
 
 
-class PerceptionInputError(ValueError):
+class PerceptionInputError(HAError, ValueError):
     """Images or actions of the wrong shape or type were given to :meth:`Perception.encode`."""
 
 

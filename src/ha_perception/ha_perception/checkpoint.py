@@ -23,17 +23,19 @@ from typing import Any
 import torch
 
 from .config import ConfigError, ModelConfig, model_config_from_dict
+from ha_msgs_py.errors import HAError
 
 __all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
            "load_payload", "load_model", "resolve_weights"]
 
-FORMAT = "ha-dslate/1"
+FORMAT = "ha-dslate/2"  #: 2: every config field present (1: older files, see config.ADDED_FIELDS)
+FORMATS = {"ha-dslate/1": 1, FORMAT: 2}
 CONFIG = "config.json"
 TRAINING_STATE = "checkpoint.pt"
 WEIGHTS = "model.pt"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(HAError, ValueError):
     """A checkpoint is missing, corrupt, or does not match its configuration."""
 
 
@@ -61,8 +63,10 @@ def read_config(directory: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"no {CONFIG} next to the checkpoint in {Path(directory)}") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise CheckpointError(f"{path} is corrupt: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") != FORMAT or "model" not in data:
+    if not isinstance(data, dict) or data.get("format") not in FORMATS:
         raise CheckpointError(f"{path} is not a {FORMAT} config")
+    if "model" not in data:
+        raise CheckpointError(f"{path} has no 'model' section")
     return data
 
 
@@ -100,7 +104,7 @@ def load_model(path: str | os.PathLike):
     weights = resolve_weights(path)
     meta = read_config(weights.parent)
     try:
-        cfg: ModelConfig = model_config_from_dict(meta["model"])
+        cfg: ModelConfig = model_config_from_dict(meta["model"], FORMATS[meta["format"]])
     except ConfigError as exc:
         raise CheckpointError(f"{weights.parent / CONFIG}: {exc}") from None
     payload = load_payload(weights)

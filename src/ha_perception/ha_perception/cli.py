@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["register"]
 
@@ -68,7 +69,7 @@ def run_train(args: argparse.Namespace) -> int:
 
     meta_env = OfflineDataset(args.data).meta.get("env")
     if meta_env != args.env:
-        raise ValueError(f"--env {args.env} but {args.data} holds {meta_env} data")
+        raise UsageError(f"--env {args.env} but {args.data} holds {meta_env} data")
     overrides = {k: getattr(args, k) for k in (
         "steps", "minutes", "epochs", "batch_size", "lr", "warmup_steps", "pred_weight",
         "consistency_weight", "identity_weight", "identity_temperature", "track_weight", "independent_steps", "init", "seed",
@@ -99,12 +100,12 @@ def run_perceive(args: argparse.Namespace) -> int:
     from .render import mask_panel
 
     if not args.checkpoint and not args.env:
-        raise ValueError("give --checkpoint or --env")
+        raise UsageError("give --checkpoint or --env")
     perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env))
     try:
         image = iio.imread(args.image)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot read image {args.image}: {exc}") from None
+        raise UsageError(f"cannot read image {args.image}: {exc}") from None
     if image.ndim == 2:
         image = image[..., None].repeat(3, -1)
     image = image[..., :3].astype("uint8")

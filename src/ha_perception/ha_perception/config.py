@@ -23,6 +23,7 @@ from .dynamics import DynamicsConfig
 from .mixture import MixtureDecoderConfig
 from .slot_attention import SlotAttentionConfig
 from .spatial import STATE_DIM, RelativeDecoderConfig, SpatialConfig
+from ha_msgs_py.errors import HAError
 
 __all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict", "model_config_from_dict",
            "override_model"]
@@ -31,7 +32,7 @@ CONFIG_NAMES = ("paper", "cpu")
 PATCH = 4  #: "Image Tokens = Image Size / 4" (Table 5): the dVAE's patch side
 
 
-class ConfigError(ValueError):
+class ConfigError(HAError, ValueError):
     """A configuration is inconsistent or cannot be parsed."""
 
 
@@ -144,39 +145,85 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
-def _build(cls: type, data: dict[str, Any]):
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(data) - names
+#: fields added after the first checkpoint format, with the value every format-1 file implies
+ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5, "spatial": dataclasses.asdict(SpatialConfig())}}}
+
+_SCALARS = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
+
+
+def _check_type(cls: type, name: str, annotation: str, value: Any) -> None:
+    """Refuse a scalar field of the wrong JSON type, naming it and the expected type."""
+    kinds = [k.strip() for k in str(annotation).split("|")]
+    if value is None and "None" in kinds:
+        return
+    allowed = tuple(t for k in kinds for t in _SCALARS.get(k, ()))
+    if not allowed:
+        return  # a nested config, checked by its own _build
+    if isinstance(value, bool) and bool not in allowed:
+        ok = False
+    else:
+        ok = isinstance(value, allowed)
+    if not ok:
+        raise ConfigError(f"{cls.__name__}.{name} must be {' or '.join(kinds)}, got {value!r}")
+
+
+def _build(cls: type, data: dict[str, Any], version: int = 2):
+    """``cls(**data)``, refusing unknown and missing fields and wrong scalar types by name.
+
+    Format-1 configs lack the fields added since (:data:`ADDED_FIELDS`); they take the values
+    those files were written with.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{cls.__name__} must be a JSON object, got {data!r}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(data) - set(fields)
     if unknown:
         raise ConfigError(f"{cls.__name__}: unknown fields {sorted(unknown)}")
+    data = dict(data)
+    for old, added in ADDED_FIELDS.items():
+        if version <= old:
+            for name, value in added.get(cls.__name__, {}).items():
+                data.setdefault(name, value)
+    missing = [n for n in fields if n not in data]
+    if missing:
+        raise ConfigError(f"{cls.__name__}: missing field(s) {missing}")
+    for name, value in data.items():
+        _check_type(cls, name, fields[name].type, value)
     try:
         return cls(**data)
-    except TypeError as exc:
+    except (TypeError, ValueError) as exc:
         raise ConfigError(f"{cls.__name__}: {exc}") from None
 
 
-def model_config_from_dict(data: dict[str, Any]) -> ModelConfig:
-    """Inverse of :func:`config_to_dict` for :class:`ModelConfig`; raises ConfigError."""
+def model_config_from_dict(data: dict[str, Any], version: int = 2) -> ModelConfig:
+    """Inverse of :func:`config_to_dict` for :class:`ModelConfig`; raises ConfigError.
+
+    ``version`` is the checkpoint format's number: every field must be present (format 1 files
+    may lack the fields added since, :data:`ADDED_FIELDS`).
+    """
     if not isinstance(data, dict):
         raise ConfigError("model config must be a JSON object")
     data = dict(data)
-    try:
-        decoder = dict(data.pop("decoder", {}))
-        kind = decoder.get("kind", "transformer")
-        decoder_cls = {"transformer": TransformerDecoderConfig, "mixture": MixtureDecoderConfig,
-                       "relative": RelativeDecoderConfig}.get(kind)
-        if decoder_cls is None:
-            raise ConfigError(f"unknown decoder kind {kind!r}")
-        parts = dict(
-            dvae=_build(DVAEConfig, dict(data.pop("dvae", {}))),
-            slots=_build(SlotAttentionConfig, dict(data.pop("slots", {}))),
-            decoder=_build(decoder_cls, decoder),
-            dynamics=_build(DynamicsConfig, dict(data.pop("dynamics", {}))),
-            spatial=_build(SpatialConfig, dict(data.pop("spatial", {}))),
-        )
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"bad model config: {exc}") from None
-    return _build(ModelConfig, {**data, **parts})
+    for old, added in ADDED_FIELDS.items():
+        if version <= old:
+            for name, value in added.get("ModelConfig", {}).items():
+                data.setdefault(name, value)
+    sections = {"dvae": DVAEConfig, "slots": SlotAttentionConfig, "decoder": None, "dynamics": DynamicsConfig,
+                "spatial": SpatialConfig}
+    missing = [k for k in sections if k not in data]
+    if missing:
+        raise ConfigError(f"ModelConfig: missing section(s) {missing}")
+    decoder = data.pop("decoder")
+    kind = decoder.get("kind") if isinstance(decoder, dict) else None
+    decoder_cls = {"transformer": TransformerDecoderConfig, "mixture": MixtureDecoderConfig,
+                   "relative": RelativeDecoderConfig}.get(kind)
+    if decoder_cls is None:
+        raise ConfigError(f"unknown decoder kind {kind!r}")
+    parts = {"decoder": _build(decoder_cls, decoder, version)}
+    for name, cls in sections.items():
+        if cls is not None:
+            parts[name] = _build(cls, data.pop(name), version)
+    return _build(ModelConfig, {**data, **parts}, version)
 
 
 def override_model(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["fg_ari", "upsample_masks", "cover_slots", "isolate_accuracy", "align_accuracy",
            "cosine_distance"]
@@ -27,7 +28,7 @@ def upsample_masks(attn: np.ndarray, size: int) -> np.ndarray:
     b, k, n = attn.shape
     g = int(round(n ** 0.5))
     if g * g != n:
-        raise ValueError(f"{n} tokens do not form a square grid")
+        raise UsageError(f"{n} tokens do not form a square grid")
     grid = attn.reshape(b, k, g, g).astype(np.float32)
     # separable linear interpolation at pixel centres (align_corners=False)
     coords = (np.arange(size) + 0.5) * g / size - 0.5

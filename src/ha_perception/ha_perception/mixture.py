@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import nn
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["MixtureDecoder", "MixtureDecoderConfig", "SoftPosition"]
 
@@ -83,13 +84,13 @@ class MixtureDecoderConfig:
 
     def __post_init__(self) -> None:
         if not self.position and (self.kernel != 1 or self.mask != "attention"):
-            raise ValueError("a position-free mixture needs kernel=1 and mask='attention'")
+            raise UsageError("a position-free mixture needs kernel=1 and mask='attention'")
         if self.kernel not in (1, 3, 5):
-            raise ValueError(f"mixture kernel must be 1, 3 or 5, got {self.kernel}")
+            raise UsageError(f"mixture kernel must be 1, 3 or 5, got {self.kernel}")
         if self.mask not in ("decoder", "attention"):
-            raise ValueError(f"mixture mask must be 'decoder' or 'attention', got {self.mask!r}")
+            raise UsageError(f"mixture mask must be 'decoder' or 'attention', got {self.mask!r}")
         if self.target not in ("pixels", "tokens"):
-            raise ValueError(f"mixture target must be 'pixels' or 'tokens', got {self.target!r}")
+            raise UsageError(f"mixture target must be 'pixels' or 'tokens', got {self.target!r}")
 
 
 class MixtureDecoder(nn.Module):
@@ -104,7 +105,7 @@ class MixtureDecoder(nn.Module):
             self.out_dim, self.alpha_dim = patch * patch * channels, patch * patch
         else:
             if vocab_size < 2:
-                raise ValueError("a token target needs the dVAE vocabulary size")
+                raise UsageError("a token target needs the dVAE vocabulary size")
             self.out_dim, self.alpha_dim = vocab_size, 1
         self.slot_proj = nn.Linear(slot_dim, cfg.hidden)
         self.pos = SoftPosition(grid, cfg.hidden) if cfg.position else None

@@ -36,6 +36,7 @@ from .mixture import MixtureDecoder, SoftPosition
 from .slot_attention import SlotAttention
 from .spatial import (RelativeDecoder, SpatialSlotAttention, estimate_background, foreground, identity_nce,
                       pair_slots, position_to_state, state_to_position, track_loss)
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["DSlate", "ConvEncoder"]
 
@@ -152,14 +153,14 @@ class DSlate(nn.Module):
         """
         b, t = inputs.shape[:2]
         if t > 1 and (actions is None or actions.shape[:2] != (b, t - 1)):
-            raise ValueError(f"a {t}-frame video needs actions [B, {t - 1}, A], got "
+            raise UsageError(f"a {t}-frame video needs actions [B, {t - 1}, A], got "
                              f"{None if actions is None else tuple(actions.shape)}")
         k = self.cfg.slots.num_slots if num_slots is None else int(num_slots)
         if self.spatial:
             if fg is None:
-                raise ValueError("spatial slots need the foreground of the frames (observe()['fg'])")
+                raise UsageError("spatial slots need the foreground of the frames (observe()['fg'])")
             if k < 2:
-                raise ValueError(f"spatial slots need K >= 2 (objects + the background slot), got {k}")
+                raise UsageError(f"spatial slots need K >= 2 (objects + the background slot), got {k}")
             state = self.slot_attention.initial_state(fg[:, 0], k, generator)
             first = self.slot_attention(inputs[:, 0], fg[:, 0], *state, iterations)
             return self._spatial_filter(inputs, fg, actions, first, iterations)

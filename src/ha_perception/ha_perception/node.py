@@ -31,6 +31,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from ha_msgs_py import qos, topics
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import CodecError, entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["PerceptionNode", "main"]
 
@@ -47,7 +48,7 @@ class PerceptionNode(Node):
         self.declare_parameter("num_slots", 0)
         self.declare_parameter("threads", 1)
         if min(self.get_parameter("num_slots").value, self.get_parameter("threads").value) < 0:
-            raise ValueError("num_slots and threads must be >= 0")
+            raise UsageError("num_slots and threads must be >= 0")
         self._model = None
         self._cond = threading.Condition()
         self._mailbox: dict[str, tuple[Image, float] | None] = {k: None for k in _STREAMS}

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 
 from .metrics import upsample_masks
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["mask_panel", "slot_colors"]
 
@@ -26,7 +27,7 @@ def mask_panel(image: np.ndarray, attn: np.ndarray, scale: int = 4) -> np.ndarra
     k = attn.shape[0]
     masks = upsample_masks(attn[None], h)[0]  # [K, H, H]
     if w != h:
-        raise ValueError(f"square images only, got {h}x{w}")
+        raise UsageError(f"square images only, got {h}x{w}")
     colors = slot_colors(k).astype(np.float32)
     img = image.astype(np.float32)
     overlay = 0.45 * img + 0.55 * colors[masks.argmax(0)]

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["SlotAttention", "SlotAttentionConfig"]
 
@@ -38,9 +39,9 @@ class SlotAttentionConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.z_dim < self.slot_dim:
-            raise ValueError(f"z_dim must be in (0, slot_dim), got {self.z_dim} of {self.slot_dim}")
+            raise UsageError(f"z_dim must be in (0, slot_dim), got {self.z_dim} of {self.slot_dim}")
         if self.num_slots < 1 or self.iterations < 1:
-            raise ValueError("num_slots and iterations must be >= 1")
+            raise UsageError("num_slots and iterations must be >= 1")
 
 
 class SlotAttention(nn.Module):

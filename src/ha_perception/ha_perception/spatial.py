@@ -36,6 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "RelativeDecoder", "RelativeDecoderConfig", "pair_slots",
            "track_loss", "identity_nce", "estimate_background", "foreground",
@@ -60,9 +61,9 @@ class SpatialConfig:
 
     def __post_init__(self) -> None:
         if self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0 or not 0 < self.sigma_max <= 1:
-            raise ValueError("SpatialConfig: fg_threshold, sigma_min > 0, lloyd_steps >= 0, 0 < sigma_max <= 1")
+            raise UsageError("SpatialConfig: fg_threshold, sigma_min > 0, lloyd_steps >= 0, 0 < sigma_max <= 1")
         if self.spatial_weight <= 0 or self.appearance_weight <= 0:
-            raise ValueError("SpatialConfig: spatial_weight and appearance_weight must be > 0")
+            raise UsageError("SpatialConfig: spatial_weight and appearance_weight must be > 0")
 
 
 @dataclass(frozen=True)
@@ -98,7 +99,7 @@ def estimate_background(frames: torch.Tensor) -> torch.Tensor:
     move between episodes), so the median recovers the empty scene without rendering it.
     """
     if frames.ndim != 4 or len(frames) == 0:
-        raise ValueError(f"background estimation needs frames [F, C, S, S], got {tuple(frames.shape)}")
+        raise UsageError(f"background estimation needs frames [F, C, S, S], got {tuple(frames.shape)}")
     return frames.median(dim=0).values
 
 

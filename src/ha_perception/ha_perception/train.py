@@ -22,6 +22,7 @@ import torch
 from . import checkpoint as ckpt
 from .config import ModelConfig, config_to_dict, named_config, override_model
 from .videos import EVAL_KEYS, VideoSet, load_videos
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["TrainConfig", "build_configs", "lr_factor", "train"]
 
@@ -54,9 +55,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.lr_decay not in ("cosine", "none"):
-            raise ValueError(f"lr_decay must be 'cosine' or 'none', got {self.lr_decay!r}")
+            raise UsageError(f"lr_decay must be 'cosine' or 'none', got {self.lr_decay!r}")
         if self.batch_size < 1 or self.eval_interval < 1 or self.threads < 1:
-            raise ValueError("batch_size, eval_interval and threads must be >= 1")
+            raise UsageError("batch_size, eval_interval and threads must be >= 1")
 
 
 def lr_factor(tc: TrainConfig, step: int, progress: float, warmup: bool) -> float:
@@ -127,7 +128,7 @@ def build_configs(config_name: str, env: str, overrides: dict[str, Any], model_o
     extra = {k: v for k, v in overrides.items() if v is not None}
     unknown = set(extra) - fields
     if unknown:
-        raise ValueError(f"unknown training options {sorted(unknown)}")
+        raise UsageError(f"unknown training options {sorted(unknown)}")
     return model_cfg, TrainConfig(**{**train_defaults, **extra})
 
 

@@ -14,6 +14,7 @@ from .model import DSlate
 from .runlog import RunLog
 from .train import TrainConfig, lr_factor
 from .videos import VideoSet
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["Trainer", "BACKGROUND_FRAMES"]
 
@@ -54,7 +55,7 @@ class Trainer:
         if tc.epochs is not None and tc.steps is None:
             self.total_steps = int(tc.epochs * len(train_set) / (tc.batch_size * world))
         if self.total_steps is None and tc.minutes is None:
-            raise ValueError("give a step budget (steps or epochs) or a time budget (minutes)")
+            raise UsageError("give a step budget (steps or epochs) or a time budget (minutes)")
         self.log = RunLog(self.out, self.step) if rank == 0 else None
 
     # ---- state ---------------------------------------------------------------------------
@@ -81,6 +82,10 @@ class Trainer:
     def _save(self) -> None:
         if self.rank != 0:
             return
+        bad = [n for n, t in self.model.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+        if bad:
+            raise OperationError(f"step {self.step}: non-finite weights {bad[:3]}; nothing written, the last good "
+                                 f"checkpoint in {self.out} is kept")
         state = {"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
                  "step": self.step, "elapsed": self.elapsed}
         ckpt.atomic_save(state, self.out / ckpt.TRAINING_STATE)
@@ -121,6 +126,10 @@ class Trainer:
         losses = self.net(torch.from_numpy(batch["images"]), torch.from_numpy(batch["actions"]), self.step,
                           tc.pred_weight, tc.consistency_weight, self.step < tc.independent_steps,
                           tc.identity_weight, tc.identity_temperature, tc.track_weight)
+        bad = [k for k, v in losses.items() if not torch.isfinite(v.detach()).all()]
+        if bad:
+            raise OperationError(f"step {self.step}: non-finite loss {', '.join(bad)}; training stopped, the "
+                                 f"last good checkpoint in {self.out} is kept")
         self.opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip, norm_type=float("inf"))

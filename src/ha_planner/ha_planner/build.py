@@ -29,6 +29,7 @@ from .action_model import fit_node_maps
 from .graph import TransitionGraph
 from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distance
 from .preconditions import PreconditionCounts
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["ENV_DEFAULTS", "GraphConfig", "TransitionChunk", "isolate", "cluster", "bind",
            "create_edge", "bindable", "PreconditionCounts", "build_graph", "build_graph_from_arrays"]
@@ -71,15 +72,15 @@ class GraphConfig:
 
     def __post_init__(self) -> None:
         if self.representation not in TABLE6_METRICS:
-            raise ValueError(f"representation must be 'attn' or 's', got {self.representation!r}")
+            raise UsageError(f"representation must be 'attn' or 's', got {self.representation!r}")
         if not 0.0 < self.precondition_support <= 1.0:
-            raise ValueError("precondition_support must be in (0, 1]")
+            raise UsageError("precondition_support must be in (0, 1]")
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> "GraphConfig":
         """Table 6/7 defaults for an env name, with ``overrides`` (None values are ignored)."""
         if env not in ENV_DEFAULTS:
-            raise ValueError(f"unknown env {env!r}; choose one of {', '.join(ENV_DEFAULTS)}")
+            raise UsageError(f"unknown env {env!r}; choose one of {', '.join(ENV_DEFAULTS)}")
         kw = dict(ENV_DEFAULTS[env]) | {k: v for k, v in overrides.items() if v is not None}
         return cls(**kw)
 
@@ -177,7 +178,7 @@ def _flat(chunk: TransitionChunk, rep: str) -> tuple[np.ndarray, np.ndarray, np.
     st = chunk.entities.state(rep)
     c, t, k = st.shape[:3]
     if chunk.actions.shape[:2] != (c, t - 1):
-        raise ValueError(f"actions {chunk.actions.shape} do not match {c} videos of {t} frames")
+        raise UsageError(f"actions {chunk.actions.shape} do not match {c} videos of {t} frames")
     attn = chunk.entities.attn[:, 1:].reshape(c * (t - 1), k, -1)
     return (st[:, :-1].reshape(c * (t - 1), k, -1), st[:, 1:].reshape(c * (t - 1), k, -1), attn,
             chunk.actions.reshape(c * (t - 1), -1).astype(np.float32))
@@ -208,7 +209,7 @@ def _isolate_pass(chunks: Iterable[TransitionChunk], config: GraphConfig) -> dic
             hits += int((k == moved)[moved >= 0].sum())
             checked += int((moved >= 0).sum())
     if not out["k"]:
-        raise ValueError("the buffer holds no transitions")
+        raise UsageError("the buffer holds no transitions")
     out = {key: np.concatenate(v) if v else None for key, v in out.items()}
     out["isolate_accuracy"] = hits / checked if checked else None
     return out
@@ -243,7 +244,7 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
     t0 = time.perf_counter()
     iso = _isolate_pass(chunks(), config)
     if len(iso["actions"]) == 0:
-        raise ValueError("no transition in the buffer changed any entity (nothing to isolate)")
+        raise UsageError("no transition in the buffer changed any entity (nothing to isolate)")
     states = np.concatenate([iso["before"], iso["after"]])  # cluster before and after together
     result = cluster(states, config)
     centroids = result.centroids
@@ -287,7 +288,7 @@ def build_graph_from_arrays(entities: Entities, actions: np.ndarray, config: Gra
     """Alg. 1 on in-memory videos: entities [E, T, K, ...], actions [E, T-1, A], moved [E, T-1]."""
     e = entities.batch_shape[0] if entities.batch_shape else 0
     if len(entities.batch_shape) != 2:
-        raise ValueError(f"entities must be [E, T, K, ...] videos, got batch shape {entities.batch_shape}")
+        raise UsageError(f"entities must be [E, T, K, ...] videos, got batch shape {entities.batch_shape}")
 
     def chunks():
         for lo in range(0, e, chunk_episodes):

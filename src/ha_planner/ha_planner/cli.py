@@ -2,8 +2,9 @@
 
 Each subcommand lives in its own module that exposes ``register(subparsers)``; that module keeps
 heavy imports (torch, pybullet, mujoco) inside its ``run`` function so that ``ha --help`` and the
-light subcommands start fast. Errors our code raises on purpose (``ValueError``, ``OSError``,
-``RuntimeError`` and subclasses) end the process with one clear line and exit status 2.
+light subcommands start fast. Errors our code raises on purpose (``ha_msgs_py.errors.HAError``
+and its subclasses) and file-system errors (``OSError``) end the process with one clear line and
+exit status 2; anything else is a bug and shows its traceback.
 """
 from __future__ import annotations
 
@@ -11,6 +12,8 @@ import argparse
 import importlib
 import os
 import sys
+
+from ha_msgs_py.errors import HAError
 
 #: module paths that define subcommands, in ``ha --help`` order
 SUBCOMMANDS = (
@@ -51,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("ha: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError, RuntimeError) as exc:
+    except (HAError, OSError) as exc:
         print(f"ha {args.command}: error: {exc}", file=sys.stderr)
         return 2
     return int(result or 0)

@@ -15,6 +15,7 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
+from ha_msgs_py.errors import UsageError
 
 
 def register(subparsers) -> None:
@@ -67,11 +68,11 @@ def _train(args) -> int:
     from .baselines.offline_rl import OfflineRLConfig, train
 
     if args.steps < 1 or args.videos < 0 or args.threads < 1:
-        raise ValueError("--steps and --threads must be >= 1 and --videos >= 0")
+        raise UsageError("--steps and --threads must be >= 1 and --videos >= 0")
     torch.set_num_threads(args.threads)
     dataset = OfflineDataset(args.data)
     if dataset.meta["env"] != args.env:
-        raise ValueError(f"{args.data} was generated on {dataset.meta['env']}, not {args.env}")
+        raise UsageError(f"{args.data} was generated on {dataset.meta['env']}, not {args.env}")
     cfg = OfflineRLConfig(method=args.method, batch_size=args.batch_size, learning_rate=args.lr,
                           expectile=args.expectile, weight_temp=args.weight_temp, seed=args.seed)
     env = make_env(args.env, num_objects=int(dataset.meta["num_objects"]))
@@ -109,10 +110,10 @@ def _build_mgs(args) -> int:
     ha_graph = load_graph(ha_dir)
     data = args.data or ha_graph.meta.get("data")
     if not data:
-        raise ValueError(f"{ha_dir} does not record its dataset; pass --data")
+        raise UsageError(f"{ha_dir} does not record its dataset; pass --data")
     dataset = OfflineDataset(data)
     if dataset.meta["env"] != args.env:
-        raise ValueError(f"{data} was generated on {dataset.meta['env']}, not {args.env}")
+        raise UsageError(f"{data} was generated on {dataset.meta['env']}, not {args.env}")
     start = time.perf_counter()
     # the same entities as HA's graph: its checkpoint and slot count unless overridden
     checkpoint = args.checkpoint or ha_graph.meta.get("checkpoint")
@@ -143,7 +144,7 @@ def _report(args) -> int:
             raise OSError(f"cannot read results {path}: {exc}") from None
         found = doc.get("rows") if isinstance(doc, dict) else doc
         if not isinstance(found, list) or not all(isinstance(r, dict) and "method" in r for r in found):
-            raise ValueError(f"{path} holds no result rows (a list, or an object with 'rows')")
+            raise UsageError(f"{path} holds no result rows (a list, or an object with 'rows')")
         rows.extend(found)
     print(f"{len(rows)} rows -> {write_comparison(rows, args.out)}")
     return 0

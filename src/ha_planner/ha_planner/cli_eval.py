@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from ha_msgs_py.errors import UsageError
 
 _CONTROL_FLAGS = ("sample", "edge_action", "fallback", "use_preconditions", "bind_tolerance")
 
@@ -65,7 +66,7 @@ def _options(args) -> dict:
     for item in args.option:
         key, sep, value = item.partition("=")
         if not sep or not key:
-            raise ValueError(f"--option needs KEY=JSON, got {item!r}")
+            raise UsageError(f"--option needs KEY=JSON, got {item!r}")
         try:
             opts[key] = json.loads(value)
         except json.JSONDecodeError:
@@ -78,7 +79,7 @@ def _options(args) -> dict:
         known = {f.name for f in fields(ControlConfig)}
         bad = sorted(set(opts) - known)
         if bad:
-            raise ValueError(f"unknown ha control option(s) {bad}; known: {sorted(known)}")
+            raise UsageError(f"unknown ha control option(s) {bad}; known: {sorted(known)}")
         control = opts | {k: getattr(args, k) for k in _CONTROL_FLAGS if getattr(args, k) is not None}
         opts = {"preset": args.preset, "control": control}
     return opts
@@ -89,14 +90,14 @@ def _sweep_specs(args, spec, out):
     from dataclasses import replace
 
     if args.values is None:
-        raise ValueError("--sweep needs --values")
+        raise UsageError("--sweep needs --values")
     for v in args.values:
         extra = {"sweep": args.sweep, "value": v}
         if args.sweep == "slots":
             yield extra, replace(spec, num_slots=v)
             continue
         if args.data is None:
-            raise ValueError(f"--sweep {args.sweep} needs --data to rebuild the graph")
+            raise UsageError(f"--sweep {args.sweep} needs --data to rebuild the graph")
         yield extra, replace(spec, graph=str(_sweep_graph(args, v, out)))
 
 

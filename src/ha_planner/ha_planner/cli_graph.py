@@ -3,6 +3,7 @@ inspect it (statistics; t-SNE with mean attention masks, paper Fig. 3a)."""
 from __future__ import annotations
 
 import argparse
+from ha_msgs_py.errors import UsageError
 
 
 def register(subparsers) -> None:
@@ -48,7 +49,7 @@ def _build(args) -> int:
 
     ds = OfflineDataset(args.data)
     if ds.meta["env"] != args.env:
-        raise ValueError(f"{args.data} holds {ds.meta['env']} data, not {args.env}")
+        raise UsageError(f"{args.data} holds {ds.meta['env']} data, not {args.env}")
     config = GraphConfig.for_env(args.env, num_clusters=args.clusters, representation=args.representation,
                                  restarts=args.restarts, max_iter=args.max_iter, seed=args.seed,
                                  precondition_support=args.support)

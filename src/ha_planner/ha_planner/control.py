@@ -39,6 +39,7 @@ from .fallback import ShortestPaths, make_room
 from .graph import TransitionGraph
 from .kmeans import rowwise_distance
 from .scene import BoundScene, edge_exists, free_destination, precondition_ok, settled_support, supporting
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["PRESETS", "ControlConfig", "Decision", "align", "HAPolicy"]
 
@@ -73,7 +74,7 @@ class ControlConfig:
         fallback.py), which the oracle evaluations motivate (data/graphs/README.md).
         """
         if preset not in PRESETS:
-            raise ValueError(f"preset must be one of {PRESETS}, got {preset!r}")
+            raise UsageError(f"preset must be one of {PRESETS}, got {preset!r}")
         base = {"use_preconditions": env == "block-stack"}
         if preset == "extended":
             base |= {"edge_action": "regressed", "respect_support": True, "free_destination": True,
@@ -85,7 +86,7 @@ class ControlConfig:
                                      ("edge_action", self.edge_action, _EDGE_ACTIONS),
                                      ("fallback", self.fallback, _FALLBACKS)):
             if value not in allowed:
-                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+                raise UsageError(f"{name} must be one of {allowed}, got {value!r}")
 
 
 @dataclass(frozen=True)
@@ -111,7 +112,7 @@ def align(current: Entities, goal: Entities, goal_mask: np.ndarray | None = None
     """
     kg, kc = goal.num_slots, current.num_slots
     if kg != kc:
-        raise ValueError(f"current and goal need the same number of slots, got {kc} and {kg}")
+        raise UsageError(f"current and goal need the same number of slots, got {kc} and {kg}")
     rows = np.arange(kg) if goal_mask is None else np.flatnonzero(np.asarray(goal_mask, bool))
     perm = np.full(kg, -1, dtype=np.int64)
     if len(rows):
@@ -210,7 +211,7 @@ class HAPolicy:
                 return self._edge_action(scene.i[b], dest, s_src=states[b]), Decision(
                     "room", perm, b, int(scene.i[b]), dest, candidates=possible)
         if self.random_action is None:
-            raise RuntimeError("no possible transition and no random_action to fall back on")
+            raise OperationError("no possible transition and no random_action to fall back on")
         return np.asarray(self.random_action(), np.float32), Decision("random", perm, candidates=possible)
 
     # ---- sampling and actions --------------------------------------------------------------

@@ -22,6 +22,7 @@ import numpy as np
 from ha_msgs_py.entities import Entities
 
 from .build import TransitionChunk
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "make_entity_source",
            "dataset_chunks", "load_perception"]
@@ -91,7 +92,7 @@ def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None):
     try:
         from ha_perception.api import Perception, default_checkpoint
     except ImportError as exc:  # torch or the perception package missing
-        raise RuntimeError(f"dslate entities need ha_perception: {exc}") from None
+        raise OperationError(f"dslate entities need ha_perception: {exc}") from None
     path = checkpoint if checkpoint is not None else default_checkpoint(env_name)
     return Perception.from_checkpoint(path)
 
@@ -104,7 +105,7 @@ def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
         return OracleSource(num_slots, token_size)
     if kind == "dslate":
         return DslateSource(load_perception(env_name, checkpoint), num_slots, iterations)
-    raise ValueError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
+    raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
 
 
 def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
@@ -120,10 +121,10 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
     if chunk_episodes is None:
         chunk_episodes = 250 if kind == "oracle" else 32
     if kind not in ENTITY_KINDS:
-        raise ValueError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
+        raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
     total = len(dataset) if max_episodes is None else min(len(dataset), int(max_episodes))
     if total < 1:
-        raise ValueError(f"the dataset at {dataset.root} holds no episodes")
+        raise UsageError(f"the dataset at {dataset.root} holds no episodes")
     low, high = np.asarray(dataset.meta["workspace_low"]), np.asarray(dataset.meta["workspace_high"])
     perception = load_perception(dataset.meta["env"], checkpoint) if kind == "dslate" else None
     cache: list[TransitionChunk] = []

@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from .methods import MethodSpec, build_method
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["EvalConfig", "episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
 
@@ -42,9 +43,9 @@ class EvalConfig:
 
     def __post_init__(self) -> None:
         if self.episodes < 1 or self.seeds < 1 or not self.objects:
-            raise ValueError("need episodes >= 1, seeds >= 1 and at least one object count")
+            raise UsageError("need episodes >= 1, seeds >= 1 and at least one object count")
         if self.action_noise < 0 or self.horizon_factor <= 0 or self.workers < 1:
-            raise ValueError("need action_noise >= 0, horizon_factor > 0 and workers >= 1")
+            raise UsageError("need action_noise >= 0, horizon_factor > 0 and workers >= 1")
 
 
 def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:

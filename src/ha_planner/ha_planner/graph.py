@@ -24,8 +24,9 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+from ha_msgs_py.errors import HAError
 
-__all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph",
+__all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph", "check_for_env",
            "load_graph"]
 
 FORMAT = "ha-transition-graph"
@@ -56,7 +57,7 @@ _SCHEMA = {
 _REQUIRED_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric")
 
 
-class GraphError(ValueError):
+class GraphError(HAError, ValueError):
     """A transition graph is inconsistent (shapes, indices, values or metadata)."""
 
 
@@ -210,8 +211,39 @@ def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
     return root
 
 
-def load_graph(directory: str | os.PathLike) -> TransitionGraph:
-    """Read and validate a graph directory written by :func:`save_graph`."""
+def check_for_env(graph: TransitionGraph, env: str, workspace_low=None, workspace_high=None,
+                  source: str = "the graph") -> None:
+    """Refuse a graph built for another env, or whose edge actions leave the env's workspace.
+
+    The workspace defaults to the one the graph's dataset recorded. A pick or place point may lie
+    off the workspace by less than the workspace's own size (a place point snaps back to it), not
+    more: such actions can only miss, and an evaluation would quietly score zero.
+    """
+    built = graph.meta.get("env")
+    if built is not None and built != env:
+        raise GraphError(f"{source} was built for {built}, not {env}")
+    if workspace_low is None or workspace_high is None:
+        data = graph.meta.get("data_meta") or {}
+        workspace_low, workspace_high = data.get("workspace_low"), data.get("workspace_high")
+    if workspace_low is None or workspace_high is None or graph.num_edges == 0:
+        return
+    low, high = np.asarray(workspace_low, np.float64), np.asarray(workspace_high, np.float64)
+    span = high - low
+    pick = graph.edge_action[:, :3].astype(np.float64)
+    for name, points in (("pick", pick), ("place", pick + graph.edge_action[:, 3:])):
+        off = np.any((points < low - span) | (points > high + span), axis=1)
+        if off.any():
+            i = int(np.argmax(off))
+            raise GraphError(f"{source}: the {name} point {np.round(points[i], 3).tolist()} of edge {i} lies "
+                             f"off the {env} workspace {low.tolist()}..{high.tolist()} by more than its size")
+
+
+def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_low=None,
+               workspace_high=None) -> TransitionGraph:
+    """Read and validate a graph directory written by :func:`save_graph`.
+
+    With ``env`` the graph must also suit that env (:func:`check_for_env`).
+    """
     root = Path(directory)
     doc = _read_json(root)
     npz = root / _NPZ
@@ -233,9 +265,12 @@ def load_graph(directory: str | os.PathLike) -> TransitionGraph:
         if want.get("shape") != list(got.shape) or np.dtype(want.get("dtype", "V")) != np.dtype(dtype):
             raise GraphFileError(f"{name} in {npz} ({got.dtype}, {got.shape}) does not match {_JSON}")
     try:
-        return TransitionGraph(**{k: arrays[k] for k in _SCHEMA}, meta=dict(doc.get("meta") or {}))
+        graph = TransitionGraph(**{k: arrays[k] for k in _SCHEMA}, meta=dict(doc.get("meta") or {}))
     except GraphError as exc:
         raise GraphFileError(f"{root}: {exc}") from None
+    if env is not None:
+        check_for_env(graph, env, workspace_low, workspace_high, source=str(root))
+    return graph
 
 
 def _read_json(root: Path) -> dict:

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["METRICS", "KMeansConfig", "KMeansResult", "pairwise_distance", "rowwise_distance",
            "nearest", "kmeans", "lloyd", "kmeans_plus_plus", "distinct_rows"]
@@ -35,7 +36,7 @@ _EPS = 1e-7
 
 def _check_metric(metric: str) -> None:
     if metric not in METRICS:
-        raise ValueError(f"unknown metric {metric!r}; choose one of {', '.join(METRICS)}")
+        raise UsageError(f"unknown metric {metric!r}; choose one of {', '.join(METRICS)}")
 
 
 def _row_stat(x: np.ndarray, metric: str) -> np.ndarray:
@@ -145,7 +146,7 @@ class KMeansConfig:
     def __post_init__(self) -> None:
         _check_metric(self.metric)
         if self.num_clusters < 1 or self.max_iter < 1 or self.restarts < 1:
-            raise ValueError("num_clusters, max_iter and restarts must be >= 1")
+            raise UsageError("num_clusters, max_iter and restarts must be >= 1")
 
 
 @dataclass(frozen=True)
@@ -228,7 +229,7 @@ def kmeans(x: np.ndarray, config: KMeansConfig, weights: np.ndarray | None = Non
     """cluster (Alg. 1 l.9): x [P, D] (optionally weighted) -> :class:`KMeansResult`."""
     x = np.asarray(x, dtype=np.float32)
     if x.ndim != 2 or len(x) == 0:
-        raise ValueError(f"kmeans needs a non-empty [P, D] array, got shape {x.shape}")
+        raise UsageError(f"kmeans needs a non-empty [P, D] array, got shape {x.shape}")
     w = np.ones(len(x)) if weights is None else np.asarray(weights, dtype=np.float64)
     uniq, inverse, counts = distinct_rows(x)
     uw = np.bincount(inverse, weights=w, minlength=len(uniq))

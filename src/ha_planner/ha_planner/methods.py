@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["Agent", "Method", "MethodSpec", "register_method", "get_method", "build_method",
            "available_methods", "LAZY_METHODS", "GRAPH_ROOT", "default_graph_dir"]
@@ -90,9 +91,9 @@ def get_method(name: str) -> Callable[[MethodSpec], Method]:
         except ModuleNotFoundError as exc:
             if exc.name != LAZY_METHODS[name]:
                 raise
-            raise ValueError(f"method {name!r} is not implemented yet ({LAZY_METHODS[name]} is missing)") from None
+            raise UsageError(f"method {name!r} is not implemented yet ({LAZY_METHODS[name]} is missing)") from None
     if name not in _REGISTRY:
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
+        raise UsageError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
     return _REGISTRY[name]
 
 
@@ -159,16 +160,21 @@ class HAMethod:
 
         path = spec.graph if spec.graph is not None else default_graph_dir(spec.env, spec.entities)
         if not Path(path).exists():
-            raise ValueError(f"no graph at {path}; build one with `ha graph build --env {spec.env} "
+            raise UsageError(f"no graph at {path}; build one with `ha graph build --env {spec.env} "
                              f"--entities {spec.entities} ...` or pass --graph")
-        self.graph = load_graph(path)
+        self.graph = load_graph(path, spec.env)
+        self.env, self.path, self._checked = spec.env, path, False
         self.control = ControlConfig.for_env(spec.env, spec.options.get("preset", "paper"),
                                              **dict(spec.options.get("control", {})))
         self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint)
 
     def make_agent(self, env, seed: int) -> Agent:
         from .control import HAPolicy
+        from .graph import check_for_env
 
+        if not self._checked:  # against the env's own workspace, once
+            check_for_env(self.graph, self.env, env.workspace_low, env.workspace_high, source=str(self.path))
+            self._checked = True
         return HAAgent(HAPolicy(self.graph, self.control, seed=seed), self.source, env, seed)
 
 

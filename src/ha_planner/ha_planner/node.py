@@ -38,6 +38,7 @@ from ha_msgs_py.codecs import CodecError, action_to_json, action_to_msg, msg_to_
 from .control import ControlConfig, HAPolicy
 from .graph import load_graph
 from .methods import default_graph_dir
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["NotReady", "PlannerNode", "main"]
 
@@ -80,18 +81,18 @@ class PlannerNode(Node):
     @staticmethod
     def _check(p: dict) -> ControlConfig:
         if p["mode"] not in ("service", "auto"):
-            raise ValueError(f"mode must be service or auto, got {p['mode']!r}")
+            raise UsageError(f"mode must be service or auto, got {p['mode']!r}")
         if p["entities"] not in ("oracle", "dslate"):
-            raise ValueError(f"entities must be oracle or dslate, got {p['entities']!r}")
+            raise UsageError(f"entities must be oracle or dslate, got {p['entities']!r}")
         if p["max_retries"] < 0:
-            raise ValueError(f"max_retries must be >= 0, got {p['max_retries']}")
+            raise UsageError(f"max_retries must be >= 0, got {p['max_retries']}")
         choices = {k: p[k] or None for k in ("sample", "edge_action", "fallback")}  # empty: the preset's
         return ControlConfig.for_env(p["env"], p["preset"], **choices)
 
     def _load(self, p: dict) -> HAPolicy:
         config = self._check(p)
         path = p["graph"] or default_graph_dir(p["env"], p["entities"])
-        graph = load_graph(path)
+        graph = load_graph(path, p["env"])
         rng = np.random.default_rng(p["seed"])
         policy = HAPolicy(graph, config, random_action=lambda: graph.edge_action[rng.integers(graph.num_edges)],
                           seed=p["seed"])
@@ -129,7 +130,7 @@ class PlannerNode(Node):
     # ---- Alg. 2 --------------------------------------------------------------------------------
     def _fresh_pair(self):
         if self._policy is None:
-            raise RuntimeError("no transition graph loaded; set the `graph` parameter")
+            raise OperationError("no transition graph loaded; set the `graph` parameter")
         if self._current is None or self._goal is None:
             raise NotReady("waiting for current and goal slot states")
         (cs, current), (gs, goal), status = self._current, self._goal, self._status

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from .graph import TransitionGraph
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["plot_success_vs_objects", "plot_sweep", "plot_graph", "plot_node_masks", "method_label", "row_extras"]
 
@@ -96,7 +97,7 @@ def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
 def _mask_image(mask: np.ndarray) -> np.ndarray:
     side = int(round(math.sqrt(mask.size)))
     if side * side != mask.size:
-        raise ValueError(f"attention masks of {mask.size} tokens are not a square grid")
+        raise UsageError(f"attention masks of {mask.size} tokens are not a square grid")
     return np.asarray(mask, np.float32).reshape(side, side)
 
 
@@ -111,7 +112,7 @@ def plot_graph(graph: TransitionGraph, path: str | Path, perplexity: float = 30.
     x = graph.sample_states.astype(np.float32)
     labels = graph.sample_labels
     if len(x) < 5:
-        raise ValueError("the graph stores fewer than 5 sample states; nothing to embed")
+        raise UsageError("the graph stores fewer than 5 sample states; nothing to embed")
     # exact repeats (oracle masks) make t-SNE's neighbourhoods degenerate; a tiny jitter separates them
     jitter = np.random.default_rng(seed).normal(0, 1e-4 * (x.std() + 1e-6), x.shape)
     x = x + jitter

@@ -8,6 +8,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from .plots import method_label, plot_success_vs_objects, plot_sweep
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["ROW_KEYS", "row_key", "merge_rows", "format_table", "write_results", "read_results"]
 
@@ -33,9 +34,9 @@ def read_results(path: str | Path) -> list[dict]:
     try:
         rows = json.loads(Path(path).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"{path} is not a results file: {exc}") from None
+        raise UsageError(f"{path} is not a results file: {exc}") from None
     if not isinstance(rows, list) or not all(isinstance(r, dict) and set(ROW_KEYS) <= set(r) for r in rows):
-        raise ValueError(f"{path} is not a list of evaluation rows")
+        raise UsageError(f"{path} is not a list of evaluation rows")
     return rows
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["GridWorld"]
 
@@ -26,7 +27,7 @@ class GridWorld:
 
     def __init__(self, grid: int = 4, tokens: int = 16, cell: float = 0.1) -> None:
         if tokens % grid:
-            raise ValueError(f"tokens ({tokens}) must be a multiple of grid ({grid})")
+            raise UsageError(f"tokens ({tokens}) must be a multiple of grid ({grid})")
         self.grid, self.tokens, self.cell = grid, tokens, cell
         coords = (np.arange(grid) - (grid - 1) / 2) * cell
         gx, gy = np.meshgrid(coords, coords, indexing="xy")
@@ -48,7 +49,7 @@ class GridWorld:
         cells = np.asarray(cells)
         n = cells.shape[-1]
         if num_slots < n + 1:
-            raise ValueError(f"{n} objects need at least {n + 1} slots")
+            raise UsageError(f"{n} objects need at least {n + 1} slots")
         lead = cells.shape[:-1]
         z = np.zeros((*lead, num_slots, 3), np.float32)
         s = np.zeros((*lead, num_slots, 3), np.float32)

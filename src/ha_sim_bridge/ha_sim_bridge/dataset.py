@@ -27,7 +27,11 @@ safer in plain HDF5, which every tool (h5py, h5dump, pandas, MATLAB) reads.
 
 Generation is deterministic and resumable: episode ``i`` is reset with a seed derived from
 ``(seed, i)``, shards are written to a temporary file and renamed into place, so a killed run
-that is rerun finishes with exactly the episodes of an uninterrupted one.
+that is rerun finishes with exactly the episodes of an uninterrupted one. A rerun opens every
+shard it would skip and regenerates any that is truncated or unreadable.
+
+Reading validates what it returns: every array must have the dtype and shape the layout and
+``meta.json`` say, and float arrays must be finite; a bad shard is named in the error.
 """
 from __future__ import annotations
 
@@ -37,15 +41,32 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+from ha_msgs_py.errors import HAError, OperationError
 
-__all__ = ["FORMAT", "KEYS", "DatasetError", "OfflineDataset", "generate", "episode_seed"]
+__all__ = ["FORMAT", "KEYS", "META_FIELDS", "DatasetError", "OfflineDataset", "generate", "episode_seed",
+           "check_array"]
 
 FORMAT = "ha-offline-dataset/1"
 KEYS = ("images", "segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids")
 _META = "meta.json"
+#: meta.json fields and their types (ints may not be bools; floats may be ints)
+META_FIELDS = {"format": str, "env": str, "num_objects": int, "episodes": int, "episode_length": int,
+               "image_size": int, "seed": int, "shard_size": int, "workspace_low": list,
+               "workspace_high": list, "pick_threshold": float}
+#: per key: dtype and the shape after the episode axis, from (T frames, N objects, H image side)
+_LAYOUT = {
+    "images": (np.uint8, lambda t, n, h: (t, h, h, 3)),
+    "segmentation": (np.int8, lambda t, n, h: (t, h, h)),
+    "actions": (np.float32, lambda t, n, h: (t - 1, 6)),
+    "moved": (np.int8, lambda t, n, h: (t - 1,)),
+    "positions": (np.float32, lambda t, n, h: (t, n, 3)),
+    "heights": (np.int8, lambda t, n, h: (t, n)),
+    "colors": (np.float32, lambda t, n, h: (n, 3)),
+    "mesh_ids": (np.int16, lambda t, n, h: (n,)),
+}
 
 
-class DatasetError(ValueError):
+class DatasetError(HAError, ValueError):
     """A dataset directory is missing, foreign, corrupt or does not match the request."""
 
 
@@ -75,7 +96,7 @@ def _record_episode(env, seed: int, length: int) -> dict:
         action = env.random_move_action()
         obs, _, _, _, info = env.step(action)
         if info["action_status"] != "moved":
-            raise RuntimeError(f"random_move_action did not move an object ({info['action_status']})")
+            raise OperationError(f"random_move_action did not move an object ({info['action_status']})")
         changed = np.flatnonzero(np.any(np.abs(info["positions"] - before) > 1e-6, axis=1))
         actions.append(action.astype(np.float32))
         moved.append(int(changed[0]) if len(changed) else -1)
@@ -125,7 +146,7 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
         meta = _meta_for(env, env_name, episodes, num_objects, episode_length, seed, shard_size)
         _prepare_dir(root, meta)
         shards = range((episodes + shard_size - 1) // shard_size)
-        todo = [i for i in shards if not _shard_path(root, i).exists()]
+        todo = [i for i in shards if not (_shard_path(root, i).exists() and _shard_ok(_shard_path(root, i), meta, i))]
         bar = tqdm(total=episodes, initial=episodes - sum(_shard_len(meta, i) for i in todo),
                    unit="ep", desc=f"data {env_name}", disable=not progress)
         for i in todo:
@@ -174,7 +195,52 @@ def _read_meta(root: Path) -> dict:
         raise DatasetError(f"{root / _META} is corrupt: {exc}") from None
     if not isinstance(meta, dict) or meta.get("format") != FORMAT:
         raise DatasetError(f"{root} is not an {FORMAT} dataset")
+    for key, kind in META_FIELDS.items():
+        if key not in meta:
+            raise DatasetError(f"{root / _META} has no {key!r} field")
+        value = meta[key]
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else (
+            isinstance(value, kind) and not (kind is int and isinstance(value, bool)))
+        if not ok:
+            raise DatasetError(f"{root / _META}: {key!r} must be {kind.__name__}, got {value!r}")
+    for key in ("num_objects", "episodes", "episode_length", "image_size", "shard_size"):
+        if meta[key] < (2 if key == "episode_length" else 1):
+            raise DatasetError(f"{root / _META}: {key!r} must be positive, got {meta[key]}")
     return meta
+
+
+def check_array(path: Path, key: str, data: np.ndarray, meta: dict, episodes: int) -> None:
+    """Refuse an array of a shard whose dtype, shape or values break the documented layout.
+
+    Float arrays must be finite: a NaN in the actions would otherwise poison the action
+    statistics of every model trained on the set.
+    """
+    dtype, shape = _LAYOUT[key]
+    want = (episodes, *shape(meta["episode_length"], meta["num_objects"], meta["image_size"]))
+    if data.dtype != dtype or data.shape != want:
+        raise DatasetError(f"{path}: {key!r} is {data.dtype} {data.shape}, expected {np.dtype(dtype)} {want}")
+    if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
+        bad = np.argwhere(~np.isfinite(data))[0]
+        raise DatasetError(f"{path}: {key!r} holds non-finite values (first at episode {int(bad[0])} of the shard)")
+
+
+def _shard_ok(path: Path, meta: dict, index: int) -> bool:
+    """Whether a shard that exists is complete and readable (resume regenerates it otherwise)."""
+    try:
+        with h5py.File(path, "r") as f:
+            n = _shard_len(meta, index)
+            if int(f.attrs.get("episodes", -1)) != n:
+                return False
+            for key in KEYS:
+                ds = f[key]
+                dtype, shape = _LAYOUT[key]
+                if ds.dtype != dtype or ds.shape != (n, *shape(meta["episode_length"], meta["num_objects"],
+                                                               meta["image_size"])):
+                    return False
+                ds[-1:]  # reads the last chunk: a truncated file fails here
+            return True
+    except (OSError, KeyError):
+        return False
 
 
 class OfflineDataset:
@@ -211,7 +277,9 @@ class OfflineDataset:
                     if int(f.attrs.get("episodes", -1)) != _shard_len(self.meta, i):
                         raise DatasetError(f"{path} holds the wrong number of episodes")
                     for k in keys:
-                        parts[k].append(f[k][lo:hi])
+                        data = f[k][lo:hi]
+                        check_array(path, k, data, self.meta, hi - lo)
+                        parts[k].append(data)
             except (OSError, KeyError) as exc:
                 raise DatasetError(f"{path} is corrupt or unreadable: {exc}") from None
         return {k: np.concatenate(v) if v else np.zeros((0,)) for k, v in parts.items()}

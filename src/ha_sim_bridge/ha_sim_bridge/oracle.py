@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["MESH_CODE", "mesh_code", "token_masks", "oracle_entities", "current_entities",
            "goal_entities", "dataset_entities"]
@@ -51,7 +52,7 @@ def token_masks(segmentation: np.ndarray, num_objects: int, token_size: int = 4)
     *lead, h, w = seg.shape
     t = int(token_size)
     if h % t or w % t:
-        raise ValueError(f"image {h}x{w} is not divisible by the token size {t}")
+        raise UsageError(f"image {h}x{w} is not divisible by the token size {t}")
     ids = np.where(seg < 0, num_objects, seg).astype(np.int64)
     onehot = np.eye(num_objects + 1, dtype=np.float32)[ids]  # [..., H, W, N+1]
     grid = onehot.reshape(*lead, h // t, t, w // t, t, num_objects + 1).mean(axis=(-4, -2))
@@ -73,7 +74,7 @@ def oracle_entities(colors, mesh_ids, positions, heights, segmentation, visible,
     k = n + 1 if num_slots is None else int(num_slots)
     vis = np.flatnonzero(visible)
     if k < len(vis) + 1:
-        raise ValueError(f"{len(vis)} visible objects need at least {len(vis) + 1} slots, got {k}")
+        raise UsageError(f"{len(vis)} visible objects need at least {len(vis) + 1} slots, got {k}")
     masks = token_masks(segmentation, n, token_size)  # [N+1, tokens]
     dz, ds = 3 + MESH_CODE, 4
     z = np.zeros((k, dz), np.float32)
@@ -119,7 +120,7 @@ def dataset_entities(arrays: dict, workspace_low, workspace_high, num_slots: int
     t = arrays["positions"].shape[1]
     k = n + 1 if num_slots is None else int(num_slots)
     if k < n + 1:
-        raise ValueError(f"{n} objects need at least {n + 1} slots, got {k}")
+        raise UsageError(f"{n} objects need at least {n + 1} slots, got {k}")
     seg = arrays["segmentation"]
     h, w = seg.shape[-2:]
     z = np.zeros((e, t, k, 3 + MESH_CODE), np.float32)

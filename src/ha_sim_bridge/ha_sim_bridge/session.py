@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .envs import InvalidActionError, env_id, make_env
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["ActionRejected", "SimBridgeConfig", "SimSession"]
 
@@ -54,22 +55,22 @@ class SimBridgeConfig:
     def __post_init__(self) -> None:
         env_id(self.env)  # raises ValueError for an unknown name
         if self.objects < 1:
-            raise ValueError(f"objects must be >= 1, got {self.objects}")
+            raise UsageError(f"objects must be >= 1, got {self.objects}")
         if self.setting not in ("complete", "partial"):
-            raise ValueError(f"setting must be complete or partial, got {self.setting!r}")
+            raise UsageError(f"setting must be complete or partial, got {self.setting!r}")
         if self.image_size < _TOKEN or self.image_size % _TOKEN:
-            raise ValueError(f"image_size must be a positive multiple of {_TOKEN}, got {self.image_size}")
+            raise UsageError(f"image_size must be a positive multiple of {_TOKEN}, got {self.image_size}")
         if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
-            raise ValueError(f"horizon_factor must be > 0, got {self.horizon_factor}")
+            raise UsageError(f"horizon_factor must be > 0, got {self.horizon_factor}")
         if self.entities not in ("perception", "oracle"):
-            raise ValueError(f"entities must be perception or oracle, got {self.entities!r}")
+            raise UsageError(f"entities must be perception or oracle, got {self.entities!r}")
         if self.num_slots and self.num_slots < self.objects + 1:
-            raise ValueError(
+            raise UsageError(
                 f"{self.objects} objects need num_slots >= {self.objects + 1} (one per object and the "
                 f"background), got {self.num_slots}"
             )
         if self.num_slots < 0 or not (self.republish_period >= 0):
-            raise ValueError("num_slots and republish_period must be >= 0")
+            raise UsageError("num_slots and republish_period must be >= 0")
 
     @property
     def slots(self) -> int:
@@ -134,9 +135,9 @@ class SimSession:
     def adopt_goal(self, goal_stamp: int, observation_stamp: int, goal_image: np.ndarray) -> None:
         """An external goal image drives a new episode on the current scene (module doc)."""
         if self._env is None:
-            raise ValueError("no scene yet: reset first")
+            raise UsageError("no scene yet: reset first")
         if self.config.entities == "oracle":
-            raise ValueError("oracle entities need the task's ground truth; an external goal has none")
+            raise UsageError("oracle entities need the task's ground truth; an external goal has none")
         self.episode += 1
         self.goal_source, self.last_status = "external", "reset"
         self._obs = {"image": self._obs["image"], "goal": np.array(goal_image, np.uint8)}

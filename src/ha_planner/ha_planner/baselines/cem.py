@@ -25,11 +25,12 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+from ha_msgs_py.errors import HAError, UsageError
 
 __all__ = ["CEMConfig", "CEMError", "CEMResult", "optimize"]
 
 
-class CEMError(RuntimeError):
+class CEMError(HAError, RuntimeError):
     """The objective broke its contract or gave no finite cost."""
 
 
@@ -45,11 +46,11 @@ class CEMConfig:
 
     def __post_init__(self) -> None:
         if self.iterations < 1 or self.population < 1:
-            raise ValueError("iterations and population must be >= 1")
+            raise UsageError("iterations and population must be >= 1")
         if not 0.0 < self.elite_ratio <= 1.0:
-            raise ValueError(f"elite_ratio must be in (0, 1], got {self.elite_ratio}")
+            raise UsageError(f"elite_ratio must be in (0, 1], got {self.elite_ratio}")
         if not 0.0 <= self.alpha < 1.0:
-            raise ValueError(f"alpha must be in [0, 1), got {self.alpha}")
+            raise UsageError(f"alpha must be in [0, 1), got {self.alpha}")
 
     @property
     def num_elites(self) -> int:
@@ -66,11 +67,11 @@ class CEMResult:
 
 def _check_box(lower: torch.Tensor, upper: torch.Tensor, x0: torch.Tensor | None) -> None:
     if lower.shape != upper.shape:
-        raise ValueError(f"lower {tuple(lower.shape)} and upper {tuple(upper.shape)} differ in shape")
+        raise UsageError(f"lower {tuple(lower.shape)} and upper {tuple(upper.shape)} differ in shape")
     if not torch.all(upper > lower):
-        raise ValueError("every upper bound must exceed its lower bound")
+        raise UsageError("every upper bound must exceed its lower bound")
     if x0 is not None and (x0.shape != lower.shape or torch.any(x0 < lower) or torch.any(x0 > upper)):
-        raise ValueError(f"x0 must have shape {tuple(lower.shape)} and lie in the box")
+        raise UsageError(f"x0 must have shape {tuple(lower.shape)} and lie in the box")
 
 
 def _costs(objective: Callable[[torch.Tensor], torch.Tensor], samples: torch.Tensor) -> torch.Tensor:

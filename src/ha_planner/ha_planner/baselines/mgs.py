@@ -38,6 +38,7 @@ import numpy as np
 from ha_msgs_py.entities import Entities
 
 from ..methods import MethodSpec, default_graph_dir, register_method
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["MGSAgent", "MGSMethod", "MonolithicGraph", "PlanResult", "build_mgs_graph", "build_monolithic_graph",
            "default_mgs_dir", "entity_keys", "ha_graph_checksum", "set_keys"]
@@ -53,10 +54,10 @@ def set_keys(node_ids: np.ndarray, present: np.ndarray | None = None) -> np.ndar
     """
     ids = np.asarray(node_ids)
     if ids.ndim < 1 or not np.issubdtype(ids.dtype, np.integer):
-        raise ValueError(f"node ids must be an integer array [..., K], got {ids.dtype} {ids.shape}")
+        raise UsageError(f"node ids must be an integer array [..., K], got {ids.dtype} {ids.shape}")
     if present is not None:
         if np.shape(present) != ids.shape:
-            raise ValueError(f"present {np.shape(present)} must match node ids {ids.shape}")
+            raise UsageError(f"present {np.shape(present)} must match node ids {ids.shape}")
         ids = np.where(present, ids, -1)
     return np.sort(ids.astype(np.int64), axis=-1)
 
@@ -92,15 +93,15 @@ class MonolithicGraph:
         self.actions = np.asarray(actions, np.float32)
         v = len(self.keys)
         if not (len(self.src) == len(self.dst) == len(self.actions)):
-            raise ValueError("src, dst and actions must list the same edges")
+            raise UsageError("src, dst and actions must list the same edges")
         if len(self.src) and (self.src.min() < 0 or max(self.src.max(), self.dst.max()) >= v):
-            raise ValueError("edge endpoints must index the nodes")
+            raise UsageError("edge endpoints must index the nodes")
         pairs = self.src * max(v, 1) + self.dst
         if len(np.unique(pairs)) != len(pairs) or np.any(self.src == self.dst):
-            raise ValueError("edges must be unique and never self-loops")
+            raise UsageError("edges must be unique and never self-loops")
         self._index = {_compact(k): i for i, k in enumerate(self.keys)}
         if len(self._index) != v:
-            raise ValueError("node keys must be distinct")
+            raise UsageError("node keys must be distinct")
         self._edge = {(int(s), int(d)): i for i, (s, d) in enumerate(zip(self.src, self.dst))}
         # unit weights > 0: csr stores explicit entries, and 0 would read as "no edge"
         self.matrix = csr_matrix((np.ones(len(self.src)), (self.src, self.dst)), shape=(v, v))
@@ -156,7 +157,7 @@ class MonolithicGraph:
         except (OSError, KeyError, ValueError) as exc:
             raise OSError(f"{path} is not an MGS graph: {exc}") from None
         if info.get("format") != FORMAT:
-            raise ValueError(f"{path}/mgs.json has format {info.get('format')!r}, expected {FORMAT!r}")
+            raise UsageError(f"{path}/mgs.json has format {info.get('format')!r}, expected {FORMAT!r}")
         return cls(arrays["keys"], arrays["src"], arrays["dst"], arrays["actions"])
 
 
@@ -172,7 +173,7 @@ def build_monolithic_graph(node_ids: np.ndarray, actions: np.ndarray,
     ids = np.asarray(node_ids)
     actions = np.asarray(actions)
     if ids.ndim != 3 or actions.shape[:2] != (ids.shape[0], ids.shape[1] - 1):
-        raise ValueError(f"need node_ids [E, T, K] and actions [E, T-1, A], got {ids.shape} and {actions.shape}")
+        raise UsageError(f"need node_ids [E, T, K] and actions [E, T-1, A], got {ids.shape} and {actions.shape}")
     e, t, k = ids.shape
     keys, inverse = np.unique(set_keys(ids, present).reshape(e * t, k), axis=0, return_inverse=True)
     node = inverse.reshape(e, t)
@@ -221,11 +222,11 @@ def build_mgs_graph(ha_graph, chunks: Iterable) -> MonolithicGraph:
     keys, actions = [], []
     for chunk in chunks:
         if len(chunk.entities.batch_shape) != 2:
-            raise ValueError(f"entities must be videos [C, T, K, ...], got {chunk.entities.batch_shape}")
+            raise UsageError(f"entities must be videos [C, T, K, ...], got {chunk.entities.batch_shape}")
         keys.append(entity_keys(ha_graph, chunk.entities))
         actions.append(np.asarray(chunk.actions, np.float32))
     if not keys or len({k.shape[1:] for k in keys}) != 1:
-        raise ValueError("the buffer must hold videos, all with the same frames and slots")
+        raise UsageError("the buffer must hold videos, all with the same frames and slots")
     return build_monolithic_graph(np.concatenate(keys), np.concatenate(actions))
 
 
@@ -273,19 +274,19 @@ class MGSMethod:
 
         ha_dir = Path(spec.graph) if spec.graph else default_graph_dir(spec.env, spec.entities)
         if not ha_dir.exists():
-            raise ValueError(f"MGS binds to HA's clusters, but there is no HA graph at {ha_dir}; pass --graph")
+            raise UsageError(f"MGS binds to HA's clusters, but there is no HA graph at {ha_dir}; pass --graph")
         self.ha_graph = load_graph(ha_dir)
         mgs_dir = Path(spec.options.get("mgs_graph") or default_mgs_dir(spec.env, spec.entities))
         rebuild = (f"`ha baseline build-mgs --env {spec.env} --entities {spec.entities} --graph {ha_dir} "
                    f"--out {mgs_dir}`")
         if not (mgs_dir / "mgs.json").exists():
-            raise ValueError(f"no MGS graph at {mgs_dir}; build it with {rebuild}")
+            raise UsageError(f"no MGS graph at {mgs_dir}; build it with {rebuild}")
         made = json.loads((mgs_dir / "mgs.json").read_text())
         if made.get("entities") != spec.entities:
-            raise ValueError(f"{mgs_dir} was built on {made.get('entities')} entities, not {spec.entities}; "
+            raise UsageError(f"{mgs_dir} was built on {made.get('entities')} entities, not {spec.entities}; "
                              f"build one with {rebuild}")
         if made.get("ha_graph_sha256") != ha_graph_checksum(ha_dir):
-            raise ValueError(f"{mgs_dir} was built on another HA graph than {ha_dir}; rebuild it with {rebuild}")
+            raise UsageError(f"{mgs_dir} was built on another HA graph than {ha_dir}; rebuild it with {rebuild}")
         self.graph = MonolithicGraph.load(mgs_dir)
         self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint)
 

@@ -39,6 +39,7 @@ from ha_msgs_py.entities import Entities
 from ..control import align
 from ..methods import MethodSpec, register_method
 from .cem import CEMConfig, optimize
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["ActionBox", "MPCAgent", "MPCConfig", "MPCMethod", "MPCPlanner", "dynamics_from_perception",
            "to_action"]
@@ -59,7 +60,7 @@ class MPCConfig:
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+            raise UsageError(f"horizon must be >= 1, got {self.horizon}")
 
 
 @dataclass(frozen=True)
@@ -72,7 +73,7 @@ class ActionBox:
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.lower, np.float32), np.asarray(self.upper, np.float32)
         if lo.shape != (6,) or hi.shape != (6,) or np.any(hi < lo) or not np.all(np.isfinite(lo + hi)):
-            raise ValueError(f"an action box needs finite lower <= upper of shape [6], got {lo} and {hi}")
+            raise UsageError(f"an action box needs finite lower <= upper of shape [6], got {lo} and {hi}")
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
 
@@ -164,7 +165,7 @@ class MPCPlanner:
     def plan(self, current: Entities, goal: Entities) -> np.ndarray:
         """The first action float32[6] of the CEM plan from ``current`` toward ``goal`` (unbatched sets)."""
         if current.batch_shape or goal.batch_shape or current.num_slots != goal.num_slots:
-            raise ValueError("plan needs two unbatched entity sets with the same number of slots")
+            raise UsageError("plan needs two unbatched entity sets with the same number of slots")
         start = time.perf_counter()
         perm = align(current, goal, goal.present(self.config.min_present))
         z_t = torch.from_numpy(current.z[perm])
@@ -210,7 +211,7 @@ class MPCMethod:
         from ..entity_sources import DslateSource, load_perception
 
         if spec.entities != "dslate":
-            raise ValueError("mpc rolls out dSLATE's dynamics, so it needs --entities dslate")
+            raise UsageError("mpc rolls out dSLATE's dynamics, so it needs --entities dslate")
         opt = dict(spec.options)
         torch.set_num_threads(int(opt.pop("threads", 1)))
         perception = load_perception(spec.env, spec.checkpoint)
@@ -221,7 +222,7 @@ class MPCMethod:
         cem = {k: opt.pop(k) for k in ("iterations", "population", "elite_ratio") if k in opt}
         self.config = MPCConfig(horizon=int(opt.pop("horizon", 1)), cem=CEMConfig(**cem))
         if opt:
-            raise ValueError(f"unknown mpc options {sorted(opt)}")
+            raise UsageError(f"unknown mpc options {sorted(opt)}")
 
     def make_agent(self, env, seed: int) -> MPCAgent:
         box = ActionBox.for_dynamics(env.workspace_low, env.workspace_high, *self.action_stats)

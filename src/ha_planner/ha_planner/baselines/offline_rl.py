@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .relabel import goal_stack, to_replay_buffer
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["FORMAT", "OfflineRLAgent", "OfflineRLConfig", "build_algo", "load_agent", "save_checkpoint",
            "train"]
@@ -60,11 +61,11 @@ class OfflineRLConfig:
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}")
+            raise UsageError(f"method must be one of {METHODS}, got {self.method!r}")
         if self.batch_size < 1 or self.learning_rate <= 0 or self.feature_size < 1:
-            raise ValueError("batch_size, learning_rate and feature_size must be positive")
+            raise UsageError("batch_size, learning_rate and feature_size must be positive")
         if not 0.0 < self.expectile < 1.0 or not 0.0 < self.gamma <= 1.0:
-            raise ValueError("expectile must be in (0, 1) and gamma in (0, 1]")
+            raise UsageError("expectile must be in (0, 1) and gamma in (0, 1]")
 
 
 def build_algo(cfg: OfflineRLConfig, action_low: np.ndarray, action_high: np.ndarray):
@@ -134,7 +135,7 @@ def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_
     from tqdm import tqdm
 
     if steps < 1:
-        raise ValueError(f"steps must be >= 1, got {steps}")
+        raise UsageError(f"steps must be >= 1, got {steps}")
     np.random.seed(cfg.seed)  # d3rlpy's buffer draws its indices from the global generator
     torch.manual_seed(cfg.seed)
     buffer = to_replay_buffer(images, actions, seed=cfg.seed)
@@ -181,7 +182,7 @@ class OfflineRLAgent:
         """π(o_t, o_g) -> action float32[6], clipped into the action box."""
         x = goal_stack(obs["image"], obs["goal"])
         if x.shape != self.observation_shape:
-            raise ValueError(f"{self.name} was trained on inputs {self.observation_shape}, got {x.shape}")
+            raise UsageError(f"{self.name} was trained on inputs {self.observation_shape}, got {x.shape}")
         action = self.algo.predict(x[None])[0]
         return np.clip(action, self.low, self.high).astype(np.float32)
 
@@ -196,7 +197,7 @@ def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     except (OSError, json.JSONDecodeError) as exc:
         raise OSError(f"{path} is not a BC/IQL checkpoint: {exc}") from None
     if meta.get("format") != FORMAT:
-        raise ValueError(f"{path}/config.json has format {meta.get('format')!r}, expected {FORMAT!r}")
+        raise UsageError(f"{path}/config.json has format {meta.get('format')!r}, expected {FORMAT!r}")
     known = {f.name for f in fields(OfflineRLConfig)}
     cfg = OfflineRLConfig(**{k: v for k, v in meta["config"].items() if k in known})
     algo = build_algo(cfg, meta["action_low"], meta["action_high"])
@@ -234,16 +235,16 @@ class OfflineRLMethod:
         torch.set_num_threads(int(spec.options.get("threads", 1)))
         path = Path(spec.checkpoint) if spec.checkpoint else default_checkpoint(spec.env, method)
         if not (path / "config.json").exists():
-            raise ValueError(f"no {method} checkpoint at {path}; train one with `ha baseline train --method "
+            raise UsageError(f"no {method} checkpoint at {path}; train one with `ha baseline train --method "
                              f"{method} --env {spec.env} --data DIR --out {path} --steps N`")
         self.agent = load_agent(path)
         if self.agent.name != method:
-            raise ValueError(f"{path} holds a {self.agent.name} checkpoint, not {method}")
+            raise UsageError(f"{path} holds a {self.agent.name} checkpoint, not {method}")
         self.path = path
 
     def make_agent(self, env, seed: int) -> OfflineRLAgent:
         low, high = env.action_space.low, env.action_space.high
         if not (np.allclose(low, self.agent.low) and np.allclose(high, self.agent.high)):
-            raise ValueError(f"{self.path} was trained for the action box {self.agent.low}..{self.agent.high}, "
+            raise UsageError(f"{self.path} was trained for the action box {self.agent.low}..{self.agent.high}, "
                              f"the env has {low}..{high}")
         return self.agent  # memoryless and deterministic: one agent serves every episode

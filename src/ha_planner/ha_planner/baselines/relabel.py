@@ -25,6 +25,7 @@ Shapes:
 from __future__ import annotations
 
 import numpy as np
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["HindsightGoalPicker", "goal_stack", "relabelled_transitions", "to_replay_buffer"]
 
@@ -33,7 +34,7 @@ def goal_stack(image: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """Env images [H, W, 3] (or batched [..., H, W, 3]) -> the network input uint8 [..., 6, H, W]."""
     image, goal = np.asarray(image, np.uint8), np.asarray(goal, np.uint8)
     if image.shape != goal.shape or image.shape[-1] != 3:
-        raise ValueError(f"image and goal must both be [..., H, W, 3], got {image.shape} and {goal.shape}")
+        raise UsageError(f"image and goal must both be [..., H, W, 3], got {image.shape} and {goal.shape}")
     return np.concatenate([np.moveaxis(image, -1, -3), np.moveaxis(goal, -1, -3)], axis=-3)
 
 
@@ -50,7 +51,7 @@ class HindsightGoalPicker:
     def goal_index(self, index: int, frames: int) -> int:
         """j ~ Uniform{index + 1, ..., frames - 1}."""
         if not 0 <= index < frames - 1:
-            raise ValueError(f"transition {index} does not exist in a video of {frames} frames")
+            raise UsageError(f"transition {index} does not exist in a video of {frames} frames")
         return int(self._rng.integers(index + 1, frames))
 
     def __call__(self, episode, index: int):
@@ -81,7 +82,7 @@ def _episode_rows(images: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, 
     """
     e, t = images.shape[:2]
     if actions.shape[:2] != (e, t - 1):
-        raise ValueError(f"actions {actions.shape} do not match videos {images.shape}")
+        raise UsageError(f"actions {actions.shape} do not match videos {images.shape}")
     rows = np.ascontiguousarray(np.moveaxis(images, -1, -3).reshape(e * t, 3, *images.shape[2:4]))
     padded = np.concatenate([actions, np.zeros((e, 1, actions.shape[-1]), actions.dtype)], axis=1)
     return rows, padded.reshape(e * t, -1).astype(np.float32)
@@ -98,7 +99,7 @@ def to_replay_buffer(images: np.ndarray, actions: np.ndarray, seed: int = 0):
 
     e, t = images.shape[:2]
     if t < 2:
-        raise ValueError(f"videos need at least 2 frames, got {t}")
+        raise UsageError(f"videos need at least 2 frames, got {t}")
     rows, acts = _episode_rows(images, actions)
     timeouts = np.zeros(e * t, np.float32)
     timeouts[t - 1 :: t] = 1.0  # every video ends in a timeout, never a terminal

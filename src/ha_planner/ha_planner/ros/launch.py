@@ -21,6 +21,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from ha_msgs_py.errors import OperationError
 
 __all__ = ["NodeSpec", "NodeGroup"]
 
@@ -85,7 +86,7 @@ class NodeGroup:
         """RuntimeError naming the first child that has exited, with the tail of its log."""
         for name, proc in self.procs.items():
             if proc.poll() is not None:
-                raise RuntimeError(f"node {name} exited with status {proc.returncode}: {self.log_tail(name)}")
+                raise OperationError(f"node {name} exited with status {proc.returncode}: {self.log_tail(name)}")
 
     def log_tail(self, name: str, lines: int = 5) -> str:
         try:

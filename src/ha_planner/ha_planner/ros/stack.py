@@ -32,6 +32,7 @@ from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import CodecError, EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
 
 from .launch import NodeGroup, NodeSpec
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["StackConfig", "EpisodeDriver", "node_parameters", "run_stack"]
 
@@ -60,9 +61,9 @@ class StackConfig:
 
     def __post_init__(self) -> None:
         if self.entities not in ("oracle", "dslate"):
-            raise ValueError(f"entities must be oracle or dslate, got {self.entities!r}")
+            raise UsageError(f"entities must be oracle or dslate, got {self.entities!r}")
         if self.episodes < 1 or self.objects < 1:
-            raise ValueError("episodes and objects must be >= 1")
+            raise UsageError("episodes and objects must be >= 1")
 
     @property
     def slots(self) -> int:
@@ -163,7 +164,7 @@ class EpisodeDriver(Node):
         if not self.context.ok():
             raise KeyboardInterrupt
         if not future.done():
-            raise RuntimeError(f"timed out after {timeout:.0f} s waiting for {what}")
+            raise OperationError(f"timed out after {timeout:.0f} s waiting for {what}")
         future.result()
 
     def wait_ready(self, executor, timeout: float, perception: bool) -> None:
@@ -180,7 +181,7 @@ class EpisodeDriver(Node):
         self.spin_until(executor, future.done, timeout, "the reset service")
         answer = future.result()
         if not answer.success:
-            raise RuntimeError(f"reset failed: {answer.message}")
+            raise OperationError(f"reset failed: {answer.message}")
         episode = int(json.loads(answer.message)["episode"])
 
         def over() -> bool:

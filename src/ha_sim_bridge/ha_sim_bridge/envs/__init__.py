@@ -15,6 +15,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from .base import ACTION_STATUSES, InvalidActionError, RearrangeEnv, Task, fractional_success
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["ENV_IDS", "ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task",
            "fractional_success", "make_env", "env_id"]
@@ -40,7 +41,7 @@ def env_id(name: str) -> str:
         return ENV_IDS[name]
     if name in _ENTRY_POINTS:
         return name
-    raise ValueError(f"unknown env {name!r}; choose one of {', '.join(ENV_IDS)}")
+    raise UsageError(f"unknown env {name!r}; choose one of {', '.join(ENV_IDS)}")
 
 
 def make_env(name: str, **kwargs) -> RearrangeEnv:

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from ha_msgs_py.errors import HAError, UsageError
 
 __all__ = [
     "ACTION_STATUSES",
@@ -52,7 +53,7 @@ ACTION_STATUSES = (
 )
 
 
-class InvalidActionError(ValueError):
+class InvalidActionError(HAError, ValueError):
     """An action that cannot be interpreted at all (wrong shape, NaN, inf, or absurdly large)."""
 
 
@@ -114,13 +115,13 @@ class RearrangeEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         if setting not in ("complete", "partial"):
-            raise ValueError(f"setting must be 'complete' or 'partial', got {setting!r}")
+            raise UsageError(f"setting must be 'complete' or 'partial', got {setting!r}")
         if num_objects < 1:
-            raise ValueError(f"num_objects must be >= 1, got {num_objects}")
+            raise UsageError(f"num_objects must be >= 1, got {num_objects}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unsupported render_mode {render_mode!r}")
+            raise UsageError(f"unsupported render_mode {render_mode!r}")
         if horizon_factor <= 0:
-            raise ValueError(f"horizon_factor must be > 0, got {horizon_factor}")
+            raise UsageError(f"horizon_factor must be > 0, got {horizon_factor}")
         self.num_objects = int(num_objects)
         self.setting = setting
         self.image_size = int(image_size)

@@ -20,6 +20,7 @@ import numpy as np
 
 from .base import RearrangeEnv, Task
 from .pybullet_scene import BlockScene
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["BlockRearrangeEnv"]
 
@@ -44,7 +45,7 @@ class BlockRearrangeEnv(RearrangeEnv):
     def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
                  horizon_factor: float = 2.0, render_mode: str | None = None) -> None:
         if not 1 <= num_objects < self.grid * self.grid:
-            raise ValueError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task needs a free "
+            raise UsageError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task needs a free "
                              f"cell to move a cube through), got {num_objects}")
         half = self.grid * self.cell / 2
         self.workspace_low = np.array([-half, -half, 0.0])

@@ -43,6 +43,7 @@ import numpy as np
 from . import stack_world as sw
 from .base import RearrangeEnv, Task
 from .pybullet_scene import BlockScene
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["BlockStackEnv"]
 
@@ -71,10 +72,10 @@ class BlockStackEnv(RearrangeEnv):
                  horizon_factor: float = 2.0, render_mode: str | None = None,
                  goal_moves: int | None = None) -> None:
         if not 1 <= num_objects < self.columns * self.max_height:
-            raise ValueError(f"block-stack holds 1..{self.columns * self.max_height - 1} cubes, got {num_objects}")
+            raise UsageError(f"block-stack holds 1..{self.columns * self.max_height - 1} cubes, got {num_objects}")
         self.goal_moves = int(num_objects if goal_moves is None else goal_moves)
         if self.goal_moves < 1:
-            raise ValueError(f"goal_moves must be >= 1, got {self.goal_moves}")
+            raise UsageError(f"goal_moves must be >= 1, got {self.goal_moves}")
         half_x = self.columns * self.cell / 2
         self.workspace_low = np.array([-half_x, -self.half_extent, 0.0])
         self.workspace_high = np.array([half_x, self.half_extent, self.max_height * self.cell])
@@ -156,24 +157,24 @@ class BlockStackEnv(RearrangeEnv):
             constrained = self._choose_constrained(n)
             if not sw.is_solved(start, sw.StackGoal.from_stacks(goal, constrained)):
                 return start, goal, constrained
-        raise RuntimeError("could not draw a block-stack task with an unsatisfied constraint")
+        raise OperationError("could not draw a block-stack task with an unsatisfied constraint")
 
     def _task_from_options(self, opts: dict) -> tuple[sw.Stacks, sw.Stacks, np.ndarray]:
         n = self.num_objects
         stacks = []
         for key in ("start", "goal"):
             if key not in opts:
-                raise ValueError(f"reset options need both 'start' and 'goal', {key!r} is missing")
+                raise UsageError(f"reset options need both 'start' and 'goal', {key!r} is missing")
             cols = tuple(tuple(int(o) for o in col) for col in opts[key])
             if len(cols) != self.columns or any(len(c) > self.max_height for c in cols):
-                raise ValueError(f"{key!r} must be {self.columns} columns of at most {self.max_height} objects")
+                raise UsageError(f"{key!r} must be {self.columns} columns of at most {self.max_height} objects")
             if sorted(o for c in cols for o in c) != list(range(n)):
-                raise ValueError(f"{key!r} must hold each object 0..{n - 1} exactly once, got {cols}")
+                raise UsageError(f"{key!r} must hold each object 0..{n - 1} exactly once, got {cols}")
             stacks.append(cols)
         if "constrained" in opts:
             constrained = np.asarray(opts["constrained"], dtype=bool)
             if constrained.shape != (n,):
-                raise ValueError(f"'constrained' must have shape ({n},), got {constrained.shape}")
+                raise UsageError(f"'constrained' must have shape ({n},), got {constrained.shape}")
         else:
             constrained = self._choose_constrained(n)
         return stacks[0], stacks[1], constrained

@@ -23,6 +23,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from ha_msgs_py.errors import OperationError
 
 # MuJoCo picks its GL backend when first imported; headless EGL is the only one that works on
 # a display-less machine (libraries.md). An explicit MUJOCO_GL still wins.
@@ -96,7 +97,7 @@ class TabletopScene:
             self.renderer: mujoco.Renderer | None = mujoco.Renderer(self.model, self.image_size,
                                                                     self.image_size)
         except mujoco.FatalError as exc:
-            raise RuntimeError(f"MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL="
+            raise OperationError(f"MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL="
                                f"{os.environ.get('MUJOCO_GL')!r}; 'egl' works headless): {exc}") from exc
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
 
@@ -142,7 +143,7 @@ class TabletopScene:
         Returns ``(rgb uint8 [H, W, 3], segmentation int16 [H, W])``, -1 where no object is seen.
         """
         if self.renderer is None:
-            raise RuntimeError("the scene is closed")
+            raise OperationError("the scene is closed")
         d = self.data
         for i in range(self.num_objects):
             d.mocap_pos[i] = positions[i] if visible[i] else _HIDDEN

@@ -14,11 +14,12 @@ initial positions").
 from __future__ import annotations
 
 import numpy as np
+from ha_msgs_py.errors import HAError
 
 __all__ = ["PlacementError", "free_mask", "place_footprints"]
 
 
-class PlacementError(RuntimeError):
+class PlacementError(HAError, RuntimeError):
     """No valid placement was found within the trial budget."""
 
 

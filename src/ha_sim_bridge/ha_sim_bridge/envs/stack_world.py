@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
+from ha_msgs_py.errors import UsageError
 
 __all__ = ["ANY", "Move", "Stacks", "StackGoal", "PlanBudgetExceeded", "random_stacks", "legal_moves",
            "random_move", "apply_move", "fixed_prefix", "must_move", "is_solved", "plan"]
@@ -63,7 +64,7 @@ class StackGoal:
 def random_stacks(n: int, columns: int, max_height: int, rng: np.random.Generator) -> Stacks:
     """Objects 0..n-1 in random order, each dropped on a random non-full column."""
     if n > columns * max_height:
-        raise ValueError(f"{n} objects do not fit in {columns} columns of height {max_height}")
+        raise UsageError(f"{n} objects do not fit in {columns} columns of height {max_height}")
     cols: list[list[int]] = [[] for _ in range(columns)]
     for obj in rng.permutation(n):
         free = [c for c in range(columns) if len(cols[c]) < max_height]
@@ -84,7 +85,7 @@ def random_move(stacks: Stacks, max_height: int, rng: np.random.Generator) -> Mo
     """A uniform movable top, then a uniform destination column for it."""
     moves = list(legal_moves(stacks, max_height))
     if not moves:
-        raise ValueError("no legal move: every column is full")
+        raise UsageError("no legal move: every column is full")
     sources = sorted({d for d, _ in moves})
     d = sources[int(rng.integers(len(sources)))]
     dests = [q for dd, q in moves if dd == d]

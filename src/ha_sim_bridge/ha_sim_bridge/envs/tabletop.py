@@ -41,6 +41,7 @@ from .base import RearrangeEnv, Task
 from .meshes import SHAPE_IDS, YCB_IDS, MeshConfig, MeshLibrary
 from .mujoco_scene import SceneConfig, TabletopScene
 from .placement import PlacementError, free_mask, place_footprints
+from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["COLORS", "TabletopConfig", "TabletopRearrangeEnv"]
 
@@ -113,7 +114,7 @@ class TabletopRearrangeEnv(RearrangeEnv):
             return [ids]
         p = np.asarray(self.config.mesh_mixture, dtype=np.float64)
         if p.shape != (3,) or np.any(p < 0) or not np.isclose(p.sum(), 1.0):
-            raise ValueError(f"mesh_mixture must be 3 probabilities summing to 1, "
+            raise UsageError(f"mesh_mixture must be 3 probabilities summing to 1, "
                              f"got {self.config.mesh_mixture}")
         return [YCB_IDS, SHAPE_IDS, ids]
 
@@ -158,7 +159,7 @@ class TabletopRearrangeEnv(RearrangeEnv):
                 continue  # too crowded for these objects: draw others, as robogym resamples
             break
         else:
-            raise RuntimeError(f"could not place {n} objects and their goals on the table "
+            raise OperationError(f"could not place {n} objects and their goals on the table "
                                f"after {c.task_attempts} draws")
         z = np.array([m.half_extents[2] * s for m in meshes])
         self._yaw, self._radii, self._fit = yaw, radii, fit
