@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
 """Publish a picture as the goal o_g on HA's latched goal topic.
 
-    .venv/bin/python scripts/submit_goal.py GOAL.png [--size 64] [--timeout 10] [--no-wait]
+    .venv/bin/python scripts/submit_goal.py GOAL.png [--size 64] [--timeout 10] [--no-wait] \
+        [--ros-args -r __ns:=/cell1]
 
-The PNG (RGB, RGBA or grey) is sent as rgb8. By default the script waits until the sim bridge's
+The PNG (RGB, RGBA or grey) is sent as rgb8, once a subscriber (the sim bridge or perception) has
+matched the goal topic. ROS arguments after ``--ros-args`` (a namespace, remappings) reach a
+namespaced stack. By default the script then waits until the sim bridge's
 episode status names this goal (it adopted it: a new episode on the current scene, see
 ha_sim_bridge.session) and exits non-zero if that does not happen within ``--timeout`` s, e.g. when
 the image size differs from the sim's ``image_size`` (``--size`` resizes, nearest neighbour).
@@ -36,7 +39,7 @@ def read_goal(path: str, size: int | None):
     return np.ascontiguousarray(img)
 
 
-def submit(image, timeout: float, wait: bool) -> int:
+def submit(image, timeout: float, wait: bool, ros_args=None) -> int:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
     from rclpy.duration import Duration
@@ -47,11 +50,10 @@ def submit(image, timeout: float, wait: bool) -> int:
     from ha_msgs_py import qos, topics
     from ha_msgs_py.codecs import CodecError, image_to_msg, msg_to_status
 
-    rclpy.init()
+    rclpy.init(args=ros_args)
     node = Node("submit_goal")
     try:
-        stamp = node.get_clock().now().nanoseconds
-        adopted = Future()
+        adopted, matched = Future(), Future()
 
         def on_status(msg) -> None:
             try:
@@ -62,6 +64,16 @@ def submit(image, timeout: float, wait: bool) -> int:
 
         node.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, on_status, qos.LATCHED)
         pub = node.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+        poll = node.create_timer(0.01, lambda: pub.get_subscription_count() and not matched.done()
+                                 and matched.set_result(True))
+        rclpy.spin_until_future_complete(node, matched, timeout_sec=timeout)
+        node.destroy_timer(poll)
+        if not matched.done():
+            print(f"submit_goal: error: nothing subscribes to {node.resolve_topic_name(topics.GOAL_IMAGE)} "
+                  f"within {timeout:.0f} s (is the stack running, in this namespace and ROS_DOMAIN_ID?)",
+                  file=sys.stderr)
+            return 1
+        stamp = node.get_clock().now().nanoseconds
         pub.publish(image_to_msg(image, stamp))
         if not wait:
             ok = pub.wait_for_all_acked(Duration(seconds=timeout))
@@ -80,18 +92,21 @@ def submit(image, timeout: float, wait: bool) -> int:
 
 
 def main(argv=None) -> int:
+    from rclpy.utilities import remove_ros_args
+
+    argv = sys.argv if argv is None else [sys.argv[0], *argv]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
     parser.add_argument("goal", help="PNG file")
     parser.add_argument("--size", type=int, default=None, help="resize to SIZE x SIZE first")
     parser.add_argument("--timeout", type=float, default=10.0)
     parser.add_argument("--no-wait", action="store_true", help="do not wait for the sim bridge to adopt it")
-    args = parser.parse_args(argv)
+    args = parser.parse_args(remove_ros_args(argv)[1:])
     try:
         image = read_goal(args.goal, args.size)
     except (OSError, ValueError) as exc:
         print(f"submit_goal: error: {exc}", file=sys.stderr)
         return 2
-    return submit(image, args.timeout, not args.no_wait)
+    return submit(image, args.timeout, not args.no_wait, argv)
 
 
 if __name__ == "__main__":

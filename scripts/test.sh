@@ -4,7 +4,8 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
 export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
-export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( (RANDOM % 100) + 100 ))}"
+# 0..101 (and 215..232) keep DDS clear of the Linux ephemeral ports
+export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 102 ))}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 bash scripts/setup_venv.sh
 exec .venv/bin/python -m pytest tests "$@"

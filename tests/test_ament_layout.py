@@ -19,11 +19,35 @@ EXECUTABLES = {"ha_sim_bridge": ["sim_bridge"], "ha_perception": ["perception"],
 pytestmark = pytest.mark.timeout(300)
 
 
+def test_every_package_xml_is_well_formed_format_3_ament_python():
+    """colcon treats a package.xml it cannot parse as a plain Python package: not in the ament index."""
+    import xml.etree.ElementTree as ET
+
+    found = sorted(p.parent.name for p in (ROOT / "src").glob("*/package.xml"))
+    assert found == sorted(EXECUTABLES)
+    for pkg in EXECUTABLES:
+        root = ET.parse(ROOT / "src" / pkg / "package.xml").getroot()  # raises on malformed XML
+        assert root.tag == "package" and root.get("format") == "3", pkg
+        assert root.findtext("name") == pkg
+        assert root.findtext("export/build_type") == "ament_python", pkg
+
+
+def _colcon() -> Path:
+    colcon = VENV_BIN / "colcon"
+    assert colcon.exists(), "colcon is not installed in this venv (requirements.txt pins colcon-common-extensions)"
+    return colcon
+
+
+def test_colcon_finds_the_four_packages_in_ros2_ws_with_no_flags():
+    done = subprocess.run([str(_colcon()), "list"], cwd=ROOT / "ros2_ws", capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    listed = {line.split()[0]: line.split()[-1] for line in done.stdout.splitlines() if line.strip()}
+    assert listed == {pkg: "(ros.ament_python)" for pkg in EXECUTABLES}
+
+
 @pytest.fixture(scope="module")
 def install(tmp_path_factory):
-    colcon = VENV_BIN / "colcon"
-    if not colcon.exists():
-        pytest.skip("colcon is not installed in this venv (requirements.txt pins colcon-common-extensions)")
+    colcon = _colcon()
     tmp = tmp_path_factory.mktemp("ros2_ws")
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PATH=f"{VENV_BIN}:{os.environ['PATH']}")
     cmd = [str(colcon), "--log-base", str(tmp / "log"), "build", "--base-paths", str(ROOT / "src"),
@@ -34,10 +58,11 @@ def install(tmp_path_factory):
 
 
 def test_ros2_run_resolution(install, monkeypatch):
-    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory, get_packages_with_prefixes
 
     prefixes = [str(install / pkg) for pkg in EXECUTABLES]
     monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join(prefixes))
+    assert set(EXECUTABLES) <= set(get_packages_with_prefixes())  # what `ros2 pkg list` prints
     for pkg, exes in EXECUTABLES.items():
         prefix = Path(get_package_prefix(pkg))
         assert prefix == install / pkg

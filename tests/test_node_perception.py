@@ -72,7 +72,7 @@ def test_goal_and_camera_slot_states_keep_stamps(ros, checkpoint):
 
 
 def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
-    node, cam, goal, current, goals = _setup(ros, checkpoint)
+    node, cam, goal, current, goals = _setup(ros, checkpoint, image_size=0)
     wrong = _image(1, 10)
     wrong.encoding = "32FC1"
     empty = _image(1, 11)
@@ -81,7 +81,7 @@ def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
     short.height = 65
     for bad in (wrong, empty, short):
         cam.publish(bad)
-    cam.publish(_image(5, 13, size=48))  # another size is fine: the model resizes it
+    cam.publish(_image(5, 13, size=48))  # with image_size:=0 another size is fine: the model resizes it
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 13, what="good image after bad ones")
     assert [stamp_ns(m) for m in current.msgs] == [13]
 

@@ -60,7 +60,8 @@ def test_planner_restart_mid_episode_still_finishes(graph):
         status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
 
         def planner():
-            overrides = [Parameter("graph", value=str(graph)), Parameter("mode", value="auto")]
+            overrides = [Parameter("graph", value=str(graph)), Parameter("mode", value="auto"),
+                         Parameter("entities", value="oracle")]
             return ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
 
         def last():

@@ -8,6 +8,8 @@ Entities       sensor_msgs/PointCloud2          one point per slot; float32 fiel
                                                 Dz), ``s`` (Ds), ``attn`` (N); height 1, width K
 action         geometry_msgs/PoseArray          poses [pick w, place w + Δw], table frame
 status         diagnostic_msgs/DiagnosticArray  one DiagnosticStatus, values = EpisodeStatus
+EntitiesInfo   std_msgs/String                  JSON: which source made the slot states, with
+                                                its checkpoint and widths (Dz, Ds, N)
 ============== ================================ ==============================================
 
 Why PointCloud2 for slot states: it is the one standard message that has a Header (so slot states
@@ -31,13 +33,15 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import Image, PointCloud2, PointField
+from std_msgs.msg import String
 
 from .entities import Entities, EntitiesError
 from .topics import CAMERA_FRAME, TABLE_FRAME
 from .errors import HAError, UsageError
 
 __all__ = [
-    "CodecError", "EpisodeStatus", "action_from_json", "action_to_json", "entities_to_msg",
+    "CodecError", "EntitiesInfo", "EpisodeStatus", "action_from_json", "entities_info_to_msg",
+    "msg_to_entities_info", "action_to_json", "entities_to_msg",
     "image_to_msg", "msg_to_action", "msg_to_entities", "msg_to_image", "msg_to_status",
     "action_to_msg", "stamp_ns", "status_to_msg", "time_msg",
 ]
@@ -205,6 +209,53 @@ def action_from_json(text: str) -> tuple[np.ndarray, dict]:
     if a.shape != (6,) or not np.all(np.isfinite(a)):
         raise CodecError(f"select-action answer has a bad action {a.tolist()}")
     return a.astype(np.float32), body
+
+
+# ---- where slot states come from --------------------------------------------------------------
+@dataclass(frozen=True)
+class EntitiesInfo:
+    """Which source makes the slot states on the entity topics, and their widths.
+
+    ``source`` is ``oracle`` (ground truth, from the sim bridge) or ``dslate`` (the perception
+    node); ``checkpoint`` names the dSLATE weights (a short SHA-256 of the file, empty for the
+    oracle) and ``checkpoint_path`` where they were loaded from. A planner compares these with
+    its graph before it plans on a pair.
+    """
+
+    source: str
+    z_dim: int
+    s_dim: int
+    num_tokens: int
+    checkpoint: str = ""
+    checkpoint_path: str = ""
+
+    def __post_init__(self) -> None:
+        if self.source not in ("oracle", "dslate"):
+            raise CodecError(f"entities source must be oracle or dslate, got {self.source!r}")
+        if min(self.z_dim, self.s_dim, self.num_tokens) < 1:
+            raise CodecError(f"entity widths must be >= 1, got {self.z_dim}, {self.s_dim}, {self.num_tokens}")
+
+    def mismatch(self, entities: Entities) -> str | None:
+        """Why ``entities`` cannot come from this source (None when their widths agree)."""
+        got = (entities.z.shape[-1], entities.s.shape[-1], entities.attn.shape[-1])
+        want = (self.z_dim, self.s_dim, self.num_tokens)
+        if got != want:
+            return f"slot states have (Dz, Ds, N) = {got}, but {self.source} announced {want}"
+        return None
+
+
+def entities_info_to_msg(info: EntitiesInfo) -> String:
+    return String(data=json.dumps(asdict(info), sort_keys=True))
+
+
+def msg_to_entities_info(msg: String) -> EntitiesInfo:
+    try:
+        body = json.loads(msg.data)
+        if not isinstance(body, dict):
+            raise TypeError("not a JSON object")
+        return EntitiesInfo(**{f.name: body[f.name] for f in fields(EntitiesInfo) if f.name in body})
+    except (ValueError, TypeError) as exc:  # CodecError is a ValueError
+        raise CodecError(f"entities info is not an EntitiesInfo JSON: {exc}") from None
 
 
 # ---- episode status -------------------------------------------------------------------------

@@ -26,6 +26,7 @@ __all__ = [
     "CAMERA_FRAME",
     "CAMERA_IMAGE",
     "CURRENT_ENTITIES",
+    "ENTITIES_INFO",
     "EPISODE_STATUS",
     "GOAL_ENTITIES",
     "GOAL_IMAGE",
@@ -41,6 +42,7 @@ CAMERA_IMAGE = "ha/camera/image"
 GOAL_IMAGE = "ha/goal/image"
 CURRENT_ENTITIES = "ha/entities/current"
 GOAL_ENTITIES = "ha/entities/goal"
+ENTITIES_INFO = "ha/entities/info"
 ACTION = "ha/action"
 EPISODE_STATUS = "ha/episode/status"
 
@@ -91,6 +93,12 @@ INTERFACE: tuple[Interface, ...] = (
         GOAL_ENTITIES, "sensor_msgs/msg/PointCloud2", "LATCHED", ("perception", "sim_bridge"),
         ("planner",),
         "Goal constraints h_g = (z, s, attn) of the goal image, stamped like it; latched.",
+    ),
+    Interface(
+        ENTITIES_INFO, "std_msgs/msg/String", "LATCHED", ("perception", "sim_bridge"), ("planner",),
+        "Which source makes the slot states (oracle | dslate), its checkpoint and the widths "
+        "(Dz, Ds, N), as JSON (codecs.EntitiesInfo); latched. The planner refuses slot states "
+        "that do not match its graph.",
     ),
     Interface(
         ACTION, "geometry_msgs/msg/PoseArray", "ACTION", ("planner",), ("sim_bridge",),

@@ -18,7 +18,7 @@ import torch
 
 from ha_msgs_py.entities import Entities
 
-from .checkpoint import CheckpointError, load_model
+from .checkpoint import CheckpointError, load_model, weights_fingerprint
 from .model import DSlate
 from ha_msgs_py.errors import HAError
 
@@ -39,15 +39,16 @@ def default_checkpoint(env_name: str) -> Path:
 class Perception:
     """A trained dSLATE model behind a numpy interface."""
 
-    def __init__(self, model: DSlate, meta: dict | None = None) -> None:
+    def __init__(self, model: DSlate, meta: dict | None = None, fingerprint: str = "") -> None:
         self.model = model.eval()
         self.meta = dict(meta or {})
+        self.fingerprint = fingerprint  #: short SHA-256 of the weights file ("" if not from a file)
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike) -> "Perception":
         """Load a checkpoint directory (or weights file); raises CheckpointError (a ValueError)."""
         model, meta = load_model(path)
-        return cls(model, meta)
+        return cls(model, meta, weights_fingerprint(path))
 
     @property
     def image_size(self) -> int:

@@ -26,7 +26,7 @@ from .config import ConfigError, ModelConfig, model_config_from_dict
 from ha_msgs_py.errors import HAError
 
 __all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
-           "load_payload", "load_model", "resolve_weights"]
+           "load_payload", "load_model", "resolve_weights", "weights_fingerprint"]
 
 FORMAT = "ha-dslate/2"  #: 2: every config field present (1: older files, see config.ADDED_FIELDS)
 FORMATS = {"ha-dslate/1": 1, FORMAT: 2}
@@ -95,6 +95,18 @@ def resolve_weights(path: str | os.PathLike) -> Path:
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
     return path
+
+
+def weights_fingerprint(path: str | os.PathLike) -> str:
+    """The first 12 hex digits of the SHA-256 of a checkpoint's weights file: names the weights
+    wherever they were copied (a graph records it; the perception node announces it)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    with open(resolve_weights(path), "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()[:12]
 
 
 def load_model(path: str | os.PathLike):

@@ -6,15 +6,25 @@ slot states (latched PointCloud2, see ha_msgs_py.codecs), each stamped like its 
 Under an image flood it keeps latency bounded: the subscription callbacks only drop the message
 into a depth-1 mailbox per stream (a newer frame replaces an unprocessed one, which counts as
 dropped), and one worker thread encodes whatever is newest, the goal and the camera frame
-together in one batch when both wait. A frame whose stamp is not newer than the last one encoded
-(a re-publication of the same observation) is skipped.
+together in one batch when both wait. A frame with the stamp of the last one encoded (a
+re-publication of the same observation) is skipped; any other stamp is encoded, so a frame
+stamped in the future cannot silence the ones after it.
 
-Parameters: ``checkpoint`` (path; empty = the shipped one, ``ha_perception.api.default_checkpoint
-(env)``), ``env``, ``num_slots`` (0 = the checkpoint's K) and ``threads`` (torch CPU threads).
-A missing or corrupt checkpoint is logged and leaves the node up without a model (images are
-dropped with a throttled error); setting ``checkpoint`` to a good file then loads it, and a bad one
-is refused with the reason. ``entities:=oracle`` stacks do not start this node at all: the sim
-bridge publishes ground truth on the same topics.
+Image sizes: with ``image_size`` > 0 (the default, 64: the sim bridge's default camera) only
+square images of that side are encoded, the same rule the sim bridge applies to goal images, so
+a goal the sim refuses never replaces the goal slot states. With ``image_size:=0`` any square
+image of 16 px or more is accepted and resized to the model's input (each new size is logged
+once). Others are refused; each distinct reason is logged once. The camera topic is best effort:
+a frame too large for the transport (megabytes) may never arrive, and nothing can log that here.
+
+Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
+one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as
+the checkpoint was trained), ``threads`` (torch CPU threads) and ``image_size``. A missing or
+corrupt checkpoint is logged and leaves the node up without a model (images are dropped with a
+throttled error); setting ``checkpoint`` to a good file then loads it, and a bad one is refused
+with the reason. On every load the node latches what makes its slot states (``EntitiesInfo``:
+source, checkpoint hash, widths) on the entities-info topic. ``entities:=oracle`` stacks do not
+start this node at all: the sim bridge publishes ground truth on the same topics.
 """
 from __future__ import annotations
 
@@ -27,15 +37,26 @@ import numpy as np
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.codecs import CodecError, entities_to_msg, msg_to_image, stamp_ns
-from ha_msgs_py.errors import UsageError
+from ha_msgs_py.codecs import CodecError, EntitiesInfo, entities_info_to_msg, entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.params import Param, declare_all
 
 __all__ = ["PerceptionNode", "main"]
 
 _STREAMS = ("goal", "camera")  # goal first: a new task's constraints matter more than one frame
+_ENVS = ("block-rearrange", "block-stack", "tabletop-rearrange")
+PARAMS = {
+    "env": Param("block-rearrange", "env whose shipped checkpoint to load when `checkpoint` is empty",
+                 choices=_ENVS),
+    "checkpoint": Param("", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one"),
+    "num_slots": Param(0, "slots K per image; 0: the checkpoint's training K", range=(0, 64)),
+    "threads": Param(1, "torch CPU threads; 0: leave torch's default", range=(0, 256)),
+    "image_size": Param(64, "side of the square images accepted (the sim bridge's image_size); 0: any square "
+                            "image of 16 px or more, resized to the model input", range=(0, 4096)),
+}
 
 
 class PerceptionNode(Node):
@@ -43,13 +64,9 @@ class PerceptionNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("perception", **kwargs)
-        self.declare_parameter("env", "block-rearrange")
-        self.declare_parameter("checkpoint", "")
-        self.declare_parameter("num_slots", 0)
-        self.declare_parameter("threads", 1)
-        if min(self.get_parameter("num_slots").value, self.get_parameter("threads").value) < 0:
-            raise UsageError("num_slots and threads must be >= 0")
+        declare_all(self, PARAMS)
         self._model = None
+        self._logged: set[str] = set()  # reasons already logged (each refusal is logged once)
         self._cond = threading.Condition()
         self._mailbox: dict[str, tuple[Image, float] | None] = {k: None for k in _STREAMS}
         self._last_stamp = {k: -1 for k in _STREAMS}  # newest stamp encoded, per stream
@@ -58,6 +75,7 @@ class PerceptionNode(Node):
         self.latency_ms: deque[float] = deque(maxlen=2000)  #: receive -> publish, per image
         self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
                       "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
+        self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         try:
             self._model = self._load({})
         except (OSError, ValueError, RuntimeError) as exc:
@@ -86,13 +104,16 @@ class PerceptionNode(Node):
             torch.set_num_threads(threads)
         model = Perception.from_checkpoint(path)
         self._last_stamp = {k: -1 for k in _STREAMS}  # the newest frames again, with this model
-        self.get_logger().info(f"perception model loaded from {path}")
+        m = model.model.cfg
+        self._pub_info.publish(entities_info_to_msg(EntitiesInfo(
+            "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
+        self.get_logger().info(f"perception model loaded from {path} (weights {model.fingerprint})")
         return model
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
-        if values.get("num_slots", 0) < 0 or values.get("threads", 0) < 0:
-            return SetParametersResult(successful=False, reason="num_slots and threads must be >= 0")
+        if "env" in values and values["env"] not in _ENVS:
+            return SetParametersResult(successful=False, reason=f"env must be one of {', '.join(_ENVS)}")
         if {"checkpoint", "env", "threads"} & set(values):
             try:
                 self._model = self._load(values)
@@ -118,17 +139,39 @@ class PerceptionNode(Node):
                 self._mailbox = {k: None for k in _STREAMS}
             self._encode(batch)
 
+    def _log_once(self, text: str) -> None:
+        if text not in self._logged:
+            self._logged.add(text)
+            self.get_logger().error(text)
+
+    def _decode(self, stream: str, msg: Image) -> np.ndarray:
+        """The image of ``msg`` if it meets the size rule (module docstring); CodecError otherwise."""
+        side = int(self.get_parameter("image_size").value)
+        if side:
+            return msg_to_image(msg, expected_size=(side, side))
+        img = msg_to_image(msg)
+        if img.shape[0] != img.shape[1] or img.shape[0] < 16:
+            raise CodecError(f"image is {img.shape[0]}x{img.shape[1]}, expected a square of 16 px or more")
+        if f"size {img.shape[0]}" not in self._logged:
+            self._logged.add(f"size {img.shape[0]}")
+            self.get_logger().info(f"{stream} images of {img.shape[0]}x{img.shape[1]} are resized to the "
+                                   f"model's {self._model.image_size if self._model else '?'} px input")
+        return img
+
     def _encode(self, batch: list[tuple[str, Image, float]]) -> None:
         """Decode the waiting images, encode them in one dSLATE call, publish their slot states."""
         items = []
         for stream, msg, received in batch:
             stamp = stamp_ns(msg)
-            if stamp <= self._last_stamp[stream]:
-                continue  # the same observation again (or an older one)
+            if stamp == self._last_stamp[stream]:
+                continue  # the same observation again
+            if stamp < self._last_stamp[stream]:
+                self._log_once(f"{stream} stamps went back (to {stamp} ns after {self._last_stamp[stream]} ns); "
+                               "encoding the new frames anyway")
             try:
-                items.append((stream, msg, received, msg_to_image(msg)))
+                items.append((stream, msg, received, self._decode(stream, msg)))
             except CodecError as exc:
-                self.get_logger().error(f"{stream} image dropped: {exc}")
+                self._log_once(f"{stream} image refused: {exc}")
         if not items:
             return
         model = self._model

@@ -190,6 +190,8 @@ def _isolate_pass(chunks: Iterable[TransitionChunk], config: GraphConfig) -> dic
     out = {"before": [], "after": [], "attn0": [], "attn1": [], "actions": [], "k": [], "ok": []}
     hits = checked = 0
     for chunk in chunks:
+        e = chunk.entities
+        out.setdefault("widths", {"z": int(e.z.shape[-1]), "s": int(e.s.shape[-1]), "attn": int(e.attn.shape[-1])})
         s0, s1, _, actions = _flat(chunk, rep)
         k, change = isolate(s0, s1, metric)
         ok = change > config.min_change
@@ -210,7 +212,9 @@ def _isolate_pass(chunks: Iterable[TransitionChunk], config: GraphConfig) -> dic
             checked += int((moved >= 0).sum())
     if not out["k"]:
         raise UsageError("the buffer holds no transitions")
+    widths = out.pop("widths")
     out = {key: np.concatenate(v) if v else None for key, v in out.items()}
+    out["widths"] = widths
     out["isolate_accuracy"] = hits / checked if checked else None
     return out
 
@@ -268,6 +272,7 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
         "isolate_accuracy": iso["isolate_accuracy"], "distinct_states": result.distinct,
         "kmeans_inertia": result.inertia, "kmeans_iterations": result.iterations,
         "build_seconds": round(time.perf_counter() - t0, 3), "config": asdict(config),
+        "entity_widths": iso["widths"],  # (Dz, Ds, N) of the entities the graph was built on
     } | dict(meta or {})
     return TransitionGraph(
         centroids=centroids, **edges, node_count=n_all,

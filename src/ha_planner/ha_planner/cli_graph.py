@@ -57,6 +57,11 @@ def _build(args) -> int:
                             iterations=args.iterations)
     meta = {"env": args.env, "entities": args.entities, "data": str(ds.root), "data_meta": ds.meta,
             "checkpoint": args.checkpoint, "num_slots": args.num_slots}
+    if args.entities == "dslate":  # names the weights wherever they are copied (the planner checks it)
+        from ha_perception.api import default_checkpoint
+        from ha_perception.checkpoint import weights_fingerprint
+
+        meta["checkpoint_sha"] = weights_fingerprint(args.checkpoint or default_checkpoint(args.env))
     graph = build_graph(chunks, config, meta)
     save_graph(graph, args.out)
     print(json.dumps(graph.statistics(), indent=2))

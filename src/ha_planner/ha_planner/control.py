@@ -41,11 +41,11 @@ from .kmeans import rowwise_distance
 from .scene import BoundScene, edge_exists, free_destination, precondition_ok, settled_support, supporting
 from ha_msgs_py.errors import OperationError, UsageError
 
-__all__ = ["PRESETS", "ControlConfig", "Decision", "align", "HAPolicy"]
+__all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision", "align", "HAPolicy"]
 
-_SAMPLES = ("categorical", "argmax")
-_EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
-_FALLBACKS = ("random", "shortest_path", "make_room")
+SAMPLES = ("categorical", "argmax")
+EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
+FALLBACKS = ("random", "shortest_path", "make_room")
 PRESETS = ("paper", "extended")
 
 
@@ -82,9 +82,9 @@ class ControlConfig:
         return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
 
     def __post_init__(self) -> None:
-        for name, value, allowed in (("sample", self.sample, _SAMPLES),
-                                     ("edge_action", self.edge_action, _EDGE_ACTIONS),
-                                     ("fallback", self.fallback, _FALLBACKS)):
+        for name, value, allowed in (("sample", self.sample, SAMPLES),
+                                     ("edge_action", self.edge_action, EDGE_ACTIONS),
+                                     ("fallback", self.fallback, FALLBACKS)):
             if value not in allowed:
                 raise UsageError(f"{name} must be one of {allowed}, got {value!r}")
 

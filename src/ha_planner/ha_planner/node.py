@@ -14,10 +14,18 @@ again (up to ``max_retries`` times: sampling and the fallback may choose differe
 finds no possible transition the paper takes a random env action; this node knows no env, so it
 replays a uniformly drawn recorded edge action of the graph instead (one that lies on the table).
 
-Parameters: ``graph`` (directory; empty = the shipped ``data/graphs/<env>-<entities>``), ``env``,
-``entities`` (oracle | dslate), ``mode`` (service | auto), ``seed``, ``max_retries``, and Alg. 2's
-choices: ``preset`` (paper | extended, ``ControlConfig.for_env``) with ``sample``,
-``edge_action`` and ``fallback`` overriding it when not empty.
+Slot states must match the graph: the latched entities info (``EntitiesInfo``, from perception or
+an oracle sim bridge) must name the source of ``entities`` and of the graph, the checkpoint the
+graph was built on (when the graph records one), and the widths (Dz, Ds, N) of the messages; a
+graph's state width (N for attn graphs, Ds for s graphs) must match too. Anything else is refused
+and its reason logged once; the planner keeps the last good pair and goes on.
+
+Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
+``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
+the sim bridge), ``mode`` (service | auto; switching to auto acts at once), ``seed``,
+``max_retries``, and Alg. 2's choices: ``preset`` (paper | extended, ``ControlConfig.for_env``)
+with ``sample``, ``edge_action`` and ``fallback`` overriding it when not empty. Each chosen action
+is logged at DEBUG (``--ros-args --log-level planner:=debug``).
 """
 from __future__ import annotations
 
@@ -29,21 +37,41 @@ from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.codecs import CodecError, action_to_json, action_to_msg, msg_to_entities, msg_to_status, stamp_ns
+from ha_msgs_py.codecs import (
+    CodecError, EntitiesInfo, action_to_json, action_to_msg, msg_to_entities, msg_to_entities_info, msg_to_status,
+    stamp_ns,
+)
+from ha_msgs_py.params import Param, declare_all
 
-from .control import ControlConfig, HAPolicy
+from .control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy
 from .graph import load_graph
 from .methods import default_graph_dir
 from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["NotReady", "PlannerNode", "main"]
 
-_PARAMS = {"env": "block-rearrange", "graph": "", "entities": "oracle", "mode": "service", "seed": 0,
-           "max_retries": 3, "preset": "paper", "sample": "", "edge_action": "", "fallback": ""}
+PARAMS = {
+    "env": Param("block-rearrange", "env the graph is for", choices=("block-rearrange", "block-stack",
+                                                                     "tabletop-rearrange")),
+    "graph": Param("", "transition graph directory; empty: the shipped data/graphs/<env>-<entities>"),
+    "entities": Param("dslate", "the source of the slot states the graph was built on", choices=("dslate", "oracle")),
+    "mode": Param("service", "service: answer ha/select_action only; auto: also publish an action per new "
+                             "observation", choices=("service", "auto")),
+    "seed": Param(0, "seed of Alg. 2's sampling and of the fallback", range=(0, 2**31 - 1)),
+    "max_retries": Param(3, "auto mode: new choices after the sim bridge refuses one", range=(0, 100)),
+    "preset": Param("paper", "Alg. 2 as in the paper, or with this project's extensions",
+                    choices=("paper", "extended")),
+    "sample": Param("", "override the preset's constraint choice; empty: the preset's", choices=("",) + SAMPLES),
+    "edge_action": Param("", "override the preset's edge action; empty: the preset's",
+                         choices=("",) + EDGE_ACTIONS),
+    "fallback": Param("", "override the preset's fallback; empty: the preset's", choices=("",) + FALLBACKS),
+}
+_PARAMS = {name: p.default for name, p in PARAMS.items()}
 
 
 class NotReady(ValueError):
@@ -55,10 +83,13 @@ class PlannerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
-        for name, default in _PARAMS.items():
-            self.declare_parameter(name, default)
+        declare_all(self, PARAMS)
         self._policy: HAPolicy | None = None
         self._current = self._goal = self._status = None
+        self._info: EntitiesInfo | None = None  # what makes the slot states (latched by their source)
+        self._logged: set[str] = set()  # refusal reasons already logged
+        self._held: dict[str, tuple] = {}  # newest refused slot states per stream, checked again on new info
+        self._kick = None  # one-shot timer: act at once after `mode` turns auto
         self._acted = -1  # stamp of the last observation an action was published for
         self._retries = 0  # re-tries after refusals of that observation
         self._status_stamp = self._answered = -1  # stamp of the newest status / of the one acted on
@@ -71,6 +102,7 @@ class PlannerNode(Node):
         for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
             self.create_subscription(PointCloud2, topic, lambda m, w=which: self._on_entities(w, m), qos.LATCHED)
         self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status, qos.LATCHED)
+        self.create_subscription(String, topics.ENTITIES_INFO, self._on_info, qos.LATCHED)
         self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self._on_select)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -93,6 +125,9 @@ class PlannerNode(Node):
         config = self._check(p)
         path = p["graph"] or default_graph_dir(p["env"], p["entities"])
         graph = load_graph(path, p["env"])
+        built = graph.meta.get("entities")
+        if built is not None and built != p["entities"]:
+            raise UsageError(f"graph {path} was built on {built} entities, but entities is {p['entities']!r}")
         rng = np.random.default_rng(p["seed"])
         policy = HAPolicy(graph, config, random_action=lambda: graph.edge_action[rng.integers(graph.num_edges)],
                           seed=p["seed"])
@@ -107,16 +142,80 @@ class PlannerNode(Node):
                 self._policy = self._load(self._values(changes))
         except (OSError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        if changes.get("mode") == "auto" and self._kick is None:
+            # the new value is stored after this callback returns: act from a one-shot timer
+            self._kick = self.create_timer(0.001, self._act_now)
         return SetParametersResult(successful=True)
 
+    def _act_now(self) -> None:
+        self.destroy_timer(self._kick)
+        self._kick = None
+        self._maybe_act()
+
+    def _refuse(self, reason: str) -> None:
+        """Log a refusal once per distinct reason (the same bad input keeps coming on a latched topic)."""
+        if reason not in self._logged:
+            self._logged.add(reason)
+            self.get_logger().error(reason)
+
+    def _mismatch(self, entities) -> str | None:
+        """Why slot states cannot be planned on with this graph and source (None if they can)."""
+        if self._info is not None:
+            if self._info.source != self.get_parameter("entities").value:
+                return (f"slot states come from {self._info.source}, but this planner plans on "
+                        f"{self.get_parameter('entities').value} entities")
+            wrong = self._info.mismatch(entities)
+            if wrong:
+                return wrong
+        if self._policy is None:
+            return None
+        meta = self._policy.graph.meta
+        sha = meta.get("checkpoint_sha")
+        if sha and self._info is not None and self._info.checkpoint and self._info.checkpoint != sha:
+            return (f"slot states come from dSLATE weights {self._info.checkpoint}, but the graph was built on "
+                    f"{sha} ({self._info.checkpoint_path})")
+        rep = self._policy.graph.representation
+        width = entities.attn.shape[-1] if rep == "attn" else entities.s.shape[-1]
+        want = self._policy.graph.centroids.shape[-1]
+        if width != want:
+            return f"slot states have {rep} of width {width}, but the graph's nodes have {want}"
+        widths = meta.get("entity_widths")
+        got = {"z": entities.z.shape[-1], "s": entities.s.shape[-1], "attn": entities.attn.shape[-1]}
+        if widths and any(widths[k] != got[k] for k in got):
+            return f"slot states have widths {got}, but the graph was built on {widths}"
+        return None
+
     # ---- inputs --------------------------------------------------------------------------------
+    def _on_info(self, msg: String) -> None:
+        try:
+            self._info = msg_to_entities_info(msg)
+        except CodecError as exc:
+            self._refuse(f"entities info dropped: {exc}")
+            return
+        # slot states and their info travel on different topics: ones refused under the old
+        # info may be right under the new one
+        for which, value in list(self._held.items()):
+            self._accept(which, value)
+
     def _on_entities(self, which: str, msg: PointCloud2) -> None:
         try:
             value = (stamp_ns(msg), msg_to_entities(msg))
         except CodecError as exc:
-            self.get_logger().error(f"{which} slot states dropped: {exc}")
+            self._refuse(f"{which} slot states refused: {exc}")
             return
-        setattr(self, f"_{which}", value)
+        self._accept(which, value)
+
+    def _accept(self, which: str, value: tuple) -> None:
+        wrong = self._mismatch(value[1])
+        if wrong:
+            self._held[which] = value
+            self._refuse(f"{which} slot states refused: {wrong}")
+            return
+        self._held.pop(which, None)
+        if which == "current":
+            self._current = value
+        else:
+            self._goal = value
         self._maybe_act()
 
     def _on_status(self, msg: DiagnosticArray) -> None:
@@ -177,7 +276,7 @@ class PlannerNode(Node):
             return
         self._acted = cs
         self._pub.publish(action_to_msg(action, cs))
-        self.get_logger().info(f"action for observation {cs}: {np.round(action, 3).tolist()} {extra}")
+        self.get_logger().debug(f"action for observation {cs}: {np.round(action, 3).tolist()} {extra}")
 
 
 def main(args=None) -> int:

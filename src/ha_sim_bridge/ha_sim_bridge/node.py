@@ -9,9 +9,12 @@ publishes on the goal topic drives a new episode on the current scene (``SimSess
 
 With ``entities:=oracle`` this node also publishes ground-truth slot states
 (``oracle.current_entities`` / ``goal_entities``) on the slot-state topics, stamped like the
-images, and the perception node is not started: perception only sees pixels, the ground truth
-lives here. Parameters are those of :class:`session.SimBridgeConfig`; changes are validated and
-take effect at the next reset (``republish_period`` at once).
+images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info topic; the
+perception node is not started: perception only sees pixels, the ground truth lives here. With
+the default ``entities:=dslate`` the perception node makes the slot states. Parameters are those
+of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes are
+validated and take effect at the next reset (``republish_period`` at once). A new camera
+subscriber gets the newest image as soon as it matches, not only at the next re-publication.
 """
 from __future__ import annotations
 
@@ -22,21 +25,44 @@ from dataclasses import fields, replace
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import (
-    CodecError, EpisodeStatus, entities_to_msg, image_to_msg, msg_to_action, msg_to_image, stamp_ns,
-    status_to_msg,
+    CodecError, EntitiesInfo, EpisodeStatus, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_action,
+    msg_to_image, stamp_ns, status_to_msg,
 )
+from ha_msgs_py.params import Param, declare_all
 
 from .oracle import current_entities, goal_entities
 from .session import ActionRejected, SimBridgeConfig, SimSession
 
-__all__ = ["SimBridgeNode", "main"]
+__all__ = ["SimBridgeNode", "PARAMS", "main"]
+
+_D = SimBridgeConfig()
+PARAMS = {
+    "env": Param(_D.env, "the env to simulate", choices=("block-rearrange", "block-stack", "tabletop-rearrange")),
+    "objects": Param(_D.objects, "objects in the scene (each env states its own limit)", range=(1, 64)),
+    "setting": Param(_D.setting, "complete: every object constrained; partial: a random subset",
+                     choices=("complete", "partial")),
+    "seed": Param(_D.seed, "seed of the session's first task (later tasks follow from it)", range=(0, 2**31 - 1)),
+    "image_size": Param(_D.image_size, "camera and goal image side in pixels (a multiple of 4); goal images "
+                                       "of another size are refused", range=(4, 4096)),
+    "horizon_factor": Param(_D.horizon_factor, "episode horizon = ceil(horizon_factor * fewest steps)",
+                            range=(0.01, 1000.0)),
+    "entities": Param(_D.entities, "who makes the slot states: dslate (the perception node) or oracle "
+                                   "(ground truth from this node)", choices=("dslate", "oracle")),
+    "num_slots": Param(_D.num_slots, "oracle slots K; 0: objects + 1", range=(0, 128)),
+    "republish_period": Param(_D.republish_period, "seconds between re-publications of the newest camera "
+                                                   "image (same stamp); 0: never", range=(0.0, 3600.0)),
+    "autostart": Param(_D.autostart, "start the first task at start-up (else wait for the reset service)"),
+}
+assert set(PARAMS) == {f.name for f in fields(SimBridgeConfig)}, "every config field is a described parameter"
 
 
 class SimBridgeNode(Node):
@@ -44,17 +70,19 @@ class SimBridgeNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_bridge", **kwargs)
-        for f in fields(SimBridgeConfig):
-            self.declare_parameter(f.name, f.default)
+        declare_all(self, PARAMS)
         self._config = SimBridgeConfig(**{f.name: self.get_parameter(f.name).value for f in fields(SimBridgeConfig)})
         self._session = SimSession(self._config)
         self._last_stamp = 0
         self._camera_msg: Image | None = None
-        self._pub_camera = self.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+        self._pub_camera = self.create_publisher(
+            Image, topics.CAMERA_IMAGE, qos.CAMERA,
+            event_callbacks=PublisherEventCallbacks(matched=self._on_camera_matched))
         self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
         self._pub_current = self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
         self._pub_goal_entities = self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
         self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+        self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
         self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
         self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
@@ -147,7 +175,11 @@ class SimBridgeNode(Node):
         self._pub_goal.publish(msg)
         s = self._session
         if s.config.entities == "oracle" and s.goal_source == "task":
-            self._pub_goal_entities.publish(entities_to_msg(goal_entities(s.info, s.config.slots), s.goal_stamp))
+            goal = goal_entities(s.info, s.config.slots)
+            # latched, and again with every task: a planner that got a bad one recovers at the next reset
+            self._pub_info.publish(entities_info_to_msg(
+                EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
+            self._pub_goal_entities.publish(entities_to_msg(goal, s.goal_stamp))
 
     def _publish_observation(self) -> None:
         s = self._session
@@ -165,6 +197,10 @@ class SimBridgeNode(Node):
     def _republish(self) -> None:
         if self._camera_msg is not None:
             self._pub_camera.publish(self._camera_msg)
+
+    def _on_camera_matched(self, status) -> None:
+        if status.current_count_change > 0:  # a new camera subscriber: it need not wait for the timer
+            self._republish()
 
     def destroy_node(self) -> None:
         self._session.close()

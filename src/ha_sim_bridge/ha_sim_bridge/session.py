@@ -47,7 +47,7 @@ class SimBridgeConfig:
     seed: int = 0  #: seed of the session's first task
     image_size: int = 64  #: camera and goal image side, pixels
     horizon_factor: float = 2.0  #: horizon = ceil(horizon_factor * min_steps)
-    entities: str = "perception"  #: "perception" (dSLATE node) or "oracle" (ground truth from here)
+    entities: str = "dslate"  #: "dslate" (slot states from the perception node) or "oracle" (ground truth from here)
     num_slots: int = 0  #: oracle slots K; 0 means objects + 1
     republish_period: float = 1.0  #: s between re-publications of the newest image; 0 = never
     autostart: bool = True  #: start the first task at start-up (else wait for the reset service)
@@ -62,8 +62,8 @@ class SimBridgeConfig:
             raise UsageError(f"image_size must be a positive multiple of {_TOKEN}, got {self.image_size}")
         if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
             raise UsageError(f"horizon_factor must be > 0, got {self.horizon_factor}")
-        if self.entities not in ("perception", "oracle"):
-            raise UsageError(f"entities must be perception or oracle, got {self.entities!r}")
+        if self.entities not in ("dslate", "oracle"):
+            raise UsageError(f"entities must be dslate or oracle, got {self.entities!r}")
         if self.num_slots and self.num_slots < self.objects + 1:
             raise UsageError(
                 f"{self.objects} objects need num_slots >= {self.objects + 1} (one per object and the "

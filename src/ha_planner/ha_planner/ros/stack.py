@@ -75,13 +75,14 @@ def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
     out: dict[str, dict[str, object]] = {
         "sim_bridge": dict(env=cfg.env, objects=cfg.objects, setting=cfg.setting, seed=cfg.seed,
                            image_size=cfg.image_size, horizon_factor=cfg.horizon_factor,
-                           entities="oracle" if cfg.entities == "oracle" else "perception",
+                           entities=cfg.entities,
                            num_slots=cfg.slots if cfg.entities == "oracle" else 0, autostart=False),
         "planner": dict(env=cfg.env, graph=cfg.graph, entities=cfg.entities, mode="auto", seed=cfg.seed,
                         preset=cfg.preset),
     }
     if cfg.entities == "dslate":
-        out["perception"] = dict(env=cfg.env, checkpoint=cfg.checkpoint, num_slots=cfg.slots)
+        out["perception"] = dict(env=cfg.env, checkpoint=cfg.checkpoint, num_slots=cfg.slots,
+                                 image_size=cfg.image_size)
     return out
 
 

@@ -6,11 +6,40 @@ only rendered (``ER_TINY_RENDERER``, about 1 ms per 64x64 frame).
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+
 import numpy as np
-import pybullet as p
-from pybullet_utils import bullet_client
 
 __all__ = ["BlockScene"]
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence C-level writes to stdout and stderr: PyBullet prints its build time on import and
+    ``argv[0]=`` on every connect, which would land in a node's log or a CLI's output."""
+    import ctypes
+
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        libc.fflush(None)  # C stdio buffers what it printed: drop it into /dev/null, not later
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+with _quiet_stdout():
+    import pybullet as p
+    from pybullet_utils import bullet_client
 
 _HIDDEN = (0.0, 0.0, -10.0)  # below the table, outside every camera's view volume
 
@@ -35,7 +64,8 @@ class BlockScene:
     def __init__(self, num_objects, half_extent, eye, target, up, half_width, image_size,
                  table_half=(0.5, 0.5), table_rgb=(0.12, 0.12, 0.12), backdrop_y=None,
                  backdrop_rgb=(0.3, 0.3, 0.3), light_direction=None):
-        self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        with _quiet_stdout():
+            self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.image_size = int(image_size)
         self._light = {} if light_direction is None else {"lightDirection": [float(v) for v in light_direction]}
         c = self.client
