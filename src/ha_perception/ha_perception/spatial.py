@@ -226,9 +226,10 @@ class SpatialSlotAttention(nn.Module):
         b = fg.shape[0]
         lo, hi = self.sigma_bounds
         p, sigma = seed_slots(fg, self.coords, num_slots - 1, self.cfg.lloyd_steps, lo, hi)
-        noise = torch.randn(b, num_slots - 1, self.mu.shape[-1], generator=generator,
-                            device=self.mu.device, dtype=self.mu.dtype)
-        u = torch.cat([self.mu + self.log_sigma.exp() * noise, self.background.expand(b, 1, -1)], 1)
+        # the seeds break the symmetry between slots, so every object slot starts from the same
+        # learned vector: its first attention is decided by its position, and z comes out a
+        # function of the image alone (no draw from N(mu, sigma^2) to forget)
+        u = torch.cat([self.mu.expand(b, num_slots - 1, -1), self.background.expand(b, 1, -1)], 1)
         p = torch.cat([p, p.new_full((b, 1, 2), 0.5)], 1)
         sigma = torch.cat([sigma, sigma.new_full((b, 1, 2), 1.0)], 1)
         return u, p, sigma
