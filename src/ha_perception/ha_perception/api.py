@@ -19,6 +19,7 @@ import torch
 from ha_msgs_py.entities import Entities
 
 from .checkpoint import CheckpointError, load_model, weights_fingerprint
+from .device import resolve_device
 from .model import DSlate
 from ha_msgs_py.errors import HAError
 
@@ -39,16 +40,22 @@ def default_checkpoint(env_name: str) -> Path:
 class Perception:
     """A trained dSLATE model behind a numpy interface."""
 
-    def __init__(self, model: DSlate, meta: dict | None = None, fingerprint: str = "") -> None:
-        self.model = model.eval()
+    def __init__(self, model: DSlate, meta: dict | None = None, fingerprint: str = "", device: str = "cpu") -> None:
+        self.device = resolve_device(device)
+        self.model = model.eval().to(self.device)
         self.meta = dict(meta or {})
         self.fingerprint = fingerprint  #: short SHA-256 of the weights file ("" if not from a file)
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike) -> "Perception":
-        """Load a checkpoint directory (or weights file); raises CheckpointError (a ValueError)."""
+    def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto") -> "Perception":
+        """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda | cuda:N).
+
+        Raises CheckpointError (a ValueError) for a bad checkpoint, UsageError for a device this
+        machine does not have.
+        """
+        dev = resolve_device(device)  # before loading: a bad device fails fast
         model, meta = load_model(path)
-        return cls(model, meta, weights_fingerprint(path))
+        return cls(model, meta, weights_fingerprint(path), str(dev))
 
     @property
     def image_size(self) -> int:
@@ -82,7 +89,7 @@ class Perception:
         gen = torch.Generator().manual_seed(int(seed))
         with torch.inference_mode():
             out = self.model.encode(x, a, k, it, gen)
-        slots, attn = out["slots"].numpy(), out["attn"].numpy()
+        slots, attn = out["slots"].cpu().numpy(), out["attn"].cpu().numpy()
         if not video:
             slots, attn = slots[:, 0], attn[:, 0]
         dz = self.z_dim

@@ -48,6 +48,9 @@ def register(subparsers) -> None:
     run.add_argument("--eval-episodes", type=int, help="held-out videos per evaluation")
     run.add_argument("--checkpoint-minutes", type=float)
     run.add_argument("--threads", type=int, help="torch threads per process")
+    run.add_argument("--device", help="auto (CUDA when there is one, default) | cpu | cuda | cuda:N")
+    run.add_argument("--precision", choices=("auto", "fp32", "bf16"),
+                     help="auto: bf16 autocast on CUDA, fp32 on the CPU (default)")
     run.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_train)
 
@@ -59,6 +62,7 @@ def register(subparsers) -> None:
     q.add_argument("--slots", type=int, help="number of slots K (default: the training K)")
     q.add_argument("--iterations", type=int, help="slot-attention iterations (default: 7)")
     q.add_argument("--scale", type=int, default=4, help="pixel magnification of the output")
+    q.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
     q.set_defaults(func=run_perceive)
 
 
@@ -73,7 +77,7 @@ def run_train(args: argparse.Namespace) -> int:
     overrides = {k: getattr(args, k) for k in (
         "steps", "minutes", "epochs", "batch_size", "lr", "warmup_steps", "pred_weight",
         "consistency_weight", "identity_weight", "identity_temperature", "track_weight", "independent_steps", "init", "seed",
-        "eval_interval", "eval_episodes", "checkpoint_minutes", "threads")}
+        "eval_interval", "eval_episodes", "checkpoint_minutes", "threads", "device", "precision")}
     command = _command_line(args)
     weights = train(args.data, args.out, args.config, args.env, overrides, args.val, args.gen,
                     progress=not args.no_progress, command=command, model_overrides=args.model_overrides)
@@ -101,7 +105,7 @@ def run_perceive(args: argparse.Namespace) -> int:
 
     if not args.checkpoint and not args.env:
         raise UsageError("give --checkpoint or --env")
-    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env))
+    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env), args.device)
     try:
         image = iio.imread(args.image)
     except (OSError, ValueError) as exc:

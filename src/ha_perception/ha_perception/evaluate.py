@@ -29,8 +29,8 @@ def run_filter(model: DSlate, images: np.ndarray, actions: np.ndarray | None, nu
         x = torch.from_numpy(np.ascontiguousarray(images[lo:lo + batch]))
         a = None if actions is None else torch.from_numpy(np.asarray(actions[lo:lo + batch], np.float32))
         out = model.encode(x, a, num_slots, iterations, gen)
-        slots.append(out["slots"].numpy())
-        attn.append(out["attn"].numpy())
+        slots.append(out["slots"].cpu().numpy())
+        attn.append(out["attn"].cpu().numpy())
     return {"slots": np.concatenate(slots), "attn": np.concatenate(attn)}
 
 

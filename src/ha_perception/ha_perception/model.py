@@ -129,14 +129,20 @@ class DSlate(nn.Module):
         out["inputs"] = self.input_mlp(out["inputs"])
         return out
 
+    @property
+    def device(self) -> torch.device:
+        return next(self.parameters()).device
+
     @torch.no_grad()
     def set_background(self, frames: torch.Tensor) -> None:
         """The background of spatial slots from uint8 training frames [F, H, W, 3] (their median)."""
-        self.background.copy_(estimate_background(self.prepare(frames)))
+        self.background.copy_(estimate_background(self.prepare(frames.to(self.device))))
 
     def encode(self, images: torch.Tensor, actions: torch.Tensor | None = None, num_slots: int | None = None,
                iterations: int | None = None, generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
-        """uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) -> :meth:`filter`'s outputs."""
+        """uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) -> :meth:`filter`'s outputs (on the model's device)."""
+        images = images.to(self.device)
+        actions = None if actions is None else actions.to(self.device)
         b, t = images.shape[:2]
         obs = self.observe(self.prepare(images).flatten(0, 1))
         fg = obs["fg"].unflatten(0, (b, t)) if "fg" in obs else None

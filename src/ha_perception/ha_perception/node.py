@@ -54,6 +54,7 @@ PARAMS = {
     "checkpoint": Param("", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one"),
     "num_slots": Param(0, "slots K per image; 0: the checkpoint's training K", range=(0, 64)),
     "threads": Param(1, "torch CPU threads; 0: leave torch's default", range=(0, 256)),
+    "device": Param("auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N"),
     "image_size": Param(64, "side of the square images accepted (the sim bridge's image_size); 0: any square "
                             "image of 16 px or more, resized to the model input", range=(0, 4096)),
 }
@@ -95,14 +96,14 @@ class PerceptionNode(Node):
     def _load(self, values: dict):
         from .api import Perception, default_checkpoint  # torch loads with the model, not the node
 
-        p = {name: self.get_parameter(name).value for name in ("checkpoint", "env", "threads")} | values
+        p = {name: self.get_parameter(name).value for name in ("checkpoint", "env", "threads", "device")} | values
         path = p["checkpoint"] or str(default_checkpoint(p["env"]))
         threads = int(p["threads"])
         if threads > 0:
             import torch
 
             torch.set_num_threads(threads)
-        model = Perception.from_checkpoint(path)
+        model = Perception.from_checkpoint(path, p["device"])
         self._last_stamp = {k: -1 for k in _STREAMS}  # the newest frames again, with this model
         m = model.model.cfg
         self._pub_info.publish(entities_info_to_msg(EntitiesInfo(
@@ -114,7 +115,7 @@ class PerceptionNode(Node):
         values = {p.name: p.value for p in params}
         if "env" in values and values["env"] not in _ENVS:
             return SetParametersResult(successful=False, reason=f"env must be one of {', '.join(_ENVS)}")
-        if {"checkpoint", "env", "threads"} & set(values):
+        if {"checkpoint", "env", "threads", "device"} & set(values):
             try:
                 self._model = self._load(values)
             except (OSError, ValueError, RuntimeError) as exc:

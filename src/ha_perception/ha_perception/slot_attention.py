@@ -77,9 +77,10 @@ class SlotAttention(nn.Module):
 
     def initial_slots(self, batch: int, num_slots: int, generator: torch.Generator | None = None) -> torch.Tensor:
         """ĥ_0 ~ N(μ, σ²) i.i.d. per slot: [B, K, D]."""
+        # drawn where the generator lives (the CPU by default), so a seed gives the same slots on any device
         noise = torch.randn(batch, num_slots, self.cfg.slot_dim, generator=generator,
-                            device=self.mu.device, dtype=self.mu.dtype)
-        return self.mu + self.log_sigma.exp() * noise
+                            device=generator.device if generator is not None else self.mu.device, dtype=self.mu.dtype)
+        return self.mu + self.log_sigma.exp() * noise.to(self.mu.device)
 
     def forward(self, inputs: torch.Tensor, slots: torch.Tensor,
                 iterations: int | None = None) -> tuple[torch.Tensor, torch.Tensor]:

@@ -21,6 +21,7 @@ import torch
 
 from . import checkpoint as ckpt
 from .config import ModelConfig, config_to_dict, named_config, override_model
+from .device import PRECISIONS, ddp_backend, resolve_device
 from .videos import EVAL_KEYS, VideoSet, load_videos
 from ha_msgs_py.errors import UsageError
 
@@ -52,12 +53,16 @@ class TrainConfig:
     eval_episodes: int = 64  #: held-out videos per evaluation
     checkpoint_minutes: float = 2.0
     threads: int = 1  #: torch intra-op threads per process
+    device: str = "auto"  #: auto | cpu | cuda | cuda:N (ha_perception.device); under torchrun cuda:LOCAL_RANK
+    precision: str = "auto"  #: auto (bf16 autocast on CUDA, fp32 on the CPU) | fp32 | bf16
 
     def __post_init__(self) -> None:
         if self.lr_decay not in ("cosine", "none"):
             raise UsageError(f"lr_decay must be 'cosine' or 'none', got {self.lr_decay!r}")
         if self.batch_size < 1 or self.eval_interval < 1 or self.threads < 1:
             raise UsageError("batch_size, eval_interval and threads must be >= 1")
+        if self.precision not in PRECISIONS:
+            raise UsageError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
 
 
 def lr_factor(tc: TrainConfig, step: int, progress: float, warmup: bool) -> float:
@@ -69,8 +74,12 @@ def lr_factor(tc: TrainConfig, step: int, progress: float, warmup: bool) -> floa
     return warm * (tc.lr_min_ratio + (1 - tc.lr_min_ratio) * 0.5 * (1 + math.cos(math.pi * p)))
 
 
-def _distributed() -> tuple[int, int, bool]:
-    """(rank, world size, whether this call created the process group) from torchrun's env."""
+def _distributed(device: torch.device) -> tuple[int, int, bool]:
+    """(rank, world size, whether this call created the process group) from torchrun's env.
+
+    The backend follows the device the model trains on (NCCL for CUDA, gloo for the CPU), not
+    whether this host happens to have a GPU.
+    """
     world = int(os.environ.get("WORLD_SIZE", "1"))
     if world <= 1:
         return 0, 1, False
@@ -78,7 +87,9 @@ def _distributed() -> tuple[int, int, bool]:
 
     created = not dist.is_initialized()
     if created:
-        dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        if device.type == "cuda":
+            torch.cuda.set_device(device)
+        dist.init_process_group(ddp_backend(device))
     return dist.get_rank(), world, created
 
 
@@ -111,7 +122,7 @@ def _check_resume(out: Path, meta: dict[str, Any]) -> None:
     old = ckpt.read_config(out)
     keep = ("model", "config_name", "env")
     train_keys = [k for k in meta["train"] if k not in ("steps", "minutes", "epochs", "eval_interval",
-                                                        "checkpoint_minutes", "threads")]
+                                                        "checkpoint_minutes", "threads", "device")]
     same = all(old.get(k) == meta[k] for k in keep) and all(
         old["train"].get(k) == meta["train"][k] for k in train_keys)
     if not same:
@@ -141,10 +152,12 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
     ``model_config`` replaces the preset's model (the preset still gives the training defaults);
     ``model_overrides`` (``KEY=VALUE``) change single fields of it.
     """
-    rank, world, created = _distributed()
+    env = env or _dataset_env(Path(data))
+    device = resolve_device(build_configs(config_name, env, overrides or {}, model_overrides)[1].device)
+    rank, world, created = _distributed(device)
     try:
         return _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
-                      model_config, rank, world, model_overrides)
+                      model_config, rank, world, model_overrides, device)
     finally:
         if created:
             import torch.distributed as dist
@@ -153,7 +166,8 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
 
 
 def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progress, command, model_config,
-           rank: int, world: int, model_overrides: list[str] | None = None) -> Path:
+           rank: int, world: int, model_overrides: list[str] | None = None,
+           device: torch.device | None = None) -> Path:
     train_set = load_videos(data)
     env = env or _dataset_env(data)
     model_cfg, tc = build_configs(config_name, env, overrides or {}, model_overrides)
@@ -172,22 +186,22 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
             ckpt.atomic_write_text(out / ckpt.CONFIG, _json(meta))
         except (OSError, ValueError) as exc:
             failure = exc
-    if _any_rank_failed(failure is not None, world):
+    if _any_rank_failed(failure is not None, world, device):
         raise failure or RuntimeError("rank 0 could not prepare the run directory")
     from .trainer import Trainer
 
-    trainer = Trainer(model_cfg, tc, train_set, sets, out, rank, world, progress)
+    trainer = Trainer(model_cfg, tc, train_set, sets, out, rank, world, progress, device)
     trainer.run()
     return out / ckpt.WEIGHTS
 
 
-def _any_rank_failed(failed: bool, world: int) -> bool:
+def _any_rank_failed(failed: bool, world: int, device: torch.device | None = None) -> bool:
     """Share rank 0's setup result so that no rank waits forever on a failed peer."""
     if world <= 1:
         return failed
     import torch.distributed as dist
 
-    flag = torch.tensor([float(failed)])
+    flag = torch.tensor([float(failed)], device=device)
     dist.broadcast(flag, 0)
     return bool(flag.item())
 

@@ -9,6 +9,7 @@ import torch
 
 from . import checkpoint as ckpt
 from .config import ModelConfig, config_to_dict
+from .device import autocast_dtype, resolve_device, to_cpu
 from .evaluate import evaluate
 from .model import DSlate
 from .runlog import RunLog
@@ -26,13 +27,16 @@ class Trainer:
 
     def __init__(self, model_cfg: ModelConfig, tc: TrainConfig, train_set: VideoSet,
                  eval_sets: dict[str, VideoSet], out: Path, rank: int = 0, world: int = 1,
-                 progress: bool = True) -> None:
+                 progress: bool = True, device: torch.device | None = None) -> None:
         self.tc, self.train_set, self.eval_sets = tc, train_set, eval_sets
         self.out, self.rank, self.world, self.progress = Path(out), rank, world, progress
+        self.device = resolve_device(tc.device) if device is None else device
+        self.autocast = autocast_dtype(tc.precision, self.device)
         torch.manual_seed(tc.seed)  # the same initial weights on every rank
-        self.model = DSlate(model_cfg)
+        self.model = DSlate(model_cfg).to(self.device)  # initialised on the CPU, so on any device the same
         acts = train_set.arrays["actions"].reshape(-1, train_set.arrays["actions"].shape[-1])
-        self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)), torch.from_numpy(acts.std(0)))
+        self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)).to(self.device),
+                                             torch.from_numpy(acts.std(0)).to(self.device))
         if self.model.spatial:  # the empty scene: the median of frames spread over the training set
             frames = train_set.arrays["images"]
             pick = np.random.default_rng(tc.seed).choice(frames.shape[0] * frames.shape[1],
@@ -50,7 +54,8 @@ class Trainer:
 
             # the dynamics is idle during the independent-image warm-up steps, so some
             # parameters get no gradient on those steps
-            self.net = DistributedDataParallel(self.model, find_unused_parameters=True)
+            self.net = DistributedDataParallel(self.model, find_unused_parameters=True,
+                                               device_ids=[self.device.index] if self.device.type == "cuda" else None)
         self.total_steps = tc.steps
         if tc.epochs is not None and tc.steps is None:
             self.total_steps = int(tc.epochs * len(train_set) / (tc.batch_size * world))
@@ -86,10 +91,11 @@ class Trainer:
         if bad:
             raise OperationError(f"step {self.step}: non-finite weights {bad[:3]}; nothing written, the last good "
                                  f"checkpoint in {self.out} is kept")
-        state = {"model": self.model.state_dict(), "optimizer": self.opt.state_dict(),
-                 "step": self.step, "elapsed": self.elapsed}
+        weights = to_cpu(self.model.state_dict())  # checkpoints stay device-free
+        state = {"model": weights, "optimizer": to_cpu(self.opt.state_dict()), "step": self.step,
+                 "elapsed": self.elapsed}
         ckpt.atomic_save(state, self.out / ckpt.TRAINING_STATE)
-        ckpt.atomic_save(self.model.state_dict(), self.out / ckpt.WEIGHTS)
+        ckpt.atomic_save(weights, self.out / ckpt.WEIGHTS)
 
     # ---- schedule ------------------------------------------------------------------------
     def _progress(self) -> float:
@@ -105,7 +111,7 @@ class Trainer:
         if self.world > 1:  # rank 0's clock decides, so every rank stops at the same step
             import torch.distributed as dist
 
-            flag = torch.tensor([float(done)])
+            flag = torch.tensor([float(done)], device=self.device)  # NCCL needs CUDA tensors
             dist.broadcast(flag, 0)
             done = bool(flag.item())
         return done
@@ -123,9 +129,11 @@ class Trainer:
         batch = self.train_set.batch(rng.integers(0, len(self.train_set), tc.batch_size))
         torch.manual_seed(tc.seed * 1_000_003 + self.step * self.world + self.rank)
         self._set_lr()
-        losses = self.net(torch.from_numpy(batch["images"]), torch.from_numpy(batch["actions"]), self.step,
-                          tc.pred_weight, tc.consistency_weight, self.step < tc.independent_steps,
-                          tc.identity_weight, tc.identity_temperature, tc.track_weight)
+        images, actions = (self._to_device(batch[k]) for k in ("images", "actions"))
+        with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
+            losses = self.net(images, actions, self.step, tc.pred_weight, tc.consistency_weight,
+                              self.step < tc.independent_steps, tc.identity_weight, tc.identity_temperature,
+                              tc.track_weight)
         bad = [k for k, v in losses.items() if not torch.isfinite(v.detach()).all()]
         if bad:
             raise OperationError(f"step {self.step}: non-finite loss {', '.join(bad)}; training stopped, the "
@@ -136,6 +144,13 @@ class Trainer:
         self.opt.step()
         self.step += 1
         return {k: float(v.detach()) for k, v in losses.items()}
+
+    def _to_device(self, array: np.ndarray) -> torch.Tensor:
+        """A batch array on the training device; through pinned memory to a GPU, without waiting."""
+        t = torch.from_numpy(array)
+        if self.device.type == "cuda":
+            return t.pin_memory().to(self.device, non_blocking=True)
+        return t
 
     def _evaluate(self, running: dict[str, list[float]]) -> dict:
         t0 = time.time()

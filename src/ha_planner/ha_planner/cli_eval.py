@@ -32,6 +32,8 @@ def register(subparsers) -> None:
     p.add_argument("--graph", default=None, help="ha/mgs: graph directory (default: the shipped one)")
     p.add_argument("--checkpoint", default=None, help="dSLATE / learned-baseline checkpoint")
     p.add_argument("--num-slots", type=int, default=None, help="slots K (default: objects + 1 / training K)")
+    p.add_argument("--device", default="auto",
+                   help="dSLATE entities and MPC's dynamics: auto (CUDA when there is one) | cpu | cuda | cuda:N")
     g = p.add_argument_group("ha control (Alg. 2; defaults are the paper's)")
     g.add_argument("--preset", choices=("paper", "extended"), default="paper",
                    help="extended: regressed edge actions, support/free-destination/settled filters and "
@@ -128,7 +130,7 @@ def _run(args) -> int:
 
     out = Path(args.out)
     spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph, args.checkpoint,
-                      _options(args))
+                      _options(args), args.device)
     config = EvalConfig(tuple(args.objects), args.episodes, args.seeds, args.setting, args.horizon_factor,
                         args.action_noise, args.workers, args.seed)
     base = {"preset": args.preset} if args.method == "ha" else {}

@@ -87,24 +87,24 @@ class DslateSource:
         return self._encode(obs["image"][None], self._k)[0], self._goal
 
 
-def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None):
-    """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one."""
+def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None, device: str = "auto"):
+    """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one, on ``device``."""
     try:
         from ha_perception.api import Perception, default_checkpoint
     except ImportError as exc:  # torch or the perception package missing
         raise OperationError(f"dslate entities need ha_perception: {exc}") from None
     path = checkpoint if checkpoint is not None else default_checkpoint(env_name)
-    return Perception.from_checkpoint(path)
+    return Perception.from_checkpoint(path, device)
 
 
 def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
                        checkpoint: str | os.PathLike | None = None, iterations: int | None = None,
-                       token_size: int = 4) -> EntitySource:
+                       token_size: int = 4, device: str = "auto") -> EntitySource:
     """An :class:`EntitySource` of ``kind`` (``oracle`` or ``dslate``)."""
     if kind == "oracle":
         return OracleSource(num_slots, token_size)
     if kind == "dslate":
-        return DslateSource(load_perception(env_name, checkpoint), num_slots, iterations)
+        return DslateSource(load_perception(env_name, checkpoint, device), num_slots, iterations)
     raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
 
 

@@ -68,6 +68,7 @@ class MethodSpec:
     graph: str | None = None  # ha: graph directory (None: the shipped one for env/entities)
     checkpoint: str | None = None  # dslate / learned baselines: checkpoint directory
     options: dict = field(default_factory=dict)  # ha: {"preset": "paper"|"extended", "control": {...}}
+    device: str = "auto"  # dslate entities and MPC's dynamics: auto | cpu | cuda | cuda:N
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -166,7 +167,7 @@ class HAMethod:
         self.env, self.path, self._checked = spec.env, path, False
         self.control = ControlConfig.for_env(spec.env, spec.options.get("preset", "paper"),
                                              **dict(spec.options.get("control", {})))
-        self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint)
+        self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
 
     def make_agent(self, env, seed: int) -> Agent:
         from .control import HAPolicy

@@ -120,9 +120,16 @@ def to_action(pick_place: torch.Tensor) -> torch.Tensor:
 
 
 def dynamics_from_perception(perception) -> StatePredictor:
-    """dSLATE's transformer dynamics (Eq. 1) of an ``ha_perception.api.Perception``."""
+    """dSLATE's transformer dynamics (Eq. 1) of an ``ha_perception.api.Perception``.
+
+    CEM keeps its populations on the CPU; on another device the states and actions travel to the
+    model and the predictions back.
+    """
     dynamics = perception.model.dynamics.eval()
-    return dynamics.predict_state
+    device = perception.device
+    if device.type == "cpu":
+        return dynamics.predict_state
+    return lambda s, a: dynamics.predict_state(s.to(device), a.to(device)).cpu()
 
 
 class MPCPlanner:
@@ -214,7 +221,7 @@ class MPCMethod:
             raise UsageError("mpc rolls out dSLATE's dynamics, so it needs --entities dslate")
         opt = dict(spec.options)
         torch.set_num_threads(int(opt.pop("threads", 1)))
-        perception = load_perception(spec.env, spec.checkpoint)
+        perception = load_perception(spec.env, spec.checkpoint, spec.device)
         self.source = DslateSource(perception, spec.num_slots, opt.pop("slot_iterations", None))
         self.predict_state = dynamics_from_perception(perception)
         dyn = perception.model.dynamics
