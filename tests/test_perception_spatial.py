@@ -60,13 +60,31 @@ def test_seeds_cut_a_stack_of_three_across():
     assert np.allclose(got, want, atol=0.5 / g)
 
 
-def test_seeds_beyond_the_blobs_take_the_empty_corner_and_the_smallest_spread():
-    g = 8
-    p, sigma = seed_slots(squares(g, [(2, 5, 2, 5)]), grid_coords(g), 3, 4, 0.5 / g, 0.25)
-    # one blob of 9 tokens: it gets all three seeds (most foreground per seed), none is empty
-    assert p.shape == (1, 3, 2) and torch.isfinite(p).all()
+def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
+    from ha_perception.spatial import EMPTY_POSITION, EMPTY_SIGMA
+
+    g = 16
+    two = squares(g, [(2, 5, 2, 5), (9, 12, 9, 12)])  # two 9-token objects
+    # 3 seeds, objects of 9 tokens: splitting a 9-token blob would leave 4.5 per seed (< 0.6 x 9)
+    p, sigma = seed_slots(two, grid_coords(g), 3, 4, 0.5 / g, 0.25, min_mass=0.6 * 9)
+    assert sorted(map(tuple, p[0, :2].tolist())) == sorted([centre(g, 2, 5, 2, 5), centre(g, 9, 12, 9, 12)])
+    assert p[0, 2].tolist() == [EMPTY_POSITION] * 2 and sigma[0, 2].tolist() == pytest.approx([EMPTY_SIGMA] * 2)
+    # without an object size (0), the heaviest blob takes the spare seed
+    p, _ = seed_slots(two, grid_coords(g), 3, 4, 0.5 / g, 0.25)
+    assert torch.all(p[0] >= 0)
     p, sigma = seed_slots(torch.zeros(1, g * g), grid_coords(g), 2, 4, 0.5 / g, 0.25)
-    assert p[0].tolist() == [[0.5 / g, 0.5 / g]] * 2 and sigma.max().item() == pytest.approx(0.5 / g)
+    assert p[0].tolist() == [[EMPTY_POSITION] * 2] * 2  # an empty image: every slot empty
+
+
+def test_an_empty_slot_attends_to_nothing():
+    model = DSlate(tiny_spatial()).eval()
+    images = torch.zeros(1, 1, 16, 16, 3, dtype=torch.uint8)
+    images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)  # one object, two object slots
+    model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
+    with torch.no_grad():
+        attn = model.encode(images, None, 3, 3)["attn"][0, 0]  # slots: object, empty, background
+    masses = attn.sum(-1).tolist()
+    assert sum(m < 1e-3 for m in masses[:2]) == 1 and masses[-1] > 100
 
 
 def test_background_estimate_recovers_the_empty_scene(tmp_path):
@@ -117,13 +135,28 @@ def test_identity_nce_low_when_z_names_its_pair_high_when_shuffled():
     assert high == pytest.approx(-np.log(np.exp(-32) / (1 + 2 * np.exp(-32))), rel=1e-4)
 
 
-def tiny_spatial():
+def tiny_spatial(object_mass: float = 16.0):
     cfg, _ = named_config("cpu", "block-rearrange")
     return dataclasses.replace(cfg, image_size=16, conv_hidden=8, token_dim=16,
+                               spatial=dataclasses.replace(cfg.spatial, object_mass=object_mass),
                                slots=dataclasses.replace(cfg.slots, num_slots=3, slot_dim=12, z_dim=8,
                                                          mlp_hidden=16, iterations=2),
                                decoder=dataclasses.replace(cfg.decoder, hidden=8, layers=1),
                                dynamics=dataclasses.replace(cfg.dynamics, layers=1, heads=2, hidden=16))
+
+
+def test_object_mass_is_measured_on_the_training_frames(tmp_path):
+    from ha_perception.trainer import with_object_mass
+    from ha_perception.videos import VideoSet
+
+    frames = np.zeros((3, 2, 16, 16, 3), np.uint8)
+    for i in range(6):  # two 16-pixel objects per frame, never twice at the same place
+        e, t = divmod(i, 2)
+        frames[e, t, 2 * i:2 * i + 4, 0:4] = 200
+        frames[e, t, 2 * i:2 * i + 4, 10:14] = 100
+    videos = VideoSet({"images": frames}, 2, "made up")
+    cfg = with_object_mass(tiny_spatial(object_mass=0.0), videos, 0)
+    assert cfg.spatial.object_mass == pytest.approx(16.0)
 
 
 def test_spatial_model_losses_and_the_entity_layout():

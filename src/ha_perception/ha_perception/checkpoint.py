@@ -28,8 +28,8 @@ from ha_msgs_py.errors import HAError
 __all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
            "load_payload", "load_model", "resolve_weights", "weights_fingerprint"]
 
-FORMAT = "ha-dslate/2"  #: 2: every config field present (1: older files, see config.ADDED_FIELDS)
-FORMATS = {"ha-dslate/1": 1, FORMAT: 2}
+FORMAT = "ha-dslate/3"  #: every config field present; older formats lack the fields of config.ADDED_FIELDS
+FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, FORMAT: 3}
 CONFIG = "config.json"
 TRAINING_STATE = "checkpoint.pt"
 WEIGHTS = "model.pt"

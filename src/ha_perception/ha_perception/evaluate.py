@@ -12,7 +12,7 @@ from .metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsa
 from .model import DSlate
 from .videos import VideoSet
 
-__all__ = ["evaluate", "run_filter"]
+__all__ = ["evaluate", "run_filter", "align_on_tasks"]
 
 
 @torch.no_grad()
@@ -112,3 +112,42 @@ def _align(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int, scored:
     attn = pair["attn"][:, 0].reshape(e, 2, k, -1)
     ca, cb = cover_slots(attn[:, 0], objects[:, 0]), cover_slots(attn[:, 1], objects[:, 1])
     return align_accuracy(z[:, 0], z[:, 1], ca, cb, scored)
+
+
+def align_on_tasks(model: DSlate, env_name: str, num_objects: int, tasks: int = 100, seed: int = 0,
+                   iterations: int | None = None) -> dict[str, float]:
+    """Alg. 2's align on evaluation tasks: the current and the goal image of ``tasks`` env resets.
+
+    In every task each object stands somewhere else in the goal image (block-rearrange puts the
+    goals on other cells), so this scores what control needs: Hungarian matching on z
+    (Euclidean) between the two independently encoded images, K = objects + 1, with the slot
+    owning each object taken from the ground-truth segmentation (for scoring only). Also returns
+    FG-ARI of both images.
+    """
+    from ha_sim_bridge.envs import make_env
+
+    env = make_env(env_name, num_objects=num_objects)
+    try:
+        images, segs = [], []
+        for i in range(tasks):
+            obs, info = env.reset(seed=seed * 100_003 + i)
+            images.append(np.stack([obs["image"], obs["goal"]]))
+            segs.append(np.stack([info["segmentation"], info["goal_segmentation"]]))
+    finally:
+        env.close()
+    images, segs = np.stack(images), np.stack(segs)  # [E, 2, H, W, 3], [E, 2, H, W]
+    k, size = num_objects + 1, images.shape[2]
+    it = model.cfg.infer_iterations if iterations is None else int(iterations)
+    was_training = model.training
+    model.eval()
+    try:
+        out = run_filter(model, images.reshape(-1, 1, size, size, 3), None, k, it, seed)
+    finally:
+        model.train(was_training)
+    attn = out["attn"][:, 0].reshape(len(images), 2, k, -1)
+    z = out["slots"][:, 0, :, :model.cfg.slots.z_dim].reshape(len(images), 2, k, -1)
+    cover = _token_coverage(segs, num_objects, model.cfg.grid)[:, :, :-1]  # [E, 2, O, N]
+    cur, goal = cover_slots(attn[:, 0], cover[:, 0]), cover_slots(attn[:, 1], cover[:, 1])
+    px = fg_ari(segs.reshape(-1, size, size), upsample_masks(attn.reshape(-1, k, attn.shape[-1]), size))
+    return {"align": align_accuracy(z[:, 0], z[:, 1], cur, goal), "fg_ari": float(np.nanmean(px)),
+            "tasks": int(tasks), "objects": int(num_objects)}

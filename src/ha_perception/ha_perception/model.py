@@ -38,7 +38,23 @@ from .spatial import (RelativeDecoder, SpatialSlotAttention, estimate_background
                       pair_slots, position_to_state, state_to_position, track_loss)
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["DSlate", "ConvEncoder"]
+__all__ = ["DSlate", "ConvEncoder", "prepare_images"]
+
+
+def prepare_images(images: torch.Tensor, size: int) -> torch.Tensor:
+    """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at side ``size``.
+
+    An integer downscale averages whole pixel blocks, so that object edges stay where the camera
+    put them (a wider antialiasing kernel smears them over the next token).
+    """
+    lead = images.shape[:-3]
+    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
+    s = int(size)
+    if x.shape[-2:] != (s, s):
+        exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
+        x = (F.interpolate(x, size=(s, s), mode="area") if exact else
+             F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
+    return x.reshape(*lead, 3, s, s)
 
 
 class ConvEncoder(nn.Module):
@@ -99,16 +115,7 @@ class DSlate(nn.Module):
     # ---- observation side ----------------------------------------------------------------
     def prepare(self, images: torch.Tensor) -> torch.Tensor:
         """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1], resized to the model size."""
-        lead = images.shape[:-3]
-        x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
-        s = self.cfg.image_size
-        if x.shape[-2:] != (s, s):
-            # an integer downscale averages whole pixel blocks, so that object edges stay where the
-            # camera put them (a wider antialiasing kernel smears them over the next token)
-            exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
-            x = (F.interpolate(x, size=(s, s), mode="area") if exact else
-                 F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
-        return x.reshape(*lead, 3, s, s)
+        return prepare_images(images, self.cfg.image_size)
 
     def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"inputs" [M, N, E], "target", and "dvae_mse" [] with a dVAE}.

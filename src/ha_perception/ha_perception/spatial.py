@@ -40,7 +40,7 @@ from ha_msgs_py.errors import UsageError
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "RelativeDecoder", "RelativeDecoderConfig", "pair_slots",
            "track_loss", "identity_nce", "estimate_background", "foreground",
-           "seed_slots", "grid_coords", "position_to_state", "state_to_position", "STATE_DIM"]
+           "seed_slots", "grid_coords", "position_to_state", "state_to_position", "STATE_DIM", "measure_object_mass"]
 
 STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 
@@ -58,6 +58,9 @@ class SpatialConfig:
     spatial_weight: float = 1.0  #: initial weight of the Gaussian log-prior in the attention logits
     appearance_weight: float = 1.0  #: initial weight of the appearance term q.k (learned; < 1 starts from the prior)
     background_logit: float = -4.5  #: initial logit of the background slot: 3 spreads from a slot's centre
+    #: foreground tokens of one object, the training frames' mean (set at the start of training; 0: unknown)
+    object_mass: float = 0.0
+    split_min: float = 0.75  #: a blob gets another seed only while each keeps this share of object_mass
 
     def __post_init__(self) -> None:
         if self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0 or not 0 < self.sigma_max <= 1:
@@ -112,18 +115,32 @@ def foreground(x: torch.Tensor, background: torch.Tensor, threshold: float, patc
     return fg.flatten(1)
 
 
+def measure_object_mass(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int,
+                        num_objects: int) -> float:
+    """Foreground tokens per object over frames x [F, 3, S, S] that all show ``num_objects`` objects."""
+    return float(foreground(x, background, threshold, patch).sum(-1).mean()) / max(int(num_objects), 1)
+
+
+REL_RANGE = 8.0  #: slot-relative coordinates are clamped to +-this many spreads
+
+#: where a seed without an object goes: off the image, so that its Gaussian prior reaches no token
+EMPTY_POSITION = -1.0
+EMPTY_SIGMA = 1e-6
+
+
 @torch.no_grad()
 def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: int,
-               sigma_min: float, sigma_max: float) -> tuple[torch.Tensor, torch.Tensor]:
+               sigma_min: float, sigma_max: float, min_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N, 2].
 
     Per image: the connected components of the foreground tokens (fg > 1/2) are the candidate
     objects. Each gets one seed; seeds left over go, one at a time, to the component with the
-    most foreground per seed (a stack of three blocks gets three), and ``steps`` Lloyd steps of a
-    foreground-weighted k-means inside a component place its seeds (initialised at quantiles
-    along its principal axis, so a stack is cut across). With more components than seeds the
-    heaviest are kept. A seed with no foreground left (an image with fewer objects than seeds)
-    takes an empty corner... the top-left token, with the smallest spread.
+    most foreground per seed (a stack of three blocks gets three) while every seed of it keeps
+    at least ``min_mass`` tokens, and ``steps`` Lloyd steps of a foreground-weighted k-means
+    inside a component place its seeds (initialised at quantiles along its principal axis, so a
+    stack is cut across). With more components than seeds the heaviest are kept. Seeds left
+    over after that (an image with fewer objects than seeds, such as a partial goal) are empty
+    slots: off the image with a vanishing spread, so that they attend to nothing.
     """
     from scipy import ndimage
 
@@ -132,9 +149,8 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
     g = int(round(n ** 0.5))
     w_all = fg.detach().float().cpu().numpy()
     xy = coords.cpu().numpy()
-    p = np.zeros((m, k, 2), np.float32)
-    sigma = np.full((m, k, 2), sigma_min, np.float32)
-    p[:] = xy[0]
+    p = np.full((m, k, 2), EMPTY_POSITION, np.float32)
+    sigma = np.full((m, k, 2), EMPTY_SIGMA, np.float32)
     for i in range(m):
         w = w_all[i]
         labels, count = ndimage.label((w > 0.5).reshape(g, g), structure=np.ones((3, 3)))
@@ -145,13 +161,15 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
         comps, mass = [comps[j] for j in keep], mass[keep]
         seeds = np.ones(len(comps), dtype=int)
         for _ in range(k - len(comps) if comps else 0):
-            seeds[np.argmax(mass / seeds)] += 1
+            best = int(np.argmax(mass / seeds))
+            if mass[best] / (seeds[best] + 1) < min_mass:
+                break  # no blob holds another object: the rest stay empty
+            seeds[best] += 1
         slot = 0
         for tokens, count_c in zip(comps, seeds):
             cp, cs = _split(xy[tokens], w[tokens], int(count_c), steps)
-            p[i, slot:slot + count_c], sigma[i, slot:slot + count_c] = cp, cs
+            p[i, slot:slot + count_c], sigma[i, slot:slot + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
             slot += count_c
-    sigma = np.clip(sigma, sigma_min, sigma_max)
     return torch.from_numpy(p).to(coords), torch.from_numpy(sigma).to(coords)
 
 
@@ -225,7 +243,8 @@ class SpatialSlotAttention(nn.Module):
         """Seeded slots for images with foreground fg [B, N]: (u, p, sigma), K = ``num_slots``."""
         b = fg.shape[0]
         lo, hi = self.sigma_bounds
-        p, sigma = seed_slots(fg, self.coords, num_slots - 1, self.cfg.lloyd_steps, lo, hi)
+        p, sigma = seed_slots(fg, self.coords, num_slots - 1, self.cfg.lloyd_steps, lo, hi,
+                              self.cfg.split_min * self.cfg.object_mass)
         # the seeds break the symmetry between slots, so every object slot starts from the same
         # learned vector: its first attention is decided by its position, and z comes out a
         # function of the image alone (no draw from N(mu, sigma^2) to forget)
@@ -290,7 +309,7 @@ class SpatialSlotAttention(nn.Module):
         w = (w + self.eps) / (w + self.eps).sum(-1, keepdim=True)  # [B, K, N], a weighted mean over tokens
         updates = torch.einsum("bkn,bnd->bkd", w, v)
         if self.rel is not None:
-            rel = (self.coords[None, None] - p[:, :, None]) / sigma[:, :, None]
+            rel = ((self.coords[None, None] - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
             updates = updates + torch.einsum("bkn,bknd->bkd", w, self.rel(rel))
         u = self.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
         u = u + self.mlp(self.norm_mlp(u))
@@ -329,7 +348,8 @@ class RelativeDecoder(nn.Module):
         """-> (values [B, K, N, P*P*C], log-masks [B, K, N, P*P]); background [3, G*P, G*P]."""
         b, k, _ = u.shape
         obj = slice(0, k - 1)
-        rel = (self.coords[None, None] - p[:, obj, None]) / sigma[:, obj, None]  # [B, K-1, N, 2]
+        # farther than a few spreads the coordinates say nothing (and an empty slot's are huge)
+        rel = ((self.coords[None, None] - p[:, obj, None]) / sigma[:, obj, None]).clamp(-REL_RANGE, REL_RANGE)
         out = self.net(self.slot_proj(u[:, obj]).unsqueeze(2) + self.pos(rel))
         values, alpha = out.split([self.out_dim, self.alpha_dim], dim=-1)
         values = torch.sigmoid(values)

@@ -173,6 +173,9 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
     model_cfg, tc = build_configs(config_name, env, overrides or {}, model_overrides)
     if model_config is not None:
         model_cfg = override_model(model_config, model_overrides or [])
+    from .trainer import with_object_mass
+
+    model_cfg = with_object_mass(model_cfg, train_set, tc.seed)  # part of config.json: a resume agrees
     torch.set_num_threads(tc.threads)
     sets = _eval_sets(data, val, gen, tc, env) if rank == 0 else {}
     sources = {"train": str(data), **{k: v.source for k, v in sets.items()}, "world_size": world}

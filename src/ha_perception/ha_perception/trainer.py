@@ -17,9 +17,32 @@ from .train import TrainConfig, lr_factor
 from .videos import VideoSet
 from ha_msgs_py.errors import OperationError, UsageError
 
-__all__ = ["Trainer", "BACKGROUND_FRAMES"]
+__all__ = ["Trainer", "BACKGROUND_FRAMES", "background_frames", "with_object_mass"]
 
 BACKGROUND_FRAMES = 1024  #: training frames whose per-pixel median is the background of spatial slots
+
+
+def background_frames(train_set: VideoSet, seed: int) -> torch.Tensor:
+    """uint8 frames [F, H, W, 3] spread over the training set (F <= BACKGROUND_FRAMES)."""
+    frames = train_set.arrays["images"]
+    total = frames.shape[0] * frames.shape[1]
+    pick = np.random.default_rng(seed).choice(total, min(BACKGROUND_FRAMES, total), replace=False)
+    return torch.from_numpy(frames.reshape(-1, *frames.shape[2:])[np.sort(pick)])
+
+
+def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
+    """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in view)."""
+    import dataclasses
+
+    from .model import prepare_images
+    from .spatial import estimate_background, measure_object_mass
+
+    if not cfg.spatial.enabled or cfg.spatial.object_mass > 0:
+        return cfg
+    x = prepare_images(background_frames(train_set, seed), cfg.image_size)
+    mass = measure_object_mass(x, estimate_background(x), cfg.spatial.fg_threshold, cfg.patch,
+                               train_set.num_objects)
+    return dataclasses.replace(cfg, spatial=dataclasses.replace(cfg.spatial, object_mass=round(mass, 3)))
 
 
 class Trainer:
@@ -38,11 +61,7 @@ class Trainer:
         self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)).to(self.device),
                                              torch.from_numpy(acts.std(0)).to(self.device))
         if self.model.spatial:  # the empty scene: the median of frames spread over the training set
-            frames = train_set.arrays["images"]
-            pick = np.random.default_rng(tc.seed).choice(frames.shape[0] * frames.shape[1],
-                                                         min(BACKGROUND_FRAMES, frames.shape[0] * frames.shape[1]),
-                                                         replace=False)
-            self.model.set_background(torch.from_numpy(frames.reshape(-1, *frames.shape[2:])[np.sort(pick)]))
+            self.model.set_background(background_frames(train_set, tc.seed))
         self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
         self.step, self.elapsed = 0, 0.0
         if tc.init and not (self.out / ckpt.TRAINING_STATE).exists():

@@ -1,0 +1,164 @@
+"""Learned entities against their targets, and what each design choice did (run by hand).
+
+    .venv/bin/python benchmarks/bench_entities.py --env block-rearrange [--checkpoint DIR] \\
+        [--ablation "LABEL=RUN_DIR" ...] [--tasks 100] [--videos 200]
+
+For the checkpoint (default: the one shipped for the env), on held-out data the model never saw
+(ground truth used for scoring only), with K = objects + 1 at 4 and 7 objects:
+
+* FG-ARI (pixels), isolate accuracy (Alg. 1, attn state) and align accuracy on the dataset's
+  held-out videos (``ha_perception.evaluate.evaluate``; align between the first and last frame,
+  on the objects that moved);
+* align accuracy and FG-ARI on evaluation tasks: the current and goal image of ``--tasks`` env
+  resets (``evaluate.align_on_tasks``), which is what Alg. 2 meets;
+* inference latency of current + goal at 8 slots (p50, p90).
+
+For every ``--ablation LABEL=RUN_DIR``: the held-out metrics its ``metrics.csv`` logged nearest
+to 20 and to 60 training minutes. Writes ``benchmarks/results/entities-<env>.json`` and ``.md``.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import platform
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ha_perception.api import Perception, default_checkpoint
+from ha_perception.evaluate import align_on_tasks, evaluate
+from ha_perception.videos import EVAL_KEYS, load_videos
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = Path(__file__).resolve().parent / "results"
+#: issue targets (FG-ARI, isolate, align) at 4 / 7 objects
+TARGETS = {"block-rearrange": ((0.95, 0.90), (0.98, 0.95), (0.95, 0.90)),
+           "block-stack": ((0.90, 0.85), (0.95, 0.90), (0.90, 0.85)),
+           "tabletop-rearrange": ((0.85, 0.80), (0.90, 0.85), (0.85, 0.80))}
+
+
+def _rel(path: Path) -> str:
+    try:
+        return str(Path(path).resolve().relative_to(ROOT))
+    except ValueError:
+        return str(path)
+
+
+def held_out(perception: Perception, env: str, videos: int, tasks: int) -> dict:
+    out = {}
+    for n in (4, 7):
+        data = ROOT / "data" / f"{env}-{n}-val"
+        row = {}
+        if (data / "meta.json").is_file():
+            m = evaluate(perception.model, load_videos(data, EVAL_KEYS, 0, videos), seed=0)
+            row.update({f"video_{k}": m[k] for k in ("fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align")})
+        t = align_on_tasks(perception.model, env, n, tasks, seed=0)
+        row.update(task_align=t["align"], task_fg_ari=t["fg_ari"])
+        out[str(n)] = row
+    return out
+
+
+def latency(perception: Perception, env: str, repeats: int = 200) -> dict:
+    from ha_sim_bridge.envs import make_env
+
+    e = make_env(env, num_objects=7)
+    obs, _ = e.reset(seed=0)
+    e.close()
+    pair = np.stack([obs["image"], obs["goal"]])
+    for _ in range(10):
+        perception.encode(pair, num_slots=8)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        perception.encode(pair, num_slots=8)
+        times.append(1e3 * (time.perf_counter() - t0))
+    return {"p50_ms": float(np.percentile(times, 50)), "p90_ms": float(np.percentile(times, 90)),
+            "threads": torch.get_num_threads()}
+
+
+def at_minutes(run: Path, minutes: float) -> dict:
+    """The metrics.csv row whose training minutes are nearest to ``minutes`` (not beyond the run)."""
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    rows = [r for r in rows if r.get("minutes")]
+    if not rows:
+        return {}
+    best = min(rows, key=lambda r: abs(float(r["minutes"]) - minutes))
+    keys = ("step", "minutes", "fg_ari", "gen_fg_ari", "isolate", "gen_isolate", "align", "gen_align")
+    return {k: best.get(k, "") for k in keys}
+
+
+def _f(v) -> str:
+    try:
+        return f"{float(v):.3f}"
+    except (TypeError, ValueError):
+        return "–"
+
+
+def markdown(r: dict) -> str:
+    env = r["env"]
+    (f4, f7), (i4, i7), (a4, a7) = TARGETS[env]
+    h = r["held_out"]
+    lines = [f"# Learned entities, {env} ({r['date']})", "",
+             f"Checkpoint `{r['checkpoint']}`; {r['machine']}. Held-out data only; ground truth scores, "
+             "never trains. K = objects + 1.", "",
+             "| metric | 4 objects | 7 objects | target 4 / 7 |", "|---|---|---|---|",
+             f"| FG-ARI (held-out videos, pixels) | {_f(h['4'].get('video_fg_ari'))} | "
+             f"{_f(h['7'].get('video_fg_ari'))} | {f4} / {f7} |",
+             f"| isolate (held-out videos, attn) | {_f(h['4'].get('video_isolate'))} | "
+             f"{_f(h['7'].get('video_isolate'))} | {i4} / {i7} |",
+             f"| align (evaluation tasks: current vs goal) | {_f(h['4']['task_align'])} | "
+             f"{_f(h['7']['task_align'])} | {a4} / {a7} |",
+             f"| align (held-out videos, moved objects) | {_f(h['4'].get('video_align'))} | "
+             f"{_f(h['7'].get('video_align'))} | |",
+             f"| FG-ARI (evaluation tasks) | {_f(h['4']['task_fg_ari'])} | {_f(h['7']['task_fg_ari'])} | |",
+             "", f"Inference, current + goal at 8 slots: p50 {r['latency']['p50_ms']:.2f} ms, "
+             f"p90 {r['latency']['p90_ms']:.2f} ms ({r['latency']['threads']} torch thread(s)).", ""]
+    if r["ablation"]:
+        lines += ["## Ablation (held-out metrics logged during training, 4 / 7 objects)", "",
+                  "| variant | minutes | FG-ARI | isolate | align |", "|---|---|---|---|---|"]
+        for label, at in r["ablation"].items():
+            for m in ("20", "60"):
+                row = at.get(m) or {}
+                if row:
+                    lines.append(f"| {label} | {_f(row['minutes'])} | {_f(row['fg_ari'])} / {_f(row['gen_fg_ari'])} | "
+                                 f"{_f(row['isolate'])} / {_f(row['gen_isolate'])} | "
+                                 f"{_f(row['align'])} / {_f(row['gen_align'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", required=True, choices=sorted(TARGETS))
+    parser.add_argument("--checkpoint", type=Path, default=None)
+    parser.add_argument("--ablation", action="append", default=[], metavar="LABEL=RUN_DIR")
+    parser.add_argument("--tasks", type=int, default=100)
+    parser.add_argument("--videos", type=int, default=200)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    path = args.checkpoint or default_checkpoint(args.env)
+    perception = Perception.from_checkpoint(path, "cpu")
+    r = {"env": args.env, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+         "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+                    f"{args.threads} thread(s)", "checkpoint": _rel(path)}
+    with torch.inference_mode():
+        r["held_out"] = held_out(perception, args.env, args.videos, args.tasks)
+        r["latency"] = latency(perception, args.env)
+    r["ablation"] = {}
+    for item in args.ablation:
+        label, _, run = item.partition("=")
+        r["ablation"][label] = {"20": at_minutes(Path(run), 20.0), "60": at_minutes(Path(run), 60.0),
+                                "run": _rel(Path(run))}
+    text = markdown(r)
+    print(text)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / f"entities-{args.env}.json").write_text(json.dumps(r, indent=2) + "\n")
+    (RESULTS / f"entities-{args.env}.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()
