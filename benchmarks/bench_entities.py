@@ -6,8 +6,9 @@
 For the checkpoint (default: the one shipped for the env), on held-out data the model never saw
 (ground truth used for scoring only), with K = objects + 1 at 4 and 7 objects:
 
-* FG-ARI (pixels), isolate accuracy (Alg. 1, attn state) and align accuracy on the dataset's
-  held-out videos (``ha_perception.evaluate.evaluate``; align between the first and last frame,
+* FG-ARI (pixels), isolate accuracy (Alg. 1, attn state) and align accuracy on test videos:
+  ``data/<env>-{4,7}-test``, generated with ``--seed 2`` (training used seed 0, the curves in
+  metrics.csv and every selection the ``-val`` sets of seed 1) (``ha_perception.evaluate.evaluate``; align between the first and last frame,
   on the objects that moved);
 * align accuracy and FG-ARI on evaluation tasks: the current and goal image of ``--tasks`` env
   resets (``evaluate.align_on_tasks``), which is what Alg. 2 meets;
@@ -51,7 +52,7 @@ def _rel(path: Path) -> str:
 def held_out(perception: Perception, env: str, videos: int, tasks: int) -> dict:
     out = {}
     for n in (4, 7):
-        data = ROOT / "data" / f"{env}-{n}-val"
+        data = ROOT / "data" / f"{env}-{n}-test"  # seed 2: never used to train or select
         row = {}
         if (data / "meta.json").is_file():
             m = evaluate(perception.model, load_videos(data, EVAL_KEYS, 0, videos), seed=0)

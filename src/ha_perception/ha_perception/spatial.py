@@ -215,6 +215,8 @@ class SpatialSlotAttention(nn.Module):
         self.grid = grid
         d = slot_dim
         self.mu = nn.Parameter(torch.zeros(1, 1, d))
+        # unused since object slots start from mu alone (initial_state); kept so that the weights of
+        # the first spatial runs, which drew from N(mu, sigma^2), load unchanged
         self.log_sigma = nn.Parameter(torch.zeros(1, 1, d))
         self.background = nn.Parameter(torch.zeros(1, 1, d))
         nn.init.xavier_uniform_(self.mu)
