@@ -12,10 +12,11 @@ Three signals the data gives for free, and what this module makes of them:
   (the role SAVi's centre-of-mass conditioning plays, found here without labels).
 * **Identity does not depend on position.** :class:`SpatialSlotAttention` gives each slot a
   position p and a spread sigma (the mean and standard deviation of its attention over the token
-  grid, as in Invariant Slot Attention), adds a Gaussian log-prior ``-(x - p)^2 / (2 sigma^2)``
-  to its attention logits, and reads the values in slot-relative coordinates
-  ``(x - p) / sigma``. The slot vector z sees no absolute position, so it carries what an object
-  looks like wherever it stands; the state s is where it stands.
+  grid, as in Invariant Slot Attention) and adds a Gaussian log-prior ``-(x - p)^2 / (2 sigma^2)``
+  to its attention logits. The features carry no absolute position, and with ``rel_hidden`` > 0
+  the values also get an embedding of the slot-relative coordinates ``(x - p) / sigma`` (ISA's
+  relative grid), so that z can describe an object's shape. The slot vector z thus carries what
+  an object looks like wherever it stands; the state s is where it stands.
 
 The last slot is the background slot: no position, a learned logit, and the median background
 as its appearance. Slot layout of the entity h = (z, s) (paper §2.1): z is the slot vector
