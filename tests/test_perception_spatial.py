@@ -72,6 +72,9 @@ def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
     # without an object size (0), the heaviest blob takes the spare seed
     p, _ = seed_slots(two, grid_coords(g), 3, 4, 0.5 / g, 0.25)
     assert torch.all(p[0] >= 0)
+    one = squares(g, [(7, 8, 7, 8)])  # a single token: it can never take a second seed
+    p, _ = seed_slots(one, grid_coords(g), 4, 4, 0.5 / g, 0.25)
+    assert (p[0, :, 0] >= 0).sum().item() == 1
     p, sigma = seed_slots(torch.zeros(1, g * g), grid_coords(g), 2, 4, 0.5 / g, 0.25)
     assert p[0].tolist() == [[EMPTY_POSITION] * 2] * 2  # an empty image: every slot empty
 
@@ -111,7 +114,24 @@ def test_pair_slots_leaves_the_moved_pair():
     # the next frame lists its slots in another order
     at = torch.tensor([[[1, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0]]], dtype=torch.float32)
     nxt = torch.tensor([[[0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0]]], dtype=torch.float32)
-    assert pair_slots(at, nxt).tolist() == [[2, 1, 0]]
+    match, valid = pair_slots(at, nxt)
+    assert match.tolist() == [[2, 1, 0]] and valid.all()
+
+
+def test_empty_slots_are_paired_last_and_left_out_of_the_terms():
+    at = torch.tensor([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]]], dtype=torch.float32)  # slot 2 empty
+    nxt = torch.tensor([[[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0]]], dtype=torch.float32)  # slot 0 empty
+    match, valid = pair_slots(at, nxt, torch.tensor([[True, True, False]]), torch.tensor([[False, True, True]]))
+    assert match.tolist() == [[2, 1, 0]] and valid.tolist() == [[True, True, False]]
+    s = position_to_state(torch.tensor([[[0.2, 0.2], [0.5, 0.5], [0.9, 0.9]]]))
+    prior = s[:, [2, 1, 0]].clone()
+    assert track_loss(prior, s, match, valid).item() == pytest.approx(0.0, abs=1e-7)
+    prior[0, 2] = 5.0  # whatever the empty slot predicts costs nothing
+    assert track_loss(prior, s, match, valid).item() == pytest.approx(0.0, abs=1e-7)
+    assert track_loss(prior, s, match).item() > 10  # unmasked, it would
+    z = torch.eye(3)[None] * 4.0
+    low = identity_nce(z, z[:, [2, 1, 0]], match, 1.0, valid, torch.tensor([[False, True, True]]))
+    assert low.item() < 1e-5  # the empty candidate is no competitor, the empty row no term
 
 
 def test_track_loss_low_on_the_right_pairing_high_on_a_wrong_one():

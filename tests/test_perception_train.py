@@ -235,3 +235,24 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
     assert rows[-1]["loss_track"] != "" and rows[-1]["loss_identity"] != ""
     run(4)
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4
+
+
+def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
+    """A format-2 config.json (no object size, fewer training options) resumes with what it implies."""
+    out = tmp_path / "old"
+    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 2}, val=str(dataset), gen=str(dataset),
+          progress=False, model_config=TINY)
+    meta = json.loads((out / "config.json").read_text())
+    meta["format"] = "ha-dslate/2"
+    for key in ("device", "precision", "track_weight"):
+        meta["train"].pop(key)
+    (out / "config.json").write_text(json.dumps(meta))
+    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 4}, val=str(dataset), gen=str(dataset),
+          progress=False, model_config=TINY)
+    assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4
+    meta = json.loads((out / "config.json").read_text())
+    meta["train"]["lr"] = 1.0  # a real change is still refused
+    (out / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(ckpt.CheckpointError, match="different configuration"):
+        train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 6}, val=str(dataset), gen=str(dataset),
+              progress=False, model_config=TINY)

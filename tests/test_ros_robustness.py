@@ -213,8 +213,13 @@ def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, an
         pub.publish(entities_to_msg(bad, stamp))
     ros.wait_for(lambda: log.count(reason) >= 1, what="the refusal")
     again = ros.call(Trigger, topics.SELECT_ACTION_SERVICE)
-    assert again.success and "XA and XB" not in again.message  # still plans on the last good pair
-    assert json.loads(again.message)["observation_stamp_ns"] == json.loads(ok.message)["observation_stamp_ns"]
+    assert "XA and XB" not in again.message
+    if announce:  # the source itself announced other widths: the pair it made before is dropped too
+        assert not again.success and "waiting" in again.message
+        assert log.count("current slot states dropped") == 1
+    else:  # a stray message: the planner still plans on the last good pair
+        assert again.success
+        assert json.loads(again.message)["observation_stamp_ns"] == json.loads(ok.message)["observation_stamp_ns"]
     assert log.count(reason) == 1
     planner.set_parameters([Parameter("mode", value="auto")])
     _solve(ros, status, 1)  # the next reset announces the oracle again

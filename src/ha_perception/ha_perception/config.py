@@ -74,6 +74,9 @@ class ModelConfig:
                               f"(slot_dim = z_dim + {STATE_DIM}), got {self.encoder} and {self.slots.s_dim}")
         if self.conv_kernel % 2 == 0:
             raise ConfigError(f"conv_kernel must be odd, got {self.conv_kernel}")
+        if self.spatial.enabled and self.spatial.sigma_min / self.grid > self.spatial.sigma_max:
+            raise ConfigError(f"spatial.sigma_min ({self.spatial.sigma_min} tokens of a {self.grid}-token grid) "
+                              f"exceeds spatial.sigma_max ({self.spatial.sigma_max} of the image)")
 
     @property
     def grid(self) -> int:

@@ -34,8 +34,8 @@ from .dvae import DVAE
 from .dynamics import Dynamics
 from .mixture import MixtureDecoder, SoftPosition
 from .slot_attention import SlotAttention
-from .spatial import (RelativeDecoder, SpatialSlotAttention, estimate_background, foreground, identity_nce,
-                      pair_slots, position_to_state, state_to_position, track_loss)
+from .spatial import (RelativeDecoder, SpatialSlotAttention, empty_slots, estimate_background, foreground,
+                      identity_nce, pair_slots, position_to_state, state_to_position, track_loss)
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["DSlate", "ConvEncoder", "prepare_images"]
@@ -211,7 +211,10 @@ class DSlate(nn.Module):
                 prior = self.dynamics(h, actions[:, i])
                 priors.append(prior)
                 moved = state_to_position(prior[..., dz:])
-                u, p = prior[..., :dz], torch.cat([moved[:, :-1], p[:, -1:]], 1)
+                # the background slot has no position, and an empty slot stays off the image
+                fixed = empty_slots(sigma)
+                fixed[:, -1] = True
+                u, p = prior[..., :dz], torch.where(fixed[..., None], p, moved)
         empty = inputs.new_zeros(inputs.shape[0], 0, *slots[0].shape[1:])
         return {"slots": torch.stack(slots, 1), "attn": torch.stack(attns, 1), "sigma": torch.stack(sigmas, 1),
                 "priors": torch.stack(priors, 1) if priors else empty}
@@ -238,11 +241,14 @@ class DSlate(nn.Module):
         recon = self.decoder.loss(x, flat(h[..., :dz]), flat(state_to_position(h[..., dz:])), flat(out["sigma"]),
                                   flat(attn), self.background)
         losses = {"recon": recon, "consistency": ((h[:, 1:] - priors) ** 2).sum(-1).mean()}
-        match = pair_slots(attn[:, :-1, :-1], ind[3][:, 1:, :-1])  # object slots: [B, T-1, K-1]
-        losses["track"] = track_loss(priors[:, :, :-1, dz:], position_to_state(ind[1][:, 1:, :-1]), match)
+        # object slots, without the empty ones: [B, T-1, K-1]
+        valid_t, valid_next = ~empty_slots(out["sigma"][:, :-1, :-1]), ~empty_slots(ind[2][:, 1:, :-1])
+        match, valid = pair_slots(attn[:, :-1, :-1], ind[3][:, 1:, :-1], valid_t, valid_next)
+        losses["track"] = track_loss(priors[:, :, :-1, dz:], position_to_state(ind[1][:, 1:, :-1]), match, valid)
         total = recon + consistency_weight * losses["consistency"] + track_weight * losses["track"]
         if identity_weight > 0:  # z of an object must find its own z after it moved
-            losses["identity"] = identity_nce(h[:, :-1, :-1, :dz], ind[0][:, 1:, :-1], match, identity_temperature)
+            losses["identity"] = identity_nce(h[:, :-1, :-1, :dz], ind[0][:, 1:, :-1], match, identity_temperature,
+                                              valid, valid_next)
             total = total + identity_weight * losses["identity"]
         losses["total"] = total
         return losses

@@ -77,8 +77,9 @@ class PerceptionNode(Node):
         self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
                       "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
         self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
+        self._goal_msg: Image | None = None  # the newest goal image: encoded again by a new model
         try:
-            self._model = self._load({})
+            self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
             self.get_logger().error(f"no perception model: {exc}; set the `checkpoint` parameter to a good file")
         # subscribe after loading, so that a matched subscription means a model is ready
@@ -104,12 +105,21 @@ class PerceptionNode(Node):
 
             torch.set_num_threads(threads)
         model = Perception.from_checkpoint(path, p["device"])
-        self._last_stamp = {k: -1 for k in _STREAMS}  # the newest frames again, with this model
+        return model, path
+
+    def _install(self, model, path) -> None:
+        """Swap in a loaded model, announce it, and encode the latched goal again with it (the
+        goal image is not sent again, and its old slot states came from the previous model)."""
+        with self._cond:
+            self._model = model
+            self._last_stamp = {k: -1 for k in _STREAMS}  # the newest frames again, with this model
+            if self._goal_msg is not None and self._mailbox["goal"] is None:
+                self._mailbox["goal"] = (self._goal_msg, time.monotonic())
+                self._cond.notify()
         m = model.model.cfg
         self._pub_info.publish(entities_info_to_msg(EntitiesInfo(
             "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
         self.get_logger().info(f"perception model loaded from {path} (weights {model.fingerprint})")
-        return model
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
@@ -117,7 +127,7 @@ class PerceptionNode(Node):
             return SetParametersResult(successful=False, reason=f"env must be one of {', '.join(_ENVS)}")
         if {"checkpoint", "env", "threads", "device"} & set(values):
             try:
-                self._model = self._load(values)
+                self._install(*self._load(values))
             except (OSError, ValueError, RuntimeError) as exc:
                 return SetParametersResult(successful=False, reason=f"cannot load checkpoint: {exc}")
         return SetParametersResult(successful=True)
@@ -128,6 +138,8 @@ class PerceptionNode(Node):
             if self._mailbox[stream] is not None:
                 self.dropped += 1
             self._mailbox[stream] = (msg, time.monotonic())
+            if stream == "goal":
+                self._goal_msg = msg
             self._cond.notify()
 
     def _work(self) -> None:
@@ -138,12 +150,16 @@ class PerceptionNode(Node):
                     return
                 batch = [(k, *self._mailbox[k]) for k in _STREAMS if self._mailbox[k] is not None]
                 self._mailbox = {k: None for k in _STREAMS}
-            self._encode(batch)
+            try:
+                self._encode(batch)
+            except Exception as exc:  # noqa: BLE001 - the worker must outlive any one batch
+                self.get_logger().error(f"perception worker: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0)
 
-    def _log_once(self, text: str) -> None:
+    def _log_once(self, text: str, detail: str = "") -> None:
+        """Log ``text`` (plus ``detail``, which does not count) the first time only."""
         if text not in self._logged:
             self._logged.add(text)
-            self.get_logger().error(text)
+            self.get_logger().error(text + detail)
 
     def _decode(self, stream: str, msg: Image) -> np.ndarray:
         """The image of ``msg`` if it meets the size rule (module docstring); CodecError otherwise."""
@@ -167,8 +183,8 @@ class PerceptionNode(Node):
             if stamp == self._last_stamp[stream]:
                 continue  # the same observation again
             if stamp < self._last_stamp[stream]:
-                self._log_once(f"{stream} stamps went back (to {stamp} ns after {self._last_stamp[stream]} ns); "
-                               "encoding the new frames anyway")
+                self._log_once(f"{stream} stamps went back; encoding the new frames anyway",
+                               f" (first: {stamp} ns after {self._last_stamp[stream]} ns)")
             try:
                 items.append((stream, msg, received, self._decode(stream, msg)))
             except CodecError as exc:
@@ -187,7 +203,7 @@ class PerceptionNode(Node):
         try:
             entities = model.encode(np.stack([img for *_, img in items]), num_slots=num_slots)
         except (ValueError, RuntimeError) as exc:
-            self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}")
+            self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}", throttle_duration_sec=5.0)
             return
         for i, (stream, msg, received, _) in enumerate(items):
             self._last_stamp[stream] = stamp_ns(msg)

@@ -6,10 +6,12 @@ Three signals the data gives for free, and what this module makes of them:
   training frames. ``|x - background|`` then marks the pixels that hold objects
   (:func:`foreground`), and the decoder's background component paints the median itself, so the
   slots compete for objects only.
-* **Objects are compact blobs of foreground.** :func:`seed_slots` runs a foreground-weighted
-  k-means over the token grid (farthest-point initialisation, Lloyd steps) and gives each object
-  slot a starting position and spread. Symmetry is broken at initialisation, not by learning
-  (the role SAVi's centre-of-mass conditioning plays, found here without labels).
+* **Objects are compact blobs of foreground.** :func:`seed_slots` gives each connected
+  component of foreground tokens a seed (a blob that holds several objects, such as a stack, is
+  cut by a foreground-weighted k-means along its principal axis) and each object slot a starting
+  position and spread. Symmetry is broken at initialisation, not by learning (the role SAVi's
+  centre-of-mass conditioning plays, found here without labels). Seeds without an object are
+  empty slots.
 * **Identity does not depend on position.** :class:`SpatialSlotAttention` gives each slot a
   position p and a spread sigma (the mean and standard deviation of its attention over the token
   grid, as in Invariant Slot Attention) and adds a Gaussian log-prior ``-(x - p)^2 / (2 sigma^2)``
@@ -41,7 +43,7 @@ from ha_msgs_py.errors import UsageError
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "RelativeDecoder", "RelativeDecoderConfig", "pair_slots",
            "track_loss", "identity_nce", "estimate_background", "foreground",
-           "seed_slots", "grid_coords", "position_to_state", "state_to_position", "STATE_DIM", "measure_object_mass"]
+           "seed_slots", "empty_slots", "grid_coords", "position_to_state", "state_to_position", "STATE_DIM", "measure_object_mass"]
 
 STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 
@@ -68,6 +70,8 @@ class SpatialConfig:
             raise UsageError("SpatialConfig: fg_threshold, sigma_min > 0, lloyd_steps >= 0, 0 < sigma_max <= 1")
         if self.spatial_weight <= 0 or self.appearance_weight <= 0:
             raise UsageError("SpatialConfig: spatial_weight and appearance_weight must be > 0")
+        if self.object_mass < 0 or self.split_min <= 0 or self.rel_hidden < 0:
+            raise UsageError("SpatialConfig: object_mass >= 0, split_min > 0 and rel_hidden >= 0 are needed")
 
 
 @dataclass(frozen=True)
@@ -77,6 +81,11 @@ class RelativeDecoderConfig:
     hidden: int = 64
     layers: int = 2
     kind: str = "relative"
+
+
+def empty_slots(sigma: torch.Tensor) -> torch.Tensor:
+    """Which slots are empty (seeded without an object): sigma [..., K, 2] -> [..., K] bool."""
+    return sigma[..., 0] < 10 * EMPTY_SIGMA
 
 
 def grid_coords(grid: int) -> torch.Tensor:
@@ -123,6 +132,7 @@ def measure_object_mass(x: torch.Tensor, background: torch.Tensor, threshold: fl
 
 
 REL_RANGE = 8.0  #: slot-relative coordinates are clamped to +-this many spreads
+MIN_SEED_TOKENS = 1.0  #: a blob is never split into parts of fewer foreground tokens than this
 
 #: where a seed without an object goes: off the image, so that its Gaussian prior reaches no token
 EMPTY_POSITION = -1.0
@@ -163,7 +173,7 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
         seeds = np.ones(len(comps), dtype=int)
         for _ in range(k - len(comps) if comps else 0):
             best = int(np.argmax(mass / seeds))
-            if mass[best] / (seeds[best] + 1) < min_mass:
+            if mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS) or seeds[best] >= len(comps[best]):
                 break  # no blob holds another object: the rest stay empty
             seeds[best] += 1
         slot = 0
@@ -243,7 +253,10 @@ class SpatialSlotAttention(nn.Module):
         return self.cfg.sigma_min / self.grid, self.cfg.sigma_max
 
     def initial_state(self, fg: torch.Tensor, num_slots: int, generator: torch.Generator | None = None):
-        """Seeded slots for images with foreground fg [B, N]: (u, p, sigma), K = ``num_slots``."""
+        """Seeded slots for images with foreground fg [B, N]: (u, p, sigma), K = ``num_slots``.
+
+        Deterministic: ``generator`` is accepted for the interface of unseeded slot attention and
+        not used."""
         b = fg.shape[0]
         lo, hi = self.sigma_bounds
         p, sigma = seed_slots(fg, self.coords, num_slots - 1, self.cfg.lloyd_steps, lo, hi,
@@ -383,30 +396,52 @@ class RelativeDecoder(nn.Module):
 
 
 @torch.no_grad()
-def pair_slots(attn_t: torch.Tensor, attn_next: torch.Tensor) -> torch.Tensor:
+def pair_slots(attn_t: torch.Tensor, attn_next: torch.Tensor, valid_t: torch.Tensor | None = None,
+               valid_next: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Which slot of the next frame is slot k of this one: attn_t, attn_next [..., K, N] -> [..., K].
 
     Hungarian matching on attention overlap. Between two frames of the dataset exactly one object
     moved, so the overlap pairs every other object with itself, and the one pair left over is the
     moved object before and after: the free signal the track and identity terms learn from.
+    Slots outside ``valid_t`` / ``valid_next`` [..., K] (empty slots) are matched last, and the
+    second result says which pairs join two valid slots.
     """
     from scipy.optimize import linear_sum_assignment
 
     lead, k = attn_t.shape[:-2], attn_t.shape[-2]
-    overlap = torch.einsum("...kn,...jn->...kj", attn_t, attn_next).float().cpu().numpy().reshape(-1, k, k)
+    vt = torch.ones(attn_t.shape[:-1], dtype=torch.bool, device=attn_t.device) if valid_t is None else valid_t
+    vn = torch.ones(attn_next.shape[:-1], dtype=torch.bool, device=attn_t.device) if valid_next is None else valid_next
+    overlap = torch.einsum("...kn,...jn->...kj", attn_t, attn_next).float()
+    overlap = torch.where(vt[..., :, None] & vn[..., None, :], overlap, torch.full_like(overlap, -1e6))
+    overlap = overlap.cpu().numpy().reshape(-1, k, k)
     match = np.stack([linear_sum_assignment(-o)[1] for o in overlap]) if len(overlap) else np.zeros((0, k), int)
-    return torch.as_tensor(match.reshape(*lead, k), device=attn_t.device)
+    match = torch.as_tensor(match.reshape(*lead, k), device=attn_t.device)
+    return match, vt & torch.gather(vn, -1, match)
 
 
-def track_loss(prior_s: torch.Tensor, next_s: torch.Tensor, match: torch.Tensor) -> torch.Tensor:
-    """Squared error of predicted states prior_s [..., K, Ds] against the paired slots' next_s [..., K, Ds]."""
+def track_loss(prior_s: torch.Tensor, next_s: torch.Tensor, match: torch.Tensor,
+               valid: torch.Tensor | None = None) -> torch.Tensor:
+    """Squared error of predicted states prior_s [..., K, Ds] against the paired slots' next_s [..., K, Ds]
+    (mean over the ``valid`` pairs)."""
     target = torch.gather(next_s, -2, match[..., None].expand(*match.shape, next_s.shape[-1]))
-    return ((prior_s - target.detach()) ** 2).sum(-1).mean()
+    err = ((prior_s - target.detach()) ** 2).sum(-1)
+    if valid is None:
+        return err.mean()
+    return (err * valid).sum() / valid.sum().clamp_min(1)
 
 
-def identity_nce(z_t: torch.Tensor, z_next: torch.Tensor, match: torch.Tensor, temperature: float) -> torch.Tensor:
+def identity_nce(z_t: torch.Tensor, z_next: torch.Tensor, match: torch.Tensor, temperature: float,
+                 valid: torch.Tensor | None = None, valid_next: torch.Tensor | None = None) -> torch.Tensor:
     """InfoNCE: slot k's z [..., K, Dz] must be nearest (Euclidean, Alg. 2's align cost) to its
-    paired slot's z in the next frame among that frame's K slots; mean cross-entropy."""
+    paired slot's z in the next frame among that frame's K slots; mean cross-entropy over the
+    ``valid`` pairs, with the next frame's empty slots (outside ``valid_next``) no candidates."""
     k = z_t.shape[-2]
     d = torch.cdist(z_t.reshape(-1, k, z_t.shape[-1]), z_next.reshape(-1, k, z_next.shape[-1])) ** 2
-    return F.cross_entropy(-d.reshape(-1, k) / temperature, match.reshape(-1))
+    logits = -d / temperature
+    if valid_next is not None:
+        logits = logits.masked_fill(~valid_next.reshape(-1, 1, k), -1e9)
+    ce = F.cross_entropy(logits.reshape(-1, k), match.reshape(-1), reduction="none")
+    if valid is None:
+        return ce.mean()
+    v = valid.reshape(-1).to(ce)
+    return (ce * v).sum() / v.sum().clamp_min(1)

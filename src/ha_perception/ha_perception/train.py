@@ -20,7 +20,7 @@ from typing import Any
 import torch
 
 from . import checkpoint as ckpt
-from .config import ModelConfig, config_to_dict, named_config, override_model
+from .config import ConfigError, ModelConfig, config_to_dict, model_config_from_dict, named_config, override_model
 from .device import PRECISIONS, ddp_backend, resolve_device
 from .videos import EVAL_KEYS, VideoSet, load_videos
 from ha_msgs_py.errors import UsageError
@@ -115,17 +115,37 @@ def _run_meta(config_name: str, env: str, model_cfg, tc: TrainConfig, sources: d
             "model": config_to_dict(model_cfg), "train": config_to_dict(tc), "data": sources}
 
 
-def _check_resume(out: Path, meta: dict[str, Any]) -> None:
-    """A run dir with a config must have been started with the same model and optimisation."""
+#: training options a resumed run may change: budgets, bookkeeping and where it runs
+RESUMABLE = ("steps", "minutes", "epochs", "eval_interval", "checkpoint_minutes", "threads", "device", "precision")
+
+
+def _stored_model(out: Path) -> ModelConfig | None:
+    """The model config a run dir was started with, read as its format implies (None: a new run)."""
     if not (out / ckpt.CONFIG).exists():
+        return None
+    old = ckpt.read_config(out)
+    try:
+        return model_config_from_dict(old["model"], ckpt.FORMATS[old["format"]])
+    except ConfigError as exc:
+        raise ckpt.CheckpointError(f"{out / ckpt.CONFIG}: {exc}") from None
+
+
+def _check_resume(out: Path, meta: dict[str, Any]) -> None:
+    """A run dir with a config must have been started with the same model and optimisation.
+
+    Both sides are compared as this code reads them: fields a later format added take the values
+    the older file implies, and training options added since take their defaults.
+    """
+    stored = _stored_model(out)
+    if stored is None:
         return
     old = ckpt.read_config(out)
-    keep = ("model", "config_name", "env")
-    train_keys = [k for k in meta["train"] if k not in ("steps", "minutes", "epochs", "eval_interval",
-                                                        "checkpoint_minutes", "threads", "device")]
-    same = all(old.get(k) == meta[k] for k in keep) and all(
-        old["train"].get(k) == meta["train"][k] for k in train_keys)
-    if not same:
+    defaults = config_to_dict(TrainConfig())
+    same_model = config_to_dict(stored) == meta["model"]
+    same_run = all(old.get(k) == meta[k] for k in ("config_name", "env"))
+    keys = [k for k in meta["train"] if k not in RESUMABLE]
+    same_train = all(old["train"].get(k, defaults[k]) == meta["train"][k] for k in keys)
+    if not (same_model and same_run and same_train):
         raise ckpt.CheckpointError(f"{out} holds a run with a different configuration; use another --out")
 
 
@@ -175,7 +195,13 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
         model_cfg = override_model(model_config, model_overrides or [])
     from .trainer import with_object_mass
 
-    model_cfg = with_object_mass(model_cfg, train_set, tc.seed)  # part of config.json: a resume agrees
+    stored = _stored_model(out) if rank == 0 or world == 1 else None
+    if stored is not None and stored.spatial.enabled and model_cfg.spatial.enabled:
+        # a resumed run keeps the object size it started with (a format-2 run had none)
+        model_cfg = dataclasses.replace(model_cfg, spatial=dataclasses.replace(
+            model_cfg.spatial, object_mass=stored.spatial.object_mass))
+    else:
+        model_cfg = with_object_mass(model_cfg, train_set, tc.seed)  # part of config.json
     torch.set_num_threads(tc.threads)
     sets = _eval_sets(data, val, gen, tc, env) if rank == 0 else {}
     sources = {"train": str(data), **{k: v.source for k, v in sets.items()}, "world_size": world}

@@ -84,11 +84,22 @@ class Trainer:
 
     # ---- state ---------------------------------------------------------------------------
     def _init_from(self, path: str, model_cfg: ModelConfig) -> None:
-        """Fine-tuning: the weights of another run (same model config), a fresh optimiser at step 0."""
-        model, meta = ckpt.load_model(path)
-        if meta.get("model") != config_to_dict(model_cfg):
+        """Fine-tuning: the weights of another run (same model config), a fresh optimiser at step 0.
+
+        The object size measured on the data may differ, and the background stays this run's
+        (the median of the frames it trains on).
+        """
+        import dataclasses
+
+        model, _ = ckpt.load_model(path)
+        loose = lambda c: config_to_dict(dataclasses.replace(  # noqa: E731
+            c, spatial=dataclasses.replace(c.spatial, object_mass=0.0)))
+        if loose(model.cfg) != loose(model_cfg):
             raise ckpt.CheckpointError(f"--init {path} holds a model with a different configuration")
+        background = self.model.background.clone() if self.model.spatial else None
         self.model.load_state_dict(model.state_dict())
+        if background is not None:
+            self.model.background.copy_(background)
 
     def _resume(self) -> None:
         path = self.out / ckpt.TRAINING_STATE

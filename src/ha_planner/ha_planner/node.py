@@ -18,7 +18,10 @@ Slot states must match the graph: the latched entities info (``EntitiesInfo``, f
 an oracle sim bridge) must name the source of ``entities`` and of the graph, the checkpoint the
 graph was built on (when the graph records one), and the widths (Dz, Ds, N) of the messages; a
 graph's state width (N for attn graphs, Ds for s graphs) must match too. Anything else is refused
-and its reason logged once; the planner keeps the last good pair and goes on.
+and its reason logged once; the planner keeps the last good pair and goes on. Slot states and the
+info travel on different topics: whenever the info or the graph changes, the newest slot states
+are checked again (taken if they fit now; an accepted pair that no longer fits is dropped). Before
+any info has arrived only the graph's widths are checked.
 
 Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
 ``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
@@ -88,8 +91,8 @@ class PlannerNode(Node):
         self._current = self._goal = self._status = None
         self._info: EntitiesInfo | None = None  # what makes the slot states (latched by their source)
         self._logged: set[str] = set()  # refusal reasons already logged
-        self._held: dict[str, tuple] = {}  # newest refused slot states per stream, checked again on new info
-        self._kick = None  # one-shot timer: act at once after `mode` turns auto
+        self._latest: dict[str, tuple] = {}  # newest decoded slot states per stream (accepted or not)
+        self._kick = None  # one-shot timer: check the pair again and act, once new parameters are stored
         self._acted = -1  # stamp of the last observation an action was published for
         self._retries = 0  # re-tries after refusals of that observation
         self._status_stamp = self._answered = -1  # stamp of the newest status / of the one acted on
@@ -142,15 +145,16 @@ class PlannerNode(Node):
                 self._policy = self._load(self._values(changes))
         except (OSError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        if changes.get("mode") == "auto" and self._kick is None:
-            # the new value is stored after this callback returns: act from a one-shot timer
-            self._kick = self.create_timer(0.001, self._act_now)
+        if self._kick is None:
+            # the new values are stored after this callback returns: a new graph or source checks
+            # the slot states again, and `mode:=auto` acts at once, from a one-shot timer
+            self._kick = self.create_timer(0.001, self._after_parameters)
         return SetParametersResult(successful=True)
 
-    def _act_now(self) -> None:
+    def _after_parameters(self) -> None:
         self.destroy_timer(self._kick)
         self._kick = None
-        self._maybe_act()
+        self._recheck()
 
     def _refuse(self, reason: str) -> None:
         """Log a refusal once per distinct reason (the same bad input keeps coming on a latched topic)."""
@@ -192,10 +196,9 @@ class PlannerNode(Node):
         except CodecError as exc:
             self._refuse(f"entities info dropped: {exc}")
             return
-        # slot states and their info travel on different topics: ones refused under the old
-        # info may be right under the new one
-        for which, value in list(self._held.items()):
-            self._accept(which, value)
+        # slot states and their info travel on different topics, so states that came first are
+        # checked again: a refused one may fit now, an accepted one may not any more
+        self._recheck()
 
     def _on_entities(self, which: str, msg: PointCloud2) -> None:
         try:
@@ -203,19 +206,33 @@ class PlannerNode(Node):
         except CodecError as exc:
             self._refuse(f"{which} slot states refused: {exc}")
             return
-        self._accept(which, value)
-
-    def _accept(self, which: str, value: tuple) -> None:
+        self._latest[which] = value
         wrong = self._mismatch(value[1])
-        if wrong:
-            self._held[which] = value
+        if wrong:  # keep planning on the last good pair
             self._refuse(f"{which} slot states refused: {wrong}")
             return
-        self._held.pop(which, None)
+        self._store(which, value)
+        self._maybe_act()
+
+    def _store(self, which: str, value) -> None:
         if which == "current":
             self._current = value
         else:
             self._goal = value
+
+    def _recheck(self) -> None:
+        """After new info or a new graph: take the newest slot states if they fit now, and drop an
+        accepted pair that no longer fits (with no info yet, only the graph's widths are checked)."""
+        for which in ("current", "goal"):
+            latest = self._latest.get(which)
+            accepted = self._current if which == "current" else self._goal
+            if latest is not None and self._mismatch(latest[1]) is None:
+                self._store(which, latest)
+            elif accepted is not None:
+                wrong = self._mismatch(accepted[1])
+                if wrong:
+                    self._refuse(f"{which} slot states dropped: {wrong}")
+                    self._store(which, None)
         self._maybe_act()
 
     def _on_status(self, msg: DiagnosticArray) -> None:
