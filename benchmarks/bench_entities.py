@@ -15,7 +15,10 @@ For the checkpoint (default: the one shipped for the env), on held-out data the 
 * inference latency of current + goal at 8 slots (p50, p90).
 
 For every ``--ablation LABEL=RUN_DIR``: the held-out metrics its ``metrics.csv`` logged nearest
-to 20 and to 60 training minutes. Writes ``benchmarks/results/entities-<env>.json`` and ``.md``.
+to 20 and to 60 training minutes. ``--rescore LABEL=MINUTES=CHECKPOINT`` scores a checkpoint whose
+metrics.csv predates these metrics (an earlier filter) the same way, on the first 64 videos of the
+``-val`` sets, as a row at its training minutes. Writes ``benchmarks/results/entities-<env>.json``
+and ``.md``.
 """
 from __future__ import annotations
 
@@ -82,14 +85,24 @@ def latency(perception: Perception, env: str, repeats: int = 200) -> dict:
 
 
 def at_minutes(run: Path, minutes: float) -> dict:
-    """The metrics.csv row whose training minutes are nearest to ``minutes`` (not beyond the run)."""
+    """The metrics.csv row whose training minutes are nearest to ``minutes`` ({} if the run is shorter)."""
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     rows = [r for r in rows if r.get("minutes")]
-    if not rows:
+    if not rows or float(rows[-1]["minutes"]) < minutes - 5:
         return {}
     best = min(rows, key=lambda r: abs(float(r["minutes"]) - minutes))
     keys = ("step", "minutes", "fg_ari", "gen_fg_ari", "isolate", "gen_isolate", "align", "gen_align")
     return {k: best.get(k, "") for k in keys}
+
+
+def rescore(path: Path, env: str, minutes: float) -> dict:
+    """Held-out metrics of a checkpoint as training logs them (64 ``-val`` videos, seed 0)."""
+    model = Perception.from_checkpoint(path, "cpu").model
+    row = {"step": "", "minutes": minutes}
+    for n, prefix in ((4, ""), (7, "gen_")):
+        m = evaluate(model, load_videos(ROOT / "data" / f"{env}-{n}-val", EVAL_KEYS, 0, 64), seed=0)
+        row.update({prefix + k: m[k] for k in ("fg_ari", "isolate", "align")})
+    return row
 
 
 def _f(v) -> str:
@@ -124,6 +137,8 @@ def markdown(r: dict) -> str:
         for label, at in r["ablation"].items():
             for m in ("20", "60"):
                 row = at.get(m) or {}
+                if m == "60" and row and row == at.get("20"):
+                    continue
                 if row:
                     lines.append(f"| {label} | {_f(row['minutes'])} | {_f(row['fg_ari'])} / {_f(row['gen_fg_ari'])} | "
                                  f"{_f(row['isolate'])} / {_f(row['gen_isolate'])} | "
@@ -136,6 +151,7 @@ def main() -> None:
     parser.add_argument("--env", required=True, choices=sorted(TARGETS))
     parser.add_argument("--checkpoint", type=Path, default=None)
     parser.add_argument("--ablation", action="append", default=[], metavar="LABEL=RUN_DIR")
+    parser.add_argument("--rescore", action="append", default=[], metavar="LABEL=MINUTES=CHECKPOINT")
     parser.add_argument("--tasks", type=int, default=100)
     parser.add_argument("--videos", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
@@ -150,6 +166,10 @@ def main() -> None:
         r["held_out"] = held_out(perception, args.env, args.videos, args.tasks)
         r["latency"] = latency(perception, args.env)
     r["ablation"] = {}
+    for item in args.rescore:
+        label, _, rest = item.partition("=")
+        minutes, _, ckpt_dir = rest.partition("=")
+        r["ablation"][label] = {"60": rescore(Path(ckpt_dir), args.env, float(minutes)), "run": _rel(Path(ckpt_dir))}
     for item in args.ablation:
         label, _, run = item.partition("=")
         r["ablation"][label] = {"20": at_minutes(Path(run), 20.0), "60": at_minutes(Path(run), 60.0),

@@ -292,3 +292,36 @@ def test_submit_goal_reaches_a_namespaced_stack(ros, tmp_path):
     assert proc.returncode == 0, err[-2000:]
     assert "adopted" in out
     assert msg_to_status(status.msgs[-1]).goal_source == "external"
+
+
+def _shipped(env: str = "block-rearrange") -> bool:
+    from ha_perception.api import default_checkpoint
+    from ha_planner.methods import default_graph_dir
+
+    return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
+
+
+@pytest.mark.skipif(not _shipped(), reason="no shipped dSLATE checkpoint and graph for block-rearrange")
+def test_the_dslate_stack_solves_episodes_after_a_2038_frame_and_a_refused_goal(ros):
+    """The whole learned stack on its defaults: the bad inputs are refused and episodes still end solved."""
+    from ha_perception.node import PerceptionNode
+    from ha_planner.node import PlannerNode
+    from ha_sim_bridge.node import SimBridgeNode
+
+    log = Rosout(ros)
+    ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
+        Parameter("objects", value=4), Parameter("autostart", value=False), Parameter("seed", value=3)]))
+    ros.add(PerceptionNode(context=ros.context))
+    ros.add(PlannerNode(context=ros.context, parameter_overrides=[Parameter("mode", value="auto")]))
+    status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+    cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+    goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(), what="perception")
+    cam.publish(_image(10, (2**31 - 1) * 10**9))
+    goal.publish(_image(11, 5, size=32))
+    ros.wait_for(lambda: log.count("goal image refused") == 1, what="the refused goal")
+    solved = []
+    for episode in (0, 1):
+        _solve(ros, status, episode)
+        solved.append(msg_to_status(status.msgs[-1]).fractional_success)
+    assert solved == [1.0, 1.0]
