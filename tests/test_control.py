@@ -64,6 +64,33 @@ def test_categorical_sampling_weights_by_state_distance(grid_graph):
     assert d.k in (0, 1) and d.probs[[2, 3]].sum() == 0
 
 
+def test_categorical_probabilities_follow_the_state_distance_of_each_constraint():
+    """Appx. B.3: p(k) is proportional to d(s_t^k, s_g^k); argmax takes the farthest constraint."""
+    ent, actions, moved = W.videos(300, 4, seed=2)
+    graph = build_graph_from_arrays(ent, actions, GraphConfig(representation="s", num_clusters=16),
+                                    moved=moved, slot_is_object=True)
+    colors = np.eye(3)
+    cells, goal_cells = [0, 5, 10], [1, 15, 10]  # one step, a long diagonal, already there
+    current, goal = _scene(cells, colors), _scene(goal_cells, colors)
+    half = W.grid * W.cell / 2
+    scale = np.array([half, half, 0.08])
+    d = [float(np.sum(((W.cells[a] - W.cells[b]) / scale) ** 2)) for a, b in zip(cells, goal_cells)]
+    expected = np.array(d) / sum(d)
+    assert expected[1] > 5 * expected[0]  # the distances differ, so uniform sampling cannot pass
+    config = ControlConfig(rank_metric="sqeuclidean", use_preconditions=False)
+    policy = HAPolicy(graph, config, seed=3)
+    counts = np.zeros(4)
+    for _ in range(400):
+        _, dec = policy.act(current, goal)
+        assert dec.source == "edge"
+        counts[dec.k] += 1
+    assert np.allclose(dec.probs[:3], expected, atol=1e-6) and dec.probs[3] == 0
+    assert abs(counts[0] / 400 - expected[0]) < 0.06 and counts[2] == counts[3] == 0
+    _, dec = HAPolicy(graph, ControlConfig(rank_metric="sqeuclidean", sample="argmax",
+                                           use_preconditions=False)).act(current, goal)
+    assert dec.k == 1
+
+
 def test_random_fallback_when_no_edge_exists(grid_graph):
     arrays = grid_graph.arrays()
     keep = ~((arrays["edge_src"] == 0) | (arrays["edge_dst"] == 0))  # node 0 has no edges left
@@ -93,7 +120,6 @@ def test_shortest_path_fallback_plans_through_an_intermediate_node(grid_graph):
     arrays = grid_graph.arrays()
     src, dst = arrays["edge_src"], arrays["edge_dst"]
     i, j = int(src[0]), int(dst[0])
-    hop = int(next(n for n in range(16) if n not in (i, j)))
     keep = ~((src == i) & (dst == j))  # drop the direct edge i -> j
     for key in ("edge_src", "edge_dst", "edge_action", "edge_action_mean", "edge_count"):
         arrays[key] = arrays[key][keep]
@@ -104,7 +130,9 @@ def test_shortest_path_fallback_plans_through_an_intermediate_node(grid_graph):
     assert d.source == "random"  # the paper's fallback
     action, d = HAPolicy(graph, ControlConfig(fallback="shortest_path")).act(current, goal)
     assert d.source == "path" and len(d.path) == 3 and d.path[0] == i and d.path[-1] == j
-    assert graph.has_edge(d.path[0], d.path[1]) and hop >= 0
+    hop = d.path[1]
+    assert hop not in (i, j) and graph.has_edge(i, hop) and graph.has_edge(hop, j)
+    assert not graph.has_edge(i, j)  # the path goes around the dropped edge
     assert np.allclose(action, graph.edge_action[graph.edge_index[d.path[0], d.path[1]]])
 
 

@@ -23,7 +23,10 @@ def test_episode_seeds_are_distinct_and_stable():
     assert episode_seed(0, 4, 1, 2) == episode_seed(0, 4, 1, 2) != episode_seed(1, 4, 1, 2)
 
 
-def test_registry_knows_the_methods_and_rejects_unknown_ones():
+def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
+    from ha_planner import methods
+
+    monkeypatch.setattr(methods, "_REGISTRY", dict(methods._REGISTRY))  # the test method leaves with the test
     assert {"ha", "rand", "bc", "iql", "mpc", "mgs"} <= set(available_methods())
     with pytest.raises(ValueError, match="unknown method"):
         get_method("nope")
@@ -44,6 +47,8 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones():
     rows = evaluate(MethodSpec("_test_still", "block-rearrange"),
                     EvalConfig(objects=(4,), episodes=2, seeds=2, workers=1, progress=False))
     assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
+    monkeypatch.undo()
+    assert "_test_still" not in available_methods()
 
 
 def test_a_tiny_eval_run_writes_results_table_and_figure(tmp_path):

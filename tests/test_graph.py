@@ -186,3 +186,37 @@ def test_entities_shape_errors_are_clear():
     ent = Entities(np.zeros((3, 2, 3)), np.zeros((3, 2, 2)), np.zeros((3, 2, 4)))
     with pytest.raises(ValueError, match="videos"):
         build_graph_from_arrays(ent, np.zeros((3, 1, 6)), GraphConfig())
+
+
+def test_build_binds_with_table6_bind_metric_not_the_cluster_metric(monkeypatch):
+    """Alg. 1 l.9 binds every state (and Alg. 1's context pass every context entity) with Table 6's bind metric."""
+    from ha_planner import build as build_module
+    from ha_planner.kmeans import nearest
+
+    calls = []
+    real_bind = build_module.bind
+    monkeypatch.setattr(build_module, "bind", lambda s, c, m: calls.append(m) or real_bind(s, c, m))
+    ent, actions, moved = GridWorld().videos(60, 3, noise=0.2, seed=4)
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16), moved=moved, slot_is_object=True)
+    assert calls and set(calls) == {"cosine"} and g.meta["cluster_metric"] == "iou"
+    labels, _ = nearest(g.sample_states.astype(np.float32), g.centroids, "cosine")
+    assert np.array_equal(labels, g.sample_labels)
+    calls.clear()
+    build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16, bind_metric="sqeuclidean"), moved=moved)
+    assert set(calls) == {"sqeuclidean"}
+
+
+def test_transitions_where_nothing_moved_are_not_isolated_into_edges():
+    """A missed pick changes no entity: Alg. 1 keeps no edge for it (it would be a self-loop of noise)."""
+    w = GridWorld()
+    ent, actions, moved = w.videos(40, 3, seed=5)
+    # episodes 0..9: the first action missed, so frame 1 repeats frame 0 (and the rest shifts by one)
+    z, s, attn = ent.z.copy(), ent.s.copy(), ent.attn.copy()
+    for a in (z, s, attn):
+        a[:10, 1:] = a[:10, :-1].copy()
+    still = Entities(z, s, attn)
+    g = build_graph_from_arrays(still, actions, GraphConfig(num_clusters=16), slot_is_object=True)
+    total = 40 * 4
+    assert g.meta["transitions"] == total and g.meta["transitions_unchanged"] == 10
+    assert g.meta["transitions_used"] == total - 10 and int(g.edge_count.sum()) == total - 10
+    assert not np.any(g.edge_src == g.edge_dst)

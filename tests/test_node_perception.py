@@ -113,3 +113,31 @@ def test_flood_keeps_the_newest_frame(ros, checkpoint):
     stamps = [stamp_ns(m) for m in current.msgs]
     assert stamps == sorted(stamps) and len(stamps) < n  # stale frames were dropped, never reordered
     assert max(node.latency_ms) < 1000.0
+
+
+def test_a_busy_worker_encodes_only_the_newest_waiting_frame(ros, checkpoint):
+    """The depth-1 mailbox: frames that arrive while the worker is busy replace one another."""
+    import threading
+
+    node, cam, goal, current, goals = _setup(ros, checkpoint)
+    busy, release = threading.Event(), threading.Event()
+    encode = node._encode
+
+    def slow_encode(batch):
+        busy.set()
+        assert release.wait(60)
+        encode(batch)
+
+    node._encode = slow_encode
+    n = 12
+    try:
+        cam.publish(_image(1, 1001))
+        ros.wait_for(busy.is_set, what="the worker taking the first frame")
+        for i in range(2, n + 1):  # one at a time, each delivered before the next (no DDS queue drops)
+            cam.publish(_image(i, 1000 + i))
+            ros.wait_for(lambda: node.dropped == i - 2 and node._mailbox["camera"] is not None
+                         and stamp_ns(node._mailbox["camera"][0]) == 1000 + i, what=f"frame {i} in the mailbox")
+    finally:
+        release.set()
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n, what="the newest frame")
+    assert [stamp_ns(m) for m in current.msgs] == [1001, 1000 + n] and node.dropped == n - 2

@@ -108,6 +108,23 @@ def test_auto_mode_acts_once_per_observation_until_done(ros, graph, task):
     assert [stamp_ns(m) for m in actions.msgs] == [20, 50]
 
 
+def test_no_action_for_the_previous_tasks_goal(ros, graph, task):
+    """A new task (goal stamp 11) with the old goal's slot states (stamp 10) still latched: wait."""
+    _planner(ros, graph, mode="auto")
+    feed = Feed(ros)
+    actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
+    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
+    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    feed.status.publish(_status(obs=20, goal=11))
+    answer = _select_until(ros, lambda a: "stale" in a.message)
+    assert not answer.success and "goal 10" in answer.message
+    feed.goal.publish(entities_to_msg(goal_entities(task), 11))  # the new task's goal arrives
+    ros.wait_for(lambda: actions.msgs, what="an action once the goal is the episode's")
+    assert [stamp_ns(m) for m in actions.msgs] == [20]
+    _, body = action_from_json(_select_until(ros, lambda a: a.success).message)
+    assert body["goal_stamp_ns"] == 11
+
+
 def test_bad_slot_states_are_dropped_and_node_goes_on(ros, graph, task):
     _planner(ros, graph)
     feed = Feed(ros)
