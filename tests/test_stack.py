@@ -40,16 +40,28 @@ def test_in_process_stack_solves_block_rearrange_with_oracle_entities(graph, tmp
     assert gif.stat().st_size > 0 and str(gif) in lines[-1]
 
 
-def _shipped() -> bool:
+def _shipped(env: str) -> bool:
     from ha_perception.api import default_checkpoint
 
-    return default_graph_dir("block-rearrange", "dslate").is_dir() and default_checkpoint("block-rearrange").is_dir()
+    return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
 
 
-@pytest.mark.skipif(not _shipped(), reason="no shipped dSLATE checkpoint and graph for block-rearrange yet")
-def test_in_process_stack_with_shipped_checkpoint_and_graph():
-    results = run_stack(StackConfig(objects=5, episodes=1, entities="dslate", in_process=True), report=print)
-    assert results[0].done and results[0].fractional_success is not None
+#: (objects, task seed, Alg. 2 preset): a task per env that the shipped checkpoint and graph solve
+#: (found once by hand; on tabletop the paper's control solves few tasks, the extended one most)
+SOLVED_TASKS = {"block-rearrange": (5, 0, "paper"), "block-stack": (4, 1, "paper"),
+                "tabletop-rearrange": (4, 0, "extended")}
+
+
+@pytest.mark.parametrize("env", sorted(SOLVED_TASKS))
+def test_in_process_stack_solves_a_task_with_the_shipped_checkpoint_and_graph(env):
+    """The learned path on the stack's defaults: shipped dSLATE checkpoint, shipped dSLATE graph."""
+    if not _shipped(env):
+        pytest.skip(f"no shipped dSLATE checkpoint and graph for {env}")
+    objects, seed, preset = SOLVED_TASKS[env]
+    results = run_stack(StackConfig(env=env, objects=objects, seed=seed, episodes=1, entities="dslate",
+                                    preset=preset, in_process=True), report=print)
+    assert results[0].terminated and results[0].fractional_success == 1.0
+    assert results[0].step <= results[0].horizon
 
 
 def test_planner_restart_mid_episode_still_finishes(graph):
