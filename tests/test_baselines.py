@@ -257,9 +257,14 @@ def test_each_method_runs_an_episode_through_the_harness(assets, method, entitie
         options = {"iterations": 3, "population": 50}
     spec = MethodSpec(method, "block-rearrange", entities=entities, num_slots=4, graph=str(assets / f"graph{suffix}"),
                       checkpoint=str(checkpoint), options=options)
-    (row,) = evaluate(spec, EvalConfig(objects=(3,), episodes=1, seeds=1, workers=1, progress=False))
+    config = EvalConfig(objects=(3,), episodes=2, seeds=1, workers=1, progress=False)
+    (row,) = evaluate(spec, config)
     assert row["method"] == method and row["objects"] == 3 and 0.0 <= row["mean"] <= 1.0
-    assert row["steps_mean"] >= 1
+    assert 1 <= row["steps_mean"] <= 2 * 3  # the horizon: twice the fewest steps of a 3-object task
+    if row.get("action_sources"):
+        assert sum(row["action_sources"].values()) == pytest.approx(1.0, abs=1e-3)
+    (again,) = evaluate(spec, config)  # episode seeds fix the result
+    assert (again["mean"], again["steps_mean"]) == (row["mean"], row["steps_mean"])
 
 
 def test_mgs_refuses_a_graph_of_other_entities_or_another_ha_graph(assets):

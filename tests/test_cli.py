@@ -11,10 +11,17 @@ def _ha(*args, cwd=None):
 
 
 def test_help_lists_subcommands():
+    import re
+
     out = _ha("--help")
     assert out.returncode == 0
-    for cmd in ("data", "run"):
-        assert cmd in out.stdout
+    listed = re.findall(r"^    (\w+) ", out.stdout, flags=re.M)
+    assert listed == ["data", "run", "train", "perceive", "graph", "eval", "baseline", "demo"]
+    for cmd in listed:  # each one has its own help
+        sub = _ha(cmd, "--help")
+        assert sub.returncode == 0 and sub.stdout.startswith(f"usage: ha {cmd}"), cmd
+    bad = _ha("nope")
+    assert bad.returncode == 2 and "invalid choice: 'nope'" in bad.stderr
 
 
 def test_run_oracle_writes_gif(tmp_path):
