@@ -40,6 +40,16 @@ def test_in_process_stack_solves_block_rearrange_with_oracle_entities(graph, tmp
     assert gif.stat().st_size > 0 and str(gif) in lines[-1]
 
 
+def test_in_process_stack_solves_the_partial_setting(graph):
+    """setting:=partial: a random subset of the objects is in the goal image; only those count."""
+    results = run_stack(StackConfig(objects=6, setting="partial", episodes=3, seed=2, graph=str(graph),
+                                    in_process=True), report=lambda line: None)
+    assert [r.fractional_success for r in results] == [1.0, 1.0, 1.0]
+    assert all(r.terminated for r in results)
+    constrained = [r.num_constraints for r in results]
+    assert all(1 <= c <= 6 for c in constrained) and min(constrained) < 6, constrained
+
+
 def _shipped(env: str) -> bool:
     from ha_perception.api import default_checkpoint
 
@@ -125,7 +135,7 @@ def _wait_exit(pid: int, timeout: float) -> bool:
         os.close(fd)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_separate_processes_stop_without_orphans(graph, tmp_path, sig):
     cmd = [sys.executable, str(ROOT / "scripts/run_stack.py"), "--objects", "5", "--episodes", "1000",
            "--graph", str(graph), "--log-dir", str(tmp_path / "logs")]
@@ -135,7 +145,7 @@ def test_separate_processes_stop_without_orphans(graph, tmp_path, sig):
         nodes = _children(proc.pid)
         assert len(nodes) == 2  # sim bridge and planner (oracle entities: no perception)
         proc.send_signal(sig)
-        assert proc.wait(timeout=30) == (130 if sig == signal.SIGTERM else -signal.SIGKILL)
+        assert proc.wait(timeout=30) == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
         for pid in nodes:
             assert _wait_exit(pid, timeout=15), f"node process {pid} outlived run_stack"
     finally:
