@@ -39,3 +39,13 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path):
     assert len(lines) == 1 and "not an HA dataset" in lines[0]
     out = _ha("run", "--env", "no-such-env")
     assert out.returncode == 2 and "unknown env" in out.stderr
+
+
+def test_demo_the_readme_main_command_runs_the_learned_stack(tmp_path):
+    """`ha demo`: three node processes on the shipped checkpoint and graph, a solved episode, a GIF."""
+    out = _ha("demo", "--objects", "4", "--episodes", "1", "--out", str(tmp_path / "demo"))
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert "4 objects, dslate entities: mean fractional success 1.00 over 1 episodes" in out.stdout
+    assert (tmp_path / "demo" / "block-rearrange-4-objects-dslate.gif").stat().st_size > 0
+    logs = sorted(p.name for p in (tmp_path / "demo" / "logs-4").iterdir())
+    assert any("perception" in name for name in logs), logs  # perception ran as its own process
