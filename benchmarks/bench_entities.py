@@ -15,10 +15,10 @@ For the checkpoint (default: the one shipped for the env), on held-out data the 
 * inference latency of current + goal at 8 slots (p50, p90).
 
 For every ``--ablation LABEL=RUN_DIR``: the held-out metrics its ``metrics.csv`` logged nearest
-to 20 and to 60 training minutes. ``--rescore LABEL=MINUTES=CHECKPOINT`` scores a checkpoint whose
-metrics.csv predates these metrics (an earlier filter) the same way, on the first 64 videos of the
-``-val`` sets, as a row at its training minutes. Writes ``benchmarks/results/entities-<env>.json``
-and ``.md``.
+to 20 and to 60 training minutes, and the align of its last checkpoint on the evaluation tasks.
+``--rescore LABEL=MINUTES=CHECKPOINT`` scores a checkpoint whose metrics.csv predates these
+metrics (an earlier filter) the same way, on the first 64 videos of the ``-val`` sets, as a row at
+its training minutes. Writes ``benchmarks/results/entities-<env>.json`` and ``.md``.
 """
 from __future__ import annotations
 
@@ -105,6 +105,14 @@ def rescore(path: Path, env: str, minutes: float) -> dict:
     return row
 
 
+def task_align(path: Path, env: str, tasks: int) -> dict:
+    """Align on the evaluation tasks (as in the headline table) of the checkpoint in ``path``."""
+    if not (path / "model.pt").is_file():
+        return {}
+    model = Perception.from_checkpoint(path, "cpu").model
+    return {str(n): align_on_tasks(model, env, n, tasks, seed=0)["align"] for n in (4, 7)}
+
+
 def _f(v) -> str:
     try:
         return f"{float(v):.3f}"
@@ -132,17 +140,20 @@ def markdown(r: dict) -> str:
              "", f"Inference, current + goal at 8 slots: p50 {r['latency']['p50_ms']:.2f} ms, "
              f"p90 {r['latency']['p90_ms']:.2f} ms ({r['latency']['threads']} torch thread(s)).", ""]
     if r["ablation"]:
-        lines += ["## Ablation (held-out metrics logged during training, 4 / 7 objects)", "",
-                  "| variant | minutes | FG-ARI | isolate | align |", "|---|---|---|---|---|"]
+        lines += ["## Ablation (4 / 7 objects)", "",
+                  "FG-ARI, isolate and video align: the held-out metrics each run logged during training "
+                  "(64 videos of the seed-1 `-val` sets) nearest to 20 and to 60 minutes. Task align: the "
+                  "run's last checkpoint on the evaluation tasks of the table above.", "",
+                  "| variant | minutes | FG-ARI | isolate | video align | task align |", "|---|---|---|---|---|---|"]
         for label, at in r["ablation"].items():
-            for m in ("20", "60"):
-                row = at.get(m) or {}
-                if m == "60" and row and row == at.get("20"):
-                    continue
-                if row:
-                    lines.append(f"| {label} | {_f(row['minutes'])} | {_f(row['fg_ari'])} / {_f(row['gen_fg_ari'])} | "
-                                 f"{_f(row['isolate'])} / {_f(row['gen_isolate'])} | "
-                                 f"{_f(row['align'])} / {_f(row['gen_align'])} |")
+            shown = [m for m in ("20", "60") if at.get(m) and not (m == "60" and at[m] == at.get("20"))]
+            for m in shown:
+                row, ta = at[m], at.get("task_align") or {}
+                last = m == shown[-1] and ta
+                lines.append(f"| {label} | {_f(row['minutes'])} | {_f(row['fg_ari'])} / {_f(row['gen_fg_ari'])} | "
+                             f"{_f(row['isolate'])} / {_f(row['gen_isolate'])} | "
+                             f"{_f(row['align'])} / {_f(row['gen_align'])} | "
+                             + (f"{_f(ta['4'])} / {_f(ta['7'])} |" if last else "|"))
     return "\n".join(lines) + "\n"
 
 
@@ -169,11 +180,14 @@ def main() -> None:
     for item in args.rescore:
         label, _, rest = item.partition("=")
         minutes, _, ckpt_dir = rest.partition("=")
-        r["ablation"][label] = {"60": rescore(Path(ckpt_dir), args.env, float(minutes)), "run": _rel(Path(ckpt_dir))}
+        with torch.inference_mode():
+            r["ablation"][label] = {"60": rescore(Path(ckpt_dir), args.env, float(minutes)), "run": _rel(Path(ckpt_dir)),
+                                    "task_align": task_align(Path(ckpt_dir), args.env, args.tasks)}
     for item in args.ablation:
         label, _, run = item.partition("=")
-        r["ablation"][label] = {"20": at_minutes(Path(run), 20.0), "60": at_minutes(Path(run), 60.0),
-                                "run": _rel(Path(run))}
+        with torch.inference_mode():
+            r["ablation"][label] = {"20": at_minutes(Path(run), 20.0), "60": at_minutes(Path(run), 60.0),
+                                    "run": _rel(Path(run)), "task_align": task_align(Path(run), args.env, args.tasks)}
     text = markdown(r)
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
