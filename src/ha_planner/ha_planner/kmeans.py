@@ -60,9 +60,10 @@ def _pairwise(x: np.ndarray, xs: np.ndarray, c: np.ndarray, metric: str) -> np.n
     xs = xs[:, None]
     if metric == "sqeuclidean":
         return np.maximum(xs + cs - 2.0 * dot, 0.0)
-    if metric == "cosine":
+    if metric == "cosine":  # as in rowwise_distance: two zero vectors are the same (distance 0)
         norm = xs * cs
-        return 1.0 - np.divide(dot, norm, out=np.zeros_like(dot), where=norm > 0)
+        sim = np.divide(dot, norm, out=np.zeros_like(dot), where=norm > 0)
+        return 1.0 - np.where((xs == 0) & (cs == 0), np.float32(1.0), sim)
     n = x.shape[1]
     # background terms follow from the foreground ones: sum((1-x)(1-c)) = N - sx - sc + dot
     iou_fg = dot / (xs + cs - dot + _EPS)
