@@ -178,13 +178,12 @@ def main() -> None:
         r["latency"] = latency(perception, args.env)
     r["ablation"] = {}
     for item in args.rescore:
-        label, _, rest = item.partition("=")
-        minutes, _, ckpt_dir = rest.partition("=")
+        label, minutes, ckpt_dir = item.rsplit("=", 2)  # a label may hold "=", a path and minutes do not
         with torch.inference_mode():
             r["ablation"][label] = {"60": rescore(Path(ckpt_dir), args.env, float(minutes)), "run": _rel(Path(ckpt_dir)),
                                     "task_align": task_align(Path(ckpt_dir), args.env, args.tasks)}
     for item in args.ablation:
-        label, _, run = item.partition("=")
+        label, _, run = item.rpartition("=")
         with torch.inference_mode():
             r["ablation"][label] = {"20": at_minutes(Path(run), 20.0), "60": at_minutes(Path(run), 60.0),
                                     "run": _rel(Path(run)), "task_align": task_align(Path(run), args.env, args.tasks)}

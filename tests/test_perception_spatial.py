@@ -197,3 +197,25 @@ def test_spatial_model_losses_and_the_entity_layout():
     got = sorted(map(tuple, s[:2, :2].tolist()))
     assert np.allclose(got, sorted([(4 / 16, 4 / 16), (10 / 16, 11 / 16)]), atol=0.07)
     assert out["attn"].shape == (2, 1, 3, 256)
+
+
+def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean():
+    """The step adds sum_n w_kn * rel_mlp((x_n - p_k) / sigma_k) to each slot's update (computed by hand)."""
+    from ha_perception.spatial import REL_RANGE, SpatialConfig, SpatialSlotAttention
+
+    torch.manual_seed(0)
+    sa = SpatialSlotAttention(8, 16, 3, False, 6, 4, SpatialConfig(rel_hidden=5)).eval()
+    b, k, n = 2, 3, 16
+    u, x, fg = torch.randn(b, k, 8), torch.randn(b, n, 6), torch.rand(b, n)
+    p, sigma = torch.rand(b, k, 2), 0.1 + torch.rand(b, k, 2) * 0.2
+    keys, values = sa.to_k(sa.norm_inputs(x)) * 8 ** -0.5, sa.to_v(sa.norm_inputs(x))
+    with torch.no_grad():
+        u_new = sa._step(u, p, sigma, keys, values, fg)[0]
+        attn = sa.logits(u, p, sigma, keys).softmax(dim=1)
+        w = attn * torch.cat([fg[:, None].expand(-1, k - 1, -1), torch.ones_like(fg)[:, None]], 1)
+        w = (w + sa.eps) / (w + sa.eps).sum(-1, keepdim=True)
+        rel = ((sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
+        updates = torch.einsum("bkn,bnd->bkd", w, values) + torch.einsum("bkn,bknd->bkd", w, sa.rel(rel))
+        want = sa.gru(updates.reshape(-1, 8), u.reshape(-1, 8)).reshape(b, k, 8)
+        want = want + sa.mlp(sa.norm_mlp(want))
+    assert torch.allclose(u_new, want, atol=1e-5)

@@ -326,7 +326,11 @@ class SpatialSlotAttention(nn.Module):
         updates = torch.einsum("bkn,bnd->bkd", w, v)
         if self.rel is not None:
             rel = ((self.coords[None, None] - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
-            updates = updates + torch.einsum("bkn,bknd->bkd", w, self.rel(rel))
+            # w sums to 1 over tokens and the last layer is affine, so the weighted mean of the
+            # slot-relative values is that layer applied to the weighted mean of its hidden units:
+            # the same sum without the [B, K, N, d] tensor (a third of an encode at rel_hidden=32)
+            hidden = self.rel[1](self.rel[0](rel))
+            updates = updates + self.rel[2](torch.einsum("bkn,bknh->bkh", w, hidden))
         u = self.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
         u = u + self.mlp(self.norm_mlp(u))
         p_new, sigma_new = self.locate(attn, fg, p, sigma)
