@@ -219,3 +219,35 @@ def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean(
         want = sa.gru(updates.reshape(-1, 8), u.reshape(-1, 8)).reshape(b, k, 8)
         want = want + sa.mlp(sa.norm_mlp(want))
     assert torch.allclose(u_new, want, atol=1e-5)
+
+
+def test_logits_and_locate_follow_their_definitions():
+    """Logits: a q.k + the Gaussian log-prior -s/2 |(x - p) / sigma|^2; locate: mean and spread of owned foreground."""
+    from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
+
+    torch.manual_seed(1)
+    sa = SpatialSlotAttention(8, 16, 3, False, 6, 8, SpatialConfig()).eval()
+    b, k, n = 2, 4, 64
+    u, keys, fg = torch.randn(b, k, 8), torch.randn(b, n, 8), (torch.rand(b, n) > 0.5).float()
+    p, sigma = torch.rand(b, k, 2), 0.05 + torch.rand(b, k, 2) * 0.2
+    with torch.no_grad():
+        got = sa.logits(u, p, sigma, keys)
+        q = sa.to_q(sa.norm_slots(u))
+        app = sa.log_appearance.exp() * torch.einsum("bnd,bkd->bkn", keys, q)
+        rel = (sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]
+        prior = -0.5 * sa.log_spatial.exp() * (rel ** 2).sum(-1)
+        prior[:, -1] = sa.background_logit
+        assert torch.allclose(got, app + prior, atol=1e-3, rtol=1e-5)
+        attn = got.softmax(1)
+        p_new, s_new = sa.locate(attn, fg, p, sigma)
+    own = attn * (attn == attn.max(1, keepdim=True).values).float() * fg[:, None]
+    for i in range(b):
+        for j in range(k):
+            wgt = own[i, j]
+            if wgt.sum() > 1e-3:
+                wgt = wgt / wgt.sum()
+                mean = (wgt[:, None] * sa.coords).sum(0)
+                std = ((wgt[:, None] * (sa.coords - mean) ** 2).sum(0) + 1e-9).sqrt().clamp(*sa.sigma_bounds)
+                assert torch.allclose(p_new[i, j], mean, atol=1e-5) and torch.allclose(s_new[i, j], std, atol=1e-4)
+            else:
+                assert torch.equal(p_new[i, j], p[i, j]) and torch.equal(s_new[i, j], sigma[i, j])
