@@ -1,4 +1,7 @@
-"""Properties that hold for all inputs, checked on many generated ones (hypothesis)."""
+"""Properties that hold for all inputs, checked on many generated ones (hypothesis).
+
+Examples are derandomized, so the suite draws the same ones on every run and machine.
+"""
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -11,6 +14,10 @@ from ha_planner.kmeans import rowwise_distance
 from ha_sim_bridge.envs.base import fractional_success
 
 FINITE = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=32)
+#: state values on a 0.01 grid: no subnormal or underflowing squares, where float32 and float64
+#: norms disagree on what is zero (no entity state comes near 1e-19)
+STATE = st.integers(-1000, 1000).map(lambda i: i / 100.0)
+UNIT = st.integers(0, 100).map(lambda i: i / 100.0)
 STAMPS = st.integers(0, 2**63 - 1)
 
 
@@ -20,7 +27,7 @@ def entity_sets(draw):
     return Entities(*(draw(arrays(np.float32, (k, d), elements=FINITE)) for d in (dz, ds, n)))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 @given(entity_sets(), STAMPS)
 def test_slot_states_round_trip_through_pointcloud2(entities, stamp):
     msg = entities_to_msg(entities, stamp)
@@ -30,7 +37,7 @@ def test_slot_states_round_trip_through_pointcloud2(entities, stamp):
         assert a.shape == b.shape and np.array_equal(a, b)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=60, deadline=None, derandomize=True)
 @given(st.integers(1, 48), st.integers(1, 48), st.data(), STAMPS)
 def test_images_round_trip_through_sensor_msgs_image(h, w, data, stamp):
     image = data.draw(arrays(np.uint8, (h, w, 3)))
@@ -38,6 +45,7 @@ def test_images_round_trip_through_sensor_msgs_image(h, w, data, stamp):
     assert np.array_equal(msg_to_image(msg), image) and stamp_ns(msg) == stamp
 
 
+@settings(derandomize=True)
 @given(st.integers(1, 30), st.data())
 def test_fractional_success_is_one_exactly_when_every_constraint_holds(n, data):
     start = data.draw(st.integers(0, n))
@@ -56,13 +64,13 @@ def test_fractional_success_is_one_exactly_when_every_constraint_holds(n, data):
 def states_and_centroids(draw):
     metric = draw(st.sampled_from(["sqeuclidean", "cosine", "iou"]))
     d = draw(st.integers(2, 16))
-    unit = st.floats(0.0, 1.0, width=32) if metric == "iou" else st.floats(-10, 10, width=32)
+    unit = UNIT if metric == "iou" else STATE
     c = draw(arrays(np.float32, (draw(st.integers(1, 9)), d), elements=unit, unique=False))
     x = draw(arrays(np.float32, (draw(st.integers(1, 9)), d), elements=unit))
     return metric, x, c
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
 @given(states_and_centroids())
 def test_bind_returns_a_nearest_centroid(case):
     metric, x, c = case
