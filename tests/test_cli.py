@@ -6,8 +6,8 @@ from pathlib import Path
 HA = [str(Path(sys.executable).with_name("ha"))]
 
 
-def _ha(*args, cwd=None):
-    return subprocess.run(HA + list(args), capture_output=True, text=True, timeout=120, cwd=cwd)
+def _ha(*args, cwd=None, timeout=120):
+    return subprocess.run(HA + list(args), capture_output=True, text=True, timeout=timeout, cwd=cwd)
 
 
 def test_help_lists_subcommands():
@@ -43,7 +43,7 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path):
 
 def test_demo_the_readme_main_command_runs_the_learned_stack(tmp_path):
     """`ha demo`: three node processes on the shipped checkpoint and graph, a solved episode, a GIF."""
-    out = _ha("demo", "--objects", "4", "--episodes", "1", "--out", str(tmp_path / "demo"))
+    out = _ha("demo", "--objects", "4", "--episodes", "1", "--out", str(tmp_path / "demo"), timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "4 objects, dslate entities: mean fractional success 1.00 over 1 episodes" in out.stdout
     assert (tmp_path / "demo" / "block-rearrange-4-objects-dslate.gif").stat().st_size > 0

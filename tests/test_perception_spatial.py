@@ -17,6 +17,13 @@ from ha_perception.spatial import (estimate_background, grid_coords, identity_nc
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
+@pytest.fixture(autouse=True)
+def _own_rng():
+    """Tests here may seed torch's global generator; later tests get it back as it was."""
+    with torch.random.fork_rng():
+        yield
+
+
 def squares(grid: int, boxes: list[tuple[int, int, int, int]]) -> torch.Tensor:
     """A [1, G*G] foreground map with the given (row0, row1, col0, col1) boxes set to 1."""
     fg = torch.zeros(grid, grid)

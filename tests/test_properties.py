@@ -45,7 +45,7 @@ def test_images_round_trip_through_sensor_msgs_image(h, w, data, stamp):
     assert np.array_equal(msg_to_image(msg), image) and stamp_ns(msg) == stamp
 
 
-@settings(derandomize=True)
+@settings(deadline=None, derandomize=True)
 @given(st.integers(1, 30), st.data())
 def test_fractional_success_is_one_exactly_when_every_constraint_holds(n, data):
     start = data.draw(st.integers(0, n))

@@ -5,7 +5,7 @@ graph's nodes; ``bind`` (Alg. 1 l.13, Alg. 2 l.12) maps a state to its nearest c
 
 Metrics (``d(x, c)``, smaller is nearer):
     sqeuclidean  ||x - c||^2                                  (s, robogym / tabletop)
-    cosine       1 - <x, c> / (|x| |c|); a zero vector has similarity 0 to anything
+    cosine       1 - <x, c> / (|x| |c|); a zero vector has similarity 0 to any non-zero one, 1 to another zero one
     iou          -(IoU_fg + IoU_bg) on soft masks in [0, 1], with IoU = sum(x*c) / sum(x + c - x*c)
                  and bg = (1 - x, 1 - c); in [-2, 0] (attention masks, block tasks)
 
