@@ -258,3 +258,30 @@ def test_logits_and_locate_follow_their_definitions():
                 assert torch.allclose(p_new[i, j], mean, atol=1e-5) and torch.allclose(s_new[i, j], std, atol=1e-4)
             else:
                 assert torch.equal(p_new[i, j], p[i, j]) and torch.equal(s_new[i, j], sigma[i, j])
+
+
+def test_the_expanded_prior_has_the_gradients_of_its_definition():
+    """Training goes through the expanded quadratic: its gradients in p and sigma are the direct form's."""
+    from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
+
+    torch.manual_seed(2)
+    sa = SpatialSlotAttention(8, 16, 3, False, 6, 8, SpatialConfig())
+    u, keys = torch.randn(2, 4, 8), torch.randn(2, 64, 8)
+    weights = torch.randn(2, 4, 64)
+    grads = []
+    for direct in (False, True):
+        p = torch.rand(2, 4, 2, generator=torch.Generator().manual_seed(3)).requires_grad_()
+        sigma = (0.05 + 0.2 * torch.rand(2, 4, 2, generator=torch.Generator().manual_seed(4))).requires_grad_()
+        if direct:
+            rel = (sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]
+            prior = -0.5 * sa.log_spatial.exp() * (rel ** 2).sum(-1)
+            q = sa.to_q(sa.norm_slots(u))
+            out = sa.log_appearance.exp() * torch.einsum("bnd,bkd->bkn", keys, q)
+            out = out + torch.cat([prior[:, :-1], sa.background_logit.expand_as(prior[:, -1:])], 1)
+        else:
+            out = sa.logits(u, p, sigma, keys)
+        (out * weights).sum().backward()
+        grads.append((p.grad.clone(), sigma.grad.clone()))
+    for got, want in zip(*grads):
+        assert torch.allclose(got, want, rtol=1e-4, atol=1e-3)
+    assert grads[0][0][:, -1].abs().max() == 0  # the background slot's position gets no gradient
