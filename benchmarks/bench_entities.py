@@ -95,9 +95,8 @@ def at_minutes(run: Path, minutes: float) -> dict:
     return {k: best.get(k, "") for k in keys}
 
 
-def rescore(path: Path, env: str, minutes: float) -> dict:
-    """Held-out metrics of a checkpoint as training logs them (64 ``-val`` videos, seed 0)."""
-    model = Perception.from_checkpoint(path, "cpu").model
+def rescore(model, env: str, minutes: float) -> dict:
+    """Held-out metrics of a model as training logs them (64 ``-val`` videos, seed 0)."""
     row = {"step": "", "minutes": minutes}
     for n, prefix in ((4, ""), (7, "gen_")):
         m = evaluate(model, load_videos(ROOT / "data" / f"{env}-{n}-val", EVAL_KEYS, 0, 64), seed=0)
@@ -105,11 +104,8 @@ def rescore(path: Path, env: str, minutes: float) -> dict:
     return row
 
 
-def task_align(path: Path, env: str, tasks: int) -> dict:
-    """Align on the evaluation tasks (as in the headline table) of the checkpoint in ``path``."""
-    if not (path / "model.pt").is_file():
-        return {}
-    model = Perception.from_checkpoint(path, "cpu").model
+def task_align(model, env: str, tasks: int) -> dict:
+    """Align of a model on the evaluation tasks (as in the headline table)."""
     return {str(n): align_on_tasks(model, env, n, tasks, seed=0)["align"] for n in (4, 7)}
 
 
@@ -177,16 +173,19 @@ def main() -> None:
         r["held_out"] = held_out(perception, args.env, args.videos, args.tasks)
         r["latency"] = latency(perception, args.env)
     r["ablation"] = {}
-    for item in args.rescore:
-        label, minutes, ckpt_dir = item.rsplit("=", 2)  # a label may hold "=", a path and minutes do not
-        with torch.inference_mode():
-            r["ablation"][label] = {"60": rescore(Path(ckpt_dir), args.env, float(minutes)), "run": _rel(Path(ckpt_dir)),
-                                    "task_align": task_align(Path(ckpt_dir), args.env, args.tasks)}
-    for item in args.ablation:
-        label, _, run = item.rpartition("=")
-        with torch.inference_mode():
-            r["ablation"][label] = {"20": at_minutes(Path(run), 20.0), "60": at_minutes(Path(run), 60.0),
-                                    "run": _rel(Path(run)), "task_align": task_align(Path(run), args.env, args.tasks)}
+    with torch.inference_mode():
+        for item in args.rescore:
+            label, minutes, ckpt_dir = item.rsplit("=", 2)  # a label may hold "=", a path and minutes do not
+            model = Perception.from_checkpoint(Path(ckpt_dir), "cpu").model
+            r["ablation"][label] = {"60": rescore(model, args.env, float(minutes)), "run": _rel(Path(ckpt_dir)),
+                                    "task_align": task_align(model, args.env, args.tasks)}
+        for item in args.ablation:
+            label, _, run = item.rpartition("=")
+            run = Path(run)
+            ta = (task_align(Perception.from_checkpoint(run, "cpu").model, args.env, args.tasks)
+                  if (run / "model.pt").is_file() else {})
+            r["ablation"][label] = {"20": at_minutes(run, 20.0), "60": at_minutes(run, 60.0), "run": _rel(run),
+                                    "task_align": ta}
     text = markdown(r)
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -316,9 +316,11 @@ class SpatialSlotAttention(nn.Module):
         own = attn * (attn >= attn.amax(1, keepdim=True)).to(attn) * fg[:, None]  # 25x faster than one_hot(argmax)
         mass = own.sum(-1, keepdim=True)
         w = own / mass.clamp_min(1e-6)
-        p_new = torch.einsum("bkn,nc->bkc", w, self.coords)
-        # the weighted variance as E[x^2] - E[x]^2 (w sums to 1 where a slot owns foreground)
-        var = (torch.einsum("bkn,nc->bkc", w, self.coords.square()) - p_new.square()).clamp_min(0.0)
+        # E[x^2] and E[x] in one product; the variance is E[x^2] - E[x]^2 (w sums to 1 where a
+        # slot owns foreground)
+        moments = torch.einsum("bkn,nf->bkf", w, self.coords_sq)
+        p_new = moments[..., 2:]
+        var = (moments[..., :2] - p_new.square()).clamp_min(0.0)
         sigma_new = (var + 1e-9).sqrt().clamp(lo, hi)
         found = mass > 1e-3
         return torch.where(found, p_new, p), torch.where(found, sigma_new, sigma)
@@ -429,15 +431,20 @@ def pair_slots(attn_t: torch.Tensor, attn_next: torch.Tensor, valid_t: torch.Ten
     return match, vt & torch.gather(vn, -1, match)
 
 
+def _masked_mean(x: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
+    """Mean of x over the ``valid`` entries (all where None; 0 when none is valid)."""
+    if valid is None:
+        return x.mean()
+    v = valid.to(x)
+    return (x * v).sum() / v.sum().clamp_min(1)
+
+
 def track_loss(prior_s: torch.Tensor, next_s: torch.Tensor, match: torch.Tensor,
                valid: torch.Tensor | None = None) -> torch.Tensor:
     """Squared error of predicted states prior_s [..., K, Ds] against the paired slots' next_s [..., K, Ds]
     (mean over the ``valid`` pairs)."""
     target = torch.gather(next_s, -2, match[..., None].expand(*match.shape, next_s.shape[-1]))
-    err = ((prior_s - target.detach()) ** 2).sum(-1)
-    if valid is None:
-        return err.mean()
-    return (err * valid).sum() / valid.sum().clamp_min(1)
+    return _masked_mean(((prior_s - target.detach()) ** 2).sum(-1), valid)
 
 
 def identity_nce(z_t: torch.Tensor, z_next: torch.Tensor, match: torch.Tensor, temperature: float,
@@ -451,7 +458,4 @@ def identity_nce(z_t: torch.Tensor, z_next: torch.Tensor, match: torch.Tensor, t
     if valid_next is not None:
         logits = logits.masked_fill(~valid_next.reshape(-1, 1, k), -1e9)
     ce = F.cross_entropy(logits.reshape(-1, k), match.reshape(-1), reduction="none")
-    if valid is None:
-        return ce.mean()
-    v = valid.reshape(-1).to(ce)
-    return (ce * v).sum() / v.sum().clamp_min(1)
+    return _masked_mean(ce, None if valid is None else valid.reshape(-1))

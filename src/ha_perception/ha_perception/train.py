@@ -193,13 +193,12 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
     model_cfg, tc = build_configs(config_name, env, overrides or {}, model_overrides)
     if model_config is not None:
         model_cfg = override_model(model_config, model_overrides or [])
-    from .trainer import with_object_mass
+    from .trainer import set_object_mass, with_object_mass
 
     stored = _stored_model(out) if rank == 0 or world == 1 else None
     if stored is not None and stored.spatial.enabled and model_cfg.spatial.enabled:
         # a resumed run keeps the object size it started with (a format-2 run had none)
-        model_cfg = dataclasses.replace(model_cfg, spatial=dataclasses.replace(
-            model_cfg.spatial, object_mass=stored.spatial.object_mass))
+        model_cfg = set_object_mass(model_cfg, stored.spatial.object_mass)
     else:
         model_cfg = with_object_mass(model_cfg, train_set, tc.seed)  # part of config.json
     torch.set_num_threads(tc.threads)

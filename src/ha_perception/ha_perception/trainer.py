@@ -1,6 +1,7 @@
 """The training loop behind :func:`ha_perception.train.train` (one process of a DDP job, or alone)."""
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 
@@ -30,10 +31,13 @@ def background_frames(train_set: VideoSet, seed: int) -> torch.Tensor:
     return torch.from_numpy(frames.reshape(-1, *frames.shape[2:])[np.sort(pick)])
 
 
+def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
+    """``cfg`` with ``spatial.object_mass`` = ``mass``."""
+    return dataclasses.replace(cfg, spatial=dataclasses.replace(cfg.spatial, object_mass=mass))
+
+
 def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
     """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in view)."""
-    import dataclasses
-
     from .model import prepare_images
     from .spatial import estimate_background, measure_object_mass
 
@@ -42,7 +46,7 @@ def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelC
     x = prepare_images(background_frames(train_set, seed), cfg.image_size)
     mass = measure_object_mass(x, estimate_background(x), cfg.spatial.fg_threshold, cfg.patch,
                                train_set.num_objects)
-    return dataclasses.replace(cfg, spatial=dataclasses.replace(cfg.spatial, object_mass=round(mass, 3)))
+    return set_object_mass(cfg, round(mass, 3))
 
 
 class Trainer:
@@ -89,12 +93,8 @@ class Trainer:
         The object size measured on the data may differ, and the background stays this run's
         (the median of the frames it trains on).
         """
-        import dataclasses
-
         model, _ = ckpt.load_model(path)
-        loose = lambda c: config_to_dict(dataclasses.replace(  # noqa: E731
-            c, spatial=dataclasses.replace(c.spatial, object_mass=0.0)))
-        if loose(model.cfg) != loose(model_cfg):
+        if config_to_dict(set_object_mass(model.cfg, 0.0)) != config_to_dict(set_object_mass(model_cfg, 0.0)):
             raise ckpt.CheckpointError(f"--init {path} holds a model with a different configuration")
         background = self.model.background.clone() if self.model.spatial else None
         self.model.load_state_dict(model.state_dict())
