@@ -68,18 +68,40 @@ def test_oracle_solves_the_fullest_grid():
     e.close()
 
 
-def test_pick_threshold_and_snapping(env):
+def test_pick_threshold_nearest_cube_and_snapping(env):
+    """Pick: the nearest cube, if within sqrt(2) cells (0.1414 m) of w; place: the nearest cell."""
     _, info = env.reset(seed=0)
-    p0 = info["positions"][0].astype(np.float64)
-    free = [c for c in env.cells if not np.any(np.all(np.isclose(info["positions"], c), axis=1))][0]
-    # just outside the threshold: nothing is picked
-    far = p0 + np.array([0.051, 0.0, 0.0])
-    _, _, _, _, info = env.step(env.make_action(far, free + [0.03, -0.03, 0]))
-    assert info["action_status"] == "missed"
-    # inside the threshold, the place point snaps to the nearest cell centre
-    _, _, _, _, info = env.step(env.make_action(p0 + [0.04, 0, 0], free + [0.03, -0.03, 0]))
+    start = info["positions"].copy()
+    # at seed 0 the cubes stand at (0.05, -0.15), (0.15, 0.05), (0.05, 0.15), (-0.05, -0.05)
+    assert np.allclose(start[:, :2], [[0.05, -0.15], [0.15, 0.05], [0.05, 0.15], [-0.05, -0.05]])
+    free = np.array([-0.15, -0.15, env.z])  # a free corner cell
+    # (0.19, -0.19) is 0.1456 m from cube 0 and farther from the rest: nothing is picked
+    _, _, _, _, info = env.step(env.make_action([0.19, -0.19, 0.04], free))
+    assert info["action_status"] == "missed" and np.array_equal(info["positions"], start)
+    # (0.09, 0.10) is within the threshold of cubes 1 (0.078 m) and 2 (0.064 m): the nearer, 2, moves,
+    # and a place point off the cell centre snaps to it
+    _, _, _, _, info = env.step(env.make_action([0.09, 0.10, 0.04], free + [0.03, -0.03, 0]))
     assert info["action_status"] == "moved"
-    assert np.allclose(info["positions"][0], free)
+    assert np.allclose(info["positions"][2], free)
+    assert np.array_equal(np.delete(info["positions"], 2, axis=0), np.delete(start, 2, axis=0))
+    # (0.18, -0.18) is 0.1334 m from cube 0: picked, although w is off the grid's square
+    _, _, _, _, info = env.step(env.make_action([0.18, -0.18, 0.04], [0.15, -0.15, 0.04]))
+    assert info["action_status"] == "moved"
+    assert np.allclose(info["positions"][0], [0.15, -0.15, env.z])
+
+
+def test_goal_threshold_is_the_goal_cell_not_the_pick_threshold(env):
+    """A cube one cell (0.1 m) from its goal is within the pick threshold but not at its goal."""
+    _, info = env.reset(seed=0)
+    assert env.goal_threshold == pytest.approx(0.05) and env.pick_threshold == pytest.approx(0.1 * np.sqrt(2))
+    goal0 = info["goal_positions"][0]
+    assert np.allclose(goal0[:2], [-0.15, 0.15])  # cube 0 starts at (0.05, -0.15)
+    _, _, _, _, info = env.step(env.make_action(info["positions"][0], [-0.15, 0.05, 0.04]))
+    assert info["action_status"] == "moved" and np.allclose(info["positions"][0][:2], [-0.15, 0.05])
+    assert not info["satisfied"][0] and info["fractional_success"] == 0.0
+    _, _, _, _, info = env.step(env.make_action(info["positions"][0], goal0))
+    assert info["action_status"] == "moved" and info["satisfied"][0]
+    assert info["fractional_success"] == pytest.approx(0.25)
 
 
 def test_occupied_target_is_a_noop(env):
@@ -90,11 +112,30 @@ def test_occupied_target_is_a_noop(env):
     assert np.array_equal(info["positions"], before)
 
 
-def test_out_of_workspace_and_nan(env):
+def test_a_place_point_beyond_the_grid_snaps_to_the_nearest_cell(env):
+    """The paper's rule: snap to the cell nearest w + dw from anywhere (no out-of-workspace no-op)."""
+    _, info = env.reset(seed=2)
+    start = info["positions"].copy()
+    # at seed 2 the cubes stand at (-0.05, -0.15), (0.15, -0.15), (0.15, -0.05), (-0.05, -0.05)
+    assert np.allclose(start[:, :2], [[-0.05, -0.15], [0.15, -0.15], [0.15, -0.05], [-0.05, -0.05]])
+    # cell centres are at +-0.05 and +-0.15 m: far beyond the +x+y corner the nearest is (0.15, 0.15)
+    _, _, _, _, info = env.step(env.make_action(start[0], [0.9, 0.7, 0.04]))
+    assert info["action_status"] == "moved"
+    assert np.allclose(info["positions"][0], [0.15, 0.15, env.z])
+    assert np.array_equal(info["positions"][1:], start[1:])
+    # just past the -x edge (the grid's half-width is 0.2 m) lands on the x = -0.15 column
+    _, _, _, _, info = env.step(env.make_action(info["positions"][0], [-0.23, 0.04, 0.04]))
+    assert info["action_status"] == "moved"
+    assert np.allclose(info["positions"][0], [-0.15, 0.05, env.z])
+    # beyond the -y edge, under cube 1's column: that cell is taken, so nothing moves
+    _, _, _, _, info = env.step(env.make_action(info["positions"][0], [0.16, -0.6, 0.04]))
+    assert info["action_status"] == "occupied"
+    assert np.allclose(info["positions"][0], [-0.15, 0.05, env.z])
+
+
+def test_invalid_actions_are_refused(env):
     obs, info = env.reset(seed=2)
     before = info["positions"].copy()
-    _, _, _, _, info = env.step(env.make_action(before[0], [0.35, 0.0, 0.04]))
-    assert info["action_status"] == "out_of_workspace"
     for bad in ([np.nan] * 6, [0.0] * 5, [np.inf, 0, 0, 0, 0, 0], "abc", [1e300, 0, 0, 1e300, 0, 0]):
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # refused before any arithmetic can overflow
@@ -102,7 +143,7 @@ def test_out_of_workspace_and_nan(env):
                 env.step(bad)
     _, _, _, _, info = env.step(env.make_action(before[0], before[0]))
     assert info["action_status"] == "unchanged"
-    assert np.array_equal(info["positions"], before) and info["steps"] == 2
+    assert np.array_equal(info["positions"], before) and info["steps"] == 1
 
 
 def test_fractional_success_metric():

@@ -6,7 +6,8 @@ Every env here is a pick-and-place world seen by one camera:
   the goal view. The goal image shows the constrained objects at their goal states (in the
   *partial* setting the unconstrained ones are absent from it).
 * **Action** ``(w, Δw)`` in R^6: pick the object within ``pick_threshold`` of the point
-  ``w = (x, y, z)`` and place it at ``w + Δw``. What "place" means (snap to a cell, fall onto
+  ``w = (x, y, z)`` and place it at ``w + Δw``. An object is at its goal when its centre is
+  within ``goal_threshold`` of the goal (the two tolerances are each env's rule). What "place" means (snap to a cell, fall onto
   a stack, continuous placement) is each env's rule.
 * **info** is the ground truth: object identities (``colors``, ``mesh_ids``), states
   (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
@@ -103,8 +104,10 @@ class RearrangeEnv(gym.Env):
     #: workspace bounds of w (and of w + Δw) in metres, set by subclasses: [3] each
     workspace_low: np.ndarray
     workspace_high: np.ndarray
-    #: pick / place tolerance in metres
+    #: pick tolerance in metres: how far w may be from an object's centre
     pick_threshold: float
+    #: goal tolerance in metres: how far an object's centre may be from its goal and count as there
+    goal_threshold: float
 
     def __init__(
         self,
@@ -177,7 +180,7 @@ class RearrangeEnv(gym.Env):
         """[N] bool: which objects are at their goal (only meaningful where constrained)."""
         t = self.task
         close = np.linalg.norm(t.positions[:, :2] - t.goal_positions[:, :2], axis=1)
-        return (close <= self.pick_threshold) & (t.heights == t.goal_heights)
+        return (close <= self.goal_threshold) & (t.heights == t.goal_heights)
 
     # ---- gymnasium API -------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
@@ -287,6 +290,7 @@ class RearrangeEnv(gym.Env):
             "workspace_low": self.workspace_low.astype(np.float32).copy(),
             "workspace_high": self.workspace_high.astype(np.float32).copy(),
             "pick_threshold": float(self.pick_threshold),
+            "goal_threshold": float(self.goal_threshold),
         }
 
     def _choose_constrained(self, n: int) -> np.ndarray:

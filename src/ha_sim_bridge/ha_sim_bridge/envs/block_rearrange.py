@@ -3,11 +3,20 @@
 Rules:
 * 16 cells of ``cell`` metres centred on the table origin; a cube sits at a cell centre.
 * Colours are uniform in RGB [0, 1]; every cube has mesh id 0.
-* **pick**: the cube whose centre is within ``pick_threshold`` (half a cell) of w in x-y
-  (z is ignored: the height is fixed).
-* **place**: the cube snaps to the grid cell nearest w + Δw. If that cell holds another cube
-  the action is a no-op (``"occupied"``); a point outside the grid's square is a no-op
-  (``"out_of_workspace"``); the cube's own cell gives ``"unchanged"``.
+* **pick**: the cube whose centre is nearest to w in x-y, if that distance is at most
+  ``pick_threshold`` = sqrt(2) x ``cell`` (0.141 m, the distance to a diagonal neighbour's
+  centre, so w between cubes picks the nearest one); otherwise nothing is picked
+  (``"missed"``). z is ignored: the height is fixed. The paper says only "within a certain
+  threshold". Uniform random actions (``ha eval --method rand``, 4 / 7 cubes, ``--seed 1``)
+  score 0.022 / 0.027 with half a cell, 0.037 / 0.046 with one cell, 0.045 / 0.049 with
+  sqrt(2) cells, 0.045 / 0.048 with two and 0.049 / 0.047 with no limit; the paper's Rand
+  is 0.06 / 0.08.
+* **satisfied**: a cube is at its goal when it stands in the goal cell, i.e. within
+  ``goal_threshold`` = 0.05 m (half a cell) of it.
+* **place**: as in the paper (App. D, action space), the cube snaps to the grid cell nearest
+  w + Δw, wherever that point lies: a point beyond the grid's square snaps to the nearest edge
+  or corner cell. If that cell holds another cube the action is a no-op (``"occupied"``); the
+  cube's own cell gives ``"unchanged"``.
 * **tasks**: initial cells are random and distinct; goal cells are distinct and, while
   2N <= 16, disjoint from all initial cells. For N > 8 that cannot hold, so each cube's goal
   differs from its own start only (goal cells may then be occupied at the start, and
@@ -40,7 +49,8 @@ class BlockRearrangeEnv(RearrangeEnv):
     cell = 0.1
     half_extent = 0.04
     z = 0.04  # cube centre height
-    pick_threshold = 0.05
+    pick_threshold = 0.1 * 2 ** 0.5  # sqrt(2) cells: see the module docstring
+    goal_threshold = 0.05  # half a cell: the goal cell itself
 
     def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
                  horizon_factor: float = 2.0, render_mode: str | None = None) -> None:
@@ -100,8 +110,6 @@ class BlockRearrangeEnv(RearrangeEnv):
         i = self.object_at(pick)
         if i < 0:
             return "missed"
-        if not (np.all(np.abs(place[:2]) <= self.grid * self.cell / 2 + 1e-9)):
-            return "out_of_workspace"
         c = self.nearest_cell(place)
         if c == self._cell_of[i]:
             return "unchanged"

@@ -65,6 +65,7 @@ class BlockStackEnv(RearrangeEnv):
     cell = 0.1
     half_extent = 0.04
     pick_threshold = 0.05
+    goal_threshold = 0.05
     #: A* expansions before falling back to weighted A* (tasks at reset need < 1300 up to N = 15)
     plan_budget = 20000
 

@@ -98,7 +98,7 @@ class TabletopRearrangeEnv(RearrangeEnv):
         self.mesh_set = mesh_set
         self.library = MeshLibrary(self.config.meshes)
         self._pools = self._mesh_pools(mesh_set)
-        self.pick_threshold = float(self.config.pick_threshold)
+        self.pick_threshold = self.goal_threshold = float(self.config.pick_threshold)
         hx, hy = self.config.scene.table_half
         self.table_half = np.array([hx, hy])
         height = 2 * self.config.meshes.half_extent
@@ -171,7 +171,7 @@ class TabletopRearrangeEnv(RearrangeEnv):
 
     def _satisfied_for(self, task: Task) -> np.ndarray:
         d = np.linalg.norm(task.positions[:, :2] - task.goal_positions[:, :2], axis=1)
-        return d <= self.pick_threshold
+        return d <= self.goal_threshold
 
     def _render(self, positions, heights, visible):
         return self.scene.render(positions, self._yaw, visible)
