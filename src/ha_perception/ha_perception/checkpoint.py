@@ -13,7 +13,6 @@ leaves the previous complete checkpoint behind.
 """
 from __future__ import annotations
 
-import json
 import os
 import pickle
 import zipfile
@@ -24,6 +23,7 @@ import torch
 
 from .config import ConfigError, ModelConfig, model_config_from_dict
 from ha_msgs_py.errors import HAError
+from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
 __all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
            "load_payload", "load_model", "resolve_weights", "weights_fingerprint"]
@@ -41,30 +41,14 @@ class CheckpointError(HAError, ValueError):
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> None:
     """torch.save to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 def read_config(directory: str | os.PathLike) -> dict[str, Any]:
     """The run's ``config.json`` as a dict; raises CheckpointError."""
     path = Path(directory) / CONFIG
-    try:
-        data = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise CheckpointError(f"no {CONFIG} next to the checkpoint in {Path(directory)}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(f"{path} is corrupt: {exc}") from None
-    if not isinstance(data, dict) or data.get("format") not in FORMATS:
-        raise CheckpointError(f"{path} is not a {FORMAT} config")
+    data = read_versioned_json(path, FORMATS, CheckpointError, wrong_format=f"{path} is not a {FORMAT} config",
+                               missing=f"no {CONFIG} next to the checkpoint in {Path(directory)}")
     if "model" not in data:
         raise CheckpointError(f"{path} has no 'model' section")
     return data

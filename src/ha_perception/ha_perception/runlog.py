@@ -5,6 +5,8 @@ import csv
 import math
 from pathlib import Path
 
+from ha_msgs_py.files import atomic_write
+
 __all__ = ["COLUMNS", "RunLog"]
 
 COLUMNS = (
@@ -30,12 +32,7 @@ class RunLog:
             with self.csv_path.open(newline="") as f:
                 rows = [r for r in csv.DictReader(f) if r.get("step", "").isdigit()
                         and int(r["step"]) <= resume_step]
-        tmp = self.csv_path.with_name("metrics.csv.tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(rows)
-        tmp.replace(self.csv_path)
+        atomic_write(self.csv_path, lambda tmp: _write_csv(tmp, rows))
 
     def append(self, row: dict) -> None:
         clean = {k: _fmt(row.get(k)) for k in COLUMNS}
@@ -54,3 +51,10 @@ def _fmt(value) -> str:
     if isinstance(value, float):
         return f"{value:.6g}"
     return str(value)
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(rows)

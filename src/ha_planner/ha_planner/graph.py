@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 from ha_msgs_py.errors import HAError
+from ha_msgs_py.files import atomic_write, read_versioned_json
 
 __all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph", "check_for_env",
            "load_graph"]
@@ -192,15 +193,17 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _savez(path: Path, arrays: dict) -> None:
+    with open(path, "wb") as f:  # a file object keeps numpy from appending another ".npz"
+        np.savez_compressed(f, **arrays)
+
+
 def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
     """Write ``graph.npz`` + ``graph.json`` into ``directory`` (created); returns the directory."""
     root = Path(directory)
     root.mkdir(parents=True, exist_ok=True)
     npz = root / _NPZ
-    tmp = root / (_NPZ + ".tmp")
-    with open(tmp, "wb") as f:  # a file object keeps numpy from appending another ".npz"
-        np.savez_compressed(f, **graph.arrays())
-    os.replace(tmp, npz)
+    atomic_write(npz, lambda tmp: _savez(tmp, graph.arrays()))
     doc = {
         "format": FORMAT, "version": VERSION, "meta": graph.meta,
         "num_nodes": graph.num_nodes, "num_edges": graph.num_edges,
@@ -277,14 +280,8 @@ def _read_json(root: Path) -> dict:
     path = root / _JSON
     if not root.is_dir():
         raise GraphFileError(f"graph directory {root} does not exist")
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise GraphFileError(f"{root} is not a graph directory: no {_JSON}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise GraphFileError(f"{path} is corrupt: {exc}") from None
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise GraphFileError(f"{path} is not an {FORMAT} file")
+    doc = read_versioned_json(path, (FORMAT,), GraphFileError, wrong_format=f"{path} is not an {FORMAT} file",
+                              missing=f"{root} is not a graph directory: no {_JSON}")
     if doc.get("version") != VERSION:
         raise GraphFileError(f"{path} is format version {doc.get('version')}; this code reads {VERSION}")
     return doc

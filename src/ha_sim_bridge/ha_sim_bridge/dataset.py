@@ -42,6 +42,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 from ha_msgs_py.errors import HAError, OperationError
+from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
 __all__ = ["FORMAT", "KEYS", "META_FIELDS", "DatasetError", "OfflineDataset", "generate", "episode_seed",
            "check_array"]
@@ -110,14 +111,16 @@ def _record_episode(env, seed: int, length: int) -> dict:
 
 
 def _write_shard(path: Path, episodes: list[dict]) -> None:
-    tmp = path.with_suffix(".h5.tmp")
+    atomic_write(path, lambda tmp: _write_h5(tmp, episodes))
+
+
+def _write_h5(tmp: Path, episodes: list[dict]) -> None:
     with h5py.File(tmp, "w") as f:
         for key in KEYS:
             data = np.stack([ep[key] for ep in episodes])
             kw = {"compression": "gzip", "compression_opts": 1} if key in ("images", "segmentation") else {}
             f.create_dataset(key, data=data, chunks=(1, *data.shape[1:]) if kw else None, **kw)
         f.attrs["episodes"] = len(episodes)
-    os.replace(tmp, path)
 
 
 def _meta_for(env, env_name, episodes, num_objects, length, seed, shard_size) -> dict:
@@ -181,20 +184,12 @@ def _prepare_dir(root: Path, meta: dict) -> None:
     foreign = [p.name for p in root.iterdir()]
     if foreign:
         raise DatasetError(f"{root} is not empty and is not an HA dataset (found {foreign[:3]})")
-    tmp = meta_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(meta, indent=2))
-    os.replace(tmp, meta_path)
+    atomic_write_text(meta_path, json.dumps(meta, indent=2))
 
 
 def _read_meta(root: Path) -> dict:
-    try:
-        meta = json.loads((root / _META).read_text())
-    except FileNotFoundError:
-        raise DatasetError(f"{root} is not an HA dataset: no {_META}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise DatasetError(f"{root / _META} is corrupt: {exc}") from None
-    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-        raise DatasetError(f"{root} is not an {FORMAT} dataset")
+    meta = read_versioned_json(root / _META, (FORMAT,), DatasetError, missing=f"{root} is not an HA dataset: no {_META}",
+                               wrong_format=f"{root} is not an {FORMAT} dataset")
     for key, kind in META_FIELDS.items():
         if key not in meta:
             raise DatasetError(f"{root / _META} has no {key!r} field")

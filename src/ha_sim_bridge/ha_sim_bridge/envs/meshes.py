@@ -23,7 +23,6 @@ scans are, so an object rests on the table when its centre is at ``z = half_exte
 from __future__ import annotations
 
 import os
-import tempfile
 import warnings
 import zipfile
 from dataclasses import dataclass
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.files import atomic_write
 
 __all__ = [
     "MESH_NAMES",
@@ -258,11 +258,9 @@ class MeshLibrary:
 
     def _write_atomic(self, path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
-                np.savez(fh, vertices=vertices, faces=faces)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_write(path, lambda tmp: _savez(tmp, vertices, faces))
+
+
+def _savez(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
+    with open(path, "wb") as fh:  # a file object keeps numpy from appending another ".npz"
+        np.savez(fh, vertices=vertices, faces=faces)
