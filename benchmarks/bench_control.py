@@ -21,7 +21,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 def scenes(env_name: str, n: int, count: int):
-    from ha_planner.entity_sources import OracleSource
+    from ha_planner.eval.entity_sources import OracleSource
     from ha_sim_bridge.envs import make_env
 
     env = make_env(env_name, num_objects=n)
@@ -65,7 +65,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
 
 
 def main() -> int:
-    from ha_planner.methods import GRAPH_ROOT
+    from ha_planner.shipped import GRAPH_ROOT
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--graph", nargs="+", default=None, help="graph directories (default: shipped oracle graphs)")

@@ -47,7 +47,7 @@ def _checkpoint(arg: str, out: Path) -> str:
 
 
 def _graph(arg: str, out: Path) -> str:
-    from ha_planner.methods import default_graph_dir
+    from ha_planner.shipped import default_graph_dir
 
     if arg or default_graph_dir("block-rearrange", "dslate").is_dir():
         return arg or str(default_graph_dir("block-rearrange", "dslate"))
@@ -132,7 +132,7 @@ def run(args) -> dict:
     from std_srvs.srv import Trigger
 
     from ha_msgs_py.codecs import image_to_msg
-    from ha_planner.ros.launch import NodeGroup, NodeSpec
+    from ha_planner.cli.launch import NodeGroup, NodeSpec
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -17,7 +17,7 @@ os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rc
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from ha_planner.ros.stack import StackConfig
+    from ha_planner.cli.stack import StackConfig
 
     d = StackConfig()
     p = argparse.ArgumentParser(description=__doc__.splitlines()[1],
@@ -44,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from ha_planner.ros.stack import StackConfig, run_stack
+    from ha_planner.cli.stack import StackConfig, run_stack
 
     try:
         cfg = StackConfig(env=args.env, objects=args.objects, setting=args.setting, episodes=args.episodes,

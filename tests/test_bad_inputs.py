@@ -198,7 +198,7 @@ def test_rerunning_generate_repairs_a_truncated_shard(small, tmp_path):
 
 
 def test_a_cube_count_without_a_task_is_refused_everywhere(tmp_path):
-    for args in (("run", "--env", "block-rearrange", "--policy", "oracle", "--objects", 16),
+    for args in (("rollout", "--env", "block-rearrange", "--policy", "oracle", "--objects", 16),
                  ("data", "generate", "--env", "block-rearrange", "--objects", 16, "--episodes", 1,
                   "--out", tmp_path / "d16"),
                  ("eval", "--env", "block-rearrange", "--method", "rand", "--objects", 16, "--episodes", 1,
@@ -236,7 +236,7 @@ def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monke
 def test_a_graph_off_the_table_is_refused_when_loaded_for_an_env(tmp_path):
     from ha_planner.build import GraphConfig, build_graph_from_arrays
     from ha_planner.graph import GraphError, load_graph, save_graph
-    from ha_planner.synthetic import GridWorld
+    from ha_planner.eval.synthetic import GridWorld
 
     w = GridWorld()
     ent, actions, _ = w.videos(60, 3)

@@ -175,7 +175,7 @@ def _grid_dynamics(env):
 
 def test_mpc_with_a_perfect_model_solves_block_rearrange():
     from ha_planner.baselines.mpc import ActionBox, MPCAgent, MPCConfig, MPCPlanner
-    from ha_planner.entity_sources import OracleSource
+    from ha_planner.eval.entity_sources import OracleSource
     from ha_sim_bridge.envs import make_env
 
     env = make_env("block-rearrange", num_objects=3)
@@ -210,7 +210,7 @@ def assets(tmp_path_factory):
     from ha_perception.slot_attention import SlotAttentionConfig
     from ha_planner.build import GraphConfig, build_graph, build_graph_from_arrays
     from ha_planner.cli import main
-    from ha_planner.entity_sources import dataset_chunks
+    from ha_planner.eval.entity_sources import dataset_chunks
     from ha_planner.graph import save_graph
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
@@ -247,8 +247,8 @@ def assets(tmp_path_factory):
 @pytest.mark.parametrize("method, entities", [("rand", "oracle"), ("bc", "oracle"), ("iql", "oracle"),
                                               ("mgs", "oracle"), ("mgs", "dslate"), ("mpc", "dslate")])
 def test_each_method_runs_an_episode_through_the_harness(assets, method, entities):
-    from ha_planner.evaluation import EvalConfig, evaluate
-    from ha_planner.methods import MethodSpec
+    from ha_planner.eval.harness import EvalConfig, evaluate
+    from ha_planner.eval.methods import MethodSpec
 
     checkpoint = {"bc": assets / "bc", "iql": assets / "iql"}.get(method, assets / "dslate")
     suffix = "-dslate" if entities == "dslate" else ""
@@ -269,7 +269,7 @@ def test_each_method_runs_an_episode_through_the_harness(assets, method, entitie
 
 def test_mgs_refuses_a_graph_of_other_entities_or_another_ha_graph(assets):
     from ha_planner.baselines.mgs import MGSMethod
-    from ha_planner.methods import MethodSpec
+    from ha_planner.eval.methods import MethodSpec
 
     with pytest.raises(ValueError, match="oracle entities, not dslate"):
         MGSMethod(MethodSpec("mgs", "block-rearrange", entities="dslate", num_slots=4, graph=str(assets / "graph"),
@@ -282,7 +282,7 @@ def test_mgs_refuses_a_graph_of_other_entities_or_another_ha_graph(assets):
 def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets):
     """Frames of a dataset video bind and are joined by a path; a 4-object scene never binds."""
     from ha_planner.baselines.mgs import MGSMethod, entity_keys
-    from ha_planner.methods import MethodSpec
+    from ha_planner.eval.methods import MethodSpec
     from ha_sim_bridge.dataset import OfflineDataset
     from ha_sim_bridge.envs import make_env
     from ha_sim_bridge.oracle import dataset_entities

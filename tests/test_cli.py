@@ -16,7 +16,7 @@ def test_help_lists_subcommands():
     out = _ha("--help")
     assert out.returncode == 0
     listed = re.findall(r"^    (\w+) ", out.stdout, flags=re.M)
-    assert listed == ["data", "run", "train", "perceive", "graph", "eval", "baseline", "demo"]
+    assert listed == ["data", "rollout", "train", "perceive", "graph", "eval", "baseline", "demo"]
     for cmd in listed:  # each one has its own help
         sub = _ha(cmd, "--help")
         assert sub.returncode == 0 and sub.stdout.startswith(f"usage: ha {cmd}"), cmd
@@ -24,9 +24,9 @@ def test_help_lists_subcommands():
     assert bad.returncode == 2 and "invalid choice: 'nope'" in bad.stderr
 
 
-def test_run_oracle_writes_gif(tmp_path):
+def test_rollout_oracle_writes_gif(tmp_path):
     gif = tmp_path / "ep.gif"
-    out = _ha("run", "--env", "block-rearrange", "--objects", "5", "--gif", str(gif))
+    out = _ha("rollout", "--env", "block-rearrange", "--objects", "5", "--gif", str(gif))
     assert out.returncode == 0, out.stderr
     assert "fractional success 1.000" in out.stdout and gif.stat().st_size > 0
 
@@ -37,7 +37,7 @@ def test_bad_input_is_one_line_and_nonzero(tmp_path):
     assert out.returncode == 2
     lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "argv[0]" not in ln and "pybullet build" not in ln]
     assert len(lines) == 1 and "not an HA dataset" in lines[0]
-    out = _ha("run", "--env", "no-such-env")
+    out = _ha("rollout", "--env", "no-such-env")
     assert out.returncode == 2 and "unknown env" in out.stderr
 
 

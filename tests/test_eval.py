@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from ha_msgs_py.entities import Entities
-from ha_planner.evaluation import EvalConfig, episode_seed, evaluate, summarize
-from ha_planner.methods import MethodSpec, available_methods, get_method, register_method
-from ha_planner.report import ROW_KEYS, format_table, read_results
+from ha_planner.eval.harness import EvalConfig, episode_seed, evaluate, summarize
+from ha_planner.eval.methods import MethodSpec, available_methods, get_method, register_method
+from ha_planner.eval.report import ROW_KEYS, format_table, read_results
 
 
 def test_summarize_is_mean_and_standard_error_over_seeds():
@@ -24,9 +24,9 @@ def test_episode_seeds_are_distinct_and_stable():
 
 
 def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
-    from ha_planner import methods
+    from ha_planner.eval import methods
 
-    monkeypatch.setattr(methods, "_REGISTRY", dict(methods._REGISTRY))  # the test method leaves with the test
+    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))  # the test method leaves with the test
     assert {"ha", "rand", "bc", "iql", "mpc", "mgs"} <= set(available_methods())
     with pytest.raises(ValueError, match="unknown method"):
         get_method("nope")
@@ -113,7 +113,7 @@ class _RecordingPerception:
 
 @pytest.mark.parametrize("fixed, objects, expected", [(None, 4, 5), (None, 7, 8), (6, 7, 6)])
 def test_dslate_source_uses_objects_plus_one_slots_unless_fixed(fixed, objects, expected):
-    from ha_planner.entity_sources import DslateSource
+    from ha_planner.eval.entity_sources import DslateSource
 
     perception = _RecordingPerception()
     source = DslateSource(perception, num_slots=fixed)
@@ -133,7 +133,7 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
 
     import torch
 
-    from ha_planner.evaluation import limit_threads
+    from ha_planner.eval.harness import limit_threads
 
     before = torch.get_num_threads()
     monkeypatch.setattr(os, "cpu_count", lambda: 8)

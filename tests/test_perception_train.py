@@ -202,7 +202,7 @@ def test_cli_train_and_perceive(dataset, run_dir, tmp_path):
 def test_recorded_train_command_keeps_zero_values():
     import argparse
 
-    from ha_perception.cli import _command_line
+    from ha_perception.cli.train import _command_line
 
     args = argparse.Namespace(env="block-rearrange", independent_steps=0, lr=None, no_progress=False,
                               init="out/run", func=print)

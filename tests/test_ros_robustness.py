@@ -296,7 +296,7 @@ def test_submit_goal_reaches_a_namespaced_stack(ros, tmp_path):
 
 def _shipped(env: str = "block-rearrange") -> bool:
     from ha_perception.api import default_checkpoint
-    from ha_planner.methods import default_graph_dir
+    from ha_planner.shipped import default_graph_dir
 
     return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
 

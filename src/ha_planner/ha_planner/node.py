@@ -53,7 +53,7 @@ from ha_msgs_py.params import Param, declare_all
 
 from .control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy
 from .graph import load_graph
-from .methods import default_graph_dir
+from .shipped import default_graph_dir
 from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["NotReady", "PlannerNode", "main"]

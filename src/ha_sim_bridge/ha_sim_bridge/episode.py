@@ -24,14 +24,25 @@ def side_by_side(obs: dict, gap: int = 2) -> np.ndarray:
     return np.concatenate([img, sep, goal], axis=1)
 
 
-def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int,
-                record: bool = False) -> EpisodeResult:
-    """Reset with ``seed`` and step ``policy(obs, info)`` until the episode ends."""
+def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int, record: bool = False,
+                action_noise: float = 0.0, on_reset: Callable[[dict, dict], None] | None = None) -> EpisodeResult:
+    """Reset with ``seed`` and step ``policy(obs, info)`` until the episode ends: the one episode loop.
+
+    ``on_reset(obs, info)`` runs after the reset (an agent's per-episode set-up). With
+    ``action_noise`` > 0, Gaussian noise of that std (m) is added to every action (paper Fig. 8
+    left), drawn from a generator seeded by ``seed`` alone.
+    """
+    noise = np.random.default_rng(seed ^ 0x5EED) if action_noise > 0 else None
     obs, info = env.reset(seed=seed)
+    if on_reset is not None:
+        on_reset(obs, info)
     frames = [side_by_side(obs)] if record else []
-    done = info["is_success"]
+    done = bool(info["is_success"])
     while not done:
-        obs, _, terminated, truncated, info = env.step(policy(obs, info))
+        action = policy(obs, info)
+        if noise is not None:
+            action = action + noise.normal(0.0, action_noise, size=action.shape).astype(np.float32)
+        obs, _, terminated, truncated, info = env.step(action)
         if record:
             frames.append(side_by_side(obs))
         done = terminated or truncated

@@ -37,14 +37,14 @@ import numpy as np
 
 from ha_msgs_py.entities import Entities
 
-from ..methods import MethodSpec, default_graph_dir, register_method
+from ..eval.methods import MethodSpec
+from ..shipped import default_baseline_dir, default_graph_dir
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["MGSAgent", "MGSMethod", "MonolithicGraph", "PlanResult", "build_mgs_graph", "build_monolithic_graph",
            "default_mgs_dir", "entity_keys", "ha_graph_checksum", "set_keys"]
 
 FORMAT = "ha-mgs-graph/1"
-BASELINE_ROOT = Path(__file__).resolve().parents[1] / "data" / "baselines"
 
 
 def set_keys(node_ids: np.ndarray, present: np.ndarray | None = None) -> np.ndarray:
@@ -256,7 +256,7 @@ class MGSAgent:
 
 def default_mgs_dir(env: str, entities: str) -> Path:
     """Where ``ha baseline build-mgs`` puts the MGS graph: ``data/baselines/<env>/mgs-<entities>/``."""
-    return BASELINE_ROOT / env / f"mgs-{entities}"
+    return default_baseline_dir(env, f"mgs-{entities}")
 
 
 def ha_graph_checksum(directory: str | os.PathLike) -> str:
@@ -269,7 +269,7 @@ class MGSMethod:
     ``checkpoint`` the dSLATE checkpoint; options ``mgs_graph`` (default :func:`default_mgs_dir`)."""
 
     def __init__(self, spec: MethodSpec) -> None:
-        from ..entity_sources import make_entity_source
+        from ..eval.entity_sources import make_entity_source
         from ..graph import load_graph
 
         ha_dir = Path(spec.graph) if spec.graph else default_graph_dir(spec.env, spec.entities)
@@ -295,6 +295,5 @@ class MGSMethod:
         return MGSAgent(self.graph, self.ha_graph, self.source, env.action_space.sample)
 
 
-@register_method("mgs")
 def build_mgs(spec: MethodSpec) -> MGSMethod:
     return MGSMethod(spec)

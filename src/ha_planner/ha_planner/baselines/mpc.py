@@ -37,7 +37,7 @@ import torch
 from ha_msgs_py.entities import Entities
 
 from ..control import align
-from ..methods import MethodSpec, register_method
+from ..eval.methods import MethodSpec
 from .cem import CEMConfig, optimize
 from ha_msgs_py.errors import UsageError
 
@@ -215,7 +215,7 @@ class MPCMethod:
     ``threads`` (torch, per process; default 1) and ``slot_iterations`` (slot attention)."""
 
     def __init__(self, spec: MethodSpec) -> None:
-        from ..entity_sources import DslateSource, load_perception
+        from ..eval.entity_sources import DslateSource, load_perception
 
         if spec.entities != "dslate":
             raise UsageError("mpc rolls out dSLATE's dynamics, so it needs --entities dslate")
@@ -237,6 +237,5 @@ class MPCMethod:
         return MPCAgent(planner, self.source, seed)
 
 
-@register_method("mpc")
 def build_mpc(spec: MethodSpec) -> MPCMethod:
     return MPCMethod(spec)

@@ -29,8 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from ..shipped import default_baseline_dir
 from .relabel import goal_stack, to_replay_buffer
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.files import atomic_write
 
 __all__ = ["FORMAT", "OfflineRLAgent", "OfflineRLConfig", "build_algo", "load_agent", "save_checkpoint",
            "train"]
@@ -96,12 +98,6 @@ def _policy_module(algo):
     return modules.imitator if hasattr(modules, "imitator") else modules.policy
 
 
-def _atomic(path: Path, write) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    write(tmp)
-    os.replace(tmp, path)
-
-
 def save_checkpoint(algo, cfg: OfflineRLConfig, out: str | os.PathLike, action_low, action_high,
                     record: dict, full: bool = False) -> Path:
     """Write config.json and policy.pt (and model.pt when ``full``) into ``out``."""
@@ -113,10 +109,10 @@ def save_checkpoint(algo, cfg: OfflineRLConfig, out: str | os.PathLike, action_l
             "observation_shape": list(algo.impl.observation_shape), "action_size": int(algo.impl.action_size),
             "action_low": np.asarray(action_low, float).tolist(),
             "action_high": np.asarray(action_high, float).tolist(), "train": record}
-    _atomic(out / "policy.pt", lambda p: torch.save(_policy_module(algo).state_dict(), p))
+    atomic_write(out / "policy.pt", lambda p: torch.save(_policy_module(algo).state_dict(), p))
     if full:
-        _atomic(out / "model.pt", lambda p: algo.save_model(str(p)))
-    _atomic(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
+        atomic_write(out / "model.pt", lambda p: algo.save_model(str(p)))
+    atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
     return out
 
 
@@ -212,17 +208,9 @@ def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     return OfflineRLAgent(algo, cfg.method, meta["action_low"], meta["action_high"])
 
 
-# ---- the harness's method protocol (ha_planner.methods) -------------------------------------------
-BASELINE_ROOT = Path(__file__).resolve().parents[1] / "data" / "baselines"
-
-
-def default_checkpoint(env: str, method: str) -> Path:
-    """The shipped checkpoint directory: ``ha_planner/data/baselines/<env>/<method>/``."""
-    return BASELINE_ROOT / env / method
-
-
+# ---- the harness's method protocol (ha_planner.eval.methods) -------------------------------------------
 class OfflineRLMethod:
-    """``bc`` / ``iql`` for :mod:`ha_planner.evaluation`: the policy is loaded once per process.
+    """``bc`` / ``iql`` for :mod:`ha_planner.eval.harness`: the policy is loaded once per process.
 
     ``spec.checkpoint`` is the BC/IQL checkpoint directory (default: the shipped one);
     ``spec.options["threads"]`` the torch threads per process (default 1). Pixels only: the
@@ -233,7 +221,7 @@ class OfflineRLMethod:
         import torch
 
         torch.set_num_threads(int(spec.options.get("threads", 1)))
-        path = Path(spec.checkpoint) if spec.checkpoint else default_checkpoint(spec.env, method)
+        path = Path(spec.checkpoint) if spec.checkpoint else default_baseline_dir(spec.env, method)
         if not (path / "config.json").exists():
             raise UsageError(f"no {method} checkpoint at {path}; train one with `ha baseline train --method "
                              f"{method} --env {spec.env} --data DIR --out {path} --steps N`")
@@ -248,3 +236,13 @@ class OfflineRLMethod:
             raise UsageError(f"{self.path} was trained for the action box {self.agent.low}..{self.agent.high}, "
                              f"the env has {low}..{high}")
         return self.agent  # memoryless and deterministic: one agent serves every episode
+
+
+def build_bc(spec) -> OfflineRLMethod:
+    """``bc``: pixel goal-conditioned behaviour cloning (App. C); default checkpoint ``data/baselines/<env>/bc/``."""
+    return OfflineRLMethod(spec, "bc")
+
+
+def build_iql(spec) -> OfflineRLMethod:
+    """``iql``: pixel goal-conditioned implicit Q-learning (App. C Eq. 1-3); default ``data/baselines/<env>/iql/``."""
+    return OfflineRLMethod(spec, "iql")

@@ -1,9 +1,9 @@
 """HA and the baselines next to the paper's Tables 1-4, with the wall time per episode.
 
 ``ha eval ... --append`` already merges every method's rows into one ``results.json``,
-``table.md`` and ``success_vs_objects.png`` (:mod:`ha_planner.report`). This adds the
-comparison the baselines issue asks for: one markdown table per (env, setting), a row per
-method in the paper's order, each cell "ours (paper ...)", and the seconds per episode
+``table.md`` and ``success_vs_objects.png`` (:mod:`ha_planner.eval.report`). This adds the
+comparison with the paper: one markdown table per (env, setting), a row per method in the
+paper's order (:data:`ha_planner.eval.methods.METHOD_ORDER`), each cell "ours (paper ...)", and the seconds per episode
 (a row's ``wall_s`` times its ``workers`` (1 unless recorded), over its episodes; the paper's
 budget comparison is HA 20 min vs MPC 11 h per 100 episodes, §3), plus a compact plot of
 mean ± standard error against the number of objects, one curve per method and entity source,
@@ -15,7 +15,8 @@ import os
 from collections import defaultdict
 from pathlib import Path
 
-from ..plots import row_extras
+from ..eval.methods import METHOD_ORDER
+from ..eval.rows import row_extras
 
 __all__ = ["METHOD_ORDER", "PAPER", "combine", "markdown_tables", "write_comparison"]
 
@@ -55,7 +56,6 @@ PAPER = {
     },
 }
 PAPER_OBJECTS = (4, 5, 6, 7)
-METHOD_ORDER = ("ha", "rand", "mpc", "mgs", "iql", "bc")  # the paper's row order
 _LABEL = {"ha": "HA (ours)", "rand": "Rand", "mpc": "MPC", "mgs": "MGS", "iql": "IQL", "bc": "BC"}
 
 
@@ -71,7 +71,7 @@ def _label(method: str, entities: str, variant: str = "") -> str:
 def combine(rows: list[dict]) -> dict:
     """{(env, setting): {(method, entities, variant): {objects: row}}}; a later row replaces an earlier one.
 
-    ``variant`` names what else sets the row apart (:func:`ha_planner.plots.row_extras`: a non-paper
+    ``variant`` names what else sets the row apart (:func:`ha_planner.eval.rows.row_extras`: a non-paper
     preset, the harness's variant of graph / checkpoint / option, action noise, horizon; "" if
     none), so e.g. an ``--preset extended`` run gets its own row instead of replacing Alg. 2's.
     """

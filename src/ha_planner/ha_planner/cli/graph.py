@@ -43,9 +43,9 @@ def _build(args) -> int:
 
     from ha_sim_bridge.dataset import OfflineDataset
 
-    from .build import GraphConfig, build_graph
-    from .entity_sources import dataset_chunks
-    from .graph import save_graph
+    from ..build import GraphConfig, build_graph
+    from ..eval.entity_sources import dataset_chunks
+    from ..graph import save_graph
 
     ds = OfflineDataset(args.data)
     if ds.meta["env"] != args.env:
@@ -73,8 +73,8 @@ def _show(args) -> int:
     import json
     from pathlib import Path
 
-    from .graph import load_graph
-    from .plots import plot_graph, plot_node_masks
+    from ..graph import load_graph
+    from ..eval.plots import plot_graph, plot_node_masks
 
     graph = load_graph(args.graph)
     out = Path(args.out)

@@ -1,34 +1,17 @@
 """Evaluation outputs: ``results.json`` (one list of rows), ``table.md`` laid out like the paper's
-Tables 1-4 (methods x object counts, "mean ± se"), and the figures of :mod:`ha_planner.plots`."""
+Tables 1-4 (methods x object counts, "mean ± se"), and the figures of :mod:`ha_planner.eval.plots`."""
 from __future__ import annotations
 
 import json
-import os
 from collections import defaultdict
 from pathlib import Path
 
-from .plots import method_label, plot_success_vs_objects, plot_sweep
+from .plots import plot_success_vs_objects, plot_sweep
+from .rows import ROW_KEYS, merge_rows, method_label, row_key
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.files import atomic_write_text
 
 __all__ = ["ROW_KEYS", "row_key", "merge_rows", "format_table", "write_results", "read_results"]
-
-#: the fields every row has (evaluation.py adds more)
-ROW_KEYS = ("env", "method", "entities", "setting", "objects", "mean", "se", "episodes", "seeds",
-            "horizon", "wall_s")
-_IDENTITY = ("env", "method", "entities", "setting", "objects", "preset", "variant", "horizon",
-             "action_noise", "sweep", "value")
-
-
-def row_key(row: dict) -> tuple:
-    """What makes two rows the same measurement (a rerun replaces it when appending)."""
-    return tuple(json.dumps(row.get(k), sort_keys=True) for k in _IDENTITY)
-
-
-def merge_rows(old: list[dict], new: list[dict]) -> list[dict]:
-    keep = {row_key(r): r for r in old}
-    keep.update({row_key(r): r for r in new})
-    return list(keep.values())
-
 
 def read_results(path: str | Path) -> list[dict]:
     try:
@@ -76,9 +59,7 @@ def write_results(rows: list[dict], out: str | Path, append: bool = False) -> li
         rows = merge_rows(read_results(path), rows)
     rows = sorted(rows, key=lambda r: (r["env"], r["setting"], r["method"], str(r.get("sweep")),
                                        float(r.get("value", 0) or 0), r["objects"]))
-    tmp = root / "results.json.tmp"
-    tmp.write_text(json.dumps(rows, indent=2))
-    os.replace(tmp, path)
+    atomic_write_text(path, json.dumps(rows, indent=2))
     (root / "table.md").write_text(format_table(rows) + "\n")
     written = [path, root / "table.md"]
     if any("sweep" not in r for r in rows):

@@ -26,7 +26,7 @@ def register(subparsers) -> None:
 
 
 def _generate(args) -> int:
-    from .dataset import generate
+    from ..dataset import generate
 
     ds = generate(args.env, args.out, episodes=args.episodes, num_objects=args.objects,
                   episode_length=args.length, seed=args.seed, shard_size=args.shard_size,
@@ -36,7 +36,7 @@ def _generate(args) -> int:
 
 
 def _info(args) -> int:
-    from .dataset import OfflineDataset
+    from ..dataset import OfflineDataset
 
     print(json.dumps(OfflineDataset(args.path).meta, indent=2))
     return 0

@@ -1,6 +1,7 @@
 """``ha``: the one command-line entry point, with one subcommand per job.
 
-Each subcommand lives in its own module that exposes ``register(subparsers)``; that module keeps
+Every package's subcommands live in ``<package>/cli/<command>.py``; each module exposes
+``register(subparsers)`` and keeps
 heavy imports (torch, pybullet, mujoco) inside its ``run`` function so that ``ha --help`` and the
 light subcommands start fast. Errors our code raises on purpose (``ha_msgs_py.errors.HAError``
 and its subclasses) and file-system errors (``OSError``) end the process with one clear line and
@@ -17,13 +18,14 @@ from ha_msgs_py.errors import HAError
 
 #: module paths that define subcommands, in ``ha --help`` order
 SUBCOMMANDS = (
-    "ha_sim_bridge.cli_data",  # ha data generate | info
-    "ha_sim_bridge.cli_run",  # ha run (scripted / random episodes, GIF)
-    "ha_perception.cli",  # ha train, ha perceive
-    "ha_planner.cli_graph",  # ha graph build | show
-    "ha_planner.cli_eval",  # ha eval
-    "ha_planner.cli_baseline",  # ha baseline train
-    "ha_planner.cli_demo",  # ha demo (the full ROS stack)
+    "ha_sim_bridge.cli.data",  # ha data generate | info
+    "ha_sim_bridge.cli.rollout",  # ha rollout (scripted / random env episodes, GIF)
+    "ha_perception.cli.train",  # ha train
+    "ha_perception.cli.perceive",  # ha perceive
+    "ha_planner.cli.graph",  # ha graph build | show
+    "ha_planner.cli.eval",  # ha eval
+    "ha_planner.cli.baseline",  # ha baseline train | build-mgs | report
+    "ha_planner.cli.demo",  # ha demo (the full ROS stack)
 )
 
 
@@ -34,13 +36,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name in SUBCOMMANDS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name == name:  # not written yet: leave the subcommand out
-                continue
-            raise
-        module.register(sub)
+        importlib.import_module(name).register(sub)
     return parser
 
 

@@ -32,7 +32,7 @@ def _entities(args) -> str:
         return args.entities
     from ha_perception.api import default_checkpoint
 
-    from .methods import default_graph_dir
+    from ..shipped import default_graph_dir
 
     ckpt = args.checkpoint or default_checkpoint(args.env)
     graph = args.graph or default_graph_dir(args.env, "dslate")
@@ -46,8 +46,8 @@ def _entities(args) -> str:
 
 def _run(args) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
-    from .methods import default_graph_dir
-    from .ros.stack import StackConfig, run_stack
+    from ..shipped import default_graph_dir
+    from .stack import StackConfig, run_stack
 
     entities = _entities(args)
     # --graph is the graph of the entities asked for; an automatic oracle fallback uses the oracle one

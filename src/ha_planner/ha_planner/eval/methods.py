@@ -1,18 +1,18 @@
-"""Methods under evaluation: a small protocol and a registry, so baselines plug in by name.
+"""Methods under evaluation: a small protocol and the one method table, so baselines plug in by name.
 
 A **method** is built once per worker process from a picklable :class:`MethodSpec` (it may
 load a graph or a checkpoint); it makes one **agent** per episode, which sees only what the
 paper's agents see: ``act(obs, info) -> action [6]`` (``info`` carries the ground truth that
 oracle entities need; pixel methods must ignore it).
 
-Register a method with::
+:data:`METHODS` maps each name to its builder ``builder(spec) -> Method``, given as
+``"module:function"`` and imported on first use (so spawned workers find every method without
+any set-up, and torch loads only with the methods that need it), in the paper's row order.
+``ha`` (Alg. 2) and ``rand`` (Appx. C: uniform ``action_space.sample()``) live here; the
+baselines in :mod:`ha_planner.baselines`. :func:`register_method` adds a builder at run time::
 
-    @register_method("bc")
-    def build_bc(spec: MethodSpec) -> Method: ...
-
-Names in :data:`LAZY_METHODS` are imported on first use (the baselines issue's modules), so
-spawned workers find them without any set-up. ``ha`` (Alg. 2) and ``rand`` (Appx. C: uniform
-``action_space.sample()``) live here.
+    @register_method("mine")
+    def build_mine(spec: MethodSpec) -> Method: ...
 """
 from __future__ import annotations
 
@@ -23,24 +23,28 @@ from pathlib import Path
 from typing import Protocol
 
 import numpy as np
+
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["Agent", "Method", "MethodSpec", "register_method", "get_method", "build_method",
-           "available_methods", "LAZY_METHODS", "GRAPH_ROOT", "default_graph_dir"]
+from ..shipped import default_graph_dir
 
-GRAPH_ROOT = Path(__file__).resolve().parent / "data" / "graphs"
-#: method name -> module that registers it when imported
-LAZY_METHODS = {
-    "bc": "ha_planner.baselines.bc",
-    "iql": "ha_planner.baselines.iql",
-    "mpc": "ha_planner.baselines.mpc",
-    "mgs": "ha_planner.baselines.mgs",
+__all__ = ["Agent", "Method", "MethodSpec", "METHODS", "METHOD_ORDER", "BASELINES", "register_method",
+           "get_method", "build_method", "available_methods"]
+
+#: method name -> its builder (``"module:function"``, imported on first use, or a callable), in the
+#: paper's row order
+METHODS: dict[str, str | Callable] = {
+    "ha": "ha_planner.eval.methods:build_ha",
+    "rand": "ha_planner.eval.methods:build_rand",
+    "mpc": "ha_planner.baselines.mpc:build_mpc",
+    "mgs": "ha_planner.baselines.mgs:build_mgs",
+    "iql": "ha_planner.baselines.offline_rl:build_iql",
+    "bc": "ha_planner.baselines.offline_rl:build_bc",
 }
-
-
-def default_graph_dir(env: str, entities: str) -> Path:
-    """The graph shipped for an env and entity kind: ``data/graphs/<env>-<entities>/``."""
-    return GRAPH_ROOT / f"{env}-{entities}"
+#: the paper's row order (Tables 1-4)
+METHOD_ORDER = tuple(METHODS)
+#: the paper's five baselines (Appendix C)
+BASELINES = tuple(m for m in METHOD_ORDER if m != "ha")
 
 
 class Agent(Protocol):
@@ -74,32 +78,27 @@ class MethodSpec:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
-_REGISTRY: dict[str, Callable[[MethodSpec], Method]] = {}
-
-
 def register_method(name: str) -> Callable:
-    """Decorator: register ``builder(spec) -> Method`` under ``name``."""
+    """Decorator: add ``builder(spec) -> Method`` to :data:`METHODS` under ``name``."""
     def deco(builder: Callable[[MethodSpec], Method]) -> Callable[[MethodSpec], Method]:
-        _REGISTRY[name] = builder
+        METHODS[name] = builder
         return builder
     return deco
 
 
 def get_method(name: str) -> Callable[[MethodSpec], Method]:
-    if name not in _REGISTRY and name in LAZY_METHODS:
-        try:
-            importlib.import_module(LAZY_METHODS[name])
-        except ModuleNotFoundError as exc:
-            if exc.name != LAZY_METHODS[name]:
-                raise
-            raise UsageError(f"method {name!r} is not implemented yet ({LAZY_METHODS[name]} is missing)") from None
-    if name not in _REGISTRY:
+    """The builder of ``name`` (imported on first use)."""
+    if name not in METHODS:
         raise UsageError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
-    return _REGISTRY[name]
+    builder = METHODS[name]
+    if isinstance(builder, str):
+        module, attr = builder.split(":")
+        builder = getattr(importlib.import_module(module), attr)
+    return builder
 
 
 def available_methods() -> list[str]:
-    return sorted(set(_REGISTRY) | set(LAZY_METHODS))
+    return sorted(METHODS)
 
 
 def build_method(spec: MethodSpec) -> Method:
@@ -126,7 +125,6 @@ class RandomMethod:
         return RandomAgent(env, seed)
 
 
-@register_method("rand")
 def build_rand(spec: MethodSpec) -> Method:
     return RandomMethod()
 
@@ -155,9 +153,9 @@ class HAMethod:
     """The graph, the control config and the entity source, loaded once per process."""
 
     def __init__(self, spec: MethodSpec) -> None:
-        from .control import ControlConfig
+        from ..control import ControlConfig
+        from ..graph import load_graph
         from .entity_sources import make_entity_source
-        from .graph import load_graph
 
         path = spec.graph if spec.graph is not None else default_graph_dir(spec.env, spec.entities)
         if not Path(path).exists():
@@ -170,8 +168,8 @@ class HAMethod:
         self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
 
     def make_agent(self, env, seed: int) -> Agent:
-        from .control import HAPolicy
-        from .graph import check_for_env
+        from ..control import HAPolicy
+        from ..graph import check_for_env
 
         if not self._checked:  # against the env's own workspace, once
             check_for_env(self.graph, self.env, env.workspace_low, env.workspace_high, source=str(self.path))
@@ -179,6 +177,5 @@ class HAMethod:
         return HAAgent(HAPolicy(self.graph, self.control, seed=seed), self.source, env, seed)
 
 
-@register_method("ha")
 def build_ha(spec: MethodSpec) -> Method:
     return HAMethod(spec)

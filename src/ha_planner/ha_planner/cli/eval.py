@@ -76,7 +76,7 @@ def _options(args) -> dict:
     if args.method == "ha":  # --option KEY=JSON sets any ControlConfig field for ha
         from dataclasses import fields
 
-        from .control import ControlConfig
+        from ..control import ControlConfig
 
         known = {f.name for f in fields(ControlConfig)}
         bad = sorted(set(opts) - known)
@@ -106,9 +106,9 @@ def _sweep_specs(args, spec, out):
 def _sweep_graph(args, value: int, out):
     from ha_sim_bridge.dataset import OfflineDataset
 
-    from .build import GraphConfig, build_graph
-    from .entity_sources import dataset_chunks
-    from .graph import save_graph
+    from ..build import GraphConfig, build_graph
+    from ..eval.entity_sources import dataset_chunks
+    from ..graph import save_graph
 
     ds = OfflineDataset(args.data)
     clusters = value if args.sweep == "clusters" else None
@@ -124,9 +124,9 @@ def _run(args) -> int:
     import time
     from pathlib import Path
 
-    from .evaluation import EvalConfig, evaluate
-    from .methods import MethodSpec
-    from .report import write_results
+    from ..eval.harness import EvalConfig, evaluate
+    from ..eval.methods import MethodSpec
+    from ..eval.report import write_results
 
     out = Path(args.out)
     spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph, args.checkpoint,

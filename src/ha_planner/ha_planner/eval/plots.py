@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .graph import TransitionGraph
+from ..graph import TransitionGraph
+from .rows import method_label, row_extras
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["plot_success_vs_objects", "plot_sweep", "plot_graph", "plot_node_masks", "method_label", "row_extras"]
+__all__ = ["plot_success_vs_objects", "plot_sweep", "plot_graph", "plot_node_masks"]
 
 
 def _pyplot():
@@ -21,32 +22,6 @@ def _pyplot():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def row_extras(row: dict) -> dict:
-    """What sets a row apart beyond its method and entities, only where not the default: a control
-    ``preset`` other than the paper's, the harness's ``variant``, ``action_noise``, a ``horizon``
-    other than 2x."""
-    horizon = row.get("horizon", 2.0)
-    extras = {"preset": None if row.get("preset") in (None, "paper") else row["preset"],
-              "variant": row.get("variant") or None, "action_noise": row.get("action_noise") or None,
-              "horizon": None if horizon == 2.0 else horizon}
-    return {k: v for k, v in extras.items() if v is not None}
-
-
-def method_label(row: dict) -> str:
-    """A row's curve name: method, entities, preset and setting where they vary."""
-    extras = row_extras(row)
-    label = f"{row['method']} ({row['entities']})"
-    if "preset" in extras:
-        label += f" [{extras['preset']}]"
-    if "variant" in extras:
-        label += f" {{{extras['variant']}}}"
-    if "action_noise" in extras:
-        label += f" noise={extras['action_noise']}"
-    if "horizon" in extras:
-        label += f" horizon={extras['horizon']}x"
-    return label
 
 
 def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:

@@ -65,7 +65,7 @@ def _train(args) -> int:
     from ha_sim_bridge.dataset import OfflineDataset
     from ha_sim_bridge.envs import make_env
 
-    from .baselines.offline_rl import OfflineRLConfig, train
+    from ..baselines.offline_rl import OfflineRLConfig, train
 
     if args.steps < 1 or args.videos < 0 or args.threads < 1:
         raise UsageError("--steps and --threads must be >= 1 and --videos >= 0")
@@ -97,10 +97,10 @@ def _build_mgs(args) -> int:
 
     from ha_sim_bridge.dataset import OfflineDataset
 
-    from .baselines.mgs import build_mgs_graph, default_mgs_dir, ha_graph_checksum
-    from .entity_sources import dataset_chunks
-    from .graph import load_graph
-    from .methods import default_graph_dir
+    from ..baselines.mgs import build_mgs_graph, default_mgs_dir, ha_graph_checksum
+    from ..eval.entity_sources import dataset_chunks
+    from ..graph import load_graph
+    from ..shipped import default_graph_dir
 
     if args.entities == "dslate":
         import torch
@@ -134,7 +134,7 @@ def _build_mgs(args) -> int:
 def _report(args) -> int:
     import json
 
-    from .baselines.report import write_comparison
+    from ..baselines.report import write_comparison
 
     rows = []
     for path in args.results:

@@ -55,23 +55,25 @@ def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
 
 
 def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
-    """Reset with ``seed``, step the agent until the episode ends: fractional success and counts."""
-    noise = np.random.default_rng(seed ^ 0x5EED)
-    obs, info = env.reset(seed=seed)
-    agent.reset(obs, info)
-    done = bool(info["is_success"])
+    """Reset with ``seed``, step the agent until the episode ends: fractional success and counts.
+
+    The loop is :func:`ha_sim_bridge.episode.run_episode`; this counts the agent's action sources
+    (``agent.last.source`` where the agent keeps its last decision).
+    """
+    from ha_sim_bridge.episode import run_episode as run
+
     sources: dict[str, int] = {}
-    while not done:
+
+    def act(obs: dict, info: dict) -> np.ndarray:
         action = np.asarray(agent.act(obs, info), dtype=np.float32)
         last = getattr(agent, "last", None)
         if last is not None:
             sources[last.source] = sources.get(last.source, 0) + 1
-        if action_noise > 0:
-            action = action + noise.normal(0.0, action_noise, size=action.shape).astype(np.float32)
-        obs, _, terminated, truncated, info = env.step(action)
-        done = terminated or truncated
-    return {"fractional_success": float(info["fractional_success"]), "steps": int(info["steps"]),
-            "solved": bool(info["is_success"]), "sources": sources}
+        return action
+
+    result = run(env, act, seed, action_noise=action_noise, on_reset=agent.reset)
+    return {"fractional_success": float(result.fractional_success), "steps": int(result.steps),
+            "solved": result.solved, "sources": sources}
 
 
 # ---- worker processes ----------------------------------------------------------------------

@@ -21,7 +21,7 @@ import numpy as np
 
 from ha_msgs_py.entities import Entities
 
-from .build import TransitionChunk
+from ..build import TransitionChunk
 from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "make_entity_source",

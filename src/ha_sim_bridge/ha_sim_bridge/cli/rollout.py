@@ -1,4 +1,4 @@
-"""``ha run``: scripted episodes from ground truth (oracle) or random actions, with a GIF.
+"""``ha rollout``: scripted episodes from ground truth (oracle) or random actions, with a GIF.
 
 This checks the environments' rules, not any learning: ``--policy oracle`` must solve the
 complete setting of block-rearrange and tabletop-rearrange.
@@ -10,7 +10,7 @@ from pathlib import Path
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("run", help="run scripted (oracle) or random episodes and write a GIF",
+    p = subparsers.add_parser("rollout", help="roll out scripted (oracle) or random episodes and write a GIF",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", default="block-rearrange", help="block-rearrange | block-stack | tabletop-rearrange")
     p.add_argument("--policy", choices=("oracle", "random"), default="oracle")
@@ -26,8 +26,8 @@ def register(subparsers) -> None:
 def _run(args) -> int:
     import numpy as np
 
-    from .envs import make_env
-    from .episode import run_episode, write_gif
+    from ..envs import make_env
+    from ..episode import run_episode, write_gif
 
     env = make_env(args.env, num_objects=args.objects, setting=args.setting,
                    horizon_factor=args.horizon_factor)

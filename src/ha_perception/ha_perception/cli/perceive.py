@@ -1,0 +1,50 @@
+"""``ha perceive``: draw dSLATE slot masks over an image.
+
+Heavy imports (torch) stay inside the run function so that ``ha --help`` starts fast.
+"""
+from __future__ import annotations
+
+import argparse
+
+from ha_msgs_py.errors import UsageError
+
+from . import ENVS
+
+__all__ = ["register"]
+
+
+def register(subparsers) -> None:
+    """Add ``perceive`` to the ``ha`` command."""
+    q = subparsers.add_parser("perceive", help="draw dSLATE slot masks over an image")
+    q.add_argument("--checkpoint", help="checkpoint directory or file (default: the one shipped for --env)")
+    q.add_argument("--env", choices=ENVS, help="use the shipped checkpoint of this env")
+    q.add_argument("--image", required=True, help="input image (PNG/JPEG, RGB)")
+    q.add_argument("--out", required=True, help="output PNG")
+    q.add_argument("--slots", type=int, help="number of slots K (default: the training K)")
+    q.add_argument("--iterations", type=int, help="slot-attention iterations (default: 7)")
+    q.add_argument("--scale", type=int, default=4, help="pixel magnification of the output")
+    q.add_argument("--device", default="auto", help="auto | cpu | cuda | cuda:N")
+    q.set_defaults(func=run_perceive)
+
+
+def run_perceive(args: argparse.Namespace) -> int:
+    import imageio.v3 as iio
+
+    from ..api import Perception, default_checkpoint
+    from ..render import mask_panel
+
+    if not args.checkpoint and not args.env:
+        raise UsageError("give --checkpoint or --env")
+    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env), args.device)
+    try:
+        image = iio.imread(args.image)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"cannot read image {args.image}: {exc}") from None
+    if image.ndim == 2:
+        image = image[..., None].repeat(3, -1)
+    image = image[..., :3].astype("uint8")
+    entities = perception.encode(image[None], num_slots=args.slots, iterations=args.iterations)
+    iio.imwrite(args.out, mask_panel(image, entities.attn[0], args.scale))
+    print(f"{args.out}: {entities.num_slots} slots, masks per slot (tokens) "
+          + " ".join(f"{m:.1f}" for m in entities.mass()[0]))
+    return 0

@@ -1,1 +1,0 @@
-"""ROS 2 glue of the planner package: launching node processes and driving whole episodes."""
