@@ -14,7 +14,7 @@ from .device import autocast_dtype, resolve_device, to_cpu
 from .evaluate import evaluate
 from .model import DSlate
 from .runlog import RunLog
-from .train import TrainConfig, lr_factor
+from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
 from ha_msgs_py.errors import OperationError, UsageError
 
