@@ -33,11 +33,11 @@ from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import Image, PointCloud2, PointField
-from std_msgs.msg import String
 
 from .entities import Entities, EntitiesError
+from .entities_info import EntitiesInfo, entities_info_to_msg, msg_to_entities_info
 from .topics import CAMERA_FRAME, TABLE_FRAME
-from .errors import HAError, UsageError
+from .errors import CodecError, UsageError
 
 __all__ = [
     "CodecError", "EntitiesInfo", "EpisodeStatus", "action_from_json", "entities_info_to_msg",
@@ -48,10 +48,6 @@ __all__ = [
 
 _ENTITY_FIELDS = ("z", "s", "attn")
 _STATUS_NAME = "ha/episode"
-
-
-class CodecError(HAError, ValueError):
-    """A message cannot be decoded into (or encoded from) HA's numpy types."""
 
 
 # ---- stamps ---------------------------------------------------------------------------------
@@ -209,53 +205,6 @@ def action_from_json(text: str) -> tuple[np.ndarray, dict]:
     if a.shape != (6,) or not np.all(np.isfinite(a)):
         raise CodecError(f"select-action answer has a bad action {a.tolist()}")
     return a.astype(np.float32), body
-
-
-# ---- where slot states come from --------------------------------------------------------------
-@dataclass(frozen=True)
-class EntitiesInfo:
-    """Which source makes the slot states on the entity topics, and their widths.
-
-    ``source`` is ``oracle`` (ground truth, from the sim bridge) or ``dslate`` (the perception
-    node); ``checkpoint`` names the dSLATE weights (a short SHA-256 of the file, empty for the
-    oracle) and ``checkpoint_path`` where they were loaded from. A planner compares these with
-    its graph before it plans on a pair.
-    """
-
-    source: str
-    z_dim: int
-    s_dim: int
-    num_tokens: int
-    checkpoint: str = ""
-    checkpoint_path: str = ""
-
-    def __post_init__(self) -> None:
-        if self.source not in ("oracle", "dslate"):
-            raise CodecError(f"entities source must be oracle or dslate, got {self.source!r}")
-        if min(self.z_dim, self.s_dim, self.num_tokens) < 1:
-            raise CodecError(f"entity widths must be >= 1, got {self.z_dim}, {self.s_dim}, {self.num_tokens}")
-
-    def mismatch(self, entities: Entities) -> str | None:
-        """Why ``entities`` cannot come from this source (None when their widths agree)."""
-        got = (entities.z.shape[-1], entities.s.shape[-1], entities.attn.shape[-1])
-        want = (self.z_dim, self.s_dim, self.num_tokens)
-        if got != want:
-            return f"slot states have (Dz, Ds, N) = {got}, but {self.source} announced {want}"
-        return None
-
-
-def entities_info_to_msg(info: EntitiesInfo) -> String:
-    return String(data=json.dumps(asdict(info), sort_keys=True))
-
-
-def msg_to_entities_info(msg: String) -> EntitiesInfo:
-    try:
-        body = json.loads(msg.data)
-        if not isinstance(body, dict):
-            raise TypeError("not a JSON object")
-        return EntitiesInfo(**{f.name: body[f.name] for f in fields(EntitiesInfo) if f.name in body})
-    except (ValueError, TypeError) as exc:  # CodecError is a ValueError
-        raise CodecError(f"entities info is not an EntitiesInfo JSON: {exc}") from None
 
 
 # ---- episode status -------------------------------------------------------------------------

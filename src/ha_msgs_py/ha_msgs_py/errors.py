@@ -8,7 +8,7 @@ own complaints) surface with its traceback. Each keeps the builtin base it alway
 """
 from __future__ import annotations
 
-__all__ = ["HAError", "UsageError", "OperationError"]
+__all__ = ["HAError", "UsageError", "OperationError", "CodecError"]
 
 
 class HAError(Exception):
@@ -21,3 +21,7 @@ class UsageError(HAError, ValueError):
 
 class OperationError(HAError, RuntimeError):
     """An operation that cannot proceed (a missing library, a failed start, a timeout)."""
+
+
+class CodecError(HAError, ValueError):
+    """A message cannot be decoded into (or encoded from) HA's numpy types (:mod:`ha_msgs_py.codecs`)."""

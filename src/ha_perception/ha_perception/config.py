@@ -22,7 +22,8 @@ from .dvae import DVAEConfig
 from .dynamics import DynamicsConfig
 from .mixture import MixtureDecoderConfig
 from .slot_attention import SlotAttentionConfig
-from .spatial import STATE_DIM, RelativeDecoderConfig, SpatialConfig
+from .relative_decoder import RelativeDecoderConfig
+from .spatial import STATE_DIM, SpatialConfig
 from ha_msgs_py.errors import HAError
 
 __all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict", "model_config_from_dict",

@@ -23,64 +23,23 @@ identity term (``identity_weight``, :meth:`DSlate.identity_loss`) trains z for A
 """
 from __future__ import annotations
 
-import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from .config import ModelConfig
 from .decoder import TokenEmbedding, TransformerDecoder
 from .dvae import DVAE
 from .dynamics import Dynamics
-from .mixture import MixtureDecoder, SoftPosition
+from .encoder import ConvEncoder, prepare_images
+from .identity import identity_loss
+from .mixture import MixtureDecoder
 from .slot_attention import SlotAttention
-from .spatial import (RelativeDecoder, SpatialSlotAttention, empty_slots, estimate_background, foreground,
+from .relative_decoder import RelativeDecoder
+from .spatial import (SpatialSlotAttention, empty_slots, estimate_background, foreground,
                       identity_nce, pair_slots, position_to_state, state_to_position, track_loss)
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["DSlate", "ConvEncoder", "prepare_images"]
-
-
-def prepare_images(images: torch.Tensor, size: int) -> torch.Tensor:
-    """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at side ``size``.
-
-    An integer downscale averages whole pixel blocks, so that object edges stay where the camera
-    put them (a wider antialiasing kernel smears them over the next token).
-    """
-    lead = images.shape[:-3]
-    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
-    s = int(size)
-    if x.shape[-2:] != (s, s):
-        exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
-        x = (F.interpolate(x, size=(s, s), mode="area") if exact else
-             F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
-    return x.reshape(*lead, 3, s, s)
-
-
-class ConvEncoder(nn.Module):
-    """Convs of side ``conv_kernel``: one at full resolution, one stride-2 conv per halving down to
-    the token grid, then ``conv_layers`` more on the grid (the slot-attention autoencoder's CNN,
-    made small). With ``position`` a soft position embedding is added to the features; spatial
-    slots go without it, so that no feature tells where it is (the slot vector stays
-    position-invariant)."""
-
-    def __init__(self, cfg: ModelConfig, channels: int = 3, position: bool = True) -> None:
-        super().__init__()
-        h, kern = cfg.conv_hidden, cfg.conv_kernel
-        pad = kern // 2
-        layers: list[nn.Module] = [nn.Conv2d(channels, h, kern, padding=pad), nn.ReLU()]
-        for _ in range(cfg.patch.bit_length() - 1):  # log2(patch) halvings
-            layers += [nn.Conv2d(h, h, kern, stride=2, padding=pad), nn.ReLU()]
-        for _ in range(cfg.conv_layers):
-            layers += [nn.Conv2d(h, h, kern, padding=pad), nn.ReLU()]
-        layers.append(nn.Conv2d(h, cfg.token_dim, 1))
-        self.net = nn.Sequential(*layers)
-        self.pos = SoftPosition(cfg.grid, cfg.token_dim) if position else None
-
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """images [M, C, S, S] -> features [M, N, E]."""
-        out = self.net(images).flatten(2).transpose(1, 2)
-        return out if self.pos is None else out + self.pos()
 
 
 class DSlate(nn.Module):
@@ -315,29 +274,10 @@ class DSlate(nn.Module):
 
     def identity_loss(self, last_inputs: torch.Tensor, first_slots: torch.Tensor,
                       last_attn: torch.Tensor, temperature: float = 0.1) -> torch.Tensor:
-        """Alg. 2's align, trained: z from fresh slots on the last frame must name frame 0's objects.
-
-        The filter keeps slot k on one object along the video, so it says which object each
-        slot of an independent encoding of the last frame is (Hungarian on attention overlap
-        with the filter's last-frame slots). Objects have moved since frame 0, so a softmax over
-        -||z_i - z_j^0||² / temperature toward the filter's slot j (InfoNCE over the K slots)
-        pushes z to carry what stays the same: the identity that current-to-goal alignment needs.
-        The temperature matters: z of distinct objects lie ~0.35 apart, so -d² alone gives
-        near-uniform logits (the loss then stayed at chance in a 20-minute run).
-        last_inputs [B, N, E], first_slots [B, K, D], last_attn [B, K, N] -> scalar.
-        """
-        from scipy.optimize import linear_sum_assignment
-
-        b, k = first_slots.shape[:2]
-        dz = self.cfg.slots.z_dim
-        fresh, attn = self.slot_attention(last_inputs, self.slot_attention.initial_slots(b, k).to(last_inputs))
-        with torch.no_grad():
-            overlap = torch.einsum("bkn,bjn->bkj", attn, last_attn).float().cpu().numpy()
-        target = torch.as_tensor(np.stack([linear_sum_assignment(-o)[1] for o in overlap]),
-                                 device=last_inputs.device)  # [B, K]: fresh slot i is the filter's slot target[i]
-        with torch.autocast(device_type=last_inputs.device.type, enabled=False):
-            d = torch.cdist(fresh[..., :dz].float(), first_slots[..., :dz].float()) ** 2  # [B, K, K]
-            return F.cross_entropy(-d.flatten(0, 1) / temperature, target.flatten())
+        """Alg. 2's align, trained (:func:`ha_perception.identity.identity_loss`): z from fresh slots on the
+        last frame must name frame 0's objects. last_inputs [B, N, E], first_slots [B, K, D], last_attn [B, K, N]."""
+        return identity_loss(self.slot_attention, self.cfg.slots.z_dim, last_inputs, first_slots, last_attn,
+                             temperature)
 
     def param_groups(self, lr: float, dvae_lr: float) -> list[dict]:
         """Adam groups: the dVAE at its own lr without warmup (Table 5), the rest at ``lr``."""

@@ -37,13 +37,17 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from torch import nn
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["SpatialConfig", "SpatialSlotAttention", "RelativeDecoder", "RelativeDecoderConfig", "pair_slots",
-           "track_loss", "identity_nce", "estimate_background", "foreground",
-           "seed_slots", "empty_slots", "grid_coords", "position_to_state", "state_to_position", "STATE_DIM", "measure_object_mass"]
+from .spatial_objectives import identity_nce, pair_slots, track_loss
+from .spatial_seeds import (EMPTY_POSITION, EMPTY_SIGMA, MIN_SEED_TOKENS, empty_slots, estimate_background, foreground,
+                            measure_object_mass, seed_slots)
+
+__all__ = ["SpatialConfig", "SpatialSlotAttention", "pair_slots",
+           "track_loss", "identity_nce", "estimate_background", "foreground", "seed_slots", "empty_slots",
+           "grid_coords", "position_to_state", "state_to_position", "STATE_DIM", "measure_object_mass",
+           "EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "REL_RANGE"]
 
 STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 
@@ -74,20 +78,6 @@ class SpatialConfig:
             raise UsageError("SpatialConfig: object_mass >= 0, split_min > 0 and rel_hidden >= 0 are needed")
 
 
-@dataclass(frozen=True)
-class RelativeDecoderConfig:
-    """:class:`RelativeDecoder`: ``layers`` hidden layers of width ``hidden`` per token."""
-
-    hidden: int = 64
-    layers: int = 2
-    kind: str = "relative"
-
-
-def empty_slots(sigma: torch.Tensor) -> torch.Tensor:
-    """Which slots are empty (seeded without an object): sigma [..., K, 2] -> [..., K] bool."""
-    return sigma[..., 0] < 10 * EMPTY_SIGMA
-
-
 def grid_coords(grid: int) -> torch.Tensor:
     """Token centres in [0, 1]^2 as (x, y), raster order: [G * G, 2]."""
     c = (torch.arange(grid, dtype=torch.float32) + 0.5) / grid
@@ -105,111 +95,7 @@ def state_to_position(s: torch.Tensor) -> torch.Tensor:
     return (0.5 * (s[..., :2] + 1.0 - s[..., 2:4])).clamp(0.0, 1.0)
 
 
-def estimate_background(frames: torch.Tensor) -> torch.Tensor:
-    """Per-pixel median of frames [F, C, S, S] -> [C, S, S] (the empty scene).
-
-    Each pixel shows the background in most frames (objects cover a few percent of the image and
-    move between episodes), so the median recovers the empty scene without rendering it.
-    """
-    if frames.ndim != 4 or len(frames) == 0:
-        raise UsageError(f"background estimation needs frames [F, C, S, S], got {tuple(frames.shape)}")
-    return frames.median(dim=0).values
-
-
-def foreground(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int) -> torch.Tensor:
-    """Share of foreground pixels per token: x [M, 3, S, S], background [3, S, S] -> [M, N] in [0, 1]."""
-    diff = (x - background).abs().sum(1, keepdim=True)  # [M, 1, S, S]
-    fg = (diff > threshold).float()
-    if patch > 1:
-        fg = F.avg_pool2d(fg, patch)
-    return fg.flatten(1)
-
-
-def measure_object_mass(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int,
-                        num_objects: int) -> float:
-    """Foreground tokens per object over frames x [F, 3, S, S] that all show ``num_objects`` objects."""
-    return float(foreground(x, background, threshold, patch).sum(-1).mean()) / max(int(num_objects), 1)
-
-
 REL_RANGE = 8.0  #: slot-relative coordinates are clamped to +-this many spreads
-MIN_SEED_TOKENS = 1.0  #: a blob is never split into parts of fewer foreground tokens than this
-
-#: where a seed without an object goes: off the image, so that its Gaussian prior reaches no token
-EMPTY_POSITION = -1.0
-EMPTY_SIGMA = 1e-6
-
-
-@torch.no_grad()
-def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: int,
-               sigma_min: float, sigma_max: float, min_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N, 2].
-
-    Per image: the connected components of the foreground tokens (fg > 1/2) are the candidate
-    objects. Each gets one seed; seeds left over go, one at a time, to the component with the
-    most foreground per seed (a stack of three blocks gets three) while every seed of it keeps
-    at least ``min_mass`` tokens, and ``steps`` Lloyd steps of a foreground-weighted k-means
-    inside a component place its seeds (initialised at quantiles along its principal axis, so a
-    stack is cut across). With more components than seeds the heaviest are kept. Seeds left
-    over after that (an image with fewer objects than seeds, such as a partial goal) are empty
-    slots: off the image with a vanishing spread, so that they attend to nothing.
-    """
-    from scipy import ndimage
-
-    m, n = fg.shape
-    k = int(num_objects)
-    g = int(round(n ** 0.5))
-    w_all = fg.detach().float().cpu().numpy()
-    xy = coords.cpu().numpy()
-    p = np.full((m, k, 2), EMPTY_POSITION, np.float32)
-    sigma = np.full((m, k, 2), EMPTY_SIGMA, np.float32)
-    for i in range(m):
-        w = w_all[i]
-        labels, count = ndimage.label((w > 0.5).reshape(g, g), structure=np.ones((3, 3)))
-        labels = labels.ravel()
-        comps = [np.flatnonzero(labels == c) for c in range(1, count + 1)]
-        mass = np.array([w[c].sum() for c in comps])
-        keep = np.argsort(-mass, kind="stable")[:k]
-        comps, mass = [comps[j] for j in keep], mass[keep]
-        seeds = np.ones(len(comps), dtype=int)
-        for _ in range(k - len(comps) if comps else 0):
-            best = int(np.argmax(mass / seeds))
-            if mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS) or seeds[best] >= len(comps[best]):
-                break  # no blob holds another object: the rest stay empty
-            seeds[best] += 1
-        slot = 0
-        for tokens, count_c in zip(comps, seeds):
-            cp, cs = _split(xy[tokens], w[tokens], int(count_c), steps)
-            p[i, slot:slot + count_c], sigma[i, slot:slot + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
-            slot += count_c
-    return torch.from_numpy(p).to(coords), torch.from_numpy(sigma).to(coords)
-
-
-def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """k seeds inside one component: weighted k-means from quantiles along the principal axis."""
-    mean = (w[:, None] * xy).sum(0) / w.sum()
-    if k == 1:
-        var = (w[:, None] * (xy - mean) ** 2).sum(0) / w.sum()
-        return mean[None], np.sqrt(var)[None]
-    centred = xy - mean
-    cov = (w[:, None, None] * centred[:, :, None] * centred[:, None, :]).sum(0) / w.sum()
-    axis = np.linalg.eigh(cov)[1][:, -1]
-    proj = centred @ axis
-    order = np.argsort(proj, kind="stable")
-    cum = np.cumsum(w[order]) / w.sum()
-    centres = np.stack([xy[order[min(np.searchsorted(cum, (j + 0.5) / k), len(order) - 1)]] for j in range(k)])
-    for _ in range(steps):
-        assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
-        for j in range(k):
-            mine = assign == j
-            if mine.any():
-                centres[j] = (w[mine, None] * xy[mine]).sum(0) / w[mine].sum()
-    assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
-    spread = np.zeros((k, 2))
-    for j in range(k):
-        mine = assign == j
-        if mine.any():
-            spread[j] = np.sqrt((w[mine, None] * (xy[mine] - centres[j]) ** 2).sum(0) / w[mine].sum())
-    return centres, spread
 
 
 class SpatialSlotAttention(nn.Module):
@@ -345,117 +231,3 @@ class SpatialSlotAttention(nn.Module):
         keep = torch.zeros(1, num_slots, 1, dtype=torch.bool, device=u.device)
         keep[:, -1] = True  # the background slot has no position
         return u, torch.where(keep, p, p_new), torch.where(keep, sigma, sigma_new), attn
-
-
-class RelativeDecoder(nn.Module):
-    """Spatial-broadcast decoder in slot-relative coordinates, mixed through slot attention's masks.
-
-    Each object slot decodes, at every token, its P x P RGB patch from ``proj(u) + pos((x - p) /
-    sigma)``; the background slot's RGB is the median background. The mixture weights are slot
-    attention's masks, so the reconstruction trains them directly (the E-step of the mixture).
-    With P > 1 each slot also decodes P x P alpha logits, and the weights become
-    softmax_k(log attn_k + alpha_k): attention says which slot owns a token, the decoder shapes
-    the mask inside it. Loss: squared error summed per image.
-    """
-
-    def __init__(self, slot_dim: int, hidden: int, layers: int, grid: int, patch: int, channels: int = 3) -> None:
-        super().__init__()
-        self.grid, self.patch, self.channels = grid, patch, channels
-        self.out_dim, self.alpha_dim = patch * patch * channels, (patch * patch if patch > 1 else 0)
-        self.slot_proj = nn.Linear(slot_dim, hidden)
-        self.pos = nn.Linear(2, hidden)
-        body: list[nn.Module] = []
-        for _ in range(layers):
-            body += [nn.ReLU(), nn.Linear(hidden, hidden)]
-        body += [nn.ReLU(), nn.Linear(hidden, self.out_dim + self.alpha_dim)]
-        self.net = nn.Sequential(*body)
-        self.background_alpha = nn.Parameter(torch.zeros(1))
-        self.register_buffer("coords", grid_coords(grid), persistent=False)
-
-    def forward(self, u, p, sigma, attn, background):
-        """-> (values [B, K, N, P*P*C], log-masks [B, K, N, P*P]); background [3, G*P, G*P]."""
-        b, k, _ = u.shape
-        obj = slice(0, k - 1)
-        # farther than a few spreads the coordinates say nothing (and an empty slot's are huge)
-        rel = ((self.coords[None, None] - p[:, obj, None]) / sigma[:, obj, None]).clamp(-REL_RANGE, REL_RANGE)
-        out = self.net(self.slot_proj(u[:, obj]).unsqueeze(2) + self.pos(rel))
-        values, alpha = out.split([self.out_dim, self.alpha_dim], dim=-1)
-        values = torch.sigmoid(values)
-        g, pp, c = self.grid, self.patch, self.channels
-        bg = background.reshape(c, g, pp, g, pp).permute(1, 3, 2, 4, 0).reshape(1, 1, g * g, pp * pp * c)
-        values = torch.cat([values, bg.expand(b, 1, -1, -1)], 1)
-        log_attn = attn.clamp_min(1e-6).log().unsqueeze(-1)  # [B, K, N, 1]
-        if not self.alpha_dim:
-            return values, log_attn - log_attn.logsumexp(1, keepdim=True)
-        alpha = torch.cat([alpha, self.background_alpha.expand(b, 1, g * g, pp * pp)], 1)
-        return values, (alpha + log_attn).log_softmax(dim=1)
-
-    def reconstruct(self, u, p, sigma, attn, background):
-        """(image [B, C, S, S], masks [B, K, S, S])."""
-        values, log_masks = self(u, p, sigma, attn, background)
-        masks = log_masks.exp()
-        b, k, n, _ = values.shape
-        pp, g, c = self.patch, self.grid, self.channels
-        masks = masks.expand(b, k, n, pp * pp)
-        mixed = (values.view(b, k, n, pp * pp, c) * masks.unsqueeze(-1)).sum(1)
-        image = mixed.view(b, g, g, pp, pp, c).permute(0, 5, 1, 3, 2, 4).reshape(b, c, g * pp, g * pp)
-        full = masks.reshape(b, k, g, g, pp, pp).permute(0, 1, 2, 4, 3, 5).reshape(b, k, g * pp, g * pp)
-        return image, full
-
-    def loss(self, target, u, p, sigma, attn, background) -> torch.Tensor:
-        image, _ = self.reconstruct(u, p, sigma, attn, background)
-        return ((image - target) ** 2).sum(dim=(1, 2, 3)).mean()
-
-
-@torch.no_grad()
-def pair_slots(attn_t: torch.Tensor, attn_next: torch.Tensor, valid_t: torch.Tensor | None = None,
-               valid_next: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-    """Which slot of the next frame is slot k of this one: attn_t, attn_next [..., K, N] -> [..., K].
-
-    Hungarian matching on attention overlap. Between two frames of the dataset exactly one object
-    moved, so the overlap pairs every other object with itself, and the one pair left over is the
-    moved object before and after: the free signal the track and identity terms learn from.
-    Slots outside ``valid_t`` / ``valid_next`` [..., K] (empty slots) are matched last, and the
-    second result says which pairs join two valid slots.
-    """
-    from scipy.optimize import linear_sum_assignment
-
-    lead, k = attn_t.shape[:-2], attn_t.shape[-2]
-    vt = torch.ones(attn_t.shape[:-1], dtype=torch.bool, device=attn_t.device) if valid_t is None else valid_t
-    vn = torch.ones(attn_next.shape[:-1], dtype=torch.bool, device=attn_t.device) if valid_next is None else valid_next
-    overlap = torch.einsum("...kn,...jn->...kj", attn_t, attn_next).float()
-    overlap = torch.where(vt[..., :, None] & vn[..., None, :], overlap, torch.full_like(overlap, -1e6))
-    overlap = overlap.cpu().numpy().reshape(-1, k, k)
-    match = np.stack([linear_sum_assignment(-o)[1] for o in overlap]) if len(overlap) else np.zeros((0, k), int)
-    match = torch.as_tensor(match.reshape(*lead, k), device=attn_t.device)
-    return match, vt & torch.gather(vn, -1, match)
-
-
-def _masked_mean(x: torch.Tensor, valid: torch.Tensor | None) -> torch.Tensor:
-    """Mean of x over the ``valid`` entries (all where None; 0 when none is valid)."""
-    if valid is None:
-        return x.mean()
-    v = valid.to(x)
-    return (x * v).sum() / v.sum().clamp_min(1)
-
-
-def track_loss(prior_s: torch.Tensor, next_s: torch.Tensor, match: torch.Tensor,
-               valid: torch.Tensor | None = None) -> torch.Tensor:
-    """Squared error of predicted states prior_s [..., K, Ds] against the paired slots' next_s [..., K, Ds]
-    (mean over the ``valid`` pairs)."""
-    target = torch.gather(next_s, -2, match[..., None].expand(*match.shape, next_s.shape[-1]))
-    return _masked_mean(((prior_s - target.detach()) ** 2).sum(-1), valid)
-
-
-def identity_nce(z_t: torch.Tensor, z_next: torch.Tensor, match: torch.Tensor, temperature: float,
-                 valid: torch.Tensor | None = None, valid_next: torch.Tensor | None = None) -> torch.Tensor:
-    """InfoNCE: slot k's z [..., K, Dz] must be nearest (Euclidean, Alg. 2's align cost) to its
-    paired slot's z in the next frame among that frame's K slots; mean cross-entropy over the
-    ``valid`` pairs, with the next frame's empty slots (outside ``valid_next``) no candidates."""
-    k = z_t.shape[-2]
-    d = torch.cdist(z_t.reshape(-1, k, z_t.shape[-1]), z_next.reshape(-1, k, z_next.shape[-1])) ** 2
-    logits = -d / temperature
-    if valid_next is not None:
-        logits = logits.masked_fill(~valid_next.reshape(-1, 1, k), -1e9)
-    ce = F.cross_entropy(logits.reshape(-1, k), match.reshape(-1), reduction="none")
-    return _masked_mean(ce, None if valid is None else valid.reshape(-1))

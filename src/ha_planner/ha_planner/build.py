@@ -27,6 +27,7 @@ from ha_msgs_py.entities import Entities
 
 from .action_model import fit_node_maps
 from .graph import TransitionGraph
+from .grouped import group_mean, group_quantile
 from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distance
 from .preconditions import PreconditionCounts
 from ha_msgs_py.errors import UsageError
@@ -154,25 +155,6 @@ def create_edge(src: np.ndarray, dst: np.ndarray, actions: np.ndarray, num_nodes
             "edge_action_mean": (sums / count[:, None]).astype(np.float32), "edge_count": count}
 
 
-def _group_quantile(labels: np.ndarray, values: np.ndarray, m: int, q: float) -> np.ndarray:
-    """The q-quantile (nearest rank, rounded up) of ``values`` within each label: [m] (0 if empty)."""
-    order = np.lexsort((values, labels))
-    sl, sv = labels[order], values[order]
-    starts = np.searchsorted(sl, np.arange(m), "left")
-    n = np.searchsorted(sl, np.arange(m), "right") - starts
-    pos = starts + np.ceil(q * np.maximum(n - 1, 0)).astype(np.int64)
-    return np.where(n > 0, sv[np.minimum(pos, max(len(sv) - 1, 0))] if len(sv) else 0.0, 0.0)
-
-
-def _group_mean(labels: np.ndarray, values: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-label sums of rows and counts: labels [P], values [P, F] -> (sums [m, F], counts [m])."""
-    from scipy.sparse import csr_matrix
-
-    onehot = csr_matrix((np.ones(len(labels), np.float32), (labels, np.arange(len(labels)))),
-                        shape=(m, len(labels)))
-    return np.asarray(onehot @ np.asarray(values, np.float32), np.float64), np.bincount(labels, minlength=m)
-
-
 def _flat(chunk: TransitionChunk, rep: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """A chunk's transitions: (s_t, s_t+1 [P, K, D], attn_t+1 [P, K, N], actions [P, A])."""
     st = chunk.entities.state(rep)
@@ -256,11 +238,11 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
     nodes, dist = bind(states, centroids, config.metrics[2])
     src, dst = nodes[:p], nodes[p:]
     edges = create_edge(src, dst, iso["actions"], m)
-    pick, n_src = _group_mean(src, iso["actions"][:, :3], m)
-    place, n_dst = _group_mean(dst, iso["actions"][:, :3] + iso["actions"][:, 3:], m)
+    pick, n_src = group_mean(src, iso["actions"][:, :3], m)
+    place, n_dst = group_mean(dst, iso["actions"][:, :3] + iso["actions"][:, 3:], m)
     masks = states if config.representation == "attn" else np.concatenate([iso["attn0"], iso["attn1"]])
-    attn_sum, n_all = _group_mean(nodes, masks, m)
-    radius = _group_quantile(nodes, dist, m, config.radius_quantile)
+    attn_sum, n_all = group_mean(nodes, masks, m)
+    radius = group_quantile(nodes, dist, m, config.radius_quantile)
     counts = _context_pass(chunks(), iso, dst, centroids, radius, config)
     rng = np.random.default_rng(config.seed)
     sample = rng.choice(len(states), size=min(config.sample_size, len(states)), replace=False)

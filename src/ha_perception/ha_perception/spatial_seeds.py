@@ -1,0 +1,122 @@
+"""Where the spatial slots start (the ``cpu`` filter's object prior, :mod:`.spatial`): the median
+background, the foreground it marks, and one seed per foreground blob (empty seeds off the image)."""
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from ha_msgs_py.errors import UsageError
+
+__all__ = ["EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "empty_slots", "estimate_background", "foreground",
+           "measure_object_mass", "seed_slots"]
+
+MIN_SEED_TOKENS = 1.0  #: a blob is never split into parts of fewer foreground tokens than this
+
+#: where a seed without an object goes: off the image, so that its Gaussian prior reaches no token
+EMPTY_POSITION = -1.0
+EMPTY_SIGMA = 1e-6
+
+
+@torch.no_grad()
+def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: int,
+               sigma_min: float, sigma_max: float, min_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N, 2].
+
+    Per image: the connected components of the foreground tokens (fg > 1/2) are the candidate
+    objects. Each gets one seed; seeds left over go, one at a time, to the component with the
+    most foreground per seed (a stack of three blocks gets three) while every seed of it keeps
+    at least ``min_mass`` tokens, and ``steps`` Lloyd steps of a foreground-weighted k-means
+    inside a component place its seeds (initialised at quantiles along its principal axis, so a
+    stack is cut across). With more components than seeds the heaviest are kept. Seeds left
+    over after that (an image with fewer objects than seeds, such as a partial goal) are empty
+    slots: off the image with a vanishing spread, so that they attend to nothing.
+    """
+    from scipy import ndimage
+
+    m, n = fg.shape
+    k = int(num_objects)
+    g = int(round(n ** 0.5))
+    w_all = fg.detach().float().cpu().numpy()
+    xy = coords.cpu().numpy()
+    p = np.full((m, k, 2), EMPTY_POSITION, np.float32)
+    sigma = np.full((m, k, 2), EMPTY_SIGMA, np.float32)
+    for i in range(m):
+        w = w_all[i]
+        labels, count = ndimage.label((w > 0.5).reshape(g, g), structure=np.ones((3, 3)))
+        labels = labels.ravel()
+        comps = [np.flatnonzero(labels == c) for c in range(1, count + 1)]
+        mass = np.array([w[c].sum() for c in comps])
+        keep = np.argsort(-mass, kind="stable")[:k]
+        comps, mass = [comps[j] for j in keep], mass[keep]
+        seeds = np.ones(len(comps), dtype=int)
+        for _ in range(k - len(comps) if comps else 0):
+            best = int(np.argmax(mass / seeds))
+            if mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS) or seeds[best] >= len(comps[best]):
+                break  # no blob holds another object: the rest stay empty
+            seeds[best] += 1
+        slot = 0
+        for tokens, count_c in zip(comps, seeds):
+            cp, cs = _split(xy[tokens], w[tokens], int(count_c), steps)
+            p[i, slot:slot + count_c], sigma[i, slot:slot + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
+            slot += count_c
+    return torch.from_numpy(p).to(coords), torch.from_numpy(sigma).to(coords)
+
+
+def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """k seeds inside one component: weighted k-means from quantiles along the principal axis."""
+    mean = (w[:, None] * xy).sum(0) / w.sum()
+    if k == 1:
+        var = (w[:, None] * (xy - mean) ** 2).sum(0) / w.sum()
+        return mean[None], np.sqrt(var)[None]
+    centred = xy - mean
+    cov = (w[:, None, None] * centred[:, :, None] * centred[:, None, :]).sum(0) / w.sum()
+    axis = np.linalg.eigh(cov)[1][:, -1]
+    proj = centred @ axis
+    order = np.argsort(proj, kind="stable")
+    cum = np.cumsum(w[order]) / w.sum()
+    centres = np.stack([xy[order[min(np.searchsorted(cum, (j + 0.5) / k), len(order) - 1)]] for j in range(k)])
+    for _ in range(steps):
+        assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
+        for j in range(k):
+            mine = assign == j
+            if mine.any():
+                centres[j] = (w[mine, None] * xy[mine]).sum(0) / w[mine].sum()
+    assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
+    spread = np.zeros((k, 2))
+    for j in range(k):
+        mine = assign == j
+        if mine.any():
+            spread[j] = np.sqrt((w[mine, None] * (xy[mine] - centres[j]) ** 2).sum(0) / w[mine].sum())
+    return centres, spread
+
+
+def empty_slots(sigma: torch.Tensor) -> torch.Tensor:
+    """Which slots are empty (seeded without an object): sigma [..., K, 2] -> [..., K] bool."""
+    return sigma[..., 0] < 10 * EMPTY_SIGMA
+
+
+def estimate_background(frames: torch.Tensor) -> torch.Tensor:
+    """Per-pixel median of frames [F, C, S, S] -> [C, S, S] (the empty scene).
+
+    Each pixel shows the background in most frames (objects cover a few percent of the image and
+    move between episodes), so the median recovers the empty scene without rendering it.
+    """
+    if frames.ndim != 4 or len(frames) == 0:
+        raise UsageError(f"background estimation needs frames [F, C, S, S], got {tuple(frames.shape)}")
+    return frames.median(dim=0).values
+
+
+def foreground(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int) -> torch.Tensor:
+    """Share of foreground pixels per token: x [M, 3, S, S], background [3, S, S] -> [M, N] in [0, 1]."""
+    diff = (x - background).abs().sum(1, keepdim=True)  # [M, 1, S, S]
+    fg = (diff > threshold).float()
+    if patch > 1:
+        fg = F.avg_pool2d(fg, patch)
+    return fg.flatten(1)
+
+
+def measure_object_mass(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int,
+                        num_objects: int) -> float:
+    """Foreground tokens per object over frames x [F, 3, S, S] that all show ``num_objects`` objects."""
+    return float(foreground(x, background, threshold, patch).sum(-1).mean()) / max(int(num_objects), 1)
