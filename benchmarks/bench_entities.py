@@ -8,8 +8,8 @@ For the checkpoint (default: the one shipped for the env), on held-out data the 
 
 * FG-ARI (pixels), isolate accuracy (Alg. 1, attn state) and align accuracy on test videos:
   ``data/<env>-{4,7}-test``, generated with ``--seed 2`` (training used seed 0, the curves in
-  metrics.csv and every selection the ``-val`` sets of seed 1) (``ha_perception.evaluate.evaluate``; align between the first and last frame,
-  on the objects that moved);
+  metrics.csv and every selection the ``-val`` sets of seed 1) (``ha_perception.evaluate.evaluate``;
+  align between the first and last frame, on the objects that moved);
 * align accuracy and FG-ARI on evaluation tasks: the current and goal image of ``--tasks`` env
   resets (``evaluate.align_on_tasks``), which is what Alg. 2 meets;
 * inference latency of current + goal at 8 slots (p50, p90).

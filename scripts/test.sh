@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Set up the venv (if needed) and run the whole test suite.
+# Set up the venv (if needed), lint with ruff (ruff.toml), and run the whole test suite.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -8,4 +8,5 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 102 ))}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 bash scripts/setup_venv.sh
+.venv/bin/ruff check .
 exec .venv/bin/python -m pytest tests "$@"

@@ -79,11 +79,11 @@ def test_a_wrong_shape_or_dtype_names_the_key(small, tmp_path):
 
 
 def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(small, tmp_path, monkeypatch):
+    from test_perception_train import OPTS, TINY
+
     from ha_perception import checkpoint as ckpt
     from ha_perception.model import DSlate
     from ha_perception.train import train
-
-    from test_perception_train import OPTS, TINY
 
     run = lambda steps: train(small, tmp_path / "run", "cpu", "block-rearrange", {**OPTS, "steps": steps},  # noqa: E731
                               val=str(small), gen=str(small), progress=False, model_config=TINY)
@@ -136,11 +136,11 @@ def test_an_incomplete_or_mistyped_model_config_is_refused_by_name(tmp_path, edi
 
 
 def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
+    from test_perception_train import TINY
+
     from ha_perception import checkpoint as ckpt
     from ha_perception.config import ADDED_FIELDS, config_to_dict
     from ha_perception.model import DSlate
-
-    from test_perception_train import TINY
 
     old = config_to_dict(TINY)  # a model of the kind format-1 files describe
     for name in ADDED_FIELDS[1]["ModelConfig"]:
@@ -235,8 +235,8 @@ def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monke
 
 def test_a_graph_off_the_table_is_refused_when_loaded_for_an_env(tmp_path):
     from ha_planner.build import GraphConfig, build_graph_from_arrays
-    from ha_planner.graph import GraphError, load_graph, save_graph
     from ha_planner.eval.synthetic import GridWorld
+    from ha_planner.graph import GraphError, load_graph, save_graph
 
     w = GridWorld()
     ent, actions, _ = w.videos(60, 3)

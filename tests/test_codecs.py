@@ -8,9 +8,20 @@ from sensor_msgs.msg import Image
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import (
-    CodecError, EpisodeStatus, action_from_json, action_to_json, action_to_msg, entities_to_msg,
-    image_to_msg, msg_to_action, msg_to_entities, msg_to_image, msg_to_status, stamp_ns,
-    status_to_msg, time_msg,
+    CodecError,
+    EpisodeStatus,
+    action_from_json,
+    action_to_json,
+    action_to_msg,
+    entities_to_msg,
+    image_to_msg,
+    msg_to_action,
+    msg_to_entities,
+    msg_to_image,
+    msg_to_status,
+    stamp_ns,
+    status_to_msg,
+    time_msg,
 )
 from ha_msgs_py.entities import Entities
 

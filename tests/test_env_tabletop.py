@@ -7,8 +7,16 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from ha_sim_bridge.envs import InvalidActionError, make_env
-from ha_sim_bridge.envs.meshes import (MESH_NAMES, NUM_MESHES, SHAPE_IDS, YCB_IDS, YCB_NAMES, MeshConfig,
-                                       MeshLibrary, mesh_id)
+from ha_sim_bridge.envs.meshes import (
+    MESH_NAMES,
+    NUM_MESHES,
+    SHAPE_IDS,
+    YCB_IDS,
+    YCB_NAMES,
+    MeshConfig,
+    MeshLibrary,
+    mesh_id,
+)
 from ha_sim_bridge.envs.tabletop import COLORS, TabletopConfig
 
 

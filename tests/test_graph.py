@@ -6,10 +6,17 @@ import pytest
 
 from ha_msgs_py.entities import Entities
 from ha_planner.action_model import apply_node_map, fit_node_maps
-from ha_planner.build import (GraphConfig, PreconditionCounts, bind, build_graph_from_arrays, cluster,
-                              create_edge, isolate)
-from ha_planner.graph import GraphError, GraphFileError, load_graph, save_graph
+from ha_planner.build import (
+    GraphConfig,
+    PreconditionCounts,
+    bind,
+    build_graph_from_arrays,
+    cluster,
+    create_edge,
+    isolate,
+)
 from ha_planner.eval.synthetic import GridWorld
+from ha_planner.graph import GraphError, GraphFileError, load_graph, save_graph
 
 
 def test_isolate_picks_the_entity_that_changed_most():

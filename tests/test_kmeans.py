@@ -2,8 +2,16 @@
 import numpy as np
 import pytest
 
-from ha_planner.kmeans import (KMeansConfig, distinct_rows, kmeans, kmeans_plus_plus, lloyd, nearest,
-                               pairwise_distance, rowwise_distance)
+from ha_planner.kmeans import (
+    KMeansConfig,
+    distinct_rows,
+    kmeans,
+    kmeans_plus_plus,
+    lloyd,
+    nearest,
+    pairwise_distance,
+    rowwise_distance,
+)
 
 
 def test_iou_metric_matches_hand_computation():

@@ -13,6 +13,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
 from ha_perception.node import PerceptionNode
+
 from ros_harness import RosHarness
 
 pytestmark = pytest.mark.timeout(120)

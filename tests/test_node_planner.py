@@ -10,13 +10,12 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg,
-)
+from ha_msgs_py.codecs import EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg
 from ha_msgs_py.entities import Entities
 from ha_planner.node import PlannerNode
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
+
 from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 

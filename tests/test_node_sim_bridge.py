@@ -8,10 +8,9 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    action_to_msg, image_to_msg, msg_to_entities, msg_to_image, msg_to_status, stamp_ns,
-)
+from ha_msgs_py.codecs import action_to_msg, image_to_msg, msg_to_entities, msg_to_image, msg_to_status, stamp_ns
 from ha_sim_bridge.node import SimBridgeNode
+
 from ros_harness import RosHarness
 
 pytestmark = pytest.mark.timeout(120)

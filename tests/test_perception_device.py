@@ -8,14 +8,13 @@ from pathlib import Path
 
 import pytest
 import torch
+from test_perception_train import OPTS, TINY
 
 from ha_msgs_py.errors import UsageError
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception
 from ha_perception.device import autocast_dtype, ddp_backend, resolve_device
 from ha_perception.train import train
-
-from test_perception_train import OPTS, TINY
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 HA = [str(Path(sys.executable).with_name("ha"))]

@@ -2,8 +2,7 @@
 import numpy as np
 import pytest
 
-from ha_perception.metrics import (align_accuracy, cover_slots, fg_ari, isolate_accuracy,
-                                   upsample_masks)
+from ha_perception.metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
 
 
 def _onehot(labels: np.ndarray, k: int) -> np.ndarray:

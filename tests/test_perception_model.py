@@ -12,8 +12,6 @@ from ha_perception.mixture import MixtureDecoderConfig
 from ha_perception.model import DSlate
 from ha_perception.slot_attention import SlotAttention, SlotAttentionConfig
 
-
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 

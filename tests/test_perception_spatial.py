@@ -11,8 +11,16 @@ import torch
 
 from ha_perception.config import named_config
 from ha_perception.model import DSlate
-from ha_perception.spatial import (estimate_background, grid_coords, identity_nce, pair_slots, position_to_state,
-                                   seed_slots, state_to_position, track_loss)
+from ha_perception.spatial import (
+    estimate_background,
+    grid_coords,
+    identity_nce,
+    pair_slots,
+    position_to_state,
+    seed_slots,
+    state_to_position,
+    track_loss,
+)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

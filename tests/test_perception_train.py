@@ -13,8 +13,8 @@ from ha_perception.config import ModelConfig
 from ha_perception.dynamics import DynamicsConfig
 from ha_perception.mixture import MixtureDecoderConfig
 from ha_perception.slot_attention import SlotAttentionConfig
-from ha_perception.trainer import Trainer
 from ha_perception.train import train
+from ha_perception.trainer import Trainer
 
 TINY = ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
                    slots=SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16),

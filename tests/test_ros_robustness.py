@@ -21,10 +21,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    EntitiesInfo, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_status, stamp_ns,
-)
+from ha_msgs_py.codecs import EntitiesInfo, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_status, stamp_ns
 from ha_msgs_py.entities import Entities
+
 from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 

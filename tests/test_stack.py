@@ -13,10 +13,11 @@ from rclpy.parameter import Parameter
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_status
-from ha_planner.shipped import default_graph_dir
-from ha_planner.node import PlannerNode
 from ha_planner.cli.stack import StackConfig, run_stack
+from ha_planner.node import PlannerNode
+from ha_planner.shipped import default_graph_dir
 from ha_sim_bridge.node import SimBridgeNode
+
 from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 

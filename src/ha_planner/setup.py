@@ -17,7 +17,7 @@ setup(
     zip_safe=False,
     maintainer="HA developers",
     maintainer_email="ha@example.org",
-    description='Hierarchical Abstraction: the transition graph, action selection, baselines, evaluation and the planner node; also the `ha` CLI.',
+    description='Hierarchical Abstraction: graph (Alg. 1), control (Alg. 2), planner node; eval, baselines, `ha` CLI.',
     license="MIT",
     extras_require={"test": ["pytest"]},
     entry_points={

@@ -36,8 +36,8 @@ from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from .entities import Entities, EntitiesError
 from .entities_info import EntitiesInfo, entities_info_to_msg, msg_to_entities_info
-from .topics import CAMERA_FRAME, TABLE_FRAME
 from .errors import CodecError, UsageError
+from .topics import CAMERA_FRAME, TABLE_FRAME
 
 __all__ = [
     "CodecError", "EntitiesInfo", "EpisodeStatus", "action_from_json", "entities_info_to_msg",

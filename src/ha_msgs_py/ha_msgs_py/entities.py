@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from .errors import HAError
 
 __all__ = ["Entities", "EntitiesError"]
@@ -94,7 +95,8 @@ class Entities:
         return self.attn.sum(axis=-1)
 
     def present(self, min_tokens: float = 0.1) -> np.ndarray:
-        """Which slots hold something: attention mass of at least ``min_tokens`` tokens (small: a tabletop object at 64x64 covers 0.25-2.6 tokens). [..., K] bool.
+        """Which slots hold something: attention mass of at least ``min_tokens`` tokens (small: a
+        tabletop object at 64x64 covers 0.25-2.6 tokens). [..., K] bool.
 
         An empty slot (nothing left to explain, or a partial goal's unconstrained object that the
         goal image does not show) claims almost no tokens.

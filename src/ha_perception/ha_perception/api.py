@@ -17,11 +17,11 @@ import numpy as np
 import torch
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import HAError
 
 from .checkpoint import CheckpointError, load_model, weights_fingerprint
 from .device import resolve_device
 from .model import DSlate
-from ha_msgs_py.errors import HAError
 
 __all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint", "CHECKPOINT_ROOT"]
 

@@ -17,14 +17,15 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from ha_msgs_py.errors import HAError
+
 from .decoder import TransformerDecoderConfig
 from .dvae import DVAEConfig
 from .dynamics import DynamicsConfig
 from .mixture import MixtureDecoderConfig
-from .slot_attention import SlotAttentionConfig
 from .relative_decoder import RelativeDecoderConfig
+from .slot_attention import SlotAttentionConfig
 from .spatial import STATE_DIM, SpatialConfig
-from ha_msgs_py.errors import HAError
 
 __all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict", "model_config_from_dict",
            "override_model"]

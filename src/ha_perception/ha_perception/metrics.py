@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
+
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["fg_ari", "upsample_masks", "cover_slots", "isolate_accuracy", "align_accuracy",

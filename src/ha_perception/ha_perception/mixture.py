@@ -45,6 +45,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import nn
+
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["MixtureDecoder", "MixtureDecoderConfig", "SoftPosition"]

@@ -26,6 +26,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from ha_msgs_py.errors import UsageError
+
 from .config import ModelConfig
 from .decoder import TokenEmbedding, TransformerDecoder
 from .dvae import DVAE
@@ -33,11 +35,19 @@ from .dynamics import Dynamics
 from .encoder import ConvEncoder, prepare_images
 from .identity import identity_loss
 from .mixture import MixtureDecoder
-from .slot_attention import SlotAttention
 from .relative_decoder import RelativeDecoder
-from .spatial import (SpatialSlotAttention, empty_slots, estimate_background, foreground,
-                      identity_nce, pair_slots, position_to_state, state_to_position, track_loss)
-from ha_msgs_py.errors import UsageError
+from .slot_attention import SlotAttention
+from .spatial import (
+    SpatialSlotAttention,
+    empty_slots,
+    estimate_background,
+    foreground,
+    identity_nce,
+    pair_slots,
+    position_to_state,
+    state_to_position,
+    track_loss,
+)
 
 __all__ = ["DSlate", "ConvEncoder", "prepare_images"]
 

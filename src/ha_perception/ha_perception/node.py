@@ -40,8 +40,8 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import CodecError, EntitiesInfo, entities_info_to_msg, entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import Param, declare_all
 
 __all__ = ["PerceptionNode", "main"]

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import upsample_masks
 from ha_msgs_py.errors import UsageError
+
+from .metrics import upsample_masks
 
 __all__ = ["mask_panel", "slot_colors"]
 

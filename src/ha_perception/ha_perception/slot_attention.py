@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import torch
 from torch import nn
+
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["SlotAttention", "SlotAttentionConfig"]

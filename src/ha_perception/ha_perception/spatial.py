@@ -38,11 +38,20 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from torch import nn
+
 from ha_msgs_py.errors import UsageError
 
 from .spatial_objectives import identity_nce, pair_slots, track_loss
-from .spatial_seeds import (EMPTY_POSITION, EMPTY_SIGMA, MIN_SEED_TOKENS, empty_slots, estimate_background, foreground,
-                            measure_object_mass, seed_slots)
+from .spatial_seeds import (
+    EMPTY_POSITION,
+    EMPTY_SIGMA,
+    MIN_SEED_TOKENS,
+    empty_slots,
+    estimate_background,
+    foreground,
+    measure_object_mass,
+    seed_slots,
+)
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "pair_slots",
            "track_loss", "identity_nce", "estimate_background", "foreground", "seed_slots", "empty_slots",

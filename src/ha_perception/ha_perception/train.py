@@ -10,21 +10,20 @@ dropped so that the CSV stays consistent with the weights.
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import sys
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
+
+from ha_msgs_py.errors import UsageError
 
 from . import checkpoint as ckpt
 from .config import ConfigError, ModelConfig, config_to_dict, model_config_from_dict, named_config, override_model
 from .device import ddp_backend, resolve_device
 from .train_config import TrainConfig, lr_factor
 from .videos import EVAL_KEYS, VideoSet, load_videos
-from ha_msgs_py.errors import UsageError
 
 __all__ = ["TrainConfig", "build_configs", "lr_factor", "train"]
 

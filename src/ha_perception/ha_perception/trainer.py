@@ -8,6 +8,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ha_msgs_py.errors import OperationError, UsageError
+
 from . import checkpoint as ckpt
 from .config import ModelConfig, config_to_dict
 from .device import autocast_dtype, resolve_device, to_cpu
@@ -16,7 +18,6 @@ from .model import DSlate
 from .runlog import RunLog
 from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["Trainer", "BACKGROUND_FRAMES", "background_frames", "with_object_mass"]
 

@@ -24,13 +24,13 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import UsageError
 
 from .action_model import fit_node_maps
 from .graph import TransitionGraph
 from .grouped import group_mean, group_quantile
 from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distance
 from .preconditions import PreconditionCounts
-from ha_msgs_py.errors import UsageError
 
 __all__ = ["ENV_DEFAULTS", "GraphConfig", "TransitionChunk", "isolate", "cluster", "bind",
            "create_edge", "bindable", "PreconditionCounts", "build_graph", "build_graph_from_arrays"]

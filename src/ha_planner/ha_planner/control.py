@@ -32,6 +32,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import OperationError, UsageError
 
 from .action_model import apply_node_map
 from .build import bind, bindable
@@ -39,7 +40,6 @@ from .fallback import ShortestPaths, make_room
 from .graph import TransitionGraph
 from .kmeans import rowwise_distance
 from .scene import BoundScene, edge_exists, free_destination, precondition_ok, settled_support, supporting
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision", "align", "HAPolicy"]
 

@@ -24,6 +24,7 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
+
 from ha_msgs_py.errors import HAError
 from ha_msgs_py.files import atomic_write, read_versioned_json
 

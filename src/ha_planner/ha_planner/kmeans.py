@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["METRICS", "KMeansConfig", "KMeansResult", "pairwise_distance", "rowwise_distance",

@@ -44,18 +44,24 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import (
-    CodecError, EntitiesInfo, action_to_json, action_to_msg, msg_to_entities, msg_to_entities_info, msg_to_status,
+    CodecError,
+    EntitiesInfo,
+    action_to_json,
+    action_to_msg,
+    msg_to_entities,
+    msg_to_entities_info,
+    msg_to_status,
     stamp_ns,
 )
+from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 
 from .control import ControlConfig, HAPolicy
 from .graph import load_graph
 from .node_params import PARAMS
 from .shipped import default_graph_dir
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["NotReady", "PARAMS", "PlannerNode", "main"]
 

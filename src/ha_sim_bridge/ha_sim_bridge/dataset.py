@@ -41,6 +41,7 @@ from pathlib import Path
 
 import h5py
 import numpy as np
+
 from ha_msgs_py.errors import HAError, OperationError
 from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
@@ -188,8 +189,8 @@ def _prepare_dir(root: Path, meta: dict) -> None:
 
 
 def _read_meta(root: Path) -> dict:
-    meta = read_versioned_json(root / _META, (FORMAT,), DatasetError, missing=f"{root} is not an HA dataset: no {_META}",
-                               wrong_format=f"{root} is not an {FORMAT} dataset")
+    meta = read_versioned_json(root / _META, (FORMAT,), DatasetError, wrong_format=f"{root} is not an {FORMAT} dataset",
+                               missing=f"{root} is not an HA dataset: no {_META}")
     for key, kind in META_FIELDS.items():
         if key not in meta:
             raise DatasetError(f"{root / _META} has no {key!r} field")

@@ -32,11 +32,19 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.node_main import run_node
 from ha_msgs_py.codecs import (
-    CodecError, EntitiesInfo, EpisodeStatus, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_action,
-    msg_to_image, stamp_ns, status_to_msg,
+    CodecError,
+    EntitiesInfo,
+    EpisodeStatus,
+    entities_info_to_msg,
+    entities_to_msg,
+    image_to_msg,
+    msg_to_action,
+    msg_to_image,
+    stamp_ns,
+    status_to_msg,
 )
+from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import Param, declare_all
 
 from .oracle import current_entities, goal_entities

@@ -24,8 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .envs import InvalidActionError, env_id, make_env
 from ha_msgs_py.errors import UsageError
+
+from .envs import InvalidActionError, env_id, make_env
 
 __all__ = ["ActionRejected", "SimBridgeConfig", "SimSession"]
 

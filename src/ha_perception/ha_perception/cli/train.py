@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+
 from ha_msgs_py.errors import UsageError
 
 from . import ENVS
@@ -65,7 +66,8 @@ def run_train(args: argparse.Namespace) -> int:
         raise UsageError(f"--env {args.env} but {args.data} holds {meta_env} data")
     overrides = {k: getattr(args, k) for k in (
         "steps", "minutes", "epochs", "batch_size", "lr", "warmup_steps", "pred_weight",
-        "consistency_weight", "identity_weight", "identity_temperature", "track_weight", "independent_steps", "init", "seed",
+        "consistency_weight", "identity_weight", "identity_temperature", "track_weight", "independent_steps", "init",
+        "seed",
         "eval_interval", "eval_episodes", "checkpoint_minutes", "threads", "device", "precision")}
     command = _command_line(args)
     weights = train(args.data, args.out, args.config, args.env, overrides, args.val, args.gen,

@@ -25,6 +25,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
+
 from ha_msgs_py.errors import HAError, UsageError
 
 __all__ = ["CEMConfig", "CEMError", "CEMResult", "optimize"]

@@ -36,10 +36,10 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import UsageError
 
 from ..eval.methods import MethodSpec
 from ..shipped import default_baseline_dir, default_graph_dir
-from ha_msgs_py.errors import UsageError
 
 __all__ = ["MGSAgent", "MGSMethod", "MonolithicGraph", "PlanResult", "build_mgs_graph", "build_monolithic_graph",
            "default_mgs_dir", "entity_keys", "ha_graph_checksum", "set_keys"]

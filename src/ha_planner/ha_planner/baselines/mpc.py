@@ -34,12 +34,13 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
+
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import UsageError
 
 from ..control import align
 from ..eval.methods import MethodSpec
 from .cem import CEMConfig, optimize
-from ha_msgs_py.errors import UsageError
 
 __all__ = ["ActionBox", "MPCAgent", "MPCConfig", "MPCMethod", "MPCPlanner", "dynamics_from_perception",
            "to_action"]

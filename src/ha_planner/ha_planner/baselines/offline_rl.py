@@ -29,10 +29,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..shipped import default_baseline_dir
-from .relabel import goal_stack, to_replay_buffer
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import atomic_write
+
+from ..shipped import default_baseline_dir
+from .relabel import goal_stack, to_replay_buffer
 
 __all__ = ["FORMAT", "OfflineRLAgent", "OfflineRLConfig", "build_algo", "load_agent", "save_checkpoint",
            "train"]

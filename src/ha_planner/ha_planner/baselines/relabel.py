@@ -25,6 +25,7 @@ Shapes:
 from __future__ import annotations
 
 import numpy as np
+
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["HindsightGoalPicker", "goal_stack", "relabelled_transitions", "to_replay_buffer"]

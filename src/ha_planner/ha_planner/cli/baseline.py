@@ -15,6 +15,7 @@ import argparse
 import shlex
 import sys
 from pathlib import Path
+
 from ha_msgs_py.errors import UsageError
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+
 from ha_msgs_py.errors import UsageError
 
 _CONTROL_FLAGS = ("sample", "edge_action", "fallback", "use_preconditions", "bind_tolerance")

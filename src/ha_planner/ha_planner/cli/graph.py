@@ -3,6 +3,7 @@ inspect it (statistics; t-SNE with mean attention masks, paper Fig. 3a)."""
 from __future__ import annotations
 
 import argparse
+
 from ha_msgs_py.errors import UsageError
 
 
@@ -73,8 +74,8 @@ def _show(args) -> int:
     import json
     from pathlib import Path
 
-    from ..graph import load_graph
     from ..eval.plots import plot_graph, plot_node_masks
+    from ..graph import load_graph
 
     graph = load_graph(args.graph)
     out = Path(args.out)

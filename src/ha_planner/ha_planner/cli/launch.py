@@ -21,6 +21,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
 from ha_msgs_py.errors import OperationError
 
 __all__ = ["NodeSpec", "NodeGroup"]

@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
+import rclpy.logging
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-import rclpy.logging
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -30,9 +30,9 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import CodecError, EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
+from ha_msgs_py.errors import OperationError, UsageError
 
 from .launch import NodeGroup, NodeSpec
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["StackConfig", "EpisodeDriver", "node_parameters", "run_stack"]
 

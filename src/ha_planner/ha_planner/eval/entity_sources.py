@@ -20,9 +20,9 @@ from typing import Protocol
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import OperationError, UsageError
 
 from ..build import TransitionChunk
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "make_entity_source",
            "dataset_chunks", "load_perception"]

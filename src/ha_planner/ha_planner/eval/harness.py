@@ -20,8 +20,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .methods import MethodSpec, build_method
 from ha_msgs_py.errors import UsageError
+
+from .methods import MethodSpec, build_method
 
 __all__ = ["EvalConfig", "episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
 

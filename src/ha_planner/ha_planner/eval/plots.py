@@ -8,9 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..graph import TransitionGraph
-from .rows import method_label, row_extras
 from ha_msgs_py.errors import UsageError
+
+from ..graph import TransitionGraph
+from .rows import method_label
 
 __all__ = ["plot_success_vs_objects", "plot_sweep", "plot_graph", "plot_node_masks"]
 

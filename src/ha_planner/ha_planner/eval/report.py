@@ -6,10 +6,11 @@ import json
 from collections import defaultdict
 from pathlib import Path
 
-from .plots import plot_success_vs_objects, plot_sweep
-from .rows import ROW_KEYS, merge_rows, method_label, row_key
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import atomic_write_text
+
+from .plots import plot_success_vs_objects, plot_sweep
+from .rows import ROW_KEYS, merge_rows, method_label, row_key
 
 __all__ = ["ROW_KEYS", "row_key", "merge_rows", "format_table", "write_results", "read_results"]
 

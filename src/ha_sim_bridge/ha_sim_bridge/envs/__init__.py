@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from .base import ACTION_STATUSES, InvalidActionError, RearrangeEnv, Task, fractional_success
 from ha_msgs_py.errors import UsageError
+
+from .base import ACTION_STATUSES, InvalidActionError, RearrangeEnv, Task, fractional_success
 
 __all__ = ["ENV_IDS", "ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task",
            "fractional_success", "make_env", "env_id"]

@@ -17,9 +17,9 @@ Every env here is a pick-and-place world seen by one camera:
 * **Episode end**: ``terminated`` when every constraint holds, ``truncated`` once
   ``horizon = ceil(horizon_factor * min_steps)`` steps have been taken.
 * **Bad actions**: a wrong shape, a non-finite value or one beyond :data:`MAX_ACTION_METRES`
-  raises :class:`InvalidActionError` before anything changes. A finite action that picks nothing, or places off the workspace
-  or onto an occupied place, is a no-op that still counts as a step; ``info["action_status"]``
-  says which (see :data:`ACTION_STATUSES`).
+  raises :class:`InvalidActionError` before anything changes. A finite action that picks nothing,
+  or places off the workspace or onto an occupied place, is a no-op that still counts as a step;
+  ``info["action_status"]`` says which (see :data:`ACTION_STATUSES`).
 
 Subclasses implement the world: ``_build_world``, ``_sample_task``, ``_apply``,
 ``_render``, ``random_move_action`` and ``oracle_action``.
@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
 from ha_msgs_py.errors import HAError, UsageError
 
 __all__ = [

@@ -18,9 +18,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ha_msgs_py.errors import UsageError
+
 from .base import RearrangeEnv, Task
 from .pybullet_scene import BlockScene
-from ha_msgs_py.errors import UsageError
 
 __all__ = ["BlockRearrangeEnv"]
 

@@ -40,10 +40,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ha_msgs_py.errors import OperationError, UsageError
+
 from . import stack_world as sw
 from .base import RearrangeEnv, Task
 from .pybullet_scene import BlockScene
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["BlockStackEnv"]
 

@@ -30,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+
 from ha_msgs_py.errors import OperationError, UsageError
 from ha_msgs_py.files import atomic_write
 

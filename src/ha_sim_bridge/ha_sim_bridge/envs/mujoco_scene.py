@@ -23,6 +23,7 @@ import math
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+
 from ha_msgs_py.errors import OperationError
 
 # MuJoCo picks its GL backend when first imported; headless EGL is the only one that works on

@@ -14,6 +14,7 @@ initial positions").
 from __future__ import annotations
 
 import numpy as np
+
 from ha_msgs_py.errors import HAError
 
 __all__ = ["PlacementError", "free_mask", "place_footprints"]

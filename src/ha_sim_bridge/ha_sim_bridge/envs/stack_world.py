@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
+
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["ANY", "Move", "Stacks", "StackGoal", "PlanBudgetExceeded", "random_stacks", "legal_moves",

@@ -37,11 +37,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ha_msgs_py.errors import OperationError, UsageError
+
 from .base import RearrangeEnv, Task
 from .meshes import SHAPE_IDS, YCB_IDS, MeshConfig, MeshLibrary
 from .mujoco_scene import SceneConfig, TabletopScene
 from .placement import PlacementError, free_mask, place_footprints
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["COLORS", "TabletopConfig", "TabletopRearrangeEnv"]
 
