@@ -1,28 +1,27 @@
-"""``ha demo``: the full ROS 2 stack on block-rearrange, a few episodes at 4 and at 7 objects.
+"""``ha demo``: the full ROS 2 stack, a few episodes at 4 and at 7 objects (block-rearrange by default).
 
-Runs what ``scripts/run_stack.py`` runs (sim bridge, perception, planner as separate processes by
-default) with the shipped dSLATE checkpoint and transition graph. Until both are shipped it says so
-and runs with oracle entities (ground-truth slot states from the sim bridge, no perception) on the
-shipped oracle graph. Prints each episode's fractional success and where the GIFs went.
+Runs what ``scripts/run_stack.py`` runs (:mod:`.stack`: sim bridge, perception, planner as
+separate processes by default) with the shipped dSLATE checkpoint and transition graph of
+``--env``. Where either is missing it says so and runs with oracle entities (ground-truth slot
+states from the sim bridge, no perception) on the shipped oracle graph. Prints each episode's
+fractional success and where the GIFs went.
 """
 from __future__ import annotations
 
 import argparse
 import os
 
+from .run_stack import add_common_arguments
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("demo", help="run the full ROS 2 stack for a few episodes (GIFs of observation | goal)",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--env", default="block-rearrange")
+    add_common_arguments(p)
     p.add_argument("--entities", choices=("auto", "dslate", "oracle"), default="auto",
                    help="auto: dslate when the checkpoint and graph are shipped, else oracle")
     p.add_argument("--objects", type=int, nargs="+", default=[4, 7])
     p.add_argument("--episodes", type=int, default=3, help="per object count")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--checkpoint", default="", help="dSLATE checkpoint (default: the shipped one)")
-    p.add_argument("--graph", default="", help="transition graph directory (default: the shipped one)")
-    p.add_argument("--in-process", action="store_true", help="all nodes in this process, one executor")
     p.add_argument("--out", default="out/demo", help="GIFs and node logs")
     p.set_defaults(func=_run)
 
