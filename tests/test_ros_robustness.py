@@ -21,10 +21,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    EntitiesInfo, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_status, stamp_ns,
-)
+from ha_msgs_py.codecs import EntitiesInfo, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_status, stamp_ns
 from ha_msgs_py.entities import Entities
+
 from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 
@@ -296,7 +295,7 @@ def test_submit_goal_reaches_a_namespaced_stack(ros, tmp_path):
 
 def _shipped(env: str = "block-rearrange") -> bool:
     from ha_perception.api import default_checkpoint
-    from ha_planner.methods import default_graph_dir
+    from ha_planner.shipped import default_graph_dir
 
     return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
 

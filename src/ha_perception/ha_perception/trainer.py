@@ -8,15 +8,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ha_msgs_py.errors import OperationError, UsageError
+
 from . import checkpoint as ckpt
 from .config import ModelConfig, config_to_dict
 from .device import autocast_dtype, resolve_device, to_cpu
 from .evaluate import evaluate
 from .model import DSlate
 from .runlog import RunLog
-from .train import TrainConfig, lr_factor
+from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
-from ha_msgs_py.errors import OperationError, UsageError
 
 __all__ = ["Trainer", "BACKGROUND_FRAMES", "background_frames", "with_object_mass"]
 
