@@ -6,9 +6,9 @@ Every env here is a pick-and-place world seen by one camera:
   the goal view. The goal image shows the constrained objects at their goal states (in the
   *partial* setting the unconstrained ones are absent from it).
 * **Action** ``(w, Δw)`` in R^6: pick the object within ``pick_threshold`` of the point
-  ``w = (x, y, z)`` and place it at ``w + Δw``. An object is at its goal when its centre is
-  within ``goal_threshold`` of the goal (the two tolerances are each env's rule). What "place" means (snap to a cell, fall onto
-  a stack, continuous placement) is each env's rule.
+  ``w = (x, y, z)``, place it at ``w + Δw``. What "place" means (snap to a cell, fall onto a
+  stack, continuous placement) is each env's rule; so is ``goal_threshold``, how near its goal
+  an object's centre must be to count as there.
 * **info** is the ground truth: object identities (``colors``, ``mesh_ids``), states
   (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
   index), the goal (``goal_positions``, ``goal_heights``, ``goal_segmentation``, ``constrained``),
@@ -36,13 +36,7 @@ from gymnasium import spaces
 
 from ha_msgs_py.errors import HAError, UsageError
 
-__all__ = [
-    "ACTION_STATUSES",
-    "InvalidActionError",
-    "RearrangeEnv",
-    "Task",
-    "fractional_success",
-]
+__all__ = ["ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task", "fractional_success"]
 
 #: What ``info["action_status"]`` can say about the last action.
 ACTION_STATUSES = (
