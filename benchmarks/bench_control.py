@@ -20,6 +20,15 @@ import numpy as np
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _shown(path: Path) -> str:
+    """A path as results files keep it: relative to the repository root when it lies inside."""
+    path = Path(path).resolve()
+    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
+
+
 def scenes(env_name: str, n: int, count: int):
     from ha_planner.eval.entity_sources import OracleSource
     from ha_sim_bridge.envs import make_env
@@ -56,7 +65,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
             policy.act(cur, goal)
             times[r] = time.perf_counter() - t0
         us = times * 1e6
-        rows.append({"env": env, "graph": str(graph_dir), "nodes": graph.num_nodes, "preset": preset,
+        rows.append({"env": env, "graph": _shown(graph_dir), "nodes": graph.num_nodes, "preset": preset,
                      "objects": objects, "repeats": repeats, "median_us": round(float(np.median(us)), 1),
                      "p90_us": round(float(np.percentile(us, 90)), 1),
                      "p99_us": round(float(np.percentile(us, 99)), 1)})
