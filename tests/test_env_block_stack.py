@@ -245,3 +245,18 @@ def test_astar_plans_are_shortest():
         far = ((0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11), (12,))
         sw.plan(far, sw.StackGoal.from_stacks(((12, 11, 10, 9), (8, 7, 6, 5), (4, 3, 2, 1), (0,)),
                                               np.ones(13, bool)), 4, budget=10)
+
+
+def test_newly_satisfied_counts_only_constraints_unsatisfied_at_reset(env):
+    """Fractional success drops when a constraint that held at reset breaks; newly_satisfied does not."""
+    _, info = _hand_made(env)  # cubes 0 and 2 are at their goals at reset, 1 and 3 are not
+    assert info["fractional_success"] == 0.0 and info["newly_satisfied"] == 0.0
+    c = env.cell_centre
+    steps = [((0, 1), (2, 0), 0.5, 0.5),  # 1 onto its goal column: one of the two unsatisfied now holds
+             ((0, 0), (3, 0), 0.0, 0.5),  # 0 leaves its goal: back to no net change, 1 still counts
+             ((1, 1), (0, 0), 0.0, 0.5),  # 3 to column 0 (not its goal)
+             ((1, 0), (2, 1), -0.5, 0.5)]  # 2 leaves its goal too: below zero; newly_satisfied stays
+    for (pick, place, fs, newly) in steps:
+        _, _, _, _, info = _act(env, c(*pick), c(*place))
+        assert info["action_status"] == "moved"
+        assert info["fractional_success"] == pytest.approx(fs) and info["newly_satisfied"] == pytest.approx(newly)

@@ -145,3 +145,17 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
         assert limit_threads(1) == 1 and torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success():
+    from ha_planner.eval.report import format_table
+
+    base = {"env": "block-stack", "method": "rand", "entities": "oracle", "setting": "complete", "episodes": 10,
+            "seeds": 2, "horizon": 2.0, "wall_s": 1.0}
+    rows = [base | {"objects": 4, "mean": -0.01, "se": 0.004, "newly_satisfied": 0.03, "newly_satisfied_se": 0.01},
+            base | {"objects": 7, "mean": 0.02, "se": 0.005, "newly_satisfied": 0.05, "newly_satisfied_se": 0.02}]
+    table = format_table(rows)
+    assert "| rand (oracle) | -0.01 ± 0.00 | 0.02 ± 0.01 |" in table
+    assert "| rand (oracle) | 0.03 ± 0.01 | 0.05 ± 0.02 |" in table and "unsatisfied at reset" in table
+    same = [r | {"newly_satisfied": r["mean"]} for r in rows]  # the rearrange envs: nothing holds at reset
+    assert "unsatisfied at reset" not in format_table(same)

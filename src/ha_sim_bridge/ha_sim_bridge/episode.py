@@ -14,6 +14,7 @@ class EpisodeResult:
     fractional_success: float
     steps: int
     solved: bool
+    newly_satisfied: float  # the share of the constraints unsatisfied at reset that hold at the end
     frames: list[np.ndarray] = field(default_factory=list)  # [H, 2W, 3] uint8 each
 
 
@@ -46,7 +47,8 @@ def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int, reco
         if record:
             frames.append(side_by_side(obs))
         done = terminated or truncated
-    return EpisodeResult(info["fractional_success"], info["steps"], bool(info["is_success"]), frames)
+    return EpisodeResult(info["fractional_success"], info["steps"], bool(info["is_success"]),
+                         float(info["newly_satisfied"]), frames)
 
 
 def write_gif(path, frames: list[np.ndarray], fps: float = 2.0, scale: int = 4) -> None:

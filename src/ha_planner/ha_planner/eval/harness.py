@@ -74,7 +74,7 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
 
     result = run(env, act, seed, action_noise=action_noise, on_reset=agent.reset)
     return {"fractional_success": float(result.fractional_success), "steps": int(result.steps),
-            "solved": result.solved, "sources": sources}
+            "solved": result.solved, "newly_satisfied": float(result.newly_satisfied), "sources": sources}
 
 
 # ---- worker processes ----------------------------------------------------------------------
@@ -138,6 +138,7 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
          extra: dict | None) -> dict:
     fs = np.array([[r["fractional_success"] for r in seed] for seed in results])  # [S, E]
     mean, se = summarize(fs.mean(axis=1))
+    newly, newly_se = summarize(np.array([[r["newly_satisfied"] for r in seed] for seed in results]).mean(axis=1))
     flat = [r for seed in results for r in seed]
     sources: dict[str, int] = {}
     for r in flat:
@@ -148,7 +149,8 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
            "objects": objects, "mean": round(mean, 4), "se": round(se, 4), "episodes": cfg.episodes,
            "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2),
            "action_noise": cfg.action_noise, "solved": round(float(np.mean([r["solved"] for r in flat])), 4),
-           "steps_mean": round(steps / len(flat), 3)}
+           "steps_mean": round(steps / len(flat), 3), "newly_satisfied": round(newly, 4),
+           "newly_satisfied_se": round(newly_se, 4)}
     if sources:
         row["action_sources"] = {k: round(v / max(steps, 1), 4) for k, v in sorted(sources.items())}
     return row | dict(extra or {})

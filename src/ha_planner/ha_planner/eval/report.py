@@ -40,15 +40,24 @@ def format_table(rows: list[dict]) -> str:
         for r in rs:
             names[str(r["value"]) if sweep else method_label(r)][r["objects"]] = r
         order = sorted(names, key=lambda k: float(k)) if sweep else sorted(names)
-        for name in order:
-            cells = [f"{names[name][n]['mean']:.2f} ± {names[name][n]['se']:.2f}" if n in names[name] else "–"
-                     for n in counts]
-            lines.append(f"| {name} | " + " | ".join(cells) + " |")
+        header = lines[2:]
+        lines += _cells(names, order, counts, "mean", "se")
         r0 = rs[0]
         lines += ["", f"Fractional success, mean ± standard error over {r0['seeds']} seeds of {r0['episodes']} "
                       f"episodes; horizon {r0['horizon']} x min steps.", ""]
+        if any(abs(r.get("newly_satisfied", r["mean"]) - r["mean"]) > 1e-4 for r in rs):
+            lines += header + _cells(names, order, counts, "newly_satisfied", "newly_satisfied_se")
+            lines += ["", "The share of the constraints unsatisfied at reset that hold at the end (unlike fractional "
+                          "success, breaking a constraint that held at reset does not lower it).", ""]
         out.append("\n".join(lines))
     return "\n".join(out)
+
+
+def _cells(names: dict, order: list, counts: list, mean: str, se: str) -> list[str]:
+    """Table lines "| name | mean ± se | ..." of field ``mean`` (and ``se``); "–" where a row lacks it."""
+    def cell(row: dict | None) -> str:
+        return f"{row[mean]:.2f} ± {row.get(se, 0.0):.2f}" if row is not None and mean in row else "–"
+    return [f"| {name} | " + " | ".join(cell(names[name].get(n)) for n in counts) + " |" for name in order]
 
 
 def write_results(rows: list[dict], out: str | Path, append: bool = False) -> list[Path]:

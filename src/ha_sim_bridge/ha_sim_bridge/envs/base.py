@@ -13,8 +13,9 @@ Every env here is a pick-and-place world seen by one camera:
   (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
   index), the goal (``goal_positions``, ``goal_heights``, ``goal_segmentation``, ``constrained``),
   the constraint bookkeeping and the result of the last action (``action_status``).
-* **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset);
-  1.0 when nothing was unsatisfied at reset.
+* **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset), 1.0 when
+  none was (paper §4); below 0 when actions break constraints that held at reset. ``newly_satisfied``, the
+  share of the constraints unsatisfied at reset that hold now, cannot be; the tables report it beside.
 * **Episode end**: ``terminated`` when every constraint holds, ``truncated`` once
   ``horizon = ceil(horizon_factor * min_steps)`` steps have been taken.
 * **Bad actions**: a wrong shape, a non-finite value or one beyond :data:`MAX_ACTION_METRES`
@@ -36,7 +37,7 @@ from gymnasium import spaces
 
 from ha_msgs_py.errors import HAError, UsageError
 
-__all__ = ["ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task", "fractional_success"]
+__all__ = ["ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task", "fractional_success", "newly_satisfied"]
 
 #: What ``info["action_status"]`` can say about the last action.
 ACTION_STATUSES = (
@@ -64,6 +65,12 @@ def fractional_success(satisfied_start: int, satisfied_now: int, num_constraints
     if unsatisfied <= 0:
         return 1.0
     return float(satisfied_now - satisfied_start) / float(unsatisfied)
+
+
+def newly_satisfied(unsatisfied_start: np.ndarray, satisfied_now: np.ndarray) -> float:
+    """Share of the constraints unsatisfied at the start [N] bool that hold now [N]; 1.0 if none."""
+    n = int(np.sum(unsatisfied_start))
+    return 1.0 if n == 0 else float(np.sum(unsatisfied_start & satisfied_now)) / n
 
 
 @dataclass
@@ -183,14 +190,10 @@ class RearrangeEnv(gym.Env):
         self.task = self._sample_task()
         self._steps = 0
         self._sat_start = int(self._constraint_hits())
-        n = self.num_objects
-        goal_rgb, goal_seg = self._render(
-            self.task.goal_positions, self.task.goal_heights, self.task.constrained
-        )
-        self._goal_image, self._goal_segmentation = goal_rgb, goal_seg
-        self._image, self._segmentation = self._render(
-            self.task.positions, self.task.heights, np.ones(n, dtype=bool)
-        )
+        self._unsat_start = self.task.constrained & ~self.satisfied()
+        t, visible = self.task, np.ones(self.num_objects, dtype=bool)
+        self._goal_image, self._goal_segmentation = self._render(t.goal_positions, t.goal_heights, t.constrained)
+        self._image, self._segmentation = self._render(t.positions, t.heights, visible)
         self._status = "reset"
         return self._obs(), self._info()
 
@@ -205,9 +208,8 @@ class RearrangeEnv(gym.Env):
         self._status = status
         self._steps += 1
         if status == "moved":
-            self._image, self._segmentation = self._render(
-                self.task.positions, self.task.heights, np.ones(self.num_objects, dtype=bool)
-            )
+            t, visible = self.task, np.ones(self.num_objects, dtype=bool)
+            self._image, self._segmentation = self._render(t.positions, t.heights, visible)
         hits = int(self._constraint_hits())
         num_c = max(1, self.num_constraints)
         reward = float(hits - before) / num_c
@@ -216,9 +218,7 @@ class RearrangeEnv(gym.Env):
         return self._obs(), reward, terminated, truncated, self._info()
 
     def render(self):
-        if self.render_mode == "rgb_array":
-            return None if self.task is None else self._image.copy()
-        return None
+        return self._image.copy() if self.render_mode == "rgb_array" and self.task is not None else None
 
     # ---- helpers -------------------------------------------------------------------------
     def check_action(self, action) -> np.ndarray:
@@ -277,6 +277,7 @@ class RearrangeEnv(gym.Env):
             "num_satisfied": int((sat & t.constrained).sum()),
             "num_constraints": self.num_constraints,
             "fractional_success": self.fractional_success(),
+            "newly_satisfied": newly_satisfied(self._unsat_start, sat),
             "is_success": bool((sat | ~t.constrained).all()),
             "steps": self._steps,
             "horizon": self.horizon,

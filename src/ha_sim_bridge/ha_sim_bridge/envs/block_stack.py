@@ -25,6 +25,12 @@ there is already an object beneath to support it (otherwise it falls)". Here, co
   goal comes from ``goal_moves`` (default N) random top-block moves applied to a copy of the
   start (paper App. D), so some constraints may already hold at reset (Fig. 2c); tasks where
   every constraint holds at reset are redrawn. ``satisfied`` = same column and same level.
+* **metric**: the paper's fractional success as it defines it (§4: the change in satisfied
+  constraints over those unsatisfied at reset). With goals a few top-block moves from the
+  start, about half the constraints hold at reset, so an action that breaks one lowers the
+  score: random actions score about -0.01 here (the paper's Rand: +0.02, with no word on
+  how many moves its goals are). ``info["newly_satisfied"]``, the share of the constraints
+  unsatisfied at reset that hold at the end, is reported beside it and cannot go negative.
   ``reset(options={"start": cols, "goal": cols, "constrained": mask})`` sets a hand-made task.
 * **partial setting**: the goal image shows only the constrained cubes at their goal cells, so
   a constrained cube may float where its (unconstrained) support is not drawn. Its support is
