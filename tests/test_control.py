@@ -240,3 +240,73 @@ def test_make_room_builds_a_support_in_the_partial_setting():
     _, d = policy.act(current, goal)
     node_cell = {n: int(np.argmax(w.masks @ g.centroids[n])) for n in range(g.num_nodes)}
     assert d.source == "room" and node_cell[d.j] == 0 and int(d.perm[d.k]) == 1
+
+
+def _only_edges(graph, keep):
+    arrays = graph.arrays()
+    for key in ("edge_src", "edge_dst", "edge_action", "edge_action_mean", "edge_count"):
+        arrays[key] = arrays[key][keep]
+    return type(graph)(**arrays, meta=graph.meta)
+
+
+def test_shortest_path_decision_names_slot_nodes_candidates_and_probabilities(grid_graph):
+    """Every field of a "path" Decision, with the object in slot 1 so that perm is not the identity."""
+    src, dst = grid_graph.arrays()["edge_src"], grid_graph.arrays()["edge_dst"]
+    i, j = int(src[0]), int(dst[0])
+    graph = _only_edges(grid_graph, ~((src == i) & (dst == j)))
+    ci, cj = (int(np.argmax(W.masks @ graph.centroids[n])) for n in (i, j))
+    current = _scene([ci], [[1, 0, 0]]).permute(np.array([1, 0]))  # the object in slot 1, background in 0
+    goal = _scene([cj], [[1, 0, 0]])
+    action, d = HAPolicy(graph, ControlConfig(fallback="shortest_path")).act(current, goal)
+    assert d.source == "path" and d.k == 0 and (d.i, d.j) == (i, j) and d.path[0] == i and d.path[-1] == j
+    assert d.perm.tolist() == [1, 0]  # goal slot 0 (the object) is current slot 1
+    assert d.candidates.tolist() == [True, False] and d.probs.tolist() == [1.0, 0.0]  # the background has no path
+    assert action.dtype == np.float32
+    assert np.allclose(action, graph.edge_action[graph.edge_index[d.path[0], d.path[1]]])
+
+
+def test_shortest_path_through_node_0_is_a_hop(grid_graph):
+    """A first hop of node 0 is a hop (not "no path"): i's only out-edge goes to node 0."""
+    src, dst = grid_graph.arrays()["edge_src"], grid_graph.arrays()["edge_dst"]
+    i = next(int(a) for a, b in zip(src, dst) if a != 0 and b == 0)
+    j = next(int(b) for a, b in zip(src, dst) if a == 0 and b not in (0, i))
+    graph = _only_edges(grid_graph, (src != i) | (dst == 0))  # i -> 0 is the only way out of i
+    ci, cj = (int(np.argmax(W.masks @ graph.centroids[n])) for n in (i, j))
+    current, goal = _scene([ci], [[1, 0, 0]]), _scene([cj], [[1, 0, 0]])
+    action, d = HAPolicy(graph, ControlConfig(fallback="shortest_path")).act(current, goal)
+    assert d.source == "path" and d.path[:2] == (i, 0) and d.path[-1] == j
+    assert np.allclose(action, graph.edge_action[graph.edge_index[i, 0]])
+
+
+def test_random_fallback_decision_and_float32_action(grid_graph):
+    src, dst = grid_graph.arrays()["edge_src"], grid_graph.arrays()["edge_dst"]
+    graph = _only_edges(grid_graph, (src != 0) & (dst != 0))  # node 0 has no edges left
+    cell0 = int(np.argmax(W.masks @ graph.centroids[0]))
+    other = 1 if cell0 != 1 else 2
+    current = _scene([cell0, other], np.eye(3)[:2]).permute(np.array([2, 0, 1]))
+    goal = _scene([7, other], np.eye(3)[:2])
+    policy = HAPolicy(graph, ControlConfig(), random_action=lambda: [0, 0, 0, 0, 0, 1], seed=0)
+    action, d = policy.act(current, goal)
+    assert d.source == "random" and action.dtype == np.float32 and action.tolist() == [0, 0, 0, 0, 0, 1]
+    assert d.perm.tolist() == [1, 2, 0] and d.candidates.tolist() == [False, False, False]
+    with pytest.raises(RuntimeError, match="^no possible transition and no random_action to fall back on$"):
+        HAPolicy(graph, ControlConfig(), seed=0).act(current, goal)
+
+
+def test_make_room_decision_names_the_blocker_its_node_and_destination():
+    from test_graph import _stack_videos
+
+    w, ent, actions = _stack_videos()
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+    colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
+    current = w.entities(np.array([0, 3]), colors, 3)  # B on A in column 0; A must go to column 1
+    goal = w.entities(np.array([1, 3]), colors, 3)
+    for edge_action in ("last", "factored"):
+        policy = HAPolicy(g, ControlConfig.for_env("block-stack", "extended", edge_action=edge_action), seed=0)
+        action, d = policy.act(current, goal)
+        node_cell = {n: int(np.argmax(w.masks @ g.centroids[n])) for n in range(g.num_nodes)}
+        assert d.source == "room" and d.k == 1 and node_cell[d.i] == 3  # B, bound to its place on A
+        assert node_cell[d.j] not in (0, 1, 3) and d.candidates.tolist() == [False, False, False]
+        # the action picks B where it stands and puts it on the destination's place
+        assert np.linalg.norm(action[:3] - w.cells[3]) < 0.02
+        assert np.linalg.norm(action[:3] + action[3:] - w.cells[node_cell[d.j]]) < 0.02
