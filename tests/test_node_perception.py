@@ -96,8 +96,8 @@ def test_missing_and_corrupt_checkpoints(ros, checkpoint, tmp_path):
     (corrupt / "config.json").write_text((checkpoint / "config.json").read_text())
     (corrupt / "model.pt").write_bytes(b"not a tensor file")
     result = node.set_parameters([Parameter("checkpoint", value=str(corrupt))])[0]
-    assert not result.successful and "corrupt" in result.reason
-    assert node.set_parameters([Parameter("checkpoint", value=str(checkpoint))])[0].successful
+    assert result.successful is False and "corrupt" in result.reason
+    assert node.set_parameters([Parameter("checkpoint", value=str(checkpoint))])[0].successful is True
     cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: cam.get_subscription_count())
@@ -142,3 +142,23 @@ def test_a_busy_worker_encodes_only_the_newest_waiting_frame(ros, checkpoint):
         release.set()
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n, what="the newest frame")
     assert [stamp_ns(m) for m in current.msgs] == [1001, 1000 + n] and node.dropped == n - 2
+
+
+def test_parameter_changes_are_checked_and_reload_the_model_only_when_they_must(ros, checkpoint, tmp_path):
+    overrides = [Parameter("checkpoint", value=str(checkpoint))]
+    node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
+    assert node.model_loaded
+    result = node.set_parameters([Parameter("env", value="no-such-env")])[0]
+    assert result.successful is False
+    assert result.reason == "env must be one of block-rearrange, block-stack, tabletop-rearrange"
+    assert node.get_parameter("env").value == "block-rearrange"
+    for name, value in (("env", "block-stack"), ("threads", 1), ("device", "cpu")):
+        before = node._model
+        result = node.set_parameters([Parameter(name, value=value)])[0]
+        assert result.successful is True and node._model is not before, name  # loaded again
+    before = node._model
+    assert node.set_parameters([Parameter("num_slots", value=3)])[0].successful is True
+    assert node._model is before  # K is read per frame: nothing to load
+    result = node.set_parameters([Parameter("checkpoint", value=str(tmp_path / "nope"))])[0]
+    assert result.successful is False and result.reason.startswith("cannot load checkpoint: ")
+    assert node._model is before and node.get_parameter("checkpoint").value == str(checkpoint)

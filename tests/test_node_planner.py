@@ -151,10 +151,10 @@ def test_missing_and_corrupt_graph_files(ros, graph, task, tmp_path):
         (corrupt / f).write_bytes((graph / f).read_bytes())
     (corrupt / "graph.npz").write_bytes(b"garbage")
     result = node.set_parameters([Parameter("graph", value=str(corrupt))])[0]
-    assert not result.successful and "checksum" in result.reason
+    assert result.successful is False and "checksum" in result.reason
     bad_mode = node.set_parameters([Parameter("mode", value="sometimes")])[0]
-    assert not bad_mode.successful and "mode" in bad_mode.reason
-    assert node.set_parameters([Parameter("graph", value=str(graph))])[0].successful
+    assert bad_mode.successful is False and "mode" in bad_mode.reason
+    assert node.set_parameters([Parameter("graph", value=str(graph))])[0].successful is True
     feed = Feed(ros)
     feed.goal.publish(entities_to_msg(goal_entities(task), 10))
     feed.current.publish(entities_to_msg(current_entities(task), 20))
@@ -183,18 +183,18 @@ def test_control_parameters_reach_the_policy_and_bad_values_are_refused(ros, gra
     node = _planner(ros, graph)
     config = node._policy.config
     assert (config.sample, config.edge_action, config.fallback) == ("categorical", "last", "random")
-    assert node.set_parameters([Parameter("preset", value="extended")])[0].successful
+    assert node.set_parameters([Parameter("preset", value="extended")])[0].successful is True
     config = node._policy.config
     assert (config.edge_action, config.fallback, config.respect_support) == ("regressed", "make_room", True)
     for name, value in (("sample", "argmax"), ("edge_action", "mean"), ("fallback", "shortest_path")):
-        assert node.set_parameters([Parameter(name, value=value)])[0].successful
+        assert node.set_parameters([Parameter(name, value=value)])[0].successful is True
         assert getattr(node._policy.config, name) == value
     assert node._policy.config.respect_support  # the preset's other choices stay
     for name, value in (("preset", "fancy"), ("sample", "softmax"), ("edge_action", "x"), ("fallback", "y")):
         result = node.set_parameters([Parameter(name, value=value)])[0]
-        assert not result.successful and name in result.reason, (name, result.reason)
+        assert result.successful is False and name in result.reason, (name, result.reason)
     assert node._policy.config.fallback == "shortest_path"  # a refused value changes nothing
-    assert node.set_parameters([Parameter("sample", value="")])[0].successful  # empty: the preset's again
+    assert node.set_parameters([Parameter("sample", value="")])[0].successful is True  # empty: the preset's again
     assert node._policy.config.sample == "categorical"
     feed = Feed(ros)
     feed.goal.publish(entities_to_msg(goal_entities(task), 10))

@@ -98,16 +98,16 @@ def test_reset_service_and_parameters(ros):
     sim, cams, status = _start(ros, objects=2)
     ros.wait_for(lambda: status.msgs)
     bad = sim.set_parameters(_params(objects=0))[0]
-    assert not bad.successful and "objects" in bad.reason
-    assert sim.set_parameters(_params(objects=4))[0].successful
+    assert bad.successful is False and "objects" in bad.reason
+    assert sim.set_parameters(_params(objects=4))[0].successful is True
     answer = ros.call(Trigger, topics.RESET_SERVICE)
     assert answer.success and '"objects": 4' in answer.message
     ros.wait_for(lambda: _last_status(status).episode == 1, what="episode 1")
     assert len(sim.session.info["colors"]) == 4
-    assert sim.set_parameters(_params(objects=17))[0].successful  # valid config, but no such env
+    assert sim.set_parameters(_params(objects=17))[0].successful is True  # valid config, but no such env
     answer = ros.call(Trigger, topics.RESET_SERVICE)
     assert not answer.success and "1..15" in answer.message
-    assert sim.set_parameters(_params(objects=3))[0].successful  # the node goes on
+    assert sim.set_parameters(_params(objects=3))[0].successful is True  # the node goes on
     assert ros.call(Trigger, topics.RESET_SERVICE).success
 
 
@@ -140,7 +140,7 @@ def test_oracle_mode_publishes_ground_truth_entities(ros):
     ent = msg_to_entities(current.msgs[-1])
     assert ent.z.shape[0] == 6 and int(ent.present().sum()) == 4
     bad = sim.set_parameters(_params(num_slots=3))[0]  # more objects than slots
-    assert not bad.successful and "num_slots" in bad.reason
+    assert bad.successful is False and "num_slots" in bad.reason
     pub = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
     pub.publish(image_to_msg(np.zeros((64, 64, 3), np.uint8), 5))  # no ground truth: refused
     with pytest.raises(ValueError, match="oracle"):
@@ -169,3 +169,17 @@ def test_session_external_goal_ends_at_its_horizon():
     with pytest.raises(ValueError, match="over"):
         session.check(session.env.oracle_action(), session.observation_stamp)
     session.close()
+
+
+def test_republish_period_takes_effect_at_once_and_zero_stops_it(ros):
+    sim, cams, status = _start(ros, objects=2, republish_period=0.0)
+    ros.wait_for(lambda: status.msgs and cams.msgs, what="first image")
+    assert sim._timer is None  # 0: never re-published
+    stamp = sim.session.observation_stamp
+    assert sim.set_parameters(_params(republish_period=0.02))[0].successful is True
+    assert sim._timer is not None and sim._timer.timer_period_ns == 20_000_000
+    seen = len(cams.msgs)
+    ros.wait_for(lambda: len(cams.msgs) >= seen + 3, what="re-published images")
+    assert {stamp_ns(m) for m in cams.msgs[seen:]} == {stamp}  # the same image, the same stamp
+    assert sim.set_parameters(_params(republish_period=0.0))[0].successful is True
+    assert sim._timer is None and sim._config.republish_period == 0.0

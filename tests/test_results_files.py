@@ -30,3 +30,36 @@ def test_no_committed_text_file_holds_a_machine_path():
             if MACHINE_PATH.search(line):
                 bad.append(f"{f.relative_to(ROOT)}:{n}: {line.strip()[:120]}")
     assert not bad, "\n".join(bad[:20])
+
+
+def test_the_readme_and_results_tables_are_what_the_generator_writes_from_the_results():
+    from ha_planner.eval import tables
+
+    assert tables.main(["--check"]) == 0, "run `.venv/bin/python -m ha_planner.eval.tables`"
+    readme = (ROOT / "README.md").read_text()
+    assert readme.count(tables.BEGIN) == 1 and readme.count(tables.END) == 1
+
+
+def test_protocol_rows_carry_the_paper_and_extension_rows_do_not(tmp_path):
+    import json
+
+    from ha_planner.eval import tables
+
+    base = {"env": "block-stack", "setting": "complete", "episodes": 10, "seeds": 2, "horizon": 2.0, "wall_s": 1.0,
+            "se": 0.01, "action_noise": 0.0}
+    rows = [base | {"method": "ha", "entities": "dslate", "preset": "paper", "objects": n, "mean": 0.5,
+                    "newly_satisfied": 0.6} for n in (4, 7)]
+    rows += [base | {"method": "ha", "entities": "oracle", "preset": "extended", "objects": 4, "mean": 0.9}]
+    rows += [base | {"method": "bc", "entities": "oracle", "objects": 4, "mean": 0.2}]  # a pixel policy
+    rows += [base | {"method": "ha", "entities": "dslate", "preset": "paper", "objects": 4, "mean": 0.1,
+                     "action_noise": 0.02}]  # a noise run is neither table's row
+    out = tmp_path / "results" / "dslate" / "block-stack"
+    out.mkdir(parents=True)
+    (out / "results.json").write_text(json.dumps(rows))
+    text = tables.render(tmp_path)
+    # Table 2 of the paper: HA 0.58 at 4 objects and 0.24 at 7, BC 0.21 at 4
+    ha = "| HA, dSLATE-cpu + identity term | 0.50 ± 0.01 (0.58) | – | – | 0.50 ± 0.01 (0.24) | 10 x 2 |"
+    assert ha + " 0.60 / – / – / 0.60 |" in text
+    assert "| BC, pixels | 0.20 ± 0.01 (0.21) | – | – | – | 10 x 2 | – / – / – / – |" in text
+    assert "| HA + extensions (not in the paper), oracle entities | 0.90 ± 0.01 | – | – | – | 10 x 2 |" in text
+    assert "0.10 ±" not in text and "block-rearrange" not in text

@@ -230,7 +230,7 @@ def test_switching_to_auto_mid_episode_acts_at_once(ros):
     ros.call(Trigger, topics.RESET_SERVICE)
     ros.call_until(Trigger, topics.SELECT_ACTION_SERVICE, lambda a: a.success)  # the pair is there
     assert not actions.msgs
-    assert planner.set_parameters([Parameter("mode", value="auto")])[0].successful
+    assert planner.set_parameters([Parameter("mode", value="auto")])[0].successful is True
     ros.wait_for(lambda: actions.msgs, timeout=5, what="an action without a new observation")
 
     def solved():
