@@ -137,16 +137,32 @@ def test_fractional_success_on_a_hand_made_task(env):
 
 
 def test_bad_reset_options_raise(env):
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^'start' must hold each object 0\.\.3 exactly once, got "):
         _hand_made(env, start=[[0, 1], [2], [], []])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^'start' must be 4 columns of at most 4 objects$"):
         _hand_made(env, start=[[0, 1, 2, 3, 0], [], [], []])
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="^'goal' must be 4 columns of at most 4 objects$"):
+        _hand_made(env, goal=[[0], [1], [2], [3], []])  # five columns, none too tall
+    with pytest.raises(ValueError, match="^reset options need both 'start' and 'goal', 'goal' is missing$"):
         env.reset(seed=0, options={"start": START})
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"^'constrained' must have shape \(4,\), got \(2,\)$"):
         _hand_made(env, constrained=[True, False])
-    with pytest.raises(ValueError):
+    _, info = _hand_made(env, constrained=[1, 0, 1, 0])  # any truthy values: a bool mask
+    assert info["constrained"].dtype == bool and info["constrained"].tolist() == [True, False, True, False]
+    with pytest.raises(ValueError, match=r"^block-stack holds 1\.\.15 cubes, got 16$"):
         BlockStackEnv(num_objects=16)
+    with pytest.raises(ValueError, match=r"^block-stack holds 1\.\.15 cubes, got 0$"):
+        BlockStackEnv(num_objects=0)
+    with pytest.raises(ValueError, match="^goal_moves must be >= 1, got 0$"):
+        BlockStackEnv(num_objects=3, goal_moves=0)
+    one = BlockStackEnv(num_objects=3, goal_moves=1, image_size=32)  # goals one move from the start
+    try:
+        assert one.goal_moves == 1
+        for seed in range(5):
+            _, info = one.reset(seed=seed)
+            assert info["min_steps"] == 1 and info["num_satisfied"] == 2  # one cube moved, two in place
+    finally:
+        one.close()
 
 
 @pytest.mark.parametrize("setting", ["complete", "partial"])
@@ -260,3 +276,16 @@ def test_newly_satisfied_counts_only_constraints_unsatisfied_at_reset(env):
         _, _, _, _, info = _act(env, c(*pick), c(*place))
         assert info["action_status"] == "moved"
         assert info["fractional_success"] == pytest.approx(fs) and info["newly_satisfied"] == pytest.approx(newly)
+
+
+def test_over_budget_search_falls_back_to_a_weighted_plan_that_the_oracle_follows(env):
+    env.plan_budget = 1  # A* gives up at once: the weighted search (10 x the budget) plans instead
+    with pytest.raises(sw.PlanBudgetExceeded):
+        sw.plan(sw.random_stacks(4, 4, 4, np.random.default_rng(0)), sw.StackGoal.from_stacks(
+            tuple(tuple(c) for c in GOAL), np.ones(4, bool)), env.max_height, env.plan_budget)
+    _, info = _hand_made(env)
+    assert info["min_steps"] == 2  # 1 onto column 2 and 3 onto column 3: the weighted plan is shortest here
+    for _ in range(info["min_steps"]):
+        _, _, term, _, info = env.step(env.oracle_action())
+        assert info["action_status"] == "moved"
+    assert term and info["is_success"]
