@@ -161,3 +161,26 @@ def test_status_round_trip_task_and_external():
     next(kv for kv in broken.status[0].values if kv.key == "fractional_success").value = "nan"
     with pytest.raises(CodecError, match="bad value"):
         msg_to_status(broken)
+
+
+def test_action_json_body_names_pick_and_place_and_refuses_what_is_not_an_action():
+    import json
+
+    a = [0.1, -0.05, 0.04, 0.2, 0.0, 0.0]
+    body = json.loads(action_to_json(a, 7, 6))
+    assert body == {"pick": [0.1, -0.05, 0.04], "place": pytest.approx([0.3, -0.05, 0.04]), "action": a,
+                    "observation_stamp_ns": 7, "goal_stamp_ns": 6}
+    ints = json.loads(action_to_json(np.array([1, 2, 3, 4, 5, 6], np.int64), 1, 1))
+    assert all(isinstance(v, float) for v in ints["action"] + ints["pick"] + ints["place"])  # floats, not ints
+    for bad in ([0.0] * 5, [0, 0, 0, np.nan, 0, 0], [0, 0, 0, 0, 0, np.inf]):
+        with pytest.raises(CodecError, match=r"^action must be 6 finite numbers \(w, Δw\), got \["):
+            action_to_json(bad, 1, 1)
+    out, _ = action_from_json(json.dumps({"action": [1, 2, 3, 4, 5, 6], "observation_stamp_ns": 1,
+                                          "goal_stamp_ns": 1}))
+    assert out.dtype == np.float32 and out.tolist() == [1, 2, 3, 4, 5, 6]
+    with pytest.raises(CodecError, match="^select-action answer is not an action JSON: "):
+        action_from_json('{"action": [1, 2, 3, 4, 5, 6], "observation_stamp_ns": 1}')
+    for bad in ([1, 2, 3, 4, 5], [1, 2, 3, 4, 5, 1e400]):
+        text = json.dumps({"action": bad, "observation_stamp_ns": 1, "goal_stamp_ns": 1})
+        with pytest.raises(CodecError, match=r"^select-action answer has a bad action \["):
+            action_from_json(text)

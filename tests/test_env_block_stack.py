@@ -289,3 +289,23 @@ def test_over_budget_search_falls_back_to_a_weighted_plan_that_the_oracle_follow
         _, _, term, _, info = env.step(env.oracle_action())
         assert info["action_status"] == "moved"
     assert term and info["is_success"]
+
+
+def test_colours_goal_only_options_and_the_workspace_edges(env):
+    for seed in range(3):
+        _, info = env.reset(seed=seed)
+        c = info["colors"]
+        assert c.shape == (4, 3) and c.min() >= 0.0 and c.max() <= 1.0 and c.std() > 0.1  # uniform in RGB [0, 1]
+    with pytest.raises(ValueError, match="^reset options need both 'start' and 'goal', 'start' is missing$"):
+        env.reset(seed=0, options={"goal": GOAL})
+    _hand_made(env)
+    assert env.object_at(np.array([0.0, 0.0, 0.35])) == -1  # nothing there
+    # a place point on the workspace's edge is inside: x = 0.2 is column 3, z = 0 the table
+    _, _, _, _, info = _act(env, env.cell_centre(0, 1), [0.2, 0.0, 0.0])
+    assert info["action_status"] == "moved" and info["heights"][1] == 0
+    assert env.task.positions[1][0] == pytest.approx(0.15)
+    _, _, _, _, info = _act(env, env.cell_centre(1, 1), [-0.2, 0.0, 0.4])  # x = -0.2, z = 0.4: column 0
+    assert info["action_status"] == "moved" and info["heights"][3] == 1  # falls onto cube 0
+    for off in ([0.2 + 1e-5, 0.0, 0.1], [0.0, 0.0, -1e-5], [-0.2 - 1e-5, 0.0, 0.1], [0.0, 0.0, 0.4 + 1e-5]):
+        _, _, _, _, info = _act(env, env.cell_centre(0, 1), off)
+        assert info["action_status"] == "out_of_workspace", off

@@ -57,6 +57,7 @@ class InvalidActionError(HAError, ValueError):
 #: |action| beyond this many metres is refused like NaN: no workspace is that large, and w + Δw
 #: of such values overflows
 MAX_ACTION_METRES = 1e6
+EDGE_TOLERANCE = 1e-6  #: m a point may lie past a workspace edge: float32 actions round 0.2 m by 1.5e-8
 
 
 def fractional_success(satisfied_start: int, satisfied_now: int, num_constraints: int) -> float:
@@ -235,8 +236,8 @@ class RearrangeEnv(gym.Env):
             raise InvalidActionError(f"action has values beyond {MAX_ACTION_METRES:g} m: {a.tolist()}")
         return a
 
-    def in_workspace(self, point: np.ndarray) -> bool:
-        return bool(np.all(point >= self.workspace_low - 1e-9) and np.all(point <= self.workspace_high + 1e-9))
+    def in_workspace(self, point: np.ndarray, tol: float = EDGE_TOLERANCE) -> bool:
+        return bool(np.all(point >= self.workspace_low - tol) and np.all(point <= self.workspace_high + tol))
 
     def make_action(self, pick: np.ndarray, place: np.ndarray) -> np.ndarray:
         """(w, Δw) for picking at ``pick`` and placing at ``place``, as float32."""

@@ -49,7 +49,7 @@ import numpy as np
 from ha_msgs_py.errors import OperationError, UsageError
 
 from . import stack_world as sw
-from .base import RearrangeEnv, Task
+from .base import EDGE_TOLERANCE, RearrangeEnv, Task
 from .pybullet_scene import BlockScene
 
 __all__ = ["BlockStackEnv"]
@@ -207,7 +207,7 @@ class BlockStackEnv(RearrangeEnv):
         if i < 0 or not self._is_top(i):
             return "missed"
         xz_low, xz_high = self.workspace_low[[0, 2]], self.workspace_high[[0, 2]]
-        if np.any(place[[0, 2]] < xz_low - 1e-9) or np.any(place[[0, 2]] > xz_high + 1e-9):
+        if np.any(place[[0, 2]] < xz_low - EDGE_TOLERANCE) or np.any(place[[0, 2]] > xz_high + EDGE_TOLERANCE):
             return "out_of_workspace"
         q = int(np.argmin(np.abs(self.column_x - place[0])))
         level = int(np.argmin(np.abs(self.level_z - place[2])))
