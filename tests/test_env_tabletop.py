@@ -218,3 +218,31 @@ def test_ycb_meshes_cache_and_render(tmp_path):
     fresh.cache_path(YCB_NAMES[0]).write_bytes(b"not a zip")  # a damaged entry is rebuilt
     assert np.allclose(MeshLibrary(cfg.meshes).get(0).vertices, e.library.get(0).vertices)
     e.close()
+
+
+def test_random_moves_pick_near_the_centre_and_place_anywhere_free(env):
+    """Dataset moves: a pick within pick_jitter of the object's centre (both signs, z unchanged),
+    a place at a free spot spread over the whole table, and every move succeeds."""
+    j, offsets, places = env.config.pick_jitter, [], []
+    for seed in range(6):
+        _, info = env.reset(seed=seed)
+        for _ in range(6):
+            before = env.task.positions.copy()
+            a = env.random_move_action()
+            pick, place = a[:3].astype(np.float64), (a[:3] + a[3:]).astype(np.float64)
+            i = int(np.argmin(np.linalg.norm(before[:, :2] - pick[:2], axis=1)))
+            offsets.append(pick - before[i])
+            places.append(place[:2])
+            _, _, _, _, info = env.step(a)
+            assert info["action_status"] == "moved"
+            assert np.allclose(env.task.positions[i, :2], place[:2], atol=1e-6)  # i went where it was sent
+            assert abs(place[2] - before[i, 2]) < 1e-6
+    offsets, places = np.array(offsets), np.array(places)
+    assert np.all(np.abs(offsets[:, :2]) <= j + 1e-6) and np.all(np.abs(offsets[:, 2]) < 1e-6)
+    assert (offsets[:, :2] > 0.002).any(axis=0).all() and (offsets[:, :2] < -0.002).any(axis=0).all()
+    hx, hy = env.table_half
+    assert places[:, 0].min() < -hx / 3 and places[:, 0].max() > hx / 3  # spread over the table
+    assert places[:, 1].min() < -hy / 3 and places[:, 1].max() > hy / 3
+    assert len({tuple(np.round(p, 4)) for p in places}) == len(places)  # a new spot each time
+    on_lattice = np.all(np.abs(places * 100 - np.round(places * 100)) < 1e-4, axis=1)
+    assert not on_lattice.any()  # uniform spots; the 1 cm lattice is only the crowded table's fallback
