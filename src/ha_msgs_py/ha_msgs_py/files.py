@@ -14,7 +14,7 @@ import secrets
 from collections.abc import Callable, Container
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "read_versioned_json"]
+__all__ = ["atomic_write", "atomic_write_text", "read_versioned_json"]
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> Path:
@@ -37,10 +37,6 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> Pa
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text))
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    return atomic_write(path, lambda tmp: tmp.write_bytes(data))
 
 
 def read_versioned_json(path: str | os.PathLike, formats: Container[str], error: type[Exception], *,
