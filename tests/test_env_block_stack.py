@@ -309,3 +309,39 @@ def test_colours_goal_only_options_and_the_workspace_edges(env):
     for off in ([0.2 + 1e-5, 0.0, 0.1], [0.0, 0.0, -1e-5], [-0.2 - 1e-5, 0.0, 0.1], [0.0, 0.0, 0.4 + 1e-5]):
         _, _, _, _, info = _act(env, env.cell_centre(0, 1), off)
         assert info["action_status"] == "out_of_workspace", off
+
+
+def test_stack_goal_levels_keep_supports_as_any_and_nothing_above_the_top_constraint():
+    cons = np.array([False, True, False, False, True])
+    goal = sw.StackGoal.from_stacks(((0, 1, 2), (3,), (4,), ()), cons)
+    # column 0: 1 is constrained on top of an unconstrained support 0; 2 above it is not required
+    assert goal.levels == ((sw.ANY, 1), (), (4,), ())
+    full = sw.StackGoal.from_stacks(((0, 1, 2), (3,), (4,), ()), np.ones(5, bool))
+    assert full.levels == ((0, 1, 2), (3,), (4,), ())
+
+
+def test_random_stacks_fill_every_place_and_a_full_world_has_no_move():
+    rng = np.random.default_rng(0)
+    stacks = sw.random_stacks(16, 4, 4, rng)  # exactly full
+    assert sorted(o for c in stacks for o in c) == list(range(16)) and all(len(c) == 4 for c in stacks)
+    with pytest.raises(ValueError, match="^no legal move: every column is full$"):
+        sw.random_move(stacks, 4, rng)
+    with pytest.raises(ValueError, match="^17 objects do not fit in 4 columns of height 4$"):
+        sw.random_stacks(17, 4, 4, rng)
+
+
+def test_render_returns_the_current_image_once_reset():
+    e = BlockStackEnv(num_objects=3, image_size=32, render_mode="rgb_array")
+    try:
+        assert e.render() is None  # no task yet
+        obs, _ = e.reset(seed=0)
+        frame = e.render()
+        assert np.array_equal(frame, obs["image"]) and frame is not e.render()  # a copy each time
+    finally:
+        e.close()
+    plain = BlockStackEnv(num_objects=3, image_size=32)
+    try:
+        plain.reset(seed=0)
+        assert plain.render() is None  # no render mode
+    finally:
+        plain.close()
