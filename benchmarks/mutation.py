@@ -53,9 +53,9 @@ MODULES = (
 # behaviour they check is covered by the faster files below).
 TESTS = (
     "test_bad_inputs.py", "test_codecs.py", "test_control.py", "test_dataset.py", "test_files.py",
-    "test_env_block_rearrange.py", "test_env_block_stack.py", "test_env_tabletop.py",
-    "test_graph.py", "test_guards.py", "test_kmeans.py", "test_node_perception.py",
-    "test_node_parameters.py", "test_node_planner.py", "test_node_sim_bridge.py", "test_oracle.py", "test_properties.py",
+    "test_env_block_rearrange.py", "test_env_block_stack.py", "test_env_tabletop.py", "test_graph.py",
+    "test_guards.py", "test_kmeans.py", "test_node_parameters.py", "test_node_perception.py",
+    "test_node_planner.py", "test_node_sim_bridge.py", "test_oracle.py", "test_properties.py",
     "test_ros_robustness.py",
 )
 EQUIVALENT = ROOT / "benchmarks" / "mutation_equivalent.json"
