@@ -52,7 +52,8 @@ MODULES = (
 # Left out: the colcon build, training, DDP and whole-stack episode tests (minutes each; the
 # behaviour they check is covered by the faster files below).
 TESTS = (
-    "test_bad_inputs.py", "test_codecs.py", "test_control.py", "test_dataset.py", "test_files.py",
+    "test_bad_inputs.py", "test_codecs.py", "test_control.py", "test_dataset.py", "test_env_dataset_moves.py",
+    "test_files.py",
     "test_env_block_rearrange.py", "test_env_block_stack.py", "test_env_tabletop.py", "test_graph.py",
     "test_guards.py", "test_kmeans.py", "test_node_parameters.py", "test_node_perception.py",
     "test_node_planner.py", "test_node_sim_bridge.py", "test_oracle.py", "test_properties.py",
