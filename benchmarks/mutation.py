@@ -48,16 +48,15 @@ MODULES = (
     "ha_planner/node_params.py",
     "ha_sim_bridge/node.py",
 )
-# mutmut runs, for each mutant, only the tests among these that execute the mutated function.
-# Left out: the colcon build, training, DDP and whole-stack episode tests (minutes each; the
-# behaviour they check is covered by the faster files below).
-TESTS = (
-    "test_bad_inputs.py", "test_codecs.py", "test_control.py", "test_dataset.py", "test_env_dataset_moves.py",
-    "test_files.py",
-    "test_env_block_rearrange.py", "test_env_block_stack.py", "test_env_tabletop.py", "test_graph.py",
-    "test_guards.py", "test_kmeans.py", "test_node_parameters.py", "test_node_perception.py",
-    "test_node_planner.py", "test_node_sim_bridge.py", "test_oracle.py", "test_properties.py",
-    "test_ros_robustness.py",
+# mutmut runs, for each mutant, only the tests that execute the mutated function: every test file but
+# these (the colcon build, training, DDP, whole-stack episodes and the CLI / harness smoke tests take
+# minutes each, and the behaviour they check is covered by the faster files). A directory rather than a
+# list of files, so that a new test file does not change mutmut's configuration (which resets it).
+SLOW_TESTS = (
+    "test_ament_layout.py", "test_baselines.py", "test_cli.py", "test_eval.py", "test_layout.py",
+    "test_perception_ddp.py", "test_perception_device.py", "test_perception_metrics.py",
+    "test_perception_model.py", "test_perception_spatial.py", "test_perception_train.py",
+    "test_results_files.py", "test_stack.py",
 )
 EQUIVALENT = ROOT / "benchmarks" / "mutation_equivalent.json"
 DETECTED = ("killed", "timeout")
@@ -75,9 +74,10 @@ def stage(work: Path) -> None:
         if (work / folder).exists():
             shutil.rmtree(work / folder)
         shutil.copytree(ROOT / folder, work / folder, ignore=ignore)
+    selection = ["tests", *(f"--ignore=tests/{t}" for t in SLOW_TESTS)]
     lines = ["[tool.mutmut]", 'source_paths = ["src/"]', 'also_copy = ["scripts/"]',
              "only_mutate = [" + ", ".join(f'"src/{m}"' for m in MODULES) + "]",
-             "pytest_add_cli_args_test_selection = [" + ", ".join(f'"tests/{t}"' for t in TESTS) + "]",
+             "pytest_add_cli_args_test_selection = " + json.dumps(selection),
              'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]',
              # the node tests start DDS threads: fork each mutant from a server that never ran a test
              'process_isolation = "forkserver"',
