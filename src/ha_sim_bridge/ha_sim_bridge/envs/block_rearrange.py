@@ -139,7 +139,8 @@ class BlockRearrangeEnv(RearrangeEnv):
 
     def oracle_action(self) -> np.ndarray:
         """Move a constrained, unsatisfied cube to its goal cell if that cell is free; otherwise
-        move a cube that blocks a goal to a free cell that no goal needs (breaks cycles)."""
+        move the cube that blocks the first such goal to the first free cell (breaks cycles). No
+        free cell is then a goal cell: a free goal would have been used first."""
         t = self.task
         todo = [i for i in np.flatnonzero(t.constrained & ~self.satisfied())]
         if not todo:
@@ -147,7 +148,5 @@ class BlockRearrangeEnv(RearrangeEnv):
         for i in todo:
             if not np.any(self._cell_of == self._goal_cell[i]):
                 return self.make_action(t.positions[i], self.cells[self._goal_cell[i]])
-        needed = set(self._goal_cell[t.constrained].tolist())
-        free = [c for c in self._free_cells() if c not in needed] or list(self._free_cells())
         blocker = int(np.flatnonzero(self._cell_of == self._goal_cell[todo[0]])[0])
-        return self.make_action(t.positions[blocker], self.cells[free[0]])
+        return self.make_action(t.positions[blocker], self.cells[self._free_cells()[0]])
