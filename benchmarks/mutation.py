@@ -1,7 +1,7 @@
 """Mutation testing of the core modules: run by hand, never in CI.
 
     .venv/bin/pip install -r benchmarks/requirements-mutation.txt
-    .venv/bin/python benchmarks/mutation.py            # about 15 min on 2 cores
+    .venv/bin/python benchmarks/mutation.py            # about an hour on 2 cores
 
 mutmut changes one operator, constant or call at a time in each module below and runs the tests
 that cover the changed function; a mutant is *killed* when a test fails. The packages are staged
