@@ -12,7 +12,7 @@ whose source did not change, so a killed job resumes.
 The summary goes to ``benchmarks/results/mutation.{md,json}``: killed / timeout / survived / no
 tests per module, and every survivor with its diff. Survivors judged equivalent (no input can
 tell them apart from the original) are listed in ``benchmarks/mutation_equivalent.json`` with
-the reason; the score is (killed + timeout) / (mutants - equivalent).
+the reason; the score is (killed + timeout) / (mutants checked - equivalent).
 """
 from __future__ import annotations
 
@@ -59,7 +59,6 @@ SLOW_TESTS = (
     "test_results_files.py", "test_stack.py",
 )
 EQUIVALENT = ROOT / "benchmarks" / "mutation_equivalent.json"
-DETECTED = ("killed", "timeout")
 
 
 def stage(work: Path) -> None:
@@ -106,43 +105,52 @@ def diff_of(work: Path, name: str, env: dict) -> str:
     return "\n".join(lines)
 
 
+STATUSES = ("killed", "timeout", "survived", "no tests", "not checked", "other")
+
+
 def summarise(results: dict[str, dict[str, str]], equivalent: dict[str, str], diffs: dict[str, str]) -> dict:
-    rows, survivors = [], []
+    """Counts per module; the score is over the checked mutants that are not equivalent."""
+    rows, survivors, seen = [], [], set()
     for module, statuses in results.items():
-        count = {s: 0 for s in ("killed", "timeout", "survived", "no tests", "other")}
+        count = dict.fromkeys(STATUSES, 0)
         eq = 0
         for name, status in statuses.items():
             if status in ("survived", "no tests") and name in equivalent:
                 eq += 1
+                seen.add(name)
                 continue
             count[status if status in count else "other"] += 1
             if status in ("survived", "no tests"):
                 survivors.append({"mutant": name, "status": status, "diff": diffs.get(name, "")})
-        total = len(statuses)
-        detected = count["killed"] + count["timeout"]
-        rows.append({"module": f"src/{module.split('/')[0]}/{module}", "mutants": total, **count,
-                     "equivalent": eq, "score": round(detected / max(total - eq, 1), 4)})
-    total = sum(r["mutants"] for r in rows)
-    eq = sum(r["equivalent"] for r in rows)
-    detected = sum(r["killed"] + r["timeout"] for r in rows)
-    return {"rows": rows, "total": {"mutants": total, "detected": detected, "equivalent": eq,
-                                    "score": round(detected / max(total - eq, 1), 4)},
-            "survivors": survivors,
-            "equivalent": [{"mutant": k, "reason": v, "diff": diffs.get(k, "")} for k, v in sorted(equivalent.items())]}
+        rows.append({"module": f"src/{module.split('/')[0]}/{module}", "mutants": len(statuses), **count,
+                     "equivalent": eq, "score": _score(count)})
+    total = {k: sum(r[k] for r in rows) for k in ("mutants", *STATUSES, "equivalent")}
+    total["score"] = _score(total)
+    return {"rows": rows, "total": total, "survivors": survivors,
+            "equivalent": [{"mutant": k, "reason": v, "diff": diffs.get(k, "")}
+                           for k, v in sorted(equivalent.items()) if k in seen]}
+
+
+def _score(count: dict) -> float:
+    detected = count["killed"] + count["timeout"]
+    judged = detected + count["survived"] + count["no tests"] + count["other"]
+    return round(detected / max(judged, 1), 4) if judged else 0.0
 
 
 def write_markdown(summary: dict, path: Path) -> None:
     t = summary["total"]
     out = ["# Mutation testing of the core modules", "",
-           "Written by `benchmarks/mutation.py` (mutmut; run by hand). Score = (killed + timeout) /",
-           "(mutants - equivalent); \"no tests\" means no selected test runs that function.", "",
-           "| module | mutants | killed | timeout | survived | no tests | equivalent | score |",
-           "|---|---|---|---|---|---|---|---|"]
-    for r in summary["rows"]:
-        out.append(f"| `{r['module']}` | {r['mutants']} | {r['killed']} | {r['timeout']} | {r['survived']} "
-                   f"| {r['no tests']} | {r['equivalent']} | {r['score']:.1%} |")
-    out += [f"| **all** | {t['mutants']} | | | | | {t['equivalent']} | **{t['score']:.1%}** |", "",
-            "## Surviving mutants judged equivalent", ""]
+           "Written by `benchmarks/mutation.py` (mutmut 3.10; run by hand, not in CI). Score = (killed + timeout)",
+           "/ (mutants checked - equivalent); \"no tests\": no selected test runs that function; \"not checked\":",
+           "the run was stopped before mutmut reached the mutant (it runs the mutants with the cheapest tests",
+           "first, so these are the ones whose covering tests take longest).", "",
+           "| module | mutants | killed | timeout | survived | no tests | not checked | equivalent | score |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in [*summary["rows"], {"module": "all", **t}]:
+        name = "**all**" if r["module"] == "all" else f"`{r['module']}`"
+        out.append(f"| {name} | {r['mutants']} | {r['killed']} | {r['timeout']} | {r['survived']} | {r['no tests']} "
+                   f"| {r['not checked']} | {r['equivalent']} | {r['score']:.1%} |")
+    out += ["", "## Surviving mutants judged equivalent", ""]
     for e in summary["equivalent"]:
         out += [f"- `{e['mutant']}`: {e['reason']}", "", "```diff", e["diff"], "```", ""]
     out += ["## Other survivors", ""]
@@ -182,7 +190,9 @@ def main(argv=None) -> int:
     args.results.with_suffix(".json").write_text(json.dumps(summary, indent=1) + "\n")
     write_markdown(summary, args.results.with_suffix(".md"))
     t = summary["total"]
-    print(f"{t['detected']} of {t['mutants'] - t['equivalent']} non-equivalent mutants detected: {t['score']:.1%}")
+    checked = t["mutants"] - t["not checked"] - t["equivalent"]
+    print(f"{t['killed'] + t['timeout']} of {checked} checked, non-equivalent mutants detected: {t['score']:.1%} "
+          f"({t['not checked']} not checked)")
     return 0
 
 
