@@ -57,3 +57,20 @@ def test_must_move_counts_each_object_that_has_to_move():
     assert sw.must_move(((0, 1), (2, 3, 4), (), ()), goal) == 2
     # two columns each with a misplaced bottom: everything in them must move
     assert sw.must_move(((1, 0), (4, 3), (2,), ()), goal) == 5
+
+
+def test_weighted_plans_are_valid_and_no_shorter_than_the_shortest():
+    rng = np.random.default_rng(11)
+    for _ in range(12):
+        n = int(rng.integers(6, 9))
+        start = sw.random_stacks(n, 4, 4, rng)
+        goal = start
+        for _ in range(2 * n):
+            goal = sw.apply_move(goal, sw.random_move(goal, 4, rng))
+        spec = sw.StackGoal.from_stacks(goal, np.ones(n, bool))
+        moves = sw.plan(start, spec, 4, budget=200_000, weight=2.0)
+        node = start
+        for mv in moves:
+            assert mv in set(sw.legal_moves(node, 4))
+            node = sw.apply_move(node, mv)
+        assert sw.is_solved(node, spec) and len(moves) >= len(sw.plan(start, spec, 4, budget=200_000))
