@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.errors import HAError
-from ha_msgs_py.files import atomic_write, read_versioned_json
+from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
 __all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph", "check_for_env",
            "load_graph"]
@@ -211,7 +211,7 @@ def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
         "arrays": {k: {"dtype": v.dtype.str, "shape": list(v.shape)} for k, v in graph.arrays().items()},
         "npz_sha256": _sha256(npz),
     }
-    (root / _JSON).write_text(json.dumps(doc, indent=2, sort_keys=True))
+    atomic_write_text(root / _JSON, json.dumps(doc, indent=2, sort_keys=True))
     return root
 
 
