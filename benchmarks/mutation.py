@@ -80,7 +80,7 @@ def stage(work: Path) -> None:
              'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]',
              # the node tests start DDS threads: fork each mutant from a server that never ran a test
              'process_isolation = "forkserver"',
-             "timeout_multiplier = 10.0", "timeout_constant = 5.0", ""]
+             "timeout_multiplier = 3.0", "timeout_constant = 2.0", ""]
     (work / "pyproject.toml").write_text("\n".join(lines))
 
 
