@@ -1,7 +1,7 @@
 """Mutation testing of the core modules: run by hand, never in CI.
 
     .venv/bin/pip install -r benchmarks/requirements-mutation.txt
-    .venv/bin/python benchmarks/mutation.py            # about an hour on 2 cores
+    .venv/bin/python benchmarks/mutation.py            # hours on 2 cores; stop and rerun to resume
 
 mutmut changes one operator, constant or call at a time in each module below and runs the tests
 that cover the changed function; a mutant is *killed* when a test fails. The packages are staged
@@ -126,15 +126,17 @@ def summarise(results: dict[str, dict[str, str]], equivalent: dict[str, str], di
                      "equivalent": eq, "score": _score(count)})
     total = {k: sum(r[k] for r in rows) for k in ("mutants", *STATUSES, "equivalent")}
     total["score"] = _score(total)
+    total["score_without_timeouts"] = _score(total, timeouts_detected=False)
     return {"rows": rows, "total": total, "survivors": survivors,
             "equivalent": [{"mutant": k, "reason": v, "diff": diffs.get(k, "")}
                            for k, v in sorted(equivalent.items()) if k in seen]}
 
 
-def _score(count: dict) -> float:
-    detected = count["killed"] + count["timeout"]
-    judged = detected + count["survived"] + count["no tests"] + count["other"]
-    return round(detected / max(judged, 1), 4) if judged else 0.0
+def _score(count: dict, timeouts_detected: bool = True) -> float:
+    """(killed [+ timeout]) / checked non-equivalent mutants."""
+    detected = count["killed"] + (count["timeout"] if timeouts_detected else 0)
+    judged = count["killed"] + count["timeout"] + count["survived"] + count["no tests"] + count["other"]
+    return round(detected / judged, 4) if judged else 0.0
 
 
 def write_markdown(summary: dict, path: Path) -> None:
@@ -150,7 +152,9 @@ def write_markdown(summary: dict, path: Path) -> None:
         name = "**all**" if r["module"] == "all" else f"`{r['module']}`"
         out.append(f"| {name} | {r['mutants']} | {r['killed']} | {r['timeout']} | {r['survived']} | {r['no tests']} "
                    f"| {r['not checked']} | {r['equivalent']} | {r['score']:.1%} |")
-    out += ["", "## Surviving mutants judged equivalent", ""]
+    out += ["", "Counting a timeout as a survivor instead (mutmut's limit is 6x the covering tests' recorded time",
+            "+ 12 s of CPU, and the recorded time leaves out fixture set-up), the score is "
+            f"{t['score_without_timeouts']:.1%}.", "", "## Surviving mutants judged equivalent", ""]
     for e in summary["equivalent"]:
         out += [f"- `{e['mutant']}`: {e['reason']}", "", "```diff", e["diff"], "```", ""]
     out += ["## Other survivors", ""]
