@@ -21,6 +21,9 @@ Every shard holds, for its E episodes (T frames, N objects, H x W images):
     colors        [E, N, 3]       float32  identity: colour
     mesh_ids      [E, N]          int16    identity: mesh
 
+``images`` and ``segmentation`` are gzip-compressed (level 1) in chunks of one episode, so that
+reading an episode range decompresses only those episodes; the other arrays are stored contiguous.
+
 Why not Minari: Minari records episodes through a live env and a collector, with one growing
 file; resumable, shard-atomic generation and random access by episode range are simpler and
 safer in plain HDF5, which every tool (h5py, h5dump, pandas, MATLAB) reads.
