@@ -31,3 +31,14 @@ def test_each_cube_appears_where_the_orthographic_side_view_puts_it(env):
     # the wall behind: the top corners, above every stack, are grey
     for corner in (img[2, 2], img[2, -3]):
         assert np.ptp(corner) < 10 and 30 < corner.mean() < 150, corner
+
+
+def test_one_cube_is_the_smallest_world():
+    e = BlockStackEnv(num_objects=1, image_size=32)
+    try:
+        _, info = e.reset(seed=0)
+        assert info["num_constraints"] == 1 and info["min_steps"] == 1
+        rows, _ = np.nonzero(info["segmentation"] == 0)
+        assert len(rows) > 0
+    finally:
+        e.close()
