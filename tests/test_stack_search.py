@@ -1,25 +1,10 @@
 """block-stack's A* (stack_world.plan): its budget counts expansions, its plans are shortest on larger
 tasks than the env tests use, and must_move counts every object that has to move (by hand)."""
-from collections import deque
-
 import numpy as np
 import pytest
+from test_env_block_stack import _bfs_length
 
 from ha_sim_bridge.envs import stack_world as sw
-
-
-def _bfs_length(start, goal, max_height=4):
-    seen, frontier = {start}, deque([(start, 0)])
-    while frontier:
-        node, g = frontier.popleft()
-        if sw.is_solved(node, goal):
-            return g
-        for mv in sw.legal_moves(node, max_height):
-            nxt = sw.apply_move(node, mv)
-            if nxt not in seen:
-                seen.add(nxt)
-                frontier.append((nxt, g + 1))
-    raise AssertionError("unreachable")
 
 
 def test_the_budget_counts_expansions_of_unsolved_configurations():
@@ -44,7 +29,7 @@ def test_plans_are_shortest_on_six_and_seven_object_tasks():
         node = start
         for mv in moves:
             node = sw.apply_move(node, mv)
-        assert sw.is_solved(node, spec) and len(moves) == _bfs_length(start, spec)
+        assert sw.is_solved(node, spec) and len(moves) == _bfs_length(start, spec, 4)
 
 
 def test_must_move_counts_each_object_that_has_to_move():
