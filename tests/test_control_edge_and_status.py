@@ -32,14 +32,16 @@ def test_an_edge_decision_names_the_aligned_slot_its_nodes_and_the_candidates(gr
     assert np.allclose(action, graph.edge_action[graph.edge_index[d.i, d.j]])
 
 
-def test_argmax_takes_the_farthest_constraint(graph):
+def test_argmax_takes_the_first_farthest_constraint_without_a_draw(graph):
     colors = np.eye(3)
     current = W.entities(np.array([0, 1, 2]), colors, 4)
-    goal = W.entities(np.array([3, 9, 2]), colors, 4)  # object 1 has farther to go than object 0 in cells
-    for seed in range(10):  # the same choice whatever the seed: no draw
+    goal = W.entities(np.array([3, 9, 2]), colors, 4)  # objects 0 and 1 are equally far in mask distance
+    chosen = set()
+    for seed in range(10):  # the same choice whatever the seed
         _, d = HAPolicy(graph, ControlConfig(sample="argmax"), seed=seed).act(current, goal)
-        assert d.k == int(np.argmax(d.probs)) and d.probs[2] == 0.0 and d.probs[:2].sum() == pytest.approx(1.0)
-        assert 0.0 < d.probs[1 - d.k] < d.probs[d.k]  # both are candidates; the farther one is taken
+        assert d.probs.tolist() == pytest.approx([0.5, 0.5, 0.0, 0.0])
+        chosen.add(d.k)
+    assert chosen == {0}
 
 
 def test_candidates_at_zero_distance_are_drawn_evenly():
