@@ -10,7 +10,7 @@ from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import atomic_write_text
 
 from .plots import plot_success_vs_objects, plot_sweep
-from .rows import ROW_KEYS, merge_rows, method_label, row_key
+from .rows import ROW_KEYS, merge_rows, method_label, newly_differs, row_key
 
 __all__ = ["ROW_KEYS", "row_key", "merge_rows", "format_table", "write_results", "read_results"]
 
@@ -45,7 +45,7 @@ def format_table(rows: list[dict]) -> str:
         r0 = rs[0]
         lines += ["", f"Fractional success, mean ± standard error over {r0['seeds']} seeds of {r0['episodes']} "
                       f"episodes; horizon {r0['horizon']} x min steps.", ""]
-        if any(abs(r.get("newly_satisfied", r["mean"]) - r["mean"]) > 1e-4 for r in rs):
+        if any(newly_differs(r) for r in rs):
             lines += header + _cells(names, order, counts, "newly_satisfied", "newly_satisfied_se")
             lines += ["", "The share of the constraints unsatisfied at reset that hold at the end (unlike fractional "
                           "success, breaking a constraint that held at reset does not lower it).", ""]

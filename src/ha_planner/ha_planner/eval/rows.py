@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import json
 
-__all__ = ["ROW_KEYS", "IDENTITY", "row_key", "merge_rows", "row_extras", "method_label"]
+__all__ = ["ROW_KEYS", "IDENTITY", "row_key", "merge_rows", "row_extras", "method_label", "newly_differs"]
 
 #: the fields every row has (the harness adds more)
 ROW_KEYS = ("env", "method", "entities", "setting", "objects", "mean", "se", "episodes", "seeds",
@@ -27,6 +27,12 @@ def merge_rows(old: list[dict], new: list[dict]) -> list[dict]:
     keep = {row_key(r): r for r in old}
     keep.update({row_key(r): r for r in new})
     return list(keep.values())
+
+
+def newly_differs(row: dict) -> bool:
+    """Whether a row's ``newly_satisfied`` tells more than its fractional success (block-stack, where a
+    constraint can hold at reset and be broken); rows without the field never do."""
+    return "newly_satisfied" in row and abs(row["newly_satisfied"] - row["mean"]) > 1e-4
 
 
 def row_extras(row: dict) -> dict:

@@ -26,7 +26,7 @@ from ha_msgs_py.files import atomic_write_text
 
 from ..baselines.report import PAPER, PAPER_OBJECTS
 from .report import read_results
-from .rows import merge_rows
+from .rows import merge_rows, newly_differs
 
 __all__ = ["ENVS", "Spec", "PROTOCOL", "EXTENSIONS", "load_rows", "render", "update_readme"]
 
@@ -119,7 +119,7 @@ def _table(env: str, rows: list[dict], specs: tuple[Spec, ...], brackets: bool) 
         cells = [_cell(per.get(n), ref, n) for n in OBJECTS]
         runs = ", ".join(sorted({f"{r['episodes']} x {r['seeds']}" for r in per.values()}))
         shares = [per[n].get("newly_satisfied") if n in per else None for n in OBJECTS]
-        newly |= any(s is not None and abs(s - per[n]["mean"]) > 1e-4 for s, n in zip(shares, OBJECTS))
+        newly |= any(newly_differs(r) for r in per.values())
         lines.append((spec.label, cells, runs, " / ".join("–" if s is None else f"{s:.2f}" for s in shares)))
     head = ["", *(f"{n} objects" for n in OBJECTS), "episodes x seeds"] + (["newly satisfied 4 / 5 / 6 / 7"] * newly)
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
