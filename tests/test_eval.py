@@ -1,5 +1,6 @@
 """The evaluation harness: protocol arithmetic, reproducibility, the registry and the outputs."""
 import json
+import time
 
 import numpy as np
 import pytest
@@ -40,6 +41,9 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
                         pass
 
                     def act(self, obs, info):
+                        deadline = time.process_time() + 0.01  # 10 ms of CPU per step, 8 steps
+                        while time.process_time() < deadline:
+                            pass
                         return np.zeros(6, np.float32)
                 return Agent()
         return Still()
@@ -47,6 +51,7 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
     rows = evaluate(MethodSpec("_test_still", "block-rearrange"),
                     EvalConfig(objects=(4,), episodes=2, seeds=2, workers=1, progress=False))
     assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
+    assert 0.08 <= rows[0]["episode_cpu_s"] < 2.0  # the agent's 80 ms of CPU per episode, plus the env's
     monkeypatch.undo()
     assert "_test_still" not in available_methods()
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 __all__ = ["Dynamics", "DynamicsConfig"]
@@ -47,6 +48,39 @@ class _CrossBlock(nn.Module):
         x = x + self.attn(self.norm_q(x), kv, kv, need_weights=False)[0]
         return x + self.ffn(self.norm_ffn(x))
 
+    def forward_shared(self, x: torch.Tensor, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``forward`` for P candidates whose memory differs only in the action token: queries x
+        [K, E] (shared) or [P, K, E], memory = [states [K, E] (shared), actions [P, E]] -> [P, K, E].
+
+        The keys and values of the K state tokens (and, for shared x, the queries) are projected
+        once, and attention to them is one matrix product per head over all P·K queries, instead of
+        P small products. The same arithmetic as ``forward`` up to float rounding.
+        """
+        attn = self.attn
+        heads, width = attn.num_heads, attn.embed_dim
+        dh = width // heads
+        w_q, w_k, w_v = attn.in_proj_weight.chunk(3)
+        b_q, b_k, b_v = attn.in_proj_bias.chunk(3)
+        kv_s, kv_a = self.norm_kv(states), self.norm_kv(actions)
+        k_s, v_s = F.linear(kv_s, w_k, b_k).view(-1, heads, dh), F.linear(kv_s, w_v, b_v).view(-1, heads, dh)
+        k_a, v_a = F.linear(kv_a, w_k, b_k).view(-1, heads, dh), F.linear(kv_a, w_v, b_v).view(-1, heads, dh)
+        q = F.linear(self.norm_q(x), w_q, b_q).unflatten(-1, (heads, dh)) * dh ** -0.5  # [(P,) K, H, dh]
+        p, k = actions.shape[0], states.shape[0]
+        if x.dim() == 2:  # every candidate has the same queries
+            logit_s = torch.einsum("qhd,khd->hqk", q, k_s).expand(p, heads, k, k)
+            logit_a = torch.einsum("qhd,phd->phq", q, k_a)
+        else:
+            logit_s = torch.einsum("pqhd,khd->phqk", q, k_s)
+            logit_a = torch.einsum("pqhd,phd->phq", q, k_a)
+        logits = torch.cat([logit_s, logit_a.unsqueeze(-1)], dim=-1)  # [P, H, K, K + 1]
+        # softmax written out: torch's kernel is ~7x slower on a last dimension this short (K + 1)
+        weights = (logits - logits.amax(dim=-1, keepdim=True)).exp()
+        weights = weights / weights.sum(dim=-1, keepdim=True)
+        out = torch.einsum("phqk,khd->pqhd", weights[..., :k], v_s) + weights[..., k].transpose(1, 2)[..., None] \
+            * v_a[:, None]
+        x = x + attn.out_proj(out.flatten(-2))
+        return x + self.ffn(self.norm_ffn(x))
+
 
 class Dynamics(nn.Module):
     """h_t [B, K, D], a_t [B, A] -> ĥ_{t+1} = [z_t, ŝ_{t+1}] [B, K, D]."""
@@ -74,14 +108,28 @@ class Dynamics(nn.Module):
         self.action_std.copy_(torch.as_tensor(std, dtype=torch.float32).clamp_min(1e-6))
 
     def predict_state(self, s: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        """ŝ_{t+1} [B, K, Ds] from s_t [B, K, Ds] and a_t [B, A]."""
+        """ŝ_{t+1} [B, K, Ds] from s_t [B, K, Ds] and a_t [B, A].
+
+        When s is one state set broadcast over the batch (``s_t.expand(B, K, Ds)``, stride 0 along
+        B: a planner scoring B candidate actions from the same state), what the rows share is
+        computed once (``_CrossBlock.forward_shared``); the result is the same.
+        """
         a = (action - self.action_mean) / self.action_std
+        if s.dim() == 3 and s.shape[0] > 1 and s.stride(0) == 0 and not self.training:
+            return self._predict_shared(s[0], a)
         action_token = self.action_mlp(a).unsqueeze(1)  # [B, 1, E]
         memory = torch.cat([self.memory_in(s), action_token], dim=1)  # [B, K + 1, E]
         x = self.state_in(s)
         for block in self.blocks:
             x = block(x, memory)
         return s + self.out(self.norm(x))  # residual: most entities do not move
+
+    def _predict_shared(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """ŝ_{t+1} [B, K, Ds] from one state set s [K, Ds] under B normalised actions a [B, A]."""
+        actions, states, x = self.action_mlp(a), self.memory_in(s), self.state_in(s)
+        for block in self.blocks:
+            x = block.forward_shared(x, states, actions)
+        return s + self.out(self.norm(x))
 
     def forward(self, h: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """ĥ_{t+1} = [z_t (copied), ŝ_{t+1}]: [B, K, D]."""

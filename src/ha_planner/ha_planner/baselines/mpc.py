@@ -18,8 +18,12 @@ every point is a well-formed pick-and-place. Coordinates the offline data never 
 far outside its training distribution.
 
 The model is used through its public modules only: ``Perception.model.dynamics.predict_state``
-is already batched over candidates (s [P, K, Ds], a [P, A] -> [P, K, Ds]), so no extra API is
-needed (:func:`dynamics_from_perception`).
+is batched over candidates (s [P, K, Ds], a [P, A] -> [P, K, Ds]), so no extra API is needed
+(:func:`dynamics_from_perception`). The first step of every plan starts from the same s_t, passed
+as ``s_t.expand(P, K, Ds)``: the dynamics then projects the shared state tokens once and attends
+to them with one matrix product over the whole population (same result, ~1.4x faster on a CPU).
+Batching several episodes into one population was measured and gains nothing on a CPU: the
+forward's cost grows linearly in P from P = 250 on.
 
 Shapes:
     K slots, Dz / Ds identity / state width, P population, H horizon, A = 6 action width,

@@ -56,7 +56,8 @@ def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
 
 
 def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
-    """Reset with ``seed``, step the agent until the episode ends: fractional success and counts.
+    """Reset with ``seed``, step the agent until the episode ends: fractional success, counts and the
+    CPU seconds the episode took in this process (``cpu_s``: other jobs on the machine do not inflate it).
 
     The loop is :func:`ha_sim_bridge.episode.run_episode`; this counts the agent's action sources
     (``agent.last.source`` where the agent keeps its last decision).
@@ -72,9 +73,11 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
             sources[last.source] = sources.get(last.source, 0) + 1
         return action
 
+    start = time.process_time()
     result = run(env, act, seed, action_noise=action_noise, on_reset=agent.reset)
     return {"fractional_success": float(result.fractional_success), "steps": int(result.steps),
-            "solved": result.solved, "newly_satisfied": float(result.newly_satisfied), "sources": sources}
+            "solved": result.solved, "newly_satisfied": float(result.newly_satisfied), "sources": sources,
+            "cpu_s": time.process_time() - start}
 
 
 # ---- worker processes ----------------------------------------------------------------------
@@ -150,7 +153,8 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
            "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2),
            "action_noise": cfg.action_noise, "solved": round(float(np.mean([r["solved"] for r in flat])), 4),
            "steps_mean": round(steps / len(flat), 3), "newly_satisfied": round(newly, 4),
-           "newly_satisfied_se": round(newly_se, 4)}
+           "newly_satisfied_se": round(newly_se, 4),
+           "episode_cpu_s": round(float(np.mean([r["cpu_s"] for r in flat])), 4)}
     if sources:
         row["action_sources"] = {k: round(v / max(steps, 1), 4) for k, v in sorted(sources.items())}
     return row | dict(extra or {})
