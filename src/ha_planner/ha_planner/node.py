@@ -247,6 +247,10 @@ class PlannerNode(Node):
         if current.num_slots != goal.num_slots:
             raise NotReady(f"goal has {goal.num_slots} slots but the observation {current.num_slots}: "
                            "perceive both with the same num_slots")
+        widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1]) for k in ("z", "s", "attn")}
+        if any(g != c for g, c in widths.values()):
+            raise NotReady(f"goal and observation slot states differ in (goal, observation) widths {widths}: "
+                           "perceive both with the same source")
         return cs, current, gs, goal
 
     def _choose(self) -> tuple[np.ndarray, int, int, dict]:

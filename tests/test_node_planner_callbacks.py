@@ -1,0 +1,340 @@
+"""planner node, callback by callback: its inputs are handed to the node's callbacks directly (no
+DDS in between), so each test can check exactly what was published, answered and logged.
+
+What is checked against values computed here, not by the node: the graph refusals (env, entities,
+checkpoint, widths), the exact retry budget, re-checking both streams after new info, the
+reproducible random fallback, the service's JSON and the node's log lines.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+from std_srvs.srv import Trigger
+
+from ha_msgs_py.codecs import EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg
+from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
+from ha_planner.control import ControlConfig, HAPolicy
+from ha_planner.graph import load_graph, save_graph
+from ha_planner.node import PlannerNode
+from ha_sim_bridge.envs import make_env
+from ha_sim_bridge.oracle import current_entities, goal_entities
+
+from stack_helpers import oracle_graph
+
+pytestmark = pytest.mark.timeout(120)
+
+
+class Log:
+    """Stands in for the node's logger: every call as (level, message, keyword arguments)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str, dict]] = []
+
+    def __getattr__(self, level):
+        return lambda msg, **kw: self.calls.append((level, msg, kw))
+
+    def lines(self, level: str) -> list[str]:
+        return [m for lv, m, _ in self.calls if lv == level]
+
+
+class Sent:
+    """Stands in for the action publisher."""
+
+    def __init__(self) -> None:
+        self.msgs: list = []
+
+    def publish(self, msg) -> None:
+        self.msgs.append(msg)
+
+
+@pytest.fixture
+def log(monkeypatch):
+    log = Log()
+    monkeypatch.setattr(PlannerNode, "get_logger", lambda self: log)
+    return log
+
+
+@pytest.fixture
+def make(log):
+    """make(graph, **params) -> a planner node in its own Context; all destroyed after the test."""
+    context = Context()
+    rclpy.init(context=context)
+    nodes = []
+
+    def make(graph, **params):
+        overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v) for k, v in params.items()]
+        node = PlannerNode(context=context, parameter_overrides=overrides)
+        node._pub = Sent()
+        nodes.append(node)
+        return node
+
+    yield make
+    for node in nodes:
+        node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+@pytest.fixture(scope="module")
+def task():
+    env = make_env("block-rearrange", num_objects=5)
+    _, info = env.reset(seed=3)
+    env.close()
+    return info
+
+
+def _graph_with(tmp_path, name: str, **meta):
+    """A copy of the test graph with ``meta`` entries set (None: removed)."""
+    graph = load_graph(oracle_graph())
+    new = dict(graph.meta)
+    for k, v in meta.items():
+        if v is None:
+            new.pop(k, None)
+        else:
+            new[k] = v
+    return save_graph(dataclasses.replace(graph, meta=new), tmp_path / name)
+
+
+def _status(obs: int, goal: int = 10, stamp: int | None = None, action_status: str = "reset", step: int = 0):
+    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, False, False, 5, (), 0.0)
+    return status_to_msg(s, obs + 1 if stamp is None else stamp)
+
+
+def _feed(node, task, obs: int = 20, goal: int = 10) -> None:
+    node._on_entities("goal", entities_to_msg(goal_entities(task), goal))
+    node._on_entities("current", entities_to_msg(current_entities(task), obs))
+
+
+def _select(node) -> Trigger.Response:
+    return node._on_select(Trigger.Request(), Trigger.Response())
+
+
+def _info(source="oracle", z=11, s=4, n=256, **kw) -> String:
+    return entities_info_to_msg(EntitiesInfo(source, z, s, n, **kw))
+
+
+# ---- loading the graph -----------------------------------------------------------------------
+def test_the_node_is_named_planner_and_logs_what_it_loaded(make, log):
+    graph = load_graph(oracle_graph())
+    node = make(oracle_graph(), entities="oracle")
+    assert node.get_name() == "planner"
+    assert log.lines("info") == [f"graph loaded from {oracle_graph()}: {graph.num_nodes} nodes, "
+                                 f"{graph.num_edges} edges"]
+
+
+def test_a_graph_built_for_another_env_is_refused(make, log, tmp_path):
+    path = _graph_with(tmp_path, "br", env="block-rearrange")
+    node = make(path, entities="oracle", env="block-stack")
+    assert node._policy is None
+    assert any("built for block-rearrange, not block-stack" in m for m in log.lines("error"))
+    result = node.set_parameters([Parameter("env", value="block-rearrange")])[0]
+    assert result.successful is True and node._policy is not None
+
+
+def test_a_graph_built_on_other_entities_is_refused(make, log, tmp_path):
+    path = _graph_with(tmp_path, "oracle", entities="oracle")
+    node = make(path, entities="dslate")
+    assert node._policy is None
+    assert any(f"graph {path} was built on oracle entities, but entities is 'dslate'" in m
+               for m in log.lines("error"))
+    assert node.set_parameters([Parameter("entities", value="oracle")])[0].successful is True
+    assert node._policy is not None
+
+
+def test_the_random_fallback_replays_recorded_edge_actions_from_the_seed(make):
+    edge_action = load_graph(oracle_graph()).edge_action
+
+    def draws(seed: int) -> np.ndarray:
+        policy = make(oracle_graph(), entities="oracle", seed=seed)._policy
+        return np.stack([policy.random_action() for _ in range(30)])
+
+    a, b, c = draws(3), draws(3), draws(4)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    for row in a:  # each draw is one of the graph's recorded edge actions
+        assert np.any(np.all(edge_action == row, axis=1))
+    assert len({tuple(r) for r in a}) > 5  # drawn across the edges, not one action
+
+
+def test_alg2_sampling_follows_the_seed_parameter(make, task):
+    """The node's policy samples as HAPolicy(seed=the `seed` parameter) does."""
+    node = make(oracle_graph(), entities="oracle", seed=11)
+    reference = HAPolicy(load_graph(oracle_graph()), ControlConfig.for_env("block-rearrange", "paper"), seed=11)
+    current, goal = current_entities(task), goal_entities(task)
+    got = [node._policy.act(current, goal)[1] for _ in range(12)]
+    want = [reference.act(current, goal)[1] for _ in range(12)]
+    assert [(d.k, d.i, d.j) for d in got] == [(d.k, d.i, d.j) for d in want]
+    assert len({d.k for d in want}) > 1  # categorical sampling chose among several constraints
+
+
+# ---- the select-action service ---------------------------------------------------------------
+def test_select_answers_with_the_decision_of_alg2(make, task):
+    node = make(oracle_graph(), entities="oracle", seed=5)
+    _feed(node, task)
+    reference = HAPolicy(load_graph(oracle_graph()), ControlConfig.for_env("block-rearrange", "paper"), seed=5)
+    want_action, d = reference.act(current_entities(task), goal_entities(task))
+    answer = _select(node)
+    assert answer.success is True
+    action, body = action_from_json(answer.message)
+    np.testing.assert_allclose(action, want_action, atol=1e-6)
+    assert (body["source"], body["constraint"], body["edge"]) == (d.source, d.k, [d.i, d.j])
+    assert (body["observation_stamp_ns"], body["goal_stamp_ns"]) == (20, 10)
+
+
+def test_select_says_what_is_missing(make, task, tmp_path):
+    missing = make(tmp_path / "nope", entities="oracle")
+    answer = _select(missing)
+    assert answer.success is False
+    assert answer.message == "no transition graph loaded; set the `graph` parameter"
+    node = make(oracle_graph(), entities="oracle")
+    assert _select(node).message == "waiting for current and goal slot states"
+    cur = current_entities(task)
+    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])), np.zeros((9, cur.attn.shape[1])))
+    node._on_entities("goal", entities_to_msg(more, 10))
+    node._on_entities("current", entities_to_msg(cur, 20))
+    message = _select(node).message
+    assert message == (f"goal has 9 slots but the observation {cur.num_slots}: "
+                       "perceive both with the same num_slots")
+
+
+# ---- auto mode -------------------------------------------------------------------------------
+def test_auto_mode_acts_on_an_observation_stamped_1(make, task):
+    node = make(oracle_graph(), entities="oracle", mode="auto")
+    _feed(node, task, obs=1, goal=0)
+    node._on_status(_status(obs=1, goal=0))
+    assert [stamp_ns(m) for m in node._pub.msgs] == [1]
+
+
+def test_a_new_status_for_an_acted_observation_is_no_reason_to_act_again(make, task):
+    node = make(oracle_graph(), entities="oracle", mode="auto", max_retries=5)
+    _feed(node, task)
+    node._on_status(_status(obs=20, stamp=100))
+    node._on_status(_status(obs=20, stamp=101, action_status="moved"))  # a newer status, not a refusal
+    node._on_status(_status(obs=20, stamp=102, action_status="moved"))
+    assert [stamp_ns(m) for m in node._pub.msgs] == [20]
+
+
+@pytest.mark.parametrize("retries", [0, 2])
+def test_refusals_are_retried_exactly_max_retries_times(make, task, retries):
+    node = make(oracle_graph(), entities="oracle", mode="auto", max_retries=retries)
+    _feed(node, task)
+    node._on_status(_status(obs=20, stamp=100))
+    for stamp in range(101, 106):  # five refusals of the same observation
+        node._on_status(_status(obs=20, stamp=stamp, action_status="rejected: occupied"))
+    node._on_status(_status(obs=20, stamp=105, action_status="rejected: occupied"))  # the same status again
+    assert len(node._pub.msgs) == 1 + retries
+    node._on_entities("current", entities_to_msg(current_entities(task), 30))
+    node._on_status(_status(obs=30, stamp=106, step=1))
+    node._on_status(_status(obs=30, stamp=107, action_status="rejected: occupied", step=1))
+    assert len(node._pub.msgs) == 2 + retries + min(retries, 1)  # a new observation: a fresh budget
+
+
+def test_auto_mode_logs_why_it_cannot_act_and_each_action(make, log, task, tmp_path):
+    broken = make(tmp_path / "nope", entities="oracle", mode="auto")
+    broken._on_status(_status(obs=20))
+    errors = [(m, kw) for lv, m, kw in log.calls if lv == "error" and m.startswith("no action")]
+    assert errors == [("no action for observation 20: no transition graph loaded; set the `graph` parameter",
+                       {"throttle_duration_sec": 5.0})]
+    node = make(oracle_graph(), entities="oracle", mode="auto")
+    _feed(node, task)
+    node._on_status(_status(obs=20))
+    (sent,) = node._pub.msgs
+    (line,) = log.lines("debug")
+    assert line.startswith("action for observation 20: [")
+    logged = json.loads(re.search(r"\[[^\]]*\]", line).group(0))
+    np.testing.assert_allclose(logged, np.round(msg_to_action(sent), 3), atol=1e-9)  # mm precision
+    assert any(abs(v - round(v, 2)) > 1e-9 for v in logged)  # three decimals, not fewer
+    assert "'source': 'edge'" in line and "'constraint'" in line
+
+
+# ---- slot states that do not fit -------------------------------------------------------------
+def test_slot_states_from_other_weights_are_refused(make, log, task, tmp_path):
+    path = _graph_with(tmp_path, "sha", checkpoint_sha="aaaa1111")
+    node = make(path, entities="oracle")
+    node._on_info(_info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"))
+    _feed(node, task)
+    assert _select(node).message == "waiting for current and goal slot states"
+    assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the graph was built "
+            "on aaaa1111 (w/model.pt)") in log.lines("error")
+    node._on_info(_info(checkpoint="aaaa1111"))  # the right weights: the latched states fit now
+    assert _select(node).success is True
+
+
+def test_the_graphs_recorded_entity_widths_are_checked(make, log, task, tmp_path):
+    path = _graph_with(tmp_path, "widths", entity_widths={"z": 12, "s": 4, "attn": 256})
+    node = make(path, entities="oracle")
+    _feed(node, task)
+    assert _select(node).message == "waiting for current and goal slot states"
+    assert any("slot states have widths {'z': 11, 's': 4, 'attn': 256}, but the graph was built on" in m
+               for m in log.lines("error"))
+
+
+def test_an_s_graph_checks_the_state_width(make, log, task, tmp_path):
+    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_sim_bridge.dataset import generate
+    from ha_sim_bridge.oracle import dataset_entities
+
+    ds = generate("block-rearrange", tmp_path / "data", episodes=40, num_objects=4, progress=False)
+    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
+    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"])
+    graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="s", num_clusters=16),
+                                    moved=arrays["moved"])
+    assert graph.centroids.shape[-1] == 4 != entities.attn.shape[-1]
+    node = make(save_graph(graph, tmp_path / "s-graph"), entities="oracle")
+    _feed(node, task)
+    assert _select(node).success is True  # s of width 4 fits, whatever the attention width
+    cur = current_entities(task)
+    wide = Entities(cur.z, np.concatenate([cur.s, cur.s[:, :1]], axis=1), cur.attn)
+    node._on_entities("current", entities_to_msg(wide, 30))
+    assert "current slot states refused: slot states have s of width 5, but the graph's nodes have 4" in \
+        log.lines("error")
+
+
+def test_bad_messages_are_logged_with_what_was_dropped(make, log, task):
+    node = make(oracle_graph(), entities="oracle")
+    broken = entities_to_msg(current_entities(task), 20)
+    broken.data = broken.data[:-8]
+    node._on_entities("current", broken)
+    node._on_entities("current", broken)
+    refused = [m for m in log.lines("error") if m.startswith("current slot states refused: ")]
+    assert len(refused) == 1  # logged once
+    status = _status(obs=20)
+    status.status[0].values = status.status[0].values[:2]
+    node._on_status(status)
+    assert any(m.startswith("episode status dropped: ") for m in log.lines("error"))
+
+
+# ---- new info: both streams are checked again ------------------------------------------------
+@pytest.mark.parametrize("fits", ["current", "goal"])
+def test_new_info_drops_exactly_the_stream_that_no_longer_fits(make, log, task, tmp_path, fits):
+    """With no info and no recorded widths only the state width is checked, so a current and a
+    goal with different z widths are both taken (and not acted on); info announcing one z width drops
+    the other."""
+    node = make(_graph_with(tmp_path, "no-widths", entity_widths=None), entities="oracle")
+    cur, goal = current_entities(task), goal_entities(task)
+    wide = {k: Entities(np.concatenate([e.z, e.z[:, :1]], axis=1), e.s, e.attn)
+            for k, e in (("current", cur), ("goal", goal))}
+    plain = {"current": cur, "goal": goal}
+    dropped = "goal" if fits == "current" else "current"
+    node._on_entities(fits, entities_to_msg(plain[fits], 20 if fits == "current" else 10))
+    node._on_entities(dropped, entities_to_msg(wide[dropped], 20 if dropped == "current" else 10))
+    message = _select(node).message  # both taken, but they cannot be aligned: the pair waits
+    assert message.startswith("goal and observation slot states differ in (goal, observation) widths {'z': (")
+    node._on_info(_info(z=cur.z.shape[1]))
+    assert _select(node).message == "waiting for current and goal slot states"
+    assert any(m.startswith(f"{dropped} slot states dropped: ") for m in log.lines("error"))
+    assert not any(m.startswith(f"{fits} slot states dropped") for m in log.lines("error"))
+    # the stream that fitted was kept: a fitting message on the dropped stream completes the pair
+    node._on_entities(dropped, entities_to_msg(plain[dropped], 21 if dropped == "current" else 11))
+    answer = _select(node)
+    assert answer.success is True
+    _, body = action_from_json(answer.message)
+    assert (body["observation_stamp_ns"], body["goal_stamp_ns"]) == ((21, 10) if dropped == "current" else (20, 11))
