@@ -42,6 +42,14 @@ SOURCES = ("src/ha_planner/ha_planner/data/baselines/{env}/eval/results.json", "
            "results/dslate/partial-{env}/results.json",
            "results/dslate/horizon/results.json", "results/dslate/tabletop-rearrange-200/results.json")
 DSLATE = "dSLATE-cpu + identity term"  # the shipped filter: spatial slots, identity InfoNCE, track term
+#: where each env's cluster counts come from (the shipped graphs, ``data/graphs/README.md``)
+CLUSTERS = {
+    "block-rearrange": "Graphs: Table 7's 30 clusters, on dSLATE and on oracle entities; not tuned.",
+    "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; not tuned.",
+    "tabletop-rearrange": "Graphs: Table 7's 45 clusters on dSLATE entities, not tuned; the row marked 200 clusters "
+                          "was chosen over 45 on `--seed 1`. The oracle graph has 200 clusters, picked on the "
+                          "reported episodes (`--seed 0`): an upper bound, not a protocol result.",
+}
 
 
 @dataclass(frozen=True)
@@ -136,7 +144,7 @@ def render(root: Path = ROOT) -> str:
         rows = load_rows(env, root)
         protocol, extensions = _table(env, rows, PROTOCOL, True), _table(env, rows, EXTENSIONS, False)
         if protocol:
-            parts += [f"#### {env}: the paper's protocol (paper in brackets)", "", *protocol, ""]
+            parts += [f"#### {env}: the paper's protocol (paper in brackets)", "", CLUSTERS[env], "", *protocol, ""]
         if extensions:
             parts += [f"#### {env}: upper bounds and extensions (not in the paper's tables)", "", *extensions, ""]
     parts.append("\"newly satisfied\": the share of the constraints unsatisfied at reset that hold at the end "
