@@ -1,0 +1,209 @@
+"""perception node, callback by callback: its worker is stopped and the callbacks are called
+directly, so each test sees exactly what was queued, encoded, published and logged."""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import numpy as np
+import pytest
+import rclpy
+import torch
+from rclpy.context import Context
+from rclpy.parameter import Parameter
+
+from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
+from ha_perception.node import PerceptionNode
+
+pytestmark = pytest.mark.timeout(120)
+
+
+class Log:
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str, dict]] = []
+        self.event = threading.Event()
+
+    def __getattr__(self, level):
+        def record(msg, **kw):
+            self.calls.append((level, msg, kw))
+            self.event.set()
+        return record
+
+    def lines(self, level: str) -> list[str]:
+        return [m for lv, m, _ in self.calls if lv == level]
+
+
+class Sent:
+    def __init__(self) -> None:
+        self.msgs: list = []
+
+    def publish(self, msg) -> None:
+        self.msgs.append(msg)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    from ha_perception.checkpoint import FORMAT, atomic_save
+    from ha_perception.config import config_to_dict, named_config
+    from ha_perception.model import DSlate
+
+    cfg, _ = named_config("cpu")
+    path = tmp_path_factory.mktemp("ckpt")
+    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
+    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
+    return path
+
+
+@pytest.fixture
+def log(monkeypatch):
+    log = Log()
+    monkeypatch.setattr(PerceptionNode, "get_logger", lambda self: log)
+    return log
+
+
+@pytest.fixture
+def make(log):
+    context = Context()
+    rclpy.init(context=context)
+    nodes = []
+
+    def make(checkpoint, stop_worker=True, **params):
+        overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v)
+                                                                         for k, v in params.items()]
+        node = PerceptionNode(context=context, parameter_overrides=overrides)
+        node._pubs = {"goal": Sent(), "camera": Sent()}
+        node._pub_info = Sent()
+        if stop_worker:
+            with node._cond:
+                node._stopping = True
+                node._cond.notify()
+            node._worker.join(timeout=10)
+            assert not node._worker.is_alive()
+        nodes.append(node)
+        return node
+
+    yield make
+    for node in nodes:
+        node.destroy_node()
+    rclpy.shutdown(context=context)
+
+
+def _image(stamp: int, side: int = 64, frame: str = "camera"):
+    return image_to_msg(np.full((side, side, 3), 40, np.uint8), stamp, frame)
+
+
+def test_name_worker_and_latency_record(make, checkpoint):
+    node = make(checkpoint, stop_worker=False)
+    assert node.get_name() == "perception"
+    assert node._worker.name == "perception-worker" and node._worker.daemon is True
+    assert node.latency_ms.maxlen == 2000
+
+
+def test_a_first_frame_stamped_1_is_encoded(make, checkpoint):
+    node = make(checkpoint)
+    node._encode([("camera", _image(1), time.monotonic())])
+    assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [1]
+
+
+def test_a_repeated_goal_does_not_hold_back_a_new_camera_frame(make, checkpoint):
+    node = make(checkpoint)
+    node._encode([("goal", _image(5, frame="goal"), time.monotonic())])
+    node._encode([("goal", _image(5, frame="goal"), time.monotonic()),
+                  ("camera", _image(7, frame="cell1/top_camera"), time.monotonic())])
+    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [5]
+    assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [7]
+    msg = node._pubs["camera"].msgs[0]
+    assert msg.header.frame_id == "cell1/top_camera" and msg_to_entities(msg).num_slots >= 1
+
+
+def test_latency_is_measured_in_milliseconds(make, checkpoint):
+    node = make(checkpoint)
+    node._encode([("camera", _image(3), time.monotonic() - 100.0)])  # received 100 s ago
+    (latency,) = node.latency_ms
+    assert 100_000.0 <= latency < 100_050.0
+
+
+def test_only_goal_images_are_kept_for_a_new_model(make, checkpoint):
+    node = make(checkpoint)
+    node._on_image("camera", _image(3))
+    assert node._goal_msg is None
+    goal = _image(4, frame="goal")
+    node._on_image("goal", goal)
+    assert node._goal_msg is goal
+
+
+def test_a_new_model_encodes_the_latched_goal_again(make, checkpoint, log):
+    node = make(checkpoint)
+    model = node._model
+    node._install(model, checkpoint)  # no goal yet: nothing is queued
+    assert node._mailbox == {"goal": None, "camera": None}
+    goal = _image(1, frame="goal")
+    node._on_image("goal", goal)
+    node._encode([("goal", *node._mailbox["goal"])])
+    node._mailbox["goal"] = None
+    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1]
+    node._install(model, checkpoint)  # the goal was encoded by the old model: queue it again
+    assert node._mailbox["goal"][0] is goal
+    node._encode([("goal", *node._mailbox["goal"])])
+    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1, 1]  # stamp 1 is new for the new model
+    info = json.loads(node._pub_info.msgs[-1].data)
+    assert info["checkpoint_path"] == str(checkpoint) and info["source"] == "dslate"
+
+
+def test_threads_parameter(make, checkpoint):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        make(checkpoint, threads=1)
+        assert torch.get_num_threads() == 1
+        torch.set_num_threads(2)
+        node = make(checkpoint, threads=0)  # 0: leave torch's setting alone
+        assert node.model_loaded and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_log_lines(make, checkpoint, log):
+    node = make(checkpoint, image_size=0)
+    node._log_once("plain")
+    assert log.lines("error")[-1] == "plain"
+    node._encode([("camera", _image(9, side=32), time.monotonic())])
+    assert "camera images of 32x32 are resized to the model's" in " ".join(log.lines("info"))
+    node._model = None
+    node._encode([("camera", _image(10), time.monotonic())])
+    assert ("error", "images dropped: no perception model loaded", {"throttle_duration_sec": 5.0}) in log.calls
+
+
+def test_a_failed_encode_is_logged_with_the_count(make, checkpoint, log, monkeypatch):
+    node = make(checkpoint)
+    monkeypatch.setattr(node._model, "encode", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("out of memory")))
+    node._encode([("camera", _image(11), time.monotonic()), ("goal", _image(12, frame="goal"), time.monotonic())])
+    assert ("error", "perception failed on 2 image(s): out of memory", {"throttle_duration_sec": 5.0}) in log.calls
+
+
+def test_the_worker_logs_and_outlives_a_failing_batch(make, checkpoint, log, monkeypatch):
+    node = make(checkpoint, stop_worker=False)
+    seen, second = [], threading.Event()
+
+    def broken(batch):
+        seen.append(batch)
+        if len(seen) == 2:
+            second.set()
+        raise ValueError("boom")
+
+    monkeypatch.setattr(node, "_encode", broken)
+    log.event.clear()
+    node._on_image("camera", _image(13))
+    assert log.event.wait(10), "the worker logged nothing"
+    assert ("error", "perception worker: ValueError: boom", {"throttle_duration_sec": 5.0}) in log.calls
+    node._on_image("camera", _image(14))
+    assert second.wait(10), "the worker stopped after the failed batch"
+    assert node._worker.is_alive()
+
+
+def test_without_a_model_frames_are_dropped_with_a_throttled_error(make, log, tmp_path):
+    node = make(tmp_path / "missing")
+    assert not node.model_loaded
+    node._encode([("camera", _image(1), time.monotonic())])  # stamp 1 is a new frame too
+    assert ("error", "images dropped: no perception model loaded", {"throttle_duration_sec": 5.0}) in log.calls
