@@ -326,6 +326,16 @@ def test_report_puts_every_method_side_by_side_with_the_paper(tmp_path):
     assert (tmp_path / "comparison.png").stat().st_size > 0
 
 
+def test_report_prefers_the_measured_cpu_seconds_per_episode():
+    from ha_planner.baselines.report import markdown_tables
+
+    base = {"env": "block-rearrange", "method": "mpc", "entities": "dslate", "setting": "complete", "mean": 0.1,
+            "se": 0.01, "episodes": 10, "seeds": 2, "wall_s": 4.0, "workers": 2}
+    rows = [base | {"objects": 4, "episode_cpu_s": 0.5}, base | {"objects": 5, "episode_cpu_s": 0.9}]
+    (line,) = [ln for ln in markdown_tables(rows).splitlines() if ln.startswith("| MPC")]
+    assert line.endswith("| 0.70 |")  # the CPU seconds, not 4 s x 2 workers / 20 episodes = 0.40
+
+
 def test_report_keeps_a_non_paper_preset_apart_from_the_paper_row():
     from ha_planner.baselines.report import markdown_tables
 

@@ -52,6 +52,7 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
                     EvalConfig(objects=(4,), episodes=2, seeds=2, workers=1, progress=False))
     assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
     assert 0.08 <= rows[0]["episode_cpu_s"] < 2.0  # the agent's 80 ms of CPU per episode, plus the env's
+    assert rows[0]["workers"] == 1
     monkeypatch.undo()
     assert "_test_still" not in available_methods()
 

@@ -3,9 +3,10 @@
 ``ha eval ... --append`` already merges every method's rows into one ``results.json``,
 ``table.md`` and ``success_vs_objects.png`` (:mod:`ha_planner.eval.report`). This adds the
 comparison with the paper: one markdown table per (env, setting), a row per method in the
-paper's order (:data:`ha_planner.eval.methods.METHOD_ORDER`), each cell "ours (paper ...)", and the seconds per episode
-(a row's ``wall_s`` times its ``workers`` (1 unless recorded), over its episodes; the paper's
-budget comparison is HA 20 min vs MPC 11 h per 100 episodes, §3), plus a compact plot of
+paper's order (:data:`ha_planner.eval.methods.METHOD_ORDER`), each cell "ours (paper ...)", and the
+seconds per episode (the CPU seconds per episode the harness records, or for older rows ``wall_s``
+times ``workers`` over the episodes; the paper's budget comparison is HA 20 min vs MPC 11 h per
+100 episodes, §3), plus a compact plot of
 mean ± standard error against the number of objects, one curve per method and entity source,
 with the paper's curves dashed (as Fig. 4).
 """
@@ -111,11 +112,18 @@ def markdown_tables(rows: list[dict]) -> str:
                 cells.append(cell)
             counts = sorted({f"{r['episodes']} x {r['seeds']}" for r in per.values()})
             eps = sum(r["episodes"] * r["seeds"] for r in per.values())
-            # a row's wall_s covers all its episodes run by `workers` processes at once
-            wall = sum(r.get("wall_s", 0.0) * r.get("workers", 1) for r in per.values()) / max(eps, 1)
+            wall = sum(_episode_seconds(r) * r["episodes"] * r["seeds"] for r in per.values()) / max(eps, 1)
             lines.append(f"| {_label(*key)} | " + " | ".join(cells) + f" | {', '.join(counts)} | {wall:.2f} |")
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
+
+
+def _episode_seconds(row: dict) -> float:
+    """Seconds per episode: the CPU seconds the harness measured per episode where the row has them
+    (``episode_cpu_s``), else its ``wall_s`` (all its episodes, run by ``workers`` processes at once)."""
+    if "episode_cpu_s" in row:
+        return float(row["episode_cpu_s"])
+    return row.get("wall_s", 0.0) * row.get("workers", 1) / max(row["episodes"] * row["seeds"], 1)
 
 
 def plot_comparison(rows: list[dict], path: str | os.PathLike) -> Path:

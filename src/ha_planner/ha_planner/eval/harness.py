@@ -150,7 +150,7 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
     steps = sum(r["steps"] for r in flat)
     row = {"env": spec.env, "method": spec.name, "entities": spec.entities, "setting": cfg.setting,
            "objects": objects, "mean": round(mean, 4), "se": round(se, 4), "episodes": cfg.episodes,
-           "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2),
+           "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2), "workers": cfg.workers,
            "action_noise": cfg.action_noise, "solved": round(float(np.mean([r["solved"] for r in flat])), 4),
            "steps_mean": round(steps / len(flat), 3), "newly_satisfied": round(newly, 4),
            "newly_satisfied_se": round(newly_se, 4),
