@@ -146,15 +146,20 @@ def write_markdown(summary: dict, path: Path) -> None:
            "/ (mutants checked - equivalent); \"no tests\": no selected test runs that function; \"not checked\":",
            "the run was stopped before mutmut reached the mutant (it runs the mutants with the cheapest tests",
            "first, so these are the ones whose covering tests take longest).", "",
-           "| module | mutants | killed | timeout | survived | no tests | not checked | equivalent | score |",
-           "|---|---|---|---|---|---|---|---|---|"]
+           "| module | mutants | killed | timeout | survived | no tests | other | not checked | equivalent | score "
+           "| score, timeouts as survivors |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in [*summary["rows"], {"module": "all", **t}]:
         name = "**all**" if r["module"] == "all" else f"`{r['module']}`"
         out.append(f"| {name} | {r['mutants']} | {r['killed']} | {r['timeout']} | {r['survived']} | {r['no tests']} "
-                   f"| {r['not checked']} | {r['equivalent']} | {r['score']:.1%} |")
-    out += ["", "Counting a timeout as a survivor instead (mutmut's limit is 6x the covering tests' recorded time",
-            "+ 12 s of CPU, and the recorded time leaves out fixture set-up), the score is "
-            f"{t['score_without_timeouts']:.1%}.", "", "## Surviving mutants judged equivalent", ""]
+                   f"| {r['other']} | {r['not checked']} | {r['equivalent']} | {r['score']:.1%} "
+                   f"| {_score(r, timeouts_detected=False):.1%} |")
+    out += ["", "\"other\": the mutant crashed the test process (a segfault). Counting a timeout as a survivor",
+            "instead (mutmut's limit is 6x the covering tests' recorded time + 12 s of CPU, and the recorded time",
+            f"leaves out fixture set-up), the score is {t['score_without_timeouts']:.1%}. Most timeouts are in the",
+            "nodes and their codecs: the mutant makes a node refuse or fail on its input, so it never publishes,",
+            "and an in-process ROS test spins waiting for that message until the CPU limit ends it.", "",
+            "## Surviving mutants judged equivalent", ""]
     for e in summary["equivalent"]:
         out += [f"- `{e['mutant']}`: {e['reason']}", "", "```diff", e["diff"], "```", ""]
     out += ["## Other survivors", ""]
