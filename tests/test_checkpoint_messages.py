@@ -44,4 +44,4 @@ def test_a_mismatch_names_the_first_lines_of_the_difference(tmp_path):
     message = _refusal(load_model, tmp_path)
     assert message.startswith(f"{tmp_path / 'model.pt'} does not match its config: Error(s) in loading state_dict")
     assert "Unexpected key(s) in state_dict: \"extra.weight\"" in message
-    assert "\n" not in message and "XX" not in message
+    assert "\n" not in message and "state_dict for DSlate: " in message  # the first two lines, joined by a space

@@ -50,10 +50,25 @@ def test_shared_path_is_only_for_eval_and_a_real_broadcast(monkeypatch):
     assert calls == [(3, 4)]
 
 
-def test_shared_path_is_differentiable_in_the_action():
+def test_shared_path_is_differentiable_like_the_plain_path():
     d = _model(2)
     s = torch.randn(4, 4)
-    a = torch.randn(6, 6, requires_grad=True)
-    out = d.predict_state(s.expand(6, 4, 4), a)  # eval mode, grad enabled: still differentiable in a
-    out.sum().backward()
-    assert a.grad is not None and torch.all(torch.isfinite(a.grad)) and float(a.grad.abs().sum()) > 0
+    grads = []
+    for broadcast in (True, False):
+        a = torch.randn(6, 6, generator=torch.Generator().manual_seed(0)).requires_grad_(True)
+        states = s.expand(6, 4, 4) if broadcast else s.expand(6, 4, 4).contiguous()
+        (d.predict_state(states, a) ** 2).sum().backward()  # eval mode, grad enabled
+        grads.append(a.grad)
+    assert float(grads[0].abs().sum()) > 0
+    torch.testing.assert_close(grads[0], grads[1], atol=1e-5, rtol=1e-4)
+
+
+def test_mismatched_batches_fail_as_on_the_plain_path():
+    d = _model(1)
+    s = torch.randn(3, 4)
+    with torch.no_grad(), pytest.raises(RuntimeError):
+        d.predict_state(s.expand(3, 3, 4), torch.randn(5, 6))
+    no_blocks = _model(0)
+    with torch.no_grad():
+        out = no_blocks.predict_state(s.expand(5, 3, 4), torch.randn(5, 6))
+    assert out.shape == (5, 3, 4)

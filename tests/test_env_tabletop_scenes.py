@@ -187,7 +187,7 @@ def test_defaults_are_the_papers():
         rendering.close()
 
 
-def test_mesh_pools_are_drawn_with_the_mixture(env):
+def test_mesh_pools_are_drawn_with_the_mixture():
     """mesh_set="all" picks the YCB / shapes / mixed pool with p = mesh_mixture (0.3 / 0.3 / 0.4)."""
     e = TabletopRearrangeEnv(num_objects=6, mesh_set="all")
     try:
@@ -206,7 +206,8 @@ def test_mesh_pools_are_drawn_with_the_mixture(env):
     np.testing.assert_allclose(counts / counts.sum(), want, atol=0.04)
 
 
-@pytest.mark.parametrize("mixture", [(0.5, 0.6, -0.1), (0.2, 0.2, 0.2), (0.5, 0.5), (0.5, 0.5, 0.0, 0.0)])
+@pytest.mark.parametrize("mixture", [(0.5, 0.6, -0.1), (0.2, 0.2, 0.2), (0.5, 0.5), (0.5, 0.5, 0.0, 0.0),
+                                     (None, 0.5, 0.5)])
 def test_bad_mesh_mixtures_are_refused(mixture):
     with pytest.raises(UsageError) as err:
         TabletopRearrangeEnv(config=TabletopConfig(mesh_mixture=mixture))
@@ -232,8 +233,8 @@ def test_close_is_safe_before_the_scene_exists_and_closes_it_after(monkeypatch):
     e = TabletopRearrangeEnv.__new__(TabletopRearrangeEnv)
     e.close()  # __init__ failed before the scene: nothing to close, no error
     e = TabletopRearrangeEnv(num_objects=2, mesh_set="shapes")
-    closed = []
-    monkeypatch.setattr(e.scene, "close", lambda: closed.append(True))
+    closed, real = [], e.scene.close
+    monkeypatch.setattr(e.scene, "close", lambda: (closed.append(True), real()))
     e.close()
     assert closed == [True]
 

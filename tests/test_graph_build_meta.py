@@ -1,6 +1,6 @@
 """Alg. 1's build, at its edges: what the graph records about its build, exact refusals, the
 settings passed on to K-means and to the action maps, the seed, and per-node means from a
-single transition. Expected values are worked out from the data here."""
+single transition (checked against the graph's own edges, which test_graph_dtypes checks by hand)."""
 from __future__ import annotations
 
 import time

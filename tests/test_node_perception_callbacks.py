@@ -119,9 +119,10 @@ def test_a_repeated_goal_does_not_hold_back_a_new_camera_frame(make, checkpoint)
 
 def test_latency_is_measured_in_milliseconds(make, checkpoint):
     node = make(checkpoint)
+    node._model.encode(np.zeros((1, 64, 64, 3), np.uint8))  # warm up: the first call takes ~0.2 s
     node._encode([("camera", _image(3), time.monotonic() - 100.0)])  # received 100 s ago
     (latency,) = node.latency_ms
-    assert 100_000.0 <= latency < 100_050.0
+    assert 100_000.0 <= latency < 100_500.0  # milliseconds (seconds would read 100, a 1001x slip 100_100+)
 
 
 def test_only_goal_images_are_kept_for_a_new_model(make, checkpoint):

@@ -328,6 +328,9 @@ def test_new_info_drops_exactly_the_stream_that_no_longer_fits(make, log, task, 
     node._on_entities(dropped, entities_to_msg(wide[dropped], 20 if dropped == "current" else 10))
     message = _select(node).message  # both taken, but they cannot be aligned: the pair waits
     assert message.startswith("goal and observation slot states differ in (goal, observation) widths {'z': (")
+    assert log.lines("error").count(message) == 1  # logged once, though auto mode would wait quietly
+    _select(node)
+    assert log.lines("error").count(message) == 1
     node._on_info(_info(z=cur.z.shape[1]))
     assert _select(node).message == "waiting for current and goal slot states"
     assert any(m.startswith(f"{dropped} slot states dropped: ") for m in log.lines("error"))

@@ -115,7 +115,8 @@ class Dynamics(nn.Module):
         computed once (``_CrossBlock.forward_shared``); the result is the same.
         """
         a = (action - self.action_mean) / self.action_std
-        if s.dim() == 3 and s.shape[0] > 1 and s.stride(0) == 0 and not self.training:
+        if (s.dim() == 3 and s.shape[0] > 1 and s.stride(0) == 0 and a.shape[0] == s.shape[0] and len(self.blocks)
+                and not self.training):
             return self._predict_shared(s[0], a)
         action_token = self.action_mlp(a).unsqueeze(1)  # [B, 1, E]
         memory = torch.cat([self.memory_in(s), action_token], dim=1)  # [B, K + 1, E]

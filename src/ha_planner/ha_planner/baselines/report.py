@@ -112,16 +112,17 @@ def markdown_tables(rows: list[dict]) -> str:
                 cells.append(cell)
             counts = sorted({f"{r['episodes']} x {r['seeds']}" for r in per.values()})
             eps = sum(r["episodes"] * r["seeds"] for r in per.values())
-            wall = sum(_episode_seconds(r) * r["episodes"] * r["seeds"] for r in per.values()) / max(eps, 1)
+            cpu = all("episode_cpu_s" in r for r in per.values())  # one measure per cell, never a mix
+            wall = sum(_episode_seconds(r, cpu) * r["episodes"] * r["seeds"] for r in per.values()) / max(eps, 1)
             lines.append(f"| {_label(*key)} | " + " | ".join(cells) + f" | {', '.join(counts)} | {wall:.2f} |")
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
 
 
-def _episode_seconds(row: dict) -> float:
-    """Seconds per episode: the CPU seconds the harness measured per episode where the row has them
-    (``episode_cpu_s``), else its ``wall_s`` (all its episodes, run by ``workers`` processes at once)."""
-    if "episode_cpu_s" in row:
+def _episode_seconds(row: dict, cpu: bool) -> float:
+    """Seconds per episode: the CPU seconds the harness measured per episode (``episode_cpu_s``) with
+    ``cpu``, else the row's ``wall_s`` (all its episodes, run by ``workers`` processes at once)."""
+    if cpu:
         return float(row["episode_cpu_s"])
     return row.get("wall_s", 0.0) * row.get("workers", 1) / max(row["episodes"] * row["seeds"], 1)
 
@@ -162,6 +163,7 @@ def write_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     plot_comparison(rows, path.with_suffix(".png"))
-    path.write_text("HA and the baselines against the paper (cells: ours (paper)); s / episode is wall time "
-                    "per episode on this machine.\n\n" + markdown_tables(rows))
+    path.write_text("HA and the baselines against the paper (cells: ours (paper)); s / episode is the CPU time per "
+                    "episode on this machine where every row of a method measured it (rows since 2026-12-16), else "
+                    "its wall time x worker processes per episode.\n\n" + markdown_tables(rows))
     return path
