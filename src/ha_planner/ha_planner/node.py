@@ -21,8 +21,7 @@ graph's state width (N for attn graphs, Ds for s graphs) must match too. Anythin
 and its reason logged once; the planner keeps the last good pair and goes on. Slot states and the
 info travel on different topics: whenever the info or the graph changes, the newest slot states
 are checked again (taken if they fit now; an accepted pair that no longer fits is dropped). Before
-any info has arrived only the graph's widths are checked; a current and a goal whose widths differ
-from each other are then never planned on (the reason is logged once).
+any info has arrived only the graph's widths are checked (and a pair whose widths differ waits).
 
 Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
 ``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
@@ -249,11 +248,9 @@ class PlannerNode(Node):
             raise NotReady(f"goal has {goal.num_slots} slots but the observation {current.num_slots}: "
                            "perceive both with the same num_slots")
         widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1]) for k in ("z", "s", "attn")}
-        if any(g != c for g, c in widths.values()):
-            reason = (f"goal and observation slot states differ in (goal, observation) widths {widths}: "
-                      "perceive both with the same source")
-            self._refuse(reason)  # nothing may come to fix it (auto mode waits quietly on NotReady)
-            raise NotReady(reason)
+        if any(g != c for g, c in widths.values()):  # logged: auto mode waits quietly on NotReady
+            self._refuse(why := f"goal and observation slot states differ in (goal, observation) widths {widths}")
+            raise NotReady(why)
         return cs, current, gs, goal
 
     def _choose(self) -> tuple[np.ndarray, int, int, dict]:
