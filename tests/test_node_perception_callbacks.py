@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import rclpy
 import torch
+from node_doubles import Log, Sent, untrained_checkpoint
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
@@ -19,40 +20,9 @@ from ha_perception.node import PerceptionNode
 pytestmark = pytest.mark.timeout(120)
 
 
-class Log:
-    def __init__(self) -> None:
-        self.calls: list[tuple[str, str, dict]] = []
-        self.event = threading.Event()
-
-    def __getattr__(self, level):
-        def record(msg, **kw):
-            self.calls.append((level, msg, kw))
-            self.event.set()
-        return record
-
-    def lines(self, level: str) -> list[str]:
-        return [m for lv, m, _ in self.calls if lv == level]
-
-
-class Sent:
-    def __init__(self) -> None:
-        self.msgs: list = []
-
-    def publish(self, msg) -> None:
-        self.msgs.append(msg)
-
-
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    from ha_perception.checkpoint import FORMAT, atomic_save
-    from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
-
-    cfg, _ = named_config("cpu")
-    path = tmp_path_factory.mktemp("ckpt")
-    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
-    return path
+    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 @pytest.fixture

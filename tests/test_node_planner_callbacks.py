@@ -14,6 +14,7 @@ import re
 import numpy as np
 import pytest
 import rclpy
+from node_doubles import Log, Sent
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
@@ -31,29 +32,6 @@ from ha_sim_bridge.oracle import current_entities, goal_entities
 from stack_helpers import oracle_graph
 
 pytestmark = pytest.mark.timeout(120)
-
-
-class Log:
-    """Stands in for the node's logger: every call as (level, message, keyword arguments)."""
-
-    def __init__(self) -> None:
-        self.calls: list[tuple[str, str, dict]] = []
-
-    def __getattr__(self, level):
-        return lambda msg, **kw: self.calls.append((level, msg, kw))
-
-    def lines(self, level: str) -> list[str]:
-        return [m for lv, m, _ in self.calls if lv == level]
-
-
-class Sent:
-    """Stands in for the action publisher."""
-
-    def __init__(self) -> None:
-        self.msgs: list = []
-
-    def publish(self, msg) -> None:
-        self.msgs.append(msg)
 
 
 @pytest.fixture

@@ -1,0 +1,47 @@
+"""Test doubles for calling a node's callbacks directly: a logger and a publisher that record,
+and an untrained dSLATE checkpoint on disk."""
+from __future__ import annotations
+
+import json
+import threading
+from pathlib import Path
+
+
+class Log:
+    """Stands in for a node's logger: every call as (level, message, keyword arguments); ``event``
+    is set on each call (for a worker thread's logs)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[str, str, dict]] = []
+        self.event = threading.Event()
+
+    def __getattr__(self, level):
+        def record(msg, **kw):
+            self.calls.append((level, msg, kw))
+            self.event.set()
+        return record
+
+    def lines(self, level: str) -> list[str]:
+        return [m for lv, m, _ in self.calls if lv == level]
+
+
+class Sent:
+    """Stands in for a publisher: every message published, in order."""
+
+    def __init__(self) -> None:
+        self.msgs: list = []
+
+    def publish(self, msg) -> None:
+        self.msgs.append(msg)
+
+
+def untrained_checkpoint(path: Path) -> Path:
+    """A ``cpu``-config dSLATE checkpoint with untrained weights in ``path`` (a directory)."""
+    from ha_perception.checkpoint import FORMAT, atomic_save
+    from ha_perception.config import config_to_dict, named_config
+    from ha_perception.model import DSlate
+
+    cfg, _ = named_config("cpu")
+    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
+    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
+    return path
