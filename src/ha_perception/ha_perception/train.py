@@ -130,8 +130,13 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
     device = resolve_device(build_configs(config_name, env, overrides or {}, model_overrides)[1].device)
     rank, world, created = _distributed(device)
     try:
-        return _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
+        path = _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
                       model_config, rank, world, model_overrides, device)
+        if created:  # every rank done before any tears gloo down (a rank leaving early aborted the other)
+            import torch.distributed as dist
+
+            dist.barrier()
+        return path
     finally:
         if created:
             import torch.distributed as dist
