@@ -1,10 +1,14 @@
 """Test doubles for calling a node's callbacks directly: a logger and a publisher that record,
-and an untrained dSLATE checkpoint on disk."""
+a Context that cleans up its nodes, and an untrained dSLATE checkpoint on disk."""
 from __future__ import annotations
 
 import json
 import threading
+from contextlib import contextmanager
 from pathlib import Path
+
+import rclpy
+from rclpy.context import Context
 
 
 class Log:
@@ -33,6 +37,28 @@ class Sent:
 
     def publish(self, msg) -> None:
         self.msgs.append(msg)
+
+
+def record_logs(monkeypatch, node_class) -> Log:
+    """Every logger call of ``node_class`` instances goes to the returned :class:`Log`."""
+    log = Log()
+    monkeypatch.setattr(node_class, "get_logger", lambda self: log)
+    return log
+
+
+@contextmanager
+def node_context():
+    """(a fresh initialised Context, a list for the nodes made in it): on exit the nodes are
+    destroyed, then the context is shut down."""
+    context = Context()
+    rclpy.init(context=context)
+    nodes: list = []
+    try:
+        yield context, nodes
+    finally:
+        for node in nodes:
+            node.destroy_node()
+        rclpy.shutdown(context=context)
 
 
 def untrained_checkpoint(path: Path) -> Path:

@@ -10,17 +10,18 @@ import pytest
 
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
-from ha_planner.build import GraphConfig, build_graph_from_arrays
+from ha_planner.build import GraphConfig
 from ha_planner.control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy, align
 from ha_planner.eval.synthetic import GridWorld
+
+from stack_helpers import synthetic_grid_graph
 
 W = GridWorld()
 
 
 @pytest.fixture(scope="module")
 def graph():
-    ent, actions, moved = W.videos(300, 4, seed=2)
-    return build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True)
+    return synthetic_grid_graph()
 
 
 def _node_of_cell(graph, cell):

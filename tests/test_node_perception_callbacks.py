@@ -8,10 +8,8 @@ import time
 
 import numpy as np
 import pytest
-import rclpy
 import torch
-from node_doubles import Log, Sent, untrained_checkpoint
-from rclpy.context import Context
+from node_doubles import Sent, node_context, record_logs, untrained_checkpoint
 from rclpy.parameter import Parameter
 
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
@@ -27,36 +25,28 @@ def checkpoint(tmp_path_factory):
 
 @pytest.fixture
 def log(monkeypatch):
-    log = Log()
-    monkeypatch.setattr(PerceptionNode, "get_logger", lambda self: log)
-    return log
+    return record_logs(monkeypatch, PerceptionNode)
 
 
 @pytest.fixture
 def make(log):
-    context = Context()
-    rclpy.init(context=context)
-    nodes = []
+    with node_context() as (context, nodes):
+        def make(checkpoint, stop_worker=True, **params):
+            overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v)
+                                                                             for k, v in params.items()]
+            node = PerceptionNode(context=context, parameter_overrides=overrides)
+            nodes.append(node)
+            node._pubs = {"goal": Sent(), "camera": Sent()}
+            node._pub_info = Sent()
+            if stop_worker:
+                with node._cond:
+                    node._stopping = True
+                    node._cond.notify()
+                node._worker.join(timeout=10)
+                assert not node._worker.is_alive()
+            return node
 
-    def make(checkpoint, stop_worker=True, **params):
-        overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v)
-                                                                         for k, v in params.items()]
-        node = PerceptionNode(context=context, parameter_overrides=overrides)
-        node._pubs = {"goal": Sent(), "camera": Sent()}
-        node._pub_info = Sent()
-        if stop_worker:
-            with node._cond:
-                node._stopping = True
-                node._cond.notify()
-            node._worker.join(timeout=10)
-            assert not node._worker.is_alive()
-        nodes.append(node)
-        return node
-
-    yield make
-    for node in nodes:
-        node.destroy_node()
-    rclpy.shutdown(context=context)
+        yield make
 
 
 def _image(stamp: int, side: int = 64, frame: str = "camera"):

@@ -13,9 +13,7 @@ import re
 
 import numpy as np
 import pytest
-import rclpy
-from node_doubles import Log, Sent
-from rclpy.context import Context
+from node_doubles import Sent, node_context, record_logs
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -36,29 +34,21 @@ pytestmark = pytest.mark.timeout(120)
 
 @pytest.fixture
 def log(monkeypatch):
-    log = Log()
-    monkeypatch.setattr(PlannerNode, "get_logger", lambda self: log)
-    return log
+    return record_logs(monkeypatch, PlannerNode)
 
 
 @pytest.fixture
 def make(log):
     """make(graph, **params) -> a planner node in its own Context; all destroyed after the test."""
-    context = Context()
-    rclpy.init(context=context)
-    nodes = []
+    with node_context() as (context, nodes):
+        def make(graph, **params):
+            overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v) for k, v in params.items()]
+            node = PlannerNode(context=context, parameter_overrides=overrides)
+            node._pub = Sent()
+            nodes.append(node)
+            return node
 
-    def make(graph, **params):
-        overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v) for k, v in params.items()]
-        node = PlannerNode(context=context, parameter_overrides=overrides)
-        node._pub = Sent()
-        nodes.append(node)
-        return node
-
-    yield make
-    for node in nodes:
-        node.destroy_node()
-    rclpy.shutdown(context=context)
+        yield make
 
 
 @pytest.fixture(scope="module")

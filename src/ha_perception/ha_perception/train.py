@@ -133,15 +133,11 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
         path = _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
                       model_config, rank, world, model_overrides, device)
         if created:  # every rank done before any tears gloo down (a rank leaving early aborted the other)
-            import torch.distributed as dist
-
-            dist.barrier()
+            torch.distributed.barrier()
         return path
     finally:
         if created:
-            import torch.distributed as dist
-
-            dist.destroy_process_group()
+            torch.distributed.destroy_process_group()
 
 
 def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progress, command, model_config,
