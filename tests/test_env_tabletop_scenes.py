@@ -9,7 +9,7 @@ import pytest
 from ha_msgs_py.errors import UsageError
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.envs.meshes import SHAPE_IDS, YCB_IDS
-from ha_sim_bridge.envs.tabletop import TabletopConfig, TabletopRearrangeEnv
+from ha_sim_bridge.envs.tabletop import PAPER_MESH_MIXTURE, ROBOGYM_MESH_MIXTURE, TabletopConfig, TabletopRearrangeEnv
 
 R = 0.05  # every footprint radius in these scenes
 CLEAR = TabletopConfig().clearance
@@ -187,9 +187,27 @@ def test_defaults_are_the_papers():
         rendering.close()
 
 
-def test_mesh_pools_are_drawn_with_the_mixture():
-    """mesh_set="all" picks the YCB / shapes / mixed pool with p = mesh_mixture (0.3 / 0.3 / 0.4)."""
+def test_the_default_draws_every_object_uniformly_from_the_94_meshes():
+    """The paper (App. D): objects uniformly sampled from 94 meshes, not robogym's pool mixture."""
+    assert TabletopConfig().mesh_mixture == PAPER_MESH_MIXTURE == (0.0, 0.0, 1.0)
     e = TabletopRearrangeEnv(num_objects=6, mesh_set="all")
+    try:
+        e.reset(seed=0)
+        draws = np.concatenate([e._draw_meshes() for _ in range(3000)])
+    finally:
+        e.close()
+    counts = np.bincount(draws, minlength=94)
+    assert counts.size == 94 and counts.min() > 0
+    # 18,000 draws over 94 ids: about 191 each, binomial sd about 14
+    assert counts.std() < 25
+    shapes = np.isin(draws, SHAPE_IDS).mean()
+    assert abs(shapes - len(SHAPE_IDS) / 94) < 0.01  # 16 / 94 = 0.17; robogym's mixture gives about 0.38
+
+
+def test_mesh_pools_are_drawn_with_the_mixture():
+    """mesh_set="all" picks the YCB / shapes / mixed pool with p = mesh_mixture (robogym's 0.3 / 0.3 / 0.4)."""
+    assert ROBOGYM_MESH_MIXTURE == (0.3, 0.3, 0.4)
+    e = TabletopRearrangeEnv(num_objects=6, mesh_set="all", config=TabletopConfig(mesh_mixture=ROBOGYM_MESH_MIXTURE))
     try:
         e.reset(seed=0)
         ycb, shapes = set(YCB_IDS), set(SHAPE_IDS)

@@ -23,8 +23,10 @@ Rules:
   straight to its goal is then always legal, so ``min_steps`` = number of unsatisfied
   constraints is exact.
 * **meshes**: ``mesh_set="all"`` draws, per episode, the YCB-only / shapes-only / mixed pool with
-  p = ``mesh_mixture`` (robogym's 0.3 / 0.3 / 0.4; (0, 0, 1) is the paper's uniform over 94);
-  ``"ycb"`` and ``"shapes"`` use one pool (shapes need no mesh cache).
+  p = ``mesh_mixture``. The default (0, 0, 1) follows the paper (App. D: "uniformly sampled from
+  a set of 94 meshes"): every object is drawn uniformly from all 94. robogym's own rearrange
+  mixes the three pools 0.3 / 0.3 / 0.4 (:data:`ROBOGYM_MESH_MIXTURE`). ``"ycb"`` and
+  ``"shapes"`` use one pool (shapes need no mesh cache).
 
 The camera looks straight down from 1 m over the table centre (:mod:`.mujoco_scene`); image
 rows run from +y (top) to -y, columns from -x to +x. ``info`` adds ``yaw`` [N] (rad) and
@@ -44,7 +46,12 @@ from .meshes import SHAPE_IDS, YCB_IDS, MeshConfig, MeshLibrary
 from .mujoco_scene import SceneConfig, TabletopScene
 from .placement import PlacementError, free_mask, place_footprints
 
-__all__ = ["COLORS", "TabletopConfig", "TabletopRearrangeEnv"]
+__all__ = ["COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "TabletopConfig", "TabletopRearrangeEnv"]
+
+#: p of the YCB-only, shapes-only and mixed pools: the paper's uniform draw over all 94 meshes
+PAPER_MESH_MIXTURE = (0.0, 0.0, 1.0)
+#: robogym rearrange's own pool mixture (YCB-only 0.3, shapes-only 0.3, mixed 0.4)
+ROBOGYM_MESH_MIXTURE = (0.3, 0.3, 0.4)
 
 #: the 13 object colours (RGB), the set the paper's robogym fork draws from: blue, green, red,
 #: yellow, magenta, cyan, orange, rose, violet, azure, chartreuse, spring green, indigo
@@ -63,7 +70,8 @@ class TabletopConfig:
         meshes: decimation, normalisation and cache of the mesh library.
         pick_threshold: pick and goal tolerance in x-y (m), paper App. D.
         clearance: free space kept between generated placements (tasks, random moves, oracle) (m).
-        mesh_mixture: p of the YCB-only, shapes-only and mixed pools for ``mesh_set="all"``.
+        mesh_mixture: p of the YCB-only, shapes-only and mixed pools for ``mesh_set="all"``
+            (default: the paper's uniform over 94).
         placement_trials: grid trials (then uniform trials) per placement, as robogym.
         task_attempts: redraws of the objects when a placement fails.
         pick_jitter: half-width of the random offset of dataset picks (m).
@@ -73,7 +81,7 @@ class TabletopConfig:
     meshes: MeshConfig = MeshConfig()
     pick_threshold: float = 0.05
     clearance: float = 0.005
-    mesh_mixture: tuple[float, float, float] = (0.3, 0.3, 0.4)
+    mesh_mixture: tuple[float, float, float] = PAPER_MESH_MIXTURE
     placement_trials: int = 100
     task_attempts: int = 20
     pick_jitter: float = 0.01
