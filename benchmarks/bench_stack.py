@@ -54,11 +54,13 @@ def _graph(arg: str, out: Path) -> str:
     from ha_planner.build import GraphConfig, build_graph_from_arrays
     from ha_planner.graph import save_graph
     from ha_sim_bridge.dataset import generate
+    from ha_sim_bridge.envs import oracle_state
     from ha_sim_bridge.oracle import dataset_entities
 
     ds = generate("block-rearrange", out / "oracle-data", episodes=250, num_objects=4, progress=False)
     arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
-    ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"])
+    ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"],
+                           state=oracle_state(ds.meta["env"]))
     graph = build_graph_from_arrays(ent, arrays["actions"], GraphConfig("attn", 16), moved=arrays["moved"])
     print(f"no shipped graph: using a small block-rearrange oracle graph ({out / 'oracle-graph'})")
     return str(save_graph(graph, out / "oracle-graph"))

@@ -22,7 +22,7 @@ def oracle_graph(episodes: int = 250) -> Path:
     atexit.register(shutil.rmtree, out, True)
     ds = generate("block-rearrange", out / "data", episodes=episodes, num_objects=4, progress=False)
     arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
-    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"])
+    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
     graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="attn", num_clusters=16),
                                     moved=arrays["moved"])
     return save_graph(graph, out / "graph")

@@ -154,12 +154,12 @@ def test_offline_rl_trains_scales_actions_and_roundtrips(method, tmp_path):
 def _grid_dynamics(env):
     """A perfect block-rearrange model on oracle states: the block within pick_threshold of w
     snaps to the cell nearest w + Δw (batched over candidates, like dSLATE's predict_state)."""
-    low = torch.tensor(env.workspace_low, dtype=torch.float32)
-    span = torch.tensor(env.workspace_high - env.workspace_low, dtype=torch.float32)
+    low = torch.tensor(env.workspace_low[:2], dtype=torch.float32)
+    span = torch.tensor(env.workspace_high[:2] - env.workspace_low[:2], dtype=torch.float32)
     cells = torch.tensor(env.cells[:, :2], dtype=torch.float32)
 
     def predict_state(s, a):
-        pos = (s[..., :3] + 1) / 2 * span + low  # oracle s: position normalised to [-1, 1]
+        pos = (s + 1) / 2 * span + low  # oracle s = (x, y) normalised to [-1, 1]
         d = torch.linalg.norm(pos[..., :2] - a[:, None, :2], dim=-1)
         d = torch.where(s.abs().sum(-1) > 0, d, torch.full_like(d, 1e9))  # empty slots: never picked
         k = d.argmin(-1)
@@ -167,7 +167,7 @@ def _grid_dynamics(env):
         cell = torch.linalg.norm(cells[None] - (a[:, None, :2] + a[:, None, 3:5]), dim=-1).argmin(-1)
         out = s.clone()
         rows = torch.arange(len(s))[hit]
-        out[rows, k[hit], :2] = (cells[cell[hit]] - low[:2]) / span[:2] * 2 - 1
+        out[rows, k[hit]] = (cells[cell[hit]] - low) / span * 2 - 1
         return out
 
     return predict_state
@@ -218,7 +218,7 @@ def assets(tmp_path_factory):
     root = tmp_path_factory.mktemp("baselines")
     ds = generate("block-rearrange", root / "data", episodes=30, num_objects=3, progress=False)
     arrays = ds.load()
-    ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"])
+    ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
     ha = build_graph_from_arrays(ent, arrays["actions"], GraphConfig.for_env("block-rearrange", num_clusters=16))
     save_graph(ha, root / "graph")
     common = ["--env", "block-rearrange", "--data", str(root / "data")]
@@ -292,7 +292,7 @@ def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets
     method = MGSMethod(spec)
     ds = OfflineDataset(assets / "data")
     arrays = ds.load(start=0, stop=1)
-    video = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], num_slots=5)[0]
+    video = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], num_slots=5, state="xy")[0]
     keys = entity_keys(method.ha_graph, video)  # [T, K]; the empty fifth slot drops out of the key
     result = method.graph.plan(keys[0], keys[2])
     if (keys[0] == keys[2]).all():

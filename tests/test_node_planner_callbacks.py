@@ -85,7 +85,7 @@ def _select(node) -> Trigger.Response:
     return node._on_select(Trigger.Request(), Trigger.Response())
 
 
-def _info(source="oracle", z=11, s=4, n=256, **kw) -> String:
+def _info(source="oracle", z=11, s=2, n=256, **kw) -> String:
     return entities_info_to_msg(EntitiesInfo(source, z, s, n, **kw))
 
 
@@ -237,11 +237,11 @@ def test_slot_states_from_other_weights_are_refused(make, log, task, tmp_path):
 
 
 def test_the_graphs_recorded_entity_widths_are_checked(make, log, task, tmp_path):
-    path = _graph_with(tmp_path, "widths", entity_widths={"z": 12, "s": 4, "attn": 256})
+    path = _graph_with(tmp_path, "widths", entity_widths={"z": 12, "s": 2, "attn": 256})
     node = make(path, entities="oracle")
     _feed(node, task)
     assert _select(node).message == "waiting for current and goal slot states"
-    assert any("slot states have widths {'z': 11, 's': 4, 'attn': 256}, but the graph was built on" in m
+    assert any("slot states have widths {'z': 11, 's': 2, 'attn': 256}, but the graph was built on" in m
                for m in log.lines("error"))
 
 
@@ -252,17 +252,17 @@ def test_an_s_graph_checks_the_state_width(make, log, task, tmp_path):
 
     ds = generate("block-rearrange", tmp_path / "data", episodes=40, num_objects=4, progress=False)
     arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
-    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"])
+    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
     graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="s", num_clusters=16),
                                     moved=arrays["moved"])
-    assert graph.centroids.shape[-1] == 4 != entities.attn.shape[-1]
+    assert graph.centroids.shape[-1] == 2 != entities.attn.shape[-1]
     node = make(save_graph(graph, tmp_path / "s-graph"), entities="oracle")
     _feed(node, task)
-    assert _select(node).success is True  # s of width 4 fits, whatever the attention width
+    assert _select(node).success is True  # s of width 2 fits, whatever the attention width
     cur = current_entities(task)
     wide = Entities(cur.z, np.concatenate([cur.s, cur.s[:, :1]], axis=1), cur.attn)
     node._on_entities("current", entities_to_msg(wide, 30))
-    assert "current slot states refused: slot states have s of width 5, but the graph's nodes have 4" in \
+    assert "current slot states refused: slot states have s of width 3, but the graph's nodes have 2" in \
         log.lines("error")
 
 

@@ -189,8 +189,8 @@ def test_the_defaults_agree_and_a_foreign_source_is_refused(ros):
 
 
 @pytest.mark.parametrize("width, announce, reason", [
-    ({"attn": 100}, False, "(Dz, Ds, N) = (11, 4, 100), but oracle announced (11, 4, 256)"),
-    ({"z": 5}, False, "(Dz, Ds, N) = (5, 4, 256), but oracle announced (11, 4, 256)"),
+    ({"attn": 100}, False, "(Dz, Ds, N) = (11, 2, 100), but oracle announced (11, 2, 256)"),
+    ({"z": 5}, False, "(Dz, Ds, N) = (5, 2, 256), but oracle announced (11, 2, 256)"),
     ({"attn": 100}, True, "attn of width 100, but the graph's nodes have 256"),  # announced, still not the graph's
 ])
 def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, announce, reason):
@@ -199,7 +199,7 @@ def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, an
     ros.call(Trigger, topics.RESET_SERVICE)
     ros.wait_for(lambda: status.msgs, what="status")
     ok = ros.call_until(Trigger, topics.SELECT_ACTION_SERVICE, lambda a: a.success)
-    dims = {"z": 11, "s": 4, "attn": 256} | width
+    dims = {"z": 11, "s": 2, "attn": 256} | width
     bad = Entities(*(np.zeros((5, dims[k]), np.float32) for k in ("z", "s", "attn")))
     if announce:
         info = ros.probe.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)

@@ -127,6 +127,10 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
         raise UsageError(f"the dataset at {dataset.root} holds no episodes")
     low, high = np.asarray(dataset.meta["workspace_low"]), np.asarray(dataset.meta["workspace_high"])
     perception = load_perception(dataset.meta["env"], checkpoint) if kind == "dslate" else None
+    if kind == "oracle":
+        from ha_sim_bridge.envs import oracle_state
+
+        layout = oracle_state(dataset.meta["env"])
     cache: list[TransitionChunk] = []
     state = {"complete": False, "bytes": 0}
 
@@ -134,7 +138,7 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
         from ha_sim_bridge.oracle import dataset_entities
 
         arrays = dataset.load(_ORACLE_KEYS, lo, hi)
-        ent = dataset_entities(arrays, low, high, num_slots)
+        ent = dataset_entities(arrays, low, high, num_slots, state=layout)
         return TransitionChunk(ent, arrays["actions"], arrays["moved"], slot_is_object=True)
 
     def dslate_chunk(lo: int, hi: int) -> TransitionChunk:

@@ -12,6 +12,8 @@ tabletop-rearrange  HA/TabletopRearrange-v0      envs.tabletop.TabletopRearrange
 """
 from __future__ import annotations
 
+import importlib
+
 import gymnasium as gym
 
 from ha_msgs_py.errors import UsageError
@@ -19,7 +21,7 @@ from ha_msgs_py.errors import UsageError
 from .base import ACTION_STATUSES, InvalidActionError, RearrangeEnv, Task, fractional_success
 
 __all__ = ["ENV_IDS", "ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task",
-           "fractional_success", "make_env", "env_id"]
+           "fractional_success", "make_env", "env_id", "oracle_state"]
 
 ENV_IDS = {
     "block-rearrange": "HA/BlockRearrange-v0",
@@ -43,6 +45,12 @@ def env_id(name: str) -> str:
     if name in _ENTRY_POINTS:
         return name
     raise UsageError(f"unknown env {name!r}; choose one of {', '.join(ENV_IDS)}")
+
+
+def oracle_state(name: str) -> str:
+    """The layout of an env's oracle state s (its class's ``oracle_state``), without building it."""
+    module, cls = gym.registry[env_id(name)].entry_point.split(":")
+    return getattr(importlib.import_module(module), cls).oracle_state
 
 
 def make_env(name: str, **kwargs) -> RearrangeEnv:

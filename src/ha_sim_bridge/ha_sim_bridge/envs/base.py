@@ -12,7 +12,8 @@ Every env here is a pick-and-place world seen by one camera:
 * **info** is the ground truth: object identities (``colors``, ``mesh_ids``), states
   (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
   index), the goal (``goal_positions``, ``goal_heights``, ``goal_segmentation``, ``constrained``),
-  the constraint bookkeeping and the result of the last action (``action_status``).
+  the constraint bookkeeping, the result of the last action (``action_status``) and the layout
+  of the oracle's state (``oracle_state``, see ``ha_sim_bridge.oracle``).
 * **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset), 1.0 when
   none was (paper §4); below 0 when actions break constraints that held at reset. ``newly_satisfied``, the
   share of the constraints unsatisfied at reset that hold now, cannot be; the tables report it beside.
@@ -111,6 +112,9 @@ class RearrangeEnv(gym.Env):
     pick_threshold: float
     #: goal tolerance in metres: how far an object's centre may be from its goal and count as there
     goal_threshold: float
+    #: the layout of the oracle's state s (``ha_sim_bridge.oracle.STATE_LAYOUTS``): x-y, as the
+    #: paper's rearrange states are object locations on the table; block-stack adds z and level
+    oracle_state: str = "xy"
 
     def __init__(
         self,
@@ -288,6 +292,7 @@ class RearrangeEnv(gym.Env):
             "workspace_high": self.workspace_high.astype(np.float32).copy(),
             "pick_threshold": float(self.pick_threshold),
             "goal_threshold": float(self.goal_threshold),
+            "oracle_state": self.oracle_state,
         }
 
     def _choose_constrained(self, n: int) -> np.ndarray:

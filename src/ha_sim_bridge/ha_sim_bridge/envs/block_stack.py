@@ -73,6 +73,7 @@ class BlockStackEnv(RearrangeEnv):
     half_extent = 0.04
     pick_threshold = 0.05
     goal_threshold = 0.05
+    oracle_state = "xyz-level"  # height and stack level are the state that preconditions read
     #: A* expansions before falling back to weighted A* (tasks at reset need < 1300 up to N = 15)
     plan_budget = 20000
 
