@@ -53,6 +53,8 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
     assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
     assert 0.08 <= rows[0]["episode_cpu_s"] < 2.0  # the agent's 80 ms of CPU per episode, plus the env's
     assert rows[0]["workers"] == 1
+    assert list(rows[0]["action_statuses"]) == ["policy"]  # an agent without ``last``
+    assert sum(rows[0]["action_statuses"]["policy"].values()) == pytest.approx(1.0)
     monkeypatch.undo()
     assert "_test_still" not in available_methods()
 
@@ -165,3 +167,61 @@ def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success
     assert "| rand (oracle) | 0.03 ± 0.01 | 0.05 ± 0.02 |" in table and "unsatisfied at reset" in table
     same = [r | {"newly_satisfied": r["mean"]} for r in rows]  # the rearrange envs: nothing holds at reset
     assert "unsatisfied at reset" not in format_table(same)
+
+
+def test_each_action_status_is_counted_under_the_source_that_chose_the_action(monkeypatch):
+    """Edge actions (the oracle's moves) and random ones (a pick far from every cube) alternate."""
+    from types import SimpleNamespace
+
+    from ha_planner.eval import methods
+
+    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
+
+    @register_method("_test_alternate")
+    def build(spec):
+        class Alternate:
+            def make_agent(self, env, seed):
+                class Agent:
+                    def reset(self, obs, info):
+                        self.step = 0
+
+                    def act(self, obs, info):
+                        edge = self.step % 2 == 0
+                        self.step += 1
+                        self.last = SimpleNamespace(source="edge" if edge else "random")
+                        return env.oracle_action() if edge else np.array([0.9, 0.9, 0, 0, 0, 0], np.float32)
+                return Agent()
+        return Alternate()
+
+    rows = evaluate(MethodSpec("_test_alternate", "block-rearrange"),
+                    EvalConfig(objects=(4,), episodes=2, seeds=1, workers=1, progress=False))
+    row = rows[0]
+    assert row["action_statuses"] == {"edge": {"moved": 1.0}, "random": {"missed": 1.0}}
+    assert row["action_sources"]["edge"] == pytest.approx(row["action_sources"]["random"], abs=0.2)
+    assert row["mean"] == 1.0  # four oracle moves solve 4 objects within the 8-step horizon
+
+
+def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value(tmp_path, monkeypatch, capsys):
+    from ha_planner.cli import main
+    from ha_planner.eval import entity_sources
+    from ha_planner.graph import load_graph
+    from ha_sim_bridge.dataset import generate
+
+    generate("block-rearrange", tmp_path / "data", episodes=30, num_objects=4, progress=False)
+    calls = []
+    original = entity_sources.dataset_chunks
+    monkeypatch.setattr(entity_sources, "dataset_chunks",
+                        lambda *a, **kw: calls.append(kw.get("max_episodes")) or original(*a, **kw))
+    out = tmp_path / "o"
+    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--entities", "oracle", "--objects", "4",
+                 "--episodes", "2", "--seeds", "1", "--workers", "1", "--sweep", "clusters", "--values", "4", "16",
+                 "--data", str(tmp_path / "data"), "--out", str(out)]) == 0
+    assert calls == [None]
+    assert [load_graph(out / "graphs" / f"clusters-{v}").meta["num_clusters"] for v in (4, 16)] == [4, 16]
+    rows = read_results(out / "results.json")
+    assert sorted((r["sweep"], r["value"]) for r in rows) == [("clusters", 4), ("clusters", 16)]
+    capsys.readouterr()
+    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--entities", "oracle", "--objects", "4",
+                 "--episodes", "1", "--seeds", "1", "--workers", "1", "--sweep", "buffer", "--values", "10", "20",
+                 "--data", str(tmp_path / "data"), "--out", str(tmp_path / "b")]) == 0
+    assert calls == [None, 10, 20]  # a buffer sweep reads a different share of the data each time

@@ -16,6 +16,7 @@ class EpisodeResult:
     solved: bool
     newly_satisfied: float  # the share of the constraints unsatisfied at reset that hold at the end
     frames: list[np.ndarray] = field(default_factory=list)  # [H, 2W, 3] uint8 each
+    statuses: list[str] = field(default_factory=list)  # info["action_status"] after each step
 
 
 def side_by_side(obs: dict, gap: int = 2) -> np.ndarray:
@@ -38,17 +39,19 @@ def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int, reco
     if on_reset is not None:
         on_reset(obs, info)
     frames = [side_by_side(obs)] if record else []
+    statuses: list[str] = []
     done = bool(info["is_success"])
     while not done:
         action = policy(obs, info)
         if noise is not None:
             action = action + noise.normal(0.0, action_noise, size=action.shape).astype(np.float32)
         obs, _, terminated, truncated, info = env.step(action)
+        statuses.append(str(info["action_status"]))
         if record:
             frames.append(side_by_side(obs))
         done = terminated or truncated
     return EpisodeResult(info["fractional_success"], info["steps"], bool(info["is_success"]),
-                         float(info["newly_satisfied"]), frames)
+                         float(info["newly_satisfied"]), frames, statuses)
 
 
 def write_gif(path, frames: list[np.ndarray], fps: float = 2.0, scale: int = 4) -> None:

@@ -94,6 +94,7 @@ def _sweep_specs(args, spec, out):
 
     if args.values is None:
         raise UsageError("--sweep needs --values")
+    shared = None  # a clusters sweep clusters the same entities each time: encode them once
     for v in args.values:
         extra = {"sweep": args.sweep, "value": v}
         if args.sweep == "slots":
@@ -101,23 +102,32 @@ def _sweep_specs(args, spec, out):
             continue
         if args.data is None:
             raise UsageError(f"--sweep {args.sweep} needs --data to rebuild the graph")
-        yield extra, replace(spec, graph=str(_sweep_graph(args, v, out)))
+        if args.sweep == "clusters" and shared is None:
+            shared = _sweep_chunks(args, None)
+        chunks = shared if args.sweep == "clusters" else _sweep_chunks(args, v)
+        yield extra, replace(spec, graph=str(_sweep_graph(args, v, out, chunks)))
 
 
-def _sweep_graph(args, value: int, out):
+def _sweep_chunks(args, episodes: int | None):
     from ha_sim_bridge.dataset import OfflineDataset
 
-    from ..build import GraphConfig, build_graph
     from ..eval.entity_sources import dataset_chunks
+
+    return dataset_chunks(OfflineDataset(args.data), args.entities, args.num_slots, args.checkpoint,
+                          max_episodes=episodes)
+
+
+def _sweep_graph(args, value: int, out, chunks):
+    from pathlib import Path
+
+    from ..build import GraphConfig, build_graph
     from ..graph import save_graph
 
-    ds = OfflineDataset(args.data)
     clusters = value if args.sweep == "clusters" else None
-    episodes = value if args.sweep == "buffer" else None
     config = GraphConfig.for_env(args.env, num_clusters=clusters)
-    chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint, max_episodes=episodes)
     path = out / "graphs" / f"{args.sweep}-{value}"
-    save_graph(build_graph(chunks, config, {"env": args.env, "entities": args.entities, "data": str(ds.root)}), path)
+    ds_root = Path(args.data)
+    save_graph(build_graph(chunks, config, {"env": args.env, "entities": args.entities, "data": str(ds_root)}), path)
     return path
 
 

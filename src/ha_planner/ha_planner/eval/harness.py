@@ -60,24 +60,32 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
     CPU seconds the episode took in this process (``cpu_s``: other jobs on the machine do not inflate it).
 
     The loop is :func:`ha_sim_bridge.episode.run_episode`; this counts the agent's action sources
-    (``agent.last.source`` where the agent keeps its last decision).
+    (``agent.last.source`` where the agent keeps its last decision) and, per source, what the env
+    said each action did (``statuses``: ``{source: {action_status: count}}``; source ``"policy"``
+    for an agent that keeps none).
     """
     from ha_sim_bridge.episode import run_episode as run
 
     sources: dict[str, int] = {}
+    order: list[str] = []
 
     def act(obs: dict, info: dict) -> np.ndarray:
         action = np.asarray(agent.act(obs, info), dtype=np.float32)
         last = getattr(agent, "last", None)
         if last is not None:
             sources[last.source] = sources.get(last.source, 0) + 1
+        order.append("policy" if last is None else last.source)
         return action
 
     start = time.process_time()
     result = run(env, act, seed, action_noise=action_noise, on_reset=agent.reset)
+    statuses: dict[str, dict[str, int]] = {}
+    for source, status in zip(order, result.statuses, strict=True):
+        per = statuses.setdefault(source, {})
+        per[status] = per.get(status, 0) + 1
     return {"fractional_success": float(result.fractional_success), "steps": int(result.steps),
             "solved": result.solved, "newly_satisfied": float(result.newly_satisfied), "sources": sources,
-            "cpu_s": time.process_time() - start}
+            "statuses": statuses, "cpu_s": time.process_time() - start}
 
 
 # ---- worker processes ----------------------------------------------------------------------
@@ -157,6 +165,15 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
            "episode_cpu_s": round(float(np.mean([r["cpu_s"] for r in flat])), 4)}
     if sources:
         row["action_sources"] = {k: round(v / max(steps, 1), 4) for k, v in sorted(sources.items())}
+    statuses: dict[str, dict[str, int]] = {}
+    for r in flat:
+        for source, per in r["statuses"].items():
+            into = statuses.setdefault(source, {})
+            for status, n in per.items():
+                into[status] = into.get(status, 0) + n
+    # per source, the share of its actions that ended with each action_status (each row sums to 1)
+    row["action_statuses"] = {source: {k: round(n / sum(per.values()), 4) for k, n in sorted(per.items())}
+                              for source, per in sorted(statuses.items())}
     return row | dict(extra or {})
 
 
