@@ -58,8 +58,27 @@ def test_protocol_rows_carry_the_paper_and_extension_rows_do_not(tmp_path):
     (out / "results.json").write_text(json.dumps(rows))
     text = tables.render(tmp_path)
     # Table 2 of the paper: HA 0.58 at 4 objects and 0.24 at 7, BC 0.21 at 4
-    ha = "| HA, dSLATE-cpu + identity term | 0.50 ± 0.01 (0.58) | – | – | 0.50 ± 0.01 (0.24) | 10 x 2 |"
+    ha = "| HA, dSLATE-cpu + identity and track terms | 0.50 ± 0.01 (0.58) | – | – | 0.50 ± 0.01 (0.24) | 10 x 2 |"
     assert ha + " 0.60 / – / – / 0.60 |" in text
     assert "| BC, pixels | 0.20 ± 0.01 (0.21) | – | – | – | 10 x 2 | – / – / – / – |" in text
     assert "| HA + extensions (not in the paper), oracle entities | 0.90 ± 0.01 | – | – | – | 10 x 2 |" in text
     assert "0.10 ±" not in text and "block-rearrange" not in text
+
+
+def test_the_paper_losses_row_sits_beside_the_shipped_filter_with_the_papers_figure(tmp_path):
+    import json
+
+    from ha_planner.eval import tables
+
+    base = {"env": "block-rearrange", "method": "ha", "entities": "dslate", "setting": "complete", "preset": "paper",
+            "episodes": 10, "seeds": 2, "horizon": 2.0, "wall_s": 1.0, "se": 0.01, "action_noise": 0.0, "objects": 4}
+    out = tmp_path / "results" / "dslate" / "paper-losses"
+    out.mkdir(parents=True)
+    shipped = tmp_path / "results" / "dslate" / "block-rearrange"
+    shipped.mkdir(parents=True)
+    (shipped / "results.json").write_text(json.dumps([base | {"mean": 0.9}]))
+    paper = base | {"mean": 0.8, "variant": "graph=block-rearrange-dslate-paper-losses"}
+    (out / "results.json").write_text(json.dumps([paper]))
+    lines = tables.render(tmp_path).splitlines()
+    first = lines.index("| HA, dSLATE-cpu + identity and track terms | 0.90 ± 0.01 (0.94) | – | – | – | 10 x 2 |")
+    assert lines[first + 1] == "| HA, dSLATE-cpu, the paper's losses only | 0.80 ± 0.01 (0.94) | – | – | – | 10 x 2 |"

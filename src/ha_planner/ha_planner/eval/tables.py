@@ -40,15 +40,20 @@ SOURCES = ("src/ha_planner/ha_planner/data/baselines/{env}/eval/results.json", "
            "results/oracle/partial/results.json", "results/dslate/{env}/results.json",
            "results/dslate/extended-{env}/results.json", "results/dslate/partial/results.json",
            "results/dslate/partial-{env}/results.json",
-           "results/dslate/horizon/results.json", "results/dslate/tabletop-rearrange-200/results.json")
-DSLATE = "dSLATE-cpu + identity term"  # the shipped filter: spatial slots, identity InfoNCE, track term
+           "results/dslate/horizon/results.json", "results/dslate/tabletop-rearrange-100/results.json",
+           "results/dslate/paper-losses/results.json")
+DSLATE = "dSLATE-cpu + identity and track terms"  # the shipped filter: spatial slots, identity InfoNCE, track term
 #: where each env's cluster counts come from (the shipped graphs, ``data/graphs/README.md``)
 CLUSTERS = {
-    "block-rearrange": "Graphs: Table 7's 30 clusters, on dSLATE and on oracle entities; not tuned.",
+    "block-rearrange": "Graphs: Table 7's 30 clusters, on dSLATE and on oracle entities; not tuned. The row trained "
+                       "with the paper's losses only is the shipped filter without its identity and track terms, "
+                       "trained 60 minutes like it (4,166 steps under heavier load, against 6,455), with its own "
+                       "graph (`results/dslate/paper-losses`).",
     "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; not tuned.",
-    "tabletop-rearrange": "Graphs: Table 7's 45 clusters on dSLATE entities, not tuned; the row marked 200 clusters "
-                          "was chosen over 45 on `--seed 1`. The oracle graph has 200 clusters, picked on the "
-                          "reported episodes (`--seed 0`): an upper bound, not a protocol result.",
+    "tabletop-rearrange": "Graphs: Table 7's 45 clusters, on dSLATE and on oracle entities (s = x, y); not tuned. "
+                          "Rows marked 100 clusters took the best mean of a sweep over 16-300 clusters on "
+                          "`--seed 1` (20 x 5 episodes per count, `results/<entities>/select-tabletop-clusters-seed1`; "
+                          "the paper swept 16-50). Objects are drawn uniformly from the 94 meshes (paper App. D).",
 }
 
 
@@ -78,7 +83,10 @@ def _presets(preset: str | None) -> tuple:
 
 PROTOCOL = (
     Spec(f"HA, {DSLATE}", "ha", "dslate", paper="ha"),
-    Spec(f"HA, {DSLATE}, 200 clusters (chosen on `--seed 1`)", "ha", "dslate", variant="graph=g-tt-200", paper="ha"),
+    Spec("HA, dSLATE-cpu, the paper's losses only", "ha", "dslate",
+         variant="graph=block-rearrange-dslate-paper-losses", paper="ha"),
+    Spec(f"HA, {DSLATE}, 100 clusters (chosen on `--seed 1`)", "ha", "dslate",
+         variant="graph=tabletop-rearrange-dslate-100", paper="ha"),
     Spec(f"HA, {DSLATE}, horizon 4x", "ha", "dslate", horizon=4.0),
     Spec("MPC-CEM, dSLATE-cpu dynamics", "mpc", "dslate", paper="mpc"),
     Spec("MGS, dSLATE-cpu entities", "mgs", "dslate", paper="mgs"),
@@ -89,9 +97,12 @@ PROTOCOL = (
 )
 EXTENSIONS = (
     Spec("HA, oracle entities", "ha", "oracle"),
-    Spec("HA, oracle entities, 45 clusters", "ha", "oracle", variant="graph=tabletop-rearrange-oracle-45"),
+    Spec("HA, oracle entities, 100 clusters (chosen on `--seed 1`)", "ha", "oracle",
+         variant="graph=tabletop-rearrange-oracle-100"),
     Spec("HA, oracle entities, shortest-path fallback", "ha", "oracle", variant="fallback=shortest_path"),
     Spec("HA + extensions (not in the paper), oracle entities", "ha", "oracle", preset="extended"),
+    Spec("HA + extensions (not in the paper), oracle entities, 100 clusters", "ha", "oracle", preset="extended",
+         variant="graph=tabletop-rearrange-oracle-100"),
     Spec(f"HA + extensions (not in the paper), {DSLATE}", "ha", "dslate", preset="extended"),
     Spec("MGS, oracle entities", "mgs", "oracle"),
     Spec("HA, oracle entities, partial setting", "ha", "oracle", setting="partial"),

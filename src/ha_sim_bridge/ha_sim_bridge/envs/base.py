@@ -12,8 +12,7 @@ Every env here is a pick-and-place world seen by one camera:
 * **info** is the ground truth: object identities (``colors``, ``mesh_ids``), states
   (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
   index), the goal (``goal_positions``, ``goal_heights``, ``goal_segmentation``, ``constrained``),
-  the constraint bookkeeping, the result of the last action (``action_status``) and the layout
-  of the oracle's state (``oracle_state``, see ``ha_sim_bridge.oracle``).
+  the constraint bookkeeping, the last action's result (``action_status``), ``oracle_state``.
 * **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset), 1.0 when
   none was (paper §4); below 0 when actions break constraints that held at reset. ``newly_satisfied``, the
   share of the constraints unsatisfied at reset that hold now, cannot be; the tables report it beside.
@@ -112,18 +111,11 @@ class RearrangeEnv(gym.Env):
     pick_threshold: float
     #: goal tolerance in metres: how far an object's centre may be from its goal and count as there
     goal_threshold: float
-    #: the layout of the oracle's state s (``ha_sim_bridge.oracle.STATE_LAYOUTS``): x-y, as the
-    #: paper's rearrange states are object locations on the table; block-stack adds z and level
+    #: layout of the oracle's s (``oracle.STATE_LAYOUTS``): x-y, the paper's rearrange states are locations
     oracle_state: str = "xy"
 
-    def __init__(
-        self,
-        num_objects: int = 4,
-        setting: str = "complete",
-        image_size: int = 64,
-        horizon_factor: float = 2.0,
-        render_mode: str | None = None,
-    ) -> None:
+    def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
+                 horizon_factor: float = 2.0, render_mode: str | None = None) -> None:
         if setting not in ("complete", "partial"):
             raise UsageError(f"setting must be 'complete' or 'partial', got {setting!r}")
         if num_objects < 1:
