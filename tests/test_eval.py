@@ -167,6 +167,8 @@ def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success
     assert "| rand (oracle) | 0.03 ± 0.01 | 0.05 ± 0.02 |" in table and "unsatisfied at reset" in table
     same = [r | {"newly_satisfied": r["mean"]} for r in rows]  # the rearrange envs: nothing holds at reset
     assert "unsatisfied at reset" not in format_table(same)
+    near = [r | {"newly_satisfied": r["mean"] + 0.002} for r in rows]  # differs below the tables' two decimals
+    assert "unsatisfied at reset" not in format_table(near)
 
 
 def test_each_action_status_is_counted_under_the_source_that_chose_the_action(monkeypatch):

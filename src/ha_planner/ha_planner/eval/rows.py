@@ -30,9 +30,10 @@ def merge_rows(old: list[dict], new: list[dict]) -> list[dict]:
 
 
 def newly_differs(row: dict) -> bool:
-    """Whether a row's ``newly_satisfied`` tells more than its fractional success (block-stack, where a
-    constraint can hold at reset and be broken); rows without the field never do."""
-    return "newly_satisfied" in row and abs(row["newly_satisfied"] - row["mean"]) > 1e-4
+    """Whether a row's ``newly_satisfied`` tells more than its fractional success at the tables' two
+    decimals (block-stack, where a constraint can hold at reset and be broken; a random move that
+    knocks a rearranged object off its goal 1 time in 1,000 does not show); rows without the field never do."""
+    return "newly_satisfied" in row and f"{row['newly_satisfied']:.2f}" != f"{row['mean']:.2f}"
 
 
 def row_extras(row: dict) -> dict:
