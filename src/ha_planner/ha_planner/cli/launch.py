@@ -5,8 +5,9 @@ starts each node with ``python -m <package>.node --ros-args ...`` itself:
 
 * every child joins one new process group (the first child leads it), so one ``killpg`` reaches
   all of them and a terminal's Ctrl-C does not hit them before the runner decides;
-* on Linux each child also gets ``PR_SET_PDEATHSIG = SIGTERM``, so even a runner killed with
-  SIGKILL takes its nodes along;
+* on Linux each child also gets ``PR_SET_PDEATHSIG = SIGKILL``, so even a runner killed with
+  SIGKILL takes its nodes along (at once: with SIGTERM, a node once took over 15 s to shut down
+  in a clean-clone test run);
 * :meth:`NodeGroup.stop` sends SIGINT (rclpy shuts down cleanly), waits, then SIGKILLs the group.
 
 Each child's stdout and stderr go to ``<log_dir>/<name>.log``.
@@ -48,7 +49,7 @@ class NodeSpec:
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
         pass  # not Linux: the process group still lets stop() reach every child
 
