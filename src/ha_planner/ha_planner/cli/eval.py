@@ -94,7 +94,7 @@ def _sweep_specs(args, spec, out):
 
     if args.values is None:
         raise UsageError("--sweep needs --values")
-    shared = None  # a clusters sweep clusters the same entities each time: encode them once
+    shared = None  # a clusters sweep clusters the same entities each time: read (encode) them once
     for v in args.values:
         extra = {"sweep": args.sweep, "value": v}
         if args.sweep == "slots":
@@ -102,9 +102,10 @@ def _sweep_specs(args, spec, out):
             continue
         if args.data is None:
             raise UsageError(f"--sweep {args.sweep} needs --data to rebuild the graph")
-        if args.sweep == "clusters" and shared is None:
-            shared = _sweep_chunks(args, None)
-        chunks = shared if args.sweep == "clusters" else _sweep_chunks(args, v)
+        if args.sweep == "clusters":
+            chunks = shared = shared or _sweep_chunks(args, None)
+        else:
+            chunks = _sweep_chunks(args, v)
         yield extra, replace(spec, graph=str(_sweep_graph(args, v, out, chunks)))
 
 
@@ -126,8 +127,8 @@ def _sweep_graph(args, value: int, out, chunks):
     clusters = value if args.sweep == "clusters" else None
     config = GraphConfig.for_env(args.env, num_clusters=clusters)
     path = out / "graphs" / f"{args.sweep}-{value}"
-    ds_root = Path(args.data)
-    save_graph(build_graph(chunks, config, {"env": args.env, "entities": args.entities, "data": str(ds_root)}), path)
+    meta = {"env": args.env, "entities": args.entities, "data": str(Path(args.data))}
+    save_graph(build_graph(chunks, config, meta), path)
     return path
 
 

@@ -16,6 +16,7 @@ import math
 import os
 import sys
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -66,26 +67,23 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
     """
     from ha_sim_bridge.episode import run_episode as run
 
-    sources: dict[str, int] = {}
-    order: list[str] = []
+    order: list[str | None] = []  # each action's source, None where the agent keeps no ``last``
 
     def act(obs: dict, info: dict) -> np.ndarray:
         action = np.asarray(agent.act(obs, info), dtype=np.float32)
         last = getattr(agent, "last", None)
-        if last is not None:
-            sources[last.source] = sources.get(last.source, 0) + 1
-        order.append("policy" if last is None else last.source)
+        order.append(None if last is None else last.source)
         return action
 
     start = time.process_time()
     result = run(env, act, seed, action_noise=action_noise, on_reset=agent.reset)
-    statuses: dict[str, dict[str, int]] = {}
+    statuses: dict[str, Counter] = {}
     for source, status in zip(order, result.statuses, strict=True):
-        per = statuses.setdefault(source, {})
-        per[status] = per.get(status, 0) + 1
+        statuses.setdefault("policy" if source is None else source, Counter())[status] += 1
     return {"fractional_success": float(result.fractional_success), "steps": int(result.steps),
-            "solved": result.solved, "newly_satisfied": float(result.newly_satisfied), "sources": sources,
-            "statuses": statuses, "cpu_s": time.process_time() - start}
+            "solved": result.solved, "newly_satisfied": float(result.newly_satisfied),
+            "sources": dict(Counter(s for s in order if s is not None)),
+            "statuses": {k: dict(v) for k, v in statuses.items()}, "cpu_s": time.process_time() - start}
 
 
 # ---- worker processes ----------------------------------------------------------------------
@@ -151,10 +149,7 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
     mean, se = summarize(fs.mean(axis=1))
     newly, newly_se = summarize(np.array([[r["newly_satisfied"] for r in seed] for seed in results]).mean(axis=1))
     flat = [r for seed in results for r in seed]
-    sources: dict[str, int] = {}
-    for r in flat:
-        for key, n in r["sources"].items():
-            sources[key] = sources.get(key, 0) + n
+    sources = sum((Counter(r["sources"]) for r in flat), Counter())
     steps = sum(r["steps"] for r in flat)
     row = {"env": spec.env, "method": spec.name, "entities": spec.entities, "setting": cfg.setting,
            "objects": objects, "mean": round(mean, 4), "se": round(se, 4), "episodes": cfg.episodes,
@@ -165,12 +160,10 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
            "episode_cpu_s": round(float(np.mean([r["cpu_s"] for r in flat])), 4)}
     if sources:
         row["action_sources"] = {k: round(v / max(steps, 1), 4) for k, v in sorted(sources.items())}
-    statuses: dict[str, dict[str, int]] = {}
+    statuses: dict[str, Counter] = {}
     for r in flat:
         for source, per in r["statuses"].items():
-            into = statuses.setdefault(source, {})
-            for status, n in per.items():
-                into[status] = into.get(status, 0) + n
+            statuses.setdefault(source, Counter()).update(per)
     # per source, the share of its actions that ended with each action_status (each row sums to 1)
     row["action_statuses"] = {source: {k: round(n / sum(per.values()), 4) for k, n in sorted(per.items())}
                               for source, per in sorted(statuses.items())}
