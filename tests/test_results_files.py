@@ -82,3 +82,10 @@ def test_the_paper_losses_row_sits_beside_the_shipped_filter_with_the_papers_fig
     lines = tables.render(tmp_path).splitlines()
     first = lines.index("| HA, dSLATE-cpu + identity and track terms | 0.90 ± 0.01 (0.94) | – | – | – | 10 x 2 |")
     assert lines[first + 1] == "| HA, dSLATE-cpu, the paper's losses only | 0.80 ± 0.01 (0.94) | – | – | – | 10 x 2 |"
+    # each env's row names its own graph; another env's graph name does not match
+    stack = base | {"env": "block-stack", "mean": 0.7, "variant": "graph=block-stack-dslate-paper-losses"}
+    stray = stack | {"objects": 7, "variant": "graph=block-rearrange-dslate-paper-losses"}
+    (out / "results.json").write_text(json.dumps([paper, stack, stray]))
+    lines = tables.render(tmp_path).splitlines()
+    stack_table = lines[lines.index("#### block-stack: the paper's protocol (paper in brackets)"):]
+    assert "| HA, dSLATE-cpu, the paper's losses only | 0.70 ± 0.01 (0.58) | – | – | – | 10 x 2 |" in stack_table

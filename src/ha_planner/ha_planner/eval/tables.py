@@ -66,14 +66,15 @@ class Spec:
     entities: str | None = None  # None: any (pixel policies ignore the entities flag)
     setting: str = "complete"
     preset: str | None = None  # None: the row has none (baselines) or "paper"
-    variant: str | None = None
+    variant: str | None = None  # "{env}" is filled in with the row's env
     horizon: float = 2.0
     paper: str | None = None
 
     def matches(self, row: dict) -> bool:
         return (row["method"] == self.method and (self.entities is None or row["entities"] == self.entities)
                 and row["setting"] == self.setting and (row.get("preset") or None) in _presets(self.preset)
-                and (row.get("variant") or None) == self.variant and float(row.get("horizon", 2.0)) == self.horizon
+                and (row.get("variant") or None) == (self.variant and self.variant.format(env=row["env"]))
+                and float(row.get("horizon", 2.0)) == self.horizon
                 and not row.get("action_noise") and "sweep" not in row)
 
 
@@ -84,7 +85,7 @@ def _presets(preset: str | None) -> tuple:
 PROTOCOL = (
     Spec(f"HA, {DSLATE}", "ha", "dslate", paper="ha"),
     Spec("HA, dSLATE-cpu, the paper's losses only", "ha", "dslate",
-         variant="graph=block-rearrange-dslate-paper-losses", paper="ha"),
+         variant="graph={env}-dslate-paper-losses", paper="ha"),
     Spec(f"HA, {DSLATE}, 100 clusters (chosen on `--seed 1`)", "ha", "dslate",
          variant="graph=tabletop-rearrange-dslate-100", paper="ha"),
     Spec(f"HA, {DSLATE}, horizon 4x", "ha", "dslate", horizon=4.0),
