@@ -1,4 +1,6 @@
 """The paper's baselines (App. C): CEM, MGS search, BC/IQL relabelling and training, MPC, agents."""
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -346,3 +348,39 @@ def test_report_keeps_a_non_paper_preset_apart_from_the_paper_row():
     assert lines == [line for line in lines if "(paper 0.64)" in line] and len(lines) == 2
     assert lines[0].startswith("| HA (ours) [oracle] | 0.320") and lines[1].startswith(
         "| HA (ours) [oracle] *preset extended* | 0.990")
+
+
+def test_mpc_compiled_dynamics_fall_back_to_eager_once_when_the_compiler_fails(monkeypatch):
+    from ha_planner.baselines import mpc
+
+    def broken_compile(fn, **kwargs):
+        def call(*args):
+            raise RuntimeError("no C++ compiler\nsecond line")
+        return call
+
+    monkeypatch.setattr(mpc.torch, "compile", broken_compile)
+    calls = []
+
+    def eager(s, a):
+        calls.append(len(s))
+        return s + a[:, None, :1]
+
+    predict = mpc.CompiledPredictor(eager)
+    s, a = torch.zeros(3, 2, 1), torch.ones(3, 6)
+    with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
+        out = predict(s, a)
+    assert torch.equal(out, torch.ones(3, 2, 1)) and predict.failure == "RuntimeError: no C++ compiler"
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # warned once: the second call runs eagerly in silence
+        assert torch.equal(predict(s, a), out)
+    assert calls == [3, 3]
+
+
+def test_speed_options_leave_a_rows_variant_alone():
+    from ha_planner.cli.eval import row_variant
+    from ha_planner.eval.methods import MethodSpec
+
+    spec = MethodSpec("mpc", "block-rearrange", entities="dslate", options={"compile": True, "threads": 2})
+    assert row_variant(spec) is None  # the same measurement as without them: it lands in the same table row
+    spec = MethodSpec("mpc", "block-rearrange", entities="dslate", graph="a/g", options={"compile": True, "horizon": 2})
+    assert row_variant(spec) == "horizon=2,graph=g"

@@ -32,6 +32,7 @@ Shapes:
 from __future__ import annotations
 
 import time
+import warnings
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -46,8 +47,8 @@ from ..control import align
 from ..eval.methods import MethodSpec
 from .cem import CEMConfig, optimize
 
-__all__ = ["ActionBox", "MPCAgent", "MPCConfig", "MPCMethod", "MPCPlanner", "dynamics_from_perception",
-           "to_action"]
+__all__ = ["ActionBox", "CompiledPredictor", "MPCAgent", "MPCConfig", "MPCMethod", "MPCPlanner",
+           "dynamics_from_perception", "to_action"]
 
 #: predict_state(s [P, K, Ds], a [P, A]) -> ŝ [P, K, Ds]
 StatePredictor = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
@@ -124,17 +125,42 @@ def to_action(pick_place: torch.Tensor) -> torch.Tensor:
     return torch.cat([pick_place[..., :3], pick_place[..., 3:] - pick_place[..., :3]], dim=-1)
 
 
-def dynamics_from_perception(perception) -> StatePredictor:
+def dynamics_from_perception(perception, compile: bool = False) -> StatePredictor:
     """dSLATE's transformer dynamics (Eq. 1) of an ``ha_perception.api.Perception``.
 
     CEM keeps its populations on the CPU; on another device the states and actions travel to the
-    model and the predictions back.
+    model and the predictions back. ``compile``: run the forward through ``torch.compile``
+    (:class:`CompiledPredictor`).
     """
     dynamics = perception.model.dynamics.eval()
     device = perception.device
+    predict = CompiledPredictor(dynamics.predict_state) if compile else dynamics.predict_state
     if device.type == "cpu":
-        return dynamics.predict_state
-    return lambda s, a: dynamics.predict_state(s.to(device), a.to(device)).cpu()
+        return predict
+    return lambda s, a: predict(s.to(device), a.to(device)).cpu()
+
+
+class CompiledPredictor:
+    """``predict_state`` through ``torch.compile``: the same arithmetic with the small kernels of
+    a P = 250 population fused (on the 2-core box, 6.7 -> 3.4 ms per forward of 250 x 5 slots,
+    after a compile of about 45 s per process and slot count). If the first compiled call fails
+    (e.g. no C++ compiler on the machine), it warns once and runs eagerly from then on.
+    """
+
+    def __init__(self, predict_state: StatePredictor) -> None:
+        self.eager = predict_state
+        self.compiled: StatePredictor | None = torch.compile(predict_state, dynamic=False)  # one graph per K
+        self.failure: str | None = None
+
+    def __call__(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        if self.compiled is not None:
+            try:
+                return self.compiled(s, a)
+            except Exception as exc:  # the compiler's own failure: the eager forward is the same model
+                self.compiled, self.failure = None, f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
+                warnings.warn(f"torch.compile of the dynamics failed ({self.failure}); running it eagerly",
+                              RuntimeWarning, stacklevel=2)
+        return self.eager(s, a)
 
 
 class MPCPlanner:
@@ -217,7 +243,8 @@ class MPCAgent:
 class MPCMethod:
     """``mpc`` for the harness: dSLATE entities and dynamics from ``spec.checkpoint`` (default: the
     shipped one). Options: ``horizon``, ``iterations``, ``population``, ``elite_ratio``,
-    ``threads`` (torch, per process; default 1) and ``slot_iterations`` (slot attention)."""
+    ``threads`` (torch, per process; default 1), ``compile`` (``torch.compile`` the dynamics;
+    default false) and ``slot_iterations`` (slot attention)."""
 
     def __init__(self, spec: MethodSpec) -> None:
         from ..eval.entity_sources import DslateSource, load_perception
@@ -228,7 +255,7 @@ class MPCMethod:
         torch.set_num_threads(int(opt.pop("threads", 1)))
         perception = load_perception(spec.env, spec.checkpoint, spec.device)
         self.source = DslateSource(perception, spec.num_slots, opt.pop("slot_iterations", None))
-        self.predict_state = dynamics_from_perception(perception)
+        self.predict_state = dynamics_from_perception(perception, compile=bool(opt.pop("compile", False)))
         dyn = perception.model.dynamics
         self.action_stats = (dyn.action_mean.numpy().copy(), dyn.action_std.numpy().copy())
         cem = {k: opt.pop(k) for k in ("iterations", "population", "elite_ratio") if k in opt}

@@ -88,6 +88,20 @@ def _options(args) -> dict:
     return opts
 
 
+def row_variant(spec) -> str | None:
+    """What a row's ``variant`` says of ``spec``: its options (bar :data:`SPEED_OPTIONS`, which change
+    how fast, not what) and a graph given by path, or None for the defaults."""
+    from pathlib import Path
+
+    from ..eval.methods import SPEED_OPTIONS
+
+    variant = [f"{k}={v}" for k, v in sorted(spec.options.get("control", {}).items())]
+    variant += [f"{k}={v}" for k, v in sorted(spec.options.items()) if k not in ("control", "preset", *SPEED_OPTIONS)]
+    if spec.graph:
+        variant.append(f"graph={Path(spec.graph).name}")
+    return ",".join(variant) or None
+
+
 def _sweep_specs(args, spec, out):
     """(extra row fields, MethodSpec) per swept value; graphs for clusters/buffer go to OUT/graphs/."""
     from dataclasses import replace
@@ -146,12 +160,8 @@ def _run(args) -> int:
     config = EvalConfig(tuple(args.objects), args.episodes, args.seeds, args.setting, args.horizon_factor,
                         args.action_noise, args.workers, args.seed)
     base = {"preset": args.preset} if args.method == "ha" else {}
-    variant = [f"{k}={v}" for k, v in sorted(spec.options.get("control", {}).items())]
-    variant += [f"{k}={v}" for k, v in sorted(spec.options.items()) if k not in ("control", "preset")]
-    if args.graph:
-        variant.append(f"graph={Path(args.graph).name}")
-    if variant:
-        base["variant"] = ",".join(variant)
+    if variant := row_variant(spec):
+        base["variant"] = variant
     t0 = time.perf_counter()
     runs = _sweep_specs(args, spec, out) if args.sweep else [({}, spec)]
     rows = []

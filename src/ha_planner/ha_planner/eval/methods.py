@@ -28,7 +28,7 @@ from ha_msgs_py.errors import UsageError
 
 from ..shipped import default_graph_dir
 
-__all__ = ["Agent", "Method", "MethodSpec", "METHODS", "METHOD_ORDER", "BASELINES", "register_method",
+__all__ = ["Agent", "Method", "MethodSpec", "METHODS", "METHOD_ORDER", "BASELINES", "SPEED_OPTIONS", "register_method",
            "get_method", "build_method", "available_methods"]
 
 #: method name -> its builder (``"module:function"``, imported on first use, or a callable), in the
@@ -45,6 +45,8 @@ METHODS: dict[str, str | Callable] = {
 METHOD_ORDER = tuple(METHODS)
 #: the paper's five baselines (Appendix C)
 BASELINES = tuple(m for m in METHOD_ORDER if m != "ha")
+#: method options that change how fast a method runs, not what it does: a row's variant omits them
+SPEED_OPTIONS = ("threads", "compile")
 
 
 class Agent(Protocol):
