@@ -49,7 +49,9 @@ CLUSTERS = {
                        "with the paper's losses only is the shipped filter without its identity and track terms, "
                        "trained 60 minutes like it (4,166 steps under heavier load, against 6,455), with its own "
                        "graph (`results/dslate/paper-losses`).",
-    "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; not tuned.",
+    "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; not tuned. The row trained with "
+                   "the paper's losses only is the shipped filter without its identity and track terms, trained 60 "
+                   "minutes like it (6,858 steps, against 6,516), with its own graph (`results/dslate/paper-losses`).",
     "tabletop-rearrange": "Graphs: Table 7's 45 clusters, on dSLATE and on oracle entities (s = x, y); not tuned. "
                           "Rows marked 100 clusters took the best mean of a sweep over 16-300 clusters on "
                           "`--seed 1` (20 x 5 episodes per count, `results/<entities>/select-tabletop-clusters-seed1`; "
