@@ -55,7 +55,10 @@ CLUSTERS = {
     "tabletop-rearrange": "Graphs: Table 7's 45 clusters, on dSLATE and on oracle entities (s = x, y); not tuned. "
                           "Rows marked 100 clusters took the best mean of a sweep over 16-300 clusters on "
                           "`--seed 1` (20 x 5 episodes per count, `results/<entities>/select-tabletop-clusters-seed1`; "
-                          "the paper swept 16-50). Objects are drawn uniformly from the 94 meshes (paper App. D).",
+                          "the paper swept 16-50). Objects are drawn uniformly from the 94 meshes (paper App. D). "
+                          "The rows trained with the paper's losses only are the shipped filter without its identity "
+                          "and track terms, trained 60 minutes like it on the same data (5,001 steps, against 3,661), "
+                          "with their own graphs at both cluster counts (`results/dslate/paper-losses`).",
 }
 
 
@@ -90,6 +93,8 @@ PROTOCOL = (
          variant="graph={env}-dslate-paper-losses", paper="ha"),
     Spec(f"HA, {DSLATE}, 100 clusters (chosen on `--seed 1`)", "ha", "dslate",
          variant="graph=tabletop-rearrange-dslate-100", paper="ha"),
+    Spec("HA, dSLATE-cpu, the paper's losses only, 100 clusters", "ha", "dslate",
+         variant="graph=tabletop-rearrange-dslate-paper-losses-100", paper="ha"),
     Spec(f"HA, {DSLATE}, horizon 4x", "ha", "dslate", horizon=4.0),
     Spec("MPC-CEM, dSLATE-cpu dynamics", "mpc", "dslate", paper="mpc"),
     Spec("MGS, dSLATE-cpu entities", "mgs", "dslate", paper="mgs"),
