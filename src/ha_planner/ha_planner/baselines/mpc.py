@@ -23,7 +23,8 @@ is batched over candidates (s [P, K, Ds], a [P, A] -> [P, K, Ds]), so no extra A
 as ``s_t.expand(P, K, Ds)``: the dynamics then projects the shared state tokens once and attends
 to them with one matrix product over the whole population (same result, ~1.4x faster on a CPU).
 Batching several episodes into one population was measured and gains nothing on a CPU: the
-forward's cost grows linearly in P from P = 250 on.
+forward's cost grows linearly in P from P = 250 on. ``compile`` (:class:`CompiledPredictor`) fuses
+the forward's small kernels: about 1.6x per block-rearrange episode, the same rows.
 
 Shapes:
     K slots, Dz / Ds identity / state width, P population, H horizon, A = 6 action width,
