@@ -30,7 +30,7 @@ def _shown(path: Path) -> str:
 
 
 def scenes(env_name: str, n: int, count: int):
-    from ha_planner.eval.entity_sources import OracleSource
+    from ha_lab.eval.entity_sources import OracleSource
     from ha_sim_bridge.envs import make_env
 
     env = make_env(env_name, num_objects=n)

@@ -4,7 +4,7 @@
     .venv/bin/python benchmarks/bench_graph.py [--transitions 10000 25000 50000 100000]
                                               [--clusters 16 30 64] [--out benchmarks/results/graph.json]
 
-Buffers are synthetic grid-rearrangement videos (``ha_planner.eval.synthetic``: 4 objects on a 4x4
+Buffers are synthetic grid-rearrangement videos (``ha_lab.eval.synthetic``: 4 objects on a 4x4
 grid, 16x16 attention tokens, T = 5 as the paper's dataset), built in memory so that only
 Alg. 1 is timed (isolate, cluster, bind, create-edge, preconditions, node maps):
 
@@ -20,8 +20,8 @@ import platform
 import time
 from pathlib import Path
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_planner.build import GraphConfig, build_graph_from_arrays
-from ha_planner.eval.synthetic import GridWorld
 
 CASES = {"attn-exact": ("attn", 0.0), "attn-noisy": ("attn", 0.05), "s-noisy": ("s", 0.02)}
 

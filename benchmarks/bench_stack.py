@@ -133,8 +133,8 @@ def run(args) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from std_srvs.srv import Trigger
 
+    from ha_lab.cli.launch import NodeGroup, NodeSpec
     from ha_msgs_py.codecs import image_to_msg
-    from ha_planner.cli.launch import NodeGroup, NodeSpec
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -31,8 +31,8 @@ def oracle_graph(episodes: int = 250) -> Path:
 @lru_cache(maxsize=None)
 def synthetic_grid_graph():
     """Alg. 1 on 300 random-move videos of 4 objects in the synthetic 4x4 grid (built once per process)."""
+    from ha_lab.eval.synthetic import GridWorld
     from ha_planner.build import GraphConfig, build_graph_from_arrays
-    from ha_planner.eval.synthetic import GridWorld
 
     ent, actions, moved = GridWorld().videos(300, 4, seed=2)
     return build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True)

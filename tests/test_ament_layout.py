@@ -1,4 +1,4 @@
-"""colcon builds the four packages into an ament layout that ``ros2 run`` resolves.
+"""colcon builds the five packages into an ament layout that ``ros2 run`` resolves.
 
 ros2run resolves ``ros2 run <pkg> <exe>`` as ament_index_python.get_package_prefix(pkg) followed by
 an executable file under ``<prefix>/lib/<pkg>/``; this test does the same against a fresh colcon
@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 VENV_BIN = Path(sys.executable).parent
 EXECUTABLES = {"ha_sim_bridge": ["sim_bridge"], "ha_perception": ["perception"],
-               "ha_planner": ["planner", "ha"], "ha_msgs_py": []}
+               "ha_planner": ["planner"], "ha_lab": ["ha"], "ha_msgs_py": []}
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -38,7 +38,7 @@ def _colcon() -> Path:
     return colcon
 
 
-def test_colcon_finds_the_four_packages_in_ros2_ws_with_no_flags():
+def test_colcon_finds_the_five_packages_in_ros2_ws_with_no_flags():
     done = subprocess.run([str(_colcon()), "list"], cwd=ROOT / "ros2_ws", capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     listed = {line.split()[0]: line.split()[-1] for line in done.stdout.splitlines() if line.strip()}
@@ -77,7 +77,7 @@ def test_installed_entry_point_runs_and_data_is_installed(install):
     """The installed ``ha`` starts from the install's own site-packages; shipped data files travel."""
     site = [str(p) for p in install.glob("*/lib/python*/site-packages")]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(site))
-    done = subprocess.run([str(install / "ha_planner/lib/ha_planner/ha"), "--help"], env=env,
+    done = subprocess.run([str(install / "ha_lab/lib/ha_lab/ha"), "--help"], env=env,
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and "usage: ha" in done.stdout, done.stderr[-2000:]
     for pkg in EXECUTABLES:

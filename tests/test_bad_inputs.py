@@ -210,7 +210,7 @@ def test_a_cube_count_without_a_task_is_refused_everywhere(tmp_path):
 def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monkeypatch, capsys):
     import argparse
 
-    from ha_planner import cli
+    from ha_lab import cli
 
     def parser_raising(exc):
         def build():
@@ -234,8 +234,8 @@ def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monke
 
 
 def test_a_graph_off_the_table_is_refused_when_loaded_for_an_env(tmp_path):
+    from ha_lab.eval.synthetic import GridWorld
     from ha_planner.build import GraphConfig, build_graph_from_arrays
-    from ha_planner.eval.synthetic import GridWorld
     from ha_planner.graph import GraphError, load_graph, save_graph
 
     w = GridWorld()

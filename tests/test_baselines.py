@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 import torch
 
-from ha_planner.baselines.cem import CEMConfig, CEMError, optimize
-from ha_planner.baselines.mgs import MonolithicGraph, build_monolithic_graph, set_keys
-from ha_planner.baselines.relabel import goal_stack, relabelled_transitions, to_replay_buffer
+from ha_lab.baselines.cem import CEMConfig, CEMError, optimize
+from ha_lab.baselines.mgs import MonolithicGraph, build_monolithic_graph, set_keys
+from ha_lab.baselines.relabel import goal_stack, relabelled_transitions, to_replay_buffer
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -136,7 +136,7 @@ def test_replay_buffer_samples_goal_stacked_transitions():
 
 @pytest.mark.parametrize("method", ["bc", "iql"])
 def test_offline_rl_trains_scales_actions_and_roundtrips(method, tmp_path):
-    from ha_planner.baselines.offline_rl import OfflineRLConfig, load_agent, train
+    from ha_lab.baselines.offline_rl import OfflineRLConfig, load_agent, train
 
     images, actions = _videos(e=4)
     cfg = OfflineRLConfig(method=method, batch_size=8, feature_size=32)
@@ -176,8 +176,8 @@ def _grid_dynamics(env):
 
 
 def test_mpc_with_a_perfect_model_solves_block_rearrange():
-    from ha_planner.baselines.mpc import ActionBox, MPCAgent, MPCConfig, MPCPlanner
-    from ha_planner.eval.entity_sources import OracleSource
+    from ha_lab.baselines.mpc import ActionBox, MPCAgent, MPCConfig, MPCPlanner
+    from ha_lab.eval.entity_sources import OracleSource
     from ha_sim_bridge.envs import make_env
 
     env = make_env("block-rearrange", num_objects=3)
@@ -205,14 +205,14 @@ def assets(tmp_path_factory):
     for 10 steps through the CLI, and a randomly initialised tiny dSLATE checkpoint."""
     import json
 
+    from ha_lab.cli import main
+    from ha_lab.eval.entity_sources import dataset_chunks
     from ha_perception.config import ModelConfig, config_to_dict
     from ha_perception.dynamics import DynamicsConfig
     from ha_perception.mixture import MixtureDecoderConfig
     from ha_perception.model import DSlate
     from ha_perception.slot_attention import SlotAttentionConfig
     from ha_planner.build import GraphConfig, build_graph, build_graph_from_arrays
-    from ha_planner.cli import main
-    from ha_planner.eval.entity_sources import dataset_chunks
     from ha_planner.graph import save_graph
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
@@ -249,8 +249,8 @@ def assets(tmp_path_factory):
 @pytest.mark.parametrize("method, entities", [("rand", "oracle"), ("bc", "oracle"), ("iql", "oracle"),
                                               ("mgs", "oracle"), ("mgs", "dslate"), ("mpc", "dslate")])
 def test_each_method_runs_an_episode_through_the_harness(assets, method, entities):
-    from ha_planner.eval.harness import EvalConfig, evaluate
-    from ha_planner.eval.methods import MethodSpec
+    from ha_lab.eval.harness import EvalConfig, evaluate
+    from ha_lab.eval.methods import MethodSpec
 
     checkpoint = {"bc": assets / "bc", "iql": assets / "iql"}.get(method, assets / "dslate")
     suffix = "-dslate" if entities == "dslate" else ""
@@ -270,8 +270,8 @@ def test_each_method_runs_an_episode_through_the_harness(assets, method, entitie
 
 
 def test_mgs_refuses_a_graph_of_other_entities_or_another_ha_graph(assets):
-    from ha_planner.baselines.mgs import MGSMethod
-    from ha_planner.eval.methods import MethodSpec
+    from ha_lab.baselines.mgs import MGSMethod
+    from ha_lab.eval.methods import MethodSpec
 
     with pytest.raises(ValueError, match="oracle entities, not dslate"):
         MGSMethod(MethodSpec("mgs", "block-rearrange", entities="dslate", num_slots=4, graph=str(assets / "graph"),
@@ -283,8 +283,8 @@ def test_mgs_refuses_a_graph_of_other_entities_or_another_ha_graph(assets):
 
 def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets):
     """Frames of a dataset video bind and are joined by a path; a 4-object scene never binds."""
-    from ha_planner.baselines.mgs import MGSMethod, entity_keys
-    from ha_planner.eval.methods import MethodSpec
+    from ha_lab.baselines.mgs import MGSMethod, entity_keys
+    from ha_lab.eval.methods import MethodSpec
     from ha_sim_bridge.dataset import OfflineDataset
     from ha_sim_bridge.envs import make_env
     from ha_sim_bridge.oracle import dataset_entities
@@ -314,7 +314,7 @@ def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets
 
 
 def test_report_puts_every_method_side_by_side_with_the_paper(tmp_path):
-    from ha_planner.baselines.report import markdown_tables, write_comparison
+    from ha_lab.reports.comparison import markdown_tables, write_comparison
 
     rows = [{"env": "block-rearrange", "method": m, "entities": e, "setting": "complete", "objects": n,
              "mean": 0.5, "se": 0.01, "episodes": 10, "seeds": 2, "wall_s": 4.0, "workers": 2}
@@ -329,7 +329,7 @@ def test_report_puts_every_method_side_by_side_with_the_paper(tmp_path):
 
 
 def test_report_prefers_the_measured_cpu_seconds_per_episode():
-    from ha_planner.baselines.report import markdown_tables
+    from ha_lab.reports.comparison import markdown_tables
 
     base = {"env": "block-rearrange", "method": "mpc", "entities": "dslate", "setting": "complete", "mean": 0.1,
             "se": 0.01, "episodes": 10, "seeds": 2, "wall_s": 4.0, "workers": 2}
@@ -339,7 +339,7 @@ def test_report_prefers_the_measured_cpu_seconds_per_episode():
 
 
 def test_report_keeps_a_non_paper_preset_apart_from_the_paper_row():
-    from ha_planner.baselines.report import markdown_tables
+    from ha_lab.reports.comparison import markdown_tables
 
     rows = [{"env": "tabletop-rearrange", "method": "ha", "entities": "oracle", "setting": "complete",
              "objects": 4, "mean": mean, "se": 0.0, "episodes": 10, "seeds": 1, "wall_s": 1.0, "preset": preset}
@@ -351,7 +351,7 @@ def test_report_keeps_a_non_paper_preset_apart_from_the_paper_row():
 
 
 def test_mpc_compiled_dynamics_fall_back_to_eager_once_when_the_compiler_fails(monkeypatch):
-    from ha_planner.baselines import mpc
+    from ha_lab.baselines import mpc
 
     def broken_compile(fn, **kwargs):
         def call(*args):
@@ -377,8 +377,8 @@ def test_mpc_compiled_dynamics_fall_back_to_eager_once_when_the_compiler_fails(m
 
 
 def test_speed_options_leave_a_rows_variant_alone():
-    from ha_planner.cli.eval import row_variant
-    from ha_planner.eval.methods import MethodSpec
+    from ha_lab.cli.eval import row_variant
+    from ha_lab.eval.methods import MethodSpec
 
     spec = MethodSpec("mpc", "block-rearrange", entities="dslate", options={"compile": True, "threads": 2})
     assert row_variant(spec) is None  # the same measurement as without them: it lands in the same table row

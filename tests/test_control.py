@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
 from ha_planner.build import GraphConfig, build_graph_from_arrays
 from ha_planner.control import ControlConfig, HAPolicy, align
-from ha_planner.eval.synthetic import GridWorld
 
 from stack_helpers import synthetic_grid_graph
 
@@ -202,8 +202,8 @@ def test_make_room_moves_the_block_on_top():
 
 
 def test_a_block_rearrange_oracle_episode_with_5_objects_succeeds():
-    from ha_planner.eval.harness import run_episode
-    from ha_planner.eval.methods import MethodSpec, build_method
+    from ha_lab.eval.harness import run_episode
+    from ha_lab.eval.methods import MethodSpec, build_method
     from ha_sim_bridge.envs import make_env
 
     method = build_method(MethodSpec("ha", "block-rearrange"))  # the shipped oracle graph

@@ -3,9 +3,9 @@ candidates, and the episode status message's text fields."""
 import numpy as np
 import pytest
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.codecs import EpisodeStatus, status_to_msg
 from ha_planner.control import ControlConfig, HAPolicy
-from ha_planner.eval.synthetic import GridWorld
 
 from stack_helpers import synthetic_grid_graph
 

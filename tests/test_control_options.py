@@ -8,11 +8,11 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
 from ha_planner.build import GraphConfig
 from ha_planner.control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy, align
-from ha_planner.eval.synthetic import GridWorld
 
 from stack_helpers import synthetic_grid_graph
 

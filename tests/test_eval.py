@@ -5,10 +5,10 @@ import time
 import numpy as np
 import pytest
 
+from ha_lab.eval.harness import EvalConfig, episode_seed, evaluate, summarize
+from ha_lab.eval.methods import MethodSpec, available_methods, get_method, register_method
+from ha_lab.eval.report import ROW_KEYS, format_table, read_results
 from ha_msgs_py.entities import Entities
-from ha_planner.eval.harness import EvalConfig, episode_seed, evaluate, summarize
-from ha_planner.eval.methods import MethodSpec, available_methods, get_method, register_method
-from ha_planner.eval.report import ROW_KEYS, format_table, read_results
 
 
 def test_summarize_is_mean_and_standard_error_over_seeds():
@@ -25,7 +25,7 @@ def test_episode_seeds_are_distinct_and_stable():
 
 
 def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
-    from ha_planner.eval import methods
+    from ha_lab.eval import methods
 
     monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))  # the test method leaves with the test
     assert {"ha", "rand", "bc", "iql", "mpc", "mgs"} <= set(available_methods())
@@ -60,7 +60,7 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
 
 
 def test_a_tiny_eval_run_writes_results_table_and_figure(tmp_path):
-    from ha_planner.cli import main
+    from ha_lab.cli import main
 
     out = tmp_path / "eval"
     argv = ["eval", "--env", "block-rearrange", "--method", "ha", "--objects", "4", "5", "--episodes", "3",
@@ -88,7 +88,7 @@ def test_results_do_not_depend_on_workers():
 
 
 def test_bad_input_fails_with_one_clear_line(tmp_path, capsys):
-    from ha_planner.cli import main
+    from ha_lab.cli import main
 
     assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--graph", str(tmp_path / "none"),
                  "--episodes", "1", "--seeds", "1", "--out", str(tmp_path / "o")]) == 2
@@ -121,7 +121,7 @@ class _RecordingPerception:
 
 @pytest.mark.parametrize("fixed, objects, expected", [(None, 4, 5), (None, 7, 8), (6, 7, 6)])
 def test_dslate_source_uses_objects_plus_one_slots_unless_fixed(fixed, objects, expected):
-    from ha_planner.eval.entity_sources import DslateSource
+    from ha_lab.eval.entity_sources import DslateSource
 
     perception = _RecordingPerception()
     source = DslateSource(perception, num_slots=fixed)
@@ -141,7 +141,7 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
 
     import torch
 
-    from ha_planner.eval.harness import limit_threads
+    from ha_lab.eval.harness import limit_threads
 
     before = torch.get_num_threads()
     monkeypatch.setattr(os, "cpu_count", lambda: 8)
@@ -156,7 +156,7 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
 
 
 def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success():
-    from ha_planner.eval.report import format_table
+    from ha_lab.eval.report import format_table
 
     base = {"env": "block-stack", "method": "rand", "entities": "oracle", "setting": "complete", "episodes": 10,
             "seeds": 2, "horizon": 2.0, "wall_s": 1.0}
@@ -175,7 +175,7 @@ def test_each_action_status_is_counted_under_the_source_that_chose_the_action(mo
     """Edge actions (the oracle's moves) and random ones (a pick far from every cube) alternate."""
     from types import SimpleNamespace
 
-    from ha_planner.eval import methods
+    from ha_lab.eval import methods
 
     monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
 
@@ -204,8 +204,8 @@ def test_each_action_status_is_counted_under_the_source_that_chose_the_action(mo
 
 
 def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value(tmp_path, monkeypatch, capsys):
-    from ha_planner.cli import main
-    from ha_planner.eval import entity_sources
+    from ha_lab.cli import main
+    from ha_lab.eval import entity_sources
     from ha_planner.graph import load_graph
     from ha_sim_bridge.dataset import generate
 

@@ -4,6 +4,7 @@ import json
 import numpy as np
 import pytest
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
 from ha_planner.action_model import apply_node_map, fit_node_maps
 from ha_planner.build import (
@@ -15,7 +16,6 @@ from ha_planner.build import (
     create_edge,
     isolate,
 )
-from ha_planner.eval.synthetic import GridWorld
 from ha_planner.graph import GraphError, GraphFileError, load_graph, save_graph
 
 

@@ -9,10 +9,10 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.errors import UsageError
 from ha_planner import build as build_module
 from ha_planner.build import GraphConfig, build_graph_from_arrays, create_edge
-from ha_planner.eval.synthetic import GridWorld
 from ha_planner.kmeans import KMeansConfig
 
 W = GridWorld()

@@ -3,9 +3,9 @@ masks, min_change, and the buffer errors (each value computed here from the synt
 import numpy as np
 import pytest
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
 from ha_planner.build import GraphConfig, TransitionChunk, build_graph, build_graph_from_arrays
-from ha_planner.eval.synthetic import GridWorld
 
 W = GridWorld()
 

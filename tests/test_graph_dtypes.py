@@ -1,8 +1,8 @@
 """The graph's arrays keep the dtypes graph.json records, and per-node quantiles of one-sample nodes."""
 import numpy as np
 
+from ha_lab.eval.synthetic import GridWorld
 from ha_planner.build import GraphConfig, build_graph_from_arrays, create_edge
-from ha_planner.eval.synthetic import GridWorld
 from ha_planner.grouped import group_quantile
 
 

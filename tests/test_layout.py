@@ -1,5 +1,6 @@
-"""The source tree's shape (issue #15): no import loop, a planner node that loads only the Alg. 1 / 2
-core, and no module over 300 lines."""
+"""The source tree's shape: no import loop between modules or between folders, a planner package
+that holds the Alg. 1 / 2 core and its node alone (no torch, simulator or lab), and no module over
+300 lines."""
 import ast
 import json
 import subprocess
@@ -7,8 +8,11 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
+PACKAGES = ("ha_lab", "ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
 MAX_LINES = 300
+PLANNER_MAX_LINES = 2200
+#: what a robot that runs the planner node alone must not need
+NOT_FOR_THE_PLANNER = ("torch", "pybullet", "mujoco", "ha_perception", "ha_sim_bridge", "ha_lab")
 
 
 def _modules() -> dict[str, Path]:
@@ -47,9 +51,8 @@ def _imports(name: str, path: Path, known: set[str]) -> set[str]:
     return found
 
 
-def test_there_is_no_import_loop_among_the_source_modules():
-    modules = _modules()
-    graph = {name: _imports(name, path, set(modules)) for name, path in modules.items()}
+def _loops(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Every back edge found by a depth-first walk, as the loop it closes."""
     state: dict[str, int] = {}  # 1 on the stack, 2 done
     loops = []
 
@@ -67,7 +70,68 @@ def test_there_is_no_import_loop_among_the_source_modules():
     for name in sorted(graph):
         if name not in state:
             visit(name, [])
+    return loops
+
+
+def _folder(name: str, path: Path) -> str:
+    """The dotted folder (package) a module lives in: ``ha_lab.eval`` for ``ha_lab.eval.harness``."""
+    return name if path.name == "__init__.py" else name.rpartition(".")[0]
+
+
+def test_there_is_no_import_loop_among_the_source_modules():
+    modules = _modules()
+    graph = {name: _imports(name, path, set(modules)) for name, path in modules.items()}
+    loops = _loops(graph)
     assert not loops, "import loops: " + "; ".join(" -> ".join(loop) for loop in loops)
+
+
+def test_there_is_no_import_loop_among_the_source_folders():
+    modules = _modules()
+    folders: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        mine = _folder(name, path)
+        targets = {_folder(t, modules[t]) for t in _imports(name, path, set(modules))}
+        folders.setdefault(mine, set()).update(targets - {mine})
+    loops = _loops(folders)
+    assert not loops, "folder import loops: " + "; ".join(" -> ".join(loop) for loop in loops)
+
+
+def test_the_loop_finder_finds_a_loop_between_folders():
+    assert _loops({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+    assert _loops({"a": {"b"}, "b": set(), "c": {"a", "b"}}) == []
+
+
+def test_the_planner_package_imports_no_torch_simulator_or_lab():
+    modules = _modules()
+    own = {n: p for n, p in modules.items() if n.startswith("ha_planner")}
+    bad = []
+    for name, path in own.items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            bad += [f"{name}: {n}" for n in names if n.split(".")[0] in NOT_FOR_THE_PLANNER]
+    assert not bad, bad
+
+
+def test_the_planner_package_declares_no_torch_simulator_or_lab_dependency():
+    import xml.etree.ElementTree as ET
+
+    xml = ET.parse(ROOT / "src" / "ha_planner" / "package.xml").getroot()
+    declared = [e.text for e in xml if e.tag.endswith("depend")]
+    assert "ha_msgs_py" in declared and "rclpy" in declared
+    assert not [d for d in declared if any(x in d for x in NOT_FOR_THE_PLANNER)], declared
+    setup = ast.parse((ROOT / "src" / "ha_planner" / "setup.py").read_text())
+    requires = [kw.value for node in ast.walk(setup) if isinstance(node, ast.Call)
+                for kw in node.keywords if kw.arg == "install_requires"]
+    assert len(requires) == 1
+    listed = [c.value for c in requires[0].elts]
+    assert {"numpy", "scipy"} <= set(listed)
+    assert not [d for d in listed if any(x in d for x in NOT_FOR_THE_PLANNER)], listed
+
+
+def test_the_planner_package_is_at_most_2200_lines():
+    total = sum(len(p.read_text().splitlines()) for n, p in _modules().items() if n.startswith("ha_planner"))
+    assert total <= PLANNER_MAX_LINES, f"ha_planner holds {total} lines"
 
 
 def test_the_planner_node_loads_only_the_core_and_no_torch():
@@ -77,9 +141,7 @@ def test_the_planner_node_loads_only_the_core_and_no_torch():
     assert done.returncode == 0, done.stderr[-2000:]
     loaded = json.loads(done.stdout.strip().splitlines()[-1])
     assert not [m for m in loaded if m == "torch" or m.startswith("torch.")]
-    for role in ("ha_planner.eval", "ha_planner.baselines", "ha_planner.cli"):
-        assert not [m for m in loaded if m == role or m.startswith(role + ".")], role
-    assert not [m for m in loaded if m.startswith(("ha_perception", "ha_sim_bridge"))]
+    assert not [m for m in loaded if m.startswith(("ha_perception", "ha_sim_bridge", "ha_lab"))]
 
 
 def test_no_source_module_is_over_300_lines():

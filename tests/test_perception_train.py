@@ -180,7 +180,7 @@ def test_mismatched_config_raises_clear_error(run_dir, tmp_path):
 def test_cli_train_and_perceive(dataset, run_dir, tmp_path):
     import imageio.v3 as iio
 
-    from ha_planner.cli import main
+    from ha_lab.cli import main
 
     out = tmp_path / "cli-run"
     rc = main(["train", "--env", "block-rearrange", "--data", str(dataset), "--config", "cpu", "--out", str(out),

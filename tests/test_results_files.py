@@ -33,9 +33,9 @@ def test_no_committed_text_file_holds_a_machine_path():
 
 
 def test_the_readme_and_results_tables_are_what_the_generator_writes_from_the_results():
-    from ha_planner.eval import tables
+    from ha_lab.reports import tables
 
-    assert tables.main(["--check"]) == 0, "run `.venv/bin/python -m ha_planner.eval.tables`"
+    assert tables.main(["--check", "--root", str(ROOT)]) == 0, "run `.venv/bin/python -m ha_lab.reports.tables`"
     readme = (ROOT / "README.md").read_text()
     assert readme.count(tables.BEGIN) == 1 and readme.count(tables.END) == 1
 
@@ -43,7 +43,7 @@ def test_the_readme_and_results_tables_are_what_the_generator_writes_from_the_re
 def test_protocol_rows_carry_the_paper_and_extension_rows_do_not(tmp_path):
     import json
 
-    from ha_planner.eval import tables
+    from ha_lab.reports import tables
 
     base = {"env": "block-stack", "setting": "complete", "episodes": 10, "seeds": 2, "horizon": 2.0, "wall_s": 1.0,
             "se": 0.01, "action_noise": 0.0}
@@ -68,7 +68,7 @@ def test_protocol_rows_carry_the_paper_and_extension_rows_do_not(tmp_path):
 def test_the_paper_losses_row_sits_beside_the_shipped_filter_with_the_papers_figure(tmp_path):
     import json
 
-    from ha_planner.eval import tables
+    from ha_lab.reports import tables
 
     base = {"env": "block-rearrange", "method": "ha", "entities": "dslate", "setting": "complete", "preset": "paper",
             "episodes": 10, "seeds": 2, "horizon": 2.0, "wall_s": 1.0, "se": 0.01, "action_noise": 0.0, "objects": 4}

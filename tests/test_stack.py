@@ -11,9 +11,9 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 
+from ha_lab.cli.stack import StackConfig, run_stack
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_status
-from ha_planner.cli.stack import StackConfig, run_stack
 from ha_planner.node import PlannerNode
 from ha_planner.shipped import default_graph_dir
 from ha_sim_bridge.node import SimBridgeNode

@@ -3,14 +3,14 @@
 <package format="3">
   <name>ha_planner</name>
   <version>0.1.0</version>
-  <description>Hierarchical Abstraction: the transition graph, action selection, baselines, evaluation and the planner node; also the `ha` CLI.</description>
+  <description>Hierarchical Abstraction: the transition graph (Alg. 1), action selection (Alg. 2) and the planner node. Needs numpy and scipy, no torch or simulator.</description>
   <maintainer email="ha@example.org">HA developers</maintainer>
   <license>MIT</license>
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ha_msgs_py</exec_depend>
-  <exec_depend>ha_sim_bridge</exec_depend>
-  <exec_depend>ha_perception</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-scipy</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>

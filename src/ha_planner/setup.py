@@ -13,17 +13,17 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools"],
+    # numpy and scipy only: no torch, PyBullet or MuJoCo (a robot running the planner alone needs none)
+    install_requires=["setuptools", "numpy", "scipy"],
     zip_safe=False,
     maintainer="HA developers",
     maintainer_email="ha@example.org",
-    description='Hierarchical Abstraction: graph (Alg. 1), control (Alg. 2), planner node; eval, baselines, `ha` CLI.',
+    description='Hierarchical Abstraction: the transition graph (Alg. 1), control (Alg. 2) and the planner node.',
     license="MIT",
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
             'planner = ha_planner.node:main',
-            'ha = ha_planner.cli:main'
         ],
     },
 )

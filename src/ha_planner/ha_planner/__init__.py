@@ -1,8 +1,7 @@
-"""Hierarchical Abstraction, one folder per role.
+"""Hierarchical Abstraction's planner: the Alg. 1 / Alg. 2 core and the planner node.
 
-* this folder: the Alg. 1 / Alg. 2 core (graph, build, kmeans, action_model, preconditions, scene,
-  control, fallback) and the planner node (node, node_params), which needs the core alone;
-* ``eval/``: the evaluation harness, the method table, entity sources, result rows, reports, plots;
-* ``baselines/``: the paper's baselines (Appendix C);
-* ``cli/``: the ``ha`` command, its planner subcommands and the ROS stack runner.
+graph, build, grouped, kmeans, action_model and preconditions abstract a dataset into the
+factorized transition graph (Alg. 1); scene, control and fallback select actions with it
+(Alg. 2); node and node_params are the planner node, which needs the core alone. The harness,
+the baselines and the ``ha`` CLI are the lab's (``ha_lab``).
 """

@@ -1,0 +1,68 @@
+"""``ha demo``: the full ROS 2 stack, a few episodes at 4 and at 7 objects (block-rearrange by default).
+
+Runs what ``scripts/run_stack.py`` runs (:mod:`.stack`: sim bridge, perception, planner as
+separate processes by default) with the shipped dSLATE checkpoint and transition graph of
+``--env``. Where either is missing it says so and runs with oracle entities (ground-truth slot
+states from the sim bridge, no perception) on the shipped oracle graph. Prints each episode's
+fractional success and where the GIFs went.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+from .run_stack import add_common_arguments
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("demo", help="run the full ROS 2 stack for a few episodes (GIFs of observation | goal)",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add_common_arguments(p)
+    p.add_argument("--entities", choices=("auto", "dslate", "oracle"), default="auto",
+                   help="auto: dslate when the checkpoint and graph are shipped, else oracle")
+    p.add_argument("--objects", type=int, nargs="+", default=[4, 7])
+    p.add_argument("--episodes", type=int, default=3, help="per object count")
+    p.add_argument("--out", default="out/demo", help="GIFs and node logs")
+    p.set_defaults(func=_run)
+
+
+def _entities(args) -> str:
+    if args.entities != "auto":
+        return args.entities
+    from ha_perception.api import default_checkpoint
+    from ha_planner.shipped import default_graph_dir
+
+    ckpt = args.checkpoint or default_checkpoint(args.env)
+    graph = args.graph or default_graph_dir(args.env, "dslate")
+    missing = [str(p) for p in (ckpt, graph) if not os.path.exists(p)]
+    if not missing:
+        return "dslate"
+    print(f"ha demo: no dSLATE checkpoint and graph for {args.env} yet (missing: {', '.join(missing)}): "
+          "running with ORACLE entities (ground-truth slot states from the simulator), not learned perception")
+    return "oracle"
+
+
+def _run(args) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
+    from ha_planner.shipped import default_graph_dir
+
+    from .stack import StackConfig, run_stack
+
+    entities = _entities(args)
+    # --graph is the graph of the entities asked for; an automatic oracle fallback uses the oracle one
+    fell_back = args.entities == "auto" and entities == "oracle"
+    graph = str(default_graph_dir(args.env, entities)) if fell_back or not args.graph else args.graph
+    if not os.path.isdir(graph):
+        raise OSError(f"no transition graph at {graph}; build one (ha graph build) or pass --graph")
+    summary = []
+    for n in args.objects:
+        cfg = StackConfig(env=args.env, objects=n, episodes=args.episodes, seed=args.seed, entities=entities,
+                          checkpoint=args.checkpoint, graph=graph, in_process=args.in_process,
+                          log_dir=os.path.join(args.out, f"logs-{n}"))
+        gif = os.path.join(args.out, f"{args.env}-{n}-objects-{entities}.gif")
+        results = run_stack(cfg, gif=gif)
+        summary.append((n, sum(r.fractional_success for r in results) / len(results)))
+    for n, mean in summary:
+        print(f"{args.env}, {n} objects, {entities} entities: mean fractional success {mean:.2f} "
+              f"over {args.episodes} episodes")
+    return 0

@@ -1,0 +1,177 @@
+"""``ha eval``: the paper's evaluation protocol for any registered method (Fig. 4, Tables 1-4),
+with the analyses of Fig. 7 (sweeps) and Fig. 8 (action noise, horizon)."""
+from __future__ import annotations
+
+import argparse
+import json
+
+from ha_msgs_py.errors import UsageError
+
+_CONTROL_FLAGS = ("sample", "edge_action", "fallback", "use_preconditions", "bind_tolerance")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "eval", help="evaluate a method: mean ± s.e. of fractional success over seeds",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description="Runs --seeds x --episodes episodes per object count (episode seeds derive from "
+                    "--seed, so runs are reproducible whatever --workers is) and writes "
+                    "OUT/results.json, OUT/table.md and OUT/success_vs_objects.png.")
+    p.add_argument("--env", required=True, help="block-rearrange | block-stack | tabletop-rearrange")
+    p.add_argument("--method", default="ha", help="ha | rand | bc | iql | mpc | mgs (registered methods)")
+    p.add_argument("--entities", choices=("oracle", "dslate"), default="oracle",
+                   help="where the planner's entities come from")
+    p.add_argument("--objects", type=int, nargs="+", default=[4, 5, 6, 7], help="object counts to test")
+    p.add_argument("--episodes", type=int, default=100, help="episodes per seed")
+    p.add_argument("--seeds", type=int, default=10, help="seeds; the table reports mean ± s.e. over them")
+    p.add_argument("--setting", choices=("complete", "partial"), default="complete",
+                   help="complete: every object constrained; partial: a random subset in the goal image")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--append", action="store_true", help="merge into OUT/results.json instead of replacing it")
+    p.add_argument("--workers", type=int, default=2, help="episode worker processes (1: in-process)")
+    p.add_argument("--seed", type=int, default=0, help="base seed of all episode seeds")
+    p.add_argument("--graph", default=None, help="ha/mgs: graph directory (default: the shipped one)")
+    p.add_argument("--checkpoint", default=None, help="dSLATE / learned-baseline checkpoint")
+    p.add_argument("--num-slots", type=int, default=None, help="slots K (default: objects + 1 / training K)")
+    p.add_argument("--device", default="auto",
+                   help="dSLATE entities and MPC's dynamics: auto (CUDA when there is one) | cpu | cuda | cuda:N")
+    g = p.add_argument_group("ha control (Alg. 2; defaults are the paper's)")
+    g.add_argument("--preset", choices=("paper", "extended"), default="paper",
+                   help="extended: regressed edge actions, support/free-destination/settled filters and "
+                        "the make-room fallback (control.py)")
+    g.add_argument("--sample", choices=("categorical", "argmax"), default=None,
+                   help="select-constraint sampling (paper: categorical over state distances)")
+    g.add_argument("--edge-action", choices=("last", "mean", "factored", "regressed"), default=None,
+                   help="last: the overwritten a_t (paper); factored/regressed: pick from node i, place from node j")
+    g.add_argument("--fallback", choices=("random", "shortest_path", "make_room"), default=None,
+                   help="when no transition is possible (paper: random action)")
+    g.add_argument("--preconditions", dest="use_preconditions", action=argparse.BooleanOptionalAction,
+                   default=None, help="filter by preconditions (paper: block-stack only)")
+    g.add_argument("--bind-tolerance", type=float, default=None,
+                   help="ignore entities farther than this x node radius from every node (paper: bind all)")
+    g.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
+                   help="a method option; for ha any ControlConfig field, e.g. --option free_destination=false")
+    a = p.add_argument_group("analyses (paper Fig. 7 and Fig. 8)")
+    a.add_argument("--action-noise", type=float, default=0.0,
+                   help="std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)")
+    a.add_argument("--horizon-factor", type=float, default=2.0,
+                   help="horizon = ceil(factor x fewest steps) (Fig. 8 right)")
+    a.add_argument("--sweep", choices=("clusters", "buffer", "slots"), default=None,
+                   help="Fig. 7: rebuild the graph per --values (clusters; buffer = dataset episodes, "
+                        "both need --data) or vary the slots K")
+    a.add_argument("--values", type=int, nargs="+", default=None, help="values of the swept parameter")
+    a.add_argument("--data", default=None, help="dataset for --sweep clusters|buffer")
+    p.set_defaults(func=_run)
+
+
+def _options(args) -> dict:
+    opts = {}
+    for item in args.option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--option needs KEY=JSON, got {item!r}")
+        try:
+            opts[key] = json.loads(value)
+        except json.JSONDecodeError:
+            opts[key] = value
+    if args.method == "ha":  # --option KEY=JSON sets any ControlConfig field for ha
+        from dataclasses import fields
+
+        from ha_planner.control import ControlConfig
+
+        known = {f.name for f in fields(ControlConfig)}
+        bad = sorted(set(opts) - known)
+        if bad:
+            raise UsageError(f"unknown ha control option(s) {bad}; known: {sorted(known)}")
+        control = opts | {k: getattr(args, k) for k in _CONTROL_FLAGS if getattr(args, k) is not None}
+        opts = {"preset": args.preset, "control": control}
+    return opts
+
+
+def row_variant(spec) -> str | None:
+    """What a row's ``variant`` says of ``spec``: its options (bar :data:`SPEED_OPTIONS`, which change
+    how fast, not what) and a graph given by path, or None for the defaults."""
+    from pathlib import Path
+
+    from ..eval.methods import SPEED_OPTIONS
+
+    variant = [f"{k}={v}" for k, v in sorted(spec.options.get("control", {}).items())]
+    variant += [f"{k}={v}" for k, v in sorted(spec.options.items()) if k not in ("control", "preset", *SPEED_OPTIONS)]
+    if spec.graph:
+        variant.append(f"graph={Path(spec.graph).name}")
+    return ",".join(variant) or None
+
+
+def _sweep_specs(args, spec, out):
+    """(extra row fields, MethodSpec) per swept value; graphs for clusters/buffer go to OUT/graphs/."""
+    from dataclasses import replace
+
+    if args.values is None:
+        raise UsageError("--sweep needs --values")
+    shared = None  # a clusters sweep clusters the same entities each time: read (encode) them once
+    for v in args.values:
+        extra = {"sweep": args.sweep, "value": v}
+        if args.sweep == "slots":
+            yield extra, replace(spec, num_slots=v)
+            continue
+        if args.data is None:
+            raise UsageError(f"--sweep {args.sweep} needs --data to rebuild the graph")
+        if args.sweep == "clusters":
+            chunks = shared = shared or _sweep_chunks(args, None)
+        else:
+            chunks = _sweep_chunks(args, v)
+        yield extra, replace(spec, graph=str(_sweep_graph(args, v, out, chunks)))
+
+
+def _sweep_chunks(args, episodes: int | None):
+    from ha_sim_bridge.dataset import OfflineDataset
+
+    from ..eval.entity_sources import dataset_chunks
+
+    return dataset_chunks(OfflineDataset(args.data), args.entities, args.num_slots, args.checkpoint,
+                          max_episodes=episodes)
+
+
+def _sweep_graph(args, value: int, out, chunks):
+    from pathlib import Path
+
+    from ha_planner.build import GraphConfig, build_graph
+    from ha_planner.graph import save_graph
+
+    clusters = value if args.sweep == "clusters" else None
+    config = GraphConfig.for_env(args.env, num_clusters=clusters)
+    path = out / "graphs" / f"{args.sweep}-{value}"
+    meta = {"env": args.env, "entities": args.entities, "data": str(Path(args.data))}
+    save_graph(build_graph(chunks, config, meta), path)
+    return path
+
+
+def _run(args) -> int:
+    import time
+    from pathlib import Path
+
+    from ..eval.harness import EvalConfig, evaluate
+    from ..eval.methods import MethodSpec
+    from ..eval.report import write_results
+
+    out = Path(args.out)
+    spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph, args.checkpoint,
+                      _options(args), args.device)
+    config = EvalConfig(tuple(args.objects), args.episodes, args.seeds, args.setting, args.horizon_factor,
+                        args.action_noise, args.workers, args.seed)
+    base = {"preset": args.preset} if args.method == "ha" else {}
+    if variant := row_variant(spec):
+        base["variant"] = variant
+    t0 = time.perf_counter()
+    runs = _sweep_specs(args, spec, out) if args.sweep else [({}, spec)]
+    rows = []
+    for extra, s in runs:
+        rows += evaluate(s, config, base | extra)
+    for path in write_results(rows, out, append=args.append):
+        print(f"wrote {path}")
+    for r in rows:
+        print(f"{r['env']} {r['method']} ({r['entities']}) {r['setting']} n={r['objects']}"
+              + (f" {r['sweep']}={r['value']}" if "sweep" in r else "")
+              + f": {r['mean']:.3f} ± {r['se']:.3f}")
+    print(f"total {time.perf_counter() - t0:.1f} s")
+    return 0

@@ -1,0 +1,170 @@
+"""Where the planner's entities come from: the oracle (ground truth) or dSLATE (pixels).
+
+At control time a source turns an env step's ``(obs, info)`` into the current and goal
+``Entities`` (Alg. 2 l.4); for graph building, :func:`dataset_chunks` turns an offline dataset
+into the entity-set videos Alg. 1 consumes (l.4: ``model(o_t, a_t, o_t+1)``).
+
+* ``oracle``: :mod:`ha_sim_bridge.oracle` (slots in object order, exact masks).
+* ``dslate``: :class:`ha_perception.api.Perception` (imported lazily: torch stays out of the
+  planner core). Dataset videos are filtered with their actions, so slot k follows one object
+  through a video as isolate requires.
+
+Shapes: C episodes per chunk, T frames, K slots, H x W images.
+"""
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+from typing import Protocol
+
+import numpy as np
+
+from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import OperationError, UsageError
+from ha_planner.build import TransitionChunk
+
+__all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "make_entity_source",
+           "dataset_chunks", "load_perception"]
+
+ENTITY_KINDS = ("oracle", "dslate")
+_ORACLE_KEYS = ("segmentation", "positions", "heights", "colors", "mesh_ids", "actions", "moved")
+
+
+class EntitySource(Protocol):
+    """Per-episode entity extraction: ``reset()`` at episode start, then ``(current, goal)``."""
+
+    def reset(self) -> None: ...
+
+    def __call__(self, obs: dict, info: dict) -> tuple[Entities, Entities]: ...
+
+
+class OracleSource:
+    """Ground-truth entities from ``info`` (the goal is computed once per episode)."""
+
+    def __init__(self, num_slots: int | None = None, token_size: int = 4) -> None:
+        self.num_slots, self.token_size = num_slots, token_size
+        self._goal: Entities | None = None
+
+    def reset(self) -> None:
+        self._goal = None
+
+    def __call__(self, obs: dict, info: dict) -> tuple[Entities, Entities]:
+        from ha_sim_bridge.oracle import current_entities, goal_entities
+
+        if self._goal is None:
+            self._goal = goal_entities(info, self.num_slots, self.token_size)
+        return current_entities(info, self.num_slots, self.token_size), self._goal
+
+
+class DslateSource:
+    """dSLATE entities of ``obs["image"]`` and ``obs["goal"]`` (the goal encoded once per episode).
+
+    ``num_slots`` None: K = objects + 1 for each episode (the default K at inference).
+    """
+
+    def __init__(self, perception, num_slots: int | None = None, iterations: int | None = None,
+                 seed: int = 0) -> None:
+        self.perception, self.num_slots, self.iterations, self.seed = perception, num_slots, iterations, seed
+        self._goal: Entities | None = None
+        self._k = num_slots
+
+    def reset(self) -> None:
+        self._goal = None
+
+    def _encode(self, images: np.ndarray, num_slots: int) -> Entities:
+        return self.perception.encode(images, num_slots=num_slots, iterations=self.iterations,
+                                      seed=self.seed)
+
+    def __call__(self, obs: dict, info: dict) -> tuple[Entities, Entities]:
+        if self._goal is None:
+            # K = objects + 1 unless fixed: the scene's object count is the one thing taken from
+            # info, as the paper sets K per test scene (the pixels alone decide everything else)
+            self._k = self.num_slots if self.num_slots is not None else len(info["colors"]) + 1
+            both = self._encode(np.stack([obs["image"], obs["goal"]]), self._k)
+            self._goal = both[1]
+            return both[0], self._goal
+        return self._encode(obs["image"][None], self._k)[0], self._goal
+
+
+def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None, device: str = "auto"):
+    """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one, on ``device``."""
+    try:
+        from ha_perception.api import Perception, default_checkpoint
+    except ImportError as exc:  # torch or the perception package missing
+        raise OperationError(f"dslate entities need ha_perception: {exc}") from None
+    path = checkpoint if checkpoint is not None else default_checkpoint(env_name)
+    return Perception.from_checkpoint(path, device)
+
+
+def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
+                       checkpoint: str | os.PathLike | None = None, iterations: int | None = None,
+                       token_size: int = 4, device: str = "auto") -> EntitySource:
+    """An :class:`EntitySource` of ``kind`` (``oracle`` or ``dslate``)."""
+    if kind == "oracle":
+        return OracleSource(num_slots, token_size)
+    if kind == "dslate":
+        return DslateSource(load_perception(env_name, checkpoint, device), num_slots, iterations)
+    raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
+
+
+def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
+                   checkpoint: str | os.PathLike | None = None, chunk_episodes: int | None = None,
+                   max_episodes: int | None = None, iterations: int | None = None,
+                   progress: bool = True, cache_bytes: int = 1 << 30) -> Callable[[], Iterator[TransitionChunk]]:
+    """Alg. 1 l.4 over an ``OfflineDataset``: a re-iterable stream of :class:`TransitionChunk`.
+
+    Chunks are kept in memory for the second pass while they fit in ``cache_bytes``; dSLATE
+    chunks are always kept (encoding is the expensive part), oracle ones are recomputed beyond.
+    ``chunk_episodes`` defaults to 250 (oracle) or 32 (dSLATE, whose batches hold T frames each).
+    """
+    if chunk_episodes is None:
+        chunk_episodes = 250 if kind == "oracle" else 32
+    if kind not in ENTITY_KINDS:
+        raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
+    total = len(dataset) if max_episodes is None else min(len(dataset), int(max_episodes))
+    if total < 1:
+        raise UsageError(f"the dataset at {dataset.root} holds no episodes")
+    low, high = np.asarray(dataset.meta["workspace_low"]), np.asarray(dataset.meta["workspace_high"])
+    perception = load_perception(dataset.meta["env"], checkpoint) if kind == "dslate" else None
+    if kind == "oracle":
+        from ha_sim_bridge.envs import oracle_state
+
+        layout = oracle_state(dataset.meta["env"])
+    cache: list[TransitionChunk] = []
+    state = {"complete": False, "bytes": 0}
+
+    def oracle_chunk(lo: int, hi: int) -> TransitionChunk:
+        from ha_sim_bridge.oracle import dataset_entities
+
+        arrays = dataset.load(_ORACLE_KEYS, lo, hi)
+        ent = dataset_entities(arrays, low, high, num_slots, state=layout)
+        return TransitionChunk(ent, arrays["actions"], arrays["moved"], slot_is_object=True)
+
+    def dslate_chunk(lo: int, hi: int) -> TransitionChunk:
+        arrays = dataset.load(("images", "actions"), lo, hi)
+        ent = perception.encode(arrays["images"], arrays["actions"], num_slots=num_slots, iterations=iterations)
+        return TransitionChunk(ent, arrays["actions"])
+
+    def chunks() -> Iterator[TransitionChunk]:
+        from tqdm import tqdm
+
+        if state["complete"]:
+            yield from cache
+            return
+        make = oracle_chunk if kind == "oracle" else dslate_chunk
+        keep, state["bytes"] = True, 0
+        cache.clear()
+        with tqdm(total=total, unit="ep", desc=f"entities ({kind})", disable=not progress) as bar:
+            for lo in range(0, total, chunk_episodes):
+                chunk = make(lo, min(lo + chunk_episodes, total))
+                e = chunk.entities
+                state["bytes"] += e.z.nbytes + e.s.nbytes + e.attn.nbytes
+                keep = keep and (kind == "dslate" or state["bytes"] <= cache_bytes)
+                if keep:
+                    cache.append(chunk)
+                bar.update(chunk.actions.shape[0])
+                yield chunk
+        state["complete"] = keep
+        if not keep:
+            cache.clear()
+    return chunks
