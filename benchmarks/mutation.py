@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
+PACKAGES = ("ha_lab", "ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
 
 # The core modules and their input handling (issue: env base and rules, graph build, control,
 # codecs, dataset writer, checkpoint loader, the three nodes).
@@ -53,10 +53,10 @@ MODULES = (
 # minutes each, and the behaviour they check is covered by the faster files). A directory rather than a
 # list of files, so that a new test file does not change mutmut's configuration (which resets it).
 SLOW_TESTS = (
-    "test_ament_layout.py", "test_baselines.py", "test_cli.py", "test_eval.py", "test_layout.py",
-    "test_perception_ddp.py", "test_perception_device.py", "test_perception_metrics.py",
-    "test_perception_model.py", "test_perception_spatial.py", "test_perception_train.py",
-    "test_results_files.py", "test_stack.py",
+    "integration/test_ament_layout.py", "integration/test_layout.py", "ha_lab",
+    "ha_perception/test_perception_ddp.py", "ha_perception/test_perception_device.py",
+    "ha_perception/test_perception_metrics.py", "ha_perception/test_perception_model.py",
+    "ha_perception/test_perception_spatial.py", "ha_perception/test_perception_train.py",
 )
 EQUIVALENT = ROOT / "benchmarks" / "mutation_equivalent.json"
 

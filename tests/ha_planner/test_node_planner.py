@@ -16,7 +16,6 @@ from ha_planner.node import PlannerNode
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
-from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 
 pytestmark = pytest.mark.timeout(120)
@@ -33,12 +32,6 @@ def task():
     _, info = env.reset(seed=3)
     env.close()
     return info
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
 
 
 def _status(obs: int, goal: int, step: int = 0, done: bool = False, action_status: str = "reset",

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import warnings
 from collections import deque
+from functools import partial
 
 import numpy as np
 import pytest
@@ -17,11 +18,7 @@ START = [[0, 1], [2, 3], [], []]
 GOAL = [[0], [2], [1], [3]]
 
 
-@pytest.fixture
-def env():
-    e = BlockStackEnv(num_objects=4, image_size=32)
-    yield e
-    e.close()
+ENV = partial(BlockStackEnv, num_objects=4, image_size=32)
 
 
 def _hand_made(env, start=START, goal=GOAL, **extra):

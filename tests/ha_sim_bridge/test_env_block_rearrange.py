@@ -1,5 +1,6 @@
 """block-rearrange rules, seeding, check_env and bad actions."""
 import warnings
+from functools import partial
 
 import numpy as np
 import pytest
@@ -7,12 +8,7 @@ from gymnasium.utils.env_checker import check_env
 
 from ha_sim_bridge.envs import InvalidActionError, fractional_success, make_env
 
-
-@pytest.fixture
-def env():
-    e = make_env("block-rearrange", num_objects=4)
-    yield e
-    e.close()
+ENV = partial(make_env, "block-rearrange", num_objects=4)
 
 
 def test_check_env_clean():

@@ -11,19 +11,11 @@ from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import action_to_msg, image_to_msg, msg_to_entities, msg_to_image, msg_to_status, stamp_ns
 from ha_sim_bridge.node import SimBridgeNode
 
-from ros_harness import RosHarness
-
 pytestmark = pytest.mark.timeout(120)
 
 
 def _params(**kw):
     return [Parameter(k, value=v) for k, v in kw.items()]
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
 
 
 def _start(ros, **params):

@@ -1,15 +1,12 @@
 """The scripted moves the offline dataset is made of (block-stack): legal, jittered picks, exact places."""
+from functools import partial
+
 import numpy as np
 import pytest
 
 from ha_sim_bridge.envs.block_stack import BlockStackEnv
 
-
-@pytest.fixture
-def env():
-    e = BlockStackEnv(num_objects=5, image_size=32)
-    yield e
-    e.close()
+ENV = partial(BlockStackEnv, num_objects=5, image_size=32)
 
 
 def test_cell_centres(env):

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 EXECUTABLES = {"ha_sim_bridge": ["sim_bridge"], "ha_perception": ["perception"],
                "ha_planner": ["planner"], "ha_lab": ["ha"], "ha_msgs_py": []}

@@ -2,18 +2,14 @@
 2-cycle of goals, min_steps and rewards in the partial setting, and the action dtype."""
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
-import pytest
 
 from ha_sim_bridge.envs.block_rearrange import BlockRearrangeEnv
 
-
-@pytest.fixture
-def env():
-    e = BlockRearrangeEnv(num_objects=2)
-    e.reset(seed=0)
-    yield e
-    e.close()
+ENV = partial(BlockRearrangeEnv, num_objects=2)
+ENV_RESET_SEED = 0
 
 
 def test_defaults_and_the_workspace_box():

@@ -24,17 +24,10 @@ from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import EntitiesInfo, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_status, stamp_ns
 from ha_msgs_py.entities import Entities
 
-from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.usefixtures("one_torch_thread")]
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
+ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
@@ -123,9 +116,10 @@ def test_any_square_size_is_resized_with_image_size_0_and_non_squares_are_refuse
     cam.publish(image_to_msg(np.zeros((1, 4096, 3), np.uint8), 5))
     ros.wait_for(lambda: log.count("1x4096") == 1, what="the refusal of a non-square frame")
     cam.publish(_image(1, 6, size=48))
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 6)
+    # the first encode of a process is cold (30 s allows for a loaded 2-core machine)
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 6, 30.0, "the resized frame's slot states")
     assert [stamp_ns(m) for m in current.msgs] == [6]
-    ros.wait_for(lambda: log.count("resized") == 1 and log.count("1x4096") == 1)
+    ros.wait_for(lambda: log.count("resized") == 1 and log.count("1x4096") == 1, what="the resize log line")
 
 
 def test_perception_announces_what_makes_its_slot_states(ros, checkpoint):

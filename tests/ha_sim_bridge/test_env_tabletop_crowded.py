@@ -1,6 +1,7 @@
 """tabletop random moves on a crowded table: the lattice fallback, and the no-op when nothing fits."""
+from functools import partial
+
 import numpy as np
-import pytest
 
 from ha_sim_bridge.envs import make_env
 
@@ -20,11 +21,7 @@ class _RandomSpotsOffTheTable:
         return getattr(self.rng, name)
 
 
-@pytest.fixture
-def env():
-    e = make_env("tabletop-rearrange", num_objects=4, mesh_set="shapes")
-    yield e
-    e.close()
+ENV = partial(make_env, "tabletop-rearrange", num_objects=4, mesh_set="shapes")
 
 
 def test_no_random_spot_free_falls_back_to_a_shuffled_1cm_lattice(env):

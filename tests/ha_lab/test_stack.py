@@ -21,7 +21,7 @@ from ha_sim_bridge.node import SimBridgeNode
 from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(180)
 
 

@@ -14,8 +14,6 @@ from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
 from ha_perception.node import PerceptionNode
 
-from ros_harness import RosHarness
-
 pytestmark = pytest.mark.timeout(120)
 
 
@@ -30,12 +28,6 @@ def checkpoint(tmp_path_factory):
     (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
     atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
     return path
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
 
 
 def _image(value: int, stamp: int, size: int = 64) -> Image:

@@ -4,7 +4,6 @@ from rclpy.parameter import Parameter
 
 from ha_planner.node import PlannerNode
 
-from ros_harness import RosHarness
 from stack_helpers import oracle_graph
 
 pytestmark = pytest.mark.timeout(120)
@@ -13,12 +12,6 @@ pytestmark = pytest.mark.timeout(120)
 @pytest.fixture(scope="module")
 def graph():
     return oracle_graph()
-
-
-@pytest.fixture
-def ros():
-    with RosHarness() as harness:
-        yield harness
 
 
 def test_mode_and_max_retries_keep_the_policy_and_control_changes_rebuild_it(ros, graph):

@@ -7,7 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("ha_lab", "ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
 MAX_LINES = 300
 PLANNER_MAX_LINES = 2200

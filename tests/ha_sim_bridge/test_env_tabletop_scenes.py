@@ -3,6 +3,8 @@ boundaries, the defaults and the mesh pools. Expected actions are worked out her
 scene (brute force over the 1 cm lattice), not read back from the env."""
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 import pytest
 
@@ -15,12 +17,8 @@ R = 0.05  # every footprint radius in these scenes
 CLEAR = TabletopConfig().clearance
 
 
-@pytest.fixture
-def env():
-    e = make_env("tabletop-rearrange", num_objects=3, mesh_set="shapes")
-    e.reset(seed=0)
-    yield e
-    e.close()
+ENV = partial(make_env, "tabletop-rearrange", num_objects=3, mesh_set="shapes")
+ENV_RESET_SEED = 0
 
 
 def _scene(env, positions, goals, fit=(0.25, 0.35), constrained=(True, True, True), goal_dz=0.0):

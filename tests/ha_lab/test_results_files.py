@@ -3,7 +3,7 @@ import re
 import subprocess
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 #: an absolute path into a home, a temp folder or a build machine's work tree (docs may name /opt/ros)
 MACHINE_PATH = re.compile(r"(?<![\w.~-])/(?:work|tmp|home|root|Users|mnt|var/folders)/[\w.+-]")
 TEXT = (".json", ".md", ".csv", ".txt", ".log", ".yaml", ".yml", ".toml")

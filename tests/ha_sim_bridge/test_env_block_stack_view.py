@@ -1,15 +1,11 @@
 """block-stack's side view as its docstring states it: an orthographic camera along +y, z up, a grey wall."""
+from functools import partial
+
 import numpy as np
-import pytest
 
 from ha_sim_bridge.envs.block_stack import BlockStackEnv
 
-
-@pytest.fixture
-def env():
-    e = BlockStackEnv(num_objects=5, image_size=96)
-    yield e
-    e.close()
+ENV = partial(BlockStackEnv, num_objects=5, image_size=96)
 
 
 def test_each_cube_appears_where_the_orthographic_side_view_puts_it(env):
