@@ -17,6 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ha_msgs_py.provenance import provenance
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -88,7 +90,7 @@ def main() -> int:
     rows = [r for g in graphs for r in bench(g, args.repeats, args.objects)]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(rows, indent=2))
+    out.write_text(json.dumps({"provenance": provenance(), "rows": rows}, indent=2))
     print(f"wrote {out}")
     return 0
 

@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ha_msgs_py.provenance import provenance
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -38,7 +40,8 @@ def main() -> None:
         print(json.dumps(row))
         rows.append(row)
     out = Path(__file__).parent / "results" / "dataset.json"
-    out.write_text(json.dumps({"machine": f"{platform.machine()} {os.cpu_count()} cpus", "rows": rows}, indent=2))
+    machine = f"{platform.machine()} {os.cpu_count()} cpus"
+    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows}, indent=2))
     print(f"wrote {out}")
 
 

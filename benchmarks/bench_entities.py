@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.evaluate import align_on_tasks, evaluate
 from ha_perception.videos import EVAL_KEYS, load_videos
@@ -189,6 +190,7 @@ def main() -> None:
     text = markdown(r)
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
+    r["provenance"] = provenance()
     (RESULTS / f"entities-{args.env}.json").write_text(json.dumps(r, indent=2) + "\n")
     (RESULTS / f"entities-{args.env}.md").write_text(text)
 

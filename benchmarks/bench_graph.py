@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from ha_lab.eval.synthetic import GridWorld
+from ha_msgs_py.provenance import provenance
 from ha_planner.build import GraphConfig, build_graph_from_arrays
 
 CASES = {"attn-exact": ("attn", 0.0), "attn-noisy": ("attn", 0.05), "s-noisy": ("s", 0.02)}
@@ -57,7 +58,8 @@ def main() -> int:
                 print(json.dumps(rows[-1]), flush=True)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"machine": platform.processor() or platform.machine(), "rows": rows}, indent=2))
+    machine = platform.processor() or platform.machine()
+    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows}, indent=2))
     print(f"wrote {out}")
     return 0
 

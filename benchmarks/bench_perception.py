@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import named_config
 from ha_perception.device import autocast_dtype, resolve_device
@@ -199,6 +200,7 @@ def main() -> None:
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = RESULTS / f"perception-{datetime.now(timezone.utc).strftime('%Y%m%d')}"
+    results["provenance"] = provenance()
     stem.with_suffix(".json").write_text(json.dumps(results, indent=2) + "\n")
     stem.with_suffix(".md").write_text(text)
     print(f"wrote {stem}.json and {stem}.md")

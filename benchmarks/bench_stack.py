@@ -23,6 +23,8 @@ import sys
 import time
 from pathlib import Path
 
+from ha_msgs_py.provenance import provenance
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
 
 import numpy as np  # noqa: E402
@@ -207,7 +209,7 @@ def main(argv=None) -> int:
           f"frames encoded, image -> slot states p50 {fl['p50']:.1f} ms, p99 {fl['p99']:.1f} ms; "
           f"CPU % of one core: {flood['cpu_percent_of_one_core']}")
     path = Path(args.out) / "bench_stack.json"
-    path.write_text(json.dumps(result, indent=2))
+    path.write_text(json.dumps(result | {"provenance": provenance()}, indent=2))
     print(f"results: {path}")
     return 0
 

@@ -24,6 +24,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ha_msgs_py.provenance import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("ha_lab", "ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
 
@@ -196,6 +198,7 @@ def main(argv=None) -> int:
     diffs = {n: diff_of(args.work, n, env) for n in names}
     summary = summarise(results, equivalent, diffs)
     args.results.parent.mkdir(parents=True, exist_ok=True)
+    summary["provenance"] = provenance()
     args.results.with_suffix(".json").write_text(json.dumps(summary, indent=1) + "\n")
     write_markdown(summary, args.results.with_suffix(".md"))
     t = summary["total"]

@@ -7,7 +7,8 @@ import pytest
 
 from ha_lab.eval.harness import EvalConfig, episode_seed, evaluate, summarize
 from ha_lab.eval.methods import MethodSpec, available_methods, get_method, register_method
-from ha_lab.eval.report import ROW_KEYS, format_table, read_results
+from ha_lab.eval.report import format_table, read_results
+from ha_lab.eval.rows import ROW_KEYS
 from ha_msgs_py.entities import Entities
 
 
@@ -227,3 +228,22 @@ def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value
                  "--episodes", "1", "--seeds", "1", "--workers", "1", "--sweep", "buffer", "--values", "10", "20",
                  "--data", str(tmp_path / "data"), "--out", str(tmp_path / "b")]) == 0
     assert calls == [None, 10, 20]  # a buffer sweep reads a different share of the data each time
+
+
+def test_new_rows_record_their_commit_and_command_and_old_rows_keep_theirs(tmp_path, monkeypatch):
+    import json
+    import sys
+
+    from ha_lab.eval.report import write_results
+    from ha_msgs_py.provenance import git_state
+
+    base = {"env": "block-rearrange", "method": "rand", "entities": "oracle", "setting": "complete",
+            "mean": 0.1, "se": 0.0, "episodes": 2, "seeds": 1, "horizon": 2.0, "wall_s": 1.0}
+    old = base | {"objects": 4, "git_commit": "0" * 40, "command": "ha eval --objects 4"}
+    (tmp_path / "results.json").write_text(json.dumps([old]))
+    monkeypatch.setattr(sys, "argv", ["/somewhere/bin/ha", "eval", "--objects", "5"])
+    write_results([base | {"objects": 5}], tmp_path, append=True)
+    rows = {r["objects"]: r for r in json.loads((tmp_path / "results.json").read_text())}
+    assert rows[4]["git_commit"] == "0" * 40 and rows[4]["command"] == "ha eval --objects 4"
+    assert rows[5]["git_commit"] == git_state()[0] and rows[5]["command"] == "ha eval --objects 5"
+    assert rows[5]["git_dirty"] in (True, False)

@@ -8,11 +8,12 @@ from pathlib import Path
 
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import atomic_write_text
+from ha_msgs_py.provenance import provenance
 
 from .plots import plot_success_vs_objects, plot_sweep
-from .rows import ROW_KEYS, merge_rows, method_label, newly_differs, row_key
+from .rows import ROW_KEYS, merge_rows, method_label, newly_differs
 
-__all__ = ["ROW_KEYS", "row_key", "merge_rows", "format_table", "write_results", "read_results"]
+__all__ = ["format_table", "write_results", "read_results"]
 
 def read_results(path: str | Path) -> list[dict]:
     try:
@@ -61,7 +62,13 @@ def _cells(names: dict, order: list, counts: list, mean: str, se: str) -> list[s
 
 
 def write_results(rows: list[dict], out: str | Path, append: bool = False) -> list[Path]:
-    """Write results.json, table.md and the figures into ``out``; returns the paths written."""
+    """Write results.json, table.md and the figures into ``out``; returns the paths written.
+
+    ``rows`` are new measurements: each records the git commit and the command that made it
+    (:func:`ha_msgs_py.provenance.provenance`) unless it already names them; the rows already in
+    results.json keep theirs.
+    """
+    rows = [provenance() | r for r in rows]
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     path = root / "results.json"
