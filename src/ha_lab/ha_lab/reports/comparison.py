@@ -19,7 +19,7 @@ from pathlib import Path
 from ..eval.methods import METHOD_ORDER
 from ..eval.rows import row_extras
 
-__all__ = ["METHOD_ORDER", "PAPER", "combine", "markdown_tables", "write_comparison"]
+__all__ = ["PAPER", "PAPER_OBJECTS", "combine", "markdown_tables", "write_comparison"]
 
 #: the paper's tables (mean, se) for 4..7 objects; keys (env, setting) use this project's env names
 PAPER = {
