@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from ha_msgs_py.envs import ENV_NAMES
+
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 
@@ -24,7 +26,7 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--episodes", type=int, default=500)
     p.add_argument("--objects", type=int, default=4)
-    p.add_argument("--envs", nargs="+", default=["block-rearrange", "block-stack", "tabletop-rearrange"])
+    p.add_argument("--envs", nargs="+", default=list(ENV_NAMES))
     args = p.parse_args()
     rows = []
     for env in args.envs:

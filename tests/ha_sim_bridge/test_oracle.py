@@ -50,9 +50,9 @@ def test_dataset_entities_match_per_frame(tmp_path):
                                                  ("tabletop-rearrange", "xy", 2)])
 def test_each_env_names_its_oracle_state(name, layout, width):
     """Rearrange states are table locations (x, y); block-stack keeps z and the stack level."""
-    from ha_sim_bridge.envs import oracle_state
+    from ha_msgs_py.envs import env_spec
 
-    assert oracle_state(name) == layout
+    assert env_spec(name).oracle_state == layout
     env = make_env(name, num_objects=3)
     try:
         _, info = env.reset(seed=0)

@@ -17,6 +17,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
+from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import HAError
 
 from .decoder import TransformerDecoderConfig
@@ -95,8 +96,8 @@ class ModelConfig:
 
 
 def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
-    stack = env == "block-stack"
-    model = ModelConfig(image_size=96 if stack else 64)
+    stack = env == "block-stack"  # Table 5's lr differs on it
+    model = ModelConfig(image_size=env_spec(env).image_size)
     train = dict(batch_size=32, lr=3e-4 if stack else 2e-4, warmup_steps=30000, lr_decay="none",
                  grad_clip=1.0, pred_weight=1.0, consistency_weight=1.0, epochs=200)
     return model, train

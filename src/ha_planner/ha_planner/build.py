@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import UsageError
 
 from .action_model import fit_node_maps
@@ -32,15 +33,9 @@ from .grouped import group_mean, group_quantile
 from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distance
 from .preconditions import PreconditionCounts
 
-__all__ = ["ENV_DEFAULTS", "GraphConfig", "TransitionChunk", "isolate", "cluster", "bind",
+__all__ = ["GraphConfig", "TransitionChunk", "isolate", "cluster", "bind",
            "create_edge", "bindable", "PreconditionCounts", "build_graph", "build_graph_from_arrays"]
 
-#: Table 6 / Table 7 per env: state representation and number of clusters
-ENV_DEFAULTS = {
-    "block-rearrange": {"representation": "attn", "num_clusters": 30},
-    "tabletop-rearrange": {"representation": "s", "num_clusters": 45},
-    "block-stack": {"representation": "attn", "num_clusters": 47},
-}
 #: Table 6: (isolate, cluster, bind) metrics per state representation
 TABLE6_METRICS = {"attn": ("cosine", "iou", "cosine"), "s": ("cosine", "sqeuclidean", "sqeuclidean")}
 
@@ -79,10 +74,11 @@ class GraphConfig:
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> "GraphConfig":
-        """Table 6/7 defaults for an env name, with ``overrides`` (None values are ignored)."""
-        if env not in ENV_DEFAULTS:
-            raise UsageError(f"unknown env {env!r}; choose one of {', '.join(ENV_DEFAULTS)}")
-        kw = dict(ENV_DEFAULTS[env]) | {k: v for k, v in overrides.items() if v is not None}
+        """Table 6/7 defaults for an env name (the registry's, ha_msgs_py.envs), with ``overrides``
+        (None values are ignored)."""
+        spec = env_spec(env)
+        kw = {"representation": spec.representation, "num_clusters": spec.num_clusters}
+        kw |= {k: v for k, v in overrides.items() if v is not None}
         return cls(**kw)
 
     @property

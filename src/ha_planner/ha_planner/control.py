@@ -32,6 +32,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
 from .action_model import apply_node_map
@@ -75,7 +76,8 @@ class ControlConfig:
         """
         if preset not in PRESETS:
             raise UsageError(f"preset must be one of {PRESETS}, got {preset!r}")
-        base = {"use_preconditions": env == "block-stack"}
+        spec = ENVS.get(env)  # an unknown env filters by none (its graph's loader refuses it)
+        base = {"use_preconditions": spec is not None and spec.preconditions}
         if preset == "extended":
             base |= {"edge_action": "regressed", "respect_support": True, "free_destination": True,
                      "require_settled": True, "fallback": "make_room"}

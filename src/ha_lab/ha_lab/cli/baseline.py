@@ -16,6 +16,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from ha_msgs_py.envs import DEFAULT_ENV
 from ha_msgs_py.errors import UsageError
 
 
@@ -26,7 +27,7 @@ def register(subparsers) -> None:
     t = sub.add_parser("train", help="train BC or IQL on hindsight-relabelled dataset videos",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     t.add_argument("--method", choices=("bc", "iql"), required=True)
-    t.add_argument("--env", default="block-rearrange", help="env whose action box scales the actions")
+    t.add_argument("--env", default=DEFAULT_ENV, help="env whose action box scales the actions")
     t.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
     t.add_argument("--out", required=True, help="checkpoint directory (config.json, policy.pt, log.csv)")
     t.add_argument("--steps", type=int, required=True, help="gradient steps")
@@ -42,7 +43,7 @@ def register(subparsers) -> None:
     t.set_defaults(func=_train)
     m = sub.add_parser("build-mgs", help="build MGS's monolithic graph over HA's clusters",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    m.add_argument("--env", default="block-rearrange")
+    m.add_argument("--env", default=DEFAULT_ENV)
     m.add_argument("--entities", choices=("oracle", "dslate"), default="oracle")
     m.add_argument("--data", default=None, help="offline dataset directory (default: the one HA's graph was built on)")
     m.add_argument("--graph", default=None, help="HA graph directory (default: the shipped one for env/entities)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 
+from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
 
 _CONTROL_FLAGS = ("sample", "edge_action", "fallback", "use_preconditions", "bind_tolerance")
@@ -17,7 +18,7 @@ def register(subparsers) -> None:
         description="Runs --seeds x --episodes episodes per object count (episode seeds derive from "
                     "--seed, so runs are reproducible whatever --workers is) and writes "
                     "OUT/results.json, OUT/table.md and OUT/success_vs_objects.png.")
-    p.add_argument("--env", required=True, help="block-rearrange | block-stack | tabletop-rearrange")
+    p.add_argument("--env", required=True, help=" | ".join(ENV_NAMES))
     p.add_argument("--method", default="ha", help="ha | rand | bc | iql | mpc | mgs (registered methods)")
     p.add_argument("--entities", choices=("oracle", "dslate"), default="oracle",
                    help="where the planner's entities come from")

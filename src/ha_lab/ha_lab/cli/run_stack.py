@@ -14,13 +14,15 @@ from __future__ import annotations
 import argparse
 import sys
 
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+
 __all__ = ["add_common_arguments", "build_parser", "main"]
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``run_stack.py`` and ``ha demo`` share, with :class:`.stack.StackConfig`'s defaults (this
     module imports the stack, and with it rclpy, only to run it, so that ``ha --help`` stays fast)."""
-    p.add_argument("--env", default="block-rearrange", help="block-rearrange | block-stack | tabletop-rearrange")
+    p.add_argument("--env", default=DEFAULT_ENV, help=" | ".join(ENV_NAMES))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint", default="", help="dSLATE checkpoint (default: the shipped one)")
     p.add_argument("--graph", default="", help="transition graph directory (default: the shipped one)")

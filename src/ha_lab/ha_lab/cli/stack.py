@@ -30,6 +30,7 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import CodecError, EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
+from ha_msgs_py.envs import DEFAULT_ENV
 from ha_msgs_py.errors import OperationError, UsageError
 
 from .launch import NodeGroup, NodeSpec
@@ -41,7 +42,7 @@ __all__ = ["StackConfig", "EpisodeDriver", "node_parameters", "run_stack"]
 class StackConfig:
     """One stack run: which env, how many episodes, which entities, where output goes."""
 
-    env: str = "block-rearrange"
+    env: str = DEFAULT_ENV
     objects: int = 5
     setting: str = "complete"
     episodes: int = 3

@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import OperationError, UsageError
 from ha_planner.build import TransitionChunk
 
@@ -127,9 +128,7 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
     low, high = np.asarray(dataset.meta["workspace_low"]), np.asarray(dataset.meta["workspace_high"])
     perception = load_perception(dataset.meta["env"], checkpoint) if kind == "dslate" else None
     if kind == "oracle":
-        from ha_sim_bridge.envs import oracle_state
-
-        layout = oracle_state(dataset.meta["env"])
+        layout = env_spec(dataset.meta["env"]).oracle_state
     cache: list[TransitionChunk] = []
     state = {"complete": False, "bytes": 0}
 

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 import argparse
 
+from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
-
-from . import ENVS
 
 __all__ = ["register"]
 
@@ -17,7 +16,7 @@ def register(subparsers) -> None:
     """Add ``perceive`` to the ``ha`` command."""
     q = subparsers.add_parser("perceive", help="draw dSLATE slot masks over an image")
     q.add_argument("--checkpoint", help="checkpoint directory or file (default: the one shipped for --env)")
-    q.add_argument("--env", choices=ENVS, help="use the shipped checkpoint of this env")
+    q.add_argument("--env", choices=ENV_NAMES, help="use the shipped checkpoint of this env")
     q.add_argument("--image", required=True, help="input image (PNG/JPEG, RGB)")
     q.add_argument("--out", required=True, help="output PNG")
     q.add_argument("--slots", type=int, help="number of slots K (default: the training K)")

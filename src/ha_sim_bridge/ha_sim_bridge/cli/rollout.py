@@ -8,11 +8,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("rollout", help="roll out scripted (oracle) or random episodes and write a GIF",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--env", default="block-rearrange", help="block-rearrange | block-stack | tabletop-rearrange")
+    p.add_argument("--env", default=DEFAULT_ENV, help=" | ".join(ENV_NAMES))
     p.add_argument("--policy", choices=("oracle", "random"), default="oracle")
     p.add_argument("--objects", type=int, default=4)
     p.add_argument("--setting", choices=("complete", "partial"), default="complete")

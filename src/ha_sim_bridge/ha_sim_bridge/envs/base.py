@@ -112,7 +112,7 @@ class RearrangeEnv(gym.Env):
     #: goal tolerance in metres: how far an object's centre may be from its goal and count as there
     goal_threshold: float
     #: layout of the oracle's s (``oracle.STATE_LAYOUTS``): x-y, the paper's rearrange states are locations
-    oracle_state: str = "xy"
+    oracle_state: str
 
     def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
                  horizon_factor: float = 2.0, render_mode: str | None = None) -> None:

@@ -27,12 +27,16 @@ from __future__ import annotations
 
 import numpy as np
 
+from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import UsageError
 
 from .base import RearrangeEnv, Task
 from .pybullet_scene import BlockScene
 
 __all__ = ["BlockRearrangeEnv"]
+
+
+_SPEC = ENVS["block-rearrange"]  # this env's names and constants (ha_msgs_py.envs)
 
 
 class BlockRearrangeEnv(RearrangeEnv):
@@ -52,9 +56,11 @@ class BlockRearrangeEnv(RearrangeEnv):
     z = 0.04  # cube centre height
     pick_threshold = 0.1 * 2 ** 0.5  # sqrt(2) cells: see the module docstring
     goal_threshold = 0.05  # half a cell: the goal cell itself
+    oracle_state = _SPEC.oracle_state
 
-    def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
-                 horizon_factor: float = 2.0, render_mode: str | None = None) -> None:
+    def __init__(self, num_objects: int = 4, setting: str = "complete",
+                 image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
+                 render_mode: str | None = None) -> None:
         if not 1 <= num_objects < self.grid * self.grid:
             raise UsageError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task needs a free "
                              f"cell to move a cube through), got {num_objects}")

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
 from . import stack_world as sw
@@ -53,6 +54,9 @@ from .base import EDGE_TOLERANCE, RearrangeEnv, Task
 from .pybullet_scene import BlockScene
 
 __all__ = ["BlockStackEnv"]
+
+
+_SPEC = ENVS["block-stack"]  # this env's names and constants (ha_msgs_py.envs)
 
 
 class BlockStackEnv(RearrangeEnv):
@@ -73,12 +77,13 @@ class BlockStackEnv(RearrangeEnv):
     half_extent = 0.04
     pick_threshold = 0.05
     goal_threshold = 0.05
-    oracle_state = "xyz-level"  # height and stack level are the state that preconditions read
+    oracle_state = _SPEC.oracle_state  # height and stack level: the state that preconditions read
     #: A* expansions before falling back to weighted A* (tasks at reset need < 1300 up to N = 15)
     plan_budget = 20000
 
-    def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 96,
-                 horizon_factor: float = 2.0, render_mode: str | None = None,
+    def __init__(self, num_objects: int = 4, setting: str = "complete",
+                 image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
+                 render_mode: str | None = None,
                  goal_moves: int | None = None) -> None:
         if not 1 <= num_objects < self.columns * self.max_height:
             raise UsageError(f"block-stack holds 1..{self.columns * self.max_height - 1} cubes, got {num_objects}")

@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
 from .base import RearrangeEnv, Task
@@ -87,6 +88,9 @@ class TabletopConfig:
     pick_jitter: float = 0.01
 
 
+_SPEC = ENVS["tabletop-rearrange"]  # this env's names and constants (ha_msgs_py.envs)
+
+
 class TabletopRearrangeEnv(RearrangeEnv):
     """Gymnasium env ``HA/TabletopRearrange-v0``; see the module docstring for the rules.
 
@@ -100,8 +104,11 @@ class TabletopRearrangeEnv(RearrangeEnv):
         config: rules and look; defaults to :class:`TabletopConfig`.
     """
 
-    def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
-                 horizon_factor: float = 2.0, render_mode: str | None = None, mesh_set: str = "all",
+    oracle_state = _SPEC.oracle_state
+
+    def __init__(self, num_objects: int = 4, setting: str = "complete",
+                 image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
+                 render_mode: str | None = None, mesh_set: str = "all",
                  config: TabletopConfig | None = None) -> None:
         self.config = config or TabletopConfig()
         self.mesh_set = mesh_set
