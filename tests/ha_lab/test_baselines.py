@@ -249,7 +249,8 @@ def assets(tmp_path_factory):
 @pytest.mark.parametrize("method, entities", [("rand", "oracle"), ("bc", "oracle"), ("iql", "oracle"),
                                               ("mgs", "oracle"), ("mgs", "dslate"), ("mpc", "dslate")])
 def test_each_method_runs_an_episode_through_the_harness(assets, method, entities):
-    from ha_lab.eval.harness import EvalConfig, evaluate
+    from ha_lab.eval.config import EvalConfig
+    from ha_lab.eval.harness import evaluate
     from ha_lab.eval.methods import MethodSpec
 
     checkpoint = {"bc": assets / "bc", "iql": assets / "iql"}.get(method, assets / "dslate")

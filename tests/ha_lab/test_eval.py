@@ -5,7 +5,8 @@ import time
 import numpy as np
 import pytest
 
-from ha_lab.eval.harness import EvalConfig, episode_seed, evaluate, summarize
+from ha_lab.eval.config import EvalConfig
+from ha_lab.eval.harness import episode_seed, evaluate, summarize
 from ha_lab.eval.methods import MethodSpec, available_methods, get_method, register_method
 from ha_lab.eval.report import ROW_KEYS, format_table, read_results
 from ha_msgs_py.entities import Entities

@@ -12,10 +12,11 @@ import torch
 
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["DEVICES", "resolve_device", "ddp_backend", "autocast_dtype", "to_cpu", "PRECISIONS"]
+from .train_config import PRECISIONS
+
+__all__ = ["DEVICES", "resolve_device", "ddp_backend", "autocast_dtype", "to_cpu"]
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N")
-PRECISIONS = ("auto", "fp32", "bf16")
 
 
 def resolve_device(spec: str = "auto", local_rank: int | None = None) -> torch.device:

@@ -9,39 +9,54 @@ import math
 from dataclasses import dataclass
 
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import described
 
-from .device import PRECISIONS
+__all__ = ["TrainConfig", "lr_factor", "BUDGET", "OPT", "BOOKKEEPING", "PRECISIONS"]
 
-__all__ = ["TrainConfig", "lr_factor"]
+#: autocast choices (ha_perception.device.autocast_dtype)
+PRECISIONS = ("auto", "fp32", "bf16")
+#: the ``ha train --help`` groups of the fields
+BUDGET, OPT, BOOKKEEPING = "budget", "optimisation", "bookkeeping"
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation and bookkeeping (Table 5 for ``paper``)."""
+    """Optimisation and bookkeeping (Table 5 for ``paper``); each field is one ``ha train`` flag."""
 
-    batch_size: int = 8  #: videos per step (per process)
-    lr: float = 4e-4  #: peak lr of everything but the dVAE
-    warmup_steps: int = 1000  #: linear warmup of that lr
-    lr_decay: str = "cosine"  #: "cosine" (to lr_min_ratio over the run) or "none"
-    lr_min_ratio: float = 0.1
-    grad_clip: float = 1.0  #: clipping by the infinity norm of the gradients (SLATE)
-    pred_weight: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
-    consistency_weight: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
-    identity_weight: float = 0.0  #: InfoNCE of fresh last-frame z against frame 0's (DSlate.identity_loss)
-    identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
-    track_weight: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
-    init: str | None = None  #: start from these weights (a checkpoint dir or model.pt): fine-tuning
-    independent_steps: int = 0  #: first steps with every frame from fresh slots (no dynamics)
-    steps: int | None = None  #: stop after this many steps ...
-    minutes: float | None = None  #: ... or this much training wall-clock, whichever first
-    epochs: int | None = None  #: (paper) steps = epochs * episodes / (batch * world)
-    seed: int = 0
-    eval_interval: int = 250  #: steps between held-out evaluations
-    eval_episodes: int = 64  #: held-out videos per evaluation
-    checkpoint_minutes: float = 2.0
-    threads: int = 1  #: torch intra-op threads per process
-    device: str = "auto"  #: auto | cpu | cuda | cuda:N (ha_perception.device); under torchrun cuda:LOCAL_RANK
-    precision: str = "auto"  #: auto (bf16 autocast on CUDA, fp32 on the CPU) | fp32 | bf16
+    batch_size: int = described(8, "videos per step and process", group=OPT)
+    lr: float = described(4e-4, "peak lr of everything but the dVAE", group=OPT)
+    warmup_steps: int = described(1000, "steps of linear warmup of that lr", group=OPT)
+    lr_decay: str = described("cosine", "cosine (to lr_min_ratio x lr over the run) or none",
+                              choices=("cosine", "none"), group=OPT)
+    lr_min_ratio: float = described(0.1, "lr at the end of a cosine decay, as a fraction of lr", group=OPT)
+    grad_clip: float = described(1.0, "clipping by the infinity norm of the gradients (SLATE)", group=OPT)
+    pred_weight: float = described(0.0, "decoder loss on the dynamics' priors ĥ_{t+1}", group=OPT)
+    consistency_weight: float = described(1.0, "weight of Σ (h_{t+1} − ĥ_{t+1})²", group=OPT)
+    # InfoNCE of fresh last-frame z against frame 0's (DSlate.identity_loss)
+    identity_weight: float = described(
+        0.0, "weight of the identity (align) InfoNCE term; 0 = the paper's losses", group=OPT)
+    identity_temperature: float = described(
+        0.1, "its logits are -||z_i - z_j||² / temperature", group=OPT)
+    track_weight: float = described(
+        1.0, "spatial slots: weight of the term that trains the dynamics toward the next frame's slots",
+        group=OPT)
+    init: str | None = described(
+        None, "fine-tune: start from this checkpoint's weights (same model config)", group=OPT)
+    independent_steps: int = described(
+        0, "first steps on independent frames (no dynamics)", group=OPT)
+    steps: int | None = described(None, "stop after this many steps", group=BUDGET)
+    minutes: float | None = described(None, "training wall-clock minutes", group=BUDGET)
+    epochs: int | None = described(None, "(paper) steps = epochs x episodes / (batch x world)", group=BUDGET)
+    seed: int = described(0, "seed of the weights and of the batches", group=OPT)
+    eval_interval: int = described(250, "steps between held-out evaluations", group=BOOKKEEPING)
+    eval_episodes: int = described(64, "held-out videos per evaluation", group=BOOKKEEPING)
+    checkpoint_minutes: float = described(2.0, "minutes between checkpoints", group=BOOKKEEPING)
+    threads: int = described(1, "torch threads per process", group=BOOKKEEPING)
+    # ha_perception.device; under torchrun cuda:LOCAL_RANK
+    device: str = described("auto", "auto (CUDA when there is one, default) | cpu | cuda | cuda:N",
+                            group=BOOKKEEPING)
+    precision: str = described("auto", "auto: bf16 autocast on CUDA, fp32 on the CPU (default)",
+                               choices=PRECISIONS, group=BOOKKEEPING)
 
     def __post_init__(self) -> None:
         if self.lr_decay not in ("cosine", "none"):

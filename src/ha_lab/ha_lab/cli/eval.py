@@ -7,6 +7,9 @@ import json
 
 from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import add_flags, flag_values
+
+from ..eval.config import ANALYSES, EvalConfig
 
 _CONTROL_FLAGS = ("sample", "edge_action", "fallback", "use_preconditions", "bind_tolerance")
 
@@ -22,15 +25,8 @@ def register(subparsers) -> None:
     p.add_argument("--method", default="ha", help="ha | rand | bc | iql | mpc | mgs (registered methods)")
     p.add_argument("--entities", choices=("oracle", "dslate"), default="oracle",
                    help="where the planner's entities come from")
-    p.add_argument("--objects", type=int, nargs="+", default=[4, 5, 6, 7], help="object counts to test")
-    p.add_argument("--episodes", type=int, default=100, help="episodes per seed")
-    p.add_argument("--seeds", type=int, default=10, help="seeds; the table reports mean ± s.e. over them")
-    p.add_argument("--setting", choices=("complete", "partial"), default="complete",
-                   help="complete: every object constrained; partial: a random subset in the goal image")
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--append", action="store_true", help="merge into OUT/results.json instead of replacing it")
-    p.add_argument("--workers", type=int, default=2, help="episode worker processes (1: in-process)")
-    p.add_argument("--seed", type=int, default=0, help="base seed of all episode seeds")
     p.add_argument("--graph", default=None, help="ha/mgs: graph directory (default: the shipped one)")
     p.add_argument("--checkpoint", default=None, help="dSLATE / learned-baseline checkpoint")
     p.add_argument("--num-slots", type=int, default=None, help="slots K (default: objects + 1 / training K)")
@@ -53,10 +49,7 @@ def register(subparsers) -> None:
     g.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
                    help="a method option; for ha any ControlConfig field, e.g. --option free_destination=false")
     a = p.add_argument_group("analyses (paper Fig. 7 and Fig. 8)")
-    a.add_argument("--action-noise", type=float, default=0.0,
-                   help="std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)")
-    a.add_argument("--horizon-factor", type=float, default=2.0,
-                   help="horizon = ceil(factor x fewest steps) (Fig. 8 right)")
+    add_flags(p, EvalConfig, groups={ANALYSES: a}, defaults=True)  # every EvalConfig field
     a.add_argument("--sweep", choices=("clusters", "buffer", "slots"), default=None,
                    help="Fig. 7: rebuild the graph per --values (clusters; buffer = dataset episodes, "
                         "both need --data) or vary the slots K")
@@ -151,15 +144,14 @@ def _run(args) -> int:
     import time
     from pathlib import Path
 
-    from ..eval.harness import EvalConfig, evaluate
+    from ..eval.harness import evaluate
     from ..eval.methods import MethodSpec
     from ..eval.report import write_results
 
     out = Path(args.out)
     spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph, args.checkpoint,
                       _options(args), args.device)
-    config = EvalConfig(tuple(args.objects), args.episodes, args.seeds, args.setting, args.horizon_factor,
-                        args.action_noise, args.workers, args.seed)
+    config = EvalConfig(**flag_values(args, EvalConfig))
     base = {"preset": args.preset} if args.method == "ha" else {}
     if variant := row_variant(spec):
         base["variant"] = variant

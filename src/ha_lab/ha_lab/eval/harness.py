@@ -17,38 +17,14 @@ import os
 import sys
 import time
 from collections import Counter
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 
 import numpy as np
 
-from ha_msgs_py.errors import UsageError
-
+from .config import EvalConfig
 from .methods import MethodSpec, build_method
 
-__all__ = ["EvalConfig", "episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
-
-
-@dataclass(frozen=True)
-class EvalConfig:
-    """How many episodes, of what, and under which perturbations."""
-
-    objects: tuple[int, ...] = (4, 5, 6, 7)
-    episodes: int = 100  # per seed
-    seeds: int = 10
-    setting: str = "complete"  # complete | partial
-    horizon_factor: float = 2.0  # horizon = ceil(factor x min steps) (Fig. 8 right)
-    action_noise: float = 0.0  # std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)
-    workers: int = 2
-    seed: int = 0
-    image_size: int | None = None  # None: the env's default (64, or 96 for block-stack)
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if self.episodes < 1 or self.seeds < 1 or not self.objects:
-            raise UsageError("need episodes >= 1, seeds >= 1 and at least one object count")
-        if self.action_noise < 0 or self.horizon_factor <= 0 or self.workers < 1:
-            raise UsageError("need action_noise >= 0, horizon_factor > 0 and workers >= 1")
-
+__all__ = ["episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
 
 def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
     """The reset seed of one evaluation episode (independent streams via SeedSequence)."""

@@ -1,0 +1,144 @@
+"""Config fields declared once: command-line flags and ROS parameter tables derived from a frozen
+dataclass, so that a new field is one line.
+
+A field documents itself with :func:`described`::
+
+    lr: float = described(4e-4, "peak lr of everything but the dVAE", group="optimisation")
+
+(``help``: the flag's help and the parameter's description; ``choices``: the allowed values;
+``range``: inclusive (from, to) of a number; ``group``: the argparse group of its flag).
+
+* :func:`add_flags` adds one ``--field-name`` flag per field: the type from the annotation (``int``,
+  ``float``, ``str``, ``bool`` as ``--x/--no-x``, ``X | None`` as X, ``tuple[X, ...]`` as one or
+  more X), the help, choices and range from the field; a value outside them is refused by
+  argparse with a one-line error. The default is None, "the preset's", unless asked for the
+  dataclass's own. :func:`flag_values` reads the flags back as keyword arguments.
+* :func:`ros_params` makes the :class:`~ha_msgs_py.params.Param` table of a node config (default,
+  description, range, choices).
+* :func:`check_fields` refuses a config whose values lie outside their choices or range.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+import typing
+from typing import Any
+
+from .errors import UsageError
+from .params import Param
+
+__all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields", "flag_name"]
+
+
+def described(default: Any, help: str, *, choices: tuple | None = None,
+              range: tuple[float, float] | None = None, group: str | None = None) -> Any:
+    """A dataclass field with ``default`` and its documentation (module docstring)."""
+    meta = {"help": help, "choices": tuple(choices) if choices is not None else None, "range": range,
+            "group": group}
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def flag_name(name: str) -> str:
+    """The flag of a field: ``batch_size`` -> ``--batch-size``."""
+    return "--" + name.replace("_", "-")
+
+
+def _meta(f: dataclasses.Field) -> dict:
+    if "help" not in f.metadata:
+        raise TypeError(f"field {f.name} is not described (declare it with ha_msgs_py.fields.described)")
+    return dict(f.metadata)
+
+
+def _kind(annotation) -> tuple[type, bool]:
+    """(element type, is a tuple) of ``X``, ``X | None`` or ``tuple[X, ...]``."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    if isinstance(annotation, types.UnionType) or typing.get_origin(annotation) is typing.Union:
+        if len(args) != 1:
+            raise TypeError(f"cannot make a flag of {annotation}")
+        return _kind(args[0])
+    if typing.get_origin(annotation) is tuple:
+        return args[0], True
+    if annotation in (int, float, str, bool):
+        return annotation, False
+    raise TypeError(f"cannot make a flag of {annotation}")
+
+
+def _in_range(name: str, value, rng) -> None:
+    lo, hi = rng
+    if not lo <= value <= hi:
+        raise UsageError(f"{name} must be in [{lo}, {hi}], got {value}")
+
+
+def _converter(kind: type, name: str, rng):
+    def convert(text: str):
+        value = kind(text)  # a ValueError: argparse says "invalid <kind> value"
+        if rng is not None:
+            try:
+                _in_range(name, value, rng)
+            except UsageError as exc:
+                raise argparse.ArgumentTypeError(str(exc)) from None
+        return value
+
+    convert.__name__ = kind.__name__  # named in argparse's "invalid int value" message
+    return convert
+
+
+def add_flags(parser, cls, *, groups: dict | None = None, defaults: bool = False,
+              skip: tuple[str, ...] = ()) -> list[str]:
+    """Add a flag for every field of the dataclass ``cls`` but ``skip``; returns the field names.
+
+    ``groups`` maps a field's ``group`` to the argparse group that gets its flag (others go to
+    ``parser``). With ``defaults`` each flag defaults to the field's default, else to None.
+    """
+    hints = typing.get_type_hints(cls)
+    names = []
+    for f in dataclasses.fields(cls):
+        if f.name in skip:
+            continue
+        meta = _meta(f)
+        kind, many = _kind(hints[f.name])
+        target = (groups or {}).get(meta["group"], parser)
+        default = (list(f.default) if many else f.default) if defaults else None
+        kw: dict[str, Any] = {"dest": f.name, "default": default, "help": meta["help"]}
+        if kind is bool:
+            kw["action"] = argparse.BooleanOptionalAction
+        else:
+            kw["type"] = _converter(kind, f.name, meta["range"])
+            if meta["choices"] is not None:
+                kw["choices"] = meta["choices"]
+            if many:
+                kw["nargs"] = "+"
+        target.add_argument(flag_name(f.name), **kw)
+        names.append(f.name)
+    return names
+
+
+def flag_values(args: argparse.Namespace, cls, *, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+    """The flags of :func:`add_flags` as keyword arguments of ``cls`` (lists back to tuples)."""
+    out = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in skip:
+            value = getattr(args, f.name)
+            out[f.name] = tuple(value) if isinstance(value, list) else value
+    return out
+
+
+def ros_params(cls) -> dict[str, Param]:
+    """The ROS parameter table of a node config: one :class:`Param` per field, in field order."""
+    table = {}
+    for f in dataclasses.fields(cls):
+        meta = _meta(f)
+        table[f.name] = Param(f.default, meta["help"], range=meta["range"], choices=meta["choices"])
+    return table
+
+
+def check_fields(config) -> None:
+    """Raise :class:`UsageError` (one line) for a field outside its declared choices or range."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        choices, rng = f.metadata.get("choices"), f.metadata.get("range")
+        if choices is not None and value not in choices:
+            raise UsageError(f"{f.name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        if rng is not None and value is not None:
+            _in_range(f.name, value, rng)
