@@ -41,23 +41,15 @@ from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import CodecError, EntitiesInfo, entities_info_to_msg, entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.params import Param, declare_all
+from ha_msgs_py.params import declare_all
+
+from .node_params import PARAMS
 
 __all__ = ["PerceptionNode", "main"]
 
 _STREAMS = ("goal", "camera")  # goal first: a new task's constraints matter more than one frame
-_ENVS = ("block-rearrange", "block-stack", "tabletop-rearrange")
-PARAMS = {
-    "env": Param("block-rearrange", "env whose shipped checkpoint to load when `checkpoint` is empty",
-                 choices=_ENVS),
-    "checkpoint": Param("", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one"),
-    "num_slots": Param(0, "slots K per image; 0: the checkpoint's training K", range=(0, 64)),
-    "threads": Param(1, "torch CPU threads; 0: leave torch's default", range=(0, 256)),
-    "device": Param("auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N"),
-    "image_size": Param(64, "side of the square images accepted (the sim bridge's image_size); 0: any square "
-                            "image of 16 px or more, resized to the model input", range=(0, 4096)),
-}
 
 
 class PerceptionNode(Node):
@@ -123,8 +115,8 @@ class PerceptionNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
-        if "env" in values and values["env"] not in _ENVS:
-            return SetParametersResult(successful=False, reason=f"env must be one of {', '.join(_ENVS)}")
+        if "env" in values and values["env"] not in ENV_NAMES:
+            return SetParametersResult(successful=False, reason=f"env must be one of {', '.join(ENV_NAMES)}")
         if {"checkpoint", "env", "threads", "device"} & set(values):
             try:
                 self._install(*self._load(values))

@@ -44,33 +44,16 @@ from ha_msgs_py.codecs import (
     stamp_ns,
     status_to_msg,
 )
+from ha_msgs_py.fields import ros_params
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.params import Param, declare_all
+from ha_msgs_py.params import declare_all
 
 from .oracle import current_entities, goal_entities
 from .session import ActionRejected, SimBridgeConfig, SimSession
 
 __all__ = ["SimBridgeNode", "PARAMS", "main"]
 
-_D = SimBridgeConfig()
-PARAMS = {
-    "env": Param(_D.env, "the env to simulate", choices=("block-rearrange", "block-stack", "tabletop-rearrange")),
-    "objects": Param(_D.objects, "objects in the scene (each env states its own limit)", range=(1, 64)),
-    "setting": Param(_D.setting, "complete: every object constrained; partial: a random subset",
-                     choices=("complete", "partial")),
-    "seed": Param(_D.seed, "seed of the session's first task (later tasks follow from it)", range=(0, 2**31 - 1)),
-    "image_size": Param(_D.image_size, "camera and goal image side in pixels (a multiple of 4); goal images "
-                                       "of another size are refused", range=(4, 4096)),
-    "horizon_factor": Param(_D.horizon_factor, "episode horizon = ceil(horizon_factor * fewest steps)",
-                            range=(0.01, 1000.0)),
-    "entities": Param(_D.entities, "who makes the slot states: dslate (the perception node) or oracle "
-                                   "(ground truth from this node)", choices=("dslate", "oracle")),
-    "num_slots": Param(_D.num_slots, "oracle slots K; 0: objects + 1", range=(0, 128)),
-    "republish_period": Param(_D.republish_period, "seconds between re-publications of the newest camera "
-                                                   "image (same stamp); 0: never", range=(0.0, 3600.0)),
-    "autostart": Param(_D.autostart, "start the first task at start-up (else wait for the reset service)"),
-}
-assert set(PARAMS) == {f.name for f in fields(SimBridgeConfig)}, "every config field is a described parameter"
+PARAMS = ros_params(SimBridgeConfig)
 
 
 class SimBridgeNode(Node):

@@ -24,7 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import described
 
 from .envs import InvalidActionError, env_id, make_env
 
@@ -40,18 +42,24 @@ class ActionRejected(ValueError):
 
 @dataclass(frozen=True)
 class SimBridgeConfig:
-    """Parameters of the sim bridge (ROS parameters of the same names)."""
+    """Parameters of the sim bridge (ROS parameters of the same names, derived from these fields)."""
 
-    env: str = "block-rearrange"  #: block-rearrange | block-stack | tabletop-rearrange
-    objects: int = 4  #: objects in the scene
-    setting: str = "complete"  #: complete | partial (goal constrains a random subset)
-    seed: int = 0  #: seed of the session's first task
-    image_size: int = 64  #: camera and goal image side, pixels
-    horizon_factor: float = 2.0  #: horizon = ceil(horizon_factor * min_steps)
-    entities: str = "dslate"  #: "dslate" (slot states from the perception node) or "oracle" (ground truth from here)
-    num_slots: int = 0  #: oracle slots K; 0 means objects + 1
-    republish_period: float = 1.0  #: s between re-publications of the newest image; 0 = never
-    autostart: bool = True  #: start the first task at start-up (else wait for the reset service)
+    env: str = described(DEFAULT_ENV, "the env to simulate", choices=ENV_NAMES)
+    objects: int = described(4, "objects in the scene (each env states its own limit)", range=(1, 64))
+    setting: str = described("complete", "complete: every object constrained; partial: a random subset",
+                             choices=("complete", "partial"))
+    seed: int = described(0, "seed of the session's first task (later tasks follow from it)",
+                          range=(0, 2**31 - 1))
+    image_size: int = described(64, "camera and goal image side in pixels (a multiple of 4); goal images "
+                                    "of another size are refused", range=(4, 4096))
+    horizon_factor: float = described(2.0, "episode horizon = ceil(horizon_factor * fewest steps)",
+                                      range=(0.01, 1000.0))
+    entities: str = described("dslate", "who makes the slot states: dslate (the perception node) or oracle "
+                                        "(ground truth from this node)", choices=("dslate", "oracle"))
+    num_slots: int = described(0, "oracle slots K; 0: objects + 1", range=(0, 128))
+    republish_period: float = described(1.0, "seconds between re-publications of the newest camera "
+                                             "image (same stamp); 0: never", range=(0.0, 3600.0))
+    autostart: bool = described(True, "start the first task at start-up (else wait for the reset service)")
 
     def __post_init__(self) -> None:
         env_id(self.env)  # raises ValueError for an unknown name

@@ -1,0 +1,88 @@
+"""Each config field is declared once: every field of TrainConfig, EvalConfig and the three node
+configs reaches exactly one ``ha`` flag or ROS parameter, derived from the dataclass."""
+import argparse
+from dataclasses import fields
+
+import pytest
+
+from ha_lab.cli import build_parser
+from ha_lab.eval.config import EvalConfig
+from ha_msgs_py.fields import flag_name
+from ha_msgs_py.params import Param
+from ha_perception.node_params import PARAMS as PERCEPTION_PARAMS
+from ha_perception.node_params import PerceptionConfig
+from ha_perception.train_config import TrainConfig
+from ha_planner.node_params import PARAMS as PLANNER_PARAMS
+from ha_planner.node_params import PlannerConfig
+
+
+def _subparser(name: str) -> argparse.ArgumentParser:
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    return sub.choices[name]
+
+
+@pytest.mark.parametrize("command, cls", [("train", TrainConfig), ("eval", EvalConfig)])
+def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls):
+    actions = [a for a in _subparser(command)._actions if a.dest != "help"]
+    for f in fields(cls):
+        mine = [a for a in actions if a.dest == f.name]
+        assert len(mine) == 1, f"{command}: field {f.name} reaches {len(mine)} flags"
+        flag = mine[0]
+        assert flag_name(f.name) in flag.option_strings
+        assert flag.help == f.metadata["help"], f"{command} --{f.name}: help not from the field"
+        assert (flag.choices is None) == (f.metadata["choices"] is None)
+        if f.metadata["choices"] is not None:
+            assert tuple(flag.choices) == f.metadata["choices"]
+    dests = [a.dest for a in actions]
+    assert len(dests) == len(set(dests)), "a destination is set by two flags"
+
+
+def test_train_flags_build_the_overrides_and_eval_flags_build_the_config():
+    train = _subparser("train").parse_args(["--env", "block-stack", "--data", "d", "--out", "o", "--lr", "0.5",
+                                            "--lr-decay", "none", "--steps", "3"])
+    overrides = {f.name: getattr(train, f.name) for f in fields(TrainConfig)}
+    assert {k: v for k, v in overrides.items() if v is not None} == {"lr": 0.5, "lr_decay": "none", "steps": 3}
+    ev = _subparser("eval").parse_args(["--env", "block-stack", "--out", "o", "--objects", "3", "9",
+                                        "--no-progress", "--image-size", "32"])
+    assert (ev.objects, ev.progress, ev.image_size, ev.episodes) == ([3, 9], False, 32, EvalConfig().episodes)
+
+
+def _sim_bridge_params():
+    pytest.importorskip("rclpy")
+    from ha_sim_bridge.node import PARAMS
+    from ha_sim_bridge.session import SimBridgeConfig
+
+    return PARAMS, SimBridgeConfig
+
+
+@pytest.mark.parametrize("node", ["planner", "perception", "sim_bridge"])
+def test_every_node_config_field_is_exactly_one_ros_parameter(node):
+    params, cls = {"planner": lambda: (PLANNER_PARAMS, PlannerConfig),
+                   "perception": lambda: (PERCEPTION_PARAMS, PerceptionConfig),
+                   "sim_bridge": _sim_bridge_params}[node]()
+    assert list(params) == [f.name for f in fields(cls)]
+    for f in fields(cls):
+        meta = f.metadata
+        assert params[f.name] == Param(f.default, meta["help"], range=meta["range"], choices=meta["choices"])
+
+
+def test_the_nodes_declare_the_derived_tables():
+    pytest.importorskip("rclpy")
+    import ha_perception.node
+    import ha_planner.node
+    import ha_sim_bridge.node
+
+    assert ha_planner.node.PARAMS is PLANNER_PARAMS
+    assert ha_perception.node.PARAMS is PERCEPTION_PARAMS
+    from ha_sim_bridge.session import SimBridgeConfig
+
+    assert list(ha_sim_bridge.node.PARAMS) == [f.name for f in fields(SimBridgeConfig)]
+
+
+def test_the_node_configs_refuse_values_outside_their_choices_and_ranges():
+    from ha_msgs_py.errors import UsageError
+
+    with pytest.raises(UsageError, match="^mode must be one of 'service', 'auto', got 'manual'$"):
+        PlannerConfig(mode="manual")
+    with pytest.raises(UsageError, match=r"^threads must be in \[0, 256\], got 300$"):
+        PerceptionConfig(threads=300)

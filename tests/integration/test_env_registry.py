@@ -1,0 +1,41 @@
+"""One env registry (ha_msgs_py.envs): every package takes env names and per-env constants from it."""
+import inspect
+
+import gymnasium as gym
+import pytest
+
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, ENVS, env_spec
+from ha_msgs_py.errors import UsageError
+
+
+def test_every_registered_name_is_a_gymnasium_env_with_the_registry_constants():
+    from ha_sim_bridge.envs import ENTRY_POINTS, env_id
+
+    assert set(ENTRY_POINTS) == set(ENV_NAMES) and DEFAULT_ENV in ENV_NAMES
+    for name, spec in ENVS.items():
+        assert env_id(name) == env_id(spec.gym_id) == spec.gym_id
+        module, cls = gym.registry[spec.gym_id].entry_point.split(":")
+        env_cls = getattr(__import__(module, fromlist=[cls]), cls)
+        assert env_cls.oracle_state == spec.oracle_state
+        assert inspect.signature(env_cls).parameters["image_size"].default == spec.image_size, name
+
+
+def test_unknown_names_are_refused_in_one_line():
+    with pytest.raises(UsageError, match=r"^unknown env 'x'; choose one of block-rearrange, block-stack, "
+                                         r"tabletop-rearrange$"):
+        env_spec("x")
+
+
+def test_the_packages_take_their_per_env_constants_from_the_registry():
+    from ha_lab.reports.comparison import PAPER
+    from ha_lab.reports.tables import CLUSTERS
+    from ha_perception.config import CPU_INPUT, named_config
+    from ha_planner.build import GraphConfig
+    from ha_planner.control import ControlConfig
+
+    assert set(CPU_INPUT) == set(CLUSTERS) == {env for env, _ in PAPER} == set(ENV_NAMES)
+    for name, spec in ENVS.items():
+        graph = GraphConfig.for_env(name)
+        assert (graph.representation, graph.num_clusters) == (spec.representation, spec.num_clusters)
+        assert ControlConfig.for_env(name).use_preconditions is spec.preconditions
+        assert named_config("paper", name)[0].image_size == spec.image_size
