@@ -33,8 +33,10 @@ def test_every_field_becomes_one_flag_with_its_type_help_and_group():
     assert flags["count"].option_strings == ["--count"] and flags["count"].help == "how many"
     assert flags["mode"].choices == ("a", "b") and flags["sizes"].nargs == "+"
     assert [a.dest for a in speed._group_actions] == ["rate"]
-    args = p.parse_args(["--count", "7", "--rate", "0.5", "--mode", "b", "--sizes", "6", "7", "--no-verbose"])
-    assert flag_values(args, Knobs) == {"count": 7, "rate": 0.5, "mode": "b", "sizes": (6, 7), "verbose": False}
+    args = p.parse_args(["--count", "7", "--rate", "0.5", "--mode", "b", "--sizes", "6", "7",
+                         "--no-verbose"])
+    assert flag_values(args, Knobs) == {"count": 7, "rate": 0.5, "mode": "b", "sizes": (6, 7),
+                                        "verbose": False}
     assert Knobs(**flag_values(args, Knobs)).sizes == (6, 7)
 
 
@@ -42,8 +44,8 @@ def test_flags_default_to_none_or_to_the_field_default():
     p, _, _ = _parser()
     assert set(flag_values(p.parse_args([]), Knobs).values()) == {None}  # None: "the preset's"
     p, _, _ = _parser(defaults=True)
-    assert flag_values(p.parse_args([]), Knobs) == {"count": 3, "rate": None, "mode": "a", "sizes": (4, 5),
-                                                    "verbose": True}
+    assert flag_values(p.parse_args([]), Knobs) == {"count": 3, "rate": None, "mode": "a",
+                                                    "sizes": (4, 5), "verbose": True}
 
 
 @pytest.mark.parametrize("argv, message", [
@@ -87,7 +89,8 @@ def test_an_undescribed_field_or_an_unknown_type_is_refused():
 
     @dataclass(frozen=True)
     class Odd:
-        d: dict = field(default=None, metadata={"help": "?", "choices": None, "range": None, "group": None})
+        d: dict = field(default=None,
+                        metadata={"help": "?", "choices": None, "range": None, "group": None})
 
     with pytest.raises(TypeError, match="not described"):
         ros_params(Bare)

@@ -63,6 +63,6 @@ def test_graph_config_for_env_takes_table_7_clusters_and_table_6_metrics():
     assert GraphConfig.for_env("tabletop-rearrange").metrics == ("cosine", "sqeuclidean", "sqeuclidean")
     cfg = GraphConfig.for_env("block-stack", num_clusters=12, representation=None)  # None: keep the default
     assert cfg.num_clusters == 12 and cfg.representation == "attn"
-    with pytest.raises(ValueError, match="^unknown env 'x'; choose one of block-rearrange, block-stack, "
-                                         "tabletop-rearrange$"):
+    with pytest.raises(ValueError, match="^unknown env 'x'; choose one of block-rearrange, "
+                                         "block-stack, tabletop-rearrange$"):
         GraphConfig.for_env("x")

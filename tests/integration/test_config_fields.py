@@ -38,13 +38,15 @@ def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls):
 
 
 def test_train_flags_build_the_overrides_and_eval_flags_build_the_config():
-    train = _subparser("train").parse_args(["--env", "block-stack", "--data", "d", "--out", "o", "--lr", "0.5",
-                                            "--lr-decay", "none", "--steps", "3"])
+    train = _subparser("train").parse_args(["--env", "block-stack", "--data", "d", "--out", "o",
+                                            "--lr", "0.5", "--lr-decay", "none", "--steps", "3"])
     overrides = {f.name: getattr(train, f.name) for f in fields(TrainConfig)}
-    assert {k: v for k, v in overrides.items() if v is not None} == {"lr": 0.5, "lr_decay": "none", "steps": 3}
-    ev = _subparser("eval").parse_args(["--env", "block-stack", "--out", "o", "--objects", "3", "9",
-                                        "--no-progress", "--image-size", "32"])
-    assert (ev.objects, ev.progress, ev.image_size, ev.episodes) == ([3, 9], False, 32, EvalConfig().episodes)
+    given = {k: v for k, v in overrides.items() if v is not None}
+    assert given == {"lr": 0.5, "lr_decay": "none", "steps": 3}
+    ev = _subparser("eval").parse_args(["--env", "block-stack", "--out", "o", "--objects", "3",
+                                        "9", "--no-progress", "--image-size", "32"])
+    got = (ev.objects, ev.progress, ev.image_size, ev.episodes)
+    assert got == ([3, 9], False, 32, EvalConfig().episodes)
 
 
 def _sim_bridge_params():
@@ -63,7 +65,8 @@ def test_every_node_config_field_is_exactly_one_ros_parameter(node):
     assert list(params) == [f.name for f in fields(cls)]
     for f in fields(cls):
         meta = f.metadata
-        assert params[f.name] == Param(f.default, meta["help"], range=meta["range"], choices=meta["choices"])
+        expected = Param(f.default, meta["help"], range=meta["range"], choices=meta["choices"])
+        assert params[f.name] == expected
 
 
 def test_the_nodes_declare_the_derived_tables():

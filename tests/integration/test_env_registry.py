@@ -1,4 +1,5 @@
-"""One env registry (ha_msgs_py.envs): every package takes env names and per-env constants from it."""
+"""One env registry (ha_msgs_py.envs): every package takes env names and per-env constants
+from it."""
 import inspect
 
 import gymnasium as gym
@@ -21,8 +22,8 @@ def test_every_registered_name_is_a_gymnasium_env_with_the_registry_constants():
 
 
 def test_unknown_names_are_refused_in_one_line():
-    with pytest.raises(UsageError, match=r"^unknown env 'x'; choose one of block-rearrange, block-stack, "
-                                         r"tabletop-rearrange$"):
+    with pytest.raises(UsageError, match=r"^unknown env 'x'; choose one of block-rearrange, "
+                                         r"block-stack, tabletop-rearrange$"):
         env_spec("x")
 
 
@@ -36,6 +37,7 @@ def test_the_packages_take_their_per_env_constants_from_the_registry():
     assert set(CPU_INPUT) == set(CLUSTERS) == {env for env, _ in PAPER} == set(ENV_NAMES)
     for name, spec in ENVS.items():
         graph = GraphConfig.for_env(name)
-        assert (graph.representation, graph.num_clusters) == (spec.representation, spec.num_clusters)
+        got = (graph.representation, graph.num_clusters)
+        assert got == (spec.representation, spec.num_clusters)
         assert ControlConfig.for_env(name).use_preconditions is spec.preconditions
         assert named_config("paper", name)[0].image_size == spec.image_size

@@ -32,16 +32,17 @@ class EnvSpec:
     oracle_state: str  #: layout of the oracle's state s (ha_sim_bridge.oracle.STATE_LAYOUTS)
     representation: str  #: Table 6: the state representation the graph clusters ("attn" or "s")
     num_clusters: int  #: Table 7: clusters of the graph
-    preconditions: bool  #: Appx. B.3: the paper filters by preconditions (entities depend on each other)
+    #: Appx. B.3: the paper filters by preconditions (its entities depend on each other)
+    preconditions: bool
 
 
 ENVS: dict[str, EnvSpec] = {s.name: s for s in (
-    EnvSpec("block-rearrange", "HA/BlockRearrange-v0", "PyBullet", image_size=64, oracle_state="xy",
-            representation="attn", num_clusters=30, preconditions=False),
-    EnvSpec("block-stack", "HA/BlockStack-v0", "PyBullet", image_size=96, oracle_state="xyz-level",
-            representation="attn", num_clusters=47, preconditions=True),
-    EnvSpec("tabletop-rearrange", "HA/TabletopRearrange-v0", "MuJoCo", image_size=64, oracle_state="xy",
-            representation="s", num_clusters=45, preconditions=False),
+    EnvSpec("block-rearrange", "HA/BlockRearrange-v0", "PyBullet", image_size=64,
+            oracle_state="xy", representation="attn", num_clusters=30, preconditions=False),
+    EnvSpec("block-stack", "HA/BlockStack-v0", "PyBullet", image_size=96,
+            oracle_state="xyz-level", representation="attn", num_clusters=47, preconditions=True),
+    EnvSpec("tabletop-rearrange", "HA/TabletopRearrange-v0", "MuJoCo", image_size=64,
+            oracle_state="xy", representation="s", num_clusters=45, preconditions=False),
 )}
 #: the CLI names, in the order of the tables
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)

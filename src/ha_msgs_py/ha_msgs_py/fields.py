@@ -8,9 +8,9 @@ A field documents itself with :func:`described`::
 (``help``: the flag's help and the parameter's description; ``choices``: the allowed values;
 ``range``: inclusive (from, to) of a number; ``group``: the argparse group of its flag).
 
-* :func:`add_flags` adds one ``--field-name`` flag per field: the type from the annotation (``int``,
-  ``float``, ``str``, ``bool`` as ``--x/--no-x``, ``X | None`` as X, ``tuple[X, ...]`` as one or
-  more X), the help, choices and range from the field; a value outside them is refused by
+* :func:`add_flags` adds one ``--field-name`` flag per field: the type from the annotation
+  (``int``, ``float``, ``str``, ``bool`` as ``--x/--no-x``, ``X | None`` as X, ``tuple[X, ...]``
+  as one or more X), the help, choices and range from the field; a value outside them is refused by
   argparse with a one-line error. The default is None, "the preset's", unless asked for the
   dataclass's own. :func:`flag_values` reads the flags back as keyword arguments.
 * :func:`ros_params` makes the :class:`~ha_msgs_py.params.Param` table of a node config (default,
@@ -34,8 +34,8 @@ __all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields"
 def described(default: Any, help: str, *, choices: tuple | None = None,
               range: tuple[float, float] | None = None, group: str | None = None) -> Any:
     """A dataclass field with ``default`` and its documentation (module docstring)."""
-    meta = {"help": help, "choices": tuple(choices) if choices is not None else None, "range": range,
-            "group": group}
+    listed = tuple(choices) if choices is not None else None
+    meta = {"help": help, "choices": listed, "range": range, "group": group}
     return dataclasses.field(default=default, metadata=meta)
 
 
@@ -46,7 +46,7 @@ def flag_name(name: str) -> str:
 
 def _meta(f: dataclasses.Field) -> dict:
     if "help" not in f.metadata:
-        raise TypeError(f"field {f.name} is not described (declare it with ha_msgs_py.fields.described)")
+        raise TypeError(f"field {f.name} is not described (declare it with fields.described)")
     return dict(f.metadata)
 
 
@@ -129,7 +129,8 @@ def ros_params(cls) -> dict[str, Param]:
     table = {}
     for f in dataclasses.fields(cls):
         meta = _meta(f)
-        table[f.name] = Param(f.default, meta["help"], range=meta["range"], choices=meta["choices"])
+        table[f.name] = Param(f.default, meta["help"], range=meta["range"],
+                              choices=meta["choices"])
     return table
 
 
@@ -139,6 +140,7 @@ def check_fields(config) -> None:
         value = getattr(config, f.name)
         choices, rng = f.metadata.get("choices"), f.metadata.get("range")
         if choices is not None and value not in choices:
-            raise UsageError(f"{f.name} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+            listed = ", ".join(map(repr, choices))
+            raise UsageError(f"{f.name} must be one of {listed}, got {value!r}")
         if rng is not None and value is not None:
             _in_range(f.name, value, rng)

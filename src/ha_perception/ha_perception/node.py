@@ -116,7 +116,8 @@ class PerceptionNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
         if "env" in values and values["env"] not in ENV_NAMES:
-            return SetParametersResult(successful=False, reason=f"env must be one of {', '.join(ENV_NAMES)}")
+            reason = f"env must be one of {', '.join(ENV_NAMES)}"
+            return SetParametersResult(successful=False, reason=reason)
         if {"checkpoint", "env", "threads", "device"} & set(values):
             try:
                 self._install(*self._load(values))

@@ -14,15 +14,19 @@ __all__ = ["PerceptionConfig", "PARAMS"]
 class PerceptionConfig:
     """Parameters of the perception node (ROS parameters of the same names)."""
 
-    env: str = described(DEFAULT_ENV, "env whose shipped checkpoint to load when `checkpoint` is empty",
-                         choices=ENV_NAMES)
-    checkpoint: str = described("", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one")
-    num_slots: int = described(0, "slots K per image; 0: the checkpoint's training K", range=(0, 64))
+    env: str = described(
+        DEFAULT_ENV, "env whose shipped checkpoint to load when `checkpoint` is empty",
+        choices=ENV_NAMES)
+    checkpoint: str = described(
+        "", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one")
+    num_slots: int = described(
+        0, "slots K per image; 0: the checkpoint's training K", range=(0, 64))
     threads: int = described(1, "torch CPU threads; 0: leave torch's default", range=(0, 256))
-    device: str = described("auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N")
-    image_size: int = described(64, "side of the square images accepted (the sim bridge's image_size); 0: any "
-                                    "square image of 16 px or more, resized to the model input",
-                                range=(0, 4096))
+    device: str = described(
+        "auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N")
+    image_size: int = described(
+        64, "side of the square images accepted (the sim bridge's image_size); 0: any square "
+            "image of 16 px or more, resized to the model input", range=(0, 4096))
 
     def __post_init__(self) -> None:
         check_fields(self)

@@ -21,15 +21,17 @@ BUDGET, OPT, BOOKKEEPING = "budget", "optimisation", "bookkeeping"
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation and bookkeeping (Table 5 for ``paper``); each field is one ``ha train`` flag."""
+    """Optimisation and bookkeeping (Table 5 for ``paper``); each field is a ``ha train`` flag."""
 
     batch_size: int = described(8, "videos per step and process", group=OPT)
     lr: float = described(4e-4, "peak lr of everything but the dVAE", group=OPT)
     warmup_steps: int = described(1000, "steps of linear warmup of that lr", group=OPT)
     lr_decay: str = described("cosine", "cosine (to lr_min_ratio x lr over the run) or none",
                               choices=("cosine", "none"), group=OPT)
-    lr_min_ratio: float = described(0.1, "lr at the end of a cosine decay, as a fraction of lr", group=OPT)
-    grad_clip: float = described(1.0, "clipping by the infinity norm of the gradients (SLATE)", group=OPT)
+    lr_min_ratio: float = described(
+        0.1, "lr at the end of a cosine decay, as a fraction of lr", group=OPT)
+    grad_clip: float = described(
+        1.0, "clipping by the infinity norm of the gradients (SLATE)", group=OPT)
     pred_weight: float = described(0.0, "decoder loss on the dynamics' priors ĥ_{t+1}", group=OPT)
     consistency_weight: float = described(1.0, "weight of Σ (h_{t+1} − ĥ_{t+1})²", group=OPT)
     # InfoNCE of fresh last-frame z against frame 0's (DSlate.identity_loss)
@@ -38,15 +40,16 @@ class TrainConfig:
     identity_temperature: float = described(
         0.1, "its logits are -||z_i - z_j||² / temperature", group=OPT)
     track_weight: float = described(
-        1.0, "spatial slots: weight of the term that trains the dynamics toward the next frame's slots",
-        group=OPT)
+        1.0, "spatial slots: weight of the term that trains the dynamics toward the next frame's "
+             "slots", group=OPT)
     init: str | None = described(
         None, "fine-tune: start from this checkpoint's weights (same model config)", group=OPT)
     independent_steps: int = described(
         0, "first steps on independent frames (no dynamics)", group=OPT)
     steps: int | None = described(None, "stop after this many steps", group=BUDGET)
     minutes: float | None = described(None, "training wall-clock minutes", group=BUDGET)
-    epochs: int | None = described(None, "(paper) steps = epochs x episodes / (batch x world)", group=BUDGET)
+    epochs: int | None = described(
+        None, "(paper) steps = epochs x episodes / (batch x world)", group=BUDGET)
     seed: int = described(0, "seed of the weights and of the batches", group=OPT)
     eval_interval: int = described(250, "steps between held-out evaluations", group=BOOKKEEPING)
     eval_episodes: int = described(64, "held-out videos per evaluation", group=BOOKKEEPING)

@@ -18,13 +18,16 @@ class PlannerConfig:
     """Parameters of the planner node (ROS parameters of the same names)."""
 
     env: str = described(DEFAULT_ENV, "env the graph is for", choices=ENV_NAMES)
-    graph: str = described("", "transition graph directory; empty: the shipped data/graphs/<env>-<entities>")
+    graph: str = described(
+        "", "transition graph directory; empty: the shipped data/graphs/<env>-<entities>")
     entities: str = described("dslate", "the source of the slot states the graph was built on",
                               choices=("dslate", "oracle"))
-    mode: str = described("service", "service: answer ha/select_action only; auto: also publish an action "
-                                     "per new observation", choices=("service", "auto"))
+    mode: str = described(
+        "service", "service: answer ha/select_action only; auto: also publish an action per new "
+                   "observation", choices=("service", "auto"))
     seed: int = described(0, "seed of Alg. 2's sampling and of the fallback", range=(0, 2**31 - 1))
-    max_retries: int = described(3, "auto mode: new choices after the sim bridge refuses one", range=(0, 100))
+    max_retries: int = described(
+        3, "auto mode: new choices after the sim bridge refuses one", range=(0, 100))
     preset: str = described("paper", "Alg. 2 as in the paper, or with this project's extensions",
                             choices=("paper", "extended"))
     sample: str = described("", "override the preset's constraint choice; empty: the preset's",

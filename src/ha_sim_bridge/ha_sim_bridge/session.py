@@ -42,24 +42,30 @@ class ActionRejected(ValueError):
 
 @dataclass(frozen=True)
 class SimBridgeConfig:
-    """Parameters of the sim bridge (ROS parameters of the same names, derived from these fields)."""
+    """Parameters of the sim bridge (the ROS parameters of the same names derive from them)."""
 
     env: str = described(DEFAULT_ENV, "the env to simulate", choices=ENV_NAMES)
-    objects: int = described(4, "objects in the scene (each env states its own limit)", range=(1, 64))
-    setting: str = described("complete", "complete: every object constrained; partial: a random subset",
-                             choices=("complete", "partial"))
+    objects: int = described(
+        4, "objects in the scene (each env states its own limit)", range=(1, 64))
+    setting: str = described(
+        "complete", "complete: every object constrained; partial: a random subset",
+        choices=("complete", "partial"))
     seed: int = described(0, "seed of the session's first task (later tasks follow from it)",
                           range=(0, 2**31 - 1))
-    image_size: int = described(64, "camera and goal image side in pixels (a multiple of 4); goal images "
-                                    "of another size are refused", range=(4, 4096))
+    image_size: int = described(
+        64, "camera and goal image side in pixels (a multiple of 4); goal images of another size "
+            "are refused", range=(4, 4096))
     horizon_factor: float = described(2.0, "episode horizon = ceil(horizon_factor * fewest steps)",
                                       range=(0.01, 1000.0))
-    entities: str = described("dslate", "who makes the slot states: dslate (the perception node) or oracle "
-                                        "(ground truth from this node)", choices=("dslate", "oracle"))
+    entities: str = described(
+        "dslate", "who makes the slot states: dslate (the perception node) or oracle (ground "
+                  "truth from this node)", choices=("dslate", "oracle"))
     num_slots: int = described(0, "oracle slots K; 0: objects + 1", range=(0, 128))
-    republish_period: float = described(1.0, "seconds between re-publications of the newest camera "
-                                             "image (same stamp); 0: never", range=(0.0, 3600.0))
-    autostart: bool = described(True, "start the first task at start-up (else wait for the reset service)")
+    republish_period: float = described(
+        1.0, "seconds between re-publications of the newest camera image (same stamp); 0: never",
+        range=(0.0, 3600.0))
+    autostart: bool = described(
+        True, "start the first task at start-up (else wait for the reset service)")
 
     def __post_init__(self) -> None:
         env_id(self.env)  # raises ValueError for an unknown name

@@ -1,5 +1,6 @@
 """The evaluation protocol's configuration (:class:`EvalConfig`, read by :mod:`.harness`), apart
-from the harness so that building ``ha eval``'s flags from it loads neither numpy nor the methods."""
+from the harness so that building ``ha eval``'s flags from it loads neither numpy nor the
+methods."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -20,16 +21,19 @@ class EvalConfig:
     objects: tuple[int, ...] = described((4, 5, 6, 7), "object counts to test")
     episodes: int = described(100, "episodes per seed")
     seeds: int = described(10, "seeds; the table reports mean ± s.e. over them")
-    setting: str = described("complete", "complete: every object constrained; partial: a random subset in "
-                                          "the goal image", choices=("complete", "partial"))
+    setting: str = described(
+        "complete", "complete: every object constrained; partial: a random subset in the goal "
+                    "image",
+        choices=("complete", "partial"))
     horizon_factor: float = described(2.0, "horizon = ceil(factor x fewest steps) (Fig. 8 right)",
                                       group=ANALYSES)
-    action_noise: float = described(0.0, "std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)",
-                                    group=ANALYSES)
+    action_noise: float = described(
+        0.0, "std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)",
+        group=ANALYSES)
     workers: int = described(2, "episode worker processes (1: in-process)")
     seed: int = described(0, "base seed of all episode seeds")
-    image_size: int | None = described(None, "camera and goal image side in pixels; None: the env's "
-                                             "(64, or 96 for block-stack)")
+    image_size: int | None = described(
+        None, "camera and goal image side in pixels; None: the env's (64, or 96 for block-stack)")
     progress: bool = described(True, "show a progress bar")
 
     def __post_init__(self) -> None:

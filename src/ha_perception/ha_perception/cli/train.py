@@ -30,9 +30,10 @@ def register(subparsers) -> None:
               OPT: p.add_argument_group("optimisation (defaults from the preset)"),
               BOOKKEEPING: p.add_argument_group("bookkeeping")}
     add_flags(p, TrainConfig, groups=groups)  # every TrainConfig field; None: the preset's value
-    groups[OPT].add_argument("--model", action="append", metavar="KEY=VALUE", dest="model_overrides",
-                             help="change one field of the preset's model config, e.g. spatial.rel_hidden=0 "
-                                  "(repeatable)")
+    groups[OPT].add_argument(
+        "--model", action="append", metavar="KEY=VALUE", dest="model_overrides",
+        help="change one field of the preset's model config, e.g. spatial.rel_hidden=0 "
+             "(repeatable)")
     groups[BOOKKEEPING].add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run_train)
 
