@@ -1,4 +1,4 @@
-"""dSLATE's training configuration and its learning-rate schedule, in one module.
+"""dSLATE's training configuration, the loss weights it implies and its learning-rate schedule.
 
 :mod:`.train` (set-up, resume, processes) and :mod:`.trainer` (the optimisation loop) both read
 them, and neither imports the other for them.
@@ -12,7 +12,23 @@ from ha_msgs_py.errors import UsageError
 
 from .device import PRECISIONS
 
-__all__ = ["TrainConfig", "lr_factor"]
+__all__ = ["LossWeights", "TrainConfig", "lr_factor"]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The weights of the loss terms (App. B.1; :meth:`.slot_filter.SlotFilter.losses`).
+
+    The defaults are the paper's losses without the prediction term. ``identity`` and ``track``
+    are this project's additions; ``pred`` and ``identity`` at 0 are not computed, and ``track``
+    weighs a term of spatial slots only.
+    """
+
+    pred: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
+    consistency: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
+    identity: float = 0.0  #: InfoNCE of z across frames (Alg. 2's align, trained)
+    identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
+    track: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
 
 
 @dataclass(frozen=True)
@@ -27,7 +43,7 @@ class TrainConfig:
     grad_clip: float = 1.0  #: clipping by the infinity norm of the gradients (SLATE)
     pred_weight: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
     consistency_weight: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
-    identity_weight: float = 0.0  #: InfoNCE of fresh last-frame z against frame 0's (DSlate.identity_loss)
+    identity_weight: float = 0.0  #: InfoNCE of z across frames (LossWeights.identity)
     identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
     track_weight: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
     init: str | None = None  #: start from these weights (a checkpoint dir or model.pt): fine-tuning
@@ -50,6 +66,14 @@ class TrainConfig:
             raise UsageError("batch_size, eval_interval and threads must be >= 1")
         if self.precision not in PRECISIONS:
             raise UsageError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+
+    @property
+    def loss_weights(self) -> LossWeights:
+        """The loss weights: the ``*_weight`` fields and ``identity_temperature``."""
+        return LossWeights(pred=self.pred_weight, consistency=self.consistency_weight,
+                           identity=self.identity_weight,
+                           identity_temperature=self.identity_temperature,
+                           track=self.track_weight)
 
 
 def lr_factor(tc: TrainConfig, step: int, progress: float, warmup: bool) -> float:
