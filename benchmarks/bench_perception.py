@@ -36,7 +36,8 @@ import torch
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import named_config
 from ha_perception.device import autocast_dtype, resolve_device
-from ha_perception.model import DSlate
+from ha_perception.model import build_model
+from ha_perception.train_config import LossWeights
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -56,24 +57,26 @@ def device_name(device: torch.device) -> str:
 def train_throughput(name: str, steps: int, batch: int | None, device: torch.device) -> dict:
     model_cfg, train_cfg = named_config(name, "block-rearrange")
     b = batch or train_cfg["batch_size"]
-    model = DSlate(model_cfg).to(device)
+    model = build_model(model_cfg).to(device)
     opt = torch.optim.Adam(model.parameters(), 1e-4)
     gen = torch.Generator().manual_seed(0)
     images = torch.randint(0, 256, (b, 5, 64, 64, 3), dtype=torch.uint8, generator=gen)
-    if model.spatial:  # a background and objects on it, so that the seeds find blobs
+    if model_cfg.spatial.enabled:  # a background and objects on it, so that the seeds find blobs
         images[:] = 40
         images[:, :, 10:20, 10:20] = 200
         images[:, :, 40:50, 30:40, 0] = 250
         model.set_background(torch.full((4, 64, 64, 3), 40, dtype=torch.uint8))
     images, actions = images.to(device), torch.randn(b, 4, 6, generator=gen).to(device)
     dtype = autocast_dtype("auto", device)
+    weights = LossWeights(pred=train_cfg["pred_weight"],
+                          consistency=train_cfg["consistency_weight"],
+                          identity=train_cfg.get("identity_weight", 0.0))
     times = []
     for step in range(steps + 1):  # the first step warms up the allocator
         _sync(device)
         t0 = time.perf_counter()
         with torch.autocast(device.type, dtype=dtype or torch.float32, enabled=dtype is not None):
-            loss = model.losses(images, actions, step, train_cfg["pred_weight"], train_cfg["consistency_weight"],
-                                identity_weight=train_cfg.get("identity_weight", 0.0))
+            loss = model.losses(images, actions, step, weights=weights)
         opt.zero_grad()
         loss["total"].backward()
         opt.step()
@@ -143,8 +146,8 @@ def _perceptions(run_dir: Path, device: torch.device) -> list[tuple[str, Percept
     except ValueError as exc:
         print(f"note: {exc}; timing untrained models only")
     for name in ("cpu", "paper"):
-        out.append((f"{name} (untrained)", Perception(DSlate(named_config(name, "block-rearrange")[0]),
-                                                      device=str(device))))
+        untrained = build_model(named_config(name, "block-rearrange")[0])
+        out.append((f"{name} (untrained)", Perception(untrained, device=str(device))))
     return out
 
 

@@ -35,13 +35,13 @@ def _checkpoint(arg: str, out: Path) -> str:
         return arg or str(default_checkpoint("block-rearrange"))
     from ha_perception.checkpoint import FORMAT, atomic_save
     from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
     cfg, _ = named_config("cpu")
     path = out / "untrained-dslate"
     path.mkdir(parents=True, exist_ok=True)
     (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
+    atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")
     print(f"no shipped checkpoint: using an untrained cpu-preset dSLATE ({path})")
     return str(path)
 

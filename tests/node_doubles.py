@@ -65,9 +65,9 @@ def untrained_checkpoint(path: Path) -> Path:
     """A ``cpu``-config dSLATE checkpoint with untrained weights in ``path`` (a directory)."""
     from ha_perception.checkpoint import FORMAT, atomic_save
     from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
     cfg, _ = named_config("cpu")
     (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
+    atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")
     return path

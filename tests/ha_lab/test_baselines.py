@@ -203,15 +203,14 @@ def test_mpc_with_a_perfect_model_solves_block_rearrange():
 def assets(tmp_path_factory):
     """A tiny 3-object dataset, HA's oracle graph and MGS graph on it, BC/IQL checkpoints trained
     for 10 steps through the CLI, and a randomly initialised tiny dSLATE checkpoint."""
+    import dataclasses
     import json
 
     from ha_lab.cli import main
     from ha_lab.eval.entity_sources import dataset_chunks
-    from ha_perception.config import ModelConfig, config_to_dict
-    from ha_perception.dynamics import DynamicsConfig
-    from ha_perception.mixture import MixtureDecoderConfig
-    from ha_perception.model import DSlate
-    from ha_perception.slot_attention import SlotAttentionConfig
+    from ha_perception.checkpoint import FORMAT
+    from ha_perception.config import config_to_dict, named_config
+    from ha_perception.model import build_model
     from ha_planner.build import GraphConfig, build_graph, build_graph_from_arrays
     from ha_planner.graph import save_graph
     from ha_sim_bridge.dataset import generate
@@ -228,16 +227,22 @@ def assets(tmp_path_factory):
     for method in ("bc", "iql"):
         assert main(["baseline", "train", "--method", method, *common, "--out", str(root / method),
                      "--steps", "10", "--batch-size", "8"]) == 0
-    cfg = ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
-                      slots=SlotAttentionConfig(num_slots=4, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16),
-                      decoder=MixtureDecoderConfig(hidden=16, layers=1),
-                      dynamics=DynamicsConfig(layers=1, heads=2, hidden=16))
-    model = DSlate(cfg)
+    cpu, _ = named_config("cpu", "block-rearrange")  # spatial slots (the shipped kind), tiny
+    cfg = dataclasses.replace(
+        cpu, image_size=16, conv_hidden=8, token_dim=16,
+        spatial=dataclasses.replace(cpu.spatial, object_mass=16.0),
+        slots=dataclasses.replace(cpu.slots, num_slots=4, iterations=2, slot_dim=12, z_dim=8,
+                                  mlp_hidden=16),
+        decoder=dataclasses.replace(cpu.decoder, hidden=8, layers=1),
+        dynamics=dataclasses.replace(cpu.dynamics, layers=1, heads=2, hidden=16))
+    model = build_model(cfg)
+    model.set_background(torch.from_numpy(arrays["images"][:, 0]))
     model.dynamics.set_action_stats(torch.from_numpy(arrays["actions"].reshape(-1, 6).mean(0)),
                                     torch.from_numpy(arrays["actions"].reshape(-1, 6).std(0)))
     (root / "dslate").mkdir()
     torch.save(model.state_dict(), root / "dslate" / "model.pt")
-    (root / "dslate" / "config.json").write_text(json.dumps({"format": "ha-dslate/1", "model": config_to_dict(cfg)}))
+    meta = {"format": FORMAT, "model": config_to_dict(cfg)}
+    (root / "dslate" / "config.json").write_text(json.dumps(meta))
     # HA's and MGS's graphs on the (untrained) dSLATE's entities of the same videos
     chunks = dataset_chunks(ds, "dslate", 4, root / "dslate", progress=False)
     save_graph(build_graph(chunks, GraphConfig.for_env("block-rearrange", num_clusters=8)), root / "graph-dslate")

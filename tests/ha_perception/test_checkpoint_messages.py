@@ -34,14 +34,15 @@ def test_weights_refusals(tmp_path):
 def test_a_mismatch_names_the_first_lines_of_the_difference(tmp_path):
     from ha_perception.checkpoint import atomic_save
     from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
     cfg, _ = named_config("cpu")
     (tmp_path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    state = DSlate(cfg).state_dict()
+    state = build_model(cfg).state_dict()
     state["extra.weight"] = state[next(iter(state))]
     atomic_save({"model": state}, tmp_path / "model.pt")
     message = _refusal(load_model, tmp_path)
     assert message.startswith(f"{tmp_path / 'model.pt'} does not match its config: Error(s) in loading state_dict")
     assert "Unexpected key(s) in state_dict: \"extra.weight\"" in message
-    assert "\n" not in message and "state_dict for DSlate: " in message  # the first two lines, joined by a space
+    # the first two lines, joined by a space
+    assert "\n" not in message and "state_dict for SpatialSlots: " in message

@@ -21,12 +21,12 @@ pytestmark = pytest.mark.timeout(120)
 def checkpoint(tmp_path_factory):
     from ha_perception.checkpoint import FORMAT, atomic_save
     from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
     cfg, _ = named_config("cpu")
     path = tmp_path_factory.mktemp("ckpt")
     (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": DSlate(cfg).state_dict()}, path / "model.pt")
+    atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")
     return path
 
 

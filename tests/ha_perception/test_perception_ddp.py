@@ -10,18 +10,18 @@ SCRIPT = textwrap.dedent('''
     import sys
     from pathlib import Path
     import torch
-    from ha_perception.config import ModelConfig
-    from ha_perception.dynamics import DynamicsConfig
-    from ha_perception.mixture import MixtureDecoderConfig
-    from ha_perception.slot_attention import SlotAttentionConfig
+    import dataclasses
+    from ha_perception.config import named_config
     from ha_perception.train import train
     from ha_perception.trainer import Trainer
 
     data, out = sys.argv[1], Path(sys.argv[2])
-    tiny = ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
-                       slots=SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16),
-                       decoder=MixtureDecoderConfig(hidden=16, layers=1),
-                       dynamics=DynamicsConfig(layers=1, heads=2, hidden=16))
+    cpu = named_config("cpu", "block-rearrange")[0]  # spatial slots on a tiny size
+    tiny = dataclasses.replace(
+        cpu, image_size=16, conv_hidden=8, token_dim=16,
+        slots=dataclasses.replace(cpu.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16),
+        decoder=dataclasses.replace(cpu.decoder, hidden=8, layers=1),
+        dynamics=dataclasses.replace(cpu.dynamics, layers=1, heads=2, hidden=16))
     run = Trainer.run
 
     def run_and_report(self):

@@ -8,9 +8,11 @@ from ha_perception.config import ModelConfig, named_config
 from ha_perception.decoder import TransformerDecoderConfig
 from ha_perception.dvae import DVAEConfig, cosine_anneal
 from ha_perception.dynamics import Dynamics, DynamicsConfig
-from ha_perception.mixture import MixtureDecoderConfig
-from ha_perception.model import DSlate
+from ha_perception.model import build_model
+from ha_perception.slate import Slate
 from ha_perception.slot_attention import SlotAttention, SlotAttentionConfig
+from ha_perception.spatial_filter import SpatialSlots
+from ha_perception.train_config import LossWeights
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -20,17 +22,27 @@ DYN = DynamicsConfig(layers=1, heads=2, hidden=16)
 
 
 def tiny(kind: str) -> ModelConfig:
-    """Tiny configs of the three encoder/decoder pairings."""
+    """Tiny configs of the two models: "slate" (the paper preset's kind) and "spatial" (cpu's)."""
     if kind == "slate":
         return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
                            dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=10), slots=SLOTS,
-                           decoder=TransformerDecoderConfig(layers=1, heads=2, dropout=0.0), dynamics=DYN)
-    if kind == "tokens":
-        return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
-                           dvae=DVAEConfig(vocab_size=8, hidden=8), slots=SLOTS,
-                           decoder=MixtureDecoderConfig(hidden=16, layers=1, target="tokens"), dynamics=DYN)
-    return ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
-                       slots=SLOTS, decoder=MixtureDecoderConfig(hidden=16, layers=1), dynamics=DYN)
+                           decoder=TransformerDecoderConfig(layers=1, heads=2, dropout=0.0),
+                           dynamics=DYN)
+    cpu, _ = named_config("cpu", "block-rearrange")
+    return dataclasses.replace(
+        cpu, image_size=16, conv_hidden=8, token_dim=16,
+        spatial=dataclasses.replace(cpu.spatial, object_mass=16.0),
+        slots=dataclasses.replace(cpu.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16,
+                                  iterations=2),
+        decoder=dataclasses.replace(cpu.decoder, hidden=8, layers=1), dynamics=DYN)
+
+
+def test_the_config_picks_the_model():
+    """One factory: the paper preset builds SLATE, the cpu preset spatial slots."""
+    assert type(build_model(tiny("slate"))) is Slate
+    assert type(build_model(tiny("spatial"))) is SpatialSlots
+    assert type(build_model(named_config("paper")[0])) is Slate
+    assert type(build_model(named_config("cpu")[0])) is SpatialSlots
 
 
 def test_presets_follow_table5():
@@ -59,21 +71,25 @@ def test_tau_cosine_anneal():
     assert cosine_anneal(5, 1.0, 0.0, 10) == pytest.approx(0.5)
 
 
-@pytest.mark.parametrize("kind", ["slate", "tokens", "conv"])
-def test_filter_and_loss_shapes(kind):
+@pytest.mark.parametrize("kind, tokens, width, terms", [
+    ("slate", 16, 16, {"recon", "dvae_mse", "consistency", "pred", "total"}),
+    ("spatial", 256, 12, {"recon", "consistency", "track", "total"})])
+def test_filter_and_loss_shapes(kind, tokens, width, terms):
     torch.manual_seed(0)
-    model = DSlate(tiny(kind))
+    model = build_model(tiny(kind))
     images = torch.randint(0, 256, (2, 3, 20, 20, 3), dtype=torch.uint8)  # resized to 16
     actions = torch.randn(2, 2, 6)
     obs = model.observe(model.prepare(images).flatten(0, 1))
-    assert obs["inputs"].shape == (6, 16, 16)
-    out = model.filter(obs["inputs"].unflatten(0, (2, 3)), actions, num_slots=4, iterations=3)
-    assert out["slots"].shape == (2, 3, 4, 16)
-    assert out["attn"].shape == (2, 3, 4, 16)
-    assert out["priors"].shape == (2, 2, 4, 16)
-    torch.testing.assert_close(out["attn"].sum(2), torch.ones(2, 3, 16))
-    losses = model.losses(images, actions, step=0, pred_weight=1.0)
-    assert {"recon", "consistency", "pred", "total"} <= set(losses)
+    assert obs["inputs"].shape == (6, tokens, 16)
+    fg = obs["fg"].unflatten(0, (2, 3)) if kind == "spatial" else None
+    inputs = obs["inputs"].unflatten(0, (2, 3))
+    out = model.filter(inputs, actions, num_slots=4, iterations=3, fg=fg)
+    assert out["slots"].shape == (2, 3, 4, width)
+    assert out["attn"].shape == (2, 3, 4, tokens)
+    assert out["priors"].shape == (2, 2, 4, width)
+    torch.testing.assert_close(out["attn"].sum(2), torch.ones(2, 3, tokens))
+    losses = model.losses(images, actions, step=0, weights=LossWeights(pred=1.0))
+    assert set(losses) == terms
     assert all(torch.isfinite(v) and v.dim() == 0 for v in losses.values())
     warmup = model.losses(images, actions, step=0, independent=True)  # frames from fresh slots
     assert "consistency" not in warmup and torch.isfinite(warmup["total"])
@@ -129,12 +145,17 @@ def test_untrained_dynamics_predicts_no_change():
     assert torch.equal(dyn(h, torch.randn(1, 6)), h)
 
 
-@pytest.mark.parametrize("kind", ["conv", "slate"])
+@pytest.mark.parametrize("kind", ["spatial", "slate"])
 def test_tiny_model_overfits_one_batch(kind):
     torch.manual_seed(0)
     cfg = dataclasses.replace(tiny(kind), dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=50))
-    model = DSlate(cfg)
+    model = build_model(cfg)
     images = torch.randint(0, 256, (2, 2, 16, 16, 3), dtype=torch.uint8)
+    if kind == "spatial":  # squares on a known background, which the seeds find
+        images[:] = 40
+        images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)
+        images[:, 1, 9:13, 8:12] = torch.tensor([30, 200, 30], dtype=torch.uint8)
+        model.set_background(images[0, :1, ...].clone().fill_(40))
     actions = torch.randn(2, 1, 6)
     opt = torch.optim.Adam(model.param_groups(3e-3, 3e-3))
     first = None
@@ -151,18 +172,20 @@ def test_tiny_model_overfits_one_batch(kind):
 
 def test_identity_loss_trains_z_to_name_the_filters_slots():
     torch.manual_seed(0)
-    model = DSlate(tiny("conv"))
+    model = build_model(tiny("slate"))
     images = torch.randint(0, 256, (2, 3, 16, 16, 3), dtype=torch.uint8)
     actions = torch.randn(2, 2, 6)
-    losses = model.losses(images, actions, step=0, identity_weight=1.0)
+    identity = LossWeights(identity=1.0)
+    losses = model.losses(images, actions, step=0, weights=identity)
     assert torch.isfinite(losses["identity"]) and losses["identity"].dim() == 0
     assert "identity" not in model.losses(images, actions, step=0)  # the paper's losses by default
-    assert "identity" not in model.losses(images, actions, step=0, identity_weight=1.0, independent=True)
+    warmup = model.losses(images, actions, step=0, weights=identity, independent=True)
+    assert "identity" not in warmup
     # the term alone is learnable: z of fresh last-frame slots come to pick out frame 0's slots
     opt = torch.optim.Adam(model.parameters(), 3e-3)
     first = losses["identity"].item()
     for step in range(40):
-        loss = model.losses(images, actions, step, identity_weight=1.0)["identity"]
+        loss = model.losses(images, actions, step, weights=identity)["identity"]
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from ha_perception.config import named_config
-from ha_perception.model import DSlate
+from ha_perception.model import build_model
 from ha_perception.spatial import (
     estimate_background,
     grid_coords,
@@ -21,6 +21,7 @@ from ha_perception.spatial import (
     state_to_position,
     track_loss,
 )
+from ha_perception.train_config import LossWeights
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -95,7 +96,7 @@ def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
 
 
 def test_an_empty_slot_attends_to_nothing():
-    model = DSlate(tiny_spatial()).eval()
+    model = build_model(tiny_spatial()).eval()
     images = torch.zeros(1, 1, 16, 16, 3, dtype=torch.uint8)
     images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)  # one object, two object slots
     model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
@@ -196,12 +197,12 @@ def test_object_mass_is_measured_on_the_training_frames(tmp_path):
 
 def test_spatial_model_losses_and_the_entity_layout():
     torch.manual_seed(0)
-    model = DSlate(tiny_spatial())
+    model = build_model(tiny_spatial())
     images = torch.zeros(2, 3, 16, 16, 3, dtype=torch.uint8)
     images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)
     images[:, :, 9:13, 8:12] = torch.tensor([30, 200, 30], dtype=torch.uint8)
     model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
-    losses = model.losses(images, torch.zeros(2, 2, 6), step=0, identity_weight=1.0)
+    losses = model.losses(images, torch.zeros(2, 2, 6), step=0, weights=LossWeights(identity=1.0))
     assert {"recon", "consistency", "track", "identity", "total"} <= set(losses)
     assert all(torch.isfinite(v) for v in losses.values())
     losses["total"].backward()

@@ -1,5 +1,6 @@
 """dSLATE training runs on a tiny generated dataset: checkpoints, resume, API, CLI, bad checkpoints."""
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -9,17 +10,17 @@ import torch
 from ha_msgs_py.entities import Entities
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, PerceptionInputError, default_checkpoint
-from ha_perception.config import ModelConfig
-from ha_perception.dynamics import DynamicsConfig
-from ha_perception.mixture import MixtureDecoderConfig
-from ha_perception.slot_attention import SlotAttentionConfig
+from ha_perception.config import ModelConfig, named_config
 from ha_perception.train import train
 from ha_perception.trainer import Trainer
 
-TINY = ModelConfig(image_size=16, encoder="conv", token_dim=16, dropout=0.0, conv_hidden=8, conv_layers=1,
-                   slots=SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16),
-                   decoder=MixtureDecoderConfig(hidden=16, layers=1),
-                   dynamics=DynamicsConfig(layers=1, heads=2, hidden=16))
+_CPU = named_config("cpu", "block-rearrange")[0]
+#: the cpu preset (spatial slots, the shipped kind) on a tiny size
+TINY = dataclasses.replace(
+    _CPU, image_size=16, conv_hidden=8, token_dim=16,
+    slots=dataclasses.replace(_CPU.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16),
+    decoder=dataclasses.replace(_CPU.decoder, hidden=8, layers=1),
+    dynamics=dataclasses.replace(_CPU.dynamics, layers=1, heads=2, hidden=16))
 OPTS = {"batch_size": 2, "eval_interval": 2, "eval_episodes": 4, "threads": 1, "warmup_steps": 2}
 
 
@@ -49,7 +50,7 @@ def run_dir(dataset, tmp_path_factory):
 
 def test_run_dir_contents(run_dir):
     meta = json.loads((run_dir / "config.json").read_text())
-    assert meta["format"] == ckpt.FORMAT and meta["model"]["slots"]["slot_dim"] == 16
+    assert meta["format"] == ckpt.FORMAT and meta["model"]["slots"]["slot_dim"] == 12
     rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
     assert [int(r["step"]) for r in rows] == [0, 2, 4]
     assert all(0.0 <= float(r["fg_ari"]) <= 1.0 and 0.0 <= float(r["fg_ari_tok"]) <= 1.0 for r in rows)
@@ -65,14 +66,14 @@ def test_api_encode_images_and_videos(run_dir):
     images = np.random.default_rng(0).integers(0, 256, (2, 40, 40, 3), dtype=np.uint8)  # resized to 16
     ent = p.encode(images)
     assert isinstance(ent, Entities)
-    assert ent.z.shape == (2, 3, 8) and ent.s.shape == (2, 3, 8) and ent.attn.shape == (2, 3, 16)
+    assert ent.z.shape == (2, 3, 8) and ent.s.shape == (2, 3, 4) and ent.attn.shape == (2, 3, 256)
     np.testing.assert_allclose(ent.attn.sum(1), 1.0, atol=1e-5)
     again = p.encode(images)
     np.testing.assert_array_equal(again.z, ent.z)  # seeded initial slots: reproducible
     assert p.encode(images, num_slots=6, iterations=1).z.shape == (2, 6, 8)
     videos = np.repeat(images[:, None], 3, axis=1)
     ent_v = p.encode(videos, np.zeros((2, 2, 6), np.float32))
-    assert ent_v.z.shape == (2, 3, 3, 8) and ent_v.attn.shape == (2, 3, 3, 16)
+    assert ent_v.z.shape == (2, 3, 3, 8) and ent_v.attn.shape == (2, 3, 3, 256)
     with pytest.raises(PerceptionInputError):
         p.encode(images.astype(np.float32))
     with pytest.raises(PerceptionInputError):
@@ -164,7 +165,7 @@ def test_corrupt_checkpoints_raise_clear_errors(run_dir, tmp_path):
 def test_mismatched_config_raises_clear_error(run_dir, tmp_path):
     other = _copy_run(run_dir, tmp_path / "mismatch")
     meta = json.loads((other / "config.json").read_text())
-    meta["model"]["slots"]["slot_dim"] = 32
+    meta["model"]["slots"]["slot_dim"] = 20  # z_dim + 4: a valid config, other weights
     meta["model"]["slots"]["z_dim"] = 16
     (other / "config.json").write_text(json.dumps(meta))
     with pytest.raises(ckpt.CheckpointError, match="does not match"):
@@ -212,18 +213,9 @@ def test_recorded_train_command_keeps_zero_values():
 def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path):
     """The cpu preset (spatial slots) end to end on a tiny size: the median background is saved
     with the weights, the track and identity terms are logged, and a rerun resumes."""
-    import dataclasses
-
-    from ha_perception.config import named_config
-
-    cfg, _ = named_config("cpu", "block-rearrange")
-    tiny = dataclasses.replace(cfg, image_size=16, conv_hidden=8, token_dim=16,
-                               slots=dataclasses.replace(cfg.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16),
-                               decoder=dataclasses.replace(cfg.decoder, hidden=8, layers=1),
-                               dynamics=dataclasses.replace(cfg.dynamics, layers=1, heads=2, hidden=16))
     out = tmp_path / "spatial"
     run = lambda steps: train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps}, val=str(dataset),  # noqa: E731
-                              gen=str(dataset), progress=False, model_config=tiny)
+                              gen=str(dataset), progress=False, model_config=TINY)
     run(2)
     model, _ = ckpt.load_model(out)
     from ha_perception.videos import load_videos

@@ -82,14 +82,14 @@ def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(smal
     from test_perception_train import OPTS, TINY
 
     from ha_perception import checkpoint as ckpt
-    from ha_perception.model import DSlate
+    from ha_perception.spatial_filter import SpatialSlots
     from ha_perception.train import train
 
     run = lambda steps: train(small, tmp_path / "run", "cpu", "block-rearrange", {**OPTS, "steps": steps},  # noqa: E731
                               val=str(small), gen=str(small), progress=False, model_config=TINY)
     run(2)
     good = torch.load(tmp_path / "run" / ckpt.TRAINING_STATE, weights_only=True)
-    real = DSlate.losses
+    real = SpatialSlots.losses
 
     def poisoned(self, *a, **kw):
         out = real(self, *a, **kw)
@@ -97,7 +97,7 @@ def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(smal
         out["total"] = out["total"] + out["recon"]
         return out
 
-    monkeypatch.setattr(DSlate, "losses", poisoned)
+    monkeypatch.setattr(SpatialSlots, "losses", poisoned)
     with pytest.raises(HAError, match=r"step 2: non-finite loss recon, total"):
         run(4)
     kept = torch.load(tmp_path / "run" / ckpt.TRAINING_STATE, weights_only=True)
@@ -115,12 +115,12 @@ def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(smal
 def test_an_incomplete_or_mistyped_model_config_is_refused_by_name(tmp_path, edit, message):
     from ha_perception import checkpoint as ckpt
     from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
     cfg, _ = named_config("cpu", "block-rearrange")
     run = tmp_path / "ckpt"
     run.mkdir()
-    torch.save(DSlate(cfg).state_dict(), run / ckpt.WEIGHTS)
+    torch.save(build_model(cfg).state_dict(), run / ckpt.WEIGHTS)
     model = config_to_dict(cfg)
     edit(model)
     (run / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT, "model": model}))
@@ -136,13 +136,13 @@ def test_an_incomplete_or_mistyped_model_config_is_refused_by_name(tmp_path, edi
 
 
 def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
-    from test_perception_train import TINY
+    from test_perception_model import tiny
 
     from ha_perception import checkpoint as ckpt
     from ha_perception.config import ADDED_FIELDS, config_to_dict
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
-    old = config_to_dict(TINY)  # a model of the kind format-1 files describe
+    old = config_to_dict(tiny("slate"))  # format-1 files describe models without spatial slots
     for name in ADDED_FIELDS[1]["ModelConfig"]:
         old.pop(name)
     run = tmp_path / "v1"
@@ -152,7 +152,7 @@ def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
 
     legacy = model_config_from_dict(old, 1)
     assert legacy.conv_kernel == 5 and not legacy.spatial.enabled
-    torch.save(DSlate(legacy).state_dict(), run / ckpt.WEIGHTS)
+    torch.save(build_model(legacy).state_dict(), run / ckpt.WEIGHTS)
     assert ckpt.load_model(run)[0].cfg == legacy
     (run / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT, "model": old}))  # format 2: refused
     with pytest.raises(ckpt.CheckpointError, match="missing"):

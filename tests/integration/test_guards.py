@@ -116,10 +116,10 @@ def test_weights_with_missing_or_unexpected_tensors_are_refused(tmp_path, change
 
     from ha_perception import checkpoint as ckpt
     from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import DSlate
+    from ha_perception.model import build_model
 
     cfg, _ = named_config("cpu")
-    state = DSlate(cfg).state_dict()
+    state = build_model(cfg).state_dict()
     if change == "missing":
         state.pop(next(iter(state)))
     else:

@@ -21,7 +21,7 @@ from ha_msgs_py.errors import HAError
 
 from .checkpoint import CheckpointError, load_model, weights_fingerprint
 from .device import resolve_device
-from .model import DSlate
+from .slot_filter import SlotFilter
 
 __all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint", "CHECKPOINT_ROOT"]
 
@@ -40,7 +40,8 @@ def default_checkpoint(env_name: str) -> Path:
 class Perception:
     """A trained dSLATE model behind a numpy interface."""
 
-    def __init__(self, model: DSlate, meta: dict | None = None, fingerprint: str = "", device: str = "cpu") -> None:
+    def __init__(self, model: SlotFilter, meta: dict | None = None, fingerprint: str = "",
+                 device: str = "cpu") -> None:
         self.device = resolve_device(device)
         self.model = model.eval().to(self.device)
         self.meta = dict(meta or {})

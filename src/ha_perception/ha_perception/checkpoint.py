@@ -95,8 +95,11 @@ def weights_fingerprint(path: str | os.PathLike) -> str:
 
 
 def load_model(path: str | os.PathLike):
-    """(DSlate in eval mode, config dict) from a checkpoint directory or weights file."""
-    from .model import DSlate
+    """(the model in eval mode, config dict) from a checkpoint directory or weights file.
+
+    The model is the one its config describes (:func:`ha_perception.model.build_model`).
+    """
+    from .model import build_model
 
     weights = resolve_weights(path)
     meta = read_config(weights.parent)
@@ -106,7 +109,7 @@ def load_model(path: str | os.PathLike):
         raise CheckpointError(f"{weights.parent / CONFIG}: {exc}") from None
     payload = load_payload(weights)
     state = payload.get("model", payload)
-    model = DSlate(cfg)
+    model = build_model(cfg)
     try:
         model.load_state_dict(state, strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:

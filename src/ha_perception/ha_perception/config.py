@@ -6,9 +6,14 @@ Two presets:
   embeddings, a 4-layer 4-head autoregressive transformer decoder of width 192), 5 slots of
   width 192 split 96/96 into (z, s), 3 iterations, a 4-layer transformer dynamics of width 96,
   batch 32, 30k warmup steps, 64x64 images and peak lr 2e-4 (96x96 and 3e-4 for block-stack).
-* ``cpu``: the same filter (slot attention with learned Gaussian slots, the z/s split, the
-  transformer dynamics with z copied) sized to train on a 2-core CPU within an hour, with the
-  spatial-broadcast mixture decoder of :mod:`ha_perception.mixture` (see its docstring for why).
+  The model is :class:`ha_perception.slate.Slate`.
+* ``cpu``: the same filter (slot attention, the z/s split, the transformer dynamics with z
+  copied) with spatial slots seeded at foreground blobs (a conv encoder of the frame and its
+  difference from the background, s the slot's position, the slot-relative decoder), sized to
+  train on a 2-core CPU within an hour; the shipped checkpoints. The model is
+  :class:`ha_perception.spatial_filter.SpatialSlots`.
+
+:func:`ha_perception.model.build_model` builds the model a config describes.
 """
 from __future__ import annotations
 
@@ -22,7 +27,6 @@ from ha_msgs_py.errors import HAError
 from .decoder import TransformerDecoderConfig
 from .dvae import DVAEConfig
 from .dynamics import DynamicsConfig
-from .mixture import MixtureDecoderConfig
 from .relative_decoder import RelativeDecoderConfig
 from .slot_attention import SlotAttentionConfig
 from .spatial import STATE_DIM, SpatialConfig
@@ -44,7 +48,7 @@ class ModelConfig:
 
     image_size: int = 64  #: model input side; inputs of other sizes are resized to it
     patch: int = PATCH  #: pixels per token side; G = image_size / patch (4 for the dVAE)
-    encoder: str = "dvae"  #: "dvae" (SLATE token embeddings) or "conv" (a small CNN)
+    encoder: str = "dvae"  #: "dvae" (SLATE's token embeddings) or "conv" (spatial slots' CNN)
     token_dim: int = 192  #: width of the slot-attention inputs (and of SLATE's decoder)
     dropout: float = 0.1  #: after the token embedding (Table 5)
     conv_hidden: int = 64  #: "conv" encoder: channels
@@ -52,7 +56,7 @@ class ModelConfig:
     conv_kernel: int = 5  #: "conv" encoder: kernel side of its convolutions
     dvae: DVAEConfig = field(default_factory=DVAEConfig)
     slots: SlotAttentionConfig = field(default_factory=SlotAttentionConfig)
-    decoder: TransformerDecoderConfig | MixtureDecoderConfig | RelativeDecoderConfig = field(
+    decoder: TransformerDecoderConfig | RelativeDecoderConfig = field(
         default_factory=TransformerDecoderConfig)
     spatial: SpatialConfig = field(default_factory=SpatialConfig)  #: spatial slots seeded at foreground blobs
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
@@ -66,9 +70,8 @@ class ModelConfig:
             raise ConfigError(f"the dVAE tokenises {PATCH}x{PATCH} patches; got patch={self.patch}")
         if self.encoder not in ("dvae", "conv"):
             raise ConfigError(f"encoder must be 'dvae' or 'conv', got {self.encoder!r}")
-        needs_tokens = self.decoder.kind == "transformer" or getattr(self.decoder, "target", "") == "tokens"
-        if needs_tokens and self.encoder != "dvae":
-            raise ConfigError("a token-level decoder needs the dVAE encoder")
+        if self.decoder.kind == "transformer" and self.encoder != "dvae":
+            raise ConfigError("SLATE's transformer decoder needs the dVAE encoder")
         if self.spatial.enabled != (self.decoder.kind == "relative"):
             raise ConfigError("spatial slots and the relative decoder go together")
         if self.spatial.enabled and (self.encoder != "conv" or self.slots.s_dim != STATE_DIM):
@@ -221,10 +224,11 @@ def model_config_from_dict(data: dict[str, Any], version: int = 3) -> ModelConfi
         raise ConfigError(f"ModelConfig: missing section(s) {missing}")
     decoder = data.pop("decoder")
     kind = decoder.get("kind") if isinstance(decoder, dict) else None
-    decoder_cls = {"transformer": TransformerDecoderConfig, "mixture": MixtureDecoderConfig,
+    decoder_cls = {"transformer": TransformerDecoderConfig,
                    "relative": RelativeDecoderConfig}.get(kind)
     if decoder_cls is None:
-        raise ConfigError(f"unknown decoder kind {kind!r}")
+        raise ConfigError(f"unknown decoder kind {kind!r}; choose 'transformer' (SLATE) or "
+                          f"'relative' (spatial slots)")
     parts = {"decoder": _build(decoder_cls, decoder, version)}
     for name, cls in sections.items():
         if cls is not None:

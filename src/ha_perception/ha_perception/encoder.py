@@ -1,4 +1,5 @@
-"""dSLATE's image side before slot attention: images to the model's size, and the small CNN encoder."""
+"""dSLATE's image side before slot attention: images to the model's size, and the small CNN
+encoder of spatial slots."""
 from __future__ import annotations
 
 import torch
@@ -6,7 +7,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from .config import ModelConfig
-from .mixture import SoftPosition
 
 __all__ = ["ConvEncoder", "prepare_images"]
 
@@ -30,11 +30,10 @@ def prepare_images(images: torch.Tensor, size: int) -> torch.Tensor:
 class ConvEncoder(nn.Module):
     """Convs of side ``conv_kernel``: one at full resolution, one stride-2 conv per halving down to
     the token grid, then ``conv_layers`` more on the grid (the slot-attention autoencoder's CNN,
-    made small). With ``position`` a soft position embedding is added to the features; spatial
-    slots go without it, so that no feature tells where it is (the slot vector stays
-    position-invariant)."""
+    made small). No position embedding is added, so that no feature tells where it is (the slot
+    vector of spatial slots stays position-invariant)."""
 
-    def __init__(self, cfg: ModelConfig, channels: int = 3, position: bool = True) -> None:
+    def __init__(self, cfg: ModelConfig, channels: int = 3) -> None:
         super().__init__()
         h, kern = cfg.conv_hidden, cfg.conv_kernel
         pad = kern // 2
@@ -45,9 +44,7 @@ class ConvEncoder(nn.Module):
             layers += [nn.Conv2d(h, h, kern, padding=pad), nn.ReLU()]
         layers.append(nn.Conv2d(h, cfg.token_dim, 1))
         self.net = nn.Sequential(*layers)
-        self.pos = SoftPosition(cfg.grid, cfg.token_dim) if position else None
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images [M, C, S, S] -> features [M, N, E]."""
-        out = self.net(images).flatten(2).transpose(1, 2)
-        return out if self.pos is None else out + self.pos()
+        return self.net(images).flatten(2).transpose(1, 2)

@@ -9,14 +9,14 @@ import numpy as np
 import torch
 
 from .metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
-from .model import DSlate
+from .slot_filter import SlotFilter
 from .videos import VideoSet
 
 __all__ = ["evaluate", "run_filter", "align_on_tasks"]
 
 
 @torch.no_grad()
-def run_filter(model: DSlate, images: np.ndarray, actions: np.ndarray | None, num_slots: int,
+def run_filter(model: SlotFilter, images: np.ndarray, actions: np.ndarray | None, num_slots: int,
                iterations: int, seed: int = 0, batch: int = 32) -> dict[str, np.ndarray]:
     """Eq. 1 over videos images [E, T, H, W, 3] (actions [E, T-1, 6]) -> slots, attn as numpy.
 
@@ -45,8 +45,8 @@ def _token_coverage(segmentation: np.ndarray, num_objects: int, grid: int) -> np
     return token_masks(segmentation, num_objects, token)
 
 
-def evaluate(model: DSlate, videos: VideoSet, num_slots: int | None = None, iterations: int | None = None,
-             seed: int = 0) -> dict[str, float]:
+def evaluate(model: SlotFilter, videos: VideoSet, num_slots: int | None = None,
+             iterations: int | None = None, seed: int = 0) -> dict[str, float]:
     """FG-ARI of the slot masks, isolate accuracy (attn and s states) and align accuracy.
 
     ``fg_ari`` is the standard score: attn upsampled bilinearly to the camera's pixels against
@@ -114,8 +114,8 @@ def _align(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int, scored:
     return align_accuracy(z[:, 0], z[:, 1], ca, cb, scored)
 
 
-def align_on_tasks(model: DSlate, env_name: str, num_objects: int, tasks: int = 100, seed: int = 0,
-                   iterations: int | None = None) -> dict[str, float]:
+def align_on_tasks(model: SlotFilter, env_name: str, num_objects: int, tasks: int = 100,
+                   seed: int = 0, iterations: int | None = None) -> dict[str, float]:
     """Alg. 2's align on evaluation tasks: the current and the goal image of ``tasks`` env resets.
 
     In every task each object stands somewhere else in the goal image (block-rearrange puts the

@@ -13,9 +13,11 @@ from ha_msgs_py.errors import OperationError, UsageError
 from . import checkpoint as ckpt
 from .config import ModelConfig, config_to_dict
 from .device import autocast_dtype, resolve_device, to_cpu
+from .encoder import prepare_images
 from .evaluate import evaluate
-from .model import DSlate
+from .model import build_model
 from .runlog import RunLog
+from .spatial_filter import SpatialSlots
 from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
 
@@ -39,7 +41,6 @@ def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
 
 def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
     """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in view)."""
-    from .model import prepare_images
     from .spatial import estimate_background, measure_object_mass
 
     if not cfg.spatial.enabled or cfg.spatial.object_mass > 0:
@@ -61,13 +62,16 @@ class Trainer:
         self.device = resolve_device(tc.device) if device is None else device
         self.autocast = autocast_dtype(tc.precision, self.device)
         torch.manual_seed(tc.seed)  # the same initial weights on every rank
-        self.model = DSlate(model_cfg).to(self.device)  # initialised on the CPU, so on any device the same
+        # initialised on the CPU, so on any device the same
+        self.model = build_model(model_cfg).to(self.device)
         acts = train_set.arrays["actions"].reshape(-1, train_set.arrays["actions"].shape[-1])
         self.model.dynamics.set_action_stats(torch.from_numpy(acts.mean(0)).to(self.device),
                                              torch.from_numpy(acts.std(0)).to(self.device))
-        if self.model.spatial:  # the empty scene: the median of frames spread over the training set
+        if isinstance(self.model, SpatialSlots):
+            # the empty scene: the median of frames spread over the training set
             self.model.set_background(background_frames(train_set, tc.seed))
         self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
+        self.loss_weights = tc.loss_weights  # built once, passed whole to every step
         self.step, self.elapsed = 0, 0.0
         if tc.init and not (self.out / ckpt.TRAINING_STATE).exists():
             self._init_from(tc.init, model_cfg)
@@ -97,7 +101,8 @@ class Trainer:
         model, _ = ckpt.load_model(path)
         if config_to_dict(set_object_mass(model.cfg, 0.0)) != config_to_dict(set_object_mass(model_cfg, 0.0)):
             raise ckpt.CheckpointError(f"--init {path} holds a model with a different configuration")
-        background = self.model.background.clone() if self.model.spatial else None
+        spatial = isinstance(self.model, SpatialSlots)
+        background = self.model.background.clone() if spatial else None
         self.model.load_state_dict(model.state_dict())
         if background is not None:
             self.model.background.copy_(background)
@@ -162,9 +167,8 @@ class Trainer:
         self._set_lr()
         images, actions = (self._to_device(batch[k]) for k in ("images", "actions"))
         with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
-            losses = self.net(images, actions, self.step, tc.pred_weight, tc.consistency_weight,
-                              self.step < tc.independent_steps, tc.identity_weight, tc.identity_temperature,
-                              tc.track_weight)
+            losses = self.net(images, actions, self.step, weights=self.loss_weights,
+                              independent=self.step < tc.independent_steps)
         bad = [k for k, v in losses.items() if not torch.isfinite(v.detach()).all()]
         if bad:
             raise OperationError(f"step {self.step}: non-finite loss {', '.join(bad)}; training stopped, the "
