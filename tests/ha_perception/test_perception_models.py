@@ -1,0 +1,146 @@
+"""dSLATE's two models behind one factory: the shipped checkpoint gives the entities it gave
+before SLATE and spatial slots became two classes, and both models train through the trainer.
+
+The expected numbers were recorded with the single-class model (the commit before the split) on
+the scene below: three squares over the checkpoint's own background, the first moving down.
+"""
+import numpy as np
+import pytest
+import torch
+from test_perception_model import tiny
+
+from ha_perception.api import Perception, default_checkpoint
+from ha_perception.config import ConfigError, config_to_dict, model_config_from_dict
+from ha_perception.slate import Slate
+from ha_perception.spatial_filter import SpatialSlots
+from ha_perception.train_config import LossWeights, TrainConfig
+from ha_perception.trainer import Trainer
+from ha_perception.videos import VideoSet
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+#: (RGB, top row, left column) of the 8x8-pixel squares on the 64x64 frames
+SQUARES = [((200, 40, 40), 10, 12), ((40, 180, 60), 36, 20), ((50, 70, 210), 24, 44)]
+ACTIONS = np.array([[[0.1, -0.2, 0.3, 0.0, 0.5, -0.1], [0.2, 0.1, -0.3, 0.4, 0.0, 0.2]]],
+                   np.float32)
+
+#: recorded per call: sum of z, sum of |z|, the position p = s[:2] of every slot, the argmax
+#: token of every slot's attention and its mean token index under the attention (to 1e-3)
+EXPECTED = {
+    "images": (94.93420116603374, 1610.095939859748,
+               [0.249181, 0.187645, 0.249585, 0.250309, 0.74955, 0.438008, 0.374347, 0.625534, 0.5,
+                0.5, 0.249181, 0.250145, 0.249585, 0.312809, 0.749551, 0.438008, 0.374347,
+                0.625534, 0.5, 0.5, 0.249181, 0.312645, 0.249585, 0.375309, 0.74955, 0.438008,
+                0.374347, 0.625534, 0.5, 0.5],
+               [168, 264, 440, 620, 0, 232, 328, 440, 620, 0, 296, 392, 440, 620, 0],
+               [184.078, 247.229, 454.35, 635.406, 515.213, 248.078, 311.229, 454.349, 635.406,
+                514.184, 312.077, 375.229, 454.35, 635.406, 513.155]),
+    "video": (98.56528125703335, 1619.5584267824888,
+              [0.249181, 0.187645, 0.249585, 0.250309, 0.74955, 0.438008, 0.374347, 0.625534, 0.5,
+               0.5, 0.244701, 0.170583, 0.249293, 0.281913, 0.749551, 0.438008, 0.374347,
+               0.625534, 0.5, 0.5, 0.250484, 0.172857, 0.249292, 0.344399, 0.749551, 0.438008,
+               0.374347, 0.625534, 0.5, 0.5],
+              [168, 264, 440, 620, 0, 201, 264, 440, 620, 0, 168, 328, 440, 620, 0],
+              [184.078, 247.229, 454.35, 635.406, 515.213, 190.098, 279.647, 454.349, 635.407,
+               514.274, 168.278, 343.597, 454.348, 635.405, 518.758]),
+}
+#: the training losses of the shipped weights on the scene (eval mode), per LossWeights
+EXPECTED_LOSSES = [
+    (LossWeights(), False, {"recon": 0.6267678141593933, "consistency": 1.9425166845321655,
+                            "track": 0.02301044762134552, "total": 2.592294931411743}),
+    (LossWeights(consistency=2.0, identity=1.0, identity_temperature=1.0, track=0.5), False,
+     {"recon": 0.6267678141593933, "consistency": 1.9425166845321655,
+      "track": 0.02301044762134552, "identity": 0.3815707564353943, "total": 4.904877185821533}),
+    (LossWeights(), True, {"recon": 0.5365786552429199, "total": 0.5365786552429199}),
+]
+
+
+@pytest.fixture(scope="module")
+def shipped():
+    """The shipped block-rearrange checkpoint and a 3-frame video [1, 3, 64, 64, 3] over its
+    background."""
+    p = Perception.from_checkpoint(default_checkpoint("block-rearrange"))
+    bg = (p.model.background.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)
+    video = np.repeat(bg.repeat(2, 0).repeat(2, 1)[None, None], 3, 1).copy()
+    for t in range(3):
+        for i, (rgb, r, c) in enumerate(SQUARES):
+            dr = 4 * t if i == 0 else 0
+            video[0, t, r + dr:r + dr + 8, c:c + 8] = rgb
+    return p, video
+
+
+def test_the_shipped_checkpoint_is_spatial_slots(shipped):
+    assert type(shipped[0].model) is SpatialSlots
+
+
+def test_a_config_of_the_removed_mixture_decoder_is_refused_by_name():
+    data = config_to_dict(tiny("slate"))
+    data["decoder"] = {"hidden": 16, "layers": 1, "kind": "mixture"}
+    with pytest.raises(ConfigError, match=r"unknown decoder kind 'mixture'; choose 'transformer'"):
+        model_config_from_dict(data)
+
+
+@pytest.mark.parametrize("kind", ["images", "video"])
+def test_the_shipped_checkpoint_gives_the_recorded_entities(shipped, kind):
+    p, video = shipped
+    ent = p.encode(video[0]) if kind == "images" else p.encode(video, ACTIONS)
+    z_sum, z_abs, positions, argmax, centres = EXPECTED[kind]
+    z = ent.z.astype(np.float64)
+    assert z.sum() == pytest.approx(z_sum, rel=1e-5)
+    assert np.abs(z).sum() == pytest.approx(z_abs, rel=1e-6)
+    np.testing.assert_allclose(ent.s.reshape(-1, 4)[:, :2].reshape(-1), positions, atol=2e-6)
+    np.testing.assert_allclose(ent.s[..., :2] + ent.s[..., 2:], 1.0, atol=1e-6)  # s = (p, 1 - p)
+    attn = ent.attn.reshape(-1, ent.attn.shape[-1]).astype(np.float64)
+    assert attn.argmax(-1).tolist() == argmax
+    mean_token = (attn * np.arange(attn.shape[-1])).sum(-1) / attn.sum(-1)
+    np.testing.assert_allclose(mean_token, centres, atol=1.5e-3)
+
+
+def test_the_shipped_checkpoint_finds_the_squares(shipped):
+    """Every square's centre is within a token (of 32) of an object slot on every frame."""
+    p, video = shipped
+    ent = p.encode(video[0])
+    for t in range(3):
+        for i, (_, r, c) in enumerate(SQUARES):
+            centre = np.array([c + 4, r + 4 + (4 * t if i == 0 else 0)]) / 64
+            assert np.abs(ent.s[t, :-1, :2] - centre).max(-1).min() < 2 / 32, (t, i)
+
+
+@pytest.mark.parametrize("weights, independent, expected", EXPECTED_LOSSES)
+def test_the_shipped_checkpoint_gives_the_recorded_losses(shipped, weights, independent, expected):
+    p, video = shipped
+    with torch.no_grad():
+        losses = p.model.losses(torch.from_numpy(video), torch.from_numpy(ACTIONS), 0,
+                                weights=weights, independent=independent)
+    assert {k: float(v) for k, v in losses.items()} == pytest.approx(expected, rel=1e-5)
+
+
+def _videos() -> VideoSet:
+    """Four 3-frame videos of two squares on a grey background (one moves), with actions."""
+    rng = np.random.default_rng(0)
+    images = np.full((4, 3, 16, 16, 3), 40, np.uint8)
+    for e in range(4):
+        for t in range(3):
+            images[e, t, 2:6, 2 + 2 * t:6 + 2 * t] = (200, 30, 30)
+            images[e, t, 9:13, 8:12] = (30, 200, 30)
+    actions = rng.normal(size=(4, 2, 6)).astype(np.float32)
+    return VideoSet({"images": images, "actions": actions}, 2, "made up")
+
+
+@pytest.mark.parametrize("kind, model_cls, terms", [
+    ("slate", Slate, {"recon", "dvae_mse", "consistency", "pred", "identity"}),
+    ("spatial", SpatialSlots, {"recon", "consistency", "track", "identity"})])
+def test_both_models_train_a_step_through_the_trainer(tmp_path, kind, model_cls, terms):
+    """The trainer builds the model the config names and passes its loss weights whole."""
+    tc = TrainConfig(batch_size=2, steps=1, warmup_steps=1, device="cpu", pred_weight=0.5,
+                     consistency_weight=2.0, identity_weight=0.25, identity_temperature=1.0,
+                     track_weight=3.0)
+    trainer = Trainer(tiny(kind), tc, _videos(), {}, tmp_path, progress=False)
+    assert type(trainer.model) is model_cls
+    before = [p.detach().clone() for p in trainer.model.parameters()]
+    losses = trainer._train_step()
+    assert set(losses) == terms | {"total"} and trainer.step == 1
+    weights = {"recon": 1.0, "dvae_mse": 1.0, "consistency": 2.0, "pred": 0.5, "identity": 0.25,
+               "track": 3.0}
+    assert losses["total"] == pytest.approx(sum(weights[k] * losses[k] for k in terms), rel=1e-5)
+    assert any(not torch.equal(a, b) for a, b in zip(before, trainer.model.parameters()))
