@@ -50,7 +50,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
     from ha_planner.graph import load_graph
 
     graph = load_graph(graph_dir)
-    env = graph.meta["env"]
+    env = graph.meta.env
     pairs = scenes(env, objects, 20)
     rows = []
     for preset in ("paper", "extended"):

@@ -21,7 +21,8 @@ import time
 from pathlib import Path
 
 from ha_lab.eval.synthetic import GridWorld
-from ha_planner.build import GraphConfig, build_graph_from_arrays
+from ha_planner.build import build_graph_from_arrays
+from ha_planner.graph_meta import GraphConfig
 
 CASES = {"attn-exact": ("attn", 0.0), "attn-noisy": ("attn", 0.05), "s-noisy": ("s", 0.02)}
 
@@ -35,8 +36,8 @@ def time_build(transitions: int, clusters: int, case: str) -> dict:
                                 moved=moved, slot_is_object=True)
     seconds = time.perf_counter() - t0
     return {"case": case, "transitions": episodes * 4, "clusters": clusters, "seconds": round(seconds, 2),
-            "nodes": g.num_nodes, "edges": g.num_edges, "kmeans_iterations": g.meta["kmeans_iterations"],
-            "isolate_accuracy": g.meta["isolate_accuracy"]}
+            "nodes": g.num_nodes, "edges": g.num_edges, "kmeans_iterations": g.meta.kmeans_iterations,
+            "isolate_accuracy": g.meta.isolate_accuracy}
 
 
 def main() -> int:

@@ -51,8 +51,9 @@ def _graph(arg: str, out: Path) -> str:
 
     if arg or default_graph_dir("block-rearrange", "dslate").is_dir():
         return arg or str(default_graph_dir("block-rearrange", "dslate"))
-    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_planner.build import build_graph_from_arrays
     from ha_planner.graph import save_graph
+    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.envs import oracle_state
     from ha_sim_bridge.oracle import dataset_entities

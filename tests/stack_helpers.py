@@ -13,8 +13,9 @@ from pathlib import Path
 @lru_cache(maxsize=None)
 def oracle_graph(episodes: int = 250) -> Path:
     """The graph directory (shared by the test modules of one run; removed at exit)."""
-    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_planner.build import build_graph_from_arrays
     from ha_planner.graph import save_graph
+    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
 
@@ -32,7 +33,8 @@ def oracle_graph(episodes: int = 250) -> Path:
 def synthetic_grid_graph():
     """Alg. 1 on 300 random-move videos of 4 objects in the synthetic 4x4 grid (built once per process)."""
     from ha_lab.eval.synthetic import GridWorld
-    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_planner.build import build_graph_from_arrays
+    from ha_planner.graph_meta import GraphConfig
 
     ent, actions, moved = GridWorld().videos(300, 4, seed=2)
     return build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True)

@@ -212,8 +212,9 @@ def assets(tmp_path_factory):
     from ha_perception.mixture import MixtureDecoderConfig
     from ha_perception.model import DSlate
     from ha_perception.slot_attention import SlotAttentionConfig
-    from ha_planner.build import GraphConfig, build_graph, build_graph_from_arrays
+    from ha_planner.build import build_graph, build_graph_from_arrays
     from ha_planner.graph import save_graph
+    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
 

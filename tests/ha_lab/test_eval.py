@@ -219,7 +219,7 @@ def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value
                  "--episodes", "2", "--seeds", "1", "--workers", "1", "--sweep", "clusters", "--values", "4", "16",
                  "--data", str(tmp_path / "data"), "--out", str(out)]) == 0
     assert calls == [None]
-    assert [load_graph(out / "graphs" / f"clusters-{v}").meta["num_clusters"] for v in (4, 16)] == [4, 16]
+    assert [load_graph(out / "graphs" / f"clusters-{v}").meta.num_clusters for v in (4, 16)] == [4, 16]
     rows = read_results(out / "results.json")
     assert sorted((r["sweep"], r["value"]) for r in rows) == [("clusters", 4), ("clusters", 16)]
     capsys.readouterr()

@@ -5,7 +5,7 @@ import os
 import pytest
 
 from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
-from ha_planner.build import GraphConfig
+from ha_planner.graph_meta import GraphConfig
 
 
 def test_an_atomic_write_replaces_the_whole_file_and_leaves_no_temporary(tmp_path):

@@ -4,8 +4,9 @@ import pytest
 
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
-from ha_planner.build import GraphConfig, build_graph_from_arrays
+from ha_planner.build import build_graph_from_arrays
 from ha_planner.control import ControlConfig, HAPolicy, align
+from ha_planner.graph_meta import GraphConfig
 
 from stack_helpers import synthetic_grid_graph
 

@@ -11,8 +11,8 @@ import pytest
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
-from ha_planner.build import GraphConfig
 from ha_planner.control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy, align
+from ha_planner.graph_meta import GraphConfig
 
 from stack_helpers import synthetic_grid_graph
 
@@ -63,12 +63,8 @@ def test_presets_set_exactly_their_choices():
 
 # ---- what a policy reads from its graph ------------------------------------------------------
 def _with_config(graph, **build):
-    meta = dict(graph.meta)
-    if build:
-        meta["config"] = dict(meta.get("config", {})) | build
-    else:
-        meta.pop("config", None)
-    return dataclasses.replace(graph, meta=meta)
+    config = dataclasses.replace(graph.meta.build, **build) if build else None
+    return dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, config=config))
 
 
 def test_reach_and_background_come_from_the_graphs_build_config(graph):

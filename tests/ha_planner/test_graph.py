@@ -113,7 +113,7 @@ def test_grid_graph_has_every_cell_pair_and_isolates_exactly():
     w = GridWorld()
     ent, actions, moved = w.videos(300, 4, seed=1)
     g = build_graph_from_arrays(ent, actions, GraphConfig(), moved=moved, slot_is_object=True)
-    assert g.num_nodes == 16 and g.meta["isolate_accuracy"] == 1.0
+    assert g.num_nodes == 16 and g.meta.isolate_accuracy == 1.0
     assert g.num_edges == 16 * 15 and not g.precondition.any()
     # an edge's pick point lies on its source cell, its place point on its destination cell
     cell = {int(n): int(np.argmax(g.centroids[n] @ w.masks.T)) for n in range(16)}
@@ -142,7 +142,7 @@ def test_save_load_round_trip(tmp_path):
     h = load_graph(tmp_path / "g")
     for name, arr in g.arrays().items():
         assert np.array_equal(arr, getattr(h, name)), name
-    assert h.meta == json.loads(json.dumps(g.meta))
+    assert h.meta == g.meta and h.meta.env == "synthetic"
     assert h.has_edge(g.edge_src[:3], g.edge_dst[:3]).all()
 
 
@@ -205,7 +205,7 @@ def test_build_binds_with_table6_bind_metric_not_the_cluster_metric(monkeypatch)
     monkeypatch.setattr(build_module, "bind", lambda s, c, m: calls.append(m) or real_bind(s, c, m))
     ent, actions, moved = GridWorld().videos(60, 3, noise=0.2, seed=4)
     g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16), moved=moved, slot_is_object=True)
-    assert calls and set(calls) == {"cosine"} and g.meta["cluster_metric"] == "iou"
+    assert calls and set(calls) == {"cosine"} and g.meta.cluster_metric == "iou"
     labels, _ = nearest(g.sample_states.astype(np.float32), g.centroids, "cosine")
     assert np.array_equal(labels, g.sample_labels)
     calls.clear()
@@ -224,6 +224,6 @@ def test_transitions_where_nothing_moved_are_not_isolated_into_edges():
     still = Entities(z, s, attn)
     g = build_graph_from_arrays(still, actions, GraphConfig(num_clusters=16), slot_is_object=True)
     total = 40 * 4
-    assert g.meta["transitions"] == total and g.meta["transitions_unchanged"] == 10
-    assert g.meta["transitions_used"] == total - 10 and int(g.edge_count.sum()) == total - 10
+    assert g.meta.transitions == total and g.meta.transitions_unchanged == 10
+    assert g.meta.transitions_used == total - 10 and int(g.edge_count.sum()) == total - 10
     assert not np.any(g.edge_src == g.edge_dst)

@@ -4,7 +4,6 @@ single transition (checked against the graph's own edges, which test_graph_dtype
 from __future__ import annotations
 
 import time
-from dataclasses import asdict
 
 import numpy as np
 import pytest
@@ -12,7 +11,8 @@ import pytest
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.errors import UsageError
 from ha_planner import build as build_module
-from ha_planner.build import GraphConfig, build_graph_from_arrays, create_edge
+from ha_planner.build import build_graph_from_arrays, create_edge
+from ha_planner.graph_meta import GraphConfig
 from ha_planner.kmeans import KMeansConfig
 
 W = GridWorld()
@@ -36,12 +36,12 @@ def test_the_graph_records_its_build(videos):
     g = build_graph_from_arrays(ent, actions, config, moved=moved, slot_is_object=True)
     wall = time.perf_counter() - t0
     meta = g.meta
-    assert meta["num_clusters"] == 12 and meta["num_nodes"] == g.num_nodes <= 12
-    assert meta["config"] == asdict(config)
-    assert isinstance(meta["distinct_states"], int) and 1 <= meta["distinct_states"]
-    assert isinstance(meta["kmeans_inertia"], float) and meta["kmeans_inertia"] >= 0.0
-    assert isinstance(meta["kmeans_iterations"], int) and meta["kmeans_iterations"] >= 0
-    seconds = meta["build_seconds"]
+    assert meta.num_clusters == 12 and meta.num_nodes == g.num_nodes <= 12
+    assert meta.config == config
+    assert isinstance(meta.distinct_states, int) and 1 <= meta.distinct_states
+    assert isinstance(meta.kmeans_inertia, float) and meta.kmeans_inertia >= 0.0
+    assert isinstance(meta.kmeans_iterations, int) and meta.kmeans_iterations >= 0
+    seconds = meta.build_seconds
     assert isinstance(seconds, float) and 0.0 <= seconds <= wall + 1e-3
     assert round(seconds, 3) == seconds  # milliseconds
 
@@ -56,7 +56,7 @@ def test_nothing_changed_is_refused_and_one_change_is_enough():
     assert str(err.value) == "no transition in the buffer changed any entity (nothing to isolate)"
     one = build_graph_from_arrays(ent[:1, :2], actions[:1, :1], GraphConfig(num_clusters=2), moved=moved[:1, :1],
                                   slot_is_object=True)
-    assert one.meta["transitions_used"] == 1 and one.num_edges == 1
+    assert one.meta.transitions_used == 1 and one.num_edges == 1
 
 
 def test_unbatched_entities_are_refused_with_a_usage_error(videos):

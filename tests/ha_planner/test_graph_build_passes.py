@@ -5,7 +5,8 @@ import pytest
 
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
-from ha_planner.build import GraphConfig, TransitionChunk, build_graph, build_graph_from_arrays
+from ha_planner.build import TransitionChunk, build_graph, build_graph_from_arrays
+from ha_planner.graph_meta import GraphConfig
 
 W = GridWorld()
 
@@ -18,9 +19,9 @@ def test_isolate_accuracy_counts_every_chunk_and_only_labelled_transitions():
     g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16), moved=wrong, slot_is_object=True,
                                 chunk_episodes=7)  # 5 chunks
     labelled = 30 * 2 - 5
-    assert g.meta["isolate_accuracy"] == pytest.approx((labelled - 10 * 2) / labelled)
-    assert g.meta["entity_widths"] == {"z": ent.z.shape[-1], "s": ent.s.shape[-1], "attn": ent.attn.shape[-1]}
-    assert g.meta["transitions"] == 60 and g.meta["transitions_used"] == 60
+    assert g.meta.isolate_accuracy == pytest.approx((labelled - 10 * 2) / labelled)
+    assert g.meta.entity_widths == {"z": ent.z.shape[-1], "s": ent.s.shape[-1], "attn": ent.attn.shape[-1]}
+    assert g.meta.transitions == 60 and g.meta.transitions_used == 60
 
 
 def test_the_s_representation_keeps_each_nodes_mean_attention_mask():
@@ -40,7 +41,7 @@ def test_a_transition_must_change_more_than_min_change():
     for a in (z, s, attn):
         a[:4, 1] = a[:4, 0]  # 4 videos where nothing moved: the change is exactly 0
     g = build_graph_from_arrays(Entities(z, s, attn), actions, GraphConfig(num_clusters=8, min_change=0.0))
-    assert g.meta["transitions_unchanged"] == 4 and g.meta["transitions_used"] == 6
+    assert g.meta.transitions_unchanged == 4 and g.meta.transitions_used == 6
 
 
 def test_buffer_errors_name_the_problem():

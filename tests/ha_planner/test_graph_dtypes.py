@@ -2,7 +2,8 @@
 import numpy as np
 
 from ha_lab.eval.synthetic import GridWorld
-from ha_planner.build import GraphConfig, build_graph_from_arrays, create_edge
+from ha_planner.build import build_graph_from_arrays, create_edge
+from ha_planner.graph_meta import GraphConfig
 from ha_planner.grouped import group_quantile
 
 

@@ -246,7 +246,8 @@ def test_the_graphs_recorded_entity_widths_are_checked(make, log, task, tmp_path
 
 
 def test_an_s_graph_checks_the_state_width(make, log, task, tmp_path):
-    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_planner.build import build_graph_from_arrays
+    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
 

@@ -235,8 +235,9 @@ def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monke
 
 def test_a_graph_off_the_table_is_refused_when_loaded_for_an_env(tmp_path):
     from ha_lab.eval.synthetic import GridWorld
-    from ha_planner.build import GraphConfig, build_graph_from_arrays
+    from ha_planner.build import build_graph_from_arrays
     from ha_planner.graph import GraphError, load_graph, save_graph
+    from ha_planner.graph_meta import GraphConfig
 
     w = GridWorld()
     ent, actions, _ = w.videos(60, 3)

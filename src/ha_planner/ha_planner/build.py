@@ -28,69 +28,13 @@ from ha_msgs_py.errors import UsageError
 
 from .action_model import fit_node_maps
 from .graph import TransitionGraph
+from .graph_meta import GraphConfig, GraphMeta
 from .grouped import group_mean, group_quantile
 from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distance
 from .preconditions import PreconditionCounts
 
-__all__ = ["ENV_DEFAULTS", "GraphConfig", "TransitionChunk", "isolate", "cluster", "bind",
+__all__ = ["TransitionChunk", "isolate", "cluster", "bind",
            "create_edge", "bindable", "PreconditionCounts", "build_graph", "build_graph_from_arrays"]
-
-#: Table 6 / Table 7 per env: state representation and number of clusters
-ENV_DEFAULTS = {
-    "block-rearrange": {"representation": "attn", "num_clusters": 30},
-    "tabletop-rearrange": {"representation": "s", "num_clusters": 45},
-    "block-stack": {"representation": "attn", "num_clusters": 47},
-}
-#: Table 6: (isolate, cluster, bind) metrics per state representation
-TABLE6_METRICS = {"attn": ("cosine", "iou", "cosine"), "s": ("cosine", "sqeuclidean", "sqeuclidean")}
-
-
-@dataclass(frozen=True)
-class GraphConfig:
-    """How Alg. 1 runs; ``None`` metrics take Table 6's choice for the representation."""
-
-    representation: str = "attn"  # "attn" (block tasks) or "s" (robogym/tabletop), Table 6
-    num_clusters: int = 30  # Table 7
-    isolate_metric: str | None = None
-    cluster_metric: str | None = None
-    bind_metric: str | None = None
-    max_iter: int = 100  # Lloyd iteration cap
-    restarts: int = 3  # k-means++ restarts
-    max_fit_points: int | None = 50_000  # distinct states K-means is fitted on (all are bound)
-    seed: int = 0
-    min_change: float = 1e-6  # a transition whose largest isolate distance is below this moved nothing
-    min_present: float = 0.1  # context slots with less attention mass (tokens) are empty
-    background_fraction: float = 0.5  # a slot attending to more of the image is background, no object
-    precondition_support: float = 1.0  # fraction of arrivals a context node must be seen in (1: always)
-    radius_quantile: float = 0.99  # node_radius: this quantile of members' bind distances
-    # A context entity occupies its nearest node only within max(scale * node_radius, min_radius)
-    # (bind metric units): otherwise the background slot, which is near no node, would "occupy"
-    # whichever node ties nearest and show up as a precondition of everything.
-    context_radius_scale: float = 2.0
-    context_min_radius: float = 0.05
-    sample_size: int = 1000  # isolated states kept for the t-SNE figure
-    map_ridge: float = 1e-3  # ridge of the per-node state -> pick/place maps (action_model.py)
-
-    def __post_init__(self) -> None:
-        if self.representation not in TABLE6_METRICS:
-            raise UsageError(f"representation must be 'attn' or 's', got {self.representation!r}")
-        if not 0.0 < self.precondition_support <= 1.0:
-            raise UsageError("precondition_support must be in (0, 1]")
-
-    @classmethod
-    def for_env(cls, env: str, **overrides) -> "GraphConfig":
-        """Table 6/7 defaults for an env name, with ``overrides`` (None values are ignored)."""
-        if env not in ENV_DEFAULTS:
-            raise UsageError(f"unknown env {env!r}; choose one of {', '.join(ENV_DEFAULTS)}")
-        kw = dict(ENV_DEFAULTS[env]) | {k: v for k, v in overrides.items() if v is not None}
-        return cls(**kw)
-
-    @property
-    def metrics(self) -> tuple[str, str, str]:
-        """(isolate, cluster, bind) metrics after Table 6 defaults."""
-        iso, clu, bnd = TABLE6_METRICS[self.representation]
-        return (self.isolate_metric or iso, self.cluster_metric or clu, self.bind_metric or bnd)
-
 
 @dataclass(frozen=True)
 class TransitionChunk:
@@ -226,7 +170,11 @@ def _context_pass(chunks: Iterable[TransitionChunk], iso: dict, dst: np.ndarray,
 
 def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphConfig,
                 meta: dict | None = None) -> TransitionGraph:
-    """Alg. 1 over a buffer that ``chunks()`` streams (called twice; it must yield the same data)."""
+    """Alg. 1 over a buffer that ``chunks()`` streams (called twice; it must yield the same data).
+
+    ``meta`` adds where the entities came from (:class:`GraphMeta` fields: env, entities, data,
+    data_meta, checkpoint, num_slots, checkpoint_sha) to what the build records.
+    """
     t0 = time.perf_counter()
     iso = _isolate_pass(chunks(), config)
     if len(iso["actions"]) == 0:
@@ -266,7 +214,8 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
                                      config.map_ridge),
         precondition=counts.result(config.precondition_support),
         node_mean_attn=(attn_sum / np.maximum(n_all, 1)[:, None]).astype(np.float16),
-        sample_states=states[sample].astype(np.float16), sample_labels=nodes[sample], meta=info)
+        sample_states=states[sample].astype(np.float16), sample_labels=nodes[sample],
+        meta=GraphMeta.from_json(info, source="build_graph's meta"))
 
 
 def build_graph_from_arrays(entities: Entities, actions: np.ndarray, config: GraphConfig,

@@ -137,9 +137,9 @@ class HAPolicy:
         self.graph, self.config = graph, config
         self.random_action = random_action
         self.rng = np.random.default_rng(seed)
-        build = graph.meta.get("config", {})
-        self._reach = (float(build.get("context_radius_scale", 2.0)), float(build.get("context_min_radius", 0.05)))
-        self._background = float(build.get("background_fraction", 0.5))
+        build = graph.meta.build
+        self._reach = (float(build.context_radius_scale), float(build.context_min_radius))
+        self._background = float(build.background_fraction)
         self._paths = ShortestPaths(graph) if config.fallback == "shortest_path" else None
 
     # ---- Alg. 2 --------------------------------------------------------------------------
@@ -150,7 +150,7 @@ class HAPolicy:
         cur = current.permute(perm)
         s_t, s_g = cur.state(g.representation), goal.state(g.representation)
         scene, valid = self._bind(cur, s_t, s_g, goal_on)  # l.12 for every k at once
-        weights = rowwise_distance(s_t, s_g, cfg.rank_metric or g.meta["isolate_metric"])
+        weights = rowwise_distance(s_t, s_g, cfg.rank_metric or g.meta.isolate_metric)
         possible = self.possible(scene, scene.j) & valid
         if possible.any():  # l.10: select-constraint = filter, rank, sample
             k, probs = self._sample(weights, possible)
@@ -182,8 +182,8 @@ class HAPolicy:
 
     def _bind(self, cur: Entities, s_t: np.ndarray, s_g: np.ndarray, goal_on: np.ndarray):
         g, cfg = self.graph, self.config
-        i, di = bind(s_t, g.centroids, g.meta["bind_metric"])
-        j, dj = bind(s_g, g.centroids, g.meta["bind_metric"])
+        i, di = bind(s_t, g.centroids, g.meta.bind_metric)
+        j, dj = bind(s_g, g.centroids, g.meta.bind_metric)
         present = self._present(cur) & self._objectlike(cur)
         on = present & bindable(i, di, g.node_radius, *self._reach)
         scene = BoundScene.make(i, j, on, goal_on, g.num_nodes)

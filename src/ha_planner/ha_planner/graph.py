@@ -19,7 +19,7 @@ import hashlib
 import json
 import os
 import zipfile
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 from functools import cached_property
 from pathlib import Path
 
@@ -28,12 +28,17 @@ import numpy as np
 from ha_msgs_py.errors import HAError
 from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
+from .graph_meta import GraphMeta
+
 __all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph", "check_for_env",
            "load_graph"]
 
 FORMAT = "ha-transition-graph"
 VERSION = 1
 _NPZ, _JSON = "graph.npz", "graph.json"
+#: the metadata ``statistics()`` shows
+_SHOWN_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric", "transitions_used",
+               "isolate_accuracy", "distinct_states", "build_seconds")
 
 #: array name -> (dtype, shape with symbolic dims); checked on construction and on load
 _SCHEMA = {
@@ -56,7 +61,6 @@ _SCHEMA = {
     "sample_states": (np.float16, ("S", "D")),
     "sample_labels": (np.int32, ("S",)),
 }
-_REQUIRED_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric")
 
 
 class GraphError(HAError, ValueError):
@@ -76,7 +80,8 @@ class TransitionGraph:
     ``node_pick[m]`` / ``node_place[m]`` are the mean pick point w of transitions leaving m and the
     mean place point w + Δw of transitions entering m (zero where the count is zero);
     ``node_pick_map`` / ``node_place_map`` [M, 3, D + 1] the affine state -> point maps of
-    :mod:`ha_planner.action_model`.
+    :mod:`ha_planner.action_model`. ``meta`` is what the graph records of its build
+    (:class:`ha_planner.graph_meta.GraphMeta`).
     """
 
     centroids: np.ndarray
@@ -97,7 +102,7 @@ class TransitionGraph:
     node_mean_attn: np.ndarray
     sample_states: np.ndarray
     sample_labels: np.ndarray
-    meta: dict = field(default_factory=dict)
+    meta: GraphMeta
 
     def __post_init__(self) -> None:
         for name, (dtype, _) in _SCHEMA.items():
@@ -116,7 +121,7 @@ class TransitionGraph:
     @property
     def representation(self) -> str:
         """``"attn"`` or ``"s"``: which entity field the nodes cluster (Table 6)."""
-        return str(self.meta["representation"])
+        return self.meta.representation
 
     @cached_property
     def edge_index(self) -> np.ndarray:
@@ -147,9 +152,7 @@ class TransitionGraph:
             "precondition_sizes": {int(k): int(v) for k, v in zip(*np.unique(pre, return_counts=True))},
             "states_per_node": spread(self.node_count), "node_radius": spread(self.node_radius),
             "sources": int((self.node_src_count > 0).sum()), "destinations": int((self.node_dst_count > 0).sum()),
-            **{k: self.meta[k] for k in ("representation", "isolate_metric", "cluster_metric", "bind_metric",
-                                         "transitions_used", "isolate_accuracy", "distinct_states",
-                                         "build_seconds") if k in self.meta},
+            **{k: getattr(self.meta, k) for k in _SHOWN_META if k not in self.meta.unset},
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
@@ -179,11 +182,8 @@ class TransitionGraph:
                 raise GraphError(f"{name} indexes nodes outside [0, {m})")
         if len(np.unique(self.edge_src.astype(np.int64) * m + self.edge_dst)) != self.num_edges:
             raise GraphError("duplicate edges (create-edge keeps one action per node pair)")
-        missing = [k for k in _REQUIRED_META if k not in self.meta]
-        if missing:
-            raise GraphError(f"graph metadata lacks {missing}")
-        if self.meta["representation"] not in ("attn", "s"):
-            raise GraphError(f"unknown state representation {self.meta['representation']!r}")
+        if not isinstance(self.meta, GraphMeta):
+            raise GraphError(f"meta must be a GraphMeta, got {type(self.meta).__name__}")
 
 
 def _sha256(path: Path) -> str:
@@ -206,7 +206,7 @@ def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
     npz = root / _NPZ
     atomic_write(npz, lambda tmp: _savez(tmp, graph.arrays()))
     doc = {
-        "format": FORMAT, "version": VERSION, "meta": graph.meta,
+        "format": FORMAT, "version": VERSION, "meta": graph.meta.to_json(),
         "num_nodes": graph.num_nodes, "num_edges": graph.num_edges,
         "arrays": {k: {"dtype": v.dtype.str, "shape": list(v.shape)} for k, v in graph.arrays().items()},
         "npz_sha256": _sha256(npz),
@@ -223,11 +223,11 @@ def check_for_env(graph: TransitionGraph, env: str, workspace_low=None, workspac
     off the workspace by less than the workspace's own size (a place point snaps back to it), not
     more: such actions can only miss, and an evaluation would quietly score zero.
     """
-    built = graph.meta.get("env")
+    built = graph.meta.env
     if built is not None and built != env:
         raise GraphError(f"{source} was built for {built}, not {env}")
     if workspace_low is None or workspace_high is None:
-        data = graph.meta.get("data_meta") or {}
+        data = graph.meta.data_meta or {}
         workspace_low, workspace_high = data.get("workspace_low"), data.get("workspace_high")
     if workspace_low is None or workspace_high is None or graph.num_edges == 0:
         return
@@ -268,8 +268,9 @@ def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_l
         got = arrays[name]
         if want.get("shape") != list(got.shape) or np.dtype(want.get("dtype", "V")) != np.dtype(dtype):
             raise GraphFileError(f"{name} in {npz} ({got.dtype}, {got.shape}) does not match {_JSON}")
+    meta = GraphMeta.from_json(doc.get("meta"), source=str(root / _JSON), error=GraphFileError)
     try:
-        graph = TransitionGraph(**{k: arrays[k] for k in _SCHEMA}, meta=dict(doc.get("meta") or {}))
+        graph = TransitionGraph(**{k: arrays[k] for k in _SCHEMA}, meta=meta)
     except GraphError as exc:
         raise GraphFileError(f"{root}: {exc}") from None
     if env is not None:

@@ -119,7 +119,7 @@ class PlannerNode(Node):
         config = self._check(p)
         path = p["graph"] or default_graph_dir(p["env"], p["entities"])
         graph = load_graph(path, p["env"])
-        built = graph.meta.get("entities")
+        built = graph.meta.entities
         if built is not None and built != p["entities"]:
             raise UsageError(f"graph {path} was built on {built} entities, but entities is {p['entities']!r}")
         rng = np.random.default_rng(p["seed"])
@@ -165,7 +165,7 @@ class PlannerNode(Node):
         if self._policy is None:
             return None
         meta = self._policy.graph.meta
-        sha = meta.get("checkpoint_sha")
+        sha = meta.checkpoint_sha
         if sha and self._info is not None and self._info.checkpoint and self._info.checkpoint != sha:
             return (f"slot states come from dSLATE weights {self._info.checkpoint}, but the graph was built on "
                     f"{sha} ({self._info.checkpoint_path})")
@@ -174,7 +174,7 @@ class PlannerNode(Node):
         want = self._policy.graph.centroids.shape[-1]
         if width != want:
             return f"slot states have {rep} of width {width}, but the graph's nodes have {want}"
-        widths = meta.get("entity_widths")
+        widths = meta.entity_widths
         got = {"z": entities.z.shape[-1], "s": entities.s.shape[-1], "attn": entities.attn.shape[-1]}
         if widths and any(widths[k] != got[k] for k in got):
             return f"slot states have widths {got}, but the graph was built on {widths}"

@@ -200,12 +200,11 @@ def entity_keys(ha_graph, entities: Entities) -> np.ndarray:
     """
     from ha_planner.build import bind, bindable
 
-    nodes, dist = bind(entities.state(ha_graph.representation), ha_graph.centroids, ha_graph.meta["bind_metric"])
-    build = ha_graph.meta.get("config", {})
-    near = bindable(nodes, dist, ha_graph.node_radius, float(build.get("context_radius_scale", 2.0)),
-                    float(build.get("context_min_radius", 0.05)))
+    nodes, dist = bind(entities.state(ha_graph.representation), ha_graph.centroids, ha_graph.meta.bind_metric)
+    build = ha_graph.meta.build
+    near = bindable(nodes, dist, ha_graph.node_radius, build.context_radius_scale, build.context_min_radius)
     ids = np.where(near, nodes, ha_graph.num_nodes)
-    return set_keys(ids, entities.present(float(build.get("min_present", 0.1))))
+    return set_keys(ids, entities.present(build.min_present))
 
 
 def build_mgs_graph(ha_graph, chunks: Iterable) -> MonolithicGraph:

@@ -109,7 +109,7 @@ def _build_mgs(args) -> int:
         torch.set_num_threads(args.threads)
     ha_dir = Path(args.graph) if args.graph else default_graph_dir(args.env, args.entities)
     ha_graph = load_graph(ha_dir)
-    data = args.data or ha_graph.meta.get("data")
+    data = args.data or ha_graph.meta.data
     if not data:
         raise UsageError(f"{ha_dir} does not record its dataset; pass --data")
     dataset = OfflineDataset(data)
@@ -117,8 +117,8 @@ def _build_mgs(args) -> int:
         raise UsageError(f"{data} was generated on {dataset.meta['env']}, not {args.env}")
     start = time.perf_counter()
     # the same entities as HA's graph: its checkpoint and slot count unless overridden
-    checkpoint = args.checkpoint or ha_graph.meta.get("checkpoint")
-    num_slots = args.num_slots or ha_graph.meta.get("num_slots")
+    checkpoint = args.checkpoint or ha_graph.meta.checkpoint
+    num_slots = args.num_slots or ha_graph.meta.num_slots
     chunks = dataset_chunks(dataset, args.entities, num_slots, checkpoint, max_episodes=args.episodes)
     graph = build_mgs_graph(ha_graph, chunks())
     out = Path(args.out) if args.out else default_mgs_dir(args.env, args.entities)

@@ -135,8 +135,9 @@ def _sweep_chunks(args, episodes: int | None):
 def _sweep_graph(args, value: int, out, chunks):
     from pathlib import Path
 
-    from ha_planner.build import GraphConfig, build_graph
+    from ha_planner.build import build_graph
     from ha_planner.graph import save_graph
+    from ha_planner.graph_meta import GraphConfig
 
     clusters = value if args.sweep == "clusters" else None
     config = GraphConfig.for_env(args.env, num_clusters=clusters)

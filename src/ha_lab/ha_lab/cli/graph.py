@@ -42,8 +42,9 @@ def register(subparsers) -> None:
 def _build(args) -> int:
     import json
 
-    from ha_planner.build import GraphConfig, build_graph
+    from ha_planner.build import build_graph
     from ha_planner.graph import save_graph
+    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import OfflineDataset
 
     from ..eval.entity_sources import dataset_chunks

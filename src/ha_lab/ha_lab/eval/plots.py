@@ -106,7 +106,7 @@ def plot_graph(graph: TransitionGraph, path: str | Path, perplexity: float = 30.
         mask = _mask_image(graph.node_mean_attn[m])
         img = OffsetImage(mask, cmap="viridis", zoom=36.0 / mask.shape[0])  # ~36 px thumbnails
         ax.add_artist(AnnotationBbox(img, where, frameon=True, pad=0.1))
-    ax.set(title=f"{graph.meta.get('env', '')} graph: {graph.num_nodes} nodes, t-SNE of {len(x)} states",
+    ax.set(title=f"{graph.meta.env or ''} graph: {graph.num_nodes} nodes, t-SNE of {len(x)} states",
            xticks=[], yticks=[])
     fig.tight_layout()
     fig.savefig(path, dpi=120)
