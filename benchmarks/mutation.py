@@ -44,6 +44,8 @@ MODULES = (
     "ha_sim_bridge/dataset.py",
     "ha_perception/checkpoint.py",
     "ha_perception/node.py",
+    "ha_planner/graph_meta.py",
+    "ha_planner/session.py",
     "ha_planner/node.py",
     "ha_planner/node_params.py",
     "ha_sim_bridge/node.py",

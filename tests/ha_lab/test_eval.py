@@ -227,3 +227,60 @@ def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value
                  "--episodes", "1", "--seeds", "1", "--workers", "1", "--sweep", "buffer", "--values", "10", "20",
                  "--data", str(tmp_path / "data"), "--out", str(tmp_path / "b")]) == 0
     assert calls == [None, 10, 20]  # a buffer sweep reads a different share of the data each time
+
+
+def test_the_harness_refuses_a_graph_built_on_other_dslate_weights(tmp_path):
+    """The planner node's gate in `ha eval`: HA (and MGS, which binds to HA's graph) check the
+    first slot states of the entity source against the graph, so the shipped dSLATE graph does not
+    run on other weights."""
+    from node_doubles import untrained_checkpoint
+
+    from ha_lab.eval.methods import build_method
+    from ha_msgs_py.errors import UsageError
+    from ha_perception.checkpoint import weights_fingerprint
+    from ha_planner.graph import load_graph
+    from ha_planner.shipped import default_graph_dir
+    from ha_sim_bridge.envs import make_env
+
+    checkpoint = untrained_checkpoint(tmp_path)
+    graph_dir = default_graph_dir("block-rearrange", "dslate")
+    sha = load_graph(graph_dir).meta.checkpoint_sha
+    assert sha and sha != weights_fingerprint(checkpoint)
+    method = build_method(MethodSpec("ha", "block-rearrange", entities="dslate", checkpoint=str(checkpoint),
+                                     device="cpu"))
+    env = make_env("block-rearrange", num_objects=4)
+    try:
+        obs, info = env.reset(seed=0)
+        agent = method.make_agent(env, seed=0)
+        agent.reset(obs, info)
+        with pytest.raises(UsageError) as refused:
+            agent.act(obs, info)
+    finally:
+        env.close()
+    assert str(refused.value) == (
+        f"{graph_dir} does not fit the dslate entities: slot states come from dSLATE weights "
+        f"{weights_fingerprint(checkpoint)}, but the graph was built on {sha} ({checkpoint})")
+
+
+def test_the_harness_runs_the_gate_on_the_oracle_source_too():
+    """A shipped oracle graph fits the oracle source; one that records other widths is refused."""
+    import dataclasses
+
+    from ha_lab.eval.entity_sources import CheckedSource, OracleSource
+    from ha_msgs_py.errors import UsageError
+    from ha_planner.graph import load_graph
+    from ha_planner.shipped import default_graph_dir
+    from ha_sim_bridge.envs import make_env
+
+    graph = load_graph(default_graph_dir("block-rearrange", "oracle"))
+    env = make_env("block-rearrange", num_objects=4)
+    try:
+        obs, info = env.reset(seed=0)
+    finally:
+        env.close()
+    current, goal = CheckedSource(OracleSource(), graph, "oracle", "g")(obs, info)
+    assert current.num_slots == goal.num_slots == 5
+    widths = {"z": 1, "s": 2, "attn": 256}
+    other = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, entity_widths=widths))
+    with pytest.raises(UsageError, match="^g does not fit the oracle entities: slot states have widths "):
+        CheckedSource(OracleSource(), other, "oracle", "g")(obs, info)

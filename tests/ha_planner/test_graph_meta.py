@@ -38,6 +38,7 @@ def test_fields_a_graph_json_lacks_stay_absent_and_nulls_stay_null(tmp_path):
     assert written == {"representation": "s", "isolate_metric": "cosine", "cluster_metric": "sqeuclidean",
                        "bind_metric": "sqeuclidean", "checkpoint": None}
     assert meta.build == GraphConfig(representation="s")  # GraphConfig's defaults when none is recorded
+    assert dataclasses.replace(meta, env="block-stack").to_json()["env"] == "block-stack"  # set: written
 
 
 def _corrupt(tmp_path, **changes) -> Path:

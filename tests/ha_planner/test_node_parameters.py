@@ -17,14 +17,14 @@ def graph():
 def test_mode_and_max_retries_keep_the_policy_and_control_changes_rebuild_it(ros, graph):
     overrides = [Parameter("graph", value=str(graph)), Parameter("env", value="block-rearrange")]
     node = ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
-    policy = node._policy
+    policy = node.session.policy
     for name, value in (("mode", "auto"), ("max_retries", 5), ("mode", "service")):
         assert node.set_parameters([Parameter(name, value=value)])[0].successful is True
-        assert node._policy is policy, name  # neither changes the graph or Alg. 2's choices
-        ros.wait_for(lambda: node._kick is None, what="the one-shot re-check after a parameter change")
+        assert node.session.policy is policy, name  # neither changes the graph or Alg. 2's choices
+        ros.wait_for(lambda: not node.rechecking, what="the one-shot re-check after a parameter change")
     assert node.get_parameter("max_retries").value == 5
     assert node.set_parameters([Parameter("sample", value="argmax")])[0].successful is True
-    assert node._policy is not policy and node._policy.config.sample == "argmax"
+    assert node.session.policy is not policy and node.session.policy.config.sample == "argmax"
     both = node.set_parameters_atomically([Parameter("mode", value="auto"), Parameter("sample", value="")])
-    assert both.successful is True and node._policy.config.sample == "categorical"  # rebuilt: one is not mode
-    ros.wait_for(lambda: node._kick is None, what="the one-shot re-check")
+    assert both.successful is True and node.session.policy.config.sample == "categorical"  # rebuilt: one is not mode
+    ros.wait_for(lambda: not node.rechecking, what="the one-shot re-check")

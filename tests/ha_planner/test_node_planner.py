@@ -174,21 +174,21 @@ def test_auto_mode_retries_a_refused_action_a_bounded_number_of_times(ros, graph
 def test_control_parameters_reach_the_policy_and_bad_values_are_refused(ros, graph, task):
     """`ros2 param set /planner preset|sample|edge_action|fallback ...` changes Alg. 2's choices."""
     node = _planner(ros, graph)
-    config = node._policy.config
+    config = node.session.policy.config
     assert (config.sample, config.edge_action, config.fallback) == ("categorical", "last", "random")
     assert node.set_parameters([Parameter("preset", value="extended")])[0].successful is True
-    config = node._policy.config
+    config = node.session.policy.config
     assert (config.edge_action, config.fallback, config.respect_support) == ("regressed", "make_room", True)
     for name, value in (("sample", "argmax"), ("edge_action", "mean"), ("fallback", "shortest_path")):
         assert node.set_parameters([Parameter(name, value=value)])[0].successful is True
-        assert getattr(node._policy.config, name) == value
-    assert node._policy.config.respect_support  # the preset's other choices stay
+        assert getattr(node.session.policy.config, name) == value
+    assert node.session.policy.config.respect_support  # the preset's other choices stay
     for name, value in (("preset", "fancy"), ("sample", "softmax"), ("edge_action", "x"), ("fallback", "y")):
         result = node.set_parameters([Parameter(name, value=value)])[0]
         assert result.successful is False and name in result.reason, (name, result.reason)
-    assert node._policy.config.fallback == "shortest_path"  # a refused value changes nothing
+    assert node.session.policy.config.fallback == "shortest_path"  # a refused value changes nothing
     assert node.set_parameters([Parameter("sample", value="")])[0].successful is True  # empty: the preset's again
-    assert node._policy.config.sample == "categorical"
+    assert node.session.policy.config.sample == "categorical"
     feed = Feed(ros)
     feed.goal.publish(entities_to_msg(goal_entities(task), 10))
     feed.current.publish(entities_to_msg(current_entities(task), 20))

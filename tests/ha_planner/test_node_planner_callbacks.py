@@ -1,9 +1,10 @@
 """planner node, callback by callback: its inputs are handed to the node's callbacks directly (no
 DDS in between), so each test can check exactly what was published, answered and logged.
 
-What is checked against values computed here, not by the node: the graph refusals (env, entities,
-checkpoint, widths), the exact retry budget, re-checking both streams after new info, the
-reproducible random fallback, the service's JSON and the node's log lines.
+These check the adapter: the parameters that load the graph (env and entities refusals, the
+seeded random fallback and sampling), the service's JSON, auto mode's publications with the
+`max_retries` budget, and the node's log lines (decode errors, refusals, each action). What the
+session takes, refuses and drops is tested without ROS in tests/ha_planner/test_planner_session.py.
 """
 from __future__ import annotations
 
@@ -19,7 +20,6 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py.codecs import EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg
-from ha_msgs_py.entities import Entities
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_planner.control import ControlConfig, HAPolicy
 from ha_planner.graph import load_graph, save_graph
@@ -60,15 +60,9 @@ def task():
 
 
 def _graph_with(tmp_path, name: str, **meta):
-    """A copy of the test graph with ``meta`` entries set (None: removed)."""
+    """A copy of the test graph with ``meta`` fields set."""
     graph = load_graph(oracle_graph())
-    new = dict(graph.meta)
-    for k, v in meta.items():
-        if v is None:
-            new.pop(k, None)
-        else:
-            new[k] = v
-    return save_graph(dataclasses.replace(graph, meta=new), tmp_path / name)
+    return save_graph(dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, **meta)), tmp_path / name)
 
 
 def _status(obs: int, goal: int = 10, stamp: int | None = None, action_status: str = "reset", step: int = 0):
@@ -101,27 +95,27 @@ def test_the_node_is_named_planner_and_logs_what_it_loaded(make, log):
 def test_a_graph_built_for_another_env_is_refused(make, log, tmp_path):
     path = _graph_with(tmp_path, "br", env="block-rearrange")
     node = make(path, entities="oracle", env="block-stack")
-    assert node._policy is None
+    assert node.session.policy is None
     assert any("built for block-rearrange, not block-stack" in m for m in log.lines("error"))
     result = node.set_parameters([Parameter("env", value="block-rearrange")])[0]
-    assert result.successful is True and node._policy is not None
+    assert result.successful is True and node.session.policy is not None
 
 
 def test_a_graph_built_on_other_entities_is_refused(make, log, tmp_path):
     path = _graph_with(tmp_path, "oracle", entities="oracle")
     node = make(path, entities="dslate")
-    assert node._policy is None
+    assert node.session.policy is None
     assert any(f"graph {path} was built on oracle entities, but entities is 'dslate'" in m
                for m in log.lines("error"))
     assert node.set_parameters([Parameter("entities", value="oracle")])[0].successful is True
-    assert node._policy is not None
+    assert node.session.policy is not None
 
 
 def test_the_random_fallback_replays_recorded_edge_actions_from_the_seed(make):
     edge_action = load_graph(oracle_graph()).edge_action
 
     def draws(seed: int) -> np.ndarray:
-        policy = make(oracle_graph(), entities="oracle", seed=seed)._policy
+        policy = make(oracle_graph(), entities="oracle", seed=seed).session.policy
         return np.stack([policy.random_action() for _ in range(30)])
 
     a, b, c = draws(3), draws(3), draws(4)
@@ -137,7 +131,7 @@ def test_alg2_sampling_follows_the_seed_parameter(make, task):
     node = make(oracle_graph(), entities="oracle", seed=11)
     reference = HAPolicy(load_graph(oracle_graph()), ControlConfig.for_env("block-rearrange", "paper"), seed=11)
     current, goal = current_entities(task), goal_entities(task)
-    got = [node._policy.act(current, goal)[1] for _ in range(12)]
+    got = [node.session.policy.act(current, goal)[1] for _ in range(12)]
     want = [reference.act(current, goal)[1] for _ in range(12)]
     assert [(d.k, d.i, d.j) for d in got] == [(d.k, d.i, d.j) for d in want]
     assert len({d.k for d in want}) > 1  # categorical sampling chose among several constraints
@@ -163,14 +157,8 @@ def test_select_says_what_is_missing(make, task, tmp_path):
     assert answer.success is False
     assert answer.message == "no transition graph loaded; set the `graph` parameter"
     node = make(oracle_graph(), entities="oracle")
-    assert _select(node).message == "waiting for current and goal slot states"
-    cur = current_entities(task)
-    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])), np.zeros((9, cur.attn.shape[1])))
-    node._on_entities("goal", entities_to_msg(more, 10))
-    node._on_entities("current", entities_to_msg(cur, 20))
-    message = _select(node).message
-    assert message == (f"goal has 9 slots but the observation {cur.num_slots}: "
-                       "perceive both with the same num_slots")
+    answer = _select(node)
+    assert answer.success is False and answer.message == "waiting for current and goal slot states"
 
 
 # ---- auto mode -------------------------------------------------------------------------------
@@ -179,15 +167,6 @@ def test_auto_mode_acts_on_an_observation_stamped_1(make, task):
     _feed(node, task, obs=1, goal=0)
     node._on_status(_status(obs=1, goal=0))
     assert [stamp_ns(m) for m in node._pub.msgs] == [1]
-
-
-def test_a_new_status_for_an_acted_observation_is_no_reason_to_act_again(make, task):
-    node = make(oracle_graph(), entities="oracle", mode="auto", max_retries=5)
-    _feed(node, task)
-    node._on_status(_status(obs=20, stamp=100))
-    node._on_status(_status(obs=20, stamp=101, action_status="moved"))  # a newer status, not a refusal
-    node._on_status(_status(obs=20, stamp=102, action_status="moved"))
-    assert [stamp_ns(m) for m in node._pub.msgs] == [20]
 
 
 @pytest.mark.parametrize("retries", [0, 2])
@@ -236,37 +215,6 @@ def test_slot_states_from_other_weights_are_refused(make, log, task, tmp_path):
     assert _select(node).success is True
 
 
-def test_the_graphs_recorded_entity_widths_are_checked(make, log, task, tmp_path):
-    path = _graph_with(tmp_path, "widths", entity_widths={"z": 12, "s": 2, "attn": 256})
-    node = make(path, entities="oracle")
-    _feed(node, task)
-    assert _select(node).message == "waiting for current and goal slot states"
-    assert any("slot states have widths {'z': 11, 's': 2, 'attn': 256}, but the graph was built on" in m
-               for m in log.lines("error"))
-
-
-def test_an_s_graph_checks_the_state_width(make, log, task, tmp_path):
-    from ha_planner.build import build_graph_from_arrays
-    from ha_planner.graph_meta import GraphConfig
-    from ha_sim_bridge.dataset import generate
-    from ha_sim_bridge.oracle import dataset_entities
-
-    ds = generate("block-rearrange", tmp_path / "data", episodes=40, num_objects=4, progress=False)
-    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
-    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
-    graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="s", num_clusters=16),
-                                    moved=arrays["moved"])
-    assert graph.centroids.shape[-1] == 2 != entities.attn.shape[-1]
-    node = make(save_graph(graph, tmp_path / "s-graph"), entities="oracle")
-    _feed(node, task)
-    assert _select(node).success is True  # s of width 2 fits, whatever the attention width
-    cur = current_entities(task)
-    wide = Entities(cur.z, np.concatenate([cur.s, cur.s[:, :1]], axis=1), cur.attn)
-    node._on_entities("current", entities_to_msg(wide, 30))
-    assert "current slot states refused: slot states have s of width 3, but the graph's nodes have 2" in \
-        log.lines("error")
-
-
 def test_bad_messages_are_logged_with_what_was_dropped(make, log, task):
     node = make(oracle_graph(), entities="oracle")
     broken = entities_to_msg(current_entities(task), 20)
@@ -279,34 +227,10 @@ def test_bad_messages_are_logged_with_what_was_dropped(make, log, task):
     status.status[0].values = status.status[0].values[:2]
     node._on_status(status)
     assert any(m.startswith("episode status dropped: ") for m in log.lines("error"))
+    node._on_info(String(data="[1, 2]"))
+    node._on_info(String(data="[1, 2]"))
+    dropped = [m for m in log.lines("error") if m.startswith("entities info dropped: ")]
+    assert dropped == ["entities info dropped: entities info is not an EntitiesInfo JSON: not a JSON object"]
+    assert node.session.info is None
 
 
-# ---- new info: both streams are checked again ------------------------------------------------
-@pytest.mark.parametrize("fits", ["current", "goal"])
-def test_new_info_drops_exactly_the_stream_that_no_longer_fits(make, log, task, tmp_path, fits):
-    """With no info and no recorded widths only the state width is checked, so a current and a
-    goal with different z widths are both taken (and not acted on); info announcing one z width drops
-    the other."""
-    node = make(_graph_with(tmp_path, "no-widths", entity_widths=None), entities="oracle")
-    cur, goal = current_entities(task), goal_entities(task)
-    wide = {k: Entities(np.concatenate([e.z, e.z[:, :1]], axis=1), e.s, e.attn)
-            for k, e in (("current", cur), ("goal", goal))}
-    plain = {"current": cur, "goal": goal}
-    dropped = "goal" if fits == "current" else "current"
-    node._on_entities(fits, entities_to_msg(plain[fits], 20 if fits == "current" else 10))
-    node._on_entities(dropped, entities_to_msg(wide[dropped], 20 if dropped == "current" else 10))
-    message = _select(node).message  # both taken, but they cannot be aligned: the pair waits
-    assert message.startswith("goal and observation slot states differ in (goal, observation) widths {'z': (")
-    assert log.lines("error").count(message) == 1  # logged once, though auto mode would wait quietly
-    _select(node)
-    assert log.lines("error").count(message) == 1
-    node._on_info(_info(z=cur.z.shape[1]))
-    assert _select(node).message == "waiting for current and goal slot states"
-    assert any(m.startswith(f"{dropped} slot states dropped: ") for m in log.lines("error"))
-    assert not any(m.startswith(f"{fits} slot states dropped") for m in log.lines("error"))
-    # the stream that fitted was kept: a fitting message on the dropped stream completes the pair
-    node._on_entities(dropped, entities_to_msg(plain[dropped], 21 if dropped == "current" else 11))
-    answer = _select(node)
-    assert answer.success is True
-    _, body = action_from_json(answer.message)
-    assert (body["observation_stamp_ns"], body["goal_stamp_ns"]) == ((21, 10) if dropped == "current" else (20, 11))

@@ -16,6 +16,6 @@ def test_the_parameter_kick_timer_fires_once_and_is_removed():
         node = ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
         before = len(list(node.timers))
         assert node.set_parameters([Parameter("max_retries", value=4)])[0].successful is True
-        assert node._kick is not None and len(list(node.timers)) == before + 1
-        ros.wait_for(lambda: node._kick is None, what="the re-check")
+        assert node.rechecking and len(list(node.timers)) == before + 1
+        ros.wait_for(lambda: not node.rechecking, what="the re-check")
         assert len(list(node.timers)) == before  # destroyed, not left to fire every millisecond

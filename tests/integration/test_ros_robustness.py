@@ -171,7 +171,8 @@ def test_the_defaults_agree_and_a_foreign_source_is_refused(ros):
     info = ros.probe.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
     ros.wait_for(lambda: info.get_subscription_count(), what="info subscriber")
     info.publish(entities_info_to_msg(EntitiesInfo("dslate", 64, 4, 1024, "0123abcd4567", "elsewhere")))
-    ros.wait_for(lambda: planner._info is not None and planner._info.source == "dslate", what="the foreign info")
+    ros.wait_for(lambda: planner.session.info is not None and planner.session.info.source == "dslate",
+                 what="the foreign info")
     bogus = Entities(np.zeros((5, 11), np.float32), np.zeros((5, 4), np.float32), np.zeros((5, 256), np.float32))
     cur = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: cur.get_subscription_count())
@@ -199,7 +200,7 @@ def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, an
         info = ros.probe.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         ros.wait_for(lambda: info.get_subscription_count())
         info.publish(entities_info_to_msg(EntitiesInfo("oracle", dims["z"], dims["s"], dims["attn"])))
-        ros.wait_for(lambda: planner._info.num_tokens == dims["attn"], what="the announcement")
+        ros.wait_for(lambda: planner.session.info.num_tokens == dims["attn"], what="the announcement")
     pub = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: pub.get_subscription_count())
     for stamp in (7, 8):

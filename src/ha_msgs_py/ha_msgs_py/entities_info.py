@@ -1,11 +1,10 @@
 """Which source makes the slot states on the entity topics (``EntitiesInfo``), and its std_msgs/String
-codec (JSON). Re-exported by :mod:`.codecs`, the one place for the interface."""
+codec (JSON). Re-exported by :mod:`.codecs`, the one place for the interface. std_msgs loads with
+the codec only: the eval harness checks an ``EntitiesInfo`` without ROS."""
 from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, fields
-
-from std_msgs.msg import String
 
 from .entities import Entities
 from .errors import CodecError
@@ -45,11 +44,14 @@ class EntitiesInfo:
         return None
 
 
-def entities_info_to_msg(info: EntitiesInfo) -> String:
+def entities_info_to_msg(info: EntitiesInfo):
+    """The std_msgs/String JSON of ``info``."""
+    from std_msgs.msg import String
+
     return String(data=json.dumps(asdict(info), sort_keys=True))
 
 
-def msg_to_entities_info(msg: String) -> EntitiesInfo:
+def msg_to_entities_info(msg) -> EntitiesInfo:
     try:
         body = json.loads(msg.data)
         if not isinstance(body, dict):

@@ -81,8 +81,8 @@ class GraphMeta:
     """The ``meta`` section of ``graph.json`` (module doc); ``None`` where a graph records nothing.
 
     ``unset`` names the optional fields that the section did not hold at all (graphs built by
-    older code, or with less provenance): they are written absent again, so a loaded graph saves
-    the same ``graph.json``.
+    older code, or with less provenance): while still None they are written absent again, so a
+    loaded graph saves the same ``graph.json``.
     """
 
     representation: str  # "attn" or "s": which entity field the nodes cluster (Table 6)
@@ -142,8 +142,9 @@ class GraphMeta:
             raise error(f"{source}: meta field 'representation': {exc}") from None
 
     def to_json(self) -> dict:
-        """The ``meta`` section: every field but the ``unset`` ones, the config as a plain dict."""
-        names = [f.name for f in fields(self) if f.name != "unset" and f.name not in self.unset]
+        """The ``meta`` section: every field but the ``unset`` ones still None, the config as a dict."""
+        names = [f.name for f in fields(self)
+                 if f.name != "unset" and (f.name not in self.unset or getattr(self, f.name) is not None)]
         out = {name: getattr(self, name) for name in names}
         if out.get("config") is not None:
             out["config"] = asdict(self.config)

@@ -23,6 +23,9 @@ info travel on different topics: whenever the info or the graph changes, the new
 are checked again (taken if they fit now; an accepted pair that no longer fits is dropped). Before
 any info has arrived only the graph's widths are checked (and a pair whose widths differ waits).
 
+The state between messages, the checks and the retry budget live in
+:class:`ha_planner.session.PlannerSession` (``self.session``); this node decodes, publishes and logs.
+
 Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
 ``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
 the sim bridge), ``mode`` (service | auto; switching to auto acts at once), ``seed``,
@@ -46,7 +49,6 @@ from std_srvs.srv import Trigger
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import (
     CodecError,
-    EntitiesInfo,
     action_to_json,
     action_to_msg,
     msg_to_entities,
@@ -54,22 +56,19 @@ from ha_msgs_py.codecs import (
     msg_to_status,
     stamp_ns,
 )
-from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.errors import UsageError
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 
 from .control import ControlConfig, HAPolicy
 from .graph import load_graph
 from .node_params import PARAMS
+from .session import NotReady, PlannerSession
 from .shipped import default_graph_dir
 
-__all__ = ["NotReady", "PARAMS", "PlannerNode", "main"]
+__all__ = ["PARAMS", "PlannerNode", "main"]
 
 _PARAMS = {name: p.default for name, p in PARAMS.items()}
-
-
-class NotReady(ValueError):
-    """No fresh (current, goal) pair to act on; the message says what is missing or stale."""
 
 
 class PlannerNode(Node):
@@ -78,18 +77,13 @@ class PlannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
         declare_all(self, PARAMS)
-        self._policy: HAPolicy | None = None
-        self._current = self._goal = self._status = None
-        self._info: EntitiesInfo | None = None  # what makes the slot states (latched by their source)
-        self._logged: set[str] = set()  # refusal reasons already logged
-        self._latest: dict[str, tuple] = {}  # newest decoded slot states per stream (accepted or not)
         self._kick = None  # one-shot timer: check the pair again and act, once new parameters are stored
-        self._acted = -1  # stamp of the last observation an action was published for
-        self._retries = 0  # re-tries after refusals of that observation
-        self._status_stamp = self._answered = -1  # stamp of the newest status / of the one acted on
         self._check(self._values())  # bad mode / entities / control choices: refuse to start
+        #: the slot states, status, checks and retry budget (ha_planner.session)
+        self.session = PlannerSession(self.get_parameter("entities").value,
+                                      refuse=lambda reason: self.get_logger().error(reason))
         try:
-            self._policy = self._load(self._values())
+            self.session.policy = self._load(self._values())
         except (OSError, ValueError) as exc:
             self.get_logger().error(f"no transition graph: {exc}; set the `graph` parameter to a good one")
         self._pub = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
@@ -99,6 +93,11 @@ class PlannerNode(Node):
         self.create_subscription(String, topics.ENTITIES_INFO, self._on_info, qos.LATCHED)
         self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self._on_select)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    @property
+    def rechecking(self) -> bool:
+        """Whether a parameter change's re-check of the pair is still to run."""
+        return self._kick is not None
 
     # ---- graph and parameters ------------------------------------------------------------------
     def _values(self, changes: dict | None = None) -> dict:
@@ -131,11 +130,13 @@ class PlannerNode(Node):
     def _on_set_parameters(self, params) -> SetParametersResult:
         changes = {p.name: p.value for p in params}
         try:
-            self._check(self._values(changes))
+            values = self._values(changes)
+            self._check(values)
             if set(changes) - {"mode", "max_retries"}:  # anything else changes the graph or the policy
-                self._policy = self._load(self._values(changes))
+                self.session.policy = self._load(values)
         except (OSError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
+        self.session.source = values["entities"]
         if self._kick is None:
             # the new values are stored after this callback returns: a new graph or source checks
             # the slot states again, and `mode:=auto` acts at once, from a one-shot timer
@@ -145,150 +146,63 @@ class PlannerNode(Node):
     def _after_parameters(self) -> None:
         self.destroy_timer(self._kick)
         self._kick = None
-        self._recheck()
-
-    def _refuse(self, reason: str) -> None:
-        """Log a refusal once per distinct reason (the same bad input keeps coming on a latched topic)."""
-        if reason not in self._logged:
-            self._logged.add(reason)
-            self.get_logger().error(reason)
-
-    def _mismatch(self, entities) -> str | None:
-        """Why slot states cannot be planned on with this graph and source (None if they can)."""
-        if self._info is not None:
-            if self._info.source != self.get_parameter("entities").value:
-                return (f"slot states come from {self._info.source}, but this planner plans on "
-                        f"{self.get_parameter('entities').value} entities")
-            wrong = self._info.mismatch(entities)
-            if wrong:
-                return wrong
-        if self._policy is None:
-            return None
-        meta = self._policy.graph.meta
-        sha = meta.checkpoint_sha
-        if sha and self._info is not None and self._info.checkpoint and self._info.checkpoint != sha:
-            return (f"slot states come from dSLATE weights {self._info.checkpoint}, but the graph was built on "
-                    f"{sha} ({self._info.checkpoint_path})")
-        rep = self._policy.graph.representation
-        width = entities.attn.shape[-1] if rep == "attn" else entities.s.shape[-1]
-        want = self._policy.graph.centroids.shape[-1]
-        if width != want:
-            return f"slot states have {rep} of width {width}, but the graph's nodes have {want}"
-        widths = meta.entity_widths
-        got = {"z": entities.z.shape[-1], "s": entities.s.shape[-1], "attn": entities.attn.shape[-1]}
-        if widths and any(widths[k] != got[k] for k in got):
-            return f"slot states have widths {got}, but the graph was built on {widths}"
-        return None
+        self.session.recheck()
+        self._maybe_act()
 
     # ---- inputs --------------------------------------------------------------------------------
     def _on_info(self, msg: String) -> None:
         try:
-            self._info = msg_to_entities_info(msg)
+            info = msg_to_entities_info(msg)
         except CodecError as exc:
-            self._refuse(f"entities info dropped: {exc}")
+            self.session.refuse(f"entities info dropped: {exc}")
             return
-        # slot states and their info travel on different topics, so states that came first are
-        # checked again: a refused one may fit now, an accepted one may not any more
-        self._recheck()
+        self.session.on_info(info)
+        self._maybe_act()
 
     def _on_entities(self, which: str, msg: PointCloud2) -> None:
         try:
-            value = (stamp_ns(msg), msg_to_entities(msg))
+            stamp, entities = stamp_ns(msg), msg_to_entities(msg)
         except CodecError as exc:
-            self._refuse(f"{which} slot states refused: {exc}")
+            self.session.refuse(f"{which} slot states refused: {exc}")
             return
-        self._latest[which] = value
-        wrong = self._mismatch(value[1])
-        if wrong:  # keep planning on the last good pair
-            self._refuse(f"{which} slot states refused: {wrong}")
-            return
-        self._store(which, value)
-        self._maybe_act()
-
-    def _store(self, which: str, value) -> None:
-        if which == "current":
-            self._current = value
-        else:
-            self._goal = value
-
-    def _recheck(self) -> None:
-        """After new info or a new graph: take the newest slot states if they fit now, and drop an
-        accepted pair that no longer fits (with no info yet, only the graph's widths are checked)."""
-        for which in ("current", "goal"):
-            latest = self._latest.get(which)
-            accepted = self._current if which == "current" else self._goal
-            if latest is not None and self._mismatch(latest[1]) is None:
-                self._store(which, latest)
-            elif accepted is not None:
-                wrong = self._mismatch(accepted[1])
-                if wrong:
-                    self._refuse(f"{which} slot states dropped: {wrong}")
-                    self._store(which, None)
-        self._maybe_act()
+        if self.session.on_entities(which, stamp, entities):
+            self._maybe_act()
 
     def _on_status(self, msg: DiagnosticArray) -> None:
         try:
-            self._status, self._status_stamp = msg_to_status(msg), stamp_ns(msg)
+            status, stamp = msg_to_status(msg), stamp_ns(msg)
         except CodecError as exc:
             self.get_logger().error(f"episode status dropped: {exc}")
             return
+        self.session.on_status(status, stamp)
         self._maybe_act()
 
     # ---- Alg. 2 --------------------------------------------------------------------------------
-    def _fresh_pair(self):
-        if self._policy is None:
-            raise OperationError("no transition graph loaded; set the `graph` parameter")
-        if self._current is None or self._goal is None:
-            raise NotReady("waiting for current and goal slot states")
-        (cs, current), (gs, goal), status = self._current, self._goal, self._status
-        if status is not None and (cs != status.observation_stamp_ns or gs != status.goal_stamp_ns):
-            raise NotReady(f"stale slot states: observation {cs} / goal {gs}, episode has "
-                           f"{status.observation_stamp_ns} / {status.goal_stamp_ns}")
-        if current.num_slots != goal.num_slots:
-            raise NotReady(f"goal has {goal.num_slots} slots but the observation {current.num_slots}: "
-                           "perceive both with the same num_slots")
-        widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1]) for k in ("z", "s", "attn")}
-        if any(g != c for g, c in widths.values()):  # logged: auto mode waits quietly on NotReady
-            self._refuse(why := f"goal and observation slot states differ in (goal, observation) widths {widths}")
-            raise NotReady(why)
-        return cs, current, gs, goal
-
-    def _choose(self) -> tuple[np.ndarray, int, int, dict]:
-        cs, current, gs, goal = self._fresh_pair()
-        action, d = self._policy.act(current, goal)
-        return action, cs, gs, {"source": d.source, "constraint": d.k, "edge": [d.i, d.j]}
-
     def _on_select(self, request, response):
         try:
-            action, cs, gs, extra = self._choose()
-            response.message, response.success = action_to_json(action, cs, gs, **extra), True
+            c = self.session.select()
+            response.message = action_to_json(c.action, c.observation_stamp_ns, c.goal_stamp_ns, **c.decision)
+            response.success = True
         except (ValueError, RuntimeError) as exc:  # NotReady and CodecError are ValueErrors
             response.message, response.success = str(exc), False
         return response
 
     def _maybe_act(self) -> None:
-        s = self._status
-        if self.get_parameter("mode").value != "auto" or s is None or s.done:
+        if self.get_parameter("mode").value != "auto":
             return
-        if self._acted == s.observation_stamp_ns:  # acted on it already: again only after a new refusal
-            refused = s.action_status.startswith("rejected") and self._status_stamp != self._answered
-            if not refused or self._retries >= self.get_parameter("max_retries").value:
-                return
-            self._retries += 1
-        else:
-            self._retries = 0
-        self._answered = self._status_stamp
+        if not self.session.should_act(self.get_parameter("max_retries").value):
+            return
         try:
-            action, cs, gs, extra = self._choose()
+            c = self.session.act()
         except NotReady:
             return  # the rest of the pair is on its way
         except (ValueError, RuntimeError) as exc:
-            self.get_logger().error(f"no action for observation {s.observation_stamp_ns}: {exc}",
+            self.get_logger().error(f"no action for observation {self.session.status.observation_stamp_ns}: {exc}",
                                     throttle_duration_sec=5.0)
             return
-        self._acted = cs
-        self._pub.publish(action_to_msg(action, cs))
-        self.get_logger().debug(f"action for observation {cs}: {np.round(action, 3).tolist()} {extra}")
+        self._pub.publish(action_to_msg(c.action, c.observation_stamp_ns))
+        self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
+                                f"{np.round(c.action, 3).tolist()} {c.decision}")
 
 
 def main(args=None) -> int:

@@ -267,7 +267,7 @@ class MGSMethod:
     def __init__(self, spec: MethodSpec) -> None:
         from ha_planner.graph import load_graph
 
-        from ..eval.entity_sources import make_entity_source
+        from ..eval.entity_sources import CheckedSource, make_entity_source
 
         ha_dir = Path(spec.graph) if spec.graph else default_graph_dir(spec.env, spec.entities)
         if not ha_dir.exists():
@@ -285,7 +285,8 @@ class MGSMethod:
         if made.get("ha_graph_sha256") != ha_graph_checksum(ha_dir):
             raise UsageError(f"{mgs_dir} was built on another HA graph than {ha_dir}; rebuild it with {rebuild}")
         self.graph = MonolithicGraph.load(mgs_dir)
-        self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
+        source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
+        self.source = CheckedSource(source, self.ha_graph, spec.entities, str(ha_dir))  # HA's gate, on HA's graph
 
     def make_agent(self, env, seed: int) -> MGSAgent:
         env.action_space.seed(int(seed))

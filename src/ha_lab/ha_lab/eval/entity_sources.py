@@ -9,6 +9,11 @@ into the entity-set videos Alg. 1 consumes (l.4: ``model(o_t, a_t, o_t+1)``).
   planner core). Dataset videos are filtered with their actions, so slot k follows one object
   through a video as isolate requires.
 
+Each source says what makes its entities (``info``: the ``EntitiesInfo`` that the sim bridge or
+the perception node would latch), and :class:`CheckedSource` runs the planner node's gate
+(:func:`ha_planner.session.check_compatible`) on it, so ``ha eval`` refuses a graph built on
+another checkpoint or env as the ROS stack does.
+
 Shapes: C episodes per chunk, T frames, K slots, H x W images.
 """
 from __future__ import annotations
@@ -20,10 +25,12 @@ from typing import Protocol
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities_info import EntitiesInfo
 from ha_msgs_py.errors import OperationError, UsageError
 from ha_planner.build import TransitionChunk
+from ha_planner.session import check_compatible
 
-__all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "make_entity_source",
+__all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "CheckedSource", "make_entity_source",
            "dataset_chunks", "load_perception"]
 
 ENTITY_KINDS = ("oracle", "dslate")
@@ -36,6 +43,12 @@ class EntitySource(Protocol):
     def reset(self) -> None: ...
 
     def __call__(self, obs: dict, info: dict) -> tuple[Entities, Entities]: ...
+
+    def info(self, entities: Entities) -> EntitiesInfo: ...
+
+
+def _widths(entities: Entities) -> tuple[int, int, int]:
+    return entities.z.shape[-1], entities.s.shape[-1], entities.attn.shape[-1]
 
 
 class OracleSource:
@@ -55,6 +68,10 @@ class OracleSource:
             self._goal = goal_entities(info, self.num_slots, self.token_size)
         return current_entities(info, self.num_slots, self.token_size), self._goal
 
+    def info(self, entities: Entities) -> EntitiesInfo:
+        """What the sim bridge latches for its oracle slot states (their widths)."""
+        return EntitiesInfo("oracle", *_widths(entities))
+
 
 class DslateSource:
     """dSLATE entities of ``obs["image"]`` and ``obs["goal"]`` (the goal encoded once per episode).
@@ -63,8 +80,9 @@ class DslateSource:
     """
 
     def __init__(self, perception, num_slots: int | None = None, iterations: int | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, checkpoint_path: str = "") -> None:
         self.perception, self.num_slots, self.iterations, self.seed = perception, num_slots, iterations, seed
+        self.checkpoint_path = checkpoint_path
         self._goal: Entities | None = None
         self._k = num_slots
 
@@ -85,6 +103,34 @@ class DslateSource:
             return both[0], self._goal
         return self._encode(obs["image"][None], self._k)[0], self._goal
 
+    def info(self, entities: Entities) -> EntitiesInfo:
+        """What the perception node latches for these weights."""
+        return EntitiesInfo("dslate", *_widths(entities), self.perception.fingerprint, self.checkpoint_path)
+
+
+class CheckedSource:
+    """``source``, with each episode's first (current, goal) checked against ``graph`` as the planner
+    node checks slot states (:func:`ha_planner.session.check_compatible`); a misfit is a
+    :class:`UsageError` naming ``where`` (the graph's directory)."""
+
+    def __init__(self, source: EntitySource, graph, kind: str, where: str) -> None:
+        self.source, self.graph, self.kind, self.where = source, graph, kind, where
+        self._checked = False
+
+    def reset(self) -> None:
+        self.source.reset()
+        self._checked = False
+
+    def __call__(self, obs: dict, info: dict) -> tuple[Entities, Entities]:
+        current, goal = self.source(obs, info)
+        if not self._checked:
+            for entities in (goal, current):
+                wrong = check_compatible(self.graph, self.source.info(entities), entities, self.kind)
+                if wrong:
+                    raise UsageError(f"{self.where} does not fit the {self.kind} entities: {wrong}")
+            self._checked = True
+        return current, goal
+
 
 def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None, device: str = "auto"):
     """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one, on ``device``."""
@@ -103,7 +149,8 @@ def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
     if kind == "oracle":
         return OracleSource(num_slots, token_size)
     if kind == "dslate":
-        return DslateSource(load_perception(env_name, checkpoint, device), num_slots, iterations)
+        return DslateSource(load_perception(env_name, checkpoint, device), num_slots, iterations,
+                            checkpoint_path="" if checkpoint is None else str(checkpoint))
     raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
 
 

@@ -157,7 +157,7 @@ class HAMethod:
         from ha_planner.control import ControlConfig
         from ha_planner.graph import load_graph
 
-        from .entity_sources import make_entity_source
+        from .entity_sources import CheckedSource, make_entity_source
 
         path = spec.graph if spec.graph is not None else default_graph_dir(spec.env, spec.entities)
         if not Path(path).exists():
@@ -167,7 +167,9 @@ class HAMethod:
         self.env, self.path, self._checked = spec.env, path, False
         self.control = ControlConfig.for_env(spec.env, spec.options.get("preset", "paper"),
                                              **dict(spec.options.get("control", {})))
-        self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
+        # the planner node's gate on the source's slot states: another checkpoint or widths is refused
+        source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
+        self.source = CheckedSource(source, self.graph, spec.entities, str(path))
 
     def make_agent(self, env, seed: int) -> Agent:
         from ha_planner.control import HAPolicy

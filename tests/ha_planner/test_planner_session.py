@@ -1,0 +1,294 @@
+"""PlannerSession and check_compatible, without ROS: what the planner takes, refuses, drops and
+acts on, with the exact reasons it reports, the retry budget and the stamps of the pair it plans
+on (the node only decodes, publishes and logs these; tests/ha_planner/test_node_planner_callbacks.py)."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ha_msgs_py.codecs import EpisodeStatus
+from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities_info import EntitiesInfo
+from ha_msgs_py.errors import OperationError
+from ha_planner.control import ControlConfig, HAPolicy
+from ha_planner.graph import load_graph
+from ha_planner.session import NotReady, PlannerSession, check_compatible
+from ha_sim_bridge.envs import make_env
+from ha_sim_bridge.oracle import current_entities, goal_entities
+
+from stack_helpers import oracle_graph
+
+
+@pytest.fixture(scope="module")
+def task():
+    env = make_env("block-rearrange", num_objects=5)
+    _, info = env.reset(seed=3)
+    env.close()
+    return info
+
+
+@pytest.fixture(scope="module")
+def graph():
+    return load_graph(oracle_graph())
+
+
+def _policy(graph, seed: int = 0, **meta) -> HAPolicy:
+    if meta:
+        graph = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, **meta))
+    return HAPolicy(graph, ControlConfig.for_env("block-rearrange", "paper"), seed=seed)
+
+
+def _session(graph, source="oracle", seed: int = 0, **meta):
+    refusals: list[str] = []
+    policy = None if graph is None else _policy(graph, seed, **meta)
+    return PlannerSession(source, policy, refuse=refusals.append), refusals
+
+
+def _feed(session, task, obs: int = 20, goal: int = 10) -> None:
+    session.on_entities("goal", goal, goal_entities(task))
+    session.on_entities("current", obs, current_entities(task))
+
+
+def _status(obs: int, goal: int = 10, action_status: str = "reset", step: int = 0, done: bool = False):
+    return EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done, False, 5, (), 0.0)
+
+
+def _info(source="oracle", z=11, s=2, n=256, **kw) -> EntitiesInfo:
+    return EntitiesInfo(source, z, s, n, **kw)
+
+
+def _acts(session, max_retries: int) -> int:
+    """1 if auto mode acts now (and acts), else 0."""
+    if not session.should_act(max_retries):
+        return 0
+    session.act()
+    return 1
+
+
+# ---- the gate --------------------------------------------------------------------------------
+def test_check_compatible_names_each_mismatch(graph, task):
+    cur = current_entities(task)
+    assert check_compatible(graph, None, cur, "oracle") is None
+    assert check_compatible(graph, _info(), cur, "oracle") is None
+    assert check_compatible(graph, _info(), cur, "dslate") == \
+        "slot states come from oracle, but this planner plans on dslate entities"
+    assert check_compatible(graph, _info(z=12), cur, "oracle") == \
+        "slot states have (Dz, Ds, N) = (11, 2, 256), but oracle announced (12, 2, 256)"
+    assert check_compatible(None, _info(z=12), cur, "oracle") is not None  # the info is checked without a graph
+    wide = Entities(cur.z, cur.s, np.concatenate([cur.attn, cur.attn], axis=1))
+    assert check_compatible(None, None, wide, "oracle") is None
+    assert check_compatible(graph, None, wide, "oracle") == \
+        "slot states have attn of width 512, but the graph's nodes have 256"
+    other = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, checkpoint_sha="aaaa1111"))
+    assert check_compatible(other, _info(checkpoint="aaaa1111"), cur, "oracle") is None
+    assert check_compatible(other, _info(checkpoint=""), cur, "oracle") is None  # no weights named: not checked
+    assert check_compatible(other, _info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"), cur, "oracle") == \
+        "slot states come from dSLATE weights bbbb2222, but the graph was built on aaaa1111 (w/model.pt)"
+
+
+def test_slot_states_from_other_weights_are_refused_until_the_right_info(graph, task):
+    session, refusals = _session(graph, checkpoint_sha="aaaa1111")
+    session.on_info(_info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"))
+    _feed(session, task)
+    with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
+        session.select()
+    assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the graph was built "
+            "on aaaa1111 (w/model.pt)") in refusals
+    session.on_info(_info(checkpoint="aaaa1111"))  # the right weights: the latched states fit now
+    choice = session.select()
+    assert (choice.observation_stamp_ns, choice.goal_stamp_ns) == (20, 10)
+
+
+def test_the_graphs_recorded_entity_widths_are_checked(graph, task):
+    session, refusals = _session(graph, entity_widths={"z": 12, "s": 2, "attn": 256})
+    _feed(session, task)
+    with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
+        session.select()
+    assert refusals == [
+        "goal slot states refused: slot states have widths {'z': 11, 's': 2, 'attn': 256}, but the graph "
+        "was built on {'z': 12, 's': 2, 'attn': 256}",
+        "current slot states refused: slot states have widths {'z': 11, 's': 2, 'attn': 256}, but the graph "
+        "was built on {'z': 12, 's': 2, 'attn': 256}"]
+
+
+def test_each_reason_is_reported_once(graph, task):
+    session, refusals = _session(graph, entity_widths={"z": 12, "s": 2, "attn": 256})
+    for _ in range(3):
+        _feed(session, task)
+    assert len(refusals) == 2
+    session.refuse("plain")
+    session.refuse("plain")
+    assert refusals[-1] == "plain" and len(refusals) == 3
+
+
+# ---- the pair --------------------------------------------------------------------------------
+def test_select_says_what_is_missing(graph, task):
+    missing, _ = _session(None)
+    with pytest.raises(OperationError, match="^no transition graph loaded; set the `graph` parameter$"):
+        missing.select()
+    session, _ = _session(graph)
+    with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
+        session.select()
+    cur = current_entities(task)
+    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])), np.zeros((9, cur.attn.shape[1])))
+    session.on_entities("goal", 10, more)
+    session.on_entities("current", 20, cur)
+    with pytest.raises(NotReady) as info:
+        session.select()
+    assert str(info.value) == (f"goal has 9 slots but the observation {cur.num_slots}: "
+                               "perceive both with the same num_slots")
+
+
+def test_a_stale_pair_is_not_planned_on(graph, task):
+    session, _ = _session(graph)
+    _feed(session, task)
+    session.on_status(_status(obs=21), 100)
+    with pytest.raises(NotReady) as info:
+        session.select()
+    assert str(info.value) == "stale slot states: observation 20 / goal 10, episode has 21 / 10"
+    session.on_status(_status(obs=20, goal=11), 101)
+    with pytest.raises(NotReady, match="observation 20 / goal 10, episode has 20 / 11$"):
+        session.select()
+    session.on_status(_status(obs=20), 102)
+    assert session.select().observation_stamp_ns == 20
+
+
+def test_select_is_alg2_on_the_pair(graph, task):
+    session, _ = _session(graph, seed=5)
+    _feed(session, task)
+    want_action, d = _policy(graph, seed=5).act(current_entities(task), goal_entities(task))
+    choice = session.select()
+    np.testing.assert_allclose(choice.action, want_action, atol=1e-6)
+    assert choice.decision == {"source": d.source, "constraint": d.k, "edge": [d.i, d.j]}
+    assert (choice.observation_stamp_ns, choice.goal_stamp_ns) == (20, 10)
+
+
+# ---- auto mode -------------------------------------------------------------------------------
+def test_auto_mode_acts_on_an_observation_stamped_1(graph, task):
+    session, _ = _session(graph)
+    _feed(session, task, obs=1, goal=0)
+    assert not session.should_act(3)  # no status yet
+    session.on_status(_status(obs=1, goal=0), 2)
+    assert session.should_act(3) and session.act().observation_stamp_ns == 1
+
+
+def test_a_done_episode_is_not_acted_on(graph, task):
+    session, _ = _session(graph)
+    _feed(session, task)
+    session.on_status(_status(obs=20, done=True), 100)
+    assert not session.should_act(3)
+
+
+def test_a_new_status_for_an_acted_observation_is_no_reason_to_act_again(graph, task):
+    session, _ = _session(graph)
+    _feed(session, task)
+    session.on_status(_status(obs=20), 100)
+    acted = _acts(session, 5)
+    for stamp in (101, 102):  # newer statuses, not refusals
+        session.on_status(_status(obs=20, action_status="moved"), stamp)
+        acted += _acts(session, 5)
+    assert acted == 1
+
+
+@pytest.mark.parametrize("retries", [0, 2])
+def test_refusals_are_retried_exactly_max_retries_times(graph, task, retries):
+    session, _ = _session(graph)
+    _feed(session, task)
+    session.on_status(_status(obs=20), 100)
+    acted = _acts(session, retries)
+    for stamp in range(101, 106):  # five refusals of the same observation
+        session.on_status(_status(obs=20, action_status="rejected: occupied"), stamp)
+        acted += _acts(session, retries)
+    session.on_status(_status(obs=20, action_status="rejected: occupied"), 105)  # the same status again
+    acted += _acts(session, retries)
+    assert acted == 1 + retries
+    session.on_entities("current", 30, current_entities(task))
+    session.on_status(_status(obs=30, step=1), 106)
+    acted += _acts(session, retries)
+    session.on_status(_status(obs=30, action_status="rejected: occupied", step=1), 107)
+    acted += _acts(session, retries)
+    assert acted == 2 + retries + min(retries, 1)  # a new observation: a fresh budget
+
+
+def test_a_pair_that_is_not_ready_is_tried_again_on_the_next_status(graph, task):
+    session, _ = _session(graph)
+    session.on_entities("goal", 10, goal_entities(task))
+    session.on_status(_status(obs=20), 100)
+    assert session.should_act(3)
+    with pytest.raises(NotReady):
+        session.act()
+    session.on_entities("current", 20, current_entities(task))
+    assert _acts(session, 3) == 1  # not counted as acted on: the first try had no pair
+
+
+# ---- new info: both streams are checked again ------------------------------------------------
+@pytest.mark.parametrize("fits", ["current", "goal"])
+def test_new_info_drops_exactly_the_stream_that_no_longer_fits(graph, task, fits):
+    """With no info and no recorded widths only the state width is checked, so a current and a
+    goal with different z widths are both taken (and not acted on); info announcing one z width drops
+    the other."""
+    session, refusals = _session(graph, entity_widths=None)
+    cur, goal = current_entities(task), goal_entities(task)
+    wide = {k: Entities(np.concatenate([e.z, e.z[:, :1]], axis=1), e.s, e.attn)
+            for k, e in (("current", cur), ("goal", goal))}
+    plain = {"current": cur, "goal": goal}
+    stamps = {"current": 20, "goal": 10}
+    dropped = "goal" if fits == "current" else "current"
+    assert session.on_entities(fits, stamps[fits], plain[fits])
+    assert session.on_entities(dropped, stamps[dropped], wide[dropped])
+    with pytest.raises(NotReady) as info:  # both taken, but they cannot be aligned: the pair waits
+        session.select()
+    message = str(info.value)
+    assert message.startswith("goal and observation slot states differ in (goal, observation) widths {'z': (")
+    assert refusals.count(message) == 1
+    with pytest.raises(NotReady):
+        session.select()
+    assert refusals.count(message) == 1  # reported once
+    session.on_info(_info(z=cur.z.shape[1]))
+    with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
+        session.select()
+    assert any(m.startswith(f"{dropped} slot states dropped: ") for m in refusals)
+    assert not any(m.startswith(f"{fits} slot states dropped") for m in refusals)
+    # the stream that fitted was kept: a fitting message on the dropped stream completes the pair
+    assert session.on_entities(dropped, stamps[dropped] + 1, plain[dropped])
+    choice = session.select()
+    want = (21, 10) if dropped == "current" else (20, 11)
+    assert (choice.observation_stamp_ns, choice.goal_stamp_ns) == want
+
+
+def test_a_new_graph_or_source_takes_the_newest_states_that_fit_now(graph, task):
+    session, refusals = _session(graph, entity_widths={"z": 12, "s": 2, "attn": 256})
+    _feed(session, task)
+    assert session.current is None and session.goal is None
+    session.policy = _policy(graph)
+    session.recheck()
+    assert session.current[0] == 20 and session.goal[0] == 10
+    session.on_info(_info())
+    session.source = "dslate"
+    session.recheck()
+    assert session.current is None and session.goal is None
+    assert refusals[-1] == ("goal slot states dropped: slot states come from oracle, but this planner plans on "
+                            "dslate entities")
+
+
+def test_an_s_graph_checks_the_state_width(task, tmp_path):
+    from ha_planner.build import build_graph_from_arrays
+    from ha_planner.graph_meta import GraphConfig
+    from ha_sim_bridge.dataset import generate
+    from ha_sim_bridge.oracle import dataset_entities
+
+    ds = generate("block-rearrange", tmp_path / "data", episodes=40, num_objects=4, progress=False)
+    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
+    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
+    s_graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="s", num_clusters=16),
+                                      moved=arrays["moved"])
+    assert s_graph.centroids.shape[-1] == 2 != entities.attn.shape[-1]
+    session, refusals = _session(s_graph)
+    _feed(session, task)
+    assert session.select().observation_stamp_ns == 20  # s of width 2 fits, whatever the attention width
+    cur = current_entities(task)
+    wide = Entities(cur.z, np.concatenate([cur.s, cur.s[:, :1]], axis=1), cur.attn)
+    assert not session.on_entities("current", 30, wide)
+    assert refusals == ["current slot states refused: slot states have s of width 3, but the graph's nodes have 2"]
