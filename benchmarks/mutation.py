@@ -43,6 +43,7 @@ MODULES = (
     "ha_msgs_py/files.py",
     "ha_sim_bridge/dataset.py",
     "ha_perception/checkpoint.py",
+    "ha_perception/mailbox.py",
     "ha_perception/node.py",
     "ha_planner/graph_meta.py",
     "ha_planner/session.py",

@@ -114,22 +114,22 @@ def test_a_busy_worker_encodes_only_the_newest_waiting_frame(ros, checkpoint):
 
     node, cam, goal, current, goals = _setup(ros, checkpoint)
     busy, release = threading.Event(), threading.Event()
-    encode = node._encode
+    encode = node.encode
 
     def slow_encode(batch):
         busy.set()
         assert release.wait(60)
         encode(batch)
 
-    node._encode = slow_encode
+    node.encode = slow_encode
     n = 12
     try:
         cam.publish(_image(1, 1001))
         ros.wait_for(busy.is_set, what="the worker taking the first frame")
         for i in range(2, n + 1):  # one at a time, each delivered before the next (no DDS queue drops)
             cam.publish(_image(i, 1000 + i))
-            ros.wait_for(lambda: node.dropped == i - 2 and node._mailbox["camera"] is not None
-                         and stamp_ns(node._mailbox["camera"][0]) == 1000 + i, what=f"frame {i} in the mailbox")
+            ros.wait_for(lambda: node.dropped == i - 2 and node.mailbox.waiting("camera") is not None
+                         and stamp_ns(node.mailbox.waiting("camera")[0]) == 1000 + i, what=f"frame {i} in the mailbox")
     finally:
         release.set()
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n, what="the newest frame")
@@ -145,12 +145,12 @@ def test_parameter_changes_are_checked_and_reload_the_model_only_when_they_must(
     assert result.reason == "env must be one of block-rearrange, block-stack, tabletop-rearrange"
     assert node.get_parameter("env").value == "block-rearrange"
     for name, value in (("env", "block-stack"), ("threads", 1), ("device", "cpu")):
-        before = node._model
+        before = node.model
         result = node.set_parameters([Parameter(name, value=value)])[0]
-        assert result.successful is True and node._model is not before, name  # loaded again
-    before = node._model
+        assert result.successful is True and node.model is not before, name  # loaded again
+    before = node.model
     assert node.set_parameters([Parameter("num_slots", value=3)])[0].successful is True
-    assert node._model is before  # K is read per frame: nothing to load
+    assert node.model is before  # K is read per frame: nothing to load
     result = node.set_parameters([Parameter("checkpoint", value=str(tmp_path / "nope"))])[0]
     assert result.successful is False and result.reason.startswith("cannot load checkpoint: ")
-    assert node._model is before and node.get_parameter("checkpoint").value == str(checkpoint)
+    assert node.model is before and node.get_parameter("checkpoint").value == str(checkpoint)

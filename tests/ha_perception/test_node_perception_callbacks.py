@@ -1,5 +1,7 @@
-"""perception node, callback by callback: its worker is stopped and the callbacks are called
-directly, so each test sees exactly what was queued, encoded, published and logged."""
+"""perception node, callback by callback: its worker is stopped and batches are handed to
+``encode`` directly, so each test sees exactly what was encoded, published and logged. The
+mailbox itself (depth 1, dropped count, the goal queued again, the stamp rule) is tested without
+ROS in tests/ha_perception/test_mailbox.py."""
 from __future__ import annotations
 
 import json
@@ -13,6 +15,7 @@ from node_doubles import Sent, node_context, record_logs, untrained_checkpoint
 from rclpy.parameter import Parameter
 
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
+from ha_perception.mailbox import Mailbox
 from ha_perception.node import PerceptionNode
 
 pytestmark = pytest.mark.timeout(120)
@@ -39,11 +42,10 @@ def make(log):
             node._pubs = {"goal": Sent(), "camera": Sent()}
             node._pub_info = Sent()
             if stop_worker:
-                with node._cond:
-                    node._stopping = True
-                    node._cond.notify()
-                node._worker.join(timeout=10)
-                assert not node._worker.is_alive()
+                node.mailbox.stop()
+                node.worker.join(timeout=10)
+                assert not node.worker.is_alive()
+                node.mailbox = Mailbox()  # an open one, that the test takes from in the worker's stead
             return node
 
         yield make
@@ -56,20 +58,20 @@ def _image(stamp: int, side: int = 64, frame: str = "camera"):
 def test_name_worker_and_latency_record(make, checkpoint):
     node = make(checkpoint, stop_worker=False)
     assert node.get_name() == "perception"
-    assert node._worker.name == "perception-worker" and node._worker.daemon is True
+    assert node.worker.name == "perception-worker" and node.worker.daemon is True
     assert node.latency_ms.maxlen == 2000
 
 
 def test_a_first_frame_stamped_1_is_encoded(make, checkpoint):
     node = make(checkpoint)
-    node._encode([("camera", _image(1), time.monotonic())])
+    node.encode([("camera", _image(1), time.monotonic())])
     assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [1]
 
 
 def test_a_repeated_goal_does_not_hold_back_a_new_camera_frame(make, checkpoint):
     node = make(checkpoint)
-    node._encode([("goal", _image(5, frame="goal"), time.monotonic())])
-    node._encode([("goal", _image(5, frame="goal"), time.monotonic()),
+    node.encode([("goal", _image(5, frame="goal"), time.monotonic())])
+    node.encode([("goal", _image(5, frame="goal"), time.monotonic()),
                   ("camera", _image(7, frame="cell1/top_camera"), time.monotonic())])
     assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [5]
     assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [7]
@@ -79,34 +81,35 @@ def test_a_repeated_goal_does_not_hold_back_a_new_camera_frame(make, checkpoint)
 
 def test_latency_is_measured_in_milliseconds(make, checkpoint):
     node = make(checkpoint)
-    node._model.encode(np.zeros((1, 64, 64, 3), np.uint8))  # warm up: the first call takes ~0.2 s
-    node._encode([("camera", _image(3), time.monotonic() - 100.0)])  # received 100 s ago
+    node.model.encode(np.zeros((1, 64, 64, 3), np.uint8))  # warm up: the first call takes ~0.2 s
+    node.encode([("camera", _image(3), time.monotonic() - 100.0)])  # received 100 s ago
     (latency,) = node.latency_ms
     assert 100_000.0 <= latency < 100_500.0  # milliseconds (seconds would read 100, a 1001x slip 100_100+)
 
 
-def test_only_goal_images_are_kept_for_a_new_model(make, checkpoint):
+def test_images_go_to_the_mailbox(make, checkpoint):
     node = make(checkpoint)
     node._on_image("camera", _image(3))
-    assert node._goal_msg is None
+    assert node.mailbox.goal is None and stamp_ns(node.mailbox.waiting("camera")[0]) == 3
     goal = _image(4, frame="goal")
     node._on_image("goal", goal)
-    assert node._goal_msg is goal
+    assert node.mailbox.goal is goal and node.mailbox.waiting("goal")[0] is goal
+    node._on_image("camera", _image(5))
+    assert node.dropped == 1
 
 
 def test_a_new_model_encodes_the_latched_goal_again(make, checkpoint, log):
     node = make(checkpoint)
-    model = node._model
-    node._install(model, checkpoint)  # no goal yet: nothing is queued
-    assert node._mailbox == {"goal": None, "camera": None}
+    assert node.set_parameters([Parameter("threads", value=1)])[0].successful is True  # loaded again
+    assert node.mailbox.take(block=False) == []  # no goal yet: nothing is queued
     goal = _image(1, frame="goal")
     node._on_image("goal", goal)
-    node._encode([("goal", *node._mailbox["goal"])])
-    node._mailbox["goal"] = None
+    node.encode(node.mailbox.take(block=False))
     assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1]
-    node._install(model, checkpoint)  # the goal was encoded by the old model: queue it again
-    assert node._mailbox["goal"][0] is goal
-    node._encode([("goal", *node._mailbox["goal"])])
+    assert node.set_parameters([Parameter("threads", value=0)])[0].successful is True
+    (item,) = node.mailbox.take(block=False)  # the goal was encoded by the old model: queued again
+    assert item[1] is goal
+    node.encode([item])
     assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1, 1]  # stamp 1 is new for the new model
     info = json.loads(node._pub_info.msgs[-1].data)
     assert info["checkpoint_path"] == str(checkpoint) and info["source"] == "dslate"
@@ -127,19 +130,25 @@ def test_threads_parameter(make, checkpoint):
 
 def test_log_lines(make, checkpoint, log):
     node = make(checkpoint, image_size=0)
-    node._log_once("plain")
-    assert log.lines("error")[-1] == "plain"
-    node._encode([("camera", _image(9, side=32), time.monotonic())])
-    assert "camera images of 32x32 are resized to the model's" in " ".join(log.lines("info"))
-    node._model = None
-    node._encode([("camera", _image(10), time.monotonic())])
-    assert ("error", "images dropped: no perception model loaded", {"throttle_duration_sec": 5.0}) in log.calls
+    node.encode([("camera", _image(9, side=32), time.monotonic())])
+    node.encode([("camera", _image(10, side=32), time.monotonic())])
+    resized = [m for m in log.lines("info") if "images of 32x32" in m]
+    assert resized == [f"camera images of 32x32 are resized to the model's {node.model.image_size} px input"]
+    for stamp in (11, 12):  # each distinct refusal is logged once
+        node.encode([("camera", _image(stamp, side=8), time.monotonic())])
+    assert log.lines("error") == ["camera image refused: image is 8x8, expected a square of 16 px or more"]
+    node.encode([("camera", _image(12), time.monotonic())])
+    node.encode([("camera", _image(12), time.monotonic())])  # the same observation again: skipped
+    assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [9, 10, 12]
+    node.encode([("camera", _image(3), time.monotonic())])
+    assert log.lines("error")[-1] == ("camera stamps went back; encoding the new frames anyway "
+                                      "(first: 3 ns after 12 ns)")
 
 
 def test_a_failed_encode_is_logged_with_the_count(make, checkpoint, log, monkeypatch):
     node = make(checkpoint)
-    monkeypatch.setattr(node._model, "encode", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("out of memory")))
-    node._encode([("camera", _image(11), time.monotonic()), ("goal", _image(12, frame="goal"), time.monotonic())])
+    monkeypatch.setattr(node.model, "encode", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("out of memory")))
+    node.encode([("camera", _image(11), time.monotonic()), ("goal", _image(12, frame="goal"), time.monotonic())])
     assert ("error", "perception failed on 2 image(s): out of memory", {"throttle_duration_sec": 5.0}) in log.calls
 
 
@@ -153,18 +162,18 @@ def test_the_worker_logs_and_outlives_a_failing_batch(make, checkpoint, log, mon
             second.set()
         raise ValueError("boom")
 
-    monkeypatch.setattr(node, "_encode", broken)
+    monkeypatch.setattr(node, "encode", broken)
     log.event.clear()
     node._on_image("camera", _image(13))
     assert log.event.wait(10), "the worker logged nothing"
     assert ("error", "perception worker: ValueError: boom", {"throttle_duration_sec": 5.0}) in log.calls
     node._on_image("camera", _image(14))
     assert second.wait(10), "the worker stopped after the failed batch"
-    assert node._worker.is_alive()
+    assert node.worker.is_alive()
 
 
 def test_without_a_model_frames_are_dropped_with_a_throttled_error(make, log, tmp_path):
     node = make(tmp_path / "missing")
     assert not node.model_loaded
-    node._encode([("camera", _image(1), time.monotonic())])  # stamp 1 is a new frame too
+    node.encode([("camera", _image(1), time.monotonic())])  # stamp 1 is a new frame too
     assert ("error", "images dropped: no perception model loaded", {"throttle_duration_sec": 5.0}) in log.calls

@@ -8,7 +8,8 @@ into a depth-1 mailbox per stream (a newer frame replaces an unprocessed one, wh
 dropped), and one worker thread encodes whatever is newest, the goal and the camera frame
 together in one batch when both wait. A frame with the stamp of the last one encoded (a
 re-publication of the same observation) is skipped; any other stamp is encoded, so a frame
-stamped in the future cannot silence the ones after it.
+stamped in the future cannot silence the ones after it. The hand-off and the stamp rule are
+:class:`ha_perception.mailbox.Mailbox` (``self.mailbox``), without ROS.
 
 Image sizes: with ``image_size`` > 0 (the default, 64: the sim bridge's default camera) only
 square images of that side are encoded, the same rule the sim bridge applies to goal images, so
@@ -44,9 +45,10 @@ from ha_msgs_py.codecs import CodecError, EntitiesInfo, entities_info_to_msg, en
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import Param, declare_all
 
+from .mailbox import Mailbox
+
 __all__ = ["PerceptionNode", "main"]
 
-_STREAMS = ("goal", "camera")  # goal first: a new task's constraints matter more than one frame
 _ENVS = ("block-rearrange", "block-stack", "tabletop-rearrange")
 PARAMS = {
     "env": Param("block-rearrange", "env whose shipped checkpoint to load when `checkpoint` is empty",
@@ -68,16 +70,11 @@ class PerceptionNode(Node):
         declare_all(self, PARAMS)
         self._model = None
         self._logged: set[str] = set()  # reasons already logged (each refusal is logged once)
-        self._cond = threading.Condition()
-        self._mailbox: dict[str, tuple[Image, float] | None] = {k: None for k in _STREAMS}
-        self._last_stamp = {k: -1 for k in _STREAMS}  # newest stamp encoded, per stream
-        self._stopping = False
-        self.dropped = 0  #: frames replaced before they were encoded
+        self.mailbox = Mailbox()  #: newest frame and goal per stream, for the worker
         self.latency_ms: deque[float] = deque(maxlen=2000)  #: receive -> publish, per image
         self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
                       "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
         self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
-        self._goal_msg: Image | None = None  # the newest goal image: encoded again by a new model
         try:
             self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
@@ -86,12 +83,22 @@ class PerceptionNode(Node):
         self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self._on_image("camera", m), qos.CAMERA)
         self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self._on_image("goal", m), qos.LATCHED)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
-        self._worker.start()
+        self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
+        self.worker.start()
+
+    @property
+    def model(self):
+        """The loaded ``ha_perception.api.Perception`` (None: no model)."""
+        return self._model
 
     @property
     def model_loaded(self) -> bool:
         return self._model is not None
+
+    @property
+    def dropped(self) -> int:
+        """Frames replaced before they were encoded."""
+        return self.mailbox.dropped
 
     # ---- model and parameters ------------------------------------------------------------------
     def _load(self, values: dict):
@@ -110,12 +117,8 @@ class PerceptionNode(Node):
     def _install(self, model, path) -> None:
         """Swap in a loaded model, announce it, and encode the latched goal again with it (the
         goal image is not sent again, and its old slot states came from the previous model)."""
-        with self._cond:
-            self._model = model
-            self._last_stamp = {k: -1 for k in _STREAMS}  # the newest frames again, with this model
-            if self._goal_msg is not None and self._mailbox["goal"] is None:
-                self._mailbox["goal"] = (self._goal_msg, time.monotonic())
-                self._cond.notify()
+        self._model = model
+        self.mailbox.restart()  # the newest frames again, with this model
         m = model.model.cfg
         self._pub_info.publish(entities_info_to_msg(EntitiesInfo(
             "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
@@ -134,24 +137,12 @@ class PerceptionNode(Node):
 
     # ---- images ---------------------------------------------------------------------------------
     def _on_image(self, stream: str, msg: Image) -> None:
-        with self._cond:
-            if self._mailbox[stream] is not None:
-                self.dropped += 1
-            self._mailbox[stream] = (msg, time.monotonic())
-            if stream == "goal":
-                self._goal_msg = msg
-            self._cond.notify()
+        self.mailbox.put(stream, msg, time.monotonic())
 
     def _work(self) -> None:
-        while True:
-            with self._cond:
-                self._cond.wait_for(lambda: self._stopping or any(self._mailbox.values()))
-                if self._stopping:
-                    return
-                batch = [(k, *self._mailbox[k]) for k in _STREAMS if self._mailbox[k] is not None]
-                self._mailbox = {k: None for k in _STREAMS}
+        while (batch := self.mailbox.take()) is not None:
             try:
-                self._encode(batch)
+                self.encode(batch)
             except Exception as exc:  # noqa: BLE001 - the worker must outlive any one batch
                 self.get_logger().error(f"perception worker: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0)
 
@@ -175,16 +166,17 @@ class PerceptionNode(Node):
                                    f"model's {self._model.image_size if self._model else '?'} px input")
         return img
 
-    def _encode(self, batch: list[tuple[str, Image, float]]) -> None:
-        """Decode the waiting images, encode them in one dSLATE call, publish their slot states."""
+    def encode(self, batch: list[tuple[str, Image, float]]) -> None:
+        """Decode a batch the mailbox handed over ((stream, message, receive time) each), encode
+        its new images in one dSLATE call, publish their slot states (the worker's step)."""
         items = []
         for stream, msg, received in batch:
             stamp = stamp_ns(msg)
-            if stamp == self._last_stamp[stream]:
+            if self.mailbox.is_repeat(stream, stamp):
                 continue  # the same observation again
-            if stamp < self._last_stamp[stream]:
+            if self.mailbox.went_back(stream, stamp):
                 self._log_once(f"{stream} stamps went back; encoding the new frames anyway",
-                               f" (first: {stamp} ns after {self._last_stamp[stream]} ns)")
+                               f" (first: {stamp} ns after {self.mailbox.last_stamp(stream)} ns)")
             try:
                 items.append((stream, msg, received, self._decode(stream, msg)))
             except CodecError as exc:
@@ -206,15 +198,13 @@ class PerceptionNode(Node):
             self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}", throttle_duration_sec=5.0)
             return
         for i, (stream, msg, received, _) in enumerate(items):
-            self._last_stamp[stream] = stamp_ns(msg)
+            self.mailbox.encoded(stream, stamp_ns(msg))
             self._pubs[stream].publish(entities_to_msg(entities[i], stamp_ns(msg), msg.header.frame_id))
             self.latency_ms.append(1000.0 * (time.monotonic() - received))
 
     def destroy_node(self) -> None:
-        with self._cond:
-            self._stopping = True
-            self._cond.notify()
-        self._worker.join(timeout=10.0)
+        self.mailbox.stop()
+        self.worker.join(timeout=10.0)
         super().destroy_node()
 
 
