@@ -64,7 +64,7 @@ class Mailbox:
             self._cond.notify()
 
     def restart(self) -> None:
-        """A new model: forget the stamps encoded, and queue the newest goal again unless one waits."""
+        """A new model: forget the stamps encoded; queue the newest goal again unless one waits."""
         with self._cond:
             self._last = {k: -1 for k in STREAMS}
             if self.goal is not None and self._waiting["goal"] is None:
@@ -80,7 +80,7 @@ class Mailbox:
         return stamp == self._last[stream]
 
     def went_back(self, stream: str, stamp: int) -> bool:
-        """Whether ``stamp`` is older than the one last encoded (encoded anyway; worth a log line)."""
+        """Whether ``stamp`` is older than the one last encoded (encoded anyway, but logged)."""
         return stamp < self._last[stream]
 
     def encoded(self, stream: str, stamp: int) -> None:

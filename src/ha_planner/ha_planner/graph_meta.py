@@ -117,12 +117,14 @@ class GraphMeta:
     @property
     def build(self) -> GraphConfig:
         """The build config; GraphConfig's defaults for a graph that records none."""
-        return self.config if self.config is not None else GraphConfig(representation=self.representation)
+        if self.config is not None:
+            return self.config
+        return GraphConfig(representation=self.representation)
 
     @classmethod
     def from_json(cls, body: dict, source: str = "graph metadata",
                   error: type[Exception] = UsageError) -> GraphMeta:
-        """Parse a ``meta`` section; ``error(one line naming source and field)`` if it is malformed."""
+        """Parse a ``meta`` section; ``error(one line naming source and field)`` if malformed."""
         if not isinstance(body, dict):
             raise error(f"{source}: meta is not {_DICT}")
         known = {f.name: f for f in fields(cls) if f.name != "unset"}
@@ -142,9 +144,9 @@ class GraphMeta:
             raise error(f"{source}: meta field 'representation': {exc}") from None
 
     def to_json(self) -> dict:
-        """The ``meta`` section: every field but the ``unset`` ones still None, the config as a dict."""
-        names = [f.name for f in fields(self)
-                 if f.name != "unset" and (f.name not in self.unset or getattr(self, f.name) is not None)]
+        """The ``meta`` section: every field but the ``unset`` ones still None; config a dict."""
+        absent = {name for name in self.unset if getattr(self, name) is None}
+        names = [f.name for f in fields(self) if f.name != "unset" and f.name not in absent]
         out = {name: getattr(self, name) for name in names}
         if out.get("config") is not None:
             out["config"] = asdict(self.config)
@@ -173,7 +175,8 @@ def _parse(name: str, value, source: str, error: type[Exception]):
         except (TypeError, UsageError) as exc:
             raise error(f"{source}: meta field 'config' is not a GraphConfig: {exc}") from None
     if name == "entity_widths":
-        if sorted(value) != sorted(_WIDTH_KEYS) or not all(isinstance(v, int) for v in value.values()):
-            raise error(f"{source}: meta field 'entity_widths' must map z, s and attn to integers, got {value!r}")
+        if sorted(value) != sorted(_WIDTH_KEYS) or not all(type(v) is int for v in value.values()):
+            raise error(f"{source}: meta field 'entity_widths' must map z, s and attn to integers, "
+                        f"got {value!r}")
         return dict(value)
     return value

@@ -24,7 +24,8 @@ are checked again (taken if they fit now; an accepted pair that no longer fits i
 any info has arrived only the graph's widths are checked (and a pair whose widths differ waits).
 
 The state between messages, the checks and the retry budget live in
-:class:`ha_planner.session.PlannerSession` (``self.session``); this node decodes, publishes and logs.
+:class:`ha_planner.session.PlannerSession` (``self.session``); this node decodes, publishes
+and logs.
 
 Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
 ``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
@@ -181,7 +182,8 @@ class PlannerNode(Node):
     def _on_select(self, request, response):
         try:
             c = self.session.select()
-            response.message = action_to_json(c.action, c.observation_stamp_ns, c.goal_stamp_ns, **c.decision)
+            response.message = action_to_json(c.action, c.observation_stamp_ns, c.goal_stamp_ns,
+                                              **c.decision)
             response.success = True
         except (ValueError, RuntimeError) as exc:  # NotReady and CodecError are ValueErrors
             response.message, response.success = str(exc), False
@@ -197,8 +199,8 @@ class PlannerNode(Node):
         except NotReady:
             return  # the rest of the pair is on its way
         except (ValueError, RuntimeError) as exc:
-            self.get_logger().error(f"no action for observation {self.session.status.observation_stamp_ns}: {exc}",
-                                    throttle_duration_sec=5.0)
+            stamp = self.session.status.observation_stamp_ns
+            self.get_logger().error(f"no action for observation {stamp}: {exc}", throttle_duration_sec=5.0)
             return
         self._pub.publish(action_to_msg(c.action, c.observation_stamp_ns))
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "

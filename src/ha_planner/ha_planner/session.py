@@ -5,7 +5,8 @@ the episode status, the compatibility gate and auto mode's retry budget (Alg. 2 
 newest slot states per stream (accepted or not), the last good pair, the latched entities info
 and the newest status, and decides what is planned on, when auto mode acts and what is refused.
 :func:`check_compatible` is the gate itself (source, dSLATE checkpoint, widths, the graph's state
-width); the eval harness (``ha_lab.eval.methods``) runs the same function on its entity source.
+width); the eval harness runs the same function on its entity source
+(``ha_lab.eval.entity_sources.CheckedSource``).
 """
 from __future__ import annotations
 
@@ -54,7 +55,8 @@ def check_compatible(graph: TransitionGraph | None, info: EntitiesInfo | None, e
     """
     if info is not None:
         if info.source != source:
-            return f"slot states come from {info.source}, but this planner plans on {source} entities"
+            return (f"slot states come from {info.source}, but this planner plans on {source} "
+                    "entities")
         wrong = info.mismatch(entities)
         if wrong:
             return wrong
@@ -89,7 +91,7 @@ class PlannerSession:
     def __init__(self, source: str, policy: HAPolicy | None = None,
                  refuse: Callable[[str], None] = lambda reason: None) -> None:
         self.source, self.policy = source, policy
-        self.info: EntitiesInfo | None = None  # what makes the slot states (latched by their source)
+        self.info: EntitiesInfo | None = None  # what makes the slot states (latched by the source)
         self.current = self.goal = None  # the last good (stamp, Entities) per stream
         self.status = None  # the newest EpisodeStatus
         self._report = refuse
@@ -97,7 +99,7 @@ class PlannerSession:
         self._latest: dict[str, tuple] = {}  # newest (stamp, Entities) per stream, accepted or not
         self._acted = -1  # stamp of the last observation an action was chosen for in auto mode
         self._retries = 0  # re-tries after refusals of that observation
-        self._status_stamp = self._answered = -1  # stamp of the newest status / of the one acted on
+        self._status_stamp = self._answered = -1  # stamps of the newest status / the one acted on
 
     def refuse(self, reason: str) -> None:
         """Report ``reason`` unless it was reported before."""
@@ -107,7 +109,8 @@ class PlannerSession:
 
     def mismatch(self, entities: Entities) -> str | None:
         """:func:`check_compatible` with this session's graph, info and source."""
-        return check_compatible(self.policy.graph if self.policy else None, self.info, entities, self.source)
+        graph = self.policy.graph if self.policy else None
+        return check_compatible(graph, self.info, entities, self.source)
 
     # ---- inputs --------------------------------------------------------------------------------
     def on_info(self, info: EntitiesInfo) -> None:

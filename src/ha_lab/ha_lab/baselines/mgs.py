@@ -285,8 +285,9 @@ class MGSMethod:
         if made.get("ha_graph_sha256") != ha_graph_checksum(ha_dir):
             raise UsageError(f"{mgs_dir} was built on another HA graph than {ha_dir}; rebuild it with {rebuild}")
         self.graph = MonolithicGraph.load(mgs_dir)
-        source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
-        self.source = CheckedSource(source, self.ha_graph, spec.entities, str(ha_dir))  # HA's gate, on HA's graph
+        source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint,
+                                    device=spec.device)
+        self.source = CheckedSource(source, self.ha_graph, spec.entities, str(ha_dir))  # HA's gate
 
     def make_agent(self, env, seed: int) -> MGSAgent:
         env.action_space.seed(int(seed))

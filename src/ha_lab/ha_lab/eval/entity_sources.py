@@ -30,7 +30,8 @@ from ha_msgs_py.errors import OperationError, UsageError
 from ha_planner.build import TransitionChunk
 from ha_planner.session import check_compatible
 
-__all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "CheckedSource", "make_entity_source",
+__all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "CheckedSource",
+           "make_entity_source",
            "dataset_chunks", "load_perception"]
 
 ENTITY_KINDS = ("oracle", "dslate")
@@ -105,13 +106,14 @@ class DslateSource:
 
     def info(self, entities: Entities) -> EntitiesInfo:
         """What the perception node latches for these weights."""
-        return EntitiesInfo("dslate", *_widths(entities), self.perception.fingerprint, self.checkpoint_path)
+        fingerprint = self.perception.fingerprint
+        return EntitiesInfo("dslate", *_widths(entities), fingerprint, self.checkpoint_path)
 
 
 class CheckedSource:
-    """``source``, with each episode's first (current, goal) checked against ``graph`` as the planner
-    node checks slot states (:func:`ha_planner.session.check_compatible`); a misfit is a
-    :class:`UsageError` naming ``where`` (the graph's directory)."""
+    """``source``, with each episode's first (current, goal) checked against ``graph`` as the
+    planner node checks slot states (:func:`ha_planner.session.check_compatible`); a misfit is
+    a :class:`UsageError` naming ``where`` (the graph's directory)."""
 
     def __init__(self, source: EntitySource, graph, kind: str, where: str) -> None:
         self.source, self.graph, self.kind, self.where = source, graph, kind, where
@@ -125,9 +127,11 @@ class CheckedSource:
         current, goal = self.source(obs, info)
         if not self._checked:
             for entities in (goal, current):
-                wrong = check_compatible(self.graph, self.source.info(entities), entities, self.kind)
+                info = self.source.info(entities)
+                wrong = check_compatible(self.graph, info, entities, self.kind)
                 if wrong:
-                    raise UsageError(f"{self.where} does not fit the {self.kind} entities: {wrong}")
+                    raise UsageError(f"{self.where} does not fit the {self.kind} entities: "
+                                     f"{wrong}")
             self._checked = True
         return current, goal
 
