@@ -211,8 +211,9 @@ def assets(tmp_path_factory):
     from ha_perception.checkpoint import FORMAT
     from ha_perception.config import config_to_dict, named_config
     from ha_perception.model import build_model
-    from ha_planner.build import GraphConfig, build_graph, build_graph_from_arrays
+    from ha_planner.build import build_graph, build_graph_from_arrays
     from ha_planner.graph import save_graph
+    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
 

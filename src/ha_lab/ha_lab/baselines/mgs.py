@@ -200,12 +200,11 @@ def entity_keys(ha_graph, entities: Entities) -> np.ndarray:
     """
     from ha_planner.build import bind, bindable
 
-    nodes, dist = bind(entities.state(ha_graph.representation), ha_graph.centroids, ha_graph.meta["bind_metric"])
-    build = ha_graph.meta.get("config", {})
-    near = bindable(nodes, dist, ha_graph.node_radius, float(build.get("context_radius_scale", 2.0)),
-                    float(build.get("context_min_radius", 0.05)))
+    nodes, dist = bind(entities.state(ha_graph.representation), ha_graph.centroids, ha_graph.meta.bind_metric)
+    build = ha_graph.meta.build
+    near = bindable(nodes, dist, ha_graph.node_radius, build.context_radius_scale, build.context_min_radius)
     ids = np.where(near, nodes, ha_graph.num_nodes)
-    return set_keys(ids, entities.present(float(build.get("min_present", 0.1))))
+    return set_keys(ids, entities.present(build.min_present))
 
 
 def build_mgs_graph(ha_graph, chunks: Iterable) -> MonolithicGraph:
@@ -268,7 +267,7 @@ class MGSMethod:
     def __init__(self, spec: MethodSpec) -> None:
         from ha_planner.graph import load_graph
 
-        from ..eval.entity_sources import make_entity_source
+        from ..eval.entity_sources import CheckedSource, make_entity_source
 
         ha_dir = Path(spec.graph) if spec.graph else default_graph_dir(spec.env, spec.entities)
         if not ha_dir.exists():
@@ -286,7 +285,9 @@ class MGSMethod:
         if made.get("ha_graph_sha256") != ha_graph_checksum(ha_dir):
             raise UsageError(f"{mgs_dir} was built on another HA graph than {ha_dir}; rebuild it with {rebuild}")
         self.graph = MonolithicGraph.load(mgs_dir)
-        self.source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint, device=spec.device)
+        source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint,
+                                    device=spec.device)
+        self.source = CheckedSource(source, self.ha_graph, spec.entities, str(ha_dir))  # HA's gate
 
     def make_agent(self, env, seed: int) -> MGSAgent:
         env.action_space.seed(int(seed))
