@@ -24,7 +24,6 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from ha_msgs_py.entities import Entities
-from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import UsageError
 
 from .action_model import fit_node_maps
