@@ -54,10 +54,11 @@ def submit(image, timeout: float, wait: bool, ros_args=None) -> int:
     node = Node("submit_goal")
     try:
         adopted, matched = Future(), Future()
+        stamp = None  # set when the goal is sent; a latched status can arrive before that
 
         def on_status(msg) -> None:
             try:
-                if msg_to_status(msg).goal_stamp_ns == stamp and not adopted.done():
+                if stamp is not None and msg_to_status(msg).goal_stamp_ns == stamp and not adopted.done():
                     adopted.set_result(True)
             except CodecError:
                 pass
