@@ -15,7 +15,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
+from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -48,10 +48,15 @@ def checkpoint(tmp_path_factory):
 
 
 class Rosout:
-    """The log lines of the nodes under test (every rclpy node publishes them on /rosout)."""
+    """The log lines of the nodes under test (every rclpy node publishes them on /rosout).
+
+    Transient local, as rcl's /rosout publishers are: lines logged before the subscription matched
+    (a loaded machine discovers slowly) still arrive.
+    """
 
     def __init__(self, ros):
-        self.lines = ros.listen(Log, "/rosout", QoSProfile(depth=1000)).msgs
+        profile = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.lines = ros.listen(Log, "/rosout", profile).msgs
 
     def count(self, text: str) -> int:
         return sum(text in m.msg for m in self.lines)
