@@ -49,15 +49,15 @@ def scenes(env_name: str, n: int, count: int):
 
 def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
     from ha_planner.control import ControlConfig, HAPolicy
-    from ha_planner.graph import load_graph
+    from ha_planner.graph_files import load_graph
 
     graph = load_graph(graph_dir)
     env = graph.meta.env
     pairs = scenes(env, objects, 20)
     rows = []
     for preset in ("paper", "extended"):
-        policy = HAPolicy(graph, ControlConfig.for_env(env, preset), random_action=lambda: np.zeros(6, np.float32),
-                          seed=0)
+        policy = HAPolicy(graph, ControlConfig.for_env(env, preset),
+                          random_action=lambda: np.zeros(6, np.float32), seed=0)
         for cur, goal in pairs[:5]:  # warm-up (imports, caches)
             policy.act(cur, goal)
         times = np.empty(repeats)
@@ -67,8 +67,10 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
             policy.act(cur, goal)
             times[r] = time.perf_counter() - t0
         us = times * 1e6
-        rows.append({"env": env, "graph": _shown(graph_dir), "nodes": graph.num_nodes, "preset": preset,
-                     "objects": objects, "repeats": repeats, "median_us": round(float(np.median(us)), 1),
+        rows.append({"env": env, "graph": _shown(graph_dir), "nodes": graph.num_nodes,
+                     "preset": preset,
+                     "objects": objects, "repeats": repeats,
+                     "median_us": round(float(np.median(us)), 1),
                      "p90_us": round(float(np.percentile(us, 90)), 1),
                      "p99_us": round(float(np.percentile(us, 99)), 1)})
         print(json.dumps(rows[-1]), flush=True)
@@ -79,7 +81,8 @@ def main() -> int:
     from ha_planner.shipped import GRAPH_ROOT
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--graph", nargs="+", default=None, help="graph directories (default: shipped oracle graphs)")
+    p.add_argument("--graph", nargs="+", default=None,
+                   help="graph directories (default: shipped oracle graphs)")
     p.add_argument("--repeats", type=int, default=2000)
     p.add_argument("--objects", type=int, default=7)
     p.add_argument("--out", default="benchmarks/results/control.json")

@@ -33,16 +33,18 @@ def main() -> None:
     for env in args.envs:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.perf_counter()
-            generate(env, Path(tmp) / "d", episodes=args.episodes, num_objects=args.objects, progress=False)
+            generate(env, Path(tmp) / "d", episodes=args.episodes, num_objects=args.objects,
+                     progress=False)
             wall = time.perf_counter() - t0
-        row = {"env": env, "episodes": args.episodes, "objects": args.objects, "wall_s": round(wall, 2),
-               "episodes_per_s": round(args.episodes / wall, 1),
+        row = {"env": env, "episodes": args.episodes, "objects": args.objects,
+               "wall_s": round(wall, 2), "episodes_per_s": round(args.episodes / wall, 1),
                "projected_5000_s": round(5000 * wall / args.episodes, 1)}
         print(json.dumps(row))
         rows.append(row)
     out = Path(__file__).parent / "results" / "dataset.json"
     machine = f"{platform.machine()} {os.cpu_count()} cpus"
-    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows}, indent=2))
+    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows},
+                              indent=2))
     print(f"wrote {out}")
 
 

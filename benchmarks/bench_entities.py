@@ -8,8 +8,9 @@ For the checkpoint (default: the one shipped for the env), on held-out data the 
 
 * FG-ARI (pixels), isolate accuracy (Alg. 1, attn state) and align accuracy on test videos:
   ``data/<env>-{4,7}-test``, generated with ``--seed 2`` (training used seed 0, the curves in
-  metrics.csv and every selection the ``-val`` sets of seed 1) (``ha_perception.evaluate.evaluate``;
-  align between the first and last frame, on the objects that moved);
+  metrics.csv and every selection the ``-val`` sets of seed 1)
+  (``ha_perception.evaluate.evaluate``; align between the first and last frame, on the objects that
+  moved);
 * align accuracy and FG-ARI on evaluation tasks: the current and goal image of ``--tasks`` env
   resets (``evaluate.align_on_tasks``), which is what Alg. 2 meets;
 * inference latency of current + goal at 8 slots (p50, p90).
@@ -60,7 +61,8 @@ def held_out(perception: Perception, env: str, videos: int, tasks: int) -> dict:
         row = {}
         if (data / "meta.json").is_file():
             m = evaluate(perception.model, load_videos(data, EVAL_KEYS, 0, videos), seed=0)
-            row.update({f"video_{k}": m[k] for k in ("fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align")})
+            row.update({f"video_{k}": m[k]
+                        for k in ("fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align")})
         t = align_on_tasks(perception.model, env, n, tasks, seed=0)
         row.update(task_align=t["align"], task_fg_ari=t["fg_ari"])
         out[str(n)] = row
@@ -86,13 +88,15 @@ def latency(perception: Perception, env: str, repeats: int = 200) -> dict:
 
 
 def at_minutes(run: Path, minutes: float) -> dict:
-    """The metrics.csv row whose training minutes are nearest to ``minutes`` ({} if the run is shorter)."""
+    """The metrics.csv row whose training minutes are nearest to ``minutes`` ({} if the run is
+    shorter)."""
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     rows = [r for r in rows if r.get("minutes")]
     if not rows or float(rows[-1]["minutes"]) < minutes - 5:
         return {}
     best = min(rows, key=lambda r: abs(float(r["minutes"]) - minutes))
-    keys = ("step", "minutes", "fg_ari", "gen_fg_ari", "isolate", "gen_isolate", "align", "gen_align")
+    keys = ("step", "minutes", "fg_ari", "gen_fg_ari", "isolate", "gen_isolate", "align",
+            "gen_align")
     return {k: best.get(k, "") for k in keys}
 
 
@@ -100,7 +104,8 @@ def rescore(model, env: str, minutes: float) -> dict:
     """Held-out metrics of a model as training logs them (64 ``-val`` videos, seed 0)."""
     row = {"step": "", "minutes": minutes}
     for n, prefix in ((4, ""), (7, "gen_")):
-        m = evaluate(model, load_videos(ROOT / "data" / f"{env}-{n}-val", EVAL_KEYS, 0, 64), seed=0)
+        m = evaluate(model, load_videos(ROOT / "data" / f"{env}-{n}-val", EVAL_KEYS, 0, 64),
+                     seed=0)
         row.update({prefix + k: m[k] for k in ("fg_ari", "isolate", "align")})
     return row
 
@@ -122,7 +127,8 @@ def markdown(r: dict) -> str:
     (f4, f7), (i4, i7), (a4, a7) = TARGETS[env]
     h = r["held_out"]
     lines = [f"# Learned entities, {env} ({r['date']})", "",
-             f"Checkpoint `{r['checkpoint']}`; {r['machine']}. Held-out data only; ground truth scores, "
+             f"Checkpoint `{r['checkpoint']}`; {r['machine']}. Held-out data only; ground truth "
+             f"scores, "
              "never trains. K = objects + 1.", "",
              "| metric | 4 objects | 7 objects | target 4 / 7 |", "|---|---|---|---|",
              f"| FG-ARI (held-out videos, pixels) | {_f(h['4'].get('video_fg_ari'))} | "
@@ -133,21 +139,28 @@ def markdown(r: dict) -> str:
              f"{_f(h['7']['task_align'])} | {a4} / {a7} |",
              f"| align (held-out videos, moved objects) | {_f(h['4'].get('video_align'))} | "
              f"{_f(h['7'].get('video_align'))} | |",
-             f"| FG-ARI (evaluation tasks) | {_f(h['4']['task_fg_ari'])} | {_f(h['7']['task_fg_ari'])} | |",
+             f"| FG-ARI (evaluation tasks) | {_f(h['4']['task_fg_ari'])} | "
+             f"{_f(h['7']['task_fg_ari'])} | |",
              "", f"Inference, current + goal at 8 slots: p50 {r['latency']['p50_ms']:.2f} ms, "
-             f"p90 {r['latency']['p90_ms']:.2f} ms ({r['latency']['threads']} torch thread(s)).", ""]
+             f"p90 {r['latency']['p90_ms']:.2f} ms ({r['latency']['threads']} torch thread(s)).",
+             ""]
     if r["ablation"]:
         lines += ["## Ablation (4 / 7 objects)", "",
-                  "FG-ARI, isolate and video align: the held-out metrics each run logged during training "
-                  "(64 videos of the seed-1 `-val` sets) nearest to 20 and to 60 minutes. Task align: the "
+                  "FG-ARI, isolate and video align: the held-out metrics each run logged during "
+                  "training "
+                  "(64 videos of the seed-1 `-val` sets) nearest to 20 and to 60 minutes. Task "
+                  "align: the "
                   "run's last checkpoint on the evaluation tasks of the table above.", "",
-                  "| variant | minutes | FG-ARI | isolate | video align | task align |", "|---|---|---|---|---|---|"]
+                  "| variant | minutes | FG-ARI | isolate | video align | task align |",
+                  "|---|---|---|---|---|---|"]
         for label, at in r["ablation"].items():
-            shown = [m for m in ("20", "60") if at.get(m) and not (m == "60" and at[m] == at.get("20"))]
+            shown = [m for m in ("20", "60")
+                     if at.get(m) and not (m == "60" and at[m] == at.get("20"))]
             for m in shown:
                 row, ta = at[m], at.get("task_align") or {}
                 last = m == shown[-1] and ta
-                lines.append(f"| {label} | {_f(row['minutes'])} | {_f(row['fg_ari'])} / {_f(row['gen_fg_ari'])} | "
+                lines.append(f"| {label} | {_f(row['minutes'])} | {_f(row['fg_ari'])} / "
+                             f"{_f(row['gen_fg_ari'])} | "
                              f"{_f(row['isolate'])} / {_f(row['gen_isolate'])} | "
                              f"{_f(row['align'])} / {_f(row['gen_align'])} | "
                              + (f"{_f(ta['4'])} / {_f(ta['7'])} |" if last else "|"))
@@ -159,7 +172,8 @@ def main() -> None:
     parser.add_argument("--env", required=True, choices=sorted(TARGETS))
     parser.add_argument("--checkpoint", type=Path, default=None)
     parser.add_argument("--ablation", action="append", default=[], metavar="LABEL=RUN_DIR")
-    parser.add_argument("--rescore", action="append", default=[], metavar="LABEL=MINUTES=CHECKPOINT")
+    parser.add_argument("--rescore", action="append", default=[],
+                        metavar="LABEL=MINUTES=CHECKPOINT")
     parser.add_argument("--tasks", type=int, default=100)
     parser.add_argument("--videos", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
@@ -176,17 +190,19 @@ def main() -> None:
     r["ablation"] = {}
     with torch.inference_mode():
         for item in args.rescore:
-            label, minutes, ckpt_dir = item.rsplit("=", 2)  # a label may hold "=", a path and minutes do not
+            # a label may hold "=", a path and minutes do not
+            label, minutes, ckpt_dir = item.rsplit("=", 2)
             model = Perception.from_checkpoint(Path(ckpt_dir), "cpu").model
-            r["ablation"][label] = {"60": rescore(model, args.env, float(minutes)), "run": _rel(Path(ckpt_dir)),
+            r["ablation"][label] = {"60": rescore(model, args.env, float(minutes)),
+                                    "run": _rel(Path(ckpt_dir)),
                                     "task_align": task_align(model, args.env, args.tasks)}
         for item in args.ablation:
             label, _, run = item.rpartition("=")
             run = Path(run)
             ta = (task_align(Perception.from_checkpoint(run, "cpu").model, args.env, args.tasks)
                   if (run / "model.pt").is_file() else {})
-            r["ablation"][label] = {"20": at_minutes(run, 20.0), "60": at_minutes(run, 60.0), "run": _rel(run),
-                                    "task_align": ta}
+            r["ablation"][label] = {"20": at_minutes(run, 20.0), "60": at_minutes(run, 60.0),
+                                    "run": _rel(run), "task_align": ta}
     text = markdown(r)
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,7 @@
 """Benchmark graph building (Alg. 1): time vs number of transitions and number of clusters.
 
     .venv/bin/python benchmarks/bench_graph.py [--transitions 10000 25000 50000 100000]
-                                              [--clusters 16 30 64] [--out benchmarks/results/graph.json]
+        [--clusters 16 30 64] [--out benchmarks/results/graph.json]
 
 Buffers are synthetic grid-rearrangement videos (``ha_lab.eval.synthetic``: 4 objects on a 4x4
 grid, 16x16 attention tokens, T = 5 as the paper's dataset), built in memory so that only
@@ -33,11 +33,14 @@ def time_build(transitions: int, clusters: int, case: str) -> dict:
     episodes = transitions // 4
     ent, actions, moved = GridWorld().videos(episodes, 4, noise=noise, seed=0)
     t0 = time.perf_counter()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(representation=rep, num_clusters=clusters),
+    g = build_graph_from_arrays(ent, actions,
+                                GraphConfig(representation=rep, num_clusters=clusters),
                                 moved=moved, slot_is_object=True)
     seconds = time.perf_counter() - t0
-    return {"case": case, "transitions": episodes * 4, "clusters": clusters, "seconds": round(seconds, 2),
-            "nodes": g.num_nodes, "edges": g.num_edges, "kmeans_iterations": g.meta.kmeans_iterations,
+    return {"case": case, "transitions": episodes * 4, "clusters": clusters,
+            "seconds": round(seconds, 2),
+            "nodes": g.num_nodes, "edges": g.num_edges,
+            "kmeans_iterations": g.meta.kmeans_iterations,
             "isolate_accuracy": g.meta.isolate_accuracy}
 
 
@@ -60,7 +63,8 @@ def main() -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     machine = platform.processor() or platform.machine()
-    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows}, indent=2))
+    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows},
+                              indent=2))
     print(f"wrote {out}")
     return 0
 

@@ -108,7 +108,8 @@ def loader_throughput(data: Path, batch: int = 32, repeats: int = 200) -> dict:
 
 
 def _rel(path: Path) -> str:
-    """A path as committed results write it: relative to the repository root where it lies inside."""
+    """A path as committed results write it: relative to the repository root where it lies
+    inside."""
     try:
         return str(Path(path).resolve().relative_to(ROOT))
     except ValueError:
@@ -125,17 +126,20 @@ def latency(perception: Perception, label: str, batch: int, repeats: int) -> dic
     for _ in range(repeats):
         _sync(perception.device)
         t0 = time.perf_counter()
-        perception.encode(images, num_slots=8, iterations=7)  # returns numpy: includes the copy back
+        # returns numpy: includes the copy back
+        perception.encode(images, num_slots=8, iterations=7)
         times.append(1e3 * (time.perf_counter() - t0))
     return {"model": label, "device": device_name(perception.device), "batch": batch, "slots": 8,
-            "iterations": 7, "p50_ms": float(np.percentile(times, 50)), "p90_ms": float(np.percentile(times, 90))}
+            "iterations": 7, "p50_ms": float(np.percentile(times, 50)),
+            "p90_ms": float(np.percentile(times, 90))}
 
 
 def curve(run_dir: Path) -> list[dict]:
     path = run_dir / "metrics.csv"
     if not path.is_file():
         return []
-    keep = ("step", "minutes", "fg_ari", "gen_fg_ari", "isolate", "gen_isolate", "align", "gen_align")
+    keep = ("step", "minutes", "fg_ari", "gen_fg_ari", "isolate", "gen_isolate", "align",
+            "gen_align")
     with path.open(newline="") as f:
         return [{k: r.get(k, "") for k in keep} for r in csv.DictReader(f)]
 
@@ -158,7 +162,8 @@ def markdown(results: dict) -> str:
              "| config | device | precision | videos/step | s/step | images/s | params (M) |",
              "|---|---|---|---|---|---|---|"]
     lines += [f"| {r['config']} | {r['device']} | {r['precision']} | {r['videos_per_step']} | "
-              f"{r['seconds_per_step']:.3f} | {r['images_per_second']:.1f} | {r['parameters_millions']:.2f} |"
+              f"{r['seconds_per_step']:.3f} | {r['images_per_second']:.1f} | "
+              f"{r['parameters_millions']:.2f} |"
               for r in results["train"]]
     if results.get("loader"):
         r = results["loader"]
@@ -166,12 +171,14 @@ def markdown(results: dict) -> str:
                       f"{r['ms_per_batch']:.3f} ms, {r['images_per_second']:.0f} images/s."]
     lines += ["", "## Inference latency (64x64, 8 slots, 7 iterations)", "",
               "| model | device | batch | p50 ms | p90 ms |", "|---|---|---|---|---|"]
-    lines += [f"| {r['model']} | {r['device']} | {r['batch']} | {r['p50_ms']:.2f} | {r['p90_ms']:.2f} |"
+    lines += [f"| {r['model']} | {r['device']} | {r['batch']} | {r['p50_ms']:.2f} | "
+              f"{r['p90_ms']:.2f} |"
               for r in results["latency"]]
     lines += ["", f"## Held-out metrics vs wall-clock ({results['run']})", "",
-              "| step | minutes | FG-ARI (4) | FG-ARI (7, 8 slots) | isolate 4 / 7 | align 4 / 7 |",
-              "|---|---|---|---|---|---|"]
-    lines += [f"| {r['step']} | {r['minutes']} | {r['fg_ari']} | {r['gen_fg_ari']} | {r['isolate']} / "
+              "| step | minutes | FG-ARI (4) | FG-ARI (7, 8 slots) | isolate 4 / 7 | align 4 / 7 "
+              "|", "|---|---|---|---|---|---|"]
+    lines += [f"| {r['step']} | {r['minutes']} | {r['fg_ari']} | {r['gen_fg_ari']} | "
+              f"{r['isolate']} / "
               f"{r['gen_isolate']} | {r['align']} / {r['gen_align']} |" for r in results["curve"]]
     return "\n".join(lines) + "\n"
 
@@ -189,15 +196,20 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     devices = [resolve_device(d) for d in args.devices.split(",")]
-    results = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"), "threads": args.threads,
-               "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}",
+    results = {"date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+               "threads": args.threads,
+               "machine": f"{platform.processor() or platform.machine()}, torch "
+                          f"{torch.__version__}",
                "run": _rel(args.run)}
-    results["train"] = [train_throughput(name, args.steps if name == "cpu" else max(2, args.steps // 4), None, dev)
+    results["train"] = [train_throughput(name, args.steps if name == "cpu"
+                                         else max(2, args.steps // 4), None, dev)
                         for dev in devices for name in ("cpu", "paper")]
     results["loader"] = loader_throughput(args.data)
     with torch.inference_mode():
-        results["latency"] = [latency(p, label, b, args.repeats if "paper" not in label else args.repeats // 4)
-                              for dev in devices for label, p in _perceptions(args.run, dev) for b in (1, 2)]
+        results["latency"] = [latency(p, label, b,
+                                      args.repeats if "paper" not in label else args.repeats // 4)
+                              for dev in devices for label, p in _perceptions(args.run, dev)
+                              for b in (1, 2)]
     results["curve"] = curve(args.run)
     text = markdown(results)
     print(text)

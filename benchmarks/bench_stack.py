@@ -1,7 +1,9 @@
 #!/usr/bin/env python3
-"""Benchmark the ROS 2 stack: image -> action latency and node CPU use, nodes as separate processes.
+"""Benchmark the ROS 2 stack: image -> action latency and node CPU use, nodes as separate
+processes.
 
-    .venv/bin/python benchmarks/bench_stack.py [--checkpoint DIR] [--graph DIR] [--steps 200] [--out out/bench]
+    .venv/bin/python benchmarks/bench_stack.py [--checkpoint DIR] [--graph DIR] [--steps 200]
+        [--out out/bench]
 
 1. **Latency.** sim_bridge, perception and planner (``mode:=auto``) run as three processes on this
    host. The sim stamps each camera image when it exists; the benchmark listens on the action topic
@@ -54,17 +56,20 @@ def _graph(arg: str, out: Path) -> str:
     if arg or default_graph_dir("block-rearrange", "dslate").is_dir():
         return arg or str(default_graph_dir("block-rearrange", "dslate"))
     from ha_planner.build import build_graph_from_arrays
-    from ha_planner.graph import save_graph
+    from ha_planner.graph_files import save_graph
     from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.envs import oracle_state
     from ha_sim_bridge.oracle import dataset_entities
 
-    ds = generate("block-rearrange", out / "oracle-data", episodes=250, num_objects=4, progress=False)
-    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
+    ds = generate("block-rearrange", out / "oracle-data", episodes=250, num_objects=4,
+                  progress=False)
+    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors",
+                      "mesh_ids"))
     ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"],
                            state=oracle_state(ds.meta["env"]))
-    graph = build_graph_from_arrays(ent, arrays["actions"], GraphConfig("attn", 16), moved=arrays["moved"])
+    graph = build_graph_from_arrays(ent, arrays["actions"], GraphConfig("attn", 16),
+                                    moved=arrays["moved"])
     print(f"no shipped graph: using a small block-rearrange oracle graph ({out / 'oracle-graph'})")
     return str(save_graph(graph, out / "oracle-graph"))
 
@@ -96,9 +101,11 @@ class Bench:
         self.reset = self.node.create_client(Trigger, topics.RESET_SERVICE)
         self.camera = self.node.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
         self.node.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
-        self.node.create_subscription(PointCloud2, topics.CURRENT_ENTITIES, self._on_entities, qos.LATCHED)
+        self.node.create_subscription(PointCloud2, topics.CURRENT_ENTITIES, self._on_entities,
+                                      qos.LATCHED)
         self.node.create_subscription(DiagnosticArray, topics.EPISODE_STATUS,
-                                      lambda m: setattr(self, "status", msg_to_status(m)), qos.LATCHED)
+                                      lambda m: setattr(self, "status", msg_to_status(m)),
+                                      qos.LATCHED)
 
     def _on_action(self, msg) -> None:
         from ha_msgs_py.codecs import stamp_ns
@@ -142,10 +149,13 @@ def run(args) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ckpt, graph = _checkpoint(args.checkpoint, out), _graph(args.graph, out)
-    specs = [NodeSpec("sim_bridge", "ha_sim_bridge.node", (("objects", args.objects), ("autostart", False),
-                                                            ("republish_period", 0.0))),
-             NodeSpec("perception", "ha_perception.node", (("checkpoint", ckpt), ("num_slots", args.objects + 1))),
-             NodeSpec("planner", "ha_planner.node", (("graph", graph), ("entities", "dslate"), ("mode", "auto")))]
+    specs = [NodeSpec("sim_bridge", "ha_sim_bridge.node",
+                      (("objects", args.objects), ("autostart", False),
+                        ("republish_period", 0.0))),
+             NodeSpec("perception", "ha_perception.node",
+                      (("checkpoint", ckpt), ("num_slots", args.objects + 1))),
+             NodeSpec("planner", "ha_planner.node",
+                      (("graph", graph), ("entities", "dslate"), ("mode", "auto")))]
     with NodeGroup(specs, out / "logs") as group:
         ctx = Context()
         rclpy.init(context=ctx)
@@ -161,7 +171,8 @@ def run(args) -> dict:
                 future = bench.reset.call_async(Trigger.Request())
                 _spin_until(executor, node, future.done, 30, group, "reset")
                 episode = json.loads(future.result().message)["episode"]
-                _spin_until(executor, node, lambda: bench.status is not None and bench.status.episode == episode
+                _spin_until(executor, node,
+                            lambda: bench.status is not None and bench.status.episode == episode
                             and bench.status.done, 120, group, f"episode {episode}")
             lat = np.array(bench.latency_ms)
             cpu0 = {s.name: _cpu_seconds(group.procs[s.name].pid) for s in specs}
@@ -170,21 +181,26 @@ def run(args) -> dict:
             rng = np.random.default_rng(0)
             frames = rng.integers(0, 256, size=(8, 64, 64, 3), dtype=np.uint8)
             while time.monotonic() - t0 < args.flood_seconds:
-                _spin_until(executor, node, lambda: time.monotonic() >= t0 + sent / hz, 1.0, group, "tick")
+                _spin_until(executor, node, lambda: time.monotonic() >= t0 + sent / hz, 1.0, group,
+                            "tick")
                 last = time.time_ns()
                 bench.camera.publish(image_to_msg(frames[sent % 8], last))
                 sent += 1
             wall = time.monotonic() - t0
-            _spin_until(executor, node, lambda: bench.last_stamp >= last, 10.0, group, "the newest frame's slot states")
+            _spin_until(executor, node, lambda: bench.last_stamp >= last, 10.0, group,
+                        "the newest frame's slot states")
             flood_lat = np.array(bench.entity_latency_ms or [np.nan])
-            cpu = {k: 100.0 * (_cpu_seconds(group.procs[k].pid) - v) / wall for k, v in cpu0.items()}
+            cpu = {k: 100.0 * (_cpu_seconds(group.procs[k].pid) - v) / wall
+                   for k, v in cpu0.items()}
         finally:
             executor.shutdown()
             bench.node.destroy_node()
             rclpy.try_shutdown(context=ctx)
     return {"steps": int(len(lat)), "latency_ms": {"p50": float(np.percentile(lat, 50)),
-                                                    "p99": float(np.percentile(lat, 99)), "max": float(lat.max())},
-            "flood": {"hz": hz, "seconds": round(wall, 2), "frames": sent, "slot_states": bench.entities,
+                                                    "p99": float(np.percentile(lat, 99)),
+                                                   "max": float(lat.max())},
+            "flood": {"hz": hz, "seconds": round(wall, 2), "frames": sent,
+                      "slot_states": bench.entities,
                       "image_to_slot_states_ms": {"p50": float(np.percentile(flood_lat, 50)),
                                                   "p99": float(np.percentile(flood_lat, 99))},
                       "cpu_percent_of_one_core": {k: round(v, 1) for k, v in cpu.items()}},
@@ -193,20 +209,25 @@ def run(args) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[1])
-    p.add_argument("--checkpoint", default="", help="dSLATE checkpoint (default: shipped, else untrained)")
-    p.add_argument("--graph", default="", help="graph directory (default: shipped, else a small oracle graph)")
+    p.add_argument("--checkpoint", default="",
+                   help="dSLATE checkpoint (default: shipped, else untrained)")
+    p.add_argument("--graph", default="",
+                   help="graph directory (default: shipped, else a small oracle graph)")
     p.add_argument("--objects", type=int, default=5)
-    p.add_argument("--steps", type=int, default=200, help="at least this many actions for the latency")
+    p.add_argument("--steps", type=int, default=200,
+                   help="at least this many actions for the latency")
     p.add_argument("--flood-seconds", type=float, default=10.0)
     p.add_argument("--flood-hz", type=float, default=30.0, help="camera rate of the flood")
     p.add_argument("--out", default="out/bench")
     args = p.parse_args(argv)
     result = run(args)
     lat, flood = result["latency_ms"], result["flood"]
-    print(f"image -> action latency over {result['steps']} steps: p50 {lat['p50']:.1f} ms, p99 {lat['p99']:.1f} ms "
+    print(f"image -> action latency over {result['steps']} steps: p50 {lat['p50']:.1f} ms, p99 "
+          f"{lat['p99']:.1f} ms "
           f"(goal p50 <= 30 ms: {'met' if lat['p50'] <= 30 else 'NOT met'})")
     fl = flood["image_to_slot_states_ms"]
-    print(f"{flood['hz']:g} Hz camera flood for {flood['seconds']} s: {flood['slot_states']}/{flood['frames']} "
+    print(f"{flood['hz']:g} Hz camera flood for {flood['seconds']} s: "
+          f"{flood['slot_states']}/{flood['frames']} "
           f"frames encoded, image -> slot states p50 {fl['p50']:.1f} ms, p99 {fl['p99']:.1f} ms; "
           f"CPU % of one core: {flood['cpu_percent_of_one_core']}")
     path = Path(args.out) / "bench_stack.json"

@@ -53,10 +53,11 @@ MODULES = (
     "ha_planner/node_params.py",
     "ha_sim_bridge/node.py",
 )
-# mutmut runs, for each mutant, only the tests that execute the mutated function: every test file but
-# these (the colcon build, training, DDP, whole-stack episodes and the CLI / harness smoke tests take
-# minutes each, and the behaviour they check is covered by the faster files). A directory rather than a
-# list of files, so that a new test file does not change mutmut's configuration (which resets it).
+# mutmut runs, for each mutant, only the tests that execute the mutated function: every test file
+# but these (the colcon build, training, DDP, whole-stack episodes and the CLI / harness smoke
+# tests take minutes each, and the behaviour they check is covered by the faster files). A
+# directory rather than a list of files, so that a new test file does not change mutmut's
+# configuration (which resets it).
 SLOW_TESTS = (
     "integration/test_ament_layout.py", "integration/test_layout.py", "ha_lab",
     "ha_perception/test_perception_ddp.py", "ha_perception/test_perception_device.py",
@@ -83,7 +84,8 @@ def stage(work: Path) -> None:
              "only_mutate = [" + ", ".join(f'"src/{m}"' for m in MODULES) + "]",
              "pytest_add_cli_args_test_selection = " + json.dumps(selection),
              'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]',
-             # the node tests start DDS threads: fork each mutant from a server that never ran a test
+             # the node tests start DDS threads: fork each mutant from a server that never ran a
+             # test
              'process_isolation = "forkserver"',
              "timeout_multiplier = 3.0", "timeout_constant = 2.0", ""]
     (work / "pyproject.toml").write_text("\n".join(lines))
@@ -106,14 +108,16 @@ def read_results(work: Path) -> dict[str, dict[str, str]]:
 def diff_of(work: Path, name: str, env: dict) -> str:
     done = subprocess.run([sys.executable, "-m", "mutmut", "show", name], cwd=work, env=env,
                           capture_output=True, text=True, timeout=120)
-    lines = [ln for ln in done.stdout.splitlines() if ln.startswith(("-", "+")) and not ln.startswith(("---", "+++"))]
+    lines = [ln for ln in done.stdout.splitlines()
+             if ln.startswith(("-", "+")) and not ln.startswith(("---", "+++"))]
     return "\n".join(lines)
 
 
 STATUSES = ("killed", "timeout", "survived", "no tests", "not checked", "other")
 
 
-def summarise(results: dict[str, dict[str, str]], equivalent: dict[str, str], diffs: dict[str, str]) -> dict:
+def summarise(results: dict[str, dict[str, str]], equivalent: dict[str, str],
+              diffs: dict[str, str]) -> dict:
     """Counts per module; the score is over the checked mutants that are not equivalent."""
     rows, survivors, seen = [], [], set()
     for module, statuses in results.items():
@@ -127,8 +131,8 @@ def summarise(results: dict[str, dict[str, str]], equivalent: dict[str, str], di
             count[status if status in count else "other"] += 1
             if status in ("survived", "no tests"):
                 survivors.append({"mutant": name, "status": status, "diff": diffs.get(name, "")})
-        rows.append({"module": f"src/{module.split('/')[0]}/{module}", "mutants": len(statuses), **count,
-                     "equivalent": eq, "score": _score(count)})
+        rows.append({"module": f"src/{module.split('/')[0]}/{module}", "mutants": len(statuses),
+                     **count, "equivalent": eq, "score": _score(count)})
     total = {k: sum(r[k] for r in rows) for k in ("mutants", *STATUSES, "equivalent")}
     total["score"] = _score(total)
     total["score_without_timeouts"] = _score(total, timeouts_detected=False)
@@ -140,31 +144,41 @@ def summarise(results: dict[str, dict[str, str]], equivalent: dict[str, str], di
 def _score(count: dict, timeouts_detected: bool = True) -> float:
     """(killed [+ timeout]) / checked non-equivalent mutants."""
     detected = count["killed"] + (count["timeout"] if timeouts_detected else 0)
-    judged = count["killed"] + count["timeout"] + count["survived"] + count["no tests"] + count["other"]
+    judged = (count["killed"] + count["timeout"] + count["survived"] + count["no tests"]
+              + count["other"])
     return round(detected / judged, 4) if judged else 0.0
 
 
 def write_markdown(summary: dict, path: Path) -> None:
     t = summary["total"]
     out = ["# Mutation testing of the core modules", "",
-           "Written by `benchmarks/mutation.py` (mutmut 3.10; run by hand, not in CI). Score = (killed + timeout)",
-           "/ (mutants checked - equivalent); \"no tests\": no selected test runs that function; \"not checked\":",
-           "the run was stopped before mutmut reached the mutant (it runs the mutants with the cheapest tests",
+           "Written by `benchmarks/mutation.py` (mutmut 3.10; run by hand, not in CI). Score = "
+           "(killed + timeout)",
+           "/ (mutants checked - equivalent); \"no tests\": no selected test runs that function; "
+           "\"not checked\":",
+           "the run was stopped before mutmut reached the mutant (it runs the mutants with the "
+           "cheapest tests",
            "first, so these are the ones whose covering tests take longest).", "",
-           "| module | mutants | killed | timeout | survived | no tests | other | not checked | equivalent | score "
+           "| module | mutants | killed | timeout | survived | no tests | other | not checked | "
+           "equivalent | score "
            "| score, timeouts as survivors |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in [*summary["rows"], {"module": "all", **t}]:
         name = "**all**" if r["module"] == "all" else f"`{r['module']}`"
-        out.append(f"| {name} | {r['mutants']} | {r['killed']} | {r['timeout']} | {r['survived']} | {r['no tests']} "
+        out.append(f"| {name} | {r['mutants']} | {r['killed']} | {r['timeout']} | {r['survived']} "
+                   f"| {r['no tests']} "
                    f"| {r['other']} | {r['not checked']} | {r['equivalent']} | {r['score']:.1%} "
                    f"| {_score(r, timeouts_detected=False):.1%} |")
-    out += ["", "\"other\": the mutant crashed the test process (a segfault). Counting a timeout as a survivor",
-            "instead (mutmut's limit is 6x the covering tests' recorded time + 12 s of CPU, and the recorded time",
-            f"leaves out fixture set-up), the score is {t['score_without_timeouts']:.1%}. Most timeouts are in the",
-            "nodes and their codecs: the mutant makes a node refuse or fail on its input, so it never publishes,",
-            "and an in-process ROS test spins waiting for that message until the CPU limit ends it.", "",
-            "## Surviving mutants judged equivalent", ""]
+    out += ["", "\"other\": the mutant crashed the test process (a segfault). Counting a timeout "
+                "as a survivor",
+            "instead (mutmut's limit is 6x the covering tests' recorded time + 12 s of CPU, and "
+            "the recorded time",
+            f"leaves out fixture set-up), the score is {t['score_without_timeouts']:.1%}. Most "
+            f"timeouts are in the",
+            "nodes and their codecs: the mutant makes a node refuse or fail on its input, so it "
+            "never publishes,",
+            "and an in-process ROS test spins waiting for that message until the CPU limit ends "
+            "it.", "", "## Surviving mutants judged equivalent", ""]
     for e in summary["equivalent"]:
         out += [f"- `{e['mutant']}`: {e['reason']}", "", "```diff", e["diff"], "```", ""]
     out += ["## Other survivors", ""]
@@ -178,19 +192,23 @@ def main(argv=None) -> int:
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "mutation", help="staging folder")
     ap.add_argument("--max-children", type=int, default=2)
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "mutation")
-    ap.add_argument("--report-only", action="store_true", help="summarise the last run, run nothing")
+    ap.add_argument("--report-only", action="store_true",
+                    help="summarise the last run, run nothing")
     args = ap.parse_args(argv)
     try:
         import mutmut  # noqa: F401
     except ImportError:
-        print("mutmut is not installed: .venv/bin/pip install -r benchmarks/requirements-mutation.txt", file=sys.stderr)
+        print("mutmut is not installed: .venv/bin/pip install -r "
+              "benchmarks/requirements-mutation.txt", file=sys.stderr)
         return 2
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"),
                ROS_DOMAIN_ID=os.environ.get("ROS_DOMAIN_ID", "77"), OMP_NUM_THREADS="1")
     args.work.mkdir(parents=True, exist_ok=True)
     if not args.report_only:
         stage(args.work)
-        done = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children", str(args.max_children)],
+        done = subprocess.run([sys.executable, "-m", "mutmut", "run", "--max-children",
+                               str(args.max_children)],
                               cwd=args.work, env=env)
         if done.returncode != 0:
             print(f"mutmut run exited {done.returncode}", file=sys.stderr)
@@ -206,7 +224,8 @@ def main(argv=None) -> int:
     write_markdown(summary, args.results.with_suffix(".md"))
     t = summary["total"]
     checked = t["mutants"] - t["not checked"] - t["equivalent"]
-    print(f"{t['killed'] + t['timeout']} of {checked} checked, non-equivalent mutants detected: {t['score']:.1%} "
+    print(f"{t['killed'] + t['timeout']} of {checked} checked, non-equivalent mutants detected: "
+          f"{t['score']:.1%} "
           f"({t['not checked']} not checked)")
     return 0
 

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Start dSLATE perception (camera and goal images -> slot states).
 
-The same node as `ros2 run ha_perception perception` on a ROS 2 Jazzy install; here it runs on the pip-only
-install. ROS arguments pass through, e.g.::
+The same node as `ros2 run ha_perception perception` on a ROS 2 Jazzy install; here it runs on the
+pip-only install. ROS arguments pass through, e.g.::
 
     .venv/bin/python scripts/perception.py --ros-args -p key:=value
 

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Start the planner (slot states -> pick-and-place actions, Alg. 2).
 
-The same node as `ros2 run ha_planner planner` on a ROS 2 Jazzy install; here it runs on the pip-only
-install. ROS arguments pass through, e.g.::
+The same node as `ros2 run ha_planner planner` on a ROS 2 Jazzy install; here it runs on the
+pip-only install. ROS arguments pass through, e.g.::
 
     .venv/bin/python scripts/planner.py --ros-args -p key:=value
 

@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Start the sim bridge (one of HA's envs behind the camera, goal, action and status topics).
 
-The same node as `ros2 run ha_sim_bridge sim_bridge` on a ROS 2 Jazzy install; here it runs on the pip-only
-install. ROS arguments pass through, e.g.::
+The same node as `ros2 run ha_sim_bridge sim_bridge` on a ROS 2 Jazzy install; here it runs on the
+pip-only install. ROS arguments pass through, e.g.::
 
     .venv/bin/python scripts/sim_bridge.py --ros-args -p key:=value
 

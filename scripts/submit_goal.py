@@ -58,7 +58,8 @@ def submit(image, timeout: float, wait: bool, ros_args=None) -> int:
 
         def on_status(msg) -> None:
             try:
-                if stamp is not None and msg_to_status(msg).goal_stamp_ns == stamp and not adopted.done():
+                if (stamp is not None and msg_to_status(msg).goal_stamp_ns == stamp
+                    and not adopted.done()):
                     adopted.set_result(True)
             except CodecError:
                 pass
@@ -70,20 +71,23 @@ def submit(image, timeout: float, wait: bool, ros_args=None) -> int:
         rclpy.spin_until_future_complete(node, matched, timeout_sec=timeout)
         node.destroy_timer(poll)
         if not matched.done():
-            print(f"submit_goal: error: nothing subscribes to {node.resolve_topic_name(topics.GOAL_IMAGE)} "
-                  f"within {timeout:.0f} s (is the stack running, in this namespace and ROS_DOMAIN_ID?)",
-                  file=sys.stderr)
+            print(f"submit_goal: error: nothing subscribes to "
+                  f"{node.resolve_topic_name(topics.GOAL_IMAGE)} "
+                  f"within {timeout:.0f} s (is the stack running, in this namespace and "
+                  f"ROS_DOMAIN_ID?)", file=sys.stderr)
             return 1
         stamp = node.get_clock().now().nanoseconds
         pub.publish(image_to_msg(image, stamp))
         if not wait:
             ok = pub.wait_for_all_acked(Duration(seconds=timeout))
-            print(f"goal published (stamp {stamp}); {'acknowledged' if ok else 'not acknowledged'}")
+            print(f"goal published (stamp {stamp}); "
+                  f"{'acknowledged' if ok else 'not acknowledged'}")
             return 0 if ok else 1
         rclpy.spin_until_future_complete(node, adopted, timeout_sec=timeout)
         if not adopted.done():
             print(f"submit_goal: error: no sim bridge adopted the goal within {timeout:.0f} s "
-                  f"(image {image.shape[1]}x{image.shape[0]}; see the sim bridge's log)", file=sys.stderr)
+                  f"(image {image.shape[1]}x{image.shape[0]}; see the sim bridge's log)",
+                  file=sys.stderr)
             return 1
         print(f"goal adopted by the sim bridge (stamp {stamp})")
         return 0
@@ -100,7 +104,8 @@ def main(argv=None) -> int:
     parser.add_argument("goal", help="PNG file")
     parser.add_argument("--size", type=int, default=None, help="resize to SIZE x SIZE first")
     parser.add_argument("--timeout", type=float, default=10.0)
-    parser.add_argument("--no-wait", action="store_true", help="do not wait for the sim bridge to adopt it")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="do not wait for the sim bridge to adopt it")
     args = parser.parse_args(remove_ros_args(argv)[1:])
     try:
         image = read_goal(args.goal, args.size)

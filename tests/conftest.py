@@ -3,8 +3,9 @@
 Both must be set before anything imports rclpy, hence here (pytest loads conftest first).
 scripts/test.sh may pass a ROS_DOMAIN_ID; otherwise the process id picks one of 1..101.
 
-The tests mirror the packages (``tests/<package>/``; ``tests/integration/`` for what spans several);
-the helpers beside this file (``ros_harness``, ``node_doubles``, ``stack_helpers``) serve them all.
+The tests mirror the packages (``tests/<package>/``; ``tests/integration/`` for what spans
+several); the helpers beside this file (``ros_harness``, ``node_doubles``, ``stack_helpers``) serve
+them all.
 """
 import os
 
@@ -17,7 +18,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 @pytest.fixture
 def ros():
-    """An in-process ROS harness: its own Context, executor and probe node, all shut down after the test."""
+    """An in-process ROS harness: its own Context, executor and probe node, all shut down after the
+    test."""
     from ros_harness import RosHarness
 
     with RosHarness() as harness:

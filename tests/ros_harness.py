@@ -91,13 +91,15 @@ class RosHarness:
             self.probe.destroy_client(client)
 
     def call_until(self, srv_type, name: str, ok, timeout: float = 10.0):
-        """Call a service again and again (spinning in between) until ``ok(response)``; return it."""
+        """Call a service again and again (spinning in between) until ``ok(response)``; return
+        it."""
         deadline = time.monotonic() + timeout
         while True:
             response = self.call(srv_type, name, timeout=timeout)
             if ok(response):
                 return response
-            assert time.monotonic() < deadline, f"{name} never answered as wanted; last: {response}"
+            assert (time.monotonic()
+                    < deadline), f"{name} never answered as wanted; last: {response}"
             self.executor.spin_once(timeout_sec=0.01)
 
     def close(self) -> None:

@@ -5,7 +5,8 @@ package_name = 'ha_msgs_py'
 setup(
     name=package_name,
     version="0.1.0",
-    # namespace packages: the data folders are packages of files, which setuptools then installs quietly
+    # namespace packages: the data folders are packages of files, which setuptools then installs
+    # quietly
     packages=find_namespace_packages(include=[package_name, package_name + ".*"]),
     include_package_data=True,
     package_data={package_name: ["data/*", "data/**/*"]},
@@ -17,7 +18,8 @@ setup(
     zip_safe=False,
     maintainer="HA developers",
     maintainer_email="ha@example.org",
-    description='Topic names, QoS profiles and numpy<->message codecs for HA (the one place for the interface).',
+    description='Topic names, QoS profiles and numpy<->message codecs for HA (the one place for '
+                'the interface).',
     license="MIT",
     extras_require={"test": ["pytest"]},
     entry_points={

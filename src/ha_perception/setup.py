@@ -5,7 +5,8 @@ package_name = 'ha_perception'
 setup(
     name=package_name,
     version="0.1.0",
-    # namespace packages: the data folders are packages of files, which setuptools then installs quietly
+    # namespace packages: the data folders are packages of files, which setuptools then installs
+    # quietly
     packages=find_namespace_packages(include=[package_name, package_name + ".*"]),
     include_package_data=True,
     package_data={package_name: ["data/*", "data/**/*"]},

@@ -1,4 +1,5 @@
-"""The paper's baselines (App. C): CEM, MGS search, BC/IQL relabelling and training, MPC, agents."""
+"""The paper's baselines (App. C): CEM, MGS search, BC/IQL relabelling and training, MPC,
+agents."""
 import warnings
 
 import numpy as np
@@ -6,7 +7,7 @@ import pytest
 import torch
 
 from ha_lab.baselines.cem import CEMConfig, CEMError, optimize
-from ha_lab.baselines.mgs import MonolithicGraph, build_monolithic_graph, set_keys
+from ha_lab.baselines.monolithic import MonolithicGraph, build_monolithic_graph, set_keys
 from ha_lab.baselines.relabel import goal_stack, relabelled_transitions, to_replay_buffer
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -18,8 +19,8 @@ HIGH = np.array([0.2, 0.2, 0.08, 0.4, 0.4, 0.08], np.float32)
 # ---- CEM ---------------------------------------------------------------------------------------
 def test_cem_finds_the_optimum_of_a_quadratic():
     target = torch.tensor([[0.3, -0.7, 0.1], [0.0, 0.5, -0.2]])
-    result = optimize(lambda x: ((x - target) ** 2).sum(dim=(-1, -2)), -torch.ones(2, 3), torch.ones(2, 3),
-                      CEMConfig(), generator=torch.Generator().manual_seed(0))
+    result = optimize(lambda x: ((x - target) ** 2).sum(dim=(-1, -2)), -torch.ones(2, 3),
+                      torch.ones(2, 3), CEMConfig(), generator=torch.Generator().manual_seed(0))
     assert result.x.shape == (2, 3)
     assert torch.allclose(result.x, target, atol=1e-2)
     assert result.cost < 1e-3
@@ -39,9 +40,11 @@ def test_cem_nan_costs_never_win_and_all_nan_raises():
     target = torch.tensor([0.3, -0.5])
 
     def cost(x):  # NaN on the half-plane x0 > 0, which holds the true optimum
-        return torch.where(x[:, 0] > 0, torch.full((len(x),), float("nan")), ((x - target) ** 2).sum(-1))
+        return torch.where(x[:, 0] > 0, torch.full((len(x),), float("nan")),
+                           ((x - target) ** 2).sum(-1))
 
-    result = optimize(cost, -torch.ones(2), torch.ones(2), generator=torch.Generator().manual_seed(0))
+    result = optimize(cost, -torch.ones(2), torch.ones(2),
+                      generator=torch.Generator().manual_seed(0))
     assert np.isfinite(result.cost) and result.x[0] <= 0
     with pytest.raises(CEMError):
         optimize(lambda x: torch.full((len(x),), float("nan")), -torch.ones(2), torch.ones(2))
@@ -73,7 +76,8 @@ def test_mgs_dijkstra_takes_the_first_edge_of_the_shortest_path():
 def test_mgs_fallbacks():
     g = _line_graph()
     assert g.plan(np.array([5, 6]), np.array([1, 2])).status == "unbound_current"
-    assert g.plan(np.array([0, 1]), np.array([0, 1, 2])).status == "unbound_goal"  # another set size
+    # another set size
+    assert g.plan(np.array([0, 1]), np.array([0, 1, 2])).status == "unbound_goal"
     assert g.plan(np.array([0, 1]), np.array([1, 0])).status == "at_goal"
     r = g.plan(np.array([0, 1]), np.array([3, 3]))
     assert r.status == "no_path" and r.action is None
@@ -115,7 +119,8 @@ def test_relabelled_goals_are_later_frames_of_the_same_video():
     np.testing.assert_array_equal(tr["terminals"], tr["rewards"])
     v, i, j = 2, tr["frame_index"][9], tr["goal_index"][9]  # transition 9 = video 2, frame 1
     np.testing.assert_array_equal(tr["observations"][9], goal_stack(images[v, i], images[v, j]))
-    np.testing.assert_array_equal(tr["next_observations"][9, :3], images[v, i + 1].transpose(2, 0, 1))
+    np.testing.assert_array_equal(tr["next_observations"][9, :3],
+                                  images[v, i + 1].transpose(2, 0, 1))
     assert 0 < reached.mean() < 1  # both reached and not-yet-reached goals occur
 
 
@@ -140,7 +145,8 @@ def test_offline_rl_trains_scales_actions_and_roundtrips(method, tmp_path):
 
     images, actions = _videos(e=4)
     cfg = OfflineRLConfig(method=method, batch_size=8, feature_size=32)
-    algo = train(cfg, images, actions, LOW, HIGH, steps=10, out=tmp_path, log_every=5, progress=False)
+    algo = train(cfg, images, actions, LOW, HIGH, steps=10, out=tmp_path, log_every=5,
+                 progress=False)
     scaled = algo.action_scaler.transform_numpy(np.stack([LOW, HIGH, (LOW + HIGH) / 2]))
     np.testing.assert_allclose(scaled, [[-1] * 6, [1] * 6, [0] * 6], atol=1e-6)
     assert (tmp_path / "policy.pt").stat().st_size < 1_000_000 and (tmp_path / "log.csv").exists()
@@ -163,10 +169,12 @@ def _grid_dynamics(env):
     def predict_state(s, a):
         pos = (s + 1) / 2 * span + low  # oracle s = (x, y) normalised to [-1, 1]
         d = torch.linalg.norm(pos[..., :2] - a[:, None, :2], dim=-1)
-        d = torch.where(s.abs().sum(-1) > 0, d, torch.full_like(d, 1e9))  # empty slots: never picked
+        # empty slots: never picked
+        d = torch.where(s.abs().sum(-1) > 0, d, torch.full_like(d, 1e9))
         k = d.argmin(-1)
         hit = d.gather(1, k[:, None])[:, 0] <= env.pick_threshold
-        cell = torch.linalg.norm(cells[None] - (a[:, None, :2] + a[:, None, 3:5]), dim=-1).argmin(-1)
+        cell = torch.linalg.norm(cells[None] - (a[:, None, :2]
+                                                + a[:, None, 3:5]), dim=-1).argmin(-1)
         out = s.clone()
         rows = torch.arange(len(s))[hit]
         out[rows, k[hit]] = (cells[cell[hit]] - low) / span * 2 - 1
@@ -182,9 +190,11 @@ def test_mpc_with_a_perfect_model_solves_block_rearrange():
 
     env = make_env("block-rearrange", num_objects=3)
     try:
-        data_actions = np.array([[-0.15, -0.15, 0.04, 0.3, 0.3, 0.0], [0.15, 0.15, 0.04, -0.3, -0.3, 0.0]])
+        data_actions = np.array([[-0.15, -0.15, 0.04, 0.3, 0.3, 0.0],
+                                 [0.15, 0.15, 0.04, -0.3, -0.3, 0.0]])
         box = ActionBox.for_data(env.workspace_low, env.workspace_high, data_actions)
-        assert list(box.free) == [True, True, False, True, True, False]  # the fixed height stays fixed
+        # the fixed height stays fixed
+        assert list(box.free) == [True, True, False, True, True, False]
         agent = MPCAgent(MPCPlanner(_grid_dynamics(env), box, MPCConfig()), OracleSource(), seed=0)
         obs, info = env.reset(seed=3)
         agent.reset(obs, info)
@@ -198,7 +208,7 @@ def test_mpc_with_a_perfect_model_solves_block_rearrange():
         env.close()
 
 
-# ---- every method through the harness ------------------------------------------------------------
+# ---- every method through the harness -----------------------------------------------------------
 @pytest.fixture(scope="module")
 def assets(tmp_path_factory):
     """A tiny 3-object dataset, HA's oracle graph and MGS graph on it, BC/IQL checkpoints trained
@@ -212,7 +222,7 @@ def assets(tmp_path_factory):
     from ha_perception.config import config_to_dict, named_config
     from ha_perception.model import build_model
     from ha_planner.build import build_graph, build_graph_from_arrays
-    from ha_planner.graph import save_graph
+    from ha_planner.graph_files import save_graph
     from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
     from ha_sim_bridge.oracle import dataset_entities
@@ -221,10 +231,12 @@ def assets(tmp_path_factory):
     ds = generate("block-rearrange", root / "data", episodes=30, num_objects=3, progress=False)
     arrays = ds.load()
     ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
-    ha = build_graph_from_arrays(ent, arrays["actions"], GraphConfig.for_env("block-rearrange", num_clusters=16))
+    ha = build_graph_from_arrays(ent, arrays["actions"],
+                                 GraphConfig.for_env("block-rearrange", num_clusters=16))
     save_graph(ha, root / "graph")
     common = ["--env", "block-rearrange", "--data", str(root / "data")]
-    assert main(["baseline", "build-mgs", *common, "--graph", str(root / "graph"), "--out", str(root / "mgs")]) == 0
+    assert main(["baseline", "build-mgs", *common, "--graph", str(root / "graph"), "--out",
+                 str(root / "mgs")]) == 0
     for method in ("bc", "iql"):
         assert main(["baseline", "train", "--method", method, *common, "--out", str(root / method),
                      "--steps", "10", "--batch-size", "8"]) == 0
@@ -246,14 +258,18 @@ def assets(tmp_path_factory):
     (root / "dslate" / "config.json").write_text(json.dumps(meta))
     # HA's and MGS's graphs on the (untrained) dSLATE's entities of the same videos
     chunks = dataset_chunks(ds, "dslate", 4, root / "dslate", progress=False)
-    save_graph(build_graph(chunks, GraphConfig.for_env("block-rearrange", num_clusters=8)), root / "graph-dslate")
-    assert main(["baseline", "build-mgs", *common, "--entities", "dslate", "--graph", str(root / "graph-dslate"),
-                 "--checkpoint", str(root / "dslate"), "--num-slots", "4", "--out", str(root / "mgs-dslate")]) == 0
+    save_graph(build_graph(chunks, GraphConfig.for_env("block-rearrange", num_clusters=8)),
+               root / "graph-dslate")
+    assert main(["baseline", "build-mgs", *common, "--entities", "dslate", "--graph",
+                 str(root / "graph-dslate"),
+                 "--checkpoint", str(root / "dslate"), "--num-slots", "4", "--out",
+                 str(root / "mgs-dslate")]) == 0
     return root
 
 
-@pytest.mark.parametrize("method, entities", [("rand", "oracle"), ("bc", "oracle"), ("iql", "oracle"),
-                                              ("mgs", "oracle"), ("mgs", "dslate"), ("mpc", "dslate")])
+@pytest.mark.parametrize("method, entities",
+                         [("rand", "oracle"), ("bc", "oracle"), ("iql", "oracle"),
+                          ("mgs", "oracle"), ("mgs", "dslate"), ("mpc", "dslate")])
 def test_each_method_runs_an_episode_through_the_harness(assets, method, entities):
     from ha_lab.eval.config import EvalConfig
     from ha_lab.eval.harness import evaluate
@@ -264,12 +280,14 @@ def test_each_method_runs_an_episode_through_the_harness(assets, method, entitie
     options = {"mgs_graph": str(assets / f"mgs{suffix}")} if method == "mgs" else {}
     if method == "mpc":
         options = {"iterations": 3, "population": 50}
-    spec = MethodSpec(method, "block-rearrange", entities=entities, num_slots=4, graph=str(assets / f"graph{suffix}"),
+    spec = MethodSpec(method, "block-rearrange", entities=entities, num_slots=4,
+                      graph=str(assets / f"graph{suffix}"),
                       checkpoint=str(checkpoint), options=options)
     config = EvalConfig(objects=(3,), episodes=2, seeds=1, workers=1, progress=False)
     (row,) = evaluate(spec, config)
     assert row["method"] == method and row["objects"] == 3 and 0.0 <= row["mean"] <= 1.0
-    assert 1 <= row["steps_mean"] <= 2 * 3  # the horizon: twice the fewest steps of a 3-object task
+    # the horizon: twice the fewest steps of a 3-object task
+    assert 1 <= row["steps_mean"] <= 2 * 3
     if row.get("action_sources"):
         assert sum(row["action_sources"].values()) == pytest.approx(1.0, abs=1e-3)
     (again,) = evaluate(spec, config)  # episode seeds fix the result
@@ -281,11 +299,15 @@ def test_mgs_refuses_a_graph_of_other_entities_or_another_ha_graph(assets):
     from ha_lab.eval.methods import MethodSpec
 
     with pytest.raises(ValueError, match="oracle entities, not dslate"):
-        MGSMethod(MethodSpec("mgs", "block-rearrange", entities="dslate", num_slots=4, graph=str(assets / "graph"),
-                             checkpoint=str(assets / "dslate"), options={"mgs_graph": str(assets / "mgs")}))
+        MGSMethod(MethodSpec("mgs", "block-rearrange", entities="dslate", num_slots=4,
+                             graph=str(assets / "graph"),
+                             checkpoint=str(assets / "dslate"),
+                             options={"mgs_graph": str(assets / "mgs")}))
     with pytest.raises(ValueError, match="another HA graph"):
-        MGSMethod(MethodSpec("mgs", "block-rearrange", entities="dslate", num_slots=4, graph=str(assets / "graph"),
-                             checkpoint=str(assets / "dslate"), options={"mgs_graph": str(assets / "mgs-dslate")}))
+        MGSMethod(MethodSpec("mgs", "block-rearrange", entities="dslate", num_slots=4,
+                             graph=str(assets / "graph"),
+                             checkpoint=str(assets / "dslate"),
+                             options={"mgs_graph": str(assets / "mgs-dslate")}))
 
 
 def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets):
@@ -296,12 +318,13 @@ def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets
     from ha_sim_bridge.envs import make_env
     from ha_sim_bridge.oracle import dataset_entities
 
-    spec = MethodSpec("mgs", "block-rearrange", entities="oracle", num_slots=5, graph=str(assets / "graph"),
-                      options={"mgs_graph": str(assets / "mgs")})
+    spec = MethodSpec("mgs", "block-rearrange", entities="oracle", num_slots=5,
+                      graph=str(assets / "graph"), options={"mgs_graph": str(assets / "mgs")})
     method = MGSMethod(spec)
     ds = OfflineDataset(assets / "data")
     arrays = ds.load(start=0, stop=1)
-    video = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], num_slots=5, state="xy")[0]
+    video = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta[
+        "workspace_high"], num_slots=5, state="xy")[0]
     keys = entity_keys(method.ha_graph, video)  # [T, K]; the empty fifth slot drops out of the key
     result = method.graph.plan(keys[0], keys[2])
     if (keys[0] == keys[2]).all():
@@ -323,14 +346,17 @@ def test_mgs_plans_between_seen_sets_and_never_binds_another_object_count(assets
 def test_report_puts_every_method_side_by_side_with_the_paper(tmp_path):
     from ha_lab.reports.comparison import markdown_tables, write_comparison
 
-    rows = [{"env": "block-rearrange", "method": m, "entities": e, "setting": "complete", "objects": n,
+    rows = [{"env": "block-rearrange", "method": m, "entities": e, "setting": "complete",
+             "objects": n,
              "mean": 0.5, "se": 0.01, "episodes": 10, "seeds": 2, "wall_s": 4.0, "workers": 2}
             for m, e in (("ha", "oracle"), ("mgs", "dslate"), ("rand", "oracle"), ("bc", "oracle"))
             for n in (4, 5)]
     table = markdown_tables(rows)
     lines = [line for line in table.splitlines() if line.startswith("| ")]
-    assert [line.split(" | ")[0] for line in lines[1:]] == ["| HA (ours) [oracle]", "| Rand", "| MGS [dslate]", "| BC"]
-    assert "0.500 ± 0.010 (paper 0.94)" in lines[1] and "| 0.40 |" in lines[1]  # 4 s x 2 workers / 20 episodes
+    assert [line.split(" | ")[0]
+            for line in lines[1:]] == ["| HA (ours) [oracle]", "| Rand", "| MGS [dslate]", "| BC"]
+    # 4 s x 2 workers / 20 episodes
+    assert "0.500 ± 0.010 (paper 0.94)" in lines[1] and "| 0.40 |" in lines[1]
     assert write_comparison(rows, tmp_path / "comparison.md").read_text().count("| BC |") == 1
     assert (tmp_path / "comparison.png").stat().st_size > 0
 
@@ -338,9 +364,10 @@ def test_report_puts_every_method_side_by_side_with_the_paper(tmp_path):
 def test_report_prefers_the_measured_cpu_seconds_per_episode():
     from ha_lab.reports.comparison import markdown_tables
 
-    base = {"env": "block-rearrange", "method": "mpc", "entities": "dslate", "setting": "complete", "mean": 0.1,
-            "se": 0.01, "episodes": 10, "seeds": 2, "wall_s": 4.0, "workers": 2}
-    rows = [base | {"objects": 4, "episode_cpu_s": 0.5}, base | {"objects": 5, "episode_cpu_s": 0.9}]
+    base = {"env": "block-rearrange", "method": "mpc", "entities": "dslate", "setting": "complete",
+            "mean": 0.1, "se": 0.01, "episodes": 10, "seeds": 2, "wall_s": 4.0, "workers": 2}
+    rows = [base | {"objects": 4, "episode_cpu_s": 0.5},
+            base | {"objects": 5, "episode_cpu_s": 0.9}]
     (line,) = [ln for ln in markdown_tables(rows).splitlines() if ln.startswith("| MPC")]
     assert line.endswith("| 0.70 |")  # the CPU seconds, not 4 s x 2 workers / 20 episodes = 0.40
 
@@ -348,8 +375,10 @@ def test_report_prefers_the_measured_cpu_seconds_per_episode():
 def test_report_keeps_a_non_paper_preset_apart_from_the_paper_row():
     from ha_lab.reports.comparison import markdown_tables
 
-    rows = [{"env": "tabletop-rearrange", "method": "ha", "entities": "oracle", "setting": "complete",
-             "objects": 4, "mean": mean, "se": 0.0, "episodes": 10, "seeds": 1, "wall_s": 1.0, "preset": preset}
+    rows = [{"env": "tabletop-rearrange", "method": "ha", "entities": "oracle",
+             "setting": "complete",
+             "objects": 4, "mean": mean, "se": 0.0, "episodes": 10, "seeds": 1, "wall_s": 1.0,
+             "preset": preset}
             for mean, preset in ((0.32, "paper"), (0.99, "extended"))]
     lines = [line for line in markdown_tables(rows).splitlines() if line.startswith("| HA")]
     assert lines == [line for line in lines if "(paper 0.64)" in line] and len(lines) == 2
@@ -376,7 +405,8 @@ def test_mpc_compiled_dynamics_fall_back_to_eager_once_when_the_compiler_fails(m
     s, a = torch.zeros(3, 2, 1), torch.ones(3, 6)
     with pytest.warns(RuntimeWarning, match="no C\\+\\+ compiler"):
         out = predict(s, a)
-    assert torch.equal(out, torch.ones(3, 2, 1)) and predict.failure == "RuntimeError: no C++ compiler"
+    assert torch.equal(out,
+                       torch.ones(3, 2, 1)) and predict.failure == "RuntimeError: no C++ compiler"
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # warned once: the second call runs eagerly in silence
         assert torch.equal(predict(s, a), out)
@@ -387,7 +417,10 @@ def test_speed_options_leave_a_rows_variant_alone():
     from ha_lab.cli.eval import row_variant
     from ha_lab.eval.methods import MethodSpec
 
-    spec = MethodSpec("mpc", "block-rearrange", entities="dslate", options={"compile": True, "threads": 2})
-    assert row_variant(spec) is None  # the same measurement as without them: it lands in the same table row
-    spec = MethodSpec("mpc", "block-rearrange", entities="dslate", graph="a/g", options={"compile": True, "horizon": 2})
+    spec = MethodSpec("mpc", "block-rearrange", entities="dslate",
+                      options={"compile": True, "threads": 2})
+    # the same measurement as without them: it lands in the same table row
+    assert row_variant(spec) is None
+    spec = MethodSpec("mpc", "block-rearrange", entities="dslate", graph="a/g",
+                      options={"compile": True, "horizon": 2})
     assert row_variant(spec) == "horizon=2,graph=g"

@@ -7,7 +7,8 @@ HA = [str(Path(sys.executable).with_name("ha"))]
 
 
 def _ha(*args, cwd=None, timeout=120):
-    return subprocess.run(HA + list(args), capture_output=True, text=True, timeout=timeout, cwd=cwd)
+    return subprocess.run(HA + list(args), capture_output=True, text=True, timeout=timeout,
+                          cwd=cwd)
 
 
 def test_help_lists_subcommands():
@@ -33,17 +34,21 @@ def test_rollout_oracle_writes_gif(tmp_path):
 
 def test_bad_input_is_one_line_and_nonzero(tmp_path):
     (tmp_path / "junk.txt").write_text("x")
-    out = _ha("data", "generate", "--env", "block-rearrange", "--episodes", "2", "--out", str(tmp_path))
+    out = _ha("data", "generate", "--env", "block-rearrange", "--episodes", "2", "--out",
+              str(tmp_path))
     assert out.returncode == 2
-    lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "argv[0]" not in ln and "pybullet build" not in ln]
+    lines = [ln for ln in out.stderr.splitlines()
+             if ln.strip() and "argv[0]" not in ln and "pybullet build" not in ln]
     assert len(lines) == 1 and "not an HA dataset" in lines[0]
     out = _ha("rollout", "--env", "no-such-env")
     assert out.returncode == 2 and "unknown env" in out.stderr
 
 
 def test_demo_the_readme_main_command_runs_the_learned_stack(tmp_path):
-    """`ha demo`: three node processes on the shipped checkpoint and graph, a solved episode, a GIF."""
-    out = _ha("demo", "--objects", "4", "--episodes", "1", "--out", str(tmp_path / "demo"), timeout=300)
+    """`ha demo`: three node processes on the shipped checkpoint and graph, a solved episode, a
+    GIF."""
+    out = _ha("demo", "--objects", "4", "--episodes", "1", "--out", str(tmp_path / "demo"),
+              timeout=300)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
     assert "4 objects, dslate entities: mean fractional success 1.00 over 1 episodes" in out.stdout
     assert (tmp_path / "demo" / "block-rearrange-4-objects-dslate.gif").stat().st_size > 0

@@ -29,7 +29,8 @@ def test_episode_seeds_are_distinct_and_stable():
 def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
     from ha_lab.eval import methods
 
-    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))  # the test method leaves with the test
+    # the test method leaves with the test
+    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
     assert {"ha", "rand", "bc", "iql", "mpc", "mgs"} <= set(available_methods())
     with pytest.raises(ValueError, match="unknown method"):
         get_method("nope")
@@ -53,7 +54,8 @@ def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
     rows = evaluate(MethodSpec("_test_still", "block-rearrange"),
                     EvalConfig(objects=(4,), episodes=2, seeds=2, workers=1, progress=False))
     assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
-    assert 0.08 <= rows[0]["episode_cpu_s"] < 2.0  # the agent's 80 ms of CPU per episode, plus the env's
+    # the agent's 80 ms of CPU per episode, plus the env's
+    assert 0.08 <= rows[0]["episode_cpu_s"] < 2.0
     assert rows[0]["workers"] == 1
     assert list(rows[0]["action_statuses"]) == ["policy"]  # an agent without ``last``
     assert sum(rows[0]["action_statuses"]["policy"].values()) == pytest.approx(1.0)
@@ -65,15 +67,17 @@ def test_a_tiny_eval_run_writes_results_table_and_figure(tmp_path):
     from ha_lab.cli import main
 
     out = tmp_path / "eval"
-    argv = ["eval", "--env", "block-rearrange", "--method", "ha", "--objects", "4", "5", "--episodes", "3",
-            "--seeds", "2", "--workers", "1", "--out", str(out)]
+    argv = ["eval", "--env", "block-rearrange", "--method", "ha", "--objects", "4", "5",
+            "--episodes", "3", "--seeds", "2", "--workers", "1", "--out", str(out)]
     assert main(argv) == 0
-    assert main(["eval", "--env", "block-rearrange", "--method", "rand", "--objects", "4", "5", "--episodes",
+    assert main(["eval", "--env", "block-rearrange", "--method", "rand", "--objects", "4", "5",
+                 "--episodes",
                  "3", "--seeds", "2", "--workers", "1", "--out", str(out), "--append"]) == 0
     rows = read_results(out / "results.json")
     assert len(rows) == 4 and all(set(ROW_KEYS) <= set(r) for r in rows)
     ha = [r for r in rows if r["method"] == "ha"]
-    assert all(r["mean"] == 1.0 and r["se"] == 0.0 and r["episodes"] == 3 and r["seeds"] == 2 for r in ha)
+    assert all(r["mean"] == 1.0 and r["se"] == 0.0 and r["episodes"] == 3 and r["seeds"] == 2
+               for r in ha)
     table = (out / "table.md").read_text()
     assert "| Method | 4 | 5 |" in table and "| ha (oracle) | 1.00 ± 0.00 | 1.00 ± 0.00 |" in table
     png = (out / "success_vs_objects.png").read_bytes()
@@ -92,7 +96,8 @@ def test_results_do_not_depend_on_workers():
 def test_bad_input_fails_with_one_clear_line(tmp_path, capsys):
     from ha_lab.cli import main
 
-    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--graph", str(tmp_path / "none"),
+    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--graph",
+                 str(tmp_path / "none"),
                  "--episodes", "1", "--seeds", "1", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no graph at" in err[0]
@@ -118,7 +123,8 @@ class _RecordingPerception:
     def encode(self, images, num_slots=None, iterations=None, seed=0):
         self.calls.append((len(images), num_slots))
         k = num_slots
-        return Entities(np.zeros((len(images), k, 2)), np.zeros((len(images), k, 2)), np.zeros((len(images), k, 4)))
+        return Entities(np.zeros((len(images), k, 2)), np.zeros((len(images), k, 2)),
+                        np.zeros((len(images), k, 4)))
 
 
 @pytest.mark.parametrize("fixed, objects, expected", [(None, 4, 5), (None, 7, 8), (6, 7, 6)])
@@ -132,7 +138,8 @@ def test_dslate_source_uses_objects_plus_one_slots_unless_fixed(fixed, objects, 
     current, goal = source(obs, info)
     current2, goal2 = source(obs, info)
     assert current.num_slots == goal.num_slots == current2.num_slots == expected
-    assert perception.calls == [(2, expected), (1, expected)]  # the goal is encoded once per episode
+    # the goal is encoded once per episode
+    assert perception.calls == [(2, expected), (1, expected)]
     source.reset()
     source(obs, {"colors": np.zeros((objects + 1, 3))})
     assert perception.calls[-1] == (2, fixed or objects + 2)
@@ -149,7 +156,8 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
     monkeypatch.setattr(os, "cpu_count", lambda: 8)
     monkeypatch.setenv("OMP_NUM_THREADS", "0")
     try:
-        assert limit_threads(4) == 2 and torch.get_num_threads() == 2 and os.environ["OMP_NUM_THREADS"] == "2"
+        assert (limit_threads(4) == 2 and torch.get_num_threads() == 2
+                and os.environ["OMP_NUM_THREADS"] == "2")
         assert limit_threads(16) == 1 and torch.get_num_threads() == 1
         monkeypatch.setenv("OMP_NUM_THREADS", "1")  # the user's cap wins over the fair share
         assert limit_threads(1) == 1 and torch.get_num_threads() == 1
@@ -160,16 +168,21 @@ def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
 def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success():
     from ha_lab.eval.report import format_table
 
-    base = {"env": "block-stack", "method": "rand", "entities": "oracle", "setting": "complete", "episodes": 10,
-            "seeds": 2, "horizon": 2.0, "wall_s": 1.0}
-    rows = [base | {"objects": 4, "mean": -0.01, "se": 0.004, "newly_satisfied": 0.03, "newly_satisfied_se": 0.01},
-            base | {"objects": 7, "mean": 0.02, "se": 0.005, "newly_satisfied": 0.05, "newly_satisfied_se": 0.02}]
+    base = {"env": "block-stack", "method": "rand", "entities": "oracle", "setting": "complete",
+            "episodes": 10, "seeds": 2, "horizon": 2.0, "wall_s": 1.0}
+    rows = [base | {"objects": 4, "mean": -0.01, "se": 0.004, "newly_satisfied": 0.03,
+                    "newly_satisfied_se": 0.01},
+            base | {"objects": 7, "mean": 0.02, "se": 0.005, "newly_satisfied": 0.05,
+                    "newly_satisfied_se": 0.02}]
     table = format_table(rows)
     assert "| rand (oracle) | -0.01 ± 0.00 | 0.02 ± 0.01 |" in table
-    assert "| rand (oracle) | 0.03 ± 0.01 | 0.05 ± 0.02 |" in table and "unsatisfied at reset" in table
-    same = [r | {"newly_satisfied": r["mean"]} for r in rows]  # the rearrange envs: nothing holds at reset
+    assert ("| rand (oracle) | 0.03 ± 0.01 | 0.05 ± 0.02 |" in table
+            and "unsatisfied at reset" in table)
+    # the rearrange envs: nothing holds at reset
+    same = [r | {"newly_satisfied": r["mean"]} for r in rows]
     assert "unsatisfied at reset" not in format_table(same)
-    near = [r | {"newly_satisfied": r["mean"] + 0.002} for r in rows]  # differs below the tables' two decimals
+    # differs below the tables' two decimals
+    near = [r | {"newly_satisfied": r["mean"] + 0.002} for r in rows]
     assert "unsatisfied at reset" not in format_table(near)
 
 
@@ -193,7 +206,8 @@ def test_each_action_status_is_counted_under_the_source_that_chose_the_action(mo
                         edge = self.step % 2 == 0
                         self.step += 1
                         self.last = SimpleNamespace(source="edge" if edge else "random")
-                        return env.oracle_action() if edge else np.array([0.9, 0.9, 0, 0, 0, 0], np.float32)
+                        return (env.oracle_action() if edge
+                                else np.array([0.9, 0.9, 0, 0, 0, 0], np.float32))
                 return Agent()
         return Alternate()
 
@@ -205,28 +219,34 @@ def test_each_action_status_is_counted_under_the_source_that_chose_the_action(mo
     assert row["mean"] == 1.0  # four oracle moves solve 4 objects within the 8-step horizon
 
 
-def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value(tmp_path, monkeypatch, capsys):
+def test_a_clusters_sweep_reads_the_entities_once_and_builds_one_graph_per_value(
+    tmp_path, monkeypatch, capsys):
     from ha_lab.cli import main
     from ha_lab.eval import entity_sources
-    from ha_planner.graph import load_graph
+    from ha_planner.graph_files import load_graph
     from ha_sim_bridge.dataset import generate
 
     generate("block-rearrange", tmp_path / "data", episodes=30, num_objects=4, progress=False)
     calls = []
     original = entity_sources.dataset_chunks
     monkeypatch.setattr(entity_sources, "dataset_chunks",
-                        lambda *a, **kw: calls.append(kw.get("max_episodes")) or original(*a, **kw))
+                        lambda *a, **kw: calls.append(kw.get("max_episodes"))
+                        or original(*a, **kw))
     out = tmp_path / "o"
-    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--entities", "oracle", "--objects", "4",
-                 "--episodes", "2", "--seeds", "1", "--workers", "1", "--sweep", "clusters", "--values", "4", "16",
-                 "--data", str(tmp_path / "data"), "--out", str(out)]) == 0
+    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--entities", "oracle",
+                 "--objects", "4",
+                 "--episodes", "2", "--seeds", "1", "--workers", "1", "--sweep", "clusters",
+                 "--values", "4", "16", "--data", str(tmp_path / "data"), "--out", str(out)]) == 0
     assert calls == [None]
-    assert [load_graph(out / "graphs" / f"clusters-{v}").meta.num_clusters for v in (4, 16)] == [4, 16]
+    assert [load_graph(out / "graphs" / f"clusters-{v}").meta.num_clusters
+            for v in (4, 16)] == [4, 16]
     rows = read_results(out / "results.json")
     assert sorted((r["sweep"], r["value"]) for r in rows) == [("clusters", 4), ("clusters", 16)]
     capsys.readouterr()
-    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--entities", "oracle", "--objects", "4",
-                 "--episodes", "1", "--seeds", "1", "--workers", "1", "--sweep", "buffer", "--values", "10", "20",
+    assert main(["eval", "--env", "block-rearrange", "--method", "ha", "--entities", "oracle",
+                 "--objects", "4",
+                 "--episodes", "1", "--seeds", "1", "--workers", "1", "--sweep", "buffer",
+                 "--values", "10", "20",
                  "--data", str(tmp_path / "data"), "--out", str(tmp_path / "b")]) == 0
     assert calls == [None, 10, 20]  # a buffer sweep reads a different share of the data each time
 
@@ -238,7 +258,8 @@ def test_new_rows_record_their_commit_and_command_and_old_rows_keep_theirs(tmp_p
     from ha_lab.eval.report import write_results
     from ha_msgs_py.provenance import git_state
 
-    base = {"env": "block-rearrange", "method": "rand", "entities": "oracle", "setting": "complete",
+    base = {"env": "block-rearrange", "method": "rand", "entities": "oracle",
+            "setting": "complete",
             "mean": 0.1, "se": 0.0, "episodes": 2, "seeds": 1, "horizon": 2.0, "wall_s": 1.0}
     old = base | {"objects": 4, "git_commit": "0" * 40, "command": "ha eval --objects 4"}
     (tmp_path / "results.json").write_text(json.dumps([old]))
@@ -254,21 +275,21 @@ def test_the_harness_refuses_a_graph_built_on_other_dslate_weights(tmp_path):
     """The planner node's gate in `ha eval`: HA (and MGS, which binds to HA's graph) check the
     first slot states of the entity source against the graph, so the shipped dSLATE graph does not
     run on other weights."""
-    from node_doubles import untrained_checkpoint
-
     from ha_lab.eval.methods import build_method
     from ha_msgs_py.errors import UsageError
     from ha_perception.checkpoint import weights_fingerprint
-    from ha_planner.graph import load_graph
+    from ha_planner.graph_files import load_graph
     from ha_planner.shipped import default_graph_dir
     from ha_sim_bridge.envs import make_env
+
+    from node_doubles import untrained_checkpoint
 
     checkpoint = untrained_checkpoint(tmp_path)
     graph_dir = default_graph_dir("block-rearrange", "dslate")
     sha = load_graph(graph_dir).meta.checkpoint_sha
     assert sha and sha != weights_fingerprint(checkpoint)
-    method = build_method(MethodSpec("ha", "block-rearrange", entities="dslate", checkpoint=str(checkpoint),
-                                     device="cpu"))
+    method = build_method(MethodSpec("ha", "block-rearrange", entities="dslate",
+                                     checkpoint=str(checkpoint), device="cpu"))
     env = make_env("block-rearrange", num_objects=4)
     try:
         obs, info = env.reset(seed=0)
@@ -289,7 +310,7 @@ def test_the_harness_runs_the_gate_on_the_oracle_source_too():
 
     from ha_lab.eval.entity_sources import CheckedSource, OracleSource
     from ha_msgs_py.errors import UsageError
-    from ha_planner.graph import load_graph
+    from ha_planner.graph_files import load_graph
     from ha_planner.shipped import default_graph_dir
     from ha_sim_bridge.envs import make_env
 
@@ -303,5 +324,6 @@ def test_the_harness_runs_the_gate_on_the_oracle_source_too():
     assert current.num_slots == goal.num_slots == 5
     widths = {"z": 1, "s": 2, "attn": 256}
     other = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, entity_widths=widths))
-    with pytest.raises(UsageError, match="^g does not fit the oracle entities: slot states have widths "):
+    with pytest.raises(UsageError,
+                       match="^g does not fit the oracle entities: slot states have widths "):
         CheckedSource(OracleSource(), other, "oracle", "g")(obs, info)

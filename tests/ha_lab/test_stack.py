@@ -1,4 +1,5 @@
-"""The whole stack over topics and services: solved episodes, a planner restart, clean process stops."""
+"""The whole stack over topics and services: solved episodes, a planner restart, clean process
+stops."""
 import os
 import select
 import signal
@@ -33,8 +34,8 @@ def graph():
 def test_in_process_stack_solves_block_rearrange_with_oracle_entities(graph, tmp_path):
     lines = []
     gif = tmp_path / "stack.gif"
-    results = run_stack(StackConfig(objects=5, episodes=2, graph=str(graph), in_process=True), report=lines.append,
-                        gif=str(gif))
+    results = run_stack(StackConfig(objects=5, episodes=2, graph=str(graph), in_process=True),
+                        report=lines.append, gif=str(gif))
     assert [r.terminated for r in results] == [True, True]
     assert [r.fractional_success for r in results] == [1.0, 1.0]
     assert all(r.step <= r.horizon for r in results) and "fractional success 1.00" in lines[0]
@@ -42,9 +43,18 @@ def test_in_process_stack_solves_block_rearrange_with_oracle_entities(graph, tmp
 
 
 def test_in_process_stack_solves_the_partial_setting(graph):
-    """setting:=partial: a random subset of the objects is in the goal image; only those count."""
-    results = run_stack(StackConfig(objects=6, setting="partial", episodes=3, seed=2, graph=str(graph),
-                                    in_process=True), report=lambda line: None)
+    """setting:=partial: a random subset of the objects is in the goal image; only those count.
+
+    The run quiets its nodes' loggers and leaves them as it found them (a later node in the same
+    process logs at INFO again)."""
+    import rclpy.logging
+
+    rclpy.logging.set_logger_level("planner", rclpy.logging.LoggingSeverity.DEBUG)
+    results = run_stack(StackConfig(objects=6, setting="partial", episodes=3, seed=2,
+                                    graph=str(graph), in_process=True), report=lambda line: None)
+    assert rclpy.logging.get_logger_level("planner") == rclpy.logging.LoggingSeverity.DEBUG
+    assert rclpy.logging.get_logger_level("sim_bridge") == rclpy.logging.LoggingSeverity.UNSET
+    rclpy.logging.set_logger_level("planner", rclpy.logging.LoggingSeverity.UNSET)
     assert [r.fractional_success for r in results] == [1.0, 1.0, 1.0]
     assert all(r.terminated for r in results)
     constrained = [r.num_constraints for r in results]
@@ -65,11 +75,13 @@ SOLVED_TASKS = {"block-rearrange": (5, 0, "paper"), "block-stack": (4, 1, "paper
 
 @pytest.mark.parametrize("env", sorted(SOLVED_TASKS))
 def test_in_process_stack_solves_a_task_with_the_shipped_checkpoint_and_graph(env):
-    """The learned path on the stack's defaults: shipped dSLATE checkpoint, shipped dSLATE graph."""
+    """The learned path on the stack's defaults: shipped dSLATE checkpoint, shipped dSLATE
+    graph."""
     if not _shipped(env):
         pytest.skip(f"no shipped dSLATE checkpoint and graph for {env}")
     objects, seed, preset = SOLVED_TASKS[env]
-    results = run_stack(StackConfig(env=env, objects=objects, seed=seed, episodes=1, entities="dslate",
+    results = run_stack(StackConfig(env=env, objects=objects, seed=seed, episodes=1,
+                                    entities="dslate",
                                     preset=preset, in_process=True), report=print)
     assert results[0].terminated and results[0].fractional_success == 1.0
     assert results[0].step <= results[0].horizon
@@ -97,7 +109,8 @@ def test_planner_restart_mid_episode_still_finishes(graph):
         assert not at_restart.done
         planner()  # ... and a new one picks up the latched slot states and status
         ros.wait_for(lambda: last().done, timeout=30, what="the episode to end")
-        assert last().terminated and last().fractional_success == 1.0 and last().step > at_restart.step
+        assert (last().terminated and last().fractional_success == 1.0
+                and last().step > at_restart.step)
 
 
 def _read_line_with(proc, text: str, timeout: float) -> str:
@@ -125,7 +138,8 @@ def _children(pid: int) -> list[int]:
 
 
 def _wait_exit(pid: int, timeout: float) -> bool:
-    """Whether process ``pid`` (not necessarily our child) exits within ``timeout`` s (a pidfd wait)."""
+    """Whether process ``pid`` (not necessarily our child) exits within ``timeout`` s (a pidfd
+    wait)."""
     try:
         fd = os.pidfd_open(pid)
     except ProcessLookupError:
@@ -138,9 +152,10 @@ def _wait_exit(pid: int, timeout: float) -> bool:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
 def test_separate_processes_stop_without_orphans(graph, tmp_path, sig):
-    cmd = [sys.executable, str(ROOT / "scripts/run_stack.py"), "--objects", "5", "--episodes", "1000",
-           "--graph", str(graph), "--log-dir", str(tmp_path / "logs")]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    cmd = [sys.executable, str(ROOT / "scripts/run_stack.py"), "--objects", "5", "--episodes",
+           "1000", "--graph", str(graph), "--log-dir", str(tmp_path / "logs")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True)
     try:
         _read_line_with(proc, "episode 1/1000", timeout=90)
         nodes = _children(proc.pid)

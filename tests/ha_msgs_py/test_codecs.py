@@ -38,7 +38,8 @@ def test_interface_table_is_consistent():
     for item in topics.INTERFACE:
         if item.qos != "service":
             assert qos.qos_for(item.name) is getattr(qos, item.qos)
-    assert qos.LATCHED.durability.name == "TRANSIENT_LOCAL" and qos.CAMERA.reliability.name == "BEST_EFFORT"
+    assert (qos.LATCHED.durability.name == "TRANSIENT_LOCAL"
+            and qos.CAMERA.reliability.name == "BEST_EFFORT")
     with pytest.raises(KeyError):
         qos.qos_for("nope")
 
@@ -53,7 +54,8 @@ def test_stamps_round_trip():
 def test_image_round_trip_and_padding():
     img = RNG.integers(0, 256, size=(64, 48, 3), dtype=np.uint8)
     msg = image_to_msg(img, 42)
-    assert (msg.encoding, msg.step, stamp_ns(msg), msg.header.frame_id) == ("rgb8", 144, 42, topics.CAMERA_FRAME)
+    assert (msg.encoding, msg.step, stamp_ns(msg),
+            msg.header.frame_id) == ("rgb8", 144, 42, topics.CAMERA_FRAME)
     out = msg_to_image(msg, expected_size=(64, 48))
     assert np.array_equal(out, img) and out.flags.writeable
     # a padded row (step > width * 3) and bgr8 are read correctly
@@ -80,7 +82,8 @@ def test_image_wrong_size_and_bad_arrays():
     msg = image_to_msg(np.zeros((8, 8, 3), np.uint8), 1)
     with pytest.raises(CodecError, match="expected 64x64"):
         msg_to_image(msg, expected_size=(64, 64))
-    for bad in (np.zeros((8, 8), np.uint8), np.zeros((8, 8, 3), np.float32), np.zeros((0, 8, 3), np.uint8)):
+    for bad in (np.zeros((8, 8), np.uint8), np.zeros((8, 8, 3), np.float32),
+                np.zeros((0, 8, 3), np.uint8)):
         with pytest.raises(CodecError):
             image_to_msg(bad, 1)
 
@@ -146,11 +149,13 @@ def test_action_json_round_trip():
 
 
 def test_status_round_trip_task_and_external():
-    task = EpisodeStatus("block-rearrange", 3, 2, 10, "task", 11, 10, "moved", False, False, 5, (0, 3), 0.4)
+    task = EpisodeStatus("block-rearrange", 3, 2, 10, "task", 11, 10, "moved", False, False, 5,
+                         (0, 3), 0.4)
     msg = status_to_msg(task, 12)
     assert msg.status[0].level == b"\x00" and "running" in msg.status[0].message
     assert msg_to_status(msg) == task
-    ext = EpisodeStatus("block-rearrange", 4, 10, 10, "external", 20, 19, "rejected: x", False, True)
+    ext = EpisodeStatus("block-rearrange", 4, 10, 10, "external", 20, 19, "rejected: x", False,
+                        True)
     back = msg_to_status(status_to_msg(ext, 21))
     assert back == ext and back.done and back.fractional_success is None
     broken = status_to_msg(task, 12)
@@ -168,12 +173,14 @@ def test_action_json_body_names_pick_and_place_and_refuses_what_is_not_an_action
 
     a = [0.1, -0.05, 0.04, 0.2, 0.0, 0.0]
     body = json.loads(action_to_json(a, 7, 6))
-    assert body == {"pick": [0.1, -0.05, 0.04], "place": pytest.approx([0.3, -0.05, 0.04]), "action": a,
-                    "observation_stamp_ns": 7, "goal_stamp_ns": 6}
+    assert body == {"pick": [0.1, -0.05, 0.04], "place": pytest.approx([0.3, -0.05, 0.04]),
+                    "action": a, "observation_stamp_ns": 7, "goal_stamp_ns": 6}
     ints = json.loads(action_to_json(np.array([1, 2, 3, 4, 5, 6], np.int64), 1, 1))
-    assert all(isinstance(v, float) for v in ints["action"] + ints["pick"] + ints["place"])  # floats, not ints
+    # floats, not ints
+    assert all(isinstance(v, float) for v in ints["action"] + ints["pick"] + ints["place"])
     for bad in ([0.0] * 5, [0, 0, 0, np.nan, 0, 0], [0, 0, 0, 0, 0, np.inf]):
-        with pytest.raises(CodecError, match=r"^action must be 6 finite numbers \(w, Δw\), got \["):
+        with pytest.raises(CodecError,
+                           match=r"^action must be 6 finite numbers \(w, Δw\), got \["):
             action_to_json(bad, 1, 1)
     out, _ = action_from_json(json.dumps({"action": [1, 2, 3, 4, 5, 6], "observation_stamp_ns": 1,
                                           "goal_stamp_ns": 1}))

@@ -10,5 +10,6 @@ def test_actions_decode_as_float32_and_bad_actions_are_refused_by_name():
     out = msg_to_action(action_to_msg(a, 3))
     assert out.dtype == np.float32 and np.allclose(out, a)
     for bad in ([0.0] * 5, [np.nan, 0, 0, 0, 0, 0]):
-        with pytest.raises(CodecError, match=r"^action must be 6 finite numbers \(w, Δw\), got \["):
+        with pytest.raises(CodecError,
+                           match=r"^action must be 6 finite numbers \(w, Δw\), got \["):
             action_to_msg(np.asarray(bad, np.float64), 1)

@@ -15,7 +15,8 @@ def test_an_atomic_write_replaces_the_whole_file_and_leaves_no_temporary(tmp_pat
 
     def write(tmp):
         seen.append(tmp)
-        assert tmp.parent == path.parent and tmp.name.startswith("a.json.") and tmp.name.endswith(".tmp")
+        assert (tmp.parent == path.parent and tmp.name.startswith("a.json.")
+                and tmp.name.endswith(".tmp"))
         assert str(os.getpid()) in tmp.name
         tmp.write_text("new")
         assert path.read_text() == "old"  # the target is untouched until the rename
@@ -36,7 +37,8 @@ def test_a_failed_write_keeps_the_old_file_and_removes_its_temporary(tmp_path):
         atomic_write(path, write)
     assert path.read_text() == "old" and sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
     with pytest.raises(KeyboardInterrupt):  # even an interrupt cleans up
-        atomic_write(path, lambda tmp: (tmp.write_text("x"), (_ for _ in ()).throw(KeyboardInterrupt)))
+        atomic_write(path,
+                     lambda tmp: (tmp.write_text("x"), (_ for _ in ()).throw(KeyboardInterrupt)))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json"]
 
 
@@ -57,11 +59,14 @@ def test_versioned_json_names_what_is_wrong(tmp_path):
 
 
 def test_graph_config_for_env_takes_table_7_clusters_and_table_6_metrics():
-    assert (GraphConfig.for_env("block-rearrange").num_clusters, GraphConfig.for_env("block-stack").num_clusters,
+    assert (GraphConfig.for_env("block-rearrange").num_clusters,
+            GraphConfig.for_env("block-stack").num_clusters,
             GraphConfig.for_env("tabletop-rearrange").num_clusters) == (30, 47, 45)
     assert GraphConfig.for_env("block-rearrange").metrics == ("cosine", "iou", "cosine")
-    assert GraphConfig.for_env("tabletop-rearrange").metrics == ("cosine", "sqeuclidean", "sqeuclidean")
-    cfg = GraphConfig.for_env("block-stack", num_clusters=12, representation=None)  # None: keep the default
+    assert (GraphConfig.for_env("tabletop-rearrange").metrics
+            == ("cosine", "sqeuclidean", "sqeuclidean"))
+    # None: keep the default
+    cfg = GraphConfig.for_env("block-stack", num_clusters=12, representation=None)
     assert cfg.num_clusters == 12 and cfg.representation == "attn"
     with pytest.raises(ValueError, match="^unknown env 'x'; choose one of block-rearrange, "
                                          "block-stack, tabletop-rearrange$"):

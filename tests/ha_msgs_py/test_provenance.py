@@ -37,7 +37,8 @@ def test_dirty_tracks_changes_to_tracked_files(tmp_path):
 
 
 def test_the_command_is_quoted_and_names_the_program_not_its_install_path(tmp_path, monkeypatch):
-    assert command_line(["/opt/venv/bin/ha", "eval", "--env", "a b", "--x=1"]) == "ha eval --env 'a b' --x=1"
+    assert command_line(["/opt/venv/bin/ha", "eval", "--env", "a b",
+                         "--x=1"]) == "ha eval --env 'a b' --x=1"
     monkeypatch.chdir(tmp_path)
     script = tmp_path / "benchmarks" / "bench.py"
     assert command_line([str(script), "--out", "o"]) == "benchmarks/bench.py --out o"

@@ -38,7 +38,8 @@ def test_shared_path_is_only_for_eval_and_a_real_broadcast(monkeypatch):
     d = _model(2)
     calls = []
     original = Dynamics._predict_shared
-    monkeypatch.setattr(Dynamics, "_predict_shared", lambda self, s, a: calls.append(s.shape) or original(self, s, a))
+    monkeypatch.setattr(Dynamics, "_predict_shared",
+                        lambda self, s, a: calls.append(s.shape) or original(self, s, a))
     s, a = torch.randn(3, 4), torch.randn(5, 6)
     with torch.no_grad():
         d.predict_state(s.expand(5, 3, 4), a)

@@ -48,7 +48,8 @@ def test_a_new_model_queues_the_newest_goal_again_and_forgets_the_stamps():
     box.restart()
     (item,) = box.take(block=False)
     assert item[:2] == ("goal", "g") and item[2] > 1.0  # queued now
-    assert box.last_stamp("goal") == box.last_stamp("camera") == -1 and not box.is_repeat("goal", 7)
+    assert (box.last_stamp("goal") == box.last_stamp("camera") == -1
+            and not box.is_repeat("goal", 7))
     box.put("goal", "g2", 2.0)
     box.restart()  # a goal waits already: it is not replaced by the older one
     assert box.waiting("goal") == ("g2", 2.0)
@@ -56,7 +57,8 @@ def test_a_new_model_queues_the_newest_goal_again_and_forgets_the_stamps():
 
 def test_the_stamp_rule():
     box = Mailbox()
-    assert not box.is_repeat("camera", 1) and not box.went_back("camera", 1)  # a first frame stamped 1 is new
+    # a first frame stamped 1 is new
+    assert not box.is_repeat("camera", 1) and not box.went_back("camera", 1)
     box.encoded("camera", 5)
     assert box.is_repeat("camera", 5) and not box.went_back("camera", 5)
     assert box.went_back("camera", 4) and not box.is_repeat("camera", 4)

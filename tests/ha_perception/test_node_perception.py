@@ -1,4 +1,5 @@
-"""perception node in process: checkpoint handling, bad images, stamps, newest-frame-wins under a flood.
+"""perception node in process: checkpoint handling, bad images, stamps, newest-frame-wins under a
+flood.
 
 The checkpoint here is an untrained dSLATE of the ``cpu`` preset written in the checkpoint format:
 these tests check the node's plumbing, not what the model has learned.
@@ -35,13 +36,15 @@ def _image(value: int, stamp: int, size: int = 64) -> Image:
 
 
 def _setup(ros, checkpoint, **params):
-    overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v) for k, v in params.items()]
+    overrides = ([Parameter("checkpoint", value=str(checkpoint))]
+                 + [Parameter(k, value=v) for k, v in params.items()])
     node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
     cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
     goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(), what="matching")
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(),
+                 what="matching")
     return node, cam, goal, current, goals
 
 
@@ -74,14 +77,17 @@ def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
     short.height = 65
     for bad in (wrong, empty, short):
         cam.publish(bad)
-    cam.publish(_image(5, 13, size=48))  # with image_size:=0 another size is fine: the model resizes it
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 13, what="good image after bad ones")
+    # with image_size:=0 another size is fine: the model resizes it
+    cam.publish(_image(5, 13, size=48))
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 13,
+                 what="good image after bad ones")
     assert [stamp_ns(m) for m in current.msgs] == [13]
 
 
 def test_missing_and_corrupt_checkpoints(ros, checkpoint, tmp_path):
     node = ros.add(PerceptionNode(context=ros.context,
-                                  parameter_overrides=[Parameter("checkpoint", value=str(tmp_path / "nope"))]))
+                                  parameter_overrides=[Parameter("checkpoint", value=str(
+                                      tmp_path / "nope"))]))
     assert not node.model_loaded  # logged, not raised: the node is up
     corrupt = tmp_path / "corrupt"
     corrupt.mkdir()
@@ -89,7 +95,8 @@ def test_missing_and_corrupt_checkpoints(ros, checkpoint, tmp_path):
     (corrupt / "model.pt").write_bytes(b"not a tensor file")
     result = node.set_parameters([Parameter("checkpoint", value=str(corrupt))])[0]
     assert result.successful is False and "corrupt" in result.reason
-    assert node.set_parameters([Parameter("checkpoint", value=str(checkpoint))])[0].successful is True
+    assert node.set_parameters([Parameter("checkpoint",
+                                          value=str(checkpoint))])[0].successful is True
     cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: cam.get_subscription_count())
@@ -102,9 +109,11 @@ def test_flood_keeps_the_newest_frame(ros, checkpoint):
     n = 200
     for i in range(1, n + 1):
         cam.publish(_image(i % 256, 1000 + i))
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n, what="newest frame")
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n,
+                 what="newest frame")
     stamps = [stamp_ns(m) for m in current.msgs]
-    assert stamps == sorted(stamps) and len(stamps) < n  # stale frames were dropped, never reordered
+    # stale frames were dropped, never reordered
+    assert stamps == sorted(stamps) and len(stamps) < n
     assert max(node.latency_ms) < 1000.0
 
 
@@ -126,17 +135,22 @@ def test_a_busy_worker_encodes_only_the_newest_waiting_frame(ros, checkpoint):
     try:
         cam.publish(_image(1, 1001))
         ros.wait_for(busy.is_set, what="the worker taking the first frame")
-        for i in range(2, n + 1):  # one at a time, each delivered before the next (no DDS queue drops)
+        # one at a time, each delivered before the next (no DDS queue drops)
+        for i in range(2, n + 1):
             cam.publish(_image(i, 1000 + i))
-            ros.wait_for(lambda: node.dropped == i - 2 and node.mailbox.waiting("camera") is not None
-                         and stamp_ns(node.mailbox.waiting("camera")[0]) == 1000 + i, what=f"frame {i} in the mailbox")
+            ros.wait_for(lambda: node.dropped == i - 2
+                         and node.mailbox.waiting("camera") is not None
+                         and stamp_ns(node.mailbox.waiting("camera")[0]) == 1000 + i,
+                         what=f"frame {i} in the mailbox")
     finally:
         release.set()
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n, what="the newest frame")
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n,
+                 what="the newest frame")
     assert [stamp_ns(m) for m in current.msgs] == [1001, 1000 + n] and node.dropped == n - 2
 
 
-def test_parameter_changes_are_checked_and_reload_the_model_only_when_they_must(ros, checkpoint, tmp_path):
+def test_parameter_changes_are_checked_and_reload_the_model_only_when_they_must(
+    ros, checkpoint, tmp_path):
     overrides = [Parameter("checkpoint", value=str(checkpoint))]
     node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
     assert node.model_loaded

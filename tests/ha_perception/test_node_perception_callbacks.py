@@ -11,12 +11,13 @@ import time
 import numpy as np
 import pytest
 import torch
-from node_doubles import Sent, node_context, record_logs, untrained_checkpoint
 from rclpy.parameter import Parameter
 
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
 from ha_perception.mailbox import Mailbox
 from ha_perception.node import PerceptionNode
+
+from node_doubles import Sent, node_context, record_logs, untrained_checkpoint
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -35,8 +36,8 @@ def log(monkeypatch):
 def make(log):
     with node_context() as (context, nodes):
         def make(checkpoint, stop_worker=True, **params):
-            overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v)
-                                                                             for k, v in params.items()]
+            overrides = [Parameter("checkpoint", value=str(checkpoint))]
+            overrides += [Parameter(k, value=v) for k, v in params.items()]
             node = PerceptionNode(context=context, parameter_overrides=overrides)
             nodes.append(node)
             node._pubs = {"goal": Sent(), "camera": Sent()}
@@ -45,7 +46,8 @@ def make(log):
                 node.mailbox.stop()
                 node.worker.join(timeout=10)
                 assert not node.worker.is_alive()
-                node.mailbox = Mailbox()  # an open one, that the test takes from in the worker's stead
+                # an open one, that the test takes from in the worker's stead
+                node.mailbox = Mailbox()
             return node
 
         yield make
@@ -84,7 +86,8 @@ def test_latency_is_measured_in_milliseconds(make, checkpoint):
     node.model.encode(np.zeros((1, 64, 64, 3), np.uint8))  # warm up: the first call takes ~0.2 s
     node.encode([("camera", _image(3), time.monotonic() - 100.0)])  # received 100 s ago
     (latency,) = node.latency_ms
-    assert 100_000.0 <= latency < 100_500.0  # milliseconds (seconds would read 100, a 1001x slip 100_100+)
+    # milliseconds (seconds would read 100, a 1001x slip 100_100+)
+    assert 100_000.0 <= latency < 100_500.0
 
 
 def test_images_go_to_the_mailbox(make, checkpoint):
@@ -100,7 +103,8 @@ def test_images_go_to_the_mailbox(make, checkpoint):
 
 def test_a_new_model_encodes_the_latched_goal_again(make, checkpoint, log):
     node = make(checkpoint)
-    assert node.set_parameters([Parameter("threads", value=1)])[0].successful is True  # loaded again
+    # loaded again
+    assert node.set_parameters([Parameter("threads", value=1)])[0].successful is True
     assert node.mailbox.take(block=False) == []  # no goal yet: nothing is queued
     goal = _image(1, frame="goal")
     node._on_image("goal", goal)
@@ -110,7 +114,8 @@ def test_a_new_model_encodes_the_latched_goal_again(make, checkpoint, log):
     (item,) = node.mailbox.take(block=False)  # the goal was encoded by the old model: queued again
     assert item[1] is goal
     node.encode([item])
-    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1, 1]  # stamp 1 is new for the new model
+    # stamp 1 is new for the new model
+    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1, 1]
     info = json.loads(node._pub_info.msgs[-1].data)
     assert info["checkpoint_path"] == str(checkpoint) and info["source"] == "dslate"
 
@@ -133,10 +138,12 @@ def test_log_lines(make, checkpoint, log):
     node.encode([("camera", _image(9, side=32), time.monotonic())])
     node.encode([("camera", _image(10, side=32), time.monotonic())])
     resized = [m for m in log.lines("info") if "images of 32x32" in m]
-    assert resized == [f"camera images of 32x32 are resized to the model's {node.model.image_size} px input"]
+    assert resized == [f"camera images of 32x32 are resized to the model's "
+                       f"{node.model.image_size} px input"]
     for stamp in (11, 12):  # each distinct refusal is logged once
         node.encode([("camera", _image(stamp, side=8), time.monotonic())])
-    assert log.lines("error") == ["camera image refused: image is 8x8, expected a square of 16 px or more"]
+    assert (log.lines("error")
+            == ["camera image refused: image is 8x8, expected a square of 16 px or more"])
     node.encode([("camera", _image(12), time.monotonic())])
     node.encode([("camera", _image(12), time.monotonic())])  # the same observation again: skipped
     assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [9, 10, 12]
@@ -147,9 +154,12 @@ def test_log_lines(make, checkpoint, log):
 
 def test_a_failed_encode_is_logged_with_the_count(make, checkpoint, log, monkeypatch):
     node = make(checkpoint)
-    monkeypatch.setattr(node.model, "encode", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("out of memory")))
-    node.encode([("camera", _image(11), time.monotonic()), ("goal", _image(12, frame="goal"), time.monotonic())])
-    assert ("error", "perception failed on 2 image(s): out of memory", {"throttle_duration_sec": 5.0}) in log.calls
+    monkeypatch.setattr(node.model, "encode",
+                        lambda *a, **k: (_ for _ in ()).throw(RuntimeError("out of memory")))
+    node.encode([("camera", _image(11), time.monotonic()),
+                 ("goal", _image(12, frame="goal"), time.monotonic())])
+    assert ("error", "perception failed on 2 image(s): out of memory",
+            {"throttle_duration_sec": 5.0}) in log.calls
 
 
 def test_the_worker_logs_and_outlives_a_failing_batch(make, checkpoint, log, monkeypatch):
@@ -166,7 +176,8 @@ def test_the_worker_logs_and_outlives_a_failing_batch(make, checkpoint, log, mon
     log.event.clear()
     node._on_image("camera", _image(13))
     assert log.event.wait(10), "the worker logged nothing"
-    assert ("error", "perception worker: ValueError: boom", {"throttle_duration_sec": 5.0}) in log.calls
+    assert ("error", "perception worker: ValueError: boom",
+            {"throttle_duration_sec": 5.0}) in log.calls
     node._on_image("camera", _image(14))
     assert second.wait(10), "the worker stopped after the failed batch"
     assert node.worker.is_alive()
@@ -176,4 +187,5 @@ def test_without_a_model_frames_are_dropped_with_a_throttled_error(make, log, tm
     node = make(tmp_path / "missing")
     assert not node.model_loaded
     node.encode([("camera", _image(1), time.monotonic())])  # stamp 1 is a new frame too
-    assert ("error", "images dropped: no perception model loaded", {"throttle_duration_sec": 5.0}) in log.calls
+    assert ("error", "images dropped: no perception model loaded",
+            {"throttle_duration_sec": 5.0}) in log.calls

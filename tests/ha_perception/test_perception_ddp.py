@@ -31,7 +31,8 @@ SCRIPT = textwrap.dedent('''
 
     Trainer.run = run_and_report
     train(data, out, "cpu", "block-rearrange", {"steps": 3, "batch_size": 2, "eval_interval": 3,
-          "eval_episodes": 2, "warmup_steps": 1}, val=data, gen=data, progress=False, model_config=tiny)
+          "eval_episodes": 2, "warmup_steps": 1}, val=data, gen=data, progress=False,
+          model_config=tiny)
 ''')
 
 
@@ -40,7 +41,8 @@ def test_ddp_gloo_two_processes(tmp_path):
     from ha_sim_bridge.dataset import generate
 
     data = tmp_path / "block-rearrange-2"
-    generate("block-rearrange", data, episodes=4, num_objects=2, episode_length=3, image_size=32, progress=False)
+    generate("block-rearrange", data, episodes=4, num_objects=2, episode_length=3, image_size=32,
+             progress=False)
     script = tmp_path / "ddp_train.py"
     script.write_text(SCRIPT)
     out = tmp_path / "run"

@@ -1,4 +1,5 @@
-"""Devices: --device auto|cpu|cuda|cuda:N, device-free checkpoints, and the DDP backend that follows.
+"""Devices: --device auto|cpu|cuda|cuda:N, device-free checkpoints, and the DDP backend that
+follows.
 
 CPU only here; the CUDA paths run where a GPU is lent (scripts/train_paper_gpu.sh).
 """
@@ -8,13 +9,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from test_perception_train import OPTS, TINY
 
 from ha_msgs_py.errors import UsageError
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception
 from ha_perception.device import autocast_dtype, ddp_backend, resolve_device
 from ha_perception.train import train
+
+from tiny_models import OPTS, TINY
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 HA = [str(Path(sys.executable).with_name("ha"))]
@@ -25,13 +27,14 @@ def dataset(tmp_path_factory):
     from ha_sim_bridge.dataset import generate
 
     root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
-    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32, progress=False)
+    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32,
+             progress=False)
     return root
 
 
 def _run(dataset, out, **kw):
-    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 3, **kw}, val=str(dataset),
-                 gen=str(dataset), progress=False, model_config=TINY)
+    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 3, **kw},
+                 val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
 
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="auto means CUDA on this host")
@@ -55,7 +58,8 @@ def test_checkpoints_hold_cpu_tensors_and_load_on_the_cpu(dataset, tmp_path):
 
 def test_resume_on_another_device_setting_is_allowed(dataset, tmp_path):
     _run(dataset, tmp_path / "run", device="auto")
-    train(dataset, tmp_path / "run", "cpu", "block-rearrange", {**OPTS, "steps": 4, "device": "cpu"},
+    train(dataset, tmp_path / "run", "cpu", "block-rearrange",
+          {**OPTS, "steps": 4, "device": "cpu"},
           val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
     assert torch.load(tmp_path / "run" / ckpt.TRAINING_STATE, weights_only=True)["step"] == 4
 
@@ -70,7 +74,8 @@ def test_unknown_or_unavailable_devices_say_so(monkeypatch):
     with pytest.raises(UsageError, match="choose auto, cpu, cuda or cuda:N"):
         resolve_device("tpu")
     with pytest.raises(UsageError, match="must be a number"):
-        resolve_device("cuda:x") if torch.cuda.is_available() else _fake_and(monkeypatch, 1, "cuda:x")
+        resolve_device("cuda:x") if torch.cuda.is_available() else _fake_and(
+            monkeypatch, 1, "cuda:x")
     _fake_gpus(monkeypatch, 0)
     for spec in ("cuda", "cuda:0"):
         with pytest.raises(UsageError, match="CUDA is not available here"):
@@ -90,11 +95,14 @@ def _fake_and(monkeypatch, count, spec):
 
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a host without CUDA")
 def test_the_cli_refuses_cuda_on_a_cpu_only_host_in_one_line(dataset, tmp_path):
-    out = subprocess.run(HA + ["train", "--env", "block-rearrange", "--data", str(dataset), "--out",
-                               str(tmp_path / "r"), "--steps", "1", "--device", "cuda", "--no-progress"],
+    out = subprocess.run(HA
+                         + ["train", "--env", "block-rearrange", "--data", str(dataset), "--out",
+                            str(tmp_path / "r"), "--steps", "1", "--device", "cuda",
+                            "--no-progress"],
                          capture_output=True, text=True, timeout=300)
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
-    assert out.returncode == 2 and lines[-1].startswith("ha train: error: --device cuda: CUDA is not available")
+    assert (out.returncode == 2
+            and lines[-1].startswith("ha train: error: --device cuda: CUDA is not available"))
     assert not (tmp_path / "r").exists()
 
 

@@ -2,7 +2,13 @@
 import numpy as np
 import pytest
 
-from ha_perception.metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
+from ha_perception.metrics import (
+    align_accuracy,
+    cover_slots,
+    fg_ari,
+    isolate_accuracy,
+    upsample_masks,
+)
 
 
 def _onehot(labels: np.ndarray, k: int) -> np.ndarray:
@@ -37,7 +43,8 @@ def test_fg_ari_no_foreground_is_nan():
 
 
 def test_upsample_masks_preserves_constant_and_partition():
-    attn = np.random.default_rng(0).dirichlet(np.ones(3), size=(2, 16)).transpose(0, 2, 1)  # [2, 3, 16]
+    # [2, 3, 16]
+    attn = np.random.default_rng(0).dirichlet(np.ones(3), size=(2, 16)).transpose(0, 2, 1)
     up = upsample_masks(attn, 16)
     assert up.shape == (2, 3, 16, 16)
     np.testing.assert_allclose(up.sum(1), 1.0, atol=1e-5)
@@ -63,9 +70,11 @@ def test_align_accuracy_hungarian_on_z():
     assert align_accuracy(z_cur, z_goal, cover_cur, cover_goal) == 1.0
     assert align_accuracy(z_cur, z_goal, cover_cur, np.array([[0, 1, 2]])) == 0.0
     # two objects in one slot never count as aligned
-    assert align_accuracy(z_cur, z_cur, np.array([[0, 0, 2]]), np.array([[0, 0, 2]])) == pytest.approx(1 / 3)
+    assert align_accuracy(z_cur, z_cur, np.array([[0, 0, 2]]),
+                          np.array([[0, 0, 2]])) == pytest.approx(1 / 3)
     # only the scored objects count: object 2 is wrong, the others right
-    assert align_accuracy(z_cur, z_cur, cover_cur, np.array([[0, 1, 0]]), np.array([[True, True, False]])) == 1.0
+    assert align_accuracy(z_cur, z_cur, cover_cur, np.array([[0, 1, 0]]),
+                          np.array([[True, True, False]])) == 1.0
     assert align_accuracy(z_cur, z_cur, cover_cur, np.array([[0, 1, 0]])) == pytest.approx(2 / 3)
 
 
@@ -78,7 +87,8 @@ def test_align_accuracy_uses_the_cost_of_control_align():
     for _ in range(50):
         zc, zg = rng.normal(size=(2, 5, 3)) * rng.uniform(0.2, 3.0, size=(2, 5, 1))
         empty = np.zeros((5, 0), np.float32)
-        perm = align(Entities(zc.astype(np.float32), empty, empty), Entities(zg.astype(np.float32), empty, empty))
+        perm = align(Entities(zc.astype(np.float32), empty, empty),
+                     Entities(zg.astype(np.float32), empty, empty))
         # goal slot k holds object k; the metric says which current slot it must pair with
         assert align_accuracy(zc[None], zg[None], perm[None], np.arange(5)[None]) == 1.0
 
@@ -94,7 +104,8 @@ def test_align_accuracy_oracle_entities_one_shuffled_chance():
         _, info = env.reset(seed=seed)
         cur, goal = current_entities(info), goal_entities(info)
         objects_cur = (info["segmentation"][None] == np.arange(4)[:, None, None]).reshape(4, -1)
-        objects_goal = (info["goal_segmentation"][None] == np.arange(4)[:, None, None]).reshape(4, -1)
+        objects_goal = (info["goal_segmentation"][None] == np.arange(4)[:, None, None]).reshape(
+            4, -1)
         token = lambda m: m.reshape(4, 16, 4, 16, 4).mean((2, 4)).reshape(4, -1)  # noqa: E731
         cc = cover_slots(cur.attn[None], token(objects_cur)[None])
         cg = cover_slots(goal.attn[None], token(objects_goal)[None])

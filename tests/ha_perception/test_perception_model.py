@@ -4,37 +4,18 @@ import dataclasses
 import pytest
 import torch
 
-from ha_perception.config import ModelConfig, named_config
-from ha_perception.decoder import TransformerDecoderConfig
+from ha_perception.config import named_config
 from ha_perception.dvae import DVAEConfig, cosine_anneal
-from ha_perception.dynamics import Dynamics, DynamicsConfig
+from ha_perception.dynamics import Dynamics
 from ha_perception.model import build_model
 from ha_perception.slate import Slate
-from ha_perception.slot_attention import SlotAttention, SlotAttentionConfig
+from ha_perception.slot_attention import SlotAttention
 from ha_perception.spatial_filter import SpatialSlots
 from ha_perception.train_config import LossWeights
 
+from tiny_models import DYN, SLOTS, tiny
+
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
-SLOTS = SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16)
-DYN = DynamicsConfig(layers=1, heads=2, hidden=16)
-
-
-def tiny(kind: str) -> ModelConfig:
-    """Tiny configs of the two models: "slate" (the paper preset's kind) and "spatial" (cpu's)."""
-    if kind == "slate":
-        return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
-                           dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=10), slots=SLOTS,
-                           decoder=TransformerDecoderConfig(layers=1, heads=2, dropout=0.0),
-                           dynamics=DYN)
-    cpu, _ = named_config("cpu", "block-rearrange")
-    return dataclasses.replace(
-        cpu, image_size=16, conv_hidden=8, token_dim=16,
-        spatial=dataclasses.replace(cpu.spatial, object_mass=16.0),
-        slots=dataclasses.replace(cpu.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16,
-                                  iterations=2),
-        decoder=dataclasses.replace(cpu.decoder, hidden=8, layers=1), dynamics=DYN)
 
 
 def test_the_config_picks_the_model():
@@ -48,7 +29,8 @@ def test_the_config_picks_the_model():
 def test_presets_follow_table5():
     paper, train = named_config("paper", "block-rearrange")
     assert (paper.image_size, paper.dvae.vocab_size, paper.token_dim) == (64, 4096, 192)
-    assert (paper.decoder.layers, paper.decoder.heads, paper.slots.num_slots, paper.slots.iterations) == (4, 4, 5, 3)
+    assert (paper.decoder.layers, paper.decoder.heads, paper.slots.num_slots,
+            paper.slots.iterations) == (4, 4, 5, 3)
     assert (paper.slots.z_dim, paper.slots.s_dim) == (96, 96)
     assert (paper.dynamics.layers, paper.dynamics.heads, paper.dynamics.hidden) == (4, 4, 96)
     assert (train["batch_size"], train["lr"], train["warmup_steps"]) == (32, 2e-4, 30000)
@@ -60,7 +42,8 @@ def test_presets_follow_table5():
     assert (cpu.slots.z_dim, cpu.slots.s_dim) == (64, 4) and cpu_train["identity_weight"] > 0
     sides = {env: (named_config("cpu", env)[0].image_size, named_config("cpu", env)[0].grid)
              for env in ("block-rearrange", "block-stack", "tabletop-rearrange")}
-    assert sides == {"block-rearrange": (32, 32), "block-stack": (32, 32), "tabletop-rearrange": (64, 32)}
+    assert sides == {"block-rearrange": (32, 32), "block-stack": (32, 32),
+                     "tabletop-rearrange": (64, 32)}
 
 
 def test_tau_cosine_anneal():

@@ -7,7 +7,6 @@ the scene below: three squares over the checkpoint's own background, the first m
 import numpy as np
 import pytest
 import torch
-from test_perception_model import tiny
 
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import ConfigError, config_to_dict, model_config_from_dict
@@ -16,6 +15,8 @@ from ha_perception.spatial_filter import SpatialSlots
 from ha_perception.train_config import LossWeights, TrainConfig
 from ha_perception.trainer import Trainer
 from ha_perception.videos import VideoSet
+
+from tiny_models import tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -1,4 +1,5 @@
-"""Spatial slots (the cpu filter's object prior): background, seeds, slot pairing and their loss terms.
+"""Spatial slots (the cpu filter's object prior): background, seeds, slot pairing and their loss
+terms.
 
 Expected values are computed by hand on made-up tensors; the dataset test scores the median
 background against what the segmentation says the background pixels show.
@@ -51,7 +52,8 @@ def test_state_is_position_and_its_complement():
     s = position_to_state(p)
     assert s[0].tolist() == pytest.approx([0.2, 0.9, 0.8, 0.1])
     assert state_to_position(s)[0].tolist() == pytest.approx(p[0].tolist())
-    assert state_to_position(torch.tensor([[1.5, -0.2, -0.5, 1.2]])).tolist() == [[1.0, 0.0]]  # clamped
+    # clamped
+    assert state_to_position(torch.tensor([[1.5, -0.2, -0.5, 1.2]])).tolist() == [[1.0, 0.0]]
 
 
 def test_seeds_one_per_separate_blob_at_its_centre():
@@ -83,8 +85,10 @@ def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
     two = squares(g, [(2, 5, 2, 5), (9, 12, 9, 12)])  # two 9-token objects
     # 3 seeds, objects of 9 tokens: splitting a 9-token blob would leave 4.5 per seed (< 0.6 x 9)
     p, sigma = seed_slots(two, grid_coords(g), 3, 4, 0.5 / g, 0.25, min_mass=0.6 * 9)
-    assert sorted(map(tuple, p[0, :2].tolist())) == sorted([centre(g, 2, 5, 2, 5), centre(g, 9, 12, 9, 12)])
-    assert p[0, 2].tolist() == [EMPTY_POSITION] * 2 and sigma[0, 2].tolist() == pytest.approx([EMPTY_SIGMA] * 2)
+    assert (sorted(map(tuple, p[0, :2].tolist()))
+            == sorted([centre(g, 2, 5, 2, 5), centre(g, 9, 12, 9, 12)]))
+    assert (p[0, 2].tolist() == [EMPTY_POSITION] * 2
+            and sigma[0, 2].tolist() == pytest.approx([EMPTY_SIGMA] * 2))
     # without an object size (0), the heaviest blob takes the spare seed
     p, _ = seed_slots(two, grid_coords(g), 3, 4, 0.5 / g, 0.25)
     assert torch.all(p[0] >= 0)
@@ -98,7 +102,8 @@ def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
 def test_an_empty_slot_attends_to_nothing():
     model = build_model(tiny_spatial()).eval()
     images = torch.zeros(1, 1, 16, 16, 3, dtype=torch.uint8)
-    images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)  # one object, two object slots
+    # one object, two object slots
+    images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)
     model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
     with torch.no_grad():
         attn = model.encode(images, None, 3, 3)["attn"][0, 0]  # slots: object, empty, background
@@ -115,8 +120,10 @@ def test_background_estimate_recovers_the_empty_scene(tmp_path):
     v = load_videos(tmp_path / "d", EVAL_KEYS)
     frames = v.arrays["images"].reshape(-1, *v.arrays["images"].shape[2:])
     seg = v.arrays["segmentation"].reshape(-1, *v.arrays["segmentation"].shape[2:])
-    bg = estimate_background(torch.from_numpy(frames).permute(0, 3, 1, 2).float()).permute(1, 2, 0).numpy()
-    # what each pixel shows in the frames where no object covers it (ground truth, for scoring only)
+    bg = estimate_background(torch.from_numpy(frames).permute(0, 3, 1, 2).float()).permute(
+        1, 2, 0).numpy()
+    # what each pixel shows in the frames where no object covers it (ground truth, for scoring
+    # only)
     free = seg < 0
     seen = (frames * free[..., None]).sum(0) / np.maximum(free.sum(0), 1)[..., None]
     covered_always = free.sum(0) == 0
@@ -128,16 +135,21 @@ def test_background_estimate_recovers_the_empty_scene(tmp_path):
 def test_pair_slots_leaves_the_moved_pair():
     # 3 object slots over 6 tokens: slots 0 and 2 stay, slot 1 moves from token 2 to token 5;
     # the next frame lists its slots in another order
-    at = torch.tensor([[[1, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0]]], dtype=torch.float32)
-    nxt = torch.tensor([[[0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0]]], dtype=torch.float32)
+    at = torch.tensor([[[1, 0, 0, 0, 0, 0], [0, 0, 1, 0, 0, 0], [0, 0, 0, 1, 0, 0]]],
+                      dtype=torch.float32)
+    nxt = torch.tensor([[[0, 0, 0, 1, 0, 0], [0, 0, 0, 0, 0, 1], [1, 0, 0, 0, 0, 0]]],
+                       dtype=torch.float32)
     match, valid = pair_slots(at, nxt)
     assert match.tolist() == [[2, 1, 0]] and valid.all()
 
 
 def test_empty_slots_are_paired_last_and_left_out_of_the_terms():
-    at = torch.tensor([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]]], dtype=torch.float32)  # slot 2 empty
-    nxt = torch.tensor([[[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0]]], dtype=torch.float32)  # slot 0 empty
-    match, valid = pair_slots(at, nxt, torch.tensor([[True, True, False]]), torch.tensor([[False, True, True]]))
+    # slot 2 empty
+    at = torch.tensor([[[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 0, 0]]], dtype=torch.float32)
+    # slot 0 empty
+    nxt = torch.tensor([[[0, 0, 0, 0], [0, 1, 0, 0], [1, 0, 0, 0]]], dtype=torch.float32)
+    match, valid = pair_slots(at, nxt, torch.tensor([[True, True, False]]),
+                              torch.tensor([[False, True, True]]))
     assert match.tolist() == [[2, 1, 0]] and valid.tolist() == [[True, True, False]]
     s = position_to_state(torch.tensor([[[0.2, 0.2], [0.5, 0.5], [0.9, 0.9]]]))
     prior = s[:, [2, 1, 0]].clone()
@@ -175,10 +187,11 @@ def tiny_spatial(object_mass: float = 16.0):
     cfg, _ = named_config("cpu", "block-rearrange")
     return dataclasses.replace(cfg, image_size=16, conv_hidden=8, token_dim=16,
                                spatial=dataclasses.replace(cfg.spatial, object_mass=object_mass),
-                               slots=dataclasses.replace(cfg.slots, num_slots=3, slot_dim=12, z_dim=8,
-                                                         mlp_hidden=16, iterations=2),
+                               slots=dataclasses.replace(cfg.slots, num_slots=3, slot_dim=12,
+                                                         z_dim=8, mlp_hidden=16, iterations=2),
                                decoder=dataclasses.replace(cfg.decoder, hidden=8, layers=1),
-                               dynamics=dataclasses.replace(cfg.dynamics, layers=1, heads=2, hidden=16))
+                               dynamics=dataclasses.replace(
+                                   cfg.dynamics, layers=1, heads=2, hidden=16))
 
 
 def test_object_mass_is_measured_on_the_training_frames(tmp_path):
@@ -216,7 +229,8 @@ def test_spatial_model_losses_and_the_entity_layout():
 
 
 def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean():
-    """The step adds sum_n w_kn * rel_mlp((x_n - p_k) / sigma_k) to each slot's update (computed by hand)."""
+    """The step adds sum_n w_kn * rel_mlp((x_n - p_k) / sigma_k) to each slot's update (computed by
+    hand)."""
     from ha_perception.spatial import REL_RANGE, SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(0)
@@ -230,15 +244,18 @@ def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean(
         attn = sa.logits(u, p, sigma, keys).softmax(dim=1)
         w = attn * torch.cat([fg[:, None].expand(-1, k - 1, -1), torch.ones_like(fg)[:, None]], 1)
         w = (w + sa.eps) / (w + sa.eps).sum(-1, keepdim=True)
-        rel = ((sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
-        updates = torch.einsum("bkn,bnd->bkd", w, values) + torch.einsum("bkn,bknd->bkd", w, sa.rel(rel))
+        rel = ((sa.coords[None, None]
+                - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
+        updates = torch.einsum("bkn,bnd->bkd", w,
+                               values) + torch.einsum("bkn,bknd->bkd", w, sa.rel(rel))
         want = sa.gru(updates.reshape(-1, 8), u.reshape(-1, 8)).reshape(b, k, 8)
         want = want + sa.mlp(sa.norm_mlp(want))
     assert torch.allclose(u_new, want, atol=1e-5)
 
 
 def test_logits_and_locate_follow_their_definitions():
-    """Logits: a q.k + the Gaussian log-prior -s/2 |(x - p) / sigma|^2; locate: mean and spread of owned foreground."""
+    """Logits: a q.k + the Gaussian log-prior -s/2 |(x - p) / sigma|^2; locate: mean and spread of
+    owned foreground."""
     from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(1)
@@ -263,14 +280,17 @@ def test_logits_and_locate_follow_their_definitions():
             if wgt.sum() > 1e-3:
                 wgt = wgt / wgt.sum()
                 mean = (wgt[:, None] * sa.coords).sum(0)
-                std = ((wgt[:, None] * (sa.coords - mean) ** 2).sum(0) + 1e-9).sqrt().clamp(*sa.sigma_bounds)
-                assert torch.allclose(p_new[i, j], mean, atol=1e-5) and torch.allclose(s_new[i, j], std, atol=1e-4)
+                std = ((wgt[:, None] * (sa.coords
+                                        - mean) ** 2).sum(0) + 1e-9).sqrt().clamp(*sa.sigma_bounds)
+                assert torch.allclose(p_new[i, j], mean,
+                                      atol=1e-5) and torch.allclose(s_new[i, j], std, atol=1e-4)
             else:
                 assert torch.equal(p_new[i, j], p[i, j]) and torch.equal(s_new[i, j], sigma[i, j])
 
 
 def test_the_expanded_prior_has_the_gradients_of_its_definition():
-    """Training goes through the expanded quadratic: its gradients in p and sigma are the direct form's."""
+    """Training goes through the expanded quadratic: its gradients in p and sigma are the direct
+    form's."""
     from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(2)
@@ -280,7 +300,8 @@ def test_the_expanded_prior_has_the_gradients_of_its_definition():
     grads = []
     for direct in (False, True):
         p = torch.rand(2, 4, 2, generator=torch.Generator().manual_seed(3)).requires_grad_()
-        sigma = (0.05 + 0.2 * torch.rand(2, 4, 2, generator=torch.Generator().manual_seed(4))).requires_grad_()
+        sigma = (0.05 + 0.2 * torch.rand(2, 4, 2, generator=torch.Generator().manual_seed(
+            4))).requires_grad_()
         if direct:
             rel = (sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]
             prior = -0.5 * sa.log_spatial.exp() * (rel ** 2).sum(-1)

@@ -1,6 +1,6 @@
-"""dSLATE training runs on a tiny generated dataset: checkpoints, resume, API, CLI, bad checkpoints."""
+"""dSLATE training runs on a tiny generated dataset: checkpoints, resume, API, CLI, bad
+checkpoints."""
 import csv
-import dataclasses
 import json
 
 import numpy as np
@@ -10,19 +10,11 @@ import torch
 from ha_msgs_py.entities import Entities
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, PerceptionInputError, default_checkpoint
-from ha_perception.config import ModelConfig, named_config
+from ha_perception.config import ModelConfig
 from ha_perception.train import train
 from ha_perception.trainer import Trainer
 
-_CPU = named_config("cpu", "block-rearrange")[0]
-#: the cpu preset (spatial slots, the shipped kind) on a tiny size
-TINY = dataclasses.replace(
-    _CPU, image_size=16, conv_hidden=8, token_dim=16,
-    slots=dataclasses.replace(_CPU.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16),
-    decoder=dataclasses.replace(_CPU.decoder, hidden=8, layers=1),
-    dynamics=dataclasses.replace(_CPU.dynamics, layers=1, heads=2, hidden=16))
-OPTS = {"batch_size": 2, "eval_interval": 2, "eval_episodes": 4, "threads": 1, "warmup_steps": 2}
-
+from tiny_models import OPTS, TINY
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -32,13 +24,14 @@ def dataset(tmp_path_factory):
     from ha_sim_bridge.dataset import generate
 
     root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
-    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32, progress=False)
+    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32,
+             progress=False)
     return root
 
 
 def _train(dataset, out, steps, **kw):
-    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps, **kw}, val=str(dataset),
-                 gen=str(dataset), progress=False, model_config=TINY)
+    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps, **kw},
+                 val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +46,8 @@ def test_run_dir_contents(run_dir):
     assert meta["format"] == ckpt.FORMAT and meta["model"]["slots"]["slot_dim"] == 12
     rows = list(csv.DictReader((run_dir / "metrics.csv").open()))
     assert [int(r["step"]) for r in rows] == [0, 2, 4]
-    assert all(0.0 <= float(r["fg_ari"]) <= 1.0 and 0.0 <= float(r["fg_ari_tok"]) <= 1.0 for r in rows)
+    assert all(0.0 <= float(r["fg_ari"]) <= 1.0 and 0.0 <= float(r["fg_ari_tok"]) <= 1.0
+               for r in rows)
     assert rows[-1]["loss_total"] and rows[-1]["isolate"] and rows[-1]["gen_align"]
     state = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert state["step"] == 4 and set(state) == {"model", "optimizer", "step", "elapsed"}
@@ -63,7 +57,8 @@ def test_run_dir_contents(run_dir):
 
 def test_api_encode_images_and_videos(run_dir):
     p = Perception.from_checkpoint(run_dir)
-    images = np.random.default_rng(0).integers(0, 256, (2, 40, 40, 3), dtype=np.uint8)  # resized to 16
+    # resized to 16
+    images = np.random.default_rng(0).integers(0, 256, (2, 40, 40, 3), dtype=np.uint8)
     ent = p.encode(images)
     assert isinstance(ent, Entities)
     assert ent.z.shape == (2, 3, 8) and ent.s.shape == (2, 3, 4) and ent.attn.shape == (2, 3, 256)
@@ -124,7 +119,8 @@ def test_init_fine_tunes_from_another_runs_weights(dataset, run_dir, tmp_path, m
         return original(self)
 
     monkeypatch.setattr(Trainer, "_train_step", record_first)
-    _train(dataset, tmp_path / "ft", 2, init=str(run_dir), identity_weight=1.0, independent_steps=0)
+    _train(dataset, tmp_path / "ft", 2, init=str(run_dir), identity_weight=1.0,
+           independent_steps=0)
     source = torch.load(run_dir / "model.pt", weights_only=True)
     for key in source:
         torch.testing.assert_close(seen["start"][key], source[key], msg=key)
@@ -132,8 +128,8 @@ def test_init_fine_tunes_from_another_runs_weights(dataset, run_dir, tmp_path, m
     assert rows[-1]["loss_identity"] != ""  # the identity term trained
     with pytest.raises(ckpt.CheckpointError, match="different configuration"):
         other = ModelConfig(**{**TINY.__dict__, "conv_hidden": 4})
-        train(dataset, tmp_path / "bad", "cpu", "block-rearrange", {**OPTS, "steps": 1, "init": str(run_dir)},
-              progress=False, model_config=other)
+        train(dataset, tmp_path / "bad", "cpu", "block-rearrange",
+              {**OPTS, "steps": 1, "init": str(run_dir)}, progress=False, model_config=other)
 
 
 def _copy_run(run_dir, dest):
@@ -154,7 +150,8 @@ def test_corrupt_checkpoints_raise_clear_errors(run_dir, tmp_path):
     with pytest.raises(ckpt.CheckpointError):
         Perception.from_checkpoint(cut)
     pickled = _copy_run(run_dir, tmp_path / "pickled")
-    torch.save({"model": object()}, pickled / "model.pt")  # arbitrary pickle: refused by weights_only
+    # arbitrary pickle: refused by weights_only
+    torch.save({"model": object()}, pickled / "model.pt")
     with pytest.raises(ckpt.CheckpointError):
         Perception.from_checkpoint(pickled)
     with pytest.raises(ckpt.CheckpointError, match="does not exist"):
@@ -184,7 +181,8 @@ def test_cli_train_and_perceive(dataset, run_dir, tmp_path):
     from ha_lab.cli import main
 
     out = tmp_path / "cli-run"
-    rc = main(["train", "--env", "block-rearrange", "--data", str(dataset), "--config", "cpu", "--out", str(out),
+    rc = main(["train", "--env", "block-rearrange", "--data", str(dataset), "--config", "cpu",
+               "--out", str(out),
                "--steps", "1", "--batch-size", "1", "--eval-episodes", "2", "--no-progress"])
     assert rc == 0 and (out / "model.pt").is_file()
     assert json.loads((out / "config.json").read_text())["command"].startswith("ha train")
@@ -196,8 +194,8 @@ def test_cli_train_and_perceive(dataset, run_dir, tmp_path):
                "--out", str(tmp_path / "masks.png"), "--scale", "2"])
     assert rc == 0
     assert iio.imread(tmp_path / "masks.png").shape == (64, (3 + 2) * 64, 3)
-    assert main(["perceive", "--checkpoint", str(tmp_path / "none"), "--image", str(tmp_path / "x.png"),
-                 "--out", str(tmp_path / "m.png")]) == 2
+    assert main(["perceive", "--checkpoint", str(tmp_path / "none"), "--image",
+                 str(tmp_path / "x.png"), "--out", str(tmp_path / "m.png")]) == 2
 
 
 def test_recorded_train_command_keeps_zero_values():
@@ -205,16 +203,18 @@ def test_recorded_train_command_keeps_zero_values():
 
     from ha_perception.cli.train import _command_line
 
-    args = argparse.Namespace(env="block-rearrange", independent_steps=0, lr=None, no_progress=False,
-                              init="out/run", func=print)
-    assert _command_line(args) == "ha train --env block-rearrange --independent-steps 0 --init out/run"
+    args = argparse.Namespace(env="block-rearrange", independent_steps=0, lr=None,
+                              no_progress=False, init="out/run", func=print)
+    assert (_command_line(args)
+            == "ha train --env block-rearrange --independent-steps 0 --init out/run")
 
 
 def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path):
     """The cpu preset (spatial slots) end to end on a tiny size: the median background is saved
     with the weights, the track and identity terms are logged, and a rerun resumes."""
     out = tmp_path / "spatial"
-    run = lambda steps: train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps}, val=str(dataset),  # noqa: E731
+    run = lambda steps: train(dataset, out, "cpu", "block-rearrange",  # noqa: E731
+                              {**OPTS, "steps": steps}, val=str(dataset),
                               gen=str(dataset), progress=False, model_config=TINY)
     run(2)
     model, _ = ckpt.load_model(out)
@@ -222,7 +222,8 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
 
     frames = torch.from_numpy(load_videos(dataset).arrays["images"].reshape(-1, 32, 32, 3))
     median = model.prepare(frames).median(0).values
-    assert torch.allclose(model.background, median, atol=1 / 255)  # all 18 frames: fewer than the sample size
+    # all 18 frames: fewer than the sample size
+    assert torch.allclose(model.background, median, atol=1 / 255)
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert rows[-1]["loss_track"] != "" and rows[-1]["loss_identity"] != ""
     run(4)
@@ -230,21 +231,22 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
 
 
 def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
-    """A format-2 config.json (no object size, fewer training options) resumes with what it implies."""
+    """A format-2 config.json (no object size, fewer training options) resumes with what it
+    implies."""
     out = tmp_path / "old"
-    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 2}, val=str(dataset), gen=str(dataset),
-          progress=False, model_config=TINY)
+    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 2}, val=str(dataset),
+          gen=str(dataset), progress=False, model_config=TINY)
     meta = json.loads((out / "config.json").read_text())
     meta["format"] = "ha-dslate/2"
     for key in ("device", "precision", "track_weight"):
         meta["train"].pop(key)
     (out / "config.json").write_text(json.dumps(meta))
-    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 4}, val=str(dataset), gen=str(dataset),
-          progress=False, model_config=TINY)
+    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 4}, val=str(dataset),
+          gen=str(dataset), progress=False, model_config=TINY)
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4
     meta = json.loads((out / "config.json").read_text())
     meta["train"]["lr"] = 1.0  # a real change is still refused
     (out / "config.json").write_text(json.dumps(meta))
     with pytest.raises(ckpt.CheckpointError, match="different configuration"):
-        train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 6}, val=str(dataset), gen=str(dataset),
-              progress=False, model_config=TINY)
+        train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 6}, val=str(dataset),
+              gen=str(dataset), progress=False, model_config=TINY)

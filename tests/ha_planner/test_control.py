@@ -1,4 +1,5 @@
-"""Alg. 2: align, select-constraint (filter, rank, sample), bind, the fallbacks, and full episodes."""
+"""Alg. 2: align, select-constraint (filter, rank, sample), bind, the fallbacks, and full
+episodes."""
 import numpy as np
 import pytest
 
@@ -76,7 +77,8 @@ def test_categorical_probabilities_follow_the_state_distance_of_each_constraint(
     current, goal = _scene(cells, colors), _scene(goal_cells, colors)
     half = W.grid * W.cell / 2
     scale = np.array([half, half, 0.08])
-    d = [float(np.sum(((W.cells[a] - W.cells[b]) / scale) ** 2)) for a, b in zip(cells, goal_cells)]
+    d = [float(np.sum(((W.cells[a] - W.cells[b]) / scale) ** 2))
+         for a, b in zip(cells, goal_cells)]
     expected = np.array(d) / sum(d)
     assert expected[1] > 5 * expected[0]  # the distances differ, so uniform sampling cannot pass
     config = ControlConfig(rank_metric="sqeuclidean", use_preconditions=False)
@@ -104,7 +106,8 @@ def test_random_fallback_when_no_edge_exists(grid_graph):
     current = _scene([cell0, 1 if cell0 != 1 else 2], colors[:2])
     goal = _scene([7, 1 if cell0 != 1 else 2], colors[:2])
     calls = []
-    policy = HAPolicy(graph, ControlConfig(), random_action=lambda: calls.append(1) or np.ones(6), seed=0)
+    policy = HAPolicy(graph, ControlConfig(), random_action=lambda: calls.append(1) or np.ones(6),
+                      seed=0)
     action, d = policy.act(current, goal)
     assert d.source == "random" and calls == [1] and np.all(action == 1)
     with pytest.raises(RuntimeError, match="random_action"):
@@ -114,7 +117,8 @@ def test_random_fallback_when_no_edge_exists(grid_graph):
 def test_satisfied_constraints_are_filtered_out(grid_graph):
     colors = np.eye(3)
     goal = current = _scene([0, 1, 2], colors)
-    _, d = HAPolicy(grid_graph, ControlConfig(), random_action=lambda: np.zeros(6), seed=0).act(current, goal)
+    _, d = HAPolicy(grid_graph, ControlConfig(), random_action=lambda: np.zeros(6), seed=0).act(
+        current, goal)
     assert d.source == "random" and not d.candidates.any()
 
 
@@ -156,7 +160,8 @@ def _simulate(graph, n, config, seed, partial=False):
         c = _cell_of_point(action[:3] + action[3:])
         if d.min() <= 0.05 and c not in cells:
             cells[int(np.argmin(d))] = c
-    return float(np.mean(cells[constrained] == goal_cells[constrained])) if constrained.any() else 1.0
+    return float(np.mean(cells[constrained]
+                         == goal_cells[constrained])) if constrained.any() else 1.0
 
 
 @pytest.mark.parametrize("n", [4, 7])
@@ -165,7 +170,8 @@ def test_closed_loop_on_the_synthetic_grid(grid_graph, n):
 
 
 def test_partial_goals_ignore_unconstrained_objects(grid_graph):
-    assert np.mean([_simulate(grid_graph, 6, ControlConfig(), s, partial=True) for s in range(10)]) == 1.0
+    assert np.mean([_simulate(grid_graph, 6, ControlConfig(), s, partial=True)
+                    for s in range(10)]) == 1.0
 
 
 def test_stack_preconditions_filter_unsupported_destinations():
@@ -252,17 +258,21 @@ def _only_edges(graph, keep):
 
 
 def test_shortest_path_decision_names_slot_nodes_candidates_and_probabilities(grid_graph):
-    """Every field of a "path" Decision, with the object in slot 1 so that perm is not the identity."""
+    """Every field of a "path" Decision, with the object in slot 1 so that perm is not the
+    identity."""
     src, dst = grid_graph.arrays()["edge_src"], grid_graph.arrays()["edge_dst"]
     i, j = int(src[0]), int(dst[0])
     graph = _only_edges(grid_graph, ~((src == i) & (dst == j)))
     ci, cj = (int(np.argmax(W.masks @ graph.centroids[n])) for n in (i, j))
-    current = _scene([ci], [[1, 0, 0]]).permute(np.array([1, 0]))  # the object in slot 1, background in 0
+    # the object in slot 1, background in 0
+    current = _scene([ci], [[1, 0, 0]]).permute(np.array([1, 0]))
     goal = _scene([cj], [[1, 0, 0]])
     action, d = HAPolicy(graph, ControlConfig(fallback="shortest_path")).act(current, goal)
-    assert d.source == "path" and d.k == 0 and (d.i, d.j) == (i, j) and d.path[0] == i and d.path[-1] == j
+    assert (d.source == "path" and d.k == 0 and (d.i, d.j) == (i, j) and d.path[0] == i
+            and d.path[-1] == j)
     assert d.perm.tolist() == [1, 0]  # goal slot 0 (the object) is current slot 1
-    assert d.candidates.tolist() == [True, False] and d.probs.tolist() == [1.0, 0.0]  # the background has no path
+    # the background has no path
+    assert d.candidates.tolist() == [True, False] and d.probs.tolist() == [1.0, 0.0]
     assert action.dtype == np.float32
     assert np.allclose(action, graph.edge_action[graph.edge_index[d.path[0], d.path[1]]])
 
@@ -289,9 +299,11 @@ def test_random_fallback_decision_and_float32_action(grid_graph):
     goal = _scene([7, other], np.eye(3)[:2])
     policy = HAPolicy(graph, ControlConfig(), random_action=lambda: [0, 0, 0, 0, 0, 1], seed=0)
     action, d = policy.act(current, goal)
-    assert d.source == "random" and action.dtype == np.float32 and action.tolist() == [0, 0, 0, 0, 0, 1]
+    assert (d.source == "random" and action.dtype == np.float32
+            and action.tolist() == [0, 0, 0, 0, 0, 1])
     assert d.perm.tolist() == [1, 2, 0] and d.candidates.tolist() == [False, False, False]
-    with pytest.raises(RuntimeError, match="^no possible transition and no random_action to fall back on$"):
+    with pytest.raises(RuntimeError,
+                       match="^no possible transition and no random_action to fall back on$"):
         HAPolicy(graph, ControlConfig(), seed=0).act(current, goal)
 
 
@@ -304,10 +316,12 @@ def test_make_room_decision_names_the_blocker_its_node_and_destination():
     current = w.entities(np.array([0, 3]), colors, 3)  # B on A in column 0; A must go to column 1
     goal = w.entities(np.array([1, 3]), colors, 3)
     for edge_action in ("last", "factored"):
-        policy = HAPolicy(g, ControlConfig.for_env("block-stack", "extended", edge_action=edge_action), seed=0)
+        policy = HAPolicy(g, ControlConfig.for_env("block-stack", "extended",
+                                                   edge_action=edge_action), seed=0)
         action, d = policy.act(current, goal)
         node_cell = {n: int(np.argmax(w.masks @ g.centroids[n])) for n in range(g.num_nodes)}
-        assert d.source == "room" and d.k == 1 and node_cell[d.i] == 3  # B, bound to its place on A
+        # B, bound to its place on A
+        assert d.source == "room" and d.k == 1 and node_cell[d.i] == 3
         assert node_cell[d.j] not in (0, 1, 3) and d.candidates.tolist() == [False, False, False]
         # the action picks B where it stands and puts it on the destination's place
         assert np.linalg.norm(action[:3] - w.cells[3]) < 0.02

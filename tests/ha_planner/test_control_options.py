@@ -55,10 +55,13 @@ def test_presets_set_exactly_their_choices():
     assert paper == ControlConfig(use_preconditions=True)
     assert ControlConfig.for_env("block-rearrange") == ControlConfig(use_preconditions=False)
     extended = ControlConfig.for_env("block-stack", "extended")
-    assert extended == ControlConfig(use_preconditions=True, edge_action="regressed", respect_support=True,
-                                     free_destination=True, require_settled=True, fallback="make_room")
+    assert extended == ControlConfig(use_preconditions=True, edge_action="regressed",
+                                     respect_support=True,
+                                     free_destination=True, require_settled=True,
+                                     fallback="make_room")
     assert ControlConfig.for_env("tabletop-rearrange", "extended").use_preconditions is False
-    assert ControlConfig.for_env("block-stack", "extended", fallback="random", sample=None).fallback == "random"
+    assert ControlConfig.for_env(
+        "block-stack", "extended", fallback="random", sample=None).fallback == "random"
 
 
 # ---- what a policy reads from its graph ------------------------------------------------------
@@ -68,11 +71,13 @@ def _with_config(graph, **build):
 
 
 def test_reach_and_background_come_from_the_graphs_build_config(graph):
-    tuned = HAPolicy(_with_config(graph, context_radius_scale=3.5, context_min_radius=0.2, background_fraction=0.7))
+    tuned = HAPolicy(_with_config(graph, context_radius_scale=3.5, context_min_radius=0.2,
+                                  background_fraction=0.7))
     assert tuned._reach == (3.5, 0.2) and tuned._background == 0.7
     bare = HAPolicy(_with_config(graph))  # a graph without its build config: the build defaults
     defaults = GraphConfig()
-    assert bare._reach == (defaults.context_radius_scale, defaults.context_min_radius) == (2.0, 0.05)
+    assert bare._reach == (defaults.context_radius_scale,
+                           defaults.context_min_radius) == (2.0, 0.05)
     assert bare._background == defaults.background_fraction == 0.5
     # the background fraction decides which slots are objects: 60% of the image is one at 0.7
     n = graph.centroids.shape[1]
@@ -100,10 +105,14 @@ def test_the_seed_fixes_the_categorical_draws(graph):
 
 def test_min_present_sets_which_slots_count(graph):
     ent = Entities(np.zeros((3, 3), np.float32), np.zeros((3, 3), np.float32),
-                   np.array([[0.05] + [0.0] * 255, [0.3] + [0.0] * 255, [2.0] + [0.0] * 255], np.float32))
-    assert HAPolicy(graph)._present(ent).tolist() == [False, True, True]  # Entities.present's 0.1 tokens
-    assert HAPolicy(graph, ControlConfig(min_present=0.5))._present(ent).tolist() == [False, False, True]
-    assert HAPolicy(graph, ControlConfig(min_present=0.01))._present(ent).tolist() == [True, True, True]
+                   np.array([[0.05] + [0.0] * 255, [0.3] + [0.0] * 255, [2.0] + [0.0] * 255],
+                            np.float32))
+    # Entities.present's 0.1 tokens
+    assert HAPolicy(graph)._present(ent).tolist() == [False, True, True]
+    assert (HAPolicy(graph, ControlConfig(min_present=0.5))._present(ent).tolist()
+            == [False, False, True])
+    assert (HAPolicy(graph, ControlConfig(min_present=0.01))._present(ent).tolist()
+            == [True, True, True])
 
 
 # ---- edge actions ------------------------------------------------------------------------------
@@ -124,22 +133,27 @@ def test_the_four_edge_actions(graph):
     policy = {how: HAPolicy(graph, ControlConfig(edge_action=how)) for how in EDGE_ACTIONS}
     np.testing.assert_array_equal(policy["last"]._edge_action(i, j), graph.edge_action[e])
     np.testing.assert_array_equal(policy["mean"]._edge_action(i, j), graph.edge_action_mean[e])
-    assert not np.allclose(graph.edge_action[e], graph.edge_action_mean[e])  # the two differ on this edge
+    # the two differ on this edge
+    assert not np.allclose(graph.edge_action[e], graph.edge_action_mean[e])
     pick, place = graph.node_pick[i].astype(np.float64), graph.node_place[j].astype(np.float64)
     factored = policy["factored"]._edge_action(i, j, W.masks[3], W.masks[7])  # states are ignored
     np.testing.assert_allclose(factored, np.r_[pick, place - pick], atol=1e-6)
-    # regressed: node i's state -> pick map at the source state, node j's state -> place map at the goal
+    # regressed: node i's state -> pick map at the source state, node j's state -> place map at the
+    # goal
     d = graph.centroids.shape[1]
     s_src, s_dst = W.masks[0][:d].astype(np.float64), W.masks[5][:d].astype(np.float64)
     pm, qm = graph.node_pick_map[i].astype(np.float64), graph.node_place_map[j].astype(np.float64)
     want_pick = pm[:, :-1] @ s_src + pm[:, -1]
     want_place = qm[:, :-1] @ s_dst + qm[:, -1]
     regressed = policy["regressed"]
-    np.testing.assert_allclose(regressed._edge_action(i, j, s_src, s_dst), np.r_[want_pick, want_place - want_pick],
-                               atol=1e-5)
-    np.testing.assert_allclose(regressed._edge_action(i, j, s_src), np.r_[want_pick, place - want_pick], atol=1e-5)
-    np.testing.assert_allclose(regressed._edge_action(i, j, None, s_dst), np.r_[pick, want_place - pick], atol=1e-5)
-    assert not np.allclose(want_place, place, atol=1e-3)  # the map moves the point: the test can tell them apart
+    np.testing.assert_allclose(regressed._edge_action(i, j, s_src, s_dst),
+                               np.r_[want_pick, want_place - want_pick], atol=1e-5)
+    np.testing.assert_allclose(regressed._edge_action(i, j, s_src),
+                               np.r_[want_pick, place - want_pick], atol=1e-5)
+    np.testing.assert_allclose(regressed._edge_action(i, j, None, s_dst),
+                               np.r_[pick, want_place - pick], atol=1e-5)
+    # the map moves the point: the test can tell them apart
+    assert not np.allclose(want_place, place, atol=1e-3)
 
 
 def test_act_regresses_from_the_chosen_entitys_current_and_goal_state(graph):
@@ -147,7 +161,8 @@ def test_act_regresses_from_the_chosen_entitys_current_and_goal_state(graph):
     colors = np.eye(3)
     current = W.entities(np.array([0, 1, 2]), colors, 4)
     goal = W.entities(np.array([5, 1, 2]), colors, 4)
-    policy = HAPolicy(graph, ControlConfig(edge_action="regressed", use_preconditions=False), seed=0)
+    policy = HAPolicy(graph, ControlConfig(edge_action="regressed", use_preconditions=False),
+                      seed=0)
     action, d = policy.act(current, goal)
     assert d.source == "edge" and d.k == 0
     s_t, s_g = current.state(graph.representation)[d.perm][0], goal.state(graph.representation)[0]

@@ -16,11 +16,13 @@ from ha_planner.build import (
     create_edge,
     isolate,
 )
-from ha_planner.graph import GraphError, GraphFileError, load_graph, save_graph
+from ha_planner.graph import GraphError
+from ha_planner.graph_files import GraphFileError, load_graph, save_graph
 
 
 def test_isolate_picks_the_entity_that_changed_most():
-    s_t = np.array([[[1, 0, 0], [0, 1, 0], [0, 0, 0]], [[1, 0, 0], [0, 1, 0], [0, 0, 0]]], np.float32)
+    s_t = np.array([[[1, 0, 0], [0, 1, 0], [0, 0, 0]], [[1, 0, 0], [0, 1, 0], [0, 0, 0]]],
+                   np.float32)
     s_t1 = s_t.copy()
     s_t1[0, 1] = [0, 0, 1]  # slot 1 moved in transition 0
     s_t1[1, 0] = [1, 0.1, 0]  # slot 0 nudged in transition 1; slot 2 stays an empty (zero) slot
@@ -92,7 +94,8 @@ def _stack_videos(episodes=40, length=4, seed=0):
             stacks[dst].append(stacks[src].pop())
             b = w.cells[3 * (len(stacks[dst]) - 1) + dst]
             actions[e, t] = np.r_[a, b - a]
-    colors = np.broadcast_to(np.array([[1, 0, 0], [0, 0, 1]], np.float32), (episodes, length, 2, 3))
+    colors = np.broadcast_to(np.array([[1, 0, 0], [0, 0, 1]], np.float32),
+                             (episodes, length, 2, 3))
     return w, w.entities(cells, colors, num_slots=3), actions
 
 
@@ -196,28 +199,34 @@ def test_entities_shape_errors_are_clear():
 
 
 def test_build_binds_with_table6_bind_metric_not_the_cluster_metric(monkeypatch):
-    """Alg. 1 l.9 binds every state (and Alg. 1's context pass every context entity) with Table 6's bind metric."""
+    """Alg. 1 l.9 binds every state (and Alg. 1's context pass every context entity) with Table 6's
+    bind metric."""
     from ha_planner import build as build_module
     from ha_planner.kmeans import nearest
 
     calls = []
     real_bind = build_module.bind
-    monkeypatch.setattr(build_module, "bind", lambda s, c, m: calls.append(m) or real_bind(s, c, m))
+    monkeypatch.setattr(build_module, "bind",
+                        lambda s, c, m: calls.append(m) or real_bind(s, c, m))
     ent, actions, moved = GridWorld().videos(60, 3, noise=0.2, seed=4)
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16), moved=moved, slot_is_object=True)
+    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16), moved=moved,
+                                slot_is_object=True)
     assert calls and set(calls) == {"cosine"} and g.meta.cluster_metric == "iou"
     labels, _ = nearest(g.sample_states.astype(np.float32), g.centroids, "cosine")
     assert np.array_equal(labels, g.sample_labels)
     calls.clear()
-    build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16, bind_metric="sqeuclidean"), moved=moved)
+    build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=16, bind_metric="sqeuclidean"),
+                            moved=moved)
     assert set(calls) == {"sqeuclidean"}
 
 
 def test_transitions_where_nothing_moved_are_not_isolated_into_edges():
-    """A missed pick changes no entity: Alg. 1 keeps no edge for it (it would be a self-loop of noise)."""
+    """A missed pick changes no entity: Alg. 1 keeps no edge for it (it would be a self-loop of
+    noise)."""
     w = GridWorld()
     ent, actions, moved = w.videos(40, 3, seed=5)
-    # episodes 0..9: the first action missed, so frame 1 repeats frame 0 (and the rest shifts by one)
+    # episodes 0..9: the first action missed, so frame 1 repeats frame 0 (and the rest shifts by
+    # one)
     z, s, attn = ent.z.copy(), ent.s.copy(), ent.attn.copy()
     for a in (z, s, attn):
         a[:10, 1:] = a[:10, :-1].copy()

@@ -1,6 +1,6 @@
 """Alg. 1's build, at its edges: what the graph records about its build, exact refusals, the
-settings passed on to K-means and to the action maps, the seed, and per-node means from a
-single transition (checked against the graph's own edges, which test_graph_dtypes checks by hand)."""
+settings passed on to K-means and to the action maps, the seed, and per-node means from a single
+transition (checked against the graph's own edges, which test_graph_dtypes checks by hand)."""
 from __future__ import annotations
 
 import time
@@ -25,8 +25,8 @@ def videos():
 
 def _build(videos, **config):
     ent, actions, moved = videos
-    return build_graph_from_arrays(ent, actions, GraphConfig(**({"num_clusters": 16} | config)), moved=moved,
-                                   slot_is_object=True)
+    return build_graph_from_arrays(ent, actions, GraphConfig(**({"num_clusters": 16} | config)),
+                                   moved=moved, slot_is_object=True)
 
 
 def test_the_graph_records_its_build(videos):
@@ -51,17 +51,18 @@ def test_nothing_changed_is_refused_and_one_change_is_enough():
     still = ent[:, :1]
     two = type(ent)(*(np.concatenate([a, a], axis=1) for a in (still.z, still.s, still.attn)))
     with pytest.raises(UsageError) as err:
-        build_graph_from_arrays(two, actions[:, :1], GraphConfig(num_clusters=2), moved=np.zeros((2, 1), bool),
-                                slot_is_object=True)
+        build_graph_from_arrays(two, actions[:, :1], GraphConfig(num_clusters=2),
+                                moved=np.zeros((2, 1), bool), slot_is_object=True)
     assert str(err.value) == "no transition in the buffer changed any entity (nothing to isolate)"
-    one = build_graph_from_arrays(ent[:1, :2], actions[:1, :1], GraphConfig(num_clusters=2), moved=moved[:1, :1],
-                                  slot_is_object=True)
+    one = build_graph_from_arrays(ent[:1, :2], actions[:1, :1], GraphConfig(num_clusters=2),
+                                  moved=moved[:1, :1], slot_is_object=True)
     assert one.meta.transitions_used == 1 and one.num_edges == 1
 
 
 def test_unbatched_entities_are_refused_with_a_usage_error(videos):
     ent, actions, _ = videos
-    with pytest.raises(UsageError, match=r"entities must be \[E, T, K, \.\.\.\] videos, got batch shape \(\)"):
+    with pytest.raises(UsageError,
+                       match=r"entities must be \[E, T, K, \.\.\.\] videos, got batch shape \(\)"):
         build_graph_from_arrays(ent[0, 0], actions, GraphConfig())
 
 
@@ -80,16 +81,19 @@ def test_graph_config_refusals_are_exact():
 def test_k_means_gets_every_clustering_setting(videos, monkeypatch):
     seen = []
     real = build_module.kmeans
-    monkeypatch.setattr(build_module, "kmeans", lambda states, kc: seen.append(kc) or real(states, kc))
-    _build(videos, num_clusters=9, max_iter=17, restarts=2, seed=5, max_fit_points=700, cluster_metric="sqeuclidean",
-           bind_metric="cosine")
+    monkeypatch.setattr(build_module, "kmeans",
+                        lambda states, kc: seen.append(kc) or real(states, kc))
+    _build(videos, num_clusters=9, max_iter=17, restarts=2, seed=5, max_fit_points=700,
+           cluster_metric="sqeuclidean", bind_metric="cosine")
     (kc,) = seen
-    assert kc == KMeansConfig(num_clusters=9, metric="sqeuclidean", max_iter=17, restarts=2, seed=5, max_fit_points=700)
+    assert kc == KMeansConfig(num_clusters=9, metric="sqeuclidean", max_iter=17, restarts=2,
+                              seed=5, max_fit_points=700)
 
 
 def test_the_seed_fixes_the_state_sample(videos):
-    a, b, c = _build(videos, seed=1, sample_size=50), _build(videos, seed=1, sample_size=50), _build(
-        videos, seed=2, sample_size=50)
+    a, b, c = _build(videos, seed=1,
+                     sample_size=50), _build(videos, seed=1, sample_size=50), _build(
+videos, seed=2, sample_size=50)
     np.testing.assert_array_equal(a.sample_states, b.sample_states)
     assert not np.array_equal(a.sample_states, c.sample_states)
 
@@ -99,7 +103,8 @@ def test_the_ridge_setting_reaches_the_action_maps():
     ent, actions, moved = W.videos(40, 3, seed=4, noise=0.05)
 
     def maps(ridge):
-        g = build_graph_from_arrays(ent, actions, GraphConfig(representation="s", num_clusters=16, map_ridge=ridge),
+        g = build_graph_from_arrays(ent, actions, GraphConfig(
+            representation="s", num_clusters=16, map_ridge=ridge),
                                     moved=moved, slot_is_object=True)
         return g.node_pick_map[..., :-1], g.node_place_map[..., :-1]
 
@@ -122,7 +127,8 @@ def test_a_nodes_mean_points_from_a_single_transition():
         np.testing.assert_allclose(g.node_pick[m], g.edge_action_mean[e, :3], atol=1e-6)
     for m in singles_in:
         e = int(np.flatnonzero(g.edge_dst == m)[0])
-        np.testing.assert_allclose(g.node_place[m], g.edge_action_mean[e, :3] + g.edge_action_mean[e, 3:], atol=1e-6)
+        np.testing.assert_allclose(g.node_place[m], g.edge_action_mean[e, :3]
+                                   + g.edge_action_mean[e, 3:], atol=1e-6)
 
 
 def test_the_place_map_regresses_place_points_not_pick_minus_move(videos):

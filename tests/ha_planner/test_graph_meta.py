@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from ha_planner.graph import GraphFileError, load_graph, save_graph
+from ha_planner.graph_files import GraphFileError, load_graph, save_graph
 from ha_planner.graph_meta import GraphConfig, GraphMeta
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = sorted({p.parent for p in (ROOT / "src/ha_planner/ha_planner/data/graphs").glob("*/graph.json")}
+SHIPPED = sorted({p.parent
+                  for p in (ROOT / "src/ha_planner/ha_planner/data/graphs").glob("*/graph.json")}
                  | {p.parent for p in (ROOT / "results").rglob("graph.json")})
 
 
@@ -26,19 +27,24 @@ def test_a_shipped_graph_saves_back_the_same_graph_json(path, tmp_path):
     graph = load_graph(path)
     assert isinstance(graph.meta, GraphMeta) and isinstance(graph.meta.config, GraphConfig)
     save_graph(graph, tmp_path / "copy")
-    written, shipped = (tmp_path / "copy" / "graph.json").read_bytes(), (path / "graph.json").read_bytes()
+    written, shipped = ((tmp_path / "copy" / "graph.json").read_bytes(),
+                        (path / "graph.json").read_bytes())
     assert json.loads(written) == json.loads(shipped)
     assert written == shipped  # byte for byte, the npz's checksum included
 
 
 def test_fields_a_graph_json_lacks_stay_absent_and_nulls_stay_null(tmp_path):
-    meta = GraphMeta.from_json({"representation": "s", "isolate_metric": "cosine", "cluster_metric": "sqeuclidean",
+    meta = GraphMeta.from_json({"representation": "s", "isolate_metric": "cosine",
+                                "cluster_metric": "sqeuclidean",
                                 "bind_metric": "sqeuclidean", "checkpoint": None})
     written = meta.to_json()
-    assert written == {"representation": "s", "isolate_metric": "cosine", "cluster_metric": "sqeuclidean",
+    assert written == {"representation": "s", "isolate_metric": "cosine",
+                       "cluster_metric": "sqeuclidean",
                        "bind_metric": "sqeuclidean", "checkpoint": None}
-    assert meta.build == GraphConfig(representation="s")  # GraphConfig's defaults when none is recorded
-    assert dataclasses.replace(meta, env="block-stack").to_json()["env"] == "block-stack"  # set: written
+    # GraphConfig's defaults when none is recorded
+    assert meta.build == GraphConfig(representation="s")
+    # set: written
+    assert dataclasses.replace(meta, env="block-stack").to_json()["env"] == "block-stack"
 
 
 def _corrupt(tmp_path, **changes) -> Path:
@@ -63,7 +69,8 @@ def _corrupt(tmp_path, **changes) -> Path:
     ({"bind_metric": dataclasses.MISSING}, "meta lacks the field 'bind_metric'"),
     ({"bind_metric": None}, "meta field 'bind_metric' must be a string, got None"),
     ({"colour": "red"}, "meta has unknown field 'colour'"),
-    ({"representation": "pixels"}, "meta field 'representation': unknown state representation 'pixels'"),
+    ({"representation": "pixels"},
+     "meta field 'representation': unknown state representation 'pixels'"),
     ({"config": {"num_clusters": 3, "tint": 1}}, "meta field 'config' is not a GraphConfig: "),
     ({"entity_widths": {"z": 1}}, "meta field 'entity_widths' must map z, s and attn to integers"),
 ])

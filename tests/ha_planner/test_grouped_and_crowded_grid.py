@@ -1,4 +1,5 @@
-"""Per-cluster quantiles (Alg. 1's tolerances), and block-rearrange's oracle on crowded grids (N > 8)."""
+"""Per-cluster quantiles (Alg. 1's tolerances), and block-rearrange's oracle on crowded grids (N >
+8)."""
 import numpy as np
 import pytest
 
@@ -18,12 +19,14 @@ def test_group_quantile_is_the_nearest_rank_rounded_up_within_each_label():
 
 
 def test_group_mean_sums_rows_and_counts_per_label():
-    sums, counts = group_mean(np.array([1, 0, 1]), np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]), 3)
+    sums, counts = group_mean(np.array([1, 0, 1]), np.array([[1.0, 2.0], [3.0, 4.0], [5.0, 6.0]]),
+                              3)
     assert sums.tolist() == [[3.0, 4.0], [6.0, 8.0], [0.0, 0.0]] and counts.tolist() == [1, 2, 0]
 
 
 def _check_blocker_goes_where_no_goal_needs_it(env, info, action):
-    """A cube moved anywhere but its own goal goes to a free cell no unsatisfied goal needs, if one exists."""
+    """A cube moved anywhere but its own goal goes to a free cell no unsatisfied goal needs, if one
+    exists."""
     cells = env.cells[:, :2]
     at = [int(np.argmin(np.linalg.norm(cells - p[:2], axis=1))) for p in info["positions"]]
     goal = [int(np.argmin(np.linalg.norm(cells - p[:2], axis=1))) for p in info["goal_positions"]]
@@ -31,9 +34,11 @@ def _check_blocker_goes_where_no_goal_needs_it(env, info, action):
     dest = int(np.argmin(np.linalg.norm(cells - (action[:2] + action[3:5]), axis=1)))
     if dest == goal[i]:
         return
-    needed = {goal[k] for k in range(len(at)) if info["constrained"][k] and not info["satisfied"][k]}
+    needed = {goal[k] for k in range(len(at))
+              if info["constrained"][k] and not info["satisfied"][k]}
     free = set(range(len(cells))) - set(at)
-    assert dest in free and (dest not in needed or free <= needed), (i, dest, sorted(needed), sorted(free))
+    assert dest in free and (dest not in needed
+                             or free <= needed), (i, dest, sorted(needed), sorted(free))
 
 
 @pytest.mark.parametrize("n", [9, 12, 15])

@@ -1,4 +1,5 @@
-"""K-means and the paper's distance metrics (Table 6): hand-computed values and known clusterings."""
+"""K-means and the paper's distance metrics (Table 6): hand-computed values and known
+clusterings."""
 import numpy as np
 import pytest
 
@@ -29,8 +30,10 @@ def test_iou_metric_matches_hand_computation():
 def test_cosine_and_sqeuclidean_by_hand_and_zero_vectors():
     x = np.array([[3.0, 4.0], [0.0, 0.0]])
     c = np.array([[4.0, 3.0], [1.0, 0.0]])
-    assert pairwise_distance(x, c, "cosine")[0] == pytest.approx([1 - 24 / 25, 1 - 3 / 5], abs=1e-6)
-    assert pairwise_distance(x, c, "cosine")[1] == pytest.approx([1.0, 1.0])  # a zero vector is like nothing
+    assert (pairwise_distance(x, c, "cosine")[0]
+            == pytest.approx([1 - 24 / 25, 1 - 3 / 5], abs=1e-6))
+    # a zero vector is like nothing
+    assert pairwise_distance(x, c, "cosine")[1] == pytest.approx([1.0, 1.0])
     assert pairwise_distance(x, c, "sqeuclidean")[0] == pytest.approx([2.0, 20.0], abs=1e-5)
     # two empty slots did not change (isolate must not pick them)
     assert rowwise_distance(np.zeros((1, 2)), np.zeros((1, 2)), "cosine")[0] == 0.0
@@ -98,7 +101,8 @@ def test_lloyd_respects_iteration_cap_and_kmeanspp_spreads():
     w = np.ones(len(x))
     # k-means++ picks one seed per well-separated blob (almost always: it samples)
     spread = [len({int(np.argmax(s[:32].reshape(4, 8).sum(1)))
-                   for s in kmeans_plus_plus(x, w, 4, "iou", np.random.default_rng(r))}) == 4 for r in range(20)]
+                   for s in kmeans_plus_plus(x, w, 4, "iou", np.random.default_rng(r))}) == 4
+              for r in range(20)]
     assert sum(spread) >= 17
     _, _, _, iters = lloyd(x, w, 4, "iou", np.random.default_rng(0), max_iter=1)
     assert iters == 1
@@ -106,7 +110,9 @@ def test_lloyd_respects_iteration_cap_and_kmeanspp_spreads():
 
 def test_weights_count_like_repeats():
     x = np.array([[0.0], [1.0], [10.0]], np.float32)
-    a = kmeans(np.repeat(x, [5, 1, 1], axis=0), KMeansConfig(num_clusters=2, metric="sqeuclidean", seed=0))
-    b = kmeans(x, KMeansConfig(num_clusters=2, metric="sqeuclidean", seed=0), weights=np.array([5, 1, 1]))
+    a = kmeans(np.repeat(x, [5, 1, 1], axis=0),
+               KMeansConfig(num_clusters=2, metric="sqeuclidean", seed=0))
+    b = kmeans(x, KMeansConfig(num_clusters=2, metric="sqeuclidean", seed=0),
+               weights=np.array([5, 1, 1]))
     assert sorted(a.centroids.ravel()) == pytest.approx(sorted(b.centroids.ravel()), abs=1e-5)
     assert sorted(a.centroids.ravel()) == pytest.approx([1 / 6, 10.0], abs=1e-5)

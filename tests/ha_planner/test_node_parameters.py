@@ -21,10 +21,13 @@ def test_mode_and_max_retries_keep_the_policy_and_control_changes_rebuild_it(ros
     for name, value in (("mode", "auto"), ("max_retries", 5), ("mode", "service")):
         assert node.set_parameters([Parameter(name, value=value)])[0].successful is True
         assert node.session.policy is policy, name  # neither changes the graph or Alg. 2's choices
-        ros.wait_for(lambda: not node.rechecking, what="the one-shot re-check after a parameter change")
+        ros.wait_for(lambda: not node.rechecking,
+                     what="the one-shot re-check after a parameter change")
     assert node.get_parameter("max_retries").value == 5
     assert node.set_parameters([Parameter("sample", value="argmax")])[0].successful is True
     assert node.session.policy is not policy and node.session.policy.config.sample == "argmax"
-    both = node.set_parameters_atomically([Parameter("mode", value="auto"), Parameter("sample", value="")])
-    assert both.successful is True and node.session.policy.config.sample == "categorical"  # rebuilt: one is not mode
+    both = node.set_parameters_atomically([Parameter("mode", value="auto"),
+                                           Parameter("sample", value="")])
+    # rebuilt: one is not mode
+    assert both.successful is True and node.session.policy.config.sample == "categorical"
     ros.wait_for(lambda: not node.rechecking, what="the one-shot re-check")

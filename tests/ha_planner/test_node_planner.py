@@ -10,7 +10,14 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg
+from ha_msgs_py.codecs import (
+    EpisodeStatus,
+    action_from_json,
+    entities_to_msg,
+    msg_to_action,
+    stamp_ns,
+    status_to_msg,
+)
 from ha_msgs_py.entities import Entities
 from ha_planner.node import PlannerNode
 from ha_sim_bridge.envs import make_env
@@ -36,7 +43,8 @@ def task():
 
 def _status(obs: int, goal: int, step: int = 0, done: bool = False, action_status: str = "reset",
             stamp: int | None = None) -> DiagnosticArray:
-    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done, False, 5, (), 0.0)
+    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done,
+                      False, 5, (), 0.0)
     return status_to_msg(s, obs + 1 if stamp is None else stamp)
 
 
@@ -44,15 +52,19 @@ class Feed:
     """Publishers for the planner's three inputs."""
 
     def __init__(self, ros):
-        self.current = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+        self.current = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
+                                                  qos.LATCHED)
         self.goal = ros.probe.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-        self.status = ros.probe.create_publisher(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
-        ros.wait_for(lambda: all(p.get_subscription_count() for p in (self.current, self.goal, self.status)),
+        self.status = ros.probe.create_publisher(DiagnosticArray, topics.EPISODE_STATUS,
+                                                 qos.LATCHED)
+        ros.wait_for(lambda: all(p.get_subscription_count()
+                                 for p in (self.current, self.goal, self.status)),
                      what="planner subscriptions")
 
 
 def _planner(ros, graph, **params):
-    overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v) for k, v in params.items()]
+    overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v)
+                                                          for k, v in params.items()]
     return ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
 
 
@@ -72,12 +84,14 @@ def test_service_answers_for_the_fresh_pair_only(ros, graph, task):
     feed.current.publish(entities_to_msg(current_entities(task), 20))
     answer = _select_until(ros, lambda a: a.success)
     action, body = action_from_json(answer.message)
-    assert (body["observation_stamp_ns"], body["goal_stamp_ns"], body["source"]) == (20, 10, "edge")
+    assert (body["observation_stamp_ns"], body["goal_stamp_ns"],
+            body["source"]) == (20, 10, "edge")
     picked = np.linalg.norm(task["positions"][:, :2] - action[:2], axis=1)
     assert picked.min() < task["pick_threshold"]  # it picks a cube
     k = int(np.argmin(picked))
     place = action[:3] + action[3:]
-    assert np.linalg.norm(place[:2] - task["goal_positions"][k, :2]) < task["pick_threshold"]  # to its goal
+    # to its goal
+    assert np.linalg.norm(place[:2] - task["goal_positions"][k, :2]) < task["pick_threshold"]
     feed.status.publish(_status(obs=30, goal=10))  # a newer observation exists: the pair is stale
     _select_until(ros, lambda a: "stale" in a.message)
 
@@ -101,7 +115,8 @@ def test_auto_mode_acts_once_per_observation_until_done(ros, graph, task):
 
 
 def test_no_action_for_the_previous_tasks_goal(ros, graph, task):
-    """A new task (goal stamp 11) with the old goal's slot states (stamp 10) still latched: wait."""
+    """A new task (goal stamp 11) with the old goal's slot states (stamp 10) still latched:
+    wait."""
     _planner(ros, graph, mode="auto")
     feed = Feed(ros)
     actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
@@ -126,7 +141,8 @@ def test_bad_slot_states_are_dropped_and_node_goes_on(ros, graph, task):
     feed.current.publish(broken)
     _select_until(ros, lambda a: "waiting" in a.message)  # still no current slot states
     cur = current_entities(task)
-    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])), np.zeros((9, cur.attn.shape[1])))
+    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])),
+                    np.zeros((9, cur.attn.shape[1])))
     feed.goal.publish(entities_to_msg(more, 11))  # a goal with more slots than the observation
     feed.current.publish(entities_to_msg(cur, 21))
     _select_until(ros, lambda a: "slots" in a.message)
@@ -164,7 +180,8 @@ def test_auto_mode_retries_a_refused_action_a_bounded_number_of_times(ros, graph
     ros.wait_for(lambda: len(actions.msgs) == 1, what="first action")
     feed.status.publish(_status(obs=20, goal=10, action_status="rejected: occupied?", stamp=100))
     ros.wait_for(lambda: len(actions.msgs) == 2, what="a retry after the refusal")
-    feed.status.publish(_status(obs=20, goal=10, action_status="rejected: again", stamp=101))  # retries spent
+    # retries spent
+    feed.status.publish(_status(obs=20, goal=10, action_status="rejected: again", stamp=101))
     feed.current.publish(entities_to_msg(current_entities(task), 30))
     feed.status.publish(_status(obs=30, goal=10, step=1, stamp=102))
     ros.wait_for(lambda: len(actions.msgs) >= 3, what="the action for the next observation")
@@ -172,22 +189,29 @@ def test_auto_mode_retries_a_refused_action_a_bounded_number_of_times(ros, graph
 
 
 def test_control_parameters_reach_the_policy_and_bad_values_are_refused(ros, graph, task):
-    """`ros2 param set /planner preset|sample|edge_action|fallback ...` changes Alg. 2's choices."""
+    """`ros2 param set /planner preset|sample|edge_action|fallback ...` changes Alg. 2's
+    choices."""
     node = _planner(ros, graph)
     config = node.session.policy.config
-    assert (config.sample, config.edge_action, config.fallback) == ("categorical", "last", "random")
+    assert (config.sample, config.edge_action,
+            config.fallback) == ("categorical", "last", "random")
     assert node.set_parameters([Parameter("preset", value="extended")])[0].successful is True
     config = node.session.policy.config
-    assert (config.edge_action, config.fallback, config.respect_support) == ("regressed", "make_room", True)
-    for name, value in (("sample", "argmax"), ("edge_action", "mean"), ("fallback", "shortest_path")):
+    assert (config.edge_action, config.fallback,
+            config.respect_support) == ("regressed", "make_room", True)
+    for name, value in (("sample", "argmax"), ("edge_action", "mean"),
+                        ("fallback", "shortest_path")):
         assert node.set_parameters([Parameter(name, value=value)])[0].successful is True
         assert getattr(node.session.policy.config, name) == value
     assert node.session.policy.config.respect_support  # the preset's other choices stay
-    for name, value in (("preset", "fancy"), ("sample", "softmax"), ("edge_action", "x"), ("fallback", "y")):
+    for name, value in (("preset", "fancy"), ("sample", "softmax"), ("edge_action", "x"),
+                        ("fallback", "y")):
         result = node.set_parameters([Parameter(name, value=value)])[0]
         assert result.successful is False and name in result.reason, (name, result.reason)
-    assert node.session.policy.config.fallback == "shortest_path"  # a refused value changes nothing
-    assert node.set_parameters([Parameter("sample", value="")])[0].successful is True  # empty: the preset's again
+    # a refused value changes nothing
+    assert node.session.policy.config.fallback == "shortest_path"
+    # empty: the preset's again
+    assert node.set_parameters([Parameter("sample", value="")])[0].successful is True
     assert node.session.policy.config.sample == "categorical"
     feed = Feed(ros)
     feed.goal.publish(entities_to_msg(goal_entities(task), 10))

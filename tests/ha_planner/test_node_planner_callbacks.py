@@ -14,19 +14,26 @@ import re
 
 import numpy as np
 import pytest
-from node_doubles import Sent, node_context, record_logs
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ha_msgs_py.codecs import EpisodeStatus, action_from_json, entities_to_msg, msg_to_action, stamp_ns, status_to_msg
+from ha_msgs_py.codecs import (
+    EpisodeStatus,
+    action_from_json,
+    entities_to_msg,
+    msg_to_action,
+    stamp_ns,
+    status_to_msg,
+)
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_planner.control import ControlConfig, HAPolicy
-from ha_planner.graph import load_graph, save_graph
+from ha_planner.graph_files import load_graph, save_graph
 from ha_planner.node import PlannerNode
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
+from node_doubles import Sent, node_context, record_logs
 from stack_helpers import oracle_graph
 
 pytestmark = pytest.mark.timeout(120)
@@ -42,7 +49,8 @@ def make(log):
     """make(graph, **params) -> a planner node in its own Context; all destroyed after the test."""
     with node_context() as (context, nodes):
         def make(graph, **params):
-            overrides = [Parameter("graph", value=str(graph))] + [Parameter(k, value=v) for k, v in params.items()]
+            overrides = ([Parameter("graph", value=str(graph))]
+                         + [Parameter(k, value=v) for k, v in params.items()])
             node = PlannerNode(context=context, parameter_overrides=overrides)
             node._pub = Sent()
             nodes.append(node)
@@ -62,11 +70,14 @@ def task():
 def _graph_with(tmp_path, name: str, **meta):
     """A copy of the test graph with ``meta`` fields set."""
     graph = load_graph(oracle_graph())
-    return save_graph(dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, **meta)), tmp_path / name)
+    return save_graph(dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, **meta)),
+                      tmp_path / name)
 
 
-def _status(obs: int, goal: int = 10, stamp: int | None = None, action_status: str = "reset", step: int = 0):
-    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, False, False, 5, (), 0.0)
+def _status(obs: int, goal: int = 10, stamp: int | None = None, action_status: str = "reset",
+            step: int = 0):
+    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, False,
+                      False, 5, (), 0.0)
     return status_to_msg(s, obs + 1 if stamp is None else stamp)
 
 
@@ -129,7 +140,8 @@ def test_the_random_fallback_replays_recorded_edge_actions_from_the_seed(make):
 def test_alg2_sampling_follows_the_seed_parameter(make, task):
     """The node's policy samples as HAPolicy(seed=the `seed` parameter) does."""
     node = make(oracle_graph(), entities="oracle", seed=11)
-    reference = HAPolicy(load_graph(oracle_graph()), ControlConfig.for_env("block-rearrange", "paper"), seed=11)
+    reference = HAPolicy(load_graph(oracle_graph()),
+                         ControlConfig.for_env("block-rearrange", "paper"), seed=11)
     current, goal = current_entities(task), goal_entities(task)
     got = [node.session.policy.act(current, goal)[1] for _ in range(12)]
     want = [reference.act(current, goal)[1] for _ in range(12)]
@@ -141,7 +153,8 @@ def test_alg2_sampling_follows_the_seed_parameter(make, task):
 def test_select_answers_with_the_decision_of_alg2(make, task):
     node = make(oracle_graph(), entities="oracle", seed=5)
     _feed(node, task)
-    reference = HAPolicy(load_graph(oracle_graph()), ControlConfig.for_env("block-rearrange", "paper"), seed=5)
+    reference = HAPolicy(load_graph(oracle_graph()),
+                         ControlConfig.for_env("block-rearrange", "paper"), seed=5)
     want_action, d = reference.act(current_entities(task), goal_entities(task))
     answer = _select(node)
     assert answer.success is True
@@ -176,20 +189,22 @@ def test_refusals_are_retried_exactly_max_retries_times(make, task, retries):
     node._on_status(_status(obs=20, stamp=100))
     for stamp in range(101, 106):  # five refusals of the same observation
         node._on_status(_status(obs=20, stamp=stamp, action_status="rejected: occupied"))
-    node._on_status(_status(obs=20, stamp=105, action_status="rejected: occupied"))  # the same status again
+    # the same status again
+    node._on_status(_status(obs=20, stamp=105, action_status="rejected: occupied"))
     assert len(node._pub.msgs) == 1 + retries
     node._on_entities("current", entities_to_msg(current_entities(task), 30))
     node._on_status(_status(obs=30, stamp=106, step=1))
     node._on_status(_status(obs=30, stamp=107, action_status="rejected: occupied", step=1))
-    assert len(node._pub.msgs) == 2 + retries + min(retries, 1)  # a new observation: a fresh budget
+    # a new observation: a fresh budget
+    assert len(node._pub.msgs) == 2 + retries + min(retries, 1)
 
 
 def test_auto_mode_logs_why_it_cannot_act_and_each_action(make, log, task, tmp_path):
     broken = make(tmp_path / "nope", entities="oracle", mode="auto")
     broken._on_status(_status(obs=20))
     errors = [(m, kw) for lv, m, kw in log.calls if lv == "error" and m.startswith("no action")]
-    assert errors == [("no action for observation 20: no transition graph loaded; set the `graph` parameter",
-                       {"throttle_duration_sec": 5.0})]
+    assert errors == [("no action for observation 20: no transition graph loaded; set the `graph` "
+                       "parameter", {"throttle_duration_sec": 5.0})]
     node = make(oracle_graph(), entities="oracle", mode="auto")
     _feed(node, task)
     node._on_status(_status(obs=20))
@@ -209,7 +224,8 @@ def test_slot_states_from_other_weights_are_refused(make, log, task, tmp_path):
     node._on_info(_info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"))
     _feed(node, task)
     assert _select(node).message == "waiting for current and goal slot states"
-    assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the graph was built "
+    assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the "
+            "graph was built "
             "on aaaa1111 (w/model.pt)") in log.lines("error")
     node._on_info(_info(checkpoint="aaaa1111"))  # the right weights: the latched states fit now
     assert _select(node).success is True
@@ -230,7 +246,8 @@ def test_bad_messages_are_logged_with_what_was_dropped(make, log, task):
     node._on_info(String(data="[1, 2]"))
     node._on_info(String(data="[1, 2]"))
     dropped = [m for m in log.lines("error") if m.startswith("entities info dropped: ")]
-    assert dropped == ["entities info dropped: entities info is not an EntitiesInfo JSON: not a JSON object"]
+    assert dropped == ["entities info dropped: entities info is not an EntitiesInfo JSON: not a "
+                       "JSON object"]
     assert node.session.info is None
 
 

@@ -60,7 +60,8 @@ print(json.dumps({"answer": answer.message, "loaded": loaded}))
 '''
 
 
-def test_the_planner_node_answers_on_recorded_slot_states_with_none_of_the_rest_installed(tmp_path):
+def test_the_planner_node_answers_on_recorded_slot_states_with_none_of_the_rest_installed(
+    tmp_path):
     from ha_msgs_py.codecs import action_from_json
 
     env = make_env("block-rearrange", num_objects=4)
@@ -68,8 +69,10 @@ def test_the_planner_node_answers_on_recorded_slot_states_with_none_of_the_rest_
     env.close()
     cur, gol = current_entities(info), goal_entities(info)
     recorded = tmp_path / "entities.npz"
-    np.savez(recorded, z=cur.z, s=cur.s, attn=cur.attn, goal_z=gol.z, goal_s=gol.s, goal_attn=gol.attn)
-    done = subprocess.run([sys.executable, "-c", CHILD, str(recorded), str(TESTS), ",".join(BLOCKED)],
+    np.savez(recorded, z=cur.z, s=cur.s, attn=cur.attn, goal_z=gol.z, goal_s=gol.s,
+             goal_attn=gol.attn)
+    done = subprocess.run([sys.executable, "-c", CHILD, str(recorded), str(TESTS),
+                           ",".join(BLOCKED)],
                           capture_output=True, text=True, timeout=150)
     assert done.returncode == 0, done.stderr[-3000:]
     out = json.loads(done.stdout.strip().splitlines()[-1])

@@ -1,6 +1,7 @@
 """PlannerSession and check_compatible, without ROS: what the planner takes, refuses, drops and
-acts on, with the exact reasons it reports, the retry budget and the stamps of the pair it plans
-on (the node only decodes, publishes and logs these; tests/ha_planner/test_node_planner_callbacks.py)."""
+acts on, with the exact reasons it reports, the retry budget and the stamps of the pair it plans on
+(the node only decodes, publishes and logs these;
+tests/ha_planner/test_node_planner_callbacks.py)."""
 from __future__ import annotations
 
 import dataclasses
@@ -13,7 +14,7 @@ from ha_msgs_py.entities import Entities
 from ha_msgs_py.entities_info import EntitiesInfo
 from ha_msgs_py.errors import OperationError
 from ha_planner.control import ControlConfig, HAPolicy
-from ha_planner.graph import load_graph
+from ha_planner.graph_files import load_graph
 from ha_planner.session import NotReady, PlannerSession, check_compatible
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
@@ -51,8 +52,10 @@ def _feed(session, task, obs: int = 20, goal: int = 10) -> None:
     session.on_entities("current", obs, current_entities(task))
 
 
-def _status(obs: int, goal: int = 10, action_status: str = "reset", step: int = 0, done: bool = False):
-    return EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done, False, 5, (), 0.0)
+def _status(obs: int, goal: int = 10, action_status: str = "reset", step: int = 0,
+            done: bool = False):
+    return EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done,
+                         False, 5, (), 0.0)
 
 
 def _info(source="oracle", z=11, s=2, n=256, **kw) -> EntitiesInfo:
@@ -76,16 +79,21 @@ def test_check_compatible_names_each_mismatch(graph, task):
         "slot states come from oracle, but this planner plans on dslate entities"
     assert check_compatible(graph, _info(z=12), cur, "oracle") == \
         "slot states have (Dz, Ds, N) = (11, 2, 256), but oracle announced (12, 2, 256)"
-    assert check_compatible(None, _info(z=12), cur, "oracle") is not None  # the info is checked without a graph
+    # the info is checked without a graph
+    assert check_compatible(None, _info(z=12), cur, "oracle") is not None
     wide = Entities(cur.z, cur.s, np.concatenate([cur.attn, cur.attn], axis=1))
     assert check_compatible(None, None, wide, "oracle") is None
     assert check_compatible(graph, None, wide, "oracle") == \
         "slot states have attn of width 512, but the graph's nodes have 256"
-    other = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, checkpoint_sha="aaaa1111"))
+    other = dataclasses.replace(graph,
+                                meta=dataclasses.replace(graph.meta, checkpoint_sha="aaaa1111"))
     assert check_compatible(other, _info(checkpoint="aaaa1111"), cur, "oracle") is None
-    assert check_compatible(other, _info(checkpoint=""), cur, "oracle") is None  # no weights named: not checked
-    assert check_compatible(other, _info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"), cur, "oracle") == \
-        "slot states come from dSLATE weights bbbb2222, but the graph was built on aaaa1111 (w/model.pt)"
+    # no weights named: not checked
+    assert check_compatible(other, _info(checkpoint=""), cur, "oracle") is None
+    assert check_compatible(other, _info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"), cur,
+                            "oracle") == \
+        ("slot states come from dSLATE weights bbbb2222, but the graph was built on aaaa1111 "
+         "(w/model.pt)")
 
 
 def test_slot_states_from_other_weights_are_refused_until_the_right_info(graph, task):
@@ -94,7 +102,8 @@ def test_slot_states_from_other_weights_are_refused_until_the_right_info(graph, 
     _feed(session, task)
     with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
         session.select()
-    assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the graph was built "
+    assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the "
+            "graph was built "
             "on aaaa1111 (w/model.pt)") in refusals
     session.on_info(_info(checkpoint="aaaa1111"))  # the right weights: the latched states fit now
     choice = session.select()
@@ -107,9 +116,11 @@ def test_the_graphs_recorded_entity_widths_are_checked(graph, task):
     with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
         session.select()
     assert refusals == [
-        "goal slot states refused: slot states have widths {'z': 11, 's': 2, 'attn': 256}, but the graph "
+        "goal slot states refused: slot states have widths {'z': 11, 's': 2, 'attn': 256}, but "
+        "the graph "
         "was built on {'z': 12, 's': 2, 'attn': 256}",
-        "current slot states refused: slot states have widths {'z': 11, 's': 2, 'attn': 256}, but the graph "
+        "current slot states refused: slot states have widths {'z': 11, 's': 2, 'attn': 256}, but "
+        "the graph "
         "was built on {'z': 12, 's': 2, 'attn': 256}"]
 
 
@@ -126,13 +137,15 @@ def test_each_reason_is_reported_once(graph, task):
 # ---- the pair --------------------------------------------------------------------------------
 def test_select_says_what_is_missing(graph, task):
     missing, _ = _session(None)
-    with pytest.raises(OperationError, match="^no transition graph loaded; set the `graph` parameter$"):
+    with pytest.raises(OperationError,
+                       match="^no transition graph loaded; set the `graph` parameter$"):
         missing.select()
     session, _ = _session(graph)
     with pytest.raises(NotReady, match="^waiting for current and goal slot states$"):
         session.select()
     cur = current_entities(task)
-    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])), np.zeros((9, cur.attn.shape[1])))
+    more = Entities(np.zeros((9, cur.z.shape[1])), np.zeros((9, cur.s.shape[1])),
+                    np.zeros((9, cur.attn.shape[1])))
     session.on_entities("goal", 10, more)
     session.on_entities("current", 20, cur)
     with pytest.raises(NotReady) as info:
@@ -201,7 +214,8 @@ def test_refusals_are_retried_exactly_max_retries_times(graph, task, retries):
     for stamp in range(101, 106):  # five refusals of the same observation
         session.on_status(_status(obs=20, action_status="rejected: occupied"), stamp)
         acted += _acts(session, retries)
-    session.on_status(_status(obs=20, action_status="rejected: occupied"), 105)  # the same status again
+    # the same status again
+    session.on_status(_status(obs=20, action_status="rejected: occupied"), 105)
     acted += _acts(session, retries)
     assert acted == 1 + retries
     session.on_entities("current", 30, current_entities(task))
@@ -226,8 +240,8 @@ def test_a_pair_that_is_not_ready_is_tried_again_on_the_next_status(graph, task)
 # ---- new info: both streams are checked again ------------------------------------------------
 @pytest.mark.parametrize("fits", ["current", "goal"])
 def test_new_info_drops_exactly_the_stream_that_no_longer_fits(graph, task, fits):
-    """With no info and no recorded widths only the state width is checked, so a current and a
-    goal with different z widths are both taken (and not acted on); info announcing one z width drops
+    """With no info and no recorded widths only the state width is checked, so a current and a goal
+    with different z widths are both taken (and not acted on); info announcing one z width drops
     the other."""
     session, refusals = _session(graph, entity_widths=None)
     cur, goal = current_entities(task), goal_entities(task)
@@ -241,7 +255,8 @@ def test_new_info_drops_exactly_the_stream_that_no_longer_fits(graph, task, fits
     with pytest.raises(NotReady) as info:  # both taken, but they cannot be aligned: the pair waits
         session.select()
     message = str(info.value)
-    assert message.startswith("goal and observation slot states differ in (goal, observation) widths {'z': (")
+    assert message.startswith("goal and observation slot states differ in (goal, observation) "
+                              "widths {'z': (")
     assert refusals.count(message) == 1
     with pytest.raises(NotReady):
         session.select()
@@ -269,7 +284,8 @@ def test_a_new_graph_or_source_takes_the_newest_states_that_fit_now(graph, task)
     session.source = "dslate"
     session.recheck()
     assert session.current is None and session.goal is None
-    assert refusals[-1] == ("goal slot states dropped: slot states come from oracle, but this planner plans on "
+    assert refusals[-1] == ("goal slot states dropped: slot states come from oracle, but this "
+                            "planner plans on "
                             "dslate entities")
 
 
@@ -280,15 +296,20 @@ def test_an_s_graph_checks_the_state_width(task, tmp_path):
     from ha_sim_bridge.oracle import dataset_entities
 
     ds = generate("block-rearrange", tmp_path / "data", episodes=40, num_objects=4, progress=False)
-    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids"))
-    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"], state="xy")
-    s_graph = build_graph_from_arrays(entities, arrays["actions"], GraphConfig(representation="s", num_clusters=16),
+    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors",
+                      "mesh_ids"))
+    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"],
+                                state="xy")
+    s_graph = build_graph_from_arrays(entities, arrays["actions"],
+                                      GraphConfig(representation="s", num_clusters=16),
                                       moved=arrays["moved"])
     assert s_graph.centroids.shape[-1] == 2 != entities.attn.shape[-1]
     session, refusals = _session(s_graph)
     _feed(session, task)
-    assert session.select().observation_stamp_ns == 20  # s of width 2 fits, whatever the attention width
+    # s of width 2 fits, whatever the attention width
+    assert session.select().observation_stamp_ns == 20
     cur = current_entities(task)
     wide = Entities(cur.z, np.concatenate([cur.s, cur.s[:, :1]], axis=1), cur.attn)
     assert not session.on_entities("current", 30, wide)
-    assert refusals == ["current slot states refused: slot states have s of width 3, but the graph's nodes have 2"]
+    assert refusals == ["current slot states refused: slot states have s of width 3, but the "
+                        "graph's nodes have 2"]

@@ -7,11 +7,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_entities, msg_to_image, stamp_ns
+from ha_msgs_py.codecs import (
+    entities_to_msg,
+    image_to_msg,
+    msg_to_entities,
+    msg_to_image,
+    stamp_ns,
+)
 from ha_msgs_py.entities import Entities
 from ha_planner.build import bind
 from ha_planner.kmeans import rowwise_distance
-from ha_sim_bridge.envs.base import fractional_success
+from ha_sim_bridge.envs.task import fractional_success
 
 FINITE = st.floats(-1e6, 1e6, allow_nan=False, allow_infinity=False, width=32)
 #: state values on a 0.01 grid: no subnormal or underflowing squares, where float32 and float64
@@ -55,7 +61,8 @@ def test_fractional_success_is_one_exactly_when_every_constraint_holds(n, data):
         assert f == 1.0
     else:
         assert (f == 1.0) == (now == n)
-        assert f == (now - start) / (n - start)  # the paper's definition, negative when things got worse
+        # the paper's definition, negative when things got worse
+        assert f == (now - start) / (n - start)
         if now < n:
             assert f < fractional_success(start, now + 1, n)
 

@@ -11,7 +11,8 @@ from ha_sim_bridge.dataset import DatasetError, OfflineDataset, generate
 
 
 def test_round_trip_contents(tmp_path):
-    ds = generate("block-rearrange", tmp_path / "d", episodes=6, num_objects=4, shard_size=4, progress=False)
+    ds = generate("block-rearrange", tmp_path / "d", episodes=6, num_objects=4, shard_size=4,
+                  progress=False)
     a = ds.load()
     assert a["images"].shape == (6, 5, 64, 64, 3) and a["images"].dtype == np.uint8
     assert a["segmentation"].shape == (6, 5, 64, 64)
@@ -53,7 +54,8 @@ def test_resume_after_kill_matches_uninterrupted(tmp_path):
     proc.join()
     done = sorted(p.name for p in path.glob("shard-*.h5"))
     assert done, "the first shard never appeared"
-    got = generate("block-rearrange", path, episodes=12, num_objects=4, shard_size=2, progress=False).load()
+    got = generate(
+        "block-rearrange", path, episodes=12, num_objects=4, shard_size=2, progress=False).load()
     for key in ref:
         assert np.array_equal(ref[key], got[key]), key
     assert not list(path.glob("*.tmp"))
@@ -79,7 +81,8 @@ def test_mismatched_foreign_and_corrupt_dirs(tmp_path):
 
 
 def test_incomplete_dataset_says_how_to_finish(tmp_path):
-    generate("block-rearrange", tmp_path / "d", episodes=4, num_objects=4, shard_size=2, progress=False)
+    generate("block-rearrange", tmp_path / "d", episodes=4, num_objects=4, shard_size=2,
+             progress=False)
     (tmp_path / "d" / "shard-00001.h5").unlink()
     with pytest.raises(DatasetError, match="rerun"):
         OfflineDataset(tmp_path / "d")

@@ -9,15 +9,19 @@ ARGS = {"num_objects": 2, "episode_length": 2, "image_size": 16}
 @pytest.mark.parametrize("bad", [{"episodes": 0}, {"episode_length": 1}, {"shard_size": 0}])
 def test_bad_sizes_are_refused_by_name(tmp_path, bad):
     kw = {"episodes": 2, "shard_size": 1, **ARGS} | bad
-    with pytest.raises(DatasetError, match="^need episodes >= 1, episode_length >= 2 and shard_size >= 1$"):
+    with pytest.raises(DatasetError,
+                       match="^need episodes >= 1, episode_length >= 2 and shard_size >= 1$"):
         generate("block-rearrange", tmp_path, progress=False, **kw)
 
 
 def test_the_smallest_dataset_and_an_uneven_last_shard(tmp_path):
-    one = generate("block-rearrange", tmp_path / "one", episodes=1, shard_size=1, progress=False, **ARGS).load()
+    one = generate("block-rearrange", tmp_path / "one", episodes=1, shard_size=1, progress=False,
+                   **ARGS).load()
     assert one["images"].shape == (1, 2, 16, 16, 3)
-    three = generate("block-rearrange", tmp_path / "three", episodes=3, shard_size=2, progress=False, **ARGS)
-    assert sorted(p.name for p in (tmp_path / "three").glob("shard-*.h5")) == ["shard-00000.h5", "shard-00001.h5"]
+    three = generate("block-rearrange", tmp_path / "three", episodes=3, shard_size=2,
+                     progress=False, **ARGS)
+    assert (sorted(p.name for p in (tmp_path / "three").glob("shard-*.h5"))
+            == ["shard-00000.h5", "shard-00001.h5"])
     assert three.load()["actions"].shape == (3, 1, 6)
 
 
@@ -29,5 +33,6 @@ def test_the_progress_bar_counts_episodes_and_starts_at_what_a_resume_finds(tmp_
     generate("block-rearrange", tmp_path, episodes=2, shard_size=1, progress=True, **ARGS)
     err = capsys.readouterr().err
     assert "1/2" in err and "2/2" in err and "0/2" not in err  # resumes at the episodes on disk
-    generate("block-rearrange", tmp_path / "quiet", episodes=1, shard_size=1, progress=False, **ARGS)
+    generate("block-rearrange", tmp_path / "quiet", episodes=1, shard_size=1, progress=False,
+             **ARGS)
     assert capsys.readouterr().err == ""

@@ -1,4 +1,5 @@
-"""OfflineDataset.load: episode ranges across shards, empty ranges, unknown keys, a wrong episode count."""
+"""OfflineDataset.load: episode ranges across shards, empty ranges, unknown keys, a wrong episode
+count."""
 import h5py
 import numpy as np
 import pytest
@@ -9,8 +10,8 @@ from ha_sim_bridge.dataset import DatasetError, generate
 @pytest.fixture(scope="module")
 def data(tmp_path_factory):
     path = tmp_path_factory.mktemp("data")
-    ds = generate("block-rearrange", path, episodes=5, num_objects=2, episode_length=2, shard_size=2,
-                  image_size=16, progress=False)
+    ds = generate("block-rearrange", path, episodes=5, num_objects=2, episode_length=2,
+                  shard_size=2, image_size=16, progress=False)
     return ds, ds.load()
 
 
@@ -33,7 +34,8 @@ def test_an_empty_range_gives_empty_arrays_and_reads_no_shard(data):
 
 def test_unknown_keys_and_a_wrong_episode_count_are_named(data, tmp_path):
     ds, _ = data
-    with pytest.raises(DatasetError, match=r"^unknown dataset keys \['rgb'\]; known: \('images', "):
+    with pytest.raises(DatasetError,
+                       match=r"^unknown dataset keys \['rgb'\]; known: \('images', "):
         ds.load(("rgb", "actions"))
     import shutil
 
@@ -44,10 +46,12 @@ def test_unknown_keys_and_a_wrong_episode_count_are_named(data, tmp_path):
     from ha_sim_bridge.dataset import OfflineDataset
 
     bad = OfflineDataset(copy)
-    assert np.array_equal(bad.load(("actions",), 0, 2)["actions"], ds.load(("actions",), 0, 2)["actions"])
+    assert np.array_equal(bad.load(("actions",), 0, 2)["actions"],
+                          ds.load(("actions",), 0, 2)["actions"])
     with pytest.raises(DatasetError, match="shard-00001.h5 holds the wrong number of episodes$"):
         bad.load(("actions",), 1, 3)
     with h5py.File(copy / "shard-00002.h5", "r+") as f:
-        del f.attrs["episodes"]  # the last shard holds one episode: a missing count must not pass as 1
+        # the last shard holds one episode: a missing count must not pass as 1
+        del f.attrs["episodes"]
     with pytest.raises(DatasetError, match="shard-00002.h5 holds the wrong number of episodes$"):
         bad.load(("actions",), 4, 5)

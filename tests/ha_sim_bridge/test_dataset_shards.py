@@ -1,4 +1,5 @@
-"""Resuming a dataset regenerates every shard that is not what the meta says (one bad shard of each kind)."""
+"""Resuming a dataset regenerates every shard that is not what the meta says (one bad shard of each
+kind)."""
 import shutil
 
 import h5py
@@ -11,8 +12,8 @@ from ha_sim_bridge.dataset import generate
 
 
 def _args():
-    return {"episodes": 4, "num_objects": 2, "episode_length": 2, "shard_size": 1, "image_size": 16,
-            "progress": False}
+    return {"episodes": 4, "num_objects": 2, "episode_length": 2, "shard_size": 1,
+            "image_size": 16, "progress": False}
 
 
 def test_resume_regenerates_shards_with_a_wrong_count_dtype_or_shape(tmp_path):

@@ -43,8 +43,10 @@ def test_reset_status_and_info_fields():
     try:
         _, info = env.reset(seed=0)
         assert info["action_status"] == "reset"
-        assert info["goal_threshold"] == env.goal_threshold and info["pick_threshold"] == env.pick_threshold
-        assert info["workspace_low"].dtype == np.float32 and info["workspace_high"].dtype == np.float32
+        assert (info["goal_threshold"] == env.goal_threshold
+                and info["pick_threshold"] == env.pick_threshold)
+        assert (info["workspace_low"].dtype == np.float32
+                and info["workspace_high"].dtype == np.float32)
     finally:
         env.close()
 

@@ -40,7 +40,8 @@ def test_initial_cells_distinct_and_off_goals(n):
         if 2 * n <= 16:
             assert not start & goal
         else:
-            assert not np.any(np.all(np.isclose(info["positions"], info["goal_positions"]), axis=1))
+            assert not np.any(np.all(np.isclose(info["positions"], info["goal_positions"]),
+                                     axis=1))
         assert info["num_satisfied"] == 0 and info["fractional_success"] == 0.0
     e.close()
 
@@ -74,8 +75,8 @@ def test_pick_threshold_nearest_cube_and_snapping(env):
     # (0.19, -0.19) is 0.1456 m from cube 0 and farther from the rest: nothing is picked
     _, _, _, _, info = env.step(env.make_action([0.19, -0.19, 0.04], free))
     assert info["action_status"] == "missed" and np.array_equal(info["positions"], start)
-    # (0.09, 0.10) is within the threshold of cubes 1 (0.078 m) and 2 (0.064 m): the nearer, 2, moves,
-    # and a place point off the cell centre snaps to it
+    # (0.09, 0.10) is within the threshold of cubes 1 (0.078 m) and 2 (0.064 m): the nearer, 2,
+    # moves, and a place point off the cell centre snaps to it
     _, _, _, _, info = env.step(env.make_action([0.09, 0.10, 0.04], free + [0.03, -0.03, 0]))
     assert info["action_status"] == "moved"
     assert np.allclose(info["positions"][2], free)
@@ -89,11 +90,13 @@ def test_pick_threshold_nearest_cube_and_snapping(env):
 def test_goal_threshold_is_the_goal_cell_not_the_pick_threshold(env):
     """A cube one cell (0.1 m) from its goal is within the pick threshold but not at its goal."""
     _, info = env.reset(seed=0)
-    assert env.goal_threshold == pytest.approx(0.05) and env.pick_threshold == pytest.approx(0.1 * np.sqrt(2))
+    assert (env.goal_threshold == pytest.approx(0.05)
+            and env.pick_threshold == pytest.approx(0.1 * np.sqrt(2)))
     goal0 = info["goal_positions"][0]
     assert np.allclose(goal0[:2], [-0.15, 0.15])  # cube 0 starts at (0.05, -0.15)
     _, _, _, _, info = env.step(env.make_action(info["positions"][0], [-0.15, 0.05, 0.04]))
-    assert info["action_status"] == "moved" and np.allclose(info["positions"][0][:2], [-0.15, 0.05])
+    assert (info["action_status"] == "moved"
+            and np.allclose(info["positions"][0][:2], [-0.15, 0.05]))
     assert not info["satisfied"][0] and info["fractional_success"] == 0.0
     _, _, _, _, info = env.step(env.make_action(info["positions"][0], goal0))
     assert info["action_status"] == "moved" and info["satisfied"][0]
@@ -109,12 +112,15 @@ def test_occupied_target_is_a_noop(env):
 
 
 def test_a_place_point_beyond_the_grid_snaps_to_the_nearest_cell(env):
-    """The paper's rule: snap to the cell nearest w + dw from anywhere (no out-of-workspace no-op)."""
+    """The paper's rule: snap to the cell nearest w + dw from anywhere (no out-of-workspace
+    no-op)."""
     _, info = env.reset(seed=2)
     start = info["positions"].copy()
     # at seed 2 the cubes stand at (-0.05, -0.15), (0.15, -0.15), (0.15, -0.05), (-0.05, -0.05)
-    assert np.allclose(start[:, :2], [[-0.05, -0.15], [0.15, -0.15], [0.15, -0.05], [-0.05, -0.05]])
-    # cell centres are at +-0.05 and +-0.15 m: far beyond the +x+y corner the nearest is (0.15, 0.15)
+    assert np.allclose(start[:, :2],
+                       [[-0.05, -0.15], [0.15, -0.15], [0.15, -0.05], [-0.05, -0.05]])
+    # cell centres are at +-0.05 and +-0.15 m: far beyond the +x+y corner the nearest is (0.15,
+    # 0.15)
     _, _, _, _, info = env.step(env.make_action(start[0], [0.9, 0.7, 0.04]))
     assert info["action_status"] == "moved"
     assert np.allclose(info["positions"][0], [0.15, 0.15, env.z])
@@ -132,7 +138,8 @@ def test_a_place_point_beyond_the_grid_snaps_to_the_nearest_cell(env):
 def test_invalid_actions_are_refused(env):
     obs, info = env.reset(seed=2)
     before = info["positions"].copy()
-    for bad in ([np.nan] * 6, [0.0] * 5, [np.inf, 0, 0, 0, 0, 0], "abc", [1e300, 0, 0, 1e300, 0, 0]):
+    for bad in ([np.nan] * 6, [0.0] * 5, [np.inf, 0, 0, 0, 0, 0], "abc",
+                [1e300, 0, 0, 1e300, 0, 0]):
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # refused before any arithmetic can overflow
             with pytest.raises(InvalidActionError):

@@ -15,9 +15,11 @@ ENV_RESET_SEED = 0
 def test_defaults_and_the_workspace_box():
     e = BlockRearrangeEnv()
     try:
-        assert (e.num_objects, e.setting, e.image_size, e.horizon_factor, e.render_mode) == (4, "complete", 64,
-                                                                                           2.0, None)
-        np.testing.assert_allclose(e.workspace_low, [-0.2, -0.2, 0.0])  # the 4 x 4 grid of 0.1 m cells
+        assert (e.num_objects, e.setting, e.image_size, e.horizon_factor,
+                e.render_mode) == (4, "complete", 64,
+                                 2.0, None)
+        # the 4 x 4 grid of 0.1 m cells
+        np.testing.assert_allclose(e.workspace_low, [-0.2, -0.2, 0.0])
         np.testing.assert_allclose(e.workspace_high, [0.2, 0.2, 0.08])  # up to a cube's top
         e.reset(seed=0)
         assert e.render() is None
@@ -26,7 +28,8 @@ def test_defaults_and_the_workspace_box():
     drawn = BlockRearrangeEnv(render_mode="rgb_array")
     try:
         obs, _ = drawn.reset(seed=0)
-        np.testing.assert_array_equal(drawn.render(), obs["image"] if isinstance(obs, dict) else obs)
+        np.testing.assert_array_equal(drawn.render(),
+                                      obs["image"] if isinstance(obs, dict) else obs)
     finally:
         drawn.close()
 
@@ -81,14 +84,16 @@ def test_partial_setting_min_steps_and_rewards_count_only_constraints():
             _, info = e.reset(seed=seed)
             constrained = np.asarray(info["constrained"])
             assert constrained.sum() == 1  # with two cubes the partial subset is one cube
-            at_goal = np.linalg.norm(info["positions"][:, :2] - info["goal_positions"][:, :2], axis=1) < 1e-6
+            at_goal = np.linalg.norm(info["positions"][:, :2] - info["goal_positions"][:, :2],
+                                     axis=1) < 1e-6
             assert info["min_steps"] == int((constrained & ~at_goal).sum()) == 1
             rewards, term = [], False
             while not term:
                 _, r, term, trunc, info = e.step(e.oracle_action())
                 rewards.append(r)
                 assert not trunc
-            assert rewards[-1] == 1.0 and sum(rewards) == 1.0  # the one constraint is worth the whole reward
+            # the one constraint is worth the whole reward
+            assert rewards[-1] == 1.0 and sum(rewards) == 1.0
     finally:
         e.close()
 

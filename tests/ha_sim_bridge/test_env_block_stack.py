@@ -73,9 +73,12 @@ def test_only_the_top_block_can_be_picked(env):
     _hand_made(env)
     p = env.task.positions.copy()
     _, _, _, _, info = _act(env, p[0], env.cell_centre(3, 0))  # 0 lies under 1
-    assert info["action_status"] == "missed" and np.array_equal(info["positions"], p.astype(np.float32))
-    _, _, _, _, info = _act(env, p[1] + [0.03, 0.0, -0.03], env.cell_centre(3, 0))  # inside the threshold
-    assert info["action_status"] == "moved" and info["positions"][1].tolist() == pytest.approx([0.15, 0, 0.04])
+    assert (info["action_status"] == "missed"
+            and np.array_equal(info["positions"], p.astype(np.float32)))
+    # inside the threshold
+    _, _, _, _, info = _act(env, p[1] + [0.03, 0.0, -0.03], env.cell_centre(3, 0))
+    assert (info["action_status"] == "moved"
+            and info["positions"][1].tolist() == pytest.approx([0.15, 0, 0.04]))
     _, _, _, _, info = _act(env, [0.05, 0.0, 0.04], env.cell_centre(3, 1))  # empty column
     assert info["action_status"] == "missed" and info["steps"] == 3
 
@@ -84,7 +87,8 @@ def test_a_block_placed_in_midair_falls_onto_the_stack(env):
     _hand_made(env)
     _, _, _, _, info = _act(env, env.task.positions[3], env.cell_centre(2, 3))
     assert info["action_status"] == "moved"
-    assert info["heights"][3] == 0 and info["positions"][3].tolist() == pytest.approx([0.05, 0, 0.04])
+    assert (info["heights"][3] == 0
+            and info["positions"][3].tolist() == pytest.approx([0.05, 0, 0.04]))
     _, _, _, _, info = _act(env, env.task.positions[1], [0.06, 0.03, 0.39])  # y is ignored
     assert info["action_status"] == "moved" and info["heights"][1] == 1
     assert info["positions"][1].tolist() == pytest.approx([0.05, 0, 0.14])
@@ -99,7 +103,8 @@ def test_occupied_full_column_and_own_column(env):
     assert info["action_status"] == "unchanged"
     assert np.array_equal(info["positions"], p.astype(np.float32))
     e5 = BlockStackEnv(num_objects=5, image_size=16)
-    e5.reset(seed=0, options={"start": [[0, 1, 2, 3], [4], [], []], "goal": [[0, 1, 2], [4], [3], []]})
+    e5.reset(seed=0,
+             options={"start": [[0, 1, 2, 3], [4], [], []], "goal": [[0, 1, 2], [4], [3], []]})
     _, _, _, _, info = _act(e5, e5.task.positions[4], e5.cell_centre(0, 3))  # column 0 is full
     assert info["action_status"] == "occupied"
     e5.close()
@@ -126,38 +131,45 @@ def test_fractional_success_on_a_hand_made_task(env):
     assert info["fractional_success"] == 0.0 and info["horizon"] == 4
     _, r, term, _, info = _act(env, env.task.positions[1], env.cell_centre(2, 0))
     assert (r, term, info["fractional_success"]) == (0.25, False, 0.5)
-    _, r, term, _, info = _act(env, env.task.positions[0], env.cell_centre(1, 2))  # breaks 0's constraint
+    # breaks 0's constraint
+    _, r, term, _, info = _act(env, env.task.positions[0], env.cell_centre(1, 2))
     assert info["heights"][0] == 2 and r == -0.25 and info["fractional_success"] == 0.0
     _, _, term, trunc, info = _act(env, env.task.positions[0], env.cell_centre(0, 0))
-    _, _, term, trunc, info = _act(env, env.task.positions[3], [0.15, 0.0, 0.3])  # falls to level 0
+    # falls to level 0
+    _, _, term, trunc, info = _act(env, env.task.positions[3], [0.15, 0.0, 0.3])
     assert term and not trunc and info["fractional_success"] == 1.0 and info["is_success"]
 
 
 def test_bad_reset_options_raise(env):
-    with pytest.raises(ValueError, match=r"^'start' must hold each object 0\.\.3 exactly once, got "):
+    with pytest.raises(ValueError,
+                       match=r"^'start' must hold each object 0\.\.3 exactly once, got "):
         _hand_made(env, start=[[0, 1], [2], [], []])
     with pytest.raises(ValueError, match="^'start' must be 4 columns of at most 4 objects$"):
         _hand_made(env, start=[[0, 1, 2, 3, 0], [], [], []])
     with pytest.raises(ValueError, match="^'goal' must be 4 columns of at most 4 objects$"):
         _hand_made(env, goal=[[0], [1], [2], [3], []])  # five columns, none too tall
-    with pytest.raises(ValueError, match="^reset options need both 'start' and 'goal', 'goal' is missing$"):
+    with pytest.raises(ValueError,
+                       match="^reset options need both 'start' and 'goal', 'goal' is missing$"):
         env.reset(seed=0, options={"start": START})
     with pytest.raises(ValueError, match=r"^'constrained' must have shape \(4,\), got \(2,\)$"):
         _hand_made(env, constrained=[True, False])
     _, info = _hand_made(env, constrained=[1, 0, 1, 0])  # any truthy values: a bool mask
-    assert info["constrained"].dtype == bool and info["constrained"].tolist() == [True, False, True, False]
+    assert (info["constrained"].dtype == bool
+            and info["constrained"].tolist() == [True, False, True, False])
     with pytest.raises(ValueError, match=r"^block-stack holds 1\.\.15 cubes, got 16$"):
         BlockStackEnv(num_objects=16)
     with pytest.raises(ValueError, match=r"^block-stack holds 1\.\.15 cubes, got 0$"):
         BlockStackEnv(num_objects=0)
     with pytest.raises(ValueError, match="^goal_moves must be >= 1, got 0$"):
         BlockStackEnv(num_objects=3, goal_moves=0)
-    one = BlockStackEnv(num_objects=3, goal_moves=1, image_size=32)  # goals one move from the start
+    # goals one move from the start
+    one = BlockStackEnv(num_objects=3, goal_moves=1, image_size=32)
     try:
         assert one.goal_moves == 1
         for seed in range(5):
             _, info = one.reset(seed=seed)
-            assert info["min_steps"] == 1 and info["num_satisfied"] == 2  # one cube moved, two in place
+            # one cube moved, two in place
+            assert info["min_steps"] == 1 and info["num_satisfied"] == 2
     finally:
         one.close()
 
@@ -173,7 +185,8 @@ def test_drawn_goals_are_reachable_and_some_hold_at_reset(setting):
         assert info["min_steps"] >= sw.must_move(e._stacks, e._goal_spec)
         pre_satisfied += info["num_satisfied"] > 0
         goal = e._goal_stacks
-        assert all(len(c) <= e.max_height for c in goal) and sorted(sum(map(list, goal), [])) == list(range(6))
+        assert all(len(c) <= e.max_height
+                   for c in goal) and sorted(sum(map(list, goal), [])) == list(range(6))
         visible = set(np.unique(info["goal_segmentation"]).tolist()) - {-1}
         assert visible == set(np.flatnonzero(info["constrained"]).tolist())
     assert pre_satisfied > 0
@@ -261,18 +274,23 @@ def test_astar_plans_are_shortest():
 
 
 def test_newly_satisfied_counts_only_constraints_unsatisfied_at_reset(env):
-    """Fractional success drops when a constraint that held at reset breaks; newly_satisfied does not."""
+    """Fractional success drops when a constraint that held at reset breaks; newly_satisfied does
+    not."""
     _, info = _hand_made(env)  # cubes 0 and 2 are at their goals at reset, 1 and 3 are not
     assert info["fractional_success"] == 0.0 and info["newly_satisfied"] == 0.0
     c = env.cell_centre
-    steps = [((0, 1), (2, 0), 0.5, 0.5),  # 1 onto its goal column: one of the two unsatisfied now holds
-             ((0, 0), (3, 0), 0.0, 0.5),  # 0 leaves its goal: back to no net change, 1 still counts
+    # 1 onto its goal column: one of the two unsatisfied now holds
+    steps = [((0, 1), (2, 0), 0.5, 0.5),
+             # 0 leaves its goal: back to no net change, 1 still counts
+             ((0, 0), (3, 0), 0.0, 0.5),
              ((1, 1), (0, 0), 0.0, 0.5),  # 3 to column 0 (not its goal)
-             ((1, 0), (2, 1), -0.5, 0.5)]  # 2 leaves its goal too: below zero; newly_satisfied stays
+             # 2 leaves its goal too: below zero; newly_satisfied stays
+             ((1, 0), (2, 1), -0.5, 0.5)]
     for (pick, place, fs, newly) in steps:
         _, _, _, _, info = _act(env, c(*pick), c(*place))
         assert info["action_status"] == "moved"
-        assert info["fractional_success"] == pytest.approx(fs) and info["newly_satisfied"] == pytest.approx(newly)
+        assert (info["fractional_success"] == pytest.approx(fs)
+                and info["newly_satisfied"] == pytest.approx(newly))
 
 
 def test_over_budget_search_falls_back_to_a_weighted_plan_that_the_oracle_follows(env):
@@ -281,7 +299,8 @@ def test_over_budget_search_falls_back_to_a_weighted_plan_that_the_oracle_follow
         sw.plan(sw.random_stacks(4, 4, 4, np.random.default_rng(0)), sw.StackGoal.from_stacks(
             tuple(tuple(c) for c in GOAL), np.ones(4, bool)), env.max_height, env.plan_budget)
     _, info = _hand_made(env)
-    assert info["min_steps"] == 2  # 1 onto column 2 and 3 onto column 3: the weighted plan is shortest here
+    # 1 onto column 2 and 3 onto column 3: the weighted plan is shortest here
+    assert info["min_steps"] == 2
     for _ in range(info["min_steps"]):
         _, _, term, _, info = env.step(env.oracle_action())
         assert info["action_status"] == "moved"
@@ -292,8 +311,10 @@ def test_colours_goal_only_options_and_the_workspace_edges(env):
     for seed in range(3):
         _, info = env.reset(seed=seed)
         c = info["colors"]
-        assert c.shape == (4, 3) and c.min() >= 0.0 and c.max() <= 1.0 and c.std() > 0.1  # uniform in RGB [0, 1]
-    with pytest.raises(ValueError, match="^reset options need both 'start' and 'goal', 'start' is missing$"):
+        # uniform in RGB [0, 1]
+        assert c.shape == (4, 3) and c.min() >= 0.0 and c.max() <= 1.0 and c.std() > 0.1
+    with pytest.raises(ValueError,
+                       match="^reset options need both 'start' and 'goal', 'start' is missing$"):
         env.reset(seed=0, options={"goal": GOAL})
     _hand_made(env)
     assert env.object_at(np.array([0.0, 0.0, 0.35])) == -1  # nothing there
@@ -301,9 +322,11 @@ def test_colours_goal_only_options_and_the_workspace_edges(env):
     _, _, _, _, info = _act(env, env.cell_centre(0, 1), [0.2, 0.0, 0.0])
     assert info["action_status"] == "moved" and info["heights"][1] == 0
     assert env.task.positions[1][0] == pytest.approx(0.15)
-    _, _, _, _, info = _act(env, env.cell_centre(1, 1), [-0.2, 0.0, 0.4])  # x = -0.2, z = 0.4: column 0
+    # x = -0.2, z = 0.4: column 0
+    _, _, _, _, info = _act(env, env.cell_centre(1, 1), [-0.2, 0.0, 0.4])
     assert info["action_status"] == "moved" and info["heights"][3] == 1  # falls onto cube 0
-    for off in ([0.2 + 1e-5, 0.0, 0.1], [0.0, 0.0, -1e-5], [-0.2 - 1e-5, 0.0, 0.1], [0.0, 0.0, 0.4 + 1e-5]):
+    for off in ([0.2 + 1e-5, 0.0, 0.1], [0.0, 0.0, -1e-5], [-0.2 - 1e-5, 0.0, 0.1],
+                [0.0, 0.0, 0.4 + 1e-5]):
         _, _, _, _, info = _act(env, env.cell_centre(0, 1), off)
         assert info["action_status"] == "out_of_workspace", off
 
@@ -320,7 +343,8 @@ def test_stack_goal_levels_keep_supports_as_any_and_nothing_above_the_top_constr
 def test_random_stacks_fill_every_place_and_a_full_world_has_no_move():
     rng = np.random.default_rng(0)
     stacks = sw.random_stacks(16, 4, 4, rng)  # exactly full
-    assert sorted(o for c in stacks for o in c) == list(range(16)) and all(len(c) == 4 for c in stacks)
+    assert sorted(o for c in stacks
+                  for o in c) == list(range(16)) and all(len(c) == 4 for c in stacks)
     with pytest.raises(ValueError, match="^no legal move: every column is full$"):
         sw.random_move(stacks, 4, rng)
     with pytest.raises(ValueError, match="^17 objects do not fit in 4 columns of height 4$"):

@@ -1,4 +1,5 @@
-"""block-stack's side view as its docstring states it: an orthographic camera along +y, z up, a grey wall."""
+"""block-stack's side view as its docstring states it: an orthographic camera along +y, z up, a
+grey wall."""
 from functools import partial
 
 import numpy as np
@@ -9,17 +10,22 @@ ENV = partial(BlockStackEnv, num_objects=5, image_size=96)
 
 
 def test_each_cube_appears_where_the_orthographic_side_view_puts_it(env):
-    obs, info = env.reset(seed=0, options={"start": [[0, 1, 2], [], [3], [4]], "goal": [[0, 1], [2], [3], [4]]})
+    obs, info = env.reset(seed=0, options={"start": [[0, 1, 2], [], [3], [4]],
+                                           "goal": [[0, 1], [2], [3], [4]]})
     seg, size = info["segmentation"], env.image_size
     w = env.columns * env.cell / 2 + 0.01  # the view's half-width (x and z), centred on the stacks
     zc = env.max_height * env.cell / 2
     for i in range(5):
         x, _, z = info["positions"][i]
         rows, cols = np.nonzero(seg == i)
-        assert len(rows) > 0.5 * (0.08 / (2 * w) * size) ** 2, i  # most of the 8 cm front face is visible
-        col, row = (x + w) / (2 * w) * size, (zc + w - z) / (2 * w) * size  # image row 0 is the top
-        assert abs(cols.mean() + 0.5 - col) < 1.5 and abs(rows.mean() + 0.5 - row) < 1.5, (i, cols.mean(), rows.mean())
-    # lit from the camera's side: a front face keeps most of its colour (about 0.9; lit from behind, 0.6)
+        # most of the 8 cm front face is visible
+        assert len(rows) > 0.5 * (0.08 / (2 * w) * size) ** 2, i
+        # image row 0 is the top
+        col, row = (x + w) / (2 * w) * size, (zc + w - z) / (2 * w) * size
+        assert (abs(cols.mean() + 0.5 - col) < 1.5
+                and abs(rows.mean() + 0.5 - row) < 1.5), (i, cols.mean(), rows.mean())
+    # lit from the camera's side: a front face keeps most of its colour (about 0.9; lit from
+    # behind, 0.6)
     img = obs["image"].astype(np.float64)
     for i in range(5):
         rgb = img[seg == i].mean(axis=0) / 255

@@ -1,4 +1,5 @@
-"""The scripted moves the offline dataset is made of (block-stack): legal, jittered picks, exact places."""
+"""The scripted moves the offline dataset is made of (block-stack): legal, jittered picks, exact
+places."""
 from functools import partial
 
 import numpy as np
@@ -27,9 +28,12 @@ def test_random_moves_are_legal_jittered_on_both_sides_and_land_on_top(env):
             offsets.append(pick - env.task.positions[top])
             q = int(np.argmin(np.abs(env.column_x - place[0])))
             assert q != d and len(stacks[q]) < env.max_height
-            assert np.allclose(place, env.cell_centre(q, len(stacks[q])), atol=1e-6)  # the top of column q
+            # the top of column q
+            assert np.allclose(place, env.cell_centre(q, len(stacks[q])), atol=1e-6)
             _, _, _, _, info = env.step(a)
             assert info["action_status"] == "moved" and env._stacks[q][-1] == top
     offsets = np.array(offsets)
-    assert np.all(np.abs(offsets[:, [0, 2]]) <= 0.01 + 1e-6) and np.all(np.abs(offsets[:, 1]) < 1e-6)
-    assert (offsets[:, [0, 2]] > 0.002).any(axis=0).all() and (offsets[:, [0, 2]] < -0.002).any(axis=0).all()
+    assert np.all(np.abs(offsets[:, [0, 2]])
+                  <= 0.01 + 1e-6) and np.all(np.abs(offsets[:, 1]) < 1e-6)
+    assert ((offsets[:, [0, 2]] > 0.002).any(axis=0).all()
+            and (offsets[:, [0, 2]] < -0.002).any(axis=0).all())

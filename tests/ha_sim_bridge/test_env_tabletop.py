@@ -17,11 +17,12 @@ from ha_sim_bridge.envs.meshes import (
     MeshLibrary,
     mesh_id,
 )
-from ha_sim_bridge.envs.tabletop import COLORS, TabletopConfig
+from ha_sim_bridge.envs.tabletop_config import COLORS, TabletopConfig
 
 
 def _env(n=4, **kw):
-    return make_env("tabletop-rearrange", num_objects=n, mesh_set=kw.pop("mesh_set", "shapes"), **kw)
+    return make_env("tabletop-rearrange", num_objects=n, mesh_set=kw.pop("mesh_set", "shapes"),
+                    **kw)
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +33,8 @@ def env():
 
 
 def _arrange(env, seed, names, xy):
-    """Reset, then put object i (mesh ``names[i]``'s radius) at ``xy[i]``; rules only, no render."""
+    """Reset, then put object i (mesh ``names[i]``'s radius) at ``xy[i]``; rules only, no
+    render."""
     env.reset(seed=seed)
     lib = env.library
     env._radii = np.array([lib.get(mesh_id(m)).radius for m in names])
@@ -56,7 +58,8 @@ def test_mesh_library_ids_and_normalisation():
     lib = MeshLibrary()
     for i in SHAPE_IDS:
         m = lib.get(i)
-        assert np.isclose(m.half_extents.max(), 0.05) and np.allclose(m.vertices.min(0), -m.vertices.max(0))
+        assert np.isclose(m.half_extents.max(),
+                          0.05) and np.allclose(m.vertices.min(0), -m.vertices.max(0))
     with pytest.raises(ValueError):
         lib.get(94)
     with pytest.raises(ValueError):
@@ -80,7 +83,8 @@ def test_same_seed_same_images_and_steps():
     for _ in range(4):
         oa, *_, ia = a.step(a.random_move_action())
         ob, *_, ib = b.step(b.random_move_action())
-        assert np.array_equal(oa["image"], ob["image"]) and np.array_equal(ia["positions"], ib["positions"])
+        assert np.array_equal(oa["image"],
+                              ob["image"]) and np.array_equal(ia["positions"], ib["positions"])
     oc, _ = b.reset(seed=4)
     assert not np.array_equal(oa["image"], oc["image"])
     a.close()
@@ -95,7 +99,8 @@ def test_sampled_starts_and_goals_do_not_overlap(n, setting):
         p, g, r = info["positions"], info["goal_positions"], info["radii"].astype(np.float64)
         assert _pairwise_clear(p, r, p, r, True) and _pairwise_clear(g, r, g, r, True)
         assert _pairwise_clear(p, r, g, r, False)  # no goal touches any initial footprint
-        assert np.all(np.abs(p[:, :2]) <= e._fit + 1e-9) and np.all(np.abs(g[:, :2]) <= e._fit + 1e-9)
+        assert np.all(np.abs(p[:, :2])
+                      <= e._fit + 1e-9) and np.all(np.abs(g[:, :2]) <= e._fit + 1e-9)
         assert np.array_equal(p[:, 2], g[:, 2])
         assert info["min_steps"] == info["num_constraints"] - info["num_satisfied"] > 0
         assert set(map(tuple, info["colors"])) <= set(map(tuple, COLORS.astype(np.float32)))
@@ -106,9 +111,11 @@ def test_pick_threshold(env):
     _arrange(env, 0, ["sphere"] * 4, [[-0.2, -0.3], [0.2, -0.3], [-0.2, 0.3], [0.2, 0.3]])
     target = np.array([0.0, 0.0, 0.05])
     _, _, _, _, info = env.step(env.make_action([-0.2 + 0.051, -0.3, 0.05], target))
-    assert info["action_status"] == "missed" and np.allclose(info["positions"][0, :2], [-0.2, -0.3])
+    assert (info["action_status"] == "missed"
+            and np.allclose(info["positions"][0, :2], [-0.2, -0.3]))
     _, _, _, _, info = env.step(env.make_action([-0.2 + 0.035, -0.3 + 0.035, 0.3], target))
-    assert info["action_status"] == "moved" and np.allclose(info["positions"][0, :2], 0.0, atol=1e-6)
+    assert (info["action_status"] == "moved"
+            and np.allclose(info["positions"][0, :2], 0.0, atol=1e-6))
     assert np.isclose(info["positions"][0, 2], env.task.goal_positions[0, 2])  # z is kept
 
 
@@ -128,7 +135,8 @@ def test_occupied_and_off_table_are_noops(env):
     # centre on the table but footprint over the edge, and a point off the table
     for x in (0.3 - r[0] + 0.002, 0.45):
         _, _, _, _, info = env.step(env.make_action(before[0], [x, -0.2, 0]))
-        assert info["action_status"] == "out_of_workspace" and np.array_equal(env.task.positions, before)
+        assert (info["action_status"] == "out_of_workspace"
+                and np.array_equal(env.task.positions, before))
     _, _, _, _, info = env.step(env.make_action(before[0], before[0]))
     assert info["action_status"] == "unchanged" and info["steps"] == steps + 5
 
@@ -235,14 +243,17 @@ def test_random_moves_pick_near_the_centre_and_place_anywhere_free(env):
             places.append(place[:2])
             _, _, _, _, info = env.step(a)
             assert info["action_status"] == "moved"
-            assert np.allclose(env.task.positions[i, :2], place[:2], atol=1e-6)  # i went where it was sent
+            # i went where it was sent
+            assert np.allclose(env.task.positions[i, :2], place[:2], atol=1e-6)
             assert abs(place[2] - before[i, 2]) < 1e-6
     offsets, places = np.array(offsets), np.array(places)
     assert np.all(np.abs(offsets[:, :2]) <= j + 1e-6) and np.all(np.abs(offsets[:, 2]) < 1e-6)
-    assert (offsets[:, :2] > 0.002).any(axis=0).all() and (offsets[:, :2] < -0.002).any(axis=0).all()
+    assert (offsets[:,
+                    :2] > 0.002).any(axis=0).all() and (offsets[:, :2] < -0.002).any(axis=0).all()
     hx, hy = env.table_half
     assert places[:, 0].min() < -hx / 3 and places[:, 0].max() > hx / 3  # spread over the table
     assert places[:, 1].min() < -hy / 3 and places[:, 1].max() > hy / 3
     assert len({tuple(np.round(p, 4)) for p in places}) == len(places)  # a new spot each time
     on_lattice = np.all(np.abs(places * 100 - np.round(places * 100)) < 1e-4, axis=1)
-    assert not on_lattice.any()  # uniform spots; the 1 cm lattice is only the crowded table's fallback
+    # uniform spots; the 1 cm lattice is only the crowded table's fallback
+    assert not on_lattice.any()

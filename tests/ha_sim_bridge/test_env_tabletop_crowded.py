@@ -1,4 +1,5 @@
-"""tabletop random moves on a crowded table: the lattice fallback, and the no-op when nothing fits."""
+"""tabletop random moves on a crowded table: the lattice fallback, and the no-op when nothing
+fits."""
 from functools import partial
 
 import numpy as np
@@ -7,7 +8,8 @@ from ha_sim_bridge.envs import make_env
 
 
 class _RandomSpotsOffTheTable:
-    """The env's generator, except that the 256 random candidate spots of a move all miss the table."""
+    """The env's generator, except that the 256 random candidate spots of a move all miss the
+    table."""
 
     def __init__(self, rng):
         self.rng = rng
@@ -32,22 +34,26 @@ def test_no_random_spot_free_falls_back_to_a_shuffled_1cm_lattice(env):
         before = env.task.positions.copy()
         a = env.random_move_action()
         place = (a[:3] + a[3:]).astype(np.float64)
-        assert np.allclose(place[:2] * 100, np.round(place[:2] * 100), atol=1e-3)  # a lattice point
+        # a lattice point
+        assert np.allclose(place[:2] * 100, np.round(place[:2] * 100), atol=1e-3)
         i = int(np.argmin(np.linalg.norm(before[:, :2] - a[:2], axis=1)))
         assert abs(place[2] - before[i, 2]) < 1e-6
         _, _, _, _, info = env.step(a)
         assert info["action_status"] == "moved"
         places.append(place[:2])
-    assert len({tuple(np.round(p, 3)) for p in places}) == 4  # shuffled, not the lattice's first free point
+    # shuffled, not the lattice's first free point
+    assert len({tuple(np.round(p, 3)) for p in places}) == 4
 
 
 def test_nothing_fits_anywhere_gives_an_unchanged_no_op(env):
     env.reset(seed=1)
     env.np_random = _RandomSpotsOffTheTable(env.np_random)
-    fit, env._fit = env._fit, np.full_like(env._fit, -1.0)  # no centre keeps any footprint on the table
+    # no centre keeps any footprint on the table
+    fit, env._fit = env._fit, np.full_like(env._fit, -1.0)
     before = env.task.positions.copy()
     a = env.random_move_action()
-    assert np.allclose(a[:3], before[0]) and np.allclose(a[3:], 0.0)  # object 0 put back where it is
+    # object 0 put back where it is
+    assert np.allclose(a[:3], before[0]) and np.allclose(a[3:], 0.0)
     env._fit = fit
     _, _, _, _, info = env.step(a)
     assert info["action_status"] == "unchanged" and np.array_equal(env.task.positions, before)

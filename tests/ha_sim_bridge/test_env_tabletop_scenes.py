@@ -11,7 +11,12 @@ import pytest
 from ha_msgs_py.errors import UsageError
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.envs.meshes import SHAPE_IDS, YCB_IDS
-from ha_sim_bridge.envs.tabletop import PAPER_MESH_MIXTURE, ROBOGYM_MESH_MIXTURE, TabletopConfig, TabletopRearrangeEnv
+from ha_sim_bridge.envs.tabletop import TabletopRearrangeEnv
+from ha_sim_bridge.envs.tabletop_config import (
+    PAPER_MESH_MIXTURE,
+    ROBOGYM_MESH_MIXTURE,
+    TabletopConfig,
+)
 
 R = 0.05  # every footprint radius in these scenes
 CLEAR = TabletopConfig().clearance
@@ -29,7 +34,8 @@ def _scene(env, positions, goals, fit=(0.25, 0.35), constrained=(True, True, Tru
     t.goal_positions[:] = np.c_[np.asarray(goals, np.float64), z + goal_dz]
     t.constrained[:] = constrained
     env._radii = np.full(3, R)
-    env._fit = np.array(fit, np.float64) if np.ndim(fit) == 2 else np.tile(np.array(fit, np.float64), (3, 1))
+    env._fit = (np.array(fit, np.float64) if np.ndim(fit) == 2
+                else np.tile(np.array(fit, np.float64), (3, 1)))
     return t
 
 
@@ -45,7 +51,8 @@ def _nearest_free(env, b, frm, avoid=(), clearance=CLEAR):
     gx, gy = np.meshgrid(np.arange(-hx, hx + 1e-9, 0.01), np.arange(-hy, hy + 1e-9, 0.01))
     points = np.stack([gx.ravel(), gy.ravel()], axis=1)
     keep = np.all(np.abs(points) <= env._fit[b], axis=1)
-    centres = [env.task.positions[j, :2] for j in range(3) if j != b] + [env.task.goal_positions[j, :2] for j in avoid]
+    centres = [env.task.positions[j, :2] for j in range(3)
+               if j != b] + [env.task.goal_positions[j, :2] for j in avoid]
     for c in centres:
         keep &= np.linalg.norm(points - c, axis=1) >= 2 * R + clearance
     points = points[keep]
@@ -61,17 +68,19 @@ def test_nothing_to_do_puts_object_0_back(env):
 
 
 def test_a_free_goal_is_reached_in_one_move_at_the_objects_own_height(env):
-    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(-0.2, 0.1), (0.0, 0.0), (0.2, 0.3)], goal_dz=0.01)
+    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(-0.2, 0.1), (0.0, 0.0), (0.2, 0.3)],
+               goal_dz=0.01)
     pick, place = _pick_place(env.oracle_action())
     np.testing.assert_allclose(pick, t.positions[0], atol=1e-6)
-    np.testing.assert_allclose(place, [-0.2, 0.1, t.positions[0, 2]], atol=1e-6)  # z kept, not the goal's
+    # z kept, not the goal's
+    np.testing.assert_allclose(place, [-0.2, 0.1, t.positions[0, 2]], atol=1e-6)
 
 
 def test_whether_a_goal_fits_is_judged_by_the_objects_own_box(env):
     """Object 0 fits up to x = 0.25, object 1 only to 0.1: a goal at x = 0.22 suits object 0."""
     fit = [(0.25, 0.35), (0.1, 0.1), (0.25, 0.35)]
-    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(0.22, -0.1), (0.0, 0.0), (0.2, 0.3)], fit=fit,
-               goal_dz=0.01)
+    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(0.22, -0.1), (0.0, 0.0), (0.2, 0.3)],
+               fit=fit, goal_dz=0.01)
     pick, place = _pick_place(env.oracle_action())
     np.testing.assert_allclose(pick, t.positions[0], atol=1e-6)
     np.testing.assert_allclose(place, [0.22, -0.1, t.positions[0, 2]], atol=1e-6)
@@ -80,7 +89,8 @@ def test_whether_a_goal_fits_is_judged_by_the_objects_own_box(env):
 def test_goals_off_the_table_give_the_first_ones_literal_move(env):
     """No generated task has one; the oracle then returns the literal move of the first unsatisfied
     object (which the env refuses as out of the workspace)."""
-    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(1.0, 0.0), (1.0, 0.2), (0.2, 0.3)], goal_dz=0.01)
+    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(1.0, 0.0), (1.0, 0.2), (0.2, 0.3)],
+               goal_dz=0.01)
     a = env.oracle_action()
     pick, place = _pick_place(a)
     np.testing.assert_allclose(pick, t.positions[0], atol=1e-6)
@@ -108,17 +118,20 @@ def test_an_unconstrained_objects_goal_is_no_obstacle(env):
     _, place = _pick_place(env.oracle_action())
     want = _nearest_free(env, 1, t.positions[1, :2], avoid=(0,))
     np.testing.assert_allclose(place[:2], want, atol=1e-6)
-    assert np.linalg.norm(want - t.goal_positions[2, :2]) < 2 * R + CLEAR  # a spot on object 2's goal
+    # a spot on object 2's goal
+    assert np.linalg.norm(want - t.goal_positions[2, :2]) < 2 * R + CLEAR
 
 
 def test_when_every_spot_is_on_a_goal_the_blocker_may_stand_on_one(env):
     """Object 1 may only stand in a 10 cm box at the centre: object 2's goal covers all of it,
     so the oracle falls back to spots that only avoid objects (the nearest to object 1)."""
     lattice = env._lattice()
-    edge = lattice[np.argmin(np.linalg.norm(lattice - 0.05, axis=1))]  # the lattice point at ~(0.05, 0.05)
-    fit = [(0.25, 0.35), tuple(edge), (-1.0, -1.0)]  # object 2 cannot reach its goal either (a box off the table)
-    t = _scene(env, [(-0.2, -0.3), (0.2, 0.2), (0.2, -0.3)], [(0.2, 0.2), (0.2, 0.2), (0.0, 0.0)], fit=fit,
-               constrained=(True, False, True))
+    # the lattice point at ~(0.05, 0.05)
+    edge = lattice[np.argmin(np.linalg.norm(lattice - 0.05, axis=1))]
+    # object 2 cannot reach its goal either (a box off the table)
+    fit = [(0.25, 0.35), tuple(edge), (-1.0, -1.0)]
+    t = _scene(env, [(-0.2, -0.3), (0.2, 0.2), (0.2, -0.3)], [(0.2, 0.2), (0.2, 0.2), (0.0, 0.0)],
+               fit=fit, constrained=(True, False, True))
     pick, place = _pick_place(env.oracle_action())
     np.testing.assert_allclose(pick, t.positions[1], atol=1e-6)
     want = _nearest_free(env, 1, t.positions[1, :2])
@@ -156,7 +169,8 @@ def test_the_table_box_is_inclusive_to_a_nanometre(env):
 
 def test_touching_footprints_do_not_block(env):
     _scene(env, [(0.0, 0.0), (0.1, 0.0), (-0.2, 0.3)], [(0.0, 0.0), (0.1, 0.0), (-0.2, 0.3)])
-    assert list(env.blockers(2, np.array([0.2, 0.0]))) == []  # centre 0.1 from object 1: radii 0.05 + 0.05
+    # centre 0.1 from object 1: radii 0.05 + 0.05
+    assert list(env.blockers(2, np.array([0.2, 0.0]))) == []
     assert list(env.blockers(2, np.array([0.19, 0.0]))) == [1]
 
 
@@ -170,10 +184,12 @@ def test_a_place_within_a_micrometre_is_unchanged(env):
 def test_defaults_are_the_papers():
     e = TabletopRearrangeEnv()
     try:
-        assert (e.num_objects, e.setting, e.image_size, e.horizon_factor, e.mesh_set) == (4, "complete", 64, 2.0,
-                                                                                          "all")
+        assert (e.num_objects, e.setting, e.image_size, e.horizon_factor,
+                e.mesh_set) == (4, "complete", 64, 2.0,
+                                "all")
         assert e.render_mode is None and e.object_scale == 1.0
-        assert [len(p) for p in e._pools] == [len(YCB_IDS), len(SHAPE_IDS), len(YCB_IDS) + len(SHAPE_IDS)]
+        assert [len(p) for p in e._pools] == [len(YCB_IDS), len(SHAPE_IDS),
+                                              len(YCB_IDS) + len(SHAPE_IDS)]
         np.testing.assert_allclose(e.workspace_high, [0.3, 0.4, 2 * e.config.meshes.half_extent])
     finally:
         e.close()
@@ -199,13 +215,16 @@ def test_the_default_draws_every_object_uniformly_from_the_94_meshes():
     # 18,000 draws over 94 ids: about 191 each, binomial sd about 14
     assert counts.std() < 25
     shapes = np.isin(draws, SHAPE_IDS).mean()
-    assert abs(shapes - len(SHAPE_IDS) / 94) < 0.01  # 16 / 94 = 0.17; robogym's mixture gives about 0.38
+    # 16 / 94 = 0.17; robogym's mixture gives about 0.38
+    assert abs(shapes - len(SHAPE_IDS) / 94) < 0.01
 
 
 def test_mesh_pools_are_drawn_with_the_mixture():
-    """mesh_set="all" picks the YCB / shapes / mixed pool with p = mesh_mixture (robogym's 0.3 / 0.3 / 0.4)."""
+    """mesh_set="all" picks the YCB / shapes / mixed pool with p = mesh_mixture (robogym's 0.3 /
+    0.3 / 0.4)."""
     assert ROBOGYM_MESH_MIXTURE == (0.3, 0.3, 0.4)
-    e = TabletopRearrangeEnv(num_objects=6, mesh_set="all", config=TabletopConfig(mesh_mixture=ROBOGYM_MESH_MIXTURE))
+    e = TabletopRearrangeEnv(num_objects=6, mesh_set="all",
+                             config=TabletopConfig(mesh_mixture=ROBOGYM_MESH_MIXTURE))
     try:
         e.reset(seed=0)
         ycb, shapes = set(YCB_IDS), set(SHAPE_IDS)
@@ -215,15 +234,18 @@ def test_mesh_pools_are_drawn_with_the_mixture():
             counts[0 if ids <= ycb else 1 if ids <= shapes else 2] += 1
     finally:
         e.close()
-    # a mixed-pool draw of 6 can fall inside one set (about 0.4 * (78/94)^6 = 13% of all draws go to YCB)
+    # a mixed-pool draw of 6 can fall inside one set (about 0.4 * (78/94)^6 = 13% of all draws go
+    # to YCB)
     p_mixed_ycb = (len(ycb) / (len(ycb) + len(shapes))) ** 6
     p_mixed_shapes = (len(shapes) / (len(ycb) + len(shapes))) ** 6
-    want = np.array([0.3 + 0.4 * p_mixed_ycb, 0.3 + 0.4 * p_mixed_shapes, 0.4 * (1 - p_mixed_ycb - p_mixed_shapes)])
+    want = np.array([0.3 + 0.4 * p_mixed_ycb, 0.3 + 0.4 * p_mixed_shapes,
+                     0.4 * (1 - p_mixed_ycb - p_mixed_shapes)])
     np.testing.assert_allclose(counts / counts.sum(), want, atol=0.04)
 
 
-@pytest.mark.parametrize("mixture", [(0.5, 0.6, -0.1), (0.2, 0.2, 0.2), (0.5, 0.5), (0.5, 0.5, 0.0, 0.0),
-                                     (None, 0.5, 0.5)])
+@pytest.mark.parametrize("mixture",
+                         [(0.5, 0.6, -0.1), (0.2, 0.2, 0.2), (0.5, 0.5), (0.5, 0.5, 0.0, 0.0),
+                          (None, 0.5, 0.5)])
 def test_bad_mesh_mixtures_are_refused(mixture):
     with pytest.raises(UsageError) as err:
         TabletopRearrangeEnv(config=TabletopConfig(mesh_mixture=mixture))
@@ -238,9 +260,11 @@ def test_a_zero_probability_pool_is_allowed_and_never_drawn():
     finally:
         e.close()
     ycb_only = TabletopRearrangeEnv(num_objects=2, mesh_set="ycb",
-                                    config=TabletopConfig(mesh_mixture=(0.5, 0.6, -0.1)))  # unused: one pool
+                                    # unused: one pool
+                                    config=TabletopConfig(mesh_mixture=(0.5, 0.6, -0.1)))
     try:
-        assert ycb_only._pools == [tuple(YCB_IDS)] or [list(p) for p in ycb_only._pools] == [list(YCB_IDS)]
+        assert ycb_only._pools == [tuple(YCB_IDS)] or [list(p)
+                                                       for p in ycb_only._pools] == [list(YCB_IDS)]
     finally:
         ycb_only.close()
 
@@ -263,8 +287,8 @@ def test_made_room_keeps_the_clearance_from_other_objects(env):
     alone = _nearest_free(env, 1, np.zeros(2), avoid=(0,))
     _, place = _pick_place(env.oracle_action())
     np.testing.assert_allclose(place[:2], alone, atol=1e-6)
-    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), tuple(alone - [0.0, 0.102])], [(0.0, 0.0), (0.0, 0.0), (0.2, 0.3)],
-               constrained=(True, False, False))
+    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), tuple(alone - [0.0, 0.102])],
+               [(0.0, 0.0), (0.0, 0.0), (0.2, 0.3)], constrained=(True, False, False))
     _, place = _pick_place(env.oracle_action())
     want = _nearest_free(env, 1, t.positions[1, :2], avoid=(0,))
     np.testing.assert_allclose(place[:2], want, atol=1e-6)

@@ -1,4 +1,5 @@
-"""sim_bridge node in process: images, latched goal, actions (good and bad), reset, external goal, oracle."""
+"""sim_bridge node in process: images, latched goal, actions (good and bad), reset, external goal,
+oracle."""
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -8,7 +9,14 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import action_to_msg, image_to_msg, msg_to_entities, msg_to_image, msg_to_status, stamp_ns
+from ha_msgs_py.codecs import (
+    action_to_msg,
+    image_to_msg,
+    msg_to_entities,
+    msg_to_image,
+    msg_to_status,
+    stamp_ns,
+)
 from ha_sim_bridge.node import SimBridgeNode
 
 pytestmark = pytest.mark.timeout(120)
@@ -32,12 +40,14 @@ def _last_status(status):
 def test_publishes_latched_goal_and_executes_actions(ros):
     sim, cams, status = _start(ros, objects=3, seed=1)
     ros.wait_for(lambda: status.msgs, what="latched status")
-    goals = ros.listen(Image, topics.GOAL_IMAGE, qos.LATCHED)  # a late subscriber still gets the goal
+    # a late subscriber still gets the goal
+    goals = ros.listen(Image, topics.GOAL_IMAGE, qos.LATCHED)
     ros.wait_for(lambda: goals.msgs, what="latched goal")
     goal = msg_to_image(goals.msgs[0], expected_size=(64, 64))
     assert np.array_equal(goal, sim.session.goal_image)
     first = _last_status(status)
-    assert (first.episode, first.step, first.goal_source, first.num_constraints) == (0, 0, "task", 3)
+    assert (first.episode, first.step, first.goal_source,
+            first.num_constraints) == (0, 0, "task", 3)
     assert first.goal_stamp_ns == stamp_ns(goals.msgs[0])
 
     pub = ros.probe.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
@@ -46,7 +56,8 @@ def test_publishes_latched_goal_and_executes_actions(ros):
         obs_stamp = sim.session.observation_stamp
         pub.publish(action_to_msg(sim.session.env.oracle_action(), obs_stamp))
         ros.wait_for(lambda: _last_status(status).step == step, what=f"step {step}")
-        ros.wait_for(lambda: cams.msgs and stamp_ns(cams.msgs[-1]) == sim.session.observation_stamp,
+        ros.wait_for(lambda: cams.msgs
+                     and stamp_ns(cams.msgs[-1]) == sim.session.observation_stamp,
                      what="new camera image")
         assert stamp_ns(cams.msgs[-1]) > obs_stamp
     done = _last_status(status)
@@ -68,7 +79,8 @@ def test_bad_actions_are_rejected_and_node_goes_on(ros, make, reason):
     ros.wait_for(lambda: pub.get_subscription_count() > 0)
     stamp, action = sim.session.observation_stamp, sim.session.env.oracle_action()
     pub.publish(make(stamp, action))
-    ros.wait_for(lambda: _last_status(status).action_status.startswith("rejected"), what="rejection")
+    ros.wait_for(lambda: _last_status(status).action_status.startswith("rejected"),
+                 what="rejection")
     rejected = _last_status(status)
     assert reason in rejected.action_status and rejected.step == 0
     assert sim.session.observation_stamp == stamp  # nothing moved, no new observation
@@ -96,7 +108,8 @@ def test_reset_service_and_parameters(ros):
     assert answer.success and '"objects": 4' in answer.message
     ros.wait_for(lambda: _last_status(status).episode == 1, what="episode 1")
     assert len(sim.session.info["colors"]) == 4
-    assert sim.set_parameters(_params(objects=17))[0].successful is True  # valid config, but no such env
+    # valid config, but no such env
+    assert sim.set_parameters(_params(objects=17))[0].successful is True
     answer = ros.call(Trigger, topics.RESET_SERVICE)
     assert not answer.success and "1..15" in answer.message
     assert sim.set_parameters(_params(objects=3))[0].successful is True  # the node goes on
@@ -115,14 +128,16 @@ def test_external_goal_drives_episode(ros):
     pub.publish(image_to_msg(goal, stamp))
     ros.wait_for(lambda: _last_status(status).goal_source == "external", what="external goal")
     ext = _last_status(status)
-    assert ext.goal_stamp_ns == stamp and ext.num_constraints is None and ext.fractional_success is None
+    assert (ext.goal_stamp_ns == stamp and ext.num_constraints is None
+            and ext.fractional_success is None)
     assert ext.observation_stamp_ns > obs_before and ext.episode == 1
     assert np.array_equal(sim.session.goal_image, goal)
 
 
 def test_oracle_mode_publishes_ground_truth_entities(ros):
     with pytest.raises(ValueError, match="num_slots"):
-        SimBridgeNode(context=ros.context, parameter_overrides=_params(objects=5, num_slots=5, entities="oracle"))
+        SimBridgeNode(context=ros.context,
+                      parameter_overrides=_params(objects=5, num_slots=5, entities="oracle"))
     sim, cams, status = _start(ros, objects=3, entities="oracle", num_slots=6)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     goal = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)

@@ -28,7 +28,8 @@ def test_current_and_goal_entities_layout():
     assert np.allclose(cur.z[:5, :3], info["colors"])
     assert info["oracle_state"] == "xy" and cur.s.shape == (8, 2)
     low, high = info["workspace_low"][:2], info["workspace_high"][:2]
-    np.testing.assert_allclose(cur.s[:5], 2 * (info["positions"][:, :2] - low) / (high - low) - 1, atol=1e-6)
+    np.testing.assert_allclose(cur.s[:5], 2 * (info["positions"][:, :2] - low) / (high - low) - 1,
+                               atol=1e-6)
     with pytest.raises(ValueError, match="slots"):
         current_entities(info, 5)
     env.close()
@@ -39,15 +40,17 @@ def test_dataset_entities_match_per_frame(tmp_path):
 
     ds = generate("block-rearrange", tmp_path / "d", episodes=2, num_objects=4, progress=False)
     a = ds.load()
-    ents = dataset_entities(a, ds.meta["workspace_low"], ds.meta["workspace_high"], num_slots=6, state="xy")
+    ents = dataset_entities(a, ds.meta["workspace_low"], ds.meta["workspace_high"], num_slots=6,
+                            state="xy")
     assert ents.attn.shape == (2, 5, 6, 256)
     # the moved object's state changes, the others' do not
     ds_ = np.abs(np.diff(ents.s, axis=1)).sum(-1)  # [E, T-1, K]
     assert np.array_equal(np.argmax(ds_, -1), a["moved"])
 
 
-@pytest.mark.parametrize("name, layout, width", [("block-rearrange", "xy", 2), ("block-stack", "xyz-level", 4),
-                                                 ("tabletop-rearrange", "xy", 2)])
+@pytest.mark.parametrize("name, layout, width",
+                         [("block-rearrange", "xy", 2), ("block-stack", "xyz-level", 4),
+                          ("tabletop-rearrange", "xy", 2)])
 def test_each_env_names_its_oracle_state(name, layout, width):
     """Rearrange states are table locations (x, y); block-stack keeps z and the stack level."""
     from ha_msgs_py.envs import env_spec

@@ -20,7 +20,8 @@ pytestmark = pytest.mark.timeout(300)
 
 
 def test_every_package_xml_is_well_formed_format_3_ament_python():
-    """colcon treats a package.xml it cannot parse as a plain Python package: not in the ament index."""
+    """colcon treats a package.xml it cannot parse as a plain Python package: not in the ament
+    index."""
     import xml.etree.ElementTree as ET
 
     found = sorted(p.parent.name for p in (ROOT / "src").glob("*/package.xml"))
@@ -34,14 +35,17 @@ def test_every_package_xml_is_well_formed_format_3_ament_python():
 
 def _colcon() -> Path:
     colcon = VENV_BIN / "colcon"
-    assert colcon.exists(), "colcon is not installed in this venv (requirements.txt pins colcon-common-extensions)"
+    assert colcon.exists(), ("colcon is not installed in this venv (requirements.txt pins "
+                             "colcon-common-extensions)")
     return colcon
 
 
 def test_colcon_finds_the_five_packages_in_ros2_ws_with_no_flags():
-    done = subprocess.run([str(_colcon()), "list"], cwd=ROOT / "ros2_ws", capture_output=True, text=True, timeout=120)
+    done = subprocess.run([str(_colcon()), "list"], cwd=ROOT / "ros2_ws", capture_output=True,
+                          text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
-    listed = {line.split()[0]: line.split()[-1] for line in done.stdout.splitlines() if line.strip()}
+    listed = {line.split()[0]: line.split()[-1] for line in done.stdout.splitlines()
+              if line.strip()}
     assert listed == {pkg: "(ros.ament_python)" for pkg in EXECUTABLES}
 
 
@@ -49,7 +53,8 @@ def test_colcon_finds_the_five_packages_in_ros2_ws_with_no_flags():
 def install(tmp_path_factory):
     colcon = _colcon()
     tmp = tmp_path_factory.mktemp("ros2_ws")
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", PATH=f"{VENV_BIN}:{os.environ['PATH']}")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PATH=f"{VENV_BIN}:{os.environ['PATH']}")
     cmd = [str(colcon), "--log-base", str(tmp / "log"), "build", "--base-paths", str(ROOT / "src"),
            "--build-base", str(tmp / "build"), "--install-base", str(tmp / "install")]
     done = subprocess.run(cmd, cwd=tmp, env=env, capture_output=True, text=True, timeout=280)
@@ -58,7 +63,11 @@ def install(tmp_path_factory):
 
 
 def test_ros2_run_resolution(install, monkeypatch):
-    from ament_index_python.packages import get_package_prefix, get_package_share_directory, get_packages_with_prefixes
+    from ament_index_python.packages import (
+        get_package_prefix,
+        get_package_share_directory,
+        get_packages_with_prefixes,
+    )
 
     prefixes = [str(install / pkg) for pkg in EXECUTABLES]
     monkeypatch.setenv("AMENT_PREFIX_PATH", os.pathsep.join(prefixes))
@@ -74,7 +83,8 @@ def test_ros2_run_resolution(install, monkeypatch):
 
 
 def test_installed_entry_point_runs_and_data_is_installed(install):
-    """The installed ``ha`` starts from the install's own site-packages; shipped data files travel."""
+    """The installed ``ha`` starts from the install's own site-packages; shipped data files
+    travel."""
     site = [str(p) for p in install.glob("*/lib/python*/site-packages")]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(site))
     done = subprocess.run([str(install / "ha_lab/lib/ha_lab/ha"), "--help"], env=env,
@@ -84,4 +94,5 @@ def test_installed_entry_point_runs_and_data_is_installed(install):
         data = ROOT / "src" / pkg / pkg / "data"
         for f in (p for p in data.rglob("*") if p.is_file()) if data.is_dir() else ():
             rel = f.relative_to(ROOT / "src" / pkg)
-            assert list(install.glob(f"{pkg}/lib/python*/site-packages/{rel}")), f"{rel} is not installed"
+            assert list(install.glob(f"{pkg}/lib/python*/site-packages/{rel}")), (f"{rel} is not "
+                                                                                  f"installed")

@@ -1,4 +1,5 @@
-"""Bad files and inputs: each refused with a clear error naming the file or field; nothing poisoned.
+"""Bad files and inputs: each refused with a clear error naming the file or field; nothing
+poisoned.
 
 One test per failure found by probing (a NaN dataset, incomplete configs and metadata, a
 truncated shard, an impossible cube count, stray exceptions in the CLI, a graph off the table).
@@ -26,7 +27,8 @@ def _ha(*args):
 
 
 def _last_line(out) -> str:
-    lines = [ln for ln in out.stderr.splitlines() if ln.strip() and "argv[0]" not in ln and "pybullet build" not in ln]
+    lines = [ln for ln in out.stderr.splitlines()
+             if ln.strip() and "argv[0]" not in ln and "pybullet build" not in ln]
     return lines[-1] if lines else ""
 
 
@@ -34,8 +36,8 @@ def _last_line(out) -> str:
 def small(tmp_path_factory):
     """A 2-shard, 32x32 block-rearrange dataset (made once; tests copy it before breaking it)."""
     root = tmp_path_factory.mktemp("data") / "ds"
-    generate("block-rearrange", root, episodes=8, num_objects=2, episode_length=3, shard_size=4, image_size=32,
-             progress=False)
+    generate("block-rearrange", root, episodes=8, num_objects=2, episode_length=3, shard_size=4,
+             image_size=32, progress=False)
     return root
 
 
@@ -60,9 +62,10 @@ def test_train_on_a_nan_dataset_exits_nonzero_and_writes_no_weights(small, tmp_p
     ds = _copy(small, tmp_path / "nan")
     with h5py.File(ds / "shard-00000.h5", "a") as f:
         f["actions"][...] = np.nan
-    out = _ha("train", "--env", "block-rearrange", "--data", ds, "--out", tmp_path / "run", "--steps", 2,
-              "--eval-interval", 2, "--no-progress")
-    assert out.returncode == 2 and "shard-00000.h5" in _last_line(out) and "actions" in _last_line(out)
+    out = _ha("train", "--env", "block-rearrange", "--data", ds, "--out", tmp_path / "run",
+              "--steps", 2, "--eval-interval", 2, "--no-progress")
+    assert (out.returncode == 2 and "shard-00000.h5" in _last_line(out)
+            and "actions" in _last_line(out))
     assert not (tmp_path / "run" / "model.pt").exists()
     out = _ha("graph", "build", "--env", "block-rearrange", "--data", ds, "--out", tmp_path / "g")
     assert out.returncode == 2 and "shard-00000.h5" in _last_line(out), out.stderr[-2000:]
@@ -78,14 +81,16 @@ def test_a_wrong_shape_or_dtype_names_the_key(small, tmp_path):
         OfflineDataset(ds).load(["moved"])
 
 
-def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(small, tmp_path, monkeypatch):
-    from test_perception_train import OPTS, TINY
-
+def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(
+    small, tmp_path, monkeypatch):
     from ha_perception import checkpoint as ckpt
     from ha_perception.spatial_filter import SpatialSlots
     from ha_perception.train import train
 
-    run = lambda steps: train(small, tmp_path / "run", "cpu", "block-rearrange", {**OPTS, "steps": steps},  # noqa: E731
+    from tiny_models import OPTS, TINY
+
+    run = lambda steps: train(small, tmp_path / "run", "cpu", "block-rearrange",  # noqa: E731
+                              {**OPTS, "steps": steps},
                               val=str(small), gen=str(small), progress=False, model_config=TINY)
     run(2)
     good = torch.load(tmp_path / "run" / ckpt.TRAINING_STATE, weights_only=True)
@@ -107,7 +112,8 @@ def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(smal
 
 @pytest.mark.parametrize("edit, message", [
     (lambda m: m.pop("image_size"), r"missing field\(s\) \['image_size'\]"),
-    (lambda m: m["slots"].pop("implicit"), r"SlotAttentionConfig: missing field\(s\) \['implicit'\]"),
+    (lambda m: m["slots"].pop("implicit"),
+     r"SlotAttentionConfig: missing field\(s\) \['implicit'\]"),
     (lambda m: m.update(image_size="abc"), r"ModelConfig.image_size must be int, got 'abc'"),
     (lambda m: m["slots"].update(implicit=1), r"SlotAttentionConfig.implicit must be bool, got 1"),
     (lambda m: m.pop("spatial"), r"missing section\(s\) \['spatial'\]"),
@@ -136,11 +142,11 @@ def test_an_incomplete_or_mistyped_model_config_is_refused_by_name(tmp_path, edi
 
 
 def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
-    from test_perception_model import tiny
-
     from ha_perception import checkpoint as ckpt
     from ha_perception.config import ADDED_FIELDS, config_to_dict
     from ha_perception.model import build_model
+
+    from tiny_models import tiny
 
     old = config_to_dict(tiny("slate"))  # format-1 files describe models without spatial slots
     for name in ADDED_FIELDS[1]["ModelConfig"]:
@@ -154,7 +160,8 @@ def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
     assert legacy.conv_kernel == 5 and not legacy.spatial.enabled
     torch.save(build_model(legacy).state_dict(), run / ckpt.WEIGHTS)
     assert ckpt.load_model(run)[0].cfg == legacy
-    (run / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT, "model": old}))  # format 2: refused
+    # format 2: refused
+    (run / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT, "model": old}))
     with pytest.raises(ckpt.CheckpointError, match="missing"):
         ckpt.load_model(run)
 
@@ -167,8 +174,9 @@ def test_meta_json_without_a_key_names_it(small, tmp_path, key):
     (ds / "meta.json").write_text(json.dumps(meta))
     with pytest.raises(DatasetError, match=f"has no '{key}' field"):
         OfflineDataset(ds)
-    for args in (("data", "info", ds), ("train", "--env", "block-rearrange", "--data", ds, "--out", tmp_path / "r",
-                                        "--steps", 1)):
+    for args in (("data", "info", ds),
+                 ("train", "--env", "block-rearrange", "--data", ds, "--out", tmp_path / "r",
+                  "--steps", 1)):
         out = _ha(*args)
         assert out.returncode == 2 and f"'{key}'" in _last_line(out), out.stderr[-1500:]
 
@@ -190,8 +198,8 @@ def test_rerunning_generate_repairs_a_truncated_shard(small, tmp_path):
     with pytest.raises(DatasetError, match="shard-00001.h5"):
         OfflineDataset(ds).load()
     before = (ds / "shard-00000.h5").stat().st_mtime_ns
-    generate("block-rearrange", ds, episodes=8, num_objects=2, episode_length=3, shard_size=4, image_size=32,
-             progress=False)
+    generate("block-rearrange", ds, episodes=8, num_objects=2, episode_length=3, shard_size=4,
+             image_size=32, progress=False)
     repaired = OfflineDataset(ds).load()
     assert all(np.array_equal(repaired[k], whole[k]) for k in whole)
     assert (ds / "shard-00000.h5").stat().st_mtime_ns == before  # the good shard was only read
@@ -201,8 +209,8 @@ def test_a_cube_count_without_a_task_is_refused_everywhere(tmp_path):
     for args in (("rollout", "--env", "block-rearrange", "--policy", "oracle", "--objects", 16),
                  ("data", "generate", "--env", "block-rearrange", "--objects", 16, "--episodes", 1,
                   "--out", tmp_path / "d16"),
-                 ("eval", "--env", "block-rearrange", "--method", "rand", "--objects", 16, "--episodes", 1,
-                  "--seeds", 1, "--out", tmp_path / "e16")):
+                 ("eval", "--env", "block-rearrange", "--method", "rand", "--objects", 16,
+                  "--episodes", 1, "--seeds", 1, "--out", tmp_path / "e16")):
         out = _ha(*args)
         assert out.returncode == 2 and "1..15 cubes" in _last_line(out), (args, out.stderr[-1500:])
 
@@ -228,15 +236,18 @@ def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monke
     assert "ha boom: error: --data: no such dataset" in capsys.readouterr().err
     monkeypatch.setattr(cli, "build_parser", parser_raising(OSError("disk full")))
     assert cli.main(["boom"]) == 2
-    monkeypatch.setattr(cli, "build_parser", parser_raising(ValueError("setting an array element")))
-    with pytest.raises(ValueError, match="setting an array element"):  # numpy's words mean a bug here
+    monkeypatch.setattr(cli, "build_parser",
+                        parser_raising(ValueError("setting an array element")))
+    # numpy's words mean a bug here
+    with pytest.raises(ValueError, match="setting an array element"):
         cli.main(["boom"])
 
 
 def test_a_graph_off_the_table_is_refused_when_loaded_for_an_env(tmp_path):
     from ha_lab.eval.synthetic import GridWorld
     from ha_planner.build import build_graph_from_arrays
-    from ha_planner.graph import GraphError, load_graph, save_graph
+    from ha_planner.graph import GraphError
+    from ha_planner.graph_files import load_graph, save_graph
     from ha_planner.graph_meta import GraphConfig
 
     w = GridWorld()

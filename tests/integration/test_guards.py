@@ -12,20 +12,27 @@ import pytest
 import torch
 from sensor_msgs.msg import PointField
 
-from ha_msgs_py.codecs import CodecError, EpisodeStatus, entities_to_msg, msg_to_entities, status_to_msg
+from ha_msgs_py.codecs import (
+    CodecError,
+    EpisodeStatus,
+    entities_to_msg,
+    msg_to_entities,
+    status_to_msg,
+)
 from ha_msgs_py.entities import Entities
 
 
 def _entities(k: int = 3) -> Entities:
     rng = np.random.default_rng(0)
-    return Entities(rng.normal(size=(k, 4)).astype(np.float32), rng.normal(size=(k, 2)).astype(np.float32),
+    return Entities(rng.normal(size=(k, 4)).astype(np.float32),
+                    rng.normal(size=(k, 2)).astype(np.float32),
                     rng.uniform(size=(k, 6)).astype(np.float32))
 
 
 def test_slot_states_with_shifted_field_offsets_are_refused():
     msg = entities_to_msg(_entities(), 5)
-    msg.fields[1] = PointField(name="s", offset=msg.fields[1].offset + 4, datatype=PointField.FLOAT32,
-                               count=msg.fields[1].count)
+    msg.fields[1] = PointField(name="s", offset=msg.fields[1].offset + 4,
+                               datatype=PointField.FLOAT32, count=msg.fields[1].count)
     with pytest.raises(CodecError, match="contiguous"):
         msg_to_entities(msg)
 
@@ -50,7 +57,8 @@ def test_big_endian_slot_states_decode_to_the_same_values():
 @pytest.mark.parametrize("action_status, truncated, level", [
     ("moved", False, 0), ("rejected: stale stamp", False, 1), ("moved", True, 1)])
 def test_status_level_warns_after_a_refusal_or_a_truncation(action_status, truncated, level):
-    s = EpisodeStatus("block-rearrange", 0, 3, 10, "task", 1, 2, action_status, False, truncated, 4, (0,), 0.25)
+    s = EpisodeStatus("block-rearrange", 0, 3, 10, "task", 1, 2, action_status, False, truncated,
+                      4, (0,), 0.25)
     assert status_to_msg(s, 9).status[0].level == bytes([level])
 
 
@@ -58,14 +66,17 @@ def test_every_episode_has_its_own_seed_and_shards_follow_them(tmp_path):
     from ha_sim_bridge.dataset import episode_seed, generate
     from ha_sim_bridge.envs import make_env
 
-    ds = generate("block-rearrange", tmp_path / "d", episodes=6, num_objects=3, episode_length=2, shard_size=3,
-                  seed=5, progress=False)
+    ds = generate("block-rearrange", tmp_path / "d", episodes=6, num_objects=3, episode_length=2,
+                  shard_size=3, seed=5, progress=False)
     first = ds.load(["images"])["images"][:, 0]
     env = make_env("block-rearrange", num_objects=3)
-    for i in (0, 2, 3, 5):  # across both shards: the reset seed of episode i, computed independently
-        obs, _ = env.reset(seed=int(np.random.SeedSequence([5, i]).generate_state(1, np.uint32)[0]))
+    # across both shards: the reset seed of episode i, computed independently
+    for i in (0, 2, 3, 5):
+        obs, _ = env.reset(seed=int(np.random.SeedSequence([5, i]).generate_state(1, np.uint32)[
+            0]))
         assert np.array_equal(first[i], obs["image"]), f"episode {i}"
-        assert episode_seed(5, i) == int(np.random.SeedSequence([5, i]).generate_state(1, np.uint32)[0])
+        assert (episode_seed(5, i)
+                == int(np.random.SeedSequence([5, i]).generate_state(1, np.uint32)[0]))
     env.close()
     assert not np.array_equal(first[0], first[3])  # shard 1 does not repeat shard 0
 
@@ -83,8 +94,8 @@ def test_a_shard_write_that_fails_leaves_no_shard_behind(tmp_path, monkeypatch):
 
     monkeypatch.setattr(dataset.h5py, "File", Failing)
     with pytest.raises(OSError, match="disk full"):
-        dataset.generate("block-rearrange", tmp_path / "d", episodes=2, num_objects=2, episode_length=2,
-                         progress=False)
+        dataset.generate("block-rearrange", tmp_path / "d", episodes=2, num_objects=2,
+                         episode_length=2, progress=False)
     assert not (tmp_path / "d" / "shard-00000.h5").exists()  # only the temporary file was touched
 
 
@@ -124,7 +135,8 @@ def test_weights_with_missing_or_unexpected_tensors_are_refused(tmp_path, change
         state.pop(next(iter(state)))
     else:
         state["extra.weight"] = torch.zeros(2)
-    (tmp_path / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT, "model": config_to_dict(cfg)}))
+    (tmp_path / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT,
+                                                    "model": config_to_dict(cfg)}))
     torch.save(state, tmp_path / ckpt.WEIGHTS)
     with pytest.raises(ckpt.CheckpointError, match="does not match its config"):
         ckpt.load_model(tmp_path)

@@ -40,7 +40,8 @@ def _imports(name: str, path: Path, known: set[str]) -> set[str]:
             if node.level:
                 anchor = package.split(".")[: len(package.split(".")) - (node.level - 1)]
                 base = ".".join(anchor + ([base] if base else []))
-            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base for a in node.names]
+            targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in known else base
+                       for a in node.names]
         else:
             continue
         for target in targets:
@@ -74,7 +75,8 @@ def _loops(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 def _folder(name: str, path: Path) -> str:
-    """The dotted folder (package) a module lives in: ``ha_lab.eval`` for ``ha_lab.eval.harness``."""
+    """The dotted folder (package) a module lives in: ``ha_lab.eval`` for
+    ``ha_lab.eval.harness``."""
     return name if path.name == "__init__.py" else name.rpartition(".")[0]
 
 
@@ -108,7 +110,8 @@ def test_the_planner_package_imports_no_torch_simulator_or_lab():
     for name, path in own.items():
         for node in ast.walk(ast.parse(path.read_text(), str(path))):
             names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+                     else [node.module or ""]
+                     if isinstance(node, ast.ImportFrom) and not node.level else [])
             bad += [f"{name}: {n}" for n in names if n.split(".")[0] in NOT_FOR_THE_PLANNER]
     assert not bad, bad
 
@@ -130,14 +133,16 @@ def test_the_planner_package_declares_no_torch_simulator_or_lab_dependency():
 
 
 def test_the_planner_package_is_at_most_2200_lines():
-    total = sum(len(p.read_text().splitlines()) for n, p in _modules().items() if n.startswith("ha_planner"))
+    total = sum(len(p.read_text().splitlines()) for n, p in _modules().items()
+                if n.startswith("ha_planner"))
     assert total <= PLANNER_MAX_LINES, f"ha_planner holds {total} lines"
 
 
 def test_the_planner_node_loads_only_the_core_and_no_torch():
     code = ("import json, sys; import ha_planner.node; "
             "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('ha_', 'torch')))))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     loaded = json.loads(done.stdout.strip().splitlines()[-1])
     assert not [m for m in loaded if m == "torch" or m.startswith("torch.")]

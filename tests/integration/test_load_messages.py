@@ -12,7 +12,9 @@ META = {"episode_length": 2, "num_objects": 2, "image_size": 16}
 def test_a_single_non_finite_value_is_located_by_its_episode(tmp_path):
     actions = np.zeros((3, 1, 6), np.float32)
     actions[1, 0, 4] = np.inf
-    with pytest.raises(DatasetError, match=r"'actions' holds non-finite values \(first at episode 1 of the shard\)$"):
+    with pytest.raises(DatasetError,
+                       match=r"'actions' holds non-finite values \(first at episode 1 of the "
+                             r"shard\)$"):
         check_array(tmp_path / "shard-00000.h5", "actions", actions, META, 3)
     actions[2, 0, 0] = np.nan  # the first one is still episode 1
     with pytest.raises(DatasetError, match=r"first at episode 1 of the shard\)$"):

@@ -21,7 +21,14 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import EntitiesInfo, entities_info_to_msg, entities_to_msg, image_to_msg, msg_to_status, stamp_ns
+from ha_msgs_py.codecs import (
+    EntitiesInfo,
+    entities_info_to_msg,
+    entities_to_msg,
+    image_to_msg,
+    msg_to_status,
+    stamp_ns,
+)
 from ha_msgs_py.entities import Entities
 
 from stack_helpers import oracle_graph
@@ -69,13 +76,15 @@ def _image(value: int, stamp: int, size: int = 64) -> Image:
 def _perception(ros, checkpoint, **params):
     from ha_perception.node import PerceptionNode
 
-    overrides = [Parameter("checkpoint", value=str(checkpoint))] + [Parameter(k, value=v) for k, v in params.items()]
+    overrides = ([Parameter("checkpoint", value=str(checkpoint))]
+                 + [Parameter(k, value=v) for k, v in params.items()])
     node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
     cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
     goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(), what="matching")
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(),
+                 what="matching")
     return node, cam, goal, current, goals
 
 
@@ -84,10 +93,12 @@ def test_a_frame_stamped_in_the_future_does_not_silence_later_frames(ros, checkp
     node, cam, _, current, _ = _perception(ros, checkpoint)
     future = (2**31 - 1) * 10**9  # 2038
     cam.publish(_image(10, future))
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == future, what="the 2038 frame")
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == future,
+                 what="the 2038 frame")
     for stamp in (200, 300):
         cam.publish(_image(20 + stamp // 100, stamp))
-        ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == stamp, what=f"frame {stamp} after the 2038 one")
+        ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == stamp,
+                     what=f"frame {stamp} after the 2038 one")
     cam.publish(_image(23, 300))  # a re-publication of the newest frame is still skipped
     cam.publish(_image(24, 400))
     ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == 400)
@@ -108,7 +119,8 @@ def test_a_goal_image_the_sim_refuses_does_not_replace_the_goal_slot_states(ros,
     cam.publish(_image(40, 50, size=16))
     ros.wait_for(lambda: log.count("camera image refused: image is 16x16, expected 64x64") == 1)
     cam.publish(_image(41, 51))
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 51, what="a good frame after bad ones")
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 51,
+                 what="a good frame after bad ones")
     assert [stamp_ns(m) for m in goals.msgs] == [10]
     assert log.count(refused) == 1
     goal.publish(_image(32, 30))
@@ -122,9 +134,11 @@ def test_any_square_size_is_resized_with_image_size_0_and_non_squares_are_refuse
     ros.wait_for(lambda: log.count("1x4096") == 1, what="the refusal of a non-square frame")
     cam.publish(_image(1, 6, size=48))
     # the first encode of a process is cold (30 s allows for a loaded 2-core machine)
-    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 6, 30.0, "the resized frame's slot states")
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 6, 30.0,
+                 "the resized frame's slot states")
     assert [stamp_ns(m) for m in current.msgs] == [6]
-    ros.wait_for(lambda: log.count("resized") == 1 and log.count("1x4096") == 1, what="the resize log line")
+    ros.wait_for(lambda: log.count("resized") == 1 and log.count("1x4096") == 1,
+                 what="the resize log line")
 
 
 def test_perception_announces_what_makes_its_slot_states(ros, checkpoint):
@@ -135,20 +149,22 @@ def test_perception_announces_what_makes_its_slot_states(ros, checkpoint):
     _perception(ros, checkpoint)
     ros.wait_for(lambda: info.msgs, what="entities info")
     got = msg_to_entities_info(info.msgs[-1])
-    assert (got.source, got.checkpoint, got.s_dim) == ("dslate", weights_fingerprint(checkpoint), 4)
+    assert (got.source, got.checkpoint, got.s_dim) == ("dslate", weights_fingerprint(checkpoint),
+                                                       4)
 
 
-# ---- the planner against a live oracle sim bridge ------------------------------------------------
+# ---- the planner against a live oracle sim bridge -----------------------------------------------
 def _stack(ros, **planner):
     from ha_planner.node import PlannerNode
     from ha_sim_bridge.node import SimBridgeNode
 
     sim = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
-        Parameter("entities", value="oracle"), Parameter("objects", value=4), Parameter("autostart", value=False),
-        Parameter("republish_period", value=0.0)]))
+        Parameter("entities", value="oracle"), Parameter("objects", value=4),
+        Parameter("autostart", value=False), Parameter("republish_period", value=0.0)]))
     params = {"graph": str(oracle_graph()), "entities": "oracle", "mode": "auto"} | planner
     planner_node = ros.add(PlannerNode(context=ros.context,
-                                       parameter_overrides=[Parameter(k, value=v) for k, v in params.items()]))
+                                       parameter_overrides=[Parameter(
+                                           k, value=v) for k, v in params.items()]))
     status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
     return sim, planner_node, status
 
@@ -175,14 +191,17 @@ def test_the_defaults_agree_and_a_foreign_source_is_refused(ros):
     _solve(ros, status, 0)
     info = ros.probe.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
     ros.wait_for(lambda: info.get_subscription_count(), what="info subscriber")
-    info.publish(entities_info_to_msg(EntitiesInfo("dslate", 64, 4, 1024, "0123abcd4567", "elsewhere")))
-    ros.wait_for(lambda: planner.session.info is not None and planner.session.info.source == "dslate",
-                 what="the foreign info")
-    bogus = Entities(np.zeros((5, 11), np.float32), np.zeros((5, 4), np.float32), np.zeros((5, 256), np.float32))
+    info.publish(entities_info_to_msg(EntitiesInfo("dslate", 64, 4, 1024, "0123abcd4567",
+                                                   "elsewhere")))
+    ros.wait_for(lambda: planner.session.info is not None
+                 and planner.session.info.source == "dslate", what="the foreign info")
+    bogus = Entities(np.zeros((5, 11), np.float32), np.zeros((5, 4), np.float32),
+                     np.zeros((5, 256), np.float32))
     cur = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: cur.get_subscription_count())
     cur.publish(entities_to_msg(bogus, 1))
-    reason = "current slot states refused: slot states come from dslate, but this planner plans on oracle entities"
+    reason = ("current slot states refused: slot states come from dslate, but this planner plans "
+              "on oracle entities")
     ros.wait_for(lambda: log.count(reason) >= 1, what="the refusal")
     _solve(ros, status, 1)  # the reset re-announces the oracle, and the episode is solved
     assert log.count(reason) == 1
@@ -191,7 +210,8 @@ def test_the_defaults_agree_and_a_foreign_source_is_refused(ros):
 @pytest.mark.parametrize("width, announce, reason", [
     ({"attn": 100}, False, "(Dz, Ds, N) = (11, 2, 100), but oracle announced (11, 2, 256)"),
     ({"z": 5}, False, "(Dz, Ds, N) = (5, 2, 256), but oracle announced (11, 2, 256)"),
-    ({"attn": 100}, True, "attn of width 100, but the graph's nodes have 256"),  # announced, still not the graph's
+    # announced, still not the graph's
+    ({"attn": 100}, True, "attn of width 100, but the graph's nodes have 256"),
 ])
 def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, announce, reason):
     log = Rosout(ros)
@@ -204,8 +224,10 @@ def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, an
     if announce:
         info = ros.probe.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         ros.wait_for(lambda: info.get_subscription_count())
-        info.publish(entities_info_to_msg(EntitiesInfo("oracle", dims["z"], dims["s"], dims["attn"])))
-        ros.wait_for(lambda: planner.session.info.num_tokens == dims["attn"], what="the announcement")
+        info.publish(entities_info_to_msg(EntitiesInfo("oracle", dims["z"], dims["s"],
+                                                       dims["attn"])))
+        ros.wait_for(lambda: planner.session.info.num_tokens == dims["attn"],
+                     what="the announcement")
     pub = ros.probe.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: pub.get_subscription_count())
     for stamp in (7, 8):
@@ -213,12 +235,14 @@ def test_slot_states_of_the_wrong_width_are_refused_with_a_reason(ros, width, an
     ros.wait_for(lambda: log.count(reason) >= 1, what="the refusal")
     again = ros.call(Trigger, topics.SELECT_ACTION_SERVICE)
     assert "XA and XB" not in again.message
-    if announce:  # the source itself announced other widths: the pair it made before is dropped too
+    # the source itself announced other widths: the pair it made before is dropped too
+    if announce:
         assert not again.success and "waiting" in again.message
         assert log.count("current slot states dropped") == 1
     else:  # a stray message: the planner still plans on the last good pair
         assert again.success
-        assert json.loads(again.message)["observation_stamp_ns"] == json.loads(ok.message)["observation_stamp_ns"]
+        assert (json.loads(again.message)["observation_stamp_ns"]
+                == json.loads(ok.message)["observation_stamp_ns"])
     assert log.count(reason) == 1
     planner.set_parameters([Parameter("mode", value="auto")])
     _solve(ros, status, 1)  # the next reset announces the oracle again
@@ -244,7 +268,8 @@ def test_every_parameter_has_a_description_and_ranges_are_enforced(ros, checkpoi
     from ha_sim_bridge.node import SimBridgeNode
 
     perception, *_ = _perception(ros, checkpoint)
-    sim = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[Parameter("autostart", value=False)]))
+    sim = ros.add(SimBridgeNode(context=ros.context,
+                                parameter_overrides=[Parameter("autostart", value=False)]))
     planner = ros.add(PlannerNode(context=ros.context, parameter_overrides=[
         Parameter("graph", value=str(oracle_graph())), Parameter("entities", value="oracle")]))
     for node in (perception, sim, planner):
@@ -261,11 +286,13 @@ def test_every_parameter_has_a_description_and_ranges_are_enforced(ros, checkpoi
 def test_a_new_camera_subscriber_gets_the_image_at_once(ros):
     from ha_sim_bridge.node import SimBridgeNode
 
-    ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[Parameter("republish_period", value=0.0)]))
+    ros.add(SimBridgeNode(context=ros.context,
+                          parameter_overrides=[Parameter("republish_period", value=0.0)]))
     status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
     ros.wait_for(lambda: status.msgs, what="the first task")
     images = ros.listen(Image, topics.CAMERA_IMAGE, qos.CAMERA)  # joins after the image went out
-    ros.wait_for(lambda: images.msgs, timeout=5, what="the image re-sent on matching (no timer runs)")
+    ros.wait_for(lambda: images.msgs, timeout=5,
+                 what="the image re-sent on matching (no timer runs)")
 
 
 def test_submit_goal_reaches_a_namespaced_stack(ros, tmp_path):
@@ -279,7 +306,8 @@ def test_submit_goal_reaches_a_namespaced_stack(ros, tmp_path):
     goal = tmp_path / "goal.png"
     iio.imwrite(goal, sim.session.goal_image)
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
-    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "submit_goal.py"), str(goal), "--timeout", "30",
+    proc = subprocess.Popen([sys.executable, str(ROOT / "scripts" / "submit_goal.py"), str(goal),
+                             "--timeout", "30",
                              "--ros-args", "-r", "__ns:=/cell1"], env=env, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     try:
@@ -300,22 +328,27 @@ def _shipped(env: str = "block-rearrange") -> bool:
     return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
 
 
-@pytest.mark.skipif(not _shipped(), reason="no shipped dSLATE checkpoint and graph for block-rearrange")
+@pytest.mark.skipif(not _shipped(),
+                    reason="no shipped dSLATE checkpoint and graph for block-rearrange")
 def test_the_dslate_stack_solves_episodes_after_a_2038_frame_and_a_refused_goal(ros):
-    """The whole learned stack on its defaults: the bad inputs are refused and episodes still end solved."""
+    """The whole learned stack on its defaults: the bad inputs are refused and episodes still end
+    solved."""
     from ha_perception.node import PerceptionNode
     from ha_planner.node import PlannerNode
     from ha_sim_bridge.node import SimBridgeNode
 
     log = Rosout(ros)
     ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
-        Parameter("objects", value=4), Parameter("autostart", value=False), Parameter("seed", value=3)]))
+        Parameter("objects", value=4), Parameter("autostart", value=False),
+        Parameter("seed", value=3)]))
     ros.add(PerceptionNode(context=ros.context))
-    ros.add(PlannerNode(context=ros.context, parameter_overrides=[Parameter("mode", value="auto")]))
+    ros.add(PlannerNode(context=ros.context,
+                        parameter_overrides=[Parameter("mode", value="auto")]))
     status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
     cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
     goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
-    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(), what="perception")
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(),
+                 what="perception")
     cam.publish(_image(10, (2**31 - 1) * 10**9))
     goal.publish(_image(11, 5, size=32))
     ros.wait_for(lambda: log.count("goal image refused") == 1, what="the refused goal")

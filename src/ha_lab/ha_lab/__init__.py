@@ -1,4 +1,5 @@
-"""The lab around HA: everything that runs experiments on the four packages, none of which needs it.
+"""The lab around HA: everything that runs experiments on the four packages, none of which needs
+it.
 
 * ``eval/``: the evaluation harness, the method table, entity sources, result rows, plots;
 * ``baselines/``: the paper's baselines (Appendix C);

@@ -12,5 +12,6 @@ BASELINE_ROOT = Path(__file__).resolve().parent / "data" / "baselines"
 
 
 def default_baseline_dir(env: str, name: str) -> Path:
-    """A baseline's shipped checkpoint or graph: ``data/baselines/<env>/<name>/`` (``bc``, ``mgs-oracle``...)."""
+    """A baseline's shipped checkpoint or graph: ``data/baselines/<env>/<name>/`` (``bc``,
+    ``mgs-oracle``...)."""
     return BASELINE_ROOT / env / name

@@ -1,1 +1,2 @@
-"""Topic names, QoS profiles and numpy<->message codecs for HA (the one place for the interface)."""
+"""Topic names, QoS profiles and numpy<->message codecs for HA (the one place for the
+interface)."""

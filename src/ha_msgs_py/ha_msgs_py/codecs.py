@@ -109,7 +109,8 @@ def msg_to_image(msg: Image, expected_size: tuple[int, int] | None = None) -> np
 def entities_to_msg(entities: Entities, stamp: int, frame_id: str = CAMERA_FRAME) -> PointCloud2:
     """Unbatched Entities (z [K, Dz], s [K, Ds], attn [K, N]) -> PointCloud2, one point a slot."""
     if entities.batch_shape:
-        raise CodecError(f"only an unbatched set of slots fits one message, got batch {entities.batch_shape}")
+        raise CodecError(f"only an unbatched set of slots fits one message, got batch "
+                         f"{entities.batch_shape}")
     parts = [entities.z, entities.s, entities.attn]
     msg = PointCloud2()
     _header(msg, stamp, frame_id)
@@ -117,7 +118,8 @@ def entities_to_msg(entities: Entities, stamp: int, frame_id: str = CAMERA_FRAME
     for name, part in zip(_ENTITY_FIELDS, parts):
         if part.shape[-1] < 1:
             raise CodecError(f"entity field {name} has width 0")
-        msg.fields.append(PointField(name=name, offset=offset, datatype=PointField.FLOAT32, count=part.shape[-1]))
+        msg.fields.append(PointField(name=name, offset=offset, datatype=PointField.FLOAT32,
+                                     count=part.shape[-1]))
         offset += 4 * part.shape[-1]
     table = np.ascontiguousarray(np.concatenate(parts, axis=-1), dtype="<f4")
     msg.height, msg.width = 1, int(table.shape[0])
@@ -180,7 +182,8 @@ def msg_to_action(msg: PoseArray, frame_id: str = TABLE_FRAME) -> np.ndarray:
         raise CodecError(f"action needs exactly 2 poses [pick, place], got {len(msg.poses)}")
     pick, place = (np.array([p.position.x, p.position.y, p.position.z]) for p in msg.poses)
     if not (np.all(np.isfinite(pick)) and np.all(np.isfinite(place))):
-        raise CodecError(f"action has non-finite values: pick {pick.tolist()}, place {place.tolist()}")
+        raise CodecError(f"action has non-finite values: pick {pick.tolist()}, place "
+                         f"{place.tolist()}")
     return np.concatenate([pick, place - pick]).astype(np.float32)
 
 
@@ -190,7 +193,8 @@ def action_to_json(action: np.ndarray, observation_stamp: int, goal_stamp: int, 
     if a.shape != (6,) or not np.all(np.isfinite(a)):
         raise CodecError(f"action must be 6 finite numbers (w, Δw), got {a.tolist()}")
     body = {"pick": a[:3].tolist(), "place": (a[:3] + a[3:]).tolist(), "action": a.tolist(),
-            "observation_stamp_ns": int(observation_stamp), "goal_stamp_ns": int(goal_stamp), **extra}
+            "observation_stamp_ns": int(observation_stamp), "goal_stamp_ns": int(goal_stamp),
+            **extra}
     return json.dumps(body)
 
 
@@ -241,7 +245,8 @@ def status_to_msg(status: EpisodeStatus, stamp: int) -> DiagnosticArray:
     msg = DiagnosticArray()
     _header(msg, stamp, "")
     item = DiagnosticStatus(name=_STATUS_NAME, hardware_id=status.env)
-    warn = status.action_status.startswith("rejected") or (status.truncated and not status.terminated)
+    warn = status.action_status.startswith("rejected") or (status.truncated
+                                                           and not status.terminated)
     item.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
     state = "solved" if status.terminated else "truncated" if status.truncated else "running"
     item.message = f"episode {status.episode} {state}, step {status.step}/{status.horizon}"

@@ -1,6 +1,6 @@
-"""Which source makes the slot states on the entity topics (``EntitiesInfo``), and its std_msgs/String
-codec (JSON). Re-exported by :mod:`.codecs`, the one place for the interface. std_msgs loads with
-the codec only: the eval harness checks an ``EntitiesInfo`` without ROS."""
+"""Which source makes the slot states on the entity topics (``EntitiesInfo``), and its
+std_msgs/String codec (JSON). Re-exported by :mod:`.codecs`, the one place for the interface.
+std_msgs loads with the codec only: the eval harness checks an ``EntitiesInfo`` without ROS."""
 from __future__ import annotations
 
 import json
@@ -33,7 +33,8 @@ class EntitiesInfo:
         if self.source not in ("oracle", "dslate"):
             raise CodecError(f"entities source must be oracle or dslate, got {self.source!r}")
         if min(self.z_dim, self.s_dim, self.num_tokens) < 1:
-            raise CodecError(f"entity widths must be >= 1, got {self.z_dim}, {self.s_dim}, {self.num_tokens}")
+            raise CodecError(f"entity widths must be >= 1, got {self.z_dim}, {self.s_dim}, "
+                             f"{self.num_tokens}")
 
     def mismatch(self, entities: Entities) -> str | None:
         """Why ``entities`` cannot come from this source (None when their widths agree)."""
@@ -56,6 +57,7 @@ def msg_to_entities_info(msg) -> EntitiesInfo:
         body = json.loads(msg.data)
         if not isinstance(body, dict):
             raise TypeError("not a JSON object")
-        return EntitiesInfo(**{f.name: body[f.name] for f in fields(EntitiesInfo) if f.name in body})
+        return EntitiesInfo(**{f.name: body[f.name] for f in fields(EntitiesInfo)
+                               if f.name in body})
     except (ValueError, TypeError) as exc:  # CodecError is a ValueError
         raise CodecError(f"entities info is not an EntitiesInfo JSON: {exc}") from None

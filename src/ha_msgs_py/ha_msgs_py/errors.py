@@ -24,4 +24,5 @@ class OperationError(HAError, RuntimeError):
 
 
 class CodecError(HAError, ValueError):
-    """A message cannot be decoded into (or encoded from) HA's numpy types (:mod:`ha_msgs_py.codecs`)."""
+    """A message cannot be decoded into (or encoded from) HA's numpy types
+    (:mod:`ha_msgs_py.codecs`)."""

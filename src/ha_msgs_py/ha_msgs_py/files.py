@@ -39,8 +39,8 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text))
 
 
-def read_versioned_json(path: str | os.PathLike, formats: Container[str], error: type[Exception], *,
-                        missing: str, wrong_format: str) -> dict:
+def read_versioned_json(path: str | os.PathLike, formats: Container[str], error: type[Exception],
+                        *, missing: str, wrong_format: str) -> dict:
     """The JSON object in ``path`` whose ``"format"`` is one of ``formats``.
 
     Raises ``error(missing)`` if the file does not exist, ``error("<path> is corrupt: ...")`` if it

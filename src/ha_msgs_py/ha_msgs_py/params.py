@@ -37,7 +37,8 @@ def _descriptor(name: str, p: Param):
         if isinstance(p.default, int):
             d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
         else:
-            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi), step=0.0)]
+            d.floating_point_range = [FloatingPointRange(from_value=float(lo), to_value=float(hi),
+                                                         step=0.0)]
     return d
 
 

@@ -54,6 +54,7 @@ def command_line(argv: list[str] | None = None) -> str:
 
 
 def provenance(argv: list[str] | None = None) -> dict:
-    """``{"git_commit", "git_dirty", "command"}`` of this process (``argv`` defaults to sys.argv)."""
+    """``{"git_commit", "git_dirty", "command"}`` of this process (``argv`` defaults to
+    sys.argv)."""
     sha, dirty = git_state()
     return {"git_commit": sha, "git_dirty": dirty, "command": command_line(argv)}

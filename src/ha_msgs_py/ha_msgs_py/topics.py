@@ -95,7 +95,8 @@ INTERFACE: tuple[Interface, ...] = (
         "Goal constraints h_g = (z, s, attn) of the goal image, stamped like it; latched.",
     ),
     Interface(
-        ENTITIES_INFO, "std_msgs/msg/String", "LATCHED", ("perception", "sim_bridge"), ("planner",),
+        ENTITIES_INFO, "std_msgs/msg/String", "LATCHED", ("perception", "sim_bridge"),
+        ("planner",),
         "Which source makes the slot states (oracle | dslate), its checkpoint and the widths "
         "(Dz, Ds, N), as JSON (codecs.EntitiesInfo); latched. The planner refuses slot states "
         "that do not match its graph.",

@@ -1,9 +1,11 @@
-"""Inference API: images (or videos + actions) -> ``Entities(z, s, attn)`` (paper §2.1, Alg. 2 l.1).
+"""Inference API: images (or videos + actions) -> ``Entities(z, s, attn)`` (paper §2.1, Alg. 2
+l.1).
 
 Shapes (numpy in, numpy out):
     images  [B, H, W, 3] uint8                  independent images (e.g. current and goal)
     videos  [B, T, H, W, 3] uint8 with actions [B, T-1, 6]: the dynamics-conditioned filter (Eq. 1)
-    result  Entities with z [B, (T,) K, Dz], s [B, (T,) K, Ds], attn [B, (T,) K, N] (N = G * G tokens)
+    result  Entities with z [B, (T,) K, Dz], s [B, (T,) K, Ds], attn [B, (T,) K, N]
+            (N = G * G tokens)
 
 Inputs of any size are resized to the model's image size. Initial slots are drawn from a
 generator seeded with ``seed``, so the same call gives the same entities.
@@ -23,7 +25,8 @@ from .checkpoint import CheckpointError, load_model, weights_fingerprint
 from .device import resolve_device
 from .slot_filter import SlotFilter
 
-__all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint", "CHECKPOINT_ROOT"]
+__all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint",
+           "CHECKPOINT_ROOT"]
 
 CHECKPOINT_ROOT = Path(__file__).resolve().parent / "data" / "checkpoints"
 
@@ -33,7 +36,8 @@ class PerceptionInputError(HAError, ValueError):
 
 
 def default_checkpoint(env_name: str) -> Path:
-    """The checkpoint directory shipped for ``env_name``: ``ha_perception/data/checkpoints/<env>/``."""
+    """The checkpoint directory shipped for ``env_name``:
+    ``ha_perception/data/checkpoints/<env>/``."""
     return CHECKPOINT_ROOT / str(env_name)
 
 
@@ -45,11 +49,13 @@ class Perception:
         self.device = resolve_device(device)
         self.model = model.eval().to(self.device)
         self.meta = dict(meta or {})
-        self.fingerprint = fingerprint  #: short SHA-256 of the weights file ("" if not from a file)
+        #: short SHA-256 of the weights file ("" if not from a file)
+        self.fingerprint = fingerprint
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto") -> "Perception":
-        """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda | cuda:N).
+        """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
+        cuda:N).
 
         Raises CheckpointError (a ValueError) for a bad checkpoint, UsageError for a device this
         machine does not have.
@@ -76,11 +82,14 @@ class Perception:
     def z_dim(self) -> int:
         return self.model.cfg.slots.z_dim
 
-    def encode(self, images: np.ndarray, actions: np.ndarray | None = None, num_slots: int | None = None,
+    def encode(self, images: np.ndarray, actions: np.ndarray | None = None,
+               num_slots: int | None = None,
                iterations: int | None = None, seed: int = 0) -> Entities:
-        """Entities of images [B, H, W, 3] or of videos [B, T, H, W, 3] filtered with actions [B, T-1, 6].
+        """Entities of images [B, H, W, 3] or of videos [B, T, H, W, 3] filtered with actions [B,
+        T-1, 6].
 
-        ``iterations`` defaults to the buffer setting (7, App. B.2); ``num_slots`` to the training K.
+        ``iterations`` defaults to the buffer setting (7, App. B.2); ``num_slots`` to the training
+        K.
         """
         x, a, video = self._check(images, actions)
         k = self.num_slots if num_slots is None else int(num_slots)
@@ -101,7 +110,8 @@ class Perception:
         if arr.dtype != np.uint8:
             raise PerceptionInputError(f"images must be uint8, got {arr.dtype}")
         if arr.ndim not in (4, 5) or arr.shape[-1] != 3:
-            raise PerceptionInputError(f"images must be [B, H, W, 3] or [B, T, H, W, 3], got {arr.shape}")
+            raise PerceptionInputError(f"images must be [B, H, W, 3] or [B, T, H, W, 3], got "
+                                       f"{arr.shape}")
         video = arr.ndim == 5
         if not video:
             if actions is not None:

@@ -2,7 +2,8 @@
 
 A run directory (``ha train --out RUN_DIR``) holds::
 
-    config.json      {"format", "config_name", "env", "model": ModelConfig, "train": TrainConfig, ...}
+    config.json      {"format", "config_name", "env", "model": ModelConfig,
+                      "train": TrainConfig, ...}
     checkpoint.pt    {"model": state dict, "optimizer": state dict, "step": int, "elapsed": float}
     model.pt         the model state dict alone (the file shipped with the package)
     metrics.csv      held-out metrics as training goes
@@ -29,7 +30,8 @@ from .config import ConfigError, ModelConfig, model_config_from_dict
 __all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
            "load_payload", "load_model", "resolve_weights", "weights_fingerprint"]
 
-FORMAT = "ha-dslate/3"  #: every config field present; older formats lack the fields of config.ADDED_FIELDS
+#: every config field present; older formats lack the fields of config.ADDED_FIELDS
+FORMAT = "ha-dslate/3"
 FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, FORMAT: 3}
 CONFIG = "config.json"
 TRAINING_STATE = "checkpoint.pt"
@@ -48,7 +50,8 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> None:
 def read_config(directory: str | os.PathLike) -> dict[str, Any]:
     """The run's ``config.json`` as a dict; raises CheckpointError."""
     path = Path(directory) / CONFIG
-    data = read_versioned_json(path, FORMATS, CheckpointError, wrong_format=f"{path} is not a {FORMAT} config",
+    data = read_versioned_json(path, FORMATS, CheckpointError,
+                               wrong_format=f"{path} is not a {FORMAT} config",
                                missing=f"no {CONFIG} next to the checkpoint in {Path(directory)}")
     if "model" not in data:
         raise CheckpointError(f"{path} has no 'model' section")
@@ -62,8 +65,10 @@ def load_payload(path: str | os.PathLike) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} does not exist")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, ValueError) as exc:
-        raise CheckpointError(f"checkpoint {path} is corrupt or not a tensor file: {exc}") from None
+    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError,
+            ValueError) as exc:
+        raise CheckpointError(
+            f"checkpoint {path} is corrupt or not a tensor file: {exc}") from None
     if not isinstance(payload, dict):
         raise CheckpointError(f"checkpoint {path} does not hold a state dict")
     return payload

@@ -32,8 +32,8 @@ from .relative_decoder import RelativeDecoderConfig
 from .slot_attention import SlotAttentionConfig
 from .spatial import STATE_DIM, SpatialConfig
 
-__all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict", "model_config_from_dict",
-           "override_model"]
+__all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict",
+           "model_config_from_dict", "override_model"]
 
 CONFIG_NAMES = ("paper", "cpu")
 PATCH = 4  #: "Image Tokens = Image Size / 4" (Table 5): the dVAE's patch side
@@ -53,22 +53,26 @@ class ModelConfig:
     token_dim: int = 192  #: width of the slot-attention inputs (and of SLATE's decoder)
     dropout: float = 0.1  #: after the token embedding (Table 5)
     conv_hidden: int = 64  #: "conv" encoder: channels
-    conv_layers: int = 1  #: "conv" encoder: 5x5 conv layers on the token grid after the downsampling
+    #: "conv" encoder: 5x5 conv layers on the token grid after the downsampling
+    conv_layers: int = 1
     conv_kernel: int = 5  #: "conv" encoder: kernel side of its convolutions
     dvae: DVAEConfig = field(default_factory=DVAEConfig)
     slots: SlotAttentionConfig = field(default_factory=SlotAttentionConfig)
     decoder: TransformerDecoderConfig | RelativeDecoderConfig = field(
         default_factory=TransformerDecoderConfig)
-    spatial: SpatialConfig = field(default_factory=SpatialConfig)  #: spatial slots seeded at foreground blobs
+    #: spatial slots seeded at foreground blobs
+    spatial: SpatialConfig = field(default_factory=SpatialConfig)
     dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
     infer_iterations: int = 7  #: slot-attention iterations when building the buffer (App. B.2)
 
     def __post_init__(self) -> None:
         if self.patch < 1 or self.image_size % self.patch or self.patch & (self.patch - 1):
-            raise ConfigError(f"patch must be a power of two dividing image_size, got {self.patch} "
+            raise ConfigError(f"patch must be a power of two dividing image_size, got "
+                              f"{self.patch} "
                               f"for {self.image_size}")
         if self.encoder == "dvae" and self.patch != PATCH:
-            raise ConfigError(f"the dVAE tokenises {PATCH}x{PATCH} patches; got patch={self.patch}")
+            raise ConfigError(f"the dVAE tokenises {PATCH}x{PATCH} patches; got "
+                              f"patch={self.patch}")
         if self.encoder not in ("dvae", "conv"):
             raise ConfigError(f"encoder must be 'dvae' or 'conv', got {self.encoder!r}")
         if self.decoder.kind == "transformer" and self.encoder != "dvae":
@@ -76,12 +80,15 @@ class ModelConfig:
         if self.spatial.enabled != (self.decoder.kind == "relative"):
             raise ConfigError("spatial slots and the relative decoder go together")
         if self.spatial.enabled and (self.encoder != "conv" or self.slots.s_dim != STATE_DIM):
-            raise ConfigError(f"spatial slots need the conv encoder and a state of width {STATE_DIM} "
-                              f"(slot_dim = z_dim + {STATE_DIM}), got {self.encoder} and {self.slots.s_dim}")
+            raise ConfigError(f"spatial slots need the conv encoder and a state of width "
+                              f"{STATE_DIM} "
+                              f"(slot_dim = z_dim + {STATE_DIM}), got {self.encoder} and "
+                              f"{self.slots.s_dim}")
         if self.conv_kernel % 2 == 0:
             raise ConfigError(f"conv_kernel must be odd, got {self.conv_kernel}")
         if self.spatial.enabled and self.spatial.sigma_min / self.grid > self.spatial.sigma_max:
-            raise ConfigError(f"spatial.sigma_min ({self.spatial.sigma_min} tokens of a {self.grid}-token grid) "
+            raise ConfigError(f"spatial.sigma_min ({self.spatial.sigma_min} tokens of a "
+                              f"{self.grid}-token grid) "
                               f"exceeds spatial.sigma_max ({self.spatial.sigma_max} of the image)")
 
     @property
@@ -129,8 +136,8 @@ def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
         conv_hidden=32,
         conv_layers=2,
         conv_kernel=3,
-        slots=SlotAttentionConfig(num_slots=5, iterations=3, slot_dim=z_dim + STATE_DIM, z_dim=z_dim,
-                                  mlp_hidden=128, implicit=True),
+        slots=SlotAttentionConfig(num_slots=5, iterations=3, slot_dim=z_dim + STATE_DIM,
+                                  z_dim=z_dim, mlp_hidden=128, implicit=True),
         decoder=RelativeDecoderConfig(hidden=32, layers=2),
         dynamics=DynamicsConfig(layers=2, heads=4, hidden=64),
         spatial=SpatialConfig(enabled=True, rel_hidden=0, appearance_weight=0.1),
@@ -155,7 +162,8 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 
 
 #: fields added after the first checkpoint format, with the value every format-1 file implies
-ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5, "spatial": dataclasses.asdict(SpatialConfig())}},
+ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5,
+                                    "spatial": dataclasses.asdict(SpatialConfig())}},
                 2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}}}
 
 _SCALARS = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
@@ -218,8 +226,8 @@ def model_config_from_dict(data: dict[str, Any], version: int = 3) -> ModelConfi
         if version <= old:
             for name, value in added.get("ModelConfig", {}).items():
                 data.setdefault(name, value)
-    sections = {"dvae": DVAEConfig, "slots": SlotAttentionConfig, "decoder": None, "dynamics": DynamicsConfig,
-                "spatial": SpatialConfig}
+    sections = {"dvae": DVAEConfig, "slots": SlotAttentionConfig, "decoder": None,
+                "dynamics": DynamicsConfig, "spatial": SpatialConfig}
     missing = [k for k in sections if k not in data]
     if missing:
         raise ConfigError(f"ModelConfig: missing section(s) {missing}")
@@ -238,7 +246,8 @@ def model_config_from_dict(data: dict[str, Any], version: int = 3) -> ModelConfi
 
 
 def override_model(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
-    """``cfg`` with ``KEY=VALUE`` assignments applied, KEY a dotted field path (``spatial.rel_hidden``).
+    """``cfg`` with ``KEY=VALUE`` assignments applied, KEY a dotted field path
+    (``spatial.rel_hidden``).
 
     VALUE is parsed as JSON (``0``, ``0.5``, ``true``, ``"pixels"``), a bare word as a string;
     the result is checked like a loaded config. Raises ConfigError naming the key.
@@ -262,6 +271,7 @@ def override_model(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
         old = node[parts[-1]]
         if isinstance(old, bool) != isinstance(value, bool) or (
                 isinstance(old, (int, float)) and not isinstance(value, (int, float))):
-            raise ConfigError(f"model override {key!r}: expected {type(old).__name__}, got {value!r}")
+            raise ConfigError(f"model override {key!r}: expected {type(old).__name__}, got "
+                              f"{value!r}")
         node[parts[-1]] = float(value) if isinstance(old, float) else value
     return model_config_from_dict(data)

@@ -62,11 +62,12 @@ class _Block(nn.Module):
 
     def __init__(self, width: int, heads: int, dropout: float) -> None:
         super().__init__()
-        self.norm1, self.norm2, self.norm3 = nn.LayerNorm(width), nn.LayerNorm(width), nn.LayerNorm(width)
+        self.norm1, self.norm2, self.norm3 = (nn.LayerNorm(width), nn.LayerNorm(width),
+                                              nn.LayerNorm(width))
         self.self_attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
         self.cross_attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
-        self.ffn = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width),
-                                 nn.Dropout(dropout))
+        self.ffn = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(),
+                                 nn.Linear(4 * width, width), nn.Dropout(dropout))
 
     def forward(self, x: torch.Tensor, memory: torch.Tensor, causal: torch.Tensor) -> torch.Tensor:
         h = self.norm1(x)
@@ -85,7 +86,8 @@ class TransformerDecoder(nn.Module):
         self.embedding = embedding  # shared with the slot-attention input (SLATE)
         width = embedding.table.embedding_dim
         self.slot_proj = nn.Linear(slot_dim, width, bias=False)
-        self.blocks = nn.ModuleList(_Block(width, cfg.heads, cfg.dropout) for _ in range(cfg.layers))
+        self.blocks = nn.ModuleList(_Block(width, cfg.heads, cfg.dropout)
+                                    for _ in range(cfg.layers))
         self.norm = nn.LayerNorm(width)
         self.head = nn.Linear(width, vocab_size, bias=False)
 
@@ -99,8 +101,10 @@ class TransformerDecoder(nn.Module):
             x = block(x, memory, causal)
         return self.head(self.norm(x))
 
-    def loss(self, ids: torch.Tensor, slots: torch.Tensor, attn: torch.Tensor | None = None) -> torch.Tensor:
-        """Token cross-entropy summed over tokens, averaged over images: [] (``attn`` is unused)."""
+    def loss(self, ids: torch.Tensor, slots: torch.Tensor,
+             attn: torch.Tensor | None = None) -> torch.Tensor:
+        """Token cross-entropy summed over tokens, averaged over images: [] (``attn`` is
+        unused)."""
         logits = self.logits(ids, slots)
         ce = F.cross_entropy(logits.flatten(0, 1), ids.flatten(), reduction="sum")
         return ce / ids.shape[0]

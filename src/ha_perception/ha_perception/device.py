@@ -1,4 +1,5 @@
-"""Where dSLATE runs: ``--device auto | cpu | cuda | cuda:N`` and the DDP backend that goes with it.
+"""Where dSLATE runs: ``--device auto | cpu | cuda | cuda:N`` and the DDP backend that goes with
+it.
 
 ``auto`` takes CUDA when torch sees a GPU (``cuda:LOCAL_RANK`` under torchrun), else the CPU.
 Asking for a device this machine does not have is an error that says so in one line. Checkpoints
@@ -32,12 +33,15 @@ def resolve_device(spec: str = "auto", local_rank: int | None = None) -> torch.d
         return torch.device("cpu")
     if spec == "cuda" or spec.startswith("cuda:"):
         if not torch.cuda.is_available():
-            build = "a CPU-only build" if torch.version.cuda is None else f"CUDA {torch.version.cuda}"
-            raise UsageError(f"--device {spec}: CUDA is not available here (torch {torch.__version__}, {build})")
+            build = ("a CPU-only build" if torch.version.cuda is None
+                     else f"CUDA {torch.version.cuda}")
+            raise UsageError(f"--device {spec}: CUDA is not available here (torch "
+                             f"{torch.__version__}, {build})")
         index = rank if spec == "cuda" else _index(spec)
         count = torch.cuda.device_count()
         if not 0 <= index < count:
-            raise UsageError(f"--device {spec}: this host has {count} GPU(s), cuda:0..cuda:{count - 1}")
+            raise UsageError(f"--device {spec}: this host has {count} GPU(s), "
+                             f"cuda:0..cuda:{count - 1}")
         return torch.device("cuda", index)
     raise UsageError(f"--device {spec!r}: choose auto, cpu, cuda or cuda:N")
 
@@ -46,7 +50,8 @@ def _index(spec: str) -> int:
     try:
         return int(spec.split(":", 1)[1])
     except ValueError:
-        raise UsageError(f"--device {spec!r}: the GPU index must be a number (cuda:0, cuda:1, ...)") from None
+        raise UsageError(f"--device {spec!r}: the GPU index must be a number (cuda:0, cuda:1, "
+                         f"...)") from None
 
 
 def ddp_backend(device: torch.device) -> str:

@@ -50,14 +50,15 @@ def cosine_anneal(step: int, start: float, end: float, steps: int) -> float:
 def _block(c_in: int, c_out: int, kernel: int, stride: int = 1) -> nn.Sequential:
     """Conv (no bias) -> GroupNorm(1 group) -> ReLU, SLATE's conv block."""
     return nn.Sequential(
-        nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=(kernel - 1) // 2 if stride == 1 else 0,
-                  bias=False),
+        nn.Conv2d(c_in, c_out, kernel, stride=stride,
+                  padding=(kernel - 1) // 2 if stride == 1 else 0, bias=False),
         nn.GroupNorm(1, c_out),
         nn.ReLU(),
     )
 
 
-def gumbel_tokens(log_probs: torch.Tensor, tau: float, sample: bool) -> tuple[torch.Tensor, torch.Tensor]:
+def gumbel_tokens(log_probs: torch.Tensor, tau: float,
+                  sample: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """Soft sample and hard token ids from ``log_probs`` [B, V, G, G].
 
     Returns (soft [B, V, G, G], ids [B, G, G] long). With ``sample`` the hard ids are the argmax of
@@ -106,8 +107,10 @@ class DVAE(nn.Module):
         """(soft) one-hot grid [B, V, G, G] -> images [B, C, H, W]."""
         return self.decoder(one_hot)
 
-    def forward(self, images: torch.Tensor, tau: float, sample: bool = True) -> dict[str, torch.Tensor]:
-        """Tokenise and reconstruct: {"ids" [B, N] long, "recon" [B, C, H, W], "mse" [] per image}."""
+    def forward(self, images: torch.Tensor, tau: float,
+                sample: bool = True) -> dict[str, torch.Tensor]:
+        """Tokenise and reconstruct: {"ids" [B, N] long, "recon" [B, C, H, W], "mse" [] per
+        image}."""
         soft, ids = gumbel_tokens(self.log_probs(images), tau, sample)
         recon = self.decode(soft)
         mse = ((recon - images) ** 2).sum(dim=(1, 2, 3)).mean()

@@ -39,18 +39,22 @@ class _CrossBlock(nn.Module):
 
     def __init__(self, width: int, heads: int, dropout: float) -> None:
         super().__init__()
-        self.norm_q, self.norm_kv, self.norm_ffn = nn.LayerNorm(width), nn.LayerNorm(width), nn.LayerNorm(width)
+        self.norm_q, self.norm_kv, self.norm_ffn = (nn.LayerNorm(width), nn.LayerNorm(width),
+                                                    nn.LayerNorm(width))
         self.attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
-        self.ffn = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width))
+        self.ffn = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(),
+                                 nn.Linear(4 * width, width))
 
     def forward(self, x: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         kv = self.norm_kv(memory)
         x = x + self.attn(self.norm_q(x), kv, kv, need_weights=False)[0]
         return x + self.ffn(self.norm_ffn(x))
 
-    def forward_shared(self, x: torch.Tensor, states: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+    def forward_shared(self, x: torch.Tensor, states: torch.Tensor,
+                       actions: torch.Tensor) -> torch.Tensor:
         """``forward`` for P candidates whose memory differs only in the action token: queries x
-        [K, E] (shared) or [P, K, E], memory = [states [K, E] (shared), actions [P, E]] -> [P, K, E].
+        [K, E] (shared) or [P, K, E], memory = [states [K, E] (shared), actions [P, E]] -> [P, K,
+        E].
 
         The keys and values of the K state tokens (and, for shared x, the queries) are projected
         once, and attention to them is one matrix product per head over all P·K queries, instead of
@@ -62,9 +66,12 @@ class _CrossBlock(nn.Module):
         w_q, w_k, w_v = attn.in_proj_weight.chunk(3)
         b_q, b_k, b_v = attn.in_proj_bias.chunk(3)
         kv_s, kv_a = self.norm_kv(states), self.norm_kv(actions)
-        k_s, v_s = F.linear(kv_s, w_k, b_k).view(-1, heads, dh), F.linear(kv_s, w_v, b_v).view(-1, heads, dh)
-        k_a, v_a = F.linear(kv_a, w_k, b_k).view(-1, heads, dh), F.linear(kv_a, w_v, b_v).view(-1, heads, dh)
-        q = F.linear(self.norm_q(x), w_q, b_q).unflatten(-1, (heads, dh)) * dh ** -0.5  # [(P,) K, H, dh]
+        k_s, v_s = F.linear(kv_s, w_k, b_k).view(-1, heads,
+                                                 dh), F.linear(kv_s, w_v, b_v).view(-1, heads, dh)
+        k_a, v_a = F.linear(kv_a, w_k, b_k).view(-1, heads,
+                                                 dh), F.linear(kv_a, w_v, b_v).view(-1, heads, dh)
+        # [(P,) K, H, dh]
+        q = F.linear(self.norm_q(x), w_q, b_q).unflatten(-1, (heads, dh)) * dh ** -0.5
         p, k = actions.shape[0], states.shape[0]
         if x.dim() == 2:  # every candidate has the same queries
             logit_s = torch.einsum("qhd,khd->hqk", q, k_s).expand(p, heads, k, k)
@@ -76,7 +83,8 @@ class _CrossBlock(nn.Module):
         # softmax written out: torch's kernel is ~7x slower on a last dimension this short (K + 1)
         weights = (logits - logits.amax(dim=-1, keepdim=True)).exp()
         weights = weights / weights.sum(dim=-1, keepdim=True)
-        out = torch.einsum("phqk,khd->pqhd", weights[..., :k], v_s) + weights[..., k].transpose(1, 2)[..., None] \
+        out = torch.einsum("phqk,khd->pqhd", weights[..., :k],
+                           v_s) + weights[..., k].transpose(1, 2)[..., None] \
             * v_a[:, None]
         x = x + attn.out_proj(out.flatten(-2))
         return x + self.ffn(self.norm_ffn(x))
@@ -96,7 +104,8 @@ class Dynamics(nn.Module):
         self.action_mlp = nn.Sequential(nn.Linear(cfg.action_dim, e), nn.ReLU(), nn.Linear(e, e))
         self.state_in = nn.Linear(s_dim, e)
         self.memory_in = nn.Linear(s_dim, e)
-        self.blocks = nn.ModuleList(_CrossBlock(e, cfg.heads, cfg.dropout) for _ in range(cfg.layers))
+        self.blocks = nn.ModuleList(_CrossBlock(e, cfg.heads, cfg.dropout)
+                                    for _ in range(cfg.layers))
         self.norm = nn.LayerNorm(e)
         self.out = nn.Linear(e, s_dim)
         nn.init.zeros_(self.out.weight)
@@ -115,7 +124,8 @@ class Dynamics(nn.Module):
         computed once (``_CrossBlock.forward_shared``); the result is the same.
         """
         a = (action - self.action_mean) / self.action_std
-        if (s.dim() == 3 and s.shape[0] > 1 and s.stride(0) == 0 and a.shape[0] == s.shape[0] and len(self.blocks)
+        if (s.dim() == 3 and s.shape[0] > 1 and s.stride(0) == 0 and a.shape[0] == s.shape[0]
+            and len(self.blocks)
                 and not self.training):
             return self._predict_shared(s[0], a)
         action_token = self.action_mlp(a).unsqueeze(1)  # [B, 1, E]

@@ -27,7 +27,8 @@ def run_filter(model: SlotFilter, images: np.ndarray, actions: np.ndarray | None
     slots, attn = [], []
     for lo in range(0, len(images), batch):
         x = torch.from_numpy(np.ascontiguousarray(images[lo:lo + batch]))
-        a = None if actions is None else torch.from_numpy(np.asarray(actions[lo:lo + batch], np.float32))
+        a = (None if actions is None
+             else torch.from_numpy(np.asarray(actions[lo:lo + batch], np.float32)))
         out = model.encode(x, a, num_slots, iterations, gen)
         slots.append(out["slots"].cpu().numpy())
         attn.append(out["attn"].cpu().numpy())
@@ -62,13 +63,16 @@ def evaluate(model: SlotFilter, videos: VideoSet, num_slots: int | None = None,
         it = model.cfg.infer_iterations if iterations is None else int(iterations)
         a = videos.arrays
         out = run_filter(model, a["images"], a["actions"], k, it, seed)
-        cover = _token_coverage(a["segmentation"], videos.num_objects, model.cfg.grid)  # [E, T, O + 1, N]
+        # [E, T, O + 1, N]
+        cover = _token_coverage(a["segmentation"], videos.num_objects, model.cfg.grid)
         metrics = _segmentation(out["attn"], a["segmentation"], cover)
-        metrics.update(_isolate(out, cover[:, :, :-1], a["moved"].astype(np.int64), model.cfg.slots.z_dim))
+        metrics.update(_isolate(out, cover[:, :, :-1], a["moved"].astype(np.int64),
+                                model.cfg.slots.z_dim))
         # align: the first and last frames encoded independently, as current and goal images,
         # scored on the objects that moved in between
         t, size = a["images"].shape[1], a["images"].shape[2]
-        pair = run_filter(model, a["images"][:, [0, t - 1]].reshape(-1, 1, size, size, 3), None, k, it, seed + 1)
+        pair = run_filter(model, a["images"][:, [0, t - 1]].reshape(-1, 1, size, size, 3), None, k,
+                          it, seed + 1)
         moved = np.zeros((len(a["moved"]), videos.num_objects), dtype=bool)
         for e, m in zip(*np.nonzero(a["moved"] >= 0)):
             moved[e, a["moved"][e, m]] = True
@@ -90,22 +94,26 @@ def _segmentation(attn: np.ndarray, seg: np.ndarray, cover: np.ndarray) -> dict[
     return {"fg_ari": float(np.nanmean(px)), "fg_ari_tok": float(np.nanmean(tok))}
 
 
-def _isolate(out: dict[str, np.ndarray], objects: np.ndarray, moved: np.ndarray, z_dim: int) -> dict[str, float]:
+def _isolate(out: dict[str, np.ndarray], objects: np.ndarray, moved: np.ndarray,
+             z_dim: int) -> dict[str, float]:
     """Isolate accuracy with attn and with s as the state (Table 6 cosine distance).
 
     objects [E, T, O, N] token coverage; moved [E, T-1] (-1: nothing moved).
     """
     attn, s = out["attn"], out["slots"][..., z_dim:]  # [E, T, K, N], [E, T, K, Ds]
     e, t, k, n = attn.shape
-    slot_of = cover_slots(attn.reshape(e * t, k, n), objects.reshape(e * t, -1, n)).reshape(e, t, -1)
+    slot_of = cover_slots(attn.reshape(e * t, k,
+                                       n), objects.reshape(e * t, -1, n)).reshape(e, t, -1)
     ei, ti = np.nonzero(moved >= 0)
     target = slot_of[ei, ti, moved[ei, ti]]
     return {"isolate": isolate_accuracy(attn[ei, ti], attn[ei, ti + 1], target),
             "isolate_s": isolate_accuracy(s[ei, ti], s[ei, ti + 1], target)}
 
 
-def _align(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int, scored: np.ndarray) -> float:
-    """Align (Alg. 2) two independently encoded frames per video; objects [E, 2, O, N], scored [E, O]."""
+def _align(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int,
+           scored: np.ndarray) -> float:
+    """Align (Alg. 2) two independently encoded frames per video; objects [E, 2, O, N], scored [E,
+    O]."""
     e = objects.shape[0]
     k = pair["slots"].shape[2]
     z = pair["slots"][:, 0, :, :z_dim].reshape(e, 2, k, -1)
@@ -148,6 +156,7 @@ def align_on_tasks(model: SlotFilter, env_name: str, num_objects: int, tasks: in
     z = out["slots"][:, 0, :, :model.cfg.slots.z_dim].reshape(len(images), 2, k, -1)
     cover = _token_coverage(segs, num_objects, model.cfg.grid)[:, :, :-1]  # [E, 2, O, N]
     cur, goal = cover_slots(attn[:, 0], cover[:, 0]), cover_slots(attn[:, 1], cover[:, 1])
-    px = fg_ari(segs.reshape(-1, size, size), upsample_masks(attn.reshape(-1, k, attn.shape[-1]), size))
+    px = fg_ari(segs.reshape(-1, size, size),
+                upsample_masks(attn.reshape(-1, k, attn.shape[-1]), size))
     return {"align": align_accuracy(z[:, 0], z[:, 1], cur, goal), "fg_ari": float(np.nanmean(px)),
             "tasks": int(tasks), "objects": int(num_objects)}

@@ -31,7 +31,8 @@ def identity_loss(slot_attention, z_dim: int, last_inputs: torch.Tensor, first_s
     with torch.no_grad():
         overlap = torch.einsum("bkn,bjn->bkj", attn, last_attn).float().cpu().numpy()
     target = torch.as_tensor(np.stack([linear_sum_assignment(-o)[1] for o in overlap]),
-                             device=last_inputs.device)  # [B, K]: fresh slot i is the filter's slot target[i]
+                             # [B, K]: fresh slot i is the filter's slot target[i]
+                             device=last_inputs.device)
     with torch.autocast(device_type=last_inputs.device.type, enabled=False):
         d = torch.cdist(fresh[..., :dz].float(), first_slots[..., :dz].float()) ** 2  # [B, K, K]
         return F.cross_entropy(-d.flatten(0, 1) / temperature, target.flatten())

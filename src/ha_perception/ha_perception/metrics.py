@@ -99,8 +99,8 @@ def isolate_accuracy(state_t: np.ndarray, state_t1: np.ndarray, moved_cover: np.
     return float((k == moved_cover).mean())
 
 
-def align_accuracy(z_cur: np.ndarray, z_goal: np.ndarray, cover_cur: np.ndarray, cover_goal: np.ndarray,
-                   scored: np.ndarray | None = None) -> float:
+def align_accuracy(z_cur: np.ndarray, z_goal: np.ndarray, cover_cur: np.ndarray,
+                   cover_goal: np.ndarray, scored: np.ndarray | None = None) -> float:
     """Fraction of goal objects that align pairs with the current slot covering the same object.
 
     z_cur, z_goal: [B, K, Dz] of two images of the same objects; cover_cur, cover_goal: [B, O]

@@ -1,4 +1,5 @@
-"""``perception`` node: camera and goal images -> slot states h = (z, s, attn) with dSLATE (Alg. 2 l.4).
+"""``perception`` node: camera and goal images -> slot states h = (z, s, attn) with dSLATE (Alg. 2
+l.4).
 
 Subscribes the camera image (best effort) and the goal image (latched); publishes current and goal
 slot states (latched PointCloud2, see ha_msgs_py.codecs), each stamped like its image.
@@ -41,7 +42,14 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import CodecError, EntitiesInfo, entities_info_to_msg, entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.codecs import (
+    CodecError,
+    EntitiesInfo,
+    entities_info_to_msg,
+    entities_to_msg,
+    msg_to_image,
+    stamp_ns,
+)
 from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
@@ -63,16 +71,21 @@ class PerceptionNode(Node):
         self._logged: set[str] = set()  # reasons already logged (each refusal is logged once)
         self.mailbox = Mailbox()  #: newest frame and goal per stream, for the worker
         self.latency_ms: deque[float] = deque(maxlen=2000)  #: receive -> publish, per image
-        self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
-                      "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
+        self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
+                                                    qos.LATCHED),
+                      "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
+                                                      qos.LATCHED)}
         self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         try:
             self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
-            self.get_logger().error(f"no perception model: {exc}; set the `checkpoint` parameter to a good file")
+            self.get_logger().error(f"no perception model: {exc}; set the `checkpoint` parameter "
+                                    f"to a good file")
         # subscribe after loading, so that a matched subscription means a model is ready
-        self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self._on_image("camera", m), qos.CAMERA)
-        self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self._on_image("goal", m), qos.LATCHED)
+        self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self._on_image("camera", m),
+                                 qos.CAMERA)
+        self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self._on_image("goal", m),
+                                 qos.LATCHED)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
         self.worker.start()
@@ -95,7 +108,8 @@ class PerceptionNode(Node):
     def _load(self, values: dict):
         from .api import Perception, default_checkpoint  # torch loads with the model, not the node
 
-        p = {name: self.get_parameter(name).value for name in ("checkpoint", "env", "threads", "device")} | values
+        p = {name: self.get_parameter(name).value
+             for name in ("checkpoint", "env", "threads", "device")} | values
         path = p["checkpoint"] or str(default_checkpoint(p["env"]))
         threads = int(p["threads"])
         if threads > 0:
@@ -113,7 +127,8 @@ class PerceptionNode(Node):
         m = model.model.cfg
         self._pub_info.publish(entities_info_to_msg(EntitiesInfo(
             "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
-        self.get_logger().info(f"perception model loaded from {path} (weights {model.fingerprint})")
+        self.get_logger().info(f"perception model loaded from {path} (weights "
+                               f"{model.fingerprint})")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
@@ -124,7 +139,8 @@ class PerceptionNode(Node):
             try:
                 self._install(*self._load(values))
             except (OSError, ValueError, RuntimeError) as exc:
-                return SetParametersResult(successful=False, reason=f"cannot load checkpoint: {exc}")
+                return SetParametersResult(successful=False,
+                                           reason=f"cannot load checkpoint: {exc}")
         return SetParametersResult(successful=True)
 
     # ---- images ---------------------------------------------------------------------------------
@@ -136,7 +152,8 @@ class PerceptionNode(Node):
             try:
                 self.encode(batch)
             except Exception as exc:  # noqa: BLE001 - the worker must outlive any one batch
-                self.get_logger().error(f"perception worker: {type(exc).__name__}: {exc}", throttle_duration_sec=5.0)
+                self.get_logger().error(f"perception worker: {type(exc).__name__}: {exc}",
+                                        throttle_duration_sec=5.0)
 
     def _log_once(self, text: str, detail: str = "") -> None:
         """Log ``text`` (plus ``detail``, which does not count) the first time only."""
@@ -145,17 +162,21 @@ class PerceptionNode(Node):
             self.get_logger().error(text + detail)
 
     def _decode(self, stream: str, msg: Image) -> np.ndarray:
-        """The image of ``msg`` if it meets the size rule (module docstring); CodecError otherwise."""
+        """The image of ``msg`` if it meets the size rule (module docstring); CodecError
+        otherwise."""
         side = int(self.get_parameter("image_size").value)
         if side:
             return msg_to_image(msg, expected_size=(side, side))
         img = msg_to_image(msg)
         if img.shape[0] != img.shape[1] or img.shape[0] < 16:
-            raise CodecError(f"image is {img.shape[0]}x{img.shape[1]}, expected a square of 16 px or more")
+            raise CodecError(f"image is {img.shape[0]}x{img.shape[1]}, expected a square of 16 px "
+                             f"or more")
         if f"size {img.shape[0]}" not in self._logged:
             self._logged.add(f"size {img.shape[0]}")
-            self.get_logger().info(f"{stream} images of {img.shape[0]}x{img.shape[1]} are resized to the "
-                                   f"model's {self._model.image_size if self._model else '?'} px input")
+            self.get_logger().info(f"{stream} images of {img.shape[0]}x{img.shape[1]} are resized "
+                                   f"to the "
+                                   f"model's {self._model.image_size if self._model else '?'} px "
+                                   f"input")
         return img
 
     def encode(self, batch: list[tuple[str, Image, float]]) -> None:
@@ -177,9 +198,11 @@ class PerceptionNode(Node):
             return
         model = self._model
         if model is None:
-            self.get_logger().error("images dropped: no perception model loaded", throttle_duration_sec=5.0)
+            self.get_logger().error("images dropped: no perception model loaded",
+                                    throttle_duration_sec=5.0)
             return
-        for shape in dict.fromkeys(img.shape for *_, img in items):  # one dSLATE call per image size
+        # one dSLATE call per image size
+        for shape in dict.fromkeys(img.shape for *_, img in items):
             self._publish(model, [item for item in items if item[3].shape == shape])
 
     def _publish(self, model, items: list) -> None:
@@ -187,11 +210,13 @@ class PerceptionNode(Node):
         try:
             entities = model.encode(np.stack([img for *_, img in items]), num_slots=num_slots)
         except (ValueError, RuntimeError) as exc:
-            self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}", throttle_duration_sec=5.0)
+            self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}",
+                                    throttle_duration_sec=5.0)
             return
         for i, (stream, msg, received, _) in enumerate(items):
             self.mailbox.encoded(stream, stamp_ns(msg))
-            self._pubs[stream].publish(entities_to_msg(entities[i], stamp_ns(msg), msg.header.frame_id))
+            self._pubs[stream].publish(entities_to_msg(entities[i], stamp_ns(msg),
+                                                       msg.header.frame_id))
             self.latency_ms.append(1000.0 * (time.monotonic() - received))
 
     def destroy_node(self) -> None:

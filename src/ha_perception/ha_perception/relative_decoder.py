@@ -22,7 +22,8 @@ class RelativeDecoderConfig:
 
 
 class RelativeDecoder(nn.Module):
-    """Spatial-broadcast decoder in slot-relative coordinates, mixed through slot attention's masks.
+    """Spatial-broadcast decoder in slot-relative coordinates, mixed through slot attention's
+    masks.
 
     Each object slot decodes, at every token, its P x P RGB patch from ``proj(u) + pos((x - p) /
     sigma)``; the background slot's RGB is the median background. The mixture weights are slot
@@ -32,10 +33,12 @@ class RelativeDecoder(nn.Module):
     the mask inside it. Loss: squared error summed per image.
     """
 
-    def __init__(self, slot_dim: int, hidden: int, layers: int, grid: int, patch: int, channels: int = 3) -> None:
+    def __init__(self, slot_dim: int, hidden: int, layers: int, grid: int, patch: int,
+                 channels: int = 3) -> None:
         super().__init__()
         self.grid, self.patch, self.channels = grid, patch, channels
-        self.out_dim, self.alpha_dim = patch * patch * channels, (patch * patch if patch > 1 else 0)
+        self.out_dim, self.alpha_dim = (patch * patch * channels,
+                                        (patch * patch if patch > 1 else 0))
         self.slot_proj = nn.Linear(slot_dim, hidden)
         self.pos = nn.Linear(2, hidden)
         body: list[nn.Module] = []
@@ -51,12 +54,14 @@ class RelativeDecoder(nn.Module):
         b, k, _ = u.shape
         obj = slice(0, k - 1)
         # farther than a few spreads the coordinates say nothing (and an empty slot's are huge)
-        rel = ((self.coords[None, None] - p[:, obj, None]) / sigma[:, obj, None]).clamp(-REL_RANGE, REL_RANGE)
+        rel = ((self.coords[None, None]
+                - p[:, obj, None]) / sigma[:, obj, None]).clamp(-REL_RANGE, REL_RANGE)
         out = self.net(self.slot_proj(u[:, obj]).unsqueeze(2) + self.pos(rel))
         values, alpha = out.split([self.out_dim, self.alpha_dim], dim=-1)
         values = torch.sigmoid(values)
         g, pp, c = self.grid, self.patch, self.channels
-        bg = background.reshape(c, g, pp, g, pp).permute(1, 3, 2, 4, 0).reshape(1, 1, g * g, pp * pp * c)
+        bg = background.reshape(c, g, pp, g, pp).permute(1, 3, 2, 4, 0).reshape(
+            1, 1, g * g, pp * pp * c)
         values = torch.cat([values, bg.expand(b, 1, -1, -1)], 1)
         log_attn = attn.clamp_min(1e-6).log().unsqueeze(-1)  # [B, K, N, 1]
         if not self.alpha_dim:
@@ -72,8 +77,10 @@ class RelativeDecoder(nn.Module):
         pp, g, c = self.patch, self.grid, self.channels
         masks = masks.expand(b, k, n, pp * pp)
         mixed = (values.view(b, k, n, pp * pp, c) * masks.unsqueeze(-1)).sum(1)
-        image = mixed.view(b, g, g, pp, pp, c).permute(0, 5, 1, 3, 2, 4).reshape(b, c, g * pp, g * pp)
-        full = masks.reshape(b, k, g, g, pp, pp).permute(0, 1, 2, 4, 3, 5).reshape(b, k, g * pp, g * pp)
+        image = mixed.view(b, g, g, pp, pp, c).permute(0, 5, 1, 3, 2, 4).reshape(
+            b, c, g * pp, g * pp)
+        full = masks.reshape(b, k, g, g, pp, pp).permute(0, 1, 2, 4, 3, 5).reshape(
+            b, k, g * pp, g * pp)
         return image, full
 
     def loss(self, target, u, p, sigma, attn, background) -> torch.Tensor:

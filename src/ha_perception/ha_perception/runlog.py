@@ -11,8 +11,8 @@ __all__ = ["COLUMNS", "RunLog"]
 
 COLUMNS = (
     "step", "minutes", "images", "lr", "tau",
-    "loss_total", "loss_recon", "loss_consistency", "loss_pred", "loss_dvae_mse", "loss_identity", "loss_track",
-    "fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align",
+    "loss_total", "loss_recon", "loss_consistency", "loss_pred", "loss_dvae_mse", "loss_identity",
+    "loss_track", "fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align",
     "gen_fg_ari", "gen_fg_ari_tok", "gen_isolate", "gen_isolate_s", "gen_align", "eval_seconds",
 )
 

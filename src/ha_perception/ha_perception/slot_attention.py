@@ -1,4 +1,5 @@
-"""Slot attention over token embeddings, with learned Gaussian initial slots (SLATE, paper App. B.1).
+"""Slot attention over token embeddings, with learned Gaussian initial slots (SLATE, paper App.
+B.1).
 
 Shapes:
     B   batch
@@ -40,7 +41,8 @@ class SlotAttentionConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.z_dim < self.slot_dim:
-            raise UsageError(f"z_dim must be in (0, slot_dim), got {self.z_dim} of {self.slot_dim}")
+            raise UsageError(f"z_dim must be in (0, slot_dim), got {self.z_dim} of "
+                             f"{self.slot_dim}")
         if self.num_slots < 1 or self.iterations < 1:
             raise UsageError("num_slots and iterations must be >= 1")
 
@@ -74,13 +76,17 @@ class SlotAttention(nn.Module):
         self.to_k = nn.Linear(input_dim, d, bias=False)
         self.to_v = nn.Linear(input_dim, d, bias=False)
         self.gru = nn.GRUCell(d, d)
-        self.mlp = nn.Sequential(nn.Linear(d, cfg.mlp_hidden), nn.ReLU(), nn.Linear(cfg.mlp_hidden, d))
+        self.mlp = nn.Sequential(nn.Linear(d, cfg.mlp_hidden), nn.ReLU(),
+                                 nn.Linear(cfg.mlp_hidden, d))
 
-    def initial_slots(self, batch: int, num_slots: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    def initial_slots(self, batch: int, num_slots: int,
+                      generator: torch.Generator | None = None) -> torch.Tensor:
         """ĥ_0 ~ N(μ, σ²) i.i.d. per slot: [B, K, D]."""
-        # drawn where the generator lives (the CPU by default), so a seed gives the same slots on any device
+        # drawn where the generator lives (the CPU by default), so a seed gives the same slots on
+        # any device
         noise = torch.randn(batch, num_slots, self.cfg.slot_dim, generator=generator,
-                            device=generator.device if generator is not None else self.mu.device, dtype=self.mu.dtype)
+                            device=generator.device if generator is not None else self.mu.device,
+                            dtype=self.mu.dtype)
         return self.mu + self.log_sigma.exp() * noise.to(self.mu.device)
 
     def forward(self, inputs: torch.Tensor, slots: torch.Tensor,
@@ -103,7 +109,8 @@ class SlotAttention(nn.Module):
                 slots, attn = self._step(slots, k, v)
         return slots, attn
 
-    def _step(self, slots: torch.Tensor, k: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def _step(self, slots: torch.Tensor, k: torch.Tensor,
+              v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         b, num_slots, d = slots.shape
         q = self.to_q(self.norm_slots(slots))  # [B, K, D]
         logits = torch.einsum("bnd,bkd->bkn", k, q)  # [B, K, N]

@@ -54,9 +54,10 @@ from .spatial_seeds import (
 )
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "pair_slots",
-           "track_loss", "identity_nce", "estimate_background", "foreground", "seed_slots", "empty_slots",
-           "grid_coords", "position_to_state", "state_to_position", "STATE_DIM", "measure_object_mass",
-           "EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "REL_RANGE"]
+           "track_loss", "identity_nce", "estimate_background", "foreground", "seed_slots",
+           "empty_slots",
+           "grid_coords", "position_to_state", "state_to_position", "STATE_DIM",
+           "measure_object_mass", "EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "REL_RANGE"]
 
 STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 
@@ -66,25 +67,35 @@ class SpatialConfig:
     """Spatial slots (``enabled``) and the foreground prior that seeds them."""
 
     enabled: bool = False
-    fg_threshold: float = 0.12  #: summed |x - background| over RGB (in [0, 1]) above which a pixel is foreground
+    #: summed |x - background| over RGB (in [0, 1]) above which a pixel is foreground
+    fg_threshold: float = 0.12
     lloyd_steps: int = 8  #: k-means steps of the seeding
     sigma_min: float = 0.5  #: in tokens: the smallest spread a slot may take
     sigma_max: float = 0.25  #: in image widths: the largest
-    rel_hidden: int = 32  #: hidden width of the relative-position embedding of the values (0: none)
-    spatial_weight: float = 1.0  #: initial weight of the Gaussian log-prior in the attention logits
-    appearance_weight: float = 1.0  #: initial weight of the appearance term q.k (learned; < 1 starts from the prior)
-    background_logit: float = -4.5  #: initial logit of the background slot: 3 spreads from a slot's centre
-    #: foreground tokens of one object, the training frames' mean (set at the start of training; 0: unknown)
+    #: hidden width of the relative-position embedding of the values (0: none)
+    rel_hidden: int = 32
+    #: initial weight of the Gaussian log-prior in the attention logits
+    spatial_weight: float = 1.0
+    #: initial weight of the appearance term q.k (learned; < 1 starts from the prior)
+    appearance_weight: float = 1.0
+    #: initial logit of the background slot: 3 spreads from a slot's centre
+    background_logit: float = -4.5
+    #: foreground tokens of one object, the training frames' mean (set at the start of training; 0:
+    #: unknown)
     object_mass: float = 0.0
-    split_min: float = 0.75  #: a blob gets another seed only while each keeps this share of object_mass
+    #: a blob gets another seed only while each keeps this share of object_mass
+    split_min: float = 0.75
 
     def __post_init__(self) -> None:
-        if self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0 or not 0 < self.sigma_max <= 1:
-            raise UsageError("SpatialConfig: fg_threshold, sigma_min > 0, lloyd_steps >= 0, 0 < sigma_max <= 1")
+        if (self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0
+            or not 0 < self.sigma_max <= 1):
+            raise UsageError("SpatialConfig: fg_threshold, sigma_min > 0, lloyd_steps >= 0, 0 < "
+                             "sigma_max <= 1")
         if self.spatial_weight <= 0 or self.appearance_weight <= 0:
             raise UsageError("SpatialConfig: spatial_weight and appearance_weight must be > 0")
         if self.object_mass < 0 or self.split_min <= 0 or self.rel_hidden < 0:
-            raise UsageError("SpatialConfig: object_mass >= 0, split_min > 0 and rel_hidden >= 0 are needed")
+            raise UsageError("SpatialConfig: object_mass >= 0, split_min > 0 and rel_hidden >= 0 "
+                             "are needed")
 
 
 def grid_coords(grid: int) -> torch.Tensor:
@@ -108,21 +119,22 @@ REL_RANGE = 8.0  #: slot-relative coordinates are clamped to +-this many spreads
 
 
 class SpatialSlotAttention(nn.Module):
-    """Slot attention whose object slots carry a position p and a spread sigma (see the module doc).
+    """Slot attention whose object slots carry a position p and a spread sigma (see the module
+    doc).
 
     State of a slot set: (u [B, K, D], p [B, K, 2], sigma [B, K, 2]); the last slot is the
     background slot (its p and sigma are not used).
     """
 
-    def __init__(self, slot_dim: int, mlp_hidden: int, iterations: int, implicit: bool, input_dim: int,
-                 grid: int, cfg: SpatialConfig, eps: float = 1e-8) -> None:
+    def __init__(self, slot_dim: int, mlp_hidden: int, iterations: int, implicit: bool,
+                 input_dim: int, grid: int, cfg: SpatialConfig, eps: float = 1e-8) -> None:
         super().__init__()
         self.cfg, self.iterations, self.implicit, self.eps = cfg, iterations, implicit, eps
         self.grid = grid
         d = slot_dim
         self.mu = nn.Parameter(torch.zeros(1, 1, d))
-        # unused since object slots start from mu alone (initial_state); kept so that the weights of
-        # the first spatial runs, which drew from N(mu, sigma^2), load unchanged
+        # unused since object slots start from mu alone (initial_state); kept so that the weights
+        # of the first spatial runs, which drew from N(mu, sigma^2), load unchanged
         self.log_sigma = nn.Parameter(torch.zeros(1, 1, d))
         self.background = nn.Parameter(torch.zeros(1, 1, d))
         nn.init.xavier_uniform_(self.mu)
@@ -134,7 +146,8 @@ class SpatialSlotAttention(nn.Module):
         self.to_q = nn.Linear(d, d, bias=False)
         self.to_k = nn.Linear(input_dim, d, bias=False)
         self.to_v = nn.Linear(input_dim, d, bias=False)
-        self.rel = (nn.Sequential(nn.Linear(2, cfg.rel_hidden), nn.ReLU(), nn.Linear(cfg.rel_hidden, d))
+        self.rel = (nn.Sequential(nn.Linear(2, cfg.rel_hidden), nn.ReLU(),
+                                  nn.Linear(cfg.rel_hidden, d))
                     if cfg.rel_hidden else None)
         self.gru = nn.GRUCell(d, d)
         self.mlp = nn.Sequential(nn.Linear(d, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, d))
@@ -142,13 +155,15 @@ class SpatialSlotAttention(nn.Module):
         self.log_appearance = nn.Parameter(torch.tensor(float(np.log(cfg.appearance_weight))))
         self.background_logit = nn.Parameter(torch.tensor(float(cfg.background_logit)))
         self.register_buffer("coords", grid_coords(grid), persistent=False)
-        self.register_buffer("coords_sq", torch.cat([self.coords.square(), self.coords], -1), persistent=False)
+        self.register_buffer("coords_sq", torch.cat([self.coords.square(), self.coords], -1),
+                             persistent=False)
 
     @property
     def sigma_bounds(self) -> tuple[float, float]:
         return self.cfg.sigma_min / self.grid, self.cfg.sigma_max
 
-    def initial_state(self, fg: torch.Tensor, num_slots: int, generator: torch.Generator | None = None):
+    def initial_state(self, fg: torch.Tensor, num_slots: int,
+                      generator: torch.Generator | None = None):
         """Seeded slots for images with foreground fg [B, N]: (u, p, sigma), K = ``num_slots``.
 
         Deterministic: ``generator`` is accepted for the interface of unseeded slot attention and
@@ -184,7 +199,8 @@ class SpatialSlotAttention(nn.Module):
                 u, p, sigma, attn = self._step(u, p, sigma, k, v, fg)
         return u, p, sigma, attn
 
-    def logits(self, u: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+    def logits(self, u: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor,
+               k: torch.Tensor) -> torch.Tensor:
         """Appearance q.k plus the Gaussian log-prior of each object slot; [B, K, N]."""
         q = self.to_q(self.norm_slots(u))
         app = self.log_appearance.exp() * torch.einsum("bnd,bkd->bkn", k, q)
@@ -192,7 +208,8 @@ class SpatialSlotAttention(nn.Module):
         # quadratic without a [B, K, N, 2] tensor (5x faster; differs by float rounding only)
         inv = sigma.reciprocal().square()
         coef = torch.cat([inv, -2.0 * p * inv], -1)
-        sq = torch.einsum("nf,bkf->bkn", self.coords_sq, coef) + (p * p * inv).sum(-1, keepdim=True)
+        sq = torch.einsum("nf,bkf->bkn", self.coords_sq,
+                          coef) + (p * p * inv).sum(-1, keepdim=True)
         prior = -0.5 * self.log_spatial.exp() * sq
         prior = torch.cat([prior[:, :-1], self.background_logit.expand_as(prior[:, -1:])], 1)
         return app + prior
@@ -208,7 +225,8 @@ class SpatialSlotAttention(nn.Module):
         no foreground keeps p and sigma.
         """
         lo, hi = self.sigma_bounds
-        own = attn * (attn >= attn.amax(1, keepdim=True)).to(attn) * fg[:, None]  # 25x faster than one_hot(argmax)
+        # 25x faster than one_hot(argmax)
+        own = attn * (attn >= attn.amax(1, keepdim=True)).to(attn) * fg[:, None]
         mass = own.sum(-1, keepdim=True)
         w = own / mass.clamp_min(1e-6)
         # E[x^2] and E[x] in one product; the variance is E[x^2] - E[x]^2 (w sums to 1 where a
@@ -224,11 +242,14 @@ class SpatialSlotAttention(nn.Module):
         b, num_slots, d = u.shape
         attn = self.logits(u, p, sigma, k).softmax(dim=1)  # competition over slots
         # object slots read the foreground they attend to, the background slot what it attends to
-        w = attn * torch.cat([fg[:, None].expand(-1, num_slots - 1, -1), torch.ones_like(fg)[:, None]], 1)
-        w = (w + self.eps) / (w + self.eps).sum(-1, keepdim=True)  # [B, K, N], a weighted mean over tokens
+        w = attn * torch.cat([fg[:, None].expand(-1, num_slots - 1, -1),
+                              torch.ones_like(fg)[:, None]], 1)
+        # [B, K, N], a weighted mean over tokens
+        w = (w + self.eps) / (w + self.eps).sum(-1, keepdim=True)
         updates = torch.einsum("bkn,bnd->bkd", w, v)
         if self.rel is not None:
-            rel = ((self.coords[None, None] - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
+            rel = ((self.coords[None, None]
+                    - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
             # w sums to 1 over tokens and the last layer is affine, so the weighted mean of the
             # slot-relative values is that layer applied to the weighted mean of its hidden units:
             # the same sum without the [B, K, N, d] tensor (a third of an encode at rel_hidden=32)

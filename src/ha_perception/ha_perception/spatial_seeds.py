@@ -1,5 +1,6 @@
 """Where the spatial slots start (the ``cpu`` filter's object prior, :mod:`.spatial`): the median
-background, the foreground it marks, and one seed per foreground blob (empty seeds off the image)."""
+background, the foreground it marks, and one seed per foreground blob (empty seeds off the
+image)."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,8 +9,8 @@ import torch.nn.functional as F
 
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "empty_slots", "estimate_background", "foreground",
-           "measure_object_mass", "seed_slots"]
+__all__ = ["EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "empty_slots",
+           "estimate_background", "foreground", "measure_object_mass", "seed_slots"]
 
 MIN_SEED_TOKENS = 1.0  #: a blob is never split into parts of fewer foreground tokens than this
 
@@ -20,8 +21,10 @@ EMPTY_SIGMA = 1e-6
 
 @torch.no_grad()
 def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: int,
-               sigma_min: float, sigma_max: float, min_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N, 2].
+               sigma_min: float, sigma_max: float,
+               min_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N,
+    2].
 
     Per image: the connected components of the foreground tokens (fg > 1/2) are the candidate
     objects. Each gets one seed; seeds left over go, one at a time, to the component with the
@@ -52,13 +55,15 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
         seeds = np.ones(len(comps), dtype=int)
         for _ in range(k - len(comps) if comps else 0):
             best = int(np.argmax(mass / seeds))
-            if mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS) or seeds[best] >= len(comps[best]):
+            if (mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS)
+                or seeds[best] >= len(comps[best])):
                 break  # no blob holds another object: the rest stay empty
             seeds[best] += 1
         slot = 0
         for tokens, count_c in zip(comps, seeds):
             cp, cs = _split(xy[tokens], w[tokens], int(count_c), steps)
-            p[i, slot:slot + count_c], sigma[i, slot:slot + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
+            p[i, slot:slot + count_c], sigma[i, slot:slot
+                                             + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
             slot += count_c
     return torch.from_numpy(p).to(coords), torch.from_numpy(sigma).to(coords)
 
@@ -75,7 +80,8 @@ def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarra
     proj = centred @ axis
     order = np.argsort(proj, kind="stable")
     cum = np.cumsum(w[order]) / w.sum()
-    centres = np.stack([xy[order[min(np.searchsorted(cum, (j + 0.5) / k), len(order) - 1)]] for j in range(k)])
+    centres = np.stack([xy[order[min(np.searchsorted(cum, (j + 0.5) / k), len(order) - 1)]]
+                        for j in range(k)])
     for _ in range(steps):
         assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
         for j in range(k):
@@ -87,7 +93,8 @@ def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarra
     for j in range(k):
         mine = assign == j
         if mine.any():
-            spread[j] = np.sqrt((w[mine, None] * (xy[mine] - centres[j]) ** 2).sum(0) / w[mine].sum())
+            spread[j] = np.sqrt((w[mine, None] * (xy[mine] - centres[j]) ** 2).sum(0)
+                                / w[mine].sum())
     return centres, spread
 
 
@@ -103,12 +110,15 @@ def estimate_background(frames: torch.Tensor) -> torch.Tensor:
     move between episodes), so the median recovers the empty scene without rendering it.
     """
     if frames.ndim != 4 or len(frames) == 0:
-        raise UsageError(f"background estimation needs frames [F, C, S, S], got {tuple(frames.shape)}")
+        raise UsageError(f"background estimation needs frames [F, C, S, S], got "
+                         f"{tuple(frames.shape)}")
     return frames.median(dim=0).values
 
 
-def foreground(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int) -> torch.Tensor:
-    """Share of foreground pixels per token: x [M, 3, S, S], background [3, S, S] -> [M, N] in [0, 1]."""
+def foreground(x: torch.Tensor, background: torch.Tensor, threshold: float,
+               patch: int) -> torch.Tensor:
+    """Share of foreground pixels per token: x [M, 3, S, S], background [3, S, S] -> [M, N] in [0,
+    1]."""
     diff = (x - background).abs().sum(1, keepdim=True)  # [M, 1, S, S]
     fg = (diff > threshold).float()
     if patch > 1:
@@ -118,5 +128,7 @@ def foreground(x: torch.Tensor, background: torch.Tensor, threshold: float, patc
 
 def measure_object_mass(x: torch.Tensor, background: torch.Tensor, threshold: float, patch: int,
                         num_objects: int) -> float:
-    """Foreground tokens per object over frames x [F, 3, S, S] that all show ``num_objects`` objects."""
-    return float(foreground(x, background, threshold, patch).sum(-1).mean()) / max(int(num_objects), 1)
+    """Foreground tokens per object over frames x [F, 3, S, S] that all show ``num_objects``
+    objects."""
+    return (float(foreground(x, background, threshold, patch).sum(-1).mean())
+            / max(int(num_objects), 1))

@@ -20,7 +20,14 @@ import torch
 from ha_msgs_py.errors import UsageError
 
 from . import checkpoint as ckpt
-from .config import ConfigError, ModelConfig, config_to_dict, model_config_from_dict, named_config, override_model
+from .config import (
+    ConfigError,
+    ModelConfig,
+    config_to_dict,
+    model_config_from_dict,
+    named_config,
+    override_model,
+)
 from .device import ddp_backend, resolve_device
 from .train_config import TrainConfig, lr_factor
 from .videos import EVAL_KEYS, VideoSet, load_videos
@@ -52,7 +59,8 @@ def _sibling(data: Path, name: str) -> Path | None:
     return path if (path / "meta.json").is_file() else None
 
 
-def _eval_sets(data: Path, val: str | None, gen: str | None, tc: TrainConfig, env: str) -> dict[str, VideoSet]:
+def _eval_sets(data: Path, val: str | None, gen: str | None, tc: TrainConfig,
+               env: str) -> dict[str, VideoSet]:
     """The 4-object held-out set (``--val`` or ``DATA-val``) and the generalisation set."""
     sets = {}
     val_path = Path(val) if val else _sibling(data, data.name + "-val")
@@ -64,17 +72,20 @@ def _eval_sets(data: Path, val: str | None, gen: str | None, tc: TrainConfig, en
     return sets
 
 
-def _run_meta(config_name: str, env: str, model_cfg, tc: TrainConfig, sources: dict) -> dict[str, Any]:
+def _run_meta(config_name: str, env: str, model_cfg, tc: TrainConfig,
+              sources: dict) -> dict[str, Any]:
     return {"format": ckpt.FORMAT, "config_name": config_name, "env": env,
             "model": config_to_dict(model_cfg), "train": config_to_dict(tc), "data": sources}
 
 
 #: training options a resumed run may change: budgets, bookkeeping and where it runs
-RESUMABLE = ("steps", "minutes", "epochs", "eval_interval", "checkpoint_minutes", "threads", "device", "precision")
+RESUMABLE = ("steps", "minutes", "epochs", "eval_interval", "checkpoint_minutes", "threads",
+             "device", "precision")
 
 
 def _stored_model(out: Path) -> ModelConfig | None:
-    """The model config a run dir was started with, read as its format implies (None: a new run)."""
+    """The model config a run dir was started with, read as its format implies (None: a new
+    run)."""
     if not (out / ckpt.CONFIG).exists():
         return None
     old = ckpt.read_config(out)
@@ -100,10 +111,12 @@ def _check_resume(out: Path, meta: dict[str, Any]) -> None:
     keys = [k for k in meta["train"] if k not in RESUMABLE]
     same_train = all(old["train"].get(k, defaults[k]) == meta["train"][k] for k in keys)
     if not (same_model and same_run and same_train):
-        raise ckpt.CheckpointError(f"{out} holds a run with a different configuration; use another --out")
+        raise ckpt.CheckpointError(f"{out} holds a run with a different configuration; use "
+                                   f"another --out")
 
 
-def build_configs(config_name: str, env: str, overrides: dict[str, Any], model_overrides: list[str] | None = None):
+def build_configs(config_name: str, env: str, overrides: dict[str, Any],
+                  model_overrides: list[str] | None = None):
     """(ModelConfig, TrainConfig) of a preset with ``overrides`` (None values are ignored) and
     ``KEY=VALUE`` model overrides (:func:`~ha_perception.config.override_model`)."""
     model_cfg, train_defaults = named_config(config_name, env)
@@ -117,9 +130,11 @@ def build_configs(config_name: str, env: str, overrides: dict[str, Any], model_o
     return model_cfg, TrainConfig(**{**train_defaults, **extra})
 
 
-def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "cpu", env: str | None = None,
+def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "cpu",
+          env: str | None = None,
           overrides: dict[str, Any] | None = None, val: str | None = None, gen: str | None = None,
-          progress: bool = True, command: str | None = None, model_config: ModelConfig | None = None,
+          progress: bool = True, command: str | None = None,
+          model_config: ModelConfig | None = None,
           model_overrides: list[str] | None = None) -> Path:
     """Train (or resume) a dSLATE run in ``out``; returns the path of the exported ``model.pt``.
 
@@ -127,12 +142,14 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
     ``model_overrides`` (``KEY=VALUE``) change single fields of it.
     """
     env = env or _dataset_env(Path(data))
-    device = resolve_device(build_configs(config_name, env, overrides or {}, model_overrides)[1].device)
+    device = resolve_device(build_configs(config_name, env, overrides or {}, model_overrides)[
+        1].device)
     rank, world, created = _distributed(device)
     try:
-        path = _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress, command,
-                      model_config, rank, world, model_overrides, device)
-        if created:  # every rank done before any tears gloo down (a rank leaving early aborted the other)
+        path = _train(Path(data), Path(out), config_name, env, overrides, val, gen, progress,
+                      command, model_config, rank, world, model_overrides, device)
+        # every rank done before any tears gloo down (a rank leaving early aborted the other)
+        if created:
             torch.distributed.barrier()
         return path
     finally:
@@ -140,8 +157,8 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
             torch.distributed.destroy_process_group()
 
 
-def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progress, command, model_config,
-           rank: int, world: int, model_overrides: list[str] | None = None,
+def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progress, command,
+           model_config, rank: int, world: int, model_overrides: list[str] | None = None,
            device: torch.device | None = None) -> Path:
     train_set = load_videos(data)
     env = env or _dataset_env(data)

@@ -83,7 +83,8 @@ class TrainConfig:
         if self.batch_size < 1 or self.eval_interval < 1 or self.threads < 1:
             raise UsageError("batch_size, eval_interval and threads must be >= 1")
         if self.precision not in PRECISIONS:
-            raise UsageError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+            raise UsageError(f"precision must be one of {', '.join(PRECISIONS)}, got "
+                             f"{self.precision!r}")
 
     @property
     def loss_weights(self) -> LossWeights:
@@ -95,7 +96,8 @@ class TrainConfig:
 
 
 def lr_factor(tc: TrainConfig, step: int, progress: float, warmup: bool) -> float:
-    """Multiplier of the peak lr: linear warmup (main group only) times the optional cosine decay."""
+    """Multiplier of the peak lr: linear warmup (main group only) times the optional cosine
+    decay."""
     warm = min(1.0, (step + 1) / max(1, tc.warmup_steps)) if warmup else 1.0
     if tc.lr_decay == "none":
         return warm

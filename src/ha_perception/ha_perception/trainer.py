@@ -1,4 +1,5 @@
-"""The training loop behind :func:`ha_perception.train.train` (one process of a DDP job, or alone)."""
+"""The training loop behind :func:`ha_perception.train.train` (one process of a DDP job, or
+alone)."""
 from __future__ import annotations
 
 import dataclasses
@@ -23,7 +24,8 @@ from .videos import VideoSet
 
 __all__ = ["Trainer", "BACKGROUND_FRAMES", "background_frames", "with_object_mass"]
 
-BACKGROUND_FRAMES = 1024  #: training frames whose per-pixel median is the background of spatial slots
+#: training frames whose per-pixel median is the background of spatial slots
+BACKGROUND_FRAMES = 1024
 
 
 def background_frames(train_set: VideoSet, seed: int) -> torch.Tensor:
@@ -40,7 +42,8 @@ def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
 
 
 def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
-    """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in view)."""
+    """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in
+    view)."""
     from .spatial import estimate_background, measure_object_mass
 
     if not cfg.spatial.enabled or cfg.spatial.object_mass > 0:
@@ -52,7 +55,8 @@ def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelC
 
 
 class Trainer:
-    """Adam over whole-video losses; resumable from ``out/checkpoint.pt``; rank 0 logs and saves."""
+    """Adam over whole-video losses; resumable from ``out/checkpoint.pt``; rank 0 logs and
+    saves."""
 
     def __init__(self, model_cfg: ModelConfig, tc: TrainConfig, train_set: VideoSet,
                  eval_sets: dict[str, VideoSet], out: Path, rank: int = 0, world: int = 1,
@@ -83,7 +87,8 @@ class Trainer:
             # the dynamics is idle during the independent-image warm-up steps, so some
             # parameters get no gradient on those steps
             self.net = DistributedDataParallel(self.model, find_unused_parameters=True,
-                                               device_ids=[self.device.index] if self.device.type == "cuda" else None)
+                                               device_ids=[self.device.index]
+                                               if self.device.type == "cuda" else None)
         self.total_steps = tc.steps
         if tc.epochs is not None and tc.steps is None:
             self.total_steps = int(tc.epochs * len(train_set) / (tc.batch_size * world))
@@ -93,14 +98,17 @@ class Trainer:
 
     # ---- state ---------------------------------------------------------------------------
     def _init_from(self, path: str, model_cfg: ModelConfig) -> None:
-        """Fine-tuning: the weights of another run (same model config), a fresh optimiser at step 0.
+        """Fine-tuning: the weights of another run (same model config), a fresh optimiser at
+        step 0.
 
         The object size measured on the data may differ, and the background stays this run's
         (the median of the frames it trains on).
         """
         model, _ = ckpt.load_model(path)
-        if config_to_dict(set_object_mass(model.cfg, 0.0)) != config_to_dict(set_object_mass(model_cfg, 0.0)):
-            raise ckpt.CheckpointError(f"--init {path} holds a model with a different configuration")
+        if config_to_dict(set_object_mass(model.cfg,
+                                          0.0)) != config_to_dict(set_object_mass(model_cfg, 0.0)):
+            raise ckpt.CheckpointError(f"--init {path} holds a model with a different "
+                                       f"configuration")
         spatial = isinstance(self.model, SpatialSlots)
         background = self.model.background.clone() if spatial else None
         self.model.load_state_dict(model.state_dict())
@@ -123,9 +131,11 @@ class Trainer:
     def _save(self) -> None:
         if self.rank != 0:
             return
-        bad = [n for n, t in self.model.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+        bad = [n for n, t in self.model.state_dict().items()
+               if t.is_floating_point() and not torch.isfinite(t).all()]
         if bad:
-            raise OperationError(f"step {self.step}: non-finite weights {bad[:3]}; nothing written, the last good "
+            raise OperationError(f"step {self.step}: non-finite weights {bad[:3]}; nothing "
+                                 f"written, the last good "
                                  f"checkpoint in {self.out} is kept")
         weights = to_cpu(self.model.state_dict())  # checkpoints stay device-free
         state = {"model": weights, "optimizer": to_cpu(self.opt.state_dict()), "step": self.step,
@@ -166,22 +176,26 @@ class Trainer:
         torch.manual_seed(tc.seed * 1_000_003 + self.step * self.world + self.rank)
         self._set_lr()
         images, actions = (self._to_device(batch[k]) for k in ("images", "actions"))
-        with torch.autocast(self.device.type, dtype=self.autocast or torch.float32, enabled=self.autocast is not None):
+        with torch.autocast(self.device.type, dtype=self.autocast or torch.float32,
+                            enabled=self.autocast is not None):
             losses = self.net(images, actions, self.step, weights=self.loss_weights,
                               independent=self.step < tc.independent_steps)
         bad = [k for k, v in losses.items() if not torch.isfinite(v.detach()).all()]
         if bad:
-            raise OperationError(f"step {self.step}: non-finite loss {', '.join(bad)}; training stopped, the "
+            raise OperationError(f"step {self.step}: non-finite loss {', '.join(bad)}; training "
+                                 f"stopped, the "
                                  f"last good checkpoint in {self.out} is kept")
         self.opt.zero_grad(set_to_none=True)
         losses["total"].backward()
-        torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip, norm_type=float("inf"))
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip,
+                                       norm_type=float("inf"))
         self.opt.step()
         self.step += 1
         return {k: float(v.detach()) for k, v in losses.items()}
 
     def _to_device(self, array: np.ndarray) -> torch.Tensor:
-        """A batch array on the training device; through pinned memory to a GPU, without waiting."""
+        """A batch array on the training device; through pinned memory to a GPU, without
+        waiting."""
         t = torch.from_numpy(array)
         if self.device.type == "cuda":
             return t.pin_memory().to(self.device, non_blocking=True)
@@ -190,8 +204,8 @@ class Trainer:
     def _evaluate(self, running: dict[str, list[float]]) -> dict:
         t0 = time.time()
         row = {"step": self.step, "minutes": self.elapsed / 60.0,
-               "images": self.step * self.tc.batch_size * self.world * self.train_set.arrays["images"].shape[1],
-               "lr": self.opt.param_groups[0]["lr"],
+               "images": self.step * self.tc.batch_size * self.world
+               * self.train_set.arrays["images"].shape[1], "lr": self.opt.param_groups[0]["lr"],
                "tau": self.model.cfg.dvae.tau(self.step) if self.model.cfg.uses_dvae else None}
         row.update({f"loss_{k}": float(np.mean(v)) for k, v in running.items() if v})
         for prefix, key in (("", "val"), ("gen_", "gen")):

@@ -43,7 +43,8 @@ class VideoSet:
                         f"{self.source}[{start}:{'' if stop is None else stop}]")
 
 
-def load_videos(path: str | os.PathLike, keys=TRAIN_KEYS, start: int = 0, stop: int | None = None) -> VideoSet:
+def load_videos(path: str | os.PathLike, keys=TRAIN_KEYS, start: int = 0,
+                stop: int | None = None) -> VideoSet:
     """Load episodes [start, stop) of an ``ha data generate`` directory into memory.
 
     Raises ``ha_sim_bridge.dataset.DatasetError`` (a ValueError) for a missing or corrupt set.

@@ -39,7 +39,8 @@ def fit_node_maps(labels: np.ndarray, states: np.ndarray, points: np.ndarray, nu
         if len(rows) > max_samples:
             rows = rng.choice(rows, size=max_samples, replace=False)
         if len(rows):
-            maps[m] = _fit_one(states[rows].astype(np.float64), points[rows].astype(np.float64), ridge)
+            maps[m] = _fit_one(states[rows].astype(np.float64), points[rows].astype(np.float64),
+                               ridge)
     return maps.astype(np.float32)
 
 

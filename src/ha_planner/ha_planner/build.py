@@ -34,7 +34,8 @@ from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distanc
 from .preconditions import PreconditionCounts
 
 __all__ = ["TransitionChunk", "isolate", "cluster", "bind",
-           "create_edge", "bindable", "PreconditionCounts", "build_graph", "build_graph_from_arrays"]
+           "create_edge", "bindable", "PreconditionCounts", "build_graph",
+           "build_graph_from_arrays"]
 
 @dataclass(frozen=True)
 class TransitionChunk:
@@ -50,7 +51,8 @@ class TransitionChunk:
     slot_is_object: bool = False
 
 
-def isolate(s_t: np.ndarray, s_t1: np.ndarray, metric: str = "cosine") -> tuple[np.ndarray, np.ndarray]:
+def isolate(s_t: np.ndarray, s_t1: np.ndarray,
+            metric: str = "cosine") -> tuple[np.ndarray, np.ndarray]:
     """Alg. 1 l.6: the entity whose state changed most. s_t, s_t1 [P, K, D] -> (k [P], d [P])."""
     d = rowwise_distance(s_t, s_t1, metric)  # [P, K]
     k = d.argmax(axis=1)
@@ -59,13 +61,16 @@ def isolate(s_t: np.ndarray, s_t1: np.ndarray, metric: str = "cosine") -> tuple[
 
 def cluster(states: np.ndarray, config: GraphConfig) -> KMeansResult:
     """Alg. 1 l.9: K-means over the isolated states (before and after together). [Q, D]."""
-    kc = KMeansConfig(num_clusters=config.num_clusters, metric=config.metrics[1], max_iter=config.max_iter,
-                      restarts=config.restarts, seed=config.seed, max_fit_points=config.max_fit_points)
+    kc = KMeansConfig(num_clusters=config.num_clusters, metric=config.metrics[1],
+                      max_iter=config.max_iter,
+                      restarts=config.restarts, seed=config.seed,
+                      max_fit_points=config.max_fit_points)
     return kmeans(states, kc)
 
 
 def bind(states: np.ndarray, centroids: np.ndarray, metric: str) -> tuple[np.ndarray, np.ndarray]:
-    """Alg. 1 l.13 / Alg. 2 l.12: nearest node. states [..., D] -> (nodes [...], distances [...])."""
+    """Alg. 1 l.13 / Alg. 2 l.12: nearest node. states [..., D] -> (nodes [...], distances
+    [...])."""
     states = np.asarray(states)
     lead = states.shape[:-1]
     nodes, dist = nearest(states.reshape(-1, states.shape[-1]), centroids, metric)
@@ -79,7 +84,8 @@ def bindable(nodes: np.ndarray, dist: np.ndarray, radius: np.ndarray, scale: flo
     Reach is ``max(scale * radius[node], min_radius)``; the paper binds unconditionally, which
     is the limit scale -> inf. Used for context entities (preconditions) here and in control.
     """
-    return np.asarray(dist) <= np.maximum(scale * np.asarray(radius)[np.asarray(nodes)], min_radius)
+    return np.asarray(dist) <= np.maximum(scale * np.asarray(radius)[np.asarray(nodes)],
+                                          min_radius)
 
 
 def create_edge(src: np.ndarray, dst: np.ndarray, actions: np.ndarray, num_nodes: int) -> dict:
@@ -94,12 +100,14 @@ def create_edge(src: np.ndarray, dst: np.ndarray, actions: np.ndarray, num_nodes
     np.maximum.at(last, inverse, np.arange(len(key)))
     sums = np.stack([np.bincount(inverse, weights=actions[:, a], minlength=len(uniq))
                      for a in range(actions.shape[1])], axis=1)
-    return {"edge_src": (uniq // num_nodes).astype(np.int32), "edge_dst": (uniq % num_nodes).astype(np.int32),
+    return {"edge_src": (uniq // num_nodes).astype(np.int32),
+            "edge_dst": (uniq % num_nodes).astype(np.int32),
             "edge_action": actions[last].astype(np.float32),
             "edge_action_mean": (sums / count[:, None]).astype(np.float32), "edge_count": count}
 
 
-def _flat(chunk: TransitionChunk, rep: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _flat(chunk: TransitionChunk, rep: str) -> tuple[np.ndarray, np.ndarray, np.ndarray,
+                                                     np.ndarray]:
     """A chunk's transitions: (s_t, s_t+1 [P, K, D], attn_t+1 [P, K, N], actions [P, A])."""
     st = chunk.entities.state(rep)
     c, t, k = st.shape[:3]
@@ -117,7 +125,8 @@ def _isolate_pass(chunks: Iterable[TransitionChunk], config: GraphConfig) -> dic
     hits = checked = 0
     for chunk in chunks:
         e = chunk.entities
-        out.setdefault("widths", {"z": int(e.z.shape[-1]), "s": int(e.s.shape[-1]), "attn": int(e.attn.shape[-1])})
+        out.setdefault("widths", {"z": int(e.z.shape[-1]), "s": int(e.s.shape[-1]),
+                                  "attn": int(e.attn.shape[-1])})
         s0, s1, _, actions = _flat(chunk, rep)
         k, change = isolate(s0, s1, metric)
         ok = change > config.min_change
@@ -145,9 +154,11 @@ def _isolate_pass(chunks: Iterable[TransitionChunk], config: GraphConfig) -> dic
     return out
 
 
-def _context_pass(chunks: Iterable[TransitionChunk], iso: dict, dst: np.ndarray, centroids: np.ndarray,
+def _context_pass(chunks: Iterable[TransitionChunk], iso: dict, dst: np.ndarray,
+                  centroids: np.ndarray,
                   radius: np.ndarray, config: GraphConfig) -> PreconditionCounts:
-    """Pass 2: bind the context entities after each kept transition and count them per destination."""
+    """Pass 2: bind the context entities after each kept transition and count them per
+    destination."""
     counts = PreconditionCounts(len(centroids))
     lo = done = 0
     for chunk in chunks:
@@ -158,8 +169,10 @@ def _context_pass(chunks: Iterable[TransitionChunk], iso: dict, dst: np.ndarray,
             raise RuntimeError("the buffer changed between the two passes of build_graph")
         nodes, dist = bind(s1[ok], centroids, config.metrics[2])  # [P', K]
         mass = attn1[ok].sum(-1)
-        present = (mass >= config.min_present) & (mass <= config.background_fraction * attn1.shape[-1])
-        near = bindable(nodes, dist, radius, config.context_radius_scale, config.context_min_radius)
+        present = (mass >= config.min_present) & (mass
+                                                  <= config.background_fraction * attn1.shape[-1])
+        near = bindable(nodes, dist, radius, config.context_radius_scale,
+                        config.context_min_radius)
         context = present & near & (np.arange(s1.shape[1])[None, :] != k[ok][:, None])
         counts.update(dst[done:done + int(ok.sum())], np.where(context, nodes, -1))
         lo, done = lo + n, done + int(ok.sum())
@@ -188,7 +201,8 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
     edges = create_edge(src, dst, iso["actions"], m)
     pick, n_src = group_mean(src, iso["actions"][:, :3], m)
     place, n_dst = group_mean(dst, iso["actions"][:, :3] + iso["actions"][:, 3:], m)
-    masks = states if config.representation == "attn" else np.concatenate([iso["attn0"], iso["attn1"]])
+    masks = (states if config.representation == "attn"
+             else np.concatenate([iso["attn0"], iso["attn1"]]))
     attn_sum, n_all = group_mean(nodes, masks, m)
     radius = group_quantile(nodes, dist, m, config.radius_quantile)
     counts = _context_pass(chunks(), iso, dst, centroids, radius, config)
@@ -198,7 +212,8 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
     info = {
         "representation": config.representation, "isolate_metric": iso_m, "cluster_metric": clu_m,
         "bind_metric": bind_m, "num_clusters": config.num_clusters, "num_nodes": m,
-        "transitions": int(len(iso["k"])), "transitions_used": p, "transitions_unchanged": int((~iso["ok"]).sum()),
+        "transitions": int(len(iso["k"])), "transitions_used": p,
+        "transitions_unchanged": int((~iso["ok"]).sum()),
         "isolate_accuracy": iso["isolate_accuracy"], "distinct_states": result.distinct,
         "kmeans_inertia": result.inertia, "kmeans_iterations": result.iterations,
         "build_seconds": round(time.perf_counter() - t0, 3), "config": asdict(config),
@@ -208,9 +223,12 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
         centroids=centroids, **edges, node_count=n_all,
         node_radius=radius,
         node_src_count=n_src, node_dst_count=n_dst,
-        node_pick=pick / np.maximum(n_src, 1)[:, None], node_place=place / np.maximum(n_dst, 1)[:, None],
-        node_pick_map=fit_node_maps(src, iso["before"], iso["actions"][:, :3], m, config.map_ridge),
-        node_place_map=fit_node_maps(dst, iso["after"], iso["actions"][:, :3] + iso["actions"][:, 3:], m,
+        node_pick=pick / np.maximum(n_src, 1)[:, None],
+        node_place=place / np.maximum(n_dst, 1)[:, None],
+        node_pick_map=fit_node_maps(src, iso["before"], iso["actions"][:, :3], m,
+                                    config.map_ridge),
+        node_place_map=fit_node_maps(dst, iso["after"],
+                                     iso["actions"][:, :3] + iso["actions"][:, 3:], m,
                                      config.map_ridge),
         precondition=counts.result(config.precondition_support),
         node_mean_attn=(attn_sum / np.maximum(n_all, 1)[:, None]).astype(np.float16),
@@ -220,11 +238,13 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
 
 def build_graph_from_arrays(entities: Entities, actions: np.ndarray, config: GraphConfig,
                             moved: np.ndarray | None = None, slot_is_object: bool = False,
-                            chunk_episodes: int = 2048, meta: dict | None = None) -> TransitionGraph:
+                            chunk_episodes: int = 2048,
+                            meta: dict | None = None) -> TransitionGraph:
     """Alg. 1 on in-memory videos: entities [E, T, K, ...], actions [E, T-1, A], moved [E, T-1]."""
     e = entities.batch_shape[0] if entities.batch_shape else 0
     if len(entities.batch_shape) != 2:
-        raise UsageError(f"entities must be [E, T, K, ...] videos, got batch shape {entities.batch_shape}")
+        raise UsageError(f"entities must be [E, T, K, ...] videos, got batch shape "
+                         f"{entities.batch_shape}")
 
     def chunks():
         for lo in range(0, e, chunk_episodes):

@@ -40,9 +40,17 @@ from .build import bind, bindable
 from .fallback import ShortestPaths, make_room
 from .graph import TransitionGraph
 from .kmeans import rowwise_distance
-from .scene import BoundScene, edge_exists, free_destination, precondition_ok, settled_support, supporting
+from .scene import (
+    BoundScene,
+    edge_exists,
+    free_destination,
+    precondition_ok,
+    settled_support,
+    supporting,
+)
 
-__all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision", "align", "HAPolicy"]
+__all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision", "align",
+           "HAPolicy"]
 
 SAMPLES = ("categorical", "argmax")
 EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
@@ -56,14 +64,17 @@ class ControlConfig:
 
     sample: str = "categorical"  # Appx. B.3 "Sampling"; "argmax" is the alternative it discusses
     use_preconditions: bool = True  # Appx. B.3 "Filtering"; for_env turns it off for *-rearrange
-    edge_action: str = "last"  # "last" (paper), "mean" of the edge's actions, "factored", "regressed"
+    # "last" (paper), "mean" of the edge's actions, "factored", "regressed"
+    edge_action: str = "last"
     fallback: str = "random"  # "random" (paper), "shortest_path" or "make_room" (fallback.py)
     rank_metric: str | None = None  # None: the graph's isolate metric (Appx. B.3 "Ranking")
-    min_present: float | None = None  # fewer tokens of attention: empty slot (None: Entities.present's)
+    # fewer tokens of attention: empty slot (None: Entities.present's)
+    min_present: float | None = None
     bind_tolerance: float | None = None  # reach scale for current/goal entities; None binds all
     respect_support: bool = False  # an entity carrying another (scene.supporting) cannot move
     free_destination: bool = False  # a destination another entity holds is impossible
-    require_settled: bool = False  # a destination must rest on settled entities (scene.settled_support)
+    # a destination must rest on settled entities (scene.settled_support)
+    require_settled: bool = False
 
     @classmethod
     def for_env(cls, env: str, preset: str = "paper", **overrides) -> "ControlConfig":
@@ -135,7 +146,8 @@ class HAPolicy:
     """
 
     def __init__(self, graph: TransitionGraph, config: ControlConfig = ControlConfig(),
-                 random_action: Callable[[], np.ndarray] | None = None, seed: int | None = None) -> None:
+                 random_action: Callable[[], np.ndarray] | None = None,
+                 seed: int | None = None) -> None:
         self.graph, self.config = graph, config
         self.random_action = random_action
         self.rng = np.random.default_rng(seed)
@@ -157,7 +169,8 @@ class HAPolicy:
         if possible.any():  # l.10: select-constraint = filter, rank, sample
             k, probs = self._sample(weights, possible)
             return self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k]), Decision(
-                "edge", perm, k, int(scene.i[k]), int(scene.j[k]), candidates=possible, probs=probs)
+                "edge", perm, k, int(scene.i[k]), int(scene.j[k]), candidates=possible,
+                probs=probs)
         return self._fallback(scene, valid, weights, perm, possible, s_t)
 
     def possible(self, scene: BoundScene, dest: np.ndarray) -> np.ndarray:
@@ -175,7 +188,8 @@ class HAPolicy:
         return ok
 
     def _objectlike(self, ent: Entities) -> np.ndarray:
-        """[K]: not the background slot, which attends to most of the image and is no constraint."""
+        """[K]: not the background slot, which attends to most of the image and is no
+        constraint."""
         return ent.mass() <= self._background * ent.attn.shape[-1]
 
     def _present(self, ent: Entities) -> np.ndarray:
@@ -196,7 +210,8 @@ class HAPolicy:
             valid &= near
         return scene, valid
 
-    def _fallback(self, scene, valid, weights, perm, possible, states) -> tuple[np.ndarray, Decision]:
+    def _fallback(self, scene, valid, weights, perm, possible,
+                  states) -> tuple[np.ndarray, Decision]:
         cfg = self.config
         if cfg.fallback == "shortest_path":
             hop = self._paths.first_hops(scene, valid)
@@ -214,7 +229,8 @@ class HAPolicy:
                     "room", perm, b, int(scene.i[b]), dest, candidates=possible)
         if self.random_action is None:
             raise OperationError("no possible transition and no random_action to fall back on")
-        return np.asarray(self.random_action(), np.float32), Decision("random", perm, candidates=possible)
+        return np.asarray(self.random_action(),
+                          np.float32), Decision("random", perm, candidates=possible)
 
     # ---- sampling and actions --------------------------------------------------------------
     def _sample(self, weights: np.ndarray, mask: np.ndarray) -> tuple[int, np.ndarray]:

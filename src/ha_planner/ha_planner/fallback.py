@@ -31,7 +31,8 @@ class ShortestPaths:
         from scipy.sparse import csr_matrix
 
         off = graph.edge_src != graph.edge_dst
-        self.adjacency = csr_matrix((np.ones(off.sum()), (graph.edge_src[off], graph.edge_dst[off])),
+        self.adjacency = csr_matrix((np.ones(off.sum()),
+                                     (graph.edge_src[off], graph.edge_dst[off])),
                                     shape=(graph.num_nodes, graph.num_nodes))
         self._pred: dict[int, np.ndarray] = {}
 
@@ -68,9 +69,11 @@ def _obstacles(graph: TransitionGraph, scene: BoundScene) -> np.ndarray:
     pre = graph.precondition
     blocks = np.zeros(len(scene.i), dtype=bool)
     for k in np.flatnonzero(scene.todo):
-        blocks |= scene.held[:, pre[:, scene.i[k]]].any(1)  # nodes that need k's node: k carries them
+        # nodes that need k's node: k carries them
+        blocks |= scene.held[:, pre[:, scene.i[k]]].any(1)
         blocks |= scene.held[:, scene.j[k]]  # whoever holds k's destination
-        blocks[k] |= bool(pre[scene.j[k], scene.i[k]])  # k must leave before its support can be laid
+        # k must leave before its support can be laid
+        blocks[k] |= bool(pre[scene.j[k], scene.i[k]])
     for _ in range(len(blocks)):  # what rests on an obstacle must move first
         above = pre[:, scene.held[blocks].any(0)].any(1)
         grown = blocks | scene.held[:, above].any(1)
@@ -109,7 +112,8 @@ def _clear_move(graph, scene, factored, use_preconditions, rng) -> tuple[int, in
     for b in np.flatnonzero(movable):
         ok = _reachable(graph, scene, b, factored, use_preconditions)
         if ok.any():
-            options.append((b, np.flatnonzero(ok & ~needed) if (ok & ~needed).any() else np.flatnonzero(ok)))
+            options.append((b, np.flatnonzero(ok & ~needed) if (ok & ~needed).any()
+                            else np.flatnonzero(ok)))
     if not options:
         return None
     b, dests = options[int(rng.integers(len(options)))]
@@ -142,4 +146,5 @@ def make_room(graph: TransitionGraph, scene: BoundScene, factored: bool, use_pre
     """An (entity, destination node) move that clears the way for, or builds the support of, a
     pending constraint; None if there is none."""
     return (_clear_move(graph, scene, factored, use_preconditions, rng)
-            or (_support_move(graph, scene, factored, use_preconditions, rng) if use_preconditions else None))
+            or (_support_move(graph, scene, factored, use_preconditions, rng) if use_preconditions
+                else None))

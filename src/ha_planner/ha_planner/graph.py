@@ -1,4 +1,4 @@
-"""The factorized transition graph (paper §2.1, Alg. 1) and its versioned file format.
+"""The factorized transition graph (paper §2.1, Alg. 1) and the check that it suits an env.
 
 Nodes are the centroids s_*^[m] of clustered entity states; an edge i -> j carries the action
 a_t of a transition that took some entity from node i to node j (create-edge, overwritten in
@@ -9,39 +9,27 @@ Shapes:
     M  nodes            E  edges            D  state width (N tokens for attn, Ds for s)
     A  action width (6: w, Δw)              N  attention tokens           S  stored samples
 
-On disk a graph is a directory with ``graph.npz`` (``allow_pickle=False``) and ``graph.json``
-(format, version, metadata, the array manifest and the npz's SHA-256). :func:`load_graph`
-checks all of it and raises :class:`GraphFileError` with the reason.
+Its versioned files (``graph.npz`` + ``graph.json``) are :mod:`ha_planner.graph_files`'.
 """
 from __future__ import annotations
 
-import hashlib
-import json
-import os
-import zipfile
 from dataclasses import dataclass, fields
 from functools import cached_property
-from pathlib import Path
 
 import numpy as np
 
 from ha_msgs_py.errors import HAError
-from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
 from .graph_meta import GraphMeta
 
-__all__ = ["FORMAT", "VERSION", "GraphError", "GraphFileError", "TransitionGraph", "save_graph", "check_for_env",
-           "load_graph"]
+__all__ = ["ARRAY_SCHEMA", "GraphError", "TransitionGraph", "check_for_env"]
 
-FORMAT = "ha-transition-graph"
-VERSION = 1
-_NPZ, _JSON = "graph.npz", "graph.json"
 #: the metadata ``statistics()`` shows
-_SHOWN_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric", "transitions_used",
-               "isolate_accuracy", "distinct_states", "build_seconds")
+_SHOWN_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric",
+               "transitions_used", "isolate_accuracy", "distinct_states", "build_seconds")
 
 #: array name -> (dtype, shape with symbolic dims); checked on construction and on load
-_SCHEMA = {
+ARRAY_SCHEMA = {
     "centroids": (np.float32, ("M", "D")),
     "edge_src": (np.int32, ("E",)),
     "edge_dst": (np.int32, ("E",)),
@@ -65,10 +53,6 @@ _SCHEMA = {
 
 class GraphError(HAError, ValueError):
     """A transition graph is inconsistent (shapes, indices, values or metadata)."""
-
-
-class GraphFileError(GraphError):
-    """A graph directory is missing, corrupt, of another format/version, or does not match."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -105,7 +89,7 @@ class TransitionGraph:
     meta: GraphMeta
 
     def __post_init__(self) -> None:
-        for name, (dtype, _) in _SCHEMA.items():
+        for name, (dtype, _) in ARRAY_SCHEMA.items():
             object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
         self._validate()
 
@@ -135,45 +119,52 @@ class TransitionGraph:
         return self.edge_index[np.asarray(i), np.asarray(j)] >= 0
 
     def statistics(self) -> dict:
-        """Sizes and spreads for ``ha graph show``: nodes, edges, preconditions, transitions per edge."""
+        """Sizes and spreads for ``ha graph show``: nodes, edges, preconditions, transitions per
+        edge."""
         def spread(a: np.ndarray) -> dict:
             a = np.asarray(a, np.float64)
             if a.size == 0:
                 return {}
-            return {"min": float(a.min()), "median": float(np.median(a)), "mean": round(float(a.mean()), 3),
-                    "max": float(a.max())}
+            return {"min": float(a.min()), "median": float(np.median(a)),
+                    "mean": round(float(a.mean()), 3), "max": float(a.max())}
 
         pre = self.precondition.sum(1)
         off = self.edge_src != self.edge_dst
         return {
             "nodes": self.num_nodes, "edges": self.num_edges, "self_loops": int((~off).sum()),
-            "edge_density": round(float(off.sum()) / max(self.num_nodes * (self.num_nodes - 1), 1), 4),
+            "edge_density": round(float(off.sum()) / max(self.num_nodes * (self.num_nodes - 1), 1),
+                                  4),
             "transitions_per_edge": spread(self.edge_count),
-            "precondition_sizes": {int(k): int(v) for k, v in zip(*np.unique(pre, return_counts=True))},
+            "precondition_sizes": {int(k): int(v)
+                                   for k, v in zip(*np.unique(pre, return_counts=True))},
             "states_per_node": spread(self.node_count), "node_radius": spread(self.node_radius),
-            "sources": int((self.node_src_count > 0).sum()), "destinations": int((self.node_dst_count > 0).sum()),
+            "sources": int((self.node_src_count > 0).sum()),
+            "destinations": int((self.node_dst_count > 0).sum()),
             **{k: getattr(self.meta, k) for k in _SHOWN_META if k not in self.meta.unset},
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name) for name in _SCHEMA}
+        return {name: getattr(self, name) for name in ARRAY_SCHEMA}
 
     # ---- checks --------------------------------------------------------------------------
     def _validate(self) -> None:
         dims: dict[str, int] = {}
-        for name, (_, shape) in _SCHEMA.items():
+        for name, (_, shape) in ARRAY_SCHEMA.items():
             arr = getattr(self, name)
             if arr.ndim != len(shape):
-                raise GraphError(f"{name} must have {len(shape)} dims {shape}, got shape {arr.shape}")
+                raise GraphError(f"{name} must have {len(shape)} dims {shape}, got shape "
+                                 f"{arr.shape}")
             for sym, size in zip(shape, arr.shape):
                 want = dims.setdefault(sym, size) if isinstance(sym, str) else sym
                 if size != want:
-                    raise GraphError(f"{name} has shape {arr.shape}; dimension {sym} should be {want}")
+                    raise GraphError(f"{name} has shape {arr.shape}; dimension {sym} should be "
+                                     f"{want}")
             if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
                 raise GraphError(f"{name} holds non-finite values")
         m = dims["M"]
         if dims["D1"] != dims["D"] + 1:
-            raise GraphError(f"action maps have {dims['D1']} columns; the state width is {dims['D']}")
+            raise GraphError(f"action maps have {dims['D1']} columns; the state width is "
+                             f"{dims['D']}")
         if m < 1:
             raise GraphError("a graph needs at least one node")
         for name in ("edge_src", "edge_dst", "sample_labels"):
@@ -184,35 +175,6 @@ class TransitionGraph:
             raise GraphError("duplicate edges (create-edge keeps one action per node pair)")
         if not isinstance(self.meta, GraphMeta):
             raise GraphError(f"meta must be a GraphMeta, got {type(self.meta).__name__}")
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
-def _savez(path: Path, arrays: dict) -> None:
-    with open(path, "wb") as f:  # a file object keeps numpy from appending another ".npz"
-        np.savez_compressed(f, **arrays)
-
-
-def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
-    """Write ``graph.npz`` + ``graph.json`` into ``directory`` (created); returns the directory."""
-    root = Path(directory)
-    root.mkdir(parents=True, exist_ok=True)
-    npz = root / _NPZ
-    atomic_write(npz, lambda tmp: _savez(tmp, graph.arrays()))
-    doc = {
-        "format": FORMAT, "version": VERSION, "meta": graph.meta.to_json(),
-        "num_nodes": graph.num_nodes, "num_edges": graph.num_edges,
-        "arrays": {k: {"dtype": v.dtype.str, "shape": list(v.shape)} for k, v in graph.arrays().items()},
-        "npz_sha256": _sha256(npz),
-    }
-    atomic_write_text(root / _JSON, json.dumps(doc, indent=2, sort_keys=True))
-    return root
 
 
 def check_for_env(graph: TransitionGraph, env: str, workspace_low=None, workspace_high=None,
@@ -238,56 +200,11 @@ def check_for_env(graph: TransitionGraph, env: str, workspace_low=None, workspac
         off = np.any((points < low - span) | (points > high + span), axis=1)
         if off.any():
             i = int(np.argmax(off))
-            raise GraphError(f"{source}: the {name} point {np.round(points[i], 3).tolist()} of edge {i} lies "
-                             f"off the {env} workspace {low.tolist()}..{high.tolist()} by more than its size")
-
-
-def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_low=None,
-               workspace_high=None) -> TransitionGraph:
-    """Read and validate a graph directory written by :func:`save_graph`.
-
-    With ``env`` the graph must also suit that env (:func:`check_for_env`).
-    """
-    root = Path(directory)
-    doc = _read_json(root)
-    npz = root / _NPZ
-    if not npz.is_file():
-        raise GraphFileError(f"{root} has {_JSON} but no {_NPZ}")
-    if _sha256(npz) != doc.get("npz_sha256"):
-        raise GraphFileError(f"{npz} does not match {_JSON} (checksum differs): corrupt or replaced")
-    try:
-        with np.load(npz, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
-        raise GraphFileError(f"{npz} is corrupt: {exc}") from None
-    manifest = doc.get("arrays", {})
-    for name, (dtype, _) in _SCHEMA.items():
-        if name not in arrays:
-            raise GraphFileError(f"{npz} lacks the array {name!r}")
-        want = manifest.get(name, {})
-        got = arrays[name]
-        if want.get("shape") != list(got.shape) or np.dtype(want.get("dtype", "V")) != np.dtype(dtype):
-            raise GraphFileError(f"{name} in {npz} ({got.dtype}, {got.shape}) does not match {_JSON}")
-    meta = GraphMeta.from_json(doc.get("meta"), source=str(root / _JSON), error=GraphFileError)
-    try:
-        graph = TransitionGraph(**{k: arrays[k] for k in _SCHEMA}, meta=meta)
-    except GraphError as exc:
-        raise GraphFileError(f"{root}: {exc}") from None
-    if env is not None:
-        check_for_env(graph, env, workspace_low, workspace_high, source=str(root))
-    return graph
-
-
-def _read_json(root: Path) -> dict:
-    path = root / _JSON
-    if not root.is_dir():
-        raise GraphFileError(f"graph directory {root} does not exist")
-    doc = read_versioned_json(path, (FORMAT,), GraphFileError, wrong_format=f"{path} is not an {FORMAT} file",
-                              missing=f"{root} is not a graph directory: no {_JSON}")
-    if doc.get("version") != VERSION:
-        raise GraphFileError(f"{path} is format version {doc.get('version')}; this code reads {VERSION}")
-    return doc
+            raise GraphError(f"{source}: the {name} point {np.round(points[i], 3).tolist()} of "
+                             f"edge {i} lies "
+                             f"off the {env} workspace {low.tolist()}..{high.tolist()} by more "
+                             f"than its size")
 
 
 # keep the dataclass field list and the schema in step (a new field needs a schema entry)
-assert {f.name for f in fields(TransitionGraph)} == set(_SCHEMA) | {"meta"}
+assert {f.name for f in fields(TransitionGraph)} == set(ARRAY_SCHEMA) | {"meta"}

@@ -16,7 +16,8 @@ from ha_msgs_py.errors import UsageError
 __all__ = ["TABLE6_METRICS", "GraphConfig", "GraphMeta"]
 
 #: Table 6: (isolate, cluster, bind) metrics per state representation
-TABLE6_METRICS = {"attn": ("cosine", "iou", "cosine"), "s": ("cosine", "sqeuclidean", "sqeuclidean")}
+TABLE6_METRICS = {"attn": ("cosine", "iou", "cosine"),
+                  "s": ("cosine", "sqeuclidean", "sqeuclidean")}
 
 
 @dataclass(frozen=True)
@@ -32,10 +33,13 @@ class GraphConfig:
     restarts: int = 3  # k-means++ restarts
     max_fit_points: int | None = 50_000  # distinct states K-means is fitted on (all are bound)
     seed: int = 0
-    min_change: float = 1e-6  # a transition whose largest isolate distance is below this moved nothing
+    # a transition whose largest isolate distance is below this moved nothing
+    min_change: float = 1e-6
     min_present: float = 0.1  # context slots with less attention mass (tokens) are empty
-    background_fraction: float = 0.5  # a slot attending to more of the image is background, no object
-    precondition_support: float = 1.0  # fraction of arrivals a context node must be seen in (1: always)
+    # a slot attending to more of the image is background, no object
+    background_fraction: float = 0.5
+    # fraction of arrivals a context node must be seen in (1: always)
+    precondition_support: float = 1.0
     radius_quantile: float = 0.99  # node_radius: this quantile of members' bind distances
     # A context entity occupies its nearest node only within max(scale * node_radius, min_radius)
     # (bind metric units): otherwise the background slot, which is near no node, would "occupy"
@@ -149,15 +153,14 @@ class GraphMeta:
         return out
 
 
-_KINDS = {"num_clusters": _INT, "num_nodes": _INT, "transitions": _INT, "transitions_used": _INT,
-          "transitions_unchanged": _INT, "isolate_accuracy": _FLOAT, "distinct_states": _INT,
-          "kmeans_inertia": _FLOAT, "kmeans_iterations": _INT, "build_seconds": _FLOAT,
-          "num_slots": _INT, "data_meta": _DICT, "config": _DICT, "entity_widths": _DICT}
+#: each field's JSON kind, read from its annotation ("int | None" -> an integer, ...)
+_KINDS = {f.name: {"int": _INT, "float": _FLOAT, "str": _STR}.get(f.type.split()[0], _DICT)
+          for f in fields(GraphMeta)}
 
 
 def _parse(name: str, value, source: str, error: type[Exception]):
     """One meta field, type-checked: ``None`` for an optional field, else its kind."""
-    kind = _KINDS.get(name, _STR)
+    kind = _KINDS[name]
     if value is None and name not in _REQUIRED:
         return None
     ok = {_INT: isinstance(value, int) and not isinstance(value, bool),
@@ -172,7 +175,7 @@ def _parse(name: str, value, source: str, error: type[Exception]):
             raise error(f"{source}: meta field 'config' is not a GraphConfig: {exc}") from None
     if name == "entity_widths":
         if sorted(value) != sorted(_WIDTH_KEYS) or not all(type(v) is int for v in value.values()):
-            raise error(f"{source}: meta field 'entity_widths' must map z, s and attn to integers, "
-                        f"got {value!r}")
+            raise error(f"{source}: meta field 'entity_widths' must map z, s and attn to "
+                        f"integers, got {value!r}")
         return dict(value)
     return value

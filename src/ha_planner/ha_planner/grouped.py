@@ -1,4 +1,5 @@
-"""Reductions of values within groups of labels, for Alg. 1's per-node statistics (:mod:`.build`)."""
+"""Reductions of values within groups of labels, for Alg. 1's per-node statistics
+(:mod:`.build`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,7 +8,8 @@ __all__ = ["group_quantile", "group_mean"]
 
 
 def group_quantile(labels: np.ndarray, values: np.ndarray, m: int, q: float) -> np.ndarray:
-    """The q-quantile (nearest rank, rounded up) of ``values`` within each label: [m] (0 if empty)."""
+    """The q-quantile (nearest rank, rounded up) of ``values`` within each label: [m] (0 if
+    empty)."""
     order = np.lexsort((values, labels))
     sl, sv = labels[order], values[order]
     starts = np.searchsorted(sl, np.arange(m), "left")
@@ -17,9 +19,11 @@ def group_quantile(labels: np.ndarray, values: np.ndarray, m: int, q: float) -> 
 
 
 def group_mean(labels: np.ndarray, values: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per-label sums of rows and counts: labels [P], values [P, F] -> (sums [m, F], counts [m])."""
+    """Per-label sums of rows and counts: labels [P], values [P, F] -> (sums [m, F], counts
+    [m])."""
     from scipy.sparse import csr_matrix
 
     onehot = csr_matrix((np.ones(len(labels), np.float32), (labels, np.arange(len(labels)))),
                         shape=(m, len(labels)))
-    return np.asarray(onehot @ np.asarray(values, np.float32), np.float64), np.bincount(labels, minlength=m)
+    return np.asarray(onehot @ np.asarray(values, np.float32),
+                      np.float64), np.bincount(labels, minlength=m)

@@ -5,7 +5,8 @@ graph's nodes; ``bind`` (Alg. 1 l.13, Alg. 2 l.12) maps a state to its nearest c
 
 Metrics (``d(x, c)``, smaller is nearer):
     sqeuclidean  ||x - c||^2                                  (s, robogym / tabletop)
-    cosine       1 - <x, c> / (|x| |c|); a zero vector has similarity 0 to any non-zero one, 1 to another zero one
+    cosine       1 - <x, c> / (|x| |c|); a zero vector has similarity 0 to any non-zero one,
+                 1 to another zero one
     iou          -(IoU_fg + IoU_bg) on soft masks in [0, 1], with IoU = sum(x*c) / sum(x + c - x*c)
                  and bg = (1 - x, 1 - c); in [-2, 0] (attention masks, block tasks)
 
@@ -106,7 +107,8 @@ def rowwise_distance(a: np.ndarray, b: np.ndarray, metric: str) -> np.ndarray:
 
 def nearest(x: np.ndarray, c: np.ndarray, metric: str, chunk: int = 65536,
             xs: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest centroid (``bind``): x [P, D], c [M, D] -> (labels [P] int64, distances [P] float64).
+    """Nearest centroid (``bind``): x [P, D], c [M, D] -> (labels [P] int64, distances [P]
+    float64).
 
     ``xs`` is x's row statistic when the caller already has it (the Lloyd loop).
     """
@@ -129,7 +131,8 @@ def distinct_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     x = np.ascontiguousarray(x)
     rows = x.view(np.dtype((np.void, x.dtype.itemsize * x.shape[1]))).ravel()
-    _, first, inverse, counts = np.unique(rows, return_index=True, return_inverse=True, return_counts=True)
+    _, first, inverse, counts = np.unique(rows, return_index=True, return_inverse=True,
+                                          return_counts=True)
     return x[first], inverse.ravel(), counts
 
 
@@ -143,7 +146,8 @@ class KMeansConfig:
     restarts: int = 3  # independent k-means++ seedings; the lowest inertia wins
     tol: float = 1e-4  # stop when the inertia improves by less than this fraction
     seed: int = 0
-    max_fit_points: int | None = 50_000  # fit on a random subset of distinct points, then assign all
+    # fit on a random subset of distinct points, then assign all
+    max_fit_points: int | None = 50_000
 
     def __post_init__(self) -> None:
         _check_metric(self.metric)
@@ -164,7 +168,8 @@ class KMeansResult:
 
 def kmeans_plus_plus(x: np.ndarray, weights: np.ndarray, m: int, metric: str,
                      rng: np.random.Generator) -> np.ndarray:
-    """k-means++ seeding: each next centroid drawn with probability ∝ weight x potential. -> [m, D].
+    """k-means++ seeding: each next centroid drawn with probability ∝ weight x potential. -> [m,
+    D].
 
     The potential is d - lower bound, squared for iou (the Jaccard distance is a metric, like
     Euclidean distance, whose square k-means++ uses); sqeuclidean and cosine are squares already.
@@ -186,9 +191,10 @@ def kmeans_plus_plus(x: np.ndarray, weights: np.ndarray, m: int, metric: str,
 
 def lloyd(x: np.ndarray, weights: np.ndarray, m: int, metric: str, rng: np.random.Generator,
           max_iter: int = 100, tol: float = 1e-4) -> tuple[np.ndarray, np.ndarray, float, int]:
-    """One weighted Lloyd run from k-means++: x [P, D], weights [P] -> (centroids [m, D], labels [P],
-    inertia, iterations). An emptied cluster is re-seeded at the point farthest from its centroid
-    (in at most 5 iterations; clusters still empty after that are dropped by the caller)."""
+    """One weighted Lloyd run from k-means++: x [P, D], weights [P] -> (centroids [m, D], labels
+    [P], inertia, iterations). An emptied cluster is re-seeded at the point farthest from its
+    centroid (in at most 5 iterations; clusters still empty after that are dropped by the
+    caller)."""
     low = _LOWER_BOUND[metric]
     x = np.asarray(x, dtype=np.float32)
     xs = _row_stat(x, metric)
@@ -200,7 +206,8 @@ def lloyd(x: np.ndarray, weights: np.ndarray, m: int, metric: str, rng: np.rando
         inertia = float((weights * (dist - low)).sum())
         # a fixed point, or changes below tol. Mean centroids need not lower a non-Euclidean
         # inertia (a mean of masks is blurrier than its members), so a rise does not stop the loop
-        if np.array_equal(new_labels, labels) or (np.isfinite(prev) and abs(prev - inertia) <= tol * prev):
+        if np.array_equal(new_labels,
+                          labels) or (np.isfinite(prev) and abs(prev - inertia) <= tol * prev):
             break
         labels, prev = new_labels, inertia
         mass = np.bincount(labels, weights=weights, minlength=m)
@@ -208,7 +215,8 @@ def lloyd(x: np.ndarray, weights: np.ndarray, m: int, metric: str, rng: np.rando
         empty = mass <= 0
         c = np.where(empty[:, None], c, sums / np.maximum(mass, 1e-12)[:, None])
         if empty.any() and reseeds > 0:  # farthest points make new clusters, a few times only:
-            reseeds -= 1  # with fewer natural groups than m they empty again, and would never settle
+            # with fewer natural groups than m they empty again, and would never settle
+            reseeds -= 1
             for e in np.flatnonzero(empty):
                 far = int(np.argmax(dist))
                 c[e], dist[far] = x[far], low
@@ -219,11 +227,13 @@ def lloyd(x: np.ndarray, weights: np.ndarray, m: int, metric: str, rng: np.rando
 
 
 def _cluster_sums(x: np.ndarray, weights: np.ndarray, labels: np.ndarray, m: int) -> np.ndarray:
-    """sum_p w_p x_p per cluster, as a sparse one-hot product ([m, D]; np.add.at is ~20x slower)."""
+    """sum_p w_p x_p per cluster, as a sparse one-hot product ([m, D]; np.add.at is ~20x
+    slower)."""
     from scipy.sparse import csr_matrix
 
     # float32 keeps x uncopied; the accumulation error (~sqrt(P) eps) is far below any tolerance
-    onehot = csr_matrix((weights.astype(np.float32), (labels, np.arange(len(labels)))), shape=(m, len(labels)))
+    onehot = csr_matrix((weights.astype(np.float32), (labels, np.arange(len(labels)))),
+                        shape=(m, len(labels)))
     return np.asarray(onehot @ x, dtype=np.float64)
 
 
@@ -247,7 +257,8 @@ def kmeans(x: np.ndarray, config: KMeansConfig, weights: np.ndarray | None = Non
     else:
         best = None
         for _ in range(config.restarts):
-            run = lloyd(fit_x, fit_w, config.num_clusters, config.metric, rng, config.max_iter, config.tol)
+            run = lloyd(fit_x, fit_w, config.num_clusters, config.metric, rng, config.max_iter,
+                        config.tol)
             if best is None or run[2] < best[2]:
                 best = run
         centroids, iters = best[0], best[3]
@@ -270,4 +281,5 @@ def _finish(uniq, uw, inverse, centroids, metric, iters) -> KMeansResult:
     remap = np.full(len(centroids), -1, dtype=np.int64)
     remap[used] = np.arange(len(used))
     inertia = float((uw * (dist - _LOWER_BOUND[metric])).sum())
-    return KMeansResult(centroids[used].astype(np.float32), remap[labels][inverse], inertia, iters, len(uniq))
+    return KMeansResult(centroids[used].astype(np.float32), remap[labels][inverse], inertia, iters,
+                        len(uniq))

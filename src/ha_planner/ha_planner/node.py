@@ -7,25 +7,9 @@ it was chosen for, and Alg. 2's decision); no standard service returns a PoseArr
 needs no build step. With ``mode:=auto`` the node also publishes the action on the action topic
 once per new observation, until the status says the episode is over.
 
-Never on a stale pair: once a status is known, the current slot states must carry the status's
-observation stamp and the goal slot states its goal stamp (the sim bridge checks the action's
-stamp again). When the sim bridge refuses an action for the newest observation, auto mode tries
-again (up to ``max_retries`` times: sampling and the fallback may choose differently). When Alg. 2
-finds no possible transition the paper takes a random env action; this node knows no env, so it
-replays a uniformly drawn recorded edge action of the graph instead (one that lies on the table).
-
-Slot states must match the graph: the latched entities info (``EntitiesInfo``, from perception or
-an oracle sim bridge) must name the source of ``entities`` and of the graph, the checkpoint the
-graph was built on (when the graph records one), and the widths (Dz, Ds, N) of the messages; a
-graph's state width (N for attn graphs, Ds for s graphs) must match too. Anything else is refused
-and its reason logged once; the planner keeps the last good pair and goes on. Slot states and the
-info travel on different topics: whenever the info or the graph changes, the newest slot states
-are checked again (taken if they fit now; an accepted pair that no longer fits is dropped). Before
-any info has arrived only the graph's widths are checked (and a pair whose widths differ waits).
-
-The state between messages, the checks and the retry budget live in
-:class:`ha_planner.session.PlannerSession` (``self.session``); this node decodes, publishes
-and logs.
+Which pairs it plans on, what it refuses and when it retries is
+:class:`ha_planner.session.PlannerSession`'s (``self.session``; see its module for the rules);
+this node decodes, publishes and logs.
 
 Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
 ``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
@@ -62,12 +46,12 @@ from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 
 from .control import ControlConfig, HAPolicy
-from .graph import load_graph
-from .node_params import PARAMS
+from .graph_files import load_graph
+from .node_params import PARAMS, PlannerConfig
 from .session import NotReady, PlannerSession
 from .shipped import default_graph_dir
 
-__all__ = ["PARAMS", "PlannerNode", "main"]
+__all__ = ["PlannerNode", "main"]
 
 _PARAMS = {name: p.default for name, p in PARAMS.items()}
 
@@ -78,7 +62,8 @@ class PlannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("planner", **kwargs)
         declare_all(self, PARAMS)
-        self._kick = None  # one-shot timer: check the pair again and act, once new parameters are stored
+        # one-shot timer: check the pair again and act, once new parameters are stored
+        self._kick = None
         self._check(self._values())  # bad mode / entities / control choices: refuse to start
         #: the slot states, status, checks and retry budget (ha_planner.session)
         self.session = PlannerSession(self.get_parameter("entities").value,
@@ -86,11 +71,14 @@ class PlannerNode(Node):
         try:
             self.session.policy = self._load(self._values())
         except (OSError, ValueError) as exc:
-            self.get_logger().error(f"no transition graph: {exc}; set the `graph` parameter to a good one")
+            self.get_logger().error(f"no transition graph: {exc}; set the `graph` parameter to a "
+                                    f"good one")
         self._pub = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
         for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
-            self.create_subscription(PointCloud2, topic, lambda m, w=which: self._on_entities(w, m), qos.LATCHED)
-        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status, qos.LATCHED)
+            self.create_subscription(PointCloud2, topic,
+                                     lambda m, w=which: self._on_entities(w, m), qos.LATCHED)
+        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status,
+                                 qos.LATCHED)
         self.create_subscription(String, topics.ENTITIES_INFO, self._on_info, qos.LATCHED)
         self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self._on_select)
         self.add_on_set_parameters_callback(self._on_set_parameters)
@@ -106,13 +94,8 @@ class PlannerNode(Node):
 
     @staticmethod
     def _check(p: dict) -> ControlConfig:
-        if p["mode"] not in ("service", "auto"):
-            raise UsageError(f"mode must be service or auto, got {p['mode']!r}")
-        if p["entities"] not in ("oracle", "dslate"):
-            raise UsageError(f"entities must be oracle or dslate, got {p['entities']!r}")
-        if p["max_retries"] < 0:
-            raise UsageError(f"max_retries must be >= 0, got {p['max_retries']}")
-        choices = {k: p[k] or None for k in ("sample", "edge_action", "fallback")}  # empty: the preset's
+        PlannerConfig(**p)  # each value inside its declared choices and range (one-line refusal)
+        choices = {k: p[k] or None for k in ("sample", "edge_action", "fallback")}  # "": preset's
         return ControlConfig.for_env(p["env"], p["preset"], **choices)
 
     def _load(self, p: dict) -> HAPolicy:
@@ -121,11 +104,14 @@ class PlannerNode(Node):
         graph = load_graph(path, p["env"])
         built = graph.meta.entities
         if built is not None and built != p["entities"]:
-            raise UsageError(f"graph {path} was built on {built} entities, but entities is {p['entities']!r}")
+            raise UsageError(f"graph {path} was built on {built} entities, but entities is "
+                             f"{p['entities']!r}")
         rng = np.random.default_rng(p["seed"])
-        policy = HAPolicy(graph, config, random_action=lambda: graph.edge_action[rng.integers(graph.num_edges)],
+        policy = HAPolicy(graph, config,
+                          random_action=lambda: graph.edge_action[rng.integers(graph.num_edges)],
                           seed=p["seed"])
-        self.get_logger().info(f"graph loaded from {path}: {graph.num_nodes} nodes, {graph.num_edges} edges")
+        self.get_logger().info(f"graph loaded from {path}: {graph.num_nodes} nodes, "
+                               f"{graph.num_edges} edges")
         return policy
 
     def _on_set_parameters(self, params) -> SetParametersResult:
@@ -133,7 +119,8 @@ class PlannerNode(Node):
         try:
             values = self._values(changes)
             self._check(values)
-            if set(changes) - {"mode", "max_retries"}:  # anything else changes the graph or the policy
+            # anything else changes the graph or the policy
+            if set(changes) - {"mode", "max_retries"}:
                 self.session.policy = self._load(values)
         except (OSError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
@@ -200,7 +187,8 @@ class PlannerNode(Node):
             return  # the rest of the pair is on its way
         except (ValueError, RuntimeError) as exc:
             stamp = self.session.status.observation_stamp_ns
-            self.get_logger().error(f"no action for observation {stamp}: {exc}", throttle_duration_sec=5.0)
+            self.get_logger().error(f"no action for observation {stamp}: {exc}",
+                                    throttle_duration_sec=5.0)
             return
         self._pub.publish(action_to_msg(c.action, c.observation_stamp_ns))
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "

@@ -65,8 +65,10 @@ class BoundScene:
         return self.on & (~self.goal_on | (self.i == self.j))
 
 
-def edge_exists(graph: TransitionGraph, i: np.ndarray, j: np.ndarray, factored: bool) -> np.ndarray:
-    """[...] bool: a transition i -> j is in the graph (factored: any seen source to any seen destination)."""
+def edge_exists(graph: TransitionGraph, i: np.ndarray, j: np.ndarray,
+                factored: bool) -> np.ndarray:
+    """[...] bool: a transition i -> j is in the graph (factored: any seen source to any seen
+    destination)."""
     if factored:
         return (graph.node_src_count[i] > 0) & (graph.node_dst_count[j] > 0) & (i != j)
     return graph.has_edge(i, j)

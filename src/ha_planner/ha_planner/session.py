@@ -1,11 +1,23 @@
 """The planner's state between messages, without ROS: the newest (current, goal) slot states,
 the episode status, the compatibility gate and auto mode's retry budget (Alg. 2 l.5-14 on a pair).
+``ha_planner.node`` drives :class:`PlannerSession` from its callbacks.
 
-:class:`PlannerSession` is what ``ha_planner.node`` drives from its callbacks: it keeps the
-newest slot states per stream (accepted or not), the last good pair, the latched entities info
-and the newest status, and decides what is planned on, when auto mode acts and what is refused.
-:func:`check_compatible` is the gate itself (source, dSLATE checkpoint, widths, the graph's state
-width); the eval harness runs the same function on its entity source
+Never on a stale pair: once a status is known, the current slot states must carry the status's
+observation stamp and the goal slot states its goal stamp (the sim bridge checks the action's
+stamp again). When the sim bridge refuses an action for the newest observation, auto mode tries
+again (up to ``max_retries`` times: sampling and the fallback may choose differently). When Alg. 2
+finds no possible transition the paper takes a random env action; the planner knows no env, so it
+replays a uniformly drawn recorded edge action of the graph instead (one that lies on the table).
+
+Slot states must match the graph: the latched entities info (``EntitiesInfo``, from perception or
+an oracle sim bridge) must name the source of ``entities`` and of the graph, the checkpoint the
+graph was built on (when the graph records one), and the widths (Dz, Ds, N) of the messages; a
+graph's state width (N for attn graphs, Ds for s graphs) must match too. Anything else is refused
+and its reason logged once; the planner keeps the last good pair and goes on. Slot states and the
+info travel on different topics: whenever the info or the graph changes, the newest slot states
+are checked again (taken if they fit now; an accepted pair that no longer fits is dropped). Before
+any info has arrived only the graph's widths are checked (and a pair whose widths differ waits).
+:func:`check_compatible` is that gate alone; the eval harness runs it on its entity source too
 (``ha_lab.eval.entity_sources.CheckedSource``).
 """
 from __future__ import annotations
@@ -64,7 +76,8 @@ def check_compatible(graph: TransitionGraph | None, info: EntitiesInfo | None, e
         return None
     sha = graph.meta.checkpoint_sha
     if sha and info is not None and info.checkpoint and info.checkpoint != sha:
-        return (f"slot states come from dSLATE weights {info.checkpoint}, but the graph was built on "
+        return (f"slot states come from dSLATE weights {info.checkpoint}, but the graph was built "
+                f"on "
                 f"{sha} ({info.checkpoint_path})")
     rep = graph.representation
     width = entities.attn.shape[-1] if rep == "attn" else entities.s.shape[-1]
@@ -135,7 +148,8 @@ class PlannerSession:
 
     def recheck(self) -> None:
         """After new info or a new graph: take the newest slot states if they fit now, and drop an
-        accepted pair that no longer fits (with no info yet, only the graph's widths are checked)."""
+        accepted pair that no longer fits (with no info yet, only the graph's widths are
+        checked)."""
         for which in _STREAMS:
             latest = self._latest.get(which)
             accepted = self.current if which == "current" else self.goal
@@ -162,15 +176,20 @@ class PlannerSession:
         if self.current is None or self.goal is None:
             raise NotReady("waiting for current and goal slot states")
         (cs, current), (gs, goal), status = self.current, self.goal, self.status
-        if status is not None and (cs != status.observation_stamp_ns or gs != status.goal_stamp_ns):
+        if status is not None and (cs != status.observation_stamp_ns
+                                   or gs != status.goal_stamp_ns):
             raise NotReady(f"stale slot states: observation {cs} / goal {gs}, episode has "
                            f"{status.observation_stamp_ns} / {status.goal_stamp_ns}")
         if current.num_slots != goal.num_slots:
-            raise NotReady(f"goal has {goal.num_slots} slots but the observation {current.num_slots}: "
+            raise NotReady(f"goal has {goal.num_slots} slots but the observation "
+                           f"{current.num_slots}: "
                            "perceive both with the same num_slots")
-        widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1]) for k in ("z", "s", "attn")}
-        if any(g != c for g, c in widths.values()):  # reported: auto mode waits quietly on NotReady
-            self.refuse(why := f"goal and observation slot states differ in (goal, observation) widths {widths}")
+        widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1])
+                  for k in ("z", "s", "attn")}
+        # reported: auto mode waits quietly on NotReady
+        if any(g != c for g, c in widths.values()):
+            self.refuse(why := f"goal and observation slot states differ in (goal, observation) "
+                               f"widths {widths}")
             raise NotReady(why)
         return cs, current, gs, goal
 
@@ -187,8 +206,10 @@ class PlannerSession:
         s = self.status
         if s is None or s.done:
             return False
-        if self._acted == s.observation_stamp_ns:  # acted on it already: again only after a new refusal
-            refused = s.action_status.startswith("rejected") and self._status_stamp != self._answered
+        # acted on it already: again only after a new refusal
+        if self._acted == s.observation_stamp_ns:
+            refused = (s.action_status.startswith("rejected")
+                       and self._status_stamp != self._answered)
             if not refused or self._retries >= max_retries:
                 return False
             self._retries += 1

@@ -1,1 +1,2 @@
-"""Simulated rearrangement environments, the offline dataset, oracle entities and the sim bridge node."""
+"""Simulated rearrangement environments, the offline dataset, oracle entities and the sim bridge
+node."""

@@ -48,14 +48,15 @@ import numpy as np
 from ha_msgs_py.errors import HAError, OperationError
 from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
-__all__ = ["FORMAT", "KEYS", "META_FIELDS", "DatasetError", "OfflineDataset", "generate", "episode_seed",
-           "check_array"]
+__all__ = ["FORMAT", "KEYS", "META_FIELDS", "DatasetError", "OfflineDataset", "generate",
+           "episode_seed", "check_array"]
 
 FORMAT = "ha-offline-dataset/1"
 KEYS = ("images", "segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids")
 _META = "meta.json"
 #: meta.json fields and their types (ints may not be bools; floats may be ints)
-META_FIELDS = {"format": str, "env": str, "num_objects": int, "episodes": int, "episode_length": int,
+META_FIELDS = {"format": str, "env": str, "num_objects": int, "episodes": int,
+               "episode_length": int,
                "image_size": int, "seed": int, "shard_size": int, "workspace_low": list,
                "workspace_high": list, "pick_threshold": float}
 #: per key: dtype and the shape after the episode axis, from (T frames, N objects, H image side)
@@ -101,7 +102,8 @@ def _record_episode(env, seed: int, length: int) -> dict:
         action = env.random_move_action()
         obs, _, _, _, info = env.step(action)
         if info["action_status"] != "moved":
-            raise OperationError(f"random_move_action did not move an object ({info['action_status']})")
+            raise OperationError(f"random_move_action did not move an object "
+                                 f"({info['action_status']})")
         changed = np.flatnonzero(np.any(np.abs(info["positions"] - before) > 1e-6, axis=1))
         actions.append(action.astype(np.float32))
         moved.append(int(changed[0]) if len(changed) else -1)
@@ -122,14 +124,16 @@ def _write_h5(tmp: Path, episodes: list[dict]) -> None:
     with h5py.File(tmp, "w") as f:
         for key in KEYS:
             data = np.stack([ep[key] for ep in episodes])
-            kw = {"compression": "gzip", "compression_opts": 1} if key in ("images", "segmentation") else {}
+            kw = {"compression": "gzip",
+                  "compression_opts": 1} if key in ("images", "segmentation") else {}
             f.create_dataset(key, data=data, chunks=(1, *data.shape[1:]) if kw else None, **kw)
         f.attrs["episodes"] = len(episodes)
 
 
 def _meta_for(env, env_name, episodes, num_objects, length, seed, shard_size) -> dict:
     return {
-        "format": FORMAT, "env": env_name, "num_objects": int(num_objects), "episodes": int(episodes),
+        "format": FORMAT, "env": env_name, "num_objects": int(num_objects),
+        "episodes": int(episodes),
         "episode_length": int(length), "image_size": int(env.image_size), "seed": int(seed),
         "shard_size": int(shard_size), "workspace_low": env.workspace_low.tolist(),
         "workspace_high": env.workspace_high.tolist(), "pick_threshold": float(env.pick_threshold),
@@ -153,7 +157,8 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
         meta = _meta_for(env, env_name, episodes, num_objects, episode_length, seed, shard_size)
         _prepare_dir(root, meta)
         shards = range((episodes + shard_size - 1) // shard_size)
-        todo = [i for i in shards if not (_shard_path(root, i).exists() and _shard_ok(_shard_path(root, i), meta, i))]
+        todo = [i for i in shards if not (_shard_path(root, i).exists()
+                                          and _shard_ok(_shard_path(root, i), meta, i))]
         bar = tqdm(total=episodes, initial=episodes - sum(_shard_len(meta, i) for i in todo),
                    unit="ep", desc=f"data {env_name}", disable=not progress)
         for i in todo:
@@ -182,7 +187,8 @@ def _prepare_dir(root: Path, meta: dict) -> None:
         old = _read_meta(root)
         if old != meta:
             diff = {k: (old.get(k), meta[k]) for k in meta if old.get(k) != meta[k]}
-            raise DatasetError(f"{root} holds a different dataset (existing vs requested: {diff}); "
+            raise DatasetError(f"{root} holds a different dataset (existing vs requested: "
+                               f"{diff}); "
                                "use another --out or delete it")
         return
     foreign = [p.name for p in root.iterdir()]
@@ -192,14 +198,16 @@ def _prepare_dir(root: Path, meta: dict) -> None:
 
 
 def _read_meta(root: Path) -> dict:
-    meta = read_versioned_json(root / _META, (FORMAT,), DatasetError, wrong_format=f"{root} is not an {FORMAT} dataset",
+    meta = read_versioned_json(root / _META, (FORMAT,), DatasetError,
+                               wrong_format=f"{root} is not an {FORMAT} dataset",
                                missing=f"{root} is not an HA dataset: no {_META}")
     for key, kind in META_FIELDS.items():
         if key not in meta:
             raise DatasetError(f"{root / _META} has no {key!r} field")
         value = meta[key]
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool) if kind is float else (
-            isinstance(value, kind) and not (kind is int and isinstance(value, bool)))
+        ok = isinstance(value,
+                        (int, float)) and not isinstance(value, bool) if kind is float else (
+     isinstance(value, kind) and not (kind is int and isinstance(value, bool)))
         if not ok:
             raise DatasetError(f"{root / _META}: {key!r} must be {kind.__name__}, got {value!r}")
     for key in ("num_objects", "episodes", "episode_length", "image_size", "shard_size"):
@@ -217,10 +225,12 @@ def check_array(path: Path, key: str, data: np.ndarray, meta: dict, episodes: in
     dtype, shape = _LAYOUT[key]
     want = (episodes, *shape(meta["episode_length"], meta["num_objects"], meta["image_size"]))
     if data.dtype != dtype or data.shape != want:
-        raise DatasetError(f"{path}: {key!r} is {data.dtype} {data.shape}, expected {np.dtype(dtype)} {want}")
+        raise DatasetError(f"{path}: {key!r} is {data.dtype} {data.shape}, expected "
+                           f"{np.dtype(dtype)} {want}")
     if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
         bad = np.argwhere(~np.isfinite(data))[0]
-        raise DatasetError(f"{path}: {key!r} holds non-finite values (first at episode {int(bad[0])} of the shard)")
+        raise DatasetError(f"{path}: {key!r} holds non-finite values (first at episode "
+                           f"{int(bad[0])} of the shard)")
 
 
 def _shard_ok(path: Path, meta: dict, index: int) -> bool:
@@ -233,7 +243,8 @@ def _shard_ok(path: Path, meta: dict, index: int) -> bool:
             for key in KEYS:
                 ds = f[key]
                 dtype, shape = _LAYOUT[key]
-                if ds.dtype != dtype or ds.shape != (n, *shape(meta["episode_length"], meta["num_objects"],
+                if ds.dtype != dtype or ds.shape != (n, *shape(meta["episode_length"], meta[
+                    "num_objects"],
                                                                meta["image_size"])):
                     return False
                 ds[-1:]  # reads the last chunk: a truncated file fails here
@@ -250,10 +261,12 @@ class OfflineDataset:
         if not self.root.is_dir():
             raise DatasetError(f"dataset directory {self.root} does not exist")
         self.meta = _read_meta(self.root)
-        self.num_shards = (self.meta["episodes"] + self.meta["shard_size"] - 1) // self.meta["shard_size"]
+        self.num_shards = (self.meta["episodes"] + self.meta["shard_size"]
+                           - 1) // self.meta["shard_size"]
         missing = [i for i in range(self.num_shards) if not _shard_path(self.root, i).exists()]
         if missing:
-            raise DatasetError(f"{self.root} is incomplete: {len(missing)} of {self.num_shards} shards "
+            raise DatasetError(f"{self.root} is incomplete: {len(missing)} of {self.num_shards} "
+                               f"shards "
                                "missing; rerun the same `ha data generate` command to finish it")
 
     def __len__(self) -> int:

@@ -14,7 +14,8 @@ class EpisodeResult:
     fractional_success: float
     steps: int
     solved: bool
-    newly_satisfied: float  # the share of the constraints unsatisfied at reset that hold at the end
+    # the share of the constraints unsatisfied at reset that hold at the end
+    newly_satisfied: float
     frames: list[np.ndarray] = field(default_factory=list)  # [H, 2W, 3] uint8 each
     statuses: list[str] = field(default_factory=list)  # info["action_status"] after each step
 
@@ -27,8 +28,10 @@ def side_by_side(obs: dict, gap: int = 2) -> np.ndarray:
 
 
 def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int, record: bool = False,
-                action_noise: float = 0.0, on_reset: Callable[[dict, dict], None] | None = None) -> EpisodeResult:
-    """Reset with ``seed`` and step ``policy(obs, info)`` until the episode ends: the one episode loop.
+                action_noise: float = 0.0,
+                on_reset: Callable[[dict, dict], None] | None = None) -> EpisodeResult:
+    """Reset with ``seed`` and step ``policy(obs, info)`` until the episode ends: the one episode
+    loop.
 
     ``on_reset(obs, info)`` runs after the reset (an agent's per-episode set-up). With
     ``action_noise`` > 0, Gaussian noise of that std (m) is added to every action (paper Fig. 8

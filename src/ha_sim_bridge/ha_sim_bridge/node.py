@@ -62,7 +62,8 @@ class SimBridgeNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_bridge", **kwargs)
         declare_all(self, PARAMS)
-        self._config = SimBridgeConfig(**{f.name: self.get_parameter(f.name).value for f in fields(SimBridgeConfig)})
+        self._config = SimBridgeConfig(**{f.name: self.get_parameter(f.name).value
+                                          for f in fields(SimBridgeConfig)})
         self._session = SimSession(self._config)
         self._last_stamp = 0
         self._camera_msg: Image | None = None
@@ -70,9 +71,12 @@ class SimBridgeNode(Node):
             Image, topics.CAMERA_IMAGE, qos.CAMERA,
             event_callbacks=PublisherEventCallbacks(matched=self._on_camera_matched))
         self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
-        self._pub_current = self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
-        self._pub_goal_entities = self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-        self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+        self._pub_current = self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
+                                                  qos.LATCHED)
+        self._pub_goal_entities = self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
+                                                        qos.LATCHED)
+        self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS,
+                                                 qos.LATCHED)
         self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
         self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
@@ -91,7 +95,8 @@ class SimBridgeNode(Node):
     # ---- parameters ----------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
         try:
-            new = replace(self._config, **{p.name: p.value for p in params if hasattr(self._config, p.name)})
+            new = replace(self._config,
+                          **{p.name: p.value for p in params if hasattr(self._config, p.name)})
         except (TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         if new.republish_period != self._config.republish_period:
@@ -152,7 +157,8 @@ class SimBridgeNode(Node):
         except ValueError as exc:  # CodecError is a ValueError
             self.get_logger().error(f"external goal refused: {exc}")
             return
-        self.get_logger().info(f"external goal adopted (stamp {stamp}): episode {self._session.episode}")
+        self.get_logger().info(f"external goal adopted (stamp {stamp}): episode "
+                               f"{self._session.episode}")
         self._publish_goal(msg)  # so that the latched sample here is the running goal too
         self._publish_observation()
 
@@ -167,7 +173,8 @@ class SimBridgeNode(Node):
         s = self._session
         if s.config.entities == "oracle" and s.goal_source == "task":
             goal = goal_entities(s.info, s.config.slots)
-            # latched, and again with every task: a planner that got a bad one recovers at the next reset
+            # latched, and again with every task: a planner that got a bad one recovers at the next
+            # reset
             self._pub_info.publish(entities_info_to_msg(
                 EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
             self._pub_goal_entities.publish(entities_to_msg(goal, s.goal_stamp))
@@ -176,21 +183,24 @@ class SimBridgeNode(Node):
         s = self._session
         self._publish_status()
         if s.config.entities == "oracle":
-            self._pub_current.publish(entities_to_msg(current_entities(s.info, s.config.slots), s.observation_stamp))
+            self._pub_current.publish(entities_to_msg(current_entities(s.info, s.config.slots),
+                                                      s.observation_stamp))
         self._camera_msg = image_to_msg(s.image, s.observation_stamp)
         self._pub_camera.publish(self._camera_msg)
 
     def _publish_status(self) -> None:
         if self._session.episode < 0:
             return  # no task yet (autostart:=false before the first reset)
-        self._pub_status.publish(status_to_msg(EpisodeStatus(**self._session.status_fields()), self._new_stamp()))
+        self._pub_status.publish(status_to_msg(EpisodeStatus(**self._session.status_fields()),
+                                               self._new_stamp()))
 
     def _republish(self) -> None:
         if self._camera_msg is not None:
             self._pub_camera.publish(self._camera_msg)
 
     def _on_camera_matched(self, status) -> None:
-        if status.current_count_change > 0:  # a new camera subscriber: it need not wait for the timer
+        # a new camera subscriber: it need not wait for the timer
+        if status.current_count_change > 0:
             self._republish()
 
     def destroy_node(self) -> None:

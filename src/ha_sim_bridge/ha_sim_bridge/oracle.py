@@ -29,8 +29,8 @@ import numpy as np
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["MESH_CODE", "STATE_LAYOUTS", "mesh_code", "token_masks", "oracle_entities", "current_entities",
-           "goal_entities", "dataset_entities"]
+__all__ = ["MESH_CODE", "STATE_LAYOUTS", "mesh_code", "token_masks", "oracle_entities",
+           "current_entities", "goal_entities", "dataset_entities"]
 
 #: the oracle state layouts: name -> width of s
 STATE_LAYOUTS = {"xy": 2, "xyz-level": 4}
@@ -42,7 +42,8 @@ _CODES /= np.linalg.norm(_CODES, axis=1, keepdims=True)
 
 
 def mesh_code(mesh_ids: np.ndarray) -> np.ndarray:
-    """A fixed unit vector per mesh id: [..., MESH_CODE] (scaled by 0.5 so colour and shape weigh alike)."""
+    """A fixed unit vector per mesh id: [..., MESH_CODE] (scaled by 0.5 so colour and shape weigh
+    alike)."""
     return 0.5 * _CODES[np.asarray(mesh_ids, dtype=np.int64) % _MAX_MESHES]
 
 
@@ -68,7 +69,8 @@ def token_masks(segmentation: np.ndarray, num_objects: int, token_size: int = 4)
 
 def _state_width(state: str) -> int:
     if state not in STATE_LAYOUTS:
-        raise UsageError(f"unknown oracle state {state!r}; choose one of {', '.join(STATE_LAYOUTS)}")
+        raise UsageError(f"unknown oracle state {state!r}; choose one of "
+                         f"{', '.join(STATE_LAYOUTS)}")
     return STATE_LAYOUTS[state]
 
 
@@ -100,7 +102,8 @@ def oracle_entities(colors, mesh_ids, positions, heights, segmentation, visible,
     v = len(vis)
     z[:v, :3] = colors[vis]
     z[:v, 3:] = mesh_code(np.asarray(mesh_ids)[vis])
-    s[:v] = _state(np.asarray(positions)[vis], np.asarray(heights)[vis], workspace_low, workspace_high, state)
+    s[:v] = _state(np.asarray(positions)[vis], np.asarray(heights)[vis], workspace_low,
+                   workspace_high, state)
     attn[:v] = masks[vis]
     z[v] = -1.0
     attn[v] = masks[n]
@@ -112,12 +115,14 @@ def current_entities(info: dict, num_slots: int | None = None, token_size: int =
     n = len(info["colors"])
     return oracle_entities(info["colors"], info["mesh_ids"], info["positions"], info["heights"],
                            info["segmentation"], np.ones(n, bool), info["workspace_low"],
-                           info["workspace_high"], num_slots, token_size, state=info["oracle_state"])
+                           info["workspace_high"], num_slots, token_size,
+                           state=info["oracle_state"])
 
 
 def goal_entities(info: dict, num_slots: int | None = None, token_size: int = 4) -> Entities:
     """Entities of the goal image: only the constrained objects are in it (partial setting)."""
-    return oracle_entities(info["colors"], info["mesh_ids"], info["goal_positions"], info["goal_heights"],
+    return oracle_entities(info["colors"], info["mesh_ids"], info["goal_positions"],
+                           info["goal_heights"],
                            info["goal_segmentation"], np.asarray(info["constrained"], bool),
                            info["workspace_low"], info["workspace_high"], num_slots, token_size,
                            state=info["oracle_state"])

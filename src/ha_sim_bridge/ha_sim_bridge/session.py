@@ -74,14 +74,16 @@ class SimBridgeConfig:
         if self.setting not in ("complete", "partial"):
             raise UsageError(f"setting must be complete or partial, got {self.setting!r}")
         if self.image_size < _TOKEN or self.image_size % _TOKEN:
-            raise UsageError(f"image_size must be a positive multiple of {_TOKEN}, got {self.image_size}")
+            raise UsageError(f"image_size must be a positive multiple of {_TOKEN}, got "
+                             f"{self.image_size}")
         if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
             raise UsageError(f"horizon_factor must be > 0, got {self.horizon_factor}")
         if self.entities not in ("dslate", "oracle"):
             raise UsageError(f"entities must be dslate or oracle, got {self.entities!r}")
         if self.num_slots and self.num_slots < self.objects + 1:
             raise UsageError(
-                f"{self.objects} objects need num_slots >= {self.objects + 1} (one per object and the "
+                f"{self.objects} objects need num_slots >= {self.objects + 1} (one per object and "
+                f"the "
                 f"background), got {self.num_slots}"
             )
         if self.num_slots < 0 or not (self.republish_period >= 0):
@@ -136,8 +138,8 @@ class SimSession:
             self.config = new
         if self._env is None:
             c = self.config
-            self._env = make_env(c.env, num_objects=c.objects, setting=c.setting, image_size=c.image_size,
-                                 horizon_factor=c.horizon_factor)
+            self._env = make_env(c.env, num_objects=c.objects, setting=c.setting,
+                                 image_size=c.image_size, horizon_factor=c.horizon_factor)
         self._obs, self.info = self._env.reset(seed=None if self._seeded else self.config.seed)
         self._seeded = True
         self.episode += 1
@@ -152,7 +154,8 @@ class SimSession:
         if self._env is None:
             raise UsageError("no scene yet: reset first")
         if self.config.entities == "oracle":
-            raise UsageError("oracle entities need the task's ground truth; an external goal has none")
+            raise UsageError("oracle entities need the task's ground truth; an external goal has "
+                             "none")
         self.episode += 1
         self.goal_source, self.last_status = "external", "reset"
         self._obs = {"image": self._obs["image"], "goal": np.array(goal_image, np.uint8)}
@@ -169,7 +172,8 @@ class SimSession:
             raise ActionRejected(f"episode {self.episode} is over; reset for a new task")
         if int(action_stamp) != self.observation_stamp:
             raise ActionRejected(
-                f"stale action: chosen for observation {action_stamp}, newest is {self.observation_stamp}"
+                f"stale action: chosen for observation {action_stamp}, newest is "
+                f"{self.observation_stamp}"
             )
         try:
             a = self._env.check_action(action)
@@ -179,7 +183,8 @@ class SimSession:
             if not self._env.in_workspace(point):
                 raise ActionRejected(
                     f"{name} {np.round(point, 4).tolist()} is off the workspace "
-                    f"{self.info['workspace_low'].tolist()}..{self.info['workspace_high'].tolist()}"
+                    f"{self.info['workspace_low'].tolist()}"
+                    f"..{self.info['workspace_high'].tolist()}"
                 )
         return a.astype(np.float32)
 
@@ -223,7 +228,8 @@ class SimSession:
 
     def status_fields(self) -> dict:
         """Keyword arguments of ha_msgs_py.codecs.EpisodeStatus for the running episode."""
-        out = dict(env=self.config.env, episode=self.episode, step=self._step, horizon=self._horizon,
+        out = dict(env=self.config.env, episode=self.episode, step=self._step,
+                   horizon=self._horizon,
                    goal_source=self.goal_source, observation_stamp_ns=self.observation_stamp,
                    goal_stamp_ns=self.goal_stamp, action_status=self.last_status,
                    terminated=self._terminated, truncated=self._truncated)

@@ -68,14 +68,17 @@ class CEMResult:
 
 def _check_box(lower: torch.Tensor, upper: torch.Tensor, x0: torch.Tensor | None) -> None:
     if lower.shape != upper.shape:
-        raise UsageError(f"lower {tuple(lower.shape)} and upper {tuple(upper.shape)} differ in shape")
+        raise UsageError(f"lower {tuple(lower.shape)} and upper {tuple(upper.shape)} differ in "
+                         f"shape")
     if not torch.all(upper > lower):
         raise UsageError("every upper bound must exceed its lower bound")
-    if x0 is not None and (x0.shape != lower.shape or torch.any(x0 < lower) or torch.any(x0 > upper)):
+    if x0 is not None and (x0.shape != lower.shape or torch.any(x0 < lower)
+                           or torch.any(x0 > upper)):
         raise UsageError(f"x0 must have shape {tuple(lower.shape)} and lie in the box")
 
 
-def _costs(objective: Callable[[torch.Tensor], torch.Tensor], samples: torch.Tensor) -> torch.Tensor:
+def _costs(objective: Callable[[torch.Tensor], torch.Tensor],
+           samples: torch.Tensor) -> torch.Tensor:
     cost = objective(samples)
     if not isinstance(cost, torch.Tensor) or cost.shape != (samples.shape[0],):
         got = tuple(cost.shape) if isinstance(cost, torch.Tensor) else type(cost).__name__
@@ -94,8 +97,8 @@ def _sample(mean, var, lower, upper, n: int, generator) -> torch.Tensor:
 
 
 @torch.no_grad()
-def optimize(objective: Callable[[torch.Tensor], torch.Tensor], lower: torch.Tensor, upper: torch.Tensor,
-             config: CEMConfig = CEMConfig(), x0: torch.Tensor | None = None,
+def optimize(objective: Callable[[torch.Tensor], torch.Tensor], lower: torch.Tensor,
+             upper: torch.Tensor, config: CEMConfig = CEMConfig(), x0: torch.Tensor | None = None,
              generator: torch.Generator | None = None) -> CEMResult:
     """Minimise ``objective`` over the box [lower, upper] with CEM (see the module doc)."""
     lower, upper = lower.detach().float(), upper.detach().float()

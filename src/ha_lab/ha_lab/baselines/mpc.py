@@ -63,7 +63,8 @@ class MPCConfig:
     cem: CEMConfig = field(default_factory=CEMConfig)
     seed: int = 0  #: seed of CEM's sampling
     warm_start: bool = True  #: start CEM from the previous plan shifted by one step (H > 1)
-    min_present: float = 0.5  #: goal slots with less attention mass (tokens) are not aligned first (as HA)
+    #: goal slots with less attention mass (tokens) are not aligned first (as HA)
+    min_present: float = 0.5
 
     def __post_init__(self) -> None:
         if self.horizon < 1:
@@ -79,8 +80,10 @@ class ActionBox:
 
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.lower, np.float32), np.asarray(self.upper, np.float32)
-        if lo.shape != (6,) or hi.shape != (6,) or np.any(hi < lo) or not np.all(np.isfinite(lo + hi)):
-            raise UsageError(f"an action box needs finite lower <= upper of shape [6], got {lo} and {hi}")
+        if (lo.shape != (6,) or hi.shape != (6,) or np.any(hi < lo)
+            or not np.all(np.isfinite(lo + hi))):
+            raise UsageError(f"an action box needs finite lower <= upper of shape [6], got {lo} "
+                             f"and {hi}")
         object.__setattr__(self, "lower", lo)
         object.__setattr__(self, "upper", hi)
 
@@ -97,7 +100,8 @@ class ActionBox:
         return cls(lower, upper)
 
     @classmethod
-    def for_data(cls, low: np.ndarray, high: np.ndarray, actions: np.ndarray, tol: float = 1e-6) -> ActionBox:
+    def for_data(cls, low: np.ndarray, high: np.ndarray, actions: np.ndarray,
+                 tol: float = 1e-6) -> ActionBox:
         """Workspace box with the pick/place coordinates that dataset ``actions`` (w, Δw) [..., 6]
         never vary held at their value."""
         a = np.asarray(actions, np.float64).reshape(-1, 6)
@@ -105,15 +109,16 @@ class ActionBox:
         return cls.from_workspace(low, high, pp.max(axis=0) - pp.min(axis=0) < tol, pp[0])
 
     @classmethod
-    def for_dynamics(cls, low: np.ndarray, high: np.ndarray, action_mean: np.ndarray, action_std: np.ndarray,
-                     tol: float = 1e-5) -> ActionBox:
-        """Workspace box with the coordinates the dynamics' training actions never varied (std below
-        ``tol`` in its stored action statistics [6]) held at their mean: the place coordinate d is
-        fixed when both w_d and Δw_d were constant."""
+    def for_dynamics(cls, low: np.ndarray, high: np.ndarray, action_mean: np.ndarray,
+                     action_std: np.ndarray, tol: float = 1e-5) -> ActionBox:
+        """Workspace box with the coordinates the dynamics' training actions never varied (std
+        below ``tol`` in its stored action statistics [6]) held at their mean: the place coordinate
+        d is fixed when both w_d and Δw_d were constant."""
         mean, std = np.asarray(action_mean, np.float64), np.asarray(action_std, np.float64)
         const = std < tol
         fixed = np.concatenate([const[:3], const[:3] & const[3:]])
-        return cls.from_workspace(low, high, fixed, np.concatenate([mean[:3], mean[:3] + mean[3:]]))
+        return cls.from_workspace(low, high, fixed,
+                                  np.concatenate([mean[:3], mean[:3] + mean[3:]]))
 
     @property
     def free(self) -> np.ndarray:
@@ -150,24 +155,28 @@ class CompiledPredictor:
 
     def __init__(self, predict_state: StatePredictor) -> None:
         self.eager = predict_state
-        self.compiled: StatePredictor | None = torch.compile(predict_state, dynamic=False)  # one graph per K
+        # one graph per K
+        self.compiled: StatePredictor | None = torch.compile(predict_state, dynamic=False)
         self.failure: str | None = None
 
     def __call__(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         if self.compiled is not None:
             try:
                 return self.compiled(s, a)
-            except Exception as exc:  # the compiler's own failure: the eager forward is the same model
-                self.compiled, self.failure = None, f"{type(exc).__name__}: {str(exc).splitlines()[0][:200]}"
-                warnings.warn(f"torch.compile of the dynamics failed ({self.failure}); running it eagerly",
-                              RuntimeWarning, stacklevel=2)
+            except Exception as exc:
+                # the compiler's own failure: the eager forward is the same model
+                self.compiled, self.failure = None, (f"{type(exc).__name__}: "
+                                                     f"{str(exc).splitlines()[0][:200]}")
+                warnings.warn(f"torch.compile of the dynamics failed ({self.failure}); running it "
+                              f"eagerly", RuntimeWarning, stacklevel=2)
         return self.eager(s, a)
 
 
 class MPCPlanner:
     """CEM in slot space; see the module doc. ``plan`` returns the action for the current step."""
 
-    def __init__(self, predict_state: StatePredictor, box: ActionBox, config: MPCConfig = MPCConfig()) -> None:
+    def __init__(self, predict_state: StatePredictor, box: ActionBox,
+                 config: MPCConfig = MPCConfig()) -> None:
         self.predict_state, self.box, self.config = predict_state, box, config
         self._free = torch.from_numpy(box.free)
         self._fixed = torch.from_numpy(box.lower.copy())
@@ -190,8 +199,10 @@ class MPCPlanner:
         pp[..., self._free] = x
         return to_action(pp)
 
-    def rollout_cost(self, x: torch.Tensor, z_t: torch.Tensor, s_t: torch.Tensor, h_g: torch.Tensor) -> torch.Tensor:
-        """Σ_k ||[z_t, ŝ_T]^k − h_g^k||² of plans x [P, H, F] from aligned z_t, s_t [K, D*]: -> [P]."""
+    def rollout_cost(self, x: torch.Tensor, z_t: torch.Tensor, s_t: torch.Tensor,
+                     h_g: torch.Tensor) -> torch.Tensor:
+        """Σ_k ||[z_t, ŝ_T]^k − h_g^k||² of plans x [P, H, F] from aligned z_t, s_t [K, D*]: ->
+        [P]."""
         actions = self._actions(x)
         p = x.shape[0]
         s = s_t.expand(p, *s_t.shape)
@@ -202,7 +213,8 @@ class MPCPlanner:
 
     @torch.no_grad()
     def plan(self, current: Entities, goal: Entities) -> np.ndarray:
-        """The first action float32[6] of the CEM plan from ``current`` toward ``goal`` (unbatched sets)."""
+        """The first action float32[6] of the CEM plan from ``current`` toward ``goal`` (unbatched
+        sets)."""
         if current.batch_shape or goal.batch_shape or current.num_slots != goal.num_slots:
             raise UsageError("plan needs two unbatched entity sets with the same number of slots")
         start = time.perf_counter()
@@ -256,7 +268,8 @@ class MPCMethod:
         torch.set_num_threads(int(opt.pop("threads", 1)))
         perception = load_perception(spec.env, spec.checkpoint, spec.device)
         self.source = DslateSource(perception, spec.num_slots, opt.pop("slot_iterations", None))
-        self.predict_state = dynamics_from_perception(perception, compile=bool(opt.pop("compile", False)))
+        self.predict_state = dynamics_from_perception(perception,
+                                                      compile=bool(opt.pop("compile", False)))
         dyn = perception.model.dynamics
         self.action_stats = (dyn.action_mean.numpy().copy(), dyn.action_std.numpy().copy())
         cem = {k: opt.pop(k) for k in ("iterations", "population", "elite_ratio") if k in opt}

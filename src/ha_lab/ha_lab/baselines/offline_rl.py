@@ -35,8 +35,8 @@ from ha_msgs_py.files import atomic_write
 from ..shipped import default_baseline_dir
 from .relabel import goal_stack, to_replay_buffer
 
-__all__ = ["FORMAT", "OfflineRLAgent", "OfflineRLConfig", "build_algo", "load_agent", "save_checkpoint",
-           "train"]
+__all__ = ["FORMAT", "OfflineRLAgent", "OfflineRLConfig", "build_algo", "load_agent",
+           "save_checkpoint", "train"]
 
 FORMAT = "ha-baseline-offline-rl/1"
 METHODS = ("bc", "iql")
@@ -79,16 +79,19 @@ def build_algo(cfg: OfflineRLConfig, action_low: np.ndarray, action_high: np.nda
         "batch_size": cfg.batch_size,
         "observation_scaler": d3rlpy.preprocessing.PixelObservationScaler(),
         "action_scaler": d3rlpy.preprocessing.MinMaxActionScaler(
-            minimum=np.asarray(action_low, np.float32), maximum=np.asarray(action_high, np.float32)),
+            minimum=np.asarray(action_low, np.float32),
+            maximum=np.asarray(action_high, np.float32)),
     }
     encoder = d3rlpy.models.PixelEncoderFactory(feature_size=cfg.feature_size)
     if cfg.method == "bc":
-        algo_cfg = d3rlpy.algos.BCConfig(learning_rate=cfg.learning_rate, policy_type="deterministic",
+        algo_cfg = d3rlpy.algos.BCConfig(learning_rate=cfg.learning_rate,
+                                         policy_type="deterministic",
                                          encoder_factory=encoder, **common)
     else:
         algo_cfg = d3rlpy.algos.IQLConfig(
             actor_learning_rate=cfg.learning_rate, critic_learning_rate=cfg.learning_rate,
-            actor_encoder_factory=encoder, critic_encoder_factory=encoder, value_encoder_factory=encoder,
+            actor_encoder_factory=encoder, critic_encoder_factory=encoder,
+            value_encoder_factory=encoder,
             gamma=cfg.gamma, tau=cfg.tau, n_critics=cfg.n_critics, expectile=cfg.expectile,
             weight_temp=cfg.weight_temp, max_weight=cfg.max_weight, **common)
     return algo_cfg.create(device="cpu:0")
@@ -107,7 +110,8 @@ def save_checkpoint(algo, cfg: OfflineRLConfig, out: str | os.PathLike, action_l
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"format": FORMAT, "method": cfg.method, "config": asdict(cfg),
-            "observation_shape": list(algo.impl.observation_shape), "action_size": int(algo.impl.action_size),
+            "observation_shape": list(algo.impl.observation_shape),
+            "action_size": int(algo.impl.action_size),
             "action_low": np.asarray(action_low, float).tolist(),
             "action_high": np.asarray(action_high, float).tolist(), "train": record}
     atomic_write(out / "policy.pt", lambda p: torch.save(_policy_module(algo).state_dict(), p))
@@ -159,7 +163,8 @@ def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_
                 sums, count = {}, 0
             if step % save_every == 0 or step == steps:
                 rec.update(steps=step, wall_s=round(time.perf_counter() - start, 1))
-                save_checkpoint(algo, cfg, out, action_low, action_high, rec, full=full and step == steps)
+                save_checkpoint(algo, cfg, out, action_low, action_high, rec,
+                                full=full and step == steps)
     return algo
 
 
@@ -179,7 +184,8 @@ class OfflineRLAgent:
         """π(o_t, o_g) -> action float32[6], clipped into the action box."""
         x = goal_stack(obs["image"], obs["goal"])
         if x.shape != self.observation_shape:
-            raise UsageError(f"{self.name} was trained on inputs {self.observation_shape}, got {x.shape}")
+            raise UsageError(f"{self.name} was trained on inputs {self.observation_shape}, got "
+                             f"{x.shape}")
         action = self.algo.predict(x[None])[0]
         return np.clip(action, self.low, self.high).astype(np.float32)
 
@@ -194,7 +200,8 @@ def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     except (OSError, json.JSONDecodeError) as exc:
         raise OSError(f"{path} is not a BC/IQL checkpoint: {exc}") from None
     if meta.get("format") != FORMAT:
-        raise UsageError(f"{path}/config.json has format {meta.get('format')!r}, expected {FORMAT!r}")
+        raise UsageError(f"{path}/config.json has format {meta.get('format')!r}, expected "
+                         f"{FORMAT!r}")
     known = {f.name for f in fields(OfflineRLConfig)}
     cfg = OfflineRLConfig(**{k: v for k, v in meta["config"].items() if k in known})
     algo = build_algo(cfg, meta["action_low"], meta["action_high"])
@@ -209,7 +216,7 @@ def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     return OfflineRLAgent(algo, cfg.method, meta["action_low"], meta["action_high"])
 
 
-# ---- the harness's method protocol (ha_lab.eval.methods) -------------------------------------------
+# ---- the harness's method protocol (ha_lab.eval.methods) ----------------------------------------
 class OfflineRLMethod:
     """``bc`` / ``iql`` for :mod:`ha_lab.eval.harness`: the policy is loaded once per process.
 
@@ -224,7 +231,8 @@ class OfflineRLMethod:
         torch.set_num_threads(int(spec.options.get("threads", 1)))
         path = Path(spec.checkpoint) if spec.checkpoint else default_baseline_dir(spec.env, method)
         if not (path / "config.json").exists():
-            raise UsageError(f"no {method} checkpoint at {path}; train one with `ha baseline train --method "
+            raise UsageError(f"no {method} checkpoint at {path}; train one with `ha baseline "
+                             f"train --method "
                              f"{method} --env {spec.env} --data DIR --out {path} --steps N`")
         self.agent = load_agent(path)
         if self.agent.name != method:
@@ -234,16 +242,19 @@ class OfflineRLMethod:
     def make_agent(self, env, seed: int) -> OfflineRLAgent:
         low, high = env.action_space.low, env.action_space.high
         if not (np.allclose(low, self.agent.low) and np.allclose(high, self.agent.high)):
-            raise UsageError(f"{self.path} was trained for the action box {self.agent.low}..{self.agent.high}, "
+            raise UsageError(f"{self.path} was trained for the action box "
+                             f"{self.agent.low}..{self.agent.high}, "
                              f"the env has {low}..{high}")
         return self.agent  # memoryless and deterministic: one agent serves every episode
 
 
 def build_bc(spec) -> OfflineRLMethod:
-    """``bc``: pixel goal-conditioned behaviour cloning (App. C); default checkpoint ``data/baselines/<env>/bc/``."""
+    """``bc``: pixel goal-conditioned behaviour cloning (App. C); default checkpoint
+    ``data/baselines/<env>/bc/``."""
     return OfflineRLMethod(spec, "bc")
 
 
 def build_iql(spec) -> OfflineRLMethod:
-    """``iql``: pixel goal-conditioned implicit Q-learning (App. C Eq. 1-3); default ``data/baselines/<env>/iql/``."""
+    """``iql``: pixel goal-conditioned implicit Q-learning (App. C Eq. 1-3); default
+    ``data/baselines/<env>/iql/``."""
     return OfflineRLMethod(spec, "iql")

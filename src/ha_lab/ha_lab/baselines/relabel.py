@@ -32,10 +32,12 @@ __all__ = ["HindsightGoalPicker", "goal_stack", "relabelled_transitions", "to_re
 
 
 def goal_stack(image: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """Env images [H, W, 3] (or batched [..., H, W, 3]) -> the network input uint8 [..., 6, H, W]."""
+    """Env images [H, W, 3] (or batched [..., H, W, 3]) -> the network input uint8 [..., 6, H,
+    W]."""
     image, goal = np.asarray(image, np.uint8), np.asarray(goal, np.uint8)
     if image.shape != goal.shape or image.shape[-1] != 3:
-        raise UsageError(f"image and goal must both be [..., H, W, 3], got {image.shape} and {goal.shape}")
+        raise UsageError(f"image and goal must both be [..., H, W, 3], got {image.shape} and "
+                         f"{goal.shape}")
     return np.concatenate([np.moveaxis(image, -1, -3), np.moveaxis(goal, -1, -3)], axis=-3)
 
 

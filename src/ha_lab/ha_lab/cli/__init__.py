@@ -31,7 +31,8 @@ SUBCOMMANDS = (
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
-        prog="ha", description="Hierarchical Abstraction: rearrangement from pixels (Chang et al. 2022)."
+        prog="ha",
+        description="Hierarchical Abstraction: rearrangement from pixels (Chang et al. 2022)."
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

@@ -29,7 +29,8 @@ def register(subparsers) -> None:
     t.add_argument("--method", choices=("bc", "iql"), required=True)
     t.add_argument("--env", default=DEFAULT_ENV, help="env whose action box scales the actions")
     t.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
-    t.add_argument("--out", required=True, help="checkpoint directory (config.json, policy.pt, log.csv)")
+    t.add_argument("--out", required=True,
+                   help="checkpoint directory (config.json, policy.pt, log.csv)")
     t.add_argument("--steps", type=int, required=True, help="gradient steps")
     t.add_argument("--videos", type=int, default=0, help="use the first N videos only (0 = all)")
     t.add_argument("--batch-size", type=int, default=64)
@@ -39,24 +40,33 @@ def register(subparsers) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     t.add_argument("--save-every", type=int, default=2000, help="checkpoint every N steps")
-    t.add_argument("--full", action="store_true", help="also write model.pt (all modules and optimisers)")
+    t.add_argument("--full", action="store_true",
+                   help="also write model.pt (all modules and optimisers)")
     t.set_defaults(func=_train)
     m = sub.add_parser("build-mgs", help="build MGS's monolithic graph over HA's clusters",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     m.add_argument("--env", default=DEFAULT_ENV)
     m.add_argument("--entities", choices=("oracle", "dslate"), default="oracle")
-    m.add_argument("--data", default=None, help="offline dataset directory (default: the one HA's graph was built on)")
-    m.add_argument("--graph", default=None, help="HA graph directory (default: the shipped one for env/entities)")
-    m.add_argument("--checkpoint", default=None, help="dSLATE checkpoint (default: the HA graph's, else shipped)")
+    m.add_argument("--data", default=None,
+                   help="offline dataset directory (default: the one HA's graph was built on)")
+    m.add_argument("--graph", default=None,
+                   help="HA graph directory (default: the shipped one for env/entities)")
+    m.add_argument("--checkpoint", default=None,
+                   help="dSLATE checkpoint (default: the HA graph's, else shipped)")
     m.add_argument("--num-slots", type=int, default=None, help="slots K (default: the HA graph's)")
-    m.add_argument("--episodes", type=int, default=None, help="use the first N videos (default: all)")
-    m.add_argument("--out", default=None, help="output directory (default: data/baselines/<env>/mgs-<entities>)")
+    m.add_argument("--episodes", type=int, default=None,
+                   help="use the first N videos (default: all)")
+    m.add_argument("--out", default=None,
+                   help="output directory (default: data/baselines/<env>/mgs-<entities>)")
     m.add_argument("--threads", type=int, default=1, help="torch CPU threads (dslate)")
     m.set_defaults(func=_build_mgs)
-    r = sub.add_parser("report", help="HA and the baselines next to the paper's tables, with s/episode",
+    r = sub.add_parser("report",
+                       help="HA and the baselines next to the paper's tables, with s/episode",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    r.add_argument("results", nargs="+", help="results.json files of `ha eval` runs (rows are merged)")
-    r.add_argument("--out", required=True, help="the markdown file to write (e.g. OUT/comparison.md)")
+    r.add_argument("results", nargs="+",
+                   help="results.json files of `ha eval` runs (rows are merged)")
+    r.add_argument("--out", required=True,
+                   help="the markdown file to write (e.g. OUT/comparison.md)")
     r.set_defaults(func=_report)
 
 
@@ -82,12 +92,15 @@ def _train(args) -> int:
     env.close()
     stop = args.videos or None
     arrays = dataset.load(["images", "actions"], 0, stop)
-    command = "ha " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "ha baseline train"
+    command = "ha " + " ".join(shlex.quote(a)
+                               for a in sys.argv[1:]) if sys.argv[1:] else "ha baseline train"
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "command.txt").write_text(command + "\n")
-    record = {"env": args.env, "dataset": str(args.data), "command": command, "threads": args.threads}
-    print(f"training {args.method} on {len(arrays['images'])} videos for {args.steps} steps -> {out}")
+    record = {"env": args.env, "dataset": str(args.data), "command": command,
+              "threads": args.threads}
+    print(f"training {args.method} on {len(arrays['images'])} videos for {args.steps} steps -> "
+          f"{out}")
     train(cfg, arrays["images"], arrays["actions"].astype(np.float32), low, high, args.steps, out,
           save_every=args.save_every, full=args.full, record=record)
     print(f"wrote {out}/config.json, policy.pt, log.csv")
@@ -97,7 +110,7 @@ def _train(args) -> int:
 def _build_mgs(args) -> int:
     import time
 
-    from ha_planner.graph import load_graph
+    from ha_planner.graph_files import load_graph
     from ha_planner.shipped import default_graph_dir
     from ha_sim_bridge.dataset import OfflineDataset
 
@@ -120,13 +133,16 @@ def _build_mgs(args) -> int:
     # the same entities as HA's graph: its checkpoint and slot count unless overridden
     checkpoint = args.checkpoint or ha_graph.meta.checkpoint
     num_slots = args.num_slots or ha_graph.meta.num_slots
-    chunks = dataset_chunks(dataset, args.entities, num_slots, checkpoint, max_episodes=args.episodes)
+    chunks = dataset_chunks(dataset, args.entities, num_slots, checkpoint,
+                            max_episodes=args.episodes)
     graph = build_mgs_graph(ha_graph, chunks())
     out = Path(args.out) if args.out else default_mgs_dir(args.env, args.entities)
-    command = "ha " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if sys.argv[1:] else "ha baseline build-mgs"
+    command = "ha " + " ".join(shlex.quote(a)
+                               for a in sys.argv[1:]) if sys.argv[1:] else "ha baseline build-mgs"
     graph.save(out, {"env": args.env, "entities": args.entities, "dataset": str(data),
                      "videos": int(args.episodes or len(dataset)), "ha_graph": _relative(ha_dir),
-                     "checkpoint": checkpoint and _relative(Path(checkpoint)), "num_slots": num_slots,
+                     "checkpoint": checkpoint and _relative(Path(checkpoint)),
+                     "num_slots": num_slots,
                      "ha_graph_sha256": ha_graph_checksum(ha_dir), "command": command,
                      "build_seconds": round(time.perf_counter() - start, 1)})
     print(f"MGS graph: {graph.num_nodes} entity-set nodes, {graph.num_edges} edges -> {out}")
@@ -145,7 +161,8 @@ def _report(args) -> int:
         except (OSError, json.JSONDecodeError) as exc:
             raise OSError(f"cannot read results {path}: {exc}") from None
         found = doc.get("rows") if isinstance(doc, dict) else doc
-        if not isinstance(found, list) or not all(isinstance(r, dict) and "method" in r for r in found):
+        if not isinstance(found,
+                          list) or not all(isinstance(r, dict) and "method" in r for r in found):
             raise UsageError(f"{path} holds no result rows (a list, or an object with 'rows')")
         rows.extend(found)
     print(f"{len(rows)} rows -> {write_comparison(rows, args.out)}")

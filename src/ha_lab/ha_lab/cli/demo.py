@@ -1,4 +1,5 @@
-"""``ha demo``: the full ROS 2 stack, a few episodes at 4 and at 7 objects (block-rearrange by default).
+"""``ha demo``: the full ROS 2 stack, a few episodes at 4 and at 7 objects (block-rearrange by
+default).
 
 Runs what ``scripts/run_stack.py`` runs (:mod:`.stack`: sim bridge, perception, planner as
 separate processes by default) with the shipped dSLATE checkpoint and transition graph of
@@ -15,7 +16,8 @@ from .run_stack import add_common_arguments
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("demo", help="run the full ROS 2 stack for a few episodes (GIFs of observation | goal)",
+    p = subparsers.add_parser("demo", help="run the full ROS 2 stack for a few episodes (GIFs of "
+                                           "observation | goal)",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_common_arguments(p)
     p.add_argument("--entities", choices=("auto", "dslate", "oracle"), default="auto",
@@ -37,8 +39,10 @@ def _entities(args) -> str:
     missing = [str(p) for p in (ckpt, graph) if not os.path.exists(p)]
     if not missing:
         return "dslate"
-    print(f"ha demo: no dSLATE checkpoint and graph for {args.env} yet (missing: {', '.join(missing)}): "
-          "running with ORACLE entities (ground-truth slot states from the simulator), not learned perception")
+    print(f"ha demo: no dSLATE checkpoint and graph for {args.env} yet (missing: "
+          f"{', '.join(missing)}): "
+          "running with ORACLE entities (ground-truth slot states from the simulator), not "
+          "learned perception")
     return "oracle"
 
 
@@ -49,14 +53,18 @@ def _run(args) -> int:
     from .stack import StackConfig, run_stack
 
     entities = _entities(args)
-    # --graph is the graph of the entities asked for; an automatic oracle fallback uses the oracle one
+    # --graph is the graph of the entities asked for; an automatic oracle fallback uses the oracle
+    # one
     fell_back = args.entities == "auto" and entities == "oracle"
-    graph = str(default_graph_dir(args.env, entities)) if fell_back or not args.graph else args.graph
+    graph = str(default_graph_dir(args.env,
+                                  entities)) if fell_back or not args.graph else args.graph
     if not os.path.isdir(graph):
-        raise OSError(f"no transition graph at {graph}; build one (ha graph build) or pass --graph")
+        raise OSError(f"no transition graph at {graph}; build one (ha graph build) or pass "
+                      f"--graph")
     summary = []
     for n in args.objects:
-        cfg = StackConfig(env=args.env, objects=n, episodes=args.episodes, seed=args.seed, entities=entities,
+        cfg = StackConfig(env=args.env, objects=n, episodes=args.episodes, seed=args.seed,
+                          entities=entities,
                           checkpoint=args.checkpoint, graph=graph, in_process=args.in_process,
                           log_dir=os.path.join(args.out, f"logs-{n}"))
         gif = os.path.join(args.out, f"{args.env}-{n}-objects-{entities}.gif")

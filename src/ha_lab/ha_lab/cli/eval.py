@@ -18,42 +18,56 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "eval", help="evaluate a method: mean ± s.e. of fractional success over seeds",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-        description="Runs --seeds x --episodes episodes per object count (episode seeds derive from "
+        description="Runs --seeds x --episodes episodes per object count (episode seeds derive "
+                    "from "
                     "--seed, so runs are reproducible whatever --workers is) and writes "
                     "OUT/results.json, OUT/table.md and OUT/success_vs_objects.png.")
     p.add_argument("--env", required=True, help=" | ".join(ENV_NAMES))
-    p.add_argument("--method", default="ha", help="ha | rand | bc | iql | mpc | mgs (registered methods)")
+    p.add_argument("--method", default="ha",
+                   help="ha | rand | bc | iql | mpc | mgs (registered methods)")
     p.add_argument("--entities", choices=("oracle", "dslate"), default="oracle",
                    help="where the planner's entities come from")
     p.add_argument("--out", required=True, help="output directory")
-    p.add_argument("--append", action="store_true", help="merge into OUT/results.json instead of replacing it")
-    p.add_argument("--graph", default=None, help="ha/mgs: graph directory (default: the shipped one)")
+    p.add_argument("--append", action="store_true",
+                   help="merge into OUT/results.json instead of replacing it")
+    p.add_argument("--graph", default=None,
+                   help="ha/mgs: graph directory (default: the shipped one)")
     p.add_argument("--checkpoint", default=None, help="dSLATE / learned-baseline checkpoint")
-    p.add_argument("--num-slots", type=int, default=None, help="slots K (default: objects + 1 / training K)")
+    p.add_argument("--num-slots", type=int, default=None,
+                   help="slots K (default: objects + 1 / training K)")
     p.add_argument("--device", default="auto",
-                   help="dSLATE entities and MPC's dynamics: auto (CUDA when there is one) | cpu | cuda | cuda:N")
+                   help="dSLATE entities and MPC's dynamics: auto (CUDA when there is one) | cpu "
+                        "| cuda | cuda:N")
     g = p.add_argument_group("ha control (Alg. 2; defaults are the paper's)")
     g.add_argument("--preset", choices=("paper", "extended"), default="paper",
-                   help="extended: regressed edge actions, support/free-destination/settled filters and "
+                   help="extended: regressed edge actions, support/free-destination/settled "
+                        "filters and "
                         "the make-room fallback (control.py)")
     g.add_argument("--sample", choices=("categorical", "argmax"), default=None,
                    help="select-constraint sampling (paper: categorical over state distances)")
-    g.add_argument("--edge-action", choices=("last", "mean", "factored", "regressed"), default=None,
-                   help="last: the overwritten a_t (paper); factored/regressed: pick from node i, place from node j")
+    g.add_argument("--edge-action", choices=("last", "mean", "factored", "regressed"),
+                   default=None,
+                   help="last: the overwritten a_t (paper); factored/regressed: pick from node i, "
+                        "place from node j")
     g.add_argument("--fallback", choices=("random", "shortest_path", "make_room"), default=None,
                    help="when no transition is possible (paper: random action)")
-    g.add_argument("--preconditions", dest="use_preconditions", action=argparse.BooleanOptionalAction,
+    g.add_argument("--preconditions", dest="use_preconditions",
+                   action=argparse.BooleanOptionalAction,
                    default=None, help="filter by preconditions (paper: block-stack only)")
     g.add_argument("--bind-tolerance", type=float, default=None,
-                   help="ignore entities farther than this x node radius from every node (paper: bind all)")
+                   help="ignore entities farther than this x node radius from every node (paper: "
+                        "bind all)")
     g.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
-                   help="a method option; for ha any ControlConfig field, e.g. --option free_destination=false")
+                   help="a method option; for ha any ControlConfig field, e.g. --option "
+                        "free_destination=false")
     a = p.add_argument_group("analyses (paper Fig. 7 and Fig. 8)")
     add_flags(p, EvalConfig, groups={ANALYSES: a}, defaults=True)  # every EvalConfig field
     a.add_argument("--sweep", choices=("clusters", "buffer", "slots"), default=None,
-                   help="Fig. 7: rebuild the graph per --values (clusters; buffer = dataset episodes, "
+                   help="Fig. 7: rebuild the graph per --values (clusters; buffer = dataset "
+                        "episodes, "
                         "both need --data) or vary the slots K")
-    a.add_argument("--values", type=int, nargs="+", default=None, help="values of the swept parameter")
+    a.add_argument("--values", type=int, nargs="+", default=None,
+                   help="values of the swept parameter")
     a.add_argument("--data", default=None, help="dataset for --sweep clusters|buffer")
     p.set_defaults(func=_run)
 
@@ -77,27 +91,30 @@ def _options(args) -> dict:
         bad = sorted(set(opts) - known)
         if bad:
             raise UsageError(f"unknown ha control option(s) {bad}; known: {sorted(known)}")
-        control = opts | {k: getattr(args, k) for k in _CONTROL_FLAGS if getattr(args, k) is not None}
+        control = opts | {k: getattr(args, k) for k in _CONTROL_FLAGS
+                          if getattr(args, k) is not None}
         opts = {"preset": args.preset, "control": control}
     return opts
 
 
 def row_variant(spec) -> str | None:
-    """What a row's ``variant`` says of ``spec``: its options (bar :data:`SPEED_OPTIONS`, which change
-    how fast, not what) and a graph given by path, or None for the defaults."""
+    """What a row's ``variant`` says of ``spec``: its options (bar :data:`SPEED_OPTIONS`, which
+    change how fast, not what) and a graph given by path, or None for the defaults."""
     from pathlib import Path
 
     from ..eval.methods import SPEED_OPTIONS
 
     variant = [f"{k}={v}" for k, v in sorted(spec.options.get("control", {}).items())]
-    variant += [f"{k}={v}" for k, v in sorted(spec.options.items()) if k not in ("control", "preset", *SPEED_OPTIONS)]
+    variant += [f"{k}={v}" for k, v in sorted(spec.options.items())
+                if k not in ("control", "preset", *SPEED_OPTIONS)]
     if spec.graph:
         variant.append(f"graph={Path(spec.graph).name}")
     return ",".join(variant) or None
 
 
 def _sweep_specs(args, spec, out):
-    """(extra row fields, MethodSpec) per swept value; graphs for clusters/buffer go to OUT/graphs/."""
+    """(extra row fields, MethodSpec) per swept value; graphs for clusters/buffer go to
+    OUT/graphs/."""
     from dataclasses import replace
 
     if args.values is None:
@@ -122,15 +139,15 @@ def _sweep_chunks(args, episodes: int | None):
 
     from ..eval.entity_sources import dataset_chunks
 
-    return dataset_chunks(OfflineDataset(args.data), args.entities, args.num_slots, args.checkpoint,
-                          max_episodes=episodes)
+    return dataset_chunks(OfflineDataset(args.data), args.entities, args.num_slots,
+                          args.checkpoint, max_episodes=episodes)
 
 
 def _sweep_graph(args, value: int, out, chunks):
     from pathlib import Path
 
     from ha_planner.build import build_graph
-    from ha_planner.graph import save_graph
+    from ha_planner.graph_files import save_graph
     from ha_planner.graph_meta import GraphConfig
 
     clusters = value if args.sweep == "clusters" else None
@@ -150,8 +167,8 @@ def _run(args) -> int:
     from ..eval.report import write_results
 
     out = Path(args.out)
-    spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph, args.checkpoint,
-                      _options(args), args.device)
+    spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph,
+                      args.checkpoint, _options(args), args.device)
     config = EvalConfig(**flag_values(args, EvalConfig))
     base = {"preset": args.preset} if args.method == "ha" else {}
     if variant := row_variant(spec):

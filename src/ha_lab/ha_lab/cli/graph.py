@@ -13,27 +13,37 @@ def register(subparsers) -> None:
     sub.required = True
     b = sub.add_parser("build", help="isolate, cluster, bind and create-edge over a dataset",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    b.add_argument("--env", required=True, help="block-rearrange | block-stack | tabletop-rearrange")
+    b.add_argument("--env", required=True,
+                   help="block-rearrange | block-stack | tabletop-rearrange")
     b.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
     b.add_argument("--entities", choices=("oracle", "dslate"), default="oracle")
-    b.add_argument("--checkpoint", default=None, help="dSLATE checkpoint (default: the env's shipped one)")
-    b.add_argument("--out", required=True, help="graph directory to write (graph.npz + graph.json)")
-    b.add_argument("--clusters", type=int, default=None, help="K-means clusters (default: Table 7 for the env)")
+    b.add_argument("--checkpoint", default=None,
+                   help="dSLATE checkpoint (default: the env's shipped one)")
+    b.add_argument("--out", required=True,
+                   help="graph directory to write (graph.npz + graph.json)")
+    b.add_argument("--clusters", type=int, default=None,
+                   help="K-means clusters (default: Table 7 for the env)")
     b.add_argument("--representation", choices=("attn", "s"), default=None,
-                   help="state the nodes cluster (default: Table 6, attn for block-*, s for tabletop)")
-    b.add_argument("--max-episodes", type=int, default=None, help="use only the first N dataset episodes")
-    b.add_argument("--num-slots", type=int, default=None, help="slots K (default: objects + 1 / training K)")
-    b.add_argument("--iterations", type=int, default=None, help="dSLATE slot iterations (default 7, Appx. B.2)")
+                   help="state the nodes cluster (default: Table 6, attn for block-*, s for "
+                        "tabletop)")
+    b.add_argument("--max-episodes", type=int, default=None,
+                   help="use only the first N dataset episodes")
+    b.add_argument("--num-slots", type=int, default=None,
+                   help="slots K (default: objects + 1 / training K)")
+    b.add_argument("--iterations", type=int, default=None,
+                   help="dSLATE slot iterations (default 7, Appx. B.2)")
     b.add_argument("--restarts", type=int, default=3, help="k-means++ restarts")
     b.add_argument("--max-iter", type=int, default=100, help="Lloyd iteration cap")
     b.add_argument("--support", type=float, default=1.0,
-                   help="precondition support: fraction of arrivals a context node must be seen in")
+                   help="precondition support: fraction of arrivals a context node must be seen "
+                        "in")
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_build)
     s = sub.add_parser("show", help="print statistics and draw the t-SNE / mean-mask figures",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     s.add_argument("graph", help="graph directory")
-    s.add_argument("--out", required=True, help="directory for graph_tsne.png, node_masks.png, stats.json")
+    s.add_argument("--out", required=True,
+                   help="directory for graph_tsne.png, node_masks.png, stats.json")
     s.add_argument("--perplexity", type=float, default=30.0)
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=_show)
@@ -43,7 +53,7 @@ def _build(args) -> int:
     import json
 
     from ha_planner.build import build_graph
-    from ha_planner.graph import save_graph
+    from ha_planner.graph_files import save_graph
     from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import OfflineDataset
 
@@ -52,18 +62,21 @@ def _build(args) -> int:
     ds = OfflineDataset(args.data)
     if ds.meta["env"] != args.env:
         raise UsageError(f"{args.data} holds {ds.meta['env']} data, not {args.env}")
-    config = GraphConfig.for_env(args.env, num_clusters=args.clusters, representation=args.representation,
+    config = GraphConfig.for_env(args.env, num_clusters=args.clusters,
+                                 representation=args.representation,
                                  restarts=args.restarts, max_iter=args.max_iter, seed=args.seed,
                                  precondition_support=args.support)
-    chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint, max_episodes=args.max_episodes,
-                            iterations=args.iterations)
+    chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint,
+                            max_episodes=args.max_episodes, iterations=args.iterations)
     meta = {"env": args.env, "entities": args.entities, "data": str(ds.root), "data_meta": ds.meta,
             "checkpoint": args.checkpoint, "num_slots": args.num_slots}
-    if args.entities == "dslate":  # names the weights wherever they are copied (the planner checks it)
+    # names the weights wherever they are copied (the planner checks it)
+    if args.entities == "dslate":
         from ha_perception.api import default_checkpoint
         from ha_perception.checkpoint import weights_fingerprint
 
-        meta["checkpoint_sha"] = weights_fingerprint(args.checkpoint or default_checkpoint(args.env))
+        meta["checkpoint_sha"] = weights_fingerprint(args.checkpoint
+                                                     or default_checkpoint(args.env))
     graph = build_graph(chunks, config, meta)
     save_graph(graph, args.out)
     print(json.dumps(graph.statistics(), indent=2))
@@ -75,7 +88,7 @@ def _show(args) -> int:
     import json
     from pathlib import Path
 
-    from ha_planner.graph import load_graph
+    from ha_planner.graph_files import load_graph
 
     from ..eval.plots import plot_graph, plot_node_masks
 

@@ -77,8 +77,10 @@ class NodeGroup:
         env["PYTHONUNBUFFERED"] = "1"
         for spec in self.specs:
             with open(self.log_dir / f"{spec.name}.log", "wb") as log:
-                proc = subprocess.Popen(spec.argv(), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                                        env=env, process_group=0 if self.pgid is None else self.pgid,
+                proc = subprocess.Popen(spec.argv(), stdin=subprocess.DEVNULL, stdout=log,
+                                        stderr=subprocess.STDOUT,
+                                        env=env,
+                                        process_group=0 if self.pgid is None else self.pgid,
                                         preexec_fn=_die_with_parent)
             if self.pgid is None:
                 self.pgid = proc.pid
@@ -88,7 +90,8 @@ class NodeGroup:
         """RuntimeError naming the first child that has exited, with the tail of its log."""
         for name, proc in self.procs.items():
             if proc.poll() is not None:
-                raise OperationError(f"node {name} exited with status {proc.returncode}: {self.log_tail(name)}")
+                raise OperationError(f"node {name} exited with status {proc.returncode}: "
+                                     f"{self.log_tail(name)}")
 
     def log_tail(self, name: str, lines: int = 5) -> str:
         try:

@@ -77,9 +77,10 @@ def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
         "sim_bridge": dict(env=cfg.env, objects=cfg.objects, setting=cfg.setting, seed=cfg.seed,
                            image_size=cfg.image_size, horizon_factor=cfg.horizon_factor,
                            entities=cfg.entities,
-                           num_slots=cfg.slots if cfg.entities == "oracle" else 0, autostart=False),
-        "planner": dict(env=cfg.env, graph=cfg.graph, entities=cfg.entities, mode="auto", seed=cfg.seed,
-                        preset=cfg.preset),
+                           num_slots=cfg.slots if cfg.entities == "oracle" else 0,
+                           autostart=False),
+        "planner": dict(env=cfg.env, graph=cfg.graph, entities=cfg.entities, mode="auto",
+                        seed=cfg.seed, preset=cfg.preset),
     }
     if cfg.entities == "dslate":
         out["perception"] = dict(env=cfg.env, checkpoint=cfg.checkpoint, num_slots=cfg.slots,
@@ -87,10 +88,12 @@ def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
     return out
 
 
-_MODULES = {"sim_bridge": "ha_sim_bridge.node", "perception": "ha_perception.node", "planner": "ha_planner.node"}
+_MODULES = {"sim_bridge": "ha_sim_bridge.node", "perception": "ha_perception.node",
+            "planner": "ha_planner.node"}
 
 
-def _build_nodes(cfg: StackConfig, context: Context) -> list[Node]:
+def _build_nodes(cfg: StackConfig, context: Context, levels: dict) -> list[Node]:
+    """The in-process nodes; their loggers' previous levels go into ``levels`` (restored after)."""
     from ha_planner.node import PlannerNode
     from ha_sim_bridge.node import SimBridgeNode
 
@@ -100,8 +103,11 @@ def _build_nodes(cfg: StackConfig, context: Context) -> list[Node]:
 
         classes["perception"] = PerceptionNode
     for name in classes:  # before the nodes exist, so that their start-up lines obey it too
-        rclpy.logging.set_logger_level(name, LoggingSeverity.INFO if cfg.verbose else LoggingSeverity.WARN)
-    return [classes[name](context=context, parameter_overrides=[Parameter(k, value=v) for k, v in p.items()])
+        levels[name] = rclpy.logging.get_logger_level(name)
+        rclpy.logging.set_logger_level(name, LoggingSeverity.INFO if cfg.verbose
+                                       else LoggingSeverity.WARN)
+    return [classes[name](context=context,
+                          parameter_overrides=[Parameter(k, value=v) for k, v in p.items()])
             for name, p in node_parameters(cfg).items()]
 
 
@@ -118,7 +124,8 @@ class EpisodeDriver(Node):
         self._last_frame = -1
         self._reset = self.create_client(Trigger, topics.RESET_SERVICE)
         self._select = self.create_client(Trigger, topics.SELECT_ACTION_SERVICE)
-        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status, qos.LATCHED)
+        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status,
+                                 qos.LATCHED)
         if record:
             self.create_subscription(Image, topics.CAMERA_IMAGE, self._on_camera, qos.CAMERA)
             self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
@@ -139,7 +146,8 @@ class EpisodeDriver(Node):
         from ha_sim_bridge.episode import side_by_side
 
         self._last_frame = stamp
-        self.frames.append(side_by_side({"image": msg_to_image(msg), "goal": self._goals[s.goal_stamp_ns]}))
+        self.frames.append(side_by_side({"image": msg_to_image(msg),
+                                         "goal": self._goals[s.goal_stamp_ns]}))
 
     def spin_until(self, executor, predicate, timeout: float, what: str) -> None:
         """Spin until ``predicate()``; RuntimeError on timeout or a dead node process."""
@@ -172,7 +180,8 @@ class EpisodeDriver(Node):
         """The sim bridge's reset, the planner's service and (dslate) perception's subscription."""
         def ready() -> bool:
             up = self._reset.service_is_ready() and self._select.service_is_ready()
-            return up and (not perception or self.count_subscribers(topics.CAMERA_IMAGE) >= 1 + self.record)
+            return up and (not perception
+                           or self.count_subscribers(topics.CAMERA_IMAGE) >= 1 + self.record)
 
         self.spin_until(executor, ready, timeout, "the stack's nodes to start")
 
@@ -188,7 +197,8 @@ class EpisodeDriver(Node):
         def over() -> bool:
             return self.status is not None and self.status.episode == episode and self.status.done
 
-        self.spin_until(executor, over, timeout, f"episode {episode} to end (last status {self.status})")
+        self.spin_until(executor, over, timeout,
+                        f"episode {episode} to end (last status {self.status})")
         return self.status
 
 
@@ -197,7 +207,8 @@ def _raise_interrupt(signum, frame) -> None:
 
 
 def run_stack(cfg: StackConfig, report=print, gif: str | None = None) -> list[EpisodeStatus]:
-    """Run ``cfg.episodes`` episodes through the stack; report one line per episode (see module doc).
+    """Run ``cfg.episodes`` episodes through the stack; report one line per episode (see module
+    doc).
 
     SIGTERM is turned into KeyboardInterrupt while it runs (as SIGINT is), so that either signal
     stops the node processes before this returns.
@@ -214,16 +225,19 @@ def run_stack(cfg: StackConfig, report=print, gif: str | None = None) -> list[Ep
 def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
     group = None
     if not cfg.in_process:
-        specs = [NodeSpec(name, _MODULES[name], tuple(p.items())) for name, p in node_parameters(cfg).items()]
+        specs = [NodeSpec(name, _MODULES[name], tuple(p.items()))
+                 for name, p in node_parameters(cfg).items()]
         group = NodeGroup(specs, cfg.log_dir)
         group.start()
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
     nodes: list[Node] = []
+    levels: dict[str, LoggingSeverity] = {}
     try:
-        nodes = _build_nodes(cfg, context) if cfg.in_process else []
-        driver = EpisodeDriver(alive=group.check_alive if group else None, record=gif is not None, context=context)
+        nodes = _build_nodes(cfg, context, levels) if cfg.in_process else []
+        driver = EpisodeDriver(alive=group.check_alive if group else None, record=gif is not None,
+                               context=context)
         nodes.append(driver)
         for node in nodes:
             executor.add_node(node)
@@ -232,7 +246,8 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         for i in range(cfg.episodes):
             status = driver.run_episode(executor, cfg.episode_timeout)
             results.append(status)
-            report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}, {cfg.objects} objects, {cfg.entities} entities): "
+            report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}, {cfg.objects} objects, "
+                   f"{cfg.entities} entities): "
                    f"fractional success {status.fractional_success:.2f}, {status.step} steps, "
                    f"{'solved' if status.terminated else 'not solved'}")
         if gif is not None and driver.frames:
@@ -247,5 +262,7 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         for node in reversed(nodes):
             node.destroy_node()
         rclpy.try_shutdown(context=context)
+        for name, level in levels.items():  # a library call leaves the process's logging as it was
+            rclpy.logging.set_logger_level(name, level)
         if group is not None:
             group.stop()

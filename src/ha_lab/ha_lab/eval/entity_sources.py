@@ -83,7 +83,8 @@ class DslateSource:
 
     def __init__(self, perception, num_slots: int | None = None, iterations: int | None = None,
                  seed: int = 0, checkpoint_path: str = "") -> None:
-        self.perception, self.num_slots, self.iterations, self.seed = perception, num_slots, iterations, seed
+        self.perception, self.num_slots, self.iterations, self.seed = (
+            perception, num_slots, iterations, seed)
         self.checkpoint_path = checkpoint_path
         self._goal: Entities | None = None
         self._k = num_slots
@@ -137,8 +138,10 @@ class CheckedSource:
         return current, goal
 
 
-def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None, device: str = "auto"):
-    """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one, on ``device``."""
+def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None,
+                    device: str = "auto"):
+    """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one, on
+    ``device``."""
     try:
         from ha_perception.api import Perception, default_checkpoint
     except ImportError as exc:  # torch or the perception package missing
@@ -162,7 +165,8 @@ def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
 def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
                    checkpoint: str | os.PathLike | None = None, chunk_episodes: int | None = None,
                    max_episodes: int | None = None, iterations: int | None = None,
-                   progress: bool = True, cache_bytes: int = 1 << 30) -> Callable[[], Iterator[TransitionChunk]]:
+                   progress: bool = True,
+                   cache_bytes: int = 1 << 30) -> Callable[[], Iterator[TransitionChunk]]:
     """Alg. 1 l.4 over an ``OfflineDataset``: a re-iterable stream of :class:`TransitionChunk`.
 
     Chunks are kept in memory for the second pass while they fit in ``cache_bytes``; dSLATE
@@ -176,7 +180,8 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
     total = len(dataset) if max_episodes is None else min(len(dataset), int(max_episodes))
     if total < 1:
         raise UsageError(f"the dataset at {dataset.root} holds no episodes")
-    low, high = np.asarray(dataset.meta["workspace_low"]), np.asarray(dataset.meta["workspace_high"])
+    low, high = (np.asarray(dataset.meta["workspace_low"]),
+                 np.asarray(dataset.meta["workspace_high"]))
     perception = load_perception(dataset.meta["env"], checkpoint) if kind == "dslate" else None
     if kind == "oracle":
         layout = env_spec(dataset.meta["env"]).oracle_state
@@ -192,7 +197,8 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
 
     def dslate_chunk(lo: int, hi: int) -> TransitionChunk:
         arrays = dataset.load(("images", "actions"), lo, hi)
-        ent = perception.encode(arrays["images"], arrays["actions"], num_slots=num_slots, iterations=iterations)
+        ent = perception.encode(arrays["images"], arrays["actions"], num_slots=num_slots,
+                                iterations=iterations)
         return TransitionChunk(ent, arrays["actions"])
 
     def chunks() -> Iterator[TransitionChunk]:

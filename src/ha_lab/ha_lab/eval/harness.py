@@ -33,8 +33,9 @@ def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
 
 
 def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
-    """Reset with ``seed``, step the agent until the episode ends: fractional success, counts and the
-    CPU seconds the episode took in this process (``cpu_s``: other jobs on the machine do not inflate it).
+    """Reset with ``seed``, step the agent until the episode ends: fractional success, counts and
+    the CPU seconds the episode took in this process (``cpu_s``: other jobs on the machine do not
+    inflate it).
 
     The loop is :func:`ha_sim_bridge.episode.run_episode`; this counts the agent's action sources
     (``agent.last.source`` where the agent keeps its last decision) and, per source, what the env
@@ -59,7 +60,8 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
     return {"fractional_success": float(result.fractional_success), "steps": int(result.steps),
             "solved": result.solved, "newly_satisfied": float(result.newly_satisfied),
             "sources": dict(Counter(s for s in order if s is not None)),
-            "statuses": {k: dict(v) for k, v in statuses.items()}, "cpu_s": time.process_time() - start}
+            "statuses": {k: dict(v) for k, v in statuses.items()},
+            "cpu_s": time.process_time() - start}
 
 
 # ---- worker processes ----------------------------------------------------------------------
@@ -123,31 +125,38 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
          extra: dict | None) -> dict:
     fs = np.array([[r["fractional_success"] for r in seed] for seed in results])  # [S, E]
     mean, se = summarize(fs.mean(axis=1))
-    newly, newly_se = summarize(np.array([[r["newly_satisfied"] for r in seed] for seed in results]).mean(axis=1))
+    newly, newly_se = summarize(np.array([[r["newly_satisfied"] for r in seed]
+                                          for seed in results]).mean(axis=1))
     flat = [r for seed in results for r in seed]
     sources = sum((Counter(r["sources"]) for r in flat), Counter())
     steps = sum(r["steps"] for r in flat)
     row = {"env": spec.env, "method": spec.name, "entities": spec.entities, "setting": cfg.setting,
-           "objects": objects, "mean": round(mean, 4), "se": round(se, 4), "episodes": cfg.episodes,
-           "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2), "workers": cfg.workers,
-           "action_noise": cfg.action_noise, "solved": round(float(np.mean([r["solved"] for r in flat])), 4),
+           "objects": objects, "mean": round(mean, 4), "se": round(se, 4),
+           "episodes": cfg.episodes,
+           "seeds": cfg.seeds, "horizon": cfg.horizon_factor, "wall_s": round(wall, 2),
+           "workers": cfg.workers,
+           "action_noise": cfg.action_noise,
+           "solved": round(float(np.mean([r["solved"] for r in flat])), 4),
            "steps_mean": round(steps / len(flat), 3), "newly_satisfied": round(newly, 4),
            "newly_satisfied_se": round(newly_se, 4),
            "episode_cpu_s": round(float(np.mean([r["cpu_s"] for r in flat])), 4)}
     if sources:
-        row["action_sources"] = {k: round(v / max(steps, 1), 4) for k, v in sorted(sources.items())}
+        row["action_sources"] = {k: round(v / max(steps, 1), 4)
+                                 for k, v in sorted(sources.items())}
     statuses: dict[str, Counter] = {}
     for r in flat:
         for source, per in r["statuses"].items():
             statuses.setdefault(source, Counter()).update(per)
     # per source, the share of its actions that ended with each action_status (each row sums to 1)
-    row["action_statuses"] = {source: {k: round(n / sum(per.values()), 4) for k, n in sorted(per.items())}
+    row["action_statuses"] = {source: {k: round(n / sum(per.values()), 4)
+                                       for k, n in sorted(per.items())}
                               for source, per in sorted(statuses.items())}
     return row | dict(extra or {})
 
 
 def evaluate(spec: MethodSpec, config: EvalConfig, extra: dict | None = None) -> list[dict]:
-    """Run the protocol; one row per object count (see the module doc). ``extra`` joins each row."""
+    """Run the protocol; one row per object count (see the module doc). ``extra`` joins each
+    row."""
     from tqdm import tqdm
 
     rows = []
@@ -164,7 +173,8 @@ def evaluate(spec: MethodSpec, config: EvalConfig, extra: dict | None = None) ->
             tasks = [(n, s, e) for s in range(config.seeds) for e in range(config.episodes)]
             results = [[None] * config.episodes for _ in range(config.seeds)]
             t0 = time.perf_counter()
-            it = pool.imap_unordered(_run_task, tasks, chunksize=4) if pool else map(_run_task, tasks)
+            it = pool.imap_unordered(_run_task, tasks,
+                                     chunksize=4) if pool else map(_run_task, tasks)
             for _, s, e, out in tqdm(it, total=len(tasks), desc=f"{spec.name} {spec.env} n={n}",
                                      unit="ep", disable=not config.progress):
                 results[s][e] = out

@@ -1,4 +1,5 @@
-"""Methods under evaluation: a small protocol and the one method table, so baselines plug in by name.
+"""Methods under evaluation: a small protocol and the one method table, so baselines plug in by
+name.
 
 A **method** is built once per worker process from a picklable :class:`MethodSpec` (it may
 load a graph or a checkpoint); it makes one **agent** per episode, which sees only what the
@@ -27,8 +28,8 @@ import numpy as np
 from ha_msgs_py.errors import UsageError
 from ha_planner.shipped import default_graph_dir
 
-__all__ = ["Agent", "Method", "MethodSpec", "METHODS", "METHOD_ORDER", "BASELINES", "SPEED_OPTIONS", "register_method",
-           "get_method", "build_method", "available_methods"]
+__all__ = ["Agent", "Method", "MethodSpec", "METHODS", "METHOD_ORDER", "BASELINES",
+           "SPEED_OPTIONS", "register_method", "get_method", "build_method", "available_methods"]
 
 #: method name -> its builder (``"module:function"``, imported on first use, or a callable), in the
 #: paper's row order
@@ -72,7 +73,8 @@ class MethodSpec:
     num_slots: int | None = None  # K for the entities (None: objects + 1, or dSLATE's training K)
     graph: str | None = None  # ha: graph directory (None: the shipped one for env/entities)
     checkpoint: str | None = None  # dslate / learned baselines: checkpoint directory
-    options: dict = field(default_factory=dict)  # ha: {"preset": "paper"|"extended", "control": {...}}
+    # ha: {"preset": "paper"|"extended", "control": {...}}
+    options: dict = field(default_factory=dict)
     device: str = "auto"  # dslate entities and MPC's dynamics: auto | cpu | cuda | cuda:N
 
     def to_dict(self) -> dict:
@@ -155,13 +157,14 @@ class HAMethod:
 
     def __init__(self, spec: MethodSpec) -> None:
         from ha_planner.control import ControlConfig
-        from ha_planner.graph import load_graph
+        from ha_planner.graph_files import load_graph
 
         from .entity_sources import CheckedSource, make_entity_source
 
         path = spec.graph if spec.graph is not None else default_graph_dir(spec.env, spec.entities)
         if not Path(path).exists():
-            raise UsageError(f"no graph at {path}; build one with `ha graph build --env {spec.env} "
+            raise UsageError(f"no graph at {path}; build one with `ha graph build --env "
+                             f"{spec.env} "
                              f"--entities {spec.entities} ...` or pass --graph")
         self.graph = load_graph(path, spec.env)
         self.env, self.path, self._checked = spec.env, path, False
@@ -177,7 +180,8 @@ class HAMethod:
         from ha_planner.graph import check_for_env
 
         if not self._checked:  # against the env's own workspace, once
-            check_for_env(self.graph, self.env, env.workspace_low, env.workspace_high, source=str(self.path))
+            check_for_env(self.graph, self.env, env.workspace_low, env.workspace_high,
+                          source=str(self.path))
             self._checked = True
         return HAAgent(HAPolicy(self.graph, self.control, seed=seed), self.source, env, seed)
 

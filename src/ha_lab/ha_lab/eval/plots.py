@@ -37,9 +37,10 @@ def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:
                 curves[method_label(r)].append(r)
         for label, rs in sorted(curves.items()):
             rs = sorted(rs, key=lambda r: r["objects"])
-            ax.errorbar([r["objects"] for r in rs], [r["mean"] for r in rs], yerr=[r["se"] for r in rs],
-                        marker="o", capsize=3, label=label)
-        ax.set(title=f"{env} ({setting})", xlabel="objects", ylabel="fractional success", ylim=(-0.02, 1.02))
+            ax.errorbar([r["objects"] for r in rs], [r["mean"] for r in rs],
+                        yerr=[r["se"] for r in rs], marker="o", capsize=3, label=label)
+        ax.set(title=f"{env} ({setting})", xlabel="objects", ylabel="fractional success",
+               ylim=(-0.02, 1.02))
         ax.set_xticks(sorted({r["objects"] for r in rows}))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
@@ -50,7 +51,8 @@ def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:
 
 
 def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
-    """Fig. 7: fractional success vs a swept value (clusters, buffer, slots), one curve per object count."""
+    """Fig. 7: fractional success vs a swept value (clusters, buffer, slots), one curve per object
+    count."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 3.4))
     by_n: dict[int, list[dict]] = defaultdict(list)
@@ -89,10 +91,12 @@ def plot_graph(graph: TransitionGraph, path: str | Path, perplexity: float = 30.
     labels = graph.sample_labels
     if len(x) < 5:
         raise UsageError("the graph stores fewer than 5 sample states; nothing to embed")
-    # exact repeats (oracle masks) make t-SNE's neighbourhoods degenerate; a tiny jitter separates them
+    # exact repeats (oracle masks) make t-SNE's neighbourhoods degenerate; a tiny jitter separates
+    # them
     jitter = np.random.default_rng(seed).normal(0, 1e-4 * (x.std() + 1e-6), x.shape)
     x = x + jitter
-    if x.shape[1] > 50:  # t-SNE's neighbour search is the cost; 50 principal components keep the shape
+    # t-SNE's neighbour search is the cost; 50 principal components keep the shape
+    if x.shape[1] > 50:
         from sklearn.decomposition import PCA
 
         x = PCA(n_components=50, random_state=seed).fit_transform(x)
@@ -106,7 +110,8 @@ def plot_graph(graph: TransitionGraph, path: str | Path, perplexity: float = 30.
         mask = _mask_image(graph.node_mean_attn[m])
         img = OffsetImage(mask, cmap="viridis", zoom=36.0 / mask.shape[0])  # ~36 px thumbnails
         ax.add_artist(AnnotationBbox(img, where, frameon=True, pad=0.1))
-    ax.set(title=f"{graph.meta.env or ''} graph: {graph.num_nodes} nodes, t-SNE of {len(x)} states",
+    ax.set(title=f"{graph.meta.env or ''} graph: {graph.num_nodes} nodes, t-SNE of {len(x)} "
+                 f"states",
            xticks=[], yticks=[])
     fig.tight_layout()
     fig.savefig(path, dpi=120)

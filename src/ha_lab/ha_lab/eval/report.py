@@ -20,7 +20,8 @@ def read_results(path: str | Path) -> list[dict]:
         rows = json.loads(Path(path).read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise UsageError(f"{path} is not a results file: {exc}") from None
-    if not isinstance(rows, list) or not all(isinstance(r, dict) and set(ROW_KEYS) <= set(r) for r in rows):
+    if not isinstance(rows, list) or not all(isinstance(r, dict) and set(ROW_KEYS) <= set(r)
+                                             for r in rows):
         raise UsageError(f"{path} is not a list of evaluation rows")
     return rows
 
@@ -31,10 +32,12 @@ def format_table(rows: list[dict]) -> str:
     for r in rows:
         groups[(r["env"], r["setting"], r.get("sweep"))].append(r)
     out = []
-    for (env, setting, sweep), rs in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+    for (env, setting, sweep), rs in sorted(groups.items(),
+                                            key=lambda kv: tuple(str(x) for x in kv[0])):
         counts = sorted({r["objects"] for r in rs})
         first = sweep or "Method"
-        title = f"**{env}**, {setting} setting" + (f", sweep over {sweep} ({method_label(rs[0])})" if sweep else "")
+        title = f"**{env}**, {setting} setting" + (f", sweep over {sweep} ({method_label(rs[0])})"
+                                                   if sweep else "")
         lines = [title, "", f"| {first} | " + " | ".join(str(n) for n in counts) + " |",
                  "|---|" + "---|" * len(counts)]
         names: dict[str, dict[int, dict]] = defaultdict(dict)
@@ -44,21 +47,27 @@ def format_table(rows: list[dict]) -> str:
         header = lines[2:]
         lines += _cells(names, order, counts, "mean", "se")
         r0 = rs[0]
-        lines += ["", f"Fractional success, mean ± standard error over {r0['seeds']} seeds of {r0['episodes']} "
+        lines += ["", f"Fractional success, mean ± standard error over {r0['seeds']} seeds of "
+                      f"{r0['episodes']} "
                       f"episodes; horizon {r0['horizon']} x min steps.", ""]
         if any(newly_differs(r) for r in rs):
             lines += header + _cells(names, order, counts, "newly_satisfied", "newly_satisfied_se")
-            lines += ["", "The share of the constraints unsatisfied at reset that hold at the end (unlike fractional "
-                          "success, breaking a constraint that held at reset does not lower it).", ""]
+            lines += ["", "The share of the constraints unsatisfied at reset that hold at the end "
+                          "(unlike fractional "
+                          "success, breaking a constraint that held at reset does not lower it).",
+                      ""]
         out.append("\n".join(lines))
     return "\n".join(out)
 
 
 def _cells(names: dict, order: list, counts: list, mean: str, se: str) -> list[str]:
-    """Table lines "| name | mean ± se | ..." of field ``mean`` (and ``se``); "–" where a row lacks it."""
+    """Table lines "| name | mean ± se | ..." of field ``mean`` (and ``se``); "–" where a row lacks
+    it."""
     def cell(row: dict | None) -> str:
-        return f"{row[mean]:.2f} ± {row.get(se, 0.0):.2f}" if row is not None and mean in row else "–"
-    return [f"| {name} | " + " | ".join(cell(names[name].get(n)) for n in counts) + " |" for name in order]
+        return (f"{row[mean]:.2f} ± {row.get(se, 0.0):.2f}" if row is not None and mean in row
+                else "–")
+    return [f"| {name} | " + " | ".join(cell(names[name].get(n)) for n in counts) + " |"
+            for name in order]
 
 
 def write_results(rows: list[dict], out: str | Path, append: bool = False) -> list[Path]:

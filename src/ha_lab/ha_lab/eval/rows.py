@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import json
 
-__all__ = ["ROW_KEYS", "IDENTITY", "row_key", "merge_rows", "row_extras", "method_label", "newly_differs"]
+__all__ = ["ROW_KEYS", "IDENTITY", "row_key", "merge_rows", "row_extras", "method_label",
+           "newly_differs"]
 
 #: the fields every row has (the harness adds more)
 ROW_KEYS = ("env", "method", "entities", "setting", "objects", "mean", "se", "episodes", "seeds",
@@ -30,9 +31,10 @@ def merge_rows(old: list[dict], new: list[dict]) -> list[dict]:
 
 
 def newly_differs(row: dict) -> bool:
-    """Whether a row's ``newly_satisfied`` tells more than its fractional success at the tables' two
-    decimals (block-stack, where a constraint can hold at reset and be broken; a random move that
-    knocks a rearranged object off its goal 1 time in 1,000 does not show); rows without the field never do."""
+    """Whether a row's ``newly_satisfied`` tells more than its fractional success at the tables'
+    two decimals (block-stack, where a constraint can hold at reset and be broken; a random move
+    that knocks a rearranged object off its goal 1 time in 1,000 does not show); rows without the
+    field never do."""
     return "newly_satisfied" in row and f"{row['newly_satisfied']:.2f}" != f"{row['mean']:.2f}"
 
 
@@ -42,7 +44,8 @@ def row_extras(row: dict) -> dict:
     other than 2x."""
     horizon = row.get("horizon", 2.0)
     extras = {"preset": None if row.get("preset") in (None, "paper") else row["preset"],
-              "variant": row.get("variant") or None, "action_noise": row.get("action_noise") or None,
+              "variant": row.get("variant") or None,
+              "action_noise": row.get("action_noise") or None,
               "horizon": None if horizon == 2.0 else horizon}
     return {k: v for k, v in extras.items() if v is not None}
 

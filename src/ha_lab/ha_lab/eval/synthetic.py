@@ -45,7 +45,8 @@ class GridWorld:
 
     def entities(self, cells: np.ndarray, colors: np.ndarray, num_slots: int, noise: float = 0.0,
                  rng: np.random.Generator | None = None) -> Entities:
-        """Entities for objects at ``cells`` [..., n] with ``colors`` [..., n, 3] -> [..., K, ...]."""
+        """Entities for objects at ``cells`` [..., n] with ``colors`` [..., n, 3] -> [..., K,
+        ...]."""
         cells = np.asarray(cells)
         n = cells.shape[-1]
         if num_slots < n + 1:
@@ -67,7 +68,8 @@ class GridWorld:
             attn[..., :n + 1, :] = blur / blur.sum(-2, keepdims=True)
         return Entities(z, s, attn)
 
-    def videos(self, episodes: int, num_objects: int, length: int = 5, num_slots: int | None = None,
+    def videos(self, episodes: int, num_objects: int, length: int = 5,
+               num_slots: int | None = None,
                noise: float = 0.0, seed: int = 0) -> tuple[Entities, np.ndarray, np.ndarray]:
         """Random-move videos: (entities [E, T, K, ...], actions [E, T-1, 6], moved [E, T-1])."""
         rng = np.random.default_rng(seed)

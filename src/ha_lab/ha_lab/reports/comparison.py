@@ -60,7 +60,8 @@ PAPER_OBJECTS = (4, 5, 6, 7)
 _LABEL = {"ha": "HA (ours)", "rand": "Rand", "mpc": "MPC", "mgs": "MGS", "iql": "IQL", "bc": "BC"}
 
 
-_PIXEL_METHODS = ("rand", "bc", "iql")  # these never use entities, whatever the run's entities flag
+# these never use entities, whatever the run's entities flag
+_PIXEL_METHODS = ("rand", "bc", "iql")
 
 
 def _label(method: str, entities: str, variant: str = "") -> str:
@@ -70,11 +71,13 @@ def _label(method: str, entities: str, variant: str = "") -> str:
 
 
 def combine(rows: list[dict]) -> dict:
-    """{(env, setting): {(method, entities, variant): {objects: row}}}; a later row replaces an earlier one.
+    """{(env, setting): {(method, entities, variant): {objects: row}}}; a later row replaces an
+    earlier one.
 
-    ``variant`` names what else sets the row apart (:func:`ha_lab.eval.rows.row_extras`: a non-paper
-    preset, the harness's variant of graph / checkpoint / option, action noise, horizon; "" if
-    none), so e.g. an ``--preset extended`` run gets its own row instead of replacing Alg. 2's.
+    ``variant`` names what else sets the row apart (:func:`ha_lab.eval.rows.row_extras`: a
+    non-paper preset, the harness's variant of graph / checkpoint / option, action noise, horizon;
+    "" if none), so e.g. an ``--preset extended`` run gets its own row instead of replacing Alg.
+    2's.
     """
     out: dict = defaultdict(lambda: defaultdict(dict))
     for r in rows:
@@ -112,40 +115,49 @@ def markdown_tables(rows: list[dict]) -> str:
                 cells.append(cell)
             counts = sorted({f"{r['episodes']} x {r['seeds']}" for r in per.values()})
             eps = sum(r["episodes"] * r["seeds"] for r in per.values())
-            cpu = all("episode_cpu_s" in r for r in per.values())  # one measure per cell, never a mix
-            wall = sum(_episode_seconds(r, cpu) * r["episodes"] * r["seeds"] for r in per.values()) / max(eps, 1)
-            lines.append(f"| {_label(*key)} | " + " | ".join(cells) + f" | {', '.join(counts)} | {wall:.2f} |")
+            # one measure per cell, never a mix
+            cpu = all("episode_cpu_s" in r for r in per.values())
+            wall = sum(_episode_seconds(r, cpu) * r["episodes"] * r["seeds"]
+                       for r in per.values()) / max(eps, 1)
+            lines.append(f"| {_label(*key)} | " + " | ".join(cells)
+                         + f" | {', '.join(counts)} | {wall:.2f} |")
         parts.append("\n".join(lines))
     return "\n\n".join(parts) + "\n"
 
 
 def _episode_seconds(row: dict, cpu: bool) -> float:
-    """Seconds per episode: the CPU seconds the harness measured per episode (``episode_cpu_s``) with
-    ``cpu``, else the row's ``wall_s`` (all its episodes, run by ``workers`` processes at once)."""
+    """Seconds per episode: the CPU seconds the harness measured per episode (``episode_cpu_s``)
+    with ``cpu``, else the row's ``wall_s`` (all its episodes, run by ``workers`` processes at
+    once)."""
     if cpu:
         return float(row["episode_cpu_s"])
     return row.get("wall_s", 0.0) * row.get("workers", 1) / max(row["episodes"] * row["seeds"], 1)
 
 
 def plot_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
-    """Ours (solid) and the paper's (dashed, same colour) mean ± se against the number of objects."""
+    """Ours (solid) and the paper's (dashed, same colour) mean ± se against the number of
+    objects."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     groups = sorted(combine(rows).items())
-    fig, axes = plt.subplots(1, max(len(groups), 1), figsize=(6.5 * max(len(groups), 1), 4.2), squeeze=False)
+    fig, axes = plt.subplots(1, max(len(groups), 1), figsize=(6.5 * max(len(groups), 1), 4.2),
+                             squeeze=False)
     for ax, ((env, setting), methods) in zip(axes[0], groups):
         paper = PAPER.get((env, setting), {})
         for i, key in enumerate(sorted(methods, key=_order)):
             per, colour = methods[key], f"C{i % 10}"
             ns = sorted(per)
-            ax.errorbar(ns, [per[n]["mean"] for n in ns], yerr=[per[n]["se"] for n in ns], marker="o", ms=4,
-                        capsize=3, color=colour, label=_label(*key))
-            if key[0] in paper and (key[0] in _PIXEL_METHODS or key[1] == "dslate"):  # the paper used dSLATE
-                ax.plot(PAPER_OBJECTS, [m for m, _ in paper[key[0]]], ls="--", lw=1, color=colour, alpha=0.6)
-        ax.set(title=f"{env} ({setting}); dashed: paper", xlabel="objects", ylabel="fractional success",
+            ax.errorbar(ns, [per[n]["mean"] for n in ns], yerr=[per[n]["se"] for n in ns],
+                        marker="o", ms=4, capsize=3, color=colour, label=_label(*key))
+            # the paper used dSLATE
+            if key[0] in paper and (key[0] in _PIXEL_METHODS or key[1] == "dslate"):
+                ax.plot(PAPER_OBJECTS, [m for m, _ in paper[key[0]]], ls="--", lw=1, color=colour,
+                        alpha=0.6)
+        ax.set(title=f"{env} ({setting}); dashed: paper", xlabel="objects",
+               ylabel="fractional success",
                ylim=(-0.02, 1.02), xticks=sorted({n for per in methods.values() for n in per}))
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="center right")
@@ -158,12 +170,14 @@ def plot_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
 
 
 def write_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
-    """Write :func:`markdown_tables` to ``path`` (e.g. ``OUT/comparison.md``) and the plot next to it
-    (same name, ``.png``)."""
+    """Write :func:`markdown_tables` to ``path`` (e.g. ``OUT/comparison.md``) and the plot next to
+    it (same name, ``.png``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     plot_comparison(rows, path.with_suffix(".png"))
-    path.write_text("HA and the baselines against the paper (cells: ours (paper)); s / episode is the CPU time per "
-                    "episode on this machine where every row of a method measured it (rows since 2026-12-16), else "
+    path.write_text("HA and the baselines against the paper (cells: ours (paper)); s / episode is "
+                    "the CPU time per "
+                    "episode on this machine where every row of a method measured it (rows since "
+                    "2026-12-16), else "
                     "its wall time x worker processes per episode.\n\n" + markdown_tables(rows))
     return path

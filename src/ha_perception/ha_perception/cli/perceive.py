@@ -15,7 +15,8 @@ __all__ = ["register"]
 def register(subparsers) -> None:
     """Add ``perceive`` to the ``ha`` command."""
     q = subparsers.add_parser("perceive", help="draw dSLATE slot masks over an image")
-    q.add_argument("--checkpoint", help="checkpoint directory or file (default: the one shipped for --env)")
+    q.add_argument("--checkpoint",
+                   help="checkpoint directory or file (default: the one shipped for --env)")
     q.add_argument("--env", choices=ENV_NAMES, help="use the shipped checkpoint of this env")
     q.add_argument("--image", required=True, help="input image (PNG/JPEG, RGB)")
     q.add_argument("--out", required=True, help="output PNG")
@@ -34,7 +35,8 @@ def run_perceive(args: argparse.Namespace) -> int:
 
     if not args.checkpoint and not args.env:
         raise UsageError("give --checkpoint or --env")
-    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env), args.device)
+    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env),
+                                            args.device)
     try:
         image = iio.imread(args.image)
     except (OSError, ValueError) as exc:

@@ -19,13 +19,17 @@ __all__ = ["register"]
 def register(subparsers) -> None:
     """Add ``train`` to the ``ha`` command."""
     p = subparsers.add_parser("train", help="train dSLATE on an offline dataset (resumable)",
-                              description="Train dSLATE (paper App. B.1). Rerun the same command to resume.")
+                              description="Train dSLATE (paper App. B.1). Rerun the same command "
+                                          "to resume.")
     p.add_argument("--env", required=True, choices=ENV_NAMES)
     p.add_argument("--data", required=True, help="dataset directory from `ha data generate`")
-    p.add_argument("--config", default="cpu", choices=("paper", "cpu"), help="named preset (default: cpu)")
-    p.add_argument("--out", required=True, help="run directory (checkpoints, config.json, metrics.csv)")
+    p.add_argument("--config", default="cpu", choices=("paper", "cpu"),
+                   help="named preset (default: cpu)")
+    p.add_argument("--out", required=True,
+                   help="run directory (checkpoints, config.json, metrics.csv)")
     p.add_argument("--val", help="held-out dataset (default: DATA-val if it exists)")
-    p.add_argument("--gen", help="generalisation dataset, e.g. 7 objects (default: ENV-7-val beside DATA)")
+    p.add_argument("--gen",
+                   help="generalisation dataset, e.g. 7 objects (default: ENV-7-val beside DATA)")
     groups = {BUDGET: p.add_argument_group("budget (the first reached stops training)"),
               OPT: p.add_argument_group("optimisation (defaults from the preset)"),
               BOOKKEEPING: p.add_argument_group("bookkeeping")}
@@ -49,7 +53,8 @@ def run_train(args: argparse.Namespace) -> int:
     overrides = flag_values(args, TrainConfig)
     command = _command_line(args)
     weights = train(args.data, args.out, args.config, args.env, overrides, args.val, args.gen,
-                    progress=not args.no_progress, command=command, model_overrides=args.model_overrides)
+                    progress=not args.no_progress, command=command,
+                    model_overrides=args.model_overrides)
     print(f"weights: {weights}")
     return 0
 

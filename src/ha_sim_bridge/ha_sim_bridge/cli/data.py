@@ -1,4 +1,5 @@
-"""``ha data generate | info``: write and inspect the offline dataset (see ha_sim_bridge.dataset)."""
+"""``ha data generate | info``: write and inspect the offline dataset (see
+ha_sim_bridge.dataset)."""
 from __future__ import annotations
 
 import argparse
@@ -11,13 +12,16 @@ def register(subparsers) -> None:
     sub.required = True
     g = sub.add_parser("generate", help="write pick-and-place videos (resumable: rerun to finish)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    g.add_argument("--env", required=True, help="block-rearrange | block-stack | tabletop-rearrange")
+    g.add_argument("--env", required=True,
+                   help="block-rearrange | block-stack | tabletop-rearrange")
     g.add_argument("--episodes", type=int, default=5000, help="number of videos")
     g.add_argument("--objects", type=int, default=4, help="objects per scene")
     g.add_argument("--length", type=int, default=5, help="frames per video")
-    g.add_argument("--seed", type=int, default=0, help="dataset seed (episode i uses seed (seed, i))")
+    g.add_argument("--seed", type=int, default=0,
+                   help="dataset seed (episode i uses seed (seed, i))")
     g.add_argument("--shard-size", type=int, default=250, help="episodes per HDF5 shard")
-    g.add_argument("--image-size", type=int, default=None, help="image side (env default if unset)")
+    g.add_argument("--image-size", type=int, default=None,
+                   help="image side (env default if unset)")
     g.add_argument("--out", required=True, help="output directory")
     g.set_defaults(func=_generate)
     i = sub.add_parser("info", help="print a dataset's metadata")

@@ -12,7 +12,8 @@ from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("rollout", help="roll out scripted (oracle) or random episodes and write a GIF",
+    p = subparsers.add_parser("rollout",
+                              help="roll out scripted (oracle) or random episodes and write a GIF",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", default=DEFAULT_ENV, help=" | ".join(ENV_NAMES))
     p.add_argument("--policy", choices=("oracle", "random"), default="oracle")
@@ -20,7 +21,8 @@ def register(subparsers) -> None:
     p.add_argument("--setting", choices=("complete", "partial"), default="complete")
     p.add_argument("--episodes", type=int, default=1)
     p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed + i")
-    p.add_argument("--horizon-factor", type=float, default=2.0, help="horizon = factor x min steps")
+    p.add_argument("--horizon-factor", type=float, default=2.0,
+                   help="horizon = factor x min steps")
     p.add_argument("--gif", default=None, help="write the first episode here (observation | goal)")
     p.set_defaults(func=_run)
 
@@ -45,7 +47,8 @@ def _run(args) -> int:
         for i in range(args.episodes):
             res = run_episode(env, policy, seed=args.seed + i, record=bool(args.gif) and i == 0)
             scores.append(res.fractional_success)
-            print(f"episode {i} seed {args.seed + i}: fractional success {res.fractional_success:.3f} "
+            print(f"episode {i} seed {args.seed + i}: fractional success "
+                  f"{res.fractional_success:.3f} "
                   f"in {res.steps} steps{' (solved)' if res.solved else ''}")
             if res.frames:
                 Path(args.gif).parent.mkdir(parents=True, exist_ok=True)

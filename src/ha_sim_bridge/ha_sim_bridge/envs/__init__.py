@@ -19,7 +19,8 @@ import gymnasium as gym
 
 from ha_msgs_py.envs import ENVS, env_spec
 
-from .base import ACTION_STATUSES, InvalidActionError, RearrangeEnv, Task, fractional_success
+from .base import RearrangeEnv
+from .task import ACTION_STATUSES, InvalidActionError, Task, fractional_success
 
 __all__ = ["ENTRY_POINTS", "ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task",
            "fractional_success", "make_env", "env_id"]

@@ -13,9 +13,10 @@ Every env here is a pick-and-place world seen by one camera:
   (``positions``, ``heights``), the per-pixel ``segmentation`` (-1 background, else the object
   index), the goal (``goal_positions``, ``goal_heights``, ``goal_segmentation``, ``constrained``),
   the constraint bookkeeping, the last action's result (``action_status``), ``oracle_state``.
-* **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset), 1.0 when
-  none was (paper §4); below 0 when actions break constraints that held at reset. ``newly_satisfied``, the
-  share of the constraints unsatisfied at reset that hold now, cannot be; the tables report it beside.
+* **Metric**: fractional success = (satisfied now − satisfied at reset) / (unsatisfied at reset),
+  1.0 when none was (paper §4); below 0 when actions break constraints that held at reset.
+  ``newly_satisfied``, the share of the constraints unsatisfied at reset that hold now, cannot be;
+  the tables report it beside.
 * **Episode end**: ``terminated`` when every constraint holds, ``truncated`` once
   ``horizon = ceil(horizon_factor * min_steps)`` steps have been taken.
 * **Bad actions**: a wrong shape, a non-finite value or one beyond :data:`MAX_ACTION_METRES`
@@ -29,74 +30,22 @@ Subclasses implement the world: ``_build_world``, ``_sample_task``, ``_apply``,
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ha_msgs_py.errors import HAError, UsageError
+from ha_msgs_py.errors import UsageError
 
-__all__ = ["ACTION_STATUSES", "InvalidActionError", "RearrangeEnv", "Task", "fractional_success", "newly_satisfied"]
+from .task import ACTION_STATUSES, InvalidActionError, Task, fractional_success, newly_satisfied
 
-#: What ``info["action_status"]`` can say about the last action.
-ACTION_STATUSES = (
-    "reset",  # no action yet
-    "moved",  # an object was picked and placed
-    "missed",  # no (pickable) object within pick_threshold of w
-    "out_of_workspace",  # w + Δw lies off the workspace
-    "occupied",  # the place is taken by another object
-    "unchanged",  # the place is where the object already is
-)
-
-
-class InvalidActionError(HAError, ValueError):
-    """An action that cannot be interpreted at all (wrong shape, NaN, inf, or absurdly large)."""
-
+__all__ = ["EDGE_TOLERANCE", "MAX_ACTION_METRES", "RearrangeEnv"]
 
 #: |action| beyond this many metres is refused like NaN: no workspace is that large, and w + Δw
 #: of such values overflows
 MAX_ACTION_METRES = 1e6
-EDGE_TOLERANCE = 1e-6  #: m a point may lie past a workspace edge: float32 actions round 0.2 m by 1.5e-8
-
-
-def fractional_success(satisfied_start: int, satisfied_now: int, num_constraints: int) -> float:
-    """(satisfied now − satisfied at the start) / (unsatisfied at the start) (paper §3)."""
-    unsatisfied = num_constraints - satisfied_start
-    if unsatisfied <= 0:
-        return 1.0
-    return float(satisfied_now - satisfied_start) / float(unsatisfied)
-
-
-def newly_satisfied(unsatisfied_start: np.ndarray, satisfied_now: np.ndarray) -> float:
-    """Share of the constraints unsatisfied at the start [N] bool that hold now [N]; 1.0 if none."""
-    n = int(np.sum(unsatisfied_start))
-    return 1.0 if n == 0 else float(np.sum(unsatisfied_start & satisfied_now)) / n
-
-
-@dataclass
-class Task:
-    """One sampled rearrangement problem; arrays are indexed by object.
-
-    ``positions`` [N, 3] are object centres in the table frame (metres); ``heights`` [N] are
-    stack levels (0 on the table; always 0 in the rearrange envs).
-    """
-
-    colors: np.ndarray  # [N, 3] float in [0, 1]
-    mesh_ids: np.ndarray  # [N] int
-    positions: np.ndarray  # [N, 3]
-    goal_positions: np.ndarray  # [N, 3]
-    constrained: np.ndarray  # [N] bool
-    heights: np.ndarray = field(default=None)  # [N] int
-    goal_heights: np.ndarray = field(default=None)  # [N] int
-    min_steps: int = 0  # the fewest actions that solve the task (or an upper bound, documented)
-
-    def __post_init__(self) -> None:
-        n = len(self.colors)
-        if self.heights is None:
-            self.heights = np.zeros(n, dtype=np.int64)
-        if self.goal_heights is None:
-            self.goal_heights = np.zeros(n, dtype=np.int64)
+#: m a point may lie past a workspace edge: float32 actions round 0.2 m by 1.5e-8
+EDGE_TOLERANCE = 1e-6
 
 
 class RearrangeEnv(gym.Env):
@@ -111,7 +60,8 @@ class RearrangeEnv(gym.Env):
     pick_threshold: float
     #: goal tolerance in metres: how far an object's centre may be from its goal and count as there
     goal_threshold: float
-    #: layout of the oracle's s (``oracle.STATE_LAYOUTS``): x-y, the paper's rearrange states are locations
+    #: layout of the oracle's s (``oracle.STATE_LAYOUTS``): x-y, the paper's rearrange states are
+    #: locations
     oracle_state: str
 
     def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
@@ -151,7 +101,8 @@ class RearrangeEnv(gym.Env):
         raise NotImplementedError
 
     def _apply(self, pick: np.ndarray, place: np.ndarray) -> str:
-        """Execute pick at ``pick`` [3] and place at ``place`` [3]; return an ACTION_STATUSES entry.
+        """Execute pick at ``pick`` [3] and place at ``place`` [3]; return an ACTION_STATUSES
+        entry.
 
         Must leave the state untouched unless it returns ``"moved"``.
         """
@@ -189,7 +140,8 @@ class RearrangeEnv(gym.Env):
         self._sat_start = int(self._constraint_hits())
         self._unsat_start = self.task.constrained & ~self.satisfied()
         t, visible = self.task, np.ones(self.num_objects, dtype=bool)
-        self._goal_image, self._goal_segmentation = self._render(t.goal_positions, t.goal_heights, t.constrained)
+        self._goal_image, self._goal_segmentation = self._render(
+            t.goal_positions, t.goal_heights, t.constrained)
         self._image, self._segmentation = self._render(t.positions, t.heights, visible)
         self._status = "reset"
         return self._obs(), self._info()
@@ -199,7 +151,8 @@ class RearrangeEnv(gym.Env):
             raise RuntimeError("call reset() before step()")
         action = self.check_action(action)
         before = int(self._constraint_hits())
-        status = self._apply(action[:3].astype(np.float64), (action[:3] + action[3:]).astype(np.float64))
+        status = self._apply(action[:3].astype(np.float64),
+                             (action[:3] + action[3:]).astype(np.float64))
         if status not in ACTION_STATUSES:
             raise RuntimeError(f"env returned unknown action status {status!r}")
         self._status = status
@@ -215,7 +168,8 @@ class RearrangeEnv(gym.Env):
         return self._obs(), reward, terminated, truncated, self._info()
 
     def render(self):
-        return self._image.copy() if self.render_mode == "rgb_array" and self.task is not None else None
+        return (self._image.copy() if self.render_mode == "rgb_array" and self.task is not None
+                else None)
 
     # ---- helpers -------------------------------------------------------------------------
     def check_action(self, action) -> np.ndarray:
@@ -229,16 +183,19 @@ class RearrangeEnv(gym.Env):
         if not np.all(np.isfinite(a)):
             raise InvalidActionError(f"action has non-finite values: {a.tolist()}")
         if np.any(np.abs(a) > MAX_ACTION_METRES):
-            raise InvalidActionError(f"action has values beyond {MAX_ACTION_METRES:g} m: {a.tolist()}")
+            raise InvalidActionError(f"action has values beyond {MAX_ACTION_METRES:g} m: "
+                                     f"{a.tolist()}")
         return a
 
     def in_workspace(self, point: np.ndarray, tol: float = EDGE_TOLERANCE) -> bool:
-        return bool(np.all(point >= self.workspace_low - tol) and np.all(point <= self.workspace_high + tol))
+        return bool(np.all(point >= self.workspace_low - tol)
+                    and np.all(point <= self.workspace_high + tol))
 
     def make_action(self, pick: np.ndarray, place: np.ndarray) -> np.ndarray:
         """(w, Δw) for picking at ``pick`` and placing at ``place``, as float32."""
         pick = np.asarray(pick, dtype=np.float64)
-        return np.concatenate([pick, np.asarray(place, dtype=np.float64) - pick]).astype(np.float32)
+        return np.concatenate([pick,
+                               np.asarray(place, dtype=np.float64) - pick]).astype(np.float32)
 
     @property
     def num_constraints(self) -> int:

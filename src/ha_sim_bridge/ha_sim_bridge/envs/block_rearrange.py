@@ -30,8 +30,9 @@ import numpy as np
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import UsageError
 
-from .base import RearrangeEnv, Task
+from .base import RearrangeEnv
 from .pybullet_scene import BlockScene
+from .task import Task
 
 __all__ = ["BlockRearrangeEnv"]
 
@@ -62,7 +63,8 @@ class BlockRearrangeEnv(RearrangeEnv):
                  image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
                  render_mode: str | None = None) -> None:
         if not 1 <= num_objects < self.grid * self.grid:
-            raise UsageError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task needs a free "
+            raise UsageError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task "
+                             f"needs a free "
                              f"cell to move a cube through), got {num_objects}")
         half = self.grid * self.cell / 2
         self.workspace_low = np.array([-half, -half, 0.0])
@@ -76,7 +78,8 @@ class BlockRearrangeEnv(RearrangeEnv):
     # ---- world ---------------------------------------------------------------------------
     def _build_world(self) -> None:
         half = self.grid * self.cell / 2
-        self.scene = BlockScene(self.num_objects, self.half_extent, eye=(0, 0, 1.0), target=(0, 0, 0),
+        self.scene = BlockScene(self.num_objects, self.half_extent, eye=(0, 0, 1.0),
+                                target=(0, 0, 0),
                                 up=(0, 1, 0), half_width=half, image_size=self.image_size)
         self._cell_of = np.zeros(self.num_objects, dtype=np.int64)
 
@@ -98,7 +101,8 @@ class BlockRearrangeEnv(RearrangeEnv):
         self.scene.set_colors(colors)
         self._cell_of = start.copy()
         constrained = self._choose_constrained(n)
-        task = Task(colors=colors, mesh_ids=np.zeros(n, dtype=np.int64), positions=self.cells[start].copy(),
+        task = Task(colors=colors, mesh_ids=np.zeros(n, dtype=np.int64),
+                    positions=self.cells[start].copy(),
                     goal_positions=self.cells[goal].copy(), constrained=constrained)
         self._goal_cell = goal
         task.min_steps = int((constrained & (start != goal)).sum())
@@ -134,7 +138,8 @@ class BlockRearrangeEnv(RearrangeEnv):
         return np.setdiff1d(np.arange(len(self.cells)), self._cell_of)
 
     def _jitter(self) -> np.ndarray:
-        """A small pick offset (well inside the threshold) so that dataset actions are not exact."""
+        """A small pick offset (well inside the threshold) so that dataset actions are not
+        exact."""
         return np.r_[self.np_random.uniform(-0.01, 0.01, size=2), 0.0]
 
     def random_move_action(self) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""block-stack (PyBullet): cubes in 4 columns of at most 4, seen from the side (paper App. D, Fig. 2c).
+"""block-stack (PyBullet): cubes in 4 columns of at most 4, seen from the side (paper App. D, Fig.
+2c).
 
 The paper's block-stack adds pre- and postconditions to block-rearrange: "blocks can only be
 picked if they are at the top of a stack, and blocks can only be placed at a given height if
@@ -50,8 +51,9 @@ from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
 from . import stack_world as sw
-from .base import EDGE_TOLERANCE, RearrangeEnv, Task
+from .base import EDGE_TOLERANCE, RearrangeEnv
 from .pybullet_scene import BlockScene
+from .task import Task
 
 __all__ = ["BlockStackEnv"]
 
@@ -86,7 +88,8 @@ class BlockStackEnv(RearrangeEnv):
                  render_mode: str | None = None,
                  goal_moves: int | None = None) -> None:
         if not 1 <= num_objects < self.columns * self.max_height:
-            raise UsageError(f"block-stack holds 1..{self.columns * self.max_height - 1} cubes, got {num_objects}")
+            raise UsageError(f"block-stack holds 1..{self.columns * self.max_height - 1} cubes, "
+                             f"got {num_objects}")
         self.goal_moves = int(num_objects if goal_moves is None else goal_moves)
         if self.goal_moves < 1:
             raise UsageError(f"goal_moves must be >= 1, got {self.goal_moves}")
@@ -104,7 +107,8 @@ class BlockStackEnv(RearrangeEnv):
         zc = self.max_height * self.cell / 2
         # a 0.2 m deep table: ER_TINY_RENDERER did not draw the front face of a 1 m deep one
         # (0.5 m from the eye) in this side view, which left no ground line
-        self.scene = BlockScene(self.num_objects, self.half_extent, eye=(0, -1.0, zc), target=(0, 0, zc),
+        self.scene = BlockScene(self.num_objects, self.half_extent, eye=(0, -1.0, zc),
+                                target=(0, 0, zc),
                                 up=(0, 0, 1), half_width=half, image_size=self.image_size,
                                 table_half=(0.3, 0.1), backdrop_y=0.1,
                                 light_direction=(0.0, -1.0, 0.5))
@@ -150,7 +154,8 @@ class BlockStackEnv(RearrangeEnv):
         start, goal, constrained = self._draw_stacks() if drawn else self._task_from_options(opts)
         self.scene.set_colors(colors)
         goal_pos, goal_level, self._goal_column = self._layout(goal)
-        task = Task(colors=colors, mesh_ids=np.zeros(n, dtype=np.int64), positions=np.zeros((n, 3)),
+        task = Task(colors=colors, mesh_ids=np.zeros(n, dtype=np.int64),
+                    positions=np.zeros((n, 3)),
                     goal_positions=goal_pos, constrained=constrained, goal_heights=goal_level)
         self.task, self._goal_stacks = task, goal
         self._goal_spec = sw.StackGoal.from_stacks(goal, constrained)
@@ -181,9 +186,11 @@ class BlockStackEnv(RearrangeEnv):
                 raise UsageError(f"reset options need both 'start' and 'goal', {key!r} is missing")
             cols = tuple(tuple(int(o) for o in col) for col in opts[key])
             if len(cols) != self.columns or any(len(c) > self.max_height for c in cols):
-                raise UsageError(f"{key!r} must be {self.columns} columns of at most {self.max_height} objects")
+                raise UsageError(f"{key!r} must be {self.columns} columns of at most "
+                                 f"{self.max_height} objects")
             if sorted(o for c in cols for o in c) != list(range(n)):
-                raise UsageError(f"{key!r} must hold each object 0..{n - 1} exactly once, got {cols}")
+                raise UsageError(f"{key!r} must hold each object 0..{n - 1} exactly once, got "
+                                 f"{cols}")
             stacks.append(cols)
         if "constrained" in opts:
             constrained = np.asarray(opts["constrained"], dtype=bool)
@@ -213,7 +220,8 @@ class BlockStackEnv(RearrangeEnv):
         if i < 0 or not self._is_top(i):
             return "missed"
         xz_low, xz_high = self.workspace_low[[0, 2]], self.workspace_high[[0, 2]]
-        if np.any(place[[0, 2]] < xz_low - EDGE_TOLERANCE) or np.any(place[[0, 2]] > xz_high + EDGE_TOLERANCE):
+        if np.any(place[[0, 2]]
+                  < xz_low - EDGE_TOLERANCE) or np.any(place[[0, 2]] > xz_high + EDGE_TOLERANCE):
             return "out_of_workspace"
         q = int(np.argmin(np.abs(self.column_x - place[0])))
         level = int(np.argmin(np.abs(self.level_z - place[2])))
@@ -243,15 +251,18 @@ class BlockStackEnv(RearrangeEnv):
         """A uniform top cube moved onto a uniform other non-full column (it lands on top)."""
         move = sw.random_move(self._stacks, self.max_height, self.np_random)
         # a small pick offset (well inside the threshold) so that dataset actions are not exact
-        jitter = np.r_[self.np_random.uniform(-0.01, 0.01), 0.0, self.np_random.uniform(-0.01, 0.01)]
+        jitter = np.r_[self.np_random.uniform(-0.01, 0.01), 0.0,
+                       self.np_random.uniform(-0.01, 0.01)]
         return self._move_action(move, jitter)
 
     def _plan(self, stacks: sw.Stacks) -> tuple[list[sw.Move], bool]:
         """A shortest plan (exact = True), else a weighted-A* one; remembered for the oracle."""
         try:
-            moves, exact = sw.plan(stacks, self._goal_spec, self.max_height, self.plan_budget), True
+            moves, exact = sw.plan(stacks, self._goal_spec, self.max_height,
+                                   self.plan_budget), True
         except sw.PlanBudgetExceeded:
-            moves = sw.plan(stacks, self._goal_spec, self.max_height, 10 * self.plan_budget, weight=2.0)
+            moves = sw.plan(stacks, self._goal_spec, self.max_height, 10 * self.plan_budget,
+                            weight=2.0)
             exact = False
         node = stacks
         for mv in moves:

@@ -99,7 +99,8 @@ class TabletopScene:
                                                                     self.image_size)
         except mujoco.FatalError as exc:
             raise OperationError(f"MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL="
-                               f"{os.environ.get('MUJOCO_GL')!r}; 'egl' works headless): {exc}") from exc
+                               f"{os.environ.get('MUJOCO_GL')!r}; 'egl' works headless): "
+                               f"{exc}") from exc
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
 
     def _mjcf(self, meshes: Sequence[NormalisedMesh], scale: float) -> str:
@@ -109,7 +110,8 @@ class TabletopScene:
             f'face="{_numbers(m.faces)}"/>' for k, m in enumerate(meshes))
         bodies = "\n".join(
             f'<body name="body{i}" mocap="true" pos="{_numbers(_HIDDEN)}"><geom name="object{i}" '
-            f'type="mesh" mesh="mesh0" contype="0" conaffinity="0"/></body>' for i in range(self.num_objects))
+            f'type="mesh" mesh="mesh0" contype="0" conaffinity="0"/></body>'
+            for i in range(self.num_objects))
         hx, hy = c.table_half
         return f"""<mujoco model="tabletop">
   <compiler inertiafromgeom="false"/>
@@ -120,8 +122,10 @@ class TabletopScene:
   <worldbody>
     <light directional="true" pos="0 0 3" dir="0 0 -1" diffuse="0.5 0.5 0.5" specular="0 0 0"
            castshadow="false"/>
-    <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.03" rgba="{_numbers(c.floor_rgb)} 1"/>
-    <geom name="table" type="box" size="{hx} {hy} 0.01" pos="0 0 -0.01" rgba="{_numbers(c.table_rgb)} 1"/>
+    <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.03"
+          rgba="{_numbers(c.floor_rgb)} 1"/>
+    <geom name="table" type="box" size="{hx} {hy} 0.01" pos="0 0 -0.01"
+          rgba="{_numbers(c.table_rgb)} 1"/>
     <camera name="top" pos="0 0 {c.camera_height}" xyaxes="1 0 0 0 1 0" fovy="{c.fovy_deg:.6f}"/>
     {bodies}
   </worldbody>
@@ -139,7 +143,8 @@ class TabletopScene:
 
     def render(self, positions: np.ndarray, yaw: np.ndarray,
                visible: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Pose the objects (``positions`` [N, 3], ``yaw`` [N] rad, ``visible`` [N] bool) and render.
+        """Pose the objects (``positions`` [N, 3], ``yaw`` [N] rad, ``visible`` [N] bool) and
+        render.
 
         Returns ``(rgb uint8 [H, W, 3], segmentation int16 [H, W])``, -1 where no object is seen.
         """

@@ -50,7 +50,8 @@ def _grid_trial(radii, fit, obstacles, obstacle_radii, half, clearance, rng):
         for k in np.flatnonzero(~taken):
             p = centres[k] + rng.uniform(-slack, slack, size=2)
             cand = np.stack([p, centres[k]])  # jittered first, then the cell centre
-            ok = free_mask(cand, r, others, other_r, clearance) & np.all(np.abs(cand) <= fit[i], axis=1)
+            ok = free_mask(cand, r, others, other_r,
+                           clearance) & np.all(np.abs(cand) <= fit[i], axis=1)
             if ok.any():
                 placed.append(cand[int(np.argmax(ok))])
                 taken[k] = True
@@ -63,7 +64,8 @@ def _grid_trial(radii, fit, obstacles, obstacle_radii, half, clearance, rng):
 
 
 def _uniform_trial(radii, fit, obstacles, obstacle_radii, clearance, rng, candidates=256):
-    """One fallback trial: each object in turn at the first free one of ``candidates`` uniform points."""
+    """One fallback trial: each object in turn at the first free one of ``candidates`` uniform
+    points."""
     placed, others, other_r = [], obstacles, obstacle_radii
     for i, r in enumerate(radii):
         cand = rng.uniform(-fit[i], fit[i], size=(candidates, 2))
@@ -76,7 +78,8 @@ def _uniform_trial(radii, fit, obstacles, obstacle_radii, clearance, rng, candid
     return np.array(placed)
 
 
-def place_footprints(radii: np.ndarray, fit: np.ndarray, half: np.ndarray, rng: np.random.Generator,
+def place_footprints(radii: np.ndarray, fit: np.ndarray, half: np.ndarray,
+                     rng: np.random.Generator,
                      obstacles: np.ndarray | None = None, obstacle_radii: np.ndarray | None = None,
                      clearance: float = 0.005, trials: int = 100) -> np.ndarray:
     """Centres [N, 2] for N footprints that overlap neither each other nor the obstacles.
@@ -95,8 +98,10 @@ def place_footprints(radii: np.ndarray, fit: np.ndarray, half: np.ndarray, rng: 
     """
     radii = np.asarray(radii, dtype=np.float64)
     fit, half = np.asarray(fit, dtype=np.float64), np.asarray(half, dtype=np.float64)
-    obstacles = np.zeros((0, 2)) if obstacles is None else np.asarray(obstacles, dtype=np.float64)[:, :2]
-    obstacle_radii = np.zeros(0) if obstacle_radii is None else np.asarray(obstacle_radii, dtype=np.float64)
+    obstacles = (np.zeros((0, 2)) if obstacles is None
+                 else np.asarray(obstacles, dtype=np.float64)[:, :2])
+    obstacle_radii = (np.zeros(0) if obstacle_radii is None
+                      else np.asarray(obstacle_radii, dtype=np.float64))
     if np.any(fit < 0):
         raise PlacementError("an object's footprint is larger than the table")
     for _ in range(trials):

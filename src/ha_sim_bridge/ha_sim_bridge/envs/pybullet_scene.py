@@ -67,20 +67,24 @@ class BlockScene:
         with _quiet_stdout():
             self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.image_size = int(image_size)
-        self._light = {} if light_direction is None else {"lightDirection": [float(v) for v in light_direction]}
+        self._light = ({} if light_direction is None
+                       else {"lightDirection": [float(v) for v in light_direction]})
         c = self.client
         table = c.createVisualShape(p.GEOM_BOX, halfExtents=[table_half[0], table_half[1], 0.005],
                                     rgbaColor=[*table_rgb, 1.0])
         c.createMultiBody(baseMass=0, baseVisualShapeIndex=table, basePosition=[0, 0, -0.005])
         if backdrop_y is not None:
-            wall = c.createVisualShape(p.GEOM_BOX, halfExtents=[table_half[0], 0.005, table_half[0]],
+            wall = c.createVisualShape(p.GEOM_BOX,
+                                       halfExtents=[table_half[0], 0.005, table_half[0]],
                                        rgbaColor=[*backdrop_rgb, 1.0])
             c.createMultiBody(baseMass=0, baseVisualShapeIndex=wall,
                               basePosition=[0, float(backdrop_y), table_half[0] - 0.05])
         self.bodies = []
         for _ in range(num_objects):
-            vs = c.createVisualShape(p.GEOM_BOX, halfExtents=[half_extent] * 3, rgbaColor=[1, 1, 1, 1])
-            self.bodies.append(c.createMultiBody(baseMass=0, baseVisualShapeIndex=vs, basePosition=_HIDDEN))
+            vs = c.createVisualShape(p.GEOM_BOX, halfExtents=[half_extent] * 3,
+                                     rgbaColor=[1, 1, 1, 1])
+            self.bodies.append(c.createMultiBody(baseMass=0, baseVisualShapeIndex=vs,
+                                                 basePosition=_HIDDEN))
         self._body_to_index = np.full(max(self.bodies) + 2, -1, dtype=np.int16)
         for i, b in enumerate(self.bodies):
             self._body_to_index[b] = i
@@ -93,19 +97,23 @@ class BlockScene:
 
     def set_colors(self, colors: np.ndarray) -> None:
         for b, rgb in zip(self.bodies, colors):
-            self.client.changeVisualShape(b, -1, rgbaColor=[float(rgb[0]), float(rgb[1]), float(rgb[2]), 1.0])
+            self.client.changeVisualShape(b, -1, rgbaColor=[float(rgb[0]), float(rgb[1]), float(
+                rgb[2]), 1.0])
 
     def render(self, positions: np.ndarray, visible: np.ndarray):
-        """Place cube i at positions[i] (or hide it) and render: (rgb [H,W,3] uint8, seg [H,W] int16)."""
+        """Place cube i at positions[i] (or hide it) and render: (rgb [H,W,3] uint8, seg [H,W]
+        int16)."""
         c = self.client
         for b, pos, vis in zip(self.bodies, positions, visible):
-            c.resetBasePositionAndOrientation(b, [float(v) for v in pos] if vis else _HIDDEN, [0, 0, 0, 1])
+            c.resetBasePositionAndOrientation(b, [float(v) for v in pos] if vis else _HIDDEN,
+                                              [0, 0, 0, 1])
         s = self.image_size
-        _, _, rgba, _, seg = c.getCameraImage(s, s, self.view, self.proj, renderer=p.ER_TINY_RENDERER,
-                                              shadow=0, **self._light)
+        _, _, rgba, _, seg = c.getCameraImage(s, s, self.view, self.proj,
+                                              renderer=p.ER_TINY_RENDERER, shadow=0, **self._light)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(s, s, 4)[:, :, :3].copy()
         seg = np.asarray(seg, dtype=np.int64).reshape(s, s)
-        seg = np.where((seg >= 0) & (seg < len(self._body_to_index)), self._body_to_index[np.clip(seg, 0, None)], -1)
+        seg = np.where((seg >= 0) & (seg < len(self._body_to_index)),
+                       self._body_to_index[np.clip(seg, 0, None)], -1)
         return rgb, seg.astype(np.int16)
 
     def close(self) -> None:

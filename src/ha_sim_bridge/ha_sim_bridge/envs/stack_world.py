@@ -24,7 +24,8 @@ import numpy as np
 
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["ANY", "Move", "Stacks", "StackGoal", "PlanBudgetExceeded", "random_stacks", "legal_moves",
+__all__ = ["ANY", "Move", "Stacks", "StackGoal", "PlanBudgetExceeded", "random_stacks",
+           "legal_moves",
            "random_move", "apply_move", "fixed_prefix", "must_move", "is_solved", "plan"]
 
 #: a goal level that any unconstrained object may fill (it only supports the ones above)
@@ -101,8 +102,10 @@ def apply_move(stacks: Stacks, move: Move) -> Stacks:
     return tuple(out)
 
 
-def fixed_prefix(col: tuple[int, ...], need: tuple[int, ...], constrained: tuple[bool, ...]) -> int:
-    """How many bottom levels of ``col`` already hold what ``need`` asks (and never have to move)."""
+def fixed_prefix(col: tuple[int, ...], need: tuple[int, ...],
+                 constrained: tuple[bool, ...]) -> int:
+    """How many bottom levels of ``col`` already hold what ``need`` asks (and never have to
+    move)."""
     p = 0
     while p < len(col) and p < len(need):
         ok = col[p] == need[p] if need[p] != ANY else not constrained[col[p]]
@@ -168,5 +171,6 @@ def plan(stacks: Stacks, goal: StackGoal, max_height: int, budget: int = 20000,
             if g + 1 < best.get(nxt, 1 << 30):
                 best[nxt] = g + 1
                 parent[nxt] = (node, mv)
-                heapq.heappush(heap, (g + 1 + weight * must_move(nxt, goal), -(g + 1), next(tie), nxt))
+                heapq.heappush(heap,
+                               (g + 1 + weight * must_move(nxt, goal), -(g + 1), next(tie), nxt))
     raise PlanBudgetExceeded("the goal is unreachable from this configuration")

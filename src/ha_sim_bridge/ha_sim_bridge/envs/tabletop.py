@@ -35,58 +35,20 @@ rows run from +y (top) to -y, columns from -x to +x. ``info`` adds ``yaw`` [N] (
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
-from .base import RearrangeEnv, Task
-from .meshes import SHAPE_IDS, YCB_IDS, MeshConfig, MeshLibrary
-from .mujoco_scene import SceneConfig, TabletopScene
+from .base import RearrangeEnv
+from .meshes import SHAPE_IDS, YCB_IDS, MeshLibrary
+from .mujoco_scene import TabletopScene
 from .placement import PlacementError, free_mask, place_footprints
+from .tabletop_config import COLORS, TabletopConfig
+from .task import Task
 
-__all__ = ["COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "TabletopConfig", "TabletopRearrangeEnv"]
-
-#: p of the YCB-only, shapes-only and mixed pools: the paper's uniform draw over all 94 meshes
-PAPER_MESH_MIXTURE = (0.0, 0.0, 1.0)
-#: robogym rearrange's own pool mixture (YCB-only 0.3, shapes-only 0.3, mixed 0.4)
-ROBOGYM_MESH_MIXTURE = (0.3, 0.3, 0.4)
-
-#: the 13 object colours (RGB), the set the paper's robogym fork draws from: blue, green, red,
-#: yellow, magenta, cyan, orange, rose, violet, azure, chartreuse, spring green, indigo
-COLORS = np.array([
-    [0, 0, 1], [0, 1, 0], [1, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 0.5, 0], [1, 0, 0.5],
-    [0.5, 0, 1], [0, 0.5, 1], [0.5, 1, 0], [0, 1, 0.5], [0.25, 0, 0.5],
-], dtype=np.float64)
-
-
-@dataclass(frozen=True)
-class TabletopConfig:
-    """Rules and look of tabletop-rearrange.
-
-    Attributes:
-        scene: table, camera and colours of the rendered scene.
-        meshes: decimation, normalisation and cache of the mesh library.
-        pick_threshold: pick and goal tolerance in x-y (m), paper App. D.
-        clearance: free space kept between generated placements (tasks, random moves, oracle) (m).
-        mesh_mixture: p of the YCB-only, shapes-only and mixed pools for ``mesh_set="all"``
-            (default: the paper's uniform over 94).
-        placement_trials: grid trials (then uniform trials) per placement, as robogym.
-        task_attempts: redraws of the objects when a placement fails.
-        pick_jitter: half-width of the random offset of dataset picks (m).
-    """
-
-    scene: SceneConfig = SceneConfig()
-    meshes: MeshConfig = MeshConfig()
-    pick_threshold: float = 0.05
-    clearance: float = 0.005
-    mesh_mixture: tuple[float, float, float] = PAPER_MESH_MIXTURE
-    placement_trials: int = 100
-    task_attempts: int = 20
-    pick_jitter: float = 0.01
-
+__all__ = ["TabletopRearrangeEnv"]
 
 _SPEC = ENVS["tabletop-rearrange"]  # this env's names and constants (ha_msgs_py.envs)
 
@@ -164,7 +126,8 @@ class TabletopRearrangeEnv(RearrangeEnv):
             meshes = [self.library.get(m) for m in mesh_ids]
             s = self.object_scale
             radii = np.array([m.radius * s for m in meshes])
-            fit = self.table_half - np.array([m.footprint_half_extents(a) * s for m, a in zip(meshes, yaw)])
+            fit = self.table_half - np.array([m.footprint_half_extents(a) * s
+                                              for m, a in zip(meshes, yaw)])
             try:
                 start = place_footprints(radii, fit, self.table_half, rng, clearance=c.clearance,
                                          trials=c.placement_trials)
@@ -194,13 +157,16 @@ class TabletopRearrangeEnv(RearrangeEnv):
 
     # ---- rules ---------------------------------------------------------------------------
     def object_at(self, point: np.ndarray) -> int:
-        """Index of the object whose centre is nearest ``point`` in x-y, if within pick_threshold; else -1."""
-        d = np.linalg.norm(self.task.positions[:, :2] - np.asarray(point, dtype=np.float64)[:2], axis=1)
+        """Index of the object whose centre is nearest ``point`` in x-y, if within pick_threshold;
+        else -1."""
+        d = np.linalg.norm(self.task.positions[:, :2] - np.asarray(point, dtype=np.float64)[:2],
+                           axis=1)
         i = int(np.argmin(d))
         return i if d[i] <= self.pick_threshold else -1
 
     def fits_table(self, i: int, xy: np.ndarray) -> bool:
-        """Whether object i's footprint bounding box stays on the table with its centre at ``xy``."""
+        """Whether object i's footprint bounding box stays on the table with its centre at
+        ``xy``."""
         return bool(np.all(np.abs(np.asarray(xy)[:2]) <= self._fit[i] + 1e-9))
 
     def blockers(self, i: int, xy: np.ndarray) -> np.ndarray:
@@ -235,11 +201,13 @@ class TabletopRearrangeEnv(RearrangeEnv):
         t, c = self.task, self.config.clearance
         others = np.delete(np.arange(self.num_objects), i)
         ok = np.all(np.abs(candidates) <= self._fit[i], axis=1)
-        ok &= free_mask(candidates, self._radii[i], t.positions[others, :2], self._radii[others], c)
+        ok &= free_mask(candidates, self._radii[i], t.positions[others, :2], self._radii[others],
+                        c)
         if avoid_goals:
             todo = np.flatnonzero(t.constrained & ~self.satisfied())
             todo = todo[todo != i]
-            ok &= free_mask(candidates, self._radii[i], t.goal_positions[todo, :2], self._radii[todo], c)
+            ok &= free_mask(candidates, self._radii[i], t.goal_positions[todo, :2],
+                            self._radii[todo], c)
         return candidates[ok]
 
     def _lattice(self, step: float = 0.01) -> np.ndarray:
@@ -278,9 +246,12 @@ class TabletopRearrangeEnv(RearrangeEnv):
         if not len(todo):
             return self.make_action(t.positions[0], t.positions[0])  # nothing to do: "unchanged"
         for i in todo:
-            if not len(self.blockers(i, t.goal_positions[i])) and self.fits_table(i, t.goal_positions[i]):
-                return self.make_action(t.positions[i], np.r_[t.goal_positions[i, :2], t.positions[i, 2]])
-        i = next((int(k) for k in todo if len(self.blockers(k, t.goal_positions[k]))), int(todo[0]))
+            if (not len(self.blockers(i, t.goal_positions[i]))
+                and self.fits_table(i, t.goal_positions[i])):
+                return self.make_action(t.positions[i],
+                                        np.r_[t.goal_positions[i, :2], t.positions[i, 2]])
+        i = next((int(k) for k in todo if len(self.blockers(k, t.goal_positions[k]))),
+                 int(todo[0]))
         blocking = self.blockers(i, t.goal_positions[i])
         if not len(blocking):  # a goal off the table (never sampled): nothing useful to move
             return self.make_action(t.positions[i], t.goal_positions[i])

@@ -1,0 +1,52 @@
+"""tabletop-rearrange's rules and look: its config, object colours and mesh-pool mixtures.
+
+:mod:`.tabletop` is the env that follows them (the module docstring there gives the rules).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .meshes import MeshConfig
+from .mujoco_scene import SceneConfig
+
+__all__ = ["COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "TabletopConfig"]
+
+#: p of the YCB-only, shapes-only and mixed pools: the paper's uniform draw over all 94 meshes
+PAPER_MESH_MIXTURE = (0.0, 0.0, 1.0)
+#: robogym rearrange's own pool mixture (YCB-only 0.3, shapes-only 0.3, mixed 0.4)
+ROBOGYM_MESH_MIXTURE = (0.3, 0.3, 0.4)
+
+#: the 13 object colours (RGB), the set the paper's robogym fork draws from: blue, green, red,
+#: yellow, magenta, cyan, orange, rose, violet, azure, chartreuse, spring green, indigo
+COLORS = np.array([
+    [0, 0, 1], [0, 1, 0], [1, 0, 0], [1, 1, 0], [1, 0, 1], [0, 1, 1], [1, 0.5, 0], [1, 0, 0.5],
+    [0.5, 0, 1], [0, 0.5, 1], [0.5, 1, 0], [0, 1, 0.5], [0.25, 0, 0.5],
+], dtype=np.float64)
+
+
+@dataclass(frozen=True)
+class TabletopConfig:
+    """Rules and look of tabletop-rearrange.
+
+    Attributes:
+        scene: table, camera and colours of the rendered scene.
+        meshes: decimation, normalisation and cache of the mesh library.
+        pick_threshold: pick and goal tolerance in x-y (m), paper App. D.
+        clearance: free space kept between generated placements (tasks, random moves, oracle) (m).
+        mesh_mixture: p of the YCB-only, shapes-only and mixed pools for ``mesh_set="all"``
+            (default: the paper's uniform over 94).
+        placement_trials: grid trials (then uniform trials) per placement, as robogym.
+        task_attempts: redraws of the objects when a placement fails.
+        pick_jitter: half-width of the random offset of dataset picks (m).
+    """
+
+    scene: SceneConfig = SceneConfig()
+    meshes: MeshConfig = MeshConfig()
+    pick_threshold: float = 0.05
+    clearance: float = 0.005
+    mesh_mixture: tuple[float, float, float] = PAPER_MESH_MIXTURE
+    placement_trials: int = 100
+    task_attempts: int = 20
+    pick_jitter: float = 0.01

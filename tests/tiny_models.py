@@ -1,0 +1,37 @@
+"""Tiny dSLATE configs shared by the perception tests (seconds to build and train on a CPU)."""
+import dataclasses
+
+from ha_perception.config import ModelConfig, named_config
+from ha_perception.decoder import TransformerDecoderConfig
+from ha_perception.dvae import DVAEConfig
+from ha_perception.dynamics import DynamicsConfig
+from ha_perception.slot_attention import SlotAttentionConfig
+
+_CPU = named_config("cpu", "block-rearrange")[0]
+#: the cpu preset (spatial slots, the shipped kind) on a tiny size
+TINY = dataclasses.replace(
+    _CPU, image_size=16, conv_hidden=8, token_dim=16,
+    slots=dataclasses.replace(_CPU.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16),
+    decoder=dataclasses.replace(_CPU.decoder, hidden=8, layers=1),
+    dynamics=dataclasses.replace(_CPU.dynamics, layers=1, heads=2, hidden=16))
+OPTS = {"batch_size": 2, "eval_interval": 2, "eval_episodes": 4, "threads": 1, "warmup_steps": 2}
+
+
+SLOTS = SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16)
+DYN = DynamicsConfig(layers=1, heads=2, hidden=16)
+
+
+def tiny(kind: str) -> ModelConfig:
+    """Tiny configs of the two models: "slate" (the paper preset's kind) and "spatial" (cpu's)."""
+    if kind == "slate":
+        return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
+                           dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=10), slots=SLOTS,
+                           decoder=TransformerDecoderConfig(layers=1, heads=2, dropout=0.0),
+                           dynamics=DYN)
+    cpu, _ = named_config("cpu", "block-rearrange")
+    return dataclasses.replace(
+        cpu, image_size=16, conv_hidden=8, token_dim=16,
+        spatial=dataclasses.replace(cpu.spatial, object_mass=16.0),
+        slots=dataclasses.replace(cpu.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16,
+                                  iterations=2),
+        decoder=dataclasses.replace(cpu.decoder, hidden=8, layers=1), dynamics=DYN)
