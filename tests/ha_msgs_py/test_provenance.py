@@ -2,14 +2,18 @@
 import subprocess
 from pathlib import Path
 
+import pytest
+
 from ha_msgs_py.provenance import command_line, git_state, provenance
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_the_commit_is_the_checkouts_own_head():
-    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True,
-                          check=True).stdout.strip()
+    done = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+    if done.returncode != 0:  # a copy of the tests outside git (mutation testing stages one)
+        pytest.skip("the tests do not run from a git checkout")
+    head = done.stdout.strip()
     got = provenance(["ha", "eval"])
     assert got["git_commit"] == head and len(head) == 40
     assert isinstance(got["git_dirty"], bool)
