@@ -11,18 +11,20 @@ import pytest
 
 from ha_planner.graph_files import GraphFileError, load_graph, save_graph
 from ha_planner.graph_meta import GraphConfig, GraphMeta
+from ha_planner.shipped import GRAPH_ROOT
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = sorted({p.parent
-                  for p in (ROOT / "src/ha_planner/ha_planner/data/graphs").glob("*/graph.json")}
-                 | {p.parent for p in (ROOT / "results").rglob("graph.json")})
+#: the package's own graphs (wherever it is installed) and, in a checkout, those under results/
+PACKAGED = sorted(p.parent for p in GRAPH_ROOT.glob("*/graph.json"))
+SHIPPED = PACKAGED + sorted({p.parent for p in (ROOT / "results").rglob("graph.json")})
 
 
 def test_there_are_shipped_graphs_to_check():
-    assert len(SHIPPED) >= 12
+    assert len(PACKAGED) >= 6
+    assert (ROOT / "results").is_dir() is False or len(SHIPPED) >= 12
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: str(p.relative_to(ROOT)))
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: "/".join(p.parts[-3:]))
 def test_a_shipped_graph_saves_back_the_same_graph_json(path, tmp_path):
     graph = load_graph(path)
     assert isinstance(graph.meta, GraphMeta) and isinstance(graph.meta.config, GraphConfig)
