@@ -45,7 +45,8 @@ def main(argv=None) -> int:
     from sensor_msgs.msg import PointCloud2
 
     from ha_msgs_py import qos, topics
-    from ha_msgs_py.codecs import CodecError, msg_to_entities, stamp_ns
+    from ha_msgs_py.codecs import msg_to_entities, stamp_ns
+    from ha_msgs_py.errors import CodecError
 
     rclpy.init(args=argv)
     node = Node("echo_entities")

@@ -48,7 +48,8 @@ def submit(image, timeout: float, wait: bool, ros_args=None) -> int:
     from sensor_msgs.msg import Image
 
     from ha_msgs_py import qos, topics
-    from ha_msgs_py.codecs import CodecError, image_to_msg, msg_to_status
+    from ha_msgs_py.codecs import image_to_msg, msg_to_status
+    from ha_msgs_py.errors import CodecError
 
     rclpy.init(args=ros_args)
     node = Node("submit_goal")

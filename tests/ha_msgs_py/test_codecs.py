@@ -8,7 +8,6 @@ from sensor_msgs.msg import Image
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import (
-    CodecError,
     EpisodeStatus,
     action_from_json,
     action_to_json,
@@ -24,6 +23,7 @@ from ha_msgs_py.codecs import (
     time_msg,
 )
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import CodecError
 
 RNG = np.random.default_rng(0)
 

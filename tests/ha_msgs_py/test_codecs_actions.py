@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from ha_msgs_py.codecs import CodecError, action_to_msg, msg_to_action
+from ha_msgs_py.codecs import action_to_msg, msg_to_action
+from ha_msgs_py.errors import CodecError
 
 
 def test_actions_decode_as_float32_and_bad_actions_are_refused_by_name():

@@ -12,16 +12,9 @@ import torch
 
 from ha_perception.config import named_config
 from ha_perception.model import build_model
-from ha_perception.spatial import (
-    estimate_background,
-    grid_coords,
-    identity_nce,
-    pair_slots,
-    position_to_state,
-    seed_slots,
-    state_to_position,
-    track_loss,
-)
+from ha_perception.spatial import grid_coords, position_to_state, state_to_position
+from ha_perception.spatial_objectives import identity_nce, pair_slots, track_loss
+from ha_perception.spatial_seeds import estimate_background, seed_slots
 from ha_perception.train_config import LossWeights
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -79,7 +72,7 @@ def test_seeds_cut_a_stack_of_three_across():
 
 
 def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
-    from ha_perception.spatial import EMPTY_POSITION, EMPTY_SIGMA
+    from ha_perception.spatial_seeds import EMPTY_POSITION, EMPTY_SIGMA
 
     g = 16
     two = squares(g, [(2, 5, 2, 5), (9, 12, 9, 12)])  # two 9-token objects

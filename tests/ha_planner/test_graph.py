@@ -9,7 +9,6 @@ from ha_msgs_py.entities import Entities
 from ha_planner.action_model import apply_node_map, fit_node_maps
 from ha_planner.build import (
     GraphConfig,
-    PreconditionCounts,
     bind,
     build_graph_from_arrays,
     cluster,
@@ -18,6 +17,7 @@ from ha_planner.build import (
 )
 from ha_planner.graph import GraphError
 from ha_planner.graph_files import GraphFileError, load_graph, save_graph
+from ha_planner.preconditions import PreconditionCounts
 
 
 def test_isolate_picks_the_entity_that_changed_most():

@@ -6,8 +6,8 @@ import h5py
 import numpy as np
 import pytest
 
-from ha_msgs_py.codecs import CodecError
 from ha_msgs_py.entities_info import EntitiesInfo
+from ha_msgs_py.errors import CodecError
 from ha_sim_bridge.dataset import generate
 
 

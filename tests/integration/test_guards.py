@@ -12,14 +12,9 @@ import pytest
 import torch
 from sensor_msgs.msg import PointField
 
-from ha_msgs_py.codecs import (
-    CodecError,
-    EpisodeStatus,
-    entities_to_msg,
-    msg_to_entities,
-    status_to_msg,
-)
+from ha_msgs_py.codecs import EpisodeStatus, entities_to_msg, msg_to_entities, status_to_msg
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.errors import CodecError
 
 
 def _entities(k: int = 3) -> Entities:

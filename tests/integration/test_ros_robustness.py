@@ -21,15 +21,9 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    EntitiesInfo,
-    entities_info_to_msg,
-    entities_to_msg,
-    image_to_msg,
-    msg_to_status,
-    stamp_ns,
-)
+from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_status, stamp_ns
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 
 from stack_helpers import oracle_graph
 
@@ -142,7 +136,7 @@ def test_any_square_size_is_resized_with_image_size_0_and_non_squares_are_refuse
 
 
 def test_perception_announces_what_makes_its_slot_states(ros, checkpoint):
-    from ha_msgs_py.codecs import msg_to_entities_info
+    from ha_msgs_py.entities_info import msg_to_entities_info
     from ha_perception.checkpoint import weights_fingerprint
 
     info = ros.listen(String, topics.ENTITIES_INFO, qos.LATCHED)

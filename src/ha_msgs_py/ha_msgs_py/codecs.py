@@ -35,16 +35,12 @@ from geometry_msgs.msg import Pose, PoseArray
 from sensor_msgs.msg import Image, PointCloud2, PointField
 
 from .entities import Entities, EntitiesError
-from .entities_info import EntitiesInfo, entities_info_to_msg, msg_to_entities_info
 from .errors import CodecError, UsageError
 from .topics import CAMERA_FRAME, TABLE_FRAME
 
-__all__ = [
-    "CodecError", "EntitiesInfo", "EpisodeStatus", "action_from_json", "entities_info_to_msg",
-    "msg_to_entities_info", "action_to_json", "entities_to_msg",
-    "image_to_msg", "msg_to_action", "msg_to_entities", "msg_to_image", "msg_to_status",
-    "action_to_msg", "stamp_ns", "status_to_msg", "time_msg",
-]
+__all__ = ["EpisodeStatus", "action_from_json", "action_to_json", "entities_to_msg",
+           "image_to_msg", "msg_to_action", "msg_to_entities", "msg_to_image", "msg_to_status",
+           "action_to_msg", "stamp_ns", "status_to_msg", "time_msg"]
 
 _ENTITY_FIELDS = ("z", "s", "attn")
 _STATUS_NAME = "ha/episode"

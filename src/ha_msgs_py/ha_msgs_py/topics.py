@@ -98,8 +98,8 @@ INTERFACE: tuple[Interface, ...] = (
         ENTITIES_INFO, "std_msgs/msg/String", "LATCHED", ("perception", "sim_bridge"),
         ("planner",),
         "Which source makes the slot states (oracle | dslate), its checkpoint and the widths "
-        "(Dz, Ds, N), as JSON (codecs.EntitiesInfo); latched. The planner refuses slot states "
-        "that do not match its graph.",
+        "(Dz, Ds, N), as JSON (entities_info.EntitiesInfo); latched. The planner refuses slot "
+        "states that do not match its graph.",
     ),
     Interface(
         ACTION, "geometry_msgs/msg/PoseArray", "ACTION", ("planner",), ("sim_bridge",),

@@ -21,12 +21,11 @@ import torch
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import HAError
 
-from .checkpoint import CheckpointError, load_model, weights_fingerprint
+from .checkpoint import load_model, weights_fingerprint
 from .device import resolve_device
 from .slot_filter import SlotFilter
 
-__all__ = ["Perception", "PerceptionInputError", "CheckpointError", "default_checkpoint",
-           "CHECKPOINT_ROOT"]
+__all__ = ["Perception", "PerceptionInputError", "default_checkpoint", "CHECKPOINT_ROOT"]
 
 CHECKPOINT_ROOT = Path(__file__).resolve().parent / "data" / "checkpoints"
 

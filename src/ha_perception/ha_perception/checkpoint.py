@@ -23,12 +23,12 @@ from typing import Any
 import torch
 
 from ha_msgs_py.errors import HAError
-from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
+from ha_msgs_py.files import atomic_write, read_versioned_json
 
 from .config import ConfigError, ModelConfig, model_config_from_dict
 
-__all__ = ["FORMAT", "CheckpointError", "atomic_save", "atomic_write_text", "read_config",
-           "load_payload", "load_model", "resolve_weights", "weights_fingerprint"]
+__all__ = ["FORMAT", "CheckpointError", "atomic_save", "read_config", "load_payload", "load_model",
+           "resolve_weights", "weights_fingerprint"]
 
 #: every config field present; older formats lack the fields of config.ADDED_FIELDS
 FORMAT = "ha-dslate/3"

@@ -1,6 +1,6 @@
 """The identity term of the SLATE-style filter (``identity_weight``): Alg. 2's align, trained, for
 :meth:`ha_perception.slate.Slate.identity_loss` (spatial slots use
-:func:`.spatial.identity_nce`)."""
+:func:`.spatial_objectives.identity_nce`)."""
 from __future__ import annotations
 
 import numpy as np

@@ -42,15 +42,10 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    CodecError,
-    EntitiesInfo,
-    entities_info_to_msg,
-    entities_to_msg,
-    msg_to_image,
-    stamp_ns,
-)
+from ha_msgs_py.codecs import entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.envs import ENV_NAMES
+from ha_msgs_py.errors import CodecError
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 

@@ -41,23 +41,10 @@ from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
-from .spatial_objectives import identity_nce, pair_slots, track_loss
-from .spatial_seeds import (
-    EMPTY_POSITION,
-    EMPTY_SIGMA,
-    MIN_SEED_TOKENS,
-    empty_slots,
-    estimate_background,
-    foreground,
-    measure_object_mass,
-    seed_slots,
-)
+from .spatial_seeds import seed_slots
 
-__all__ = ["SpatialConfig", "SpatialSlotAttention", "pair_slots",
-           "track_loss", "identity_nce", "estimate_background", "foreground", "seed_slots",
-           "empty_slots",
-           "grid_coords", "position_to_state", "state_to_position", "STATE_DIM",
-           "measure_object_mass", "EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "REL_RANGE"]
+__all__ = ["SpatialConfig", "SpatialSlotAttention", "grid_coords", "position_to_state",
+           "state_to_position", "STATE_DIM", "REL_RANGE"]
 
 STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 

@@ -28,17 +28,9 @@ from .dynamics import Dynamics
 from .encoder import ConvEncoder
 from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
-from .spatial import (
-    SpatialSlotAttention,
-    empty_slots,
-    estimate_background,
-    foreground,
-    identity_nce,
-    pair_slots,
-    position_to_state,
-    state_to_position,
-    track_loss,
-)
+from .spatial import SpatialSlotAttention, position_to_state, state_to_position
+from .spatial_objectives import identity_nce, pair_slots, track_loss
+from .spatial_seeds import empty_slots, estimate_background, foreground
 from .train_config import LossWeights
 
 __all__ = ["SpatialSlots"]

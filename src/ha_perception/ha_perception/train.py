@@ -18,6 +18,7 @@ from typing import Any
 import torch
 
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.files import atomic_write_text
 
 from . import checkpoint as ckpt
 from .config import (
@@ -29,10 +30,10 @@ from .config import (
     override_model,
 )
 from .device import ddp_backend, resolve_device
-from .train_config import TrainConfig, lr_factor
+from .train_config import TrainConfig
 from .videos import EVAL_KEYS, VideoSet, load_videos
 
-__all__ = ["TrainConfig", "build_configs", "lr_factor", "train"]
+__all__ = ["build_configs", "train"]
 
 
 def _distributed(device: torch.device) -> tuple[int, int, bool]:
@@ -183,7 +184,7 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
         try:
             out.mkdir(parents=True, exist_ok=True)
             _check_resume(out, meta)
-            ckpt.atomic_write_text(out / ckpt.CONFIG, _json(meta))
+            atomic_write_text(out / ckpt.CONFIG, _json(meta))
         except (OSError, ValueError) as exc:
             failure = exc
     if _any_rank_failed(failure is not None, world, device):

@@ -44,7 +44,7 @@ def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
 def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
     """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in
     view)."""
-    from .spatial import estimate_background, measure_object_mass
+    from .spatial_seeds import estimate_background, measure_object_mass
 
     if not cfg.spatial.enabled or cfg.spatial.object_mass > 0:
         return cfg

@@ -33,9 +33,8 @@ from .grouped import group_mean, group_quantile
 from .kmeans import KMeansConfig, KMeansResult, kmeans, nearest, rowwise_distance
 from .preconditions import PreconditionCounts
 
-__all__ = ["TransitionChunk", "isolate", "cluster", "bind",
-           "create_edge", "bindable", "PreconditionCounts", "build_graph",
-           "build_graph_from_arrays"]
+__all__ = ["TransitionChunk", "isolate", "cluster", "bind", "create_edge", "bindable",
+           "build_graph", "build_graph_from_arrays"]
 
 @dataclass(frozen=True)
 class TransitionChunk:

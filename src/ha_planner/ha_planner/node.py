@@ -33,15 +33,14 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import (
-    CodecError,
     action_to_json,
     action_to_msg,
     msg_to_entities,
-    msg_to_entities_info,
     msg_to_status,
     stamp_ns,
 )
-from ha_msgs_py.errors import UsageError
+from ha_msgs_py.entities_info import msg_to_entities_info
+from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 

@@ -33,10 +33,7 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import (
-    CodecError,
-    EntitiesInfo,
     EpisodeStatus,
-    entities_info_to_msg,
     entities_to_msg,
     image_to_msg,
     msg_to_action,
@@ -44,6 +41,8 @@ from ha_msgs_py.codecs import (
     stamp_ns,
     status_to_msg,
 )
+from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
+from ha_msgs_py.errors import CodecError
 from ha_msgs_py.fields import ros_params
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all

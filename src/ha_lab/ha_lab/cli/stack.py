@@ -29,9 +29,9 @@ from sensor_msgs.msg import Image
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import CodecError, EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
+from ha_msgs_py.codecs import EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
 from ha_msgs_py.envs import DEFAULT_ENV
-from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.errors import CodecError, OperationError, UsageError
 
 from .launch import NodeGroup, NodeSpec
 
