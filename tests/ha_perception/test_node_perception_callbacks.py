@@ -40,8 +40,8 @@ def make(log):
             overrides += [Parameter(k, value=v) for k, v in params.items()]
             node = PerceptionNode(context=context, parameter_overrides=overrides)
             nodes.append(node)
-            node._pubs = {"goal": Sent(), "camera": Sent()}
-            node._pub_info = Sent()
+            node.slot_publishers = {"goal": Sent(), "camera": Sent()}
+            node.info_publisher = Sent()
             if stop_worker:
                 node.mailbox.stop()
                 node.worker.join(timeout=10)
@@ -67,7 +67,7 @@ def test_name_worker_and_latency_record(make, checkpoint):
 def test_a_first_frame_stamped_1_is_encoded(make, checkpoint):
     node = make(checkpoint)
     node.encode([("camera", _image(1), time.monotonic())])
-    assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [1]
+    assert [stamp_ns(m) for m in node.slot_publishers["camera"].msgs] == [1]
 
 
 def test_a_repeated_goal_does_not_hold_back_a_new_camera_frame(make, checkpoint):
@@ -75,9 +75,9 @@ def test_a_repeated_goal_does_not_hold_back_a_new_camera_frame(make, checkpoint)
     node.encode([("goal", _image(5, frame="goal"), time.monotonic())])
     node.encode([("goal", _image(5, frame="goal"), time.monotonic()),
                   ("camera", _image(7, frame="cell1/top_camera"), time.monotonic())])
-    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [5]
-    assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [7]
-    msg = node._pubs["camera"].msgs[0]
+    assert [stamp_ns(m) for m in node.slot_publishers["goal"].msgs] == [5]
+    assert [stamp_ns(m) for m in node.slot_publishers["camera"].msgs] == [7]
+    msg = node.slot_publishers["camera"].msgs[0]
     assert msg.header.frame_id == "cell1/top_camera" and msg_to_entities(msg).num_slots >= 1
 
 
@@ -92,12 +92,12 @@ def test_latency_is_measured_in_milliseconds(make, checkpoint):
 
 def test_images_go_to_the_mailbox(make, checkpoint):
     node = make(checkpoint)
-    node._on_image("camera", _image(3))
+    node.on_image("camera", _image(3))
     assert node.mailbox.goal is None and stamp_ns(node.mailbox.waiting("camera")[0]) == 3
     goal = _image(4, frame="goal")
-    node._on_image("goal", goal)
+    node.on_image("goal", goal)
     assert node.mailbox.goal is goal and node.mailbox.waiting("goal")[0] is goal
-    node._on_image("camera", _image(5))
+    node.on_image("camera", _image(5))
     assert node.dropped == 1
 
 
@@ -107,16 +107,16 @@ def test_a_new_model_encodes_the_latched_goal_again(make, checkpoint, log):
     assert node.set_parameters([Parameter("threads", value=1)])[0].successful is True
     assert node.mailbox.take(block=False) == []  # no goal yet: nothing is queued
     goal = _image(1, frame="goal")
-    node._on_image("goal", goal)
+    node.on_image("goal", goal)
     node.encode(node.mailbox.take(block=False))
-    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1]
+    assert [stamp_ns(m) for m in node.slot_publishers["goal"].msgs] == [1]
     assert node.set_parameters([Parameter("threads", value=0)])[0].successful is True
     (item,) = node.mailbox.take(block=False)  # the goal was encoded by the old model: queued again
     assert item[1] is goal
     node.encode([item])
     # stamp 1 is new for the new model
-    assert [stamp_ns(m) for m in node._pubs["goal"].msgs] == [1, 1]
-    info = json.loads(node._pub_info.msgs[-1].data)
+    assert [stamp_ns(m) for m in node.slot_publishers["goal"].msgs] == [1, 1]
+    info = json.loads(node.info_publisher.msgs[-1].data)
     assert info["checkpoint_path"] == str(checkpoint) and info["source"] == "dslate"
 
 
@@ -146,7 +146,7 @@ def test_log_lines(make, checkpoint, log):
             == ["camera image refused: image is 8x8, expected a square of 16 px or more"])
     node.encode([("camera", _image(12), time.monotonic())])
     node.encode([("camera", _image(12), time.monotonic())])  # the same observation again: skipped
-    assert [stamp_ns(m) for m in node._pubs["camera"].msgs] == [9, 10, 12]
+    assert [stamp_ns(m) for m in node.slot_publishers["camera"].msgs] == [9, 10, 12]
     node.encode([("camera", _image(3), time.monotonic())])
     assert log.lines("error")[-1] == ("camera stamps went back; encoding the new frames anyway "
                                       "(first: 3 ns after 12 ns)")
@@ -174,11 +174,11 @@ def test_the_worker_logs_and_outlives_a_failing_batch(make, checkpoint, log, mon
 
     monkeypatch.setattr(node, "encode", broken)
     log.event.clear()
-    node._on_image("camera", _image(13))
+    node.on_image("camera", _image(13))
     assert log.event.wait(10), "the worker logged nothing"
     assert ("error", "perception worker: ValueError: boom",
             {"throttle_duration_sec": 5.0}) in log.calls
-    node._on_image("camera", _image(14))
+    node.on_image("camera", _image(14))
     assert second.wait(10), "the worker stopped after the failed batch"
     assert node.worker.is_alive()
 

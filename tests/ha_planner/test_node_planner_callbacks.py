@@ -52,7 +52,7 @@ def make(log):
             overrides = ([Parameter("graph", value=str(graph))]
                          + [Parameter(k, value=v) for k, v in params.items()])
             node = PlannerNode(context=context, parameter_overrides=overrides)
-            node._pub = Sent()
+            node.action_publisher = Sent()
             nodes.append(node)
             return node
 
@@ -82,12 +82,12 @@ def _status(obs: int, goal: int = 10, stamp: int | None = None, action_status: s
 
 
 def _feed(node, task, obs: int = 20, goal: int = 10) -> None:
-    node._on_entities("goal", entities_to_msg(goal_entities(task), goal))
-    node._on_entities("current", entities_to_msg(current_entities(task), obs))
+    node.on_entities("goal", entities_to_msg(goal_entities(task), goal))
+    node.on_entities("current", entities_to_msg(current_entities(task), obs))
 
 
 def _select(node) -> Trigger.Response:
-    return node._on_select(Trigger.Request(), Trigger.Response())
+    return node.on_select(Trigger.Request(), Trigger.Response())
 
 
 def _info(source="oracle", z=11, s=2, n=256, **kw) -> String:
@@ -178,37 +178,37 @@ def test_select_says_what_is_missing(make, task, tmp_path):
 def test_auto_mode_acts_on_an_observation_stamped_1(make, task):
     node = make(oracle_graph(), entities="oracle", mode="auto")
     _feed(node, task, obs=1, goal=0)
-    node._on_status(_status(obs=1, goal=0))
-    assert [stamp_ns(m) for m in node._pub.msgs] == [1]
+    node.on_status(_status(obs=1, goal=0))
+    assert [stamp_ns(m) for m in node.action_publisher.msgs] == [1]
 
 
 @pytest.mark.parametrize("retries", [0, 2])
 def test_refusals_are_retried_exactly_max_retries_times(make, task, retries):
     node = make(oracle_graph(), entities="oracle", mode="auto", max_retries=retries)
     _feed(node, task)
-    node._on_status(_status(obs=20, stamp=100))
+    node.on_status(_status(obs=20, stamp=100))
     for stamp in range(101, 106):  # five refusals of the same observation
-        node._on_status(_status(obs=20, stamp=stamp, action_status="rejected: occupied"))
+        node.on_status(_status(obs=20, stamp=stamp, action_status="rejected: occupied"))
     # the same status again
-    node._on_status(_status(obs=20, stamp=105, action_status="rejected: occupied"))
-    assert len(node._pub.msgs) == 1 + retries
-    node._on_entities("current", entities_to_msg(current_entities(task), 30))
-    node._on_status(_status(obs=30, stamp=106, step=1))
-    node._on_status(_status(obs=30, stamp=107, action_status="rejected: occupied", step=1))
+    node.on_status(_status(obs=20, stamp=105, action_status="rejected: occupied"))
+    assert len(node.action_publisher.msgs) == 1 + retries
+    node.on_entities("current", entities_to_msg(current_entities(task), 30))
+    node.on_status(_status(obs=30, stamp=106, step=1))
+    node.on_status(_status(obs=30, stamp=107, action_status="rejected: occupied", step=1))
     # a new observation: a fresh budget
-    assert len(node._pub.msgs) == 2 + retries + min(retries, 1)
+    assert len(node.action_publisher.msgs) == 2 + retries + min(retries, 1)
 
 
 def test_auto_mode_logs_why_it_cannot_act_and_each_action(make, log, task, tmp_path):
     broken = make(tmp_path / "nope", entities="oracle", mode="auto")
-    broken._on_status(_status(obs=20))
+    broken.on_status(_status(obs=20))
     errors = [(m, kw) for lv, m, kw in log.calls if lv == "error" and m.startswith("no action")]
     assert errors == [("no action for observation 20: no transition graph loaded; set the `graph` "
                        "parameter", {"throttle_duration_sec": 5.0})]
     node = make(oracle_graph(), entities="oracle", mode="auto")
     _feed(node, task)
-    node._on_status(_status(obs=20))
-    (sent,) = node._pub.msgs
+    node.on_status(_status(obs=20))
+    (sent,) = node.action_publisher.msgs
     (line,) = log.lines("debug")
     assert line.startswith("action for observation 20: [")
     logged = json.loads(re.search(r"\[[^\]]*\]", line).group(0))
@@ -221,13 +221,13 @@ def test_auto_mode_logs_why_it_cannot_act_and_each_action(make, log, task, tmp_p
 def test_slot_states_from_other_weights_are_refused(make, log, task, tmp_path):
     path = _graph_with(tmp_path, "sha", checkpoint_sha="aaaa1111")
     node = make(path, entities="oracle")
-    node._on_info(_info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"))
+    node.on_info(_info(checkpoint="bbbb2222", checkpoint_path="w/model.pt"))
     _feed(node, task)
     assert _select(node).message == "waiting for current and goal slot states"
     assert ("goal slot states refused: slot states come from dSLATE weights bbbb2222, but the "
             "graph was built "
             "on aaaa1111 (w/model.pt)") in log.lines("error")
-    node._on_info(_info(checkpoint="aaaa1111"))  # the right weights: the latched states fit now
+    node.on_info(_info(checkpoint="aaaa1111"))  # the right weights: the latched states fit now
     assert _select(node).success is True
 
 
@@ -235,16 +235,16 @@ def test_bad_messages_are_logged_with_what_was_dropped(make, log, task):
     node = make(oracle_graph(), entities="oracle")
     broken = entities_to_msg(current_entities(task), 20)
     broken.data = broken.data[:-8]
-    node._on_entities("current", broken)
-    node._on_entities("current", broken)
+    node.on_entities("current", broken)
+    node.on_entities("current", broken)
     refused = [m for m in log.lines("error") if m.startswith("current slot states refused: ")]
     assert len(refused) == 1  # logged once
     status = _status(obs=20)
     status.status[0].values = status.status[0].values[:2]
-    node._on_status(status)
+    node.on_status(status)
     assert any(m.startswith("episode status dropped: ") for m in log.lines("error"))
-    node._on_info(String(data="[1, 2]"))
-    node._on_info(String(data="[1, 2]"))
+    node.on_info(String(data="[1, 2]"))
+    node.on_info(String(data="[1, 2]"))
     dropped = [m for m in log.lines("error") if m.startswith("entities info dropped: ")]
     assert dropped == ["entities info dropped: entities info is not an EntitiesInfo JSON: not a "
                        "JSON object"]

@@ -181,12 +181,12 @@ def test_session_external_goal_ends_at_its_horizon():
 def test_republish_period_takes_effect_at_once_and_zero_stops_it(ros):
     sim, cams, status = _start(ros, objects=2, republish_period=0.0)
     ros.wait_for(lambda: status.msgs and cams.msgs, what="first image")
-    assert sim._timer is None  # 0: never re-published
+    assert sim.republish_timer is None  # 0: never re-published
     stamp = sim.session.observation_stamp
     assert sim.set_parameters(_params(republish_period=0.02))[0].successful is True
-    assert sim._timer is not None and sim._timer.timer_period_ns == 20_000_000
+    assert sim.republish_timer is not None and sim.republish_timer.timer_period_ns == 20_000_000
     seen = len(cams.msgs)
     ros.wait_for(lambda: len(cams.msgs) >= seen + 3, what="re-published images")
     assert {stamp_ns(m) for m in cams.msgs[seen:]} == {stamp}  # the same image, the same stamp
     assert sim.set_parameters(_params(republish_period=0.0))[0].successful is True
-    assert sim._timer is None and sim._config.republish_period == 0.0
+    assert sim.republish_timer is None and sim.config.republish_period == 0.0

@@ -66,20 +66,20 @@ class PerceptionNode(Node):
         self._logged: set[str] = set()  # reasons already logged (each refusal is logged once)
         self.mailbox = Mailbox()  #: newest frame and goal per stream, for the worker
         self.latency_ms: deque[float] = deque(maxlen=2000)  #: receive -> publish, per image
-        self._pubs = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
+        self.slot_publishers = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
                                                     qos.LATCHED),
                       "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
                                                       qos.LATCHED)}
-        self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
+        self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         try:
             self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
             self.get_logger().error(f"no perception model: {exc}; set the `checkpoint` parameter "
                                     f"to a good file")
         # subscribe after loading, so that a matched subscription means a model is ready
-        self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self._on_image("camera", m),
+        self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self.on_image("camera", m),
                                  qos.CAMERA)
-        self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self._on_image("goal", m),
+        self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self.on_image("goal", m),
                                  qos.LATCHED)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
@@ -120,7 +120,7 @@ class PerceptionNode(Node):
         self._model = model
         self.mailbox.restart()  # the newest frames again, with this model
         m = model.model.cfg
-        self._pub_info.publish(entities_info_to_msg(EntitiesInfo(
+        self.info_publisher.publish(entities_info_to_msg(EntitiesInfo(
             "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
         self.get_logger().info(f"perception model loaded from {path} (weights "
                                f"{model.fingerprint})")
@@ -139,7 +139,7 @@ class PerceptionNode(Node):
         return SetParametersResult(successful=True)
 
     # ---- images ---------------------------------------------------------------------------------
-    def _on_image(self, stream: str, msg: Image) -> None:
+    def on_image(self, stream: str, msg: Image) -> None:
         self.mailbox.put(stream, msg, time.monotonic())
 
     def _work(self) -> None:
@@ -210,7 +210,7 @@ class PerceptionNode(Node):
             return
         for i, (stream, msg, received, _) in enumerate(items):
             self.mailbox.encoded(stream, stamp_ns(msg))
-            self._pubs[stream].publish(entities_to_msg(entities[i], stamp_ns(msg),
+            self.slot_publishers[stream].publish(entities_to_msg(entities[i], stamp_ns(msg),
                                                        msg.header.frame_id))
             self.latency_ms.append(1000.0 * (time.monotonic() - received))
 

@@ -72,14 +72,14 @@ class PlannerNode(Node):
         except (OSError, ValueError) as exc:
             self.get_logger().error(f"no transition graph: {exc}; set the `graph` parameter to a "
                                     f"good one")
-        self._pub = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
+        self.action_publisher = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
         for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
             self.create_subscription(PointCloud2, topic,
-                                     lambda m, w=which: self._on_entities(w, m), qos.LATCHED)
-        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status,
+                                     lambda m, w=which: self.on_entities(w, m), qos.LATCHED)
+        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self.on_status,
                                  qos.LATCHED)
-        self.create_subscription(String, topics.ENTITIES_INFO, self._on_info, qos.LATCHED)
-        self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self._on_select)
+        self.create_subscription(String, topics.ENTITIES_INFO, self.on_info, qos.LATCHED)
+        self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self.on_select)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     @property
@@ -137,7 +137,7 @@ class PlannerNode(Node):
         self._maybe_act()
 
     # ---- inputs --------------------------------------------------------------------------------
-    def _on_info(self, msg: String) -> None:
+    def on_info(self, msg: String) -> None:
         try:
             info = msg_to_entities_info(msg)
         except CodecError as exc:
@@ -146,7 +146,7 @@ class PlannerNode(Node):
         self.session.on_info(info)
         self._maybe_act()
 
-    def _on_entities(self, which: str, msg: PointCloud2) -> None:
+    def on_entities(self, which: str, msg: PointCloud2) -> None:
         try:
             stamp, entities = stamp_ns(msg), msg_to_entities(msg)
         except CodecError as exc:
@@ -155,7 +155,7 @@ class PlannerNode(Node):
         if self.session.on_entities(which, stamp, entities):
             self._maybe_act()
 
-    def _on_status(self, msg: DiagnosticArray) -> None:
+    def on_status(self, msg: DiagnosticArray) -> None:
         try:
             status, stamp = msg_to_status(msg), stamp_ns(msg)
         except CodecError as exc:
@@ -165,7 +165,7 @@ class PlannerNode(Node):
         self._maybe_act()
 
     # ---- Alg. 2 --------------------------------------------------------------------------------
-    def _on_select(self, request, response):
+    def on_select(self, request, response):
         try:
             c = self.session.select()
             response.message = action_to_json(c.action, c.observation_stamp_ns, c.goal_stamp_ns,
@@ -189,7 +189,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"no action for observation {stamp}: {exc}",
                                     throttle_duration_sec=5.0)
             return
-        self._pub.publish(action_to_msg(c.action, c.observation_stamp_ns))
+        self.action_publisher.publish(action_to_msg(c.action, c.observation_stamp_ns))
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
                                 f"{np.round(c.action, 3).tolist()} {c.decision}")
 

@@ -61,9 +61,9 @@ class SimBridgeNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("sim_bridge", **kwargs)
         declare_all(self, PARAMS)
-        self._config = SimBridgeConfig(**{f.name: self.get_parameter(f.name).value
+        self.config = SimBridgeConfig(**{f.name: self.get_parameter(f.name).value
                                           for f in fields(SimBridgeConfig)})
-        self._session = SimSession(self._config)
+        self._session = SimSession(self.config)
         self._last_stamp = 0
         self._camera_msg: Image | None = None
         self._pub_camera = self.create_publisher(
@@ -76,14 +76,14 @@ class SimBridgeNode(Node):
                                                         qos.LATCHED)
         self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS,
                                                  qos.LATCHED)
-        self._pub_info = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
+        self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
         self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
         self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
-        self._timer = None
-        self._set_republish(self._config.republish_period)
+        self.republish_timer = None
+        self._set_republish(self.config.republish_period)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        if self._config.autostart:
+        if self.config.autostart:
             self.reset_task()
 
     @property
@@ -94,23 +94,23 @@ class SimBridgeNode(Node):
     # ---- parameters ----------------------------------------------------------------------------
     def _on_set_parameters(self, params) -> SetParametersResult:
         try:
-            new = replace(self._config,
-                          **{p.name: p.value for p in params if hasattr(self._config, p.name)})
+            new = replace(self.config,
+                          **{p.name: p.value for p in params if hasattr(self.config, p.name)})
         except (TypeError, ValueError) as exc:
             return SetParametersResult(successful=False, reason=str(exc))
-        if new.republish_period != self._config.republish_period:
+        if new.republish_period != self.config.republish_period:
             self._set_republish(new.republish_period)
-        self._config = new
+        self.config = new
         self._session.reconfigure(new)
         self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
         return SetParametersResult(successful=True)
 
     def _set_republish(self, period: float) -> None:
-        if self._timer is not None:
-            self.destroy_timer(self._timer)
-            self._timer = None
+        if self.republish_timer is not None:
+            self.destroy_timer(self.republish_timer)
+            self.republish_timer = None
         if period > 0:
-            self._timer = self.create_timer(period, self._republish)
+            self.republish_timer = self.create_timer(period, self._republish)
 
     # ---- episode -------------------------------------------------------------------------------
     def reset_task(self) -> dict:
@@ -174,7 +174,7 @@ class SimBridgeNode(Node):
             goal = goal_entities(s.info, s.config.slots)
             # latched, and again with every task: a planner that got a bad one recovers at the next
             # reset
-            self._pub_info.publish(entities_info_to_msg(
+            self.info_publisher.publish(entities_info_to_msg(
                 EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
             self._pub_goal_entities.publish(entities_to_msg(goal, s.goal_stamp))
 
