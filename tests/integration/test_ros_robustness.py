@@ -267,7 +267,8 @@ def test_every_parameter_has_a_description_and_ranges_are_enforced(ros, checkpoi
     planner = ros.add(PlannerNode(context=ros.context, parameter_overrides=[
         Parameter("graph", value=str(oracle_graph())), Parameter("entities", value="oracle")]))
     for node in (perception, sim, planner):
-        names = [n for n in node._parameters if n != "use_sim_time"]
+        names = [n for n in node.list_parameters([], 0).names if n != "use_sim_time"]
+        assert len(names) >= 6, names  # every node has its own parameters to describe
         for d in node.describe_parameters(names):
             assert d.description, f"{node.get_name()}.{d.name} has no description"
     objects = sim.describe_parameters(["objects"])[0]
