@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.provenance import provenance
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -80,7 +81,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
 def main() -> int:
     from ha_planner.shipped import GRAPH_ROOT
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=doc_summary(__doc__))
     p.add_argument("--graph", nargs="+", default=None,
                    help="graph directories (default: shipped oracle graphs)")
     p.add_argument("--repeats", type=int, default=2000)

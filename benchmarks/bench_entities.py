@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.evaluate import align_on_tasks, evaluate
@@ -168,7 +169,7 @@ def markdown(r: dict) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--env", required=True, choices=sorted(TARGETS))
     parser.add_argument("--checkpoint", type=Path, default=None)
     parser.add_argument("--ablation", action="append", default=[], metavar="LABEL=RUN_DIR")

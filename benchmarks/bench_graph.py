@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 from ha_lab.eval.synthetic import GridWorld
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.provenance import provenance
 from ha_planner.build import build_graph_from_arrays
 from ha_planner.graph_meta import GraphConfig
@@ -45,7 +46,7 @@ def time_build(transitions: int, clusters: int, case: str) -> dict:
 
 
 def main() -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=doc_summary(__doc__))
     p.add_argument("--transitions", type=int, nargs="+", default=[10_000, 25_000, 50_000, 100_000])
     p.add_argument("--clusters", type=int, nargs="+", default=[16, 30, 64])
     p.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import named_config
@@ -184,7 +185,7 @@ def markdown(results: dict) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("--run", type=Path, default=default_checkpoint("block-rearrange"))
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--steps", type=int, default=8, help="timed training steps per config")

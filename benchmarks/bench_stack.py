@@ -25,6 +25,7 @@ import sys
 import time
 from pathlib import Path
 
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.provenance import provenance
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
@@ -208,7 +209,7 @@ def run(args) -> dict:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    p = argparse.ArgumentParser(description=doc_summary(__doc__))
     p.add_argument("--checkpoint", default="",
                    help="dSLATE checkpoint (default: shipped, else untrained)")
     p.add_argument("--graph", default="",

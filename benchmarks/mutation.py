@@ -24,6 +24,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.provenance import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -188,7 +189,7 @@ def write_markdown(summary: dict, path: Path) -> None:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=doc_summary(__doc__))
     ap.add_argument("--work", type=Path, default=ROOT / "out" / "mutation", help="staging folder")
     ap.add_argument("--max-children", type=int, default=2)
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results" / "mutation")

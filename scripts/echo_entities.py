@@ -13,6 +13,8 @@ import argparse
 import os
 import sys
 
+from ha_msgs_py.fields import doc_summary
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
 
 
@@ -34,7 +36,7 @@ def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = sys.argv if argv is None else [sys.argv[0], *argv]
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("which", nargs="?", default="current", choices=("current", "goal"))
     parser.add_argument("--once", action="store_true", help="print one sample and exit")
     args = parser.parse_args(remove_ros_args(argv)[1:])

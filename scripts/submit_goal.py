@@ -17,6 +17,8 @@ import argparse
 import os
 import sys
 
+from ha_msgs_py.fields import doc_summary
+
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
 
 
@@ -101,7 +103,7 @@ def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = sys.argv if argv is None else [sys.argv[0], *argv]
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[1])
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
     parser.add_argument("goal", help="PNG file")
     parser.add_argument("--size", type=int, default=None, help="resize to SIZE x SIZE first")
     parser.add_argument("--timeout", type=float, default=10.0)

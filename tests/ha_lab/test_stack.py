@@ -12,7 +12,8 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 
-from ha_lab.cli.stack import StackConfig, run_stack
+from ha_lab.cli.stack import run_stack
+from ha_lab.cli.stack_config import StackConfig
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_status
 from ha_planner.node import PlannerNode

@@ -89,3 +89,32 @@ def test_the_node_configs_refuse_values_outside_their_choices_and_ranges():
         PlannerConfig(mode="manual")
     with pytest.raises(UsageError, match=r"^threads must be in \[0, 256\], got 300$"):
         PerceptionConfig(threads=300)
+
+
+def test_every_stack_config_field_is_one_run_stack_flag_and_demo_shares_the_common_ones():
+    from ha_lab.cli.run_stack import COMMON, build_parser
+    from ha_lab.cli.stack_config import StackConfig
+    from ha_msgs_py.fields import flag_values
+
+    actions = [a for a in build_parser()._actions if a.dest not in ("help", "gif")]
+    assert sorted(a.dest for a in actions) == sorted(f.name for f in fields(StackConfig))
+    for f in fields(StackConfig):
+        (flag,) = [a for a in actions if a.dest == f.name]
+        assert flag.help == f.metadata["help"] and flag.default == f.default
+    args = build_parser().parse_args(["--objects", "7", "--entities", "dslate", "--in-process"])
+    cfg = StackConfig(**flag_values(args, StackConfig))
+    assert (cfg.objects, cfg.entities, cfg.in_process, cfg.slots) == (7, "dslate", True, 8)
+    demo = {a.dest for a in _subparser("demo")._actions}
+    assert set(COMMON) <= demo
+    assert {"setting", "preset", "log_dir"}.isdisjoint(demo)  # set per run by ha demo itself
+
+
+def test_a_stack_config_outside_its_choices_is_refused_in_one_line():
+    from ha_lab.cli.stack_config import StackConfig
+    from ha_msgs_py.errors import UsageError
+
+    with pytest.raises(UsageError, match="^stack: entities must be one of 'oracle', 'dslate', "
+                                         "got 'pixels'$"):
+        StackConfig(entities="pixels")
+    with pytest.raises(UsageError, match="^stack: episodes must be in"):
+        StackConfig(episodes=0)

@@ -28,7 +28,8 @@ from typing import Any
 from .errors import UsageError
 from .params import Param
 
-__all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields", "flag_name"]
+__all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields", "flag_name",
+           "doc_summary"]
 
 
 def described(default: Any, help: str, *, choices: tuple | None = None,
@@ -144,3 +145,8 @@ def check_fields(config) -> None:
             raise UsageError(f"{f.name} must be one of {listed}, got {value!r}")
         if rng is not None and value is not None:
             _in_range(f.name, value, rng)
+
+
+def doc_summary(doc: str | None) -> str:
+    """A command's description: the first paragraph of its module docstring, on one line."""
+    return " ".join((doc or "").strip().split("\n\n")[0].split())

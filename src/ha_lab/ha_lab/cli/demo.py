@@ -50,7 +50,8 @@ def _run(args) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
     from ha_planner.shipped import default_graph_dir
 
-    from .stack import StackConfig, run_stack
+    from .stack import run_stack
+    from .stack_config import StackConfig
 
     entities = _entities(args)
     # --graph is the graph of the entities asked for; an automatic oracle fallback uses the oracle

@@ -1,6 +1,6 @@
 """``scripts/run_stack.py``: the stack runner (:mod:`.stack`) for whole episodes at one object
-count, with every :class:`.stack.StackConfig` field as a flag (``ha demo`` runs it at several
-counts).
+count, with every :class:`.stack_config.StackConfig` field as a flag (``ha demo`` runs it at
+several counts).
 
     .venv/bin/python scripts/run_stack.py --objects 5 --episodes 3 [--entities dslate]
         [--in-process] [--gif out/stack.gif]
@@ -14,63 +14,41 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import fields
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+from ha_msgs_py.fields import add_flags, doc_summary, flag_values
+
+from .stack_config import StackConfig
 
 __all__ = ["add_common_arguments", "build_parser", "main"]
 
 
+#: the StackConfig fields ``ha demo`` shares with ``run_stack.py`` (it sets the others per run)
+COMMON = ("env", "seed", "checkpoint", "graph", "in_process")
+
+
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
-    """The flags ``run_stack.py`` and ``ha demo`` share, with :class:`.stack.StackConfig`'s
-    defaults (this module imports the stack, and with it rclpy, only to run it, so that ``ha
-    --help`` stays fast)."""
-    p.add_argument("--env", default=DEFAULT_ENV, help=" | ".join(ENV_NAMES))
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--checkpoint", default="", help="dSLATE checkpoint (default: the shipped one)")
-    p.add_argument("--graph", default="",
-                   help="transition graph directory (default: the shipped one)")
-    p.add_argument("--in-process", action="store_true",
-                   help="all nodes in this process, one executor")
+    """The flags ``run_stack.py`` and ``ha demo`` share, from :class:`.stack_config.StackConfig`
+    (which imports no rclpy, so ``ha --help`` stays fast)."""
+    add_flags(p, StackConfig, defaults=True,
+              skip=tuple(f.name for f in fields(StackConfig) if f.name not in COMMON))
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .stack import StackConfig
-
-    d = StackConfig()
-    p = argparse.ArgumentParser(prog="run_stack.py", description=__doc__.splitlines()[0],
+    p = argparse.ArgumentParser(prog="run_stack.py", description=doc_summary(__doc__),
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_common_arguments(p)
-    p.add_argument("--objects", type=int, default=d.objects)
-    p.add_argument("--setting", choices=("complete", "partial"), default=d.setting)
-    p.add_argument("--episodes", type=int, default=d.episodes)
-    p.add_argument("--entities", choices=("oracle", "dslate"), default=d.entities)
-    p.add_argument("--preset", choices=("paper", "extended"), default=d.preset,
-                   help="Alg. 2's choices")
-    p.add_argument("--image-size", type=int, default=d.image_size)
-    p.add_argument("--horizon-factor", type=float, default=d.horizon_factor)
-    p.add_argument("--num-slots", type=int, default=d.num_slots, help="0 = objects + 1")
-    p.add_argument("--episode-timeout", type=float, default=d.episode_timeout)
-    p.add_argument("--log-dir", default=d.log_dir, help="node logs (separate processes)")
+    add_flags(p, StackConfig, defaults=True)
     p.add_argument("--gif", default=None,
                    help="write observation | goal frames of all episodes here")
-    p.add_argument("--verbose", action="store_true",
-                   help="--in-process: show the nodes' INFO logs")
     return p
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .stack import StackConfig, run_stack
+    from .stack import run_stack
 
     try:
-        cfg = StackConfig(env=args.env, objects=args.objects, setting=args.setting,
-                          episodes=args.episodes,
-                          seed=args.seed, entities=args.entities, checkpoint=args.checkpoint,
-                          graph=args.graph, preset=args.preset,
-                          image_size=args.image_size, horizon_factor=args.horizon_factor,
-                          num_slots=args.num_slots, in_process=args.in_process,
-                          episode_timeout=args.episode_timeout, log_dir=args.log_dir,
-                          verbose=args.verbose)
+        cfg = StackConfig(**flag_values(args, StackConfig))
         results = run_stack(cfg, gif=args.gif)
     except KeyboardInterrupt:
         print("run_stack: interrupted; nodes stopped", file=sys.stderr)

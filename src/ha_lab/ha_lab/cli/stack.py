@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import signal
 import threading
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -30,45 +29,12 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
-from ha_msgs_py.envs import DEFAULT_ENV
-from ha_msgs_py.errors import CodecError, OperationError, UsageError
+from ha_msgs_py.errors import CodecError, OperationError
 
 from .launch import NodeGroup, NodeSpec
+from .stack_config import StackConfig
 
-__all__ = ["StackConfig", "EpisodeDriver", "node_parameters", "run_stack"]
-
-
-@dataclass(frozen=True)
-class StackConfig:
-    """One stack run: which env, how many episodes, which entities, where output goes."""
-
-    env: str = DEFAULT_ENV
-    objects: int = 5
-    setting: str = "complete"
-    episodes: int = 3
-    seed: int = 0  #: the first task's seed (later tasks follow from the env's generator)
-    entities: str = "oracle"  #: "oracle" (ground truth from the sim bridge) or "dslate" (dSLATE)
-    checkpoint: str = ""  #: dSLATE checkpoint; empty = the shipped one
-    graph: str = ""  #: transition graph directory; empty = the shipped one
-    preset: str = "paper"  #: Alg. 2's choices (ha_planner.control.ControlConfig.for_env)
-    image_size: int = 64
-    horizon_factor: float = 2.0
-    num_slots: int = 0  #: K for perception / oracle; 0 = objects + 1
-    in_process: bool = False
-    startup_timeout: float = 60.0  #: s for the nodes to come up
-    episode_timeout: float = 120.0  #: s per episode
-    log_dir: str = "out/stack"  #: node logs (separate processes)
-    verbose: bool = False  #: in-process: show the nodes' INFO logs (else warnings and errors only)
-
-    def __post_init__(self) -> None:
-        if self.entities not in ("oracle", "dslate"):
-            raise UsageError(f"entities must be oracle or dslate, got {self.entities!r}")
-        if self.episodes < 1 or self.objects < 1:
-            raise UsageError("episodes and objects must be >= 1")
-
-    @property
-    def slots(self) -> int:
-        return self.num_slots or self.objects + 1
+__all__ = ["EpisodeDriver", "node_parameters", "run_stack"]
 
 
 def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ha_msgs_py.envs import ENV_NAMES
+from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import atomic_write_text
 
 from ..eval.report import read_results
@@ -212,7 +213,7 @@ def update_readme(text: str, tables: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=doc_summary(__doc__))
     ap.add_argument("--check", action="store_true",
                     help="write nothing; exit 1 if README.md or TABLES.md is stale")
     ap.add_argument("--root", type=Path, default=Path.cwd(),
