@@ -96,3 +96,26 @@ def test_an_undescribed_field_or_an_unknown_type_is_refused():
         ros_params(Bare)
     with pytest.raises(TypeError, match="cannot make a flag"):
         add_flags(argparse.ArgumentParser(), Odd)
+
+
+def test_fields_declared_in_a_test_keep_their_group_optional_type_bounds_and_tuple_defaults():
+    """Dataclasses built here, not at import: the helpers run inside the test."""
+    import typing
+
+    @dataclass(frozen=True)
+    class Late:
+        first: int = described(1, "first", range=(1, 3))
+        skipped: str = described("s", "skipped")
+        old_style: typing.Optional[int] = described(None, "typing.Optional", group="g")
+        sizes: tuple[int, ...] = described((2, 3), "sizes")
+
+    p = argparse.ArgumentParser(prog="late")
+    g = p.add_argument_group("g")
+    assert add_flags(p, Late, groups={"g": g}, defaults=True, skip=("skipped",)) == [
+        "first", "old_style", "sizes"]  # a skipped field does not end the list
+    assert [a.dest for a in g._group_actions] == ["old_style"]
+    args = p.parse_args(["--first", "3", "--old-style", "5"])  # 3: the range is inclusive
+    assert (args.first, args.old_style, args.sizes) == (3, 5, [2, 3])
+    assert flag_values(args, Late, skip=("skipped",)) == {"first": 3, "old_style": 5,
+                                                          "sizes": (2, 3)}
+    assert described(0, "h", group="x").metadata["group"] == "x"

@@ -48,3 +48,31 @@ def test_the_command_is_quoted_and_names_the_program_not_its_install_path(tmp_pa
     assert command_line([str(script), "--out", "o"]) == "benchmarks/bench.py --out o"
     assert command_line(["bench.py"]) == "bench.py"
     assert command_line([]) == ""
+
+
+def _repo(path):
+    def git(*args):
+        subprocess.run(["git", *args], cwd=path, check=True, capture_output=True)
+
+    git("init", "-q")
+    return git
+
+
+def test_a_repository_without_commits_has_no_commit(tmp_path):
+    _repo(tmp_path)  # `git rev-parse HEAD` fails there, printing "HEAD" on stdout
+    assert git_state(tmp_path) == (None, None)
+
+
+def test_provenance_names_the_commit_of_the_checkout_it_is_given(tmp_path, monkeypatch):
+    git = _repo(tmp_path)
+    (tmp_path / "a.txt").write_text("one")
+    git("add", "a.txt")
+    git("-c", "user.name=t", "-c", "user.email=t@example.org", "commit", "-qm", "one")
+    sha = subprocess.run(["git", "rev-parse", "HEAD"], cwd=tmp_path, capture_output=True,
+                         text=True, check=True).stdout.strip()
+    got = provenance(["ha", "eval", "--seed", "0"], where=tmp_path)
+    assert got == {"git_commit": sha, "git_dirty": False, "command": "ha eval --seed 0"}
+    assert isinstance(got["git_commit"], str)
+    monkeypatch.setattr("sys.argv", ["/x/bin/ha", "graph", "build"])
+    assert provenance(where=tmp_path)["command"] == "ha graph build"
+    assert command_line() == "ha graph build"

@@ -53,8 +53,8 @@ def command_line(argv: list[str] | None = None) -> str:
     return shlex.join([os.fspath(prog), *argv[1:]])
 
 
-def provenance(argv: list[str] | None = None) -> dict:
-    """``{"git_commit", "git_dirty", "command"}`` of this process (``argv`` defaults to
-    sys.argv)."""
-    sha, dirty = git_state()
+def provenance(argv: list[str] | None = None, where: Path = _SOURCE) -> dict:
+    """``{"git_commit", "git_dirty", "command"}`` of this process (``argv`` defaults to sys.argv;
+    the commit is that of the checkout holding ``where``, this package's source by default)."""
+    sha, dirty = git_state(where)
     return {"git_commit": sha, "git_dirty": dirty, "command": command_line(argv)}
