@@ -56,11 +56,11 @@ def _graph(arg: str, out: Path) -> str:
 
     if arg or default_graph_dir("block-rearrange", "dslate").is_dir():
         return arg or str(default_graph_dir("block-rearrange", "dslate"))
+    from ha_msgs_py.envs import env_spec
     from ha_planner.build import build_graph_from_arrays
     from ha_planner.graph_files import save_graph
     from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import generate
-    from ha_sim_bridge.envs import oracle_state
     from ha_sim_bridge.oracle import dataset_entities
 
     ds = generate("block-rearrange", out / "oracle-data", episodes=250, num_objects=4,
@@ -68,7 +68,7 @@ def _graph(arg: str, out: Path) -> str:
     arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors",
                       "mesh_ids"))
     ent = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"],
-                           state=oracle_state(ds.meta["env"]))
+                           state=env_spec(ds.meta["env"]).oracle_state)
     graph = build_graph_from_arrays(ent, arrays["actions"], GraphConfig("attn", 16),
                                     moved=arrays["moved"])
     print(f"no shipped graph: using a small block-rearrange oracle graph ({out / 'oracle-graph'})")

@@ -31,8 +31,8 @@ def test_the_packages_take_their_per_env_constants_from_the_registry():
     from ha_lab.reports.comparison import PAPER
     from ha_lab.reports.tables import CLUSTERS
     from ha_perception.config import CPU_INPUT, named_config
-    from ha_planner.build import GraphConfig
     from ha_planner.control import ControlConfig
+    from ha_planner.graph_meta import GraphConfig
 
     assert set(CPU_INPUT) == set(CLUSTERS) == {env for env, _ in PAPER} == set(ENV_NAMES)
     for name, spec in ENVS.items():

@@ -9,7 +9,8 @@ Entities       sensor_msgs/PointCloud2          one point per slot; float32 fiel
 action         geometry_msgs/PoseArray          poses [pick w, place w + Δw], table frame
 status         diagnostic_msgs/DiagnosticArray  one DiagnosticStatus, values = EpisodeStatus
 EntitiesInfo   std_msgs/String                  JSON: which source made the slot states, with
-                                                its checkpoint and widths (Dz, Ds, N)
+                                                its checkpoint and widths (Dz, Ds, N); its
+                                                codec is :mod:`.entities_info`'s
 ============== ================================ ==============================================
 
 Why PointCloud2 for slot states: it is the one standard message that has a Header (so slot states

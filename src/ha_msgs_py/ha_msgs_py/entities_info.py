@@ -1,6 +1,6 @@
 """Which source makes the slot states on the entity topics (``EntitiesInfo``), and its
-std_msgs/String codec (JSON). Re-exported by :mod:`.codecs`, the one place for the interface.
-std_msgs loads with the codec only: the eval harness checks an ``EntitiesInfo`` without ROS."""
+std_msgs/String codec (JSON); :mod:`.codecs` holds the other messages' codecs. std_msgs loads
+with the codec only: the eval harness checks an ``EntitiesInfo`` without ROS."""
 from __future__ import annotations
 
 import json

@@ -22,7 +22,7 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from ha_msgs_py.envs import env_spec
+from ha_msgs_py.envs import DEFAULT_ENV, env_spec
 from ha_msgs_py.errors import HAError
 
 from .decoder import TransformerDecoderConfig
@@ -106,8 +106,9 @@ class ModelConfig:
 
 
 def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
-    stack = env == "block-stack"  # Table 5's lr differs on it
-    model = ModelConfig(image_size=env_spec(env).image_size)
+    spec = env_spec(env)
+    stack = spec.name == "block-stack"  # Table 5's lr differs on it
+    model = ModelConfig(image_size=spec.image_size)
     train = dict(batch_size=32, lr=3e-4 if stack else 2e-4, warmup_steps=30000, lr_decay="none",
                  grad_clip=1.0, pred_weight=1.0, consistency_weight=1.0, epochs=200)
     return model, train
@@ -148,7 +149,7 @@ def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     return model, train
 
 
-def named_config(name: str, env: str = "block-rearrange") -> tuple[ModelConfig, dict[str, Any]]:
+def named_config(name: str, env: str = DEFAULT_ENV) -> tuple[ModelConfig, dict[str, Any]]:
     """(model config, training overrides) of the preset ``name`` for ``env``."""
     presets = {"paper": _paper, "cpu": _cpu}
     if name not in presets:

@@ -44,16 +44,14 @@ from std_msgs.msg import String
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import entities_to_msg, msg_to_image, stamp_ns
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
-from ha_msgs_py.envs import ENV_NAMES
-from ha_msgs_py.errors import CodecError
+from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 
 from .mailbox import Mailbox
-from .node_params import PARAMS
+from .node_params import PARAMS, PerceptionConfig
 
 __all__ = ["PerceptionNode", "main"]
-
 
 
 class PerceptionNode(Node):
@@ -66,10 +64,9 @@ class PerceptionNode(Node):
         self._logged: set[str] = set()  # reasons already logged (each refusal is logged once)
         self.mailbox = Mailbox()  #: newest frame and goal per stream, for the worker
         self.latency_ms: deque[float] = deque(maxlen=2000)  #: receive -> publish, per image
-        self.slot_publishers = {"goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
-                                                    qos.LATCHED),
-                      "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
-                                                      qos.LATCHED)}
+        self.slot_publishers = {
+            "goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
+            "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
         self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         try:
             self._install(*self._load({}))
@@ -127,9 +124,11 @@ class PerceptionNode(Node):
 
     def _on_set_parameters(self, params) -> SetParametersResult:
         values = {p.name: p.value for p in params}
-        if "env" in values and values["env"] not in ENV_NAMES:
-            reason = f"env must be one of {', '.join(ENV_NAMES)}"
-            return SetParametersResult(successful=False, reason=reason)
+        current = {name: self.get_parameter(name).value for name in PARAMS}
+        try:
+            PerceptionConfig(**(current | values))  # inside the declared choices and ranges
+        except UsageError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
         if {"checkpoint", "env", "threads", "device"} & set(values):
             try:
                 self._install(*self._load(values))
@@ -223,7 +222,6 @@ class PerceptionNode(Node):
 def main(args=None) -> int:
     """``ros2 run ha_perception perception --ros-args -p checkpoint:=/path/to/ckpt``."""
     return run_node(PerceptionNode, "perception", args)
-
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ import math
 from dataclasses import dataclass
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import described
+from ha_msgs_py.fields import check_fields, described
 
 __all__ = ["LossWeights", "TrainConfig", "lr_factor", "BUDGET", "OPT", "BOOKKEEPING", "PRECISIONS"]
 
@@ -35,6 +35,9 @@ class LossWeights:
     track: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
 
 
+_WEIGHTS = LossWeights()  # the loss-weight flags default to LossWeights' own defaults
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Optimisation and bookkeeping (Table 5 for ``paper``); each field is a ``ha train`` flag."""
@@ -48,16 +51,20 @@ class TrainConfig:
         0.1, "lr at the end of a cosine decay, as a fraction of lr", group=OPT)
     grad_clip: float = described(
         1.0, "clipping by the infinity norm of the gradients (SLATE)", group=OPT)
-    pred_weight: float = described(0.0, "decoder loss on the dynamics' priors ĥ_{t+1}", group=OPT)
-    consistency_weight: float = described(1.0, "weight of Σ (h_{t+1} − ĥ_{t+1})²", group=OPT)
+    pred_weight: float = described(
+        _WEIGHTS.pred, "decoder loss on the dynamics' priors ĥ_{t+1}", group=OPT)
+    consistency_weight: float = described(
+        _WEIGHTS.consistency, "weight of Σ (h_{t+1} − ĥ_{t+1})²", group=OPT)
     # InfoNCE of fresh last-frame z against frame 0's (LossWeights.identity, Slate.identity_loss)
     identity_weight: float = described(
-        0.0, "weight of the identity (align) InfoNCE term; 0 = the paper's losses", group=OPT)
+        _WEIGHTS.identity, "weight of the identity (align) InfoNCE term; 0 = the paper's losses",
+        group=OPT)
     identity_temperature: float = described(
-        0.1, "its logits are -||z_i - z_j||² / temperature", group=OPT)
+        _WEIGHTS.identity_temperature, "its logits are -||z_i - z_j||² / temperature", group=OPT)
     track_weight: float = described(
-        1.0, "spatial slots: weight of the term that trains the dynamics toward the next frame's "
-             "slots", group=OPT)
+        _WEIGHTS.track,
+        "spatial slots: weight of the term that trains the dynamics toward the next frame's slots",
+        group=OPT)
     init: str | None = described(
         None, "fine-tune: start from this checkpoint's weights (same model config)", group=OPT)
     independent_steps: int = described(
@@ -78,13 +85,9 @@ class TrainConfig:
                                choices=PRECISIONS, group=BOOKKEEPING)
 
     def __post_init__(self) -> None:
-        if self.lr_decay not in ("cosine", "none"):
-            raise UsageError(f"lr_decay must be 'cosine' or 'none', got {self.lr_decay!r}")
+        check_fields(self)  # lr_decay and precision inside their declared choices
         if self.batch_size < 1 or self.eval_interval < 1 or self.threads < 1:
             raise UsageError("batch_size, eval_interval and threads must be >= 1")
-        if self.precision not in PRECISIONS:
-            raise UsageError(f"precision must be one of {', '.join(PRECISIONS)}, got "
-                             f"{self.precision!r}")
 
     @property
     def loss_weights(self) -> LossWeights:

@@ -36,6 +36,7 @@ from .preconditions import PreconditionCounts
 __all__ = ["TransitionChunk", "isolate", "cluster", "bind", "create_edge", "bindable",
            "build_graph", "build_graph_from_arrays"]
 
+
 @dataclass(frozen=True)
 class TransitionChunk:
     """C videos of entity sets and their actions: entities [C, T, K, ...], actions [C, T-1, A].

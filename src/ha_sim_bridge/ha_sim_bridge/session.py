@@ -26,7 +26,7 @@ import numpy as np
 
 from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import described
+from ha_msgs_py.fields import check_fields, described
 
 from .envs import InvalidActionError, env_id, make_env
 
@@ -68,26 +68,17 @@ class SimBridgeConfig:
         True, "start the first task at start-up (else wait for the reset service)")
 
     def __post_init__(self) -> None:
-        env_id(self.env)  # raises ValueError for an unknown name
-        if self.objects < 1:
-            raise UsageError(f"objects must be >= 1, got {self.objects}")
-        if self.setting not in ("complete", "partial"):
-            raise UsageError(f"setting must be complete or partial, got {self.setting!r}")
+        check_fields(self)  # each value inside its declared choices and range
         if self.image_size < _TOKEN or self.image_size % _TOKEN:
             raise UsageError(f"image_size must be a positive multiple of {_TOKEN}, got "
                              f"{self.image_size}")
         if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
             raise UsageError(f"horizon_factor must be > 0, got {self.horizon_factor}")
-        if self.entities not in ("dslate", "oracle"):
-            raise UsageError(f"entities must be dslate or oracle, got {self.entities!r}")
         if self.num_slots and self.num_slots < self.objects + 1:
-            raise UsageError(
-                f"{self.objects} objects need num_slots >= {self.objects + 1} (one per object and "
-                f"the "
-                f"background), got {self.num_slots}"
-            )
-        if self.num_slots < 0 or not (self.republish_period >= 0):
-            raise UsageError("num_slots and republish_period must be >= 0")
+            raise UsageError(f"{self.objects} objects need num_slots >= {self.objects + 1} (one "
+                             f"per object and the background), got {self.num_slots}")
+        if not self.republish_period >= 0:  # NaN too
+            raise UsageError(f"republish_period must be >= 0, got {self.republish_period}")
 
     @property
     def slots(self) -> int:

@@ -45,6 +45,7 @@ from .monolithic import MonolithicGraph, PlanResult, build_monolithic_graph, set
 __all__ = ["MGSAgent", "MGSMethod", "build_mgs_graph", "default_mgs_dir", "entity_keys",
            "ha_graph_checksum"]
 
+
 def entity_keys(ha_graph, entities: Entities) -> np.ndarray:
     """Monolithic keys of entity sets [..., K, ...] -> [..., K]: bind every present slot, sort.
 

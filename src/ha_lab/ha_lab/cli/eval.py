@@ -19,10 +19,9 @@ def register(subparsers) -> None:
         "eval", help="evaluate a method: mean ± s.e. of fractional success over seeds",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
         description="Runs --seeds x --episodes episodes per object count (episode seeds derive "
-                    "from "
-                    "--seed, so runs are reproducible whatever --workers is) and writes "
+                    "from --seed, so runs are reproducible whatever --workers is) and writes "
                     "OUT/results.json, OUT/table.md and OUT/success_vs_objects.png.")
-    p.add_argument("--env", required=True, help=" | ".join(ENV_NAMES))
+    p.add_argument("--env", required=True, choices=ENV_NAMES)
     p.add_argument("--method", default="ha",
                    help="ha | rand | bc | iql | mpc | mgs (registered methods)")
     p.add_argument("--entities", choices=("oracle", "dslate"), default="oracle",

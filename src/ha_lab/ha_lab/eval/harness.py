@@ -26,6 +26,7 @@ from .methods import MethodSpec, build_method
 
 __all__ = ["episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
 
+
 def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
     """The reset seed of one evaluation episode (independent streams via SeedSequence)."""
     ss = np.random.SeedSequence([int(seed), int(objects), int(seed_index), int(episode)])

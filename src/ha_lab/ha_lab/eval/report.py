@@ -15,6 +15,7 @@ from .rows import ROW_KEYS, merge_rows, method_label, newly_differs
 
 __all__ = ["format_table", "write_results", "read_results"]
 
+
 def read_results(path: str | Path) -> list[dict]:
     try:
         rows = json.loads(Path(path).read_text())

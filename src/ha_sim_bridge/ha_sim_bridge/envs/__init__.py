@@ -11,7 +11,9 @@ block-stack         envs.block_stack.BlockStackEnv
 tabletop-rearrange  envs.tabletop.TabletopRearrangeEnv
 =================== =======================================
 
-``make_env("block-rearrange", num_objects=5)`` accepts either name.
+``make_env("block-rearrange", num_objects=5)`` accepts either name. This package's face hands on
+the task's names (``Task``, ``fractional_success``, ...) from :mod:`.task` on purpose: they are
+what an env user needs beside ``make_env``.
 """
 from __future__ import annotations
 
