@@ -118,3 +118,38 @@ def test_a_stack_config_outside_its_choices_is_refused_in_one_line():
         StackConfig(entities="pixels")
     with pytest.raises(UsageError, match="^stack: episodes must be in"):
         StackConfig(episodes=0)
+
+
+ENVS3 = ("block-rearrange", "block-stack", "tabletop-rearrange")
+#: the nodes' parameters as they were written by hand before they were derived (default, range,
+#: choices): what `ros2 param` users and launch files rely on
+GOLDEN = {
+    "planner": {"env": ("block-rearrange", None, ENVS3), "graph": ("", None, None),
+                "entities": ("dslate", None, ("dslate", "oracle")),
+                "mode": ("service", None, ("service", "auto")), "seed": (0, (0, 2**31 - 1), None),
+                "max_retries": (3, (0, 100), None),
+                "preset": ("paper", None, ("paper", "extended")),
+                "sample": ("", None, ("", "categorical", "argmax")),
+                "edge_action": ("", None, ("", "last", "mean", "factored", "regressed")),
+                "fallback": ("", None, ("", "random", "shortest_path", "make_room"))},
+    "perception": {"env": ("block-rearrange", None, ENVS3), "checkpoint": ("", None, None),
+                   "num_slots": (0, (0, 64), None), "threads": (1, (0, 256), None),
+                   "device": ("auto", None, None), "image_size": (64, (0, 4096), None)},
+    "sim_bridge": {"env": ("block-rearrange", None, ENVS3), "objects": (4, (1, 64), None),
+                   "setting": ("complete", None, ("complete", "partial")),
+                   "seed": (0, (0, 2**31 - 1), None), "image_size": (64, (4, 4096), None),
+                   "horizon_factor": (2.0, (0.01, 1000.0), None),
+                   "entities": ("dslate", None, ("dslate", "oracle")),
+                   "num_slots": (0, (0, 128), None),
+                   "republish_period": (1.0, (0.0, 3600.0), None),
+                   "autostart": (True, None, None)},
+}
+
+
+@pytest.mark.parametrize("node", sorted(GOLDEN))
+def test_the_derived_parameter_tables_are_the_hand_written_ones(node):
+    table = {"planner": lambda: PLANNER_PARAMS, "perception": lambda: PERCEPTION_PARAMS,
+             "sim_bridge": lambda: _sim_bridge_params()[0]}[node]()
+    got = {name: (p.default, p.range, p.choices) for name, p in table.items()}
+    assert got == GOLDEN[node]
+    assert all(p.description for p in table.values())

@@ -41,3 +41,15 @@ def test_the_packages_take_their_per_env_constants_from_the_registry():
         assert got == (spec.representation, spec.num_clusters)
         assert ControlConfig.for_env(name).use_preconditions is spec.preconditions
         assert named_config("paper", name)[0].image_size == spec.image_size
+
+
+def test_the_registry_holds_the_papers_and_the_envs_constants():
+    """Literal values (Table 6 / 7, App. B.3 and D): the wiring tests above would pass on a wrong
+    registry."""
+    got = {s.name: (s.gym_id, s.simulator, s.image_size, s.oracle_state, s.representation,
+                    s.num_clusters, s.preconditions) for s in ENVS.values()}
+    assert got == {
+        "block-rearrange": ("HA/BlockRearrange-v0", "PyBullet", 64, "xy", "attn", 30, False),
+        "block-stack": ("HA/BlockStack-v0", "PyBullet", 96, "xyz-level", "attn", 47, True),
+        "tabletop-rearrange": ("HA/TabletopRearrange-v0", "MuJoCo", 64, "xy", "s", 45, False),
+    }
