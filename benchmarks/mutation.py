@@ -34,6 +34,7 @@ PACKAGES = ("ha_lab", "ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridg
 # codecs, dataset writer, checkpoint loader, the three nodes).
 MODULES = (
     "ha_sim_bridge/envs/base.py",
+    "ha_sim_bridge/envs/task.py",
     "ha_sim_bridge/envs/block_rearrange.py",
     "ha_sim_bridge/envs/block_stack.py",
     "ha_sim_bridge/envs/stack_world.py",
@@ -44,11 +45,15 @@ MODULES = (
     "ha_msgs_py/codecs.py",
     "ha_msgs_py/entities_info.py",
     "ha_msgs_py/files.py",
+    "ha_msgs_py/fields.py",
+    "ha_msgs_py/envs.py",
+    "ha_msgs_py/provenance.py",
     "ha_sim_bridge/dataset.py",
     "ha_perception/checkpoint.py",
     "ha_perception/mailbox.py",
     "ha_perception/node.py",
     "ha_planner/graph_meta.py",
+    "ha_planner/graph_files.py",
     "ha_planner/session.py",
     "ha_planner/node.py",
     "ha_planner/node_params.py",
