@@ -82,3 +82,15 @@ def test_a_malformed_meta_field_is_named_in_one_line(tmp_path, changes, message)
         load_graph(path)
     text = str(info.value)
     assert text.startswith(f"{path / 'graph.json'}: {message}") and "\n" not in text
+
+
+def test_a_graph_saves_into_a_new_nested_folder_and_over_an_existing_one(tmp_path):
+    graph = load_graph(PACKAGED[0])
+    nested = tmp_path / "a" / "b" / "graph"
+    save_graph(graph, nested)
+    first = (nested / "graph.json").read_bytes()
+    save_graph(graph, nested)  # again, into the folder that now exists
+    assert (nested / "graph.json").read_bytes() == first
+    (nested / "graph.npz").unlink()
+    with pytest.raises(GraphFileError, match=r"has graph\.json but no graph\.npz$"):
+        load_graph(nested)

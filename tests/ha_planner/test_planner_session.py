@@ -313,3 +313,25 @@ def test_an_s_graph_checks_the_state_width(task, tmp_path):
     assert not session.on_entities("current", 30, wide)
     assert refusals == ["current slot states refused: slot states have s of width 3, but the "
                         "graph's nodes have 2"]
+
+
+def test_the_same_refusal_seen_twice_is_retried_once(graph, task):
+    """Mid-budget, a re-delivered refusal (same status stamp) is no new refusal."""
+    session, _ = _session(graph)
+    _feed(session, task)
+    session.on_status(_status(obs=20), 100)
+    acted = _acts(session, 5)
+    session.on_status(_status(obs=20, action_status="rejected: occupied"), 101)
+    acted += _acts(session, 5)
+    session.on_status(_status(obs=20, action_status="rejected: occupied"), 101)
+    acted += _acts(session, 5)
+    assert acted == 2
+
+
+def test_without_a_graph_only_the_announced_source_and_widths_are_checked(task):
+    session, _ = _session(None)
+    cur = current_entities(task)
+    assert session.mismatch(cur) is None
+    session.on_info(_info(source="dslate"))
+    assert session.mismatch(cur) == (
+        "slot states come from dslate, but this planner plans on oracle entities")
