@@ -129,8 +129,7 @@ def markdown(r: dict) -> str:
     h = r["held_out"]
     lines = [f"# Learned entities, {env} ({r['date']})", "",
              f"Checkpoint `{r['checkpoint']}`; {r['machine']}. Held-out data only; ground truth "
-             f"scores, "
-             "never trains. K = objects + 1.", "",
+             "scores, never trains. K = objects + 1.", "",
              "| metric | 4 objects | 7 objects | target 4 / 7 |", "|---|---|---|---|",
              f"| FG-ARI (held-out videos, pixels) | {_f(h['4'].get('video_fg_ari'))} | "
              f"{_f(h['7'].get('video_fg_ari'))} | {f4} / {f7} |",

@@ -167,10 +167,9 @@ class PerceptionNode(Node):
                              f"or more")
         if f"size {img.shape[0]}" not in self._logged:
             self._logged.add(f"size {img.shape[0]}")
+            side = self._model.image_size if self._model else "?"
             self.get_logger().info(f"{stream} images of {img.shape[0]}x{img.shape[1]} are resized "
-                                   f"to the "
-                                   f"model's {self._model.image_size if self._model else '?'} px "
-                                   f"input")
+                                   f"to the model's {side} px input")
         return img
 
     def encode(self, batch: list[tuple[str, Image, float]]) -> None:

@@ -77,8 +77,7 @@ def check_compatible(graph: TransitionGraph | None, info: EntitiesInfo | None, e
     sha = graph.meta.checkpoint_sha
     if sha and info is not None and info.checkpoint and info.checkpoint != sha:
         return (f"slot states come from dSLATE weights {info.checkpoint}, but the graph was built "
-                f"on "
-                f"{sha} ({info.checkpoint_path})")
+                f"on {sha} ({info.checkpoint_path})")
     rep = graph.representation
     width = entities.attn.shape[-1] if rep == "attn" else entities.s.shape[-1]
     want = graph.centroids.shape[-1]

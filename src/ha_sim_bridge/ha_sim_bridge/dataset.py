@@ -266,8 +266,8 @@ class OfflineDataset:
         missing = [i for i in range(self.num_shards) if not _shard_path(self.root, i).exists()]
         if missing:
             raise DatasetError(f"{self.root} is incomplete: {len(missing)} of {self.num_shards} "
-                               f"shards "
-                               "missing; rerun the same `ha data generate` command to finish it")
+                               "shards missing; rerun the same `ha data generate` command to "
+                               "finish it")
 
     def __len__(self) -> int:
         return int(self.meta["episodes"])

@@ -129,8 +129,8 @@ class CheckedSource:
         current, goal = self.source(obs, info)
         if not self._checked:
             for entities in (goal, current):
-                info = self.source.info(entities)
-                wrong = check_compatible(self.graph, info, entities, self.kind)
+                announced = self.source.info(entities)
+                wrong = check_compatible(self.graph, announced, entities, self.kind)
                 if wrong:
                     raise UsageError(f"{self.where} does not fit the {self.kind} entities: "
                                      f"{wrong}")

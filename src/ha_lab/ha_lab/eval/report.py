@@ -78,7 +78,8 @@ def write_results(rows: list[dict], out: str | Path, append: bool = False) -> li
     (:func:`ha_msgs_py.provenance.provenance`) unless it already names them; the rows already in
     results.json keep theirs.
     """
-    rows = [provenance() | r for r in rows]
+    made_by = provenance()
+    rows = [made_by | r for r in rows]
     root = Path(out)
     root.mkdir(parents=True, exist_ok=True)
     path = root / "results.json"
