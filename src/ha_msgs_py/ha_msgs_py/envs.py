@@ -4,13 +4,18 @@ Every package reads env names from here (argparse and ROS choices, tables, ``mak
 the Gymnasium registration in :mod:`ha_sim_bridge.envs`, which owns the env classes). Plain
 Python: importing this loads no simulator.
 
-==================== ========================= ========== ===== ============ ============= ====
-CLI name             Gymnasium id              simulator  image oracle state representation K
-==================== ========================= ========== ===== ============ ============= ====
-block-rearrange      HA/BlockRearrange-v0      PyBullet   64    xy           attn          30
-block-stack          HA/BlockStack-v0          PyBullet   96    xyz-level    attn          47
-tabletop-rearrange   HA/TabletopRearrange-v0   MuJoCo     64    xy           s             45
-==================== ========================= ========== ===== ============ ============= ====
+============================= =================================== ========== ===== ========= ==== ==
+CLI name                      Gymnasium id                        simulator  image oracle    repr K
+============================= =================================== ========== ===== ========= ==== ==
+block-rearrange               HA/BlockRearrange-v0                PyBullet   64    xy        attn 30
+block-stack                   HA/BlockStack-v0                    PyBullet   96    xyz-level attn 47
+tabletop-rearrange            HA/TabletopRearrange-v0             MuJoCo     64    xy        s    45
+tabletop-rearrange-continuous HA/TabletopRearrangeContinuous-v0   MuJoCo     64    xy        s    45
+============================= =================================== ========== ===== ========= ==== ==
+
+``tabletop-rearrange`` is the paper's task on robogym's fixed grid, with the paper fork's
+demonstration datasets; ``tabletop-rearrange-continuous`` is a harder variant beyond the paper
+(continuous positions, random-move datasets) that shares its perception checkpoint.
 """
 from __future__ import annotations
 
@@ -34,6 +39,14 @@ class EnvSpec:
     num_clusters: int  #: Table 7: clusters of the graph
     #: Appx. B.3: the paper filters by preconditions (its entities depend on each other)
     preconditions: bool
+    #: the dataset collector (ha_sim_bridge.dataset): "random" moves or "demonstration"
+    collector: str = "random"
+    #: the env whose shipped perception checkpoint this env uses (envs that look alike share one)
+    checkpoint_env: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.checkpoint_env:
+            object.__setattr__(self, "checkpoint_env", self.name)
 
 
 ENVS: dict[str, EnvSpec] = {s.name: s for s in (
@@ -42,7 +55,11 @@ ENVS: dict[str, EnvSpec] = {s.name: s for s in (
     EnvSpec("block-stack", "HA/BlockStack-v0", "PyBullet", image_size=96,
             oracle_state="xyz-level", representation="attn", num_clusters=47, preconditions=True),
     EnvSpec("tabletop-rearrange", "HA/TabletopRearrange-v0", "MuJoCo", image_size=64,
-            oracle_state="xy", representation="s", num_clusters=45, preconditions=False),
+            oracle_state="xy", representation="s", num_clusters=45, preconditions=False,
+            collector="demonstration"),
+    EnvSpec("tabletop-rearrange-continuous", "HA/TabletopRearrangeContinuous-v0", "MuJoCo",
+            image_size=64, oracle_state="xy", representation="s", num_clusters=45,
+            preconditions=False, checkpoint_env="tabletop-rearrange"),
 )}
 #: the CLI names, in the order of the tables
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)

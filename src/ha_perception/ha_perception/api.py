@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import HAError
 
 from .checkpoint import load_model, weights_fingerprint
@@ -36,8 +37,10 @@ class PerceptionInputError(HAError, ValueError):
 
 def default_checkpoint(env_name: str) -> Path:
     """The checkpoint directory shipped for ``env_name``:
-    ``ha_perception/data/checkpoints/<env>/``."""
-    return CHECKPOINT_ROOT / str(env_name)
+    ``ha_perception/data/checkpoints/<env>/``, where envs that look alike share one
+    (``EnvSpec.checkpoint_env``: tabletop-rearrange-continuous uses tabletop-rearrange's)."""
+    spec = ENVS.get(str(env_name))
+    return CHECKPOINT_ROOT / (spec.checkpoint_env if spec else str(env_name))
 
 
 class Perception:

@@ -1,12 +1,17 @@
 """The offline dataset (paper Appendix B.1): short pick-and-place videos with ground truth.
 
 Each episode is a video of ``episode_length`` frames (5 in the paper) in which every
-transition moves one object to a different place (``env.random_move_action()``).
+transition moves one object to a different place. The env's collector (``EnvSpec.collector``,
+``--collector``) chooses the move: ``"random"`` moves a random object to a random free place
+(``env.random_move_action()``); ``"demonstration"`` (tabletop-rearrange, the paper fork's
+``collect_robogym_data.py``) moves object t straight to its goal at transition t
+(``env.demonstration_action(t)``), so an episode of N + 1 frames ends on the goal.
 
 On-disk layout (documented HDF5; no pickle anywhere)::
 
     DIR/meta.json            format, env, num_objects, episodes, episode_length, image_size,
-                             seed, shard_size, workspace, pick_threshold
+                             seed, shard_size, workspace, pick_threshold, and collector when
+                             it is not "random" (older datasets have none: random)
     DIR/shard-00000.h5       episodes [0, shard_size)
     DIR/shard-00001.h5       episodes [shard_size, 2 * shard_size) ...
 
@@ -48,8 +53,8 @@ import numpy as np
 from ha_msgs_py.errors import HAError, OperationError
 from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
 
-__all__ = ["FORMAT", "KEYS", "META_FIELDS", "DatasetError", "OfflineDataset", "generate",
-           "episode_seed", "check_array"]
+__all__ = ["FORMAT", "KEYS", "META_FIELDS", "COLLECTORS", "DatasetError", "OfflineDataset",
+           "generate", "episode_seed", "check_array"]
 
 FORMAT = "ha-offline-dataset/1"
 KEYS = ("images", "segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids")
@@ -59,6 +64,8 @@ META_FIELDS = {"format": str, "env": str, "num_objects": int, "episodes": int,
                "episode_length": int,
                "image_size": int, "seed": int, "shard_size": int, "workspace_low": list,
                "workspace_high": list, "pick_threshold": float}
+#: the dataset collectors: how each transition's move is chosen (module docstring)
+COLLECTORS = ("random", "demonstration")
 #: per key: dtype and the shape after the episode axis, from (T frames, N objects, H image side)
 _LAYOUT = {
     "images": (np.uint8, lambda t, n, h: (t, h, h, 3)),
@@ -85,7 +92,13 @@ def _shard_path(root: Path, index: int) -> Path:
     return root / f"shard-{index:05d}.h5"
 
 
-def _record_episode(env, seed: int, length: int) -> dict:
+def _collect_action(env, collector: str, t: int):
+    if collector == "demonstration":
+        return env.demonstration_action(t)
+    return env.random_move_action()
+
+
+def _record_episode(env, seed: int, length: int, collector: str = "random") -> dict:
     obs, info = env.reset(seed=seed)
     frames = {k: [] for k in ("images", "segmentation", "positions", "heights")}
 
@@ -99,10 +112,10 @@ def _record_episode(env, seed: int, length: int) -> dict:
     actions, moved = [], []
     for _ in range(length - 1):
         before = info["positions"]
-        action = env.random_move_action()
+        action = _collect_action(env, collector, len(actions))
         obs, _, _, _, info = env.step(action)
         if info["action_status"] != "moved":
-            raise OperationError(f"random_move_action did not move an object "
+            raise OperationError(f"the {collector} collector did not move an object "
                                  f"({info['action_status']})")
         changed = np.flatnonzero(np.any(np.abs(info["positions"] - before) > 1e-6, axis=1))
         actions.append(action.astype(np.float32))
@@ -130,31 +143,49 @@ def _write_h5(tmp: Path, episodes: list[dict]) -> None:
         f.attrs["episodes"] = len(episodes)
 
 
-def _meta_for(env, env_name, episodes, num_objects, length, seed, shard_size) -> dict:
+def _meta_for(env, env_name, episodes, num_objects, length, seed, shard_size,
+              collector="random") -> dict:
     return {
         "format": FORMAT, "env": env_name, "num_objects": int(num_objects),
         "episodes": int(episodes),
         "episode_length": int(length), "image_size": int(env.image_size), "seed": int(seed),
         "shard_size": int(shard_size), "workspace_low": env.workspace_low.tolist(),
         "workspace_high": env.workspace_high.tolist(), "pick_threshold": float(env.pick_threshold),
-    }
+    } | ({} if collector == "random" else {"collector": collector})
 
 
 def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_objects: int = 4,
              episode_length: int = 5, seed: int = 0, shard_size: int = 250,
-             image_size: int | None = None, progress: bool = True) -> "OfflineDataset":
-    """Write (or finish writing) a dataset; returns it opened. See the module doc."""
+             image_size: int | None = None, progress: bool = True,
+             collector: str | None = None) -> "OfflineDataset":
+    """Write (or finish writing) a dataset; returns it opened. See the module doc.
+
+    ``collector`` defaults to the env's (``EnvSpec.collector``)."""
     from tqdm import tqdm
+
+    from ha_msgs_py.envs import env_spec
 
     from .envs import make_env
 
     if episodes < 1 or episode_length < 2 or shard_size < 1:
         raise DatasetError("need episodes >= 1, episode_length >= 2 and shard_size >= 1")
+    collector = collector or env_spec(env_name).collector
+    if collector not in COLLECTORS:
+        raise DatasetError(f"unknown collector {collector!r}; choose one of "
+                           f"{', '.join(COLLECTORS)}")
+    if collector == "demonstration" and episode_length - 1 > num_objects:
+        raise DatasetError(f"the demonstration collector moves each of the {num_objects} objects "
+                           f"once: episode_length must be at most {num_objects + 1}, got "
+                           f"{episode_length}")
     root = Path(out)
     kwargs = {"num_objects": num_objects} | ({"image_size": image_size} if image_size else {})
     env = make_env(env_name, **kwargs)
     try:
-        meta = _meta_for(env, env_name, episodes, num_objects, episode_length, seed, shard_size)
+        if collector == "demonstration" and not hasattr(env, "demonstration_action"):
+            raise DatasetError(f"{env_name} has no demonstration collector; use --collector "
+                               "random")
+        meta = _meta_for(env, env_name, episodes, num_objects, episode_length, seed, shard_size,
+                         collector)
         _prepare_dir(root, meta)
         shards = range((episodes + shard_size - 1) // shard_size)
         todo = [i for i in shards if not (_shard_path(root, i).exists()
@@ -165,7 +196,8 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
             lo = i * shard_size
             eps = []
             for e in range(lo, lo + _shard_len(meta, i)):
-                eps.append(_record_episode(env, episode_seed(seed, e), episode_length))
+                eps.append(_record_episode(env, episode_seed(seed, e), episode_length,
+                                           collector))
                 bar.update(1)
             _write_shard(_shard_path(root, i), eps)
         bar.close()
@@ -210,6 +242,9 @@ def _read_meta(root: Path) -> dict:
      isinstance(value, kind) and not (kind is int and isinstance(value, bool)))
         if not ok:
             raise DatasetError(f"{root / _META}: {key!r} must be {kind.__name__}, got {value!r}")
+    if meta.get("collector", "random") not in COLLECTORS:
+        raise DatasetError(f"{root / _META}: 'collector' must be one of {', '.join(COLLECTORS)}, "
+                           f"got {meta['collector']!r}")
     for key in ("num_objects", "episodes", "episode_length", "image_size", "shard_size"):
         if meta[key] < (2 if key == "episode_length" else 1):
             raise DatasetError(f"{root / _META}: {key!r} must be positive, got {meta[key]}")

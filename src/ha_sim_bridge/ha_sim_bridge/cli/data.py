@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 
+from ha_msgs_py.envs import ENV_NAMES
+
+from ..dataset import COLLECTORS
+
 
 def register(subparsers) -> None:
     p = subparsers.add_parser("data", help="generate or inspect an offline dataset")
@@ -12,8 +16,7 @@ def register(subparsers) -> None:
     sub.required = True
     g = sub.add_parser("generate", help="write pick-and-place videos (resumable: rerun to finish)",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    g.add_argument("--env", required=True,
-                   help="block-rearrange | block-stack | tabletop-rearrange")
+    g.add_argument("--env", required=True, choices=ENV_NAMES)
     g.add_argument("--episodes", type=int, default=5000, help="number of videos")
     g.add_argument("--objects", type=int, default=4, help="objects per scene")
     g.add_argument("--length", type=int, default=5, help="frames per video")
@@ -22,6 +25,9 @@ def register(subparsers) -> None:
     g.add_argument("--shard-size", type=int, default=250, help="episodes per HDF5 shard")
     g.add_argument("--image-size", type=int, default=None,
                    help="image side (env default if unset)")
+    g.add_argument("--collector", choices=COLLECTORS, default=None,
+                   help="how each move is chosen: random moves, or each object straight to its "
+                        "goal (default: the env's; demonstration on tabletop-rearrange)")
     g.add_argument("--out", required=True, help="output directory")
     g.set_defaults(func=_generate)
     i = sub.add_parser("info", help="print a dataset's metadata")
@@ -34,7 +40,7 @@ def _generate(args) -> int:
 
     ds = generate(args.env, args.out, episodes=args.episodes, num_objects=args.objects,
                   episode_length=args.length, seed=args.seed, shard_size=args.shard_size,
-                  image_size=args.image_size)
+                  image_size=args.image_size, collector=args.collector)
     print(f"{len(ds)} episodes in {ds.root}")
     return 0
 

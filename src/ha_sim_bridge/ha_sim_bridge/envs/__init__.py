@@ -3,13 +3,14 @@
 The names, Gymnasium ids and per-env constants are the registry's (:mod:`ha_msgs_py.envs`); this
 package owns the classes:
 
-=================== =======================================
-CLI name            class
-=================== =======================================
-block-rearrange     envs.block_rearrange.BlockRearrangeEnv
-block-stack         envs.block_stack.BlockStackEnv
-tabletop-rearrange  envs.tabletop.TabletopRearrangeEnv
-=================== =======================================
+============================= ===============================================
+CLI name                      class
+============================= ===============================================
+block-rearrange               envs.block_rearrange.BlockRearrangeEnv
+block-stack                   envs.block_stack.BlockStackEnv
+tabletop-rearrange            envs.tabletop.TabletopRearrangeEnv
+tabletop-rearrange-continuous envs.tabletop.TabletopRearrangeContinuousEnv
+============================= ===============================================
 
 ``make_env("block-rearrange", num_objects=5)`` accepts either name. This package's face hands on
 the task's names (``Task``, ``fractional_success``, ...) from :mod:`.task` on purpose: they are
@@ -32,6 +33,7 @@ ENTRY_POINTS = {
     "block-rearrange": "ha_sim_bridge.envs.block_rearrange:BlockRearrangeEnv",
     "block-stack": "ha_sim_bridge.envs.block_stack:BlockStackEnv",
     "tabletop-rearrange": "ha_sim_bridge.envs.tabletop:TabletopRearrangeEnv",
+    "tabletop-rearrange-continuous": "ha_sim_bridge.envs.tabletop:TabletopRearrangeContinuousEnv",
 }
 for _name, _ep in ENTRY_POINTS.items():
     if ENVS[_name].gym_id not in gym.registry:

@@ -1,4 +1,9 @@
-"""tabletop-rearrange (MuJoCo): robogym's rearrange re-created, seen from above (paper App. D).
+"""tabletop-rearrange (MuJoCo): robogym's rearrange as the paper built it, seen from above (App. D).
+
+Two registered envs share this module: ``tabletop-rearrange`` (:class:`TabletopRearrangeEnv`,
+the paper's task on robogym's fixed grid) and ``tabletop-rearrange-continuous``
+(:class:`TabletopRearrangeContinuousEnv`, continuous positions: a harder variant beyond the
+paper).
 
 The world: a 0.6 x 0.8 m table (x in [-0.3, 0.3], y in [-0.4, 0.4], top at z = 0) with N
 objects drawn, with replacement, from the 94 meshes of :mod:`.meshes` and from 13 fixed
@@ -8,20 +13,42 @@ mesh is further scaled by (10/N)^0.5 (robogym). An object's state is its boundin
 its z is fixed (resting on the table) and so is its orientation.
 
 Rules:
-* **footprint**: an object occupies the x-y circle of its normalised radius about its centre.
+* **footprint**: on the grid env, an object occupies its x-y bounding box (after its rotation),
+  and two objects collide when their boxes overlap (robogym's ``_is_valid_proposal``, which the
+  fork's ``is_valid_action`` calls); on the continuous env, the x-y circle of its normalised
+  radius about its centre.
 * **pick**: the object whose centre is nearest w in x-y, if within ``pick_threshold`` (0.05 m,
-  paper); z is ignored. Else ``"missed"``.
+  paper; the fork's ``success_threshold`` at its HEAD); z is ignored. Else ``"missed"``.
 * **place**: the object moves to w + Δw in x-y, keeping z and orientation.
   ``"out_of_workspace"`` if its footprint's x-y bounding box (after its rotation) would leave
   the table, which includes any place point off the table; ``"unchanged"`` if the place is its
-  own centre; ``"occupied"`` if its footprint circle would overlap another object's.
+  own centre; ``"occupied"`` if its footprint would overlap another object's. The fork instead
+  adds Δw to the picked object's position; with picks at object centres the two agree. Both were
+  measured on ``--seed 1`` (HA, oracle entities, 45 clusters, 100 episodes x 5 seeds: 0.72 / 0.72
+  at 4 / 7 objects for the absolute place, 0.70 / 0.70 for the displacement), so the absolute
+  place is kept, as on the block envs (paper App. D: "placed at w + Δw").
 * **satisfied**: centre within ``pick_threshold`` of the goal in x-y (paper; robogym uses 0.04).
-* **tasks**: initial centres by robogym's grid placement (:mod:`.placement`); goal centres by
-  the same routine with the initial footprints as obstacles, so goals overlap neither each
-  other nor any initial position (paper). Every object gets a goal; in the *partial* setting
-  only the constrained ones are drawn in the goal image. Moving each unsatisfied object
-  straight to its goal is then always legal, so ``min_steps`` = number of unsatisfied
-  constraints is exact.
+* **tasks** on the grid env: initial centres by robogym's fixed grid (:func:`.placement.
+  place_in_grid`: ``width // largest width`` columns, cells stretched to fill the table, shuffled,
+  each bounding box on its cell's low corner, no random origin, no jitter); goals on the same
+  grid without the initial cells (the fork's ``my_place_objects_in_grid``). Every object gets a
+  goal at every count: the paper's text gives every object a constraint in the complete setting,
+  while the fork, from 6 objects on, moves only 4 goals and leaves the others' goals on their
+  initial positions (the text is followed). The placement area is the paper's 0.6 x 0.8 table
+  (the fork's is 0.6075 x 0.58) and the meshes the paper's 94 (the fork filters its set).
+  A grid with fewer than 2N cells (very large objects) redraws the objects.
+* **tasks** on the continuous env: initial centres by a randomised grid with a random origin
+  and jitter inside each cell, then uniform sampling (:func:`.placement.place_footprints`); goal
+  centres by the same routine with the initial footprints as obstacles. Positions are continuous.
+* Either way goals overlap neither each other nor any initial position (paper) and every object
+  gets a goal; in the *partial* setting only the constrained ones are drawn in the goal image.
+  Moving each unsatisfied object straight to its goal is then always legal, so ``min_steps`` =
+  number of unsatisfied constraints is exact.
+* **datasets**: the grid env's collector is the fork's demonstration
+  (``collect_robogym_data.py``): frame t + 1 moves object t straight to its goal
+  (:meth:`TabletopRearrangeEnv.demonstration_action`), so every transition is a cell-to-cell
+  move. The continuous env's is :meth:`~TabletopRearrangeEnv.random_move_action` (a random object
+  to a uniformly random free place).
 * **meshes**: ``mesh_set="all"`` draws, per episode, the YCB-only / shapes-only / mixed pool with
   p = ``mesh_mixture``. The default (0, 0, 1) follows the paper (App. D: "uniformly sampled from
   a set of 94 meshes"): every object is drawn uniformly from all 94. robogym's own rearrange
@@ -41,20 +68,24 @@ import numpy as np
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
-from .base import RearrangeEnv
+from .base import EDGE_TOLERANCE, RearrangeEnv
 from .meshes import SHAPE_IDS, YCB_IDS, MeshLibrary
 from .mujoco_scene import TabletopScene
-from .placement import PlacementError, free_mask, place_footprints
+from .placement import (PlacementError, box_free_mask, free_mask, grid_shape, place_footprints,
+                        place_in_grid)
 from .tabletop_config import COLORS, TabletopConfig
 from .task import Task
 
-__all__ = ["TabletopRearrangeEnv"]
+__all__ = ["TabletopRearrangeEnv", "TabletopRearrangeContinuousEnv"]
 
 _SPEC = ENVS["tabletop-rearrange"]  # this env's names and constants (ha_msgs_py.envs)
+#: m of overlap two boxes may show and still count as touching (float32 actions round positions)
+_TOUCH = 1e-6
 
 
 class TabletopRearrangeEnv(RearrangeEnv):
-    """Gymnasium env ``HA/TabletopRearrange-v0``; see the module docstring for the rules.
+    """Gymnasium env ``HA/TabletopRearrange-v0``: the paper's task on robogym's fixed grid; see
+    the module docstring for the rules.
 
     Args:
         num_objects: objects on the table (tested up to 12; 40 still place, at seconds per reset).
@@ -67,6 +98,8 @@ class TabletopRearrangeEnv(RearrangeEnv):
     """
 
     oracle_state = _SPEC.oracle_state
+    #: ``"grid"`` (robogym's fixed grid, box footprints) or ``"continuous"`` (circle footprints)
+    placement = "grid"
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
                  image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
@@ -105,6 +138,7 @@ class TabletopRearrangeEnv(RearrangeEnv):
         self._yaw = np.zeros(self.num_objects)
         self._radii = np.zeros(self.num_objects)
         self._fit = np.zeros((self.num_objects, 2))
+        self._box = np.zeros((self.num_objects, 2))  # x-y bounding-box half sizes (rotated)
 
     def close(self) -> None:
         scene = getattr(self, "scene", None)  # absent if __init__ failed before the scene
@@ -126,14 +160,17 @@ class TabletopRearrangeEnv(RearrangeEnv):
             meshes = [self.library.get(m) for m in mesh_ids]
             s = self.object_scale
             radii = np.array([m.radius * s for m in meshes])
-            fit = self.table_half - np.array([m.footprint_half_extents(a) * s
-                                              for m, a in zip(meshes, yaw)])
+            box = np.array([m.footprint_half_extents(a) * s for m, a in zip(meshes, yaw)])
+            fit = self.table_half - box
             try:
-                start = place_footprints(radii, fit, self.table_half, rng, clearance=c.clearance,
-                                         trials=c.placement_trials)
-                goal = place_footprints(radii, fit, self.table_half, rng, obstacles=start,
-                                        obstacle_radii=radii, clearance=c.clearance,
-                                        trials=c.placement_trials)
+                if self.placement == "grid":
+                    start, goal = self._grid_task(box)
+                else:
+                    start = place_footprints(radii, fit, self.table_half, rng,
+                                             clearance=c.clearance, trials=c.placement_trials)
+                    goal = place_footprints(radii, fit, self.table_half, rng, obstacles=start,
+                                            obstacle_radii=radii, clearance=c.clearance,
+                                            trials=c.placement_trials)
             except PlacementError:
                 continue  # too crowded for these objects: draw others, as robogym resamples
             break
@@ -142,11 +179,22 @@ class TabletopRearrangeEnv(RearrangeEnv):
                                f"after {c.task_attempts} draws")
         z = np.array([m.half_extents[2] * s for m in meshes])
         self._yaw, self._radii, self._fit = yaw, radii, fit
+        self._box = box
         self.scene.set_objects(mesh_ids, colors)
         task = Task(colors=colors, mesh_ids=mesh_ids.astype(np.int64), positions=np.c_[start, z],
                     goal_positions=np.c_[goal, z], constrained=self._choose_constrained(n))
         task.min_steps = int((task.constrained & ~self._satisfied_for(task)).sum())
         return task
+
+    def _grid_task(self, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Initial and goal centres [N, 2] on robogym's fixed grid; goals skip initial cells."""
+        cols, rows, _ = grid_shape(box, self.table_half)
+        if cols * rows < 2 * len(box):
+            raise PlacementError(f"a {cols} x {rows} grid cannot hold {len(box)} objects and "
+                                 "their goals")
+        start, cells = place_in_grid(box, self.table_half, self.np_random)
+        goal, _ = place_in_grid(box, self.table_half, self.np_random, taken=cells)
+        return start, goal
 
     def _satisfied_for(self, task: Task) -> np.ndarray:
         d = np.linalg.norm(task.positions[:, :2] - task.goal_positions[:, :2], axis=1)
@@ -166,13 +214,18 @@ class TabletopRearrangeEnv(RearrangeEnv):
 
     def fits_table(self, i: int, xy: np.ndarray) -> bool:
         """Whether object i's footprint bounding box stays on the table with its centre at
-        ``xy``."""
-        return bool(np.all(np.abs(np.asarray(xy)[:2]) <= self._fit[i] + 1e-9))
+        ``xy`` (to ``EDGE_TOLERANCE``: a float32 action rounds a place on the edge)."""
+        return bool(np.all(np.abs(np.asarray(xy)[:2]) <= self._fit[i] + EDGE_TOLERANCE))
 
     def blockers(self, i: int, xy: np.ndarray) -> np.ndarray:
         """Indices of the other objects whose footprint overlaps object i's footprint at ``xy``."""
         others = np.delete(np.arange(self.num_objects), i)
-        d = np.linalg.norm(self.task.positions[others, :2] - np.asarray(xy)[:2], axis=1)
+        point = np.asarray(xy, dtype=np.float64)[None, :2]
+        if self.placement == "grid":
+            clear = [box_free_mask(point, self._box[i], self.task.positions[[k], :2],
+                                   self._box[[k]], -_TOUCH)[0] for k in others]
+            return others[~np.array(clear, dtype=bool)]
+        d = np.linalg.norm(self.task.positions[others, :2] - point, axis=1)
         return others[d < self._radii[i] + self._radii[others]]
 
     def _apply(self, pick: np.ndarray, place: np.ndarray) -> str:
@@ -201,14 +254,20 @@ class TabletopRearrangeEnv(RearrangeEnv):
         t, c = self.task, self.config.clearance
         others = np.delete(np.arange(self.num_objects), i)
         ok = np.all(np.abs(candidates) <= self._fit[i], axis=1)
-        ok &= free_mask(candidates, self._radii[i], t.positions[others, :2], self._radii[others],
-                        c)
+        ok &= self._clear_of(i, candidates, t.positions[others, :2], others, c)
         if avoid_goals:
             todo = np.flatnonzero(t.constrained & ~self.satisfied())
             todo = todo[todo != i]
-            ok &= free_mask(candidates, self._radii[i], t.goal_positions[todo, :2],
-                            self._radii[todo], c)
+            ok &= self._clear_of(i, candidates, t.goal_positions[todo, :2], todo, c)
         return candidates[ok]
+
+    def _clear_of(self, i: int, candidates: np.ndarray, centres: np.ndarray, objects: np.ndarray,
+                  clearance: float) -> np.ndarray:
+        """[M] bool: object i's footprint at each candidate keeps ``clearance`` from the
+        footprints of ``objects`` centred at ``centres``."""
+        if self.placement == "grid":
+            return box_free_mask(candidates, self._box[i], centres, self._box[objects], clearance)
+        return free_mask(candidates, self._radii[i], centres, self._radii[objects], clearance)
 
     def _lattice(self, step: float = 0.01) -> np.ndarray:
         hx, hy = self.table_half
@@ -237,6 +296,13 @@ class TabletopRearrangeEnv(RearrangeEnv):
                 return self.make_action(self._pick_point(i), np.r_[free[0], t.positions[i, 2]])
         return self.make_action(t.positions[0], t.positions[0])
 
+    def demonstration_action(self, k: int) -> np.ndarray:
+        """Pick object k at its centre and place it at its goal (the fork's
+        ``compute_action``: pick = position, Δw = goal - position). A dataset episode of the
+        demonstration collector moves objects 0, 1, 2, ... in order this way."""
+        t = self.task
+        return self.make_action(t.positions[k], np.r_[t.goal_positions[k, :2], t.positions[k, 2]])
+
     def oracle_action(self) -> np.ndarray:
         """Move an unsatisfied constrained object to its goal if its footprint is free there;
         otherwise move an object blocking the first such goal to the nearest free spot that
@@ -264,3 +330,10 @@ class TabletopRearrangeEnv(RearrangeEnv):
             return self.make_action(t.positions[i], t.goal_positions[i])
         best = spots[int(np.argmin(np.linalg.norm(spots - t.positions[b, :2], axis=1)))]
         return self.make_action(t.positions[b], np.r_[best, t.positions[b, 2]])
+
+
+class TabletopRearrangeContinuousEnv(TabletopRearrangeEnv):
+    """Gymnasium env ``HA/TabletopRearrangeContinuous-v0``: continuous positions and circle
+    footprints, a harder variant beyond the paper (the module docstring gives the rules)."""
+
+    placement = "continuous"
