@@ -1,4 +1,5 @@
-"""tabletop-rearrange: meshes, placement, rules, rendering, check_env and the oracle."""
+"""tabletop-rearrange-continuous (circle footprints; the grid env's rules are in
+test_env_tabletop_grid.py): meshes, placement, rules, rendering, check_env and the oracle."""
 import warnings
 
 import gymnasium as gym
@@ -21,8 +22,8 @@ from ha_sim_bridge.envs.tabletop_config import COLORS, TabletopConfig
 
 
 def _env(n=4, **kw):
-    return make_env("tabletop-rearrange", num_objects=n, mesh_set=kw.pop("mesh_set", "shapes"),
-                    **kw)
+    return make_env("tabletop-rearrange-continuous", num_objects=n,
+                    mesh_set=kw.pop("mesh_set", "shapes"), **kw)
 
 
 @pytest.fixture(scope="module")

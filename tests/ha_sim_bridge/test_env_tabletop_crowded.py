@@ -23,7 +23,7 @@ class _RandomSpotsOffTheTable:
         return getattr(self.rng, name)
 
 
-ENV = partial(make_env, "tabletop-rearrange", num_objects=4, mesh_set="shapes")
+ENV = partial(make_env, "tabletop-rearrange-continuous", num_objects=4, mesh_set="shapes")
 
 
 def test_no_random_spot_free_falls_back_to_a_shuffled_1cm_lattice(env):

@@ -1,6 +1,6 @@
-"""tabletop-rearrange on hand-made scenes: the oracle's every branch, the rules at their exact
-boundaries, the defaults and the mesh pools. Expected actions are worked out here from the
-scene (brute force over the 1 cm lattice), not read back from the env."""
+"""tabletop-rearrange-continuous on hand-made scenes: the oracle's every branch, the rules at
+their exact boundaries, the defaults and the mesh pools. Expected actions are worked out here
+from the scene (brute force over the 1 cm lattice), not read back from the env."""
 from __future__ import annotations
 
 from functools import partial
@@ -22,7 +22,7 @@ R = 0.05  # every footprint radius in these scenes
 CLEAR = TabletopConfig().clearance
 
 
-ENV = partial(make_env, "tabletop-rearrange", num_objects=3, mesh_set="shapes")
+ENV = partial(make_env, "tabletop-rearrange-continuous", num_objects=3, mesh_set="shapes")
 ENV_RESET_SEED = 0
 
 

@@ -4,14 +4,14 @@ Every package reads env names from here (argparse and ROS choices, tables, ``mak
 the Gymnasium registration in :mod:`ha_sim_bridge.envs`, which owns the env classes). Plain
 Python: importing this loads no simulator.
 
-============================= =================================== ========== ===== ========= ==== ==
-CLI name                      Gymnasium id                        simulator  image oracle    repr K
-============================= =================================== ========== ===== ========= ==== ==
-block-rearrange               HA/BlockRearrange-v0                PyBullet   64    xy        attn 30
-block-stack                   HA/BlockStack-v0                    PyBullet   96    xyz-level attn 47
-tabletop-rearrange            HA/TabletopRearrange-v0             MuJoCo     64    xy        s    45
-tabletop-rearrange-continuous HA/TabletopRearrangeContinuous-v0   MuJoCo     64    xy        s    45
-============================= =================================== ========== ===== ========= ==== ==
+============================= ================================= ======== ===== ========= ==== ==
+CLI name                      Gymnasium id                      sim      image oracle    repr K
+============================= ================================= ======== ===== ========= ==== ==
+block-rearrange               HA/BlockRearrange-v0              PyBullet 64    xy        attn 30
+block-stack                   HA/BlockStack-v0                  PyBullet 96    xyz-level attn 47
+tabletop-rearrange            HA/TabletopRearrange-v0           MuJoCo   64    xy        s    45
+tabletop-rearrange-continuous HA/TabletopRearrangeContinuous-v0 MuJoCo   64    xy        s    45
+============================= ================================= ======== ===== ========= ==== ==
 
 ``tabletop-rearrange`` is the paper's task on robogym's fixed grid, with the paper fork's
 demonstration datasets; ``tabletop-rearrange-continuous`` is a harder variant beyond the paper
@@ -43,6 +43,8 @@ class EnvSpec:
     collector: str = "random"
     #: the env whose shipped perception checkpoint this env uses (envs that look alike share one)
     checkpoint_env: str = ""
+    #: whether the paper reports this task (Tables 1-4); False: a variant beyond the paper
+    in_paper: bool = True
 
     def __post_init__(self) -> None:
         if not self.checkpoint_env:
@@ -59,7 +61,7 @@ ENVS: dict[str, EnvSpec] = {s.name: s for s in (
             collector="demonstration"),
     EnvSpec("tabletop-rearrange-continuous", "HA/TabletopRearrangeContinuous-v0", "MuJoCo",
             image_size=64, oracle_state="xy", representation="s", num_clusters=45,
-            preconditions=False, checkpoint_env="tabletop-rearrange"),
+            preconditions=False, checkpoint_env="tabletop-rearrange", in_paper=False),
 )}
 #: the CLI names, in the order of the tables
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)

@@ -114,7 +114,8 @@ def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     return model, train
 
 
-#: input side and token patch of the ``cpu`` preset per env: objects span a few tokens
+#: input side and token patch of the ``cpu`` preset per env (an env's ``checkpoint_env``: envs
+#: that look alike share one): objects span a few tokens
 CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearrange": (64, 2)}
 
 
@@ -126,7 +127,7 @@ def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     # the input's pixel resolution on the block tasks (patch 1; a token is 2 camera pixels) and
     # at 2x2 input pixels on tabletop, whose 64x64 input keeps its ~5-pixel objects a few tokens
     # wide. Reconstruction runs through slot attention's own masks, so it trains them directly.
-    side, patch = CPU_INPUT.get(env, (32, 1))
+    side, patch = CPU_INPUT.get(env_spec(env).checkpoint_env, (32, 1))
     z_dim = 64
     model = ModelConfig(
         image_size=side,

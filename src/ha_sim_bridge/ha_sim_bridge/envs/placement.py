@@ -1,15 +1,15 @@
 """Placement of object footprints on a rectangular table: robogym's fixed grid, and a continuous
 variant.
 
-**Fixed grid** (:func:`grid_shape`, :func:`place_in_grid`; ``tabletop-rearrange``): openai/robogym's
-``place_objects_in_grid`` (``robogym/envs/rearrange/common/utils.py``) as the paper's fork
-(``alyd/robogymi3``, ``my_place_objects_in_grid``) uses it. The placement area is cut into
-``width // largest object width`` columns and ``height // largest object height`` rows, the cells
-are stretched to fill the area, the cells are shuffled, and each object's bounding box is put
+**Fixed grid** (:func:`grid_shape`, :func:`place_in_grid`; ``tabletop-rearrange``):
+openai/robogym's ``place_objects_in_grid`` (``robogym/envs/rearrange/common/utils.py``) as the
+paper's fork (``alyd/robogymi3``, ``my_place_objects_in_grid``) uses it. The placement area is cut
+into ``width // largest object width`` columns and ``height // largest object height`` rows, the
+cells are stretched to fill the area, the cells are shuffled, and each object's bounding box is put
 with its low corner on its cell's low corner. There is no random grid origin and no jitter (the
-fork's jitter lines are commented out), so every position is one of a fixed, finite set per
-object. Goals use the same grid with the initial positions' cells removed, so no goal takes an
-initial cell and no two goals share one.
+fork's jitter lines are commented out), so every position is one of a fixed, finite set per object.
+Goals use the same grid with the initial positions' cells removed, so no goal takes an initial cell
+and no two goals share one.
 
 **Continuous** (:func:`place_footprints`; ``tabletop-rearrange-continuous``): robogym's rearrange
 places objects by cutting the placement area into a grid of cells sized

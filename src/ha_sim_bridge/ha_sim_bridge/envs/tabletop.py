@@ -1,4 +1,5 @@
-"""tabletop-rearrange (MuJoCo): robogym's rearrange as the paper built it, seen from above (App. D).
+"""tabletop-rearrange (MuJoCo): robogym's rearrange as the paper built it, seen from above
+(App. D).
 
 Two registered envs share this module: ``tabletop-rearrange`` (:class:`TabletopRearrangeEnv`,
 the paper's task on robogym's fixed grid) and ``tabletop-rearrange-continuous``
@@ -19,14 +20,14 @@ Rules:
   radius about its centre.
 * **pick**: the object whose centre is nearest w in x-y, if within ``pick_threshold`` (0.05 m,
   paper; the fork's ``success_threshold`` at its HEAD); z is ignored. Else ``"missed"``.
-* **place**: the object moves to w + Δw in x-y, keeping z and orientation.
-  ``"out_of_workspace"`` if its footprint's x-y bounding box (after its rotation) would leave
-  the table, which includes any place point off the table; ``"unchanged"`` if the place is its
-  own centre; ``"occupied"`` if its footprint would overlap another object's. The fork instead
-  adds Δw to the picked object's position; with picks at object centres the two agree. Both were
-  measured on ``--seed 1`` (HA, oracle entities, 45 clusters, 100 episodes x 5 seeds: 0.72 / 0.72
-  at 4 / 7 objects for the absolute place, 0.70 / 0.70 for the displacement), so the absolute
-  place is kept, as on the block envs (paper App. D: "placed at w + Δw").
+* **place**: on the grid env the picked object moves by Δw (the fork's ``pick_and_place``:
+  ``qpos += Δw``); on the continuous env its centre goes to w + Δw. Either keeps z and
+  orientation. ``"out_of_workspace"`` if its footprint's x-y bounding box (after its rotation)
+  would leave the table; ``"unchanged"`` if it would stay where it is; ``"occupied"`` if its
+  footprint would overlap another object's. With picks at object centres the two agree. On the
+  grid env they were measured on ``--seed 1`` (HA, oracle entities, Table 7's 45 clusters, 50
+  episodes x 2 seeds at 4 / 7 objects): 0.557 / 0.503 for the displacement, 0.515 / 0.457 for
+  the absolute place, so the grid env follows the fork (``TabletopConfig.place`` chooses).
 * **satisfied**: centre within ``pick_threshold`` of the goal in x-y (paper; robogym uses 0.04).
 * **tasks** on the grid env: initial centres by robogym's fixed grid (:func:`.placement.
   place_in_grid`: ``width // largest width`` columns, cells stretched to fill the table, shuffled,
@@ -71,8 +72,14 @@ from ha_msgs_py.errors import OperationError, UsageError
 from .base import EDGE_TOLERANCE, RearrangeEnv
 from .meshes import SHAPE_IDS, YCB_IDS, MeshLibrary
 from .mujoco_scene import TabletopScene
-from .placement import (PlacementError, box_free_mask, free_mask, grid_shape, place_footprints,
-                        place_in_grid)
+from .placement import (
+    PlacementError,
+    box_free_mask,
+    free_mask,
+    grid_shape,
+    place_footprints,
+    place_in_grid,
+)
 from .tabletop_config import COLORS, TabletopConfig
 from .task import Task
 
@@ -100,6 +107,8 @@ class TabletopRearrangeEnv(RearrangeEnv):
     oracle_state = _SPEC.oracle_state
     #: ``"grid"`` (robogym's fixed grid, box footprints) or ``"continuous"`` (circle footprints)
     placement = "grid"
+    #: what a place means unless ``TabletopConfig.place`` says (chosen on ``--seed 1``: docstring)
+    default_place = "displacement"
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
                  image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
@@ -110,6 +119,8 @@ class TabletopRearrangeEnv(RearrangeEnv):
         self.library = MeshLibrary(self.config.meshes)
         self._pools = self._mesh_pools(mesh_set)
         self.pick_threshold = self.goal_threshold = float(self.config.pick_threshold)
+        #: ``"absolute"`` or ``"displacement"`` (:class:`TabletopConfig`)
+        self.place = self.config.place or self.default_place
         hx, hy = self.config.scene.table_half
         self.table_half = np.array([hx, hy])
         height = 2 * self.config.meshes.half_extent
@@ -214,8 +225,10 @@ class TabletopRearrangeEnv(RearrangeEnv):
 
     def fits_table(self, i: int, xy: np.ndarray) -> bool:
         """Whether object i's footprint bounding box stays on the table with its centre at
-        ``xy`` (to ``EDGE_TOLERANCE``: a float32 action rounds a place on the edge)."""
-        return bool(np.all(np.abs(np.asarray(xy)[:2]) <= self._fit[i] + EDGE_TOLERANCE))
+        ``xy``, to a nanometre on the continuous env and to ``EDGE_TOLERANCE`` on the grid, where
+        an object in an edge cell touches the edge and a float32 action rounds its place."""
+        tol = EDGE_TOLERANCE if self.placement == "grid" else 1e-9
+        return bool(np.all(np.abs(np.asarray(xy)[:2]) <= self._fit[i] + tol))
 
     def blockers(self, i: int, xy: np.ndarray) -> np.ndarray:
         """Indices of the other objects whose footprint overlaps object i's footprint at ``xy``."""
@@ -232,6 +245,8 @@ class TabletopRearrangeEnv(RearrangeEnv):
         i = self.object_at(pick)
         if i < 0:
             return "missed"
+        if self.place == "displacement":  # the fork's qpos += Δw
+            place = self.task.positions[i] + (place - pick)
         if not self.fits_table(i, place):
             return "out_of_workspace"
         if np.linalg.norm(place[:2] - self.task.positions[i, :2]) <= 1e-6:  # float32 actions
@@ -293,7 +308,10 @@ class TabletopRearrangeEnv(RearrangeEnv):
                 free = self._free_spots(i, self._lattice())
                 free = free[rng.permutation(len(free))]
             if len(free):
-                return self.make_action(self._pick_point(i), np.r_[free[0], t.positions[i, 2]])
+                pick, place = self._pick_point(i), np.r_[free[0], t.positions[i, 2]]
+                if self.place == "displacement":  # the object moves by Δw: keep its target
+                    place = place + (pick - t.positions[i])
+                return self.make_action(pick, place)
         return self.make_action(t.positions[0], t.positions[0])
 
     def demonstration_action(self, k: int) -> np.ndarray:
@@ -337,3 +355,4 @@ class TabletopRearrangeContinuousEnv(TabletopRearrangeEnv):
     footprints, a harder variant beyond the paper (the module docstring gives the rules)."""
 
     placement = "continuous"
+    default_place = "absolute"

@@ -8,10 +8,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ha_msgs_py.errors import UsageError
+
 from .meshes import MeshConfig
 from .mujoco_scene import SceneConfig
 
-__all__ = ["COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "TabletopConfig"]
+#: what a place means (:class:`TabletopConfig` ``place``)
+PLACES = ("absolute", "displacement")
+
+__all__ = ["PLACES", "COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "TabletopConfig"]
 
 #: p of the YCB-only, shapes-only and mixed pools: the paper's uniform draw over all 94 meshes
 PAPER_MESH_MIXTURE = (0.0, 0.0, 1.0)
@@ -40,6 +45,9 @@ class TabletopConfig:
         placement_trials: grid trials (then uniform trials) per placement, as robogym.
         task_attempts: redraws of the objects when a placement fails.
         pick_jitter: half-width of the random offset of dataset picks (m).
+        place: ``"absolute"`` (the picked object's centre goes to w + Δw) or ``"displacement"``
+            (it moves by Δw: the paper fork's ``pick_and_place``); ``None``: the env's own
+            (displacement on the grid env, absolute on the continuous one).
     """
 
     scene: SceneConfig = SceneConfig()
@@ -50,3 +58,8 @@ class TabletopConfig:
     placement_trials: int = 100
     task_attempts: int = 20
     pick_jitter: float = 0.01
+    place: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.place is not None and self.place not in PLACES:
+            raise UsageError(f"place must be one of {', '.join(PLACES)}, got {self.place!r}")
