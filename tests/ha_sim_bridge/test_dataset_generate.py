@@ -6,12 +6,22 @@ from ha_sim_bridge.dataset import DatasetError, generate
 ARGS = {"num_objects": 2, "episode_length": 2, "image_size": 16}
 
 
-@pytest.mark.parametrize("bad", [{"episodes": 0}, {"episode_length": 1}, {"shard_size": 0}])
-def test_bad_sizes_are_refused_by_name(tmp_path, bad):
+@pytest.mark.parametrize("bad, line", [
+    ({"episodes": 0}, "episodes must be an integer in [1, 1000000000], got 0"),
+    ({"episodes": 10**30}, "episodes must be an integer in [1, 1000000000], got 1" + "0" * 30),
+    ({"episode_length": 1}, "episode_length must be an integer in [2, 10000], got 1"),
+    ({"shard_size": 0}, "shard_size must be an integer in [1, 1000000], got 0"),
+    ({"seed": -1}, "seed must be an integer in [0, 9223372036854775807], got -1"),
+    ({"image_size": 0}, "image_size must be an integer in [1, 4096], got 0"),
+    ({"episodes": 10**6}, "1000000 episodes in shards of 1 make 1000000 shards, more than 100000; "
+                          "raise shard_size"),
+])
+def test_bad_sizes_are_refused_by_name_and_leave_nothing_behind(tmp_path, bad, line):
     kw = {"episodes": 2, "shard_size": 1, **ARGS} | bad
-    with pytest.raises(DatasetError,
-                       match="^need episodes >= 1, episode_length >= 2 and shard_size >= 1$"):
-        generate("block-rearrange", tmp_path, progress=False, **kw)
+    with pytest.raises(DatasetError) as err:
+        generate("block-rearrange", tmp_path / "d", progress=False, **kw)
+    assert str(err.value) == line
+    assert not (tmp_path / "d").exists()
 
 
 def test_the_smallest_dataset_and_an_uneven_last_shard(tmp_path):

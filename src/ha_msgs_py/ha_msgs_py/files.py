@@ -2,19 +2,32 @@
 
 An atomic write goes to a temporary file beside the target (a name unique to the writer, ending
 in ``.tmp``), is flushed to disk and renamed over the target, so a reader (or a run killed at any
-moment) sees the previous complete file or the new one, never half of one. A versioned JSON
-document is a JSON object whose ``"format"`` names what it is; :func:`read_versioned_json`
-refuses anything else with one line naming the file.
+moment) sees the previous complete file or the new one, never half of one. A write that fails
+(a full disk: ``ENOSPC``) removes its temporary file and raises an ``OSError`` that names the
+target file. :func:`remove_stale_temporaries` removes the temporary files a killed writer left.
+
+A versioned JSON document is a JSON object whose ``"format"`` names what it is;
+:func:`read_versioned_json` refuses anything else with one line naming the file. Every JSON file
+HA writes goes through :func:`json_text`: a non-finite number (NaN, inf) is refused with one line
+naming the file and the field, never written (bare ``NaN`` is not JSON).
 """
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import secrets
 from collections.abc import Callable, Container
 from pathlib import Path
 
-__all__ = ["atomic_write", "atomic_write_text", "read_versioned_json"]
+from .errors import UsageError
+
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "write_json", "json_text",
+           "remove_stale_temporaries", "read_versioned_json"]
+
+#: the temporary name of an atomic write: ``<name>.<pid>-<8 hex>.tmp``
+_TMP = re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{8}\.tmp$")
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> Path:
@@ -29,6 +42,11 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> Pa
         with open(tmp, "rb") as f:
             os.fsync(f.fileno())
         os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.errno is not None and exc.filename in (None, str(tmp), tmp):  # name the target
+            raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+        raise
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -37,6 +55,73 @@ def atomic_write(path: str | os.PathLike, write: Callable[[Path], object]) -> Pa
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write(path, lambda tmp: tmp.write_text(text))
+
+
+def _write_all(f, data: bytes) -> None:
+    f.write(data)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """:func:`atomic_write` of bytes already in memory."""
+    def write(tmp: Path) -> None:
+        with open(tmp, "wb") as f:
+            _write_all(f, data)
+    return atomic_write(path, write)
+
+
+def json_text(obj, path: str | os.PathLike, **kw) -> str:
+    """``json.dumps(obj, **kw)`` refusing non-finite numbers: a :class:`UsageError` (a
+    ValueError) naming ``path`` and the first field (``[3].se``) that holds one."""
+    try:
+        return json.dumps(obj, allow_nan=False, **kw)
+    except ValueError:
+        where = _non_finite(obj, "")
+        raise UsageError(f"refusing to write {path}: {where or 'a value'} is not a finite number "
+                         f"(JSON has no NaN or infinity)") from None
+
+
+def _non_finite(obj, where: str) -> str | None:
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return where or "the document"
+    items = obj.items() if isinstance(obj, dict) else enumerate(obj) if isinstance(
+        obj, (list, tuple)) else ()
+    for key, value in items:
+        found = _non_finite(value, f"{where}[{key}]" if isinstance(key, int) else
+                            f"{where}.{key}" if where else str(key))
+        if found:
+            return found
+    return None
+
+
+def write_json(path: str | os.PathLike, obj, *, indent: int | None = 2, **kw) -> Path:
+    """Atomically write ``obj`` as JSON text (ending in a newline); non-finite numbers refused
+    (:func:`json_text`) before anything is written."""
+    return atomic_write_text(path, json_text(obj, path, indent=indent, **kw) + "\n")
+
+
+def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files of atomic writes in ``directory`` whose writer is gone (a
+    killed run's); those of a live process are kept. Returns the paths removed."""
+    removed = []
+    for tmp in Path(directory).glob("*.tmp"):
+        match = _TMP.match(tmp.name)
+        if match is None or _alive(int(match["pid"])):
+            continue
+        tmp.unlink(missing_ok=True)
+        removed.append(tmp)
+    return removed
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return False  # this process writes nothing while it cleans up
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return True
+    return True
 
 
 def read_versioned_json(path: str | os.PathLike, formats: Container[str], error: type[Exception],

@@ -24,7 +24,8 @@ def register(subparsers) -> None:
                    help="image side (env default if unset)")
     g.add_argument("--out", required=True, help="output directory")
     g.set_defaults(func=_generate)
-    i = sub.add_parser("info", help="print a dataset's metadata")
+    i = sub.add_parser("info", help="print a dataset's metadata and verify every shard in full "
+                                    "(exit status 2 naming the broken shards)")
     i.add_argument("path")
     i.set_defaults(func=_info)
 
@@ -40,7 +41,14 @@ def _generate(args) -> int:
 
 
 def _info(args) -> int:
+    import sys
+
     from ..dataset import OfflineDataset
 
-    print(json.dumps(OfflineDataset(args.path).meta, indent=2))
+    ds = OfflineDataset(args.path)
+    print(json.dumps(ds.meta, indent=2))
+    unchecked = ds.verify()  # raises naming every broken shard
+    note = (f"; {len(unchecked)} written before checksums (layout and values checked only)"
+            if unchecked else " (fletcher32 checksums)")
+    print(f"{ds.root}: {ds.num_shards} shards verified in full{note}", file=sys.stderr)
     return 0
