@@ -10,17 +10,22 @@ A field documents itself with :func:`described`::
 
 * :func:`add_flags` adds one ``--field-name`` flag per field: the type from the annotation
   (``int``, ``float``, ``str``, ``bool`` as ``--x/--no-x``, ``X | None`` as X, ``tuple[X, ...]``
-  as one or more X), the help, choices and range from the field; a value outside them is refused by
-  argparse with a one-line error. The default is None, "the preset's", unless asked for the
-  dataclass's own. :func:`flag_values` reads the flags back as keyword arguments.
+  as one or more X), the help, choices and range from the field; a value outside them, or a
+  non-finite float (``nan``, ``inf``), is refused by argparse with a one-line error. The default
+  is None, "the preset's", unless asked for the dataclass's own. :func:`flag_values` reads the
+  flags back as keyword arguments.
 * :func:`ros_params` makes the :class:`~ha_msgs_py.params.Param` table of a node config (default,
   description, range, choices).
-* :func:`check_fields` refuses a config whose values lie outside their choices or range.
+* :func:`check_fields` refuses a config whose values lie outside their choices or range, or
+  whose floats are not finite.
+* :func:`finite_float` and :func:`bounded_int` are the argparse ``type`` of hand-written float and
+  int flags: NaN and infinities, and ints outside their bounds, refused.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import types
 import typing
 from typing import Any
@@ -29,7 +34,7 @@ from .errors import UsageError
 from .params import Param
 
 __all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields", "flag_name",
-           "doc_summary"]
+           "doc_summary", "finite_float", "bounded_int"]
 
 
 def described(default: Any, help: str, *, choices: tuple | None = None,
@@ -71,9 +76,32 @@ def _in_range(name: str, value, rng) -> None:
         raise UsageError(f"{name} must be in [{lo}, {hi}], got {value}")
 
 
+def finite_float(text: str) -> float:
+    """argparse ``type=``: a float that is finite (``nan``, ``inf`` refused in one line)."""
+    value = float(text)  # a ValueError: argparse says "invalid float value"
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {text!r}")
+    return value
+
+
+finite_float.__name__ = "float"
+
+
+def bounded_int(lo: int, hi: int):
+    """argparse ``type=``: an int in [lo, hi] (anything else refused in one line)."""
+    def convert(text: str) -> int:
+        value = int(text)  # a ValueError: argparse says "invalid int value"
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be in [{lo}, {hi}], got {value}")
+        return value
+
+    convert.__name__ = "int"
+    return convert
+
+
 def _converter(kind: type, name: str, rng):
     def convert(text: str):
-        value = kind(text)  # a ValueError: argparse says "invalid <kind> value"
+        value = finite_float(text) if kind is float else kind(text)
         if rng is not None:
             try:
                 _in_range(name, value, rng)
@@ -139,6 +167,8 @@ def check_fields(config) -> None:
     """Raise :class:`UsageError` (one line) for a field outside its declared choices or range."""
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"{f.name} must be a finite number, got {value}")
         choices, rng = f.metadata.get("choices"), f.metadata.get("range")
         if choices is not None and value not in choices:
             listed = ", ".join(map(repr, choices))

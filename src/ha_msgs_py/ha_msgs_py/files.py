@@ -5,6 +5,8 @@ in ``.tmp``), is flushed to disk and renamed over the target, so a reader (or a 
 moment) sees the previous complete file or the new one, never half of one. A write that fails
 (a full disk: ``ENOSPC``) removes its temporary file and raises an ``OSError`` that names the
 target file. :func:`remove_stale_temporaries` removes the temporary files a killed writer left.
+:func:`replace_dir` replaces a whole directory as one unit (a new one written beside it, then
+renamed), and :func:`finished_dir` finds it again after a kill between the renames.
 
 A versioned JSON document is a JSON object whose ``"format"`` names what it is;
 :func:`read_versioned_json` refuses anything else with one line naming the file. Every JSON file
@@ -18,13 +20,14 @@ import math
 import os
 import re
 import secrets
-from collections.abc import Callable, Container
+import shutil
+from collections.abc import Callable, Collection, Container
 from pathlib import Path
 
 from .errors import UsageError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "write_json", "json_text",
-           "remove_stale_temporaries", "read_versioned_json"]
+           "replace_dir", "finished_dir", "remove_stale_temporaries", "read_versioned_json"]
 
 #: the temporary name of an atomic write: ``<name>.<pid>-<8 hex>.tmp``
 _TMP = re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{8}\.tmp$")
@@ -97,6 +100,65 @@ def write_json(path: str | os.PathLike, obj, *, indent: int | None = 2, **kw) ->
     """Atomically write ``obj`` as JSON text (ending in a newline); non-finite numbers refused
     (:func:`json_text`) before anything is written."""
     return atomic_write_text(path, json_text(obj, path, indent=indent, **kw) + "\n")
+
+
+def replace_dir(directory: str | os.PathLike, write: Callable[[Path], object],
+                owned: Collection[str]) -> Path:
+    """``write(new)`` fills a new directory beside ``directory``, which it then replaces as one
+    unit: a run killed at any moment leaves the old directory or the new one readable (through
+    :func:`finished_dir`). A ``directory`` holding entries other than ``owned`` (the names the
+    writer makes) is refused, so nothing else is ever lost. Returns ``directory``.
+
+    Steps: ``.NAME.<pid>-<hex>.partial`` is written and synced, renamed to ``.NAME.new`` (complete
+    from then on), ``NAME`` is renamed to ``.NAME.old``, ``.NAME.new`` to ``NAME``, and
+    ``.NAME.old`` is removed.
+    """
+    root = Path(directory)
+    if root.exists() and not root.is_dir():
+        raise UsageError(f"{root} exists and is not a directory")
+    foreign = sorted(p.name for p in root.iterdir()
+                     if p.name not in owned) if root.is_dir() else []
+    if foreign:
+        raise UsageError(f"{root} holds other files than {', '.join(sorted(owned))} "
+                         f"({foreign[:3]}); write into a new directory")
+    root.parent.mkdir(parents=True, exist_ok=True)
+    staging = root.parent / f".{root.name}.{os.getpid()}-{secrets.token_hex(4)}.partial"
+    ready, old = _beside(root, "new"), _beside(root, "old")
+    try:
+        staging.mkdir()
+        write(staging)
+        for path in staging.iterdir():
+            with open(path, "rb") as f:
+                os.fsync(f.fileno())
+        shutil.rmtree(ready, ignore_errors=True)
+        os.rename(staging, ready)
+    except OSError as exc:
+        shutil.rmtree(staging, ignore_errors=True)
+        if exc.errno is not None:  # name the file meant, not the staging copy
+            name = str(exc.filename or root).replace(str(staging), str(root))
+            raise OSError(exc.errno, exc.strerror or str(exc), name) from None
+        raise
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+    if root.exists():
+        os.rename(root, old)
+    os.rename(ready, root)
+    shutil.rmtree(old, ignore_errors=True)
+    return root
+
+
+def _beside(root: Path, what: str) -> Path:
+    return root.parent / f".{root.name}.{what}"
+
+
+def finished_dir(directory: str | os.PathLike) -> Path:
+    """The directory to read: ``directory``, or the complete replacement that a
+    :func:`replace_dir` killed between its two renames left beside it."""
+    root = Path(directory)
+    ready = _beside(root, "new")
+    return ready if not root.exists() and ready.is_dir() else root
 
 
 def remove_stale_temporaries(directory: str | os.PathLike) -> list[Path]:

@@ -11,9 +11,16 @@ A run directory (``ha train --out RUN_DIR``) holds::
 
 Every file is written to a temporary name and renamed into place, so a run killed at any moment
 leaves the previous complete checkpoint behind.
+
+Loading is bounded before anything is inflated: the zip archive's central directory (read with
+:mod:`zipfile`, not torch) must declare no more bytes than a limit (:func:`load_model`: 10x the
+parameter bytes the config implies, plus 1 MiB; otherwise :data:`MAX_CHECKPOINT_BYTES`) and hold
+no compressed entry (``torch.save`` writes none; a compressed one is how a small file inflates to
+gigabytes). A refusal never forwards torch's advice to load unsafely.
 """
 from __future__ import annotations
 
+import io
 import os
 import pickle
 import zipfile
@@ -23,11 +30,12 @@ from typing import Any
 import torch
 
 from ha_msgs_py.errors import HAError
-from ha_msgs_py.files import atomic_write, read_versioned_json
+from ha_msgs_py.files import atomic_write_bytes, read_versioned_json
 
 from .config import ConfigError, ModelConfig, model_config_from_dict
 
-__all__ = ["FORMAT", "CheckpointError", "atomic_save", "read_config", "load_payload", "load_model",
+__all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "check_archive",
+           "atomic_save", "read_config", "load_payload", "load_model",
            "resolve_weights", "weights_fingerprint"]
 
 #: every config field present; older formats lack the fields of config.ADDED_FIELDS
@@ -38,13 +46,53 @@ TRAINING_STATE = "checkpoint.pt"
 WEIGHTS = "model.pt"
 
 
+#: the most bytes a checkpoint may declare when no model config bounds it
+MAX_CHECKPOINT_BYTES = 2 << 30
+#: a config's bound: this many times its parameter bytes (a training checkpoint holds about 3x:
+#: the weights and Adam's two moments), plus :data:`_HEADROOM` for the archive's own records
+LIMIT_FACTOR = 10
+_HEADROOM = 1 << 20
+
+
 class CheckpointError(HAError, ValueError):
     """A checkpoint is missing, corrupt, or does not match its configuration."""
 
 
+def byte_limit(model) -> int:
+    """The most bytes a checkpoint of ``model`` (an ``nn.Module``) may declare."""
+    state = model.state_dict().values()
+    return LIMIT_FACTOR * sum(t.numel() * t.element_size() for t in state) + _HEADROOM
+
+
+def check_archive(path: Path, max_bytes: int) -> None:
+    """Refuse, from the zip central directory alone, an archive that would inflate past
+    ``max_bytes`` or holds compressed entries; a file that is not a zip must itself be smaller."""
+    size = path.stat().st_size
+    declared, packed = size, []
+    if zipfile.is_zipfile(path):
+        try:
+            with zipfile.ZipFile(path) as archive:
+                infos = archive.infolist()
+        except (zipfile.BadZipFile, OSError, ValueError) as exc:
+            raise CheckpointError(f"checkpoint {path} is corrupt: {exc}") from None
+        declared = max(size, sum(i.file_size for i in infos))
+        packed = [i.filename for i in infos if i.compress_type != zipfile.ZIP_STORED]
+    if packed:
+        raise CheckpointError(f"checkpoint {path} holds compressed entries ({packed[0]}, ...), "
+                              f"which torch.save never writes; refused before inflating it")
+    if declared > max_bytes:
+        raise CheckpointError(f"checkpoint {path} declares {declared} bytes, more than the "
+                              f"{max_bytes} allowed; refused before inflating it")
+
+
 def atomic_save(obj: Any, path: str | os.PathLike) -> None:
-    """torch.save to ``path`` through a temporary file and a rename."""
-    atomic_write(path, lambda tmp: torch.save(obj, tmp))
+    """torch.save to ``path`` through a temporary file and a rename.
+
+    The archive is built in memory and written by plain Python I/O, so that a full disk is one
+    ``OSError`` naming ``path`` (not torch's RuntimeError) and leaves only the previous file."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    atomic_write_bytes(path, buffer.getvalue())
 
 
 def read_config(directory: str | os.PathLike) -> dict[str, Any]:
@@ -58,17 +106,24 @@ def read_config(directory: str | os.PathLike) -> dict[str, Any]:
     return data
 
 
-def load_payload(path: str | os.PathLike) -> dict[str, Any]:
-    """torch.load with weights_only=True; any failure becomes a CheckpointError."""
+def load_payload(path: str | os.PathLike, max_bytes: int = MAX_CHECKPOINT_BYTES) -> dict[str, Any]:
+    """torch.load with weights_only=True once :func:`check_archive` passed; any failure becomes a
+    CheckpointError (one line, without torch's advice to load unsafely)."""
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
+    check_archive(path, max_bytes)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError,
-            ValueError) as exc:
+    except pickle.UnpicklingError:
+        raise CheckpointError(f"checkpoint {path} is not a tensor file: it holds objects other "
+                              f"than tensors, which HA never loads") from None
+    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
+        text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "weights_only" in text or "trust" in text:
+            text = "it holds objects other than tensors, which HA never loads"
         raise CheckpointError(
-            f"checkpoint {path} is corrupt or not a tensor file: {exc}") from None
+            f"checkpoint {path} is corrupt or not a tensor file: {text}") from None
     if not isinstance(payload, dict):
         raise CheckpointError(f"checkpoint {path} does not hold a state dict")
     return payload
@@ -112,9 +167,9 @@ def load_model(path: str | os.PathLike):
         cfg: ModelConfig = model_config_from_dict(meta["model"], FORMATS[meta["format"]])
     except ConfigError as exc:
         raise CheckpointError(f"{weights.parent / CONFIG}: {exc}") from None
-    payload = load_payload(weights)
-    state = payload.get("model", payload)
     model = build_model(cfg)
+    payload = load_payload(weights, byte_limit(model))
+    state = payload.get("model", payload)
     try:
         model.load_state_dict(state, strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:

@@ -20,19 +20,27 @@ COLUMNS = (
 class RunLog:
     """Appends one row per evaluation to ``metrics.csv`` and one line to ``train.log``.
 
-    Opened at ``resume_step``, it first drops rows logged after that step: they describe
-    weights that the interrupted run never checkpointed.
+    Opened at ``resume_step``, it first drops the rows and lines logged after that step: they
+    describe weights that the interrupted run never checkpointed. A run that starts at step 0
+    (none checkpointed yet) drops them all, the step-0 evaluation included, which it logs again.
     """
 
     def __init__(self, run_dir: Path, resume_step: int) -> None:
         self.csv_path = Path(run_dir) / "metrics.csv"
         self.log_path = Path(run_dir) / "train.log"
+
+        def kept(step: str) -> bool:
+            return step.isdigit() and int(step) <= resume_step and resume_step > 0
+
         rows = []
         if self.csv_path.exists():
             with self.csv_path.open(newline="") as f:
-                rows = [r for r in csv.DictReader(f) if r.get("step", "").isdigit()
-                        and int(r["step"]) <= resume_step]
+                rows = [r for r in csv.DictReader(f) if kept(r.get("step") or "")]
         atomic_write(self.csv_path, lambda tmp: _write_csv(tmp, rows))
+        if self.log_path.exists():
+            lines = [ln for ln in self.log_path.read_text().splitlines(keepends=True)
+                     if not ln.startswith("step=") or kept(ln.split()[0].removeprefix("step="))]
+            atomic_write(self.log_path, lambda tmp: tmp.write_text("".join(lines)))
 
     def append(self, row: dict) -> None:
         clean = {k: _fmt(row.get(k)) for k in COLUMNS}

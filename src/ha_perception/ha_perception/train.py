@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.files import atomic_write_text
+from ha_msgs_py.files import atomic_write_text, json_text
 
 from . import checkpoint as ckpt
 from .config import (
@@ -97,11 +97,14 @@ def _stored_model(out: Path) -> ModelConfig | None:
 
 
 def _check_resume(out: Path, meta: dict[str, Any]) -> None:
-    """A run dir with a config must have been started with the same model and optimisation.
+    """A run dir with a checkpoint must have been started with the same model and optimisation.
 
     Both sides are compared as this code reads them: fields a later format added take the values
-    the older file implies, and training options added since take their defaults.
+    the older file implies, and training options added since take their defaults. A run dir that
+    never wrote a checkpoint holds nothing to resume: any configuration may start over in it.
     """
+    if not (out / ckpt.TRAINING_STATE).exists():
+        return
     stored = _stored_model(out)
     if stored is None:
         return
@@ -184,7 +187,7 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
         try:
             out.mkdir(parents=True, exist_ok=True)
             _check_resume(out, meta)
-            atomic_write_text(out / ckpt.CONFIG, _json(meta))
+            atomic_write_text(out / ckpt.CONFIG, _json(meta, out / ckpt.CONFIG))
         except (OSError, ValueError) as exc:
             failure = exc
     if _any_rank_failed(failure is not None, world, device):
@@ -213,8 +216,6 @@ def _dataset_env(data: Path) -> str:
     return str(OfflineDataset(data).meta["env"])
 
 
-def _json(obj: Any) -> str:
-    import json
-
-    return json.dumps(obj, indent=2) + "\n"
+def _json(obj: Any, path: Path) -> str:
+    return json_text(obj, path, indent=2) + "\n"  # non-finite numbers refused, never written
 

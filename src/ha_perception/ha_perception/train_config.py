@@ -69,10 +69,12 @@ class TrainConfig:
         None, "fine-tune: start from this checkpoint's weights (same model config)", group=OPT)
     independent_steps: int = described(
         0, "first steps on independent frames (no dynamics)", group=OPT)
-    steps: int | None = described(None, "stop after this many steps", group=BUDGET)
-    minutes: float | None = described(None, "training wall-clock minutes", group=BUDGET)
+    steps: int | None = described(None, "stop after this many steps", range=(1, 10**12),
+                                  group=BUDGET)
+    minutes: float | None = described(None, "training wall-clock minutes (> 0)", group=BUDGET)
     epochs: int | None = described(
-        None, "(paper) steps = epochs x episodes / (batch x world)", group=BUDGET)
+        None, "(paper) steps = epochs x episodes / (batch x world), at least 1", range=(1, 10**9),
+        group=BUDGET)
     seed: int = described(0, "seed of the weights and of the batches", group=OPT)
     eval_interval: int = described(250, "steps between held-out evaluations", group=BOOKKEEPING)
     eval_episodes: int = described(64, "held-out videos per evaluation", group=BOOKKEEPING)
@@ -85,9 +87,11 @@ class TrainConfig:
                                choices=PRECISIONS, group=BOOKKEEPING)
 
     def __post_init__(self) -> None:
-        check_fields(self)  # lr_decay and precision inside their declared choices
+        check_fields(self)  # choices, ranges (a budget of 0 steps is none) and finite floats
         if self.batch_size < 1 or self.eval_interval < 1 or self.threads < 1:
             raise UsageError("batch_size, eval_interval and threads must be >= 1")
+        if self.minutes is not None and not self.minutes > 0:
+            raise UsageError(f"minutes must be > 0, got {self.minutes}")
 
     @property
     def loss_weights(self) -> LossWeights:

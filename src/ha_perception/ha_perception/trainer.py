@@ -91,7 +91,7 @@ class Trainer:
                                                if self.device.type == "cuda" else None)
         self.total_steps = tc.steps
         if tc.epochs is not None and tc.steps is None:
-            self.total_steps = int(tc.epochs * len(train_set) / (tc.batch_size * world))
+            self.total_steps = max(1, int(tc.epochs * len(train_set) / (tc.batch_size * world)))
         if self.total_steps is None and tc.minutes is None:
             raise UsageError("give a step budget (steps or epochs) or a time budget (minutes)")
         self.log = RunLog(self.out, self.step) if rank == 0 else None
@@ -119,7 +119,7 @@ class Trainer:
         path = self.out / ckpt.TRAINING_STATE
         if not path.exists():
             return
-        payload = ckpt.load_payload(path)
+        payload = ckpt.load_payload(path, ckpt.byte_limit(self.model))
         try:
             self.model.load_state_dict(payload["model"])
             self.opt.load_state_dict(payload["optimizer"])

@@ -3,19 +3,18 @@
 A graph is a directory with ``graph.npz`` (``allow_pickle=False``) and ``graph.json`` (format,
 version, the metadata of :class:`ha_planner.graph_meta.GraphMeta`, the array manifest and the
 npz's SHA-256). :func:`load_graph` checks all of it and raises :class:`GraphFileError` with the
-reason; :func:`save_graph` writes both atomically.
+reason; :func:`save_graph` writes both into a new directory that replaces the old as one unit.
 """
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import zipfile
 from pathlib import Path
 
 import numpy as np
 
-from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
+from ha_msgs_py.files import finished_dir, json_text, read_versioned_json, replace_dir
 
 from .graph import ARRAY_SCHEMA, GraphError, TransitionGraph, check_for_env
 from .graph_meta import GraphMeta
@@ -45,11 +44,14 @@ def _savez(path: Path, arrays: dict) -> None:
 
 
 def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
-    """Write ``graph.npz`` + ``graph.json`` into ``directory`` (created); returns the directory."""
-    root = Path(directory)
-    root.mkdir(parents=True, exist_ok=True)
+    """Write ``graph.npz`` + ``graph.json`` into ``directory`` as one unit (``replace_dir``: a
+    kill at any moment leaves the old graph or the new one); returns the directory."""
+    return replace_dir(directory, lambda new: _write(graph, new), owned=(_NPZ, _JSON))
+
+
+def _write(graph: TransitionGraph, root: Path) -> None:
     npz = root / _NPZ
-    atomic_write(npz, lambda tmp: _savez(tmp, graph.arrays()))
+    _savez(npz, graph.arrays())
     doc = {
         "format": FORMAT, "version": VERSION, "meta": graph.meta.to_json(),
         "num_nodes": graph.num_nodes, "num_edges": graph.num_edges,
@@ -57,8 +59,7 @@ def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
                    for k, v in graph.arrays().items()},
         "npz_sha256": _sha256(npz),
     }
-    atomic_write_text(root / _JSON, json.dumps(doc, indent=2, sort_keys=True))
-    return root
+    (root / _JSON).write_text(json_text(doc, root / _JSON, indent=2, sort_keys=True))
 
 
 def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_low=None,
@@ -67,7 +68,7 @@ def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_l
 
     With ``env`` the graph must also suit that env (:func:`check_for_env`).
     """
-    root = Path(directory)
+    root = finished_dir(directory)
     doc = _read_json(root)
     npz = root / _NPZ
     if not npz.is_file():

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.files import write_json
 
 __all__ = ["FORMAT", "MonolithicGraph", "PlanResult", "build_monolithic_graph", "set_keys"]
 
@@ -126,7 +127,7 @@ class MonolithicGraph:
         np.savez_compressed(out / "mgs.npz", keys=self.keys, src=self.src, dst=self.dst,
                             actions=self.actions)
         info = {"format": FORMAT, "nodes": self.num_nodes, "edges": self.num_edges, **(meta or {})}
-        (out / "mgs.json").write_text(json.dumps(info, indent=2) + "\n")
+        write_json(out / "mgs.json", info)
         return out
 
     @classmethod

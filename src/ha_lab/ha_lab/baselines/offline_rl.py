@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.files import atomic_write
+from ha_msgs_py.files import atomic_write, atomic_write_bytes, write_json
 
 from ..shipped import default_baseline_dir
 from .relabel import goal_stack, to_replay_buffer
@@ -105,8 +105,6 @@ def _policy_module(algo):
 def save_checkpoint(algo, cfg: OfflineRLConfig, out: str | os.PathLike, action_low, action_high,
                     record: dict, full: bool = False) -> Path:
     """Write config.json and policy.pt (and model.pt when ``full``) into ``out``."""
-    import torch
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"format": FORMAT, "method": cfg.method, "config": asdict(cfg),
@@ -114,12 +112,24 @@ def save_checkpoint(algo, cfg: OfflineRLConfig, out: str | os.PathLike, action_l
             "action_size": int(algo.impl.action_size),
             "action_low": np.asarray(action_low, float).tolist(),
             "action_high": np.asarray(action_high, float).tolist(), "train": record}
-    atomic_write(out / "policy.pt", lambda p: torch.save(_policy_module(algo).state_dict(), p))
+    atomic_write_bytes(out / "policy.pt", _torch_bytes(_policy_module(algo).state_dict()))
     if full:
         atomic_write(out / "model.pt", lambda p: algo.save_model(str(p)))
-    atomic_write(out / "config.json", lambda p: p.write_text(json.dumps(meta, indent=2) + "\n"))
+    write_json(out / "config.json", meta)  # non-finite numbers refused, never written
     return out
 
+
+
+def _torch_bytes(obj) -> bytes:
+    """torch.save into memory: the file is then written by plain Python I/O (a full disk is one
+    OSError naming it, not torch's RuntimeError)."""
+    import io
+
+    import torch
+
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    return buffer.getvalue()
 
 def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_low, action_high,
           steps: int, out: str | os.PathLike, log_every: int = 250, save_every: int = 2000,
@@ -192,8 +202,6 @@ class OfflineRLAgent:
 
 def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     """Rebuild a checkpoint directory written by :func:`save_checkpoint` (no pickle)."""
-    import torch
-
     path = Path(path)
     try:
         meta = json.loads((path / "config.json").read_text())
@@ -207,8 +215,10 @@ def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     algo = build_algo(cfg, meta["action_low"], meta["action_high"])
     algo.create_impl(tuple(meta["observation_shape"]), int(meta["action_size"]))
     if (path / "policy.pt").exists():
-        state = torch.load(path / "policy.pt", map_location="cpu", weights_only=True)
-        _policy_module(algo).load_state_dict(state)
+        from ha_perception.checkpoint import byte_limit, load_payload
+
+        policy = _policy_module(algo)  # bounded by its size before inflating (weights_only)
+        policy.load_state_dict(load_payload(path / "policy.pt", byte_limit(policy)))
     elif (path / "model.pt").exists():
         algo.load_model(str(path / "model.pt"))
     else:

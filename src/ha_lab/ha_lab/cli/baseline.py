@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ha_msgs_py.envs import DEFAULT_ENV
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import bounded_int, finite_float
 
 
 def register(subparsers) -> None:
@@ -31,12 +32,12 @@ def register(subparsers) -> None:
     t.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
     t.add_argument("--out", required=True,
                    help="checkpoint directory (config.json, policy.pt, log.csv)")
-    t.add_argument("--steps", type=int, required=True, help="gradient steps")
+    t.add_argument("--steps", type=bounded_int(1, 10**12), required=True, help="gradient steps")
     t.add_argument("--videos", type=int, default=0, help="use the first N videos only (0 = all)")
     t.add_argument("--batch-size", type=int, default=64)
-    t.add_argument("--lr", type=float, default=3e-4)
-    t.add_argument("--expectile", type=float, default=0.9, help="IQL τ (Eq. 1)")
-    t.add_argument("--weight-temp", type=float, default=10.0, help="IQL β (Eq. 3)")
+    t.add_argument("--lr", type=finite_float, default=3e-4)
+    t.add_argument("--expectile", type=finite_float, default=0.9, help="IQL τ (Eq. 1)")
+    t.add_argument("--weight-temp", type=finite_float, default=10.0, help="IQL β (Eq. 3)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     t.add_argument("--save-every", type=int, default=2000, help="checkpoint every N steps")

@@ -7,7 +7,7 @@ import json
 
 from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import add_flags, flag_values
+from ha_msgs_py.fields import add_flags, finite_float, flag_values
 
 from ..eval.config import ANALYSES, EvalConfig
 
@@ -53,12 +53,13 @@ def register(subparsers) -> None:
     g.add_argument("--preconditions", dest="use_preconditions",
                    action=argparse.BooleanOptionalAction,
                    default=None, help="filter by preconditions (paper: block-stack only)")
-    g.add_argument("--bind-tolerance", type=float, default=None,
+    g.add_argument("--bind-tolerance", type=finite_float, default=None,
                    help="ignore entities farther than this x node radius from every node (paper: "
                         "bind all)")
     g.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
-                   help="a method option; for ha any ControlConfig field, e.g. --option "
-                        "free_destination=false")
+                   help="a method option, a JSON value of the option's type (bare text for a "
+                        "string option); for ha any ControlConfig field, e.g. --option "
+                        "free_destination=false (False is refused: not JSON)")
     a = p.add_argument_group("analyses (paper Fig. 7 and Fig. 8)")
     add_flags(p, EvalConfig, groups={ANALYSES: a}, defaults=True)  # every EvalConfig field
     a.add_argument("--sweep", choices=("clusters", "buffer", "slots"), default=None,
@@ -71,29 +72,76 @@ def register(subparsers) -> None:
     p.set_defaults(func=_run)
 
 
+#: the declared types of the other methods' options (ha's are ControlConfig's field types)
+OPTION_TYPES = {"threads": int, "compile": bool, "mgs_graph": str}
+
+
 def _options(args) -> dict:
-    opts = {}
+    """``--option KEY=JSON`` as a dict: each value JSON (a string option may also be bare text)
+    and of its option's declared type, so that ``free_destination=False`` (not JSON) is refused
+    rather than kept as a truthy string."""
+    pairs = []
     for item in args.option:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise UsageError(f"--option needs KEY=JSON, got {item!r}")
-        try:
-            opts[key] = json.loads(value)
-        except json.JSONDecodeError:
-            opts[key] = value
+        pairs.append((key, value))
+    types = dict(OPTION_TYPES)
     if args.method == "ha":  # --option KEY=JSON sets any ControlConfig field for ha
+        import typing
         from dataclasses import fields
 
         from ha_planner.control import ControlConfig
 
-        known = {f.name for f in fields(ControlConfig)}
-        bad = sorted(set(opts) - known)
+        hints = typing.get_type_hints(ControlConfig)
+        types = {f.name: hints[f.name] for f in fields(ControlConfig)}
+        bad = sorted({k for k, _ in pairs} - set(types))
         if bad:
-            raise UsageError(f"unknown ha control option(s) {bad}; known: {sorted(known)}")
+            raise UsageError(f"unknown ha control option(s) {bad}; known: {sorted(types)}")
+    opts = {key: parse_option(key, value, types.get(key)) for key, value in pairs}
+    if args.method == "ha":
         control = opts | {k: getattr(args, k) for k in _CONTROL_FLAGS
                           if getattr(args, k) is not None}
         opts = {"preset": args.preset, "control": control}
     return opts
+
+
+def _no_constant(name: str):
+    raise ValueError(f"{name} is not a finite number")
+
+
+def parse_option(key: str, text: str, kind=None):
+    """One ``--option`` value: JSON (NaN and infinities refused), bare text only where ``kind``
+    admits a string, and of type ``kind`` (``bool``, ``int``, ``float``, ``str``, ``X | None``;
+    None: any JSON value)."""
+    import math
+    import typing
+
+    allowed = tuple(typing.get_args(kind)) or (kind,) if kind is not None else ()
+    try:
+        value = json.loads(text, parse_constant=_no_constant)
+    except ValueError as exc:
+        if str in allowed:
+            return text
+        hint = (f" (JSON spells it {text.lower()})" if text in ("True", "False")
+                else " (JSON spells it null)" if text == "None" else "")
+        reason = str(exc) if "finite" in str(exc) else "not JSON"
+        raise UsageError(f"--option {key}={text}: {reason}{hint}; give a JSON value, e.g. true, "
+                         f"3, 0.5, \"text\"") from None
+    if isinstance(value, float) and not math.isfinite(value):  # 1e999 parses as inf
+        raise UsageError(f"--option {key}={text}: not a finite number")
+    if allowed and not any(_is_kind(value, k) for k in allowed):
+        names = " or ".join("null" if k is type(None) else k.__name__ for k in allowed)
+        raise UsageError(f"--option {key} must be {names}, got {text}")
+    return value
+
+
+def _is_kind(value, kind) -> bool:
+    if kind is type(None):
+        return value is None
+    if isinstance(value, bool) or kind is bool:
+        return isinstance(value, bool) and kind is bool
+    return isinstance(value, (int, float)) if kind is float else isinstance(value, kind)
 
 
 def row_variant(spec) -> str | None:

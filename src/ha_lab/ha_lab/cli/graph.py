@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import finite_float
+from ha_msgs_py.files import write_json
 
 
 def register(subparsers) -> None:
@@ -34,7 +36,7 @@ def register(subparsers) -> None:
                    help="dSLATE slot iterations (default 7, Appx. B.2)")
     b.add_argument("--restarts", type=int, default=3, help="k-means++ restarts")
     b.add_argument("--max-iter", type=int, default=100, help="Lloyd iteration cap")
-    b.add_argument("--support", type=float, default=1.0,
+    b.add_argument("--support", type=finite_float, default=1.0,
                    help="precondition support: fraction of arrivals a context node must be seen "
                         "in")
     b.add_argument("--seed", type=int, default=0)
@@ -44,7 +46,7 @@ def register(subparsers) -> None:
     s.add_argument("graph", help="graph directory")
     s.add_argument("--out", required=True,
                    help="directory for graph_tsne.png, node_masks.png, stats.json")
-    s.add_argument("--perplexity", type=float, default=30.0)
+    s.add_argument("--perplexity", type=finite_float, default=30.0)
     s.add_argument("--seed", type=int, default=0)
     s.set_defaults(func=_show)
 
@@ -96,7 +98,7 @@ def _show(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stats = graph.statistics()
-    (out / "stats.json").write_text(json.dumps(stats, indent=2))
+    write_json(out / "stats.json", stats)
     print(json.dumps(stats, indent=2))
     for path in (plot_graph(graph, out / "graph_tsne.png", args.perplexity, args.seed),
                  plot_node_masks(graph, out / "node_masks.png")):

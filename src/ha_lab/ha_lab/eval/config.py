@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import described
+from ha_msgs_py.fields import check_fields, described
 
 __all__ = ["ANALYSES", "EvalConfig"]
 
@@ -31,13 +31,19 @@ class EvalConfig:
         0.0, "std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)",
         group=ANALYSES)
     workers: int = described(2, "episode worker processes (1: in-process)")
-    seed: int = described(0, "base seed of all episode seeds")
+    seed: int = described(0, "base seed of all episode seeds", range=(0, 2**63 - 1))
     image_size: int | None = described(
-        None, "camera and goal image side in pixels; None: the env's (64, or 96 for block-stack)")
+        None, "camera and goal image side in pixels, a multiple of 4; None: the env's (64, or 96 "
+              "for block-stack)", range=(4, 4096))
     progress: bool = described(True, "show a progress bar")
 
     def __post_init__(self) -> None:
+        check_fields(self)  # ranges and finite floats (a NaN noise or horizon is refused)
+        if self.image_size is not None and self.image_size % 4:
+            raise UsageError(f"image_size must be a multiple of 4, got {self.image_size}")
         if self.episodes < 1 or self.seeds < 1 or not self.objects:
             raise UsageError("need episodes >= 1, seeds >= 1 and at least one object count")
+        if min(self.objects) < 1:
+            raise UsageError(f"object counts must be >= 1, got {min(self.objects)}")
         if self.action_noise < 0 or self.horizon_factor <= 0 or self.workers < 1:
             raise UsageError("need action_noise >= 0, horizon_factor > 0 and workers >= 1")

@@ -99,7 +99,7 @@ def _env(objects: int):
 
     envs, spec, cfg = _WORKER["envs"], _WORKER["spec"], _WORKER["config"]
     if objects not in envs:
-        kw = {"image_size": cfg.image_size} if cfg.image_size else {}
+        kw = {} if cfg.image_size is None else {"image_size": cfg.image_size}
         envs[objects] = make_env(spec.env, num_objects=objects, setting=cfg.setting,
                                  horizon_factor=cfg.horizon_factor, **kw)
     return envs[objects]

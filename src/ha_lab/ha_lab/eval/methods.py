@@ -25,6 +25,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import UsageError
 from ha_planner.shipped import default_graph_dir
 
@@ -76,6 +77,9 @@ class MethodSpec:
     # ha: {"preset": "paper"|"extended", "control": {...}}
     options: dict = field(default_factory=dict)
     device: str = "auto"  # dslate entities and MPC's dynamics: auto | cpu | cuda | cuda:N
+
+    def __post_init__(self) -> None:
+        env_spec(self.env)  # an unknown env is named as such (not as a graph to build for it)
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

@@ -72,8 +72,10 @@ class RearrangeEnv(gym.Env):
             raise UsageError(f"num_objects must be >= 1, got {num_objects}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise UsageError(f"unsupported render_mode {render_mode!r}")
-        if horizon_factor <= 0:
-            raise UsageError(f"horizon_factor must be > 0, got {horizon_factor}")
+        if not (horizon_factor > 0 and math.isfinite(horizon_factor)):  # NaN too
+            raise UsageError(f"horizon_factor must be a finite number > 0, got {horizon_factor}")
+        if isinstance(image_size, bool) or not 1 <= image_size <= 4096:
+            raise UsageError(f"image_size must be in [1, 4096] pixels, got {image_size}")
         self.num_objects = int(num_objects)
         self.setting = setting
         self.image_size = int(image_size)
