@@ -5,11 +5,14 @@ Every package's subcommands live in ``<package>/cli/<command>.py``; each module 
 heavy imports (torch, pybullet, mujoco) inside its ``run`` function so that ``ha --help`` and the
 light subcommands start fast. Errors our code raises on purpose (``ha_msgs_py.errors.HAError``
 and its subclasses) and file-system errors (``OSError``) end the process with one clear line and
-exit status 2; anything else is a bug and shows its traceback.
+exit status 2, except a full disk (``ENOSPC``, ``EDQUOT``): one line naming the file, exit status
+1 (every writer writes through a temporary file, so nothing is left half-written); anything else
+is a bug and shows its traceback.
 """
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import sys
@@ -52,8 +55,9 @@ def main(argv: list[str] | None = None) -> int:
         print("ha: interrupted", file=sys.stderr)
         return 130
     except (HAError, OSError) as exc:
-        print(f"ha {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        full = isinstance(exc, OSError) and exc.errno in (errno.ENOSPC, errno.EDQUOT)
+        print(f"ha {args.command}: error: {'disk full: ' if full else ''}{exc}", file=sys.stderr)
+        return 1 if full else 2
     return int(result or 0)
 
 
