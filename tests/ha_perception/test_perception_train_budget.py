@@ -100,3 +100,35 @@ def test_a_run_killed_before_its_first_checkpoint_logs_each_step_once(dataset, t
     assert steps == [0, 2, 4]
     logged = [ln.split()[0] for ln in (run / "train.log").read_text().splitlines()]
     assert logged == ["step=0", "step=2", "step=4"]
+
+
+def test_a_full_disk_while_logging_names_the_log_file(tmp_path, monkeypatch):
+    import errno
+    import pathlib
+
+    from ha_perception.runlog import RunLog
+
+    log = RunLog(tmp_path, 0)
+    real_open = pathlib.Path.open
+
+    class Full:
+        def __init__(self, f):
+            self.f = f
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.f.close()
+
+        def write(self, text):
+            raise OSError(errno.ENOSPC, "No space left on device")  # as write(2) says it
+
+    monkeypatch.setattr(pathlib.Path, "open",
+                        lambda self, *a, **k: Full(real_open(self, *a, **k)))
+    with pytest.raises(OSError) as err:
+        log.append({"step": 3})
+    assert err.value.errno == errno.ENOSPC and err.value.filename == str(tmp_path / "metrics.csv")
+    with pytest.raises(OSError) as err:
+        log.message("hello")
+    assert err.value.filename == str(tmp_path / "train.log")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 from pathlib import Path
 
@@ -44,13 +45,22 @@ class RunLog:
 
     def append(self, row: dict) -> None:
         clean = {k: _fmt(row.get(k)) for k in COLUMNS}
-        with self.csv_path.open("a", newline="") as f:
-            csv.DictWriter(f, COLUMNS, extrasaction="ignore").writerow(clean)
+        line = io.StringIO()
+        csv.DictWriter(line, COLUMNS, extrasaction="ignore").writerow(clean)
+        _append(self.csv_path, line.getvalue())
         self.message(" ".join(f"{k}={v}" for k, v in clean.items() if v != ""))
 
     def message(self, text: str) -> None:
-        with self.log_path.open("a") as f:
-            f.write(text + "\n")
+        _append(self.log_path, text + "\n")
+
+
+def _append(path: Path, text: str) -> None:
+    """Append ``text``; a failure (a full disk) is an OSError naming ``path``."""
+    try:
+        with path.open("a", newline="") as f:
+            f.write(text)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
 
 
 def _fmt(value) -> str:
