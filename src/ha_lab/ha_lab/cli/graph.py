@@ -22,7 +22,8 @@ def register(subparsers) -> None:
     b.add_argument("--checkpoint", default=None,
                    help="dSLATE checkpoint (default: the env's shipped one)")
     b.add_argument("--out", required=True,
-                   help="graph directory to write (graph.npz + graph.json)")
+                   help="graph directory to write (graph.npz + graph.json): a new one, or one "
+                        "holding only a graph, which is replaced as one unit")
     b.add_argument("--clusters", type=int, default=None,
                    help="K-means clusters (default: Table 7 for the env)")
     b.add_argument("--representation", choices=("attn", "s"), default=None,
