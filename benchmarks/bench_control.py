@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -94,7 +95,7 @@ def main() -> int:
     rows = [r for g in graphs for r in bench(g, args.repeats, args.objects)]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps({"provenance": provenance(), "rows": rows}, indent=2))
+    write_json(out, {"provenance": provenance(), "rows": rows})  # a NaN refused, not written
     print(f"wrote {out}")
     return 0
 

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import platform
 import time
 from datetime import datetime, timezone
@@ -35,6 +34,7 @@ import numpy as np
 import torch
 
 from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.evaluate import align_on_tasks, evaluate
@@ -207,7 +207,7 @@ def main() -> None:
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
     r["provenance"] = provenance()
-    (RESULTS / f"entities-{args.env}.json").write_text(json.dumps(r, indent=2) + "\n")
+    write_json(RESULTS / f"entities-{args.env}.json", r)  # a NaN refused, not written
     (RESULTS / f"entities-{args.env}.md").write_text(text)
 
 

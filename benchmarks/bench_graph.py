@@ -22,6 +22,7 @@ from pathlib import Path
 
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 from ha_planner.build import build_graph_from_arrays
 from ha_planner.graph_meta import GraphConfig
@@ -64,8 +65,7 @@ def main() -> int:
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     machine = platform.processor() or platform.machine()
-    out.write_text(json.dumps({"machine": machine, "provenance": provenance(), "rows": rows},
-                              indent=2))
+    write_json(out, {"machine": machine, "provenance": provenance(), "rows": rows})
     print(f"wrote {out}")
     return 0
 

@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import platform
 import time
 from datetime import datetime, timezone
@@ -34,6 +33,7 @@ import numpy as np
 import torch
 
 from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import named_config
@@ -217,7 +217,7 @@ def main() -> None:
     RESULTS.mkdir(parents=True, exist_ok=True)
     stem = RESULTS / f"perception-{datetime.now(timezone.utc).strftime('%Y%m%d')}"
     results["provenance"] = provenance()
-    stem.with_suffix(".json").write_text(json.dumps(results, indent=2) + "\n")
+    write_json(stem.with_suffix(".json"), results)  # a NaN refused, not written
     stem.with_suffix(".md").write_text(text)
     print(f"wrote {stem}.json and {stem}.md")
 

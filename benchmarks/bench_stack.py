@@ -26,6 +26,7 @@ import time
 from pathlib import Path
 
 from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
@@ -232,7 +233,7 @@ def main(argv=None) -> int:
           f"frames encoded, image -> slot states p50 {fl['p50']:.1f} ms, p99 {fl['p99']:.1f} ms; "
           f"CPU % of one core: {flood['cpu_percent_of_one_core']}")
     path = Path(args.out) / "bench_stack.json"
-    path.write_text(json.dumps(result | {"provenance": provenance()}, indent=2))
+    write_json(path, result | {"provenance": provenance()})  # a NaN refused, not written
     print(f"results: {path}")
     return 0
 
