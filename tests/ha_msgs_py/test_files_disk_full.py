@@ -153,3 +153,23 @@ def test_save_graph_never_replaces_a_directory_holding_other_files(tmp_path):
                                          r"\(\['notes.txt'\]\); write into a new directory"):
         save_graph(_graph("x"), tmp_path)
     assert (tmp_path / "notes.txt").read_text() == "mine"
+
+
+def test_ha_train_on_a_full_disk_is_one_line_exit_1_naming_the_checkpoint(
+        tmp_path, monkeypatch, capsys):
+    from ha_lab import cli
+    from ha_sim_bridge.dataset import generate
+
+    data = tmp_path / "block-rearrange-2"
+    generate("block-rearrange", data, episodes=4, num_objects=2, episode_length=3, image_size=32,
+             progress=False)
+    run = tmp_path / "run"
+    _full_disk(monkeypatch)  # config.json fits (text), the first checkpoint does not
+    code = cli.main(["train", "--env", "block-rearrange", "--data", str(data), "--out", str(run),
+                     "--steps", "1", "--batch-size", "2", "--eval-episodes", "2", "--threads", "1",
+                     "--no-progress"])
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert code == 1 and err[-1] == (f"ha train: error: disk full: [Errno 28] No space left on "
+                                     f"device: '{run / 'checkpoint.pt'}'")
+    assert not (run / "checkpoint.pt").exists() and not (run / "model.pt").exists()
+    assert not list(run.glob("*.tmp"))
