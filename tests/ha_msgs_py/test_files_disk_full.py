@@ -173,3 +173,27 @@ def test_ha_train_on_a_full_disk_is_one_line_exit_1_naming_the_checkpoint(
                                      f"device: '{run / 'checkpoint.pt'}'")
     assert not (run / "checkpoint.pt").exists() and not (run / "model.pt").exists()
     assert not list(run.glob("*.tmp"))
+
+
+def test_data_generate_on_a_full_disk_exits_1_in_its_own_process_without_a_crash(tmp_path):
+    """The process ends normally (exit status 1, not a signal): no HDF5 file is left open at
+    exit."""
+    import subprocess
+    import sys
+
+    out = str(tmp_path / "d")
+    code = (
+        "import errno, sys\n"
+        "from ha_msgs_py import files\n"
+        "def full(f, data):\n"
+        "    f.write(data[:10])\n"
+        "    raise OSError(errno.ENOSPC, 'No space left on device')\n"
+        "files._write_all = full\n"
+        "from ha_lab.cli import main\n"
+        f"sys.exit(main(['data', 'generate', '--env', 'block-rearrange', '--episodes', '2', "
+        f"'--objects', '2', '--length', '2', '--image-size', '16', '--out', {out!r}]))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 1, done.stderr[-2000:]
+    assert "disk full: [Errno 28] No space left on device: " in done.stderr
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == ["meta.json"]
