@@ -27,7 +27,11 @@ Every shard holds, for its E episodes (T frames, N objects, H x W images):
     mesh_ids      [E, N]          int16    identity: mesh
 
 ``images`` and ``segmentation`` are gzip-compressed (level 1) in chunks of one episode, so that
-reading an episode range decompresses only those episodes; the other arrays are stored contiguous.
+reading an episode range decompresses only those episodes; each other array is one chunk.
+
+Checksums (fletcher32 on every array, verified on every read and in full by a rerun and by ``ha
+data info``; older shards without them stay readable) and the bounds of ``meta.json`` are those
+of :mod:`.dataset_checks`.
 
 Why not Minari: Minari records episodes through a live env and a collector, with one growing
 file; resumable, shard-atomic generation and random access by episode range are simpler and
@@ -36,51 +40,48 @@ safer in plain HDF5, which every tool (h5py, h5dump, pandas, MATLAB) reads.
 Generation is deterministic and resumable: episode ``i`` is reset with a seed derived from
 ``(seed, i)``, shards are written to a temporary file and renamed into place, so a killed run
 that is rerun finishes with exactly the episodes of an uninterrupted one. A rerun opens every
-shard it would skip and regenerates any that is truncated or unreadable.
+shard it would skip, reads every chunk of it (checksums verified) and regenerates any that is
+truncated, corrupt or unreadable; stray temporary files of killed writers (``*.tmp``) are removed.
 
 Reading validates what it returns: every array must have the dtype and shape the layout and
 ``meta.json`` say, and float arrays must be finite; a bad shard is named in the error.
 """
 from __future__ import annotations
 
-import json
+import io
 import os
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from ha_msgs_py.errors import HAError, OperationError
-from ha_msgs_py.files import atomic_write, atomic_write_text, read_versioned_json
+from ha_msgs_py.errors import OperationError
+from ha_msgs_py.files import (
+    atomic_write_bytes,
+    atomic_write_text,
+    json_text,
+    remove_stale_temporaries,
+)
 
-__all__ = ["FORMAT", "KEYS", "META_FIELDS", "COLLECTORS", "DatasetError", "OfflineDataset",
-           "generate", "episode_seed", "check_array"]
+from .dataset_checks import (
+    _META,
+    COLLECTORS,
+    FORMAT,
+    KEYS,
+    MAX_SHARDS,
+    META_FIELDS,
+    META_LIMITS,
+    DatasetError,
+    check_array,
+)
+from .dataset_checks import check_request as _check_request
+from .dataset_checks import check_shard as _check_shard
+from .dataset_checks import read_meta as _read_meta
+from .dataset_checks import shard_len as _shard_len
+from .dataset_checks import shard_ok as _shard_ok
 
-FORMAT = "ha-offline-dataset/1"
-KEYS = ("images", "segmentation", "actions", "moved", "positions", "heights", "colors", "mesh_ids")
-_META = "meta.json"
-#: meta.json fields and their types (ints may not be bools; floats may be ints)
-META_FIELDS = {"format": str, "env": str, "num_objects": int, "episodes": int,
-               "episode_length": int,
-               "image_size": int, "seed": int, "shard_size": int, "workspace_low": list,
-               "workspace_high": list, "pick_threshold": float}
-#: the dataset collectors: how each transition's move is chosen (module docstring)
-COLLECTORS = ("random", "demonstration")
-#: per key: dtype and the shape after the episode axis, from (T frames, N objects, H image side)
-_LAYOUT = {
-    "images": (np.uint8, lambda t, n, h: (t, h, h, 3)),
-    "segmentation": (np.int8, lambda t, n, h: (t, h, h)),
-    "actions": (np.float32, lambda t, n, h: (t - 1, 6)),
-    "moved": (np.int8, lambda t, n, h: (t - 1,)),
-    "positions": (np.float32, lambda t, n, h: (t, n, 3)),
-    "heights": (np.int8, lambda t, n, h: (t, n)),
-    "colors": (np.float32, lambda t, n, h: (n, 3)),
-    "mesh_ids": (np.int16, lambda t, n, h: (n,)),
-}
-
-
-class DatasetError(HAError, ValueError):
-    """A dataset directory is missing, foreign, corrupt or does not match the request."""
+__all__ = ["FORMAT", "KEYS", "META_FIELDS", "META_LIMITS", "MAX_SHARDS", "COLLECTORS",
+           "DatasetError", "OfflineDataset", "generate", "episode_seed", "check_array"]
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -130,17 +131,22 @@ def _record_episode(env, seed: int, length: int, collector: str = "random") -> d
 
 
 def _write_shard(path: Path, episodes: list[dict]) -> None:
-    atomic_write(path, lambda tmp: _write_h5(tmp, episodes))
+    atomic_write_bytes(path, _h5_bytes(episodes))
 
 
-def _write_h5(tmp: Path, episodes: list[dict]) -> None:
-    with h5py.File(tmp, "w") as f:
+def _h5_bytes(episodes: list[dict]) -> bytes:
+    """The shard file, built in memory: HDF5 never writes to the disk, so a full disk fails in
+    plain Python I/O (one error naming the file) and leaves no HDF5 file open at exit."""
+    buffer = io.BytesIO()
+    with h5py.File(buffer, "w") as f:
         for key in KEYS:
             data = np.stack([ep[key] for ep in episodes])
-            kw = {"compression": "gzip",
-                  "compression_opts": 1} if key in ("images", "segmentation") else {}
-            f.create_dataset(key, data=data, chunks=(1, *data.shape[1:]) if kw else None, **kw)
+            image = key in ("images", "segmentation")
+            kw = {"compression": "gzip", "compression_opts": 1} if image else {}
+            f.create_dataset(key, data=data, chunks=(1, *data.shape[1:]) if image else data.shape,
+                             fletcher32=True, **kw)
         f.attrs["episodes"] = len(episodes)
+    return buffer.getvalue()
 
 
 def _meta_for(env, env_name, episodes, num_objects, length, seed, shard_size,
@@ -167,8 +173,7 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
 
     from .envs import make_env
 
-    if episodes < 1 or episode_length < 2 or shard_size < 1:
-        raise DatasetError("need episodes >= 1, episode_length >= 2 and shard_size >= 1")
+    _check_request(episodes, episode_length, shard_size, seed, image_size)
     collector = collector or env_spec(env_name).collector
     if collector not in COLLECTORS:
         raise DatasetError(f"unknown collector {collector!r}; choose one of "
@@ -178,7 +183,8 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
                            f"once: episode_length must be at most {num_objects + 1}, got "
                            f"{episode_length}")
     root = Path(out)
-    kwargs = {"num_objects": num_objects} | ({"image_size": image_size} if image_size else {})
+    kwargs = {"num_objects": num_objects} | ({} if image_size is None else
+                                             {"image_size": image_size})
     env = make_env(env_name, **kwargs)
     try:
         if collector == "demonstration" and not hasattr(env, "demonstration_action"):
@@ -206,16 +212,13 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
     return OfflineDataset(root)
 
 
-def _shard_len(meta: dict, index: int) -> int:
-    return min(meta["shard_size"], meta["episodes"] - index * meta["shard_size"])
-
-
 def _prepare_dir(root: Path, meta: dict) -> None:
     if root.exists() and not root.is_dir():
         raise DatasetError(f"{root} exists and is not a directory")
     root.mkdir(parents=True, exist_ok=True)
     meta_path = root / _META
     if meta_path.exists():
+        remove_stale_temporaries(root)  # of a killed run; a live writer's are kept
         old = _read_meta(root)
         if old != meta:
             diff = {k: (old.get(k), meta[k]) for k in meta if old.get(k) != meta[k]}
@@ -226,66 +229,7 @@ def _prepare_dir(root: Path, meta: dict) -> None:
     foreign = [p.name for p in root.iterdir()]
     if foreign:
         raise DatasetError(f"{root} is not empty and is not an HA dataset (found {foreign[:3]})")
-    atomic_write_text(meta_path, json.dumps(meta, indent=2))
-
-
-def _read_meta(root: Path) -> dict:
-    meta = read_versioned_json(root / _META, (FORMAT,), DatasetError,
-                               wrong_format=f"{root} is not an {FORMAT} dataset",
-                               missing=f"{root} is not an HA dataset: no {_META}")
-    for key, kind in META_FIELDS.items():
-        if key not in meta:
-            raise DatasetError(f"{root / _META} has no {key!r} field")
-        value = meta[key]
-        ok = isinstance(value,
-                        (int, float)) and not isinstance(value, bool) if kind is float else (
-     isinstance(value, kind) and not (kind is int and isinstance(value, bool)))
-        if not ok:
-            raise DatasetError(f"{root / _META}: {key!r} must be {kind.__name__}, got {value!r}")
-    if meta.get("collector", "random") not in COLLECTORS:
-        raise DatasetError(f"{root / _META}: 'collector' must be one of {', '.join(COLLECTORS)}, "
-                           f"got {meta['collector']!r}")
-    for key in ("num_objects", "episodes", "episode_length", "image_size", "shard_size"):
-        if meta[key] < (2 if key == "episode_length" else 1):
-            raise DatasetError(f"{root / _META}: {key!r} must be positive, got {meta[key]}")
-    return meta
-
-
-def check_array(path: Path, key: str, data: np.ndarray, meta: dict, episodes: int) -> None:
-    """Refuse an array of a shard whose dtype, shape or values break the documented layout.
-
-    Float arrays must be finite: a NaN in the actions would otherwise poison the action
-    statistics of every model trained on the set.
-    """
-    dtype, shape = _LAYOUT[key]
-    want = (episodes, *shape(meta["episode_length"], meta["num_objects"], meta["image_size"]))
-    if data.dtype != dtype or data.shape != want:
-        raise DatasetError(f"{path}: {key!r} is {data.dtype} {data.shape}, expected "
-                           f"{np.dtype(dtype)} {want}")
-    if data.dtype.kind == "f" and not np.all(np.isfinite(data)):
-        bad = np.argwhere(~np.isfinite(data))[0]
-        raise DatasetError(f"{path}: {key!r} holds non-finite values (first at episode "
-                           f"{int(bad[0])} of the shard)")
-
-
-def _shard_ok(path: Path, meta: dict, index: int) -> bool:
-    """Whether a shard that exists is complete and readable (resume regenerates it otherwise)."""
-    try:
-        with h5py.File(path, "r") as f:
-            n = _shard_len(meta, index)
-            if int(f.attrs.get("episodes", -1)) != n:
-                return False
-            for key in KEYS:
-                ds = f[key]
-                dtype, shape = _LAYOUT[key]
-                if ds.dtype != dtype or ds.shape != (n, *shape(meta["episode_length"], meta[
-                    "num_objects"],
-                                                               meta["image_size"])):
-                    return False
-                ds[-1:]  # reads the last chunk: a truncated file fails here
-            return True
-    except (OSError, KeyError):
-        return False
+    atomic_write_text(meta_path, json_text(meta, meta_path, indent=2))
 
 
 class OfflineDataset:
@@ -299,10 +243,47 @@ class OfflineDataset:
         self.num_shards = (self.meta["episodes"] + self.meta["shard_size"]
                            - 1) // self.meta["shard_size"]
         missing = [i for i in range(self.num_shards) if not _shard_path(self.root, i).exists()]
+        if missing or _shard_path(self.root, self.num_shards).exists():
+            self._check_shard_size()
         if missing:
             raise DatasetError(f"{self.root} is incomplete: {len(missing)} of {self.num_shards} "
                                "shards missing; rerun the same `ha data generate` command to "
                                "finish it")
+
+    def _check_shard_size(self) -> None:
+        """Shards missing or one too many: refuse shards that hold another shard_size than
+        meta.json's as such (rather than blaming missing shards)."""
+        first = _shard_path(self.root, 0)
+        try:
+            with h5py.File(first, "r") as f:
+                held = int(f.attrs["episodes"])
+        except (OSError, KeyError, ValueError, TypeError):
+            return  # missing or broken: named as such by the callers
+        size, want = self.meta["shard_size"], _shard_len(self.meta, 0)
+        extra = _shard_path(self.root, self.num_shards)
+        if held != want or extra.exists():
+            raise DatasetError(f"{self.root / _META} says shard_size {size} but {first.name} "
+                               f"holds {held} episodes"
+                               + (f" and {extra.name} exists" if extra.exists() else "")
+                               + "; the shards were written with another shard_size")
+
+    def verify(self) -> list[str]:
+        """Read every shard in full (checksums verified); raises DatasetError naming every broken
+        shard. Returns the names of the shards whose arrays carry no checksums (written before
+        them)."""
+        broken, unchecked = [], []
+        for i in range(self.num_shards):
+            path = _shard_path(self.root, i)
+            try:
+                if not _check_shard(path, self.meta, i):
+                    unchecked.append(path.name)
+            except DatasetError as exc:
+                broken.append(str(exc))
+        if broken:
+            raise DatasetError(f"{len(broken)} of {self.num_shards} shards broken (rerun the same "
+                               f"`ha data generate` command to repair them): "
+                               + "; ".join(broken))
+        return unchecked
 
     def __len__(self) -> int:
         return int(self.meta["episodes"])
