@@ -112,20 +112,22 @@ def _meta_line(ref, tmp_path, capsys, **change):
     ({"num_objects": 65}, "'num_objects' must be in [1, 64], got 65"),
     ({"image_size": 0}, "'image_size' must be in [1, 4096], got 0"),
     ({"seed": -1}, "'seed' must be in [0, 9223372036854775807], got -1"),
-    ({"env": "foo"}, "'env' must be one of block-rearrange, block-stack, tabletop-rearrange, got "
-                     "'foo'"),
+    ({"env": "foo"}, "'env' must be one of block-rearrange, block-stack, tabletop-rearrange, "
+                     "tabletop-rearrange-continuous, got 'foo'"),
     ({"collector": 3}, "'collector' must be str, got 3"),
+    ({"collector": "teleop"}, "'collector' must be one of random, demonstration, got 'teleop'"),
 ])
 def test_meta_json_out_of_bounds_is_one_line_naming_the_field(ref, tmp_path, capsys, change, says):
     where = tmp_path / "meta" / "meta.json"
     assert _meta_line(ref, tmp_path, capsys, **change) == f"{where}: {says}"
 
 
-def test_an_optional_collector_string_is_tolerated(ref, tmp_path):
+def test_the_optional_collector_is_read_when_present(ref, tmp_path):
     ds = _copy(ref, tmp_path / "c")
-    meta = json.loads((ds / "meta.json").read_text()) | {"collector": "oracle"}
+    assert "collector" not in OfflineDataset(ds).meta  # random moves write none
+    meta = json.loads((ds / "meta.json").read_text()) | {"collector": "demonstration"}
     (ds / "meta.json").write_text(json.dumps(meta))
-    assert OfflineDataset(ds).meta["collector"] == "oracle"
+    assert OfflineDataset(ds).meta["collector"] == "demonstration"
 
 
 def test_a_rerun_removes_stray_temporaries_of_dead_writers_only(ref, tmp_path):
