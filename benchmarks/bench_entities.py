@@ -45,7 +45,8 @@ RESULTS = Path(__file__).resolve().parent / "results"
 #: issue targets (FG-ARI, isolate, align) at 4 / 7 objects
 TARGETS = {"block-rearrange": ((0.95, 0.90), (0.98, 0.95), (0.95, 0.90)),
            "block-stack": ((0.90, 0.85), (0.95, 0.90), (0.90, 0.85)),
-           "tabletop-rearrange": ((0.85, 0.80), (0.90, 0.85), (0.85, 0.80))}
+           "tabletop-rearrange": ((0.85, 0.80), (0.90, 0.85), (0.85, 0.80)),
+           "tabletop-rearrange-continuous": ((0.85, 0.80), (0.90, 0.85), (0.85, 0.80))}
 
 
 def _rel(path: Path) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import finite_float
 from ha_msgs_py.files import write_json
@@ -16,7 +17,7 @@ def register(subparsers) -> None:
     b = sub.add_parser("build", help="isolate, cluster, bind and create-edge over a dataset",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     b.add_argument("--env", required=True,
-                   help="block-rearrange | block-stack | tabletop-rearrange")
+                   help=" | ".join(ENV_NAMES))
     b.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
     b.add_argument("--entities", choices=("oracle", "dslate"), default="oracle")
     b.add_argument("--checkpoint", default=None,
