@@ -12,6 +12,8 @@
   <exec_depend>ha_sim_bridge</exec_depend>
   <exec_depend>ha_perception</exec_depend>
   <exec_depend>ha_planner</exec_depend>
+  <!-- the recorder and `ha replay`: rosbag2 bags with MCAP storage (ha_lab.bag) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

@@ -14,7 +14,7 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
     ],
-    install_requires=["setuptools"],
+    install_requires=["setuptools", "rosbags"],
     zip_safe=False,
     maintainer="HA developers",
     maintainer_email="ha@example.org",
@@ -24,7 +24,8 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            'ha = ha_lab.cli:main'
+            'ha = ha_lab.cli:main',
+            'record = ha_lab.recorder:main',
         ],
     },
 )

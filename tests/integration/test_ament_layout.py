@@ -14,7 +14,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 EXECUTABLES = {"ha_sim_bridge": ["sim_bridge"], "ha_perception": ["perception"],
-               "ha_planner": ["planner"], "ha_lab": ["ha"], "ha_msgs_py": []}
+               "ha_planner": ["planner"], "ha_lab": ["ha", "record"], "ha_msgs_py": []}
 
 pytestmark = pytest.mark.timeout(300)
 

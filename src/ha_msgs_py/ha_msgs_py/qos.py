@@ -7,6 +7,7 @@
   sample at once (goal image, slot states, episode status).
 * ``ACTION``: RELIABLE + VOLATILE. A late subscriber must never get an old action (it would be
   stale anyway; the sim bridge checks stamps).
+* ``DEFAULT``: rclpy's default (RELIABLE + VOLATILE, depth 10), what diagnostic tools expect.
 """
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from rclpy.qos import (
 
 from . import topics
 
-__all__ = ["ACTION", "CAMERA", "LATCHED", "qos_for"]
+__all__ = ["ACTION", "CAMERA", "DEFAULT", "LATCHED", "qos_for"]
 
 CAMERA = QoSProfile(
     history=qos_profile_sensor_data.history,
@@ -41,7 +42,14 @@ ACTION = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-_PROFILES = {"CAMERA": CAMERA, "LATCHED": LATCHED, "ACTION": ACTION}
+DEFAULT = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+_PROFILES = {"CAMERA": CAMERA, "LATCHED": LATCHED, "ACTION": ACTION, "DEFAULT": DEFAULT}
 
 
 def qos_for(topic: str) -> QoSProfile:

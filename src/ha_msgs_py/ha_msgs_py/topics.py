@@ -26,14 +26,18 @@ __all__ = [
     "CAMERA_FRAME",
     "CAMERA_IMAGE",
     "CURRENT_ENTITIES",
+    "DIAGNOSTICS",
     "ENTITIES_INFO",
     "EPISODE_STATUS",
     "GOAL_ENTITIES",
     "GOAL_IMAGE",
     "INTERFACE",
     "Interface",
+    "MARKERS",
+    "RECORDED",
     "RESET_SERVICE",
     "SELECT_ACTION_SERVICE",
+    "SLOT_OVERLAY",
     "TABLE_FRAME",
 ]
 
@@ -45,6 +49,12 @@ GOAL_ENTITIES = "ha/entities/goal"
 ENTITIES_INFO = "ha/entities/info"
 ACTION = "ha/action"
 EPISODE_STATUS = "ha/episode/status"
+# for people and their tools (RViz, Foxglove, diagnostic aggregators): nothing in the stack reads
+# them
+SLOT_OVERLAY = "ha/perception/overlay"
+MARKERS = "ha/planner/markers"
+#: relative like the rest, so that it is /diagnostics outside a namespace (the ROS convention)
+DIAGNOSTICS = "diagnostics"
 
 # ---- services ----------------------------------------------------------------------------------
 RESET_SERVICE = "ha/reset"
@@ -113,6 +123,23 @@ INTERFACE: tuple[Interface, ...] = (
         "success, last action status, observation and goal stamps (see codecs.EpisodeStatus).",
     ),
     Interface(
+        SLOT_OVERLAY, "sensor_msgs/msg/Image", "LATCHED", ("perception",), (),
+        "Debug image, rgb8: the camera image with each slot's mask in its colour and its index at "
+        "the mask's centre (`overlay_period` > 0 turns it on, at most once per period; off by "
+        "default).",
+    ),
+    Interface(
+        MARKERS, "visualization_msgs/msg/MarkerArray", "LATCHED", ("planner",), (),
+        "What the planner sees and does, in the table frame: a sphere per entity, a cube per goal "
+        "position, and the chosen pick -> place arrow labelled with its source (edge, fallback); "
+        "`markers:=true` turns it on (off by default).",
+    ),
+    Interface(
+        DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "DEFAULT", ("sim_bridge",), (),
+        "The episode status again, for diagnostic tools (rqt_robot_monitor, Foxglove's "
+        "diagnostics panel); the same message as on the status topic.",
+    ),
+    Interface(
         RESET_SERVICE, "std_srvs/srv/Trigger", "service", ("sim_bridge",), ("run_stack",),
         "Start a new task: new scene and goal; the message is a JSON summary of the episode.",
     ),
@@ -122,3 +149,8 @@ INTERFACE: tuple[Interface, ...] = (
         "(see codecs.action_to_json).",
     ),
 )
+
+
+#: the topics a recording holds (``ha_lab.recorder``): every topic of the stack under ``ha/``
+RECORDED: tuple[Interface, ...] = tuple(
+    i for i in INTERFACE if i.qos != "service" and i.name.startswith("ha/"))

@@ -5,7 +5,9 @@ Runs what ``scripts/run_stack.py`` runs (:mod:`.stack`: sim bridge, perception, 
 separate processes by default) with the shipped dSLATE checkpoint and transition graph of
 ``--env``. Where either is missing it says so and runs with oracle entities (ground-truth slot
 states from the sim bridge, no perception) on the shipped oracle graph. Prints each episode's
-fractional success and where the GIFs went.
+fractional success and where the GIFs went. ``--record DIR`` also records every ``ha/`` topic of
+each object count's run into a rosbag2 bag (MCAP) ``DIR/<env>-<n>-objects`` (``ha_lab.recorder``),
+which ``ros2 bag info``, ``ros2 bag play``, Foxglove and ``ha replay`` open.
 """
 from __future__ import annotations
 
@@ -25,6 +27,9 @@ def register(subparsers) -> None:
     p.add_argument("--objects", type=int, nargs="+", default=[4, 7])
     p.add_argument("--episodes", type=int, default=3, help="per object count")
     p.add_argument("--out", default="out/demo", help="GIFs and node logs")
+    p.add_argument("--record", metavar="DIR", default="",
+                   help="record each run's ha/ topics into a bag DIR/<env>-<n>-objects (rosbag2, "
+                        "MCAP)")
     p.set_defaults(func=_run)
 
 
@@ -67,7 +72,9 @@ def _run(args) -> int:
         cfg = StackConfig(env=args.env, objects=n, episodes=args.episodes, seed=args.seed,
                           entities=entities,
                           checkpoint=args.checkpoint, graph=graph, in_process=args.in_process,
-                          log_dir=os.path.join(args.out, f"logs-{n}"))
+                          log_dir=os.path.join(args.out, f"logs-{n}"),
+                          record=os.path.join(args.record, f"{args.env}-{n}-objects")
+                          if args.record else "")
         gif = os.path.join(args.out, f"{args.env}-{n}-objects-{entities}.gif")
         results = run_stack(cfg, gif=gif)
         summary.append((n, sum(r.fractional_success for r in results) / len(results)))

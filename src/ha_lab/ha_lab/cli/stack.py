@@ -168,6 +168,30 @@ class EpisodeDriver(Node):
         return self.status
 
 
+#: what the recorder waits to see before the first reset (the rest is latched, or follows them)
+_RECORDER_WAITS = (topics.CAMERA_IMAGE, topics.EPISODE_STATUS, topics.ACTION)
+
+
+def _recorder(cfg: StackConfig, context: Context, levels: dict):
+    """The recorder node of ``cfg.record`` (None without one), as quiet as the in-process nodes."""
+    if not cfg.record:
+        return None
+    from ..recorder import RecorderNode
+
+    levels.setdefault("recorder", rclpy.logging.get_logger_level("recorder"))
+    rclpy.logging.set_logger_level("recorder", LoggingSeverity.INFO if cfg.verbose
+                                   else LoggingSeverity.WARN)
+    return RecorderNode(context=context, parameter_overrides=[Parameter("bag", value=cfg.record)])
+
+
+def _recorded_status(recorder) -> EpisodeStatus | None:
+    """The newest episode status the recorder wrote (None: none yet)."""
+    from rclpy.serialization import deserialize_message
+
+    data = recorder.last.get(recorder.resolve_topic_name(topics.EPISODE_STATUS))
+    return None if data is None else msg_to_status(deserialize_message(data, DiagnosticArray))
+
+
 def _raise_interrupt(signum, frame) -> None:
     raise KeyboardInterrupt
 
@@ -205,12 +229,21 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         driver = EpisodeDriver(alive=group.check_alive if group else None, record=gif is not None,
                                context=context)
         nodes.append(driver)
+        recorder = _recorder(cfg, context, levels)
+        if recorder is not None:
+            nodes.append(recorder)
         for node in nodes:
             executor.add_node(node)
         driver.wait_ready(executor, cfg.startup_timeout, perception=cfg.entities == "dslate")
+        if recorder is not None:
+            driver.spin_until(executor, lambda: recorder.publishers_seen(_RECORDER_WAITS),
+                              cfg.startup_timeout, "the recorder to see the stack's publishers")
         results = []
         for i in range(cfg.episodes):
             status = driver.run_episode(executor, cfg.episode_timeout)
+            if recorder is not None:  # the final status is in the bag before the next reset
+                driver.spin_until(executor, lambda: _recorded_status(recorder) == status,
+                                  cfg.episode_timeout, "the recorder to get the final status")
             results.append(status)
             report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}, {cfg.objects} objects, "
                    f"{cfg.entities} entities): "
@@ -222,6 +255,9 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
             Path(gif).parent.mkdir(parents=True, exist_ok=True)
             write_gif(gif, driver.frames)
             report(f"GIF (observation | goal) of {len(driver.frames)} frames: {gif}")
+        if recorder is not None:
+            recorder.close()
+            report(f"bag of {sum(recorder.writer.counts.values())} messages: {cfg.record}")
         return results
     finally:
         executor.shutdown()

@@ -40,6 +40,8 @@ class StackConfig:
     startup_timeout: float = described(60.0, "s for the nodes to come up")
     episode_timeout: float = described(120.0, "s per episode")
     log_dir: str = described("out/stack", "node logs (separate processes)")
+    record: str = described(
+        "", "record every ha/ topic into this new rosbag2 bag directory (MCAP); empty: none")
     verbose: bool = described(
         False, "in process: show the nodes' INFO logs (else warnings and errors only)")
 

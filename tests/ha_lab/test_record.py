@@ -1,0 +1,142 @@
+"""Recording: an in-process episode into a rosbag2 bag (MCAP storage), read back with two
+independent readers (rosbags, and the mcap library with its ROS 2 decoder)."""
+from collections import Counter
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import Image
+
+from ha_lab.bag import BagWriter, bag_counts, read_bag
+from ha_lab.cli import main as ha_main
+from ha_lab.cli.stack import run_stack
+from ha_lab.cli.stack_config import StackConfig
+from ha_lab.recorder import RecorderNode, message_class
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import image_to_msg, msg_to_image, msg_to_status
+from ha_msgs_py.errors import OperationError, UsageError
+from ha_planner.shipped import default_graph_dir
+
+pytestmark = pytest.mark.timeout(180)
+
+GRAPH = str(default_graph_dir("block-rearrange", "oracle"))
+RECORDED = {"/" + i.name for i in topics.RECORDED}
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    bag = tmp_path_factory.mktemp("rec") / "episode"
+    lines = []
+    results = run_stack(StackConfig(objects=4, episodes=1, graph=GRAPH, in_process=True,
+                                    record=str(bag)), report=lines.append)
+    return bag, results, lines
+
+
+def _mcap_messages(bag):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    (path,) = bag.glob("*.mcap")
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(channel.topic, schema.name, decoded)
+                for schema, channel, _, decoded in reader.iter_decoded_messages()]
+
+
+def test_the_recorded_topics_are_every_ha_topic():
+    assert {i.name for i in topics.RECORDED} == {
+        i.name for i in topics.INTERFACE if i.qos != "service" and i.name.startswith("ha/")}
+    assert {topics.CAMERA_IMAGE, topics.ACTION, topics.EPISODE_STATUS} <= {
+        i.name for i in topics.RECORDED}
+    assert topics.DIAGNOSTICS not in {i.name for i in topics.RECORDED}
+
+
+def test_an_episode_reads_back_with_rosbags_and_mcap_alike(recorded):
+    bag, results, lines = recorded
+    (status,) = results
+    assert status.terminated and f"bag of {sum(bag_counts(bag).values())} messages" in lines[-1]
+    assert sorted(p.name for p in bag.iterdir()) == ["episode.mcap", "metadata.yaml"]
+    counts = bag_counts(bag)  # metadata.yaml
+    assert set(counts) == RECORDED
+    via_rosbags = list(read_bag(bag))
+    assert Counter(m.topic for m in via_rosbags) == +Counter(counts)
+    via_mcap = _mcap_messages(bag)
+    assert Counter(t for t, *_ in via_mcap) == +Counter(counts)
+    # what one episode of `status.step` actions publishes, at least once each
+    assert counts["/ha/action"] >= status.step and counts["/ha/camera/image"] >= status.step + 1
+    assert counts["/ha/episode/status"] >= status.step + 1
+    assert counts["/ha/goal/image"] >= 1 and counts["/ha/entities/info"] == 1
+    # the bag holds CDR as serialize_message lays it out (the wire's bytes: only the alignment
+    # padding, which no reader looks at, may differ), under the types published
+    for m in via_rosbags:
+        cls = message_class(m.msgtype)
+        assert len(serialize_message(deserialize_message(m.data, cls))) == len(m.data), m.topic
+    assert {(t, name) for t, name, _ in via_mcap} <= {("/" + i.name, i.type)
+                                                       for i in topics.RECORDED}
+
+
+def test_the_recorded_images_and_final_status_decode(recorded):
+    bag, (status,), _ = recorded
+    cams = [m for m in read_bag(bag, [f"/{topics.CAMERA_IMAGE}"])]
+    first = msg_to_image(deserialize_message(cams[0].data, Image))
+    assert first.shape == (64, 64, 3) and first.dtype == np.uint8 and first.std() > 0
+    decoded = [d for t, _, d in _mcap_messages(bag) if t == f"/{topics.CAMERA_IMAGE}"]
+    assert (decoded[0].height, decoded[0].width, decoded[0].encoding) == (64, 64, "rgb8")
+    assert np.array_equal(np.frombuffer(bytes(decoded[0].data), np.uint8).reshape(64, 64, 3),
+                          first)
+    last = [m for m in read_bag(bag, [f"/{topics.EPISODE_STATUS}"])][-1]
+    assert msg_to_status(deserialize_message(last.data, DiagnosticArray)) == status
+    last_mcap = [d for t, _, d in _mcap_messages(bag) if t == f"/{topics.EPISODE_STATUS}"][-1]
+    values = {kv.key: kv.value for kv in last_mcap.status[0].values}
+    assert (values["terminated"], int(values["step"])) == ("true", status.step)
+
+
+def test_ha_demo_records_one_bag_per_object_count(tmp_path, capsys):
+    rc = ha_main(["demo", "--entities", "oracle", "--objects", "3", "--episodes", "1",
+                  "--in-process", "--graph", GRAPH, "--out", str(tmp_path / "out"),
+                  "--record", str(tmp_path / "bags")])
+    assert rc == 0
+    bag = tmp_path / "bags" / "block-rearrange-3-objects"
+    assert bag_counts(bag)["/ha/action"] >= 1
+    assert str(bag) in capsys.readouterr().out
+    # a second run into the same directory is refused in one line, nothing overwritten
+    before = (bag / "metadata.yaml").read_bytes()
+    rc = ha_main(["demo", "--entities", "oracle", "--objects", "3", "--episodes", "1",
+                  "--in-process", "--graph", GRAPH, "--out", str(tmp_path / "out"),
+                  "--record", str(tmp_path / "bags")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "exists already" in err[0] and str(bag) in err[0]
+    assert (bag / "metadata.yaml").read_bytes() == before
+
+
+def test_the_recorder_node_names_topics_in_its_namespace_and_closes_on_destroy(ros, tmp_path):
+    rec = ros.add(RecorderNode(context=ros.context, namespace="/cell1",
+                               parameter_overrides=[Parameter("bag", value=str(tmp_path / "b"))]))
+    assert set(rec.writer.counts) == {"/cell1" + t for t in RECORDED}
+    pub = ros.probe.create_publisher(Image, "/cell1/" + topics.CAMERA_IMAGE, qos.CAMERA)
+    ros.wait_for(lambda: rec.count_publishers(topics.CAMERA_IMAGE) > 0, what="discovery")
+    msg = image_to_msg(np.full((8, 8, 3), 7, np.uint8), 5)
+
+    def got() -> bool:
+        pub.publish(msg)  # best effort: sent again until one arrives
+        return rec.writer.counts["/cell1/ha/camera/image"] > 0
+
+    ros.wait_for(got, what="a recorded image")
+    ros.remove(rec)  # destroy_node finishes the bag
+    (first, *_) = read_bag(tmp_path / "b")
+    assert first.topic == "/cell1/ha/camera/image" and deserialize_message(first.data,
+                                                                            Image) == msg
+
+
+def test_bad_bags_are_refused_in_one_line(tmp_path):
+    (tmp_path / "taken").mkdir()
+    with pytest.raises(UsageError, match="exists already"):
+        BagWriter(tmp_path / "taken", [])
+    with pytest.raises(OperationError, match="no rosbag2 bag"):
+        list(read_bag(tmp_path / "taken"))
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "metadata.yaml").write_text("not: a bag\n")
+    with pytest.raises(OperationError, match="bag .*bad"):
+        bag_counts(tmp_path / "bad")
