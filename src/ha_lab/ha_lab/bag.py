@@ -128,8 +128,11 @@ def read_bag(path: str | os.PathLike, topics: Iterable[str] | None = None) -> It
     try:
         wanted = None if topics is None else set(topics)
         conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+        if not conns:  # rosbags reads every connection when given none
+            return
         for conn, t_ns, data in reader.messages(connections=conns):
-            yield BagMessage(conn.topic, conn.msgtype, int(t_ns), bytes(data))
+            if wanted is None or conn.topic in wanted:  # rosbags' own filter is not to be trusted
+                yield BagMessage(conn.topic, conn.msgtype, int(t_ns), bytes(data))
     finally:
         reader.close()
 

@@ -184,12 +184,26 @@ def _recorder(cfg: StackConfig, context: Context, levels: dict):
     return RecorderNode(context=context, parameter_overrides=[Parameter("bag", value=cfg.record)])
 
 
-def _recorded_status(recorder) -> EpisodeStatus | None:
-    """The newest episode status the recorder wrote (None: none yet)."""
+def _finish_episode(driver, executor, recorder, status: EpisodeStatus, report) -> None:
+    """Before the next reset: the final status and the slot states of the final observation (which
+    perception may still be encoding) are in the bag; a line says so if they never come."""
     from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import PointCloud2
 
-    data = recorder.last.get(recorder.resolve_topic_name(topics.EPISODE_STATUS))
-    return None if data is None else msg_to_status(deserialize_message(data, DiagnosticArray))
+    def newest(topic, msg_type):
+        data = recorder.last.get(recorder.resolve_topic_name(topic))
+        return None if data is None else deserialize_message(data, msg_type)
+
+    def recorded() -> bool:
+        final, slots = (newest(topics.EPISODE_STATUS, DiagnosticArray),
+                        newest(topics.CURRENT_ENTITIES, PointCloud2))
+        return (final is not None and msg_to_status(final) == status and slots is not None
+                and stamp_ns(slots) == status.observation_stamp_ns)
+
+    try:
+        driver.spin_until(executor, recorded, 10.0, "the final status and slot states")
+    except OperationError as exc:
+        report(f"bag {recorder.writer.path}: episode {status.episode} ends incomplete ({exc})")
 
 
 def _raise_interrupt(signum, frame) -> None:
@@ -241,9 +255,8 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         results = []
         for i in range(cfg.episodes):
             status = driver.run_episode(executor, cfg.episode_timeout)
-            if recorder is not None:  # the final status is in the bag before the next reset
-                driver.spin_until(executor, lambda: _recorded_status(recorder) == status,
-                                  cfg.episode_timeout, "the recorder to get the final status")
+            if recorder is not None:
+                _finish_episode(driver, executor, recorder, status, report)
             results.append(status)
             report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}, {cfg.objects} objects, "
                    f"{cfg.entities} entities): "

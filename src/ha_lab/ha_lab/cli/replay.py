@@ -1,0 +1,91 @@
+"""``ha replay BAG``: a recorded episode's camera and goal frames into a running perception (and
+planner), one frame at a time, each compared with the slot states recorded for it.
+
+    ros2 run ha_perception perception &          # the checkpoint to debug
+    ros2 run ha_planner planner --ros-args -p mode:=auto -p markers:=true &   # optional
+    ha replay out/bags/block-rearrange-4-objects
+
+``--in-process`` starts perception (``--checkpoint``, ``--env``, and the recorded slot count) in
+this process instead; a running one must have the recorded ``num_slots``. Prints
+one line per frame (the largest |replayed - recorded| of z, s and attn) and the worst of all;
+with ``--tolerance`` a larger difference ends with exit status 1. See :mod:`ha_lab.replay`.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("replay", help="feed a recorded episode's images into perception "
+                                             "and compare its slot states with the recorded ones",
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("bag", help="a bag directory from ha demo --record or ros2 run ha_lab record")
+    p.add_argument("--namespace", default="", help="the recorded stack's namespace, e.g. /cell1")
+    p.add_argument("--in-process", action="store_true",
+                   help="start a perception node in this process (else one must be running)")
+    p.add_argument("--env", default=DEFAULT_ENV, choices=ENV_NAMES,
+                   help="--in-process: env of the shipped checkpoint")
+    p.add_argument("--checkpoint", default="",
+                   help="--in-process: dSLATE checkpoint (default: the env's shipped one)")
+    p.add_argument("--timeout", type=float, default=30.0, help="s to wait for each frame")
+    p.add_argument("--tolerance", type=float, default=None,
+                   help="exit 1 when a slot state differs from the recorded one by more")
+    p.add_argument("--quiet", action="store_true", help="print the summary line only")
+    p.set_defaults(func=_run)
+
+
+def _line(result) -> str:
+    if result.diff is None:
+        return f"{result.stream} {result.stamp}: replayed (nothing recorded to compare)"
+    if result.note:
+        return f"{result.stream} {result.stamp}: {result.note}"
+    parts = ", ".join(f"{k} {v:.2e}" for k, v in result.diff.items())
+    return f"{result.stream} {result.stamp}: max |replayed - recorded| {parts}"
+
+
+def _run(args) -> int:
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from ..replay import ReplayNode, recorded_slots, replay_plan
+
+    frames = replay_plan(args.bag, args.namespace)
+    context = Context()
+    rclpy.init(context=context)
+    executor = SingleThreadedExecutor(context=context)
+    nodes = []
+    try:
+        if args.in_process:
+            from ha_perception.node import PerceptionNode
+
+            params = {"env": args.env, "checkpoint": args.checkpoint, "image_size": 0,
+                      "num_slots": recorded_slots(frames) or 0}
+            nodes.append(PerceptionNode(context=context, namespace=args.namespace or None,
+                                        parameter_overrides=[Parameter(k, value=v)
+                                                             for k, v in params.items()]))
+        node = ReplayNode(context=context, namespace=args.namespace or None)
+        nodes.append(node)
+        for n in nodes:
+            executor.add_node(n)
+        node.wait_for_perception(executor, args.timeout)
+        results = node.play(executor, frames, timeout=args.timeout,
+                            report=None if args.quiet else lambda r: print(_line(r)))
+    finally:
+        executor.shutdown()
+        for n in reversed(nodes):
+            n.destroy_node()
+        rclpy.try_shutdown(context=context)
+    worst = max((r.worst for r in results), default=0.0)
+    print(f"replayed {len(results)} frames of {args.bag}: worst |replayed - recorded| "
+          f"{worst:.2e}")
+    if args.tolerance is not None and worst > args.tolerance:
+        print(f"ha replay: slot states differ from the recording by {worst:.2e} > "
+              f"--tolerance {args.tolerance}")
+        return 1
+    return 0

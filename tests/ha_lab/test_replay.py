@@ -1,0 +1,90 @@
+"""Replay: a recorded dSLATE episode's images fed into a fresh perception node give the recorded
+slot states again (within float tolerance)."""
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+
+from ha_lab.cli import main as ha_main
+from ha_lab.cli.stack import run_stack
+from ha_lab.cli.stack_config import StackConfig
+from ha_lab.replay import ReplayNode, recorded_slots, replay_plan
+from ha_msgs_py.errors import OperationError
+from ha_perception.api import default_checkpoint
+from ha_perception.node import PerceptionNode
+
+pytestmark = [pytest.mark.timeout(240), pytest.mark.usefixtures("one_torch_thread")]
+TOLERANCE = 1e-4
+
+
+@pytest.fixture(scope="module")
+def bag(tmp_path_factory):
+    if not default_checkpoint("block-rearrange").is_dir():
+        pytest.skip("no shipped block-rearrange checkpoint")
+    path = tmp_path_factory.mktemp("replay") / "episode"
+    # a task the shipped checkpoint and graph solve (test_stack.SOLVED_TASKS)
+    (status,) = run_stack(StackConfig(objects=5, seed=0, episodes=1, entities="dslate",
+                                      in_process=True, record=str(path)), report=lambda _: None)
+    assert status.terminated
+    return path, status
+
+
+def test_the_plan_holds_each_frame_once_with_its_recorded_slot_states(bag):
+    path, status = bag
+    frames = replay_plan(path)
+    images = [f for f in frames if f.stream != "status"]
+    assert len({(f.stream, f.stamp) for f in images}) == len(images)  # re-publications dropped
+    cams = [f for f in images if f.stream == "camera"]
+    assert len(cams) == status.step + 1 and all(f.recorded is not None for f in images)
+    assert cams[-1].stamp == status.observation_stamp_ns
+    assert [f.stamp for f in images if f.stream == "goal"] == [status.goal_stamp_ns]
+    with pytest.raises(OperationError, match="no camera images on /elsewhere/ha/camera/image"):
+        replay_plan(path, "/elsewhere")
+
+
+def _perception(ros, num_slots):
+    return ros.add(PerceptionNode(context=ros.context, parameter_overrides=[
+        Parameter("env", value="block-rearrange"), Parameter("num_slots", value=num_slots)]))
+
+
+def test_replay_reproduces_the_recorded_slot_states(bag, ros):
+    path, status = bag
+    frames = replay_plan(path)
+    assert recorded_slots(frames) == 6  # the stack's objects + 1
+    _perception(ros, recorded_slots(frames))
+    node = ros.add(ReplayNode(context=ros.context))
+    node.wait_for_perception(ros.executor, 30)
+    results = node.play(ros.executor, frames, timeout=30)
+    assert len([r for r in results if r.stream == "camera"]) == status.step + 1
+    assert all(r.diff is not None for r in results)
+    worst = max(r.worst for r in results)
+    assert worst <= TOLERANCE, [r.diff for r in results]
+    # and the comparison is not vacuous: another frame's slot states differ by far more
+    cams = [f for f in replay_plan(path) if f.stream == "camera"]
+    assert np.max(np.abs(cams[0].recorded.s - cams[-1].recorded.s)) > 100 * TOLERANCE
+
+
+def test_a_perception_with_another_slot_count_is_named_not_compared(bag, ros):
+    path, _ = bag
+    _perception(ros, 4)
+    node = ros.add(ReplayNode(context=ros.context))
+    node.wait_for_perception(ros.executor, 30)
+    (first, *_) = node.play(ros.executor, [f for f in replay_plan(path) if f.stream == "goal"])
+    assert first.worst == float("inf") and "perceive with the recorded num_slots (6)" in first.note
+
+
+def test_ha_replay_in_process_prints_a_line_per_frame(bag, capsys):
+    path, status = bag
+    assert ha_main(["replay", str(path), "--in-process", "--tolerance", str(TOLERANCE)]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert sum(line.startswith("camera ") for line in out) == status.step + 1
+    assert out[-1].startswith(f"replayed {status.step + 2} frames of {path}: worst")
+    # a tolerance the run cannot meet fails
+    assert ha_main(["replay", str(path), "--in-process", "--quiet", "--tolerance", "-1"]) == 1
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 2 and "> --tolerance -1" in out[-1]
+
+
+def test_ha_replay_refuses_a_directory_that_is_no_bag(tmp_path, capsys):
+    assert ha_main(["replay", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"ha replay: error: {tmp_path} is no rosbag2 bag (no metadata.yaml)"]
