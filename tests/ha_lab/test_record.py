@@ -93,6 +93,27 @@ def test_the_recorded_images_and_final_status_decode(recorded):
     assert (values["terminated"], int(values["step"])) == ("true", status.step)
 
 
+def test_the_planner_drew_each_action_for_the_recorder(recorded):
+    """The recorder subscribes to the markers, so the planner publishes them with each action."""
+    from geometry_msgs.msg import PoseArray
+    from visualization_msgs.msg import MarkerArray
+
+    bag, (status,), _ = recorded
+    counts = bag_counts(bag)
+    assert counts["/ha/planner/markers"] == counts["/ha/action"] == status.step
+    last_action = deserialize_message(
+        list(read_bag(bag, ["/ha/action"]))[-1].data, PoseArray)
+    last = deserialize_message(list(read_bag(bag, ["/ha/planner/markers"]))[-1].data, MarkerArray)
+    by = {(m.ns, m.id): m for m in last.markers[1:]}
+    assert len([k for k in by if k[0] == "entities"]) == 4  # the objects; not the background
+    assert len([k for k in by if k[0] == "goals"]) == 4
+    arrow = by["action", 0]
+    assert [(p.x, p.y, p.z) for p in arrow.points] == [
+        (p.position.x, p.position.y, p.position.z) for p in last_action.poses]
+    assert by["action", 1].text in ("edge", "random", "path", "room")
+    assert last.markers[1].header.stamp == last_action.header.stamp
+
+
 def test_ha_demo_records_one_bag_per_object_count(tmp_path, capsys):
     rc = ha_main(["demo", "--entities", "oracle", "--objects", "3", "--episodes", "1",
                   "--in-process", "--graph", GRAPH, "--out", str(tmp_path / "out"),

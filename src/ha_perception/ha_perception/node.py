@@ -21,7 +21,9 @@ a frame too large for the transport (megabytes) may never arrive, and nothing ca
 
 Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
 one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as
-the checkpoint was trained), ``threads`` (torch CPU threads) and ``image_size``. A missing or
+the checkpoint was trained), ``threads`` (torch CPU threads), ``image_size`` and
+``overlay_period`` (s between slot-mask overlay images on ``ha/perception/overlay``, each slot its
+colour and index; 0, the default, publishes none and costs nothing). A missing or
 corrupt checkpoint is logged and leaves the node up without a model (images are dropped with a
 throttled error); setting ``checkpoint`` to a good file then loads it, and a bad one is refused
 with the reason. On every load the node latches what makes its slot states (``EntitiesInfo``:
@@ -42,7 +44,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import entities_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_image, stamp_ns
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
@@ -50,6 +52,7 @@ from ha_msgs_py.params import declare_all
 
 from .mailbox import Mailbox
 from .node_params import PARAMS, PerceptionConfig
+from .overlay import slot_overlay
 
 __all__ = ["PerceptionNode", "main"]
 
@@ -68,6 +71,8 @@ class PerceptionNode(Node):
             "goal": self.create_publisher(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED),
             "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
         self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
+        self.overlay_publisher = self.create_publisher(Image, topics.SLOT_OVERLAY, qos.LATCHED)
+        self._overlay_at = -float("inf")  # monotonic time of the last overlay
         try:
             self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
@@ -211,6 +216,23 @@ class PerceptionNode(Node):
             self.slot_publishers[stream].publish(entities_to_msg(entities[i], stamp_ns(msg),
                                                        msg.header.frame_id))
             self.latency_ms.append(1000.0 * (time.monotonic() - received))
+        self._maybe_overlay(items, entities)
+
+    def _maybe_overlay(self, items: list, entities) -> None:
+        """The newest camera frame's slot-mask overlay (``ha_perception.overlay``), after its slot
+        states went out, at most once per ``overlay_period`` s (0: never)."""
+        period, now = float(self.get_parameter("overlay_period").value), time.monotonic()
+        cams = [i for i, item in enumerate(items) if item[0] == "camera"]
+        if period <= 0 or not cams or now - self._overlay_at < period:
+            return
+        self._overlay_at = now
+        _, msg, _, img = items[cams[-1]]
+        try:
+            picture = slot_overlay(img, entities[cams[-1]].attn)
+        except ValueError as exc:
+            self._log_once(f"no slot overlay: {exc}")
+            return
+        self.overlay_publisher.publish(image_to_msg(picture, stamp_ns(msg), msg.header.frame_id))
 
     def destroy_node(self) -> None:
         self.mailbox.stop()

@@ -27,6 +27,9 @@ class PerceptionConfig:
     image_size: int = described(
         64, "side of the square images accepted (the sim bridge's image_size); 0: any square "
             "image of 16 px or more, resized to the model input", range=(0, 4096))
+    overlay_period: float = described(
+        0.0, "s between slot-mask overlay images (ha/perception/overlay); 0: none",
+        range=(0.0, 3600.0))
 
     def __post_init__(self) -> None:
         check_fields(self)

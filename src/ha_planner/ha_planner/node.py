@@ -5,7 +5,8 @@ planner picks up mid-episode at once). ``ha/select_action`` (std_srvs/Trigger) a
 action for the newest pair as JSON (``ha_msgs_py.codecs.action_to_json``: pick, place, the stamps
 it was chosen for, and Alg. 2's decision); no standard service returns a PoseArray, and a Trigger
 needs no build step. With ``mode:=auto`` the node also publishes the action on the action topic
-once per new observation, until the status says the episode is over.
+once per new observation, until the status says the episode is over, and then, while anything
+subscribes, markers of the entities, goals and that action (``ha_msgs_py.markers``).
 
 Which pairs it plans on, what it refuses and when it retries is
 :class:`ha_planner.session.PlannerSession`'s (``self.session``; see its module for the rules);
@@ -31,7 +32,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ha_msgs_py import qos, topics
+from ha_msgs_py import markers, qos, topics
 from ha_msgs_py.codecs import (
     action_to_json,
     action_to_msg,
@@ -73,6 +74,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"no transition graph: {exc}; set the `graph` parameter to a "
                                     f"good one")
         self.action_publisher = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
+        self.marker_publisher = markers.publisher(self)  # ha_msgs_py.markers: what it sees, does
         for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
             self.create_subscription(PointCloud2, topic,
                                      lambda m, w=which: self.on_entities(w, m), qos.LATCHED)
@@ -190,6 +192,8 @@ class PlannerNode(Node):
                                     throttle_duration_sec=5.0)
             return
         self.action_publisher.publish(action_to_msg(c.action, c.observation_stamp_ns))
+        if self.marker_publisher.get_subscription_count():  # RViz, Foxglove or a recorder looks
+            self.marker_publisher.publish(markers.session_markers(self.session, c))
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
                                 f"{np.round(c.action, 3).tolist()} {c.decision}")
 

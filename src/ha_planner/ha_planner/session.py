@@ -181,8 +181,7 @@ class PlannerSession:
                            f"{status.observation_stamp_ns} / {status.goal_stamp_ns}")
         if current.num_slots != goal.num_slots:
             raise NotReady(f"goal has {goal.num_slots} slots but the observation "
-                           f"{current.num_slots}: "
-                           "perceive both with the same num_slots")
+                           f"{current.num_slots}: perceive both with the same num_slots")
         widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1])
                   for k in ("z", "s", "attn")}
         # reported: auto mode waits quietly on NotReady

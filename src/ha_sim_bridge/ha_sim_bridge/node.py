@@ -2,10 +2,11 @@
 
 Publishes the camera image o_t (on reset, after every executed action, and again every
 ``republish_period`` s with the same stamp), the goal image o_g (latched) and the episode status
-(latched). Executes pick-and-place actions from the action topic; a malformed, stale or
-off-workspace action is refused with a logged reason (see ``session.SimSession.check``). The
-``ha/reset`` service (std_srvs/Trigger) starts a new task. A goal image that someone else
-publishes on the goal topic drives a new episode on the current scene (``SimSession.adopt_goal``).
+(latched; the same message goes to ``/diagnostics`` for diagnostic tools). Executes
+pick-and-place actions from the action topic; a malformed, stale or off-workspace action is
+refused with a logged reason (see ``session.SimSession.check``). The ``ha/reset`` service
+(std_srvs/Trigger) starts a new task. A goal image that someone else publishes on the goal topic
+drives a new episode on the current scene (``SimSession.adopt_goal``).
 
 With ``entities:=oracle`` this node also publishes ground-truth slot states
 (``oracle.current_entities`` / ``goal_entities``) on the slot-state topics, stamped like the
@@ -76,6 +77,9 @@ class SimBridgeNode(Node):
                                                         qos.LATCHED)
         self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS,
                                                  qos.LATCHED)
+        # the same status for diagnostic tools (rqt_robot_monitor, Foxglove's diagnostics panel)
+        self._pub_diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                      qos.DEFAULT)
         self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
         self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
@@ -190,8 +194,9 @@ class SimBridgeNode(Node):
     def _publish_status(self) -> None:
         if self._session.episode < 0:
             return  # no task yet (autostart:=false before the first reset)
-        self._pub_status.publish(status_to_msg(EpisodeStatus(**self._session.status_fields()),
-                                               self._new_stamp()))
+        msg = status_to_msg(EpisodeStatus(**self._session.status_fields()), self._new_stamp())
+        self._pub_status.publish(msg)
+        self._pub_diagnostics.publish(msg)
 
     def _republish(self) -> None:
         if self._camera_msg is not None:

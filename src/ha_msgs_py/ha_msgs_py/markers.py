@@ -1,0 +1,125 @@
+"""What the planner sees and does, as a visualization_msgs/MarkerArray in the table frame (RViz,
+Foxglove), on ``ha/planner/markers``.
+
+Slot states carry no position, so the points shown come from the planner's graph: each slot is
+bound to its nearest node (Euclidean, on the graph's state representation) and that node's
+affine state -> point map (``ha_planner.action_model``: ``node_pick_map`` for current entities,
+``node_place_map`` for goals) puts it on the table; a node's map is its mean point where the
+states inside it never vary. Only slots that hold an object are drawn: present (attention mass of
+at least 0.1 token) and not the background (at most ``background`` of the image).
+
+Markers (namespace, id): ``entities`` k a sphere per current slot k, ``goals`` k a translucent
+cube per goal slot k (slot colours are :data:`PALETTE`'s, the overlay's), ``labels`` k and
+100 + k their indices, ``action`` 0 the pick -> place arrow (green when it is a graph edge's,
+orange for a fallback) and 1 its source as text. Every array starts with a DELETEALL, so markers of
+slots that left vanish. Plain numpy except :func:`planner_markers`, which builds the message,
+and :func:`publisher`.
+
+The planner node publishes them after each action of ``mode:=auto`` while anything subscribes
+(RViz, Foxglove, a recorder): with no subscriber they cost one count of subscriptions.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .entities import Entities
+from .topics import TABLE_FRAME
+
+__all__ = ["PALETTE", "display_points", "planner_markers", "publisher", "session_markers",
+           "shown"]
+
+#: one colour per slot index (RGB 0-255), repeating after 12; the slot overlay uses it too
+PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200],
+                    [245, 130, 48], [145, 30, 180], [70, 240, 240], [240, 50, 230],
+                    [210, 245, 60], [250, 190, 212], [0, 128, 128], [170, 110, 40]], np.uint8)
+_SIZE = 0.04  # m: about a block
+
+
+def display_points(states: np.ndarray, centroids: np.ndarray, maps: np.ndarray) -> np.ndarray:
+    """Table points [K, 3] of states [K, D]: each slot's nearest centroid [M, D], then that node's
+    affine map [M, 3, D + 1] (module doc)."""
+    s = np.asarray(states, np.float32)
+    c = np.asarray(centroids, np.float32)
+    d2 = (s * s).sum(1)[:, None] - 2.0 * s @ c.T + (c * c).sum(1)[None, :]
+    node = np.argmin(d2, axis=1)
+    a = np.asarray(maps)[node]  # [K, 3, D + 1]
+    return np.einsum("kcd,kd->kc", a[..., :-1], s) + a[..., -1]
+
+
+def shown(entities: Entities, background: float = 0.5) -> np.ndarray:
+    """[K] bool: the slots that hold an object (present, and not the background)."""
+    return entities.present() & (entities.mass() <= background * entities.attn.shape[-1])
+
+
+def _marker(kind: int, ns: int | str, ident: int, stamp, rgba, scale, point=None):
+    from visualization_msgs.msg import Marker
+
+    m = Marker(type=kind, ns=str(ns), id=int(ident), action=Marker.ADD)
+    m.header.frame_id, m.header.stamp = TABLE_FRAME, stamp
+    m.pose.orientation.w = 1.0
+    if point is not None:
+        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in point)
+    m.scale.x, m.scale.y, m.scale.z = (float(v) for v in scale)
+    m.color.r, m.color.g, m.color.b, m.color.a = (float(v) for v in rgba)
+    return m
+
+
+def _rgba(k: int, alpha: float) -> tuple[float, ...]:
+    return (*(PALETTE[k % len(PALETTE)] / 255.0), alpha)
+
+
+def planner_markers(graph, current: Entities, goal: Entities, action: np.ndarray | None,
+                    source: str, stamp_ns: int, background: float = 0.5):
+    """The MarkerArray of one planning step (module doc). ``graph`` is the planner's
+    ``TransitionGraph`` (its representation, centroids and node maps); ``action`` (w, Δw) [6]
+    and ``source`` Alg. 2's choice (None: no action)."""
+    from geometry_msgs.msg import Point
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    from .codecs import time_msg
+
+    stamp, rep = time_msg(stamp_ns), graph.representation
+    out = MarkerArray(markers=[Marker(action=Marker.DELETEALL)])
+    out.markers[0].header.frame_id = TABLE_FRAME
+    for ents, maps, ns, kind, alpha, base in (
+            (current, graph.node_pick_map, "entities", Marker.SPHERE, 1.0, 0),
+            (goal, graph.node_place_map, "goals", Marker.CUBE, 0.4, 100)):
+        on = shown(ents, background)
+        points = display_points(ents.state(rep), graph.centroids, maps)
+        for k in np.flatnonzero(on):
+            out.markers.append(_marker(kind, ns, k, stamp, _rgba(k, alpha), (_SIZE,) * 3,
+                                       points[k]))
+            label = points[k] + (0.0, 0.0, 1.5 * _SIZE)
+            out.markers.append(_marker(Marker.TEXT_VIEW_FACING, "labels", base + k, stamp,
+                                       (1, 1, 1, 1), (0, 0, _SIZE), label))
+            out.markers[-1].text = f"goal {k}" if base else str(k)
+    if action is not None:
+        a = np.asarray(action, np.float64)
+        colour = (0.1, 0.8, 0.1, 1.0) if source == "edge" else (1.0, 0.55, 0.0, 1.0)
+        arrow = _marker(Marker.ARROW, "action", 0, stamp, colour, (0.01, 0.02, 0.02))
+        arrow.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                        for p in (a[:3], a[:3] + a[3:])]
+        text = _marker(Marker.TEXT_VIEW_FACING, "action", 1, stamp, colour, (0, 0, _SIZE),
+                       a[:3] + (0.0, 0.0, 2.5 * _SIZE))
+        text.text = source
+        out.markers += [arrow, text]
+    return out
+
+
+def session_markers(session, choice):
+    """:func:`planner_markers` of a ``ha_planner.session.PlannerSession`` (its graph and newest
+    pair) and the ``Choice`` it just made."""
+    graph = session.policy.graph
+    return planner_markers(graph, session.current[1], session.goal[1], choice.action,
+                           choice.decision["source"], choice.observation_stamp_ns,
+                           graph.meta.build.background_fraction)
+
+
+def publisher(node):
+    """The node's publisher of ``ha/planner/markers`` (latched: a late viewer gets the last)."""
+    from visualization_msgs.msg import MarkerArray
+
+    from . import qos
+    from .topics import MARKERS
+
+    return node.create_publisher(MarkerArray, MARKERS, qos.LATCHED)

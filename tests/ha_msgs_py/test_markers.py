@@ -1,0 +1,65 @@
+"""The planner's markers: display points from a graph's node maps, the slots drawn, and the
+MarkerArray itself."""
+from types import SimpleNamespace
+
+import numpy as np
+from visualization_msgs.msg import Marker
+
+from ha_msgs_py import topics
+from ha_msgs_py.entities import Entities
+from ha_msgs_py.markers import PALETTE, display_points, planner_markers, shown
+
+
+def _graph():
+    """Two nodes on a 1-D state; node 0 maps s -> (s, 0, 0), node 1 is the point (5, 5, 0)."""
+    maps = np.zeros((2, 3, 2), np.float32)
+    maps[0, 0, 0] = 1.0
+    maps[1, :, 1] = (5.0, 5.0, 0.0)
+    return SimpleNamespace(representation="s", centroids=np.array([[0.0], [10.0]], np.float32),
+                           node_pick_map=maps, node_place_map=maps)
+
+
+def _entities(s, mass):
+    k = len(s)
+    attn = np.zeros((k, 16), np.float32)
+    for i, m in enumerate(mass):
+        attn[i, : int(m)] = 1.0
+    return Entities(np.zeros((k, 2)), np.asarray(s, np.float32).reshape(k, 1), attn)
+
+
+def test_display_points_bind_each_state_to_its_nearest_node_and_map_it():
+    g = _graph()
+    pts = display_points(np.array([[0.5], [9.0], [4.0]]), g.centroids, g.node_pick_map)
+    assert np.allclose(pts, [[0.5, 0, 0], [5, 5, 0], [4.0, 0, 0]])
+
+
+def test_only_present_non_background_slots_are_shown():
+    ent = _entities([0, 0, 0], [2, 0, 12])  # an object, an empty slot, the background
+    assert shown(ent).tolist() == [True, False, False]
+
+
+def test_the_marker_array_draws_entities_goals_and_the_labelled_action():
+    g = _graph()
+    cur, goal = _entities([1.0, 9.0, 0.0], [2, 3, 0]), _entities([2.0, 0.0, 0.0], [2, 0, 0])
+    action = np.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0])
+    out = planner_markers(g, cur, goal, action, "edge", 7_000_000_001)
+    first, *rest = out.markers
+    assert first.action == Marker.DELETEALL
+    assert all(m.header.frame_id == topics.TABLE_FRAME for m in out.markers)
+    assert all((m.header.stamp.sec, m.header.stamp.nanosec) == (7, 1) for m in rest)
+    by = {(m.ns, m.id): m for m in rest}
+    assert sorted(k for k in by if k[0] == "entities") == [("entities", 0), ("entities", 1)]
+    assert sorted(k for k in by if k[0] == "goals") == [("goals", 0)]
+    assert (by["entities", 1].pose.position.x, by["entities", 1].pose.position.y) == (5.0, 5.0)
+    assert by["goals", 0].pose.position.x == 2.0 and by["goals", 0].color.a < 1.0
+    assert np.allclose([by["entities", 0].color.r, by["entities", 0].color.g],
+                       PALETTE[0][:2] / 255.0)
+    assert by["labels", 1].text == "1" and by["labels", 100].text == "goal 0"
+    arrow, text = by["action", 0], by["action", 1]
+    assert arrow.type == Marker.ARROW and [(p.x, p.y, p.z) for p in arrow.points] == [
+        (1.0, 0.0, 0.0), (2.0, 0.0, 0.0)]
+    assert text.text == "edge" and arrow.color.g > arrow.color.r
+    fallback = planner_markers(g, cur, goal, action, "random", 1)
+    assert {(m.ns, m.id): m for m in fallback.markers[1:]}["action", 0].color.r == 1.0
+    assert not [m for m in planner_markers(g, cur, goal, None, "", 1).markers
+                if m.ns == "action"]
