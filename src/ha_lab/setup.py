@@ -13,6 +13,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # RViz2 config and Foxglove layout of a running stack or a recording (docs/ROS.md)
+        ("share/" + package_name + "/viz", ["viz/ha.rviz", "viz/ha.foxglove.json"]),
     ],
     install_requires=["setuptools", "rosbags"],
     zip_safe=False,

@@ -96,3 +96,37 @@ def test_installed_entry_point_runs_and_data_is_installed(install):
             rel = f.relative_to(ROOT / "src" / pkg)
             assert list(install.glob(f"{pkg}/lib/python*/site-packages/{rel}")), (f"{rel} is not "
                                                                                   f"installed")
+
+
+def test_the_viewer_configs_are_installed_in_the_share_dir(install, monkeypatch):
+    from ament_index_python.packages import get_package_share_directory
+
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(install / "ha_lab"))
+    share = Path(get_package_share_directory("ha_lab")) / "viz"
+    for name in ("ha.rviz", "ha.foxglove.json"):
+        assert (share / name).read_bytes() == (ROOT / "src/ha_lab/viz" / name).read_bytes()
+
+
+def test_the_installed_recorder_writes_a_bag_until_ctrl_c(install, tmp_path):
+    """``ros2 run ha_lab record``: starts, records, and on SIGINT finishes the bag."""
+    import select
+    import signal
+
+    site = [str(p) for p in install.glob("*/lib/python*/site-packages")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(site),
+               ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
+    bag = tmp_path / "bag"
+    proc = subprocess.Popen([str(install / "ha_lab/lib/ha_lab/record"), "--ros-args", "-p",
+                             f"bag:={bag}"], env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = ""
+        while "recording" not in seen:
+            ready, _, _ = select.select([proc.stderr], [], [], 60)
+            assert ready and proc.poll() is None, f"the recorder did not start: {seen}"
+            seen += proc.stderr.readline()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=60) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert (bag / "metadata.yaml").is_file() and list(bag.glob("*.mcap"))

@@ -18,6 +18,7 @@ namespace); each topic records the QoS its publishers offer (from :mod:`ha_msgs_
 """
 from __future__ import annotations
 
+import atexit
 import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -80,6 +81,8 @@ class BagWriter:
             raise OperationError(f"bag {self.path}: {exc}") from None
         self.counts = dict.fromkeys(self._connections, 0)
         self.closed = False
+        # a Ctrl-C before the owner could take the writer (a node's constructor) still finishes it
+        atexit.register(self.close)
 
     def write(self, topic: str, data: bytes, t_ns: int) -> None:
         """One message's CDR bytes, received at ``t_ns`` (ns since the epoch)."""
@@ -90,6 +93,7 @@ class BagWriter:
         """Finish the MCAP file and write metadata.yaml (once; later calls do nothing)."""
         if not self.closed:
             self.closed = True
+            atexit.unregister(self.close)
             self._writer.close()
 
     def __enter__(self) -> "BagWriter":
