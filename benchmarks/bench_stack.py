@@ -14,6 +14,14 @@ processes.
    that window is reported as % of one core, with how many frames perception turned into slot
    states and how long each took (image stamp -> slot states arriving here).
 
+3. **What recording and the viewers cost** (``--compare``, instead of 1 and 2). The latency of 1,
+   in the same run, for the stack as it is (``base``), with a recorder process writing every
+   ``ha/`` topic into a bag (``record``: ``ha_lab.recorder``), and with perception's slot-mask
+   overlay on every frame (``overlay_period`` 1e-6 s, the worst case) and something subscribed to
+   the planner's markers (``viz``). Each variant starts its own node processes, ``--rounds``
+   times, interleaved (base, record, viz, base, ...), ``--steps`` actions per round; the off
+   path's own cost (a parameter read and a subscription count per frame) is timed apart.
+
 Without a shipped checkpoint an untrained dSLATE of the ``cpu`` preset is written to ``--out``
 (inference cost does not depend on training), and without a shipped graph a small block-rearrange
 oracle graph is built there; both are said in the output. Results go to ``<out>/bench_stack.json``.
@@ -138,6 +146,124 @@ def _spin_until(executor, node, predicate, timeout: float, group, what: str) -> 
         raise RuntimeError(f"timed out waiting for {what}")
 
 
+#: --compare's variants: (recorder process, overlay on every frame + a marker subscriber)
+VARIANTS = {"base": (False, False), "record": (True, False), "viz": (False, True)}
+
+
+def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
+    """Image -> action latency (ms) of whole episodes on a fresh stack of variant ``name``."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Image
+    from std_srvs.srv import Trigger
+    from visualization_msgs.msg import MarkerArray
+
+    from ha_lab.cli.launch import NodeGroup, NodeSpec
+    from ha_msgs_py import qos, topics
+
+    record, viz = VARIANTS[name]
+    specs = [NodeSpec("sim_bridge", "ha_sim_bridge.node",
+                      (("objects", args.objects), ("autostart", False),
+                       ("republish_period", 0.0))),
+             NodeSpec("perception", "ha_perception.node",
+                      (("checkpoint", ckpt), ("num_slots", args.objects + 1),
+                       ("overlay_period", 1e-6 if viz else 0.0))),
+             NodeSpec("planner", "ha_planner.node",
+                      (("graph", graph), ("entities", "dslate"), ("mode", "auto")))]
+    if record:
+        specs.append(NodeSpec("recorder", "ha_lab.recorder", (("bag", str(bag)),)))
+    seen = {"markers": 0, "overlays": 0}
+    with NodeGroup(specs, Path(args.out) / "logs" / name) as group:
+        ctx = Context()
+        rclpy.init(context=ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        bench = Bench(ctx)
+        node = bench.node
+        if viz:  # what RViz or Foxglove would do
+            node.create_subscription(MarkerArray, topics.MARKERS,
+                                     lambda m: seen.__setitem__("markers", seen["markers"] + 1),
+                                     qos.LATCHED)
+            node.create_subscription(Image, topics.SLOT_OVERLAY,
+                                     lambda m: seen.__setitem__("overlays", seen["overlays"] + 1),
+                                     qos.LATCHED)
+        executor.add_node(node)
+        try:
+            want_cam = 2 if record else 1
+            _spin_until(executor, node, lambda: bench.reset.service_is_ready()
+                        and node.count_subscribers("ha/camera/image") >= want_cam
+                        and node.count_publishers("ha/action") >= 1
+                        and (not viz or node.count_publishers(topics.MARKERS) >= 1), 90, group,
+                        "the nodes")
+            while len(bench.latency_ms) < args.steps:
+                future = bench.reset.call_async(Trigger.Request())
+                _spin_until(executor, node, future.done, 30, group, "reset")
+                episode = json.loads(future.result().message)["episode"]
+                _spin_until(executor, node,
+                            lambda: bench.status is not None and bench.status.episode == episode
+                            and bench.status.done, 120, group, f"episode {episode}")
+        finally:
+            executor.shutdown()
+            node.destroy_node()
+            rclpy.try_shutdown(context=ctx)
+    return {"latency_ms": bench.latency_ms, **seen}
+
+
+def _off_path_us() -> dict:
+    """What the overlay and markers cost per frame when off: a parameter read, a count."""
+    import timeit
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.node import Node
+
+    from ha_msgs_py import markers
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        node = Node("bench_off_path", context=ctx)
+        node.declare_parameter("overlay_period", 0.0)
+        pub = markers.publisher(node)
+        n = 20000
+        read = timeit.timeit(lambda: node.get_parameter("overlay_period").value, number=n)
+        count = timeit.timeit(pub.get_subscription_count, number=n)
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=ctx)
+    return {"overlay_parameter_read": 1e6 * read / n, "marker_subscription_count": 1e6 * count / n}
+
+
+def compare(args) -> dict:
+    """--compare (module doc, 3)."""
+    import shutil
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt, graph = _checkpoint(args.checkpoint, out), _graph(args.graph, out)
+    bags = out / "bags"
+    shutil.rmtree(bags, ignore_errors=True)
+    lat: dict[str, list[float]] = {name: [] for name in VARIANTS}
+    seen = {name: {"markers": 0, "overlays": 0} for name in VARIANTS}
+    for r in range(args.rounds):
+        for name in VARIANTS:
+            got = _variant_latency(args, ckpt, graph, name, bags / f"{name}-{r}")
+            lat[name] += got["latency_ms"]
+            seen[name] = {k: seen[name][k] + got[k] for k in ("markers", "overlays")}
+            print(f"round {r + 1}/{args.rounds} {name}: {len(got['latency_ms'])} steps, p50 "
+                  f"{np.percentile(got['latency_ms'], 50):.2f} ms")
+    from ha_lab.bag import bag_counts
+
+    recorded = sum(sum(bag_counts(b).values()) for b in sorted(bags.glob("record-*")))
+    stats = {name: {"steps": len(v), "p50": float(np.percentile(v, 50)),
+                    "p99": float(np.percentile(v, 99))} for name, v in lat.items()}
+    base = stats["base"]["p50"]
+    return {"variants": stats, "extra_p50_ms": {n: s["p50"] - base for n, s in stats.items()},
+            "viz_messages_seen": seen["viz"], "recorded_messages": recorded,
+            "off_path_us": _off_path_us(), "rounds": args.rounds, "checkpoint": ckpt,
+            "graph": graph, "objects": args.objects, "cpus": os.cpu_count()}
+
+
 def run(args) -> dict:
     import rclpy
     from rclpy.context import Context
@@ -220,7 +346,24 @@ def main(argv=None) -> int:
     p.add_argument("--flood-seconds", type=float, default=10.0)
     p.add_argument("--flood-hz", type=float, default=30.0, help="camera rate of the flood")
     p.add_argument("--out", default="out/bench")
+    p.add_argument("--compare", action="store_true",
+                   help="latency with and without recording and the viewers (module doc, 3)")
+    p.add_argument("--rounds", type=int, default=2, help="--compare: runs of each variant")
     args = p.parse_args(argv)
+    if args.compare:
+        result = compare(args)
+        for name, s in result["variants"].items():
+            print(f"{name}: image -> action over {s['steps']} steps: p50 {s['p50']:.2f} ms, p99 "
+                  f"{s['p99']:.2f} ms (p50 {result['extra_p50_ms'][name]:+.2f} ms against base)")
+        off = result["off_path_us"]
+        print(f"off path per frame: parameter read {off['overlay_parameter_read']:.1f} µs, "
+              f"subscription count {off['marker_subscription_count']:.1f} µs; viz saw "
+              f"{result['viz_messages_seen']}, the recorder wrote {result['recorded_messages']} "
+              f"messages")
+        path = Path(args.out) / "bench_stack_compare.json"
+        path.write_text(json.dumps(result | {"provenance": provenance()}, indent=2))
+        print(f"results: {path}")
+        return 0
     result = run(args)
     lat, flood = result["latency_ms"], result["flood"]
     print(f"image -> action latency over {result['steps']} steps: p50 {lat['p50']:.1f} ms, p99 "
