@@ -105,8 +105,8 @@ def test_the_planner_drew_each_action_for_the_recorder(recorded):
         list(read_bag(bag, ["/ha/action"]))[-1].data, PoseArray)
     last = deserialize_message(list(read_bag(bag, ["/ha/planner/markers"]))[-1].data, MarkerArray)
     by = {(m.ns, m.id): m for m in last.markers[1:]}
-    assert len([k for k in by if k[0] == "entities"]) == 4  # the objects; not the background
-    assert len([k for k in by if k[0] == "goals"]) == 4
+    assert len(by["entities", 0].points) == 4  # the objects; not the background
+    assert len(by["goals", 0].points) == 4
     arrow = by["action", 0]
     assert [(p.x, p.y, p.z) for p in arrow.points] == [
         (p.position.x, p.position.y, p.position.z) for p in last_action.poses]

@@ -48,13 +48,16 @@ def test_the_marker_array_draws_entities_goals_and_the_labelled_action():
     assert all(m.header.frame_id == topics.TABLE_FRAME for m in out.markers)
     assert all((m.header.stamp.sec, m.header.stamp.nanosec) == (7, 1) for m in rest)
     by = {(m.ns, m.id): m for m in rest}
-    assert sorted(k for k in by if k[0] == "entities") == [("entities", 0), ("entities", 1)]
-    assert sorted(k for k in by if k[0] == "goals") == [("goals", 0)]
-    assert (by["entities", 1].pose.position.x, by["entities", 1].pose.position.y) == (5.0, 5.0)
-    assert by["goals", 0].pose.position.x == 2.0 and by["goals", 0].color.a < 1.0
-    assert np.allclose([by["entities", 0].color.r, by["entities", 0].color.g],
-                       PALETTE[0][:2] / 255.0)
-    assert by["labels", 1].text == "1" and by["labels", 100].text == "goal 0"
+    assert len(by) == len(rest)  # no two markers share a (namespace, id)
+    ents, goals = by["entities", 0], by["goals", 0]
+    assert ents.type == Marker.SPHERE_LIST and goals.type == Marker.CUBE_LIST
+    # slot 2 of the current set is the background: not drawn; the goal has one object
+    assert [(p.x, p.y) for p in ents.points] == [(1.0, 0.0), (5.0, 5.0)]
+    assert [(p.x, p.y) for p in goals.points] == [(2.0, 0.0)]
+    assert np.allclose([(c.r, c.g, c.b) for c in ents.colors], PALETTE[:2] / 255.0)
+    assert goals.colors[0].a < 1.0 == ents.colors[0].a
+    assert [by["labels", k].text for k in (0, 1)] == ["0", "1"] and ("labels", 2) not in by
+    assert by["labels", 1].pose.position.x == 5.0 and by["labels", 1].pose.position.z > 0
     arrow, text = by["action", 0], by["action", 1]
     assert arrow.type == Marker.ARROW and [(p.x, p.y, p.z) for p in arrow.points] == [
         (1.0, 0.0, 0.0), (2.0, 0.0, 0.0)]

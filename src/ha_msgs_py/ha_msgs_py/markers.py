@@ -8,12 +8,12 @@ affine state -> point map (``ha_planner.action_model``: ``node_pick_map`` for cu
 states inside it never vary. Only slots that hold an object are drawn: present (attention mass of
 at least 0.1 token) and not the background (at most ``background`` of the image).
 
-Markers (namespace, id): ``entities`` k a sphere per current slot k, ``goals`` k a translucent
-cube per goal slot k (slot colours are :data:`PALETTE`'s, the overlay's), ``labels`` k and
-100 + k their indices, ``action`` 0 the pick -> place arrow (green when it is a graph edge's,
-orange for a fallback) and 1 its source as text. Every array starts with a DELETEALL, so markers of
-slots that left vanish. Plain numpy except :func:`planner_markers`, which builds the message,
-and :func:`publisher`.
+Markers (namespace, id): ``entities`` 0 a sphere list (a sphere per current slot), ``goals`` 0
+a translucent cube list (a cube per goal slot), each point in its slot's colour (:data:`PALETTE`,
+the overlay's), ``labels`` k the index of entity k above it, ``action`` 0 the pick -> place arrow
+(green when it is a graph edge's, orange for a fallback) and 1 its source as text. Every array
+starts with a DELETEALL, so markers of slots that left vanish. Plain numpy except
+:func:`planner_markers`, which builds the message, and :func:`publisher`.
 
 The planner node publishes them after each action of ``mode:=auto`` while anything subscribes
 (RViz, Foxglove, a recorder): with no subscriber they cost one count of subscriptions.
@@ -51,16 +51,15 @@ def shown(entities: Entities, background: float = 0.5) -> np.ndarray:
     return entities.present() & (entities.mass() <= background * entities.attn.shape[-1])
 
 
-def _marker(kind: int, ns: int | str, ident: int, stamp, rgba, scale, point=None):
-    from visualization_msgs.msg import Marker
-
-    m = Marker(type=kind, ns=str(ns), id=int(ident), action=Marker.ADD)
+def _marker(msgs, kind: int, ns: str, ident: int, stamp, rgba, scale, point=None):
+    m = msgs.Marker(type=kind, ns=ns, id=int(ident), action=msgs.Marker.ADD)
     m.header.frame_id, m.header.stamp = TABLE_FRAME, stamp
     m.pose.orientation.w = 1.0
     if point is not None:
-        m.pose.position.x, m.pose.position.y, m.pose.position.z = (float(v) for v in point)
+        m.pose.position = msgs.Point(x=float(point[0]), y=float(point[1]), z=float(point[2]))
     m.scale.x, m.scale.y, m.scale.z = (float(v) for v in scale)
-    m.color.r, m.color.g, m.color.b, m.color.a = (float(v) for v in rgba)
+    m.color = msgs.ColorRGBA(r=float(rgba[0]), g=float(rgba[1]), b=float(rgba[2]),
+                             a=float(rgba[3]))
     return m
 
 
@@ -68,39 +67,62 @@ def _rgba(k: int, alpha: float) -> tuple[float, ...]:
     return (*(PALETTE[k % len(PALETTE)] / 255.0), alpha)
 
 
+class _Msgs:
+    """The message classes, imported on first use (so that the palette needs no ROS)."""
+
+    def __init__(self) -> None:
+        from geometry_msgs.msg import Point
+        from std_msgs.msg import ColorRGBA
+        from visualization_msgs.msg import Marker, MarkerArray
+
+        self.Point, self.ColorRGBA, self.Marker, self.MarkerArray = (Point, ColorRGBA, Marker,
+                                                                     MarkerArray)
+
+
+_MSGS: list[_Msgs] = []
+
+
 def planner_markers(graph, current: Entities, goal: Entities, action: np.ndarray | None,
                     source: str, stamp_ns: int, background: float = 0.5):
     """The MarkerArray of one planning step (module doc). ``graph`` is the planner's
     ``TransitionGraph`` (its representation, centroids and node maps); ``action`` (w, Δw) [6]
     and ``source`` Alg. 2's choice (None: no action)."""
-    from geometry_msgs.msg import Point
-    from visualization_msgs.msg import Marker, MarkerArray
-
     from .codecs import time_msg
 
+    if not _MSGS:
+        _MSGS.append(_Msgs())
+    msgs = _MSGS[0]
+    marker = msgs.Marker
     stamp, rep = time_msg(stamp_ns), graph.representation
-    out = MarkerArray(markers=[Marker(action=Marker.DELETEALL)])
+    out = msgs.MarkerArray(markers=[marker(action=marker.DELETEALL)])
     out.markers[0].header.frame_id = TABLE_FRAME
-    for ents, maps, ns, kind, alpha, base in (
-            (current, graph.node_pick_map, "entities", Marker.SPHERE, 1.0, 0),
-            (goal, graph.node_place_map, "goals", Marker.CUBE, 0.4, 100)):
-        on = shown(ents, background)
+    for ents, maps, ns, kind, alpha in (
+            (current, graph.node_pick_map, "entities", marker.SPHERE_LIST, 1.0),
+            (goal, graph.node_place_map, "goals", marker.CUBE_LIST, 0.4)):
+        on = np.flatnonzero(shown(ents, background))
+        if not len(on):
+            continue
         points = display_points(ents.state(rep), graph.centroids, maps)
-        for k in np.flatnonzero(on):
-            out.markers.append(_marker(kind, ns, k, stamp, _rgba(k, alpha), (_SIZE,) * 3,
-                                       points[k]))
-            label = points[k] + (0.0, 0.0, 1.5 * _SIZE)
-            out.markers.append(_marker(Marker.TEXT_VIEW_FACING, "labels", base + k, stamp,
-                                       (1, 1, 1, 1), (0, 0, _SIZE), label))
-            out.markers[-1].text = f"goal {k}" if base else str(k)
+        many = _marker(msgs, kind, ns, 0, stamp, (1, 1, 1, alpha), (_SIZE,) * 3)
+        many.points = [msgs.Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+                       for p in points[on]]
+        many.colors = [msgs.ColorRGBA(r=c[0], g=c[1], b=c[2], a=c[3])
+                       for c in (_rgba(k, alpha) for k in on)]
+        out.markers.append(many)
+        if ns == "entities":  # each entity's slot index above it
+            for k in on:
+                label = _marker(msgs, marker.TEXT_VIEW_FACING, "labels", k, stamp, (1, 1, 1, 1),
+                                (0, 0, _SIZE), points[k] + (0.0, 0.0, 1.5 * _SIZE))
+                label.text = str(k)
+                out.markers.append(label)
     if action is not None:
         a = np.asarray(action, np.float64)
         colour = (0.1, 0.8, 0.1, 1.0) if source == "edge" else (1.0, 0.55, 0.0, 1.0)
-        arrow = _marker(Marker.ARROW, "action", 0, stamp, colour, (0.01, 0.02, 0.02))
-        arrow.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
+        arrow = _marker(msgs, marker.ARROW, "action", 0, stamp, colour, (0.01, 0.02, 0.02))
+        arrow.points = [msgs.Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
                         for p in (a[:3], a[:3] + a[3:])]
-        text = _marker(Marker.TEXT_VIEW_FACING, "action", 1, stamp, colour, (0, 0, _SIZE),
-                       a[:3] + (0.0, 0.0, 2.5 * _SIZE))
+        text = _marker(msgs, marker.TEXT_VIEW_FACING, "action", 1, stamp, colour,
+                       (0, 0, _SIZE), a[:3] + (0.0, 0.0, 2.5 * _SIZE))
         text.text = source
         out.markers += [arrow, text]
     return out

@@ -9,6 +9,8 @@ publishes it on ``ha/perception/overlay`` (``overlay_period``).
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from ha_msgs_py.markers import PALETTE
@@ -22,13 +24,26 @@ _DIGITS = ("111101101101111", "010110010010111", "111001111100111", "11100111100
 _GLYPHS = np.array([[c == "1" for c in d] for d in _DIGITS], bool).reshape(10, 5, 3)
 
 
+def _enlarge(a: np.ndarray, sy: int, sx: int) -> np.ndarray:
+    """[h, w, c] -> [h * sy, w * sx, c], each pixel a block."""
+    return a.repeat(sy, 0).repeat(sx, 1)
+
+
+@lru_cache(maxsize=256)
+def _label_mask(text: str, px: int) -> np.ndarray:
+    """The label box of ``text`` (digits): True where a font pixel is, one blank pixel around."""
+    glyph = np.concatenate([np.pad(_GLYPHS[int(c)], ((0, 0), (0, 1))) for c in text], 1)[:, :-1]
+    return np.kron(np.pad(glyph, 1), np.ones((px, px), bool)).astype(bool)
+
+
 def _label(out: np.ndarray, text: str, cy: int, cx: int, px: int) -> None:
     """Write ``text`` (digits) centred at (cy, cx), each font pixel ``px`` image pixels."""
-    glyph = np.concatenate([np.pad(_GLYPHS[int(c)], ((0, 0), (0, 1))) for c in text], 1)[:, :-1]
-    mask = np.kron(np.pad(glyph, 1), np.ones((px, px), bool))
+    mask = _label_mask(text, px)
     h, w = mask.shape
-    y0 = int(np.clip(cy - h // 2, 0, out.shape[0] - h))
-    x0 = int(np.clip(cx - w // 2, 0, out.shape[1] - w))
+    if h > out.shape[0] or w > out.shape[1]:
+        return  # no room for it
+    y0 = min(max(cy - h // 2, 0), out.shape[0] - h)
+    x0 = min(max(cx - w // 2, 0), out.shape[1] - w)
     box = out[y0:y0 + h, x0:x0 + w]
     box[...] = 0
     box[mask] = 255
@@ -44,13 +59,16 @@ def slot_overlay(image: np.ndarray, attn: np.ndarray, scale: int = 4) -> np.ndar
     if grid * grid != n or h % grid or w % grid:
         raise ValueError(f"attention over {n} tokens does not tile a {h}x{w} image")
     winner = np.argmax(attn, axis=0).reshape(grid, grid)  # [g, g]
-    per_pixel = np.kron(winner, np.ones((h * scale // grid, w * scale // grid), np.int64))
-    big = np.kron(img, np.ones((scale, scale, 1), np.uint8)) if scale > 1 else img.copy()
-    colour = PALETTE[per_pixel % len(PALETTE)]
-    out = ((big.astype(np.uint16) + colour) // 2).astype(np.uint8)
+    colour = _enlarge(PALETTE[winner % len(PALETTE)], h // grid, w // grid)  # [H, W, 3]
+    out = _enlarge(((img.astype(np.uint16) + colour) // 2).astype(np.uint8), scale, scale)
+    # each slot's label at the centre of its tokens (token centres, in output pixels)
+    count = np.bincount(winner.ravel(), minlength=k)
+    rows, cols = np.indices((grid, grid)).reshape(2, -1)
+    cy = np.bincount(winner.ravel(), weights=rows, minlength=k)
+    cx = np.bincount(winner.ravel(), weights=cols, minlength=k)
+    cell_h, cell_w = h * scale / grid, w * scale / grid
     px = max(1, scale // 2)
-    for slot in range(k):
-        ys, xs = np.nonzero(per_pixel == slot)
-        if len(ys):
-            _label(out, str(slot), int(ys.mean()), int(xs.mean()), px)
+    for slot in np.flatnonzero(count):
+        _label(out, str(slot), int((cy[slot] / count[slot] + 0.5) * cell_h),
+               int((cx[slot] / count[slot] + 0.5) * cell_w), px)
     return out
