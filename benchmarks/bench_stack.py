@@ -17,10 +17,12 @@ processes.
 3. **What recording and the viewers cost** (``--compare``, instead of 1 and 2). The latency of 1,
    in the same run, for the stack as it is (``base``), with a recorder process writing every
    ``ha/`` topic into a bag (``record``: ``ha_lab.recorder``), and with perception's slot-mask
-   overlay on every frame (``overlay_period`` 1e-6 s, the worst case) and something subscribed to
-   the planner's markers (``viz``). Each variant starts its own node processes, ``--rounds``
-   times, interleaved (base, record, viz, base, ...), ``--steps`` actions per round; the off
-   path's own cost (a parameter read and a subscription count per frame) is timed apart.
+   overlay every 0.5 s and something subscribed to the planner's markers (``viz``), and with the
+   overlay on every frame (``viz-every-frame``, ``overlay_period`` 1e-6 s, the worst case). Each
+   variant starts its own node processes, ``--rounds`` times, interleaved (base, record, viz,
+   ..., base, ...), ``--steps`` actions per round; the off path's own cost (a parameter read and
+   a subscription count per frame) is timed apart. An episode that has not ended after 60 s
+   (the planner gave up on refused actions) is counted and a new task reset.
 
 Without a shipped checkpoint an untrained dSLATE of the ``cpu`` preset is written to ``--out``
 (inference cost does not depend on training), and without a shipped graph a small block-rearrange
@@ -146,8 +148,9 @@ def _spin_until(executor, node, predicate, timeout: float, group, what: str) -> 
         raise RuntimeError(f"timed out waiting for {what}")
 
 
-#: --compare's variants: (recorder process, overlay on every frame + a marker subscriber)
-VARIANTS = {"base": (False, False), "record": (True, False), "viz": (False, True)}
+#: --compare's variants: (recorder process, overlay_period (0: off), a marker subscriber)
+VARIANTS = {"base": (False, 0.0, False), "record": (True, 0.0, False),
+            "viz": (False, 0.5, True), "viz-every-frame": (False, 1e-6, True)}
 
 
 def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
@@ -162,18 +165,18 @@ def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
     from ha_lab.cli.launch import NodeGroup, NodeSpec
     from ha_msgs_py import qos, topics
 
-    record, viz = VARIANTS[name]
+    record, overlay, viz = VARIANTS[name]
     specs = [NodeSpec("sim_bridge", "ha_sim_bridge.node",
                       (("objects", args.objects), ("autostart", False),
                        ("republish_period", 0.0))),
              NodeSpec("perception", "ha_perception.node",
                       (("checkpoint", ckpt), ("num_slots", args.objects + 1),
-                       ("overlay_period", 1e-6 if viz else 0.0))),
+                       ("overlay_period", overlay))),
              NodeSpec("planner", "ha_planner.node",
                       (("graph", graph), ("entities", "dslate"), ("mode", "auto")))]
     if record:
         specs.append(NodeSpec("recorder", "ha_lab.recorder", (("bag", str(bag)),)))
-    seen = {"markers": 0, "overlays": 0}
+    seen = {"markers": 0, "overlays": 0, "stuck_episodes": 0}
     with NodeGroup(specs, Path(args.out) / "logs" / name) as group:
         ctx = Context()
         rclpy.init(context=ctx)
@@ -199,9 +202,13 @@ def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
                 future = bench.reset.call_async(Trigger.Request())
                 _spin_until(executor, node, future.done, 30, group, "reset")
                 episode = json.loads(future.result().message)["episode"]
-                _spin_until(executor, node,
-                            lambda: bench.status is not None and bench.status.episode == episode
-                            and bench.status.done, 120, group, f"episode {episode}")
+                try:
+                    _spin_until(executor, node,
+                                lambda: bench.status is not None
+                                and bench.status.episode == episode and bench.status.done, 60,
+                                group, f"episode {episode}")
+                except RuntimeError:  # the planner gave up on a refused action: a new task
+                    seen["stuck_episodes"] += 1
         finally:
             executor.shutdown()
             node.destroy_node()
@@ -244,12 +251,13 @@ def compare(args) -> dict:
     bags = out / "bags"
     shutil.rmtree(bags, ignore_errors=True)
     lat: dict[str, list[float]] = {name: [] for name in VARIANTS}
-    seen = {name: {"markers": 0, "overlays": 0} for name in VARIANTS}
+    keys = ("markers", "overlays", "stuck_episodes")
+    seen = {name: dict.fromkeys(keys, 0) for name in VARIANTS}
     for r in range(args.rounds):
         for name in VARIANTS:
             got = _variant_latency(args, ckpt, graph, name, bags / f"{name}-{r}")
             lat[name] += got["latency_ms"]
-            seen[name] = {k: seen[name][k] + got[k] for k in ("markers", "overlays")}
+            seen[name] = {k: seen[name][k] + got[k] for k in keys}
             print(f"round {r + 1}/{args.rounds} {name}: {len(got['latency_ms'])} steps, p50 "
                   f"{np.percentile(got['latency_ms'], 50):.2f} ms")
     from ha_lab.bag import bag_counts
@@ -259,7 +267,7 @@ def compare(args) -> dict:
                     "p99": float(np.percentile(v, 99))} for name, v in lat.items()}
     base = stats["base"]["p50"]
     return {"variants": stats, "extra_p50_ms": {n: s["p50"] - base for n, s in stats.items()},
-            "viz_messages_seen": seen["viz"], "recorded_messages": recorded,
+            "seen": seen, "recorded_messages": recorded,
             "off_path_us": _off_path_us(), "rounds": args.rounds, "checkpoint": ckpt,
             "graph": graph, "objects": args.objects, "cpus": os.cpu_count()}
 
@@ -357,9 +365,8 @@ def main(argv=None) -> int:
                   f"{s['p99']:.2f} ms (p50 {result['extra_p50_ms'][name]:+.2f} ms against base)")
         off = result["off_path_us"]
         print(f"off path per frame: parameter read {off['overlay_parameter_read']:.1f} µs, "
-              f"subscription count {off['marker_subscription_count']:.1f} µs; viz saw "
-              f"{result['viz_messages_seen']}, the recorder wrote {result['recorded_messages']} "
-              f"messages")
+              f"subscription count {off['marker_subscription_count']:.1f} µs; seen "
+              f"{result['seen']}, the recorder wrote {result['recorded_messages']} messages")
         path = Path(args.out) / "bench_stack_compare.json"
         path.write_text(json.dumps(result | {"provenance": provenance()}, indent=2))
         print(f"results: {path}")

@@ -132,7 +132,7 @@ INTERFACE: tuple[Interface, ...] = (
         MARKERS, "visualization_msgs/msg/MarkerArray", "LATCHED", ("planner",), (),
         "What the planner sees and does, in the table frame: a sphere per entity, a cube per goal "
         "position, and the chosen pick -> place arrow labelled with its source (edge, fallback); "
-        "`markers:=true` turns it on (off by default).",
+        "published with each action of auto mode while anything subscribes (ha_msgs_py.markers).",
     ),
     Interface(
         DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "DEFAULT", ("sim_bridge",), (),
