@@ -7,7 +7,7 @@ from visualization_msgs.msg import Marker
 
 from ha_msgs_py import topics
 from ha_msgs_py.entities import Entities
-from ha_msgs_py.markers import PALETTE, display_points, planner_markers, shown
+from ha_msgs_py.markers import PALETTE, display_points, planner_markers, publish_markers, shown
 
 
 def _graph():
@@ -66,3 +66,36 @@ def test_the_marker_array_draws_entities_goals_and_the_labelled_action():
     assert {(m.ns, m.id): m for m in fallback.markers[1:]}["action", 0].color.r == 1.0
     assert not [m for m in planner_markers(g, cur, goal, None, "", 1).markers
                 if m.ns == "action"]
+
+
+class _Publisher:
+    def __init__(self, subscribers: int) -> None:
+        self.subscribers, self.sent = subscribers, []
+
+    def get_subscription_count(self) -> int:
+        return self.subscribers
+
+    def publish(self, msg) -> None:
+        self.sent.append(msg)
+
+
+def _session(graph):
+    cur = _entities([1.0, 9.0], [2, 3])
+    return SimpleNamespace(policy=SimpleNamespace(graph=graph), current=(5, cur), goal=(6, cur))
+
+
+def test_markers_are_built_only_for_a_subscriber_and_a_failure_only_reported():
+    g = _graph()
+    g.meta = SimpleNamespace(build=SimpleNamespace(background_fraction=0.5))
+    choice = SimpleNamespace(action=np.zeros(6), decision={"source": "edge"},
+                             observation_stamp_ns=5)
+    reports = []
+    idle, watched = _Publisher(0), _Publisher(1)
+    publish_markers(idle, _session(g), choice, reports.append)
+    publish_markers(watched, _session(g), choice, reports.append)
+    assert idle.sent == [] and len(watched.sent) == 1 and reports == []
+    assert watched.sent[0].markers[1].header.stamp.nanosec == 5
+    broken = SimpleNamespace(**vars(g))
+    broken.centroids = np.zeros((2, 3), np.float32)  # another state width than the slots'
+    publish_markers(watched, _session(broken), choice, reports.append)
+    assert len(watched.sent) == 1 and len(reports) == 1 and reports[0].startswith("no markers: ")

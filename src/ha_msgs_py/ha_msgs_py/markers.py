@@ -25,8 +25,8 @@ import numpy as np
 from .entities import Entities
 from .topics import TABLE_FRAME
 
-__all__ = ["PALETTE", "display_points", "planner_markers", "publisher", "session_markers",
-           "shown"]
+__all__ = ["PALETTE", "display_points", "planner_markers", "publish_markers", "publisher",
+           "session_markers", "shown"]
 
 #: one colour per slot index (RGB 0-255), repeating after 12; the slot overlay uses it too
 PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200],
@@ -145,3 +145,15 @@ def publisher(node):
     from .topics import MARKERS
 
     return node.create_publisher(MarkerArray, MARKERS, qos.LATCHED)
+
+
+def publish_markers(publisher, session, choice, report) -> None:
+    """The planner's step: while anything subscribes to ``publisher``, the markers of ``session``
+    and ``choice`` (:func:`session_markers`). Drawing must never stop the planner: a failure goes
+    to ``report`` (the session's log-once) and the action stands."""
+    if not publisher.get_subscription_count():
+        return
+    try:
+        publisher.publish(session_markers(session, choice))
+    except (ValueError, IndexError, TypeError, AttributeError) as exc:
+        report(f"no markers: {type(exc).__name__}: {exc}")

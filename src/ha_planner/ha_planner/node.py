@@ -5,8 +5,8 @@ planner picks up mid-episode at once). ``ha/select_action`` (std_srvs/Trigger) a
 action for the newest pair as JSON (``ha_msgs_py.codecs.action_to_json``: pick, place, the stamps
 it was chosen for, and Alg. 2's decision); no standard service returns a PoseArray, and a Trigger
 needs no build step. With ``mode:=auto`` the node also publishes the action on the action topic
-once per new observation, until the status says the episode is over, and then, while anything
-subscribes, markers of the entities, goals and that action (``ha_msgs_py.markers``).
+once per new observation, until the status says the episode is over, each with (while anything
+subscribes) markers of the entities, goals and that action (``ha_msgs_py.markers``).
 
 Which pairs it plans on, what it refuses and when it retries is
 :class:`ha_planner.session.PlannerSession`'s (``self.session``; see its module for the rules);
@@ -192,8 +192,7 @@ class PlannerNode(Node):
                                     throttle_duration_sec=5.0)
             return
         self.action_publisher.publish(action_to_msg(c.action, c.observation_stamp_ns))
-        if self.marker_publisher.get_subscription_count():  # RViz, Foxglove or a recorder looks
-            self.marker_publisher.publish(markers.session_markers(self.session, c))
+        markers.publish_markers(self.marker_publisher, self.session, c, self.session.refuse)
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
                                 f"{np.round(c.action, 3).tolist()} {c.decision}")
 
