@@ -21,7 +21,8 @@ processes.
    overlay on every frame (``viz-every-frame``, ``overlay_period`` 1e-6 s, the worst case). Each
    variant starts its own node processes, ``--rounds`` times, interleaved (base, record, viz,
    ..., base, ...), ``--steps`` actions per round; the off path's own cost (a parameter read and
-   a subscription count per frame) is timed apart. An episode that has not ended after 60 s
+   a subscription count per frame) is timed apart, and so is each piece's own CPU time (the
+   overlay, the markers, a bag write). An episode that has not ended after 60 s
    (the planner gave up on refused actions) is counted and a new task reset.
 
 Without a shipped checkpoint an untrained dSLATE of the ``cpu`` preset is written to ``--out``
@@ -241,6 +242,46 @@ def _off_path_us() -> dict:
     return {"overlay_parameter_read": 1e6 * read / n, "marker_subscription_count": 1e6 * count / n}
 
 
+def _component_ms(graph: str, objects: int, out: Path) -> dict:
+    """CPU time of each piece on its own (median of 200 calls, ms): the overlay of a 64x64 frame
+    with 32x32 tokens, the markers of K = objects + 1 slots on ``graph``, and a bag write of a
+    64x64 camera image."""
+    import timeit
+
+    from rclpy.serialization import serialize_message
+
+    from ha_lab.bag import BagWriter
+    from ha_msgs_py import qos, topics
+    from ha_msgs_py.codecs import image_to_msg
+    from ha_msgs_py.entities import Entities
+    from ha_msgs_py.markers import planner_markers
+    from ha_perception.overlay import slot_overlay
+    from ha_planner.graph_files import load_graph
+
+    rng = np.random.default_rng(0)
+    k, g = objects + 1, load_graph(graph)
+    img = rng.integers(0, 256, size=(64, 64, 3), dtype=np.uint8)
+    attn = np.zeros((k, g.node_mean_attn.shape[1]), np.float32)
+    for i in range(k - 1):  # an object per slot, the last slot the background
+        attn[i, rng.choice(attn.shape[1], 8, replace=False)] = 1.0
+    attn[k - 1] = 1.0 - attn[: k - 1].sum(0).clip(0, 1)
+    ent = Entities(rng.normal(size=(k, 8)), rng.normal(size=(k, 4)), attn)
+    data = serialize_message(image_to_msg(img, 1))
+    bag = BagWriter(out / "component-bag", [("/" + topics.CAMERA_IMAGE, "sensor_msgs/msg/Image",
+                                             qos.CAMERA)])
+
+    def median(fn) -> float:
+        return 1e3 * float(np.median(timeit.repeat(fn, number=1, repeat=200)))
+
+    try:
+        return {"overlay": median(lambda: image_to_msg(slot_overlay(img, attn), 1)),
+                "markers": median(lambda: planner_markers(g, ent, ent, np.ones(6), "edge", 1)),
+                "bag_write_camera_image": median(
+                    lambda: bag.write("/" + topics.CAMERA_IMAGE, data, 1))}
+    finally:
+        bag.close()
+
+
 def compare(args) -> dict:
     """--compare (module doc, 3)."""
     import shutil
@@ -268,7 +309,9 @@ def compare(args) -> dict:
     base = stats["base"]["p50"]
     return {"variants": stats, "extra_p50_ms": {n: s["p50"] - base for n, s in stats.items()},
             "seen": seen, "recorded_messages": recorded,
-            "off_path_us": _off_path_us(), "rounds": args.rounds, "checkpoint": ckpt,
+            "off_path_us": _off_path_us(),
+            "component_ms": _component_ms(graph, args.objects, bags),
+            "rounds": args.rounds, "checkpoint": ckpt,
             "graph": graph, "objects": args.objects, "cpus": os.cpu_count()}
 
 
@@ -367,6 +410,8 @@ def main(argv=None) -> int:
         print(f"off path per frame: parameter read {off['overlay_parameter_read']:.1f} µs, "
               f"subscription count {off['marker_subscription_count']:.1f} µs; seen "
               f"{result['seen']}, the recorder wrote {result['recorded_messages']} messages")
+        parts = result["component_ms"]
+        print("on their own (median ms): " + ", ".join(f"{k} {v:.3f}" for k, v in parts.items()))
         path = Path(args.out) / "bench_stack_compare.json"
         path.write_text(json.dumps(result | {"provenance": provenance()}, indent=2))
         print(f"results: {path}")
