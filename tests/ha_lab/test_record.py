@@ -77,6 +77,32 @@ def test_an_episode_reads_back_with_rosbags_and_mcap_alike(recorded):
                                                        for i in topics.RECORDED}
 
 
+def test_the_mcap_file_is_what_foxglove_and_ros2_bag_expect(recorded, ros):
+    """A ROS 2 profile, ros2msg schemas and CDR messages; metadata.yaml names the MCAP storage and
+    the message types' hashes that rclpy's publishers announce (``ros2 bag play`` checks them)."""
+    import yaml
+    from mcap.reader import make_reader
+
+    bag, *_ = recorded
+    (path,) = bag.glob("*.mcap")
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert reader.get_header().profile == "ros2"
+    assert {s.encoding for s in summary.schemas.values()} == {"ros2msg"}
+    assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["storage_identifier"] == "mcap" and meta["version"] == 9
+    hashes = {t["topic_metadata"]["type"]: t["topic_metadata"]["type_description_hash"]
+              for t in meta["topics_with_message_count"]}
+    assert set(hashes) == {i.type for i in topics.RECORDED}
+    for i, msgtype in enumerate(sorted(hashes)):
+        name = f"hash_probe_{i}"
+        ros.probe.create_publisher(message_class(msgtype), name, 1)
+        (info,) = ros.probe.get_publishers_info_by_topic(name)
+        assert str(info.topic_type_hash) == hashes[msgtype], msgtype
+
+
 def test_the_recorded_images_and_final_status_decode(recorded):
     bag, (status,), _ = recorded
     cams = [m for m in read_bag(bag, [f"/{topics.CAMERA_IMAGE}"])]
