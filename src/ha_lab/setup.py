@@ -13,8 +13,10 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # RViz2 config and Foxglove layout of a running stack or a recording (docs/ROS.md)
+        ("share/" + package_name + "/viz", ["viz/ha.rviz", "viz/ha.foxglove.json"]),
     ],
-    install_requires=["setuptools"],
+    install_requires=["setuptools", "rosbags"],
     zip_safe=False,
     maintainer="HA developers",
     maintainer_email="ha@example.org",
@@ -24,7 +26,8 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            'ha = ha_lab.cli:main'
+            'ha = ha_lab.cli:main',
+            'record = ha_lab.recorder:main',
         ],
     },
 )
