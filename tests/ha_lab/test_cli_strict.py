@@ -122,7 +122,7 @@ def test_an_unknown_env_is_named_as_such_not_as_a_graph_to_build():
     with pytest.raises(UsageError) as err:
         MethodSpec("ha", "foo")
     assert str(err.value) == ("unknown env 'foo'; choose one of block-rearrange, block-stack, "
-                              "tabletop-rearrange")
+                              "tabletop-rearrange, tabletop-rearrange-continuous")
     assert "graph" not in str(err.value)
 
 

@@ -55,7 +55,6 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ha_msgs_py.errors import OperationError
 from ha_msgs_py.files import (
     atomic_write_bytes,
     atomic_write_text,
@@ -63,6 +62,7 @@ from ha_msgs_py.files import (
     remove_stale_temporaries,
 )
 
+from .collectors import record_episode as _record_episode
 from .dataset_checks import (
     _META,
     COLLECTORS,
@@ -91,43 +91,6 @@ def episode_seed(seed: int, episode: int) -> int:
 
 def _shard_path(root: Path, index: int) -> Path:
     return root / f"shard-{index:05d}.h5"
-
-
-def _collect_action(env, collector: str, t: int):
-    if collector == "demonstration":
-        return env.demonstration_action(t)
-    return env.random_move_action()
-
-
-def _record_episode(env, seed: int, length: int, collector: str = "random") -> dict:
-    obs, info = env.reset(seed=seed)
-    frames = {k: [] for k in ("images", "segmentation", "positions", "heights")}
-
-    def snap(obs, info):
-        frames["images"].append(obs["image"])
-        frames["segmentation"].append(info["segmentation"].astype(np.int8))
-        frames["positions"].append(info["positions"])
-        frames["heights"].append(info["heights"].astype(np.int8))
-
-    snap(obs, info)
-    actions, moved = [], []
-    for _ in range(length - 1):
-        before = info["positions"]
-        action = _collect_action(env, collector, len(actions))
-        obs, _, _, _, info = env.step(action)
-        if info["action_status"] != "moved":
-            raise OperationError(f"the {collector} collector did not move an object "
-                                 f"({info['action_status']})")
-        changed = np.flatnonzero(np.any(np.abs(info["positions"] - before) > 1e-6, axis=1))
-        actions.append(action.astype(np.float32))
-        moved.append(int(changed[0]) if len(changed) else -1)
-        snap(obs, info)
-    ep = {k: np.stack(v) for k, v in frames.items()}
-    ep["actions"] = np.stack(actions)
-    ep["moved"] = np.asarray(moved, np.int8)
-    ep["colors"] = info["colors"].astype(np.float32)
-    ep["mesh_ids"] = info["mesh_ids"].astype(np.int16)
-    return ep
 
 
 def _write_shard(path: Path, episodes: list[dict]) -> None:
