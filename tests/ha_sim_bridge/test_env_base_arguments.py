@@ -23,10 +23,10 @@ def test_bad_arguments_are_refused_exactly(kwargs, message):
     assert str(err.value) == message
 
 
-def test_no_objects_is_refused_by_the_base_class():
+def test_no_objects_is_refused_by_the_env_registry_rule():
     with pytest.raises(UsageError) as err:
         make_env("tabletop-rearrange", num_objects=0, mesh_set="shapes")
-    assert str(err.value) == "num_objects must be >= 1, got 0"
+    assert str(err.value) == "num_objects: tabletop-rearrange holds 1..40 objects, got 0"
 
 
 def test_a_horizon_factor_below_1_is_allowed():

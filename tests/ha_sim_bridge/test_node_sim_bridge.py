@@ -108,12 +108,17 @@ def test_reset_service_and_parameters(ros):
     assert answer.success and '"objects": 4' in answer.message
     ros.wait_for(lambda: _last_status(status).episode == 1, what="episode 1")
     assert len(sim.session.info["colors"]) == 4
-    # valid config, but no such env
-    assert sim.set_parameters(_params(objects=17))[0].successful is True
-    answer = ros.call(Trigger, topics.RESET_SERVICE)
-    assert not answer.success and "1..15" in answer.message
+    # inside the declared range, but more than block-rearrange holds: refused at once, the
+    # running config goes on (issue #28: it used to be accepted, then every reset failed)
+    bad = sim.set_parameters(_params(objects=17))[0]
+    assert bad.successful is False
+    assert bad.reason == "objects: block-rearrange holds 1..15 objects, got 17"
+    assert sim.get_parameter("objects").value == 4 and sim.config.objects == 4
+    assert ros.call(Trigger, topics.RESET_SERVICE).success
+    assert len(sim.session.info["colors"]) == 4
     assert sim.set_parameters(_params(objects=3))[0].successful is True  # the node goes on
     assert ros.call(Trigger, topics.RESET_SERVICE).success
+    assert len(sim.session.info["colors"]) == 3
 
 
 def test_external_goal_drives_episode(ros):

@@ -53,3 +53,51 @@ def test_the_registry_holds_the_papers_and_the_envs_constants():
         "block-stack": ("HA/BlockStack-v0", "PyBullet", 96, "xyz-level", "attn", 47, True),
         "tabletop-rearrange": ("HA/TabletopRearrange-v0", "MuJoCo", 64, "xy", "s", 45, False),
     }
+
+
+def test_object_counts_one_rule_per_env_for_the_cli_the_envs_and_the_sim_bridge():
+    """Issue #28: the sim bridge accepted ``objects:=64`` (inside its declared 1..64), then every
+    reset failed. The env's own limit is the registry's, and every front end uses it."""
+    from ha_msgs_py.envs import check_objects
+    from ha_sim_bridge.envs import make_env
+    from ha_sim_bridge.envs.block_rearrange import BlockRearrangeEnv
+    from ha_sim_bridge.envs.block_stack import BlockStackEnv
+    from ha_sim_bridge.session import SimBridgeConfig
+
+    assert {n: s.max_objects for n, s in ENVS.items()} == {
+        "block-rearrange": 15, "block-stack": 15, "tabletop-rearrange": 40}
+    # the block envs' geometry: a free cell (place) to move through
+    assert ENVS["block-rearrange"].max_objects == BlockRearrangeEnv.grid ** 2 - 1
+    assert (ENVS["block-stack"].max_objects
+            == BlockStackEnv.columns * BlockStackEnv.max_height - 1)
+    assert check_objects("block-stack", 15) == 15
+    for bad in (0, 16, -2, 2.5, True, "3"):
+        with pytest.raises(UsageError, match=r"^objects: block-stack holds 1\.\.15 objects, got "):
+            check_objects("block-stack", bad)
+    with pytest.raises(UsageError, match=r"^objects: block-rearrange holds 1\.\.15 objects, "
+                                         r"got 64$"):
+        SimBridgeConfig(objects=64)
+    assert SimBridgeConfig(env="tabletop-rearrange", objects=40).objects == 40
+    with pytest.raises(UsageError, match=r"^num_objects: block-rearrange holds 1\.\.15 objects, "
+                                         r"got 16$"):
+        make_env("block-rearrange", num_objects=16)
+
+
+def test_image_sizes_one_rule_for_the_envs_and_both_nodes():
+    from ha_msgs_py.envs import check_image_size
+    from ha_perception.node_params import PerceptionConfig
+    from ha_sim_bridge.envs import make_env
+    from ha_sim_bridge.session import SimBridgeConfig
+
+    assert check_image_size(32) == 32 and check_image_size(0, allow_zero=True) == 0
+    for bad in (10, 0, -8, 2, 6.0):
+        with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4, "):
+            check_image_size(bad)
+    with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4, got 10"):
+        SimBridgeConfig(image_size=10)
+    with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4 \(or 0\), "
+                                         r"got 10$"):
+        PerceptionConfig(image_size=10)
+    assert PerceptionConfig(image_size=0).image_size == 0
+    with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4, got -8"):
+        make_env("block-rearrange", image_size=-8)

@@ -4,21 +4,28 @@ Every package reads env names from here (argparse and ROS choices, tables, ``mak
 the Gymnasium registration in :mod:`ha_sim_bridge.envs`, which owns the env classes). Plain
 Python: importing this loads no simulator.
 
-==================== ========================= ========== ===== ============ ============= ====
-CLI name             Gymnasium id              simulator  image oracle state representation K
-==================== ========================= ========== ===== ============ ============= ====
-block-rearrange      HA/BlockRearrange-v0      PyBullet   64    xy           attn          30
-block-stack          HA/BlockStack-v0          PyBullet   96    xyz-level    attn          47
-tabletop-rearrange   HA/TabletopRearrange-v0   MuJoCo     64    xy           s             45
-==================== ========================= ========== ===== ============ ============= ====
+==================== ========================= ========== ===== ============ ============= ==== =======
+CLI name             Gymnasium id              simulator  image oracle state representation K    objects
+==================== ========================= ========== ===== ============ ============= ==== =======
+block-rearrange      HA/BlockRearrange-v0      PyBullet   64    xy           attn          30   1..15
+block-stack          HA/BlockStack-v0          PyBullet   96    xyz-level    attn          47   1..15
+tabletop-rearrange   HA/TabletopRearrange-v0   MuJoCo     64    xy           s             45   1..40
+==================== ========================= ========== ===== ============ ============= ==== =======
+
+One rule per count, shared by the CLI (through the envs' constructors) and the nodes' parameter
+checks: :func:`check_objects` (an env's own object limit: a block task needs a free cell or place
+to move through; tabletop places 40 objects at seconds per reset) and :func:`check_image_size`
+(a positive multiple of :data:`IMAGE_MULTIPLE`, the token size of dSLATE's and the oracle's grid).
 """
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 
 from .errors import UsageError
 
-__all__ = ["EnvSpec", "ENVS", "ENV_NAMES", "DEFAULT_ENV", "env_spec"]
+__all__ = ["EnvSpec", "ENVS", "ENV_NAMES", "DEFAULT_ENV", "IMAGE_MULTIPLE", "NO_EFFECT_STATUSES",
+           "env_spec", "check_objects", "check_image_size"]
 
 
 @dataclass(frozen=True)
@@ -34,15 +41,20 @@ class EnvSpec:
     num_clusters: int  #: Table 7: clusters of the graph
     #: Appx. B.3: the paper filters by preconditions (its entities depend on each other)
     preconditions: bool
+    #: the most objects a task of this env holds (the fewest is 1)
+    max_objects: int
 
 
 ENVS: dict[str, EnvSpec] = {s.name: s for s in (
     EnvSpec("block-rearrange", "HA/BlockRearrange-v0", "PyBullet", image_size=64,
-            oracle_state="xy", representation="attn", num_clusters=30, preconditions=False),
+            oracle_state="xy", representation="attn", num_clusters=30, preconditions=False,
+            max_objects=15),
     EnvSpec("block-stack", "HA/BlockStack-v0", "PyBullet", image_size=96,
-            oracle_state="xyz-level", representation="attn", num_clusters=47, preconditions=True),
+            oracle_state="xyz-level", representation="attn", num_clusters=47, preconditions=True,
+            max_objects=15),
     EnvSpec("tabletop-rearrange", "HA/TabletopRearrange-v0", "MuJoCo", image_size=64,
-            oracle_state="xy", representation="s", num_clusters=45, preconditions=False),
+            oracle_state="xy", representation="s", num_clusters=45, preconditions=False,
+            max_objects=40),
 )}
 #: the CLI names, in the order of the tables
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)
@@ -56,3 +68,40 @@ def env_spec(name: str) -> EnvSpec:
         if name in (spec.name, spec.gym_id):
             return spec
     raise UsageError(f"unknown env {name!r}; choose one of {', '.join(ENV_NAMES)}")
+
+
+#: the action statuses (``info["action_status"]``, of ``ha_sim_bridge.envs.task.ACTION_STATUSES``)
+#: of an executed action that changed nothing: the planner node does not send it again
+NO_EFFECT_STATUSES = ("missed", "out_of_workspace", "occupied", "unchanged")
+
+#: image sides are multiples of this (the token grid is image / 4, for dSLATE and the oracle)
+IMAGE_MULTIPLE = 4
+
+
+def _integer(value) -> int | None:
+    if isinstance(value, bool):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
+def check_objects(env: str, objects, name: str = "objects") -> int:
+    """``objects`` if the env ``env`` holds that many objects, else a one-line UsageError."""
+    spec, n = env_spec(env), _integer(objects)
+    if n is None or not 1 <= n <= spec.max_objects:
+        raise UsageError(f"{name}: {spec.name} holds 1..{spec.max_objects} objects, got "
+                         f"{objects!r}")
+    return n
+
+
+def check_image_size(side, name: str = "image_size", allow_zero: bool = False) -> int:
+    """``side`` if it is a positive multiple of :data:`IMAGE_MULTIPLE` (or 0 with
+    ``allow_zero``), else a one-line UsageError."""
+    n = _integer(side)
+    if n is None or not ((n > 0 and n % IMAGE_MULTIPLE == 0) or (allow_zero and n == 0)):
+        zero = " (or 0)" if allow_zero else ""
+        raise UsageError(f"{name} must be a positive multiple of {IMAGE_MULTIPLE}{zero}, got "
+                         f"{side!r}")
+    return n

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, check_image_size
 from ha_msgs_py.fields import check_fields, described, ros_params
 
 __all__ = ["PerceptionConfig", "PARAMS"]
@@ -25,11 +25,12 @@ class PerceptionConfig:
     device: str = described(
         "auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N")
     image_size: int = described(
-        64, "side of the square images accepted (the sim bridge's image_size); 0: any square "
-            "image of 16 px or more, resized to the model input", range=(0, 4096))
+        64, "side of the square images accepted (the sim bridge's image_size, a multiple of 4); "
+            "0: any square image of 16 px or more, resized to the model input", range=(0, 4096))
 
     def __post_init__(self) -> None:
         check_fields(self)
+        check_image_size(self.image_size, allow_zero=True)  # the sim bridge's rule (and 0)
 
 
 PARAMS = ros_params(PerceptionConfig)

@@ -24,17 +24,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, check_image_size, check_objects
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import check_fields, described
 
 from .envs import InvalidActionError, env_id, make_env
 
 __all__ = ["ActionRejected", "SimBridgeConfig", "SimSession"]
-
-#: the oracle's token grid is image / 4 (as dSLATE's), so image sizes must divide by it
-_TOKEN = 4
-
 
 class ActionRejected(ValueError):
     """An action the sim bridge refuses to execute; the message says why."""
@@ -46,7 +42,8 @@ class SimBridgeConfig:
 
     env: str = described(DEFAULT_ENV, "the env to simulate", choices=ENV_NAMES)
     objects: int = described(
-        4, "objects in the scene (each env states its own limit)", range=(1, 64))
+        4, "objects in the scene, 1 up to the env's own limit (block-*: 15, tabletop: 40)",
+        range=(1, 64))
     setting: str = described(
         "complete", "complete: every object constrained; partial: a random subset",
         choices=("complete", "partial"))
@@ -69,9 +66,9 @@ class SimBridgeConfig:
 
     def __post_init__(self) -> None:
         check_fields(self)  # each value inside its declared choices and range
-        if self.image_size < _TOKEN or self.image_size % _TOKEN:
-            raise UsageError(f"image_size must be a positive multiple of {_TOKEN}, got "
-                             f"{self.image_size}")
+        # the env's own limits, one rule each, shared with the CLI (ha_msgs_py.envs)
+        check_objects(self.env, self.objects)
+        check_image_size(self.image_size)
         if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
             raise UsageError(f"horizon_factor must be > 0, got {self.horizon_factor}")
         if self.num_slots and self.num_slots < self.objects + 1:
@@ -96,6 +93,7 @@ class SimSession:
         self.config = config
         self._pending: SimBridgeConfig | None = None
         self._env = None
+        self._next_env = None  # built for the pending config's world, for the next reset
         self._seeded = False
         self.episode = -1
         self.goal_source = "task"
@@ -110,8 +108,27 @@ class SimSession:
 
     # ---- configuration -----------------------------------------------------------------------
     def reconfigure(self, config: SimBridgeConfig) -> None:
-        """Use ``config`` from the next reset on (a running episode keeps its world)."""
-        self._pending = config
+        """Use ``config`` from the next reset on (a running episode keeps its world).
+
+        A config whose world (env, objects, setting, image size, horizon factor) differs from the
+        running one has its env built now, so that a config the env refuses (e.g. more objects
+        than it holds) raises here, a one-line ValueError, and changes nothing; the built env
+        waits for the next reset.
+        """
+        if self._env is not None and config.world() == self.config.world():
+            env = None  # the running env serves
+        elif self._next_env is not None and config.world() == self._pending.world():
+            env = self._next_env  # built already
+        else:
+            env = self._make(config)  # raises: nothing changes
+        if self._next_env is not None and self._next_env is not env:
+            self._next_env.close()
+        self._next_env, self._pending = env, config
+
+    @staticmethod
+    def _make(c: SimBridgeConfig):
+        return make_env(c.env, num_objects=c.objects, setting=c.setting, image_size=c.image_size,
+                        horizon_factor=c.horizon_factor)
 
     # ---- episode -------------------------------------------------------------------------------
     def reset(self, clock: Callable[[], int]) -> None:
@@ -121,16 +138,16 @@ class SimSession:
         """
         if self._pending is not None:
             new, self._pending = self._pending, None
-            if self._env is not None and new.world() != self.config.world():
-                self._env.close()
-                self._env = None
+            built, self._next_env = self._next_env, None
+            if built is not None:
+                if self._env is not None:
+                    self._env.close()
+                self._env = built
             if new.seed != self.config.seed:
                 self._seeded = False
             self.config = new
         if self._env is None:
-            c = self.config
-            self._env = make_env(c.env, num_objects=c.objects, setting=c.setting,
-                                 image_size=c.image_size, horizon_factor=c.horizon_factor)
+            self._env = self._make(self.config)
         self._obs, self.info = self._env.reset(seed=None if self._seeded else self.config.seed)
         self._seeded = True
         self.episode += 1
@@ -231,6 +248,7 @@ class SimSession:
         return out
 
     def close(self) -> None:
-        if self._env is not None:
-            self._env.close()
-            self._env = None
+        for env in (self._env, self._next_env):
+            if env is not None:
+                env.close()
+        self._env = self._next_env = None

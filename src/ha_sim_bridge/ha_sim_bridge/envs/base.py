@@ -35,6 +35,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from ha_msgs_py.envs import check_image_size
 from ha_msgs_py.errors import UsageError
 
 from .task import ACTION_STATUSES, InvalidActionError, Task, fractional_success, newly_satisfied
@@ -74,6 +75,7 @@ class RearrangeEnv(gym.Env):
             raise UsageError(f"unsupported render_mode {render_mode!r}")
         if horizon_factor <= 0:
             raise UsageError(f"horizon_factor must be > 0, got {horizon_factor}")
+        check_image_size(image_size)  # the rule the nodes' image_size shares (ha_msgs_py.envs)
         self.num_objects = int(num_objects)
         self.setting = setting
         self.image_size = int(image_size)

@@ -27,8 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ha_msgs_py.envs import ENVS
-from ha_msgs_py.errors import UsageError
+from ha_msgs_py.envs import ENVS, check_objects
 
 from .base import RearrangeEnv
 from .pybullet_scene import BlockScene
@@ -62,10 +61,8 @@ class BlockRearrangeEnv(RearrangeEnv):
     def __init__(self, num_objects: int = 4, setting: str = "complete",
                  image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
                  render_mode: str | None = None) -> None:
-        if not 1 <= num_objects < self.grid * self.grid:
-            raise UsageError(f"block-rearrange holds 1..{self.grid * self.grid - 1} cubes (a task "
-                             f"needs a free "
-                             f"cell to move a cube through), got {num_objects}")
+        # 1..15: a task needs a free cell to move a cube through (ha_msgs_py.envs)
+        check_objects(_SPEC.name, num_objects, "num_objects")
         half = self.grid * self.cell / 2
         self.workspace_low = np.array([-half, -half, 0.0])
         self.workspace_high = np.array([half, half, 2 * self.z])

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ha_msgs_py.envs import ENVS
+from ha_msgs_py.envs import ENVS, check_objects
 from ha_msgs_py.errors import OperationError, UsageError
 
 from . import stack_world as sw
@@ -87,9 +87,8 @@ class BlockStackEnv(RearrangeEnv):
                  image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
                  render_mode: str | None = None,
                  goal_moves: int | None = None) -> None:
-        if not 1 <= num_objects < self.columns * self.max_height:
-            raise UsageError(f"block-stack holds 1..{self.columns * self.max_height - 1} cubes, "
-                             f"got {num_objects}")
+        # 1..15: 16 would fill every place and leave no legal move (ha_msgs_py.envs)
+        check_objects(_SPEC.name, num_objects, "num_objects")
         self.goal_moves = int(num_objects if goal_moves is None else goal_moves)
         if self.goal_moves < 1:
             raise UsageError(f"goal_moves must be >= 1, got {self.goal_moves}")

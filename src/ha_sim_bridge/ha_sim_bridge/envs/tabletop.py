@@ -38,7 +38,7 @@ import math
 
 import numpy as np
 
-from ha_msgs_py.envs import ENVS
+from ha_msgs_py.envs import ENVS, check_objects
 from ha_msgs_py.errors import OperationError, UsageError
 
 from .base import RearrangeEnv
@@ -72,6 +72,7 @@ class TabletopRearrangeEnv(RearrangeEnv):
                  image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
                  render_mode: str | None = None, mesh_set: str = "all",
                  config: TabletopConfig | None = None) -> None:
+        check_objects(_SPEC.name, num_objects, "num_objects")  # ha_msgs_py.envs
         self.config = config or TabletopConfig()
         self.mesh_set = mesh_set
         self.library = MeshLibrary(self.config.meshes)
