@@ -84,3 +84,20 @@ def test_a_blocked_worker_wakes_for_an_item_and_for_stop():
     assert not thread.is_alive()
     assert got in ([], [[("camera", "c", 0.0)]])  # stop wins over a waiting item once seen
     assert box.take() is None and box.take(block=False) is None
+
+
+def test_a_restart_queues_the_newest_camera_frame_too():
+    """Issue #28: frames refused under a bad image_size were never encoded again once it was set
+    back; a restart (new model or configuration) queues the newest goal and frame."""
+    box = Mailbox()
+    assert box.newest("camera") is None
+    box.put("camera", "c1", 1.0)
+    box.put("goal", "g", 1.5)
+    box.put("camera", "c2", 2.0)
+    box.take(block=False)
+    assert box.newest("camera") == "c2" and box.newest("goal") == "g"
+    box.restart()
+    assert [item[:2] for item in box.take(block=False)] == [("goal", "g"), ("camera", "c2")]
+    box.put("camera", "c3", 3.0)
+    box.restart()  # a frame waits already: kept
+    assert box.waiting("camera") == ("c3", 3.0)

@@ -36,13 +36,26 @@ class EntitiesInfo:
             raise CodecError(f"entity widths must be >= 1, got {self.z_dim}, {self.s_dim}, "
                              f"{self.num_tokens}")
 
-    def mismatch(self, entities: Entities) -> str | None:
-        """Why ``entities`` cannot come from this source (None when their widths agree)."""
+    def mismatch(self, entities: Entities, source: str | None = None) -> str | None:
+        """Why ``entities`` cannot come from this source (None when their widths agree), or be
+        planned on as ``source`` entities (when given)."""
+        if source is not None and source != self.source:
+            return (f"slot states come from {self.source}, but this planner plans on {source} "
+                    "entities")
         got = (entities.z.shape[-1], entities.s.shape[-1], entities.attn.shape[-1])
         want = (self.z_dim, self.s_dim, self.num_tokens)
         if got != want:
             return f"slot states have (Dz, Ds, N) = {got}, but {self.source} announced {want}"
         return None
+
+    def weights_mismatch(self, sha: str | None) -> str | None:
+        """Why these slot states do not come from the dSLATE weights ``sha`` a graph was built on
+        (None when they do, or either is not named)."""
+        if not sha or not self.checkpoint or self.checkpoint == sha:
+            return None
+        where = f" ({self.checkpoint_path})" if self.checkpoint_path else ""
+        return (f"slot states come from dSLATE weights {self.checkpoint}, but the graph was built "
+                f"on {sha}{where}")
 
 
 def entities_info_to_msg(info: EntitiesInfo):

@@ -4,13 +4,13 @@ Every package reads env names from here (argparse and ROS choices, tables, ``mak
 the Gymnasium registration in :mod:`ha_sim_bridge.envs`, which owns the env classes). Plain
 Python: importing this loads no simulator.
 
-==================== ========================= ========== ===== ============ ============= ==== =======
-CLI name             Gymnasium id              simulator  image oracle state representation K    objects
-==================== ========================= ========== ===== ============ ============= ==== =======
-block-rearrange      HA/BlockRearrange-v0      PyBullet   64    xy           attn          30   1..15
-block-stack          HA/BlockStack-v0          PyBullet   96    xyz-level    attn          47   1..15
-tabletop-rearrange   HA/TabletopRearrange-v0   MuJoCo     64    xy           s             45   1..40
-==================== ========================= ========== ===== ============ ============= ==== =======
+=================== ======================= ========= ===== ========= ============== == =======
+CLI name            Gymnasium id            simulator image oracle s  representation K  objects
+=================== ======================= ========= ===== ========= ============== == =======
+block-rearrange     HA/BlockRearrange-v0    PyBullet  64    xy        attn           30 1..15
+block-stack         HA/BlockStack-v0        PyBullet  96    xyz-level attn           47 1..15
+tabletop-rearrange  HA/TabletopRearrange-v0 MuJoCo    64    xy        s              45 1..40
+=================== ======================= ========= ===== ========= ============== == =======
 
 One rule per count, shared by the CLI (through the envs' constructors) and the nodes' parameter
 checks: :func:`check_objects` (an env's own object limit: a block task needs a free cell or place

@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities import Entities, EntitiesError
 from ha_msgs_py.errors import HAError
 
-from .checkpoint import load_model, weights_fingerprint
+from .checkpoint import CheckpointError, load_model, resolve_weights, weights_fingerprint
 from .device import resolve_device
 from .slot_filter import SlotFilter
 
@@ -50,18 +50,40 @@ class Perception:
         self.meta = dict(meta or {})
         #: short SHA-256 of the weights file ("" if not from a file)
         self.fingerprint = fingerprint
+        #: the weights file ("" if not from a file)
+        self.path = ""
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto") -> "Perception":
         """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
         cuda:N).
 
-        Raises CheckpointError (a ValueError) for a bad checkpoint, UsageError for a device this
-        machine does not have.
+        Raises CheckpointError (a ValueError) for a bad checkpoint (missing, corrupt, not its
+        config's, non-finite weights, or a :meth:`probe` frame that encodes to non-finite slot
+        states), UsageError for a device this machine does not have.
         """
         dev = resolve_device(device)  # before loading: a bad device fails fast
         model, meta = load_model(path)
-        return cls(model, meta, weights_fingerprint(path), str(dev))
+        weights = resolve_weights(path)
+        for name, tensor in model.state_dict().items():
+            if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+                raise CheckpointError(f"checkpoint {weights} holds non-finite weights ({name}); "
+                                      f"nothing loaded")
+        perception = cls(model, meta, weights_fingerprint(path), str(dev))
+        perception.path = str(weights)
+        perception.probe()
+        return perception
+
+    def probe(self, num_slots: int | None = None) -> None:
+        """Encode a grey probe frame; a CheckpointError naming the weights file when its slot
+        states are not finite (the node and ``ha perceive`` refuse such a model before using it).
+        """
+        grey = np.full((1, self.image_size, self.image_size, 3), 128, np.uint8)
+        try:
+            self.encode(grey, num_slots=num_slots)
+        except EntitiesError as exc:
+            raise CheckpointError(f"checkpoint {self.path or '(in memory)'}: a probe frame gives "
+                                  f"broken slot states ({exc}); nothing loaded") from None
 
     @property
     def image_size(self) -> int:

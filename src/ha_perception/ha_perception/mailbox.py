@@ -5,8 +5,9 @@ A newer item replaces an unprocessed one on its stream (which counts as dropped)
 takes whatever waits, the goal and the camera frame together, goal first (a new task's
 constraints matter more than one frame). An item with the stamp of the last one encoded on its
 stream (a re-publication of the same observation) is skipped; any other stamp is encoded, so an
-item stamped in the future cannot silence the ones after it. A new model forgets the stamps and
-queues the newest goal again (its slot states came from the previous model).
+item stamped in the future cannot silence the ones after it. A new model or configuration forgets
+the stamps and queues the newest goal and camera frame again (their slot states came from the
+previous one, or they were refused by it).
 """
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class Mailbox:
         self._stopping = False
         self.dropped = 0  #: items replaced before they were taken
         self.goal: Any = None  #: the newest goal message (queued again for a new model)
+        self._newest: dict[str, Any] = {k: None for k in STREAMS}  # newest message per stream
 
     def put(self, stream: str, msg: Any, received: float) -> None:
         """A new ``msg`` on ``stream``, received at ``received`` (monotonic seconds)."""
@@ -36,6 +38,7 @@ class Mailbox:
             if self._waiting[stream] is not None:
                 self.dropped += 1
             self._waiting[stream] = (msg, received)
+            self._newest[stream] = msg
             if stream == "goal":
                 self.goal = msg
             self._cond.notify()
@@ -63,13 +66,21 @@ class Mailbox:
             self._stopping = True
             self._cond.notify()
 
+    def newest(self, stream: str) -> Any:
+        """The newest message put on ``stream`` (None: none yet)."""
+        with self._cond:
+            return self._newest[stream]
+
     def restart(self) -> None:
-        """A new model: forget the stamps encoded; queue the newest goal again unless one waits."""
+        """A new model or configuration: forget the stamps encoded; queue the newest goal and
+        camera frame again unless a newer one waits."""
         with self._cond:
             self._last = {k: -1 for k in STREAMS}
-            if self.goal is not None and self._waiting["goal"] is None:
-                self._waiting["goal"] = (self.goal, time.monotonic())
-                self._cond.notify()
+            for stream in STREAMS:
+                msg = self._newest[stream]
+                if msg is not None and self._waiting[stream] is None:
+                    self._waiting[stream] = (msg, time.monotonic())
+                    self._cond.notify()
 
     def last_stamp(self, stream: str) -> int:
         """The stamp last encoded on ``stream`` (-1: none since the model was loaded)."""

@@ -60,6 +60,9 @@ class PerceptionNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("perception", **kwargs)
         declare_all(self, PARAMS)
+        #: the configuration in force (the parameters, once a change has been proved and accepted)
+        self.config = PerceptionConfig(**{name: self.get_parameter(name).value
+                                          for name in PARAMS})
         self._model = None
         self._logged: set[str] = set()  # reasons already logged (each refusal is logged once)
         self.mailbox = Mailbox()  #: newest frame and goal per stream, for the worker
@@ -100,8 +103,7 @@ class PerceptionNode(Node):
     def _load(self, values: dict):
         from .api import Perception, default_checkpoint  # torch loads with the model, not the node
 
-        p = {name: self.get_parameter(name).value
-             for name in ("checkpoint", "env", "threads", "device")} | values
+        p = self._config_values() | values
         path = p["checkpoint"] or str(default_checkpoint(p["env"]))
         threads = int(p["threads"])
         if threads > 0:
@@ -115,7 +117,7 @@ class PerceptionNode(Node):
         """Swap in a loaded model, announce it, and encode the latched goal again with it (the
         goal image is not sent again, and its old slot states came from the previous model)."""
         self._model = model
-        self.mailbox.restart()  # the newest frames again, with this model
+        self.mailbox.restart()  # the newest goal and frame again, with this model
         m = model.model.cfg
         self.info_publisher.publish(entities_info_to_msg(EntitiesInfo(
             "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
@@ -123,19 +125,46 @@ class PerceptionNode(Node):
                                f"{model.fingerprint})")
 
     def _on_set_parameters(self, params) -> SetParametersResult:
+        """Build the new configuration and prove it before accepting it (issue #28): values inside
+        their rules, a new model loaded and probed (finite slot states), the newest camera frame
+        accepted by the new image size, and the model encodes with the new K. Refused: the old
+        configuration keeps running, the reason is the result's one line. Accepted: the newest
+        goal and camera frames are encoded again with it."""
         values = {p.name: p.value for p in params}
-        current = {name: self.get_parameter(name).value for name in PARAMS}
         try:
-            PerceptionConfig(**(current | values))  # inside the declared choices and ranges
+            new = PerceptionConfig(**(self._config_values() | values))
+            model, path = self._model, None
+            if {"checkpoint", "env", "threads", "device"} & set(values):
+                try:
+                    model, path = self._load(values)
+                except (OSError, ValueError, RuntimeError) as exc:
+                    raise UsageError(f"cannot load checkpoint: {exc}") from None
+            newest = self.mailbox.newest("camera")
+            if newest is not None and "image_size" in values:
+                try:
+                    self._decode("camera", newest, new.image_size, log=False)
+                except CodecError as exc:
+                    raise UsageError(f"image_size {new.image_size} refused: the newest camera "
+                                     f"frame does not fit it ({exc}); set the sim bridge's "
+                                     f"image_size first") from None
+            if model is not None and "num_slots" in values:
+                try:
+                    model.probe(new.num_slots or None)
+                except (ValueError, RuntimeError) as exc:
+                    raise UsageError(f"num_slots {new.num_slots} refused: {exc}") from None
         except UsageError as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
-        if {"checkpoint", "env", "threads", "device"} & set(values):
-            try:
-                self._install(*self._load(values))
-            except (OSError, ValueError, RuntimeError) as exc:
-                return SetParametersResult(successful=False,
-                                           reason=f"cannot load checkpoint: {exc}")
+            reason = " ".join(str(exc).split())
+            self.get_logger().warning(f"parameters refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
+        self.config = new
+        if path is not None:
+            self._install(model, path)  # announces it and encodes the newest frames again
+        else:
+            self.mailbox.restart()  # the newest goal and frame again, with the new values
         return SetParametersResult(successful=True)
+
+    def _config_values(self) -> dict:
+        return {name: getattr(self.config, name) for name in PARAMS}
 
     # ---- images ---------------------------------------------------------------------------------
     def on_image(self, stream: str, msg: Image) -> None:
@@ -155,17 +184,18 @@ class PerceptionNode(Node):
             self._logged.add(text)
             self.get_logger().error(text + detail)
 
-    def _decode(self, stream: str, msg: Image) -> np.ndarray:
-        """The image of ``msg`` if it meets the size rule (module docstring); CodecError
-        otherwise."""
-        side = int(self.get_parameter("image_size").value)
+    def _decode(self, stream: str, msg: Image, side: int | None = None,
+                log: bool = True) -> np.ndarray:
+        """The image of ``msg`` if it meets the size rule (module docstring) for ``side`` (default:
+        the ``image_size`` in force); CodecError otherwise."""
+        side = self.config.image_size if side is None else int(side)
         if side:
             return msg_to_image(msg, expected_size=(side, side))
         img = msg_to_image(msg)
         if img.shape[0] != img.shape[1] or img.shape[0] < 16:
             raise CodecError(f"image is {img.shape[0]}x{img.shape[1]}, expected a square of 16 px "
                              f"or more")
-        if f"size {img.shape[0]}" not in self._logged:
+        if log and f"size {img.shape[0]}" not in self._logged:
             self._logged.add(f"size {img.shape[0]}")
             side = self._model.image_size if self._model else "?"
             self.get_logger().info(f"{stream} images of {img.shape[0]}x{img.shape[1]} are resized "
@@ -199,7 +229,7 @@ class PerceptionNode(Node):
             self._publish(model, [item for item in items if item[3].shape == shape])
 
     def _publish(self, model, items: list) -> None:
-        num_slots = int(self.get_parameter("num_slots").value) or None
+        num_slots = self.config.num_slots or None
         try:
             entities = model.encode(np.stack([img for *_, img in items]), num_slots=num_slots)
         except (ValueError, RuntimeError) as exc:

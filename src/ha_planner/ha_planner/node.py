@@ -1,22 +1,13 @@
 """``planner`` node: newest (current, goal) slot states -> a pick-and-place action (Alg. 2 l.5-14).
 
-Keeps the newest current and goal slot states and the episode status (all latched, so a restarted
-planner picks up mid-episode at once). ``ha/select_action`` (std_srvs/Trigger) answers with the
-action for the newest pair as JSON (``ha_msgs_py.codecs.action_to_json``: pick, place, the stamps
-it was chosen for, and Alg. 2's decision); no standard service returns a PoseArray, and a Trigger
-needs no build step. With ``mode:=auto`` the node also publishes the action on the action topic
-once per new observation, until the status says the episode is over.
-
-Which pairs it plans on, what it refuses and when it retries is
-:class:`ha_planner.session.PlannerSession`'s (``self.session``; see its module for the rules);
-this node decodes, publishes and logs.
-
-Parameters (``ros2 param describe /planner <name>``): ``graph`` (directory; empty = the shipped
-``data/graphs/<env>-<entities>``), ``env``, ``entities`` (dslate | oracle; dslate by default, like
-the sim bridge), ``mode`` (service | auto; switching to auto acts at once), ``seed``,
-``max_retries``, and Alg. 2's choices: ``preset`` (paper | extended, ``ControlConfig.for_env``)
-with ``sample``, ``edge_action`` and ``fallback`` overriding it when not empty. Each chosen action
-is logged at DEBUG (``--ros-args --log-level planner:=debug``).
+It keeps the newest slot states and episode status (latched: a restarted planner picks up at
+once). ``ha/select_action`` (std_srvs/Trigger) answers with the action for the newest pair as JSON
+(``ha_msgs_py.codecs.action_to_json``), or says why there is none (no episode yet, it is over, ..);
+with ``mode:=auto`` the node publishes one per new observation. The rules are
+:class:`ha_planner.session.PlannerSession`'s. Parameters: :class:`~.node_params.PlannerConfig`
+(``--help``). A change is proved before it is accepted (the graph loads and the stack's newest
+slot states fit it: ``entities:=oracle`` on a dSLATE stack is refused, as the planner cannot make
+the stack's slot states come from elsewhere); refused, the old configuration goes on.
 """
 from __future__ import annotations
 
@@ -31,14 +22,7 @@ from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    action_to_json,
-    action_to_msg,
-    msg_to_entities,
-    msg_to_status,
-    stamp_ns,
-)
+from ha_msgs_py import codecs, qos, topics
 from ha_msgs_py.entities_info import msg_to_entities_info
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
@@ -47,13 +31,10 @@ from ha_msgs_py.params import declare_all
 from .control import ControlConfig, HAPolicy
 from .graph_files import load_graph
 from .node_params import PARAMS, PlannerConfig
-from .session import NotReady, PlannerSession
+from .session import NotReady, PlannerSession, graph_misfit
 from .shipped import default_graph_dir
 
 __all__ = ["PlannerNode", "main"]
-
-_PARAMS = {name: p.default for name, p in PARAMS.items()}
-
 
 class PlannerNode(Node):
     """Alg. 2 as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
@@ -89,7 +70,7 @@ class PlannerNode(Node):
 
     # ---- graph and parameters ------------------------------------------------------------------
     def _values(self, changes: dict | None = None) -> dict:
-        return {name: self.get_parameter(name).value for name in _PARAMS} | dict(changes or {})
+        return {name: self.get_parameter(name).value for name in PARAMS} | dict(changes or {})
 
     @staticmethod
     def _check(p: dict) -> ControlConfig:
@@ -101,10 +82,8 @@ class PlannerNode(Node):
         config = self._check(p)
         path = p["graph"] or default_graph_dir(p["env"], p["entities"])
         graph = load_graph(path, p["env"])
-        built = graph.meta.entities
-        if built is not None and built != p["entities"]:
-            raise UsageError(f"graph {path} was built on {built} entities, but entities is "
-                             f"{p['entities']!r}")
+        if wrong := graph_misfit(graph, p["entities"]):
+            raise UsageError(f"graph {path} {wrong}")
         rng = np.random.default_rng(p["seed"])
         policy = HAPolicy(graph, config,
                           random_action=lambda: graph.edge_action[rng.integers(graph.num_edges)],
@@ -118,11 +97,14 @@ class PlannerNode(Node):
         try:
             values = self._values(changes)
             self._check(values)
-            # anything else changes the graph or the policy
-            if set(changes) - {"mode", "max_retries"}:
-                self.session.policy = self._load(values)
+            if set(changes) - {"mode", "max_retries", "avoid_no_ops"}:  # a new graph or policy
+                policy = self._load(values)
+                if wrong := self.session.misfit(policy.graph, values["entities"]):
+                    raise UsageError(f"{wrong}; nothing changed")
+                self.session.policy = policy
         except (OSError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+            self.get_logger().warning(f"parameters refused: {exc}")
+            return SetParametersResult(successful=False, reason=" ".join(str(exc).split()))
         self.session.source = values["entities"]
         if self._kick is None:
             # the new values are stored after this callback returns: a new graph or source checks
@@ -148,7 +130,7 @@ class PlannerNode(Node):
 
     def on_entities(self, which: str, msg: PointCloud2) -> None:
         try:
-            stamp, entities = stamp_ns(msg), msg_to_entities(msg)
+            stamp, entities = codecs.stamp_ns(msg), codecs.msg_to_entities(msg)
         except CodecError as exc:
             self.session.refuse(f"{which} slot states refused: {exc}")
             return
@@ -157,7 +139,7 @@ class PlannerNode(Node):
 
     def on_status(self, msg: DiagnosticArray) -> None:
         try:
-            status, stamp = msg_to_status(msg), stamp_ns(msg)
+            status, stamp = codecs.msg_to_status(msg), codecs.stamp_ns(msg)
         except CodecError as exc:
             self.get_logger().error(f"episode status dropped: {exc}")
             return
@@ -168,20 +150,19 @@ class PlannerNode(Node):
     def on_select(self, request, response):
         try:
             c = self.session.select()
-            response.message = action_to_json(c.action, c.observation_stamp_ns, c.goal_stamp_ns,
-                                              **c.decision)
+            response.message = codecs.action_to_json(c.action, c.observation_stamp_ns,
+                                                     c.goal_stamp_ns, **c.decision)
             response.success = True
         except (ValueError, RuntimeError) as exc:  # NotReady and CodecError are ValueErrors
             response.message, response.success = str(exc), False
         return response
 
     def _maybe_act(self) -> None:
-        if self.get_parameter("mode").value != "auto":
-            return
-        if not self.session.should_act(self.get_parameter("max_retries").value):
+        p = self._values()
+        if p["mode"] != "auto" or not self.session.should_act(p["max_retries"]):
             return
         try:
-            c = self.session.act()
+            c = self.session.act(p["max_retries"], p["avoid_no_ops"])
         except NotReady:
             return  # the rest of the pair is on its way
         except (ValueError, RuntimeError) as exc:
@@ -189,7 +170,7 @@ class PlannerNode(Node):
             self.get_logger().error(f"no action for observation {stamp}: {exc}",
                                     throttle_duration_sec=5.0)
             return
-        self.action_publisher.publish(action_to_msg(c.action, c.observation_stamp_ns))
+        self.action_publisher.publish(codecs.action_to_msg(c.action, c.observation_stamp_ns))
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
                                 f"{np.round(c.action, 3).tolist()} {c.decision}")
 

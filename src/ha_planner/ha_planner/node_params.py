@@ -27,7 +27,11 @@ class PlannerConfig:
                    "observation", choices=("service", "auto"))
     seed: int = described(0, "seed of Alg. 2's sampling and of the fallback", range=(0, 2**31 - 1))
     max_retries: int = described(
-        3, "auto mode: new choices after the sim bridge refuses one", range=(0, 100))
+        3, "auto mode: new choices after the sim bridge refuses one, or after actions in a row "
+           "that changed nothing", range=(0, 100))
+    avoid_no_ops: bool = described(
+        True, "auto mode: never send again the action the sim just reported as changing nothing "
+              "(choose again, then the random fallback); false: Alg. 2 as published")
     preset: str = described("paper", "Alg. 2 as in the paper, or with this project's extensions",
                             choices=("paper", "extended"))
     sample: str = described("", "override the preset's constraint choice; empty: the preset's",

@@ -1,24 +1,16 @@
-"""The planner's state between messages, without ROS: the newest (current, goal) slot states,
-the episode status, the compatibility gate and auto mode's retry budget (Alg. 2 l.5-14 on a pair).
-``ha_planner.node`` drives :class:`PlannerSession` from its callbacks.
+"""The planner node's pure core (``ha_planner.node`` drives it): the newest (current, goal) slot
+states, the episode status, the compatibility gate and auto mode's retry budget.
 
-Never on a stale pair: once a status is known, the current slot states must carry the status's
-observation stamp and the goal slot states its goal stamp (the sim bridge checks the action's
-stamp again). When the sim bridge refuses an action for the newest observation, auto mode tries
-again (up to ``max_retries`` times: sampling and the fallback may choose differently). When Alg. 2
-finds no possible transition the paper takes a random env action; the planner knows no env, so it
-replays a uniformly drawn recorded edge action of the graph instead (one that lies on the table).
+Never on a stale pair (the stamps must be the status's) and never while no episode runs. Auto mode
+chooses again after a refusal of the sim bridge (up to ``max_retries`` times), and with
+``avoid_no_ops`` it does not send again an action the sim just reported as changing nothing
+(``ha_msgs_py.envs.NO_EFFECT_STATUSES``): Alg. 2 chooses again, consecutive re-choices counted
+against ``max_retries``, then the fallback. That fallback, as Alg. 2's random action, replays a
+drawn recorded edge action of the graph (the planner knows no env).
 
-Slot states must match the graph: the latched entities info (``EntitiesInfo``, from perception or
-an oracle sim bridge) must name the source of ``entities`` and of the graph, the checkpoint the
-graph was built on (when the graph records one), and the widths (Dz, Ds, N) of the messages; a
-graph's state width (N for attn graphs, Ds for s graphs) must match too. Anything else is refused
-and its reason logged once; the planner keeps the last good pair and goes on. Slot states and the
-info travel on different topics: whenever the info or the graph changes, the newest slot states
-are checked again (taken if they fit now; an accepted pair that no longer fits is dropped). Before
-any info has arrived only the graph's widths are checked (and a pair whose widths differ waits).
-:func:`check_compatible` is that gate alone; the eval harness runs it on its entity source too
-(``ha_lab.eval.entity_sources.CheckedSource``).
+Slot states must fit the graph (:func:`check_compatible`, which ``ha eval`` runs too): a misfit is
+refused, its reason logged once, and the last good pair kept; whenever the info or the graph
+changes the newest slot states are checked again.
 """
 from __future__ import annotations
 
@@ -29,6 +21,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.envs import NO_EFFECT_STATUSES
 from ha_msgs_py.errors import OperationError
 
 from .control import HAPolicy
@@ -37,13 +30,15 @@ from .graph import TransitionGraph
 if TYPE_CHECKING:
     from ha_msgs_py.entities_info import EntitiesInfo
 
-__all__ = ["Choice", "NotReady", "PlannerSession", "check_compatible"]
-
-_STREAMS = ("current", "goal")
-
+__all__ = ["Choice", "NotReady", "EpisodeOver", "PlannerSession", "check_compatible",
+           "graph_misfit"]
 
 class NotReady(ValueError):
     """No fresh (current, goal) pair to act on; the message says what is missing or stale."""
+
+
+class EpisodeOver(NotReady):
+    """No episode runs: none yet, or the newest one is over."""
 
 
 @dataclass(frozen=True)
@@ -56,28 +51,30 @@ class Choice:
     decision: dict  # {"source", "constraint", "edge"}, as the action JSON carries it
 
 
+def graph_misfit(graph: TransitionGraph, source: str) -> str | None:
+    """Why ``graph`` cannot plan on ``source`` entities (None if it can), after "graph ..."."""
+    built = graph.meta.entities
+    return None if built in (None, source) else (f"was built on {built} entities, but entities "
+                                                 f"is {source!r}")
+
+
 def check_compatible(graph: TransitionGraph | None, info: EntitiesInfo | None, entities: Entities,
                      source: str) -> str | None:
     """Why ``entities`` cannot be planned on with ``graph`` (None if they can).
 
     ``source`` is the source the planner plans on (oracle | dslate); ``info`` what the slot
     states' source announced (None: not known yet, so only the graph is checked). Checked: the
-    announced source and widths, the dSLATE weights the graph was built on (when it records
-    them), the graph's state width (N for attn graphs, Ds for s graphs) and its recorded widths.
+    graph's source (:func:`graph_misfit`), the announced source and widths, the dSLATE weights the
+    graph was built on (when it records them), the graph's state width and its recorded widths.
     """
-    if info is not None:
-        if info.source != source:
-            return (f"slot states come from {info.source}, but this planner plans on {source} "
-                    "entities")
-        wrong = info.mismatch(entities)
-        if wrong:
-            return wrong
+    if graph is not None and (wrong := graph_misfit(graph, source)):
+        return f"the graph {wrong}"
+    if info is not None and (wrong := info.mismatch(entities, source)):
+        return wrong
     if graph is None:
         return None
-    sha = graph.meta.checkpoint_sha
-    if sha and info is not None and info.checkpoint and info.checkpoint != sha:
-        return (f"slot states come from dSLATE weights {info.checkpoint}, but the graph was built "
-                f"on {sha} ({info.checkpoint_path})")
+    if info is not None and (wrong := info.weights_mismatch(graph.meta.checkpoint_sha)):
+        return wrong
     rep = graph.representation
     width = entities.attn.shape[-1] if rep == "attn" else entities.s.shape[-1]
     want = graph.centroids.shape[-1]
@@ -112,6 +109,7 @@ class PlannerSession:
         self._acted = -1  # stamp of the last observation an action was chosen for in auto mode
         self._retries = 0  # re-tries after refusals of that observation
         self._status_stamp = self._answered = -1  # stamps of the newest status / the one acted on
+        self._sent, self._no_ops = None, 0  # auto mode's last action; re-choices after no-ops
 
     def refuse(self, reason: str) -> None:
         """Report ``reason`` unless it was reported before."""
@@ -124,6 +122,15 @@ class PlannerSession:
         graph = self.policy.graph if self.policy else None
         return check_compatible(graph, self.info, entities, self.source)
 
+    def misfit(self, graph: TransitionGraph, source: str) -> str | None:
+        """Why the stack's newest slot states (and info) would not fit ``graph`` on ``source``."""
+        if self.info is not None and self.info.source != source:  # with or without slot states
+            return f"the stack's slot states come from {self.info.source}, not {source}"
+        for which, (_, entities) in sorted(self._latest.items()):
+            if wrong := check_compatible(graph, self.info, entities, source):
+                return f"the newest {which} slot states would not fit: {wrong}"
+        return None
+
     # ---- inputs --------------------------------------------------------------------------------
     def on_info(self, info: EntitiesInfo) -> None:
         """New entities info: slot states that came first are checked again (:meth:`recheck`)."""
@@ -134,11 +141,10 @@ class PlannerSession:
         """New slot states on ``which`` stream (current | goal); whether they were taken (a
         refused one is reported, and the last good pair is kept)."""
         self._latest[which] = (stamp, entities)
-        wrong = self.mismatch(entities)
-        if wrong:
+        if wrong := self.mismatch(entities):
             self.refuse(f"{which} slot states refused: {wrong}")
             return False
-        self._store(which, (stamp, entities))
+        setattr(self, which, (stamp, entities))
         return True
 
     def on_status(self, status, stamp: int) -> None:
@@ -147,24 +153,15 @@ class PlannerSession:
 
     def recheck(self) -> None:
         """After new info or a new graph: take the newest slot states if they fit now, and drop an
-        accepted pair that no longer fits (with no info yet, only the graph's widths are
-        checked)."""
-        for which in _STREAMS:
+        accepted pair that no longer fits (with no info yet, only the graph is checked)."""
+        for which in ("current", "goal"):
             latest = self._latest.get(which)
             accepted = self.current if which == "current" else self.goal
             if latest is not None and self.mismatch(latest[1]) is None:
-                self._store(which, latest)
-            elif accepted is not None:
-                wrong = self.mismatch(accepted[1])
-                if wrong:
-                    self.refuse(f"{which} slot states dropped: {wrong}")
-                    self._store(which, None)
-
-    def _store(self, which: str, value) -> None:
-        if which == "current":
-            self.current = value
-        else:
-            self.goal = value
+                setattr(self, which, latest)  # the stream's name is its attribute's
+            elif accepted is not None and (wrong := self.mismatch(accepted[1])):
+                self.refuse(f"{which} slot states dropped: {wrong}")
+                setattr(self, which, None)
 
     # ---- Alg. 2 --------------------------------------------------------------------------------
     def fresh_pair(self) -> tuple[int, Entities, int, Entities]:
@@ -181,8 +178,7 @@ class PlannerSession:
                            f"{status.observation_stamp_ns} / {status.goal_stamp_ns}")
         if current.num_slots != goal.num_slots:
             raise NotReady(f"goal has {goal.num_slots} slots but the observation "
-                           f"{current.num_slots}: "
-                           "perceive both with the same num_slots")
+                           f"{current.num_slots}: perceive both with the same num_slots")
         widths = {k: (getattr(goal, k).shape[-1], getattr(current, k).shape[-1])
                   for k in ("z", "s", "attn")}
         # reported: auto mode waits quietly on NotReady
@@ -193,7 +189,14 @@ class PlannerSession:
         return cs, current, gs, goal
 
     def select(self) -> Choice:
-        """Alg. 2 on the fresh pair (:meth:`fresh_pair` raises when there is none)."""
+        """Alg. 2 on the fresh pair (:meth:`fresh_pair`); EpisodeOver while no episode runs."""
+        s = self.status
+        if s is not None and s.episode < 0:
+            raise EpisodeOver("no episode yet: the sim bridge waits for a reset (ha/reset)")
+        if s is not None and s.done:
+            how = "solved" if s.terminated else "at its horizon"
+            raise EpisodeOver(f"episode {s.episode} is over ({how}, step {s.step}); reset for a "
+                              "new task")
         cs, current, gs, goal = self.fresh_pair()
         action, d = self.policy.act(current, goal)
         return Choice(action, cs, gs, {"source": d.source, "constraint": d.k, "edge": [d.i, d.j]})
@@ -203,7 +206,7 @@ class PlannerSession:
         episode, and again after each new refusal of it, at most ``max_retries`` times (sampling
         and the fallback may choose differently); a new observation starts a fresh budget."""
         s = self.status
-        if s is None or s.done:
+        if s is None or s.done or s.episode < 0:
             return False
         # acted on it already: again only after a new refusal
         if self._acted == s.observation_stamp_ns:
@@ -217,8 +220,23 @@ class PlannerSession:
         self._answered = self._status_stamp
         return True
 
-    def act(self) -> Choice:
-        """:meth:`select` for auto mode, which remembers the observation it acted on."""
+    def act(self, max_retries: int = 0, avoid_no_ops: bool = False) -> Choice:
+        """:meth:`select` for auto mode, which remembers the observation it acted on; with
+        ``avoid_no_ops`` never the action the sim just said changed nothing (module doc)."""
         choice = self.select()
-        self._acted = choice.observation_stamp_ns
+        s = self.status
+        if s is None or s.action_status not in NO_EFFECT_STATUSES:
+            self._no_ops = 0
+        elif avoid_no_ops and self.policy.random_action is not None:
+            for _ in range(max_retries + 10):  # bounded: a graph of one edge repeats it anyway
+                if self._sent is None or not np.allclose(choice.action, self._sent, atol=1e-6):
+                    break
+                if self._no_ops < max_retries:  # Alg. 2 again: its sampling may differ
+                    self._no_ops += 1
+                    choice = self.select()
+                else:
+                    choice = Choice(np.asarray(self.policy.random_action(), np.float32),
+                                    choice.observation_stamp_ns, choice.goal_stamp_ns,
+                                    {"source": "no_op_fallback", "constraint": None, "edge": None})
+        self._acted, self._sent = choice.observation_stamp_ns, np.array(choice.action)
         return choice

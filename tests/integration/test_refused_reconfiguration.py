@@ -1,0 +1,181 @@
+"""Nothing accepted that cannot work (issue #28): one in-process test per node parameter class
+(checkpoint, image size, entities, counts) on the learned block-rearrange stack.
+
+Each test solves an episode, asks for a change that cannot work, checks that it is refused with a
+one-line reason while the old configuration keeps running, and solves the next episode.
+"""
+import json
+import shutil
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from ha_msgs_py import qos, topics
+from ha_msgs_py.codecs import msg_to_status, stamp_ns
+
+pytestmark = [pytest.mark.timeout(240), pytest.mark.usefixtures("one_torch_thread")]
+
+
+def _shipped(env: str = "block-rearrange") -> bool:
+    from ha_perception.api import default_checkpoint
+    from ha_planner.shipped import default_graph_dir
+
+    return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
+
+
+pytestmark.append(pytest.mark.skipif(
+    not _shipped(), reason="no shipped dSLATE checkpoint and graph for block-rearrange"))
+
+
+class Stack:
+    """The learned stack on its defaults (sim bridge, perception, planner in auto mode)."""
+
+    def __init__(self, ros) -> None:
+        from ha_perception.node import PerceptionNode
+        from ha_planner.node import PlannerNode
+        from ha_sim_bridge.node import SimBridgeNode
+
+        self.ros = ros
+        self.sim = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
+            Parameter("objects", value=4), Parameter("autostart", value=False),
+            Parameter("seed", value=3), Parameter("republish_period", value=0.0)]))
+        self.perception = ros.add(PerceptionNode(context=ros.context))
+        self.planner = ros.add(PlannerNode(context=ros.context,
+                                           parameter_overrides=[Parameter("mode", value="auto")]))
+        self.status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
+        self.goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
+        self.episode = -1
+
+    def last(self):
+        return msg_to_status(self.status.msgs[-1]) if self.status.msgs else None
+
+    def solve(self) -> None:
+        """Reset and wait until the episode is solved."""
+        self.episode += 1
+        answer = self.ros.call(Trigger, topics.RESET_SERVICE)
+        assert answer.success, answer.message
+        assert json.loads(answer.message)["episode"] == self.episode
+        self.ros.wait_for(lambda: self.last() and self.last().episode == self.episode
+                          and self.last().done, timeout=60, what=f"episode {self.episode} ends")
+        assert self.last().terminated and self.last().fractional_success == 1.0
+
+
+def _refused(node, **values) -> str:
+    before = {name: node.get_parameter(name).value for name in values}
+    result = node.set_parameters([Parameter(k, value=v) for k, v in values.items()])[0]
+    assert result.successful is False
+    assert "\n" not in result.reason and result.reason
+    assert {name: node.get_parameter(name).value for name in values} == before
+    return result.reason
+
+
+@pytest.fixture
+def nan_checkpoint(tmp_path):
+    """The shipped checkpoint's config with every floating weight NaN."""
+    import torch
+
+    from ha_perception.api import default_checkpoint
+    from ha_perception.checkpoint import atomic_save
+
+    src = default_checkpoint("block-rearrange")
+    shutil.copy(src / "config.json", tmp_path / "config.json")
+    state = torch.load(src / "model.pt", map_location="cpu", weights_only=True)
+    state = state.get("model", state)
+    atomic_save({k: torch.full_like(v, float("nan")) if v.is_floating_point() else v
+                 for k, v in state.items()}, tmp_path / "model.pt")
+    return tmp_path
+
+
+def test_a_checkpoint_with_nan_weights_is_refused_naming_the_file(ros, nan_checkpoint, tmp_path,
+                                                                  capsys):
+    stack = Stack(ros)
+    stack.solve()
+    model = stack.perception.model
+    reason = _refused(stack.perception, checkpoint=str(nan_checkpoint))
+    assert reason.startswith(f"cannot load checkpoint: checkpoint {nan_checkpoint / 'model.pt'} "
+                             "holds non-finite weights (")
+    assert stack.perception.model is model
+    stack.solve()
+    # `ha perceive` on the same file: one line naming it, non-zero exit
+    import imageio.v3 as iio
+    import numpy as np
+
+    from ha_lab.cli import main
+
+    iio.imwrite(tmp_path / "in.png", np.zeros((64, 64, 3), np.uint8))
+    capsys.readouterr()
+    rc = main(["perceive", "--checkpoint", str(nan_checkpoint), "--image",
+               str(tmp_path / "in.png"), "--out", str(tmp_path / "out.png"), "--device", "cpu"])
+    err = capsys.readouterr().err.strip()
+    assert rc != 0 and len(err.splitlines()) == 1 and str(nan_checkpoint / "model.pt") in err
+    assert not (tmp_path / "out.png").exists()
+
+
+def test_a_probe_frame_with_non_finite_slot_states_is_refused(ros, monkeypatch, tmp_path):
+    """Finite weights can still give non-finite slot states (an overflow): the probe frame
+    catches what the weights check cannot."""
+    from ha_perception.api import Perception
+    from ha_perception.checkpoint import CheckpointError
+    from ha_perception.slot_filter import SlotFilter
+
+    real = SlotFilter.encode
+
+    def overflow(self, *args, **kw):
+        out = real(self, *args, **kw)
+        return out | {"slots": out["slots"] * float("inf")}
+
+    monkeypatch.setattr(SlotFilter, "encode", overflow)
+    from ha_perception.api import default_checkpoint
+
+    path = default_checkpoint("block-rearrange")
+    with pytest.raises(CheckpointError, match=r"^checkpoint .*model\.pt: a probe frame gives "
+                                              r"broken slot states \(entity field z holds "
+                                              r"non-finite values\); nothing loaded$"):
+        Perception.from_checkpoint(path, "cpu")
+
+
+def test_image_sizes_are_checked_and_an_accepted_change_encodes_the_goal_again(ros):
+    stack = Stack(ros)
+    stack.solve()
+    p = stack.perception
+    assert _refused(p, image_size=10) == ("image_size must be a positive multiple of 4 (or 0), "
+                                          "got 10")
+    reason = _refused(p, image_size=32)  # the sim sends 64 px: every frame would be refused
+    assert reason.startswith("image_size 32 refused: the newest camera frame does not fit it (")
+    assert reason.endswith("; set the sim bridge's image_size first")
+    stack.solve()
+    # accepted changes: the latched goal is encoded again with them, with its own stamp
+    goal_stamp = stack.last().goal_stamp_ns
+    for side in (0, 64):
+        before = len(stack.goals.msgs)
+        assert p.set_parameters([Parameter("image_size", value=side)])[0].successful is True
+        ros.wait_for(lambda: len(stack.goals.msgs) > before, what=f"the goal again at {side}")
+        assert stamp_ns(stack.goals.msgs[-1]) == goal_stamp
+    stack.solve()
+
+
+def test_planner_entities_must_be_the_stacks_and_the_old_graph_goes_on(ros):
+    """The planner refuses rather than follows: it cannot change where the slot states come
+    from, and following would hide a stack configured against the user's request."""
+    stack = Stack(ros)
+    stack.solve()
+    policy = stack.planner.session.policy
+    reason = _refused(stack.planner, entities="oracle")
+    assert reason == "the stack's slot states come from dslate, not oracle; nothing changed"
+    assert stack.planner.session.policy is policy and stack.planner.session.source == "dslate"
+    stack.solve()
+
+
+def test_counts_outside_the_envs_limits_are_refused_and_the_old_world_runs_on(ros):
+    stack = Stack(ros)
+    stack.solve()
+    for objects in (64, 16):
+        assert _refused(stack.sim, objects=objects) == (
+            f"objects: block-rearrange holds 1..15 objects, got {objects}")
+    assert _refused(stack.sim, image_size=10) == ("image_size must be a positive multiple of 4, "
+                                                  "got 10")
+    stack.solve()
+    assert len(stack.sim.session.info["colors"]) == 4
