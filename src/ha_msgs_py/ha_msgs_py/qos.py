@@ -7,6 +7,10 @@
   sample at once (goal image, slot states, episode status).
 * ``ACTION``: RELIABLE + VOLATILE. A late subscriber must never get an old action (it would be
   stale anyway; the sim bridge checks stamps).
+* ``GOAL_IN``: RELIABLE + VOLATILE, depth 5: the sim bridge's subscription to submitted goals.
+  A volatile subscription matches volatile publishers (``ros2 topic pub`` and rclpy's default
+  QoS) and latched ones alike; the sim bridge re-publishes the goal it adopts on ``LATCHED``, so a
+  late or restarted perception node still gets it.
 """
 from __future__ import annotations
 
@@ -20,7 +24,7 @@ from rclpy.qos import (
 
 from . import topics
 
-__all__ = ["ACTION", "CAMERA", "LATCHED", "qos_for"]
+__all__ = ["ACTION", "CAMERA", "GOAL_IN", "LATCHED", "qos_for"]
 
 CAMERA = QoSProfile(
     history=qos_profile_sensor_data.history,
@@ -37,6 +41,13 @@ LATCHED = QoSProfile(
 ACTION = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+GOAL_IN = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=5,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

@@ -79,8 +79,9 @@ INTERFACE: tuple[Interface, ...] = (
         GOAL_IMAGE, "sensor_msgs/msg/Image", "LATCHED", ("sim_bridge", "submit_goal"),
         ("perception", "sim_bridge"),
         "Goal observation o_g, rgb8, latched. The sim bridge publishes the task's goal on reset; "
-        "an image from anyone else replaces the goal of the running episode (external goal), and "
-        "the sim bridge re-publishes it so that the latched sample stays the current goal.",
+        "an image from anyone else (any QoS: the sim bridge subscribes with qos.GOAL_IN) replaces "
+        "the goal of the running episode (external goal); the sim bridge stamps it on receipt "
+        "and re-publishes it latched, so that perception and late joiners get the adopted goal.",
     ),
     Interface(
         CURRENT_ENTITIES, "sensor_msgs/msg/PointCloud2", "LATCHED", ("perception", "sim_bridge"),

@@ -5,7 +5,11 @@ Publishes the camera image o_t (on reset, after every executed action, and again
 (latched). Executes pick-and-place actions from the action topic; a malformed, stale or
 off-workspace action is refused with a logged reason (see ``session.SimSession.check``). The
 ``ha/reset`` service (std_srvs/Trigger) starts a new task. A goal image that someone else
-publishes on the goal topic drives a new episode on the current scene (``SimSession.adopt_goal``).
+publishes on the goal topic, with any QoS (``ros2 topic pub`` too: ``qos.GOAL_IN``), drives a new
+episode on the current scene (``SimSession.adopt_goal``): a zero, stale or future stamp is
+replaced by the time of receipt, and the goal is re-published latched, so perception and late
+joiners get it. With ``autostart:=false`` a latched status with episode -1 says that no episode
+runs yet.
 
 With ``entities:=oracle`` this node also publishes ground-truth slot states
 (``oracle.current_entities`` / ``goal_entities``) on the slot-state topics, stamped like the
@@ -13,7 +17,9 @@ images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info 
 perception node is not started: perception only sees pixels, the ground truth lives here. With
 the default ``entities:=dslate`` the perception node makes the slot states. Parameters are those
 of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes are
-validated and take effect at the next reset (``republish_period`` at once). A new camera
+validated, the env a new world needs is built before the change is accepted (so a count the env
+refuses is refused with its reason, and the running config goes on), and they take effect at the
+next reset (``republish_period`` at once). A new camera
 subscriber gets the newest image as soon as it matches, not only at the next re-publication.
 """
 from __future__ import annotations
@@ -22,6 +28,7 @@ import json
 import sys
 from dataclasses import fields, replace
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
@@ -40,6 +47,7 @@ from ha_msgs_py.codecs import (
     msg_to_image,
     stamp_ns,
     status_to_msg,
+    time_msg,
 )
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError
@@ -78,13 +86,18 @@ class SimBridgeNode(Node):
                                                  qos.LATCHED)
         self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
-        self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
+        # goals from any publisher: volatile matches `ros2 topic pub` and latched publishers alike
+        self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.GOAL_IN)
         self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self.republish_timer = None
         self._set_republish(self.config.republish_period)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if self.config.autostart:
             self.reset_task()
+        else:  # latched: a planner holding an older sim's episode learns that none runs now
+            self._pub_status.publish(status_to_msg(EpisodeStatus(
+                self.config.env, -1, 0, 0, "task", 0, 0, "no episode: waiting for ha/reset", False,
+                False), self._new_stamp()))
 
     @property
     def session(self) -> SimSession:
@@ -96,12 +109,15 @@ class SimBridgeNode(Node):
         try:
             new = replace(self.config,
                           **{p.name: p.value for p in params if hasattr(self.config, p.name)})
-        except (TypeError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+            # a new world's env is built now: one it refuses is refused here, the old one runs on
+            self._session.reconfigure(new)
+        except (TypeError, ValueError, RuntimeError, OSError) as exc:
+            reason = " ".join(str(exc).split())
+            self.get_logger().warning(f"parameters refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
         if new.republish_period != self.config.republish_period:
             self._set_republish(new.republish_period)
         self.config = new
-        self._session.reconfigure(new)
         self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
         return SetParametersResult(successful=True)
 
@@ -152,13 +168,22 @@ class SimBridgeNode(Node):
         try:
             size = self._session.config.image_size
             image = msg_to_image(msg, expected_size=(size, size))
-            self._session.adopt_goal(stamp, self._new_stamp(), image)
+            if (self._session.goal_source == "external"
+                    and np.array_equal(image, self._session.goal_image)):
+                return  # the running goal again (`ros2 topic pub` at a rate, a re-sent sample)
+            # a zero, stale or future stamp (`ros2 topic pub` without `header: auto`, another
+            # clock) is replaced by the time of receipt: perception encodes the adopted stamp
+            now = self._new_stamp()
+            received = stamp if self._session.goal_stamp < stamp <= now else now
+            self._session.adopt_goal(received, self._new_stamp(), image)
         except ValueError as exc:  # CodecError is a ValueError
             self.get_logger().error(f"external goal refused: {exc}")
             return
-        self.get_logger().info(f"external goal adopted (stamp {stamp}): episode "
+        restamped = f", stamped {received} on receipt" if received != stamp else ""
+        self.get_logger().info(f"external goal adopted (stamp {stamp}{restamped}): episode "
                                f"{self._session.episode}")
-        self._publish_goal(msg)  # so that the latched sample here is the running goal too
+        msg.header.stamp = time_msg(received)
+        self._publish_goal(msg)  # latched: perception and late joiners get the adopted goal
         self._publish_observation()
 
     # ---- publishing ----------------------------------------------------------------------------
