@@ -15,7 +15,7 @@ from ha_msgs_py.entities_info import EntitiesInfo
 from ha_msgs_py.errors import OperationError
 from ha_planner.control import ControlConfig, HAPolicy
 from ha_planner.graph_files import load_graph
-from ha_planner.session import NotReady, PlannerSession, check_compatible
+from ha_planner.session import EpisodeOver, NotReady, PlannerSession, check_compatible
 from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
@@ -335,3 +335,111 @@ def test_without_a_graph_only_the_announced_source_and_widths_are_checked(task):
     session.on_info(_info(source="dslate"))
     assert session.mismatch(cur) == (
         "slot states come from dslate, but this planner plans on oracle entities")
+
+
+# ---- no episode, an ended one, and actions that changed nothing (issues #27, #28) -------------
+def _ep_status(obs: int, action_status: str = "reset", episode: int = 0, step: int = 0,
+               terminated: bool = False, truncated: bool = False):
+    return EpisodeStatus("block-rearrange", episode, step, 10, "task", obs, 10, action_status,
+                         terminated, truncated, 5, (), 0.0)
+
+
+def test_no_action_before_any_episode_or_after_it_ended(graph, task):
+    session, _ = _session(graph)
+    _feed(session, task)
+    session.on_status(_ep_status(0, "no episode: waiting for ha/reset", episode=-1), 1)
+    with pytest.raises(EpisodeOver, match=r"^no episode yet: the sim bridge waits for a reset "
+                                          r"\(ha/reset\)$"):
+        session.select()
+    assert not session.should_act(3)
+    session.on_status(_ep_status(20, "moved", step=3, terminated=True), 2)
+    with pytest.raises(EpisodeOver, match=r"^episode 0 is over \(solved, step 3\); reset for a "
+                                          r"new task$"):
+        session.select()
+    session.on_status(_ep_status(20, "moved", step=10, truncated=True), 3)
+    with pytest.raises(EpisodeOver, match=r"^episode 0 is over \(at its horizon, step 10\)"):
+        session.select()
+    assert issubclass(EpisodeOver, NotReady)  # auto mode waits on it quietly
+    session.on_status(_ep_status(20), 4)
+    assert session.select().observation_stamp_ns == 20
+
+
+class _Repeating:
+    """Stands in for HAPolicy: Alg. 2's choices in turn (the last one repeated), and a fallback."""
+
+    def __init__(self, graph, *choices, fallback=(0.3, 0.3, 0.04, 0, 0, 0)):
+        self.graph, self.choices, self.calls = graph, [np.float32(c) for c in choices], 0
+        self.random_action = lambda: np.array(fallback, np.float32)
+
+    def act(self, current, goal):
+        from ha_planner.control import Decision
+
+        choice = self.choices[min(self.calls, len(self.choices) - 1)]
+        self.calls += 1
+        return np.array(choice), Decision("edge", np.arange(current.num_slots), 0, 1, 2)
+
+
+A = (0.1, 0.1, 0.04, 0.1, 0.0, 0.0)
+B = (-0.1, 0.1, 0.04, 0.0, -0.1, 0.0)
+
+
+def _step(session, task, obs: int, action_status: str) -> object:
+    session.on_entities("current", obs, current_entities(task))
+    session.on_status(_ep_status(obs, action_status, step=obs // 10), obs + 1)
+    assert session.should_act(2)
+    return session.act(2, avoid_no_ops=True)
+
+
+@pytest.mark.parametrize("status", ["occupied", "missed", "unchanged", "out_of_workspace"])
+def test_an_action_that_changed_nothing_is_not_sent_again(graph, task, status):
+    session, _ = _session(graph)
+    session.policy = _Repeating(graph, A)
+    session.on_entities("goal", 10, goal_entities(task))
+    assert np.allclose(_step(session, task, 20, "reset").action, A)
+    # the sim says A changed nothing: Alg. 2 chooses A twice more (max_retries = 2), then the
+    # fallback's recorded edge action goes instead
+    choice = _step(session, task, 30, status)
+    assert session.policy.calls == 1 + 3
+    assert np.allclose(choice.action, (0.3, 0.3, 0.04, 0, 0, 0))
+    assert choice.decision["source"] == "no_op_fallback" and choice.observation_stamp_ns == 30
+    # the budget counts no-ops in a row: the next no-op goes to the fallback at once, and neither
+    # A nor the first fallback (no-ops of the same scene) is sent again
+    session.policy.random_action = iter([(0.3, 0.3, 0.04, 0, 0, 0), B]).__next__
+    assert np.allclose(_step(session, task, 40, status).action, B)
+    assert session.policy.calls == 1 + 3 + 1
+    # an action with an effect resets the count; A after it is sent as chosen
+    assert np.allclose(_step(session, task, 50, "moved").action, A)
+
+
+def test_a_re_choice_that_differs_is_taken_and_the_paper_semantics_stay_without_the_option(
+        graph, task):
+    session, _ = _session(graph)
+    session.policy = _Repeating(graph, A, A, B)
+    session.on_entities("goal", 10, goal_entities(task))
+    _step(session, task, 20, "reset")
+    choice = _step(session, task, 30, "occupied")
+    assert np.allclose(choice.action, B) and choice.decision["source"] == "edge"
+    plain, _ = _session(graph)
+    plain.policy = _Repeating(graph, A)
+    plain.on_entities("goal", 10, goal_entities(task))
+    for obs, status in ((20, "reset"), (30, "occupied"), (40, "occupied")):
+        plain.on_entities("current", obs, current_entities(task))
+        plain.on_status(_ep_status(obs, status), obs + 1)
+        assert plain.should_act(2) and np.allclose(plain.act(2).action, A)  # as published
+
+
+def test_a_reconfiguration_is_proved_on_the_newest_slot_states(graph, task):
+    graph = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, entities="oracle"))
+    session, _ = _session(graph)
+    assert session.misfit(graph, "dslate") is None  # nothing came yet
+    _feed(session, task)
+    assert session.misfit(graph, "oracle") is None
+    assert session.misfit(graph, "dslate") == (
+        "the newest current slot states would not fit: the graph was built on oracle entities, "
+        "but entities is 'dslate'")
+    session.on_info(_info())
+    assert session.misfit(graph, "dslate") == ("the stack's slot states come from oracle, not "
+                                               "dslate")
+    other = dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, entities="dslate"))
+    assert check_compatible(other, None, current_entities(task), "oracle") == (
+        "the graph was built on dslate entities, but entities is 'oracle'")

@@ -109,7 +109,7 @@ class PlannerSession:
         self._acted = -1  # stamp of the last observation an action was chosen for in auto mode
         self._retries = 0  # re-tries after refusals of that observation
         self._status_stamp = self._answered = -1  # stamps of the newest status / the one acted on
-        self._sent, self._no_ops = None, 0  # auto mode's last action; re-choices after no-ops
+        self._sent, self._failed, self._no_ops = None, [], 0  # auto mode: last action, no-ops
 
     def refuse(self, reason: str) -> None:
         """Report ``reason`` unless it was reported before."""
@@ -222,21 +222,21 @@ class PlannerSession:
 
     def act(self, max_retries: int = 0, avoid_no_ops: bool = False) -> Choice:
         """:meth:`select` for auto mode, which remembers the observation it acted on; with
-        ``avoid_no_ops`` never the action the sim just said changed nothing (module doc)."""
-        choice = self.select()
-        s = self.status
+        ``avoid_no_ops`` none the sim said changed nothing in the same scene (module doc)."""
+        choice, s = self.select(), self.status
         if s is None or s.action_status not in NO_EFFECT_STATUSES:
-            self._no_ops = 0
-        elif avoid_no_ops and self.policy.random_action is not None:
-            for _ in range(max_retries + 10):  # bounded: a graph of one edge repeats it anyway
-                if self._sent is None or not np.allclose(choice.action, self._sent, atol=1e-6):
-                    break
-                if self._no_ops < max_retries:  # Alg. 2 again: its sampling may differ
-                    self._no_ops += 1
-                    choice = self.select()
-                else:
-                    choice = Choice(np.asarray(self.policy.random_action(), np.float32),
-                                    choice.observation_stamp_ns, choice.goal_stamp_ns,
-                                    {"source": "no_op_fallback", "constraint": None, "edge": None})
+            self._failed, self._no_ops = [], 0  # the scene changed (or nothing was sent yet)
+        elif self._sent is not None and s.observation_stamp_ns != self._acted:
+            self._failed.append(self._sent)  # the scene is as before, and so are its no-ops
+        for _ in range(max_retries + 10 if avoid_no_ops and self.policy.random_action else 0):
+            if not any(np.allclose(choice.action, f, atol=1e-6) for f in self._failed):
+                break  # bounded: a graph of one edge repeats it anyway
+            if self._no_ops < max_retries:  # Alg. 2 again: its sampling may differ
+                self._no_ops += 1
+                choice = self.select()
+            else:
+                choice = Choice(np.asarray(self.policy.random_action(), np.float32),
+                                choice.observation_stamp_ns, choice.goal_stamp_ns,
+                                {"source": "no_op_fallback", "constraint": None, "edge": None})
         self._acted, self._sent = choice.observation_stamp_ns, np.array(choice.action)
         return choice
