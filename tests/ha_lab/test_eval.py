@@ -327,3 +327,54 @@ def test_the_harness_runs_the_gate_on_the_oracle_source_too():
     with pytest.raises(UsageError,
                        match="^g does not fit the oracle entities: slot states have widths "):
         CheckedSource(OracleSource(), other, "oracle", "g")(obs, info)
+
+
+def _shipped_dslate(env: str) -> bool:
+    from ha_perception.api import default_checkpoint
+    from ha_planner.shipped import default_graph_dir
+
+    return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
+
+
+@pytest.mark.skipif(not _shipped_dslate("block-rearrange"), reason="no shipped dSLATE graph")
+def test_ha_eval_refuses_a_dslate_graph_on_its_default_oracle_entities_in_one_line(tmp_path,
+                                                                                    capsys):
+    """Issue #28: a matmul traceback before; the gate's graph part runs before anything loads."""
+    from ha_lab.cli import main
+    from ha_planner.shipped import default_graph_dir
+
+    graph = default_graph_dir("block-rearrange", "dslate")
+    rc = main(["eval", "--env", "block-rearrange", "--graph", str(graph), "--out",
+               str(tmp_path / "ev"), "--episodes", "1", "--seeds", "1", "--workers", "1"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and err[-1] == (
+        f"ha eval: error: {graph} does not fit the oracle entities: the graph was built on dslate "
+        "entities, but entities is 'oracle'")
+    assert not (tmp_path / "ev" / "results.json").exists()
+
+
+@pytest.mark.skipif(not (_shipped_dslate("block-rearrange") and _shipped_dslate("block-stack")),
+                    reason="no shipped dSLATE checkpoints")
+def test_ha_eval_refuses_a_graph_built_on_another_envs_checkpoint_in_one_line(tmp_path, capsys):
+    """Issue #28's reproduction: a block-stack graph built with the block-rearrange checkpoint,
+    evaluated on block-stack's own (shipped) weights, scored 0.000 with rc 0."""
+    from ha_lab.cli import main
+    from ha_perception.api import default_checkpoint
+    from ha_perception.checkpoint import weights_fingerprint
+
+    other = default_checkpoint("block-rearrange")
+    assert main(["data", "generate", "--env", "block-stack", "--episodes", "4", "--shard-size",
+                 "2", "--out", str(tmp_path / "ds")]) == 0
+    assert main(["graph", "build", "--env", "block-stack", "--data", str(tmp_path / "ds"),
+                 "--entities", "dslate", "--checkpoint", str(other), "--clusters", "8",
+                 "--out", str(tmp_path / "g")]) == 0
+    capsys.readouterr()
+    rc = main(["eval", "--env", "block-stack", "--entities", "dslate", "--graph",
+               str(tmp_path / "g"), "--out", str(tmp_path / "ev"), "--episodes", "1", "--seeds",
+               "1", "--workers", "1", "--device", "cpu"])
+    err = capsys.readouterr().err.strip().splitlines()
+    own = weights_fingerprint(default_checkpoint("block-stack"))
+    assert rc == 2 and err[-1] == (
+        f"ha eval: error: {tmp_path / 'g'} does not fit the dslate entities: slot states come "
+        f"from dSLATE weights {own}, but the graph was built on {weights_fingerprint(other)}")
+    assert not (tmp_path / "ev" / "results.json").exists()

@@ -139,6 +139,7 @@ class MGSMethod:
             raise UsageError(f"MGS binds to HA's clusters, but there is no HA graph at {ha_dir}; "
                              f"pass --graph")
         self.ha_graph = load_graph(ha_dir)
+        CheckedSource.check_graph(self.ha_graph, spec.entities, str(ha_dir))  # HA's gate, at once
         mgs_dir = Path(spec.options.get("mgs_graph") or default_mgs_dir(spec.env, spec.entities))
         rebuild = (f"`ha baseline build-mgs --env {spec.env} --entities {spec.entities} --graph "
                    f"{ha_dir} "

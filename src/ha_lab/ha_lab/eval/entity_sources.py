@@ -29,7 +29,7 @@ from ha_msgs_py.entities_info import EntitiesInfo
 from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import OperationError, UsageError
 from ha_planner.build import TransitionChunk
-from ha_planner.session import check_compatible
+from ha_planner.session import check_compatible, graph_misfit
 
 __all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "CheckedSource",
            "make_entity_source",
@@ -118,8 +118,16 @@ class CheckedSource:
     a :class:`UsageError` naming ``where`` (the graph's directory)."""
 
     def __init__(self, source: EntitySource, graph, kind: str, where: str) -> None:
+        self.check_graph(graph, kind, where)
         self.source, self.graph, self.kind, self.where = source, graph, kind, where
         self._checked = False
+
+    @staticmethod
+    def check_graph(graph, kind: str, where: str) -> None:
+        """The gate's graph part (:func:`ha_planner.session.graph_misfit`: the entities source the
+        graph was built on), before any entity is made: a UsageError naming ``where``."""
+        if wrong := graph_misfit(graph, kind):
+            raise UsageError(f"{where} does not fit the {kind} entities: the graph {wrong}")
 
     def reset(self) -> None:
         self.source.reset()

@@ -170,7 +170,9 @@ class HAMethod:
         self.env, self.path, self._checked = spec.env, path, False
         self.control = ControlConfig.for_env(spec.env, spec.options.get("preset", "paper"),
                                              **dict(spec.options.get("control", {})))
-        # the planner node's gate on the source's slot states: other weights or widths are refused
+        # the planner node's gate: a graph of other entities at once (before dSLATE loads), then
+        # the source's slot states (other weights or widths)
+        CheckedSource.check_graph(self.graph, spec.entities, str(path))
         source = make_entity_source(spec.entities, spec.env, spec.num_slots, spec.checkpoint,
                                     device=spec.device)
         self.source = CheckedSource(source, self.graph, spec.entities, str(path))
