@@ -13,6 +13,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # the node's defaults, a --params-file (tests/integration/test_node_config_files.py)
+        ("share/" + package_name + "/config", ["config/planner.yaml"]),
     ],
     # numpy and scipy only: no torch, PyBullet or MuJoCo (a robot running the planner alone needs
     # none)

@@ -13,6 +13,8 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
+        # the node's defaults, a --params-file (tests/integration/test_node_config_files.py)
+        ("share/" + package_name + "/config", ["config/sim_bridge.yaml"]),
     ],
     install_requires=["setuptools"],
     zip_safe=False,
@@ -24,7 +26,8 @@ setup(
     extras_require={"test": ["pytest"]},
     entry_points={
         "console_scripts": [
-            'sim_bridge = ha_sim_bridge.node:main'
+            'sim_bridge = ha_sim_bridge.node:main',
+            'submit_goal = ha_sim_bridge.submit_goal:main',
         ],
     },
 )

@@ -13,7 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
-EXECUTABLES = {"ha_sim_bridge": ["sim_bridge"], "ha_perception": ["perception"],
+EXECUTABLES = {"ha_sim_bridge": ["sim_bridge", "submit_goal"], "ha_perception": ["perception"],
                "ha_planner": ["planner"], "ha_lab": ["ha"], "ha_msgs_py": []}
 
 pytestmark = pytest.mark.timeout(300)
@@ -80,6 +80,24 @@ def test_ros2_run_resolution(install, monkeypatch):
         assert sorted(exes) == found, f"{pkg}: lib/{pkg}/ holds {found}"
         for exe in exes:
             assert os.access(prefix / "lib" / pkg / exe, os.X_OK)
+    # each node's defaults as a --params-file in its share dir
+    for pkg, node in (("ha_sim_bridge", "sim_bridge"), ("ha_perception", "perception"),
+                      ("ha_planner", "planner")):
+        shared = Path(get_package_share_directory(pkg)) / "config" / f"{node}.yaml"
+        assert shared.read_text() == (ROOT / "src" / pkg / "config" / f"{node}.yaml").read_text()
+
+
+def test_ros2_run_finds_submit_goal_and_the_nodes_answer_help(install):
+    site = [str(p) for p in install.glob("*/lib/python*/site-packages")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(site + [os.environ.get("PYTHONPATH", "")]))
+    done = subprocess.run([str(install / "ha_sim_bridge/lib/ha_sim_bridge/submit_goal"), "--help"],
+                          env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and "usage: " in done.stdout and "GOAL" in done.stdout.upper()
+    for pkg, exe in (("ha_planner", "planner"), ("ha_sim_bridge", "sim_bridge")):
+        done = subprocess.run([str(install / pkg / "lib" / pkg / exe), "--help"], env=env,
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stderr[-2000:]
+        assert done.stdout.startswith(f"usage: ros2 run {pkg} {exe} [--help]")
 
 
 def test_installed_entry_point_runs_and_data_is_installed(install):

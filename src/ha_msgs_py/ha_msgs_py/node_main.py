@@ -1,17 +1,73 @@
-"""The one ``main()`` body every HA node shares: init, spin, clean shutdown, one-line errors."""
+"""The one ``main()`` body every HA node shares: ``--help``, init, spin, clean shutdown, one-line
+errors; and the parameters file of a node's defaults (``config/<node>.yaml``), both derived from
+the node's config dataclass (:mod:`ha_msgs_py.fields`)."""
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 import sys
 from collections.abc import Callable
 
 
-def run_node(factory: Callable[[], object], name: str, args=None) -> int:
+def _value(v) -> str:
+    """A parameter value as YAML (JSON scalars are YAML scalars)."""
+    return json.dumps(v)
+
+
+def params_yaml(config, node: str) -> str:
+    """The ``--params-file`` YAML of ``config``'s defaults for the node named ``node``."""
+    lines = [f"# defaults of the {node} node (generated from {config.__name__}; "
+             f"ros2 run ... --ros-args --params-file THIS)", f"{node}:", "  ros__parameters:"]
+    for f in dataclasses.fields(config):
+        lines.append(f"    {f.name}: {_value(f.default)}")
+    return "\n".join(lines) + "\n"
+
+
+def help_text(config, name: str, package: str, summary: str = "") -> str:
+    """``ros2 run <package> <name> --help``: usage, ``summary`` and each parameter."""
+    out = [f"usage: ros2 run {package} {name} [--help] [--ros-args [-p NAME:=VALUE]... "
+           f"[--params-file FILE] [-r __ns:=/NS] [--log-level LEVEL]]", ""]
+    if summary:
+        out += [summary, ""]
+    out.append(f"parameters (ros2 param describe /{name} NAME; defaults in "
+               f"share/{package}/config/{name}.yaml):")
+    for f in dataclasses.fields(config):
+        meta = f.metadata
+        kind = type(f.default).__name__
+        extra = ""
+        if meta.get("choices"):
+            extra = "; one of " + ", ".join(repr(c) for c in meta["choices"])
+        elif meta.get("range"):
+            extra = f"; {meta['range'][0]}..{meta['range'][1]}"
+        out.append(f"  {f.name} ({kind}, default {_value(f.default)}): {meta.get('help', '')}"
+                   f"{extra}")
+    return "\n".join(out)
+
+
+def _wants_help(args) -> bool:
+    argv = list(sys.argv[1:] if args is None else args)
+    if "--ros-args" in argv:
+        argv = argv[:argv.index("--ros-args")]
+    return "--help" in argv or "-h" in argv
+
+
+def run_node(factory: Callable[[], object], name: str, args=None, config=None) -> int:
     """Build the node with ``factory()`` and spin it until SIGINT/SIGTERM or shutdown.
 
-    Bad start-up parameters (``ValueError``, ``ParameterException``) end the process with one
-    line on stderr and exit status 2.
+    ``--help`` (or ``-h``, before any ``--ros-args``) prints the first paragraph of the node
+    module's docstring and the parameters of ``config`` (the node's config dataclass), and exits 0
+    without starting the node. Bad start-up parameters
+    (``ValueError``, ``ParameterException``) end the process with one line on stderr and exit
+    status 2.
     """
+    if config is not None and _wants_help(args):
+        from .fields import doc_summary
+
+        module = getattr(factory, "__module__", name)
+        summary = doc_summary(getattr(sys.modules.get(module), "__doc__", ""))
+        print(help_text(config, name, config.__module__.split(".")[0], summary))
+        return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
     from rclpy.exceptions import ParameterException

@@ -250,7 +250,7 @@ class PerceptionNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_perception perception --ros-args -p checkpoint:=/path/to/ckpt``."""
-    return run_node(PerceptionNode, "perception", args)
+    return run_node(PerceptionNode, "perception", args, PerceptionConfig)
 
 
 if __name__ == "__main__":

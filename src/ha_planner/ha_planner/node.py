@@ -177,7 +177,7 @@ class PlannerNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_planner planner --ros-args -p mode:=auto``."""
-    return run_node(PlannerNode, "planner", args)
+    return run_node(PlannerNode, "planner", args, PlannerConfig)
 
 
 if __name__ == "__main__":

@@ -234,7 +234,7 @@ class SimBridgeNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_sim_bridge sim_bridge --ros-args -p objects:=5``."""
-    return run_node(SimBridgeNode, "sim_bridge", args)
+    return run_node(SimBridgeNode, "sim_bridge", args, SimBridgeConfig)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,9 @@
+# defaults of the perception node (generated from PerceptionConfig; ros2 run ... --ros-args --params-file THIS)
+perception:
+  ros__parameters:
+    env: "block-rearrange"
+    checkpoint: ""
+    num_slots: 0
+    threads: 1
+    device: "auto"
+    image_size: 64
