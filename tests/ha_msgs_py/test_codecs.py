@@ -91,8 +91,9 @@ def test_image_wrong_size_and_bad_arrays():
 def test_entities_round_trip_keeps_stamp_and_layout():
     ent = _entities()
     msg = entities_to_msg(ent, 7, frame_id="camera")
-    assert (stamp_ns(msg), msg.width, msg.point_step) == (7, 6, 4 * (11 + 4 + 256))
-    assert [(f.name, f.count) for f in msg.fields] == [("z", 11), ("s", 4), ("attn", 256)]
+    assert (stamp_ns(msg), msg.width, msg.point_step) == (7, 6, 4 * (3 + 11 + 4 + 256))
+    assert [(f.name, f.count) for f in msg.fields] == [
+        ("x", 1), ("y", 1), ("z", 1), ("identity", 11), ("state", 4), ("attn", 256)]
     out = msg_to_entities(msg)
     for a, b in ((out.z, ent.z), (out.s, ent.s), (out.attn, ent.attn)):
         assert np.array_equal(a, b)
@@ -107,7 +108,7 @@ def test_entities_decoder_rejects_bad_buffers():
     with pytest.raises(CodecError, match="bytes"):
         msg_to_entities(short)
     renamed = entities_to_msg(_entities(k=3, dz=2, ds=2, n=4), 1)
-    renamed.fields[1].name = "x"
+    renamed.fields[3].name = "z"  # the identity under its old name: no coordinate
     with pytest.raises(CodecError, match="fields"):
         msg_to_entities(renamed)
     nan = np.frombuffer(msg.data, np.float32).copy()
@@ -191,3 +192,28 @@ def test_action_json_body_names_pick_and_place_and_refuses_what_is_not_an_action
         text = json.dumps({"action": bad, "observation_stamp_ns": 1, "goal_stamp_ns": 1})
         with pytest.raises(CodecError, match=r"^select-action answer has a bad action \["):
             action_from_json(text)
+
+
+def test_slot_states_carry_where_to_draw_each_slot_as_x_y_and_no_latent_z():
+    """Issue #27: the identity was named ``z``, which RViz reads as a coordinate; now x, y are the
+    attention-mask centroid (or the positions given, e.g. an oracle state's x-y) and z is 0."""
+    attn = np.zeros((3, 4), np.float32)
+    attn[0, 0] = 1.0  # the top-left token of a 2 x 2 grid
+    attn[1, :] = [0.0, 1.0, 0.0, 1.0]  # the right column
+    ent = Entities(np.full((3, 2), 7.0, np.float32), np.zeros((3, 2), np.float32), attn)
+    assert np.allclose(ent.centroids(), [[-0.5, 0.5], [0.5, 0.0], [0.0, 0.0]])
+    msg = entities_to_msg(ent, 3)
+    table = np.frombuffer(msg.data, "<f4").reshape(3, -1)
+    assert np.allclose(table[:, :3], [[-0.5, 0.5, 0], [0.5, 0, 0], [0, 0, 0]])
+    assert np.allclose(table[:, 3:5], 7.0)  # the identity, under its own name
+    given = np.array([[0.1, 0.2], [0.3, 0.4], [0.5, 0.6]], np.float32)
+    table = np.frombuffer(entities_to_msg(ent, 3, xy=given).data, "<f4").reshape(3, -1)
+    assert np.allclose(table[:, :2], given) and np.array_equal(msg_to_entities(msg).z, ent.z)
+    odd = Entities(ent.z, ent.s, np.ones((3, 5), np.float32))  # N = 5 is no square grid
+    assert np.array_equal(odd.centroids(), np.zeros((3, 2)))
+    with pytest.raises(CodecError, match="^display positions must be 3 finite x-y pairs"):
+        entities_to_msg(ent, 3, xy=np.full((3, 2), np.nan))
+    wide = entities_to_msg(ent, 3)
+    wide.fields[0].count = 2
+    with pytest.raises(CodecError, match="1 for a coordinate"):
+        msg_to_entities(wide)

@@ -195,3 +195,29 @@ def test_republish_period_takes_effect_at_once_and_zero_stops_it(ros):
     assert {stamp_ns(m) for m in cams.msgs[seen:]} == {stamp}  # the same image, the same stamp
     assert sim.set_parameters(_params(republish_period=0.0))[0].successful is True
     assert sim.republish_timer is None and sim.config.republish_period == 0.0
+
+
+def test_the_slot_state_topics_are_advertised_only_with_oracle_entities(ros):
+    """Issue #27: with dslate entities perception publishes the slot states; the sim bridge
+    advertised the same topics too. With oracle entities each slot's x, y are its state's x-y."""
+    sim, cams, status = _start(ros, objects=3)
+    ros.wait_for(lambda: status.msgs, what="the first task")
+    slot_topics = (topics.CURRENT_ENTITIES, topics.GOAL_ENTITIES, topics.ENTITIES_INFO)
+
+    def advertised():
+        names = {t for t, _ in sim.get_publisher_names_and_types_by_node("sim_bridge", "/")}
+        return sorted(t for t in slot_topics if "/" + t in names)
+
+    assert advertised() == [] and sim.oracle_publishers is None
+    assert sim.set_parameters(_params(entities="oracle"))[0].successful
+    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+    assert ros.call(Trigger, topics.RESET_SERVICE).success  # takes effect at the reset
+    ros.wait_for(lambda: current.msgs, what="oracle slot states")
+    assert advertised() == sorted(slot_topics)
+    ent = msg_to_entities(current.msgs[-1])
+    table = np.frombuffer(current.msgs[-1].data, "<f4").reshape(ent.num_slots, -1)
+    assert [f.name for f in current.msgs[-1].fields][:3] == ["x", "y", "z"]
+    assert np.allclose(table[:, :2], ent.s[:, :2]) and np.all(table[:, 2] == 0)
+    assert sim.set_parameters(_params(entities="dslate"))[0].successful
+    assert ros.call(Trigger, topics.RESET_SERVICE).success
+    ros.wait_for(lambda: advertised() == [], what="the slot-state publishers gone")

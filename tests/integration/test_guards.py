@@ -26,8 +26,8 @@ def _entities(k: int = 3) -> Entities:
 
 def test_slot_states_with_shifted_field_offsets_are_refused():
     msg = entities_to_msg(_entities(), 5)
-    msg.fields[1] = PointField(name="s", offset=msg.fields[1].offset + 4,
-                               datatype=PointField.FLOAT32, count=msg.fields[1].count)
+    msg.fields[4] = PointField(name="state", offset=msg.fields[4].offset + 4,
+                               datatype=PointField.FLOAT32, count=msg.fields[4].count)
     with pytest.raises(CodecError, match="contiguous"):
         msg_to_entities(msg)
 
@@ -42,7 +42,8 @@ def test_slot_states_must_be_one_row():
 def test_big_endian_slot_states_decode_to_the_same_values():
     ent = _entities()
     msg = entities_to_msg(ent, 5)
-    table = np.concatenate([ent.z, ent.s, ent.attn], axis=1).astype(">f4")
+    table = np.concatenate([ent.centroids(), np.zeros((3, 1)), ent.z, ent.s, ent.attn],
+                           axis=1).astype(">f4")
     msg.is_bigendian = True
     msg.data = array.array("B", table.tobytes())
     back = msg_to_entities(msg)

@@ -4,23 +4,20 @@
 what           message                          layout
 ============== ================================ ==============================================
 image          sensor_msgs/Image                rgb8 (bgr8 accepted and flipped), [H, W, 3]
-Entities       sensor_msgs/PointCloud2          one point per slot; float32 fields ``z`` (count
-                                                Dz), ``s`` (Ds), ``attn`` (N); height 1, width K
+Entities       sensor_msgs/PointCloud2          1 x K points; float32 ``x``, ``y``, ``z`` (where
+                                                to draw the slot), ``identity`` (Dz), ``state``
+                                                (Ds), ``attn`` (N)
 action         geometry_msgs/PoseArray          poses [pick w, place w + Δw], table frame
 status         diagnostic_msgs/DiagnosticArray  one DiagnosticStatus, values = EpisodeStatus
-EntitiesInfo   std_msgs/String                  JSON: which source made the slot states, with
-                                                its checkpoint and widths (Dz, Ds, N); its
-                                                codec is :mod:`.entities_info`'s
+EntitiesInfo   std_msgs/String                  JSON (:mod:`.entities_info`)
 ============== ================================ ==============================================
 
-Why PointCloud2 for slot states: it is the one standard message that has a Header (so slot states
-keep the stamp and frame of the image they were inferred from) *and* self-describing, named,
-typed fields, so a (K, Dz + Ds + N) float32 table travels as one contiguous buffer that
-``ros2 topic echo`` can still label. Float32MultiArray has no header; an Image would need the
-z/s/attn split carried out of band.
+PointCloud2 is the one standard message with a Header (slot states keep their image's stamp and
+frame) *and* named, typed fields: a (K, 3 + Dz + Ds + N) float32 table in one buffer that
+``ros2 topic echo`` labels. Only coordinates are named ``x``, ``y``, ``z`` (RViz and Foxglove draw
+each slot there); the slot's identity z travels as ``identity``.
 
-Every decoder validates its input (encoding, sizes, finite values) and raises
-:class:`CodecError` with the reason; nodes log it and carry on.
+Every decoder validates its input and raises :class:`CodecError` with the reason (nodes log it).
 """
 from __future__ import annotations
 
@@ -43,7 +40,8 @@ __all__ = ["EpisodeStatus", "action_from_json", "action_to_json", "entities_to_m
            "image_to_msg", "msg_to_action", "msg_to_entities", "msg_to_image", "msg_to_status",
            "action_to_msg", "stamp_ns", "status_to_msg", "time_msg"]
 
-_ENTITY_FIELDS = ("z", "s", "attn")
+#: where to draw a slot (x, y, z: coordinates), then its identity z, state s and mask attn
+_SLOT_FIELDS = ("x", "y", "z", "identity", "state", "attn")
 _STATUS_NAME = "ha/episode"
 
 
@@ -103,21 +101,30 @@ def msg_to_image(msg: Image, expected_size: tuple[int, int] | None = None) -> np
 
 
 # ---- slot states ----------------------------------------------------------------------------
-def entities_to_msg(entities: Entities, stamp: int, frame_id: str = CAMERA_FRAME) -> PointCloud2:
-    """Unbatched Entities (z [K, Dz], s [K, Ds], attn [K, N]) -> PointCloud2, one point a slot."""
+def entities_to_msg(entities: Entities, stamp: int, frame_id: str = CAMERA_FRAME,
+                    xy: np.ndarray | None = None) -> PointCloud2:
+    """Unbatched Entities (z [K, Dz], s [K, Ds], attn [K, N]) -> PointCloud2, one point a slot.
+
+    ``xy`` [K, 2]: where to draw each slot (the x-y an oracle state carries); by default the
+    attention-mask centroid (:meth:`Entities.centroids`). The ``z`` coordinate is 0.
+    """
     if entities.batch_shape:
         raise CodecError(f"only an unbatched set of slots fits one message, got batch "
                          f"{entities.batch_shape}")
-    parts = [entities.z, entities.s, entities.attn]
+    k = entities.num_slots
+    pos = entities.centroids() if xy is None else np.asarray(xy, np.float32)
+    if pos.shape != (k, 2) or not np.all(np.isfinite(pos)):
+        raise CodecError(f"display positions must be {k} finite x-y pairs, got {pos.shape}")
+    parts = [pos, np.zeros((k, 1), np.float32), entities.z, entities.s, entities.attn]
     msg = PointCloud2()
     _header(msg, stamp, frame_id)
-    offset = 0
-    for name, part in zip(_ENTITY_FIELDS, parts):
-        if part.shape[-1] < 1:
+    widths, offset = (1, 1, 1) + tuple(p.shape[-1] for p in parts[2:]), 0
+    for name, width in zip(_SLOT_FIELDS, widths):
+        if width < 1:
             raise CodecError(f"entity field {name} has width 0")
         msg.fields.append(PointField(name=name, offset=offset, datatype=PointField.FLOAT32,
-                                     count=part.shape[-1]))
-        offset += 4 * part.shape[-1]
+                                     count=width))
+        offset += 4 * width
     table = np.ascontiguousarray(np.concatenate(parts, axis=-1), dtype="<f4")
     msg.height, msg.width = 1, int(table.shape[0])
     msg.is_bigendian, msg.is_dense = False, True
@@ -127,28 +134,27 @@ def entities_to_msg(entities: Entities, stamp: int, frame_id: str = CAMERA_FRAME
 
 
 def msg_to_entities(msg: PointCloud2) -> Entities:
-    """PointCloud2 written by :func:`entities_to_msg` -> Entities (validated, finite)."""
+    """PointCloud2 of :func:`entities_to_msg` -> Entities (validated, finite; x, y, z dropped)."""
     names = tuple(f.name for f in msg.fields)
-    if names != _ENTITY_FIELDS:
-        raise CodecError(f"slot-state fields must be {_ENTITY_FIELDS}, got {names}")
+    if names != _SLOT_FIELDS:
+        raise CodecError(f"slot-state fields must be {_SLOT_FIELDS}, got {names}")
     offset, widths = 0, []
     for f in msg.fields:
-        if f.datatype != PointField.FLOAT32 or f.count < 1 or f.offset != offset:
-            raise CodecError(f"field {f.name!r} must be contiguous FLOAT32 with count >= 1")
+        if (f.datatype != PointField.FLOAT32 or f.count < 1 or f.offset != offset
+                or (f.name in "xyz" and f.count != 1)):
+            raise CodecError(f"field {f.name!r} must be contiguous FLOAT32 with count >= 1 (1 for "
+                             f"a coordinate)")
         widths.append(int(f.count))
         offset += 4 * int(f.count)
     k = int(msg.width) * int(msg.height)
     if msg.height != 1 or k < 1:
         raise CodecError(f"slot states must be 1 x K with K >= 1, got {msg.height} x {msg.width}")
     if msg.point_step != offset or msg.row_step != offset * k or len(msg.data) != offset * k:
-        raise CodecError(
-            f"slot-state buffer holds {len(msg.data)} bytes; {k} slots x {offset} bytes expected "
-            f"(point_step {msg.point_step}, row_step {msg.row_step})"
-        )
+        raise CodecError(f"slot-state buffer holds {len(msg.data)} bytes; {k} slots x {offset} "
+                         f"bytes expected (point_step {msg.point_step}, row_step {msg.row_step})")
     dtype = ">f4" if msg.is_bigendian else "<f4"
     table = np.frombuffer(msg.data, dtype).reshape(k, offset // 4).astype(np.float32)
-    cut = np.cumsum(widths)[:-1]
-    z, s, attn = np.split(table, cut, axis=1)
+    _, _, _, z, s, attn = np.split(table, np.cumsum(widths)[:-1], axis=1)
     try:
         return Entities(z, s, attn)
     except EntitiesError as exc:
@@ -247,9 +253,7 @@ def status_to_msg(status: EpisodeStatus, stamp: int) -> DiagnosticArray:
     item.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
     state = "solved" if status.terminated else "truncated" if status.truncated else "running"
     item.message = f"episode {status.episode} {state}, step {status.step}/{status.horizon}"
-    for key, value in asdict(status).items():
-        if value is None:
-            continue
+    for key, value in ((k, v) for k, v in asdict(status).items() if v is not None):
         if key == "satisfied":
             value = ",".join(str(i) for i in value)
         elif isinstance(value, bool):

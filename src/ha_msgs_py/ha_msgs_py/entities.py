@@ -20,6 +20,7 @@ the planner and the message codecs, so it may import nothing heavier.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -76,6 +77,23 @@ class Entities:
         if not self.batch_shape:
             raise EntitiesError("unbatched Entities cannot be indexed; use permute() for slots")
         return Entities(self.z[index], self.s[index], self.attn[index])
+
+    def centroids(self) -> np.ndarray:
+        """[..., K, 2] float32: each slot's attention-mask centroid on its G x G token grid
+        (N = G * G) in [-1, 1] over the image (x to the right, y up): where to draw a slot. 0 for
+        a slot with no mass, or when N is no square."""
+        attn = np.asarray(self.attn, np.float64)
+        g = math.isqrt(attn.shape[-1])
+        out = np.zeros(attn.shape[:-1] + (2,), np.float32)
+        if g * g != attn.shape[-1]:
+            return out
+        grid = attn.reshape(attn.shape[:-1] + (g, g))
+        mass = attn.sum(-1)
+        centres = (np.arange(g) + 0.5) / g * 2.0 - 1.0
+        safe = np.where(mass > 0, mass, 1.0)
+        out[..., 0] = np.where(mass > 0, (grid.sum(-2) * centres).sum(-1) / safe, 0.0)
+        out[..., 1] = np.where(mass > 0, -(grid.sum(-1) * centres).sum(-1) / safe, 0.0)
+        return out
 
     def state(self, representation: str) -> np.ndarray:
         """The state the graph uses: ``"s"`` -> s [..., K, Ds], ``"attn"`` -> attn [..., K, N]."""

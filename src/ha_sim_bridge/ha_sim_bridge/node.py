@@ -78,13 +78,11 @@ class SimBridgeNode(Node):
             Image, topics.CAMERA_IMAGE, qos.CAMERA,
             event_callbacks=PublisherEventCallbacks(matched=self._on_camera_matched))
         self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
-        self._pub_current = self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
-                                                  qos.LATCHED)
-        self._pub_goal_entities = self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
-                                                        qos.LATCHED)
+        #: (current, goal slot states, entities info) publishers while the config is oracle:
+        #: with dslate perception publishes those topics, and only it advertises them
+        self.oracle_publishers: tuple | None = None
         self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS,
                                                  qos.LATCHED)
-        self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
         # goals from any publisher: volatile matches `ros2 topic pub` and latched publishers alike
         self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.GOAL_IN)
@@ -194,23 +192,37 @@ class SimBridgeNode(Node):
 
     def _publish_goal(self, msg: Image) -> None:
         self._pub_goal.publish(msg)
-        s = self._session
-        if s.config.entities == "oracle" and s.goal_source == "task":
+        s, pubs = self._session, self._oracle_publishers()
+        if pubs is not None and s.goal_source == "task":
             goal = goal_entities(s.info, s.config.slots)
             # latched, and again with every task: a planner that got a bad one recovers at the next
             # reset
-            self.info_publisher.publish(entities_info_to_msg(
+            pubs[2].publish(entities_info_to_msg(
                 EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
-            self._pub_goal_entities.publish(entities_to_msg(goal, s.goal_stamp))
+            pubs[1].publish(entities_to_msg(goal, s.goal_stamp, xy=goal.s[:, :2]))
 
     def _publish_observation(self) -> None:
-        s = self._session
+        s, pubs = self._session, self._oracle_publishers()
         self._publish_status()
-        if s.config.entities == "oracle":
-            self._pub_current.publish(entities_to_msg(current_entities(s.info, s.config.slots),
-                                                      s.observation_stamp))
+        if pubs is not None:
+            current = current_entities(s.info, s.config.slots)  # oracle states start with x-y
+            pubs[0].publish(entities_to_msg(current, s.observation_stamp, xy=current.s[:, :2]))
         self._camera_msg = image_to_msg(s.image, s.observation_stamp)
         self._pub_camera.publish(self._camera_msg)
+
+    def _oracle_publishers(self) -> tuple | None:
+        """:attr:`oracle_publishers`, made or destroyed as the running config's entities say."""
+        oracle = self._session.config.entities == "oracle"
+        if oracle and self.oracle_publishers is None:
+            self.oracle_publishers = tuple(self.create_publisher(kind, topic, qos.LATCHED) for
+                                           kind, topic in ((PointCloud2, topics.CURRENT_ENTITIES),
+                                                           (PointCloud2, topics.GOAL_ENTITIES),
+                                                           (String, topics.ENTITIES_INFO)))
+        elif not oracle and self.oracle_publishers is not None:
+            for publisher in self.oracle_publishers:
+                self.destroy_publisher(publisher)
+            self.oracle_publishers = None
+        return self.oracle_publishers
 
     def _publish_status(self) -> None:
         if self._session.episode < 0:
