@@ -221,3 +221,32 @@ def test_the_slot_state_topics_are_advertised_only_with_oracle_entities(ros):
     assert sim.set_parameters(_params(entities="dslate"))[0].successful
     assert ros.call(Trigger, topics.RESET_SERVICE).success
     ros.wait_for(lambda: advertised() == [], what="the slot-state publishers gone")
+
+
+def test_session_builds_a_new_worlds_env_when_reconfigured_and_uses_it_at_the_reset():
+    from itertools import count
+
+    from ha_msgs_py.errors import UsageError
+    from ha_sim_bridge.session import SimBridgeConfig, SimSession
+
+    clock = count(1).__next__
+    session = SimSession(SimBridgeConfig(objects=3))
+    try:
+        session.reset(clock)
+        running = session.env
+        session.reconfigure(SimBridgeConfig(objects=5))  # a new world: built now
+        built = session.next_env
+        assert built is not None and built is not running and built.num_objects == 5
+        with pytest.raises(UsageError, match="holds 1..15 objects, got 16"):
+            SimBridgeConfig(objects=16)
+        session.reconfigure(SimBridgeConfig(objects=5, seed=1))  # same world: the same env
+        assert session.next_env is built
+        session.reconfigure(SimBridgeConfig(objects=3))  # the running world: the built one goes
+        assert session.next_env is None and session.env is running
+        session.reconfigure(SimBridgeConfig(objects=5))
+        built = session.next_env
+        session.reset(clock)
+        assert len(session.info["colors"]) == 5
+        assert session.env is built and session.next_env is None
+    finally:
+        session.close()

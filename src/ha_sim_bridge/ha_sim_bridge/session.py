@@ -223,6 +223,11 @@ class SimSession:
         return self._env
 
     @property
+    def next_env(self):
+        """The env built for the next reset's new world (None: the running one goes on)."""
+        return self._next_env
+
+    @property
     def done(self) -> bool:
         return self._terminated or self._truncated
 
