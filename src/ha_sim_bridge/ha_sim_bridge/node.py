@@ -14,14 +14,14 @@ runs yet.
 With ``entities:=oracle`` this node also publishes ground-truth slot states
 (``oracle.current_entities`` / ``goal_entities``) on the slot-state topics, stamped like the
 images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info topic; the
-perception node is not started: perception only sees pixels, the ground truth lives here. With
-the default ``entities:=dslate`` the perception node makes the slot states. Parameters are those
-of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes are
-validated, the env a new world needs is built before the change is accepted (so a count the env
+perception node is not started: perception only sees pixels, the ground truth lives here. With the
+default ``entities:=dslate`` the perception node makes the slot states, and this node does not
+advertise those topics (its publishers exist only while the running config is oracle). Parameters
+are those of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes
+are validated, the env a new world needs is built before the change is accepted (so a count the env
 refuses is refused with its reason, and the running config goes on), and they take effect at the
-next reset (``republish_period`` at once). A new camera
-subscriber gets the newest image as soon as it matches, not only at the next re-publication.
-"""
+next reset (``republish_period`` at once). A new camera subscriber gets the newest image as soon as
+it matches, not only at the next re-publication."""
 from __future__ import annotations
 
 import json
