@@ -21,7 +21,8 @@ are those of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge
 are validated, the env a new world needs is built before the change is accepted (so a count the env
 refuses is refused with its reason, and the running config goes on), and they take effect at the
 next reset (``republish_period`` at once). A new camera subscriber gets the newest image as soon as
-it matches, not only at the next re-publication."""
+it matches, not only at the next re-publication.
+"""
 from __future__ import annotations
 
 import json
