@@ -212,7 +212,8 @@ def test_a_cube_count_without_a_task_is_refused_everywhere(tmp_path):
                  ("eval", "--env", "block-rearrange", "--method", "rand", "--objects", 16,
                   "--episodes", 1, "--seeds", 1, "--out", tmp_path / "e16")):
         out = _ha(*args)
-        assert out.returncode == 2 and "1..15 cubes" in _last_line(out), (args, out.stderr[-1500:])
+        want = "error: num_objects: block-rearrange holds 1..15 objects, got 16"
+        assert out.returncode == 2 and _last_line(out).endswith(want), (args, out.stderr[-1500:])
 
 
 def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monkeypatch, capsys):

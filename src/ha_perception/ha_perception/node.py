@@ -21,14 +21,14 @@ a frame too large for the transport (megabytes) may never arrive, and nothing ca
 
 Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
 one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as the
-checkpoint was trained), ``threads`` (torch CPU threads), ``device`` and ``image_size``. A missing or corrupt
-checkpoint is logged and leaves the node up without a model (images are dropped with a throttled
-error); setting ``checkpoint`` to a good file then loads it. Every change is proved before it is
-accepted (a new checkpoint loads with finite weights and encodes a probe frame to finite slot
-states; ``image_size`` is a multiple of 4 or 0, the sim bridge's rule, and accepts the newest
-camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the reason
-is the result's one line; accepted, the newest goal and camera frames are encoded again. On every
-load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint hash,
+checkpoint was trained), ``threads`` (torch CPU threads), ``device`` and ``image_size``. A missing
+or corrupt checkpoint is logged and leaves the node up without a model (images are dropped with a
+throttled error); setting ``checkpoint`` to a good file then loads it. Every change is proved
+before it is accepted (a new checkpoint loads with finite weights and encodes a probe frame to
+finite slot states; ``image_size`` is a multiple of 4 or 0, the sim bridge's rule, and accepts the
+newest camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the
+reason is the result's one line; accepted, the newest goal and camera frames are encoded again. On
+every load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint hash,
 widths) on the entities-info topic. ``entities:=oracle`` stacks do not start this node at all: the
 sim bridge publishes ground truth on the same topics.
 """
