@@ -48,7 +48,8 @@ def test_initial_cells_distinct_and_off_goals(n):
 
 @pytest.mark.parametrize("n", [0, 16, 17])
 def test_counts_without_a_buildable_task_are_refused(n):
-    with pytest.raises(ValueError, match=r"1\.\.15 cubes"):
+    with pytest.raises(ValueError,
+                       match=rf"^num_objects: block-rearrange holds 1\.\.15 objects, got {n}$"):
         make_env("block-rearrange", num_objects=n)
 
 

@@ -156,9 +156,11 @@ def test_bad_reset_options_raise(env):
     _, info = _hand_made(env, constrained=[1, 0, 1, 0])  # any truthy values: a bool mask
     assert (info["constrained"].dtype == bool
             and info["constrained"].tolist() == [True, False, True, False])
-    with pytest.raises(ValueError, match=r"^block-stack holds 1\.\.15 cubes, got 16$"):
+    with pytest.raises(ValueError,
+                       match=r"^num_objects: block-stack holds 1\.\.15 objects, got 16$"):
         BlockStackEnv(num_objects=16)
-    with pytest.raises(ValueError, match=r"^block-stack holds 1\.\.15 cubes, got 0$"):
+    with pytest.raises(ValueError,
+                       match=r"^num_objects: block-stack holds 1\.\.15 objects, got 0$"):
         BlockStackEnv(num_objects=0)
     with pytest.raises(ValueError, match="^goal_moves must be >= 1, got 0$"):
         BlockStackEnv(num_objects=3, goal_moves=0)

@@ -128,6 +128,7 @@ GOLDEN = {
                 "entities": ("dslate", None, ("dslate", "oracle")),
                 "mode": ("service", None, ("service", "auto")), "seed": (0, (0, 2**31 - 1), None),
                 "max_retries": (3, (0, 100), None),
+                "avoid_no_ops": (True, None, None),  # added with issue #27 (auto mode's no-ops)
                 "preset": ("paper", None, ("paper", "extended")),
                 "sample": ("", None, ("", "categorical", "argmax")),
                 "edge_action": ("", None, ("", "last", "mean", "factored", "regressed")),
