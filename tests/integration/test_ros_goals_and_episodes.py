@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
+from rclpy.duration import Duration
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, PointCloud2
 from std_srvs.srv import Trigger
@@ -89,9 +90,11 @@ def test_a_goal_published_once_with_default_qos_reaches_sim_and_perception(ros, 
     ros.wait_for(lambda: pub.get_subscription_count() >= 1, what="a volatile goal subscriber")
     image = np.full((64, 64, 3), 90, np.uint8)
     pub.publish(image_to_msg(image, 0))  # once, stamp 0 (`ros2 topic pub` without header: auto)
-    ros.probe.destroy_publisher(pub)  # and gone
     ros.wait_for(lambda: _last(status).goal_source == "external", what="the goal adopted")
     adopted = _last(status)
+    pub.publish(image_to_msg(image, 0))  # the same goal again (`ros2 topic pub --rate`): ignored
+    ros.wait_for(lambda: pub.wait_for_all_acked(Duration(seconds=0)), what="the repeat taken")
+    ros.probe.destroy_publisher(pub)  # and gone
     assert adopted.episode == 1 and adopted.goal_stamp_ns > 0
     assert np.array_equal(sim.session.goal_image, image)
     ros.wait_for(lambda: any(stamp_ns(m) == adopted.goal_stamp_ns for m in goals.msgs),
