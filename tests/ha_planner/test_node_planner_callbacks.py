@@ -99,7 +99,7 @@ def test_the_node_is_named_planner_and_logs_what_it_loaded(make, log):
     graph = load_graph(oracle_graph())
     node = make(oracle_graph(), entities="oracle")
     assert node.get_name() == "planner"
-    assert log.lines("info") == [f"graph loaded from {oracle_graph()}: {graph.num_nodes} nodes, "
+    assert log.lines("info") == [f"graph {oracle_graph()}: {graph.num_nodes} nodes, "
                                  f"{graph.num_edges} edges"]
 
 

@@ -108,12 +108,17 @@ def test_reset_service_and_parameters(ros):
     assert answer.success and '"objects": 4' in answer.message
     ros.wait_for(lambda: _last_status(status).episode == 1, what="episode 1")
     assert len(sim.session.info["colors"]) == 4
-    # valid config, but no such env
-    assert sim.set_parameters(_params(objects=17))[0].successful is True
-    answer = ros.call(Trigger, topics.RESET_SERVICE)
-    assert not answer.success and "1..15" in answer.message
+    # inside the declared range, but more than block-rearrange holds: refused at once, the
+    # running config goes on (issue #28: it used to be accepted, then every reset failed)
+    bad = sim.set_parameters(_params(objects=17))[0]
+    assert bad.successful is False
+    assert bad.reason == "objects: block-rearrange holds 1..15 objects, got 17"
+    assert sim.get_parameter("objects").value == 4 and sim.config.objects == 4
+    assert ros.call(Trigger, topics.RESET_SERVICE).success
+    assert len(sim.session.info["colors"]) == 4
     assert sim.set_parameters(_params(objects=3))[0].successful is True  # the node goes on
     assert ros.call(Trigger, topics.RESET_SERVICE).success
+    assert len(sim.session.info["colors"]) == 3
 
 
 def test_external_goal_drives_episode(ros):
@@ -190,3 +195,58 @@ def test_republish_period_takes_effect_at_once_and_zero_stops_it(ros):
     assert {stamp_ns(m) for m in cams.msgs[seen:]} == {stamp}  # the same image, the same stamp
     assert sim.set_parameters(_params(republish_period=0.0))[0].successful is True
     assert sim.republish_timer is None and sim.config.republish_period == 0.0
+
+
+def test_the_slot_state_topics_are_advertised_only_with_oracle_entities(ros):
+    """Issue #27: with dslate entities perception publishes the slot states; the sim bridge
+    advertised the same topics too. With oracle entities each slot's x, y are its state's x-y."""
+    sim, cams, status = _start(ros, objects=3)
+    ros.wait_for(lambda: status.msgs, what="the first task")
+    slot_topics = (topics.CURRENT_ENTITIES, topics.GOAL_ENTITIES, topics.ENTITIES_INFO)
+
+    def advertised():
+        names = {t for t, _ in sim.get_publisher_names_and_types_by_node("sim_bridge", "/")}
+        return sorted(t for t in slot_topics if "/" + t in names)
+
+    assert advertised() == [] and sim.oracle_publishers is None
+    assert sim.set_parameters(_params(entities="oracle"))[0].successful
+    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+    assert ros.call(Trigger, topics.RESET_SERVICE).success  # takes effect at the reset
+    ros.wait_for(lambda: current.msgs, what="oracle slot states")
+    assert advertised() == sorted(slot_topics)
+    ent = msg_to_entities(current.msgs[-1])
+    table = np.frombuffer(current.msgs[-1].data, "<f4").reshape(ent.num_slots, -1)
+    assert [f.name for f in current.msgs[-1].fields][:3] == ["x", "y", "z"]
+    assert np.allclose(table[:, :2], ent.s[:, :2]) and np.all(table[:, 2] == 0)
+    assert sim.set_parameters(_params(entities="dslate"))[0].successful
+    assert ros.call(Trigger, topics.RESET_SERVICE).success
+    ros.wait_for(lambda: advertised() == [], what="the slot-state publishers gone")
+
+
+def test_session_builds_a_new_worlds_env_when_reconfigured_and_uses_it_at_the_reset():
+    from itertools import count
+
+    from ha_msgs_py.errors import UsageError
+    from ha_sim_bridge.session import SimBridgeConfig, SimSession
+
+    clock = count(1).__next__
+    session = SimSession(SimBridgeConfig(objects=3))
+    try:
+        session.reset(clock)
+        running = session.env
+        session.reconfigure(SimBridgeConfig(objects=5))  # a new world: built now
+        built = session.next_env
+        assert built is not None and built is not running and built.num_objects == 5
+        with pytest.raises(UsageError, match="holds 1..15 objects, got 16"):
+            SimBridgeConfig(objects=16)
+        session.reconfigure(SimBridgeConfig(objects=5, seed=1))  # same world: the same env
+        assert session.next_env is built
+        session.reconfigure(SimBridgeConfig(objects=3))  # the running world: the built one goes
+        assert session.next_env is None and session.env is running
+        session.reconfigure(SimBridgeConfig(objects=5))
+        built = session.next_env
+        session.reset(clock)
+        assert len(session.info["colors"]) == 5
+        assert session.env is built and session.next_env is None
+    finally:
+        session.close()

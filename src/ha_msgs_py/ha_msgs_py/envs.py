@@ -4,26 +4,34 @@ Every package reads env names from here (argparse and ROS choices, tables, ``mak
 the Gymnasium registration in :mod:`ha_sim_bridge.envs`, which owns the env classes). Plain
 Python: importing this loads no simulator.
 
-============================= ================================= ======== ===== ========= ==== ==
-CLI name                      Gymnasium id                      sim      image oracle    repr K
-============================= ================================= ======== ===== ========= ==== ==
-block-rearrange               HA/BlockRearrange-v0              PyBullet 64    xy        attn 30
-block-stack                   HA/BlockStack-v0                  PyBullet 96    xyz-level attn 47
-tabletop-rearrange            HA/TabletopRearrange-v0           MuJoCo   64    xy        s    45
-tabletop-rearrange-continuous HA/TabletopRearrangeContinuous-v0 MuJoCo   64    xy        s    45
-============================= ================================= ======== ===== ========= ==== ==
+============================= ================================= ===== ========= ==== == =======
+CLI name                      Gymnasium id                      image oracle    repr K  objects
+============================= ================================= ===== ========= ==== == =======
+block-rearrange               HA/BlockRearrange-v0              64    xy        attn 30 1..15
+block-stack                   HA/BlockStack-v0                  96    xyz-level attn 47 1..15
+tabletop-rearrange            HA/TabletopRearrange-v0           64    xy        s    45 1..40
+tabletop-rearrange-continuous HA/TabletopRearrangeContinuous-v0 64    xy        s    45 1..40
+============================= ================================= ===== ========= ==== == =======
 
 ``tabletop-rearrange`` is the paper's task on robogym's fixed grid, with the paper fork's
 demonstration datasets; ``tabletop-rearrange-continuous`` is a harder variant beyond the paper
-(continuous positions, random-move datasets) that shares its perception checkpoint.
+(continuous positions, random-move datasets) that shares its perception checkpoint. The block
+envs run in PyBullet, the tabletop ones in MuJoCo.
+
+One rule per count, shared by the CLI (through the envs' constructors) and the nodes' parameter
+checks: :func:`check_objects` (an env's own object limit: a block task needs a free cell or place
+to move through; tabletop places 40 objects at seconds per reset) and :func:`check_image_size`
+(a positive multiple of :data:`IMAGE_MULTIPLE`, the token size of dSLATE's and the oracle's grid).
 """
 from __future__ import annotations
 
+import operator
 from dataclasses import dataclass
 
 from .errors import UsageError
 
-__all__ = ["EnvSpec", "ENVS", "ENV_NAMES", "DEFAULT_ENV", "env_spec"]
+__all__ = ["EnvSpec", "ENVS", "ENV_NAMES", "DEFAULT_ENV", "IMAGE_MULTIPLE", "NO_EFFECT_STATUSES",
+           "env_spec", "check_objects", "check_image_size"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,8 @@ class EnvSpec:
     num_clusters: int  #: Table 7: clusters of the graph
     #: Appx. B.3: the paper filters by preconditions (its entities depend on each other)
     preconditions: bool
+    #: the most objects a task of this env holds (the fewest is 1)
+    max_objects: int
     #: the dataset collector (ha_sim_bridge.dataset): "random" moves or "demonstration"
     collector: str = "random"
     #: the env whose shipped perception checkpoint this env uses (envs that look alike share one)
@@ -53,15 +63,18 @@ class EnvSpec:
 
 ENVS: dict[str, EnvSpec] = {s.name: s for s in (
     EnvSpec("block-rearrange", "HA/BlockRearrange-v0", "PyBullet", image_size=64,
-            oracle_state="xy", representation="attn", num_clusters=30, preconditions=False),
+            oracle_state="xy", representation="attn", num_clusters=30, preconditions=False,
+            max_objects=15),
     EnvSpec("block-stack", "HA/BlockStack-v0", "PyBullet", image_size=96,
-            oracle_state="xyz-level", representation="attn", num_clusters=47, preconditions=True),
+            oracle_state="xyz-level", representation="attn", num_clusters=47, preconditions=True,
+            max_objects=15),
     EnvSpec("tabletop-rearrange", "HA/TabletopRearrange-v0", "MuJoCo", image_size=64,
             oracle_state="xy", representation="s", num_clusters=45, preconditions=False,
-            collector="demonstration"),
+            max_objects=40, collector="demonstration"),
     EnvSpec("tabletop-rearrange-continuous", "HA/TabletopRearrangeContinuous-v0", "MuJoCo",
             image_size=64, oracle_state="xy", representation="s", num_clusters=45,
-            preconditions=False, checkpoint_env="tabletop-rearrange", in_paper=False),
+            preconditions=False, max_objects=40, checkpoint_env="tabletop-rearrange",
+            in_paper=False),
 )}
 #: the CLI names, in the order of the tables
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)
@@ -75,3 +88,40 @@ def env_spec(name: str) -> EnvSpec:
         if name in (spec.name, spec.gym_id):
             return spec
     raise UsageError(f"unknown env {name!r}; choose one of {', '.join(ENV_NAMES)}")
+
+
+#: the action statuses (``info["action_status"]``, of ``ha_sim_bridge.envs.task.ACTION_STATUSES``)
+#: of an executed action that changed nothing: the planner node does not send it again
+NO_EFFECT_STATUSES = ("missed", "out_of_workspace", "occupied", "unchanged")
+
+#: image sides are multiples of this (the token grid is image / 4, for dSLATE and the oracle)
+IMAGE_MULTIPLE = 4
+
+
+def _integer(value) -> int | None:
+    if isinstance(value, bool):
+        return None
+    try:
+        return operator.index(value)
+    except TypeError:
+        return None
+
+
+def check_objects(env: str, objects, name: str = "objects") -> int:
+    """``objects`` if the env ``env`` holds that many objects, else a one-line UsageError."""
+    spec, n = env_spec(env), _integer(objects)
+    if n is None or not 1 <= n <= spec.max_objects:
+        raise UsageError(f"{name}: {spec.name} holds 1..{spec.max_objects} objects, got "
+                         f"{objects!r}")
+    return n
+
+
+def check_image_size(side, name: str = "image_size", allow_zero: bool = False) -> int:
+    """``side`` if it is a positive multiple of :data:`IMAGE_MULTIPLE` (or 0 with
+    ``allow_zero``), else a one-line UsageError."""
+    n = _integer(side)
+    if n is None or not ((n > 0 and n % IMAGE_MULTIPLE == 0) or (allow_zero and n == 0)):
+        zero = " (or 0)" if allow_zero else ""
+        raise UsageError(f"{name} must be a positive multiple of {IMAGE_MULTIPLE}{zero}, got "
+                         f"{side!r}")
+    return n

@@ -8,6 +8,10 @@
 * ``ACTION``: RELIABLE + VOLATILE. A late subscriber must never get an old action (it would be
   stale anyway; the sim bridge checks stamps).
 * ``DEFAULT``: rclpy's default (RELIABLE + VOLATILE, depth 10), what diagnostic tools expect.
+* ``GOAL_IN``: RELIABLE + VOLATILE, depth 5: the sim bridge's subscription to submitted goals.
+  A volatile subscription matches volatile publishers (``ros2 topic pub`` and rclpy's default
+  QoS) and latched ones alike; the sim bridge re-publishes the goal it adopts on ``LATCHED``, so a
+  late or restarted perception node still gets it.
 """
 from __future__ import annotations
 
@@ -21,7 +25,7 @@ from rclpy.qos import (
 
 from . import topics
 
-__all__ = ["ACTION", "CAMERA", "DEFAULT", "LATCHED", "qos_for"]
+__all__ = ["ACTION", "CAMERA", "DEFAULT", "GOAL_IN", "LATCHED", "qos_for"]
 
 CAMERA = QoSProfile(
     history=qos_profile_sensor_data.history,
@@ -49,7 +53,15 @@ DEFAULT = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 
-_PROFILES = {"CAMERA": CAMERA, "LATCHED": LATCHED, "ACTION": ACTION, "DEFAULT": DEFAULT}
+GOAL_IN = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=5,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+_PROFILES = {"CAMERA": CAMERA, "LATCHED": LATCHED, "ACTION": ACTION, "DEFAULT": DEFAULT,
+             "GOAL_IN": GOAL_IN}
 
 
 def qos_for(topic: str) -> QoSProfile:

@@ -2,20 +2,26 @@
 
 Publishes the camera image o_t (on reset, after every executed action, and again every
 ``republish_period`` s with the same stamp), the goal image o_g (latched) and the episode status
-(latched; the same message goes to ``/diagnostics`` for diagnostic tools). Executes
-pick-and-place actions from the action topic; a malformed, stale or off-workspace action is
-refused with a logged reason (see ``session.SimSession.check``). The ``ha/reset`` service
-(std_srvs/Trigger) starts a new task. A goal image that someone else publishes on the goal topic
-drives a new episode on the current scene (``SimSession.adopt_goal``).
+(latched; the same message goes to ``/diagnostics`` for diagnostic tools). Executes pick-and-place
+actions from the action topic; a malformed, stale or off-workspace action is refused with a logged
+reason (see ``session.SimSession.check``). The ``ha/reset`` service (std_srvs/Trigger) starts a new
+task. A goal image that someone else publishes on the goal topic, with any QoS (``ros2 topic pub``
+too: ``qos.GOAL_IN``), drives a new episode on the current scene (``SimSession.adopt_goal``): a
+zero, stale or future stamp is replaced by the time of receipt, and the goal is re-published
+latched, so perception and late joiners get it. With ``autostart:=false`` a latched status with
+episode -1 says that no episode runs yet.
 
 With ``entities:=oracle`` this node also publishes ground-truth slot states
 (``oracle.current_entities`` / ``goal_entities``) on the slot-state topics, stamped like the
 images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info topic; the
-perception node is not started: perception only sees pixels, the ground truth lives here. With
-the default ``entities:=dslate`` the perception node makes the slot states. Parameters are those
-of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes are
-validated and take effect at the next reset (``republish_period`` at once). A new camera
-subscriber gets the newest image as soon as it matches, not only at the next re-publication.
+perception node is not started: perception only sees pixels, the ground truth lives here. With the
+default ``entities:=dslate`` the perception node makes the slot states, and this node does not
+advertise those topics (its publishers exist only while the running config is oracle). Parameters
+are those of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes
+are validated, the env a new world needs is built before the change is accepted (so a count the env
+refuses is refused with its reason, and the running config goes on), and they take effect at the
+next reset (``republish_period`` at once). A new camera subscriber gets the newest image as soon as
+it matches, not only at the next re-publication.
 """
 from __future__ import annotations
 
@@ -23,6 +29,7 @@ import json
 import sys
 from dataclasses import fields, replace
 
+import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import SetParametersResult
@@ -41,6 +48,7 @@ from ha_msgs_py.codecs import (
     msg_to_image,
     stamp_ns,
     status_to_msg,
+    time_msg,
 )
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError
@@ -71,24 +79,27 @@ class SimBridgeNode(Node):
             Image, topics.CAMERA_IMAGE, qos.CAMERA,
             event_callbacks=PublisherEventCallbacks(matched=self._on_camera_matched))
         self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
-        self._pub_current = self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES,
-                                                  qos.LATCHED)
-        self._pub_goal_entities = self.create_publisher(PointCloud2, topics.GOAL_ENTITIES,
-                                                        qos.LATCHED)
+        #: (current, goal slot states, entities info) publishers while the config is oracle:
+        #: with dslate perception publishes those topics, and only it advertises them
+        self.oracle_publishers: tuple | None = None
         self._pub_status = self.create_publisher(DiagnosticArray, topics.EPISODE_STATUS,
                                                  qos.LATCHED)
         # the same status for diagnostic tools (rqt_robot_monitor, Foxglove's diagnostics panel)
         self._pub_diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
                                                       qos.DEFAULT)
-        self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.create_subscription(PoseArray, topics.ACTION, self._on_action, qos.ACTION)
-        self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
+        # goals from any publisher: volatile matches `ros2 topic pub` and latched publishers alike
+        self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.GOAL_IN)
         self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self.republish_timer = None
         self._set_republish(self.config.republish_period)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if self.config.autostart:
             self.reset_task()
+        else:  # latched: a planner holding an older sim's episode learns that none runs now
+            self._pub_status.publish(status_to_msg(EpisodeStatus(
+                self.config.env, -1, 0, 0, "task", 0, 0, "no episode: waiting for ha/reset", False,
+                False), self._new_stamp()))
 
     @property
     def session(self) -> SimSession:
@@ -100,12 +111,15 @@ class SimBridgeNode(Node):
         try:
             new = replace(self.config,
                           **{p.name: p.value for p in params if hasattr(self.config, p.name)})
-        except (TypeError, ValueError) as exc:
-            return SetParametersResult(successful=False, reason=str(exc))
+            # a new world's env is built now: one it refuses is refused here, the old one runs on
+            self._session.reconfigure(new)
+        except (TypeError, ValueError, RuntimeError, OSError) as exc:
+            reason = " ".join(str(exc).split())
+            self.get_logger().warning(f"parameters refused: {reason}")
+            return SetParametersResult(successful=False, reason=reason)
         if new.republish_period != self.config.republish_period:
             self._set_republish(new.republish_period)
         self.config = new
-        self._session.reconfigure(new)
         self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
         return SetParametersResult(successful=True)
 
@@ -156,13 +170,22 @@ class SimBridgeNode(Node):
         try:
             size = self._session.config.image_size
             image = msg_to_image(msg, expected_size=(size, size))
-            self._session.adopt_goal(stamp, self._new_stamp(), image)
+            if (self._session.goal_source == "external"
+                    and np.array_equal(image, self._session.goal_image)):
+                return  # the running goal again (`ros2 topic pub` at a rate, a re-sent sample)
+            # a zero, stale or future stamp (`ros2 topic pub` without `header: auto`, another
+            # clock) is replaced by the time of receipt: perception encodes the adopted stamp
+            now = self._new_stamp()
+            received = stamp if self._session.goal_stamp < stamp <= now else now
+            self._session.adopt_goal(received, self._new_stamp(), image)
         except ValueError as exc:  # CodecError is a ValueError
             self.get_logger().error(f"external goal refused: {exc}")
             return
-        self.get_logger().info(f"external goal adopted (stamp {stamp}): episode "
+        restamped = f", stamped {received} on receipt" if received != stamp else ""
+        self.get_logger().info(f"external goal adopted (stamp {stamp}{restamped}): episode "
                                f"{self._session.episode}")
-        self._publish_goal(msg)  # so that the latched sample here is the running goal too
+        msg.header.stamp = time_msg(received)
+        self._publish_goal(msg)  # latched: perception and late joiners get the adopted goal
         self._publish_observation()
 
     # ---- publishing ----------------------------------------------------------------------------
@@ -173,23 +196,37 @@ class SimBridgeNode(Node):
 
     def _publish_goal(self, msg: Image) -> None:
         self._pub_goal.publish(msg)
-        s = self._session
-        if s.config.entities == "oracle" and s.goal_source == "task":
+        s, pubs = self._session, self._oracle_publishers()
+        if pubs is not None and s.goal_source == "task":
             goal = goal_entities(s.info, s.config.slots)
             # latched, and again with every task: a planner that got a bad one recovers at the next
             # reset
-            self.info_publisher.publish(entities_info_to_msg(
+            pubs[2].publish(entities_info_to_msg(
                 EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
-            self._pub_goal_entities.publish(entities_to_msg(goal, s.goal_stamp))
+            pubs[1].publish(entities_to_msg(goal, s.goal_stamp, xy=goal.s[:, :2]))
 
     def _publish_observation(self) -> None:
-        s = self._session
+        s, pubs = self._session, self._oracle_publishers()
         self._publish_status()
-        if s.config.entities == "oracle":
-            self._pub_current.publish(entities_to_msg(current_entities(s.info, s.config.slots),
-                                                      s.observation_stamp))
+        if pubs is not None:
+            current = current_entities(s.info, s.config.slots)  # oracle states start with x-y
+            pubs[0].publish(entities_to_msg(current, s.observation_stamp, xy=current.s[:, :2]))
         self._camera_msg = image_to_msg(s.image, s.observation_stamp)
         self._pub_camera.publish(self._camera_msg)
+
+    def _oracle_publishers(self) -> tuple | None:
+        """:attr:`oracle_publishers`, made or destroyed as the running config's entities say."""
+        oracle = self._session.config.entities == "oracle"
+        if oracle and self.oracle_publishers is None:
+            self.oracle_publishers = tuple(self.create_publisher(kind, topic, qos.LATCHED) for
+                                           kind, topic in ((PointCloud2, topics.CURRENT_ENTITIES),
+                                                           (PointCloud2, topics.GOAL_ENTITIES),
+                                                           (String, topics.ENTITIES_INFO)))
+        elif not oracle and self.oracle_publishers is not None:
+            for publisher in self.oracle_publishers:
+                self.destroy_publisher(publisher)
+            self.oracle_publishers = None
+        return self.oracle_publishers
 
     def _publish_status(self) -> None:
         if self._session.episode < 0:
@@ -214,7 +251,7 @@ class SimBridgeNode(Node):
 
 def main(args=None) -> int:
     """``ros2 run ha_sim_bridge sim_bridge --ros-args -p objects:=5``."""
-    return run_node(SimBridgeNode, "sim_bridge", args)
+    return run_node(SimBridgeNode, "sim_bridge", args, SimBridgeConfig)
 
 
 if __name__ == "__main__":
