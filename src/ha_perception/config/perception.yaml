@@ -7,3 +7,4 @@ perception:
     threads: 1
     device: "auto"
     image_size: 64
+    overlay_period: 0.0
