@@ -90,8 +90,7 @@ def test_ha_options_are_typed_by_the_control_config(tmp_path):
     (("--horizon-factor", "nan"), "argument --horizon-factor: must be a finite number, got 'nan'"),
     (("--episodes", "0"), "argument --episodes: must be in [1, 1000000], got 0"),
     (("--seed", "-1"), "argument --seed: must be in [0, 2147483647], got -1"),
-    (("--objects", "-2"), "block-rearrange holds 1..15 cubes (a task needs a free cell to move a "
-                          "cube through), got -2"),
+    (("--objects", "-2"), "num_objects: block-rearrange holds 1..15 objects, got -2"),
 ])
 def test_rollout_refuses_each_bad_value_in_one_line(capsys, args, says):
     code, line = _refused(capsys, "rollout", "--env", "block-rearrange", *args)
@@ -105,8 +104,7 @@ def test_rollout_refuses_each_bad_value_in_one_line(capsys, args, says):
                             ", got 3"),
     (("--seed", "-1"), "seed must be an integer in [0, 9223372036854775807], got -1"),
     (("--episodes", "0"), "episodes must be an integer in [1, 1000000000], got 0"),
-    (("--objects", "-2"), "block-rearrange holds 1..15 cubes (a task needs a free cell to move a "
-                          "cube through), got -2"),
+    (("--objects", "-2"), "num_objects: block-rearrange holds 1..15 objects, got -2"),
 ])
 def test_data_generate_refuses_each_bad_value_in_one_line_and_leaves_no_dir(capsys, tmp_path,
                                                                             args, says):

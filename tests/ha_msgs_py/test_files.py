@@ -69,5 +69,6 @@ def test_graph_config_for_env_takes_table_7_clusters_and_table_6_metrics():
     cfg = GraphConfig.for_env("block-stack", num_clusters=12, representation=None)
     assert cfg.num_clusters == 12 and cfg.representation == "attn"
     with pytest.raises(ValueError, match="^unknown env 'x'; choose one of block-rearrange, "
-                                         "block-stack, tabletop-rearrange$"):
+                                         "block-stack, tabletop-rearrange, "
+                                         "tabletop-rearrange-continuous$"):
         GraphConfig.for_env("x")

@@ -157,7 +157,8 @@ def test_parameter_changes_are_checked_and_reload_the_model_only_when_they_must(
     result = node.set_parameters([Parameter("env", value="no-such-env")])[0]
     assert result.successful is False
     assert result.reason == ("env must be one of 'block-rearrange', 'block-stack', "
-                             "'tabletop-rearrange', got 'no-such-env'")
+                             "'tabletop-rearrange', 'tabletop-rearrange-continuous', got "
+                             "'no-such-env'")
     assert node.get_parameter("env").value == "block-rearrange"
     for name, value in (("env", "block-stack"), ("threads", 1), ("device", "cpu")):
         before = node.model

@@ -15,8 +15,8 @@ from ha_sim_bridge.envs import make_env
     ({"horizon_factor": 0.0}, "horizon_factor must be a finite number > 0, got 0.0"),
     ({"horizon_factor": -1.0}, "horizon_factor must be a finite number > 0, got -1.0"),
     ({"horizon_factor": float("nan")}, "horizon_factor must be a finite number > 0, got nan"),
-    ({"image_size": -8}, "image_size must be in [1, 4096] pixels, got -8"),
-    ({"image_size": 0}, "image_size must be in [1, 4096] pixels, got 0"),
+    ({"image_size": -8}, "image_size must be a positive multiple of 4, got -8"),
+    ({"image_size": 0}, "image_size must be a positive multiple of 4, got 0"),
 ])
 def test_bad_arguments_are_refused_exactly(kwargs, message):
     from ha_sim_bridge.envs.block_rearrange import BlockRearrangeEnv

@@ -120,11 +120,12 @@ def test_a_stack_config_outside_its_choices_is_refused_in_one_line():
         StackConfig(episodes=0)
 
 
-ENVS3 = ("block-rearrange", "block-stack", "tabletop-rearrange")
+ENV_CHOICES = (
+    "block-rearrange", "block-stack", "tabletop-rearrange", "tabletop-rearrange-continuous")
 #: the nodes' parameters as they were written by hand before they were derived (default, range,
 #: choices): what `ros2 param` users and launch files rely on
 GOLDEN = {
-    "planner": {"env": ("block-rearrange", None, ENVS3), "graph": ("", None, None),
+    "planner": {"env": ("block-rearrange", None, ENV_CHOICES), "graph": ("", None, None),
                 "entities": ("dslate", None, ("dslate", "oracle")),
                 "mode": ("service", None, ("service", "auto")), "seed": (0, (0, 2**31 - 1), None),
                 "max_retries": (3, (0, 100), None),
@@ -133,11 +134,11 @@ GOLDEN = {
                 "sample": ("", None, ("", "categorical", "argmax")),
                 "edge_action": ("", None, ("", "last", "mean", "factored", "regressed")),
                 "fallback": ("", None, ("", "random", "shortest_path", "make_room"))},
-    "perception": {"env": ("block-rearrange", None, ENVS3), "checkpoint": ("", None, None),
+    "perception": {"env": ("block-rearrange", None, ENV_CHOICES), "checkpoint": ("", None, None),
                    "num_slots": (0, (0, 64), None), "threads": (1, (0, 256), None),
                    "device": ("auto", None, None), "image_size": (64, (0, 4096), None),
                    "overlay_period": (0.0, (0.0, 3600.0), None)},
-    "sim_bridge": {"env": ("block-rearrange", None, ENVS3), "objects": (4, (1, 64), None),
+    "sim_bridge": {"env": ("block-rearrange", None, ENV_CHOICES), "objects": (4, (1, 64), None),
                    "setting": ("complete", None, ("complete", "partial")),
                    "seed": (0, (0, 2**31 - 1), None), "image_size": (64, (4, 4096), None),
                    "horizon_factor": (2.0, (0.01, 1000.0), None),
