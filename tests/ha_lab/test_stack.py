@@ -71,7 +71,8 @@ def _shipped(env: str) -> bool:
 #: (objects, task seed, Alg. 2 preset): a task per env that the shipped checkpoint and graph solve
 #: (found once by hand; on tabletop the paper's control solves few tasks, the extended one most)
 SOLVED_TASKS = {"block-rearrange": (5, 0, "paper"), "block-stack": (4, 1, "paper"),
-                "tabletop-rearrange": (4, 0, "extended")}
+                "tabletop-rearrange": (4, 3, "extended"),
+                "tabletop-rearrange-continuous": (4, 0, "extended")}
 
 
 @pytest.mark.parametrize("env", sorted(SOLVED_TASKS))

@@ -43,8 +43,11 @@ def _setup(ros, checkpoint, **params):
     goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(),
-                 what="matching")
+    # both ways: the probe's images reach the node, and the node's slot states reach the listeners
+    # (a listener matched late would get only the newest latched message)
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count()
+                 and node.count_subscribers(topics.CURRENT_ENTITIES)
+                 and node.count_subscribers(topics.GOAL_ENTITIES), what="matching")
     return node, cam, goal, current, goals
 
 
