@@ -93,8 +93,10 @@ def test_no_overlay_by_default_and_one_once_it_is_turned_on(ros, checkpoint):
     send(2)
     node.set_parameters([Parameter("overlay_period", value=0.001)])
     send(3)
-    ros.wait_for(lambda: overlays.msgs, what="an overlay")
-    assert [stamp_ns(m) for m in overlays.msgs] == [3]  # none for the frames before
+    ros.wait_for(lambda: any(stamp_ns(m) == 3 for m in overlays.msgs), what="frame 3's overlay")
+    # none for frame 1, encoded while the overlay was off; `send` publishes a frame again until
+    # its slot states come, so a late copy of frame 2 may arrive after the change and get one
+    assert 1 not in [stamp_ns(m) for m in overlays.msgs]
 
 
 def test_the_overlay_comes_with_the_frames_stamp_at_most_once_per_period(ros, checkpoint):
