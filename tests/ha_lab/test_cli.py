@@ -55,3 +55,20 @@ def test_demo_the_readme_main_command_runs_the_learned_stack(tmp_path):
     assert (tmp_path / "demo" / "block-rearrange-4-objects-dslate.gif").stat().st_size > 0
     logs = sorted(p.name for p in (tmp_path / "demo" / "logs-4").iterdir())
     assert any("perception" in name for name in logs), logs  # perception ran as its own process
+
+
+def test_baseline_report_writes_the_comparison_with_the_papers_numbers(tmp_path, capsys):
+    """`ha baseline report` (its import path broke once in a move: no test ran it)."""
+    import json
+
+    from ha_lab.cli import main
+
+    rows = [{"env": "block-rearrange", "method": m, "entities": "oracle", "setting": "complete",
+             "objects": n, "mean": 0.5, "se": 0.01, "episodes": 10, "seeds": 2, "horizon": 2.0}
+            for m in ("ha", "rand") for n in (4, 5, 6, 7)]
+    (tmp_path / "results.json").write_text(json.dumps(rows))
+    out = tmp_path / "comparison.md"
+    assert main(["baseline", "report", str(tmp_path / "results.json"), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "0.94" in text and "0.06" in text  # the paper's Table 1 HA and Rand at 4 objects
+    assert "8 rows ->" in capsys.readouterr().out

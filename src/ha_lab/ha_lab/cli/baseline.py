@@ -153,7 +153,7 @@ def _build_mgs(args) -> int:
 def _report(args) -> int:
     import json
 
-    from ..baselines.report import write_comparison
+    from ..reports.comparison import write_comparison
 
     rows = []
     for path in args.results:
