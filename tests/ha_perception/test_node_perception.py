@@ -4,7 +4,6 @@ flood.
 The checkpoint here is an untrained dSLATE of the ``cpu`` preset written in the checkpoint format:
 these tests check the node's plumbing, not what the model has learned.
 """
-import json
 
 import numpy as np
 import pytest
@@ -15,20 +14,14 @@ from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
 from ha_perception.node import PerceptionNode
 
+from node_doubles import untrained_checkpoint
+
 pytestmark = pytest.mark.timeout(120)
 
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    from ha_perception.checkpoint import FORMAT, atomic_save
-    from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import build_model
-
-    cfg, _ = named_config("cpu")
-    path = tmp_path_factory.mktemp("ckpt")
-    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")
-    return path
+    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def _image(value: int, stamp: int, size: int = 64) -> Image:

@@ -1,6 +1,5 @@
 """The slot-mask overlay: the picture (ROS-free) and the perception node's throttled,
 off-by-default topic."""
-import json
 
 import numpy as np
 import pytest
@@ -12,6 +11,8 @@ from ha_msgs_py.codecs import image_to_msg, msg_to_image, stamp_ns
 from ha_msgs_py.markers import PALETTE
 from ha_perception.node import PerceptionNode
 from ha_perception.overlay import slot_overlay
+
+from node_doubles import untrained_checkpoint
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -55,15 +56,7 @@ def test_indices_are_written_as_digits_and_bad_attention_is_refused():
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    from ha_perception.checkpoint import FORMAT, atomic_save
-    from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import build_model
-
-    cfg, _ = named_config("cpu")
-    path = tmp_path_factory.mktemp("ckpt")
-    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")
-    return path
+    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def _node(ros, checkpoint, period):

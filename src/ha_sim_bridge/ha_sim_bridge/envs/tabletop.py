@@ -72,7 +72,7 @@ from ha_msgs_py.errors import OperationError, UsageError
 from .base import EDGE_TOLERANCE, RearrangeEnv
 from .meshes import SHAPE_IDS, YCB_IDS, MeshLibrary
 from .mujoco_scene import TabletopScene
-from .placement import PlacementError, box_free_mask, grid_shape, place_footprints, place_in_grid
+from .placement import PlacementError, grid_shape, place_footprints, place_in_grid
 from .tabletop_config import COLORS, TabletopConfig
 from .tabletop_moves import TabletopMoves
 from .task import Task
@@ -229,10 +229,10 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
         """Indices of the other objects whose footprint overlaps object i's footprint at ``xy``."""
         others = np.delete(np.arange(self.num_objects), i)
         point = np.asarray(xy, dtype=np.float64)[None, :2]
-        if self.placement == "grid":
-            clear = [box_free_mask(point, self._box[i], self.task.positions[[k], :2],
-                                   self._box[[k]], -_TOUCH)[0] for k in others]
-            return others[~np.array(clear, dtype=bool)]
+        if self.placement == "grid":  # boxes overlap by more than _TOUCH in x and in y
+            gap = (np.abs(self.task.positions[others, :2] - point)
+                   - (self._box[i] + self._box[others]))
+            return others[np.all(gap < -_TOUCH, axis=1)]
         d = np.linalg.norm(self.task.positions[others, :2] - point, axis=1)
         return others[d < self._radii[i] + self._radii[others]]
 
