@@ -168,8 +168,9 @@ class EpisodeDriver(Node):
         return self.status
 
 
-#: what the recorder waits to see before the first reset (the rest is latched, or follows them)
-_RECORDER_WAITS = (topics.CAMERA_IMAGE, topics.EPISODE_STATUS, topics.ACTION)
+#: what the recorder waits to see before the first reset (the rest is latched, or follows them;
+#: the planner draws markers only while something subscribes, so their publisher is waited for)
+_RECORDER_WAITS = (topics.CAMERA_IMAGE, topics.EPISODE_STATUS, topics.ACTION, topics.MARKERS)
 
 
 def _recorder(cfg: StackConfig, context: Context, levels: dict):
