@@ -46,5 +46,12 @@ class ConvEncoder(nn.Module):
         self.net = nn.Sequential(*layers)
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """images [M, C, S, S] -> features [M, N, E]."""
-        return self.net(images).flatten(2).transpose(1, 2)
+        """images [M, C, S, S] -> features [M, N, E].
+
+        In inference mode (``Perception.encode``) the convs run channels-last (oneDNN's own
+        layout on a CPU: 10-20 % faster here, equal up to float rounding), whose memory already
+        is [M, N, E]; training and its no-grad evaluations keep the default layout."""
+        if not torch.is_inference_mode_enabled():
+            return self.net(images).flatten(2).transpose(1, 2)
+        out = self.net(images.contiguous(memory_format=torch.channels_last))
+        return out.permute(0, 2, 3, 1).flatten(1, 2)

@@ -41,6 +41,7 @@ from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
+from .spatial_infer import infer
 from .spatial_seeds import seed_slots
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "grid_coords", "position_to_state",
@@ -110,8 +111,11 @@ class SpatialSlotAttention(nn.Module):
     doc).
 
     State of a slot set: (u [B, K, D], p [B, K, 2], sigma [B, K, 2]); the last slot is the
-    background slot (its p and sigma are not used).
+    background slot (its p and sigma are not used). In inference mode (``Perception.encode``)
+    the refinement runs as :func:`.spatial_infer.infer`, the same arithmetic in fewer kernels.
     """
+
+    rel_range = REL_RANGE
 
     def __init__(self, slot_dim: int, mlp_hidden: int, iterations: int, implicit: bool,
                  input_dim: int, grid: int, cfg: SpatialConfig, eps: float = 1e-8) -> None:
@@ -175,6 +179,8 @@ class SpatialSlotAttention(nn.Module):
         """
         iterations = self.iterations if iterations is None else int(iterations)
         with torch.autocast(device_type=inputs.device.type, enabled=False):
+            if torch.is_inference_mode_enabled():
+                return infer(self, inputs, fg, u, p, sigma, iterations)
             x = self.norm_inputs(inputs.float())
             k = self.to_k(x) * (u.shape[-1] ** -0.5)
             v = self.to_v(x)

@@ -1,0 +1,129 @@
+"""Spatial slot attention in inference mode: :meth:`.spatial.SpatialSlotAttention.forward`'s
+arithmetic regrouped into fewer, larger kernels (what control pays per image; training and its
+no-grad evaluations keep the plain loop).
+
+On a CPU an encode is bound by the number of kernels it launches more than by their arithmetic
+(a 64x64 image gives B x K x N = 16k attention weights per iteration), so the loop here launches
+about half as many:
+
+* the appearance term q.k and the Gaussian log-prior are one batched product of per-slot rows
+  ``[a q, c]`` with per-token columns ``[k, x^2, y^2, x, y, 1]`` (the prior's quadratic expanded,
+  as in ``SpatialSlotAttention.logits``; the background slot's row holds its learned logit);
+* k and v come from one product, the appearance weight folded into k;
+* the foreground weights of the update, the token features and the background slot's row are
+  built once per call, not once per iteration;
+* only the object slots are located (the background slot keeps its position by construction).
+
+The result equals the plain loop's up to float rounding and the bounded eps term of
+:func:`_relative_mean` (``tests/ha_perception/test_spatial_infer.py`` checks it on the shipped
+checkpoints).
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .spatial_seeds import empty_slots
+
+__all__ = ["REST_TOLERANCE", "infer"]
+
+#: the largest weight a non-empty object slot may put outside the foreground before its relative
+#: values are read on every token (:func:`_relative_mean`)
+REST_TOLERANCE = 1e-3
+
+
+@torch.no_grad()
+def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
+          sigma: torch.Tensor, iterations: int) -> tuple[torch.Tensor, ...]:
+    """``sa.forward`` without autograd, for a :class:`.spatial.SpatialSlotAttention` ``sa``:
+    (u, p, sigma, attn [B, K, N]) after ``iterations`` refinements of (u, p, sigma) against
+    inputs [B, N, Din] with foreground fg [B, N]."""
+    x = sa.norm_inputs(inputs.float())
+    b, n, _ = x.shape
+    num_slots, d = u.shape[1:]
+    u, p, sigma, fg = u.float(), p.float(), sigma.float(), fg.float()
+    kv = F.linear(x, torch.cat([sa.to_k.weight * (sa.log_appearance.exp() * d ** -0.5),
+                                sa.to_v.weight]))
+    k, v = kv[..., :d], kv[..., d:]
+    # per-token columns [k, x^2, y^2, x, y, 1]: [B, D + 5, N]
+    columns = torch.cat([k, sa.coords_sq.expand(b, -1, -1), x.new_ones(b, n, 1)],
+                        -1).transpose(1, 2)
+    # object slots read the foreground they attend to, the background slot what it attends to
+    read = torch.cat([fg[:, None].expand(-1, num_slots - 1, -1), fg.new_ones(b, 1, n)], 1)
+    background_row = torch.cat([x.new_zeros(4), sa.background_logit.reshape(1).float()])
+    background_row = background_row.expand(b, 1, 5)
+    weight = -0.5 * sa.log_spatial.exp()
+    coords_sq = sa.coords_sq.expand(b, -1, -1)
+    lo, hi = sa.sigma_bounds
+    tokens = _tokens(fg) if sa.rel is not None else None
+    attn = None
+    for _ in range(int(iterations)):
+        q = sa.to_q(sa.norm_slots(u))
+        po, inv = p[:, :-1], sigma[:, :-1].reciprocal().square()
+        prior = torch.cat([inv, -2.0 * po * inv, (po * po * inv).sum(-1, keepdim=True)], -1)
+        rows = torch.cat([q, torch.cat([prior * weight, background_row], 1)], -1)
+        attn = torch.bmm(rows, columns).softmax(dim=1)  # competition over slots
+        w = torch.addcmul(attn.new_tensor(sa.eps), attn, read)
+        w = w / w.sum(-1, keepdim=True)  # a weighted mean over tokens
+        updates = torch.bmm(w, v)
+        if sa.rel is not None:
+            updates = updates + sa.rel[2](_relative_mean(sa, w, p, sigma, tokens))
+        u = sa.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
+        u = u + sa.mlp(sa.norm_mlp(u))
+        # locate the object slots (SpatialSlotAttention.locate)
+        obj = attn[:, :-1]
+        own = obj * (obj >= attn.amax(1, keepdim=True)) * fg[:, None]
+        mass = own.sum(-1, keepdim=True)
+        moments = torch.bmm(own / mass.clamp_min(1e-6), coords_sq)
+        p_new = moments[..., 2:]
+        var = (moments[..., :2] - p_new.square()).clamp_min(0.0)
+        sigma_new = (var + 1e-9).sqrt().clamp(lo, hi)
+        found = mass > 1e-3
+        p = torch.cat([torch.where(found, p_new, po), p[:, -1:]], 1)
+        sigma = torch.cat([torch.where(found, sigma_new, sigma[:, :-1]), sigma[:, -1:]], 1)
+    return u, p, sigma, attn
+
+
+def _tokens(fg: torch.Tensor) -> torch.Tensor | None:
+    """The tokens whose relative values the object slots read: those in any image's foreground,
+    then one outside all of them (None: every token is in some image's foreground)."""
+    inside = fg.amax(0) > 0
+    outside = torch.nonzero(~inside).flatten()
+    if len(outside) == 0:
+        return None
+    return torch.cat([torch.nonzero(inside).flatten(), outside[:1]])
+
+
+def _relative_mean(sa, w: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor,
+                   tokens: torch.Tensor | None) -> torch.Tensor:
+    """The w-weighted mean over tokens of the relative-position MLP's hidden units, [B, K, H]
+    (``SpatialSlotAttention._step``), for weights w [B, K, N].
+
+    An object slot's weight on a token outside every image's foreground is eps / (its summed
+    weight), the same on all of them, so their hidden units enter as one such token's times
+    their total weight: exact for an empty slot (its relative coordinates are clamped on every
+    token); any other slot puts at most ``REST_TOLERANCE`` of its weight there (else every token
+    is read, as it is by the background slot), so it is off by less than that share of a hidden
+    unit's range."""
+    b, num_slots, n = w.shape
+
+    def hidden(coords, pos, spread):
+        rel = ((coords - pos[:, :, None]) / spread[:, :, None]).clamp_(-sa.rel_range,
+                                                                       sa.rel_range)
+        return F.linear(rel, sa.rel[0].weight, sa.rel[0].bias).relu_()
+
+    def mean(weights, h):
+        k = weights.shape[1]
+        return torch.bmm(weights.reshape(b * k, 1, -1), h.reshape(b * k, h.shape[2], -1)
+                         ).reshape(b, k, -1)
+
+    if tokens is None:
+        return mean(w, hidden(sa.coords, p, sigma))
+    inner = w[:, :-1, tokens[:-1]]
+    rest = (1.0 - inner.sum(-1, keepdim=True)).clamp_min(0.0)
+    if bool(((rest[..., 0] > REST_TOLERANCE) & ~empty_slots(sigma[:, :-1])).any()):
+        return mean(w, hidden(sa.coords, p, sigma))  # a slot off the foreground: every token
+    h = hidden(sa.coords[tokens], p[:, :-1], sigma[:, :-1])  # [B, K-1, T, H]
+    objects = mean(torch.cat([inner, rest], -1), h)
+    background = mean(w[:, -1:], hidden(sa.coords, p[:, -1:], sigma[:, -1:]))
+    return torch.cat([objects, background], 1)

@@ -1,0 +1,92 @@
+"""The inference path of spatial slot attention (``spatial_infer``) against the plain loop that
+training runs: the same entities on every shipped checkpoint, and the eps term of the relative
+values exact where it matters (empty slots)."""
+import numpy as np
+import pytest
+import torch
+
+from ha_perception.api import Perception, default_checkpoint
+from ha_perception.config import named_config
+from ha_perception.model import build_model
+from ha_perception.spatial_infer import _relative_mean, _tokens, infer
+from ha_perception.spatial_seeds import EMPTY_POSITION, EMPTY_SIGMA
+from ha_sim_bridge.envs import make_env
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+def _plain(sa, inputs, fg, u, p, sigma, iterations):
+    """SpatialSlotAttention.forward's loop as training runs it (no inference mode)."""
+    with torch.no_grad():
+        return sa(inputs, fg, u, p, sigma, iterations)
+
+
+@pytest.mark.parametrize("env", ["block-rearrange", "block-stack", "tabletop-rearrange"])
+@pytest.mark.parametrize("objects, slots", [(4, 5), (7, 8), (3, 8)])
+def test_inference_mode_gives_the_plain_loops_entities(env, objects, slots):
+    """Current + goal frames of a task, encoded in inference mode (Perception.encode) and by the
+    plain loop: entities and masks within 1e-3 (the float rounding of 7 iterations) (3 objects in 8 slots: empty slots)."""
+    perception = Perception.from_checkpoint(default_checkpoint(env), device="cpu")
+    e = make_env(env, num_objects=objects)
+    obs, _ = e.reset(seed=3)
+    e.close()
+    pair = np.stack([obs["image"], obs["goal"]])
+    fast = perception.encode(pair, num_slots=slots)
+    with torch.no_grad():
+        out = perception.model.encode(torch.from_numpy(pair[:, None]), None, slots, 7)
+    plain = out["slots"][:, 0].numpy()
+    dz = perception.z_dim
+    np.testing.assert_allclose(fast.z, plain[..., :dz], atol=1e-3)
+    np.testing.assert_allclose(fast.s, plain[..., dz:], atol=1e-3)
+    np.testing.assert_allclose(fast.attn, out["attn"][:, 0].numpy(), atol=1e-3)
+
+
+def _slot_attention(rel_hidden: int = 8):
+    cfg, _ = named_config("cpu")
+    model = build_model(cfg)
+    sa = model.slot_attention
+    if sa.rel is None or sa.rel[0].out_features != rel_hidden:
+        sa.rel = torch.nn.Sequential(torch.nn.Linear(2, rel_hidden), torch.nn.ReLU(),
+                                     torch.nn.Linear(rel_hidden, sa.mu.shape[-1]))
+    return sa.eval()
+
+
+def test_random_states_and_an_empty_slot_match_the_plain_loop():
+    torch.manual_seed(0)
+    sa = _slot_attention()
+    grid = sa.grid
+    b, k, n = 2, 4, grid * grid
+    fg = torch.zeros(b, n)
+    fg[0, 3 * grid + 2:3 * grid + 6] = 1.0
+    fg[1, 10 * grid + 10:10 * grid + 13] = 0.5
+    inputs = torch.randn(b, n, sa.to_k.in_features)
+    u = torch.randn(b, k, sa.mu.shape[-1])
+    p = torch.rand(b, k, 2)
+    sigma = torch.full((b, k, 2), 0.1)
+    p[0, 1], sigma[0, 1] = EMPTY_POSITION, EMPTY_SIGMA  # an empty slot
+    want = _plain(sa, inputs, fg, u, p, sigma, 3)
+    with torch.inference_mode():
+        got = infer(sa, inputs, fg, u, p, sigma, 3)
+    for g, w in zip(got, want):
+        torch.testing.assert_close(g, w, atol=1e-5, rtol=1e-5)
+
+
+def test_the_relative_mean_is_exact_for_an_empty_slot_and_without_a_token_left_out():
+    torch.manual_seed(1)
+    sa = _slot_attention()
+    n = sa.grid * sa.grid
+    fg = torch.zeros(1, n)
+    fg[0, :5] = 1.0
+    p = torch.tensor([[[0.1, 0.1], [EMPTY_POSITION, EMPTY_POSITION], [0.5, 0.5]]])
+    sigma = torch.tensor([[[0.05, 0.05], [EMPTY_SIGMA, EMPTY_SIGMA], [1.0, 1.0]]])
+    w = torch.rand(1, 3, n)
+    w[0, 0, 5:] = 1e-9  # eps-sized weights off the foreground
+    w[0, 1] = 1.0  # an empty slot reads every token alike
+    w = w / w.sum(-1, keepdim=True)
+    with torch.inference_mode():
+        full = _relative_mean(sa, w, p, sigma, None)
+        part = _relative_mean(sa, w, p, sigma, _tokens(fg))
+        assert _tokens(torch.ones(1, n)) is None
+    torch.testing.assert_close(part[0, 1], full[0, 1], atol=1e-5, rtol=1e-4)  # exact
+    torch.testing.assert_close(part, full, atol=1e-5, rtol=1e-5)
+    assert _tokens(fg).tolist() == [0, 1, 2, 3, 4, 5]  # the foreground, then one token outside
