@@ -1,5 +1,8 @@
 """Recording: an in-process episode into a rosbag2 bag (MCAP storage), read back with two
 independent readers (rosbags, and the mcap library with its ROS 2 decoder)."""
+import os
+import subprocess
+import sys
 from collections import Counter
 
 import numpy as np
@@ -159,8 +162,10 @@ def test_ha_demo_records_one_bag_per_object_count(tmp_path, capsys):
 
 
 def test_the_recorder_node_names_topics_in_its_namespace_and_closes_on_destroy(ros, tmp_path):
+    niceness = os.nice(0)
     rec = ros.add(RecorderNode(context=ros.context, namespace="/cell1",
                                parameter_overrides=[Parameter("bag", value=str(tmp_path / "b"))]))
+    assert rec.niceness is None and os.nice(0) == niceness  # not its own process: no nice
     assert set(rec.writer.counts) == {"/cell1" + t for t in RECORDED}
     pub = ros.probe.create_publisher(Image, "/cell1/" + topics.CAMERA_IMAGE, qos.CAMERA)
     ros.wait_for(lambda: rec.count_publishers(topics.CAMERA_IMAGE) > 0, what="discovery")
@@ -187,3 +192,13 @@ def test_bad_bags_are_refused_in_one_line(tmp_path):
     (tmp_path / "bad" / "metadata.yaml").write_text("not: a bag\n")
     with pytest.raises(OperationError, match="bag .*bad"):
         bag_counts(tmp_path / "bad")
+
+
+def test_the_recorder_process_lowers_its_own_priority_by_nice(tmp_path):
+    code = ("import os, rclpy; from ha_lab.recorder import recorder_process; "
+            "rclpy.init(args=['--ros-args', '-p', 'bag:=%s', '-p', 'nice:=3']); "
+            "before = os.nice(0); n = recorder_process(); print(os.nice(0) - before); "
+            "n.destroy_node(); rclpy.shutdown()" % (tmp_path / "b"))
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60, check=True)
+    assert out.stdout.split()[-1] == "3"

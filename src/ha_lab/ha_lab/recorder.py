@@ -7,10 +7,16 @@ beside the stack. The topics are ``ha_msgs_py.topics.RECORDED`` (names relative,
 offer: latched topics give their last sample at once, the camera is best effort as published.
 Subscriptions are raw: the bag holds the CDR bytes as they came off the wire, nothing is
 deserialized (see :mod:`ha_lab.bag`). A message's bag time is its receive time.
+
+Started as its own process (``ros2 run``), the recorder first lowers its own scheduling priority
+by ``nice`` (default 10): on a machine whose cores the stack keeps busy it then takes the CPU
+between the loop's steps instead of from them (measured with ``benchmarks/bench_stack.py
+--compare``), and the messages wait in its subscriptions' queues meanwhile.
 """
 from __future__ import annotations
 
 import importlib
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -24,7 +30,7 @@ from ha_msgs_py.params import declare_all
 
 from .bag import BagWriter
 
-__all__ = ["RecorderConfig", "RecorderNode", "main", "message_class"]
+__all__ = ["RecorderConfig", "RecorderNode", "main", "message_class", "recorder_process"]
 
 
 @dataclass(frozen=True)
@@ -32,6 +38,8 @@ class RecorderConfig:
     """Parameters of the recorder node."""
 
     bag: str = described("", "bag directory to create; empty: ha-<date>-<time> here")
+    nice: int = described(10, "niceness the recorder adds to its own process when started as "
+                              "one (ros2 run ha_lab record); 0: none", range=(0, 19))
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -47,11 +55,14 @@ def message_class(type_name: str):
 
 
 class RecorderNode(Node):
-    """The recorder (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
+    """The recorder (module docstring). ``**kwargs`` go to Node (e.g. ``context=``);
+    ``own_process``: the node is its process's only one, so ``nice`` applies (never to a stack
+    that runs the recorder in its own process, such as ``ha demo --record``)."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, own_process: bool = False, **kwargs) -> None:
         super().__init__("recorder", **kwargs)
         declare_all(self, PARAMS)
+        self.niceness = os.nice(int(self.get_parameter("nice").value)) if own_process else None
         path = self.get_parameter("bag").value or time.strftime("ha-%Y%m%d-%H%M%S")
         recorded = [(self.resolve_topic_name(i.name), i) for i in topics.RECORDED]
         self.writer = BagWriter(path, [(name, i.type, qos.qos_for(i.name))
@@ -86,9 +97,14 @@ class RecorderNode(Node):
         super().destroy_node()
 
 
+def recorder_process() -> RecorderNode:
+    """The recorder as its process's only node (``nice`` applies)."""
+    return RecorderNode(own_process=True)
+
+
 def main(args=None) -> int:
     """``ros2 run ha_lab record --ros-args -p bag:=DIR``."""
-    return run_node(RecorderNode, "recorder", args)
+    return run_node(recorder_process, "recorder", args, config=RecorderConfig)
 
 
 if __name__ == "__main__":
