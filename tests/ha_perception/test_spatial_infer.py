@@ -25,7 +25,8 @@ def _plain(sa, inputs, fg, u, p, sigma, iterations):
 @pytest.mark.parametrize("objects, slots", [(4, 5), (7, 8), (3, 8)])
 def test_inference_mode_gives_the_plain_loops_entities(env, objects, slots):
     """Current + goal frames of a task, encoded in inference mode (Perception.encode) and by the
-    plain loop: entities and masks within 1e-3 (the float rounding of 7 iterations) (3 objects in 8 slots: empty slots)."""
+    plain loop: entities and masks within 1e-3, the float rounding of 7 iterations (3 objects in
+    8 slots: empty slots)."""
     perception = Perception.from_checkpoint(default_checkpoint(env), device="cpu")
     e = make_env(env, num_objects=objects)
     obs, _ = e.reset(seed=3)

@@ -20,7 +20,7 @@ import torch
 
 from ha_msgs_py.entities import Entities, EntitiesError
 from ha_msgs_py.envs import ENVS
-from ha_msgs_py.errors import HAError
+from ha_msgs_py.errors import HAError, UsageError
 
 from .checkpoint import CheckpointError, load_model, resolve_weights, weights_fingerprint
 from .device import resolve_device
@@ -47,9 +47,14 @@ class Perception:
     """A trained dSLATE model behind a numpy interface."""
 
     def __init__(self, model: SlotFilter, meta: dict | None = None, fingerprint: str = "",
-                 device: str = "cpu") -> None:
+                 device: str = "cpu", compile: bool = False) -> None:
         self.device = resolve_device(device)
         self.model = model.eval().to(self.device)
+        if compile:
+            if not hasattr(self.model, "compile_inference"):
+                raise UsageError(f"{type(self.model).__name__} has no compiled inference path "
+                                 f"(spatial slots have)")
+            self.model.compile_inference()
         self.meta = dict(meta or {})
         #: short SHA-256 of the weights file ("" if not from a file)
         self.fingerprint = fingerprint
@@ -57,9 +62,12 @@ class Perception:
         self.path = ""
 
     @classmethod
-    def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto") -> "Perception":
+    def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto",
+                        compile: bool = False) -> "Perception":
         """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
-        cuda:N).
+        cuda:N). ``compile``: encode through ``torch.compile`` (``SpatialSlots.compile_inference``;
+        tens of seconds per new batch size or K, then 0.6-0.8x the eager encode on the 2-core
+        box).
 
         Raises CheckpointError (a ValueError) for a bad checkpoint (missing, corrupt, not its
         config's, non-finite weights, or a :meth:`probe` frame that encodes to non-finite slot
@@ -72,7 +80,7 @@ class Perception:
             if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
                 raise CheckpointError(f"checkpoint {weights} holds non-finite weights ({name}); "
                                       f"nothing loaded")
-        perception = cls(model, meta, weights_fingerprint(path), str(dev))
+        perception = cls(model, meta, weights_fingerprint(path), str(dev), compile=compile)
         perception.path = str(weights)
         perception.probe()
         return perception

@@ -44,6 +44,9 @@ class ConvEncoder(nn.Module):
             layers += [nn.Conv2d(h, h, kern, padding=pad), nn.ReLU()]
         layers.append(nn.Conv2d(h, cfg.token_dim, 1))
         self.net = nn.Sequential(*layers)
+        #: what runs ``net`` in inference mode (None: ``net`` itself; a compiled one after
+        #: ``SpatialSlots.compile_inference``)
+        self.run = None
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images [M, C, S, S] -> features [M, N, E].
@@ -53,5 +56,5 @@ class ConvEncoder(nn.Module):
         is [M, N, E]; training and its no-grad evaluations keep the default layout."""
         if not torch.is_inference_mode_enabled():
             return self.net(images).flatten(2).transpose(1, 2)
-        out = self.net(images.contiguous(memory_format=torch.channels_last))
+        out = (self.run or self.net)(images.contiguous(memory_format=torch.channels_last))
         return out.permute(0, 2, 3, 1).flatten(1, 2)

@@ -116,6 +116,9 @@ class SpatialSlotAttention(nn.Module):
     """
 
     rel_range = REL_RANGE
+    #: the inference-mode refinement, ``infer(sa, inputs, fg, u, p, sigma, iterations)``
+    #: (:meth:`.spatial_filter.SpatialSlots.compile_inference` puts a compiled one here)
+    refine = staticmethod(infer)
 
     def __init__(self, slot_dim: int, mlp_hidden: int, iterations: int, implicit: bool,
                  input_dim: int, grid: int, cfg: SpatialConfig, eps: float = 1e-8) -> None:
@@ -180,7 +183,7 @@ class SpatialSlotAttention(nn.Module):
         iterations = self.iterations if iterations is None else int(iterations)
         with torch.autocast(device_type=inputs.device.type, enabled=False):
             if torch.is_inference_mode_enabled():
-                return infer(self, inputs, fg, u, p, sigma, iterations)
+                return self.refine(self, inputs, fg, u, p, sigma, iterations)
             x = self.norm_inputs(inputs.float())
             k = self.to_k(x) * (u.shape[-1] ** -0.5)
             v = self.to_v(x)

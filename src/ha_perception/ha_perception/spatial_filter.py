@@ -23,12 +23,14 @@ import torch
 
 from ha_msgs_py.errors import UsageError
 
+from .compiled import Compiled
 from .config import ModelConfig
 from .dynamics import Dynamics
 from .encoder import ConvEncoder
 from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
 from .spatial import SpatialSlotAttention, position_to_state, state_to_position
+from .spatial_infer import infer
 from .spatial_objectives import identity_nce, pair_slots, track_loss
 from .spatial_seeds import empty_slots, estimate_background, foreground
 from .train_config import LossWeights
@@ -58,6 +60,13 @@ class SpatialSlots(SlotFilter):
     def set_background(self, frames: torch.Tensor) -> None:
         """The background from uint8 training frames [F, H, W, 3] (their per-pixel median)."""
         self.background.copy_(estimate_background(self.prepare(frames.to(self.device))))
+
+    def compile_inference(self) -> None:
+        """Run the inference path's conv encoder and slot-attention refinement through
+        ``torch.compile`` (:class:`.compiled.Compiled`: once per input shape, eager if the
+        compiler fails); training is left as it is."""
+        self.conv.run = Compiled(self.conv.net, "the conv encoder")
+        self.slot_attention.refine = Compiled(infer, "spatial slot attention")
 
     def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"target" x, "inputs" [M, N, E], "fg" [M, N]}; ``step`` unused.

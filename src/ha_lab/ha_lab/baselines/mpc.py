@@ -33,7 +33,6 @@ Shapes:
 from __future__ import annotations
 
 import time
-import warnings
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -43,6 +42,7 @@ import torch
 
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
+from ha_perception.compiled import Compiled
 from ha_planner.control import align
 
 from ..eval.methods import MethodSpec
@@ -146,30 +146,15 @@ def dynamics_from_perception(perception, compile: bool = False) -> StatePredicto
     return lambda s, a: predict(s.to(device), a.to(device)).cpu()
 
 
-class CompiledPredictor:
-    """``predict_state`` through ``torch.compile``: the same arithmetic with the small kernels of
-    a P = 250 population fused (on the 2-core box, 6.7 -> 3.4 ms per forward of 250 x 5 slots,
-    after a compile of about 45 s per process and slot count). If the first compiled call fails
-    (e.g. no C++ compiler on the machine), it warns once and runs eagerly from then on.
+class CompiledPredictor(Compiled):
+    """``predict_state`` through ``torch.compile`` (``ha_perception.compiled.Compiled``): the
+    same arithmetic with the small kernels of a P = 250 population fused (on the 2-core box, 6.7
+    -> 3.4 ms per forward of 250 x 5 slots, after a compile of about 45 s per process and slot
+    count), eager after a failed first call (e.g. no C++ compiler on the machine).
     """
 
     def __init__(self, predict_state: StatePredictor) -> None:
-        self.eager = predict_state
-        # one graph per K
-        self.compiled: StatePredictor | None = torch.compile(predict_state, dynamic=False)
-        self.failure: str | None = None
-
-    def __call__(self, s: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
-        if self.compiled is not None:
-            try:
-                return self.compiled(s, a)
-            except Exception as exc:
-                # the compiler's own failure: the eager forward is the same model
-                self.compiled, self.failure = None, (f"{type(exc).__name__}: "
-                                                     f"{str(exc).splitlines()[0][:200]}")
-                warnings.warn(f"torch.compile of the dynamics failed ({self.failure}); running it "
-                              f"eagerly", RuntimeWarning, stacklevel=2)
-        return self.eager(s, a)
+        super().__init__(predict_state, "the dynamics")
 
 
 class MPCPlanner:

@@ -1,0 +1,37 @@
+"""A function through ``torch.compile``, eager after the compiler's first failure.
+
+``torch.compile`` (Inductor) fuses the small kernels of a forward into a few generated ones,
+which on a CPU is what an encode or a CEM population pays for; it compiles once per input shape
+(``dynamic=False``), tens of seconds each on the 2-core box, and needs a C++ compiler. If the
+first compiled call fails, it warns once and runs the same function eagerly from then on.
+"""
+from __future__ import annotations
+
+import warnings
+from typing import Callable
+
+import torch
+
+__all__ = ["Compiled"]
+
+
+class Compiled:
+    """``fn`` compiled, falling back to ``fn`` itself (module doc); ``what`` names it in the
+    warning."""
+
+    def __init__(self, fn: Callable, what: str) -> None:
+        self.eager, self.what = fn, what
+        self.compiled: Callable | None = torch.compile(fn, dynamic=False)
+        self.failure: str | None = None  #: why compiling failed ("TypeError: ..."), if it did
+
+    def __call__(self, *args, **kwargs):
+        if self.compiled is not None:
+            try:
+                return self.compiled(*args, **kwargs)
+            except Exception as exc:
+                # the compiler's own failure: the eager function is the same arithmetic
+                self.compiled, self.failure = None, (f"{type(exc).__name__}: "
+                                                     f"{str(exc).splitlines()[0][:200]}")
+                warnings.warn(f"torch.compile of {self.what} failed ({self.failure}); running "
+                              f"it eagerly", RuntimeWarning, stacklevel=2)
+        return self.eager(*args, **kwargs)
