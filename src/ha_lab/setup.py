@@ -15,6 +15,7 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         # RViz2 config and Foxglove layout of a running stack or a recording (docs/ROS.md)
         ("share/" + package_name + "/viz", ["viz/ha.rviz", "viz/ha.foxglove.json"]),
+        ("share/" + package_name + "/config", ["config/recorder.yaml"]),
     ],
     install_requires=["setuptools", "rosbags"],
     zip_safe=False,

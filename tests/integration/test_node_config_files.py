@@ -14,6 +14,8 @@ pytestmark = [pytest.mark.timeout(120), pytest.mark.usefixtures("one_torch_threa
 
 
 def _nodes():
+    from ha_lab.recorder import RecorderConfig, RecorderNode
+    from ha_lab.recorder import main as recorder_main
     from ha_perception.node import PerceptionNode
     from ha_perception.node import main as perception_main
     from ha_perception.node_params import PerceptionConfig
@@ -24,12 +26,13 @@ def _nodes():
     from ha_sim_bridge.node import main as sim_main
     from ha_sim_bridge.session import SimBridgeConfig
 
-    return {"ha_sim_bridge": ("sim_bridge", SimBridgeConfig, SimBridgeNode, sim_main),
+    return {"ha_lab": ("recorder", RecorderConfig, RecorderNode, recorder_main),
+            "ha_sim_bridge": ("sim_bridge", SimBridgeConfig, SimBridgeNode, sim_main),
             "ha_perception": ("perception", PerceptionConfig, PerceptionNode, perception_main),
             "ha_planner": ("planner", PlannerConfig, PlannerNode, planner_main)}
 
 
-@pytest.mark.parametrize("package", ["ha_sim_bridge", "ha_perception", "ha_planner"])
+@pytest.mark.parametrize("package", ["ha_sim_bridge", "ha_perception", "ha_planner", "ha_lab"])
 def test_the_committed_params_file_holds_the_config_defaults_and_is_installed(package):
     node, config, _, _ = _nodes()[package]
     path = ROOT / "src" / package / "config" / f"{node}.yaml"
@@ -64,13 +67,15 @@ def test_the_params_file_loads_with_params_file_and_an_edited_copy_wins(package,
             rclpy.shutdown(context=context)
 
 
-@pytest.mark.parametrize("package", ["ha_sim_bridge", "ha_perception", "ha_planner"])
+@pytest.mark.parametrize("package", ["ha_sim_bridge", "ha_perception", "ha_planner", "ha_lab"])
 def test_help_lists_every_parameter_and_starts_nothing(package, capsys, monkeypatch):
     node, config, node_class, main = _nodes()[package]
     monkeypatch.setattr(rclpy, "init", lambda *a, **k: pytest.fail("--help started ROS"))
     assert main(["--help"]) == 0
     out = capsys.readouterr().out
-    assert out.startswith(f"usage: ros2 run {package} {node} [--help] [--ros-args ")
+    executable = {"ha_lab": "record"}.get(package, node)  # as in the package's setup.py
+    assert f"'{executable} = {package}." in (ROOT / "src" / package / "setup.py").read_text()
+    assert out.startswith(f"usage: ros2 run {package} {executable} [--help] [--ros-args ")
     for f in dataclasses.fields(config):
         assert f"\n  {f.name} ({type(f.default).__name__}, default " in out, f.name
         assert f.metadata["help"] in out

@@ -104,7 +104,7 @@ def recorder_process() -> RecorderNode:
 
 def main(args=None) -> int:
     """``ros2 run ha_lab record --ros-args -p bag:=DIR``."""
-    return run_node(recorder_process, "recorder", args, config=RecorderConfig)
+    return run_node(recorder_process, "recorder", args, config=RecorderConfig, executable="record")
 
 
 if __name__ == "__main__":

@@ -24,9 +24,21 @@ def params_yaml(config, node: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def help_text(config, name: str, package: str, summary: str = "") -> str:
-    """``ros2 run <package> <name> --help``: usage, ``summary`` and each parameter."""
-    out = [f"usage: ros2 run {package} {name} [--help] [--ros-args [-p NAME:=VALUE]... "
+def _module_name(obj) -> str:
+    """The dotted module of ``obj``, also when it was run as ``python -m package.module``."""
+    module = obj.__module__
+    if module == "__main__":
+        spec = getattr(sys.modules["__main__"], "__spec__", None)
+        module = spec.name if spec is not None else module
+    return module
+
+
+def help_text(config, name: str, package: str, summary: str = "",
+              executable: str | None = None) -> str:
+    """``ros2 run <package> <executable> --help`` (the executable defaults to the node's
+    ``name``): usage, ``summary`` and each parameter."""
+    out = [f"usage: ros2 run {package} {executable or name} [--help] [--ros-args "
+           f"[-p NAME:=VALUE]... "
            f"[--params-file FILE] [-r __ns:=/NS] [--log-level LEVEL]]", ""]
     if summary:
         out += [summary, ""]
@@ -52,7 +64,8 @@ def _wants_help(args) -> bool:
     return "--help" in argv or "-h" in argv
 
 
-def run_node(factory: Callable[[], object], name: str, args=None, config=None) -> int:
+def run_node(factory: Callable[[], object], name: str, args=None, config=None,
+             executable: str | None = None) -> int:
     """Build the node with ``factory()`` and spin it until SIGINT/SIGTERM or shutdown.
 
     ``--help`` (or ``-h``, before any ``--ros-args``) prints the first paragraph of the node
@@ -66,7 +79,7 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None) -
 
         module = getattr(factory, "__module__", name)
         summary = doc_summary(getattr(sys.modules.get(module), "__doc__", ""))
-        print(help_text(config, name, config.__module__.split(".")[0], summary))
+        print(help_text(config, name, _module_name(config).split(".")[0], summary, executable))
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
