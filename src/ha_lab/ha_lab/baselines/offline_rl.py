@@ -14,7 +14,8 @@ tanh-squashed outputs cover exactly the action box. Goals come from hindsight re
 Checkpoints (a directory) never pickle:
     config.json   format, method, :class:`OfflineRLConfig`, shapes, action bounds, training record
     policy.pt     the policy network's ``state_dict`` only (what evaluation needs; small)
-    model.pt      optional: every module and optimiser (``algo.save_model``) to inspect or resume
+    model.pt      optional: every module and optimiser (``algo.save_model``) to inspect
+    resume.pt, resume-rng.npz   while a run is unfinished: where a rerun goes on (:mod:`.resume`)
 Both ``.pt`` files are read with ``torch.load(weights_only=True)``; the algorithm is rebuilt from
 config.json with ``create_impl((6, H, W), action_size)`` before the weights are loaded.
 """
@@ -33,6 +34,7 @@ from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import atomic_write, atomic_write_bytes, write_json
 
 from ..shipped import default_baseline_dir
+from . import resume
 from .relabel import goal_stack, to_replay_buffer
 
 __all__ = ["FORMAT", "OfflineRLAgent", "OfflineRLConfig", "build_algo", "load_agent",
@@ -155,26 +157,36 @@ def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rec = dict(record or {}, videos=int(images.shape[0]), frames=int(images.shape[1]), steps=0)
-    start, sums, count, header = time.perf_counter(), {}, 0, None
-    with open(out / "log.csv", "w", newline="") as log:
+    done = resume.restore(algo, cfg, out, steps)  # a killed run goes on where it stopped
+    before = json.loads((out / "config.json").read_text())["train"] if done else {}
+    if done:
+        print(f"resuming {out} at step {done} of {steps}")
+        rec["resumed_at"] = sorted({*before.get("resumed_at", []), done})
+    # wall-clock seconds count on from the stopped run's
+    start = time.perf_counter() - float(before.get("wall_s", 0.0))
+    sums, count, header = {}, 0, None
+    with open(out / "log.csv", "a" if done else "w", newline="") as log:
         writer = csv.writer(log)
-        for step in tqdm(range(1, steps + 1), desc=f"train {cfg.method}", disable=not progress,
-                         mininterval=5.0):
+        for step in tqdm(range(done + 1, steps + 1), desc=f"train {cfg.method}",
+                         disable=not progress, mininterval=5.0, initial=done, total=steps):
             for k, v in algo.update(buffer.sample_transition_batch(cfg.batch_size)).items():
                 sums[k] = sums.get(k, 0.0) + float(v)
             count += 1
             if step % log_every == 0 or step == steps:
-                if header is None:
-                    header = sorted(sums)
-                    writer.writerow(["step", "wall_s", *header])
+                if header is None and not done:
+                    writer.writerow(["step", "wall_s", *sorted(sums)])
+                header = sorted(sums)
                 writer.writerow([step, round(time.perf_counter() - start, 1),
                                  *(f"{sums[k] / count:.6g}" for k in header)])
                 log.flush()
                 sums, count = {}, 0
             if step % save_every == 0 or step == steps:
                 rec.update(steps=step, wall_s=round(time.perf_counter() - start, 1))
+                if step < steps:
+                    resume.save(algo, out)  # before config.json names the step
                 save_checkpoint(algo, cfg, out, action_low, action_high, rec,
                                 full=full and step == steps)
+    resume.clear(out)
     return algo
 
 
