@@ -1,0 +1,143 @@
+"""An error budget of dSLATE control against oracle control on the same states (run by hand).
+
+    taskset -c 0 .venv/bin/python benchmarks/bench_error_budget.py --env block-stack \\
+        [--presets extended paper] [--objects 4 7] [--episodes 20] [--seed 1] [--threads 1]
+
+Issue #26 item 1. For each preset and object count, ``--episodes`` tasks of ``--seed`` (the
+reset seeds of ``ha eval --seed 1``, seed index 0) run HA on the shipped dSLATE checkpoint and
+graph; at every step the same simulator state is also given, as a shadow that never acts, to HA
+on oracle entities with the shipped oracle graph. Each dSLATE step is scored by
+:func:`ha_lab.eval.budget.attribute`: ``same`` (its move is one the oracle could make: the same
+object picked, landing on the same cell / column and level / within goal_threshold), the first
+stage whose output differs (align, bind-current, bind-goal, select-constraint, filter,
+edge-action, fallback), or ``no-reference`` (the oracle itself falls back to a random action).
+The same tasks also run with oracle entities alone, for the two success rates.
+
+Writes ``benchmarks/results/error-budget-<env>.json`` and ``.md`` (shares of the differing
+steps per stage, per preset and object count; the summary on top names the largest stage).
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import sys
+from collections import Counter
+from datetime import datetime, timezone
+from pathlib import Path
+
+from ha_lab.eval.budget_run import run_cell
+from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.files import write_json
+from ha_msgs_py.provenance import provenance
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ENVS = ("block-rearrange", "block-stack", "tabletop-rearrange", "tabletop-rearrange-continuous")
+
+
+def shares(cell: dict) -> dict[str, float]:
+    """Share of each stage among the steps that differ (no-reference and same excluded)."""
+    from ha_lab.eval.budget import STAGES
+
+    wrong = sum(cell["outcomes"].get(s, 0) for s in STAGES)
+    return {s: (cell["outcomes"].get(s, 0) / wrong if wrong else 0.0) for s in STAGES}
+
+
+def summary(cells: list[dict]) -> list[str]:
+    from ha_lab.eval.budget import STAGES
+
+    lines = []
+    for preset in dict.fromkeys(c["preset"] for c in cells):
+        mine = [c for c in cells if c["preset"] == preset]
+        total = Counter()
+        for c in mine:
+            total.update({s: c["outcomes"].get(s, 0) for s in STAGES})
+        wrong = sum(total.values())
+        steps = sum(c["steps"] for c in mine)
+        if not wrong:
+            lines.append(f"* `{preset}`: no dSLATE step differs from the oracle's in {steps}.")
+            continue
+        ranked = [(s, n) for s, n in total.most_common() if n]
+        top = ", ".join(f"{s} {n / wrong:.0%}" for s, n in ranked[:3])
+        details = Counter()
+        for c in mine:
+            details.update({k: v for k, v in c["details"].items()
+                            if k.startswith(ranked[0][0] + ":")})
+        why = (f" Its commonest detail: {details.most_common(1)[0][0]} "
+               f"({details.most_common(1)[0][1]} steps)." if details else "")
+        lines.append(f"* `{preset}`: {wrong} of {steps} dSLATE steps ({wrong / steps:.0%}) differ "
+                     f"from every move the oracle could make; the largest source is "
+                     f"**{ranked[0][0]}** ({top}).{why}")
+    gr = cells[0]["graphs"]
+    lines.append("* Graphs: " + "; ".join(
+        f"{k} {v['nodes']} nodes, {v['precondition_entries']} precondition entries on "
+        f"{v['nodes_with_preconditions']} nodes" for k, v in gr.items()) + ".")
+    return lines
+
+
+def markdown(r: dict) -> str:
+    from ha_lab.eval.budget import STAGES
+
+    out = [f"# Error budget, {r['env']} ({r['date']})", "",
+           "## Summary (generated from the table below)", "", *summary(r["cells"]), "",
+           f"Shipped dSLATE checkpoint and graph against the shipped oracle graph on the same "
+           f"states; `--seed {r['seed']}` tasks, {r['machine']}. A step *differs* when its move "
+           "(object picked, where it lands: cell / column and level / within goal_threshold) is "
+           "none of the oracle's possible moves; it goes to the first stage whose output differs "
+           "(`ha_lab/eval/budget.py`). Shares are of the differing steps; `no-ref`: the oracle "
+           "itself falls back to a random action (not scored).", "",
+           "| preset | objects | episodes | success dSLATE / oracle | steps | differ | "
+           + " | ".join(STAGES) + " | no-ref |",
+           "|" + "---|" * (len(STAGES) + 7)]
+    for c in r["cells"]:
+        sh = shares(c)
+        differ = sum(c["outcomes"].get(s, 0) for s in STAGES)
+        success = f"{c['dslate_fractional_success']:.2f} / {c['oracle_fractional_success']:.2f}"
+        out.append(f"| {c['preset']} | {c['objects']} | {c['episodes']} | {success} | "
+                   f"{c['steps']} | {differ} | "
+                   + " | ".join(f"{sh[s]:.2f} ({c['outcomes'].get(s, 0)})" for s in STAGES)
+                   + f" | {c['outcomes'].get('no-reference', 0)} |")
+    out += ["", "Details (edge-action: a wrong pick or a wrong landing; a dSLATE fallback where "
+            "the oracle had constraints) and the step sources (dSLATE decision / oracle "
+            "reference):", ""]
+    for c in r["cells"]:
+        out.append(f"* {c['preset']}, {c['objects']} objects: "
+                   + "; ".join(f"{k} {v}" for k, v in c["details"].items())
+                   + (" | " if c["details"] else "")
+                   + "; ".join(f"{k} {v}" for k, v in c["sources_dslate_oracle"].items()))
+    return "\n".join(out) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
+    parser.add_argument("--env", required=True, choices=ENVS)
+    parser.add_argument("--presets", nargs="+", default=["extended", "paper"])
+    parser.add_argument("--objects", nargs="+", type=int, default=[4, 7])
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    import torch
+
+    torch.set_num_threads(args.threads)
+    r = {"env": args.env, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+         "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
+                    f"{args.threads} thread(s)", "seed": args.seed, "cells": []}
+    with torch.inference_mode():
+        for preset in args.presets:
+            for n in args.objects:
+                cell = run_cell(args.env, preset, n, args.episodes, args.seed)
+                print(f"{preset} n={n}: {cell['outcomes']} "
+                      f"success {cell['dslate_fractional_success']} / "
+                      f"{cell['oracle_fractional_success']} ({cell['cpu_s']} s)",
+                      file=sys.stderr, flush=True)
+                r["cells"].append(cell)
+    text = markdown(r)
+    print(text)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    r["provenance"] = provenance()
+    write_json(RESULTS / f"error-budget-{args.env}.json", r)
+    (RESULTS / f"error-budget-{args.env}.md").write_text(text)
+
+
+if __name__ == "__main__":
+    main()

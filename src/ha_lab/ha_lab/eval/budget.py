@@ -1,0 +1,286 @@
+"""An error budget for learned entities (issue #26): where a dSLATE step leaves the oracle's.
+
+On one simulator state, Alg. 2 runs twice: on dSLATE entities with the dSLATE graph (the
+episode's own step) and, as a shadow, on oracle entities with the oracle graph. Both are read in
+*object* terms, so that two graphs with unrelated node numbers can be compared:
+
+* a slot's object: the object whose tokens its attention covers most (dSLATE; ground truth
+  decides for scoring only), slot k = object k (oracle);
+* a node's place: the env's place key (cell, (column, level), or x-y point) of the node's mean
+  point, :func:`node_points` (the pick and place points of the transitions leaving and
+  entering it, weighted by their counts);
+* a move: the object an action picks (``env.object_at``) and where it lands (:func:`move_of`).
+
+A dSLATE step **differs** when its move is none of the oracle's: the moves of every possible
+constraint (edge), or of every make-room option, with the same object picked and a landing with
+the same key (block-rearrange: the cell; block-stack: column and level; tabletop: within the
+env's ``goal_threshold`` in x-y). Where the oracle itself falls back to a random action there
+is no reference (``no-reference``). A differing step goes to the first stage (:data:`STAGES`,
+in Alg. 2's order) whose output differs, see :func:`attribute`.
+
+Shapes: K slots, N objects, M nodes.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ha_planner.control import HAPolicy, align
+from ha_planner.fallback import make_room
+from ha_planner.scene import (
+    edge_exists,
+    free_destination,
+    precondition_ok,
+    settled_support,
+    supporting,
+)
+
+__all__ = ["STAGES", "OUTCOMES", "View", "slot_objects", "node_points", "place_key", "same_key",
+           "move_of", "trace", "reference", "attribute"]
+
+#: the stages of a step, in the order a differing step is attributed to them
+STAGES = ("align", "bind-current", "bind-goal", "select-constraint", "filter", "edge-action",
+          "fallback")
+#: every outcome of a step: the same move, a stage, or no oracle reference
+OUTCOMES = ("same",) + STAGES + ("no-reference",)
+
+
+@dataclass(frozen=True)
+class View:
+    """One path's step in object terms; arrays are [N], indexed by object.
+
+    ``chosen``: the object whose goal constraint the decision took (edge, path) or whose current
+    entity it moves (room); -1 for none (random, or a slot that covers no object).
+    ``aligned[o]``: align paired o's goal slot with o's current slot. ``cur_key`` / ``goal_key``:
+    place keys of the nodes o's current entity and goal constraint bound to (None: no slot).
+    ``satisfied[o]``: both bound to one node. ``possible[o]``: select-constraint could take o.
+    ``blocked[o]``: the tests of select-constraint that reject o (:func:`_filters`);
+    ``needs[o]``: how many precondition nodes the graph keeps for o's goal node.
+    """
+
+    source: str
+    chosen: int
+    aligned: np.ndarray
+    cur_key: list
+    goal_key: list
+    satisfied: np.ndarray
+    possible: np.ndarray
+    blocked: list | None = None  # [N] names of the filters that reject o (see _filters)
+    needs: np.ndarray | None = None  # [N] precondition nodes of o's goal node in the graph
+
+
+def slot_objects(attn: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """attn [K, T] slot attention, masks [N, T] object token coverage -> [K] object per slot.
+
+    Each object goes to the slot with the most attention mass on its tokens; a slot that wins no
+    object is -1, one that wins two or more is -2 (it stands for no one object).
+    """
+    mass = np.asarray(attn, np.float64) @ np.asarray(masks, np.float64).T  # [K, N]
+    owner = mass.argmax(0)  # [N]
+    out = np.full(mass.shape[0], -1, np.int64)
+    for o, k in enumerate(owner):
+        out[k] = o if out[k] == -1 else -2
+    return out
+
+
+def node_points(graph) -> np.ndarray:
+    """[M, 3]: each node's mean pick and place point, weighted by its leaving and entering
+    transitions (the place a node stands for)."""
+    src = graph.node_src_count.astype(np.float64)[:, None]
+    dst = graph.node_dst_count.astype(np.float64)[:, None]
+    total = np.maximum(src + dst, 1.0)
+    return (src * graph.node_pick + dst * graph.node_place) / total
+
+
+def place_key(env, point: np.ndarray):
+    """Where ``point`` puts an object in ``env``: a cell index (block-rearrange), (column,
+    level) (block-stack), else the x-y point (tabletop, compared within goal_threshold)."""
+    p = np.asarray(point, np.float64)
+    if hasattr(env, "nearest_cell"):
+        return int(env.nearest_cell(p))
+    if hasattr(env, "column_x"):
+        return (int(np.argmin(np.abs(env.column_x - p[0]))),
+                int(np.argmin(np.abs(env.level_z - p[2]))))
+    return p[:2].copy()
+
+
+def same_key(a, b, tol: float) -> bool:
+    """Place keys a and b name the same place (points: within ``tol``); None matches nothing."""
+    if a is None or b is None:
+        return False
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return bool(np.linalg.norm(np.asarray(a) - np.asarray(b)) <= tol)
+    return a == b
+
+
+def move_of(env, positions: np.ndarray, action: np.ndarray) -> tuple[int, object]:
+    """(object picked, place key of where it lands) of ``action`` in the state ``positions``."""
+    a = np.asarray(action, np.float64)
+    obj = int(env.object_at(a[:3]))
+    land = a[:3] + a[3:]
+    if getattr(env, "place", None) == "displacement" and obj >= 0:
+        land = np.asarray(positions[obj], np.float64) + a[3:]
+    return obj, place_key(env, land)
+
+
+def _filters(policy: HAPolicy, scene, valid: np.ndarray) -> dict[str, np.ndarray]:
+    """[K] pass flags of each test select-constraint applies (HAPolicy.possible, and valid:
+    a present, object-like, unsatisfied constraint), by name."""
+    g, cfg = policy.graph, policy.config
+    tests = {"valid": valid, "edge": edge_exists(g, scene.i, scene.j, policy._factored)}
+    if cfg.use_preconditions:
+        tests["precondition"] = precondition_ok(g, scene.j, scene.others)
+        if cfg.respect_support:
+            tests["support"] = ~supporting(g, scene)
+        if cfg.require_settled:
+            tests["settled"] = settled_support(g, scene, scene.j)
+    if cfg.free_destination:
+        tests["free"] = free_destination(scene, scene.j)
+    return tests
+
+
+def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.ndarray,
+          num_objects: int, key: Callable, decision=None):
+    """Alg. 2's stages for (current, goal), recomputed without drawing from the policy's rng.
+
+    ``cur_obj`` / ``goal_obj`` [K]: the object of each current / goal slot (-1, -2: none).
+    ``key(point)``: the env's place key. ``decision``: the policy's Decision on these entities
+    (its perm must be the one recomputed here), or None for a shadow path.
+    Returns (View, parts) with parts the aligned states and bound scene for :func:`reference`.
+    """
+    g = policy.graph
+    goal_on = policy._present(goal) & policy._objectlike(goal)
+    perm = align(current, goal, goal_on)
+    if decision is not None and not np.array_equal(perm, decision.perm):
+        raise AssertionError("the traced align differs from the policy's")
+    cur = current.permute(perm)
+    s_t, s_g = cur.state(g.representation), goal.state(g.representation)
+    scene, valid = policy._bind(cur, s_t, s_g, goal_on)
+    possible = policy.possible(scene, scene.j) & valid
+    points = node_points(g)
+    tests = _filters(policy, scene, valid)
+    n = num_objects
+    blocked, needs = [()] * n, np.zeros(n, np.int64)
+    aligned, sat, poss = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
+    cur_key, goal_key = [None] * n, [None] * n
+    cur_of = np.asarray(cur_obj)[perm]  # object of the current slot aligned to goal slot k
+    for o in range(n):
+        ks = np.flatnonzero(np.asarray(goal_obj) == o)
+        if not len(ks):
+            continue
+        k = int(ks[0])
+        aligned[o] = cur_of[k] == o
+        cur_key[o], goal_key[o] = key(points[scene.i[k]]), key(points[scene.j[k]])
+        sat[o], poss[o] = scene.i[k] == scene.j[k], possible[k]
+        needs[o] = int(g.precondition[scene.j[k]].sum())
+        blocked[o] = tuple(name for name, ok in tests.items() if not ok[k])
+    chosen = -1
+    if decision is not None and decision.k is not None:
+        chosen = int(goal_obj[decision.k] if decision.source in ("edge", "path")
+                     else cur_of[decision.k])
+    view = View(decision.source if decision is not None else "", max(chosen, -1), aligned,
+                cur_key, goal_key, sat, poss, blocked, needs)
+    return view, {"scene": scene, "possible": possible, "s_t": s_t, "s_g": s_g}
+
+
+class _Scripted:
+    """An rng whose ``integers(n)`` answers from a script (0 past its end), noting each n."""
+
+    def __init__(self, script: list[int]) -> None:
+        self.script, self.asked = list(script), []
+
+    def integers(self, n: int) -> int:
+        self.asked.append(int(n))
+        return self.script[len(self.asked) - 1] if len(self.asked) <= len(self.script) else 0
+
+
+def _room_moves(policy: HAPolicy, scene) -> list[tuple[int, int]]:
+    """Every (entity, node) make_room can return on ``scene`` (each of its draws in turn)."""
+    g, cfg = policy.graph, policy.config
+
+    def run(script):
+        rng = _Scripted(script)
+        return make_room(g, scene, policy._factored, cfg.use_preconditions, rng), rng.asked
+
+    first, asked = run([])
+    if first is None:
+        return []
+    moves = set()
+    for a in range(asked[0] if asked else 1):
+        _, inner = run([a])
+        for b in range(inner[1] if len(inner) > 1 else 1):
+            move, _ = run([a, b])
+            moves.add(move)
+    return sorted(m for m in moves if m is not None)
+
+
+def reference(policy: HAPolicy, parts: dict) -> tuple[str, list[np.ndarray]]:
+    """The oracle's acceptable actions on a traced step: ("edge", the action of every possible
+    constraint), ("room", the action of every make-room option) or ("random", [])."""
+    scene, possible, s_t, s_g = parts["scene"], parts["possible"], parts["s_t"], parts["s_g"]
+    if possible.any():
+        return "edge", [policy._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
+                        for k in np.flatnonzero(possible)]
+    if policy.config.fallback == "make_room":
+        moves = _room_moves(policy, scene)
+        if moves:
+            return "room", [policy._edge_action(scene.i[b], d, s_src=s_t[b]) for b, d in moves]
+    return "random", []
+
+
+def _filter_detail(d: View, o: View, obj: int, tol: float) -> str:
+    """Which oracle tests reject ``obj``, and whether dSLATE sees the other entities (its
+    context) elsewhere: misaligned or bound to a node of another place."""
+    names = "+".join(o.blocked[obj]) if o.blocked is not None else ""
+    others = [x for x in range(len(d.aligned)) if x != obj]
+    moved = any(not d.aligned[x] or not same_key(d.cur_key[x], o.cur_key[x], tol)
+                for x in others)
+    bare = d.needs is not None and o.needs is not None and d.needs[obj] < o.needs[obj]
+    return (f"oracle rejects by {names or '?'}"
+            + ("; dSLATE goal node has fewer preconditions" if bare else "")
+            + ("; context differs" if moved else ""))
+
+
+def attribute(d: View, o: View, d_move: tuple, ref_kind: str, ref_moves: list[tuple],
+              tol: float) -> tuple[str, str]:
+    """(outcome, detail) of one dSLATE step against the oracle's reference (module doc).
+
+    ``d`` / ``o``: the dSLATE and oracle views; ``d_move``: the dSLATE move (object, key);
+    ``ref_moves``: the oracle's acceptable moves. Stages, first to differ wins: align (the
+    constraint's goal slot is paired with another object's current slot, or covers none),
+    bind-current / bind-goal (a node of another place than the oracle's), select-constraint (a
+    constraint the oracle sees satisfied), filter (the oracle's filters forbid it), edge-action
+    (an allowed constraint, a wrong pick or landing), fallback (both fell back, different moves).
+    A dSLATE fallback where the oracle had constraints goes to the earliest stage that removed
+    each of the oracle's candidates.
+    """
+    if ref_kind == "random":
+        return "no-reference", ""
+    if any(d_move[0] == m[0] and same_key(d_move[1], m[1], tol) for m in ref_moves):
+        return "same", ""
+
+    def entity_stage(obj: int) -> str | None:
+        if obj < 0 or not d.aligned[obj]:
+            return "align"
+        if not same_key(d.cur_key[obj], o.cur_key[obj], tol):
+            return "bind-current"
+        if not same_key(d.goal_key[obj], o.goal_key[obj], tol):
+            return "bind-goal"
+        return None
+
+    if d.source in ("edge", "path"):
+        obj = d.chosen
+        stage = entity_stage(obj)
+        if stage is not None:
+            return stage, ""
+        if ref_kind == "edge" and o.possible[obj]:
+            return "edge-action", "pick" if d_move[0] != obj else "place"
+        if o.satisfied[obj]:
+            return "select-constraint", ""
+        return "filter", _filter_detail(d, o, obj, tol)
+    if ref_kind == "edge":  # dSLATE found nothing possible where the oracle did
+        stages = [entity_stage(int(x)) or "filter" for x in np.flatnonzero(o.possible)]
+        return min(stages, key=STAGES.index), f"dslate {d.source}"
+    return "fallback", f"dslate {d.source}"

@@ -1,0 +1,105 @@
+"""The error budget's episodes: dSLATE control, scored step by step against an oracle shadow.
+
+:class:`BudgetAgent` acts as the dSLATE agent of ``ha eval`` and, before each action, traces the
+same simulator state through the oracle agent's policy (which never acts) and scores the step
+with :func:`ha_lab.eval.budget.attribute`; :func:`run_cell` runs the ``--seed`` tasks of one
+env, preset and object count that way, and once more on oracle entities alone (both success
+rates). ``benchmarks/bench_error_budget.py`` writes the tables.
+"""
+from __future__ import annotations
+
+import time
+from collections import Counter
+
+import numpy as np
+
+from .budget import attribute, move_of, place_key, reference, slot_objects, trace
+from .harness import episode_seed, run_episode
+from .methods import MethodSpec, build_method
+
+__all__ = ["BudgetAgent", "run_cell"]
+
+
+class BudgetAgent:
+    """Acts as the dSLATE agent; scores each of its steps against the oracle shadow."""
+
+    def __init__(self, dslate, oracle, env) -> None:
+        self.d, self.o, self.env = dslate, oracle, env
+        self.last = None
+        self.steps: list[dict] = []
+
+    def reset(self, obs: dict, info: dict) -> None:
+        self.d.reset(obs, info)
+        self.o.reset(obs, info)
+
+    def act(self, obs: dict, info: dict) -> np.ndarray:
+        from ha_sim_bridge.oracle import token_masks
+
+        env, n = self.env, len(info["colors"])
+        cur_d, goal_d = self.d.source(obs, info)
+        action, dec = self.d.policy.act(cur_d, goal_d)
+        self.last = dec
+        t = cur_d.attn.shape[-1]
+        token = info["segmentation"].shape[-1] // int(round(t ** 0.5))
+        cur_obj = slot_objects(cur_d.attn, token_masks(info["segmentation"], n, token)[:n])
+        goal_obj = slot_objects(goal_d.attn, token_masks(info["goal_segmentation"], n, token)[:n])
+
+        def key(p):
+            return place_key(env, p)
+
+        dv, _ = trace(self.d.policy, cur_d, goal_d, cur_obj, goal_obj, n, key, dec)
+        cur_o, goal_o = self.o.source(obs, info)
+        ids = np.where(np.arange(cur_o.num_slots) < n, np.arange(cur_o.num_slots), -1)
+        ov, parts = trace(self.o.policy, cur_o, goal_o, ids, ids, n, key)
+        kind, actions = reference(self.o.policy, parts)
+        pos = info["positions"]
+        ref = [move_of(env, pos, a) for a in actions]
+        outcome, detail = attribute(dv, ov, move_of(env, pos, action), kind, ref,
+                                    float(env.goal_threshold))
+        self.steps.append({"outcome": outcome, "detail": detail, "dslate": dec.source,
+                           "oracle": kind})
+        return np.asarray(action, np.float32)
+
+
+def run_cell(env_name: str, preset: str, objects: int, episodes: int, seed: int) -> dict:
+    """Counts of the step outcomes, details, decision sources and both success rates."""
+    from ha_sim_bridge.envs import make_env
+
+    env = make_env(env_name, num_objects=objects)
+    opts = {"preset": preset}
+    dm = build_method(MethodSpec("ha", env_name, "dslate", options=opts, device="cpu"))
+    om = build_method(MethodSpec("ha", env_name, "oracle", options=opts))
+    outcomes, details, pairs = Counter(), Counter(), Counter()
+    fs_d, fs_o, solved_d, solved_o, steps = [], [], [], [], 0
+    t0 = time.process_time()
+    try:
+        for e in range(episodes):
+            s = episode_seed(seed, objects, 0, e)
+            agent = BudgetAgent(dm.make_agent(env, s), om.make_agent(env, s), env)
+            res = run_episode(env, agent, s)
+            ores = run_episode(env, om.make_agent(env, s), s)
+            fs_d.append(res["fractional_success"])
+            solved_d.append(res["solved"])
+            fs_o.append(ores["fractional_success"])
+            solved_o.append(ores["solved"])
+            for st in agent.steps:
+                outcomes[st["outcome"]] += 1
+                if st["detail"]:
+                    details[f"{st['outcome']}: {st['detail']}"] += 1
+                pairs[f"{st['dslate']} / {st['oracle']}"] += 1
+            steps += len(agent.steps)
+    finally:
+        env.close()
+    return {"env": env_name, "preset": preset, "objects": objects, "episodes": episodes,
+            "seed": seed, "steps": steps, "outcomes": dict(sorted(outcomes.items())),
+            "details": dict(sorted(details.items())),
+            "sources_dslate_oracle": dict(sorted(pairs.items())),
+            "dslate_fractional_success": round(float(np.mean(fs_d)), 4),
+            "oracle_fractional_success": round(float(np.mean(fs_o)), 4),
+            "dslate_solved": round(float(np.mean(solved_d)), 4),
+            "oracle_solved": round(float(np.mean(solved_o)), 4),
+            "cpu_s": round(time.process_time() - t0, 1),
+            "graphs": {k: {"nodes": int(m.graph.num_nodes),
+                           "precondition_entries": int(m.graph.precondition.sum()),
+                           "nodes_with_preconditions": int(m.graph.precondition.any(1).sum())}
+                       for k, m in (("dslate", dm), ("oracle", om))}}
