@@ -8,19 +8,24 @@ reset seeds of ``ha eval --seed 1``, seed index 0) run HA on the shipped dSLATE 
 graph; at every step the same simulator state is also given, as a shadow that never acts, to HA
 on oracle entities with the shipped oracle graph. Each dSLATE step is scored by
 :func:`ha_lab.eval.budget.attribute`: ``same`` (its move is one the oracle could make: the same
-object picked, landing on the same cell / column and level / within goal_threshold), the first
-stage whose output differs (align, bind-current, bind-goal, select-constraint, filter,
+object picked, landing on the same cell / column / within goal_threshold, or both refused),
+the first stage whose output differs (align, bind-current, bind-goal, select-constraint, filter,
 edge-action, fallback), or ``no-reference`` (the oracle itself falls back to a random action).
 The same tasks also run with oracle entities alone, for the two success rates.
 
 Writes ``benchmarks/results/error-budget-<env>.json`` and ``.md`` (shares of the differing
 steps per stage, per preset and object count; the summary on top names the largest stage).
+``--transplant-preconditions`` is a diagnostic, not a fix: the dSLATE graph gets the oracle
+graph's preconditions, carried over by node place (``budget_run.transplant_preconditions``),
+and the files are ``error-budget-<env>-transplanted.*``.
 """
 from __future__ import annotations
 
 import argparse
 import platform
+import shutil
 import sys
+import tempfile
 from collections import Counter
 from datetime import datetime, timezone
 from pathlib import Path
@@ -77,11 +82,13 @@ def summary(cells: list[dict]) -> list[str]:
 def markdown(r: dict) -> str:
     from ha_lab.eval.budget import STAGES
 
-    out = [f"# Error budget, {r['env']} ({r['date']})", "",
+    title = r["env"] + (", dSLATE graph with the oracle's preconditions (a diagnostic)"
+                        if "dslate_graph" in r else "")
+    out = [f"# Error budget, {title} ({r['date']})", "",
            "## Summary (generated from the table below)", "", *summary(r["cells"]), "",
            f"Shipped dSLATE checkpoint and graph against the shipped oracle graph on the same "
            f"states; `--seed {r['seed']}` tasks, {r['machine']}. A step *differs* when its move "
-           "(object picked, where it lands: cell / column and level / within goal_threshold) is "
+           "(object picked, where it lands: cell / column / within goal_threshold, or refused) is "
            "none of the oracle's possible moves; it goes to the first stage whose output differs "
            "(`ha_lab/eval/budget.py`). Shares are of the differing steps; `no-ref`: the oracle "
            "itself falls back to a random action (not scored).", "",
@@ -115,6 +122,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--transplant-preconditions", action="store_true")
     args = parser.parse_args()
     import torch
 
@@ -122,10 +130,14 @@ def main() -> None:
     r = {"env": args.env, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
          "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
                     f"{args.threads} thread(s)", "seed": args.seed, "cells": []}
+    graph, tmp, name = None, None, f"error-budget-{args.env}"
+    if args.transplant_preconditions:
+        graph, tmp, name = _transplanted(args.env), True, name + "-transplanted"
+        r["dslate_graph"] = "shipped dSLATE graph with the oracle graph's preconditions"
     with torch.inference_mode():
         for preset in args.presets:
             for n in args.objects:
-                cell = run_cell(args.env, preset, n, args.episodes, args.seed)
+                cell = run_cell(args.env, preset, n, args.episodes, args.seed, graph)
                 print(f"{preset} n={n}: {cell['outcomes']} "
                       f"success {cell['dslate_fractional_success']} / "
                       f"{cell['oracle_fractional_success']} ({cell['cpu_s']} s)",
@@ -135,8 +147,27 @@ def main() -> None:
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
     r["provenance"] = provenance()
-    write_json(RESULTS / f"error-budget-{args.env}.json", r)
-    (RESULTS / f"error-budget-{args.env}.md").write_text(text)
+    write_json(RESULTS / f"{name}.json", r)
+    (RESULTS / f"{name}.md").write_text(text)
+    if tmp:
+        shutil.rmtree(Path(graph).parent)
+
+
+def _transplanted(env_name: str) -> str:
+    """A temporary directory holding the dSLATE graph with the oracle's preconditions."""
+    from ha_lab.eval.budget_run import transplant_preconditions
+    from ha_planner.graph_files import load_graph, save_graph
+    from ha_planner.shipped import default_graph_dir
+    from ha_sim_bridge.envs import make_env
+
+    env = make_env(env_name, num_objects=4)
+    try:
+        d, o = (load_graph(default_graph_dir(env_name, k), env_name) for k in ("dslate", "oracle"))
+        out = Path(tempfile.mkdtemp(prefix="budget-")) / "graph"
+        save_graph(transplant_preconditions(d, o, env), out)
+    finally:
+        env.close()
+    return str(out)
 
 
 if __name__ == "__main__":

@@ -82,6 +82,8 @@ def test_agreeing_entities_split_into_select_filter_and_edge_action():
     # allowed for both: the action itself (a wrong landing, or a pick of another object)
     assert attribute(d, _view(), (0, 13), "edge", REF, 0.05) == ("edge-action", "place")
     assert attribute(d, _view(), (-1, 10), "edge", REF, 0.05) == ("edge-action", "pick")
+    assert attribute(d, _view(), (0, "no-op"), "edge", REF, 0.05) == ("edge-action",
+                                                                       "place refused")
 
 
 def test_against_a_make_room_oracle_an_edge_move_was_not_allowed():
@@ -126,3 +128,26 @@ def test_oracle_control_scored_against_itself_never_differs():
     finally:
         env.close()
     assert outcomes and set(outcomes) == {"same"}
+
+
+def test_a_move_lands_where_the_env_puts_the_object():
+    from ha_lab.eval.budget import move_of
+    from ha_sim_bridge.envs import make_env
+
+    env = make_env("block-stack", num_objects=3)
+    try:
+        env.reset(options={"start": ((0, 1), (2,), (), ()), "goal": ((0,), (1,), (2,), ()),
+                           "constrained": np.ones(3, bool)})
+        pos = env.task.positions.copy()
+
+        def act(obj, column, level):
+            return env.make_action(pos[obj], env.cell_centre(column, level))
+
+        # columns 0: cubes 0, 1; 1: cube 2. Any free level of a column lands on its top; a held
+        # level, or the cube's own column, is refused
+        assert move_of(env, pos, act(1, 3, 0)) == move_of(env, pos, act(1, 3, 2)) == (1, 3)
+        assert move_of(env, pos, act(1, 1, 0)) == (1, "no-op")  # cube 2 holds it
+        assert move_of(env, pos, act(1, 1, 1)) == (1, 1)
+        assert move_of(env, pos, act(1, 0, 3)) == (1, "no-op")
+    finally:
+        env.close()

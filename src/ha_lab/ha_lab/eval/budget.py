@@ -9,14 +9,15 @@ episode's own step) and, as a shadow, on oracle entities with the oracle graph. 
 * a node's place: the env's place key (cell, (column, level), or x-y point) of the node's mean
   point, :func:`node_points` (the pick and place points of the transitions leaving and
   entering it, weighted by their counts);
-* a move: the object an action picks (``env.object_at``) and where it lands (:func:`move_of`).
+* a move: the object an action picks (``env.object_at``) and what its place does
+  (:func:`move_of`).
 
 A dSLATE step **differs** when its move is none of the oracle's: the moves of every possible
-constraint (edge), or of every make-room option, with the same object picked and a landing with
-the same key (block-rearrange: the cell; block-stack: column and level; tabletop: within the
-env's ``goal_threshold`` in x-y). Where the oracle itself falls back to a random action there
-is no reference (``no-reference``). A differing step goes to the first stage (:data:`STAGES`,
-in Alg. 2's order) whose output differs, see :func:`attribute`.
+constraint (edge), or of every make-room option, with the same object picked and the same
+landing (block-rearrange: the cell; block-stack: the column; either: a refused place; tabletop:
+within the env's ``goal_threshold`` in x-y). Where the oracle itself falls back to a random
+action there is no reference (``no-reference``). A differing step goes to the first stage
+(:data:`STAGES`, in Alg. 2's order) whose output differs, see :func:`attribute`.
 
 Shapes: K slots, N objects, M nodes.
 """
@@ -28,7 +29,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from ha_planner.control import HAPolicy, align
-from ha_planner.fallback import make_room
 from ha_planner.scene import (
     edge_exists,
     free_destination,
@@ -38,7 +38,7 @@ from ha_planner.scene import (
 )
 
 __all__ = ["STAGES", "OUTCOMES", "View", "slot_objects", "node_points", "place_key", "same_key",
-           "move_of", "trace", "reference", "attribute"]
+           "move_of", "trace", "attribute"]
 
 #: the stages of a step, in the order a differing step is attributed to them
 STAGES = ("align", "bind-current", "bind-goal", "select-constraint", "filter", "edge-action",
@@ -116,13 +116,30 @@ def same_key(a, b, tol: float) -> bool:
 
 
 def move_of(env, positions: np.ndarray, action: np.ndarray) -> tuple[int, object]:
-    """(object picked, place key of where it lands) of ``action`` in the state ``positions``."""
+    """(object picked, landing key) of ``action`` in the state ``positions`` [N, 3].
+
+    The landing key is what the place does: on block-rearrange the cell, on block-stack the
+    column (a cube falls onto the top of a stack, whatever free level was aimed at), and
+    ``"no-op"`` where the env refuses the place (an occupied cell or level, a full column, the
+    cube's own cell or column); on tabletop the x-y point the object goes to.
+    """
     a = np.asarray(action, np.float64)
+    pos = np.asarray(positions, np.float64)
     obj = int(env.object_at(a[:3]))
     land = a[:3] + a[3:]
     if getattr(env, "place", None) == "displacement" and obj >= 0:
-        land = np.asarray(positions[obj], np.float64) + a[3:]
-    return obj, place_key(env, land)
+        land = pos[obj] + a[3:]
+    key = place_key(env, land)
+    if hasattr(env, "nearest_cell"):
+        held = {int(env.nearest_cell(p)) for p in pos}
+        return obj, "no-op" if key in held else key
+    if hasattr(env, "column_x"):
+        cols = np.abs(pos[:, :1] - env.column_x[None]).argmin(1)
+        q, level = key
+        height = int((cols == q).sum())
+        own = obj >= 0 and cols[obj] == q
+        return obj, "no-op" if own or level < height or height >= env.max_height else q
+    return obj, key
 
 
 def _filters(policy: HAPolicy, scene, valid: np.ndarray) -> dict[str, np.ndarray]:
@@ -148,7 +165,7 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
     ``cur_obj`` / ``goal_obj`` [K]: the object of each current / goal slot (-1, -2: none).
     ``key(point)``: the env's place key. ``decision``: the policy's Decision on these entities
     (its perm must be the one recomputed here), or None for a shadow path.
-    Returns (View, parts) with parts the aligned states and bound scene for :func:`reference`.
+    Returns (View, parts): parts the aligned states and bound scene (for the reference).
     """
     g = policy.graph
     goal_on = policy._present(goal) & policy._objectlike(goal)
@@ -183,51 +200,6 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
     view = View(decision.source if decision is not None else "", max(chosen, -1), aligned,
                 cur_key, goal_key, sat, poss, blocked, needs)
     return view, {"scene": scene, "possible": possible, "s_t": s_t, "s_g": s_g}
-
-
-class _Scripted:
-    """An rng whose ``integers(n)`` answers from a script (0 past its end), noting each n."""
-
-    def __init__(self, script: list[int]) -> None:
-        self.script, self.asked = list(script), []
-
-    def integers(self, n: int) -> int:
-        self.asked.append(int(n))
-        return self.script[len(self.asked) - 1] if len(self.asked) <= len(self.script) else 0
-
-
-def _room_moves(policy: HAPolicy, scene) -> list[tuple[int, int]]:
-    """Every (entity, node) make_room can return on ``scene`` (each of its draws in turn)."""
-    g, cfg = policy.graph, policy.config
-
-    def run(script):
-        rng = _Scripted(script)
-        return make_room(g, scene, policy._factored, cfg.use_preconditions, rng), rng.asked
-
-    first, asked = run([])
-    if first is None:
-        return []
-    moves = set()
-    for a in range(asked[0] if asked else 1):
-        _, inner = run([a])
-        for b in range(inner[1] if len(inner) > 1 else 1):
-            move, _ = run([a, b])
-            moves.add(move)
-    return sorted(m for m in moves if m is not None)
-
-
-def reference(policy: HAPolicy, parts: dict) -> tuple[str, list[np.ndarray]]:
-    """The oracle's acceptable actions on a traced step: ("edge", the action of every possible
-    constraint), ("room", the action of every make-room option) or ("random", [])."""
-    scene, possible, s_t, s_g = parts["scene"], parts["possible"], parts["s_t"], parts["s_g"]
-    if possible.any():
-        return "edge", [policy._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
-                        for k in np.flatnonzero(possible)]
-    if policy.config.fallback == "make_room":
-        moves = _room_moves(policy, scene)
-        if moves:
-            return "room", [policy._edge_action(scene.i[b], d, s_src=s_t[b]) for b, d in moves]
-    return "random", []
 
 
 def _filter_detail(d: View, o: View, obj: int, tol: float) -> str:
@@ -276,7 +248,8 @@ def attribute(d: View, o: View, d_move: tuple, ref_kind: str, ref_moves: list[tu
         if stage is not None:
             return stage, ""
         if ref_kind == "edge" and o.possible[obj]:
-            return "edge-action", "pick" if d_move[0] != obj else "place"
+            return "edge-action", ("pick" if d_move[0] != obj else
+                                   "place refused" if d_move[1] == "no-op" else "place")
         if o.satisfied[obj]:
             return "select-constraint", ""
         return "filter", _filter_detail(d, o, obj, tol)

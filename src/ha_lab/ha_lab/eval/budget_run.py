@@ -13,11 +13,59 @@ from collections import Counter
 
 import numpy as np
 
-from .budget import attribute, move_of, place_key, reference, slot_objects, trace
+from ha_planner.control import HAPolicy
+from ha_planner.fallback import make_room
+
+from .budget import attribute, move_of, place_key, slot_objects, trace
 from .harness import episode_seed, run_episode
 from .methods import MethodSpec, build_method
 
-__all__ = ["BudgetAgent", "run_cell"]
+__all__ = ["BudgetAgent", "reference", "run_cell", "transplant_preconditions"]
+
+
+class _Scripted:
+    """An rng whose ``integers(n)`` answers from a script (0 past its end), noting each n."""
+
+    def __init__(self, script: list[int]) -> None:
+        self.script, self.asked = list(script), []
+
+    def integers(self, n: int) -> int:
+        self.asked.append(int(n))
+        return self.script[len(self.asked) - 1] if len(self.asked) <= len(self.script) else 0
+
+
+def _room_moves(policy: HAPolicy, scene) -> list[tuple[int, int]]:
+    """Every (entity, node) make_room can return on ``scene`` (each of its draws in turn)."""
+    g, cfg = policy.graph, policy.config
+
+    def run(script):
+        rng = _Scripted(script)
+        return make_room(g, scene, policy._factored, cfg.use_preconditions, rng), rng.asked
+
+    first, asked = run([])
+    if first is None:
+        return []
+    moves = set()
+    for a in range(asked[0] if asked else 1):
+        _, inner = run([a])
+        for b in range(inner[1] if len(inner) > 1 else 1):
+            move, _ = run([a, b])
+            moves.add(move)
+    return sorted(m for m in moves if m is not None)
+
+
+def reference(policy: HAPolicy, parts: dict) -> tuple[str, list[np.ndarray]]:
+    """The oracle's acceptable actions on a traced step: ("edge", the action of every possible
+    constraint), ("room", the action of every make-room option) or ("random", [])."""
+    scene, possible, s_t, s_g = parts["scene"], parts["possible"], parts["s_t"], parts["s_g"]
+    if possible.any():
+        return "edge", [policy._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
+                        for k in np.flatnonzero(possible)]
+    if policy.config.fallback == "make_room":
+        moves = _room_moves(policy, scene)
+        if moves:
+            return "room", [policy._edge_action(scene.i[b], d, s_src=s_t[b]) for b, d in moves]
+    return "random", []
 
 
 class BudgetAgent:
@@ -61,13 +109,40 @@ class BudgetAgent:
         return np.asarray(action, np.float32)
 
 
-def run_cell(env_name: str, preset: str, objects: int, episodes: int, seed: int) -> dict:
-    """Counts of the step outcomes, details, decision sources and both success rates."""
+def transplant_preconditions(dslate, oracle, env):
+    """A diagnostic, not a fix: the dSLATE graph with the oracle graph's preconditions carried
+    over by place (node j needs node m where an oracle node of j's place needs one of m's). Of
+    dSLATE nodes sharing a place, only the most visited stands as a precondition (every node of
+    a precondition set must be held)."""
+    from dataclasses import replace
+
+    from .budget import node_points
+
+    def keys(g):
+        return [repr(place_key(env, p)) for p in node_points(g)]
+
+    kd, ko = keys(dslate), keys(oracle)
+    need = {(ko[j], ko[m]) for j, m in zip(*np.nonzero(oracle.precondition), strict=True)}
+    main = {}
+    for m in np.argsort(-dslate.node_count, kind="stable"):
+        main.setdefault(kd[m], int(m))
+    pre = np.zeros_like(dslate.precondition)
+    for j in range(dslate.num_nodes):
+        for key_m, m in main.items():
+            pre[j, m] = (kd[j], key_m) in need and m != j
+    return replace(dslate, precondition=pre)
+
+
+def run_cell(env_name: str, preset: str, objects: int, episodes: int, seed: int,
+             dslate_graph: str | None = None) -> dict:
+    """Counts of the step outcomes, details, decision sources and both success rates
+    (``dslate_graph``: a graph directory in place of the shipped dSLATE graph)."""
     from ha_sim_bridge.envs import make_env
 
     env = make_env(env_name, num_objects=objects)
     opts = {"preset": preset}
-    dm = build_method(MethodSpec("ha", env_name, "dslate", options=opts, device="cpu"))
+    dm = build_method(MethodSpec("ha", env_name, "dslate", graph=dslate_graph, options=opts,
+                                 device="cpu"))
     om = build_method(MethodSpec("ha", env_name, "oracle", options=opts))
     outcomes, details, pairs = Counter(), Counter(), Counter()
     fs_d, fs_o, solved_d, solved_o, steps = [], [], [], [], 0
