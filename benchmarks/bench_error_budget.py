@@ -17,11 +17,13 @@ Writes ``benchmarks/results/error-budget-<env>.json`` and ``.md`` (shares of the
 steps per stage, per preset and object count; the summary on top names the largest stage).
 ``--transplant-preconditions`` is a diagnostic, not a fix: the dSLATE graph gets the oracle
 graph's preconditions, carried over by node place (``budget_run.transplant_preconditions``),
-and the files are ``error-budget-<env>-transplanted.*``.
+and the files are ``error-budget-<env>-transplanted.*``. ``--render JSON`` rewrites the ``.md``
+beside a results JSON from it alone.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import shutil
 import sys
@@ -69,6 +71,10 @@ def summary(cells: list[dict]) -> list[str]:
                             if k.startswith(ranked[0][0] + ":")})
         why = (f" Its commonest detail: {details.most_common(1)[0][0]} "
                f"({details.most_common(1)[0][1]} steps)." if details else "")
+        lacking = sum(v for k, v in details.items() if "fewer" in k)
+        if lacking:
+            why += (f" In {lacking} of its {total[ranked[0][0]]} steps the dSLATE graph keeps "
+                    "fewer preconditions than the oracle's for the nodes involved.")
         lines.append(f"* `{preset}`: {wrong} of {steps} dSLATE steps ({wrong / steps:.0%}) differ "
                      f"from every move the oracle could make; the largest source is "
                      f"**{ranked[0][0]}** ({top}).{why}")
@@ -103,20 +109,24 @@ def markdown(r: dict) -> str:
                    f"{c['steps']} | {differ} | "
                    + " | ".join(f"{sh[s]:.2f} ({c['outcomes'].get(s, 0)})" for s in STAGES)
                    + f" | {c['outcomes'].get('no-reference', 0)} |")
-    out += ["", "Details (edge-action: a wrong pick or a wrong landing; a dSLATE fallback where "
-            "the oracle had constraints) and the step sources (dSLATE decision / oracle "
-            "reference):", ""]
+    out += ["", "## Details", "",
+            "Per cell: the differing steps by stage and detail (filter: the oracle tests that "
+            "reject the move, and what the dSLATE graph lacks; edge-action: a pick of another "
+            "object, a landing elsewhere or one the env refuses; a dSLATE fallback where the "
+            "oracle had constraints), then the step sources (dSLATE decision / oracle "
+            "reference: edge, room = make-room, random).", ""]
     for c in r["cells"]:
         out.append(f"* {c['preset']}, {c['objects']} objects: "
-                   + "; ".join(f"{k} {v}" for k, v in c["details"].items())
-                   + (" | " if c["details"] else "")
                    + "; ".join(f"{k} {v}" for k, v in c["sources_dslate_oracle"].items()))
+        out += [f"  * {k}: {v}" for k, v in sorted(c["details"].items(), key=lambda kv: -kv[1])]
     return "\n".join(out) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=doc_summary(__doc__))
-    parser.add_argument("--env", required=True, choices=ENVS)
+    parser.add_argument("--env", choices=ENVS)
+    parser.add_argument("--render", type=Path, default=None, metavar="JSON",
+                        help="rewrite the .md beside an error-budget JSON from it, run nothing")
     parser.add_argument("--presets", nargs="+", default=["extended", "paper"])
     parser.add_argument("--objects", nargs="+", type=int, default=[4, 7])
     parser.add_argument("--episodes", type=int, default=20)
@@ -124,6 +134,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--transplant-preconditions", action="store_true")
     args = parser.parse_args()
+    if args.render is not None:
+        args.render.with_suffix(".md").write_text(markdown(json.loads(args.render.read_text())))
+        return
+    if args.env is None:
+        parser.error("--env is required (or --render)")
     import torch
 
     torch.set_num_threads(args.threads)

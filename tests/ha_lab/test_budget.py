@@ -7,7 +7,7 @@ from ha_lab.eval.budget import OUTCOMES, STAGES, View, attribute, same_key, slot
 
 
 def _view(n=3, source="edge", chosen=0, aligned=None, cur=None, goal=None, satisfied=None,
-          possible=None, blocked=None, needs=None) -> View:
+          possible=None, blocked=None, needs=None, needed_by=None) -> View:
     return View(source, chosen,
                 np.ones(n, bool) if aligned is None else np.asarray(aligned, bool),
                 list(range(n)) if cur is None else cur,
@@ -15,7 +15,8 @@ def _view(n=3, source="edge", chosen=0, aligned=None, cur=None, goal=None, satis
                 np.zeros(n, bool) if satisfied is None else np.asarray(satisfied, bool),
                 np.ones(n, bool) if possible is None else np.asarray(possible, bool),
                 [()] * n if blocked is None else blocked,
-                np.zeros(n, np.int64) if needs is None else np.asarray(needs))
+                np.zeros(n, np.int64) if needs is None else np.asarray(needs),
+                np.zeros(n, np.int64) if needed_by is None else np.asarray(needed_by))
 
 
 #: the oracle's moves: object o to the place 10 + o (its goal node's key)
@@ -64,6 +65,14 @@ def test_a_differing_edge_step_goes_to_the_first_stage_that_differs(change, stag
     assert attribute(d, _view(), (0, 13), "edge", REF, 0.05)[0] == stage
 
 
+def test_align_says_whether_the_slot_covers_no_object_or_another_one():
+    d = _view(chosen=-1)
+    assert attribute(d, _view(), (0, 13), "edge", REF, 0.05)[1] == "goal slot covers no one object"
+    d = _view(aligned=[False, True, True])
+    assert attribute(d, _view(), (0, 13), "edge", REF,
+                     0.05)[1] == "paired with another object's slot"
+
+
 def test_agreeing_entities_split_into_select_filter_and_edge_action():
     d = _view(chosen=0)
     # the oracle sees constraint 0 satisfied: choosing it at all was the error
@@ -75,7 +84,12 @@ def test_agreeing_entities_split_into_select_filter_and_edge_action():
     stage, detail = attribute(d, o, (0, 10), "edge", REF[1:], 0.05)
     assert stage == "filter"
     assert "precondition+settled" in detail and "fewer preconditions" in detail
-    assert "context" not in detail
+    assert "context" not in detail and "fewer nodes" not in detail
+    # rejected as a support that the dSLATE graph does not know it is
+    o = _view(possible=[False, True, True], blocked=[("support",), (), ()], needed_by=[3, 0, 0])
+    stage, detail = attribute(d, o, (0, 10), "edge", REF[1:], 0.05)
+    assert "by support" in detail and "precondition of fewer nodes" in detail
+    assert "fewer preconditions" not in detail
     # ... where dSLATE also sees another entity elsewhere
     stage, detail = attribute(_view(chosen=0, cur=[0, 7, 2]), o, (0, 10), "edge", REF[1:], 0.05)
     assert (stage, "context differs" in detail) == ("filter", True)

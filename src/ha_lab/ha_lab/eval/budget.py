@@ -57,7 +57,8 @@ class View:
     place keys of the nodes o's current entity and goal constraint bound to (None: no slot).
     ``satisfied[o]``: both bound to one node. ``possible[o]``: select-constraint could take o.
     ``blocked[o]``: the tests of select-constraint that reject o (:func:`_filters`);
-    ``needs[o]``: how many precondition nodes the graph keeps for o's goal node.
+    ``needs[o]``: how many precondition nodes the graph keeps for o's goal node;
+    ``needed_by[o]``: how many nodes keep o's current node as a precondition (support).
     """
 
     source: str
@@ -69,6 +70,7 @@ class View:
     possible: np.ndarray
     blocked: list | None = None  # [N] names of the filters that reject o (see _filters)
     needs: np.ndarray | None = None  # [N] precondition nodes of o's goal node in the graph
+    needed_by: np.ndarray | None = None  # [N] nodes whose precondition holds o's current node
 
 
 def slot_objects(attn: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -179,7 +181,7 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
     points = node_points(g)
     tests = _filters(policy, scene, valid)
     n = num_objects
-    blocked, needs = [()] * n, np.zeros(n, np.int64)
+    blocked, needs, needed_by = [()] * n, np.zeros(n, np.int64), np.zeros(n, np.int64)
     aligned, sat, poss = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
     cur_key, goal_key = [None] * n, [None] * n
     cur_of = np.asarray(cur_obj)[perm]  # object of the current slot aligned to goal slot k
@@ -192,13 +194,14 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
         cur_key[o], goal_key[o] = key(points[scene.i[k]]), key(points[scene.j[k]])
         sat[o], poss[o] = scene.i[k] == scene.j[k], possible[k]
         needs[o] = int(g.precondition[scene.j[k]].sum())
+        needed_by[o] = int(g.precondition[:, scene.i[k]].sum())
         blocked[o] = tuple(name for name, ok in tests.items() if not ok[k])
     chosen = -1
     if decision is not None and decision.k is not None:
         chosen = int(goal_obj[decision.k] if decision.source in ("edge", "path")
                      else cur_of[decision.k])
     view = View(decision.source if decision is not None else "", max(chosen, -1), aligned,
-                cur_key, goal_key, sat, poss, blocked, needs)
+                cur_key, goal_key, sat, poss, blocked, needs, needed_by)
     return view, {"scene": scene, "possible": possible, "s_t": s_t, "s_g": s_g}
 
 
@@ -210,8 +213,11 @@ def _filter_detail(d: View, o: View, obj: int, tol: float) -> str:
     moved = any(not d.aligned[x] or not same_key(d.cur_key[x], o.cur_key[x], tol)
                 for x in others)
     bare = d.needs is not None and o.needs is not None and d.needs[obj] < o.needs[obj]
+    carried = (d.needed_by is not None and o.needed_by is not None
+               and d.needed_by[obj] < o.needed_by[obj])
     return (f"oracle rejects by {names or '?'}"
             + ("; dSLATE goal node has fewer preconditions" if bare else "")
+            + ("; dSLATE current node is a precondition of fewer nodes" if carried else "")
             + ("; context differs" if moved else ""))
 
 
@@ -245,6 +251,9 @@ def attribute(d: View, o: View, d_move: tuple, ref_kind: str, ref_moves: list[tu
     if d.source in ("edge", "path"):
         obj = d.chosen
         stage = entity_stage(obj)
+        if stage == "align":
+            return stage, ("goal slot covers no one object" if obj < 0
+                           else "paired with another object's slot")
         if stage is not None:
             return stage, ""
         if ref_kind == "edge" and o.possible[obj]:
