@@ -18,7 +18,8 @@ steps per stage, per preset and object count; the summary on top names the large
 ``--transplant-preconditions`` is a diagnostic, not a fix: the dSLATE graph gets the oracle
 graph's preconditions, carried over by node place (``budget_run.transplant_preconditions``),
 and the files are ``error-budget-<env>-transplanted.*``. ``--render JSON`` rewrites the ``.md``
-beside a results JSON from it alone.
+beside a results JSON from it alone; ``--note TEXT`` (with a run or ``--render``) keeps a reading
+of the table, written under the generated summary.
 """
 from __future__ import annotations
 
@@ -90,14 +91,15 @@ def markdown(r: dict) -> str:
 
     title = r["env"] + (", dSLATE graph with the oracle's preconditions (a diagnostic)"
                         if "dslate_graph" in r else "")
+    note = [r["note"], ""] if r.get("note") else []
     out = [f"# Error budget, {title} ({r['date']})", "",
-           "## Summary (generated from the table below)", "", *summary(r["cells"]), "",
+           "## Summary (generated from the table below)", "", *summary(r["cells"]), "", *note,
            f"Shipped dSLATE checkpoint and graph against the shipped oracle graph on the same "
            f"states; `--seed {r['seed']}` tasks, {r['machine']}. A step *differs* when its move "
            "(object picked, where it lands: cell / column / within goal_threshold, or refused) is "
            "none of the oracle's possible moves; it goes to the first stage whose output differs "
-           "(`ha_lab/eval/budget.py`). Shares are of the differing steps; `no-ref`: the oracle "
-           "itself falls back to a random action (not scored).", "",
+           "(`src/ha_lab/ha_lab/eval/budget.py`). Shares are of the differing steps; `no-ref`: "
+           "the oracle itself falls back to a random action (not scored).", "",
            "| preset | objects | episodes | success dSLATE / oracle | steps | differ | "
            + " | ".join(STAGES) + " | no-ref |",
            "|" + "---|" * (len(STAGES) + 7)]
@@ -133,9 +135,15 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--transplant-preconditions", action="store_true")
+    parser.add_argument("--note", default=None,
+                        help="a reading written under the summary (kept in the JSON)")
     args = parser.parse_args()
     if args.render is not None:
-        args.render.with_suffix(".md").write_text(markdown(json.loads(args.render.read_text())))
+        r = json.loads(args.render.read_text())
+        if args.note is not None:
+            r["note"] = args.note
+            write_json(args.render, r)
+        args.render.with_suffix(".md").write_text(markdown(r))
         return
     if args.env is None:
         parser.error("--env is required (or --render)")
@@ -144,7 +152,8 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     r = {"env": args.env, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
          "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
-                    f"{args.threads} thread(s)", "seed": args.seed, "cells": []}
+                    f"{args.threads} thread(s)", "seed": args.seed, "cells": [],
+         "note": args.note or ""}
     graph, tmp, name = None, None, f"error-budget-{args.env}"
     if args.transplant_preconditions:
         graph, tmp, name = _transplanted(args.env), True, name + "-transplanted"

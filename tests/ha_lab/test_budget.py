@@ -98,6 +98,13 @@ def test_agreeing_entities_split_into_select_filter_and_edge_action():
     assert attribute(d, _view(), (-1, 10), "edge", REF, 0.05) == ("edge-action", "pick")
     assert attribute(d, _view(), (0, "no-op"), "edge", REF, 0.05) == ("edge-action",
                                                                        "place refused")
+    # tabletop: x-y points, the same within the tolerance
+    pts = [np.array([0.1 * o, 0.0]) for o in range(3)]
+    o = _view(cur=pts, goal=[p + 1 for p in pts])
+    d = _view(chosen=0, cur=[p + 0.01 for p in pts], goal=[p + 1 for p in pts])
+    ref = [(x, p + 1) for x, p in enumerate(pts)]
+    assert attribute(d, o, (0, pts[0] + 1.03), "edge", ref, 0.05) == ("same", "")
+    assert attribute(d, o, (0, pts[0] + 1.1), "edge", ref, 0.05) == ("edge-action", "place")
 
 
 def test_against_a_make_room_oracle_an_edge_move_was_not_allowed():

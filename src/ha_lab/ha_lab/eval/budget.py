@@ -205,6 +205,10 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
     return view, {"scene": scene, "possible": possible, "s_t": s_t, "s_g": s_g}
 
 
+def _refused(key) -> bool:
+    return isinstance(key, str) and key == "no-op"
+
+
 def _filter_detail(d: View, o: View, obj: int, tol: float) -> str:
     """Which oracle tests reject ``obj``, and whether dSLATE sees the other entities (its
     context) elsewhere: misaligned or bound to a node of another place."""
@@ -258,7 +262,7 @@ def attribute(d: View, o: View, d_move: tuple, ref_kind: str, ref_moves: list[tu
             return stage, ""
         if ref_kind == "edge" and o.possible[obj]:
             return "edge-action", ("pick" if d_move[0] != obj else
-                                   "place refused" if d_move[1] == "no-op" else "place")
+                                   "place refused" if _refused(d_move[1]) else "place")
         if o.satisfied[obj]:
             return "select-constraint", ""
         return "filter", _filter_detail(d, o, obj, tol)
