@@ -168,13 +168,13 @@ def main() -> None:
                       file=sys.stderr, flush=True)
                 r["cells"].append(cell)
     text = markdown(r)
-    print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
     r["provenance"] = provenance()
     write_json(RESULTS / f"{name}.json", r)
     (RESULTS / f"{name}.md").write_text(text)
     if tmp:
         shutil.rmtree(Path(graph).parent)
+    print(text)  # after the files: a closed pipe (| head) loses nothing
 
 
 def _transplanted(env_name: str) -> str:
