@@ -112,7 +112,8 @@ def markdown(r: dict) -> str:
                    + " | ".join(f"{sh[s]:.2f} ({c['outcomes'].get(s, 0)})" for s in STAGES)
                    + f" | {c['outcomes'].get('no-reference', 0)} |")
     out += ["", "## Details", "",
-            "Per cell: the differing steps by stage and detail (filter: the oracle tests that "
+            "Per cell: the differing steps that carry a detail (the other ones are counted in "
+            "the table alone), by stage and detail (filter: the oracle tests that "
             "reject the move, and what the dSLATE graph lacks; edge-action: a pick of another "
             "object, a landing elsewhere or one the env refuses; a dSLATE fallback where the "
             "oracle had constraints), then the step sources (dSLATE decision / oracle "
