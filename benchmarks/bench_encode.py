@@ -63,6 +63,9 @@ def bench(env: str, slots: int, repeats: int, compile: bool) -> dict:
              "infer": lambda: perception.encode(pair, num_slots=slots)}
     row: dict = {"env": env, "slots": slots, "objects": slots - 1}
     if compile:
+        # a fresh compile cache per env: torch.compile keeps one per function, and after 8
+        # recompiles (new weights, new shapes) it would run the rest of the envs eagerly
+        torch.compiler.reset()
         t0 = time.perf_counter()
         fast = Perception.from_checkpoint(path, device="cpu", compile=True)
         fast.encode(pair, num_slots=slots)
