@@ -66,8 +66,8 @@ class Perception:
                         compile: bool = False) -> "Perception":
         """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
         cuda:N). ``compile``: encode through ``torch.compile`` (``SpatialSlots.compile_inference``;
-        tens of seconds per new batch size or K, then 0.6-0.8x the eager encode on the 2-core
-        box).
+        tens of seconds per new batch size or K, then 0.65-0.8x the eager encode of the block
+        envs on the 2-core box, no gain on tabletop: benchmarks/results/encode-20261220.md).
 
         Raises CheckpointError (a ValueError) for a bad checkpoint (missing, corrupt, not its
         config's, non-finite weights, or a :meth:`probe` frame that encodes to non-finite slot
