@@ -72,8 +72,8 @@ def test_protocol_rows_carry_the_paper_and_extension_rows_do_not(tmp_path):
           "(0.24) | 10 x 2 |")
     assert ha + " 0.60 / – / – / 0.60 |" in text
     assert "| BC, pixels | 0.20 ± 0.01 (0.21) | – | – | – | 10 x 2 | – / – / – / – |" in text
-    assert ("| HA + extensions (not in the paper), oracle entities | 0.90 ± 0.01 | – | – | – | 10 "
-            "x 2 |") in text
+    assert ("| HA + extensions (not in the paper), oracle entities | 0.90 ± 0.01 | – | – | – | "
+            "– | – | 10 x 2 |") in text
     assert "0.10 ±" not in text and "block-rearrange" not in text
 
 
@@ -107,3 +107,32 @@ def test_the_paper_losses_row_sits_beside_the_shipped_filter_with_the_papers_fig
     stack_table = lines[lines.index("#### block-stack: the paper's protocol (paper in brackets)"):]
     assert ("| HA, dSLATE-cpu, the paper's losses only | 0.70 ± 0.01 (0.58) | – | – | – | 10 x 2 "
             "|") in stack_table
+
+
+def test_only_the_extension_tables_have_8_and_10_object_columns(tmp_path):
+    import json
+
+    from ha_lab.reports import tables
+
+    base = {"env": "block-stack", "method": "ha", "setting": "complete", "episodes": 10,
+            "seeds": 2, "horizon": 2.0, "wall_s": 1.0, "se": 0.01, "action_noise": 0.0}
+    rows = [base | {"entities": "dslate", "preset": pre, "objects": n, "mean": m}
+            for pre, m in (("paper", 0.5), ("extended", 0.8)) for n in (4, 10)]
+    out = tmp_path / "results" / "dslate" / "block-stack"
+    out.mkdir(parents=True)
+    (out / "results.json").write_text(json.dumps(rows))
+    lines = tables.render(tmp_path).splitlines()
+    protocol = lines.index("#### block-stack: the paper's protocol (paper in brackets)")
+    extensions = lines.index("#### block-stack: upper bounds and extensions (not in the paper's "
+                             "tables)")
+    # the paper's counts only: the 10-object paper-preset row is left out
+    assert lines[protocol + 4] == ("|  | 4 objects | 5 objects | 6 objects | 7 objects | "
+                                   "episodes x seeds |")
+    assert lines[protocol + 6] == ("| HA, dSLATE-cpu + identity and track terms | 0.50 ± 0.01 "
+                                   "(0.58) | – | – | – | 10 x 2 |")
+    assert lines[extensions + 2] == ("|  | 4 objects | 5 objects | 6 objects | 7 objects | "
+                                     "8 objects | 10 objects | episodes x seeds |")
+    assert lines[extensions + 4] == ("| HA + extensions (not in the paper), dSLATE-cpu + identity "
+                                     "and track terms | 0.80 ± 0.01 | – | – | – | – | "
+                                     "0.80 ± 0.01 | 10 x 2 |")
+    assert "0.50 ± 0.01 |" not in "\n".join(lines[protocol:extensions])
