@@ -1,14 +1,16 @@
 """Learned entities against their targets, and what each design choice did (run by hand).
 
     .venv/bin/python benchmarks/bench_entities.py --env block-rearrange [--checkpoint DIR] \\
-        [--ablation "LABEL=RUN_DIR" ...] [--tasks 100] [--videos 200]
+        [--ablation "LABEL=RUN_DIR" ...] [--tasks 100] [--videos 200] [--objects 4 7 10] [--reuse]
 
 For the checkpoint (default: the one shipped for the env), on held-out data the model never saw
-(ground truth used for scoring only), with K = objects + 1 at 4 and 7 objects:
+(ground truth used for scoring only), with K = objects + 1 at each of ``--objects`` (default 4, 7
+and 10; every checkpoint was trained on 4):
 
 * FG-ARI (pixels), isolate accuracy (Alg. 1, attn state) and align accuracy on test videos:
-  ``data/<env>-{4,7}-test``, generated with ``--seed 2`` (training used seed 0, the curves in
-  metrics.csv and every selection the ``-val`` sets of seed 1)
+  ``data/<env>-<n>-test``, generated with ``--seed 2`` (training used seed 0, the curves in
+  metrics.csv and every selection the ``-val`` sets of seed 1; ``ha data generate --env <env>
+  --episodes 200 --objects <n> --seed 2 --out data/<env>-<n>-test``)
   (``ha_perception.evaluate.evaluate``; align between the first and last frame, on the objects that
   moved);
 * align accuracy and FG-ARI on evaluation tasks: the current and goal image of ``--tasks`` env
@@ -20,11 +22,16 @@ to 20 and to 60 training minutes, and the align of its last checkpoint on the ev
 ``--rescore LABEL=MINUTES=CHECKPOINT`` scores a checkpoint whose metrics.csv predates these
 metrics (an earlier filter) the same way, on the first 64 videos of the ``-val`` sets, as a row at
 its training minutes. Writes ``benchmarks/results/entities-<env>.json`` and ``.md``.
+
+``--reuse`` keeps what the existing ``entities-<env>.json`` holds (object counts, ablation,
+latency; same checkpoint only) and measures only the object counts it lacks; every row records
+the date it was measured, and rerunning without ``--reuse`` (same seeds) measures all again.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import platform
 import time
 from datetime import datetime, timezone
@@ -47,6 +54,12 @@ TARGETS = {"block-rearrange": ((0.95, 0.90), (0.98, 0.95), (0.95, 0.90)),
            "block-stack": ((0.90, 0.85), (0.95, 0.90), (0.90, 0.85)),
            "tabletop-rearrange": ((0.85, 0.80), (0.90, 0.85), (0.85, 0.80)),
            "tabletop-rearrange-continuous": ((0.85, 0.80), (0.90, 0.85), (0.85, 0.80))}
+#: issue #26's target at 10 objects (trained on 4): FG-ARI only, on every env
+FG_ARI_10 = 0.90
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
 
 
 def _rel(path: Path) -> str:
@@ -56,9 +69,10 @@ def _rel(path: Path) -> str:
         return str(path)
 
 
-def held_out(perception: Perception, env: str, videos: int, tasks: int) -> dict:
+def held_out(perception: Perception, env: str, videos: int, tasks: int,
+             objects=(4, 7, 10)) -> dict:
     out = {}
-    for n in (4, 7):
+    for n in objects:
         data = ROOT / "data" / f"{env}-{n}-test"  # seed 2: never used to train or select
         row = {}
         if (data / "meta.json").is_file():
@@ -66,9 +80,22 @@ def held_out(perception: Perception, env: str, videos: int, tasks: int) -> dict:
             row.update({f"video_{k}": m[k]
                         for k in ("fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align")})
         t = align_on_tasks(perception.model, env, n, tasks, seed=0)
-        row.update(task_align=t["align"], task_fg_ari=t["fg_ari"])
+        row.update(task_align=t["align"], task_fg_ari=t["fg_ari"], date=_now())
         out[str(n)] = row
     return out
+
+
+def reusable(path: Path, checkpoint: str) -> dict:
+    """The earlier results of ``path`` for ``--reuse`` (each held-out row dated), or {} when
+    there are none or they scored another checkpoint."""
+    if not path.is_file():
+        return {}
+    old = json.loads(path.read_text())
+    if old.get("checkpoint") != checkpoint:
+        return {}
+    for row in old.get("held_out", {}).values():
+        row.setdefault("date", old["date"])
+    return old
 
 
 def latency(perception: Perception, env: str, repeats: int = 200) -> dict:
@@ -124,24 +151,43 @@ def _f(v) -> str:
         return "–"
 
 
+def _targets(env: str, counts: list[str]) -> list[str]:
+    """Each metric row's target cell: 4 / 7 (and 10, FG-ARI only) where ``counts`` has them."""
+    fg, iso, al = TARGETS[env]
+    at = {"4": 0, "7": 1}
+    cells = []
+    for pair, ten in ((fg, FG_ARI_10), (iso, None), (al, None)):
+        parts = [str(pair[at[n]]) if n in at else ("–" if ten is None else str(ten))
+                 for n in counts if n in at or n == "10"]
+        cells.append(" / ".join(parts))
+    return cells
+
+
 def markdown(r: dict) -> str:
-    env = r["env"]
-    (f4, f7), (i4, i7), (a4, a7) = TARGETS[env]
-    h = r["held_out"]
+    env, h = r["env"], r["held_out"]
+    counts = sorted(h, key=int)
+    shown = [n for n in counts if n in ("4", "7", "10")]
+    tf, ti, ta = _targets(env, counts)
+    dates: dict[str, list[str]] = {}
+    for n in counts:
+        dates.setdefault(h[n].get("date", r["date"]), []).append(n)
+
+    def line(label: str, key: str, target: str = "") -> str:
+        return (f"| {label} | " + " | ".join(_f(h[n].get(key)) for n in counts)
+                + (f" | {target} |" if target else " | |"))
+
     lines = [f"# Learned entities, {env} ({r['date']})", "",
              f"Checkpoint `{r['checkpoint']}`; {r['machine']}. Held-out data only; ground truth "
-             "scores, never trains. K = objects + 1.", "",
-             "| metric | 4 objects | 7 objects | target 4 / 7 |", "|---|---|---|---|",
-             f"| FG-ARI (held-out videos, pixels) | {_f(h['4'].get('video_fg_ari'))} | "
-             f"{_f(h['7'].get('video_fg_ari'))} | {f4} / {f7} |",
-             f"| isolate (held-out videos, attn) | {_f(h['4'].get('video_isolate'))} | "
-             f"{_f(h['7'].get('video_isolate'))} | {i4} / {i7} |",
-             f"| align (evaluation tasks: current vs goal) | {_f(h['4']['task_align'])} | "
-             f"{_f(h['7']['task_align'])} | {a4} / {a7} |",
-             f"| align (held-out videos, moved objects) | {_f(h['4'].get('video_align'))} | "
-             f"{_f(h['7'].get('video_align'))} | |",
-             f"| FG-ARI (evaluation tasks) | {_f(h['4']['task_fg_ari'])} | "
-             f"{_f(h['7']['task_fg_ari'])} | |",
+             "scores, never trains. K = objects + 1; trained on 4 objects.", "",
+             "| metric | " + " | ".join(f"{n} objects" for n in counts)
+             + f" | target {' / '.join(shown)} |", "|---|" + "---|" * (len(counts) + 1),
+             line("FG-ARI (held-out videos, pixels)", "video_fg_ari", tf),
+             line("isolate (held-out videos, attn)", "video_isolate", ti),
+             line("align (evaluation tasks: current vs goal)", "task_align", ta),
+             line("align (held-out videos, moved objects)", "video_align"),
+             line("FG-ARI (evaluation tasks)", "task_fg_ari"), "",
+             "Measured: " + "; ".join(f"{', '.join(ns)} objects {d}"
+                                      for d, ns in dates.items()) + ".",
              "", f"Inference, current + goal at 8 slots: p50 {r['latency']['p50_ms']:.2f} ms, "
              f"p90 {r['latency']['p90_ms']:.2f} ms ({r['latency']['threads']} torch thread(s)).",
              ""]
@@ -178,17 +224,27 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=100)
     parser.add_argument("--videos", type=int, default=200)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--objects", type=int, nargs="+", default=[4, 7, 10],
+                        help="object counts to score, K = objects + 1 (default: 4 7 10)")
+    parser.add_argument("--reuse", action="store_true",
+                        help="keep the existing entities-<env>.json's object counts, latency and "
+                             "ablation (same checkpoint) and measure only the counts it lacks")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     path = args.checkpoint or default_checkpoint(args.env)
     perception = Perception.from_checkpoint(path, "cpu")
-    r = {"env": args.env, "date": datetime.now(timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+    r = {"env": args.env, "date": _now(),
          "machine": f"{platform.processor() or platform.machine()}, torch {torch.__version__}, "
                     f"{args.threads} thread(s)", "checkpoint": _rel(path)}
+    old = reusable(RESULTS / f"entities-{args.env}.json", r["checkpoint"]) if args.reuse else {}
+    kept = {n: row for n, row in old.get("held_out", {}).items() if int(n) in args.objects}
+    todo = [n for n in args.objects if str(n) not in kept]
     with torch.inference_mode():
-        r["held_out"] = held_out(perception, args.env, args.videos, args.tasks)
-        r["latency"] = latency(perception, args.env)
-    r["ablation"] = {}
+        r["held_out"] = dict(sorted({**kept, **held_out(perception, args.env, args.videos,
+                                                        args.tasks, todo)}.items(),
+                                    key=lambda kv: int(kv[0])))
+        r["latency"] = old.get("latency") or latency(perception, args.env)
+    r["ablation"] = {} if args.ablation or args.rescore else old.get("ablation", {})
     with torch.inference_mode():
         for item in args.rescore:
             # a label may hold "=", a path and minutes do not
