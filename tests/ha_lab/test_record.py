@@ -201,4 +201,4 @@ def test_the_recorder_process_lowers_its_own_priority_by_nice(tmp_path):
             "n.destroy_node(); rclpy.shutdown()" % (tmp_path / "b"))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=60, check=True)
-    assert out.stdout.split()[-1] == "3"
+    assert int(out.stdout.split()[-1]) == min(3, 19 - os.nice(0))  # niceness stops at 19
