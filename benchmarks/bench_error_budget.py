@@ -1,7 +1,8 @@
 """An error budget of dSLATE control against oracle control on the same states (run by hand).
 
     taskset -c 0 .venv/bin/python benchmarks/bench_error_budget.py --env block-stack \\
-        [--presets extended paper] [--objects 4 7] [--episodes 20] [--seed 1] [--threads 1]
+        [--presets extended paper] [--objects 4 7] [--episodes 20] [--seed 1] [--threads 1] \\
+        [--graph DIR --label NAME]
 
 Issue #26 item 1. For each preset and object count, ``--episodes`` tasks of ``--seed`` (the
 reset seeds of ``ha eval --seed 1``, seed index 0) run HA on the shipped dSLATE checkpoint and
@@ -89,12 +90,12 @@ def summary(cells: list[dict]) -> list[str]:
 def markdown(r: dict) -> str:
     from ha_lab.eval.budget import STAGES
 
-    title = r["env"] + (", dSLATE graph with the oracle's preconditions (a diagnostic)"
-                        if "dslate_graph" in r else "")
+    title = r["env"] + (f", {r['dslate_graph']}" if "dslate_graph" in r else "")
     note = [r["note"], ""] if r.get("note") else []
+    which = "the graph named in the title" if "dslate_graph" in r else "graph"
     out = [f"# Error budget, {title} ({r['date']})", "",
            "## Summary (generated from the table below)", "", *summary(r["cells"]), "", *note,
-           f"Shipped dSLATE checkpoint and graph against the shipped oracle graph on the same "
+           f"Shipped dSLATE checkpoint and {which} against the shipped oracle graph on the same "
            f"states; `--seed {r['seed']}` tasks, {r['machine']}. A step *differs* when its move "
            "(object picked, where it lands: cell / column / within goal_threshold, or refused) is "
            "none of the oracle's possible moves; it goes to the first stage whose output differs "
@@ -136,6 +137,10 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--transplant-preconditions", action="store_true")
+    parser.add_argument("--graph", default=None, metavar="DIR",
+                        help="a dSLATE graph directory in place of the shipped one (files "
+                             "error-budget-<env>-<--label>.*)")
+    parser.add_argument("--label", default=None, help="with --graph: the files' suffix")
     parser.add_argument("--note", default=None,
                         help="a reading written under the summary (kept in the JSON)")
     args = parser.parse_args()
@@ -158,7 +163,12 @@ def main() -> None:
     graph, tmp, name = None, None, f"error-budget-{args.env}"
     if args.transplant_preconditions:
         graph, tmp, name = _transplanted(args.env), True, name + "-transplanted"
-        r["dslate_graph"] = "shipped dSLATE graph with the oracle graph's preconditions"
+        r["dslate_graph"] = "dSLATE graph with the oracle's preconditions (a diagnostic)"
+    elif args.graph is not None:
+        if not args.label:
+            parser.error("--graph needs --label (the files' suffix)")
+        graph, name = args.graph, f"{name}-{args.label}"
+        r["dslate_graph"] = f"dSLATE graph {args.graph}"
     with torch.inference_mode():
         for preset in args.presets:
             for n in args.objects:
