@@ -30,7 +30,6 @@ from .encoder import ConvEncoder
 from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
 from .spatial import SpatialSlotAttention, position_to_state, state_to_position
-from .spatial_infer import infer
 from .spatial_objectives import identity_nce, pair_slots, track_loss
 from .spatial_seeds import empty_slots, estimate_background, foreground
 from .train_config import LossWeights
@@ -66,7 +65,8 @@ class SpatialSlots(SlotFilter):
         ``torch.compile`` (:class:`.compiled.Compiled`: once per input shape, eager if the
         compiler fails); training is left as it is."""
         self.conv.run = Compiled(self.conv.net, "the conv encoder")
-        self.slot_attention.refine = Compiled(infer, "spatial slot attention")
+        sa = self.slot_attention
+        sa.refine = Compiled(type(sa).refine, "spatial slot attention")
 
     def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"target" x, "inputs" [M, N, E], "fg" [M, N]}; ``step`` unused.

@@ -173,9 +173,10 @@ def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_
                 sums[k] = sums.get(k, 0.0) + float(v)
             count += 1
             if step % log_every == 0 or step == steps:
-                if header is None and not done:
-                    writer.writerow(["step", "wall_s", *sorted(sums)])
-                header = sorted(sums)
+                if header is None:
+                    header = sorted(sums)
+                    if not done:  # a resumed run appends to the log it already has
+                        writer.writerow(["step", "wall_s", *header])
                 writer.writerow([step, round(time.perf_counter() - start, 1),
                                  *(f"{sums[k] / count:.6g}" for k in header)])
                 log.flush()

@@ -59,8 +59,7 @@ def restore(algo, cfg, out: Path, steps: int) -> int:
         np.random.set_state((str(rng["kind"]), rng["keys"], int(rng["pos"]),
                              int(rng["has_gauss"]), float(rng["gauss"])))
         torch.set_rng_state(torch.from_numpy(rng["torch"].copy()))
-    if hasattr(algo, "_grad_step"):
-        algo._grad_step = done
+    algo.set_grad_step(done)
     return done
 
 

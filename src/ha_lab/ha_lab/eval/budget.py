@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ha_perception.metrics import cover_slots
 from ha_planner.control import HAPolicy, align
 from ha_planner.scene import (
     edge_exists,
@@ -79,9 +80,9 @@ def slot_objects(attn: np.ndarray, masks: np.ndarray) -> np.ndarray:
     Each object goes to the slot with the most attention mass on its tokens; a slot that wins no
     object is -1, one that wins two or more is -2 (it stands for no one object).
     """
-    mass = np.asarray(attn, np.float64) @ np.asarray(masks, np.float64).T  # [K, N]
-    owner = mass.argmax(0)  # [N]
-    out = np.full(mass.shape[0], -1, np.int64)
+    attn = np.asarray(attn, np.float64)
+    owner = cover_slots(attn[None], np.asarray(masks, np.float64)[None])[0]  # [N]
+    out = np.full(attn.shape[0], -1, np.int64)
     for o, k in enumerate(owner):
         out[k] = o if out[k] == -1 else -2
     return out
