@@ -11,21 +11,36 @@ repeated oracle masks), a map reduces to the node's mean point.
 The fit is ridge regression on centred data (the intercept is not shrunk):
     W = (Xc^T Xc + λ I)^-1 Xc^T Yc,  b = mean(Y) - mean(X) W,  λ = ridge * tr(Xc^T Xc) / D
 
+``ridge=None`` (the default of new builds) chooses λ per node by its exact leave-one-out error,
+over :data:`RIDGE_GRID` and λ = ∞ (the node's mean point). Learned states vary inside a node for
+reasons a point does not follow: on block-stack every cube arriving at a (column, level) node
+rests at its centre, while the place points that put it there spread over the snap range. A
+fixed small ridge then fits that spread to mask details (D is 256-1024, a node has thousands of
+samples) and, on a goal image's slightly different mask, sent a level-0 place 14 cm into the
+neighbouring column (issue #26). Leave-one-out keeps a slope only where it predicts held-out
+points, so such a node falls back to its mean point, and the maps of nodes whose states do
+tell the point (tabletop's positions inside a cell) keep their slopes.
+
 Shapes: P samples, D state width, M nodes; a map is [3, D + 1] (the last column the intercept).
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["fit_node_maps", "apply_node_map"]
+__all__ = ["RIDGE_GRID", "fit_node_maps", "apply_node_map", "loo_ridge"]
+
+#: the ridges (relative to tr(Xc^T Xc) / D) that ``ridge=None`` chooses among, besides λ = ∞
+RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
 
 
 def fit_node_maps(labels: np.ndarray, states: np.ndarray, points: np.ndarray, num_nodes: int,
-                  ridge: float = 1e-3, max_samples: int = 2048, seed: int = 0) -> np.ndarray:
+                  ridge: float | None = None, max_samples: int = 2048,
+                  seed: int = 0) -> np.ndarray:
     """Fit one affine map per node: labels [P], states [P, D], points [P, 3] -> [M, 3, D + 1].
 
-    A node with more than ``max_samples`` samples is fitted on a random subset of them (the fit
-    costs samples x D^2, and D is 256-576 for attention masks).
+    ``ridge``: λ relative to tr(Xc^T Xc) / D, or None to choose it per node by leave-one-out
+    error (:func:`loo_ridge`). A node with more than ``max_samples`` samples is fitted on a
+    random subset of them (the fit costs samples x D^2, and D is 256-1024 for attention masks).
     """
     labels = np.asarray(labels, np.int64)
     states, points = np.asarray(states), np.asarray(points)
@@ -44,17 +59,49 @@ def fit_node_maps(labels: np.ndarray, states: np.ndarray, points: np.ndarray, nu
     return maps.astype(np.float32)
 
 
-def _fit_one(x: np.ndarray, y: np.ndarray, ridge: float) -> np.ndarray:
+def loo_ridge(x: np.ndarray, y: np.ndarray,
+              grid: tuple[float, ...] = RIDGE_GRID) -> tuple[float, np.ndarray]:
+    """The ridge of ``grid`` (or ``inf``, the mean point) with the least leave-one-out squared
+    error of the fit of y [n, 3] on x [n, D], and every candidate's mean error [len(grid) + 1].
+
+    Exact for ridge with an unshrunk intercept: with Xc = U S V^T, the hat matrix is
+    1 1^T / n + U diag(s^2 / (s^2 + λ)) U^T, and a held-out residual is r_i / (1 - H_ii).
+    """
+    n, d = x.shape
+    xc, yc = x - x.mean(0), y - y.mean(0)
+    u, sv, _ = np.linalg.svd(xc, full_matrices=False)
+    s2 = sv ** 2
+    scale = s2.sum() / d
+    uy = u.T @ yc  # [r, 3]
+    errors = []
+    for r in grid:
+        shrink = s2 / (s2 + r * scale)  # [r]
+        resid = yc - u @ (shrink[:, None] * uy)
+        lev = 1.0 / n + (u ** 2) @ shrink
+        errors.append(np.mean(np.sum((resid / np.maximum(1.0 - lev, 1e-9)[:, None]) ** 2, 1)))
+    errors.append(np.mean(np.sum((yc / (1.0 - 1.0 / n)) ** 2, 1)))  # λ = ∞: the mean point
+    errors = np.asarray(errors)
+    best = int(np.argmin(errors))
+    return (float(grid[best]) if best < len(grid) else float("inf")), errors
+
+
+def _fit_one(x: np.ndarray, y: np.ndarray, ridge: float | None) -> np.ndarray:
     """Ridge fit of y [n, 3] on x [n, D] with an unshrunk intercept -> [3, D + 1]."""
-    d = x.shape[1]
+    n, d = x.shape
     out = np.zeros((3, d + 1))
     mx, my = x.mean(0), y.mean(0)
+    out[:, d] = my
     xc, yc = x - mx, y - my
     gram = xc.T @ xc
     scale = np.trace(gram) / d
     if scale <= 1e-12:  # the states never vary inside this node: the mean point
-        out[:, d] = my
         return out
+    if ridge is None:
+        if n < 3:  # nothing to hold out against: the mean point
+            return out
+        ridge, _ = loo_ridge(x, y)
+        if not np.isfinite(ridge):
+            return out
     w = np.linalg.solve(gram + ridge * scale * np.eye(d), xc.T @ yc)  # [D, 3]
     out[:, :d] = w.T
     out[:, d] = my - mx @ w

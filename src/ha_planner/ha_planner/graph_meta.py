@@ -47,7 +47,9 @@ class GraphConfig:
     context_radius_scale: float = 2.0
     context_min_radius: float = 0.05
     sample_size: int = 1000  # isolated states kept for the t-SNE figure
-    map_ridge: float = 1e-3  # ridge of the per-node state -> pick/place maps (action_model.py)
+    # ridge of the per-node state -> pick/place maps (action_model.py); None: chosen per node by
+    # leave-one-out error (graphs built before record 1e-3, which they were fitted with)
+    map_ridge: float | None = None
 
     def __post_init__(self) -> None:
         if self.representation not in TABLE6_METRICS:

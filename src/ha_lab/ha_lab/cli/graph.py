@@ -41,6 +41,9 @@ def register(subparsers) -> None:
     b.add_argument("--support", type=finite_float, default=1.0,
                    help="precondition support: fraction of arrivals a context node must be seen "
                         "in")
+    b.add_argument("--map-ridge", type=finite_float, default=None,
+                   help="ridge of the per-node state -> pick/place maps, relative to "
+                        "tr(Xc^T Xc) / D (default: chosen per node by leave-one-out error)")
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_build)
     s = sub.add_parser("show", help="print statistics and draw the t-SNE / mean-mask figures",
@@ -69,7 +72,8 @@ def _build(args) -> int:
     config = GraphConfig.for_env(args.env, num_clusters=args.clusters,
                                  representation=args.representation,
                                  restarts=args.restarts, max_iter=args.max_iter, seed=args.seed,
-                                 precondition_support=args.support)
+                                 precondition_support=args.support,
+                                 map_ridge=args.map_ridge)
     chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint,
                             max_episodes=args.max_episodes, iterations=args.iterations)
     meta = {"env": args.env, "entities": args.entities, "data": str(ds.root), "data_meta": ds.meta,
