@@ -118,11 +118,32 @@ def test_min_present_sets_which_slots_count(graph):
 # ---- edge actions ------------------------------------------------------------------------------
 def _with_maps(graph, seed=0):
     """The graph with random state -> point maps (the grid's own maps are flat: every state of a
-    node is the same mask), so a regressed action visibly depends on the states."""
+    node is the same mask), so a regressed action visibly depends on the states; no boxes hold
+    the points (as in graphs built before them)."""
     rng = np.random.default_rng(seed)
     shape = graph.node_pick_map.shape  # [M, 3, D + 1]
     return dataclasses.replace(graph, node_pick_map=rng.normal(0, 0.01, shape).astype(np.float32),
-                               node_place_map=rng.normal(0, 0.01, shape).astype(np.float32))
+                               node_place_map=rng.normal(0, 0.01, shape).astype(np.float32),
+                               node_pick_bounds=None, node_place_bounds=None)
+
+
+def test_a_nodes_box_holds_its_regressed_points(graph):
+    """The built grid graph keeps each node's box of points; the grid's cells are exact, so the
+    boxes are the mean points and a map that wanders (here a random one) is held on them."""
+    assert graph.node_place_bounds is not None
+    used = graph.node_dst_count > 0
+    np.testing.assert_allclose(graph.node_place_bounds[used, 0], graph.node_place[used],
+                               atol=1e-6)
+    wild = dataclasses.replace(graph, node_place_map=_with_maps(graph).node_place_map * 100)
+    i, j = _node_of_cell(graph, 0), _node_of_cell(graph, 5)
+    d = graph.centroids.shape[1]
+    a = HAPolicy(wild, ControlConfig(edge_action="regressed"))._edge_action(
+        i, j, None, W.masks[5][:d])
+    np.testing.assert_allclose(a[:3] + a[3:], graph.node_place[j], atol=1e-6)
+    unheld = dataclasses.replace(wild, node_place_bounds=None)
+    b = HAPolicy(unheld, ControlConfig(edge_action="regressed"))._edge_action(
+        i, j, None, W.masks[5][:d])
+    assert np.abs(b[:3] + b[3:] - graph.node_place[j]).max() > 0.05
 
 
 def test_the_four_edge_actions(graph):

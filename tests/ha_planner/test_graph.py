@@ -6,7 +6,7 @@ import pytest
 
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
-from ha_planner.action_model import apply_node_map, fit_node_maps
+from ha_planner.action_model import apply_node_map, fit_node_maps, loo_ridge, node_bounds
 from ha_planner.build import (
     GraphConfig,
     bind,
@@ -134,6 +134,40 @@ def test_node_maps_are_exact_for_a_linear_relation():
     maps = fit_node_maps(labels, s, points, 3, ridge=1e-6)
     assert apply_node_map(maps, labels[:5], s[:5]) == pytest.approx(points[:5], abs=1e-4)
     assert np.all(maps[2] == 0)  # a node without samples
+
+
+def test_leave_one_out_keeps_a_slope_only_where_it_predicts():
+    """Node 0's points follow its states; node 1's are noise around a point, which the chosen
+    ridge flattens to the mean point (a fixed small ridge fits the noise instead)."""
+    rng = np.random.default_rng(1)
+    s = rng.normal(size=(400, 12))
+    labels = np.repeat([0, 1], 200)
+    noise = 0.3 + 0.001 * rng.normal(size=(400, 3))
+    points = np.where(labels[:, None] == 0, s[:, :3] * 0.1, noise)
+    chosen = fit_node_maps(labels, s, points, 2)
+    fixed = fit_node_maps(labels, s, points, 2, ridge=1e-3)
+    assert np.abs(chosen[0, :, :-1]).max() > 0.05  # node 0 keeps its slope
+    assert np.all(chosen[1, :, :-1] == 0)  # node 1: its mean point
+    np.testing.assert_allclose(chosen[1, :, -1], points[200:].mean(0), atol=1e-6)
+    assert np.abs(fixed[1, :, :-1]).max() > 0
+    ridge, errors = loo_ridge(s[200:], points[200:])
+    assert ridge == np.inf and errors.argmin() == len(errors) - 1
+    assert np.isfinite(loo_ridge(s[:200], points[:200])[0])
+
+
+def test_node_bounds_are_per_axis_quantiles():
+    labels = np.r_[np.zeros(100, int), np.ones(3, int)]
+    points = np.zeros((103, 3))
+    points[:100, 0] = np.arange(100) / 100
+    points[100:] = [[1, 2, 3], [2, 3, 4], [3, 4, 5]]
+    b = node_bounds(labels, points, 3, 0.02)
+    # nearest ranks rounded outwards: floor(0.02 * 99) = 1 and ceil(0.98 * 99) = 98
+    assert b[0, 0, 0] == pytest.approx(0.01, abs=1e-6)
+    assert b[0, 1, 0] == pytest.approx(0.98, abs=1e-6)
+    np.testing.assert_array_equal(b[1], [[1, 2, 3], [3, 4, 5]])
+    np.testing.assert_array_equal(b[2], 0)  # a node without points
+    held = apply_node_map(np.zeros((3, 3, 4)), np.array([0]), np.zeros((1, 3)), b)
+    np.testing.assert_allclose(held, [[0.01, 0, 0]], atol=1e-7)
 
 
 def test_save_load_round_trip(tmp_path):

@@ -35,15 +35,20 @@ PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200],
 _SIZE = 0.04  # m: about a block
 
 
-def display_points(states: np.ndarray, centroids: np.ndarray, maps: np.ndarray) -> np.ndarray:
+def display_points(states: np.ndarray, centroids: np.ndarray, maps: np.ndarray,
+                   bounds: np.ndarray | None = None) -> np.ndarray:
     """Table points [K, 3] of states [K, D]: each slot's nearest centroid [M, D], then that node's
-    affine map [M, 3, D + 1] (module doc)."""
+    affine map [M, 3, D + 1] (module doc), held inside the node's box [M, 2, 3] where given."""
     s = np.asarray(states, np.float32)
     c = np.asarray(centroids, np.float32)
     d2 = (s * s).sum(1)[:, None] - 2.0 * s @ c.T + (c * c).sum(1)[None, :]
     node = np.argmin(d2, axis=1)
     a = np.asarray(maps)[node]  # [K, 3, D + 1]
-    return np.einsum("kcd,kd->kc", a[..., :-1], s) + a[..., -1]
+    points = np.einsum("kcd,kd->kc", a[..., :-1], s) + a[..., -1]
+    if bounds is None:
+        return points
+    box = np.asarray(bounds)[node]
+    return np.clip(points, box[:, 0], box[:, 1])
 
 
 def shown(entities: Entities, background: float = 0.5) -> np.ndarray:
@@ -96,13 +101,15 @@ def planner_markers(graph, current: Entities, goal: Entities, action: np.ndarray
     stamp, rep = time_msg(stamp_ns), graph.representation
     out = msgs.MarkerArray(markers=[marker(action=marker.DELETEALL)])
     out.markers[0].header.frame_id = TABLE_FRAME
-    for ents, maps, ns, kind, alpha in (
-            (current, graph.node_pick_map, "entities", marker.SPHERE_LIST, 1.0),
-            (goal, graph.node_place_map, "goals", marker.CUBE_LIST, 0.4)):
+    for ents, maps, box, ns, kind, alpha in (
+            (current, graph.node_pick_map, getattr(graph, "node_pick_bounds", None), "entities",
+             marker.SPHERE_LIST, 1.0),
+            (goal, graph.node_place_map, getattr(graph, "node_place_bounds", None), "goals",
+             marker.CUBE_LIST, 0.4)):
         on = np.flatnonzero(shown(ents, background))
         if not len(on):
             continue
-        points = display_points(ents.state(rep), graph.centroids, maps)
+        points = display_points(ents.state(rep), graph.centroids, maps, box)
         many = _marker(msgs, kind, ns, 0, stamp, (1, 1, 1, alpha), (_SIZE,) * 3)
         many.points = [msgs.Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
                        for p in points[on]]

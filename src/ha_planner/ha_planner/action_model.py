@@ -21,13 +21,19 @@ neighbouring column (issue #26). Leave-one-out keeps a slope only where it predi
 points, so such a node falls back to its mean point, and the maps of nodes whose states do
 tell the point (tabletop's positions inside a cell) keep their slopes.
 
+A map is an extrapolation off the states it was fitted on, and goal images are not dataset
+frames: the build also keeps each node's box of points (the ``point_quantile`` and 1 -
+``point_quantile`` quantiles of the points per axis, :func:`node_bounds`), and
+:func:`apply_node_map` holds a point inside its node's box. A place node of one block-stack cell
+has a box of that cell's centre, whatever the state says.
+
 Shapes: P samples, D state width, M nodes; a map is [3, D + 1] (the last column the intercept).
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RIDGE_GRID", "fit_node_maps", "apply_node_map", "loo_ridge"]
+__all__ = ["RIDGE_GRID", "fit_node_maps", "apply_node_map", "loo_ridge", "node_bounds"]
 
 #: the ridges (relative to tr(Xc^T Xc) / D) that ``ridge=None`` chooses among, besides λ = ∞
 RIDGE_GRID = (1e-4, 1e-3, 1e-2, 1e-1, 1.0, 10.0, 100.0)
@@ -108,8 +114,32 @@ def _fit_one(x: np.ndarray, y: np.ndarray, ridge: float | None) -> np.ndarray:
     return out
 
 
-def apply_node_map(maps: np.ndarray, nodes: np.ndarray, states: np.ndarray) -> np.ndarray:
-    """Points for entities bound to ``nodes`` [...] with ``states`` [..., D] -> [..., 3]."""
-    a = maps[np.asarray(nodes)]  # [..., 3, D + 1]
+def node_bounds(labels: np.ndarray, points: np.ndarray, num_nodes: int,
+                quantile: float) -> np.ndarray:
+    """Per node the low and high corner of its points: labels [P], points [P, 3] -> [M, 2, 3]
+    (the ``quantile`` and 1 - ``quantile`` quantiles per axis; zeros for a node without points).
+    """
+    from .grouped import group_quantile
+
+    labels, points = np.asarray(labels, np.int64), np.asarray(points, np.float64)
+    out = np.zeros((num_nodes, 2, points.shape[1]))
+    for c in range(points.shape[1]):
+        # nearest ranks rounded outwards (floor for the low corner): a small node keeps its
+        # extremes
+        out[:, 0, c] = -group_quantile(labels, -points[:, c], num_nodes, 1.0 - quantile)
+        out[:, 1, c] = group_quantile(labels, points[:, c], num_nodes, 1.0 - quantile)
+    return out.astype(np.float32)
+
+
+def apply_node_map(maps: np.ndarray, nodes: np.ndarray, states: np.ndarray,
+                   bounds: np.ndarray | None = None) -> np.ndarray:
+    """Points for entities bound to ``nodes`` [...] with ``states`` [..., D] -> [..., 3], held
+    inside the nodes' boxes where ``bounds`` [M, 2, 3] is given."""
+    nodes = np.asarray(nodes)
+    a = maps[nodes]  # [..., 3, D + 1]
     s = np.asarray(states, np.float32)
-    return np.einsum("...cd,...d->...c", a[..., :-1], s) + a[..., -1]
+    points = np.einsum("...cd,...d->...c", a[..., :-1], s) + a[..., -1]
+    if bounds is None:
+        return points
+    box = np.asarray(bounds)[nodes]  # [..., 2, 3]
+    return np.clip(points, box[..., 0, :], box[..., 1, :])

@@ -26,7 +26,7 @@ import numpy as np
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
 
-from .action_model import fit_node_maps
+from .action_model import fit_node_maps, node_bounds
 from .graph import TransitionGraph
 from .graph_meta import GraphConfig, GraphMeta
 from .grouped import group_mean, group_quantile
@@ -199,8 +199,10 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
     nodes, dist = bind(states, centroids, config.metrics[2])
     src, dst = nodes[:p], nodes[p:]
     edges = create_edge(src, dst, iso["actions"], m)
-    pick, n_src = group_mean(src, iso["actions"][:, :3], m)
-    place, n_dst = group_mean(dst, iso["actions"][:, :3] + iso["actions"][:, 3:], m)
+    pick, n_src = group_mean(src, iso["actions"][:, :3], m)  # sums and counts
+    pick_points = iso["actions"][:, :3]
+    place_points = iso["actions"][:, :3] + iso["actions"][:, 3:]
+    place, n_dst = group_mean(dst, place_points, m)
     masks = (states if config.representation == "attn"
              else np.concatenate([iso["attn0"], iso["attn1"]]))
     attn_sum, n_all = group_mean(nodes, masks, m)
@@ -225,11 +227,12 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
         node_src_count=n_src, node_dst_count=n_dst,
         node_pick=pick / np.maximum(n_src, 1)[:, None],
         node_place=place / np.maximum(n_dst, 1)[:, None],
-        node_pick_map=fit_node_maps(src, iso["before"], iso["actions"][:, :3], m,
-                                    config.map_ridge),
-        node_place_map=fit_node_maps(dst, iso["after"],
-                                     iso["actions"][:, :3] + iso["actions"][:, 3:], m,
-                                     config.map_ridge),
+        node_pick_map=fit_node_maps(src, iso["before"], pick_points, m, config.map_ridge),
+        node_place_map=fit_node_maps(dst, iso["after"], place_points, m, config.map_ridge),
+        node_pick_bounds=(None if config.point_quantile is None
+                          else node_bounds(src, pick_points, m, config.point_quantile)),
+        node_place_bounds=(None if config.point_quantile is None
+                           else node_bounds(dst, place_points, m, config.point_quantile)),
         precondition=counts.result(config.precondition_support),
         node_mean_attn=(attn_sum / np.maximum(n_all, 1)[:, None]).astype(np.float16),
         sample_states=states[sample].astype(np.float16), sample_labels=nodes[sample],

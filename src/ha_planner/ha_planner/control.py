@@ -253,16 +253,17 @@ class HAPolicy:
         """Alg. 2 l.14: graph.edges[i, j].action, or a pick/place composed from nodes i and j.
 
         ``regressed`` evaluates the nodes' state -> point maps at the entity's current state
-        ``s_src`` and at its goal state ``s_dst`` (the nodes' mean points where a state is None).
+        ``s_src`` and at its goal state ``s_dst`` (the nodes' mean points where a state is None),
+        held inside the nodes' boxes of points where the graph keeps them.
         """
         g, how = self.graph, self.config.edge_action
         if how in ("factored", "regressed"):
             pick, place = g.node_pick[i], g.node_place[j]
             if how == "regressed":
                 if s_src is not None:
-                    pick = apply_node_map(g.node_pick_map, i, s_src)
+                    pick = apply_node_map(g.node_pick_map, i, s_src, g.node_pick_bounds)
                 if s_dst is not None:
-                    place = apply_node_map(g.node_place_map, j, s_dst)
+                    place = apply_node_map(g.node_place_map, j, s_dst, g.node_place_bounds)
             return np.concatenate([pick, place - pick]).astype(np.float32)
         e = g.edge_index[i, j]
         return (g.edge_action if how == "last" else g.edge_action_mean)[e].copy()

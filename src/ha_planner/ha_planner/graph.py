@@ -22,7 +22,7 @@ from ha_msgs_py.errors import HAError
 
 from .graph_meta import GraphMeta
 
-__all__ = ["ARRAY_SCHEMA", "GraphError", "TransitionGraph", "check_for_env"]
+__all__ = ["ARRAY_SCHEMA", "OPTIONAL_SCHEMA", "GraphError", "TransitionGraph", "check_for_env"]
 
 #: the metadata ``statistics()`` shows
 _SHOWN_META = ("representation", "isolate_metric", "cluster_metric", "bind_metric",
@@ -50,6 +50,12 @@ ARRAY_SCHEMA = {
     "sample_labels": (np.int32, ("S",)),
 }
 
+#: arrays that graphs built before them lack (None there, and absent from their files)
+OPTIONAL_SCHEMA = {
+    "node_pick_bounds": (np.float32, ("M", 2, 3)),
+    "node_place_bounds": (np.float32, ("M", 2, 3)),
+}
+
 
 class GraphError(HAError, ValueError):
     """A transition graph is inconsistent (shapes, indices, values or metadata)."""
@@ -64,8 +70,10 @@ class TransitionGraph:
     ``node_pick[m]`` / ``node_place[m]`` are the mean pick point w of transitions leaving m and the
     mean place point w + Δw of transitions entering m (zero where the count is zero);
     ``node_pick_map`` / ``node_place_map`` [M, 3, D + 1] the affine state -> point maps of
-    :mod:`ha_planner.action_model`. ``meta`` is what the graph records of its build
-    (:class:`ha_planner.graph_meta.GraphMeta`).
+    :mod:`ha_planner.action_model`, and ``node_pick_bounds`` / ``node_place_bounds`` [M, 2, 3]
+    the low and high corners that hold the maps' points (the build's ``point_quantile`` of the
+    points that left / entered each node; None in graphs built before them). ``meta`` is what
+    the graph records of its build (:class:`ha_planner.graph_meta.GraphMeta`).
     """
 
     centroids: np.ndarray
@@ -87,10 +95,13 @@ class TransitionGraph:
     sample_states: np.ndarray
     sample_labels: np.ndarray
     meta: GraphMeta
+    node_pick_bounds: np.ndarray | None = None
+    node_place_bounds: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        for name, (dtype, _) in ARRAY_SCHEMA.items():
-            object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
+        for name, (dtype, _) in (ARRAY_SCHEMA | OPTIONAL_SCHEMA).items():
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
         self._validate()
 
     # ---- derived -------------------------------------------------------------------------
@@ -144,13 +155,17 @@ class TransitionGraph:
         }
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {name: getattr(self, name) for name in ARRAY_SCHEMA}
+        """Every array the graph holds (the optional ones where present)."""
+        return {name: getattr(self, name) for name in ARRAY_SCHEMA | OPTIONAL_SCHEMA
+                if getattr(self, name) is not None}
 
     # ---- checks --------------------------------------------------------------------------
     def _validate(self) -> None:
         dims: dict[str, int] = {}
-        for name, (_, shape) in ARRAY_SCHEMA.items():
+        for name, (_, shape) in (ARRAY_SCHEMA | OPTIONAL_SCHEMA).items():
             arr = getattr(self, name)
+            if arr is None:
+                continue
             if arr.ndim != len(shape):
                 raise GraphError(f"{name} must have {len(shape)} dims {shape}, got shape "
                                  f"{arr.shape}")
@@ -167,6 +182,10 @@ class TransitionGraph:
                              f"{dims['D']}")
         if m < 1:
             raise GraphError("a graph needs at least one node")
+        for name in OPTIONAL_SCHEMA:
+            b = getattr(self, name)
+            if b is not None and np.any(b[:, 0] > b[:, 1]):
+                raise GraphError(f"{name} has a low corner above its high corner")
         for name in ("edge_src", "edge_dst", "sample_labels"):
             arr = getattr(self, name)
             if arr.size and (arr.min() < 0 or arr.max() >= m):
@@ -207,4 +226,5 @@ def check_for_env(graph: TransitionGraph, env: str, workspace_low=None, workspac
 
 
 # keep the dataclass field list and the schema in step (a new field needs a schema entry)
-assert {f.name for f in fields(TransitionGraph)} == set(ARRAY_SCHEMA) | {"meta"}
+assert {f.name for f in fields(TransitionGraph)} == set(ARRAY_SCHEMA) | set(OPTIONAL_SCHEMA) | {
+    "meta"}

@@ -16,7 +16,7 @@ import numpy as np
 
 from ha_msgs_py.files import finished_dir, json_text, read_versioned_json, replace_dir
 
-from .graph import ARRAY_SCHEMA, GraphError, TransitionGraph, check_for_env
+from .graph import ARRAY_SCHEMA, OPTIONAL_SCHEMA, GraphError, TransitionGraph, check_for_env
 from .graph_meta import GraphMeta
 
 __all__ = ["FORMAT", "VERSION", "GraphFileError", "save_graph", "load_graph"]
@@ -82,8 +82,10 @@ def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_l
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:
         raise GraphFileError(f"{npz} is corrupt: {exc}") from None
     manifest = doc.get("arrays", {})
-    for name, (dtype, _) in ARRAY_SCHEMA.items():
+    for name, (dtype, _) in (ARRAY_SCHEMA | OPTIONAL_SCHEMA).items():
         if name not in arrays:
+            if name in OPTIONAL_SCHEMA and name not in manifest:
+                continue
             raise GraphFileError(f"{npz} lacks the array {name!r}")
         want = manifest.get(name, {})
         got = arrays[name]
@@ -93,7 +95,8 @@ def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_l
                                  f"{_JSON}")
     meta = GraphMeta.from_json(doc.get("meta"), source=str(root / _JSON), error=GraphFileError)
     try:
-        graph = TransitionGraph(**{k: arrays[k] for k in ARRAY_SCHEMA}, meta=meta)
+        graph = TransitionGraph(**{k: arrays[k] for k in ARRAY_SCHEMA | OPTIONAL_SCHEMA
+                                   if k in arrays}, meta=meta)
     except GraphError as exc:
         raise GraphFileError(f"{root}: {exc}") from None
     if env is not None:

@@ -50,12 +50,17 @@ class GraphConfig:
     # ridge of the per-node state -> pick/place maps (action_model.py); None: chosen per node by
     # leave-one-out error (graphs built before record 1e-3, which they were fitted with)
     map_ridge: float | None = None
+    # the maps' points stay inside this and 1 - this quantile (per axis) of a node's points;
+    # None: no boxes (graphs built before them, whose config lacks the field)
+    point_quantile: float | None = 0.02
 
     def __post_init__(self) -> None:
         if self.representation not in TABLE6_METRICS:
             raise UsageError(f"representation must be 'attn' or 's', got {self.representation!r}")
         if not 0.0 < self.precondition_support <= 1.0:
             raise UsageError("precondition_support must be in (0, 1]")
+        if self.point_quantile is not None and not 0.0 <= self.point_quantile < 0.5:
+            raise UsageError("point_quantile must be in [0, 0.5)")
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> "GraphConfig":
@@ -74,6 +79,9 @@ class GraphConfig:
 
 
 _INT, _FLOAT, _STR, _DICT = "an integer", "a number", "a string", "a JSON object"
+#: GraphConfig fields added after graphs were shipped: absent from an older config, they read as
+#: None (what the older build did) and are written absent again
+_LATER_CONFIG = ("point_quantile",)
 _WIDTH_KEYS = ("z", "s", "attn")
 _REQUIRED = ("representation", "isolate_metric", "cluster_metric", "bind_metric")
 
@@ -151,7 +159,8 @@ class GraphMeta:
         names = [f.name for f in fields(self) if f.name != "unset" and f.name not in absent]
         out = {name: getattr(self, name) for name in names}
         if out.get("config") is not None:
-            out["config"] = asdict(self.config)
+            out["config"] = {k: v for k, v in asdict(self.config).items()
+                             if not (k in _LATER_CONFIG and v is None)}
         return out
 
 
@@ -172,7 +181,7 @@ def _parse(name: str, value, source: str, error: type[Exception]):
         raise error(f"{source}: meta field {name!r} must be {kind}, got {value!r}")
     if name == "config":
         try:
-            return GraphConfig(**value)
+            return GraphConfig(**({k: None for k in _LATER_CONFIG} | value))
         except (TypeError, UsageError) as exc:
             raise error(f"{source}: meta field 'config' is not a GraphConfig: {exc}") from None
     if name == "entity_widths":

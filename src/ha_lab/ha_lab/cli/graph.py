@@ -44,6 +44,9 @@ def register(subparsers) -> None:
     b.add_argument("--map-ridge", type=finite_float, default=None,
                    help="ridge of the per-node state -> pick/place maps, relative to "
                         "tr(Xc^T Xc) / D (default: chosen per node by leave-one-out error)")
+    b.add_argument("--point-quantile", type=finite_float, default=0.02,
+                   help="the maps' points stay inside this and 1 - this quantile (per axis) of "
+                        "each node's points")
     b.add_argument("--seed", type=int, default=0)
     b.set_defaults(func=_build)
     s = sub.add_parser("show", help="print statistics and draw the t-SNE / mean-mask figures",
@@ -73,7 +76,7 @@ def _build(args) -> int:
                                  representation=args.representation,
                                  restarts=args.restarts, max_iter=args.max_iter, seed=args.seed,
                                  precondition_support=args.support,
-                                 map_ridge=args.map_ridge)
+                                 map_ridge=args.map_ridge, point_quantile=args.point_quantile)
     chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint,
                             max_episodes=args.max_episodes, iterations=args.iterations)
     meta = {"env": args.env, "entities": args.entities, "data": str(ds.root), "data_meta": ds.meta,
