@@ -58,7 +58,7 @@ def test_presets_set_exactly_their_choices():
     assert extended == ControlConfig(use_preconditions=True, edge_action="regressed",
                                      respect_support=True,
                                      free_destination=True, require_settled=True,
-                                     fallback="make_room")
+                                     fallback="make_room", same_place=0.02)
     assert ControlConfig.for_env("tabletop-rearrange", "extended").use_preconditions is False
     assert ControlConfig.for_env(
         "block-stack", "extended", fallback="random", sample=None).fallback == "random"

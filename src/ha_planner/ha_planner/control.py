@@ -15,10 +15,12 @@ constraints. Beyond the paper, as options (the ``paper`` preset keeps the publis
   ``regressed`` (factored, with per-node state -> point maps, :mod:`ha_planner.action_model`);
 * the ``respect_support``, ``free_destination`` and ``require_settled`` filters (scene.py);
 * the ``shortest_path`` and ``make_room`` fallbacks (fallback.py);
-* ``bind_tolerance``: ignore entities that lie near no node.
+* ``bind_tolerance``: ignore entities that lie near no node;
+* ``same_place``: nodes whose mean points lie this close are one place (places.py).
 
 ``ControlConfig.for_env(env, "extended")`` turns on what the oracle evaluations showed to be
-needed (regressed actions, the three filters, make-room).
+needed (regressed actions, the three filters, make-room), and one place per place
+(``same_place`` 0.02 m), which learned graphs need (issue #26).
 
 Shapes: K slots, Dz identity width, D state width, M nodes, A action width (6).
 """
@@ -40,6 +42,7 @@ from .build import bind, bindable
 from .fallback import ShortestPaths, make_room
 from .graph import TransitionGraph
 from .kmeans import rowwise_distance
+from .places import merge_places, place_representatives
 from .scene import (
     BoundScene,
     edge_exists,
@@ -75,6 +78,8 @@ class ControlConfig:
     free_destination: bool = False  # a destination another entity holds is impossible
     # a destination must rest on settled entities (scene.settled_support)
     require_settled: bool = False
+    # nodes whose mean points lie within this many metres are one place (places.py); None: none
+    same_place: float | None = None
 
     @classmethod
     def for_env(cls, env: str, preset: str = "paper", **overrides) -> "ControlConfig":
@@ -91,7 +96,7 @@ class ControlConfig:
         base = {"use_preconditions": spec is not None and spec.preconditions}
         if preset == "extended":
             base |= {"edge_action": "regressed", "respect_support": True, "free_destination": True,
-                     "require_settled": True, "fallback": "make_room"}
+                     "require_settled": True, "fallback": "make_room", "same_place": 0.02}
         return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
 
     def __post_init__(self) -> None:
@@ -100,6 +105,8 @@ class ControlConfig:
                                      ("fallback", self.fallback, FALLBACKS)):
             if value not in allowed:
                 raise UsageError(f"{name} must be one of {allowed}, got {value!r}")
+        if self.same_place is not None and not self.same_place >= 0:
+            raise UsageError(f"same_place must be a distance >= 0 or None, got {self.same_place}")
 
 
 @dataclass(frozen=True)
@@ -139,7 +146,8 @@ class HAPolicy:
     """Alg. 2 over a :class:`TransitionGraph`: ``act(current, goal) -> (action [A], Decision)``.
 
     Args:
-        graph: the transition graph.
+        graph: the transition graph (with ``config.same_place``, ``self.graph`` is its copy with
+            preconditions over places, and entities bind to their node's place representative).
         config: :class:`ControlConfig`.
         random_action: draws the fallback action (the env's ``action_space.sample``).
         seed: seeds the Categorical over constraints (and the make-room choice).
@@ -148,7 +156,12 @@ class HAPolicy:
     def __init__(self, graph: TransitionGraph, config: ControlConfig = ControlConfig(),
                  random_action: Callable[[], np.ndarray] | None = None,
                  seed: int | None = None) -> None:
-        self.graph, self.config = graph, config
+        self.config = config
+        self._rep = None
+        if config.same_place is not None:
+            self._rep = place_representatives(graph, config.same_place)
+            graph = merge_places(graph, self._rep)
+        self.graph = graph
         self.random_action = random_action
         self.rng = np.random.default_rng(seed)
         build = graph.meta.build
@@ -202,11 +215,15 @@ class HAPolicy:
         j, dj = bind(s_g, g.centroids, g.meta.bind_metric)
         present = self._present(cur) & self._objectlike(cur)
         on = present & bindable(i, di, g.node_radius, *self._reach)
-        scene = BoundScene.make(i, j, on, goal_on, g.num_nodes)
-        valid = goal_on & present & (i != j)
+        near = None
         if cfg.bind_tolerance is not None:
             near = (bindable(i, di, g.node_radius, cfg.bind_tolerance, self._reach[1])
                     & bindable(j, dj, g.node_radius, cfg.bind_tolerance, self._reach[1]))
+        if self._rep is not None:  # the place of the nearest node
+            i, j = self._rep[i], self._rep[j]
+        scene = BoundScene.make(i, j, on, goal_on, g.num_nodes)
+        valid = goal_on & present & (i != j)
+        if near is not None:
             valid &= near
         return scene, valid
 
