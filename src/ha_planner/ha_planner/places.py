@@ -9,8 +9,8 @@ duplicate leaves the other "free" and a precondition on it unmet.
 The graph's own actions tell which nodes are one place, with no ground truth: a node's mean
 place point (its mean pick point where nothing arrived at it). :func:`place_representatives`
 joins nodes whose points lie within ``tolerance`` of each other (connected components) and
-names each group by its most visited node; :func:`merge_places` gives every group its
-representative's precondition row, with the needed nodes widened to their groups.
+names each group by its most visited node; :func:`merge_places` makes the representatives the
+only nodes that entities move between (preconditions, counts and edges over places).
 :class:`ha_planner.control.HAPolicy` binds to the nearest node as before, then to that node's
 representative (``ControlConfig.same_place``).
 
@@ -48,13 +48,36 @@ def place_representatives(graph: TransitionGraph, tolerance: float) -> np.ndarra
 
 
 def merge_places(graph: TransitionGraph, rep: np.ndarray) -> TransitionGraph:
-    """The graph with preconditions over places: row j is its representative's, and it needs a
-    representative wherever that row needs any node of the representative's place."""
+    """The graph over places: only representatives are nodes that entities move between.
+
+    * preconditions: row j is its representative's, and it needs a representative wherever that
+      row needs any node of the representative's place;
+    * counts: a place's visits, departures and arrivals are its representative's;
+    * edges: each runs between the representatives of its ends; of the edges that then join the
+      same two places, the most observed one stays, with their summed count.
+
+    Centroids, radii and the point maps stay per node (binding and regressed points use them).
+    """
     rep = np.asarray(rep, np.int64)
     m = graph.num_nodes
-    onto = np.zeros((m, m), bool)
-    onto[np.arange(m), rep] = True  # node -> its representative
-    needs = (graph.precondition[rep].astype(np.int64) @ onto.astype(np.int64)) > 0
-    np.fill_diagonal(needs, False)
+    onto = np.zeros((m, m), np.int64)
+    onto[np.arange(m), rep] = 1  # node -> its representative
+    needs = (graph.precondition[rep].astype(np.int64) @ onto) > 0
     needs &= rep[None, :] != rep[:, None]  # a place never needs itself
-    return replace(graph, precondition=needs)
+    needs[rep != np.arange(m)] = False  # rows of the other members are never read
+
+    def onto_reps(count):
+        return np.bincount(rep, weights=count, minlength=m).astype(np.int64)
+
+    src, dst = rep[graph.edge_src], rep[graph.edge_dst]
+    pair = src * m + dst
+    order = np.lexsort((-graph.edge_count, pair))  # by pair, most observed first
+    first = order[np.r_[True, pair[order][1:] != pair[order][:-1]]]
+    total = np.bincount(np.unique(pair, return_inverse=True)[1], weights=graph.edge_count)
+    keep = np.sort(first)
+    summed = total[np.searchsorted(np.unique(pair), pair[keep])].astype(np.int64)
+    return replace(graph, precondition=needs, node_count=onto_reps(graph.node_count),
+                   node_src_count=onto_reps(graph.node_src_count),
+                   node_dst_count=onto_reps(graph.node_dst_count),
+                   edge_src=src[keep], edge_dst=dst[keep], edge_action=graph.edge_action[keep],
+                   edge_action_mean=graph.edge_action_mean[keep], edge_count=summed)
