@@ -103,6 +103,8 @@ def test_same_place_sees_a_goal_on_the_other_node_as_satisfied(base):
     plain = HAPolicy(g, ControlConfig(**cfg), seed=0)
     assert merged.act(current, goal)[1].candidates.tolist() == [False, True, False]
     assert plain.act(current, goal)[1].candidates.tolist() == [True, True, False]
+    off = HAPolicy(g, ControlConfig(**cfg, same_place=0.0), seed=0)  # --option same_place=0
+    assert off.act(current, goal)[1].candidates.tolist() == [True, True, False]
 
 
 def test_a_precondition_on_the_duplicate_is_met_by_an_entity_on_the_cell(base):

@@ -78,7 +78,8 @@ class ControlConfig:
     free_destination: bool = False  # a destination another entity holds is impossible
     # a destination must rest on settled entities (scene.settled_support)
     require_settled: bool = False
-    # nodes whose mean points lie within this many metres are one place (places.py); None: none
+    # nodes whose mean points lie within this many metres are one place (places.py); None or 0
+    # (``--option same_place=0``): every node is its own place
     same_place: float | None = None
 
     @classmethod
@@ -158,7 +159,7 @@ class HAPolicy:
                  seed: int | None = None) -> None:
         self.config = config
         self._rep = None
-        if config.same_place is not None:
+        if config.same_place:  # None or 0: every node is its own place
             self._rep = place_representatives(graph, config.same_place)
             graph = merge_places(graph, self._rep)
         self.graph = graph
