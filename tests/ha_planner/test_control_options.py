@@ -41,6 +41,19 @@ def test_align_matches_only_the_masked_goal_slots_first():
     assert align(current, goal, np.array([False, False])).tolist() == [0, 1]  # leftovers in order
 
 
+def test_align_can_leave_out_current_slots():
+    """Goal slot 0 is nearest current slot 1 (say the background); masked out, it takes slot 0,
+    and slot 1 goes to the unconstrained goal slot 1."""
+    z_goal = np.array([[0.0], [5.0]], np.float32)
+    z_cur = np.array([[0.3], [0.1]], np.float32)
+    current = Entities(z_cur, np.zeros((2, 1), np.float32), np.ones((2, 4), np.float32))
+    goal = Entities(z_goal, np.zeros((2, 1), np.float32), np.ones((2, 4), np.float32))
+    on = np.array([True, False])
+    assert align(current, goal, on).tolist() == [1, 0]
+    assert align(current, goal, on, np.array([True, False])).tolist() == [0, 1]
+    assert align(current, goal, on, np.array([False, False])).tolist() == [0, 1]  # leftovers
+
+
 # ---- the config --------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,allowed", [("sample", SAMPLES), ("edge_action", EDGE_ACTIONS),
                                            ("fallback", FALLBACKS)])

@@ -47,9 +47,7 @@ SOURCES = ("results/baselines/{env}/results.json", "results/oracle/{env}/results
            "results/dslate/partial-{env}/results.json",
            "results/dslate/horizon/results.json", "results/dslate/horizon-{env}/results.json",
            "results/dslate/tabletop-rearrange-continuous-100/results.json",
-           "results/dslate/paper-losses/results.json",
-           "results/dslate/{env}-support-0.7/results.json",
-           "results/dslate/extended-{env}-support-0.7/results.json")
+           "results/dslate/paper-losses/results.json")
 # the shipped filter: spatial slots, identity InfoNCE, track term
 DSLATE = "dSLATE-cpu + identity and track terms"
 #: where each env's cluster counts come from (the shipped graphs, ``data/graphs/README.md``)
@@ -61,8 +59,10 @@ CLUSTERS = {
                        "trained 60 minutes like it (4,166 steps under heavier load, against "
                        "6,455), with its own "
                        "graph (`results/dslate/paper-losses`).",
-    "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; not tuned. "
-                   "The row trained with "
+    "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; the "
+                   "dSLATE graph keeps preconditions seen on 70% of arrivals (precondition "
+                   "support 0.7, chosen on `--seed 1`; the paper's intersection is 1.0). The row "
+                   "trained with "
                    "the paper's losses only is the shipped filter without its identity and track "
                    "terms, trained 60 "
                    "minutes like it (6,858 steps, against 6,516), with its own graph "
@@ -121,8 +121,6 @@ PROTOCOL = (
          variant="graph=tabletop-rearrange-dslate-100", paper="ha"),
     Spec("HA, dSLATE-cpu, the paper's losses only, 100 clusters", "ha", "dslate",
          variant="graph=tabletop-rearrange-dslate-paper-losses-100", paper="ha"),
-    Spec(f"HA, {DSLATE}, precondition support 0.7 (chosen on `--seed 1`)", "ha", "dslate",
-         variant="graph=support-0.7", paper="ha"),
     Spec(f"HA, {DSLATE}, horizon 4x", "ha", "dslate", horizon=4.0),
     Spec("MPC-CEM, dSLATE-cpu dynamics", "mpc", "dslate", paper="mpc"),
     Spec("MGS, dSLATE-cpu entities", "mgs", "dslate", paper="mgs"),
@@ -141,8 +139,6 @@ EXTENSIONS = (
     Spec("HA + extensions (not in the paper), oracle entities, 100 clusters", "ha", "oracle",
          preset="extended", variant="graph=tabletop-rearrange-oracle-100"),
     Spec(f"HA + extensions (not in the paper), {DSLATE}", "ha", "dslate", preset="extended"),
-    Spec(f"HA + extensions (not in the paper), {DSLATE}, precondition support 0.7", "ha",
-         "dslate", preset="extended", variant="graph=support-0.7"),
     Spec("MGS, oracle entities", "mgs", "oracle"),
     Spec("HA, oracle entities, partial setting", "ha", "oracle", setting="partial"),
     Spec("HA + extensions (not in the paper), oracle entities, partial setting", "ha", "oracle",
