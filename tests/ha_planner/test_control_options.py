@@ -54,6 +54,22 @@ def test_align_can_leave_out_current_slots():
     assert align(current, goal, on, np.array([False, False])).tolist() == [0, 1]  # leftovers
 
 
+def test_align_objects_keeps_the_background_slot_out_of_align(graph):
+    """The current background slot's z is nearest goal object 0's; with align_objects the
+    policy pairs object 0 with its own current slot instead."""
+    colors = np.array([[1.0, 0, 0], [0, 1.0, 0]])
+    current = W.entities(np.array([0, 1]), colors, 3)
+    goal = W.entities(np.array([5, 6]), colors, 3)
+    z = current.z.copy()
+    z[2] = goal.z[0] + 0.01  # the background looks like object 0
+    z[0] = goal.z[0] + 0.2
+    current = dataclasses.replace(current, z=z)
+    plain = HAPolicy(graph, ControlConfig(use_preconditions=False))
+    objects = HAPolicy(graph, ControlConfig(use_preconditions=False, align_objects=True))
+    assert plain.align(current, goal)[0].tolist()[:2] == [2, 1]
+    assert objects.align(current, goal)[0].tolist() == [0, 1, 2]
+
+
 # ---- the config --------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,allowed", [("sample", SAMPLES), ("edge_action", EDGE_ACTIONS),
                                            ("fallback", FALLBACKS)])
