@@ -41,35 +41,6 @@ def test_align_matches_only_the_masked_goal_slots_first():
     assert align(current, goal, np.array([False, False])).tolist() == [0, 1]  # leftovers in order
 
 
-def test_align_can_leave_out_current_slots():
-    """Goal slot 0 is nearest current slot 1 (say the background); masked out, it takes slot 0,
-    and slot 1 goes to the unconstrained goal slot 1."""
-    z_goal = np.array([[0.0], [5.0]], np.float32)
-    z_cur = np.array([[0.3], [0.1]], np.float32)
-    current = Entities(z_cur, np.zeros((2, 1), np.float32), np.ones((2, 4), np.float32))
-    goal = Entities(z_goal, np.zeros((2, 1), np.float32), np.ones((2, 4), np.float32))
-    on = np.array([True, False])
-    assert align(current, goal, on).tolist() == [1, 0]
-    assert align(current, goal, on, np.array([True, False])).tolist() == [0, 1]
-    assert align(current, goal, on, np.array([False, False])).tolist() == [0, 1]  # leftovers
-
-
-def test_align_objects_keeps_the_background_slot_out_of_align(graph):
-    """The current background slot's z is nearest goal object 0's; with align_objects the
-    policy pairs object 0 with its own current slot instead."""
-    colors = np.array([[1.0, 0, 0], [0, 1.0, 0]])
-    current = W.entities(np.array([0, 1]), colors, 3)
-    goal = W.entities(np.array([5, 6]), colors, 3)
-    z = current.z.copy()
-    z[2] = goal.z[0] + 0.01  # the background looks like object 0
-    z[0] = goal.z[0] + 0.2
-    current = dataclasses.replace(current, z=z)
-    plain = HAPolicy(graph, ControlConfig(use_preconditions=False))
-    objects = HAPolicy(graph, ControlConfig(use_preconditions=False, align_objects=True))
-    assert plain.align(current, goal)[0].tolist()[:2] == [2, 1]
-    assert objects.align(current, goal)[0].tolist() == [0, 1, 2]
-
-
 # ---- the config --------------------------------------------------------------------------------
 @pytest.mark.parametrize("field,allowed", [("sample", SAMPLES), ("edge_action", EDGE_ACTIONS),
                                            ("fallback", FALLBACKS)])
@@ -89,6 +60,7 @@ def test_presets_set_exactly_their_choices():
                                      free_destination=True, require_settled=True,
                                      fallback="make_room", same_place=0.02)
     assert ControlConfig.for_env("tabletop-rearrange", "extended").use_preconditions is False
+    assert ControlConfig.for_env("block-rearrange", "extended").same_place is None
     assert ControlConfig.for_env(
         "block-stack", "extended", fallback="random", sample=None).fallback == "random"
 

@@ -16,12 +16,11 @@ constraints. Beyond the paper, as options (the ``paper`` preset keeps the publis
 * the ``respect_support``, ``free_destination`` and ``require_settled`` filters (scene.py);
 * the ``shortest_path`` and ``make_room`` fallbacks (fallback.py);
 * ``bind_tolerance``: ignore entities that lie near no node;
-* ``same_place``: nodes whose mean points lie this close are one place (places.py);
-* ``align_objects``: align matches goal constraints to object slots of the current image only.
+* ``same_place``: nodes whose mean points lie this close are one place (places.py).
 
 ``ControlConfig.for_env(env, "extended")`` turns on what the oracle evaluations showed to be
-needed (regressed actions, the three filters, make-room), and one place per place
-(``same_place`` 0.02 m), which learned graphs need (issue #26).
+needed (regressed actions, the three filters, make-room), and where preconditions hold, one
+place per place (``same_place`` 0.02 m), which learned graphs need (issue #26).
 
 Shapes: K slots, Dz identity width, D state width, M nodes, A action width (6).
 """
@@ -79,9 +78,6 @@ class ControlConfig:
     free_destination: bool = False  # a destination another entity holds is impossible
     # a destination must rest on settled entities (scene.settled_support)
     require_settled: bool = False
-    # align goal constraints to present, object-like current slots only (not to the background
-    # or an empty slot)
-    align_objects: bool = False
     # nodes whose mean points lie within this many metres are one place (places.py); None or 0
     # (``--option same_place=0``): every node is its own place
     same_place: float | None = None
@@ -101,7 +97,9 @@ class ControlConfig:
         base = {"use_preconditions": spec is not None and spec.preconditions}
         if preset == "extended":
             base |= {"edge_action": "regressed", "respect_support": True, "free_destination": True,
-                     "require_settled": True, "fallback": "make_room", "same_place": 0.02}
+                     "require_settled": True, "fallback": "make_room"}
+            if base["use_preconditions"]:  # chosen on --seed 1: block-stack gains, block-rearrange
+                base["same_place"] = 0.02  # loses 0.005 (data/graphs/README.md)
         return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
 
     def __post_init__(self) -> None:
@@ -128,26 +126,21 @@ class Decision:
     probs: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [K] selection probabilities
 
 
-def align(current: Entities, goal: Entities, goal_mask: np.ndarray | None = None,
-          current_mask: np.ndarray | None = None) -> np.ndarray:
+def align(current: Entities, goal: Entities, goal_mask: np.ndarray | None = None) -> np.ndarray:
     """Alg. 2 l.5-8: perm [K] such that ``current.permute(perm)`` slot k matches goal slot k.
 
     The Hungarian algorithm minimises the summed Euclidean distance between identities z
-    (Appx. B.3). Only goal slots in ``goal_mask`` (default: all) take part, matched to the
-    current slots in ``current_mask`` (default: all); the other goal slots (empty, unconstrained
-    in the partial setting, or beyond the masked current slots) receive the left-over current
-    slots.
+    (Appx. B.3). Only goal slots in ``goal_mask`` (default: all) take part; the other goal slots
+    (empty, or unconstrained in the partial setting) receive the left-over current slots.
     """
     kg, kc = goal.num_slots, current.num_slots
     if kg != kc:
         raise UsageError(f"current and goal need the same number of slots, got {kc} and {kg}")
     rows = np.arange(kg) if goal_mask is None else np.flatnonzero(np.asarray(goal_mask, bool))
-    cols = (np.arange(kc) if current_mask is None
-            else np.flatnonzero(np.asarray(current_mask, bool)))
     perm = np.full(kg, -1, dtype=np.int64)
-    if len(rows) and len(cols):
-        r, c = linear_sum_assignment(cdist(goal.z[rows], current.z[cols]))
-        perm[rows[r]] = cols[c]
+    if len(rows):
+        r, c = linear_sum_assignment(cdist(goal.z[rows], current.z))
+        perm[rows[r]] = c
     perm[perm < 0] = np.setdiff1d(np.arange(kc), perm[perm >= 0])
     return perm
 
@@ -182,7 +175,8 @@ class HAPolicy:
     # ---- Alg. 2 --------------------------------------------------------------------------
     def act(self, current: Entities, goal: Entities) -> tuple[np.ndarray, Decision]:
         g, cfg = self.graph, self.config
-        perm, goal_on = self.align(current, goal)  # l.5-8
+        goal_on = self._present(goal) & self._objectlike(goal)
+        perm = align(current, goal, goal_on)  # l.5-8
         cur = current.permute(perm)
         s_t, s_g = cur.state(g.representation), goal.state(g.representation)
         scene, valid = self._bind(cur, s_t, s_g, goal_on)  # l.12 for every k at once
@@ -194,14 +188,6 @@ class HAPolicy:
                 "edge", perm, k, int(scene.i[k]), int(scene.j[k]), candidates=possible,
                 probs=probs)
         return self._fallback(scene, valid, weights, perm, possible, s_t)
-
-    def align(self, current: Entities, goal: Entities) -> tuple[np.ndarray, np.ndarray]:
-        """Alg. 2 l.5-8 with this config: (perm [K], goal_on [K], the goal slots that carry a
-        constraint); with ``align_objects`` only object slots of the current image take part."""
-        goal_on = self._present(goal) & self._objectlike(goal)
-        cur_on = (self._present(current) & self._objectlike(current)
-                  if self.config.align_objects else None)
-        return align(current, goal, goal_on, cur_on), goal_on
 
     def possible(self, scene: BoundScene, dest: np.ndarray) -> np.ndarray:
         """[K]: the transitions i[k] -> dest[k] the configured filters allow (Appx. B.3)."""

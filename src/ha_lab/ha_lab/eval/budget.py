@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ha_perception.metrics import cover_slots
-from ha_planner.control import HAPolicy
+from ha_planner.control import HAPolicy, align
 from ha_planner.scene import (
     edge_exists,
     free_destination,
@@ -171,7 +171,8 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
     Returns (View, parts): parts the aligned states and bound scene (for the reference).
     """
     g = policy.graph
-    perm, goal_on = policy.align(current, goal)
+    goal_on = policy._present(goal) & policy._objectlike(goal)
+    perm = align(current, goal, goal_on)
     if decision is not None and not np.array_equal(perm, decision.perm):
         raise AssertionError("the traced align differs from the policy's")
     cur = current.permute(perm)
