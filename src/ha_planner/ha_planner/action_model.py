@@ -11,21 +11,11 @@ repeated oracle masks), a map reduces to the node's mean point.
 The fit is ridge regression on centred data (the intercept is not shrunk):
     W = (Xc^T Xc + λ I)^-1 Xc^T Yc,  b = mean(Y) - mean(X) W,  λ = ridge * tr(Xc^T Xc) / D
 
-``ridge=None`` (the default of new builds) chooses λ per node by its exact leave-one-out error,
-over :data:`RIDGE_GRID` and λ = ∞ (the node's mean point). Learned states vary inside a node for
-reasons a point does not follow: on block-stack every cube arriving at a (column, level) node
-rests at its centre, while the place points that put it there spread over the snap range. A
-fixed small ridge then fits that spread to mask details (D is 256-1024, a node has thousands of
-samples) and, on a goal image's slightly different mask, sent a level-0 place 14 cm into the
-neighbouring column (issue #26). Leave-one-out keeps a slope only where it predicts held-out
-points, so such a node falls back to its mean point, and the maps of nodes whose states do
-tell the point (tabletop's positions inside a cell) keep their slopes.
-
-A map is an extrapolation off the states it was fitted on, and goal images are not dataset
-frames: the build also keeps each node's box of points (the ``point_quantile`` and 1 -
-``point_quantile`` quantiles of the points per axis, :func:`node_bounds`), and
-:func:`apply_node_map` holds a point inside its node's box. A place node of one block-stack cell
-has a box of that cell's centre, whatever the state says.
+``ridge=None`` (new builds) chooses λ per node by exact leave-one-out error over
+:data:`RIDGE_GRID` and λ = ∞ (the mean point), and the build keeps each node's box of points
+(per-axis ``point_quantile`` quantiles, :func:`node_bounds`) that :func:`apply_node_map` holds a
+point inside: goal images are not dataset frames, and on block-stack a fixed-ridge map sent a
+level-0 place, whose node's points all lie on one cell centre, 14 cm into the next column.
 
 Shapes: P samples, D state width, M nodes; a map is [3, D + 1] (the last column the intercept).
 """

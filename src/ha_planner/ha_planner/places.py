@@ -1,20 +1,12 @@
-"""Nodes that stand for one place (beyond the paper): merged for select-constraint.
+"""Nodes of one place (beyond the paper), merged for select-constraint.
 
-K-means over learned states can give one place two nodes: on block-stack the shipped dSLATE
-graph has 18 nodes for 16 places, two (column, level) places split in two by how their masks
-look. Alg. 2 then takes a cube bound to one node, whose goal binds to the other, for an
-unsatisfied constraint (i != j) and moves it onto its own place, and a cube holding one
-duplicate leaves the other "free" and a precondition on it unmet.
-
-The graph's own actions tell which nodes are one place, with no ground truth: a node's mean
-place point (its mean pick point where nothing arrived at it). :func:`place_representatives`
-joins nodes whose points lie within ``tolerance`` of each other (connected components) and
-names each group by its most visited node; :func:`merge_places` makes the representatives the
-only nodes that entities move between (preconditions, counts and edges over places).
-:class:`ha_planner.control.HAPolicy` binds to the nearest node as before, then to that node's
-representative (``ControlConfig.same_place``).
-
-Shapes: M nodes.
+K-means over learned states can give one place two nodes (the block-stack dSLATE graph: 18 nodes
+for 16 places). Alg. 2 then moves a cube bound to one of them whose goal binds to the other, and
+a cube on one leaves the other "free" and a precondition on it unmet. A node's mean place point
+(pick point where nothing arrived) tells which nodes are one place: :func:`place_representatives`
+joins nodes within ``tolerance`` of each other and names each group by its most visited node;
+:func:`merge_places` makes the representatives the only nodes entities move between. HAPolicy
+binds to the nearest node, then to its representative (``ControlConfig.same_place``).
 """
 from __future__ import annotations
 
