@@ -6,7 +6,13 @@ import pytest
 
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
-from ha_planner.action_model import apply_node_map, fit_node_maps, loo_ridge, node_bounds
+from ha_planner.action_model import (
+    RIDGE_GRID,
+    apply_node_map,
+    fit_node_maps,
+    loo_ridge,
+    node_bounds,
+)
 from ha_planner.build import (
     GraphConfig,
     bind,
@@ -270,3 +276,74 @@ def test_transitions_where_nothing_moved_are_not_isolated_into_edges():
     assert g.meta.transitions == total and g.meta.transitions_unchanged == 10
     assert g.meta.transitions_used == total - 10 and int(g.edge_count.sum()) == total - 10
     assert not np.any(g.edge_src == g.edge_dst)
+
+
+def test_loo_errors_are_those_of_refitting_without_each_sample():
+    """Every candidate's error against a brute-force leave-one-out (the ridge scale is the whole
+    set's, as in the fit)."""
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(30, 5))
+    y = x[:, :3] @ rng.normal(size=(3, 3)) + 0.2 * rng.normal(size=(30, 3)) + 1.5
+    _, errors = loo_ridge(x, y)
+    xc_all = x - x.mean(0)
+    scale = np.trace(xc_all.T @ xc_all) / x.shape[1]
+    brute = []
+    for r in (*RIDGE_GRID, np.inf):
+        err = 0.0
+        for i in range(len(x)):
+            keep = np.arange(len(x)) != i
+            mx, my = x[keep].mean(0), y[keep].mean(0)
+            if np.isinf(r):
+                pred = my
+            else:
+                xc = x[keep] - mx
+                w = np.linalg.solve(xc.T @ xc + r * scale * np.eye(5), xc.T @ (y[keep] - my))
+                pred = my + (x[i] - mx) @ w
+            err += np.sum((y[i] - pred) ** 2)
+        brute.append(err / len(x))
+    np.testing.assert_allclose(errors, brute, rtol=1e-9)
+
+
+def test_a_fixed_ridge_fit_is_the_closed_form_one():
+    rng = np.random.default_rng(5)
+    x = rng.normal(size=(60, 4)) * [1.0, 2.0, 0.5, 3.0]
+    y = x[:, :3] * 0.1 + rng.normal(size=(60, 3)) * 0.05
+    maps = fit_node_maps(np.zeros(60, int), x, y, 1, ridge=0.5)
+    xc, yc = x - x.mean(0), y - y.mean(0)
+    lam = 0.5 * np.trace(xc.T @ xc) / 4
+    w = np.linalg.solve(xc.T @ xc + lam * np.eye(4), xc.T @ yc)
+    np.testing.assert_allclose(maps[0, :, :-1], w.T, atol=1e-6)
+    np.testing.assert_allclose(maps[0, :, -1], y.mean(0) - x.mean(0) @ w, atol=1e-6)
+
+
+def test_a_large_node_is_fitted_on_a_seeded_subset_without_repeats():
+    rng = np.random.default_rng(6)
+    x = rng.normal(size=(200, 4))
+    y = x[:, :3] + rng.normal(size=(200, 3))
+    labels = np.zeros(200, int)
+    sub = np.random.default_rng(7).choice(np.arange(200), size=50, replace=False)
+    want = fit_node_maps(labels[sub], x[sub], y[sub], 1, ridge=1e-3)
+    got = fit_node_maps(labels, x, y, 1, ridge=1e-3, max_samples=50, seed=7)
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert not np.allclose(got, fit_node_maps(labels, x, y, 1, ridge=1e-3, max_samples=50,
+                                              seed=8))
+    np.testing.assert_allclose(fit_node_maps(labels, x, y, 1, ridge=1e-3, max_samples=200),
+                               fit_node_maps(labels, x, y, 1, ridge=1e-3), atol=1e-6)
+
+
+def test_only_the_optional_arrays_may_be_absent():
+    import dataclasses
+
+    from ha_planner.graph import GraphError
+
+    g = build_graph_from_arrays(*GridWorld().videos(20, 3)[:2], GraphConfig(),
+                                slot_is_object=True)
+    assert g.node_place_bounds is not None
+    older = dataclasses.replace(g, node_pick_bounds=None, node_place_bounds=None)
+    assert "node_place_bounds" not in older.arrays()
+    with pytest.raises(GraphError, match="edge_action_mean is missing"):
+        dataclasses.replace(g, edge_action_mean=None)
+    flipped = g.node_place_bounds[:, ::-1].copy()
+    flipped[:, 0] += 1.0
+    with pytest.raises(GraphError, match="low corner above its high corner"):
+        dataclasses.replace(g, node_place_bounds=flipped)

@@ -55,7 +55,8 @@ def _with_duplicate(graph):
         precondition=pre,
         edge_src=np.r_[graph.edge_src, graph.edge_src[into], np.full(out.sum(), new)],
         edge_dst=np.r_[graph.edge_dst, np.full(into.sum(), new), graph.edge_dst[out]],
-        edge_action=np.r_[graph.edge_action, graph.edge_action[into], graph.edge_action[out]],
+        edge_action=np.r_[graph.edge_action, graph.edge_action[into] + 0.01,
+                          graph.edge_action[out] + 0.01],
         edge_action_mean=np.r_[graph.edge_action_mean, graph.edge_action_mean[into],
                                graph.edge_action_mean[out]],
         edge_count=np.r_[graph.edge_count, ones])
@@ -84,7 +85,28 @@ def test_merging_moves_edges_counts_and_preconditions_onto_the_representative(ba
         h.edge_src[e], m]])  # the most observed edge's action stays
     assert h.node_count[m] == base.node_count[m] + 1 and h.node_count[new] == 0
     assert h.node_dst_count[new] == 0 and h.node_src_count[new] == 0
+    assert h.node_dst_count[m] == base.node_dst_count[m] + 1
+    assert h.node_src_count[m] == base.node_src_count[m] + 1
     assert h.precondition[needy, m] and not h.precondition[:, new].any()
+
+
+def test_the_place_point_and_its_boundary_and_the_most_visited_member(base):
+    """A node nothing arrived at stands at its pick point; points exactly ``tolerance`` apart
+    are one place; the representative is the most visited member, not the first."""
+    g = _with_duplicate(base)
+    m, new = _node_of_cell(base, CELL), base.num_nodes
+    lonely = dataclasses.replace(g, node_dst_count=np.where(np.arange(g.num_nodes) == new, 0,
+                                                            g.node_dst_count),
+                                 node_pick=g.node_pick + 0.003, node_place=g.node_place)
+    np.testing.assert_allclose(node_points(lonely)[new], g.node_pick[new] + 0.003)
+    np.testing.assert_allclose(node_points(lonely)[m], g.node_place[m])
+    gap = float(np.linalg.norm(node_points(lonely)[new] - node_points(lonely)[m]))
+    assert place_representatives(lonely, gap)[new] == m
+    assert place_representatives(lonely, gap * 0.999)[new] == new
+    busy = dataclasses.replace(g, node_count=np.where(np.arange(g.num_nodes) == new,
+                                                      10 ** 6, g.node_count))
+    rep = place_representatives(busy, 0.02)
+    assert rep[m] == new and rep[new] == new
 
 
 def test_same_place_sees_a_goal_on_the_other_node_as_satisfied(base):

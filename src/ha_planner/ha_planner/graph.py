@@ -100,6 +100,8 @@ class TransitionGraph:
 
     def __post_init__(self) -> None:
         for name, (dtype, _) in (ARRAY_SCHEMA | OPTIONAL_SCHEMA).items():
+            if getattr(self, name) is None and name in ARRAY_SCHEMA:
+                raise GraphError(f"{name} is missing")
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, np.asarray(getattr(self, name), dtype=dtype))
         self._validate()
