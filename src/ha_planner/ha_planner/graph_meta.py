@@ -47,12 +47,8 @@ class GraphConfig:
     context_radius_scale: float = 2.0
     context_min_radius: float = 0.05
     sample_size: int = 1000  # isolated states kept for the t-SNE figure
-    # ridge of the per-node state -> pick/place maps (action_model.py); None: chosen per node by
-    # leave-one-out error (graphs built before record 1e-3, which they were fitted with)
-    map_ridge: float | None = None
-    # the maps' points stay inside this and 1 - this quantile (per axis) of a node's points;
-    # None: no boxes (graphs built before them, whose config lacks the field)
-    point_quantile: float | None = 0.02
+    map_ridge: float | None = None  # of the node maps (action_model.py); None: leave-one-out
+    point_quantile: float | None = 0.02  # of each node's box of points; None: no boxes
 
     def __post_init__(self) -> None:
         if self.representation not in TABLE6_METRICS:
