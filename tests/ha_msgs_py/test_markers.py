@@ -16,7 +16,8 @@ def _graph():
     maps[0, 0, 0] = 1.0
     maps[1, :, 1] = (5.0, 5.0, 0.0)
     return SimpleNamespace(representation="s", centroids=np.array([[0.0], [10.0]], np.float32),
-                           node_pick_map=maps, node_place_map=maps)
+                           node_pick_map=maps, node_place_map=maps, node_pick_bounds=None,
+                           node_place_bounds=None)
 
 
 def _entities(s, mass):

@@ -102,10 +102,9 @@ def planner_markers(graph, current: Entities, goal: Entities, action: np.ndarray
     out = msgs.MarkerArray(markers=[marker(action=marker.DELETEALL)])
     out.markers[0].header.frame_id = TABLE_FRAME
     for ents, maps, box, ns, kind, alpha in (
-            (current, graph.node_pick_map, getattr(graph, "node_pick_bounds", None), "entities",
-             marker.SPHERE_LIST, 1.0),
-            (goal, graph.node_place_map, getattr(graph, "node_place_bounds", None), "goals",
-             marker.CUBE_LIST, 0.4)):
+            (current, graph.node_pick_map, graph.node_pick_bounds, "entities", marker.SPHERE_LIST,
+             1.0),
+            (goal, graph.node_place_map, graph.node_place_bounds, "goals", marker.CUBE_LIST, 0.4)):
         on = np.flatnonzero(shown(ents, background))
         if not len(on):
             continue

@@ -70,7 +70,8 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
             updates = updates + sa.rel[2](_relative_mean(sa, w, p, sigma, tokens))
         u = sa.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
         u = u + sa.mlp(sa.norm_mlp(u))
-        # locate the object slots (SpatialSlotAttention.locate)
+        # SpatialSlotAttention.locate on the object slots only, as a bmm: calling locate itself
+        # gives the same bits but measured 3-6% slower per encode on tabletop
         obj = attn[:, :-1]
         own = obj * (obj >= attn.amax(1, keepdim=True)) * fg[:, None]
         mass = own.sum(-1, keepdim=True)

@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .grouped import group_quantile
+
 __all__ = ["RIDGE_GRID", "fit_node_maps", "apply_node_map", "loo_ridge", "node_bounds"]
 
 #: the ridges (relative to tr(Xc^T Xc) / D) that ``ridge=None`` chooses among, besides λ = ∞
@@ -109,8 +111,6 @@ def node_bounds(labels: np.ndarray, points: np.ndarray, num_nodes: int,
     """Per node the low and high corner of its points: labels [P], points [P, 3] -> [M, 2, 3]
     (the ``quantile`` and 1 - ``quantile`` quantiles per axis; zeros for a node without points).
     """
-    from .grouped import group_quantile
-
     labels, points = np.asarray(labels, np.int64), np.asarray(points, np.float64)
     out = np.zeros((num_nodes, 2, points.shape[1]))
     for c in range(points.shape[1]):

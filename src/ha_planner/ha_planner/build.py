@@ -199,9 +199,9 @@ def build_graph(chunks: Callable[[], Iterable[TransitionChunk]], config: GraphCo
     nodes, dist = bind(states, centroids, config.metrics[2])
     src, dst = nodes[:p], nodes[p:]
     edges = create_edge(src, dst, iso["actions"], m)
-    pick, n_src = group_mean(src, iso["actions"][:, :3], m)  # sums and counts
     pick_points = iso["actions"][:, :3]
     place_points = iso["actions"][:, :3] + iso["actions"][:, 3:]
+    pick, n_src = group_mean(src, pick_points, m)
     place, n_dst = group_mean(dst, place_points, m)
     masks = (states if config.representation == "attn"
              else np.concatenate([iso["attn0"], iso["attn1"]]))
