@@ -1,6 +1,8 @@
 """The inference path of spatial slot attention (``spatial_infer``) against the plain loop that
 training runs: the same entities on every shipped checkpoint, and the eps term of the relative
 values exact where it matters (empty slots)."""
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -91,3 +93,40 @@ def test_the_relative_mean_is_exact_for_an_empty_slot_and_without_a_token_left_o
     torch.testing.assert_close(part[0, 1], full[0, 1], atol=1e-5, rtol=1e-4)  # exact
     torch.testing.assert_close(part, full, atol=1e-5, rtol=1e-5)
     assert _tokens(fg).tolist() == [0, 1, 2, 3, 4, 5]  # the foreground, then one token outside
+
+
+@pytest.mark.parametrize("share", [0.0, 0.25])
+def test_infer_appearance_scales_q_k_outside_training_in_both_loops(share, monkeypatch):
+    """cfg.infer_appearance scales the appearance term in eval mode only: the inference path and
+    the plain loop agree on it, share 0 never computes q, and training keeps the learned
+    weight."""
+    torch.manual_seed(2)
+    sa = _slot_attention()
+    grid, n = sa.grid, sa.grid * sa.grid
+    b, k = 2, 4
+    fg = torch.zeros(b, n)
+    fg[:, 2 * grid + 2:2 * grid + 8] = 1.0
+    fg[:, 9 * grid + 4:9 * grid + 7] = 1.0
+    inputs = torch.randn(b, n, sa.to_k.in_features)
+    u = torch.randn(b, k, sa.mu.shape[-1])
+    p = torch.rand(b, k, 2)
+    sigma = torch.full((b, k, 2), 0.08)
+    full = _plain(sa, inputs, fg, u, p, sigma, 3)
+    sa.cfg = dataclasses.replace(sa.cfg, infer_appearance=share)
+    assert float(sa.appearance) == pytest.approx(share * float(sa.log_appearance.exp()))
+    want = _plain(sa, inputs, fg, u, p, sigma, 3)
+    if share == 0.0:
+        calls = []
+        monkeypatch.setattr(sa.to_q, "forward", lambda x: calls.append(x) or x)
+    with torch.inference_mode():
+        got = infer(sa, inputs, fg, u, p, sigma, 3)
+    for g, w in zip(got, want):
+        torch.testing.assert_close(g, w, atol=1e-5, rtol=1e-5)
+    if share == 0.0:
+        assert calls == []
+        monkeypatch.undo()
+    assert not torch.allclose(want[3], full[3], atol=1e-4)  # the share changed the attention
+    sa.train()
+    assert float(sa.appearance) == pytest.approx(float(sa.log_appearance.exp()))
+    trained = _plain(sa, inputs, fg, u, p, sigma, 3)
+    torch.testing.assert_close(trained[3], full[3])

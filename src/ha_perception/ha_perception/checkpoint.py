@@ -39,8 +39,8 @@ __all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "c
            "resolve_weights", "weights_fingerprint"]
 
 #: every config field present; older formats lack the fields of config.ADDED_FIELDS
-FORMAT = "ha-dslate/3"
-FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, FORMAT: 3}
+FORMAT = "ha-dslate/4"
+FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, "ha-dslate/3": 3, FORMAT: 4}
 CONFIG = "config.json"
 TRAINING_STATE = "checkpoint.pt"
 WEIGHTS = "model.pt"

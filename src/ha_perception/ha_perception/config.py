@@ -166,7 +166,8 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 #: fields added after the first checkpoint format, with the value every format-1 file implies
 ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5,
                                     "spatial": dataclasses.asdict(SpatialConfig())}},
-                2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}}}
+                2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}},
+                3: {"SpatialConfig": {"infer_appearance": 1.0}}}
 
 _SCALARS = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
 
@@ -187,7 +188,7 @@ def _check_type(cls: type, name: str, annotation: str, value: Any) -> None:
         raise ConfigError(f"{cls.__name__}.{name} must be {' or '.join(kinds)}, got {value!r}")
 
 
-def _build(cls: type, data: dict[str, Any], version: int = 3):
+def _build(cls: type, data: dict[str, Any], version: int = 4):
     """``cls(**data)``, refusing unknown and missing fields and wrong scalar types by name.
 
     Format-1 configs lack the fields added since (:data:`ADDED_FIELDS`); they take the values
@@ -215,7 +216,7 @@ def _build(cls: type, data: dict[str, Any], version: int = 3):
         raise ConfigError(f"{cls.__name__}: {exc}") from None
 
 
-def model_config_from_dict(data: dict[str, Any], version: int = 3) -> ModelConfig:
+def model_config_from_dict(data: dict[str, Any], version: int = 4) -> ModelConfig:
     """Inverse of :func:`config_to_dict` for :class:`ModelConfig`; raises ConfigError.
 
     ``version`` is the checkpoint format's number: every field must be present (format 1 files

@@ -73,6 +73,10 @@ class SpatialConfig:
     object_mass: float = 0.0
     #: a blob gets another seed only while each keeps this share of object_mass
     split_min: float = 0.75
+    #: share of the learned appearance term q.k the attention keeps outside training (in eval
+    #: mode, so in every evaluation and in control); 0: the Gaussian prior around each seed alone
+    #: decides which tokens a slot reads, and q.k is not computed
+    infer_appearance: float = 1.0
 
     def __post_init__(self) -> None:
         if (self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0
@@ -84,6 +88,8 @@ class SpatialConfig:
         if self.object_mass < 0 or self.split_min <= 0 or self.rel_hidden < 0:
             raise UsageError("SpatialConfig: object_mass >= 0, split_min > 0 and rel_hidden >= 0 "
                              "are needed")
+        if not 0 <= self.infer_appearance < float("inf"):
+            raise UsageError("SpatialConfig: infer_appearance must be finite and >= 0")
 
 
 def grid_coords(grid: int) -> torch.Tensor:
@@ -153,6 +159,13 @@ class SpatialSlotAttention(nn.Module):
                              persistent=False)
 
     @property
+    def appearance(self) -> torch.Tensor:
+        """The weight of the appearance term q.k: learned, times ``cfg.infer_appearance`` outside
+        training."""
+        weight = self.log_appearance.exp()
+        return weight if self.training else weight * self.cfg.infer_appearance
+
+    @property
     def sigma_bounds(self) -> tuple[float, float]:
         return self.cfg.sigma_min / self.grid, self.cfg.sigma_max
 
@@ -199,7 +212,7 @@ class SpatialSlotAttention(nn.Module):
                k: torch.Tensor) -> torch.Tensor:
         """Appearance q.k plus the Gaussian log-prior of each object slot; [B, K, N]."""
         q = self.to_q(self.norm_slots(u))
-        app = self.log_appearance.exp() * torch.einsum("bnd,bkd->bkn", k, q)
+        app = self.appearance * torch.einsum("bnd,bkd->bkn", k, q)
         # sum_c ((x_c - p_c) / sigma_c)^2 expanded into one [N, 4] x [B, K, 4] product: the same
         # quadratic without a [B, K, N, 2] tensor (5x faster; differs by float rounding only)
         inv = sigma.reciprocal().square()
