@@ -27,8 +27,8 @@ def _plain(sa, inputs, fg, u, p, sigma, iterations):
 @pytest.mark.parametrize("objects, slots", [(4, 5), (7, 8), (3, 8)])
 def test_inference_mode_gives_the_plain_loops_entities(env, objects, slots):
     """Current + goal frames of a task, encoded in inference mode (Perception.encode) and by the
-    plain loop: entities and masks within 1e-3, the float rounding of 7 iterations (3 objects in
-    8 slots: empty slots)."""
+    plain loop (in eval mode, as control runs it): entities and masks within 1e-3, the float
+    rounding of the checkpoint's iterations (3 objects in 8 slots: empty slots)."""
     perception = Perception.from_checkpoint(default_checkpoint(env), device="cpu")
     e = make_env(env, num_objects=objects)
     obs, _ = e.reset(seed=3)
@@ -36,7 +36,8 @@ def test_inference_mode_gives_the_plain_loops_entities(env, objects, slots):
     pair = np.stack([obs["image"], obs["goal"]])
     fast = perception.encode(pair, num_slots=slots)
     with torch.no_grad():
-        out = perception.model.encode(torch.from_numpy(pair[:, None]), None, slots, 7)
+        out = perception.model.encode(torch.from_numpy(pair[:, None]), None, slots,
+                                      perception.model.cfg.infer_iterations)
     plain = out["slots"][:, 0].numpy()
     dz = perception.z_dim
     np.testing.assert_allclose(fast.z, plain[..., :dz], atol=1e-3)
