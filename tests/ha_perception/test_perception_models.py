@@ -81,6 +81,20 @@ def test_a_config_of_the_removed_mixture_decoder_is_refused_by_name():
         model_config_from_dict(data)
 
 
+def test_infer_appearance_defaults_for_older_formats_and_refuses_bad_values():
+    """Format-3 files predate ``spatial.infer_appearance`` and keep the appearance term; the
+    current format needs the field, and a negative or non-finite share is refused by name."""
+    data = config_to_dict(tiny("spatial"))
+    del data["spatial"]["infer_appearance"]
+    assert model_config_from_dict(data, 3).spatial.infer_appearance == 1.0
+    with pytest.raises(ConfigError, match=r"missing field\(s\) \['infer_appearance'\]"):
+        model_config_from_dict(data)
+    for bad in (-0.5, float("inf"), float("nan")):
+        data["spatial"]["infer_appearance"] = bad
+        with pytest.raises(ConfigError, match="infer_appearance must be finite and >= 0"):
+            model_config_from_dict(data)
+
+
 @pytest.mark.parametrize("kind", ["images", "video"])
 def test_the_shipped_checkpoint_gives_the_recorded_entities(shipped, kind):
     p, video = shipped
