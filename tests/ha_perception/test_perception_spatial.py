@@ -14,7 +14,13 @@ from ha_perception.config import named_config
 from ha_perception.model import build_model
 from ha_perception.spatial import grid_coords, position_to_state, state_to_position
 from ha_perception.spatial_objectives import identity_nce, pair_slots, track_loss
-from ha_perception.spatial_seeds import estimate_background, seed_slots
+from ha_perception.spatial_seeds import (
+    EMPTY_POSITION,
+    EMPTY_SIGMA,
+    estimate_background,
+    seed_slots,
+    snap_to_seeds,
+)
 from ha_perception.train_config import LossWeights
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -219,6 +225,54 @@ def test_spatial_model_losses_and_the_entity_layout():
     got = sorted(map(tuple, s[:2, :2].tolist()))
     assert np.allclose(got, sorted([(4 / 16, 4 / 16), (10 / 16, 11 / 16)]), atol=0.07)
     assert out["attn"].shape == (2, 1, 3, 256)
+
+
+def test_snap_to_seeds_moves_each_movable_slot_onto_its_own_seed():
+    p = torch.tensor([[[0.1, 0.1], [0.12, 0.1], [0.9, 0.9], [0.5, 0.5]]])
+    sigma = torch.full((1, 4, 2), 0.05)
+    movable = torch.tensor([[True, True, True, False]])
+    seeds = torch.tensor([[[0.8, 0.85], [0.2, 0.1], [EMPTY_POSITION, EMPTY_POSITION]]])
+    seed_sigma = torch.tensor([[[0.03, 0.03], [0.04, 0.04], [EMPTY_SIGMA, EMPTY_SIGMA]]])
+    got, spread = snap_to_seeds(p, sigma, movable, seeds, seed_sigma)
+    # slot 2 takes the far seed; of the two near slots the nearer to (0.2, 0.1) takes it and the
+    # other keeps its own (two real seeds for three movable slots); the empty seed is skipped
+    torch.testing.assert_close(got[0], torch.tensor([[0.1, 0.1], [0.2, 0.1], [0.8, 0.85],
+                                                     [0.5, 0.5]]))
+    assert spread[0, :, 0].tolist() == pytest.approx([0.05, 0.04, 0.03, 0.05])
+    assert p[0, 1].tolist() == pytest.approx([0.12, 0.1])  # the input is left alone
+
+
+@pytest.mark.parametrize("reseed", [False, True])
+def test_infer_reseed_starts_later_frames_at_their_blobs_outside_training(reseed):
+    """With spatial.infer_reseed, an eval-mode filter starts frame 1's refinement at frame 1's
+    blob seeds (a square that moved, whatever the untrained dynamics predicts); training, and
+    the flag off, start it at the prediction."""
+    torch.manual_seed(0)
+    cfg = tiny_spatial()
+    model = build_model(dataclasses.replace(
+        cfg, spatial=dataclasses.replace(cfg.spatial, infer_reseed=reseed)))
+    model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
+    images = torch.zeros(1, 2, 16, 16, 3, dtype=torch.uint8)
+    images[:, :, 2:6, 2:6] = torch.tensor([200, 30, 30], dtype=torch.uint8)
+    images[:, 0, 9:13, 8:12] = torch.tensor([30, 200, 30], dtype=torch.uint8)
+    images[:, 1, 9:13, 1:5] = torch.tensor([30, 200, 30], dtype=torch.uint8)  # moved left
+    sa, starts = model.slot_attention, []
+    forward = sa.forward
+
+    def spy(inputs, fg, u, p, sigma, iterations=None):
+        starts.append((p.clone(), fg.clone()))
+        return forward(inputs, fg, u, p, sigma, iterations)
+
+    sa.forward = spy
+    for training in (False, True):
+        starts.clear()
+        model.train(training)
+        with torch.no_grad():
+            model.encode(images, torch.zeros(1, 1, 6), 3, 2)
+        p1, fg1 = starts[1]  # frame 1's refinement
+        seeds = sa.initial_state(fg1, 3)[1][0, :2]
+        on_seeds = all(torch.isclose(p1[0, j], seeds).all(-1).any() for j in range(2))
+        assert on_seeds == (reseed and not training)
 
 
 def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean():

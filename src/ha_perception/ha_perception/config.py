@@ -167,7 +167,7 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5,
                                     "spatial": dataclasses.asdict(SpatialConfig())}},
                 2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}},
-                3: {"SpatialConfig": {"infer_appearance": 1.0}}}
+                3: {"SpatialConfig": {"infer_appearance": 1.0, "infer_reseed": False}}}
 
 _SCALARS = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
 

@@ -77,6 +77,10 @@ class SpatialConfig:
     #: mode, so in every evaluation and in control); 0: the Gaussian prior around each seed alone
     #: decides which tokens a slot reads, and q.k is not computed
     infer_appearance: float = 1.0
+    #: outside training, the filter moves each object slot's predicted position at every later
+    #: frame of a video onto one of that frame's own blob seeds (Hungarian on distance; z is
+    #: still copied). False: the dynamics' prediction alone, as in the paper
+    infer_reseed: bool = False
 
     def __post_init__(self) -> None:
         if (self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0

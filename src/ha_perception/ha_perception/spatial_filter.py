@@ -31,7 +31,7 @@ from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
 from .spatial import SpatialSlotAttention, position_to_state, state_to_position
 from .spatial_objectives import identity_nce, pair_slots, track_loss
-from .spatial_seeds import empty_slots, estimate_background, foreground
+from .spatial_seeds import empty_slots, estimate_background, foreground, snap_to_seeds
 from .train_config import LossWeights
 
 __all__ = ["SpatialSlots"]
@@ -97,7 +97,9 @@ class SpatialSlots(SlotFilter):
         """Eq. 1 over inputs [B, T, N, E] from frame 0's posterior ``first`` = (u, p, sigma, attn).
 
         The prior of frame t+1 copies z (and the spread) and takes the position from the
-        dynamics' ŝ_{t+1}; the background slot keeps its (unused) position.
+        dynamics' ŝ_{t+1}; the background slot keeps its (unused) position. With
+        ``spatial.infer_reseed``, outside training, that position then moves onto the nearest
+        free blob seed of frame t+1 (:func:`.spatial_seeds.snap_to_seeds`).
         """
         t, dz = inputs.shape[1], self.cfg.slots.z_dim
         u, p, sigma, attn = first
@@ -118,6 +120,12 @@ class SpatialSlots(SlotFilter):
                 fixed = empty_slots(sigma)
                 fixed[:, -1] = True
                 u, p = prior[..., :dz], torch.where(fixed[..., None], p, moved)
+                if self.cfg.spatial.infer_reseed and not self.training:
+                    sa = self.slot_attention
+                    _, seed_p, seed_sigma = sa.initial_state(fg[:, i + 1], p.shape[1])
+                    # the object seeds only (the last is the background slot's)
+                    p, sigma = snap_to_seeds(p, sigma, ~fixed, seed_p[:, :-1],
+                                             seed_sigma[:, :-1])
         return self.stack(slots, attns, priors, sigma=sigmas)
 
     def losses(self, images: torch.Tensor, actions: torch.Tensor, step: int, *,

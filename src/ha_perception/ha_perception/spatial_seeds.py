@@ -10,7 +10,8 @@ import torch.nn.functional as F
 from ha_msgs_py.errors import UsageError
 
 __all__ = ["EMPTY_POSITION", "EMPTY_SIGMA", "MIN_SEED_TOKENS", "empty_slots",
-           "estimate_background", "foreground", "measure_object_mass", "seed_slots"]
+           "estimate_background", "foreground", "measure_object_mass", "seed_slots",
+           "snap_to_seeds"]
 
 MIN_SEED_TOKENS = 1.0  #: a blob is never split into parts of fewer foreground tokens than this
 
@@ -96,6 +97,28 @@ def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarra
             spread[j] = np.sqrt((w[mine, None] * (xy[mine] - centres[j]) ** 2).sum(0)
                                 / w[mine].sum())
     return centres, spread
+
+
+@torch.no_grad()
+def snap_to_seeds(p: torch.Tensor, sigma: torch.Tensor, movable: torch.Tensor,
+                  seed_p: torch.Tensor, seed_sigma: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """(p, sigma) [B, K, 2] with each ``movable`` [B, K] slot moved onto one seed of
+    (seed_p, seed_sigma) [B, S, 2] (:func:`seed_slots`; its empty seeds are skipped): the
+    assignment of least summed distance, so that no two slots take one seed. Slots left over
+    (more movable slots than seeds) keep their own."""
+    from scipy.optimize import linear_sum_assignment
+
+    p, sigma = p.clone(), sigma.clone()
+    real = ~empty_slots(seed_sigma)
+    for b in range(p.shape[0]):
+        rows, cols = torch.nonzero(movable[b]).flatten(), torch.nonzero(real[b]).flatten()
+        if len(rows) == 0 or len(cols) == 0:
+            continue
+        cost = torch.cdist(p[b, rows].double(), seed_p[b, cols].double()).cpu().numpy()
+        r, c = linear_sum_assignment(cost)
+        p[b, rows[r]], sigma[b, rows[r]] = seed_p[b, cols[c]], seed_sigma[b, cols[c]]
+    return p, sigma
 
 
 def empty_slots(sigma: torch.Tensor) -> torch.Tensor:
