@@ -6,7 +6,8 @@ env and slot count, for the plain loop, the inference path and the compiled infe
         [--repeats 200] [--no-compile] [--out benchmarks/results]
 
 Per env, the shipped checkpoint encodes a task's current and goal images (K - 1 objects, reset
-seed 0) in one call with K slots and 7 iterations, on 1 torch thread:
+seed 0) in one call with K slots and the checkpoint's inference iterations (7; tabletop 4), on 1
+torch thread:
 
 * ``plain``: the model's encode as training and its no-grad evaluations run it (the plain
   slot-attention loop, default conv layout);

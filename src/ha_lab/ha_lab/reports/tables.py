@@ -61,8 +61,10 @@ CLUSTERS = {
                        "graph (`results/dslate/paper-losses`).",
     "block-stack": "Graphs: Table 7's 47 clusters, on dSLATE and on oracle entities; the "
                    "dSLATE graph keeps preconditions seen on 70% of arrivals (precondition "
-                   "support 0.7, chosen on `--seed 1`; the paper's intersection is 1.0). The row "
-                   "trained with "
+                   "support 0.7, chosen on `--seed 1`; the paper's intersection is 1.0), built "
+                   "on videos whose filter re-seeds later frames from their blobs "
+                   "(`spatial.infer_reseed`, 2026-12-21; HA and MGS on dSLATE were rerun on "
+                   "it). The row trained with "
                    "the paper's losses only is the shipped filter without its identity and track "
                    "terms, trained 60 "
                    "minutes like it (6,858 steps, against 6,516), with its own graph "
@@ -71,7 +73,7 @@ CLUSTERS = {
                           "x, y); not tuned. robogym's fixed grid and the paper fork's "
                           "demonstration datasets (`ha_sim_bridge/envs/tabletop.py`); the "
                           "perception checkpoint is the one trained on the continuous variant's "
-                          "data.",
+                          "data. {later}",
     "tabletop-rearrange-continuous": (
         "Beyond the paper: continuous positions and random-move datasets (the paper's task is "
         "tabletop-rearrange above). Graphs: Table 7's 45 clusters, on dSLATE and on oracle "
@@ -81,8 +83,14 @@ CLUSTERS = {
         "are drawn uniformly from the 94 meshes (paper App. D). The rows trained with the "
         "paper's losses only are the shipped filter without its identity and track terms, "
         "trained 60 minutes like it on the same data (5,001 steps, against 3,661), with their "
-        "own graphs at both cluster counts (`results/dslate/paper-losses`)."),
+        "own graphs at both cluster counts (`results/dslate/paper-losses`). {later}"),
 }
+#: the tabletop checkpoint's inference settings changed on 2026-12-21 (its COMMAND.md)
+_LATER = ("HA and HA + extensions on dSLATE were rerun with the checkpoint's inference settings "
+          "of 2026-12-21 (no appearance term outside training, 4 iterations); the other dSLATE "
+          "rows (MGS, MPC, 100 clusters, the paper's losses, 4x horizon) predate them and ran "
+          "with the appearance term and 7 iterations.")
+CLUSTERS = {env: text.replace("{later}", _LATER) for env, text in CLUSTERS.items()}
 
 
 @dataclass(frozen=True)
