@@ -42,8 +42,10 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     b, n, _ = x.shape
     num_slots, d = u.shape[1:]
     u, p, sigma, fg = u.float(), p.float(), sigma.float(), fg.float()
-    if sa.cfg.infer_appearance == 0 and not sa.training:
-        # the Gaussian prior alone decides the attention: no k, and no q in the loop
+    # cfg.infer_appearance = 0 (eval mode): the Gaussian prior alone decides the attention, so
+    # neither k nor, in the loop, q is computed
+    appearance = sa.training or sa.cfg.infer_appearance != 0
+    if not appearance:
         v, k = F.linear(x, sa.to_v.weight), x.new_zeros(b, n, 0)
     else:
         kv = F.linear(x, torch.cat([sa.to_k.weight * (sa.appearance * d ** -0.5),
@@ -62,7 +64,7 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     tokens = _tokens(fg) if sa.rel is not None else None
     attn = None
     for _ in range(int(iterations)):
-        q = sa.to_q(sa.norm_slots(u)) if k.shape[-1] else u.new_zeros(b, num_slots, 0)
+        q = sa.to_q(sa.norm_slots(u)) if appearance else u.new_zeros(b, num_slots, 0)
         po, inv = p[:, :-1], sigma[:, :-1].reciprocal().square()
         prior = torch.cat([inv, -2.0 * po * inv, (po * po * inv).sum(-1, keepdim=True)], -1)
         rows = torch.cat([q, torch.cat([prior * weight, background_row], 1)], -1)

@@ -50,6 +50,11 @@ SOURCES = ("results/baselines/{env}/results.json", "results/oracle/{env}/results
            "results/dslate/paper-losses/results.json")
 # the shipped filter: spatial slots, identity InfoNCE, track term
 DSLATE = "dSLATE-cpu + identity and track terms"
+#: the tabletop checkpoint's inference settings changed on 2026-12-21 (its COMMAND.md)
+_LATER = ("HA and HA + extensions on dSLATE were rerun with the checkpoint's inference settings "
+          "of 2026-12-21 (no appearance term outside training, 4 iterations); the other dSLATE "
+          "rows (MGS, MPC, 100 clusters, the paper's losses, 4x horizon) predate them and ran "
+          "with the appearance term and 7 iterations.")
 #: where each env's cluster counts come from (the shipped graphs, ``data/graphs/README.md``)
 CLUSTERS = {
     "block-rearrange": "Graphs: Table 7's 30 clusters, on dSLATE and on oracle entities; not "
@@ -73,7 +78,7 @@ CLUSTERS = {
                           "x, y); not tuned. robogym's fixed grid and the paper fork's "
                           "demonstration datasets (`ha_sim_bridge/envs/tabletop.py`); the "
                           "perception checkpoint is the one trained on the continuous variant's "
-                          "data. {later}",
+                          "data. " + _LATER,
     "tabletop-rearrange-continuous": (
         "Beyond the paper: continuous positions and random-move datasets (the paper's task is "
         "tabletop-rearrange above). Graphs: Table 7's 45 clusters, on dSLATE and on oracle "
@@ -83,14 +88,8 @@ CLUSTERS = {
         "are drawn uniformly from the 94 meshes (paper App. D). The rows trained with the "
         "paper's losses only are the shipped filter without its identity and track terms, "
         "trained 60 minutes like it on the same data (5,001 steps, against 3,661), with their "
-        "own graphs at both cluster counts (`results/dslate/paper-losses`). {later}"),
+        "own graphs at both cluster counts (`results/dslate/paper-losses`). " + _LATER),
 }
-#: the tabletop checkpoint's inference settings changed on 2026-12-21 (its COMMAND.md)
-_LATER = ("HA and HA + extensions on dSLATE were rerun with the checkpoint's inference settings "
-          "of 2026-12-21 (no appearance term outside training, 4 iterations); the other dSLATE "
-          "rows (MGS, MPC, 100 clusters, the paper's losses, 4x horizon) predate them and ran "
-          "with the appearance term and 7 iterations.")
-CLUSTERS = {env: text.replace("{later}", _LATER) for env, text in CLUSTERS.items()}
 
 
 @dataclass(frozen=True)
