@@ -77,6 +77,34 @@ def test_seeds_cut_a_stack_of_three_across():
     assert np.allclose(got, want, atol=0.5 / g)
 
 
+def test_seeds_of_graded_blobs_are_their_weighted_mean_and_spread():
+    """A blob's seed is the fg-weighted mean and standard deviation of its token centres (fg in
+    (1/2, 1], as on tabletop's 2 x 2 tokens)."""
+    g = 16
+    fg = squares(g, [(2, 6, 3, 6), (9, 15, 9, 12)])
+    fg[0, 2 * g + 3], fg[0, 5 * g + 5] = 0.75, 0.625  # graded tokens of the first blob
+    p, sigma = seed_slots(fg, grid_coords(g), 2, 8, 0.0001, 0.25)
+    xy = grid_coords(g).double().numpy()
+    w = fg[0].double().numpy() * (np.arange(g * g) // g < 7)  # the first blob's tokens
+    mean = (w[:, None] * xy).sum(0) / w.sum()
+    std = np.sqrt((w[:, None] * (xy - mean) ** 2).sum(0) / w.sum())
+    first = int(np.argmin(p[0, :, 1]))
+    assert p[0, first].tolist() == pytest.approx(mean.tolist(), abs=1e-6)
+    assert sigma[0, first].tolist() == pytest.approx(std.tolist(), abs=1e-6)
+    # a stack's seeds are a fixed point of Lloyd's steps: each is the mean of the tokens nearest
+    # to it (k-means stops once its assignment repeats), and more steps change nothing
+    stack = squares(g, [(1, 15, 6, 10)])  # one tall blob, cut into three
+    few = seed_slots(stack, grid_coords(g), 3, 8, 0.5 / g, 0.25)
+    nearest = torch.cdist(grid_coords(g), few[0][0]).argmin(1)
+    inside = stack[0] > 0
+    for j in range(3):
+        mine = inside & (nearest == j)
+        assert few[0][0, j].tolist() == pytest.approx(grid_coords(g)[mine].mean(0).tolist(),
+                                                      abs=1e-6)
+    many = seed_slots(stack, grid_coords(g), 3, 60, 0.5 / g, 0.25)
+    assert torch.equal(few[0], many[0]) and torch.equal(few[1], many[1])
+
+
 def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
     from ha_perception.spatial_seeds import EMPTY_POSITION, EMPTY_SIGMA
 

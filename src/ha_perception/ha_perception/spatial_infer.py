@@ -7,10 +7,13 @@ On a CPU an encode is bound by the number of kernels it launches more than by th
 about half as many:
 
 * the appearance term q.k and the Gaussian log-prior are one batched product of per-slot rows
-  ``[a q, c]`` with per-token columns ``[k, x^2, y^2, x, y, 1]`` (the prior's quadratic expanded,
-  as in ``SpatialSlotAttention.logits``; the background slot's row holds its learned logit);
-* k and v come from one product, the appearance weight folded into k;
-* the foreground weights of the update, the token features and the background slot's row are
+  ``[q W_k, c]`` with per-token columns ``[x, x^2, y^2, x, y, 1]`` (the prior's quadratic
+  expanded, as in ``SpatialSlotAttention.logits``; the background slot's row holds its learned
+  logit), where x are the normalised tokens: with W_q and the appearance weight folded into one
+  [Din, D] matrix per call, neither q's projection onto k nor k itself is formed;
+* the values are not formed either: the weighted mean of v = W_v x is W_v times the weighted
+  mean of x, a [K, Din] product per iteration instead of an [N, Din] one per call;
+* the foreground weights of the update, the token columns and the background slot's row are
   built once per call, not once per iteration;
 * only the object slots are located (the background slot keeps its position by construction).
 
@@ -43,51 +46,60 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     num_slots, d = u.shape[1:]
     u, p, sigma, fg = u.float(), p.float(), sigma.float(), fg.float()
     # cfg.infer_appearance = 0 (eval mode): the Gaussian prior alone decides the attention, so
-    # neither k nor, in the loop, q is computed
+    # no query is computed
     appearance = sa.training or sa.cfg.infer_appearance != 0
-    if not appearance:
-        v, k = F.linear(x, sa.to_v.weight), x.new_zeros(b, n, 0)
-    else:
-        kv = F.linear(x, torch.cat([sa.to_k.weight * (sa.appearance * d ** -0.5),
-                                    sa.to_v.weight]))
-        k, v = kv[..., :d], kv[..., d:]
-    # per-token columns [k, x^2, y^2, x, y, 1]: [B, D + 5, N]
-    columns = torch.cat([k, sa.coords_sq.expand(b, -1, -1), x.new_ones(b, n, 1)],
-                        -1).transpose(1, 2)
-    # object slots read the foreground they attend to, the background slot what it attends to
-    read = torch.cat([fg[:, None].expand(-1, num_slots - 1, -1), fg.new_ones(b, 1, n)], 1)
-    background_row = torch.cat([x.new_zeros(4), sa.background_logit.reshape(1).float()])
-    background_row = background_row.expand(b, 1, 5)
+    # q.k = (W_q n(u)) . (W_k x) = n(u) . (W_q^T W_k x): one [D, Din] product per call turns a
+    # slot's query into a row against the normalised tokens x themselves, so k is never formed
+    query = ((sa.to_k.weight.t() @ sa.to_q.weight) * (sa.appearance * d ** -0.5)
+             if appearance else None)
+    # per-token columns [x, x^2, y^2, x, y, 1] (x only with appearance): [B, Din + 5, N]
     weight = -0.5 * sa.log_spatial.exp()
     coords_sq = sa.coords_sq.expand(b, -1, -1)
+    prior_columns = torch.cat([coords_sq, x.new_ones(b, n, 1)], -1)
+    columns = (torch.cat([x, prior_columns], -1) if appearance else prior_columns
+               ).transpose(1, 2)
+    # object slots read the foreground they attend to, the background slot what it attends to
+    read = torch.cat([fg[:, None].expand(-1, num_slots - 1, -1), fg.new_ones(b, 1, n)], 1)
+    fg_objects = fg[:, None]
+    # the background slot's row: its learned logit on the column of ones
+    background_row = torch.cat([x.new_zeros(4), sa.background_logit.reshape(1).float()])
+    background_row = background_row.expand(b, 1, 5)
     lo, hi = sa.sigma_bounds
+    eps = x.new_tensor(sa.eps)
     tokens = _tokens(fg) if sa.rel is not None else None
+    # the object slots' positions and spreads (the background slot's are never changed)
+    po, so = p[:, :-1], sigma[:, :-1]
     attn = None
     for _ in range(int(iterations)):
-        q = sa.to_q(sa.norm_slots(u)) if appearance else u.new_zeros(b, num_slots, 0)
-        po, inv = p[:, :-1], sigma[:, :-1].reciprocal().square()
+        inv = so.reciprocal().square()
         prior = torch.cat([inv, -2.0 * po * inv, (po * po * inv).sum(-1, keepdim=True)], -1)
-        rows = torch.cat([q, torch.cat([prior * weight, background_row], 1)], -1)
+        rows = torch.cat([prior * weight, background_row], 1)
+        if appearance:
+            rows = torch.cat([F.linear(sa.norm_slots(u), query), rows], -1)
         attn = torch.bmm(rows, columns).softmax(dim=1)  # competition over slots
-        w = torch.addcmul(attn.new_tensor(sa.eps), attn, read)
+        w = torch.addcmul(eps, attn, read)
         w = w / w.sum(-1, keepdim=True)  # a weighted mean over tokens
-        updates = torch.bmm(w, v)
+        # the mean of the values v = W_v x is W_v times the mean of x: v is never formed either
+        updates = F.linear(torch.bmm(w, x), sa.to_v.weight)
         if sa.rel is not None:
-            updates = updates + sa.rel[2](_relative_mean(sa, w, p, sigma, tokens))
+            updates = updates + sa.rel[2](_relative_mean(
+                sa, w, torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1), tokens))
         u = sa.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
         u = u + sa.mlp(sa.norm_mlp(u))
         # SpatialSlotAttention.locate on the object slots only, as a bmm: calling locate itself
-        # gives the same bits but measured 3-6% slower per encode on tabletop
+        # gives the same bits but measured 3-6% slower per encode on tabletop (dividing the
+        # moments by the mass after the bmm instead moved one slot's z by 0.017 on a
+        # block-rearrange task: keep this order)
         obj = attn[:, :-1]
-        own = obj * (obj >= attn.amax(1, keepdim=True)) * fg[:, None]
+        own = obj * (obj >= attn.amax(1, keepdim=True)) * fg_objects
         mass = own.sum(-1, keepdim=True)
         moments = torch.bmm(own / mass.clamp_min(1e-6), coords_sq)
         p_new = moments[..., 2:]
         var = (moments[..., :2] - p_new.square()).clamp_min(0.0)
         sigma_new = (var + 1e-9).sqrt().clamp(lo, hi)
         found = mass > 1e-3
-        p = torch.cat([torch.where(found, p_new, po), p[:, -1:]], 1)
-        sigma = torch.cat([torch.where(found, sigma_new, sigma[:, :-1]), sigma[:, -1:]], 1)
+        po, so = torch.where(found, p_new, po), torch.where(found, sigma_new, so)
+    p, sigma = torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1)
     return u, p, sigma, attn
 
 

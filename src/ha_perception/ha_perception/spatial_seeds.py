@@ -43,26 +43,43 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
     g = int(round(n ** 0.5))
     w_all = fg.detach().float().cpu().numpy()
     xy = coords.cpu().numpy()
+    # per-token columns of the weighted moments (1, x, y, x^2, y^2) that a blob's seed reads
+    columns = np.concatenate([np.ones((n, 1)), xy, xy ** 2], 1).T
+    connectivity = np.ones((3, 3))  # diagonal neighbours join a blob
     p = np.full((m, k, 2), EMPTY_POSITION, np.float32)
     sigma = np.full((m, k, 2), EMPTY_SIGMA, np.float32)
     for i in range(m):
         w = w_all[i]
-        labels, count = ndimage.label((w > 0.5).reshape(g, g), structure=np.ones((3, 3)))
+        labels, count = ndimage.label((w > 0.5).reshape(g, g), structure=connectivity)
+        if count == 0 or k == 0:
+            continue
         labels = labels.ravel()
-        comps = [np.flatnonzero(labels == c) for c in range(1, count + 1)]
-        mass = np.array([w[c].sum() for c in comps])
+        # every blob's moments in one pass over the tokens: [count, 5]
+        moments = np.stack([np.bincount(labels, w * c, count + 1)[1:] for c in columns], 1)
+        mass = moments[:, 0]
         keep = np.argsort(-mass, kind="stable")[:k]
-        comps, mass = [comps[j] for j in keep], mass[keep]
-        seeds = np.ones(len(comps), dtype=int)
-        for _ in range(k - len(comps) if comps else 0):
+        size = np.bincount(labels, minlength=count + 1)[1:][keep]
+        mass, moments = mass[keep], moments[keep]
+        seeds = np.ones(len(keep), dtype=int)
+        for _ in range(k - len(keep)):
             best = int(np.argmax(mass / seeds))
             if (mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS)
-                or seeds[best] >= len(comps[best])):
+                or seeds[best] >= size[best]):
                 break  # no blob holds another object: the rest stay empty
             seeds[best] += 1
+        # a blob with one seed: its weighted mean and spread; one with more: k-means (_split)
+        mean = moments[:, 1:3] / mass[:, None]
+        spread = np.sqrt(np.clip(moments[:, 3:5] / mass[:, None] - mean ** 2, 0.0, None))
+        if (seeds == 1).all():
+            p[i, :len(keep)], sigma[i, :len(keep)] = mean, np.clip(spread, sigma_min, sigma_max)
+            continue
         slot = 0
-        for tokens, count_c in zip(comps, seeds):
-            cp, cs = _split(xy[tokens], w[tokens], int(count_c), steps)
+        for j, count_c in enumerate(seeds):
+            if count_c == 1:
+                cp, cs = mean[j:j + 1], spread[j:j + 1]
+            else:
+                tokens = np.flatnonzero(labels == keep[j] + 1)
+                cp, cs = _split(xy[tokens], w[tokens], int(count_c), steps)
             p[i, slot:slot + count_c], sigma[i, slot:slot
                                              + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
             slot += count_c
@@ -70,11 +87,9 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
 
 
 def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
-    """k seeds inside one component: weighted k-means from quantiles along the principal axis."""
+    """k >= 2 seeds inside one component: weighted k-means from quantiles along the principal
+    axis."""
     mean = (w[:, None] * xy).sum(0) / w.sum()
-    if k == 1:
-        var = (w[:, None] * (xy - mean) ** 2).sum(0) / w.sum()
-        return mean[None], np.sqrt(var)[None]
     centred = xy - mean
     cov = (w[:, None, None] * centred[:, :, None] * centred[:, None, :]).sum(0) / w.sum()
     axis = np.linalg.eigh(cov)[1][:, -1]
@@ -83,20 +98,30 @@ def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarra
     cum = np.cumsum(w[order]) / w.sum()
     centres = np.stack([xy[order[min(np.searchsorted(cum, (j + 0.5) / k), len(order) - 1)]]
                         for j in range(k)])
+    previous = None
     for _ in range(steps):
         assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
-        for j in range(k):
-            mine = assign == j
-            if mine.any():
-                centres[j] = (w[mine, None] * xy[mine]).sum(0) / w[mine].sum()
+        if previous is not None and np.array_equal(assign, previous):
+            break  # converged: the same assignment gives the same centres from here on
+        total, mean = _cluster_moments(assign, w, xy, k)
+        mine = total > 0
+        centres[mine] = mean[mine]  # a seed that won no token stays where it was
+        previous = assign
     assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
-    spread = np.zeros((k, 2))
-    for j in range(k):
-        mine = assign == j
-        if mine.any():
-            spread[j] = np.sqrt((w[mine, None] * (xy[mine] - centres[j]) ** 2).sum(0)
-                                / w[mine].sum())
+    total, _ = _cluster_moments(assign, w, xy, k)
+    sq = np.stack([np.bincount(assign, w * (xy[:, c] - centres[assign, c]) ** 2, k)
+                   for c in range(2)], 1)
+    spread = np.sqrt(sq / np.where(total > 0, total, 1.0)[:, None])
     return centres, spread
+
+
+def _cluster_moments(assign: np.ndarray, w: np.ndarray, xy: np.ndarray,
+                     k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Each of k clusters' summed weight [k] and weighted mean position [k, 2] (0 where it holds
+    no token) for tokens assigned to clusters ``assign`` [n]."""
+    total = np.bincount(assign, w, k)
+    sums = np.stack([np.bincount(assign, w * xy[:, c], k) for c in range(2)], 1)
+    return total, sums / np.where(total > 0, total, 1.0)[:, None]
 
 
 @torch.no_grad()
