@@ -16,9 +16,10 @@ torch thread:
 * ``compiled``: ``Perception.from_checkpoint(..., compile=True)`` (``torch.compile``; its compile
   time per shape is reported apart).
 
-The modes run interleaved call by call (plain, infer, compiled, plain, ...), so that the machine's
-drift (large on a shared VM) hits them alike; the largest difference of their entities from the
-plain loop's is reported too. Writes ``<out>/encode-<UTC date>.json`` and ``.md``.
+The modes of every env and K run interleaved call by call (plain, infer, compiled, then the next
+env or K, ...), so that the machine's drift (on the shared VM its speed moves by up to 1.6x
+within minutes) hits them all alike; the largest difference of their entities from the plain
+loop's is reported too. Writes ``<out>/encode-<UTC date>.json`` and ``.md``.
 """
 from __future__ import annotations
 
@@ -30,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import write_json
@@ -55,8 +57,9 @@ def _plain(perception: Perception, pair: np.ndarray, k: int) -> np.ndarray:
     return out["slots"][:, 0].numpy()
 
 
-def bench(env: str, slots: int, repeats: int, compile: bool) -> dict:
-    """The modes' times (ms) and entity differences for one env and K."""
+def setup(env: str, slots: int, compile: bool) -> tuple[dict, dict]:
+    """One env and K: its row (entity differences from the plain loop, compile time) and its
+    modes' encode calls."""
     path = default_checkpoint(env)
     perception = Perception.from_checkpoint(path, device="cpu")
     pair = _pair(env, slots - 1)
@@ -64,9 +67,6 @@ def bench(env: str, slots: int, repeats: int, compile: bool) -> dict:
              "infer": lambda: perception.encode(pair, num_slots=slots)}
     row: dict = {"env": env, "slots": slots, "objects": slots - 1}
     if compile:
-        # a fresh compile cache per env: torch.compile keeps one per function, and after 8
-        # recompiles (new weights, new shapes) it would run the rest of the envs eagerly
-        torch.compiler.reset()
         t0 = time.perf_counter()
         fast = Perception.from_checkpoint(path, device="cpu", compile=True)
         fast.encode(pair, num_slots=slots)
@@ -79,18 +79,27 @@ def bench(env: str, slots: int, repeats: int, compile: bool) -> dict:
             ent = modes[name]()
             row["max_entity_diff"][name] = float(np.abs(np.concatenate([ent.z, ent.s], -1)
                                                         - plain).max())
-    times: dict[str, list[float]] = {name: [] for name in modes}
+    return row, modes
+
+
+def bench(rows: list[tuple[dict, dict]], repeats: int) -> None:
+    """Time every row's modes call by call, all rows interleaved, and add their p50 / p90 (ms)
+    to the rows."""
+    times = [{name: [] for name in modes} for _, modes in rows]
     for _ in range(10):  # warm-up
-        for fn in modes.values():
-            fn()
-    for _ in range(repeats):
-        for name, fn in modes.items():
-            t0 = time.perf_counter()
-            fn()
-            times[name].append(1e3 * (time.perf_counter() - t0))
-    row["ms"] = {name: {"p50": float(np.percentile(v, 50)), "p90": float(np.percentile(v, 90))}
-                 for name, v in times.items()}
-    return row
+        for _, modes in rows:
+            for fn in modes.values():
+                fn()
+    for _ in tqdm(range(repeats), desc="encode", unit="round"):
+        for (_, modes), row_times in zip(rows, times):
+            for name, fn in modes.items():
+                t0 = time.perf_counter()
+                fn()
+                row_times[name].append(1e3 * (time.perf_counter() - t0))
+    for (row, _), row_times in zip(rows, times):
+        row["ms"] = {name: {"p50": float(np.percentile(v, 50)),
+                            "p90": float(np.percentile(v, 90))}
+                     for name, v in row_times.items()}
 
 
 def markdown(result: dict) -> str:
@@ -118,6 +127,10 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = p.parse_args()
     torch.set_num_threads(1)
+    # every row's compiled encode stays live through the interleaved timing: torch.compile keeps
+    # one entry per module and shape under a function's code, and past its limit (8) it would
+    # run the later rows eagerly
+    torch._dynamo.config.cache_size_limit = 64
     now = datetime.now(timezone.utc)
     result = {"date": now.strftime("%Y-%m-%d %H:%M UTC"),
               "machine": f"{platform.machine()}, torch {torch.__version__}, 1 torch thread",
@@ -125,11 +138,11 @@ def main() -> None:
                   [f"--envs {' '.join(args.envs)}", f"--slots {' '.join(map(str, args.slots))}",
                    f"--repeats {args.repeats}"] + ([] if args.compile else ["--no-compile"]))
               + "`", "rows": []}
-    for env in args.envs:
-        for k in args.slots:
-            row = bench(env, k, args.repeats, args.compile)
-            print(env, k, {m: f"{v['p50']:.2f}" for m, v in row["ms"].items()}, flush=True)
-            result["rows"].append(row)
+    rows = [setup(env, k, args.compile) for env in args.envs for k in args.slots]
+    bench(rows, args.repeats)
+    for row, _ in rows:
+        print(row["env"], row["slots"], {m: f"{v['p50']:.2f}" for m, v in row["ms"].items()})
+        result["rows"].append(row)
     result["provenance"] = provenance()
     args.out.mkdir(parents=True, exist_ok=True)
     stem = args.out / f"encode-{now.strftime('%Y%m%d')}"

@@ -72,3 +72,19 @@ def test_a_failed_compile_warns_once_and_runs_eagerly(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert fn(2) == 3 and fn.failure == "RuntimeError: no C++ compiler"
+
+
+def test_eager_runs_this_threads_compiled_functions_eagerly_only(traced):
+    import threading
+
+    def double(x):
+        return 2 * x
+
+    fn = Compiled(double, "doubling")
+    with compiled.eager():
+        assert fn(3) == 6 and traced["calls"] == []  # the eager function itself
+        other = threading.Thread(target=fn, args=(4,))
+        other.start()
+        other.join()
+        assert traced["calls"] == ["double"]  # another thread keeps the compiled one
+    assert fn(5) == 10 and traced["calls"] == ["double", "double"]

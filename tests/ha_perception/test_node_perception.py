@@ -166,3 +166,32 @@ def test_parameter_changes_are_checked_and_reload_the_model_only_when_they_must(
     result = node.set_parameters([Parameter("checkpoint", value=str(tmp_path / "nope"))])[0]
     assert result.successful is False and result.reason.startswith("cannot load checkpoint: ")
     assert node.model is before and node.get_parameter("checkpoint").value == str(checkpoint)
+
+
+def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
+        ros, checkpoint, monkeypatch):
+    """``compile:=true`` loads the model again with its compiled path; the probe that proves the
+    change runs eagerly (no parameter call waits for a compiler), the worker's frames run
+    compiled. torch.compile is replaced by a recorder here (a real compile takes seconds)."""
+    import ha_perception.compiled as compiled
+
+    calls = []
+
+    def fake_compile(fn, dynamic=None):
+        def call(*args, **kwargs):
+            calls.append(getattr(fn, "__name__", type(fn).__name__))
+            return fn(*args, **kwargs)
+        return call
+
+    monkeypatch.setattr(compiled.torch, "compile", fake_compile)
+    node, cam, _, current, _ = _setup(ros, checkpoint)
+    before = node.model
+    result = node.set_parameters([Parameter("compile", value=True)])[0]
+    assert result.successful is True and node.model is not before
+    assert isinstance(node.model.model.conv.run, compiled.Compiled)
+    assert calls == []  # the probe of the new model ran eagerly
+    assert node.set_parameters([Parameter("num_slots", value=4)])[0].successful is True
+    assert calls == []  # and so did the probe of the new K
+    cam.publish(_image(90, 300))
+    ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 300, what="slot states")
+    assert calls == ["Sequential", "infer"]  # the worker's frame went through the compiled path

@@ -6,5 +6,6 @@ perception:
     num_slots: 0
     threads: 1
     device: "auto"
+    compile: false
     image_size: 64
     overlay_period: 0.0

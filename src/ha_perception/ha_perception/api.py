@@ -23,6 +23,7 @@ from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import HAError, UsageError
 
 from .checkpoint import CheckpointError, load_model, resolve_weights, weights_fingerprint
+from .compiled import eager
 from .device import resolve_device
 from .slot_filter import SlotFilter
 
@@ -66,8 +67,9 @@ class Perception:
                         compile: bool = False) -> "Perception":
         """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
         cuda:N). ``compile``: encode through ``torch.compile`` (``SpatialSlots.compile_inference``;
-        tens of seconds per new batch size or K, then 0.65-0.8x the eager encode of the block
-        envs on the 2-core box, no gain on tabletop: benchmarks/results/encode-20261220.md).
+        seconds to tens of seconds per new batch size or K on first use, then about 0.8x the
+        eager encode of the block envs on the 2-core box, no gain on tabletop:
+        benchmarks/results/encode-20261221-interleaved.md); the probe runs eagerly.
 
         Raises CheckpointError (a ValueError) for a bad checkpoint (missing, corrupt, not its
         config's, non-finite weights, or a :meth:`probe` frame that encodes to non-finite slot
@@ -88,10 +90,12 @@ class Perception:
     def probe(self, num_slots: int | None = None) -> None:
         """Encode a grey probe frame; a CheckpointError naming the weights file when its slot
         states are not finite (the node and ``ha perceive`` refuse such a model before using it).
+        A compiled model probes eagerly: the answer does not wait for a compile.
         """
         grey = np.full((1, self.image_size, self.image_size, 3), 128, np.uint8)
         try:
-            self.encode(grey, num_slots=num_slots)
+            with eager():
+                self.encode(grey, num_slots=num_slots)
         except EntitiesError as exc:
             raise CheckpointError(f"checkpoint {self.path or '(in memory)'}: a probe frame gives "
                                   f"broken slot states ({exc}); nothing loaded") from None

@@ -21,9 +21,12 @@ a frame too large for the transport (megabytes) may never arrive, and nothing ca
 
 Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
 one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as the
-checkpoint was trained), ``threads`` (torch CPU threads), ``device``, ``image_size`` and
-``overlay_period`` (s between slot-mask overlay images on ``ha/perception/overlay``, each slot its
-colour and index; 0, the default, publishes none and costs nothing). A missing or corrupt
+checkpoint was trained), ``threads`` (torch CPU threads), ``device``, ``compile`` (encode
+through ``torch.compile``; each new batch size or K compiles on its first frame, in the worker,
+and the probe that proves a change runs eagerly, so no parameter call waits for a compiler),
+``image_size`` and ``overlay_period`` (s between slot-mask overlay images on
+``ha/perception/overlay``, each slot its colour and index; 0, the default, publishes none and
+costs nothing). A missing or corrupt
 checkpoint is logged and leaves the node up without a model (images are dropped with a throttled
 error); setting ``checkpoint`` to a good file then loads it. Every change is proved before it is
 accepted (a new checkpoint loads with finite weights and encodes a probe frame to finite slot
@@ -119,7 +122,7 @@ class PerceptionNode(Node):
             import torch
 
             torch.set_num_threads(threads)
-        model = Perception.from_checkpoint(path, p["device"])
+        model = Perception.from_checkpoint(path, p["device"], compile=bool(p["compile"]))
         return model, path
 
     def _install(self, model, path) -> None:
@@ -143,7 +146,7 @@ class PerceptionNode(Node):
         try:
             new = PerceptionConfig(**(self._config_values() | values))
             model, path = self._model, None
-            if {"checkpoint", "env", "threads", "device"} & set(values):
+            if {"checkpoint", "env", "threads", "device", "compile"} & set(values):
                 try:
                     model, path = self._load(values)
                 except (OSError, ValueError, RuntimeError) as exc:

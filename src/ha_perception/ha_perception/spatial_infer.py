@@ -67,6 +67,9 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     lo, hi = sa.sigma_bounds
     eps = x.new_tensor(sa.eps)
     tokens = _tokens(fg) if sa.rel is not None else None
+    # the background slot's relative hidden units: its position and spread never change
+    background_hidden = (_hidden(sa, sa.coords, p[:, -1:], sigma[:, -1:]) if sa.rel is not None
+                         else None)
     # the object slots' positions and spreads (the background slot's are never changed)
     po, so = p[:, :-1], sigma[:, :-1]
     attn = None
@@ -83,7 +86,8 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
         updates = F.linear(torch.bmm(w, x), sa.to_v.weight)
         if sa.rel is not None:
             updates = updates + sa.rel[2](_relative_mean(
-                sa, w, torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1), tokens))
+                sa, w, torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1), tokens,
+                background_hidden))
         u = sa.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
         u = u + sa.mlp(sa.norm_mlp(u))
         # SpatialSlotAttention.locate on the object slots only, as a bmm: calling locate itself
@@ -113,10 +117,20 @@ def _tokens(fg: torch.Tensor) -> torch.Tensor | None:
     return torch.cat([torch.nonzero(inside).flatten(), outside[:1]])
 
 
+def _hidden(sa, coords: torch.Tensor, pos: torch.Tensor, spread: torch.Tensor) -> torch.Tensor:
+    """The relative-position MLP's hidden units of tokens at coords [T, 2] for slots at pos,
+    spread [B, K, 2]: [B, K, T, H]."""
+    rel = ((coords - pos[:, :, None]) / spread[:, :, None]).clamp_(-sa.rel_range, sa.rel_range)
+    return F.linear(rel, sa.rel[0].weight, sa.rel[0].bias).relu_()
+
+
 def _relative_mean(sa, w: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor,
-                   tokens: torch.Tensor | None) -> torch.Tensor:
+                   tokens: torch.Tensor | None,
+                   background: torch.Tensor | None = None) -> torch.Tensor:
     """The w-weighted mean over tokens of the relative-position MLP's hidden units, [B, K, H]
-    (``SpatialSlotAttention._step``), for weights w [B, K, N].
+    (``SpatialSlotAttention._step``), for weights w [B, K, N]; ``background``: the background
+    slot's hidden units [B, 1, N, H] if known (its position never changes, so :func:`infer`
+    computes them once per call).
 
     An object slot's weight on a token outside every image's foreground is eps / (its summed
     weight), the same on all of them, so their hidden units enter as one such token's times
@@ -126,23 +140,19 @@ def _relative_mean(sa, w: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor,
     unit's range."""
     b, num_slots, n = w.shape
 
-    def hidden(coords, pos, spread):
-        rel = ((coords - pos[:, :, None]) / spread[:, :, None]).clamp_(-sa.rel_range,
-                                                                       sa.rel_range)
-        return F.linear(rel, sa.rel[0].weight, sa.rel[0].bias).relu_()
-
     def mean(weights, h):
         k = weights.shape[1]
         return torch.bmm(weights.reshape(b * k, 1, -1), h.reshape(b * k, h.shape[2], -1)
                          ).reshape(b, k, -1)
 
     if tokens is None:
-        return mean(w, hidden(sa.coords, p, sigma))
+        return mean(w, _hidden(sa, sa.coords, p, sigma))
     inner = w[:, :-1, tokens[:-1]]
     rest = (1.0 - inner.sum(-1, keepdim=True)).clamp_min(0.0)
     if bool(((rest[..., 0] > REST_TOLERANCE) & ~empty_slots(sigma[:, :-1])).any()):
-        return mean(w, hidden(sa.coords, p, sigma))  # a slot off the foreground: every token
-    h = hidden(sa.coords[tokens], p[:, :-1], sigma[:, :-1])  # [B, K-1, T, H]
-    objects = mean(torch.cat([inner, rest], -1), h)
-    background = mean(w[:, -1:], hidden(sa.coords, p[:, -1:], sigma[:, -1:]))
-    return torch.cat([objects, background], 1)
+        return mean(w, _hidden(sa, sa.coords, p, sigma))  # a slot off the foreground: every token
+    h = _hidden(sa, sa.coords[tokens], p[:, :-1], sigma[:, :-1])
+    objects = mean(torch.cat([inner, rest], -1), h)  # h: [B, K-1, T, H]
+    if background is None:
+        background = _hidden(sa, sa.coords, p[:, -1:], sigma[:, -1:])
+    return torch.cat([objects, mean(w[:, -1:], background)], 1)
