@@ -75,6 +75,40 @@ def test_random_states_and_an_empty_slot_match_the_plain_loop():
         torch.testing.assert_close(g, w, atol=1e-5, rtol=1e-5)
 
 
+def test_under_the_compiler_every_token_is_read_with_the_same_result(monkeypatch):
+    """torch.compile needs fixed shapes, so while it traces, infer reads the relative values of
+    every token instead of the foreground subset: the same slots (traced here by setting
+    is_compiling, which the compiler sets)."""
+    import ha_perception.spatial_infer as spatial_infer
+
+    torch.manual_seed(2)
+    sa = _slot_attention()
+    grid = sa.grid
+    b, k, n = 2, 4, grid * grid
+    fg = torch.zeros(b, n)
+    fg[0, 3 * grid + 2:3 * grid + 6] = 1.0
+    fg[1, 10 * grid + 10:10 * grid + 13] = 0.75
+    inputs = torch.randn(b, n, sa.to_k.in_features)
+    u, p = torch.randn(b, k, sa.mu.shape[-1]), torch.rand(b, k, 2)
+    sigma = torch.full((b, k, 2), 0.1)
+    seen = []
+    real = spatial_infer._relative_mean
+
+    def spy(sa_, w, p_, sigma_, tokens, background=None):
+        seen.append(tokens)
+        return real(sa_, w, p_, sigma_, tokens, background)
+
+    monkeypatch.setattr(spatial_infer, "_relative_mean", spy)
+    with torch.inference_mode():
+        subset = infer(sa, inputs, fg, u, p, sigma, 3)
+        assert seen[-1] is not None and len(seen[-1]) < n  # eager: the foreground subset
+        monkeypatch.setattr(spatial_infer.torch.compiler, "is_compiling", lambda: True)
+        every = infer(sa, inputs, fg, u, p, sigma, 3)
+        assert seen[-1] is None  # compiling: every token
+    for g, w in zip(every, subset):
+        torch.testing.assert_close(g, w, atol=1e-5, rtol=1e-5)
+
+
 def test_the_relative_mean_is_exact_for_an_empty_slot_and_without_a_token_left_out():
     torch.manual_seed(1)
     sa = _slot_attention()

@@ -68,8 +68,8 @@ class Perception:
         """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
         cuda:N). ``compile``: encode through ``torch.compile`` (``SpatialSlots.compile_inference``;
         seconds to tens of seconds per new batch size or K on first use, then about 0.8x the
-        eager encode of the block envs on the 2-core box, no gain on tabletop:
-        benchmarks/results/encode-20261221-interleaved.md); the probe runs eagerly.
+        eager encode on the 2-core box: benchmarks/results/encode-20261221-interleaved.md);
+        the probe runs eagerly.
 
         Raises CheckpointError (a ValueError) for a bad checkpoint (missing, corrupt, not its
         config's, non-finite weights, or a :meth:`probe` frame that encodes to non-finite slot

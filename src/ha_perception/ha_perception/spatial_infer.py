@@ -66,7 +66,11 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     background_row = background_row.expand(b, 1, 5)
     lo, hi = sa.sigma_bounds
     eps = x.new_tensor(sa.eps)
-    tokens = _tokens(fg) if sa.rel is not None else None
+    # the foreground subset of tokens whose relative values are read (_relative_mean) has a
+    # data-dependent size; under torch.compile every token is read instead (the exact sum, one
+    # fixed shape, which the compiler fuses without forming the [B, K, N, H] hidden units)
+    tokens = (_tokens(fg) if sa.rel is not None and not torch.compiler.is_compiling()
+              else None)
     # the background slot's relative hidden units: its position and spread never change
     background_hidden = (_hidden(sa, sa.coords, p[:, -1:], sigma[:, -1:]) if sa.rel is not None
                          else None)
