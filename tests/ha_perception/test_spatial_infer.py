@@ -55,18 +55,24 @@ def _slot_attention(rel_hidden: int = 8):
     return sa.eval()
 
 
-def test_random_states_and_an_empty_slot_match_the_plain_loop():
-    torch.manual_seed(0)
-    sa = _slot_attention()
+def _random_states(sa, graded: float):
+    """Two images' inputs, foreground (one blob each, the second of share ``graded``) and 4
+    random slots: (inputs, fg, u, p, sigma)."""
     grid = sa.grid
     b, k, n = 2, 4, grid * grid
     fg = torch.zeros(b, n)
     fg[0, 3 * grid + 2:3 * grid + 6] = 1.0
-    fg[1, 10 * grid + 10:10 * grid + 13] = 0.5
+    fg[1, 10 * grid + 10:10 * grid + 13] = graded
     inputs = torch.randn(b, n, sa.to_k.in_features)
     u = torch.randn(b, k, sa.mu.shape[-1])
     p = torch.rand(b, k, 2)
-    sigma = torch.full((b, k, 2), 0.1)
+    return inputs, fg, u, p, torch.full((b, k, 2), 0.1)
+
+
+def test_random_states_and_an_empty_slot_match_the_plain_loop():
+    torch.manual_seed(0)
+    sa = _slot_attention()
+    inputs, fg, u, p, sigma = _random_states(sa, 0.5)
     p[0, 1], sigma[0, 1] = EMPTY_POSITION, EMPTY_SIGMA  # an empty slot
     want = _plain(sa, inputs, fg, u, p, sigma, 3)
     with torch.inference_mode():
@@ -83,14 +89,8 @@ def test_under_the_compiler_every_token_is_read_with_the_same_result(monkeypatch
 
     torch.manual_seed(2)
     sa = _slot_attention()
-    grid = sa.grid
-    b, k, n = 2, 4, grid * grid
-    fg = torch.zeros(b, n)
-    fg[0, 3 * grid + 2:3 * grid + 6] = 1.0
-    fg[1, 10 * grid + 10:10 * grid + 13] = 0.75
-    inputs = torch.randn(b, n, sa.to_k.in_features)
-    u, p = torch.randn(b, k, sa.mu.shape[-1]), torch.rand(b, k, 2)
-    sigma = torch.full((b, k, 2), 0.1)
+    inputs, fg, u, p, sigma = _random_states(sa, 0.75)
+    n = fg.shape[1]
     seen = []
     real = spatial_infer._relative_mean
 
