@@ -186,8 +186,10 @@ def _recorder(cfg: StackConfig, context: Context, levels: dict):
 
 
 def _finish_episode(driver, executor, recorder, status: EpisodeStatus, report) -> None:
-    """Before the next reset: the final status and the slot states of the final observation (which
-    perception may still be encoding) are in the bag; a line says so if they never come."""
+    """Before the next reset: the final status, the slot states of the final observation (which
+    perception may still be encoding) and, where the planner draws, the markers of its last
+    action (published after it, on their own topic) are in the bag; a line says so if they never
+    come."""
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import PointCloud2
 
@@ -195,14 +197,20 @@ def _finish_episode(driver, executor, recorder, status: EpisodeStatus, report) -
         data = recorder.last.get(recorder.resolve_topic_name(topic))
         return None if data is None else deserialize_message(data, msg_type)
 
+    def count(topic) -> int:
+        return recorder.writer.counts.get(recorder.resolve_topic_name(topic), 0)
+
     def recorded() -> bool:
         final, slots = (newest(topics.EPISODE_STATUS, DiagnosticArray),
                         newest(topics.CURRENT_ENTITIES, PointCloud2))
+        drawn = count(topics.MARKERS)
         return (final is not None and msg_to_status(final) == status and slots is not None
-                and stamp_ns(slots) == status.observation_stamp_ns)
+                and stamp_ns(slots) == status.observation_stamp_ns
+                and (drawn == 0 or drawn >= count(topics.ACTION)))
 
     try:
-        driver.spin_until(executor, recorded, 10.0, "the final status and slot states")
+        driver.spin_until(executor, recorded, 10.0,
+                          "the final status, slot states and markers")
     except OperationError as exc:
         report(f"bag {recorder.writer.path}: episode {status.episode} ends incomplete ({exc})")
 
