@@ -14,7 +14,8 @@ torch thread:
 * ``infer``: ``Perception.encode`` (inference mode: ``ha_perception/spatial_infer.py`` and
   channels-last convs), what the node and ``ha eval`` run;
 * ``compiled``: ``Perception.from_checkpoint(..., compile=True)`` (``torch.compile``; its compile
-  time per shape is reported apart).
+  time per shape is reported apart, and a later row whose shapes an earlier one compiled reuses
+  its graphs).
 
 The modes of every env and K run interleaved call by call (plain, infer, compiled, then the next
 env or K, ...), so that the machine's drift (on the shared VM its speed moves by up to 1.6x
@@ -127,10 +128,6 @@ def main() -> None:
     p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     args = p.parse_args()
     torch.set_num_threads(1)
-    # every row's compiled encode stays live through the interleaved timing: torch.compile keeps
-    # one entry per module and shape under a function's code, and past its limit (8) it would
-    # run the later rows eagerly
-    torch._dynamo.config.cache_size_limit = 64
     now = datetime.now(timezone.utc)
     result = {"date": now.strftime("%Y-%m-%d %H:%M UTC"),
               "machine": f"{platform.machine()}, torch {torch.__version__}, 1 torch thread",

@@ -39,12 +39,13 @@ def test_a_compiled_perception_runs_the_conv_and_the_refinement_compiled(traced)
     eager = Perception.from_checkpoint(default_checkpoint("block-rearrange"), device="cpu")
     fast = Perception.from_checkpoint(default_checkpoint("block-rearrange"), device="cpu",
                                       compile=True)
-    assert traced["compiled"] == [("Sequential", False), ("infer", False)]  # one graph per shape
+    # one graph per shape
+    assert traced["compiled"] == [("Sequential", False), ("infer_compiled", False)]
     rng = np.random.default_rng(0)
     images = rng.integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)
     traced["calls"].clear()
     got, want = fast.encode(images, num_slots=6), eager.encode(images, num_slots=6)
-    assert traced["calls"] == ["Sequential", "infer"]
+    assert traced["calls"] == ["Sequential", "infer_compiled"]
     np.testing.assert_array_equal(got.z, want.z)
     np.testing.assert_array_equal(got.s, want.s)
     with torch.no_grad():  # training and no-grad evaluation stay eager

@@ -194,4 +194,5 @@ def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
     assert calls == []  # and so did the probe of the new K
     cam.publish(_image(90, 300))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 300, what="slot states")
-    assert calls == ["Sequential", "infer"]  # the worker's frame went through the compiled path
+    # the worker's frame went through the compiled path
+    assert calls == ["Sequential", "infer_compiled"]

@@ -81,10 +81,9 @@ def test_random_states_and_an_empty_slot_match_the_plain_loop():
         torch.testing.assert_close(g, w, atol=1e-5, rtol=1e-5)
 
 
-def test_under_the_compiler_every_token_is_read_with_the_same_result(monkeypatch):
-    """torch.compile needs fixed shapes, so while it traces, infer reads the relative values of
-    every token instead of the foreground subset: the same slots (traced here by setting
-    is_compiling, which the compiler sets)."""
+def test_the_compiled_refinement_reads_every_token_with_the_same_result(monkeypatch):
+    """torch.compile needs fixed shapes, so infer_compiled (what compile_inference compiles)
+    reads the relative values of every token instead of the foreground subset: the same slots."""
     import ha_perception.spatial_infer as spatial_infer
 
     torch.manual_seed(2)
@@ -102,9 +101,8 @@ def test_under_the_compiler_every_token_is_read_with_the_same_result(monkeypatch
     with torch.inference_mode():
         subset = infer(sa, inputs, fg, u, p, sigma, 3)
         assert seen[-1] is not None and len(seen[-1]) < n  # eager: the foreground subset
-        monkeypatch.setattr(spatial_infer.torch.compiler, "is_compiling", lambda: True)
-        every = infer(sa, inputs, fg, u, p, sigma, 3)
-        assert seen[-1] is None  # compiling: every token
+        every = spatial_infer.infer_compiled(sa, inputs, fg, u, p, sigma, 3)
+        assert seen[-1] is None  # compiled: every token
     for g, w in zip(every, subset):
         torch.testing.assert_close(g, w, atol=1e-5, rtol=1e-5)
 

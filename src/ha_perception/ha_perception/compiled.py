@@ -16,7 +16,10 @@ from typing import Callable, Iterator
 
 import torch
 
-__all__ = ["Compiled", "eager"]
+__all__ = ["Compiled", "RECOMPILE_LIMIT", "eager"]
+
+#: compiled graphs kept per function (models x batch sizes x K) before torch runs it eagerly
+RECOMPILE_LIMIT = 64
 
 _thread = threading.local()
 
@@ -39,6 +42,11 @@ class Compiled:
 
     def __init__(self, fn: Callable, what: str) -> None:
         self.eager, self.what = fn, what
+        # every model compiled in this process shares one cache entry list per function: a
+        # node that reloads models and meets new batch sizes or K would pass torch's default
+        # of 8 and run the rest eagerly without a word
+        torch._dynamo.config.cache_size_limit = max(torch._dynamo.config.cache_size_limit,
+                                                    RECOMPILE_LIMIT)
         self.compiled: Callable | None = torch.compile(fn, dynamic=False)
         self.failure: str | None = None  #: why compiling failed ("TypeError: ..."), if it did
 

@@ -23,7 +23,8 @@ Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; e
 one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as the
 checkpoint was trained), ``threads`` (torch CPU threads), ``device``, ``compile`` (encode
 through ``torch.compile``; each new batch size or K compiles on its first frame, in the worker,
-and the probe that proves a change runs eagerly, so no parameter call waits for a compiler),
+and the probe that proves a change runs eagerly, so no parameter call waits for a compiler; the
+compiled path first runs on a frame, falling back to the eager one if the compiler fails),
 ``image_size`` and ``overlay_period`` (s between slot-mask overlay images on
 ``ha/perception/overlay``, each slot its colour and index; 0, the default, publishes none and
 costs nothing). A missing or corrupt

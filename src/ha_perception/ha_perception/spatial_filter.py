@@ -30,6 +30,7 @@ from .encoder import ConvEncoder
 from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
 from .spatial import SpatialSlotAttention, position_to_state, state_to_position
+from .spatial_infer import infer_compiled
 from .spatial_objectives import identity_nce, pair_slots, track_loss
 from .spatial_seeds import empty_slots, estimate_background, foreground, snap_to_seeds
 from .train_config import LossWeights
@@ -66,7 +67,7 @@ class SpatialSlots(SlotFilter):
         compiler fails); training is left as it is."""
         self.conv.run = Compiled(self.conv.net, "the conv encoder")
         sa = self.slot_attention
-        sa.refine = Compiled(type(sa).refine, "spatial slot attention")
+        sa.refine = Compiled(infer_compiled, "spatial slot attention")
 
     def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"target" x, "inputs" [M, N, E], "fg" [M, N]}; ``step`` unused.

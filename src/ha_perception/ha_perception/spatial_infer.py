@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from .spatial_seeds import empty_slots
 
-__all__ = ["REST_TOLERANCE", "infer"]
+__all__ = ["REST_TOLERANCE", "infer", "infer_compiled"]
 
 #: the largest weight a non-empty object slot may put outside the foreground before its relative
 #: values are read on every token (:func:`_relative_mean`)
@@ -37,10 +37,12 @@ REST_TOLERANCE = 1e-3
 
 @torch.no_grad()
 def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
-          sigma: torch.Tensor, iterations: int) -> tuple[torch.Tensor, ...]:
+          sigma: torch.Tensor, iterations: int,
+          every_token: bool = False) -> tuple[torch.Tensor, ...]:
     """``sa.forward`` without autograd, for a :class:`.spatial.SpatialSlotAttention` ``sa``:
     (u, p, sigma, attn [B, K, N]) after ``iterations`` refinements of (u, p, sigma) against
-    inputs [B, N, Din] with foreground fg [B, N]."""
+    inputs [B, N, Din] with foreground fg [B, N]. ``every_token``: read every token's relative
+    values, not the foreground subset (:func:`infer_compiled`)."""
     x = sa.norm_inputs(inputs.float())
     b, n, _ = x.shape
     num_slots, d = u.shape[1:]
@@ -48,7 +50,7 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     # cfg.infer_appearance = 0 (eval mode): the Gaussian prior alone decides the attention, so
     # no query is computed
     appearance = sa.training or sa.cfg.infer_appearance != 0
-    # q.k = (W_q n(u)) . (W_k x) = n(u) . (W_q^T W_k x): one [D, Din] product per call turns a
+    # q.k = (W_q n(u)) . (W_k x) = n(u) . (W_q^T W_k x): one [Din, D] matrix per call turns a
     # slot's query into a row against the normalised tokens x themselves, so k is never formed
     query = ((sa.to_k.weight.t() @ sa.to_q.weight) * (sa.appearance * d ** -0.5)
              if appearance else None)
@@ -66,11 +68,7 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     background_row = background_row.expand(b, 1, 5)
     lo, hi = sa.sigma_bounds
     eps = x.new_tensor(sa.eps)
-    # the foreground subset of tokens whose relative values are read (_relative_mean) has a
-    # data-dependent size; under torch.compile every token is read instead (the exact sum, one
-    # fixed shape, which the compiler fuses without forming the [B, K, N, H] hidden units)
-    tokens = (_tokens(fg) if sa.rel is not None and not torch.compiler.is_compiling()
-              else None)
+    tokens = _tokens(fg) if sa.rel is not None and not every_token else None
     # the background slot's relative hidden units: its position and spread never change
     background_hidden = (_hidden(sa, sa.coords, p[:, -1:], sigma[:, -1:]) if sa.rel is not None
                          else None)
@@ -109,6 +107,15 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
         po, so = torch.where(found, p_new, po), torch.where(found, sigma_new, so)
     p, sigma = torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1)
     return u, p, sigma, attn
+
+
+def infer_compiled(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
+                   sigma: torch.Tensor, iterations: int) -> tuple[torch.Tensor, ...]:
+    """:func:`infer` as ``torch.compile`` runs it (``SpatialSlots.compile_inference``): every
+    token's relative values are read. The foreground subset has a data-dependent size and a
+    per-iteration branch, which break the compiled graph; the full sum is exact, has one fixed
+    shape, and the compiler fuses it without forming the [B, K, N, H] hidden units."""
+    return infer(sa, inputs, fg, u, p, sigma, iterations, every_token=True)
 
 
 def _tokens(fg: torch.Tensor) -> torch.Tensor | None:

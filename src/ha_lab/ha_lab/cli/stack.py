@@ -190,23 +190,30 @@ def _finish_episode(driver, executor, recorder, status: EpisodeStatus, report) -
     perception may still be encoding) and, where the planner draws, the markers of its last
     action (published after it, on their own topic) are in the bag; a line says so if they never
     come."""
+    from geometry_msgs.msg import PoseArray
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import PointCloud2
+    from visualization_msgs.msg import MarkerArray
 
     def newest(topic, msg_type):
         data = recorder.last.get(recorder.resolve_topic_name(topic))
         return None if data is None else deserialize_message(data, msg_type)
 
-    def count(topic) -> int:
-        return recorder.writer.counts.get(recorder.resolve_topic_name(topic), 0)
+    def drew_last_action() -> bool:
+        """The newest markers are those of the newest action (true where none were recorded:
+        the planner does not draw)."""
+        drawn = newest(topics.MARKERS, MarkerArray)
+        if drawn is None:
+            return True
+        action = newest(topics.ACTION, PoseArray)
+        return action is not None and any(stamp_ns(m) == stamp_ns(action)
+                                          for m in drawn.markers[1:])
 
     def recorded() -> bool:
         final, slots = (newest(topics.EPISODE_STATUS, DiagnosticArray),
                         newest(topics.CURRENT_ENTITIES, PointCloud2))
-        drawn = count(topics.MARKERS)
         return (final is not None and msg_to_status(final) == status and slots is not None
-                and stamp_ns(slots) == status.observation_stamp_ns
-                and (drawn == 0 or drawn >= count(topics.ACTION)))
+                and stamp_ns(slots) == status.observation_stamp_ns and drew_last_action())
 
     try:
         driver.spin_until(executor, recorded, 10.0,
