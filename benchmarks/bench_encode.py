@@ -25,6 +25,7 @@ loop's is reported too. Writes ``<out>/encode-<UTC date>.json`` and ``.md``.
 from __future__ import annotations
 
 import argparse
+import functools
 import platform
 import time
 from datetime import datetime, timezone
@@ -58,18 +59,23 @@ def _plain(perception: Perception, pair: np.ndarray, k: int) -> np.ndarray:
     return out["slots"][:, 0].numpy()
 
 
+@functools.cache
+def _perception(env: str, compile: bool = False) -> Perception:
+    """The env's shipped checkpoint, loaded once per env and mode for all its rows."""
+    return Perception.from_checkpoint(default_checkpoint(env), device="cpu", compile=compile)
+
+
 def setup(env: str, slots: int, compile: bool) -> tuple[dict, dict]:
     """One env and K: its row (entity differences from the plain loop, compile time) and its
     modes' encode calls."""
-    path = default_checkpoint(env)
-    perception = Perception.from_checkpoint(path, device="cpu")
+    perception = _perception(env)
     pair = _pair(env, slots - 1)
     modes = {"plain": lambda: _plain(perception, pair, slots),
              "infer": lambda: perception.encode(pair, num_slots=slots)}
     row: dict = {"env": env, "slots": slots, "objects": slots - 1}
     if compile:
         t0 = time.perf_counter()
-        fast = Perception.from_checkpoint(path, device="cpu", compile=True)
+        fast = _perception(env, compile=True)
         fast.encode(pair, num_slots=slots)
         row["compile_s"] = round(time.perf_counter() - t0, 1)
         modes["compiled"] = lambda: fast.encode(pair, num_slots=slots)

@@ -69,8 +69,9 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     lo, hi = sa.sigma_bounds
     eps = x.new_tensor(sa.eps)
     tokens = _tokens(fg) if sa.rel is not None and not every_token else None
-    # the background slot's relative hidden units: its position and spread never change
-    background_hidden = (_hidden(sa, sa.coords, p[:, -1:], sigma[:, -1:]) if sa.rel is not None
+    # the background slot's relative hidden units, read with the foreground subset: its
+    # position and spread never change
+    background_hidden = (_hidden(sa, sa.coords, p[:, -1:], sigma[:, -1:]) if tokens is not None
                          else None)
     # the object slots' positions and spreads (the background slot's are never changed)
     po, so = p[:, :-1], sigma[:, :-1]

@@ -70,9 +70,6 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
         # a blob with one seed: its weighted mean and spread; one with more: k-means (_split)
         mean = moments[:, 1:3] / mass[:, None]
         spread = np.sqrt(np.clip(moments[:, 3:5] / mass[:, None] - mean ** 2, 0.0, None))
-        if (seeds == 1).all():
-            p[i, :len(keep)], sigma[i, :len(keep)] = mean, np.clip(spread, sigma_min, sigma_max)
-            continue
         slot = 0
         for j, count_c in enumerate(seeds):
             if count_c == 1:
@@ -108,7 +105,7 @@ def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarra
         centres[mine] = mean[mine]  # a seed that won no token stays where it was
         previous = assign
     assign = ((xy[:, None] - centres[None]) ** 2).sum(-1).argmin(1)
-    total, _ = _cluster_moments(assign, w, xy, k)
+    total = np.bincount(assign, w, k)
     sq = np.stack([np.bincount(assign, w * (xy[:, c] - centres[assign, c]) ** 2, k)
                    for c in range(2)], 1)
     spread = np.sqrt(sq / np.where(total > 0, total, 1.0)[:, None])
