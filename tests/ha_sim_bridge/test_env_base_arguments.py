@@ -33,40 +33,28 @@ def test_no_objects_is_refused_by_the_env_registry_rule():
 
 
 def test_a_horizon_factor_below_1_is_allowed():
-    env = make_env("block-rearrange", num_objects=4, horizon_factor=0.5)
-    try:
+    with make_env("block-rearrange", num_objects=4, horizon_factor=0.5) as env:
         _, info = env.reset(seed=0)
         assert info["horizon"] == max(1, int(np.ceil(0.5 * info["min_steps"])))
-    finally:
-        env.close()
 
 
 def test_reset_status_and_info_fields():
-    env = make_env("block-rearrange", num_objects=3)
-    try:
+    with make_env("block-rearrange", num_objects=3) as env:
         _, info = env.reset(seed=0)
         assert info["action_status"] == "reset"
         assert (info["goal_threshold"] == env.goal_threshold
                 and info["pick_threshold"] == env.pick_threshold)
         assert (info["workspace_low"].dtype == np.float32
                 and info["workspace_high"].dtype == np.float32)
-    finally:
-        env.close()
 
 
 def test_partial_subsets_are_distinct_objects_of_every_size():
     """In the partial setting k ~ U{1, ..., N-1} distinct objects are constrained; one object is
     always constrained."""
-    env = make_env("block-rearrange", num_objects=5, setting="partial")
-    try:
+    with make_env("block-rearrange", num_objects=5, setting="partial") as env:
         sizes = np.array([int(env.reset(seed=s)[1]["constrained"].sum()) for s in range(400)])
-    finally:
-        env.close()
     assert set(sizes.tolist()) == {1, 2, 3, 4}
     for k in (1, 2, 3, 4):
         assert abs(np.mean(sizes == k) - 0.25) < 0.07, k
-    one = make_env("block-rearrange", num_objects=1, setting="partial")
-    try:
+    with make_env("block-rearrange", num_objects=1, setting="partial") as one:
         assert one.reset(seed=0)[1]["constrained"].tolist() == [True]
-    finally:
-        one.close()

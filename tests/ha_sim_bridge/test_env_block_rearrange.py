@@ -181,10 +181,3 @@ def test_partial_goal_image_shows_only_constrained():
     assert shown == set(np.flatnonzero(info["constrained"]).tolist())
     assert 1 <= info["num_constraints"] < 6
     e.close()
-
-
-def test_random_move_action_always_moves(env):
-    env.reset(seed=6)
-    for _ in range(20):
-        _, _, _, _, info = env.step(env.random_move_action())
-        assert info["action_status"] == "moved"

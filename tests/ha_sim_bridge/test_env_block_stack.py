@@ -1,8 +1,8 @@
-"""block-stack (paper App. D): rules, tasks, oracle, Gymnasium contract, and its A* planner."""
+"""block-stack (paper App. D): rules, tasks, oracle and Gymnasium contract (its A* planner:
+test_stack_search.py)."""
 from __future__ import annotations
 
 import warnings
-from collections import deque
 from functools import partial
 
 import numpy as np
@@ -236,43 +236,6 @@ def test_many_objects_work(n):
         _, _, term, _, info = e.step(e.oracle_action())
     assert term
     e.close()
-
-
-def _bfs_length(start: sw.Stacks, goal: sw.StackGoal, max_height: int) -> int:
-    seen, frontier = {start}, deque([(start, 0)])
-    while frontier:
-        node, g = frontier.popleft()
-        if sw.is_solved(node, goal):
-            return g
-        for mv in sw.legal_moves(node, max_height):
-            nxt = sw.apply_move(node, mv)
-            if nxt not in seen:
-                seen.add(nxt)
-                frontier.append((nxt, g + 1))
-    raise AssertionError("unreachable")
-
-
-def test_astar_plans_are_shortest():
-    rng = np.random.default_rng(0)
-    for _ in range(15):
-        n = int(rng.integers(2, 6))
-        start = sw.random_stacks(n, 4, 4, rng)
-        goal = start
-        for _ in range(6):
-            goal = sw.apply_move(goal, sw.random_move(goal, 4, rng))
-        constrained = rng.random(n) < 0.6
-        spec = sw.StackGoal.from_stacks(goal, constrained)
-        moves = sw.plan(start, spec, 4)
-        node = start
-        for mv in moves:
-            assert mv in set(sw.legal_moves(node, 4))
-            node = sw.apply_move(node, mv)
-        assert sw.is_solved(node, spec)
-        assert sw.must_move(start, spec) <= len(moves) == _bfs_length(start, spec, 4)
-    with pytest.raises(sw.PlanBudgetExceeded):
-        far = ((0, 1, 2, 3), (4, 5, 6, 7), (8, 9, 10, 11), (12,))
-        sw.plan(far, sw.StackGoal.from_stacks(((12, 11, 10, 9), (8, 7, 6, 5), (4, 3, 2, 1), (0,)),
-                                              np.ones(13, bool)), 4, budget=10)
 
 
 def test_newly_satisfied_counts_only_constraints_unsatisfied_at_reset(env):

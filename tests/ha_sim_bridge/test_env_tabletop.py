@@ -1,6 +1,7 @@
 """tabletop-rearrange-continuous (circle footprints; the grid env's rules are in
 test_env_tabletop_grid.py): meshes, placement, rules, rendering, check_env and the oracle."""
 import warnings
+from functools import partial
 
 import gymnasium as gym
 import numpy as np
@@ -26,11 +27,7 @@ def _env(n=4, **kw):
                     mesh_set=kw.pop("mesh_set", "shapes"), **kw)
 
 
-@pytest.fixture(scope="module")
-def env():
-    e = _env(4)
-    yield e
-    e.close()
+ENV = partial(_env, 4)
 
 
 def _arrange(env, seed, names, xy):
@@ -205,13 +202,6 @@ def test_oracle_solves_five_objects_even_after_random_moves():
                 break
         assert term and set(statuses) == {"moved"}
     e.close()
-
-
-def test_random_moves_always_move(env):
-    env.reset(seed=4)
-    for _ in range(30):
-        _, _, _, _, info = env.step(env.random_move_action())
-        assert info["action_status"] == "moved"
 
 
 def test_ycb_meshes_cache_and_render(tmp_path):

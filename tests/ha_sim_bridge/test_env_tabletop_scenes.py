@@ -86,16 +86,24 @@ def test_whether_a_goal_fits_is_judged_by_the_objects_own_box(env):
     np.testing.assert_allclose(place, [0.22, -0.1, t.positions[0, 2]], atol=1e-6)
 
 
-def test_goals_off_the_table_give_the_first_ones_literal_move(env):
-    """No generated task has one; the oracle then returns the literal move of the first unsatisfied
-    object (which the env refuses as out of the workspace)."""
-    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(1.0, 0.0), (1.0, 0.2), (0.2, 0.3)],
-               goal_dz=0.01)
+@pytest.mark.parametrize("goals, scene, status", [
+    # goals off the table (no generated task has one): the env refuses the move
+    ([(1.0, 0.0), (1.0, 0.2), (0.2, 0.3)], {"goal_dz": 0.01}, "out_of_workspace"),
+    # a jammed table: object 1 fits nowhere, so it cannot make way for object 0's goal
+    ([(0.0, 0.0), (0.0, 0.0), (0.2, 0.3)],
+     {"fit": [(0.25, 0.35), (-1.0, -1.0), (0.25, 0.35)], "constrained": (True, False, True)},
+     "occupied"),
+])
+def test_with_no_way_to_solve_the_oracle_gives_the_first_ones_literal_move(env, goals, scene,
+                                                                           status):
+    """The oracle then returns the literal move of the first unsatisfied object, which the env
+    refuses."""
+    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], goals, **scene)
     a = env.oracle_action()
     pick, place = _pick_place(a)
     np.testing.assert_allclose(pick, t.positions[0], atol=1e-6)
     np.testing.assert_allclose(place, t.goal_positions[0], atol=1e-6)
-    assert env.step(a)[4]["action_status"] == "out_of_workspace"
+    assert env.step(a)[4]["action_status"] == status
 
 
 def test_a_blocked_goal_moves_the_blocker_to_the_nearest_spot_clear_of_unsatisfied_goals(env):
@@ -137,16 +145,6 @@ def test_when_every_spot_is_on_a_goal_the_blocker_may_stand_on_one(env):
     want = _nearest_free(env, 1, t.positions[1, :2])
     np.testing.assert_allclose(want, edge, atol=1e-12)  # the box's corner, on its boundary
     np.testing.assert_allclose(place[:2], want, atol=1e-6)
-
-
-def test_a_jammed_table_gives_the_blocked_objects_literal_move(env):
-    t = _scene(env, [(-0.2, -0.3), (0.0, 0.0), (0.2, 0.3)], [(0.0, 0.0), (0.0, 0.0), (0.2, 0.3)],
-               fit=[(0.25, 0.35), (-1.0, -1.0), (0.25, 0.35)], constrained=(True, False, True))
-    a = env.oracle_action()
-    pick, place = _pick_place(a)
-    np.testing.assert_allclose(pick, t.positions[0], atol=1e-6)
-    np.testing.assert_allclose(place, t.goal_positions[0], atol=1e-6)
-    assert env.step(a)[4]["action_status"] == "occupied"
 
 
 # ---- rules at their boundaries ---------------------------------------------------------------

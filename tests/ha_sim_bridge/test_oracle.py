@@ -56,8 +56,7 @@ def test_each_env_names_its_oracle_state(name, layout, width):
     from ha_msgs_py.envs import env_spec
 
     assert env_spec(name).oracle_state == layout
-    env = make_env(name, num_objects=3)
-    try:
+    with make_env(name, num_objects=3) as env:
         _, info = env.reset(seed=0)
         assert info["oracle_state"] == layout
         cur = current_entities(info)
@@ -68,16 +67,11 @@ def test_each_env_names_its_oracle_state(name, layout, width):
         if width == 4:
             np.testing.assert_allclose(cur.s[:3, 2], want[:, 2], atol=1e-6)
             np.testing.assert_allclose(cur.s[:3, 3], info["heights"] / 4.0, atol=1e-6)
-    finally:
-        env.close()
 
 
 def test_an_unknown_oracle_state_is_refused():
-    env = make_env("block-rearrange", num_objects=2)
-    try:
+    with make_env("block-rearrange", num_objects=2) as env:
         _, info = env.reset(seed=0)
         with pytest.raises(ValueError) as err:
             current_entities({**info, "oracle_state": "xyz"})
         assert str(err.value) == "unknown oracle state 'xyz'; choose one of xy, xyz-level"
-    finally:
-        env.close()
