@@ -7,10 +7,8 @@ Rules:
   ``pick_threshold`` = sqrt(2) x ``cell`` (0.141 m, the distance to a diagonal neighbour's
   centre, so w between cubes picks the nearest one); otherwise nothing is picked
   (``"missed"``). z is ignored: the height is fixed. The paper says only "within a certain
-  threshold". Uniform random actions (``ha eval --method rand``, 4 / 7 cubes, ``--seed 1``)
-  score 0.022 / 0.027 with half a cell, 0.037 / 0.046 with one cell, 0.045 / 0.049 with
-  sqrt(2) cells, 0.045 / 0.048 with two and 0.049 / 0.047 with no limit; the paper's Rand
-  is 0.06 / 0.08.
+  threshold"; the threshold was chosen on ``--seed 1`` by the score of uniform random actions
+  (benchmarks/results/env-rules.md).
 * **satisfied**: a cube is at its goal when it stands in the goal cell, i.e. within
   ``goal_threshold`` = 0.05 m (half a cell) of it.
 * **place**: as in the paper (App. D, action space), the cube snaps to the grid cell nearest

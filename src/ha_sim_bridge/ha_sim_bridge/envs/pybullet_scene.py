@@ -2,7 +2,7 @@
 
 No physics is stepped: the block envs' rules (snapping, support, falling) are exact and
 discrete, so bodies are teleported with ``resetBasePositionAndOrientation`` and the scene is
-only rendered (``ER_TINY_RENDERER``, about 1 ms per 64x64 frame).
+only rendered (``ER_TINY_RENDERER``, headless).
 """
 from __future__ import annotations
 

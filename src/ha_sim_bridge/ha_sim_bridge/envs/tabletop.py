@@ -24,10 +24,9 @@ Rules:
   ``qpos += Δw``); on the continuous env its centre goes to w + Δw. Either keeps z and
   orientation. ``"out_of_workspace"`` if its footprint's x-y bounding box (after its rotation)
   would leave the table; ``"unchanged"`` if it would stay where it is; ``"occupied"`` if its
-  footprint would overlap another object's. With picks at object centres the two agree. On the
-  grid env they were measured on ``--seed 1`` (HA, oracle entities, Table 7's 45 clusters, 50
-  episodes x 2 seeds at 4 / 7 objects): 0.557 / 0.503 for the displacement, 0.515 / 0.457 for
-  the absolute place, so the grid env follows the fork (``TabletopConfig.place`` chooses).
+  footprint would overlap another object's. With picks at object centres the two agree; the
+  grid env follows the fork, which scored higher on ``--seed 1`` (benchmarks/results/
+  env-rules.md; ``TabletopConfig.place`` chooses).
 * **satisfied**: centre within ``pick_threshold`` of the goal in x-y (paper; robogym uses 0.04).
 * **tasks** on the grid env: initial centres by robogym's fixed grid (:func:`.placement.
   place_in_grid`: ``width // largest width`` columns, cells stretched to fill the table, shuffled,
@@ -101,7 +100,7 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
     oracle_state = _SPEC.oracle_state
     #: ``"grid"`` (robogym's fixed grid, box footprints) or ``"continuous"`` (circle footprints)
     placement = "grid"
-    #: what a place means unless ``TabletopConfig.place`` says (chosen on ``--seed 1``: docstring)
+    #: what a place means unless ``TabletopConfig.place`` says (the module doc says why)
     default_place = "displacement"
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
