@@ -7,10 +7,8 @@ which the middleware need not zero and no reader looks at).
 Written with ``rosbags`` (rosbag2 format version 9, its MCAP storage plugin), which writes the
 metadata.yaml and the message definitions (from its ROS 2 Jazzy type store) itself; read back
 with the same library. ``mcap`` + ``mcap-ros2-support`` could write the MCAP file too, but
-metadata.yaml would then be ours to write. Measured on a 2-core x86_64 CPU (2000 writes of a
-64x64 rgb8 Image, 12.3 kB): rosbags 15 µs per write (p50; p99 1.4 ms when a chunk is flushed),
-open 3 ms, close 10 ms; mcap's writer 7 µs (p50; p99 1.0 ms), close 2 ms. Either is far below
-the 1 ms budget per step, and only rosbags gives a complete rosbag2 directory, hence rosbags.
+metadata.yaml would then be ours to write; both are well within a step's budget per write
+(benchmarks/results/design-choices.md), so rosbags, which writes the whole rosbag2 directory.
 
 Topic names in a bag are the resolved ones (``/ha/camera/image``, or ``/cell1/ha/...`` in a
 namespace); each topic records the QoS its publishers offer (from :mod:`ha_msgs_py.qos`), so

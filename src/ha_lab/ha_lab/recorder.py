@@ -10,8 +10,8 @@ deserialized (see :mod:`ha_lab.bag`). A message's bag time is its receive time.
 
 Started as its own process (``ros2 run``), the recorder first lowers its own scheduling priority
 by ``nice`` (default 10): on a machine whose cores the stack keeps busy it then takes the CPU
-between the loop's steps instead of from them (measured with ``benchmarks/bench_stack.py
---compare``), and the messages wait in its subscriptions' queues meanwhile.
+between the loop's steps instead of from them (benchmarks/results/design-choices.md), and the
+messages wait in its subscriptions' queues meanwhile.
 """
 from __future__ import annotations
 

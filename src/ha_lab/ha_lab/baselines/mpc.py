@@ -21,10 +21,10 @@ The model is used through its public modules only: ``Perception.model.dynamics.p
 is batched over candidates (s [P, K, Ds], a [P, A] -> [P, K, Ds]), so no extra API is needed
 (:func:`dynamics_from_perception`). The first step of every plan starts from the same s_t, passed
 as ``s_t.expand(P, K, Ds)``: the dynamics then projects the shared state tokens once and attends
-to them with one matrix product over the whole population (same result, ~1.4x faster on a CPU).
-Batching several episodes into one population was measured and gains nothing on a CPU: the
-forward's cost grows linearly in P from P = 250 on. ``compile`` (:class:`CompiledPredictor`) fuses
-the forward's small kernels: about 1.6x per block-rearrange episode, the same rows.
+to them with one matrix product over the whole population (the same result in fewer kernels).
+Several episodes are not batched into one population: on a CPU the forward's cost grows linearly
+in P from P = 250 on. ``compile`` (:class:`CompiledPredictor`) fuses the forward's small kernels,
+with the same rows. What each of these gave is in results/baselines/block-rearrange/README.md.
 
 Shapes:
     K slots, Dz / Ds identity / state width, P population, H horizon, A = 6 action width,
@@ -148,9 +148,9 @@ def dynamics_from_perception(perception, compile: bool = False) -> StatePredicto
 
 class CompiledPredictor(Compiled):
     """``predict_state`` through ``torch.compile`` (``ha_perception.compiled.Compiled``): the
-    same arithmetic with the small kernels of a P = 250 population fused (on the 2-core box, 6.7
-    -> 3.4 ms per forward of 250 x 5 slots, after a compile of about 45 s per process and slot
-    count), eager after a failed first call (e.g. no C++ compiler on the machine).
+    same arithmetic with the small kernels of a P = 250 population fused, compiled once per
+    process and slot count, eager after a failed first call (e.g. no C++ compiler on the
+    machine). Its timings: results/baselines/block-rearrange/README.md.
     """
 
     def __init__(self, predict_state: StatePredictor) -> None:

@@ -72,9 +72,9 @@ _WORKER: dict = {}
 def limit_threads(workers: int) -> int:
     """Give each of ``workers`` processes an equal share of the cores for torch (and OpenMP).
 
-    Oversubscribed torch threads spin against each other: on the 2-core box one 32x32 dSLATE
-    encode took 3.3 ms with 1 thread and 313 ms with 2 threads beside a busy core. A positive
-    ``OMP_NUM_THREADS`` already in the environment caps the share.
+    Oversubscribed torch threads spin against each other and make an encode many times slower
+    (benchmarks/results/design-choices.md). A positive ``OMP_NUM_THREADS`` already in the
+    environment caps the share.
     """
     n = max(1, (os.cpu_count() or 1) // max(1, workers))
     user = os.environ.get("OMP_NUM_THREADS", "")

@@ -8,7 +8,7 @@ Rules:
   centre, so w between cubes picks the nearest one); otherwise nothing is picked
   (``"missed"``). z is ignored: the height is fixed. The paper says only "within a certain
   threshold"; the threshold was chosen on ``--seed 1`` by the score of uniform random actions
-  (benchmarks/results/env-rules.md).
+  (benchmarks/results/design-choices.md).
 * **satisfied**: a cube is at its goal when it stands in the goal cell, i.e. within
   ``goal_threshold`` = 0.05 m (half a cell) of it.
 * **place**: as in the paper (App. D, action space), the cube snaps to the grid cell nearest

@@ -26,7 +26,7 @@ Rules:
   would leave the table; ``"unchanged"`` if it would stay where it is; ``"occupied"`` if its
   footprint would overlap another object's. With picks at object centres the two agree; the
   grid env follows the fork, which scored higher on ``--seed 1`` (benchmarks/results/
-  env-rules.md; ``TabletopConfig.place`` chooses).
+  design-choices.md; ``TabletopConfig.place`` chooses).
 * **satisfied**: centre within ``pick_threshold`` of the goal in x-y (paper; robogym uses 0.04).
 * **tasks** on the grid env: initial centres by robogym's fixed grid (:func:`.placement.
   place_in_grid`: ``width // largest width`` columns, cells stretched to fill the table, shuffled,
