@@ -67,7 +67,7 @@ def _header(msg, stamp: int, frame_id: str) -> None:
 
 # ---- images ---------------------------------------------------------------------------------
 def image_to_msg(image: np.ndarray, stamp: int, frame_id: str = CAMERA_FRAME) -> Image:
-    """uint8 [H, W, 3] RGB -> sensor_msgs/Image rgb8 (array.array fast path: ~1 µs)."""
+    """uint8 [H, W, 3] RGB -> sensor_msgs/Image rgb8 (through array.array, no per-pixel loop)."""
     img = np.asarray(image)
     if img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3 or 0 in img.shape:
         raise CodecError(f"image must be non-empty uint8 [H, W, 3], got {img.dtype} {img.shape}")
