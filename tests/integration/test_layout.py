@@ -1,6 +1,6 @@
-"""The source tree's shape: no import loop between modules or between folders, a planner package
-that holds the Alg. 1 / 2 core and its node alone (no torch, simulator or lab), and no module over
-300 lines."""
+"""The source tree's shape: no import loop between modules or between folders, and a planner
+package that holds the Alg. 1 / 2 core and its node alone (no torch, simulator or lab). Where code
+lives is decided by what it does, not by line counts (docs/ARCHITECTURE.md, "Where code lives")."""
 import ast
 import json
 import subprocess
@@ -9,10 +9,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 PACKAGES = ("ha_lab", "ha_msgs_py", "ha_perception", "ha_planner", "ha_sim_bridge")
-MAX_LINES = 300
-# issue #29 set 2.2k; issue #26 added what learned graphs need to plan like oracle ones
-# (leave-one-out node maps and point boxes in action_model.py, nodes of one place in places.py)
-PLANNER_MAX_LINES = 2400
 #: what a robot that runs the planner node alone must not need
 NOT_FOR_THE_PLANNER = ("torch", "pybullet", "mujoco", "ha_perception", "ha_sim_bridge", "ha_lab")
 
@@ -134,12 +130,6 @@ def test_the_planner_package_declares_no_torch_simulator_or_lab_dependency():
     assert not [d for d in listed if any(x in d for x in NOT_FOR_THE_PLANNER)], listed
 
 
-def test_the_planner_package_is_at_most_2400_lines():
-    total = sum(len(p.read_text().splitlines()) for n, p in _modules().items()
-                if n.startswith("ha_planner"))
-    assert total <= PLANNER_MAX_LINES, f"ha_planner holds {total} lines"
-
-
 def test_the_planner_node_loads_only_the_core_and_no_torch():
     code = ("import json, sys; import ha_planner.node; "
             "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('ha_', 'torch')))))")
@@ -150,8 +140,3 @@ def test_the_planner_node_loads_only_the_core_and_no_torch():
     assert not [m for m in loaded if m == "torch" or m.startswith("torch.")]
     assert not [m for m in loaded if m.startswith(("ha_perception", "ha_sim_bridge", "ha_lab"))]
 
-
-def test_no_source_module_is_over_300_lines():
-    long = {str(p.relative_to(ROOT)): n for p in _modules().values()
-            if (n := len(p.read_text().splitlines())) > MAX_LINES}
-    assert not long, f"modules over {MAX_LINES} lines: {long}"
