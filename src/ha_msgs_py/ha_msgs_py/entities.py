@@ -27,7 +27,13 @@ import numpy as np
 
 from .errors import HAError
 
-__all__ = ["Entities", "EntitiesError"]
+__all__ = ["Entities", "EntitiesError", "MIN_TOKENS", "BACKGROUND", "object_slots"]
+
+#: attention mass (tokens) below which a slot is empty; small, since the smallest objects (tabletop
+#: at 64x64) cover less than a token
+MIN_TOKENS = 0.1
+#: share of the image above which a slot's attention is the background's, not an object's
+BACKGROUND = 0.5
 
 
 class EntitiesError(HAError, ValueError):
@@ -112,14 +118,19 @@ class Entities:
         """Attention mass per slot, in tokens: [..., K]."""
         return self.attn.sum(axis=-1)
 
-    def present(self, min_tokens: float = 0.1) -> np.ndarray:
-        """Which slots hold something: attention mass of at least ``min_tokens`` tokens (small: a
-        tabletop object at 64x64 covers 0.25-2.6 tokens). [..., K] bool.
+    def present(self, min_tokens: float = MIN_TOKENS) -> np.ndarray:
+        """Which slots hold something: attention mass of at least ``min_tokens`` tokens
+        (:data:`MIN_TOKENS`). [..., K] bool.
 
         An empty slot (nothing left to explain, or a partial goal's unconstrained object that the
         goal image does not show) claims almost no tokens.
         """
         return self.mass() >= float(min_tokens)
+
+    def holds_object(self, min_tokens: float = MIN_TOKENS,
+                     background: float = BACKGROUND) -> np.ndarray:
+        """[..., K] bool: the slots that stand for an object (:func:`object_slots`)."""
+        return object_slots(self.attn, min_tokens, background)
 
     @staticmethod
     def stack(items: list["Entities"]) -> "Entities":
@@ -131,3 +142,15 @@ class Entities:
             np.stack([e.s for e in items]),
             np.stack([e.attn for e in items]),
         )
+
+
+def object_slots(attn: np.ndarray, min_tokens: float = MIN_TOKENS,
+                 background: float = BACKGROUND) -> np.ndarray:
+    """attn [..., K, N] -> [..., K] bool: slots that hold an object, present (attention mass of at
+    least ``min_tokens`` tokens) and not the background (at most ``background`` of the N tokens).
+
+    The one rule for which slots are entities to plan on and draw: the graph's context entities
+    (Alg. 1), Alg. 2's constraints and current entities, the planner's markers.
+    """
+    mass = attn.sum(axis=-1)
+    return (mass >= float(min_tokens)) & (mass <= float(background) * attn.shape[-1])

@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities import Entities, object_slots
 from ha_msgs_py.errors import UsageError
 
 from .action_model import fit_node_maps, node_bounds
@@ -168,9 +168,7 @@ def _context_pass(chunks: Iterable[TransitionChunk], iso: dict, dst: np.ndarray,
         if len(k) != n:
             raise RuntimeError("the buffer changed between the two passes of build_graph")
         nodes, dist = bind(s1[ok], centroids, config.metrics[2])  # [P', K]
-        mass = attn1[ok].sum(-1)
-        present = (mass >= config.min_present) & (mass
-                                                  <= config.background_fraction * attn1.shape[-1])
+        present = object_slots(attn1[ok], config.min_present, config.background_fraction)
         near = bindable(nodes, dist, radius, config.context_radius_scale,
                         config.context_min_radius)
         context = present & near & (np.arange(s1.shape[1])[None, :] != k[ok][:, None])
