@@ -225,15 +225,16 @@ def _off_path_us() -> dict:
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
+    from visualization_msgs.msg import MarkerArray
 
-    from ha_msgs_py import markers
+    from ha_msgs_py import qos, topics
 
     ctx = Context()
     rclpy.init(context=ctx)
     try:
         node = Node("bench_off_path", context=ctx)
         node.declare_parameter("overlay_period", 0.0)
-        pub = markers.publisher(node)
+        pub = node.create_publisher(MarkerArray, topics.MARKERS, qos.LATCHED)  # the planner's
         n = 20000
         read = timeit.timeit(lambda: node.get_parameter("overlay_period").value, number=n)
         count = timeit.timeit(pub.get_subscription_count, number=n)
@@ -255,9 +256,9 @@ def _component_ms(graph: str, objects: int, out: Path) -> dict:
     from ha_msgs_py import qos, topics
     from ha_msgs_py.codecs import image_to_msg
     from ha_msgs_py.entities import Entities
-    from ha_msgs_py.markers import planner_markers
     from ha_perception.overlay import slot_overlay
     from ha_planner.graph_files import load_graph
+    from ha_planner.markers import planner_markers
 
     rng = np.random.default_rng(0)
     k, g = objects + 1, load_graph(graph)

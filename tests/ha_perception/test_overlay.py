@@ -8,7 +8,7 @@ from sensor_msgs.msg import Image, PointCloud2
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import image_to_msg, msg_to_image, stamp_ns
-from ha_msgs_py.markers import PALETTE
+from ha_msgs_py.palette import PALETTE
 from ha_perception.node import PerceptionNode
 from ha_perception.overlay import slot_overlay
 

@@ -133,7 +133,7 @@ INTERFACE: tuple[Interface, ...] = (
         MARKERS, "visualization_msgs/msg/MarkerArray", "LATCHED", ("planner",), (),
         "What the planner sees and does, in the table frame: a sphere per entity, a cube per goal "
         "position, and the chosen pick -> place arrow labelled with its source (edge, fallback); "
-        "published with each action of auto mode while anything subscribes (ha_msgs_py.markers).",
+        "published with each action of auto mode while anything subscribes (ha_planner.markers).",
     ),
     Interface(
         DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "DEFAULT", ("sim_bridge",), (),

@@ -1,6 +1,6 @@
 """The slot-mask overlay: what each slot attends to, over the image it came from (numpy only).
 
-Each pixel takes the colour (``ha_msgs_py.markers.PALETTE``, the planner's markers' too) of the
+Each pixel takes the colour (``ha_msgs_py.palette.PALETTE``, the planner's markers' too) of the
 slot whose attention is largest on its token (tokens are ``t x t`` pixel squares,
 ``t = side / sqrt(N)``), blended half and half with the image, which is first enlarged ``scale``
 times so that the indices are legible; each slot's index is written in white on black at the
@@ -13,7 +13,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ha_msgs_py.markers import PALETTE
+from ha_msgs_py.palette import PALETTE
 
 __all__ = ["slot_overlay"]
 

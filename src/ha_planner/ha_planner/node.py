@@ -3,7 +3,7 @@
 Slot states and the episode status arrive latched (a restarted planner picks up at once).
 ``ha/select_action`` (std_srvs/Trigger) answers with the action for the newest pair as JSON
 (``codecs.action_to_json``) or says why there is none; ``mode:=auto`` publishes one per new
-observation, with markers (``ha_msgs_py.markers``). Rules: :class:`~.session.PlannerSession`;
+observation, with markers (:mod:`~.markers`). Rules: :class:`~.session.PlannerSession`;
 parameters: :class:`~.node_params.PlannerConfig` (``--help``); a change is proved before it is
 accepted (``entities:=oracle`` on a dSLATE stack is refused), else the old configuration goes on.
 """
@@ -19,8 +19,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
-from ha_msgs_py import codecs, markers, qos, topics
+from ha_msgs_py import codecs, qos, topics
 from ha_msgs_py.entities_info import msg_to_entities_info
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
@@ -28,6 +29,7 @@ from ha_msgs_py.params import declare_all
 
 from .control import ControlConfig, HAPolicy
 from .graph_files import load_graph
+from .markers import publish_markers
 from .node_params import PARAMS, PlannerConfig
 from .session import NotReady, PlannerSession, graph_misfit
 from .shipped import default_graph_dir
@@ -52,7 +54,8 @@ class PlannerNode(Node):
             self.get_logger().error(f"no transition graph: {exc}; set the `graph` parameter to a "
                                     f"good one")
         self.action_publisher = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
-        self.marker_publisher = markers.publisher(self)  # ha_msgs_py.markers: what it sees, does
+        # what it sees and does (markers.py); latched: a late viewer gets the last
+        self.marker_publisher = self.create_publisher(MarkerArray, topics.MARKERS, qos.LATCHED)
         for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
             self.create_subscription(PointCloud2, topic,
                                      lambda m, w=which: self.on_entities(w, m), qos.LATCHED)
@@ -169,7 +172,7 @@ class PlannerNode(Node):
                                     throttle_duration_sec=5.0)
             return
         self.action_publisher.publish(codecs.action_to_msg(c.action, c.observation_stamp_ns))
-        markers.publish_markers(self.marker_publisher, self.session, c, self.session.refuse)
+        publish_markers(self.marker_publisher, self.session, c, self.session.refuse)
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
                                 f"{np.round(c.action, 3).tolist()} {c.decision}")
 

@@ -1,23 +1,18 @@
 """The planner's markers: display points from a graph's node maps, the slots drawn, and the
 MarkerArray itself."""
-from types import SimpleNamespace
+import dataclasses
 
 import numpy as np
 from visualization_msgs.msg import Marker
 
 from ha_msgs_py import topics
 from ha_msgs_py.entities import Entities
-from ha_msgs_py.markers import PALETTE, display_points, planner_markers, publish_markers, shown
-
-
-def _graph():
-    """Two nodes on a 1-D state; node 0 maps s -> (s, 0, 0), node 1 is the point (5, 5, 0)."""
-    maps = np.zeros((2, 3, 2), np.float32)
-    maps[0, 0, 0] = 1.0
-    maps[1, :, 1] = (5.0, 5.0, 0.0)
-    return SimpleNamespace(representation="s", centroids=np.array([[0.0], [10.0]], np.float32),
-                           node_pick_map=maps, node_place_map=maps, node_pick_bounds=None,
-                           node_place_bounds=None)
+from ha_msgs_py.palette import PALETTE
+from ha_planner.build import build_graph_from_arrays
+from ha_planner.control import HAPolicy
+from ha_planner.graph_meta import GraphConfig
+from ha_planner.markers import display_points, planner_markers, publish_markers
+from ha_planner.session import Choice, PlannerSession
 
 
 def _entities(s, mass):
@@ -28,15 +23,36 @@ def _entities(s, mass):
     return Entities(np.zeros((k, 2)), np.asarray(s, np.float32).reshape(k, 1), attn)
 
 
+def _graph():
+    """Two nodes on a 1-D state; node 0 maps s -> (s, 0, 0), node 1 is the point (5, 5, 0).
+
+    Alg. 1 on one entity moving between s = 0 and s = 10 gives the two nodes; the maps are then
+    set by hand (and the boxes dropped) so that the points are worked out here."""
+    s = np.array([0.0, 10.0, 0.0, 10.0], np.float32).reshape(1, 4, 1)
+    videos = Entities(np.zeros((1, 4, 1, 2)), s[..., None], np.ones((1, 4, 1, 16)) * 0.125)
+    graph = build_graph_from_arrays(videos, np.zeros((1, 3, 6), np.float32),
+                                    GraphConfig(representation="s", num_clusters=2,
+                                                isolate_metric="sqeuclidean"))
+    maps = np.zeros((2, 3, 2), np.float32)
+    maps[0, 0, 0] = 1.0
+    maps[1, :, 1] = (5.0, 5.0, 0.0)
+    return dataclasses.replace(graph, centroids=np.array([[0.0], [10.0]], np.float32),
+                               node_pick_map=maps, node_place_map=maps, node_pick_bounds=None,
+                               node_place_bounds=None)
+
+
 def test_display_points_bind_each_state_to_its_nearest_node_and_map_it():
     g = _graph()
     pts = display_points(np.array([[0.5], [9.0], [4.0]]), g.centroids, g.node_pick_map)
     assert np.allclose(pts, [[0.5, 0, 0], [5, 5, 0], [4.0, 0, 0]])
 
 
-def test_only_present_non_background_slots_are_shown():
+def test_only_present_non_background_slots_are_drawn():
+    g = _graph()
     ent = _entities([0, 0, 0], [2, 0, 12])  # an object, an empty slot, the background
-    assert shown(ent).tolist() == [True, False, False]
+    out = planner_markers(g, ent, ent, None, "", 1)
+    assert len({(m.ns, m.id): m for m in out.markers[1:]}["entities", 0].points) == 1
+    assert [m.id for m in out.markers if m.ns == "labels"] == [0]
 
 
 def test_the_marker_array_draws_entities_goals_and_the_labelled_action():
@@ -52,7 +68,7 @@ def test_the_marker_array_draws_entities_goals_and_the_labelled_action():
     assert len(by) == len(rest)  # no two markers share a (namespace, id)
     ents, goals = by["entities", 0], by["goals", 0]
     assert ents.type == Marker.SPHERE_LIST and goals.type == Marker.CUBE_LIST
-    # slot 2 of the current set is the background: not drawn; the goal has one object
+    # slot 2 of the current set is empty: not drawn; the goal has one object
     assert [(p.x, p.y) for p in ents.points] == [(1.0, 0.0), (5.0, 5.0)]
     assert [(p.x, p.y) for p in goals.points] == [(2.0, 0.0)]
     assert np.allclose([(c.r, c.g, c.b) for c in ents.colors], PALETTE[:2] / 255.0)
@@ -80,23 +96,18 @@ class _Publisher:
         self.sent.append(msg)
 
 
-def _session(graph):
-    cur = _entities([1.0, 9.0], [2, 3])
-    return SimpleNamespace(policy=SimpleNamespace(graph=graph), current=(5, cur), goal=(6, cur))
-
-
 def test_markers_are_built_only_for_a_subscriber_and_a_failure_only_reported():
-    g = _graph()
-    g.meta = SimpleNamespace(build=SimpleNamespace(background_fraction=0.5))
-    choice = SimpleNamespace(action=np.zeros(6), decision={"source": "edge"},
-                             observation_stamp_ns=5)
+    session = PlannerSession("oracle", HAPolicy(_graph()))
+    cur = _entities([1.0, 9.0], [2, 3])
+    assert session.on_entities("current", 5, cur) and session.on_entities("goal", 6, cur)
+    choice = Choice(np.zeros(6), 5, 6, {"source": "edge", "constraint": 0, "edge": [0, 1]})
     reports = []
     idle, watched = _Publisher(0), _Publisher(1)
-    publish_markers(idle, _session(g), choice, reports.append)
-    publish_markers(watched, _session(g), choice, reports.append)
+    publish_markers(idle, session, choice, reports.append)
+    publish_markers(watched, session, choice, reports.append)
     assert idle.sent == [] and len(watched.sent) == 1 and reports == []
     assert watched.sent[0].markers[1].header.stamp.nanosec == 5
-    broken = SimpleNamespace(**vars(g))
-    broken.centroids = np.zeros((2, 3), np.float32)  # another state width than the slots'
-    publish_markers(watched, _session(broken), choice, reports.append)
+    wide = Entities(cur.z, np.zeros((2, 3), np.float32), cur.attn)  # another state width
+    session.current = (5, wide)
+    publish_markers(watched, session, choice, reports.append)
     assert len(watched.sent) == 1 and len(reports) == 1 and reports[0].startswith("no markers: ")

@@ -3,35 +3,37 @@ Foxglove), on ``ha/planner/markers``.
 
 Slot states carry no position, so the points shown come from the planner's graph: each slot is
 bound to its nearest node (Euclidean, on the graph's state representation) and that node's
-affine state -> point map (``ha_planner.action_model``: ``node_pick_map`` for current entities,
-``node_place_map`` for goals) puts it on the table; a node's map is its mean point where the
-states inside it never vary. Only slots that hold an object are drawn: present (attention mass of
-at least 0.1 token) and not the background (at most ``background`` of the image).
+affine state -> point map (:mod:`ha_planner.action_model`: ``node_pick_map`` for current
+entities, ``node_place_map`` for goals) puts it on the table; a node's map is its mean point where
+the states inside it never vary. Only slots that hold an object are drawn
+(``Entities.holds_object`` with the graph's ``background_fraction``, the rule Alg. 2 plans by).
 
 Markers (namespace, id): ``entities`` 0 a sphere list (a sphere per current slot), ``goals`` 0
-a translucent cube list (a cube per goal slot), each point in its slot's colour (:data:`PALETTE`,
-the overlay's), ``labels`` k the index of entity k above it, ``action`` 0 the pick -> place arrow
-(green when it is a graph edge's, orange for a fallback) and 1 its source as text. Every array
-starts with a DELETEALL, so markers of slots that left vanish. Plain numpy except
-:func:`planner_markers`, which builds the message, and :func:`publisher`.
+a translucent cube list (a cube per goal slot), each point in its slot's colour
+(``ha_msgs_py.palette``, the overlay's), ``labels`` k the index of entity k above it, ``action`` 0
+the pick -> place arrow (green when it is a graph edge's, orange for a fallback) and 1 its source
+as text. Every array starts with a DELETEALL, so markers of slots that left vanish. Plain numpy
+except :func:`planner_markers`, which builds the message (its types imported on first use, so
+that the planner's core imports no ROS).
 
 The planner node publishes them after each action of ``mode:=auto`` while anything subscribes
 (RViz, Foxglove, a recorder): with no subscriber they cost one count of subscriptions.
 """
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
-from .entities import Entities
-from .topics import TABLE_FRAME
+from ha_msgs_py.entities import Entities
+from ha_msgs_py.palette import PALETTE
+from ha_msgs_py.topics import TABLE_FRAME
 
-__all__ = ["PALETTE", "display_points", "planner_markers", "publish_markers", "publisher",
-           "session_markers", "shown"]
+from .graph import TransitionGraph
+from .session import Choice, PlannerSession
 
-#: one colour per slot index (RGB 0-255), repeating after 12; the slot overlay uses it too
-PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200],
-                    [245, 130, 48], [145, 30, 180], [70, 240, 240], [240, 50, 230],
-                    [210, 245, 60], [250, 190, 212], [0, 128, 128], [170, 110, 40]], np.uint8)
+__all__ = ["display_points", "planner_markers", "publish_markers", "session_markers"]
+
 _SIZE = 0.04  # m: about a block
 
 
@@ -51,11 +53,6 @@ def display_points(states: np.ndarray, centroids: np.ndarray, maps: np.ndarray,
     return np.clip(points, box[:, 0], box[:, 1])
 
 
-def shown(entities: Entities, background: float = 0.5) -> np.ndarray:
-    """[K] bool: the slots that hold an object (present, and not the background)."""
-    return entities.present() & (entities.mass() <= background * entities.attn.shape[-1])
-
-
 def _marker(msgs, kind: int, ns: str, ident: int, stamp, rgba, scale, point=None):
     m = msgs.Marker(type=kind, ns=ns, id=int(ident), action=msgs.Marker.ADD)
     m.header.frame_id, m.header.stamp = TABLE_FRAME, stamp
@@ -73,7 +70,7 @@ def _rgba(k: int, alpha: float) -> tuple[float, ...]:
 
 
 class _Msgs:
-    """The message classes, imported on first use (so that the palette needs no ROS)."""
+    """The message classes, imported on first use (the planner's core imports no ROS)."""
 
     def __init__(self) -> None:
         from geometry_msgs.msg import Point
@@ -87,25 +84,26 @@ class _Msgs:
 _MSGS: list[_Msgs] = []
 
 
-def planner_markers(graph, current: Entities, goal: Entities, action: np.ndarray | None,
-                    source: str, stamp_ns: int, background: float = 0.5):
-    """The MarkerArray of one planning step (module doc). ``graph`` is the planner's
-    ``TransitionGraph`` (its representation, centroids and node maps); ``action`` (w, Δw) [6]
-    and ``source`` Alg. 2's choice (None: no action)."""
-    from .codecs import time_msg
+def planner_markers(graph: TransitionGraph, current: Entities, goal: Entities,
+                    action: np.ndarray | None, source: str, stamp_ns: int):
+    """The MarkerArray of one planning step (module doc) on the planner's ``graph`` (its
+    representation, centroids, node maps and background fraction); ``action`` (w, Δw) [6] and
+    ``source`` Alg. 2's choice (None: no action)."""
+    from ha_msgs_py.codecs import time_msg
 
     if not _MSGS:
         _MSGS.append(_Msgs())
     msgs = _MSGS[0]
     marker = msgs.Marker
     stamp, rep = time_msg(stamp_ns), graph.representation
+    background = graph.meta.build.background_fraction
     out = msgs.MarkerArray(markers=[marker(action=marker.DELETEALL)])
     out.markers[0].header.frame_id = TABLE_FRAME
     for ents, maps, box, ns, kind, alpha in (
             (current, graph.node_pick_map, graph.node_pick_bounds, "entities", marker.SPHERE_LIST,
              1.0),
             (goal, graph.node_place_map, graph.node_place_bounds, "goals", marker.CUBE_LIST, 0.4)):
-        on = np.flatnonzero(shown(ents, background))
+        on = np.flatnonzero(ents.holds_object(background=background))
         if not len(on):
             continue
         points = display_points(ents.state(rep), graph.centroids, maps, box)
@@ -134,26 +132,15 @@ def planner_markers(graph, current: Entities, goal: Entities, action: np.ndarray
     return out
 
 
-def session_markers(session, choice):
-    """:func:`planner_markers` of a ``ha_planner.session.PlannerSession`` (its graph and newest
-    pair) and the ``Choice`` it just made."""
-    graph = session.policy.graph
-    return planner_markers(graph, session.current[1], session.goal[1], choice.action,
-                           choice.decision["source"], choice.observation_stamp_ns,
-                           graph.meta.build.background_fraction)
+def session_markers(session: PlannerSession, choice: Choice):
+    """:func:`planner_markers` of a session (its graph and newest pair) and the choice it just
+    made."""
+    return planner_markers(session.policy.graph, session.current[1], session.goal[1],
+                           choice.action, choice.decision["source"], choice.observation_stamp_ns)
 
 
-def publisher(node):
-    """The node's publisher of ``ha/planner/markers`` (latched: a late viewer gets the last)."""
-    from visualization_msgs.msg import MarkerArray
-
-    from . import qos
-    from .topics import MARKERS
-
-    return node.create_publisher(MarkerArray, MARKERS, qos.LATCHED)
-
-
-def publish_markers(publisher, session, choice, report) -> None:
+def publish_markers(publisher, session: PlannerSession, choice: Choice,
+                    report: Callable[[str], None]) -> None:
     """The planner's step: while anything subscribes to ``publisher``, the markers of ``session``
     and ``choice`` (:func:`session_markers`). Drawing must never stop the planner: a failure goes
     to ``report`` (the session's log-once) and the action stands."""
