@@ -6,18 +6,19 @@
 
 Issue #26 item 1. For each preset and object count, ``--episodes`` tasks of ``--seed`` (the
 reset seeds of ``ha eval --seed 1``, seed index 0) run HA on the shipped dSLATE checkpoint and
-graph; at every step the same simulator state is also given, as a shadow that never acts, to HA
-on oracle entities with the shipped oracle graph. Each dSLATE step is scored by
-:func:`ha_lab.eval.budget.attribute`: ``same`` (its move is one the oracle could make: the same
-object picked, landing on the same cell / column / within goal_threshold, or both refused),
-the first stage whose output differs (align, bind-current, bind-goal, select-constraint, filter,
-edge-action, fallback), or ``no-reference`` (the oracle itself falls back to a random action).
+graph; at every step the same simulator state is also explained (``HAPolicy.explain``), as a
+shadow that never acts, by HA on oracle entities with the shipped oracle graph. Each dSLATE step
+is scored by :func:`ha_lab.budget.attribution.attribute`: ``same`` (its move is one the oracle
+could make: the same object picked, landing on the same cell / column / within goal_threshold,
+or both refused), the first stage whose output differs (align, bind-current, bind-goal,
+select-constraint, filter, edge-action, fallback), or ``no-reference`` (the oracle itself falls
+back to a random action).
 The same tasks also run with oracle entities alone, for the two success rates.
 
 Writes ``benchmarks/results/error-budget-<env>.json`` and ``.md`` (shares of the differing
 steps per stage, per preset and object count; the summary on top names the largest stage).
 ``--transplant-preconditions`` is a diagnostic, not a fix: the dSLATE graph gets the oracle
-graph's preconditions, carried over by node place (``budget_run.transplant_preconditions``),
+graph's preconditions, carried over by node place (``ha_lab.budget.episodes``),
 and the files are ``error-budget-<env>-transplanted.*``. ``--render JSON`` rewrites the ``.md``
 beside a results JSON from it alone; ``--note TEXT`` (with a run or ``--render``) keeps a reading
 of the table, written under the generated summary.
@@ -34,7 +35,8 @@ from collections import Counter
 from datetime import datetime, timezone
 from pathlib import Path
 
-from ha_lab.eval.budget_run import run_cell
+from ha_lab.budget.attribution import STAGES
+from ha_lab.budget.episodes import run_cell, transplant_preconditions
 from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
@@ -45,15 +47,11 @@ ENVS = ("block-rearrange", "block-stack", "tabletop-rearrange", "tabletop-rearra
 
 def shares(cell: dict) -> dict[str, float]:
     """Share of each stage among the steps that differ (no-reference and same excluded)."""
-    from ha_lab.eval.budget import STAGES
-
     wrong = sum(cell["outcomes"].get(s, 0) for s in STAGES)
     return {s: (cell["outcomes"].get(s, 0) / wrong if wrong else 0.0) for s in STAGES}
 
 
 def summary(cells: list[dict]) -> list[str]:
-    from ha_lab.eval.budget import STAGES
-
     lines = []
     for preset in dict.fromkeys(c["preset"] for c in cells):
         mine = [c for c in cells if c["preset"] == preset]
@@ -88,8 +86,6 @@ def summary(cells: list[dict]) -> list[str]:
 
 
 def markdown(r: dict) -> str:
-    from ha_lab.eval.budget import STAGES
-
     title = r["env"] + (f", {r['dslate_graph']}" if "dslate_graph" in r else "")
     note = [r["note"], ""] if r.get("note") else []
     which = "the graph named in the title" if "dslate_graph" in r else "graph"
@@ -99,8 +95,8 @@ def markdown(r: dict) -> str:
            f"states; `--seed {r['seed']}` tasks, {r['machine']}. A step *differs* when its move "
            "(object picked, where it lands: cell / column / within goal_threshold, or refused) is "
            "none of the oracle's possible moves; it goes to the first stage whose output differs "
-           "(`src/ha_lab/ha_lab/eval/budget.py`). Shares are of the differing steps; `no-ref`: "
-           "the oracle itself falls back to a random action (not scored).", "",
+           "(`src/ha_lab/ha_lab/budget/attribution.py`). Shares are of the differing steps; "
+           "`no-ref`: the oracle itself falls back to a random action (not scored).", "",
            "| preset | objects | episodes | success dSLATE / oracle | steps | differ | "
            + " | ".join(STAGES) + " | no-ref |",
            "|" + "---|" * (len(STAGES) + 7)]
@@ -190,7 +186,6 @@ def main() -> None:
 
 def _transplanted(env_name: str) -> str:
     """A temporary directory holding the dSLATE graph with the oracle's preconditions."""
-    from ha_lab.eval.budget_run import transplant_preconditions
     from ha_planner.graph_files import load_graph, save_graph
     from ha_planner.shipped import default_graph_dir
     from ha_sim_bridge.envs import make_env

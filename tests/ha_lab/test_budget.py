@@ -3,7 +3,7 @@ differing dSLATE step to the first stage that went wrong."""
 import numpy as np
 import pytest
 
-from ha_lab.eval.budget import OUTCOMES, STAGES, View, attribute, same_key, slot_objects
+from ha_lab.budget.attribution import OUTCOMES, STAGES, View, attribute, same_key, slot_objects
 
 
 def _view(n=3, source="edge", chosen=0, aligned=None, cur=None, goal=None, satisfied=None,
@@ -131,7 +131,7 @@ def test_the_outcomes_are_the_stages_between_same_and_no_reference():
 
 def test_oracle_control_scored_against_itself_never_differs():
     """The whole trace on a real env: the oracle graph and entities on both paths."""
-    from ha_lab.eval.budget_run import BudgetAgent
+    from ha_lab.budget.episodes import BudgetAgent
     from ha_lab.eval.harness import episode_seed, run_episode
     from ha_lab.eval.methods import MethodSpec, build_method
     from ha_sim_bridge.envs import make_env
@@ -152,7 +152,7 @@ def test_oracle_control_scored_against_itself_never_differs():
 
 
 def test_a_move_lands_where_the_env_puts_the_object():
-    from ha_lab.eval.budget import move_of
+    from ha_lab.budget.attribution import move_of
     from ha_sim_bridge.envs import make_env
 
     env = make_env("block-stack", num_objects=3)

@@ -9,14 +9,7 @@ from ha_planner.build import build_graph_from_arrays
 from ha_planner.control import ControlConfig, HAPolicy, align
 from ha_planner.graph_meta import GraphConfig
 
-from stack_helpers import synthetic_grid_graph
-
 W = GridWorld()
-
-
-@pytest.fixture(scope="module")
-def grid_graph():
-    return synthetic_grid_graph()
 
 
 def _scene(cells, colors, k=None):

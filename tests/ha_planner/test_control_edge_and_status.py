@@ -51,9 +51,10 @@ def test_candidates_at_zero_distance_are_drawn_evenly():
 
     policy = HAPolicy.__new__(HAPolicy)
     policy.config, policy.rng = SimpleNamespace(sample="categorical"), np.random.default_rng(0)
-    k, probs = policy._sample(np.zeros(4), np.array([True, False, True, True]))
+    k, probs = policy._sample(np.zeros(4), np.array([True, False, True, True]), policy.rng)
     assert probs.tolist() == pytest.approx([1 / 3, 0.0, 1 / 3, 1 / 3]) and k in (0, 2, 3)
-    k, probs = policy._sample(np.array([0.2, 0.0, 0.3, 0.0]), np.array([True, True, True, False]))
+    k, probs = policy._sample(np.array([0.2, 0.0, 0.3, 0.0]), np.array([True, True, True, False]),
+                             policy.rng)
     # weights below 1 are still weights
     assert probs.tolist() == pytest.approx([0.4, 0.0, 0.6, 0.0])
 

@@ -86,8 +86,8 @@ def test_reach_and_background_come_from_the_graphs_build_config(graph):
     attn[0, : int(0.6 * n)] = 1.0
     attn[1, : int(0.8 * n)] = 1.0
     ent = Entities(np.zeros((2, 3), np.float32), np.zeros((2, 3), np.float32), attn)
-    assert tuned._objectlike(ent).tolist() == [True, False]
-    assert bare._objectlike(ent).tolist() == [False, False]
+    assert tuned._objects(ent).tolist() == [True, False]
+    assert bare._objects(ent).tolist() == [False, False]
 
 
 def test_the_seed_fixes_the_categorical_draws(graph):
@@ -109,10 +109,10 @@ def test_min_present_sets_which_slots_count(graph):
                    np.array([[0.05] + [0.0] * 255, [0.3] + [0.0] * 255, [2.0] + [0.0] * 255],
                             np.float32))
     # Entities.present's 0.1 tokens
-    assert HAPolicy(graph)._present(ent).tolist() == [False, True, True]
-    assert (HAPolicy(graph, ControlConfig(min_present=0.5))._present(ent).tolist()
+    assert HAPolicy(graph)._objects(ent).tolist() == [False, True, True]
+    assert (HAPolicy(graph, ControlConfig(min_present=0.5))._objects(ent).tolist()
             == [False, False, True])
-    assert (HAPolicy(graph, ControlConfig(min_present=0.01))._present(ent).tolist()
+    assert (HAPolicy(graph, ControlConfig(min_present=0.01))._objects(ent).tolist()
             == [True, True, True])
 
 

@@ -20,12 +20,18 @@ constraints. Beyond the paper, as options (the ``paper`` preset keeps the publis
 
 ``ControlConfig.for_env(env, "extended")`` turns on what the oracle evaluations showed to be
 needed (regressed actions, the three filters, make-room), and where preconditions hold, one
-place per place (``same_place`` 0.02 m), which learned graphs need (issue #26).
+place per place (``same_place``), which learned graphs need (issue #26; the measurements are in
+``data/graphs/README.md``).
+
+``HAPolicy.act`` takes one step; ``HAPolicy.explain`` returns the stages of that step
+(:class:`Explanation`) from the same body, without changing the policy (the error budget,
+``benchmarks/bench_error_budget.py``, reads them).
 
 Shapes: K slots, Dz identity width, D state width, M nodes, A action width (6).
 """
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -33,13 +39,13 @@ import numpy as np
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial.distance import cdist
 
-from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities import MIN_TOKENS, Entities
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
 
 from .action_model import apply_node_map
 from .build import bind, bindable
-from .fallback import ShortestPaths, make_room
+from .fallback import ShortestPaths, choose_move, room_options
 from .graph import TransitionGraph
 from .kmeans import rowwise_distance
 from .places import merge_places, place_representatives
@@ -52,8 +58,8 @@ from .scene import (
     supporting,
 )
 
-__all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision", "align",
-           "HAPolicy"]
+__all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision",
+           "Explanation", "align", "HAPolicy"]
 
 SAMPLES = ("categorical", "argmax")
 EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
@@ -98,8 +104,8 @@ class ControlConfig:
         if preset == "extended":
             base |= {"edge_action": "regressed", "respect_support": True, "free_destination": True,
                      "require_settled": True, "fallback": "make_room"}
-            if base["use_preconditions"]:  # chosen on --seed 1: block-stack gains, block-rearrange
-                base["same_place"] = 0.02  # loses 0.005 (data/graphs/README.md)
+            if base["use_preconditions"]:  # chosen on --seed 1 tasks (data/graphs/README.md)
+                base["same_place"] = 0.02
         return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
 
     def __post_init__(self) -> None:
@@ -126,6 +132,36 @@ class Decision:
     probs: np.ndarray = field(default_factory=lambda: np.zeros(0))  # [K] selection probabilities
 
 
+@dataclass(frozen=True)
+class Explanation:
+    """The stages of one Alg. 2 step (:meth:`HAPolicy.explain`); [K] arrays are indexed by goal
+    slot, the current slots permuted by ``perm``.
+
+    align: ``goal_on`` [K] the goal slots that carry a constraint (present, object-like), and
+    ``perm`` [K]. bind: ``scene`` (nodes i, j [K] of h_t^k and h_g^k, ``on``, ``held``) and
+    ``states`` (s_t, s_g [K, D]). filter: ``filters``, each test of select-constraint by name
+    ("valid": a present, unsatisfied constraint within reach; "edge", "precondition", "support",
+    "settled", "free" as configured) -> [K] pass flags; ``possible`` [K] passes them all.
+    select-constraint: ``weights`` [K] (the ranking distances), ``decision.k`` and
+    ``decision.probs``. edge action: ``edge_actions``, the action [A] of every possible
+    constraint k. fallback: ``room_actions``, the action [A] of every (entity, node) move
+    make-room could take (where it is the fallback and nothing is possible). The step:
+    ``decision`` and ``action`` [A] (None for the random fallback, which explain never draws).
+    """
+
+    goal_on: np.ndarray
+    perm: np.ndarray
+    scene: BoundScene
+    states: tuple[np.ndarray, np.ndarray]
+    filters: dict[str, np.ndarray]
+    possible: np.ndarray
+    weights: np.ndarray
+    decision: Decision
+    action: np.ndarray | None
+    edge_actions: dict[int, np.ndarray] = field(default_factory=dict)
+    room_actions: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)
+
+
 def align(current: Entities, goal: Entities, goal_mask: np.ndarray | None = None) -> np.ndarray:
     """Alg. 2 l.5-8: perm [K] such that ``current.permute(perm)`` slot k matches goal slot k.
 
@@ -146,7 +182,8 @@ def align(current: Entities, goal: Entities, goal_mask: np.ndarray | None = None
 
 
 class HAPolicy:
-    """Alg. 2 over a :class:`TransitionGraph`: ``act(current, goal) -> (action [A], Decision)``.
+    """Alg. 2 over a :class:`TransitionGraph`: ``act(current, goal) -> (action [A], Decision)``,
+    and ``explain(current, goal) -> Explanation``, the stages of that step.
 
     Args:
         graph: the transition graph (with ``config.same_place``, ``self.graph`` is its copy with
@@ -170,53 +207,80 @@ class HAPolicy:
         build = graph.meta.build
         self._reach = (float(build.context_radius_scale), float(build.context_min_radius))
         self._background = float(build.background_fraction)
+        self._min_present = MIN_TOKENS if config.min_present is None else config.min_present
         self._paths = ShortestPaths(graph) if config.fallback == "shortest_path" else None
 
     # ---- Alg. 2 --------------------------------------------------------------------------
     def act(self, current: Entities, goal: Entities) -> tuple[np.ndarray, Decision]:
+        """One step of Alg. 2: the action [A] and what decided it."""
+        step = self._step(current, goal, self.rng, explain=False)
+        return step.action, step.decision
+
+    def explain(self, current: Entities, goal: Entities) -> Explanation:
+        """The stages of the step :meth:`act` would take on (current, goal), from the same body.
+
+        It changes nothing: the draws come from a copy of the policy's generator (so ``act`` on
+        the same pair next chooses the same), and the random fallback's action is not drawn.
+        """
+        return self._step(current, goal, copy.deepcopy(self.rng), explain=True)
+
+    def _step(self, current: Entities, goal: Entities, rng: np.random.Generator,
+              explain: bool) -> Explanation:
         g, cfg = self.graph, self.config
-        goal_on = self._present(goal) & self._objectlike(goal)
+        goal_on = self._objects(goal)
         perm = align(current, goal, goal_on)  # l.5-8
         cur = current.permute(perm)
         s_t, s_g = cur.state(g.representation), goal.state(g.representation)
         scene, valid = self._bind(cur, s_t, s_g, goal_on)  # l.12 for every k at once
         weights = rowwise_distance(s_t, s_g, cfg.rank_metric or g.meta.isolate_metric)
-        possible = self.possible(scene, scene.j) & valid
+        tests = {"valid": valid} | self.filters(scene, scene.j)
+        possible = _passes(tests)
+        room: list[tuple[int, int]] = []
         if possible.any():  # l.10: select-constraint = filter, rank, sample
-            k, probs = self._sample(weights, possible)
-            return self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k]), Decision(
-                "edge", perm, k, int(scene.i[k]), int(scene.j[k]), candidates=possible,
-                probs=probs)
-        return self._fallback(scene, valid, weights, perm, possible, s_t)
+            k, probs = self._sample(weights, possible, rng)
+            action = self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
+            decision = Decision("edge", perm, k, int(scene.i[k]), int(scene.j[k]),
+                                candidates=possible, probs=probs)
+        else:
+            action, decision, room = self._fallback(scene, valid, weights, perm, possible, s_t,
+                                                    rng, explain)
+        edges, rooms = {}, {}
+        if explain:  # the alternatives the step had, each through the same edge action
+            edges = {int(k): self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
+                     for k in np.flatnonzero(possible)}
+            rooms = {(b, d): self._edge_action(scene.i[b], d, s_src=s_t[b]) for b, d in room}
+        return Explanation(goal_on, perm, scene, (s_t, s_g), tests, possible, weights, decision,
+                           action, edges, rooms)
+
+    def filters(self, scene: BoundScene, dest: np.ndarray) -> dict[str, np.ndarray]:
+        """[K] pass flags of each test the configured filters apply to the transitions
+        i[k] -> dest[k] (Appx. B.3, scene.py), by name."""
+        g, cfg = self.graph, self.config
+        tests = {"edge": edge_exists(g, scene.i, dest, self._factored)}
+        if cfg.use_preconditions:
+            tests["precondition"] = precondition_ok(g, dest, scene.others)
+            if cfg.respect_support:
+                tests["support"] = ~supporting(g, scene)
+            if cfg.require_settled:  # resting on an entity that must move means moving again
+                tests["settled"] = settled_support(g, scene, dest)
+        if cfg.free_destination:
+            tests["free"] = free_destination(scene, dest)
+        return tests
 
     def possible(self, scene: BoundScene, dest: np.ndarray) -> np.ndarray:
         """[K]: the transitions i[k] -> dest[k] the configured filters allow (Appx. B.3)."""
-        g, cfg = self.graph, self.config
-        ok = edge_exists(g, scene.i, dest, self._factored)
-        if cfg.use_preconditions:
-            ok &= precondition_ok(g, dest, scene.others)
-            if cfg.respect_support:
-                ok &= ~supporting(g, scene)
-            if cfg.require_settled:  # resting on an entity that must move means moving again
-                ok &= settled_support(g, scene, dest)
-        if cfg.free_destination:
-            ok &= free_destination(scene, dest)
-        return ok
+        return _passes(self.filters(scene, dest))
 
-    def _objectlike(self, ent: Entities) -> np.ndarray:
-        """[K]: not the background slot, which attends to most of the image and is no
-        constraint."""
-        return ent.mass() <= self._background * ent.attn.shape[-1]
-
-    def _present(self, ent: Entities) -> np.ndarray:
-        m = self.config.min_present
-        return ent.present() if m is None else ent.present(m)
+    def _objects(self, ent: Entities) -> np.ndarray:
+        """[K]: the slots that stand for an object (not empty, not the background, which
+        attends to most of the image): the only constraints and entities Alg. 2 plans on."""
+        return ent.holds_object(self._min_present, self._background)
 
     def _bind(self, cur: Entities, s_t: np.ndarray, s_g: np.ndarray, goal_on: np.ndarray):
         g, cfg = self.graph, self.config
         i, di = bind(s_t, g.centroids, g.meta.bind_metric)
         j, dj = bind(s_g, g.centroids, g.meta.bind_metric)
-        present = self._present(cur) & self._objectlike(cur)
+        present = self._objects(cur)
         on = present & bindable(i, di, g.node_radius, *self._reach)
         near = None
         if cfg.bind_tolerance is not None:
@@ -230,30 +294,36 @@ class HAPolicy:
             valid &= near
         return scene, valid
 
-    def _fallback(self, scene, valid, weights, perm, possible,
-                  states) -> tuple[np.ndarray, Decision]:
+    def _fallback(self, scene, valid, weights, perm, possible, states, rng,
+                  explain) -> tuple[np.ndarray | None, Decision, list[tuple[int, int]]]:
+        """(action, decision, the make-room moves it chose among: [] unless make-room ran)."""
         cfg = self.config
         if cfg.fallback == "shortest_path":
             hop = self._paths.first_hops(scene, valid)
             hop_ok = (hop >= 0) & self.possible(scene, np.maximum(hop, 0))
             if hop_ok.any():
-                k, probs = self._sample(weights, hop_ok)
+                k, probs = self._sample(weights, hop_ok, rng)
                 path = self._paths.path(int(scene.i[k]), int(scene.j[k]))
                 return self._edge_action(scene.i[k], hop[k], s_src=states[k]), Decision(
-                    "path", perm, k, int(scene.i[k]), int(scene.j[k]), path, hop_ok, probs)
+                    "path", perm, k, int(scene.i[k]), int(scene.j[k]), path, hop_ok, probs), []
         if cfg.fallback == "make_room":
-            move = make_room(self.graph, scene, self._factored, cfg.use_preconditions, self.rng)
+            options = room_options(self.graph, scene, self._factored, cfg.use_preconditions)
+            move = choose_move(options, rng)
             if move is not None:
                 b, dest = move
                 return self._edge_action(scene.i[b], dest, s_src=states[b]), Decision(
-                    "room", perm, b, int(scene.i[b]), dest, candidates=possible)
+                    "room", perm, b, int(scene.i[b]), dest, candidates=possible), [
+                    (int(m), int(d)) for m, dests in options for d in dests]
+        decision = Decision("random", perm, candidates=possible)
+        if explain:  # what the fallback is, not a draw from the env's action space
+            return None, decision, []
         if self.random_action is None:
             raise OperationError("no possible transition and no random_action to fall back on")
-        return np.asarray(self.random_action(),
-                          np.float32), Decision("random", perm, candidates=possible)
+        return np.asarray(self.random_action(), np.float32), decision, []
 
     # ---- sampling and actions --------------------------------------------------------------
-    def _sample(self, weights: np.ndarray, mask: np.ndarray) -> tuple[int, np.ndarray]:
+    def _sample(self, weights: np.ndarray, mask: np.ndarray,
+                rng: np.random.Generator) -> tuple[int, np.ndarray]:
         """Appx. B.3 "Sampling": k ~ Categorical(p ∝ d(s_t^k, s_g^k)) over the candidates."""
         w = np.where(mask, np.maximum(weights, 0.0), 0.0)
         if w.sum() <= 0:  # all candidates look satisfied to the metric: choose among them evenly
@@ -261,7 +331,7 @@ class HAPolicy:
         probs = w / w.sum()
         if self.config.sample == "argmax":
             return int(np.argmax(w)), probs
-        return int(self.rng.choice(len(w), p=probs)), probs
+        return int(rng.choice(len(w), p=probs)), probs
 
     @property
     def _factored(self) -> bool:
@@ -287,3 +357,11 @@ class HAPolicy:
             return np.concatenate([pick, place - pick]).astype(np.float32)
         e = g.edge_index[i, j]
         return (g.edge_action if how == "last" else g.edge_action_mean)[e].copy()
+
+
+def _passes(tests: dict[str, np.ndarray]) -> np.ndarray:
+    """[K]: passes every test of ``tests`` (name -> [K] bool)."""
+    ok = None
+    for flags in tests.values():
+        ok = flags if ok is None else ok & flags
+    return ok

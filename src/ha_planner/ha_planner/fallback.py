@@ -5,12 +5,13 @@ beyond the paper, both using only the graph:
 
 * :class:`ShortestPaths`: the first hop of a fewest-hop path i -> ... -> j over observed edges
   (scipy.sparse.csgraph Dijkstra), so a missing direct edge becomes a multi-hop plan.
-* :func:`make_room`: move an obstacle out of the way. Obstacles of an unsatisfied constraint k
-  are the entities its entity carries (support) and the entity holding its destination; one
-  that can move goes to a free, reachable node whose preconditions hold, preferring nodes that
-  no pending constraint needs (neither a destination nor a destination's precondition). With
-  no obstacle to move, an entity fills a missing precondition node of a pending constraint
-  (in the partial setting the goal does not show the supports it needs).
+* make room (:func:`room_options`, then :func:`choose_move` draws one): move an obstacle out of
+  the way. Obstacles of an unsatisfied constraint k are the entities its entity carries
+  (support) and the entity holding its destination; one that can move goes to a free,
+  reachable node whose preconditions hold, preferring nodes that no pending constraint needs
+  (neither a destination nor a destination's precondition). With no obstacle to move, an
+  entity fills a missing precondition node of a pending constraint (in the partial setting the
+  goal does not show the supports it needs).
 
 Shapes: K slots, M nodes.
 """
@@ -21,7 +22,7 @@ import numpy as np
 from .graph import TransitionGraph
 from .scene import BoundScene, edge_exists, precondition_ok, supporting
 
-__all__ = ["ShortestPaths", "make_room"]
+__all__ = ["ShortestPaths", "choose_move", "room_options"]
 
 
 class ShortestPaths:
@@ -103,9 +104,9 @@ def _needed(graph: TransitionGraph, scene: BoundScene) -> np.ndarray:
     return needed
 
 
-def _clear_move(graph, scene, factored, use_preconditions, rng) -> tuple[int, int] | None:
-    """Move an obstacle (carried by, or sitting on the destination of, a pending constraint) to a
-    free node, preferring nodes no pending constraint needs."""
+def _clear_options(graph, scene, factored, use_preconditions) -> list[tuple[int, np.ndarray]]:
+    """Obstacles (carried by, or sitting on the destination of, a pending constraint) and the
+    free nodes each can go to, preferring nodes no pending constraint needs."""
     movable = _obstacles(graph, scene) & ~supporting(graph, scene)
     needed = _needed(graph, scene)
     options = []
@@ -114,20 +115,17 @@ def _clear_move(graph, scene, factored, use_preconditions, rng) -> tuple[int, in
         if ok.any():
             options.append((b, np.flatnonzero(ok & ~needed) if (ok & ~needed).any()
                             else np.flatnonzero(ok)))
-    if not options:
-        return None
-    b, dests = options[int(rng.integers(len(options)))]
-    return int(b), int(dests[int(rng.integers(len(dests)))])
+    return options
 
 
-def _support_move(graph, scene, factored, use_preconditions, rng) -> tuple[int, int] | None:
-    """Fill a missing precondition node of a pending constraint with an entity that is free to
-    go there: unconstrained ones first (the partial setting's supports), then unsatisfied ones."""
+def _support_options(graph, scene, factored, use_preconditions) -> list[tuple[int, np.ndarray]]:
+    """Entities free to fill a missing precondition node of a pending constraint, and those
+    nodes: unconstrained entities first (the partial setting's supports), then unsatisfied ones."""
     missing = np.zeros(graph.num_nodes, dtype=bool)
     for k in np.flatnonzero(scene.todo):
         missing |= graph.precondition[scene.j[k]] & ~scene.others[k]
     if not missing.any():
-        return None
+        return []
     free = scene.on & ~supporting(graph, scene)
     for group in (free & ~scene.goal_on, free & scene.todo):
         options = []
@@ -136,15 +134,25 @@ def _support_move(graph, scene, factored, use_preconditions, rng) -> tuple[int, 
             if ok.any():
                 options.append((b, np.flatnonzero(ok)))
         if options:
-            b, dests = options[int(rng.integers(len(options)))]
-            return int(b), int(dests[int(rng.integers(len(dests)))])
-    return None
+            return options
+    return []
 
 
-def make_room(graph: TransitionGraph, scene: BoundScene, factored: bool, use_preconditions: bool,
-              rng: np.random.Generator) -> tuple[int, int] | None:
-    """An (entity, destination node) move that clears the way for, or builds the support of, a
-    pending constraint; None if there is none."""
-    return (_clear_move(graph, scene, factored, use_preconditions, rng)
-            or (_support_move(graph, scene, factored, use_preconditions, rng) if use_preconditions
-                else None))
+def room_options(graph: TransitionGraph, scene: BoundScene, factored: bool,
+                 use_preconditions: bool) -> list[tuple[int, np.ndarray]]:
+    """The (entity, destination nodes [n]) pairs make-room chooses among: moves that clear
+    the way for a pending constraint or else (with preconditions) build its support; [] if none."""
+    return (_clear_options(graph, scene, factored, use_preconditions)
+            or (_support_options(graph, scene, factored, use_preconditions) if use_preconditions
+                else []))
+
+
+def choose_move(options: list[tuple[int, np.ndarray]],
+                rng: np.random.Generator) -> tuple[int, int] | None:
+    """One (entity, node) of ``options`` (:func:`room_options`), uniformly at each level: an
+    entity, then one of its nodes; None if there are none."""
+    if not options:
+        return None
+    b, dests = options[int(rng.integers(len(options)))]
+    return int(b), int(dests[int(rng.integers(len(dests)))])
+

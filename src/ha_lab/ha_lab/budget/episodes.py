@@ -1,8 +1,8 @@
 """The error budget's episodes: dSLATE control, scored step by step against an oracle shadow.
 
-:class:`BudgetAgent` acts as the dSLATE agent of ``ha eval`` and, before each action, traces the
-same simulator state through the oracle agent's policy (which never acts) and scores the step
-with :func:`ha_lab.eval.budget.attribute`; :func:`run_cell` runs the ``--seed`` tasks of one
+:class:`BudgetAgent` acts as the dSLATE agent of ``ha eval`` and, before each action, explains
+the same simulator state through the oracle agent's policy (which never acts) and scores the step
+with :func:`ha_lab.budget.attribution.attribute`; :func:`run_cell` runs the ``--seed`` tasks of one
 env, preset and object count that way, and once more on oracle entities alone (both success
 rates). ``benchmarks/bench_error_budget.py`` writes the tables.
 """
@@ -13,59 +13,13 @@ from collections import Counter
 
 import numpy as np
 
-from ha_planner.control import HAPolicy
-from ha_planner.fallback import make_room
+from ha_lab.eval.harness import episode_seed, run_episode
+from ha_lab.eval.methods import MethodSpec, build_method
+from ha_planner.graph import TransitionGraph
 
-from .budget import attribute, move_of, place_key, slot_objects, trace
-from .harness import episode_seed, run_episode
-from .methods import MethodSpec, build_method
+from .attribution import attribute, move_of, node_points, place_key, reference, slot_objects, view
 
-__all__ = ["BudgetAgent", "reference", "run_cell", "transplant_preconditions"]
-
-
-class _Scripted:
-    """An rng whose ``integers(n)`` answers from a script (0 past its end), noting each n."""
-
-    def __init__(self, script: list[int]) -> None:
-        self.script, self.asked = list(script), []
-
-    def integers(self, n: int) -> int:
-        self.asked.append(int(n))
-        return self.script[len(self.asked) - 1] if len(self.asked) <= len(self.script) else 0
-
-
-def _room_moves(policy: HAPolicy, scene) -> list[tuple[int, int]]:
-    """Every (entity, node) make_room can return on ``scene`` (each of its draws in turn)."""
-    g, cfg = policy.graph, policy.config
-
-    def run(script):
-        rng = _Scripted(script)
-        return make_room(g, scene, policy._factored, cfg.use_preconditions, rng), rng.asked
-
-    first, asked = run([])
-    if first is None:
-        return []
-    moves = set()
-    for a in range(asked[0] if asked else 1):
-        _, inner = run([a])
-        for b in range(inner[1] if len(inner) > 1 else 1):
-            move, _ = run([a, b])
-            moves.add(move)
-    return sorted(m for m in moves if m is not None)
-
-
-def reference(policy: HAPolicy, parts: dict) -> tuple[str, list[np.ndarray]]:
-    """The oracle's acceptable actions on a traced step: ("edge", the action of every possible
-    constraint), ("room", the action of every make-room option) or ("random", [])."""
-    scene, possible, s_t, s_g = parts["scene"], parts["possible"], parts["s_t"], parts["s_g"]
-    if possible.any():
-        return "edge", [policy._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
-                        for k in np.flatnonzero(possible)]
-    if policy.config.fallback == "make_room":
-        moves = _room_moves(policy, scene)
-        if moves:
-            return "room", [policy._edge_action(scene.i[b], d, s_src=s_t[b]) for b, d in moves]
-    return "random", []
+__all__ = ["BudgetAgent", "run_cell", "transplant_preconditions"]
 
 
 class BudgetAgent:
@@ -85,7 +39,12 @@ class BudgetAgent:
 
         env, n = self.env, len(info["colors"])
         cur_d, goal_d = self.d.source(obs, info)
+        explained = self.d.policy.explain(cur_d, goal_d)
         action, dec = self.d.policy.act(cur_d, goal_d)
+        said = explained.decision
+        if (said.source, said.k, said.i, said.j) != (dec.source, dec.k, dec.i, dec.j):
+            raise RuntimeError(f"explain chose {said.source} k={said.k}, act {dec.source} "
+                               f"k={dec.k}")
         self.last = dec
         t = cur_d.attn.shape[-1]
         token = info["segmentation"].shape[-1] // int(round(t ** 0.5))
@@ -95,11 +54,12 @@ class BudgetAgent:
         def key(p):
             return place_key(env, p)
 
-        dv, _ = trace(self.d.policy, cur_d, goal_d, cur_obj, goal_obj, n, key, dec)
+        dv = view(explained, self.d.policy.graph, cur_obj, goal_obj, n, key)
         cur_o, goal_o = self.o.source(obs, info)
+        shadow = self.o.policy.explain(cur_o, goal_o)
         ids = np.where(np.arange(cur_o.num_slots) < n, np.arange(cur_o.num_slots), -1)
-        ov, parts = trace(self.o.policy, cur_o, goal_o, ids, ids, n, key)
-        kind, actions = reference(self.o.policy, parts)
+        ov = view(shadow, self.o.policy.graph, ids, ids, n, key)
+        kind, actions = reference(shadow)
         pos = info["positions"]
         ref = [move_of(env, pos, a) for a in actions]
         outcome, detail = attribute(dv, ov, move_of(env, pos, action), kind, ref,
@@ -109,14 +69,13 @@ class BudgetAgent:
         return np.asarray(action, np.float32)
 
 
-def transplant_preconditions(dslate, oracle, env):
+def transplant_preconditions(dslate: TransitionGraph, oracle: TransitionGraph,
+                             env) -> TransitionGraph:
     """A diagnostic, not a fix: the dSLATE graph with the oracle graph's preconditions carried
     over by place (node j needs node m where an oracle node of j's place needs one of m's). Of
     dSLATE nodes sharing a place, only the most visited stands as a precondition (every node of
     a precondition set must be held)."""
     from dataclasses import replace
-
-    from .budget import node_points
 
     def keys(g):
         return [repr(place_key(env, p)) for p in node_points(g)]

@@ -1,8 +1,9 @@
 """An error budget for learned entities (issue #26): where a dSLATE step leaves the oracle's.
 
-On one simulator state, Alg. 2 runs twice: on dSLATE entities with the dSLATE graph (the
-episode's own step) and, as a shadow, on oracle entities with the oracle graph. Both are read in
-*object* terms, so that two graphs with unrelated node numbers can be compared:
+On one simulator state, Alg. 2 is explained twice (``HAPolicy.explain``): on dSLATE entities with
+the dSLATE graph (the episode's own step) and, as a shadow that never acts, on oracle entities
+with the oracle graph. Both are read in *object* terms (:func:`view`), so that two graphs with
+unrelated node numbers can be compared:
 
 * a slot's object: the object whose tokens its attention covers most (dSLATE; ground truth
   decides for scoring only), slot k = object k (oracle);
@@ -15,9 +16,9 @@ episode's own step) and, as a shadow, on oracle entities with the oracle graph. 
 A dSLATE step **differs** when its move is none of the oracle's: the moves of every possible
 constraint (edge), or of every make-room option, with the same object picked and the same
 landing (block-rearrange: the cell; block-stack: the column; either: a refused place; tabletop:
-within the env's ``goal_threshold`` in x-y). Where the oracle itself falls back to a random
-action there is no reference (``no-reference``). A differing step goes to the first stage
-(:data:`STAGES`, in Alg. 2's order) whose output differs, see :func:`attribute`.
+within the env's ``goal_threshold`` in x-y; :func:`reference`). Where the oracle itself falls
+back to a random action there is no reference (``no-reference``). A differing step goes to the
+first stage (:data:`STAGES`, in Alg. 2's order) whose output differs, see :func:`attribute`.
 
 Shapes: K slots, N objects, M nodes.
 """
@@ -29,17 +30,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from ha_perception.metrics import cover_slots
-from ha_planner.control import HAPolicy, align
-from ha_planner.scene import (
-    edge_exists,
-    free_destination,
-    precondition_ok,
-    settled_support,
-    supporting,
-)
+from ha_planner.control import Explanation
+from ha_planner.graph import TransitionGraph
 
 __all__ = ["STAGES", "OUTCOMES", "View", "slot_objects", "node_points", "place_key", "same_key",
-           "move_of", "trace", "attribute"]
+           "move_of", "view", "reference", "attribute"]
 
 #: the stages of a step, in the order a differing step is attributed to them
 STAGES = ("align", "bind-current", "bind-goal", "select-constraint", "filter", "edge-action",
@@ -57,7 +52,7 @@ class View:
     ``aligned[o]``: align paired o's goal slot with o's current slot. ``cur_key`` / ``goal_key``:
     place keys of the nodes o's current entity and goal constraint bound to (None: no slot).
     ``satisfied[o]``: both bound to one node. ``possible[o]``: select-constraint could take o.
-    ``blocked[o]``: the tests of select-constraint that reject o (:func:`_filters`);
+    ``blocked[o]``: the tests of select-constraint that reject o (``Explanation.filters``);
     ``needs[o]``: how many precondition nodes the graph keeps for o's goal node;
     ``needed_by[o]``: how many nodes keep o's current node as a precondition (support).
     """
@@ -69,7 +64,7 @@ class View:
     goal_key: list
     satisfied: np.ndarray
     possible: np.ndarray
-    blocked: list | None = None  # [N] names of the filters that reject o (see _filters)
+    blocked: list | None = None  # [N] names of the filters that reject o
     needs: np.ndarray | None = None  # [N] precondition nodes of o's goal node in the graph
     needed_by: np.ndarray | None = None  # [N] nodes whose precondition holds o's current node
 
@@ -88,7 +83,7 @@ def slot_objects(attn: np.ndarray, masks: np.ndarray) -> np.ndarray:
     return out
 
 
-def node_points(graph) -> np.ndarray:
+def node_points(graph: TransitionGraph) -> np.ndarray:
     """[M, 3]: each node's mean pick and place point, weighted by its leaving and entering
     transitions (the place a node stands for)."""
     src = graph.node_src_count.astype(np.float64)[:, None]
@@ -145,42 +140,16 @@ def move_of(env, positions: np.ndarray, action: np.ndarray) -> tuple[int, object
     return obj, key
 
 
-def _filters(policy: HAPolicy, scene, valid: np.ndarray) -> dict[str, np.ndarray]:
-    """[K] pass flags of each test select-constraint applies (HAPolicy.possible, and valid:
-    a present, object-like, unsatisfied constraint), by name."""
-    g, cfg = policy.graph, policy.config
-    tests = {"valid": valid, "edge": edge_exists(g, scene.i, scene.j, policy._factored)}
-    if cfg.use_preconditions:
-        tests["precondition"] = precondition_ok(g, scene.j, scene.others)
-        if cfg.respect_support:
-            tests["support"] = ~supporting(g, scene)
-        if cfg.require_settled:
-            tests["settled"] = settled_support(g, scene, scene.j)
-    if cfg.free_destination:
-        tests["free"] = free_destination(scene, scene.j)
-    return tests
-
-
-def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.ndarray,
-          num_objects: int, key: Callable, decision=None):
-    """Alg. 2's stages for (current, goal), recomputed without drawing from the policy's rng.
+def view(explanation: Explanation, graph: TransitionGraph, cur_obj: np.ndarray,
+         goal_obj: np.ndarray, num_objects: int, key: Callable) -> View:
+    """One explained step (``HAPolicy.explain`` on ``graph``, the policy's) in object terms.
 
     ``cur_obj`` / ``goal_obj`` [K]: the object of each current / goal slot (-1, -2: none).
-    ``key(point)``: the env's place key. ``decision``: the policy's Decision on these entities
-    (its perm must be the one recomputed here), or None for a shadow path.
-    Returns (View, parts): parts the aligned states and bound scene (for the reference).
+    ``key(point)``: the env's place key.
     """
-    g = policy.graph
-    goal_on = policy._present(goal) & policy._objectlike(goal)
-    perm = align(current, goal, goal_on)
-    if decision is not None and not np.array_equal(perm, decision.perm):
-        raise AssertionError("the traced align differs from the policy's")
-    cur = current.permute(perm)
-    s_t, s_g = cur.state(g.representation), goal.state(g.representation)
-    scene, valid = policy._bind(cur, s_t, s_g, goal_on)
-    possible = policy.possible(scene, scene.j) & valid
+    ex, g = explanation, graph
+    scene, possible, perm, decision = ex.scene, ex.possible, ex.perm, ex.decision
     points = node_points(g)
-    tests = _filters(policy, scene, valid)
     n = num_objects
     blocked, needs, needed_by = [()] * n, np.zeros(n, np.int64), np.zeros(n, np.int64)
     aligned, sat, poss = np.zeros(n, bool), np.zeros(n, bool), np.zeros(n, bool)
@@ -196,14 +165,23 @@ def trace(policy: HAPolicy, current, goal, cur_obj: np.ndarray, goal_obj: np.nda
         sat[o], poss[o] = scene.i[k] == scene.j[k], possible[k]
         needs[o] = int(g.precondition[scene.j[k]].sum())
         needed_by[o] = int(g.precondition[:, scene.i[k]].sum())
-        blocked[o] = tuple(name for name, ok in tests.items() if not ok[k])
+        blocked[o] = tuple(name for name, ok in ex.filters.items() if not ok[k])
     chosen = -1
-    if decision is not None and decision.k is not None:
+    if decision.k is not None:
         chosen = int(goal_obj[decision.k] if decision.source in ("edge", "path")
                      else cur_of[decision.k])
-    view = View(decision.source if decision is not None else "", max(chosen, -1), aligned,
-                cur_key, goal_key, sat, poss, blocked, needs, needed_by)
-    return view, {"scene": scene, "possible": possible, "s_t": s_t, "s_g": s_g}
+    return View(decision.source, max(chosen, -1), aligned, cur_key, goal_key, sat, poss, blocked,
+                needs, needed_by)
+
+
+def reference(explanation: Explanation) -> tuple[str, list[np.ndarray]]:
+    """The acceptable actions of an explained (oracle) step: ("edge", the action of every
+    possible constraint), ("room", the action of every make-room option) or ("random", [])."""
+    if explanation.possible.any():
+        return "edge", list(explanation.edge_actions.values())
+    if explanation.room_actions:
+        return "room", list(explanation.room_actions.values())
+    return "random", []
 
 
 def _refused(key) -> bool:
