@@ -33,32 +33,18 @@ CAMERA = QoSProfile(
     reliability=qos_profile_sensor_data.reliability,
     durability=qos_profile_sensor_data.durability,
 )
-LATCHED = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=1,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-ACTION = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
 
-DEFAULT = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=10,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
 
-GOAL_IN = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=5,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+def _reliable(depth: int, durability: DurabilityPolicy) -> QoSProfile:
+    """RELIABLE, keeping the last ``depth`` samples, with ``durability``."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+
+
+LATCHED = _reliable(1, DurabilityPolicy.TRANSIENT_LOCAL)
+ACTION = _reliable(10, DurabilityPolicy.VOLATILE)
+DEFAULT = _reliable(10, DurabilityPolicy.VOLATILE)  # rclpy's default, a profile of its own
+GOAL_IN = _reliable(5, DurabilityPolicy.VOLATILE)
 
 _PROFILES = {"CAMERA": CAMERA, "LATCHED": LATCHED, "ACTION": ACTION, "DEFAULT": DEFAULT,
              "GOAL_IN": GOAL_IN}
