@@ -1,5 +1,6 @@
-"""A full disk (issue 28): one line naming the file, exit status 1, nothing half-written; and a
-graph directory replaced as one unit, whenever the writer is killed."""
+"""A full disk (issue 28): an error naming the file, nothing half-written (the ``ha`` CLI's one
+line and exit status 1 are tests/integration/test_bad_inputs.py's); and a graph directory
+replaced as one unit, whenever the writer is killed."""
 import errno
 
 import pytest
@@ -67,32 +68,6 @@ def test_a_training_checkpoint_on_a_full_disk_is_an_oserror_naming_it(tmp_path, 
     monkeypatch.undo()
     assert torch.equal(ckpt.load_payload(good)["w"], torch.ones(3))  # the old one is intact
     assert not list(tmp_path.glob("*.tmp"))
-
-
-def test_the_cli_says_disk_full_with_exit_1_and_other_os_errors_keep_2(monkeypatch, capsys):
-    import argparse
-
-    from ha_lab import cli
-
-    def parser_raising(exc):
-        def build():
-            parser = argparse.ArgumentParser(prog="ha")
-            sub = parser.add_subparsers(dest="command")
-
-            def run(args):
-                raise exc
-            sub.add_parser("boom").set_defaults(func=run)
-            return parser
-        return build
-
-    monkeypatch.setattr(cli, "build_parser", parser_raising(
-        OSError(errno.ENOSPC, "No space left on device", "run/model.pt")))
-    assert cli.main(["boom"]) == 1
-    assert capsys.readouterr().err == ("ha boom: error: disk full: [Errno 28] No space left on "
-                                       "device: 'run/model.pt'\n")
-    monkeypatch.setattr(cli, "build_parser", parser_raising(
-        OSError(errno.EACCES, "Permission denied", "run")))
-    assert cli.main(["boom"]) == 2
 
 
 def _graph(data: str):

@@ -216,32 +216,50 @@ def test_a_cube_count_without_a_task_is_refused_everywhere(tmp_path):
         assert out.returncode == 2 and _last_line(out).endswith(want), (args, out.stderr[-1500:])
 
 
-def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monkeypatch, capsys):
+def _parser_raising(exc):
+    """A stand-in for ``ha_lab.cli.build_parser``: its one subcommand, ``boom``, raises ``exc``."""
     import argparse
 
+    def build():
+        parser = argparse.ArgumentParser(prog="ha")
+        sub = parser.add_subparsers(dest="command")
+
+        def run(args):
+            raise exc
+        sub.add_parser("boom").set_defaults(func=run)
+        return parser
+    return build
+
+
+def test_the_cli_reports_project_errors_and_lets_bugs_show_their_traceback(monkeypatch, capsys):
     from ha_lab import cli
 
-    def parser_raising(exc):
-        def build():
-            parser = argparse.ArgumentParser(prog="ha")
-            sub = parser.add_subparsers(dest="command")
-
-            def run(args):
-                raise exc
-            sub.add_parser("boom").set_defaults(func=run)
-            return parser
-        return build
-
-    monkeypatch.setattr(cli, "build_parser", parser_raising(UsageError("--data: no such dataset")))
+    monkeypatch.setattr(cli, "build_parser",
+                        _parser_raising(UsageError("--data: no such dataset")))
     assert cli.main(["boom"]) == 2
     assert "ha boom: error: --data: no such dataset" in capsys.readouterr().err
-    monkeypatch.setattr(cli, "build_parser", parser_raising(OSError("disk full")))
+    monkeypatch.setattr(cli, "build_parser", _parser_raising(OSError("disk full")))
     assert cli.main(["boom"]) == 2
     monkeypatch.setattr(cli, "build_parser",
-                        parser_raising(ValueError("setting an array element")))
+                        _parser_raising(ValueError("setting an array element")))
     # numpy's words mean a bug here
     with pytest.raises(ValueError, match="setting an array element"):
         cli.main(["boom"])
+
+
+def test_the_cli_says_disk_full_with_exit_1_and_other_os_errors_keep_2(monkeypatch, capsys):
+    import errno
+
+    from ha_lab import cli
+
+    monkeypatch.setattr(cli, "build_parser", _parser_raising(
+        OSError(errno.ENOSPC, "No space left on device", "run/model.pt")))
+    assert cli.main(["boom"]) == 1
+    assert capsys.readouterr().err == ("ha boom: error: disk full: [Errno 28] No space left on "
+                                       "device: 'run/model.pt'\n")
+    monkeypatch.setattr(cli, "build_parser", _parser_raising(
+        OSError(errno.EACCES, "Permission denied", "run")))
+    assert cli.main(["boom"]) == 2
 
 
 def test_a_graph_off_the_table_is_refused_when_loaded_for_an_env(tmp_path):
