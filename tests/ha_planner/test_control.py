@@ -167,11 +167,8 @@ def test_partial_goals_ignore_unconstrained_objects(grid_graph):
                     for s in range(10)]) == 1.0
 
 
-def test_stack_preconditions_filter_unsupported_destinations():
-    from test_graph import _stack_videos
-
-    w, ent, actions = _stack_videos()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+def test_stack_preconditions_filter_unsupported_destinations(stack_world):
+    w, g = stack_world
     colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
     # A on the table of column 0; its goal is on top of column 2, which is empty: impossible
     current = w.entities(np.array([0, 1]), colors, 3)
@@ -187,11 +184,8 @@ def test_stack_preconditions_filter_unsupported_destinations():
     assert not ControlConfig.for_env("block-rearrange").use_preconditions
 
 
-def test_make_room_moves_the_block_on_top():
-    from test_graph import _stack_videos
-
-    w, ent, actions = _stack_videos()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+def test_make_room_moves_the_block_on_top(stack_world):
+    w, g = stack_world
     colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
     # B sits on A in column 0 (B is where it should be); A must go to column 1: B must move first
     current = w.entities(np.array([0, 3]), colors, 3)
@@ -224,11 +218,8 @@ def test_entities_must_have_matching_slots(grid_graph):
         HAPolicy(grid_graph).act(a, b)
 
 
-def test_make_room_builds_a_support_in_the_partial_setting():
-    from test_graph import _stack_videos
-
-    w, ent, actions = _stack_videos()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+def test_make_room_builds_a_support_in_the_partial_setting(stack_world):
+    w, g = stack_world
     colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
     # A must end on top of column 0, where it stands now on the table; B is unconstrained
     current = w.entities(np.array([0, 1]), colors, 3)
@@ -300,11 +291,8 @@ def test_random_fallback_decision_and_float32_action(grid_graph):
         HAPolicy(graph, ControlConfig(), seed=0).act(current, goal)
 
 
-def test_make_room_decision_names_the_blocker_its_node_and_destination():
-    from test_graph import _stack_videos
-
-    w, ent, actions = _stack_videos()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+def test_make_room_decision_names_the_blocker_its_node_and_destination(stack_world):
+    w, g = stack_world
     colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
     current = w.entities(np.array([0, 3]), colors, 3)  # B on A in column 0; A must go to column 1
     goal = w.entities(np.array([1, 3]), colors, 3)

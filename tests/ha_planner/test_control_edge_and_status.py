@@ -7,40 +7,32 @@ from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.codecs import EpisodeStatus, status_to_msg
 from ha_planner.control import ControlConfig, HAPolicy
 
-from stack_helpers import synthetic_grid_graph
+from stack_helpers import grid_node
 
 W = GridWorld()
 
 
-@pytest.fixture(scope="module")
-def graph():
-    return synthetic_grid_graph()
-
-
-def _node_of_cell(graph, cell):
-    return int(np.argmax(graph.centroids @ W.masks[cell]))
-
-
-def test_an_edge_decision_names_the_aligned_slot_its_nodes_and_the_candidates(graph):
+def test_an_edge_decision_names_the_aligned_slot_its_nodes_and_the_candidates(grid_graph):
     colors = np.eye(3)
     goal = W.entities(np.array([5, 1, 2]), colors, 4)  # object 0: cell 0 -> 5; the others are done
     current = W.entities(np.array([0, 1, 2]), colors, 4).permute(np.array([2, 0, 3, 1]))
-    action, d = HAPolicy(graph, ControlConfig(use_preconditions=False), seed=0).act(current, goal)
+    policy = HAPolicy(grid_graph, ControlConfig(use_preconditions=False), seed=0)
+    action, d = policy.act(current, goal)
     assert d.source == "edge" and d.k == 0 and d.perm.tolist() == [1, 3, 0, 2]
-    assert (d.i, d.j) == (_node_of_cell(graph, 0), _node_of_cell(graph, 5))
+    assert (d.i, d.j) == (grid_node(grid_graph, 0), grid_node(grid_graph, 5))
     assert d.candidates.tolist() == [True, False, False,
                                      False] and d.probs.tolist() == [1.0, 0.0, 0.0, 0.0]
-    assert np.allclose(action, graph.edge_action[graph.edge_index[d.i, d.j]])
+    assert np.allclose(action, grid_graph.edge_action[grid_graph.edge_index[d.i, d.j]])
 
 
-def test_argmax_takes_the_first_farthest_constraint_without_a_draw(graph):
+def test_argmax_takes_the_first_farthest_constraint_without_a_draw(grid_graph):
     colors = np.eye(3)
     current = W.entities(np.array([0, 1, 2]), colors, 4)
     # objects 0 and 1 are equally far in mask distance
     goal = W.entities(np.array([3, 9, 2]), colors, 4)
     chosen = set()
     for seed in range(10):  # the same choice whatever the seed
-        _, d = HAPolicy(graph, ControlConfig(sample="argmax"), seed=seed).act(current, goal)
+        _, d = HAPolicy(grid_graph, ControlConfig(sample="argmax"), seed=seed).act(current, goal)
         assert d.probs.tolist() == pytest.approx([0.5, 0.5, 0.0, 0.0])
         chosen.add(d.k)
     assert chosen == {0}

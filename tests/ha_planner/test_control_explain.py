@@ -4,9 +4,7 @@ import numpy as np
 import pytest
 
 from ha_lab.eval.synthetic import GridWorld
-from ha_planner.build import build_graph_from_arrays
 from ha_planner.control import ControlConfig, HAPolicy
-from ha_planner.graph_meta import GraphConfig
 
 W = GridWorld()
 
@@ -50,11 +48,8 @@ def test_the_stages_name_each_filter_and_every_possible_constraints_action(grid_
         current, goal).filters) == ["valid", "edge"]
 
 
-def test_make_room_lists_every_move_it_could_take():
-    from test_graph import _stack_videos
-
-    w, ent, actions = _stack_videos()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+def test_make_room_lists_every_move_it_could_take(stack_world):
+    w, g = stack_world
     colors = np.array([[1, 0, 0], [0, 0, 1]], np.float32)
     # A and B must trade places: either makes room, on either of two free places
     current = w.entities(np.array([1, 0]), colors, 3)

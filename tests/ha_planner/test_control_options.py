@@ -14,18 +14,9 @@ from ha_msgs_py.errors import UsageError
 from ha_planner.control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy, align
 from ha_planner.graph_meta import GraphConfig
 
-from stack_helpers import synthetic_grid_graph
+from stack_helpers import grid_node
 
 W = GridWorld()
-
-
-@pytest.fixture(scope="module")
-def graph():
-    return synthetic_grid_graph()
-
-
-def _node_of_cell(graph, cell):
-    return int(np.argmax(graph.centroids @ W.masks[cell]))
 
 
 # ---- align -----------------------------------------------------------------------------------
@@ -71,17 +62,18 @@ def _with_config(graph, **build):
     return dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, config=config))
 
 
-def test_reach_and_background_come_from_the_graphs_build_config(graph):
-    tuned = HAPolicy(_with_config(graph, context_radius_scale=3.5, context_min_radius=0.2,
+def test_reach_and_background_come_from_the_graphs_build_config(grid_graph):
+    tuned = HAPolicy(_with_config(grid_graph, context_radius_scale=3.5, context_min_radius=0.2,
                                   background_fraction=0.7))
     assert tuned._reach == (3.5, 0.2) and tuned._background == 0.7
-    bare = HAPolicy(_with_config(graph))  # a graph without its build config: the build defaults
+    # a graph without its build config: the build defaults
+    bare = HAPolicy(_with_config(grid_graph))
     defaults = GraphConfig()
     assert bare._reach == (defaults.context_radius_scale,
                            defaults.context_min_radius) == (2.0, 0.05)
     assert bare._background == defaults.background_fraction == 0.5
     # the background fraction decides which slots are objects: 60% of the image is one at 0.7
-    n = graph.centroids.shape[1]
+    n = grid_graph.centroids.shape[1]
     attn = np.zeros((2, n), np.float32)
     attn[0, : int(0.6 * n)] = 1.0
     attn[1, : int(0.8 * n)] = 1.0
@@ -90,13 +82,13 @@ def test_reach_and_background_come_from_the_graphs_build_config(graph):
     assert bare._objects(ent).tolist() == [False, False]
 
 
-def test_the_seed_fixes_the_categorical_draws(graph):
+def test_the_seed_fixes_the_categorical_draws(grid_graph):
     colors = np.eye(3)
     current = W.entities(np.array([0, 1, 2]), colors, 4)
     goal = W.entities(np.array([13, 14, 15]), colors, 4)
 
     def draws(seed):
-        policy = HAPolicy(graph, ControlConfig(use_preconditions=False), seed=seed)
+        policy = HAPolicy(grid_graph, ControlConfig(use_preconditions=False), seed=seed)
         return [policy.act(current, goal)[1].k for _ in range(20)]
 
     assert draws(4) == draws(4)
@@ -104,15 +96,15 @@ def test_the_seed_fixes_the_categorical_draws(graph):
     assert len(set(draws(4))) > 1
 
 
-def test_min_present_sets_which_slots_count(graph):
+def test_min_present_sets_which_slots_count(grid_graph):
     ent = Entities(np.zeros((3, 3), np.float32), np.zeros((3, 3), np.float32),
                    np.array([[0.05] + [0.0] * 255, [0.3] + [0.0] * 255, [2.0] + [0.0] * 255],
                             np.float32))
     # Entities.present's 0.1 tokens
-    assert HAPolicy(graph)._objects(ent).tolist() == [False, True, True]
-    assert (HAPolicy(graph, ControlConfig(min_present=0.5))._objects(ent).tolist()
+    assert HAPolicy(grid_graph)._objects(ent).tolist() == [False, True, True]
+    assert (HAPolicy(grid_graph, ControlConfig(min_present=0.5))._objects(ent).tolist()
             == [False, False, True])
-    assert (HAPolicy(graph, ControlConfig(min_present=0.01))._objects(ent).tolist()
+    assert (HAPolicy(grid_graph, ControlConfig(min_present=0.01))._objects(ent).tolist()
             == [True, True, True])
 
 
@@ -128,28 +120,29 @@ def _with_maps(graph, seed=0):
                                node_pick_bounds=None, node_place_bounds=None)
 
 
-def test_a_nodes_box_holds_its_regressed_points(graph):
+def test_a_nodes_box_holds_its_regressed_points(grid_graph):
     """The built grid graph keeps each node's box of points; the grid's cells are exact, so the
     boxes are the mean points and a map that wanders (here a random one) is held on them."""
-    assert graph.node_place_bounds is not None
-    used = graph.node_dst_count > 0
-    np.testing.assert_allclose(graph.node_place_bounds[used, 0], graph.node_place[used],
+    assert grid_graph.node_place_bounds is not None
+    used = grid_graph.node_dst_count > 0
+    np.testing.assert_allclose(grid_graph.node_place_bounds[used, 0], grid_graph.node_place[used],
                                atol=1e-6)
-    wild = dataclasses.replace(graph, node_place_map=_with_maps(graph).node_place_map * 100)
-    i, j = _node_of_cell(graph, 0), _node_of_cell(graph, 5)
-    d = graph.centroids.shape[1]
+    wild = dataclasses.replace(grid_graph,
+                               node_place_map=_with_maps(grid_graph).node_place_map * 100)
+    i, j = grid_node(grid_graph, 0), grid_node(grid_graph, 5)
+    d = grid_graph.centroids.shape[1]
     a = HAPolicy(wild, ControlConfig(edge_action="regressed"))._edge_action(
         i, j, None, W.masks[5][:d])
-    np.testing.assert_allclose(a[:3] + a[3:], graph.node_place[j], atol=1e-6)
+    np.testing.assert_allclose(a[:3] + a[3:], grid_graph.node_place[j], atol=1e-6)
     unheld = dataclasses.replace(wild, node_place_bounds=None)
     b = HAPolicy(unheld, ControlConfig(edge_action="regressed"))._edge_action(
         i, j, None, W.masks[5][:d])
-    assert np.abs(b[:3] + b[3:] - graph.node_place[j]).max() > 0.05
+    assert np.abs(b[:3] + b[3:] - grid_graph.node_place[j]).max() > 0.05
 
 
-def test_the_four_edge_actions(graph):
-    graph = _with_maps(graph)
-    i, j = _node_of_cell(graph, 0), _node_of_cell(graph, 5)
+def test_the_four_edge_actions(grid_graph):
+    graph = _with_maps(grid_graph)
+    i, j = grid_node(graph, 0), grid_node(graph, 5)
     e = graph.edge_index[i, j]
     assert e >= 0
     policy = {how: HAPolicy(graph, ControlConfig(edge_action=how)) for how in EDGE_ACTIONS}
@@ -178,8 +171,8 @@ def test_the_four_edge_actions(graph):
     assert not np.allclose(want_place, place, atol=1e-3)
 
 
-def test_act_regresses_from_the_chosen_entitys_current_and_goal_state(graph):
-    graph = _with_maps(graph, seed=1)
+def test_act_regresses_from_the_chosen_entitys_current_and_goal_state(grid_graph):
+    graph = _with_maps(grid_graph, seed=1)
     colors = np.eye(3)
     current = W.entities(np.array([0, 1, 2]), colors, 4)
     goal = W.entities(np.array([5, 1, 2]), colors, 4)

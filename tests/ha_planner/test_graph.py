@@ -74,40 +74,8 @@ def test_precondition_counts_are_a_running_intersection():
     assert pc.co.shape == (4, 4)  # memory does not grow with transitions
 
 
-def _stack_videos(episodes=40, length=4, seed=0):
-    """Three columns x two levels of a 3x3 grid (cell = 3 * level + column), two blocks.
-
-    Each step moves a top block onto another column, where it lands on top (as in block-stack).
-    """
-    w = GridWorld(grid=3, tokens=6)
-    rng = np.random.default_rng(seed)
-    cells = np.zeros((episodes, length, 2), np.int64)
-    actions = np.zeros((episodes, length - 1, 6), np.float32)
-    for e in range(episodes):
-        cols = list(rng.choice(3, size=2, replace=False))
-        stacks = [[], [], []]
-        for b, q in enumerate(cols):
-            stacks[q].append(b)
-        for t in range(length):
-            for q, st in enumerate(stacks):
-                for level, b in enumerate(st):
-                    cells[e, t, b] = 3 * level + q
-            if t == length - 1:
-                break
-            src = int(rng.choice([q for q in range(3) if stacks[q]]))
-            dst = int(rng.choice([q for q in range(3) if q != src]))
-            a = w.cells[cells[e, t, stacks[src][-1]]]
-            stacks[dst].append(stacks[src].pop())
-            b = w.cells[3 * (len(stacks[dst]) - 1) + dst]
-            actions[e, t] = np.r_[a, b - a]
-    colors = np.broadcast_to(np.array([[1, 0, 0], [0, 0, 1]], np.float32),
-                             (episodes, length, 2, 3))
-    return w, w.entities(cells, colors, num_slots=3), actions
-
-
-def test_preconditions_on_a_small_stacking_case():
-    w, ent, actions = _stack_videos()
-    g = build_graph_from_arrays(ent, actions, GraphConfig(num_clusters=10), slot_is_object=True)
+def test_preconditions_on_a_small_stacking_case(stack_world):
+    w, g = stack_world
     node = {int(np.argmax(w.masks @ g.centroids[n])): n for n in range(g.num_nodes)}
     assert g.num_nodes == 6  # the top row of the grid is never used
     for q in range(3):

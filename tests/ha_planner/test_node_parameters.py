@@ -4,18 +4,12 @@ from rclpy.parameter import Parameter
 
 from ha_planner.node import PlannerNode
 
-from stack_helpers import oracle_graph
-
 pytestmark = pytest.mark.timeout(120)
 
 
-@pytest.fixture(scope="module")
-def graph():
-    return oracle_graph()
-
-
-def test_mode_and_max_retries_keep_the_policy_and_control_changes_rebuild_it(ros, graph):
-    overrides = [Parameter("graph", value=str(graph)), Parameter("env", value="block-rearrange")]
+def test_mode_and_max_retries_keep_the_policy_and_control_changes_rebuild_it(ros, oracle_dir):
+    overrides = [Parameter("graph", value=str(oracle_dir)),
+                 Parameter("env", value="block-rearrange")]
     node = ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
     policy = node.session.policy
     for name, value in (("mode", "auto"), ("max_retries", 5), ("mode", "service")):

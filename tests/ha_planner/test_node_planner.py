@@ -10,42 +10,14 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import (
-    EpisodeStatus,
-    action_from_json,
-    entities_to_msg,
-    msg_to_action,
-    stamp_ns,
-    status_to_msg,
-)
+from ha_msgs_py.codecs import action_from_json, entities_to_msg, msg_to_action, stamp_ns
 from ha_msgs_py.entities import Entities
 from ha_planner.node import PlannerNode
-from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
-from stack_helpers import oracle_graph
+from stack_helpers import status_msg
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture(scope="module")
-def graph():
-    return oracle_graph()
-
-
-@pytest.fixture(scope="module")
-def task():
-    env = make_env("block-rearrange", num_objects=5)
-    _, info = env.reset(seed=3)
-    env.close()
-    return info
-
-
-def _status(obs: int, goal: int, step: int = 0, done: bool = False, action_status: str = "reset",
-            stamp: int | None = None) -> DiagnosticArray:
-    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, done,
-                      False, 5, (), 0.0)
-    return status_to_msg(s, obs + 1 if stamp is None else stamp)
 
 
 class Feed:
@@ -60,6 +32,11 @@ class Feed:
         ros.wait_for(lambda: all(p.get_subscription_count()
                                  for p in (self.current, self.goal, self.status)),
                      what="planner subscriptions")
+
+    def pair(self, task, obs: int = 20, goal: int = 10) -> None:
+        """The task's goal and current slot states, stamped ``goal`` and ``obs``."""
+        self.goal.publish(entities_to_msg(goal_entities(task), goal))
+        self.current.publish(entities_to_msg(current_entities(task), obs))
 
 
 def _planner(ros, graph, **params):
@@ -76,12 +53,11 @@ def _select_until(ros, ok):
     return ros.call_until(Trigger, topics.SELECT_ACTION_SERVICE, ok)
 
 
-def test_service_answers_for_the_fresh_pair_only(ros, graph, task):
-    _planner(ros, graph)
+def test_service_answers_for_the_fresh_pair_only(ros, oracle_dir, task):
+    _planner(ros, oracle_dir)
     feed = Feed(ros)
     assert "waiting" in _select(ros).message
-    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
-    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    feed.pair(task)
     answer = _select_until(ros, lambda a: a.success)
     action, body = action_from_json(answer.message)
     assert (body["observation_stamp_ns"], body["goal_stamp_ns"],
@@ -92,37 +68,35 @@ def test_service_answers_for_the_fresh_pair_only(ros, graph, task):
     place = action[:3] + action[3:]
     # to its goal
     assert np.linalg.norm(place[:2] - task["goal_positions"][k, :2]) < task["pick_threshold"]
-    feed.status.publish(_status(obs=30, goal=10))  # a newer observation exists: the pair is stale
+    feed.status.publish(status_msg(obs=30))  # a newer observation exists: the pair is stale
     _select_until(ros, lambda a: "stale" in a.message)
 
 
-def test_auto_mode_acts_once_per_observation_until_done(ros, graph, task):
-    _planner(ros, graph, mode="auto")
+def test_auto_mode_acts_once_per_observation_until_done(ros, oracle_dir, task):
+    _planner(ros, oracle_dir, mode="auto")
     feed = Feed(ros)
     actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
-    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
-    feed.current.publish(entities_to_msg(current_entities(task), 20))
-    feed.status.publish(_status(obs=20, goal=10))
+    feed.pair(task)
+    feed.status.publish(status_msg(obs=20))
     ros.wait_for(lambda: actions.msgs, what="auto action")
     assert stamp_ns(actions.msgs[0]) == 20 and msg_to_action(actions.msgs[0]).shape == (6,)
-    feed.status.publish(_status(obs=20, goal=10, step=0))  # same observation again: no new action
+    feed.status.publish(status_msg(obs=20, step=0))  # same observation again: no new action
     feed.current.publish(entities_to_msg(current_entities(task), 40))
-    feed.status.publish(_status(obs=40, goal=10, step=1, done=True))  # over: no action either
+    feed.status.publish(status_msg(obs=40, step=1, done=True))  # over: no action either
     feed.current.publish(entities_to_msg(current_entities(task), 50))
-    feed.status.publish(_status(obs=50, goal=10, step=2))
+    feed.status.publish(status_msg(obs=50, step=2))
     ros.wait_for(lambda: len(actions.msgs) >= 2, what="second auto action")
     assert [stamp_ns(m) for m in actions.msgs] == [20, 50]
 
 
-def test_no_action_for_the_previous_tasks_goal(ros, graph, task):
+def test_no_action_for_the_previous_tasks_goal(ros, oracle_dir, task):
     """A new task (goal stamp 11) with the old goal's slot states (stamp 10) still latched:
     wait."""
-    _planner(ros, graph, mode="auto")
+    _planner(ros, oracle_dir, mode="auto")
     feed = Feed(ros)
     actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
-    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
-    feed.current.publish(entities_to_msg(current_entities(task), 20))
-    feed.status.publish(_status(obs=20, goal=11))
+    feed.pair(task)
+    feed.status.publish(status_msg(obs=20, goal=11))
     answer = _select_until(ros, lambda a: "stale" in a.message)
     assert not answer.success and "goal 10" in answer.message
     feed.goal.publish(entities_to_msg(goal_entities(task), 11))  # the new task's goal arrives
@@ -132,8 +106,8 @@ def test_no_action_for_the_previous_tasks_goal(ros, graph, task):
     assert body["goal_stamp_ns"] == 11
 
 
-def test_bad_slot_states_are_dropped_and_node_goes_on(ros, graph, task):
-    _planner(ros, graph)
+def test_bad_slot_states_are_dropped_and_node_goes_on(ros, oracle_dir, task):
+    _planner(ros, oracle_dir)
     feed = Feed(ros)
     feed.goal.publish(entities_to_msg(goal_entities(task), 10))
     broken = entities_to_msg(current_entities(task), 20)
@@ -150,48 +124,46 @@ def test_bad_slot_states_are_dropped_and_node_goes_on(ros, graph, task):
     _select_until(ros, lambda a: a.success)
 
 
-def test_missing_and_corrupt_graph_files(ros, graph, task, tmp_path):
+def test_missing_and_corrupt_graph_files(ros, oracle_dir, task, tmp_path):
     node = _planner(ros, tmp_path / "nope")
     answer = _select(ros)
     assert not answer.success and "no transition graph" in answer.message
     corrupt = tmp_path / "corrupt"
     corrupt.mkdir()
     for f in ("graph.json", "graph.npz"):
-        (corrupt / f).write_bytes((graph / f).read_bytes())
+        (corrupt / f).write_bytes((oracle_dir / f).read_bytes())
     (corrupt / "graph.npz").write_bytes(b"garbage")
     result = node.set_parameters([Parameter("graph", value=str(corrupt))])[0]
     assert result.successful is False and "checksum" in result.reason
     bad_mode = node.set_parameters([Parameter("mode", value="sometimes")])[0]
     assert bad_mode.successful is False and "mode" in bad_mode.reason
-    assert node.set_parameters([Parameter("graph", value=str(graph))])[0].successful is True
+    assert node.set_parameters([Parameter("graph", value=str(oracle_dir))])[0].successful is True
     feed = Feed(ros)
-    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
-    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    feed.pair(task)
     assert json.loads(_select_until(ros, lambda a: a.success).message)["source"] == "edge"
 
 
-def test_auto_mode_retries_a_refused_action_a_bounded_number_of_times(ros, graph, task):
-    _planner(ros, graph, mode="auto", max_retries=1)
+def test_auto_mode_retries_a_refused_action_a_bounded_number_of_times(ros, oracle_dir, task):
+    _planner(ros, oracle_dir, mode="auto", max_retries=1)
     feed = Feed(ros)
     actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
-    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
-    feed.current.publish(entities_to_msg(current_entities(task), 20))
-    feed.status.publish(_status(obs=20, goal=10))
+    feed.pair(task)
+    feed.status.publish(status_msg(obs=20))
     ros.wait_for(lambda: len(actions.msgs) == 1, what="first action")
-    feed.status.publish(_status(obs=20, goal=10, action_status="rejected: occupied?", stamp=100))
+    feed.status.publish(status_msg(obs=20, action_status="rejected: occupied?", stamp=100))
     ros.wait_for(lambda: len(actions.msgs) == 2, what="a retry after the refusal")
     # retries spent
-    feed.status.publish(_status(obs=20, goal=10, action_status="rejected: again", stamp=101))
+    feed.status.publish(status_msg(obs=20, action_status="rejected: again", stamp=101))
     feed.current.publish(entities_to_msg(current_entities(task), 30))
-    feed.status.publish(_status(obs=30, goal=10, step=1, stamp=102))
+    feed.status.publish(status_msg(obs=30, step=1, stamp=102))
     ros.wait_for(lambda: len(actions.msgs) >= 3, what="the action for the next observation")
     assert [stamp_ns(m) for m in actions.msgs] == [20, 20, 30]
 
 
-def test_control_parameters_reach_the_policy_and_bad_values_are_refused(ros, graph, task):
+def test_control_parameters_reach_the_policy_and_bad_values_are_refused(ros, oracle_dir, task):
     """`ros2 param set /planner preset|sample|edge_action|fallback ...` changes Alg. 2's
     choices."""
-    node = _planner(ros, graph)
+    node = _planner(ros, oracle_dir)
     config = node.session.policy.config
     assert (config.sample, config.edge_action,
             config.fallback) == ("categorical", "last", "random")
@@ -214,6 +186,5 @@ def test_control_parameters_reach_the_policy_and_bad_values_are_refused(ros, gra
     assert node.set_parameters([Parameter("sample", value="")])[0].successful is True
     assert node.session.policy.config.sample == "categorical"
     feed = Feed(ros)
-    feed.goal.publish(entities_to_msg(goal_entities(task), 10))
-    feed.current.publish(entities_to_msg(current_entities(task), 20))
+    feed.pair(task)
     assert _select_until(ros, lambda a: a.success).success  # and it still plans

@@ -18,53 +18,15 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from ha_msgs_py.codecs import (
-    EpisodeStatus,
-    action_from_json,
-    entities_to_msg,
-    msg_to_action,
-    stamp_ns,
-    status_to_msg,
-)
+from ha_msgs_py.codecs import action_from_json, entities_to_msg, msg_to_action, stamp_ns
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_planner.control import ControlConfig, HAPolicy
 from ha_planner.graph_files import load_graph, save_graph
-from ha_planner.node import PlannerNode
-from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
-from node_doubles import Sent, node_context, record_logs
-from stack_helpers import oracle_graph
+from stack_helpers import oracle_graph, status_msg
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture
-def log(monkeypatch):
-    return record_logs(monkeypatch, PlannerNode)
-
-
-@pytest.fixture
-def make(log):
-    """make(graph, **params) -> a planner node in its own Context; all destroyed after the test."""
-    with node_context() as (context, nodes):
-        def make(graph, **params):
-            overrides = ([Parameter("graph", value=str(graph))]
-                         + [Parameter(k, value=v) for k, v in params.items()])
-            node = PlannerNode(context=context, parameter_overrides=overrides)
-            node.action_publisher = Sent()
-            nodes.append(node)
-            return node
-
-        yield make
-
-
-@pytest.fixture(scope="module")
-def task():
-    env = make_env("block-rearrange", num_objects=5)
-    _, info = env.reset(seed=3)
-    env.close()
-    return info
 
 
 def _graph_with(tmp_path, name: str, **meta):
@@ -72,13 +34,6 @@ def _graph_with(tmp_path, name: str, **meta):
     graph = load_graph(oracle_graph())
     return save_graph(dataclasses.replace(graph, meta=dataclasses.replace(graph.meta, **meta)),
                       tmp_path / name)
-
-
-def _status(obs: int, goal: int = 10, stamp: int | None = None, action_status: str = "reset",
-            step: int = 0):
-    s = EpisodeStatus("block-rearrange", 0, step, 10, "task", obs, goal, action_status, False,
-                      False, 5, (), 0.0)
-    return status_to_msg(s, obs + 1 if stamp is None else stamp)
 
 
 def _feed(node, task, obs: int = 20, goal: int = 10) -> None:
@@ -178,7 +133,7 @@ def test_select_says_what_is_missing(make, task, tmp_path):
 def test_auto_mode_acts_on_an_observation_stamped_1(make, task):
     node = make(oracle_graph(), entities="oracle", mode="auto")
     _feed(node, task, obs=1, goal=0)
-    node.on_status(_status(obs=1, goal=0))
+    node.on_status(status_msg(obs=1, goal=0))
     assert [stamp_ns(m) for m in node.action_publisher.msgs] == [1]
 
 
@@ -186,28 +141,28 @@ def test_auto_mode_acts_on_an_observation_stamped_1(make, task):
 def test_refusals_are_retried_exactly_max_retries_times(make, task, retries):
     node = make(oracle_graph(), entities="oracle", mode="auto", max_retries=retries)
     _feed(node, task)
-    node.on_status(_status(obs=20, stamp=100))
+    node.on_status(status_msg(obs=20, stamp=100))
     for stamp in range(101, 106):  # five refusals of the same observation
-        node.on_status(_status(obs=20, stamp=stamp, action_status="rejected: occupied"))
+        node.on_status(status_msg(obs=20, stamp=stamp, action_status="rejected: occupied"))
     # the same status again
-    node.on_status(_status(obs=20, stamp=105, action_status="rejected: occupied"))
+    node.on_status(status_msg(obs=20, stamp=105, action_status="rejected: occupied"))
     assert len(node.action_publisher.msgs) == 1 + retries
     node.on_entities("current", entities_to_msg(current_entities(task), 30))
-    node.on_status(_status(obs=30, stamp=106, step=1))
-    node.on_status(_status(obs=30, stamp=107, action_status="rejected: occupied", step=1))
+    node.on_status(status_msg(obs=30, stamp=106, step=1))
+    node.on_status(status_msg(obs=30, stamp=107, action_status="rejected: occupied", step=1))
     # a new observation: a fresh budget
     assert len(node.action_publisher.msgs) == 2 + retries + min(retries, 1)
 
 
 def test_auto_mode_logs_why_it_cannot_act_and_each_action(make, log, task, tmp_path):
     broken = make(tmp_path / "nope", entities="oracle", mode="auto")
-    broken.on_status(_status(obs=20))
+    broken.on_status(status_msg(obs=20))
     errors = [(m, kw) for lv, m, kw in log.calls if lv == "error" and m.startswith("no action")]
     assert errors == [("no action for observation 20: no transition graph loaded; set the `graph` "
                        "parameter", {"throttle_duration_sec": 5.0})]
     node = make(oracle_graph(), entities="oracle", mode="auto")
     _feed(node, task)
-    node.on_status(_status(obs=20))
+    node.on_status(status_msg(obs=20))
     (sent,) = node.action_publisher.msgs
     (line,) = log.lines("debug")
     assert line.startswith("action for observation 20: [")
@@ -239,7 +194,7 @@ def test_bad_messages_are_logged_with_what_was_dropped(make, log, task):
     node.on_entities("current", broken)
     refused = [m for m in log.lines("error") if m.startswith("current slot states refused: ")]
     assert len(refused) == 1  # logged once
-    status = _status(obs=20)
+    status = status_msg(obs=20)
     status.status[0].values = status.status[0].values[:2]
     node.on_status(status)
     assert any(m.startswith("episode status dropped: ") for m in log.lines("error"))

@@ -16,23 +16,9 @@ from ha_msgs_py.errors import OperationError
 from ha_planner.control import ControlConfig, HAPolicy
 from ha_planner.graph_files import load_graph
 from ha_planner.session import EpisodeOver, NotReady, PlannerSession, check_compatible
-from ha_sim_bridge.envs import make_env
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
 from stack_helpers import oracle_graph
-
-
-@pytest.fixture(scope="module")
-def task():
-    env = make_env("block-rearrange", num_objects=5)
-    _, info = env.reset(seed=3)
-    env.close()
-    return info
-
-
-@pytest.fixture(scope="module")
-def graph():
-    return load_graph(oracle_graph())
 
 
 def _policy(graph, seed: int = 0, **meta) -> HAPolicy:
@@ -289,21 +275,9 @@ def test_a_new_graph_or_source_takes_the_newest_states_that_fit_now(graph, task)
                             "dslate entities")
 
 
-def test_an_s_graph_checks_the_state_width(task, tmp_path):
-    from ha_planner.build import build_graph_from_arrays
-    from ha_planner.graph_meta import GraphConfig
-    from ha_sim_bridge.dataset import generate
-    from ha_sim_bridge.oracle import dataset_entities
-
-    ds = generate("block-rearrange", tmp_path / "data", episodes=40, num_objects=4, progress=False)
-    arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors",
-                      "mesh_ids"))
-    entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"],
-                                state="xy")
-    s_graph = build_graph_from_arrays(entities, arrays["actions"],
-                                      GraphConfig(representation="s", num_clusters=16),
-                                      moved=arrays["moved"])
-    assert s_graph.centroids.shape[-1] == 2 != entities.attn.shape[-1]
+def test_an_s_graph_checks_the_state_width(task):
+    s_graph = load_graph(oracle_graph(40, "s"))  # nodes of the oracle's x-y states
+    assert s_graph.centroids.shape[-1] == 2 != current_entities(task).attn.shape[-1]
     session, refusals = _session(s_graph)
     _feed(session, task)
     # s of width 2 fits, whatever the attention width
