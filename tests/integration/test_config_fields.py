@@ -126,7 +126,7 @@ ENV_CHOICES = (
 #: choices): what `ros2 param` users and launch files rely on
 GOLDEN = {
     "planner": {"env": ("block-rearrange", None, ENV_CHOICES), "graph": ("", None, None),
-                "entities": ("dslate", None, ("dslate", "oracle")),
+                "entities": ("dslate", None, ("oracle", "dslate")),
                 "mode": ("service", None, ("service", "auto")), "seed": (0, (0, 2**31 - 1), None),
                 "max_retries": (3, (0, 100), None),
                 "avoid_no_ops": (True, None, None),  # added with issue #27 (auto mode's no-ops)
@@ -143,7 +143,7 @@ GOLDEN = {
                    "setting": ("complete", None, ("complete", "partial")),
                    "seed": (0, (0, 2**31 - 1), None), "image_size": (64, (4, 4096), None),
                    "horizon_factor": (2.0, (0.01, 1000.0), None),
-                   "entities": ("dslate", None, ("dslate", "oracle")),
+                   "entities": ("dslate", None, ("oracle", "dslate")),
                    "num_slots": (0, (0, 128), None),
                    "republish_period": (1.0, (0.0, 3600.0), None),
                    "autostart": (True, None, None)},

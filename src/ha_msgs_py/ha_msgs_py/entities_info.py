@@ -8,6 +8,7 @@ from dataclasses import asdict, dataclass, fields
 
 from .entities import Entities
 from .errors import CodecError
+from .vocabulary import ENTITY_SOURCES
 
 __all__ = ["EntitiesInfo", "entities_info_to_msg", "msg_to_entities_info"]
 
@@ -30,8 +31,9 @@ class EntitiesInfo:
     checkpoint_path: str = ""
 
     def __post_init__(self) -> None:
-        if self.source not in ("oracle", "dslate"):
-            raise CodecError(f"entities source must be oracle or dslate, got {self.source!r}")
+        if self.source not in ENTITY_SOURCES:
+            raise CodecError(f"entities source must be {' or '.join(ENTITY_SOURCES)}, got "
+                             f"{self.source!r}")
         if min(self.z_dim, self.s_dim, self.num_tokens) < 1:
             raise CodecError(f"entity widths must be >= 1, got {self.z_dim}, {self.s_dim}, "
                              f"{self.num_tokens}")

@@ -22,6 +22,8 @@ One rule per count, shared by the CLI (through the envs' constructors) and the n
 checks: :func:`check_objects` (an env's own object limit: a block task needs a free cell or place
 to move through; tabletop places 40 objects at seconds per reset) and :func:`check_image_size`
 (a positive multiple of :data:`IMAGE_MULTIPLE`, the token size of dSLATE's and the oracle's grid).
+An image size left unset (0 or None, the nodes' and the stack's default) is the env's own:
+:func:`image_size_of`.
 """
 from __future__ import annotations
 
@@ -30,8 +32,8 @@ from dataclasses import dataclass
 
 from .errors import UsageError
 
-__all__ = ["EnvSpec", "ENVS", "ENV_NAMES", "DEFAULT_ENV", "IMAGE_MULTIPLE", "NO_EFFECT_STATUSES",
-           "env_spec", "check_objects", "check_image_size"]
+__all__ = ["EnvSpec", "ENVS", "ENV_NAMES", "DEFAULT_ENV", "HORIZON_FACTOR", "IMAGE_MULTIPLE",
+           "NO_EFFECT_STATUSES", "env_spec", "check_objects", "check_image_size", "image_size_of"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +82,9 @@ ENVS: dict[str, EnvSpec] = {s.name: s for s in (
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)
 #: the env of every default (nodes, ``ha rollout``, ``ha demo``)
 DEFAULT_ENV = "block-rearrange"
+#: an episode's horizon is ceil(HORIZON_FACTOR * the task's fewest steps), the default of every
+#: env, node, CLI and results row (Fig. 8 right varies it)
+HORIZON_FACTOR = 2.0
 
 
 def env_spec(name: str) -> EnvSpec:
@@ -125,3 +130,8 @@ def check_image_size(side, name: str = "image_size", allow_zero: bool = False) -
         raise UsageError(f"{name} must be a positive multiple of {IMAGE_MULTIPLE}{zero}, got "
                          f"{side!r}")
     return n
+
+
+def image_size_of(env: str, side: int | None = None) -> int:
+    """The camera image side of ``env``: ``side`` where set, else (0 or None) the env's own."""
+    return int(side) if side else env_spec(env).image_size

@@ -36,6 +36,7 @@ from scipy.spatial.distance import cdist
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.vocabulary import EDGE_ACTIONS, FALLBACKS, PRESETS, SAMPLES
 
 from .action_model import apply_node_map
 from .build import bind, bindable
@@ -54,11 +55,6 @@ from .scene import (
 
 __all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision", "align",
            "HAPolicy"]
-
-SAMPLES = ("categorical", "argmax")
-EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
-FALLBACKS = ("random", "shortest_path", "make_room")
-PRESETS = ("paper", "extended")
 
 
 @dataclass(frozen=True)

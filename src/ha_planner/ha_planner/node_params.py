@@ -7,8 +7,7 @@ from dataclasses import dataclass
 
 from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
 from ha_msgs_py.fields import check_fields, described, ros_params
-
-from .control import EDGE_ACTIONS, FALLBACKS, SAMPLES
+from ha_msgs_py.vocabulary import EDGE_ACTIONS, ENTITY_SOURCES, FALLBACKS, PRESETS, SAMPLES
 
 __all__ = ["PlannerConfig", "PARAMS"]
 
@@ -21,7 +20,7 @@ class PlannerConfig:
     graph: str = described(
         "", "transition graph directory; empty: the shipped data/graphs/<env>-<entities>")
     entities: str = described("dslate", "the source of the slot states the graph was built on",
-                              choices=("dslate", "oracle"))
+                              choices=ENTITY_SOURCES)
     mode: str = described(
         "service", "service: answer ha/select_action only; auto: also publish an action per new "
                    "observation", choices=("service", "auto"))
@@ -32,8 +31,8 @@ class PlannerConfig:
     avoid_no_ops: bool = described(
         True, "auto mode: never send again the action the sim just reported as changing nothing "
               "(choose again, then the random fallback); false: Alg. 2 as published")
-    preset: str = described("paper", "Alg. 2 as in the paper, or with this project's extensions",
-                            choices=("paper", "extended"))
+    preset: str = described(PRESETS[0], "Alg. 2 as in the paper, or with this project's "
+                                        "extensions", choices=PRESETS)
     sample: str = described("", "override the preset's constraint choice; empty: the preset's",
                             choices=("",) + SAMPLES)
     edge_action: str = described("", "override the preset's edge action; empty: the preset's",

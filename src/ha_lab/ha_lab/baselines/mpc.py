@@ -63,7 +63,9 @@ class MPCConfig:
     cem: CEMConfig = field(default_factory=CEMConfig)
     seed: int = 0  #: seed of CEM's sampling
     warm_start: bool = True  #: start CEM from the previous plan shifted by one step (H > 1)
-    #: goal slots with less attention mass (tokens) are not aligned first (as HA)
+    #: goal slots with less attention mass (tokens) are not aligned first: half a token, MPC's
+    #: own threshold since its first version (the committed MPC rows ran with it); stricter than
+    #: HA's 0.1 (``GraphConfig.min_present``, ``Entities.present``)
     min_present: float = 0.5
 
     def __post_init__(self) -> None:

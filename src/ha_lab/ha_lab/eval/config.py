@@ -5,8 +5,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from ha_msgs_py.envs import HORIZON_FACTOR
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import check_fields, described
+from ha_msgs_py.vocabulary import SETTINGS
 
 __all__ = ["ANALYSES", "EvalConfig"]
 
@@ -22,11 +24,11 @@ class EvalConfig:
     episodes: int = described(100, "episodes per seed")
     seeds: int = described(10, "seeds; the table reports mean ± s.e. over them")
     setting: str = described(
-        "complete", "complete: every object constrained; partial: a random subset in the goal "
-                    "image",
-        choices=("complete", "partial"))
-    horizon_factor: float = described(2.0, "horizon = ceil(factor x fewest steps) (Fig. 8 right)",
-                                      group=ANALYSES)
+        SETTINGS[0], "complete: every object constrained; partial: a random subset in the goal "
+                     "image",
+        choices=SETTINGS)
+    horizon_factor: float = described(
+        HORIZON_FACTOR, "horizon = ceil(factor x fewest steps) (Fig. 8 right)", group=ANALYSES)
     action_noise: float = described(
         0.0, "std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)",
         group=ANALYSES)

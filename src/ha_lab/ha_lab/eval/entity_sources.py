@@ -28,14 +28,14 @@ from ha_msgs_py.entities import Entities
 from ha_msgs_py.entities_info import EntitiesInfo
 from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.vocabulary import ENTITY_SOURCES
 from ha_planner.build import TransitionChunk
 from ha_planner.session import check_compatible, graph_misfit
 
-__all__ = ["ENTITY_KINDS", "EntitySource", "OracleSource", "DslateSource", "CheckedSource",
+__all__ = ["EntitySource", "OracleSource", "DslateSource", "CheckedSource",
            "make_entity_source",
            "dataset_chunks", "load_perception"]
 
-ENTITY_KINDS = ("oracle", "dslate")
 _ORACLE_KEYS = ("segmentation", "positions", "heights", "colors", "mesh_ids", "actions", "moved")
 
 
@@ -167,7 +167,7 @@ def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
     if kind == "dslate":
         return DslateSource(load_perception(env_name, checkpoint, device), num_slots, iterations,
                             checkpoint_path="" if checkpoint is None else str(checkpoint))
-    raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
+    raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_SOURCES)}")
 
 
 def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
@@ -183,8 +183,8 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
     """
     if chunk_episodes is None:
         chunk_episodes = 250 if kind == "oracle" else 32
-    if kind not in ENTITY_KINDS:
-        raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_KINDS)}")
+    if kind not in ENTITY_SOURCES:
+        raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_SOURCES)}")
     total = len(dataset) if max_episodes is None else min(len(dataset), int(max_episodes))
     if total < 1:
         raise UsageError(f"the dataset at {dataset.root} holds no episodes")

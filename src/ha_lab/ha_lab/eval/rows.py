@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import json
 
+from ha_msgs_py.envs import HORIZON_FACTOR
+
 __all__ = ["ROW_KEYS", "IDENTITY", "row_key", "merge_rows", "row_extras", "method_label",
            "newly_differs"]
 
@@ -42,11 +44,11 @@ def row_extras(row: dict) -> dict:
     """What sets a row apart beyond its method and entities, only where not the default: a control
     ``preset`` other than the paper's, the harness's ``variant``, ``action_noise``, a ``horizon``
     other than 2x."""
-    horizon = row.get("horizon", 2.0)
+    horizon = row.get("horizon", HORIZON_FACTOR)
     extras = {"preset": None if row.get("preset") in (None, "paper") else row["preset"],
               "variant": row.get("variant") or None,
               "action_noise": row.get("action_noise") or None,
-              "horizon": None if horizon == 2.0 else horizon}
+              "horizon": None if horizon == HORIZON_FACTOR else horizon}
     return {k: v for k, v in extras.items() if v is not None}
 
 

@@ -23,7 +23,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from ha_msgs_py.envs import ENV_NAMES, ENVS
+from ha_msgs_py.envs import ENV_NAMES, ENVS, HORIZON_FACTOR
 from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import atomic_write_text
 
@@ -102,7 +102,7 @@ class Spec:
     setting: str = "complete"
     preset: str | None = None  # None: the row has none (baselines) or "paper"
     variant: str | None = None  # "{env}" is filled in with the row's env
-    horizon: float = 2.0
+    horizon: float = HORIZON_FACTOR
     paper: str | None = None
 
     def matches(self, row: dict) -> bool:
@@ -112,7 +112,7 @@ class Spec:
                 and (row.get("preset") or None) in _presets(self.preset)
                 and (row.get("variant") or None)
                 == (self.variant and self.variant.format(env=row["env"]))
-                and float(row.get("horizon", 2.0)) == self.horizon
+                and float(row.get("horizon", HORIZON_FACTOR)) == self.horizon
                 and not row.get("action_noise") and "sweep" not in row)
 
 

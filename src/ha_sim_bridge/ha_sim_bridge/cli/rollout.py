@@ -8,8 +8,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, HORIZON_FACTOR
 from ha_msgs_py.fields import bounded_int, finite_float
+from ha_msgs_py.vocabulary import SETTINGS
 
 
 def register(subparsers) -> None:
@@ -19,11 +20,11 @@ def register(subparsers) -> None:
     p.add_argument("--env", default=DEFAULT_ENV, help=" | ".join(ENV_NAMES))
     p.add_argument("--policy", choices=("oracle", "random"), default="oracle")
     p.add_argument("--objects", type=int, default=4)
-    p.add_argument("--setting", choices=("complete", "partial"), default="complete")
+    p.add_argument("--setting", choices=SETTINGS, default=SETTINGS[0])
     p.add_argument("--episodes", type=bounded_int(1, 10**6), default=1)
     p.add_argument("--seed", type=bounded_int(0, 2**31 - 1), default=0,
                    help="episode i is reset with seed + i")
-    p.add_argument("--horizon-factor", type=finite_float, default=2.0,
+    p.add_argument("--horizon-factor", type=finite_float, default=HORIZON_FACTOR,
                    help="horizon = factor x min steps")
     p.add_argument("--gif", default=None, help="write the first episode here (observation | goal)")
     p.set_defaults(func=_run)

@@ -35,8 +35,9 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ha_msgs_py.envs import check_image_size
+from ha_msgs_py.envs import HORIZON_FACTOR, check_image_size
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.vocabulary import SETTINGS
 
 from .task import ACTION_STATUSES, InvalidActionError, Task, fractional_success, newly_satisfied
 
@@ -66,9 +67,10 @@ class RearrangeEnv(gym.Env):
     oracle_state: str
 
     def __init__(self, num_objects: int = 4, setting: str = "complete", image_size: int = 64,
-                 horizon_factor: float = 2.0, render_mode: str | None = None) -> None:
-        if setting not in ("complete", "partial"):
-            raise UsageError(f"setting must be 'complete' or 'partial', got {setting!r}")
+                 horizon_factor: float = HORIZON_FACTOR, render_mode: str | None = None) -> None:
+        if setting not in SETTINGS:
+            raise UsageError(f"setting must be {' or '.join(map(repr, SETTINGS))}, got "
+                             f"{setting!r}")
         if num_objects < 1:
             raise UsageError(f"num_objects must be >= 1, got {num_objects}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ha_msgs_py.envs import ENVS, check_objects
+from ha_msgs_py.envs import ENVS, HORIZON_FACTOR, check_objects
 
 from .base import RearrangeEnv
 from .pybullet_scene import BlockScene
@@ -59,7 +59,7 @@ class BlockRearrangeEnv(RearrangeEnv):
     oracle_state = _SPEC.oracle_state
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
-                 image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
+                 image_size: int = _SPEC.image_size, horizon_factor: float = HORIZON_FACTOR,
                  render_mode: str | None = None) -> None:
         # 1..15: a task needs a free cell to move a cube through (ha_msgs_py.envs)
         check_objects(_SPEC.name, num_objects, "num_objects")

@@ -47,7 +47,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ha_msgs_py.envs import ENVS, check_objects
+from ha_msgs_py.envs import ENVS, HORIZON_FACTOR, check_objects
 from ha_msgs_py.errors import OperationError, UsageError
 
 from . import stack_world as sw
@@ -84,7 +84,7 @@ class BlockStackEnv(RearrangeEnv):
     plan_budget = 20000
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
-                 image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
+                 image_size: int = _SPEC.image_size, horizon_factor: float = HORIZON_FACTOR,
                  render_mode: str | None = None,
                  goal_moves: int | None = None) -> None:
         # 1..15: 16 would fill every place and leave no legal move (ha_msgs_py.envs)

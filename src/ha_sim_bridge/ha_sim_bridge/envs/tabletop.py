@@ -66,7 +66,7 @@ import math
 
 import numpy as np
 
-from ha_msgs_py.envs import ENVS, check_objects
+from ha_msgs_py.envs import ENVS, HORIZON_FACTOR, check_objects
 from ha_msgs_py.errors import OperationError, UsageError
 
 from .base import EDGE_TOLERANCE, RearrangeEnv
@@ -105,7 +105,7 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
     default_place = "displacement"
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
-                 image_size: int = _SPEC.image_size, horizon_factor: float = 2.0,
+                 image_size: int = _SPEC.image_size, horizon_factor: float = HORIZON_FACTOR,
                  render_mode: str | None = None, mesh_set: str = "all",
                  config: TabletopConfig | None = None) -> None:
         check_objects(_SPEC.name, num_objects, "num_objects")  # ha_msgs_py.envs
