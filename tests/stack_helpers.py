@@ -11,8 +11,9 @@ from pathlib import Path
 
 
 @lru_cache(maxsize=None)
-def oracle_graph(episodes: int = 250) -> Path:
-    """The graph directory (shared by the test modules of one run; removed at exit)."""
+def oracle_graph(episodes: int = 250, image_size: int | None = None) -> Path:
+    """The graph directory (shared by the test modules of one run; removed at exit); built on
+    images of ``image_size`` (None: the env's own, 64)."""
     from ha_planner.build import build_graph_from_arrays
     from ha_planner.graph_files import save_graph
     from ha_planner.graph_meta import GraphConfig
@@ -22,7 +23,7 @@ def oracle_graph(episodes: int = 250) -> Path:
     out = Path(tempfile.mkdtemp(prefix="ha-test-graph-"))
     atexit.register(shutil.rmtree, out, True)
     ds = generate("block-rearrange", out / "data", episodes=episodes, num_objects=4,
-                  progress=False)
+                  image_size=image_size, progress=False)
     arrays = ds.load(("segmentation", "actions", "moved", "positions", "heights", "colors",
                       "mesh_ids"))
     entities = dataset_entities(arrays, ds.meta["workspace_low"], ds.meta["workspace_high"],

@@ -32,8 +32,8 @@ RECORDED = {"/" + i.name for i in topics.RECORDED}
 def recorded(tmp_path_factory):
     bag = tmp_path_factory.mktemp("rec") / "episode"
     lines = []
-    results = run_stack(StackConfig(objects=4, episodes=1, graph=GRAPH, in_process=True,
-                                    record=str(bag)), report=lines.append)
+    results = run_stack(StackConfig.of(objects=4, episodes=1, graph=GRAPH, in_process=True,
+                                       record=str(bag)), report=lines.append)
     return bag, results, lines
 
 

@@ -22,8 +22,8 @@ def bag(tmp_path_factory):
         pytest.skip("no shipped block-rearrange checkpoint")
     path = tmp_path_factory.mktemp("replay") / "episode"
     # a task the shipped checkpoint and graph solve (test_stack.SOLVED_TASKS)
-    (status,) = run_stack(StackConfig(objects=5, seed=0, episodes=1, entities="dslate",
-                                      in_process=True, record=str(path)), report=lambda _: None)
+    (status,) = run_stack(StackConfig.of(objects=5, seed=0, episodes=1, entities="dslate",
+                                         in_process=True, record=str(path)), report=lambda _: None)
     assert status.terminated
     return path, status
 

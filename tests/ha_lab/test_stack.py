@@ -1,6 +1,7 @@
-"""The whole stack over topics and services: solved episodes, a planner restart, clean process
-stops."""
+"""The whole stack over topics and services: solved episodes on every env and entity source, a
+refusal of the planner in one line, a planner restart, clean process stops."""
 import os
+import re
 import select
 import signal
 import subprocess
@@ -12,10 +13,15 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 
+from ha_lab.cli import main as ha_main
+from ha_lab.cli.run_stack import main as run_stack_main
 from ha_lab.cli.stack import run_stack
 from ha_lab.cli.stack_config import StackConfig
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_status
+from ha_msgs_py.envs import ENV_NAMES
+from ha_msgs_py.errors import OperationError
+from ha_msgs_py.vocabulary import ENTITY_SOURCES
 from ha_planner.node import PlannerNode
 from ha_planner.shipped import default_graph_dir
 from ha_sim_bridge.node import SimBridgeNode
@@ -27,23 +33,18 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(180)
 
 
-@pytest.fixture(scope="module")
-def graph():
-    return oracle_graph()
-
-
-def test_in_process_stack_solves_block_rearrange_with_oracle_entities(graph, tmp_path):
+def test_in_process_stack_solves_block_rearrange_with_oracle_entities(tmp_path):
     lines = []
     gif = tmp_path / "stack.gif"
-    results = run_stack(StackConfig(objects=5, episodes=2, graph=str(graph), in_process=True),
-                        report=lines.append, gif=str(gif))
+    results = run_stack(StackConfig.of(objects=5, episodes=2, graph=str(oracle_graph()),
+                                       in_process=True), report=lines.append, gif=str(gif))
     assert [r.terminated for r in results] == [True, True]
     assert [r.fractional_success for r in results] == [1.0, 1.0]
     assert all(r.step <= r.horizon for r in results) and "fractional success 1.00" in lines[0]
     assert gif.stat().st_size > 0 and str(gif) in lines[-1]
 
 
-def test_in_process_stack_solves_the_partial_setting(graph):
+def test_in_process_stack_solves_the_partial_setting():
     """setting:=partial: a random subset of the objects is in the goal image; only those count.
 
     The run quiets its nodes' loggers and leaves them as it found them (a later node in the same
@@ -51,8 +52,9 @@ def test_in_process_stack_solves_the_partial_setting(graph):
     import rclpy.logging
 
     rclpy.logging.set_logger_level("planner", rclpy.logging.LoggingSeverity.DEBUG)
-    results = run_stack(StackConfig(objects=6, setting="partial", episodes=3, seed=2,
-                                    graph=str(graph), in_process=True), report=lambda line: None)
+    results = run_stack(StackConfig.of(objects=6, setting="partial", episodes=3, seed=2,
+                                       graph=str(oracle_graph()), in_process=True),
+                        report=lambda line: None)
     assert rclpy.logging.get_logger_level("planner") == rclpy.logging.LoggingSeverity.DEBUG
     assert rclpy.logging.get_logger_level("sim_bridge") == rclpy.logging.LoggingSeverity.UNSET
     rclpy.logging.set_logger_level("planner", rclpy.logging.LoggingSeverity.UNSET)
@@ -68,28 +70,63 @@ def _shipped(env: str) -> bool:
     return default_graph_dir(env, "dslate").is_dir() and default_checkpoint(env).is_dir()
 
 
-#: (objects, task seed, Alg. 2 preset): a task per env that the shipped checkpoint and graph solve
-#: (found once by hand; on tabletop the paper's control solves few tasks, the extended one most)
-SOLVED_TASKS = {"block-rearrange": (5, 0, "paper"), "block-stack": (4, 1, "paper"),
-                "tabletop-rearrange": (4, 3, "extended"),
-                "tabletop-rearrange-continuous": (4, 0, "extended")}
+#: (objects, task seed, Alg. 2 preset): a task per env and entity source that the shipped
+#: graph (and, for dslate, checkpoint) solves at the env's own image size (found once by hand; on
+#: tabletop the paper's control solves few tasks, the extended one most)
+SOLVED_TASKS = {
+    ("block-rearrange", "oracle"): (4, 0, "paper"), ("block-rearrange", "dslate"): (4, 0, "paper"),
+    ("block-stack", "oracle"): (4, 0, "paper"), ("block-stack", "dslate"): (4, 1, "paper"),
+    ("tabletop-rearrange", "oracle"): (4, 0, "extended"),
+    ("tabletop-rearrange", "dslate"): (4, 3, "extended"),
+    ("tabletop-rearrange-continuous", "oracle"): (4, 0, "extended"),
+    ("tabletop-rearrange-continuous", "dslate"): (4, 0, "extended")}
 
 
-@pytest.mark.parametrize("env", sorted(SOLVED_TASKS))
-def test_in_process_stack_solves_a_task_with_the_shipped_checkpoint_and_graph(env):
-    """The learned path on the stack's defaults: shipped dSLATE checkpoint, shipped dSLATE
-    graph."""
-    if not _shipped(env):
+def test_every_env_and_entity_source_has_a_solved_task():
+    assert sorted(SOLVED_TASKS) == sorted((e, s) for e in ENV_NAMES for s in ENTITY_SOURCES)
+
+
+@pytest.mark.parametrize("env, entities", sorted(SOLVED_TASKS))
+def test_in_process_stack_on_its_defaults_solves_a_task_of_every_env(env, entities):
+    """The stack's defaults on every env and entity source: the shipped graph (and checkpoint),
+    the env's own image size (block-stack's is 96, which a re-declared default of 64 once broke:
+    the planner refused every slot state and the run timed out)."""
+    if entities == "dslate" and not _shipped(env):
         pytest.skip(f"no shipped dSLATE checkpoint and graph for {env}")
-    objects, seed, preset = SOLVED_TASKS[env]
-    results = run_stack(StackConfig(env=env, objects=objects, seed=seed, episodes=1,
-                                    entities="dslate",
-                                    preset=preset, in_process=True), report=print)
+    objects, seed, preset = SOLVED_TASKS[env, entities]
+    results = run_stack(StackConfig.of(env=env, objects=objects, seed=seed, episodes=1,
+                                       entities=entities, preset=preset, in_process=True,
+                                       episode_timeout=60.0), report=print)
     assert results[0].terminated and results[0].fractional_success == 1.0
     assert results[0].step <= results[0].horizon
 
 
-def test_planner_restart_mid_episode_still_finishes(graph):
+#: the planner's refusal when block-stack's camera is 64 px, not its own 96 (the shipped graph's)
+REFUSED = (r"planner: (current|goal) slot states refused: slot states have attn of width 256, "
+           r"but the graph's nodes have 576")
+
+
+def test_a_refusal_of_the_planner_stops_the_stack_at_once_with_its_reason():
+    with pytest.raises(OperationError, match=f"^{REFUSED}$"):
+        run_stack(StackConfig.of(env="block-stack", image_size=64, episodes=1, in_process=True,
+                                 episode_timeout=60.0), report=print)
+
+
+def test_run_stack_and_ha_demo_say_the_planners_refusal_in_one_line(capsys, tmp_path):
+    argv = ["--env", "block-stack", "--image-size", "64", "--episodes", "1", "--in-process"]
+    assert run_stack_main(argv) == 2
+    err = capsys.readouterr().err
+    assert re.fullmatch(f"run_stack: error: {REFUSED}\n", err), err
+    small = oracle_graph(episodes=40, image_size=32)  # 8 x 8 tokens: block-rearrange's are 16 x 16
+    assert ha_main(["demo", "--graph", str(small), "--entities", "oracle", "--objects", "4",
+                    "--episodes", "1", "--in-process", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    demo = (r"ha demo: error: planner: (current|goal) slot states refused: slot states have attn "
+            r"of width 256, but the graph's nodes have 64\n")
+    assert re.fullmatch(demo, err), err
+
+
+def test_planner_restart_mid_episode_still_finishes():
     with RosHarness() as ros:
         params = [Parameter(k, value=v) for k, v in
                   dict(objects=8, entities="oracle", seed=4, republish_period=0.0).items()]
@@ -97,7 +134,8 @@ def test_planner_restart_mid_episode_still_finishes(graph):
         status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
 
         def planner():
-            overrides = [Parameter("graph", value=str(graph)), Parameter("mode", value="auto"),
+            overrides = [Parameter("graph", value=str(oracle_graph())),
+                         Parameter("mode", value="auto"),
                          Parameter("entities", value="oracle")]
             return ros.add(PlannerNode(context=ros.context, parameter_overrides=overrides))
 
@@ -153,9 +191,9 @@ def _wait_exit(pid: int, timeout: float) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGKILL])
-def test_separate_processes_stop_without_orphans(graph, tmp_path, sig):
+def test_separate_processes_stop_without_orphans(tmp_path, sig):
     cmd = [sys.executable, str(ROOT / "scripts/run_stack.py"), "--objects", "5", "--episodes",
-           "1000", "--graph", str(graph), "--log-dir", str(tmp_path / "logs")]
+           "1000", "--graph", str(oracle_graph()), "--log-dir", str(tmp_path / "logs")]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     try:

@@ -119,3 +119,26 @@ def test_fields_declared_in_a_test_keep_their_group_optional_type_bounds_and_tup
     assert flag_values(args, Late, skip=("skipped",)) == {"first": 3, "old_style": 5,
                                                           "sizes": (2, 3)}
     assert described(0, "h", group="x").metadata["group"] == "x"
+
+
+def test_flags_of_some_fields_default_to_an_instances_values_and_unset_fields_pass_choices():
+    from dataclasses import MISSING
+
+    @dataclass(frozen=True)
+    class Spec:
+        name: str = described(MISSING, "required: no default")
+        mode: str | None = described(None, "None: unset", choices=("a", "b"))
+        count: int = described(3, "how many", range=(1, 10))
+        tags: dict = described(MISSING, "a mutable default", default_factory=dict)
+
+    p = argparse.ArgumentParser(prog="spec")
+    assert add_flags(p, Spec, only=("name", "count"), defaults=Spec("x", count=7)) == [
+        "name", "count"]
+    assert p.parse_args(["--name", "y"]).count == 7  # the instance's value, not the field's
+    with pytest.raises(SystemExit):
+        p.parse_args([])  # --name is required
+    assert flag_values(p.parse_args(["--name", "y"]), Spec, only=("count",)) == {"count": 7}
+    check_fields(Spec("x"))  # mode None: the type admits it, so its choices do not apply
+    with pytest.raises(UsageError, match=r"^mode must be one of 'a', 'b', got 'c'$"):
+        check_fields(Spec("x", mode="c"))
+    assert Spec("x").tags == {} and Spec("x").tags is not Spec("y").tags

@@ -64,7 +64,7 @@ def test_goal_and_camera_slot_states_keep_stamps(ros, checkpoint):
 
 
 def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
-    node, cam, goal, current, goals = _setup(ros, checkpoint, image_size=0)
+    node, cam, goal, current, goals = _setup(ros, checkpoint, image_size=-1)
     wrong = _image(1, 10)
     wrong.encoding = "32FC1"
     empty = _image(1, 11)
@@ -73,7 +73,7 @@ def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
     short.height = 65
     for bad in (wrong, empty, short):
         cam.publish(bad)
-    # with image_size:=0 another size is fine: the model resizes it
+    # with image_size:=-1 another size is fine: the model resizes it
     cam.publish(_image(5, 13, size=48))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 13,
                  what="good image after bad ones")

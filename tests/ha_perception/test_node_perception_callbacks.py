@@ -134,7 +134,7 @@ def test_threads_parameter(make, checkpoint):
 
 
 def test_log_lines(make, checkpoint, log):
-    node = make(checkpoint, image_size=0)
+    node = make(checkpoint, image_size=-1)
     node.encode([("camera", _image(9, side=32), time.monotonic())])
     node.encode([("camera", _image(10, side=32), time.monotonic())])
     resized = [m for m in log.lines("info") if "images of 32x32" in m]

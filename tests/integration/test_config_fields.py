@@ -91,42 +91,60 @@ def test_the_node_configs_refuse_values_outside_their_choices_and_ranges():
         PerceptionConfig(threads=300)
 
 
-def test_every_stack_config_field_is_one_run_stack_flag_and_demo_shares_the_common_ones():
+def test_run_stack_flags_are_the_stack_nodes_fields_and_its_own_and_demo_shares_some():
+    """Each node setting of the stack is one flag, derived from the field of its first node
+    (help, default: the stack's), and sets that field in each of its nodes."""
     from ha_lab.cli.run_stack import COMMON, build_parser
-    from ha_lab.cli.stack_config import StackConfig
-    from ha_msgs_py.fields import flag_values
+    from ha_lab.cli.stack_config import NODE_FLAGS, PARTS, StackConfig, stack_flag_values
 
     actions = [a for a in build_parser()._actions if a.dest not in ("help", "gif")]
-    assert sorted(a.dest for a in actions) == sorted(f.name for f in fields(StackConfig))
-    for f in fields(StackConfig):
+    own = [f for f in fields(StackConfig) if f.name not in PARTS]
+    assert sorted(a.dest for a in actions) == sorted([*NODE_FLAGS, *(f.name for f in own)])
+    default = StackConfig()
+    for name, (part, *_) in NODE_FLAGS.items():
+        (flag,) = [a for a in actions if a.dest == name]
+        node = getattr(default, part)
+        (declared,) = [f for f in fields(node) if f.name == name]
+        assert flag.help == declared.metadata["help"] and flag.default == getattr(node, name)
+    for f in own:
         (flag,) = [a for a in actions if a.dest == f.name]
         assert flag.help == f.metadata["help"] and flag.default == f.default
-    args = build_parser().parse_args(["--objects", "7", "--entities", "dslate", "--in-process"])
-    cfg = StackConfig(**flag_values(args, StackConfig))
+    args = build_parser().parse_args(["--objects", "7", "--entities", "dslate", "--in-process",
+                                      "--env", "block-stack", "--seed", "3"])
+    cfg = StackConfig.of(**stack_flag_values(args))
     assert (cfg.objects, cfg.entities, cfg.in_process, cfg.slots) == (7, "dslate", True, 8)
+    assert {cfg.sim_bridge.env, cfg.perception.env, cfg.planner.env} == {"block-stack"}
+    assert (cfg.sim_bridge.seed, cfg.planner.seed, cfg.planner.entities) == (3, 3, "dslate")
     demo = {a.dest for a in _subparser("demo")._actions}
     assert set(COMMON) <= demo
     assert {"setting", "preset", "log_dir"}.isdisjoint(demo)  # set per run by ha demo itself
 
 
-def test_a_stack_config_outside_its_choices_is_refused_in_one_line():
+def test_a_stack_config_outside_its_choices_or_of_nodes_that_disagree_is_refused_in_one_line():
     from ha_lab.cli.stack_config import StackConfig
     from ha_msgs_py.errors import UsageError
+    from ha_planner.node_params import PlannerConfig
 
     with pytest.raises(UsageError, match="^stack: entities must be one of 'oracle', 'dslate', "
                                          "got 'pixels'$"):
-        StackConfig(entities="pixels")
+        StackConfig.of(entities="pixels")
     with pytest.raises(UsageError, match="^stack: episodes must be in"):
-        StackConfig(episodes=0)
+        StackConfig.of(episodes=0)
+    with pytest.raises(UsageError, match="^stack: the nodes' env differ: {'sim_bridge': "
+                                         "'block-rearrange', 'perception': 'block-rearrange', "
+                                         "'planner': 'block-stack'}$"):
+        StackConfig(planner=PlannerConfig(env="block-stack", entities="oracle"))
 
 
 ENV_CHOICES = (
     "block-rearrange", "block-stack", "tabletop-rearrange", "tabletop-rearrange-continuous")
 #: the nodes' parameters as they were written by hand before they were derived (default, range,
-#: choices): what `ros2 param` users and launch files rely on
+#: choices): what `ros2 param` users and launch files rely on. Issue 37: `image_size` 0 (the new
+#: default) is the env's own, -1 perception's "any square image"; entities list oracle first.
+SOURCES = ("oracle", "dslate")
 GOLDEN = {
     "planner": {"env": ("block-rearrange", None, ENV_CHOICES), "graph": ("", None, None),
-                "entities": ("dslate", None, ("oracle", "dslate")),
+                "entities": ("dslate", None, SOURCES),
                 "mode": ("service", None, ("service", "auto")), "seed": (0, (0, 2**31 - 1), None),
                 "max_retries": (3, (0, 100), None),
                 "avoid_no_ops": (True, None, None),  # added with issue #27 (auto mode's no-ops)
@@ -137,13 +155,13 @@ GOLDEN = {
     "perception": {"env": ("block-rearrange", None, ENV_CHOICES), "checkpoint": ("", None, None),
                    "num_slots": (0, (0, 64), None), "threads": (1, (0, 256), None),
                    "device": ("auto", None, None), "compile": (False, None, None),
-                   "image_size": (64, (0, 4096), None),
+                   "image_size": (0, (-1, 4096), None),
                    "overlay_period": (0.0, (0.0, 3600.0), None)},
     "sim_bridge": {"env": ("block-rearrange", None, ENV_CHOICES), "objects": (4, (1, 64), None),
                    "setting": ("complete", None, ("complete", "partial")),
-                   "seed": (0, (0, 2**31 - 1), None), "image_size": (64, (4, 4096), None),
+                   "seed": (0, (0, 2**31 - 1), None), "image_size": (0, (0, 4096), None),
                    "horizon_factor": (2.0, (0.01, 1000.0), None),
-                   "entities": ("dslate", None, ("oracle", "dslate")),
+                   "entities": ("dslate", None, SOURCES),
                    "num_slots": (0, (0, 128), None),
                    "republish_period": (1.0, (0.0, 3600.0), None),
                    "autostart": (True, None, None)},

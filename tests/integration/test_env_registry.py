@@ -114,11 +114,14 @@ def test_image_sizes_one_rule_for_the_envs_and_both_nodes():
     for bad in (10, 0, -8, 2, 6.0):
         with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4, "):
             check_image_size(bad)
-    with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4, got 10"):
-        SimBridgeConfig(image_size=10)
-    with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4 \(or 0\), "
-                                         r"got 10$"):
-        PerceptionConfig(image_size=10)
-    assert PerceptionConfig(image_size=0).image_size == 0
+    for config in (SimBridgeConfig, PerceptionConfig):
+        with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4 "
+                                             r"\(or 0\), got 10$"):
+            config(image_size=10)
+        # unset: the env's own, from the registry (issue 37: a re-declared 64 broke block-stack)
+        assert config(image_size=0).image_side == 64
+        assert config(env="block-stack").image_side == 96
+        assert config(env="block-stack", image_size=32).image_side == 32
+    assert PerceptionConfig(image_size=-1).image_side is None  # any square image
     with pytest.raises(UsageError, match=r"^image_size must be a positive multiple of 4, got -8"):
         make_env("block-rearrange", image_size=-8)

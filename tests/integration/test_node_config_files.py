@@ -24,7 +24,7 @@ def _nodes():
     from ha_planner.node_params import PlannerConfig
     from ha_sim_bridge.node import SimBridgeNode
     from ha_sim_bridge.node import main as sim_main
-    from ha_sim_bridge.session import SimBridgeConfig
+    from ha_sim_bridge.node_params import SimBridgeConfig
 
     return {"ha_lab": ("recorder", RecorderConfig, RecorderNode, recorder_main),
             "ha_sim_bridge": ("sim_bridge", SimBridgeConfig, SimBridgeNode, sim_main),

@@ -149,7 +149,7 @@ def test_image_sizes_are_checked_and_an_accepted_change_encodes_the_goal_again(r
     stack.solve()
     # accepted changes: the latched goal is encoded again with them, with its own stamp
     goal_stamp = stack.last().goal_stamp_ns
-    for side in (0, 64):
+    for side in (-1, 0, 64):  # any square image, the env's own (64), 64
         before = len(stack.goals.msgs)
         assert p.set_parameters([Parameter("image_size", value=side)])[0].successful is True
         ros.wait_for(lambda: len(stack.goals.msgs) > before, what=f"the goal again at {side}")
@@ -175,7 +175,7 @@ def test_counts_outside_the_envs_limits_are_refused_and_the_old_world_runs_on(ro
     for objects in (64, 16):
         assert _refused(stack.sim, objects=objects) == (
             f"objects: block-rearrange holds 1..15 objects, got {objects}")
-    assert _refused(stack.sim, image_size=10) == ("image_size must be a positive multiple of 4, "
-                                                  "got 10")
+    assert _refused(stack.sim, image_size=10) == ("image_size must be a positive multiple of 4 "
+                                                  "(or 0), got 10")
     stack.solve()
     assert len(stack.sim.session.info["colors"]) == 4

@@ -121,9 +121,9 @@ def test_a_goal_image_the_sim_refuses_does_not_replace_the_goal_slot_states(ros,
     ros.wait_for(lambda: stamp_ns(goals.msgs[-1]) == 30, what="the next good goal")
 
 
-def test_any_square_size_is_resized_with_image_size_0_and_non_squares_are_refused(ros, checkpoint):
+def test_image_size_minus_1_resizes_any_square_and_refuses_non_squares(ros, checkpoint):
     log = Rosout(ros)
-    node, cam, _, current, _ = _perception(ros, checkpoint, image_size=0)
+    node, cam, _, current, _ = _perception(ros, checkpoint, image_size=-1)
     cam.publish(image_to_msg(np.zeros((1, 4096, 3), np.uint8), 5))
     ros.wait_for(lambda: log.count("1x4096") == 1, what="the refusal of a non-square frame")
     cam.publish(_image(1, 6, size=48))

@@ -6,14 +6,18 @@ A field documents itself with :func:`described`::
     lr: float = described(4e-4, "peak lr of everything but the dVAE", group="optimisation")
 
 (``help``: the flag's help and the parameter's description; ``choices``: the allowed values;
-``range``: inclusive (from, to) of a number; ``group``: the argparse group of its flag).
+``range``: inclusive (from, to) of a number, ``math.inf`` for no upper bound; ``group``: the
+argparse group of its flag; ``aliases``: more flag names, e.g. an older short one). A field
+without a default (``dataclasses.MISSING``) makes a required flag; ``default_factory`` gives a
+mutable default. A field whose type admits None may always be None ("unset": its choices and
+range apply to set values).
 
 * :func:`add_flags` adds one ``--field-name`` flag per field: the type from the annotation
   (``int``, ``float``, ``str``, ``bool`` as ``--x/--no-x``, ``X | None`` as X, ``tuple[X, ...]``
   as one or more X), the help, choices and range from the field; a value outside them, or a
   non-finite float (``nan``, ``inf``), is refused by argparse with a one-line error. The default
-  is None, "the preset's", unless asked for the dataclass's own. :func:`flag_values` reads the
-  flags back as keyword arguments.
+  is None, "the preset's", unless asked for the dataclass's own or an instance's values.
+  :func:`flag_values` reads the flags back as keyword arguments.
 * :func:`ros_params` makes the :class:`~ha_msgs_py.params.Param` table of a node config (default,
   description, range, choices).
 * :func:`check_fields` refuses a config whose values lie outside their choices or range, or
@@ -38,11 +42,13 @@ __all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields"
 
 
 def described(default: Any, help: str, *, choices: tuple | None = None,
-              range: tuple[float, float] | None = None, group: str | None = None) -> Any:
+              range: tuple[float, float] | None = None, group: str | None = None,
+              aliases: tuple[str, ...] = (), default_factory: Any = dataclasses.MISSING) -> Any:
     """A dataclass field with ``default`` and its documentation (module docstring)."""
     listed = tuple(choices) if choices is not None else None
-    meta = {"help": help, "choices": listed, "range": range, "group": group}
-    return dataclasses.field(default=default, metadata=meta)
+    meta = {"help": help, "choices": listed, "range": range, "group": group,
+            "aliases": tuple(aliases)}
+    return dataclasses.field(default=default, default_factory=default_factory, metadata=meta)
 
 
 def flag_name(name: str) -> str:
@@ -113,23 +119,37 @@ def _converter(kind: type, name: str, rng):
     return convert
 
 
-def add_flags(parser, cls, *, groups: dict | None = None, defaults: bool = False,
-              skip: tuple[str, ...] = ()) -> list[str]:
-    """Add a flag for every field of the dataclass ``cls`` but ``skip``; returns the field names.
+def _selected(cls, skip: tuple[str, ...], only: tuple[str, ...] | None) -> list:
+    return [f for f in dataclasses.fields(cls)
+            if f.name not in skip and (only is None or f.name in only)]
+
+
+def add_flags(parser, cls, *, groups: dict | None = None, defaults: Any = False,
+              skip: tuple[str, ...] = (), only: tuple[str, ...] | None = None) -> list[str]:
+    """Add a flag for every field of the dataclass ``cls`` but ``skip`` (of ``only``, where
+    given); returns the field names.
 
     ``groups`` maps a field's ``group`` to the argparse group that gets its flag (others go to
-    ``parser``). With ``defaults`` each flag defaults to the field's default, else to None.
+    ``parser``). With ``defaults`` True each flag defaults to the field's default, with an
+    instance of ``cls`` to that instance's value, else to None. A field without a default makes
+    a required flag.
     """
     hints = typing.get_type_hints(cls)
     names = []
-    for f in dataclasses.fields(cls):
-        if f.name in skip:
-            continue
+    for f in _selected(cls, skip, only):
         meta = _meta(f)
         kind, many = _kind(hints[f.name])
         target = (groups or {}).get(meta["group"], parser)
-        default = (list(f.default) if many else f.default) if defaults else None
+        default = None
+        if defaults is True:
+            default = f.default
+        elif defaults is not False:
+            default = getattr(defaults, f.name)
+        if many and default is not None:
+            default = list(default)
         kw: dict[str, Any] = {"dest": f.name, "default": default, "help": meta["help"]}
+        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            kw["required"] = True
         if kind is bool:
             kw["action"] = argparse.BooleanOptionalAction
         else:
@@ -138,18 +158,18 @@ def add_flags(parser, cls, *, groups: dict | None = None, defaults: bool = False
                 kw["choices"] = meta["choices"]
             if many:
                 kw["nargs"] = "+"
-        target.add_argument(flag_name(f.name), **kw)
+        target.add_argument(flag_name(f.name), *meta.get("aliases", ()), **kw)
         names.append(f.name)
     return names
 
 
-def flag_values(args: argparse.Namespace, cls, *, skip: tuple[str, ...] = ()) -> dict[str, Any]:
+def flag_values(args: argparse.Namespace, cls, *, skip: tuple[str, ...] = (),
+                only: tuple[str, ...] | None = None) -> dict[str, Any]:
     """The flags of :func:`add_flags` as keyword arguments of ``cls`` (lists back to tuples)."""
     out = {}
-    for f in dataclasses.fields(cls):
-        if f.name not in skip:
-            value = getattr(args, f.name)
-            out[f.name] = tuple(value) if isinstance(value, list) else value
+    for f in _selected(cls, skip, only):
+        value = getattr(args, f.name)
+        out[f.name] = tuple(value) if isinstance(value, list) else value
     return out
 
 
@@ -163,12 +183,22 @@ def ros_params(cls) -> dict[str, Param]:
     return table
 
 
+def _admits_none(f: dataclasses.Field) -> bool:
+    """Whether the field's type admits None (``X | None``, ``Optional[X]``)."""
+    if isinstance(f.type, str):  # postponed annotations
+        return "None" in f.type or "Optional" in f.type
+    return type(None) in typing.get_args(f.type)
+
+
 def check_fields(config) -> None:
-    """Raise :class:`UsageError` (one line) for a field outside its declared choices or range."""
+    """Raise :class:`UsageError` (one line) for a field outside its declared choices or range
+    (None passes where the field's type admits it)."""
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise UsageError(f"{f.name} must be a finite number, got {value}")
+        if value is None and _admits_none(f):
+            continue
         choices, rng = f.metadata.get("choices"), f.metadata.get("range")
         if choices is not None and value not in choices:
             listed = ", ".join(map(repr, choices))

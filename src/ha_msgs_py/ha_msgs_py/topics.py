@@ -136,9 +136,11 @@ INTERFACE: tuple[Interface, ...] = (
         "published with each action of auto mode while anything subscribes (ha_msgs_py.markers).",
     ),
     Interface(
-        DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "DEFAULT", ("sim_bridge",), (),
-        "The episode status again, for diagnostic tools (rqt_robot_monitor, Foxglove's "
-        "diagnostics panel); the same message as on the status topic.",
+        DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "DEFAULT", ("sim_bridge", "planner"),
+        ("run_stack",),
+        "For diagnostic tools (rqt_robot_monitor, Foxglove's diagnostics panel): the episode "
+        "status again (the same message as on the status topic), and each refusal of the "
+        "planner as an ERROR entry ha/planner (refusals.py), which stops the stack runner.",
     ),
     Interface(
         RESET_SERVICE, "std_srvs/srv/Trigger", "service", ("sim_bridge",), ("run_stack",),

@@ -7,5 +7,5 @@ perception:
     threads: 1
     device: "auto"
     compile: false
-    image_size: 64
+    image_size: 0
     overlay_period: 0.0

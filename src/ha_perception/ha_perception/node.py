@@ -12,12 +12,12 @@ re-publication of the same observation) is skipped; any other stamp is encoded, 
 stamped in the future cannot silence the ones after it. The hand-off and the stamp rule are
 :class:`ha_perception.mailbox.Mailbox` (``self.mailbox``), without ROS.
 
-Image sizes: with ``image_size`` > 0 (the default, 64: the sim bridge's default camera) only
-square images of that side are encoded, the same rule the sim bridge applies to goal images, so
-a goal the sim refuses never replaces the goal slot states. With ``image_size:=0`` any square
-image of 16 px or more is accepted and resized to the model's input (each new size is logged
-once). Others are refused; each distinct reason is logged once. The camera topic is best effort:
-a frame too large for the transport (megabytes) may never arrive, and nothing can log that here.
+Image sizes: only square images of ``image_size`` (the default 0: the env's own, the sim bridge's
+default camera) are encoded, the same rule the sim bridge applies to goal images, so a goal the
+sim refuses never replaces the goal slot states. With ``image_size:=-1`` any square image of 16 px
+or more is accepted and resized to the model's input (each new size is logged once). Others are
+refused; each distinct reason is logged once. The camera topic is best effort: a frame too large
+for the transport (megabytes) may never arrive, and nothing can log that here.
 
 Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
 one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as the
@@ -31,12 +31,12 @@ costs nothing). A missing or corrupt
 checkpoint is logged and leaves the node up without a model (images are dropped with a throttled
 error); setting ``checkpoint`` to a good file then loads it. Every change is proved before it is
 accepted (a new checkpoint loads with finite weights and encodes a probe frame to finite slot
-states; ``image_size`` is a multiple of 4 or 0, the sim bridge's rule, and accepts the newest
-camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the reason
-is the result's one line; accepted, the newest goal and camera frames are encoded again. On every
-load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint hash,
-widths) on the entities-info topic. ``entities:=oracle`` stacks do not start this node at all: the
-sim bridge publishes ground truth on the same topics.
+states; ``image_size`` is a multiple of 4 or 0 (the sim bridge's rule) or -1, and accepts the
+newest camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the
+reason is the result's one line; accepted, the newest goal and camera frames are encoded again.
+On every load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint
+hash, widths) on the entities-info topic. ``entities:=oracle`` stacks do not start this node at
+all: the sim bridge publishes ground truth on the same topics.
 """
 from __future__ import annotations
 
@@ -155,7 +155,7 @@ class PerceptionNode(Node):
             newest = self.mailbox.newest("camera")
             if newest is not None and "image_size" in values:
                 try:
-                    self._decode("camera", newest, new.image_size, log=False)
+                    self._decode("camera", newest, new, log=False)
                 except CodecError as exc:
                     raise UsageError(f"image_size {new.image_size} refused: the newest camera "
                                      f"frame does not fit it ({exc}); set the sim bridge's "
@@ -197,12 +197,12 @@ class PerceptionNode(Node):
             self._logged.add(text)
             self.get_logger().error(text + detail)
 
-    def _decode(self, stream: str, msg: Image, side: int | None = None,
+    def _decode(self, stream: str, msg: Image, config: PerceptionConfig | None = None,
                 log: bool = True) -> np.ndarray:
-        """The image of ``msg`` if it meets the size rule (module docstring) for ``side`` (default:
-        the ``image_size`` in force); CodecError otherwise."""
-        side = self.config.image_size if side is None else int(side)
-        if side:
+        """The image of ``msg`` if it meets the size rule (module docstring) of ``config``
+        (default: the one in force); CodecError otherwise."""
+        side = (config or self.config).image_side
+        if side is not None:
             return msg_to_image(msg, expected_size=(side, side))
         img = msg_to_image(msg)
         if img.shape[0] != img.shape[1] or img.shape[0] < 16:

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, check_image_size
+from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, check_image_size, image_size_of
 from ha_msgs_py.fields import check_fields, described, ros_params
 
-__all__ = ["PerceptionConfig", "PARAMS"]
+__all__ = ["ANY_SIZE", "PerceptionConfig", "PARAMS"]
+
+#: ``image_size`` of a node that takes any square image, resized to the model's input
+ANY_SIZE = -1
 
 
 @dataclass(frozen=True)
@@ -29,15 +32,23 @@ class PerceptionConfig:
                "size or K compiles on its first frame (seconds to tens of seconds, in the "
                "worker: that frame waits, the node does not)")
     image_size: int = described(
-        64, "side of the square images accepted (the sim bridge's image_size, a multiple of 4); "
-            "0: any square image of 16 px or more, resized to the model input", range=(0, 4096))
+        0, "side of the square images accepted (the sim bridge's image_size, a multiple of 4); "
+           "0: the env's own (64, 96 for block-stack); -1: any square image of 16 px or more, "
+           "resized to the model input", range=(ANY_SIZE, 4096))
     overlay_period: float = described(
         0.0, "s between slot-mask overlay images (ha/perception/overlay); 0: none",
         range=(0.0, 3600.0))
 
     def __post_init__(self) -> None:
         check_fields(self)
-        check_image_size(self.image_size, allow_zero=True)  # the sim bridge's rule (and 0)
+        if self.image_size != ANY_SIZE:
+            check_image_size(self.image_size, allow_zero=True)  # the sim bridge's rule (and 0)
+
+    @property
+    def image_side(self) -> int | None:
+        """The side of the images accepted (the env's own where ``image_size`` is 0); None: any
+        square image (``image_size`` -1)."""
+        return None if self.image_size == ANY_SIZE else image_size_of(self.env, self.image_size)
 
 
 PARAMS = ros_params(PerceptionConfig)

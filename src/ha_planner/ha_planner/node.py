@@ -6,6 +6,7 @@ Slot states and the episode status arrive latched (a restarted planner picks up 
 observation, with markers (``ha_msgs_py.markers``). Rules: :class:`~.session.PlannerSession`;
 parameters: :class:`~.node_params.PlannerConfig` (``--help``); a change is proved before it is
 accepted (``entities:=oracle`` on a dSLATE stack is refused), else the old configuration goes on.
+Each refusal is logged once and published on ``/diagnostics`` (``ha_msgs_py.refusals``).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ from ha_msgs_py.entities_info import msg_to_entities_info
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
+from ha_msgs_py.refusals import refusal_to_msg
 
 from .control import ControlConfig, HAPolicy
 from .graph_files import load_graph
@@ -43,9 +45,9 @@ class PlannerNode(Node):
         # one-shot timer: check the pair again and act, once new parameters are stored
         self._kick = None
         self._check(self._values())  # bad mode / entities / control choices: refuse to start
+        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DEFAULT)
         #: the slot states, status, checks and retry budget (ha_planner.session)
-        self.session = PlannerSession(self.get_parameter("entities").value,
-                                      refuse=lambda reason: self.get_logger().error(reason))
+        self.session = PlannerSession(self.get_parameter("entities").value, refuse=self._refused)
         try:
             self.session.policy = self._load(self._values())
         except (OSError, ValueError) as exc:
@@ -61,6 +63,10 @@ class PlannerNode(Node):
         self.create_subscription(String, topics.ENTITIES_INFO, self.on_info, qos.LATCHED)
         self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self.on_select)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _refused(self, reason: str) -> None:
+        self.get_logger().error(reason)
+        self._diagnostics.publish(refusal_to_msg(reason, self.get_clock().now().nanoseconds))
 
     @property
     def rechecking(self) -> bool:

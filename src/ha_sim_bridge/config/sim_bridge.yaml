@@ -5,7 +5,7 @@ sim_bridge:
     objects: 4
     setting: "complete"
     seed: 0
-    image_size: 64
+    image_size: 0
     horizon_factor: 2.0
     entities: "dslate"
     num_slots: 0

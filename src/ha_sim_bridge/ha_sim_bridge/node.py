@@ -16,12 +16,12 @@ With ``entities:=oracle`` this node also publishes ground-truth slot states
 images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info topic; the
 perception node is not started: perception only sees pixels, the ground truth lives here. With the
 default ``entities:=dslate`` the perception node makes the slot states, and this node does not
-advertise those topics (its publishers exist only while the running config is oracle). Parameters
-are those of :class:`session.SimBridgeConfig` (``ros2 param describe /sim_bridge <name>``); changes
-are validated, the env a new world needs is built before the change is accepted (so a count the env
-refuses is refused with its reason, and the running config goes on), and they take effect at the
-next reset (``republish_period`` at once). A new camera subscriber gets the newest image as soon as
-it matches, not only at the next re-publication.
+advertise those topics (its publishers exist only while the running config is oracle).
+Parameters are those of :class:`node_params.SimBridgeConfig` (``ros2 param describe /sim_bridge
+<name>``); changes are validated, the env a new world needs is built before the change is
+accepted (so a count the env refuses is refused with its reason, and the running config goes
+on), and they take effect at the next reset (``republish_period`` at once). A new camera
+subscriber gets the newest image as soon as it matches, not only at the next re-publication.
 """
 from __future__ import annotations
 
@@ -52,16 +52,14 @@ from ha_msgs_py.codecs import (
 )
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError
-from ha_msgs_py.fields import ros_params
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all
 
+from .node_params import PARAMS, SimBridgeConfig
 from .oracle import current_entities, goal_entities
-from .session import ActionRejected, SimBridgeConfig, SimSession
+from .session import ActionRejected, SimSession
 
 __all__ = ["SimBridgeNode", "PARAMS", "main"]
-
-PARAMS = ros_params(SimBridgeConfig)
 
 
 class SimBridgeNode(Node):
@@ -168,7 +166,7 @@ class SimBridgeNode(Node):
         if stamp == self._session.goal_stamp:
             return  # our own latched sample coming back, or a duplicate
         try:
-            size = self._session.config.image_size
+            size = self._session.config.image_side
             image = msg_to_image(msg, expected_size=(size, size))
             if (self._session.goal_source == "external"
                     and np.array_equal(image, self._session.goal_image)):

@@ -20,70 +20,19 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, check_image_size, check_objects
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import check_fields, described
 
-from .envs import InvalidActionError, env_id, make_env
+from .envs import InvalidActionError, make_env
+from .node_params import SimBridgeConfig
 
 __all__ = ["ActionRejected", "SimBridgeConfig", "SimSession"]
 
+
 class ActionRejected(ValueError):
     """An action the sim bridge refuses to execute; the message says why."""
-
-
-@dataclass(frozen=True)
-class SimBridgeConfig:
-    """Parameters of the sim bridge (the ROS parameters of the same names derive from them)."""
-
-    env: str = described(DEFAULT_ENV, "the env to simulate", choices=ENV_NAMES)
-    objects: int = described(
-        4, "objects in the scene, 1 up to the env's own limit (block-*: 15, tabletop: 40)",
-        range=(1, 64))
-    setting: str = described(
-        "complete", "complete: every object constrained; partial: a random subset",
-        choices=("complete", "partial"))
-    seed: int = described(0, "seed of the session's first task (later tasks follow from it)",
-                          range=(0, 2**31 - 1))
-    image_size: int = described(
-        64, "camera and goal image side in pixels (a multiple of 4); goal images of another size "
-            "are refused", range=(4, 4096))
-    horizon_factor: float = described(2.0, "episode horizon = ceil(horizon_factor * fewest steps)",
-                                      range=(0.01, 1000.0))
-    entities: str = described(
-        "dslate", "who makes the slot states: dslate (the perception node) or oracle (ground "
-                  "truth from this node)", choices=("dslate", "oracle"))
-    num_slots: int = described(0, "oracle slots K; 0: objects + 1", range=(0, 128))
-    republish_period: float = described(
-        1.0, "seconds between re-publications of the newest camera image (same stamp); 0: never",
-        range=(0.0, 3600.0))
-    autostart: bool = described(
-        True, "start the first task at start-up (else wait for the reset service)")
-
-    def __post_init__(self) -> None:
-        check_fields(self)  # each value inside its declared choices and range
-        # the env's own limits, one rule each, shared with the CLI (ha_msgs_py.envs)
-        check_objects(self.env, self.objects)
-        check_image_size(self.image_size)
-        if not (self.horizon_factor > 0 and math.isfinite(self.horizon_factor)):
-            raise UsageError(f"horizon_factor must be > 0, got {self.horizon_factor}")
-        if self.num_slots and self.num_slots < self.objects + 1:
-            raise UsageError(f"{self.objects} objects need num_slots >= {self.objects + 1} (one "
-                             f"per object and the background), got {self.num_slots}")
-        if not self.republish_period >= 0:  # NaN too
-            raise UsageError(f"republish_period must be >= 0, got {self.republish_period}")
-
-    @property
-    def slots(self) -> int:
-        return self.num_slots or self.objects + 1
-
-    def world(self) -> tuple:
-        """The fields that need a new env when they change."""
-        return (env_id(self.env), self.objects, self.setting, self.image_size, self.horizon_factor)
 
 
 class SimSession:
@@ -127,7 +76,7 @@ class SimSession:
 
     @staticmethod
     def _make(c: SimBridgeConfig):
-        return make_env(c.env, num_objects=c.objects, setting=c.setting, image_size=c.image_size,
+        return make_env(c.env, num_objects=c.objects, setting=c.setting, image_size=c.image_side,
                         horizon_factor=c.horizon_factor)
 
     # ---- episode -------------------------------------------------------------------------------

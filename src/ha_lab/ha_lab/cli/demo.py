@@ -14,6 +14,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from ha_msgs_py.vocabulary import ENTITY_SOURCES
+
 from .run_stack import add_common_arguments
 
 
@@ -22,7 +24,7 @@ def register(subparsers) -> None:
                                            "observation | goal)",
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_common_arguments(p)
-    p.add_argument("--entities", choices=("auto", "dslate", "oracle"), default="auto",
+    p.add_argument("--entities", choices=("auto",) + ENTITY_SOURCES, default="auto",
                    help="auto: dslate when the checkpoint and graph are shipped, else oracle")
     p.add_argument("--objects", type=int, nargs="+", default=[4, 7])
     p.add_argument("--episodes", type=int, default=3, help="per object count")
@@ -69,12 +71,12 @@ def _run(args) -> int:
                       f"--graph")
     summary = []
     for n in args.objects:
-        cfg = StackConfig(env=args.env, objects=n, episodes=args.episodes, seed=args.seed,
-                          entities=entities,
-                          checkpoint=args.checkpoint, graph=graph, in_process=args.in_process,
-                          log_dir=os.path.join(args.out, f"logs-{n}"),
-                          record=os.path.join(args.record, f"{args.env}-{n}-objects")
-                          if args.record else "")
+        cfg = StackConfig.of(env=args.env, objects=n, episodes=args.episodes, seed=args.seed,
+                             entities=entities, checkpoint=args.checkpoint, graph=graph,
+                             in_process=args.in_process,
+                             log_dir=os.path.join(args.out, f"logs-{n}"),
+                             record=os.path.join(args.record, f"{args.env}-{n}-objects")
+                             if args.record else "")
         gif = os.path.join(args.out, f"{args.env}-{n}-objects-{entities}.gif")
         results = run_stack(cfg, gif=gif)
         summary.append((n, sum(r.fractional_success for r in results) / len(results)))

@@ -1,6 +1,6 @@
 """``scripts/run_stack.py``: the stack runner (:mod:`.stack`) for whole episodes at one object
-count, with every :class:`.stack_config.StackConfig` field as a flag (``ha demo`` runs it at
-several counts).
+count, with the flags of a :class:`.stack_config.StackConfig` (its nodes' settings and the run's
+own fields; ``ha demo`` runs it at several counts).
 
     .venv/bin/python scripts/run_stack.py --objects 5 --episodes 3 [--entities dslate]
         [--in-process] [--gif out/stack.gif]
@@ -8,17 +8,18 @@ several counts).
 By default each node is a separate process in one process group (logs under --log-dir); SIGINT or
 SIGTERM stops them all cleanly. ``--in-process`` builds every node in this process on one
 executor. Prints the fractional success of every episode. ``--entities oracle`` (the default)
-feeds the planner ground-truth slot states from the sim bridge; ``dslate`` runs dSLATE.
+feeds the planner ground-truth slot states from the sim bridge; ``dslate`` runs dSLATE. The image
+size is the env's own unless ``--image-size`` says otherwise. A refusal of the planner (slot
+states that do not fit its graph) stops the run with one line naming it.
 """
 from __future__ import annotations
 
 import argparse
 import sys
-from dataclasses import fields
 
-from ha_msgs_py.fields import add_flags, doc_summary, flag_values
+from ha_msgs_py.fields import doc_summary
 
-from .stack_config import StackConfig
+from .stack_config import StackConfig, add_stack_flags, stack_flag_values
 
 __all__ = ["add_common_arguments", "build_parser", "main"]
 
@@ -30,14 +31,13 @@ COMMON = ("env", "seed", "checkpoint", "graph", "in_process")
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """The flags ``run_stack.py`` and ``ha demo`` share, from :class:`.stack_config.StackConfig`
     (which imports no rclpy, so ``ha --help`` stays fast)."""
-    add_flags(p, StackConfig, defaults=True,
-              skip=tuple(f.name for f in fields(StackConfig) if f.name not in COMMON))
+    add_stack_flags(p, only=COMMON)
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="run_stack.py", description=doc_summary(__doc__),
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    add_flags(p, StackConfig, defaults=True)
+    add_stack_flags(p)
     p.add_argument("--gif", default=None,
                    help="write observation | goal frames of all episodes here")
     return p
@@ -48,7 +48,7 @@ def main(argv=None) -> int:
     from .stack import run_stack
 
     try:
-        cfg = StackConfig(**flag_values(args, StackConfig))
+        cfg = StackConfig.of(**stack_flag_values(args))
         results = run_stack(cfg, gif=args.gif)
     except KeyboardInterrupt:
         print("run_stack: interrupted; nodes stopped", file=sys.stderr)

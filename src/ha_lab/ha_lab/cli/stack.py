@@ -2,35 +2,34 @@
 
 By default each node is its own process (``launch.NodeGroup``: one process group, clean stop on
 SIGINT/SIGTERM, no orphans); ``in_process=True`` builds all nodes in this process on one executor.
-A small driver node then, per episode, calls the sim bridge's reset service and spins until the
-(latched) episode status says the episode is over; the planner runs in ``auto`` mode, so it acts
-on every new observation by itself. With ``entities="oracle"`` the sim bridge publishes ground
-truth slot states and no perception node runs.
+A small driver node (:mod:`.driver`) then, per episode, calls the sim bridge's reset service and
+spins until the (latched) episode status says the episode is over, or the planner refuses its
+input (one line, at once); the planner runs in ``auto`` mode, so it acts on every new observation
+by itself. With ``entities="oracle"`` the sim bridge publishes ground truth slot states and no
+perception node runs. Each node runs the config :meth:`.stack_config.StackConfig.node_configs`
+gives it, every field a ROS parameter.
 """
 from __future__ import annotations
 
-import json
 import signal
 import threading
+from dataclasses import asdict
 from pathlib import Path
 
-import numpy as np
 import rclpy
 import rclpy.logging
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.logging import LoggingSeverity
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.task import Future
-from sensor_msgs.msg import Image
-from std_srvs.srv import Trigger
 
-from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import EpisodeStatus, msg_to_image, msg_to_status, stamp_ns
-from ha_msgs_py.errors import CodecError, OperationError
+from ha_msgs_py import topics
+from ha_msgs_py.codecs import EpisodeStatus, msg_to_status, stamp_ns
+from ha_msgs_py.errors import OperationError
 
+from .driver import EpisodeDriver
 from .launch import NodeGroup, NodeSpec
 from .stack_config import StackConfig
 
@@ -38,20 +37,9 @@ __all__ = ["EpisodeDriver", "node_parameters", "run_stack"]
 
 
 def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
-    """ROS parameters of each node of the stack (perception only with dslate entities)."""
-    out: dict[str, dict[str, object]] = {
-        "sim_bridge": dict(env=cfg.env, objects=cfg.objects, setting=cfg.setting, seed=cfg.seed,
-                           image_size=cfg.image_size, horizon_factor=cfg.horizon_factor,
-                           entities=cfg.entities,
-                           num_slots=cfg.slots if cfg.entities == "oracle" else 0,
-                           autostart=False),
-        "planner": dict(env=cfg.env, graph=cfg.graph, entities=cfg.entities, mode="auto",
-                        seed=cfg.seed, preset=cfg.preset),
-    }
-    if cfg.entities == "dslate":
-        out["perception"] = dict(env=cfg.env, checkpoint=cfg.checkpoint, num_slots=cfg.slots,
-                                 image_size=cfg.image_size)
-    return out
+    """ROS parameters of each node of the stack: every field of its config as the stack runs it
+    (perception only with dslate entities)."""
+    return {name: asdict(config) for name, config in cfg.node_configs().items()}
 
 
 _MODULES = {"sim_bridge": "ha_sim_bridge.node", "perception": "ha_perception.node",
@@ -75,97 +63,6 @@ def _build_nodes(cfg: StackConfig, context: Context, levels: dict) -> list[Node]
     return [classes[name](context=context,
                           parameter_overrides=[Parameter(k, value=v) for k, v in p.items()])
             for name, p in node_parameters(cfg).items()]
-
-
-class EpisodeDriver(Node):
-    """Resets tasks and watches the episode status; records observation | goal frames."""
-
-    def __init__(self, alive=None, record: bool = False, **kwargs) -> None:
-        super().__init__("ha_stack_driver", **kwargs)
-        self._alive = alive  # raises when a node process has died
-        self.record = record
-        self.status: EpisodeStatus | None = None
-        self.frames: list[np.ndarray] = []
-        self._goals: dict[int, np.ndarray] = {}
-        self._last_frame = -1
-        self._reset = self.create_client(Trigger, topics.RESET_SERVICE)
-        self._select = self.create_client(Trigger, topics.SELECT_ACTION_SERVICE)
-        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self._on_status,
-                                 qos.LATCHED)
-        if record:
-            self.create_subscription(Image, topics.CAMERA_IMAGE, self._on_camera, qos.CAMERA)
-            self.create_subscription(Image, topics.GOAL_IMAGE, self._on_goal, qos.LATCHED)
-
-    def _on_status(self, msg) -> None:
-        try:
-            self.status = msg_to_status(msg)
-        except CodecError as exc:
-            self.get_logger().error(f"bad episode status: {exc}")
-
-    def _on_goal(self, msg) -> None:
-        self._goals[stamp_ns(msg)] = msg_to_image(msg)
-
-    def _on_camera(self, msg) -> None:
-        s, stamp = self.status, stamp_ns(msg)
-        if s is None or stamp == self._last_frame or s.goal_stamp_ns not in self._goals:
-            return
-        from ha_sim_bridge.episode import side_by_side
-
-        self._last_frame = stamp
-        self.frames.append(side_by_side({"image": msg_to_image(msg),
-                                         "goal": self._goals[s.goal_stamp_ns]}))
-
-    def spin_until(self, executor, predicate, timeout: float, what: str) -> None:
-        """Spin until ``predicate()``; RuntimeError on timeout or a dead node process."""
-        future = Future()
-
-        def check() -> None:
-            try:
-                if self._alive is not None:
-                    self._alive()
-                if not future.done() and predicate():
-                    future.set_result(True)
-            except RuntimeError as exc:
-                if not future.done():
-                    future.set_exception(exc)
-
-        timer = self.create_timer(0.01, check)
-        try:
-            executor.spin_until_future_complete(future, timeout_sec=timeout)
-        except ExternalShutdownException:
-            raise KeyboardInterrupt from None
-        finally:
-            self.destroy_timer(timer)
-        if not self.context.ok():
-            raise KeyboardInterrupt
-        if not future.done():
-            raise OperationError(f"timed out after {timeout:.0f} s waiting for {what}")
-        future.result()
-
-    def wait_ready(self, executor, timeout: float, perception: bool) -> None:
-        """The sim bridge's reset, the planner's service and (dslate) perception's subscription."""
-        def ready() -> bool:
-            up = self._reset.service_is_ready() and self._select.service_is_ready()
-            return up and (not perception
-                           or self.count_subscribers(topics.CAMERA_IMAGE) >= 1 + self.record)
-
-        self.spin_until(executor, ready, timeout, "the stack's nodes to start")
-
-    def run_episode(self, executor, timeout: float) -> EpisodeStatus:
-        """Reset a task and spin until its episode ends; returns the final status."""
-        future = self._reset.call_async(Trigger.Request())
-        self.spin_until(executor, future.done, timeout, "the reset service")
-        answer = future.result()
-        if not answer.success:
-            raise OperationError(f"reset failed: {answer.message}")
-        episode = int(json.loads(answer.message)["episode"])
-
-        def over() -> bool:
-            return self.status is not None and self.status.episode == episode and self.status.done
-
-        self.spin_until(executor, over, timeout,
-                        f"episode {episode} to end (last status {self.status})")
-        return self.status
 
 
 #: what the recorder waits to see before the first reset (the rest is latched, or follows them;

@@ -1,41 +1,64 @@
-"""One run of the ROS stack (:mod:`.stack`): each field is a flag of ``scripts/run_stack.py``
-(and the shared ones of ``ha demo``), derived with :func:`ha_msgs_py.fields.add_flags`.
+"""One run of the ROS stack (:mod:`.stack`): the configs of its three nodes, composed, and how the
+run goes.
+
+A :class:`StackConfig` holds a :class:`~ha_sim_bridge.node_params.SimBridgeConfig`, a
+:class:`~ha_perception.node_params.PerceptionConfig` and a
+:class:`~ha_planner.node_params.PlannerConfig`: the nodes' settings are those configs' fields,
+with their checks, and nothing here types them again. The flags of ``scripts/run_stack.py`` (and
+the shared ones of ``ha demo``) derive from those fields (:data:`NODE_FLAGS`) and from the run's
+own fields, with :func:`ha_msgs_py.fields.add_flags`; :meth:`StackConfig.of` builds a config from
+the same flat names.
 
 Plain Python, so that building those parsers imports no rclpy.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
-from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import check_fields, described
+from ha_msgs_py.fields import add_flags, check_fields, described, flag_values
+from ha_perception.node_params import PerceptionConfig
+from ha_planner.node_params import PlannerConfig
+from ha_sim_bridge.node_params import SimBridgeConfig
 
-__all__ = ["StackConfig"]
+__all__ = ["NODE_FLAGS", "PARTS", "StackConfig", "add_stack_flags", "stack_flag_values"]
+
+#: the config class of each node of a stack, by node name
+_CLASSES = {"sim_bridge": SimBridgeConfig, "perception": PerceptionConfig,
+            "planner": PlannerConfig}
+PARTS = tuple(_CLASSES)
+#: the node settings a stack run takes as flags: each is the field of that name of the first node
+#: named (its help, type, choices and range) and sets that field in every node named
+NODE_FLAGS: dict[str, tuple[str, ...]] = {
+    "env": ("sim_bridge", "perception", "planner"),
+    "objects": ("sim_bridge",),
+    "setting": ("sim_bridge",),
+    "seed": ("sim_bridge", "planner"),
+    "entities": ("sim_bridge", "planner"),
+    "checkpoint": ("perception",),
+    "graph": ("planner",),
+    "preset": ("planner",),
+    "image_size": ("sim_bridge", "perception"),
+    "horizon_factor": ("sim_bridge",),
+    "num_slots": ("sim_bridge",),
+}
 
 
 @dataclass(frozen=True)
 class StackConfig:
-    """One stack run: which env, how many episodes, which entities, where output goes."""
+    """One stack run: the three nodes' configs, how many episodes, where output goes.
 
-    env: str = described(DEFAULT_ENV, "env of the sim bridge and the shipped data",
-                         choices=ENV_NAMES)
-    objects: int = described(5, "objects per task", range=(1, 64))
-    setting: str = described("complete", "complete: every object has a goal; partial: a subset",
-                             choices=("complete", "partial"))
+    The stack's defaults differ from the nodes' own in two settings: 5 objects and oracle
+    entities. As the stack runs them (:meth:`node_configs`), the sim bridge waits for the
+    runner's resets, the planner acts by itself (``mode`` auto) and perception encodes
+    ``slots`` slots, the sim bridge's K (``num_slots``, 0: objects + 1).
+    """
+
+    sim_bridge: SimBridgeConfig = field(
+        default_factory=lambda: SimBridgeConfig(objects=5, entities="oracle"))
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    planner: PlannerConfig = field(default_factory=lambda: PlannerConfig(entities="oracle"))
     episodes: int = described(3, "episodes to run", range=(1, 10**9))
-    seed: int = described(
-        0, "the first task's seed (later tasks follow from the env's generator)")
-    entities: str = described(
-        "oracle", "oracle (ground truth from the sim bridge) or dslate (dSLATE perception)",
-        choices=("oracle", "dslate"))
-    checkpoint: str = described("", "dSLATE checkpoint (default: the shipped one)")
-    graph: str = described("", "transition graph directory (default: the shipped one)")
-    preset: str = described("paper", "Alg. 2's choices (ha_planner.control.ControlConfig.for_env)",
-                            choices=("paper", "extended"))
-    image_size: int = described(64, "camera image side (px)")
-    horizon_factor: float = described(2.0, "episode horizon as a multiple of the fewest steps")
-    num_slots: int = described(0, "K for perception / oracle; 0 = objects + 1")
     in_process: bool = described(False, "all nodes in this process, one executor")
     startup_timeout: float = described(60.0, "s for the nodes to come up")
     episode_timeout: float = described(120.0, "s per episode")
@@ -48,9 +71,59 @@ class StackConfig:
     def __post_init__(self) -> None:
         try:
             check_fields(self)
+            for name, parts in NODE_FLAGS.items():
+                values = {part: getattr(getattr(self, part), name) for part in parts}
+                if len(set(values.values())) > 1:
+                    raise UsageError(f"the nodes' {name} differ: {values}")
         except UsageError as exc:
             raise UsageError(f"stack: {exc}") from None
 
-    @property
-    def slots(self) -> int:
-        return self.num_slots or self.objects + 1
+    @classmethod
+    def of(cls, **values) -> StackConfig:
+        """A stack from flat values by flag name: each of :data:`NODE_FLAGS` sets its nodes'
+        fields, the others are the run's fields; what is not given is the default's."""
+        default = cls()
+        parts = {}
+        try:
+            for part in PARTS:
+                mine = {k: v for k, v in values.items() if part in NODE_FLAGS.get(k, ())}
+                parts[part] = replace(getattr(default, part), **mine)
+        except UsageError as exc:
+            raise UsageError(f"stack: {exc}") from None
+        return cls(**parts, **{k: v for k, v in values.items() if k not in NODE_FLAGS})
+
+    #: the run's env, object count, entity source and slots K (the sim bridge's, shared by all)
+    env = property(lambda self: self.sim_bridge.env)
+    objects = property(lambda self: self.sim_bridge.objects)
+    entities = property(lambda self: self.sim_bridge.entities)
+    slots = property(lambda self: self.sim_bridge.slots)
+
+    def node_configs(self) -> dict[str, object]:
+        """Each node's config as the stack runs it (class doc); perception only with dslate
+        entities."""
+        oracle = self.entities == "oracle"
+        out = {"sim_bridge": replace(self.sim_bridge, autostart=False,
+                                     num_slots=self.slots if oracle else 0),
+               "planner": replace(self.planner, mode="auto")}
+        if not oracle:
+            out["perception"] = replace(self.perception, num_slots=self.slots)
+        return out
+
+
+def add_stack_flags(parser, only: tuple[str, ...] | None = None) -> None:
+    """The flags of a stack run (``only`` those, where given), each defaulting to
+    ``StackConfig()``'s value: :data:`NODE_FLAGS` from their nodes' fields, then the run's."""
+    default = StackConfig()
+    for name, (part, *_) in NODE_FLAGS.items():
+        if only is None or name in only:
+            add_flags(parser, _CLASSES[part], only=(name,), defaults=getattr(default, part))
+    add_flags(parser, StackConfig, defaults=True, skip=PARTS, only=only)
+
+
+def stack_flag_values(args, only: tuple[str, ...] | None = None) -> dict:
+    """The flags of :func:`add_stack_flags` as keyword arguments of :meth:`StackConfig.of`."""
+    out = {}
+    for name, (part, *_) in NODE_FLAGS.items():
+        if only is None or name in only:
+            out |= flag_values(args, _CLASSES[part], only=(name,))
+    return out | flag_values(args, StackConfig, skip=PARTS, only=only)
