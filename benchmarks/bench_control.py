@@ -20,6 +20,7 @@ import numpy as np
 from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
+from ha_msgs_py.vocabulary import PRESETS
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -57,7 +58,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
     env = graph.meta.env
     pairs = scenes(env, objects, 20)
     rows = []
-    for preset in ("paper", "extended"):
+    for preset in PRESETS:
         policy = HAPolicy(graph, ControlConfig.for_env(env, preset),
                           random_action=lambda: np.zeros(6, np.float32), seed=0)
         for cur, goal in pairs[:5]:  # warm-up (imports, caches)

@@ -1,30 +1,46 @@
-"""Each config field is declared once: every field of TrainConfig, EvalConfig and the three node
-configs reaches exactly one ``ha`` flag or ROS parameter, derived from the dataclass."""
+"""Each config field is declared once: every field of TrainConfig, EvalConfig, MethodSpec,
+GraphConfig, OfflineRLConfig and the three node configs reaches exactly one ``ha`` flag or ROS
+parameter, derived from the dataclass."""
 import argparse
-from dataclasses import fields
+import json
+from dataclasses import asdict, fields
+from pathlib import Path
 
 import pytest
 
+from ha_lab.baselines.offline_rl import OfflineRLConfig
 from ha_lab.cli import build_parser
 from ha_lab.eval.config import EvalConfig
-from ha_msgs_py.fields import flag_name
+from ha_lab.eval.methods import MethodSpec
+from ha_msgs_py.fields import flag_name, flag_values
 from ha_msgs_py.params import Param
 from ha_perception.node_params import PARAMS as PERCEPTION_PARAMS
 from ha_perception.node_params import PerceptionConfig
 from ha_perception.train_config import TrainConfig
+from ha_planner.graph_meta import GraphConfig
 from ha_planner.node_params import PARAMS as PLANNER_PARAMS
 from ha_planner.node_params import PlannerConfig
 
-
-def _subparser(name: str) -> argparse.ArgumentParser:
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    return sub.choices[name]
+ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("command, cls", [("train", TrainConfig), ("eval", EvalConfig)])
-def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls):
-    actions = [a for a in _subparser(command)._actions if a.dest != "help"]
+def _subparser(*names: str) -> argparse.ArgumentParser:
+    parser = build_parser()
+    for name in names:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[name]
+    return parser
+
+
+@pytest.mark.parametrize("command, cls, not_flags", [
+    (("train",), TrainConfig, ()), (("eval",), EvalConfig, ()),
+    (("eval",), MethodSpec, ("name", "options")), (("graph", "build"), GraphConfig, ()),
+    (("baseline", "train"), OfflineRLConfig, ("method",))])
+def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls, not_flags):
+    actions = [a for a in _subparser(*command)._actions if a.dest != "help"]
     for f in fields(cls):
+        if f.name in not_flags:
+            continue
         mine = [a for a in actions if a.dest == f.name]
         assert len(mine) == 1, f"{command}: field {f.name} reaches {len(mine)} flags"
         flag = mine[0]
@@ -47,6 +63,55 @@ def test_train_flags_build_the_overrides_and_eval_flags_build_the_config():
                                         "9", "--no-progress", "--image-size", "32"])
     got = (ev.objects, ev.progress, ev.image_size, ev.episodes)
     assert got == ([3, 9], False, 32, EvalConfig().episodes)
+
+
+#: the shipped graphs, in the package and (in a checkout) under results/
+SHIPPED_GRAPHS = sorted(p.parent for p in (ROOT / "src").rglob("data/graphs/*/graph.json"))
+SHIPPED_GRAPHS += sorted({p.parent for p in (ROOT / "results").rglob("graph.json")})
+
+
+def test_graph_build_flags_rebuild_the_config_of_every_shipped_graph():
+    """``ha graph build`` with the flags of a shipped graph's recorded config builds that config
+    (its other fields are the env's Table 6/7 or the defaults); the old names --clusters and
+    --support still work. The graphs themselves save back byte for byte
+    (tests/ha_planner/test_graph_meta.py). A None no flag sets (point_quantile, recorded as None
+    by graphs built before it existed) is left out of the comparison."""
+    from dataclasses import replace
+
+    from ha_planner.graph_files import load_graph
+
+    assert len(SHIPPED_GRAPHS) >= 8
+    old_names = {"num_clusters": "--clusters", "precondition_support": "--support"}
+    for path in SHIPPED_GRAPHS:
+        graph = load_graph(path)
+        env, recorded = graph.meta.env, graph.meta.config
+        argv = ["--env", env, "--data", "d", "--out", "o"]
+        for name, value in asdict(recorded).items():
+            if value is not None:
+                argv += [old_names.get(name, flag_name(name)), str(value)]
+        args = _subparser("graph", "build").parse_args(argv)
+        built = GraphConfig.for_env(env, **flag_values(args, GraphConfig))
+        unset = {k: None for k, v in asdict(recorded).items() if v is None}
+        assert replace(built, **unset) == recorded, path
+    args = _subparser("graph", "build").parse_args(["--env", "block-stack", "--data", "d",
+                                                    "--out", "o"])
+    assert GraphConfig.for_env("block-stack", **flag_values(args, GraphConfig)) == (
+        GraphConfig(num_clusters=47))  # no flags: Table 7's clusters, the defaults
+
+
+def test_baseline_train_flags_build_the_config_and_every_shipped_baseline_config_loads():
+    parse = _subparser("baseline", "train").parse_args
+    base = ["--method", "iql", "--data", "d", "--out", "o", "--steps", "3"]
+    given = OfflineRLConfig(method="iql", **flag_values(parse(base), OfflineRLConfig,
+                                                         skip=("method",)))
+    assert given == OfflineRLConfig(method="iql")  # the defaults are the config's
+    args = parse([*base, "--lr", "0.001", "--expectile", "0.7"])  # --lr: the old name
+    assert (args.learning_rate, args.expectile) == (0.001, 0.7)
+    shipped = sorted((ROOT / "src" / "ha_lab").rglob("data/baselines/*/*/config.json"))
+    assert len(shipped) >= 8
+    for path in shipped:
+        config = json.loads(path.read_text())["config"]
+        assert asdict(OfflineRLConfig(**config)) == config, path
 
 
 def _sim_bridge_params():

@@ -24,6 +24,7 @@ range apply to set values).
   whose floats are not finite.
 * :func:`finite_float` and :func:`bounded_int` are the argparse ``type`` of hand-written float and
   int flags: NaN and infinities, and ints outside their bounds, refused.
+* :func:`action_parsers` makes an ``ha`` command of actions (``ha graph build | show``).
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ from .errors import UsageError
 from .params import Param
 
 __all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields", "flag_name",
-           "doc_summary", "finite_float", "bounded_int"]
+           "doc_summary", "finite_float", "bounded_int", "action_parsers"]
 
 
 def described(default: Any, help: str, *, choices: tuple | None = None,
@@ -140,16 +141,16 @@ def add_flags(parser, cls, *, groups: dict | None = None, defaults: Any = False,
         meta = _meta(f)
         kind, many = _kind(hints[f.name])
         target = (groups or {}).get(meta["group"], parser)
+        required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
         default = None
-        if defaults is True:
-            default = f.default
-        elif defaults is not False:
+        if defaults is True and not required:
+            default = f.default_factory() if f.default is dataclasses.MISSING else f.default
+        elif defaults is not True and defaults is not False:
             default = getattr(defaults, f.name)
         if many and default is not None:
             default = list(default)
-        kw: dict[str, Any] = {"dest": f.name, "default": default, "help": meta["help"]}
-        if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            kw["required"] = True
+        kw: dict[str, Any] = {"dest": f.name, "default": default, "help": meta["help"],
+                              "required": required}
         if kind is bool:
             kw["action"] = argparse.BooleanOptionalAction
         else:
@@ -210,3 +211,17 @@ def check_fields(config) -> None:
 def doc_summary(doc: str | None) -> str:
     """A command's description: the first paragraph of its module docstring, on one line."""
     return " ".join((doc or "").strip().split("\n\n")[0].split())
+
+
+def action_parsers(subparsers, command: str, help: str):
+    """``ha <command> ACTION``: the command's parser, an ACTION required; returns
+    ``add(action, help, **kw)``, which adds one action's parser (its defaults shown in --help)."""
+    sub = subparsers.add_parser(command, help=help).add_subparsers(dest=f"{command}_command",
+                                                                   metavar="ACTION")
+    sub.required = True
+
+    def add(action: str, help: str, **kw) -> argparse.ArgumentParser:
+        kw.setdefault("formatter_class", argparse.ArgumentDefaultsHelpFormatter)
+        return sub.add_parser(action, help=help, **kw)
+
+    return add

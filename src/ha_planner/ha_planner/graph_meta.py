@@ -9,9 +9,13 @@ the file and the field; :meth:`GraphMeta.to_json` writes the section back as it 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, fields
+from math import inf
 
 from ha_msgs_py.envs import env_spec
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import check_fields, described
+
+from .kmeans import METRICS
 
 __all__ = ["TABLE6_METRICS", "GraphConfig", "GraphMeta"]
 
@@ -20,43 +24,63 @@ TABLE6_METRICS = {"attn": ("cosine", "iou", "cosine"),
                   "s": ("cosine", "sqeuclidean", "sqeuclidean")}
 
 
+_REPS, _METRIC = tuple(TABLE6_METRICS), "metric (default: Table 6's)"
+_COUNT, _POSITIVE, _SHARE = (1, inf), (0.0, inf), (0.0, 1.0)  # declared ranges (inclusive)
+
+
 @dataclass(frozen=True)
 class GraphConfig:
-    """How Alg. 1 runs; ``None`` metrics take Table 6's choice for the representation."""
+    """How Alg. 1 runs; ``None`` metrics take Table 6's choice for the representation. Each field
+    is a flag of ``ha graph build`` (``ha_msgs_py.fields``)."""
 
-    representation: str = "attn"  # "attn" (block tasks) or "s" (robogym/tabletop), Table 6
-    num_clusters: int = 30  # Table 7
-    isolate_metric: str | None = None
-    cluster_metric: str | None = None
-    bind_metric: str | None = None
-    max_iter: int = 100  # Lloyd iteration cap
-    restarts: int = 3  # k-means++ restarts
-    max_fit_points: int | None = 50_000  # distinct states K-means is fitted on (all are bound)
-    seed: int = 0
-    # a transition whose largest isolate distance is below this moved nothing
-    min_change: float = 1e-6
-    min_present: float = 0.1  # context slots with less attention mass (tokens) are empty
-    # a slot attending to more of the image is background, no object
-    background_fraction: float = 0.5
-    # fraction of arrivals a context node must be seen in (1: always)
-    precondition_support: float = 1.0
-    radius_quantile: float = 0.99  # node_radius: this quantile of members' bind distances
+    representation: str = described("attn", "state the nodes cluster (Table 6): attn (block "
+                                     "tasks) or s (tabletop); default: the env's", choices=_REPS)
+    num_clusters: int = described(30, "K-means clusters (Table 7; default: the env's)",
+                                  range=_COUNT, aliases=("--clusters",))
+    isolate_metric: str | None = described(None, "isolate " + _METRIC, choices=METRICS)
+    cluster_metric: str | None = described(None, "cluster " + _METRIC, choices=METRICS)
+    bind_metric: str | None = described(None, "bind " + _METRIC, choices=METRICS)
+    max_iter: int = described(100, "Lloyd iteration cap", range=_COUNT)
+    restarts: int = described(3, "k-means++ restarts", range=_COUNT)
+    max_fit_points: int | None = described(
+        50_000, "distinct states K-means is fitted on (all are bound)", range=_COUNT)
+    seed: int = described(0, "seed of K-means and of the t-SNE sample", range=(0, inf))
+    min_change: float = described(1e-6, "a transition whose largest isolate distance is below "
+                                        "this moved nothing", range=_POSITIVE)
+    min_present: float = described(0.1, "context slots with less attention mass (tokens) are "
+                                        "empty", range=_POSITIVE)
+    background_fraction: float = described(0.5, "a slot attending to more of the image than "
+                                                "this is background, no object", range=_SHARE)
+    precondition_support: float = described(1.0, "fraction of arrivals a context node must be "
+                                                 "seen in, in (0, 1]", range=_SHARE,
+                                            aliases=("--support",))
+    radius_quantile: float = described(0.99, "node radius: this quantile of its members' bind "
+                                             "distances", range=_SHARE)
     # A context entity occupies its nearest node only within max(scale * node_radius, min_radius)
     # (bind metric units): otherwise the background slot, which is near no node, would "occupy"
     # whichever node ties nearest and show up as a precondition of everything.
-    context_radius_scale: float = 2.0
-    context_min_radius: float = 0.05
-    sample_size: int = 1000  # isolated states kept for the t-SNE figure
-    map_ridge: float | None = None  # of the node maps (action_model.py); None: leave-one-out
-    point_quantile: float | None = 0.02  # of each node's box of points; None: no boxes
+    context_radius_scale: float = described(2.0, "a context entity occupies its nearest node "
+                                                 "within this x the node's radius ...",
+                                            range=_POSITIVE)
+    context_min_radius: float = described(0.05, "... or within this bind distance",
+                                          range=_POSITIVE)
+    sample_size: int = described(1000, "isolated states kept for the t-SNE figure", range=(0, inf))
+    map_ridge: float | None = described(
+        None, "ridge of the per-node state -> pick/place maps, relative to tr(Xc^T Xc) / D "
+              "(default: chosen per node by leave-one-out error)", range=_POSITIVE)
+    point_quantile: float | None = described(
+        0.02, "the maps' points stay inside this and 1 - this quantile (per axis) of each node's "
+              "points, in [0, 0.5); None: no boxes", range=(0.0, 0.5))
 
     def __post_init__(self) -> None:
+        # the messages of the rules with an open end (a declared range is closed)
         if self.representation not in TABLE6_METRICS:
             raise UsageError(f"representation must be 'attn' or 's', got {self.representation!r}")
         if not 0.0 < self.precondition_support <= 1.0:
             raise UsageError("precondition_support must be in (0, 1]")
         if self.point_quantile is not None and not 0.0 <= self.point_quantile < 0.5:
             raise UsageError("point_quantile must be in [0, 0.5)")
+        check_fields(self)
 
     @classmethod
     def for_env(cls, env: str, **overrides) -> "GraphConfig":

@@ -26,11 +26,13 @@ import json
 import os
 import time
 from dataclasses import asdict, dataclass, fields
+from math import inf
 from pathlib import Path
 
 import numpy as np
 
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import check_fields, described
 from ha_msgs_py.files import atomic_write, atomic_write_bytes, write_json
 
 from ..shipped import default_baseline_dir
@@ -46,31 +48,36 @@ METHODS = ("bc", "iql")
 
 @dataclass(frozen=True)
 class OfflineRLConfig:
-    """Hyperparameters of the pixel BC / IQL baselines.
+    """Hyperparameters of the pixel BC / IQL baselines; each field but ``method`` is a flag of
+    ``ha baseline train`` (``ha_msgs_py.fields``).
 
     The IQL defaults are the sparse-reward, goal-reaching ones of the IQL paper (AntMaze:
     expectile 0.9, inverse temperature β = 10), since relabelled goals give a 0/1 reward.
     """
 
-    method: str = "bc"  #: "bc" | "iql"
-    batch_size: int = 64  #: transitions per gradient step
-    learning_rate: float = 3e-4  #: Adam lr (BC; IQL actor and critics)
-    feature_size: int = 512  #: width of the pixel encoder's last layer
-    gamma: float = 0.99  #: discount (IQL, Eq. 2)
-    expectile: float = 0.9  #: τ of L_2^τ (IQL, Eq. 1)
-    weight_temp: float = 10.0  #: β (IQL, Eq. 3)
-    max_weight: float = 100.0  #: clip of exp(β A) (IQL)
-    tau: float = 0.005  #: target critic Polyak rate (IQL)
-    n_critics: int = 2  #: critic ensemble, min over it (IQL)
-    seed: int = 0  #: torch, numpy and goal-relabelling seed
+    method: str = described("bc", "the baseline", choices=METHODS)
+    batch_size: int = described(64, "transitions per gradient step", range=(1, inf))
+    learning_rate: float = described(3e-4, "Adam lr (BC; IQL actor and critics), > 0",
+                                     range=(0.0, inf), aliases=("--lr",))
+    feature_size: int = described(512, "width of the pixel encoder's last layer",
+                                  range=(1, inf))
+    gamma: float = described(0.99, "discount (IQL, Eq. 2), in (0, 1]", range=(0.0, 1.0))
+    expectile: float = described(0.9, "IQL τ of L_2^τ (Eq. 1), in (0, 1)", range=(0.0, 1.0))
+    weight_temp: float = described(10.0, "IQL β (Eq. 3)")
+    max_weight: float = described(100.0, "clip of exp(β A) (IQL)")
+    tau: float = described(0.005, "target critic Polyak rate (IQL)", range=(0.0, 1.0))
+    n_critics: int = described(2, "critic ensemble, min over it (IQL)", range=(1, inf))
+    seed: int = described(0, "torch, numpy and goal-relabelling seed", range=(0, 2**32 - 1))
 
     def __post_init__(self) -> None:
         if self.method not in METHODS:
             raise UsageError(f"method must be one of {METHODS}, got {self.method!r}")
+        # the rules with an open end (a declared range is closed), then the declared ones
         if self.batch_size < 1 or self.learning_rate <= 0 or self.feature_size < 1:
             raise UsageError("batch_size, learning_rate and feature_size must be positive")
         if not 0.0 < self.expectile < 1.0 or not 0.0 < self.gamma <= 1.0:
             raise UsageError("expectile must be in (0, 1) and gamma in (0, 1]")
+        check_fields(self)
 
 
 def build_algo(cfg: OfflineRLConfig, action_low: np.ndarray, action_high: np.ndarray):

@@ -11,43 +11,38 @@ paper's Tables 1-4, with each method's wall time per episode.
 """
 from __future__ import annotations
 
-import argparse
 import shlex
 import sys
 from pathlib import Path
 
 from ha_msgs_py.envs import DEFAULT_ENV
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import bounded_int, finite_float
+from ha_msgs_py.fields import action_parsers, add_flags, bounded_int, flag_values
+from ha_msgs_py.vocabulary import ENTITY_SOURCES
+
+from ..baselines.offline_rl import METHODS, OfflineRLConfig
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("baseline", help="train the BC / IQL baselines (App. C)")
-    sub = p.add_subparsers(dest="baseline_command", metavar="ACTION")
-    sub.required = True
-    t = sub.add_parser("train", help="train BC or IQL on hindsight-relabelled dataset videos",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    t.add_argument("--method", choices=("bc", "iql"), required=True)
+    add = action_parsers(subparsers, "baseline", "train the BC / IQL baselines (App. C)")
+    t = add("train", "train BC or IQL on hindsight-relabelled dataset videos")
+    t.add_argument("--method", choices=METHODS, required=True)
     t.add_argument("--env", default=DEFAULT_ENV, help="env whose action box scales the actions")
     t.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
     t.add_argument("--out", required=True,
                    help="checkpoint directory (config.json, policy.pt, log.csv)")
     t.add_argument("--steps", type=bounded_int(1, 10**12), required=True, help="gradient steps")
     t.add_argument("--videos", type=int, default=0, help="use the first N videos only (0 = all)")
-    t.add_argument("--batch-size", type=int, default=64)
-    t.add_argument("--lr", type=finite_float, default=3e-4)
-    t.add_argument("--expectile", type=finite_float, default=0.9, help="IQL τ (Eq. 1)")
-    t.add_argument("--weight-temp", type=finite_float, default=10.0, help="IQL β (Eq. 3)")
-    t.add_argument("--seed", type=int, default=0)
+    add_flags(t.add_argument_group("hyperparameters (OfflineRLConfig)"), OfflineRLConfig,
+              defaults=True, skip=("method",))
     t.add_argument("--threads", type=int, default=1, help="torch CPU threads")
     t.add_argument("--save-every", type=int, default=2000, help="checkpoint every N steps")
     t.add_argument("--full", action="store_true",
                    help="also write model.pt (all modules and optimisers)")
     t.set_defaults(func=_train)
-    m = sub.add_parser("build-mgs", help="build MGS's monolithic graph over HA's clusters",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    m = add("build-mgs", "build MGS's monolithic graph over HA's clusters")
     m.add_argument("--env", default=DEFAULT_ENV)
-    m.add_argument("--entities", choices=("oracle", "dslate"), default="oracle")
+    m.add_argument("--entities", choices=ENTITY_SOURCES, default=ENTITY_SOURCES[0])
     m.add_argument("--data", default=None,
                    help="offline dataset directory (default: the one HA's graph was built on)")
     m.add_argument("--graph", default=None,
@@ -61,9 +56,7 @@ def register(subparsers) -> None:
                    help="output directory (default: data/baselines/<env>/mgs-<entities>)")
     m.add_argument("--threads", type=int, default=1, help="torch CPU threads (dslate)")
     m.set_defaults(func=_build_mgs)
-    r = sub.add_parser("report",
-                       help="HA and the baselines next to the paper's tables, with s/episode",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    r = add("report", "HA and the baselines next to the paper's tables, with s/episode")
     r.add_argument("results", nargs="+",
                    help="results.json files of `ha eval` runs (rows are merged)")
     r.add_argument("--out", required=True,
@@ -78,7 +71,7 @@ def _train(args) -> int:
     from ha_sim_bridge.dataset import OfflineDataset
     from ha_sim_bridge.envs import make_env
 
-    from ..baselines.offline_rl import OfflineRLConfig, train
+    from ..baselines.offline_rl import train
 
     if args.steps < 1 or args.videos < 0 or args.threads < 1:
         raise UsageError("--steps and --threads must be >= 1 and --videos >= 0")
@@ -86,8 +79,8 @@ def _train(args) -> int:
     dataset = OfflineDataset(args.data)
     if dataset.meta["env"] != args.env:
         raise UsageError(f"{args.data} was generated on {dataset.meta['env']}, not {args.env}")
-    cfg = OfflineRLConfig(method=args.method, batch_size=args.batch_size, learning_rate=args.lr,
-                          expectile=args.expectile, weight_temp=args.weight_temp, seed=args.seed)
+    cfg = OfflineRLConfig(method=args.method,
+                          **flag_values(args, OfflineRLConfig, skip=("method",)))
     env = make_env(args.env, num_objects=int(dataset.meta["num_objects"]))
     low, high = env.action_space.low, env.action_space.high
     env.close()

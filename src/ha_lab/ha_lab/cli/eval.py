@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 import json
 
-from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import add_flags, finite_float, flag_values
+from ha_msgs_py.vocabulary import EDGE_ACTIONS, FALLBACKS, PRESETS, SAMPLES
 
 from ..eval.config import ANALYSES, EvalConfig
+from ..eval.methods import MethodSpec
+
+#: the MethodSpec fields that are not flags of their own name
+_NOT_FLAGS = ("name", "options")
 
 _CONTROL_FLAGS = ("sample", "edge_action", "fallback", "use_preconditions", "bind_tolerance")
 
@@ -21,34 +25,23 @@ def register(subparsers) -> None:
         description="Runs --seeds x --episodes episodes per object count (episode seeds derive "
                     "from --seed, so runs are reproducible whatever --workers is) and writes "
                     "OUT/results.json, OUT/table.md and OUT/success_vs_objects.png.")
-    p.add_argument("--env", required=True, choices=ENV_NAMES)
     p.add_argument("--method", default="ha",
                    help="ha | rand | bc | iql | mpc | mgs (registered methods)")
-    p.add_argument("--entities", choices=("oracle", "dslate"), default="oracle",
-                   help="where the planner's entities come from")
+    add_flags(p, MethodSpec, defaults=True, skip=_NOT_FLAGS)  # env, entities, graph, ...
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--append", action="store_true",
                    help="merge into OUT/results.json instead of replacing it")
-    p.add_argument("--graph", default=None,
-                   help="ha/mgs: graph directory (default: the shipped one)")
-    p.add_argument("--checkpoint", default=None, help="dSLATE / learned-baseline checkpoint")
-    p.add_argument("--num-slots", type=int, default=None,
-                   help="slots K (default: objects + 1 / training K)")
-    p.add_argument("--device", default="auto",
-                   help="dSLATE entities and MPC's dynamics: auto (CUDA when there is one) | cpu "
-                        "| cuda | cuda:N")
     g = p.add_argument_group("ha control (Alg. 2; defaults are the paper's)")
-    g.add_argument("--preset", choices=("paper", "extended"), default="paper",
+    g.add_argument("--preset", choices=PRESETS, default=PRESETS[0],
                    help="extended: regressed edge actions, support/free-destination/settled "
                         "filters and "
                         "the make-room fallback (control.py)")
-    g.add_argument("--sample", choices=("categorical", "argmax"), default=None,
+    g.add_argument("--sample", choices=SAMPLES, default=None,
                    help="select-constraint sampling (paper: categorical over state distances)")
-    g.add_argument("--edge-action", choices=("last", "mean", "factored", "regressed"),
-                   default=None,
+    g.add_argument("--edge-action", choices=EDGE_ACTIONS, default=None,
                    help="last: the overwritten a_t (paper); factored/regressed: pick from node i, "
                         "place from node j")
-    g.add_argument("--fallback", choices=("random", "shortest_path", "make_room"), default=None,
+    g.add_argument("--fallback", choices=FALLBACKS, default=None,
                    help="when no transition is possible (paper: random action)")
     g.add_argument("--preconditions", dest="use_preconditions",
                    action=argparse.BooleanOptionalAction,
@@ -210,12 +203,11 @@ def _run(args) -> int:
     from pathlib import Path
 
     from ..eval.harness import evaluate
-    from ..eval.methods import MethodSpec
     from ..eval.report import write_results
 
     out = Path(args.out)
-    spec = MethodSpec(args.method, args.env, args.entities, args.num_slots, args.graph,
-                      args.checkpoint, _options(args), args.device)
+    spec = MethodSpec(args.method, options=_options(args),
+                      **flag_values(args, MethodSpec, skip=_NOT_FLAGS))
     config = EvalConfig(**flag_values(args, EvalConfig))
     base = {"preset": args.preset} if args.method == "ha" else {}
     if variant := row_variant(spec):

@@ -2,55 +2,37 @@
 inspect it (statistics; t-SNE with mean attention masks, paper Fig. 3a)."""
 from __future__ import annotations
 
-import argparse
-
 from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import finite_float
+from ha_msgs_py.fields import action_parsers, add_flags, finite_float, flag_values
 from ha_msgs_py.files import write_json
+from ha_msgs_py.vocabulary import ENTITY_SOURCES
+from ha_planner.graph_meta import GraphConfig
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("graph", help="build or inspect the transition graph (Alg. 1)")
-    sub = p.add_subparsers(dest="graph_command", metavar="ACTION")
-    sub.required = True
-    b = sub.add_parser("build", help="isolate, cluster, bind and create-edge over a dataset",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add = action_parsers(subparsers, "graph", "build or inspect the transition graph (Alg. 1)")
+    b = add("build", "isolate, cluster, bind and create-edge over a dataset")
     b.add_argument("--env", required=True,
                    help=" | ".join(ENV_NAMES))
     b.add_argument("--data", required=True, help="offline dataset directory (ha data generate)")
-    b.add_argument("--entities", choices=("oracle", "dslate"), default="oracle")
+    b.add_argument("--entities", choices=ENTITY_SOURCES, default=ENTITY_SOURCES[0])
     b.add_argument("--checkpoint", default=None,
                    help="dSLATE checkpoint (default: the env's shipped one)")
     b.add_argument("--out", required=True,
                    help="graph directory to write (graph.npz + graph.json): a new one, or one "
                         "holding only a graph, which is replaced as one unit")
-    b.add_argument("--clusters", type=int, default=None,
-                   help="K-means clusters (default: Table 7 for the env)")
-    b.add_argument("--representation", choices=("attn", "s"), default=None,
-                   help="state the nodes cluster (default: Table 6, attn for block-*, s for "
-                        "tabletop)")
     b.add_argument("--max-episodes", type=int, default=None,
                    help="use only the first N dataset episodes")
     b.add_argument("--num-slots", type=int, default=None,
                    help="slots K (default: objects + 1 / training K)")
     b.add_argument("--iterations", type=int, default=None,
                    help="dSLATE slot iterations (default 7, Appx. B.2)")
-    b.add_argument("--restarts", type=int, default=3, help="k-means++ restarts")
-    b.add_argument("--max-iter", type=int, default=100, help="Lloyd iteration cap")
-    b.add_argument("--support", type=finite_float, default=1.0,
-                   help="precondition support: fraction of arrivals a context node must be seen "
-                        "in")
-    b.add_argument("--map-ridge", type=finite_float, default=None,
-                   help="ridge of the per-node state -> pick/place maps, relative to "
-                        "tr(Xc^T Xc) / D (default: chosen per node by leave-one-out error)")
-    b.add_argument("--point-quantile", type=finite_float, default=0.02,
-                   help="the maps' points stay inside this and 1 - this quantile (per axis) of "
-                        "each node's points")
-    b.add_argument("--seed", type=int, default=0)
+    # Alg. 1's config: every GraphConfig field (unset: the env's Table 6/7 or the field's default)
+    add_flags(b.add_argument_group("Alg. 1 (GraphConfig; unset: the env's or the default)"),
+              GraphConfig)
     b.set_defaults(func=_build)
-    s = sub.add_parser("show", help="print statistics and draw the t-SNE / mean-mask figures",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    s = add("show", "print statistics and draw the t-SNE / mean-mask figures")
     s.add_argument("graph", help="graph directory")
     s.add_argument("--out", required=True,
                    help="directory for graph_tsne.png, node_masks.png, stats.json")
@@ -64,7 +46,6 @@ def _build(args) -> int:
 
     from ha_planner.build import build_graph
     from ha_planner.graph_files import save_graph
-    from ha_planner.graph_meta import GraphConfig
     from ha_sim_bridge.dataset import OfflineDataset
 
     from ..eval.entity_sources import dataset_chunks
@@ -72,11 +53,7 @@ def _build(args) -> int:
     ds = OfflineDataset(args.data)
     if ds.meta["env"] != args.env:
         raise UsageError(f"{args.data} holds {ds.meta['env']} data, not {args.env}")
-    config = GraphConfig.for_env(args.env, num_clusters=args.clusters,
-                                 representation=args.representation,
-                                 restarts=args.restarts, max_iter=args.max_iter, seed=args.seed,
-                                 precondition_support=args.support,
-                                 map_ridge=args.map_ridge, point_quantile=args.point_quantile)
+    config = GraphConfig.for_env(args.env, **flag_values(args, GraphConfig))
     chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint,
                             max_episodes=args.max_episodes, iterations=args.iterations)
     meta = {"env": args.env, "entities": args.entities, "data": str(ds.root), "data_meta": ds.meta,

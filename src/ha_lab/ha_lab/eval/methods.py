@@ -19,14 +19,16 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from dataclasses import dataclass, field, fields
+from dataclasses import MISSING, dataclass, fields
 from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 
-from ha_msgs_py.envs import env_spec
+from ha_msgs_py.envs import ENV_NAMES, env_spec
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.fields import check_fields, described
+from ha_msgs_py.vocabulary import ENTITY_SOURCES
 from ha_planner.shipped import default_graph_dir
 
 __all__ = ["Agent", "Method", "MethodSpec", "METHODS", "METHOD_ORDER", "BASELINES",
@@ -66,20 +68,29 @@ class Method(Protocol):
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """What any worker needs to rebuild a method (plain, picklable values only)."""
+    """What any worker needs to rebuild a method (plain, picklable values only); ``ha eval``'s
+    flags of the same names derive from the fields (``name`` is ``--method``, ``options``
+    ``--option`` and the control flags)."""
 
-    name: str
-    env: str
-    entities: str = "oracle"  # oracle | dslate
-    num_slots: int | None = None  # K for the entities (None: objects + 1, or dSLATE's training K)
-    graph: str | None = None  # ha: graph directory (None: the shipped one for env/entities)
-    checkpoint: str | None = None  # dslate / learned baselines: checkpoint directory
-    # ha: {"preset": "paper"|"extended", "control": {...}}
-    options: dict = field(default_factory=dict)
-    device: str = "auto"  # dslate entities and MPC's dynamics: auto | cpu | cuda | cuda:N
+    name: str = described(MISSING, "the method (a registered name)")
+    env: str = described(MISSING, "the env to evaluate on", choices=ENV_NAMES)
+    entities: str = described(ENTITY_SOURCES[0], "where the planner's entities come from",
+                              choices=ENTITY_SOURCES)
+    num_slots: int | None = described(
+        None, "slots K (default: objects + 1 / training K)", range=(1, 128))
+    graph: str | None = described(
+        None, "ha/mgs: graph directory (default: the shipped one for env/entities)")
+    checkpoint: str | None = described(None, "dSLATE / learned-baseline checkpoint")
+    options: dict = described(
+        MISSING, 'method options; ha: {"preset": "paper"|"extended", "control": {...}}',
+        default_factory=dict)
+    device: str = described(
+        "auto", "dSLATE entities and MPC's dynamics: auto (CUDA when there is one) | cpu | cuda "
+                "| cuda:N")
 
     def __post_init__(self) -> None:
         env_spec(self.env)  # an unknown env is named as such (not as a graph to build for it)
+        check_fields(self)
 
     def to_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}

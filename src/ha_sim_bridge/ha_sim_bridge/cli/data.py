@@ -2,20 +2,17 @@
 ha_sim_bridge.dataset)."""
 from __future__ import annotations
 
-import argparse
 import json
 
 from ha_msgs_py.envs import ENV_NAMES
+from ha_msgs_py.fields import action_parsers
 
 from ..dataset import COLLECTORS
 
 
 def register(subparsers) -> None:
-    p = subparsers.add_parser("data", help="generate or inspect an offline dataset")
-    sub = p.add_subparsers(dest="data_command", metavar="ACTION")
-    sub.required = True
-    g = sub.add_parser("generate", help="write pick-and-place videos (resumable: rerun to finish)",
-                       formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    add = action_parsers(subparsers, "data", "generate or inspect an offline dataset")
+    g = add("generate", "write pick-and-place videos (resumable: rerun to finish)")
     g.add_argument("--env", required=True, choices=ENV_NAMES)
     g.add_argument("--episodes", type=int, default=5000, help="number of videos")
     g.add_argument("--objects", type=int, default=4, help="objects per scene")
@@ -30,8 +27,8 @@ def register(subparsers) -> None:
                         "goal (default: the env's; demonstration on tabletop-rearrange)")
     g.add_argument("--out", required=True, help="output directory")
     g.set_defaults(func=_generate)
-    i = sub.add_parser("info", help="print a dataset's metadata and verify every shard in full "
-                                    "(exit status 2 naming the broken shards)")
+    i = add("info", "print a dataset's metadata and verify every shard in full (exit status 2 "
+                    "naming the broken shards)")
     i.add_argument("path")
     i.set_defaults(func=_info)
 
