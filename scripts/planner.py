@@ -1,19 +1,10 @@
 #!/usr/bin/env python3
-"""Start the planner (slot states -> pick-and-place actions, Alg. 2).
-
-The same node as `ros2 run ha_planner planner` on a ROS 2 Jazzy install; here it runs on the
-pip-only install. ROS arguments pass through, e.g.::
-
-    .venv/bin/python scripts/planner.py --ros-args -p key:=value
-
-DDS discovery stays on this host unless ROS_AUTOMATIC_DISCOVERY_RANGE is set (docs/ROS.md).
-"""
-import os
+"""Start the planner (slot states -> pick-and-place actions, Alg. 2): ``ros2 run ha_planner
+planner`` on the pip-only install, ROS arguments passed through (docs/ROS.md), e.g.
+``.venv/bin/python scripts/planner.py --ros-args -p mode:=auto``."""
 import sys
 
-os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
-
-from ha_planner.node import main  # noqa: E402
+from ha_msgs_py.node_main import run_script
 
 if __name__ == "__main__":
-    sys.exit(main(sys.argv))
+    sys.exit(run_script("ha_planner.node"))

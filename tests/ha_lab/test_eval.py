@@ -1,6 +1,7 @@
 """The evaluation harness: protocol arithmetic, reproducibility, the registry and the outputs."""
 import json
 import time
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -11,6 +12,15 @@ from ha_lab.eval.methods import MethodSpec, available_methods, get_method, regis
 from ha_lab.eval.report import format_table, read_results
 from ha_lab.eval.rows import ROW_KEYS
 from ha_msgs_py.entities import Entities
+
+
+def _register(monkeypatch, name: str, agent) -> None:
+    """A test method ``name`` whose agent for each episode is ``agent(env)``; it leaves with the
+    test."""
+    from ha_lab.eval import methods
+
+    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
+    register_method(name)(lambda spec: SimpleNamespace(make_agent=lambda env, seed: agent(env)))
 
 
 def test_summarize_is_mean_and_standard_error_over_seeds():
@@ -27,30 +37,23 @@ def test_episode_seeds_are_distinct_and_stable():
 
 
 def test_registry_knows_the_methods_and_rejects_unknown_ones(monkeypatch):
-    from ha_lab.eval import methods
+    class Still:
+        def __init__(self, env):
+            pass
 
-    # the test method leaves with the test
-    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
+        def reset(self, obs, info):
+            pass
+
+        def act(self, obs, info):
+            deadline = time.process_time() + 0.01  # 10 ms of CPU per step, 8 steps
+            while time.process_time() < deadline:
+                pass
+            return np.zeros(6, np.float32)
+
+    _register(monkeypatch, "_test_still", Still)
     assert {"ha", "rand", "bc", "iql", "mpc", "mgs"} <= set(available_methods())
     with pytest.raises(ValueError, match="unknown method"):
         get_method("nope")
-
-    @register_method("_test_still")
-    def build(spec):
-        class Still:
-            def make_agent(self, env, seed):
-                class Agent:
-                    def reset(self, obs, info):
-                        pass
-
-                    def act(self, obs, info):
-                        deadline = time.process_time() + 0.01  # 10 ms of CPU per step, 8 steps
-                        while time.process_time() < deadline:
-                            pass
-                        return np.zeros(6, np.float32)
-                return Agent()
-        return Still()
-
     rows = evaluate(MethodSpec("_test_still", "block-rearrange"),
                     EvalConfig(objects=(4,), episodes=2, seeds=2, workers=1, progress=False))
     assert rows[0]["mean"] == 0.0 and rows[0]["steps_mean"] == 8.0  # 2 x 4 min steps, all wasted
@@ -188,29 +191,21 @@ def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success
 
 def test_each_action_status_is_counted_under_the_source_that_chose_the_action(monkeypatch):
     """Edge actions (the oracle's moves) and random ones (a pick far from every cube) alternate."""
-    from types import SimpleNamespace
+    class Alternate:
+        def __init__(self, env):
+            self.env = env
 
-    from ha_lab.eval import methods
+        def reset(self, obs, info):
+            self.step = 0
 
-    monkeypatch.setattr(methods, "METHODS", dict(methods.METHODS))
+        def act(self, obs, info):
+            edge = self.step % 2 == 0
+            self.step += 1
+            self.last = SimpleNamespace(source="edge" if edge else "random")
+            return (self.env.oracle_action() if edge
+                    else np.array([0.9, 0.9, 0, 0, 0, 0], np.float32))
 
-    @register_method("_test_alternate")
-    def build(spec):
-        class Alternate:
-            def make_agent(self, env, seed):
-                class Agent:
-                    def reset(self, obs, info):
-                        self.step = 0
-
-                    def act(self, obs, info):
-                        edge = self.step % 2 == 0
-                        self.step += 1
-                        self.last = SimpleNamespace(source="edge" if edge else "random")
-                        return (env.oracle_action() if edge
-                                else np.array([0.9, 0.9, 0, 0, 0, 0], np.float32))
-                return Agent()
-        return Alternate()
-
+    _register(monkeypatch, "_test_alternate", Alternate)
     rows = evaluate(MethodSpec("_test_alternate", "block-rearrange"),
                     EvalConfig(objects=(4,), episodes=2, seeds=1, workers=1, progress=False))
     row = rows[0]

@@ -4,6 +4,7 @@ the node's config dataclass (:mod:`ha_msgs_py.fields`)."""
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import json
 import os
 import sys
@@ -101,3 +102,11 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def run_script(module: str) -> int:
+    """``scripts/<node>.py``: the node of ``module`` (its ``main``) on the pip-only install, with
+    this process's arguments; DDS stays on this host unless ROS_AUTOMATIC_DISCOVERY_RANGE says
+    otherwise (set before the module imports rclpy)."""
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return importlib.import_module(module).main(sys.argv)

@@ -25,6 +25,17 @@ def _pyplot():
     return plt
 
 
+def _save(fig, path: str | Path, curves=()) -> Path:
+    """Grid and legend on each of the axes ``curves``; the figure to ``path`` (120 dpi), closed."""
+    for ax in curves:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    _pyplot().close(fig)
+    return Path(path)
+
+
 def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:
     """Fig. 4: mean fractional success ± standard error vs the number of objects, per method."""
     plt = _pyplot()
@@ -42,12 +53,7 @@ def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:
         ax.set(title=f"{env} ({setting})", xlabel="objects", ylabel="fractional success",
                ylim=(-0.02, 1.02))
         ax.set_xticks(sorted({r["objects"] for r in rows}))
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, axes[0])
 
 
 def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
@@ -64,12 +70,7 @@ def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
         ax.errorbar([r["value"] for r in rs], [r["mean"] for r in rs], yerr=[r["se"] for r in rs],
                     marker="o", capsize=3, label=f"{n} objects")
     ax.set(xlabel=param, ylabel="fractional success", ylim=(-0.02, 1.02))
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path, [ax])
 
 
 def _mask_image(mask: np.ndarray) -> np.ndarray:
@@ -113,10 +114,7 @@ def plot_graph(graph: TransitionGraph, path: str | Path, perplexity: float = 30.
     ax.set(title=f"{graph.meta.env or ''} graph: {graph.num_nodes} nodes, t-SNE of {len(x)} "
                  f"states",
            xticks=[], yticks=[])
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)
 
 
 def plot_node_masks(graph: TransitionGraph, path: str | Path, max_nodes: int = 100) -> Path:
@@ -131,7 +129,4 @@ def plot_node_masks(graph: TransitionGraph, path: str | Path, max_nodes: int = 1
         if k < m:
             ax.imshow(_mask_image(graph.node_mean_attn[k]), cmap="viridis", vmin=0, vmax=1)
             ax.set_title(f"{k}: n={graph.node_count[k]}", fontsize=6)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return _save(fig, path)

@@ -12,6 +12,7 @@ with the paper's curves dashed (as Fig. 4).
 """
 from __future__ import annotations
 
+import csv
 import os
 from collections import defaultdict
 from pathlib import Path
@@ -21,42 +22,23 @@ from ..eval.rows import row_extras
 
 __all__ = ["PAPER", "PAPER_OBJECTS", "combine", "markdown_tables", "write_comparison"]
 
-#: the paper's tables (mean, se) for 4..7 objects; keys (env, setting) use this project's env names
-PAPER = {
-    ("block-rearrange", "complete"): {  # Table 1
-        "ha": [(0.94, 0.01), (0.93, 0.00), (0.93, 0.00), (0.89, 0.00)],
-        "rand": [(0.06, 0.02), (0.07, 0.03), (0.07, 0.03), (0.08, 0.03)],
-        "mpc": [(0.16, 0.06), (0.12, 0.04), (0.11, 0.04), (0.10, 0.03)],
-        "mgs": [(0.07, 0.03), (0.06, 0.02), (0.07, 0.02), (0.08, 0.03)],
-        "iql": [(0.07, 0.01), (0.03, 0.00), (0.02, 0.00), (0.02, 0.00)],
-        "bc": [(0.03, 0.00), (0.02, 0.00), (0.01, 0.00), (0.01, 0.00)],
-    },
-    ("block-stack", "complete"): {  # Table 2
-        "ha": [(0.58, 0.02), (0.48, 0.02), (0.35, 0.01), (0.24, 0.01)],
-        "rand": [(0.02, 0.01), (0.01, 0.01), (0.02, 0.01), (0.02, 0.01)],
-        "mpc": [(0.03, 0.01), (0.01, 0.01), (0.02, 0.01), (0.01, 0.01)],
-        "mgs": [(0.13, 0.00), (0.01, 0.01), (0.02, 0.01), (0.01, 0.01)],
-        "iql": [(0.19, 0.02), (0.12, 0.01), (0.13, 0.02), (0.07, 0.01)],
-        "bc": [(0.21, 0.01), (0.13, 0.01), (0.13, 0.01), (0.08, 0.01)],
-    },
-    ("tabletop-rearrange", "complete"): {  # Table 3 (robogym-rearrange)
-        "ha": [(0.64, 0.01), (0.47, 0.01), (0.49, 0.01), (0.41, 0.01)],
-        "rand": [(0.01, 0.0), (0.01, 0.0), (0.0, 0.0), (0.0, 0.0)],
-        "mpc": [(0.0, 0.0)] * 4,
-        "mgs": [(0.01, 0.0), (0.01, 0.0), (0.0, 0.0), (0.0, 0.0)],
-        "iql": [(0.0, 0.0)] * 4,
-        "bc": [(0.0, 0.0)] * 4,
-    },
-    ("block-stack", "partial"): {  # Table 4
-        "ha": [(0.34, 0.01), (0.27, 0.01), (0.21, 0.01), (0.15, 0.01)],
-        "rand": [(0.03, 0.01)] * 4,
-        "mpc": [(0.04, 0.02), (0.03, 0.01), (0.02, 0.01), (0.04, 0.01)],
-        "mgs": [(0.03, 0.01), (0.03, 0.01), (0.02, 0.01), (0.02, 0.01)],
-        "iql": [(0.14, 0.01), (0.06, 0.01), (0.04, 0.00), (0.03, 0.01)],
-        "bc": [(0.17, 0.01), (0.07, 0.01), (0.04, 0.00), (0.03, 0.00)],
-    },
-}
 PAPER_OBJECTS = (4, 5, 6, 7)
+
+
+def _paper_tables(path: Path) -> dict:
+    """``data/paper_tables.csv``: {(env, setting): {method: [(mean, se) per PAPER_OBJECTS]}}."""
+    rows = csv.DictReader(line for line in path.read_text().splitlines()
+                          if not line.startswith("#"))
+    out: dict = {}
+    for r in rows:
+        out.setdefault((r["env"], r["setting"]), {})[r["method"]] = [
+            (float(r[f"mean_{n}"]), float(r[f"se_{n}"])) for n in PAPER_OBJECTS]
+    return out
+
+
+#: the paper's Tables 1-4 (mean, se) for 4..7 objects; keys (env, setting) use this project's
+#: env names
+PAPER = _paper_tables(Path(__file__).resolve().parents[1] / "data" / "paper_tables.csv")
 _LABEL = {"ha": "HA (ours)", "rand": "Rand", "mpc": "MPC", "mgs": "MGS", "iql": "IQL", "bc": "BC"}
 
 
