@@ -31,12 +31,12 @@ costs nothing). A missing or corrupt
 checkpoint is logged and leaves the node up without a model (images are dropped with a throttled
 error); setting ``checkpoint`` to a good file then loads it. Every change is proved before it is
 accepted (a new checkpoint loads with finite weights and encodes a probe frame to finite slot
-states; ``image_size`` is a multiple of 4 or 0 (the sim bridge's rule) or -1, and accepts the
-newest camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the
-reason is the result's one line; accepted, the newest goal and camera frames are encoded again.
-On every load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint
-hash, widths) on the entities-info topic. ``entities:=oracle`` stacks do not start this node at
-all: the sim bridge publishes ground truth on the same topics.
+states; ``image_size`` is -1 or a multiple of 4 or 0 (the sim bridge's rule), accepting the newest
+camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the reason
+is the result's one line; accepted, the newest goal and camera frames are encoded again. On every
+load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint hash,
+widths) on the entities-info topic. ``entities:=oracle`` stacks do not start this node at all: the
+sim bridge publishes ground truth on the same topics.
 """
 from __future__ import annotations
 
