@@ -1,30 +1,46 @@
-"""Each config field is declared once: every field of TrainConfig, EvalConfig and the three node
-configs reaches exactly one ``ha`` flag or ROS parameter, derived from the dataclass."""
+"""Each config field is declared once: every field of TrainConfig, EvalConfig, MethodSpec,
+GraphConfig, OfflineRLConfig and the three node configs reaches exactly one ``ha`` flag or ROS
+parameter, derived from the dataclass."""
 import argparse
-from dataclasses import fields
+import json
+from dataclasses import asdict, fields
+from pathlib import Path
 
 import pytest
 
+from ha_lab.baselines.offline_rl import OfflineRLConfig
 from ha_lab.cli import build_parser
 from ha_lab.eval.config import EvalConfig
-from ha_msgs_py.fields import flag_name
+from ha_lab.eval.methods import MethodSpec
+from ha_msgs_py.fields import flag_name, flag_values
 from ha_msgs_py.params import Param
 from ha_perception.node_params import PARAMS as PERCEPTION_PARAMS
 from ha_perception.node_params import PerceptionConfig
 from ha_perception.train_config import TrainConfig
+from ha_planner.graph_meta import GraphConfig
 from ha_planner.node_params import PARAMS as PLANNER_PARAMS
 from ha_planner.node_params import PlannerConfig
 
-
-def _subparser(name: str) -> argparse.ArgumentParser:
-    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
-    return sub.choices[name]
+ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("command, cls", [("train", TrainConfig), ("eval", EvalConfig)])
-def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls):
-    actions = [a for a in _subparser(command)._actions if a.dest != "help"]
+def _subparser(*names: str) -> argparse.ArgumentParser:
+    parser = build_parser()
+    for name in names:
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        parser = sub.choices[name]
+    return parser
+
+
+@pytest.mark.parametrize("command, cls, not_flags", [
+    (("train",), TrainConfig, ()), (("eval",), EvalConfig, ()),
+    (("eval",), MethodSpec, ("name", "options")), (("graph", "build"), GraphConfig, ()),
+    (("baseline", "train"), OfflineRLConfig, ("method",))])
+def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls, not_flags):
+    actions = [a for a in _subparser(*command)._actions if a.dest != "help"]
     for f in fields(cls):
+        if f.name in not_flags:
+            continue
         mine = [a for a in actions if a.dest == f.name]
         assert len(mine) == 1, f"{command}: field {f.name} reaches {len(mine)} flags"
         flag = mine[0]
@@ -47,6 +63,55 @@ def test_train_flags_build_the_overrides_and_eval_flags_build_the_config():
                                         "9", "--no-progress", "--image-size", "32"])
     got = (ev.objects, ev.progress, ev.image_size, ev.episodes)
     assert got == ([3, 9], False, 32, EvalConfig().episodes)
+
+
+#: the shipped graphs, in the package and (in a checkout) under results/
+SHIPPED_GRAPHS = sorted(p.parent for p in (ROOT / "src").rglob("data/graphs/*/graph.json"))
+SHIPPED_GRAPHS += sorted({p.parent for p in (ROOT / "results").rglob("graph.json")})
+
+
+def test_graph_build_flags_rebuild_the_config_of_every_shipped_graph():
+    """``ha graph build`` with the flags of a shipped graph's recorded config builds that config
+    (its other fields are the env's Table 6/7 or the defaults); the old names --clusters and
+    --support still work. The graphs themselves save back byte for byte
+    (tests/ha_planner/test_graph_meta.py). A None no flag sets (point_quantile, recorded as None
+    by graphs built before it existed) is left out of the comparison."""
+    from dataclasses import replace
+
+    from ha_planner.graph_files import load_graph
+
+    assert len(SHIPPED_GRAPHS) >= 8
+    old_names = {"num_clusters": "--clusters", "precondition_support": "--support"}
+    for path in SHIPPED_GRAPHS:
+        graph = load_graph(path)
+        env, recorded = graph.meta.env, graph.meta.config
+        argv = ["--env", env, "--data", "d", "--out", "o"]
+        for name, value in asdict(recorded).items():
+            if value is not None:
+                argv += [old_names.get(name, flag_name(name)), str(value)]
+        args = _subparser("graph", "build").parse_args(argv)
+        built = GraphConfig.for_env(env, **flag_values(args, GraphConfig))
+        unset = {k: None for k, v in asdict(recorded).items() if v is None}
+        assert replace(built, **unset) == recorded, path
+    args = _subparser("graph", "build").parse_args(["--env", "block-stack", "--data", "d",
+                                                    "--out", "o"])
+    assert GraphConfig.for_env("block-stack", **flag_values(args, GraphConfig)) == (
+        GraphConfig(num_clusters=47))  # no flags: Table 7's clusters, the defaults
+
+
+def test_baseline_train_flags_build_the_config_and_every_shipped_baseline_config_loads():
+    parse = _subparser("baseline", "train").parse_args
+    base = ["--method", "iql", "--data", "d", "--out", "o", "--steps", "3"]
+    given = OfflineRLConfig(method="iql", **flag_values(parse(base), OfflineRLConfig,
+                                                         skip=("method",)))
+    assert given == OfflineRLConfig(method="iql")  # the defaults are the config's
+    args = parse([*base, "--lr", "0.001", "--expectile", "0.7"])  # --lr: the old name
+    assert (args.learning_rate, args.expectile) == (0.001, 0.7)
+    shipped = sorted((ROOT / "src" / "ha_lab").rglob("data/baselines/*/*/config.json"))
+    assert len(shipped) >= 8
+    for path in shipped:
+        config = json.loads(path.read_text())["config"]
+        assert asdict(OfflineRLConfig(**config)) == config, path
 
 
 def _sim_bridge_params():
@@ -91,42 +156,60 @@ def test_the_node_configs_refuse_values_outside_their_choices_and_ranges():
         PerceptionConfig(threads=300)
 
 
-def test_every_stack_config_field_is_one_run_stack_flag_and_demo_shares_the_common_ones():
+def test_run_stack_flags_are_the_stack_nodes_fields_and_its_own_and_demo_shares_some():
+    """Each node setting of the stack is one flag, derived from the field of its first node
+    (help, default: the stack's), and sets that field in each of its nodes."""
     from ha_lab.cli.run_stack import COMMON, build_parser
-    from ha_lab.cli.stack_config import StackConfig
-    from ha_msgs_py.fields import flag_values
+    from ha_lab.cli.stack_config import NODE_FLAGS, PARTS, StackConfig, stack_flag_values
 
     actions = [a for a in build_parser()._actions if a.dest not in ("help", "gif")]
-    assert sorted(a.dest for a in actions) == sorted(f.name for f in fields(StackConfig))
-    for f in fields(StackConfig):
+    own = [f for f in fields(StackConfig) if f.name not in PARTS]
+    assert sorted(a.dest for a in actions) == sorted([*NODE_FLAGS, *(f.name for f in own)])
+    default = StackConfig()
+    for name, (part, *_) in NODE_FLAGS.items():
+        (flag,) = [a for a in actions if a.dest == name]
+        node = getattr(default, part)
+        (declared,) = [f for f in fields(node) if f.name == name]
+        assert flag.help == declared.metadata["help"] and flag.default == getattr(node, name)
+    for f in own:
         (flag,) = [a for a in actions if a.dest == f.name]
         assert flag.help == f.metadata["help"] and flag.default == f.default
-    args = build_parser().parse_args(["--objects", "7", "--entities", "dslate", "--in-process"])
-    cfg = StackConfig(**flag_values(args, StackConfig))
+    args = build_parser().parse_args(["--objects", "7", "--entities", "dslate", "--in-process",
+                                      "--env", "block-stack", "--seed", "3"])
+    cfg = StackConfig.of(**stack_flag_values(args))
     assert (cfg.objects, cfg.entities, cfg.in_process, cfg.slots) == (7, "dslate", True, 8)
+    assert {cfg.sim_bridge.env, cfg.perception.env, cfg.planner.env} == {"block-stack"}
+    assert (cfg.sim_bridge.seed, cfg.planner.seed, cfg.planner.entities) == (3, 3, "dslate")
     demo = {a.dest for a in _subparser("demo")._actions}
     assert set(COMMON) <= demo
     assert {"setting", "preset", "log_dir"}.isdisjoint(demo)  # set per run by ha demo itself
 
 
-def test_a_stack_config_outside_its_choices_is_refused_in_one_line():
+def test_a_stack_config_outside_its_choices_or_of_nodes_that_disagree_is_refused_in_one_line():
     from ha_lab.cli.stack_config import StackConfig
     from ha_msgs_py.errors import UsageError
+    from ha_planner.node_params import PlannerConfig
 
     with pytest.raises(UsageError, match="^stack: entities must be one of 'oracle', 'dslate', "
                                          "got 'pixels'$"):
-        StackConfig(entities="pixels")
+        StackConfig.of(entities="pixels")
     with pytest.raises(UsageError, match="^stack: episodes must be in"):
-        StackConfig(episodes=0)
+        StackConfig.of(episodes=0)
+    with pytest.raises(UsageError, match="^stack: the nodes' env differ: {'sim_bridge': "
+                                         "'block-rearrange', 'perception': 'block-rearrange', "
+                                         "'planner': 'block-stack'}$"):
+        StackConfig(planner=PlannerConfig(env="block-stack", entities="oracle"))
 
 
 ENV_CHOICES = (
     "block-rearrange", "block-stack", "tabletop-rearrange", "tabletop-rearrange-continuous")
 #: the nodes' parameters as they were written by hand before they were derived (default, range,
-#: choices): what `ros2 param` users and launch files rely on
+#: choices): what `ros2 param` users and launch files rely on. Issue 37: `image_size` 0 (the new
+#: default) is the env's own, -1 perception's "any square image"; entities list oracle first.
+SOURCES = ("oracle", "dslate")
 GOLDEN = {
     "planner": {"env": ("block-rearrange", None, ENV_CHOICES), "graph": ("", None, None),
-                "entities": ("dslate", None, ("dslate", "oracle")),
+                "entities": ("dslate", None, SOURCES),
                 "mode": ("service", None, ("service", "auto")), "seed": (0, (0, 2**31 - 1), None),
                 "max_retries": (3, (0, 100), None),
                 "avoid_no_ops": (True, None, None),  # added with issue #27 (auto mode's no-ops)
@@ -137,13 +220,13 @@ GOLDEN = {
     "perception": {"env": ("block-rearrange", None, ENV_CHOICES), "checkpoint": ("", None, None),
                    "num_slots": (0, (0, 64), None), "threads": (1, (0, 256), None),
                    "device": ("auto", None, None), "compile": (False, None, None),
-                   "image_size": (64, (0, 4096), None),
+                   "image_size": (0, (-1, 4096), None),
                    "overlay_period": (0.0, (0.0, 3600.0), None)},
     "sim_bridge": {"env": ("block-rearrange", None, ENV_CHOICES), "objects": (4, (1, 64), None),
                    "setting": ("complete", None, ("complete", "partial")),
-                   "seed": (0, (0, 2**31 - 1), None), "image_size": (64, (4, 4096), None),
+                   "seed": (0, (0, 2**31 - 1), None), "image_size": (0, (0, 4096), None),
                    "horizon_factor": (2.0, (0.01, 1000.0), None),
-                   "entities": ("dslate", None, ("dslate", "oracle")),
+                   "entities": ("dslate", None, SOURCES),
                    "num_slots": (0, (0, 128), None),
                    "republish_period": (1.0, (0.0, 3600.0), None),
                    "autostart": (True, None, None)},

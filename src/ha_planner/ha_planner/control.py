@@ -42,6 +42,7 @@ from scipy.spatial.distance import cdist
 from ha_msgs_py.entities import MIN_TOKENS, Entities
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import OperationError, UsageError
+from ha_msgs_py.vocabulary import EDGE_ACTIONS, FALLBACKS, PRESETS, SAMPLES
 
 from .action_model import apply_node_map
 from .build import bind, bindable
@@ -60,11 +61,6 @@ from .scene import (
 
 __all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision",
            "Explanation", "align", "HAPolicy"]
-
-SAMPLES = ("categorical", "argmax")
-EDGE_ACTIONS = ("last", "mean", "factored", "regressed")
-FALLBACKS = ("random", "shortest_path", "make_room")
-PRESETS = ("paper", "extended")
 
 
 @dataclass(frozen=True)
