@@ -9,13 +9,14 @@ Per env, the shipped checkpoint encodes a task's current and goal images (K - 1 
 seed 0) in one call with K slots and the checkpoint's inference iterations (7; tabletop 4), on 1
 torch thread:
 
-* ``plain``: the model's encode as training and its no-grad evaluations run it (the plain
-  slot-attention loop, default conv layout);
-* ``infer``: ``Perception.encode`` (inference mode: ``ha_perception/spatial_infer.py`` and
-  channels-last convs), what the node and ``ha eval`` run;
-* ``compiled``: ``Perception.from_checkpoint(..., compile=True)`` (``torch.compile``; its compile
-  time per shape is reported apart, and a later row whose shapes an earlier one compiled reuses
-  its graphs).
+* ``plain``: the model's encode with the training arithmetic, without autograd (the
+  refinement's ``train`` path, default conv layout);
+* ``infer``: ``Perception.encode`` (its eager encoder: the refinement's ``infer`` path,
+  ``ha_perception/spatial_infer.py``, and channels-last convs), what the node, ``ha eval`` and
+  the held-out metrics run;
+* ``compiled``: ``Perception.from_checkpoint(..., compile=True)`` (its compiled encoder: the
+  ``fixed`` path through ``torch.compile``; its compile time per shape is reported apart, and a
+  later row whose shapes an earlier one compiled reuses its graphs).
 
 The modes of every env and K run interleaved call by call (plain, infer, compiled, then the next
 env or K, ...), so that the machine's drift (on the shared VM its speed moves by up to 1.6x

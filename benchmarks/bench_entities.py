@@ -76,10 +76,10 @@ def held_out(perception: Perception, env: str, videos: int, tasks: int,
         data = ROOT / "data" / f"{env}-{n}-test"  # seed 2: never used to train or select
         row = {}
         if (data / "meta.json").is_file():
-            m = evaluate(perception.model, load_videos(data, EVAL_KEYS, 0, videos), seed=0)
+            m = evaluate(perception, load_videos(data, EVAL_KEYS, 0, videos), seed=0)
             row.update({f"video_{k}": m[k]
                         for k in ("fg_ari", "fg_ari_tok", "isolate", "isolate_s", "align")})
-        t = align_on_tasks(perception.model, env, n, tasks, seed=0)
+        t = align_on_tasks(perception, env, n, tasks, seed=0)
         row.update(task_align=t["align"], task_fg_ari=t["fg_ari"], date=_now())
         out[str(n)] = row
     return out
@@ -129,19 +129,19 @@ def at_minutes(run: Path, minutes: float) -> dict:
     return {k: best.get(k, "") for k in keys}
 
 
-def rescore(model, env: str, minutes: float) -> dict:
-    """Held-out metrics of a model as training logs them (64 ``-val`` videos, seed 0)."""
+def rescore(perception: Perception, env: str, minutes: float) -> dict:
+    """Held-out metrics of a checkpoint as training logs them (64 ``-val`` videos, seed 0)."""
     row = {"step": "", "minutes": minutes}
     for n, prefix in ((4, ""), (7, "gen_")):
-        m = evaluate(model, load_videos(ROOT / "data" / f"{env}-{n}-val", EVAL_KEYS, 0, 64),
+        m = evaluate(perception, load_videos(ROOT / "data" / f"{env}-{n}-val", EVAL_KEYS, 0, 64),
                      seed=0)
         row.update({prefix + k: m[k] for k in ("fg_ari", "isolate", "align")})
     return row
 
 
-def task_align(model, env: str, tasks: int) -> dict:
-    """Align of a model on the evaluation tasks (as in the headline table)."""
-    return {str(n): align_on_tasks(model, env, n, tasks, seed=0)["align"] for n in (4, 7)}
+def task_align(perception: Perception, env: str, tasks: int) -> dict:
+    """Align of a checkpoint on the evaluation tasks (as in the headline table)."""
+    return {str(n): align_on_tasks(perception, env, n, tasks, seed=0)["align"] for n in (4, 7)}
 
 
 def _f(v) -> str:
@@ -239,27 +239,25 @@ def main() -> None:
     old = reusable(RESULTS / f"entities-{args.env}.json", r["checkpoint"]) if args.reuse else {}
     kept = {n: row for n, row in old.get("held_out", {}).items() if int(n) in args.objects}
     todo = [n for n in args.objects if str(n) not in kept]
-    with torch.inference_mode():
-        r["held_out"] = dict(sorted({**kept, **held_out(perception, args.env, args.videos,
-                                                        args.tasks, todo)}.items(),
-                                    key=lambda kv: int(kv[0])))
-        r["latency"] = old.get("latency") or latency(perception, args.env)
+    r["held_out"] = dict(sorted({**kept, **held_out(perception, args.env, args.videos,
+                                                    args.tasks, todo)}.items(),
+                                key=lambda kv: int(kv[0])))
+    r["latency"] = old.get("latency") or latency(perception, args.env)
     r["ablation"] = {} if args.ablation or args.rescore else old.get("ablation", {})
-    with torch.inference_mode():
-        for item in args.rescore:
-            # a label may hold "=", a path and minutes do not
-            label, minutes, ckpt_dir = item.rsplit("=", 2)
-            model = Perception.from_checkpoint(Path(ckpt_dir), "cpu").model
-            r["ablation"][label] = {"60": rescore(model, args.env, float(minutes)),
-                                    "run": _rel(Path(ckpt_dir)),
-                                    "task_align": task_align(model, args.env, args.tasks)}
-        for item in args.ablation:
-            label, _, run = item.rpartition("=")
-            run = Path(run)
-            ta = (task_align(Perception.from_checkpoint(run, "cpu").model, args.env, args.tasks)
-                  if (run / "model.pt").is_file() else {})
-            r["ablation"][label] = {"20": at_minutes(run, 20.0), "60": at_minutes(run, 60.0),
-                                    "run": _rel(run), "task_align": ta}
+    for item in args.rescore:
+        # a label may hold "=", a path and minutes do not
+        label, minutes, ckpt_dir = item.rsplit("=", 2)
+        scored = Perception.from_checkpoint(Path(ckpt_dir), "cpu")
+        r["ablation"][label] = {"60": rescore(scored, args.env, float(minutes)),
+                                "run": _rel(Path(ckpt_dir)),
+                                "task_align": task_align(scored, args.env, args.tasks)}
+    for item in args.ablation:
+        label, _, run = item.rpartition("=")
+        run = Path(run)
+        ta = (task_align(Perception.from_checkpoint(run, "cpu"), args.env, args.tasks)
+              if (run / "model.pt").is_file() else {})
+        r["ablation"][label] = {"20": at_minutes(run, 20.0), "60": at_minutes(run, 60.0),
+                                "run": _rel(run), "task_align": ta}
     text = markdown(r)
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,6 @@
-"""Perception's opt-in compiled encode: which pieces go through ``torch.compile``, the same
-entities, and the eager fallback when the compiler fails (no real compile here: it takes tens of
-seconds; ``benchmarks/bench_entities.py --compile`` times one)."""
+"""Perception's opt-in compiled encoder: which pieces go through ``torch.compile``, the same
+entities, the model left as it was, and the eager fallback when the compiler fails (no real
+compile here: it takes tens of seconds; ``benchmarks/bench_encode.py`` times one)."""
 import warnings
 
 import numpy as np
@@ -24,10 +24,11 @@ def traced(monkeypatch):
     seen = {"compiled": [], "calls": []}
 
     def fake_compile(fn, dynamic=None):
-        seen["compiled"].append((getattr(fn, "__name__", type(fn).__name__), dynamic))
+        name = getattr(getattr(fn, "func", fn), "__name__", type(fn).__name__)  # a partial's too
+        seen["compiled"].append((name, dynamic))
 
         def call(*args, **kwargs):
-            seen["calls"].append(getattr(fn, "__name__", type(fn).__name__))
+            seen["calls"].append(name)
             return fn(*args, **kwargs)
         return call
 
@@ -39,19 +40,36 @@ def test_a_compiled_perception_runs_the_conv_and_the_refinement_compiled(traced)
     eager = Perception.from_checkpoint(default_checkpoint("block-rearrange"), device="cpu")
     fast = Perception.from_checkpoint(default_checkpoint("block-rearrange"), device="cpu",
                                       compile=True)
-    # one graph per shape
-    assert traced["compiled"] == [("Sequential", False), ("infer_compiled", False)]
+    # one graph per shape, of the fixed-shape path
+    assert traced["compiled"] == [("channels_last", False), ("refine", False)]
+    assert fast.encoder.path.refine.eager.keywords == {"path": "fixed"}
+    assert eager.encoder.path.refine.keywords == {"path": "infer"}
     rng = np.random.default_rng(0)
     images = rng.integers(0, 255, (2, 64, 64, 3), dtype=np.uint8)
     traced["calls"].clear()
     got, want = fast.encode(images, num_slots=6), eager.encode(images, num_slots=6)
-    assert traced["calls"] == ["Sequential", "infer_compiled"]
+    assert traced["calls"] == ["channels_last", "refine"]
     np.testing.assert_array_equal(got.z, want.z)
     np.testing.assert_array_equal(got.s, want.s)
-    with torch.no_grad():  # training and no-grad evaluation stay eager
-        traced["calls"].clear()
+    traced["calls"].clear()
+    fast.encode(images, num_slots=6, eager=True)  # what a probe runs: no compiled stage
+    with torch.no_grad():  # training and no-grad evaluation keep the training arithmetic
         fast.model.encode(torch.from_numpy(images[:, None]), None, 6, 7)
-        assert traced["calls"] == []
+    assert traced["calls"] == []
+
+
+def test_the_encoder_leaves_the_model_as_it_was(traced):
+    """The compiled stages belong to the Perception's encoder: the model has no attribute patched
+    onto it, and a second Perception of the same model encodes eagerly."""
+    model = Perception.from_checkpoint(default_checkpoint("block-rearrange"), device="cpu").model
+    state = lambda: {name: {k: id(v) for k, v in vars(m).items()}  # noqa: E731
+                     for name, m in model.named_modules()}
+    before = state()
+    fast = Perception(model, compile=True)
+    assert state() == before
+    traced["calls"].clear()
+    Perception(model).encode(np.zeros((1, 64, 64, 3), np.uint8))
+    assert traced["calls"] == [] and fast.encoder.compiled
 
 
 def test_a_model_without_a_compiled_path_is_refused_by_name():
@@ -73,19 +91,3 @@ def test_a_failed_compile_warns_once_and_runs_eagerly(monkeypatch):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert fn(2) == 3 and fn.failure == "RuntimeError: no C++ compiler"
-
-
-def test_eager_runs_this_threads_compiled_functions_eagerly_only(traced):
-    import threading
-
-    def double(x):
-        return 2 * x
-
-    fn = Compiled(double, "doubling")
-    with compiled.eager():
-        assert fn(3) == 6 and traced["calls"] == []  # the eager function itself
-        other = threading.Thread(target=fn, args=(4,))
-        other.start()
-        other.join()
-        assert traced["calls"] == ["double"]  # another thread keeps the compiled one
-    assert fn(5) == 10 and traced["calls"] == ["double", "double"]

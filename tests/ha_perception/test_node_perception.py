@@ -179,7 +179,7 @@ def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
 
     def fake_compile(fn, dynamic=None):
         def call(*args, **kwargs):
-            calls.append(getattr(fn, "__name__", type(fn).__name__))
+            calls.append(getattr(getattr(fn, "func", fn), "__name__", type(fn).__name__))
             return fn(*args, **kwargs)
         return call
 
@@ -188,11 +188,11 @@ def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
     before = node.model
     result = node.set_parameters([Parameter("compile", value=True)])[0]
     assert result.successful is True and node.model is not before
-    assert isinstance(node.model.model.conv.run, compiled.Compiled)
+    assert isinstance(node.model.encoder.path.refine, compiled.Compiled)
     assert calls == []  # the probe of the new model ran eagerly
     assert node.set_parameters([Parameter("num_slots", value=4)])[0].successful is True
     assert calls == []  # and so did the probe of the new K
     cam.publish(_image(90, 300))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 300, what="slot states")
     # the worker's frame went through the compiled path
-    assert calls == ["Sequential", "infer_compiled"]
+    assert calls == ["channels_last", "refine"]

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import ConfigError, config_to_dict, model_config_from_dict
 from ha_perception.slate import Slate
@@ -72,6 +73,23 @@ def shipped():
 
 def test_the_shipped_checkpoint_is_spatial_slots(shipped):
     assert type(shipped[0].model) is SpatialSlots
+
+
+@pytest.mark.parametrize("env", ["block-rearrange", "block-stack", "tabletop-rearrange"])
+def test_a_shipped_checkpoint_loads_bit_identically(env):
+    """Every tensor of the shipped file is the model's, under today's names: the slot attention
+    layers of a format-4 (or older) file are its core's since format 5."""
+    path = default_checkpoint(env)
+    model, _ = ckpt.load_model(path)
+    raw = torch.load(path / ckpt.WEIGHTS, weights_only=True)
+    state = model.state_dict()
+    assert "slot_attention.to_q.weight" in raw and "slot_attention.core.to_q.weight" in state
+    renamed = ckpt.upgrade_state(raw, model)
+    assert len(renamed) == len(raw) == len(state) and set(renamed) == set(state)
+    for (old, tensor), new in zip(raw.items(), renamed):
+        assert new == old or new == old.replace("slot_attention.", "slot_attention.core.", 1)
+        assert state[new].dtype == tensor.dtype and torch.equal(state[new], tensor), old
+    assert ckpt.upgrade_state(state, model) is state  # today's layout is left as it is
 
 
 def test_a_config_of_the_removed_mixture_decoder_is_refused_by_name():

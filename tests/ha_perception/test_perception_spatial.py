@@ -12,6 +12,7 @@ import torch
 
 from ha_perception.config import named_config
 from ha_perception.model import build_model
+from ha_perception.slot_attention import SlotAttentionConfig
 from ha_perception.spatial import grid_coords, position_to_state, state_to_position
 from ha_perception.spatial_objectives import identity_nce, pair_slots, track_loss
 from ha_perception.spatial_seeds import (
@@ -24,6 +25,9 @@ from ha_perception.spatial_seeds import (
 from ha_perception.train_config import LossWeights
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+#: slot attention of slot vectors of width 8 (the state s outside them), 3 iterations
+SLOTS = SlotAttentionConfig(num_slots=3, iterations=3, slot_dim=12, z_dim=8, mlp_hidden=16)
 
 
 @pytest.fixture(autouse=True)
@@ -285,13 +289,13 @@ def test_infer_reseed_starts_later_frames_at_their_blobs_outside_training(reseed
     images[:, 0, 9:13, 8:12] = torch.tensor([30, 200, 30], dtype=torch.uint8)
     images[:, 1, 9:13, 1:5] = torch.tensor([30, 200, 30], dtype=torch.uint8)  # moved left
     sa, starts = model.slot_attention, []
-    forward = sa.forward
+    refine = sa.refine
 
     def spy(inputs, fg, u, p, sigma, iterations=None):
         starts.append((p.clone(), fg.clone()))
-        return forward(inputs, fg, u, p, sigma, iterations)
+        return refine(inputs, fg, u, p, sigma, iterations)
 
-    sa.forward = spy
+    sa.refine = spy
     for training in (False, True):
         starts.clear()
         model.train(training)
@@ -309,22 +313,23 @@ def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean(
     from ha_perception.spatial import REL_RANGE, SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(0)
-    sa = SpatialSlotAttention(8, 16, 3, False, 6, 4, SpatialConfig(rel_hidden=5)).eval()
+    sa = SpatialSlotAttention(SLOTS, 6, 4, SpatialConfig(rel_hidden=5)).eval()
     b, k, n = 2, 3, 16
     u, x, fg = torch.randn(b, k, 8), torch.randn(b, n, 6), torch.rand(b, n)
     p, sigma = torch.rand(b, k, 2), 0.1 + torch.rand(b, k, 2) * 0.2
-    keys, values = sa.to_k(sa.norm_inputs(x)) * 8 ** -0.5, sa.to_v(sa.norm_inputs(x))
+    core = sa.core
+    keys, values = core.keys_values(x)
     with torch.no_grad():
         u_new = sa._step(u, p, sigma, keys, values, fg)[0]
         attn = sa.logits(u, p, sigma, keys).softmax(dim=1)
         w = attn * torch.cat([fg[:, None].expand(-1, k - 1, -1), torch.ones_like(fg)[:, None]], 1)
-        w = (w + sa.eps) / (w + sa.eps).sum(-1, keepdim=True)
+        w = (w + core.cfg.eps) / (w + core.cfg.eps).sum(-1, keepdim=True)
         rel = ((sa.coords[None, None]
                 - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
         updates = torch.einsum("bkn,bnd->bkd", w,
                                values) + torch.einsum("bkn,bknd->bkd", w, sa.rel(rel))
-        want = sa.gru(updates.reshape(-1, 8), u.reshape(-1, 8)).reshape(b, k, 8)
-        want = want + sa.mlp(sa.norm_mlp(want))
+        want = core.gru(updates.reshape(-1, 8), u.reshape(-1, 8)).reshape(b, k, 8)
+        want = want + core.mlp(core.norm_mlp(want))
     assert torch.allclose(u_new, want, atol=1e-5)
 
 
@@ -334,23 +339,24 @@ def test_logits_and_locate_follow_their_definitions():
     from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(1)
-    sa = SpatialSlotAttention(8, 16, 3, False, 6, 8, SpatialConfig()).eval()
+    sa = SpatialSlotAttention(SLOTS, 6, 8, SpatialConfig()).eval()
     b, k, n = 2, 4, 64
     u, keys, fg = torch.randn(b, k, 8), torch.randn(b, n, 8), (torch.rand(b, n) > 0.5).float()
     p, sigma = torch.rand(b, k, 2), 0.05 + torch.rand(b, k, 2) * 0.2
     with torch.no_grad():
         got = sa.logits(u, p, sigma, keys)
-        q = sa.to_q(sa.norm_slots(u))
+        q = sa.core.to_q(sa.core.norm_slots(u))
         app = sa.log_appearance.exp() * torch.einsum("bnd,bkd->bkn", keys, q)
         rel = (sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]
         prior = -0.5 * sa.log_spatial.exp() * (rel ** 2).sum(-1)
         prior[:, -1] = sa.background_logit
         assert torch.allclose(got, app + prior, atol=1e-3, rtol=1e-5)
         attn = got.softmax(1)
-        p_new, s_new = sa.locate(attn, fg, p, sigma)
+        p_new, s_new = sa.locate(attn, fg, p[:, :-1], sigma[:, :-1])  # the object slots'
     own = attn * (attn == attn.max(1, keepdim=True).values).float() * fg[:, None]
+    assert p_new.shape == s_new.shape == (b, k - 1, 2)
     for i in range(b):
-        for j in range(k):
+        for j in range(k - 1):
             wgt = own[i, j]
             if wgt.sum() > 1e-3:
                 wgt = wgt / wgt.sum()
@@ -369,7 +375,7 @@ def test_the_expanded_prior_has_the_gradients_of_its_definition():
     from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(2)
-    sa = SpatialSlotAttention(8, 16, 3, False, 6, 8, SpatialConfig())
+    sa = SpatialSlotAttention(SLOTS, 6, 8, SpatialConfig())
     u, keys = torch.randn(2, 4, 8), torch.randn(2, 64, 8)
     weights = torch.randn(2, 4, 64)
     grads = []
@@ -380,7 +386,7 @@ def test_the_expanded_prior_has_the_gradients_of_its_definition():
         if direct:
             rel = (sa.coords[None, None] - p[:, :, None]) / sigma[:, :, None]
             prior = -0.5 * sa.log_spatial.exp() * (rel ** 2).sum(-1)
-            q = sa.to_q(sa.norm_slots(u))
+            q = sa.core.to_q(sa.core.norm_slots(u))
             out = sa.log_appearance.exp() * torch.einsum("bnd,bkd->bkn", keys, q)
             out = out + torch.cat([prior[:, :-1], sa.background_logit.expand_as(prior[:, -1:])], 1)
         else:

@@ -231,8 +231,8 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
 
 
 def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
-    """A format-2 config.json (no object size, fewer training options) resumes with what it
-    implies."""
+    """A format-2 run dir (no object size, fewer training options, the layers of slot attention
+    under their old names) resumes with what it implies."""
     out = tmp_path / "old"
     train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 2}, val=str(dataset),
           gen=str(dataset), progress=False, model_config=TINY)
@@ -241,6 +241,11 @@ def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
     for key in ("device", "precision", "track_weight"):
         meta["train"].pop(key)
     (out / "config.json").write_text(json.dumps(meta))
+    # and its slot attention's layers at their format-2 names (not yet those of the core)
+    state = torch.load(out / ckpt.TRAINING_STATE, weights_only=True)
+    state["model"] = {k.replace("slot_attention.core.", "slot_attention."): v
+                      for k, v in state["model"].items()}
+    ckpt.atomic_save(state, out / ckpt.TRAINING_STATE)
     train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 4}, val=str(dataset),
           gen=str(dataset), progress=False, model_config=TINY)
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4

@@ -9,9 +9,14 @@ Shapes (numpy in, numpy out):
 
 Inputs of any size are resized to the model's image size. Initial slots are drawn from a
 generator seeded with ``seed``, so the same call gives the same entities.
+
+:meth:`Perception.encode` runs its :class:`Encoder`: the model's inference arithmetic
+(:meth:`.slot_filter.SlotFilter.inference_path`), eager or through ``torch.compile``. The node,
+``ha eval`` and the held-out metrics of training (:mod:`.evaluate`) all encode through it.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 
@@ -20,14 +25,15 @@ import torch
 
 from ha_msgs_py.entities import Entities, EntitiesError
 from ha_msgs_py.envs import ENVS
-from ha_msgs_py.errors import HAError, UsageError
+from ha_msgs_py.errors import HAError
 
 from .checkpoint import CheckpointError, load_model, resolve_weights, weights_fingerprint
-from .compiled import eager
+from .compiled import Compiled
 from .device import resolve_device
 from .slot_filter import SlotFilter
 
-__all__ = ["Perception", "PerceptionInputError", "default_checkpoint", "CHECKPOINT_ROOT"]
+__all__ = ["Encoder", "Perception", "PerceptionInputError", "default_checkpoint",
+           "CHECKPOINT_ROOT"]
 
 CHECKPOINT_ROOT = Path(__file__).resolve().parent / "data" / "checkpoints"
 
@@ -44,6 +50,36 @@ def default_checkpoint(env_name: str) -> Path:
     return CHECKPOINT_ROOT / (spec.checkpoint_env if spec else str(env_name))
 
 
+class Encoder:
+    """A model's inference encode: its inference path (``model.inference_path()``), or with
+    ``compile`` the fixed-shape one with both tensor stages through ``torch.compile``
+    (:class:`.compiled.Compiled`: once per input shape, eager if the compiler fails). The model
+    itself is not changed. UsageError where ``compile`` is asked of a model without such a path.
+    """
+
+    def __init__(self, model: SlotFilter, compile: bool = False) -> None:
+        self.model = model
+        #: the eager inference path (None: the model's one arithmetic, SLATE's)
+        self.eager_path = model.inference_path()
+        self.path = self.eager_path  #: what a call runs unless asked to run eagerly
+        if compile:
+            fixed = model.inference_path(fixed_shapes=True)
+            self.path = dataclasses.replace(
+                fixed, features=Compiled(fixed.features, "the conv encoder"),
+                refine=Compiled(fixed.refine, "spatial slot attention"))
+        self.compiled = bool(compile)
+
+    def __call__(self, images: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
+                 iterations: int, generator: torch.Generator,
+                 eager: bool = False) -> dict[str, torch.Tensor]:
+        """``model.encode`` of uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) without
+        autograd; ``eager``: the eager path even where compiled (an answer that must not wait
+        for a compile)."""
+        path = self.eager_path if eager else self.path
+        with torch.inference_mode():
+            return self.model.encode(images, actions, num_slots, iterations, generator, path)
+
+
 class Perception:
     """A trained dSLATE model behind a numpy interface."""
 
@@ -51,11 +87,8 @@ class Perception:
                  device: str = "cpu", compile: bool = False) -> None:
         self.device = resolve_device(device)
         self.model = model.eval().to(self.device)
-        if compile:
-            if not hasattr(self.model, "compile_inference"):
-                raise UsageError(f"{type(self.model).__name__} has no compiled inference path "
-                                 f"(spatial slots have)")
-            self.model.compile_inference()
+        #: what :meth:`encode` runs: eager, or compiled with ``compile``
+        self.encoder = Encoder(self.model, compile)
         self.meta = dict(meta or {})
         #: short SHA-256 of the weights file ("" if not from a file)
         self.fingerprint = fingerprint
@@ -66,10 +99,9 @@ class Perception:
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto",
                         compile: bool = False) -> "Perception":
         """Load a checkpoint directory (or weights file) onto ``device`` (auto | cpu | cuda |
-        cuda:N). ``compile``: encode through ``torch.compile`` (``SpatialSlots.compile_inference``;
-        seconds to tens of seconds per new batch size or K on first use, then about 0.8x the
-        eager encode on the 2-core box: benchmarks/results/encode-20261221-interleaved.md);
-        the probe runs eagerly.
+        cuda:N). ``compile``: encode through ``torch.compile`` (:class:`Encoder`; seconds to tens
+        of seconds per new batch size or K on first use, then faster than eager:
+        ``benchmarks/results/encode-*.md``); the probe runs eagerly.
 
         Raises CheckpointError (a ValueError) for a bad checkpoint (missing, corrupt, not its
         config's, non-finite weights, or a :meth:`probe` frame that encodes to non-finite slot
@@ -94,8 +126,7 @@ class Perception:
         """
         grey = np.full((1, self.image_size, self.image_size, 3), 128, np.uint8)
         try:
-            with eager():
-                self.encode(grey, num_slots=num_slots)
+            self.encode(grey, num_slots=num_slots, eager=True)
         except EntitiesError as exc:
             raise CheckpointError(f"checkpoint {self.path or '(in memory)'}: a probe frame gives "
                                   f"broken slot states ({exc}); nothing loaded") from None
@@ -120,12 +151,14 @@ class Perception:
 
     def encode(self, images: np.ndarray, actions: np.ndarray | None = None,
                num_slots: int | None = None,
-               iterations: int | None = None, seed: int = 0) -> Entities:
+               iterations: int | None = None, seed: int = 0, *,
+               eager: bool = False) -> Entities:
         """Entities of images [B, H, W, 3] or of videos [B, T, H, W, 3] filtered with actions [B,
         T-1, 6].
 
-        ``iterations`` defaults to the buffer setting (7, App. B.2); ``num_slots`` to the training
-        K.
+        ``iterations`` defaults to the checkpoint's ``infer_iterations`` (the buffer setting, 7,
+        App. B.2); ``num_slots`` to the training K. ``eager``: run the eager path of a compiled
+        Perception (an answer that must not wait for a compile).
         """
         x, a, video = self._check(images, actions)
         k = self.num_slots if num_slots is None else int(num_slots)
@@ -133,8 +166,7 @@ class Perception:
             raise PerceptionInputError(f"num_slots must be >= 1, got {k}")
         it = self.model.cfg.infer_iterations if iterations is None else int(iterations)
         gen = torch.Generator().manual_seed(int(seed))
-        with torch.inference_mode():
-            out = self.model.encode(x, a, k, it, gen)
+        out = self.encoder(x, a, k, it, gen, eager=eager)
         slots, attn = out["slots"].cpu().numpy(), out["attn"].cpu().numpy()
         if not video:
             slots, attn = slots[:, 0], attn[:, 0]

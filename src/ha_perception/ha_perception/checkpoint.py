@@ -35,12 +35,17 @@ from ha_msgs_py.files import atomic_write_bytes, read_versioned_json
 from .config import ConfigError, ModelConfig, model_config_from_dict
 
 __all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "check_archive",
-           "atomic_save", "read_config", "load_payload", "load_model",
+           "atomic_save", "read_config", "load_payload", "load_model", "upgrade_state",
            "resolve_weights", "weights_fingerprint"]
 
-#: every config field present; older formats lack the fields of config.ADDED_FIELDS
-FORMAT = "ha-dslate/4"
-FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, "ha-dslate/3": 3, FORMAT: 4}
+#: every config field present (older formats lack the fields of config.ADDED_FIELDS), and the
+#: slot attention of spatial slots stored as its core's layers (format 4 and older: its own,
+#: :func:`upgrade_state`)
+FORMAT = "ha-dslate/5"
+FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, "ha-dslate/3": 3, "ha-dslate/4": 4, FORMAT: 5}
+#: the layers of the :class:`.slot_attention.SlotAttention` core
+CORE_LAYERS = ("mu", "log_sigma", "norm_inputs", "norm_slots", "norm_mlp", "to_q", "to_k", "to_v",
+               "gru", "mlp")
 CONFIG = "config.json"
 TRAINING_STATE = "checkpoint.pt"
 WEIGHTS = "model.pt"
@@ -154,6 +159,22 @@ def weights_fingerprint(path: str | os.PathLike) -> str:
     return digest.hexdigest()[:12]
 
 
+def upgrade_state(state: dict[str, Any], model) -> dict[str, Any]:
+    """``state`` (a state dict for ``model``) in today's layout, its tensors untouched.
+
+    Spatial slots compose their slot attention around the SlotAttention core since format 5, so
+    the core's layers moved from ``slot_attention.<layer>`` to ``slot_attention.core.<layer>``;
+    a state dict of format 4 or older (the shipped checkpoints, a run dir to resume) gets them
+    renamed. Any other state dict is returned as it is.
+    """
+    old, new = "slot_attention.", "slot_attention.core."
+    if f"{new}mu" not in model.state_dict() or f"{old}mu" not in state:
+        return state
+    return {(new + key[len(old):] if key.startswith(old)
+             and key[len(old):].split(".")[0] in CORE_LAYERS else key): value
+            for key, value in state.items()}
+
+
 def load_model(path: str | os.PathLike):
     """(the model in eval mode, config dict) from a checkpoint directory or weights file.
 
@@ -169,7 +190,7 @@ def load_model(path: str | os.PathLike):
         raise CheckpointError(f"{weights.parent / CONFIG}: {exc}") from None
     model = build_model(cfg)
     payload = load_payload(weights, byte_limit(model))
-    state = payload.get("model", payload)
+    state = upgrade_state(payload.get("model", payload), model)
     try:
         model.load_state_dict(state, strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:

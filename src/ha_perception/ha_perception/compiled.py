@@ -2,38 +2,21 @@
 
 ``torch.compile`` (Inductor) fuses the small kernels of a forward into a few generated ones,
 which on a CPU is what an encode or a CEM population pays for; it compiles once per input shape
-(``dynamic=False``), tens of seconds each on the 2-core box, and needs a C++ compiler. If the
-first compiled call fails, it warns once and runs the same function eagerly from then on. Inside
-:func:`eager` a thread runs every compiled function eagerly (a probe encode that must answer now
-must not wait for a compile).
+(``dynamic=False``: seconds to tens of seconds each) and needs a C++ compiler. If the first
+compiled call fails, it warns once and runs the same function eagerly from then on. A caller that
+must not wait for a compile calls the eager function itself (:attr:`Compiled.eager`).
 """
 from __future__ import annotations
 
-import threading
 import warnings
-from contextlib import contextmanager
-from typing import Callable, Iterator
+from typing import Callable
 
 import torch
 
-__all__ = ["Compiled", "RECOMPILE_LIMIT", "eager"]
+__all__ = ["Compiled", "RECOMPILE_LIMIT"]
 
 #: compiled graphs kept per function (models x batch sizes x K) before torch runs it eagerly
 RECOMPILE_LIMIT = 64
-
-_thread = threading.local()
-
-
-@contextmanager
-def eager() -> Iterator[None]:
-    """Within it, this thread's :class:`Compiled` functions run their eager function (other
-    threads keep the compiled one)."""
-    before = getattr(_thread, "eager", False)
-    _thread.eager = True
-    try:
-        yield
-    finally:
-        _thread.eager = before
 
 
 class Compiled:
@@ -51,7 +34,7 @@ class Compiled:
         self.failure: str | None = None  #: why compiling failed ("TypeError: ..."), if it did
 
     def __call__(self, *args, **kwargs):
-        if self.compiled is not None and not getattr(_thread, "eager", False):
+        if self.compiled is not None:
             try:
                 return self.compiled(*args, **kwargs)
             except Exception as exc:

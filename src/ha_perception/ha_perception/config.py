@@ -188,7 +188,7 @@ def _check_type(cls: type, name: str, annotation: str, value: Any) -> None:
         raise ConfigError(f"{cls.__name__}.{name} must be {' or '.join(kinds)}, got {value!r}")
 
 
-def _build(cls: type, data: dict[str, Any], version: int = 4):
+def _build(cls: type, data: dict[str, Any], version: int = 5):
     """``cls(**data)``, refusing unknown and missing fields and wrong scalar types by name.
 
     Format-1 configs lack the fields added since (:data:`ADDED_FIELDS`); they take the values
@@ -216,7 +216,7 @@ def _build(cls: type, data: dict[str, Any], version: int = 4):
         raise ConfigError(f"{cls.__name__}: {exc}") from None
 
 
-def model_config_from_dict(data: dict[str, Any], version: int = 4) -> ModelConfig:
+def model_config_from_dict(data: dict[str, Any], version: int = 5) -> ModelConfig:
     """Inverse of :func:`config_to_dict` for :class:`ModelConfig`; raises ConfigError.
 
     ``version`` is the checkpoint format's number: every field must be present (format 1 files

@@ -44,17 +44,13 @@ class ConvEncoder(nn.Module):
             layers += [nn.Conv2d(h, h, kern, padding=pad), nn.ReLU()]
         layers.append(nn.Conv2d(h, cfg.token_dim, 1))
         self.net = nn.Sequential(*layers)
-        #: what runs ``net`` in inference mode (None: ``net`` itself; a compiled one after
-        #: ``SpatialSlots.compile_inference``)
-        self.run = None
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
-        """images [M, C, S, S] -> features [M, N, E].
+        """images [M, C, S, S] -> features [M, N, E], in the default layout (training's)."""
+        return self.net(images).flatten(2).transpose(1, 2)
 
-        In inference mode (``Perception.encode``) the convs run channels-last (oneDNN's own
-        layout on a CPU: 10-20 % faster here, equal up to float rounding), whose memory already
-        is [M, N, E]; training and its no-grad evaluations keep the default layout."""
-        if not torch.is_inference_mode_enabled():
-            return self.net(images).flatten(2).transpose(1, 2)
-        out = (self.run or self.net)(images.contiguous(memory_format=torch.channels_last))
+    def channels_last(self, images: torch.Tensor) -> torch.Tensor:
+        """:meth:`forward` with the convs run channels-last, oneDNN's own layout on a CPU, whose
+        memory already is [M, N, E]: the inference path's (faster, equal up to float rounding)."""
+        out = self.net(images.contiguous(memory_format=torch.channels_last))
         return out.permute(0, 2, 3, 1).flatten(1, 2)

@@ -1,37 +1,36 @@
 """Held-out evaluation of a dSLATE model against ground truth (FG-ARI, isolate, align).
 
 Shapes: E videos, T frames, K slots, N tokens, H x W pixels, O objects, Dz identity width.
-The filter runs with ``iterations`` slot-attention steps (7 when building the buffer, App. B.2).
+Every encode goes through :meth:`.api.Perception.encode`, so what is scored is what control runs;
+the filter runs with ``iterations`` slot-attention steps (default: the checkpoint's
+``infer_iterations``, 7 when building the buffer, App. B.2).
 """
 from __future__ import annotations
 
 import numpy as np
-import torch
 
+from .api import Perception
 from .metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
-from .slot_filter import SlotFilter
 from .videos import VideoSet
 
 __all__ = ["evaluate", "run_filter", "align_on_tasks"]
 
 
-@torch.no_grad()
-def run_filter(model: SlotFilter, images: np.ndarray, actions: np.ndarray | None, num_slots: int,
-               iterations: int, seed: int = 0, batch: int = 32) -> dict[str, np.ndarray]:
-    """Eq. 1 over videos images [E, T, H, W, 3] (actions [E, T-1, 6]) -> slots, attn as numpy.
+def run_filter(perception: Perception, images: np.ndarray, actions: np.ndarray | None,
+               num_slots: int, iterations: int | None, seed: int = 0,
+               batch: int = 32) -> dict[str, np.ndarray]:
+    """Eq. 1 over videos images [E, T, H, W, 3] (actions [E, T-1, 6]), ``batch`` videos per
+    :meth:`~.api.Perception.encode` -> {"slots" [E, T, K, D], "attn" [E, T, K, N]}.
 
-    Returns {"slots" [E, T, K, D], "attn" [E, T, K, N]}; initial slots come from a generator
-    seeded with ``seed``, so results are reproducible.
+    Each call's initial slots come from a generator seeded with ``seed``, so results are
+    reproducible.
     """
-    gen = torch.Generator().manual_seed(int(seed))
     slots, attn = [], []
     for lo in range(0, len(images), batch):
-        x = torch.from_numpy(np.ascontiguousarray(images[lo:lo + batch]))
-        a = (None if actions is None
-             else torch.from_numpy(np.asarray(actions[lo:lo + batch], np.float32)))
-        out = model.encode(x, a, num_slots, iterations, gen)
-        slots.append(out["slots"].cpu().numpy())
-        attn.append(out["attn"].cpu().numpy())
+        a = None if actions is None else actions[lo:lo + batch]
+        ent = perception.encode(images[lo:lo + batch], a, num_slots, iterations, seed)
+        slots.append(np.concatenate([ent.z, ent.s], -1))
+        attn.append(ent.attn)
     return {"slots": np.concatenate(slots), "attn": np.concatenate(attn)}
 
 
@@ -46,9 +45,10 @@ def _token_coverage(segmentation: np.ndarray, num_objects: int, grid: int) -> np
     return token_masks(segmentation, num_objects, token)
 
 
-def evaluate(model: SlotFilter, videos: VideoSet, num_slots: int | None = None,
+def evaluate(perception: Perception, videos: VideoSet, num_slots: int | None = None,
              iterations: int | None = None, seed: int = 0) -> dict[str, float]:
-    """FG-ARI of the slot masks, isolate accuracy (attn and s states) and align accuracy.
+    """FG-ARI of the slot masks, isolate accuracy (attn and s states) and align accuracy of
+    ``perception`` (its model in eval mode, as :class:`~.api.Perception` keeps it).
 
     ``fg_ari`` is the standard score: attn upsampled bilinearly to the camera's pixels against
     the pixel segmentation. ``fg_ari_tok`` compares attn with the segmentation at attn's own
@@ -56,30 +56,24 @@ def evaluate(model: SlotFilter, videos: VideoSet, num_slots: int | None = None,
     of it (a tie goes to the object): a token half covered by an object then counts as object,
     however a model splits it.
     """
-    was_training = model.training
-    model.eval()
-    try:
-        k = videos.num_objects + 1 if num_slots is None else int(num_slots)
-        it = model.cfg.infer_iterations if iterations is None else int(iterations)
-        a = videos.arrays
-        out = run_filter(model, a["images"], a["actions"], k, it, seed)
-        # [E, T, O + 1, N]
-        cover = _token_coverage(a["segmentation"], videos.num_objects, model.cfg.grid)
-        metrics = _segmentation(out["attn"], a["segmentation"], cover)
-        metrics.update(_isolate(out, cover[:, :, :-1], a["moved"].astype(np.int64),
-                                model.cfg.slots.z_dim))
-        # align: the first and last frames encoded independently, as current and goal images,
-        # scored on the objects that moved in between
-        t, size = a["images"].shape[1], a["images"].shape[2]
-        pair = run_filter(model, a["images"][:, [0, t - 1]].reshape(-1, 1, size, size, 3), None, k,
-                          it, seed + 1)
-        moved = np.zeros((len(a["moved"]), videos.num_objects), dtype=bool)
-        for e, m in zip(*np.nonzero(a["moved"] >= 0)):
-            moved[e, a["moved"][e, m]] = True
-        metrics["align"] = _align(pair, cover[:, [0, t - 1], :-1], model.cfg.slots.z_dim, moved)
-        return metrics
-    finally:
-        model.train(was_training)
+    k = videos.num_objects + 1 if num_slots is None else int(num_slots)
+    a = videos.arrays
+    out = run_filter(perception, a["images"], a["actions"], k, iterations, seed)
+    # [E, T, O + 1, N]
+    cover = _token_coverage(a["segmentation"], videos.num_objects, perception.grid)
+    metrics = _segmentation(out["attn"], a["segmentation"], cover)
+    metrics.update(_isolate(out, cover[:, :, :-1], a["moved"].astype(np.int64),
+                            perception.z_dim))
+    # align: the first and last frames encoded independently, as current and goal images,
+    # scored on the objects that moved in between
+    t, size = a["images"].shape[1], a["images"].shape[2]
+    pair = run_filter(perception, a["images"][:, [0, t - 1]].reshape(-1, 1, size, size, 3), None,
+                      k, iterations, seed + 1)
+    moved = np.zeros((len(a["moved"]), videos.num_objects), dtype=bool)
+    for e, m in zip(*np.nonzero(a["moved"] >= 0)):
+        moved[e, a["moved"][e, m]] = True
+    metrics["align"] = _align(pair, cover[:, [0, t - 1], :-1], perception.z_dim, moved)
+    return metrics
 
 
 def _segmentation(attn: np.ndarray, seg: np.ndarray, cover: np.ndarray) -> dict[str, float]:
@@ -122,7 +116,7 @@ def _align(pair: dict[str, np.ndarray], objects: np.ndarray, z_dim: int,
     return align_accuracy(z[:, 0], z[:, 1], ca, cb, scored)
 
 
-def align_on_tasks(model: SlotFilter, env_name: str, num_objects: int, tasks: int = 100,
+def align_on_tasks(perception: Perception, env_name: str, num_objects: int, tasks: int = 100,
                    seed: int = 0, iterations: int | None = None) -> dict[str, float]:
     """Alg. 2's align on evaluation tasks: the current and the goal image of ``tasks`` env resets.
 
@@ -145,16 +139,10 @@ def align_on_tasks(model: SlotFilter, env_name: str, num_objects: int, tasks: in
         env.close()
     images, segs = np.stack(images), np.stack(segs)  # [E, 2, H, W, 3], [E, 2, H, W]
     k, size = num_objects + 1, images.shape[2]
-    it = model.cfg.infer_iterations if iterations is None else int(iterations)
-    was_training = model.training
-    model.eval()
-    try:
-        out = run_filter(model, images.reshape(-1, 1, size, size, 3), None, k, it, seed)
-    finally:
-        model.train(was_training)
+    out = run_filter(perception, images.reshape(-1, 1, size, size, 3), None, k, iterations, seed)
     attn = out["attn"][:, 0].reshape(len(images), 2, k, -1)
-    z = out["slots"][:, 0, :, :model.cfg.slots.z_dim].reshape(len(images), 2, k, -1)
-    cover = _token_coverage(segs, num_objects, model.cfg.grid)[:, :, :-1]  # [E, 2, O, N]
+    z = out["slots"][:, 0, :, :perception.z_dim].reshape(len(images), 2, k, -1)
+    cover = _token_coverage(segs, num_objects, perception.grid)[:, :, :-1]  # [E, 2, O, N]
     cur, goal = cover_slots(attn[:, 0], cover[:, 0]), cover_slots(attn[:, 1], cover[:, 1])
     px = fg_ari(segs.reshape(-1, size, size),
                 upsample_masks(attn.reshape(-1, k, attn.shape[-1]), size))

@@ -41,11 +41,11 @@ class Slate(SlotFilter):
                                           cfg.dvae.vocab_size)
         self.dynamics = Dynamics(cfg.dynamics, sc.z_dim, sc.s_dim)
 
-    def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
+    def observe(self, x: torch.Tensor, step: int = 0, path=None) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"inputs" [M, N, E], "target" [M, N], "dvae_mse" []}.
 
         The target is the dVAE's hard token ids (detached), sampled at temperature τ(step)
-        while training.
+        while training. ``path`` is not used (SLATE has one arithmetic).
         """
         d = self.dvae(x, self.cfg.dvae.tau(step), sample=self.training)
         ids = d["ids"]
@@ -53,8 +53,9 @@ class Slate(SlotFilter):
 
     def run_filter(self, inputs: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
                    iterations: int | None, generator: torch.Generator | None,
-                   fg: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Eq. 1 from Gaussian initial slots; ``fg`` is not used."""
+                   fg: torch.Tensor | None = None, path=None) -> dict[str, torch.Tensor]:
+        """Eq. 1 from Gaussian initial slots; ``fg`` is not used, nor ``path`` (SLATE has one
+        arithmetic, :meth:`inference_path` is None)."""
         prior = self.slot_attention.initial_slots(inputs.shape[0], num_slots, generator)
         slots, attns, priors = [], [], []
         for i in range(inputs.shape[1]):

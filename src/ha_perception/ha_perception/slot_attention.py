@@ -14,6 +14,7 @@ renormalisation over inputs overflows in half precision (a known SLATE failure m
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import torch
 from torch import nn
@@ -59,12 +60,18 @@ class SlotAttention(nn.Module):
     "Object Representations as Fixed Points", 2022), which conditions training better than
     backpropagating through the unrolled iterations. The initial slots then receive gradient
     only through the consistency term and the last iteration's input.
+
+    SLATE refines its slots with :meth:`forward`; :class:`.spatial.SpatialSlotAttention` is built
+    around this module and uses its layers, :meth:`keys_values`, :meth:`iterate` and
+    :meth:`update` with a step of its own.
     """
 
-    def __init__(self, cfg: SlotAttentionConfig, input_dim: int) -> None:
+    def __init__(self, cfg: SlotAttentionConfig, input_dim: int, width: int | None = None) -> None:
         super().__init__()
         self.cfg = cfg
-        d = cfg.slot_dim
+        #: D, the width of the slot vector: ``cfg.slot_dim``, unless a variant keeps part of the
+        #: entity outside it (spatial slots: the vector is z, the state s is the slot's position)
+        self.width = d = cfg.slot_dim if width is None else int(width)
         self.mu = nn.Parameter(torch.zeros(1, 1, d))
         self.log_sigma = nn.Parameter(torch.zeros(1, 1, d))
         nn.init.xavier_uniform_(self.mu)
@@ -84,7 +91,7 @@ class SlotAttention(nn.Module):
         """ĥ_0 ~ N(μ, σ²) i.i.d. per slot: [B, K, D]."""
         # drawn where the generator lives (the CPU by default), so a seed gives the same slots on
         # any device
-        noise = torch.randn(batch, num_slots, self.cfg.slot_dim, generator=generator,
+        noise = torch.randn(batch, num_slots, self.width, generator=generator,
                             device=generator.device if generator is not None else self.mu.device,
                             dtype=self.mu.dtype)
         return self.mu + self.log_sigma.exp() * noise.to(self.mu.device)
@@ -98,26 +105,42 @@ class SlotAttention(nn.Module):
         """
         iterations = self.cfg.iterations if iterations is None else int(iterations)
         with torch.autocast(device_type=inputs.device.type, enabled=False):
-            inputs, slots = inputs.float(), slots.float()
-            x = self.norm_inputs(inputs)
-            k = self.to_k(x) * (self.cfg.slot_dim ** -0.5)  # [B, N, D]
-            v = self.to_v(x)  # [B, N, D]
-            attn = None
-            for i in range(iterations):
-                if self.cfg.implicit and i == iterations - 1 and iterations > 1:
-                    slots = slots.detach()
-                slots, attn = self._step(slots, k, v)
+            k, v = self.keys_values(inputs.float())
+            (slots,), attn = self.iterate(lambda s: self._step(s, k, v), (slots.float(),),
+                                          iterations)
         return slots, attn
+
+    def keys_values(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The keys (scaled by D^-1/2) and values [B, N, D] of inputs [B, N, Din]."""
+        x = self.norm_inputs(inputs)
+        return self.to_k(x) * (self.width ** -0.5), self.to_v(x)
+
+    def iterate(self, step: Callable[..., tuple], state: tuple[torch.Tensor, ...],
+                iterations: int) -> tuple[tuple[torch.Tensor, ...], torch.Tensor | None]:
+        """``iterations`` refinement steps of a slot state (a tuple of tensors; ``step(*state)``
+        returns the next state and its attention) -> (the state, the last step's attention).
+
+        With ``cfg.implicit`` the last step starts from the detached state (see the class doc).
+        """
+        attn = None
+        for i in range(iterations):
+            if self.cfg.implicit and i == iterations - 1 and iterations > 1:
+                state = tuple(t.detach() for t in state)
+            *state, attn = step(*state)
+        return tuple(state), attn
+
+    def update(self, slots: torch.Tensor, updates: torch.Tensor) -> torch.Tensor:
+        """The GRU and the residual MLP: slots [B, K, D] after their updates [B, K, D]."""
+        b, num_slots, d = slots.shape
+        slots = self.gru(updates.reshape(-1, d), slots.reshape(-1, d)).reshape(b, num_slots, d)
+        return slots + self.mlp(self.norm_mlp(slots))
 
     def _step(self, slots: torch.Tensor, k: torch.Tensor,
               v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        b, num_slots, d = slots.shape
         q = self.to_q(self.norm_slots(slots))  # [B, K, D]
         logits = torch.einsum("bnd,bkd->bkn", k, q)  # [B, K, N]
         attn = logits.softmax(dim=1)  # competition: softmax over slots
         weights = attn + self.cfg.eps
         weights = weights / weights.sum(dim=-1, keepdim=True)  # weighted mean over inputs
         updates = torch.einsum("bkn,bnd->bkd", weights, v)
-        slots = self.gru(updates.reshape(-1, d), slots.reshape(-1, d)).reshape(b, num_slots, d)
-        slots = slots + self.mlp(self.norm_mlp(slots))
-        return slots, attn
+        return self.update(slots, updates), attn

@@ -56,9 +56,19 @@ class SlotFilter(nn.Module):
         """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at the model's size."""
         return prepare_images(images, self.cfg.image_size)
 
-    def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
+    def observe(self, x: torch.Tensor, step: int = 0, path=None) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"inputs" [M, N, E], "target", ...} (see the subclasses)."""
         raise NotImplementedError
+
+    def inference_path(self, fixed_shapes: bool = False):
+        """The arithmetic an inference encode runs (:class:`.api.Encoder`), passed to
+        :meth:`encode` as ``path``; None: the training arithmetic, without autograd. With
+        ``fixed_shapes``, one whose shapes the input's alone decide (what ``torch.compile``
+        needs); UsageError for a model that has none."""
+        if fixed_shapes:
+            raise UsageError(f"{type(self).__name__} has no compiled inference path (spatial "
+                             f"slots have)")
+        return None
 
     @property
     def device(self) -> torch.device:
@@ -66,24 +76,25 @@ class SlotFilter(nn.Module):
 
     def encode(self, images: torch.Tensor, actions: torch.Tensor | None = None,
                num_slots: int | None = None, iterations: int | None = None,
-               generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+               generator: torch.Generator | None = None, path=None) -> dict[str, torch.Tensor]:
         """uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) -> :meth:`filter`'s outputs.
 
-        The inputs are moved to the model's device, and so are the outputs.
+        The inputs are moved to the model's device, and so are the outputs. ``path``: the
+        inference arithmetic (:meth:`inference_path`); None: the training arithmetic.
         """
         images = images.to(self.device)
         actions = None if actions is None else actions.to(self.device)
         b, t = images.shape[:2]
-        obs = self.observe(self.prepare(images).flatten(0, 1))
+        obs = self.observe(self.prepare(images).flatten(0, 1), path=path)
         fg = obs["fg"].unflatten(0, (b, t)) if "fg" in obs else None
         return self.filter(obs["inputs"].unflatten(0, (b, t)), actions, num_slots, iterations,
-                           generator, fg)
+                           generator, fg, path)
 
     # ---- the filter (Eq. 1) --------------------------------------------------------------
     def filter(self, inputs: torch.Tensor, actions: torch.Tensor | None = None,
                num_slots: int | None = None, iterations: int | None = None,
-               generator: torch.Generator | None = None,
-               fg: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+               generator: torch.Generator | None = None, fg: torch.Tensor | None = None,
+               path=None) -> dict[str, torch.Tensor]:
         """Run Eq. 1 over inputs [B, T, N, E] with actions [B, T-1, A] (None iff T == 1).
 
         ``fg`` [B, T, N] is :meth:`observe`'s foreground, where the model has one (spatial
@@ -95,11 +106,11 @@ class SlotFilter(nn.Module):
             raise UsageError(f"a {t}-frame video needs actions [B, {t - 1}, A], got "
                              f"{None if actions is None else tuple(actions.shape)}")
         k = self.cfg.slots.num_slots if num_slots is None else int(num_slots)
-        return self.run_filter(inputs, actions, k, iterations, generator, fg)
+        return self.run_filter(inputs, actions, k, iterations, generator, fg, path)
 
     def run_filter(self, inputs: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
                    iterations: int | None, generator: torch.Generator | None,
-                   fg: torch.Tensor | None) -> dict[str, torch.Tensor]:
+                   fg: torch.Tensor | None, path=None) -> dict[str, torch.Tensor]:
         """:meth:`filter` after its checks, with K = ``num_slots`` slots."""
         raise NotImplementedError
 

@@ -41,11 +41,12 @@ from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
-from .spatial_infer import infer
+from .slot_attention import SlotAttention, SlotAttentionConfig
+from .spatial_infer import refine_fast
 from .spatial_seeds import seed_slots
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "grid_coords", "position_to_state",
-           "state_to_position", "STATE_DIM", "REL_RANGE"]
+           "state_to_position", "STATE_DIM", "REL_RANGE", "TRAIN", "INFER", "FIXED", "PATHS"]
 
 STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 
@@ -116,45 +117,37 @@ def state_to_position(s: torch.Tensor) -> torch.Tensor:
 REL_RANGE = 8.0  #: slot-relative coordinates are clamped to +-this many spreads
 
 
+#: the arithmetic of :meth:`SpatialSlotAttention.refine`: the loop that training differentiates,
+#: the same refinement regrouped into fewer kernels without autograd (:mod:`.spatial_infer`), and
+#: that with shapes fixed by the input's alone (what ``torch.compile`` runs)
+TRAIN, INFER, FIXED = "train", "infer", "fixed"
+PATHS = (TRAIN, INFER, FIXED)
+
+
 class SpatialSlotAttention(nn.Module):
     """Slot attention whose object slots carry a position p and a spread sigma (see the module
-    doc).
+    doc), built around the :class:`.slot_attention.SlotAttention` core (``core``): its layers, its
+    slot vector (of width Dz: z alone, the state s is the position) and its iteration scheme.
 
     State of a slot set: (u [B, K, D], p [B, K, 2], sigma [B, K, 2]); the last slot is the
-    background slot (its p and sigma are not used). In inference mode (``Perception.encode``)
-    the refinement runs as :func:`.spatial_infer.infer`, the same arithmetic in fewer kernels.
+    background slot (its p and sigma are not used).
     """
 
     rel_range = REL_RANGE
-    #: the inference-mode refinement, ``infer(sa, inputs, fg, u, p, sigma, iterations)``
-    #: (:meth:`.spatial_filter.SpatialSlots.compile_inference` puts a compiled one here)
-    refine = staticmethod(infer)
 
-    def __init__(self, slot_dim: int, mlp_hidden: int, iterations: int, implicit: bool,
-                 input_dim: int, grid: int, cfg: SpatialConfig, eps: float = 1e-8) -> None:
+    def __init__(self, slots: SlotAttentionConfig, input_dim: int, grid: int,
+                 cfg: SpatialConfig) -> None:
         super().__init__()
-        self.cfg, self.iterations, self.implicit, self.eps = cfg, iterations, implicit, eps
-        self.grid = grid
-        d = slot_dim
-        self.mu = nn.Parameter(torch.zeros(1, 1, d))
-        # unused since object slots start from mu alone (initial_state); kept so that the weights
-        # of the first spatial runs, which drew from N(mu, sigma^2), load unchanged
-        self.log_sigma = nn.Parameter(torch.zeros(1, 1, d))
+        self.cfg, self.grid = cfg, grid
+        # mu is every object slot's start; log_sigma is unused since object slots start from mu
+        # alone (initial_state), and kept so that the weights of the first spatial runs load
+        self.core = SlotAttention(slots, input_dim, width=slots.z_dim)
+        d = self.core.width
         self.background = nn.Parameter(torch.zeros(1, 1, d))
-        nn.init.xavier_uniform_(self.mu)
-        nn.init.xavier_uniform_(self.log_sigma)
         nn.init.xavier_uniform_(self.background)
-        self.norm_inputs = nn.LayerNorm(input_dim)
-        self.norm_slots = nn.LayerNorm(d)
-        self.norm_mlp = nn.LayerNorm(d)
-        self.to_q = nn.Linear(d, d, bias=False)
-        self.to_k = nn.Linear(input_dim, d, bias=False)
-        self.to_v = nn.Linear(input_dim, d, bias=False)
         self.rel = (nn.Sequential(nn.Linear(2, cfg.rel_hidden), nn.ReLU(),
                                   nn.Linear(cfg.rel_hidden, d))
                     if cfg.rel_hidden else None)
-        self.gru = nn.GRUCell(d, d)
-        self.mlp = nn.Sequential(nn.Linear(d, mlp_hidden), nn.ReLU(), nn.Linear(mlp_hidden, d))
         self.log_spatial = nn.Parameter(torch.tensor(float(np.log(cfg.spatial_weight))))
         self.log_appearance = nn.Parameter(torch.tensor(float(np.log(cfg.appearance_weight))))
         self.background_logit = nn.Parameter(torch.tensor(float(cfg.background_logit)))
@@ -186,39 +179,43 @@ class SpatialSlotAttention(nn.Module):
         # the seeds break the symmetry between slots, so every object slot starts from the same
         # learned vector: its first attention is decided by its position, and z comes out a
         # function of the image alone (no draw from N(mu, sigma^2) to forget)
-        u = torch.cat([self.mu.expand(b, num_slots - 1, -1), self.background.expand(b, 1, -1)], 1)
+        mu = self.core.mu
+        u = torch.cat([mu.expand(b, num_slots - 1, -1), self.background.expand(b, 1, -1)], 1)
         p = torch.cat([p, p.new_full((b, 1, 2), 0.5)], 1)
         sigma = torch.cat([sigma, sigma.new_full((b, 1, 2), 1.0)], 1)
         return u, p, sigma
 
-    def forward(self, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
-                sigma: torch.Tensor, iterations: int | None = None):
-        """Refine (u, p, sigma) against inputs [B, N, Din] with foreground fg [B, N].
+    def refine(self, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
+               sigma: torch.Tensor, iterations: int | None = None, path: str = TRAIN):
+        """Refine (u, p, sigma) against inputs [B, N, Din] with foreground fg [B, N]:
+        ``iterations`` steps (the training setting if None). Returns (u, p, sigma, attn [B, K, N]).
 
-        Returns (u, p, sigma, attn [B, K, N]).
+        ``path`` picks the arithmetic (:data:`PATHS`): ``train``, the loop of :meth:`_step`;
+        ``infer``, the same refinement in fewer kernels and without autograd
+        (:func:`.spatial_infer.refine_fast`, what :meth:`.api.Perception.encode` runs); ``fixed``,
+        that with every token's relative values read, so that no shape depends on the data (what
+        ``torch.compile`` runs). The three agree up to float rounding.
         """
-        iterations = self.iterations if iterations is None else int(iterations)
+        if path not in PATHS:
+            raise UsageError(f"unknown refinement path {path!r}; choose one of {', '.join(PATHS)}")
+        iterations = self.core.cfg.iterations if iterations is None else int(iterations)
         with torch.autocast(device_type=inputs.device.type, enabled=False):
-            if torch.is_inference_mode_enabled():
-                return self.refine(self, inputs, fg, u, p, sigma, iterations)
-            x = self.norm_inputs(inputs.float())
-            k = self.to_k(x) * (u.shape[-1] ** -0.5)
-            v = self.to_v(x)
-            u, p, sigma, fg = u.float(), p.float(), sigma.float(), fg.float()
-            attn = None
-            for i in range(iterations):
-                if self.implicit and i == iterations - 1 and iterations > 1:
-                    u, p, sigma = u.detach(), p.detach(), sigma.detach()
-                u, p, sigma, attn = self._step(u, p, sigma, k, v, fg)
-        return u, p, sigma, attn
+            if path != TRAIN:
+                return refine_fast(self, inputs, fg, u, p, sigma, iterations,
+                                   every_token=path == FIXED)
+            k, v = self.core.keys_values(inputs.float())
+            fg = fg.float()
+            state, attn = self.core.iterate(lambda *s: self._step(*s, k, v, fg),
+                                            (u.float(), p.float(), sigma.float()), iterations)
+        return (*state, attn)
 
     def logits(self, u: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor,
                k: torch.Tensor) -> torch.Tensor:
         """Appearance q.k plus the Gaussian log-prior of each object slot; [B, K, N]."""
-        q = self.to_q(self.norm_slots(u))
+        q = self.core.to_q(self.core.norm_slots(u))
         app = self.appearance * torch.einsum("bnd,bkd->bkn", k, q)
         # sum_c ((x_c - p_c) / sigma_c)^2 expanded into one [N, 4] x [B, K, 4] product: the same
-        # quadratic without a [B, K, N, 2] tensor (5x faster; differs by float rounding only)
+        # quadratic without a [B, K, N, 2] tensor (differs by float rounding only)
         inv = sigma.reciprocal().square()
         coef = torch.cat([inv, -2.0 * p * inv], -1)
         sq = torch.einsum("nf,bkf->bkn", self.coords_sq,
@@ -229,7 +226,9 @@ class SpatialSlotAttention(nn.Module):
 
     def locate(self, attn: torch.Tensor, fg: torch.Tensor, p: torch.Tensor,
                sigma: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Position and spread of each slot over the foreground it owns.
+        """Position and spread of each object slot over the foreground it owns: attn [B, K, N] of
+        every slot (the background slot last), fg [B, N], and the object slots' p, sigma
+        [B, K-1, 2] -> their new (p, sigma) [B, K-1, 2].
 
         A slot's weights are its attention on the tokens it wins (argmax over slots), times their
         foreground share. Over all tokens, the attention a slot keeps everywhere would pull its
@@ -238,13 +237,13 @@ class SpatialSlotAttention(nn.Module):
         no foreground keeps p and sigma.
         """
         lo, hi = self.sigma_bounds
-        # 25x faster than one_hot(argmax)
-        own = attn * (attn >= attn.amax(1, keepdim=True)).to(attn) * fg[:, None]
+        obj = attn[:, :-1]
+        own = obj * (obj >= attn.amax(1, keepdim=True)) * fg[:, None]
         mass = own.sum(-1, keepdim=True)
-        w = own / mass.clamp_min(1e-6)
-        # E[x^2] and E[x] in one product; the variance is E[x^2] - E[x]^2 (w sums to 1 where a
-        # slot owns foreground)
-        moments = torch.einsum("bkn,nf->bkf", w, self.coords_sq)
+        # E[x^2] and E[x] in one product; the variance is E[x^2] - E[x]^2 (the weights sum to 1
+        # where a slot owns foreground). The division comes before the product: dividing the
+        # moments after it rounds differently, enough to move a slot's z
+        moments = torch.bmm(own / mass.clamp_min(1e-6), self.coords_sq.expand(len(obj), -1, -1))
         p_new = moments[..., 2:]
         var = (moments[..., :2] - p_new.square()).clamp_min(0.0)
         sigma_new = (var + 1e-9).sqrt().clamp(lo, hi)
@@ -252,25 +251,25 @@ class SpatialSlotAttention(nn.Module):
         return torch.where(found, p_new, p), torch.where(found, sigma_new, sigma)
 
     def _step(self, u, p, sigma, k, v, fg):
-        b, num_slots, d = u.shape
+        """One training-path iteration: (u, p, sigma) -> (u, p, sigma, attn)."""
+        num_slots = u.shape[1]
         attn = self.logits(u, p, sigma, k).softmax(dim=1)  # competition over slots
         # object slots read the foreground they attend to, the background slot what it attends to
         w = attn * torch.cat([fg[:, None].expand(-1, num_slots - 1, -1),
                               torch.ones_like(fg)[:, None]], 1)
         # [B, K, N], a weighted mean over tokens
-        w = (w + self.eps) / (w + self.eps).sum(-1, keepdim=True)
+        eps = self.core.cfg.eps
+        w = (w + eps) / (w + eps).sum(-1, keepdim=True)
         updates = torch.einsum("bkn,bnd->bkd", w, v)
         if self.rel is not None:
             rel = ((self.coords[None, None]
                     - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
             # w sums to 1 over tokens and the last layer is affine, so the weighted mean of the
             # slot-relative values is that layer applied to the weighted mean of its hidden units:
-            # the same sum without the [B, K, N, d] tensor (a third of an encode at rel_hidden=32)
+            # the same sum without the [B, K, N, d] tensor
             hidden = self.rel[1](self.rel[0](rel))
             updates = updates + self.rel[2](torch.einsum("bkn,bknh->bkh", w, hidden))
-        u = self.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
-        u = u + self.mlp(self.norm_mlp(u))
-        p_new, sigma_new = self.locate(attn, fg, p, sigma)
-        keep = torch.zeros(1, num_slots, 1, dtype=torch.bool, device=u.device)
-        keep[:, -1] = True  # the background slot has no position
-        return u, torch.where(keep, p, p_new), torch.where(keep, sigma, sigma_new), attn
+        u = self.core.update(u, updates)
+        # the background slot has no position
+        po, so = self.locate(attn, fg, p[:, :-1], sigma[:, :-1])
+        return u, torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1), attn

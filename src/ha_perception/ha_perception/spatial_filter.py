@@ -19,23 +19,39 @@ pairs (:mod:`.spatial_objectives`).
 """
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
+from typing import Callable
+
 import torch
 
 from ha_msgs_py.errors import UsageError
 
-from .compiled import Compiled
 from .config import ModelConfig
 from .dynamics import Dynamics
 from .encoder import ConvEncoder
 from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
-from .spatial import SpatialSlotAttention, position_to_state, state_to_position
-from .spatial_infer import infer_compiled
+from .spatial import FIXED, INFER, SpatialSlotAttention, position_to_state, state_to_position
 from .spatial_objectives import identity_nce, pair_slots, track_loss
 from .spatial_seeds import empty_slots, estimate_background, foreground, snap_to_seeds
 from .train_config import LossWeights
 
-__all__ = ["SpatialSlots"]
+__all__ = ["InferencePath", "SpatialSlots"]
+
+
+@dataclass(frozen=True)
+class InferencePath:
+    """What runs the two tensor stages of an inference encode of spatial slots
+    (:meth:`SpatialSlots.inference_path`; :class:`.api.Encoder` may compile both).
+
+    ``features``: frames and their difference from the background [M, 6, S, S] -> conv features
+    [M, N, E]; ``refine``: slot attention's refinement, ``refine(inputs, fg, u, p, sigma,
+    iterations)`` as :meth:`.spatial.SpatialSlotAttention.refine` on one of its inference paths.
+    """
+
+    features: Callable[[torch.Tensor], torch.Tensor]
+    refine: Callable[..., tuple]
 
 
 class SpatialSlots(SlotFilter):
@@ -48,8 +64,7 @@ class SpatialSlots(SlotFilter):
         # the frame and its difference from the background
         self.conv = ConvEncoder(cfg, channels=6)
         self.input_mlp = input_mlp(e)
-        self.slot_attention = SpatialSlotAttention(sc.z_dim, sc.mlp_hidden, sc.iterations,
-                                                   sc.implicit, e, cfg.grid, cfg.spatial, sc.eps)
+        self.slot_attention = SpatialSlotAttention(sc, e, cfg.grid, cfg.spatial)
         self.decoder = RelativeDecoder(sc.z_dim, cfg.decoder.hidden, cfg.decoder.layers, cfg.grid,
                                        cfg.patch)
         # the empty scene at the model's input size, from the training data (set_background)
@@ -61,41 +76,50 @@ class SpatialSlots(SlotFilter):
         """The background from uint8 training frames [F, H, W, 3] (their per-pixel median)."""
         self.background.copy_(estimate_background(self.prepare(frames.to(self.device))))
 
-    def compile_inference(self) -> None:
-        """Run the inference path's conv encoder and slot-attention refinement through
-        ``torch.compile`` (:class:`.compiled.Compiled`: once per input shape, eager if the
-        compiler fails); training is left as it is."""
-        self.conv.run = Compiled(self.conv.net, "the conv encoder")
-        sa = self.slot_attention
-        sa.refine = Compiled(infer_compiled, "spatial slot attention")
+    def inference_path(self, fixed_shapes: bool = False) -> InferencePath:
+        """The inference arithmetic of an encode: the convs channels-last and the ``infer``
+        refinement, or with ``fixed_shapes`` the ``fixed`` one (shapes set by the input's alone,
+        as ``torch.compile`` needs them)."""
+        path = FIXED if fixed_shapes else INFER
+        return InferencePath(self.conv.channels_last,
+                             functools.partial(self.slot_attention.refine, path=path))
 
-    def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
+    def observe(self, x: torch.Tensor, step: int = 0,
+                path: InferencePath | None = None) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"target" x, "inputs" [M, N, E], "fg" [M, N]}; ``step`` unused.
 
-        ``fg`` is each token's foreground, where the slots are seeded.
+        ``fg`` is each token's foreground, where the slots are seeded. ``path``: the inference
+        arithmetic's conv (None: the training layout).
         """
         bg = self.background
-        inputs = self.conv(torch.cat([x, x - bg], 1))
+        features = self.conv if path is None else path.features
+        inputs = features(torch.cat([x, x - bg], 1))
         fg = foreground(x, bg, self.cfg.spatial.fg_threshold, self.cfg.patch)
         return {"target": x, "inputs": self.input_mlp(inputs), "fg": fg}
 
     def run_filter(self, inputs: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
                    iterations: int | None, generator: torch.Generator | None,
-                   fg: torch.Tensor | None) -> dict[str, torch.Tensor]:
-        """Eq. 1 from frame 0's foreground seeds; also returns "sigma" [B, T, K]."""
+                   fg: torch.Tensor | None,
+                   path: InferencePath | None = None) -> dict[str, torch.Tensor]:
+        """Eq. 1 from frame 0's foreground seeds; also returns "sigma" [B, T, K]. ``path``: the
+        inference arithmetic's refinement (None: the training loop)."""
         if fg is None:
             raise UsageError("spatial slots need the foreground of the frames (observe()['fg'])")
         if num_slots < 2:
             raise UsageError(f"spatial slots need K >= 2 (objects + the background slot), "
                              f"got {num_slots}")
         sa = self.slot_attention
-        first = sa(inputs[:, 0], fg[:, 0], *sa.initial_state(fg[:, 0], num_slots, generator),
-                   iterations)
-        return self.filter_from(inputs, fg, actions, first, iterations)
+        refine = sa.refine if path is None else path.refine
+        first = refine(inputs[:, 0], fg[:, 0], *sa.initial_state(fg[:, 0], num_slots, generator),
+                       iterations)
+        return self.filter_from(inputs, fg, actions, first, iterations, refine)
 
     def filter_from(self, inputs: torch.Tensor, fg: torch.Tensor, actions: torch.Tensor | None,
-              first: tuple, iterations: int | None = None) -> dict[str, torch.Tensor]:
-        """Eq. 1 over inputs [B, T, N, E] from frame 0's posterior ``first`` = (u, p, sigma, attn).
+                    first: tuple, iterations: int | None = None,
+                    refine: Callable[..., tuple] | None = None) -> dict[str, torch.Tensor]:
+        """Eq. 1 over inputs [B, T, N, E] from frame 0's posterior ``first`` = (u, p, sigma, attn),
+        each later frame refined by ``refine`` (default: the training loop of
+        ``slot_attention.refine``).
 
         The prior of frame t+1 copies z (and the spread) and takes the position from the
         dynamics' ŝ_{t+1}; the background slot keeps its (unused) position. With
@@ -103,12 +127,12 @@ class SpatialSlots(SlotFilter):
         free blob seed of frame t+1 (:func:`.spatial_seeds.snap_to_seeds`).
         """
         t, dz = inputs.shape[1], self.cfg.slots.z_dim
+        refine = refine or self.slot_attention.refine
         u, p, sigma, attn = first
         slots, attns, priors, sigmas = [], [], [], []
         for i in range(t):
             if i > 0:
-                u, p, sigma, attn = self.slot_attention(inputs[:, i], fg[:, i], u, p, sigma,
-                                                        iterations)
+                u, p, sigma, attn = refine(inputs[:, i], fg[:, i], u, p, sigma, iterations)
             h = torch.cat([u, position_to_state(p)], -1)
             slots.append(h)
             attns.append(attn)
@@ -144,13 +168,14 @@ class SpatialSlots(SlotFilter):
         obs = self.observe(x)
         sa = self.slot_attention
         # every frame from its own seeds: how control encodes the current and the goal image
-        ind = sa(obs["inputs"], obs["fg"], *sa.initial_state(obs["fg"], k))  # (u, p, sigma, attn)
+        # (u, p, sigma, attn)
+        ind = sa.refine(obs["inputs"], obs["fg"], *sa.initial_state(obs["fg"], k))
         if independent or t == 1:
             recon = self.decoder.loss(x, *ind, self.background)
             return {"recon": recon, "total": recon}
         ind = tuple(v.unflatten(0, (b, t)) for v in ind)
         out = self.filter_from(obs["inputs"].unflatten(0, (b, t)), obs["fg"].unflatten(0, (b, t)),
-                         actions.float(), tuple(v[:, 0] for v in ind))
+                               actions.float(), tuple(v[:, 0] for v in ind))
         h, attn, priors = out["slots"], out["attn"], out["priors"]
         flat = lambda v: v.flatten(0, 1)  # noqa: E731
         recon = self.decoder.loss(x, flat(h[..., :dz]), flat(state_to_position(h[..., dz:])),

@@ -1,10 +1,10 @@
-"""Spatial slot attention in inference mode: :meth:`.spatial.SpatialSlotAttention.forward`'s
-arithmetic regrouped into fewer, larger kernels (what control pays per image; training and its
-no-grad evaluations keep the plain loop).
+"""The ``infer`` and ``fixed`` paths of :meth:`.spatial.SpatialSlotAttention.refine`: the
+training loop's arithmetic regrouped into fewer, larger kernels, without autograd (what control
+pays per image).
 
-On a CPU an encode is bound by the number of kernels it launches more than by their arithmetic
-(a 64x64 image gives B x K x N = 16k attention weights per iteration), so the loop here launches
-about half as many:
+On a CPU an encode is bound by the number of kernels it launches more than by their arithmetic (a
+64x64 image gives B x K x N = 16k attention weights per iteration), so the loop here launches
+about half as many (``benchmarks/bench_encode.py`` times both; ``benchmarks/results/encode-*.md``):
 
 * the appearance term q.k and the Gaussian log-prior are one batched product of per-slot rows
   ``[q W_k, c]`` with per-token columns ``[x, x^2, y^2, x, y, 1]`` (the prior's quadratic
@@ -14,12 +14,12 @@ about half as many:
 * the values are not formed either: the weighted mean of v = W_v x is W_v times the weighted
   mean of x, a [K, Din] product per iteration instead of an [N, Din] one per call;
 * the foreground weights of the update, the token columns and the background slot's row are
-  built once per call, not once per iteration;
-* only the object slots are located (the background slot keeps its position by construction).
+  built once per call, not once per iteration.
 
-The result equals the plain loop's up to float rounding and the bounded eps term of
-:func:`_relative_mean` (``tests/ha_perception/test_spatial_infer.py`` checks it on the shipped
-checkpoints).
+The GRU update, the residual MLP and :meth:`~.spatial.SpatialSlotAttention.locate` are the
+training loop's own. The result equals the training loop's up to float rounding and the bounded
+eps term of :func:`_relative_mean` (``tests/ha_perception/test_spatial_infer.py`` checks it on the
+shipped checkpoints).
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ import torch.nn.functional as F
 
 from .spatial_seeds import empty_slots
 
-__all__ = ["REST_TOLERANCE", "infer", "infer_compiled"]
+__all__ = ["REST_TOLERANCE", "refine_fast"]
 
 #: the largest weight a non-empty object slot may put outside the foreground before its relative
 #: values are read on every token (:func:`_relative_mean`)
@@ -36,14 +36,21 @@ REST_TOLERANCE = 1e-3
 
 
 @torch.no_grad()
-def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
-          sigma: torch.Tensor, iterations: int,
-          every_token: bool = False) -> tuple[torch.Tensor, ...]:
-    """``sa.forward`` without autograd, for a :class:`.spatial.SpatialSlotAttention` ``sa``:
-    (u, p, sigma, attn [B, K, N]) after ``iterations`` refinements of (u, p, sigma) against
-    inputs [B, N, Din] with foreground fg [B, N]. ``every_token``: read every token's relative
-    values, not the foreground subset (:func:`infer_compiled`)."""
-    x = sa.norm_inputs(inputs.float())
+def refine_fast(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
+                sigma: torch.Tensor, iterations: int,
+                every_token: bool = False) -> tuple[torch.Tensor, ...]:
+    """``sa.refine`` on its ``infer`` path (``fixed`` with ``every_token``), for a
+    :class:`.spatial.SpatialSlotAttention` ``sa``: (u, p, sigma, attn [B, K, N]) after
+    ``iterations`` refinements of (u, p, sigma) against inputs [B, N, Din] with foreground fg
+    [B, N].
+
+    ``every_token``: read every token's relative values, not the foreground subset. The subset
+    has a data-dependent size and a per-iteration branch, which break a compiled graph; the full
+    sum is exact, has one fixed shape, and the compiler fuses it without forming the
+    [B, K, N, H] hidden units.
+    """
+    core = sa.core
+    x = core.norm_inputs(inputs.float())
     b, n, _ = x.shape
     num_slots, d = u.shape[1:]
     u, p, sigma, fg = u.float(), p.float(), sigma.float(), fg.float()
@@ -52,22 +59,19 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
     appearance = sa.training or sa.cfg.infer_appearance != 0
     # q.k = (W_q n(u)) . (W_k x) = n(u) . (W_q^T W_k x): one [Din, D] matrix per call turns a
     # slot's query into a row against the normalised tokens x themselves, so k is never formed
-    query = ((sa.to_k.weight.t() @ sa.to_q.weight) * (sa.appearance * d ** -0.5)
+    query = ((core.to_k.weight.t() @ core.to_q.weight) * (sa.appearance * d ** -0.5)
              if appearance else None)
     # per-token columns [x, x^2, y^2, x, y, 1] (x only with appearance): [B, Din + 5, N]
     weight = -0.5 * sa.log_spatial.exp()
-    coords_sq = sa.coords_sq.expand(b, -1, -1)
-    prior_columns = torch.cat([coords_sq, x.new_ones(b, n, 1)], -1)
+    prior_columns = torch.cat([sa.coords_sq.expand(b, -1, -1), x.new_ones(b, n, 1)], -1)
     columns = (torch.cat([x, prior_columns], -1) if appearance else prior_columns
                ).transpose(1, 2)
     # object slots read the foreground they attend to, the background slot what it attends to
     read = torch.cat([fg[:, None].expand(-1, num_slots - 1, -1), fg.new_ones(b, 1, n)], 1)
-    fg_objects = fg[:, None]
     # the background slot's row: its learned logit on the column of ones
     background_row = torch.cat([x.new_zeros(4), sa.background_logit.reshape(1).float()])
     background_row = background_row.expand(b, 1, 5)
-    lo, hi = sa.sigma_bounds
-    eps = x.new_tensor(sa.eps)
+    eps = x.new_tensor(core.cfg.eps)
     tokens = _tokens(fg) if sa.rel is not None and not every_token else None
     # the background slot's relative hidden units, read with the foreground subset: its
     # position and spread never change
@@ -81,42 +85,20 @@ def infer(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.
         prior = torch.cat([inv, -2.0 * po * inv, (po * po * inv).sum(-1, keepdim=True)], -1)
         rows = torch.cat([prior * weight, background_row], 1)
         if appearance:
-            rows = torch.cat([F.linear(sa.norm_slots(u), query), rows], -1)
+            rows = torch.cat([F.linear(core.norm_slots(u), query), rows], -1)
         attn = torch.bmm(rows, columns).softmax(dim=1)  # competition over slots
         w = torch.addcmul(eps, attn, read)
         w = w / w.sum(-1, keepdim=True)  # a weighted mean over tokens
         # the mean of the values v = W_v x is W_v times the mean of x: v is never formed either
-        updates = F.linear(torch.bmm(w, x), sa.to_v.weight)
+        updates = F.linear(torch.bmm(w, x), core.to_v.weight)
         if sa.rel is not None:
             updates = updates + sa.rel[2](_relative_mean(
                 sa, w, torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1), tokens,
                 background_hidden))
-        u = sa.gru(updates.reshape(-1, d), u.reshape(-1, d)).reshape(b, num_slots, d)
-        u = u + sa.mlp(sa.norm_mlp(u))
-        # SpatialSlotAttention.locate on the object slots only, as a bmm: calling locate itself
-        # gives the same bits but measured 3-6% slower per encode on tabletop (dividing the
-        # moments by the mass after the bmm instead moved one slot's z by 0.017 on a
-        # block-rearrange task: keep this order)
-        obj = attn[:, :-1]
-        own = obj * (obj >= attn.amax(1, keepdim=True)) * fg_objects
-        mass = own.sum(-1, keepdim=True)
-        moments = torch.bmm(own / mass.clamp_min(1e-6), coords_sq)
-        p_new = moments[..., 2:]
-        var = (moments[..., :2] - p_new.square()).clamp_min(0.0)
-        sigma_new = (var + 1e-9).sqrt().clamp(lo, hi)
-        found = mass > 1e-3
-        po, so = torch.where(found, p_new, po), torch.where(found, sigma_new, so)
+        u = core.update(u, updates)
+        po, so = sa.locate(attn, fg, po, so)
     p, sigma = torch.cat([po, p[:, -1:]], 1), torch.cat([so, sigma[:, -1:]], 1)
     return u, p, sigma, attn
-
-
-def infer_compiled(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: torch.Tensor,
-                   sigma: torch.Tensor, iterations: int) -> tuple[torch.Tensor, ...]:
-    """:func:`infer` as ``torch.compile`` runs it (``SpatialSlots.compile_inference``): every
-    token's relative values are read. The foreground subset has a data-dependent size and a
-    per-iteration branch, which break the compiled graph; the full sum is exact, has one fixed
-    shape, and the compiler fuses it without forming the [B, K, N, H] hidden units."""
-    return infer(sa, inputs, fg, u, p, sigma, iterations, every_token=True)
 
 
 def _tokens(fg: torch.Tensor) -> torch.Tensor | None:
@@ -141,8 +123,8 @@ def _relative_mean(sa, w: torch.Tensor, p: torch.Tensor, sigma: torch.Tensor,
                    background: torch.Tensor | None = None) -> torch.Tensor:
     """The w-weighted mean over tokens of the relative-position MLP's hidden units, [B, K, H]
     (``SpatialSlotAttention._step``), for weights w [B, K, N]; ``background``: the background
-    slot's hidden units [B, 1, N, H] if known (its position never changes, so :func:`infer`
-    computes them once per call).
+    slot's hidden units [B, 1, N, H] if known (its position never changes, so
+    :func:`refine_fast` computes them once per call).
 
     An object slot's weight on a token outside every image's foreground is eps / (its summed
     weight), the same on all of them, so their hidden units enter as one such token's times

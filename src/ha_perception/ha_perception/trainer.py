@@ -12,6 +12,7 @@ import torch
 from ha_msgs_py.errors import OperationError, UsageError
 
 from . import checkpoint as ckpt
+from .api import Perception
 from .config import ModelConfig, config_to_dict
 from .device import autocast_dtype, resolve_device, to_cpu
 from .encoder import prepare_images
@@ -121,7 +122,7 @@ class Trainer:
             return
         payload = ckpt.load_payload(path, ckpt.byte_limit(self.model))
         try:
-            self.model.load_state_dict(payload["model"])
+            self.model.load_state_dict(ckpt.upgrade_state(payload["model"], self.model))
             self.opt.load_state_dict(payload["optimizer"])
             self.step, self.elapsed = int(payload["step"]), float(payload["elapsed"])
         except (KeyError, RuntimeError, ValueError) as exc:
@@ -208,10 +209,15 @@ class Trainer:
                * self.train_set.arrays["images"].shape[1], "lr": self.opt.param_groups[0]["lr"],
                "tau": self.model.cfg.dvae.tau(self.step) if self.model.cfg.uses_dvae else None}
         row.update({f"loss_{k}": float(np.mean(v)) for k, v in running.items() if v})
-        for prefix, key in (("", "val"), ("gen_", "gen")):
-            if key in self.eval_sets:
-                metrics = evaluate(self.model, self.eval_sets[key], seed=self.tc.seed)
-                row.update({prefix + k: v for k, v in metrics.items()})
+        # scored as control encodes: through Perception.encode, in eval mode
+        perception = Perception(self.model, device=str(self.device))
+        try:
+            for prefix, key in (("", "val"), ("gen_", "gen")):
+                if key in self.eval_sets:
+                    metrics = evaluate(perception, self.eval_sets[key], seed=self.tc.seed)
+                    row.update({prefix + k: v for k, v in metrics.items()})
+        finally:
+            self.model.train()
         row["eval_seconds"] = time.time() - t0
         self.log.append(row)
         return row
