@@ -36,7 +36,7 @@ from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
-from ha_perception.config import named_config
+from ha_perception.config import SpatialSlotsConfig, named_config
 from ha_perception.device import autocast_dtype, resolve_device
 from ha_perception.model import build_model
 from ha_perception.train_config import LossWeights
@@ -63,7 +63,8 @@ def train_throughput(name: str, steps: int, batch: int | None, device: torch.dev
     opt = torch.optim.Adam(model.parameters(), 1e-4)
     gen = torch.Generator().manual_seed(0)
     images = torch.randint(0, 256, (b, 5, 64, 64, 3), dtype=torch.uint8, generator=gen)
-    if model_cfg.spatial.enabled:  # a background and objects on it, so that the seeds find blobs
+    # spatial slots: a background and objects on it, so that the seeds find blobs
+    if isinstance(model_cfg, SpatialSlotsConfig):
         images[:] = 40
         images[:, :, 10:20, 10:20] = 200
         images[:, :, 40:50, 30:40, 0] = 250

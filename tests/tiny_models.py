@@ -1,11 +1,12 @@
 """Tiny dSLATE configs shared by the perception tests (seconds to build and train on a CPU)."""
 import dataclasses
 
-from ha_perception.config import ModelConfig, named_config
+from ha_perception.config import ModelConfig, SlateConfig, config_to_dict, named_config
 from ha_perception.decoder import TransformerDecoderConfig
 from ha_perception.dvae import DVAEConfig
 from ha_perception.dynamics import DynamicsConfig
 from ha_perception.slot_attention import SlotAttentionConfig
+from ha_perception.spatial import SpatialConfig
 
 _CPU = named_config("cpu", "block-rearrange")[0]
 #: the cpu preset (spatial slots, the shipped kind) on a tiny size
@@ -24,7 +25,7 @@ DYN = DynamicsConfig(layers=1, heads=2, hidden=16)
 def tiny(kind: str) -> ModelConfig:
     """Tiny configs of the two models: "slate" (the paper preset's kind) and "spatial" (cpu's)."""
     if kind == "slate":
-        return ModelConfig(image_size=16, encoder="dvae", token_dim=16, dropout=0.0,
+        return SlateConfig(image_size=16, token_dim=16, dropout=0.0,
                            dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=10), slots=SLOTS,
                            decoder=TransformerDecoderConfig(layers=1, heads=2, dropout=0.0),
                            dynamics=DYN)
@@ -35,3 +36,18 @@ def tiny(kind: str) -> ModelConfig:
         slots=dataclasses.replace(cpu.slots, num_slots=3, slot_dim=12, z_dim=8, mlp_hidden=16,
                                   iterations=2),
         decoder=dataclasses.replace(cpu.decoder, hidden=8, layers=1), dynamics=DYN)
+
+
+def format_4(cfg: ModelConfig) -> dict:
+    """``cfg``'s model section as formats 4 and older wrote it: the fields of both models, the
+    model named by three flags (``encoder``, ``decoder.kind``, ``spatial.enabled``)."""
+    data = config_to_dict(cfg)
+    spatial = data.pop("kind") == "spatial"
+    data["decoder"]["kind"] = "relative" if spatial else "transformer"
+    if spatial:
+        data.update(encoder="conv", dropout=0.0, dvae=config_to_dict(DVAEConfig()))
+        data["spatial"]["enabled"] = True
+    else:
+        data.update(encoder="dvae", conv_hidden=64, conv_layers=1, conv_kernel=5,
+                    spatial={"enabled": False, **config_to_dict(SpatialConfig())})
+    return data

@@ -4,7 +4,7 @@ import dataclasses
 import pytest
 import torch
 
-from ha_perception.config import named_config
+from ha_perception.config import SlateConfig, SpatialSlotsConfig, named_config
 from ha_perception.dvae import DVAEConfig, cosine_anneal
 from ha_perception.dynamics import Dynamics
 from ha_perception.model import build_model
@@ -38,7 +38,8 @@ def test_presets_follow_table5():
     assert stack.image_size == 96 and train_stack["lr"] == 3e-4
     cpu, cpu_train = named_config("cpu", "block-rearrange")
     # spatial slots: z is the slot vector, s = (p, 1 - p) the slot's position
-    assert cpu.spatial.enabled and cpu.decoder.kind == "relative" and cpu.infer_iterations == 7
+    assert isinstance(cpu, SpatialSlotsConfig) and isinstance(paper, SlateConfig)
+    assert (cpu.kind, paper.kind, cpu.infer_iterations) == ("spatial", "slate", 7)
     assert (cpu.slots.z_dim, cpu.slots.s_dim) == (64, 4) and cpu_train["identity_weight"] > 0
     sides = {env: (named_config("cpu", env)[0].image_size, named_config("cpu", env)[0].grid)
              for env in ("block-rearrange", "block-stack", "tabletop-rearrange")}
@@ -131,7 +132,9 @@ def test_untrained_dynamics_predicts_no_change():
 @pytest.mark.parametrize("kind", ["spatial", "slate"])
 def test_tiny_model_overfits_one_batch(kind):
     torch.manual_seed(0)
-    cfg = dataclasses.replace(tiny(kind), dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=50))
+    cfg = tiny(kind)
+    if kind == "slate":
+        cfg = dataclasses.replace(cfg, dvae=DVAEConfig(vocab_size=8, hidden=8, tau_steps=50))
     model = build_model(cfg)
     images = torch.randint(0, 256, (2, 2, 16, 16, 3), dtype=torch.uint8)
     if kind == "spatial":  # squares on a known background, which the seeds find

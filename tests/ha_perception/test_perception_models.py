@@ -10,14 +10,15 @@ import torch
 
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, default_checkpoint
-from ha_perception.config import ConfigError, config_to_dict, model_config_from_dict
+from ha_perception.config import ConfigError, ModelConfig, config_to_dict, model_config_from_dict
+from ha_perception.model import build_model
 from ha_perception.slate import Slate
 from ha_perception.spatial_filter import SpatialSlots
 from ha_perception.train_config import LossWeights, TrainConfig
 from ha_perception.trainer import Trainer
 from ha_perception.videos import VideoSet
 
-from tiny_models import tiny
+from tiny_models import format_4, tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -93,18 +94,44 @@ def test_a_shipped_checkpoint_loads_bit_identically(env):
 
 
 def test_a_config_of_the_removed_mixture_decoder_is_refused_by_name():
-    data = config_to_dict(tiny("slate"))
+    data = format_4(tiny("slate"))
     data["decoder"] = {"hidden": 16, "layers": 1, "kind": "mixture"}
     with pytest.raises(ConfigError, match=r"unknown decoder kind 'mixture'; choose 'transformer'"):
+        model_config_from_dict(data, 3)
+
+
+@pytest.mark.parametrize("kind", ["slate", "spatial"])
+def test_a_format_4_config_is_read_as_the_model_its_flags_name(kind):
+    """Format 4 and older named the model by three flags that had to agree; the fields of the
+    other model they held are dropped, and flags that disagree are refused by name."""
+    cfg = tiny(kind)
+    assert model_config_from_dict(format_4(cfg), 4) == cfg
+    assert model_config_from_dict(config_to_dict(cfg)) == cfg  # today's form: kind and fields
+    data = format_4(cfg)
+    data["encoder"] = "conv" if kind == "slate" else "dvae"
+    with pytest.raises(ConfigError, match=r"describe no model \(SLATE: 'dvae', 'transformer', "
+                                          r"false; spatial slots: 'conv', 'relative', true\)"):
+        model_config_from_dict(data, 4)
+
+
+def test_a_config_of_an_unknown_kind_is_refused_by_name():
+    data = config_to_dict(tiny("spatial"))
+    data["kind"] = "mixture"
+    with pytest.raises(ConfigError, match=r"unknown model kind 'mixture'; choose 'slate' or "
+                                          r"'spatial'"):
         model_config_from_dict(data)
+    with pytest.raises(ConfigError, match="no model is described by a ModelConfig"):
+        build_model(ModelConfig())
 
 
 def test_infer_appearance_defaults_for_older_formats_and_refuses_bad_values():
     """Format-3 files predate ``spatial.infer_appearance`` and keep the appearance term; the
     current format needs the field, and a negative or non-finite share is refused by name."""
-    data = config_to_dict(tiny("spatial"))
+    data = format_4(tiny("spatial"))
     del data["spatial"]["infer_appearance"]
     assert model_config_from_dict(data, 3).spatial.infer_appearance == 1.0
+    data = config_to_dict(tiny("spatial"))
+    del data["spatial"]["infer_appearance"]
     with pytest.raises(ConfigError, match=r"missing field\(s\) \['infer_appearance'\]"):
         model_config_from_dict(data)
     for bad in (-0.5, float("inf"), float("nan")):

@@ -1,6 +1,7 @@
 """dSLATE training runs on a tiny generated dataset: checkpoints, resume, API, CLI, bad
 checkpoints."""
 import csv
+import dataclasses
 import json
 
 import numpy as np
@@ -10,11 +11,11 @@ import torch
 from ha_msgs_py.entities import Entities
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, PerceptionInputError, default_checkpoint
-from ha_perception.config import ModelConfig
+from ha_perception.config import model_config_from_dict
 from ha_perception.train import train
 from ha_perception.trainer import Trainer
 
-from tiny_models import OPTS, TINY
+from tiny_models import OPTS, TINY, format_4
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -127,7 +128,7 @@ def test_init_fine_tunes_from_another_runs_weights(dataset, run_dir, tmp_path, m
     rows = list(csv.DictReader((tmp_path / "ft" / "metrics.csv").open()))
     assert rows[-1]["loss_identity"] != ""  # the identity term trained
     with pytest.raises(ckpt.CheckpointError, match="different configuration"):
-        other = ModelConfig(**{**TINY.__dict__, "conv_hidden": 4})
+        other = dataclasses.replace(TINY, conv_hidden=4)
         train(dataset, tmp_path / "bad", "cpu", "block-rearrange",
               {**OPTS, "steps": 1, "init": str(run_dir)}, progress=False, model_config=other)
 
@@ -231,13 +232,14 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
 
 
 def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
-    """A format-2 run dir (no object size, fewer training options, the layers of slot attention
-    under their old names) resumes with what it implies."""
+    """A format-2 run dir (the model named by its flags, fewer training options, the layers of
+    slot attention under their old names) resumes with what it implies."""
     out = tmp_path / "old"
     train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 2}, val=str(dataset),
           gen=str(dataset), progress=False, model_config=TINY)
     meta = json.loads((out / "config.json").read_text())
     meta["format"] = "ha-dslate/2"
+    meta["model"] = format_4(model_config_from_dict(meta["model"]))
     for key in ("device", "precision", "track_weight"):
         meta["train"].pop(key)
     (out / "config.json").write_text(json.dumps(meta))

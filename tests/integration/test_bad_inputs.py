@@ -114,7 +114,8 @@ def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(
     (lambda m: m.pop("image_size"), r"missing field\(s\) \['image_size'\]"),
     (lambda m: m["slots"].pop("implicit"),
      r"SlotAttentionConfig: missing field\(s\) \['implicit'\]"),
-    (lambda m: m.update(image_size="abc"), r"ModelConfig.image_size must be int, got 'abc'"),
+    (lambda m: m.update(image_size="abc"),
+     r"SpatialSlotsConfig.image_size must be int, got 'abc'"),
     (lambda m: m["slots"].update(implicit=1), r"SlotAttentionConfig.implicit must be bool, got 1"),
     (lambda m: m.pop("spatial"), r"missing section\(s\) \['spatial'\]"),
 ])
@@ -143,12 +144,12 @@ def test_an_incomplete_or_mistyped_model_config_is_refused_by_name(tmp_path, edi
 
 def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
     from ha_perception import checkpoint as ckpt
-    from ha_perception.config import ADDED_FIELDS, config_to_dict
+    from ha_perception.config import ADDED_FIELDS
     from ha_perception.model import build_model
 
-    from tiny_models import tiny
+    from tiny_models import format_4, tiny
 
-    old = config_to_dict(tiny("slate"))  # format-1 files describe models without spatial slots
+    old = format_4(tiny("slate"))  # format-1 files describe models without spatial slots
     for name in ADDED_FIELDS[1]["ModelConfig"]:
         old.pop(name)
     run = tmp_path / "v1"
@@ -157,10 +158,10 @@ def test_a_format_1_config_takes_the_stated_defaults_of_later_fields(tmp_path):
     from ha_perception.config import model_config_from_dict
 
     legacy = model_config_from_dict(old, 1)
-    assert legacy.conv_kernel == 5 and not legacy.spatial.enabled
+    assert legacy == tiny("slate")
     torch.save(build_model(legacy).state_dict(), run / ckpt.WEIGHTS)
     assert ckpt.load_model(run)[0].cfg == legacy
-    # format 2: refused
+    # the current format: refused (a model config names its kind and holds every field)
     (run / ckpt.CONFIG).write_text(json.dumps({"format": ckpt.FORMAT, "model": old}))
     with pytest.raises(ckpt.CheckpointError, match="missing"):
         ckpt.load_model(run)

@@ -32,17 +32,19 @@ import torch
 from ha_msgs_py.errors import HAError
 from ha_msgs_py.files import atomic_write_bytes, read_versioned_json
 
-from .config import ConfigError, ModelConfig, model_config_from_dict
+from .config import FORMAT_VERSION, ConfigError, model_config_from_dict
+from .model_config import ModelConfig
 
 __all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "check_archive",
            "atomic_save", "read_config", "load_payload", "load_model", "upgrade_state",
            "resolve_weights", "weights_fingerprint"]
 
-#: every config field present (older formats lack the fields of config.ADDED_FIELDS), and the
-#: slot attention of spatial slots stored as its core's layers (format 4 and older: its own,
+#: the model config typed by its ``kind``, every field present (older formats lack the fields
+#: of config.ADDED_FIELDS and name the model by three flags, config.LEGACY_KINDS), and the slot
+#: attention of spatial slots stored as its core's layers (format 4 and older: its own,
 #: :func:`upgrade_state`)
-FORMAT = "ha-dslate/5"
-FORMATS = {"ha-dslate/1": 1, "ha-dslate/2": 2, "ha-dslate/3": 3, "ha-dslate/4": 4, FORMAT: 5}
+FORMAT = f"ha-dslate/{FORMAT_VERSION}"
+FORMATS = {f"ha-dslate/{n}": n for n in range(1, FORMAT_VERSION + 1)}
 #: the layers of the :class:`.slot_attention.SlotAttention` core
 CORE_LAYERS = ("mu", "log_sigma", "norm_inputs", "norm_slots", "norm_mlp", "to_q", "to_k", "to_v",
                "gru", "mlp")

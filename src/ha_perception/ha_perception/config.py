@@ -1,114 +1,53 @@
-"""dSLATE configuration: the model config, the named presets and their JSON form (Table 5).
+"""dSLATE configuration: the named presets and the JSON form of the model configs (Table 5).
 
-Two presets:
+Two presets, each of one model, described by its typed config (:mod:`.model_config`):
 
-* ``paper``: Table 5 exactly. SLATE (dVAE, vocabulary 4096, slot attention over token
-  embeddings, a 4-layer 4-head autoregressive transformer decoder of width 192), 5 slots of
-  width 192 split 96/96 into (z, s), 3 iterations, a 4-layer transformer dynamics of width 96,
-  batch 32, 30k warmup steps, 64x64 images and peak lr 2e-4 (96x96 and 3e-4 for block-stack).
-  The model is :class:`ha_perception.slate.Slate`.
-* ``cpu``: the same filter (slot attention, the z/s split, the transformer dynamics with z
-  copied) with spatial slots seeded at foreground blobs (a conv encoder of the frame and its
-  difference from the background, s the slot's position, the slot-relative decoder), sized to
-  train on a 2-core CPU within an hour; the shipped checkpoints. The model is
+* ``paper``: Table 5 exactly, a :class:`.slate_config.SlateConfig`. SLATE (dVAE, vocabulary 4096,
+  slot attention over token embeddings, a 4-layer 4-head autoregressive transformer decoder of
+  width 192), 5 slots of width 192 split 96/96 into (z, s), 3 iterations, a 4-layer transformer
+  dynamics of width 96, batch 32, 30k warmup steps, 64x64 images and peak lr 2e-4 (96x96 and
+  3e-4 for block-stack). The model is :class:`ha_perception.slate.Slate`.
+* ``cpu``: a :class:`.spatial_config.SpatialSlotsConfig`, the same filter (slot attention, the
+  z/s split, the transformer dynamics with z copied) with spatial slots seeded at foreground
+  blobs (a conv encoder of the frame and its difference from the background, s the slot's
+  position, the slot-relative decoder), sized to train on a 2-core CPU within an hour; the
+  shipped checkpoints. Per env it sets the input (:data:`CPU_INPUT`) and the inference settings
+  chosen on the shipped checkpoint (:data:`CPU_INFERENCE`), so that the training command in a
+  checkpoint's COMMAND.md gives its config.json. The model is
   :class:`ha_perception.spatial_filter.SpatialSlots`.
 
-:func:`ha_perception.model.build_model` builds the model a config describes.
+:func:`ha_perception.model.build_model` builds the model a config describes. In config.json a
+model config is its fields plus ``kind`` (format 5); older formats named the model by three
+flags that had to agree, read by :func:`model_config_from_dict` as the model they describe.
 """
 from __future__ import annotations
 
 import dataclasses
 import json
-from dataclasses import dataclass, field
+import typing
 from typing import Any
 
 from ha_msgs_py.envs import DEFAULT_ENV, env_spec
-from ha_msgs_py.errors import HAError
 
-from .decoder import TransformerDecoderConfig
-from .dvae import DVAEConfig
-from .dynamics import DynamicsConfig
-from .relative_decoder import RelativeDecoderConfig
-from .slot_attention import SlotAttentionConfig
-from .spatial import STATE_DIM, SpatialConfig
+from .model_config import ConfigError, ModelConfig
+from .slate_config import SlateConfig
+from .spatial_config import SpatialSlotsConfig
 
-__all__ = ["ConfigError", "ModelConfig", "CONFIG_NAMES", "named_config", "config_to_dict",
-           "model_config_from_dict", "override_model"]
+__all__ = ["ConfigError", "ModelConfig", "SlateConfig", "SpatialSlotsConfig", "CONFIG_NAMES",
+           "CPU_INPUT", "CPU_INFERENCE", "FORMAT_VERSION", "MODEL_KINDS", "named_config",
+           "config_to_dict", "model_config_from_dict", "override_model"]
 
 CONFIG_NAMES = ("paper", "cpu")
-PATCH = 4  #: "Image Tokens = Image Size / 4" (Table 5): the dVAE's patch side
-
-
-class ConfigError(HAError, ValueError):
-    """A configuration is inconsistent or cannot be parsed."""
-
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """The whole dSLATE model."""
-
-    image_size: int = 64  #: model input side; inputs of other sizes are resized to it
-    patch: int = PATCH  #: pixels per token side; G = image_size / patch (4 for the dVAE)
-    encoder: str = "dvae"  #: "dvae" (SLATE's token embeddings) or "conv" (spatial slots' CNN)
-    token_dim: int = 192  #: width of the slot-attention inputs (and of SLATE's decoder)
-    dropout: float = 0.1  #: after the token embedding (Table 5)
-    conv_hidden: int = 64  #: "conv" encoder: channels
-    #: "conv" encoder: 5x5 conv layers on the token grid after the downsampling
-    conv_layers: int = 1
-    conv_kernel: int = 5  #: "conv" encoder: kernel side of its convolutions
-    dvae: DVAEConfig = field(default_factory=DVAEConfig)
-    slots: SlotAttentionConfig = field(default_factory=SlotAttentionConfig)
-    decoder: TransformerDecoderConfig | RelativeDecoderConfig = field(
-        default_factory=TransformerDecoderConfig)
-    #: spatial slots seeded at foreground blobs
-    spatial: SpatialConfig = field(default_factory=SpatialConfig)
-    dynamics: DynamicsConfig = field(default_factory=DynamicsConfig)
-    infer_iterations: int = 7  #: slot-attention iterations when building the buffer (App. B.2)
-
-    def __post_init__(self) -> None:
-        if self.patch < 1 or self.image_size % self.patch or self.patch & (self.patch - 1):
-            raise ConfigError(f"patch must be a power of two dividing image_size, got "
-                              f"{self.patch} "
-                              f"for {self.image_size}")
-        if self.encoder == "dvae" and self.patch != PATCH:
-            raise ConfigError(f"the dVAE tokenises {PATCH}x{PATCH} patches; got "
-                              f"patch={self.patch}")
-        if self.encoder not in ("dvae", "conv"):
-            raise ConfigError(f"encoder must be 'dvae' or 'conv', got {self.encoder!r}")
-        if self.decoder.kind == "transformer" and self.encoder != "dvae":
-            raise ConfigError("SLATE's transformer decoder needs the dVAE encoder")
-        if self.spatial.enabled != (self.decoder.kind == "relative"):
-            raise ConfigError("spatial slots and the relative decoder go together")
-        if self.spatial.enabled and (self.encoder != "conv" or self.slots.s_dim != STATE_DIM):
-            raise ConfigError(f"spatial slots need the conv encoder and a state of width "
-                              f"{STATE_DIM} "
-                              f"(slot_dim = z_dim + {STATE_DIM}), got {self.encoder} and "
-                              f"{self.slots.s_dim}")
-        if self.conv_kernel % 2 == 0:
-            raise ConfigError(f"conv_kernel must be odd, got {self.conv_kernel}")
-        if self.spatial.enabled and self.spatial.sigma_min / self.grid > self.spatial.sigma_max:
-            raise ConfigError(f"spatial.sigma_min ({self.spatial.sigma_min} tokens of a "
-                              f"{self.grid}-token grid) "
-                              f"exceeds spatial.sigma_max ({self.spatial.sigma_max} of the image)")
-
-    @property
-    def grid(self) -> int:
-        """Token grid side G = image_size / patch."""
-        return self.image_size // self.patch
-
-    @property
-    def num_tokens(self) -> int:
-        return self.grid * self.grid
-
-    @property
-    def uses_dvae(self) -> bool:
-        return self.encoder == "dvae"
+#: the typed model configs by the ``kind`` config.json names them with
+MODEL_KINDS = {cls.kind: cls for cls in (SlateConfig, SpatialSlotsConfig)}
+#: the number of today's checkpoint format (``checkpoint.FORMAT``): the model config's layout
+FORMAT_VERSION = 5
 
 
 def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     spec = env_spec(env)
     stack = spec.name == "block-stack"  # Table 5's lr differs on it
-    model = ModelConfig(image_size=spec.image_size)
+    model = SlateConfig(image_size=spec.image_size)
     train = dict(batch_size=32, lr=3e-4 if stack else 2e-4, warmup_steps=30000, lr_decay="none",
                  grad_clip=1.0, pred_weight=1.0, consistency_weight=1.0, epochs=200)
     return model, train
@@ -117,6 +56,14 @@ def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
 #: input side and token patch of the ``cpu`` preset per env (an env's ``checkpoint_env``: envs
 #: that look alike share one): objects span a few tokens
 CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearrange": (64, 2)}
+#: the ``cpu`` preset's inference settings per env where they differ from the config's defaults,
+#: chosen on the shipped checkpoint (why, and the figures: its COMMAND.md, "Inference
+#: settings"). Block-stack moves each slot's predicted position onto the frame's own blob seeds;
+#: tabletop lets the Gaussian prior around each seed alone decide the attention, in 4 iterations
+CPU_INFERENCE: dict[str, dict[str, Any]] = {
+    "block-stack": {"spatial": {"infer_reseed": True}},
+    "tabletop-rearrange": {"infer_iterations": 4, "spatial": {"infer_appearance": 0.0}},
+}
 
 
 def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
@@ -127,27 +74,20 @@ def _cpu(env: str) -> tuple[ModelConfig, dict[str, Any]]:
     # the input's pixel resolution on the block tasks (patch 1; a token is 2 camera pixels) and
     # at 2x2 input pixels on tabletop, whose 64x64 input keeps its ~5-pixel objects a few tokens
     # wide. Reconstruction runs through slot attention's own masks, so it trains them directly.
-    side, patch = CPU_INPUT.get(env_spec(env).checkpoint_env, (32, 1))
-    z_dim = 64
-    model = ModelConfig(
-        image_size=side,
-        patch=patch,
-        encoder="conv",
-        token_dim=64,
-        dropout=0.0,
-        conv_hidden=32,
-        conv_layers=2,
-        conv_kernel=3,
-        slots=SlotAttentionConfig(num_slots=5, iterations=3, slot_dim=z_dim + STATE_DIM,
-                                  z_dim=z_dim, mlp_hidden=128, implicit=True),
-        decoder=RelativeDecoderConfig(hidden=32, layers=2),
-        dynamics=DynamicsConfig(layers=2, heads=4, hidden=64),
-        spatial=SpatialConfig(enabled=True, rel_hidden=0, appearance_weight=0.1),
-    )
+    name = env_spec(env).checkpoint_env
+    side, patch = CPU_INPUT.get(name, (32, 1))
+    model = _replace(SpatialSlotsConfig(image_size=side, patch=patch),
+                     CPU_INFERENCE.get(name, {}))
     train = dict(batch_size=8, lr=4e-4, warmup_steps=250, lr_decay="cosine", grad_clip=1.0,
                  pred_weight=0.0, consistency_weight=1.0, independent_steps=0, identity_weight=1.0,
                  identity_temperature=1.0, track_weight=1.0, minutes=60.0, eval_interval=250)
     return model, train
+
+
+def _replace(cfg: Any, changes: dict[str, Any]) -> Any:
+    """``cfg`` with ``changes``, a section's changes given as a nested dict."""
+    return dataclasses.replace(cfg, **{k: _replace(getattr(cfg, k), v) if isinstance(v, dict)
+                                       else v for k, v in changes.items()})
 
 
 def named_config(name: str, env: str = DEFAULT_ENV) -> tuple[ModelConfig, dict[str, Any]]:
@@ -159,15 +99,21 @@ def named_config(name: str, env: str = DEFAULT_ENV) -> tuple[ModelConfig, dict[s
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:
-    """A (nested) config dataclass as a JSON-ready dict."""
+    """A (nested) config dataclass as a JSON-ready dict (a model config's with its ``kind``)."""
     return json.loads(json.dumps(dataclasses.asdict(cfg)))
 
 
 #: fields added after the first checkpoint format, with the value every format-1 file implies
-ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5,
-                                    "spatial": dataclasses.asdict(SpatialConfig())}},
+#: (format-1 files describe SLATE models)
+ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5, "spatial": {"enabled": False}}},
                 2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}},
                 3: {"SpatialConfig": {"infer_appearance": 1.0, "infer_reseed": False}}}
+#: the model a format-4 (or older) config describes, by its three flags (``encoder``,
+#: ``decoder.kind``, ``spatial.enabled``), and the fields it held for the other model
+LEGACY_KINDS = {("dvae", "transformer", False): ("slate", ("conv_hidden", "conv_layers",
+                                                           "conv_kernel", "spatial")),
+                ("conv", "relative", True): ("spatial", ("dropout", "dvae"))}
+
 
 _SCALARS = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
 
@@ -188,15 +134,16 @@ def _check_type(cls: type, name: str, annotation: str, value: Any) -> None:
         raise ConfigError(f"{cls.__name__}.{name} must be {' or '.join(kinds)}, got {value!r}")
 
 
-def _build(cls: type, data: dict[str, Any], version: int = 5):
-    """``cls(**data)``, refusing unknown and missing fields and wrong scalar types by name.
+def _build(cls: type, data: dict[str, Any], version: int = FORMAT_VERSION):
+    """``cls(**data)`` with its sections (the fields that are configs) built alike, refusing
+    unknown and missing fields and wrong scalar types by name.
 
-    Format-1 configs lack the fields added since (:data:`ADDED_FIELDS`); they take the values
-    those files were written with.
+    Configs of older formats lack the fields added since (:data:`ADDED_FIELDS`); they take the
+    values those files were written with.
     """
     if not isinstance(data, dict):
         raise ConfigError(f"{cls.__name__} must be a JSON object, got {data!r}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
     unknown = set(data) - set(fields)
     if unknown:
         raise ConfigError(f"{cls.__name__}: unknown fields {sorted(unknown)}")
@@ -205,47 +152,73 @@ def _build(cls: type, data: dict[str, Any], version: int = 5):
         if version <= old:
             for name, value in added.get(cls.__name__, {}).items():
                 data.setdefault(name, value)
+    hints = typing.get_type_hints(cls)
+    sections = {n for n in fields if dataclasses.is_dataclass(hints[n])}
     missing = [n for n in fields if n not in data]
+    if [n for n in missing if n in sections]:
+        raise ConfigError(f"{cls.__name__}: missing section(s) "
+                          f"{[n for n in missing if n in sections]}")
     if missing:
         raise ConfigError(f"{cls.__name__}: missing field(s) {missing}")
+    values = {}
     for name, value in data.items():
-        _check_type(cls, name, fields[name].type, value)
+        if name in sections:
+            values[name] = _build(hints[name], value, version)
+        else:
+            _check_type(cls, name, fields[name].type, value)
+            values[name] = value
     try:
-        return cls(**data)
+        return cls(**values)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"{cls.__name__}: {exc}") from None
 
 
-def model_config_from_dict(data: dict[str, Any], version: int = 5) -> ModelConfig:
-    """Inverse of :func:`config_to_dict` for :class:`ModelConfig`; raises ConfigError.
-
-    ``version`` is the checkpoint format's number: every field must be present (format 1 files
-    may lack the fields added since, :data:`ADDED_FIELDS`).
-    """
-    if not isinstance(data, dict):
-        raise ConfigError("model config must be a JSON object")
-    data = dict(data)
+def _from_format_4(data: dict[str, Any], version: int) -> dict[str, Any]:
+    """A model config of format 4 or older in today's form: ``kind`` from the three flags that
+    had to agree (:data:`LEGACY_KINDS`), which it no longer holds, nor the fields of the other
+    model."""
     for old, added in ADDED_FIELDS.items():
         if version <= old:
             for name, value in added.get("ModelConfig", {}).items():
                 data.setdefault(name, value)
-    sections = {"dvae": DVAEConfig, "slots": SlotAttentionConfig, "decoder": None,
-                "dynamics": DynamicsConfig, "spatial": SpatialConfig}
-    missing = [k for k in sections if k not in data]
-    if missing:
-        raise ConfigError(f"ModelConfig: missing section(s) {missing}")
-    decoder = data.pop("decoder")
-    kind = decoder.get("kind") if isinstance(decoder, dict) else None
-    decoder_cls = {"transformer": TransformerDecoderConfig,
-                   "relative": RelativeDecoderConfig}.get(kind)
-    if decoder_cls is None:
-        raise ConfigError(f"unknown decoder kind {kind!r}; choose 'transformer' (SLATE) or "
+    flags = [data.pop("encoder", None)]
+    for section, flag in (("decoder", "kind"), ("spatial", "enabled")):
+        if isinstance(data.get(section), dict):
+            data[section] = dict(data[section])
+            flags.append(data[section].pop(flag, None))
+        else:
+            flags.append(None)
+    if flags[1] not in ("transformer", "relative"):
+        raise ConfigError(f"unknown decoder kind {flags[1]!r}; choose 'transformer' (SLATE) or "
                           f"'relative' (spatial slots)")
-    parts = {"decoder": _build(decoder_cls, decoder, version)}
-    for name, cls in sections.items():
-        if cls is not None:
-            parts[name] = _build(cls, data.pop(name), version)
-    return _build(ModelConfig, {**data, **parts}, version)
+    if tuple(flags) not in LEGACY_KINDS:
+        raise ConfigError(f"encoder {flags[0]!r}, decoder kind {flags[1]!r} and spatial.enabled "
+                          f"{flags[2]!r} describe no model (SLATE: 'dvae', 'transformer', false; "
+                          f"spatial slots: 'conv', 'relative', true)")
+    kind, other = LEGACY_KINDS[tuple(flags)]
+    return {"kind": kind, **{k: v for k, v in data.items() if k not in other}}
+
+
+def model_config_from_dict(data: dict[str, Any], version: int = FORMAT_VERSION) -> ModelConfig:
+    """Inverse of :func:`config_to_dict` for a model config (the type its ``kind`` names);
+    raises ConfigError.
+
+    ``version`` is the checkpoint format's number: every field must be present (older files
+    may lack the fields added since, :data:`ADDED_FIELDS`, and name the model by the flags of
+    :data:`LEGACY_KINDS`).
+    """
+    if not isinstance(data, dict):
+        raise ConfigError("model config must be a JSON object")
+    data = dict(data)
+    if version <= 4:
+        data = _from_format_4(data, version)
+    if "kind" not in data:
+        raise ConfigError("model config: missing field(s) ['kind']")
+    kind = data.pop("kind")
+    if kind not in MODEL_KINDS:
+        raise ConfigError(f"unknown model kind {kind!r}; choose "
+                          f"{' or '.join(map(repr, MODEL_KINDS))}")
+    return _build(MODEL_KINDS[kind], data, version)
 
 
 def override_model(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
@@ -271,6 +244,8 @@ def override_model(cfg: ModelConfig, assignments: list[str]) -> ModelConfig:
             node = node[part]
         if parts[-1] not in node:
             raise ConfigError(f"model override {key!r}: no such field")
+        if key == "kind":
+            raise ConfigError("model override 'kind': the model is the preset's (--config)")
         old = node[parts[-1]]
         if isinstance(old, bool) != isinstance(value, bool) or (
                 isinstance(old, (int, float)) and not isinstance(value, (int, float))):

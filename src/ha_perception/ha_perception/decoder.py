@@ -30,7 +30,6 @@ class TransformerDecoderConfig:
     layers: int = 4
     heads: int = 4
     dropout: float = 0.1
-    kind: str = "transformer"
 
 
 class TokenEmbedding(nn.Module):

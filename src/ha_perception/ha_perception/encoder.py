@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .config import ModelConfig
+from .spatial_config import SpatialSlotsConfig
 
 __all__ = ["ConvEncoder", "prepare_images"]
 
@@ -33,7 +33,7 @@ class ConvEncoder(nn.Module):
     made small). No position embedding is added, so that no feature tells where it is (the slot
     vector of spatial slots stays position-invariant)."""
 
-    def __init__(self, cfg: ModelConfig, channels: int = 3) -> None:
+    def __init__(self, cfg: SpatialSlotsConfig, channels: int = 3) -> None:
         super().__init__()
         h, kern = cfg.conv_hidden, cfg.conv_kernel
         pad = kern // 2

@@ -5,20 +5,29 @@
 * :class:`.spatial_filter.SpatialSlots`, the ``cpu`` preset (the shipped checkpoints): slots
   seeded at foreground blobs, each with a position, and a slot-relative pixel decoder.
 
-Both are a :class:`.slot_filter.SlotFilter` (the filter of Eq. 1, ``encode``, ``losses``);
-the model config says which one it describes (``spatial.enabled``).
+Both are a :class:`.slot_filter.SlotFilter` (the filter of Eq. 1, ``encode``, ``losses``),
+each described by its own typed config.
 """
 from __future__ import annotations
 
-from .config import ModelConfig
+from .model_config import ConfigError, ModelConfig
 from .slate import Slate
+from .slate_config import SlateConfig
 from .slot_filter import SlotFilter
+from .spatial_config import SpatialSlotsConfig
 from .spatial_filter import SpatialSlots
 
-__all__ = ["build_model"]
+__all__ = ["MODELS", "build_model"]
+
+#: the model of each config type
+MODELS = {SlateConfig: Slate, SpatialSlotsConfig: SpatialSlots}
 
 
 def build_model(cfg: ModelConfig) -> SlotFilter:
-    """The model ``cfg`` describes: :class:`SpatialSlots` where ``cfg.spatial.enabled``, else
-    :class:`Slate`."""
-    return SpatialSlots(cfg) if cfg.spatial.enabled else Slate(cfg)
+    """The model ``cfg`` describes: :class:`Slate` for a :class:`SlateConfig`,
+    :class:`SpatialSlots` for a :class:`SpatialSlotsConfig`; ConfigError for another type."""
+    model = MODELS.get(type(cfg))
+    if model is None:
+        raise ConfigError(f"no model is described by a {type(cfg).__name__}; give a "
+                          f"{' or a '.join(c.__name__ for c in MODELS)}")
+    return model(cfg)

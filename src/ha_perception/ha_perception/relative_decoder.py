@@ -18,7 +18,6 @@ class RelativeDecoderConfig:
 
     hidden: int = 64
     layers: int = 2
-    kind: str = "relative"
 
 
 class RelativeDecoder(nn.Module):

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 import torch
 
-from .config import ModelConfig
 from .decoder import TokenEmbedding, TransformerDecoder
 from .dvae import DVAE
 from .dynamics import Dynamics
 from .identity import identity_loss
+from .slate_config import SlateConfig
 from .slot_attention import SlotAttention
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
 from .train_config import LossWeights
@@ -29,7 +29,7 @@ __all__ = ["Slate"]
 class Slate(SlotFilter):
     """dSLATE as the paper builds it: SLATE (dVAE + transformer decoder) and the dynamics."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: SlateConfig) -> None:
         super().__init__()
         self.cfg = cfg
         e, sc = cfg.token_dim, cfg.slots

@@ -22,8 +22,8 @@ from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
-from .config import ModelConfig
 from .encoder import prepare_images
+from .model_config import ModelConfig
 from .train_config import LossWeights
 
 __all__ = ["SlotFilter", "consistency_loss", "input_mlp"]
@@ -131,12 +131,14 @@ class SlotFilter(nn.Module):
         """
         raise NotImplementedError
 
-    def param_groups(self, lr: float, dvae_lr: float) -> list[dict]:
-        """Adam groups: the dVAE at its own lr without warmup (Table 5), the rest at ``lr``."""
+    def param_groups(self, lr: float, dvae_lr: float | None = None) -> list[dict]:
+        """Adam groups: SLATE's dVAE at its own lr (``dvae_lr``, default its config's) without
+        warmup (Table 5), the rest at ``lr``."""
         dvae = [p for n, p in self.named_parameters() if n.startswith("dvae.")]
         rest = [p for n, p in self.named_parameters() if not n.startswith("dvae.")]
         groups = [{"params": rest, "lr": lr, "name": "main", "warmup": True}]
         if dvae:
+            dvae_lr = self.cfg.dvae.lr if dvae_lr is None else dvae_lr
             groups.append({"params": dvae, "lr": dvae_lr, "name": "dvae", "warmup": False})
         return groups
 

@@ -53,9 +53,9 @@ STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 
 @dataclass(frozen=True)
 class SpatialConfig:
-    """Spatial slots (``enabled``) and the foreground prior that seeds them."""
+    """The foreground prior that seeds spatial slots, their attention, and the settings they
+    infer with (the ``spatial`` section of :class:`.spatial_config.SpatialSlotsConfig`)."""
 
-    enabled: bool = False
     #: summed |x - background| over RGB (in [0, 1]) above which a pixel is foreground
     fg_threshold: float = 0.12
     lloyd_steps: int = 8  #: k-means steps of the seeding

@@ -27,12 +27,12 @@ import torch
 
 from ha_msgs_py.errors import UsageError
 
-from .config import ModelConfig
 from .dynamics import Dynamics
 from .encoder import ConvEncoder
 from .relative_decoder import RelativeDecoder
 from .slot_filter import SlotFilter, consistency_loss, input_mlp
 from .spatial import FIXED, INFER, SpatialSlotAttention, position_to_state, state_to_position
+from .spatial_config import SpatialSlotsConfig
 from .spatial_objectives import identity_nce, pair_slots, track_loss
 from .spatial_seeds import empty_slots, estimate_background, foreground, snap_to_seeds
 from .train_config import LossWeights
@@ -57,7 +57,7 @@ class InferencePath:
 class SpatialSlots(SlotFilter):
     """dSLATE with spatial slots: seeded at foreground blobs, each with a position and a spread."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: SpatialSlotsConfig) -> None:
         super().__init__()
         self.cfg = cfg
         e, sc = cfg.token_dim, cfg.slots

@@ -30,6 +30,7 @@ from .config import (
     override_model,
 )
 from .device import ddp_backend, resolve_device
+from .spatial_config import SpatialSlotsConfig
 from .train_config import TrainConfig
 from .videos import EVAL_KEYS, VideoSet, load_videos
 
@@ -172,7 +173,7 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
     from .trainer import set_object_mass, with_object_mass
 
     stored = _stored_model(out) if rank == 0 or world == 1 else None
-    if stored is not None and stored.spatial.enabled and model_cfg.spatial.enabled:
+    if isinstance(stored, SpatialSlotsConfig) and isinstance(model_cfg, SpatialSlotsConfig):
         # a resumed run keeps the object size it started with (a format-2 run had none)
         model_cfg = set_object_mass(model_cfg, stored.spatial.object_mass)
     else:

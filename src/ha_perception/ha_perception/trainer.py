@@ -13,12 +13,15 @@ from ha_msgs_py.errors import OperationError, UsageError
 
 from . import checkpoint as ckpt
 from .api import Perception
-from .config import ModelConfig, config_to_dict
+from .config import config_to_dict
 from .device import autocast_dtype, resolve_device, to_cpu
 from .encoder import prepare_images
 from .evaluate import evaluate
 from .model import build_model
+from .model_config import ModelConfig
 from .runlog import RunLog
+from .slate_config import SlateConfig
+from .spatial_config import SpatialSlotsConfig
 from .spatial_filter import SpatialSlots
 from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
@@ -38,7 +41,9 @@ def background_frames(train_set: VideoSet, seed: int) -> torch.Tensor:
 
 
 def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
-    """``cfg`` with ``spatial.object_mass`` = ``mass``."""
+    """``cfg`` with ``spatial.object_mass`` = ``mass`` (a SLATE config, which has none: itself)."""
+    if not isinstance(cfg, SpatialSlotsConfig):
+        return cfg
     return dataclasses.replace(cfg, spatial=dataclasses.replace(cfg.spatial, object_mass=mass))
 
 
@@ -47,7 +52,7 @@ def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelC
     view)."""
     from .spatial_seeds import estimate_background, measure_object_mass
 
-    if not cfg.spatial.enabled or cfg.spatial.object_mass > 0:
+    if not isinstance(cfg, SpatialSlotsConfig) or cfg.spatial.object_mass > 0:
         return cfg
     x = prepare_images(background_frames(train_set, seed), cfg.image_size)
     mass = measure_object_mass(x, estimate_background(x), cfg.spatial.fg_threshold, cfg.patch,
@@ -75,7 +80,7 @@ class Trainer:
         if isinstance(self.model, SpatialSlots):
             # the empty scene: the median of frames spread over the training set
             self.model.set_background(background_frames(train_set, tc.seed))
-        self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
+        self.opt = torch.optim.Adam(self.model.param_groups(tc.lr))
         self.loss_weights = tc.loss_weights  # built once, passed whole to every step
         self.step, self.elapsed = 0, 0.0
         if tc.init and not (self.out / ckpt.TRAINING_STATE).exists():
@@ -207,7 +212,8 @@ class Trainer:
         row = {"step": self.step, "minutes": self.elapsed / 60.0,
                "images": self.step * self.tc.batch_size * self.world
                * self.train_set.arrays["images"].shape[1], "lr": self.opt.param_groups[0]["lr"],
-               "tau": self.model.cfg.dvae.tau(self.step) if self.model.cfg.uses_dvae else None}
+               "tau": (self.model.cfg.dvae.tau(self.step)
+                       if isinstance(self.model.cfg, SlateConfig) else None)}
         row.update({f"loss_{k}": float(np.mean(v)) for k, v in running.items() if v})
         # scored as control encodes: through Perception.encode, in eval mode
         perception = Perception(self.model, device=str(self.device))
