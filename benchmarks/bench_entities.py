@@ -11,8 +11,8 @@ and 10; every checkpoint was trained on 4):
   ``data/<env>-<n>-test``, generated with ``--seed 2`` (training used seed 0, the curves in
   metrics.csv and every selection the ``-val`` sets of seed 1; ``ha data generate --env <env>
   --episodes 200 --objects <n> --seed 2 --out data/<env>-<n>-test``)
-  (``ha_perception.evaluate.evaluate``; align between the first and last frame, on the objects that
-  moved);
+  (``ha_perception.training.evaluate.evaluate``, through ``Perception.encode``; align between
+  the first and last frame, on the objects that moved);
 * align accuracy and FG-ARI on evaluation tasks: the current and goal image of ``--tasks`` env
   resets (``evaluate.align_on_tasks``), which is what Alg. 2 meets;
 * inference latency of current + goal at 8 slots (p50, p90).
@@ -44,8 +44,8 @@ from ha_msgs_py.fields import doc_summary
 from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
-from ha_perception.evaluate import align_on_tasks, evaluate
-from ha_perception.videos import EVAL_KEYS, load_videos
+from ha_perception.training.evaluate import align_on_tasks, evaluate
+from ha_perception.training.videos import EVAL_KEYS, load_videos
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"

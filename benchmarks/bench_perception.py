@@ -37,9 +37,9 @@ from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import SpatialSlotsConfig, named_config
+from ha_perception.core.slot_filter import LossWeights
 from ha_perception.device import autocast_dtype, resolve_device
 from ha_perception.model import build_model
-from ha_perception.train_config import LossWeights
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = Path(__file__).resolve().parent / "results"
@@ -94,7 +94,7 @@ def train_throughput(name: str, steps: int, batch: int | None, device: torch.dev
 
 def loader_throughput(data: Path, batch: int = 32, repeats: int = 200) -> dict:
     """Batch assembly from the in-memory VideoSet, as the trainer does it (index + from_numpy)."""
-    from ha_perception.videos import load_videos
+    from ha_perception.training.videos import load_videos
 
     if not (data / "meta.json").is_file():
         return {}

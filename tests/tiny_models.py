@@ -2,11 +2,11 @@
 import dataclasses
 
 from ha_perception.config import ModelConfig, SlateConfig, config_to_dict, named_config
-from ha_perception.decoder import TransformerDecoderConfig
-from ha_perception.dvae import DVAEConfig
-from ha_perception.dynamics import DynamicsConfig
-from ha_perception.slot_attention import SlotAttentionConfig
-from ha_perception.spatial import SpatialConfig
+from ha_perception.core.dynamics import DynamicsConfig
+from ha_perception.core.slot_attention import SlotAttentionConfig
+from ha_perception.slate.decoder import TransformerDecoderConfig
+from ha_perception.slate.dvae import DVAEConfig
+from ha_perception.spatial.attention import SpatialConfig
 
 _CPU = named_config("cpu", "block-rearrange")[0]
 #: the cpu preset (spatial slots, the shipped kind) on a tiny size

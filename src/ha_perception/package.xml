@@ -9,6 +9,9 @@
 
   <exec_depend>rclpy</exec_depend>
   <exec_depend>ha_msgs_py</exec_depend>
+  <!-- training/ only (ha train, its held-out metrics): the datasets and their ground truth;
+       the node and the inference API never import it -->
+  <exec_depend>ha_sim_bridge</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
 

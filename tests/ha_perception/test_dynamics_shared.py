@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from ha_perception.dynamics import Dynamics, DynamicsConfig
+from ha_perception.core.dynamics import Dynamics, DynamicsConfig
 
 
 def _model(layers: int, heads: int = 4, hidden: int = 32, s_dim: int = 4) -> Dynamics:

@@ -12,8 +12,8 @@ SCRIPT = textwrap.dedent('''
     import torch
     import dataclasses
     from ha_perception.config import named_config
-    from ha_perception.train import train
-    from ha_perception.trainer import Trainer
+    from ha_perception.training.train import train
+    from ha_perception.training.trainer import Trainer
 
     data, out = sys.argv[1], Path(sys.argv[2])
     cpu = named_config("cpu", "block-rearrange")[0]  # spatial slots on a tiny size

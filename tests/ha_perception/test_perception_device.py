@@ -14,7 +14,7 @@ from ha_msgs_py.errors import UsageError
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception
 from ha_perception.device import autocast_dtype, ddp_backend, resolve_device
-from ha_perception.train import train
+from ha_perception.training.train import train
 
 from tiny_models import OPTS, TINY
 
@@ -109,7 +109,7 @@ def test_the_cli_refuses_cuda_on_a_cpu_only_host_in_one_line(dataset, tmp_path):
 def test_the_ddp_backend_follows_the_device_not_the_host(monkeypatch):
     import torch.distributed as dist
 
-    from ha_perception import train as train_module
+    from ha_perception.training import train as train_module
 
     assert ddp_backend(torch.device("cpu")) == "gloo"
     assert ddp_backend(torch.device("cuda", 0)) == "nccl"

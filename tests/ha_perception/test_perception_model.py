@@ -5,13 +5,13 @@ import pytest
 import torch
 
 from ha_perception.config import SlateConfig, SpatialSlotsConfig, named_config
-from ha_perception.dvae import DVAEConfig, cosine_anneal
-from ha_perception.dynamics import Dynamics
+from ha_perception.core.dynamics import Dynamics
+from ha_perception.core.slot_attention import SlotAttention
+from ha_perception.core.slot_filter import LossWeights
 from ha_perception.model import build_model
-from ha_perception.slate import Slate
-from ha_perception.slot_attention import SlotAttention
-from ha_perception.spatial_filter import SpatialSlots
-from ha_perception.train_config import LossWeights
+from ha_perception.slate.dvae import DVAEConfig, cosine_anneal
+from ha_perception.slate.model import Slate
+from ha_perception.spatial.model import SpatialSlots
 
 from tiny_models import DYN, SLOTS, tiny
 

@@ -11,12 +11,13 @@ import torch
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import ConfigError, ModelConfig, config_to_dict, model_config_from_dict
+from ha_perception.core.slot_filter import LossWeights
 from ha_perception.model import build_model
-from ha_perception.slate import Slate
-from ha_perception.spatial_filter import SpatialSlots
-from ha_perception.train_config import LossWeights, TrainConfig
-from ha_perception.trainer import Trainer
-from ha_perception.videos import VideoSet
+from ha_perception.slate.model import Slate
+from ha_perception.spatial.model import SpatialSlots
+from ha_perception.training.config import TrainConfig
+from ha_perception.training.trainer import Trainer
+from ha_perception.training.videos import VideoSet
 
 from tiny_models import format_4, tiny
 

@@ -11,18 +11,18 @@ import pytest
 import torch
 
 from ha_perception.config import named_config
+from ha_perception.core.slot_attention import SlotAttentionConfig
+from ha_perception.core.slot_filter import LossWeights
 from ha_perception.model import build_model
-from ha_perception.slot_attention import SlotAttentionConfig
-from ha_perception.spatial import grid_coords, position_to_state, state_to_position
-from ha_perception.spatial_objectives import identity_nce, pair_slots, track_loss
-from ha_perception.spatial_seeds import (
+from ha_perception.spatial.attention import grid_coords, position_to_state, state_to_position
+from ha_perception.spatial.objectives import identity_nce, pair_slots, track_loss
+from ha_perception.spatial.seeds import (
     EMPTY_POSITION,
     EMPTY_SIGMA,
     estimate_background,
     seed_slots,
     snap_to_seeds,
 )
-from ha_perception.train_config import LossWeights
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -110,7 +110,7 @@ def test_seeds_of_graded_blobs_are_their_weighted_mean_and_spread():
 
 
 def test_seeds_split_a_blob_only_while_each_part_can_hold_an_object():
-    from ha_perception.spatial_seeds import EMPTY_POSITION, EMPTY_SIGMA
+    from ha_perception.spatial.seeds import EMPTY_POSITION, EMPTY_SIGMA
 
     g = 16
     two = squares(g, [(2, 5, 2, 5), (9, 12, 9, 12)])  # two 9-token objects
@@ -143,7 +143,7 @@ def test_an_empty_slot_attends_to_nothing():
 
 
 def test_background_estimate_recovers_the_empty_scene(tmp_path):
-    from ha_perception.videos import EVAL_KEYS, load_videos
+    from ha_perception.training.videos import EVAL_KEYS, load_videos
     from ha_sim_bridge.dataset import generate
 
     generate("block-rearrange", tmp_path / "d", episodes=12, num_objects=4, shard_size=12, seed=3,
@@ -226,8 +226,8 @@ def tiny_spatial(object_mass: float = 16.0):
 
 
 def test_object_mass_is_measured_on_the_training_frames(tmp_path):
-    from ha_perception.trainer import with_object_mass
-    from ha_perception.videos import VideoSet
+    from ha_perception.training.trainer import with_object_mass
+    from ha_perception.training.videos import VideoSet
 
     frames = np.zeros((3, 2, 16, 16, 3), np.uint8)
     for i in range(6):  # two 16-pixel objects per frame, never twice at the same place
@@ -310,7 +310,7 @@ def test_infer_reseed_starts_later_frames_at_their_blobs_outside_training(reseed
 def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean():
     """The step adds sum_n w_kn * rel_mlp((x_n - p_k) / sigma_k) to each slot's update (computed by
     hand)."""
-    from ha_perception.spatial import REL_RANGE, SpatialConfig, SpatialSlotAttention
+    from ha_perception.spatial.attention import REL_RANGE, SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(0)
     sa = SpatialSlotAttention(SLOTS, 6, 4, SpatialConfig(rel_hidden=5)).eval()
@@ -336,7 +336,7 @@ def test_slot_relative_values_enter_the_update_as_their_attention_weighted_mean(
 def test_logits_and_locate_follow_their_definitions():
     """Logits: a q.k + the Gaussian log-prior -s/2 |(x - p) / sigma|^2; locate: mean and spread of
     owned foreground."""
-    from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
+    from ha_perception.spatial.attention import SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(1)
     sa = SpatialSlotAttention(SLOTS, 6, 8, SpatialConfig()).eval()
@@ -372,7 +372,7 @@ def test_logits_and_locate_follow_their_definitions():
 def test_the_expanded_prior_has_the_gradients_of_its_definition():
     """Training goes through the expanded quadratic: its gradients in p and sigma are the direct
     form's."""
-    from ha_perception.spatial import SpatialConfig, SpatialSlotAttention
+    from ha_perception.spatial.attention import SpatialConfig, SpatialSlotAttention
 
     torch.manual_seed(2)
     sa = SpatialSlotAttention(SLOTS, 6, 8, SpatialConfig())

@@ -12,8 +12,8 @@ from ha_msgs_py.entities import Entities
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, PerceptionInputError, default_checkpoint
 from ha_perception.config import model_config_from_dict
-from ha_perception.train import train
-from ha_perception.trainer import Trainer
+from ha_perception.training.train import train
+from ha_perception.training.trainer import Trainer
 
 from tiny_models import OPTS, TINY, format_4
 
@@ -219,7 +219,7 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
                               gen=str(dataset), progress=False, model_config=TINY)
     run(2)
     model, _ = ckpt.load_model(out)
-    from ha_perception.videos import load_videos
+    from ha_perception.training.videos import load_videos
 
     frames = torch.from_numpy(load_videos(dataset).arrays["images"].reshape(-1, 32, 32, 3))
     median = model.prepare(frames).median(0).values

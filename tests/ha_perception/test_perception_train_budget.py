@@ -5,9 +5,9 @@ import csv
 import pytest
 
 from ha_msgs_py.errors import UsageError
-from ha_perception.train import train
-from ha_perception.train_config import TrainConfig
-from ha_perception.trainer import Trainer
+from ha_perception.training.config import TrainConfig
+from ha_perception.training.train import train
+from ha_perception.training.trainer import Trainer
 
 from tiny_models import OPTS, TINY
 
@@ -106,7 +106,7 @@ def test_a_full_disk_while_logging_names_the_log_file(tmp_path, monkeypatch):
     import errno
     import pathlib
 
-    from ha_perception.runlog import RunLog
+    from ha_perception.training.runlog import RunLog
 
     log = RunLog(tmp_path, 0)
     real_open = pathlib.Path.open

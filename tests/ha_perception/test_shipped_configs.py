@@ -11,8 +11,8 @@ from ha_perception import checkpoint as ckpt
 from ha_perception.api import default_checkpoint
 from ha_perception.cli.train import register
 from ha_perception.config import config_to_dict, model_config_from_dict
-from ha_perception.train import build_configs
-from ha_perception.train_config import TrainConfig
+from ha_perception.training.config import TrainConfig
+from ha_perception.training.train import build_configs
 
 SHIPPED = ("block-rearrange", "block-stack", "tabletop-rearrange")
 #: what training measures on its data rather than takes from the preset

@@ -11,9 +11,9 @@ from ha_msgs_py.errors import UsageError
 from ha_perception.api import Perception, default_checkpoint
 from ha_perception.config import named_config
 from ha_perception.model import build_model
-from ha_perception.spatial import FIXED, INFER
-from ha_perception.spatial_infer import _relative_mean, _tokens
-from ha_perception.spatial_seeds import EMPTY_POSITION, EMPTY_SIGMA
+from ha_perception.spatial.attention import FIXED, INFER
+from ha_perception.spatial.infer import _relative_mean, _tokens
+from ha_perception.spatial.seeds import EMPTY_POSITION, EMPTY_SIGMA
 from ha_sim_bridge.envs import make_env
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -96,7 +96,7 @@ def test_an_unknown_path_is_refused_by_name():
 def test_the_fixed_path_reads_every_token_with_the_same_result(monkeypatch):
     """torch.compile needs fixed shapes, so the fixed path (what the compiled encoder compiles)
     reads the relative values of every token instead of the foreground subset: the same slots."""
-    import ha_perception.spatial_infer as spatial_infer
+    import ha_perception.spatial.infer as spatial_infer
 
     torch.manual_seed(2)
     sa = _slot_attention()

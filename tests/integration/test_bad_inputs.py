@@ -84,8 +84,8 @@ def test_a_wrong_shape_or_dtype_names_the_key(small, tmp_path):
 def test_a_nonfinite_loss_stops_training_and_keeps_the_last_good_checkpoint(
     small, tmp_path, monkeypatch):
     from ha_perception import checkpoint as ckpt
-    from ha_perception.spatial_filter import SpatialSlots
-    from ha_perception.train import train
+    from ha_perception.spatial.model import SpatialSlots
+    from ha_perception.training.train import train
 
     from tiny_models import OPTS, TINY
 

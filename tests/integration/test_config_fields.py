@@ -11,7 +11,7 @@ from ha_msgs_py.fields import flag_name
 from ha_msgs_py.params import Param
 from ha_perception.node_params import PARAMS as PERCEPTION_PARAMS
 from ha_perception.node_params import PerceptionConfig
-from ha_perception.train_config import TrainConfig
+from ha_perception.training.config import TrainConfig
 from ha_planner.node_params import PARAMS as PLANNER_PARAMS
 from ha_planner.node_params import PlannerConfig
 

@@ -1,6 +1,7 @@
-"""The source tree's shape: no import loop between modules or between folders, a planner package
-that holds the Alg. 1 / 2 core and its node alone (no torch, simulator or lab), and no module over
-300 lines."""
+"""The source tree's shape: no import loop between modules or between folders, every package
+declaring the project packages it imports, a planner package that holds the Alg. 1 / 2 core and
+its node alone (no torch, simulator or lab), a perception node and API without the simulator, and
+no module over 300 lines."""
 import ast
 import json
 import subprocess
@@ -103,6 +104,41 @@ def test_there_is_no_import_loop_among_the_source_folders():
 def test_the_loop_finder_finds_a_loop_between_folders():
     assert _loops({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
     assert _loops({"a": {"b"}, "b": set(), "c": {"a", "b"}}) == []
+
+
+def _declared(package: str) -> set[str]:
+    """The packages ``package``'s package.xml depends on."""
+    import xml.etree.ElementTree as ET
+
+    xml = ET.parse(ROOT / "src" / package / "package.xml").getroot()
+    return {e.text for e in xml if e.tag.endswith("depend")}
+
+
+def test_every_package_declares_the_project_packages_it_imports():
+    """An arrow between packages is a dependency of package.xml (ament resolves them in that
+    order); ha_perception's on ha_sim_bridge is its training's (datasets, ground truth)."""
+    modules = _modules()
+    undeclared = set()
+    for name, path in modules.items():
+        package = name.split(".")[0]
+        used = {t.split(".")[0] for t in _imports(name, path, set(modules))} - {package}
+        undeclared |= {(package, u) for u in used if u not in _declared(package)}
+    assert not undeclared, sorted(undeclared)
+    assert "ha_sim_bridge" in _declared("ha_perception")
+
+
+def test_the_perception_node_and_api_load_no_simulator_and_no_training():
+    """The declared dependency on ha_sim_bridge is training's: the node and the API that control
+    runs do not import it (nor perception's training/, nor the lab)."""
+    code = ("import json, sys; import ha_perception.node, ha_perception.api; "
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith('ha_'))))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    loaded = json.loads(done.stdout.strip().splitlines()[-1])
+    assert "ha_perception.api" in loaded
+    assert not [m for m in loaded if m.startswith(("ha_sim_bridge", "ha_lab", "ha_planner",
+                                                  "ha_perception.training"))], loaded
 
 
 def test_the_planner_package_imports_no_torch_simulator_or_lab():

@@ -119,7 +119,7 @@ def test_a_probe_frame_with_non_finite_slot_states_is_refused(ros, monkeypatch, 
     catches what the weights check cannot."""
     from ha_perception.api import Perception
     from ha_perception.checkpoint import CheckpointError
-    from ha_perception.slot_filter import SlotFilter
+    from ha_perception.core.slot_filter import SlotFilter
 
     real = SlotFilter.encode
 

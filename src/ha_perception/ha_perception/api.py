@@ -11,8 +11,9 @@ Inputs of any size are resized to the model's image size. Initial slots are draw
 generator seeded with ``seed``, so the same call gives the same entities.
 
 :meth:`Perception.encode` runs its :class:`Encoder`: the model's inference arithmetic
-(:meth:`.slot_filter.SlotFilter.inference_path`), eager or through ``torch.compile``. The node,
-``ha eval`` and the held-out metrics of training (:mod:`.evaluate`) all encode through it.
+(:meth:`.core.slot_filter.SlotFilter.inference_path`), eager or through ``torch.compile``. The
+node, ``ha eval`` and the held-out metrics of training (:mod:`.training.evaluate`) all encode
+through it.
 """
 from __future__ import annotations
 
@@ -29,8 +30,8 @@ from ha_msgs_py.errors import HAError
 
 from .checkpoint import CheckpointError, load_model, resolve_weights, weights_fingerprint
 from .compiled import Compiled
+from .core.slot_filter import SlotFilter
 from .device import resolve_device
-from .slot_filter import SlotFilter
 
 __all__ = ["Encoder", "Perception", "PerceptionInputError", "default_checkpoint",
            "CHECKPOINT_ROOT"]

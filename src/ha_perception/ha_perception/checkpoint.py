@@ -33,7 +33,7 @@ from ha_msgs_py.errors import HAError
 from ha_msgs_py.files import atomic_write_bytes, read_versioned_json
 
 from .config import FORMAT_VERSION, ConfigError, model_config_from_dict
-from .model_config import ModelConfig
+from .core.config import ModelConfig
 
 __all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "check_archive",
            "atomic_save", "read_config", "load_payload", "load_model", "upgrade_state",
@@ -45,7 +45,7 @@ __all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "c
 #: :func:`upgrade_state`)
 FORMAT = f"ha-dslate/{FORMAT_VERSION}"
 FORMATS = {f"ha-dslate/{n}": n for n in range(1, FORMAT_VERSION + 1)}
-#: the layers of the :class:`.slot_attention.SlotAttention` core
+#: the layers of the :class:`.core.slot_attention.SlotAttention` core
 CORE_LAYERS = ("mu", "log_sigma", "norm_inputs", "norm_slots", "norm_mlp", "to_q", "to_k", "to_v",
                "gru", "mlp")
 CONFIG = "config.json"

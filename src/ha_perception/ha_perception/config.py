@@ -1,20 +1,20 @@
 """dSLATE configuration: the named presets and the JSON form of the model configs (Table 5).
 
-Two presets, each of one model, described by its typed config (:mod:`.model_config`):
+Two presets, each of one model, described by its typed config (:mod:`.core.config`):
 
-* ``paper``: Table 5 exactly, a :class:`.slate_config.SlateConfig`. SLATE (dVAE, vocabulary 4096,
+* ``paper``: Table 5 exactly, a :class:`.slate.config.SlateConfig`. SLATE (dVAE, vocabulary 4096,
   slot attention over token embeddings, a 4-layer 4-head autoregressive transformer decoder of
   width 192), 5 slots of width 192 split 96/96 into (z, s), 3 iterations, a 4-layer transformer
   dynamics of width 96, batch 32, 30k warmup steps, 64x64 images and peak lr 2e-4 (96x96 and
-  3e-4 for block-stack). The model is :class:`ha_perception.slate.Slate`.
-* ``cpu``: a :class:`.spatial_config.SpatialSlotsConfig`, the same filter (slot attention, the
+  3e-4 for block-stack). The model is :class:`ha_perception.slate.model.Slate`.
+* ``cpu``: a :class:`.spatial.config.SpatialSlotsConfig`, the same filter (slot attention, the
   z/s split, the transformer dynamics with z copied) with spatial slots seeded at foreground
   blobs (a conv encoder of the frame and its difference from the background, s the slot's
   position, the slot-relative decoder), sized to train on a 2-core CPU within an hour; the
   shipped checkpoints. Per env it sets the input (:data:`CPU_INPUT`) and the inference settings
   chosen on the shipped checkpoint (:data:`CPU_INFERENCE`), so that the training command in a
   checkpoint's COMMAND.md gives its config.json. The model is
-  :class:`ha_perception.spatial_filter.SpatialSlots`.
+  :class:`ha_perception.spatial.model.SpatialSlots`.
 
 :func:`ha_perception.model.build_model` builds the model a config describes. In config.json a
 model config is its fields plus ``kind`` (format 5); older formats named the model by three
@@ -29,9 +29,9 @@ from typing import Any
 
 from ha_msgs_py.envs import DEFAULT_ENV, env_spec
 
-from .model_config import ConfigError, ModelConfig
-from .slate_config import SlateConfig
-from .spatial_config import SpatialSlotsConfig
+from .core.config import ConfigError, ModelConfig
+from .slate.config import SlateConfig
+from .spatial.config import SpatialSlotsConfig
 
 __all__ = ["ConfigError", "ModelConfig", "SlateConfig", "SpatialSlotsConfig", "CONFIG_NAMES",
            "CPU_INPUT", "CPU_INFERENCE", "FORMAT_VERSION", "MODEL_KINDS", "named_config",

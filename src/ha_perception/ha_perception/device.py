@@ -13,11 +13,11 @@ import torch
 
 from ha_msgs_py.errors import UsageError
 
-from .train_config import PRECISIONS
-
-__all__ = ["DEVICES", "resolve_device", "ddp_backend", "autocast_dtype", "to_cpu"]
+__all__ = ["DEVICES", "PRECISIONS", "resolve_device", "ddp_backend", "autocast_dtype", "to_cpu"]
 
 DEVICES = ("auto", "cpu", "cuda", "cuda:N")
+#: autocast choices (:func:`autocast_dtype`; TrainConfig.precision)
+PRECISIONS = ("auto", "fp32", "bf16")
 
 
 def resolve_device(spec: str = "auto", local_rank: int | None = None) -> torch.device:

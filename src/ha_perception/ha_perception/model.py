@@ -1,21 +1,21 @@
 """dSLATE's two models and the one place that picks between them (§2.1, Eq. 1).
 
-* :class:`.slate.Slate`, the ``paper`` preset: SLATE as in Table 5 (dVAE tokens, Gaussian
+* :class:`.slate.model.Slate`, the ``paper`` preset: SLATE as in Table 5 (dVAE tokens, Gaussian
   initial slots, an autoregressive transformer decoder) under the transformer dynamics.
-* :class:`.spatial_filter.SpatialSlots`, the ``cpu`` preset (the shipped checkpoints): slots
+* :class:`.spatial.model.SpatialSlots`, the ``cpu`` preset (the shipped checkpoints): slots
   seeded at foreground blobs, each with a position, and a slot-relative pixel decoder.
 
-Both are a :class:`.slot_filter.SlotFilter` (the filter of Eq. 1, ``encode``, ``losses``),
+Both are a :class:`.core.slot_filter.SlotFilter` (the filter of Eq. 1, ``encode``, ``losses``),
 each described by its own typed config.
 """
 from __future__ import annotations
 
-from .model_config import ConfigError, ModelConfig
-from .slate import Slate
-from .slate_config import SlateConfig
-from .slot_filter import SlotFilter
-from .spatial_config import SpatialSlotsConfig
-from .spatial_filter import SpatialSlots
+from .core.config import ConfigError, ModelConfig
+from .core.slot_filter import SlotFilter
+from .slate.config import SlateConfig
+from .slate.model import Slate
+from .spatial.config import SpatialSlotsConfig
+from .spatial.model import SpatialSlots
 
 __all__ = ["MODELS", "build_model"]
 

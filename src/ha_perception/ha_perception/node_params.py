@@ -25,9 +25,9 @@ class PerceptionConfig:
     device: str = described(
         "auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N")
     compile: bool = described(
-        False, "encode through torch.compile: about 0.8x the eager encode; each new batch "
-               "size or K compiles on its first frame (seconds to tens of seconds, in the "
-               "worker: that frame waits, the node does not)")
+        False, "encode through torch.compile (faster once compiled: benchmarks/results/"
+               "encode-*.md); each new batch size or K compiles on its first frame (seconds to "
+               "tens of seconds, in the worker: that frame waits, the node does not)")
     image_size: int = described(
         64, "side of the square images accepted (the sim bridge's image_size, a multiple of 4); "
             "0: any square image of 16 px or more, resized to the model input", range=(0, 4096))

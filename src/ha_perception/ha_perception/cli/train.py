@@ -11,7 +11,7 @@ from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import add_flags, flag_values
 
-from ..train_config import BOOKKEEPING, BUDGET, OPT, TrainConfig
+from ..training.config import BOOKKEEPING, BUDGET, OPT, TrainConfig
 
 __all__ = ["register"]
 
@@ -43,11 +43,10 @@ def register(subparsers) -> None:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from ha_sim_bridge.dataset import OfflineDataset
+    from ..training.train import train
+    from ..training.videos import dataset_env
 
-    from ..train import train
-
-    meta_env = OfflineDataset(args.data).meta.get("env")
+    meta_env = dataset_env(args.data)
     if meta_env != args.env:
         raise UsageError(f"--env {args.env} but {args.data} holds {meta_env} data")
     overrides = flag_values(args, TrainConfig)

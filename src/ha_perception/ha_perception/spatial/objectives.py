@@ -1,4 +1,4 @@
-"""Training signals of the spatial slots (:mod:`.spatial`): slots of consecutive frames paired by
+"""Training signals of the spatial slots (:mod:`.attention`): slots of consecutive frames paired by
 attention overlap, the dynamics' track term, and the identity InfoNCE on z."""
 from __future__ import annotations
 

@@ -61,9 +61,10 @@ class SlotAttention(nn.Module):
     backpropagating through the unrolled iterations. The initial slots then receive gradient
     only through the consistency term and the last iteration's input.
 
-    SLATE refines its slots with :meth:`forward`; :class:`.spatial.SpatialSlotAttention` is built
-    around this module and uses its layers, :meth:`keys_values`, :meth:`iterate` and
-    :meth:`update` with a step of its own.
+    SLATE refines its slots with :meth:`forward`;
+    :class:`ha_perception.spatial.attention.SpatialSlotAttention` is built around this module
+    and uses its layers, :meth:`keys_values`, :meth:`iterate` and :meth:`update` with a step of
+    its own.
     """
 
     def __init__(self, cfg: SlotAttentionConfig, input_dim: int, width: int | None = None) -> None:

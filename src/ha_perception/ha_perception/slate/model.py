@@ -1,7 +1,7 @@
 """SLATE's filter, the ``paper`` preset (§2.1, Table 5): dVAE tokens, slot attention with
 Gaussian initial slots, an autoregressive transformer decoder over the tokens.
 
-Shapes as in :mod:`.slot_filter` (V dVAE vocabulary).
+Shapes as in :mod:`ha_perception.core.slot_filter` (V dVAE vocabulary).
 
 Initial slots: ĥ_0 ~ N(μ, σ²) i.i.d. Losses over whole videos (App. B.1): the dVAE's pixel MSE
 (only it trains the dVAE), the token cross-entropy of the decoder on every posterior h_t, the
@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import torch
 
+from ..core.dynamics import Dynamics
+from ..core.slot_attention import SlotAttention
+from ..core.slot_filter import LossWeights, SlotFilter, consistency_loss, input_mlp
+from .config import SlateConfig
 from .decoder import TokenEmbedding, TransformerDecoder
 from .dvae import DVAE
-from .dynamics import Dynamics
 from .identity import identity_loss
-from .slate_config import SlateConfig
-from .slot_attention import SlotAttention
-from .slot_filter import SlotFilter, consistency_loss, input_mlp
-from .train_config import LossWeights
 
 __all__ = ["Slate"]
 

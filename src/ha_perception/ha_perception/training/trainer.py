@@ -1,4 +1,4 @@
-"""The training loop behind :func:`ha_perception.train.train` (one process of a DDP job, or
+"""The training loop behind :func:`.train.train` (one process of a DDP job, or
 alone)."""
 from __future__ import annotations
 
@@ -11,19 +11,19 @@ import torch
 
 from ha_msgs_py.errors import OperationError, UsageError
 
-from . import checkpoint as ckpt
-from .api import Perception
-from .config import config_to_dict
-from .device import autocast_dtype, resolve_device, to_cpu
-from .encoder import prepare_images
+from .. import checkpoint as ckpt
+from ..api import Perception
+from ..config import config_to_dict
+from ..core.config import ModelConfig
+from ..core.slot_filter import prepare_images
+from ..device import autocast_dtype, resolve_device, to_cpu
+from ..model import build_model
+from ..slate.config import SlateConfig
+from ..spatial.config import SpatialSlotsConfig
+from ..spatial.model import SpatialSlots
+from .config import TrainConfig, lr_factor
 from .evaluate import evaluate
-from .model import build_model
-from .model_config import ModelConfig
 from .runlog import RunLog
-from .slate_config import SlateConfig
-from .spatial_config import SpatialSlotsConfig
-from .spatial_filter import SpatialSlots
-from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
 
 __all__ = ["Trainer", "BACKGROUND_FRAMES", "background_frames", "with_object_mass"]
@@ -50,7 +50,7 @@ def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
 def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
     """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in
     view)."""
-    from .spatial_seeds import estimate_background, measure_object_mass
+    from ..spatial.seeds import estimate_background, measure_object_mass
 
     if not isinstance(cfg, SpatialSlotsConfig) or cfg.spatial.object_mass > 0:
         return cfg

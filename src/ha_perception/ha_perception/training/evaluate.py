@@ -1,16 +1,16 @@
 """Held-out evaluation of a dSLATE model against ground truth (FG-ARI, isolate, align).
 
 Shapes: E videos, T frames, K slots, N tokens, H x W pixels, O objects, Dz identity width.
-Every encode goes through :meth:`.api.Perception.encode`, so what is scored is what control runs;
-the filter runs with ``iterations`` slot-attention steps (default: the checkpoint's
+Every encode goes through :meth:`ha_perception.api.Perception.encode`, so what is scored is what
+control runs; the filter runs with ``iterations`` slot-attention steps (default: the checkpoint's
 ``infer_iterations``, 7 when building the buffer, App. B.2).
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .api import Perception
-from .metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
+from ..api import Perception
+from ..metrics import align_accuracy, cover_slots, fg_ari, isolate_accuracy, upsample_masks
 from .videos import VideoSet
 
 __all__ = ["evaluate", "run_filter", "align_on_tasks"]
@@ -20,7 +20,7 @@ def run_filter(perception: Perception, images: np.ndarray, actions: np.ndarray |
                num_slots: int, iterations: int | None, seed: int = 0,
                batch: int = 32) -> dict[str, np.ndarray]:
     """Eq. 1 over videos images [E, T, H, W, 3] (actions [E, T-1, 6]), ``batch`` videos per
-    :meth:`~.api.Perception.encode` -> {"slots" [E, T, K, D], "attn" [E, T, K, N]}.
+    :meth:`~ha_perception.api.Perception.encode` -> {"slots" [E, T, K, D], "attn" [E, T, K, N]}.
 
     Each call's initial slots come from a generator seeded with ``seed``, so results are
     reproducible.
@@ -48,7 +48,7 @@ def _token_coverage(segmentation: np.ndarray, num_objects: int, grid: int) -> np
 def evaluate(perception: Perception, videos: VideoSet, num_slots: int | None = None,
              iterations: int | None = None, seed: int = 0) -> dict[str, float]:
     """FG-ARI of the slot masks, isolate accuracy (attn and s states) and align accuracy of
-    ``perception`` (its model in eval mode, as :class:`~.api.Perception` keeps it).
+    ``perception`` (its model in eval mode, as :class:`~ha_perception.api.Perception` keeps it).
 
     ``fg_ari`` is the standard score: attn upsampled bilinearly to the camera's pixels against
     the pixel segmentation. ``fg_ari_tok`` compares attn with the segmentation at attn's own

@@ -1,5 +1,5 @@
-"""The spatial slots' decoder (:mod:`.spatial`): each object slot paints its tokens from z and the
-slot-relative coordinates, the background slot paints the median background."""
+"""The spatial slots' decoder (:mod:`.attention`): each object slot paints its tokens from z and
+the slot-relative coordinates, the background slot paints the median background."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
-from .spatial import REL_RANGE, grid_coords
+from .attention import REL_RANGE, grid_coords
 
 __all__ = ["RelativeDecoderConfig", "RelativeDecoder"]
 

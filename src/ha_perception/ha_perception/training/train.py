@@ -20,8 +20,8 @@ import torch
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import atomic_write_text, json_text
 
-from . import checkpoint as ckpt
-from .config import (
+from .. import checkpoint as ckpt
+from ..config import (
     ConfigError,
     ModelConfig,
     config_to_dict,
@@ -29,10 +29,10 @@ from .config import (
     named_config,
     override_model,
 )
-from .device import ddp_backend, resolve_device
-from .spatial_config import SpatialSlotsConfig
-from .train_config import TrainConfig
-from .videos import EVAL_KEYS, VideoSet, load_videos
+from ..device import ddp_backend, resolve_device
+from ..spatial.config import SpatialSlotsConfig
+from .config import TrainConfig
+from .videos import EVAL_KEYS, VideoSet, dataset_env, load_videos
 
 __all__ = ["build_configs", "train"]
 
@@ -146,7 +146,7 @@ def train(data: str | os.PathLike, out: str | os.PathLike, config_name: str = "c
     ``model_config`` replaces the preset's model (the preset still gives the training defaults);
     ``model_overrides`` (``KEY=VALUE``) change single fields of it.
     """
-    env = env or _dataset_env(Path(data))
+    env = env or dataset_env(data)
     device = resolve_device(build_configs(config_name, env, overrides or {}, model_overrides)[
         1].device)
     rank, world, created = _distributed(device)
@@ -166,7 +166,7 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
            model_config, rank: int, world: int, model_overrides: list[str] | None = None,
            device: torch.device | None = None) -> Path:
     train_set = load_videos(data)
-    env = env or _dataset_env(data)
+    env = env or dataset_env(data)
     model_cfg, tc = build_configs(config_name, env, overrides or {}, model_overrides)
     if model_config is not None:
         model_cfg = override_model(model_config, model_overrides or [])
@@ -209,12 +209,6 @@ def _any_rank_failed(failed: bool, world: int, device: torch.device | None = Non
     flag = torch.tensor([float(failed)], device=device)
     dist.broadcast(flag, 0)
     return bool(flag.item())
-
-
-def _dataset_env(data: Path) -> str:
-    from ha_sim_bridge.dataset import OfflineDataset
-
-    return str(OfflineDataset(data).meta["env"])
 
 
 def _json(obj: Any, path: Path) -> str:

@@ -1,30 +1,12 @@
-"""dSLATE's image side before slot attention: images to the model's size, and the small CNN
-encoder of spatial slots."""
+"""The small CNN encoder of spatial slots (:class:`.model.SpatialSlots`)."""
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
-from .spatial_config import SpatialSlotsConfig
+from .config import SpatialSlotsConfig
 
-__all__ = ["ConvEncoder", "prepare_images"]
-
-
-def prepare_images(images: torch.Tensor, size: int) -> torch.Tensor:
-    """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at side ``size``.
-
-    An integer downscale averages whole pixel blocks, so that object edges stay where the camera
-    put them (a wider antialiasing kernel smears them over the next token).
-    """
-    lead = images.shape[:-3]
-    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
-    s = int(size)
-    if x.shape[-2:] != (s, s):
-        exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
-        x = (F.interpolate(x, size=(s, s), mode="area") if exact else
-             F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
-    return x.reshape(*lead, 3, s, s)
+__all__ = ["ConvEncoder"]
 
 
 class ConvEncoder(nn.Module):

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["VideoSet", "load_videos"]
+__all__ = ["VideoSet", "dataset_env", "load_videos"]
 
 TRAIN_KEYS = ("images", "actions")
 EVAL_KEYS = ("images", "actions", "segmentation", "moved")
@@ -54,3 +54,14 @@ def load_videos(path: str | os.PathLike, keys=TRAIN_KEYS, start: int = 0,
     ds = OfflineDataset(Path(path))
     arrays = ds.load(keys, start, stop)
     return VideoSet(arrays, int(ds.meta["num_objects"]), str(path))
+
+
+def dataset_env(path: str | os.PathLike) -> str | None:
+    """The env an ``ha data generate`` directory was generated on (its meta.json's ``env``).
+
+    Raises ``ha_sim_bridge.dataset.DatasetError`` (a ValueError) for a missing or corrupt set.
+    """
+    from ha_sim_bridge.dataset import OfflineDataset
+
+    env = OfflineDataset(Path(path)).meta.get("env")
+    return None if env is None else str(env)

@@ -1,4 +1,5 @@
-"""dSLATE's training configuration, the loss weights it implies and its learning-rate schedule.
+"""dSLATE's training configuration (with the loss weights it gives the model) and its
+learning-rate schedule.
 
 :mod:`.train` (set-up, resume, processes) and :mod:`.trainer` (the optimisation loop) both read
 them, and neither imports the other for them.
@@ -11,29 +12,13 @@ from dataclasses import dataclass
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import check_fields, described
 
-__all__ = ["LossWeights", "TrainConfig", "lr_factor", "BUDGET", "OPT", "BOOKKEEPING", "PRECISIONS"]
+from ..core.slot_filter import LossWeights
+from ..device import PRECISIONS
 
-#: autocast choices (ha_perception.device.autocast_dtype)
-PRECISIONS = ("auto", "fp32", "bf16")
+__all__ = ["TrainConfig", "lr_factor", "BUDGET", "OPT", "BOOKKEEPING"]
+
 #: the ``ha train --help`` groups of the fields
 BUDGET, OPT, BOOKKEEPING = "budget", "optimisation", "bookkeeping"
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    """The weights of the loss terms (App. B.1; :meth:`.slot_filter.SlotFilter.losses`).
-
-    The defaults are the paper's losses without the prediction term. ``identity`` and ``track``
-    are this project's additions; ``pred`` and ``identity`` at 0 are not computed, and ``track``
-    weighs a term of spatial slots only.
-    """
-
-    pred: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
-    consistency: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
-    identity: float = 0.0  #: InfoNCE of z across frames (Alg. 2's align, trained)
-    identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
-    track: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
-
 
 _WEIGHTS = LossWeights()  # the loss-weight flags default to LossWeights' own defaults
 

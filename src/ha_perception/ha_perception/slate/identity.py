@@ -1,6 +1,6 @@
 """The identity term of the SLATE-style filter (``identity_weight``): Alg. 2's align, trained, for
-:meth:`ha_perception.slate.Slate.identity_loss` (spatial slots use
-:func:`.spatial_objectives.identity_nce`)."""
+:meth:`.model.Slate.identity_loss` (spatial slots use
+:func:`ha_perception.spatial.objectives.identity_nce`)."""
 from __future__ import annotations
 
 import numpy as np
@@ -19,8 +19,8 @@ def identity_loss(slot_attention, z_dim: int, last_inputs: torch.Tensor, first_s
     with the filter's last-frame slots). Objects have moved since frame 0, so a softmax over
     -||z_i - z_j^0||² / temperature toward the filter's slot j (InfoNCE over the K slots)
     pushes z to carry what stays the same: the identity that current-to-goal alignment needs.
-    The temperature matters: z of distinct objects lie ~0.35 apart, so -d² alone gives
-    near-uniform logits (the loss then stayed at chance in a 20-minute run).
+    The temperature matters: z of distinct objects lie close together, so -d² alone gives
+    near-uniform logits and the loss stays at chance (benchmarks/results/perception-notes.md).
     last_inputs [B, N, E], first_slots [B, K, D], last_attn [B, K, N] -> scalar.
     """
     from scipy.optimize import linear_sum_assignment

@@ -80,7 +80,8 @@ class _CrossBlock(nn.Module):
             logit_s = torch.einsum("pqhd,khd->phqk", q, k_s)
             logit_a = torch.einsum("pqhd,phd->phq", q, k_a)
         logits = torch.cat([logit_s, logit_a.unsqueeze(-1)], dim=-1)  # [P, H, K, K + 1]
-        # softmax written out: torch's kernel is ~7x slower on a last dimension this short (K + 1)
+        # softmax written out: torch's kernel is slow on a last dimension this short (K + 1;
+        # benchmarks/results/perception-notes.md)
         weights = (logits - logits.amax(dim=-1, keepdim=True)).exp()
         weights = weights / weights.sum(dim=-1, keepdim=True)
         out = torch.einsum("phqk,khd->pqhd", weights[..., :k],

@@ -41,9 +41,9 @@ from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
-from .slot_attention import SlotAttention, SlotAttentionConfig
-from .spatial_infer import refine_fast
-from .spatial_seeds import seed_slots
+from ..core.slot_attention import SlotAttention, SlotAttentionConfig
+from .infer import refine_fast
+from .seeds import seed_slots
 
 __all__ = ["SpatialConfig", "SpatialSlotAttention", "grid_coords", "position_to_state",
            "state_to_position", "STATE_DIM", "REL_RANGE", "TRAIN", "INFER", "FIXED", "PATHS"]
@@ -54,7 +54,7 @@ STATE_DIM = 4  #: s = (p_x, p_y, 1 - p_x, 1 - p_y)
 @dataclass(frozen=True)
 class SpatialConfig:
     """The foreground prior that seeds spatial slots, their attention, and the settings they
-    infer with (the ``spatial`` section of :class:`.spatial_config.SpatialSlotsConfig`)."""
+    infer with (the ``spatial`` section of :class:`.config.SpatialSlotsConfig`)."""
 
     #: summed |x - background| over RGB (in [0, 1]) above which a pixel is foreground
     fg_threshold: float = 0.12
@@ -118,7 +118,7 @@ REL_RANGE = 8.0  #: slot-relative coordinates are clamped to +-this many spreads
 
 
 #: the arithmetic of :meth:`SpatialSlotAttention.refine`: the loop that training differentiates,
-#: the same refinement regrouped into fewer kernels without autograd (:mod:`.spatial_infer`), and
+#: the same refinement regrouped into fewer kernels without autograd (:mod:`.infer`), and
 #: that with shapes fixed by the input's alone (what ``torch.compile`` runs)
 TRAIN, INFER, FIXED = "train", "infer", "fixed"
 PATHS = (TRAIN, INFER, FIXED)
@@ -126,8 +126,9 @@ PATHS = (TRAIN, INFER, FIXED)
 
 class SpatialSlotAttention(nn.Module):
     """Slot attention whose object slots carry a position p and a spread sigma (see the module
-    doc), built around the :class:`.slot_attention.SlotAttention` core (``core``): its layers, its
-    slot vector (of width Dz: z alone, the state s is the position) and its iteration scheme.
+    doc), built around the :class:`ha_perception.core.slot_attention.SlotAttention` core
+    (``core``): its layers, its slot vector (of width Dz: z alone, the state s is the position)
+    and its iteration scheme.
 
     State of a slot set: (u [B, K, D], p [B, K, 2], sigma [B, K, 2]); the last slot is the
     background slot (its p and sigma are not used).
@@ -192,9 +193,9 @@ class SpatialSlotAttention(nn.Module):
 
         ``path`` picks the arithmetic (:data:`PATHS`): ``train``, the loop of :meth:`_step`;
         ``infer``, the same refinement in fewer kernels and without autograd
-        (:func:`.spatial_infer.refine_fast`, what :meth:`.api.Perception.encode` runs); ``fixed``,
-        that with every token's relative values read, so that no shape depends on the data (what
-        ``torch.compile`` runs). The three agree up to float rounding.
+        (:func:`.infer.refine_fast`, what :meth:`ha_perception.api.Perception.encode` runs);
+        ``fixed``, that with every token's relative values read, so that no shape depends on the
+        data (what ``torch.compile`` runs). The three agree up to float rounding.
         """
         if path not in PATHS:
             raise UsageError(f"unknown refinement path {path!r}; choose one of {', '.join(PATHS)}")

@@ -11,22 +11,56 @@ The filter (Eq. 1):  h_0 = SA(ĥ_0, o_0);
                      ĥ_{t+1} = [z_t, ŝ_{t+1}],  ŝ_{t+1} = TD(s_t, [s_t, a_t]);
                      h_{t+1} = SA(ĥ_{t+1}, o_{t+1}).
 Starting frame t+1 from the prediction keeps slot k on the same object over time, which
-``isolate`` (Alg. 1) relies on. :class:`.slate.Slate` and :class:`.spatial_filter.SpatialSlots`
+``isolate`` (Alg. 1) relies on. :class:`ha_perception.slate.model.Slate` and
+:class:`ha_perception.spatial.model.SpatialSlots`
 fill in how frames become tokens (:meth:`SlotFilter.observe`), how slots start and are inferred
 (:meth:`SlotFilter.run_filter`) and what is reconstructed (:meth:`SlotFilter.losses`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
-from .encoder import prepare_images
-from .model_config import ModelConfig
-from .train_config import LossWeights
+from .config import ModelConfig
 
-__all__ = ["SlotFilter", "consistency_loss", "input_mlp"]
+__all__ = ["LossWeights", "SlotFilter", "consistency_loss", "input_mlp", "prepare_images"]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The weights of the loss terms (App. B.1; :meth:`SlotFilter.losses`).
+
+    The defaults are the paper's losses without the prediction term. ``identity`` and ``track``
+    are this project's additions; ``pred`` and ``identity`` at 0 are not computed, and ``track``
+    weighs a term of spatial slots only.
+    """
+
+    pred: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
+    consistency: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
+    identity: float = 0.0  #: InfoNCE of z across frames (Alg. 2's align, trained)
+    identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
+    track: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
+
+
+def prepare_images(images: torch.Tensor, size: int) -> torch.Tensor:
+    """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at side ``size``.
+
+    An integer downscale averages whole pixel blocks, so that object edges stay where the camera
+    put them (a wider antialiasing kernel smears them over the next token).
+    """
+    lead = images.shape[:-3]
+    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
+    s = int(size)
+    if x.shape[-2:] != (s, s):
+        exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
+        x = (F.interpolate(x, size=(s, s), mode="area") if exact else
+             F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
+    return x.reshape(*lead, 3, s, s)
 
 
 def input_mlp(width: int) -> nn.Module:
@@ -61,7 +95,7 @@ class SlotFilter(nn.Module):
         raise NotImplementedError
 
     def inference_path(self, fixed_shapes: bool = False):
-        """The arithmetic an inference encode runs (:class:`.api.Encoder`), passed to
+        """The arithmetic an inference encode runs (:class:`ha_perception.api.Encoder`), passed to
         :meth:`encode` as ``path``; None: the training arithmetic, without autograd. With
         ``fixed_shapes``, one whose shapes the input's alone decide (what ``torch.compile``
         needs); UsageError for a model that has none."""

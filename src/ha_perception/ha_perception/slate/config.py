@@ -1,11 +1,11 @@
-"""The model config of SLATE, the ``paper`` preset's model (:class:`.slate.Slate`, Table 5)."""
+"""The model config of SLATE, the ``paper`` preset's model (:class:`.model.Slate`, Table 5)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from ..core.config import PATCH, ConfigError, ModelConfig
 from .decoder import TransformerDecoderConfig
 from .dvae import DVAEConfig
-from .model_config import PATCH, ConfigError, ModelConfig
 
 __all__ = ["SlateConfig"]
 

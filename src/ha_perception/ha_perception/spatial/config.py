@@ -1,14 +1,14 @@
 """The model config of spatial slots, the ``cpu`` preset's model
-(:class:`.spatial_filter.SpatialSlots`, the shipped checkpoints)."""
+(:class:`.model.SpatialSlots`, the shipped checkpoints)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .dynamics import DynamicsConfig
-from .model_config import ConfigError, ModelConfig
-from .relative_decoder import RelativeDecoderConfig
-from .slot_attention import SlotAttentionConfig
-from .spatial import STATE_DIM, SpatialConfig
+from ..core.config import ConfigError, ModelConfig
+from ..core.dynamics import DynamicsConfig
+from ..core.slot_attention import SlotAttentionConfig
+from .attention import STATE_DIM, SpatialConfig
+from .decoder import RelativeDecoderConfig
 
 __all__ = ["SpatialSlotsConfig"]
 

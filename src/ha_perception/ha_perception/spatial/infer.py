@@ -1,4 +1,4 @@
-"""The ``infer`` and ``fixed`` paths of :meth:`.spatial.SpatialSlotAttention.refine`: the
+"""The ``infer`` and ``fixed`` paths of :meth:`.attention.SpatialSlotAttention.refine`: the
 training loop's arithmetic regrouped into fewer, larger kernels, without autograd (what control
 pays per image).
 
@@ -16,7 +16,7 @@ about half as many (``benchmarks/bench_encode.py`` times both; ``benchmarks/resu
 * the foreground weights of the update, the token columns and the background slot's row are
   built once per call, not once per iteration.
 
-The GRU update, the residual MLP and :meth:`~.spatial.SpatialSlotAttention.locate` are the
+The GRU update, the residual MLP and :meth:`~.attention.SpatialSlotAttention.locate` are the
 training loop's own. The result equals the training loop's up to float rounding and the bounded
 eps term of :func:`_relative_mean` (``tests/ha_perception/test_spatial_infer.py`` checks it on the
 shipped checkpoints).
@@ -26,7 +26,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-from .spatial_seeds import empty_slots
+from .seeds import empty_slots
 
 __all__ = ["REST_TOLERANCE", "refine_fast"]
 
@@ -40,7 +40,7 @@ def refine_fast(sa, inputs: torch.Tensor, fg: torch.Tensor, u: torch.Tensor, p: 
                 sigma: torch.Tensor, iterations: int,
                 every_token: bool = False) -> tuple[torch.Tensor, ...]:
     """``sa.refine`` on its ``infer`` path (``fixed`` with ``every_token``), for a
-    :class:`.spatial.SpatialSlotAttention` ``sa``: (u, p, sigma, attn [B, K, N]) after
+    :class:`.attention.SpatialSlotAttention` ``sa``: (u, p, sigma, attn [B, K, N]) after
     ``iterations`` refinements of (u, p, sigma) against inputs [B, N, Din] with foreground fg
     [B, N].
 

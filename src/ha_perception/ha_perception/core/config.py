@@ -1,10 +1,14 @@
 """What both dSLATE model configs share (:class:`ModelConfig`), and the error a bad one raises.
 
 A model is described by one of two typed configs, each next to its model:
-:class:`.slate_config.SlateConfig` (the ``paper`` preset, :class:`.slate.Slate`) and
-:class:`.spatial_config.SpatialSlotsConfig` (the ``cpu`` preset,
-:class:`.spatial_filter.SpatialSlots`); :func:`.model.build_model` picks the model by the
-config's type, and config.json names it by ``kind``.
+
+* :class:`ha_perception.slate.config.SlateConfig`, the ``paper`` preset's, for
+  :class:`ha_perception.slate.model.Slate`;
+* :class:`ha_perception.spatial.config.SpatialSlotsConfig`, the ``cpu`` preset's, for
+  :class:`ha_perception.spatial.model.SpatialSlots`.
+
+:func:`ha_perception.model.build_model` picks the model by the config's type, and config.json
+names it by ``kind``.
 """
 from __future__ import annotations
 

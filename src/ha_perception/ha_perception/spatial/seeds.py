@@ -1,4 +1,4 @@
-"""Where the spatial slots start (the ``cpu`` filter's object prior, :mod:`.spatial`): the median
+"""Where the spatial slots start (the ``cpu`` filter's object prior, :mod:`.attention`): the median
 background, the foreground it marks, and one seed per foreground blob (empty seeds off the
 image)."""
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Spatial slots, the ``cpu`` preset's filter: the paper's filter (Eq. 1: slot attention,
 h = (z, s) with z copied, the transformer dynamics predicting s from the action) with slots
-seeded at foreground blobs (:mod:`.spatial`) and the slot-relative decoder
-(:mod:`.relative_decoder`), which reconstructs the frame through slot attention's own masks.
+seeded at foreground blobs (:mod:`.attention`) and the slot-relative decoder
+(:mod:`.decoder`), which reconstructs the frame through slot attention's own masks.
 
-Shapes as in :mod:`.slot_filter`; z is the slot vector (Dz), s = (p, 1 - p) its position
-(Ds = 4).
+Shapes as in :mod:`ha_perception.core.slot_filter`; z is the slot vector (Dz), s = (p, 1 - p)
+its position (Ds = 4).
 
 The frames enter with their difference from the background (the training frames' median,
 :meth:`SpatialSlots.set_background`), and the features carry no position, so z cannot say
@@ -15,7 +15,7 @@ Losses (no ground truth): the reconstruction of every filtered frame, the consis
 the frames, each from its own foreground seeds: ``track`` (``weights.track``) trains the
 dynamics' ŝ_{t+1} toward the position of the slot of frame t+1 that attention overlap pairs with
 slot k of frame t, and ``identity`` (``weights.identity`` > 0) an InfoNCE of z across those
-pairs (:mod:`.spatial_objectives`).
+pairs (:mod:`.objectives`).
 """
 from __future__ import annotations
 
@@ -27,15 +27,14 @@ import torch
 
 from ha_msgs_py.errors import UsageError
 
-from .dynamics import Dynamics
+from ..core.dynamics import Dynamics
+from ..core.slot_filter import LossWeights, SlotFilter, consistency_loss, input_mlp
+from .attention import FIXED, INFER, SpatialSlotAttention, position_to_state, state_to_position
+from .config import SpatialSlotsConfig
+from .decoder import RelativeDecoder
 from .encoder import ConvEncoder
-from .relative_decoder import RelativeDecoder
-from .slot_filter import SlotFilter, consistency_loss, input_mlp
-from .spatial import FIXED, INFER, SpatialSlotAttention, position_to_state, state_to_position
-from .spatial_config import SpatialSlotsConfig
-from .spatial_objectives import identity_nce, pair_slots, track_loss
-from .spatial_seeds import empty_slots, estimate_background, foreground, snap_to_seeds
-from .train_config import LossWeights
+from .objectives import identity_nce, pair_slots, track_loss
+from .seeds import empty_slots, estimate_background, foreground, snap_to_seeds
 
 __all__ = ["InferencePath", "SpatialSlots"]
 
@@ -43,11 +42,11 @@ __all__ = ["InferencePath", "SpatialSlots"]
 @dataclass(frozen=True)
 class InferencePath:
     """What runs the two tensor stages of an inference encode of spatial slots
-    (:meth:`SpatialSlots.inference_path`; :class:`.api.Encoder` may compile both).
+    (:meth:`SpatialSlots.inference_path`; :class:`ha_perception.api.Encoder` may compile both).
 
     ``features``: frames and their difference from the background [M, 6, S, S] -> conv features
     [M, N, E]; ``refine``: slot attention's refinement, ``refine(inputs, fg, u, p, sigma,
-    iterations)`` as :meth:`.spatial.SpatialSlotAttention.refine` on one of its inference paths.
+    iterations)`` as :meth:`.attention.SpatialSlotAttention.refine` on one of its inference paths.
     """
 
     features: Callable[[torch.Tensor], torch.Tensor]
@@ -124,7 +123,7 @@ class SpatialSlots(SlotFilter):
         The prior of frame t+1 copies z (and the spread) and takes the position from the
         dynamics' ŝ_{t+1}; the background slot keeps its (unused) position. With
         ``spatial.infer_reseed``, outside training, that position then moves onto the nearest
-        free blob seed of frame t+1 (:func:`.spatial_seeds.snap_to_seeds`).
+        free blob seed of frame t+1 (:func:`.seeds.snap_to_seeds`).
         """
         t, dz = inputs.shape[1], self.cfg.slots.z_dim
         refine = refine or self.slot_attention.refine
