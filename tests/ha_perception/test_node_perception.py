@@ -14,14 +14,7 @@ from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
 from ha_perception.node import PerceptionNode
 
-from node_doubles import untrained_checkpoint
-
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def _image(value: int, stamp: int, size: int = 64) -> Image:

@@ -17,14 +17,9 @@ from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
 from ha_perception.mailbox import Mailbox
 from ha_perception.node import PerceptionNode
 
-from node_doubles import Sent, node_context, record_logs, untrained_checkpoint
+from node_doubles import Sent, node_context, record_logs
 
 pytestmark = pytest.mark.timeout(120)
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 @pytest.fixture

@@ -12,8 +12,6 @@ from ha_msgs_py.markers import PALETTE
 from ha_perception.node import PerceptionNode
 from ha_perception.overlay import slot_overlay
 
-from node_doubles import untrained_checkpoint
-
 pytestmark = pytest.mark.timeout(120)
 
 
@@ -52,11 +50,6 @@ def test_indices_are_written_as_digits_and_bad_attention_is_refused():
     assert label_columns(7) == label_columns(1)
     with pytest.raises(ValueError, match="does not tile"):
         slot_overlay(np.zeros((10, 10, 3), np.uint8), np.ones((2, 16), np.float32))
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
 
 
 def _node(ros, checkpoint, period):

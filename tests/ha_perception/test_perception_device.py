@@ -14,40 +14,24 @@ from ha_msgs_py.errors import UsageError
 from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception
 from ha_perception.device import autocast_dtype, ddp_backend, resolve_device
-from ha_perception.training.train import train
 
-from tiny_models import OPTS, TINY
+from tiny_models import train_tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 HA = [str(Path(sys.executable).with_name("ha"))]
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    from ha_sim_bridge.dataset import generate
-
-    root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
-    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32,
-             progress=False)
-    return root
-
-
-def _run(dataset, out, **kw):
-    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 3, **kw},
-                 val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
-
-
 @pytest.mark.skipif(torch.cuda.is_available(), reason="auto means CUDA on this host")
 def test_cpu_and_auto_train_bit_identically_on_a_cpu_only_host(dataset, tmp_path):
-    _run(dataset, tmp_path / "cpu", device="cpu")
-    _run(dataset, tmp_path / "auto", device="auto")
+    train_tiny(dataset, tmp_path / "cpu", 3, device="cpu")
+    train_tiny(dataset, tmp_path / "auto", 3, device="auto")
     a = torch.load(tmp_path / "cpu" / ckpt.WEIGHTS, weights_only=True)
     b = torch.load(tmp_path / "auto" / ckpt.WEIGHTS, weights_only=True)
     assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
 
 
 def test_checkpoints_hold_cpu_tensors_and_load_on_the_cpu(dataset, tmp_path):
-    _run(dataset, tmp_path / "run", device="auto")  # whatever device trained it
+    train_tiny(dataset, tmp_path / "run", 3, device="auto")  # whatever device trained it
     state = torch.load(tmp_path / "run" / ckpt.TRAINING_STATE, weights_only=True)
     tensors = list(state["model"].values()) + [v for s in state["optimizer"]["state"].values()
                                                for v in s.values() if isinstance(v, torch.Tensor)]
@@ -57,10 +41,8 @@ def test_checkpoints_hold_cpu_tensors_and_load_on_the_cpu(dataset, tmp_path):
 
 
 def test_resume_on_another_device_setting_is_allowed(dataset, tmp_path):
-    _run(dataset, tmp_path / "run", device="auto")
-    train(dataset, tmp_path / "run", "cpu", "block-rearrange",
-          {**OPTS, "steps": 4, "device": "cpu"},
-          val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
+    train_tiny(dataset, tmp_path / "run", 3, device="auto")
+    train_tiny(dataset, tmp_path / "run", 4, device="cpu")
     assert torch.load(tmp_path / "run" / ckpt.TRAINING_STATE, weights_only=True)["step"] == 4
 
 

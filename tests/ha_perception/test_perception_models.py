@@ -4,6 +4,9 @@ before SLATE and spatial slots became two classes, and both models train through
 The expected numbers were recorded with the single-class model (the commit before the split) on
 the scene below: three squares over the checkpoint's own background, the first moving down.
 """
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -28,26 +31,9 @@ SQUARES = [((200, 40, 40), 10, 12), ((40, 180, 60), 36, 20), ((50, 70, 210), 24,
 ACTIONS = np.array([[[0.1, -0.2, 0.3, 0.0, 0.5, -0.1], [0.2, 0.1, -0.3, 0.4, 0.0, 0.2]]],
                    np.float32)
 
-#: recorded per call: sum of z, sum of |z|, the position p = s[:2] of every slot, the argmax
-#: token of every slot's attention and its mean token index under the attention (to 1e-3)
-EXPECTED = {
-    "images": (94.93420116603374, 1610.095939859748,
-               [0.249181, 0.187645, 0.249585, 0.250309, 0.74955, 0.438008, 0.374347, 0.625534, 0.5,
-                0.5, 0.249181, 0.250145, 0.249585, 0.312809, 0.749551, 0.438008, 0.374347,
-                0.625534, 0.5, 0.5, 0.249181, 0.312645, 0.249585, 0.375309, 0.74955, 0.438008,
-                0.374347, 0.625534, 0.5, 0.5],
-               [168, 264, 440, 620, 0, 232, 328, 440, 620, 0, 296, 392, 440, 620, 0],
-               [184.078, 247.229, 454.35, 635.406, 515.213, 248.078, 311.229, 454.349, 635.406,
-                514.184, 312.077, 375.229, 454.35, 635.406, 513.155]),
-    "video": (98.56528125703335, 1619.5584267824888,
-              [0.249181, 0.187645, 0.249585, 0.250309, 0.74955, 0.438008, 0.374347, 0.625534, 0.5,
-               0.5, 0.244701, 0.170583, 0.249293, 0.281913, 0.749551, 0.438008, 0.374347,
-               0.625534, 0.5, 0.5, 0.250484, 0.172857, 0.249292, 0.344399, 0.749551, 0.438008,
-               0.374347, 0.625534, 0.5, 0.5],
-              [168, 264, 440, 620, 0, 201, 264, 440, 620, 0, 168, 328, 440, 620, 0],
-              [184.078, 247.229, 454.35, 635.406, 515.213, 190.098, 279.647, 454.349, 635.407,
-               514.274, 168.278, 343.597, 454.348, 635.405, 518.758]),
-}
+#: recorded per call (recorded_entities.json): sum of z, sum of |z|, the position p = s[:2] of
+#: every slot, the argmax token of every slot's attention and its mean token index under it
+EXPECTED = json.loads((Path(__file__).with_name("recorded_entities.json")).read_text())
 #: the training losses of the shipped weights on the scene (eval mode), per LossWeights
 EXPECTED_LOSSES = [
     (LossWeights(), False, {"recon": 0.6267678141593933, "consistency": 1.9425166845321655,
@@ -145,7 +131,9 @@ def test_infer_appearance_defaults_for_older_formats_and_refuses_bad_values():
 def test_the_shipped_checkpoint_gives_the_recorded_entities(shipped, kind):
     p, video = shipped
     ent = p.encode(video[0]) if kind == "images" else p.encode(video, ACTIONS)
-    z_sum, z_abs, positions, argmax, centres = EXPECTED[kind]
+    want = EXPECTED[kind]
+    z_sum, z_abs, positions, argmax, centres = (want[k] for k in ("z_sum", "z_abs", "positions",
+                                                                  "argmax", "mean_token"))
     z = ent.z.astype(np.float64)
     assert z.sum() == pytest.approx(z_sum, rel=1e-5)
     assert np.abs(z).sum() == pytest.approx(z_abs, rel=1e-6)

@@ -15,30 +15,15 @@ from ha_perception.config import model_config_from_dict
 from ha_perception.training.train import train
 from ha_perception.training.trainer import Trainer
 
-from tiny_models import OPTS, TINY, format_4
+from tiny_models import OPTS, TINY, format_4, train_tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    from ha_sim_bridge.dataset import generate
-
-    root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
-    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32,
-             progress=False)
-    return root
-
-
-def _train(dataset, out, steps, **kw):
-    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps, **kw},
-                 val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
-
-
-@pytest.fixture(scope="module")
 def run_dir(dataset, tmp_path_factory):
     out = tmp_path_factory.mktemp("run")
-    _train(dataset, out, 4)
+    train_tiny(dataset, out, 4)
     return out
 
 
@@ -84,7 +69,7 @@ def test_default_checkpoint_path():
 
 
 def test_interrupted_run_resumes_to_the_same_weights(dataset, tmp_path, monkeypatch):
-    _train(dataset, tmp_path / "full", 6)
+    train_tiny(dataset, tmp_path / "full", 6)
     original = Trainer._train_step
 
     def dies_at_step_4(self):
@@ -94,10 +79,10 @@ def test_interrupted_run_resumes_to_the_same_weights(dataset, tmp_path, monkeypa
 
     monkeypatch.setattr(Trainer, "_train_step", dies_at_step_4)
     with pytest.raises(KeyboardInterrupt):
-        _train(dataset, tmp_path / "cut", 6, checkpoint_minutes=0.0)
+        train_tiny(dataset, tmp_path / "cut", 6, checkpoint_minutes=0.0)
     assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)["step"] == 4
     monkeypatch.setattr(Trainer, "_train_step", original)
-    _train(dataset, tmp_path / "cut", 6)
+    train_tiny(dataset, tmp_path / "cut", 6)
     full = torch.load(tmp_path / "full" / "model.pt", weights_only=True)
     cut = torch.load(tmp_path / "cut" / "model.pt", weights_only=True)
     for key in full:
@@ -108,7 +93,7 @@ def test_interrupted_run_resumes_to_the_same_weights(dataset, tmp_path, monkeypa
 
 def test_resume_with_another_config_is_refused(dataset, run_dir):
     with pytest.raises(ckpt.CheckpointError, match="different configuration"):
-        _train(dataset, run_dir, 8, lr=1e-2)
+        train_tiny(dataset, run_dir, 8, lr=1e-2)
 
 
 def test_init_fine_tunes_from_another_runs_weights(dataset, run_dir, tmp_path, monkeypatch):
@@ -120,7 +105,7 @@ def test_init_fine_tunes_from_another_runs_weights(dataset, run_dir, tmp_path, m
         return original(self)
 
     monkeypatch.setattr(Trainer, "_train_step", record_first)
-    _train(dataset, tmp_path / "ft", 2, init=str(run_dir), identity_weight=1.0,
+    train_tiny(dataset, tmp_path / "ft", 2, init=str(run_dir), identity_weight=1.0,
            independent_steps=0)
     source = torch.load(run_dir / "model.pt", weights_only=True)
     for key in source:
@@ -214,10 +199,7 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
     """The cpu preset (spatial slots) end to end on a tiny size: the median background is saved
     with the weights, the track and identity terms are logged, and a rerun resumes."""
     out = tmp_path / "spatial"
-    run = lambda steps: train(dataset, out, "cpu", "block-rearrange",  # noqa: E731
-                              {**OPTS, "steps": steps}, val=str(dataset),
-                              gen=str(dataset), progress=False, model_config=TINY)
-    run(2)
+    train_tiny(dataset, out, 2)
     model, _ = ckpt.load_model(out)
     from ha_perception.training.videos import load_videos
 
@@ -227,7 +209,7 @@ def test_spatial_preset_trains_sets_the_background_and_resumes(dataset, tmp_path
     assert torch.allclose(model.background, median, atol=1 / 255)
     rows = list(csv.DictReader((out / "metrics.csv").open()))
     assert rows[-1]["loss_track"] != "" and rows[-1]["loss_identity"] != ""
-    run(4)
+    train_tiny(dataset, out, 4)
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4
 
 
@@ -235,8 +217,7 @@ def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
     """A format-2 run dir (the model named by its flags, fewer training options, the layers of
     slot attention under their old names) resumes with what it implies."""
     out = tmp_path / "old"
-    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 2}, val=str(dataset),
-          gen=str(dataset), progress=False, model_config=TINY)
+    train_tiny(dataset, out, 2)
     meta = json.loads((out / "config.json").read_text())
     meta["format"] = "ha-dslate/2"
     meta["model"] = format_4(model_config_from_dict(meta["model"]))
@@ -248,12 +229,10 @@ def test_a_run_started_by_an_older_format_resumes(dataset, tmp_path):
     state["model"] = {k.replace("slot_attention.core.", "slot_attention."): v
                       for k, v in state["model"].items()}
     ckpt.atomic_save(state, out / ckpt.TRAINING_STATE)
-    train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 4}, val=str(dataset),
-          gen=str(dataset), progress=False, model_config=TINY)
+    train_tiny(dataset, out, 4)
     assert torch.load(out / "checkpoint.pt", weights_only=True)["step"] == 4
     meta = json.loads((out / "config.json").read_text())
     meta["train"]["lr"] = 1.0  # a real change is still refused
     (out / "config.json").write_text(json.dumps(meta))
     with pytest.raises(ckpt.CheckpointError, match="different configuration"):
-        train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": 6}, val=str(dataset),
-              gen=str(dataset), progress=False, model_config=TINY)
+        train_tiny(dataset, out, 6)

@@ -6,27 +6,11 @@ import pytest
 
 from ha_msgs_py.errors import UsageError
 from ha_perception.training.config import TrainConfig
-from ha_perception.training.train import train
 from ha_perception.training.trainer import Trainer
 
-from tiny_models import OPTS, TINY
+from tiny_models import train_tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    from ha_sim_bridge.dataset import generate
-
-    root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
-    generate("block-rearrange", root, episodes=4, num_objects=2, episode_length=3, image_size=32,
-             progress=False)
-    return root
-
-
-def _train(dataset, out, steps, **kw):
-    return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps, **kw},
-                 val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
 
 
 def _cli(capsys, *args):
@@ -58,7 +42,7 @@ def test_the_config_refuses_them_too_before_anything_is_written(dataset, tmp_pat
             TrainConfig(**bad)
         assert str(err.value) == says
     with pytest.raises(UsageError, match="^lr must be a finite number"):
-        _train(dataset, tmp_path / "nan", 2, lr=float("nan"))
+        train_tiny(dataset, tmp_path / "nan", 2, lr=float("nan"))
     assert not (tmp_path / "nan").exists()
 
 
@@ -71,11 +55,12 @@ def test_a_run_dir_that_never_checkpointed_takes_a_corrected_configuration(datas
 
     monkeypatch.setattr(Trainer, "_train_step", fails_at_once)
     with pytest.raises(KeyboardInterrupt):
-        _train(dataset, tmp_path / "run", 2, lr=1.0)
+        train_tiny(dataset, tmp_path / "run", 2, lr=1.0)
     assert (tmp_path / "run" / "config.json").exists()
     assert not (tmp_path / "run" / "checkpoint.pt").exists()
     monkeypatch.setattr(Trainer, "_train_step", original)
-    _train(dataset, tmp_path / "run", 2, lr=1e-3)  # not "holds a run with another configuration"
+    # not "holds a run with another configuration"
+    train_tiny(dataset, tmp_path / "run", 2, lr=1e-3)
     assert (tmp_path / "run" / "checkpoint.pt").exists()
 
 
@@ -90,12 +75,12 @@ def test_a_run_killed_before_its_first_checkpoint_logs_each_step_once(dataset, t
 
     monkeypatch.setattr(Trainer, "_train_step", dies_at_step_1)
     with pytest.raises(KeyboardInterrupt):
-        _train(dataset, tmp_path / "cut", 4)
+        train_tiny(dataset, tmp_path / "cut", 4)
     run = tmp_path / "cut"
     assert not (run / "checkpoint.pt").exists()
     assert [r["step"] for r in csv.DictReader((run / "metrics.csv").open())] == ["0"]
     monkeypatch.setattr(Trainer, "_train_step", original)
-    _train(dataset, run, 4)
+    train_tiny(dataset, run, 4)
     steps = [int(r["step"]) for r in csv.DictReader((run / "metrics.csv").open())]
     assert steps == [0, 2, 4]
     logged = [ln.split()[0] for ln in (run / "train.log").read_text().splitlines()]

@@ -127,15 +127,20 @@ def test_every_package_declares_the_project_packages_it_imports():
     assert "ha_sim_bridge" in _declared("ha_perception")
 
 
-def test_the_perception_node_and_api_load_no_simulator_and_no_training():
-    """The declared dependency on ha_sim_bridge is training's: the node and the API that control
-    runs do not import it (nor perception's training/, nor the lab)."""
-    code = ("import json, sys; import ha_perception.node, ha_perception.api; "
-            "print(json.dumps(sorted(m for m in sys.modules if m.startswith('ha_'))))")
+def _loaded_by(modules: str) -> list[str]:
+    """The ha_* and torch modules a fresh interpreter holds once it imported ``modules``."""
+    code = (f"import json, sys; import {modules}; "
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('ha_', 'torch')))))")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
-    loaded = json.loads(done.stdout.strip().splitlines()[-1])
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_the_perception_node_and_api_load_no_simulator_and_no_training():
+    """The declared dependency on ha_sim_bridge is training's: the node and the API that control
+    runs do not import it (nor perception's training/, nor the lab)."""
+    loaded = _loaded_by("ha_perception.node, ha_perception.api")
     assert "ha_perception.api" in loaded
     assert not [m for m in loaded if m.startswith(("ha_sim_bridge", "ha_lab", "ha_planner",
                                                   "ha_perception.training"))], loaded
@@ -177,12 +182,7 @@ def test_the_planner_package_is_at_most_2400_lines():
 
 
 def test_the_planner_node_loads_only_the_core_and_no_torch():
-    code = ("import json, sys; import ha_planner.node; "
-            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('ha_', 'torch')))))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
-    loaded = json.loads(done.stdout.strip().splitlines()[-1])
+    loaded = _loaded_by("ha_planner.node")
     assert not [m for m in loaded if m == "torch" or m.startswith("torch.")]
     assert not [m for m in loaded if m.startswith(("ha_perception", "ha_sim_bridge", "ha_lab"))]
 

@@ -90,6 +90,12 @@ class Perception:
         self.model = model.eval().to(self.device)
         #: what :meth:`encode` runs: eager, or compiled with ``compile``
         self.encoder = Encoder(self.model, compile)
+        cfg = self.model.cfg  # frozen: these never change
+        self.image_size: int = cfg.image_size  #: the model's input side S
+        #: K used when ``num_slots`` is not given (the training K, objects + 1)
+        self.num_slots: int = cfg.slots.num_slots
+        self.grid: int = cfg.grid  #: token grid side G; attn has N = G * G entries per slot
+        self.z_dim: int = cfg.slots.z_dim  #: Dz, the width of z
         self.meta = dict(meta or {})
         #: short SHA-256 of the weights file ("" if not from a file)
         self.fingerprint = fingerprint
@@ -131,24 +137,6 @@ class Perception:
         except EntitiesError as exc:
             raise CheckpointError(f"checkpoint {self.path or '(in memory)'}: a probe frame gives "
                                   f"broken slot states ({exc}); nothing loaded") from None
-
-    @property
-    def image_size(self) -> int:
-        return self.model.cfg.image_size
-
-    @property
-    def num_slots(self) -> int:
-        """K used when ``num_slots`` is not given (the training K, objects + 1)."""
-        return self.model.cfg.slots.num_slots
-
-    @property
-    def grid(self) -> int:
-        """Token grid side G; attn has N = G * G entries per slot."""
-        return self.model.cfg.grid
-
-    @property
-    def z_dim(self) -> int:
-        return self.model.cfg.slots.z_dim
 
     def encode(self, images: np.ndarray, actions: np.ndarray | None = None,
                num_slots: int | None = None,

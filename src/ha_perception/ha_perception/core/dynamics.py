@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-__all__ = ["Dynamics", "DynamicsConfig"]
+__all__ = ["Dynamics", "DynamicsConfig", "feed_forward"]
 
 
 @dataclass(frozen=True)
@@ -34,16 +34,21 @@ class DynamicsConfig:
     dropout: float = 0.0
 
 
+def feed_forward(width: int, dropout: float | None = None) -> nn.Sequential:
+    """The FFN of width 4E of a pre-LN transformer block, a Dropout last where ``dropout`` is
+    given (SLATE's decoder)."""
+    layers = [nn.Linear(width, 4 * width), nn.GELU(), nn.Linear(4 * width, width)]
+    return nn.Sequential(*layers, *([] if dropout is None else [nn.Dropout(dropout)]))
+
+
 class _CrossBlock(nn.Module):
     """Pre-LN cross-attention of the slot queries to [states, action], then an FFN of width 4E."""
 
     def __init__(self, width: int, heads: int, dropout: float) -> None:
         super().__init__()
-        self.norm_q, self.norm_kv, self.norm_ffn = (nn.LayerNorm(width), nn.LayerNorm(width),
-                                                    nn.LayerNorm(width))
+        self.norm_q, self.norm_kv, self.norm_ffn = (nn.LayerNorm(width) for _ in range(3))
         self.attn = nn.MultiheadAttention(width, heads, dropout=dropout, batch_first=True)
-        self.ffn = nn.Sequential(nn.Linear(width, 4 * width), nn.GELU(),
-                                 nn.Linear(4 * width, width))
+        self.ffn = feed_forward(width)
 
     def forward(self, x: torch.Tensor, memory: torch.Tensor) -> torch.Tensor:
         kv = self.norm_kv(memory)

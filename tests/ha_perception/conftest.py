@@ -1,0 +1,21 @@
+"""Fixtures of the perception tests, each defined once: a tiny generated dataset and an
+untrained checkpoint of the cpu preset (the nodes' plumbing does not depend on its quality)."""
+import pytest
+
+from node_doubles import untrained_checkpoint
+
+
+@pytest.fixture(scope="session")
+def dataset(tmp_path_factory):
+    """Six 3-frame block-rearrange episodes of 2 objects at 32 px (read only)."""
+    from ha_sim_bridge.dataset import generate
+
+    root = tmp_path_factory.mktemp("data") / "block-rearrange-2"
+    generate("block-rearrange", root, episodes=6, num_objects=2, episode_length=3, image_size=32,
+             progress=False)
+    return root
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory):
+    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))
