@@ -216,7 +216,8 @@ class SpatialSlotAttention(nn.Module):
         q = self.core.to_q(self.core.norm_slots(u))
         app = self.appearance * torch.einsum("bnd,bkd->bkn", k, q)
         # sum_c ((x_c - p_c) / sigma_c)^2 expanded into one [N, 4] x [B, K, 4] product: the same
-        # quadratic without a [B, K, N, 2] tensor (differs by float rounding only)
+        # quadratic without a [B, K, N, 2] tensor, faster and equal up to float rounding
+        # (benchmarks/results/perception-notes.md)
         inv = sigma.reciprocal().square()
         coef = torch.cat([inv, -2.0 * p * inv], -1)
         sq = torch.einsum("nf,bkf->bkn", self.coords_sq,
@@ -239,6 +240,7 @@ class SpatialSlotAttention(nn.Module):
         """
         lo, hi = self.sigma_bounds
         obj = attn[:, :-1]
+        # the winners by comparison with the max, not one_hot(argmax): faster (perception-notes.md)
         own = obj * (obj >= attn.amax(1, keepdim=True)) * fg[:, None]
         mass = own.sum(-1, keepdim=True)
         # E[x^2] and E[x] in one product; the variance is E[x^2] - E[x]^2 (the weights sum to 1
@@ -267,7 +269,7 @@ class SpatialSlotAttention(nn.Module):
                     - p[:, :, None]) / sigma[:, :, None]).clamp(-REL_RANGE, REL_RANGE)
             # w sums to 1 over tokens and the last layer is affine, so the weighted mean of the
             # slot-relative values is that layer applied to the weighted mean of its hidden units:
-            # the same sum without the [B, K, N, d] tensor
+            # the same sum without the [B, K, N, d] tensor (perception-notes.md)
             hidden = self.rel[1](self.rel[0](rel))
             updates = updates + self.rel[2](torch.einsum("bkn,bknh->bkh", w, hidden))
         u = self.core.update(u, updates)
