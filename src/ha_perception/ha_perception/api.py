@@ -70,9 +70,9 @@ class Encoder:
                 refine=Compiled(fixed.refine, "spatial slot attention"))
         self.compiled = bool(compile)
 
-    def __call__(self, images: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
-                 iterations: int, generator: torch.Generator,
-                 eager: bool = False) -> dict[str, torch.Tensor]:
+    def encode(self, images: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
+               iterations: int, generator: torch.Generator,
+               eager: bool = False) -> dict[str, torch.Tensor]:
         """``model.encode`` of uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) without
         autograd; ``eager``: the eager path even where compiled (an answer that must not wait
         for a compile)."""
@@ -89,7 +89,7 @@ class Perception:
         self.device = resolve_device(device)
         self.model = model.eval().to(self.device)
         #: what :meth:`encode` runs: eager, or compiled with ``compile``
-        self.encoder = Encoder(self.model, compile)
+        self.encoder: Encoder = Encoder(self.model, compile)
         cfg = self.model.cfg  # frozen: these never change
         self.image_size: int = cfg.image_size  #: the model's input side S
         #: K used when ``num_slots`` is not given (the training K, objects + 1)
@@ -155,7 +155,7 @@ class Perception:
             raise PerceptionInputError(f"num_slots must be >= 1, got {k}")
         it = self.model.cfg.infer_iterations if iterations is None else int(iterations)
         gen = torch.Generator().manual_seed(int(seed))
-        out = self.encoder(x, a, k, it, gen, eager=eager)
+        out = self.encoder.encode(x, a, k, it, gen, eager=eager)
         slots, attn = out["slots"].cpu().numpy(), out["attn"].cpu().numpy()
         if not video:
             slots, attn = slots[:, 0], attn[:, 0]
