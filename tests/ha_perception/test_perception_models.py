@@ -4,19 +4,25 @@ before SLATE and spatial slots became two classes, and both models train through
 The expected numbers were recorded with the single-class model (the commit before the split) on
 the scene below: three squares over the checkpoint's own background, the first moving down.
 """
+import json
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
+from ha_perception import checkpoint as ckpt
 from ha_perception.api import Perception, default_checkpoint
-from ha_perception.config import ConfigError, config_to_dict, model_config_from_dict
-from ha_perception.slate import Slate
-from ha_perception.spatial_filter import SpatialSlots
-from ha_perception.train_config import LossWeights, TrainConfig
-from ha_perception.trainer import Trainer
-from ha_perception.videos import VideoSet
+from ha_perception.config import ConfigError, ModelConfig, config_to_dict, model_config_from_dict
+from ha_perception.core.slot_filter import LossWeights
+from ha_perception.model import build_model
+from ha_perception.slate.model import Slate
+from ha_perception.spatial.model import SpatialSlots
+from ha_perception.training.config import TrainConfig
+from ha_perception.training.trainer import Trainer
+from ha_perception.training.videos import VideoSet
 
-from tiny_models import tiny
+from tiny_models import format_4, tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -25,26 +31,9 @@ SQUARES = [((200, 40, 40), 10, 12), ((40, 180, 60), 36, 20), ((50, 70, 210), 24,
 ACTIONS = np.array([[[0.1, -0.2, 0.3, 0.0, 0.5, -0.1], [0.2, 0.1, -0.3, 0.4, 0.0, 0.2]]],
                    np.float32)
 
-#: recorded per call: sum of z, sum of |z|, the position p = s[:2] of every slot, the argmax
-#: token of every slot's attention and its mean token index under the attention (to 1e-3)
-EXPECTED = {
-    "images": (94.93420116603374, 1610.095939859748,
-               [0.249181, 0.187645, 0.249585, 0.250309, 0.74955, 0.438008, 0.374347, 0.625534, 0.5,
-                0.5, 0.249181, 0.250145, 0.249585, 0.312809, 0.749551, 0.438008, 0.374347,
-                0.625534, 0.5, 0.5, 0.249181, 0.312645, 0.249585, 0.375309, 0.74955, 0.438008,
-                0.374347, 0.625534, 0.5, 0.5],
-               [168, 264, 440, 620, 0, 232, 328, 440, 620, 0, 296, 392, 440, 620, 0],
-               [184.078, 247.229, 454.35, 635.406, 515.213, 248.078, 311.229, 454.349, 635.406,
-                514.184, 312.077, 375.229, 454.35, 635.406, 513.155]),
-    "video": (98.56528125703335, 1619.5584267824888,
-              [0.249181, 0.187645, 0.249585, 0.250309, 0.74955, 0.438008, 0.374347, 0.625534, 0.5,
-               0.5, 0.244701, 0.170583, 0.249293, 0.281913, 0.749551, 0.438008, 0.374347,
-               0.625534, 0.5, 0.5, 0.250484, 0.172857, 0.249292, 0.344399, 0.749551, 0.438008,
-               0.374347, 0.625534, 0.5, 0.5],
-              [168, 264, 440, 620, 0, 201, 264, 440, 620, 0, 168, 328, 440, 620, 0],
-              [184.078, 247.229, 454.35, 635.406, 515.213, 190.098, 279.647, 454.349, 635.407,
-               514.274, 168.278, 343.597, 454.348, 635.405, 518.758]),
-}
+#: recorded per call (recorded_entities.json): sum of z, sum of |z|, the position p = s[:2] of
+#: every slot, the argmax token of every slot's attention and its mean token index under it
+EXPECTED = json.loads((Path(__file__).with_name("recorded_entities.json")).read_text())
 #: the training losses of the shipped weights on the scene (eval mode), per LossWeights
 EXPECTED_LOSSES = [
     (LossWeights(), False, {"recon": 0.6267678141593933, "consistency": 1.9425166845321655,
@@ -74,19 +63,62 @@ def test_the_shipped_checkpoint_is_spatial_slots(shipped):
     assert type(shipped[0].model) is SpatialSlots
 
 
+@pytest.mark.parametrize("env", ["block-rearrange", "block-stack", "tabletop-rearrange"])
+def test_a_shipped_checkpoint_loads_bit_identically(env):
+    """Every tensor of the shipped file is the model's, under today's names: the slot attention
+    layers of a format-4 (or older) file are its core's since format 5."""
+    path = default_checkpoint(env)
+    model, _ = ckpt.load_model(path)
+    raw = torch.load(path / ckpt.WEIGHTS, weights_only=True)
+    state = model.state_dict()
+    assert "slot_attention.to_q.weight" in raw and "slot_attention.core.to_q.weight" in state
+    renamed = ckpt.upgrade_state(raw, model)
+    assert len(renamed) == len(raw) == len(state) and set(renamed) == set(state)
+    for (old, tensor), new in zip(raw.items(), renamed):
+        assert new == old or new == old.replace("slot_attention.", "slot_attention.core.", 1)
+        assert state[new].dtype == tensor.dtype and torch.equal(state[new], tensor), old
+    assert ckpt.upgrade_state(state, model) is state  # today's layout is left as it is
+
+
 def test_a_config_of_the_removed_mixture_decoder_is_refused_by_name():
-    data = config_to_dict(tiny("slate"))
+    data = format_4(tiny("slate"))
     data["decoder"] = {"hidden": 16, "layers": 1, "kind": "mixture"}
     with pytest.raises(ConfigError, match=r"unknown decoder kind 'mixture'; choose 'transformer'"):
+        model_config_from_dict(data, 3)
+
+
+@pytest.mark.parametrize("kind", ["slate", "spatial"])
+def test_a_format_4_config_is_read_as_the_model_its_flags_name(kind):
+    """Format 4 and older named the model by three flags that had to agree; the fields of the
+    other model they held are dropped, and flags that disagree are refused by name."""
+    cfg = tiny(kind)
+    assert model_config_from_dict(format_4(cfg), 4) == cfg
+    assert model_config_from_dict(config_to_dict(cfg)) == cfg  # today's form: kind and fields
+    data = format_4(cfg)
+    data["encoder"] = "conv" if kind == "slate" else "dvae"
+    with pytest.raises(ConfigError, match=r"describe no model \(SLATE: 'dvae', 'transformer', "
+                                          r"false; spatial slots: 'conv', 'relative', true\)"):
+        model_config_from_dict(data, 4)
+
+
+def test_a_config_of_an_unknown_kind_is_refused_by_name():
+    data = config_to_dict(tiny("spatial"))
+    data["kind"] = "mixture"
+    with pytest.raises(ConfigError, match=r"unknown model kind 'mixture'; choose 'slate' or "
+                                          r"'spatial'"):
         model_config_from_dict(data)
+    with pytest.raises(ConfigError, match="no model is described by a ModelConfig"):
+        build_model(ModelConfig())
 
 
 def test_infer_appearance_defaults_for_older_formats_and_refuses_bad_values():
     """Format-3 files predate ``spatial.infer_appearance`` and keep the appearance term; the
     current format needs the field, and a negative or non-finite share is refused by name."""
-    data = config_to_dict(tiny("spatial"))
+    data = format_4(tiny("spatial"))
     del data["spatial"]["infer_appearance"]
     assert model_config_from_dict(data, 3).spatial.infer_appearance == 1.0
+    data = config_to_dict(tiny("spatial"))
+    del data["spatial"]["infer_appearance"]
     with pytest.raises(ConfigError, match=r"missing field\(s\) \['infer_appearance'\]"):
         model_config_from_dict(data)
     for bad in (-0.5, float("inf"), float("nan")):
@@ -99,7 +131,9 @@ def test_infer_appearance_defaults_for_older_formats_and_refuses_bad_values():
 def test_the_shipped_checkpoint_gives_the_recorded_entities(shipped, kind):
     p, video = shipped
     ent = p.encode(video[0]) if kind == "images" else p.encode(video, ACTIONS)
-    z_sum, z_abs, positions, argmax, centres = EXPECTED[kind]
+    want = EXPECTED[kind]
+    z_sum, z_abs, positions, argmax, centres = (want[k] for k in ("z_sum", "z_abs", "positions",
+                                                                  "argmax", "mean_token"))
     z = ent.z.astype(np.float64)
     assert z.sum() == pytest.approx(z_sum, rel=1e-5)
     assert np.abs(z).sum() == pytest.approx(z_abs, rel=1e-6)

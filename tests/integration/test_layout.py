@@ -1,6 +1,8 @@
-"""The source tree's shape: no import loop between modules or between folders, and a planner
-package that holds the Alg. 1 / 2 core and its node alone (no torch, simulator or lab). Where code
-lives is decided by what it does, not by line counts (docs/ARCHITECTURE.md, "Where code lives")."""
+"""The source tree's shape: no import loop between modules or between folders, every package
+declaring the project packages it imports, a planner package that holds the Alg. 1 / 2 core and
+its node alone (no torch, simulator or lab), and a perception node and API without the simulator.
+Where code lives is decided by what it does, not by line counts (docs/ARCHITECTURE.md, "Where
+code lives")."""
 import ast
 import json
 import subprocess
@@ -101,6 +103,46 @@ def test_the_loop_finder_finds_a_loop_between_folders():
     assert _loops({"a": {"b"}, "b": set(), "c": {"a", "b"}}) == []
 
 
+def _declared(package: str) -> set[str]:
+    """The packages ``package``'s package.xml depends on."""
+    import xml.etree.ElementTree as ET
+
+    xml = ET.parse(ROOT / "src" / package / "package.xml").getroot()
+    return {e.text for e in xml if e.tag.endswith("depend")}
+
+
+def test_every_package_declares_the_project_packages_it_imports():
+    """An arrow between packages is a dependency of package.xml (ament resolves them in that
+    order); ha_perception's on ha_sim_bridge is its training's (datasets, ground truth)."""
+    modules = _modules()
+    undeclared = set()
+    for name, path in modules.items():
+        package = name.split(".")[0]
+        used = {t.split(".")[0] for t in _imports(name, path, set(modules))} - {package}
+        undeclared |= {(package, u) for u in used if u not in _declared(package)}
+    assert not undeclared, sorted(undeclared)
+    assert "ha_sim_bridge" in _declared("ha_perception")
+
+
+def _loaded_by(modules: str) -> list[str]:
+    """The ha_* and torch modules a fresh interpreter holds once it imported ``modules``."""
+    code = (f"import json, sys; import {modules}; "
+            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('ha_', 'torch')))))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def test_the_perception_node_and_api_load_no_simulator_and_no_training():
+    """The declared dependency on ha_sim_bridge is training's: the node and the API that control
+    runs do not import it (nor perception's training/, nor the lab)."""
+    loaded = _loaded_by("ha_perception.node, ha_perception.api")
+    assert "ha_perception.api" in loaded
+    assert not [m for m in loaded if m.startswith(("ha_sim_bridge", "ha_lab", "ha_planner",
+                                                  "ha_perception.training"))], loaded
+
+
 def test_the_planner_package_imports_no_torch_simulator_or_lab():
     modules = _modules()
     own = {n: p for n, p in modules.items() if n.startswith("ha_planner")}
@@ -131,12 +173,7 @@ def test_the_planner_package_declares_no_torch_simulator_or_lab_dependency():
 
 
 def test_the_planner_node_loads_only_the_core_and_no_torch():
-    code = ("import json, sys; import ha_planner.node; "
-            "print(json.dumps(sorted(m for m in sys.modules if m.startswith(('ha_', 'torch')))))")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                          timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
-    loaded = json.loads(done.stdout.strip().splitlines()[-1])
+    loaded = _loaded_by("ha_planner.node")
     assert not [m for m in loaded if m == "torch" or m.startswith("torch.")]
     assert not [m for m in loaded if m.startswith(("ha_perception", "ha_sim_bridge", "ha_lab"))]
 

@@ -28,9 +28,9 @@ class PerceptionConfig:
     device: str = described(
         "auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N")
     compile: bool = described(
-        False, "encode through torch.compile: about 0.8x the eager encode; each new batch "
-               "size or K compiles on its first frame (seconds to tens of seconds, in the "
-               "worker: that frame waits, the node does not)")
+        False, "encode through torch.compile (faster once compiled: benchmarks/results/"
+               "encode-*.md); each new batch size or K compiles on its first frame (seconds to "
+               "tens of seconds, in the worker: that frame waits, the node does not)")
     image_size: int = described(
         0, "side of the square images accepted (the sim bridge's image_size, a multiple of 4); "
            "0: the env's own (64, 96 for block-stack); -1: any square image of 16 px or more, "

@@ -1,7 +1,7 @@
 """SLATE's filter, the ``paper`` preset (§2.1, Table 5): dVAE tokens, slot attention with
 Gaussian initial slots, an autoregressive transformer decoder over the tokens.
 
-Shapes as in :mod:`.slot_filter` (V dVAE vocabulary).
+Shapes as in :mod:`ha_perception.core.slot_filter` (V dVAE vocabulary).
 
 Initial slots: ĥ_0 ~ N(μ, σ²) i.i.d. Losses over whole videos (App. B.1): the dVAE's pixel MSE
 (only it trains the dVAE), the token cross-entropy of the decoder on every posterior h_t, the
@@ -14,14 +14,13 @@ from __future__ import annotations
 
 import torch
 
-from .config import ModelConfig
+from ..core.dynamics import Dynamics
+from ..core.slot_attention import SlotAttention
+from ..core.slot_filter import LossWeights, SlotFilter, consistency_loss, input_mlp
+from .config import SlateConfig
 from .decoder import TokenEmbedding, TransformerDecoder
 from .dvae import DVAE
-from .dynamics import Dynamics
 from .identity import identity_loss
-from .slot_attention import SlotAttention
-from .slot_filter import SlotFilter, consistency_loss, input_mlp
-from .train_config import LossWeights
 
 __all__ = ["Slate"]
 
@@ -29,7 +28,7 @@ __all__ = ["Slate"]
 class Slate(SlotFilter):
     """dSLATE as the paper builds it: SLATE (dVAE + transformer decoder) and the dynamics."""
 
-    def __init__(self, cfg: ModelConfig) -> None:
+    def __init__(self, cfg: SlateConfig) -> None:
         super().__init__()
         self.cfg = cfg
         e, sc = cfg.token_dim, cfg.slots
@@ -41,11 +40,11 @@ class Slate(SlotFilter):
                                           cfg.dvae.vocab_size)
         self.dynamics = Dynamics(cfg.dynamics, sc.z_dim, sc.s_dim)
 
-    def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
+    def observe(self, x: torch.Tensor, step: int = 0, path=None) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"inputs" [M, N, E], "target" [M, N], "dvae_mse" []}.
 
         The target is the dVAE's hard token ids (detached), sampled at temperature τ(step)
-        while training.
+        while training. ``path`` is not used (SLATE has one arithmetic).
         """
         d = self.dvae(x, self.cfg.dvae.tau(step), sample=self.training)
         ids = d["ids"]
@@ -53,8 +52,9 @@ class Slate(SlotFilter):
 
     def run_filter(self, inputs: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
                    iterations: int | None, generator: torch.Generator | None,
-                   fg: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
-        """Eq. 1 from Gaussian initial slots; ``fg`` is not used."""
+                   fg: torch.Tensor | None = None, path=None) -> dict[str, torch.Tensor]:
+        """Eq. 1 from Gaussian initial slots; ``fg`` is not used, nor ``path`` (SLATE has one
+        arithmetic, :meth:`inference_path` is None)."""
         prior = self.slot_attention.initial_slots(inputs.shape[0], num_slots, generator)
         slots, attns, priors = [], [], []
         for i in range(inputs.shape[1]):

@@ -1,4 +1,4 @@
-"""The training loop behind :func:`ha_perception.train.train` (one process of a DDP job, or
+"""The training loop behind :func:`.train.train` (one process of a DDP job, or
 alone)."""
 from __future__ import annotations
 
@@ -11,15 +11,19 @@ import torch
 
 from ha_msgs_py.errors import OperationError, UsageError
 
-from . import checkpoint as ckpt
-from .config import ModelConfig, config_to_dict
-from .device import autocast_dtype, resolve_device, to_cpu
-from .encoder import prepare_images
+from .. import checkpoint as ckpt
+from ..api import Perception
+from ..config import config_to_dict
+from ..core.config import ModelConfig
+from ..core.slot_filter import prepare_images
+from ..device import autocast_dtype, resolve_device, to_cpu
+from ..model import build_model
+from ..slate.config import SlateConfig
+from ..spatial.config import SpatialSlotsConfig
+from ..spatial.model import SpatialSlots
+from .config import TrainConfig, lr_factor
 from .evaluate import evaluate
-from .model import build_model
 from .runlog import RunLog
-from .spatial_filter import SpatialSlots
-from .train_config import TrainConfig, lr_factor
 from .videos import VideoSet
 
 __all__ = ["Trainer", "BACKGROUND_FRAMES", "background_frames", "with_object_mass"]
@@ -37,16 +41,18 @@ def background_frames(train_set: VideoSet, seed: int) -> torch.Tensor:
 
 
 def set_object_mass(cfg: ModelConfig, mass: float) -> ModelConfig:
-    """``cfg`` with ``spatial.object_mass`` = ``mass``."""
+    """``cfg`` with ``spatial.object_mass`` = ``mass`` (a SLATE config, which has none: itself)."""
+    if not isinstance(cfg, SpatialSlotsConfig):
+        return cfg
     return dataclasses.replace(cfg, spatial=dataclasses.replace(cfg.spatial, object_mass=mass))
 
 
 def with_object_mass(cfg: ModelConfig, train_set: VideoSet, seed: int) -> ModelConfig:
     """``cfg`` with ``spatial.object_mass`` measured on the training frames (every object in
     view)."""
-    from .spatial_seeds import estimate_background, measure_object_mass
+    from ..spatial.seeds import estimate_background, measure_object_mass
 
-    if not cfg.spatial.enabled or cfg.spatial.object_mass > 0:
+    if not isinstance(cfg, SpatialSlotsConfig) or cfg.spatial.object_mass > 0:
         return cfg
     x = prepare_images(background_frames(train_set, seed), cfg.image_size)
     mass = measure_object_mass(x, estimate_background(x), cfg.spatial.fg_threshold, cfg.patch,
@@ -74,7 +80,7 @@ class Trainer:
         if isinstance(self.model, SpatialSlots):
             # the empty scene: the median of frames spread over the training set
             self.model.set_background(background_frames(train_set, tc.seed))
-        self.opt = torch.optim.Adam(self.model.param_groups(tc.lr, model_cfg.dvae.lr))
+        self.opt = torch.optim.Adam(self.model.param_groups(tc.lr))
         self.loss_weights = tc.loss_weights  # built once, passed whole to every step
         self.step, self.elapsed = 0, 0.0
         if tc.init and not (self.out / ckpt.TRAINING_STATE).exists():
@@ -121,7 +127,7 @@ class Trainer:
             return
         payload = ckpt.load_payload(path, ckpt.byte_limit(self.model))
         try:
-            self.model.load_state_dict(payload["model"])
+            self.model.load_state_dict(ckpt.upgrade_state(payload["model"], self.model))
             self.opt.load_state_dict(payload["optimizer"])
             self.step, self.elapsed = int(payload["step"]), float(payload["elapsed"])
         except (KeyError, RuntimeError, ValueError) as exc:
@@ -206,12 +212,18 @@ class Trainer:
         row = {"step": self.step, "minutes": self.elapsed / 60.0,
                "images": self.step * self.tc.batch_size * self.world
                * self.train_set.arrays["images"].shape[1], "lr": self.opt.param_groups[0]["lr"],
-               "tau": self.model.cfg.dvae.tau(self.step) if self.model.cfg.uses_dvae else None}
+               "tau": (self.model.cfg.dvae.tau(self.step)
+                       if isinstance(self.model.cfg, SlateConfig) else None)}
         row.update({f"loss_{k}": float(np.mean(v)) for k, v in running.items() if v})
-        for prefix, key in (("", "val"), ("gen_", "gen")):
-            if key in self.eval_sets:
-                metrics = evaluate(self.model, self.eval_sets[key], seed=self.tc.seed)
-                row.update({prefix + k: v for k, v in metrics.items()})
+        # scored as control encodes: through Perception.encode, in eval mode
+        perception = Perception(self.model, device=str(self.device))
+        try:
+            for prefix, key in (("", "val"), ("gen_", "gen")):
+                if key in self.eval_sets:
+                    metrics = evaluate(perception, self.eval_sets[key], seed=self.tc.seed)
+                    row.update({prefix + k: v for k, v in metrics.items()})
+        finally:
+            self.model.train()
         row["eval_seconds"] = time.time() - t0
         self.log.append(row)
         return row

@@ -11,22 +11,56 @@ The filter (Eq. 1):  h_0 = SA(ĥ_0, o_0);
                      ĥ_{t+1} = [z_t, ŝ_{t+1}],  ŝ_{t+1} = TD(s_t, [s_t, a_t]);
                      h_{t+1} = SA(ĥ_{t+1}, o_{t+1}).
 Starting frame t+1 from the prediction keeps slot k on the same object over time, which
-``isolate`` (Alg. 1) relies on. :class:`.slate.Slate` and :class:`.spatial_filter.SpatialSlots`
+``isolate`` (Alg. 1) relies on. :class:`ha_perception.slate.model.Slate` and
+:class:`ha_perception.spatial.model.SpatialSlots`
 fill in how frames become tokens (:meth:`SlotFilter.observe`), how slots start and are inferred
 (:meth:`SlotFilter.run_filter`) and what is reconstructed (:meth:`SlotFilter.losses`).
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from ha_msgs_py.errors import UsageError
 
 from .config import ModelConfig
-from .encoder import prepare_images
-from .train_config import LossWeights
 
-__all__ = ["SlotFilter", "consistency_loss", "input_mlp"]
+__all__ = ["LossWeights", "SlotFilter", "consistency_loss", "input_mlp", "prepare_images"]
+
+
+@dataclass(frozen=True)
+class LossWeights:
+    """The weights of the loss terms (App. B.1; :meth:`SlotFilter.losses`).
+
+    The defaults are the paper's losses without the prediction term. ``identity`` and ``track``
+    are this project's additions; ``pred`` and ``identity`` at 0 are not computed, and ``track``
+    weighs a term of spatial slots only.
+    """
+
+    pred: float = 0.0  #: decoder loss on the dynamics' priors ĥ_{t+1}
+    consistency: float = 1.0  #: Σ (h_{t+1} − ĥ_{t+1})²
+    identity: float = 0.0  #: InfoNCE of z across frames (Alg. 2's align, trained)
+    identity_temperature: float = 0.1  #: its logits are -||z_i - z_j||² / temperature
+    track: float = 1.0  #: spatial slots: the dynamics' ŝ toward the paired slot of the next frame
+
+
+def prepare_images(images: torch.Tensor, size: int) -> torch.Tensor:
+    """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at side ``size``.
+
+    An integer downscale averages whole pixel blocks, so that object edges stay where the camera
+    put them (a wider antialiasing kernel smears them over the next token).
+    """
+    lead = images.shape[:-3]
+    x = images.reshape(-1, *images.shape[-3:]).permute(0, 3, 1, 2).float().div(255.0)
+    s = int(size)
+    if x.shape[-2:] != (s, s):
+        exact = x.shape[-1] % s == 0 and x.shape[-2] % s == 0
+        x = (F.interpolate(x, size=(s, s), mode="area") if exact else
+             F.interpolate(x, size=(s, s), mode="bilinear", antialias=True, align_corners=False))
+    return x.reshape(*lead, 3, s, s)
 
 
 def input_mlp(width: int) -> nn.Module:
@@ -56,9 +90,19 @@ class SlotFilter(nn.Module):
         """uint8 images [..., H, W, 3] -> float [..., 3, S, S] in [0, 1] at the model's size."""
         return prepare_images(images, self.cfg.image_size)
 
-    def observe(self, x: torch.Tensor, step: int = 0) -> dict[str, torch.Tensor]:
+    def observe(self, x: torch.Tensor, step: int = 0, path=None) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"inputs" [M, N, E], "target", ...} (see the subclasses)."""
         raise NotImplementedError
+
+    def inference_path(self, fixed_shapes: bool = False):
+        """The arithmetic an inference encode runs (:class:`ha_perception.api.Encoder`), passed to
+        :meth:`encode` as ``path``; None: the training arithmetic, without autograd. With
+        ``fixed_shapes``, one whose shapes the input's alone decide (what ``torch.compile``
+        needs); UsageError for a model that has none."""
+        if fixed_shapes:
+            raise UsageError(f"{type(self).__name__} has no compiled inference path (spatial "
+                             f"slots have)")
+        return None
 
     @property
     def device(self) -> torch.device:
@@ -66,24 +110,25 @@ class SlotFilter(nn.Module):
 
     def encode(self, images: torch.Tensor, actions: torch.Tensor | None = None,
                num_slots: int | None = None, iterations: int | None = None,
-               generator: torch.Generator | None = None) -> dict[str, torch.Tensor]:
+               generator: torch.Generator | None = None, path=None) -> dict[str, torch.Tensor]:
         """uint8 videos [B, T, H, W, 3] (+ actions [B, T-1, A]) -> :meth:`filter`'s outputs.
 
-        The inputs are moved to the model's device, and so are the outputs.
+        The inputs are moved to the model's device, and so are the outputs. ``path``: the
+        inference arithmetic (:meth:`inference_path`); None: the training arithmetic.
         """
         images = images.to(self.device)
         actions = None if actions is None else actions.to(self.device)
         b, t = images.shape[:2]
-        obs = self.observe(self.prepare(images).flatten(0, 1))
+        obs = self.observe(self.prepare(images).flatten(0, 1), path=path)
         fg = obs["fg"].unflatten(0, (b, t)) if "fg" in obs else None
         return self.filter(obs["inputs"].unflatten(0, (b, t)), actions, num_slots, iterations,
-                           generator, fg)
+                           generator, fg, path)
 
     # ---- the filter (Eq. 1) --------------------------------------------------------------
     def filter(self, inputs: torch.Tensor, actions: torch.Tensor | None = None,
                num_slots: int | None = None, iterations: int | None = None,
-               generator: torch.Generator | None = None,
-               fg: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+               generator: torch.Generator | None = None, fg: torch.Tensor | None = None,
+               path=None) -> dict[str, torch.Tensor]:
         """Run Eq. 1 over inputs [B, T, N, E] with actions [B, T-1, A] (None iff T == 1).
 
         ``fg`` [B, T, N] is :meth:`observe`'s foreground, where the model has one (spatial
@@ -95,11 +140,11 @@ class SlotFilter(nn.Module):
             raise UsageError(f"a {t}-frame video needs actions [B, {t - 1}, A], got "
                              f"{None if actions is None else tuple(actions.shape)}")
         k = self.cfg.slots.num_slots if num_slots is None else int(num_slots)
-        return self.run_filter(inputs, actions, k, iterations, generator, fg)
+        return self.run_filter(inputs, actions, k, iterations, generator, fg, path)
 
     def run_filter(self, inputs: torch.Tensor, actions: torch.Tensor | None, num_slots: int,
                    iterations: int | None, generator: torch.Generator | None,
-                   fg: torch.Tensor | None) -> dict[str, torch.Tensor]:
+                   fg: torch.Tensor | None, path=None) -> dict[str, torch.Tensor]:
         """:meth:`filter` after its checks, with K = ``num_slots`` slots."""
         raise NotImplementedError
 
@@ -120,12 +165,14 @@ class SlotFilter(nn.Module):
         """
         raise NotImplementedError
 
-    def param_groups(self, lr: float, dvae_lr: float) -> list[dict]:
-        """Adam groups: the dVAE at its own lr without warmup (Table 5), the rest at ``lr``."""
+    def param_groups(self, lr: float, dvae_lr: float | None = None) -> list[dict]:
+        """Adam groups: SLATE's dVAE at its own lr (``dvae_lr``, default its config's) without
+        warmup (Table 5), the rest at ``lr``."""
         dvae = [p for n, p in self.named_parameters() if n.startswith("dvae.")]
         rest = [p for n, p in self.named_parameters() if not n.startswith("dvae.")]
         groups = [{"params": rest, "lr": lr, "name": "main", "warmup": True}]
         if dvae:
+            dvae_lr = self.cfg.dvae.lr if dvae_lr is None else dvae_lr
             groups.append({"params": dvae, "lr": dvae_lr, "name": "dvae", "warmup": False})
         return groups
 
