@@ -38,3 +38,12 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="session")
+def checkpoint(tmp_path_factory):
+    """An untrained dSLATE checkpoint of the cpu preset: the nodes' plumbing does not depend on
+    its quality (``node_doubles.untrained_checkpoint``)."""
+    from node_doubles import untrained_checkpoint
+
+    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))

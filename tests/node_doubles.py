@@ -63,10 +63,13 @@ def node_context():
 
 def untrained_checkpoint(path: Path) -> Path:
     """A ``cpu``-config dSLATE checkpoint with untrained weights in ``path`` (a directory)."""
+    import torch
+
     from ha_perception.checkpoint import FORMAT, atomic_save
     from ha_perception.config import config_to_dict, named_config
     from ha_perception.model import build_model
 
+    torch.manual_seed(0)  # the same weights in every run
     cfg, _ = named_config("cpu")
     (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
     atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")

@@ -108,3 +108,36 @@ class RosHarness:
             node.destroy_node()
         self.nodes.clear()
         rclpy.shutdown(context=self.context)
+
+
+def flat_image(value: int, stamp: int, size: int = 64):
+    """A sensor_msgs/Image of one grey ``value`` everywhere, stamped ``stamp`` (ns)."""
+    import numpy as np
+
+    from ha_msgs_py.codecs import image_to_msg
+
+    return image_to_msg(np.full((size, size, 3), value, np.uint8), stamp)
+
+
+def perception_node(ros: RosHarness, checkpoint, **params):
+    """A perception node on ``checkpoint`` with ``params``, and the probe's ends of its topics:
+    (node, camera publisher, goal publisher, current slot states, goal slot states), matched both
+    ways (the probe's images reach the node, its slot states the listeners: a listener matched
+    late would get only the newest latched message)."""
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import Image, PointCloud2
+
+    from ha_msgs_py import qos, topics
+    from ha_perception.node import PerceptionNode
+
+    overrides = ([Parameter("checkpoint", value=str(checkpoint))]
+                 + [Parameter(k, value=v) for k, v in params.items()])
+    node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
+    cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
+    goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
+    goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
+    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count()
+                 and node.count_subscribers(topics.CURRENT_ENTITIES)
+                 and node.count_subscribers(topics.GOAL_ENTITIES), what="matching")
+    return node, cam, goal, current, goals

@@ -1,8 +1,6 @@
-"""Fixtures of the perception tests, each defined once: a tiny generated dataset and an
-untrained checkpoint of the cpu preset (the nodes' plumbing does not depend on its quality)."""
+"""Fixtures of the perception tests, each defined once: a tiny generated dataset (the untrained
+checkpoint is tests/conftest.py's, shared with the integration tests)."""
 import pytest
-
-from node_doubles import untrained_checkpoint
 
 
 @pytest.fixture(scope="session")
@@ -15,7 +13,3 @@ def dataset(tmp_path_factory):
              progress=False)
     return root
 
-
-@pytest.fixture(scope="session")
-def checkpoint(tmp_path_factory):
-    return untrained_checkpoint(tmp_path_factory.mktemp("ckpt"))

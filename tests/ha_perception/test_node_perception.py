@@ -11,36 +11,19 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, PointCloud2
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import image_to_msg, msg_to_entities, stamp_ns
+from ha_msgs_py.codecs import msg_to_entities, stamp_ns
 from ha_perception.node import PerceptionNode
+
+from ros_harness import flat_image, perception_node
 
 pytestmark = pytest.mark.timeout(120)
 
 
-def _image(value: int, stamp: int, size: int = 64) -> Image:
-    return image_to_msg(np.full((size, size, 3), value, np.uint8), stamp)
-
-
-def _setup(ros, checkpoint, **params):
-    overrides = ([Parameter("checkpoint", value=str(checkpoint))]
-                 + [Parameter(k, value=v) for k, v in params.items()])
-    node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
-    cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
-    goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
-    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
-    goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-    # both ways: the probe's images reach the node, and the node's slot states reach the listeners
-    # (a listener matched late would get only the newest latched message)
-    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count()
-                 and node.count_subscribers(topics.CURRENT_ENTITIES)
-                 and node.count_subscribers(topics.GOAL_ENTITIES), what="matching")
-    return node, cam, goal, current, goals
-
 
 def test_goal_and_camera_slot_states_keep_stamps(ros, checkpoint):
-    node, cam, goal, current, goals = _setup(ros, checkpoint, num_slots=6)
-    goal.publish(_image(30, 100))
-    cam.publish(_image(90, 200))
+    node, cam, goal, current, goals = perception_node(ros, checkpoint, num_slots=6)
+    goal.publish(flat_image(30, 100))
+    cam.publish(flat_image(90, 200))
     ros.wait_for(lambda: current.msgs and goals.msgs, what="slot states")
     assert stamp_ns(goals.msgs[-1]) == 100 and stamp_ns(current.msgs[-1]) == 200
     ent = msg_to_entities(current.msgs[-1])
@@ -50,24 +33,24 @@ def test_goal_and_camera_slot_states_keep_stamps(ros, checkpoint):
     assert ent.z.shape == (6, cfg.slots.z_dim) and ent.attn.shape == (6, cfg.num_tokens)
     assert np.allclose(ent.attn.sum(0), 1.0, atol=1e-4)  # slot attention's softmax over slots
     assert current.msgs[-1].header.frame_id == topics.CAMERA_FRAME
-    cam.publish(_image(90, 200))  # a re-publication of the same observation is not encoded again
-    cam.publish(_image(91, 300))
+    cam.publish(flat_image(90, 200))  # a re-publication of the same observation: not encoded again
+    cam.publish(flat_image(91, 300))
     ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == 300)
     assert [stamp_ns(m) for m in current.msgs] == [200, 300]
 
 
 def test_bad_images_are_dropped_and_node_goes_on(ros, checkpoint):
-    node, cam, goal, current, goals = _setup(ros, checkpoint, image_size=-1)
-    wrong = _image(1, 10)
+    node, cam, goal, current, goals = perception_node(ros, checkpoint, image_size=-1)
+    wrong = flat_image(1, 10)
     wrong.encoding = "32FC1"
-    empty = _image(1, 11)
+    empty = flat_image(1, 11)
     empty.data = empty.data[:0]
-    short = _image(1, 12)
+    short = flat_image(1, 12)
     short.height = 65
     for bad in (wrong, empty, short):
         cam.publish(bad)
     # with image_size:=-1 another size is fine: the model resizes it
-    cam.publish(_image(5, 13, size=48))
+    cam.publish(flat_image(5, 13, size=48))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 13,
                  what="good image after bad ones")
     assert [stamp_ns(m) for m in current.msgs] == [13]
@@ -89,15 +72,15 @@ def test_missing_and_corrupt_checkpoints(ros, checkpoint, tmp_path):
     cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
     current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
     ros.wait_for(lambda: cam.get_subscription_count())
-    cam.publish(_image(7, 50))
+    cam.publish(flat_image(7, 50))
     ros.wait_for(lambda: current.msgs, what="slot states after loading a good checkpoint")
 
 
 def test_flood_keeps_the_newest_frame(ros, checkpoint):
-    node, cam, goal, current, goals = _setup(ros, checkpoint)
+    node, cam, goal, current, goals = perception_node(ros, checkpoint)
     n = 200
     for i in range(1, n + 1):
-        cam.publish(_image(i % 256, 1000 + i))
+        cam.publish(flat_image(i % 256, 1000 + i))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 1000 + n,
                  what="newest frame")
     stamps = [stamp_ns(m) for m in current.msgs]
@@ -110,7 +93,7 @@ def test_a_busy_worker_encodes_only_the_newest_waiting_frame(ros, checkpoint):
     """The depth-1 mailbox: frames that arrive while the worker is busy replace one another."""
     import threading
 
-    node, cam, goal, current, goals = _setup(ros, checkpoint)
+    node, cam, goal, current, goals = perception_node(ros, checkpoint)
     busy, release = threading.Event(), threading.Event()
     encode = node.encode
 
@@ -122,11 +105,11 @@ def test_a_busy_worker_encodes_only_the_newest_waiting_frame(ros, checkpoint):
     node.encode = slow_encode
     n = 12
     try:
-        cam.publish(_image(1, 1001))
+        cam.publish(flat_image(1, 1001))
         ros.wait_for(busy.is_set, what="the worker taking the first frame")
         # one at a time, each delivered before the next (no DDS queue drops)
         for i in range(2, n + 1):
-            cam.publish(_image(i, 1000 + i))
+            cam.publish(flat_image(i, 1000 + i))
             ros.wait_for(lambda: node.dropped == i - 2
                          and node.mailbox.waiting("camera") is not None
                          and stamp_ns(node.mailbox.waiting("camera")[0]) == 1000 + i,
@@ -177,7 +160,7 @@ def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
         return call
 
     monkeypatch.setattr(compiled.torch, "compile", fake_compile)
-    node, cam, _, current, _ = _setup(ros, checkpoint)
+    node, cam, _, current, _ = perception_node(ros, checkpoint)
     before = node.model
     result = node.set_parameters([Parameter("compile", value=True)])[0]
     assert result.successful is True and node.model is not before
@@ -185,7 +168,7 @@ def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
     assert calls == []  # the probe of the new model ran eagerly
     assert node.set_parameters([Parameter("num_slots", value=4)])[0].successful is True
     assert calls == []  # and so did the probe of the new K
-    cam.publish(_image(90, 300))
+    cam.publish(flat_image(90, 300))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 300, what="slot states")
     # the worker's frame went through the compiled path
     assert calls == ["channels_last", "refine"]

@@ -25,27 +25,11 @@ from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_status, stam
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 
+from ros_harness import flat_image, perception_node
 from stack_helpers import oracle_graph
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.usefixtures("one_torch_thread")]
 ROOT = Path(__file__).resolve().parents[2]
-
-
-@pytest.fixture(scope="module")
-def checkpoint(tmp_path_factory):
-    """An untrained cpu-preset checkpoint: the node's plumbing does not depend on its quality."""
-    import torch
-
-    from ha_perception.checkpoint import FORMAT, atomic_save
-    from ha_perception.config import config_to_dict, named_config
-    from ha_perception.model import build_model
-
-    torch.manual_seed(0)
-    cfg, _ = named_config("cpu")
-    path = tmp_path_factory.mktemp("ckpt")
-    (path / "config.json").write_text(json.dumps({"format": FORMAT, "model": config_to_dict(cfg)}))
-    atomic_save({"model": build_model(cfg).state_dict()}, path / "model.pt")
-    return path
 
 
 class Rosout:
@@ -63,38 +47,20 @@ class Rosout:
         return sum(text in m.msg for m in self.lines)
 
 
-def _image(value: int, stamp: int, size: int = 64) -> Image:
-    return image_to_msg(np.full((size, size, 3), value, np.uint8), stamp)
-
-
-def _perception(ros, checkpoint, **params):
-    from ha_perception.node import PerceptionNode
-
-    overrides = ([Parameter("checkpoint", value=str(checkpoint))]
-                 + [Parameter(k, value=v) for k, v in params.items()])
-    node = ros.add(PerceptionNode(context=ros.context, parameter_overrides=overrides))
-    cam = ros.probe.create_publisher(Image, topics.CAMERA_IMAGE, qos.CAMERA)
-    goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
-    current = ros.listen(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)
-    goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
-    ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(),
-                 what="matching")
-    return node, cam, goal, current, goals
-
 
 def test_a_frame_stamped_in_the_future_does_not_silence_later_frames(ros, checkpoint):
     log = Rosout(ros)
-    node, cam, _, current, _ = _perception(ros, checkpoint)
+    node, cam, _, current, _ = perception_node(ros, checkpoint)
     future = (2**31 - 1) * 10**9  # 2038
-    cam.publish(_image(10, future))
+    cam.publish(flat_image(10, future))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == future,
                  what="the 2038 frame")
     for stamp in (200, 300):
-        cam.publish(_image(20 + stamp // 100, stamp))
+        cam.publish(flat_image(20 + stamp // 100, stamp))
         ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == stamp,
                      what=f"frame {stamp} after the 2038 one")
-    cam.publish(_image(23, 300))  # a re-publication of the newest frame is still skipped
-    cam.publish(_image(24, 400))
+    cam.publish(flat_image(23, 300))  # a re-publication of the newest frame is still skipped
+    cam.publish(flat_image(24, 400))
     ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == 400)
     assert [stamp_ns(m) for m in current.msgs] == [future, 200, 300, 400]
     ros.wait_for(lambda: log.count("stamps went back") == 1, what="the log line")
@@ -103,30 +69,30 @@ def test_a_frame_stamped_in_the_future_does_not_silence_later_frames(ros, checkp
 
 def test_a_goal_image_the_sim_refuses_does_not_replace_the_goal_slot_states(ros, checkpoint):
     log = Rosout(ros)
-    node, cam, goal, current, goals = _perception(ros, checkpoint, image_size=64)
-    goal.publish(_image(30, 10))
+    node, cam, goal, current, goals = perception_node(ros, checkpoint, image_size=64)
+    goal.publish(flat_image(30, 10))
     ros.wait_for(lambda: goals.msgs, what="goal slot states")
     refused = "goal image refused: image is 32x32, expected 64x64"
     for stamp in (20, 21):  # the sim bridge refuses these too ("expected 64x64")
-        goal.publish(_image(31, stamp, size=32))
+        goal.publish(flat_image(31, stamp, size=32))
         ros.wait_for(lambda: node.dropped + log.count(refused) >= 1, what="the bad goal handled")
-    cam.publish(_image(40, 50, size=16))
+    cam.publish(flat_image(40, 50, size=16))
     ros.wait_for(lambda: log.count("camera image refused: image is 16x16, expected 64x64") == 1)
-    cam.publish(_image(41, 51))
+    cam.publish(flat_image(41, 51))
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 51,
                  what="a good frame after bad ones")
     assert [stamp_ns(m) for m in goals.msgs] == [10]
     assert log.count(refused) == 1
-    goal.publish(_image(32, 30))
+    goal.publish(flat_image(32, 30))
     ros.wait_for(lambda: stamp_ns(goals.msgs[-1]) == 30, what="the next good goal")
 
 
 def test_image_size_minus_1_resizes_any_square_and_refuses_non_squares(ros, checkpoint):
     log = Rosout(ros)
-    node, cam, _, current, _ = _perception(ros, checkpoint, image_size=-1)
+    node, cam, _, current, _ = perception_node(ros, checkpoint, image_size=-1)
     cam.publish(image_to_msg(np.zeros((1, 4096, 3), np.uint8), 5))
     ros.wait_for(lambda: log.count("1x4096") == 1, what="the refusal of a non-square frame")
-    cam.publish(_image(1, 6, size=48))
+    cam.publish(flat_image(1, 6, size=48))
     # the first encode of a process is cold (30 s allows for a loaded 2-core machine)
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 6, 30.0,
                  "the resized frame's slot states")
@@ -140,7 +106,7 @@ def test_perception_announces_what_makes_its_slot_states(ros, checkpoint):
     from ha_perception.checkpoint import weights_fingerprint
 
     info = ros.listen(String, topics.ENTITIES_INFO, qos.LATCHED)
-    _perception(ros, checkpoint)
+    perception_node(ros, checkpoint)
     ros.wait_for(lambda: info.msgs, what="entities info")
     got = msg_to_entities_info(info.msgs[-1])
     assert (got.source, got.checkpoint, got.s_dim) == ("dslate", weights_fingerprint(checkpoint),
@@ -261,7 +227,7 @@ def test_every_parameter_has_a_description_and_ranges_are_enforced(ros, checkpoi
     from ha_planner.node import PlannerNode
     from ha_sim_bridge.node import SimBridgeNode
 
-    perception, *_ = _perception(ros, checkpoint)
+    perception, *_ = perception_node(ros, checkpoint)
     sim = ros.add(SimBridgeNode(context=ros.context,
                                 parameter_overrides=[Parameter("autostart", value=False)]))
     planner = ros.add(PlannerNode(context=ros.context, parameter_overrides=[
@@ -344,8 +310,8 @@ def test_the_dslate_stack_solves_episodes_after_a_2038_frame_and_a_refused_goal(
     goal = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
     ros.wait_for(lambda: cam.get_subscription_count() and goal.get_subscription_count(),
                  what="perception")
-    cam.publish(_image(10, (2**31 - 1) * 10**9))
-    goal.publish(_image(11, 5, size=32))
+    cam.publish(flat_image(10, (2**31 - 1) * 10**9))
+    goal.publish(flat_image(11, 5, size=32))
     ros.wait_for(lambda: log.count("goal image refused") == 1, what="the refused goal")
     solved = []
     for episode in (0, 1):
