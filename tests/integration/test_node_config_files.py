@@ -45,8 +45,8 @@ def test_the_committed_params_file_holds_the_config_defaults_and_is_installed(pa
 
 @pytest.mark.parametrize("package, name, value", [
     ("ha_sim_bridge", "objects", 3), ("ha_perception", "num_slots", 5), ("ha_planner", "seed", 7)])
-def test_the_params_file_loads_with_params_file_and_an_edited_copy_wins(package, name, value,
-                                                                         tmp_path):
+def test_the_params_file_loads_in_any_namespace_and_an_edited_copy_wins(package, name, value,
+                                                                       tmp_path):
     node, config, node_class, _ = _nodes()[package]
     committed = ROOT / "src" / package / "config" / f"{node}.yaml"
     defaults = {f.name: f.default for f in dataclasses.fields(config)}
@@ -54,9 +54,10 @@ def test_the_params_file_loads_with_params_file_and_an_edited_copy_wins(package,
     line = f"    {name}: {defaults[name]}\n"
     assert line in committed.read_text()
     edited.write_text(committed.read_text().replace(line, f"    {name}: {value}\n"))
-    for path, want in ((committed, defaults), (edited, defaults | {name: value})):
+    for path, want, ns in ((committed, defaults, []), (edited, defaults | {name: value}, []),
+                           (edited, defaults | {name: value}, ["-r", "__ns:=/cell1"])):
         context = Context()
-        rclpy.init(context=context, args=["--ros-args", "--params-file", str(path)])
+        rclpy.init(context=context, args=["--ros-args", *ns, "--params-file", str(path)])
         made = None
         try:
             made = node_class(context=context)

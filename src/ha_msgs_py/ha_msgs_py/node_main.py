@@ -17,9 +17,11 @@ def _value(v) -> str:
 
 
 def params_yaml(config, node: str) -> str:
-    """The ``--params-file`` YAML of ``config``'s defaults for the node named ``node``."""
+    """The ``--params-file`` YAML of ``config``'s defaults for the node named ``node``: keyed
+    ``/**`` (any node, in any namespace), so that the file also applies to a node started under
+    ``-r __ns:=/cell1`` or renamed."""
     lines = [f"# defaults of the {node} node (generated from {config.__name__}; "
-             f"ros2 run ... --ros-args --params-file THIS)", f"{node}:", "  ros__parameters:"]
+             f"ros2 run ... --ros-args --params-file THIS)", "/**:", "  ros__parameters:"]
     for f in dataclasses.fields(config):
         lines.append(f"    {f.name}: {_value(f.default)}")
     return "\n".join(lines) + "\n"

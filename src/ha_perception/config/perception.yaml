@@ -1,5 +1,5 @@
 # defaults of the perception node (generated from PerceptionConfig; ros2 run ... --ros-args --params-file THIS)
-perception:
+/**:
   ros__parameters:
     env: "block-rearrange"
     checkpoint: ""

@@ -46,7 +46,6 @@ import time
 from collections import deque
 
 import numpy as np
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
@@ -56,7 +55,7 @@ from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_image, stamp
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.params import declare_all
+from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .mailbox import Mailbox
 from .node_params import PARAMS, PerceptionConfig
@@ -94,7 +93,7 @@ class PerceptionNode(Node):
                                  qos.CAMERA)
         self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self.on_image("goal", m),
                                  qos.LATCHED)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        on_set_parameters(self, PARAMS, self._apply_parameters, refused=(UsageError,))
         self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
         self.worker.start()
 
@@ -137,44 +136,37 @@ class PerceptionNode(Node):
         self.get_logger().info(f"perception model loaded from {path} (weights "
                                f"{model.fingerprint})")
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        """Build the new configuration and prove it before accepting it (issue #28): values inside
+    def _apply_parameters(self, values: dict) -> None:
+        """Build the new configuration and prove it before taking it (issue #28): values inside
         their rules, a new model loaded and probed (finite slot states), the newest camera frame
-        accepted by the new image size, and the model encodes with the new K. Refused: the old
-        configuration keeps running, the reason is the result's one line. Accepted: the newest
-        goal and camera frames are encoded again with it."""
-        values = {p.name: p.value for p in params}
-        try:
-            new = PerceptionConfig(**(self._config_values() | values))
-            model, path = self._model, None
-            if {"checkpoint", "env", "threads", "device", "compile"} & set(values):
-                try:
-                    model, path = self._load(values)
-                except (OSError, ValueError, RuntimeError) as exc:
-                    raise UsageError(f"cannot load checkpoint: {exc}") from None
-            newest = self.mailbox.newest("camera")
-            if newest is not None and "image_size" in values:
-                try:
-                    self._decode("camera", newest, new, log=False)
-                except CodecError as exc:
-                    raise UsageError(f"image_size {new.image_size} refused: the newest camera "
-                                     f"frame does not fit it ({exc}); set the sim bridge's "
-                                     f"image_size first") from None
-            if model is not None and "num_slots" in values:
-                try:
-                    model.probe(new.num_slots or None)
-                except (ValueError, RuntimeError) as exc:
-                    raise UsageError(f"num_slots {new.num_slots} refused: {exc}") from None
-        except UsageError as exc:
-            reason = " ".join(str(exc).split())
-            self.get_logger().warning(f"parameters refused: {reason}")
-            return SetParametersResult(successful=False, reason=reason)
+        accepted by the new image size, and the model encodes with the new K. A UsageError
+        refuses it (``ha_msgs_py.params.on_set_parameters``): the old configuration keeps running.
+        Taken: the newest goal and camera frames are encoded again with it."""
+        new = PerceptionConfig(**(self._config_values() | values))
+        model, path = self._model, None
+        if {"checkpoint", "env", "threads", "device", "compile"} & set(values):
+            try:
+                model, path = self._load(values)
+            except (OSError, ValueError, RuntimeError) as exc:
+                raise UsageError(f"cannot load checkpoint: {exc}") from None
+        newest = self.mailbox.newest("camera")
+        if newest is not None and "image_size" in values:
+            try:
+                self._decode("camera", newest, new, log=False)
+            except CodecError as exc:
+                raise UsageError(f"image_size {new.image_size} refused: the newest camera "
+                                 f"frame does not fit it ({exc}); set the sim bridge's "
+                                 f"image_size first") from None
+        if model is not None and "num_slots" in values:
+            try:
+                model.probe(new.num_slots or None)
+            except (ValueError, RuntimeError) as exc:
+                raise UsageError(f"num_slots {new.num_slots} refused: {exc}") from None
         self.config = new
         if path is not None:
             self._install(model, path)  # announces it and encodes the newest frames again
         else:
             self.mailbox.restart()  # the newest goal and frame again, with the new values
-        return SetParametersResult(successful=True)
 
     def _config_values(self) -> dict:
         return {name: getattr(self.config, name) for name in PARAMS}

@@ -1,5 +1,5 @@
 # defaults of the planner node (generated from PlannerConfig; ros2 run ... --ros-args --params-file THIS)
-planner:
+/**:
   ros__parameters:
     env: "block-rearrange"
     graph: ""

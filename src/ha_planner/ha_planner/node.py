@@ -15,7 +15,6 @@ import sys
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
@@ -26,7 +25,7 @@ from ha_msgs_py import codecs, qos, topics
 from ha_msgs_py.entities_info import msg_to_entities_info
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.params import declare_all
+from ha_msgs_py.params import declare_all, on_set_parameters
 from ha_msgs_py.refusals import refusal_to_msg
 
 from .control import ControlConfig, HAPolicy
@@ -65,7 +64,7 @@ class PlannerNode(Node):
                                  qos.LATCHED)
         self.create_subscription(String, topics.ENTITIES_INFO, self.on_info, qos.LATCHED)
         self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self.on_select)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        on_set_parameters(self, PARAMS, self._apply_parameters)
 
     def _refused(self, reason: str) -> None:
         self.get_logger().error(reason)
@@ -99,25 +98,21 @@ class PlannerNode(Node):
         self.get_logger().info(f"graph {path}: {graph.num_nodes} nodes, {graph.num_edges} edges")
         return policy
 
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        changes = {p.name: p.value for p in params}
-        try:
-            values = self._values(changes)
-            self._check(values)
-            if set(changes) - {"mode", "max_retries", "avoid_no_ops"}:  # a new graph or policy
-                policy = self._load(values)
-                if wrong := self.session.misfit(policy.graph, values["entities"]):
-                    raise UsageError(f"{wrong}; nothing changed")
-                self.session.policy = policy
-        except (OSError, ValueError) as exc:
-            self.get_logger().warning(f"parameters refused: {exc}")
-            return SetParametersResult(successful=False, reason=" ".join(str(exc).split()))
+    def _apply_parameters(self, changes: dict) -> None:
+        """Prove ``changes`` (a new graph or policy loads and fits the slot states) and take them;
+        raise to refuse them (``ha_msgs_py.params.on_set_parameters``)."""
+        values = self._values(changes)
+        self._check(values)
+        if set(changes) - {"mode", "max_retries", "avoid_no_ops"}:  # a new graph or policy
+            policy = self._load(values)
+            if wrong := self.session.misfit(policy.graph, values["entities"]):
+                raise UsageError(f"{wrong}; nothing changed")
+            self.session.policy = policy
         self.session.source = values["entities"]
         if self._kick is None:
             # the new values are stored after this callback returns: a new graph or source checks
             # the slot states again, and `mode:=auto` acts at once, from a one-shot timer
             self._kick = self.create_timer(0.001, self._after_parameters)
-        return SetParametersResult(successful=True)
 
     def _after_parameters(self) -> None:
         self.destroy_timer(self._kick)

@@ -1,5 +1,5 @@
 # defaults of the sim_bridge node (generated from SimBridgeConfig; ros2 run ... --ros-args --params-file THIS)
-sim_bridge:
+/**:
   ros__parameters:
     env: "block-rearrange"
     objects: 4

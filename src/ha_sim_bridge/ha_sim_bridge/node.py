@@ -32,7 +32,6 @@ from dataclasses import fields, replace
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
-from rcl_interfaces.msg import SetParametersResult
 from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
@@ -53,7 +52,7 @@ from ha_msgs_py.codecs import (
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError
 from ha_msgs_py.node_main import run_node
-from ha_msgs_py.params import declare_all
+from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .node_params import PARAMS, SimBridgeConfig
 from .oracle import current_entities, goal_entities
@@ -91,7 +90,8 @@ class SimBridgeNode(Node):
         self.create_service(Trigger, topics.RESET_SERVICE, self._on_reset)
         self.republish_timer = None
         self._set_republish(self.config.republish_period)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        on_set_parameters(self, PARAMS, self._apply_parameters,
+                          refused=(TypeError, ValueError, RuntimeError, OSError))
         if self.config.autostart:
             self.reset_task()
         else:  # latched: a planner holding an older sim's episode learns that none runs now
@@ -105,21 +105,16 @@ class SimBridgeNode(Node):
         return self._session
 
     # ---- parameters ----------------------------------------------------------------------------
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        try:
-            new = replace(self.config,
-                          **{p.name: p.value for p in params if hasattr(self.config, p.name)})
-            # a new world's env is built now: one it refuses is refused here, the old one runs on
-            self._session.reconfigure(new)
-        except (TypeError, ValueError, RuntimeError, OSError) as exc:
-            reason = " ".join(str(exc).split())
-            self.get_logger().warning(f"parameters refused: {reason}")
-            return SetParametersResult(successful=False, reason=reason)
+    def _apply_parameters(self, changes: dict) -> None:
+        """Take ``changes`` for the next reset; raise to refuse them
+        (``ha_msgs_py.params.on_set_parameters``)."""
+        new = replace(self.config, **changes)
+        # a new world's env is built now: one it refuses is refused here, the old one runs on
+        self._session.reconfigure(new)
         if new.republish_period != self.config.republish_period:
             self._set_republish(new.republish_period)
         self.config = new
         self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
-        return SetParametersResult(successful=True)
 
     def _set_republish(self, period: float) -> None:
         if self.republish_timer is not None:
