@@ -101,3 +101,19 @@ def test_a_restart_queues_the_newest_camera_frame_too():
     box.put("camera", "c3", 3.0)
     box.restart()  # a frame waits already: kept
     assert box.waiting("camera") == ("c3", 3.0)
+
+
+def test_a_batch_taken_before_a_restart_records_nothing():
+    """A restart (new model, new K) while the worker encodes an older batch: that batch was
+    encoded under the old configuration, so the goal queued again must not be skipped as its
+    repeat."""
+    box = Mailbox()
+    box.put("goal", "g", 1.0)
+    assert box.take(block=False)[0][:2] == ("goal", "g")  # the worker starts on it
+    box.restart()  # meanwhile, another thread: a new K
+    box.encoded("goal", 7)  # the old batch finishes
+    assert not box.is_repeat("goal", 7)
+    (item,) = box.take(block=False)
+    assert item[:2] == ("goal", "g")
+    box.encoded("goal", 7)  # taken after the restart: recorded
+    assert box.is_repeat("goal", 7)

@@ -36,7 +36,7 @@ from .entities import Entities, EntitiesError
 from .errors import CodecError, UsageError
 from .topics import CAMERA_FRAME, TABLE_FRAME
 
-__all__ = ["EpisodeStatus", "action_from_json", "action_to_json", "entities_to_msg",
+__all__ = ["EpisodeStatus", "NO_EPISODE", "action_from_json", "action_to_json", "entities_to_msg",
            "image_to_msg", "msg_to_action", "msg_to_entities", "msg_to_image", "msg_to_status",
            "action_to_msg", "stamp_ns", "status_to_msg", "time_msg"]
 
@@ -215,13 +215,19 @@ def action_from_json(text: str) -> tuple[np.ndarray, dict]:
 
 
 # ---- episode status -------------------------------------------------------------------------
+#: what the status says before the first task (a sim bridge started with ``autostart:=false``)
+NO_EPISODE = "no episode: waiting for ha/reset"
+
+
 @dataclass(frozen=True)
 class EpisodeStatus:
     """What the sim bridge says about the running episode.
 
     ``num_constraints``, ``satisfied`` (indices of the constrained objects at their goal) and
     ``fractional_success`` are None for an external goal: the sim keeps its scene but cannot
-    tell which of its objects the submitted picture constrains.
+    tell which of its objects the submitted picture constrains. ``objects`` is the scene's object
+    count (perception takes K = objects + 1 from it); None from a sim bridge that does not say.
+    Episode -1 (:data:`NO_EPISODE`): no task has started yet.
     """
 
     env: str
@@ -237,6 +243,7 @@ class EpisodeStatus:
     num_constraints: int | None = None
     satisfied: tuple[int, ...] | None = None
     fractional_success: float | None = None
+    objects: int | None = None
 
     @property
     def done(self) -> bool:
@@ -252,7 +259,8 @@ def status_to_msg(status: EpisodeStatus, stamp: int) -> DiagnosticArray:
                                                            and not status.terminated)
     item.level = DiagnosticStatus.WARN if warn else DiagnosticStatus.OK
     state = "solved" if status.terminated else "truncated" if status.truncated else "running"
-    item.message = f"episode {status.episode} {state}, step {status.step}/{status.horizon}"
+    item.message = (f"episode {status.episode} {state}, step {status.step}/{status.horizon}"
+                    if status.episode >= 0 else NO_EPISODE)
     for key, value in ((k, v) for k, v in asdict(status).items() if v is not None):
         if key == "satisfied":
             value = ",".join(str(i) for i in value)

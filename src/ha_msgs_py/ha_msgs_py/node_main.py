@@ -61,9 +61,9 @@ def help_text(config, name: str, package: str, summary: str = "",
 
 
 def _wants_help(args) -> bool:
+    """``--help`` or ``-h`` anywhere, also among the ROS arguments (``--ros-args --help``, which
+    rcl itself does not know)."""
     argv = list(sys.argv[1:] if args is None else args)
-    if "--ros-args" in argv:
-        argv = argv[:argv.index("--ros-args")]
     return "--help" in argv or "-h" in argv
 
 
@@ -71,11 +71,10 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
              executable: str | None = None) -> int:
     """Build the node with ``factory()`` and spin it until SIGINT/SIGTERM or shutdown.
 
-    ``--help`` (or ``-h``, before any ``--ros-args``) prints the first paragraph of the node
-    module's docstring and the parameters of ``config`` (the node's config dataclass), and exits 0
-    without starting the node. Bad start-up parameters
-    (``ValueError``, ``ParameterException``) end the process with one line on stderr and exit
-    status 2.
+    ``--help`` (or ``-h``, anywhere) prints the first paragraph of the node module's docstring and
+    the parameters of ``config`` (the node's config dataclass), and exits 0 without starting the
+    node. Bad ROS arguments and bad start-up parameters (``ValueError``, ``ParameterException``)
+    end the process with one line on stderr and exit status 2.
     """
     if config is not None and _wants_help(args):
         from .fields import doc_summary
@@ -86,10 +85,18 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
         return 0
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
+    from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
 
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except UnknownROSArgsError as exc:  # e.g. a misspelt --ros-args flag
+        print(f"{name}: error: unknown ROS arguments {exc}; see --help", file=sys.stderr)
+        return 2
+    except RCLError as exc:  # e.g. a --params-file that is not YAML
+        print(f"{name}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
     node = None
     try:
         node = factory()

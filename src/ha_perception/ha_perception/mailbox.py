@@ -7,7 +7,9 @@ constraints matter more than one frame). An item with the stamp of the last one 
 stream (a re-publication of the same observation) is skipped; any other stamp is encoded, so an
 item stamped in the future cannot silence the ones after it. A new model or configuration forgets
 the stamps and queues the newest goal and camera frame again (their slot states came from the
-previous one, or they were refused by it).
+previous one, or they were refused by it); a batch taken before that restart, still being encoded
+under the old configuration, records nothing, so the frames queued again are not skipped as
+repeats of it.
 """
 from __future__ import annotations
 
@@ -31,6 +33,8 @@ class Mailbox:
         self.dropped = 0  #: items replaced before they were taken
         self.goal: Any = None  #: the newest goal message (queued again for a new model)
         self._newest: dict[str, Any] = {k: None for k in STREAMS}  # newest message per stream
+        self._generation = 0  # restarts so far
+        self._taken_in = 0  # the generation the worker's batch was taken in
 
     def put(self, stream: str, msg: Any, received: float) -> None:
         """A new ``msg`` on ``stream``, received at ``received`` (monotonic seconds)."""
@@ -58,6 +62,7 @@ class Mailbox:
                 return None
             batch = [(k, *self._waiting[k]) for k in STREAMS if self._waiting[k] is not None]
             self._waiting = {k: None for k in STREAMS}
+            self._taken_in = self._generation
             return batch
 
     def stop(self) -> None:
@@ -75,6 +80,7 @@ class Mailbox:
         """A new model or configuration: forget the stamps encoded; queue the newest goal and
         camera frame again unless a newer one waits."""
         with self._cond:
+            self._generation += 1
             self._last = {k: -1 for k in STREAMS}
             for stream in STREAMS:
                 msg = self._newest[stream]
@@ -95,6 +101,9 @@ class Mailbox:
         return stamp < self._last[stream]
 
     def encoded(self, stream: str, stamp: int) -> None:
-        """Record that the item stamped ``stamp`` on ``stream`` was encoded and published."""
-        self._last[stream] = stamp
+        """Record that the item stamped ``stamp`` on ``stream`` was encoded and published (not if
+        a restart came after its batch was taken: it was encoded under the old configuration)."""
+        with self._cond:
+            if self._taken_in == self._generation:
+                self._last[stream] = stamp
 

@@ -20,8 +20,10 @@ refused; each distinct reason is logged once. The camera topic is best effort: a
 for the transport (megabytes) may never arrive, and nothing can log that here.
 
 Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
-one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0 = objects + 1 as the
-checkpoint was trained), ``threads`` (torch CPU threads), ``device``, ``compile`` (encode
+one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0: the running
+task's objects + 1, from the sim bridge's episode status; the checkpoint's training K until a
+status says; a set K that cannot hold a task is one warning per task), ``threads`` (torch CPU
+threads), ``device``, ``compile`` (encode
 through ``torch.compile``; each new batch size or K compiles on its first frame, in the worker,
 and the probe that proves a change runs eagerly, so no parameter call waits for a compiler; the
 compiled path first runs on a frame, falling back to the eager one if the compiler fails),
@@ -46,12 +48,13 @@ import time
 from collections import deque
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_image, stamp_ns
+from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_image, msg_to_status, stamp_ns
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
@@ -83,6 +86,8 @@ class PerceptionNode(Node):
         self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.overlay_publisher = self.create_publisher(Image, topics.SLOT_OVERLAY, qos.LATCHED)
         self._overlay_at = -float("inf")  # monotonic time of the last overlay
+        self._task_objects: int | None = None  # the sim bridge's task (its episode status)
+        self._warned_episode = -1  # the last task told that num_slots cannot hold it
         try:
             self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
@@ -92,6 +97,8 @@ class PerceptionNode(Node):
         self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self.on_image("camera", m),
                                  qos.CAMERA)
         self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self.on_image("goal", m),
+                                 qos.LATCHED)
+        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self.on_status,
                                  qos.LATCHED)
         on_set_parameters(self, PARAMS, self._apply_parameters, refused=(UsageError,))
         self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
@@ -105,6 +112,14 @@ class PerceptionNode(Node):
     @property
     def model_loaded(self) -> bool:
         return self._model is not None
+
+    @property
+    def num_slots(self) -> int | None:
+        """K of the next encode: the ``num_slots`` parameter where set, else the running task's
+        objects + 1 (the sim bridge's episode status), else (None) the checkpoint's training K."""
+        if self.config.num_slots:
+            return self.config.num_slots
+        return None if self._task_objects is None else self._task_objects + 1
 
     @property
     def dropped(self) -> int:
@@ -171,6 +186,30 @@ class PerceptionNode(Node):
     def _config_values(self) -> dict:
         return {name: getattr(self.config, name) for name in PARAMS}
 
+    # ---- the task -------------------------------------------------------------------------------
+    def on_status(self, msg: DiagnosticArray) -> None:
+        """The sim bridge's episode status: its object count sets K (:attr:`num_slots`); a new K
+        encodes the newest goal and frame again. A ``num_slots`` that cannot hold the task is one
+        warning per task."""
+        try:
+            status = msg_to_status(msg)
+        except CodecError as exc:
+            self._log_once(f"episode status dropped: {exc}")
+            return
+        if status.objects is None or status.episode < 0:
+            return
+        before = self.num_slots
+        self._task_objects = status.objects
+        need, k = status.objects + 1, self.config.num_slots
+        if k and k < need and status.episode != self._warned_episode:
+            self._warned_episode = status.episode
+            self.get_logger().warning(
+                f"num_slots {k} cannot hold episode {status.episode}: its {status.objects} "
+                f"objects and the background need {need} slots; set num_slots to {need}, or to 0 "
+                f"to follow each task")
+        if self.num_slots != before:
+            self.mailbox.restart()  # the goal's slot states must have the task's K too
+
     # ---- images ---------------------------------------------------------------------------------
     def on_image(self, stream: str, msg: Image) -> None:
         self.mailbox.put(stream, msg, time.monotonic())
@@ -234,9 +273,9 @@ class PerceptionNode(Node):
             self._publish(model, [item for item in items if item[3].shape == shape])
 
     def _publish(self, model, items: list) -> None:
-        num_slots = self.config.num_slots or None
         try:
-            entities = model.encode(np.stack([img for *_, img in items]), num_slots=num_slots)
+            entities = model.encode(np.stack([img for *_, img in items]),
+                                    num_slots=self.num_slots)
         except (ValueError, RuntimeError) as exc:
             self.get_logger().error(f"perception failed on {len(items)} image(s): {exc}",
                                     throttle_duration_sec=5.0)

@@ -23,7 +23,8 @@ class PerceptionConfig:
     checkpoint: str = described(
         "", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one")
     num_slots: int = described(
-        0, "slots K per image; 0: the checkpoint's training K", range=(0, 64))
+        0, "slots K per image; 0: the running task's objects + 1 (the sim bridge's episode "
+           "status), the checkpoint's training K before any status", range=(0, 64))
     threads: int = described(1, "torch CPU threads; 0: leave torch's default", range=(0, 256))
     device: str = described(
         "auto", "where dSLATE runs: auto (CUDA when there is one), cpu, cuda or cuda:N")

@@ -40,6 +40,7 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import (
+    NO_EPISODE,
     EpisodeStatus,
     entities_to_msg,
     image_to_msg,
@@ -96,8 +97,8 @@ class SimBridgeNode(Node):
             self.reset_task()
         else:  # latched: a planner holding an older sim's episode learns that none runs now
             self._pub_status.publish(status_to_msg(EpisodeStatus(
-                self.config.env, -1, 0, 0, "task", 0, 0, "no episode: waiting for ha/reset", False,
-                False), self._new_stamp()))
+                self.config.env, -1, 0, 0, "task", 0, 0, NO_EPISODE, False, False),
+                self._new_stamp()))
 
     @property
     def session(self) -> SimSession:
