@@ -318,3 +318,17 @@ def test_the_dslate_stack_solves_episodes_after_a_2038_frame_and_a_refused_goal(
         _solve(ros, status, episode)
         solved.append(msg_to_status(status.msgs[-1]).fractional_success)
     assert solved == [1.0, 1.0]
+
+
+def test_a_stock_volatile_goal_publisher_puts_no_qos_warning_in_perceptions_log(ros, checkpoint):
+    """``ros2 topic pub /ha/goal/image ...`` offers VOLATILE: it cannot match perception's latched
+    goal subscription, which is no fault (the sim bridge re-publishes adopted goals latched), so
+    perception says so once as info instead of rclpy's incompatible-QoS warning."""
+    log = Rosout(ros)
+    perception_node(ros, checkpoint)
+    stock = ros.probe.create_publisher(Image, topics.GOAL_IMAGE, 10)  # ros2 topic pub's default
+    ros.wait_for(lambda: log.count("a goal publisher offers a QoS"), timeout=20,
+                 what="perception's note on the volatile goal publisher")
+    assert stock.get_subscription_count() == 0
+    assert log.count("incompatible QoS") == 0
+    assert [m.level for m in log.lines if "a goal publisher offers" in m.msg] == [Log.INFO]

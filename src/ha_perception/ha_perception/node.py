@@ -49,6 +49,7 @@ from collections import deque
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
@@ -96,8 +97,11 @@ class PerceptionNode(Node):
         # subscribe after loading, so that a matched subscription means a model is ready
         self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self.on_image("camera", m),
                                  qos.CAMERA)
-        self.create_subscription(Image, topics.GOAL_IMAGE, lambda m: self.on_image("goal", m),
-                                 qos.LATCHED)
+        # a goal published volatile (``ros2 topic pub``'s default) cannot match this latched
+        # subscription; the sim bridge adopts it and re-publishes it latched, so that is no fault
+        self.create_subscription(
+            Image, topics.GOAL_IMAGE, lambda m: self.on_image("goal", m), qos.LATCHED,
+            event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_goal_publisher))
         self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self.on_status,
                                  qos.LATCHED)
         on_set_parameters(self, PARAMS, self._apply_parameters, refused=(UsageError,))
@@ -186,6 +190,13 @@ class PerceptionNode(Node):
     def _config_values(self) -> dict:
         return {name: getattr(self.config, name) for name in PARAMS}
 
+    def _on_goal_publisher(self, event) -> None:
+        """A goal publisher whose QoS cannot reach the latched goal subscription (once, as info
+        rather than rclpy's warning: perception reads the goal from the sim bridge)."""
+        self._log_once("a goal publisher offers a QoS this latched subscription cannot take (as "
+                       "`ros2 topic pub` does); the sim bridge adopts its goals and re-publishes "
+                       "them latched, which perception reads", level="info")
+
     # ---- the task -------------------------------------------------------------------------------
     def on_status(self, msg: DiagnosticArray) -> None:
         """The sim bridge's episode status: its object count sets K (:attr:`num_slots`); a new K
@@ -222,11 +233,11 @@ class PerceptionNode(Node):
                 self.get_logger().error(f"perception worker: {type(exc).__name__}: {exc}",
                                         throttle_duration_sec=5.0)
 
-    def _log_once(self, text: str, detail: str = "") -> None:
+    def _log_once(self, text: str, detail: str = "", level: str = "error") -> None:
         """Log ``text`` (plus ``detail``, which does not count) the first time only."""
         if text not in self._logged:
             self._logged.add(text)
-            self.get_logger().error(text + detail)
+            getattr(self.get_logger(), level)(text + detail)
 
     def _decode(self, stream: str, msg: Image, config: PerceptionConfig | None = None,
                 log: bool = True) -> np.ndarray:
