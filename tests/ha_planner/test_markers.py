@@ -86,26 +86,22 @@ def test_the_marker_array_draws_entities_goals_and_the_labelled_action():
 
 
 class _Publisher:
-    def __init__(self, subscribers: int) -> None:
-        self.subscribers, self.sent = subscribers, []
-
-    def get_subscription_count(self) -> int:
-        return self.subscribers
+    def __init__(self) -> None:
+        self.sent = []
 
     def publish(self, msg) -> None:
         self.sent.append(msg)
 
 
-def test_markers_are_built_only_for_a_subscriber_and_a_failure_only_reported():
+def test_markers_are_published_for_every_action_and_a_failure_only_reported():
     session = PlannerSession("oracle", HAPolicy(_graph()))
     cur = _entities([1.0, 9.0], [2, 3])
     assert session.on_entities("current", 5, cur) and session.on_entities("goal", 6, cur)
     choice = Choice(np.zeros(6), 5, 6, {"source": "edge", "constraint": 0, "edge": [0, 1]})
     reports = []
-    idle, watched = _Publisher(0), _Publisher(1)
-    publish_markers(idle, session, choice, reports.append)
+    watched = _Publisher()  # latched: with or without a subscriber now
     publish_markers(watched, session, choice, reports.append)
-    assert idle.sent == [] and len(watched.sent) == 1 and reports == []
+    assert len(watched.sent) == 1 and reports == []
     assert watched.sent[0].markers[1].header.stamp.nanosec == 5
     wide = Entities(cur.z, np.zeros((2, 3), np.float32), cur.attn)  # another state width
     session.current = (5, wide)

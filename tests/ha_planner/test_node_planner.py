@@ -89,6 +89,23 @@ def test_auto_mode_acts_once_per_observation_until_done(ros, oracle_dir, task):
     assert [stamp_ns(m) for m in actions.msgs] == [20, 50]
 
 
+def test_a_viewer_that_joins_after_an_action_gets_its_markers(ros, oracle_dir, task):
+    """Markers are latched and published for every action, watched or not (RViz opened later,
+    ``ros2 topic echo --once /ha/planner/markers``)."""
+    from visualization_msgs.msg import MarkerArray
+
+    _planner(ros, oracle_dir, mode="auto")
+    feed = Feed(ros)
+    actions = ros.listen(PoseArray, topics.ACTION, qos.ACTION)
+    feed.pair(task)
+    feed.status.publish(status_msg(obs=20))
+    ros.wait_for(lambda: actions.msgs, what="auto action")
+    late = ros.listen(MarkerArray, topics.MARKERS, qos.LATCHED)
+    ros.wait_for(lambda: late.msgs, what="the last markers, latched")
+    arrow = [m for m in late.msgs[-1].markers if m.ns == "action"]
+    assert arrow and arrow[0].header.stamp.nanosec == 20
+
+
 def test_no_action_for_the_previous_tasks_goal(ros, oracle_dir, task):
     """A new task (goal stamp 11) with the old goal's slot states (stamp 10) still latched:
     wait."""

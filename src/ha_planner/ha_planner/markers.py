@@ -16,8 +16,9 @@ as text. Every array starts with a DELETEALL, so markers of slots that left vani
 except :func:`planner_markers`, which builds the message (its types imported on first use, so
 that the planner's core imports no ROS).
 
-The planner node publishes them after each action of ``mode:=auto`` while anything subscribes
-(RViz, Foxglove, a recorder): with no subscriber they cost one count of subscriptions.
+The planner node publishes them after each action of ``mode:=auto`` (after the action itself,
+so the action does not wait for them), latched: RViz, Foxglove, ``ros2 topic echo --once`` or a
+recorder that joins late gets the last ones.
 """
 from __future__ import annotations
 
@@ -141,11 +142,10 @@ def session_markers(session: PlannerSession, choice: Choice):
 
 def publish_markers(publisher, session: PlannerSession, choice: Choice,
                     report: Callable[[str], None]) -> None:
-    """The planner's step: while anything subscribes to ``publisher``, the markers of ``session``
-    and ``choice`` (:func:`session_markers`). Drawing must never stop the planner: a failure goes
-    to ``report`` (the session's log-once) and the action stands."""
-    if not publisher.get_subscription_count():
-        return
+    """The planner's step: the markers of ``session`` and ``choice`` (:func:`session_markers`)
+    on ``publisher``, which is latched, so a viewer that joins later gets the last ones. Drawing
+    must never stop the planner: a failure goes to ``report`` (the session's log-once) and the
+    action stands."""
     try:
         publisher.publish(session_markers(session, choice))
     except (ValueError, IndexError, TypeError, AttributeError) as exc:
