@@ -172,3 +172,26 @@ def test_compile_loads_a_compiled_model_whose_probe_and_callback_run_eagerly(
     ros.wait_for(lambda: current.msgs and stamp_ns(current.msgs[-1]) == 300, what="slot states")
     # the worker's frame went through the compiled path
     assert calls == ["channels_last", "refine"]
+
+
+def test_each_camera_frame_gets_its_slot_centres_as_an_image_marker_stamped_like_it(
+        ros, checkpoint):
+    from visualization_msgs.msg import ImageMarker
+
+    from ha_perception.overlay import slot_centres
+
+    node, cam, _, current, _ = perception_node(ros, checkpoint, num_slots=4)
+    marks = ros.listen(ImageMarker, topics.SLOT_ANNOTATIONS, qos.LATCHED)
+    cam.publish(flat_image(90, 200))
+    ros.wait_for(lambda: marks.msgs and current.msgs, what="slot states and their annotation")
+    mark, ent = marks.msgs[-1], msg_to_entities(current.msgs[-1])
+    assert stamp_ns(mark) == 200 and mark.header.frame_id == topics.CAMERA_FRAME
+    slots, centres = slot_centres(ent.attn, 64, 64)
+    assert mark.type == ImageMarker.POINTS and len(mark.points) == len(slots) >= 1
+    np.testing.assert_allclose([[p.x, p.y] for p in mark.points], centres, rtol=1e-6)
+    assert all(0 <= p.x <= 64 and 0 <= p.y <= 64 for p in mark.points)
+    assert len(mark.outline_colors) == len(slots)
+    assert node.set_parameters([Parameter("annotations", value=False)])[0].successful
+    cam.publish(flat_image(91, 300))
+    ros.wait_for(lambda: stamp_ns(current.msgs[-1]) == 300, what="the next slot states")
+    assert stamp_ns(marks.msgs[-1]) == 200  # off: none for that frame

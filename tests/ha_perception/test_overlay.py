@@ -93,3 +93,15 @@ def test_the_overlay_comes_with_the_frames_stamp_at_most_once_per_period(ros, ch
     (msg,) = overlays.msgs  # three frames within one period: one overlay, the first
     assert stamp_ns(msg) == 1 and msg.header.frame_id == topics.CAMERA_FRAME
     assert msg_to_image(msg).shape == (256, 256, 3)
+
+
+def test_slot_centres_are_the_centres_of_the_tokens_each_slot_wins():
+    from ha_perception.overlay import slot_centres
+
+    attn = np.zeros((3, 16))  # a 4 x 4 token grid over an 8 x 8 image: 2 x 2 pixels a token
+    attn[0, :] = 0.1
+    attn[1, [0, 1]] = 1.0  # tokens (0, 0) and (0, 1): centre x = 2, y = 1
+    attn[2, 15] = 1.0  # token (3, 3): centre (7, 7)
+    slots, centres = slot_centres(attn, 8, 8)
+    assert slots.tolist() == [0, 1, 2]  # slot 0 wins the other 13 tokens
+    np.testing.assert_allclose(centres[1:], [[2.0, 1.0], [7.0, 7.0]])

@@ -29,16 +29,19 @@ from dataclasses import MISSING, asdict, dataclass, fields
 import numpy as np
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from geometry_msgs.msg import Pose, PoseArray
+from geometry_msgs.msg import Point, Pose, PoseArray
 from sensor_msgs.msg import Image, PointCloud2, PointField
+from std_msgs.msg import ColorRGBA
+from visualization_msgs.msg import ImageMarker
 
 from .entities import Entities, EntitiesError
 from .errors import CodecError, UsageError
+from .palette import PALETTE
 from .topics import CAMERA_FRAME, TABLE_FRAME
 
 __all__ = ["EpisodeStatus", "NO_EPISODE", "action_from_json", "action_to_json", "entities_to_msg",
            "image_to_msg", "msg_to_action", "msg_to_entities", "msg_to_image", "msg_to_status",
-           "action_to_msg", "stamp_ns", "status_to_msg", "time_msg"]
+           "action_to_msg", "slots_to_image_marker", "stamp_ns", "status_to_msg", "time_msg"]
 
 #: where to draw a slot (x, y, z: coordinates), then its identity z, state s and mask attn
 _SLOT_FIELDS = ("x", "y", "z", "identity", "state", "attn")
@@ -162,6 +165,24 @@ def msg_to_entities(msg: PointCloud2) -> Entities:
 
 
 # ---- actions --------------------------------------------------------------------------------
+# ---- image annotations ------------------------------------------------------------------------
+def slots_to_image_marker(slots: np.ndarray, centres: np.ndarray, stamp: int,
+                          frame_id: str = CAMERA_FRAME, size: float = 4.0):
+    """Slot indices [P] at pixel centres [P, 2] (x, y) of a camera frame -> one
+    visualization_msgs/ImageMarker of type POINTS, stamped like the frame: a point per slot in
+    its ``palette`` colour (the overlay's and the markers'), ``size`` pixels across. Foxglove's
+    Image panel draws it over the image of the same stamp. (Jazzy's visualization_msgs has no
+    ImageMarkerArray, so all slots ride in one marker.)"""
+    msg = ImageMarker(ns="slots", id=0, type=ImageMarker.POINTS, action=ImageMarker.ADD,
+                      scale=float(size))
+    _header(msg, stamp, frame_id)
+    colours = PALETTE[np.asarray(slots, int) % len(PALETTE)] / 255.0
+    msg.points = [Point(x=float(x), y=float(y)) for x, y in np.asarray(centres, float)]
+    msg.outline_colors = [ColorRGBA(r=float(r), g=float(g), b=float(b), a=1.0)
+                          for r, g, b in colours]
+    return msg
+
+
 def action_to_msg(action: np.ndarray, stamp: int, frame_id: str = TABLE_FRAME) -> PoseArray:
     """(w, Δw) [6] -> PoseArray [pick w, place w + Δw], stamped with the observation's stamp."""
     a = np.asarray(action, dtype=np.float64)

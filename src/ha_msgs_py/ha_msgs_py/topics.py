@@ -37,6 +37,7 @@ __all__ = [
     "RECORDED",
     "RESET_SERVICE",
     "SELECT_ACTION_SERVICE",
+    "SLOT_ANNOTATIONS",
     "SLOT_OVERLAY",
     "TABLE_FRAME",
 ]
@@ -52,6 +53,7 @@ EPISODE_STATUS = "ha/episode/status"
 # for people and their tools (RViz, Foxglove, diagnostic aggregators): nothing in the stack reads
 # them
 SLOT_OVERLAY = "ha/perception/overlay"
+SLOT_ANNOTATIONS = "ha/perception/annotations"
 MARKERS = "ha/planner/markers"
 #: relative like the rest, so that it is /diagnostics outside a namespace (the ROS convention)
 DIAGNOSTICS = "diagnostics"
@@ -130,10 +132,16 @@ INTERFACE: tuple[Interface, ...] = (
         "default).",
     ),
     Interface(
+        SLOT_ANNOTATIONS, "visualization_msgs/msg/ImageMarker", "LATCHED", ("perception",), (),
+        "Each camera frame's slot centres (the overlay's label positions) as one image marker of "
+        "points in pixels, a point per slot in its colour, stamped like the frame: Foxglove's "
+        "Image panel draws them over the camera image (`annotations`, on by default).",
+    ),
+    Interface(
         MARKERS, "visualization_msgs/msg/MarkerArray", "LATCHED", ("planner",), (),
         "What the planner sees and does, in the table frame: a sphere per entity, a cube per goal "
         "position, and the chosen pick -> place arrow labelled with its source (edge, fallback); "
-        "published with each action of auto mode while anything subscribes (ha_planner.markers).",
+        "published latched after each action of auto mode (ha_planner.markers).",
     ),
     Interface(
         DIAGNOSTICS, "diagnostic_msgs/msg/DiagnosticArray", "DEFAULT", ("sim_bridge", "planner"),

@@ -9,3 +9,4 @@
     compile: false
     image_size: 0
     overlay_period: 0.0
+    annotations: true

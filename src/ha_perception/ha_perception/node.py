@@ -29,7 +29,8 @@ and the probe that proves a change runs eagerly, so no parameter call waits for 
 compiled path first runs on a frame, falling back to the eager one if the compiler fails),
 ``image_size`` and ``overlay_period`` (s between slot-mask overlay images on
 ``ha/perception/overlay``, each slot its colour and index; 0, the default, publishes none and
-costs nothing). A missing or corrupt
+costs nothing) and ``annotations`` (each camera frame's slot centres as an image marker on
+``ha/perception/annotations``, stamped like the frame; on by default). A missing or corrupt
 checkpoint is logged and leaves the node up without a model (images are dropped with a throttled
 error); setting ``checkpoint`` to a good file then loads it. Every change is proved before it is
 accepted (a new checkpoint loads with finite weights and encodes a probe frame to finite slot
@@ -53,9 +54,17 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
+from visualization_msgs.msg import ImageMarker
 
 from ha_msgs_py import qos, topics
-from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_image, msg_to_status, stamp_ns
+from ha_msgs_py.codecs import (
+    entities_to_msg,
+    image_to_msg,
+    msg_to_image,
+    msg_to_status,
+    slots_to_image_marker,
+    stamp_ns,
+)
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
@@ -63,7 +72,7 @@ from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .mailbox import Mailbox
 from .node_params import PARAMS, PerceptionConfig
-from .overlay import slot_overlay
+from .overlay import slot_centres, slot_overlay
 
 __all__ = ["PerceptionNode", "main"]
 
@@ -86,6 +95,8 @@ class PerceptionNode(Node):
             "camera": self.create_publisher(PointCloud2, topics.CURRENT_ENTITIES, qos.LATCHED)}
         self.info_publisher = self.create_publisher(String, topics.ENTITIES_INFO, qos.LATCHED)
         self.overlay_publisher = self.create_publisher(Image, topics.SLOT_OVERLAY, qos.LATCHED)
+        self.annotation_publisher = self.create_publisher(ImageMarker, topics.SLOT_ANNOTATIONS,
+                                                          qos.LATCHED)
         self._overlay_at = -float("inf")  # monotonic time of the last overlay
         self._task_objects: int | None = None  # the sim bridge's task (its episode status)
         self._warned_episode = -1  # the last task told that num_slots cannot hold it
@@ -296,7 +307,23 @@ class PerceptionNode(Node):
             self.slot_publishers[stream].publish(entities_to_msg(entities[i], stamp_ns(msg),
                                                        msg.header.frame_id))
             self.latency_ms.append(1000.0 * (time.monotonic() - received))
+        self._annotate(items, entities)
         self._maybe_overlay(items, entities)
+
+    def _annotate(self, items: list, entities) -> None:
+        """Each camera frame's slot centres as an image marker stamped like it, after its slot
+        states went out (``annotations``; the overlay's label positions)."""
+        if not self.config.annotations:
+            return
+        for i, (stream, msg, _, img) in enumerate(items):
+            if stream == "camera":
+                try:
+                    slots, centres = slot_centres(entities[i].attn, *img.shape[:2])
+                except ValueError as exc:
+                    self._log_once(f"no slot annotations: {exc}")
+                    continue
+                self.annotation_publisher.publish(slots_to_image_marker(
+                    slots, centres, stamp_ns(msg), msg.header.frame_id))
 
     def _maybe_overlay(self, items: list, entities) -> None:
         """The newest camera frame's slot-mask overlay (``ha_perception.overlay``), after its slot

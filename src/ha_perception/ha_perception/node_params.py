@@ -39,6 +39,9 @@ class PerceptionConfig:
     overlay_period: float = described(
         0.0, "s between slot-mask overlay images (ha/perception/overlay); 0: none",
         range=(0.0, 3600.0))
+    annotations: bool = described(
+        True, "publish each camera frame's slot centres as an image marker "
+              "(ha/perception/annotations), which Foxglove draws over the camera image")
 
     def __post_init__(self) -> None:
         check_fields(self)
