@@ -63,8 +63,10 @@ def _run(args) -> int:
     try:
         if args.in_process:
             from ha_perception.node import PerceptionNode
+            from ha_perception.node_params import ANY_SIZE
 
-            params = {"env": args.env, "checkpoint": args.checkpoint, "image_size": 0,
+            # the bag's frames at whatever size they were recorded, resized to the model's input
+            params = {"env": args.env, "checkpoint": args.checkpoint, "image_size": ANY_SIZE,
                       "num_slots": recorded_slots(frames) or 0}
             nodes.append(PerceptionNode(context=context, namespace=args.namespace or None,
                                         parameter_overrides=[Parameter(k, value=v)
