@@ -20,10 +20,12 @@ from std_srvs.srv import Trigger
 
 from ha_msgs_py.codecs import action_from_json, entities_to_msg, msg_to_action, stamp_ns
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
+from ha_msgs_py.refusals import msg_to_refusals
 from ha_planner.control import ControlConfig, HAPolicy
 from ha_planner.graph_files import load_graph, save_graph
 from ha_sim_bridge.oracle import current_entities, goal_entities
 
+from node_doubles import Sent
 from stack_helpers import oracle_graph, status_msg
 
 pytestmark = pytest.mark.timeout(120)
@@ -170,6 +172,36 @@ def test_auto_mode_logs_why_it_cannot_act_and_each_action(make, log, task, tmp_p
     np.testing.assert_allclose(logged, np.round(msg_to_action(sent), 3), atol=1e-9)  # mm precision
     assert any(abs(v - round(v, 2)) > 1e-9 for v in logged)  # three decimals, not fewer
     assert "'source': 'edge'" in line and "'constraint'" in line
+
+
+class _Undrawable(Sent):
+    """A marker publisher with a subscriber, whose every message fails to go out."""
+
+    def get_subscription_count(self) -> int:
+        return 1
+
+    def publish(self, msg) -> None:
+        raise ValueError("cannot draw")
+
+
+def test_a_refusal_goes_to_diagnostics_once_and_a_marker_failure_only_to_the_log(make, log, task):
+    node = make(oracle_graph(), entities="oracle", mode="auto")
+    node.diagnostics_publisher, node.marker_publisher = Sent(), _Undrawable()
+    broken = entities_to_msg(current_entities(task), 20)
+    broken.data = broken.data[:-8]
+    node.on_entities("current", broken)
+    node.on_entities("current", broken)
+    (refusal,) = node.diagnostics_publisher.msgs
+    (reason,) = msg_to_refusals(refusal)
+    assert reason.startswith("current slot states refused: ") and reason in log.lines("error")
+    _feed(node, task)
+    node.on_status(status_msg(obs=20))
+    node.on_entities("current", entities_to_msg(current_entities(task), 30))
+    node.on_status(status_msg(obs=30, step=1))
+    assert len(node.action_publisher.msgs) == 2  # the drawing failed, the actions went out
+    assert [m for m in log.lines("error") if m.startswith("no markers")] == [
+        "no markers: ValueError: cannot draw"]
+    assert len(node.diagnostics_publisher.msgs) == 1  # no refusal: a stack runner goes on
 
 
 # ---- slot states that do not fit -------------------------------------------------------------

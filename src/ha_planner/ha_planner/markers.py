@@ -143,7 +143,7 @@ def publish_markers(publisher, session: PlannerSession, choice: Choice,
                     report: Callable[[str], None]) -> None:
     """The planner's step: while anything subscribes to ``publisher``, the markers of ``session``
     and ``choice`` (:func:`session_markers`). Drawing must never stop the planner: a failure goes
-    to ``report`` (the session's log-once) and the action stands."""
+    to ``report`` (the node logs it once, as no refusal) and the action stands."""
     if not publisher.get_subscription_count():
         return
     try:

@@ -47,7 +47,9 @@ class PlannerNode(Node):
         # one-shot timer: check the pair again and act, once new parameters are stored
         self._kick = None
         self._check(self._values())  # bad mode / entities / control choices: refuse to start
-        self._diagnostics = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DEFAULT)
+        # its refusals, for diagnostic tools and the stack runner (ha_msgs_py.refusals)
+        self.diagnostics_publisher = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS,
+                                                           qos.DEFAULT)
         #: the slot states, status, checks and retry budget (ha_planner.session)
         self.session = PlannerSession(self.get_parameter("entities").value, refuse=self._refused)
         try:
@@ -58,6 +60,7 @@ class PlannerNode(Node):
         self.action_publisher = self.create_publisher(PoseArray, topics.ACTION, qos.ACTION)
         # what it sees and does (markers.py); latched: a late viewer gets the last
         self.marker_publisher = self.create_publisher(MarkerArray, topics.MARKERS, qos.LATCHED)
+        self._drawing_failures: set[str] = set()  # why markers could not be drawn, logged once
         for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
             self.create_subscription(PointCloud2, topic,
                                      lambda m, w=which: self.on_entities(w, m), qos.LATCHED)
@@ -68,8 +71,17 @@ class PlannerNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _refused(self, reason: str) -> None:
+        """A refusal of input (the session's, once per reason): logged and on /diagnostics."""
         self.get_logger().error(reason)
-        self._diagnostics.publish(refusal_to_msg(reason, self.get_clock().now().nanoseconds))
+        stamp = self.get_clock().now().nanoseconds
+        self.diagnostics_publisher.publish(refusal_to_msg(reason, stamp))
+
+    def _not_drawn(self, reason: str) -> None:
+        """Why the markers failed, logged once per reason; no refusal: the action stands, and a
+        stack runner that stops on refusals goes on."""
+        if reason not in self._drawing_failures:
+            self._drawing_failures.add(reason)
+            self.get_logger().error(reason)
 
     @property
     def rechecking(self) -> bool:
@@ -178,7 +190,7 @@ class PlannerNode(Node):
                                     throttle_duration_sec=5.0)
             return
         self.action_publisher.publish(codecs.action_to_msg(c.action, c.observation_stamp_ns))
-        publish_markers(self.marker_publisher, self.session, c, self.session.refuse)
+        publish_markers(self.marker_publisher, self.session, c, self._not_drawn)
         self.get_logger().debug(f"action for observation {c.observation_stamp_ns}: "
                                 f"{np.round(c.action, 3).tolist()} {c.decision}")
 
