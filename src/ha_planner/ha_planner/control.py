@@ -231,7 +231,7 @@ class HAPolicy:
         weights = rowwise_distance(s_t, s_g, cfg.rank_metric or g.meta.isolate_metric)
         tests = {"valid": valid} | self.filters(scene, scene.j)
         possible = _passes(tests)
-        room: list[tuple[int, int]] = []
+        room: list[tuple[int, np.ndarray]] = []
         if possible.any():  # l.10: select-constraint = filter, rank, sample
             k, probs = self._sample(weights, possible, rng)
             action = self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
@@ -244,7 +244,8 @@ class HAPolicy:
         if explain:  # the alternatives the step had, each through the same edge action
             edges = {int(k): self._edge_action(scene.i[k], scene.j[k], s_t[k], s_g[k])
                      for k in np.flatnonzero(possible)}
-            rooms = {(b, d): self._edge_action(scene.i[b], d, s_src=s_t[b]) for b, d in room}
+            rooms = {(int(b), int(d)): self._edge_action(scene.i[b], int(d), s_src=s_t[b])
+                     for b, dests in room for d in dests}
         return Explanation(goal_on, perm, scene, (s_t, s_g), tests, possible, weights, decision,
                            action, edges, rooms)
 
@@ -291,8 +292,9 @@ class HAPolicy:
         return scene, valid
 
     def _fallback(self, scene, valid, weights, perm, possible, states, rng,
-                  explain) -> tuple[np.ndarray | None, Decision, list[tuple[int, int]]]:
-        """(action, decision, the make-room moves it chose among: [] unless make-room ran)."""
+                  explain) -> tuple[np.ndarray | None, Decision, list[tuple[int, np.ndarray]]]:
+        """(action, decision, the make-room options it chose among, ``room_options``' (entity,
+        nodes) pairs: [] unless make-room ran)."""
         cfg = self.config
         if cfg.fallback == "shortest_path":
             hop = self._paths.first_hops(scene, valid)
@@ -308,8 +310,7 @@ class HAPolicy:
             if move is not None:
                 b, dest = move
                 return self._edge_action(scene.i[b], dest, s_src=states[b]), Decision(
-                    "room", perm, b, int(scene.i[b]), dest, candidates=possible), [
-                    (int(m), int(d)) for m, dests in options for d in dests]
+                    "room", perm, b, int(scene.i[b]), dest, candidates=possible), options
         decision = Decision("random", perm, candidates=possible)
         if explain:  # what the fallback is, not a draw from the env's action space
             return None, decision, []
