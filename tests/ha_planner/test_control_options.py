@@ -11,7 +11,8 @@ import pytest
 from ha_lab.eval.synthetic import GridWorld
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.errors import UsageError
-from ha_planner.control import EDGE_ACTIONS, FALLBACKS, SAMPLES, ControlConfig, HAPolicy, align
+from ha_msgs_py.vocabulary import EDGE_ACTIONS, FALLBACKS, SAMPLES
+from ha_planner.control import ControlConfig, HAPolicy, align
 from ha_planner.graph_meta import GraphConfig
 
 from stack_helpers import grid_node

@@ -165,7 +165,8 @@ def test_oracle_mode_publishes_ground_truth_entities(ros):
 def test_session_external_goal_ends_at_its_horizon():
     import itertools
 
-    from ha_sim_bridge.session import SimBridgeConfig, SimSession
+    from ha_sim_bridge.node_params import SimBridgeConfig
+    from ha_sim_bridge.session import SimSession
 
     clock = itertools.count(1).__next__
     session = SimSession(SimBridgeConfig(objects=2, horizon_factor=1.5))
@@ -227,7 +228,8 @@ def test_session_builds_a_new_worlds_env_when_reconfigured_and_uses_it_at_the_re
     from itertools import count
 
     from ha_msgs_py.errors import UsageError
-    from ha_sim_bridge.session import SimBridgeConfig, SimSession
+    from ha_sim_bridge.node_params import SimBridgeConfig
+    from ha_sim_bridge.session import SimSession
 
     clock = count(1).__next__
     session = SimSession(SimBridgeConfig(objects=3))

@@ -117,7 +117,7 @@ def test_baseline_train_flags_build_the_config_and_every_shipped_baseline_config
 def _sim_bridge_params():
     pytest.importorskip("rclpy")
     from ha_sim_bridge.node import PARAMS
-    from ha_sim_bridge.session import SimBridgeConfig
+    from ha_sim_bridge.node_params import SimBridgeConfig
 
     return PARAMS, SimBridgeConfig
 
@@ -142,7 +142,7 @@ def test_the_nodes_declare_the_derived_tables():
 
     assert ha_planner.node.PARAMS is PLANNER_PARAMS
     assert ha_perception.node.PARAMS is PERCEPTION_PARAMS
-    from ha_sim_bridge.session import SimBridgeConfig
+    from ha_sim_bridge.node_params import SimBridgeConfig
 
     assert list(ha_sim_bridge.node.PARAMS) == [f.name for f in fields(SimBridgeConfig)]
 

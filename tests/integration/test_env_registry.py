@@ -82,7 +82,7 @@ def test_object_counts_one_rule_per_env_for_the_cli_the_envs_and_the_sim_bridge(
     from ha_sim_bridge.envs import make_env
     from ha_sim_bridge.envs.block_rearrange import BlockRearrangeEnv
     from ha_sim_bridge.envs.block_stack import BlockStackEnv
-    from ha_sim_bridge.session import SimBridgeConfig
+    from ha_sim_bridge.node_params import SimBridgeConfig
 
     assert {n: s.max_objects for n, s in ENVS.items()} == {
         "block-rearrange": 15, "block-stack": 15, "tabletop-rearrange": 40,
@@ -108,7 +108,7 @@ def test_image_sizes_one_rule_for_the_envs_and_both_nodes():
     from ha_msgs_py.envs import check_image_size
     from ha_perception.node_params import PerceptionConfig
     from ha_sim_bridge.envs import make_env
-    from ha_sim_bridge.session import SimBridgeConfig
+    from ha_sim_bridge.node_params import SimBridgeConfig
 
     assert check_image_size(32) == 32 and check_image_size(0, allow_zero=True) == 0
     for bad in (10, 0, -8, 2, 6.0):

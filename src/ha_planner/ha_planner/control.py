@@ -59,8 +59,7 @@ from .scene import (
     supporting,
 )
 
-__all__ = ["PRESETS", "SAMPLES", "EDGE_ACTIONS", "FALLBACKS", "ControlConfig", "Decision",
-           "Explanation", "align", "HAPolicy"]
+__all__ = ["ControlConfig", "Decision", "Explanation", "align", "HAPolicy"]
 
 
 @dataclass(frozen=True)

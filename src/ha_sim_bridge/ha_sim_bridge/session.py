@@ -28,7 +28,7 @@ from ha_msgs_py.errors import UsageError
 from .envs import InvalidActionError, make_env
 from .node_params import SimBridgeConfig
 
-__all__ = ["ActionRejected", "SimBridgeConfig", "SimSession"]
+__all__ = ["ActionRejected", "SimSession"]
 
 
 class ActionRejected(ValueError):

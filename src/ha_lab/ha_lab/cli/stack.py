@@ -33,7 +33,7 @@ from .driver import EpisodeDriver
 from .launch import NodeGroup, NodeSpec
 from .stack_config import StackConfig
 
-__all__ = ["EpisodeDriver", "node_parameters", "run_stack"]
+__all__ = ["node_parameters", "run_stack"]
 
 
 def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
