@@ -12,7 +12,7 @@ torch thread:
 * ``plain``: the model's encode with the training arithmetic, without autograd (the
   refinement's ``train`` path, default conv layout);
 * ``infer``: ``Perception.encode`` (its eager encoder: the refinement's ``infer`` path,
-  ``ha_perception/spatial_infer.py``, and channels-last convs), what the node, ``ha eval`` and
+  ``ha_perception/spatial/infer.py``, and channels-last convs), what the node, ``ha eval`` and
   the held-out metrics run;
 * ``compiled``: ``Perception.from_checkpoint(..., compile=True)`` (its compiled encoder: the
   ``fixed`` path through ``torch.compile``; its compile time per shape is reported apart, and a

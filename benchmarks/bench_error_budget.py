@@ -18,10 +18,11 @@ The same tasks also run with oracle entities alone, for the two success rates.
 Writes ``benchmarks/results/error-budget-<env>.json`` and ``.md`` (shares of the differing
 steps per stage, per preset and object count; the summary on top names the largest stage).
 ``--transplant-preconditions`` is a diagnostic, not a fix: the dSLATE graph gets the oracle
-graph's preconditions, carried over by node place (``ha_lab.budget.episodes``),
-and the files are ``error-budget-<env>-transplanted.*``. ``--render JSON`` rewrites the ``.md``
-beside a results JSON from it alone; ``--note TEXT`` (with a run or ``--render``) keeps a reading
-of the table, written under the generated summary.
+graph's preconditions, carried over by node place
+(``ha_lab.budget.episodes.transplant_preconditions``), and the files are
+``error-budget-<env>-transplanted.*``. ``--render JSON`` rewrites the ``.md`` beside a results
+JSON from it alone; ``--note TEXT`` (with a run or ``--render``) keeps a reading of the table,
+written under the generated summary.
 """
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The inference paths of spatial slot attention's refinement (``infer``, ``fixed``:
-``spatial_infer``) against the training loop: the same entities on every shipped checkpoint, and
+``spatial.infer``) against the training loop: the same entities on every shipped checkpoint, and
 the eps term of the relative values exact where it matters (empty slots)."""
 import dataclasses
 
