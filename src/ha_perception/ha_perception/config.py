@@ -118,6 +118,16 @@ LEGACY_KINDS = {("dvae", "transformer", False): ("slate", ("conv_hidden", "conv_
 _SCALARS = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,)}
 
 
+def _with_added(data: dict[str, Any], section: str, version: int) -> dict[str, Any]:
+    """``data`` (changed in place) with the fields of ``section`` added since format ``version``
+    (:data:`ADDED_FIELDS`), at the values files of that format imply."""
+    for old, added in ADDED_FIELDS.items():
+        if version <= old:
+            for name, value in added.get(section, {}).items():
+                data.setdefault(name, value)
+    return data
+
+
 def _check_type(cls: type, name: str, annotation: str, value: Any) -> None:
     """Refuse a scalar field of the wrong JSON type, naming it and the expected type."""
     kinds = [k.strip() for k in str(annotation).split("|")]
@@ -147,17 +157,12 @@ def _build(cls: type, data: dict[str, Any], version: int = FORMAT_VERSION):
     unknown = set(data) - set(fields)
     if unknown:
         raise ConfigError(f"{cls.__name__}: unknown fields {sorted(unknown)}")
-    data = dict(data)
-    for old, added in ADDED_FIELDS.items():
-        if version <= old:
-            for name, value in added.get(cls.__name__, {}).items():
-                data.setdefault(name, value)
+    data = _with_added(dict(data), cls.__name__, version)
     hints = typing.get_type_hints(cls)
     sections = {n for n in fields if dataclasses.is_dataclass(hints[n])}
     missing = [n for n in fields if n not in data]
-    if [n for n in missing if n in sections]:
-        raise ConfigError(f"{cls.__name__}: missing section(s) "
-                          f"{[n for n in missing if n in sections]}")
+    if lacking := [n for n in missing if n in sections]:
+        raise ConfigError(f"{cls.__name__}: missing section(s) {lacking}")
     if missing:
         raise ConfigError(f"{cls.__name__}: missing field(s) {missing}")
     values = {}
@@ -177,10 +182,7 @@ def _from_format_4(data: dict[str, Any], version: int) -> dict[str, Any]:
     """A model config of format 4 or older in today's form: ``kind`` from the three flags that
     had to agree (:data:`LEGACY_KINDS`), which it no longer holds, nor the fields of the other
     model."""
-    for old, added in ADDED_FIELDS.items():
-        if version <= old:
-            for name, value in added.get("ModelConfig", {}).items():
-                data.setdefault(name, value)
+    data = _with_added(data, "ModelConfig", version)
     flags = [data.pop("encoder", None)]
     for section, flag in (("decoder", "kind"), ("spatial", "enabled")):
         if isinstance(data.get(section), dict):
