@@ -45,9 +45,6 @@ __all__ = ["FORMAT", "CheckpointError", "MAX_CHECKPOINT_BYTES", "byte_limit", "c
 #: :func:`upgrade_state`)
 FORMAT = f"ha-dslate/{FORMAT_VERSION}"
 FORMATS = {f"ha-dslate/{n}": n for n in range(1, FORMAT_VERSION + 1)}
-#: the layers of the :class:`.core.slot_attention.SlotAttention` core
-CORE_LAYERS = ("mu", "log_sigma", "norm_inputs", "norm_slots", "norm_mlp", "to_q", "to_k", "to_v",
-               "gru", "mlp")
 CONFIG = "config.json"
 TRAINING_STATE = "checkpoint.pt"
 WEIGHTS = "model.pt"
@@ -170,10 +167,12 @@ def upgrade_state(state: dict[str, Any], model) -> dict[str, Any]:
     renamed. Any other state dict is returned as it is.
     """
     old, new = "slot_attention.", "slot_attention.core."
-    if f"{new}mu" not in model.state_dict() or f"{old}mu" not in state:
+    # the core's layers, as the model names them (none: a model without the core, SLATE)
+    core = {key[len(new):].split(".")[0] for key in model.state_dict() if key.startswith(new)}
+    if not core or f"{old}mu" not in state:
         return state
     return {(new + key[len(old):] if key.startswith(old)
-             and key[len(old):].split(".")[0] in CORE_LAYERS else key): value
+             and key[len(old):].split(".")[0] in core else key): value
             for key, value in state.items()}
 
 
