@@ -1,7 +1,9 @@
 """The words HA's configs, flags and ROS parameters choose from, each declared once here, beside
 the env registry's ``ENV_NAMES`` (:mod:`ha_msgs_py.envs`). Plain Python.
 
-The first word of each is the default (the paper's choice, where the paper makes one).
+The first word of each is the default (the paper's choice, where the paper makes one), but for
+the nodes' ``entities``: a node runs on ``dslate`` unless told otherwise (``ha eval``, ``ha graph
+build`` and the stack runner take ``oracle``).
 """
 from __future__ import annotations
 
