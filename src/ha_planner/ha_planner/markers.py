@@ -144,8 +144,8 @@ def publish_markers(publisher, session: PlannerSession, choice: Choice,
                     report: Callable[[str], None]) -> None:
     """The planner's step: the markers of ``session`` and ``choice`` (:func:`session_markers`)
     on ``publisher``, which is latched, so a viewer that joins later gets the last ones. Drawing
-    must never stop the planner: a failure goes to ``report`` (the session's log-once) and the
-    action stands."""
+    must never stop the planner: a failure goes to ``report`` (the node logs it once, as no
+    refusal) and the action stands."""
     try:
         publisher.publish(session_markers(session, choice))
     except (ValueError, IndexError, TypeError, AttributeError) as exc:
