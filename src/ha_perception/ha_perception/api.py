@@ -90,17 +90,19 @@ class Perception:
         self.model = model.eval().to(self.device)
         #: what :meth:`encode` runs: eager, or compiled with ``compile``
         self.encoder: Encoder = Encoder(self.model, compile)
-        cfg = self.model.cfg  # frozen: these never change
-        self.image_size: int = cfg.image_size  #: the model's input side S
-        #: K used when ``num_slots`` is not given (the training K, objects + 1)
-        self.num_slots: int = cfg.slots.num_slots
-        self.grid: int = cfg.grid  #: token grid side G; attn has N = G * G entries per slot
-        self.z_dim: int = cfg.slots.z_dim  #: Dz, the width of z
         self.meta = dict(meta or {})
         #: short SHA-256 of the weights file ("" if not from a file)
         self.fingerprint = fingerprint
         #: the weights file ("" if not from a file)
         self.path = ""
+
+    # the model config's sizes (frozen)
+    image_size = property(lambda self: self.model.cfg.image_size, doc="the model's input side S")
+    num_slots = property(lambda self: self.model.cfg.slots.num_slots,
+                         doc="K when ``num_slots`` is not given (the training K, objects + 1)")
+    grid = property(lambda self: self.model.cfg.grid,
+                    doc="token grid side G; attn has N = G * G entries per slot")
+    z_dim = property(lambda self: self.model.cfg.slots.z_dim, doc="Dz, the width of z")
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto",

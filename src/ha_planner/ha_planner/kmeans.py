@@ -55,7 +55,8 @@ def _pairwise(x: np.ndarray, xs: np.ndarray, c: np.ndarray, metric: str) -> np.n
 
     x [P, D] float32, xs [P] -> [P, M] float32.
     """
-    # float32 throughout: the [P, M] matrix only feeds argmin and sums, and float64 is 2x slower
+    # float32 throughout: the [P, M] matrix only feeds argmin and sums, where float64 buys no
+    # choice and costs time (benchmarks/results/design-choices.md)
     c = np.asarray(c, dtype=np.float32)
     dot = x @ c.T
     cs = _row_stat(c, metric)[None, :]
@@ -127,7 +128,8 @@ def nearest(x: np.ndarray, c: np.ndarray, metric: str, chunk: int = 65536,
 def distinct_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exactly repeated rows collapsed: x [P, D] -> (unique [U, D], inverse [P], counts [U]).
 
-    Rows are compared as raw bytes (numpy's ``unique(axis=0)`` is ~40x slower at 200k x 256).
+    Rows are compared as raw bytes, far faster than numpy's ``unique(axis=0)`` on a graph's
+    buffer (benchmarks/results/design-choices.md).
     """
     x = np.ascontiguousarray(x)
     rows = x.view(np.dtype((np.void, x.dtype.itemsize * x.shape[1]))).ravel()

@@ -11,9 +11,10 @@ appear smaller". Here:
 The ids are fixed by the name tables below, not by what a directory listing returns, so a
 dataset's ``mesh_ids`` keep their meaning across machines.
 
-YCB scans have about 8k vertices, which render 10x slower than needed on a CPU; each one is
-decimated once to ``face_count`` faces (quadric decimation) and cached as ``.npz`` under
-``$HA_CACHE_DIR/meshes`` (or ``~/.cache/ha/meshes``). Writes are atomic (temporary file then
+YCB scans have about 8k vertices, many more than a 64x64 view needs and slow to render on a
+CPU (benchmarks/results/design-choices.md); each one is decimated once to ``face_count`` faces
+(quadric decimation) and cached as ``.npz`` under ``$HA_CACHE_DIR/meshes`` (or
+``~/.cache/ha/meshes``). Writes are atomic (temporary file then
 ``os.replace``), so parallel workers never read half a file. Shapes are generated on demand.
 
 Every mesh is returned *normalised*: its axis-aligned bounding box centred on the origin and
