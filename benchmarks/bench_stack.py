@@ -16,7 +16,7 @@ processes.
 
 3. **What recording and the viewers cost** (``--compare``, instead of 1 and 2). The latency of 1,
    in the same run, for the stack as it is (``base``), with a recorder process writing every
-   ``ha/`` topic into a bag (``record``: ``ha_lab.recorder``), and with perception's slot-mask
+   topic into a bag (``record``: ``ha_lab.recorder``), and with perception's slot-mask
    overlay every 0.5 s and something subscribed to the planner's markers (``viz``), and with the
    overlay on every frame (``viz-every-frame``, ``overlay_period`` 1e-6 s, the worst case). Each
    variant starts its own node processes, ``--rounds`` times, interleaved (base, record, viz,

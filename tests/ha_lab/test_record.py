@@ -1,5 +1,5 @@
-"""Recording: an in-process episode into a rosbag2 bag (MCAP storage), read back with two
-independent readers (rosbags, and the mcap library with its ROS 2 decoder)."""
+"""Recording: an in-process episode into a rosbag2 bag (MCAP storage), read back with ours and
+two independent readers (rosbags, and the mcap library with its ROS 2 decoder)."""
 import os
 import subprocess
 import sys
@@ -48,32 +48,38 @@ def _mcap_messages(bag):
                 for schema, channel, _, decoded in reader.iter_decoded_messages()]
 
 
-def test_the_recorded_topics_are_every_ha_topic():
+def test_the_recorded_topics_are_every_topic_of_the_stack():
     assert {i.name for i in topics.RECORDED} == {
-        i.name for i in topics.INTERFACE if i.qos != "service" and i.name.startswith("ha/")}
-    assert {topics.CAMERA_IMAGE, topics.ACTION, topics.EPISODE_STATUS} <= {
+        i.name for i in topics.INTERFACE if i.qos != "service"}
+    assert {topics.CAMERA_IMAGE, topics.ACTION, topics.EPISODE_STATUS, topics.DIAGNOSTICS} <= {
         i.name for i in topics.RECORDED}
-    assert topics.DIAGNOSTICS not in {i.name for i in topics.RECORDED}
+    assert not any(i.name.startswith("/") for i in topics.RECORDED)  # a namespace's own
 
 
 def test_an_episode_reads_back_with_rosbags_and_mcap_alike(recorded):
     bag, results, lines = recorded
     (status,) = results
     assert status.terminated and f"bag of {sum(bag_counts(bag).values())} messages" in lines[-1]
-    assert sorted(p.name for p in bag.iterdir()) == ["episode.mcap", "metadata.yaml"]
+    assert sorted(p.name for p in bag.iterdir()) == ["episode_0.mcap", "metadata.yaml"]
     counts = bag_counts(bag)  # metadata.yaml
     assert set(counts) == RECORDED
-    via_rosbags = list(read_bag(bag))
-    assert Counter(m.topic for m in via_rosbags) == +Counter(counts)
+    ours = list(read_bag(bag))
+    assert Counter(m.topic for m in ours) == +Counter(counts)
+    from rosbags.rosbag2 import Reader
+
+    with Reader(bag) as reader:
+        via_rosbags = [(c.topic, t, bytes(d)) for c, t, d in reader.messages()]
+    assert via_rosbags == [(m.topic, m.t_ns, m.data) for m in ours]
     via_mcap = _mcap_messages(bag)
     assert Counter(t for t, *_ in via_mcap) == +Counter(counts)
     # what one episode of `status.step` actions publishes, at least once each
     assert counts["/ha/action"] >= status.step and counts["/ha/camera/image"] >= status.step + 1
     assert counts["/ha/episode/status"] >= status.step + 1
     assert counts["/ha/goal/image"] >= 1 and counts["/ha/entities/info"] == 1
+    assert counts["/diagnostics"] >= status.step  # the statuses again, for diagnostic tools
     # the bag holds CDR as serialize_message lays it out (the wire's bytes: only the alignment
     # padding, which no reader looks at, may differ), under the types published
-    for m in via_rosbags:
+    for m in ours:
         cls = message_class(m.msgtype)
         assert len(serialize_message(deserialize_message(m.data, cls))) == len(m.data), m.topic
     assert {(t, name) for t, name, _ in via_mcap} <= {("/" + i.name, i.type)
@@ -96,6 +102,7 @@ def test_the_mcap_file_is_what_foxglove_and_ros2_bag_expect(recorded, ros):
     assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
     meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     assert meta["storage_identifier"] == "mcap" and meta["version"] == 9
+    assert meta["ros_distro"] == "jazzy"
     hashes = {t["topic_metadata"]["type"]: t["topic_metadata"]["type_description_hash"]
               for t in meta["topics_with_message_count"]}
     assert set(hashes) == {i.type for i in topics.RECORDED}

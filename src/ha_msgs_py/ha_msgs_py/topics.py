@@ -154,6 +154,6 @@ INTERFACE: tuple[Interface, ...] = (
 )
 
 
-#: the topics a recording holds (``ha_lab.recorder``): every topic of the stack under ``ha/``
-RECORDED: tuple[Interface, ...] = tuple(
-    i for i in INTERFACE if i.qos != "service" and i.name.startswith("ha/"))
+#: the topics a recording holds (``ha_lab.recorder``): every topic of the stack, ``diagnostics``
+#: too; all relative, so that a recorder in a namespace records that namespace's stack
+RECORDED: tuple[Interface, ...] = tuple(i for i in INTERFACE if i.qos != "service")

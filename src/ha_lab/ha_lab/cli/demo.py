@@ -5,7 +5,7 @@ Runs what ``scripts/run_stack.py`` runs (:mod:`.stack`: sim bridge, perception, 
 separate processes by default) with the shipped dSLATE checkpoint and transition graph of
 ``--env``. Where either is missing it says so and runs with oracle entities (ground-truth slot
 states from the sim bridge, no perception) on the shipped oracle graph. Prints each episode's
-fractional success and where the GIFs went. ``--record DIR`` also records every ``ha/`` topic of
+fractional success and where the GIFs went. ``--record DIR`` also records every topic of
 each object count's run into a rosbag2 bag (MCAP) ``DIR/<env>-<n>-objects`` (``ha_lab.recorder``),
 which ``ros2 bag info``, ``ros2 bag play``, Foxglove and ``ha replay`` open.
 """
@@ -30,7 +30,7 @@ def register(subparsers) -> None:
     p.add_argument("--episodes", type=int, default=3, help="per object count")
     p.add_argument("--out", default="out/demo", help="GIFs and node logs")
     p.add_argument("--record", metavar="DIR", default="",
-                   help="record each run's ha/ topics into a bag DIR/<env>-<n>-objects (rosbag2, "
+                   help="record each run's topics into a bag DIR/<env>-<n>-objects (rosbag2, "
                         "MCAP)")
     p.set_defaults(func=_run)
 

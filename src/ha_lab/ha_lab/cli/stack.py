@@ -107,6 +107,8 @@ def _finish_episode(driver, executor, recorder, status: EpisodeStatus, report) -
                                           for m in drawn.markers[1:])
 
     def recorded() -> bool:
+        if recorder.failure is not None:
+            return True  # recording has stopped: nothing more will come
         final, slots = (newest(topics.EPISODE_STATUS, DiagnosticArray),
                         newest(topics.CURRENT_ENTITIES, PointCloud2))
         return (final is not None and msg_to_status(final) == status and slots is not None
@@ -117,6 +119,14 @@ def _finish_episode(driver, executor, recorder, status: EpisodeStatus, report) -
                           "the final status, slot states and markers")
     except OperationError as exc:
         report(f"bag {recorder.writer.path}: episode {status.episode} ends incomplete ({exc})")
+    _say_unrecorded(recorder, report)
+
+
+def _say_unrecorded(recorder, report) -> None:
+    """One line, once, when the recorder has stopped (a failed write): the stack goes on."""
+    failure = recorder.take_failure()
+    if failure is not None:
+        report(f"bag {recorder.writer.path}: {failure}; the stack runs on unrecorded")
 
 
 def _raise_interrupt(signum, frame) -> None:
@@ -183,7 +193,9 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
             report(f"GIF (observation | goal) of {len(driver.frames)} frames: {gif}")
         if recorder is not None:
             recorder.close()
-            report(f"bag of {sum(recorder.writer.counts.values())} messages: {cfg.record}")
+            _say_unrecorded(recorder, report)
+            report(f"bag of {recorder.writer.saved} messages: {cfg.record}"
+                   + (" (incomplete: see above)" if recorder.failure else ""))
         return results
     finally:
         executor.shutdown()

@@ -21,7 +21,8 @@ from ha_perception.node_params import PerceptionConfig
 from ha_planner.node_params import PlannerConfig
 from ha_sim_bridge.node_params import SimBridgeConfig
 
-__all__ = ["NODE_FLAGS", "PARTS", "StackConfig", "add_stack_flags", "stack_flag_values"]
+__all__ = ["NODE_FLAGS", "PARTS", "RECORDED_OVERLAY_PERIOD", "StackConfig", "add_stack_flags",
+           "stack_flag_values"]
 
 #: the config class of each node of a stack, by node name
 _CLASSES = {"sim_bridge": SimBridgeConfig, "perception": PerceptionConfig,
@@ -42,6 +43,9 @@ NODE_FLAGS: dict[str, tuple[str, ...]] = {
     "horizon_factor": ("sim_bridge",),
     "num_slots": ("sim_bridge",),
 }
+#: s between slot overlays in a recorded run: the rate docs/ROS.md's viewers section turns it on
+#: with, and the ``viz`` variant of benchmarks/bench_stack.py measures
+RECORDED_OVERLAY_PERIOD = 0.5
 
 
 @dataclass(frozen=True)
@@ -51,7 +55,9 @@ class StackConfig:
     The stack's defaults differ from the nodes' own in two settings: 5 objects and oracle
     entities. As the stack runs them (:meth:`node_configs`), the sim bridge waits for the
     runner's resets, the planner acts by itself (``mode`` auto) and perception encodes
-    ``slots`` slots, the sim bridge's K (``num_slots``, 0: objects + 1).
+    ``slots`` slots, the sim bridge's K (``num_slots``, 0: objects + 1). A recorded run draws
+    the slot overlay every :data:`RECORDED_OVERLAY_PERIOD` s unless perception's
+    ``overlay_period`` says otherwise, so that the bag shows what the viewers' layouts show.
     """
 
     sim_bridge: SimBridgeConfig = field(
@@ -64,7 +70,8 @@ class StackConfig:
     episode_timeout: float = described(120.0, "s per episode")
     log_dir: str = described("out/stack", "node logs (separate processes)")
     record: str = described(
-        "", "record every ha/ topic into this new rosbag2 bag directory (MCAP); empty: none")
+        "", "record every topic of the stack (ha/ and diagnostics) into this new rosbag2 bag "
+            "directory (MCAP); empty: none")
     verbose: bool = described(
         False, "in process: show the nodes' INFO logs (else warnings and errors only)")
 
@@ -106,7 +113,10 @@ class StackConfig:
                                      num_slots=self.slots if oracle else 0),
                "planner": replace(self.planner, mode="auto")}
         if not oracle:
-            out["perception"] = replace(self.perception, num_slots=self.slots)
+            overlay = self.perception.overlay_period or (
+                RECORDED_OVERLAY_PERIOD if self.record else 0.0)
+            out["perception"] = replace(self.perception, num_slots=self.slots,
+                                        overlay_period=overlay)
         return out
 
 
