@@ -1,15 +1,14 @@
 """Replay: a recorded dSLATE episode's images fed into a fresh perception node give the recorded
-slot states again (within float tolerance)."""
+slot states again (within float tolerance); a replay that matches nothing fails."""
+import threading
+
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
 
 from ha_lab.cli import main as ha_main
-from ha_lab.cli.stack import run_stack
-from ha_lab.cli.stack_config import StackConfig
 from ha_lab.replay import ReplayNode, recorded_slots, replay_plan
 from ha_msgs_py.errors import OperationError
-from ha_perception.api import default_checkpoint
 from ha_perception.node import PerceptionNode
 
 pytestmark = [pytest.mark.timeout(240), pytest.mark.usefixtures("one_torch_thread")]
@@ -17,15 +16,8 @@ TOLERANCE = 1e-4
 
 
 @pytest.fixture(scope="module")
-def bag(tmp_path_factory):
-    if not default_checkpoint("block-rearrange").is_dir():
-        pytest.skip("no shipped block-rearrange checkpoint")
-    path = tmp_path_factory.mktemp("replay") / "episode"
-    # a task the shipped checkpoint and graph solve (test_stack.SOLVED_TASKS)
-    (status,) = run_stack(StackConfig.of(objects=5, seed=0, episodes=1, entities="dslate",
-                                         in_process=True, record=str(path)), report=lambda _: None)
-    assert status.terminated
-    return path, status
+def bag(dslate_recording):
+    return dslate_recording
 
 
 def test_the_plan_holds_each_frame_once_with_its_recorded_slot_states(bag):
@@ -72,10 +64,49 @@ def test_a_perception_with_another_slot_count_is_named_not_compared(bag, ros):
     assert first.worst == float("inf") and "perceive with the recorded num_slots (6)" in first.note
 
 
+def test_ha_replay_of_a_perception_with_another_slot_count_fails_at_once(bag, ros, capsys):
+    """The docs' old example: perception's K is not the bag's; every frame would differ."""
+    path, _ = bag
+    assert ha_main(["replay", str(path), "--slots"]) == 0
+    assert capsys.readouterr().out.strip() == "6"  # the bag's K, for -p num_slots:=
+    _perception(ros, 4)
+    spinner = threading.Thread(target=ros.executor.spin)  # perception answers meanwhile
+    spinner.start()
+    try:
+        assert ha_main(["replay", str(path)]) == 1
+    finally:
+        ros.executor.shutdown()
+        spinner.join(timeout=10)
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0] == (f"{path}: {len(replay_plan(path)) - _statuses(path)} frames; slot "
+                      f"states of K=6 recorded (perception must run with num_slots 6)")
+    assert len(out) == 4 and "shapes differ" in out[1]  # the first frame, and no more
+    assert out[-1].startswith("ha replay: nothing compared: shapes differ")
+    assert "perceive with the recorded num_slots (6)" in out[-1]
+
+
+def _statuses(path) -> int:
+    return sum(f.stream == "status" for f in replay_plan(path))
+
+
+def test_ha_replay_fails_on_a_slot_state_that_is_not_finite(bag, monkeypatch, capsys):
+    from ha_lab import replay
+
+    path, _ = bag
+    monkeypatch.setattr(replay.ReplayNode, "wait_for_perception", lambda *a: None)
+    monkeypatch.setattr(replay.ReplayNode, "play", lambda *a, **k: [
+        replay.FrameResult("camera", 1, {"z": 0.0, "s": float("nan"), "attn": 0.0})])
+    assert ha_main(["replay", str(path), "--quiet"]) == 1
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[-2].endswith("worst |replayed - recorded| inf")
+    assert out[-1] == "ha replay: a replayed slot state is not finite"
+
+
 def test_ha_replay_in_process_prints_a_line_per_frame(bag, capsys):
     path, status = bag
     assert ha_main(["replay", str(path), "--in-process", "--tolerance", str(TOLERANCE)]) == 0
     out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].endswith("slot states of K=6 recorded (perception must run with num_slots 6)")
     assert sum(line.startswith("camera ") for line in out) == status.step + 1
     assert out[-1].startswith(f"replayed {status.step + 2} frames of {path}: worst")
     # a tolerance the run cannot meet fails

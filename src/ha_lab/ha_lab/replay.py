@@ -9,11 +9,13 @@ recorded QoS, and waits for perception's slot states of each frame before the ne
 is best effort, so a frame goes out again every ``resend`` s until they come). Each frame's
 replayed slot states are compared with the recorded ones (:class:`FrameResult`: the largest
 absolute difference of z, s and attn; perception must run with the recorded slot count, which
-:func:`recorded_slots` tells). The statuses let a planner in ``mode:=auto`` act (and
+:func:`recorded_slots` tells, and the first frame whose shapes differ ends the replay: every
+later one would differ the same way). The statuses let a planner in ``mode:=auto`` act (and
 draw its markers) as it did; no sim bridge should run, or it would execute those actions.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -27,7 +29,7 @@ from sensor_msgs.msg import Image, PointCloud2
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_entities, stamp_ns
 from ha_msgs_py.entities import Entities
-from ha_msgs_py.errors import OperationError
+from ha_msgs_py.errors import CodecError, OperationError
 
 from .bag import read_bag
 
@@ -60,7 +62,10 @@ class FrameResult:
 
     @property
     def worst(self) -> float:
-        return max(self.diff.values()) if self.diff else 0.0
+        """The largest difference; inf where any is not finite (NaN included)."""
+        if not self.diff:
+            return 0.0
+        return max(v if math.isfinite(v) else math.inf for v in self.diff.values())
 
 
 def _resolved(topic: str, namespace: str) -> str:
@@ -78,12 +83,15 @@ def replay_plan(bag, namespace: str = "") -> list[Frame]:
     seen: set[tuple[str, int]] = set()
     for m in read_bag(bag, [*by_topic, *slots, status_topic]):
         if m.topic in slots:
-            msg = deserialize_message(m.data, PointCloud2)
-            recorded[(slots[m.topic], stamp_ns(msg))] = msg_to_entities(msg)
+            msg = _decode(bag, m, PointCloud2)
+            try:
+                recorded[(slots[m.topic], stamp_ns(msg))] = msg_to_entities(msg)
+            except CodecError as exc:
+                raise OperationError(f"bag {bag}: {m.topic} at {m.t_ns}: {exc}") from None
         elif m.topic == status_topic:
-            raw.append(("status", stamp_ns(deserialize_message(m.data, DiagnosticArray)), m.data))
+            raw.append(("status", stamp_ns(_decode(bag, m, DiagnosticArray)), m.data))
         else:
-            key = (by_topic[m.topic], stamp_ns(deserialize_message(m.data, Image)))
+            key = (by_topic[m.topic], stamp_ns(_decode(bag, m, Image)))
             if key not in seen:
                 seen.add(key)
                 raw.append((*key, m.data))
@@ -92,6 +100,15 @@ def replay_plan(bag, namespace: str = "") -> list[Frame]:
         raise OperationError(f"bag {bag} holds no camera images on "
                              f"{_resolved(topics.CAMERA_IMAGE, namespace)}")
     return frames
+
+
+def _decode(bag, m, msg_type):
+    """``m``'s message; a message that is no CDR of ``msg_type`` is one line naming it."""
+    try:
+        return deserialize_message(m.data, msg_type)
+    except Exception as exc:  # noqa: BLE001 - rclpy raises its RMWError (and others) on bad CDR
+        raise OperationError(f"bag {bag}: the {m.topic} message at {m.t_ns} ns is no CDR "
+                             f"{msg_type.__name__} ({type(exc).__name__})") from None
 
 
 def recorded_slots(frames: list[Frame]) -> int | None:
@@ -173,4 +190,6 @@ class ReplayNode(Node):
             results.append(result)
             if report is not None:
                 report(result)
+            if result.note:
+                break  # another slot count: every later frame differs the same way
         return results

@@ -6,16 +6,20 @@ planner), one frame at a time, each compared with the slot states recorded for i
     ha replay out/bags/block-rearrange-4-objects
 
 ``--in-process`` starts perception (``--checkpoint``, ``--env``, and the recorded slot count) in
-this process instead; a running one must have the recorded ``num_slots``. Prints
-one line per frame (the largest |replayed - recorded| of z, s and attn) and the worst of all;
-with ``--tolerance`` a larger difference ends with exit status 1. See :mod:`ha_lab.replay`.
+this process instead; a running one must have the recorded ``num_slots``, which ``ha replay BAG
+--slots`` prints (and the replay says before it starts). Prints one line per frame (the largest
+|replayed - recorded| of z, s and attn) and the worst of all. The exit status is 1 when the
+replay matches nothing (perception has another slot count: the first such frame ends it), when
+a difference is not finite, or, with ``--tolerance``, larger than it. See :mod:`ha_lab.replay`.
 """
 from __future__ import annotations
 
 import argparse
+import math
 import os
 
 from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
+from ha_msgs_py.fields import finite_float
 
 
 def register(subparsers) -> None:
@@ -30,10 +34,12 @@ def register(subparsers) -> None:
                    help="--in-process: env of the shipped checkpoint")
     p.add_argument("--checkpoint", default="",
                    help="--in-process: dSLATE checkpoint (default: the env's shipped one)")
-    p.add_argument("--timeout", type=float, default=30.0, help="s to wait for each frame")
-    p.add_argument("--tolerance", type=float, default=None,
+    p.add_argument("--timeout", type=finite_float, default=30.0, help="s to wait for each frame")
+    p.add_argument("--tolerance", type=finite_float, default=None,
                    help="exit 1 when a slot state differs from the recorded one by more")
     p.add_argument("--quiet", action="store_true", help="print the summary line only")
+    p.add_argument("--slots", action="store_true",
+                   help="print the bag's slot count K (num_slots for perception) and exit")
     p.set_defaults(func=_run)
 
 
@@ -53,9 +59,24 @@ def _run(args) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
+    from ha_msgs_py.errors import OperationError, UsageError
+
     from ..replay import ReplayNode, recorded_slots, replay_plan
 
     frames = replay_plan(args.bag, args.namespace)
+    slots = recorded_slots(frames)
+    if args.slots:
+        if slots is None:
+            raise OperationError(f"bag {args.bag} holds no slot states")
+        print(slots)
+        return 0
+    if not args.quiet:
+        print(f"{args.bag}: {sum(f.stream != 'status' for f in frames)} frames; "
+              + ("no slot states recorded (nothing to compare)" if slots is None else
+                 f"slot states of K={slots} recorded (perception must run with num_slots "
+                 f"{slots})"))
+    if args.timeout <= 0:
+        raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
@@ -65,7 +86,7 @@ def _run(args) -> int:
             from ha_perception.node import PerceptionNode
 
             params = {"env": args.env, "checkpoint": args.checkpoint, "image_size": 0,
-                      "num_slots": recorded_slots(frames) or 0}
+                      "num_slots": slots or 0}
             nodes.append(PerceptionNode(context=context, namespace=args.namespace or None,
                                         parameter_overrides=[Parameter(k, value=v)
                                                              for k, v in params.items()]))
@@ -84,6 +105,13 @@ def _run(args) -> int:
     worst = max((r.worst for r in results), default=0.0)
     print(f"replayed {len(results)} frames of {args.bag}: worst |replayed - recorded| "
           f"{worst:.2e}")
+    mismatch = next((r.note for r in results if r.note), None)
+    if mismatch is not None:
+        print(f"ha replay: nothing compared: {mismatch}")
+        return 1
+    if not math.isfinite(worst):
+        print("ha replay: a replayed slot state is not finite")
+        return 1
     if args.tolerance is not None and worst > args.tolerance:
         print(f"ha replay: slot states differ from the recording by {worst:.2e} > "
               f"--tolerance {args.tolerance}")
