@@ -207,7 +207,7 @@ class _File:
         """Whether the file from ``offset`` on is what a crash leaves: a record cut short, or
         space the file system allotted and never filled (zeros)."""
         f.seek(offset)
-        rest = f.read()
+        rest = f.read(self.size - offset)  # as it was at open: a live recording grows
         if len(rest) < 9 or not rest.strip(b"\0"):
             return True
         _, length = _HEAD.unpack_from(rest)
