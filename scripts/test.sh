@@ -8,5 +8,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 102 ))}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 bash scripts/setup_venv.sh
+# the packages' optional engines (extras), so that their tests run too
+.venv/bin/python -m pip install -q --disable-pip-version-check -r requirements-extras.txt
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest tests "$@"

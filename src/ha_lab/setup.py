@@ -24,7 +24,9 @@ setup(
     description='The lab: evaluation harness, baselines, results tables and the `ha` CLI with the '
                 'stack runner.',
     license="MIT",
-    extras_require={"test": ["pytest"]},
+    # optional engines (scripts/test.sh installs them so that their tests run in CI):
+    # ha view's Foxglove WebSocket server
+    extras_require={"test": ["pytest"], "view": ["foxglove-sdk>=0.30"]},
     entry_points={
         "console_scripts": [
             'ha = ha_lab.cli:main',

@@ -18,7 +18,7 @@ def test_help_lists_subcommands():
     assert out.returncode == 0
     listed = re.findall(r"^    (\w+) ", out.stdout, flags=re.M)
     assert listed == ["data", "rollout", "train", "perceive", "graph", "eval", "baseline", "demo",
-                      "replay", "bag"]
+                      "replay", "bag", "view"]
     for cmd in listed:  # each one has its own help
         sub = _ha(cmd, "--help")
         assert sub.returncode == 0 and sub.stdout.startswith(f"usage: ha {cmd}"), cmd

@@ -44,7 +44,7 @@ from ha_msgs_py.params import declare_all
 from .bag import CHUNK_AGE_S, BagWriter
 
 __all__ = ["QUEUE", "RecorderConfig", "RecorderNode", "main", "message_class",
-           "recorder_process"]
+           "recorder_process", "subscribe_recorded"]
 
 #: the least history depth of the recorder's subscriptions
 QUEUE = 100
@@ -71,6 +71,22 @@ def message_class(type_name: str):
     return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
+def subscribe_recorded(node: Node, on_message) -> list[tuple[str, topics.Interface]]:
+    """Raw subscriptions of ``node`` to every recorded topic (``topics.RECORDED``, relative names
+    resolved in its namespace), each with the reliability and durability its publishers offer
+    and a history of at least :data:`QUEUE`: ``on_message(resolved name, CDR bytes, message
+    info)``. Returns the (resolved name, interface) pairs (the recorder's and ``ha view``'s)."""
+    recorded = [(node.resolve_topic_name(i.name), i) for i in topics.RECORDED]
+    for name, i in recorded:
+        offered = qos.qos_for(i.name)
+        node.create_subscription(
+            message_class(i.type), i.name, functools.partial(on_message, name),
+            QoSProfile(history=offered.history, depth=max(offered.depth, QUEUE),
+                       reliability=offered.reliability, durability=offered.durability),
+            raw=True)
+    return recorded
+
+
 class RecorderNode(Node):
     """The recorder (module docstring). ``**kwargs`` go to Node (e.g. ``context=``);
     ``own_process``: the node is its process's only one, so ``nice`` applies (never to a stack
@@ -88,13 +104,7 @@ class RecorderNode(Node):
         self.last: dict[str, bytes] = {}
         #: why recording stopped before close (a failed write), else None
         self.failure: str | None = None
-        for name, i in recorded:
-            offered = qos.qos_for(i.name)
-            self.create_subscription(
-                message_class(i.type), i.name, functools.partial(self._on_message, name),
-                QoSProfile(history=offered.history, depth=max(offered.depth, QUEUE),
-                           reliability=offered.reliability, durability=offered.durability),
-                raw=True)
+        subscribe_recorded(self, self._on_message)
         self.create_timer(CHUNK_AGE_S / 2, self._flush_due)
         self.get_logger().info(f"recording {len(recorded)} topics into {self.writer.path}")
 

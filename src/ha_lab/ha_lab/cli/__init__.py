@@ -31,6 +31,7 @@ SUBCOMMANDS = (
     "ha_lab.cli.demo",  # ha demo (the full ROS stack)
     "ha_lab.cli.replay",  # ha replay (a recorded episode's images into perception)
     "ha_lab.cli.bag",  # ha bag info | play (ros2 bag info / play without rosbag2)
+    "ha_lab.cli.view",  # ha view (the stack's topics to Foxglove, WebSocket)
 )
 
 
