@@ -114,13 +114,18 @@ def main(argv=None) -> int:
                      "fractional_success": round(sum(scores) / len(scores), 4)})
         print(rows[-1], flush=True)
     args.out.mkdir(parents=True, exist_ok=True)
-    ros2 = str(args.ros2cli)
+    version = subprocess.run([str(args.ros2cli / "bin" / "python"), "-c", "import importlib."
+                              "metadata as m; print(m.version('ros2cli'))"],
+                             capture_output=True, text=True).stdout.strip()
+    # machine paths stay out of the results file: the two folders are named by their role
+    argv = [{str(args.ros2cli): "ROS2CLI_VENV", str(args.install): "INSTALL"}.get(a, a)
+            for a in (sys.argv if argv is None else ["bench_docs_block.py", *argv])]
     (args.out / "docs-block-ros2cli.json").write_text(json.dumps(
-        {"rows": rows, "ros2cli": str(ros2), "provenance": provenance()}, indent=2) + "\n")
+        {"rows": rows, "ros2cli": version, "provenance": provenance(argv)}, indent=2) + "\n")
     lines = ["# The docs' real-ROS block with the real ros2 CLI", "",
              "docs/ROS.md's block as written (`ros2 run` of the three nodes, a plain perception, "
              "`ros2 service call /ha/reset`, `ros2 topic echo` of the status), block-rearrange "
-             "on the shipped checkpoint and graph.", "",
+             f"on the shipped checkpoint and graph; ros2cli {version}.", "",
              "| objects | episodes | solved | fractional success |", "|---|---|---|---|"]
     lines += [f"| {r['objects']} | {r['episodes']} | {r['solved']:.2f} | "
               f"{r['fractional_success']:.3f} |" for r in rows]
