@@ -15,15 +15,17 @@ processes.
    states and how long each took (image stamp -> slot states arriving here).
 
 3. **What recording and the viewers cost** (``--compare``, instead of 1 and 2). The latency of 1,
-   in the same run, for the stack as it is (``base``), with a recorder process writing every
-   topic into a bag (``record``: ``ha_lab.recorder``), and with perception's slot-mask
-   overlay every 0.5 s and something subscribed to the planner's markers (``viz``), and with the
-   overlay on every frame (``viz-every-frame``, ``overlay_period`` 1e-6 s, the worst case). Each
-   variant starts its own node processes, ``--rounds`` times, interleaved (base, record, viz,
-   ..., base, ...), ``--steps`` actions per round; the off path's own cost (a parameter read and
-   a subscription count per frame) is timed apart, and so is each piece's own CPU time (the
-   overlay, the markers, a bag write). An episode that has not ended after 60 s
-   (the planner gave up on refused actions) is counted and a new task reset.
+   in the same run, for the stack with neither (``base``: no recorder, no overlay, no image
+   annotations; the planner's latched markers always go out, after each action), with a
+   recorder process writing every topic into a bag (``record``: ``ha_lab.recorder``), with
+   perception's slot-mask overlay every 0.5 s, its image annotations on every frame and
+   something subscribed to the markers, overlay and annotations (``viz``), and with all of it
+   (``all``: what ``ha demo --record`` runs, watched). Each variant starts its own node
+   processes, ``--rounds`` times, interleaved (base, record, viz, all, base, ...), ``--steps``
+   actions per round; the off path's own cost (a parameter read per frame) is timed apart, and
+   so is each piece's own CPU time (the overlay, the annotations, the markers, a bag write). An
+   episode that has not ended after 60 s (the planner gave up on refused actions) is counted
+   and a new task reset.
 
 Without a shipped checkpoint an untrained dSLATE of the ``cpu`` preset is written to ``--out``
 (inference cost does not depend on training), and without a shipped graph a small block-rearrange
@@ -150,9 +152,10 @@ def _spin_until(executor, node, predicate, timeout: float, group, what: str) -> 
         raise RuntimeError(f"timed out waiting for {what}")
 
 
-#: --compare's variants: (recorder process, overlay_period (0: off), a marker subscriber)
-VARIANTS = {"base": (False, 0.0, False), "record": (True, 0.0, False),
-            "viz": (False, 0.5, True), "viz-every-frame": (False, 1e-6, True)}
+#: --compare's variants: (recorder process, overlay_period (0: off), image annotations, a viewer
+#: subscribed to the markers, overlay and annotations)
+VARIANTS = {"base": (False, 0.0, False, False), "record": (True, 0.0, False, False),
+            "viz": (False, 0.5, True, True), "all": (True, 0.5, True, True)}
 
 
 def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
@@ -162,23 +165,23 @@ def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import Image
     from std_srvs.srv import Trigger
-    from visualization_msgs.msg import MarkerArray
+    from visualization_msgs.msg import ImageMarker, MarkerArray
 
     from ha_lab.cli.launch import NodeGroup, NodeSpec
     from ha_msgs_py import qos, topics
 
-    record, overlay, viz = VARIANTS[name]
+    record, overlay, annotations, viz = VARIANTS[name]
     specs = [NodeSpec("sim_bridge", "ha_sim_bridge.node",
                       (("objects", args.objects), ("autostart", False),
                        ("republish_period", 0.0))),
              NodeSpec("perception", "ha_perception.node",
                       (("checkpoint", ckpt), ("num_slots", args.objects + 1),
-                       ("overlay_period", overlay))),
+                       ("overlay_period", overlay), ("annotations", annotations))),
              NodeSpec("planner", "ha_planner.node",
                       (("graph", graph), ("entities", "dslate"), ("mode", "auto")))]
     if record:
         specs.append(NodeSpec("recorder", "ha_lab.recorder", (("bag", str(bag)),)))
-    seen = {"markers": 0, "overlays": 0, "stuck_episodes": 0}
+    seen = {"markers": 0, "overlays": 0, "annotations": 0, "stuck_episodes": 0}
     with NodeGroup(specs, Path(args.out) / "logs" / name) as group:
         ctx = Context()
         rclpy.init(context=ctx)
@@ -192,6 +195,9 @@ def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
             node.create_subscription(Image, topics.SLOT_OVERLAY,
                                      lambda m: seen.__setitem__("overlays", seen["overlays"] + 1),
                                      qos.LATCHED)
+            node.create_subscription(
+                ImageMarker, topics.SLOT_ANNOTATIONS,
+                lambda m: seen.__setitem__("annotations", seen["annotations"] + 1), qos.LATCHED)
         executor.add_node(node)
         try:
             want_cam = 2 if record else 1
@@ -219,44 +225,39 @@ def _variant_latency(args, ckpt: str, graph: str, name: str, bag: Path) -> dict:
 
 
 def _off_path_us() -> dict:
-    """What the overlay and markers cost per frame when off: a parameter read, a count."""
+    """What the overlay costs per frame when off: a parameter read."""
     import timeit
 
     import rclpy
     from rclpy.context import Context
     from rclpy.node import Node
-    from visualization_msgs.msg import MarkerArray
-
-    from ha_msgs_py import qos, topics
 
     ctx = Context()
     rclpy.init(context=ctx)
     try:
         node = Node("bench_off_path", context=ctx)
         node.declare_parameter("overlay_period", 0.0)
-        pub = node.create_publisher(MarkerArray, topics.MARKERS, qos.LATCHED)  # the planner's
         n = 20000
         read = timeit.timeit(lambda: node.get_parameter("overlay_period").value, number=n)
-        count = timeit.timeit(pub.get_subscription_count, number=n)
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=ctx)
-    return {"overlay_parameter_read": 1e6 * read / n, "marker_subscription_count": 1e6 * count / n}
+    return {"overlay_parameter_read": 1e6 * read / n}
 
 
 def _component_ms(graph: str, objects: int, out: Path) -> dict:
-    """CPU time of each piece on its own (median of 200 calls, ms): the overlay of a 64x64 frame
-    with 32x32 tokens, the markers of K = objects + 1 slots on ``graph``, and a bag write of a
-    64x64 camera image."""
+    """CPU time of each piece on its own (median of 200 calls, ms): the overlay and the image
+    annotations of a 64x64 frame with the graph's tokens, the markers of K = objects + 1 slots on
+    ``graph``, and a bag write of a 64x64 camera image."""
     import timeit
 
     from rclpy.serialization import serialize_message
 
     from ha_lab.bag import BagWriter
     from ha_msgs_py import qos, topics
-    from ha_msgs_py.codecs import image_to_msg
+    from ha_msgs_py.codecs import image_to_msg, slots_to_image_marker
     from ha_msgs_py.entities import Entities
-    from ha_perception.overlay import slot_overlay
+    from ha_perception.overlay import slot_centres, slot_overlay
     from ha_planner.graph_files import load_graph
     from ha_planner.markers import planner_markers
 
@@ -277,6 +278,8 @@ def _component_ms(graph: str, objects: int, out: Path) -> dict:
 
     try:
         return {"overlay": median(lambda: image_to_msg(slot_overlay(img, attn), 1)),
+                "annotations": median(
+                    lambda: slots_to_image_marker(*slot_centres(attn, 64, 64), 1)),
                 "markers": median(lambda: planner_markers(g, ent, ent, np.ones(6), "edge", 1)),
                 "bag_write_camera_image": median(
                     lambda: bag.write("/" + topics.CAMERA_IMAGE, data, 1))}
@@ -294,7 +297,7 @@ def compare(args) -> dict:
     bags = out / "bags"
     shutil.rmtree(bags, ignore_errors=True)
     lat: dict[str, list[float]] = {name: [] for name in VARIANTS}
-    keys = ("markers", "overlays", "stuck_episodes")
+    keys = ("markers", "overlays", "annotations", "stuck_episodes")
     seen = {name: dict.fromkeys(keys, 0) for name in VARIANTS}
     for r in range(args.rounds):
         for name in VARIANTS:
@@ -409,8 +412,7 @@ def main(argv=None) -> int:
             print(f"{name}: image -> action over {s['steps']} steps: p50 {s['p50']:.2f} ms, p99 "
                   f"{s['p99']:.2f} ms (p50 {result['extra_p50_ms'][name]:+.2f} ms against base)")
         off = result["off_path_us"]
-        print(f"off path per frame: parameter read {off['overlay_parameter_read']:.1f} µs, "
-              f"subscription count {off['marker_subscription_count']:.1f} µs; seen "
+        print(f"off path per frame: parameter read {off['overlay_parameter_read']:.1f} µs; seen "
               f"{result['seen']}, the recorder wrote {result['recorded_messages']} messages")
         parts = result["component_ms"]
         print("on their own (median ms): " + ", ".join(f"{k} {v:.3f}" for k, v in parts.items()))
@@ -422,7 +424,8 @@ def main(argv=None) -> int:
     lat, flood = result["latency_ms"], result["flood"]
     print(f"image -> action latency over {result['steps']} steps: p50 {lat['p50']:.1f} ms, p99 "
           f"{lat['p99']:.1f} ms "
-          f"(goal p50 <= 30 ms: {'met' if lat['p50'] <= 30 else 'NOT met'})")
+          f"(target p50 <= 10 ms, p99 <= 25 ms: "
+          f"{'met' if lat['p50'] <= 10 and lat['p99'] <= 25 else 'NOT met'})")
     fl = flood["image_to_slot_states_ms"]
     print(f"{flood['hz']:g} Hz camera flood for {flood['seconds']} s: "
           f"{flood['slot_states']}/{flood['frames']} "

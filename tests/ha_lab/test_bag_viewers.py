@@ -22,7 +22,7 @@ PANEL_SCHEMAS = {"Image": {"sensor_msgs/msg/Image"},
 #: the ROS 2 message types of the bag: standard ones Foxglove's ROS 2 support decodes
 KNOWN = {"sensor_msgs/msg/Image", "sensor_msgs/msg/PointCloud2", "std_msgs/msg/String",
          "geometry_msgs/msg/PoseArray", "diagnostic_msgs/msg/DiagnosticArray",
-         "visualization_msgs/msg/MarkerArray"}
+         "visualization_msgs/msg/MarkerArray", "visualization_msgs/msg/ImageMarker"}
 
 
 def _layout_topics() -> dict[str, str]:
@@ -35,6 +35,8 @@ def _layout_topics() -> dict[str, str]:
                       *(v for k, v in [*cfg.items(), *cfg.get("imageMode", {}).items()]
                         if k in ("imageTopic", "topicToRender", "topicPath"))]:
             out[topic] = kind
+        for topic in cfg.get("imageMode", {}).get("annotations", {}):  # drawn over the image
+            out[topic] = "annotations"
     return out
 
 
@@ -95,3 +97,14 @@ def test_a_recorded_run_draws_the_overlay_at_its_default_rate():
     assert recorded["perception"].overlay_period == RECORDED_OVERLAY_PERIOD
     plain = StackConfig.of(entities="dslate").node_configs()
     assert plain["perception"].overlay_period == 0.0  # perception's own default: off
+
+
+def test_every_annotation_is_stamped_like_a_camera_image_of_the_bag(foxglove):
+    """What Foxglove's Image panel needs to draw the slot centres over the frame they belong
+    to."""
+    _, decoded = foxglove
+    stamp = lambda m: m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # noqa: E731
+    images = {stamp(m) for topic, _, m in decoded if topic == "/" + topics.CAMERA_IMAGE}
+    marks = [m for topic, _, m in decoded if topic == "/" + topics.SLOT_ANNOTATIONS]
+    assert marks and {stamp(m) for m in marks} <= images
+    assert {m.header.frame_id for m in marks} == {topics.CAMERA_FRAME}
