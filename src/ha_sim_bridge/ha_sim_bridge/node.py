@@ -154,8 +154,8 @@ class SimBridgeNode(Node):
             self._session.reject(str(exc))
             self._publish_status()
             return
-        self.get_logger().info(f"step {self._session.status_fields()['step']}: {result}")
         self._publish_observation()
+        self.get_logger().info(f"step {self._session.status_fields()['step']}: {result}")
 
     def _on_goal(self, msg: Image) -> None:
         stamp = stamp_ns(msg)
@@ -200,13 +200,16 @@ class SimBridgeNode(Node):
             pubs[1].publish(entities_to_msg(goal, s.goal_stamp, xy=goal.s[:, :2]))
 
     def _publish_observation(self) -> None:
+        """The new observation: the camera image first (perception's encode is the longest leg
+        of image -> action), then the oracle's slot states and the status the planner pairs them
+        with."""
         s, pubs = self._session, self._oracle_publishers()
-        self._publish_status()
+        self._camera_msg = image_to_msg(s.image, s.observation_stamp)
+        self._pub_camera.publish(self._camera_msg)
         if pubs is not None:
             current = current_entities(s.info, s.config.slots)  # oracle states start with x-y
             pubs[0].publish(entities_to_msg(current, s.observation_stamp, xy=current.s[:, :2]))
-        self._camera_msg = image_to_msg(s.image, s.observation_stamp)
-        self._pub_camera.publish(self._camera_msg)
+        self._publish_status()
 
     def _oracle_publishers(self) -> tuple | None:
         """:attr:`oracle_publishers`, made or destroyed as the running config's entities say."""
