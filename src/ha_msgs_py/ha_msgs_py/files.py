@@ -7,6 +7,8 @@ moment) sees the previous complete file or the new one, never half of one. A wri
 target file. :func:`remove_stale_temporaries` removes the temporary files a killed writer left.
 :func:`replace_dir` replaces a whole directory as one unit (a new one written beside it, then
 renamed), and :func:`finished_dir` finds it again after a kill between the renames.
+:func:`make_dir` makes an output directory, saying why a path cannot be one (a symlink loop is
+not "File exists"); :func:`append_text` appends to a log, naming it when that fails.
 
 A versioned JSON document is a JSON object whose ``"format"`` names what it is;
 :func:`read_versioned_json` refuses anything else with one line naming the file. Every JSON file
@@ -15,6 +17,7 @@ naming the file and the field, never written (bare ``NaN`` is not JSON).
 """
 from __future__ import annotations
 
+import errno
 import json
 import math
 import os
@@ -26,8 +29,9 @@ from pathlib import Path
 
 from .errors import UsageError
 
-__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "write_json", "json_text",
-           "replace_dir", "finished_dir", "remove_stale_temporaries", "read_versioned_json"]
+__all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "append_text", "make_dir",
+           "write_json", "json_text", "replace_dir", "finished_dir", "remove_stale_temporaries",
+           "read_versioned_json"]
 
 #: the temporary name of an atomic write: ``<name>.<pid>-<8 hex>.tmp``
 _TMP = re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{8}\.tmp$")
@@ -72,6 +76,46 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return atomic_write(path, write)
 
 
+def append_text(path: str | os.PathLike, text: str) -> Path:
+    """Append ``text`` to ``path`` (a log); a failure (a full disk) is an OSError naming it."""
+    path = Path(path)
+    try:
+        with path.open("a", newline="") as f:
+            f.write(text)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+    return path
+
+
+def make_dir(path: str | os.PathLike) -> Path:
+    """``path`` as a directory, made with its parents where missing; returns it.
+
+    A path that cannot be one is an OSError naming it and saying why: a symlink loop ("Too many
+    levels of symbolic links", where ``Path.mkdir`` says "File exists"), a dangling symlink, a
+    file, a read-only parent, a name too long.
+    """
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise _not_a_dir(path) from None
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(exc.filename or path)) from None
+    return path
+
+
+def _not_a_dir(path: Path) -> OSError:
+    """Why ``path``, which exists as a name, is no directory (an OSError naming it)."""
+    try:
+        os.stat(path)  # follows the links: a loop or a dangling one fails here
+    except OSError as exc:
+        why = exc.strerror or str(exc)
+        if exc.errno == errno.ENOENT and path.is_symlink():
+            why = f"a symbolic link to {os.readlink(path)}, which does not exist"
+        return OSError(exc.errno, why, str(path))
+    return OSError(errno.ENOTDIR, "Not a directory (a file is in the way)", str(path))
+
+
 def json_text(obj, path: str | os.PathLike, **kw) -> str:
     """``json.dumps(obj, **kw)`` refusing non-finite numbers: a :class:`UsageError` (a
     ValueError) naming ``path`` and the first field (``[3].se``) that holds one."""
@@ -114,14 +158,16 @@ def replace_dir(directory: str | os.PathLike, write: Callable[[Path], object],
     ``.NAME.old`` is removed.
     """
     root = Path(directory)
-    if root.exists() and not root.is_dir():
-        raise UsageError(f"{root} exists and is not a directory")
+    if os.path.lexists(root) and not root.is_dir():
+        if root.exists():
+            raise UsageError(f"{root} exists and is not a directory")
+        raise _not_a_dir(root)  # a symlink loop, or one to nowhere
     foreign = sorted(p.name for p in root.iterdir()
                      if p.name not in owned) if root.is_dir() else []
     if foreign:
         raise UsageError(f"{root} holds other files than {', '.join(sorted(owned))} "
                          f"({foreign[:3]}); write into a new directory")
-    root.parent.mkdir(parents=True, exist_ok=True)
+    make_dir(root.parent)
     staging = root.parent / f".{root.name}.{os.getpid()}-{secrets.token_hex(4)}.partial"
     ready, old = _beside(root, "new"), _beside(root, "old")
     try:

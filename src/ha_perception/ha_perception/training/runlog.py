@@ -6,7 +6,7 @@ import io
 import math
 from pathlib import Path
 
-from ha_msgs_py.files import atomic_write
+from ha_msgs_py.files import append_text, atomic_write
 
 __all__ = ["COLUMNS", "RunLog"]
 
@@ -47,20 +47,11 @@ class RunLog:
         clean = {k: _fmt(row.get(k)) for k in COLUMNS}
         line = io.StringIO()
         csv.DictWriter(line, COLUMNS, extrasaction="ignore").writerow(clean)
-        _append(self.csv_path, line.getvalue())
+        append_text(self.csv_path, line.getvalue())
         self.message(" ".join(f"{k}={v}" for k, v in clean.items() if v != ""))
 
     def message(self, text: str) -> None:
-        _append(self.log_path, text + "\n")
-
-
-def _append(path: Path, text: str) -> None:
-    """Append ``text``; a failure (a full disk) is an OSError naming ``path``."""
-    try:
-        with path.open("a", newline="") as f:
-            f.write(text)
-    except OSError as exc:
-        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from None
+        append_text(self.log_path, text + "\n")
 
 
 def _fmt(value) -> str:
