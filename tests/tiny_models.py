@@ -18,13 +18,14 @@ TINY = dataclasses.replace(
 OPTS = {"batch_size": 2, "eval_interval": 2, "eval_episodes": 4, "threads": 1, "warmup_steps": 2}
 
 
-def train_tiny(dataset, out, steps: int, **options):
-    """``train`` of :data:`TINY` on ``dataset`` (its own held-out sets too) for ``steps`` steps,
-    with :data:`OPTS` and ``options``; returns the weights file."""
+def train_tiny(dataset, out, steps: int, model: ModelConfig | None = None, **options):
+    """``train`` of ``model`` (default :data:`TINY`) on ``dataset`` (its own held-out sets too)
+    for ``steps`` steps, with :data:`OPTS` and ``options``; returns the weights file."""
     from ha_perception.training.train import train
 
     return train(dataset, out, "cpu", "block-rearrange", {**OPTS, "steps": steps, **options},
-                 val=str(dataset), gen=str(dataset), progress=False, model_config=TINY)
+                 val=str(dataset), gen=str(dataset), progress=False,
+                 model_config=TINY if model is None else model)
 
 
 SLOTS = SlotAttentionConfig(num_slots=3, iterations=2, slot_dim=16, z_dim=8, mlp_hidden=16)

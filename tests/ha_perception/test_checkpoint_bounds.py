@@ -11,7 +11,7 @@ from ha_perception import checkpoint as ckpt
 from ha_perception.config import config_to_dict
 from ha_perception.model import build_model
 
-from tiny_models import TINY
+from tiny_models import TINY, train_tiny
 
 
 @pytest.fixture
@@ -76,3 +76,34 @@ def test_a_pickled_object_is_refused_without_torchs_advice_to_load_unsafely(tmp_
     assert str(err.value) == (f"checkpoint {path} is not a tensor file: it holds objects other "
                               f"than tensors, which HA never loads")
     assert "weights_only" not in str(err.value) and "trust" not in str(err.value)
+
+
+def _flipped(path, count=256):
+    data = bytearray(path.read_bytes())
+    mid = len(data) // 2
+    data[mid:mid + count] = bytes(b ^ 0xFF for b in data[mid:mid + count])
+    path.write_bytes(bytes(data))
+
+
+def test_flipped_bytes_fail_their_crc_and_are_refused_not_loaded(run):
+    """torch's reader does not check the CRC-32 the archive stores: the flipped bytes used to
+    load as weights (issue 40)."""
+    weights = run / "model.pt"
+    _flipped(weights)
+    with pytest.raises(ckpt.CheckpointError) as err:
+        ckpt.load_model(run)
+    message = str(err.value)
+    assert message.startswith(f"checkpoint {weights} is corrupt: the bytes of archive/data/")
+    assert message.endswith(" fail their CRC-32 check")
+
+
+def test_a_run_whose_training_state_is_damaged_is_refused_not_resumed(dataset, tmp_path,
+                                                                     monkeypatch):
+    from ha_perception.training.trainer import Trainer
+
+    run = tmp_path / "run"
+    train_tiny(dataset, run, 2)
+    _flipped(run / ckpt.TRAINING_STATE)
+    monkeypatch.setattr(Trainer, "run", lambda self: pytest.fail("resumed from flipped bytes"))
+    with pytest.raises(ckpt.CheckpointError, match="fail their CRC-32 check"):
+        train_tiny(dataset, run, 4)

@@ -15,7 +15,7 @@ from ha_perception.config import model_config_from_dict
 from ha_perception.training.train import train
 from ha_perception.training.trainer import Trainer
 
-from tiny_models import OPTS, TINY, format_4, train_tiny
+from tiny_models import OPTS, TINY, format_4, tiny, train_tiny
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -68,8 +68,10 @@ def test_default_checkpoint_path():
     assert path.parts[-4:] == ("ha_perception", "data", "checkpoints", "block-rearrange")
 
 
-def test_interrupted_run_resumes_to_the_same_weights(dataset, tmp_path, monkeypatch):
-    train_tiny(dataset, tmp_path / "full", 6)
+@pytest.mark.parametrize("kind", ["spatial", "slate"])
+def test_interrupted_run_resumes_to_the_same_weights(kind, dataset, tmp_path, monkeypatch):
+    model = TINY if kind == "spatial" else tiny("slate")  # the cpu and paper presets' models
+    train_tiny(dataset, tmp_path / "full", 6, model)
     original = Trainer._train_step
 
     def dies_at_step_4(self):
@@ -79,16 +81,25 @@ def test_interrupted_run_resumes_to_the_same_weights(dataset, tmp_path, monkeypa
 
     monkeypatch.setattr(Trainer, "_train_step", dies_at_step_4)
     with pytest.raises(KeyboardInterrupt):
-        train_tiny(dataset, tmp_path / "cut", 6, checkpoint_minutes=0.0)
+        train_tiny(dataset, tmp_path / "cut", 6, model, checkpoint_minutes=0.0)
     assert torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)["step"] == 4
     monkeypatch.setattr(Trainer, "_train_step", original)
-    train_tiny(dataset, tmp_path / "cut", 6)
-    full = torch.load(tmp_path / "full" / "model.pt", weights_only=True)
-    cut = torch.load(tmp_path / "cut" / "model.pt", weights_only=True)
-    for key in full:
-        torch.testing.assert_close(cut[key], full[key], msg=key)
+    torch.manual_seed(123)  # whatever the caller's generators hold (issue 40: byte for byte)
+    np.random.seed(123)
+    train_tiny(dataset, tmp_path / "cut", 6, model)
+    # each step draws from generators seeded by (seed, step, rank): nothing else to restore
+    assert (tmp_path / "cut" / "model.pt").read_bytes() == (
+        tmp_path / "full" / "model.pt").read_bytes()
+    full = torch.load(tmp_path / "full" / "checkpoint.pt", weights_only=True)
+    cut = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)
+    for key, value in full["optimizer"]["state"].items():  # Adam's moments too
+        assert all(torch.equal(v, cut["optimizer"]["state"][key][k]) for k, v in value.items())
     steps = [int(r["step"]) for r in csv.DictReader((tmp_path / "cut" / "metrics.csv").open())]
     assert steps == [0, 2, 4, 6]
+    rows = [{k: v for k, v in r.items() if k not in ("minutes", "eval_seconds")}
+            for d in ("full", "cut")
+            for r in csv.DictReader((tmp_path / d / "metrics.csv").open())]
+    assert rows[:4] == rows[4:]  # the same losses and metrics, row for row
 
 
 def test_resume_with_another_config_is_refused(dataset, run_dir):

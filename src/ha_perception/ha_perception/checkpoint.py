@@ -16,10 +16,12 @@ Loading is bounded before anything is inflated: the zip archive's central direct
 :mod:`zipfile`, not torch) must declare no more bytes than a limit (:func:`load_model`: 10x the
 parameter bytes the config implies, plus 1 MiB; otherwise :data:`MAX_CHECKPOINT_BYTES`) and hold
 no compressed entry (``torch.save`` writes none; a compressed one is how a small file inflates to
-gigabytes). A refusal never forwards torch's advice to load unsafely.
+gigabytes). Every entry's CRC-32 is then checked (torch's reader does not: flipped bytes would
+load as weights). A refusal never forwards torch's advice to load unsafely.
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import pickle
@@ -70,23 +72,39 @@ def byte_limit(model) -> int:
 
 def check_archive(path: Path, max_bytes: int) -> None:
     """Refuse, from the zip central directory alone, an archive that would inflate past
-    ``max_bytes`` or holds compressed entries; a file that is not a zip must itself be smaller."""
+    ``max_bytes`` or holds compressed entries (a file that is not a zip must itself be smaller);
+    then read every entry and refuse one whose bytes fail the CRC-32 the archive stores for it
+    (torch's own reader never checks them, so flipped bytes would load as weights)."""
     size = path.stat().st_size
-    declared, packed = size, []
+    declared, packed, archive = size, [], None
     if zipfile.is_zipfile(path):
         try:
-            with zipfile.ZipFile(path) as archive:
-                infos = archive.infolist()
+            archive = zipfile.ZipFile(path)
+            infos = archive.infolist()
         except (zipfile.BadZipFile, OSError, ValueError) as exc:
             raise CheckpointError(f"checkpoint {path} is corrupt: {exc}") from None
         declared = max(size, sum(i.file_size for i in infos))
         packed = [i.filename for i in infos if i.compress_type != zipfile.ZIP_STORED]
-    if packed:
-        raise CheckpointError(f"checkpoint {path} holds compressed entries ({packed[0]}, ...), "
-                              f"which torch.save never writes; refused before inflating it")
-    if declared > max_bytes:
-        raise CheckpointError(f"checkpoint {path} declares {declared} bytes, more than the "
-                              f"{max_bytes} allowed; refused before inflating it")
+    with archive or contextlib.nullcontext():
+        if packed:
+            raise CheckpointError(f"checkpoint {path} holds compressed entries ({packed[0]}, "
+                                  f"...), which torch.save never writes; refused before "
+                                  f"inflating it")
+        if declared > max_bytes:
+            raise CheckpointError(f"checkpoint {path} declares {declared} bytes, more than the "
+                                  f"{max_bytes} allowed; refused before inflating it")
+        if archive is not None:
+            _check_crcs(path, archive)
+
+
+def _check_crcs(path: Path, archive: zipfile.ZipFile) -> None:
+    try:
+        bad = archive.testzip()
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, NotImplementedError) as exc:
+        raise CheckpointError(f"checkpoint {path} is corrupt: {exc}") from None
+    if bad is not None:
+        raise CheckpointError(f"checkpoint {path} is corrupt: the bytes of {bad} fail their "
+                              f"CRC-32 check")
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> None:
@@ -115,7 +133,10 @@ def load_payload(path: str | os.PathLike, max_bytes: int = MAX_CHECKPOINT_BYTES)
     CheckpointError (one line, without torch's advice to load unsafely)."""
     path = Path(path)
     if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
+        raise CheckpointError(f"checkpoint {path} "
+                              f"{'is not a file' if path.exists() else 'does not exist'}")
+    if path.stat().st_size == 0:
+        raise CheckpointError(f"checkpoint {path} is empty")
     check_archive(path, max_bytes)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
@@ -124,6 +145,7 @@ def load_payload(path: str | os.PathLike, max_bytes: int = MAX_CHECKPOINT_BYTES)
                               f"than tensors, which HA never loads") from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as exc:
         text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        text = text.split(". ")[0]  # miniz's advice about how files get corrupted, left out
         if "weights_only" in text or "trust" in text:
             text = "it holds objects other than tensors, which HA never loads"
         raise CheckpointError(

@@ -14,14 +14,17 @@ tanh-squashed outputs cover exactly the action box. Goals come from hindsight re
 Checkpoints (a directory) never pickle:
     config.json   format, method, :class:`OfflineRLConfig`, shapes, action bounds, training record
     policy.pt     the policy network's ``state_dict`` only (what evaluation needs; small)
-    model.pt      optional: every module and optimiser (``algo.save_model``) to inspect
-    resume.pt, resume-rng.npz   while a run is unfinished: where a rerun goes on (:mod:`.resume`)
-Both ``.pt`` files are read with ``torch.load(weights_only=True)``; the algorithm is rebuilt from
+    model.pt      optional: every module and optimiser (as ``algo.save_model`` writes them)
+    resume.pt     while a run is unfinished: where a rerun goes on (:mod:`.resume`)
+    log.csv       the mean losses every ``log_every`` steps (a resumed run keeps its rows)
+The ``.pt`` files are read as dSLATE checkpoints are (``ha_perception.checkpoint.load_payload``:
+bounded, CRC-checked, ``torch.load(weights_only=True)``); the algorithm is rebuilt from
 config.json with ``create_impl((6, H, W), action_size)`` before the weights are loaded.
 """
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 import time
@@ -33,7 +36,7 @@ import numpy as np
 
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import check_fields, described
-from ha_msgs_py.files import atomic_write, atomic_write_bytes, write_json
+from ha_msgs_py.files import append_text, atomic_write_text, make_dir, write_json
 
 from ..shipped import default_baseline_dir
 from . import resume
@@ -114,36 +117,29 @@ def _policy_module(algo):
 def save_checkpoint(algo, cfg: OfflineRLConfig, out: str | os.PathLike, action_low, action_high,
                     record: dict, full: bool = False) -> Path:
     """Write config.json and policy.pt (and model.pt when ``full``) into ``out``."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    from ha_perception.checkpoint import atomic_save
+
+    out = make_dir(out)
     meta = {"format": FORMAT, "method": cfg.method, "config": asdict(cfg),
             "observation_shape": list(algo.impl.observation_shape),
             "action_size": int(algo.impl.action_size),
             "action_low": np.asarray(action_low, float).tolist(),
             "action_high": np.asarray(action_high, float).tolist(), "train": record}
-    atomic_write_bytes(out / "policy.pt", _torch_bytes(_policy_module(algo).state_dict()))
-    if full:
-        atomic_write(out / "model.pt", lambda p: algo.save_model(str(p)))
+    # built in memory, written by plain Python I/O: a full disk is one OSError naming the file
+    atomic_save(_policy_module(algo).state_dict(), out / "policy.pt")
+    if full:  # what d3rlpy's save_model writes
+        atomic_save({k: m.state_dict() for k, m in resume.modules(algo).items()}, out / "model.pt")
     write_json(out / "config.json", meta)  # non-finite numbers refused, never written
     return out
 
-
-
-def _torch_bytes(obj) -> bytes:
-    """torch.save into memory: the file is then written by plain Python I/O (a full disk is one
-    OSError naming it, not torch's RuntimeError)."""
-    import io
-
-    import torch
-
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    return buffer.getvalue()
 
 def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_low, action_high,
           steps: int, out: str | os.PathLike, log_every: int = 250, save_every: int = 2000,
           full: bool = False, record: dict | None = None, progress: bool = True):
     """Train BC or IQL for ``steps`` gradient steps on relabelled videos; checkpoint into ``out``.
+
+    A killed run, rerun into the same ``out``, goes on from its last checkpoint and ends with
+    the weights of a run that never stopped, byte for byte (:mod:`.resume`).
 
     Args:
         images: [E, T, H, W, 3] uint8 videos; actions: [E, T-1, 6] float32.
@@ -151,51 +147,96 @@ def train(cfg: OfflineRLConfig, images: np.ndarray, actions: np.ndarray, action_
     Returns:
         The trained d3rlpy algorithm. ``out/log.csv`` holds the mean losses every ``log_every``.
     """
+    import random
+
     import torch
     from tqdm import tqdm
 
-    if steps < 1:
-        raise UsageError(f"steps must be >= 1, got {steps}")
+    if steps < 1 or log_every < 1 or save_every < 1:
+        raise UsageError(f"steps, log_every and save_every must be >= 1, got {steps}, "
+                         f"{log_every} and {save_every}")
+    _check_image_size(images.shape[2:4])
+    random.seed(cfg.seed)  # every generator the run draws from, as d3rlpy.seed seeds them
     np.random.seed(cfg.seed)  # d3rlpy's buffer draws its indices from the global generator
     torch.manual_seed(cfg.seed)
     buffer = to_replay_buffer(images, actions, seed=cfg.seed)
     algo = build_algo(cfg, action_low, action_high)
     algo.create_impl((6, *images.shape[2:4]), int(actions.shape[-1]))
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_dir(out)
     rec = dict(record or {}, videos=int(images.shape[0]), frames=int(images.shape[1]), steps=0)
-    done = resume.restore(algo, cfg, out, steps)  # a killed run goes on where it stopped
-    before = json.loads((out / "config.json").read_text())["train"] if done else {}
+    # a killed run goes on where it stopped
+    done, running = resume.restore(algo, cfg, buffer.transition_picker, out, steps)
+    before = _train_record(out) if done else {}
     if done:
         print(f"resuming {out} at step {done} of {steps}")
         rec["resumed_at"] = sorted({*before.get("resumed_at", []), done})
     # wall-clock seconds count on from the stopped run's
     start = time.perf_counter() - float(before.get("wall_s", 0.0))
-    sums, count, header = {}, 0, None
-    with open(out / "log.csv", "a" if done else "w", newline="") as log:
-        writer = csv.writer(log)
-        for step in tqdm(range(done + 1, steps + 1), desc=f"train {cfg.method}",
-                         disable=not progress, mininterval=5.0, initial=done, total=steps):
-            for k, v in algo.update(buffer.sample_transition_batch(cfg.batch_size)).items():
-                sums[k] = sums.get(k, 0.0) + float(v)
-            count += 1
-            if step % log_every == 0 or step == steps:
-                if header is None:
-                    header = sorted(sums)
-                    if not done:  # a resumed run appends to the log it already has
-                        writer.writerow(["step", "wall_s", *header])
-                writer.writerow([step, round(time.perf_counter() - start, 1),
-                                 *(f"{sums[k] / count:.6g}" for k in header)])
-                log.flush()
-                sums, count = {}, 0
-            if step % save_every == 0 or step == steps:
-                rec.update(steps=step, wall_s=round(time.perf_counter() - start, 1))
-                if step < steps:
-                    resume.save(algo, out)  # before config.json names the step
-                save_checkpoint(algo, cfg, out, action_low, action_high, rec,
-                                full=full and step == steps)
+    log = out / "log.csv"
+    header = _kept_log(log, done)  # the stopped run's rows up to its checkpoint
+    sums, count = dict(running.get("sums", {})), int(running.get("count", 0))
+    for step in tqdm(range(done + 1, steps + 1), desc=f"train {cfg.method}",
+                     disable=not progress, mininterval=5.0, initial=done, total=steps):
+        for k, v in algo.update(buffer.sample_transition_batch(cfg.batch_size)).items():
+            sums[k] = sums.get(k, 0.0) + float(v)
+        count += 1
+        if step % log_every == 0 or step == steps:
+            rows = [] if header else [["step", "wall_s", *sorted(sums)]]
+            header = header or sorted(sums)
+            rows.append([step, round(time.perf_counter() - start, 1),
+                         *(f"{sums[k] / count:.6g}" for k in header)])
+            append_text(log, _csv_text(rows))
+            sums, count = {}, 0
+        if step % save_every == 0 or step == steps:
+            rec.update(steps=step, wall_s=round(time.perf_counter() - start, 1))
+            if step < steps:
+                resume.save(algo, cfg, step, buffer.transition_picker, out,
+                            {"sums": sums, "count": count})
+            save_checkpoint(algo, cfg, out, action_low, action_high, rec,
+                            full=full and step == steps)
     resume.clear(out)
     return algo
+
+
+#: the smallest image side the Nature-DQN pixel encoder takes (its 8/4, 4/2, 3/1 convolutions)
+MIN_IMAGE_SIDE = 36
+
+
+def _check_image_size(hw) -> None:
+    if min(hw) < MIN_IMAGE_SIDE:
+        raise UsageError(f"the pixel encoder of BC / IQL needs images of at least "
+                         f"{MIN_IMAGE_SIDE} x {MIN_IMAGE_SIDE}, got {hw[0]} x {hw[1]}; generate "
+                         f"the dataset with a larger --image-size")
+
+
+def _train_record(out: Path) -> dict:
+    """The stopped run's training record (config.json's ``train``; empty if unreadable: the
+    resume state itself holds all that the weights need)."""
+    try:
+        record = json.loads((out / "config.json").read_text())["train"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return {}
+    return record if isinstance(record, dict) else {}
+
+
+def _kept_log(path: Path, done: int) -> list[str] | None:
+    """Rewrite ``path`` with its header and the rows up to step ``done`` (those after it came
+    from weights the stopped run never checkpointed); returns the loss columns of its header
+    (None: no header yet, the next row writes it). A fresh run (``done`` 0) starts it empty."""
+    lines = []
+    if done and path.exists():
+        lines = path.read_text().splitlines()
+    header = lines[0].split(",") if lines and lines[0].startswith("step,wall_s") else None
+    rows = [ln for ln in lines[1:] if header and ln.split(",")[0].isdigit()
+            and int(ln.split(",")[0]) <= done]
+    atomic_write_text(path, "".join(f"{ln}\n" for ln in ([lines[0], *rows] if header else [])))
+    return header[2:] if header else None
+
+
+def _csv_text(rows: list[list]) -> str:
+    text = io.StringIO()
+    csv.writer(text, lineterminator="\n").writerows(rows)
+    return text.getvalue()
 
 
 class OfflineRLAgent:
@@ -234,15 +275,22 @@ def load_agent(path: str | os.PathLike) -> OfflineRLAgent:
     cfg = OfflineRLConfig(**{k: v for k, v in meta["config"].items() if k in known})
     algo = build_algo(cfg, meta["action_low"], meta["action_high"])
     algo.create_impl(tuple(meta["observation_shape"]), int(meta["action_size"]))
-    if (path / "policy.pt").exists():
-        from ha_perception.checkpoint import byte_limit, load_payload
+    from ha_perception.checkpoint import CheckpointError, byte_limit, load_payload
 
-        policy = _policy_module(algo)  # bounded by its size before inflating (weights_only)
-        policy.load_state_dict(load_payload(path / "policy.pt", byte_limit(policy)))
+    policy = _policy_module(algo)  # bounded by its size before inflating (weights_only)
+    if (path / "policy.pt").exists():
+        file, state = path / "policy.pt", load_payload(path / "policy.pt", byte_limit(policy))
     elif (path / "model.pt").exists():
-        algo.load_model(str(path / "model.pt"))
+        file, state = path / "model.pt", load_payload(path / "model.pt", resume.byte_bound(algo))
+        name = next((k for k, m in resume.modules(algo).items() if m is policy), None)
+        state = state.get(name)
     else:
         raise OSError(f"{path} has neither policy.pt nor model.pt")
+    try:
+        policy.load_state_dict(state, strict=True)
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        raise CheckpointError(f"{file} does not match {path / 'config.json'}: "
+                              f"{str(exc).strip().splitlines()[0]}") from None
     return OfflineRLAgent(algo, cfg.method, meta["action_low"], meta["action_high"])
 
 

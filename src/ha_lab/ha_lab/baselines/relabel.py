@@ -51,6 +51,16 @@ class HindsightGoalPicker:
     def __init__(self, seed: int = 0) -> None:
         self._rng = np.random.default_rng(seed)
 
+    @property
+    def state(self) -> dict:
+        """The goal draws' generator state (JSON-able): a resumed run sets it back
+        (:mod:`.resume`), so that it draws the goals the unbroken run draws."""
+        return self._rng.bit_generator.state
+
+    @state.setter
+    def state(self, value: dict) -> None:
+        self._rng.bit_generator.state = value  # numpy refuses another generator's state
+
     def goal_index(self, index: int, frames: int) -> int:
         """j ~ Uniform{index + 1, ..., frames - 1}."""
         if not 0 <= index < frames - 1:
