@@ -32,7 +32,7 @@ _EVAL = ("eval", "--env", "block-rearrange", "--method", "rand", "--episodes", 1
     (("--image-size", "-8"), "argument --image-size: image_size must be in [4, 4096], got -8"),
     (("--image-size", "30"), "image_size must be a multiple of 4, got 30"),
     (("--seed", "-1"), "argument --seed: seed must be in [0, 9223372036854775807], got -1"),
-    (("--objects", "-2"), "object counts must be >= 1, got -2"),
+    (("--objects", "-2"), "argument --objects: objects must be in [1, 64], got -2"),
     (("--option", "free_destination=False"),
      "--option free_destination=False: not JSON (JSON spells it false); give a JSON value, e.g. "
      "true, 3, 0.5, \"text\""),
@@ -90,27 +90,32 @@ def test_ha_options_are_typed_by_the_control_config(tmp_path):
     (("--horizon-factor", "nan"), "argument --horizon-factor: must be a finite number, got 'nan'"),
     (("--episodes", "0"), "argument --episodes: must be in [1, 1000000], got 0"),
     (("--seed", "-1"), "argument --seed: must be in [0, 2147483647], got -1"),
-    (("--objects", "-2"), "num_objects: block-rearrange holds 1..15 objects, got -2"),
+    (("--objects", "-2"), "argument --objects: must be in [1, 64], got -2"),
+    (("--objects", "16"), "num_objects: block-rearrange holds 1..15 objects, got 16"),
 ])
 def test_rollout_refuses_each_bad_value_in_one_line(capsys, args, says):
     code, line = _refused(capsys, "rollout", "--env", "block-rearrange", *args)
     assert code == 2 and line == f"ha rollout: error: {says}"
 
 
-@pytest.mark.parametrize("args, says", [
-    (("--image-size", "0"), "image_size must be an integer in [1, 4096], got 0"),
-    (("--image-size", "-8"), "image_size must be an integer in [1, 4096], got -8"),
-    (("--image-size", "3"), "image_size must be a multiple of 4 (dSLATE's token grid is image / 4)"
-                            ", got 3"),
-    (("--seed", "-1"), "seed must be an integer in [0, 9223372036854775807], got -1"),
-    (("--episodes", "0"), "episodes must be an integer in [1, 1000000000], got 0"),
-    (("--objects", "-2"), "num_objects: block-rearrange holds 1..15 objects, got -2"),
+@pytest.mark.parametrize("args, says", [  # the flags' ranges are meta.json's (META_LIMITS)
+    (("--image-size", "0"), "generate: error: argument --image-size: must be in [1, 4096], got 0"),
+    (("--image-size", "-8"), "generate: error: argument --image-size: must be in [1, 4096], got "
+                             "-8"),
+    (("--image-size", "3"), "error: image_size must be a multiple of 4 (dSLATE's token grid is "
+                            "image / 4), got 3"),
+    (("--seed", "-1"), "generate: error: argument --seed: must be in [0, 9223372036854775807], "
+                       "got -1"),
+    (("--episodes", "0"), "generate: error: argument --episodes: must be in [1, 1000000000], got "
+                          "0"),
+    (("--objects", "-2"), "generate: error: argument --objects: must be in [1, 64], got -2"),
+    (("--objects", "16"), "error: num_objects: block-rearrange holds 1..15 objects, got 16"),
 ])
 def test_data_generate_refuses_each_bad_value_in_one_line_and_leaves_no_dir(capsys, tmp_path,
                                                                             args, says):
     code, line = _refused(capsys, "data", "generate", "--env", "block-rearrange", "--episodes", 2,
                           "--out", tmp_path / "ds", *args)
-    assert code == 2 and line == f"ha data: error: {says}"
+    assert code == 2 and line == f"ha data{' ' if says.startswith('g') else ': '}{says}"
     assert not (tmp_path / "ds").exists()
 
 

@@ -109,10 +109,34 @@ def test_ha_replay_in_process_prints_a_line_per_frame(bag, capsys):
     assert out[0].endswith("slot states of K=6 recorded (perception must run with num_slots 6)")
     assert sum(line.startswith("camera ") for line in out) == status.step + 1
     assert out[-1].startswith(f"replayed {status.step + 2} frames of {path}: worst")
-    # a tolerance the run cannot meet fails
-    assert ha_main(["replay", str(path), "--in-process", "--quiet", "--tolerance", "-1"]) == 1
+
+
+def test_ha_replay_fails_beyond_its_tolerance(bag, monkeypatch, capsys):
+    from ha_lab import replay
+
+    path, _ = bag
+    monkeypatch.setattr(replay.ReplayNode, "wait_for_perception", lambda *a: None)
+    monkeypatch.setattr(replay.ReplayNode, "play", lambda *a, **k: [
+        replay.FrameResult("camera", 1, {"z": 0.0, "s": 2e-4, "attn": 0.0})])
+    assert ha_main(["replay", str(path), "--quiet", "--tolerance", "1e-4"]) == 1
     out = capsys.readouterr().out.strip().splitlines()
-    assert len(out) == 2 and "> --tolerance -1" in out[-1]
+    assert len(out) == 2 and out[-1].endswith("by 2.00e-04 > --tolerance 0.0001")
+    assert ha_main(["replay", str(path), "--quiet", "--tolerance", "3e-4"]) == 0
+
+
+def test_ha_replay_of_a_bad_checkpoint_is_one_line_at_once(bag, tmp_path, capsys):
+    """Not a 30 s wait for slot states, blamed on a timeout (issue 40)."""
+    import time
+
+    path, _ = bag
+    bad = tmp_path / "ckpt"
+    bad.mkdir()
+    (bad / "model.pt").write_bytes(b"not a checkpoint")
+    start = time.monotonic()
+    assert ha_main(["replay", str(path), "--in-process", "--checkpoint", str(bad)]) == 2
+    assert time.monotonic() - start < 10
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"ha replay: error: no config.json next to the checkpoint in {bad}"]
 
 
 def test_ha_replay_refuses_a_directory_that_is_no_bag(tmp_path, capsys):

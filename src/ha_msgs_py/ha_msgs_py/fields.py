@@ -22,8 +22,11 @@ range apply to set values).
   description, range, choices).
 * :func:`check_fields` refuses a config whose values lie outside their choices or range, or
   whose floats are not finite.
-* :func:`finite_float` and :func:`bounded_int` are the argparse ``type`` of hand-written float and
-  int flags: NaN and infinities, and ints outside their bounds, refused.
+* :func:`bounded_float` and :func:`bounded_int` are the argparse ``type`` of hand-written float
+  and int flags: NaN and infinities, and numbers outside their declared range, refused
+  (:func:`finite_float`: a float of any finite value). Every numeric flag of ``ha`` declares its
+  range, derived or hand-written: its ``type`` carries it as ``.range``
+  (``tests/integration/test_flag_ranges.py``).
 * :func:`action_parsers` makes an ``ha`` command of actions (``ha graph build | show``).
 """
 from __future__ import annotations
@@ -39,7 +42,7 @@ from .errors import UsageError
 from .params import Param
 
 __all__ = ["described", "add_flags", "flag_values", "ros_params", "check_fields", "flag_name",
-           "doc_summary", "finite_float", "bounded_int", "action_parsers"]
+           "doc_summary", "finite_float", "bounded_float", "bounded_int", "action_parsers"]
 
 
 def described(default: Any, help: str, *, choices: tuple | None = None,
@@ -103,6 +106,22 @@ def bounded_int(lo: int, hi: int):
         return value
 
     convert.__name__ = "int"
+    convert.range = (lo, hi)
+    return convert
+
+
+def bounded_float(lo: float, hi: float = math.inf, *, above: bool = False):
+    """argparse ``type=``: a finite float in [lo, hi] (``above``: in (lo, hi], for a quantity
+    that must be positive, such as a timeout); anything else refused in one line."""
+    def convert(text: str) -> float:
+        value = finite_float(text)
+        if value < lo or above and value == lo or value > hi:
+            where = f"{'(' if above else '['}{lo}, {hi}{')' if math.isinf(hi) else ']'}"
+            raise argparse.ArgumentTypeError(f"must be in {where}, got {text}")
+        return value
+
+    convert.__name__ = "float"
+    convert.range = (lo, hi)
     return convert
 
 
@@ -117,6 +136,7 @@ def _converter(kind: type, name: str, rng):
         return value
 
     convert.__name__ = kind.__name__  # named in argparse's "invalid int value" message
+    convert.range = rng
     return convert
 
 
@@ -205,7 +225,8 @@ def check_fields(config) -> None:
             listed = ", ".join(map(repr, choices))
             raise UsageError(f"{f.name} must be one of {listed}, got {value!r}")
         if rng is not None and value is not None:
-            _in_range(f.name, value, rng)
+            for item in value if isinstance(value, tuple) else (value,):  # a tuple: each item
+                _in_range(f.name, item, rng)
 
 
 def doc_summary(doc: str | None) -> str:

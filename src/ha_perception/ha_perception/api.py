@@ -156,6 +156,8 @@ class Perception:
         if k < 1:
             raise PerceptionInputError(f"num_slots must be >= 1, got {k}")
         it = self.model.cfg.infer_iterations if iterations is None else int(iterations)
+        if it < 1:
+            raise PerceptionInputError(f"iterations must be >= 1, got {it}")
         gen = torch.Generator().manual_seed(int(seed))
         out = self.encoder.encode(x, a, k, it, gen, eager=eager)
         slots, attn = out["slots"].cpu().numpy(), out["attn"].cpu().numpy()

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
@@ -58,8 +59,13 @@ def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int, reco
 
 
 def write_gif(path, frames: list[np.ndarray], fps: float = 2.0, scale: int = 4) -> None:
-    """Write frames (upscaled ``scale`` times, nearest) as a looping GIF."""
+    """Write frames (upscaled ``scale`` times, nearest) as a looping GIF (its directory made;
+    atomically: a full disk is one OSError naming ``path``)."""
     import imageio.v3 as iio
 
-    big = [np.repeat(np.repeat(f, scale, axis=0), scale, axis=1) for f in frames]
-    iio.imwrite(path, np.stack(big), duration=1000.0 / fps, loop=0)
+    from ha_msgs_py.files import atomic_write, make_dir
+
+    big = np.stack([np.repeat(np.repeat(f, scale, axis=0), scale, axis=1) for f in frames])
+    make_dir(Path(path).parent)
+    atomic_write(path, lambda tmp: iio.imwrite(tmp, big, extension=".gif",
+                                               duration=1000.0 / fps, loop=0))

@@ -18,7 +18,7 @@ import argparse
 import os
 import sys
 
-from ha_msgs_py.fields import doc_summary
+from ha_msgs_py.fields import bounded_float, bounded_int, doc_summary
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
 
@@ -100,17 +100,23 @@ def submit(image, timeout: float, wait: bool, ros_args=None) -> int:
         rclpy.try_shutdown()
 
 
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
+    parser.add_argument("goal", help="PNG file")
+    parser.add_argument("--size", type=bounded_int(4, 4096), default=None,
+                        help="resize to SIZE x SIZE first")
+    parser.add_argument("--timeout", type=bounded_float(0.0, 86400.0, above=True), default=10.0,
+                        help="s to wait for the sim bridge to adopt the goal (> 0)")
+    parser.add_argument("--no-wait", action="store_true",
+                        help="do not wait for the sim bridge to adopt it")
+    return parser
+
+
 def main(argv=None) -> int:
     from rclpy.utilities import remove_ros_args
 
     argv = sys.argv if argv is None else [sys.argv[0], *argv]
-    parser = argparse.ArgumentParser(description=doc_summary(__doc__))
-    parser.add_argument("goal", help="PNG file")
-    parser.add_argument("--size", type=int, default=None, help="resize to SIZE x SIZE first")
-    parser.add_argument("--timeout", type=float, default=10.0)
-    parser.add_argument("--no-wait", action="store_true",
-                        help="do not wait for the sim bridge to adopt it")
-    args = parser.parse_args(remove_ros_args(argv)[1:])
+    args = build_parser().parse_args(remove_ros_args(argv)[1:])
     try:
         image = read_goal(args.goal, args.size)
     except (OSError, ValueError) as exc:

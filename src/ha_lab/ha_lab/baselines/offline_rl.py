@@ -66,8 +66,9 @@ class OfflineRLConfig:
                                   range=(1, inf))
     gamma: float = described(0.99, "discount (IQL, Eq. 2), in (0, 1]", range=(0.0, 1.0))
     expectile: float = described(0.9, "IQL τ of L_2^τ (Eq. 1), in (0, 1)", range=(0.0, 1.0))
-    weight_temp: float = described(10.0, "IQL β (Eq. 3)")
-    max_weight: float = described(100.0, "clip of exp(β A) (IQL)")
+    weight_temp: float = described(10.0, "IQL β (Eq. 3), >= 0 (0: every action weighs the same)",
+                                   range=(0.0, inf))
+    max_weight: float = described(100.0, "clip of exp(β A) (IQL), > 0", range=(0.0, inf))
     tau: float = described(0.005, "target critic Polyak rate (IQL)", range=(0.0, 1.0))
     n_critics: int = described(2, "critic ensemble, min over it (IQL)", range=(1, inf))
     seed: int = described(0, "torch, numpy and goal-relabelling seed", range=(0, 2**32 - 1))
@@ -76,8 +77,10 @@ class OfflineRLConfig:
         if self.method not in METHODS:
             raise UsageError(f"method must be one of {METHODS}, got {self.method!r}")
         # the rules with an open end (a declared range is closed), then the declared ones
-        if self.batch_size < 1 or self.learning_rate <= 0 or self.feature_size < 1:
-            raise UsageError("batch_size, learning_rate and feature_size must be positive")
+        if (self.batch_size < 1 or self.learning_rate <= 0 or self.feature_size < 1
+                or self.max_weight <= 0):
+            raise UsageError("batch_size, learning_rate, feature_size and max_weight must be "
+                             "positive")
         if not 0.0 < self.expectile < 1.0 or not 0.0 < self.gamma <= 1.0:
             raise UsageError("expectile must be in (0, 1) and gamma in (0, 1]")
         check_fields(self)

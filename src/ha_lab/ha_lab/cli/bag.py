@@ -16,7 +16,7 @@ import argparse
 import os
 import time
 
-from ha_msgs_py.fields import finite_float
+from ha_msgs_py.fields import bounded_float
 
 
 def register(subparsers) -> None:
@@ -30,16 +30,17 @@ def register(subparsers) -> None:
     play = sub.add_parser("play", help="publish a bag onto its topics, as ros2 bag play does",
                           formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     play.add_argument("bag", help="a bag directory (metadata.yaml + .mcap) or one .mcap file")
-    play.add_argument("-r", "--rate", type=finite_float, default=1.0,
+    play.add_argument("-r", "--rate", type=bounded_float(0.0, 1000.0, above=True), default=1.0,
                       help="playback speed: 2 plays twice as fast (> 0)")
     play.add_argument("-l", "--loop", action="store_true",
                       help="start again from the beginning at the end, until Ctrl-C")
     play.add_argument("--topics", nargs="+", metavar="TOPIC", default=None,
                       help="play only these topics (resolved names, e.g. /ha/camera/image)")
-    play.add_argument("--clock", type=finite_float, nargs="?", const=40.0, default=0.0,
+    play.add_argument("--clock", type=bounded_float(0.0, 10_000.0), nargs="?", const=40.0,
+                      default=0.0,
                       metavar="HZ", help="publish the bag's time on /clock at HZ (40 when "
                                          "given alone), for nodes with use_sim_time")
-    play.add_argument("-d", "--delay", type=finite_float, default=0.0,
+    play.add_argument("-d", "--delay", type=bounded_float(0.0, 86400.0), default=0.0,
                       help="s to wait after creating the publishers, before the first message "
                            "(lets subscribers discover them)")
     play.set_defaults(func=_play)

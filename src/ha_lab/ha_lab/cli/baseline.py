@@ -18,6 +18,7 @@ from pathlib import Path
 from ha_msgs_py.envs import DEFAULT_ENV
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import action_parsers, add_flags, bounded_int, flag_values
+from ha_msgs_py.files import atomic_write_text, make_dir
 from ha_msgs_py.vocabulary import ENTITY_SOURCES
 
 from ..baselines.offline_rl import METHODS, OfflineRLConfig
@@ -32,11 +33,13 @@ def register(subparsers) -> None:
     t.add_argument("--out", required=True,
                    help="checkpoint directory (config.json, policy.pt, log.csv)")
     t.add_argument("--steps", type=bounded_int(1, 10**12), required=True, help="gradient steps")
-    t.add_argument("--videos", type=int, default=0, help="use the first N videos only (0 = all)")
+    t.add_argument("--videos", type=bounded_int(0, 10**9), default=0,
+                   help="use the first N videos only (0 = all)")
     add_flags(t.add_argument_group("hyperparameters (OfflineRLConfig)"), OfflineRLConfig,
               defaults=True, skip=("method",))
-    t.add_argument("--threads", type=int, default=1, help="torch CPU threads")
-    t.add_argument("--save-every", type=int, default=2000, help="checkpoint every N steps")
+    t.add_argument("--threads", type=bounded_int(1, 1024), default=1, help="torch CPU threads")
+    t.add_argument("--save-every", type=bounded_int(1, 10**12), default=2000,
+                   help="checkpoint every N steps")
     t.add_argument("--full", action="store_true",
                    help="also write model.pt (all modules and optimisers)")
     t.set_defaults(func=_train)
@@ -49,12 +52,14 @@ def register(subparsers) -> None:
                    help="HA graph directory (default: the shipped one for env/entities)")
     m.add_argument("--checkpoint", default=None,
                    help="dSLATE checkpoint (default: the HA graph's, else shipped)")
-    m.add_argument("--num-slots", type=int, default=None, help="slots K (default: the HA graph's)")
-    m.add_argument("--episodes", type=int, default=None,
+    m.add_argument("--num-slots", type=bounded_int(1, 128), default=None,
+                   help="slots K (default: the HA graph's)")
+    m.add_argument("--episodes", type=bounded_int(1, 10**9), default=None,
                    help="use the first N videos (default: all)")
     m.add_argument("--out", default=None,
                    help="output directory (default: data/baselines/<env>/mgs-<entities>)")
-    m.add_argument("--threads", type=int, default=1, help="torch CPU threads (dslate)")
+    m.add_argument("--threads", type=bounded_int(1, 1024), default=1,
+                   help="torch CPU threads (dslate)")
     m.set_defaults(func=_build_mgs)
     r = add("report", "HA and the baselines next to the paper's tables, with s/episode")
     r.add_argument("results", nargs="+",
@@ -73,8 +78,6 @@ def _train(args) -> int:
 
     from ..baselines.offline_rl import train
 
-    if args.steps < 1 or args.videos < 0 or args.threads < 1:
-        raise UsageError("--steps and --threads must be >= 1 and --videos >= 0")
     torch.set_num_threads(args.threads)
     dataset = OfflineDataset(args.data)
     if dataset.meta["env"] != args.env:
@@ -88,9 +91,8 @@ def _train(args) -> int:
     arrays = dataset.load(["images", "actions"], 0, stop)
     command = "ha " + " ".join(shlex.quote(a)
                                for a in sys.argv[1:]) if sys.argv[1:] else "ha baseline train"
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "command.txt").write_text(command + "\n")
+    out = make_dir(args.out)
+    atomic_write_text(out / "command.txt", command + "\n")
     record = {"env": args.env, "dataset": str(args.data), "command": command,
               "threads": args.threads}
     print(f"training {args.method} on {len(arrays['images'])} videos for {args.steps} steps -> "

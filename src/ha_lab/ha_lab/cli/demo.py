@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import os
 
+from ha_msgs_py.fields import bounded_int
 from ha_msgs_py.vocabulary import ENTITY_SOURCES
 
 from .run_stack import add_common_arguments
@@ -26,8 +27,8 @@ def register(subparsers) -> None:
     add_common_arguments(p)
     p.add_argument("--entities", choices=("auto",) + ENTITY_SOURCES, default="auto",
                    help="auto: dslate when the checkpoint and graph are shipped, else oracle")
-    p.add_argument("--objects", type=int, nargs="+", default=[4, 7])
-    p.add_argument("--episodes", type=int, default=3, help="per object count")
+    p.add_argument("--objects", type=bounded_int(1, 64), nargs="+", default=[4, 7])
+    p.add_argument("--episodes", type=bounded_int(1, 10**6), default=3, help="per object count")
     p.add_argument("--out", default="out/demo", help="GIFs and node logs")
     p.add_argument("--record", metavar="DIR", default="",
                    help="record each run's topics into a bag DIR/<env>-<n>-objects (rosbag2, "

@@ -6,7 +6,7 @@ import argparse
 import json
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import add_flags, finite_float, flag_values
+from ha_msgs_py.fields import add_flags, bounded_float, bounded_int, flag_values
 from ha_msgs_py.vocabulary import EDGE_ACTIONS, FALLBACKS, PRESETS, SAMPLES
 
 from ..eval.config import ANALYSES, EvalConfig
@@ -46,7 +46,7 @@ def register(subparsers) -> None:
     g.add_argument("--preconditions", dest="use_preconditions",
                    action=argparse.BooleanOptionalAction,
                    default=None, help="filter by preconditions (paper: block-stack only)")
-    g.add_argument("--bind-tolerance", type=finite_float, default=None,
+    g.add_argument("--bind-tolerance", type=bounded_float(0.0, above=True), default=None,
                    help="ignore entities farther than this x node radius from every node (paper: "
                         "bind all)")
     g.add_argument("--option", action="append", default=[], metavar="KEY=JSON",
@@ -59,7 +59,7 @@ def register(subparsers) -> None:
                    help="Fig. 7: rebuild the graph per --values (clusters; buffer = dataset "
                         "episodes, "
                         "both need --data) or vary the slots K")
-    a.add_argument("--values", type=int, nargs="+", default=None,
+    a.add_argument("--values", type=bounded_int(1, 10**9), nargs="+", default=None,
                    help="values of the swept parameter")
     a.add_argument("--data", default=None, help="dataset for --sweep clusters|buffer")
     p.set_defaults(func=_run)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.fields import action_parsers, add_flags, finite_float, flag_values
-from ha_msgs_py.files import write_json
+from ha_msgs_py.fields import action_parsers, add_flags, bounded_float, bounded_int, flag_values
+from ha_msgs_py.files import make_dir, write_json
 from ha_msgs_py.vocabulary import ENTITY_SOURCES
 from ha_planner.graph_meta import GraphConfig
 
@@ -22,11 +22,11 @@ def register(subparsers) -> None:
     b.add_argument("--out", required=True,
                    help="graph directory to write (graph.npz + graph.json): a new one, or one "
                         "holding only a graph, which is replaced as one unit")
-    b.add_argument("--max-episodes", type=int, default=None,
+    b.add_argument("--max-episodes", type=bounded_int(1, 10**9), default=None,
                    help="use only the first N dataset episodes")
-    b.add_argument("--num-slots", type=int, default=None,
+    b.add_argument("--num-slots", type=bounded_int(1, 128), default=None,
                    help="slots K (default: objects + 1 / training K)")
-    b.add_argument("--iterations", type=int, default=None,
+    b.add_argument("--iterations", type=bounded_int(1, 100), default=None,
                    help="dSLATE slot iterations (default 7, Appx. B.2)")
     # Alg. 1's config: every GraphConfig field (unset: the env's Table 6/7 or the field's default)
     add_flags(b.add_argument_group("Alg. 1 (GraphConfig; unset: the env's or the default)"),
@@ -36,8 +36,9 @@ def register(subparsers) -> None:
     s.add_argument("graph", help="graph directory")
     s.add_argument("--out", required=True,
                    help="directory for graph_tsne.png, node_masks.png, stats.json")
-    s.add_argument("--perplexity", type=finite_float, default=30.0)
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--perplexity", type=bounded_float(0.0, 10_000.0, above=True), default=30.0,
+                   help="t-SNE perplexity (> 0, below the node count)")
+    s.add_argument("--seed", type=bounded_int(0, 2**32 - 1), default=0, help="t-SNE seed")
     s.set_defaults(func=_show)
 
 
@@ -74,15 +75,13 @@ def _build(args) -> int:
 
 def _show(args) -> int:
     import json
-    from pathlib import Path
 
     from ha_planner.graph_files import load_graph
 
     from ..eval.plots import plot_graph, plot_node_masks
 
     graph = load_graph(args.graph)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_dir(args.out)
     stats = graph.statistics()
     write_json(out / "stats.json", stats)
     print(json.dumps(stats, indent=2))

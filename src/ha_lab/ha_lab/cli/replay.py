@@ -19,7 +19,7 @@ import math
 import os
 
 from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES
-from ha_msgs_py.fields import finite_float
+from ha_msgs_py.fields import bounded_float
 
 
 def register(subparsers) -> None:
@@ -34,8 +34,9 @@ def register(subparsers) -> None:
                    help="--in-process: env of the shipped checkpoint")
     p.add_argument("--checkpoint", default="",
                    help="--in-process: dSLATE checkpoint (default: the env's shipped one)")
-    p.add_argument("--timeout", type=finite_float, default=30.0, help="s to wait for each frame")
-    p.add_argument("--tolerance", type=finite_float, default=None,
+    p.add_argument("--timeout", type=bounded_float(0.0, 86400.0, above=True), default=30.0,
+                   help="s to wait for each frame (> 0)")
+    p.add_argument("--tolerance", type=bounded_float(0.0), default=None,
                    help="exit 1 when a slot state differs from the recorded one by more")
     p.add_argument("--quiet", action="store_true", help="print the summary line only")
     p.add_argument("--slots", action="store_true",
@@ -59,7 +60,7 @@ def _run(args) -> int:
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from ha_msgs_py.errors import OperationError, UsageError
+    from ha_msgs_py.errors import OperationError
 
     from ..replay import ReplayNode, recorded_slots, replay_plan
 
@@ -75,8 +76,11 @@ def _run(args) -> int:
               + ("no slot states recorded (nothing to compare)" if slots is None else
                  f"slot states of K={slots} recorded (perception must run with num_slots "
                  f"{slots})"))
-    if args.timeout <= 0:
-        raise UsageError(f"--timeout must be > 0 s, got {args.timeout}")
+    if args.in_process:  # a bad checkpoint is one line now, not a wait for frames that never come
+        from ha_perception.api import default_checkpoint
+        from ha_perception.checkpoint import load_model
+
+        load_model(args.checkpoint or default_checkpoint(args.env))
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
@@ -92,6 +96,9 @@ def _run(args) -> int:
             nodes.append(PerceptionNode(context=context, namespace=args.namespace or None,
                                         parameter_overrides=[Parameter(k, value=v)
                                                              for k, v in params.items()]))
+            if not nodes[-1].model_loaded:
+                raise OperationError(f"perception could not load {args.checkpoint or args.env} "
+                                     f"(its error above); nothing replayed")
         node = ReplayNode(context=context, namespace=args.namespace or None)
         nodes.append(node)
         for n in nodes:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import signal
 import threading
 from dataclasses import asdict
-from pathlib import Path
 
 import rclpy
 import rclpy.logging
@@ -188,7 +187,6 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         if gif is not None and driver.frames:
             from ha_sim_bridge.episode import write_gif
 
-            Path(gif).parent.mkdir(parents=True, exist_ok=True)
             write_gif(gif, driver.frames)
             report(f"GIF (observation | goal) of {len(driver.frames)} frames: {gif}")
         if recorder is not None:

@@ -66,8 +66,9 @@ class StackConfig:
     planner: PlannerConfig = field(default_factory=lambda: PlannerConfig(entities="oracle"))
     episodes: int = described(3, "episodes to run", range=(1, 10**9))
     in_process: bool = described(False, "all nodes in this process, one executor")
-    startup_timeout: float = described(60.0, "s for the nodes to come up")
-    episode_timeout: float = described(120.0, "s per episode")
+    startup_timeout: float = described(60.0, "s for the nodes to come up (> 0)",
+                                       range=(0.0, 86400.0))
+    episode_timeout: float = described(120.0, "s per episode (> 0)", range=(0.0, 86400.0))
     log_dir: str = described("out/stack", "node logs (separate processes)")
     record: str = described(
         "", "record every topic of the stack (ha/ and diagnostics) into this new rosbag2 bag "
@@ -78,6 +79,9 @@ class StackConfig:
     def __post_init__(self) -> None:
         try:
             check_fields(self)
+            for name in ("startup_timeout", "episode_timeout"):
+                if not getattr(self, name) > 0:
+                    raise UsageError(f"{name} must be > 0, got {getattr(self, name)}")
             for name, parts in NODE_FLAGS.items():
                 values = {part: getattr(getattr(self, part), name) for part in parts}
                 if len(set(values.values())) > 1:

@@ -20,19 +20,21 @@ ANALYSES = "analyses"
 class EvalConfig:
     """How many episodes, of what, and under which perturbations."""
 
-    objects: tuple[int, ...] = described((4, 5, 6, 7), "object counts to test")
-    episodes: int = described(100, "episodes per seed")
-    seeds: int = described(10, "seeds; the table reports mean ± s.e. over them")
+    objects: tuple[int, ...] = described((4, 5, 6, 7), "object counts to test", range=(1, 64))
+    episodes: int = described(100, "episodes per seed", range=(1, 10**9))
+    seeds: int = described(10, "seeds; the table reports mean ± s.e. over them",
+                           range=(1, 10**6))
     setting: str = described(
         SETTINGS[0], "complete: every object constrained; partial: a random subset in the goal "
                      "image",
         choices=SETTINGS)
     horizon_factor: float = described(
-        HORIZON_FACTOR, "horizon = ceil(factor x fewest steps) (Fig. 8 right)", group=ANALYSES)
+        HORIZON_FACTOR, "horizon = ceil(factor x fewest steps) (Fig. 8 right)",
+        range=(0.01, 1000.0), group=ANALYSES)
     action_noise: float = described(
         0.0, "std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)",
-        group=ANALYSES)
-    workers: int = described(2, "episode worker processes (1: in-process)")
+        range=(0.0, 1.0), group=ANALYSES)
+    workers: int = described(2, "episode worker processes (1: in-process)", range=(1, 1024))
     seed: int = described(0, "base seed of all episode seeds", range=(0, 2**63 - 1))
     image_size: int | None = described(
         None, "camera and goal image side in pixels, a multiple of 4; None: the env's (64, or 96 "

@@ -5,22 +5,28 @@ from __future__ import annotations
 import json
 
 from ha_msgs_py.envs import ENV_NAMES
-from ha_msgs_py.fields import action_parsers
+from ha_msgs_py.fields import action_parsers, bounded_int
 
 from ..dataset import COLLECTORS
+from ..dataset_checks import META_LIMITS
 
 
 def register(subparsers) -> None:
     add = action_parsers(subparsers, "data", "generate or inspect an offline dataset")
     g = add("generate", "write pick-and-place videos (resumable: rerun to finish)")
     g.add_argument("--env", required=True, choices=ENV_NAMES)
-    g.add_argument("--episodes", type=int, default=5000, help="number of videos")
-    g.add_argument("--objects", type=int, default=4, help="objects per scene")
-    g.add_argument("--length", type=int, default=5, help="frames per video")
-    g.add_argument("--seed", type=int, default=0,
+    # the ranges meta.json is held to (dataset_checks.META_LIMITS)
+    g.add_argument("--episodes", type=bounded_int(*META_LIMITS["episodes"]), default=5000,
+                   help="number of videos")
+    g.add_argument("--objects", type=bounded_int(*META_LIMITS["num_objects"]), default=4,
+                   help="objects per scene")
+    g.add_argument("--length", type=bounded_int(*META_LIMITS["episode_length"]), default=5,
+                   help="frames per video")
+    g.add_argument("--seed", type=bounded_int(*META_LIMITS["seed"]), default=0,
                    help="dataset seed (episode i uses seed (seed, i))")
-    g.add_argument("--shard-size", type=int, default=250, help="episodes per HDF5 shard")
-    g.add_argument("--image-size", type=int, default=None,
+    g.add_argument("--shard-size", type=bounded_int(*META_LIMITS["shard_size"]), default=250,
+                   help="episodes per HDF5 shard")
+    g.add_argument("--image-size", type=bounded_int(*META_LIMITS["image_size"]), default=None,
                    help="image side (env default if unset)")
     g.add_argument("--collector", choices=COLLECTORS, default=None,
                    help="how each move is chosen: random moves, or each object straight to its "

@@ -6,10 +6,9 @@ complete setting of block-rearrange and tabletop-rearrange.
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
 from ha_msgs_py.envs import DEFAULT_ENV, ENV_NAMES, HORIZON_FACTOR
-from ha_msgs_py.fields import bounded_int, finite_float
+from ha_msgs_py.fields import bounded_float, bounded_int
 from ha_msgs_py.vocabulary import SETTINGS
 
 
@@ -19,12 +18,12 @@ def register(subparsers) -> None:
                               formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--env", default=DEFAULT_ENV, help=" | ".join(ENV_NAMES))
     p.add_argument("--policy", choices=("oracle", "random"), default="oracle")
-    p.add_argument("--objects", type=int, default=4)
+    p.add_argument("--objects", type=bounded_int(1, 64), default=4)
     p.add_argument("--setting", choices=SETTINGS, default=SETTINGS[0])
     p.add_argument("--episodes", type=bounded_int(1, 10**6), default=1)
     p.add_argument("--seed", type=bounded_int(0, 2**31 - 1), default=0,
                    help="episode i is reset with seed + i")
-    p.add_argument("--horizon-factor", type=finite_float, default=HORIZON_FACTOR,
+    p.add_argument("--horizon-factor", type=bounded_float(0.01, 1000.0), default=HORIZON_FACTOR,
                    help="horizon = factor x min steps")
     p.add_argument("--gif", default=None, help="write the first episode here (observation | goal)")
     p.set_defaults(func=_run)
@@ -54,7 +53,6 @@ def _run(args) -> int:
                   f"{res.fractional_success:.3f} "
                   f"in {res.steps} steps{' (solved)' if res.solved else ''}")
             if res.frames:
-                Path(args.gif).parent.mkdir(parents=True, exist_ok=True)
                 write_gif(args.gif, res.frames)
                 print(f"gif: {args.gif}")
     finally:
