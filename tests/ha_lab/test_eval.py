@@ -352,17 +352,31 @@ def test_ha_eval_refuses_a_dslate_graph_on_its_default_oracle_entities_in_one_li
                     reason="no shipped dSLATE checkpoints")
 def test_ha_eval_refuses_a_graph_built_on_another_envs_checkpoint_in_one_line(tmp_path, capsys):
     """Issue #28's reproduction: a block-stack graph built with the block-rearrange checkpoint,
-    evaluated on block-stack's own (shipped) weights, scored 0.000 with rc 0."""
+    evaluated on block-stack's own (shipped) weights, scored 0.000 with rc 0. ``ha graph build``
+    now refuses that checkpoint by the env its config.json names (issue 40); one whose config was
+    edited to say block-stack still builds, and ``ha eval`` refuses the pair by its weights."""
+    import json
+    import shutil
+
     from ha_lab.cli import main
     from ha_perception.api import default_checkpoint
     from ha_perception.checkpoint import weights_fingerprint
 
-    other = default_checkpoint("block-rearrange")
+    real = default_checkpoint("block-rearrange")
     assert main(["data", "generate", "--env", "block-stack", "--episodes", "4", "--shard-size",
                  "2", "--out", str(tmp_path / "ds")]) == 0
-    assert main(["graph", "build", "--env", "block-stack", "--data", str(tmp_path / "ds"),
-                 "--entities", "dslate", "--checkpoint", str(other), "--clusters", "8",
-                 "--out", str(tmp_path / "g")]) == 0
+    build = ["graph", "build", "--env", "block-stack", "--data", str(tmp_path / "ds"),
+             "--entities", "dslate", "--clusters", "8", "--out", str(tmp_path / "g")]
+    capsys.readouterr()
+    assert main([*build, "--checkpoint", str(real)]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        f"ha graph: error: checkpoint {real} was trained on block-rearrange, not block-stack; "
+        f"give --checkpoint a block-stack checkpoint (or none: the shipped one)"]
+    assert not (tmp_path / "g").exists()
+    other = shutil.copytree(real, tmp_path / "disguised")
+    meta = json.loads((other / "config.json").read_text())
+    (other / "config.json").write_text(json.dumps(meta | {"env": "block-stack"}))
+    assert main([*build, "--checkpoint", str(other)]) == 0
     capsys.readouterr()
     rc = main(["eval", "--env", "block-stack", "--entities", "dslate", "--graph",
                str(tmp_path / "g"), "--out", str(tmp_path / "ev"), "--episodes", "1", "--seeds",

@@ -149,13 +149,21 @@ class CheckedSource:
 def load_perception(env_name: str, checkpoint: str | os.PathLike | None = None,
                     device: str = "auto"):
     """A :class:`ha_perception.api.Perception` from ``checkpoint`` or the env's shipped one, on
-    ``device``."""
+    ``device``. A checkpoint whose config.json names another env than ``env_name`` (or the env
+    whose checkpoint it shares, ``EnvSpec.checkpoint_env``) is refused in one line: its entities
+    would be another scene's (``ha graph build``, ``ha eval`` and ``ha baseline build-mgs`` all
+    load it here)."""
     try:
         from ha_perception.api import Perception, default_checkpoint
     except ImportError as exc:  # torch or the perception package missing
         raise OperationError(f"dslate entities need ha_perception: {exc}") from None
     path = checkpoint if checkpoint is not None else default_checkpoint(env_name)
-    return Perception.from_checkpoint(path, device)
+    perception = Perception.from_checkpoint(path, device)
+    trained = perception.meta.get("env")
+    if trained and trained not in (env_name, env_spec(env_name).checkpoint_env):
+        raise UsageError(f"checkpoint {path} was trained on {trained}, not {env_name}; give "
+                         f"--checkpoint a {env_name} checkpoint (or none: the shipped one)")
+    return perception
 
 
 def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
