@@ -6,9 +6,11 @@ only rendered (``ER_TINY_RENDERER``, headless).
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import sys
+import weakref
 
 import numpy as np
 
@@ -43,6 +45,17 @@ with _quiet_stdout():
 
 _HIDDEN = (0.0, 0.0, -10.0)  # below the table, outside every camera's view volume
 
+#: the scenes not closed yet: closed at interpreter exit, while pybullet is still importable
+#: (BulletClient.__del__ run by the final garbage collection finds the module torn down and
+#: prints a traceback)
+_OPEN: weakref.WeakSet = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_scenes() -> None:
+    for scene in list(_OPEN):
+        scene.close()
+
 
 class BlockScene:
     """``num_objects`` cubes over a flat table, rendered by an orthographic camera.
@@ -66,6 +79,7 @@ class BlockScene:
                  backdrop_rgb=(0.3, 0.3, 0.3), light_direction=None):
         with _quiet_stdout():
             self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        _OPEN.add(self)
         self.image_size = int(image_size)
         self._light = ({} if light_direction is None
                        else {"lightDirection": [float(v) for v in light_direction]})
@@ -117,6 +131,10 @@ class BlockScene:
         return rgb, seg.astype(np.int16)
 
     def close(self) -> None:
+        """Disconnect from the physics server; a second call does nothing."""
+        _OPEN.discard(self)
+        if self.client._client < 0:  # closed already (BulletClient's own mark)
+            return
         try:
             self.client.disconnect()
         except p.error:
