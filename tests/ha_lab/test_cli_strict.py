@@ -10,16 +10,7 @@ from ha_lab.cli.eval import parse_option
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.files import json_text, write_json
 
-
-def _refused(capsys, *argv):
-    """(exit status, the last stderr line) of ``ha ARGV``, argparse's refusals included."""
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as exit_:
-        code = exit_.code
-    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
-    return code, err[-1] if err else ""
-
+from cli_helpers import refused as _refused
 
 _EVAL = ("eval", "--env", "block-rearrange", "--method", "rand", "--episodes", 1, "--seeds", 1,
          "--objects", 2, "--workers", 1)

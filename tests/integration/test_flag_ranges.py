@@ -9,6 +9,8 @@ import pytest
 from ha_lab import cli
 from ha_msgs_py.errors import UsageError
 
+from cli_helpers import refused as _refused
+
 
 def _parsers():
     """(prog, parser) of every ``ha`` command and action, run_stack.py and submit_goal."""
@@ -38,15 +40,6 @@ def test_every_numeric_flag_of_every_command_declares_its_range():
     untyped = [f"{prog} {action.option_strings[0]}" for prog, parser in _parsers()
                for action in parser._actions if action.type in (int, float)]
     assert untyped == []  # a bare int / float: no range, a NaN let through
-
-
-def _refused(capsys, *argv) -> tuple[int, str]:
-    try:
-        code = cli.main([str(a) for a in argv])
-    except SystemExit as exit_:
-        code = exit_.code
-    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
-    return code, err[-1] if err else ""
 
 
 _TRAIN = ("train", "--env", "block-rearrange", "--data", "d", "--out", "o")

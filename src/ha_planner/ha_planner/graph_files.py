@@ -14,7 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ha_msgs_py.files import finished_dir, json_text, read_versioned_json, replace_dir
+from ha_msgs_py.files import (
+    atomic_write,
+    atomic_write_text,
+    finished_dir,
+    json_text,
+    read_versioned_json,
+    replace_dir,
+)
 
 from .graph import ARRAY_SCHEMA, OPTIONAL_SCHEMA, GraphError, TransitionGraph, check_for_env
 from .graph_meta import GraphMeta
@@ -50,8 +57,8 @@ def save_graph(graph: TransitionGraph, directory: str | os.PathLike) -> Path:
 
 
 def _write(graph: TransitionGraph, root: Path) -> None:
-    npz = root / _NPZ
-    _savez(npz, graph.arrays())
+    npz = root / _NPZ  # each write names its file when it fails (a full disk)
+    atomic_write(npz, lambda tmp: _savez(tmp, graph.arrays()))
     doc = {
         "format": FORMAT, "version": VERSION, "meta": graph.meta.to_json(),
         "num_nodes": graph.num_nodes, "num_edges": graph.num_edges,
@@ -59,7 +66,7 @@ def _write(graph: TransitionGraph, root: Path) -> None:
                    for k, v in graph.arrays().items()},
         "npz_sha256": _sha256(npz),
     }
-    (root / _JSON).write_text(json_text(doc, root / _JSON, indent=2, sort_keys=True))
+    atomic_write_text(root / _JSON, json_text(doc, root / _JSON, indent=2, sort_keys=True))
 
 
 def load_graph(directory: str | os.PathLike, env: str | None = None, workspace_low=None,

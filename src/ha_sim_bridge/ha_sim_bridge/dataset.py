@@ -59,6 +59,7 @@ from ha_msgs_py.files import (
     atomic_write_bytes,
     atomic_write_text,
     json_text,
+    make_dir,
     remove_stale_temporaries,
 )
 
@@ -178,7 +179,7 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
 def _prepare_dir(root: Path, meta: dict) -> None:
     if root.exists() and not root.is_dir():
         raise DatasetError(f"{root} exists and is not a directory")
-    root.mkdir(parents=True, exist_ok=True)
+    make_dir(root)
     meta_path = root / _META
     if meta_path.exists():
         remove_stale_temporaries(root)  # of a killed run; a live writer's are kept

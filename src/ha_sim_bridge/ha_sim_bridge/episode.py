@@ -60,12 +60,12 @@ def run_episode(env, policy: Callable[[dict, dict], np.ndarray], seed: int, reco
 
 def write_gif(path, frames: list[np.ndarray], fps: float = 2.0, scale: int = 4) -> None:
     """Write frames (upscaled ``scale`` times, nearest) as a looping GIF (its directory made;
-    atomically: a full disk is one OSError naming ``path``)."""
+    encoded in memory, then written atomically: a full disk is one OSError naming ``path``)."""
     import imageio.v3 as iio
 
-    from ha_msgs_py.files import atomic_write, make_dir
+    from ha_msgs_py.files import atomic_write_bytes, make_dir
 
     big = np.stack([np.repeat(np.repeat(f, scale, axis=0), scale, axis=1) for f in frames])
     make_dir(Path(path).parent)
-    atomic_write(path, lambda tmp: iio.imwrite(tmp, big, extension=".gif",
-                                               duration=1000.0 / fps, loop=0))
+    atomic_write_bytes(path, iio.imwrite("<bytes>", big, extension=".gif",
+                                         duration=1000.0 / fps, loop=0))

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.files import write_json
+from ha_msgs_py.files import atomic_write, make_dir, write_json
 
 __all__ = ["FORMAT", "MonolithicGraph", "PlanResult", "build_monolithic_graph", "set_keys"]
 
@@ -122,10 +122,9 @@ class MonolithicGraph:
 
     # ---- persistence (npz without pickle + json) -------------------------------------------
     def save(self, directory: str | os.PathLike, meta: dict | None = None) -> Path:
-        out = Path(directory)
-        out.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(out / "mgs.npz", keys=self.keys, src=self.src, dst=self.dst,
-                            actions=self.actions)
+        out = make_dir(directory)
+        arrays = {"keys": self.keys, "src": self.src, "dst": self.dst, "actions": self.actions}
+        atomic_write(out / "mgs.npz", lambda tmp: _savez(tmp, arrays))  # a full disk names it
         info = {"format": FORMAT, "nodes": self.num_nodes, "edges": self.num_edges, **(meta or {})}
         write_json(out / "mgs.json", info)
         return out
@@ -172,3 +171,8 @@ def build_monolithic_graph(node_ids: np.ndarray, actions: np.ndarray,
     _, last_rev = np.unique(pairs[::-1], return_index=True)
     keep = np.sort(len(pairs) - 1 - last_rev)
     return MonolithicGraph(keys, src[keep], dst[keep], acts[keep])
+
+
+def _savez(path: Path, arrays: dict) -> None:
+    with open(path, "wb") as f:  # a file object keeps numpy from appending another ".npz"
+        np.savez_compressed(f, **arrays)

@@ -2,6 +2,7 @@
 t-SNE with each node's mean attention mask (Fig. 3a). Matplotlib is imported lazily (Agg)."""
 from __future__ import annotations
 
+import io
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from ha_msgs_py.errors import UsageError
+from ha_msgs_py.files import atomic_write_bytes
 from ha_planner.graph import TransitionGraph
 
 from .rows import method_label
@@ -31,9 +33,19 @@ def _save(fig, path: str | Path, curves=()) -> Path:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    _pyplot().close(fig)
+    try:
+        save_png(fig, path)
+    finally:
+        _pyplot().close(fig)
     return Path(path)
+
+
+def save_png(fig, path: str | Path) -> Path:
+    """``fig`` as a 120 dpi PNG, rendered in memory and written atomically (a full disk is one
+    OSError naming ``path``, no half-written file)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, dpi=120, format="png")
+    return atomic_write_bytes(path, buffer.getvalue())
 
 
 def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:

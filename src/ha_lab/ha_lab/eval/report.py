@@ -7,7 +7,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.files import atomic_write_text, json_text
+from ha_msgs_py.files import atomic_write_text, json_text, make_dir
 from ha_msgs_py.provenance import provenance
 
 from .plots import plot_success_vs_objects, plot_sweep
@@ -80,15 +80,14 @@ def write_results(rows: list[dict], out: str | Path, append: bool = False) -> li
     """
     made_by = provenance()
     rows = [made_by | r for r in rows]
-    root = Path(out)
-    root.mkdir(parents=True, exist_ok=True)
+    root = make_dir(out)
     path = root / "results.json"
     if append and path.exists():
         rows = merge_rows(read_results(path), rows)
     rows = sorted(rows, key=lambda r: (r["env"], r["setting"], r["method"], str(r.get("sweep")),
                                        float(r.get("value", 0) or 0), r["objects"]))
     atomic_write_text(path, json_text(rows, path, indent=2))  # a NaN is refused, never written
-    (root / "table.md").write_text(format_table(rows) + "\n")
+    atomic_write_text(root / "table.md", format_table(rows) + "\n")  # a full disk names it
     written = [path, root / "table.md"]
     if any("sweep" not in r for r in rows):
         written.append(plot_success_vs_objects(rows, root / "success_vs_objects.png"))

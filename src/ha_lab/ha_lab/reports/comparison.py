@@ -17,6 +17,8 @@ import os
 from collections import defaultdict
 from pathlib import Path
 
+from ha_msgs_py.files import atomic_write_text, make_dir
+
 from ..eval.methods import METHOD_ORDER
 from ..eval.rows import row_extras
 
@@ -121,6 +123,8 @@ def plot_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
     objects."""
     import matplotlib
 
+    from ..eval.plots import save_png
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -145,9 +149,11 @@ def plot_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
         ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    make_dir(path.parent)
+    try:
+        save_png(fig, path)
+    finally:
+        plt.close(fig)
     return path
 
 
@@ -155,11 +161,10 @@ def write_comparison(rows: list[dict], path: str | os.PathLike) -> Path:
     """Write :func:`markdown_tables` to ``path`` (e.g. ``OUT/comparison.md``) and the plot next to
     it (same name, ``.png``)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    make_dir(path.parent)
     plot_comparison(rows, path.with_suffix(".png"))
-    path.write_text("HA and the baselines against the paper (cells: ours (paper)); s / episode is "
-                    "the CPU time per "
-                    "episode on this machine where every row of a method measured it (rows since "
-                    "2026-12-16), else "
-                    "its wall time x worker processes per episode.\n\n" + markdown_tables(rows))
+    atomic_write_text(path, "HA and the baselines against the paper (cells: ours (paper)); s / "
+                      "episode is the CPU time per episode on this machine where every row of a "
+                      "method measured it (rows since 2026-12-16), else its wall time x worker "
+                      "processes per episode.\n\n" + markdown_tables(rows))
     return path

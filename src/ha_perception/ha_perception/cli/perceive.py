@@ -39,7 +39,7 @@ def run_perceive(args: argparse.Namespace) -> int:
 
     import imageio.v3 as iio
 
-    from ha_msgs_py.files import atomic_write
+    from ha_msgs_py.files import atomic_write_bytes
 
     from ..api import Perception, default_checkpoint
     from ..render import mask_panel
@@ -64,8 +64,9 @@ def run_perceive(args: argparse.Namespace) -> int:
                          f"{MAX_OUTPUT_PIXELS}; use a smaller --scale")
     entities = perception.encode(image[None], num_slots=args.slots, iterations=args.iterations)
     panel = mask_panel(image, entities.attn[0], args.scale)
-    suffix = Path(args.out).suffix or ".png"  # atomically: a full disk is one line naming it
-    atomic_write(args.out, lambda tmp: iio.imwrite(tmp, panel, extension=suffix))
+    # encoded in memory, written atomically: a full disk is one line naming the file
+    atomic_write_bytes(args.out, iio.imwrite("<bytes>", panel,
+                                             extension=Path(args.out).suffix or ".png"))
     print(f"{args.out}: {entities.num_slots} slots, masks per slot (tokens) "
           + " ".join(f"{m:.1f}" for m in entities.mass()[0]))
     return 0

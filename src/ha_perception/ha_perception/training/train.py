@@ -18,7 +18,7 @@ from typing import Any
 import torch
 
 from ha_msgs_py.errors import UsageError
-from ha_msgs_py.files import atomic_write_text, json_text
+from ha_msgs_py.files import atomic_write_text, json_text, make_dir
 
 from .. import checkpoint as ckpt
 from ..config import (
@@ -186,7 +186,7 @@ def _train(data: Path, out: Path, config_name, env, overrides, val, gen, progres
     failure = None
     if rank == 0:
         try:
-            out.mkdir(parents=True, exist_ok=True)
+            make_dir(out)
             _check_resume(out, meta)
             atomic_write_text(out / ckpt.CONFIG, _json(meta, out / ckpt.CONFIG))
         except (OSError, ValueError) as exc:
