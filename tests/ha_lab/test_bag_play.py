@@ -219,14 +219,13 @@ def test_ha_bag_info_prints_what_ros2_bag_info_prints(bag, capsys):
 
 
 def test_ha_bag_play_refuses_bad_flags_in_one_line(bag, capsys):
-    for args, why in ((["--rate", "0"], "--rate must be > 0"),
-                      (["--topics", "/nowhere"], "has no topic /nowhere")):
-        assert ha_main(["bag", "play", str(bag), *args]) == 2
-        (line,) = capsys.readouterr().err.strip().splitlines()
-        assert line.startswith("ha bag: error: ") and why in line
-    with pytest.raises(SystemExit):  # argparse's own one line
-        ha_main(["bag", "play", str(bag), "--rate", "nan"])
-    assert "must be a finite number" in capsys.readouterr().err
+    assert ha_main(["bag", "play", str(bag), "--topics", "/nowhere"]) == 2
+    (line,) = capsys.readouterr().err.strip().splitlines()
+    assert line.startswith("ha bag: error: ") and "has no topic /nowhere" in line
+    for rate, why in (("nan", "must be a finite number"), ("0", "must be in (0.0, 1000.0]")):
+        with pytest.raises(SystemExit):  # argparse's own one line: the flag's declared range
+            ha_main(["bag", "play", str(bag), "--rate", rate])
+        assert why in capsys.readouterr().err.strip().splitlines()[-1]
 
 
 def test_ha_bag_play_loops_until_ctrl_c_and_ends_cleanly(ros, bag):

@@ -205,6 +205,8 @@ DAMAGE = {
     "a picker of another kind": (lambda p, good, s: torch.save(s | {"generators": s[
         "generators"] | {"picker": json.dumps({"bit_generator": "MT19937"})}}, p),
         "state must be for a PCG64 RNG"),
+    "loss sums of text": (lambda p, good, s: torch.save(s | {"running": json.dumps(
+        {"sums": {"loss": "x"}, "count": 1})}, p), "running loss sums are not"),
     "a directory": (lambda p, good, s: (p.unlink(), p.mkdir()), "is not a file"),
 }
 

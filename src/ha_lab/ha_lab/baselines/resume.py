@@ -117,8 +117,10 @@ def restore(algo, cfg, picker, out: Path, steps: int) -> tuple[int, dict]:
         return 0, {}
     try:
         running = json.loads(payload["running"])
-        if not isinstance(running, dict):
-            raise TypeError("its running sums are not an object")
+        sums, count = running.get("sums", {}), running.get("count", 0)
+        if not (isinstance(sums, dict) and isinstance(count, int)
+                and all(isinstance(v, float) for v in sums.values())):
+            raise TypeError("its running loss sums are not {name: float} and a count")
         _load_modules(algo, payload["modules"])
         set_generator_state(payload["generators"], picker)
     except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
