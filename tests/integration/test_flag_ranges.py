@@ -42,48 +42,41 @@ def test_every_numeric_flag_of_every_command_declares_its_range():
     assert untyped == []  # a bare int / float: no range, a NaN let through
 
 
-_TRAIN = ("train", "--env", "block-rearrange", "--data", "d", "--out", "o")
-_BASELINE = ("baseline", "train", "--method", "iql", "--data", "d", "--out", "o", "--steps", "1")
-_PERCEIVE = ("perceive", "--env", "block-rearrange", "--image", "i.png", "--out", "o.png")
+#: the other arguments each command needs to get as far as the flag
+NEEDS = {"train": "--env block-rearrange --data d --out o",
+         "baseline train": "--method iql --data d --out o --steps 1",
+         "perceive": "--env block-rearrange --image i.png --out o.png",
+         "replay": "b", "graph show": "g --out o", "bag play": "b"}
+#: ``ha COMMAND FLAG VALUE``: what argparse says after "argument FLAG: " (the issue's numbers)
+REFUSED = """
+train --lr -1 | lr must be in [0.0, 1.0], got -1.0
+train --grad-clip -1 | grad_clip must be in [0.0, inf], got -1.0
+train --seed -1 | seed must be in [0, 4294967295], got -1
+train --threads 0 | threads must be in [1, 1024], got 0
+baseline train --weight-temp -10 | weight_temp must be in [0.0, inf], got -10.0
+baseline train --seed -1 | seed must be in [0, 4294967295], got -1
+baseline train --save-every 0 | must be in [1, 1000000000000], got 0
+perceive --iterations 0 | must be in [1, 100], got 0
+perceive --scale 0 | must be in [1, 64], got 0
+perceive --scale 100000 | must be in [1, 64], got 100000
+replay --tolerance nan | must be a finite number, got 'nan'
+replay --tolerance -1 | must be in [0.0, inf), got -1
+replay --timeout nan | must be a finite number, got 'nan'
+replay --timeout 0 | must be in (0.0, 86400.0], got 0
+graph show --perplexity 0 | must be in (0.0, 10000.0], got 0
+bag play --rate 0 | must be in (0.0, 1000.0], got 0
+""".strip().splitlines()
 
 
-@pytest.mark.parametrize("argv, says", [
-    ((*_TRAIN, "--lr", "-1"), "ha train: error: argument --lr: lr must be in [0.0, 1.0], got "
-                              "-1.0"),
-    ((*_TRAIN, "--grad-clip", "-1"), "ha train: error: argument --grad-clip: grad_clip must be "
-                                     "in [0.0, inf], got -1.0"),
-    ((*_TRAIN, "--seed", "-1"), "ha train: error: argument --seed: seed must be in [0, "
-                                "4294967295], got -1"),
-    ((*_TRAIN, "--threads", "0"), "ha train: error: argument --threads: threads must be in "
-                                  "[1, 1024], got 0"),
-    ((*_BASELINE, "--weight-temp", "-10"), "ha baseline train: error: argument --weight-temp: "
-                                           "weight_temp must be in [0.0, inf], got -10.0"),
-    ((*_BASELINE, "--seed", "-1"), "ha baseline train: error: argument --seed: seed must be in "
-                                   "[0, 4294967295], got -1"),
-    ((*_BASELINE, "--save-every", "0"), "ha baseline train: error: argument --save-every: must "
-                                        "be in [1, 1000000000000], got 0"),
-    ((*_PERCEIVE, "--iterations", "0"), "ha perceive: error: argument --iterations: must be in "
-                                        "[1, 100], got 0"),
-    ((*_PERCEIVE, "--scale", "0"), "ha perceive: error: argument --scale: must be in [1, 64], "
-                                   "got 0"),
-    ((*_PERCEIVE, "--scale", "100000"), "ha perceive: error: argument --scale: must be in "
-                                        "[1, 64], got 100000"),
-    (("replay", "b", "--tolerance", "nan"), "ha replay: error: argument --tolerance: must be a "
-                                            "finite number, got 'nan'"),
-    (("replay", "b", "--tolerance", "-1"), "ha replay: error: argument --tolerance: must be in "
-                                           "[0.0, inf), got -1"),
-    (("replay", "b", "--timeout", "nan"), "ha replay: error: argument --timeout: must be a "
-                                          "finite number, got 'nan'"),
-    (("replay", "b", "--timeout", "0"), "ha replay: error: argument --timeout: must be in "
-                                        "(0.0, 86400.0], got 0"),
-    (("graph", "show", "g", "--out", "o", "--perplexity", "0"),
-     "ha graph show: error: argument --perplexity: must be in (0.0, 10000.0], got 0"),
-    (("bag", "play", "b", "--rate", "0"), "ha bag play: error: argument -r/--rate: must be in "
-                                          "(0.0, 1000.0], got 0"),
-])
-def test_the_issues_numbers_are_refused_in_one_line(capsys, tmp_path, monkeypatch, argv, says):
+@pytest.mark.parametrize("case", REFUSED)
+def test_the_issues_numbers_are_refused_in_one_line(capsys, tmp_path, monkeypatch, case):
+    given, says = case.split(" | ")
+    *command, flag, value = given.split()
+    command = " ".join(command)
     monkeypatch.chdir(tmp_path)
-    assert _refused(capsys, *argv) == (2, says)
+    argv = [*command.split(), *NEEDS[command].split(), flag, value]
+    name = "-r/--rate" if flag == "--rate" else flag
+    assert _refused(capsys, *argv) == (2, f"ha {command}: error: argument {name}: {says}")
     assert list(tmp_path.iterdir()) == []  # nothing written
 
 
