@@ -148,26 +148,6 @@ def test_dslate_source_uses_objects_plus_one_slots_unless_fixed(fixed, objects, 
     assert perception.calls[-1] == (2, fixed or objects + 2)
 
 
-def test_limit_threads_shares_the_cores_between_workers(monkeypatch):
-    import os
-
-    import torch
-
-    from ha_lab.eval.harness import limit_threads
-
-    before = torch.get_num_threads()
-    monkeypatch.setattr(os, "cpu_count", lambda: 8)
-    monkeypatch.setenv("OMP_NUM_THREADS", "0")
-    try:
-        assert (limit_threads(4) == 2 and torch.get_num_threads() == 2
-                and os.environ["OMP_NUM_THREADS"] == "2")
-        assert limit_threads(16) == 1 and torch.get_num_threads() == 1
-        monkeypatch.setenv("OMP_NUM_THREADS", "1")  # the user's cap wins over the fair share
-        assert limit_threads(1) == 1 and torch.get_num_threads() == 1
-    finally:
-        torch.set_num_threads(before)
-
-
 def test_the_table_adds_newly_satisfied_where_it_differs_from_fractional_success():
     from ha_lab.eval.report import format_table
 

@@ -42,6 +42,9 @@ Generation is deterministic and resumable: episode ``i`` is reset with a seed de
 that is rerun finishes with exactly the episodes of an uninterrupted one. A rerun opens every
 shard it would skip, reads every chunk of it (checksums verified) and regenerates any that is
 truncated, corrupt or unreadable; stray temporary files of killed writers (``*.tmp``) are removed.
+A shard is a unit of work (:func:`make_shard`, built in memory from a :class:`ShardRequest`):
+``generate(map_shards=...)`` hands the missing ones to any engine that maps a picklable
+function (``ha_lab.executors``: a process pool, Ray, Slurm), and the bytes are the same.
 
 Reading validates what it returns: every array must have the dtype and shape the layout and
 ``meta.json`` say, and float arrays must be finite; a bad shard is named in the error.
@@ -50,6 +53,9 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import h5py
@@ -81,7 +87,8 @@ from .dataset_checks import shard_len as _shard_len
 from .dataset_checks import shard_ok as _shard_ok
 
 __all__ = ["FORMAT", "KEYS", "META_FIELDS", "META_LIMITS", "MAX_SHARDS", "COLLECTORS",
-           "DatasetError", "OfflineDataset", "generate", "episode_seed", "check_array"]
+           "DatasetError", "OfflineDataset", "ShardRequest", "ShardMap", "generate", "make_shard",
+           "episode_seed", "check_array"]
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -93,8 +100,8 @@ def _shard_path(root: Path, index: int) -> Path:
     return root / f"shard-{index:05d}.h5"
 
 
-def _write_shard(path: Path, episodes: list[dict]) -> None:
-    atomic_write_bytes(path, _h5_bytes(episodes))
+def _write_shard(path: Path, data: bytes) -> None:
+    atomic_write_bytes(path, data)
 
 
 def _h5_bytes(episodes: list[dict]) -> bytes:
@@ -123,18 +130,75 @@ def _meta_for(env, env_name, episodes, num_objects, length, seed, shard_size,
     } | ({} if collector == "random" else {"collector": collector})
 
 
+@dataclass(frozen=True)
+class ShardRequest:
+    """What every shard of one dataset shares (plain values: it travels to any worker)."""
+
+    env_name: str
+    env_kwargs: dict
+    episodes: int
+    episode_length: int
+    seed: int
+    shard_size: int
+    collector: str
+
+    def episode_range(self, index: int) -> range:
+        lo = index * self.shard_size
+        return range(lo, min(lo + self.shard_size, self.episodes))
+
+
+#: this process's env, for the dataset it wrote shards of last
+_ENV: dict = {}
+
+
+def _env_for(request: ShardRequest):
+    from .envs import make_env
+
+    key = (request.env_name, sorted(request.env_kwargs.items()))
+    if _ENV.get("key") != key:
+        _drop_env()
+        _ENV.update(key=key, env=make_env(request.env_name, **request.env_kwargs))
+    return _ENV["env"]
+
+
+def _drop_env() -> None:
+    if "env" in _ENV:
+        _ENV["env"].close()
+    _ENV.clear()
+
+
+def make_shard(request: ShardRequest, index: int, on_episode=None) -> bytes:
+    """Shard ``index``'s HDF5 file, built in memory in this process (any worker): its episodes
+    are seeded from their own indices, so the bytes do not depend on where it runs.
+    ``on_episode()`` is called after each episode."""
+    env = _env_for(request)
+    episodes = []
+    for e in request.episode_range(index):
+        episodes.append(_record_episode(env, episode_seed(request.seed, e),
+                                        request.episode_length, request.collector))
+        if on_episode is not None:
+            on_episode()
+    return _h5_bytes(episodes)
+
+
+#: ``map_shards(make, indices)``: runs ``make(index) -> bytes`` for each index anywhere (a pool, a
+#: cluster) and yields ``(index, bytes)`` as shards finish; ``make`` is picklable
+ShardMap = Callable[[Callable[[int], bytes], list[int]], Iterable[tuple[int, bytes]]]
+
+
 def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_objects: int = 4,
              episode_length: int = 5, seed: int = 0, shard_size: int = 250,
              image_size: int | None = None, progress: bool = True,
-             collector: str | None = None) -> "OfflineDataset":
+             collector: str | None = None, map_shards: ShardMap | None = None,
+             ) -> "OfflineDataset":
     """Write (or finish writing) a dataset; returns it opened. See the module doc.
 
-    ``collector`` defaults to the env's (``EnvSpec.collector``)."""
+    ``collector`` defaults to the env's (``EnvSpec.collector``). The missing shards are made in
+    this process, or by ``map_shards`` (``ha_lab``'s executors: a process pool, Ray, Slurm; the
+    same bytes); each is written as it arrives, so a killed run keeps every finished shard."""
     from tqdm import tqdm
 
     from ha_msgs_py.envs import env_spec
-
-    from .envs import make_env
 
     _check_request(episodes, episode_length, shard_size, seed, image_size)
     collector = collector or env_spec(env_name).collector
@@ -148,8 +212,10 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
     root = Path(out)
     kwargs = {"num_objects": num_objects} | ({} if image_size is None else
                                              {"image_size": image_size})
-    env = make_env(env_name, **kwargs)
+    request = ShardRequest(env_name, kwargs, episodes, episode_length, seed, shard_size,
+                           collector)
     try:
+        env = _env_for(request)
         if collector == "demonstration" and not hasattr(env, "demonstration_action"):
             raise DatasetError(f"{env_name} has no demonstration collector; use --collector "
                                "random")
@@ -159,19 +225,18 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
         shards = range((episodes + shard_size - 1) // shard_size)
         todo = [i for i in shards if not (_shard_path(root, i).exists()
                                           and _shard_ok(_shard_path(root, i), meta, i))]
-        bar = tqdm(total=episodes, initial=episodes - sum(_shard_len(meta, i) for i in todo),
-                   unit="ep", desc=f"data {env_name}", disable=not progress)
-        for i in todo:
-            lo = i * shard_size
-            eps = []
-            for e in range(lo, lo + _shard_len(meta, i)):
-                eps.append(_record_episode(env, episode_seed(seed, e), episode_length,
-                                           collector))
-                bar.update(1)
-            _write_shard(_shard_path(root, i), eps)
-        bar.close()
+        if map_shards is None:
+            with tqdm(total=episodes, initial=episodes - sum(_shard_len(meta, i) for i in todo),
+                      unit="ep", desc=f"data {env_name}", disable=not progress) as bar:
+                for i in todo:
+                    _write_shard(_shard_path(root, i), make_shard(request, i,
+                                                                  lambda: bar.update(1)))
+        else:
+            _drop_env()  # the workers make their own
+            for i, data in map_shards(partial(make_shard, request), todo):
+                _write_shard(_shard_path(root, i), data)
     finally:
-        env.close()
+        _drop_env()
     return OfflineDataset(root)
 
 

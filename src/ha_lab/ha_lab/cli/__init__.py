@@ -21,12 +21,13 @@ from ha_msgs_py.errors import HAError
 
 #: module paths that define subcommands, in ``ha --help`` order
 SUBCOMMANDS = (
-    "ha_sim_bridge.cli.data",  # ha data generate | info
+    "ha_lab.cli.data",  # ha data generate | info
     "ha_sim_bridge.cli.rollout",  # ha rollout (scripted / random env episodes, GIF)
     "ha_perception.cli.train",  # ha train
     "ha_perception.cli.perceive",  # ha perceive
     "ha_lab.cli.graph",  # ha graph build | show
     "ha_lab.cli.eval",  # ha eval
+    "ha_lab.cli.sweep",  # ha sweep (a grid over one eval or graph option, Fig. 7)
     "ha_lab.cli.baseline",  # ha baseline train | build-mgs | report
     "ha_lab.cli.demo",  # ha demo (the full ROS stack)
     "ha_lab.cli.replay",  # ha replay (a recorded episode's images into perception)

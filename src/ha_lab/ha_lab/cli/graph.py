@@ -9,6 +9,8 @@ from ha_msgs_py.files import write_json
 from ha_msgs_py.vocabulary import ENTITY_SOURCES
 from ha_planner.graph_meta import GraphConfig
 
+from .execution import add_executor_flags, executor_from
+
 
 def register(subparsers) -> None:
     add = action_parsers(subparsers, "graph", "build or inspect the transition graph (Alg. 1)")
@@ -31,6 +33,7 @@ def register(subparsers) -> None:
     # Alg. 1's config: every GraphConfig field (unset: the env's Table 6/7 or the field's default)
     add_flags(b.add_argument_group("Alg. 1 (GraphConfig; unset: the env's or the default)"),
               GraphConfig)
+    add_executor_flags(b, workers=1)  # dSLATE's encoding pass, the slow part, as units
     b.set_defaults(func=_build)
     s = add("show", "print statistics and draw the t-SNE / mean-mask figures")
     s.add_argument("graph", help="graph directory")
@@ -48,24 +51,21 @@ def _build(args) -> int:
     from ha_planner.graph_files import save_graph
     from ha_sim_bridge.dataset import OfflineDataset
 
-    from ..eval.entity_sources import dataset_chunks
+    from ..eval.entity_sources import dataset_chunks, graph_source
 
     ds = OfflineDataset(args.data)
     if ds.meta["env"] != args.env:
         raise UsageError(f"{args.data} holds {ds.meta['env']} data, not {args.env}")
     config = GraphConfig.for_env(args.env, **flag_values(args, GraphConfig))
-    chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint,
-                            max_episodes=args.max_episodes, iterations=args.iterations)
-    meta = {"env": args.env, "entities": args.entities, "data": str(ds.root), "data_meta": ds.meta,
-            "checkpoint": args.checkpoint, "num_slots": args.num_slots}
-    # names the weights wherever they are copied (the planner checks it)
-    if args.entities == "dslate":
-        from ha_perception.api import default_checkpoint
-        from ha_perception.checkpoint import weights_fingerprint
-
-        meta["checkpoint_sha"] = weights_fingerprint(args.checkpoint
-                                                     or default_checkpoint(args.env))
-    graph = build_graph(chunks, config, meta)
+    executor = executor_from(args, args.workers)  # in this process for one worker
+    try:
+        chunks = dataset_chunks(ds, args.entities, args.num_slots, args.checkpoint,
+                                max_episodes=args.max_episodes, iterations=args.iterations,
+                                executor=executor)
+        graph = build_graph(chunks, config, graph_source(ds, args.entities, args.checkpoint,
+                                                         args.num_slots))
+    finally:
+        executor.close()
     save_graph(graph, args.out)
     print(json.dumps(graph.statistics(), indent=2))
     print(f"graph with {graph.num_nodes} nodes and {graph.num_edges} edges written to {args.out}")

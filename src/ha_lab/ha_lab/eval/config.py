@@ -32,7 +32,12 @@ class EvalConfig:
     action_noise: float = described(
         0.0, "std (m) of Gaussian noise added to w and Δw every step (Fig. 8 left)",
         group=ANALYSES)
-    workers: int = described(2, "episode worker processes (1: in-process)")
+    workers: int = described(
+        2, "units run at once: worker processes (process executor; 1: in-process), Ray tasks "
+           "in flight, or the Slurm array's parallelism")
+    unit_episodes: int = described(
+        25, "episodes per unit of work (a seed's episodes in ranges of this many; the rows do "
+            "not depend on it)", range=(1, 10**6))
     seed: int = described(0, "base seed of all episode seeds", range=(0, 2**63 - 1))
     image_size: int | None = described(
         None, "camera and goal image side in pixels, a multiple of 4; None: the env's (64, or 96 "

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable, Iterator
+from functools import partial
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
@@ -32,9 +34,11 @@ from ha_msgs_py.vocabulary import ENTITY_SOURCES
 from ha_planner.build import TransitionChunk
 from ha_planner.session import check_compatible, graph_misfit
 
+from ..executors.units import Executor, run_units
+
 __all__ = ["EntitySource", "OracleSource", "DslateSource", "CheckedSource",
            "make_entity_source",
-           "dataset_chunks", "load_perception"]
+           "dataset_chunks", "encode_chunk", "graph_source", "load_perception"]
 
 _ORACLE_KEYS = ("segmentation", "positions", "heights", "colors", "mesh_ids", "actions", "moved")
 
@@ -170,16 +174,60 @@ def make_entity_source(kind: str, env_name: str, num_slots: int | None = None,
     raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_SOURCES)}")
 
 
+def graph_source(dataset, kind: str, checkpoint: str | os.PathLike | None = None,
+                 num_slots: int | None = None) -> dict:
+    """What a graph built on ``dataset``'s ``kind`` entities records of them (GraphMeta fields):
+    the env, the data, the checkpoint and K given, and the dSLATE weights' fingerprint, which
+    names them wherever they are copied (the planner checks it)."""
+    meta = {"env": dataset.meta["env"], "entities": kind, "data": str(dataset.root),
+            "data_meta": dataset.meta,
+            "checkpoint": None if checkpoint is None else str(checkpoint),
+            "num_slots": num_slots}
+    if kind == "dslate":
+        from ha_perception.api import default_checkpoint
+        from ha_perception.checkpoint import weights_fingerprint
+
+        meta["checkpoint_sha"] = weights_fingerprint(checkpoint
+                                                     or default_checkpoint(meta["env"]))
+    return meta
+
+
+#: this worker process's dataset and dSLATE model, for the encoding job it ran last
+_ENCODER: dict = {}
+
+
+def encode_chunk(job: tuple[str, str | None, int | None, int | None], bounds: tuple[int, int],
+                 ) -> dict[str, np.ndarray]:
+    """One unit of the dSLATE encoding pass, in any worker: the videos of episodes [lo, hi) of
+    the dataset at ``job[0]`` filtered with their actions (checkpoint, K, iterations: the rest
+    of ``job``): ``{"z", "s", "attn"}`` [C, T, K, ...]."""
+    from ha_sim_bridge.dataset import OfflineDataset
+
+    root, checkpoint, num_slots, iterations = job
+    if _ENCODER.get("key") != (root, checkpoint):
+        dataset = OfflineDataset(root)
+        _ENCODER.clear()
+        _ENCODER.update(key=(root, checkpoint), dataset=dataset,
+                        perception=load_perception(dataset.meta["env"], checkpoint))
+    arrays = _ENCODER["dataset"].load(("images", "actions"), *bounds)
+    ent = _ENCODER["perception"].encode(arrays["images"], arrays["actions"], num_slots=num_slots,
+                                        iterations=iterations)
+    return {"z": ent.z, "s": ent.s, "attn": ent.attn}
+
+
 def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
                    checkpoint: str | os.PathLike | None = None, chunk_episodes: int | None = None,
                    max_episodes: int | None = None, iterations: int | None = None,
-                   progress: bool = True,
-                   cache_bytes: int = 1 << 30) -> Callable[[], Iterator[TransitionChunk]]:
+                   progress: bool = True, cache_bytes: int = 1 << 30,
+                   executor: Executor | None = None,
+                   ) -> Callable[[], Iterator[TransitionChunk]]:
     """Alg. 1 l.4 over an ``OfflineDataset``: a re-iterable stream of :class:`TransitionChunk`.
 
     Chunks are kept in memory for the second pass while they fit in ``cache_bytes``; dSLATE
     chunks are always kept (encoding is the expensive part), oracle ones are recomputed beyond.
     ``chunk_episodes`` defaults to 250 (oracle) or 32 (dSLATE, whose batches hold T frames each).
+    With an ``executor`` the dSLATE chunks are encoded as units of work on it
+    (:func:`encode_chunk`; the same entities, each chunk seeded alike wherever it runs).
     """
     if chunk_episodes is None:
         chunk_episodes = 250 if kind == "oracle" else 32
@@ -209,11 +257,31 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
                                 iterations=iterations)
         return TransitionChunk(ent, arrays["actions"])
 
+    def encoded() -> Iterator[TransitionChunk]:
+        bounds = [(lo, min(lo + chunk_episodes, total)) for lo in range(0, total, chunk_episodes)]
+        job = (str(Path(dataset.root).resolve()),
+               None if checkpoint is None else str(Path(checkpoint).resolve()), num_slots,
+               iterations)
+        parts: list = [None] * len(bounds)
+        for i, value in run_units(executor, partial(encode_chunk, job), bounds,
+                                  [f"episodes {lo}-{hi - 1}" for lo, hi in bounds],
+                                  desc="entities (dslate)", progress=progress):
+            parts[i] = value
+        for (lo, hi), value in zip(bounds, parts):
+            actions = dataset.load(("actions",), lo, hi)["actions"]
+            cache.append(TransitionChunk(Entities(value["z"], value["s"], value["attn"]),
+                                         actions))
+        state["complete"] = True
+        yield from cache
+
     def chunks() -> Iterator[TransitionChunk]:
         from tqdm import tqdm
 
         if state["complete"]:
             yield from cache
+            return
+        if kind == "dslate" and executor is not None:
+            yield from encoded()
             return
         make = oracle_chunk if kind == "oracle" else dslate_chunk
         keep, state["bytes"] = True, 0

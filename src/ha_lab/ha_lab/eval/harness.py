@@ -6,25 +6,39 @@ error (std with ddof=1 / sqrt(seeds)). Episode (objects, seed s, episode e) is r
 derived from ``(config.seed, objects, s, e)``, and the agent and the action noise draw from
 the same seed, so results do not depend on the number of worker processes or their order.
 
-Episodes run in ``workers`` spawned processes (each builds the method once and keeps one env
-per object count); ``workers=1`` runs in-process. Options follow the paper's analyses: Gaussian
-action noise (Fig. 8 left) and the horizon as a multiple of the fewest steps (Fig. 8 right).
+The episodes run as units of work (:class:`EvalUnit`: a count, a seed and a range of
+``unit_episodes`` episodes) on an executor (:mod:`ha_lab.executors`: a pool of ``workers``
+spawned processes by default, ``workers=1`` in-process; a Ray cluster; a Slurm array); each
+worker builds the method once and keeps one env per object count, and runs each unit with the
+executor's torch threads (one by default, on every executor: dSLATE's floats depend on the
+thread count, see ``ha_lab.executors.units.set_threads``). A row's ``wall_s`` is its
+units' seconds divided by the workers. With a store directory a killed run resumes: finished
+units are kept there until the caller has written the rows. Options follow the paper's
+analyses: Gaussian action noise (Fig. 8 left) and the horizon as a multiple of the fewest steps
+(Fig. 8 right).
 """
 from __future__ import annotations
 
+import json
 import math
-import os
-import sys
 import time
 from collections import Counter
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
+from functools import partial
+from pathlib import Path
 
 import numpy as np
 
+from ha_msgs_py.files import json_text
+
+from ..executors.local import process_executor
+from ..executors.store import UnitStore
+from ..executors.units import Executor, run_units
 from .config import EvalConfig
 from .methods import MethodSpec, build_method
 
-__all__ = ["episode_seed", "run_episode", "evaluate", "summarize", "limit_threads"]
+__all__ = ["episode_seed", "run_episode", "evaluate", "summarize", "EvalUnit", "eval_units",
+           "run_unit"]
 
 
 def episode_seed(seed: int, objects: int, seed_index: int, episode: int) -> int:
@@ -65,53 +79,63 @@ def run_episode(env, agent, seed: int, action_noise: float = 0.0) -> dict:
             "cpu_s": time.process_time() - start}
 
 
-# ---- worker processes ----------------------------------------------------------------------
+# ---- units of work -------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EvalUnit:
+    """Episodes [first, stop) of seed ``seed_index`` at ``objects`` objects."""
+
+    objects: int
+    seed_index: int
+    first: int
+    stop: int
+
+    @property
+    def name(self) -> str:
+        return f"n{self.objects}-s{self.seed_index:03d}-e{self.first:05d}-{self.stop - 1:05d}"
+
+
+def eval_units(config: EvalConfig) -> list[EvalUnit]:
+    """Every unit of the protocol, ``unit_episodes`` episodes each (the most objects first: the
+    longest units start first)."""
+    step = config.unit_episodes
+    return [EvalUnit(n, s, lo, min(lo + step, config.episodes))
+            for n in sorted(config.objects, reverse=True) for s in range(config.seeds)
+            for lo in range(0, config.episodes, step)]
+
+
+#: this worker process's method and envs, for the job it ran last
 _WORKER: dict = {}
 
 
-def limit_threads(workers: int) -> int:
-    """Give each of ``workers`` processes an equal share of the cores for torch (and OpenMP).
-
-    Oversubscribed torch threads spin against each other and make an encode many times slower
-    (benchmarks/results/design-choices.md). A positive ``OMP_NUM_THREADS`` already in the
-    environment caps the share.
-    """
-    n = max(1, (os.cpu_count() or 1) // max(1, workers))
-    user = os.environ.get("OMP_NUM_THREADS", "")
-    if user.isdigit() and int(user) > 0:  # a cap the user set (other jobs share the machine)
-        n = min(n, int(user))
-    os.environ["OMP_NUM_THREADS"] = str(n)  # read by torch when it is first imported here
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(n)
-    return n
-
-
-def _init_worker(spec: MethodSpec, config: EvalConfig) -> None:
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    limit_threads(config.workers)
-    _WORKER.clear()
-    _WORKER.update(spec=spec, config=config, method=build_method(spec), envs={})
+def run_unit(job: tuple[MethodSpec, EvalConfig], unit: EvalUnit) -> dict:
+    """Run one unit's episodes in this worker (the method built once per process and job, one
+    env per object count): ``{"episodes": [run_episode's dicts], "wall_s": seconds}``."""
+    spec, cfg = job
+    key = json.dumps([spec.to_dict(), asdict(cfg)], sort_keys=True, default=str)
+    if _WORKER.get("key") != key:
+        for env in _WORKER.get("envs", {}).values():
+            env.close()
+        _WORKER.clear()
+        _WORKER.update(key=key, method=build_method(spec), envs={})
+    start = time.perf_counter()
+    episodes = []
+    for e in range(unit.first, unit.stop):
+        seed = episode_seed(cfg.seed, unit.objects, unit.seed_index, e)
+        env = _env(spec, cfg, unit.objects)
+        agent = _WORKER["method"].make_agent(env, seed)
+        episodes.append(run_episode(env, agent, seed, cfg.action_noise))
+    return {"episodes": episodes, "wall_s": time.perf_counter() - start}
 
 
-def _env(objects: int):
+def _env(spec: MethodSpec, cfg: EvalConfig, objects: int):
     from ha_sim_bridge.envs import make_env
 
-    envs, spec, cfg = _WORKER["envs"], _WORKER["spec"], _WORKER["config"]
+    envs = _WORKER["envs"]
     if objects not in envs:
         kw = {} if cfg.image_size is None else {"image_size": cfg.image_size}
         envs[objects] = make_env(spec.env, num_objects=objects, setting=cfg.setting,
                                  horizon_factor=cfg.horizon_factor, **kw)
     return envs[objects]
-
-
-def _run_task(task: tuple[int, int, int]) -> tuple[int, int, int, dict]:
-    objects, s, e = task
-    cfg = _WORKER["config"]
-    seed = episode_seed(cfg.seed, objects, s, e)
-    env = _env(objects)
-    agent = _WORKER["method"].make_agent(env, seed)
-    return objects, s, e, run_episode(env, agent, seed, cfg.action_noise)
 
 
 # ---- the protocol ---------------------------------------------------------------------------
@@ -155,36 +179,55 @@ def _row(spec: MethodSpec, cfg: EvalConfig, objects: int, results: list[dict], w
     return row | dict(extra or {})
 
 
-def evaluate(spec: MethodSpec, config: EvalConfig, extra: dict | None = None) -> list[dict]:
+def evaluate(spec: MethodSpec, config: EvalConfig, extra: dict | None = None, *,
+             executor: Executor | None = None, store: str | Path | None = None) -> list[dict]:
     """Run the protocol; one row per object count (see the module doc). ``extra`` joins each
-    row."""
-    from tqdm import tqdm
+    row.
 
-    rows = []
-    pool = None
-    build_method(spec)  # fail here, clearly, rather than in workers that the pool would respawn
-    if config.workers > 1:
-        import multiprocessing as mp
-
-        pool = mp.get_context("spawn").Pool(config.workers, _init_worker, (spec, config))
-    else:
-        _init_worker(spec, config)
+    The units run on ``executor`` (default: the process pool of ``config.workers``); with
+    ``store`` (a directory) each finished unit is kept there (:class:`UnitStore`) and a rerun
+    runs only the others; the caller removes it once the rows are written.
+    """
+    build_method(spec)  # fail here, clearly, rather than in every worker
+    own = executor is None
+    executor = executor or process_executor(config.workers)
+    units = eval_units(config)
+    kept = (UnitStore(store, {"spec": spec.to_dict(), "config": _job_config(config),
+                              "threads": executor.threads},
+                      files=[spec.graph, spec.checkpoint, spec.options.get("mgs_graph")])
+            if store is not None else None)
+    done = {u: kept.load(u.name) for u in units} if kept is not None else {}
+    done = {u: v for u, v in done.items() if v is not None}
+    todo = [u for u in units if u not in done]
     try:
-        for n in config.objects:
-            tasks = [(n, s, e) for s in range(config.seeds) for e in range(config.episodes)]
-            results = [[None] * config.episodes for _ in range(config.seeds)]
-            t0 = time.perf_counter()
-            it = pool.imap_unordered(_run_task, tasks,
-                                     chunksize=4) if pool else map(_run_task, tasks)
-            for _, s, e, out in tqdm(it, total=len(tasks), desc=f"{spec.name} {spec.env} n={n}",
-                                     unit="ep", disable=not config.progress):
-                results[s][e] = out
-            rows.append(_row(spec, config, n, results, time.perf_counter() - t0, extra))
+        for i, value in run_units(executor, partial(run_unit, (spec, config)), todo,
+                                  [f"{spec.name} {spec.env} {u.name}" for u in todo],
+                                  desc=f"{spec.name} {spec.env}", progress=config.progress,
+                                  done=len(done)):
+            value = json.loads(json_text(value, todo[i].name))  # as a resumed run reads it
+            if kept is not None:
+                kept.save(todo[i].name, value)
+            done[todo[i]] = value
     finally:
-        if pool is not None:
-            pool.close()
-            pool.join()
+        if own:
+            executor.close()
+    rows = []
+    for n in config.objects:
+        results = [[None] * config.episodes for _ in range(config.seeds)]
+        wall = 0.0
+        for u in (u for u in units if u.objects == n):
+            results[u.seed_index][u.first:u.stop] = done[u]["episodes"]
+            wall += done[u]["wall_s"]
+        rows.append(_row(spec, config, n, results, wall / executor.workers,
+                         {"executor": executor.name} | dict(extra or {})))
     return rows
+
+
+def _job_config(config: EvalConfig) -> dict:
+    """What the units compute depends on: the config but how many run at once, their size and
+    the bar."""
+    return {k: v for k, v in asdict(config).items()
+            if k not in ("workers", "unit_episodes", "progress")}
 
 
 def config_dict(config: EvalConfig) -> dict:

@@ -10,8 +10,8 @@ import json
 
 from ha_msgs_py.envs import HORIZON_FACTOR
 
-__all__ = ["ROW_KEYS", "IDENTITY", "row_key", "merge_rows", "row_extras", "method_label",
-           "newly_differs"]
+__all__ = ["ROW_KEYS", "IDENTITY", "PROVENANCE", "row_key", "measurement", "merge_rows",
+           "row_extras", "method_label", "newly_differs"]
 
 #: the fields every row has (the harness adds more)
 ROW_KEYS = ("env", "method", "entities", "setting", "objects", "mean", "se", "episodes", "seeds",
@@ -19,6 +19,17 @@ ROW_KEYS = ("env", "method", "entities", "setting", "objects", "mean", "se", "ep
 #: the fields that make two rows the same measurement
 IDENTITY = ("env", "method", "entities", "setting", "objects", "preset", "variant", "horizon",
             "action_noise", "sweep", "value")
+
+
+#: the fields that say how and where a row was measured, not what: they may differ between two
+#: runs of one measurement (on other executors, worker counts, machines or commits)
+PROVENANCE = ("wall_s", "workers", "executor", "episode_cpu_s", "git_commit", "git_dirty",
+              "command")
+
+
+def measurement(row: dict) -> dict:
+    """A row without its :data:`PROVENANCE` fields: equal for every run of one measurement."""
+    return {k: v for k, v in row.items() if k not in PROVENANCE}
 
 
 def row_key(row: dict) -> tuple:

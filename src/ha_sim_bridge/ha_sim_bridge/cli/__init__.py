@@ -1,3 +1,4 @@
-"""The sim bridge's ``ha`` subcommands, one module each: ``ha data`` (:mod:`.data`) and ``ha
-rollout`` (:mod:`.rollout`). Each exposes ``register(subparsers)``; :mod:`ha_lab.cli` assembles
-them."""
+"""The sim bridge's ``ha`` subcommand ``ha rollout`` (:mod:`.rollout`), exposing
+``register(subparsers)``; :mod:`ha_lab.cli` assembles it. ``ha data`` is ``ha_lab.cli.data``:
+its executors (``--executor ray|slurm``) are the lab's, and :func:`ha_sim_bridge.dataset.generate`
+takes them as a plain ``map_shards`` callable."""

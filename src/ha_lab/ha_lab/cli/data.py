@@ -1,13 +1,16 @@
 """``ha data generate | info``: write and inspect the offline dataset (see
-ha_sim_bridge.dataset)."""
+ha_sim_bridge.dataset). The lab's, not the sim bridge's: ``generate`` runs its shards on any
+executor (``--executor process|ray|slurm``, ha_lab.executors), which the sim bridge takes as a
+plain ``map_shards`` callable."""
 from __future__ import annotations
 
 import json
 
 from ha_msgs_py.envs import ENV_NAMES
 from ha_msgs_py.fields import action_parsers
+from ha_sim_bridge.dataset_checks import COLLECTORS
 
-from ..dataset import COLLECTORS
+from .execution import add_executor_flags, executor_from
 
 
 def register(subparsers) -> None:
@@ -26,6 +29,9 @@ def register(subparsers) -> None:
                    help="how each move is chosen: random moves, or each object straight to its "
                         "goal (default: the env's; demonstration on tabletop-rearrange)")
     g.add_argument("--out", required=True, help="output directory")
+    g.add_argument("--no-progress", dest="progress", action="store_false",
+                   help="no progress bar")
+    add_executor_flags(g, workers=1)
     g.set_defaults(func=_generate)
     i = add("info", "print a dataset's metadata and verify every shard in full (exit status 2 "
                     "naming the broken shards)")
@@ -34,11 +40,27 @@ def register(subparsers) -> None:
 
 
 def _generate(args) -> int:
-    from ..dataset import generate
+    from ha_sim_bridge.dataset import generate
 
-    ds = generate(args.env, args.out, episodes=args.episodes, num_objects=args.objects,
-                  episode_length=args.length, seed=args.seed, shard_size=args.shard_size,
-                  image_size=args.image_size, collector=args.collector)
+    from ..executors import run_units
+
+    executor = None if args.executor == "process" and args.workers <= 1 else executor_from(
+        args, args.workers)
+
+    def map_shards(make, indices):
+        names = [f"shard-{i:05d}" for i in indices]
+        for j, data in run_units(executor, make, indices, names, desc=f"data {args.env}",
+                                 progress=args.progress):
+            yield indices[j], data
+
+    try:
+        ds = generate(args.env, args.out, episodes=args.episodes, num_objects=args.objects,
+                      episode_length=args.length, seed=args.seed, shard_size=args.shard_size,
+                      image_size=args.image_size, collector=args.collector,
+                      progress=args.progress, map_shards=map_shards if executor else None)
+    finally:
+        if executor is not None:
+            executor.close()
     print(f"{len(ds)} episodes in {ds.root}")
     return 0
 
@@ -46,7 +68,7 @@ def _generate(args) -> int:
 def _info(args) -> int:
     import sys
 
-    from ..dataset import OfflineDataset
+    from ha_sim_bridge.dataset import OfflineDataset
 
     ds = OfflineDataset(args.path)
     print(json.dumps(ds.meta, indent=2))
