@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Set up the venv (if needed), lint with ruff (ruff.toml), and run the whole test suite.
+# Set up the venv (if needed) with ha_lab's ray and slurm extras, lint with ruff (ruff.toml), and
+# run the whole test suite.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$root"
@@ -8,5 +9,8 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST
 export ROS_DOMAIN_ID="${ROS_DOMAIN_ID:-$(( RANDOM % 102 ))}"
 export MUJOCO_GL="${MUJOCO_GL:-egl}"
 bash scripts/setup_venv.sh
+# the executors' optional extras, so that the Ray and Slurm (submitit) tests run too
+.venv/bin/python -c "import ray, submitit" 2>/dev/null \
+    || .venv/bin/python -m pip install -q --disable-pip-version-check -e "src/ha_lab[ray,slurm]"
 .venv/bin/ruff check .
 exec .venv/bin/python -m pytest tests "$@"

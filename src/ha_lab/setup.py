@@ -24,7 +24,9 @@ setup(
     description='The lab: evaluation harness, baselines, results tables and the `ha` CLI with the '
                 'stack runner.',
     license="MIT",
-    extras_require={"test": ["pytest"]},
+    # the executors beyond the local process pool (ha_lab.executors; docs/CLUSTER.md):
+    # pip install 'src/ha_lab[ray]' or 'src/ha_lab[slurm]'
+    extras_require={"test": ["pytest"], "ray": ["ray==2.61.0"], "slurm": ["submitit==1.5.4"]},
     entry_points={
         "console_scripts": [
             'ha = ha_lab.cli:main',

@@ -17,8 +17,8 @@ def test_help_lists_subcommands():
     out = _ha("--help")
     assert out.returncode == 0
     listed = re.findall(r"^    (\w+) ", out.stdout, flags=re.M)
-    assert listed == ["data", "rollout", "train", "perceive", "graph", "eval", "baseline", "demo",
-                      "replay"]
+    assert listed == ["data", "rollout", "train", "perceive", "graph", "eval", "sweep",
+                      "baseline", "demo", "replay"]
     for cmd in listed:  # each one has its own help
         sub = _ha(cmd, "--help")
         assert sub.returncode == 0 and sub.stdout.startswith(f"usage: ha {cmd}"), cmd

@@ -34,7 +34,6 @@ def test_in_process_and_pool_run_every_unit_retry_once_and_name_a_failing_one(po
 
 def test_every_unit_runs_with_the_executors_torch_threads(pool):
     import torch
-
     from executor_units import torch_threads
 
     before = torch.get_num_threads()
@@ -162,3 +161,23 @@ def test_a_missing_extra_is_one_line_naming_what_to_install(kind, extra, monkeyp
                                f"'src/ha_lab[{kind}]' (or pip install {extra})"]
     with pytest.raises(Exception, match=rf"pip install 'src/ha_lab\[{kind}\]'"):
         make_executor(ExecutorConfig(executor=kind), 2)
+
+
+def test_ray_and_submitit_are_extras_that_the_base_install_never_imports():
+    import ast
+    import subprocess
+    from pathlib import Path
+
+    setup = ast.parse((Path(__file__).parents[2] / "src" / "ha_lab" / "setup.py").read_text())
+    kw = {k.arg: ast.literal_eval(k.value) for node in ast.walk(setup)
+          if isinstance(node, ast.Call) for k in node.keywords
+          if k.arg in ("install_requires", "extras_require")}
+    assert not [r for r in kw["install_requires"] if r.startswith(("ray", "submitit"))]
+    assert kw["extras_require"]["ray"][0].startswith("ray")
+    assert kw["extras_require"]["slurm"][0].startswith("submitit")
+    code = ("import sys; from ha_lab.cli import build_parser; build_parser(); "
+            "import ha_lab.executors, ha_lab.eval.harness; "
+            "print(sorted(m for m in ('ray', 'submitit') if m in sys.modules))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr[-2000:]

@@ -39,8 +39,10 @@ class RayExecutor:
     def _start(self):
         ray = self.ray
         if not ray.is_initialized():
+            # "local": a new instance, never a cluster that `ray start` left on this machine
             kw = ({"address": self.address} if self.address else
-                  {"num_cpus": self.workers * self.threads, "include_dashboard": False})
+                  {"address": "local", "num_cpus": self.workers * self.threads,
+                   "include_dashboard": False})
             try:
                 ray.init(log_to_driver=False, logging_level="ERROR", **kw)
             except (ConnectionError, RuntimeError, ValueError) as exc:
