@@ -128,7 +128,9 @@ def _eval(name: str, args, out: Path, env: dict) -> dict:
 def _markdown(report: dict) -> str:
     runs = {r["run"]: r for r in report["runs"]}
     one, pool = runs.get("process-1"), runs.get("process-2")
-    lines = [f"# Executors: {doc_summary(__doc__)}", "",
+    lines = ["# Executors: the full-protocol HA eval of block-rearrange on dSLATE entities", "",
+             "Written by `benchmarks/bench_executors.py` (its docstring says what each run is). "
+             "Throughput: episodes per wall second of the whole `ha eval` command.", "",
              f"{report['machine']}; {report['episodes']} episodes x {report['seeds']} seeds x 4 "
              f"counts per run; commit {report['provenance']['git_commit']}.", "",
              "| run | executor | workers | wall s | episodes/s | x process-1 | x process-2 | "
@@ -168,6 +170,7 @@ def main() -> None:
               "rows_identical": same,
               "runs": [{k: v for k, v in r.items() if k != "rows"} for r in results]}
     path = Path(args.out) / "executors.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, report)
     atomic_write_text(path.with_suffix(".md"), _markdown(report))
     print(f"wrote {path} and {path.with_suffix('.md')}; rows identical: {same}")

@@ -1,6 +1,6 @@
 """Each config field is declared once: every field of TrainConfig, EvalConfig, MethodSpec,
-GraphConfig, OfflineRLConfig and the three node configs reaches exactly one ``ha`` flag or ROS
-parameter, derived from the dataclass."""
+GraphConfig, OfflineRLConfig, ExecutorConfig and the three node configs reaches exactly one
+``ha`` flag or ROS parameter, derived from the dataclass."""
 import argparse
 import json
 from dataclasses import asdict, fields
@@ -12,6 +12,7 @@ from ha_lab.baselines.offline_rl import OfflineRLConfig
 from ha_lab.cli import build_parser
 from ha_lab.eval.config import EvalConfig
 from ha_lab.eval.methods import MethodSpec
+from ha_lab.executors import ExecutorConfig
 from ha_msgs_py.fields import flag_name, flag_values
 from ha_msgs_py.params import Param
 from ha_perception.node_params import PARAMS as PERCEPTION_PARAMS
@@ -35,7 +36,10 @@ def _subparser(*names: str) -> argparse.ArgumentParser:
 @pytest.mark.parametrize("command, cls, not_flags", [
     (("train",), TrainConfig, ()), (("eval",), EvalConfig, ()),
     (("eval",), MethodSpec, ("name", "options")), (("graph", "build"), GraphConfig, ()),
-    (("baseline", "train"), OfflineRLConfig, ("method",))])
+    (("baseline", "train"), OfflineRLConfig, ("method",)), (("sweep",), EvalConfig, ()),
+    (("sweep",), MethodSpec, ("name", "options")),
+    *[(command, ExecutorConfig, ()) for command in (("eval",), ("sweep",), ("data", "generate"),
+                                                     ("graph", "build"))]])
 def test_every_config_field_is_exactly_one_flag_of_its_command(command, cls, not_flags):
     actions = [a for a in _subparser(*command)._actions if a.dest != "help"]
     for f in fields(cls):

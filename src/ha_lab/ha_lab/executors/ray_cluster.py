@@ -12,18 +12,9 @@ from collections.abc import Callable, Iterator, Sequence
 
 from ha_msgs_py.errors import OperationError
 
-from .units import Outcome, call_unit
+from .units import Outcome, call_unit, import_extra
 
-__all__ = ["RayExecutor", "import_ray"]
-
-
-def import_ray():
-    try:
-        import ray
-    except ImportError:
-        raise OperationError("--executor ray needs Ray: pip install 'src/ha_lab[ray]' (or pip "
-                             "install ray)") from None
-    return ray
+__all__ = ["RayExecutor"]
 
 
 class RayExecutor:
@@ -31,7 +22,7 @@ class RayExecutor:
 
     def __init__(self, workers: int, cpus_per_worker: int = 1, address: str | None = None,
                  ) -> None:
-        self.ray = import_ray()
+        self.ray = import_extra("ray", "ray", "Ray")
         self.workers, self.threads, self.address = workers, cpus_per_worker, address
         self._owned = False
         self._remote = None

@@ -13,20 +13,9 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
-from ha_msgs_py.errors import OperationError
+from .units import Outcome, call_unit, import_extra
 
-from .units import Outcome, call_unit
-
-__all__ = ["SlurmExecutor", "import_submitit"]
-
-
-def import_submitit():
-    try:
-        import submitit
-    except ImportError:
-        raise OperationError("--executor slurm needs submitit: pip install 'src/ha_lab[slurm]' "
-                             "(or pip install submitit)") from None
-    return submitit
+__all__ = ["SlurmExecutor"]
 
 
 class SlurmExecutor:
@@ -35,7 +24,7 @@ class SlurmExecutor:
     def __init__(self, workers: int, cpus_per_worker: int = 1, partition: str | None = None,
                  time_min: int = 60, cluster: str = "slurm", folder: str = "slurm-logs",
                  poll_s: float | None = None) -> None:
-        submitit = import_submitit()
+        submitit = import_extra("submitit", "slurm", "submitit")
         self.workers, self.threads, self.cluster = workers, cpus_per_worker, cluster
         self.poll_s = poll_s if poll_s is not None else (5.0 if cluster == "slurm" else 0.2)
         self._executor = submitit.AutoExecutor(folder=str(Path(folder) / "%j"), cluster=cluster)

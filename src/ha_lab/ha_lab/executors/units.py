@@ -24,7 +24,7 @@ from typing import Any, Protocol
 from ha_msgs_py.errors import HAError, OperationError
 
 __all__ = ["Executor", "Outcome", "UnitFailed", "call_unit", "run_units", "set_threads",
-           "worker_name"]
+           "import_extra", "worker_name"]
 
 
 class UnitFailed(OperationError):
@@ -61,6 +61,18 @@ class Executor(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+def import_extra(module: str, executor: str, name: str):
+    """``module`` of ha_lab's extra ``executor`` (``ray``, ``slurm``), or one line saying what to
+    install."""
+    import importlib
+
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        raise OperationError(f"--executor {executor} needs {name}: pip install "
+                             f"'src/ha_lab[{executor}]' (or pip install {module})") from None
 
 
 def last_line(exc: BaseException) -> str:
@@ -119,6 +131,8 @@ def run_units(executor: Executor, fn: Callable, items: Sequence, names: Sequence
     """
     from tqdm import tqdm
 
+    if not items:  # nothing left (a finished run): start no worker or cluster
+        return
     todo = list(range(len(items)))
     failed: dict[int, Outcome] = {}
     with tqdm(total=len(items) + done, initial=done, desc=desc, unit="unit",
