@@ -16,6 +16,7 @@ def test_values_are_a_range_or_a_list_of_the_options_type():
     assert parse_values("clusters", "16:50:2", int) == tuple(range(16, 51, 2))
     assert parse_values("support", "0.5,0.7,0.9,1.0", float) == (0.5, 0.7, 0.9, 1.0)
     assert parse_values("support", "0.1:0.3:0.1", float) == (0.1, 0.2, 0.3)
+    assert [type(v) for v in parse_values("action_noise", "0,1", float)] == [float, float]
     assert parse_values("sample", "categorical,argmax", str) == ("categorical", "argmax")
     with pytest.raises(UsageError, match="need A <= B and STEP > 0"):
         parse_values("clusters", "50:16:2", int)
@@ -72,7 +73,7 @@ def test_an_eval_option_sweep_needs_no_data_and_matches_ha_eval(tmp_path):
     assert main(argv + ["--out", str(out)]) == 0
     rows = read_results(out / "results.json")
     assert [(r["sweep"], r["value"], r["action_noise"]) for r in rows] == [
-        ("action_noise", 0, 0), ("action_noise", 0.05, 0.05)]
+        ("action_noise", 0.0, 0.0), ("action_noise", 0.05, 0.05)]
     assert main(["eval", *SWEEP[1:], "--action-noise", "0.05", "--option", "sample=argmax",
                  "--out", str(tmp_path / "e")]) == 0
     (alone,) = read_results(tmp_path / "e" / "results.json")

@@ -82,7 +82,14 @@ def axis_kind(key: str, method: str) -> tuple[str, str, object]:
 
 
 def parse_values(key: str, text: str, kind) -> tuple:
-    """``A:B:STEP`` or ``V1,V2,...`` as values of type ``kind`` (see the module doc)."""
+    """``A:B:STEP`` or ``V1,V2,...`` as values of type ``kind`` (see the module doc); a whole
+    number given for a float option is a float."""
+    floats = float in (typing.get_args(kind) or (kind,))
+    return tuple(float(v) if floats and type(v) is int else v
+                 for v in _values(key, text, kind))
+
+
+def _values(key: str, text: str, kind) -> tuple:
     parts = text.split(":")
     if len(parts) == 3:
         lo, hi, step = (parse_option(key, p, float) for p in parts)

@@ -33,7 +33,7 @@ from ha_msgs_py.files import json_text
 
 from ..executors.local import process_executor
 from ..executors.store import UnitStore
-from ..executors.units import Executor, run_units
+from ..executors.units import Executor, run_units, set_threads
 from .config import EvalConfig
 from .methods import MethodSpec, build_method
 
@@ -117,6 +117,8 @@ def run_unit(job: tuple[MethodSpec, EvalConfig], unit: EvalUnit) -> dict:
             env.close()
         _WORKER.clear()
         _WORKER.update(key=key, method=build_method(spec), envs={})
+    if spec.options.get("threads"):  # a method's own torch threads (MPC, BC, IQL) win
+        set_threads(int(spec.options["threads"]))
     start = time.perf_counter()
     episodes = []
     for e in range(unit.first, unit.stop):
