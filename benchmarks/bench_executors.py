@@ -8,7 +8,8 @@ the shipped checkpoint and graph), as ``ha eval`` runs it, on
 * ``ray-2``: a real two-node Ray cluster of this machine, ``ray start --head --num-cpus 1``
   plus ``ray start --address HEAD --num-cpus 1``, each node in its own process group (stopped
   afterwards, group by group), joined through ``RAY_ADDRESS`` with ``--workers 2``;
-* ``submitit-2``: submitit's local executor (each unit a job subprocess), ``--workers 2``.
+* ``submitit-2``: submitit's local executor (each unit a job subprocess, 100 episodes),
+  ``--workers 2``; in the first pass only.
 
     .venv/bin/python benchmarks/bench_executors.py [--runs process-1 process-2 ray-2 ...] \\
         [--episodes 100] [--seeds 10] [--out benchmarks/results]
@@ -29,6 +30,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -98,6 +100,12 @@ def _group_alive(group: int) -> bool:
     return True
 
 
+def _sample_load(loads: list, stop: threading.Event) -> None:
+    """The 1-minute load average every 5 s until ``stop``."""
+    while not stop.wait(5.0):
+        loads.append(os.getloadavg()[0])
+
+
 def _eval(name: str, args, out: Path, env: dict) -> dict:
     kind, workers = name.split("-")
     argv = [str(BIN / "ha"), "eval", "--env", "block-rearrange", "--method", "ha",
@@ -109,9 +117,14 @@ def _eval(name: str, args, out: Path, env: dict) -> dict:
         argv += ["--executor", "slurm", "--slurm-cluster", "local", "--slurm-folder",
                  str(out / "submitit"), "--unit-episodes", "100"]
     load = os.getloadavg()[0]
+    loads, stop = [], threading.Event()
+    sampler = threading.Thread(target=_sample_load, args=(loads, stop), daemon=True)
+    sampler.start()
     t0 = time.perf_counter()
     done = subprocess.run(argv, capture_output=True, text=True, env=env, cwd=ROOT)
     wall = time.perf_counter() - t0
+    stop.set()
+    sampler.join()
     if done.returncode != 0:
         raise RuntimeError(f"{name} failed: {done.stderr[-3000:]}")
     rows = json.loads((out / name / "results.json").read_text())
@@ -119,6 +132,7 @@ def _eval(name: str, args, out: Path, env: dict) -> dict:
     result = {"run": name, "executor": rows[0]["executor"], "workers": int(workers),
               "wall_s": round(wall, 1), "episodes": episodes,
               "episodes_per_s": round(episodes / wall, 3), "load_before": round(load, 2),
+              "load_during": round(sum(loads) / len(loads) if loads else load, 2),
               "load_after": round(os.getloadavg()[0], 2),
               "means": [r["mean"] for r in rows]}
     print(json.dumps(result), flush=True)
@@ -126,21 +140,29 @@ def _eval(name: str, args, out: Path, env: dict) -> dict:
 
 
 def _markdown(report: dict) -> str:
-    runs = {r["run"]: r for r in report["runs"]}
-    one, pool = runs.get("process-1"), runs.get("process-2")
+    best: dict[str, dict] = {}
+    for r in report["runs"]:
+        if r["run"] not in best or r["episodes_per_s"] > best[r["run"]]["episodes_per_s"]:
+            best[r["run"]] = r
+    one, pool = best.get("process-1"), best.get("process-2")
     lines = ["# Executors: the full-protocol HA eval of block-rearrange on dSLATE entities", "",
              "Written by `benchmarks/bench_executors.py` (its docstring says what each run is). "
              "Throughput: episodes per wall second of the whole `ha eval` command.", "",
              f"{report['machine']}; {report['episodes']} episodes x {report['seeds']} seeds x 4 "
              f"counts per run; commit {report['provenance']['git_commit']}.", "",
+             f"Each run's best of {report['repeats']} interleaved passes (all passes below); "
+             "the load average, sampled every 5 s during the run, counts this run's own "
+             "workers too (about one per worker): the rest is other jobs on the machine.", "",
              "| run | executor | workers | wall s | episodes/s | x process-1 | x process-2 | "
-             "load before / after |", "|---|---|---|---|---|---|---|---|"]
-    for r in report["runs"]:
+             "load during |", "|---|---|---|---|---|---|---|---|"]
+    for r in best.values():
         rate = r["episodes_per_s"]
         ratio = [f"{rate / ref['episodes_per_s']:.2f}" if ref else "–" for ref in (one, pool)]
         lines.append(f"| {r['run']} | {r['executor']} | {r['workers']} | {r['wall_s']} | "
-                     f"{rate:.2f} | {ratio[0]} | {ratio[1]} | {r['load_before']} / "
-                     f"{r['load_after']} |")
+                     f"{rate:.2f} | {ratio[0]} | {ratio[1]} | {r['load_during']} |")
+    lines += ["", "All passes, in the order they ran: " + "; ".join(
+        f"{r['run']} {r['episodes_per_s']:.2f}/s (load {r['load_during']})"
+        for r in report["runs"]) + "."]
     lines += ["", f"Rows identical across runs (provenance aside): {report['rows_identical']}; "
                   f"means {report['runs'][0]['means']}.", ""]
     return "\n".join(lines)
@@ -151,6 +173,8 @@ def main() -> None:
     p.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--repeats", type=int, default=1,
+                   help="passes over the runs, interleaved (the table shows each run's best)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args()
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MUJOCO_GL="egl")
@@ -158,16 +182,19 @@ def main() -> None:
     results = []
     with tempfile.TemporaryDirectory(prefix="bench-exec-") as tmp:
         out = Path(tmp)
-        for name in args.runs:
-            if name.startswith("ray"):
-                with RayCluster(Path("/tmp") / f"rayb-{os.getpid()}") as address:
-                    results.append(_eval(name, args, out, env | {"RAY_ADDRESS": address}))
-            else:
-                results.append(_eval(name, args, out, env))
+        for npass in range(args.repeats):
+            for name in args.runs:
+                if npass and name.startswith("submitit"):
+                    continue  # its rows, not its speed, are the point: once
+                if name.startswith("ray"):
+                    with RayCluster(Path("/tmp") / f"rayb-{os.getpid()}") as address:
+                        results.append(_eval(name, args, out, env | {"RAY_ADDRESS": address}))
+                else:
+                    results.append(_eval(name, args, out, env))
     same = all(r["rows"] == results[0]["rows"] for r in results)
     report = {"machine": f"{platform.machine()} {os.cpu_count()} cpus",
               "provenance": provenance(), "episodes": args.episodes, "seeds": args.seeds,
-              "rows_identical": same,
+              "repeats": args.repeats, "rows_identical": same,
               "runs": [{k: v for k, v in r.items() if k != "rows"} for r in results]}
     path = Path(args.out) / "executors.json"
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -44,3 +44,14 @@ def test_submitit_local_gives_the_rows_and_shards_of_the_process_executor(local,
 
 def test_a_killed_eval_resumes_on_submitit(local, tmp_path, monkeypatch):
     resume_killed_eval(tmp_path, local, monkeypatch)
+
+
+def test_the_job_array_path_runs_every_unit_in_one_array(local):
+    from executor_units import square
+
+    from ha_lab.executors import run_units
+
+    local.array = True  # what --slurm-cluster slurm does (sbatch --array), on local jobs
+    got = dict(run_units(local, square, list(range(5)), [f"u{i}" for i in range(5)], desc="t",
+                         progress=False))
+    assert got == {i: i * i for i in range(5)}

@@ -85,9 +85,13 @@ def test_a_sweep_sweeps_exactly_one_option_in_one_line(block_stack_data, tmp_pat
     rc = main(SWEEP + ["--data", str(block_stack_data), "--clusters", "8,12", "--support",
                        "0.5,1", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 2 and err == ["ha sweep: error: ha sweep sweeps one option: give exactly one "
-                               "--option KEY=VALUES (or --clusters / --support) two or more "
-                               "values (several: clusters, support)"]
+    assert rc == 2 and err == ["ha sweep: error: ha sweep sweeps one option, and clusters and "
+                               "support have several values"]
+    assert main(SWEEP + ["--option", "action_noise=0.1", "--option", "sample=argmax",
+                         "--out", str(tmp_path / "q")]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "ha sweep: error: ha sweep needs one option of two or more values: --option "
+        "KEY=VALUES, --clusters or --support"]
     assert main(SWEEP + ["--clusters", "8,12", "--out", str(tmp_path / "p")]) == 2
     assert capsys.readouterr().err.strip().splitlines() == [
         "ha sweep: error: sweeping clusters rebuilds the graph: it needs --data"]

@@ -63,11 +63,14 @@ def _run(args) -> int:
             method_options.append(f"{key}={text}")
     swept = [a for a in axes if len(a[3]) > 1] or (axes if len(axes) == 1 else [])
     if len(swept) != 1:
-        given = ", ".join(a[0] for a in swept) or "none"
-        raise UsageError("ha sweep sweeps one option: give exactly one --option KEY=VALUES (or "
-                         f"--clusters / --support) two or more values (several: {given})")
+        several = " and ".join(a[0] for a in swept)
+        raise UsageError(f"ha sweep sweeps one option, and {several} have several values"
+                         if swept else "ha sweep needs one option of two or more values: "
+                         "--option KEY=VALUES, --clusters or --support")
     key, kind, field, values = swept[0]
     for k, kd, f, vs in axes:
+        if k != key and kd == "buffer":
+            raise UsageError("buffer is swept, not fixed: give every episode with --data")
         if k != key:
             fixed.setdefault(kd, {})[f] = vs[0]
     args.option = [o for o in method_options if o.split("=")[0] != key]

@@ -57,8 +57,9 @@ def plot_success_vs_objects(rows: list[dict], path: str | Path) -> Path:
 
 
 def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
-    """Fig. 7: fractional success vs a swept value (clusters, buffer, slots), one curve per object
-    count."""
+    """Fig. 7: fractional success (mean ± s.e. over seeds) vs a swept value (clusters, buffer,
+    slots, any ``ha sweep`` option), one curve per object count, titled with the env and
+    method."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(4.6, 3.4))
     by_n: dict[int, list[dict]] = defaultdict(list)
@@ -69,7 +70,9 @@ def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
         rs = sorted(rs, key=lambda r: r["value"])
         ax.errorbar([r["value"] for r in rs], [r["mean"] for r in rs], yerr=[r["se"] for r in rs],
                     marker="o", capsize=3, label=f"{n} objects")
-    ax.set(xlabel=param, ylabel="fractional success", ylim=(-0.02, 1.02))
+    first = next((r for r in rows if r.get("sweep") == param), None)
+    title = "" if first is None else f"{first['env']}: {method_label(first)}"
+    ax.set(xlabel=param, ylabel="fractional success", ylim=(-0.02, 1.02), title=title)
     return _save(fig, path, [ax])
 
 

@@ -27,6 +27,9 @@ class SlurmExecutor:
         submitit = import_extra("submitit", "slurm", "submitit")
         self.workers, self.threads, self.cluster = workers, cpus_per_worker, cluster
         self.poll_s = poll_s if poll_s is not None else (5.0 if cluster == "slurm" else 0.2)
+        #: submit one job array (Slurm runs ``workers`` of its tasks at a time); else keep
+        #: ``workers`` single jobs running (submitit's local jobs would all start at once)
+        self.array = cluster == "slurm"
         self._executor = submitit.AutoExecutor(folder=str(Path(folder) / "%j"), cluster=cluster)
         params = {"timeout_min": time_min, "cpus_per_task": cpus_per_worker, "name": "ha",
                   "slurm_array_parallelism": workers}
@@ -35,12 +38,12 @@ class SlurmExecutor:
         self._executor.update_parameters(**params)
 
     def map(self, fn: Callable, items: Sequence) -> Iterator[tuple[int, Outcome]]:
-        if self.cluster == "slurm":  # one array; Slurm runs `workers` of its tasks at a time
+        if self.array:
             jobs = self._executor.map_array(call_unit, [fn] * len(items), list(items),
                                             [self.threads] * len(items))
             pending = dict(enumerate(jobs))
             queue = iter(())
-        else:  # local subprocesses would all start at once: keep `workers` running
+        else:
             pending, queue = {}, iter(enumerate(items))
         try:
             yield from self._collect(fn, pending, queue)
