@@ -24,9 +24,11 @@ setup(
     description='The lab: evaluation harness, baselines, results tables and the `ha` CLI with the '
                 'stack runner.',
     license="MIT",
-    # optional engines (scripts/test.sh installs them so that their tests run in CI):
-    # ha view's Foxglove WebSocket server
-    extras_require={"test": ["pytest"], "view": ["foxglove-sdk>=0.30"]},
+    # optional engines (scripts/test.sh installs them, requirements-extras.txt, so that their
+    # tests run in CI): ha view's Foxglove WebSocket server, and the executors beyond the local
+    # process pool (ha_lab.executors; docs/CLUSTER.md)
+    extras_require={"test": ["pytest"], "view": ["foxglove-sdk>=0.30"], "ray": ["ray==2.61.0"],
+                    "slurm": ["submitit==1.5.4"]},
     entry_points={
         "console_scripts": [
             'ha = ha_lab.cli:main',
