@@ -43,8 +43,9 @@ class Rosout:
         profile = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
         self.lines = ros.listen(Log, "/rosout", profile).msgs
 
-    def count(self, text: str) -> int:
-        return sum(text in m.msg for m in self.lines)
+    def count(self, text: str, node: str | None = None) -> int:
+        """Lines holding ``text`` (of the node named ``node`` only, when given)."""
+        return sum(text in m.msg and node in (None, m.name) for m in self.lines)
 
 
 
@@ -330,5 +331,6 @@ def test_a_stock_volatile_goal_publisher_puts_no_qos_warning_in_perceptions_log(
     ros.wait_for(lambda: log.count("a goal publisher offers a QoS"), timeout=20,
                  what="perception's note on the volatile goal publisher")
     assert stock.get_subscription_count() == 0
-    assert log.count("incompatible QoS") == 0
+    # (the publisher's own side warns that it cannot reach perception: that is the user's line)
+    assert log.count("incompatible QoS", node="perception") == 0
     assert [m.level for m in log.lines if "a goal publisher offers" in m.msg] == [Log.INFO]

@@ -8,7 +8,10 @@ reason (see ``session.SimSession.check``). The ``ha/reset`` service (std_srvs/Tr
 task. A goal image that someone else publishes on the goal topic, with any QoS (``ros2 topic pub``
 too: ``qos.GOAL_IN``), drives a new episode on the current scene (``SimSession.adopt_goal``): a
 zero, stale or future stamp is replaced by the time of receipt, and the goal is re-published
-latched, so perception and late joiners get it. With ``autostart:=false`` a latched status with
+latched, so perception and late joiners get it. The bridge's own goals, which its subscription
+receives too, are told apart by writer (``own_writes.OwnWrites``) and never adopted, so a goal
+storm of any rate ends with its last goal adopted. Repeated log lines (adopted or refused goals,
+rejected actions) are throttled to one a second. With ``autostart:=false`` a latched status with
 episode -1 says that no episode runs yet.
 
 With ``entities:=oracle`` this node also publishes ground-truth slot states
@@ -57,6 +60,7 @@ from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .node_params import PARAMS, SimBridgeConfig
 from .oracle import current_entities, goal_entities
+from .own_writes import OwnWrites
 from .session import ActionRejected, SimSession
 
 __all__ = ["SimBridgeNode", "PARAMS", "main"]
@@ -76,7 +80,9 @@ class SimBridgeNode(Node):
         self._pub_camera = self.create_publisher(
             Image, topics.CAMERA_IMAGE, qos.CAMERA,
             event_callbacks=PublisherEventCallbacks(matched=self._on_camera_matched))
-        self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+        # every goal written through it is recorded: the goal subscription below receives them
+        # too, and must tell them from goals of others (own_writes.OwnWrites)
+        self._pub_goal = OwnWrites(self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED))
         #: (current, goal slot states, entities info) publishers while the config is oracle:
         #: with dslate perception publishes those topics, and only it advertises them
         self.oracle_publishers: tuple | None = None
@@ -150,17 +156,19 @@ class SimBridgeNode(Node):
             action = msg_to_action(msg)
             result = self._session.execute(action, stamp_ns(msg), self._new_stamp)
         except (CodecError, ActionRejected) as exc:
-            self.get_logger().warning(f"action rejected: {exc}")
+            self.get_logger().warning(f"action rejected: {exc}", throttle_duration_sec=1.0)
             self._session.reject(str(exc))
             self._publish_status()
             return
         self.get_logger().info(f"step {self._session.status_fields()['step']}: {result}")
         self._publish_observation()
 
-    def _on_goal(self, msg: Image) -> None:
+    def _on_goal(self, msg: Image, info: dict) -> None:
+        if self._pub_goal.is_own(info):
+            return  # this node's own goal, the running one or an earlier one (never adopted)
         stamp = stamp_ns(msg)
         if stamp == self._session.goal_stamp:
-            return  # our own latched sample coming back, or a duplicate
+            return  # a copy of the running goal
         try:
             size = self._session.config.image_side
             image = msg_to_image(msg, expected_size=(size, size))
@@ -173,11 +181,12 @@ class SimBridgeNode(Node):
             received = stamp if self._session.goal_stamp < stamp <= now else now
             self._session.adopt_goal(received, self._new_stamp(), image)
         except ValueError as exc:  # CodecError is a ValueError
-            self.get_logger().error(f"external goal refused: {exc}")
+            self.get_logger().error(f"external goal refused: {exc}", throttle_duration_sec=1.0)
             return
         restamped = f", stamped {received} on receipt" if received != stamp else ""
+        # a goal stream logs one line a second; the skipped lines' episodes are the status's
         self.get_logger().info(f"external goal adopted (stamp {stamp}{restamped}): episode "
-                               f"{self._session.episode}")
+                               f"{self._session.episode}", throttle_duration_sec=1.0)
         msg.header.stamp = time_msg(received)
         self._publish_goal(msg)  # latched: perception and late joiners get the adopted goal
         self._publish_observation()
