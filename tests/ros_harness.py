@@ -32,6 +32,25 @@ class Listener:
         self.sub = node.create_subscription(msg_type, topic, self.msgs.append, qos_profile)
 
 
+class Rosout:
+    """The log lines of the nodes under test (every rclpy node publishes them on /rosout).
+
+    Transient local, as rcl's /rosout publishers are: lines logged before the subscription matched
+    (a loaded machine discovers slowly) still arrive.
+    """
+
+    def __init__(self, ros: "RosHarness") -> None:
+        from rcl_interfaces.msg import Log
+        from rclpy.qos import DurabilityPolicy, QoSProfile
+
+        profile = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        self.lines = ros.listen(Log, "/rosout", profile).msgs
+
+    def count(self, text: str, node: str | None = None) -> int:
+        """Lines holding ``text`` (of the node named ``node`` only, when given)."""
+        return sum(text in m.msg and node in (None, m.name) for m in self.lines)
+
+
 class RosHarness:
     def __init__(self) -> None:
         self.context = Context()

@@ -33,7 +33,8 @@ pytestmark.append(pytest.mark.skipif(
 class Stack:
     """The learned stack on its defaults (sim bridge, perception, planner in auto mode)."""
 
-    def __init__(self, ros) -> None:
+    def __init__(self, ros, perception: dict | None = None, planner: dict | None = None) -> None:
+        """``perception`` and ``planner``: parameters of those nodes beyond the defaults."""
         from ha_perception.node import PerceptionNode
         from ha_planner.node import PlannerNode
         from ha_sim_bridge.node import SimBridgeNode
@@ -42,9 +43,10 @@ class Stack:
         self.sim = ros.add(SimBridgeNode(context=ros.context, parameter_overrides=[
             Parameter("objects", value=4), Parameter("autostart", value=False),
             Parameter("seed", value=3), Parameter("republish_period", value=0.0)]))
-        self.perception = ros.add(PerceptionNode(context=ros.context))
-        self.planner = ros.add(PlannerNode(context=ros.context,
-                                           parameter_overrides=[Parameter("mode", value="auto")]))
+        self.perception = ros.add(PerceptionNode(context=ros.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in (perception or {}).items()]))
+        self.planner = ros.add(PlannerNode(context=ros.context, parameter_overrides=[
+            Parameter(k, value=v) for k, v in ({"mode": "auto"} | (planner or {})).items()]))
         self.status = ros.listen(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
         self.goals = ros.listen(PointCloud2, topics.GOAL_ENTITIES, qos.LATCHED)
         self.episode = -1
@@ -179,3 +181,101 @@ def test_counts_outside_the_envs_limits_are_refused_and_the_old_world_runs_on(ro
                                                   "(or 0), got 10")
     stack.solve()
     assert len(stack.sim.session.info["colors"]) == 4
+
+
+# ---- issue #40: a reconfiguration re-syncs the stack or is refused before anything changes ------
+def _accepted(node, **values) -> None:
+    result = node.set_parameters([Parameter(k, value=v) for k, v in values.items()])[0]
+    assert result.successful, result.reason
+
+
+def test_oracle_entities_are_refused_while_perception_serves_slot_states(ros):
+    """Two sources on one topic cannot work: the sim bridge refuses, and its revert is a no-op."""
+    stack = Stack(ros)
+    stack.solve()
+    assert _refused(stack.sim, entities="oracle") == (
+        "entities oracle refused: perception publishes slot states on ha/entities/current; "
+        "stop it first (one source of slot states per stack)")
+    _accepted(stack.sim, entities="dslate")
+    stack.solve()
+
+
+@pytest.mark.skipif(not _shipped("block-stack"),
+                    reason="no shipped dSLATE checkpoint and graph for block-stack")
+def test_perception_and_the_planner_follow_the_sim_bridges_env_and_back(ros):
+    """The sim bridge announces its env in each status; perception (shipped checkpoint) and the
+    planner (shipped graph) follow it at the reset, and follow it back."""
+    stack = Stack(ros)
+    stack.solve()
+    _accepted(stack.sim, env="block-stack", seed=1)  # a task the shipped block-stack stack solves
+    stack.solve()
+    assert [node.get_parameter("env").value for node in (stack.perception, stack.planner)] == [
+        "block-stack", "block-stack"]
+    assert stack.perception.model.meta["env"] == "block-stack"
+    _accepted(stack.sim, env="block-rearrange", seed=3)
+    stack.solve()
+    assert stack.perception.model.meta["env"] == "block-rearrange"
+
+
+def test_a_checkpoint_and_a_graph_set_for_another_env_cannot_follow_and_say_so(ros):
+    """Set explicitly, they are not replaced: perception says so in one line and encodes none of
+    the new env's frames, the planner refuses on /diagnostics; the revert solves again."""
+    from ha_msgs_py.refusals import msg_to_refusals
+    from ha_perception.api import default_checkpoint
+    from ha_planner.shipped import default_graph_dir
+
+    from ros_harness import Rosout
+
+    log = Rosout(ros)
+    checkpoint = str(default_checkpoint("block-rearrange"))
+    graph = str(default_graph_dir("block-rearrange", "dslate"))
+    stack = Stack(ros, perception={"checkpoint": checkpoint}, planner={"graph": graph})
+    refusals = ros.listen(DiagnosticArray, topics.DIAGNOSTICS, qos.DEFAULT)
+    stack.solve()
+    encoded = len(stack.goals.msgs)
+    _accepted(stack.sim, env="tabletop-rearrange")  # 64 px images too: only the env tells
+    assert ros.call(Trigger, topics.RESET_SERVICE).success
+    stack.episode += 1
+    said = (f"perception cannot follow the sim bridge to env tabletop-rearrange: its checkpoint "
+            f"{checkpoint} is for block-rearrange; set a checkpoint of tabletop-rearrange, or "
+            f"none (the shipped one); its frames are not encoded")
+    ros.wait_for(lambda: log.count(said, node="perception") and any(
+        msg_to_refusals(m) for m in refusals.msgs), what="both nodes' lines")
+    (refusal,) = [r for m in refusals.msgs for r in msg_to_refusals(m)]
+    assert refusal == (f"cannot follow the sim bridge to env tabletop-rearrange: {graph} was "
+                       f"built for block-rearrange, not tabletop-rearrange")
+    assert "\n" not in refusal and len(stack.goals.msgs) == encoded
+    assert [n.get_parameter("env").value for n in (stack.perception, stack.planner)] == [
+        "block-rearrange", "block-rearrange"]
+    _accepted(stack.sim, env="block-rearrange")
+    stack.solve()
+
+
+def test_perception_and_the_planner_refuse_an_env_the_sim_bridge_does_not_run(ros):
+    stack = Stack(ros)
+    stack.solve()
+    for node in (stack.perception, stack.planner):
+        assert _refused(node, env="block-stack") == (
+            "env block-stack refused: the sim bridge runs block-rearrange (its episode status), "
+            "and this node follows it; set the sim bridge's env instead")
+    stack.solve()
+
+
+def test_perception_follows_the_sim_bridges_image_size_and_back(ros):
+    stack = Stack(ros)
+    stack.solve()
+    _accepted(stack.sim, image_size=32)
+    stack.solve()  # perception takes the 32 px frames (image_size 0), resized to its model's input
+    assert stack.sim.session.image.shape == (32, 32, 3)
+    _accepted(stack.sim, image_size=0)
+    stack.solve()
+
+
+def test_a_slot_count_that_cannot_hold_the_running_task_is_refused(ros):
+    stack = Stack(ros)
+    stack.solve()
+    assert _refused(stack.perception, num_slots=2) == (
+        "num_slots 2 refused: the running task's 4 objects and the background need 5 slots; 0 "
+        "follows each task")
+    _accepted(stack.perception, num_slots=5)
+    stack.solve()

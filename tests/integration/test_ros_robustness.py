@@ -15,7 +15,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rcl_interfaces.msg import Log
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, QoSProfile
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -25,28 +24,11 @@ from ha_msgs_py.codecs import entities_to_msg, image_to_msg, msg_to_status, stam
 from ha_msgs_py.entities import Entities
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 
-from ros_harness import flat_image, perception_node
+from ros_harness import Rosout, flat_image, perception_node
 from stack_helpers import oracle_graph
 
 pytestmark = [pytest.mark.timeout(180), pytest.mark.usefixtures("one_torch_thread")]
 ROOT = Path(__file__).resolve().parents[2]
-
-
-class Rosout:
-    """The log lines of the nodes under test (every rclpy node publishes them on /rosout).
-
-    Transient local, as rcl's /rosout publishers are: lines logged before the subscription matched
-    (a loaded machine discovers slowly) still arrive.
-    """
-
-    def __init__(self, ros):
-        profile = QoSProfile(depth=1000, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-        self.lines = ros.listen(Log, "/rosout", profile).msgs
-
-    def count(self, text: str, node: str | None = None) -> int:
-        """Lines holding ``text`` (of the node named ``node`` only, when given)."""
-        return sum(text in m.msg and node in (None, m.name) for m in self.lines)
-
 
 
 def test_a_frame_stamped_in_the_future_does_not_silence_later_frames(ros, checkpoint):

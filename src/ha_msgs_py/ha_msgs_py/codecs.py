@@ -247,7 +247,9 @@ class EpisodeStatus:
     ``num_constraints``, ``satisfied`` (indices of the constrained objects at their goal) and
     ``fractional_success`` are None for an external goal: the sim keeps its scene but cannot
     tell which of its objects the submitted picture constrains. ``objects`` is the scene's object
-    count (perception takes K = objects + 1 from it); None from a sim bridge that does not say.
+    count (perception takes K = objects + 1 from it) and ``image_size`` the side of its camera
+    and goal images (perception's ``image_size`` 0 takes that side); None from a sim bridge
+    that does not say.
     Episode -1 (:data:`NO_EPISODE`): no task has started yet.
     """
 
@@ -265,6 +267,7 @@ class EpisodeStatus:
     satisfied: tuple[int, ...] | None = None
     fractional_success: float | None = None
     objects: int | None = None
+    image_size: int | None = None
 
     @property
     def done(self) -> bool:

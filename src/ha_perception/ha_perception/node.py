@@ -12,17 +12,21 @@ re-publication of the same observation) is skipped; any other stamp is encoded, 
 stamped in the future cannot silence the ones after it. The hand-off and the stamp rule are
 :class:`ha_perception.mailbox.Mailbox` (``self.mailbox``), without ROS.
 
-Image sizes: only square images of ``image_size`` (the default 0: the env's own, the sim bridge's
-default camera) are encoded, the same rule the sim bridge applies to goal images, so a goal the
-sim refuses never replaces the goal slot states. With ``image_size:=-1`` any square image of 16 px
+Image sizes: only square images of ``image_size`` (the default 0: the sim bridge's camera side,
+which its episode status says; the env's own before any status) are encoded, the same rule the
+sim bridge applies to goal images, so a goal the sim refuses never replaces the goal slot
+states. With ``image_size:=-1`` any square image of 16 px
 or more is accepted and resized to the model's input (each new size is logged once). Others are
 refused; each distinct reason is logged once. The camera topic is best effort: a frame too large
 for the transport (megabytes) may never arrive, and nothing can log that here.
 
 Parameters (``ros2 param describe /perception <name>``): ``checkpoint`` (path; empty = the shipped
-one, ``ha_perception.api.default_checkpoint(env)``), ``env``, ``num_slots`` (0: the running
-task's objects + 1, from the sim bridge's episode status; the checkpoint's training K until a
-status says; a set K that cannot hold a task is one warning per task), ``threads`` (torch CPU
+one, ``ha_perception.api.default_checkpoint(env)``), ``env`` (the sim bridge's: a status of
+another env sets it, which loads that env's shipped checkpoint; with a checkpoint of another env
+set, perception says in one line that it cannot follow and encodes none of that env's frames),
+``num_slots`` (0: the running task's objects + 1, from the sim bridge's episode status; the
+checkpoint's training K until a status says; a K that cannot hold the running task is refused,
+one that cannot hold a later task is one warning per task), ``threads`` (torch CPU
 threads), ``device``, ``compile`` (encode
 through ``torch.compile``; each new batch size or K compiles on its first frame, in the worker,
 and the probe that proves a change runs eagerly, so no parameter call waits for a compiler; the
@@ -35,7 +39,8 @@ checkpoint is logged and leaves the node up without a model (images are dropped 
 error); setting ``checkpoint`` to a good file then loads it. Every change is proved before it is
 accepted (a new checkpoint loads with finite weights and encodes a probe frame to finite slot
 states; ``image_size`` is -1 or a multiple of 4 or 0 (the sim bridge's rule), accepting the newest
-camera frame; a new ``num_slots`` encodes); refused, the old configuration runs on and the reason
+camera frame; a new ``num_slots`` encodes and holds the running task; ``env`` is the sim
+bridge's); refused, the old configuration runs on and the reason
 is the result's one line; accepted, the newest goal and camera frames are encoded again. On every
 load the node latches what makes its slot states (``EntitiesInfo``: source, checkpoint hash,
 widths) on the entities-info topic. ``entities:=oracle`` stacks do not start this node at all: the
@@ -52,6 +57,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import Image, PointCloud2
 from std_msgs.msg import String
 from visualization_msgs.msg import ImageMarker
@@ -66,6 +72,7 @@ from ha_msgs_py.codecs import (
     stamp_ns,
 )
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
+from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import CodecError, UsageError
 from ha_msgs_py.node_main import run_node
 from ha_msgs_py.params import declare_all, on_set_parameters
@@ -98,14 +105,22 @@ class PerceptionNode(Node):
         self.annotation_publisher = self.create_publisher(ImageMarker, topics.SLOT_ANNOTATIONS,
                                                           qos.LATCHED)
         self._overlay_at = -float("inf")  # monotonic time of the last overlay
-        self._task_objects: int | None = None  # the sim bridge's task (its episode status)
+        # the sim bridge's task (its episode status): objects, image side, env
+        self._task_objects: int | None = None
+        self._task_side: int | None = None
+        self._sim_env: str | None = None
+        self._serving = True  # whether this node can encode the sim bridge's task (its env)
         self._warned_episode = -1  # the last task told that num_slots cannot hold it
         try:
             self._install(*self._load({}))
         except (OSError, ValueError, RuntimeError) as exc:
             self.get_logger().error(f"no perception model: {exc}; set the `checkpoint` parameter "
                                     f"to a good file")
-        # subscribe after loading, so that a matched subscription means a model is ready
+        # subscribe after loading, so that a matched subscription means a model is ready; the
+        # status first: an executor runs ready callbacks in that order, and a status can change
+        # what the next frames need (the env, K, the image size)
+        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self.on_status,
+                                 qos.LATCHED)
         self.create_subscription(Image, topics.CAMERA_IMAGE, lambda m: self.on_image("camera", m),
                                  qos.CAMERA)
         # a goal published volatile (``ros2 topic pub``'s default) cannot match this latched
@@ -113,8 +128,6 @@ class PerceptionNode(Node):
         self.create_subscription(
             Image, topics.GOAL_IMAGE, lambda m: self.on_image("goal", m), qos.LATCHED,
             event_callbacks=SubscriptionEventCallbacks(incompatible_qos=self._on_goal_publisher))
-        self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self.on_status,
-                                 qos.LATCHED)
         on_set_parameters(self, PARAMS, self._apply_parameters, refused=(UsageError,))
         self.worker = threading.Thread(target=self._work, name="perception-worker", daemon=True)
         self.worker.start()
@@ -173,6 +186,7 @@ class PerceptionNode(Node):
         refuses it (``ha_msgs_py.params.on_set_parameters``): the old configuration keeps running.
         Taken: the newest goal and camera frames are encoded again with it."""
         new = PerceptionConfig(**(self._config_values() | values))
+        self._check_task(values, new)
         model, path = self._model, None
         if {"checkpoint", "env", "threads", "device", "compile"} & set(values):
             try:
@@ -198,6 +212,17 @@ class PerceptionNode(Node):
         else:
             self.mailbox.restart()  # the newest goal and frame again, with the new values
 
+    def _check_task(self, values: dict, new: PerceptionConfig) -> None:
+        """UsageError for an env other than the sim bridge's, or a K too small for its task."""
+        if "env" in values and self._sim_env not in (None, new.env):
+            raise UsageError(f"env {new.env} refused: the sim bridge runs {self._sim_env} (its "
+                             f"episode status), and this node follows it; set the sim bridge's "
+                             f"env instead")
+        n = self._task_objects
+        if "num_slots" in values and new.num_slots and n is not None and new.num_slots <= n:
+            raise UsageError(f"num_slots {new.num_slots} refused: the running task's {n} objects "
+                             f"and the background need {n + 1} slots; 0 follows each task")
+
     def _config_values(self) -> dict:
         return {name: getattr(self.config, name) for name in PARAMS}
 
@@ -210,27 +235,56 @@ class PerceptionNode(Node):
 
     # ---- the task -------------------------------------------------------------------------------
     def on_status(self, msg: DiagnosticArray) -> None:
-        """The sim bridge's episode status: its object count sets K (:attr:`num_slots`); a new K
-        encodes the newest goal and frame again. A ``num_slots`` that cannot hold the task is one
-        warning per task."""
+        """The sim bridge's episode status, the task its next frames show: perception follows its
+        env (:meth:`_follow`); its object count sets K (:attr:`num_slots`) and its image size the
+        side ``image_size`` 0 takes; a new K or side encodes the newest goal and frame again. A
+        ``num_slots`` that cannot hold the task is one warning per task."""
         try:
             status = msg_to_status(msg)
         except CodecError as exc:
             self._log_once(f"episode status dropped: {exc}")
             return
-        if status.objects is None or status.episode < 0:
+        if status.episode < 0:
             return
-        before = self.num_slots
+        self._follow(status.env)
+        before = self.num_slots, self._image_side()
         self._task_objects = status.objects
-        need, k = status.objects + 1, self.config.num_slots
+        self._task_side = status.image_size
+        need, k = (status.objects or 0) + 1, self.config.num_slots
         if k and k < need and status.episode != self._warned_episode:
             self._warned_episode = status.episode
             self.get_logger().warning(
                 f"num_slots {k} cannot hold episode {status.episode}: its {status.objects} "
                 f"objects and the background need {need} slots; set num_slots to {need}, or to 0 "
                 f"to follow each task")
-        if self.num_slots != before:
+        if (self.num_slots, self._image_side()) != before:
             self.mailbox.restart()  # the goal's slot states must have the task's K too
+
+    def _follow(self, env: str) -> None:
+        """Run the sim bridge's ``env`` (the ``env`` parameter set as a user would: the shipped
+        checkpoint of that env, its image rule); where perception cannot (a checkpoint of another
+        env set explicitly, or it fails to load) one error line per env, and the task's frames
+        are not encoded (their slot states would be another env's)."""
+        self._sim_env = env
+        if env == self.config.env:
+            self._serving = True
+            return
+        reason = None
+        trained = self._model.meta.get("env") if self._model is not None else None
+        if self.config.checkpoint and (trained is None
+                                       or _checkpoint_env(trained) != _checkpoint_env(env)):
+            trained = trained or "no named env"
+            reason = (f"its checkpoint {self.config.checkpoint} is for {trained}; set a "
+                      f"checkpoint of {env}, or none (the shipped one)")
+        else:
+            result = self.set_parameters([Parameter("env", value=env)])[0]
+            reason = None if result.successful else result.reason
+        self._serving = reason is None
+        if reason is not None:
+            self._log_once(f"perception cannot follow the sim bridge to env {env}: {reason}; "
+                           f"its frames are not encoded")
+        else:
+            self.get_logger().info(f"perception follows the sim bridge to env {env}")
 
     # ---- images ---------------------------------------------------------------------------------
     def on_image(self, stream: str, msg: Image) -> None:
@@ -254,7 +308,7 @@ class PerceptionNode(Node):
                 log: bool = True) -> np.ndarray:
         """The image of ``msg`` if it meets the size rule (module docstring) of ``config``
         (default: the one in force); CodecError otherwise."""
-        side = (config or self.config).image_side
+        side = self._image_side(config)
         if side is not None:
             return msg_to_image(msg, expected_size=(side, side))
         img = msg_to_image(msg)
@@ -268,9 +322,19 @@ class PerceptionNode(Node):
                                    f"to the model's {side} px input")
         return img
 
+    def _image_side(self, config: PerceptionConfig | None = None) -> int | None:
+        """The side of the images ``config`` (default: the one in force) accepts: with
+        ``image_size`` 0 the sim bridge's (its episode status) once known; None: any."""
+        config = config or self.config
+        if config.image_size == 0 and self._task_side is not None:
+            return self._task_side
+        return config.image_side
+
     def encode(self, batch: list[tuple[str, Image, float]]) -> None:
         """Decode a batch the mailbox handed over ((stream, message, receive time) each), encode
         its new images in one dSLATE call, publish their slot states (the worker's step)."""
+        if not self._serving:
+            return  # the sim bridge runs an env this node cannot follow (logged once)
         items = []
         for stream, msg, received in batch:
             stamp = stamp_ns(msg)
@@ -345,6 +409,11 @@ class PerceptionNode(Node):
         self.mailbox.stop()
         self.worker.join(timeout=10.0)
         super().destroy_node()
+
+
+def _checkpoint_env(env: str) -> str:
+    """The env whose checkpoint ``env`` uses (envs that look alike share one)."""
+    return ENVS[env].checkpoint_env if env in ENVS else env
 
 
 def main(args=None) -> int:

@@ -18,8 +18,8 @@ class PerceptionConfig:
     """Parameters of the perception node (ROS parameters of the same names)."""
 
     env: str = described(
-        DEFAULT_ENV, "env whose shipped checkpoint to load when `checkpoint` is empty",
-        choices=ENV_NAMES)
+        DEFAULT_ENV, "env whose shipped checkpoint to load when `checkpoint` is empty; follows "
+                     "the sim bridge's (its episode status)", choices=ENV_NAMES)
     checkpoint: str = described(
         "", "dSLATE checkpoint directory or model.pt; empty: the env's shipped one")
     num_slots: int = described(
@@ -34,8 +34,9 @@ class PerceptionConfig:
                "tens of seconds, in the worker: that frame waits, the node does not)")
     image_size: int = described(
         0, "side of the square images accepted (the sim bridge's image_size, a multiple of 4); "
-           "0: the env's own (64, 96 for block-stack); -1: any square image of 16 px or more, "
-           "resized to the model input", range=(ANY_SIZE, 4096))
+           "0: the sim bridge's camera side (its episode status; before one, the env's own: 64, "
+           "96 for block-stack); -1: any square image of 16 px or more; resized to the model "
+           "input", range=(ANY_SIZE, 4096))
     overlay_period: float = described(
         0.0, "s between slot-mask overlay images (ha/perception/overlay); 0: none",
         range=(0.0, 3600.0))

@@ -5,7 +5,10 @@ Slot states and the episode status arrive latched (a restarted planner picks up 
 (``codecs.action_to_json``) or says why there is none; ``mode:=auto`` publishes one per new
 observation, with markers (:mod:`~.markers`). Rules: :class:`~.session.PlannerSession`;
 parameters: :class:`~.node_params.PlannerConfig` (``--help``); a change is proved before it is
-accepted (``entities:=oracle`` on a dSLATE stack is refused), else the old configuration goes on.
+accepted (``entities:=oracle`` on a dSLATE stack is refused, and so is an ``env`` the sim bridge
+does not run), else the old configuration goes on. A status of another env sets ``env`` (the
+shipped graph of that env, or the ``graph`` set, which must suit it) and drops the slot states of
+the env before; where that fails, the planner refuses in one line and plans on nothing.
 Each refusal is logged once and published on ``/diagnostics`` (``ha_msgs_py.refusals``).
 """
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -60,12 +64,16 @@ class PlannerNode(Node):
         # what it sees and does (markers.py); latched: a late viewer gets the last
         self.marker_publisher = self.create_publisher(MarkerArray, topics.MARKERS, qos.LATCHED)
         self._drawing_failures: set[str] = set()  # why markers could not be drawn, logged once
-        for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
-            self.create_subscription(PointCloud2, topic,
-                                     lambda m, w=which: self.on_entities(w, m), qos.LATCHED)
+        self._sim_env: str | None = None  # the env of the sim bridge's episode status
+        self._unfollowed: str | None = None  # why it cannot plan on that env (None: it can)
+        # the status and the info first: an executor runs ready callbacks in that order, and
+        # slot states are judged by the newest of both
         self.create_subscription(DiagnosticArray, topics.EPISODE_STATUS, self.on_status,
                                  qos.LATCHED)
         self.create_subscription(String, topics.ENTITIES_INFO, self.on_info, qos.LATCHED)
+        for which, topic in (("current", topics.CURRENT_ENTITIES), ("goal", topics.GOAL_ENTITIES)):
+            self.create_subscription(PointCloud2, topic,
+                                     lambda m, w=which: self.on_entities(w, m), qos.LATCHED)
         self.create_service(Trigger, topics.SELECT_ACTION_SERVICE, self.on_select)
         on_set_parameters(self, PARAMS, self._apply_parameters)
 
@@ -115,6 +123,10 @@ class PlannerNode(Node):
         raise to refuse them (``ha_msgs_py.params.on_set_parameters``)."""
         values = self._values(changes)
         self._check(values)
+        if "env" in changes and self._sim_env not in (None, values["env"]):
+            raise UsageError(f"env {values['env']} refused: the sim bridge runs {self._sim_env} "
+                             f"(its episode status), and this node follows it; set the sim "
+                             f"bridge's env instead")
         if set(changes) - {"mode", "max_retries", "avoid_no_ops"}:  # a new graph or policy
             policy = self._load(values)
             if wrong := self.session.misfit(policy.graph, values["entities"]):
@@ -157,11 +169,32 @@ class PlannerNode(Node):
         except CodecError as exc:
             self.get_logger().error(f"episode status dropped: {exc}")
             return
+        if status.episode >= 0:
+            self._follow(status.env)
         self.session.on_status(status, stamp)
         self._maybe_act()
 
+    def _follow(self, env: str) -> None:
+        """Plan on the sim bridge's ``env``: the ``env`` parameter set as a user would (the shipped
+        graph of that env, or the ``graph`` set, which must suit it); the slot states of the env
+        before are dropped. Where the planner cannot, it refuses in one line and plans on
+        nothing of that env."""
+        self._sim_env, self._unfollowed = env, None
+        if env == self.get_parameter("env").value:
+            return
+        self.session.forget()
+        result = self.set_parameters([Parameter("env", value=env)])[0]
+        if result.successful:
+            self.get_logger().info(f"planner follows the sim bridge to env {env}")
+        else:
+            self._unfollowed = f"cannot follow the sim bridge to env {env}: {result.reason}"
+            self.session.refuse(self._unfollowed)
+
     # ---- Alg. 2 --------------------------------------------------------------------------------
     def on_select(self, request, response):
+        if self._unfollowed is not None:
+            response.message, response.success = self._unfollowed, False
+            return response
         try:
             c = self.session.select()
             response.message = codecs.action_to_json(c.action, c.observation_stamp_ns,
@@ -173,7 +206,8 @@ class PlannerNode(Node):
 
     def _maybe_act(self) -> None:
         p = self._values()
-        if p["mode"] != "auto" or not self.session.should_act(p["max_retries"]):
+        if (p["mode"] != "auto" or self._unfollowed is not None
+                or not self.session.should_act(p["max_retries"])):
             return
         try:
             c = self.session.act(p["max_retries"], p["avoid_no_ops"])

@@ -16,7 +16,8 @@ __all__ = ["PlannerConfig", "PARAMS"]
 class PlannerConfig:
     """Parameters of the planner node (ROS parameters of the same names)."""
 
-    env: str = described(DEFAULT_ENV, "env the graph is for", choices=ENV_NAMES)
+    env: str = described(DEFAULT_ENV, "env the graph is for; follows the sim bridge's (its "
+                                      "episode status)", choices=ENV_NAMES)
     graph: str = described(
         "", "transition graph directory; empty: the shipped data/graphs/<env>-<entities>")
     entities: str = described("dslate", "the source of the slot states the graph was built on",

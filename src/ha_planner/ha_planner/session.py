@@ -151,6 +151,12 @@ class PlannerSession:
         """The newest episode status (``EpisodeStatus``) and its message stamp."""
         self.status, self._status_stamp = status, stamp
 
+    def forget(self) -> None:
+        """Drop every slot state: those of an env the stack no longer runs, which no graph of the
+        new one would take."""
+        self._latest.clear()
+        self.current = self.goal = None
+
     def recheck(self) -> None:
         """After new info or a new graph: take the newest slot states if they fit now, and drop an
         accepted pair that no longer fits (with no info yet, only the graph is checked)."""

@@ -2,7 +2,9 @@
 
 Publishes the camera image o_t (on reset, after every executed action, and again every
 ``republish_period`` s with the same stamp), the goal image o_g (latched) and the episode status
-(latched; the same message goes to ``/diagnostics`` for diagnostic tools). Executes pick-and-place
+(latched; the same message goes to ``/diagnostics`` for diagnostic tools). The status says the
+task's env, object count and image size, which perception and the planner follow; on reset it
+goes out before the task's images, so that they follow before those come. Executes pick-and-place
 actions from the action topic; a malformed, stale or off-workspace action is refused with a logged
 reason (see ``session.SimSession.check``). The ``ha/reset`` service (std_srvs/Trigger) starts a new
 task. A goal image that someone else publishes on the goal topic, with any QoS (``ros2 topic pub``
@@ -19,7 +21,8 @@ With ``entities:=oracle`` this node also publishes ground-truth slot states
 images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info topic; the
 perception node is not started: perception only sees pixels, the ground truth lives here. With the
 default ``entities:=dslate`` the perception node makes the slot states, and this node does not
-advertise those topics (its publishers exist only while the running config is oracle).
+advertise those topics (its publishers exist only while the running config is oracle), and
+``entities:=oracle`` is refused while another node publishes slot states.
 Parameters are those of :class:`node_params.SimBridgeConfig` (``ros2 param describe /sim_bridge
 <name>``); changes are validated, the env a new world needs is built before the change is
 accepted (so a count the env refuses is refused with its reason, and the running config goes
@@ -116,12 +119,26 @@ class SimBridgeNode(Node):
         """Take ``changes`` for the next reset; raise to refuse them
         (``ha_msgs_py.params.on_set_parameters``)."""
         new = replace(self.config, **changes)
+        if new.entities == "oracle" and self.config.entities != "oracle":
+            self._check_no_other_source()
         # a new world's env is built now: one it refuses is refused here, the old one runs on
         self._session.reconfigure(new)
         if new.republish_period != self.config.republish_period:
             self._set_republish(new.republish_period)
         self.config = new
         self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
+
+    def _check_no_other_source(self) -> None:
+        """ValueError while another node publishes slot states (perception: a dSLATE stack), which
+        oracle ones would contend with on the same topics."""
+        me = (self.get_name(), self.get_namespace())
+        others = sorted({i.node_name for i in self.get_publishers_info_by_topic(
+            self.resolve_topic_name(topics.CURRENT_ENTITIES))
+            if (i.node_name, i.node_namespace) != me})
+        if others:
+            raise ValueError(f"entities oracle refused: {', '.join(others)} publishes slot states "
+                             f"on {topics.CURRENT_ENTITIES}; stop it first (one source of slot "
+                             f"states per stack)")
 
     def _set_republish(self, period: float) -> None:
         if self.republish_timer is not None:
@@ -134,8 +151,11 @@ class SimBridgeNode(Node):
     def reset_task(self) -> dict:
         """Start a new task and publish goal, observation and status; returns a summary."""
         self._session.reset(self._new_stamp)
+        # the status first: it says what the new task's images need (env, objects, image size),
+        # and perception and the planner follow it before those images come
+        self._publish_status()
         self._publish_goal(image_to_msg(self._session.goal_image, self._session.goal_stamp))
-        self._publish_observation()
+        self._publish_observation(status=False)
         info = self._session.info
         summary = {"episode": self._session.episode, "env": self._session.config.env,
                    "objects": len(info["colors"]), "num_constraints": int(info["num_constraints"]),
@@ -208,9 +228,10 @@ class SimBridgeNode(Node):
                 EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
             pubs[1].publish(entities_to_msg(goal, s.goal_stamp, xy=goal.s[:, :2]))
 
-    def _publish_observation(self) -> None:
+    def _publish_observation(self, status: bool = True) -> None:
         s, pubs = self._session, self._oracle_publishers()
-        self._publish_status()
+        if status:
+            self._publish_status()
         if pubs is not None:
             current = current_entities(s.info, s.config.slots)  # oracle states start with x-y
             pubs[0].publish(entities_to_msg(current, s.observation_stamp, xy=current.s[:, :2]))

@@ -195,7 +195,7 @@ class SimSession:
                    goal_source=self.goal_source, observation_stamp_ns=self.observation_stamp,
                    goal_stamp_ns=self.goal_stamp, action_status=self.last_status,
                    terminated=self._terminated, truncated=self._truncated,
-                   objects=len(self.info["colors"]))
+                   objects=len(self.info["colors"]), image_size=self.config.image_side)
         if self.goal_source == "task":
             out.update(num_constraints=int(self.info["num_constraints"]),
                        satisfied=tuple(int(i) for i in np.flatnonzero(self.info["satisfied"])),
