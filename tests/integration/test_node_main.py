@@ -22,3 +22,118 @@ def test_main_refuses_a_bad_start_up_parameter_in_one_line(main, name, bad, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert (len(err) == 1 and err[0].startswith(f"{name}: error: ")
             and bad.split(":=")[0] in err[0]), err
+
+
+# ---- params files (issue #40): checked before rcl reads them, one line naming file and key ------
+def _params_file(tmp_path, text: str | bytes):
+    path = tmp_path / "params.yaml"
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return path
+
+
+@pytest.mark.parametrize("text, said", [
+    ("/**:\n  ros__parameters:\n    objets: 7\n",
+     "section '/**': 'objets' is not a parameter of sim_bridge (did you mean 'objects'?)"),
+    ("simbridge:\n  ros__parameters:\n    objects: 7\n",
+     "section 'simbridge' matches no node of the stack (sim_bridge, perception, planner, "
+     "recorder, in any namespace; /** matches any)"),
+    ("sim_bridge:\n  ros__parameters:\n    objects: 7\n",  # under -r __ns:=/cell1: not it
+     "section 'sim_bridge' does not match this node, /cell1/sim_bridge (name it "
+     "/cell1/sim_bridge, or /**/sim_bridge for any namespace)"),
+    (bytes(range(128, 256)), "is not YAML: invalid start byte at byte 0"),
+    ("/**:\n  ros__parameters:\n    objects: [7\n", "is not YAML: expected ',' or ']', but got "
+                                                    "'<stream end>' at line 4, column 1"),
+    ("just words\n", "is not a parameters file: it holds a str, not node names with "
+                     "ros__parameters"),
+    ("sim_bridge:\n  objects: 7\n", "section 'sim_bridge' is not a ros__parameters mapping"),
+])
+def test_a_params_file_that_does_not_suit_the_node_is_one_line_and_it_does_not_start(
+        tmp_path, capsys, monkeypatch, text, said):
+    import rclpy
+
+    monkeypatch.setattr(rclpy, "init", lambda *a, **k: pytest.fail("the node started"))
+    path = _params_file(tmp_path, text)
+    assert sim_bridge_main(["--ros-args", "-r", "__ns:=/cell1", "--params-file", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"sim_bridge: error: params file {path}"), err
+    assert said in err[0], err
+
+
+@pytest.mark.parametrize("main, name, key, meant", [
+    (perception_main, "perception", "num_slot", "num_slots"),
+    (planner_main, "planner", "graf", "graph")])
+def test_every_node_names_a_misspelt_key(tmp_path, capsys, monkeypatch, main, name, key, meant):
+    import rclpy
+
+    monkeypatch.setattr(rclpy, "init", lambda *a, **k: pytest.fail("the node started"))
+    path = _params_file(tmp_path, f"/**/{name}:\n  ros__parameters:\n    {key}: 1\n")
+    assert main(["--ros-args", "--params-file", str(path)]) == 2
+    assert capsys.readouterr().err == (f"{name}: error: params file {path}: section "
+                                       f"'/**/{name}': {key!r} is not a parameter of {name} "
+                                       f"(did you mean {meant!r}?)\n")
+
+
+def test_a_file_for_the_whole_stack_and_rclpys_own_parameters_pass(tmp_path):
+    from ha_msgs_py.params_files import check_params_file
+
+    path = _params_file(tmp_path, (
+        "/**:\n  ros__parameters:\n    use_sim_time: false\n"
+        "/cell1/sim_bridge:\n  ros__parameters:\n    objects: 5\n"
+        "/**/perception:\n  ros__parameters:\n    num_slots: 6\n"
+        "/cell1/*:\n  ros__parameters:\n    qos_overrides:\n      /x:\n        depth: 1\n"
+        "planner:\n  ros__parameters:\n    mode: auto\n"))
+    check_params_file(str(path), "/cell1/sim_bridge", ["objects"])
+    check_params_file(str(path), "/cell1/perception", ["num_slots"])
+    check_params_file(str(path), "/planner", ["mode"])
+
+
+#: (section, node, whether rcl applies the section to the node), as measured with rcl (Jazzy)
+RCL_MATCHES = [
+    ("sim_bridge", "/sim_bridge", True), ("sim_bridge", "/cell1/sim_bridge", False),
+    ("/**", "/a/b/sim_bridge", True), ("**", "/cell1/sim_bridge", True),
+    ("/*/sim_bridge", "/sim_bridge", False), ("/*/sim_bridge", "/cell1/sim_bridge", True),
+    ("/*/sim_bridge", "/a/b/sim_bridge", False), ("/**/sim_bridge", "/sim_bridge", True),
+    ("/**/sim_bridge", "/a/b/sim_bridge", True), ("cell1/sim_bridge", "/cell1/sim_bridge", True),
+    ("/cell1/*", "/sim_bridge", False), ("/cell1/*", "/cell1/sim_bridge", True),
+    ("/*", "/sim_bridge", True), ("/*", "/cell1/sim_bridge", False)]
+
+
+@pytest.mark.parametrize("section, node, applies", RCL_MATCHES)
+def test_sections_match_nodes_as_rcl_matches_them(section, node, applies):
+    from ha_msgs_py.params_files import section_matches
+
+    assert section_matches(section, node) is applies
+
+
+def test_remappings_name_the_node_the_files_are_checked_for():
+    from ha_msgs_py.params_files import node_name, params_files
+
+    argv = ["x", "--ros-args", "-p", "a:=1", "-r", "__ns:=/cell1", "--params-file", "f.yaml",
+            "-r", "other:__node:=no", "--", "--params-file", "not-ros", "--ros-args", "--remap",
+            "sim_bridge:__node:=sim2"]
+    assert node_name(argv, "sim_bridge") == "/cell1/sim2"
+    assert params_files(argv) == ["f.yaml"]
+
+
+def test_the_nodes_own_params_files_pass_and_name_their_nodes(monkeypatch):
+    """Each committed config/<node>.yaml passes its node's check, and each node's main starts
+    run_node with a name of params_files.NODE_NAMES."""
+    import dataclasses
+    import importlib
+    from pathlib import Path
+
+    from ha_msgs_py.params_files import NODE_NAMES, check_params_file
+
+    root = Path(__file__).resolve().parents[2]
+    names = []
+    for module in ("ha_sim_bridge.node", "ha_perception.node", "ha_planner.node",
+                   "ha_lab.recorder"):
+        mod = importlib.import_module(module)
+        monkeypatch.setattr(mod, "run_node", lambda f, name, *a, **k: names.append((name, k, a)))
+        mod.main([])
+        name, kw, args = names[-1]
+        config = kw.get("config") or args[1]
+        package = module.split(".")[0]
+        check_params_file(str(root / "src" / package / "config" / f"{name}.yaml"), f"/{name}",
+                          [f.name for f in dataclasses.fields(config)])
+    assert tuple(n for n, *_ in names) == NODE_NAMES

@@ -73,8 +73,11 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
 
     ``--help`` (or ``-h``, anywhere) prints the first paragraph of the node module's docstring and
     the parameters of ``config`` (the node's config dataclass), and exits 0 without starting the
-    node. Bad ROS arguments and bad start-up parameters (``ValueError``, ``ParameterException``)
-    end the process with one line on stderr and exit status 2.
+    node. Bad ROS arguments, a ``--params-file`` that does not suit the node (not YAML, a section
+    that matches no node, a key that is not one of the node's parameters:
+    :func:`ha_msgs_py.params_files.check_params_files`, before rcl reads the files) and bad
+    start-up parameters (``ValueError``, ``ParameterException``) end the process with one line
+    on stderr and exit status 2.
     """
     if config is not None and _wants_help(args):
         from .fields import doc_summary
@@ -83,6 +86,16 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
         summary = doc_summary(getattr(sys.modules.get(module), "__doc__", ""))
         print(help_text(config, name, _module_name(config).split(".")[0], summary, executable))
         return 0
+    if config is not None:
+        from .errors import UsageError
+        from .params_files import check_params_files
+
+        try:
+            check_params_files(sys.argv if args is None else args, name,
+                               (f.name for f in dataclasses.fields(config)))
+        except UsageError as exc:
+            print(f"{name}: error: {exc}", file=sys.stderr)
+            return 2
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
