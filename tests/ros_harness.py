@@ -129,6 +129,15 @@ class RosHarness:
         rclpy.shutdown(context=self.context)
 
 
+def sigint_default() -> None:
+    """``preexec_fn`` of a child process a test stops with SIGINT: SIGINT's default disposition,
+    whatever this process has (``nohup`` and some CI runners start the tests with SIGINT ignored,
+    which every child inherits, and such a child would not stop)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def flat_image(value: int, stamp: int, size: int = 64):
     """A sensor_msgs/Image of one grey ``value`` everywhere, stamped ``stamp`` (ns)."""
     import numpy as np

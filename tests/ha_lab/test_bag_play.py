@@ -23,6 +23,8 @@ from ha_lab.player import BagPlayer, playback_qos
 from ha_msgs_py import qos, topics
 from ha_msgs_py.errors import UsageError
 
+from ros_harness import sigint_default
+
 pytestmark = pytest.mark.timeout(120)
 ROSBAG2 = Path(__file__).resolve().parents[1] / "data" / "rosbag2" / \
     "bag_with_topics_and_service_events"
@@ -236,7 +238,8 @@ def test_ha_bag_play_loops_until_ctrl_c_and_ends_cleanly(ros, bag):
     proc = subprocess.Popen([sys.executable, "-c", HA, "bag", "play", str(bag),
                              "--loop", "--rate", "4", "--clock", "--topics", STATUS],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ), stdin=subprocess.DEVNULL)
+                            env=dict(os.environ), stdin=subprocess.DEVNULL,
+                            preexec_fn=sigint_default)
     try:  # a second loop's statuses prove the loop; the clock comes too
         ros.wait_for(lambda: len(receiver.got) > 3 and clocks.msgs, timeout=60,
                      what="the played statuses of two loops and /clock")

@@ -26,7 +26,7 @@ from ha_planner.node import PlannerNode
 from ha_planner.shipped import default_graph_dir
 from ha_sim_bridge.node import SimBridgeNode
 
-from ros_harness import RosHarness
+from ros_harness import RosHarness, sigint_default
 from stack_helpers import oracle_graph
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -194,14 +194,16 @@ def _wait_exit(pid: int, timeout: float) -> bool:
 def test_separate_processes_stop_without_orphans(tmp_path, sig):
     cmd = [sys.executable, str(ROOT / "scripts/run_stack.py"), "--objects", "5", "--episodes",
            "1000", "--graph", str(oracle_graph()), "--log-dir", str(tmp_path / "logs")]
+    # SIGINT's default in the child, as a terminal's: the test's own may be "ignored" (nohup)
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True)
+                            start_new_session=True, preexec_fn=sigint_default)
     try:
         _read_line_with(proc, "episode 1/1000", timeout=90)
         nodes = _children(proc.pid)
         assert len(nodes) == 2  # sim bridge and planner (oracle entities: no perception)
         proc.send_signal(sig)
-        assert proc.wait(timeout=30) == (-signal.SIGKILL if sig == signal.SIGKILL else 130)
+        out, _ = proc.communicate(timeout=30)  # what it says last, should it exit otherwise
+        assert proc.returncode == (-signal.SIGKILL if sig == signal.SIGKILL else 130), out[-2000:]
         for pid in nodes:
             assert _wait_exit(pid, timeout=15), f"node process {pid} outlived run_stack"
     finally:

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 
+from ros_harness import sigint_default
+
 ROOT = Path(__file__).resolve().parents[2]
 VENV_BIN = Path(sys.executable).parent
 EXECUTABLES = {"ha_sim_bridge": ["sim_bridge", "submit_goal"], "ha_perception": ["perception"],
@@ -135,7 +137,8 @@ def test_the_installed_recorder_writes_a_bag_until_ctrl_c(install, tmp_path):
                ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST")
     bag = tmp_path / "bag"
     proc = subprocess.Popen([str(install / "ha_lab/lib/ha_lab/record"), "--ros-args", "-p",
-                             f"bag:={bag}"], env=env, stderr=subprocess.PIPE, text=True)
+                             f"bag:={bag}"], env=env, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=sigint_default)
     try:
         seen = ""
         while "recording" not in seen:

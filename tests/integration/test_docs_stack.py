@@ -15,6 +15,8 @@ from std_srvs.srv import Trigger
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_status
 
+from ros_harness import sigint_default
+
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.timeout(300)
 
@@ -24,7 +26,8 @@ def _start(script: str, *ros_args: str, log: Path) -> subprocess.Popen:
     if ros_args:
         args += ["--ros-args", *ros_args]
     return subprocess.Popen(args, stdout=log.open("w"), stderr=subprocess.STDOUT,
-                            env=dict(os.environ, OMP_NUM_THREADS="1"), start_new_session=True)
+                            env=dict(os.environ, OMP_NUM_THREADS="1"), start_new_session=True,
+                            preexec_fn=sigint_default)  # it is stopped with SIGINT
 
 
 @pytest.mark.parametrize("objects", [5, 7])

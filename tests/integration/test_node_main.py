@@ -137,3 +137,43 @@ def test_the_nodes_own_params_files_pass_and_name_their_nodes(monkeypatch):
         check_params_file(str(root / "src" / package / "config" / f"{name}.yaml"), f"/{name}",
                           [f.name for f in dataclasses.fields(config)])
     assert tuple(n for n, *_ in names) == NODE_NAMES
+
+
+#: a node that a SIGINT stops (``when`` is "running": from its timer; "cleanup": a second one
+#: while it is destroyed, as a late or repeated Ctrl-C comes); it says when its cleanup ends
+SIGINT_NODE = """
+import os, signal, sys, time
+import rclpy
+from rclpy.node import Node
+from ha_msgs_py.node_main import run_node
+
+class Stopped(Node):
+    def __init__(self):
+        super().__init__("stopped_node")
+        self.create_timer(0.05, lambda: os.kill(os.getpid(), signal.SIGINT))
+
+    def destroy_node(self):
+        if sys.argv[1] == "cleanup":
+            os.kill(os.getpid(), signal.SIGINT)
+        end = time.monotonic() + 0.2
+        while time.monotonic() < end:  # Python bytecodes: where a KeyboardInterrupt would come
+            pass
+        print("cleaned up", flush=True)
+        super().destroy_node()
+
+sys.exit(run_node(Stopped, "stopped_node"))
+"""
+
+
+@pytest.mark.parametrize("when", ["running", "cleanup"])
+def test_a_sigint_stops_the_node_and_never_cuts_its_cleanup_short(when):
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", SIGINT_NODE, when], capture_output=True,
+                          text=True, timeout=60, env=dict(os.environ),
+                          preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    assert (proc.returncode, proc.stdout) == (0, "cleaned up\n"), proc.stderr
+    assert "Traceback" not in proc.stderr

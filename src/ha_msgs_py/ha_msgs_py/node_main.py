@@ -3,11 +3,14 @@ errors; and the parameters file of a node's defaults (``config/<node>.yaml``), b
 the node's config dataclass (:mod:`ha_msgs_py.fields`)."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import importlib
 import json
 import os
+import signal
 import sys
+import threading
 from collections.abc import Callable
 
 
@@ -96,6 +99,33 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
         except UsageError as exc:
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
+    with _sigint_noted() as interrupted:
+        return _init_and_spin(factory, name, args, interrupted)
+
+
+@contextlib.contextmanager
+def _sigint_noted():
+    """While a node starts, runs and stops, SIGINT raises no KeyboardInterrupt: it is noted in the
+    list this yields, and rclpy's handler (which calls this one after its own) shuts the context
+    down, which ends the spin. So no SIGINT can cut the cleanup short: not a late one (delivered
+    to a DDS thread, the KeyboardInterrupt of Python's handler could come after the shutdown it
+    caused had woken the spin, and the process died of SIGINT in its cleanup, exit status -2:
+    issue #40), nor a second one (a recorder's bag half closed). In the main thread only; the
+    previous handler comes back after."""
+    noted: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield noted
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: noted.append(signum))
+    try:
+        yield noted
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _init_and_spin(factory, name: str, args, interrupted: list) -> int:
+    """:func:`run_node`'s ROS part: init, build, spin, clean up; ``interrupted`` is non-empty
+    once a SIGINT came (:func:`_sigint_noted`)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
@@ -112,13 +142,20 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
         return 2
     node = None
     try:
-        node = factory()
-        rclpy.spin(node)
+        if not interrupted:
+            node = factory()
+        if not interrupted:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (ValueError, ParameterException) as exc:
-        print(f"{name}: error: {exc}", file=sys.stderr)
-        return 2
+    except Exception as exc:
+        if interrupted:
+            pass  # built while a SIGINT shut the context down: whatever failed, it is a stop
+        elif isinstance(exc, (ValueError, ParameterException)):
+            print(f"{name}: error: {exc}", file=sys.stderr)
+            return 2
+        else:
+            raise
     finally:
         if node is not None:
             node.destroy_node()
