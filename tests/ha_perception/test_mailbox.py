@@ -117,3 +117,16 @@ def test_a_batch_taken_before_a_restart_records_nothing():
     assert item[:2] == ("goal", "g")
     box.encoded("goal", 7)  # taken after the restart: recorded
     assert box.is_repeat("goal", 7)
+
+
+def test_forgotten_messages_are_neither_taken_nor_queued_again():
+    box = Mailbox()
+    box.put("goal", 3, 1.0)
+    box.put("camera", 4, 1.0)
+    box.take(block=False)
+    box.put("camera", 9, 2.0)  # waiting, and newer than what the new task drops
+    box.forget(lambda stamp: stamp < 5)  # a new task whose goal is stamped 5
+    assert box.goal is None and box.newest("goal") is None and box.waiting("camera") == (9, 2.0)
+    box.take(block=False)
+    box.restart()
+    assert box.take(block=False)[0][:2] == ("camera", 9)  # only what the task may still need

@@ -184,3 +184,28 @@ def test_without_a_model_frames_are_dropped_with_a_throttled_error(make, log, tm
     node.encode([("camera", _image(1), time.monotonic())])  # stamp 1 is a new frame too
     assert ("error", "images dropped: no perception model loaded",
             {"throttle_duration_sec": 5.0}) in log.calls
+
+
+def _status(episode: int, goal: int, obs: int, image_size: int = 64, objects: int = 4):
+    from ha_msgs_py.codecs import EpisodeStatus, status_to_msg
+
+    return status_to_msg(EpisodeStatus("block-rearrange", episode, 0, 8, "task", obs, goal,
+                                       "reset", False, False, objects=objects,
+                                       image_size=image_size), obs + 1)
+
+
+def test_a_status_of_a_new_image_size_drops_the_frames_of_the_task_before(make, checkpoint, log):
+    """They are not queued again under the new size, which would refuse them (a log line that
+    blames no one: the sim bridge sends the new size from its next frame on)."""
+    node = make(checkpoint)
+    node.on_status(_status(0, goal=1, obs=2))
+    node.on_image("goal", _image(1, frame="goal"))
+    node.on_image("camera", _image(2))
+    node.encode(node.mailbox.take(block=False))
+    assert len(node.slot_publishers["camera"].msgs) == 1
+    node.on_status(_status(1, goal=10, obs=11, image_size=32))  # the sim bridge's image_size:=32
+    assert node.mailbox.take(block=False) == [] and node.mailbox.newest("camera") is None
+    node.on_image("camera", _image(11, side=32))
+    node.encode(node.mailbox.take(block=False))
+    assert [stamp_ns(m) for m in node.slot_publishers["camera"].msgs] == [2, 11]
+    assert log.lines("error") == []

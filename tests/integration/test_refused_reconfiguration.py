@@ -204,7 +204,11 @@ def test_oracle_entities_are_refused_while_perception_serves_slot_states(ros):
                     reason="no shipped dSLATE checkpoint and graph for block-stack")
 def test_perception_and_the_planner_follow_the_sim_bridges_env_and_back(ros):
     """The sim bridge announces its env in each status; perception (shipped checkpoint) and the
-    planner (shipped graph) follow it at the reset, and follow it back."""
+    planner (shipped graph) follow it at the reset, and follow it back, refusing no image on the
+    way (the frames of the task before are not encoded again)."""
+    from ros_harness import Rosout
+
+    log = Rosout(ros)
     stack = Stack(ros)
     stack.solve()
     _accepted(stack.sim, env="block-stack", seed=1)  # a task the shipped block-stack stack solves
@@ -215,6 +219,7 @@ def test_perception_and_the_planner_follow_the_sim_bridges_env_and_back(ros):
     _accepted(stack.sim, env="block-rearrange", seed=3)
     stack.solve()
     assert stack.perception.model.meta["env"] == "block-rearrange"
+    assert log.count("image refused", node="perception") == 0
 
 
 def test_a_checkpoint_and_a_graph_set_for_another_env_cannot_follow_and_say_so(ros):
@@ -262,6 +267,9 @@ def test_perception_and_the_planner_refuse_an_env_the_sim_bridge_does_not_run(ro
 
 
 def test_perception_follows_the_sim_bridges_image_size_and_back(ros):
+    from ros_harness import Rosout
+
+    log = Rosout(ros)
     stack = Stack(ros)
     stack.solve()
     _accepted(stack.sim, image_size=32)
@@ -269,6 +277,7 @@ def test_perception_follows_the_sim_bridges_image_size_and_back(ros):
     assert stack.sim.session.image.shape == (32, 32, 3)
     _accepted(stack.sim, image_size=0)
     stack.solve()
+    assert log.count("image refused", node="perception") == 0
 
 
 def test_a_slot_count_that_cannot_hold_the_running_task_is_refused(ros):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 __all__ = ["STREAMS", "Mailbox"]
@@ -87,6 +88,18 @@ class Mailbox:
                 if msg is not None and self._waiting[stream] is None:
                     self._waiting[stream] = (msg, time.monotonic())
                     self._cond.notify()
+
+    def forget(self, stale: Callable[[Any], bool]) -> None:
+        """Drop every message for which ``stale(message)`` holds (waiting or newest: the frames of
+        a task before, which a new configuration would refuse, or encode to no purpose)."""
+        with self._cond:
+            for stream in STREAMS:
+                if self._newest[stream] is not None and stale(self._newest[stream]):
+                    self._newest[stream] = None
+                if self._waiting[stream] is not None and stale(self._waiting[stream][0]):
+                    self._waiting[stream] = None
+            if self.goal is not None and stale(self.goal):
+                self.goal = None
 
     def last_stamp(self, stream: str) -> int:
         """The stamp last encoded on ``stream`` (-1: none since the model was loaded)."""

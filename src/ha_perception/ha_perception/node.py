@@ -246,8 +246,11 @@ class PerceptionNode(Node):
             return
         if status.episode < 0:
             return
+        before = self.config.env, self.num_slots, self._image_side()
+        if (status.env, status.image_size) != (self._sim_env, self._task_side):
+            # a new world: the frames of the task before are not encoded again for it
+            self.mailbox.forget(lambda m: stamp_ns(m) < status.goal_stamp_ns)
         self._follow(status.env)
-        before = self.num_slots, self._image_side()
         self._task_objects = status.objects
         self._task_side = status.image_size
         need, k = (status.objects or 0) + 1, self.config.num_slots
@@ -257,7 +260,7 @@ class PerceptionNode(Node):
                 f"num_slots {k} cannot hold episode {status.episode}: its {status.objects} "
                 f"objects and the background need {need} slots; set num_slots to {need}, or to 0 "
                 f"to follow each task")
-        if (self.num_slots, self._image_side()) != before:
+        if (self.config.env, self.num_slots, self._image_side()) != before:
             self.mailbox.restart()  # the goal's slot states must have the task's K too
 
     def _follow(self, env: str) -> None:
