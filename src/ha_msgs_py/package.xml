@@ -14,7 +14,7 @@
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>visualization_msgs</exec_depend>
-  <!-- params_files: --params-file files checked before rcl reads them -->
+  <!-- params_files: a node checks its params files before rcl reads them -->
   <exec_depend>python3-yaml</exec_depend>
 
   <test_depend>python3-pytest</test_depend>

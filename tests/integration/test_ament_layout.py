@@ -147,6 +147,8 @@ def test_the_installed_recorder_writes_a_bag_until_ctrl_c(install, tmp_path):
             seen += proc.stderr.readline()
         proc.send_signal(signal.SIGINT)
         assert proc.wait(timeout=60) == 0
+        rest = proc.stderr.read()  # the bag's last line, and nothing rcl says of a dead context
+        assert "messages" in rest and "Failed" not in rest and "Traceback" not in rest, rest
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -32,6 +32,7 @@ import sys
 import time
 from dataclasses import dataclass
 
+import rclpy.logging
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
@@ -151,8 +152,11 @@ class RecorderNode(Node):
             except OSError as exc:
                 self._stop(exc)
                 return
-            self.get_logger().info(f"bag {self.writer.path}: {sum(self.writer.counts.values())} "
-                                   f"messages")
+            # after a Ctrl-C the context is down, and a node logger's /rosout copy would fail
+            # with a line of its own: the console alone says it then
+            logger = self.get_logger() if self.context.ok() else rclpy.logging.get_logger(
+                f"{self.get_name()}.bag")
+            logger.info(f"bag {self.writer.path}: {sum(self.writer.counts.values())} messages")
 
     def destroy_node(self) -> None:
         self.close()

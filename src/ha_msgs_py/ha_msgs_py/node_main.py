@@ -110,10 +110,12 @@ def _sigint_noted():
     down, which ends the spin. So no SIGINT can cut the cleanup short: not a late one (delivered
     to a DDS thread, the KeyboardInterrupt of Python's handler could come after the shutdown it
     caused had woken the spin, and the process died of SIGINT in its cleanup, exit status -2:
-    issue #40), nor a second one (a recorder's bag half closed). In the main thread only; the
+    issue #40), nor a second one (a recorder's bag half closed). In the main thread only, and not
+    where SIGINT is ignored (``nohup``, a job a script starts with ``&``: it stays ignored); the
     previous handler comes back after."""
     noted: list[int] = []
-    if threading.current_thread() is not threading.main_thread():
+    if (threading.current_thread() is not threading.main_thread()
+            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
         yield noted
         return
     previous = signal.signal(signal.SIGINT, lambda signum, frame: noted.append(signum))
