@@ -2,13 +2,18 @@
 
 Publishes the camera image o_t (on reset, after every executed action, and again every
 ``republish_period`` s with the same stamp), the goal image o_g (latched) and the episode status
-(latched; the same message goes to ``/diagnostics`` for diagnostic tools). Executes pick-and-place
+(latched; the same message goes to ``/diagnostics`` for diagnostic tools). The status says the
+task's env, object count and image size, which perception and the planner follow; on reset it
+goes out before the task's images, so that they follow before those come. Executes pick-and-place
 actions from the action topic; a malformed, stale or off-workspace action is refused with a logged
 reason (see ``session.SimSession.check``). The ``ha/reset`` service (std_srvs/Trigger) starts a new
 task. A goal image that someone else publishes on the goal topic, with any QoS (``ros2 topic pub``
 too: ``qos.GOAL_IN``), drives a new episode on the current scene (``SimSession.adopt_goal``): a
 zero, stale or future stamp is replaced by the time of receipt, and the goal is re-published
-latched, so perception and late joiners get it. With ``autostart:=false`` a latched status with
+latched, so perception and late joiners get it. The bridge's own goals, which its subscription
+receives too, are told apart by writer (``own_writes.OwnWrites``) and never adopted, so a goal
+storm of any rate ends with its last goal adopted. Repeated log lines (adopted or refused goals,
+rejected actions) are throttled to one a second. With ``autostart:=false`` a latched status with
 episode -1 says that no episode runs yet.
 
 With ``entities:=oracle`` this node also publishes ground-truth slot states
@@ -16,7 +21,8 @@ With ``entities:=oracle`` this node also publishes ground-truth slot states
 images, and latches ``EntitiesInfo(source="oracle", ...)`` on the entities-info topic; the
 perception node is not started: perception only sees pixels, the ground truth lives here. With the
 default ``entities:=dslate`` the perception node makes the slot states, and this node does not
-advertise those topics (its publishers exist only while the running config is oracle).
+advertise those topics (its publishers exist only while the running config is oracle), and
+``entities:=oracle`` is refused while another node publishes slot states.
 Parameters are those of :class:`node_params.SimBridgeConfig` (``ros2 param describe /sim_bridge
 <name>``); changes are validated, the env a new world needs is built before the change is
 accepted (so a count the env refuses is refused with its reason, and the running config goes
@@ -57,6 +63,7 @@ from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .node_params import PARAMS, SimBridgeConfig
 from .oracle import current_entities, goal_entities
+from .own_writes import OwnWrites
 from .session import ActionRejected, SimSession
 
 __all__ = ["SimBridgeNode", "PARAMS", "main"]
@@ -76,7 +83,9 @@ class SimBridgeNode(Node):
         self._pub_camera = self.create_publisher(
             Image, topics.CAMERA_IMAGE, qos.CAMERA,
             event_callbacks=PublisherEventCallbacks(matched=self._on_camera_matched))
-        self._pub_goal = self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED)
+        # every goal written through it is recorded: the goal subscription below receives them
+        # too, and must tell them from goals of others (own_writes.OwnWrites)
+        self._pub_goal = OwnWrites(self.create_publisher(Image, topics.GOAL_IMAGE, qos.LATCHED))
         #: (current, goal slot states, entities info) publishers while the config is oracle:
         #: with dslate perception publishes those topics, and only it advertises them
         self.oracle_publishers: tuple | None = None
@@ -110,12 +119,26 @@ class SimBridgeNode(Node):
         """Take ``changes`` for the next reset; raise to refuse them
         (``ha_msgs_py.params.on_set_parameters``)."""
         new = replace(self.config, **changes)
+        if new.entities == "oracle" and self.config.entities != "oracle":
+            self._check_no_other_source()
         # a new world's env is built now: one it refuses is refused here, the old one runs on
         self._session.reconfigure(new)
         if new.republish_period != self.config.republish_period:
             self._set_republish(new.republish_period)
         self.config = new
         self.get_logger().info(f"parameters accepted; they take effect at the next reset: {new}")
+
+    def _check_no_other_source(self) -> None:
+        """ValueError while another node publishes slot states (perception: a dSLATE stack), which
+        oracle ones would contend with on the same topics."""
+        me = (self.get_name(), self.get_namespace())
+        others = sorted({i.node_name for i in self.get_publishers_info_by_topic(
+            self.resolve_topic_name(topics.CURRENT_ENTITIES))
+            if (i.node_name, i.node_namespace) != me})
+        if others:
+            raise ValueError(f"entities oracle refused: {', '.join(others)} publishes slot states "
+                             f"on {topics.CURRENT_ENTITIES}; stop it first (one source of slot "
+                             f"states per stack)")
 
     def _set_republish(self, period: float) -> None:
         if self.republish_timer is not None:
@@ -128,8 +151,11 @@ class SimBridgeNode(Node):
     def reset_task(self) -> dict:
         """Start a new task and publish goal, observation and status; returns a summary."""
         self._session.reset(self._new_stamp)
+        # the status first: it says what the new task's images need (env, objects, image size),
+        # and perception and the planner follow it before those images come
+        self._publish_status()
         self._publish_goal(image_to_msg(self._session.goal_image, self._session.goal_stamp))
-        self._publish_observation()
+        self._publish_observation(status=False)
         info = self._session.info
         summary = {"episode": self._session.episode, "env": self._session.config.env,
                    "objects": len(info["colors"]), "num_constraints": int(info["num_constraints"]),
@@ -150,17 +176,19 @@ class SimBridgeNode(Node):
             action = msg_to_action(msg)
             result = self._session.execute(action, stamp_ns(msg), self._new_stamp)
         except (CodecError, ActionRejected) as exc:
-            self.get_logger().warning(f"action rejected: {exc}")
+            self.get_logger().warning(f"action rejected: {exc}", throttle_duration_sec=1.0)
             self._session.reject(str(exc))
             self._publish_status()
             return
         self._publish_observation()
         self.get_logger().info(f"step {self._session.status_fields()['step']}: {result}")
 
-    def _on_goal(self, msg: Image) -> None:
+    def _on_goal(self, msg: Image, info: dict) -> None:
+        if self._pub_goal.is_own(info):
+            return  # this node's own goal, the running one or an earlier one (never adopted)
         stamp = stamp_ns(msg)
         if stamp == self._session.goal_stamp:
-            return  # our own latched sample coming back, or a duplicate
+            return  # a copy of the running goal
         try:
             size = self._session.config.image_side
             image = msg_to_image(msg, expected_size=(size, size))
@@ -173,11 +201,12 @@ class SimBridgeNode(Node):
             received = stamp if self._session.goal_stamp < stamp <= now else now
             self._session.adopt_goal(received, self._new_stamp(), image)
         except ValueError as exc:  # CodecError is a ValueError
-            self.get_logger().error(f"external goal refused: {exc}")
+            self.get_logger().error(f"external goal refused: {exc}", throttle_duration_sec=1.0)
             return
         restamped = f", stamped {received} on receipt" if received != stamp else ""
+        # a goal stream logs one line a second; the skipped lines' episodes are the status's
         self.get_logger().info(f"external goal adopted (stamp {stamp}{restamped}): episode "
-                               f"{self._session.episode}")
+                               f"{self._session.episode}", throttle_duration_sec=1.0)
         msg.header.stamp = time_msg(received)
         self._publish_goal(msg)  # latched: perception and late joiners get the adopted goal
         self._publish_observation()
@@ -199,17 +228,18 @@ class SimBridgeNode(Node):
                 EntitiesInfo("oracle", goal.z.shape[-1], goal.s.shape[-1], goal.attn.shape[-1])))
             pubs[1].publish(entities_to_msg(goal, s.goal_stamp, xy=goal.s[:, :2]))
 
-    def _publish_observation(self) -> None:
+    def _publish_observation(self, status: bool = True) -> None:
         """The new observation: the camera image first (perception's encode is the longest leg
-        of image -> action), then the oracle's slot states and the status the planner pairs them
-        with."""
+        of image -> action), then the oracle's slot states and (``status``) the status the planner
+        pairs them with. A reset sends its status before all of these (:meth:`reset_task`)."""
         s, pubs = self._session, self._oracle_publishers()
         self._camera_msg = image_to_msg(s.image, s.observation_stamp)
         self._pub_camera.publish(self._camera_msg)
         if pubs is not None:
             current = current_entities(s.info, s.config.slots)  # oracle states start with x-y
             pubs[0].publish(entities_to_msg(current, s.observation_stamp, xy=current.s[:, :2]))
-        self._publish_status()
+        if status:
+            self._publish_status()
 
     def _oracle_publishers(self) -> tuple | None:
         """:attr:`oracle_publishers`, made or destroyed as the running config's entities say."""
