@@ -210,3 +210,41 @@ def test_separate_processes_stop_without_orphans(tmp_path, sig):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
+
+
+def _converted_by_pybind11(sig):
+    """A ``_run`` hit by ``sig`` while rclpy's C++ called back into Python: pybind11 hands the
+    KeyboardInterrupt back as another error (seen as run_stack's exit 2 under load)."""
+    def run(cfg, report, gif):
+        try:
+            os.kill(os.getpid(), sig)
+            time.sleep(5)  # the signal's handler raises here, at once
+        except KeyboardInterrupt:
+            raise RuntimeError("Unable to convert call argument '0' to Python object") from None
+        raise AssertionError(f"{sig!r} did not interrupt")
+    return run
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_that_pybind11_turned_into_an_error_is_still_the_interrupt(monkeypatch, sig):
+    import ha_lab.cli.stack as stack
+
+    monkeypatch.setattr(stack, "_run", _converted_by_pybind11(sig))
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            run_stack(StackConfig.of())
+        assert signal.getsignal(sig) is (signal.default_int_handler if sig == signal.SIGINT
+                                         else signal.SIG_DFL)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_an_error_without_a_signal_stays_that_error(monkeypatch):
+    import ha_lab.cli.stack as stack
+
+    def run(cfg, report, gif):
+        raise RuntimeError("the graph is broken")
+    monkeypatch.setattr(stack, "_run", run)
+    with pytest.raises(RuntimeError, match="the graph is broken"):
+        run_stack(StackConfig.of())

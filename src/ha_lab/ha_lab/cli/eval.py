@@ -127,14 +127,15 @@ def evaluate_runs(args, make_runs) -> int:
     resumes a killed run."""
     import shutil
     import time
-    from pathlib import Path
+
+    from ha_msgs_py.files import make_dir
 
     from ..eval.harness import evaluate
     from ..eval.report import write_results
     from .execution import executor_from, unit_store
 
     t0 = time.perf_counter()
-    out = Path(args.out)
+    out = make_dir(args.out)  # an --out that cannot be a directory is named before any unit runs
     rows = []
     executor = executor_from(args, args.workers)
     try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-from ha_msgs_py.fields import add_flags, flag_values
+from ha_msgs_py.fields import add_flags, bounded_int, flag_values
 
 from ..executors.config import EXECUTION, ExecutorConfig
 
@@ -17,7 +17,7 @@ def add_executor_flags(parser, workers: int | None = None) -> None:
     group = parser.add_argument_group(EXECUTION)
     add_flags(parser, ExecutorConfig, groups={EXECUTION: group}, defaults=True)
     if workers is not None:
-        group.add_argument("--workers", type=int, default=workers,
+        group.add_argument("--workers", type=bounded_int(1, 1024), default=workers,
                            help="units run at once (process: worker processes, 1 in-process; "
                                 "ray: tasks in flight; slurm: the array's parallelism)")
 

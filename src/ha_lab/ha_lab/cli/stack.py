@@ -128,8 +128,35 @@ def _say_unrecorded(recorder, report) -> None:
         report(f"bag {recorder.writer.path}: {failure}; the stack runs on unrecorded")
 
 
-def _raise_interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+class _Interrupts:
+    """SIGINT and SIGTERM as KeyboardInterrupt while the stack runs, remembered: a signal that
+    lands while rclpy's C++ calls back into Python comes out of pybind11 as another error
+    ("Unable to convert call argument '0' to Python object"), which is still the interrupt."""
+
+    def __init__(self) -> None:
+        self.received: int | None = None
+        self._previous: dict[int, object] = {}
+
+    def __enter__(self) -> _Interrupts:
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                current = signal.getsignal(sig)
+                # SIGINT ignored (nohup, a script's & job) stays ignored
+                if sig == signal.SIGTERM or current is signal.default_int_handler:
+                    self._previous[sig] = signal.signal(sig, self._raise)
+        return self
+
+    def _raise(self, signum, frame) -> None:
+        self.received = signum
+        raise KeyboardInterrupt
+
+    def __exit__(self, kind, exc, tb) -> bool:
+        for sig, previous in self._previous.items():
+            signal.signal(sig, previous)
+        if self.received is not None and kind is not None and not issubclass(
+                kind, KeyboardInterrupt):
+            raise KeyboardInterrupt from exc
+        return False
 
 
 def run_stack(cfg: StackConfig, report=print, gif: str | None = None) -> list[EpisodeStatus]:
@@ -137,15 +164,11 @@ def run_stack(cfg: StackConfig, report=print, gif: str | None = None) -> list[Ep
     doc).
 
     SIGTERM is turned into KeyboardInterrupt while it runs (as SIGINT is), so that either signal
-    stops the node processes before this returns.
+    stops the node processes before this returns; an error that a signal caused is the
+    KeyboardInterrupt too (:class:`_Interrupts`).
     """
-    main = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _raise_interrupt) if main else None
-    try:
+    with _Interrupts():
         return _run(cfg, report, gif)
-    finally:
-        if main:
-            signal.signal(signal.SIGTERM, previous)
 
 
 def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
