@@ -50,6 +50,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+#: more ``ray start`` flags for every node (``--ray-start-extra``)
+RAY_START_EXTRA: list[str] = []
+
+
 class RayCluster:
     """Two Ray nodes of one CPU each on this machine, each ``ray start`` in its own session
     (so its daemons share one process group that :meth:`stop` ends)."""
@@ -59,7 +63,8 @@ class RayCluster:
 
     def _start(self, *args: str) -> None:
         done = subprocess.run([str(BIN / "ray"), "start", "--num-cpus", "1",
-                               "--disable-usage-stats", *args], capture_output=True,
+                               "--disable-usage-stats", *RAY_START_EXTRA, *args],
+                              capture_output=True,
                               text=True, start_new_session=True, timeout=120)
         if done.returncode != 0:
             raise RuntimeError(f"ray start failed: {done.stderr[-2000:]}")
@@ -111,11 +116,13 @@ def _eval(name: str, args, out: Path, env: dict) -> dict:
     argv = [str(BIN / "ha"), "eval", "--env", "block-rearrange", "--method", "ha",
             "--entities", "dslate", "--episodes", str(args.episodes), "--seeds",
             str(args.seeds), "--workers", workers, "--no-progress", "--out", str(out / name)]
+    if args.unit_episodes is not None:
+        argv += ["--unit-episodes", str(args.unit_episodes)]
     if kind == "ray":
         argv += ["--executor", "ray"]
     if kind == "submitit":
         argv += ["--executor", "slurm", "--slurm-cluster", "local", "--slurm-folder",
-                 str(out / "submitit"), "--unit-episodes", "100"]
+                 str(out / "submitit")]
     load = os.getloadavg()[0]
     loads, stop = [], threading.Event()
     sampler = threading.Thread(target=_sample_load, args=(loads, stop), daemon=True)
@@ -149,7 +156,10 @@ def _markdown(report: dict) -> str:
              "Written by `benchmarks/bench_executors.py` (its docstring says what each run is). "
              "Throughput: episodes per wall second of the whole `ha eval` command.", "",
              f"{report['machine']}; {report['episodes']} episodes x {report['seeds']} seeds x 4 "
-             f"counts per run; commit {report['provenance']['git_commit']}.", "",
+             f"counts per run, units of {report.get('unit_episodes') or 'the default'}"
+             f" episodes; Ray nodes started with "
+             f"{' '.join(report.get('ray_start_extra') or []) or 'no extra flags'}; commit "
+             f"{report['provenance']['git_commit']}.", "",
              f"Each run's best of {report['repeats']} interleaved passes (all passes below); "
              "the load average, sampled every 5 s during the run, counts this run's own "
              "workers too (about one per worker): the rest is other jobs on the machine.", "",
@@ -173,10 +183,15 @@ def main() -> None:
     p.add_argument("--runs", nargs="+", choices=RUNS, default=list(RUNS))
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--ray-start-extra", nargs="*", default=[],
+                   help="more flags for each `ray start`, e.g. --include-log-monitor=false")
+    p.add_argument("--unit-episodes", type=int, default=None,
+                   help="ha eval's --unit-episodes for every run (default: ha eval's own)")
     p.add_argument("--repeats", type=int, default=1,
                    help="passes over the runs, interleaved (the table shows each run's best)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args()
+    RAY_START_EXTRA[:] = args.ray_start_extra
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MUJOCO_GL="egl")
     env.pop("RAY_ADDRESS", None)
     results = []
@@ -194,6 +209,7 @@ def main() -> None:
     same = all(r["rows"] == results[0]["rows"] for r in results)
     report = {"machine": f"{platform.machine()} {os.cpu_count()} cpus",
               "provenance": provenance(), "episodes": args.episodes, "seeds": args.seeds,
+              "unit_episodes": args.unit_episodes, "ray_start_extra": args.ray_start_extra,
               "repeats": args.repeats, "rows_identical": same,
               "runs": [{k: v for k, v in r.items() if k != "rows"} for r in results]}
     path = Path(args.out) / "executors.json"

@@ -38,8 +38,9 @@ class EvalConfig:
         2, "units run at once: worker processes (process executor; 1: in-process), Ray tasks "
            "in flight, or the Slurm array's parallelism", range=(1, 1024))
     unit_episodes: int = described(
-        25, "episodes per unit of work (a seed's episodes in ranges of this many; the rows do "
-            "not depend on it)", range=(1, 10**6))
+        100, "episodes per unit of work (a seed's episodes in ranges of this many; the rows do "
+             "not depend on it; fewer spread a small eval over more workers, at a cost per "
+             "unit: benchmarks/results/executors.md)", range=(1, 10**6))
     seed: int = described(0, "base seed of all episode seeds", range=(0, 2**63 - 1))
     image_size: int | None = described(
         None, "camera and goal image side in pixels, a multiple of 4; None: the env's (64, or 96 "
