@@ -231,11 +231,11 @@ def test_a_signal_that_pybind11_turned_into_an_error_is_still_the_interrupt(monk
 
     monkeypatch.setattr(stack, "_run", _converted_by_pybind11(sig))
     previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    before = signal.getsignal(sig)  # rclpy's own, where an earlier test ran rclpy.init
     try:
         with pytest.raises(KeyboardInterrupt):
             run_stack(StackConfig.of())
-        assert signal.getsignal(sig) is (signal.default_int_handler if sig == signal.SIGINT
-                                         else signal.SIG_DFL)
+        assert signal.getsignal(sig) is before  # put back
     finally:
         signal.signal(signal.SIGINT, previous)
 
