@@ -177,3 +177,44 @@ def test_a_sigint_stops_the_node_and_never_cuts_its_cleanup_short(when):
                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     assert (proc.returncode, proc.stdout) == (0, "cleaned up\n"), proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+#: a node whose callback publishes once more after a signal shut its context down (a step in
+#: flight when run_stack stops the stack: rcl's "publisher's context is invalid")
+LATE_PUBLISH_NODE = """
+import os, signal, sys, time
+from rclpy.node import Node
+from std_msgs.msg import String
+from ha_msgs_py.node_main import run_node
+
+class LatePublisher(Node):
+    def __init__(self):
+        super().__init__("late_publisher")
+        self.pub = self.create_publisher(String, "late", 1)
+        self.create_timer(0.05, self.step)
+
+    def step(self):
+        os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+        time.sleep(0.1)  # rclpy's handler runs and shuts the context down
+        self.pub.publish(String(data="the step's last message"))
+
+sys.exit(run_node(LatePublisher, "late_publisher"))
+"""
+
+
+@pytest.mark.parametrize("sig,sigint", [("SIGTERM", "SIG_DFL"), ("SIGINT", "SIG_IGN")])
+def test_a_callback_that_publishes_after_the_stop_is_no_traceback(sig, sigint):
+    """Seen by hand: run_stack started by a script's ``&`` (SIGINT ignored), stopped; the sim
+    bridge's step in flight published on the shut-down context and the node's log ended with an
+    RCLError traceback."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", LATE_PUBLISH_NODE, sig], capture_output=True,
+                          text=True, timeout=60, env=dict(os.environ),
+                          preexec_fn=lambda: signal.signal(signal.SIGINT,
+                                                           getattr(signal, sigint)))
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr

@@ -151,8 +151,11 @@ def _init_and_spin(factory, name: str, args, interrupted: list) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
-        if interrupted:
-            pass  # built while a SIGINT shut the context down: whatever failed, it is a stop
+        if interrupted or not rclpy.ok():
+            # built, or a callback in flight, while a signal shut the context down (rclpy's
+            # handler, also where SIGINT is ignored or the signal is SIGTERM): whatever failed
+            # on the shut-down context (rcl's "publisher's context is invalid"), it is a stop
+            pass
         elif isinstance(exc, (ValueError, ParameterException)):
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2

@@ -34,6 +34,11 @@ class EpisodeDriver(Node):
         self._alive = alive  # raises when a node process has died
         self.record = record
         self.status: EpisodeStatus | None = None
+        #: the newest status of the episode :meth:`run_episode` watches, and the episode that
+        #: replaced it before it ended (an external goal adopted, another client's reset)
+        self.watched: EpisodeStatus | None = None
+        self.superseded_by: int | None = None
+        self._watch = -1
         self.refusals: list[str] = []  #: the planner's, in order
         self.frames: list[np.ndarray] = []
         self._goals: dict[int, np.ndarray] = {}
@@ -51,6 +56,8 @@ class EpisodeDriver(Node):
     def _on_status(self, msg) -> None:
         try:
             self.status = msg_to_status(msg)
+            if self.status.episode == self._watch:
+                self.watched = self.status
         except CodecError as exc:
             self.get_logger().error(f"bad episode status: {exc}")
 
@@ -113,17 +120,31 @@ class EpisodeDriver(Node):
         self.spin_until(executor, ready, timeout, "the stack's nodes to start")
 
     def run_episode(self, executor, timeout: float) -> EpisodeStatus:
-        """Reset a task and spin until its episode ends; returns the final status."""
+        """Reset a task and spin until its episode ends; returns the final status.
+
+        An episode that a newer one replaces before it ends (the sim bridge adopted an external
+        goal, someone else reset) is over too: its last status comes back, with the newer
+        episode in :attr:`superseded_by`, instead of a wait until ``timeout``."""
+        self.watched, self.superseded_by, self._watch = None, None, -1
         future = self._reset.call_async(Trigger.Request())
         self.spin_until(executor, future.done, timeout, "the reset service")
         answer = future.result()
         if not answer.success:
             raise OperationError(f"reset failed: {answer.message}")
-        episode = int(json.loads(answer.message)["episode"])
+        episode = self._watch = int(json.loads(answer.message)["episode"])
+        if self.status is not None and self.status.episode == episode:
+            self.watched = self.status  # it came before the service's answer
 
         def over() -> bool:
-            return self.status is not None and self.status.episode == episode and self.status.done
+            s = self.status
+            return s is not None and (s.episode > episode or s.episode == episode and s.done)
 
         self.spin_until(executor, over, timeout,
                         f"episode {episode} to end (last status {self.status})")
+        if self.status.episode != episode:
+            self.superseded_by = self.status.episode
+            if self.watched is None:
+                raise OperationError(f"episode {episode} was replaced by episode "
+                                     f"{self.superseded_by} before its first status came")
+            return self.watched
         return self.status

@@ -206,7 +206,9 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
             report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}, {cfg.objects} objects, "
                    f"{cfg.entities} entities): "
                    f"fractional success {status.fractional_success:.2f}, {status.step} steps, "
-                   f"{'solved' if status.terminated else 'not solved'}")
+                   f"{'solved' if status.terminated else 'not solved'}"
+                   + (f" (superseded by episode {driver.superseded_by}: an external goal or "
+                      f"another client's reset)" if driver.superseded_by is not None else ""))
         if gif is not None and driver.frames:
             from ha_sim_bridge.episode import write_gif
 
