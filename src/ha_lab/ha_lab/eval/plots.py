@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+import textwrap
 from collections import defaultdict
 from pathlib import Path
 
@@ -84,7 +85,8 @@ def plot_sweep(rows: list[dict], param: str, path: str | Path) -> Path:
                     marker="o", capsize=3, label=f"{n} objects")
     first = next((r for r in rows if r.get("sweep") == param), None)
     title = "" if first is None else f"{first['env']}: {method_label(first)}"
-    ax.set(xlabel=param, ylabel="fractional success", ylim=(-0.02, 1.02), title=title)
+    ax.set(xlabel=param, ylabel="fractional success", ylim=(-0.02, 1.02))
+    ax.set_title("\n".join(textwrap.wrap(title, 48)), fontsize=9)
     return _save(fig, path, [ax])
 
 
