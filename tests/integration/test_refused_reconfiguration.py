@@ -164,6 +164,11 @@ def test_planner_entities_must_be_the_stacks_and_the_old_graph_goes_on(ros):
     from, and following would hide a stack configured against the user's request."""
     stack = Stack(ros)
     stack.solve()
+    # perception's latched entities info says where the slot states come from; on a loaded box
+    # it can come after the slot states that solved the episode (the refusal is then the
+    # states' misfit, as true but not this test's point)
+    ros.wait_for(lambda: stack.planner.session.info is not None, timeout=30,
+                 what="the planner to hold perception's entities info")
     policy = stack.planner.session.policy
     reason = _refused(stack.planner, entities="oracle")
     assert reason == "the stack's slot states come from dslate, not oracle; nothing changed"
