@@ -48,6 +48,13 @@ function (``ha_lab.executors``: a process pool, Ray, Slurm), and the bytes are t
 
 Reading validates what it returns: every array must have the dtype and shape the layout and
 ``meta.json`` say, and float arrays must be finite; a bad shard is named in the error.
+
+Imported demonstrations (``ha data import``: a rosbag2 bag, a LeRobot dataset) are written by
+:func:`write_dataset` in the same layout, all at once (a new directory that appears whole or not
+at all). Their ``meta.json`` says ``"source": "bag"`` or ``"lerobot"`` (``SOURCES``); such
+frames carry no ground truth, so :func:`unlabelled_episode` fills its arrays with "unknown":
+segmentation -1 (background), ``moved`` -1, positions, heights and colours 0, mesh ids -1.
+Only what dSLATE and the graph read (images and actions) is real there.
 """
 from __future__ import annotations
 
@@ -78,6 +85,7 @@ from .dataset_checks import (
     MAX_SHARDS,
     META_FIELDS,
     META_LIMITS,
+    SOURCES,
     DatasetError,
     check_array,
 )
@@ -88,8 +96,8 @@ from .dataset_checks import shard_len as _shard_len
 from .dataset_checks import shard_ok as _shard_ok
 
 __all__ = ["FORMAT", "KEYS", "META_FIELDS", "META_LIMITS", "MAX_SHARDS", "COLLECTORS",
-           "DatasetError", "OfflineDataset", "ShardRequest", "ShardMap", "generate", "make_shard",
-           "episode_seed", "check_array"]
+           "SOURCES", "DatasetError", "OfflineDataset", "ShardRequest", "ShardMap", "generate",
+           "make_shard", "episode_seed", "check_array", "unlabelled_episode", "write_dataset"]
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -108,15 +116,20 @@ def _write_shard(path: Path, data: bytes) -> None:
 def _h5_bytes(episodes: list[dict]) -> bytes:
     """The shard file, built in memory: HDF5 never writes to the disk, so a full disk fails in
     plain Python I/O (one error naming the file) and leaves no HDF5 file open at exit."""
+    return _h5_arrays({key: np.stack([ep[key] for ep in episodes]) for key in KEYS})
+
+
+def _h5_arrays(arrays: dict[str, np.ndarray]) -> bytes:
+    """:func:`_h5_bytes` of the episodes' arrays already stacked (``[E, ...]`` per key)."""
     buffer = io.BytesIO()
     with h5py.File(buffer, "w") as f:
         for key in KEYS:
-            data = np.stack([ep[key] for ep in episodes])
+            data = arrays[key]
             image = key in ("images", "segmentation")
             kw = {"compression": "gzip", "compression_opts": 1} if image else {}
             f.create_dataset(key, data=data, chunks=(1, *data.shape[1:]) if image else data.shape,
                              fletcher32=True, **kw)
-        f.attrs["episodes"] = len(episodes)
+        f.attrs["episodes"] = len(arrays["images"])
     return buffer.getvalue()
 
 
@@ -239,6 +252,61 @@ def generate(env_name: str, out: str | os.PathLike, episodes: int = 5000, num_ob
     finally:
         _drop_env()
     return OfflineDataset(root)
+
+
+def unlabelled_episode(images: np.ndarray, actions: np.ndarray, num_objects: int) -> dict:
+    """An episode of the layout from its frames ``[T, H, W, 3]`` uint8 and actions ``[T-1, 6]``
+    alone (an imported demonstration, module doc): every ground-truth array "unknown"."""
+    t, h, w = images.shape[:3]
+    n = int(num_objects)
+    return {"images": images, "actions": np.asarray(actions, np.float32),
+            "segmentation": np.full((t, h, w), -1, np.int8),
+            "moved": np.full((t - 1,), -1, np.int8),
+            "positions": np.zeros((t, n, 3), np.float32), "heights": np.zeros((t, n), np.int8),
+            "colors": np.zeros((n, 3), np.float32), "mesh_ids": np.full((n,), -1, np.int16)}
+
+
+def write_dataset(out: str | os.PathLike, meta: dict, episodes: Iterable[dict],
+                  ) -> "OfflineDataset":
+    """Write a whole dataset at once (``ha data import``): ``episodes`` (dicts of the layout, in
+    order) in shards of ``meta["shard_size"]``, each checked as a reader checks it, then
+    ``meta.json`` (``meta`` with the episode count). Everything goes into a directory beside
+    ``out`` that is renamed to ``out`` once complete, so nothing appears at ``out`` when the
+    episodes raise, a check fails or the disk fills; ``out`` must be new or empty."""
+    from ha_msgs_py.files import replace_dir
+
+    root = Path(out)
+    if root.is_dir() and any(root.iterdir()):
+        raise DatasetError(f"{root} is not empty; import into a new directory")
+    if meta.get("source") not in SOURCES:
+        raise DatasetError(f"an imported dataset's source must be one of {', '.join(SOURCES)}")
+
+    def write(staging: Path) -> None:
+        size, shard, total = int(meta["shard_size"]), [], 0
+        for ep in episodes:
+            shard.append(ep)
+            total += 1
+            if len(shard) == size:
+                _write_checked(staging, total // size - 1, shard, meta)
+                shard = []
+        if shard:
+            _write_checked(staging, total // size, shard, meta)
+        if total == 0:
+            raise DatasetError("no episodes to write")
+        full = dict(meta, episodes=total)
+        atomic_write_text(staging / _META, json_text(full, root / _META, indent=2))
+        _read_meta(staging)  # the bounds every reader holds it to
+
+    replace_dir(root, write, owned=())
+    return OfflineDataset(root)
+
+
+def _write_checked(root: Path, index: int, episodes: list[dict], meta: dict) -> None:
+    path, arrays = _shard_path(root, index), {k: np.stack([ep[k] for ep in episodes])
+                                              for k in KEYS}
+    for key in KEYS:
+        check_array(path, key, arrays[key], meta, len(episodes))
+    _write_shard(path, _h5_arrays(arrays))
 
 
 def _prepare_dir(root: Path, meta: dict) -> None:

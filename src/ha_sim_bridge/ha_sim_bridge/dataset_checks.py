@@ -15,7 +15,9 @@ shards carry no checksums; regenerate such a dataset to get them.
 ``meta.json`` is bounded (:data:`META_LIMITS`: counts, sizes and the shard count inside sane
 ranges, the workspace three finite numbers per corner, a finite positive pick threshold); a value
 outside them is refused with one line naming the field, before any shard is opened. An optional
-``collector`` names how the moves were chosen (:data:`COLLECTORS`; absent: ``"random"``).
+``collector`` names how the moves were chosen (:data:`COLLECTORS`; absent: ``"random"``), an
+optional ``source`` that the dataset was imported (:data:`SOURCES`: from a rosbag2 bag or a
+LeRobot dataset, its frames without ground truth; absent: generated here).
 """
 from __future__ import annotations
 
@@ -30,7 +32,7 @@ from ha_msgs_py.errors import HAError
 from ha_msgs_py.files import read_versioned_json
 
 __all__ = ["FORMAT", "KEYS", "META_FIELDS", "META_LIMITS", "META_OPTIONAL", "MAX_SHARDS",
-           "COLLECTORS",
+           "COLLECTORS", "SOURCES",
            "DatasetError", "check_array", "read_meta", "check_request", "check_shard",
            "shard_ok", "shard_len"]
 
@@ -48,9 +50,11 @@ META_LIMITS = {"num_objects": (1, 64), "episodes": (1, 10**9), "episode_length":
 #: the most shards a dataset may hold, so that no reader lists more
 MAX_SHARDS = 100_000
 #: optional meta.json fields and their types
-META_OPTIONAL = {"collector": str}
+META_OPTIONAL = {"collector": str, "source": str}
 #: the dataset collectors: how each transition's move is chosen (ha_sim_bridge.dataset)
 COLLECTORS = ("random", "demonstration")
+#: where an imported dataset came from (``ha data import``): its frames carry no ground truth
+SOURCES = ("bag", "lerobot")
 #: per key: dtype and the shape after the episode axis, from (T frames, N objects, H image side)
 _LAYOUT = {
     "images": (np.uint8, lambda t, n, h: (t, h, h, 3)),
@@ -109,6 +113,9 @@ def read_meta(root: Path) -> dict:
     if meta.get("collector", "random") not in COLLECTORS:
         raise DatasetError(f"{path}: 'collector' must be one of {', '.join(COLLECTORS)}, got "
                            f"{meta['collector']!r}")
+    if meta.get("source", SOURCES[0]) not in SOURCES:
+        raise DatasetError(f"{path}: 'source' must be one of {', '.join(SOURCES)}, got "
+                           f"{meta['source']!r}")
     if meta["env"] not in ENV_NAMES:
         raise DatasetError(f"{path}: 'env' must be one of {', '.join(ENV_NAMES)}, got "
                            f"{meta['env']!r}")

@@ -1,13 +1,14 @@
-"""``ha data generate | info``: write and inspect the offline dataset (see
+"""``ha data generate | info | import``: write, inspect and import the offline dataset (see
 ha_sim_bridge.dataset). The lab's, not the sim bridge's: ``generate`` runs its shards on any
 executor (``--executor process|ray|slurm``, ha_lab.executors), which the sim bridge takes as a
-plain ``map_shards`` callable."""
+plain ``map_shards`` callable; ``import`` reads demonstrations recorded elsewhere (a rosbag2
+bag: ha_lab.bag_import)."""
 from __future__ import annotations
 
 import json
 
 from ha_msgs_py.envs import ENV_NAMES
-from ha_msgs_py.fields import action_parsers, bounded_int
+from ha_msgs_py.fields import action_parsers, add_flags, bounded_int, flag_values
 from ha_sim_bridge.dataset_checks import COLLECTORS, META_LIMITS
 
 from .execution import add_executor_flags, executor_from
@@ -42,6 +43,20 @@ def register(subparsers) -> None:
                     "naming the broken shards)")
     i.add_argument("path")
     i.set_defaults(func=_info)
+    _register_import(add)
+
+
+def _register_import(add) -> None:
+    from ..bag_import import BagImportConfig
+
+    m = add("import", "write a dataset of demonstrations recorded elsewhere: a rosbag2 bag of "
+                      "images and pick-and-place actions (written whole, or nothing)")
+    source = m.add_mutually_exclusive_group(required=True)
+    source.add_argument("--bag", help="rosbag2 bag directory (MCAP or sqlite3 storage)")
+    m.add_argument("--out", required=True, help="dataset directory to write (new or empty)")
+    add_flags(m.add_argument_group("bag (defaults read a bag of `ha demo --record`)"),
+              BagImportConfig, defaults=True)
+    m.set_defaults(func=_import)
 
 
 def _generate(args) -> int:
@@ -81,4 +96,13 @@ def _info(args) -> int:
     note = (f"; {len(unchecked)} written before checksums (layout and values checked only)"
             if unchecked else " (fletcher32 checksums)")
     print(f"{ds.root}: {ds.num_shards} shards verified in full{note}", file=sys.stderr)
+    return 0
+
+
+def _import(args) -> int:
+    from ..bag_import import BagImportConfig, import_bag
+
+    _, said = import_bag(args.bag, args.out, BagImportConfig(**flag_values(args,
+                                                                           BagImportConfig)))
+    print(said)
     return 0

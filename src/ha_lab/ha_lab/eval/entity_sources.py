@@ -241,6 +241,10 @@ def dataset_chunks(dataset, kind: str = "oracle", num_slots: int | None = None,
         chunk_episodes = 250 if kind == "oracle" else 32
     if kind not in ENTITY_SOURCES:
         raise UsageError(f"unknown entities {kind!r}; choose one of {', '.join(ENTITY_SOURCES)}")
+    if kind == "oracle" and dataset.meta.get("source"):
+        raise UsageError(f"the dataset at {dataset.root} was imported (from a "
+                         f"{dataset.meta['source']}): its frames carry no ground truth for "
+                         f"oracle entities; use --entities dslate")
     total = len(dataset) if max_episodes is None else min(len(dataset), int(max_episodes))
     if total < 1:
         raise UsageError(f"the dataset at {dataset.root} holds no episodes")
