@@ -14,6 +14,8 @@
   <exec_depend>ha_planner</exec_depend>
   <!-- the recorder and `ha replay`: rosbag2 bags with MCAP storage (ha_lab.bag) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <!-- ha data export / import: LeRobot v3.0 datasets (parquet) -->
+  <exec_depend>python3-pyarrow</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

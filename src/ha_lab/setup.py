@@ -17,7 +17,7 @@ setup(
         ("share/" + package_name + "/viz", ["viz/ha.rviz", "viz/ha.foxglove.json"]),
         ("share/" + package_name + "/config", ["config/recorder.yaml"]),
     ],
-    install_requires=["setuptools", "rosbags"],
+    install_requires=["setuptools", "rosbags", "pyarrow"],
     zip_safe=False,
     maintainer="HA developers",
     maintainer_email="ha@example.org",

@@ -173,9 +173,10 @@ def replace_dir(directory: str | os.PathLike, write: Callable[[Path], object],
     try:
         staging.mkdir()
         write(staging)
-        for path in staging.iterdir():
-            with open(path, "rb") as f:
-                os.fsync(f.fileno())
+        for path in sorted(staging.rglob("*")):  # the files of its folders too
+            if path.is_file():
+                with open(path, "rb") as f:
+                    os.fsync(f.fileno())
         shutil.rmtree(ready, ignore_errors=True)
         os.rename(staging, ready)
     except OSError as exc:

@@ -272,14 +272,13 @@ def write_dataset(out: str | os.PathLike, meta: dict, episodes: Iterable[dict],
     order) in shards of ``meta["shard_size"]``, each checked as a reader checks it, then
     ``meta.json`` (``meta`` with the episode count). Everything goes into a directory beside
     ``out`` that is renamed to ``out`` once complete, so nothing appears at ``out`` when the
-    episodes raise, a check fails or the disk fills; ``out`` must be new or empty."""
+    episodes raise, a check fails or the disk fills; ``out`` must be new or empty. An import
+    without ground truth says so in ``meta["source"]`` (module doc)."""
     from ha_msgs_py.files import replace_dir
 
     root = Path(out)
     if root.is_dir() and any(root.iterdir()):
         raise DatasetError(f"{root} is not empty; import into a new directory")
-    if meta.get("source") not in SOURCES:
-        raise DatasetError(f"an imported dataset's source must be one of {', '.join(SOURCES)}")
 
     def write(staging: Path) -> None:
         size, shard, total = int(meta["shard_size"]), [], 0

@@ -2,7 +2,8 @@
 ha_sim_bridge.dataset). The lab's, not the sim bridge's: ``generate`` runs its shards on any
 executor (``--executor process|ray|slurm``, ha_lab.executors), which the sim bridge takes as a
 plain ``map_shards`` callable; ``import`` reads demonstrations recorded elsewhere (a rosbag2
-bag: ha_lab.bag_import)."""
+bag: ha_lab.bag_import; a LeRobot v3.0 dataset: ha_lab.lerobot_import) and ``export`` writes a
+dataset as a LeRobot v3.0 one (ha_lab.lerobot_export)."""
 from __future__ import annotations
 
 import json
@@ -50,13 +51,25 @@ def _register_import(add) -> None:
     from ..bag_import import BagImportConfig
 
     m = add("import", "write a dataset of demonstrations recorded elsewhere: a rosbag2 bag of "
-                      "images and pick-and-place actions (written whole, or nothing)")
+                      "images and pick-and-place actions, or a LeRobot v3.0 dataset (written "
+                      "whole, or nothing)")
     source = m.add_mutually_exclusive_group(required=True)
     source.add_argument("--bag", help="rosbag2 bag directory (MCAP or sqlite3 storage)")
+    source.add_argument("--lerobot", help="LeRobot v3.0 dataset directory whose action is HA's "
+                                          "(w, Δw) (--env, --objects and --shard-size apply "
+                                          "where it has no meta/ha_dataset.json)")
     m.add_argument("--out", required=True, help="dataset directory to write (new or empty)")
     add_flags(m.add_argument_group("bag (defaults read a bag of `ha demo --record`)"),
               BagImportConfig, defaults=True)
     m.set_defaults(func=_import)
+    x = add("export", "write a dataset as a LeRobot v3.0 dataset (parquet, PNG frames)")
+    x.add_argument("path", help="dataset directory")
+    x.add_argument("--format", required=True, choices=("lerobot",))
+    x.add_argument("--out", required=True, help="directory to write (new or empty)")
+    x.add_argument("--fps", type=bounded_int(1, 1000), default=1,
+                   help="frames per second info.json states (a frame is one pick-and-place)")
+    x.add_argument("--task", default=None, help="the episodes' task string")
+    x.set_defaults(func=_export)
 
 
 def _generate(args) -> int:
@@ -102,7 +115,20 @@ def _info(args) -> int:
 def _import(args) -> int:
     from ..bag_import import BagImportConfig, import_bag
 
-    _, said = import_bag(args.bag, args.out, BagImportConfig(**flag_values(args,
-                                                                           BagImportConfig)))
+    config = BagImportConfig(**flag_values(args, BagImportConfig))
+    if args.lerobot:
+        from ..lerobot_import import import_lerobot
+
+        _, said = import_lerobot(args.lerobot, args.out, config.env, config.objects,
+                                 config.shard_size)
+    else:
+        _, said = import_bag(args.bag, args.out, config)
     print(said)
+    return 0
+
+
+def _export(args) -> int:
+    from ..lerobot_export import export_lerobot
+
+    print(export_lerobot(args.path, args.out, fps=args.fps, task=args.task))
     return 0
