@@ -249,3 +249,12 @@ def test_an_output_that_holds_files_or_a_missing_bag_is_refused(capsys, tmp_path
                          tmp_path / "ds")
     assert code == 2 and line.endswith("nowhere does not exist")
     assert not (tmp_path / "ds").exists()
+
+
+def test_a_recorded_dslate_demo_imports_too(dslate_recording, tmp_path):
+    """The dSLATE stack's bag (perception's slot states, overlay and markers beside the
+    frames) imports with the same defaults."""
+    bag, status = dslate_recording
+    ds, said = import_bag(bag, tmp_path / "ds", BagImportConfig(length=2))
+    assert len(ds) == status.step and ds.meta["num_objects"] == 5
+    assert said.startswith(f"{status.step} episodes of 2 frames from {status.step} actions")
