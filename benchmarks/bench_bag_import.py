@@ -110,7 +110,8 @@ def main() -> None:
            "bag_mb": round(bag_mb, 1), "dataset_mb": round(ds_mb, 1),
            "generate_s": round(t1 - t0, 1), "write_bag_s": round(t2 - t1, 1),
            "import_s": round(t3 - t2, 1), "target_s": 120, "frames_and_actions_equal": same,
-           "said": done.stdout.strip(), "cpus": os.cpu_count(), "machine": platform.machine(),
+           "said": done.stdout.strip().replace(str(tmp / "bag"), "BAG"),
+           "cpus": os.cpu_count(), "machine": platform.machine(),
            **provenance()}
     write_json(args.out, row)
     print(f"| episodes | bag | import (ha data import) | target | frames, actions equal |\n"

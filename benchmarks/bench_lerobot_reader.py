@@ -111,7 +111,8 @@ def main() -> None:
     read = json.loads(done.stdout.strip().splitlines()[-1]) if done.returncode == 0 else None
     row = {"lerobot": next((ln.split(": ", 1)[1] for ln in version.splitlines()
                             if ln.startswith("Version")), None),
-           "venv": args.venv, "install_attempts": attempts, "episodes": args.episodes,
+           "venv": "a scratch venv outside the repository (--venv)",
+           "install_attempts": attempts, "episodes": args.episodes,
            "frames": args.episodes * 5, "features": sorted(info["features"]),
            "read": read, "reader_error": None if read else done.stderr.strip()[-3000:],
            **provenance()}
@@ -123,7 +124,8 @@ def main() -> None:
                          "image": read["image_equal"], "action": read["action_equal"]}
     write_json(RESULTS / "lerobot-reader.json", row)
     lines = ["# An HA export read by LeRobot", "",
-             f"lerobot {row['lerobot']} in {args.venv}; {args.episodes} block-rearrange "
+             f"lerobot {row['lerobot']} in a scratch venv outside the repository; "
+             f"{args.episodes} block-rearrange "
              f"episodes exported with `ha data export --format lerobot`.", "",
              "| install | ok | pip said (last lines) |", "|---|---|---|"]
     for a in attempts:

@@ -179,7 +179,8 @@ def main() -> None:
            "import_s": round(t2 - t1, 1), "reference_s": round(t3 - t2, 1),
            "graph_build_s_each": round((t4 - t3) / 2, 1), "graphs_equal": _same(*graphs),
            "graph_nodes_edges": graphs[0][1],
-           "import_said": said.stdout.strip(), "equal_to_generated": equal,
+           "import_said": said.stdout.strip().replace(str(tmp / "bag"), "BAG"),
+           "equal_to_generated": equal,
            "episodes_that_differ": differ, **provenance()}
     write_json(RESULTS / f"own-data-{args.env}.json", row)
     print(row)
