@@ -109,6 +109,13 @@ def _jpeg_frame(table):
                             pa.array(images, table.schema.field(i).type))
 
 
+def _nan_action(table):
+    i = table.column_names.index("action")
+    values = table.column("action").to_pylist()
+    values[1] = [float("nan")] * 6
+    return table.set_column(i, "action", pa.array(values, table.schema.field(i).type))
+
+
 def _one_longer(table):
     lengths = table.column("length").to_pylist()
     lengths[2] = 6
@@ -142,6 +149,8 @@ BROKEN = {
                           "file-000.parquet: row 1 is not frame 1 of episode 0"),
     "a JPEG frame": (lambda f: _rewrite(f / "data/chunk-000/file-000.parquet", _jpeg_frame), [],
                      "episode 0 frame 3: the image is no RGB PNG of 64x64"),
+    "a NaN action": (lambda f: _rewrite(f / "data/chunk-000/file-000.parquet", _nan_action), [],
+                     "ds/shard-00000.h5: 'actions' holds non-finite values (first at episode 0"),
     "no HA metadata": (lambda f: (f / "meta" / "ha_dataset.json").unlink(), [],
                        "has no meta/ha_dataset.json to tell the env and object count"),
     "another image size": (lambda f: _info(f, lambda i: i["features"]["observation.image"].update(

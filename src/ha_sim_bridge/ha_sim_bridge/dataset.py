@@ -286,10 +286,10 @@ def write_dataset(out: str | os.PathLike, meta: dict, episodes: Iterable[dict],
             shard.append(ep)
             total += 1
             if len(shard) == size:
-                _write_checked(staging, total // size - 1, shard, meta)
+                _write_checked(staging, total // size - 1, shard, meta, root)
                 shard = []
         if shard:
-            _write_checked(staging, total // size, shard, meta)
+            _write_checked(staging, total // size, shard, meta, root)
         if total == 0:
             raise DatasetError("no episodes to write")
         full = dict(meta, episodes=total)
@@ -300,12 +300,13 @@ def write_dataset(out: str | os.PathLike, meta: dict, episodes: Iterable[dict],
     return OfflineDataset(root)
 
 
-def _write_checked(root: Path, index: int, episodes: list[dict], meta: dict) -> None:
-    path, arrays = _shard_path(root, index), {k: np.stack([ep[k] for ep in episodes])
-                                              for k in KEYS}
+def _write_checked(staging: Path, index: int, episodes: list[dict], meta: dict,
+                   root: Path) -> None:
+    """Shard ``index`` into ``staging``, checked first; a refusal names it as in ``root``."""
+    arrays = {k: np.stack([ep[k] for ep in episodes]) for k in KEYS}
     for key in KEYS:
-        check_array(path, key, arrays[key], meta, len(episodes))
-    _write_shard(path, _h5_arrays(arrays))
+        check_array(_shard_path(root, index), key, arrays[key], meta, len(episodes))
+    _write_shard(_shard_path(staging, index), _h5_arrays(arrays))
 
 
 def _prepare_dir(root: Path, meta: dict) -> None:
