@@ -14,8 +14,8 @@ each step. The bag is imported with ``ha data import --bag`` (its defaults) and 
 by array, with the episodes ``ha data generate``'s collector records (``record_episode``) on
 the same env, objects and seeds, written as a dataset too; ``ha graph build --entities dslate``
 (Alg. 1 on the shipped checkpoint) then builds a graph on each, and the two graph files are
-compared array by array (the same graph scores the same on the same evaluation seeds).
-Writes benchmarks/results/own-data-<env>.json.
+compared array by array; with ``--eval-episodes`` each graph is also scored by ``ha eval`` (HA
+on dSLATE entities, the same 3 evaluation seeds). Writes benchmarks/results/own-data-<env>.json.
 """
 from __future__ import annotations
 
@@ -141,6 +141,17 @@ def _graph(ha: str, env: str, data: Path, out: Path) -> tuple[dict, str]:
     return arrays, done.stdout.strip().splitlines()[-1].split(" written to ")[0]
 
 
+def _score(ha: str, env: str, graph: Path, out: Path, episodes: int) -> dict:
+    """``ha eval``'s row (mean fractional success and its s.e.) of HA with ``graph``."""
+    import json
+
+    subprocess.run([ha, "eval", "--env", env, "--entities", "dslate", "--graph", str(graph),
+                    "--objects", "4", "--episodes", str(episodes), "--seeds", "3", "--out",
+                    str(out), "--no-progress"], capture_output=True, text=True, check=True)
+    (row,) = json.loads((out / "results.json").read_text())
+    return {k: row[k] for k in ("mean", "se", "episodes", "seeds")}
+
+
 def _same(a: tuple[dict, str], b: tuple[dict, str]) -> bool:
     return a[0].keys() == b[0].keys() and all(np.array_equal(a[0][k], b[0][k]) for k in a[0])
 
@@ -152,6 +163,10 @@ def main() -> None:
     p.add_argument("--env", default="block-rearrange")
     p.add_argument("--objects", type=int, default=4)
     p.add_argument("--episodes", type=int, default=50)
+    p.add_argument("--eval-episodes", type=int, default=0,
+                   help="ha eval episodes per seed (3 seeds) and graph; 0: no evaluation")
+    p.add_argument("--out", default=None, help="result JSON (default: "
+                                               "benchmarks/results/own-data-ENV.json)")
     args = p.parse_args()
     length = 5
     with tempfile.TemporaryDirectory() as tmp:
@@ -169,6 +184,9 @@ def main() -> None:
         graphs = [_graph(ha, args.env, tmp / name, tmp / f"graph-{name}")
                   for name in ("imported", "generated")]
         t4 = time.perf_counter()
+        scores = {name: _score(ha, args.env, tmp / f"graph-{name}", tmp / f"eval-{name}",
+                               args.eval_episodes)
+                  for name in ("imported", "generated")} if args.eval_episodes else None
         imported = OfflineDataset(tmp / "imported").load(("images", "actions"))
     equal = {k: bool(np.array_equal(imported[k], generated[k])) for k in imported}
     differ = {k: int(np.sum(np.any((imported[k] != generated[k]).reshape(args.episodes, -1),
@@ -178,11 +196,11 @@ def main() -> None:
            "record_episodes_per_s": round(args.episodes / (t1 - t0), 2),
            "import_s": round(t2 - t1, 1), "reference_s": round(t3 - t2, 1),
            "graph_build_s_each": round((t4 - t3) / 2, 1), "graphs_equal": _same(*graphs),
-           "graph_nodes_edges": graphs[0][1],
+           "graph_nodes_edges": graphs[0][1], "ha_eval_dslate": scores,
            "import_said": said.stdout.strip().replace(str(tmp / "bag"), "BAG"),
            "equal_to_generated": equal,
            "episodes_that_differ": differ, **provenance()}
-    write_json(RESULTS / f"own-data-{args.env}.json", row)
+    write_json(args.out or RESULTS / f"own-data-{args.env}.json", row)
     print(row)
 
 
