@@ -84,11 +84,15 @@ def _messages(frames, actions, stamps=None, status=True, shift=0):
     then action t stamped with it, the next frame and (``status``) the step's status."""
     stamps = stamps or [100 + t for t in range(len(frames))]
     out = [(CAMERA, serialize_message(image_to_msg(frames[0], stamps[0])))]
+    if status:  # the reset's status: step 0 on the first frame
+        s = EpisodeStatus("block-rearrange", stamps[0], 0, 10, "task", stamps[0], 1, "reset",
+                          False, False, objects=3, image_size=8)
+        out.append((STATUS, serialize_message(status_to_msg(s, stamps[0] + 1))))
     for t, action in enumerate(actions):
         out.append((ACTION, serialize_message(action_to_msg(action, stamps[t] + shift))))
         out.append((CAMERA, serialize_message(image_to_msg(frames[t + 1], stamps[t + 1]))))
         if status:
-            s = EpisodeStatus("block-rearrange", 0, t + 1, 10, "task", stamps[t + 1], 1,
+            s = EpisodeStatus("block-rearrange", stamps[0], t + 1, 10, "task", stamps[t + 1], 1,
                               "moved", False, False, objects=3, image_size=8)
             out.append((STATUS, serialize_message(status_to_msg(s, stamps[t + 1] + 1))))
     return out
@@ -156,11 +160,11 @@ def test_a_resize_crops_the_centre_square_and_a_reset_breaks_the_chain(tmp_path)
 def test_a_rejected_action_is_left_out(tmp_path):
     frames = _frames(3)
     messages = _messages(frames, [MOVE] * 2)
-    rejected = EpisodeStatus("block-rearrange", 0, 1, 10, "task", 101, 1, "rejected: stale",
+    rejected = EpisodeStatus("block-rearrange", 100, 1, 10, "task", 101, 1, "rejected: stale",
                              False, False, objects=3)
     stale = [(ACTION, serialize_message(action_to_msg(MOVE, 100))),
              (STATUS, serialize_message(status_to_msg(rejected, 150)))]
-    bag = _bag(tmp_path / "bag", messages[:4] + stale + messages[4:])
+    bag = _bag(tmp_path / "bag", messages[:5] + stale + messages[5:])  # after step 1
     ds, said = import_bag(bag, tmp_path / "ds", BagImportConfig(length=3))
     assert said.startswith("1 episodes of 3 frames from 2 actions")
     assert said.endswith("; left out: 1 rejected") and len(ds) == 1
@@ -198,7 +202,7 @@ def _broken(tmp_path):
         ("no CDR", [(ACTION, b"\x00\x01\x00\x00garbage")] + good, None, {},
          "/ha/action at 1000 ns: no CDR geometry_msgs/msg/PoseArray"),
         ("no result", good[:-1], None, {},
-         "/ha/action at stamp 103: no status after it on /ha/episode/status"),
+         "/ha/action at stamp 103: no status on /ha/episode/status tells its result"),
         ("no frame after", _messages(frames, moves, status=False)[:-1], None, {},
          "/ha/action at stamp 103: no image on /ha/camera/image after it"),
         ("no image before", good[1:], None, {"action_type": "pose-array"},
@@ -258,3 +262,21 @@ def test_a_recorded_dslate_demo_imports_too(dslate_recording, tmp_path):
     ds, said = import_bag(bag, tmp_path / "ds", BagImportConfig(length=2))
     assert len(ds) == status.step and ds.meta["num_objects"] == 5
     assert said.startswith(f"{status.step} episodes of 2 frames from {status.step} actions")
+
+
+def test_a_status_that_came_after_the_next_action_still_pairs_right(tmp_path):
+    """The recorder's topics keep their own order only: a step's status may come after the
+    action chosen on its frame."""
+    frames = _frames(5)
+    messages = _messages(frames, [MOVE * (1 + t / 10) for t in range(4)])
+    late = []
+    for topic, data in messages:  # each step's status after the next action (or at the end)
+        late.append((topic, data))
+        if topic == ACTION and len(late) > 4 and late[-2][0] == STATUS:
+            late[-2], late[-1] = late[-1], late[-2]
+    assert [t for t, _ in late] != [t for t, _ in messages]
+    ds, said = import_bag(_bag(tmp_path / "bag", late), tmp_path / "ds", BagImportConfig())
+    arrays = ds.load(("images", "actions"))
+    assert said.startswith("1 episodes of 5 frames from 4 actions")
+    assert arrays["images"][0, :, 0, 0, 0].tolist() == [0, 10, 20, 30, 40]
+    assert np.allclose(arrays["actions"][0, :, 0], [MOVE[0] * (1 + t / 10) for t in range(4)])

@@ -12,16 +12,18 @@ Pairing, per action in the order the bag received them (``action_type``):
 * ``pose-array`` (any PoseArray pick + place pair, stamped when it was sent, frame not
   checked): the frame before is the newest image stamped at or before the action.
 
-The frame after is the first image after the action's result: where the bag holds HA's
-episode status (``status_topic``), the first status received after the action is its result,
-and the observation stamp it names is the frame after (an action it says was rejected moved
-nothing and is left out); without one, the first image stamped ``settle`` s or more after the
-action. Transitions chain where one's frame after is the next one's frame before (a reset or a
-gap breaks the chain), and each chain is cut into episodes of ``length`` frames (consecutive
-episodes share their boundary frame; a chain's last transitions that fill no episode are left
-out and counted). Images are rgb8 (bgr8 is flipped); a frame that is not square is cropped to its
-centre square, and ``image_size`` resizes it (area averaging); without it every image must have
-the first one's size.
+The frame after is the first image after the action's result: where the bag holds HA's episode
+status (``status_topic``), the status of the step taken on the action's observation is its
+result, and the observation stamp it names is the frame after (the actions chosen on one
+observation and its steps are matched in the order each topic holds them, so a status that the
+recorder got after the next action still pairs right; an action no step came of is one a status
+said was rejected, and is left out); without one, the first image stamped ``settle`` s or more
+after the action. Transitions chain where one's frame after is the next one's frame before (a
+reset or a gap breaks the chain), and each chain is cut into episodes of ``length`` frames
+(consecutive episodes share their boundary frame; a chain's last transitions that fill no
+episode are left out and counted). Images are rgb8 (bgr8 is flipped); a frame that is not square
+is cropped to its centre square, and ``image_size`` resizes it (area averaging); without it
+every image must have the first one's size.
 
 A bag that cannot give a dataset (no images, no actions, an action without its frames, a
 changing image size, an action outside the workspace, a message that is no CDR of its type) is
@@ -215,21 +217,19 @@ def read_transitions(bag: str | os.PathLike, config: BagImportConfig,
     if not got.actions:
         raise ImportError_(f"bag {path}: no actions on {config.action_topic}")
     stamps = sorted(got.images)
-    result_at = [p for p, _ in got.statuses]
+    results, refusals = _results([st for _, st in got.statuses])
     out, rejected = [], 0
-    for position, stamp, action in got.actions:
+    for _, stamp, action in got.actions:
         where = got.where(config.action_topic, stamp)
         before = _before(got, stamps, stamp, where)
-        i = bisect.bisect(result_at, position)
         if got.statuses:
-            if i == len(got.statuses):
-                raise ImportError_(f"{where}: no status after it on {config.status_topic}, so "
-                                   f"no frame after it")
-            status = got.statuses[i][1]
-            if status.action_status.startswith("rejected"):
-                rejected += 1
+            if not results.get(stamp):
+                if rejected == refusals:
+                    raise ImportError_(f"{where}: no status on {config.status_topic} tells its "
+                                       f"result, so no frame after it")
+                rejected += 1  # no step came of it: one of the actions a status refused
                 continue
-            after = status.observation_stamp_ns
+            after = results[stamp].pop(0)
             if after not in got.images:
                 raise ImportError_(f"{where}: its result names the frame {after}, which is not "
                                    f"on {config.image_topic}")
@@ -240,6 +240,25 @@ def read_transitions(bag: str | os.PathLike, config: BagImportConfig,
             after = stamps[j]
         out.append(Transition(before, action, after, stamp))
     return got, out, rejected
+
+
+def _results(statuses: list) -> tuple[dict[int, list[int]], int]:
+    """Per observation stamp, the new observations of the steps taken on it, in the order the
+    status topic told them (one publisher's messages keep their order, whatever the other
+    topics' do), and how many actions a status said were rejected (a rejection names the
+    newest observation, not the action's own, so it is counted, not placed)."""
+    results: dict[int, list[int]] = {}
+    last: dict[int, tuple[int, int]] = {}  # episode -> (step, observation stamp) last told
+    refusals = 0
+    for st in statuses:
+        seen = last.get(st.episode)
+        if st.action_status.startswith("rejected"):
+            refusals += 1
+            continue  # the episode stands where it stood
+        if seen is not None and st.step == seen[0] + 1:
+            results.setdefault(seen[1], []).append(st.observation_stamp_ns)
+        last[st.episode] = (st.step, st.observation_stamp_ns)
+    return results, refusals
 
 
 def _before(got: _Collected, stamps: list[int], stamp: int, where: str) -> int:
