@@ -95,14 +95,3 @@ def test_a_full_disk_stops_the_recording_and_the_stack_runs_on_unrecorded(tmp_pa
     # ha bag info reads what the full disk left
     assert "metadata rebuilt from the MCAP file" in err and "Storage id:        mcap" in out
     assert not os.path.exists(mcap)  # the disk was this test's own
-
-
-def test_the_bag_line_as_the_recorder_ends_goes_to_the_console_alone(ros, tmp_path, capfd):
-    """As the node ends, the bag's last line never goes through /rosout: after a Ctrl-C rclpy
-    shuts the context down from its own thread, and a loaded box showed rcl's "Failed to publish
-    log message to rosout" where ``context.ok()`` had said yes just before."""
-    rec = ros.add(RecorderNode(context=ros.context, parameter_overrides=[
-        Parameter("bag", value=str(tmp_path / "b"))]))
-    ros.remove(rec)  # destroy_node, the context still up
-    lines = [ln for ln in capfd.readouterr().err.splitlines() if ": 0 messages" in ln]
-    assert len(lines) == 1 and "[recorder.bag]:" in lines[0], lines

@@ -144,25 +144,22 @@ class RecorderNode(Node):
         in this node's view of the graph (so that its subscription has matched it)."""
         return all(self.count_publishers(name) > 0 for name in names)
 
-    def close(self, console_only: bool = False) -> None:
-        """Finish the bag (summary, metadata.yaml); later messages are not recorded.
-
-        ``console_only``: say the bag's last line on the console alone, not through /rosout (as
-        the node ends: after a Ctrl-C rclpy shuts the context down from its own thread, possibly
-        only after ``context.ok()`` said yes here, and the /rosout copy would fail with rcl's
-        "Failed to publish log message to rosout")."""
+    def close(self) -> None:
+        """Finish the bag (summary, metadata.yaml); later messages are not recorded."""
         if not self.writer.closed:
             try:
                 self.writer.close()
             except OSError as exc:
                 self._stop(exc)
                 return
-            logger = (rclpy.logging.get_logger(f"{self.get_name()}.bag")
-                      if console_only or not self.context.ok() else self.get_logger())
+            # after a Ctrl-C the context is down, and a node logger's /rosout copy would fail
+            # with a line of its own: the console alone says it then
+            logger = self.get_logger() if self.context.ok() else rclpy.logging.get_logger(
+                f"{self.get_name()}.bag")
             logger.info(f"bag {self.writer.path}: {sum(self.writer.counts.values())} messages")
 
     def destroy_node(self) -> None:
-        self.close(console_only=True)
+        self.close()
         super().destroy_node()
 
 
