@@ -217,8 +217,7 @@ def _converted_by_pybind11(sig):
     KeyboardInterrupt back as another error (seen as run_stack's exit 2 under load)."""
     def run(cfg, report, gif):
         try:
-            os.kill(os.getpid(), sig)
-            time.sleep(5)  # the signal's handler raises here, at once
+            signal.raise_signal(sig)  # its handler runs (and raises) before this returns
         except KeyboardInterrupt:
             raise RuntimeError("Unable to convert call argument '0' to Python object") from None
         raise AssertionError(f"{sig!r} did not interrupt")

@@ -195,7 +195,10 @@ class LatePublisher(Node):
 
     def step(self):
         os.kill(os.getpid(), getattr(signal, sys.argv[1]))
-        time.sleep(0.1)  # rclpy's handler runs and shuts the context down
+        deadline = time.monotonic() + 30  # until rclpy's handler has shut the context down
+        while self.context.ok() and time.monotonic() < deadline:
+            time.sleep(0.001)
+        print("context down" if not self.context.ok() else "context up", flush=True)
         self.pub.publish(String(data="the step's last message"))
 
 sys.exit(run_node(LatePublisher, "late_publisher"))
@@ -216,5 +219,6 @@ def test_a_callback_that_publishes_after_the_stop_is_no_traceback(sig, sigint):
                           text=True, timeout=60, env=dict(os.environ),
                           preexec_fn=lambda: signal.signal(signal.SIGINT,
                                                            getattr(signal, sigint)))
+    assert proc.stdout == "context down\n", proc.stdout  # the publish came after the stop
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr
