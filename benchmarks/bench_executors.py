@@ -50,20 +50,17 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-#: more ``ray start`` flags for every node (``--ray-start-extra``)
-RAY_START_EXTRA: list[str] = []
-
-
 class RayCluster:
     """Two Ray nodes of one CPU each on this machine, each ``ray start`` in its own session
     (so its daemons share one process group that :meth:`stop` ends)."""
 
-    def __init__(self, tmp: Path) -> None:
+    def __init__(self, tmp: Path, extra: tuple[str, ...] = ()) -> None:
         self.port, self.groups, self.tmp = _free_port(), [], tmp
+        self.extra = tuple(extra)  #: more ``ray start`` flags for every node
 
     def _start(self, *args: str) -> None:
         done = subprocess.run([str(BIN / "ray"), "start", "--num-cpus", "1",
-                               "--disable-usage-stats", *RAY_START_EXTRA, *args],
+                               "--disable-usage-stats", *self.extra, *args],
                               capture_output=True,
                               text=True, start_new_session=True, timeout=120)
         if done.returncode != 0:
@@ -191,7 +188,6 @@ def main() -> None:
                    help="passes over the runs, interleaved (the table shows each run's best)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args()
-    RAY_START_EXTRA[:] = args.ray_start_extra
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", MUJOCO_GL="egl")
     env.pop("RAY_ADDRESS", None)
     results = []
@@ -202,7 +198,8 @@ def main() -> None:
                 if npass and name.startswith("submitit"):
                     continue  # its rows, not its speed, are the point: once
                 if name.startswith("ray"):
-                    with RayCluster(Path("/tmp") / f"rayb-{os.getpid()}") as address:
+                    with RayCluster(Path("/tmp") / f"rayb-{os.getpid()}",
+                                    args.ray_start_extra) as address:
                         results.append(_eval(name, args, out, env | {"RAY_ADDRESS": address}))
                 else:
                     results.append(_eval(name, args, out, env))
