@@ -3,6 +3,7 @@ their exact boundaries, the defaults and the mesh pools. Expected actions are wo
 from the scene (brute force over the 1 cm lattice), not read back from the env."""
 from __future__ import annotations
 
+import dataclasses
 from functools import partial
 
 import numpy as np
@@ -10,10 +11,12 @@ import pytest
 
 from ha_msgs_py.errors import UsageError
 from ha_sim_bridge.envs import make_env
-from ha_sim_bridge.envs.meshes import SHAPE_IDS, YCB_IDS
-from ha_sim_bridge.envs.tabletop import TabletopRearrangeEnv
+from ha_sim_bridge.envs.meshes import SHAPE_IDS, YCB_IDS, MeshConfig
+from ha_sim_bridge.envs.mujoco_scene import SceneConfig
+from ha_sim_bridge.envs.tabletop import TabletopRearrangeContinuousEnv, TabletopRearrangeEnv
 from ha_sim_bridge.envs.tabletop_config import (
     PAPER_MESH_MIXTURE,
+    PAPER_TABLE,
     ROBOGYM_MESH_MIXTURE,
     TabletopConfig,
 )
@@ -188,9 +191,28 @@ def test_defaults_are_the_papers():
         assert e.render_mode is None and e.object_scale == 1.0
         assert [len(p) for p in e._pools] == [len(YCB_IDS), len(SHAPE_IDS),
                                               len(YCB_IDS) + len(SHAPE_IDS)]
-        np.testing.assert_allclose(e.workspace_high, [0.3, 0.4, 2 * e.config.meshes.half_extent])
+        # tasks on the fork's placement area, drawn on a table that covers it
+        np.testing.assert_allclose(e.workspace_high, [0.30375, 0.29089,
+                                                      2 * e.config.meshes.half_extent])
+        assert e.scene.config.table_half == (0.30375, 0.4)
     finally:
         e.close()
+
+
+def test_the_papers_table_is_a_placement_area_of_the_config_and_the_continuous_default():
+    half = 2 * MeshConfig().half_extent
+    paper = TabletopRearrangeEnv(config=TabletopConfig(placement_area=PAPER_TABLE))
+    continuous = TabletopRearrangeContinuousEnv()
+    try:
+        for e in (paper, continuous):
+            np.testing.assert_allclose(e.workspace_high, [0.3, 0.4, half])
+            assert e.scene.config == SceneConfig()  # drawn and framed as before the fork's area
+    finally:
+        paper.close()
+        continuous.close()
+    for bad in ((0.6,), (0.6, -0.8), (0.6, float("nan"))):
+        with pytest.raises(UsageError, match="placement_area"):
+            TabletopConfig(placement_area=bad)
     rendering = TabletopRearrangeEnv(render_mode="rgb_array", mesh_set="shapes")
     try:
         rendering.reset(seed=0)
@@ -305,13 +327,11 @@ def test_yaw_is_uniform_over_the_full_turn():
 
 
 def test_the_scene_is_drawn_with_the_configured_look():
-    from ha_sim_bridge.envs.mujoco_scene import SceneConfig
-
     look = SceneConfig(table_rgb=(0.9, 0.1, 0.1), floor_rgb=(0.0, 0.0, 0.6))
     e = TabletopRearrangeEnv(num_objects=1, mesh_set="shapes", render_mode="rgb_array",
                              config=TabletopConfig(scene=look))
     try:
-        assert e.scene.config == look
+        assert e.scene.config == dataclasses.replace(look, table_half=(0.30375, 0.4))
         e.reset(seed=0)
         image = e.render().astype(np.float64) / 255.0
         corner = image[0, 0]  # the floor beyond the table's short side

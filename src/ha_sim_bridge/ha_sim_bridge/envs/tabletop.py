@@ -61,6 +61,7 @@ rows run from +y (top) to -y, columns from -x to +x. ``info`` adds ``yaw`` [N] (
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -72,7 +73,7 @@ from .base import EDGE_TOLERANCE, RearrangeEnv
 from .meshes import SHAPE_IDS, YCB_IDS, MeshLibrary
 from .mujoco_scene import TabletopScene
 from .placement import PlacementError, grid_shape, place_footprints, place_in_grid
-from .tabletop_config import COLORS, TabletopConfig
+from .tabletop_config import COLORS, FORK_PLACEMENT_AREA, TabletopConfig
 from .tabletop_moves import TabletopMoves
 from .task import Task
 
@@ -102,6 +103,9 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
     placement = "grid"
     #: what a place means unless ``TabletopConfig.place`` says (the module doc says why)
     default_place = "displacement"
+    #: x-y size (m) of the placement area unless ``TabletopConfig.placement_area`` says;
+    #: ``None``: the whole table
+    default_placement_area: tuple[float, float] | None = FORK_PLACEMENT_AREA
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
                  image_size: int = _SPEC.image_size, horizon_factor: float = HORIZON_FACTOR,
@@ -115,8 +119,11 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
         self.pick_threshold = self.goal_threshold = float(self.config.pick_threshold)
         #: ``"absolute"`` or ``"displacement"`` (:class:`TabletopConfig`)
         self.place = self.config.place or self.default_place
-        hx, hy = self.config.scene.table_half
-        self.table_half = np.array([hx, hy])
+        area = self.config.placement_area or self.default_placement_area
+        #: half sizes (m) of the placement area: where tasks are placed and objects must stay
+        self.table_half = (np.asarray(area, dtype=np.float64) / 2 if area is not None
+                           else np.asarray(self.config.scene.table_half, dtype=np.float64))
+        hx, hy = self.table_half
         height = 2 * self.config.meshes.half_extent
         self.workspace_low = np.array([-hx, -hy, 0.0])
         self.workspace_high = np.array([hx, hy, height])
@@ -138,8 +145,12 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
     def _build_world(self) -> None:
         ids = sorted(set().union(*self._pools))
         meshes = [self.library.get(i) for i in ids]
+        scene = self.config.scene  # the drawn table covers the placement area
+        cover = tuple(float(h) for h in np.maximum(scene.table_half, self.table_half))
+        if cover != tuple(scene.table_half):
+            scene = dataclasses.replace(scene, table_half=cover)
         self.scene = TabletopScene(meshes, self.object_scale, self.num_objects, self.image_size,
-                                   self.config.scene)
+                                   scene)
         self._yaw = np.zeros(self.num_objects)
         self._radii = np.zeros(self.num_objects)
         self._fit = np.zeros((self.num_objects, 2))
@@ -263,3 +274,4 @@ class TabletopRearrangeContinuousEnv(TabletopRearrangeEnv):
 
     placement = "continuous"
     default_place = "absolute"
+    default_placement_area = None

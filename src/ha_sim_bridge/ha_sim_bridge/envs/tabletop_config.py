@@ -16,12 +16,21 @@ from .mujoco_scene import SceneConfig
 #: what a place means (:class:`TabletopConfig` ``place``)
 PLACES = ("absolute", "displacement")
 
-__all__ = ["PLACES", "COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "TabletopConfig"]
+__all__ = ["PLACES", "COLORS", "PAPER_MESH_MIXTURE", "ROBOGYM_MESH_MIXTURE", "FORK_PLACEMENT_AREA",
+           "PAPER_TABLE", "TabletopConfig"]
 
 #: p of the YCB-only, shapes-only and mixed pools: the paper's uniform draw over all 94 meshes
 PAPER_MESH_MIXTURE = (0.0, 0.0, 1.0)
 #: robogym rearrange's own pool mixture (YCB-only 0.3, shapes-only 0.3, mixed 0.4)
 ROBOGYM_MESH_MIXTURE = (0.3, 0.3, 0.4)
+
+#: x and y size (m) of the area robogym places the fork's tasks in: robogym's placement area on its
+#: 1.215 x 1.531 m table with ``used_table_portion`` 1.0, 0.5 x 1.215 by 0.38 x 1.531
+#: (``get_placement_area`` of robogym's rearrange simulation; the fork's ``TABLE_WIDTH`` /
+#: ``TABLE_HEIGHT`` in ``robogym/scripts/robogym_wrapper.py``)
+FORK_PLACEMENT_AREA = (0.6075, 0.58178)
+#: x and y size (m) of the paper's table (App. D: "the table dimensions are 0.6 by 0.8")
+PAPER_TABLE = (0.6, 0.8)
 
 #: the 13 object colours (RGB), the set the paper's robogym fork draws from: blue, green, red,
 #: yellow, magenta, cyan, orange, rose, violet, azure, chartreuse, spring green, indigo
@@ -45,6 +54,10 @@ class TabletopConfig:
         placement_trials: grid trials (then uniform trials) per placement, as robogym.
         task_attempts: redraws of the objects when a placement fails.
         pick_jitter: half-width of the random offset of dataset picks (m).
+        placement_area: x and y size (m) of the area, centred on the table, that tasks are placed
+            in and that a place must keep an object's footprint inside; ``None``: the env's own
+            (the fork's :data:`FORK_PLACEMENT_AREA` on the grid env, the whole table on the
+            continuous one). :data:`PAPER_TABLE` places tasks on the paper's whole table.
         place: ``"absolute"`` (the picked object's centre goes to w + Δw) or ``"displacement"``
             (it moves by Δw: the paper fork's ``pick_and_place``); ``None``: the env's own
             (displacement on the grid env, absolute on the continuous one).
@@ -59,7 +72,13 @@ class TabletopConfig:
     task_attempts: int = 20
     pick_jitter: float = 0.01
     place: str | None = None
+    placement_area: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.placement_area is not None:
+            area = np.asarray(self.placement_area, dtype=np.float64)
+            if area.shape != (2,) or not np.all(np.isfinite(area)) or np.any(area <= 0):
+                raise UsageError(f"placement_area must be two positive sizes in metres, got "
+                                 f"{self.placement_area!r}")
         if self.place is not None and self.place not in PLACES:
             raise UsageError(f"place must be one of {', '.join(PLACES)}, got {self.place!r}")
