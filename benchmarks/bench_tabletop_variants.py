@@ -6,7 +6,8 @@ Each variant is the grid env with one :class:`TabletopConfig` changed (the env's
 is replaced in this process, so every step runs with ``--workers 1``): the fork's demonstration
 dataset is generated (5,000 episodes of 4 objects, as the shipped graph's), the oracle graph
 built on it (Table 7's 45 clusters) and HA scored on ``--seed 1`` (50 episodes x 2 seeds at 4
-and 7 objects, the protocol of the env's README table). Writes OUT/VARIANT/ (dataset, graph,
+and 7 objects, the protocol of the env's README table; a count whose tasks cannot be drawn is
+recorded as failed). Writes OUT/VARIANT/ (dataset, graph,
 eval) and benchmarks/results/tabletop-variants/VARIANT.json.
 """
 from __future__ import annotations
@@ -42,6 +43,8 @@ def main() -> int:
     parser.add_argument("variant", choices=sorted(variants))
     parser.add_argument("--out", type=Path, default=Path("out/tabletop-variants"))
     parser.add_argument("--episodes", type=int, default=5000, help="dataset episodes")
+    parser.add_argument("--objects", type=int, nargs="+", default=[4, 7],
+                        help="object counts scored")
     args = parser.parse_args()
 
     from ha_lab.cli import main as ha
@@ -53,24 +56,27 @@ def main() -> int:
     root = args.out / args.variant
     data, graph, evaluated = root / "data", root / "graph", root / "eval"
     env = ["--env", "tabletop-rearrange"]
-    times = {}
-    for name, argv in (
-            ("data", ["data", "generate", *env, "--episodes", str(args.episodes), "--objects", "4",
-                      "--out", str(data), "--no-progress"]),
-            ("graph", ["graph", "build", *env, "--data", str(data), "--entities", "oracle",
-                       "--out", str(graph)]),
-            ("eval", ["eval", *env, "--method", "ha", "--entities", "oracle", "--graph",
-                      str(graph), "--seed", "1", "--episodes", "50", "--seeds", "2", "--objects",
-                      "4", "7", "--workers", "1", "--no-progress", "--out", str(evaluated)])):
+    times, failed = {}, {}
+    steps = [("data", ["data", "generate", *env, "--episodes", str(args.episodes), "--objects",
+                       "4", "--out", str(data), "--no-progress"]),
+             ("graph", ["graph", "build", *env, "--data", str(data), "--entities", "oracle",
+                        "--out", str(graph)])]
+    steps += [(f"eval-{n}", ["eval", *env, "--method", "ha", "--entities", "oracle", "--graph",
+                             str(graph), "--seed", "1", "--episodes", "50", "--seeds", "2",
+                             "--objects", str(n), "--workers", "1", "--no-progress", "--append",
+                             "--out", str(evaluated)]) for n in args.objects]
+    for name, argv in steps:
         if name == "data" and (data / "meta.json").exists():
             continue  # resumed: the dataset is there
         start = time.perf_counter()
         if ha(argv) != 0:
-            raise SystemExit(f"ha {' '.join(argv[:2])} failed for variant {args.variant}")
+            if not name.startswith("eval"):
+                raise SystemExit(f"ha {' '.join(argv[:2])} failed for variant {args.variant}")
+            failed[name[5:]] = "ha eval failed (its line above says why)"
         times[name] = round(time.perf_counter() - start, 1)
     rows = json.loads((evaluated / "results.json").read_text())
     result = {"variant": args.variant, "config": {k: repr(v) for k, v in fields.items()},
-              "success": {str(r["objects"]): r["mean"] for r in rows},
+              "success": {str(r["objects"]): r["mean"] for r in rows}, "failed": failed,
               "action_statuses": {str(r["objects"]): r.get("action_statuses") for r in rows},
               "wall_s": times, **provenance()}
     RESULTS.mkdir(parents=True, exist_ok=True)

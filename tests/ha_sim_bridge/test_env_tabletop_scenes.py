@@ -340,3 +340,43 @@ def test_the_scene_is_drawn_with_the_configured_look():
         assert middle[0] > middle[1] + 0.3  # red table
     finally:
         e.close()
+
+
+# ---- rendering at the fork's 256 px ----------------------------------------------------------
+def test_the_grid_env_renders_at_four_times_its_image_and_area_resizes_it():
+    """The fork renders 256 x 256 for its 64 x 64 images: each pixel is the rounded mean of a
+    4 x 4 block of the large render and its label the block's most common one."""
+    small = TabletopRearrangeEnv(num_objects=5, image_size=16, mesh_set="shapes")
+    big = TabletopRearrangeEnv(num_objects=5, image_size=64, mesh_set="shapes",
+                               config=TabletopConfig(render_scale=1))
+    try:
+        assert small.scene.supersample == 4 and big.scene.supersample == 1
+        small.reset(seed=3)
+        big.reset(seed=3)
+        np.testing.assert_array_equal(small.task.positions, big.task.positions)
+        visible = np.ones(5, bool)
+        rgb, seg = small.scene.render(small.task.positions, small._yaw, visible)
+        rgb4, seg4 = big.scene.render(big.task.positions, big._yaw, visible)
+    finally:
+        small.close()
+        big.close()
+    blocks = rgb4.astype(np.float64).reshape(16, 4, 16, 4, 3)
+    np.testing.assert_array_equal(rgb, np.floor(blocks.mean(axis=(1, 3)) + 0.5).astype(np.uint8))
+    labels = seg4.reshape(16, 4, 16, 4).swapaxes(1, 2).reshape(16, 16, 16)
+    for r in range(16):
+        for c in range(16):
+            values, counts = np.unique(labels[r, c], return_counts=True)
+            top = values[counts == counts.max()]
+            assert seg[r, c] == (top[top >= 0].min() if (top >= 0).any() else -1)
+    assert (seg >= 0).any() and set(np.unique(seg)) <= set(range(-1, 5))
+
+
+def test_the_continuous_env_renders_at_its_image_size():
+    e = TabletopRearrangeContinuousEnv(num_objects=2, mesh_set="shapes")
+    try:
+        assert e.scene.supersample == 1
+    finally:
+        e.close()
+    for bad in (0, 9, 2.0):
+        with pytest.raises(UsageError, match="render_scale"):
+            TabletopConfig(render_scale=bad)

@@ -77,12 +77,21 @@ class TabletopScene:
         num_objects: object slots.
         image_size: square image side (pixels).
         config: table, camera and colours.
+        supersample: render at ``supersample`` x ``image_size`` and average each block of
+            ``supersample`` x ``supersample`` pixels into one (an area resize, so an object
+            smaller than a pixel still tints it); the segmentation takes each block's most
+            common label, an object's over the background on a tie. 1: render at the image size.
     """
 
     def __init__(self, meshes: Sequence[NormalisedMesh], scale: float, num_objects: int,
-                 image_size: int, config: SceneConfig | None = None) -> None:
+                 image_size: int, config: SceneConfig | None = None,
+                 supersample: int = 1) -> None:
         self.config = config or SceneConfig()
         self.image_size = int(image_size)
+        self.supersample = int(supersample)
+        if self.supersample < 1:
+            raise ValueError(f"supersample must be >= 1, got {supersample}")
+        side = self.image_size * self.supersample
         self.num_objects = int(num_objects)
         self._asset_of = {m.mesh_id: k for k, m in enumerate(meshes)}
         self.model = mujoco.MjModel.from_xml_string(self._mjcf(meshes, scale))
@@ -95,8 +104,7 @@ class TabletopScene:
         self._geom_to_object[self._geoms] = np.arange(self.num_objects)
         self._camera = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_CAMERA, "top")
         try:
-            self.renderer: mujoco.Renderer | None = mujoco.Renderer(self.model, self.image_size,
-                                                                    self.image_size)
+            self.renderer: mujoco.Renderer | None = mujoco.Renderer(self.model, side, side)
         except mujoco.FatalError as exc:
             raise OperationError(f"MuJoCo could not create an offscreen OpenGL context (MUJOCO_GL="
                                f"{os.environ.get('MUJOCO_GL')!r}; 'egl' works headless): "
@@ -104,7 +112,7 @@ class TabletopScene:
         self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
 
     def _mjcf(self, meshes: Sequence[NormalisedMesh], scale: float) -> str:
-        c, s = self.config, self.image_size
+        c, s = self.config, self.image_size * self.supersample
         assets = "\n".join(
             f'<mesh name="mesh{k}" inertia="shell" vertex="{_numbers(m.vertices * scale)}" '
             f'face="{_numbers(m.faces)}"/>' for k, m in enumerate(meshes))
@@ -166,7 +174,29 @@ class TabletopScene:
             r.disable_segmentation_rendering()
         is_geom = (ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids[..., 0] >= 0)
         seg = np.where(is_geom, self._geom_to_object[np.clip(ids[..., 0], 0, None)], -1)
+        if self.supersample > 1:
+            return self._area(rgb), self._mode(seg.astype(np.int64))
         return rgb, seg.astype(np.int16)
+
+    def _blocks(self, a: np.ndarray) -> np.ndarray:
+        """[S*f, S*f, ...] -> [S, S, f*f, ...]: each output pixel's f x f rendered pixels."""
+        s, f = self.image_size, self.supersample
+        b = a.reshape(s, f, s, f, *a.shape[2:]).swapaxes(1, 2)
+        return b.reshape(s, s, f * f, *a.shape[2:])
+
+    def _area(self, rgb: np.ndarray) -> np.ndarray:
+        n = self.supersample ** 2
+        total = self._blocks(rgb.astype(np.int32)).sum(axis=2)
+        return ((total + n // 2) // n).astype(np.uint8)  # rounded mean
+
+    def _mode(self, seg: np.ndarray) -> np.ndarray:
+        labels = self.num_objects + 1  # objects 0..N-1, then the background (-1) as N
+        idx = np.where(seg < 0, self.num_objects, seg)
+        s = self.image_size
+        flat = (np.arange(s * s).reshape(s, s, 1) * labels + self._blocks(idx)).ravel()
+        counts = np.bincount(flat, minlength=s * s * labels).reshape(s, s, labels)
+        best = counts.argmax(axis=2)  # the first of equal counts: an object before the background
+        return np.where(best == self.num_objects, -1, best).astype(np.int16)
 
     def world_to_pixel(self, points: np.ndarray) -> np.ndarray:
         """Project table-frame points [M, 3] (m) to continuous (row, col) pixel coordinates [M, 2].

@@ -34,9 +34,29 @@ Rules:
   grid without the initial cells (the fork's ``my_place_objects_in_grid``). Every object gets a
   goal at every count: the paper's text gives every object a constraint in the complete setting,
   while the fork, from 6 objects on, moves only 4 goals and leaves the others' goals on their
-  initial positions (the text is followed). The placement area is the paper's 0.6 x 0.8 table
-  (the fork's is 0.6075 x 0.58) and the meshes the paper's 94 (the fork filters its set).
-  A grid with fewer than 2N cells (very large objects) redraws the objects.
+  initial positions (the text is followed). The meshes are the paper's 94 (the fork's too: its
+  filter of thin meshes is switched off). A grid with fewer than 2N cells (very large objects)
+  redraws the objects.
+* **placement area** (grid env): the fork's tasks are placed on robogym's placement area, not
+  on the whole table: 0.6075 x 0.58178 m (robogym's ``get_placement_area``, 0.5 x 1.215 by
+  0.38 x 1.531 of its table with ``used_table_portion`` 1.0, robogym's default and the fork's
+  ``MAKE_ENV_ARGS``; the fork's ``TABLE_WIDTH`` / ``TABLE_HEIGHT``, ``get_placement_bounds`` of
+  its ``data_collection_utils.py``), here centred on the table (robogym's sits 0.09 m off its
+  table's centre, which only moves it in the image). A place keeps the footprint inside it (the
+  fork's ``is_valid_action``). The paper's "the table dimensions are 0.6 by 0.8" is the drawn
+  table (widened to cover the area); ``TabletopConfig(placement_area=PAPER_TABLE)`` places the
+  tasks on all of it, as this env did before (oracle HA on ``--seed 1``, 4 / 7 objects: 0.557 /
+  0.503 there, 0.748 / 0.736 on the fork's area; ``benchmarks/bench_tabletop_variants.py``).
+* **object size**: the largest half-extent is 0.05 m, robogym's ``normalized_mesh_size``. The
+  fork also multiplies it by ``mesh_scale`` 1.5 (``MAKE_ENV_ARGS``); that is not followed: with
+  0.075 m objects robogym's grid has fewer than 2N cells from 6 objects on, so the paper's rule
+  that every object gets a goal cannot be placed (the fork moves only 4 objects there); oracle HA
+  on ``--seed 1`` scores 0.960 / 0.920 at 4 / 5 objects with it, and 6 and 7 cannot be drawn.
+* **image**: the fork renders its ``vision_cam_top`` camera at 256 x 256 and resizes to 64
+  (``render_env``; the resize itself is in code the fork does not ship): the grid env renders at
+  4 x its image size and area-resizes (``TabletopConfig.render_scale``). Its camera is tilted
+  15 degrees towards the robot and frames ~0.91 m; the paper says a bird's eye view, which this
+  camera is (straight down, framing the 0.8 m table, ~0.84 m).
 * **tasks** on the continuous env: initial centres by a randomised grid with a random origin
   and jitter inside each cell, then uniform sampling (:func:`.placement.place_footprints`); goal
   centres by the same routine with the initial footprints as obstacles. Positions are continuous.
@@ -106,6 +126,8 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
     #: x-y size (m) of the placement area unless ``TabletopConfig.placement_area`` says;
     #: ``None``: the whole table
     default_placement_area: tuple[float, float] | None = FORK_PLACEMENT_AREA
+    #: render scale unless ``TabletopConfig.render_scale`` says (the fork: 256 px for 64)
+    default_render_scale = 4
 
     def __init__(self, num_objects: int = 4, setting: str = "complete",
                  image_size: int = _SPEC.image_size, horizon_factor: float = HORIZON_FACTOR,
@@ -149,8 +171,9 @@ class TabletopRearrangeEnv(TabletopMoves, RearrangeEnv):
         cover = tuple(float(h) for h in np.maximum(scene.table_half, self.table_half))
         if cover != tuple(scene.table_half):
             scene = dataclasses.replace(scene, table_half=cover)
+        scale = self.config.render_scale or self.default_render_scale
         self.scene = TabletopScene(meshes, self.object_scale, self.num_objects, self.image_size,
-                                   scene)
+                                   scene, supersample=scale)
         self._yaw = np.zeros(self.num_objects)
         self._radii = np.zeros(self.num_objects)
         self._fit = np.zeros((self.num_objects, 2))
@@ -275,3 +298,4 @@ class TabletopRearrangeContinuousEnv(TabletopRearrangeEnv):
     placement = "continuous"
     default_place = "absolute"
     default_placement_area = None
+    default_render_scale = 1

@@ -58,6 +58,9 @@ class TabletopConfig:
             in and that a place must keep an object's footprint inside; ``None``: the env's own
             (the fork's :data:`FORK_PLACEMENT_AREA` on the grid env, the whole table on the
             continuous one). :data:`PAPER_TABLE` places tasks on the paper's whole table.
+        render_scale: the scene is rendered at ``render_scale`` times the image size and
+            area-resized to it (the fork renders its 64 x 64 images at 256 x 256); ``None``: the
+            env's own (4 on the grid env, 1 on the continuous one).
         place: ``"absolute"`` (the picked object's centre goes to w + Δw) or ``"displacement"``
             (it moves by Δw: the paper fork's ``pick_and_place``); ``None``: the env's own
             (displacement on the grid env, absolute on the continuous one).
@@ -73,6 +76,7 @@ class TabletopConfig:
     pick_jitter: float = 0.01
     place: str | None = None
     placement_area: tuple[float, float] | None = None
+    render_scale: int | None = None
 
     def __post_init__(self) -> None:
         if self.placement_area is not None:
@@ -80,5 +84,9 @@ class TabletopConfig:
             if area.shape != (2,) or not np.all(np.isfinite(area)) or np.any(area <= 0):
                 raise UsageError(f"placement_area must be two positive sizes in metres, got "
                                  f"{self.placement_area!r}")
+        if self.render_scale is not None and (not isinstance(self.render_scale, int)
+                                              or not 1 <= self.render_scale <= 8):
+            raise UsageError(f"render_scale must be an integer in 1..8, got "
+                             f"{self.render_scale!r}")
         if self.place is not None and self.place not in PLACES:
             raise UsageError(f"place must be one of {', '.join(PLACES)}, got {self.place!r}")
