@@ -396,3 +396,63 @@ def test_the_expanded_prior_has_the_gradients_of_its_definition():
     for got, want in zip(*grads):
         assert torch.allclose(got, want, rtol=1e-4, atol=1e-3)
     assert grads[0][0][:, -1].abs().max() == 0  # the background slot's position gets no gradient
+
+
+def test_small_components_take_the_seeds_the_blobs_leave_empty():
+    """A token-sized blob gets its seed; with ``small_mass`` an object whose pixels half-cover no
+    token (fg <= 1/2 in each) takes an empty seed, the heaviest first, above the threshold."""
+    g = 16
+    fg = squares(g, [(2, 6, 2, 6)])
+    fg[0, 10 * g + 10], fg[0, 10 * g + 11] = 0.5, 0.25  # a small object: 3 pixels of 2 x 2 tokens
+    fg[0, 3 * g + 13] = 0.25  # a one-pixel speck
+    off, _ = seed_slots(fg, grid_coords(g), 3, 8, 0.5 / g, 0.25, 12.0)  # no splits
+    assert (off[0, 1:] == EMPTY_POSITION).all()  # the blobs alone: one seed
+    on, sigma = seed_slots(fg, grid_coords(g), 3, 8, 0.5 / g, 0.25, 12.0, small_mass=0.5)
+    xy = grid_coords(g)
+    want = (xy[10 * g + 10] * 0.5 + xy[10 * g + 11] * 0.25) / 0.75
+    assert on[0, 0].tolist() == pytest.approx(centre(g, 2, 6, 2, 6), abs=1e-6)
+    assert on[0, 1].tolist() == pytest.approx(want.tolist(), abs=1e-6)
+    assert sigma[0, 1].min().item() >= 0.5 / g  # clipped like every seed's spread
+    assert (on[0, 2] == EMPTY_POSITION).all()  # the speck is below small_mass
+    low, _ = seed_slots(fg, grid_coords(g), 3, 8, 0.5 / g, 0.25, 12.0, small_mass=0.25)
+    assert low[0, 2].tolist() == pytest.approx(xy[3 * g + 13].tolist(), abs=1e-6)
+    # a partly covered token touching a blob is that blob's, not a small object
+    fg2 = squares(g, [(2, 6, 2, 6)])
+    fg2[0, 6 * g + 3] = 0.5
+    touching, _ = seed_slots(fg2, grid_coords(g), 2, 8, 0.5 / g, 0.25, 12.0,
+                             small_mass=0.25)
+    assert (touching[0, 1] == EMPTY_POSITION).all()
+
+
+def test_identity_features_extend_z_with_colour_and_area_outside_training():
+    from ha_perception.api import Perception
+
+    cfg = tiny_spatial()
+    plain = Perception(build_model(cfg))
+    torch.manual_seed(0)
+    sp = dataclasses.replace(cfg.spatial, align_colour=10.0, align_area=2.0)
+    model = build_model(dataclasses.replace(cfg, spatial=sp))
+    model.set_background(torch.zeros(4, 16, 16, 3, dtype=torch.uint8))
+    perception = Perception(model)
+    assert (plain.z_dim, perception.z_dim) == (8, 12) and model.identity_extra == 4
+    images = np.zeros((1, 16, 16, 3), np.uint8)
+    images[0, 2:6, 2:6] = (200, 30, 30)  # 16 pixels
+    images[0, 9:11, 8:12] = (30, 200, 30)  # 8 pixels
+    ent = perception.encode(images, num_slots=3)
+    assert ent.z.shape == (1, 3, 12) and ent.s.shape == (1, 3, 4)
+    extra = ent.z[0, :, 8:]
+    red = int(np.argmax(extra[:2, 0]))  # the slot on the red square, then the green one
+    x = images[0].astype(np.float64) / 255.0
+    attn = ent.attn[0].reshape(3, 16, 16)
+    for slot, box in ((red, (slice(2, 6), slice(2, 6))), (1 - red, (slice(9, 11), slice(8, 12)))):
+        fgpx = np.zeros((16, 16))
+        fgpx[box] = 1.0
+        held = (attn[slot] * fgpx).sum()
+        colour = (attn[slot][..., None] * fgpx[..., None] * x).sum((0, 1)) / held
+        np.testing.assert_allclose(extra[slot, :3], 10.0 * colour, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(extra[slot, 3], 2.0 * np.log1p(held), rtol=1e-4)
+    # the learned z is the same as without the features
+    np.testing.assert_array_equal(ent.z[..., :8], Perception(model).encode(
+        images, num_slots=3).z[..., :8])
+    with pytest.raises(Exception, match="align_area"):
+        dataclasses.replace(sp, align_area=-1.0)

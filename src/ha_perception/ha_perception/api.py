@@ -102,7 +102,13 @@ class Perception:
                          doc="K when ``num_slots`` is not given (the training K, objects + 1)")
     grid = property(lambda self: self.model.cfg.grid,
                     doc="token grid side G; attn has N = G * G entries per slot")
-    z_dim = property(lambda self: self.model.cfg.slots.z_dim, doc="Dz, the width of z")
+    z_dim = property(lambda self: self.model.cfg.slots.z_dim + self._extra,
+                     doc="Dz, the width of z (the slot vector's and any identity features')")
+
+    @property
+    def _extra(self) -> int:
+        """Width of the identity features the model appends to z (``identity_extra``)."""
+        return int(getattr(self.model, "identity_extra", 0))
 
     @classmethod
     def from_checkpoint(cls, path: str | os.PathLike, device: str = "auto",
@@ -160,11 +166,15 @@ class Perception:
             raise PerceptionInputError(f"iterations must be >= 1, got {it}")
         gen = torch.Generator().manual_seed(int(seed))
         out = self.encoder.encode(x, a, k, it, gen, eager=eager)
-        slots, attn = out["slots"].cpu().numpy(), out["attn"].cpu().numpy()
+        slots, attn = out["slots"], out["attn"]
+        dz = self.model.cfg.slots.z_dim
+        z, s = slots[..., :dz], slots[..., dz:]
+        if self._extra:  # identity features beside the learned z (spatial.align_*)
+            z = torch.cat([z, self.model.identity_features(x, attn).to(z)], -1)
+        z, s, attn = z.cpu().numpy(), s.cpu().numpy(), attn.cpu().numpy()
         if not video:
-            slots, attn = slots[:, 0], attn[:, 0]
-        dz = self.z_dim
-        return Entities(slots[..., :dz], slots[..., dz:], attn)
+            z, s, attn = z[:, 0], s[:, 0], attn[:, 0]
+        return Entities(z, s, attn)
 
     def _check(self, images, actions) -> tuple[torch.Tensor, torch.Tensor | None, bool]:
         arr = np.asarray(images)

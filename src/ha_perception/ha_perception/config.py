@@ -17,7 +17,7 @@ Two presets, each of one model, described by its typed config (:mod:`.core.confi
   :class:`ha_perception.spatial.model.SpatialSlots`.
 
 :func:`ha_perception.model.build_model` builds the model a config describes. In config.json a
-model config is its fields plus ``kind`` (format 5); older formats named the model by three
+model config is its fields plus ``kind`` (format 5; format 6 adds three inference settings); older formats named the model by three
 flags that had to agree, read by :func:`model_config_from_dict` as the model they describe.
 """
 from __future__ import annotations
@@ -41,7 +41,7 @@ CONFIG_NAMES = ("paper", "cpu")
 #: the typed model configs by the ``kind`` config.json names them with
 MODEL_KINDS = {cls.kind: cls for cls in (SlateConfig, SpatialSlotsConfig)}
 #: the number of today's checkpoint format (``checkpoint.FORMAT``): the model config's layout
-FORMAT_VERSION = 5
+FORMAT_VERSION = 6
 
 
 def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
@@ -107,7 +107,9 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 #: (format-1 files describe SLATE models)
 ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5, "spatial": {"enabled": False}}},
                 2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}},
-                3: {"SpatialConfig": {"infer_appearance": 1.0, "infer_reseed": False}}}
+                3: {"SpatialConfig": {"infer_appearance": 1.0, "infer_reseed": False}},
+                5: {"SpatialConfig": {"infer_small_seeds": 0.0, "align_colour": 0.0,
+                                      "align_area": 0.0}}}
 #: the model a format-4 (or older) config describes, by its three flags (``encoder``,
 #: ``decoder.kind``, ``spatial.enabled``), and the fields it held for the other model
 LEGACY_KINDS = {("dvae", "transformer", False): ("slate", ("conv_hidden", "conv_layers",

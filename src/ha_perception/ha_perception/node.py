@@ -175,7 +175,7 @@ class PerceptionNode(Node):
         self.mailbox.restart()  # the newest goal and frame again, with this model
         m = model.model.cfg
         self.info_publisher.publish(entities_info_to_msg(EntitiesInfo(
-            "dslate", m.slots.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
+            "dslate", model.z_dim, m.slots.s_dim, m.num_tokens, model.fingerprint, str(path))))
         self.get_logger().info(f"perception model loaded from {path} (weights "
                                f"{model.fingerprint})")
 

@@ -82,6 +82,16 @@ class SpatialConfig:
     #: frame of a video onto one of that frame's own blob seeds (Hungarian on distance; z is
     #: still copied). False: the dynamics' prediction alone, as in the paper
     infer_reseed: bool = False
+    #: outside training, empty seeds go to objects too small for a blob: components of partly
+    #: foreground tokens that hold no blob token and at least this much foreground (tokens;
+    #: :func:`.seeds.seed_slots`). 0: off, as in training
+    infer_small_seeds: float = 0.0
+    #: outside training, z is extended by this weight times the slot's mean foreground colour
+    #: (RGB in [0, 1]; :meth:`.model.SpatialSlots.identity_features`): what align compares
+    #: besides the learned z. 0: z alone
+    align_colour: float = 0.0
+    #: the same with the log of the foreground pixels the slot holds
+    align_area: float = 0.0
 
     def __post_init__(self) -> None:
         if (self.fg_threshold <= 0 or self.lloyd_steps < 0 or self.sigma_min <= 0
@@ -93,8 +103,9 @@ class SpatialConfig:
         if self.object_mass < 0 or self.split_min <= 0 or self.rel_hidden < 0:
             raise UsageError("SpatialConfig: object_mass >= 0, split_min > 0 and rel_hidden >= 0 "
                              "are needed")
-        if not 0 <= self.infer_appearance < float("inf"):
-            raise UsageError("SpatialConfig: infer_appearance must be finite and >= 0")
+        for name in ("infer_appearance", "infer_small_seeds", "align_colour", "align_area"):
+            if not 0 <= getattr(self, name) < float("inf"):
+                raise UsageError(f"SpatialConfig: {name} must be finite and >= 0")
 
 
 def grid_coords(grid: int) -> torch.Tensor:
@@ -175,8 +186,9 @@ class SpatialSlotAttention(nn.Module):
         not used."""
         b = fg.shape[0]
         lo, hi = self.sigma_bounds
+        small = 0.0 if self.training else self.cfg.infer_small_seeds
         p, sigma = seed_slots(fg, self.coords, num_slots - 1, self.cfg.lloyd_steps, lo, hi,
-                              self.cfg.split_min * self.cfg.object_mass)
+                              self.cfg.split_min * self.cfg.object_mass, small)
         # the seeds break the symmetry between slots, so every object slot starts from the same
         # learned vector: its first attention is decided by its position, and z comes out a
         # function of the image alone (no draw from N(mu, sigma^2) to forget)

@@ -83,6 +83,40 @@ class SpatialSlots(SlotFilter):
         return InferencePath(self.conv.channels_last,
                              functools.partial(self.slot_attention.refine, path=path))
 
+    @property
+    def identity_extra(self) -> int:
+        """Width of what :meth:`identity_features` appends to z outside training (0: none)."""
+        sp = self.cfg.spatial
+        return 3 * (sp.align_colour > 0) + (sp.align_area > 0)
+
+    @torch.no_grad()
+    def identity_features(self, images: torch.Tensor, attn: torch.Tensor) -> torch.Tensor:
+        """What z is extended by outside training: uint8 images [B, T, H, W, 3] and their slots'
+        attention [B, T, K, N] -> [B, T, K, :attr:`identity_extra`].
+
+        Over the foreground pixels (as the seeds see them) each slot attends to, its mean colour
+        times ``spatial.align_colour`` and the log of 1 + their number times
+        ``spatial.align_area``; a slot that holds no foreground reads colour 0.
+        """
+        sp, patch = self.cfg.spatial, self.cfg.patch
+        b, t = images.shape[:2]
+        x = self.prepare(images.to(self.device)).flatten(0, 1)  # [M, 3, S, S]
+        fg = ((x - self.background).abs().sum(1, keepdim=True) > sp.fg_threshold).float()
+        pool = (lambda v: torch.nn.functional.avg_pool2d(v, patch) * patch ** 2) if patch > 1 \
+            else (lambda v: v)
+        pixels = pool(fg).flatten(1)  # foreground pixels per token [M, N]
+        colour = pool(x * fg).flatten(2)  # their summed colour [M, 3, N]
+        a = attn.flatten(0, 1).float()  # [M, K, N]
+        held = torch.einsum("mkn,mn->mk", a, pixels)
+        parts = []
+        if sp.align_colour > 0:
+            mean = torch.einsum("mkn,mcn->mkc", a, colour) / held.clamp_min(1e-6)[..., None]
+            parts.append(sp.align_colour * mean)
+        if sp.align_area > 0:
+            parts.append(sp.align_area * torch.log1p(held)[..., None])
+        out = torch.cat(parts, -1) if parts else a.new_zeros(a.shape[:2] + (0,))
+        return out.unflatten(0, (b, t))
+
     def observe(self, x: torch.Tensor, step: int = 0,
                 path: InferencePath | None = None) -> dict[str, torch.Tensor]:
         """Frames x [M, 3, S, S] -> {"target" x, "inputs" [M, N, E], "fg" [M, N]}; ``step`` unused.

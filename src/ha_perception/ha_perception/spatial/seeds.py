@@ -23,7 +23,8 @@ EMPTY_SIGMA = 1e-6
 @torch.no_grad()
 def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: int,
                sigma_min: float, sigma_max: float,
-               min_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+               min_mass: float = 0.0,
+               small_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
     """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N,
     2].
 
@@ -35,6 +36,11 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
     stack is cut across). With more components than seeds the heaviest are kept. Seeds left
     over after that (an image with fewer objects than seeds, such as a partial goal) are empty
     slots: off the image with a vanishing spread, so that they attend to nothing.
+
+    With ``small_mass`` > 0, seeds still empty then go to the objects too small for a blob: the
+    connected components of partly foreground tokens (fg > 0) that hold no blob token, heaviest
+    first, each with at least ``small_mass`` tokens of foreground (a token of 2 x 2 pixels with
+    one foreground pixel holds 0.25).
     """
     from scipy import ndimage
 
@@ -80,7 +86,37 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
             p[i, slot:slot + count_c], sigma[i, slot:slot
                                              + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
             slot += count_c
+        if small_mass > 0 and slot < k:
+            cp, cs = _small_components(w.reshape(g, g), labels.reshape(g, g) > 0, xy, small_mass,
+                                       k - slot)
+            p[i, slot:slot + len(cp)], sigma[i, slot:slot + len(cp)] = cp, np.clip(
+                cs, sigma_min, sigma_max)
     return torch.from_numpy(p).to(coords), torch.from_numpy(sigma).to(coords)
+
+
+def _small_components(w: np.ndarray, blob: np.ndarray, xy: np.ndarray, small_mass: float,
+                      most: int) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean and spread [<= most, 2] of the heaviest components of partly foreground
+    tokens (w [G, G] > 0) that hold no ``blob`` token and at least ``small_mass`` foreground."""
+    from scipy import ndimage
+
+    labels, count = ndimage.label(w > 0, structure=np.ones((3, 3)))
+    if count == 0:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    labels, flat = labels.ravel(), w.ravel()
+    mass = np.bincount(labels, flat, count + 1)[1:]
+    has_blob = np.bincount(labels, blob.ravel(), count + 1)[1:] > 0
+    pick = [j for j in np.argsort(-mass, kind="stable")
+            if not has_blob[j] and mass[j] >= small_mass][:most]
+    centres, spreads = [], []
+    for j in pick:
+        tokens = labels == j + 1
+        wt, pts = flat[tokens], xy[tokens]
+        mean = (wt[:, None] * pts).sum(0) / wt.sum()
+        var = (wt[:, None] * (pts - mean) ** 2).sum(0) / wt.sum()
+        centres.append(mean)
+        spreads.append(np.sqrt(var))
+    return np.reshape(centres, (-1, 2)), np.reshape(spreads, (-1, 2))
 
 
 def _split(xy: np.ndarray, w: np.ndarray, k: int, steps: int) -> tuple[np.ndarray, np.ndarray]:
