@@ -14,7 +14,7 @@ from ha_perception.config import config_to_dict, model_config_from_dict
 from ha_perception.training.config import TrainConfig
 from ha_perception.training.train import build_configs
 
-SHIPPED = ("block-rearrange", "block-stack", "tabletop-rearrange")
+SHIPPED = ("block-rearrange", "block-stack", "tabletop-rearrange", "tabletop-rearrange-continuous")
 #: what training measures on its data rather than takes from the preset
 MEASURED = {"spatial": ("object_mass",)}
 
@@ -57,4 +57,5 @@ def test_the_inference_settings_differ_where_the_checkpoints_chose_them():
         settings[env] = (cfg.infer_iterations, cfg.spatial.infer_appearance,
                          cfg.spatial.infer_reseed)
     assert settings == {"block-rearrange": (7, 1.0, False), "block-stack": (7, 1.0, True),
-                        "tabletop-rearrange": (4, 0.0, False)}
+                        "tabletop-rearrange": (4, 0.0, False),
+                        "tabletop-rearrange-continuous": (4, 0.0, False)}

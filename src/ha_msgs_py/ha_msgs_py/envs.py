@@ -15,7 +15,8 @@ tabletop-rearrange-continuous HA/TabletopRearrangeContinuous-v0 64    xy        
 
 ``tabletop-rearrange`` is the paper's task on robogym's fixed grid, with the paper fork's
 demonstration datasets; ``tabletop-rearrange-continuous`` is a harder variant beyond the paper
-(continuous positions, random-move datasets) that shares its perception checkpoint. The block
+(continuous positions, random-move datasets, the paper's whole 0.6 x 0.8 table drawn at the image
+size) with a perception checkpoint of its own, trained on its data. The block
 envs run in PyBullet, the tabletop ones in MuJoCo.
 
 One rule per count, shared by the CLI (through the envs' constructors) and the nodes' parameter
@@ -75,8 +76,7 @@ ENVS: dict[str, EnvSpec] = {s.name: s for s in (
             max_objects=40, collector="demonstration"),
     EnvSpec("tabletop-rearrange-continuous", "HA/TabletopRearrangeContinuous-v0", "MuJoCo",
             image_size=64, oracle_state="xy", representation="s", num_clusters=45,
-            preconditions=False, max_objects=40, checkpoint_env="tabletop-rearrange",
-            in_paper=False),
+            preconditions=False, max_objects=40, in_paper=False),
 )}
 #: the CLI names, in the order of the tables
 ENV_NAMES: tuple[str, ...] = tuple(ENVS)

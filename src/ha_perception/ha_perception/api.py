@@ -46,7 +46,7 @@ class PerceptionInputError(HAError, ValueError):
 def default_checkpoint(env_name: str) -> Path:
     """The checkpoint directory shipped for ``env_name``:
     ``ha_perception/data/checkpoints/<env>/``, where envs that look alike share one
-    (``EnvSpec.checkpoint_env``: tabletop-rearrange-continuous uses tabletop-rearrange's)."""
+    (``EnvSpec.checkpoint_env``: an env may name another's)."""
     spec = ENVS.get(str(env_name))
     return CHECKPOINT_ROOT / (spec.checkpoint_env if spec else str(env_name))
 

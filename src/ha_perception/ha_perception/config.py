@@ -55,7 +55,8 @@ def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
 
 #: input side and token patch of the ``cpu`` preset per env (an env's ``checkpoint_env``: envs
 #: that look alike share one): objects span a few tokens
-CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearrange": (64, 2)}
+CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearrange": (64, 2),
+             "tabletop-rearrange-continuous": (64, 2)}
 #: the ``cpu`` preset's inference settings per env where they differ from the config's defaults,
 #: chosen on the shipped checkpoint (why, and the figures: its COMMAND.md, "Inference
 #: settings"). Block-stack moves each slot's predicted position onto the frame's own blob seeds;
@@ -63,6 +64,7 @@ CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearr
 CPU_INFERENCE: dict[str, dict[str, Any]] = {
     "block-stack": {"spatial": {"infer_reseed": True}},
     "tabletop-rearrange": {"infer_iterations": 4, "spatial": {"infer_appearance": 0.0}},
+    "tabletop-rearrange-continuous": {"infer_iterations": 4, "spatial": {"infer_appearance": 0.0}},
 }
 
 
