@@ -18,7 +18,8 @@ Two presets, each of one model, described by its typed config (:mod:`.core.confi
 
 :func:`ha_perception.model.build_model` builds the model a config describes. In config.json a
 model config is its fields plus ``kind`` (format 5; format 6 adds three inference settings);
-older formats named the model by three flags that had to agree, read by :func:`model_config_from_dict` as the model they describe.
+older formats named the model by three flags that had to agree, read by
+:func:`model_config_from_dict` as the model they describe.
 """
 from __future__ import annotations
 
