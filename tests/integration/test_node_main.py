@@ -179,10 +179,10 @@ def test_a_sigint_stops_the_node_and_never_cuts_its_cleanup_short(when):
     assert "Traceback" not in proc.stderr
 
 
-#: a node whose callback publishes once more after a signal shut its context down (a step in
-#: flight when run_stack stops the stack: rcl's "publisher's context is invalid")
+#: a node whose callback is in flight when the stop signal comes (a step of the sim bridge when
+#: run_stack stops the stack): it publishes and logs after the signal, then the node stops
 LATE_PUBLISH_NODE = """
-import os, signal, sys, time
+import os, signal, sys
 from rclpy.node import Node
 from std_msgs.msg import String
 from ha_msgs_py.node_main import run_node
@@ -192,24 +192,27 @@ class LatePublisher(Node):
         super().__init__("late_publisher")
         self.pub = self.create_publisher(String, "late", 1)
         self.create_timer(0.05, self.step)
+        self.steps = 0
 
     def step(self):
+        self.steps += 1
         os.kill(os.getpid(), getattr(signal, sys.argv[1]))
-        deadline = time.monotonic() + 30  # until rclpy's handler has shut the context down
-        while self.context.ok() and time.monotonic() < deadline:
-            time.sleep(0.001)
-        print("context down" if not self.context.ok() else "context up", flush=True)
         self.pub.publish(String(data="the step's last message"))
+        self.get_logger().info(f"step {self.steps} published after the signal")
+        print("context up" if self.context.ok() else "context down", flush=True)
 
 sys.exit(run_node(LatePublisher, "late_publisher"))
 """
 
 
-@pytest.mark.parametrize("sig,sigint", [("SIGTERM", "SIG_DFL"), ("SIGINT", "SIG_IGN")])
-def test_a_callback_that_publishes_after_the_stop_is_no_traceback(sig, sigint):
+@pytest.mark.parametrize("sig,sigint", [("SIGTERM", "SIG_DFL"), ("SIGINT", "SIG_IGN"),
+                                        ("SIGINT", "SIG_DFL")])
+def test_a_callback_in_flight_at_the_stop_publishes_and_the_node_stops(sig, sigint):
     """Seen by hand: run_stack started by a script's ``&`` (SIGINT ignored), stopped; the sim
     bridge's step in flight published on the shut-down context and the node's log ended with an
-    RCLError traceback."""
+    RCLError traceback; and a recorder's last line failed with rcl's "Failed to publish log message
+    to rosout" (issue #40). The context now stays up until the node is destroyed: the step's
+    publish and log line go out, the spin ends at its next look at the signal, exit 0."""
     import os
     import signal
     import subprocess
@@ -219,6 +222,8 @@ def test_a_callback_that_publishes_after_the_stop_is_no_traceback(sig, sigint):
                           text=True, timeout=60, env=dict(os.environ),
                           preexec_fn=lambda: signal.signal(signal.SIGINT,
                                                            getattr(signal, sigint)))
-    assert proc.stdout == "context down\n", proc.stdout  # the publish came after the stop
+    assert proc.stdout == "context up\n", proc.stdout  # one step, its publish on a live context
     assert proc.returncode == 0, proc.stderr
+    assert "step 1 published after the signal" in proc.stderr
+    assert "Failed" not in proc.stderr, proc.stderr
     assert "Traceback" not in proc.stderr

@@ -99,43 +99,67 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
         except UsageError as exc:
             print(f"{name}: error: {exc}", file=sys.stderr)
             return 2
-    with _sigint_noted() as interrupted:
-        return _init_and_spin(factory, name, args, interrupted)
+    with _stop_signals() as (interrupted, own):
+        return _init_and_spin(factory, name, args, interrupted, own)
+
+
+#: seconds between the spin's looks at the stop signals noted (how soon a SIGINT stops a node)
+SIGNAL_POLL_S = 0.1
 
 
 @contextlib.contextmanager
-def _sigint_noted():
-    """While a node starts, runs and stops, SIGINT raises no KeyboardInterrupt: it is noted in the
-    list this yields, and rclpy's handler (which calls this one after its own) shuts the context
-    down, which ends the spin. So no SIGINT can cut the cleanup short: not a late one (delivered
-    to a DDS thread, the KeyboardInterrupt of Python's handler could come after the shutdown it
-    caused had woken the spin, and the process died of SIGINT in its cleanup, exit status -2:
-    issue #40), nor a second one (a recorder's bag half closed). In the main thread only, and not
-    where SIGINT is ignored (``nohup``, a job a script starts with ``&``: it stays ignored); the
-    previous handler comes back after."""
+def _stop_signals():
+    """While a node starts, runs and stops, SIGINT and SIGTERM are noted in the list this yields
+    (with True: rclpy installs no handler of its own), and the spin ends at its next look at it.
+    The node is then destroyed while its context is still up, and the context shut down after:
+    whatever the node or rcl logs as it ends still has its /rosout publisher (when rclpy's handler
+    shut the context down first, from its own thread, such a line failed with rcl's "Failed to
+    publish log message to rosout: publisher's context is invalid", and a SIGINT's
+    KeyboardInterrupt could cut the cleanup short: issue #40). A second signal changes nothing.
+    SIGINT stops a node also where it was ignored when the process started (``nohup``, a job a
+    script starts with ``&``), as rclpy's own handler did; the previous handlers come back after.
+    Outside the main thread, where Python cannot take signals, this yields False and rclpy's own
+    handlers stop the node (its context shut down first)."""
     noted: list[int] = []
-    if (threading.current_thread() is not threading.main_thread()
-            or signal.getsignal(signal.SIGINT) is signal.SIG_IGN):
-        yield noted
+    if threading.current_thread() is not threading.main_thread():
+        yield noted, False
         return
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: noted.append(signum))
+    previous = {sig: signal.signal(sig, lambda signum, frame: noted.append(signum))
+                for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        yield noted
+        yield noted, True
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
-def _init_and_spin(factory, name: str, args, interrupted: list) -> int:
+def _spin(node, interrupted: list) -> None:
+    """Spin ``node`` until a stop signal is noted or its context is shut down."""
+    from rclpy.executors import SingleThreadedExecutor
+
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    try:
+        while not interrupted and node.context.ok():
+            executor.spin_once(timeout_sec=SIGNAL_POLL_S)
+    finally:
+        executor.remove_node(node)
+        executor.shutdown(timeout_sec=0)
+
+
+def _init_and_spin(factory, name: str, args, interrupted: list, own_signals: bool) -> int:
     """:func:`run_node`'s ROS part: init, build, spin, clean up; ``interrupted`` is non-empty
-    once a SIGINT came (:func:`_sigint_noted`)."""
+    once a stop signal came (:func:`_stop_signals`; with ``own_signals`` rclpy has no handler)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     import rclpy
     from rclpy._rclpy_pybind11 import RCLError, UnknownROSArgsError
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
+    from rclpy.signals import SignalHandlerOptions
 
     try:
-        rclpy.init(args=args)
+        rclpy.init(args=args, signal_handler_options=(SignalHandlerOptions.NO if own_signals
+                                                      else SignalHandlerOptions.ALL))
     except UnknownROSArgsError as exc:  # e.g. a misspelt --ros-args flag
         print(f"{name}: error: unknown ROS arguments {exc}; see --help", file=sys.stderr)
         return 2
@@ -147,14 +171,13 @@ def _init_and_spin(factory, name: str, args, interrupted: list) -> int:
         if not interrupted:
             node = factory()
         if not interrupted:
-            rclpy.spin(node)
+            _spin(node, interrupted)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
         if interrupted or not rclpy.ok():
-            # built, or a callback in flight, while a signal shut the context down (rclpy's
-            # handler, also where SIGINT is ignored or the signal is SIGTERM): whatever failed
-            # on the shut-down context (rcl's "publisher's context is invalid"), it is a stop
+            # built, or a callback in flight, while a signal came or the context went down
+            # (rclpy's handler outside the main thread): whatever failed on the way, it is a stop
             pass
         elif isinstance(exc, (ValueError, ParameterException)):
             print(f"{name}: error: {exc}", file=sys.stderr)
