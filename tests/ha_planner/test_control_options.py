@@ -51,7 +51,13 @@ def test_presets_set_exactly_their_choices():
                                      respect_support=True,
                                      free_destination=True, require_settled=True,
                                      fallback="make_room", same_place=0.02)
-    assert ControlConfig.for_env("tabletop-rearrange", "extended").use_preconditions is False
+    tabletop = ControlConfig.for_env("tabletop-rearrange", "extended")
+    assert tabletop.use_preconditions is False and tabletop.place_inset == 0.002
+    assert ControlConfig.for_env("tabletop-rearrange").place_inset is None  # the paper's
+    assert ControlConfig.for_env("tabletop-rearrange-continuous", "extended").place_inset is None
+    for bad in (-0.001, float("nan"), float("inf")):
+        with pytest.raises(UsageError, match="place_inset"):
+            ControlConfig(place_inset=bad)
     assert ControlConfig.for_env("block-rearrange", "extended").same_place is None
     assert ControlConfig.for_env(
         "block-stack", "extended", fallback="random", sample=None).fallback == "random"
@@ -184,3 +190,29 @@ def test_act_regresses_from_the_chosen_entitys_current_and_goal_state(grid_graph
     s_t, s_g = current.state(graph.representation)[d.perm][0], goal.state(graph.representation)[0]
     np.testing.assert_allclose(action, policy._edge_action(d.i, d.j, s_t, s_g), atol=1e-6)
     assert not np.allclose(action, policy._edge_action(d.i, d.j), atol=1e-4)  # the states matter
+
+
+def test_place_inset_moves_a_regressed_place_toward_the_workspace_middle(grid_graph):
+    """Each axis of the place point moves ``place_inset`` toward the middle of the dataset's
+    workspace; the pick stays, so the displacement is the place's."""
+    bare = _with_maps(grid_graph)
+    data = {"workspace_low": [-0.3, -0.2, 0.0], "workspace_high": [0.1, 0.4, 0.1]}
+    graph = dataclasses.replace(bare, meta=dataclasses.replace(bare.meta, data_meta=data))
+    middle = np.array([-0.1, 0.1])
+    i, j = grid_node(graph, 0), grid_node(graph, 5)
+    d = graph.centroids.shape[1]
+    s_src, s_dst = W.masks[0][:d], W.masks[5][:d]
+    plain = HAPolicy(graph, ControlConfig(edge_action="regressed"))._edge_action(i, j, s_src, s_dst)
+    inset = HAPolicy(graph, ControlConfig(edge_action="regressed", place_inset=0.01))
+    # without a recorded workspace there is no middle to move toward
+    unknown = HAPolicy(bare, ControlConfig(edge_action="regressed", place_inset=0.01))
+    np.testing.assert_array_equal(unknown._edge_action(i, j, s_src, s_dst), plain)
+    moved = inset._edge_action(i, j, s_src, s_dst)
+    place, want = plain[:3] + plain[3:], (plain[:3] + plain[3:]).copy()
+    want[:2] -= np.sign(place[:2] - middle) * 0.01
+    np.testing.assert_allclose(moved[:3], plain[:3], atol=1e-7)
+    np.testing.assert_allclose(moved[:3] + moved[3:], want, atol=1e-6)
+    assert np.abs(moved - plain).max() > 0.009
+    # the stored edge action is the paper's: no inset
+    last = HAPolicy(graph, ControlConfig(place_inset=0.01))._edge_action(i, j)
+    np.testing.assert_array_equal(last, graph.edge_action[graph.edge_index[i, j]])

@@ -59,7 +59,12 @@ from .scene import (
     supporting,
 )
 
-__all__ = ["ControlConfig", "Decision", "Explanation", "align", "HAPolicy"]
+__all__ = ["ControlConfig", "Decision", "Explanation", "align", "HAPolicy", "PLACE_INSET"]
+
+#: the extended preset's ``place_inset`` (m) where goals touch the workspace's edge: robogym's
+#: grid puts each box on its cell's corner, so tabletop-rearrange's first row and column of goals
+#: lie on the edge (chosen on --seed 1: data/graphs/README.md)
+PLACE_INSET = {"tabletop-rearrange": 0.002}
 
 
 @dataclass(frozen=True)
@@ -82,6 +87,10 @@ class ControlConfig:
     # nodes whose mean points lie within this many metres are one place (places.py); None or 0
     # (``--option same_place=0``): every node is its own place
     same_place: float | None = None
+    # metres a regressed place point moves toward the middle of the dataset's workspace on each
+    # axis (not in the paper): a goal whose footprint touches the workspace edge (robogym puts
+    # each box on its cell's corner) is then not missed by a map's micrometres; None or 0: none
+    place_inset: float | None = None
 
     @classmethod
     def for_env(cls, env: str, preset: str = "paper", **overrides) -> "ControlConfig":
@@ -90,7 +99,8 @@ class ControlConfig:
         ``paper``: Alg. 2 as published, with preconditions only where entities depend on each
         other (block-stack, Appx. B.3). ``extended``: regressed edge actions, the support /
         free-destination / settled-support filters and the make-room fallback (see scene.py,
-        fallback.py), which the oracle evaluations motivate (data/graphs/README.md).
+        fallback.py), which the oracle evaluations motivate (data/graphs/README.md), and
+        :data:`PLACE_INSET` where goals touch the workspace's edge.
         """
         if preset not in PRESETS:
             raise UsageError(f"preset must be one of {PRESETS}, got {preset!r}")
@@ -101,6 +111,8 @@ class ControlConfig:
                      "require_settled": True, "fallback": "make_room"}
             if base["use_preconditions"]:  # chosen on --seed 1 tasks (data/graphs/README.md)
                 base["same_place"] = 0.02
+            if env in PLACE_INSET:
+                base["place_inset"] = PLACE_INSET[env]
         return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
 
     def __post_init__(self) -> None:
@@ -109,8 +121,10 @@ class ControlConfig:
                                      ("fallback", self.fallback, FALLBACKS)):
             if value not in allowed:
                 raise UsageError(f"{name} must be one of {allowed}, got {value!r}")
-        if self.same_place is not None and not self.same_place >= 0:
-            raise UsageError(f"same_place must be a distance >= 0 or None, got {self.same_place}")
+        for name in ("same_place", "place_inset"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value < float("inf"):
+                raise UsageError(f"{name} must be a distance >= 0 or None, got {value}")
 
 
 @dataclass(frozen=True)
@@ -204,6 +218,11 @@ class HAPolicy:
         self._background = float(build.background_fraction)
         self._min_present = MIN_TOKENS if config.min_present is None else config.min_present
         self._paths = ShortestPaths(graph) if config.fallback == "shortest_path" else None
+        data = graph.meta.data_meta or {}
+        low, high = data.get("workspace_low"), data.get("workspace_high")
+        #: x-y middle of the dataset's workspace (place_inset), None where it is not recorded
+        self._middle = (None if low is None or high is None else
+                        (np.asarray(low, np.float64)[:2] + np.asarray(high, np.float64)[:2]) / 2)
 
     # ---- Alg. 2 --------------------------------------------------------------------------
     def act(self, current: Entities, goal: Entities) -> tuple[np.ndarray, Decision]:
@@ -350,6 +369,9 @@ class HAPolicy:
                     pick = apply_node_map(g.node_pick_map, i, s_src, g.node_pick_bounds)
                 if s_dst is not None:
                     place = apply_node_map(g.node_place_map, j, s_dst, g.node_place_bounds)
+                    if self.config.place_inset and self._middle is not None:
+                        place = place.copy()
+                        place[:2] -= np.sign(place[:2] - self._middle) * self.config.place_inset
             return np.concatenate([pick, place - pick]).astype(np.float32)
         e = g.edge_index[i, j]
         return (g.edge_action if how == "last" else g.edge_action_mean)[e].copy()
