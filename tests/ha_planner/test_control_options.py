@@ -202,7 +202,8 @@ def test_place_inset_moves_a_regressed_place_toward_the_workspace_middle(grid_gr
     i, j = grid_node(graph, 0), grid_node(graph, 5)
     d = graph.centroids.shape[1]
     s_src, s_dst = W.masks[0][:d], W.masks[5][:d]
-    plain = HAPolicy(graph, ControlConfig(edge_action="regressed"))._edge_action(i, j, s_src, s_dst)
+    plain = HAPolicy(graph, ControlConfig(edge_action="regressed"))._edge_action(i, j, s_src,
+                                                                                 s_dst)
     inset = HAPolicy(graph, ControlConfig(edge_action="regressed", place_inset=0.01))
     # without a recorded workspace there is no middle to move toward
     unknown = HAPolicy(bare, ControlConfig(edge_action="regressed", place_inset=0.01))
