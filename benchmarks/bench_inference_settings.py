@@ -12,7 +12,8 @@ Per variant and object count: Alg. 2's align on ``--tasks`` evaluation tasks of 
 ``--graph``: also HA's score on dSLATE entities from that variant, ``ha eval --seed 1 --episodes
 20 --seeds 5`` with the paper and the extended preset. A variant whose identity features widen z
 uses a copy of the graph whose recorded z width is the variant's (Alg. 1 reads no z; the nodes
-and edges are the graph's). Writes benchmarks/results/inference-settings-<env>.json.
+and edges are the graph's). Writes benchmarks/results/inference-settings-<env>.json (rows of
+other variants already there are kept).
 """
 from __future__ import annotations
 
@@ -64,6 +65,9 @@ def main() -> int:
     parser.add_argument("--tasks", type=int, default=100)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("out/inference-settings"))
+    parser.add_argument("--results", type=Path,
+                        help="results file (default: benchmarks/results/"
+                             "inference-settings-ENV.json; an existing one gains these rows)")
     args = parser.parse_args()
 
     from ha_lab.cli import main as ha
@@ -96,10 +100,14 @@ def main() -> int:
                 row["ha"][preset] = {str(r["objects"]): r["mean"] for r in scores}
         print(json.dumps(row), flush=True)
         rows.append(row)
-    RESULTS.mkdir(exist_ok=True)
-    write_json(RESULTS / f"inference-settings-{args.env}.json",
-               {"env": args.env, "checkpoint": str(source), "seed": args.seed,
-                "tasks": args.tasks, "rows": rows, **provenance()})
+    path = args.results or RESULTS / f"inference-settings-{args.env}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    earlier = json.loads(path.read_text())["rows"] if path.exists() else []
+    mine = {r["variant"] for r in rows}
+    write_json(path, {"env": args.env, "checkpoint": str(source), "seed": args.seed,
+                      "tasks": args.tasks,
+                      "rows": [r for r in earlier if r["variant"] not in mine] + rows,
+                      **provenance()})
     return 0
 
 
