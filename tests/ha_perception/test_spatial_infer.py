@@ -41,8 +41,8 @@ def test_the_inference_path_gives_the_training_loops_entities(env, objects, slot
         out = perception.model.encode(torch.from_numpy(pair[:, None]), None, slots,
                                       perception.model.cfg.infer_iterations)
     plain = out["slots"][:, 0].numpy()
-    dz = perception.z_dim
-    np.testing.assert_allclose(fast.z, plain[..., :dz], atol=1e-3)
+    dz = perception.model.cfg.slots.z_dim  # the slot vector; identity features follow it in z
+    np.testing.assert_allclose(fast.z[..., :dz], plain[..., :dz], atol=1e-3)
     np.testing.assert_allclose(fast.s, plain[..., dz:], atol=1e-3)
     np.testing.assert_allclose(fast.attn, out["attn"][:, 0].numpy(), atol=1e-3)
 

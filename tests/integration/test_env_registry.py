@@ -62,17 +62,21 @@ def test_the_registry_holds_the_papers_and_the_envs_constants():
         "tabletop-rearrange": ("HA/TabletopRearrange-v0", "MuJoCo", 64, "xy", "s", 45, False,
                                "demonstration", "tabletop-rearrange", True),
         "tabletop-rearrange-continuous": ("HA/TabletopRearrangeContinuous-v0", "MuJoCo", 64, "xy",
-                                          "s", 45, False, "random", "tabletop-rearrange", False),
+                                          "s", 45, False, "random",
+                                          "tabletop-rearrange-continuous", False),
     }
 
 
-def test_look_alike_envs_share_the_shipped_checkpoint():
+def test_every_env_has_its_own_shipped_checkpoint_trained_on_it():
+    """Issue 38: the fixed-grid tabletop env's look changed (the fork's placement area, a wider
+    table, the 256-pixel render), so it no longer shares the continuous variant's weights."""
+    from ha_perception import checkpoint as ckpt
     from ha_perception.api import default_checkpoint
 
-    assert default_checkpoint("tabletop-rearrange-continuous") == default_checkpoint(
-        "tabletop-rearrange")
-    assert default_checkpoint("tabletop-rearrange").name == "tabletop-rearrange"
-    assert default_checkpoint("block-stack").name == "block-stack"
+    for name in ENVS:
+        directory = default_checkpoint(name)
+        assert directory.name == name
+        assert ckpt.read_config(directory)["env"] == name
 
 
 def test_object_counts_one_rule_per_env_for_the_cli_the_envs_and_the_sim_bridge():

@@ -61,10 +61,13 @@ CPU_INPUT = {"block-rearrange": (32, 1), "block-stack": (32, 1), "tabletop-rearr
 #: the ``cpu`` preset's inference settings per env where they differ from the config's defaults,
 #: chosen on the shipped checkpoint (why, and the figures: its COMMAND.md, "Inference
 #: settings"). Block-stack moves each slot's predicted position onto the frame's own blob seeds;
-#: tabletop lets the Gaussian prior around each seed alone decide the attention, in 4 iterations
+#: tabletop lets the Gaussian prior around each seed alone decide the attention, in 4 iterations,
+#: and the fixed-grid env also seeds objects too small for a blob and aligns on colour and area
 CPU_INFERENCE: dict[str, dict[str, Any]] = {
     "block-stack": {"spatial": {"infer_reseed": True}},
-    "tabletop-rearrange": {"infer_iterations": 4, "spatial": {"infer_appearance": 0.0}},
+    "tabletop-rearrange": {"infer_iterations": 4, "spatial": {
+        "infer_appearance": 0.0, "infer_small_seeds": 1.0, "align_colour": 10.0,
+        "align_area": 2.0}},
     "tabletop-rearrange-continuous": {"infer_iterations": 4, "spatial": {"infer_appearance": 0.0}},
 }
 

@@ -75,10 +75,13 @@ CLUSTERS = {
                    "minutes like it (6,858 steps, against 6,516), with its own graph "
                    "(`results/dslate/paper-losses`).",
     "tabletop-rearrange": "Graphs: Table 7's 45 clusters, on dSLATE and on oracle entities (s = "
-                          "x, y); not tuned. robogym's fixed grid and the paper fork's "
-                          "demonstration datasets (`ha_sim_bridge/envs/tabletop.py`); the "
-                          "perception checkpoint is the one trained on the continuous variant's "
-                          "data. " + _LATER,
+                          "x, y); not tuned. robogym's fixed grid on the fork's 0.6075 x 0.58178 "
+                          "placement area, the fork's 256-pixel render resized to 64, and its "
+                          "demonstration datasets (`ha_sim_bridge/envs/tabletop.py`; issue 38, "
+                          "2026-12-25: every row here was rerun on them). The perception "
+                          "checkpoint was trained on this env's data; the extended preset moves "
+                          "a regressed place point 2 mm toward the workspace's middle "
+                          "(`place_inset`).",
     "tabletop-rearrange-continuous": (
         "Beyond the paper: continuous positions and random-move datasets (the paper's task is "
         "tabletop-rearrange above). Graphs: Table 7's 45 clusters, on dSLATE and on oracle "
