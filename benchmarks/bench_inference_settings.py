@@ -44,13 +44,14 @@ def scratch_checkpoint(source: Path, overrides: list[str], out: Path) -> Path:
 
 def graph_for(graph: Path, z_width: int, out: Path) -> Path:
     """``graph``, or a copy of it that records z of width ``z_width``."""
-    meta = json.loads((graph / "graph.json").read_text())
-    widths = meta.get("entity_widths") or {}
+    data = json.loads((graph / "graph.json").read_text())
+    widths = data["meta"].get("entity_widths") or {}
     if widths.get("z", z_width) == z_width:
         return graph
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(graph / "graph.npz", out / "graph.npz")
-    write_json(out / "graph.json", {**meta, "entity_widths": {**widths, "z": z_width}})
+    meta = {**data["meta"], "entity_widths": {**widths, "z": z_width}}
+    write_json(out / "graph.json", {**data, "meta": meta})
     return out
 
 
