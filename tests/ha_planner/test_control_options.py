@@ -52,7 +52,8 @@ def test_presets_set_exactly_their_choices():
                                      free_destination=True, require_settled=True,
                                      fallback="make_room", same_place=0.02)
     tabletop = ControlConfig.for_env("tabletop-rearrange", "extended")
-    assert tabletop.use_preconditions is False and tabletop.place_inset == 0.002
+    assert tabletop.use_preconditions is False and tabletop.place_inset == 0.01  # dSLATE's
+    assert ControlConfig.for_env("tabletop-rearrange", "extended", "oracle").place_inset == 0.002
     assert ControlConfig.for_env("tabletop-rearrange").place_inset is None  # the paper's
     assert ControlConfig.for_env("tabletop-rearrange-continuous", "extended").place_inset is None
     for bad in (-0.001, float("nan"), float("inf")):

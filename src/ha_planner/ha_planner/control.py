@@ -61,10 +61,11 @@ from .scene import (
 
 __all__ = ["ControlConfig", "Decision", "Explanation", "align", "HAPolicy", "PLACE_INSET"]
 
-#: the extended preset's ``place_inset`` (m) where goals touch the workspace's edge: robogym's
-#: grid puts each box on its cell's corner, so tabletop-rearrange's first row and column of goals
-#: lie on the edge (chosen on --seed 1: data/graphs/README.md)
-PLACE_INSET = {"tabletop-rearrange": 0.002}
+#: the extended preset's ``place_inset`` (m) per entity source where goals touch the workspace's
+#: edge: robogym's grid puts each box on its cell's corner, so tabletop-rearrange's first row and
+#: column of goals lie on the edge; learned states regress points less exactly than the oracle's
+#: (chosen on --seed 1: data/graphs/README.md)
+PLACE_INSET = {"tabletop-rearrange": {"oracle": 0.002, "dslate": 0.01}}
 
 
 @dataclass(frozen=True)
@@ -93,14 +94,15 @@ class ControlConfig:
     place_inset: float | None = None
 
     @classmethod
-    def for_env(cls, env: str, preset: str = "paper", **overrides) -> "ControlConfig":
+    def for_env(cls, env: str, preset: str = "paper", entities: str | None = None,
+                **overrides) -> "ControlConfig":
         """Choices for an env; ``overrides`` (None values ignored) win.
 
         ``paper``: Alg. 2 as published, with preconditions only where entities depend on each
         other (block-stack, Appx. B.3). ``extended``: regressed edge actions, the support /
         free-destination / settled-support filters and the make-room fallback (see scene.py,
         fallback.py), which the oracle evaluations motivate (data/graphs/README.md), and
-        :data:`PLACE_INSET` where goals touch the workspace's edge.
+        :data:`PLACE_INSET` for the ``entities`` source where goals touch the workspace's edge.
         """
         if preset not in PRESETS:
             raise UsageError(f"preset must be one of {PRESETS}, got {preset!r}")
@@ -111,8 +113,8 @@ class ControlConfig:
                      "require_settled": True, "fallback": "make_room"}
             if base["use_preconditions"]:  # chosen on --seed 1 tasks (data/graphs/README.md)
                 base["same_place"] = 0.02
-            if env in PLACE_INSET:
-                base["place_inset"] = PLACE_INSET[env]
+            if env in PLACE_INSET:  # the graph's entity source (None: dSLATE, the stack's)
+                base["place_inset"] = PLACE_INSET[env][entities or "dslate"]
         return cls(**(base | {k: v for k, v in overrides.items() if v is not None}))
 
     def __post_init__(self) -> None:

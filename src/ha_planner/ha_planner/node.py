@@ -103,7 +103,7 @@ class PlannerNode(Node):
     def _check(p: dict) -> ControlConfig:
         PlannerConfig(**p)  # each value inside its declared choices and range (one-line refusal)
         choices = {k: p[k] or None for k in ("sample", "edge_action", "fallback")}  # "": preset's
-        return ControlConfig.for_env(p["env"], p["preset"], **choices)
+        return ControlConfig.for_env(p["env"], p["preset"], p["entities"], **choices)
 
     def _load(self, p: dict) -> HAPolicy:
         config = self._check(p)

@@ -184,6 +184,7 @@ class HAMethod:
         self.graph = load_graph(path, spec.env)
         self.env, self.path, self._checked = spec.env, path, False
         self.control = ControlConfig.for_env(spec.env, spec.options.get("preset", "paper"),
+                                             spec.entities,
                                              **dict(spec.options.get("control", {})))
         # the planner node's gate: a graph of other entities at once (before dSLATE loads), then
         # the source's slot states (other weights or widths)
