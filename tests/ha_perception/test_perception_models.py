@@ -63,15 +63,18 @@ def test_the_shipped_checkpoint_is_spatial_slots(shipped):
     assert type(shipped[0].model) is SpatialSlots
 
 
-@pytest.mark.parametrize("env", ["block-rearrange", "block-stack", "tabletop-rearrange"])
+@pytest.mark.parametrize("env", ["block-rearrange", "block-stack", "tabletop-rearrange",
+                                 "tabletop-rearrange-continuous"])
 def test_a_shipped_checkpoint_loads_bit_identically(env):
     """Every tensor of the shipped file is the model's, under today's names: the slot attention
-    layers of a format-4 (or older) file are its core's since format 5."""
+    layers of a format-4 (or older) file are its core's since format 5 (tabletop-rearrange's
+    weights of 2026-12-25 were saved under today's names)."""
     path = default_checkpoint(env)
     model, _ = ckpt.load_model(path)
     raw = torch.load(path / ckpt.WEIGHTS, weights_only=True)
     state = model.state_dict()
-    assert "slot_attention.to_q.weight" in raw and "slot_attention.core.to_q.weight" in state
+    assert "slot_attention.core.to_q.weight" in state
+    assert ("slot_attention.to_q.weight" in raw) is (env != "tabletop-rearrange")
     renamed = ckpt.upgrade_state(raw, model)
     assert len(renamed) == len(raw) == len(state) and set(renamed) == set(state)
     for (old, tensor), new in zip(raw.items(), renamed):
