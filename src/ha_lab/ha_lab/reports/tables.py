@@ -78,7 +78,9 @@ CLUSTERS = {
                           "x, y); not tuned. robogym's fixed grid on the fork's 0.6075 x 0.58178 "
                           "placement area, the fork's 256-pixel render resized to 64, and its "
                           "demonstration datasets (`ha_sim_bridge/envs/tabletop.py`; issue 38, "
-                          "2026-12-25: every row here was rerun on them). The perception "
+                          "2026-12-25: every row here was rerun on them; MPC and IQL were not, "
+                          "and their rows on the paper's whole table are in "
+                          "`results/baselines/tabletop-rearrange/paper-table`). The perception "
                           "checkpoint was trained on this env's data; the extended preset moves "
                           "a regressed place point 2 mm toward the workspace's middle "
                           "(`place_inset`).",
