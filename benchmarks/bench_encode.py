@@ -82,11 +82,12 @@ def setup(env: str, slots: int, compile: bool) -> tuple[dict, dict]:
         modes["compiled"] = lambda: fast.encode(pair, num_slots=slots)
     plain = modes["plain"]()
     row["max_entity_diff"] = {}
+    dz = perception.model.cfg.slots.z_dim  # the slot vector; identity features follow it in z
     for name in modes:
         if name != "plain":
             ent = modes[name]()
-            row["max_entity_diff"][name] = float(np.abs(np.concatenate([ent.z, ent.s], -1)
-                                                        - plain).max())
+            row["max_entity_diff"][name] = float(np.abs(np.concatenate([ent.z[..., :dz], ent.s],
+                                                                       -1) - plain).max())
     return row, modes
 
 
