@@ -82,8 +82,8 @@ CLUSTERS = {
                           "and their rows on the paper's whole table are in "
                           "`results/baselines/tabletop-rearrange/paper-table`). The perception "
                           "checkpoint was trained on this env's data; the extended preset moves "
-                          "a regressed place point 2 mm toward the workspace's middle "
-                          "(`place_inset`).",
+                          "a regressed place point toward the workspace's middle (`place_inset`: "
+                          "2 mm on oracle entities, 10 mm on dSLATE).",
     "tabletop-rearrange-continuous": (
         "Beyond the paper: continuous positions and random-move datasets (the paper's task is "
         "tabletop-rearrange above). Graphs: Table 7's 45 clusters, on dSLATE and on oracle "
