@@ -45,8 +45,8 @@ Rules:
   table's centre, which only moves it in the image). A place keeps the footprint inside it (the
   fork's ``is_valid_action``). The paper's "the table dimensions are 0.6 by 0.8" is the drawn
   table (widened to cover the area); ``TabletopConfig(placement_area=PAPER_TABLE)`` places the
-  tasks on all of it, as this env did before (oracle HA on ``--seed 1``, 4 / 7 objects: 0.557 /
-  0.503 there, 0.748 / 0.736 on the fork's area; ``benchmarks/bench_tabletop_variants.py``).
+  tasks on all of it, as this env did before (oracle HA on ``--seed 1``, 4 / 7 objects: 0.525 /
+  0.489 there, 0.748 / 0.736 on the fork's area; ``benchmarks/bench_tabletop_variants.py``).
 * **object size**: the largest half-extent is 0.05 m, robogym's ``normalized_mesh_size``. The
   fork also multiplies it by ``mesh_scale`` 1.5 (``MAKE_ENV_ARGS``); that is not followed: with
   0.075 m objects robogym's grid has fewer than 2N cells from 6 objects on, so the paper's rule
