@@ -59,7 +59,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
     pairs = scenes(env, objects, 20)
     rows = []
     for preset in PRESETS:
-        policy = HAPolicy(graph, ControlConfig.for_env(env, preset),
+        policy = HAPolicy(graph, ControlConfig.for_env(env, preset, graph.meta.entities),
                           random_action=lambda: np.zeros(6, np.float32), seed=0)
         for cur, goal in pairs[:5]:  # warm-up (imports, caches)
             policy.act(cur, goal)
