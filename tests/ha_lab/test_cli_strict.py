@@ -77,6 +77,37 @@ def test_ha_options_are_typed_by_the_control_config(tmp_path):
         _options(args)
 
 
+@pytest.mark.parametrize("method, option, says", [
+    ("rand", "nonsense=1", "unknown rand option(s) ['nonsense']; known: none"),
+    ("bc", "thread=2", "unknown bc option(s) ['thread']; known: ['threads']"),
+    ("mgs", "graph=x", "unknown mgs option(s) ['graph']; known: ['mgs_graph']"),
+    ("mpc", "horizon=1.5", "--option horizon must be int, got 1.5"),
+    ("ha", "nonsense=1", "unknown ha control option(s) ['nonsense']; known: "),
+])
+def test_an_option_the_method_does_not_take_is_refused(tmp_path, method, option, says):
+    """Found by hand (issue 40's sweep): ``ha eval --method rand --option nonsense=1`` ran and
+    ignored it."""
+    from ha_lab.cli.eval import _options
+
+    args = cli.build_parser().parse_args(
+        ["eval", "--env", "block-rearrange", "--method", method, "--out", str(tmp_path),
+         "--option", option])
+    with pytest.raises(UsageError) as err:
+        _options(args)
+    assert str(err.value).startswith(says)
+
+
+def test_a_method_registered_at_run_time_takes_any_option(tmp_path, monkeypatch):
+    from ha_lab.cli.eval import _options
+    from ha_lab.eval import methods
+
+    monkeypatch.setitem(methods.METHODS, "mine", "ha_lab.eval.methods:build_rand")
+    args = cli.build_parser().parse_args(
+        ["eval", "--env", "block-rearrange", "--method", "mine", "--out", str(tmp_path),
+         "--option", "depth=3"])
+    assert _options(args) == {"depth": 3}
+
+
 @pytest.mark.parametrize("args, says", [
     (("--horizon-factor", "nan"), "argument --horizon-factor: must be a finite number, got 'nan'"),
     (("--episodes", "0"), "argument --episodes: must be in [1, 1000000], got 0"),

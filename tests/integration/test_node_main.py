@@ -59,6 +59,35 @@ def test_a_params_file_that_does_not_suit_the_node_is_one_line_and_it_does_not_s
     assert said in err[0], err
 
 
+@pytest.mark.parametrize("value, why", [("seven", "expecting type 'INTEGER'"),
+                                        ("99", "out of range")])
+def test_a_bad_value_from_a_params_file_names_the_file(tmp_path, capsys, value, why):
+    """Found by hand (issue 40's sweep): ``objects: seven`` or ``objects: 99`` in a params file
+    was one line that did not say which of the node's files or -p flags set it."""
+    path = _params_file(tmp_path, f"/**:\n  ros__parameters:\n    objects: {value}\n")
+    argv = ["--ros-args", "-r", "__node:=sim_bridge", "--params-file", str(path)]
+    assert sim_bridge_main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and why in err[0], err
+    assert err[0].endswith(f"(set by params file {path}, section '/**')"), err
+
+
+def test_where_a_parameter_is_set_names_each_flag_and_file_that_sets_it(tmp_path):
+    from ha_msgs_py.params_files import set_by
+
+    path = _params_file(tmp_path, "/**/planner:\n  ros__parameters:\n    mode: auto\n"
+                                  "sim_bridge:\n  ros__parameters:\n    objects: 4\n")
+    argv = ["x", "--ros-args", "--params-file", str(path)]
+    assert set_by(argv, "planner", "mode") == f"params file {path}, section '/**/planner'"
+    assert set_by(argv, "planner", "objects") is None  # its section is the sim bridge's
+    assert set_by([*argv, "-p", "objects:=5"], "sim_bridge", "objects") == (
+        f"params file {path}, section 'sim_bridge' and -p objects:=5")
+    assert set_by(["x", "--ros-args", "-p", "planner:mode:=auto"], "planner", "mode") == (
+        "-p planner:mode:=auto")
+    assert set_by(["x", "--ros-args", "-p", "planner:mode:=auto"], "sim_bridge", "mode") is None
+    assert set_by(["x"], "planner", "mode") is None
+
+
 @pytest.mark.parametrize("main, name, key, meant", [
     (perception_main, "perception", "num_slot", "num_slots"),
     (planner_main, "planner", "graf", "graph")])

@@ -7,6 +7,7 @@ moment) sees the previous complete file or the new one, never half of one. A wri
 target file. :func:`remove_stale_temporaries` removes the temporary files a killed writer left.
 :func:`replace_dir` replaces a whole directory as one unit (a new one written beside it, then
 renamed), and :func:`finished_dir` finds it again after a kill between the renames.
+:func:`read_image` reads a picture (PNG, JPEG) or says in one line why it cannot.
 :func:`make_dir` makes an output directory, saying why a path cannot be one (a symlink loop is
 not "File exists"); :func:`append_text` appends to a log, naming it when that fails.
 
@@ -31,7 +32,7 @@ from .errors import UsageError
 
 __all__ = ["atomic_write", "atomic_write_text", "atomic_write_bytes", "append_text", "make_dir",
            "write_json", "json_text", "replace_dir", "finished_dir", "remove_stale_temporaries",
-           "read_versioned_json"]
+           "read_versioned_json", "read_image"]
 
 #: the temporary name of an atomic write: ``<name>.<pid>-<8 hex>.tmp``
 _TMP = re.compile(r"^(?P<name>.+)\.(?P<pid>\d+)-[0-9a-f]{8}\.tmp$")
@@ -251,3 +252,23 @@ def read_versioned_json(path: str | os.PathLike, formats: Container[str], error:
     if not isinstance(doc, dict) or doc.get("format") not in formats:
         raise error(wrong_format)
     return doc
+
+
+def read_image(path: str | os.PathLike):
+    """The picture at ``path`` as a uint8 array [H, W, C] (imageio), or a ``ValueError`` of one
+    line naming the file: missing, unreadable, or not an image format imageio knows (whose own
+    message suggests plugins to install)."""
+    import imageio.v3 as iio
+    import numpy as np
+
+    try:
+        image = np.asarray(iio.imread(path))
+    except Exception as exc:  # the OS's error, or imageio's: no plugin reads it, or the plugin's
+        text = getattr(exc, "strerror", None) or str(exc).strip() or type(exc).__name__
+        first = text.splitlines()[0]
+        if "backend" in first or "plugin" in first:
+            first = "not an image file (PNG or JPEG)"
+        raise ValueError(f"cannot read image {path}: {first}") from None
+    if image.dtype != np.uint8:
+        raise ValueError(f"{path}: expected 8-bit colour, got {image.dtype}")
+    return image

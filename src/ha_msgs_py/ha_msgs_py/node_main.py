@@ -180,7 +180,7 @@ def _init_and_spin(factory, name: str, args, interrupted: list, own_signals: boo
             # (rclpy's handler outside the main thread): whatever failed on the way, it is a stop
             pass
         elif isinstance(exc, (ValueError, ParameterException)):
-            print(f"{name}: error: {exc}", file=sys.stderr)
+            print(f"{name}: error: {exc}{_origin(exc, name, args)}", file=sys.stderr)
             return 2
         else:
             raise
@@ -189,6 +189,16 @@ def _init_and_spin(factory, name: str, args, interrupted: list, own_signals: boo
             node.destroy_node()
         rclpy.try_shutdown()
     return 0
+
+
+def _origin(exc: Exception, name: str, args) -> str:
+    """`` (set by ...)``: which ``-p`` or params file set the parameter a start-up error names
+    (rclpy's ParameterException ends its message with ``: NAME``), or nothing."""
+    from .params_files import set_by
+
+    param = str(exc).rpartition(": ")[2].strip()
+    where = set_by(sys.argv if args is None else args, name, param) if param else None
+    return f" (set by {where})" if where else ""
 
 
 def run_script(module: str) -> int:

@@ -20,7 +20,8 @@ from pathlib import Path
 
 from .errors import UsageError
 
-__all__ = ["NODE_NAMES", "check_params_files", "node_name", "params_files", "section_matches"]
+__all__ = ["NODE_NAMES", "check_params_files", "node_name", "params_files", "section_matches",
+           "set_by"]
 
 #: the names of HA's nodes, those ``node_main.run_node`` starts
 NODE_NAMES = ("sim_bridge", "perception", "planner", "recorder")
@@ -171,3 +172,27 @@ def check_params_files(argv: Iterable[str], name: str, params: Iterable[str]) ->
     fqn = node_name(argv, name)
     for path in params_files(argv):
         check_params_file(path, fqn, params)
+
+
+def set_by(argv: Iterable[str], name: str, param: str) -> str | None:
+    """Where ``argv``'s ROS arguments set the parameter ``param`` of the node ``name`` (each
+    ``-p`` for it and each params file with a matching section that holds it), as words for an
+    error line; None where nothing sets it."""
+    argv = list(argv)
+    fqn, where = node_name(argv, name), []
+    for flag, value in _ros_arguments(argv):
+        if flag in ("-p", "--param"):
+            node, _, key = value.split(":=", 1)[0].rpartition(":")
+            if key == param and node in ("", name):
+                where.append(f"-p {value}")
+        elif flag == "--params-file":
+            try:
+                doc = _load(value)
+            except UsageError:
+                continue
+            for key, section in (doc.items() if isinstance(doc, dict) else ()):
+                values = section.get("ros__parameters") if isinstance(section, dict) else None
+                if (isinstance(values, dict) and section_matches(key, fqn)
+                        and param in _leaves(values)):
+                    where.append(f"params file {value}, section {key!r}")
+    return " and ".join(where) or None

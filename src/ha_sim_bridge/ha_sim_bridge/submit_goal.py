@@ -19,21 +19,19 @@ import os
 import sys
 
 from ha_msgs_py.fields import bounded_float, bounded_int, doc_summary
+from ha_msgs_py.files import read_image
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
 
 
 def read_goal(path: str, size: int | None):
-    import imageio.v3 as iio
     import numpy as np
 
-    img = np.asarray(iio.imread(path))
+    img = read_image(path)
     if img.ndim == 2:
         img = np.repeat(img[..., None], 3, axis=2)
     if img.ndim != 3 or img.shape[2] not in (3, 4):
         raise ValueError(f"{path}: expected an RGB(A) or grey image, got shape {img.shape}")
-    if img.dtype != np.uint8:
-        raise ValueError(f"{path}: expected 8-bit colour, got {img.dtype}")
     img = img[..., :3]
     if size:
         rows = (np.arange(size) * img.shape[0] / size).astype(int)

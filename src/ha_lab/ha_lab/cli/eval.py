@@ -81,11 +81,13 @@ def _options(args) -> dict:
     rather than kept as a truthy string."""
     pairs = [split_option(item) for item in args.option]
     types = option_types(args.method)
-    if args.method == "ha":  # --option KEY=JSON sets any ControlConfig field for ha
+    if types is not None:  # for ha: any ControlConfig field
         bad = sorted({k for k, _ in pairs} - set(types))
         if bad:
-            raise UsageError(f"unknown ha control option(s) {bad}; known: {sorted(types)}")
-    opts = {key: parse_option(key, value, types.get(key)) for key, value in pairs}
+            what = "control option(s)" if args.method == "ha" else "option(s)"
+            raise UsageError(f"unknown {args.method} {what} {bad}; known: "
+                             f"{sorted(types) or 'none'}")
+    opts = {key: parse_option(key, value, (types or {}).get(key)) for key, value in pairs}
     if args.method == "ha":
         control = opts | {k: getattr(args, k) for k in _CONTROL_FLAGS
                           if getattr(args, k) is not None}

@@ -74,7 +74,7 @@ def axis_kind(key: str, method: str) -> tuple[str, str, object]:
         return "spec", "num_slots", typing.get_type_hints(MethodSpec)["num_slots"]
     if key in EVAL_AXES:
         return "eval", key, typing.get_type_hints(EvalConfig)[key]
-    types = option_types(method)
+    types = option_types(method) or {}
     if key in types:
         return "option", key, types[key]
     known = ["buffer", "slots", *EVAL_AXES, *sorted(graph), *sorted(types)]

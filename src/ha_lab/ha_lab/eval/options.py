@@ -7,17 +7,25 @@ import json
 
 from ha_msgs_py.errors import UsageError
 
-__all__ = ["OPTION_TYPES", "option_types", "split_option", "parse_option"]
+__all__ = ["METHOD_OPTIONS", "option_types", "split_option", "parse_option"]
 
-#: the declared types of the other methods' options (ha's are ControlConfig's field types)
-OPTION_TYPES = {"threads": int, "compile": bool, "mgs_graph": str}
+#: each built-in method's options and their declared types (ha's are ControlConfig's fields);
+#: a method registered at run time (``register_method``) declares none, so any option reaches it
+METHOD_OPTIONS: dict[str, dict[str, type]] = {
+    "rand": {},
+    "mpc": {"threads": int, "compile": bool, "horizon": int, "iterations": int,
+            "population": int, "elite_ratio": float, "slot_iterations": int},
+    "mgs": {"mgs_graph": str},
+    "bc": {"threads": int},
+    "iql": {"threads": int},
+}
 
 
-def option_types(method: str) -> dict:
+def option_types(method: str) -> dict | None:
     """Option name -> type: for ha every :class:`ha_planner.control.ControlConfig` field, for the
-    other methods :data:`OPTION_TYPES`."""
+    other built-in methods :data:`METHOD_OPTIONS`; None for a method that declares none."""
     if method != "ha":
-        return dict(OPTION_TYPES)
+        return dict(METHOD_OPTIONS[method]) if method in METHOD_OPTIONS else None
     import typing
     from dataclasses import fields
 

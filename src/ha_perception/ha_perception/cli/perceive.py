@@ -39,7 +39,7 @@ def run_perceive(args: argparse.Namespace) -> int:
 
     import imageio.v3 as iio
 
-    from ha_msgs_py.files import atomic_write_bytes
+    from ha_msgs_py.files import atomic_write_bytes, read_image
 
     from ..api import Perception, default_checkpoint
     from ..render import mask_panel
@@ -49,9 +49,9 @@ def run_perceive(args: argparse.Namespace) -> int:
     perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env),
                                             args.device)
     try:
-        image = iio.imread(args.image)
-    except (OSError, ValueError) as exc:
-        raise UsageError(f"cannot read image {args.image}: {exc}") from None
+        image = read_image(args.image)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if image.ndim == 2:
         image = image[..., None].repeat(3, -1)
     if image.ndim != 3 or image.shape[0] != image.shape[1]:
