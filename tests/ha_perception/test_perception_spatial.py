@@ -424,6 +424,45 @@ def test_small_components_take_the_seeds_the_blobs_leave_empty():
     assert (touching[0, 1] == EMPTY_POSITION).all()
 
 
+def test_fill_gives_the_seeds_left_empty_to_a_blob_of_touching_objects():
+    """A 16-token object with a 4-token one beside it is one blob whose half (10 tokens) is below
+    the split rule's 0.75 x 16: its second seed stays empty unless ``fill``; then the blob is cut
+    in two and the small object's side gets a seed. A seed still goes to a small object first."""
+    g = 16
+    fg = squares(g, [(2, 6, 2, 6), (3, 5, 6, 8)])  # 4 x 4 tokens, 2 x 2 touching its right side
+    args = (grid_coords(g), 2, 8, 0.5 / g, 0.25, 0.75 * 16)
+    off, _ = seed_slots(fg, *args)
+    assert (off[0, 1] == EMPTY_POSITION).all()
+    on, sigma = seed_slots(fg, *args, fill=True)
+    assert (on[0] >= 0).all() and (sigma[0] > 10 * EMPTY_SIGMA).all()
+    assert max(on[0, :, 0].tolist()) > 6 / g  # one seed right of the large object's centre
+    assert on[0, :, 0].min().item() < centre(g, 2, 6, 2, 6)[0]
+    # a 2 x 2-pixel object elsewhere (no blob token) takes the spare seed before the blob does
+    fg[0, 12 * g + 12] = 0.5
+    small, _ = seed_slots(fg, *args, small_mass=0.25, fill=True)
+    blob = grid_coords(g)[fg[0] == 1].mean(0)  # the blob's mean, with its one seed
+    assert small[0, 0].tolist() == pytest.approx(blob.tolist(), abs=1e-6)
+    assert small[0, 1].tolist() == pytest.approx(grid_coords(g)[12 * g + 12].tolist(), abs=1e-6)
+    # nothing to fill: one seed per token at most
+    dot = squares(g, [(7, 8, 7, 8)])
+    p, _ = seed_slots(dot, grid_coords(g), 3, 8, 0.5 / g, 0.25, fill=True)
+    assert (p[0, :, 0] >= 0).sum().item() == 1
+
+
+def test_fill_seeds_is_an_inference_setting():
+    cfg = tiny_spatial()
+    sp = dataclasses.replace(cfg.spatial, infer_fill_seeds=True, object_mass=16.0)
+    model = build_model(dataclasses.replace(cfg, spatial=sp))
+    sa = model.slot_attention
+    fg = squares(16, [(2, 6, 2, 6), (3, 5, 6, 8)])
+    model.train()
+    _, _, sigma = sa.initial_state(fg, 3)
+    assert (sigma[0, 1] < 10 * EMPTY_SIGMA).all()  # training seeds as before
+    model.eval()
+    _, _, sigma = sa.initial_state(fg, 3)
+    assert (sigma[0, :2] > 10 * EMPTY_SIGMA).all()
+
+
 def test_identity_features_extend_z_with_colour_and_area_outside_training():
     from ha_perception.api import Perception
 

@@ -42,7 +42,7 @@ CONFIG_NAMES = ("paper", "cpu")
 #: the typed model configs by the ``kind`` config.json names them with
 MODEL_KINDS = {cls.kind: cls for cls in (SlateConfig, SpatialSlotsConfig)}
 #: the number of today's checkpoint format (``checkpoint.FORMAT``): the model config's layout
-FORMAT_VERSION = 6
+FORMAT_VERSION = 7
 
 
 def _paper(env: str) -> tuple[ModelConfig, dict[str, Any]]:
@@ -115,7 +115,8 @@ ADDED_FIELDS = {1: {"ModelConfig": {"conv_kernel": 5, "spatial": {"enabled": Fal
                 2: {"SpatialConfig": {"object_mass": 0.0, "split_min": 0.75}},
                 3: {"SpatialConfig": {"infer_appearance": 1.0, "infer_reseed": False}},
                 5: {"SpatialConfig": {"infer_small_seeds": 0.0, "align_colour": 0.0,
-                                      "align_area": 0.0}}}
+                                      "align_area": 0.0}},
+                6: {"SpatialConfig": {"infer_fill_seeds": False}}}
 #: the model a format-4 (or older) config describes, by its three flags (``encoder``,
 #: ``decoder.kind``, ``spatial.enabled``), and the fields it held for the other model
 LEGACY_KINDS = {("dvae", "transformer", False): ("slate", ("conv_hidden", "conv_layers",

@@ -86,6 +86,11 @@ class SpatialConfig:
     #: foreground tokens that hold no blob token and at least this much foreground (tokens;
     #: :func:`.seeds.seed_slots`). 0: off, as in training
     infer_small_seeds: float = 0.0
+    #: outside training, object seeds still empty then (fewer blobs and small objects than K - 1)
+    #: go to the blobs with the most foreground per seed, without the ``split_min`` rule: two
+    #: touching objects, such as a small one beside a large one, get a seed each
+    #: (:func:`.seeds.seed_slots` ``fill``). False: off, as in training
+    infer_fill_seeds: bool = False
     #: outside training, z is extended by this weight times the slot's mean foreground colour
     #: (RGB in [0, 1]; :meth:`.model.SpatialSlots.identity_features`): what align compares
     #: besides the learned z. 0: z alone
@@ -188,7 +193,8 @@ class SpatialSlotAttention(nn.Module):
         lo, hi = self.sigma_bounds
         small = 0.0 if self.training else self.cfg.infer_small_seeds
         p, sigma = seed_slots(fg, self.coords, num_slots - 1, self.cfg.lloyd_steps, lo, hi,
-                              self.cfg.split_min * self.cfg.object_mass, small)
+                              self.cfg.split_min * self.cfg.object_mass, small,
+                              fill=self.cfg.infer_fill_seeds and not self.training)
         # the seeds break the symmetry between slots, so every object slot starts from the same
         # learned vector: its first attention is decided by its position, and z comes out a
         # function of the image alone (no draw from N(mu, sigma^2) to forget)

@@ -23,8 +23,8 @@ EMPTY_SIGMA = 1e-6
 @torch.no_grad()
 def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: int,
                sigma_min: float, sigma_max: float,
-               min_mass: float = 0.0,
-               small_mass: float = 0.0) -> tuple[torch.Tensor, torch.Tensor]:
+               min_mass: float = 0.0, small_mass: float = 0.0,
+               fill: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
     """Object seeds from the foreground: (p [M, k, 2], sigma [M, k, 2]) for fg [M, N], coords [N,
     2].
 
@@ -41,6 +41,11 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
     connected components of partly foreground tokens (fg > 0) that hold no blob token, heaviest
     first, each with at least ``small_mass`` tokens of foreground (a token of 2 x 2 pixels with
     one foreground pixel holds 0.25).
+
+    With ``fill``, seeds still empty after that go to the blobs as the spare seeds above did but
+    without ``min_mass`` (at most a seed per token): where the caller knows how many objects the
+    image shows (control's K = objects + 1), a blob left with fewer seeds than objects is two
+    touching objects, such as a small one beside a large one that no part-blob rule cuts.
     """
     from scipy import ndimage
 
@@ -66,13 +71,15 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
         keep = np.argsort(-mass, kind="stable")[:k]
         size = np.bincount(labels, minlength=count + 1)[1:][keep]
         mass, moments = mass[keep], moments[keep]
-        seeds = np.ones(len(keep), dtype=int)
-        for _ in range(k - len(keep)):
-            best = int(np.argmax(mass / seeds))
-            if (mass[best] / (seeds[best] + 1) < max(min_mass, MIN_SEED_TOKENS)
-                or seeds[best] >= size[best]):
-                break  # no blob holds another object: the rest stay empty
-            seeds[best] += 1
+        seeds = _spare_seeds(np.ones(len(keep), dtype=int), mass, size, k - len(keep),
+                             max(min_mass, MIN_SEED_TOKENS))
+        small = (np.zeros((0, 2)), np.zeros((0, 2)))
+        if small_mass > 0 and seeds.sum() < k:
+            small = _small_components(w.reshape(g, g), labels.reshape(g, g) > 0, xy, small_mass,
+                                      k - int(seeds.sum()))
+        if fill:
+            seeds = _spare_seeds(seeds, mass, size, k - int(seeds.sum()) - len(small[0]),
+                                 MIN_SEED_TOKENS)
         # a blob with one seed: its weighted mean and spread; one with more: k-means (_split)
         mean = moments[:, 1:3] / mass[:, None]
         spread = np.sqrt(np.clip(moments[:, 3:5] / mass[:, None] - mean ** 2, 0.0, None))
@@ -86,12 +93,24 @@ def seed_slots(fg: torch.Tensor, coords: torch.Tensor, num_objects: int, steps: 
             p[i, slot:slot + count_c], sigma[i, slot:slot
                                              + count_c] = cp, np.clip(cs, sigma_min, sigma_max)
             slot += count_c
-        if small_mass > 0 and slot < k:
-            cp, cs = _small_components(w.reshape(g, g), labels.reshape(g, g) > 0, xy, small_mass,
-                                       k - slot)
-            p[i, slot:slot + len(cp)], sigma[i, slot:slot + len(cp)] = cp, np.clip(
-                cs, sigma_min, sigma_max)
+        cp, cs = small
+        p[i, slot:slot + len(cp)], sigma[i, slot:slot + len(cp)] = cp, np.clip(
+            cs, sigma_min, sigma_max)
     return torch.from_numpy(p).to(coords), torch.from_numpy(sigma).to(coords)
+
+
+def _spare_seeds(seeds: np.ndarray, mass: np.ndarray, size: np.ndarray, spare: int,
+                 least: float) -> np.ndarray:
+    """``seeds`` per blob [B] with up to ``spare`` more, one at a time to the blob of most
+    foreground (``mass``) per seed, while each of its seeds keeps ``least`` and it has a token
+    (``size``) per seed."""
+    seeds = seeds.copy()
+    for _ in range(max(spare, 0)):
+        best = int(np.argmax(mass / seeds))
+        if mass[best] / (seeds[best] + 1) < least or seeds[best] >= size[best]:
+            break  # no blob holds another object: the rest stay empty
+        seeds[best] += 1
+    return seeds
 
 
 def _small_components(w: np.ndarray, blob: np.ndarray, xy: np.ndarray, small_mass: float,
