@@ -26,18 +26,18 @@ def _status(episode: int, step: int = 0, goal_source: str = "task", done: bool =
 
 
 class _Sim:
-    """Answers a reset with episode 5 and publishes its status; ``then`` the statuses that
-    follow, one per spin of a 0.05 s timer."""
+    """Answers a reset with episode 5 and publishes its status (or ``first``); ``then`` the
+    statuses that follow, one per spin of a 0.05 s timer."""
 
-    def __init__(self, ros, then: list[EpisodeStatus]) -> None:
-        node, self.then = ros.probe, list(then)
+    def __init__(self, ros, then: list[EpisodeStatus], first: EpisodeStatus | None = None) -> None:
+        node, self.then, self.first = ros.probe, list(then), first or _status(5)
         self.pub = node.create_publisher(DiagnosticArray, topics.EPISODE_STATUS, qos.LATCHED)
         node.create_service(Trigger, topics.RESET_SERVICE, self._reset)
         self._timer = None
         self._node = node
 
     def _reset(self, request, response):
-        self.pub.publish(status_to_msg(_status(5), 1))
+        self.pub.publish(status_to_msg(self.first, 1))
         self._timer = self._node.create_timer(0.05, self._next)
         response.success, response.message = True, json.dumps({"episode": 5})
         return response
@@ -56,6 +56,26 @@ def test_an_episode_an_external_goal_replaced_is_over_with_its_last_status(ros):
     status = driver.run_episode(ros.executor, timeout=30)
     assert (status.episode, status.step, status.fractional_success) == (5, 2, 0.5)
     assert driver.superseded_by in (6, 7)
+
+
+def test_an_episode_replaced_before_its_first_status_is_not_scored(ros):
+    """Found by hand (issue 40's sweep): a 100 Hz goal stream while run_stack ran replaced an
+    episode before any status of it came, and run_stack ended the whole stack with an error."""
+    _Sim(ros, [_status(7, goal_source="external")], first=_status(6, goal_source="external"))
+    driver = ros.add(EpisodeDriver(context=ros.context))
+    assert driver.run_episode(ros.executor, timeout=30) is None
+    assert driver.superseded_by in (6, 7)
+
+
+def test_the_closing_line_counts_the_scored_episodes_only():
+    from ha_lab.cli.stack import mean_line
+
+    done = [_status(5, step=2, done=True), _status(8, step=1)]
+    assert mean_line(done, 2) == "mean fractional success over 2 episodes: 0.50"
+    assert mean_line(done, 3) == ("mean fractional success over 2 episodes: 0.50 (1 superseded "
+                                  "before their first status, not scored)")
+    assert mean_line([], 4) == ("no episode of 4 was scored: each was superseded before its "
+                                "first status came")
 
 
 def test_an_episode_that_ends_is_not_superseded(ros):

@@ -79,9 +79,15 @@ def _run(args) -> int:
                              record=os.path.join(args.record, f"{args.env}-{n}-objects")
                              if args.record else "")
         gif = os.path.join(args.out, f"{args.env}-{n}-objects-{entities}.gif")
-        results = run_stack(cfg, gif=gif)
-        summary.append((n, sum(r.fractional_success for r in results) / len(results)))
-    for n, mean in summary:
+        summary.append((n, run_stack(cfg, gif=gif)))
+    for n, results in summary:
+        left = args.episodes - len(results)
+        if not results:
+            print(f"{args.env}, {n} objects, {entities} entities: no episode scored (each was "
+                  "superseded before its first status came)")
+            continue
+        mean = sum(r.fractional_success for r in results) / len(results)
         print(f"{args.env}, {n} objects, {entities} entities: mean fractional success {mean:.2f} "
-              f"over {args.episodes} episodes")
+              f"over {len(results)} episodes"
+              + (f" ({left} superseded before their first status, not scored)" if left else ""))
     return 0

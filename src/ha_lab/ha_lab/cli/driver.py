@@ -119,12 +119,13 @@ class EpisodeDriver(Node):
 
         self.spin_until(executor, ready, timeout, "the stack's nodes to start")
 
-    def run_episode(self, executor, timeout: float) -> EpisodeStatus:
+    def run_episode(self, executor, timeout: float) -> EpisodeStatus | None:
         """Reset a task and spin until its episode ends; returns the final status.
 
         An episode that a newer one replaces before it ends (the sim bridge adopted an external
         goal, someone else reset) is over too: its last status comes back, with the newer
-        episode in :attr:`superseded_by`, instead of a wait until ``timeout``."""
+        episode in :attr:`superseded_by`, instead of a wait until ``timeout``; None where it was
+        replaced before any status of its own came (a goal stream: nothing of it to score)."""
         self.watched, self.superseded_by, self._watch = None, None, -1
         future = self._reset.call_async(Trigger.Request())
         self.spin_until(executor, future.done, timeout, "the reset service")
@@ -143,8 +144,5 @@ class EpisodeDriver(Node):
                         f"episode {episode} to end (last status {self.status})")
         if self.status.episode != episode:
             self.superseded_by = self.status.episode
-            if self.watched is None:
-                raise OperationError(f"episode {episode} was replaced by episode "
-                                     f"{self.superseded_by} before its first status came")
             return self.watched
         return self.status

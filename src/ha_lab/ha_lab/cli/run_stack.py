@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    from .stack import run_stack
+    from .stack import mean_line, run_stack
 
     try:
         cfg = StackConfig.of(**stack_flag_values(args))
@@ -56,6 +56,5 @@ def main(argv=None) -> int:
     except (ValueError, OSError, RuntimeError) as exc:
         print(f"run_stack: error: {exc}", file=sys.stderr)
         return 2
-    mean = sum(r.fractional_success for r in results) / len(results)
-    print(f"mean fractional success over {len(results)} episodes: {mean:.2f}")
+    print(mean_line(results, args.episodes))
     return 0

@@ -32,7 +32,7 @@ from .driver import EpisodeDriver
 from .launch import NodeGroup, NodeSpec
 from .stack_config import StackConfig
 
-__all__ = ["node_parameters", "run_stack"]
+__all__ = ["mean_line", "node_parameters", "run_stack"]
 
 
 def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
@@ -159,9 +159,21 @@ class _Interrupts:
         return False
 
 
+def mean_line(results: list[EpisodeStatus], episodes: int) -> str:
+    """The closing line over the scored ``results`` of ``episodes`` run (an episode replaced
+    before its first status is not scored)."""
+    if not results:
+        return (f"no episode of {episodes} was scored: each was superseded before its first "
+                "status came")
+    mean = sum(r.fractional_success for r in results) / len(results)
+    left = episodes - len(results)
+    return (f"mean fractional success over {len(results)} episodes: {mean:.2f}"
+            + (f" ({left} superseded before their first status, not scored)" if left else ""))
+
+
 def run_stack(cfg: StackConfig, report=print, gif: str | None = None) -> list[EpisodeStatus]:
     """Run ``cfg.episodes`` episodes through the stack; report one line per episode (see module
-    doc).
+    doc). The list holds the scored episodes (:func:`mean_line`).
 
     SIGTERM is turned into KeyboardInterrupt while it runs (as SIGINT is), so that either signal
     stops the node processes before this returns; an error that a signal caused is the
@@ -200,6 +212,11 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         results = []
         for i in range(cfg.episodes):
             status = driver.run_episode(executor, cfg.episode_timeout)
+            if status is None:
+                report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}): superseded by episode "
+                       f"{driver.superseded_by} before its first status came (an external goal "
+                       "or another client's reset); not scored")
+                continue
             if recorder is not None:
                 _finish_episode(driver, executor, recorder, status, report)
             results.append(status)
