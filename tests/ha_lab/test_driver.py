@@ -91,3 +91,36 @@ def test_an_episode_still_running_times_out_naming_it(ros):
     driver = ros.add(EpisodeDriver(context=ros.context))
     with pytest.raises(OperationError, match="waiting for episode 5 to end"):
         driver.run_episode(ros.executor, timeout=1)
+
+
+def test_a_refusal_after_an_episode_ended_is_logged_and_the_next_episode_runs(ros):
+    """Found by hand (issue 40's sweep): `ros2 param set /sim_bridge env block-stack`, then back,
+    while run_stack ran: perception followed the sim bridge back before the planner did, whose
+    graph refused one pair of the new weights' slot states, and run_stack stopped the stack."""
+    from ha_msgs_py.refusals import refusal_to_msg
+
+    sim = _Sim(ros, [_status(5, step=2, done=True)])
+    driver = ros.add(EpisodeDriver(context=ros.context))
+    assert driver.run_episode(ros.executor, timeout=30).done
+    refusals = ros.probe.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DEFAULT)
+    ros.wait_for(lambda: driver.count_publishers(topics.DIAGNOSTICS) >= 1, what="a publisher")
+    refusals.publish(refusal_to_msg("current slot states refused: in transit", 3))
+    ros.wait_for(lambda: driver.refusals, what="the refusal")
+    sim.then.append(_status(5, step=3, done=True))  # the next reset answers episode 5 again
+    status = driver.run_episode(ros.executor, timeout=30)
+    assert (status.episode, status.step) == (5, 3)
+    assert driver.refusals == ["current slot states refused: in transit"]
+    with pytest.raises(OperationError, match="the planner's newest refusal: current slot states "
+                                             "refused: in transit"):
+        driver.spin_until(ros.executor, lambda: False, 0.5, "nothing")
+
+
+def test_a_refusal_before_any_episode_ended_stops_the_wait(ros):
+    from ha_msgs_py.refusals import refusal_to_msg
+
+    driver = ros.add(EpisodeDriver(context=ros.context))
+    refusals = ros.probe.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, qos.DEFAULT)
+    ros.wait_for(lambda: driver.count_publishers(topics.DIAGNOSTICS) >= 1, what="a publisher")
+    refusals.publish(refusal_to_msg("goal slot states refused: widths", 3))
+    with pytest.raises(OperationError, match="^planner: goal slot states refused: widths$"):
+        driver.spin_until(ros.executor, lambda: False, 30, "nothing")

@@ -1,9 +1,14 @@
 """The stack runner's driver node (:mod:`.stack`): it resets tasks, watches the episode status and
 the planner's refusals, and records observation | goal frames.
 
-A refusal of the planner (``ha_msgs_py.refusals``, on ``/diagnostics``) ends the wait at once with
-one line naming it: in a stack the runner configured itself, slot states that do not fit the
-planner's graph (the wrong image size for it, say) are a misconfiguration that no wait mends.
+A refusal of the planner (``ha_msgs_py.refusals``, on ``/diagnostics``) before the first episode
+has ended ends the wait at once with one line naming it: in a stack the runner configured itself,
+slot states that do not fit the planner's graph (the wrong image size for it, say) are a
+misconfiguration that no wait mends. Once an episode has ended, the stack worked as configured,
+and a refusal is what a reconfiguration does while the nodes follow it (a sim bridge's new env
+reaches perception before the planner, whose graph refuses the new weights' slot states until
+it follows too; issue 40): it is logged, and the wait goes on, bounded by the episode timeout,
+whose line then names the newest refusal.
 """
 from __future__ import annotations
 
@@ -40,6 +45,8 @@ class EpisodeDriver(Node):
         self.superseded_by: int | None = None
         self._watch = -1
         self.refusals: list[str] = []  #: the planner's, in order
+        self.episodes_ended = 0  #: episodes :meth:`run_episode` saw end (not replaced)
+        self._logged = 0  # refusals logged so far (after the first episode)
         self.frames: list[np.ndarray] = []
         self._goals: dict[int, np.ndarray] = {}
         self._last_frame = -1
@@ -75,11 +82,15 @@ class EpisodeDriver(Node):
                                          "goal": self._goals[s.goal_stamp_ns]}))
 
     def check(self) -> None:
-        """OperationError for a dead node process or the planner's first refusal."""
+        """OperationError for a dead node process or, before an episode has ended, the planner's
+        first refusal (later ones are logged: module doc)."""
         if self._alive is not None:
             self._alive()
-        if self.refusals:
+        if self.refusals and not self.episodes_ended:
             raise OperationError(f"planner: {self.refusals[0]}")
+        for reason in self.refusals[self._logged:]:
+            self.get_logger().warning(f"planner: {reason}")
+        self._logged = len(self.refusals)
 
     def spin_until(self, executor, predicate, timeout: float, what: str) -> None:
         """Spin until ``predicate()``; OperationError on timeout, a dead node process or a refusal
@@ -105,7 +116,9 @@ class EpisodeDriver(Node):
         if not self.context.ok():
             raise KeyboardInterrupt
         if not future.done():
-            raise OperationError(f"timed out after {timeout:.0f} s waiting for {what}")
+            newest = (f" (the planner's newest refusal: {self.refusals[-1]})" if self.refusals
+                      else "")
+            raise OperationError(f"timed out after {timeout:.0f} s waiting for {what}{newest}")
         future.result()
 
     def wait_ready(self, executor, timeout: float, perception: bool) -> None:
@@ -145,4 +158,5 @@ class EpisodeDriver(Node):
         if self.status.episode != episode:
             self.superseded_by = self.status.episode
             return self.watched
+        self.episodes_ended += 1
         return self.status
