@@ -95,3 +95,21 @@ def test_a_full_disk_stops_the_recording_and_the_stack_runs_on_unrecorded(tmp_pa
     # ha bag info reads what the full disk left
     assert "metadata rebuilt from the MCAP file" in err and "Storage id:        mcap" in out
     assert not os.path.exists(mcap)  # the disk was this test's own
+
+
+def test_run_stack_refuses_a_bag_path_before_it_starts_a_node_process(tmp_path):
+    """Found by hand (issue 40's sweep): run_stack refused a looping --record path in one line,
+    but only after it had started the node processes, which it then stopped while Python was
+    still importing them: a KeyboardInterrupt traceback in two node logs."""
+    from ha_lab.cli.stack import run_stack
+    from ha_lab.cli.stack_config import StackConfig
+    from ha_msgs_py.errors import UsageError
+
+    (tmp_path / "a").symlink_to(tmp_path / "b")
+    (tmp_path / "b").symlink_to(tmp_path / "a")
+    logs = tmp_path / "logs"
+    with pytest.raises(UsageError, match="Too many levels of symbolic links"):
+        run_stack(StackConfig.of(objects=3, episodes=1, entities="oracle", in_process=False,
+                                 record=str(tmp_path / "a" / "bag"), log_dir=str(logs)),
+                  report=lambda _: None)
+    assert not list(logs.glob("*.log"))

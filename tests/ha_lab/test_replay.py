@@ -143,3 +143,21 @@ def test_ha_replay_refuses_a_directory_that_is_no_bag(tmp_path, capsys):
     assert ha_main(["replay", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"ha replay: error: {tmp_path} is no rosbag2 bag (no metadata.yaml)"]
+
+
+def test_ha_replay_of_an_oracle_bag_says_there_is_nothing_to_compare(bag, tmp_path, capsys):
+    """Found by hand (issue 40's sweep): a bag of an oracle stack replayed into dSLATE ended with
+    "shapes differ ...; perceive with the recorded num_slots (6)", which perception already did."""
+    from ha_lab.cli.stack import run_stack
+    from ha_lab.cli.stack_config import StackConfig
+    from ha_lab.replay import recorded_source
+
+    path = tmp_path / "oracle"
+    run_stack(StackConfig.of(objects=3, seed=0, episodes=1, entities="oracle", in_process=True,
+                             record=str(path)), report=lambda _: None)
+    assert (recorded_source(path), recorded_source(bag[0])) == ("oracle", "dslate")
+    assert ha_main(["replay", str(path), "--in-process"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"ha replay: error: bag {path}: its slot states are the oracle's (recorded "
+                   "with entities oracle), not dSLATE's: nothing to replay perception against; "
+                   "record a stack with entities dslate"]

@@ -33,7 +33,8 @@ from ha_msgs_py.errors import CodecError, OperationError
 
 from .bag import read_bag
 
-__all__ = ["Frame", "FrameResult", "ReplayNode", "recorded_slots", "replay_plan"]
+__all__ = ["Frame", "FrameResult", "ReplayNode", "recorded_slots", "recorded_source",
+           "replay_plan"]
 
 #: image stream -> (image topic, slot-state topic)
 STREAMS = {"goal": (topics.GOAL_IMAGE, topics.GOAL_ENTITIES),
@@ -116,13 +117,31 @@ def recorded_slots(frames: list[Frame]) -> int | None:
     return next((f.recorded.num_slots for f in frames if f.recorded is not None), None)
 
 
+def recorded_source(bag, namespace: str = "") -> str | None:
+    """The entity source (oracle | dslate) the bag's newest entities info names (None: none
+    recorded)."""
+    from std_msgs.msg import String
+
+    from ha_msgs_py.entities_info import msg_to_entities_info
+
+    source = None
+    for m in read_bag(bag, [_resolved(topics.ENTITIES_INFO, namespace)]):
+        try:
+            source = msg_to_entities_info(_decode(bag, m, String)).source
+        except CodecError as exc:
+            raise OperationError(f"bag {bag}: {m.topic} at {m.t_ns}: {exc}") from None
+    return source
+
+
 def _compare(stream: str, stamp: int, replayed: Entities, recorded: Entities) -> FrameResult:
     shapes = {n: (getattr(replayed, n).shape, getattr(recorded, n).shape)
               for n in ("z", "s", "attn")}
     if any(a != b for a, b in shapes.values()):
+        fix = (f"perceive with the recorded num_slots ({recorded.num_slots})"
+               if replayed.num_slots != recorded.num_slots else
+               "the slot states were recorded from another checkpoint")
         return FrameResult(stream, stamp, dict.fromkeys(shapes, float("inf")),
-                           f"shapes differ (replayed, recorded): {shapes}; perceive with the "
-                           f"recorded num_slots ({recorded.num_slots})")
+                           f"shapes differ (replayed, recorded): {shapes}; {fix}")
     return FrameResult(stream, stamp, {n: float(np.max(np.abs(getattr(replayed, n)
                                                                - getattr(recorded, n))))
                                        for n in shapes})

@@ -62,9 +62,13 @@ def _run(args) -> int:
 
     from ha_msgs_py.errors import OperationError
 
-    from ..replay import ReplayNode, recorded_slots, replay_plan
+    from ..replay import ReplayNode, recorded_slots, recorded_source, replay_plan
 
     frames = replay_plan(args.bag, args.namespace)
+    if recorded_source(args.bag, args.namespace) == "oracle":
+        raise OperationError(f"bag {args.bag}: its slot states are the oracle's (recorded with "
+                             "entities oracle), not dSLATE's: nothing to replay perception "
+                             "against; record a stack with entities dslate")
     slots = recorded_slots(frames)
     if args.slots:
         if slots is None:

@@ -188,8 +188,7 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
     if not cfg.in_process:
         specs = [NodeSpec(name, _MODULES[name], tuple(p.items()))
                  for name, p in node_parameters(cfg).items()]
-        group = NodeGroup(specs, cfg.log_dir)
-        group.start()
+        group = NodeGroup(specs, cfg.log_dir)  # started once the recorder has its bag
     context = Context()
     rclpy.init(context=context)
     executor = SingleThreadedExecutor(context=context)
@@ -200,9 +199,13 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
         driver = EpisodeDriver(alive=group.check_alive if group else None, record=gif is not None,
                                context=context)
         nodes.append(driver)
+        # a bag path that cannot be written is refused before any node process starts (one
+        # stopped while Python imports it leaves a KeyboardInterrupt traceback in its log)
         recorder = _recorder(cfg, context, levels)
         if recorder is not None:
             nodes.append(recorder)
+        if group is not None:
+            group.start()
         for node in nodes:
             executor.add_node(node)
         driver.wait_ready(executor, cfg.startup_timeout, perception=cfg.entities == "dslate")
@@ -220,7 +223,8 @@ def _run(cfg: StackConfig, report, gif: str | None) -> list[EpisodeStatus]:
             if recorder is not None:
                 _finish_episode(driver, executor, recorder, status, report)
             results.append(status)
-            report(f"episode {i + 1}/{cfg.episodes} ({cfg.env}, {cfg.objects} objects, "
+            # the env and count the episode ran with (a reconfiguration may have changed them)
+            report(f"episode {i + 1}/{cfg.episodes} ({status.env}, {status.objects} objects, "
                    f"{cfg.entities} entities): "
                    f"fractional success {status.fractional_success:.2f}, {status.step} steps, "
                    f"{'solved' if status.terminated else 'not solved'}"
