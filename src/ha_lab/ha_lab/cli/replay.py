@@ -65,16 +65,16 @@ def _run(args) -> int:
     from ..replay import ReplayNode, recorded_slots, recorded_source, replay_plan
 
     frames = replay_plan(args.bag, args.namespace)
-    if recorded_source(args.bag, args.namespace) == "oracle":
-        raise OperationError(f"bag {args.bag}: its slot states are the oracle's (recorded with "
-                             "entities oracle), not dSLATE's: nothing to replay perception "
-                             "against; record a stack with entities dslate")
     slots = recorded_slots(frames)
     if args.slots:
         if slots is None:
             raise OperationError(f"bag {args.bag} holds no slot states")
         print(slots)
         return 0
+    if recorded_source(args.bag, args.namespace) == "oracle":
+        raise OperationError(f"bag {args.bag}: its slot states are the oracle's (recorded with "
+                             "entities oracle), not dSLATE's: nothing to replay perception "
+                             "against; record a stack with entities dslate")
     if not args.quiet:
         print(f"{args.bag}: {sum(f.stream != 'status' for f in frames)} frames; "
               + ("no slot states recorded (nothing to compare)" if slots is None else
