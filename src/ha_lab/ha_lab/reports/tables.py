@@ -155,6 +155,8 @@ EXTENSIONS = (
     Spec("HA, oracle entities, partial setting", "ha", "oracle", setting="partial"),
     Spec("HA + extensions (not in the paper), oracle entities, partial setting", "ha", "oracle",
          setting="partial", preset="extended"),
+    Spec(f"HA + extensions (not in the paper), {DSLATE}, partial setting", "ha", "dslate",
+         setting="partial", preset="extended"),
 )
 
 
