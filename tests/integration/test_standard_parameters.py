@@ -62,6 +62,33 @@ def test_a_node_started_with_use_sim_time_true_is_refused(ros, checkpoint, name)
     assert str(err.value) == SIM_TIME_REFUSED
 
 
+@pytest.mark.parametrize("name", [*NODES, "recorder"])
+def test_a_node_that_refuses_to_start_destroys_itself_before_it_raises(ros, checkpoint, name,
+                                                                        monkeypatch, tmp_path):
+    """Found in a loaded full-suite run (issue 40): the half-built node of the test above was
+    left to the garbage collector, which finalised it inside a later test's node creation, after
+    its context had shut down; rcl's node teardown then spun in Fast DDS for ever (py-spy and
+    gdb: rcl_node_fini -> destroy_participant -> DomainParticipant::set_listener)."""
+    from rclpy.node import Node
+
+    destroyed = []
+    real = Node.destroy_node
+    monkeypatch.setattr(Node, "destroy_node", lambda self: (destroyed.append(self), real(self)))
+    sim_time = [Parameter("use_sim_time", value=True)]
+    with pytest.raises(UsageError):
+        if name == "recorder":
+            from ha_lab.recorder import RecorderNode
+
+            RecorderNode(context=ros.context, parameter_overrides=[
+                Parameter("bag", value=str(tmp_path / "bag")), *sim_time])
+        else:
+            _node(name, ros, checkpoint, sim_time)
+    kinds = {"sim_bridge": "SimBridgeNode", "planner": "PlannerNode",
+             "perception": "PerceptionNode", "recorder": "RecorderNode"}
+    assert [type(node).__name__ for node in destroyed] == [kinds[name]]
+    assert not (tmp_path / "bag").exists()
+
+
 @pytest.mark.parametrize("name", NODES)
 def test_dump_then_load_round_trips(ros, checkpoint, name):
     node = _node(name, ros, checkpoint)

@@ -39,7 +39,7 @@ from rclpy.qos import QoSProfile
 from ha_msgs_py import qos, topics
 from ha_msgs_py.errors import UsageError
 from ha_msgs_py.fields import check_fields, described, ros_params
-from ha_msgs_py.node_main import run_node
+from ha_msgs_py.node_main import destroyed_if_init_fails, run_node
 from ha_msgs_py.params import declare_all
 
 from .bag import CHUNK_AGE_S, BagWriter
@@ -88,6 +88,7 @@ def subscribe_recorded(node: Node, on_message) -> list[tuple[str, topics.Interfa
     return recorded
 
 
+@destroyed_if_init_fails
 class RecorderNode(Node):
     """The recorder (module docstring). ``**kwargs`` go to Node (e.g. ``context=``);
     ``own_process``: the node is its process's only one, so ``nice`` applies (never to a stack

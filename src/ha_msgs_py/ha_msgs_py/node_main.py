@@ -1,10 +1,12 @@
 """The one ``main()`` body every HA node shares: ``--help``, init, spin, clean shutdown, one-line
 errors; and the parameters file of a node's defaults (``config/<node>.yaml``), both derived from
-the node's config dataclass (:mod:`ha_msgs_py.fields`)."""
+the node's config dataclass (:mod:`ha_msgs_py.fields`). :func:`destroyed_if_init_fails` makes a
+node class that refuses its start-up parameters destroy what it built before it raises."""
 from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import importlib
 import json
 import os
@@ -102,6 +104,41 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
     with _stop_signals() as (interrupted, own):
         return _init_and_spin(factory, name, args, interrupted, own)
 
+
+
+def destroyed_if_init_fails(cls):
+    """Class decorator for an rclpy Node subclass: where its ``__init__`` raises after the rcl
+    node exists (a refused start-up parameter, a checkpoint that does not load), the node is
+    destroyed before the error goes on. Left to the garbage collector, a half-built node was
+    finalised at some later allocation, holding the GIL, after its context had shut down: rcl's
+    node teardown then waited on Fast DDS (``DomainParticipant::set_listener``) for ever at 100%
+    CPU, and a full test run hung in another test's node creation (issue 40, a loaded run)."""
+    init = cls.__init__
+
+    @functools.wraps(init)
+    def __init__(self, *args, **kwargs):
+        try:
+            init(self, *args, **kwargs)
+        except BaseException:
+            _destroy_half_built(self)
+            raise
+
+    cls.__init__ = __init__
+    return cls
+
+
+def _destroy_half_built(node) -> None:
+    """``node.destroy_node()``, or rclpy's own where the subclass's needs what was never built;
+    nothing where even the rcl node was not made."""
+    from rclpy.node import Node
+
+    if getattr(node, "_Node__node", None) is None:
+        return  # rclpy's Node.__init__ failed before the rcl node: nothing to destroy
+    try:
+        node.destroy_node()
+    except Exception:  # noqa: BLE001 - the subclass's clean-up met attributes never set
+        with contextlib.suppress(Exception):  # the original error matters more
+            Node.destroy_node(node)
 
 #: seconds between the spin's looks at the stop signals noted (how soon a SIGINT stops a node)
 SIGNAL_POLL_S = 0.1

@@ -74,7 +74,7 @@ from ha_msgs_py.codecs import (
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.envs import ENVS
 from ha_msgs_py.errors import CodecError, UsageError
-from ha_msgs_py.node_main import run_node
+from ha_msgs_py.node_main import destroyed_if_init_fails, run_node
 from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .mailbox import Mailbox
@@ -84,6 +84,7 @@ from .overlay import slot_centres, slot_overlay
 __all__ = ["PerceptionNode", "main"]
 
 
+@destroyed_if_init_fails
 class PerceptionNode(Node):
     """dSLATE as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
 

@@ -28,7 +28,7 @@ from visualization_msgs.msg import MarkerArray
 from ha_msgs_py import codecs, qos, topics
 from ha_msgs_py.entities_info import msg_to_entities_info
 from ha_msgs_py.errors import CodecError, UsageError
-from ha_msgs_py.node_main import run_node
+from ha_msgs_py.node_main import destroyed_if_init_fails, run_node
 from ha_msgs_py.params import declare_all, on_set_parameters
 from ha_msgs_py.refusals import refusal_to_msg
 
@@ -41,6 +41,7 @@ from .shipped import default_graph_dir
 
 __all__ = ["PlannerNode", "main"]
 
+@destroyed_if_init_fails
 class PlannerNode(Node):
     """Alg. 2 as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
 

@@ -58,7 +58,7 @@ from ha_msgs_py.codecs import (
 )
 from ha_msgs_py.entities_info import EntitiesInfo, entities_info_to_msg
 from ha_msgs_py.errors import CodecError
-from ha_msgs_py.node_main import run_node
+from ha_msgs_py.node_main import destroyed_if_init_fails, run_node
 from ha_msgs_py.params import declare_all, on_set_parameters
 
 from .node_params import PARAMS, SimBridgeConfig
@@ -69,6 +69,7 @@ from .session import ActionRejected, SimSession
 __all__ = ["SimBridgeNode", "PARAMS", "main"]
 
 
+@destroyed_if_init_fails
 class SimBridgeNode(Node):
     """The env as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""
 

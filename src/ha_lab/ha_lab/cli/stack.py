@@ -59,9 +59,16 @@ def _build_nodes(cfg: StackConfig, context: Context, levels: dict) -> list[Node]
         levels[name] = rclpy.logging.get_logger_level(name)
         rclpy.logging.set_logger_level(name, LoggingSeverity.INFO if cfg.verbose
                                        else LoggingSeverity.WARN)
-    return [classes[name](context=context,
-                          parameter_overrides=[Parameter(k, value=v) for k, v in p.items()])
-            for name, p in node_parameters(cfg).items()]
+    built: list[Node] = []
+    try:
+        for name, p in node_parameters(cfg).items():
+            built.append(classes[name](context=context, parameter_overrides=[
+                Parameter(k, value=v) for k, v in p.items()]))
+    except BaseException:  # those built before a refusal are destroyed, not left to the GC
+        for node in reversed(built):
+            node.destroy_node()
+        raise
+    return built
 
 
 #: what the recorder waits to see before the first reset (the rest is latched, or follows them;
