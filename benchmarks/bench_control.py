@@ -28,7 +28,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _shown(path: Path) -> str:
+def shown(path: Path) -> str:
     """A path as results files keep it: relative to the repository root when it lies inside."""
     path = Path(path).resolve()
     return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
@@ -70,7 +70,7 @@ def bench(graph_dir: Path, repeats: int, objects: int) -> list[dict]:
             policy.act(cur, goal)
             times[r] = time.perf_counter() - t0
         us = times * 1e6
-        rows.append({"env": env, "graph": _shown(graph_dir), "nodes": graph.num_nodes,
+        rows.append({"env": env, "graph": shown(graph_dir), "nodes": graph.num_nodes,
                      "preset": preset,
                      "objects": objects, "repeats": repeats,
                      "median_us": round(float(np.median(us)), 1),

@@ -22,18 +22,12 @@ import json
 import shutil
 from pathlib import Path
 
+from bench_control import shown  # a path as results files keep it (repository-relative)
+
 from ha_msgs_py.files import write_json
 from ha_msgs_py.provenance import provenance
 
 RESULTS = Path(__file__).resolve().parent / "results"
-ROOT = RESULTS.parents[1]
-
-
-def _shown(path: Path) -> str:
-    """``path`` relative to the repository root where it lies inside it (results files carry
-    no machine paths)."""
-    path = Path(path).resolve()
-    return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else str(path)
 
 
 def scratch_checkpoint(source: Path, overrides: list[str], out: Path) -> Path:
@@ -113,7 +107,7 @@ def main() -> int:
     path.parent.mkdir(parents=True, exist_ok=True)
     earlier = json.loads(path.read_text())["rows"] if path.exists() else []
     mine = {r["variant"] for r in rows}
-    write_json(path, {"env": args.env, "checkpoint": _shown(source), "seed": args.seed,
+    write_json(path, {"env": args.env, "checkpoint": shown(source), "seed": args.seed,
                       "tasks": args.tasks,
                       "rows": [r for r in earlier if r["variant"] not in mine] + rows,
                       **provenance()})

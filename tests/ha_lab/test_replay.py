@@ -155,7 +155,8 @@ def test_ha_replay_of_an_oracle_bag_says_there_is_nothing_to_compare(bag, tmp_pa
     path = tmp_path / "oracle"
     run_stack(StackConfig.of(objects=3, seed=0, episodes=1, entities="oracle", in_process=True,
                              record=str(path)), report=lambda _: None)
-    assert (recorded_source(path), recorded_source(bag[0])) == ("oracle", "dslate")
+    assert (recorded_source(replay_plan(path)),
+            recorded_source(replay_plan(bag[0]))) == ("oracle", "dslate")
     assert ha_main(["replay", str(path), "--slots"]) == 0  # its K is still what it is
     assert capsys.readouterr().out.strip() == "4"
     assert ha_main(["replay", str(path), "--in-process"]) == 2

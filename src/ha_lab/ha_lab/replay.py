@@ -25,10 +25,12 @@ from rclpy.node import Node
 from rclpy.serialization import deserialize_message
 from rclpy.task import Future
 from sensor_msgs.msg import Image, PointCloud2
+from std_msgs.msg import String
 
 from ha_msgs_py import qos, topics
 from ha_msgs_py.codecs import msg_to_entities, stamp_ns
 from ha_msgs_py.entities import Entities
+from ha_msgs_py.entities_info import msg_to_entities_info
 from ha_msgs_py.errors import CodecError, OperationError
 
 from .bag import read_bag
@@ -44,12 +46,14 @@ STREAMS = {"goal": (topics.GOAL_IMAGE, topics.GOAL_ENTITIES),
 @dataclass(frozen=True)
 class Frame:
     """One thing to publish: an image (``stream`` goal | camera) or a status (``"status"``), its
-    stamp, its CDR bytes and, for an image, the slot states recorded for it (None: none)."""
+    stamp, its CDR bytes and, for an image, the slot states recorded for it (None: none) and the
+    entity source (oracle | dslate) the bag's entities info names for them."""
 
     stream: str
     stamp: int
     data: bytes
     recorded: Entities | None = None
+    source: str | None = None
 
 
 @dataclass(frozen=True)
@@ -79,11 +83,18 @@ def replay_plan(bag, namespace: str = "") -> list[Frame]:
     by_topic = {_resolved(img, namespace): stream for stream, (img, _) in STREAMS.items()}
     slots = {_resolved(ent, namespace): stream for stream, (_, ent) in STREAMS.items()}
     status_topic = _resolved(topics.EPISODE_STATUS, namespace)
+    info_topic = _resolved(topics.ENTITIES_INFO, namespace)
     recorded: dict[tuple[str, int], Entities] = {}
     raw: list[tuple[str, int, bytes]] = []
     seen: set[tuple[str, int]] = set()
-    for m in read_bag(bag, [*by_topic, *slots, status_topic]):
-        if m.topic in slots:
+    source = None  # the newest entities info's
+    for m in read_bag(bag, [*by_topic, *slots, status_topic, info_topic]):
+        if m.topic == info_topic:
+            try:
+                source = msg_to_entities_info(_decode(bag, m, String)).source
+            except CodecError as exc:
+                raise OperationError(f"bag {bag}: {m.topic} at {m.t_ns}: {exc}") from None
+        elif m.topic in slots:
             msg = _decode(bag, m, PointCloud2)
             try:
                 recorded[(slots[m.topic], stamp_ns(msg))] = msg_to_entities(msg)
@@ -96,7 +107,8 @@ def replay_plan(bag, namespace: str = "") -> list[Frame]:
             if key not in seen:
                 seen.add(key)
                 raw.append((*key, m.data))
-    frames = [Frame(s, t, d, recorded.get((s, t))) for s, t, d in raw]
+    frames = [Frame(s, t, d, recorded.get((s, t)), source if (s, t) in recorded else None)
+              for s, t, d in raw]
     if not any(f.stream == "camera" for f in frames):
         raise OperationError(f"bag {bag} holds no camera images on "
                              f"{_resolved(topics.CAMERA_IMAGE, namespace)}")
@@ -117,20 +129,10 @@ def recorded_slots(frames: list[Frame]) -> int | None:
     return next((f.recorded.num_slots for f in frames if f.recorded is not None), None)
 
 
-def recorded_source(bag, namespace: str = "") -> str | None:
-    """The entity source (oracle | dslate) the bag's newest entities info names (None: none
-    recorded)."""
-    from std_msgs.msg import String
-
-    from ha_msgs_py.entities_info import msg_to_entities_info
-
-    source = None
-    for m in read_bag(bag, [_resolved(topics.ENTITIES_INFO, namespace)]):
-        try:
-            source = msg_to_entities_info(_decode(bag, m, String)).source
-        except CodecError as exc:
-            raise OperationError(f"bag {bag}: {m.topic} at {m.t_ns}: {exc}") from None
-    return source
+def recorded_source(frames: list[Frame]) -> str | None:
+    """The entity source (oracle | dslate) of the recorded slot states (None: none recorded, or
+    no entities info)."""
+    return next((f.source for f in frames if f.recorded is not None), None)
 
 
 def _compare(stream: str, stamp: int, replayed: Entities, recorded: Entities) -> FrameResult:

@@ -105,7 +105,6 @@ def run_node(factory: Callable[[], object], name: str, args=None, config=None,
         return _init_and_spin(factory, name, args, interrupted, own)
 
 
-
 def destroyed_if_init_fails(cls):
     """Class decorator for an rclpy Node subclass: where its ``__init__`` raises after the rcl
     node exists (a refused start-up parameter, a checkpoint that does not load), the node is
@@ -132,13 +131,14 @@ def _destroy_half_built(node) -> None:
     nothing where even the rcl node was not made."""
     from rclpy.node import Node
 
-    if getattr(node, "_Node__node", None) is None:
+    if getattr(node, "handle", None) is None:
         return  # rclpy's Node.__init__ failed before the rcl node: nothing to destroy
     try:
         node.destroy_node()
     except Exception:  # noqa: BLE001 - the subclass's clean-up met attributes never set
         with contextlib.suppress(Exception):  # the original error matters more
             Node.destroy_node(node)
+
 
 #: seconds between the spin's looks at the stop signals noted (how soon a SIGINT stops a node)
 SIGNAL_POLL_S = 0.1

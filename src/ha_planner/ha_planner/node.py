@@ -41,6 +41,7 @@ from .shipped import default_graph_dir
 
 __all__ = ["PlannerNode", "main"]
 
+
 @destroyed_if_init_fails
 class PlannerNode(Node):
     """Alg. 2 as a ROS node (module docstring). ``**kwargs`` go to Node (e.g. ``context=``)."""

@@ -58,7 +58,7 @@ def _run(args) -> int:
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")  # before rclpy is imported
     from ha_planner.shipped import default_graph_dir
 
-    from .stack import run_stack
+    from .stack import run_stack, scored_mean
     from .stack_config import StackConfig
 
     entities = _entities(args)
@@ -81,13 +81,9 @@ def _run(args) -> int:
         gif = os.path.join(args.out, f"{args.env}-{n}-objects-{entities}.gif")
         summary.append((n, run_stack(cfg, gif=gif)))
     for n, results in summary:
-        left = args.episodes - len(results)
-        if not results:
-            print(f"{args.env}, {n} objects, {entities} entities: no episode scored (each was "
-                  "superseded before its first status came)")
-            continue
-        mean = sum(r.fractional_success for r in results) / len(results)
-        print(f"{args.env}, {n} objects, {entities} entities: mean fractional success {mean:.2f} "
-              f"over {len(results)} episodes"
-              + (f" ({left} superseded before their first status, not scored)" if left else ""))
+        mean, note = scored_mean(results, args.episodes)
+        said = ("no episode scored (each was superseded before its first status came)"
+                if mean is None else
+                f"mean fractional success {mean:.2f} over {len(results)} episodes{note}")
+        print(f"{args.env}, {n} objects, {entities} entities: {said}")
     return 0

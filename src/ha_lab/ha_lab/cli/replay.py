@@ -71,7 +71,7 @@ def _run(args) -> int:
             raise OperationError(f"bag {args.bag} holds no slot states")
         print(slots)
         return 0
-    if recorded_source(args.bag, args.namespace) == "oracle":
+    if recorded_source(frames) == "oracle":
         raise OperationError(f"bag {args.bag}: its slot states are the oracle's (recorded with "
                              "entities oracle), not dSLATE's: nothing to replay perception "
                              "against; record a stack with entities dslate")

@@ -32,7 +32,7 @@ from .driver import EpisodeDriver
 from .launch import NodeGroup, NodeSpec
 from .stack_config import StackConfig
 
-__all__ = ["mean_line", "node_parameters", "run_stack"]
+__all__ = ["mean_line", "node_parameters", "run_stack", "scored_mean"]
 
 
 def node_parameters(cfg: StackConfig) -> dict[str, dict[str, object]]:
@@ -166,16 +166,24 @@ class _Interrupts:
         return False
 
 
-def mean_line(results: list[EpisodeStatus], episodes: int) -> str:
-    """The closing line over the scored ``results`` of ``episodes`` run (an episode replaced
-    before its first status is not scored)."""
+def scored_mean(results: list[EpisodeStatus], episodes: int) -> tuple[float | None, str]:
+    """(the mean fractional success of the scored ``results`` of ``episodes`` run, None where
+    none was scored; the note on the episodes left unscored, "" where none was): an episode
+    replaced before its first status is not scored."""
+    left = episodes - len(results)
+    note = f" ({left} superseded before their first status, not scored)" if left else ""
     if not results:
+        return None, note
+    return sum(r.fractional_success for r in results) / len(results), note
+
+
+def mean_line(results: list[EpisodeStatus], episodes: int) -> str:
+    """The closing line over the scored ``results`` of ``episodes`` run (:func:`scored_mean`)."""
+    mean, note = scored_mean(results, episodes)
+    if mean is None:
         return (f"no episode of {episodes} was scored: each was superseded before its first "
                 "status came")
-    mean = sum(r.fractional_success for r in results) / len(results)
-    left = episodes - len(results)
-    return (f"mean fractional success over {len(results)} episodes: {mean:.2f}"
-            + (f" ({left} superseded before their first status, not scored)" if left else ""))
+    return f"mean fractional success over {len(results)} episodes: {mean:.2f}{note}"
 
 
 def run_stack(cfg: StackConfig, report=print, gif: str | None = None) -> list[EpisodeStatus]:

@@ -46,9 +46,7 @@ def run_perceive(args: argparse.Namespace) -> int:
 
     if not args.checkpoint and not args.env:
         raise UsageError("give --checkpoint or --env")
-    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env),
-                                            args.device)
-    try:
+    try:  # before the model loads: a bad picture is refused at once
         image = read_image(args.image)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
@@ -56,7 +54,9 @@ def run_perceive(args: argparse.Namespace) -> int:
         image = image[..., None].repeat(3, -1)
     if image.ndim != 3 or image.shape[0] != image.shape[1]:
         raise UsageError(f"{args.image}: square RGB images only, got shape {image.shape}")
-    image = image[..., :3].astype("uint8")
+    image = image[..., :3]  # uint8 (read_image)
+    perception = Perception.from_checkpoint(args.checkpoint or default_checkpoint(args.env),
+                                            args.device)
     slots = args.slots or perception.num_slots
     side = image.shape[0] * args.scale
     if side * side * (slots + 2) > MAX_OUTPUT_PIXELS:
