@@ -238,9 +238,20 @@ def _origin(exc: Exception, name: str, args) -> str:
     return f" (set by {where})" if where else ""
 
 
-def run_script(module: str) -> int:
-    """``scripts/<node>.py``: the node of ``module`` (its ``main``) on the pip-only install, with
-    this process's arguments; DDS stays on this host unless ROS_AUTOMATIC_DISCOVERY_RANGE says
-    otherwise (set before the module imports rclpy)."""
+def run_module(module: str, argv: list[str]) -> int:
+    """Import the node module ``module`` and run its ``main(argv)``; DDS stays on this host
+    unless ROS_AUTOMATIC_DISCOVERY_RANGE says otherwise (set before the module imports rclpy).
+    A SIGINT before the node's own signal handling is up (while torch or rclpy still import: a
+    stack stopped within its first second) is a stop like any other: exit status 0, and no
+    KeyboardInterrupt traceback of the import it cut short in the node's log (issue 40)."""
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return importlib.import_module(module).main(sys.argv)
+    try:
+        return importlib.import_module(module).main(argv)
+    except KeyboardInterrupt:
+        return 0
+
+
+def run_script(module: str) -> int:
+    """``scripts/<node>.py``: the node of ``module`` on the pip-only install, with this
+    process's arguments (:func:`run_module`)."""
+    return run_module(module, sys.argv)

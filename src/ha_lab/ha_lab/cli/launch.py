@@ -1,7 +1,8 @@
 """Start HA's nodes as child processes in one process group and stop them all, leaving no orphans.
 
 The pip-only install has no ``launch`` package and ``ros2 run`` forwards no signals, so the stack
-starts each node with ``python -m <package>.node --ros-args ...`` itself:
+starts each node with ``python -m ha_msgs_py.start <package>.node --ros-args ...`` itself (a stop
+that comes while the node still imports ends it quietly: :func:`ha_msgs_py.node_main.run_module`):
 
 * every child joins one new process group (the first child leads it), so one ``killpg`` reaches
   all of them and a terminal's Ctrl-C does not hit them before the runner decides;
@@ -32,14 +33,15 @@ _PR_SET_PDEATHSIG = 1
 
 @dataclass(frozen=True)
 class NodeSpec:
-    """One node process: ``python -m module --ros-args -p key:=value ...``."""
+    """One node process: ``python -m ha_msgs_py.start module --ros-args -p key:=value ...``."""
 
     name: str
     module: str
     parameters: tuple[tuple[str, object], ...] = ()
 
     def argv(self) -> list[str]:
-        args = [sys.executable, "-m", self.module, "--ros-args", "-r", f"__node:={self.name}"]
+        args = [sys.executable, "-m", "ha_msgs_py.start", self.module, "--ros-args", "-r",
+                f"__node:={self.name}"]
         for key, value in self.parameters:
             text = ("true" if value else "false") if isinstance(value, bool) else str(value)
             if text:  # an empty string is every HA node's default ("use the shipped file")
