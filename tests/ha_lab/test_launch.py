@@ -1,6 +1,9 @@
 """The stack's node processes (ha_lab.cli.launch) under a stop that comes before the node is up:
 a SIGINT while the node module still imports (torch, rclpy: the first second of a stack) ends
-the process as a stop, with no KeyboardInterrupt traceback in its log (issue 40)."""
+the process as a stop, with no KeyboardInterrupt traceback in its log, also where the runner
+was started with SIGINT ignored (nohup, a script's `cmd &`: its children inherit that, and the
+stop was lost until the SIGKILL of stop()'s timeout; issue 40, a loaded full-suite run)."""
+import signal
 import sys
 import time
 
@@ -28,7 +31,17 @@ def _wait_for(predicate, timeout: float, what: str) -> None:
         time.sleep(0.02)
 
 
-def test_a_stop_during_the_node_import_exits_quietly(tmp_path, monkeypatch):
+@pytest.mark.parametrize("runner_sigint", [signal.default_int_handler, signal.SIG_IGN],
+                         ids=["default", "ignored"])
+def test_a_stop_during_the_node_import_exits_quietly(tmp_path, monkeypatch, runner_sigint):
+    previous = signal.signal(signal.SIGINT, runner_sigint)  # as the runner's own start left it
+    try:
+        _stop_during_import(tmp_path, monkeypatch)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _stop_during_import(tmp_path, monkeypatch) -> None:
     (tmp_path / "mods").mkdir()
     (tmp_path / "mods" / "slow_import_node.py").write_text(SLOW_IMPORT)
     monkeypatch.setenv("PYTHONPATH", str(tmp_path / "mods") + ":" + ":".join(sys.path))

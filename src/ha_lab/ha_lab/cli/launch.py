@@ -6,6 +6,7 @@ that comes while the node still imports ends it quietly: :func:`ha_msgs_py.node_
 
 * every child joins one new process group (the first child leads it), so one ``killpg`` reaches
   all of them and a terminal's Ctrl-C does not hit them before the runner decides;
+* each child starts with SIGINT's default disposition, also where the runner ignores SIGINT;
 * on Linux each child also gets ``PR_SET_PDEATHSIG = SIGKILL``, so even a runner killed with
   SIGKILL takes its nodes along (at once: with SIGTERM, a node once took over 15 s to shut down
   in a clean-clone test run);
@@ -49,7 +50,11 @@ class NodeSpec:
         return args
 
 
-def _die_with_parent() -> None:  # runs in the child between fork and exec
+def _child_setup() -> None:  # runs in the child between fork and exec
+    # SIGINT's default disposition, whatever the runner's: a runner started with SIGINT ignored
+    # (nohup, a script's `cmd &`) passes that on, and a node stopped while it still imported
+    # ignored the stop and ran on until the SIGKILL of stop()'s timeout
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     except OSError:
@@ -83,7 +88,7 @@ class NodeGroup:
                                         stderr=subprocess.STDOUT,
                                         env=env,
                                         process_group=0 if self.pgid is None else self.pgid,
-                                        preexec_fn=_die_with_parent)
+                                        preexec_fn=_child_setup)
             if self.pgid is None:
                 self.pgid = proc.pid
             self.procs[spec.name] = proc
