@@ -252,3 +252,32 @@ def test_session_builds_a_new_worlds_env_when_reconfigured_and_uses_it_at_the_re
         assert session.env is built and session.next_env is None
     finally:
         session.close()
+
+
+def test_a_new_worlds_first_task_comes_from_the_seed():
+    """The first task after a change of world is the seed's, in every run: a new env reset
+    unseeded drew it from fresh OS entropy (a reconfiguration test solved it, or not, by chance:
+    issue 40, a loaded full-suite run). Env and back, and objects and back."""
+    from itertools import count
+
+    from ha_sim_bridge.node_params import SimBridgeConfig
+    from ha_sim_bridge.session import SimSession
+
+    def tasks(*worlds: dict) -> list[tuple]:
+        clock = count(1).__next__
+        session = SimSession(SimBridgeConfig(seed=3))
+        try:
+            out = []
+            for world in ({}, *worlds):
+                session.reconfigure(SimBridgeConfig(seed=3, **world))
+                session.reset(clock)
+                out.append((session.config.env, np.round(session.info["positions"], 6).tolist(),
+                            np.round(session.info["goal_positions"], 6).tolist()))
+            return out
+        finally:
+            session.close()
+
+    for away in ({"env": "tabletop-rearrange"}, {"objects": 5}):
+        first, elsewhere, back = tasks(away, {})
+        assert back == first  # the block-rearrange world anew: its first task again
+        assert tasks(away) == [first, elsewhere]  # and the other world's first task, every run

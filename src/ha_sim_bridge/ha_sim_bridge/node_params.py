@@ -33,7 +33,8 @@ class SimBridgeConfig:
     setting: str = described(
         SETTINGS[0], "complete: every object constrained; partial: a random subset",
         choices=SETTINGS)
-    seed: int = described(0, "seed of the session's first task (later tasks follow from it)",
+    seed: int = described(0, "seed of the session's first task and of the first in each new "
+                          "world (later tasks follow from it)",
                           range=(0, 2**31 - 1))
     image_size: int = described(
         0, "camera and goal image side in pixels (a multiple of 4); 0: the env's own (64, 96 for "

@@ -2,8 +2,9 @@
 
 A :class:`SimSession` owns one env and the running episode:
 
-* ``reset`` samples a new task (the first reset of a session uses ``seed``; later ones go on
-  with the env's own generator, so a session's task sequence is reproducible);
+* ``reset`` samples a new task (the first reset of a session, and the first after a change of
+  world or seed, uses ``seed``; later ones go on with the env's own generator, so a session's
+  task sequence is reproducible);
 * ``execute`` runs one pick-and-place action after checking it: the episode must still run, the
   action must be stamped with the newest observation (never act on a stale observation), be 6
   finite numbers, and both pick w and place w + Δw must lie in the workspace. A refused action
@@ -92,6 +93,9 @@ class SimSession:
                 if self._env is not None:
                     self._env.close()
                 self._env = built
+                # a new world's env starts at the seed too: unseeded, its first task came from
+                # fresh OS entropy, a different one each run (issue 40, a loaded suite run)
+                self._seeded = False
             if new.seed != self.config.seed:
                 self._seeded = False
             self.config = new
