@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 from ha_msgs_py.errors import UsageError
@@ -48,6 +49,15 @@ def dies_on_three(item: int) -> int:
     """Unit 3 takes its worker process down with it."""
     if item == 3:
         os._exit(7)
+    return item
+
+
+def dies_on_three_beside_slow_ones(item: int) -> int:
+    """Unit 3 takes its worker down at once; the others take a second, so that one of them is
+    still running beside it (on a shared pool, taken down with it)."""
+    if item == 3:
+        os._exit(7)
+    time.sleep(1.0)
     return item
 
 

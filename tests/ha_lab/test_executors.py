@@ -9,6 +9,7 @@ from executor_units import (
     KILLED_EVAL,
     check_runs_units,
     dies_on_three,
+    dies_on_three_beside_slow_ones,
     eval_rows,
     generate_with,
     resume_killed_eval,
@@ -65,6 +66,20 @@ def test_a_unit_that_kills_its_worker_is_retried_on_a_new_pool_then_named():
                                               progress=False)) == [1, 2]
     finally:
         executor.close()
+
+
+def test_only_the_unit_that_kills_its_worker_is_lost_not_those_beside_it():
+    """Units 2 and 3 run side by side, and 3 kills its worker: only 3 is lost, and named; 2 and
+    4 finish (on one shared pool, 2 died with it on both tries and was named instead)."""
+    executor = ProcessPool(2)
+    got: list = []
+    try:
+        with pytest.raises(UnitFailed, match=r"^unit u3 failed twice .*process-pool worker"):
+            got.extend(run_units(executor, dies_on_three_beside_slow_ones, list(range(5)),
+                                 [f"u{i}" for i in range(5)], desc="t", progress=False))
+    finally:
+        executor.close()
+    assert sorted(v for _, v in got) == [0, 1, 2, 4]
 
 
 def test_eval_rows_are_the_same_in_process_and_on_the_pool_at_any_unit_size(pool):

@@ -27,40 +27,63 @@ class InProcess:
 
 
 class ProcessPool:
-    """``workers`` spawned processes of this machine, each unit with ``threads`` torch threads;
-    a pool whose worker died is replaced before the next :meth:`map` (its units come back as
-    failed, and are retried)."""
+    """``workers`` spawned processes of this machine, each unit with ``threads`` torch threads.
+
+    Each worker is a one-process pool of its own, given one unit at a time: a unit that kills its
+    worker comes back lost alone, and only that worker is replaced. (In one shared pool a death
+    broke every unit in flight or queued; when a retry met the culprit again, an innocent unit
+    still running beside it was named as the one that failed twice: issue 40, a loaded run.)"""
 
     name = "process"
 
     def __init__(self, workers: int, threads: int = 1) -> None:
         self.workers, self.threads = workers, threads
-        self._pool = None
+        self._pools: list = []
+
+    def _new_pool(self):
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        return ProcessPoolExecutor(1, mp_context=mp.get_context("spawn"))
 
     def map(self, fn: Callable, items: Sequence) -> Iterator[tuple[int, Outcome]]:
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import FIRST_COMPLETED, wait
         from concurrent.futures.process import BrokenProcessPool
 
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
-        futures = {self._pool.submit(call_unit, fn, item, self.threads): i
-                   for i, item in enumerate(items)}
+        while len(self._pools) < min(self.workers, len(items)):
+            self._pools.append(self._new_pool())
+        queue = list(range(len(items)))
+        running: dict = {}  # future -> (item index, worker slot)
+
+        def feed(slot: int) -> None:
+            if queue:
+                i = queue.pop(0)
+                future = self._pools[slot].submit(call_unit, fn, items[i], self.threads)
+                running[future] = (i, slot)
+
         try:
-            for future in as_completed(futures):
-                try:
-                    yield futures[future], future.result()
-                except BrokenProcessPool as exc:
-                    self.close()
-                    yield futures[future], Outcome.lost(exc, "a process-pool worker (died)")
+            for slot in range(len(self._pools)):
+                feed(slot)
+            while running:
+                finished, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    i, slot = running.pop(future)
+                    try:
+                        out = future.result()
+                    except BrokenProcessPool as exc:  # this unit's worker died: it alone
+                        self._pools[slot].shutdown(wait=True)
+                        self._pools[slot] = self._new_pool()
+                        out = Outcome.lost(exc, "a process-pool worker (died)")
+                    yield i, out
+                    feed(slot)
         finally:
-            for future in futures:
+            for future in running:
                 future.cancel()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
+        for pool in self._pools:
+            pool.shutdown(wait=True, cancel_futures=True)
+        self._pools = []
 
 
 def process_executor(workers: int, threads: int = 1) -> InProcess | ProcessPool:
