@@ -15,9 +15,9 @@ pytestmark = pytest.mark.timeout(120)
 
 # a node module whose import takes as long as it is let (the stop comes during it)
 SLOW_IMPORT = '''
-import sys, time
+import signal
 print("importing", flush=True)
-time.sleep(300)
+signal.pause()  # until the stop comes
 def main(argv):
     return 0
 '''
@@ -62,7 +62,7 @@ def test_a_node_module_that_imports_runs_its_main_with_the_arguments(tmp_path, m
     monkeypatch.setenv("PYTHONPATH", str(tmp_path / "mods") + ":" + ":".join(sys.path))
     group = NodeGroup([NodeSpec("echo", "echo_node", (("objects", 5),))], tmp_path / "logs")
     with group:
-        _wait_for(lambda: group.procs["echo"].poll() is not None, 60, "the node to exit")
+        group.procs["echo"].wait(timeout=60)
     assert group.procs["echo"].returncode == 3
     assert ("argv ['--ros-args', '-r', '__node:=echo', '-p', 'objects:=5']"
             in (tmp_path / "logs" / "echo.log").read_text())
