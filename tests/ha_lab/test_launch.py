@@ -4,8 +4,8 @@ the process as a stop, with no KeyboardInterrupt traceback in its log, also wher
 was started with SIGINT ignored (nohup, a script's `cmd &`: its children inherit that, and the
 stop was lost until the SIGKILL of stop()'s timeout; issue 40, a loaded full-suite run)."""
 import signal
+import socket
 import sys
-import time
 
 import pytest
 
@@ -13,22 +13,16 @@ from ha_lab.cli.launch import NodeGroup, NodeSpec
 
 pytestmark = pytest.mark.timeout(120)
 
-# a node module whose import takes as long as it is let (the stop comes during it)
+# a node module whose import takes as long as it is let (the stop comes during it); it says it
+# has begun by connecting to the test's socket, so the test waits on that, not on a log's content
 SLOW_IMPORT = '''
-import signal
+import os, signal, socket
 print("importing", flush=True)
+socket.create_connection(("127.0.0.1", int(os.environ["HA_TEST_IMPORTING_PORT"]))).close()
 signal.pause()  # until the stop comes
 def main(argv):
     return 0
 '''
-
-
-def _wait_for(predicate, timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.02)
 
 
 @pytest.mark.parametrize("runner_sigint", [signal.default_int_handler, signal.SIG_IGN],
@@ -45,12 +39,14 @@ def _stop_during_import(tmp_path, monkeypatch) -> None:
     (tmp_path / "mods").mkdir()
     (tmp_path / "mods" / "slow_import_node.py").write_text(SLOW_IMPORT)
     monkeypatch.setenv("PYTHONPATH", str(tmp_path / "mods") + ":" + ":".join(sys.path))
-    group = NodeGroup([NodeSpec("slow", "slow_import_node")], tmp_path / "logs")
-    with group:
-        log = tmp_path / "logs" / "slow.log"
-        _wait_for(lambda: "importing" in log.read_text(), 60, "the node module to start importing")
-        codes = group.stop()
-    text = log.read_text()
+    with socket.create_server(("127.0.0.1", 0)) as importing:
+        importing.settimeout(60)  # the node module has begun to import: it connects
+        monkeypatch.setenv("HA_TEST_IMPORTING_PORT", str(importing.getsockname()[1]))
+        group = NodeGroup([NodeSpec("slow", "slow_import_node")], tmp_path / "logs")
+        with group:
+            importing.accept()[0].close()
+            codes = group.stop()
+    text = (tmp_path / "logs" / "slow.log").read_text()
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, text
     assert codes == {"slow": 0}
 

@@ -52,14 +52,14 @@ class ProcessPool:
 
         while len(self._pools) < min(self.workers, len(items)):
             self._pools.append(self._new_pool())
-        queue = list(range(len(items)))
+        waiting = iter(enumerate(items))
         running: dict = {}  # future -> (item index, worker slot)
 
         def feed(slot: int) -> None:
-            if queue:
-                i = queue.pop(0)
-                future = self._pools[slot].submit(call_unit, fn, items[i], self.threads)
-                running[future] = (i, slot)
+            unit = next(waiting, None)
+            if unit is not None:
+                i, item = unit
+                running[self._pools[slot].submit(call_unit, fn, item, self.threads)] = (i, slot)
 
         try:
             for slot in range(len(self._pools)):
